@@ -1,0 +1,1 @@
+"""Eye-in-hand viewpoint, trajectories, approach-and-grasp, and the Δθ measure."""

@@ -1,0 +1,1 @@
+"""Camera, stereo and hand-eye calibration; stereo-to-base registration."""

@@ -1,0 +1,1 @@
+"""Detection and pose estimation of cylinders: mono ROI and pose, stereo, cylinder fitting."""

@@ -1,0 +1,1 @@
+"""Arm models, drivers, cameras and the simulated lab cell."""

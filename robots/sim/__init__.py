@@ -1,0 +1,1 @@
+"""Simulated lab cell: arm, gripper, scene, renderer, water, cameras."""
