@@ -1,0 +1,170 @@
+"""File formats of the calibration package: atomic writes, pose YAML (translation + quaternion x y z w),
+and OpenCV ``FileStorage`` (YAML/XML) reading.
+
+Pose files (hand-eye, registration) look like::
+
+    # T_<parent>_<child>: maps points in <child> to <parent>; translation in metres, quaternion x y z w
+    parent_frame: tool0
+    child_frame: camera
+    translation: {x: 0.01, y: -0.02, z: 0.05}
+    rotation: {x: 0.0, y: 0.0, z: 0.7071, w: 0.7071}
+    ...extra keys (method, residuals, date)...
+
+The layout follows easy_handeye / ROS ``geometry_msgs/Transform``, with the quaternion order spelled out.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+import yaml
+from numpy.typing import ArrayLike, NDArray
+
+from robots.frames import T_from_translation_quat_xyzw, translation_quat_xyzw
+
+__all__ = [
+    "PoseFile",
+    "atomic_write_bytes",
+    "atomic_write_text",
+    "load_pose_yaml",
+    "read_filestorage",
+    "save_pose_yaml",
+]
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
+    p = Path(path)
+    p.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, p)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return p
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_png(path: str | os.PathLike, image: NDArray) -> Path:
+    """Encode ``image`` (H, W[, 3]) uint8 BGR as PNG and write it atomically."""
+    ok, buf = cv2.imencode(".png", np.asarray(image))
+    if not ok:
+        raise ValueError(f"could not encode an image of shape {np.shape(image)} as PNG")
+    return atomic_write_bytes(path, buf.tobytes())
+
+
+def _plain(x: Any) -> Any:
+    """numpy scalars/arrays -> plain Python, so yaml.safe_dump accepts them."""
+    if isinstance(x, dict):
+        return {str(k): _plain(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_plain(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return _plain(x.tolist())
+    if isinstance(x, np.generic):
+        return x.item()
+    return x
+
+
+class PoseFile(dict):
+    """What :func:`load_pose_yaml` returns: the file's keys plus ``T`` (4, 4)."""
+
+    @property
+    def T(self) -> NDArray[np.float64]:
+        return self["T"]
+
+
+def save_pose_yaml(
+    path: str | os.PathLike,
+    T_parent_child: ArrayLike,
+    parent_frame: str,
+    child_frame: str,
+    **extra: Any,
+) -> Path:
+    """Write ``T_parent_child`` as translation (m) + quaternion (x y z w) YAML, atomically; ``extra`` keys follow."""
+    t, q = translation_quat_xyzw(T_parent_child)
+    doc: dict[str, Any] = {
+        "parent_frame": parent_frame,
+        "child_frame": child_frame,
+        "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+        "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+    }
+    extra.setdefault("date", _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"))
+    doc.update(_plain(extra))
+    header = (
+        f"# T_{parent_frame}_{child_frame}: maps points in '{child_frame}' to '{parent_frame}'.\n"
+        "# translation in metres; rotation is a unit quaternion ordered x y z w.\n"
+    )
+    return atomic_write_text(path, header + yaml.safe_dump(doc, sort_keys=False))
+
+
+def load_pose_yaml(path: str | os.PathLike) -> PoseFile:
+    """Read a file written by :func:`save_pose_yaml`; the result has all keys plus ``T`` (4, 4)."""
+    with open(path, encoding="utf-8") as f:
+        doc = yaml.safe_load(f)
+    try:
+        tr, ro = doc["translation"], doc["rotation"]
+        t = [tr["x"], tr["y"], tr["z"]]
+        q = [ro["x"], ro["y"], ro["z"], ro["w"]]
+    except (KeyError, TypeError) as e:
+        raise ValueError(f"{path}: not a pose YAML (needs translation x y z and rotation x y z w): {e}") from None
+    out = PoseFile(doc)
+    out["T"] = T_from_translation_quat_xyzw(t, q)
+    return out
+
+
+def _node_value(node: cv2.FileNode) -> Any:
+    if node.isNone():
+        return None
+    if node.isMap():
+        if node.keys() and set(node.keys()) >= {"rows", "cols", "data"} and node.mat() is not None:
+            return np.asarray(node.mat(), dtype=np.float64)
+        m = node.mat()
+        if m is not None:
+            return np.asarray(m, dtype=np.float64)
+        names = node.keys()  # a FileNode is not iterable
+        return {k: _node_value(node.getNode(k)) for k in names}
+    if node.isSeq():
+        return [_node_value(node.at(i)) for i in range(node.size())]
+    if node.isString():
+        return node.string()
+    if node.isInt():
+        return int(node.real())
+    if node.isReal():
+        return float(node.real())
+    m = node.mat()
+    return None if m is None else np.asarray(m, dtype=np.float64)
+
+
+def read_filestorage(path: str | os.PathLike) -> dict[str, Any]:
+    """Read an OpenCV ``FileStorage`` file (YAML ``%YAML:1.0`` or XML) into a dict.
+
+    Matrices (``!!opencv-matrix`` / ``type_id="opencv-matrix"``) become float64 arrays, sequences lists,
+    strings and numbers plain Python values.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ValueError(f"{p}: no such file")
+    fs = cv2.FileStorage(str(p), cv2.FILE_STORAGE_READ)
+    try:
+        if not fs.isOpened():
+            raise ValueError(f"{p}: OpenCV cannot read it as FileStorage YAML/XML (does it start with %YAML:1.0?)")
+        root = fs.root()
+        names = root.keys()  # a FileNode is not iterable
+        return {k: _node_value(root.getNode(k)) for k in names}
+    finally:
+        fs.release()
