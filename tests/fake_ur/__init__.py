@@ -1,0 +1,61 @@
+"""Handle on a fake UR controller process (see ``server.py``), for the test fixtures."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SERVER = Path(__file__).with_name("server.py")
+
+
+class FakeUR:
+    """Start ``server.py`` on ``host`` as a child process; ``control()`` sends it one fault/query command."""
+
+    def __init__(self, host: str, *, lifetime: float = 60.0, silent: bool = False) -> None:
+        args = [sys.executable, str(SERVER), "--host", host, "--lifetime", str(lifetime)]
+        if silent:
+            args.append("--silent")
+        self.host = host
+        self.proc = subprocess.Popen(args, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, bufsize=1)
+        line = self.proc.stdout.readline()  # the server prints {"ready": true} once its ports listen
+        if not line:
+            raise RuntimeError(f"fake UR controller on {host} did not start (exit code {self.proc.poll()})")
+
+    def control(self, cmd: str, **kw) -> dict:
+        self.proc.stdin.write(json.dumps({"cmd": cmd, **kw}) + "\n")
+        self.proc.stdin.flush()
+        reply = json.loads(self.proc.stdout.readline())
+        if not reply.get("ok"):
+            raise RuntimeError(f"fake UR controller refused {cmd!r}: {reply}")
+        return reply
+
+    def state(self) -> dict:
+        return self.control("state")
+
+    def close(self) -> None:
+        if self.proc.poll() is None:
+            try:
+                self.proc.stdin.close()  # the server exits when its stdin closes
+                self.proc.wait(timeout=2.0)
+            except (OSError, subprocess.TimeoutExpired):
+                self.proc.kill()
+                self.proc.wait(timeout=2.0)
+
+    def __enter__(self) -> FakeUR:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def wait_until(pred, timeout: float, period: float = 0.01) -> bool:
+    """Poll ``pred()`` until it is true or ``timeout`` s passed; return its last value."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(period)
+    return bool(pred())
