@@ -171,7 +171,10 @@ class SimArm:
         self._qd = np.zeros(n)
         self._qdd = np.zeros(n)
         self._q_meas = q.copy()
+        # The commanded state (before any latency): where the next plan or servo step starts from.
         self._last_cmd = q.copy()
+        self._cmd_qd = np.zeros(n)
+        self._cmd_qdd = np.zeros(n)
         self._cycle = 0
         self._connected = True
         self._status = SafetyStatus.NORMAL
@@ -233,7 +236,7 @@ class SimArm:
         """Reconnect after a (simulated) disconnect or ``close()``; a no-op when connected."""
         if not self._connected:
             self._connected = True
-            self._last_cmd = self._q.copy()
+            self._rest_cmd(self._q)
             if self._status is SafetyStatus.DISCONNECTED:
                 self._status = SafetyStatus.NORMAL
 
@@ -255,7 +258,7 @@ class SimArm:
             raise RobotConnectionError("simulated arm is disconnected; call connect() before rearm()")
         if self._status in (SafetyStatus.PROTECTIVE_STOP, SafetyStatus.EMERGENCY_STOP, SafetyStatus.FAULT):
             self._status = SafetyStatus.NORMAL
-            self._last_cmd = self._q.copy()
+            self._rest_cmd(self._q)
 
     def inject_fault(self, kind: str, after_cycles: int = 0, **params: float) -> None:
         """Schedule a fault ``after_cycles`` control cycles from now (0: before the next cycle or command).
@@ -418,16 +421,16 @@ class SimArm:
         self._flush_latency()
         self._qd = np.zeros(self._n)
         self._qdd = np.zeros(self._n)
-        self._last_cmd = target.copy()
+        self._rest_cmd(target)
 
     def _plan(
         self, target: NDArray[np.float64], vmax: NDArray[np.float64], amax: NDArray[np.float64]
     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Ruckig time-synchronized profile from the current state to rest at ``target``, sampled every cycle."""
         inp = InputParameter(self._n)
-        inp.current_position = self._last_cmd if self._latency else self._q
-        inp.current_velocity = self._qd
-        inp.current_acceleration = np.zeros(self._n) if self._latency else self._qdd
+        inp.current_position = self._last_cmd
+        inp.current_velocity = self._cmd_qd
+        inp.current_acceleration = self._cmd_qdd
         inp.target_position = target
         inp.target_velocity = np.zeros(self._n)
         inp.target_acceleration = np.zeros(self._n)
@@ -474,7 +477,7 @@ class SimArm:
         start = self._last_cmd
         for k in range(1, n + 1):
             self._step(start + step * (k / n), vel, np.zeros(self._n))
-        self._last_cmd = target.copy()
+        self._last_cmd = target.copy()  # exactly, not start + step
 
     def stop(self) -> None:
         """Brake to rest within the acceleration/jerk limits and end streaming. No-op at rest or when disconnected."""
@@ -483,7 +486,7 @@ class SimArm:
             return  # the simulated controller already halted the arm when the link dropped
         self._pending.clear()
         self._brake()
-        self._last_cmd = self._q.copy()
+        self._rest_cmd(self._q)
 
     def idle(self, seconds: float) -> None:
         """Let ``seconds`` of sim time pass with the arm holding still (faults may fire meanwhile)."""
@@ -523,9 +526,17 @@ class SimArm:
             self._poll()
             self._apply(*self._pending.popleft())
 
+    def _rest_cmd(self, q: NDArray[np.float64]) -> None:
+        self._last_cmd = np.array(q, dtype=np.float64)
+        self._cmd_qd = np.zeros(self._n)
+        self._cmd_qdd = np.zeros(self._n)
+
     def _step(self, q: NDArray[np.float64], qd: NDArray[np.float64], qdd: NDArray[np.float64] | None) -> None:
         """One control cycle with set-point (q, qd, qdd): poll faults, apply latency, integrate, record."""
         self._poll()
+        self._last_cmd = np.array(q, dtype=np.float64)
+        self._cmd_qd = np.array(qd, dtype=np.float64)
+        self._cmd_qdd = np.zeros(self._n) if qdd is None else np.array(qdd, dtype=np.float64)
         if self._latency:
             self._pending.append((q.copy(), qd.copy(), np.zeros(self._n) if qdd is None else qdd.copy()))
             if len(self._pending) <= self._latency:
