@@ -577,14 +577,17 @@ class FakeController:
             else:
                 self.pending_done = True
         elif cmd in (CMD_STOPJ, CMD_STOPL, CMD_SPEED_STOP, CMD_SERVO_STOP):
-            dec = regs[0] if cmd in (CMD_STOPJ, CMD_STOPL) and regs[0] > 0 else 4.0
-            if self.arm.mode == "idle":
-                self.out_int[off] = 2
-            else:
+            dec = regs[0] if regs[0] > 0 else 10.0
+            if self.arm.mode != "idle":
                 self.arm.on_motion_done.clear()
                 self._async_progress(running=False)
                 self.arm.start_stop(dec)
+            # servo_stop / speed_stop kill the motion thread and answer at once; an async stopj/stopl too.
+            blocking = cmd in (CMD_STOPJ, CMD_STOPL) and self.in_int[off + 1] != 1 and self.arm.mode != "idle"
+            if blocking:
                 self.pending_done = True
+            else:
+                self.out_int[off] = 2
         elif cmd == CMD_SET_WATCHDOG:
             self.watchdog_hz = max(regs[0], 0.0)
             self.last_input = time.monotonic()
