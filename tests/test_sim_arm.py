@@ -140,7 +140,13 @@ def test_servo_streaming_follows_set_points(arm: SimArm) -> None:
     assert arm.time == pytest.approx(0.508)
     arm.stop()
     np.testing.assert_array_equal(arm.joint_velocities(), np.zeros(6))
+    # Kinematic tracking: the arm rests at the last set-point rather than coasting past it.
+    np.testing.assert_allclose(arm.true_joint_positions(), q + v * 0.008, atol=1e-12)
     assert_history_within_limits(arm)
+    # A move to where the arm already is takes no time.
+    t = arm.time
+    arm.move_joints(arm.joint_positions())
+    assert arm.time == t
 
 
 def test_disconnect_fault(arm: SimArm) -> None:

@@ -445,7 +445,7 @@ class SimArm:
         if result not in (Result.Working, Result.Finished):
             raise LimitError(f"no trajectory within the limits from the current state (ruckig: {result})")
         T = traj.duration
-        n = max(1, math.ceil(T / self.dt - 1e-9))
+        n = math.ceil(T / self.dt - 1e-9)  # 0 when already at the target
         out = np.empty((3, n, self._n))
         for k in range(n):
             p, v, a = traj.at_time(min((k + 1) * self.dt, T))
@@ -480,12 +480,18 @@ class SimArm:
         self._last_cmd = target.copy()  # exactly, not start + step
 
     def stop(self) -> None:
-        """Brake to rest within the acceleration/jerk limits and end streaming. No-op at rest or when disconnected."""
+        """End streaming and come to rest where the arm is. No-op at rest or when disconnected.
+
+        Commands still in flight (latency) are dropped. Servo tracking is kinematic (no lag), so the arm is at
+        the last set-point it reached and rests there (one cycle, velocity 0) instead of coasting past it.
+        Injected safety stops, by contrast, brake from speed within the acceleration/jerk limits.
+        """
         self._poll(raise_=False)
         if not self._connected:
             return  # the simulated controller already halted the arm when the link dropped
         self._pending.clear()
-        self._brake()
+        if np.any(self._qd != 0):
+            self._apply(self._q, np.zeros(self._n), np.zeros(self._n))
         self._rest_cmd(self._q)
 
     def idle(self, seconds: float) -> None:
