@@ -1,0 +1,354 @@
+"""Stereo: rectification, SAD block matching restricted to an ROI, organized point clouds and normals.
+
+Follows the stereo half of Oleari et al. (MARIS), Sec. "Stereo pose estimation": SAD block matching
+(``cv2.StereoBM``; ``cv2.StereoSGBM`` as an option) on the rectified pair, restricted to the region of interest
+found by the mono stage, then 3-D reprojection of the ROI only and surface normals.
+
+ROI restriction: block matching for left pixel ``u`` reads right pixels ``u - d_max .. u``, so cropping *both*
+rectified images to the ROI rows (plus half a block) and to the columns ``[x0 - d_max - block/2, x1 + block/2]``
+gives exactly the full-frame disparities inside the ROI, at a fraction of the cost.
+
+Frames: the rectified left frame ``rect`` (OpenCV's ``R1`` maps left-camera points into it) and the stereo
+frame ``stereo`` = the left camera. Clouds are returned in ``stereo`` unless asked otherwise. Pixels ``(u, v)``
+= (column, row); disparity ``d = u_left - u_right`` in pixels (NaN where unmatched); metres for points.
+See the README's "Conventions" section.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+
+__all__ = [
+    "DisparityResult",
+    "DisparityScore",
+    "MatcherOptions",
+    "OrganizedCloud",
+    "compute_disparity",
+    "estimate_normals_knn",
+    "evaluate_disparity",
+    "organized_normals",
+    "rectify_pair",
+    "reproject_roi",
+]
+
+
+@dataclass(frozen=True)
+class MatcherOptions:
+    """Block-matching settings. ``matcher`` "bm" = SAD ``cv2.StereoBM`` (the paper), "sgbm" = ``cv2.StereoSGBM``.
+
+    ``num_disparities`` must be a positive multiple of 16, ``block_size`` odd (5..255 for BM, >= 1 for SGBM).
+    ``P1``/``P2`` (SGBM smoothness) default to 8/32 * channels * block_size^2 when None.
+    """
+
+    matcher: str = "bm"
+    num_disparities: int = 64
+    min_disparity: int = 0
+    block_size: int = 15
+    uniqueness_ratio: int = 10
+    texture_threshold: int = 10
+    speckle_window_size: int = 0
+    speckle_range: int = 2
+    prefilter_cap: int = 31
+    disp12_max_diff: int = -1
+    P1: int | None = None
+    P2: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.matcher not in ("bm", "sgbm"):
+            raise ValueError(f"matcher must be 'bm' or 'sgbm', got {self.matcher!r}")
+        if self.num_disparities <= 0 or self.num_disparities % 16:
+            raise ValueError(f"num_disparities must be a positive multiple of 16, got {self.num_disparities}")
+        if (
+            self.block_size % 2 == 0
+            or self.block_size < 1
+            or (self.matcher == "bm" and not 5 <= self.block_size <= 255)
+        ):
+            raise ValueError(f"block_size must be odd (5..255 for StereoBM), got {self.block_size}")
+
+    @property
+    def max_disparity(self) -> int:
+        return self.min_disparity + self.num_disparities
+
+
+@dataclass(frozen=True)
+class DisparityResult:
+    """Disparity (H, W) float32 pixels of the full rectified frame, NaN outside ``roi`` and where unmatched.
+
+    ``roi`` = (x, y, w, h) of the region requested (the whole frame when none); ``crop`` = (x, y, w, h) actually
+    matched; ``ms`` = time of the matcher call (crop + matching, no rectification).
+    """
+
+    disparity: NDArray[np.float32]
+    roi: tuple[int, int, int, int]
+    crop: tuple[int, int, int, int]
+    ms: float
+
+
+@dataclass(frozen=True)
+class OrganizedCloud:
+    """Points (h, w, 3) float64 m of the ROI only, NaN where no disparity; pixel (row i, col j) of the arrays is
+    rectified pixel (u, v) = (x0 + j, y0 + i) with (x0, y0) = ``origin``. ``frame`` names the frame of ``points``."""
+
+    points: NDArray[np.float64]
+    origin: tuple[int, int]
+    frame: str = "stereo"
+    timings_ms: dict[str, float] = field(default_factory=dict)
+
+    def valid(self) -> NDArray[np.bool_]:
+        return np.all(np.isfinite(self.points), axis=-1)
+
+
+def _gray(img: NDArray) -> NDArray[np.uint8]:
+    a = np.asarray(img)
+    if a.ndim == 3 and a.shape[2] == 3:
+        a = cv2.cvtColor(a, cv2.COLOR_BGR2GRAY)
+    elif a.ndim == 3 and a.shape[2] == 1:
+        a = a[..., 0]
+    if a.ndim != 2:
+        raise ValueError(f"expected a (H, W) grey or (H, W, 3) BGR image, got shape {a.shape}")
+    if a.dtype != np.uint8:
+        raise ValueError(f"expected uint8 images, got {a.dtype}")
+    return a
+
+
+def rectify_pair(left: NDArray, right: NDArray, rectification) -> tuple[NDArray, NDArray]:
+    """Rectify a raw pair with a :class:`calib.camera.Rectification` (from ``rectify_stereo``)."""
+    w, h = rectification.size
+    for name, im in (("left", left), ("right", right)):
+        if im.shape[:2] != (h, w):
+            raise ValueError(f"{name} image is {im.shape[1]}x{im.shape[0]}, the rectification is for {w}x{h}")
+    return rectification.remap(left, right)
+
+
+def _matcher(opt: MatcherOptions, channels: int = 1):
+    if opt.matcher == "bm":
+        m = cv2.StereoBM.create(numDisparities=opt.num_disparities, blockSize=opt.block_size)
+        m.setMinDisparity(opt.min_disparity)
+        m.setUniquenessRatio(opt.uniqueness_ratio)
+        m.setTextureThreshold(opt.texture_threshold)
+        m.setSpeckleWindowSize(opt.speckle_window_size)
+        m.setSpeckleRange(opt.speckle_range)
+        m.setPreFilterCap(opt.prefilter_cap)
+        m.setDisp12MaxDiff(opt.disp12_max_diff)
+        return m
+    bs2 = channels * opt.block_size**2
+    return cv2.StereoSGBM.create(
+        minDisparity=opt.min_disparity,
+        numDisparities=opt.num_disparities,
+        blockSize=opt.block_size,
+        P1=opt.P1 if opt.P1 is not None else 8 * bs2,
+        P2=opt.P2 if opt.P2 is not None else 32 * bs2,
+        disp12MaxDiff=opt.disp12_max_diff,
+        uniquenessRatio=opt.uniqueness_ratio,
+        speckleWindowSize=opt.speckle_window_size,
+        speckleRange=opt.speckle_range,
+        preFilterCap=opt.prefilter_cap,
+    )
+
+
+def _clip_roi(roi: ArrayLike | None, w: int, h: int) -> tuple[int, int, int, int]:
+    if roi is None:
+        return (0, 0, w, h)
+    x, y, rw, rh = (int(round(float(v))) for v in np.asarray(roi).reshape(-1)[:4])
+    x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + rw, w), min(y + rh, h)
+    if x1 <= x0 or y1 <= y0:
+        raise ValueError(f"roi {roi} (x, y, w, h) does not overlap the {w}x{h} image")
+    return (x0, y0, x1 - x0, y1 - y0)
+
+
+def compute_disparity(
+    left_rect: NDArray, right_rect: NDArray, options: MatcherOptions | None = None, roi: ArrayLike | None = None
+) -> DisparityResult:
+    """SAD block matching on a rectified pair, optionally restricted to ``roi`` = (x, y, w, h) pixels.
+
+    The crop is the ROI rows +- half a block and the columns ``[x0 - max_disparity - half block, x1 + half block]``
+    of both images, so the disparities inside the ROI equal the full-frame ones (up to BM's border handling).
+    """
+    opt = options or MatcherOptions()
+    L, R = _gray(left_rect), _gray(right_rect)
+    if L.shape != R.shape:
+        raise ValueError(f"left and right images differ in size: {L.shape} vs {R.shape}")
+    h, w = L.shape
+    x, y, rw, rh = _clip_roi(roi, w, h)
+    # Half a block plus BM's pre-filter window (9 px by default) keeps the crop's border effects out of the ROI.
+    half = opt.block_size // 2 + 5
+    t0 = time.perf_counter()
+    cx0 = max(0, x - opt.max_disparity - half)
+    cx1 = min(w, x + rw + half)
+    cy0, cy1 = max(0, y - half), min(h, y + rh + half)
+    # StereoBM needs the crop wider than numDisparities + block; widen to the left (or right) when it is not.
+    need = opt.num_disparities + opt.block_size + 1
+    if cx1 - cx0 < need:
+        cx0 = max(0, cx1 - need)
+        cx1 = min(w, cx0 + need)
+    if cy1 - cy0 < opt.block_size:
+        cy0, cy1 = max(0, cy0 - opt.block_size), min(h, cy1 + opt.block_size)
+    Lc = np.ascontiguousarray(L[cy0:cy1, cx0:cx1])
+    Rc = np.ascontiguousarray(R[cy0:cy1, cx0:cx1])
+    raw = _matcher(opt).compute(Lc, Rc)
+    ms = 1e3 * (time.perf_counter() - t0)
+    dc = raw.astype(np.float32) / 16.0  # fixed point, 4 fractional bits
+    dc[raw < opt.min_disparity * 16] = np.nan  # OpenCV marks unmatched pixels (minDisparity - 1) * 16
+    disp = np.full((h, w), np.nan, dtype=np.float32)
+    ys, xs = slice(y - cy0, y - cy0 + rh), slice(x - cx0, x - cx0 + rw)
+    disp[y : y + rh, x : x + rw] = dc[ys, xs]
+    return DisparityResult(disp, (x, y, rw, rh), (cx0, cy0, cx1 - cx0, cy1 - cy0), ms)
+
+
+def reproject_roi(
+    disparity: DisparityResult | NDArray,
+    Q: ArrayLike,
+    roi: ArrayLike | None = None,
+    *,
+    R1: ArrayLike | None = None,
+    max_depth: float = np.inf,
+) -> OrganizedCloud:
+    """Organized cloud of the ROI only: ``[X Y Z W]^T = Q [u v d 1]^T`` (``cv2.reprojectImageTo3D`` on the crop with
+    ``Q`` shifted by the crop origin). With ``R1`` (rectification rotation) points are rotated back into the left
+    camera frame ``stereo`` (``P_stereo = R1^T P_rect``); else they stay in ``rect``. Depths beyond ``max_depth``
+    (m) become NaN."""
+    t0 = time.perf_counter()
+    if isinstance(disparity, DisparityResult):
+        disp, roi = disparity.disparity, roi if roi is not None else disparity.roi
+    else:
+        disp = np.asarray(disparity, dtype=np.float32)
+    Qm = np.asarray(Q, dtype=np.float64)
+    if Qm.shape != (4, 4):
+        raise ValueError(f"Q must be (4, 4), got {Qm.shape}")
+    h, w = disp.shape
+    x, y, rw, rh = _clip_roi(roi, w, h)
+    crop = np.ascontiguousarray(disp[y : y + rh, x : x + rw])
+    shift = np.eye(4)
+    shift[0, 3], shift[1, 3] = x, y  # crop pixel (j, i) is frame pixel (x + j, y + i)
+    invalid = ~np.isfinite(crop) | (crop <= 0)
+    pts = cv2.reprojectImageTo3D(np.where(invalid, 1.0, crop).astype(np.float32), Qm @ shift).astype(np.float64)
+    pts[invalid] = np.nan
+    pts[~(pts[..., 2] > 0) | (pts[..., 2] > max_depth)] = np.nan
+    frame = "rect"
+    if R1 is not None:
+        pts = pts @ np.asarray(R1, dtype=np.float64)  # row vectors: (R1^T p)^T = p^T R1
+        frame = "stereo"
+    return OrganizedCloud(pts, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
+
+
+def _nan_box_mean(P: NDArray, valid: NDArray, radius: int) -> NDArray[np.float32]:
+    """Mean of the valid points in each (2 radius + 1)^2 window, defined wherever the window holds one (so
+    differences next to small holes still exist); NaN where the window is empty."""
+    filled = np.where(valid[..., None], P, 0.0).astype(np.float32)
+    k = (2 * radius + 1, 2 * radius + 1)
+    s = cv2.boxFilter(filled, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    c = cv2.boxFilter(valid.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = s / c[..., None]
+    out[c < 0.5] = np.nan
+    return out
+
+
+def organized_normals(
+    points: NDArray, *, step: int = 2, smoothing: int = 2, viewpoint: ArrayLike = (0.0, 0.0, 0.0)
+) -> NDArray[np.float64]:
+    """Normals (h, w, 3) of an organized cloud (h, w, 3) from its image neighbourhoods, NaN where undefined.
+
+    ``n = (S[i, j+s] - S[i, j-s]) x (S[i+s, j] - S[i-s, j])`` with ``S`` the cloud smoothed by a NaN-aware box mean
+    of radius ``smoothing`` pixels (the idea of PCL's integral-image ``AVERAGE_3D_GRADIENT``), normalized and
+    oriented toward ``viewpoint`` (the camera centre: ``n . (viewpoint - p) > 0``). Points that are NaN stay NaN.
+    Cost: a few passes over the image (float32), ~10x faster than k-NN PCA with k = 50.
+    """
+    P = np.asarray(points)
+    if P.ndim != 3 or P.shape[2] != 3:
+        raise ValueError(f"points must be an organized (h, w, 3) cloud, got {P.shape}; use estimate_normals_knn")
+    valid = np.all(np.isfinite(P), axis=-1)
+    S = _nan_box_mean(P, valid, smoothing) if smoothing > 0 else P.astype(np.float32)
+    s = step
+    h, w = valid.shape
+    n = np.full((h, w, 3), np.nan, dtype=np.float32)
+    if h > 2 * s and w > 2 * s:
+        du = S[s:-s, 2 * s :] - S[s:-s, : -2 * s]
+        dv = S[2 * s :, s:-s] - S[: -2 * s, s:-s]
+        n[s:-s, s:-s, 0] = du[..., 1] * dv[..., 2] - du[..., 2] * dv[..., 1]
+        n[s:-s, s:-s, 1] = du[..., 2] * dv[..., 0] - du[..., 0] * dv[..., 2]
+        n[s:-s, s:-s, 2] = du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0]
+    norm = np.sqrt(np.sum(n * n, axis=-1))
+    good = valid & (norm > 0)
+    out = np.full((h, w, 3), np.nan)
+    nv = n[good] / norm[good][:, None]
+    vp = np.asarray(viewpoint, dtype=np.float64)
+    flip = np.sum(nv * (vp - P[good]), axis=1) < 0
+    nv[flip] *= -1.0
+    out[good] = nv
+    return out
+
+
+def estimate_normals_knn(points: ArrayLike, k: int = 20, viewpoint: ArrayLike = (0.0, 0.0, 0.0)) -> NDArray[np.float64]:
+    """Normals (N, 3) of an unorganized cloud (N, 3) by PCA of the ``k`` nearest neighbours (scipy ``cKDTree``):
+    the eigenvector of the smallest eigenvalue of each neighbourhood's covariance, oriented toward ``viewpoint``.
+    NaN rows stay NaN."""
+    P = np.asarray(points, dtype=np.float64)
+    if P.ndim != 2 or P.shape[1] != 3:
+        raise ValueError(f"points must have shape (N, 3), got {P.shape}")
+    out = np.full_like(P, np.nan)
+    valid = np.flatnonzero(np.all(np.isfinite(P), axis=1))
+    if valid.size < 3:
+        return out
+    k = int(min(k, valid.size))
+    Q = P[valid]
+    _, nn = cKDTree(Q).query(Q, k=k)
+    nb = Q[nn]  # (M, k, 3)
+    nb = nb - nb.mean(axis=1, keepdims=True)
+    cov = np.einsum("mki,mkj->mij", nb, nb)
+    _, vec = np.linalg.eigh(cov)
+    n = vec[:, :, 0]
+    flip = np.sum(n * (np.asarray(viewpoint, dtype=np.float64) - Q), axis=1) < 0
+    n[flip] *= -1.0
+    out[valid] = n
+    return out
+
+
+@dataclass(frozen=True)
+class DisparityScore:
+    """Middlebury-style scores in %: ``bad1``/``bad2`` count pixels with error > 1/2 px *or no disparity* among the
+    evaluated pixels; the ``_valid`` variants ignore unmatched pixels; ``density`` = matched fraction."""
+
+    bad1: float
+    bad2: float
+    bad1_valid: float
+    bad2_valid: float
+    density: float
+    n_pixels: int
+
+
+def evaluate_disparity(
+    disparity: NDArray, ground_truth: NDArray, mask: NDArray | None = None, *, min_x: int = 0
+) -> DisparityScore:
+    """Compare a disparity (H, W) px (NaN = none) with ground truth (H, W) (<= 0 or non-finite = unknown) on
+    ``mask`` (bool, e.g. non-occluded) and columns ``>= min_x`` (BM leaves the first ``num_disparities`` empty)."""
+    d = np.asarray(disparity, dtype=np.float64)
+    gt = np.asarray(ground_truth, dtype=np.float64)
+    if d.shape != gt.shape:
+        raise ValueError(f"disparity {d.shape} and ground truth {gt.shape} differ in shape")
+    ev = np.isfinite(gt) & (gt > 0)
+    if mask is not None:
+        ev &= np.asarray(mask, dtype=bool)
+    ev[:, :min_x] = False
+    n = int(ev.sum())
+    if n == 0:
+        raise ValueError("no pixel to evaluate: the ground truth is unknown everywhere in the mask")
+    has = ev & np.isfinite(d)
+    err = np.abs(d - gt)
+    bad = {t: ev & (~np.isfinite(d) | (err > t)) for t in (1.0, 2.0)}
+    badv = {t: has & (err > t) for t in (1.0, 2.0)}
+    nv = max(int(has.sum()), 1)
+    return DisparityScore(
+        100.0 * bad[1.0].sum() / n,
+        100.0 * bad[2.0].sum() / n,
+        100.0 * badv[1.0].sum() / nv,
+        100.0 * badv[2.0].sum() / nv,
+        100.0 * has.sum() / n,
+        n,
+    )
