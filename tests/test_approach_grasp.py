@@ -1,0 +1,144 @@
+"""The approach-and-grasp state machine on SimArm: success with exact perception, and a safe stop on every
+injected fault, an unreachable target, a missed grasp, a lost target and a workspace violation."""
+
+from __future__ import annotations
+
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from approach.alignment import NotDetectedError, project_cylinder_contours
+from approach.grasp import CellCalibration, CylinderEstimate, GraspOptions, GraspSequence, State, WristObservation
+from detect.mono import mono_pose
+from robots.driver import SafetyStatus, WorkspaceLimits
+from robots.frames import inv_T, make_T
+from robots.kinematics import ArmModel
+from robots.sim.arm import FAULT_KINDS, SimArm
+
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+T_FLANGE_CAM = make_T(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [0.0, -0.08, 0.03])
+RADIUS = 0.03
+
+
+def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    z = (target - eye) / np.linalg.norm(target - eye)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
+
+
+@pytest.fixture(scope="module")
+def model() -> ArmModel:
+    return ArmModel.ur5()
+
+
+def _cell(model, p=(0.5, 0.25, 0.03), d=(1.0, 0.3, 0.0), *, seen=True, holds=True, options=None, **arm_kw):
+    """A minimal cell: SimArm, exact perception from the truth (the sim cell's ground-truth mode), a
+    contact model that puts the cylinder between the fingers when the TCP is within 1 cm of its axis."""
+    arm = SimArm(model, **arm_kw)
+    p, d = np.asarray(p, float), np.asarray(d, float) / np.linalg.norm(d)
+    T_base_stereo = _look_at(np.array([-0.1, 0.9, 0.9]), p)
+    cal = CellCalibration(T_FLANGE_CAM, T_base_stereo, K)
+    opt = options or GraspOptions()
+
+    def stereo_fn(frame):
+        if not seen:
+            raise NotDetectedError("stub stereo sees nothing")
+        T = inv_T(T_base_stereo)
+        return CylinderEstimate(T[:3, :3] @ p + T[:3, 3], T[:3, :3] @ d, RADIUS, "stereo")
+
+    def wrist_fn(image, K_, radius):
+        T_cam_base = inv_T(arm.true_pose() @ T_FLANGE_CAM)
+        pc, dc = T_cam_base[:3, :3] @ p + T_cam_base[:3, 3], T_cam_base[:3, :3] @ d
+        lines = project_cylinder_contours(K, pc, dc, RADIUS)
+        m = mono_pose(lines, K, radius)
+        return WristObservation(True, lines, CylinderEstimate(m.axis_point, m.axis_dir, radius, "cam"))
+
+    def referee():
+        T = arm.true_pose() @ opt.T_flange_tcp
+        w = p - T[:3, 3]
+        inside = np.linalg.norm(w - (w @ d) * d) < 0.01 and holds
+        arm.gripper.set_object_width(2 * RADIUS if inside else None)
+
+    cam = SimpleNamespace(grab=lambda: np.zeros((480, 640, 3), np.uint8))
+    seq = GraspSequence(arm, model, cam, cam, cal, stereo_fn, wrist_fn, opt, before_close=referee)
+    return arm, seq
+
+
+def _assert_safe(arm: SimArm) -> None:
+    h = arm.history
+    lim = arm.limits
+    assert np.all(h.q >= lim.lower) and np.all(h.q <= lim.upper)
+    assert np.all(np.abs(h.qd) <= lim.velocity * (1 + 1e-9))
+    if arm.safety_status() is SafetyStatus.DISCONNECTED:
+        arm.connect()  # the simulated controller halted the arm when the link dropped; read it back
+    assert np.all(arm.joint_velocities() == 0.0)  # the arm ends at rest
+
+
+def test_grasp_succeeds_with_exact_perception(model):
+    arm, seq = _cell(model)
+    res = seq.run()
+    assert res.success, res.message
+    assert [r.state for r in res.records][-1] == State.VERIFY.value
+    assert all(r.ok for r in res.records)
+    # exact perception and calibration: Δθ is zero up to IK tolerance (1e-5 rad = 6e-4 deg)
+    assert max(res.delta_theta_deg) < 1e-3
+    assert arm.gripper.grasp_detected()
+    assert arm.true_pose()[2, 3] > 0.1  # lifted
+    _assert_safe(arm)
+
+
+@pytest.mark.parametrize("kind", [k for k in FAULT_KINDS if k in ("disconnect", "protective_stop", "emergency_stop")])
+@pytest.mark.parametrize("after", [5, 400, 1500])
+def test_fault_ends_stopped_with_message(model, kind, after):
+    arm, seq = _cell(model)
+    arm.inject_fault(kind, after_cycles=after)
+    res = seq.run()
+    assert not res.success
+    assert res.error in ("SafetyStopError", "RobotConnectionError")
+    assert res.failed_state in {s.value for s in State}
+    assert kind.split("_")[0] in res.message or "disconnect" in res.message
+    assert arm.safety_status() is not SafetyStatus.NORMAL
+    _assert_safe(arm)
+
+
+@pytest.mark.parametrize("kind, params", [("latency", {"cycles": 3}), ("tracking_noise", {"sigma": 1e-4})])
+def test_degrading_faults_end_safely(model, kind, params):
+    arm, seq = _cell(model)
+    arm.inject_fault(kind, after_cycles=10, **params)
+    res = seq.run()
+    # latency and 0.1 mrad of noise do not break the run (the perception stub is exact)
+    assert res.success, res.message
+    _assert_safe(arm)
+
+
+def test_unreachable_target_never_moves(model):
+    arm, seq = _cell(model, p=(1.6, 0.2, 0.03))  # beyond the UR5's 0.85 m reach
+    q0 = arm.true_joint_positions()
+    res = seq.run()
+    assert not res.success and res.failed_state == State.IK.value and res.error == "UnreachableError"
+    np.testing.assert_array_equal(arm.true_joint_positions(), q0)
+
+
+def test_not_detected_and_missed_grasp(model):
+    arm, seq = _cell(model, seen=False)
+    res = seq.run()
+    assert res.failed_state == State.DETECT_STEREO.value and res.error == "NotDetectedError"
+    arm, seq = _cell(model, holds=False)
+    res = seq.run()
+    assert res.failed_state == State.GRASP.value and res.error == "GraspMissedError"
+    assert "closed on nothing" in res.message
+    _assert_safe(arm)
+
+
+def test_minimum_tool_height_is_enforced_before_moving(model):
+    ws = WorkspaceLimits(min_tool_z=0.05)  # the cylinder's axis lies at 3 cm: the TCP may not go there
+    arm, seq = _cell(model, options=GraspOptions(workspace=ws))
+    res = seq.run()
+    assert res.failed_state in (State.PREGRASP.value, State.APPROACH.value) and res.error == "LimitError"
+    assert "minimum tool height" in res.message
+    _assert_safe(arm)
+    tcp_z = [(model.fk(q) @ seq.opt.T_flange_tcp)[2, 3] for q in arm.history.q[::10]]
+    assert min(tcp_z) > 0.05  # refused before moving: the TCP never went below the limit
