@@ -71,6 +71,7 @@ class IKOptions:
 
     tol_m, tol_rad: success when the frame's position error <= tol_m (m) and rotation error <= tol_rad (rad).
     damping: lambda_bar of Sugihara 2011 (keeps the step finite at singularities once the error is small).
+    (Sugihara's error-dependent term ``E`` is scaled by an adaptive ``mu``; see ``ArmModel._solve``.)
     max_iter: iterations per seed. n_seeds: seeds in total (q_near first, then random within the limits).
     max_step: largest joint change per iteration (rad), so far seeds do not jump across the workspace.
     n_solutions: when the first seed fails, stop after this many converged random seeds and return the
@@ -310,7 +311,8 @@ class ArmModel:
     ) -> NDArray[np.float64]:
         """Joint configuration (nq,) that puts ``frame`` at ``T_base_frame`` (4, 4), nearest ``q_near``.
 
-        Per seed, Levenberg-Marquardt damped least squares (Buss 2004 Eq. (11); Sugihara 2011 Eq. (20)-(22))
+        Per seed, Levenberg-Marquardt damped least squares (Buss 2004 Eq. (11); Sugihara 2011 Eq. (20)-(22);
+        step acceptance as in Madsen et al. 2004)
         on the pose error ``e = log6(T_frame_cur^-1 T_frame_des)`` (6,) in the current frame (Pinocchio's
         ``log6``), with the Jacobian of that error ``J_e = -Jlog6(T_des_cur) J_local`` (6, nq); each iterate
         is projected onto the position limits. Seeds: ``q_near`` (default: the model's home) first — its
@@ -357,34 +359,55 @@ class ArmModel:
     def _solve(
         self, M_des: pin.SE3, fid: int, q: NDArray[np.float64], opt: IKOptions
     ) -> tuple[NDArray[np.float64] | None, tuple[float, float]]:
-        """One DLS descent from ``q``. Returns (solution or None, (position residual m, rotation residual rad))."""
+        """One Levenberg-Marquardt descent from ``q``. Returns (solution or None, (residual m, residual rad)).
+
+        Cost ``E = 1/2 e^T e``; step ``dq = J^T (J J^T + (mu E + lambda_bar) I)^-1 e`` (Buss Eq. (11) with
+        Sugihara's damping, Eq. (22), scaled by ``mu``). A step that does not lower ``E`` is rejected and ``mu``
+        grows (x10), an accepted one shrinks it (x0.5, floor 0.01): without this acceptance test the plain
+        iteration can cycle near singularities and joint limits (Madsen, Nielsen & Tingleff, "Methods for
+        non-linear least squares problems", 2004, Sec. 3.2).
+        """
         model, data, lim = self.model, self.data, self.limits
         eye = np.eye(6)
         q = q.copy()
+        pin.forwardKinematics(model, data, q)
+        M_cd = pin.updateFramePlacement(model, data, fid).actInv(M_des)  # T_cur_des
+        e = pin.log6(M_cd).vector  # (6,) [v; w] in the current frame
+        cost = 0.5 * float(e @ e)
+        mu = 1.0
         res = (np.inf, np.inf)
         best, best_it = np.inf, 0
         for it in range(opt.max_iter):
-            pin.computeJointJacobians(model, data, q)  # also runs forward kinematics
-            M_cur = pin.updateFramePlacement(model, data, fid)
-            M_cur_des = M_cur.actInv(M_des)  # T_cur_des
-            e = pin.log6(M_cur_des).vector  # (6,) [v; w] in the current frame
             # |p_des - p_cur| and the rotation angle; the log's linear part is not the position error.
-            res = (float(np.linalg.norm(M_cur_des.translation)), float(np.linalg.norm(e[3:])))
+            res = (float(np.linalg.norm(M_cd.translation)), float(np.linalg.norm(e[3:])))
             if res[0] <= opt.tol_m and res[1] <= opt.tol_rad:
                 return q, res
             err = res[0] + res[1]
             if err < 0.5 * best:
                 best, best_it = err, it
             elif it - best_it > opt.stall_iter:
-                break
+                break  # crawling into a local minimum or along a limit
+            pin.computeJointJacobians(model, data, q)
             # d e / d q = -Jlog6(T_des_cur) J_local (right Jacobian of log at T_des_cur = T_cur_des^-1).
-            J = pin.Jlog6(M_cur_des.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
-            lam = 0.5 * float(e @ e) + opt.damping  # Sugihara 2011 Eq. (22): lambda = E + lambda_bar
-            dq = J.T @ np.linalg.solve(J @ J.T + lam * eye, e)  # Buss 2004 Eq. (11)
-            step = float(np.abs(dq).max())
-            if step > opt.max_step:
-                dq *= opt.max_step / step
-            q = np.clip(q + dq, lim.lower, lim.upper)
+            J = pin.Jlog6(M_cd.inverse()) @ pin.getFrameJacobian(model, data, fid, pin.LOCAL)
+            A = J @ J.T
+            while True:
+                dq = J.T @ np.linalg.solve(A + (mu * cost + opt.damping) * eye, e)  # Buss 2004 Eq. (11)
+                step = float(np.abs(dq).max())
+                if step > opt.max_step:
+                    dq *= opt.max_step / step
+                q_new = np.clip(q + dq, lim.lower, lim.upper)
+                pin.forwardKinematics(model, data, q_new)
+                M_new = pin.updateFramePlacement(model, data, fid).actInv(M_des)
+                e_new = pin.log6(M_new).vector
+                cost_new = 0.5 * float(e_new @ e_new)
+                if cost_new < cost:
+                    q, M_cd, e, cost = q_new, M_new, e_new, cost_new
+                    mu = max(0.5 * mu, 0.01)
+                    break
+                mu *= 10.0
+                if mu > 1e6:
+                    return None, res  # no descent direction left: a local minimum
         return None, res
 
     def _nearest_equivalent(self, q: NDArray[np.float64], q_ref: NDArray[np.float64]) -> NDArray[np.float64]:
