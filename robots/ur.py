@@ -120,7 +120,8 @@ class UROptions:
 
     probe_timeout_s: TCP connect and first-answer timeout of the preflight, per port.
     start_timeout_s: the child process must construct the ur_rtde interfaces (script upload) within this.
-    call_timeout_s: a request to the child must be answered within this (plus the motion time for stops).
+    call_timeout_s: a request to the child must be answered within this.
+    sampler_timeout_s: the child's state sampler (1 kHz) must have published within this, else it is hung.
     rtde_frequency_hz: RTDE output rate (500 on e-Series, 125 on CB3).
     stale_cycles: the robot timestamp may stand still for this many RTDE cycles before the data is stale.
     watchdog_hz: robot-side RTDE watchdog (``setWatchdog``); 0 disables it (not recommended).
@@ -137,6 +138,7 @@ class UROptions:
     probe_timeout_s: float = 1.0
     start_timeout_s: float = 15.0
     call_timeout_s: float = 1.0
+    sampler_timeout_s: float = 0.25
     rtde_frequency_hz: float = 500.0
     stale_cycles: int = 3
     watchdog_hz: float = 10.0
@@ -225,7 +227,9 @@ def probe_controller(host: str, timeout_s: float = 1.0) -> None:
                 f"request within {timeout_s:.1f} s (silent peer: not a UR controller, or its RTDE server hung)"
             ) from None
         except (OSError, ConnectionError) as exc:
-            raise RobotConnectionError(f"the peer at {where} closed the connection during the RTDE handshake: {exc}")
+            raise RobotConnectionError(
+                f"the peer at {where} closed the connection during the RTDE handshake: {exc}"
+            ) from None
         size, kind = struct.unpack(">HB", head)
         if kind != ord("V") or size < 4:
             raise RobotConnectionError(f"the peer at {where} does not speak RTDE (answered package type {kind})")
@@ -259,13 +263,26 @@ def _recv_exact(sock: socket.socket, n: int) -> bytes:
 # --------------------------------------------------------------------------------------------- child process
 
 
-def _child_main(conn: Any, host: str, frequency: float, watchdog_hz: float, variables: tuple[str, ...]) -> None:
+# Layout of the state the child publishes in shared memory (float64 slots), guarded by a sequence counter.
+_SEQ, _SAMPLED, _TS, _TS_SINCE = 0, 1, 2, 3
+_Q, _QD, _POSE = slice(4, 10), slice(10, 16), slice(16, 22)
+_SBITS, _RBITS = 22, 23
+_N_SLOTS = 24
+
+
+def _child_main(
+    conn: Any, shared: Any, host: str, frequency: float, watchdog_hz: float, variables: tuple[str, ...]
+) -> None:
     """Body of the ur_rtde process: construct the interfaces, then serve requests until told or orphaned.
 
-    Requests are tuples ``(name, *args)``; every answer is ``("ok", result, state)`` or ``("error", text)``.
-    ``state`` = (timestamp, q, qd, tcp_pose, safety_bits, status_bits, age_s) where ``age_s`` is how long the
-    timestamp has stood still, sampled by this loop every 2 ms.
+    A sampler thread copies the receive interface's state into ``shared`` every millisecond (seqlock:
+    the counter is odd while a write is in progress), with the monotonic time of the sample and of the
+    last change of the robot timestamp, so the parent judges staleness without a round trip, even while
+    this process is blocked inside a ur_rtde call. Requests are tuples ``(name, *args)``; every answer is
+    ``("ok", result)`` or ``("error", text)``.
     """
+    import threading
+
     import rtde_control
     import rtde_receive
 
@@ -280,51 +297,52 @@ def _child_main(conn: Any, host: str, frequency: float, watchdog_hz: float, vari
         conn.send(("error", f"ur_rtde could not connect: {type(exc).__name__}: {exc}"))
         return
 
-    last_ts = -1.0
-    ts_since = time.monotonic()
+    done = threading.Event()
+
+    def sample_forever() -> None:
+        last_ts, since = math.nan, time.monotonic()
+        while not done.is_set():
+            ts = r.getTimestamp()
+            q, qd, pose = r.getActualQ(), r.getActualQd(), r.getActualTCPPose()
+            sbits, rbits = r.getSafetyStatusBits(), r.getRobotStatus()
+            now = time.monotonic()
+            if ts != last_ts:
+                last_ts, since = ts, now
+            shared[_SEQ] += 1  # odd: write in progress
+            shared[_SAMPLED], shared[_TS], shared[_TS_SINCE] = now, ts, since
+            shared[_Q], shared[_QD], shared[_POSE] = q, qd, pose
+            shared[_SBITS], shared[_RBITS] = float(sbits), float(rbits)
+            shared[_SEQ] += 1
+            time.sleep(0.001)
+
+    sampler = threading.Thread(target=sample_forever, name="rtde-sampler", daemon=True)
+    sampler.start()
     last_input = time.monotonic()
     kick_period = 1.0 / (3.0 * watchdog_hz) if watchdog_hz > 0 else math.inf
     servoing = False
 
-    def state() -> tuple:
-        nonlocal last_ts, ts_since
-        ts = r.getTimestamp()
-        now = time.monotonic()
-        if ts != last_ts:
-            last_ts, ts_since = ts, now
-        return (
-            ts,
-            r.getActualQ(),
-            r.getActualQd(),
-            r.getActualTCPPose(),
-            int(r.getSafetyStatusBits()),
-            int(r.getRobotStatus()),
-            now - ts_since,
-        )
-
     def shutdown() -> None:
         # servoStop/stopJ on exit, then end the control script; the sockets close with this process.
+        done.set()
         with contextlib.suppress(Exception):
             if servoing:
                 c.servoStop()
             c.stopJ(2.0)
             c.stopScript()
 
-    conn.send(("ok", None, state()))
+    conn.send(("ok", None))
     while True:
         try:
-            ready = conn.poll(0.002)
+            ready = conn.poll(kick_period if math.isfinite(kick_period) else 0.1)
         except (EOFError, OSError):
-            ready = False
-            parent = -1
+            ready, parent = False, -1
         if os.getppid() != parent:  # orphaned: stop the arm and leave
             shutdown()
             return
+        if time.monotonic() - last_input > kick_period:
+            c.kickWatchdog()  # proves to the controller that this process is alive
+            last_input = time.monotonic()
         if not ready:
-            state()  # keep the staleness clock sampled
-            if time.monotonic() - last_input > kick_period:
-                c.kickWatchdog()
-                last_input = time.monotonic()
             continue
         try:
             req = conn.recv()
@@ -334,19 +352,13 @@ def _child_main(conn: Any, host: str, frequency: float, watchdog_hz: float, vari
         name, args = req[0], req[1:]
         try:
             result: Any = None
-            if name == "state":
-                if time.monotonic() - last_input > kick_period:
-                    c.kickWatchdog()
-                    last_input = time.monotonic()
-            elif name == "servoj":
+            if name == "servoj":
                 q, dt, lookahead, gain = args
                 result = bool(c.servoJ(list(q), 0.0, 0.0, dt, lookahead, gain))
                 servoing = True
-                last_input = time.monotonic()
             elif name == "movej":
                 q, v, a = args
-                result = bool(c.moveJ(list(q), v, a, True))  # async: this loop keeps reporting health
-                last_input = time.monotonic()
+                result = bool(c.moveJ(list(q), v, a, True))  # async: the parent watches the state meanwhile
             elif name == "stop":
                 (dec,) = args
                 # Both return at once (servoStop kills the servo thread, stopJ runs asynchronously), so this
@@ -354,29 +366,33 @@ def _child_main(conn: Any, host: str, frequency: float, watchdog_hz: float, vari
                 if servoing:
                     c.servoStop(dec)
                     servoing = False
-                c.stopJ(dec, True)
-                last_input = time.monotonic()
-                result = True
+                result = bool(c.stopJ(dec, True))
             elif name == "close":
                 shutdown()
-                conn.send(("ok", None, None))
+                conn.send(("ok", None))
                 return
             else:
                 raise ValueError(f"unknown request {name!r}")
-            conn.send(("ok", result, state()))
+            last_input = time.monotonic()
+            conn.send(("ok", result))
         except Exception as exc:  # noqa: BLE001 - the parent turns it into a typed error
             conn.send(("error", f"{name}: {type(exc).__name__}: {exc}"))
 
 
 class _Child:
-    """Parent-side handle on the ur_rtde process: start, request with timeout, kill."""
+    """Parent-side handle on the ur_rtde process: start, read its shared state, request with timeout, kill.
+
+    ``health`` is called every 2 ms while an answer is awaited; it raises (after killing the child through
+    the driver's latch) when the shared state shows a fault, so a blocked request cannot hide one.
+    """
 
     def __init__(self, host: str, options: UROptions) -> None:
         ctx = mp.get_context("spawn")
+        self.shared = ctx.Array("d", _N_SLOTS, lock=False)
         self.conn, child_conn = ctx.Pipe(duplex=True)
         self.proc = ctx.Process(
             target=_child_main,
-            args=(child_conn, host, options.rtde_frequency_hz, options.watchdog_hz, RTDE_VARIABLES),
+            args=(child_conn, self.shared, host, options.rtde_frequency_hz, options.watchdog_hz, RTDE_VARIABLES),
             name=f"ur_rtde-{host}",
             daemon=True,
         )
@@ -384,28 +400,43 @@ class _Child:
         child_conn.close()
         self.host = host
         self._finalizer = weakref.finalize(self, _kill_process, self.proc)
-        self.first_state: tuple | None = None
         try:
-            self.first_state = self._answer(options.start_timeout_s, "connect")[1]
+            self._answer(options.start_timeout_s, "connect", None)
         except RobotError:
             self.kill()
             raise
 
-    def request(self, timeout_s: float, *req: Any) -> tuple[Any, tuple]:
+    def read(self) -> tuple[float, float, float, list[float], int, int] | None:
+        """(sampled_at, timestamp, ts_since, values[24], safety_bits, status_bits), or None before the first sample."""
+        for _ in range(1000):  # a write takes microseconds; bounded so a dead writer cannot trap us
+            seq = self.shared[_SEQ]
+            vals = self.shared[:]
+            if seq == vals[_SEQ] and int(seq) % 2 == 0:
+                if seq == 0:
+                    return None
+                return vals[_SAMPLED], vals[_TS], vals[_TS_SINCE], vals, int(vals[_SBITS]), int(vals[_RBITS])
+        return None
+
+    def request(self, timeout_s: float, health: Any, *req: Any) -> Any:
         try:
             self.conn.send(req)
         except (OSError, ValueError) as exc:
             self.kill()
             raise RobotConnectionError(f"the ur_rtde process for {self.host} is gone ({exc})") from None
-        return self._answer(timeout_s, req[0])
+        return self._answer(timeout_s, req[0], health)
 
-    def _answer(self, timeout_s: float, what: str) -> tuple[Any, tuple]:
+    def _answer(self, timeout_s: float, what: str, health: Any) -> Any:
+        deadline = time.monotonic() + timeout_s
+        msg = None
+        ready = False
         try:
-            ready = self.conn.poll(timeout_s)
+            while not ready and time.monotonic() < deadline:
+                ready = self.conn.poll(0.002)
+                if not ready and health is not None:
+                    health()
             msg = self.conn.recv() if ready else None
         except (EOFError, OSError):
-            msg = None
-            ready = True
+            msg, ready = None, True
         if msg is None:
             if ready:
                 self.proc.join(timeout=0.5)  # it closed the pipe: let it finish dying to read its exit code
@@ -420,7 +451,7 @@ class _Child:
             raise RobotConnectionError(f"the ur_rtde process for {self.host} died during {what!r} (exit {how})")
         if msg[0] == "error":
             raise RobotConnectionError(f"ur_rtde at {self.host}: {msg[1]}")
-        return msg[1], msg[2]
+        return msg[1]
 
     def alive(self) -> bool:
         return self.proc.is_alive()
@@ -428,7 +459,7 @@ class _Child:
     def close(self, timeout_s: float) -> None:
         with contextlib.suppress(RobotError):
             if self.alive():
-                self.request(timeout_s, "close")
+                self.request(timeout_s, None, "close")
         self.proc.join(timeout=0.2)
         self.kill()  # ur_rtde's disconnect() only sleeps; the kernel closes the sockets of a dead process
 
@@ -454,7 +485,8 @@ class _State:
     tcp_pose: NDArray[np.float64]  # (6,) controller base, m / rotation vector
     safety_bits: int
     status_bits: int
-    age_s: float  # how long the timestamp has not advanced
+    age_s: float  # how long the robot timestamp has not advanced (s, wall clock)
+    sample_age_s: float  # how old the child's last sample is (s); large = the ur_rtde process is stuck
 
 
 class NullGripper:
@@ -545,9 +577,16 @@ class URDriver:
         child = _Child(self.host, self.options)
         self._child = child
         self._servo_last = None
-        state = self._to_state(child.first_state)
-        self._state = state
-        self._check_model(state)
+        deadline = time.monotonic() + self.options.call_timeout_s
+        while child.read() is None:  # the sampler publishes within a millisecond of the interfaces existing
+            if time.monotonic() > deadline:
+                raise self._latch(
+                    SafetyStatus.DISCONNECTED,
+                    f"no state from ur_rtde for {self.host} after connecting",
+                    RobotConnectionError,
+                )
+            time.sleep(0.002)
+        self._check_model(self._poll())
 
     def _check_model(self, st: _State) -> None:
         from robots.frames import pose_error
@@ -591,7 +630,7 @@ class URDriver:
         if child is not None:
             if child.alive() and status in (SafetyStatus.PROTECTIVE_STOP, SafetyStatus.EMERGENCY_STOP):
                 with contextlib.suppress(RobotError):
-                    child.request(self.options.call_timeout_s, "stop", self.options.stop_deceleration)
+                    child.request(self.options.call_timeout_s, None, "stop", self.options.stop_deceleration)
             child.kill()
         return exc_type(why)
 
@@ -625,31 +664,54 @@ class URDriver:
         return SafetyStatus.NORMAL
 
     # ----------------------------------------------------------------------------- state
-    def _to_state(self, raw: tuple) -> _State:
-        ts, q, qd, pose, sbits, rbits, age = raw
-        return _State(float(ts), np.array(q, float), np.array(qd, float), np.array(pose, float), sbits, rbits, age)
-
     def _call(self, timeout_s: float, *req: Any) -> Any:
-        """Send a request to the child (connected, not latched), check the state it returns, return the result."""
+        """Send a request to the child (connected, not latched); the state is checked while waiting."""
         self._raise_if_latched()
         if self._child is None:
             raise RobotConnectionError(f"not connected to {self.host}: call connect()")
         try:
-            result, raw = self._child.request(timeout_s, *req)
+            result = self._child.request(timeout_s, self._poll, *req)
         except RobotConnectionError as exc:
+            if self._fault is not None:  # already latched by a health check during the wait
+                raise
             raise self._latch(SafetyStatus.DISCONNECTED, str(exc), RobotConnectionError) from None
-        self._check(self._to_state(raw))
+        self._poll()
         return result
 
     def _poll(self) -> _State:
-        self._call(self.options.call_timeout_s, "state")
-        assert self._state is not None
-        return self._state
+        """The latest state from shared memory, checked (no round trip to the child)."""
+        self._raise_if_latched()
+        if self._child is None:
+            raise RobotConnectionError(f"not connected to {self.host}: call connect()")
+        raw = self._child.read()
+        now = time.monotonic()
+        if raw is None:
+            raise self._latch(
+                SafetyStatus.DISCONNECTED,
+                f"the state shared by the ur_rtde process for {self.host} is unreadable",
+                RobotConnectionError,
+            )
+        sampled, ts, since, vals, sbits, rbits = raw
+        st = _State(
+            float(ts), np.array(vals[_Q]), np.array(vals[_QD]), np.array(vals[_POSE]), sbits, rbits,
+            age_s=now - since, sample_age_s=now - sampled,
+        )  # fmt: skip
+        self._check(st)
+        return st
 
     def _check(self, st: _State) -> None:
-        """Health of one sample: safety bits, script running, timestamp advancing. Latches and raises."""
-        prev = self._state
+        """Health of one sample: child alive, safety bits, script running, timestamp advancing. Latches and raises."""
         self._state = st
+        if st.sample_age_s > self.options.sampler_timeout_s:
+            assert self._child is not None
+            dead = not self._child.alive()
+            raise self._latch(
+                SafetyStatus.DISCONNECTED,
+                f"the ur_rtde process for {self.host} "
+                + (f"died (exit code {self._child.proc.exitcode})" if dead else "stopped publishing state (hung)")
+                + f" {st.sample_age_s * 1000:.0f} ms ago; it was killed",
+                RobotConnectionError,
+            )
         if st.safety_bits & _EMERGENCY_BITS:
             raise self._latch(
                 SafetyStatus.EMERGENCY_STOP,
@@ -669,7 +731,6 @@ class URDriver:
                 "pendant/dashboard, or another client took over)",
                 RobotConnectionError,
             )
-        del prev
         if st.age_s > self.options.stale_cycles / self.options.rtde_frequency_hz:
             self._on_stale(st)
 
