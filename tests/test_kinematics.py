@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from robots.frames import make_T, pose_error
 from robots.kinematics import HOME_Q, ArmModel, IKOptions, UnreachableError, find_example_robot_urdf
@@ -30,6 +32,9 @@ def dh_fk(q: np.ndarray) -> np.ndarray:
             [[ct, -st * ca, st * sa, a * ct], [st, ct * ca, -ct * sa, a * st], [0, sa, ca, d], [0, 0, 0, 1]]
         )
     return T
+
+
+_UR5 = ArmModel.ur5()  # shared by the hypothesis test (fixtures do not mix with @given); never mutated
 
 
 @pytest.fixture(scope="module")
@@ -115,6 +120,34 @@ def test_ik_near_singular_configurations(ur5: ArmModel) -> None:
         T = ur5.fk(np.array(q))
         dp, dr = pose_error(ur5.fk(ur5.ik(T, q_near=np.array(q) + 0.1)), T)
         assert dp <= 1e-6 and dr <= 1e-5
+
+
+# Joint values drawn near the UR5's singular sets: wrist (q5 = 0, pi), elbow stretched (q3 = 0), shoulder
+# (wrist centre over the base axis is not a joint value, so random q1, q2 cover it loosely).
+near_singular = st.sampled_from([0.0, np.pi, -np.pi]).flatmap(lambda c: st.floats(c - 0.05, c + 0.05))
+
+
+@settings(deadline=None, max_examples=25)
+@given(
+    q1=st.floats(-np.pi, np.pi),
+    q2=st.floats(-np.pi, np.pi),
+    q3=near_singular.filter(lambda x: abs(x) <= np.pi),
+    q4=st.floats(-np.pi, np.pi),
+    q5=near_singular,
+    q6=st.floats(-np.pi, np.pi),
+)
+def test_ik_round_trip_near_singularities_property(q1, q2, q3, q4, q5, q6) -> None:
+    arm = _UR5
+    q = np.array([q1, q2, q3, q4, q5, q6])
+    T = arm.fk(q)
+    sol = arm.ik(T, q_near=np.clip(q + 0.1, arm.limits.lower, arm.limits.upper))
+    dp, dr = pose_error(arm.fk(sol), T)
+    assert dp <= 1e-6 and dr <= 1e-5  # the IK tolerances, whatever branch it found
+
+
+def test_ik_at_the_answer_returns_it_unchanged(ur5: ArmModel) -> None:
+    q = np.array([0.3, -1.2, 1.4, -1.7, -1.5, 0.4])
+    np.testing.assert_array_equal(ur5.ik(ur5.fk(q), q_near=q), q)  # zero iterations: converged at the seed
 
 
 def test_unreachable_pose_raises_with_residual(ur5: ArmModel) -> None:
