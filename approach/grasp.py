@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -49,6 +50,7 @@ from approach.trajectory import (
     stream_trajectory,
 )
 from approach.viewpoint import viewpoint_axes, viewpoint_pose
+from robots.camera import CameraIntrinsics
 from robots.driver import LimitError, RobotDriver, RobotError, WorkspaceLimits
 from robots.frames import as_T, inv_T, make_T, transform_points
 
@@ -140,21 +142,28 @@ class CellCalibration:
     """What the sequence needs to know about the cell, all ESTIMATED (never the simulator's truth).
 
     ``T_flange_cam`` (4, 4): hand-eye calibration. ``T_base_stereo`` (4, 4): stereo-to-base registration.
-    ``K_wrist`` (3, 3): eye-in-hand intrinsics (undistorted pixels). ``source``: where these came from.
+    ``wrist``: eye-in-hand intrinsics (K, distortion; images are undistorted with them before detection).
+    ``stereo``: the stereo pair's calibration (``calib.camera.StereoCalibration``) for the stereo perception.
+    ``source``: where these came from (file paths, "estimated on the simulated cell", "truth").
     """
 
     T_flange_cam: NDArray[np.float64]
     T_base_stereo: NDArray[np.float64]
-    K_wrist: NDArray[np.float64]
+    wrist: CameraIntrinsics
+    stereo: Any = None
     source: str = "estimated"
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "T_flange_cam", as_T(self.T_flange_cam, "T_flange_cam"))
         object.__setattr__(self, "T_base_stereo", as_T(self.T_base_stereo, "T_base_stereo"))
-        K = np.asarray(self.K_wrist, dtype=np.float64)
-        if K.shape != (3, 3):
-            raise ValueError(f"K_wrist must be (3, 3), got {K.shape}")
-        object.__setattr__(self, "K_wrist", K)
+        if not isinstance(self.wrist, CameraIntrinsics):
+            raise ValueError(
+                f"wrist must be CameraIntrinsics (K, width, height, dist), got {type(self.wrist).__name__}"
+            )
+
+    @property
+    def K_wrist(self) -> NDArray[np.float64]:
+        return self.wrist.K
 
 
 def _default_tcp() -> NDArray[np.float64]:
@@ -337,6 +346,7 @@ class GraspSequence:
         self.opt = options or GraspOptions()
         self.before_close = before_close
         self.flange = getattr(model, "flange_frame", "tool0")
+        self._maps: tuple[Any, Any, tuple[int, ...]] | None = None
         # Points checked against the workspace (flange frame): flange origin, TCP, camera centre.
         self._check_points_flange = np.stack([np.zeros(3), self.opt.T_flange_tcp[:3, 3], self.cal.T_flange_cam[:3, 3]])
         self._reset()
@@ -376,6 +386,16 @@ class GraspSequence:
             self._check_workspace(traj)
         self.trajs.append(traj)
         stream_trajectory(self.driver, traj)
+
+    def undistort(self, image: NDArray[np.uint8]) -> NDArray[np.uint8]:
+        """The wrist image with the calibrated lens distortion removed (same ``K``), so lines stay straight."""
+        w = self.cal.wrist
+        if not np.any(w.dist):
+            return image
+        if self._maps is None or self._maps[2] != image.shape[:2]:
+            m1, m2 = cv2.initUndistortRectifyMap(w.K, w.dist, None, w.K, (image.shape[1], image.shape[0]), cv2.CV_32FC1)
+            self._maps = (m1, m2, image.shape[:2])
+        return cv2.remap(image, self._maps[0], self._maps[1], cv2.INTER_LINEAR)
 
     # ------------------------------------------------------------------------------------- states
     def _detect_stereo(self) -> State:
@@ -426,7 +446,7 @@ class GraspSequence:
     def _observe(self) -> State:
         q = self._q()
         frame = self.wrist_camera.grab()
-        image = getattr(frame, "image", frame)
+        image = self.undistort(np.asarray(getattr(frame, "image", frame)))
         obs = self.wrist_perception(image, self.cal.K_wrist, self.radius)
         if not obs.present or obs.lines is None:
             raise NotDetectedError("the eye-in-hand camera does not see the cylinder at the viewpoint")

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from approach.alignment import NotDetectedError, project_cylinder_contours
 from approach.grasp import CellCalibration, CylinderEstimate, GraspOptions, GraspSequence, State, WristObservation
 from detect.mono import mono_pose
+from robots.camera import CameraIntrinsics
 from robots.driver import SafetyStatus, WorkspaceLimits
 from robots.frames import inv_T, make_T
 from robots.kinematics import ArmModel
@@ -40,7 +41,7 @@ def _cell(model, p=(0.5, 0.25, 0.03), d=(1.0, 0.3, 0.0), *, seen=True, holds=Tru
     arm = SimArm(model, **arm_kw)
     p, d = np.asarray(p, float), np.asarray(d, float) / np.linalg.norm(d)
     T_base_stereo = _look_at(np.array([-0.1, 0.9, 0.9]), p)
-    cal = CellCalibration(T_FLANGE_CAM, T_base_stereo, K)
+    cal = CellCalibration(T_FLANGE_CAM, T_base_stereo, CameraIntrinsics(K, 640, 480))
     opt = options or GraspOptions()
 
     def stereo_fn(frame):
