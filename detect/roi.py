@@ -1,0 +1,594 @@
+"""Regions of interest and shape-based target decision (Oleari et al., MARIS, Sec. on ROI detection and
+shape segmentation; Tables I-II).
+
+Three stages, each a pure function on (H, W[, 3]) arrays (pixels ``(u, v)`` = (col, row)):
+
+* :func:`quantize_hue` then :func:`roi_area`: per quantized hue level the convex hull of its (possibly
+  disconnected) pixels, kept when the hull covers less than ``max_fraction`` of the image -- hues spread over
+  the whole background give huge hulls, a compact object's hue a small one;
+* :func:`roi_color`: pixels within a CIELAB distance of a known target colour;
+* :func:`roi_shape`: K-means on the per-pixel features (hue, Sobel gradient magnitude), connected regions,
+  external contours, probabilistic Hough transform per contour, the two longest parallel segments from the
+  angle histogram, and the rotated-rectangle area test that decides whether a target is present.
+
+K-means variants (``ShapeOptions.kmeans``):
+
+* ``"pixels"`` -- paper-faithful: ``cv2.kmeans`` on every pixel's feature vector (N x 2 float32);
+* ``"histogram"`` (ours, default) -- the features are already quantized (hue to 1 of 180, gradient to
+  ``feature_bins`` levels), so K-means is run on the 2-D feature *histogram*: a weighted Lloyd iteration over
+  at most a few thousand occupied bins (weights = pixel counts) gives the same minimiser of the same
+  within-cluster sum of squares up to the bin quantisation, and the pixel labels are one table lookup.
+  Its cost no longer depends on the image size.
+
+Where we differ from the paper on purpose (see ``ShapeOptions``): features of low-saturation pixels use a
+neutral hue so the gray target and the water do not scatter over random hues; the component mask is opened
+before labelling so thin bridges to the background do not merge regions; and the rectangle test also checks
+elongation and that the component stays inside the band of its two lines, which removes most of the
+paper's false positives (rocks, boxes).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from detect.enhance import check_bgr
+
+__all__ = [
+    "ORANGE_BGR",
+    "GRAY_BGR",
+    "RoiOptions",
+    "ShapeOptions",
+    "ShapeCandidate",
+    "ShapeResult",
+    "quantize_hue",
+    "roi_area",
+    "roi_color",
+    "Features",
+    "shape_features",
+    "kmeans_histogram",
+    "kmeans_pixels",
+    "roi_shape",
+]
+
+ORANGE_BGR: tuple[int, int, int] = (0, 110, 230)  # the paper's orange target, in air
+GRAY_BGR: tuple[int, int, int] = (128, 128, 128)  # the paper's gray target, in air
+
+
+@dataclass(frozen=True)
+class RoiOptions:
+    """ROI_area / ROI_color parameters.
+
+    hue_levels: hue quantization levels (paper: 16) over OpenCV's 0..179 hue.
+    max_fraction: a hue level's convex hull is kept when its area is below this share of the image (paper: 50%).
+    min_pixels: hue levels with fewer pixels are ignored (noise).
+    color_threshold: CIELAB distance (OpenCV 8-bit scale) under which a pixel is "close" to a target colour.
+    target_colors_bgr: the known target colours for ROI_color (union).
+    """
+
+    hue_levels: int = 16
+    max_fraction: float = 0.5
+    min_pixels: int = 20
+    color_threshold: float = 40.0
+    target_colors_bgr: tuple[tuple[int, int, int], ...] = (ORANGE_BGR, GRAY_BGR)
+
+    def __post_init__(self) -> None:
+        if not 2 <= self.hue_levels <= 180:
+            raise ValueError(f"hue_levels must be in 2..180, got {self.hue_levels}")
+        if not 0 < self.max_fraction <= 1:
+            raise ValueError(f"max_fraction must be in (0, 1], got {self.max_fraction}")
+
+
+@dataclass(frozen=True)
+class ShapeOptions:
+    """ROI_shape parameters (lengths in pixels of the image as processed: the pipeline's working resolution).
+
+    kmeans: ``"histogram"`` (ours) or ``"pixels"`` (paper-faithful per-pixel ``cv2.kmeans``).
+    k: clusters. feature_bins: gradient quantization levels (hue keeps 180). grad_max: Sobel 3x3 magnitude of V
+        (0..~1400) at which the gradient feature saturates; grad_weight: its span relative to hue's 180 units
+        (shading inside a cylinder must weigh less than the hue difference to the background).
+    grad_blur: 3x3 box blur before Sobel.
+    hue_shift: added to OpenCV hue (mod 180) so the circular cut falls on magenta, absent underwater.
+    min_chroma: pixels whose chroma (max - min of B, G, R) is below it get ``neutral_hue`` (their hue is noise).
+    color_feature: ``"hue"`` (paper) or ``"lab"`` (ours: CIELAB a, b); lab_bins: levels of a and b.
+    merge_colour: also test the union of clusters whose colour centres lie within this many feature units
+        (0: off, as in the paper).
+    tol: stop when no centre moves more than this (feature units; a bin is 4-8 units wide).
+    max_iter, seed: Lloyd iterations and the seed of the k-means++ initialisation.
+    open_ksize: opening of each cluster mask before connected components (0 disables).
+    min_area_fraction, max_area_fraction: candidate component area bounds (share of the image).
+    hough_threshold, min_segment_fraction, max_line_gap: ``cv2.HoughLinesP`` votes, minimum segment length as a
+        share of the component's longest side, gap in pixels.
+    angle_tol_deg: two segments are parallel within this angle (also the angle-histogram bin width).
+    min_width: pixels between the two lines. min_aspect: rectangle length / width.
+    min_fill: share of the rotated rectangle covered by the component (the paper's area test).
+    min_inside: share of the component inside the band of the two lines (extended by ``band_margin`` px).
+    min_coverage: summed segment length / (2 x rectangle length).
+    """
+
+    kmeans: Literal["histogram", "pixels"] = "histogram"
+    k: int = 4
+    feature_bins: int = 64
+    grad_max: float = 600.0
+    grad_weight: float = 0.5
+    grad_blur: bool = True
+    hue_shift: int = 30
+    min_chroma: int = 20
+    neutral_hue: int = 0
+    color_feature: Literal["hue", "lab"] = "lab"
+    lab_bins: int = 32
+    merge_colour: float = 12.0
+    max_iter: int = 20
+    tol: float = 0.5
+    seed: int = 0
+    open_ksize: int = 3
+    min_area_fraction: float = 0.002
+    max_area_fraction: float = 0.4
+    hough_threshold: int = 10
+    min_segment_fraction: float = 0.25
+    max_line_gap: int = 4
+    angle_tol_deg: float = 6.0
+    min_width: float = 3.0
+    min_aspect: float = 2.0
+    min_fill: float = 0.75
+    min_inside: float = 0.85
+    band_margin: float = 1.5
+    min_coverage: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.kmeans not in ("histogram", "pixels"):
+            raise ValueError(f"kmeans must be 'histogram' or 'pixels', got {self.kmeans!r}")
+        if not 2 <= self.k <= 16:
+            raise ValueError(f"k must be in 2..16, got {self.k}")
+
+
+@dataclass(frozen=True)
+class ShapeCandidate:
+    """One connected region of one cluster and its rectangle test (working-resolution pixels).
+
+    label: cluster; area: pixels; lines: (2, 3) normalised lines oriented with the region on their positive
+    side, or None; rect: ``((cu, cv), (length, width), angle_deg)``; fill, inside, aspect, coverage: test values;
+    passed: all tests passed; score: ranking among passed candidates.
+    """
+
+    label: int
+    area: int
+    bbox: tuple[int, int, int, int]
+    lines: NDArray[np.float64] | None
+    segments: NDArray[np.float64] | None
+    rect: tuple[tuple[float, float], tuple[float, float], float] | None
+    fill: float
+    inside: float
+    aspect: float
+    coverage: float
+    passed: bool
+    score: float
+    component: int = field(repr=False, default=0)
+
+
+@dataclass(frozen=True)
+class ShapeResult:
+    """ROI_shape output. present: a candidate passed; best: that candidate; mask: its (H, W) bool region;
+    labels: (H, W) int32 cluster per pixel; candidates: every tested region (for diagnostics)."""
+
+    present: bool
+    best: ShapeCandidate | None
+    mask: NDArray[np.bool_] | None
+    labels: NDArray[np.int32]
+    candidates: tuple[ShapeCandidate, ...]
+
+
+# --------------------------------------------------------------------------------------------- ROI_area/color
+
+
+def quantize_hue(image_bgr: NDArray[np.uint8], levels: int = 16) -> NDArray[np.uint8]:
+    """Quantize OpenCV's HSV hue (0..179) of a (H, W, 3) uint8 BGR image to ``levels`` levels; (H, W) uint8."""
+    if not 2 <= levels <= 180:
+        raise ValueError(f"levels must be in 2..180, got {levels}")
+    hue = cv2.cvtColor(check_bgr(image_bgr), cv2.COLOR_BGR2HSV)[:, :, 0]
+    return ((hue.astype(np.uint16) * levels) // 180).astype(np.uint8)
+
+
+def roi_area(
+    hue_levels: NDArray[np.uint8], levels: int = 16, max_fraction: float = 0.5, min_pixels: int = 20
+) -> NDArray[np.bool_]:
+    """ROI_area: union of the per-hue-level convex hulls smaller than ``max_fraction`` of the image.
+
+    hue_levels: (H, W) uint8 output of :func:`quantize_hue`. Returns (H, W) bool.
+    """
+    h, w = hue_levels.shape
+    out = np.zeros((h, w), np.uint8)
+    counts = np.bincount(hue_levels.ravel(), minlength=levels)
+    limit = max_fraction * h * w
+    for level in np.flatnonzero(counts >= min_pixels):
+        pts = cv2.findNonZero((hue_levels == level).view(np.uint8))
+        hull = cv2.convexHull(pts)
+        if cv2.contourArea(hull) < limit:
+            cv2.fillConvexPoly(out, hull, 1)
+    return out.astype(bool)
+
+
+def roi_color(
+    image_bgr: NDArray[np.uint8], target_bgr: tuple[int, int, int] | NDArray, threshold: float = 40.0
+) -> NDArray[np.bool_]:
+    """ROI_color: pixels whose CIELAB colour (OpenCV 8-bit scale) is within ``threshold`` of ``target_bgr``.
+
+    image_bgr: (H, W, 3) uint8; target_bgr: (3,) or (M, 3) colours (union). Returns (H, W) bool.
+    """
+    lab = cv2.cvtColor(check_bgr(image_bgr), cv2.COLOR_BGR2LAB).astype(np.float32)
+    targets = np.asarray(target_bgr, dtype=np.uint8).reshape(-1, 1, 3)
+    targets_lab = cv2.cvtColor(targets, cv2.COLOR_BGR2LAB).reshape(-1, 3).astype(np.float32)
+    out = np.zeros(lab.shape[:2], bool)
+    for t in targets_lab:
+        out |= np.sum((lab - t) ** 2, axis=2) < threshold * threshold
+    return out
+
+
+# ---------------------------------------------------------------------------------------------- features, k-means
+
+
+@dataclass(frozen=True)
+class Features:
+    """Quantized per-pixel features for ROI_shape.
+
+    F: (H, W, D) uint8 level per feature; levels: (D,) number of levels; scale: (D,) feature units per
+    level (K-means distances are in feature units); circular: (D,) whether a feature wraps (hue);
+    colour_dims: how many leading features are colour (the rest: gradient).
+    """
+
+    F: NDArray[np.uint8]
+    levels: tuple[int, ...]
+    scale: tuple[float, ...]
+    circular: tuple[bool, ...]
+    colour_dims: int
+
+
+def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None) -> Features:
+    """Per-pixel features for ROI_shape: colour, then quantized Sobel gradient magnitude of V.
+
+    ``color_feature="hue"`` (paper): shifted HSV hue 0..179 (1 unit per level), low-chroma pixels set to
+    ``neutral_hue``. ``"lab"`` (ours): CIELAB a and b (OpenCV 8-bit scale) in ``lab_bins`` levels each: the
+    chroma plane is continuous through gray (hue is undefined there) and separates a saturated orange from
+    a yellowish sand that hue alone puts a few units apart. Gradient: ``feature_bins`` levels spanning
+    ``grad_weight`` x 180 (hue) or x 100 (lab) feature units, saturating at ``grad_max``.
+    """
+    opt = options or ShapeOptions()
+    hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
+    # A 3x3 blur first: pre-processing sharpens sensor noise, which would otherwise look like edges.
+    gray = cv2.blur(hsv[:, :, 2], (3, 3)) if opt.grad_blur else hsv[:, :, 2]
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)
+    mag = cv2.magnitude(gx, gy)
+    nb = opt.feature_bins
+    grad = np.minimum(mag * ((nb - 1) / opt.grad_max), nb - 1).astype(np.uint8)
+    if opt.color_feature == "hue":
+        hue = hsv[:, :, 0].astype(np.int16)
+        hue = ((hue + opt.hue_shift) % 180).astype(np.uint8)
+        if opt.min_chroma > 0:
+            # Chroma (max - min of B, G, R) = S V / 255: dark pixels have a noisy hue whatever their saturation.
+            chroma = hsv[:, :, 1].astype(np.uint16) * hsv[:, :, 2] // 255
+            hue[chroma < opt.min_chroma] = opt.neutral_hue
+        F = np.dstack([hue, grad])
+        return Features(F, (180, nb), (1.0, opt.grad_weight * 180.0 / (nb - 1)), (True, False), 1)
+    lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+    q = 256 // opt.lab_bins
+    F = np.dstack([lab[:, :, 1] // q, lab[:, :, 2] // q, grad])
+    gs = opt.grad_weight * 100.0 / (nb - 1)
+    return Features(F, (opt.lab_bins, opt.lab_bins, nb), (float(q), float(q), gs), (False, False, False), 2)
+
+
+def _codes(feat: Features) -> NDArray[np.int32]:
+    code = np.zeros(feat.F.shape[:2], np.int32)
+    for d, n in enumerate(feat.levels):
+        code = code * n + feat.F[:, :, d]
+    return code
+
+
+def _centres_to_units(feat: Features, X: NDArray) -> NDArray:
+    return X * np.asarray(feat.scale)
+
+
+def kmeans_histogram(feat: Features, options: ShapeOptions | None = None) -> tuple[NDArray[np.int32], NDArray]:
+    """K-means on the feature histogram, labels mapped back by table lookup (ours).
+
+    Minimises the same pixel-weighted within-cluster sum of squares as per-pixel K-means over the quantized
+    features: Lloyd's algorithm on the occupied bins with the bin counts as weights, k-means++ seeding from
+    ``np.random.default_rng(options.seed)``; hue distances wrap at 180. Returns ``(labels (H, W) int32,
+    centres (k, D) in feature units)``.
+    """
+    opt = options or ShapeOptions()
+    code = _codes(feat)
+    total_bins = int(np.prod(feat.levels))
+    counts = np.bincount(code.ravel(), minlength=total_bins)
+    occupied = np.flatnonzero(counts)
+    weights = counts[occupied].astype(np.float64)
+    X = np.stack(np.unravel_index(occupied, feat.levels), axis=1).astype(np.float64) * np.asarray(feat.scale)
+    spec = zip(feat.levels, feat.scale, feat.circular, strict=True)
+    period = np.array([lv * sc if c else np.inf for lv, sc, c in spec])
+    circ = np.isfinite(period)
+
+    def sqdist(c: NDArray) -> NDArray:
+        """Squared distances (N, m) from every bin to each of the m centres ``c`` (m, D)."""
+        diff = np.abs(X[:, None, :] - c[None, :, :])
+        if circ.any():
+            diff[..., circ] = np.minimum(diff[..., circ], period[circ] - diff[..., circ])
+        return np.einsum("nmd,nmd->nm", diff, diff)
+
+    k = min(opt.k, len(occupied))
+    rng = np.random.default_rng(opt.seed)
+    D = X.shape[1]
+    centres = np.empty((k, D))
+    centres[0] = X[np.argmax(weights)]  # start at the most common feature (the background)
+    d2 = sqdist(centres[:1])[:, 0]
+    for j in range(1, k):  # k-means++ seeding, pixel-weighted
+        p = weights * d2
+        tot = p.sum()
+        idx = rng.choice(len(X), p=p / tot) if tot > 0 else j % len(X)
+        centres[j] = X[idx]
+        d2 = np.minimum(d2, sqdist(centres[j : j + 1])[:, 0])
+    assign = np.full(len(X), -1, np.int64)
+    for _ in range(opt.max_iter):
+        new = np.argmin(sqdist(centres), axis=1)
+        if np.array_equal(new, assign):
+            break
+        assign = new
+        previous = centres.copy()
+        mass = np.bincount(assign, weights=weights, minlength=k)
+        ok = mass > 0
+        for dim in range(D):
+            if circ[dim]:
+                # Circular mean for hue: average unit vectors (the wrap at 180 must not pull centres to 90).
+                ang = X[:, dim] * (2 * np.pi / period[dim])
+                sn = np.bincount(assign, weights=weights * np.sin(ang), minlength=k)
+                cs = np.bincount(assign, weights=weights * np.cos(ang), minlength=k)
+                centres[ok, dim] = (np.arctan2(sn[ok], cs[ok]) % (2 * np.pi)) * period[dim] / (2 * np.pi)
+            else:
+                sums = np.bincount(assign, weights=weights * X[:, dim], minlength=k)
+                centres[ok, dim] = sums[ok] / mass[ok]
+        if np.max(np.abs(centres - previous)) < opt.tol:
+            assign = np.argmin(sqdist(centres), axis=1)
+            break
+    lut = np.zeros(total_bins, np.int32)
+    lut[occupied] = assign
+    return lut[code], centres
+
+
+def kmeans_pixels(feat: Features, options: ShapeOptions | None = None) -> tuple[NDArray[np.int32], NDArray]:
+    """Paper-faithful K-means: ``cv2.kmeans`` on every pixel's feature vector (N x D float32, Euclidean: hue
+    treated as linear, as a generic K-means does).
+
+    ``cv2.kmeans`` draws its k-means++ seeds from OpenCV's global RNG; it is reseeded with ``options.seed``
+    here so that results are reproducible (this touches OpenCV's global RNG state, which nothing else of
+    ours uses). Returns ``(labels (H, W) int32, centres (k, D))`` in feature units.
+    """
+    opt = options or ShapeOptions()
+    H, W, D = feat.F.shape
+    X = (feat.F.reshape(-1, D).astype(np.float32)) * np.asarray(feat.scale, np.float32)
+    cv2.setRNGSeed(opt.seed)
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, opt.max_iter, 0.1)
+    _, labels, centres = cv2.kmeans(X, opt.k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    return labels.reshape(H, W).astype(np.int32), centres.astype(np.float64)
+
+
+# ------------------------------------------------------------------------------------------------ shape test
+
+
+def _line_through(p: NDArray, direction: NDArray) -> NDArray[np.float64]:
+    n = np.array([-direction[1], direction[0]])
+    n /= np.linalg.norm(n)
+    return np.array([n[0], n[1], -(n @ p)])
+
+
+def _test_component(
+    comp: NDArray[np.uint8],
+    offset: tuple[int, int],
+    area: int,
+    label: int,
+    index: int,
+    opt: ShapeOptions,
+    image_size: tuple[int, int],
+) -> ShapeCandidate:
+    """Hough + parallel pair + rotated-rectangle test of one component (``comp`` a padded (h, w) uint8 crop)."""
+    x0, y0 = offset
+    h, w = comp.shape
+    bbox = (x0, y0, w, h)
+
+    def fail(**kw: float) -> ShapeCandidate:
+        vals = {"fill": 0.0, "inside": 0.0, "aspect": 0.0, "coverage": 0.0} | kw
+        return ShapeCandidate(label, area, bbox, None, None, None, passed=False, score=0.0, component=index, **vals)
+
+    contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    if not contours:
+        return fail()
+    contour = max(contours, key=len)
+    (_, _), (rw, rh), _ = cv2.minAreaRect(contour)
+    longest, shortest = max(rw, rh), min(rw, rh)
+    # Cheap necessary conditions before the Hough transform: most background fragments stop here.
+    if shortest < opt.min_width or longest < opt.min_aspect * shortest * 0.8 or area < 0.5 * opt.min_fill * rw * rh:
+        return fail(aspect=float(longest / max(shortest, 1e-9)), fill=float(area / max(rw * rh, 1e-9)))
+    edge = np.zeros_like(comp)
+    cv2.drawContours(edge, [contour], -1, 255, 1)
+    # The image border is straight: a region cut by it must not get its lines from the cut.
+    bx0, by0 = -x0, -y0
+    bx1, by1 = image_size[0] - 1 - x0, image_size[1] - 1 - y0
+    if bx0 >= 0:
+        edge[:, : bx0 + 2] = 0
+    if by0 >= 0:
+        edge[: by0 + 2, :] = 0
+    if bx1 < w:
+        edge[:, max(bx1 - 1, 0) :] = 0
+    if by1 < h:
+        edge[max(by1 - 1, 0) :, :] = 0
+    min_len = max(opt.min_segment_fraction * longest, 2.0 * opt.min_width)
+    segs = cv2.HoughLinesP(
+        edge, 1.0, np.pi / 180.0, opt.hough_threshold, minLineLength=min_len, maxLineGap=opt.max_line_gap
+    )
+    if segs is None or len(segs) < 2:
+        return fail()
+    segs = segs.reshape(-1, 4).astype(np.float64)
+    vec = segs[:, 2:] - segs[:, :2]
+    lengths = np.hypot(vec[:, 0], vec[:, 1])
+    angles = np.degrees(np.arctan2(vec[:, 1], vec[:, 0])) % 180.0
+    # Angle histogram (length-weighted, circular over 180 deg): the dominant direction of the contour.
+    nbins = max(int(round(180.0 / opt.angle_tol_deg)), 1)
+    bins = (angles / (180.0 / nbins)).astype(int) % nbins
+    hist = np.bincount(bins, weights=lengths, minlength=nbins)
+    smooth = hist + np.roll(hist, 1) + np.roll(hist, -1)
+    peak = int(np.argmax(smooth))
+    peak_angle = (peak + 0.5) * 180.0 / nbins
+
+    def ang_diff(a: NDArray | float, b: float) -> NDArray:
+        d = np.abs(np.asarray(a) - b) % 180.0
+        return np.minimum(d, 180.0 - d)
+
+    near = np.flatnonzero(ang_diff(angles, peak_angle) <= 1.5 * opt.angle_tol_deg)
+    if len(near) < 2:
+        return fail()
+    order = near[np.argsort(-lengths[near])]
+    s1 = order[0]
+    d1 = vec[s1] / lengths[s1]
+    line1 = _line_through(segs[s1, :2], d1)
+    s2 = None
+    for j in order[1:]:
+        mid = (segs[j, :2] + segs[j, 2:]) / 2.0
+        if abs(line1 @ np.array([*mid, 1.0])) >= opt.min_width and ang_diff(angles[j], angles[s1]) <= opt.angle_tol_deg:
+            s2 = j
+            break
+    if s2 is None:
+        return fail()
+    # Refine each line by least squares on the contour points near it (Hough is quantized to 1 px / 1 deg).
+    pts = contour.reshape(-1, 2).astype(np.float64)
+    lines = []
+    for s in (s1, s2):
+        d = vec[s] / lengths[s]
+        ln = _line_through(segs[s, :2], d)
+        along = (pts - segs[s, :2]) @ d
+        sel = (np.abs(pts @ ln[:2] + ln[2]) <= 1.5) & (along >= -1) & (along <= lengths[s] + 1)
+        if sel.sum() >= 5:
+            vx, vy, px, py = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+            ln = _line_through(np.array([px, py]), np.array([vx, vy]))
+        lines.append(ln)
+    lines = np.array(lines)
+    dirs = np.array([[lines[i, 1], -lines[i, 0]] for i in range(2)])
+    if dirs[0] @ dirs[1] < 0:
+        dirs[1] = -dirs[1]
+    direction = dirs[0] + dirs[1]
+    direction /= np.linalg.norm(direction)
+    normal = np.array([-direction[1], direction[0]])
+    mids = [(segs[s, :2] + segs[s, 2:]) / 2.0 for s in (s1, s2)]
+    offs = sorted(float(normal @ m) for m in mids)
+    width = offs[1] - offs[0]
+    if width < opt.min_width:
+        return fail()
+    ends = np.concatenate([segs[[s1, s2], :2], segs[[s1, s2], 2:]]) @ direction
+    lo, hi = float(ends.min()), float(ends.max())
+    length = hi - lo
+    aspect = length / width
+    coverage = float((lengths[s1] + lengths[s2]) / (2.0 * length))
+    # Rotated rectangle spanned by the two segments; area test against the component.
+    ys, xs = np.nonzero(comp)
+    P = np.stack([xs, ys], axis=1).astype(np.float64)
+    a_n = P @ normal
+    a_d = P @ direction
+    m = opt.band_margin
+    in_band = (a_n >= offs[0] - m) & (a_n <= offs[1] + m)
+    in_rect = in_band & (a_d >= lo - m) & (a_d <= hi + m)
+    fill = float(np.count_nonzero(in_rect) / max((width + 1.0) * (length + 1.0), 1.0))
+    inside = float(np.count_nonzero(in_band) / len(P))
+    # Orient lines so the region lies on their positive side; shift to image coordinates.
+    centre_local = (offs[0] + offs[1]) / 2.0 * normal + (lo + hi) / 2.0 * direction
+    oriented = []
+    for ln in lines:
+        if ln @ np.array([*centre_local, 1.0]) < 0:
+            ln = -ln
+        oriented.append(np.array([ln[0], ln[1], ln[2] - ln[0] * x0 - ln[1] * y0]))
+    lines_img = np.array(oriented)
+    centre = (float(centre_local[0] + x0), float(centre_local[1] + y0))
+    rect = (centre, (float(length), float(width)), float(np.degrees(np.arctan2(direction[1], direction[0]))))
+    passed = (
+        fill >= opt.min_fill and inside >= opt.min_inside and aspect >= opt.min_aspect and coverage >= opt.min_coverage
+    )
+    seg_img = segs[[s1, s2]] + np.array([x0, y0, x0, y0], dtype=np.float64)
+    score = float(fill * inside * coverage * np.count_nonzero(in_rect)) if passed else 0.0
+    return ShapeCandidate(
+        label, area, bbox, lines_img, seg_img, rect, fill, inside, aspect, coverage, passed, score, component=index
+    )
+
+
+def _cluster_groups(centres: NDArray[np.float64], merge: float, circular: bool) -> list[list[int]]:
+    """The clusters themselves, then each set of clusters whose colour centres (k, C) chain within ``merge``
+    feature units (hue circular over 180): shading splits a cylinder into several gradient levels of one
+    colour, which K-means separates; their union is the object."""
+    k = len(centres)
+    groups = [[c] for c in range(k)]
+    if merge <= 0 or k < 2:
+        return groups
+    parent = list(range(k))
+
+    def find(i: int) -> int:
+        while parent[i] != i:
+            i = parent[i]
+        return i
+
+    for i in range(k):
+        for j in range(i + 1, k):
+            diff = np.abs(centres[i] - centres[j])
+            if circular:
+                diff = np.minimum(diff % 180.0, 180.0 - diff % 180.0)
+            if float(np.linalg.norm(diff)) <= merge:
+                parent[find(i)] = find(j)
+    merged: dict[int, list[int]] = {}
+    for i in range(k):
+        merged.setdefault(find(i), []).append(i)
+    groups += [m for m in merged.values() if len(m) > 1]
+    return groups
+
+
+def roi_shape(
+    image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None, roi: NDArray[np.bool_] | None = None
+) -> ShapeResult:
+    """ROI_shape: K-means segmentation, regions, Hough lines and the rectangle test (module doc).
+
+    image_bgr: (H, W, 3) uint8, normally pre-processed; roi: optional (H, W) bool restricting the search.
+    Returns a :class:`ShapeResult`; ``present`` is the paper's shape-based decision.
+    """
+    image_bgr = check_bgr(image_bgr)
+    opt = options or ShapeOptions()
+    feat = shape_features(image_bgr, opt)
+    cluster = kmeans_histogram if opt.kmeans == "histogram" else kmeans_pixels
+    labels, centres = cluster(feat, opt)
+    h, w = labels.shape
+    groups = _cluster_groups(centres[:, : feat.colour_dims], opt.merge_colour, feat.circular[0])
+    min_area = opt.min_area_fraction * h * w
+    max_area = opt.max_area_fraction * h * w
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.open_ksize, opt.open_ksize)) if opt.open_ksize else None
+    candidates: list[ShapeCandidate] = []
+    comps: dict[int, tuple[NDArray[np.int32], int]] = {}
+    for c, members in enumerate(groups):
+        mask = np.isin(labels, members).view(np.uint8) if len(members) > 1 else (labels == members[0]).view(np.uint8)
+        if roi is not None:
+            mask &= roi.view(np.uint8)
+        if kernel is not None:
+            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+        n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        areas = stats[:, cv2.CC_STAT_AREA]
+        keep = np.flatnonzero((areas >= min_area) & (areas <= max_area))
+        for i in keep[keep > 0]:
+            x, y, bw, bh, area = (int(v) for v in stats[i])
+            crop = (cc[y - 1 if y else 0 : y + bh + 1, x - 1 if x else 0 : x + bw + 1] == i).astype(np.uint8)
+            ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
+            crop = np.pad(crop, 1)
+            cand = _test_component(crop, (ox - 1, oy - 1), area, c, len(candidates), opt, (w, h))
+            comps[len(candidates)] = (cc, i)
+            candidates.append(cand)
+    passed = [c for c in candidates if c.passed]
+    best = max(passed, key=lambda c: c.score) if passed else None
+    mask = None
+    if best is not None:
+        cc, i = comps[best.component]
+        mask = cc == i
+    return ShapeResult(best is not None, best, mask, labels, tuple(candidates))
