@@ -14,6 +14,7 @@ from robots.driver import (
     SafetyStopError,
     WorkspaceLimits,
 )
+from robots.frames import make_T
 from robots.kinematics import HOME_Q, ArmModel
 from robots.sim.arm import SimArm
 
@@ -126,6 +127,19 @@ def test_workspace_is_checked_along_the_path(model: ArmModel) -> None:
     assert arm.time == 0.0  # refused before moving
 
 
+def test_workspace_applies_to_the_chosen_tool_frame() -> None:
+    model = ArmModel.ur5()
+    model.add_frame("tcp", "tool0", make_T(np.eye(3), [0.0, 0.0, 0.20]))  # fingertips 20 cm beyond the flange
+    arm = SimArm(model, tool_frame="tcp")
+    # Tool pointing down: flange at z ~ 0.25 m is fine for tool0, but the tcp would be at ~0.05 m.
+    q = model.ik(make_T(model.fk(HOME_Q)[:3, :3], [0.45, 0.1, 0.25]), q_near=HOME_Q)
+    low = model.ik(make_T(model.fk(HOME_Q)[:3, :3], [0.45, 0.1, 0.21]), q_near=HOME_Q)
+    arm.move_joints(q)
+    assert model.fk(low)[2, 3] > 0.2 and model.fk(low, "tcp")[2, 3] < 0.02
+    with pytest.raises(LimitError, match="tcp .*minimum tool height"):
+        arm.move_joints(low)
+
+
 def test_servo_streaming_follows_set_points(arm: SimArm) -> None:
     q = HOME_Q.copy()
     v = np.array([0.5, -0.3, 0.2, 0.4, -0.6, 1.0])  # rad/s, under the limits
@@ -151,6 +165,7 @@ def test_servo_streaming_follows_set_points(arm: SimArm) -> None:
 
 def test_disconnect_fault(arm: SimArm) -> None:
     arm.inject_fault("disconnect", after_cycles=100)
+    assert arm.active_faults == ["disconnect at cycle 100"]
     with pytest.raises(RobotConnectionError, match="disconnected"):
         arm.move_joints(TARGET)
     assert arm.cycle == 100
