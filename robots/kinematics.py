@@ -90,6 +90,12 @@ class IKOptions:
     stall_iter: int = 15
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        if not (self.tol_m > 0 and self.tol_rad > 0 and self.damping >= 0 and self.max_step > 0):
+            raise ValueError(f"IKOptions: tolerances and max_step must be > 0 and damping >= 0, got {self}")
+        if min(self.max_iter, self.n_seeds, self.n_solutions, self.stall_iter) < 1:
+            raise ValueError(f"IKOptions: max_iter, n_seeds, n_solutions, stall_iter must be >= 1, got {self}")
+
 
 _DEFAULT_IK = IKOptions()
 

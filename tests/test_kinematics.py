@@ -219,6 +219,10 @@ def test_bad_inputs_raise_clear_errors(ur5: ArmModel) -> None:
         ur5.ik(np.diag([1.0, 1.0, -1.0, 1.0]))
     with pytest.raises(ValueError, match="NaN"):
         ur5.ik(np.full((4, 4), np.nan))
+    with pytest.raises(ValueError, match="n_seeds"):
+        IKOptions(n_seeds=0)
+    with pytest.raises(ValueError, match="tolerances"):
+        IKOptions(tol_m=0.0)
 
 
 def test_home_q_is_read_only() -> None:
