@@ -73,9 +73,12 @@ class PSOOptions:
     c_personal: float = 1.49
     c_global: float = 1.49
     max_velocity_fraction: float = 0.2  # of each parameter's range, per generation
-    patience: int = 40  # generations without improvement of the best before stopping
+    patience: int = 25  # generations without improvement of the best before stopping (last stage)
     subsample: int = 1024  # points used in the objective
     init_fraction: float = 0.25  # of particles seeded around ``init`` when one is given
+    # Graduated objective: truncation at scale * threshold, the scales in turn (generations split evenly).
+    # A wide first stage gives the swarm a basin to find; the last (1.0) is the true criterion.
+    search_scales: tuple[float, ...] = (4.0, 2.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -88,6 +91,7 @@ class DEOptions:
     mutation: tuple[float, float] = (0.5, 1.0)
     recombination: float = 0.7
     subsample: int = 1024
+    search_scales: tuple[float, ...] = (4.0, 2.0, 1.0)  # as PSOOptions.search_scales, one DE run per scale
 
 
 @dataclass(frozen=True)
@@ -237,19 +241,23 @@ def _frame_with_first(axis: NDArray) -> NDArray:
 
 @dataclass(frozen=True)
 class _Chart:
-    """(theta, phi, s, t, r) <-> (axis_point, axis_dir, r); theta=pi/2, phi=0 is the reference axis R0[:, 0]."""
+    """(theta, phi, s, t, rho) <-> (axis_point, axis_dir, r); theta=pi/2, phi=0 is the reference axis R0[:, 0].
+
+    ``rho = log r`` when ``log_radius`` (global search: small and large radii get equal search volume), else r.
+    """
 
     R0: NDArray
     centre: NDArray
+    log_radius: bool = False
 
     def to_model(self, X: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        th, ph, s, t, r = X.T
+        th, ph, s, t, rho = X.T
         st, ct, sp, cp = np.sin(th), np.cos(th), np.sin(ph), np.cos(ph)
         d = np.column_stack([st * cp, st * sp, ct]) @ self.R0.T
         e_th = np.column_stack([ct * cp, ct * sp, -st]) @ self.R0.T
         e_ph = np.column_stack([-sp, cp, np.zeros_like(sp)]) @ self.R0.T
         a = self.centre + s[:, None] * e_th + t[:, None] * e_ph
-        return a, d, r
+        return a, d, (np.exp(rho) if self.log_radius else rho)
 
     def from_model(self, a: NDArray, d: NDArray, r: float) -> NDArray:
         dl = self.R0.T @ (d / np.linalg.norm(d))
@@ -257,13 +265,11 @@ class _Chart:
             dl = -dl
         th = math.acos(float(np.clip(dl[2], -1.0, 1.0)))
         ph = math.atan2(dl[1], dl[0])
-        x = np.array([th, ph, 0.0, 0.0, r])
         st, ct, sp, cp = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
         e_th = self.R0 @ np.array([ct * cp, ct * sp, -st])
         e_ph = self.R0 @ np.array([-sp, cp, 0.0])
-        x[2] = float((a - self.centre) @ e_th)
-        x[3] = float((a - self.centre) @ e_ph)
-        return x
+        rho = math.log(max(r, 1e-9)) if self.log_radius else r
+        return np.array([th, ph, float((a - self.centre) @ e_th), float((a - self.centre) @ e_ph), rho])
 
 
 # --------------------------------------------------------------------------------------------------
@@ -395,7 +401,9 @@ def _msac_cost(P, PP, Nrm, NP, a, d, r, w, thr) -> NDArray:
 
 def _bounds(P: NDArray, r_lo: float, r_hi: float) -> NDArray:
     reach = float(np.max(np.linalg.norm(P, axis=1)))  # P is centred: the axis crosses the cloud's ball
-    return np.array([[0.0, math.pi], [-math.pi / 2, math.pi / 2], [-reach, reach], [-reach, reach], [r_lo, r_hi]])
+    # log r: a radius below a millimetre is not a graspable cylinder (and log 0 is undefined).
+    rho = [math.log(max(r_lo, 1e-3, r_hi * 1e-3)), math.log(r_hi)]
+    return np.array([[0.0, math.pi], [-math.pi / 2, math.pi / 2], [-reach, reach], [-reach, reach], rho])
 
 
 def _pso(cost, bounds, x0, rng, opt: PSOOptions):
@@ -409,48 +417,66 @@ def _pso(cost, bounds, x0, rng, opt: PSOOptions):
         X[0] = x0
     vmax = opt.max_velocity_fraction * span
     V = rng.uniform(-1, 1, (k, 5)) * vmax
-    f = cost(X)
-    pbest, pf = X.copy(), f.copy()
-    g = int(np.argmin(pf))
-    gbest, gf = pbest[g].copy(), float(pf[g])
-    stall = 0
-    gen = 0
-    for gen in range(1, opt.max_generations + 1):
-        r1, r2 = rng.random((k, 5)), rng.random((k, 5))
-        inertia = opt.inertia[0] + (opt.inertia[1] - opt.inertia[0]) * gen / opt.max_generations
-        V = inertia * V + opt.c_personal * r1 * (pbest - X) + opt.c_global * r2 * (gbest - X)
-        V = np.clip(V, -vmax, vmax)
-        X = np.clip(X + V, lo, hi)
-        f = cost(X)
+    scales = opt.search_scales
+    per_stage = max(1, opt.max_generations // len(scales))
+    pbest = X.copy()
+    gen = evals = 0
+    for stage, scale in enumerate(scales):
+        # The objective changed: re-score the personal bests (and the swarm) under it.
+        f = cost(X, scale)
+        pf = cost(pbest, scale)
+        evals += 2 * k
         better = f < pf
         pbest[better], pf[better] = X[better], f[better]
         g = int(np.argmin(pf))
-        if pf[g] < gf - 1e-4 * gf:
-            gbest, gf, stall = pbest[g].copy(), float(pf[g]), 0
-        else:
-            stall += 1
-            if stall >= opt.patience:
-                break
-    return gbest, gen, k * (gen + 1)
+        gbest, gf = pbest[g].copy(), float(pf[g])
+        stall = 0
+        for _ in range(per_stage):
+            gen += 1
+            frac = gen / (per_stage * len(scales))
+            inertia = opt.inertia[0] + (opt.inertia[1] - opt.inertia[0]) * frac
+            r1, r2 = rng.random((k, 5)), rng.random((k, 5))
+            V = inertia * V + opt.c_personal * r1 * (pbest - X) + opt.c_global * r2 * (gbest - X)
+            V = np.clip(V, -vmax, vmax)
+            X = np.clip(X + V, lo, hi)
+            f = cost(X, scale)
+            evals += k
+            better = f < pf
+            pbest[better], pf[better] = X[better], f[better]
+            g = int(np.argmin(pf))
+            if pf[g] < gf - 1e-4 * gf:
+                gbest, gf, stall = pbest[g].copy(), float(pf[g]), 0
+            else:
+                stall += 1
+                if stall >= opt.patience and stage == len(scales) - 1:
+                    break
+    return gbest, gen, evals
 
 
 def _de(cost, bounds, x0, rng, opt: DEOptions):
-    res = differential_evolution(
-        lambda Xt: cost(np.atleast_2d(Xt.T)),
-        bounds=[tuple(b) for b in bounds],
-        popsize=opt.popsize,
-        maxiter=opt.max_generations,
-        tol=opt.tol,
-        mutation=opt.mutation,
-        recombination=opt.recombination,
-        rng=rng,
-        x0=x0,
-        polish=False,  # the objective is piecewise; our least-squares refinement polishes instead
-        vectorized=True,
-        updating="deferred",
-        init="latinhypercube",
-    )
-    return res.x, int(res.nit), int(res.nfev)
+    init: str | NDArray = "latinhypercube"
+    nit = nfev = 0
+    per_stage = max(1, opt.max_generations // len(opt.search_scales))
+    x = x0
+    for scale in opt.search_scales:
+        res = differential_evolution(
+            lambda Xt, s=scale: cost(np.atleast_2d(Xt.T), s),
+            bounds=[tuple(b) for b in bounds],
+            popsize=opt.popsize,
+            maxiter=per_stage,
+            tol=opt.tol,
+            mutation=opt.mutation,
+            recombination=opt.recombination,
+            rng=rng,
+            x0=x if isinstance(init, str) else None,
+            polish=False,  # the objective is piecewise; our least-squares refinement polishes instead
+            vectorized=True,
+            updating="deferred",
+            init=init,
+        )
+        init, x = res.population, res.x  # the next, sharper stage starts from this population
+        nit, nfev = nit + int(res.nit), nfev + int(res.nfev)
+    return x, nit, nfev
 
 
 def _refine(P, model, inl, rng, max_points: int = 1000):
@@ -564,7 +590,32 @@ def _local_consensus(
         i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
         if counts[i, j] > best_count:
             best, best_count = (A[i], D[i], float(radii[j])), int(counts[i, j])
-    return best
+    a, d, _ = best
+    r = _best_radius(P, Nrm, a, d, thr, w)
+    return (a, d, float(np.clip(r, r_lo, r_hi))) if r is not None else best
+
+
+def _best_radius(P, Nrm, a, d, thr, w) -> float | None:
+    """The radius with most Eq. (5) inliers for a fixed axis, exactly: each point is an inlier for r in
+    ``[dist_i - h_i, dist_i + h_i]`` with ``h_i = (thr - w d_N,i) / (1 - w)``, so the best r is the deepest point of
+    an interval overlap, found by one sort of the interval ends."""
+    v = P - a
+    rp = v - (v @ d)[:, None] * d
+    dist = np.linalg.norm(rp, axis=1)
+    if Nrm is None:
+        h = np.full_like(dist, thr / (1.0 - w))
+    else:
+        cos = np.minimum(np.abs(np.sum(rp * Nrm, axis=1)) / np.maximum(dist, 1e-12), 1.0)
+        h = (thr - w * np.arccos(cos)) / (1.0 - w)
+    ok = h > 0
+    if not np.any(ok):
+        return None
+    ends = np.concatenate([dist[ok] - h[ok], dist[ok] + h[ok]])
+    kind = np.concatenate([np.ones(ok.sum()), -np.ones(ok.sum())])
+    order = np.lexsort((kind, ends))  # at a tie, close (-1) before open (+1): the test is strict
+    depth = np.cumsum(kind[order])
+    k = int(np.argmax(depth))
+    return 0.5 * (ends[order][k] + ends[order][min(k + 1, len(order) - 1)])
 
 
 def fit_cylinder(
@@ -654,7 +705,7 @@ def fit_cylinder(
         model, iterations, evals = _ransac(P, P32, Nsample, N32, PP, NP, distance_threshold, w, r_lo, r_hi, rng, opt)
     else:
         ref = init_model[1] if init_model is not None else _reference_axis(P, Nrm)
-        chart = _Chart(_frame_with_first(ref), np.zeros(3))
+        chart = _Chart(_frame_with_first(ref), np.zeros(3), log_radius=True)
         bounds = _bounds(P, r_lo, r_hi)
         m = min(opt.subsample, len(P))
         sub = rng.choice(len(P), m, replace=False) if m < len(P) else np.arange(len(P))
@@ -662,9 +713,13 @@ def fit_cylinder(
         Ns = None if N32 is None else N32[sub]
         NPs = None if NP is None else NP[sub]
 
-        def cost(X: NDArray) -> NDArray:
+        # A truncation wider than about the radius counts the cylinder's inside as inliers and flattens the
+        # objective, so the graduated stages never go beyond r_max / 2 (and never below the threshold).
+        widest = max(distance_threshold, 0.5 * r_hi)
+
+        def cost(X: NDArray, scale: float = 1.0) -> NDArray:
             a, d, r = chart.to_model(X)
-            return _msac_cost(Ps, PPs, Ns, NPs, a, d, r, w, distance_threshold)
+            return _msac_cost(Ps, PPs, Ns, NPs, a, d, r, w, min(scale * distance_threshold, widest))
 
         x0 = None
         if init_model is not None:
