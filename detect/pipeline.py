@@ -33,6 +33,9 @@ class DetectConfig:
     compute_roi: also compute ROI_area and ROI_color (the paper's Table I; not needed for the decision).
     refine: sub-pixel refinement of the lines on the full-resolution image.
     refine_halfwidth: search half-width (full-res pixels) across each line; refine_samples: points per line.
+    min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
+        of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
+        between the two lines); failing them turns the detection into "absent".
     radius: m, known cylinder radius; with ``K`` (3, 3) full-resolution intrinsics it enables the mono pose.
     """
 
@@ -44,6 +47,10 @@ class DetectConfig:
     refine: bool = True
     refine_halfwidth: float = 4.0
     refine_samples: int = 40
+    min_support: float = 0.6
+    max_rms_px: float = 1.5
+    min_edge_contrast: float = 8.0
+    max_line_angle_deg: float = 8.0
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -68,7 +75,8 @@ class Detection:
     timings_ms: per stage ("enhance", "roi", "shape", "refine", "mono", "total").
     roi_area, roi_color: (h, w) bool ROI masks at the working resolution ``work_size`` (None unless
     ``compute_roi``); shares of the image are resolution-independent (Table I).
-    segments: (2, 4) Hough segments (x1, y1, x2, y2) behind the lines; score: the winner's rectangle score.
+    segments: (2, 4) Hough segments (x1, y1, x2, y2) behind the lines; score: the winner's rectangle score;
+    quality: the silhouette checks of the refined lines (see ``DetectConfig``).
     """
 
     present: bool
@@ -82,6 +90,7 @@ class Detection:
     work_size: tuple[int, int] = (0, 0)
     segments: NDArray[np.float64] | None = None
     score: float = 0.0
+    quality: dict[str, float] = field(default_factory=dict)
 
 
 def _to_full_line(line: NDArray, s: float) -> NDArray[np.float64]:
@@ -93,19 +102,21 @@ def _to_full_line(line: NDArray, s: float) -> NDArray[np.float64]:
 
 
 def refine_line(
-    gray: NDArray[np.uint8],
+    image: NDArray[np.uint8],
     line: NDArray[np.float64],
     span: tuple[NDArray, NDArray],
     halfwidth: float = 4.0,
     samples: int = 40,
-) -> NDArray[np.float64]:
-    """Sub-pixel refinement of one silhouette line on a (H, W) uint8 image.
+) -> LineFit:
+    """Sub-pixel refinement of one silhouette line on a (H, W) or (H, W, 3) uint8 image.
 
     line: normalised (3,) line oriented with the target on its positive side; span: two (2,) pixels on the
     line bounding the part to use. Along ``samples`` points the intensity profile across the line (step
-    0.25 px, +-halfwidth) is read by bilinear interpolation; the edge is the extremum of its derivative,
+    0.25 px, +-halfwidth) is read by bilinear interpolation; the edge is the extremum of its derivative (the
+    norm over colour channels),
     located to sub-pixel by a parabola; a Huber line fit through the edge points gives the new line
-    (same orientation). Returns the input line if too few edges are found.
+    (same orientation). Returns a :class:`LineFit`; with too few edges its line is the input line and its
+    support is below 0.25.
     """
     n = line[:2]
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
@@ -117,14 +128,22 @@ def refine_line(
     grid = base[:, None, :] + offsets[None, :, None] * n[None, None, :]
     mapx = grid[..., 0].astype(np.float32)
     mapy = grid[..., 1].astype(np.float32)
-    prof = cv2.remap(gray, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
-    prof = cv2.GaussianBlur(prof, (5, 1), 0) if prof.shape[1] >= 5 else prof
-    deriv = np.abs(np.diff(prof, axis=1))
-    inside = (grid[..., 0] >= 0) & (grid[..., 0] <= gray.shape[1] - 1) & (grid[..., 1] >= 0)
-    inside &= grid[..., 1] <= gray.shape[0] - 1
+    prof = cv2.remap(image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
+    prof = cv2.GaussianBlur(prof, (5, 1), 0)
+    if prof.ndim == 2:
+        prof = prof[:, :, None]
+    # Distance of each sample to the object's own colour just inside the line (offsets >= 2 px): the
+    # silhouette is where it rises, going outwards. This ignores strong texture edges of the background
+    # (whose colours are all far from the object's) that a plain gradient maximum would latch onto.
+    inner = prof[:, offsets >= min(2.0, halfwidth / 2), :].mean(axis=1, keepdims=True)
+    dist = np.sqrt(np.sum((prof - inner) ** 2, axis=2))
+    deriv = -np.diff(dist, axis=1)  # > 0 where the distance drops going inwards
+    inside = (grid[..., 0] >= 0) & (grid[..., 0] <= image.shape[1] - 1) & (grid[..., 1] >= 0)
+    inside &= grid[..., 1] <= image.shape[0] - 1
     valid_rows = inside.all(axis=1)
     k = np.argmax(deriv, axis=1)
     pts = []
+    peaks = []
     for i in np.flatnonzero(valid_rows):
         j = int(k[i])
         if j == 0 or j == deriv.shape[1] - 1 or deriv[i, j] < 2.0:
@@ -134,15 +153,52 @@ def refine_line(
         frac = 0.5 * (ym - yp) / den if den < 0 else 0.0
         off = offsets[0] + 0.25 * (j + 0.5 + frac)  # diff sits between samples j and j+1
         pts.append(base[i] + off * n)
+        peaks.append(y0 * 4.0)  # grey levels per pixel
     if len(pts) < max(5, samples // 4):
-        return line
+        return LineFit(line, len(pts) / samples, np.inf, 0.0)
     pts = np.array(pts, dtype=np.float32)
     vx, vy, px, py = cv2.fitLine(pts, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     new_n = np.array([-vy, vx], dtype=np.float64)
     new_n /= np.linalg.norm(new_n)
     if new_n @ n < 0:
         new_n = -new_n
-    return np.array([new_n[0], new_n[1], -(new_n @ np.array([px, py], dtype=np.float64))])
+    new = np.array([new_n[0], new_n[1], -(new_n @ np.array([px, py], dtype=np.float64))])
+    res = pts.astype(np.float64) @ new[:2] + new[2]
+    rms = float(np.sqrt(np.mean(np.minimum(res * res, 9.0))))  # residuals capped at 3 px: robust spread
+    return LineFit(new, len(pts) / samples, rms, float(np.median(peaks)))
+
+
+@dataclass(frozen=True)
+class LineFit:
+    """A refined silhouette line: line (3,) normalised; support: share of profiles with an edge; rms_px:
+    spread of the edge points about the line (px, residuals capped at 3 px); contrast: median edge
+    gradient (grey levels per px)."""
+
+    line: NDArray[np.float64]
+    support: float
+    rms_px: float
+    contrast: float
+
+
+def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, float]:
+    cos = abs(float(lines[0, :2] @ lines[1, :2]))
+    return {
+        "support": min(f.support for f in fits),
+        "rms_px": max(f.rms_px for f in fits),
+        "contrast": min(f.contrast for f in fits),
+        "angle_deg": float(np.degrees(np.arccos(min(cos, 1.0)))),
+    }
+
+
+def _accept(q: dict[str, float], cfg: DetectConfig) -> bool:
+    """Silhouette checks on the full-resolution edges: a real cylinder's two lines are sharp, straight, well
+    supported and nearly parallel (perspective makes them converge by a few degrees at most)."""
+    return (
+        q["support"] >= cfg.min_support
+        and q["rms_px"] <= cfg.max_rms_px
+        and q["contrast"] >= cfg.min_edge_contrast
+        and q["angle_deg"] <= cfg.max_line_angle_deg
+    )
 
 
 def _full_mask(
@@ -211,20 +267,25 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
 
     t = time.perf_counter()
     mask = lines = bbox = segments = None
+    quality: dict[str, float] = {}
     if shape.present and shape.best is not None and shape.best.lines is not None:
         best = shape.best
         lines = np.stack([_to_full_line(ln, s) for ln in best.lines])
         segments = best.segments
         if cfg.refine:
-            gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY)
             (cu, cv_), (length, _), ang = best.rect
             dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
             c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
             half = 0.5 * length / s * dvec
             span = (c_full - half, c_full + half)
-            lines = np.stack([refine_line(gray, ln, span, cfg.refine_halfwidth, cfg.refine_samples) for ln in lines])
-        mask = _full_mask(shape.mask, s, (W, H), lines if cfg.refine else None)
-        if mask.any():
+            fits = [refine_line(image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples) for ln in lines]
+            lines = np.stack([f.line for f in fits])
+            quality = _line_quality(fits, lines)
+            if not _accept(quality, cfg):
+                lines = segments = None
+        if lines is not None:
+            mask = _full_mask(shape.mask, s, (W, H), lines if cfg.refine else None)
+        if mask is not None and mask.any():
             x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             bbox = (int(x), int(y), int(bw), int(bh))
     timings["refine"] = (time.perf_counter() - t) * 1e3
@@ -252,6 +313,7 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
         work_size=(work.shape[1], work.shape[0]),
         segments=None if segments is None else (segments + 0.5) / s - 0.5,
         score=float(shape.best.score) if shape.best is not None else 0.0,
+        quality=quality,
     )
 
 

@@ -94,7 +94,8 @@ class ShapeOptions:
     grad_blur: 3x3 box blur before Sobel.
     hue_shift: added to OpenCV hue (mod 180) so the circular cut falls on magenta, absent underwater.
     min_chroma: pixels whose chroma (max - min of B, G, R) is below it get ``neutral_hue`` (their hue is noise).
-    color_feature: ``"hue"`` (paper) or ``"lab"`` (ours: CIELAB a, b); lab_bins: levels of a and b.
+    color_feature: ``"hue"`` (paper), ``"hs"`` (ours: the hue-saturation disk, shading-invariant) or ``"lab"``
+        (CIELAB a, b); color_bins: levels per colour coordinate for "hs" and "lab".
     merge_colour: also test the union of clusters whose colour centres lie within this many feature units
         (0: off, as in the paper).
     tol: stop when no centre moves more than this (feature units; a bin is 4-8 units wide).
@@ -119,9 +120,9 @@ class ShapeOptions:
     hue_shift: int = 30
     min_chroma: int = 20
     neutral_hue: int = 0
-    color_feature: Literal["hue", "lab"] = "lab"
-    lab_bins: int = 32
-    merge_colour: float = 12.0
+    color_feature: Literal["hue", "hs", "lab"] = "hs"
+    color_bins: int = 48
+    merge_colour: float = 20.0
     max_iter: int = 20
     tol: float = 0.5
     seed: int = 0
@@ -251,9 +252,10 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     """Per-pixel features for ROI_shape: colour, then quantized Sobel gradient magnitude of V.
 
     ``color_feature="hue"`` (paper): shifted HSV hue 0..179 (1 unit per level), low-chroma pixels set to
-    ``neutral_hue``. ``"lab"`` (ours): CIELAB a and b (OpenCV 8-bit scale) in ``lab_bins`` levels each: the
-    chroma plane is continuous through gray (hue is undefined there) and separates a saturated orange from
-    a yellowish sand that hue alone puts a few units apart. Gradient: ``feature_bins`` levels spanning
+    ``neutral_hue``. ``"hs"`` (ours): ``(S cos h, S sin h)`` in ``color_bins`` levels each over -256..256:
+    shading-invariant like hue, continuous through gray (where hue is undefined), and it separates a
+    saturated orange from a yellowish sand that hue alone puts a few units apart. ``"lab"``: CIELAB a, b
+    (not shading-invariant: a pipe's shadowed side leaves its cluster). Gradient: ``feature_bins`` levels spanning
     ``grad_weight`` x 180 (hue) or x 100 (lab) feature units, saturating at ``grad_max``.
     """
     opt = options or ShapeOptions()
@@ -274,11 +276,26 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
             hue[chroma < opt.min_chroma] = opt.neutral_hue
         F = np.dstack([hue, grad])
         return Features(F, (180, nb), (1.0, opt.grad_weight * 180.0 / (nb - 1)), (True, False), 1)
-    lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
-    q = 256 // opt.lab_bins
-    F = np.dstack([lab[:, :, 1] // q, lab[:, :, 2] // q, grad])
     gs = opt.grad_weight * 100.0 / (nb - 1)
-    return Features(F, (opt.lab_bins, opt.lab_bins, nb), (float(q), float(q), gs), (False, False, False), 2)
+    if opt.color_feature == "lab":
+        lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+        q = 256 // opt.color_bins
+        F = np.dstack([lab[:, :, 1] // q, lab[:, :, 2] // q, grad])
+        return Features(F, (opt.color_bins, opt.color_bins, nb), (float(q), float(q), gs), (False, False, False), 2)
+    # "hs": the chromaticity disk (S cos h, S sin h). Hue and saturation do not change when shading scales
+    # the colour, so the lit and the shadowed side of a pipe fall together; gray is the centre, where hue
+    # is undefined but the disk is continuous.
+    ang = hsv[:, :, 0].astype(np.float32) * np.float32(np.pi / 90.0)
+    sat = hsv[:, :, 1].astype(np.float32)
+    if opt.min_chroma > 0:
+        # Dark pixels: S is noise-dominated; shrink them towards gray.
+        sat *= np.minimum(hsv[:, :, 2].astype(np.float32) / np.float32(opt.min_chroma * 2), 1.0)
+    nc = opt.color_bins
+    q = 512.0 / nc
+    x = np.clip((sat * np.cos(ang) + 256.0) / q, 0, nc - 1).astype(np.uint8)
+    y = np.clip((sat * np.sin(ang) + 256.0) / q, 0, nc - 1).astype(np.uint8)
+    F = np.dstack([x, y, grad])
+    return Features(F, (nc, nc, nb), (q, q, gs), (False, False, False), 2)
 
 
 def _codes(feat: Features) -> NDArray[np.int32]:
