@@ -1,0 +1,216 @@
+"""Cylinder model (Eqs. 3-5) and the RANSAC / PSO / DE estimators, on synthetic truth and PCL's mug cloud."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from detect.cylinder import (
+    DEOptions,
+    PSOOptions,
+    RansacOptions,
+    cylinder_distances,
+    cylinder_pose,
+    euclidean_distance,
+    fit_cylinder,
+    inlier_mask,
+    normal_angle,
+)
+from detect.pose_eval import axis_errors, make_synthetic_cloud
+
+# PCL 1.13 on the mug (tests/data/pcl-mug/SOURCE.md): SACMODEL_CYLINDER, threshold 0.05, normal weight 0.1.
+PCL_AXIS_POINT = np.array([0.05197066, 0.1726559, 0.834861])
+PCL_AXIS = np.array([0.02290129, -0.8367437, -0.5471157])
+PCL_RADIUS = 0.03876456
+PCL_INLIERS = 11479
+MUG_KW = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1))
+
+
+MUG_DIR = Path(__file__).resolve().parent / "data" / "pcl-mug"
+
+
+@pytest.fixture(scope="module")
+def mug():
+    """The 23843 points + k=50 normals PCL's cylinder RANSAC saw, and PCL's inlier indices."""
+    data = np.loadtxt(MUG_DIR / "mug_cylinder_stage_input_full.xyzn")
+    inliers = np.loadtxt(MUG_DIR / "mug_pcl_cylinder_inliers_full.txt", dtype=np.int64)
+    return data[:, :3], data[:, 3:], inliers
+
+
+def _angle_deg(a, b) -> float:
+    return math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b)) / np.linalg.norm(a) / np.linalg.norm(b)))))
+
+
+# ------------------------------------------------------------------------------------------------ distances
+def test_euclidean_distance_eq3_is_distance_to_surface():
+    # Axis = z through (1, 2, 0), r = 0.5: points at radial distance 0.2, 0.5, 2.0 from the axis.
+    P = np.array([[1.2, 2.0, 5.0], [1.0, 2.5, -3.0], [-1.0, 2.0, 0.0]])
+    d = euclidean_distance(P, [1.0, 2.0, 7.0], [0.0, 0.0, 3.0], 0.5)  # non-unit c_d: Eq. 3 divides by ||c_d||
+    np.testing.assert_allclose(d, [0.3, 0.0, 1.5], atol=1e-12)
+
+
+def test_normal_angle_eq4_folded_to_half_pi():
+    P = np.array([[1.0, 0.0, 0.0]] * 4)
+    N = np.array([[1.0, 0.0, 0.0], [-1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 0.0]])
+    ang = normal_angle(P, N, [0, 0, 0], [0, 0, 1])
+    # Inward and outward normals are the same line (0); tangent is pi/2; 45 deg stays 45 deg.
+    np.testing.assert_allclose(ang, [0.0, 0.0, math.pi / 2, math.pi / 4], atol=1e-7)
+
+
+def test_eq5_weight_is_on_the_angle_like_pcl():
+    P = np.array([[1.1, 0.0, 0.0]])
+    N = np.array([[0.0, 1.0, 0.0]])  # tangent: d_N = pi/2
+    d = cylinder_distances(P, N, [0, 0, 0], [0, 0, 1], 1.0, normal_weight=0.25)
+    np.testing.assert_allclose(d, [0.75 * 0.1 + 0.25 * math.pi / 2])
+    assert cylinder_distances(P, None, [0, 0, 0], [0, 0, 1], 1.0)[0] == pytest.approx(0.1)
+
+
+def test_inlier_criterion_reproduces_pcl_inlier_set_exactly(mug):
+    P, N, pcl = mug
+    m = inlier_mask(P, N, PCL_AXIS_POINT, PCL_AXIS, PCL_RADIUS, 0.05, 0.1)
+    assert np.array_equal(np.flatnonzero(m), np.sort(pcl))
+
+
+# ------------------------------------------------------------------------------------------------ synthetic
+@pytest.mark.parametrize("method", ["ransac", "pso", "de"])
+def test_fit_recovers_synthetic_cylinder(method):
+    rng = np.random.default_rng(7)
+    # Normal noise 1.5 deg per component: w * d_N ~ 0.004 stays inside the 0.01 threshold for most points.
+    c = make_synthetic_cloud(rng, n_cylinder=3000, n_plane=1500, n_clutter=300, noise=0.001, normal_noise_deg=1.5)
+    fit = fit_cylinder(c.points, c.normals, method, distance_threshold=0.01, radius_range=(0.01, 0.1), seed=1)
+    e = axis_errors(fit.axis_point, fit.axis_dir, fit.radius, c.axis_point, c.axis_dir, c.radius)
+    # 1 mm point noise on 3000 surface points: the axis is pinned to well under a degree / a few mm.
+    assert math.degrees(e.angle) < 1.0
+    assert e.offset < 0.003
+    assert e.radius < 0.002
+    assert fit.reliable and fit.message == "ok"
+    # Its inliers are the cylinder's points (the touching floor line adds a few).
+    on = np.zeros(len(c.points), bool)
+    on[fit.inliers] = True
+    assert np.count_nonzero(on & c.on_cylinder) > 0.9 * c.on_cylinder.sum()
+    assert np.count_nonzero(on & ~c.on_cylinder) < 0.1 * c.on_cylinder.sum()
+    assert fit.fitness == pytest.approx(fit.n_inliers / len(c.points))
+    assert abs(np.linalg.norm(fit.axis_dir) - 1) < 1e-12
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 10_000), arc=st.floats(100.0, 300.0), radius=st.floats(0.015, 0.08))
+def test_ransac_property_random_poses(seed, arc, radius):
+    c = make_synthetic_cloud(
+        np.random.default_rng(seed), n_cylinder=2000, n_plane=1000, n_clutter=200, radius=radius, visible_arc_deg=arc
+    )
+    fit = fit_cylinder(c.points, c.normals, "ransac", distance_threshold=0.005, radius_range=(0.01, 0.1), seed=seed)
+    e = axis_errors(fit.axis_point, fit.axis_dir, fit.radius, c.axis_point, c.axis_dir, c.radius)
+    assert e.success(), e  # the paper-derived success criteria (5 deg, 2 cm, 5 mm)
+
+
+def test_fit_without_normals_uses_euclidean_distance():
+    c = make_synthetic_cloud(np.random.default_rng(3), n_cylinder=3000, n_plane=1000, n_clutter=100)
+    fit = fit_cylinder(c.points, None, "ransac", distance_threshold=0.005, radius_range=(0.01, 0.1), seed=0)
+    e = axis_errors(fit.axis_point, fit.axis_dir, fit.radius, c.axis_point, c.axis_dir, c.radius)
+    assert math.degrees(e.angle) < 2.0 and e.offset < 0.005 and e.radius < 0.003  # d_E alone, 1 mm noise
+    assert fit.normal_weight == 0.1  # reported as asked, though without normals d = d_E
+
+
+def test_nan_rows_are_ignored_and_indices_refer_to_input():
+    c = make_synthetic_cloud(np.random.default_rng(4), n_cylinder=2000, n_plane=500, n_clutter=0)
+    P = c.points.copy()
+    P[::3] = np.nan
+    fit = fit_cylinder(P, c.normals, "ransac", distance_threshold=0.005, radius_range=(0.01, 0.1), seed=0)
+    assert np.all(np.isfinite(P[fit.inliers]))
+    assert fit.n_points == np.count_nonzero(np.all(np.isfinite(P), axis=1))
+    d = cylinder_distances(P[fit.inliers], c.normals[fit.inliers], fit.axis_point, fit.axis_dir, fit.radius)
+    assert np.all(d < 0.005)
+
+
+@pytest.mark.parametrize("method", ["pso", "de"])
+def test_pso_de_start_from_initial_model(method):
+    c = make_synthetic_cloud(np.random.default_rng(11), n_cylinder=2000, n_plane=1000, n_clutter=200)
+    # A mono-like prior: 3 deg, 5 mm and 3 mm (radius) off.
+    tilt = np.cross(c.axis_dir, [0, 0, 1.0])
+    init_dir = c.axis_dir + math.radians(3) * tilt / np.linalg.norm(tilt)
+    init = (c.axis_point + [0.005, 0, 0], init_dir, c.radius + 0.003)
+    opts = PSOOptions(max_generations=45) if method == "pso" else DEOptions(max_generations=45)
+    fit = fit_cylinder(c.points, c.normals, method, distance_threshold=0.01, init=init, options=opts, seed=0)
+    e = axis_errors(fit.axis_point, fit.axis_dir, fit.radius, c.axis_point, c.axis_dir, c.radius)
+    assert math.degrees(e.angle) < 1.0 and e.offset < 0.003  # a third of the default budget, from a close start
+
+
+def test_cylinder_pose_frame():
+    c = make_synthetic_cloud(np.random.default_rng(5), n_cylinder=1500, n_plane=0, n_clutter=0)
+    fit = fit_cylinder(c.points, c.normals, seed=0, radius_range=(0.01, 0.1))
+    T = cylinder_pose(fit)
+    np.testing.assert_allclose(T[:3, 2], fit.axis_dir)
+    np.testing.assert_allclose(T[:3, 3], fit.axis_point)
+    np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+
+
+# ------------------------------------------------------------------------------------------------ real data
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_ransac_beats_pcl_on_the_mug(mug, seed):
+    P, N, _ = mug
+    fit = fit_cylinder(P, N, "ransac", seed=seed, **MUG_KW)
+    # Target (issue 6): at least PCL's inlier count by PCL's own criterion, axis within 2 deg of PCL's.
+    assert fit.n_inliers >= PCL_INLIERS
+    assert _angle_deg(fit.axis_dir, PCL_AXIS) < 2.0
+    assert abs(fit.radius - PCL_RADIUS) < 0.002  # 2 mm: PCL's tutorial and 1.13 differ by 0.8 mm
+    assert np.linalg.norm(np.cross(PCL_AXIS, fit.axis_point - PCL_AXIS_POINT)) < 0.005
+    # Inliers reported are exactly those of PCL's criterion for the returned model.
+    m = inlier_mask(P, N, fit.axis_point, fit.axis_dir, fit.radius, 0.05, 0.1)
+    assert np.array_equal(np.flatnonzero(m), fit.inliers)
+
+
+@pytest.mark.parametrize("method", ["pso", "de"])
+def test_pso_and_de_reach_pcl_fitness_on_the_mug(mug, method):
+    P, N, _ = mug
+    counts = []
+    for seed in (0, 1):
+        fit = fit_cylinder(P, N, method, seed=seed, **MUG_KW)
+        assert _angle_deg(fit.axis_dir, PCL_AXIS) < 2.0  # global search from scratch lands on the mug
+        counts.append(fit.n_inliers)
+    # Measured over 10 seeds: PSO 9/10 and DE 10/10 reach PCL's count; all within 1.5% of it.
+    assert max(counts) >= PCL_INLIERS
+    assert min(counts) >= 0.985 * PCL_INLIERS
+
+
+# ------------------------------------------------------------------------------------------------ failures
+def test_no_cylinder_is_reported_unreliable():
+    rng = np.random.default_rng(0)
+    plane = np.column_stack([rng.uniform(-0.3, 0.3, (3000, 2)), 0.8 + rng.normal(0, 0.001, 3000)])
+    normals = np.tile([0.0, 0.0, -1.0], (3000, 1)) + rng.normal(0, 0.03, (3000, 3))
+    for method in ("ransac", "pso"):
+        opts = PSOOptions(max_generations=30) if method == "pso" else None
+        fit = fit_cylinder(plane, normals, method, distance_threshold=0.005, radius_range=(0.01, 0.1), seed=0,
+                           options=opts)  # fmt: skip
+        assert not fit.reliable, (method, fit.fitness)
+        assert "unreliable" in fit.message or "no valid" in fit.message
+    noise = rng.uniform(-0.3, 0.3, (3000, 3))
+    fit = fit_cylinder(noise, rng.normal(size=(3000, 3)), distance_threshold=0.005, radius_range=(0.01, 0.1), seed=0)
+    assert not fit.reliable and fit.fitness < 0.1
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        (dict(points=np.zeros((1, 3)), normals=np.ones((1, 3))), "at least 2"),
+        (dict(points=np.full((100, 3), np.nan)), "no finite points"),
+        (dict(points=np.zeros((100, 3)), normals=np.zeros((99, 3))), "normals must have the shape"),
+        (dict(points=np.zeros((100, 2))), r"shape \(N, 3\)"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), radius_range=(0.2, 0.1)), "radius_range"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), radius_range=(-1, 0.1)), "radius_range"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), method="icp"), "method must be one of"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), method="pso", options=RansacOptions()),
+         "options for method"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), distance_threshold=0.0), "distance_threshold"),
+        (dict(points=np.random.default_rng(0).normal(size=(100, 3)), normal_weight=1.0), "normal_weight"),
+    ],
+)  # fmt: skip
+def test_bad_input_raises_value_error(kwargs, match):
+    with pytest.raises(ValueError, match=match):
+        fit_cylinder(**kwargs)
