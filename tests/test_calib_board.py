@@ -1,0 +1,120 @@
+"""calib.board: object points, colouring, detection order (against rendered ground truth), errors."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.board import BoardNotFoundError, CharucoTarget, Checkerboard, DetectOptions, board_texture, detect_board
+from robots.frames import make_T, pose_error
+
+K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
+
+
+def _view(board, T_cam_board, px_per_square=40):
+    """Warp the board's printed face into a 640x480 pinhole view (the homography K [r1 r2 t])."""
+    tex, H_tex = board_texture(board, px_per_square)
+    H = K @ np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1], T_cam_board[:3, 3]]) @ np.linalg.inv(H_tex)
+    return cv2.warpPerspective(tex, H, (640, 480), flags=cv2.INTER_AREA, borderValue=128)
+
+
+def _pose_facing(board, yaw_deg, tilt_deg=20.0, dist=0.6):
+    c = board.object_points().mean(axis=0)
+    R = Rotation.from_euler("zx", [yaw_deg, tilt_deg], degrees=True).as_matrix()
+    return make_T(R, [0.0, 0.0, dist]) @ make_T(np.eye(3), -c)
+
+
+def _pnp(det):
+    ok, rv, tv = cv2.solvePnP(det.object_points, det.corners, K, None)
+    assert ok
+    return make_T(cv2.Rodrigues(rv)[0], tv.ravel())
+
+
+def test_object_points_layout():
+    b = Checkerboard(4, 3, 0.05)
+    P = b.object_points()
+    assert P.shape == (12, 3)
+    # p[j*cols + i] = (i s, j s, 0)
+    np.testing.assert_allclose(P[1 * 4 + 2], [0.10, 0.05, 0.0])
+    np.testing.assert_allclose(P[:, 2], 0.0)
+
+
+def test_colouring_rule_on_texture():
+    b = Checkerboard(5, 4, 0.03)
+    tex, H = board_texture(b, 20)
+    for a in range(-1, b.cols):
+        for c in range(-1, b.rows):
+            u, v, w = H @ [(a + 0.5) * b.square, (c + 0.5) * b.square, 1.0]
+            black = tex[int(v / w), int(u / w)] < 128
+            assert black == b.is_black(a, c)
+    assert b.is_black(-1, -1)
+
+
+@pytest.mark.parametrize("yaw", [0, 90, 180, 270, 35, 215])
+def test_detection_order_matches_board_frame(yaw):
+    """For cols + rows odd (9x6) the order is fixed at any in-plane rotation: PnP recovers the true pose."""
+    b = Checkerboard(9, 6, 0.03)
+    T = _pose_facing(b, yaw)
+    det = detect_board(_view(b, T), b)
+    assert det.corners.shape == (54, 2)
+    e_t, e_r = pose_error(_pnp(det), T)
+    assert e_t < 2e-3  # 2 mm at 0.6 m: a flipped order would be ~0.2 m / 180 deg off
+    assert np.degrees(e_r) < 0.5
+
+
+def test_detection_handedness_fixed_for_mirrored_start():
+    """Viewed from any azimuth the first corner is the board origin and x × y points away from the camera."""
+    b = Checkerboard(7, 4, 0.03)
+    for yaw in (0.0, 120.0, 250.0):
+        T = _pose_facing(b, yaw, tilt_deg=-25.0)
+        det = detect_board(_view(b, T), b)
+        T_est = _pnp(det)
+        assert T_est[2, 2] > 0  # board z points away from the camera
+        assert pose_error(T_est, T)[0] < 2e-3  # mm-level, a wrong order is decimetres off
+
+
+def test_half_turn_ambiguous_board_is_flagged():
+    assert Checkerboard(8, 6, 0.03).half_turn_ambiguous
+    assert not Checkerboard(9, 6, 0.03).half_turn_ambiguous
+
+
+def test_charuco_detection_ids_and_pose():
+    b = CharucoTarget(7, 5, 0.04, 0.03)
+    T = make_T(Rotation.from_euler("zx", [200, 15], degrees=True).as_matrix(), [0.0, 0.0, 0.55]) @ make_T(
+        np.eye(3), [-0.14, -0.10, 0.0]
+    )
+    det = detect_board(_view(b, T, 50), b)
+    assert len(det.ids) >= 20
+    np.testing.assert_allclose(det.object_points, b.object_points()[det.ids])
+    e_t, e_r = pose_error(_pnp(det), T)
+    assert e_t < 2e-3 and np.degrees(e_r) < 0.5  # ids make the pose unique at any rotation
+
+
+def test_not_found_raises_with_advice():
+    b = Checkerboard(9, 6, 0.03)
+    blank = np.full((480, 640, 3), 127, np.uint8)
+    with pytest.raises(BoardNotFoundError, match="inner corners"):
+        detect_board(blank, b)
+    with pytest.raises(BoardNotFoundError, match="ChArUco"):
+        detect_board(blank, CharucoTarget(5, 4, 0.04, 0.03))
+    # wrong corner count (squares instead of inner corners) is also "not found"
+    img = _view(b, _pose_facing(b, 0))
+    with pytest.raises(BoardNotFoundError):
+        detect_board(img, Checkerboard(10, 7, 0.03))
+
+
+def test_sb_method_and_bad_inputs():
+    b = Checkerboard(9, 6, 0.03)
+    T = _pose_facing(b, 10)
+    det = detect_board(_view(b, T), b, DetectOptions(method="sb"))
+    assert pose_error(_pnp(det), T)[0] < 2e-3  # same order as the classic detector
+    with pytest.raises(ValueError, match="method"):
+        detect_board(_view(b, T), b, DetectOptions(method="magic"))
+    with pytest.raises(ValueError, match="inner corners"):
+        Checkerboard(1, 5, 0.03)
+    with pytest.raises(ValueError, match="metres"):
+        Checkerboard(9, 6, -1.0)
+    with pytest.raises(ValueError, match="dictionary"):
+        CharucoTarget(5, 4, 0.04, 0.03, "DICT_NOPE")

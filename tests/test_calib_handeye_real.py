@@ -1,0 +1,151 @@
+"""calib.handeye on real data: Tabb's Dataset 1 (OpenCV's regression data, with Tabb's reference solution) and
+the ETH-ASL robot-arm pose streams (methods agree; inverted camera poses are caught)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation, Slerp
+
+from calib.handeye import METHODS, calibrate_hand_eye, motion_quality, tsai_lenz
+from robots.frames import T_from_translation_quat_xyzw, inv_T, make_T, pose_error, rotation_angle
+
+DATA = Path(__file__).parent / "data"
+
+
+def _orthonormal(R):
+    U, _, Vt = np.linalg.svd(R)
+    return U @ Vt
+
+
+def load_tabb():
+    """T_base_tool (88, 4, 4) mm, T_cam_target (88, 4, 4) mm, reference T_tool_cam and T_base_target (mm).
+
+    robot_cali.txt holds B_i = base -> hand (T_tool_base), printed to 6 decimals, so it is re-orthonormalised;
+    Tabb's model is A_i X = Z B_i with A_i = T_cam_target, X = T_target_base, Z = T_cam_tool (SOURCE.md).
+    """
+    d = DATA / "tabb-rwhec-dataset1"
+    tok = (d / "robot_cali.txt").read_text().split()
+    n = int(tok[0])
+    B = np.array(tok[1 : 1 + 16 * n], dtype=float).reshape(n, 4, 4)
+    T_tool_base = np.array([make_T(_orthonormal(b[:3, :3]), b[:3, 3]) for b in B])
+    Tc = []
+    for line in (d / "cali.txt").read_text().splitlines()[1:]:
+        if line.strip():
+            v = np.array(line.split()[1:], dtype=float)
+            Tc.append(make_T(_orthonormal(v[9:18].reshape(3, 3)), v[18:21]))
+    ref = (d / "rwhe_AA_RPI_transformations.txt").read_text().split()
+    X = np.array(ref[1:17], dtype=float).reshape(4, 4)
+    Z = np.array(ref[19:35], dtype=float).reshape(4, 4)
+    X = make_T(_orthonormal(X[:3, :3]), X[:3, 3])
+    Z = make_T(_orthonormal(Z[:3, :3]), Z[:3, 3])
+    return inv_T(T_tool_base), np.array(Tc), inv_T(Z), inv_T(X)
+
+
+def load_ethz(n: int = 40):
+    """Hand poses SLERP-ed to ``n`` evenly spread camera timestamps; camera rows are T_target_cam (m)."""
+    d = DATA / "ethz-asl-handeye-robot-arm"
+    h = np.loadtxt(d / "robot_arm_complete_bag_color_and_ir_base_link_sr300_hinge.csv", delimiter=",")
+    c = np.loadtxt(d / "robot_arm_complete_bag_color_and_ir_target_ir.csv", delimiter=",")
+    h = h[np.argsort(h[:, 0])]
+    h = h[np.unique(h[:, 0], return_index=True)[1]]
+    c = c[(c[:, 0] > h[0, 0]) & (c[:, 0] < h[-1, 0])]
+    c = c[np.linspace(0, len(c) - 1, n).round().astype(int)]
+    R = Slerp(h[:, 0], Rotation.from_quat(h[:, 4:8]))(c[:, 0]).as_matrix()
+    t = np.column_stack([np.interp(c[:, 0], h[:, 0], h[:, k]) for k in (1, 2, 3)])
+    Tg = np.array([make_T(Ri, ti) for Ri, ti in zip(R, t, strict=True)])
+    T_target_cam = np.array([T_from_translation_quat_xyzw(r[1:4], r[4:8] / np.linalg.norm(r[4:8])) for r in c])
+    return Tg, T_target_cam
+
+
+@pytest.fixture(scope="module")
+def tabb():
+    return load_tabb()
+
+
+def test_tabb_tsai_equals_opencv(tabb):
+    Tg, Tc, _, _ = tabb
+    R, t = cv2.calibrateHandEye(
+        Tg[:, :3, :3], Tg[:, :3, 3], Tc[:, :3, :3], Tc[:, :3, 3], method=cv2.CALIB_HAND_EYE_TSAI
+    )
+    e_t, e_r = pose_error(tsai_lenz(Tg, Tc), make_T(R, t.ravel()))
+    assert e_t < 1e-6 * 1000 and e_r < 1e-6  # 1e-6 m in this data's mm
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_tabb_every_method_against_tabbs_reference(tabb, method):
+    """Compared with Tabb's reprojection-error solution (rwhe_AA_RPI), OpenCV's own test tolerance:
+    1 deg and 50 mm. The reference is not ground truth; OpenCV's methods are 40-46 mm / 0.3-0.6 deg from it."""
+    Tg, Tc, X_ref, Y_ref = tabb
+    r = calibrate_hand_eye(Tg, Tc, method)
+    e_t, e_r = pose_error(r.T_tool_cam, X_ref)
+    assert e_t < 50.0 and np.degrees(e_r) < 1.0
+    e_t, e_r = pose_error(r.T_base_target, Y_ref)
+    assert e_t < 50.0 and np.degrees(e_r) < 1.0
+    if method == "refined":
+        # robust refinement lands nearer Tabb's (reprojection-based) reference than any closed form
+        assert e_t < 40.0 and np.degrees(pose_error(r.T_tool_cam, X_ref)[1]) < 0.3
+
+
+def test_tabb_quality_report(tabb):
+    Tg, Tc, _, _ = tabb
+    q = motion_quality(Tg, Tc)
+    assert q.ok and q.axis_spread > 0.3 and q.fit_deg < 1.0  # a good real data set
+    q_inv = motion_quality(Tg, inv_T(Tc))
+    assert not q_inv.ok  # fed the wrong way round: caught
+
+
+@pytest.fixture(scope="module")
+def ethz():
+    return load_ethz()
+
+
+def test_ethz_methods_agree(ethz):
+    Tg, T_target_cam = ethz
+    Tc = inv_T(T_target_cam)
+    res = {m: calibrate_hand_eye(Tg, Tc, m) for m in METHODS}
+    Ts = [r.T_tool_cam for r in res.values()]
+    rot = max(np.degrees(rotation_angle(a[:3, :3], b[:3, :3])) for a in Ts for b in Ts)
+    trans = max(np.linalg.norm(a[:3, 3] - b[:3, 3]) for a in Ts for b in Ts)
+    assert rot < 0.6  # deg; the streams are unsynchronised (median angle mismatch ~0.3 deg)
+    assert trans < 0.015  # m
+    np.testing.assert_allclose(res["park"].T_tool_cam[:3, 3], [0.0003, -0.0193, -0.0008], atol=5e-3)  # SOURCE.md
+
+
+def test_ethz_inverted_camera_poses_are_caught(ethz):
+    """The file holds the camera pose in the target frame; using it as target2cam must not be solved silently."""
+    Tg, T_target_cam = ethz
+    q = motion_quality(Tg, T_target_cam)
+    assert not q.ok and q.fit_deg > 5.0
+    assert q.fit_alternatives_deg["camera inverted"] < 1.0
+    with pytest.raises(ValueError, match="camera poses look inverted"):
+        calibrate_hand_eye(Tg, T_target_cam)
+
+
+@pytest.mark.realdata
+def test_tabb_corner_detection_matches_opencv_extrinsics(shared_data):
+    """Our detector on two of Tabb's images gives the board poses of OpenCV's cali.txt (to ~1 mm at 2 m)."""
+    from calib.bench import pnp
+    from calib.board import Checkerboard, detect_board
+    from robots.camera import CameraIntrinsics
+
+    d = shared_data / "tabb-rwhec-dataset1"
+    lines = (d / "opencv_extra_testdata" / "cali.txt").read_text().splitlines()[1:3]
+    board = Checkerboard(8, 6, 28.5)  # mm, like the data
+    for line in lines:
+        name, *vals = line.split()
+        v = np.array(vals, dtype=float)
+        intr = CameraIntrinsics(v[:9].reshape(3, 3), 640, 480, v[21:26])
+        img = cv2.imread(
+            str(d / "images" / name.replace("image", "image0") if len(name) == 10 else d / "images" / name)
+        )
+        det = detect_board(img, board)
+        T = pnp(intr, det.corners, det.object_points)
+        T_ref = make_T(_orthonormal(v[9:18].reshape(3, 3)), v[18:21])
+        # 8x6 is half-turn ambiguous: accept the reference or its half turn about the board centre
+        flip = make_T(np.diag([-1.0, -1.0, 1.0]), [7 * 28.5, 5 * 28.5, 0.0])
+        e = min(pose_error(T, T_ref)[0], pose_error(T @ flip, T_ref)[0])
+        assert e < 5.0  # mm at ~2 m
