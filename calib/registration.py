@@ -1,0 +1,213 @@
+"""Stereo-to-base registration: where the fixed stereo camera is in the robot's base frame.
+
+Route 1 (the paper's): a board seen at the same time by the eye-in-hand camera and by the stereo camera gives,
+for each robot pose i,
+
+    T_base_stereo_i = T_base_tool_i @ T_tool_cam @ T_cam_board_i @ inv(T_stereo_board_i)
+
+and the estimates are averaged on SE(3) (``robots.frames.average_T``: chordal rotation mean, mean translation),
+with the spread reported and outlying observations dropped.
+
+Route 2 (``AX = ZB``): the board is carried by the gripper and only the stereo camera sees it; OpenCV's
+``calibrateRobotWorldHandEye`` (Shah 2013 / Li et al. 2010) solves for ``T_base_stereo`` and ``T_tool_board``
+together.
+
+The stereo frame is the LEFT camera (README, "Conventions"). Lengths in metres (any unit works: translations
+are scaled to the data before OpenCV is called); reports in mm and degrees.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from calib.camera import StereoCalibration
+from robots.frames import as_T, as_Ts, average_T, inv_T, make_T
+
+__all__ = [
+    "AXZBResult",
+    "RegistrationOptions",
+    "RegistrationResult",
+    "register_stereo",
+    "register_stereo_axzb",
+    "stereo_board_pose",
+]
+
+
+@dataclass(frozen=True)
+class RegistrationOptions:
+    """``reject_factor``: drop observations whose translation or rotation deviation from the mean exceeds
+    ``reject_factor`` x the robust spread (1.4826 MAD), floored at ``min_spread_m`` / ``min_spread_rad``."""
+
+    reject_outliers: bool = True
+    reject_factor: float = 4.0
+    min_spread_m: float = 2e-4
+    min_spread_rad: float = 2e-4
+
+
+@dataclass(frozen=True)
+class RegistrationResult:
+    """``T_base_stereo`` (4, 4); ``samples`` (N, 4, 4) the per-observation estimates; per-sample deviation from
+    the mean ``dev_mm`` (N,) and ``dev_deg`` (N,); ``std_mm`` (3,) per axis and ``std_deg`` over the used
+    samples; ``rejected`` sample indices."""
+
+    T_base_stereo: NDArray[np.float64]
+    samples: NDArray[np.float64]
+    dev_mm: NDArray[np.float64]
+    dev_deg: NDArray[np.float64]
+    std_mm: NDArray[np.float64]
+    std_deg: float
+    rejected: tuple[int, ...]
+
+    @property
+    def used(self) -> tuple[int, ...]:
+        return tuple(i for i in range(len(self.samples)) if i not in self.rejected)
+
+
+def _deviations(Ts: NDArray[np.float64], T_mean: NDArray[np.float64]) -> tuple[NDArray, NDArray]:
+    dt = np.linalg.norm(Ts[:, :3, 3] - T_mean[:3, 3], axis=1)
+    dr = Rotation.from_matrix(np.swapaxes(Ts[:, :3, :3], 1, 2) @ T_mean[:3, :3]).magnitude()
+    return dt, dr
+
+
+def register_stereo(
+    T_base_tool: ArrayLike,
+    T_tool_cam: ArrayLike,
+    T_cam_board: ArrayLike,
+    T_stereo_board: ArrayLike,
+    options: RegistrationOptions | None = None,
+) -> RegistrationResult:
+    """``T_base_stereo`` from N simultaneous observations of one board (the paper's registration).
+
+    ``T_base_tool`` (N, 4, 4) robot poses, ``T_tool_cam`` (4, 4) hand-eye result, ``T_cam_board`` (N, 4, 4) board
+    in the eye-in-hand camera, ``T_stereo_board`` (N, 4, 4) or (4, 4) board in the stereo (left) camera (one
+    pose when the board and the rig did not move). Raises ``ValueError`` on mismatched inputs.
+    """
+    opts = options or RegistrationOptions()
+    Tg = as_Ts(T_base_tool, "T_base_tool")
+    X = as_T(T_tool_cam, "T_tool_cam")
+    Tc = as_Ts(T_cam_board, "T_cam_board")
+    Ts_in = np.asarray(T_stereo_board, dtype=np.float64)
+    Ts = np.broadcast_to(as_T(Ts_in, "T_stereo_board"), Tc.shape) if Ts_in.ndim == 2 else as_Ts(Ts_in, "T_stereo_board")
+    if not (len(Tg) == len(Tc) == len(Ts)):
+        raise ValueError(f"got {len(Tg)} robot poses, {len(Tc)} camera board poses and {len(Ts)} stereo board poses")
+    if len(Tg) < 1:
+        raise ValueError("registration needs at least one observation (better 5-10 robot poses)")
+    samples = Tg @ X @ Tc @ inv_T(Ts)  # T_base_stereo_i = T_base_tool T_tool_cam T_cam_board inv(T_stereo_board)
+    used = np.arange(len(samples))
+    T = average_T(samples)
+    if opts.reject_outliers and len(samples) >= 4:
+        for _ in range(3):
+            dt, dr = _deviations(samples[used], T)
+            st = max(1.4826 * float(np.median(dt)), opts.min_spread_m)
+            sr = max(1.4826 * float(np.median(dr)), opts.min_spread_rad)
+            keep = used[(dt <= opts.reject_factor * st) & (dr <= opts.reject_factor * sr)]
+            if len(keep) == len(used) or len(keep) < max(2, len(samples) // 2):
+                break
+            used = keep
+            T = average_T(samples[used])
+    dt_all, dr_all = _deviations(samples, T)
+    std_mm = samples[used, :3, 3].std(axis=0, ddof=1) * 1000.0 if len(used) > 1 else np.zeros(3)
+    std_deg = float(np.degrees(np.sqrt(np.mean(dr_all[used] ** 2)))) if len(used) > 1 else 0.0
+    rejected = tuple(int(i) for i in np.setdiff1d(np.arange(len(samples)), used))
+    return RegistrationResult(T, samples, dt_all * 1000.0, np.degrees(dr_all), std_mm, std_deg, rejected)
+
+
+def stereo_board_pose(
+    stereo: StereoCalibration,
+    corners_left: ArrayLike,
+    corners_right: ArrayLike | None,
+    object_points: ArrayLike,
+) -> tuple[NDArray[np.float64], float]:
+    """Board pose ``T_stereo_board`` (4, 4) in the left camera from both images, and the RMS reprojection (px).
+
+    Left-camera PnP, then a joint least-squares over the reprojection errors of both cameras through the
+    calibrated ``T_right_left`` (the right camera adds the depth information a single view lacks).
+    ``corners_right`` None uses the left view only. Corners (N, 2) px correspond row by row to
+    ``object_points`` (N, 3).
+    """
+    P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
+    cl = np.asarray(corners_left, dtype=np.float64).reshape(-1, 2)
+    L, R = stereo.left, stereo.right
+    ok, rv, tv = cv2.solvePnP(P, cl, L.K, L.dist)
+    if not ok:
+        raise ValueError("solvePnP failed on the left-camera corners")
+    if corners_right is None:
+        proj, _ = cv2.projectPoints(P, rv, tv, L.K, L.dist)
+        rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - cl) ** 2, axis=1))))
+        return make_T(cv2.Rodrigues(rv)[0], tv.reshape(3)), rms
+    cr = np.asarray(corners_right, dtype=np.float64).reshape(-1, 2)
+    if cr.shape != cl.shape:
+        raise ValueError(f"left and right corners differ in shape: {cl.shape} vs {cr.shape}")
+    Trl = np.asarray(stereo.T_right_left, dtype=np.float64)
+    rv_rl = cv2.Rodrigues(Trl[:3, :3])[0].reshape(3)
+
+    def fun(p: NDArray[np.float64]) -> NDArray[np.float64]:
+        pl, _ = cv2.projectPoints(P, p[:3], p[3:], L.K, L.dist)
+        # right camera: compose T_right_left @ T_left_board
+        rr, tr = cv2.composeRT(p[:3], p[3:], rv_rl, Trl[:3, 3])[:2]
+        pr, _ = cv2.projectPoints(P, rr, tr, R.K, R.dist)
+        return np.concatenate([(pl.reshape(-1, 2) - cl).ravel(), (pr.reshape(-1, 2) - cr).ravel()])
+
+    sol = least_squares(fun, np.concatenate([rv.ravel(), tv.ravel()]), method="lm")
+    rms = float(np.sqrt(np.mean(sol.fun.reshape(-1, 2) ** 2) * 2))
+    return make_T(cv2.Rodrigues(sol.x[:3])[0], sol.x[3:]), rms
+
+
+@dataclass(frozen=True)
+class AXZBResult:
+    """Board carried by the gripper, seen by the stereo camera: ``T_base_stereo`` and ``T_tool_board`` (4, 4);
+    per-sample residuals of ``T_base_tool_i T_tool_board = T_base_stereo T_stereo_board_i`` (mm, deg)."""
+
+    T_base_stereo: NDArray[np.float64]
+    T_tool_board: NDArray[np.float64]
+    residual_mm: NDArray[np.float64]
+    residual_deg: NDArray[np.float64]
+    method: str
+
+
+def register_stereo_axzb(T_base_tool: ArrayLike, T_stereo_board: ArrayLike, method: str = "shah") -> AXZBResult:
+    """``AX = ZB`` registration with OpenCV's ``calibrateRobotWorldHandEye`` (method "shah" or "li").
+
+    OpenCV solves ``T_cam_world T_world_base = T_cam_gripper T_gripper_base`` for a camera on the gripper
+    looking at a fixed world target. With the board on the gripper and a fixed camera the roles swap: the
+    board plays OpenCV's camera and the stereo rig its world, so ``world2cam = inv(T_stereo_board)`` and
+    ``base2gripper = inv(T_base_tool)``; OpenCV's ``base2world`` is then ``T_stereo_base`` and ``gripper2cam``
+    is ``T_board_tool``. Translations are divided by the data scale first (Li's solver is not unit-free).
+    """
+    methods = {"shah": cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH, "li": cv2.CALIB_ROBOT_WORLD_HAND_EYE_LI}
+    if method not in methods:
+        raise ValueError(f"unknown AX=ZB method {method!r}; use 'shah' or 'li'")
+    Tg = as_Ts(T_base_tool, "T_base_tool")
+    Ts = as_Ts(T_stereo_board, "T_stereo_board")
+    if len(Tg) != len(Ts) or len(Tg) < 3:
+        raise ValueError(f"need >= 3 paired robot and board poses (got {len(Tg)} and {len(Ts)}); use 10-20")
+    s = float(np.median(np.linalg.norm(Ts[:, :3, 3], axis=1))) or 1.0
+    A = inv_T(Ts)  # world2cam
+    B = inv_T(Tg)  # base2gripper
+    try:
+        R_bw, t_bw, R_gc, t_gc = cv2.calibrateRobotWorldHandEye(
+            A[:, :3, :3].copy(),
+            (A[:, :3, 3] / s).copy(),
+            B[:, :3, :3].copy(),
+            (B[:, :3, 3] / s).copy(),
+            method=methods[method],
+        )
+    except cv2.error as e:
+        raise ValueError(f"calibrateRobotWorldHandEye ({method}) failed: {e.err}; check the poses") from None
+    T_stereo_base = make_T(R_bw, np.asarray(t_bw).reshape(3) * s)
+    T_board_tool = make_T(R_gc, np.asarray(t_gc).reshape(3) * s)
+    Tbs, Ttb = inv_T(T_stereo_base), inv_T(T_board_tool)
+    E = inv_T(Tbs @ Ts) @ Tg @ Ttb
+    return AXZBResult(
+        Tbs,
+        Ttb,
+        np.linalg.norm(E[:, :3, 3], axis=1) * 1000.0,
+        np.degrees(Rotation.from_matrix(E[:, :3, :3]).magnitude()),
+        method,
+    )
