@@ -123,7 +123,9 @@ class UROptions:
     call_timeout_s: a request to the child must be answered within this.
     sampler_timeout_s: the child's state sampler (1 kHz) must have published within this, else it is hung.
     rtde_frequency_hz: RTDE output rate (500 on e-Series, 125 on CB3).
-    stale_cycles: the robot timestamp may stand still for this many RTDE cycles before the data is stale.
+    stale_cycles: the robot timestamp may stand still for this many RTDE cycles before the data is stale
+        (3 = 6 ms at 500 Hz, for a real controller and a machine following ur_rtde's real-time advice; raise it
+        on a loaded machine without real-time priority, where scheduling alone can delay samples that long).
     watchdog_hz: robot-side RTDE watchdog (``setWatchdog``); 0 disables it (not recommended).
     servo_lookahead_s, servo_gain: passed to ``servoJ`` (ur_rtde ranges 0.03..0.2 s, 100..2000).
     stop_deceleration: rad/s^2 of ``stopJ`` on stop/close.
@@ -406,16 +408,20 @@ class _Child:
             self.kill()
             raise
 
-    def read(self) -> tuple[float, float, float, list[float], int, int] | None:
-        """(sampled_at, timestamp, ts_since, values[24], safety_bits, status_bits), or None before the first sample."""
-        for _ in range(1000):  # a write takes microseconds; bounded so a dead writer cannot trap us
+    def read(self, timeout_s: float) -> tuple[float, float, float, list[float], int, int] | None:
+        """(sampled_at, timestamp, ts_since, values[24], safety_bits, status_bits); None before the first sample
+        or when no consistent copy could be taken within ``timeout_s`` (a writer stuck mid-write)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
             seq = self.shared[_SEQ]
             vals = self.shared[:]
             if seq == vals[_SEQ] and int(seq) % 2 == 0:
                 if seq == 0:
                     return None
                 return vals[_SAMPLED], vals[_TS], vals[_TS_SINCE], vals, int(vals[_SBITS]), int(vals[_RBITS])
-        return None
+            if time.monotonic() > deadline:
+                return None
+            time.sleep(1e-4)  # the writer was preempted mid-write (it shares its GIL with ur_rtde calls)
 
     def request(self, timeout_s: float, health: Any, *req: Any) -> Any:
         try:
@@ -578,7 +584,7 @@ class URDriver:
         self._child = child
         self._servo_last = None
         deadline = time.monotonic() + self.options.call_timeout_s
-        while child.read() is None:  # the sampler publishes within a millisecond of the interfaces existing
+        while child.read(0.01) is None:  # the sampler publishes within a millisecond of the interfaces existing
             if time.monotonic() > deadline:
                 raise self._latch(
                     SafetyStatus.DISCONNECTED,
@@ -683,12 +689,13 @@ class URDriver:
         self._raise_if_latched()
         if self._child is None:
             raise RobotConnectionError(f"not connected to {self.host}: call connect()")
-        raw = self._child.read()
+        raw = self._child.read(self.options.sampler_timeout_s)
         now = time.monotonic()
         if raw is None:
             raise self._latch(
                 SafetyStatus.DISCONNECTED,
-                f"the state shared by the ur_rtde process for {self.host} is unreadable",
+                f"the ur_rtde process for {self.host} left its shared state mid-write for "
+                f"{self.options.sampler_timeout_s:.2f} s (hung); it was killed",
                 RobotConnectionError,
             )
         sampled, ts, since, vals, sbits, rbits = raw

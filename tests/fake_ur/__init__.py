@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import itertools
 import json
+import os
 import subprocess
 import sys
 import time
@@ -14,8 +16,9 @@ SERVER = Path(__file__).with_name("server.py")
 class FakeUR:
     """Start ``server.py`` on ``host`` as a child process; ``control()`` sends it one fault/query command."""
 
-    def __init__(self, host: str, *, lifetime: float = 60.0, silent: bool = False) -> None:
+    def __init__(self, host: str, *, lifetime: float = 60.0, silent: bool = False, pose_error_m: float = 0.0) -> None:
         args = [sys.executable, str(SERVER), "--host", host, "--lifetime", str(lifetime)]
+        args += ["--pose-error-m", str(pose_error_m)]
         if silent:
             args.append("--silent")
         self.host = host
@@ -59,3 +62,15 @@ def wait_until(pred, timeout: float, period: float = 0.01) -> bool:
             return True
         time.sleep(period)
     return bool(pred())
+
+
+_HOSTS = itertools.count(10)
+
+
+def next_host() -> str:
+    """A fresh loopback address per call (127.P.0.N, P from this process id), so no two fakes or tests share
+    an address: ur_rtde's ports are fixed, and a just-closed port lingers in TIME_WAIT."""
+    n = next(_HOSTS)
+    if n > 250:
+        raise RuntimeError("ran out of loopback addresses for fake UR controllers in this process")
+    return f"127.{20 + os.getpid() % 200}.0.{n}"

@@ -135,7 +135,7 @@ def rtde_type(name: str) -> str:
     return "NOT_FOUND"
 
 
-def _tool_pose_function():
+def _tool_pose_function(error_m: float = 0.0):
     """Return ``q -> [x, y, z, rx, ry, rz]`` of URDF ``tool0`` in URDF ``base`` (the controller's base)."""
     import pinocchio as pin
     from scipy.spatial.transform import Rotation
@@ -157,7 +157,8 @@ def _tool_pose_function():
         pin.framesForwardKinematics(model, data, np.asarray(q, dtype=np.float64))
         T_base_tool = data.oMf[base_id].actInv(data.oMf[tool_id])
         rotvec = Rotation.from_matrix(T_base_tool.rotation).as_rotvec()
-        return [*T_base_tool.translation.tolist(), *rotvec.tolist()]
+        t = T_base_tool.translation + np.array([0.0, 0.0, error_m])  # a robot that is not the URDF's
+        return [*t.tolist(), *rotvec.tolist()]
 
     return pose
 
@@ -249,7 +250,7 @@ def _trapezoid(t: float, D: float, v: float, a: float) -> tuple[float, bool]:
 
 
 class FakeController:
-    def __init__(self, host: str, lifetime: float, q0: tuple[float, ...]) -> None:
+    def __init__(self, host: str, lifetime: float, q0: tuple[float, ...], pose_error_m: float = 0.0) -> None:
         if not host.startswith("127."):
             raise ValueError(f"the fake controller binds to loopback addresses only, not {host!r}")
         self.host = host
@@ -257,7 +258,7 @@ class FakeController:
         self.lock = threading.RLock()
         self.stop_event = threading.Event()
         self.arm = Arm(q0)
-        self.tool_pose = _tool_pose_function()
+        self.tool_pose = _tool_pose_function(pose_error_m)
         self.t0 = time.monotonic()
         self.timestamp = 0.0
         self.silent = False
@@ -716,8 +717,9 @@ def main() -> int:
     p.add_argument("--host", default="127.0.0.2", help="loopback address to bind (127.x.x.x only)")
     p.add_argument("--lifetime", type=float, default=120.0, help="exit after this many seconds")
     p.add_argument("--silent", action="store_true", help="accept connections but never answer")
+    p.add_argument("--pose-error-m", type=float, default=0.0, help="offset the reported TCP height (m)")
     args = p.parse_args()
-    fake = FakeController(args.host, args.lifetime, HOME_Q)
+    fake = FakeController(args.host, args.lifetime, HOME_Q, args.pose_error_m)
     fake.silent = args.silent
     fake.run()
     return 0
