@@ -1,0 +1,1037 @@
+"""Repeated approach-and-grasp trials on the simulated cell, recorded, replayable, measured against the truth.
+
+The paper's Table V (Oleari et al., MARIS) reports Δθ, the angle between the cylinder axis and the image
+y axis seen by the eye-in-hand camera at the stereo-guided viewpoint: 2.09° ± 1.71° over 15 real trials.
+:func:`run_trials` repeats the whole chain (stereo detection -> registration -> viewpoint -> eye-in-hand
+confirmation -> grasp) on randomized cylinder placements with ESTIMATED calibrations, records every trial
+(images, poses, detections, one JSON line each, appended as taken), and reports Δθ next to the paper's row
+with the error of every stage against the simulator's hidden truth. :func:`replay_trials` re-runs the
+wrist perception offline on the recorded images with other settings.
+
+This module is the simulator's side of the experiment: it reads the hidden truth, but only to score the
+results and to model contact between the fingers and the cylinder; :class:`approach.grasp.GraspSequence`
+itself never sees it. Metres and radians inside; degrees and millimetres in reports.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from approach.alignment import (
+    NotDetectedError,
+    axis_line_from_contours,
+    delta_theta_from_lines,
+    project_cylinder_contours,
+    true_delta_theta,
+)
+from approach.grasp import (
+    CellCalibration,
+    CylinderEstimate,
+    GraspOptions,
+    GraspResult,
+    GraspSequence,
+    StereoPerception,
+    WristObservation,
+    WristPerception,
+    detector_wrist_perception,
+)
+from robots.frames import average_T, inv_T, make_T, pose_error
+
+__all__ = [
+    "LAB_AIR",
+    "PAPER_TABLE_V",
+    "CalibrationReport",
+    "StageErrors",
+    "TrialRecord",
+    "TrialsOptions",
+    "TrialsReport",
+    "TruthNoise",
+    "ReplayReport",
+    "calibrate_cell",
+    "detector_stereo_perception",
+    "load_calibration",
+    "replay_trials",
+    "run_trials",
+    "save_calibration",
+    "sim_contact_model",
+    "table_v_markdown",
+    "truth_calibration",
+    "truth_stereo_perception",
+    "truth_wrist_perception",
+]
+
+# Oleari et al. (MARIS), Table V: Δθ over 15 trials in the lab, mean and standard deviation in degrees.
+PAPER_TABLE_V = (2.09, 1.71)
+
+
+def _lab_air() -> Any:
+    from robots.sim.water import WaterModel
+
+    # In-air lab preset with a real sensor's noise: read noise ~2 counts, shot noise, slight vignetting.
+    return WaterModel(name="lab-air", read_noise=2.0, shot_noise=0.1, vignetting=0.1)
+
+
+LAB_AIR = _lab_air()
+
+
+@dataclass(frozen=True)
+class TruthNoise:
+    """Noise of the ground-truth perception stubs (debugging mode): axis direction (rad, per component),
+    centre (m, per axis), radius (m), contour lines (px, endpoint displacement)."""
+
+    axis_rad: float = float(np.deg2rad(0.5))
+    point_m: float = 0.003
+    radius_m: float = 0.001
+    line_px: float = 0.3
+
+
+@dataclass(frozen=True)
+class TrialsOptions:
+    """Settings of :func:`run_trials`.
+
+    perception: "detectors" (detect.pipeline mono detector and the stereo pipeline) or "truth" (stubs built
+        from the simulator's truth plus :class:`TruthNoise`, for debugging the chain without the detectors).
+    water: water model of the cell (default: :data:`LAB_AIR`). radius_m / length_m: the target pipe
+        (its diameter must fit the 85 mm gripper). known_radius: give the mono stage the nominal radius.
+    record: write images and JSON lines. n_handeye_views / n_stereo_views: views for calibrating the cell.
+    """
+
+    perception: str = "detectors"
+    water: Any = LAB_AIR
+    radius_m: float = 0.03
+    length_m: float = 0.5
+    known_radius: bool = True
+    grasp: GraspOptions = GraspOptions()
+    truth_noise: TruthNoise = TruthNoise()
+    record: bool = True
+    n_handeye_views: int = 15
+    n_stereo_views: int = 10
+    detect_config: Any = None
+    stereo_options: Any = None
+
+    def __post_init__(self) -> None:
+        if self.perception not in ("detectors", "truth"):
+            raise ValueError(f"perception must be 'detectors' or 'truth', got {self.perception!r}")
+
+
+# ---------------------------------------------------------------------------------------- calibration
+@dataclass(frozen=True)
+class CalibrationReport:
+    """Errors of the estimated calibration against the truth: hand-eye and registration (mm, deg)."""
+
+    handeye_mm: float
+    handeye_deg: float
+    registration_mm: float
+    registration_deg: float
+    wrist_rms_px: float
+    stereo_rms_px: float
+    seconds: float
+    files: dict[str, str] = field(default_factory=dict)
+
+
+def truth_calibration(cell: Any) -> CellCalibration:
+    """The cell's hidden truth as a calibration (debugging only: never for reported results)."""
+    from calib.camera import StereoCalibration
+
+    tr = cell.truth
+    st = cell.stereo
+    stereo = StereoCalibration(st.left_intrinsics, st.right_intrinsics, tr.T_right_left)
+    return CellCalibration(tr.T_flange_cam, tr.T_base_stereo, cell.eye_in_hand.intrinsics, stereo, source="truth")
+
+
+def _board_views_around(T_base_cam_center: NDArray, target: NDArray, n: int, rng: np.random.Generator) -> NDArray:
+    """Board poses ``T_base_board`` (n, 4, 4) held in front of a camera: 0.7-1.1 of the camera-target distance,
+    tilted up to ±35° and rolled ±30°, printed side towards the camera (the board's z points away from it)."""
+    from scipy.spatial.transform import Rotation
+
+    C = T_base_cam_center[:3, 3]
+    R_cam = T_base_cam_center[:3, :3]
+    dist = float(np.linalg.norm(target - C))
+    out = np.empty((n, 4, 4))
+    for k in range(n):
+        d = dist * rng.uniform(0.55, 0.8)
+        lateral = R_cam @ np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.08, 0.08), 0.0]) * d
+        centre = C + d * R_cam[:, 2] + lateral
+        tilt = Rotation.from_rotvec(
+            np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.5, 0.5)])
+        ).as_matrix()
+        R_board = R_cam @ tilt  # board z along the camera's z: printed face looks back at the camera
+        out[k] = make_T(R_board, centre)
+    return out
+
+
+def calibrate_cell(
+    cell: Any,
+    rng: np.random.Generator | int | None = 0,
+    *,
+    n_handeye_views: int = 15,
+    n_stereo_views: int = 10,
+    out_dir: str | os.PathLike | None = None,
+) -> tuple[CellCalibration, CalibrationReport]:
+    """Calibrate the simulated cell as a lab would, with the :mod:`calib` package (never the truth).
+
+    1. Eye-in-hand: the arm views the floor board from ``n_handeye_views`` poses (planned with the NOMINAL
+       camera mounting, ``calib.bench.plan_view_poses``); Zhang intrinsics (``calibrate_camera``) and the
+       refined hand-eye calibration (``calibrate_hand_eye``, Tsai-Lenz initialised) from the detected corners.
+    2. Stereo pair: a board held at ``n_stereo_views`` poses in front of the rig (``calibrate_stereo``).
+    3. Registration (paper Sec. IV-B): ``T_base_stereo = T_base_flange T_flange_cam T_cam_board T_stereo_board^-1``
+       for the floor board, averaged on SE(3) over the eye-in-hand views.
+    With ``out_dir``, writes ``handeye.yaml``, ``registration.yaml``, ``wrist.yaml`` (camera_info),
+    ``stereo/left.yaml``, ``stereo/right.yaml`` and ``stereo/extrinsics.yaml`` (T_right_left).
+    """
+    from calib.bench import plan_view_poses, pnp
+    from calib.board import BoardNotFoundError, DetectOptions, detect_board
+    from calib.camera import calibrate_camera, calibrate_stereo
+    from calib.handeye import calibrate_hand_eye
+    from robots.sim.cell import NOMINAL_T_FLANGE_CAM
+    from robots.sim.scene import BoardPlacement
+
+    t0 = time.perf_counter()
+    g = np.random.default_rng(rng)
+    arm, model = cell.arm, cell.arm.model
+    # OpenCV's sector-based detector: the "classic" path's half-turn fix misorders the floor board seen
+    # obliquely by the stereo pair (a 180 deg registration error on seed 0), "sb" orders it right.
+    det_opt = DetectOptions(method="sb")
+    bp = cell.board
+    if bp is None:
+        raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
+    board = bp.board
+    x0, x1, y0, y1 = bp.printed_extent()
+    centre_board = np.array([(x0 + x1) / 2 - board.square, (y0 + y1) / 2 - board.square, 0.0])
+    q_home = arm.joint_positions()
+
+    # 1. eye-in-hand views of the floor board
+    T_views = plan_view_poses(bp.T_base_board, centre_board, n_handeye_views + 6, g, distance_m=(0.3, 0.45))
+    flange, corners, objp = [], [], []
+    for T_bc in T_views:
+        if len(flange) == n_handeye_views:
+            break
+        try:
+            q = model.ik(T_bc @ inv_T(NOMINAL_T_FLANGE_CAM), q_near=q_home)
+            arm.move_joints(q)
+        except Exception:  # noqa: BLE001 - an unreachable or refused view is skipped, as at the bench
+            continue
+        img = cell.eye_in_hand.grab().image
+        try:
+            det = detect_board(img, board, det_opt)
+        except BoardNotFoundError:
+            continue
+        flange.append(arm.flange_pose())
+        corners.append(det.corners)
+        objp.append(det.object_points)
+    arm.move_joints(q_home)
+    if len(flange) < 6:
+        raise ValueError(f"the board was seen in only {len(flange)} eye-in-hand views; need at least 6")
+    wrist_cal = calibrate_camera(corners, objp, cell.eye_in_hand.intrinsics.size)
+    wrist = wrist_cal.intrinsics
+    T_cam_board = np.stack([pnp(wrist, c, p) for c, p in zip(corners, objp, strict=True)])
+    try:
+        he = calibrate_hand_eye(np.stack(flange), T_cam_board, corners=corners, object_points=objp, intrinsics=wrist)
+    except (AttributeError, cv2.error):  # corner refinement unavailable in this OpenCV build: board poses only
+        he = calibrate_hand_eye(np.stack(flange), T_cam_board)
+    T_flange_cam = he.T_tool_cam
+
+    # 2. stereo pair: a board held in front of the rig (the simulator places it; detection is estimated)
+    scene0 = cell.scene
+    T_bs_true = cell.truth.T_base_stereo  # only to hold the board where the rig can see it
+    held = _board_views_around(T_bs_true, bp.corners_base().mean(axis=0), 4 * n_stereo_views, g)
+    lp, rp, op = [], [], []
+    for T_bb in held:
+        if len(lp) == n_stereo_views:
+            break
+        cell.scene = replace(scene0, boards=(BoardPlacement(board, T_bb),), cylinders=())
+        fr = cell.stereo.grab()
+        try:
+            dl, dr = detect_board(fr.left.image, board, det_opt), detect_board(fr.right.image, board, det_opt)
+        except BoardNotFoundError:
+            continue
+        if len(dl.corners) != len(dr.corners):
+            continue
+        lp.append(dl.corners)
+        rp.append(dr.corners)
+        op.append(dl.object_points)
+    cell.scene = scene0
+    if len(lp) < 4:
+        raise ValueError(f"the stereo pair saw the held board in only {len(lp)} views; need at least 4")
+    st = calibrate_stereo(lp, rp, op, cell.stereo.left_intrinsics.size)
+    stereo = st.stereo
+
+    # 3. registration with the floor board
+    fr = cell.stereo.grab()
+    d_left = detect_board(fr.left.image, board, det_opt)
+    T_stereo_board = pnp(stereo.left, d_left.corners, d_left.object_points)
+    T_base_board = average_T(np.stack(flange) @ T_flange_cam @ T_cam_board)
+    T_base_stereo = T_base_board @ inv_T(T_stereo_board)
+
+    cal = CellCalibration(T_flange_cam, T_base_stereo, wrist, stereo, source="estimated on the simulated cell")
+    tr = cell.truth
+    he_mm, he_rad = pose_error(T_flange_cam, tr.T_flange_cam)
+    rg_mm, rg_rad = pose_error(T_base_stereo, tr.T_base_stereo)
+    files = save_calibration(cal, out_dir) if out_dir is not None else {}
+    report = CalibrationReport(
+        1e3 * he_mm,
+        float(np.rad2deg(he_rad)),
+        1e3 * rg_mm,
+        float(np.rad2deg(rg_rad)),
+        float(wrist_cal.rms),
+        float(stereo.rms),
+        time.perf_counter() - t0,
+        files,
+    )
+    return replace(
+        cal, source=f"estimated on the simulated cell ({len(flange)} hand-eye views, {len(lp)} stereo views)"
+    ), report
+
+
+def save_calibration(cal: CellCalibration, out_dir: str | os.PathLike) -> dict[str, str]:
+    """Write the calibration in the project's formats (pose YAML x y z w, ROS camera_info); returns the paths."""
+    from calib.camera import save_camera_info, save_stereo_camera_info
+    from calib.io import save_pose_yaml
+
+    d = Path(out_dir)
+    d.mkdir(parents=True, exist_ok=True)
+    files = {
+        "handeye": str(save_pose_yaml(d / "handeye.yaml", cal.T_flange_cam, "tool0", "camera", source=cal.source)),
+        "registration": str(
+            save_pose_yaml(d / "registration.yaml", cal.T_base_stereo, "base_link", "stereo", source=cal.source)
+        ),
+        "wrist_camera_info": str(save_camera_info(d / "wrist.yaml", cal.wrist, "wrist")),
+    }
+    if cal.stereo is not None:
+        left, right = save_stereo_camera_info(d / "stereo", cal.stereo)
+        ext = save_pose_yaml(d / "stereo" / "extrinsics.yaml", cal.stereo.T_right_left, "right", "left")
+        files.update(stereo_left=str(left), stereo_right=str(right), stereo_extrinsics=str(ext))
+    return files
+
+
+def load_calibration(
+    handeye: str | os.PathLike,
+    registration: str | os.PathLike,
+    wrist_camera_info: str | os.PathLike,
+    stereo_dir: str | os.PathLike | None = None,
+) -> CellCalibration:
+    """Read the files written by the calib scripts (or :func:`save_calibration`) into a :class:`CellCalibration`.
+
+    ``stereo_dir`` holds ``left.yaml``, ``right.yaml`` (camera_info) and ``extrinsics.yaml`` (``T_right_left``).
+    """
+    from calib.camera import StereoCalibration, load_camera_info
+    from calib.io import load_pose_yaml
+
+    stereo = None
+    if stereo_dir is not None:
+        s = Path(stereo_dir)
+        stereo = StereoCalibration(
+            load_camera_info(s / "left.yaml"),
+            load_camera_info(s / "right.yaml"),
+            load_pose_yaml(s / "extrinsics.yaml").T,
+        )
+    return CellCalibration(
+        load_pose_yaml(handeye).T,
+        load_pose_yaml(registration).T,
+        load_camera_info(wrist_camera_info),
+        stereo,
+        source=f"files {handeye}, {registration}",
+    )
+
+
+# ---------------------------------------------------------------------------------------- perception
+def detector_stereo_perception(
+    stereo_calibration: Any,
+    *,
+    detect_config: Any = None,
+    matcher: Any = None,
+    distance_threshold: float = 0.005,
+    radius_range: tuple[float, float] = (0.01, 0.1),
+    roi_margin_px: int = 12,
+    seed: int = 0,
+) -> StereoPerception:
+    """Stereo perception with the project's detectors (paper Sec. IV-A): rectify (``calib.camera.rectify_stereo``),
+    mono detection on the left image for the ROI (``detect.pipeline.detect``), ROI-restricted block matching and
+    reprojection (``detect.stereo``), organized normals, and a RANSAC cylinder fit (``detect.cylinder.fit_cylinder``)
+    on the target's pixels. Returns the cylinder in the stereo (left camera) frame, centred on its inliers.
+    """
+    from calib.camera import rectify_stereo
+    from detect.cylinder import fit_cylinder
+    from detect.pipeline import DetectConfig, detect
+    from detect.stereo import MatcherOptions, compute_disparity, organized_normals, rectify_pair, reproject_roi
+
+    rect = rectify_stereo(stereo_calibration)
+    cfg = detect_config or DetectConfig()
+    mopt = matcher or MatcherOptions(num_disparities=96, block_size=11)
+    calls = [0]
+
+    def perceive(frame: Any) -> CylinderEstimate:
+        L, R = rectify_pair(frame.left.image, frame.right.image, rect)
+        det = detect(L, cfg)
+        if not det.present or det.bbox is None or det.mask is None:
+            raise NotDetectedError("the mono detector found no cylinder in the left stereo image")
+        x, y, w, h = det.bbox
+        m = roi_margin_px
+        roi = (x - m, y - m, w + 2 * m, h + 2 * m)
+        disp = compute_disparity(L, R, mopt, roi=roi)
+        cloud = reproject_roi(disp, rect.Q, R1=rect.R1)
+        N = organized_normals(cloud.points)
+        ox, oy = cloud.origin
+        hh, ww = cloud.points.shape[:2]
+        sel = det.mask[oy : oy + hh, ox : ox + ww]
+        P, Nn = cloud.points[sel], N[sel]
+        ok = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Nn), axis=1)
+        if ok.sum() < 50:
+            raise NotDetectedError(f"only {int(ok.sum())} stereo points on the cylinder: too few to fit")
+        calls[0] += 1
+        fit = fit_cylinder(
+            P[ok], Nn[ok], distance_threshold=distance_threshold, radius_range=radius_range, seed=seed + calls[0]
+        )
+        if not fit.reliable:
+            raise NotDetectedError(f"stereo cylinder fit unreliable: {fit.message}")
+        centre = fit.axis_point + 0.5 * (fit.extent[0] + fit.extent[1]) * fit.axis_dir
+        return CylinderEstimate(centre, fit.axis_dir, float(fit.radius), "stereo", score=float(fit.fitness))
+
+    return perceive
+
+
+def truth_stereo_perception(cell: Any, rng: np.random.Generator, noise: TruthNoise) -> StereoPerception:
+    """Debugging stub: the true cylinder in the TRUE stereo frame (what a perfect stereo detector measures)
+    plus Gaussian noise; the registration error still applies when the sequence maps it to the base."""
+
+    def perceive(frame: Any) -> CylinderEstimate:
+        c = cell.truth.cylinder_in_stereo
+        if c is None:
+            raise NotDetectedError("no cylinder in the scene")
+        d = c.axis_dir + rng.normal(0.0, noise.axis_rad, 3)
+        return CylinderEstimate(
+            c.axis_point + rng.normal(0.0, noise.point_m, 3),
+            d,
+            c.radius + float(rng.normal(0.0, noise.radius_m)),
+            "stereo",
+        )
+
+    return perceive
+
+
+def truth_wrist_perception(cell: Any, rng: np.random.Generator, noise: TruthNoise) -> WristPerception:
+    """Debugging stub: the true cylinder's contour lines seen from the true camera pose (undistorted pixels of
+    the true ``K``), endpoints jittered by ``noise.line_px``, and the mono pose from them."""
+    from detect.mono import mono_pose
+
+    K_true = cell.eye_in_hand.intrinsics.K
+    W, H = cell.eye_in_hand.intrinsics.size
+
+    def perceive(image: NDArray[np.uint8], K: NDArray[np.float64], radius: float) -> WristObservation:
+        tr = cell.truth
+        c = tr.cylinder
+        if c is None:
+            return WristObservation(present=False)
+        T_cam_base = inv_T(tr.T_base_cam)
+        p = T_cam_base[:3, :3] @ c.axis_point + T_cam_base[:3, 3]
+        d = T_cam_base[:3, :3] @ c.axis_dir
+        try:
+            lines = project_cylinder_contours(K_true, p, d, c.radius)
+        except ValueError:
+            return WristObservation(present=False)
+        lines = np.stack([_jitter_line(ln, W, H, noise.line_px, rng) for ln in lines])
+        try:
+            m = mono_pose(lines, K, radius)
+            mono = CylinderEstimate(m.axis_point, m.axis_dir, radius, "cam")
+        except ValueError:
+            mono = None
+        return WristObservation(present=True, lines=lines, mono=mono)
+
+    return perceive
+
+
+def _jitter_line(line: NDArray, W: int, H: int, sigma: float, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Re-fit a line through its two image-border points, each moved by N(0, sigma) px across the line."""
+    a, b, c = line
+    n = np.array([a, b]) / np.hypot(a, b)
+    # two points of the line near the top and bottom (or left/right) of the image
+    if abs(b) < abs(a):
+        pts = np.array([[-(b * v + c) / a, v] for v in (0.0, H - 1.0)])
+    else:
+        pts = np.array([[u, -(a * u + c) / b] for u in (0.0, W - 1.0)])
+    pts = pts + rng.normal(0.0, sigma, (2, 1)) * n
+    p1, p2 = np.append(pts[0], 1.0), np.append(pts[1], 1.0)
+    ln = np.cross(p1, p2)
+    ln /= np.hypot(ln[0], ln[1])
+    return ln if ln[:2] @ n >= 0 else -ln
+
+
+def sim_contact_model(
+    cell: Any, T_flange_tcp: ArrayLike, *, finger_depth_m: float = 0.02, max_misalignment_deg: float = 20.0
+) -> Callable[[], None]:
+    """The simulator's contact model, called just before the gripper closes: the cylinder is between the
+    fingers when, in the true TCP frame, its axis passes within the opening (closing direction x, slack
+    ``max_width/2 - r``), within ``finger_depth_m`` along the approach z, the TCP lies on the pipe's length,
+    and the axis is within ``max_misalignment_deg`` of the TCP's y. Then ``set_object_width(2 r)``."""
+    T_ft = np.asarray(T_flange_tcp, dtype=np.float64)
+
+    def before_close() -> None:
+        g = cell.gripper
+        c = cell.truth.cylinder
+        if c is None:
+            g.set_object_width(None)
+            return
+        T_tcp = cell.arm.true_pose("flange") @ T_ft
+        R, o = T_tcp[:3, :3], T_tcp[:3, 3]
+        w = c.axis_point - o
+        along = float(w @ c.axis_dir)
+        foot = w - along * c.axis_dir  # from the TCP to the nearest axis point
+        off = R.T @ foot
+        ang = np.rad2deg(np.arccos(min(1.0, abs(float(R[:, 1] @ c.axis_dir)))))
+        fits = (
+            2 * c.radius < g.max_width
+            and abs(off[0]) <= g.max_width / 2 - c.radius
+            and abs(off[2]) <= finger_depth_m
+            and abs(along) <= c.length / 2 - 0.02
+            and ang <= max_misalignment_deg
+        )
+        g.set_object_width(2 * c.radius if fits else None)
+
+    return before_close
+
+
+# ---------------------------------------------------------------------------------------- trials
+@dataclass(frozen=True)
+class StageErrors:
+    """Mean ± std over the trials of each stage's error against the truth (deg, mm)."""
+
+    stereo_axis_deg: tuple[float, float]
+    stereo_offset_mm: tuple[float, float]
+    stereo_radius_mm: tuple[float, float]
+    base_axis_deg: tuple[float, float]  # after registration: T_base_stereo T_stereo_cyl vs truth
+    base_offset_mm: tuple[float, float]
+    refined_axis_deg: tuple[float, float]  # after the eye-in-hand refinement
+    refined_offset_mm: tuple[float, float]
+    handeye_mm: float
+    handeye_deg: float
+    registration_mm: float
+    registration_deg: float
+    true_delta_theta_first_deg: tuple[float, float]
+    true_delta_theta_final_deg: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class TrialRecord:
+    """One trial: outcome, Δθ measured at each wrist view and the truth's Δθ there, stage errors."""
+
+    index: int
+    success: bool
+    message: str
+    delta_theta_deg: tuple[float, ...]
+    true_delta_theta_deg: tuple[float, ...]
+    errors: dict[str, float]
+    seconds: float
+    sim_seconds: float
+
+
+@dataclass(frozen=True)
+class TrialsReport:
+    """Result of :func:`run_trials`. ``delta_theta_deg``: Δθ measured at the final wrist view of each trial
+    (after refinement); ``delta_theta_first_deg``: at the stereo-guided viewpoint (the paper's measure)."""
+
+    trials: tuple[TrialRecord, ...]
+    delta_theta_deg: tuple[float, ...]
+    delta_theta_first_deg: tuple[float, ...]
+    mean_deg: float
+    std_deg: float
+    first_mean_deg: float
+    first_std_deg: float
+    successes: int
+    n: int
+    stage_errors: StageErrors | None
+    calibration: CalibrationReport | None
+    calibration_source: str
+    perception: str
+    seconds: float
+    files: dict[str, str]
+    table_markdown: str
+
+    @property
+    def success_rate(self) -> float:
+        return self.successes / max(self.n, 1)
+
+
+def _axis_errors(est: CylinderEstimate | None, axis_point: NDArray, axis_dir: NDArray) -> tuple[float, float]:
+    """Angle (deg) between axes and distance (mm) of the estimated centre from the true axis line."""
+    if est is None:
+        return float("nan"), float("nan")
+    ang = float(np.rad2deg(np.arccos(min(1.0, abs(float(est.axis_dir @ axis_dir))))))
+    w = est.axis_point - axis_point
+    return ang, 1e3 * float(np.linalg.norm(w - (w @ axis_dir) * axis_dir))
+
+
+def _append_jsonl(path: Path, obj: dict) -> None:
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(json.dumps(obj) + "\n")
+        f.flush()
+        os.fsync(f.fileno())
+
+
+def _ms(x: tuple[float, ...] | list[float]) -> tuple[float, float]:
+    a = np.asarray([v for v in x if np.isfinite(v)], dtype=np.float64)
+    return (float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0) if a.size else (float("nan"),) * 2
+
+
+def run_trials(
+    cell: Any = None,
+    n: int = 15,
+    calibration: CellCalibration | None = None,
+    seed: int = 0,
+    out_dir: str | os.PathLike | None = None,
+    options: TrialsOptions | None = None,
+    *,
+    progress: bool = False,
+) -> TrialsReport:
+    """Run ``n`` approach-and-grasp trials with randomized cylinder placements; record, score and plot them.
+
+    Parameters
+    ----------
+    cell : a ``robots.sim.cell.LabCell``, a factory ``seed -> LabCell``, or None (``make_lab_cell`` with the
+        options' water and pipe size).
+    calibration : estimated calibration; None calibrates the cell first (:func:`calibrate_cell`) and writes the
+        files into ``out_dir/calibration``.
+    seed : seeds the cell (when built here), the placements and the perception.
+    out_dir : where recordings (``trials.jsonl``, ``trial_XX/*.png``) and plots go; None writes nothing.
+
+    Returns
+    -------
+    TrialsReport with Δθ (measured at the final and at the first view), success count, stage errors, files.
+    """
+    opt = options or TrialsOptions()
+    t_start = time.perf_counter()
+    if cell is None:
+        from robots.sim.cell import make_lab_cell
+
+        cell = make_lab_cell(seed, water=opt.water, radius=opt.radius_m, length=opt.length_m)
+    elif callable(cell) and not hasattr(cell, "arm"):
+        cell = cell(seed)
+    out = Path(out_dir) if out_dir is not None else None
+    if out is not None:
+        out.mkdir(parents=True, exist_ok=True)
+    cal_report = None
+    if calibration is None:
+        calibration, cal_report = calibrate_cell(
+            cell,
+            np.random.default_rng([seed, 7]),
+            n_handeye_views=opt.n_handeye_views,
+            n_stereo_views=opt.n_stereo_views,
+            out_dir=None if out is None else out / "calibration",
+        )
+    rng = np.random.default_rng([seed, 11])
+    gopt = opt.grasp
+    if opt.known_radius:
+        gopt = replace(gopt, radius_m=cell.cylinder.radius if cell.cylinder is not None else opt.radius_m)
+    if opt.perception == "truth":
+        stereo_fn = truth_stereo_perception(cell, rng, opt.truth_noise)
+        wrist_fn = truth_wrist_perception(cell, rng, opt.truth_noise)
+    else:
+        if calibration.stereo is None:
+            raise ValueError("the detectors' stereo perception needs calibration.stereo (the pair's calibration)")
+        stereo_fn = detector_stereo_perception(calibration.stereo, detect_config=opt.detect_config, seed=seed)
+        wrist_fn = detector_wrist_perception(opt.detect_config)
+    contact = sim_contact_model(cell, gopt.T_flange_tcp)
+    arm = cell.arm
+    q_home = arm.joint_positions()
+    jsonl = None
+    if out is not None and opt.record:
+        jsonl = out / "trials.jsonl"
+        jsonl.write_text("")  # a new run
+    truth = cell.truth
+    he_mm, he_rad = pose_error(calibration.T_flange_cam, truth.T_flange_cam)
+    rg_mm, rg_rad = pose_error(calibration.T_base_stereo, truth.T_base_stereo)
+
+    trials: list[TrialRecord] = []
+    results: list[GraspResult] = []
+    it = range(n)
+    if progress:
+        from tqdm import tqdm
+
+        it = tqdm(it, desc="trials", unit="trial", disable=None)
+    for i in it:
+        cyl = cell.randomize_cylinder(rng)
+        if np.max(np.abs(arm.joint_positions() - q_home)) > 1e-9:
+            arm.move_joints(q_home)
+        arm.gripper.set_object_width(None)
+        arm.gripper.open()
+        t_sim0, t0 = arm.time, time.perf_counter()
+        seq = GraspSequence(
+            arm, arm.model, cell.eye_in_hand, cell.stereo, calibration, stereo_fn, wrist_fn, gopt, before_close=contact
+        )
+        res = seq.run()
+        results.append(res)
+        true_dth = tuple(
+            true_delta_theta(
+                calibration.K_wrist,
+                inv_T(arm.model.fk(v.q, "tool0") @ truth.T_flange_cam),
+                cyl.axis_point,
+                cyl.axis_dir,
+            )
+            for v in res.views
+        )
+        c_st = cell.truth.cylinder_in_stereo
+        errs: dict[str, float] = {}
+        errs["stereo_axis_deg"], errs["stereo_offset_mm"] = _axis_errors(
+            res.stereo_estimate, c_st.axis_point, c_st.axis_dir
+        )
+        errs["stereo_radius_mm"] = (
+            1e3 * (res.stereo_estimate.radius - cyl.radius) if res.stereo_estimate is not None else float("nan")
+        )
+        errs["base_axis_deg"], errs["base_offset_mm"] = _axis_errors(res.cylinder_stereo, cyl.axis_point, cyl.axis_dir)
+        errs["refined_axis_deg"], errs["refined_offset_mm"] = _axis_errors(
+            res.cylinder_refined, cyl.axis_point, cyl.axis_dir
+        )
+        rec = TrialRecord(
+            i,
+            res.success,
+            res.message,
+            res.delta_theta_deg,
+            true_dth,
+            errs,
+            time.perf_counter() - t0,
+            arm.time - t_sim0,
+        )
+        trials.append(rec)
+        if jsonl is not None:
+            _record_trial(out, jsonl, i, res, rec, cyl, calibration, truth.T_flange_cam)
+        if not res.success and arm.safety_status().value != "normal":
+            arm.rearm() if arm.safety_status().value != "disconnected" else arm.connect()
+        # lift done (or failed): open the gripper, let the pipe go, go home for the next placement
+        try:
+            arm.gripper.open()
+            arm.gripper.set_object_width(None)
+            arm.move_joints(q_home)
+        except Exception:  # noqa: BLE001 - a failed trial may have left the arm somewhere odd; next trial re-homes
+            pass
+
+    final = tuple(t.delta_theta_deg[-1] for t in trials if t.delta_theta_deg)
+    first = tuple(t.delta_theta_deg[0] for t in trials if t.delta_theta_deg)
+    mean, std = _ms(final)
+    fmean, fstd = _ms(first)
+    col = lambda k: [t.errors[k] for t in trials]  # noqa: E731
+    stage = StageErrors(
+        _ms(col("stereo_axis_deg")),
+        _ms(col("stereo_offset_mm")),
+        _ms(col("stereo_radius_mm")),
+        _ms(col("base_axis_deg")),
+        _ms(col("base_offset_mm")),
+        _ms(col("refined_axis_deg")),
+        _ms(col("refined_offset_mm")),
+        1e3 * he_mm,
+        float(np.rad2deg(he_rad)),
+        1e3 * rg_mm,
+        float(np.rad2deg(rg_rad)),
+        _ms([t.true_delta_theta_deg[0] for t in trials if t.true_delta_theta_deg]),
+        _ms([t.true_delta_theta_deg[-1] for t in trials if t.true_delta_theta_deg]),
+    )
+    successes = sum(t.success for t in trials)
+    files: dict[str, str] = dict(cal_report.files) if cal_report is not None else {}
+    report = TrialsReport(
+        tuple(trials),
+        final,
+        first,
+        mean,
+        std,
+        fmean,
+        fstd,
+        successes,
+        n,
+        stage,
+        cal_report,
+        calibration.source,
+        opt.perception,
+        time.perf_counter() - t_start,
+        files,
+        "",
+    )
+    if out is not None:
+        files.update(_write_plots(out, report, results, arm))
+        if jsonl is not None:
+            files["trials_jsonl"] = str(jsonl)
+    table = table_v_markdown(report)
+    report = replace(report, files=files, table_markdown=table, seconds=time.perf_counter() - t_start)
+    if out is not None:
+        from calib.io import atomic_write_text
+
+        files["table_v"] = str(atomic_write_text(out / "table_v.md", table + "\n"))
+    return report
+
+
+def _record_trial(
+    out: Path, jsonl: Path, i: int, res: GraspResult, rec: TrialRecord, cyl: Any, cal: CellCalibration, T_fc_true
+) -> None:
+    """Write the trial's images and append its JSON line (flushed and fsynced: a crash loses nothing)."""
+    from calib.io import atomic_write_png
+
+    d = out / f"trial_{i:02d}"
+    d.mkdir(parents=True, exist_ok=True)
+    files = {}
+    if res.stereo_frame is not None:
+        files["stereo_left"] = str(
+            atomic_write_png(d / "stereo_left.png", res.stereo_frame.left.image).relative_to(out)
+        )
+        files["stereo_right"] = str(
+            atomic_write_png(d / "stereo_right.png", res.stereo_frame.right.image).relative_to(out)
+        )
+    views = []
+    for k, v in enumerate(res.views):
+        p = atomic_write_png(d / f"wrist_{k}.png", v.image)
+        views.append(
+            {
+                "image": str(p.relative_to(out)),
+                "undistorted": True,
+                "q": v.q.tolist(),
+                "T_base_cam_est": v.T_base_cam.tolist(),
+                "lines": None if v.observation.lines is None else np.asarray(v.observation.lines).tolist(),
+                "delta_theta_deg": v.delta_theta_deg,
+                "true_delta_theta_deg": rec.true_delta_theta_deg[k],
+            }
+        )
+
+    def est(e: CylinderEstimate | None) -> dict | None:
+        if e is None:
+            return None
+        return {
+            "frame": e.frame,
+            "axis_point": e.axis_point.tolist(),
+            "axis_dir": e.axis_dir.tolist(),
+            "radius": e.radius,
+        }
+
+    _append_jsonl(
+        jsonl,
+        {
+            "trial": i,
+            "success": res.success,
+            "message": res.message,
+            "failed_state": res.failed_state,
+            "error": res.error,
+            "delta_theta_deg": list(rec.delta_theta_deg),
+            "true_delta_theta_deg": list(rec.true_delta_theta_deg),
+            "errors": rec.errors,
+            "truth": {
+                "axis_point": cyl.axis_point.tolist(),
+                "axis_dir": cyl.axis_dir.tolist(),
+                "radius": cyl.radius,
+                "length": cyl.length,
+                "T_flange_cam": np.asarray(T_fc_true).tolist(),
+            },
+            "stereo_estimate": est(res.stereo_estimate),
+            "cylinder_base_stereo": est(res.cylinder_stereo),
+            "cylinder_base_refined": est(res.cylinder_refined),
+            "K_wrist": cal.K_wrist.tolist(),
+            "views": views,
+            "files": files,
+            "states": [
+                {"state": r.state, "t_start_s": r.t_start, "seconds": r.seconds, "ok": r.ok, "message": r.message}
+                for r in res.records
+            ],
+            "seconds": rec.seconds,
+            "sim_seconds": rec.sim_seconds,
+        },
+    )
+
+
+def table_v_markdown(report: TrialsReport) -> str:
+    """The paper's Table V analogue (markdown): Δθ mean ± std ours vs the paper, and every stage's error."""
+    s = report.stage_errors
+    pm = lambda ms, f=2: f"{ms[0]:.{f}f} ± {ms[1]:.{f}f}"  # noqa: E731
+    rows = [
+        "| quantity | ours | paper (Table V) |",
+        "| --- | --- | --- |",
+        f"| Δθ at the stereo-guided viewpoint (deg, measured) "
+        f"| {report.first_mean_deg:.2f} ± {report.first_std_deg:.2f} "
+        f"| {PAPER_TABLE_V[0]:.2f} ± {PAPER_TABLE_V[1]:.2f} |",
+        f"| Δθ after eye-in-hand refinement (deg, measured) | {report.mean_deg:.2f} ± {report.std_deg:.2f} | — |",
+        f"| grasp success | {report.successes}/{report.n} | 15/15 |",
+    ]
+    if s is not None:
+        rows += [
+            f"| Δθ truth at the first / final view (deg) | {pm(s.true_delta_theta_first_deg)} / "
+            f"{pm(s.true_delta_theta_final_deg)} | — |",
+            f"| stereo axis error (deg) | {pm(s.stereo_axis_deg)} | — |",
+            f"| stereo centre off the true axis (mm) | {pm(s.stereo_offset_mm, 1)} | — |",
+            f"| stereo radius error (mm) | {pm(s.stereo_radius_mm, 1)} | — |",
+            f"| hand-eye error (mm, deg) | {s.handeye_mm:.2f}, {s.handeye_deg:.3f} | — |",
+            f"| registration error (mm, deg) | {s.registration_mm:.2f}, {s.registration_deg:.3f} | — |",
+            f"| axis in base after registration (deg, mm) | {pm(s.base_axis_deg)}, {pm(s.base_offset_mm, 1)} | — |",
+            f"| axis after eye-in-hand refinement (deg, mm) | {pm(s.refined_axis_deg)}, {pm(s.refined_offset_mm, 1)} "
+            "| — |",
+        ]
+    rows.append(
+        f"\n{report.n} trials, perception: {report.perception}, calibration: {report.calibration_source}; "
+        f"{report.seconds:.1f} s wall clock."
+    )
+    return "\n".join(rows)
+
+
+# ---------------------------------------------------------------------------------------- plots
+def _write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult], arm: Any) -> dict[str, str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files: dict[str, str] = {}
+    # Δθ histogram
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    bins = np.linspace(0.0, max(4.0, max(report.delta_theta_first_deg + report.delta_theta_deg, default=1.0)), 25)
+    ax.hist(report.delta_theta_first_deg, bins=bins, alpha=0.6, label="stereo-guided viewpoint")
+    ax.hist(report.delta_theta_deg, bins=bins, alpha=0.6, label="after eye-in-hand refinement")
+    ax.axvline(PAPER_TABLE_V[0], color="k", ls="--", label=f"paper mean {PAPER_TABLE_V[0]}°")
+    ax.set_xlabel("Δθ (deg)")
+    ax.set_ylabel("trials")
+    ax.set_title(f"Δθ over {report.n} trials (ours {report.mean_deg:.2f} ± {report.std_deg:.2f}°)")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = out / "delta_theta_hist.png"
+    _save_fig(fig, p)
+    plt.close(fig)
+    files["delta_theta_histogram"] = str(p)
+
+    # an eye-in-hand frame with Δθ drawn
+    for res in results:
+        if res.views and res.views[-1].observation.lines is not None:
+            v = res.views[-1]
+            img = draw_delta_theta(v.image, v.observation.lines, v.delta_theta_deg)
+            from calib.io import atomic_write_png
+
+            files["eye_in_hand_delta_theta"] = str(atomic_write_png(out / "eye_in_hand_delta_theta.png", img))
+            break
+
+    # joint trajectories against their limits
+    h = arm.history
+    lim = arm.limits
+    step = max(1, h.t.shape[0] // 4000)
+    fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
+    for j in range(h.q.shape[1]):
+        axes[0].plot(h.t[::step], h.q[::step, j], lw=0.8, label=f"q{j}")
+        axes[1].plot(h.t[::step], h.qd[::step, j], lw=0.8)
+    axes[0].set_ylabel("q (rad)")
+    vmax = float(np.max(lim.velocity))
+    axes[1].axhline(vmax, color="r", ls="--", lw=0.8, label="velocity limit")
+    axes[1].axhline(-vmax, color="r", ls="--", lw=0.8)
+    axes[1].set_ylabel("q̇ (rad/s)")
+    axes[1].set_xlabel("sim time (s)")
+    margin = float(np.min(np.minimum(lim.upper - h.q.max(axis=0), h.q.min(axis=0) - lim.lower)))
+    peak = float(np.max(np.abs(h.qd) / lim.velocity))
+    axes[0].set_title(
+        f"joint history: closest approach to a position limit {margin:.2f} rad; "
+        f"peak |q̇| {100 * peak:.0f}% of its limit",
+        fontsize=9,
+    )
+    axes[0].legend(ncol=6, fontsize=7)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    p = out / "joint_trajectories.png"
+    _save_fig(fig, p)
+    plt.close(fig)
+    files["joint_trajectories"] = str(p)
+    return files
+
+
+def _save_fig(fig: Any, path: Path) -> None:
+    tmp = path.with_name(f".{path.name}.tmp.png")
+    fig.savefig(tmp, dpi=110)
+    os.replace(tmp, path)
+
+
+def draw_delta_theta(image: NDArray[np.uint8], lines: ArrayLike, delta_theta_deg: float, K: ArrayLike | None = None):
+    """The wrist image (H, W, 3) with the contour lines (green), the projected axis (red), the image y axis
+    through the axis' centre (white) and the Δθ value."""
+    img = np.ascontiguousarray(np.asarray(image).copy())
+    H, W = img.shape[:2]
+
+    def draw(ln: NDArray, colour: tuple[int, int, int], th: int) -> None:
+        a, b, c = ln
+        if abs(a) > abs(b):
+            p1, p2 = (-(b * 0 + c) / a, 0.0), (-(b * (H - 1) + c) / a, H - 1.0)
+        else:
+            p1, p2 = (0.0, -c / b), (W - 1.0, -(a * (W - 1) + c) / b)
+        cv2.line(
+            img, (int(round(p1[0])), int(round(p1[1]))), (int(round(p2[0])), int(round(p2[1]))), colour, th, cv2.LINE_AA
+        )
+
+    L = np.asarray(lines, dtype=np.float64)
+    for ln in L:
+        draw(ln, (0, 220, 0), 1)
+    l0 = axis_line_from_contours(L, K)
+    draw(l0, (0, 0, 255), 2)
+    a, b, c = l0
+    u_mid = -(b * (H / 2) + c) / a if abs(a) > 1e-9 else W / 2
+    cv2.line(img, (int(round(u_mid)), 0), (int(round(u_mid)), H - 1), (255, 255, 255), 1, cv2.LINE_AA)
+    cv2.putText(
+        img,
+        f"dtheta = {delta_theta_deg:.2f} deg",
+        (10, 28),
+        cv2.FONT_HERSHEY_SIMPLEX,
+        0.8,
+        (255, 255, 255),
+        2,
+        cv2.LINE_AA,
+    )
+    return img
+
+
+# ---------------------------------------------------------------------------------------- replay
+@dataclass(frozen=True)
+class ReplayReport:
+    """Δθ recomputed offline from recorded wrist images (final view of each trial) vs what was recorded."""
+
+    delta_theta_deg: tuple[float, ...]
+    recorded_deg: tuple[float, ...]
+    mean_deg: float
+    std_deg: float
+    not_detected: int
+    n: int
+    seconds: float
+
+
+def replay_trials(
+    run_dir: str | os.PathLike,
+    *,
+    detect_config: Any = None,
+    use_K: bool = True,
+    view: int = -1,
+    perception: WristPerception | None = None,
+) -> ReplayReport:
+    """Re-run the wrist perception on a recorded run's images (``trials.jsonl``) and recompute Δθ.
+
+    ``detect_config``: other ``detect.pipeline.DetectConfig`` settings; ``use_K=False`` measures Δθ with the
+    image bisector instead of the calibrated interpretation planes; ``view``: which wrist view (-1: final,
+    0: the stereo-guided one); ``perception``: any other wrist perception function.
+    """
+    t0 = time.perf_counter()
+    d = Path(run_dir)
+    path = d / "trials.jsonl"
+    if not path.is_file():
+        raise FileNotFoundError(f"{path} not found: record a run first (scripts/replay_trials.py --out {d})")
+    fn = perception or detector_wrist_perception(detect_config)
+    new, old, missing = [], [], 0
+    with open(path, encoding="utf-8") as f:
+        rows = [json.loads(line) for line in f if line.strip()]
+    for row in rows:
+        if not row["views"]:
+            continue
+        v = row["views"][view]
+        img = cv2.imread(str(d / v["image"]), cv2.IMREAD_COLOR)
+        K = np.asarray(row["K_wrist"], dtype=np.float64)
+        radius = (row.get("cylinder_base_stereo") or {}).get("radius", row["truth"]["radius"])
+        old.append(float(v["delta_theta_deg"]))
+        obs = fn(img, K, float(radius))
+        if not obs.present or obs.lines is None:
+            missing += 1
+            new.append(float("nan"))
+            continue
+        new.append(delta_theta_from_lines(obs.lines, K if use_K else None))
+    mean, std = _ms(new)
+    return ReplayReport(tuple(new), tuple(old), mean, std, missing, len(new), time.perf_counter() - t0)
