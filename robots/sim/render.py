@@ -128,12 +128,16 @@ def _pebbles(rng: np.random.Generator, n: int, count: int, r_range: tuple[float,
 
 @functools.lru_cache(maxsize=8)
 def _floor_texture(
-    kind: str, seed: int, color_bgr: tuple[float, float, float], contrast: float, n: int = 2048, levels: int = 5
+    kind: str, seed: int, contrast: float, n: int = 2048, levels: int = 5
 ) -> tuple[NDArray[np.uint8], ...]:
-    """Mip levels of a periodic ``n x n`` BGR floor texture (deterministic in ``seed``)."""
+    """Mip levels of a periodic ``n x n`` BGR floor texture (deterministic in ``seed``), for a mid-grey floor.
+
+    Texel value 128 means "the floor's colour"; the shader scales by ``color_bgr / 128``, so floors of
+    different colours share one cached texture.
+    """
     rng = np.random.default_rng([seed, 7919])
     F, f = _spectrum(rng, n)
-    base = np.asarray(color_bgr, dtype=_F32)
+    base = np.full(3, 128.0, dtype=_F32)
     grain = _band(F, f, n, 0.0, 0.15, 0.5)  # sand grains, 1-3 texels
     ripple = _band(F, f, n, 2.0, 1.0 / 400, 1.0 / 20)  # patches and ripples, 4-80 cm
     fine = _band(F, f, n, 1.0, 1.0 / 30, 0.2)
@@ -329,7 +333,7 @@ def _hit_floor(floor: Floor, T_cam_base: NDArray, rays: _Rays, scene: Scene, l_c
         tt = np.where(out, np.inf, tt).astype(_F32)
 
     def shade(m: NDArray[np.bool_]) -> NDArray[np.float32]:
-        levels = _floor_texture(floor.texture, floor.seed, floor.color_bgr, floor.contrast)
+        levels = _floor_texture(floor.texture, floor.seed, floor.contrast)
         inv = _F32(1.0 / floor.texel)
         mx = np.where(m, xb, 0).astype(_F32) * inv - _F32(0.5)
         my = np.where(m, yb, 0).astype(_F32) * inv - _F32(0.5)
@@ -341,7 +345,8 @@ def _hit_floor(floor: Floor, T_cam_base: NDArray, rays: _Rays, scene: Scene, l_c
         tex = _sample_mip(levels, mx, my, lod, wrap=True)
         face = -n if dn > 0 else n  # the side the camera is on
         L = scene.ambient + scene.diffuse * max(0.0, float(face @ l_cam))
-        return tex.astype(_F32) * _F32(L)  # full frame: commit() copies where the floor wins
+        gain = (np.asarray(floor.color_bgr, dtype=_F32) / _F32(128.0)) * _F32(L)
+        return tex.astype(_F32) * gain  # full frame: commit() copies where the floor wins
 
     return tt, shade
 

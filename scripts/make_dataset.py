@@ -1,0 +1,45 @@
+#!/usr/bin/env python3
+"""Write a reproducible simulated dataset (the same --seed gives the same bytes).
+
+Presets:
+  table2      965 underwater frames like the paper's Table II (304 gray target, 443 orange, 218 none),
+              camera 1.8-3 m from the target, rocking like a floating support, turbid lake water.
+  stereo-air  in-air stereo pairs of pipes on sand/gravel with stones, with calibration and depth truth.
+  handeye     checkerboard views from reachable UR5 poses of the simulated lab cell, with robot poses.
+
+Examples:
+  python scripts/make_dataset.py table2 --out data/table2
+  python scripts/make_dataset.py stereo-air --frames 20 --seed 3 --out /tmp/stereo
+An interrupted run is resumed by running the same command again.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from robots.sim.dataset import DATASET_PRESETS, write_dataset
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("preset", choices=sorted(DATASET_PRESETS), help="which dataset to write")
+    p.add_argument("--out", required=True, help="output directory (created; resumed if it holds the same dataset)")
+    p.add_argument("--frames", type=int, default=None, help="number of frames (default: the preset's size)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = p.parse_args(argv)
+    try:
+        s = write_dataset(args.out, args.preset, frames=args.frames, seed=args.seed, progress=not args.no_progress)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    counts = ", ".join(f"{k} {v}" for k, v in s.counts.items())
+    rate = s.seconds / s.written if s.written else 0.0
+    print(f"{s.preset}: {s.frames} frames in {s.path} ({counts})")
+    print(f"wrote {s.written} frames now in {s.seconds:.1f} s ({rate:.2f} s/frame)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
