@@ -143,13 +143,30 @@ def _check_model(axis_point: ArrayLike, axis_dir: ArrayLike) -> tuple[NDArray[np
     return c_p, c_d / n
 
 
+def _parts64(P: NDArray, Nrm: NDArray | None, c_p: NDArray, c_d: NDArray, rows: NDArray | None = None):
+    """float64 distance to the axis (N,) and, for ``rows`` (default all), Eq. (4) angles; c_d unit."""
+    v = P - c_p
+    proj = v @ c_d
+    dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - proj * proj, 0.0))
+    if Nrm is None:
+        return dist, None
+    if rows is None:
+        rows = slice(None)
+    n_v = np.einsum("ij,ij->i", Nrm[rows], v[rows])
+    n_d = Nrm[rows] @ c_d
+    nn = np.sqrt(np.einsum("ij,ij->i", Nrm[rows], Nrm[rows]))
+    cos = np.abs(n_v - proj[rows] * n_d) / np.maximum(dist[rows] * nn, 1e-300)  # |n . r_perp| / (|r_perp| |n|)
+    return dist, np.arccos(np.minimum(cos, 1.0))  # Eq. (4), folded to [0, pi/2] by the abs
+
+
 def euclidean_distance(
     points: ArrayLike, axis_point: ArrayLike, axis_dir: ArrayLike, radius: float
 ) -> NDArray[np.float64]:
     """Eq. (3) (typo corrected): ``d_E = | ||c_d x (c_p - p_i)|| / ||c_d|| - r |`` for points (N, 3) -> (N,) m."""
     P = np.asarray(points, dtype=np.float64)
     c_p, c_d = _check_model(axis_point, axis_dir)
-    return np.abs(np.linalg.norm(np.cross(c_d, c_p - P), axis=1) - radius)  # Eq. (3)
+    dist, _ = _parts64(P, None, c_p, c_d)
+    return np.abs(dist - radius)  # Eq. (3)
 
 
 def normal_angle(points: ArrayLike, normals: ArrayLike, axis_point: ArrayLike, axis_dir: ArrayLike) -> NDArray:
@@ -157,12 +174,7 @@ def normal_angle(points: ArrayLike, normals: ArrayLike, axis_point: ArrayLike, a
     P = np.asarray(points, dtype=np.float64)
     Nrm = np.asarray(normals, dtype=np.float64)
     c_p, c_d = _check_model(axis_point, axis_dir)
-    v = P - c_p
-    r_perp = v - (v @ c_d)[:, None] * c_d
-    cos = np.abs(np.sum(r_perp * Nrm, axis=1)) / np.maximum(
-        np.linalg.norm(r_perp, axis=1) * np.linalg.norm(Nrm, axis=1), 1e-300
-    )
-    return np.arccos(np.clip(cos, 0.0, 1.0))  # Eq. (4), folded: min(a, pi - a)
+    return _parts64(P, Nrm, c_p, c_d)[1]
 
 
 def cylinder_distances(
@@ -177,11 +189,27 @@ def cylinder_distances(
 
     ``normal_weight`` = PCL's ``normal_distance_weight`` = ``1 - w`` of the paper's Eq. (5).
     """
-    d_E = euclidean_distance(points, axis_point, axis_dir, radius)
-    if normals is None:
+    P = np.asarray(points, dtype=np.float64)
+    c_p, c_d = _check_model(axis_point, axis_dir)
+    Nrm = None if normals is None else np.asarray(normals, dtype=np.float64)
+    dist, ang = _parts64(P, Nrm, c_p, c_d)
+    d_E = np.abs(dist - radius)  # Eq. (3)
+    if ang is None:
         return d_E
-    d_N = normal_angle(points, normals, axis_point, axis_dir)
-    return np.abs((1.0 - normal_weight) * d_E + normal_weight * d_N)  # Eq. (5)
+    return np.abs((1.0 - normal_weight) * d_E + normal_weight * ang)  # Eq. (5)
+
+
+def _inliers64(P: NDArray, Nrm: NDArray | None, c_p, c_d, r: float, w: float, thr: float) -> NDArray[np.int64]:
+    """Indices with Eq. (5) d < thr; angles only where the Euclidean part alone passes (PCL's early exit).
+    Same arithmetic as :func:`cylinder_distances`, so both select identical sets."""
+    c_d = c_d / np.linalg.norm(c_d)
+    dist, _ = _parts64(P, None, c_p, c_d)
+    d_E = np.abs(dist - r)
+    cand = np.flatnonzero((1.0 - w) * d_E < thr)
+    if Nrm is None:
+        return cand[d_E[cand] < thr]
+    _, ang = _parts64(P, Nrm, c_p, c_d, rows=cand)
+    return cand[np.abs((1.0 - w) * d_E[cand] + w * ang) < thr]
 
 
 def inlier_mask(
@@ -198,31 +226,39 @@ def inlier_mask(
     return d < distance_threshold
 
 
-def _dot3(X: NDArray, Y: NDArray) -> NDArray:
-    """(M, 3) x (B, 3) -> (M, B) dot products by broadcasting: with an inner size of 3, BLAS threading costs more
-    than it saves on a shared machine (measured 11 ms vs 4 ms for 24k x 24)."""
-    return X[:, 0:1] * Y[:, 0] + X[:, 1:2] * Y[:, 1] + X[:, 2:3] * Y[:, 2]
+def _dot3(Xt: NDArray, Y: NDArray) -> NDArray:
+    """(3, M) x (B, 3) -> (B, M) dot products by broadcasting along contiguous rows of length M. With an inner size
+    of 3, BLAS matmul (and its threads on a shared machine) costs more than it saves (11 ms vs 4 ms, 24k x 24)."""
+    return Y[:, 0:1] * Xt[0] + Y[:, 1:2] * Xt[1] + Y[:, 2:3] * Xt[2]
+
+
+def _batch_parts(
+    Pt: NDArray, PP: NDArray, Nt: NDArray | None, NP: NDArray | None, a: NDArray, d: NDArray
+) -> tuple[NDArray, NDArray | None]:
+    """Distances to B axes and Eq. (4) angles: Pt (3, M) centred points, a/d (B, 3) axis points / unit dirs
+    -> dist (B, M), angle (B, M) or None. PP = |p|^2 and NP = n.p per point, so no (B, M, 3) array is formed.
+    Computed in the dtype of ``Pt`` (float32 for scoring: on centred clouds of < 1 m the error is < 1e-7 m)."""
+    dt = Pt.dtype
+    a, d = a.astype(dt), d.astype(dt)
+    proj = _dot3(Pt, d) - np.sum(a * d, axis=1)[:, None]
+    v2 = PP - 2 * _dot3(Pt, a) + np.sum(a * a, axis=1)[:, None]
+    dist = np.sqrt(np.maximum(v2 - proj * proj, 0))
+    if Nt is None:
+        return dist, None
+    n_perp = (NP - _dot3(Nt, a)) - proj * _dot3(Nt, d)  # n . r_perp
+    cos = np.minimum(np.abs(n_perp) / np.maximum(dist, dt.type(1e-12)), 1)
+    return dist, np.arccos(cos)  # Eq. (4), folded by the abs
 
 
 def _batch_distances(
-    P: NDArray, PP: NDArray, Nrm: NDArray | None, NP: NDArray | None, a: NDArray, d: NDArray, r: NDArray, w: float
+    Pt: NDArray, PP: NDArray, Nt: NDArray | None, NP: NDArray | None, a: NDArray, d: NDArray, r: NDArray, w: float
 ) -> NDArray:
-    """Eq. (5) for B models at once: P (M,3) centred points, a/d (B,3) axis points / unit dirs, r (B,) -> (M, B).
-
-    Expanded so that no (B, M, 3) array is formed; PP = |P|^2 and NP = n.p per point. Computed in the dtype of
-    ``P`` (float32 for scoring: on centred clouds of < 1 m the error is < 1e-7 m).
-    """
-    dt = P.dtype
-    a, d, r = a.astype(dt), d.astype(dt), r.astype(dt)
-    proj = _dot3(P, d) - np.sum(a * d, axis=1)
-    v2 = PP[:, None] - 2 * _dot3(P, a) + np.sum(a * a, axis=1)
-    dist = np.sqrt(np.maximum(v2 - proj * proj, 0))
-    d_E = np.abs(dist - r)  # Eq. (3)
-    if Nrm is None:
+    """Eq. (5) for B models at once -> (B, M); see :func:`_batch_parts` for the inputs, r (B,) radii."""
+    dist, ang = _batch_parts(Pt, PP, Nt, NP, a, d)
+    d_E = np.abs(dist - r.astype(dist.dtype)[:, None])  # Eq. (3)
+    if ang is None:
         return d_E
-    n_perp = (NP[:, None] - _dot3(Nrm, a)) - proj * _dot3(Nrm, d)  # n . r_perp
-    cos = np.minimum(np.abs(n_perp) / np.maximum(dist, dt.type(1e-12)), 1)
-    return (1 - w) * d_E + dt.type(w) * np.arccos(cos)  # Eqs. (4), (5)
+    return (1 - w) * d_E + dist.dtype.type(w) * ang  # Eq. (5)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -319,25 +355,26 @@ def _radius_bounds(radius_range: tuple[float, float] | None, P: NDArray) -> tupl
 # --------------------------------------------------------------------------------------------------
 
 
-def _count_full(P, PP, Nrm, NP, a, d, r, w, thr) -> NDArray:
-    """Inlier counts of B models on all points, in chunks to bound memory."""
+def _count_full(Pt, PP, Nt, NP, a, d, r, w, thr) -> NDArray:
+    """Inlier counts of B models on all points (3, M), in chunks to bound memory."""
     counts = np.zeros(len(r), dtype=np.int64)
-    for s in range(0, len(P), 8192):
-        sl = slice(s, s + 8192)
+    for s in range(0, Pt.shape[1], 16384):
+        sl = slice(s, s + 16384)
         dists = _batch_distances(
-            P[sl], PP[sl], None if Nrm is None else Nrm[sl], None if NP is None else NP[sl], a, d, r, w
+            Pt[:, sl], PP[sl], None if Nt is None else Nt[:, sl], None if NP is None else NP[sl], a, d, r, w
         )
-        counts += np.count_nonzero(dists < thr, axis=0)
+        counts += np.count_nonzero(dists < thr, axis=1)
     return counts
 
 
-def _ransac(P, P32, Nsample, Nrm, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOptions):
-    """2-point RANSAC: hypotheses from pairs of (point, normal) with ``Nsample``; scoring with ``Nrm`` (None: d_E)."""
+def _ransac(P, Pt, Nsample, Nt, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOptions):
+    """2-point RANSAC: hypotheses from (point, normal) pairs of P (M, 3) with ``Nsample``; scoring on the float32
+    transposed cloud ``Pt`` (3, M) with normals ``Nt`` (None: d_E only)."""
     n = len(P)
     m = min(opt.score_subsample, n)
-    sub = rng.choice(n, m, replace=False) if m < n else np.arange(n)
-    Ps, PPs = P32[sub], PP[sub]
-    Ns = None if Nrm is None else Nrm[sub]
+    sub = np.sort(rng.choice(n, m, replace=False)) if m < n else np.arange(n)
+    Ps, PPs = np.ascontiguousarray(Pt[:, sub]), PP[sub]
+    Ns = None if Nt is None else np.ascontiguousarray(Nt[:, sub])
     NPs = None if NP is None else NP[sub]
     sin_min = math.sin(math.radians(opt.min_normal_angle_deg))
     cand_x: list[NDArray] = []
@@ -371,7 +408,7 @@ def _ransac(P, P32, Nsample, Nrm, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOp
         if not np.any(ok):
             continue
         a, d, r = c[ok], axis[ok], r[ok]
-        scores = np.count_nonzero(_batch_distances(Ps, PPs, Ns, NPs, a, d, r, w) < thr, axis=0)
+        scores = np.count_nonzero(_batch_distances(Ps, PPs, Ns, NPs, a, d, r, w) < thr, axis=1)
         k = min(opt.top_k, len(scores))
         top = np.argpartition(-scores, k - 1)[:k]
         cand_x.append(np.column_stack([a[top], d[top], r[top]]))
@@ -388,15 +425,15 @@ def _ransac(P, P32, Nsample, Nrm, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOp
     S = np.concatenate(cand_score)
     top = np.argsort(-S)[: opt.top_k]
     X = X[top]
-    full = _count_full(P32, PP, Nrm, NP, X[:, :3], X[:, 3:6], X[:, 6], w, thr)
+    full = _count_full(Pt, PP, Nt, NP, X[:, :3], X[:, 3:6], X[:, 6], w, thr)
     bi = int(np.argmax(full))
     return (X[bi, :3], X[bi, 3:6], float(X[bi, 6])), it, it * m + len(top) * n
 
 
 def _msac_cost(P, PP, Nrm, NP, a, d, r, w, thr) -> NDArray:
     """Truncated quadratic (MSAC) cost of B models, mean over points, in [0, 1]; smooth enough for PSO/DE."""
-    D = _batch_distances(P, PP, Nrm, NP, a, d, r, w)
-    return np.mean(np.minimum(D / thr, 1.0) ** 2, axis=0)
+    dists = _batch_distances(P, PP, Nrm, NP, a, d, r, w)
+    return np.mean(np.minimum(dists / thr, 1.0) ** 2, axis=1)
 
 
 def _bounds(P: NDArray, r_lo: float, r_hi: float) -> NDArray:
@@ -550,10 +587,10 @@ def _local_consensus(
     near = np.flatnonzero(np.abs(dist0 - r0) < thr / max(1.0 - w, 1e-6) + 0.5 * thr)  # only these can become inliers
     if near.size > max_points:  # the candidates are compared on one subsample, so its noise mostly cancels
         near = rng.choice(near, max_points, replace=False)
-    Q = P[near].astype(np.float32)
-    Nq = None if Nrm is None else Nrm[near].astype(np.float32)
-    QQ = np.sum(Q * Q, axis=1)
-    NQ = None if Nq is None else np.sum(Nq * Q, axis=1)
+    Q = np.ascontiguousarray(P[near].T, dtype=np.float32)
+    Nq = None if Nrm is None else np.ascontiguousarray(Nrm[near].T, dtype=np.float32)
+    QQ = np.sum(Q * Q, axis=0)
+    NQ = None if Nq is None else np.sum(Nq * Q, axis=0)
     best = (a0, d0, r0)
     best_count = -1
     step = 0.1 * thr
@@ -577,16 +614,10 @@ def _local_consensus(
         )
         A = a_c + shift @ frame[:, 1:].T
         radii = np.clip(r_c + step / (rnd + 1) * np.linspace(-2, 2, 9), r_lo, r_hi)
-        zeros = np.zeros(n_axes)
-        dist = _batch_distances(Q, QQ, None, None, A, D, zeros, 0.0)  # (M, K) distances to each axis
-        if Nq is None:
-            h = np.full_like(dist, thr)
-        else:
-            # With r = 0, Eq. (5) is (1-w) dist + w d_N: subtracting (1-w) dist leaves the angular part.
-            ang_part = _batch_distances(Q, QQ, Nq, NQ, A, D, zeros, w) - (1.0 - w) * dist
-            h = (thr - ang_part) / (1.0 - w)  # inlier iff |dist - r| < h
-        dist, h = dist.astype(np.float32), h.astype(np.float32)
-        counts = np.stack([np.count_nonzero(np.abs(dist - np.float32(r)) < h, axis=0) for r in radii], axis=1)
+        dist, ang = _batch_parts(Q, QQ, Nq, NQ, A, D)  # (K, M)
+        # Eq. (5) < thr  <=>  |dist - r| < h with h = (thr - w d_N) / (1 - w): one h per point and axis.
+        h = np.float32(thr / (1.0 - w)) if ang is None else (np.float32(thr) - np.float32(w) * ang) / np.float32(1 - w)
+        counts = np.stack([np.count_nonzero(np.abs(dist - np.float32(r)) < h, axis=1) for r in radii], axis=1)
         i, j = np.unravel_index(int(np.argmax(counts)), counts.shape)
         if counts[i, j] > best_count:
             best, best_count = (A[i], D[i], float(radii[j])), int(counts[i, j])
@@ -681,10 +712,10 @@ def fit_cylinder(
     P = P_all - centre  # centred coordinates keep |v|^2 - proj^2 well conditioned
     Nrm = Nrm_in
     # Scoring runs in float32 (half the memory traffic); refinement and the result stay float64.
-    P32 = P.astype(np.float32)
-    PP = np.sum(P32 * P32, axis=1)
-    N32 = None if Nrm is None else Nrm.astype(np.float32)
-    NP = None if N32 is None else np.sum(N32 * P32, axis=1)
+    P32 = np.ascontiguousarray(P.T, dtype=np.float32)  # (3, M): rows of contiguous coordinates
+    PP = np.sum(P32 * P32, axis=0)
+    N32 = None if Nrm is None else np.ascontiguousarray(Nrm.T, dtype=np.float32)
+    NP = None if N32 is None else np.sum(N32 * P32, axis=0)
     init_model = None
     if init is not None:
         if isinstance(init, CylinderFit):
@@ -709,8 +740,8 @@ def fit_cylinder(
         bounds = _bounds(P, r_lo, r_hi)
         m = min(opt.subsample, len(P))
         sub = rng.choice(len(P), m, replace=False) if m < len(P) else np.arange(len(P))
-        Ps, PPs = P32[sub], PP[sub]
-        Ns = None if N32 is None else N32[sub]
+        Ps, PPs = np.ascontiguousarray(P32[:, sub]), PP[sub]
+        Ns = None if N32 is None else np.ascontiguousarray(N32[:, sub])
         NPs = None if NP is None else NP[sub]
 
         # A truncation wider than about the radius counts the cylinder's inside as inliers and flattens the
@@ -753,7 +784,7 @@ def fit_cylinder(
         )
 
     def score(mdl):  # float64, PCL's criterion exactly
-        return np.flatnonzero(cylinder_distances(P, Nrm, mdl[0], mdl[1], mdl[2], w) < distance_threshold)
+        return _inliers64(P, Nrm, mdl[0], mdl[1], mdl[2], w, distance_threshold)
 
     inl = score(model)
     if refine and inl.size > 5:
