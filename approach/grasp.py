@@ -40,7 +40,7 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from approach.alignment import NotDetectedError, delta_theta_from_lines
+from approach.alignment import NotDetectedError, axis_line_from_contours, delta_theta_from_lines
 from approach.trajectory import (
     CartesianOptions,
     JointTrajectory,
@@ -53,6 +53,7 @@ from approach.viewpoint import viewpoint_axes, viewpoint_pose
 from robots.camera import CameraIntrinsics
 from robots.driver import LimitError, RobotDriver, RobotError, WorkspaceLimits
 from robots.frames import as_T, inv_T, make_T, transform_points
+from robots.kinematics import UnreachableError
 
 __all__ = [
     "CellCalibration",
@@ -67,6 +68,11 @@ __all__ = [
     "WristObservation",
     "detector_wrist_perception",
     "grasp_pose",
+    "axis_plane",
+    "refine_with_axis_plane",
+    "triangulate_axis",
+    "turn_towards_down",
+    "refine_with_mono",
 ]
 
 log = logging.getLogger(__name__)
@@ -177,6 +183,16 @@ class GraspOptions:
     standoff_m: eye-in-hand camera centre to cylinder axis at the viewpoint.
     refine_iterations: wrist views after the first one, each re-aimed with the refined axis (0: the paper's
         single stereo-guided viewpoint).
+    refine: how a wrist view refines the axis: "plane" (into the interpretation plane of the projected axis,
+        :func:`refine_with_axis_plane`, and with two views their intersection, :func:`triangulate_axis`; needs
+        only the lines, not the radius) or "mono" (the full mono pose, Eq. 2, whose distance hinges on the
+        apparent width and the known radius).
+    refine_turn_deg: the refinement view is turned this much about the axis (towards looking down), so the two
+        interpretation planes triangulate the axis.
+    fallback_turns_deg: when the paper's viewpoint is out of reach, viewpoints turned about the axis towards
+        looking down by these angles (and 15 % closer) are tried in order.
+    tolerate_refine_miss: a refinement view that does not see the cylinder keeps the earlier estimate
+        (noted in the result) instead of failing the run.
     max_delta_theta_deg: a final Δθ above this fails the run (the wrist camera does not see an aligned axis).
     radius_m: known cylinder radius for the mono pose (the paper's assumption); None: the stereo estimate.
     approach: "top" (gripper comes down, perpendicular to the axis: for cylinders on the floor) or "view"
@@ -192,6 +208,10 @@ class GraspOptions:
 
     standoff_m: float = 0.35
     refine_iterations: int = 1
+    refine: str = "plane"
+    refine_turn_deg: float = 25.0
+    fallback_turns_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
+    tolerate_refine_miss: bool = True
     max_delta_theta_deg: float = 10.0
     radius_m: float | None = None
     approach: str = "top"
@@ -209,6 +229,8 @@ class GraspOptions:
             raise ValueError("standoff_m and pregrasp_m must be > 0 m and lift_m >= 0 m")
         if self.approach not in ("top", "view"):
             raise ValueError(f"approach must be 'top' or 'view', got {self.approach!r}")
+        if self.refine not in ("plane", "mono"):
+            raise ValueError(f"refine must be 'plane' or 'mono', got {self.refine!r}")
         if self.refine_iterations < 0:
             raise ValueError(f"refine_iterations must be >= 0, got {self.refine_iterations}")
         object.__setattr__(self, "T_flange_tcp", as_T(self.T_flange_tcp, "T_flange_tcp"))
@@ -252,6 +274,7 @@ class GraspResult:
     trajectories: tuple[JointTrajectory, ...]
     stereo_frame: Any = field(default=None, repr=False)
     stereo_estimate: CylinderEstimate | None = None  # stereo frame, as the perception returned it
+    notes: tuple[str, ...] = ()  # what went differently from the plan without failing (fallbacks taken)
 
     @property
     def delta_theta_deg(self) -> tuple[float, ...]:
@@ -307,6 +330,101 @@ def grasp_pose(
         a = np.asarray(view_dir, dtype=np.float64)  # standing cylinder: come from the side it was seen from
     R = viewpoint_axes(a, c, R_ref)
     return make_T(R, cylinder_base.axis_point + offset_m * R[:, 2])
+
+
+def turn_towards_down(s_z: ArrayLike, axis_dir: ArrayLike, angle: float, *, clamp: bool) -> NDArray[np.float64]:
+    """The viewing direction ``s_z`` (3,) made orthogonal to the axis and turned about it by ``angle`` rad
+    towards looking straight down (base ``-z``); with ``clamp`` it stops at straight down. Negative angles
+    turn away from it. Base frame, unit result."""
+    from scipy.spatial.transform import Rotation
+
+    c = np.asarray(axis_dir, dtype=np.float64)
+    c = c / np.linalg.norm(c)
+    s = np.asarray(s_z, dtype=np.float64)
+    s = s - (s @ c) * c
+    s /= np.linalg.norm(s)
+    down = np.array([0.0, 0.0, -1.0]) - (-c[2]) * c
+    if np.linalg.norm(down) < 1e-6 or angle == 0.0:  # vertical axis: every view direction is "horizontal"
+        return s
+    down /= np.linalg.norm(down)
+    to_down = float(np.arctan2(np.cross(s, down) @ c, s @ down))  # signed angle from s to down about c
+    step = np.sign(to_down) * angle if to_down != 0.0 else angle
+    if clamp and abs(step) > abs(to_down):
+        step = to_down
+    return Rotation.from_rotvec(step * c).apply(s)
+
+
+def axis_plane(
+    lines: ArrayLike, K: ArrayLike, T_base_cam: ArrayLike
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Interpretation plane of the projected axis: unit normal (3,) and a point (the camera centre), base frame.
+
+    ``n_0 = K^T l_0`` with ``l_0`` from the two contour lines (paper Eq. 1), rotated by ``R_base_cam``.
+    """
+    T = as_T(T_base_cam, "T_base_cam")
+    l0 = axis_line_from_contours(lines, K)
+    n = T[:3, :3] @ (np.asarray(K, dtype=np.float64).T @ l0)
+    return n / np.linalg.norm(n), T[:3, 3].copy()
+
+
+def triangulate_axis(
+    prior: CylinderEstimate,
+    plane_a: tuple[NDArray[np.float64], NDArray[np.float64]],
+    plane_b: tuple[NDArray[np.float64], NDArray[np.float64]],
+    *,
+    min_angle_rad: float = float(np.deg2rad(5.0)),
+) -> CylinderEstimate:
+    """The axis as the intersection of two interpretation planes (normal, point), base frame.
+
+    Direction ``n_a × n_b``; point: the one on both planes nearest the prior's centre,
+    ``p = p_0 - N^T (N N^T)^{-1} (N p_0 - b)`` with ``N = [n_a; n_b]``, ``b_i = n_i · C_i``. Planes closer
+    than ``min_angle_rad`` are ill-conditioned: the prior is then only projected onto the newer plane.
+    """
+    (na, Ca), (nb, Cb) = plane_a, plane_b
+    d = np.cross(na, nb)
+    if np.linalg.norm(d) < np.sin(min_angle_rad):
+        p = prior.axis_point - ((prior.axis_point - Cb) @ nb) * nb
+        dd = prior.axis_dir - (prior.axis_dir @ nb) * nb
+        return replace(prior, axis_point=p, axis_dir=dd / np.linalg.norm(dd))
+    d /= np.linalg.norm(d)
+    if d @ prior.axis_dir < 0:
+        d = -d
+    N = np.stack([na, nb])
+    b = np.array([na @ Ca, nb @ Cb])
+    p0 = prior.axis_point
+    p = p0 - N.T @ np.linalg.solve(N @ N.T, N @ p0 - b)
+    return replace(prior, axis_point=p, axis_dir=d)
+
+
+def refine_with_axis_plane(
+    cylinder_base: CylinderEstimate, lines: ArrayLike, K: ArrayLike, T_base_cam: ArrayLike
+) -> CylinderEstimate:
+    """Move a cylinder estimate (base frame) into the interpretation plane of the axis seen by the wrist camera.
+
+    The two contour lines give the projected axis ``l_0`` and its plane through the camera centre,
+    ``n_0 = K^T l_0`` (paper Eq. 1 applied to the axis; :func:`approach.alignment.axis_line_from_contours`).
+    That plane is what one image measures precisely (its in-image angle is Δθ); depth along it is not.
+    The estimate's centre is projected orthogonally onto the plane and its direction made parallel to it;
+    the rest (depth, tilt within the plane, radius) stays the stereo estimate's. Base frame, metres.
+    """
+    T = as_T(T_base_cam, "T_base_cam")
+    l0 = axis_line_from_contours(lines, K)
+    n = T[:3, :3] @ (np.asarray(K, dtype=np.float64).T @ l0)  # plane normal in the base frame
+    n /= np.linalg.norm(n)
+    C = T[:3, 3]
+    p = cylinder_base.axis_point - ((cylinder_base.axis_point - C) @ n) * n
+    d = cylinder_base.axis_dir - (cylinder_base.axis_dir @ n) * n
+    if np.linalg.norm(d) < 1e-6:
+        raise ValueError("the estimated axis is perpendicular to the observed axis plane: estimates disagree")
+    return replace(cylinder_base, axis_point=p, axis_dir=d / np.linalg.norm(d))
+
+
+def refine_with_mono(cylinder_base: CylinderEstimate, mono_base: CylinderEstimate) -> CylinderEstimate:
+    """Replace the axis by the wrist camera's mono pose (paper Eq. 2, base frame), keeping the estimate's
+    centre along the axis (the mono point is merely the axis point nearest the camera)."""
+    c = mono_base.axis_dir
+    w = cylinder_base.axis_point - mono_base.axis_point
+    return replace(cylinder_base, axis_point=mono_base.axis_point + (w @ c) * c, axis_dir=c)
 
 
 class GraspSequence:
@@ -365,6 +483,9 @@ class GraspSequence:
         self.plan: JointTrajectory | None = None
         self.views_left = 0
         self.radius = float("nan")
+        self.planes: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
+        self.view_candidates: list[NDArray[np.float64]] = []
+        self.notes: list[str] = []
 
     # ------------------------------------------------------------------------------------- driver
     def _q(self) -> NDArray[np.float64]:
@@ -420,16 +541,42 @@ class GraspSequence:
     def _viewpoint(self) -> State:
         assert self.cyl is not None and self.s_z is not None
         R_ref = self._T_base_cam(self._q())[:3, :3]
-        self.T_base_view = viewpoint_pose(
-            self.cyl.axis_point, self.cyl.axis_dir, self.s_z, self.opt.standoff_m, R_ref=R_ref
-        )
+        p, c = self.cyl.axis_point, self.cyl.axis_dir
+        if not self.views:
+            # The paper's viewpoint first; then, should the arm not reach it, turned about the axis towards
+            # looking down (still aligned: any v_z ⟂ c keeps v_y ∥ c) and closer.
+            turns = [(0.0, self.opt.standoff_m)] + [
+                (t, f * self.opt.standoff_m) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)
+            ]
+            clamp = True
+        else:
+            # A refinement view turned about the axis by a fixed angle: two interpretation planes that meet at
+            # that angle triangulate the axis (depth included), which one view cannot.
+            turns = [(self.opt.refine_turn_deg, self.opt.standoff_m), (-self.opt.refine_turn_deg, self.opt.standoff_m)]
+            clamp = False
+        self.view_candidates = []
+        for turn, standoff in turns:
+            s_z = turn_towards_down(self.s_z, c, np.deg2rad(turn), clamp=clamp)
+            self.view_candidates.append(viewpoint_pose(p, c, s_z, standoff, R_ref=R_ref))
+        self.T_base_view = self.view_candidates[0]
         return State.IK
 
     def _ik(self) -> State:
-        assert self.T_base_view is not None
-        T_base_flange = self.T_base_view @ inv_T(self.cal.T_flange_cam)
-        self.q_goal = self.model.ik(T_base_flange, frame=self.flange, q_near=self._q())
-        return State.PLAN
+        last: Exception | None = None
+        for k, T_view in enumerate(self.view_candidates):
+            try:
+                self.q_goal = self.model.ik(T_view @ inv_T(self.cal.T_flange_cam), frame=self.flange, q_near=self._q())
+            except UnreachableError as e:
+                last = e
+                continue
+            if k:
+                self.notes.append(
+                    f"view {len(self.views) + 1}: candidate {k + 1} of {len(self.view_candidates)} reached"
+                )
+            self.T_base_view = T_view
+            return State.PLAN
+        assert last is not None
+        raise last
 
     def _plan(self) -> State:
         assert self.q_goal is not None
@@ -449,6 +596,11 @@ class GraspSequence:
         image = self.undistort(np.asarray(getattr(frame, "image", frame)))
         obs = self.wrist_perception(image, self.cal.K_wrist, self.radius)
         if not obs.present or obs.lines is None:
+            if self.views and self.opt.tolerate_refine_miss:
+                # The cylinder was confirmed at an earlier view: go on with that estimate, and say so.
+                self.notes.append(f"refinement view {len(self.views) + 1}: cylinder not detected, kept view 1")
+                self.views_left = 0
+                return State.PREGRASP
             raise NotDetectedError("the eye-in-hand camera does not see the cylinder at the viewpoint")
         dth = delta_theta_from_lines(obs.lines, self.cal.K_wrist)
         self.views.append(ViewRecord(q, self._T_base_cam(q), np.asarray(image), obs, dth))
@@ -456,20 +608,22 @@ class GraspSequence:
         return State.REFINE
 
     def _refine(self) -> State:
-        assert self.cyl_stereo is not None
+        assert self.cyl is not None
         view = self.views[-1]
         self.views_left -= 1
-        if view.observation.mono is not None:
-            mono_base = view.observation.mono.transformed(view.T_base_cam, "base")
-            # Along the axis the wrist view says little (the mono point is the one nearest the camera):
-            # keep the stereo estimate's centre, moved onto the refined axis line.
-            c = mono_base.axis_dir
-            w = self.cyl_stereo.axis_point - mono_base.axis_point
-            centre = mono_base.axis_point + (w @ c) * c
-            self.cyl = CylinderEstimate(centre, c, self.radius, "base", score=self.cyl_stereo.score)
+        obs = view.observation
+        C0 = view.T_base_cam[:3, 3]
+        if self.opt.refine == "mono" and obs.mono is not None:
+            self.cyl = refine_with_mono(self.cyl, obs.mono.transformed(view.T_base_cam, "base"))
+        elif obs.lines is not None:
+            self.planes.append(axis_plane(obs.lines, self.cal.K_wrist, view.T_base_cam))
+            if len(self.planes) >= 2:
+                self.cyl = triangulate_axis(self.cyl, self.planes[-2], self.planes[-1])
+            else:
+                self.cyl = refine_with_axis_plane(self.cyl, obs.lines, self.cal.K_wrist, view.T_base_cam)
         if self.views_left > 0:
-            # Re-aim from where the camera is: its optical axis is the new viewing ray, so the arm moves little.
-            self.s_z = view.T_base_cam[:3, 2].copy()
+            # The next view looks at the refined axis point from where this camera is, turned about the axis.
+            self.s_z = self.cyl.axis_point - C0
             return State.VIEWPOINT
         if view.delta_theta_deg > self.opt.max_delta_theta_deg:
             raise LimitError(
@@ -576,7 +730,8 @@ class GraspSequence:
             log.info("state %s done in %.1f ms", state.value, 1e3 * (time.perf_counter() - t0))
             state = nxt
         dths = ", ".join(f"{d:.2f}" for d in self.delta_theta_deg)
-        return self._result(True, f"grasped and lifted; Δθ per view [{dths}] deg", None, None)
+        notes = f" ({'; '.join(self.notes)})" if self.notes else ""
+        return self._result(True, f"grasped and lifted; Δθ per view [{dths}] deg{notes}", None, None)
 
     @property
     def delta_theta_deg(self) -> tuple[float, ...]:
@@ -601,4 +756,5 @@ class GraspSequence:
             trajectories=tuple(self.trajs),
             stereo_frame=self.stereo_frame,
             stereo_estimate=self.est_stereo,
+            notes=tuple(self.notes),
         )

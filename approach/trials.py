@@ -350,7 +350,7 @@ def detector_stereo_perception(
     *,
     detect_config: Any = None,
     matcher: Any = None,
-    distance_threshold: float = 0.005,
+    distance_threshold: float = 0.015,
     radius_range: tuple[float, float] = (0.01, 0.1),
     roi_margin_px: int = 12,
     seed: int = 0,
@@ -359,6 +359,10 @@ def detector_stereo_perception(
     mono detection on the left image for the ROI (``detect.pipeline.detect``), ROI-restricted block matching and
     reprojection (``detect.stereo``), organized normals, and a RANSAC cylinder fit (``detect.cylinder.fit_cylinder``)
     on the target's pixels. Returns the cylinder in the stereo (left camera) frame, centred on its inliers.
+
+    Defaults measured on the lab cell (8 placements, 1.0-1.4 m range, 0.1 m baseline: one pixel of disparity
+    is ~2 cm of depth): SAD block 15 and an inlier threshold of 15 mm fit every frame, axis error ~0.6 deg;
+    block 11 or a 10 mm threshold lose 2-4 of 8 frames to unreliable fits.
     """
     from calib.camera import rectify_stereo
     from detect.cylinder import fit_cylinder
@@ -367,7 +371,7 @@ def detector_stereo_perception(
 
     rect = rectify_stereo(stereo_calibration)
     cfg = detect_config or DetectConfig()
-    mopt = matcher or MatcherOptions(num_disparities=96, block_size=11)
+    mopt = matcher or MatcherOptions(num_disparities=96, block_size=15)
     calls = [0]
 
     def perceive(frame: Any) -> CylinderEstimate:
