@@ -105,13 +105,10 @@ def project_board(
 
 
 def pnp(intr: CameraIntrinsics, corners: ArrayLike, P_board: ArrayLike) -> NDArray[np.float64]:
-    """``T_cam_board`` (4, 4) from corners (N, 2) px and board points (N, 3) (iterative PnP, OpenCV)."""
-    ok, rv, tv = cv2.solvePnP(
-        np.asarray(P_board, dtype=np.float64), np.asarray(corners, dtype=np.float64), intr.K, intr.dist
-    )
-    if not ok:
-        raise ValueError("solvePnP failed on the detected corners")
-    return make_T(cv2.Rodrigues(rv)[0], tv.reshape(3))
+    """``T_cam_board`` (4, 4) from corners (N, 2) px and board points (N, 3): see :func:`calib.board.board_pose`."""
+    from calib.board import board_pose
+
+    return board_pose(intr, corners, P_board)
 
 
 @dataclass(frozen=True)
@@ -322,4 +319,499 @@ def errors_vs_truth(result: HandEyeResult, truth: ArrayLike) -> tuple[float, flo
 
 
 __all__ += ["DEFAULT_BOARD", "DEFAULT_T_TOOL_CAM", "default_intrinsics", "errors_vs_truth", "pnp"]
-_ = Board
+
+
+# ------------------------------------------------------------------------------------ capture and solve
+@dataclass(frozen=True)
+class CaptureStats:
+    """What a capture loop did: poses tried, reached, with the board detected (indices into the plan)."""
+
+    planned: int
+    unreachable: tuple[int, ...]
+    not_detected: tuple[int, ...]
+    recorded: int
+
+
+def board_to_meta(board: Board) -> dict[str, object]:
+    if isinstance(board, Checkerboard):
+        return {"type": "checkerboard", "cols": board.cols, "rows": board.rows, "square_m": board.square}
+    return {
+        "type": "charuco",
+        "squares_x": board.squares_x,
+        "squares_y": board.squares_y,
+        "square_m": board.square,
+        "marker_m": board.marker,
+        "dictionary": board.dictionary,
+    }
+
+
+def board_from_meta(m: dict) -> Board:
+    from calib.board import CharucoTarget
+
+    if m.get("type") == "checkerboard":
+        return Checkerboard(int(m["cols"]), int(m["rows"]), float(m["square_m"]))
+    if m.get("type") == "charuco":
+        return CharucoTarget(
+            int(m["squares_x"]), int(m["squares_y"]), float(m["square_m"]), float(m["marker_m"]), str(m["dictionary"])
+        )
+    raise ValueError(f"unknown board description in the session: {m}")
+
+
+def intrinsics_to_meta(intr: CameraIntrinsics) -> dict[str, object]:
+    return {"K": intr.K.tolist(), "dist": intr.dist.tolist(), "width": intr.width, "height": intr.height}
+
+
+def intrinsics_from_meta(m: dict) -> CameraIntrinsics:
+    return CameraIntrinsics(np.asarray(m["K"]), int(m["width"]), int(m["height"]), np.asarray(m["dist"]))
+
+
+def plan_joint_targets(
+    model: object,
+    T_base_flange_targets: NDArray[np.float64],
+    q_start: ArrayLike,
+    *,
+    check: Callable[[NDArray[np.float64]], bool] | None = None,
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """IK for each flange target (n, 4, 4), each seeded with the previous solution (short joint moves).
+
+    Returns (plan index, q or None when unreachable / refused by ``check``) for every target.
+    """
+    from robots.kinematics import UnreachableError
+
+    out: list[tuple[int, NDArray[np.float64] | None]] = []
+    q_prev = np.asarray(q_start, dtype=np.float64)
+    for k, T in enumerate(T_base_flange_targets):
+        try:
+            q = model.ik(T, "flange", q_near=q_prev)  # type: ignore[attr-defined]
+        except (UnreachableError, ValueError):
+            out.append((k, None))
+            continue
+        if check is not None and not check(q):
+            out.append((k, None))
+            continue
+        out.append((k, q))
+        q_prev = q
+    return out
+
+
+def capture_handeye(
+    arm: object,
+    camera: object,
+    board: Board,
+    intrinsics: CameraIntrinsics,
+    joint_targets: Sequence[tuple[int, NDArray[np.float64] | None]],
+    session: object,
+    *,
+    n_wanted: int | None = None,
+    settle_s: float = 0.0,
+    progress: bool = False,
+) -> CaptureStats:
+    """Move to each joint target, grab, detect, PnP, and append the sample to ``session`` right away.
+
+    ``arm`` is a :class:`robots.driver.RobotDriver`, ``camera`` a :class:`robots.camera.Camera`. Each sample
+    stores the joint positions and ``T_base_tool`` as REPORTED by the robot after the move, the detected
+    corners (px) and the PnP ``T_cam_target``; samples where the board is not found are recorded too
+    (``detected: false``) so the log is complete. Stops after ``n_wanted`` detected samples.
+    """
+    from tqdm import tqdm
+
+    from calib.board import BoardNotFoundError, detect_board
+    from robots.driver import LimitError
+
+    unreachable, missed = [], []
+    got = sum(1 for s in session.samples if s.get("detected"))  # type: ignore[attr-defined]
+    for k, q in tqdm(joint_targets, desc="poses", disable=not progress):
+        if n_wanted is not None and got >= n_wanted:
+            break
+        if q is None:
+            unreachable.append(k)
+            continue
+        try:
+            arm.move_joints(q)  # type: ignore[attr-defined]
+        except LimitError:
+            unreachable.append(k)
+            continue
+        if settle_s > 0:
+            idle = getattr(arm, "idle", None)
+            if idle is not None:
+                idle(settle_s)
+            else:
+                time.sleep(settle_s)
+        q_meas = arm.joint_positions()  # type: ignore[attr-defined]
+        T_base_tool = arm.flange_pose()  # type: ignore[attr-defined]
+        frame = camera.grab()  # type: ignore[attr-defined]
+        rec: dict[str, object] = {"plan_index": k, "q": q_meas, "T_base_tool": T_base_tool, "stamp": frame.timestamp}
+        try:
+            det = detect_board(frame.image, board)
+            T_ct = pnp(intrinsics, det.corners, det.object_points)
+            rec.update(detected=True, corners=det.corners, ids=det.ids, T_cam_target=T_ct)
+            got += 1
+        except BoardNotFoundError as e:
+            rec.update(detected=False, reason=str(e))
+            missed.append(k)
+        session.append(rec, {"camera": frame.image})  # type: ignore[attr-defined]
+    return CaptureStats(len(joint_targets), tuple(unreachable), tuple(missed), got)
+
+
+def handeye_inputs_from_session(session: object) -> dict[str, object]:
+    """Arrays for :func:`calib.handeye.calibrate_hand_eye` from a recorded session (detected samples only)."""
+    from calib.session import as_array
+
+    meta = session.meta  # type: ignore[attr-defined]
+    board = board_from_meta(meta["board"])
+    intr = intrinsics_from_meta(meta["intrinsics"])
+    P = board.object_points()
+    Tg, Tc, corners, objs, idx = [], [], [], [], []
+    for s in session.samples:  # type: ignore[attr-defined]
+        if not s.get("detected"):
+            continue
+        Tg.append(as_array(s["T_base_tool"], (4, 4)))
+        Tc.append(as_array(s["T_cam_target"], (4, 4)))
+        corners.append(as_array(s["corners"], (-1, 2)))
+        objs.append(P[np.asarray(s["ids"], dtype=int)])
+        idx.append(int(s["index"]))
+    if not Tg:
+        raise ValueError("the session has no sample with the board detected; record more poses")
+    return {
+        "T_base_tool": np.array(Tg),
+        "T_cam_target": np.array(Tc),
+        "corners": corners,
+        "object_points": objs,
+        "intrinsics": intr,
+        "sample_index": idx,
+    }
+
+
+def plot_handeye_residuals(result: HandEyeResult, path: object, title: str = "hand-eye residuals") -> object:
+    """Bar plot of the per-sample residuals (deg, mm, px); rejected samples in red. Written atomically."""
+    import io as _io
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from calib.io import atomic_write_bytes
+
+    n = len(result.residual_rot_deg)
+    colors = ["tab:red" if i in result.rejected else "tab:blue" for i in range(n)]
+    rows = 3 if np.all(np.isfinite(result.residual_px)) else 2
+    fig, axes = plt.subplots(rows, 1, figsize=(8, 2.2 * rows), sharex=True)
+    axes[0].bar(range(n), result.residual_rot_deg, color=colors)
+    axes[0].set_ylabel("rotation (deg)")
+    axes[1].bar(range(n), result.residual_trans_mm, color=colors)
+    axes[1].set_ylabel("board origin (mm)")
+    if rows == 3:
+        axes[2].bar(range(n), result.residual_px, color=colors)
+        axes[2].set_ylabel("reprojection RMS (px)")
+    axes[-1].set_xlabel("sample (red: rejected as outlier)")
+    axes[0].set_title(f"{title}: method {result.method}")
+    fig.tight_layout()
+    buf = _io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100)
+    plt.close(fig)
+    return atomic_write_bytes(path, buf.getvalue())  # type: ignore[arg-type]
+
+
+def write_handeye_outputs(
+    result: HandEyeResult, out_dir: object, *, parent: str = "tool0", child: str = "camera", extra: dict | None = None
+) -> dict[str, object]:
+    """``handeye.yaml`` (T_parent_child, translation m, quaternion x y z w, method, residuals, date) and
+    ``handeye_residuals.png`` in ``out_dir``; returns name -> path."""
+    from pathlib import Path
+
+    from calib.io import save_pose_yaml
+
+    d = Path(out_dir)  # type: ignore[arg-type]
+    info = {
+        "method": result.method,
+        "init_method": result.init_method,
+        "n_samples": len(result.residual_rot_deg),
+        "rejected_samples": list(result.rejected),
+        "residual_rms_deg": round(result.rms_rot_deg, 6),
+        "residual_rms_mm": round(result.rms_trans_mm, 4),
+        "reprojection_rms_px": None if not np.isfinite(result.rms_px) else round(result.rms_px, 4),
+        "residuals_deg": [round(float(x), 5) for x in result.residual_rot_deg],
+        "residuals_mm": [round(float(x), 4) for x in result.residual_trans_mm],
+        **(extra or {}),
+    }
+    y = save_pose_yaml(d / "handeye.yaml", result.T_tool_cam, parent, child, **info)
+    png = plot_handeye_residuals(result, d / "handeye_residuals.png")
+    return {"yaml": y, "plot": png}
+
+
+# ------------------------------------------------------------------------------------ the simulated cell
+@dataclass(frozen=True)
+class HandEyeRun:
+    """A hand-eye calibration on the simulated cell: the result, the capture statistics, the files written,
+    the session directory, and the error against the simulator's hidden truth (mm, deg)."""
+
+    result: HandEyeResult
+    capture: CaptureStats
+    files: dict[str, object]
+    session_dir: object
+    error_mm: float
+    error_deg: float
+
+
+def _board_center_base(placement: object) -> NDArray[np.float64]:
+    T = placement.T_base_board  # type: ignore[attr-defined]
+    c = placement.board.object_points().mean(axis=0)  # type: ignore[attr-defined]
+    return T[:3, :3] @ c + T[:3, 3]
+
+
+def sim_handeye_targets(
+    cell: object, n: int, rng: np.random.Generator, *, distance_m: tuple[float, float] = (0.3, 0.45)
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """Joint targets for a hand-eye calibration on the cell: camera views of the floor board from a spread of
+    directions (:func:`plan_view_poses`), through the NOMINAL camera mounting (what a user would know), IK-ed
+    from the arm's current joints; 3x more candidates than needed, since some are out of reach."""
+    from robots.sim.cell import NOMINAL_T_FLANGE_CAM
+
+    bp = cell.board  # type: ignore[attr-defined]
+    P = bp.board.object_points()
+    T_base_cam = plan_view_poses(bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m)
+    T_flange = T_base_cam @ inv_T(NOMINAL_T_FLANGE_CAM)
+    arm = cell.arm  # type: ignore[attr-defined]
+
+    def ok(q: NDArray[np.float64]) -> bool:
+        try:
+            arm.limits.check_position(q, "q")
+            arm.workspace.check(arm.model.fk(q, arm.tool_frame)[:3, 3], "tool")
+        except ValueError:
+            return False
+        return True
+
+    return plan_joint_targets(arm.model, T_flange, arm.joint_positions(), check=ok)
+
+
+def run_handeye_sim(
+    cell: object,
+    n_poses: int = 20,
+    method: str = "refined",
+    rng: np.random.Generator | None = None,
+    out_dir: object | None = None,
+    *,
+    robot_noise_rad: float = 5e-5,
+    progress: bool = False,
+    options: HandEyeOptions | None = None,
+) -> HandEyeRun:
+    """Record and solve an eye-in-hand calibration on the simulated cell (``robots.sim.cell.make_lab_cell``).
+
+    The arm visits planned views of the floor board; every sample goes to a session in ``out_dir``
+    (a temporary directory when None) as it is taken; ``robot_noise_rad`` (rad per joint, the arm's tracking
+    noise) models repeatability (5e-5 rad gives ~0.05-0.1 mm at the flange). Intrinsics are the camera's
+    own (``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot; the error against the
+    hidden ``cell.truth.T_flange_cam`` is part of the result.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from calib.session import Session
+
+    rng = rng or np.random.default_rng(0)
+    d = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="handeye-"))
+    board = cell.board.board  # type: ignore[attr-defined]
+    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    session = Session.create(
+        d / "session",
+        "handeye",
+        {"board": board_to_meta(board), "intrinsics": intrinsics_to_meta(intr), "robot": "sim", "setup": "eye-in-hand"},
+    )
+    arm = cell.arm  # type: ignore[attr-defined]
+    if robot_noise_rad > 0:
+        arm.inject_fault("tracking_noise", sigma=robot_noise_rad)
+    targets = sim_handeye_targets(cell, n_poses, rng)
+    stats = capture_handeye(arm, cell.eye_in_hand, board, intr, targets, session, n_wanted=n_poses, progress=progress)  # type: ignore[attr-defined]
+    if robot_noise_rad > 0:
+        arm.clear_faults()
+    data = handeye_inputs_from_session(session)
+    res = calibrate_hand_eye(
+        data["T_base_tool"],
+        data["T_cam_target"],
+        method,
+        corners=data["corners"],
+        object_points=data["object_points"],
+        intrinsics=intr,
+        options=options,
+    )
+    e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)  # type: ignore[attr-defined]
+    files = write_handeye_outputs(res, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_mm, 4)})
+    return HandEyeRun(res, stats, files, session.directory, e_mm, e_deg)
+
+
+@dataclass(frozen=True)
+class StereoCalibrationRun:
+    """Stereo calibration on the cell with a board carried by the gripper; the same views give the ``AX = ZB``
+    registration. ``error_*``: against the hidden truth (baseline mm, rotation deg; registration mm, deg)."""
+
+    stereo: object
+    axzb: object
+    T_tool_board: NDArray[np.float64]
+    n_views: int
+    baseline_error_mm: float
+    rotation_error_deg: float
+    axzb_error_mm: float
+    axzb_error_deg: float
+
+
+# Nominal position of the cell's stereo rig (robots.sim.cell module docstring): used only to aim the board.
+SIM_STEREO_NOMINAL_EYE = np.array([1.35, 0.05, 0.80])
+
+
+def run_stereo_calibration_sim(
+    cell: object,
+    n_views: int = 12,
+    rng: np.random.Generator | None = None,
+    *,
+    calibrate_intrinsics: bool = False,
+    progress: bool = False,
+) -> StereoCalibrationRun:
+    """Calibrate the cell's stereo pair from views of a board held by the gripper, then solve ``AX = ZB``.
+
+    The board (the cell's, mounted on the flange face, printed side out) is moved through ``n_views`` poses
+    in front of the rig, tilted up to ~25 deg; both cameras' intrinsics are taken as known unless
+    ``calibrate_intrinsics``. The scene is restored afterwards.
+    """
+    from dataclasses import replace
+
+    from calib.board import BoardNotFoundError, detect_board
+    from calib.camera import StereoCalibration, calibrate_stereo
+    from calib.registration import register_stereo_axzb, stereo_board_pose
+    from robots.driver import LimitError
+    from robots.sim.scene import BoardPlacement
+
+    rng = rng or np.random.default_rng(0)
+    board = cell.board.board  # type: ignore[attr-defined]
+    P = board.object_points()
+    c = P.mean(axis=0)
+    R_tb = np.diag([1.0, -1.0, -1.0])  # board z = -tool z: the printed face looks out along the tool z
+    T_tool_board = make_T(R_tb, -R_tb @ c + [0.0, 0.0, 0.01])
+    arm = cell.arm  # type: ignore[attr-defined]
+    scene0 = cell.scene  # type: ignore[attr-defined]
+    stereo_cam = cell.stereo  # type: ignore[attr-defined]
+    T_flange = []
+    for _ in range(4 * n_views):
+        centre = np.array([0.5, 0.05, 0.35]) + rng.uniform([-0.1, -0.15, -0.08], [0.1, 0.15, 0.1])
+        # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
+        T = look_at(centre, SIM_STEREO_NOMINAL_EYE, roll=rng.uniform(-np.pi, np.pi))
+        tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
+        T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
+        T_base_board = T @ make_T(R_tb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
+        T_flange.append(T_base_board @ inv_T(T_tool_board))
+    plan = plan_joint_targets(arm.model, np.array(T_flange), arm.joint_positions())
+    ipl, ipr, ops, Tg, Ts = [], [], [], [], []
+    try:
+        for _, q in plan:
+            if len(Tg) >= n_views:
+                break
+            if q is None:
+                continue
+            try:
+                arm.move_joints(q)
+            except LimitError:
+                continue
+            cell.scene = replace(scene0, boards=(BoardPlacement(board, arm.true_pose("flange") @ T_tool_board),))  # type: ignore[attr-defined]
+            fr = stereo_cam.grab()
+            try:
+                dl = detect_board(fr.left.image, board)
+                dr = detect_board(fr.right.image, board)
+            except BoardNotFoundError:
+                continue
+            ipl.append(dl.corners)
+            ipr.append(dr.corners)
+            ops.append(P)
+            Tg.append(arm.flange_pose())
+    finally:
+        cell.scene = scene0  # type: ignore[attr-defined]
+    if len(Tg) < 4:
+        raise ValueError(f"the stereo pair saw the carried board in only {len(Tg)} poses; need >= 4")
+    size = stereo_cam.left_intrinsics.size
+    if calibrate_intrinsics:
+        res = calibrate_stereo(ipl, ipr, ops, size)
+    else:
+        res = calibrate_stereo(ipl, ipr, ops, size, stereo_cam.left_intrinsics, stereo_cam.right_intrinsics)
+    st: StereoCalibration = res.stereo
+    for cl, cr in zip(ipl, ipr, strict=True):
+        Ts.append(stereo_board_pose(st, cl, cr, P)[0])
+    axzb = register_stereo_axzb(np.array(Tg), np.array(Ts))
+    truth = cell.truth  # type: ignore[attr-defined]
+    e_b = abs(st.baseline - float(np.linalg.norm(truth.T_right_left[:3, 3]))) * 1000.0
+    e_r = float(np.degrees(pose_error(st.T_right_left, truth.T_right_left)[1]))
+    e_t, e_a = pose_error(axzb.T_base_stereo, truth.T_base_stereo)
+    return StereoCalibrationRun(st, axzb, T_tool_board, len(Tg), e_b, e_r, e_t * 1000.0, float(np.degrees(e_a)))
+
+
+@dataclass(frozen=True)
+class RegistrationRun:
+    """The paper's registration on the cell: result, files written, error against the hidden truth (mm, deg)."""
+
+    result: object
+    files: dict[str, object]
+    error_mm: float
+    error_deg: float
+
+
+def run_registration_sim(
+    cell: object,
+    T_tool_cam: ArrayLike,
+    stereo: object,
+    n_views: int = 6,
+    rng: np.random.Generator | None = None,
+    out_dir: object | None = None,
+    *,
+    progress: bool = False,
+) -> RegistrationRun:
+    """``T_base_stereo`` by the paper's route: the floor board seen by the eye-in-hand camera (from
+    ``n_views`` robot poses) and by the stereo pair (``stereo``: a :class:`calib.camera.StereoCalibration`),
+    using the hand-eye result ``T_tool_cam``; writes ``registration.yaml`` (base -> stereo) when ``out_dir``."""
+    from pathlib import Path
+
+    from calib.board import BoardNotFoundError, detect_board
+    from calib.io import save_pose_yaml
+    from calib.registration import register_stereo, stereo_board_pose
+    from robots.driver import LimitError
+
+    rng = rng or np.random.default_rng(0)
+    board = cell.board.board  # type: ignore[attr-defined]
+    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    arm = cell.arm  # type: ignore[attr-defined]
+    Tg, Tc, Ts = [], [], []
+    for _, q in sim_handeye_targets(cell, n_views, rng, distance_m=(0.3, 0.4)):
+        if len(Tg) >= n_views:
+            break
+        if q is None:
+            continue
+        try:
+            arm.move_joints(q)
+        except LimitError:
+            continue
+        try:
+            d = detect_board(cell.eye_in_hand.grab().image, board)  # type: ignore[attr-defined]
+            fr = cell.stereo.grab()  # type: ignore[attr-defined]
+            dl = detect_board(fr.left.image, board)
+            dr = detect_board(fr.right.image, board)
+        except BoardNotFoundError:
+            continue
+        Tg.append(arm.flange_pose())
+        Tc.append(pnp(intr, d.corners, d.object_points))
+        Ts.append(stereo_board_pose(stereo, dl.corners, dr.corners, dl.object_points)[0])
+    if not Tg:
+        raise ValueError("the board was never seen by both the eye-in-hand camera and the stereo pair")
+    res = register_stereo(np.array(Tg), T_tool_cam, np.array(Tc), np.array(Ts))
+    e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)  # type: ignore[attr-defined]
+    files: dict[str, object] = {}
+    if out_dir is not None:
+        files["yaml"] = save_pose_yaml(
+            Path(out_dir) / "registration.yaml",  # type: ignore[arg-type]
+            res.T_base_stereo,
+            "base_link",
+            "stereo",
+            method="board seen by both cameras (T_base_tool T_tool_cam T_cam_board inv(T_stereo_board)), SE(3) mean",
+            n_samples=len(res.samples),
+            rejected_samples=list(res.rejected),
+            spread_std_mm=[round(float(x), 4) for x in res.std_mm],
+            spread_rms_deg=round(res.std_deg, 5),
+            error_vs_truth_mm=round(e_t * 1000.0, 4),
+        )
+    return RegistrationRun(res, files, e_t * 1000.0, float(np.degrees(e_r)))

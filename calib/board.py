@@ -39,6 +39,7 @@ __all__ = [
     "CharucoTarget",
     "Checkerboard",
     "DetectOptions",
+    "board_pose",
     "board_texture",
     "detect_board",
 ]
@@ -163,8 +164,8 @@ class DetectOptions:
     """Detection tunables.
 
     ``method``: "classic" (``findChessboardCorners`` + ``cornerSubPix``, what OpenCV's calibration samples
-    use) or "sb" (``findChessboardCornersSB``, more robust to blur). ``subpix_window`` is the half size (px)
-    of the ``cornerSubPix`` search window. ``min_charuco_corners``: fewer detected ChArUco corners is
+    use) or "sb" (``findChessboardCornersSB``, more robust to blur). ``subpix_window`` is the largest half
+    size (px) of the ``cornerSubPix`` search window (capped at 0.45 x the smallest corner spacing). ``min_charuco_corners``: fewer detected ChArUco corners is
     "not found" (a pose from fewer is unreliable).
     """
 
@@ -247,7 +248,14 @@ def _detect_checkerboard(gray: NDArray[np.uint8], board: Checkerboard, opts: Det
         found, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
         if found:
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)
-            w = opts.subpix_window
+            # A search window wider than half a square lets a corner jump to its neighbour on small or
+            # oblique boards, so cap it by the smallest corner spacing seen in this image.
+            c = corners.reshape(board.rows, board.cols, 2)
+            spacing = min(
+                float(np.linalg.norm(np.diff(c, axis=1), axis=2).min()),
+                float(np.linalg.norm(np.diff(c, axis=0), axis=2).min()),
+            )
+            w = int(max(2, min(opts.subpix_window, 0.45 * spacing)))
             corners = cv2.cornerSubPix(gray, corners, (w, w), (-1, -1), crit)
     else:
         raise ValueError(f"unknown detection method {opts.method!r}; use 'classic' or 'sb'")
@@ -277,3 +285,26 @@ def _detect_charuco(gray: NDArray[np.uint8], board: CharucoTarget, opts: DetectO
     ids = ch_ids.reshape(-1).astype(np.int64)
     uv = ch_corners.reshape(-1, 2).astype(np.float64)
     return BoardDetection(uv, ids, board.object_points()[ids])
+
+
+def board_pose(intrinsics: object, corners: NDArray, object_points: NDArray) -> NDArray[np.float64]:
+    """``T_cam_board`` (4, 4) from detected corners (N, 2) px and their board points (N, 3) (planar, z = 0).
+
+    Planar PnP has two minima at oblique views (the "flipped" pose); OpenCV's iterative solver can land in
+    the wrong one. IPPE (Collins & Bartoli 2014) returns both; the one with the lower reprojection error is
+    refined with Levenberg-Marquardt. ``intrinsics`` is a :class:`robots.camera.CameraIntrinsics`.
+    """
+    P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
+    uv = np.asarray(corners, dtype=np.float64).reshape(-1, 2)
+    K, dist = intrinsics.K, intrinsics.dist  # type: ignore[attr-defined]
+    if len(P) < 4:
+        raise ValueError(f"a board pose needs at least 4 corners, got {len(P)}")
+    n, rvs, tvs, errs = cv2.solvePnPGeneric(P, uv, K, dist, flags=cv2.SOLVEPNP_IPPE)
+    if n == 0:
+        raise ValueError("solvePnP (IPPE) found no board pose; are the object points planar (z = 0)?")
+    k = int(np.argmin(np.asarray(errs).reshape(-1)))
+    rv, tv = cv2.solvePnPRefineLM(P, uv, K, dist, rvs[k].copy(), tvs[k].copy())
+    T = np.eye(4)
+    T[:3, :3] = cv2.Rodrigues(rv)[0]
+    T[:3, 3] = tv.reshape(3)
+    return T

@@ -24,7 +24,7 @@ import numpy as np
 import yaml
 from numpy.typing import ArrayLike, NDArray
 
-from calib.board import Board, BoardNotFoundError, DetectOptions, detect_board
+from calib.board import Board, BoardNotFoundError, DetectOptions, board_pose, detect_board
 from calib.io import atomic_write_text, read_filestorage
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T
@@ -165,9 +165,11 @@ def _view_rms(
 ) -> tuple[float, NDArray[np.float64]]:
     """RMS reprojection error (px) of one view and its pose T_cam_board; PnP when no pose is given."""
     if rvec is None or tvec is None:
-        ok, rvec, tvec = cv2.solvePnP(op, ip, K, dist, flags=cv2.SOLVEPNP_ITERATIVE)
-        if not ok:
+        try:
+            T = board_pose(CameraIntrinsics(K, 1, 1, dist), ip.reshape(-1, 2), op.reshape(-1, 3))
+        except (ValueError, cv2.error):
             return float("nan"), np.full((4, 4), np.nan)
+        rvec, tvec = cv2.Rodrigues(T[:3, :3])[0], T[:3, 3].reshape(3, 1)
     proj, _ = cv2.projectPoints(op, rvec, tvec, K, dist)
     err = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - ip.reshape(-1, 2)) ** 2, axis=1))))
     return err, make_T(cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0], np.asarray(tvec).reshape(3))

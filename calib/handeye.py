@@ -590,13 +590,13 @@ def _undistort_to_pixels(uv: NDArray[np.float64], intr: CameraIntrinsics) -> NDA
     """Distortion-free pixel coordinates (N, 2) of detected corners, so refinement can use a pinhole model."""
     if not np.any(intr.dist):
         return uv
-    und = cv2.undistortPointsIter(
+    und = cv2.undistortPoints(
         uv.reshape(-1, 1, 2).astype(np.float64),
         intr.K,
         intr.dist,
-        None,
-        intr.K,
-        (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10),
+        R=None,
+        P=intr.K,
+        criteria=(cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 50, 1e-10),
     )
     return und.reshape(-1, 2)
 

@@ -26,6 +26,7 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from calib.board import board_pose
 from calib.camera import StereoCalibration
 from robots.frames import as_T, as_Ts, average_T, inv_T, make_T
 
@@ -134,9 +135,8 @@ def stereo_board_pose(
     P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
     cl = np.asarray(corners_left, dtype=np.float64).reshape(-1, 2)
     L, R = stereo.left, stereo.right
-    ok, rv, tv = cv2.solvePnP(P, cl, L.K, L.dist)
-    if not ok:
-        raise ValueError("solvePnP failed on the left-camera corners")
+    T0 = board_pose(L, cl, P)
+    rv, tv = cv2.Rodrigues(T0[:3, :3])[0], T0[:3, 3].reshape(3, 1)
     if corners_right is None:
         proj, _ = cv2.projectPoints(P, rv, tv, L.K, L.dist)
         rms = float(np.sqrt(np.mean(np.sum((proj.reshape(-1, 2) - cl) ** 2, axis=1))))
@@ -192,10 +192,10 @@ def register_stereo_axzb(T_base_tool: ArrayLike, T_stereo_board: ArrayLike, meth
     B = inv_T(Tg)  # base2gripper
     try:
         R_bw, t_bw, R_gc, t_gc = cv2.calibrateRobotWorldHandEye(
-            A[:, :3, :3].copy(),
-            (A[:, :3, 3] / s).copy(),
-            B[:, :3, :3].copy(),
-            (B[:, :3, 3] / s).copy(),
+            list(A[:, :3, :3]),
+            [t.reshape(3, 1) for t in A[:, :3, 3] / s],
+            list(B[:, :3, :3]),
+            [t.reshape(3, 1) for t in B[:, :3, 3] / s],
             method=methods[method],
         )
     except cv2.error as e:
