@@ -117,7 +117,7 @@ class TrialsOptions:
     n_handeye_views: int = 15
     n_stereo_views: int = 10
     detect_config: Any = None
-    stereo_options: Any = None
+    stereo_config: Any = None
 
     def __post_init__(self) -> None:
         if self.perception not in ("detectors", "truth"):
@@ -348,58 +348,38 @@ def load_calibration(
 def detector_stereo_perception(
     stereo_calibration: Any,
     *,
+    config: Any = None,
+    radius: float | None = None,
     detect_config: Any = None,
-    matcher: Any = None,
-    distance_threshold: float = 0.015,
-    radius_range: tuple[float, float] = (0.01, 0.1),
-    roi_margin_px: int = 12,
-    seed: int = 0,
 ) -> StereoPerception:
-    """Stereo perception with the project's detectors (paper Sec. IV-A): rectify (``calib.camera.rectify_stereo``),
-    mono detection on the left image for the ROI (``detect.pipeline.detect``), ROI-restricted block matching and
-    reprojection (``detect.stereo``), organized normals, and a RANSAC cylinder fit (``detect.cylinder.fit_cylinder``)
-    on the target's pixels. Returns the cylinder in the stereo (left camera) frame, centred on its inliers.
-
-    Defaults measured on the lab cell (8 placements, 1.0-1.4 m range, 0.1 m baseline: one pixel of disparity
-    is ~2 cm of depth): SAD block 15 and an inlier threshold of 15 mm fit every frame, axis error ~0.6 deg;
-    block 11 or a 10 mm threshold lose 2-4 of 8 frames to unreliable fits.
+    """Stereo perception with the project's stereo path (paper Sec. IV-A), ``detect.stereo_pipeline.detect_stereo``:
+    rectification from the ESTIMATED pair calibration, mono ROI on the left image, ROI-limited block matching and
+    cloud, RANSAC cylinder fit. Returns the cylinder in the stereo (left camera) frame, at the middle of its
+    visible part. ``config``: a ``StereoConfig``; ``radius``: the known radius (bounds the fit, enables the
+    mono cross-check). Unreliable fits raise :class:`NotDetectedError` with the pipeline's message.
     """
     from calib.camera import rectify_stereo
-    from detect.cylinder import fit_cylinder
-    from detect.pipeline import DetectConfig, detect
-    from detect.stereo import MatcherOptions, compute_disparity, organized_normals, rectify_pair, reproject_roi
+    from detect.stereo_pipeline import StereoConfig, detect_stereo
 
     rect = rectify_stereo(stereo_calibration)
-    cfg = detect_config or DetectConfig()
-    mopt = matcher or MatcherOptions(num_disparities=96, block_size=15)
+    # Measured on the lab cell (8 placements at 1.0-1.4 m, 0.1 m baseline, one pixel of disparity ~2 cm of
+    # depth): a disparity range for 0.8-1.8 m and a 15 mm inlier threshold give ~0.8 deg axis error and keep
+    # every frame the mono stage finds; the pipeline's 0.5-2.5 m / 10 mm defaults lose fits to noise.
+    cfg = config or StereoConfig(depth_range=(0.8, 1.8), distance_threshold=0.015)
+    if radius is not None:
+        cfg = replace(cfg, radius=float(radius))
+    if detect_config is not None:
+        cfg = replace(cfg, detect=detect_config)
     calls = [0]
 
     def perceive(frame: Any) -> CylinderEstimate:
-        L, R = rectify_pair(frame.left.image, frame.right.image, rect)
-        det = detect(L, cfg)
-        if not det.present or det.bbox is None or det.mask is None:
-            raise NotDetectedError("the mono detector found no cylinder in the left stereo image")
-        x, y, w, h = det.bbox
-        m = roi_margin_px
-        roi = (x - m, y - m, w + 2 * m, h + 2 * m)
-        disp = compute_disparity(L, R, mopt, roi=roi)
-        cloud = reproject_roi(disp, rect.Q, R1=rect.R1)
-        N = organized_normals(cloud.points)
-        ox, oy = cloud.origin
-        hh, ww = cloud.points.shape[:2]
-        sel = det.mask[oy : oy + hh, ox : ox + ww]
-        P, Nn = cloud.points[sel], N[sel]
-        ok = np.all(np.isfinite(P), axis=1) & np.all(np.isfinite(Nn), axis=1)
-        if ok.sum() < 50:
-            raise NotDetectedError(f"only {int(ok.sum())} stereo points on the cylinder: too few to fit")
         calls[0] += 1
-        fit = fit_cylinder(
-            P[ok], Nn[ok], distance_threshold=distance_threshold, radius_range=radius_range, seed=seed + calls[0]
-        )
-        if not fit.reliable:
-            raise NotDetectedError(f"stereo cylinder fit unreliable: {fit.message}")
-        centre = fit.axis_point + 0.5 * (fit.extent[0] + fit.extent[1]) * fit.axis_dir
-        return CylinderEstimate(centre, fit.axis_dir, float(fit.radius), "stereo", score=float(fit.fitness))
+        run_cfg = replace(cfg, seed=(cfg.seed or 0) + calls[0])
+        det = detect_stereo(frame.left.image, frame.right.image, rect, run_cfg)
+        if not det.present or det.T_stereo_cylinder is None:
+            raise NotDetectedError(f"stereo: no reliable cylinder ({det.message})")
+        T = det.T_stereo_cylinder
+        return CylinderEstimate(T[:3, 3], T[:3, 2], float(det.fit.radius), "stereo", score=float(det.fit.fitness))
 
     return perceive
 
@@ -641,7 +621,12 @@ def run_trials(
     else:
         if calibration.stereo is None:
             raise ValueError("the detectors' stereo perception needs calibration.stereo (the pair's calibration)")
-        stereo_fn = detector_stereo_perception(calibration.stereo, detect_config=opt.detect_config, seed=seed)
+        stereo_fn = detector_stereo_perception(
+            calibration.stereo,
+            config=opt.stereo_config,
+            radius=gopt.radius_m if opt.known_radius else None,
+            detect_config=opt.detect_config,
+        )
         wrist_fn = detector_wrist_perception(opt.detect_config)
     contact = sim_contact_model(cell, gopt.T_flange_tcp)
     arm = cell.arm
