@@ -215,37 +215,43 @@ def _sample_mip(
     """Trilinear (mip-mapped) texture lookup, uint8 result of shape ``mx.shape (+ channels)``.
 
     ``mx, my`` are in level-0 texel units (centre convention), ``lod`` = log2 of the pixel footprint in
-    level-0 texels. Each pixel blends the two levels around its ``lod``.
+    level-0 texels. Each pixel blends the two levels around its ``lod``. With ``wrap`` the texture tiles;
+    coordinates must then stay within +-30000 texels (OpenCV's remap works in 16-bit fixed point), which
+    callers ensure by measuring from a tile corner near the camera.
     """
     n = len(levels)
     lod = np.clip(lod, 0.0, n - 1.001)
     i0 = lod.astype(np.int32)  # floor, lod >= 0
     f = (lod - i0).astype(_F32)
     border = cv2.BORDER_WRAP if wrap else cv2.BORDER_REPLICATE
-    if wrap:  # keep coordinates small: OpenCV converts remap maps to 16-bit fixed point
+    if wrap and max(float(np.abs(mx).max(initial=0)), float(np.abs(my).max(initial=0))) > 3e4:
         mx = np.mod(mx, _F32(levels[0].shape[1]))
         my = np.mod(my, _F32(levels[0].shape[0]))
-    cache: dict[int, NDArray[np.uint8]] = {}
 
-    def sample(i: int) -> NDArray[np.uint8]:
-        if i not in cache:
-            sc = _F32(2.0**-i)
-            off = _F32(0.5 * 2.0**-i - 0.5)
-            cache[i] = _remap(levels[i], mx * sc + off, my * sc + off, border)
-        return cache[i]
+    def sample(i: int, sl: slice) -> NDArray[np.uint8]:
+        sc = _F32(2.0**-i)
+        off = _F32(0.5 * 2.0**-i - 0.5)
+        return _remap(levels[i], mx[sl] * sc + off, my[sl] * sc + off, border)
 
-    present = np.flatnonzero(np.bincount(i0.ravel(), minlength=n))
-    A = B = None
-    for i in present:
-        a, b = sample(int(i)), sample(int(i) + 1)
-        if A is None:
-            A, B = a.copy(), b.copy()
-            continue
+    out_shape = mx.shape + levels[0].shape[2:]
+    A = np.empty(out_shape, np.uint8)
+    B = np.empty(out_shape, np.uint8)
+    banded = mx.ndim == 2
+    for i in np.flatnonzero(np.bincount(i0.ravel(), minlength=n)):
         m = i0 == i
-        where = m[..., None] if a.ndim > m.ndim else m
-        np.copyto(A, a, where=where)
-        np.copyto(B, b, where=where)
-    assert A is not None and B is not None
+        if banded:  # the footprint changes with the row on a floor: sample each level only on its rows
+            rows = np.flatnonzero(m.any(axis=1))
+            sl = slice(int(rows[0]), int(rows[-1]) + 1)
+        else:
+            sl = slice(None)
+        a, b = sample(int(i), sl), sample(int(i) + 1, sl)
+        ms = m[sl]
+        if ms.all():
+            A[sl], B[sl] = a, b
+        else:
+            where = ms[..., None] if a.ndim > ms.ndim else ms
+            np.copyto(A[sl], a, where=where)
+            np.copyto(B[sl], b, where=where)
     if A.ndim >= 2 and A.shape[0] > 1 and max(A.shape[:2]) < _MAX_REMAP:
         return cv2.blendLinear(A, B, _F32(1.0) - f, f)
     w = f[..., None] if A.ndim > f.ndim else f
@@ -335,8 +341,11 @@ def _hit_floor(floor: Floor, T_cam_base: NDArray, rays: _Rays, scene: Scene, l_c
     def shade(m: NDArray[np.bool_]) -> NDArray[np.float32]:
         levels = _floor_texture(floor.texture, floor.seed, floor.contrast)
         inv = _F32(1.0 / floor.texel)
-        mx = np.where(m, xb, 0).astype(_F32) * inv - _F32(0.5)
-        my = np.where(m, yb, 0).astype(_F32) * inv - _F32(0.5)
+        # Texel coordinates from a tile corner near the camera keep them small (see _sample_mip).
+        tile = floor.texel * levels[0].shape[1]
+        ox, oy = (math.floor(float(o[k]) / tile) * tile / floor.texel + 0.5 for k in (0, 1))
+        mx = np.where(m, xb * inv - _F32(ox), 0).astype(_F32)
+        my = np.where(m, yb * inv - _F32(oy), 0).astype(_F32)
         # Footprint of a pixel on the plane (geometric mean of the two axes): (t |d| / f) / sqrt(cos).
         dd = X * X + Y * Y + _F32(1.0)
         cos = np.abs(nd) / np.sqrt(dd)
@@ -618,7 +627,107 @@ def _cast(
             assert isinstance(prim, Stone)
             tt, sh = _hit_stone(prim, T_cam_base, X, Y, scene, l_cam, near)
         commit(rect, tt, sh, oid)
+    if col is not None and scene.shadows and scene.floor is not None:
+        _floor_shadows(scene, T_cam_base, rays, zbuf, ids, col, K, l_cam)
     return col, zbuf, ids
+
+
+def _occluded(prim: object, T_cam_base: NDArray, origins: NDArray[np.float32], light: NDArray) -> NDArray[np.bool_]:
+    """Whether rays ``origins + s light`` (origins (N, 3), camera frame, ``s > 0``) hit the solid primitive."""
+    l32 = light.astype(_F32)
+    eps = _F32(1e-4)  # start the shadow ray just off the floor
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if isinstance(prim, Cylinder):
+            R, t = T_cam_base[:3, :3], T_cam_base[:3, 3]
+            c, a = (R @ prim.axis_point + t).astype(_F32), (R @ prim.axis_dir).astype(_F32)
+            w = origins - c
+            wa = w @ a
+            la = _F32(l32 @ a)
+            wp = w - wa[:, None] * a
+            lp = l32 - la * a
+            A = _F32(lp @ lp)
+            B = wp @ lp
+            C = np.einsum("ij,ij->i", wp, wp) - _F32(prim.radius**2)
+            disc = B * B - A * C
+            sq = np.sqrt(np.maximum(disc, 0))
+            s1, s2 = (-B - sq) / A, (-B + sq) / A  # inside the infinite cylinder for s in (s1, s2)
+            hL = _F32(0.5 * prim.length)
+            if abs(float(la)) > 1e-9:
+                k1, k2 = (-hL - wa) / la, (hL - wa) / la  # inside the slab of the caps
+                lo, hi = np.minimum(k1, k2), np.maximum(k1, k2)
+            else:
+                inside = np.abs(wa) <= hL
+                lo = np.where(inside, -np.inf, np.inf).astype(_F32)
+                hi = np.where(inside, np.inf, -np.inf).astype(_F32)
+            enter = np.maximum(np.maximum(s1, lo), eps)
+            leave = np.minimum(s2, hi)
+            return (disc > 0) & (enter < leave)
+        T = T_cam_base @ (prim.T_base_stone if isinstance(prim, Stone) else prim.T_base_box)  # type: ignore[attr-defined]
+        R, c = T[:3, :3].astype(_F32), T[:3, 3].astype(_F32)
+        Ol = (origins - c) @ R  # origins in the object frame
+        ll = l32 @ R
+        if isinstance(prim, Stone):
+            rad = np.asarray(prim.radii, _F32)
+            Os, ls = Ol / rad, ll / rad
+            A = _F32(ls @ ls)
+            B = Os @ ls
+            C = np.einsum("ij,ij->i", Os, Os) - _F32(1.0)
+            disc = B * B - A * C
+            return (disc > 0) & ((-B + np.sqrt(np.maximum(disc, 0))) / A > eps)
+        h = 0.5 * np.asarray(prim.size, _F32)  # type: ignore[attr-defined]
+        t1, t2 = (-h - Ol) / ll, (h - Ol) / ll
+        lo = np.nan_to_num(np.minimum(t1, t2), nan=-np.inf).max(axis=1)
+        hi = np.nan_to_num(np.maximum(t1, t2), nan=np.inf).min(axis=1)
+        return np.maximum(lo, eps) < hi
+
+
+def _floor_shadows(
+    scene: Scene,
+    T_cam_base: NDArray,
+    rays: _Rays,
+    zbuf: NDArray[np.float32],
+    ids: NDArray[np.int32],
+    col: NDArray[np.float32],
+    K: NDArray,
+    l_cam: NDArray,
+) -> None:
+    """Darken floor pixels whose ray to the light is blocked to the ambient term (hard shadows)."""
+    floor = scene.floor
+    assert floor is not None
+    l_base = scene.light_dir
+    if l_base[2] < 0.05:  # light at the horizon: no meaningful floor shadows
+        return
+    n_face = T_cam_base[:3, :3][:, 2]
+    p0 = T_cam_base[:3, :3] @ np.array([0.0, 0.0, floor.height]) + T_cam_base[:3, 3]
+    face = -n_face if float(n_face @ p0) > 0 else n_face
+    lit = scene.ambient + scene.diffuse * max(0.0, float(face @ l_cam))
+    if lit <= scene.ambient:
+        return
+    factor = _F32(scene.ambient / lit)
+    R, t = T_cam_base[:3, :3], T_cam_base[:3, 3]
+    for prim in (*scene.cylinders, *scene.distractors):
+        P = prim.bounding_points()
+        S = P - ((P[:, 2] - floor.height) / l_base[2])[:, None] * l_base  # bounding points cast onto the floor
+        rect = _bbox_rect(np.vstack([P, S]) @ R.T + t, K, rays.W, rays.H, 0.01)
+        if rect is None:
+            continue
+        v0, v1, u0, u1 = rect
+        m = ids[v0:v1, u0:u1] == 1
+        if not m.any():
+            continue
+        X, Y = rays.rect(v0, v1, u0, u1)
+        z = zbuf[v0:v1, u0:u1][m]
+        pts = np.stack([np.broadcast_to(X, m.shape)[m] * z, np.broadcast_to(Y, m.shape)[m] * z, z], axis=1)
+        occ = _occluded(prim, T_cam_base, pts.astype(_F32), l_cam)
+        if occ.any():
+            cr = col[v0:v1, u0:u1]
+            idx = np.flatnonzero(m.ravel())[occ]
+            flat = cr.reshape(-1, 3) if cr.flags.c_contiguous else None
+            if flat is not None:
+                flat[idx] *= factor
+            else:
+                vv, uu = np.unravel_index(idx, m.shape)
+                cr[vv, uu] *= factor
 
 
 @functools.lru_cache(maxsize=16)

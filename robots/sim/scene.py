@@ -296,7 +296,8 @@ class Scene:
 
     ``light_dir`` (3,) points from the scene TOWARDS the (distant) light; shading is
     ``albedo * (ambient + diffuse * max(0, n . l))`` (Lambert + ambient). ``background_bgr`` is what a
-    ray that hits nothing sees (the far water or the lab wall).
+    ray that hits nothing sees (the far water or the lab wall). ``shadows``: objects cast shadows
+    on the floor (points of the floor whose ray to the light is blocked get the ambient term only).
     """
 
     floor: Floor | None = field(default_factory=Floor)
@@ -307,6 +308,7 @@ class Scene:
     ambient: float = 0.35
     diffuse: float = 0.7
     background_bgr: tuple[float, float, float] = (150.0, 150.0, 150.0)
+    shadows: bool = True
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "cylinders", tuple(self.cylinders))
