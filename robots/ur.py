@@ -358,6 +358,12 @@ def _child_main(
                 q, dt, lookahead, gain = args
                 result = bool(c.servoJ(list(q), 0.0, 0.0, dt, lookahead, gain))
                 servoing = True
+            elif name == "speedj":
+                qd, a = args
+                result = bool(c.speedJ(list(qd), a, 0.0))  # runs until speedStop; the parent times it
+            elif name == "speed_stop":
+                (dec,) = args
+                result = bool(c.speedStop(dec))
             elif name == "movej":
                 q, v, a = args
                 result = bool(c.moveJ(list(q), v, a, True))  # async: the parent watches the state meanwhile
@@ -426,10 +432,16 @@ class _Child:
     def request(self, timeout_s: float, health: Any, *req: Any) -> Any:
         try:
             self.conn.send(req)
-        except (OSError, ValueError) as exc:
-            self.kill()
-            raise RobotConnectionError(f"the ur_rtde process for {self.host} is gone ({exc})") from None
+        except (OSError, ValueError):
+            raise self._died(req[0]) from None
         return self._answer(timeout_s, req[0], health)
+
+    def _died(self, what: str) -> RobotConnectionError:
+        self.proc.join(timeout=0.5)  # it closed the pipe: let it finish dying to read its exit code
+        code = self.proc.exitcode
+        self.kill()
+        how = f"signal {-code}" + (" (segfault)" if code == -11 else "") if code and code < 0 else f"code {code}"
+        return RobotConnectionError(f"the ur_rtde process for {self.host} died during {what!r} (exit {how})")
 
     def _answer(self, timeout_s: float, what: str, health: Any) -> Any:
         deadline = time.monotonic() + timeout_s
@@ -445,16 +457,12 @@ class _Child:
             msg, ready = None, True
         if msg is None:
             if ready:
-                self.proc.join(timeout=0.5)  # it closed the pipe: let it finish dying to read its exit code
-            code = self.proc.exitcode
+                raise self._died(what)
             self.kill()
-            if not ready:
-                raise RobotConnectionError(
-                    f"the ur_rtde process for {self.host} did not answer {what!r} within {timeout_s:.2f} s "
-                    "(hung); it was killed"
-                )
-            how = f"signal {-code}" + (" (segfault)" if code == -11 else "") if code and code < 0 else f"code {code}"
-            raise RobotConnectionError(f"the ur_rtde process for {self.host} died during {what!r} (exit {how})")
+            raise RobotConnectionError(
+                f"the ur_rtde process for {self.host} did not answer {what!r} within {timeout_s:.2f} s (hung); "
+                "it was killed"
+            )
         if msg[0] == "error":
             raise RobotConnectionError(f"ur_rtde at {self.host}: {msg[1]}")
         return msg[1]
@@ -491,7 +499,7 @@ class _State:
     tcp_pose: NDArray[np.float64]  # (6,) controller base, m / rotation vector
     safety_bits: int
     status_bits: int
-    age_s: float  # how long the robot timestamp has not advanced (s, wall clock)
+    age_s: float  # how long the robot timestamp had not advanced when the child last sampled it (s, wall clock)
     sample_age_s: float  # how old the child's last sample is (s); large = the ur_rtde process is stuck
 
 
@@ -645,18 +653,20 @@ class URDriver:
         fault, self._fault = self._fault, None
         self.close()
         try:
-            self.connect()
-        except RobotError:
-            self._fault = fault
-            raise
-        st = self._poll()
-        if st.safety_bits & (_PROTECTIVE_BITS | _EMERGENCY_BITS):
-            raise self._latch(
-                SafetyStatus.PROTECTIVE_STOP,
-                f"{self.host} is still in a safety stop (safety_status_bits=0x{st.safety_bits:x}); clear it on "
-                "the teach pendant first",
-                SafetyStopError,
+            self.connect()  # its first state check latches again if the robot is still stopped
+        except SafetyStopError:
+            assert self._fault is not None
+            status = self._fault[0]
+            why = (
+                f"{self.host} is still in a safety stop ({status.value}): clear it on the teach pendant (or with "
+                "the dashboard's 'unlock protective stop' after checking the cell), then rearm() again"
             )
+            self._fault = (status, why)
+            raise SafetyStopError(why) from None
+        except RobotError:
+            if self._fault is None:
+                self._fault = fault
+            raise
 
     def safety_status(self) -> SafetyStatus:
         if self._fault is not None:
@@ -701,7 +711,7 @@ class URDriver:
         sampled, ts, since, vals, sbits, rbits = raw
         st = _State(
             float(ts), np.array(vals[_Q]), np.array(vals[_QD]), np.array(vals[_POSE]), sbits, rbits,
-            age_s=now - since, sample_age_s=now - sampled,
+            age_s=sampled - since, sample_age_s=now - sampled,
         )  # fmt: skip
         self._check(st)
         return st
@@ -709,14 +719,18 @@ class URDriver:
     def _check(self, st: _State) -> None:
         """Health of one sample: child alive, safety bits, script running, timestamp advancing. Latches and raises."""
         self._state = st
-        if st.sample_age_s > self.options.sampler_timeout_s:
-            assert self._child is not None
-            dead = not self._child.alive()
+        assert self._child is not None
+        dead = not self._child.alive()  # a waitpid(WNOHANG): notices a crashed child at the next read
+        if dead or st.sample_age_s > self.options.sampler_timeout_s:
             raise self._latch(
                 SafetyStatus.DISCONNECTED,
                 f"the ur_rtde process for {self.host} "
-                + (f"died (exit code {self._child.proc.exitcode})" if dead else "stopped publishing state (hung)")
-                + f" {st.sample_age_s * 1000:.0f} ms ago; it was killed",
+                + (
+                    f"died (exit code {self._child.proc.exitcode})"
+                    if dead
+                    else f"stopped publishing state {st.sample_age_s * 1000:.0f} ms ago (hung)"
+                )
+                + "; it was killed",
                 RobotConnectionError,
             )
         if st.safety_bits & _EMERGENCY_BITS:
@@ -881,6 +895,44 @@ class URDriver:
         self._servo_last = target
         self._servo_deadline += dt
         _sleep_until(self._servo_deadline)
+
+    def speed_joints(self, qd: NDArray[np.float64], acceleration: float = 1.4, duration: float = 0.1) -> None:
+        """Blocking joint-velocity motion (``speedJ``): ramp to ``qd`` (6,) rad/s at ``acceleration`` rad/s^2,
+        hold it for ``duration`` s in total, then ``speedStop`` and wait for rest.
+
+        Checked first: ``|qd| <= velocity limit``, acceleration limit, and the joint limits and workspace along
+        the line the joints sweep, ``q + qd * (duration + |qd| / acceleration)`` (the stop ramp included).
+        Health is checked every ``move_poll_s`` while it runs, as in :meth:`move_joints`.
+        """
+        self._raise_if_latched()
+        v = np.asarray(qd, dtype=np.float64)
+        if v.shape != (6,):
+            raise ValueError(f"qd: expected 6 joint velocities (rad/s), shape (6,), got shape {v.shape}")
+        self.limits.check_velocity(v, "qd")
+        a = self._positive(acceleration, "acceleration", "rad/s^2")
+        if a > float(np.min(self.limits.acceleration)):
+            raise LimitError(
+                f"acceleration {a:.3f} rad/s^2 exceeds the joint limit {np.min(self.limits.acceleration):.3f}"
+            )
+        T = self._positive(duration, "duration", "s")
+        start = self._poll().q
+        reach = v * (T + np.max(np.abs(v)) / a)  # worst case: full speed for the whole time plus the stop ramp
+        self.limits.check_position(start + reach, "end of the speed motion")
+        for s in np.linspace(0.0, 1.0, max(2, self.options.path_samples)):
+            self._check_workspace(start + s * reach, f"{s:.0%} of the speed motion")
+        self._stop_streaming()
+        if not self._call(self.options.call_timeout_s, "speedj", v.tolist(), a):
+            raise self._latch(SafetyStatus.FAULT, f"the controller at {self.host} refused speedJ", RobotError)
+        end = time.monotonic() + T
+        while time.monotonic() < end:
+            self._poll()
+            time.sleep(self.options.move_poll_s)
+        self._call(self.options.call_timeout_s, "speed_stop", a)
+        deadline = time.monotonic() + self.options.call_timeout_s + float(np.max(np.abs(v))) / a
+        while float(np.max(np.abs(self._poll().qd))) > self.options.rest_velocity:
+            if time.monotonic() > deadline:
+                raise self._latch(SafetyStatus.FAULT, f"{self.host} did not come to rest after speedStop", RobotError)
+            time.sleep(self.options.move_poll_s)
 
     def _stop_streaming(self) -> None:
         if self._servo_last is not None:

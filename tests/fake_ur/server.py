@@ -555,7 +555,7 @@ class FakeController:
             elif cmd == CMD_SPEEDJ:
                 self.arm.speed_target = np.array(regs[0:6])
                 self.arm.speed_acc = max(regs[6], 1e-3)
-                self.arm.speed_left = regs[7] if regs[7] > 0 else math.inf
+                self.arm.speed_left = math.inf  # the script's speed thread repeats speedj until speed_stop
                 self.arm.mode = "speed"
             self.out_int[off] = 1  # realtime commands: process and signal ready
             self.executing = False
@@ -678,6 +678,8 @@ class FakeController:
                 self.protective_stop = False
             elif cmd == "drop":
                 for srv in self.listeners:
+                    with contextlib.suppress(OSError):
+                        srv.shutdown(socket.SHUT_RDWR)  # stops listening now, even under a blocked accept()
                     srv.close()
                 for c in self.conns:
                     try:
