@@ -165,12 +165,14 @@ class DetectOptions:
 
     ``method``: "classic" (``findChessboardCorners`` + ``cornerSubPix``, what OpenCV's calibration samples
     use) or "sb" (``findChessboardCornersSB``, more robust to blur). ``subpix_window`` is the largest half
-    size (px) of the ``cornerSubPix`` search window (capped at 0.45 x the smallest corner spacing). ``min_charuco_corners``: fewer detected ChArUco corners is
-    "not found" (a pose from fewer is unreliable).
+    size (px) of the ``cornerSubPix`` search window, capped at 0.45 x the smallest corner spacing unless
+    ``adaptive_window`` is False (OpenCV's calibration samples use a fixed 11). ``min_charuco_corners``:
+    fewer detected ChArUco corners is "not found" (a pose from fewer is unreliable).
     """
 
     method: str = "classic"
     subpix_window: int = 11
+    adaptive_window: bool = True
     min_charuco_corners: int = 6
     fix_order: bool = True
 
@@ -255,7 +257,7 @@ def _detect_checkerboard(gray: NDArray[np.uint8], board: Checkerboard, opts: Det
                 float(np.linalg.norm(np.diff(c, axis=1), axis=2).min()),
                 float(np.linalg.norm(np.diff(c, axis=0), axis=2).min()),
             )
-            w = int(max(2, min(opts.subpix_window, 0.45 * spacing)))
+            w = int(max(2, min(opts.subpix_window, 0.45 * spacing))) if opts.adaptive_window else opts.subpix_window
             corners = cv2.cornerSubPix(gray, corners, (w, w), (-1, -1), crit)
     else:
         raise ValueError(f"unknown detection method {opts.method!r}; use 'classic' or 'sb'")

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from calib.board import Checkerboard, detect_board
+from calib.board import Checkerboard, DetectOptions, detect_board
 from calib.camera import (
     CalibrationOptions,
     StereoCalibration,
@@ -33,9 +33,10 @@ def opencv_views(request):
     names = read_filestorage(d / "stereo_calib.xml")["imagelist"]
     left = [cv2.imread(str(d / n), cv2.IMREAD_GRAYSCALE) for n in names[0::2]]
     right = [cv2.imread(str(d / n), cv2.IMREAD_GRAYSCALE) for n in names[1::2]]
-    dl = [detect_board(im, BOARD) for im in left]
-    dr = [detect_board(im, BOARD) for im in right]
-    return dl, dr
+    as_opencv = DetectOptions(adaptive_window=False)  # OpenCV's sample: cornerSubPix window 11 x 11
+    dl = [detect_board(im, BOARD, as_opencv) for im in left]
+    dr = [detect_board(im, BOARD, as_opencv) for im in right]
+    return dl, dr, left, right
 
 
 def test_filestorage_image_list():
@@ -46,7 +47,7 @@ def test_filestorage_image_list():
 
 def test_mono_reproduces_opencv_rms(opencv_views):
     """OpenCV 5.1 on all 13 views: RMS 0.408 px (left), 0.458 px (right), fx ~ 536 (SOURCE.md)."""
-    dl, dr = opencv_views
+    dl, dr, _, _ = opencv_views
     no_reject = CalibrationOptions(reject_outliers=False)
     cl = calibrate_camera([d.corners for d in dl], [d.object_points for d in dl], (640, 480), no_reject)
     cr = calibrate_camera([d.corners for d in dr], [d.object_points for d in dr], (640, 480), no_reject)
@@ -60,16 +61,26 @@ def test_mono_reproduces_opencv_rms(opencv_views):
 
 def test_mono_rejects_outlier_view(opencv_views):
     """left02 has a 1.2 px per-view error, > 3x the median (0.19 px): it is rejected and the RMS drops."""
-    dl, _ = opencv_views
+    dl, _, _, _ = opencv_views
     cal = calibrate_camera([d.corners for d in dl], [d.object_points for d in dl], (640, 480))
     assert 1 in cal.rejected
     assert cal.rms < 0.3
     assert cal.per_view_rms[1] > 3 * np.median(cal.per_view_rms)
 
 
+def test_adaptive_subpix_window_removes_the_outlier(opencv_views):
+    """Our default caps the cornerSubPix window by the corner spacing: left02's 1.2 px error was the 11 px window
+    pulling corners towards neighbours; with the cap every view is below 0.5 px and the RMS drops to ~0.25 px."""
+    _, _, left, _ = opencv_views
+    dets = [detect_board(im, BOARD) for im in left]
+    cal = calibrate_camera([d.corners for d in dets], [d.object_points for d in dets], (640, 480))
+    assert cal.rejected == ()
+    assert cal.rms < 0.3 and cal.per_view_rms.max() < 0.5
+
+
 def test_stereo_reproduces_opencv(opencv_views):
     """stereoCalibrate with fixed intrinsics: RMS 0.447 px, T = [-3.344, 0.042, 0.053] squares (SOURCE.md)."""
-    dl, dr = opencv_views
+    dl, dr, _, _ = opencv_views
     res = calibrate_stereo(
         [d.corners for d in dl],
         [d.corners for d in dr],
