@@ -64,6 +64,7 @@ __all__ = [
     "run_trials",
     "save_calibration",
     "sim_contact_model",
+    "sim_sequence_factory",
     "table_v_markdown",
     "truth_calibration",
     "truth_stereo_perception",
@@ -566,6 +567,43 @@ def _ms(x: tuple[float, ...] | list[float]) -> tuple[float, float]:
     return (float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0) if a.size else (float("nan"),) * 2
 
 
+def sim_sequence_factory(
+    cell: Any,
+    calibration: CellCalibration,
+    options: TrialsOptions | None = None,
+    rng: np.random.Generator | None = None,
+) -> Callable[[], GraspSequence]:
+    """A factory of :class:`GraspSequence` runs on the simulated ``cell`` with the options' perception
+    ("detectors" or "truth" stubs), the known radius when asked, and the simulator's contact model."""
+    opt = options or TrialsOptions()
+    g = rng if rng is not None else np.random.default_rng(0)
+    gopt = opt.grasp
+    if opt.known_radius:
+        gopt = replace(gopt, radius_m=cell.cylinder.radius if cell.cylinder is not None else opt.radius_m)
+    if opt.perception == "truth":
+        stereo_fn = truth_stereo_perception(cell, g, opt.truth_noise)
+        wrist_fn = truth_wrist_perception(cell, g, opt.truth_noise)
+    else:
+        if calibration.stereo is None:
+            raise ValueError("the detectors' stereo perception needs calibration.stereo (the pair's calibration)")
+        stereo_fn = detector_stereo_perception(
+            calibration.stereo,
+            config=opt.stereo_config,
+            radius=gopt.radius_m if opt.known_radius else None,
+            detect_config=opt.detect_config,
+        )
+        wrist_fn = detector_wrist_perception(opt.detect_config)
+    contact = sim_contact_model(cell, gopt.T_flange_tcp)
+    arm = cell.arm
+
+    def make() -> GraspSequence:
+        return GraspSequence(
+            arm, arm.model, cell.eye_in_hand, cell.stereo, calibration, stereo_fn, wrist_fn, gopt, before_close=contact
+        )
+
+    return make
+
+
 def run_trials(
     cell: Any = None,
     n: int = 15,
@@ -612,23 +650,7 @@ def run_trials(
             out_dir=None if out is None else out / "calibration",
         )
     rng = np.random.default_rng([seed, 11])
-    gopt = opt.grasp
-    if opt.known_radius:
-        gopt = replace(gopt, radius_m=cell.cylinder.radius if cell.cylinder is not None else opt.radius_m)
-    if opt.perception == "truth":
-        stereo_fn = truth_stereo_perception(cell, rng, opt.truth_noise)
-        wrist_fn = truth_wrist_perception(cell, rng, opt.truth_noise)
-    else:
-        if calibration.stereo is None:
-            raise ValueError("the detectors' stereo perception needs calibration.stereo (the pair's calibration)")
-        stereo_fn = detector_stereo_perception(
-            calibration.stereo,
-            config=opt.stereo_config,
-            radius=gopt.radius_m if opt.known_radius else None,
-            detect_config=opt.detect_config,
-        )
-        wrist_fn = detector_wrist_perception(opt.detect_config)
-    contact = sim_contact_model(cell, gopt.T_flange_tcp)
+    make_seq = sim_sequence_factory(cell, calibration, opt, rng)
     arm = cell.arm
     q_home = arm.joint_positions()
     jsonl = None
@@ -653,10 +675,7 @@ def run_trials(
         arm.gripper.set_object_width(None)
         arm.gripper.open()
         t_sim0, t0 = arm.time, time.perf_counter()
-        seq = GraspSequence(
-            arm, arm.model, cell.eye_in_hand, cell.stereo, calibration, stereo_fn, wrist_fn, gopt, before_close=contact
-        )
-        res = seq.run()
+        res = make_seq().run()
         results.append(res)
         true_dth = tuple(
             true_delta_theta(
