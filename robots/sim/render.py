@@ -320,6 +320,26 @@ def _lambert(
     return albedo * (_F32(scene.ambient) + _F32(scene.diffuse) * ndl)[:, None]
 
 
+def _lambert_xyz(
+    nx: NDArray[np.float32],
+    ny: NDArray[np.float32],
+    nz: NDArray[np.float32],
+    X: NDArray[np.float32],
+    Y: NDArray[np.float32],
+    mod: NDArray[np.float32],
+    color_bgr: tuple[float, float, float],
+    scene: Scene,
+    l_cam: NDArray,
+) -> NDArray[np.float32]:
+    """:func:`_lambert` on component arrays (N,): normal turned to the ray ``(X, Y, 1)``, albedo ``mod * colour``."""
+    l32 = l_cam.astype(_F32)
+    ndl = nx * l32[0] + ny * l32[1] + nz * l32[2]
+    facing_away = nx * X + ny * Y + nz > 0
+    ndl = np.maximum(_F32(0.0), np.where(facing_away, -ndl, ndl))
+    shade = (_F32(scene.ambient) + _F32(scene.diffuse) * ndl) * mod
+    return shade[:, None] * np.asarray(color_bgr, _F32)[None, :]
+
+
 def _hit_floor(floor: Floor, T_cam_base: NDArray, rays: _Rays, scene: Scene, l_cam: NDArray, near: float):
     R, t = T_cam_base[:3, :3], T_cam_base[:3, 3]
     n = R[:, 2]
@@ -393,26 +413,33 @@ def _hit_cylinder(cyl: Cylinder, T_cam_base: NDArray, X, Y, scene: Scene, l_cam:
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(a, e1)
 
+    # Around the axis the texture repeats a whole number of times, so there is no seam on the surface.
+    wraps = max(1, round(2 * math.pi * r * 1000.0 / 512))
+    ang_scale = _F32(512 * wraps / (2 * math.pi))
+
     def shade(m: NDArray[np.bool_]) -> NDArray[np.float32]:
+        # Component-wise float32 arithmetic on the hit pixels (N,): (N, 3) matrix products are slow in numpy.
         Xm = np.broadcast_to(X, m.shape)[m]
         Ym = np.broadcast_to(Y, m.shape)[m]
         tm = best[m]
-        d = np.stack([Xm, Ym, np.ones_like(Xm)], axis=1)
-        q = (d * tm[:, None]).astype(np.float64) - c  # hit point relative to the centre
-        sa = q @ a
-        radial = q - sa[:, None] * a
-        rad_len = np.linalg.norm(radial, axis=1)
-        on_side = rad_len > r * (1 - 1e-3)
-        on_side &= np.abs(sa) < hL * (1 - 1e-6)
-        n = np.where(on_side[:, None], radial / np.maximum(rad_len, 1e-12)[:, None], np.sign(sa)[:, None] * a)
-        q1, q2 = q @ e1, q @ e2
-        tu = np.where(on_side, np.arctan2(q2, q1) * r, q1) * 1000.0  # 1 mm texels
-        tv = np.where(on_side, sa, q2 + 3 * hL) * 1000.0
-        tile = _noise_tile(cyl.seed)
-        nz = _remap(tile, np.mod(tu, 512).astype(_F32), np.mod(tv, 512).astype(_F32), cv2.BORDER_WRAP)
-        mod = 1.0 + _F32(cyl.texture * 0.12 / 40.0) * (nz.astype(_F32) - 128.0)
-        albedo = np.asarray(cyl.color_bgr, _F32)[None, :] * mod[:, None]
-        return _lambert(n.astype(_F32), d, albedo, scene, l_cam)
+        c_, a_, e1_, e2_ = (v.astype(_F32) for v in (c, a, e1, e2))
+        qx, qy, qz = Xm * tm - c_[0], Ym * tm - c_[1], tm - c_[2]  # hit point relative to the centre
+        sa = qx * a_[0] + qy * a_[1] + qz * a_[2]
+        rx, ry, rz = qx - sa * a_[0], qy - sa * a_[1], qz - sa * a_[2]
+        rad_len = np.sqrt(rx * rx + ry * ry + rz * rz)
+        on_side = (rad_len > _F32(r * (1 - 1e-3))) & (np.abs(sa) < _F32(hL * (1 - 1e-6)))
+        inv = _F32(1.0) / np.maximum(rad_len, _F32(1e-12))
+        sgn = np.sign(sa)
+        nx = np.where(on_side, rx * inv, sgn * a_[0])
+        ny = np.where(on_side, ry * inv, sgn * a_[1])
+        nz_ = np.where(on_side, rz * inv, sgn * a_[2])
+        q1 = qx * e1_[0] + qy * e1_[1] + qz * e1_[2]
+        q2 = qx * e2_[0] + qy * e2_[1] + qz * e2_[2]
+        tu = np.where(on_side, np.arctan2(q2, q1) * ang_scale, q1 * _F32(1000.0))  # ~1 mm texels
+        tv = np.where(on_side, sa, q2 + _F32(3 * hL)) * _F32(1000.0)
+        noise = _remap(_noise_tile(cyl.seed), tu, tv, cv2.BORDER_WRAP)
+        mod = _F32(1.0) + _F32(cyl.texture * 0.12 / 40.0) * (noise.astype(_F32) - _F32(128.0))
+        return _lambert_xyz(nx, ny, nz_, Xm, Ym, mod, cyl.color_bgr, scene, l_cam)
 
     return best, shade
 
@@ -632,53 +659,72 @@ def _cast(
     return col, zbuf, ids
 
 
-def _occluded(prim: object, T_cam_base: NDArray, origins: NDArray[np.float32], light: NDArray) -> NDArray[np.bool_]:
-    """Whether rays ``origins + s light`` (origins (N, 3), camera frame, ``s > 0``) hit the solid primitive."""
-    l32 = light.astype(_F32)
+def _occluded(
+    prim: object,
+    T_cam_base: NDArray,
+    ox: NDArray[np.float32],
+    oy: NDArray[np.float32],
+    oz: NDArray[np.float32],
+    light: NDArray,
+) -> NDArray[np.bool_]:
+    """Whether rays ``o + s light`` (components (N,), camera frame, ``s > 0``) hit the solid primitive.
+
+    The ray is inside the solid for ``s`` in the intersection of intervals (cylinder: the infinite
+    cylinder's and the caps' slab; ellipsoid: the unit sphere's after scaling; box: the three slabs);
+    it is blocked when that intersection reaches past ``s = eps``.
+    """
+    lx, ly, lz = (_F32(v) for v in light)
     eps = _F32(1e-4)  # start the shadow ray just off the floor
     with np.errstate(divide="ignore", invalid="ignore"):
         if isinstance(prim, Cylinder):
             R, t = T_cam_base[:3, :3], T_cam_base[:3, 3]
-            c, a = (R @ prim.axis_point + t).astype(_F32), (R @ prim.axis_dir).astype(_F32)
-            w = origins - c
-            wa = w @ a
-            la = _F32(l32 @ a)
-            wp = w - wa[:, None] * a
-            lp = l32 - la * a
+            c, a = R @ prim.axis_point + t, R @ prim.axis_dir
+            la = float(light @ a)
+            lp = light - la * a
             A = _F32(lp @ lp)
-            B = wp @ lp
-            C = np.einsum("ij,ij->i", wp, wp) - _F32(prim.radius**2)
+            wx, wy, wz = ox - _F32(c[0]), oy - _F32(c[1]), oz - _F32(c[2])
+            wa = wx * _F32(a[0]) + wy * _F32(a[1]) + wz * _F32(a[2])
+            px, py, pz = wx - wa * _F32(a[0]), wy - wa * _F32(a[1]), wz - wa * _F32(a[2])
+            B = px * _F32(lp[0]) + py * _F32(lp[1]) + pz * _F32(lp[2])
+            C = px * px + py * py + pz * pz - _F32(prim.radius**2)
             disc = B * B - A * C
-            sq = np.sqrt(np.maximum(disc, 0))
+            sq = np.sqrt(np.maximum(disc, _F32(0.0)))
             s1, s2 = (-B - sq) / A, (-B + sq) / A  # inside the infinite cylinder for s in (s1, s2)
             hL = _F32(0.5 * prim.length)
-            if abs(float(la)) > 1e-9:
-                k1, k2 = (-hL - wa) / la, (hL - wa) / la  # inside the slab of the caps
+            if abs(la) > 1e-9:
+                k1, k2 = (-hL - wa) / _F32(la), (hL - wa) / _F32(la)  # inside the slab of the caps
                 lo, hi = np.minimum(k1, k2), np.maximum(k1, k2)
             else:
                 inside = np.abs(wa) <= hL
                 lo = np.where(inside, -np.inf, np.inf).astype(_F32)
                 hi = np.where(inside, np.inf, -np.inf).astype(_F32)
-            enter = np.maximum(np.maximum(s1, lo), eps)
-            leave = np.minimum(s2, hi)
-            return (disc > 0) & (enter < leave)
+            return (disc > 0) & (np.maximum(np.maximum(s1, lo), eps) < np.minimum(s2, hi))
         T = T_cam_base @ (prim.T_base_stone if isinstance(prim, Stone) else prim.T_base_box)  # type: ignore[attr-defined]
-        R, c = T[:3, :3].astype(_F32), T[:3, 3].astype(_F32)
-        Ol = (origins - c) @ R  # origins in the object frame
-        ll = l32 @ R
+        R, c = T[:3, :3], T[:3, 3]
+        wx, wy, wz = ox - _F32(c[0]), oy - _F32(c[1]), oz - _F32(c[2])
+        loc = [wx * _F32(R[0, i]) + wy * _F32(R[1, i]) + wz * _F32(R[2, i]) for i in range(3)]  # object frame
+        ll = [float(light @ R[:, i]) for i in range(3)]
         if isinstance(prim, Stone):
-            rad = np.asarray(prim.radii, _F32)
-            Os, ls = Ol / rad, ll / rad
-            A = _F32(ls @ ls)
-            B = Os @ ls
-            C = np.einsum("ij,ij->i", Os, Os) - _F32(1.0)
+            rad = prim.radii
+            os_ = [loc[i] / _F32(rad[i]) for i in range(3)]
+            ls = [ll[i] / rad[i] for i in range(3)]
+            A = _F32(sum(v * v for v in ls))
+            B = os_[0] * _F32(ls[0]) + os_[1] * _F32(ls[1]) + os_[2] * _F32(ls[2])
+            C = os_[0] * os_[0] + os_[1] * os_[1] + os_[2] * os_[2] - _F32(1.0)
             disc = B * B - A * C
-            return (disc > 0) & ((-B + np.sqrt(np.maximum(disc, 0))) / A > eps)
-        h = 0.5 * np.asarray(prim.size, _F32)  # type: ignore[attr-defined]
-        t1, t2 = (-h - Ol) / ll, (h - Ol) / ll
-        lo = np.nan_to_num(np.minimum(t1, t2), nan=-np.inf).max(axis=1)
-        hi = np.nan_to_num(np.maximum(t1, t2), nan=np.inf).min(axis=1)
-        return np.maximum(lo, eps) < hi
+            return (disc > 0) & ((-B + np.sqrt(np.maximum(disc, _F32(0.0)))) / A > eps)
+        h = [_F32(0.5 * v) for v in prim.size]  # type: ignore[attr-defined]
+        lo = np.full(ox.shape, eps, _F32)
+        hi = np.full(ox.shape, np.inf, _F32)
+        for i in range(3):
+            if abs(ll[i]) < 1e-12:
+                out = np.abs(loc[i]) > h[i]
+                hi = np.where(out, -np.inf, hi).astype(_F32)
+                continue
+            t1, t2 = (-h[i] - loc[i]) / _F32(ll[i]), (h[i] - loc[i]) / _F32(ll[i])
+            lo = np.maximum(lo, np.minimum(t1, t2))
+            hi = np.minimum(hi, np.maximum(t1, t2))
+        return lo < hi
 
 
 def _floor_shadows(
@@ -717,8 +763,8 @@ def _floor_shadows(
             continue
         X, Y = rays.rect(v0, v1, u0, u1)
         z = zbuf[v0:v1, u0:u1][m]
-        pts = np.stack([np.broadcast_to(X, m.shape)[m] * z, np.broadcast_to(Y, m.shape)[m] * z, z], axis=1)
-        occ = _occluded(prim, T_cam_base, pts.astype(_F32), l_cam)
+        ox, oy = np.broadcast_to(X, m.shape)[m] * z, np.broadcast_to(Y, m.shape)[m] * z
+        occ = _occluded(prim, T_cam_base, ox, oy, z, l_cam)
         if occ.any():
             cr = col[v0:v1, u0:u1]
             idx = np.flatnonzero(m.ravel())[occ]
