@@ -33,6 +33,7 @@ class DetectConfig:
     compute_roi: also compute ROI_area and ROI_color (the paper's Table I; not needed for the decision).
     refine: sub-pixel refinement of the lines on the full-resolution image.
     refine_halfwidth: search half-width (full-res pixels) across each line; refine_samples: points per line.
+    max_candidates: regions (best shape score first) given to the silhouette checks.
     min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
         of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
         between the two lines); failing them turns the detection into "absent".
@@ -46,10 +47,11 @@ class DetectConfig:
     compute_roi: bool = True
     refine: bool = True
     refine_halfwidth: float = 4.0
-    refine_samples: int = 40
+    refine_samples: int = 48
+    max_candidates: int = 3
     min_support: float = 0.6
-    max_rms_px: float = 1.5
-    min_edge_contrast: float = 8.0
+    max_rms_px: float = 3.0
+    min_edge_contrast: float = 2.0
     max_line_angle_deg: float = 8.0
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
@@ -105,74 +107,82 @@ def refine_line(
     image: NDArray[np.uint8],
     line: NDArray[np.float64],
     span: tuple[NDArray, NDArray],
-    halfwidth: float = 4.0,
-    samples: int = 40,
+    halfwidth: float = 6.0,
+    samples: int = 48,
+    groups: int = 8,
 ) -> LineFit:
     """Sub-pixel refinement of one silhouette line on a (H, W) or (H, W, 3) uint8 image.
 
     line: normalised (3,) line oriented with the target on its positive side; span: two (2,) pixels on the
-    line bounding the part to use. Along ``samples`` points the intensity profile across the line (step
-    0.25 px, +-halfwidth) is read by bilinear interpolation; the edge is the extremum of its derivative (the
-    norm over colour channels),
-    located to sub-pixel by a parabola; a Huber line fit through the edge points gives the new line
-    (same orientation). Returns a :class:`LineFit`; with too few edges its line is the input line and its
-    support is below 0.25.
+    line bounding the part to use (its central 80%: the caps' silhouette is not on the line). Colour
+    profiles across the line (step 0.25 px, +-halfwidth) are read by bilinear interpolation at ``samples``
+    points and averaged in ``groups`` consecutive runs (noise and marine snow average out). In each run the
+    distance of the colour to the object's own colour (2-4 px inside the line) rises from ~0 inside to the
+    background's level outside; the edge is its steepest rise (parabolic sub-sample peak), which stays on
+    the true edge when forward scatter blurs it symmetrically, and ignores texture edges of the background
+    (whose colours are all far from the object's). A least-squares line through the edge points gives the
+    new line (same orientation). Returns a :class:`LineFit`; with fewer than 3 edges, the input line, support < 0.4.
     """
-    n = line[:2]
+    n = np.asarray(line[:2], dtype=np.float64)
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
-    # Stay away from the caps, whose silhouette is not on the line.
     t = np.linspace(0.1, 0.9, samples)
     base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
     base = base - (base @ n + line[2])[:, None] * n[None, :]  # project onto the line
     offsets = np.arange(-halfwidth, halfwidth + 1e-9, 0.25)
     grid = base[:, None, :] + offsets[None, :, None] * n[None, None, :]
-    mapx = grid[..., 0].astype(np.float32)
-    mapy = grid[..., 1].astype(np.float32)
-    prof = cv2.remap(image, mapx, mapy, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float32)
-    prof = cv2.GaussianBlur(prof, (5, 1), 0)
+    H, W = image.shape[:2]
+    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=1)
+    prof = cv2.remap(
+        image,
+        grid[..., 0].astype(np.float32),
+        grid[..., 1].astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
     if prof.ndim == 2:
         prof = prof[:, :, None]
-    # Distance of each sample to the object's own colour just inside the line (offsets >= 2 px): the
-    # silhouette is where it rises, going outwards. This ignores strong texture edges of the background
-    # (whose colours are all far from the object's) that a plain gradient maximum would latch onto.
-    inner = prof[:, offsets >= min(2.0, halfwidth / 2), :].mean(axis=1, keepdims=True)
-    dist = np.sqrt(np.sum((prof - inner) ** 2, axis=2))
-    deriv = -np.diff(dist, axis=1)  # > 0 where the distance drops going inwards
-    inside = (grid[..., 0] >= 0) & (grid[..., 0] <= image.shape[1] - 1) & (grid[..., 1] >= 0)
-    inside &= grid[..., 1] <= image.shape[0] - 1
-    valid_rows = inside.all(axis=1)
-    k = np.argmax(deriv, axis=1)
-    pts = []
-    peaks = []
-    for i in np.flatnonzero(valid_rows):
-        j = int(k[i])
-        if j == 0 or j == deriv.shape[1] - 1 or deriv[i, j] < 2.0:
+    m = samples // groups
+    pts: list[NDArray] = []
+    steps: list[float] = []
+    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
+    for g in range(groups):
+        rows = np.arange(g * m, (g + 1) * m)
+        rows = rows[ok[rows]]
+        if len(rows) < max(2, m // 2):
             continue
-        ym, y0, yp = deriv[i, j - 1], deriv[i, j], deriv[i, j + 1]
+        mean = prof[rows].mean(axis=0)  # (O, C)
+        inner = mean[inner_sel].mean(axis=0)
+        dist = np.sqrt(np.sum((mean - inner) ** 2, axis=1))
+        deriv = -np.diff(dist)  # > 0 where the distance drops going inwards
+        j = int(np.argmax(deriv))
+        if j == 0 or j == len(deriv) - 1 or deriv[j] <= 0:
+            continue
+        ym, y0, yp = deriv[j - 1], deriv[j], deriv[j + 1]
         den = ym - 2 * y0 + yp
         frac = 0.5 * (ym - yp) / den if den < 0 else 0.0
-        off = offsets[0] + 0.25 * (j + 0.5 + frac)  # diff sits between samples j and j+1
-        pts.append(base[i] + off * n)
-        peaks.append(y0 * 4.0)  # grey levels per pixel
-    if len(pts) < max(5, samples // 4):
-        return LineFit(line, len(pts) / samples, np.inf, 0.0)
-    pts = np.array(pts, dtype=np.float32)
-    vx, vy, px, py = cv2.fitLine(pts, cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
-    new_n = np.array([-vy, vx], dtype=np.float64)
-    new_n /= np.linalg.norm(new_n)
+        off = offsets[0] + 0.25 * (j + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
+        pts.append(base[rows].mean(axis=0) + off * n)
+        steps.append(float(dist[: max(j - 2, 1)].mean()))
+    support = len(pts) / groups
+    if len(pts) < 3:
+        return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
+    P = np.array(pts)
+    c = P.mean(axis=0)
+    _, _, vt = np.linalg.svd(P - c)
+    d = vt[0]
+    new_n = np.array([-d[1], d[0]])
     if new_n @ n < 0:
         new_n = -new_n
-    new = np.array([new_n[0], new_n[1], -(new_n @ np.array([px, py], dtype=np.float64))])
-    res = pts.astype(np.float64) @ new[:2] + new[2]
-    rms = float(np.sqrt(np.mean(np.minimum(res * res, 9.0))))  # residuals capped at 3 px: robust spread
-    return LineFit(new, len(pts) / samples, rms, float(np.median(peaks)))
+    new = np.array([new_n[0], new_n[1], -(new_n @ c)])
+    res = P @ new[:2] + new[2]
+    return LineFit(new, support, float(np.sqrt(np.mean(res * res))), float(np.median(steps)))
 
 
 @dataclass(frozen=True)
 class LineFit:
-    """A refined silhouette line: line (3,) normalised; support: share of profiles with an edge; rms_px:
-    spread of the edge points about the line (px, residuals capped at 3 px); contrast: median edge
-    gradient (grey levels per px)."""
+    """A refined silhouette line: line (3,) normalised; support: share of profile groups with an edge;
+    rms_px: spread of the edge points about the line (px); contrast: median colour step across the edge
+    (BGR distance, 0..441)."""
 
     line: NDArray[np.float64]
     support: float
@@ -202,34 +212,33 @@ def _accept(q: dict[str, float], cfg: DetectConfig) -> bool:
 
 
 def _full_mask(
-    mask_w: NDArray[np.bool_], s: float, size: tuple[int, int], lines: NDArray[np.float64] | None
+    crop: NDArray[np.bool_],
+    origin: tuple[int, int],
+    s: float,
+    size: tuple[int, int],
+    lines: NDArray[np.float64] | None,
 ) -> NDArray[np.bool_]:
-    """Working-resolution region -> full-resolution (H, W) bool mask, upsampling only its bounding box and,
-    with ``lines``, clipping it to the band between the refined silhouette lines (one pixel of slack)."""
+    """A working-resolution region (bool crop whose top-left pixel is ``origin``) -> full-resolution (H, W)
+    bool mask, upsampling only its box and, with ``lines``, clipping it to the band between the refined
+    silhouette lines (one pixel of slack). Pixel centres map as ``u_w + 0.5 = s (u + 0.5)``."""
     W, H = size
     out = np.zeros((H, W), bool)
-    x, y, bw, bh = cv2.boundingRect(mask_w.view(np.uint8))
-    if bw == 0:
+    x0, y0 = origin
+    ch, cw = crop.shape
+    u0, v0 = max(int(np.floor(x0 / s)), 0), max(int(np.floor(y0 / s)), 0)
+    u1, v1 = min(int(np.ceil((x0 + cw) / s)), W), min(int(np.ceil((y0 + ch) / s)), H)
+    if u1 <= u0 or v1 <= v0:
         return out
-    x0, y0 = max(x - 1, 0), max(y - 1, 0)
-    x1, y1 = min(x + bw + 1, mask_w.shape[1]), min(y + bh + 1, mask_w.shape[0])
-    # Full-resolution pixel range covered by the working pixels x0..x1-1 (centres: u_w + 0.5 = s (u + 0.5)).
-    u0, v0 = int(np.floor(x0 / s)), int(np.floor(y0 / s))
-    u1, v1 = min(int(np.ceil(x1 / s)), W), min(int(np.ceil(y1 / s)), H)
-    crop = mask_w[y0:y1, x0:x1].view(np.uint8) * np.uint8(255)
-    if s == 1.0:
-        up = crop > 127
-    else:
-        # Map full-res pixel centres of the box into the crop and sample bilinearly.
-        uu = ((np.arange(u0, u1) + 0.5) * s - 0.5 - x0).astype(np.float32)
-        vv = ((np.arange(v0, v1) + 0.5) * s - 0.5 - y0).astype(np.float32)
-        mx, my = np.meshgrid(uu, vv)
-        up = cv2.remap(crop, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 127
+    c8 = crop.view(np.uint8) * np.uint8(255)
+    uu = ((np.arange(u0, u1) + 0.5) * s - 0.5 - x0).astype(np.float32)
+    vv = ((np.arange(v0, v1) + 0.5) * s - 0.5 - y0).astype(np.float32)
+    mx, my = np.meshgrid(uu, vv)
+    up = cv2.remap(c8, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 127
     if lines is not None:
         vg, ug = np.mgrid[v0:v1, u0:u1]
         for ln in lines:
             up &= ln[0] * ug + ln[1] * vg + ln[2] >= -1.0
-    out[v0 : v0 + up.shape[0], u0 : u0 + up.shape[1]] = up
+    out[v0:v1, u0:u1] = up
     return out
 
 
@@ -268,24 +277,29 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     t = time.perf_counter()
     mask = lines = bbox = segments = None
     quality: dict[str, float] = {}
-    if shape.present and shape.best is not None and shape.best.lines is not None:
-        best = shape.best
-        lines = np.stack([_to_full_line(ln, s) for ln in best.lines])
-        segments = best.segments
+    chosen = None
+    # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
+    for cand in shape.ranked[: cfg.max_candidates]:
+        cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
         if cfg.refine:
-            (cu, cv_), (length, _), ang = best.rect
+            (cu, cv_), (length, _), ang = cand.rect
             dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
             c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
             half = 0.5 * length / s * dvec
             span = (c_full - half, c_full + half)
-            fits = [refine_line(image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples) for ln in lines]
-            lines = np.stack([f.line for f in fits])
-            quality = _line_quality(fits, lines)
-            if not _accept(quality, cfg):
-                lines = segments = None
-        if lines is not None:
-            mask = _full_mask(shape.mask, s, (W, H), lines if cfg.refine else None)
-        if mask is not None and mask.any():
+            fits = [refine_line(image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples) for ln in cand_lines]
+            cand_lines = np.stack([f.line for f in fits])
+            q = _line_quality(fits, cand_lines)
+            if not quality:
+                quality = q
+            if not _accept(q, cfg):
+                continue
+            quality = q
+        chosen, lines, segments = cand, cand_lines, cand.segments
+        break
+    if chosen is not None:
+        mask = _full_mask(chosen.region, chosen.bbox[:2], s, (W, H), lines if cfg.refine else None)
+        if mask.any():
             x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             bbox = (int(x), int(y), int(bw), int(bh))
     timings["refine"] = (time.perf_counter() - t) * 1e3
@@ -293,7 +307,7 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     t = time.perf_counter()
     pose = None
     if lines is not None and cfg.radius is not None and cfg.K is not None:
-        (cu, cv_), _, _ = shape.best.rect
+        (cu, cv_), _, _ = chosen.rect
         interior = (np.array([cu, cv_]) + 0.5) / s - 0.5
         try:
             pose = mono_pose(lines, cfg.K, cfg.radius, interior_uv=interior)
@@ -312,7 +326,7 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
         roi_color=color,
         work_size=(work.shape[1], work.shape[0]),
         segments=None if segments is None else (segments + 0.5) / s - 0.5,
-        score=float(shape.best.score) if shape.best is not None else 0.0,
+        score=float(chosen.score) if chosen is not None else 0.0,
         quality=quality,
     )
 

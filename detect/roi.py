@@ -29,7 +29,7 @@ paper's false positives (rocks, boxes).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Literal
 
 import cv2
@@ -96,6 +96,16 @@ class ShapeOptions:
     min_chroma: pixels whose chroma (max - min of B, G, R) is below it get ``neutral_hue`` (their hue is noise).
     color_feature: ``"hue"`` (paper), ``"hs"`` (ours: the hue-saturation disk, shading-invariant) or ``"lab"``
         (CIELAB a, b); color_bins: levels per colour coordinate for "hs" and "lab".
+    lightness_bins, lightness_weight: "hs" only: add the (pre-processed) lightness V as a feature in this many
+        levels spanning ``lightness_weight`` x 100 units (0 bins: off). A gray pipe in green water differs from
+        the veil mostly in lightness; the colour-only merge of clusters still reunites a pipe's lit and
+        shadowed sides.
+    background_px, min_residual_sigma, residual_clip: "residual" only (see ``_residual_features``): median
+        window of the local background in pixels, floor of the robust spread, clip in sigmas;
+        residual_blur: Gaussian sigma (px) applied to the residual before clustering; salient_sigma: only
+        pixels whose residual norm exceeds it (robust sigmas) are clustered (0: all).
+    chroma_normalize, chroma_spread, max_chroma_gain: "hs" only: re-centre the disk on the scene's median
+        chroma and stretch its 90th-percentile radius to ``chroma_spread`` units (gain 1..max_chroma_gain).
     merge_colour: also test the union of clusters whose colour centres lie within this many feature units
         (0: off, as in the paper).
     tol: stop when no centre moves more than this (feature units; a bin is 4-8 units wide).
@@ -112,16 +122,26 @@ class ShapeOptions:
     """
 
     kmeans: Literal["histogram", "pixels"] = "histogram"
-    k: int = 4
-    feature_bins: int = 64
+    k: int = 5
+    feature_bins: int = 16
     grad_max: float = 600.0
     grad_weight: float = 0.5
     grad_blur: bool = True
     hue_shift: int = 30
     min_chroma: int = 20
     neutral_hue: int = 0
-    color_feature: Literal["hue", "hs", "lab"] = "hs"
-    color_bins: int = 48
+    color_feature: Literal["hue", "hs", "lab", "residual"] = "residual"
+    color_bins: int = 32
+    background_px: float = 60.0
+    min_residual_sigma: float = 1.5
+    residual_blur: float = 1.5
+    salient_sigma: float = 3.0
+    residual_clip: float = 8.0
+    lightness_bins: int = 16
+    lightness_weight: float = 1.0
+    chroma_normalize: bool = True
+    chroma_spread: float = 60.0
+    max_chroma_gain: float = 6.0
     merge_colour: float = 20.0
     max_iter: int = 20
     tol: float = 0.5
@@ -151,7 +171,8 @@ class ShapeOptions:
 class ShapeCandidate:
     """One connected region of one cluster and its rectangle test (working-resolution pixels).
 
-    label: cluster; area: pixels; lines: (2, 3) normalised lines oriented with the region on their positive
+    label: cluster group; area: pixels; bbox: (x, y, w, h) of ``region``, the component's (h, w) bool crop
+    (set for passed candidates); lines: (2, 3) normalised lines oriented with the region on their positive
     side, or None; rect: ``((cu, cv), (length, width), angle_deg)``; fill, inside, aspect, coverage: test values;
     passed: all tests passed; score: ranking among passed candidates.
     """
@@ -169,18 +190,21 @@ class ShapeCandidate:
     passed: bool
     score: float
     component: int = field(repr=False, default=0)
+    region: NDArray[np.bool_] | None = field(repr=False, default=None)
 
 
 @dataclass(frozen=True)
 class ShapeResult:
     """ROI_shape output. present: a candidate passed; best: that candidate; mask: its (H, W) bool region;
-    labels: (H, W) int32 cluster per pixel; candidates: every tested region (for diagnostics)."""
+    labels: (H, W) int32 cluster per pixel (-1: not clustered); candidates: every tested region (for
+    diagnostics); ranked: the passed ones, best first."""
 
     present: bool
     best: ShapeCandidate | None
     mask: NDArray[np.bool_] | None
     labels: NDArray[np.int32]
     candidates: tuple[ShapeCandidate, ...]
+    ranked: tuple[ShapeCandidate, ...] = ()
 
 
 # --------------------------------------------------------------------------------------------- ROI_area/color
@@ -239,6 +263,7 @@ class Features:
     F: (H, W, D) uint8 level per feature; levels: (D,) number of levels; scale: (D,) feature units per
     level (K-means distances are in feature units); circular: (D,) whether a feature wraps (hue);
     colour_dims: how many leading features are colour (the rest: gradient).
+    salient: (H, W) bool pixels to cluster (None = all): for "residual", those far from the background.
     """
 
     F: NDArray[np.uint8]
@@ -246,6 +271,7 @@ class Features:
     scale: tuple[float, ...]
     circular: tuple[bool, ...]
     colour_dims: int
+    salient: NDArray[np.bool_] | None = None
 
 
 def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None) -> Features:
@@ -277,6 +303,8 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
         F = np.dstack([hue, grad])
         return Features(F, (180, nb), (1.0, opt.grad_weight * 180.0 / (nb - 1)), (True, False), 1)
     gs = opt.grad_weight * 100.0 / (nb - 1)
+    if opt.color_feature == "residual":
+        return _residual_features(image_bgr, grad, opt)
     if opt.color_feature == "lab":
         lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
         q = 256 // opt.color_bins
@@ -290,12 +318,68 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     if opt.min_chroma > 0:
         # Dark pixels: S is noise-dominated; shrink them towards gray.
         sat *= np.minimum(hsv[:, :, 2].astype(np.float32) / np.float32(opt.min_chroma * 2), 1.0)
+    cx, cy = sat * np.cos(ang), sat * np.sin(ang)
+    if opt.chroma_normalize:
+        # Water compresses every colour towards its own cast: re-centre the disk on the scene's median
+        # chroma and stretch it so the scene's spread (90th percentile radius) spans ``chroma_spread``
+        # (gain limited to 1..max_chroma_gain, so in air nothing is compressed and noise is not blown up).
+        sub = (slice(None, None, 4), slice(None, None, 4))
+        mx, my = float(np.median(cx[sub])), float(np.median(cy[sub]))
+        r90 = float(np.percentile(np.hypot(cx[sub] - mx, cy[sub] - my), 90))
+        gain = float(np.clip(opt.chroma_spread / max(r90, 1e-6), 1.0, opt.max_chroma_gain))
+        cx, cy = (cx - mx) * gain, (cy - my) * gain
     nc = opt.color_bins
     q = 512.0 / nc
-    x = np.clip((sat * np.cos(ang) + 256.0) / q, 0, nc - 1).astype(np.uint8)
-    y = np.clip((sat * np.sin(ang) + 256.0) / q, 0, nc - 1).astype(np.uint8)
+    x = np.clip((cx + 256.0) / q, 0, nc - 1).astype(np.uint8)
+    y = np.clip((cy + 256.0) / q, 0, nc - 1).astype(np.uint8)
+    if opt.lightness_bins > 0:
+        nl = opt.lightness_bins
+        light = (hsv[:, :, 2].astype(np.uint16) * nl // 256).astype(np.uint8)
+        ls = opt.lightness_weight * 100.0 / max(nl - 1, 1)
+        F = np.dstack([x, y, light, grad])
+        return Features(F, (nc, nc, nl, nb), (q, q, ls, gs), (False, False, False, False), 2)
     F = np.dstack([x, y, grad])
     return Features(F, (nc, nc, nb), (q, q, gs), (False, False, False), 2)
+
+
+def _residual_features(image_bgr: NDArray[np.uint8], grad: NDArray[np.uint8], opt: ShapeOptions) -> Features:
+    """CIELAB (L, a, b) minus the local background, in robust z-scores (ours, ``color_feature="residual"``).
+
+    The background is a median over ``background_px`` (computed on a copy shrunk 4x): it follows the water
+    veil, the range-dependent colour cast and the uneven artificial light, which dominate turbid frames, so
+    that what remains is what differs from its surroundings -- a pipe's colour or lightness offset --
+    while the seabed's texture is zero-mean noise. Each channel is divided by its robust spread (1.4826 MAD,
+    floored at ``min_residual_sigma``) and clipped to +-``residual_clip`` sigmas.
+    """
+    lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+    h, w = lab.shape[:2]
+    small = cv2.resize(lab, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
+    k = max(3, int(opt.background_px / 4) | 1)
+    bg = cv2.resize(cv2.medianBlur(small, min(k, 255)), (w, h), interpolation=cv2.INTER_LINEAR)
+    res = lab.astype(np.float32) - bg.astype(np.float32)
+    if opt.residual_blur > 0:
+        # Sensor noise, JPEG blocks and marine snow are pixel-scale; a pipe is tens of pixels wide.
+        res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur)
+    nc = opt.color_bins
+    chans = []
+    sal2 = np.zeros((h, w), np.float32)
+    for c in range(3):
+        r = res[:, :, c]
+        sub = r[::4, ::4]
+        med = float(np.median(sub))
+        sigma = max(1.4826 * float(np.median(np.abs(sub - med))), opt.min_residual_sigma)
+        z = (r - med) / sigma
+        sal2 += z * z * (opt.lightness_weight**2 if c == 0 else 1.0)
+        chans.append(np.clip((z + opt.residual_clip) * (nc / (2 * opt.residual_clip)), 0, nc - 1).astype(np.uint8))
+    salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
+    q = 2 * opt.residual_clip / nc  # sigmas per level
+    wl = opt.lightness_weight  # lightness relative to the two chroma residuals
+    if opt.grad_weight > 0:
+        gs = opt.grad_weight * 2 * opt.residual_clip / (opt.feature_bins - 1)
+        F = np.dstack([chans[1], chans[2], chans[0], grad])
+        return Features(F, (nc, nc, nc, opt.feature_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient)
+    F = np.dstack([chans[1], chans[2], chans[0]])
+    return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient)
 
 
 def _codes(feat: Features) -> NDArray[np.int32]:
@@ -320,7 +404,10 @@ def kmeans_histogram(feat: Features, options: ShapeOptions | None = None) -> tup
     opt = options or ShapeOptions()
     code = _codes(feat)
     total_bins = int(np.prod(feat.levels))
-    counts = np.bincount(code.ravel(), minlength=total_bins)
+    sel = code.ravel() if feat.salient is None else code[feat.salient]
+    counts = np.bincount(sel, minlength=total_bins)
+    if not counts.any():
+        return np.full(code.shape, -1, np.int32), np.zeros((1, len(feat.levels)))
     occupied = np.flatnonzero(counts)
     weights = counts[occupied].astype(np.float64)
     X = np.stack(np.unravel_index(occupied, feat.levels), axis=1).astype(np.float64) * np.asarray(feat.scale)
@@ -371,7 +458,10 @@ def kmeans_histogram(feat: Features, options: ShapeOptions | None = None) -> tup
             break
     lut = np.zeros(total_bins, np.int32)
     lut[occupied] = assign
-    return lut[code], centres
+    labels = lut[code]
+    if feat.salient is not None:
+        labels[~feat.salient] = -1
+    return labels, centres
 
 
 def kmeans_pixels(feat: Features, options: ShapeOptions | None = None) -> tuple[NDArray[np.int32], NDArray]:
@@ -387,8 +477,16 @@ def kmeans_pixels(feat: Features, options: ShapeOptions | None = None) -> tuple[
     X = (feat.F.reshape(-1, D).astype(np.float32)) * np.asarray(feat.scale, np.float32)
     cv2.setRNGSeed(opt.seed)
     criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, opt.max_iter, 0.1)
-    _, labels, centres = cv2.kmeans(X, opt.k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
-    return labels.reshape(H, W).astype(np.int32), centres.astype(np.float64)
+    if feat.salient is None:
+        _, labels, centres = cv2.kmeans(X, opt.k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+        return labels.reshape(H, W).astype(np.int32), centres.astype(np.float64)
+    keep = feat.salient.ravel()
+    out = np.full(H * W, -1, np.int32)
+    if keep.sum() < opt.k:
+        return out.reshape(H, W), np.zeros((1, D))
+    _, lab, centres = cv2.kmeans(X[keep], opt.k, None, criteria, 1, cv2.KMEANS_PP_CENTERS)
+    out[keep] = lab.ravel()
+    return out.reshape(H, W), centres.astype(np.float64)
 
 
 # ------------------------------------------------------------------------------------------------ shape test
@@ -580,11 +678,12 @@ def roi_shape(
     labels, centres = cluster(feat, opt)
     h, w = labels.shape
     groups = _cluster_groups(centres[:, : feat.colour_dims], opt.merge_colour, feat.circular[0])
+    if feat.salient is not None and len(centres) > 1:
+        groups.append(list(range(len(centres))))  # every salient pixel: a pipe split across clusters
     min_area = opt.min_area_fraction * h * w
     max_area = opt.max_area_fraction * h * w
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.open_ksize, opt.open_ksize)) if opt.open_ksize else None
     candidates: list[ShapeCandidate] = []
-    comps: dict[int, tuple[NDArray[np.int32], int]] = {}
     for c, members in enumerate(groups):
         mask = np.isin(labels, members).view(np.uint8) if len(members) > 1 else (labels == members[0]).view(np.uint8)
         if roi is not None:
@@ -600,12 +699,23 @@ def roi_shape(
             ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
             crop = np.pad(crop, 1)
             cand = _test_component(crop, (ox - 1, oy - 1), area, c, len(candidates), opt, (w, h))
-            comps[len(candidates)] = (cc, i)
+            if cand.passed:
+                cand = replace(cand, region=crop.astype(bool))
             candidates.append(cand)
-    passed = [c for c in candidates if c.passed]
-    best = max(passed, key=lambda c: c.score) if passed else None
+    ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: -c.score))
+    best = ranked[0] if ranked else None
     mask = None
     if best is not None:
-        cc, i = comps[best.component]
-        mask = cc == i
-    return ShapeResult(best is not None, best, mask, labels, tuple(candidates))
+        mask = np.zeros((h, w), bool)
+        x0, y0, bw, bh = best.bbox
+        _paste(mask, best.region, x0, y0)
+    return ShapeResult(best is not None, best, mask, labels, tuple(candidates), ranked)
+
+
+def _paste(dst: NDArray[np.bool_], crop: NDArray[np.bool_], x0: int, y0: int) -> None:
+    """OR a crop whose top-left pixel is (x0, y0) (possibly outside) into dst."""
+    h, w = dst.shape
+    cy0, cx0 = max(0, -y0), max(0, -x0)
+    cy1, cx1 = min(crop.shape[0], h - y0), min(crop.shape[1], w - x0)
+    if cy1 > cy0 and cx1 > cx0:
+        dst[y0 + cy0 : y0 + cy1, x0 + cx0 : x0 + cx1] |= crop[cy0:cy1, cx0:cx1]
