@@ -585,6 +585,66 @@ def sim_handeye_targets(
     return plan_joint_targets(arm.model, T_flange, arm.joint_positions(), check=ok)
 
 
+def record_handeye_sim(
+    cell: object,
+    session: object,
+    n_poses: int,
+    plan_seed: int,
+    *,
+    robot_noise_rad: float = 5e-5,
+    progress: bool = False,
+) -> CaptureStats:
+    """Record (or, for a reopened session, continue) a hand-eye session on the cell.
+
+    The plan is regenerated from ``plan_seed`` (deterministic), and plan entries already in the session are
+    skipped, so a resumed session ends with the same poses an uninterrupted one would have.
+    ``robot_noise_rad`` (rad per joint, the arm's tracking noise) models repeatability (5e-5 rad gives
+    ~0.05-0.1 mm at the flange).
+    """
+    board = cell.board.board  # type: ignore[attr-defined]
+    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    arm = cell.arm  # type: ignore[attr-defined]
+    targets = sim_handeye_targets(cell, n_poses, np.random.default_rng(plan_seed))
+    done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}  # type: ignore[attr-defined]
+    todo = [(k, q) for k, q in targets if k not in done]
+    if robot_noise_rad > 0:
+        arm.inject_fault("tracking_noise", sigma=robot_noise_rad)
+    try:
+        return capture_handeye(arm, cell.eye_in_hand, board, intr, todo, session, n_wanted=n_poses, progress=progress)  # type: ignore[attr-defined]
+    finally:
+        if robot_noise_rad > 0:
+            arm.clear_faults()
+
+
+def solve_handeye_session(
+    session: object, method: str = "refined", *, use_corners: bool = True, options: HandEyeOptions | None = None
+) -> HandEyeResult:
+    """Solve a recorded eye-in-hand session (the motion checks run first and raise on degenerate sets)."""
+    data = handeye_inputs_from_session(session)
+    extra = (
+        {"corners": data["corners"], "object_points": data["object_points"], "intrinsics": data["intrinsics"]}
+        if use_corners
+        else {}
+    )
+    return calibrate_hand_eye(data["T_base_tool"], data["T_cam_target"], method, options=options, **extra)
+
+
+def new_handeye_session(directory: object, cell: object, meta: dict | None = None) -> object:
+    """A fresh hand-eye session for the cell (board and intrinsics recorded in its metadata)."""
+    from calib.session import Session
+
+    return Session.create(
+        directory,  # type: ignore[arg-type]
+        "handeye",
+        {
+            "board": board_to_meta(cell.board.board),  # type: ignore[attr-defined]
+            "intrinsics": intrinsics_to_meta(cell.eye_in_hand.intrinsics),  # type: ignore[attr-defined]
+            "setup": "eye-in-hand",
+            **(meta or {}),
+        },
+    )
+
+
 def run_handeye_sim(
     cell: object,
     n_poses: int = 20,
@@ -598,46 +658,23 @@ def run_handeye_sim(
 ) -> HandEyeRun:
     """Record and solve an eye-in-hand calibration on the simulated cell (``robots.sim.cell.make_lab_cell``).
 
-    The arm visits planned views of the floor board; every sample goes to a session in ``out_dir``
-    (a temporary directory when None) as it is taken; ``robot_noise_rad`` (rad per joint, the arm's tracking
-    noise) models repeatability (5e-5 rad gives ~0.05-0.1 mm at the flange). Intrinsics are the camera's
-    own (``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot; the error against the
-    hidden ``cell.truth.T_flange_cam`` is part of the result.
+    The arm visits planned views of the floor board; every sample goes to a session in ``out_dir``/session
+    (a temporary directory when None) as it is taken. Intrinsics are the camera's own
+    (``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot into ``out_dir``; the error
+    against the hidden ``cell.truth.T_flange_cam`` is part of the result.
     """
     import tempfile
     from pathlib import Path
 
-    from calib.session import Session
-
     rng = rng or np.random.default_rng(0)
     d = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="handeye-"))
-    board = cell.board.board  # type: ignore[attr-defined]
-    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
-    session = Session.create(
-        d / "session",
-        "handeye",
-        {"board": board_to_meta(board), "intrinsics": intrinsics_to_meta(intr), "robot": "sim", "setup": "eye-in-hand"},
-    )
-    arm = cell.arm  # type: ignore[attr-defined]
-    if robot_noise_rad > 0:
-        arm.inject_fault("tracking_noise", sigma=robot_noise_rad)
-    targets = sim_handeye_targets(cell, n_poses, rng)
-    stats = capture_handeye(arm, cell.eye_in_hand, board, intr, targets, session, n_wanted=n_poses, progress=progress)  # type: ignore[attr-defined]
-    if robot_noise_rad > 0:
-        arm.clear_faults()
-    data = handeye_inputs_from_session(session)
-    res = calibrate_hand_eye(
-        data["T_base_tool"],
-        data["T_cam_target"],
-        method,
-        corners=data["corners"],
-        object_points=data["object_points"],
-        intrinsics=intr,
-        options=options,
-    )
+    plan_seed = int(rng.integers(0, 2**31))
+    session = new_handeye_session(d / "session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_poses})
+    stats = record_handeye_sim(cell, session, n_poses, plan_seed, robot_noise_rad=robot_noise_rad, progress=progress)
+    res = solve_handeye_session(session, method, options=options)
     e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)  # type: ignore[attr-defined]
     files = write_handeye_outputs(res, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_mm, 4)})
-    return HandEyeRun(res, stats, files, session.directory, e_mm, e_deg)
+    return HandEyeRun(res, stats, files, session.directory, e_mm, e_deg)  # type: ignore[attr-defined]
 
 
 @dataclass(frozen=True)
@@ -815,3 +852,43 @@ def run_registration_sim(
             error_vs_truth_mm=round(e_t * 1000.0, 4),
         )
     return RegistrationRun(res, files, e_t * 1000.0, float(np.degrees(e_r)))
+
+
+def run_handeye_trials_sim(
+    n_trials: int,
+    n_poses: int = 20,
+    *,
+    seed: int = 0,
+    method: str = "refined",
+    water: str = "air",
+    progress: bool = False,
+) -> TrialStats:
+    """The paper's Table IV experiment on the simulated cell: ``n_trials`` independent calibrations of the same
+    cell (same hidden mounting), each from ``n_poses`` freshly planned poses."""
+    import tempfile
+
+    from robots.sim.cell import make_lab_cell
+
+    def solve(k: int, _: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        cell = make_lab_cell(seed=seed, water=water)
+        with tempfile.TemporaryDirectory(prefix="handeye-trial-") as d:
+            run = run_handeye_sim(cell, n_poses, method, np.random.default_rng([seed, k]), d)
+        return run.result.T_tool_cam, cell.truth.T_flange_cam
+
+    return run_trials(n_trials, solve, np.random.default_rng(seed), method=method, n_poses=n_poses, progress=progress)
+
+
+def parse_board(spec: str, square_m: float, marker_m: float | None = None, dictionary: str = "DICT_5X5_100") -> Board:
+    """``"9x6"`` (inner corners) -> Checkerboard; ``"charuco:7x5"`` (squares) -> CharucoTarget (needs ``marker_m``)."""
+    from calib.board import CharucoTarget
+
+    kind, _, dims = spec.rpartition(":")
+    try:
+        a, b = (int(v) for v in dims.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"board {spec!r}: expected COLSxROWS, e.g. 9x6 (inner corners) or charuco:7x5") from None
+    if kind in ("", "checkerboard", "chessboard"):
+        return Checkerboard(a, b, square_m)
+    if kind == "charuco":
+        return CharucoTarget(a, b, square_m, marker_m if marker_m is not None else 0.75 * square_m, dictionary)
+    raise ValueError(f"board {spec!r}: unknown kind {kind!r}; use checkerboard or charuco")

@@ -42,6 +42,7 @@ __all__ = [
     "calibrate_stereo_from_images",
     "load_camera_info",
     "load_intrinsics_filestorage",
+    "load_stereo_camera_info",
     "read_camera_info",
     "rectify_stereo",
     "save_camera_info",
@@ -422,6 +423,23 @@ def save_stereo_camera_info(
         save_camera_info(d / "left.yaml", stereo.left, f"{name}/left", rect.R1, rect.P1),
         save_camera_info(d / "right.yaml", stereo.right, f"{name}/right", rect.R2, rect.P2),
     )
+
+
+def load_stereo_camera_info(directory: str | os.PathLike) -> StereoCalibration:
+    """A :class:`StereoCalibration` from ``left.yaml`` and ``right.yaml`` ROS camera_info files (with R, P).
+
+    The rectified frames differ by the baseline along x: ``p_rect2 = p_rect1 + (Tx, 0, 0)`` with
+    ``Tx = P2[0, 3] / P2[0, 0]``, so ``T_right_left = [R2^T R1 | R2^T (Tx, 0, 0)]``.
+    """
+    d = Path(directory)
+    li, ri = read_camera_info(d / "left.yaml"), read_camera_info(d / "right.yaml")
+    if abs(ri.P[0, 3]) < 1e-12:
+        raise ValueError(f"{d / 'right.yaml'}: projection matrix has no baseline (P[0, 3] = 0); not a stereo pair")
+    tx = ri.P[0, 3] / ri.P[0, 0]
+    R = ri.R.T @ li.R
+    t = ri.R.T @ np.array([tx, 0.0, 0.0])
+    U, _, Vt = np.linalg.svd(R)
+    return StereoCalibration(li.intrinsics, ri.intrinsics, make_T(U @ Vt, t))
 
 
 def read_camera_info(path: str | os.PathLike) -> CameraInfo:
