@@ -144,3 +144,35 @@ def test_opencv_camera_reads_a_video_and_refuses_a_missing_device(tmp_path: Path
             cam.grab()
     with pytest.raises(CameraError, match="intrinsics are for"):
         OpenCVCamera(str(path), INTR)
+
+
+def test_block_matching_finds_the_true_disparity_on_the_target() -> None:
+    from calib.camera import StereoCalibration, rectify_stereo
+
+    cell = make_lab_cell(seed=0)
+    cam = cell.stereo
+    sf = cam.grab()
+    t = cam.truth
+    rect = rectify_stereo(StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, t.T_right_left))
+    (m1x, m1y), (m2x, m2y) = rect.maps
+    gl = cv2.cvtColor(cv2.remap(sf.left.image, m1x, m1y, cv2.INTER_LINEAR), cv2.COLOR_BGR2GRAY)
+    gr = cv2.cvtColor(cv2.remap(sf.right.image, m2x, m2y, cv2.INTER_LINEAR), cv2.COLOR_BGR2GRAY)
+    sgbm = cv2.StereoSGBM_create(0, 96, 5, P1=8 * 25, P2=32 * 25, uniquenessRatio=5)
+    disp = sgbm.compute(gl, gr).astype(np.float32) / 16.0
+    # True disparity of the target's pixels: back-project with the depth truth, rotate into the rectified frame.
+    v, u = np.nonzero(t.left.target_mask)
+    intr = cam.left_intrinsics
+    xn = cv2.undistortPoints(np.column_stack([u, v]).astype(np.float64).reshape(-1, 1, 2), intr.K, intr.dist)
+    z = t.left.depth[v, u].astype(np.float64)
+    P = np.column_stack([xn.reshape(-1, 2) * z[:, None], z]) @ rect.R1.T
+    f, cx, cy = rect.P1[0, 0], rect.P1[0, 2], rect.P1[1, 2]
+    baseline = -rect.P2[0, 3] / rect.P2[0, 0]
+    ur = np.rint(f * P[:, 0] / P[:, 2] + cx).astype(int)
+    vr = np.rint(f * P[:, 1] / P[:, 2] + cy).astype(int)
+    d_true = f * baseline / P[:, 2]
+    inside = (ur >= 96) & (ur < 640) & (vr >= 0) & (vr < 480)
+    d = disp[vr[inside], ur[inside]]
+    valid = d > 0
+    assert valid.mean() > 0.8  # the pipe's mild texture is enough for block matching
+    err = np.abs(d[valid] - d_true[inside][valid])
+    assert np.median(err) < 0.5  # SGBM's sub-pixel accuracy on textured surfaces (~0.25 px measured)
