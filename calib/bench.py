@@ -694,6 +694,7 @@ class StereoCalibrationRun:
 
 # Nominal position of the cell's stereo rig (robots.sim.cell module docstring): used only to aim the board.
 SIM_STEREO_NOMINAL_EYE = np.array([1.35, 0.05, 0.80])
+SIM_STEREO_AIM = np.array([0.48, 0.05, 0.0])
 
 
 def run_stereo_calibration_sim(
@@ -729,7 +730,10 @@ def run_stereo_calibration_sim(
     stereo_cam = cell.stereo  # type: ignore[attr-defined]
     T_flange = []
     for _ in range(4 * n_views):
-        centre = np.array([0.5, 0.05, 0.35]) + rng.uniform([-0.1, -0.15, -0.08], [0.1, 0.15, 0.1])
+        # along the rig's nominal optical axis, 0.6-0.85 m in front of it, +-0.1 m off the axis
+        axis = SIM_STEREO_AIM - SIM_STEREO_NOMINAL_EYE
+        axis /= np.linalg.norm(axis)
+        centre = SIM_STEREO_NOMINAL_EYE + rng.uniform(0.6, 0.85) * axis + rng.uniform(-0.1, 0.1, 3)
         # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
         T = look_at(centre, SIM_STEREO_NOMINAL_EYE, roll=rng.uniform(-np.pi, np.pi))
         tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
@@ -789,6 +793,109 @@ class RegistrationRun:
     error_deg: float
 
 
+def capture_registration(
+    arm: object,
+    eye_in_hand: object,
+    stereo_cam: object,
+    board: Board,
+    intrinsics: CameraIntrinsics,
+    stereo: object,
+    joint_targets: Sequence[tuple[int, NDArray[np.float64] | None]],
+    session: object | None,
+    *,
+    n_wanted: int,
+    grab_stereo: Callable[[], tuple[NDArray, NDArray]] | None = None,
+    settle_s: float = 0.0,
+) -> tuple[list[NDArray], list[NDArray], list[NDArray]]:
+    """At each joint target: grab the eye-in-hand camera and the stereo pair, detect the board in all three,
+    and record ``T_base_tool``, ``T_cam_board`` and ``T_stereo_board`` (appended to ``session`` as taken).
+
+    ``stereo_cam.grab()`` must return an object with ``left.image`` / ``right.image`` (or pass ``grab_stereo``
+    returning the two images). Returns the three pose lists of the samples where all three saw the board.
+    """
+    from calib.board import BoardNotFoundError, detect_board
+    from calib.registration import stereo_board_pose
+    from robots.driver import LimitError
+
+    Tg: list[NDArray] = []
+    Tc: list[NDArray] = []
+    Ts: list[NDArray] = []
+    for k, q in joint_targets:
+        if len(Tg) >= n_wanted:
+            break
+        if q is None:
+            continue
+        try:
+            arm.move_joints(q)  # type: ignore[attr-defined]
+        except LimitError:
+            continue
+        if settle_s > 0:
+            time.sleep(settle_s)
+        T_base_tool = arm.flange_pose()  # type: ignore[attr-defined]
+        img = eye_in_hand.grab().image  # type: ignore[attr-defined]
+        if grab_stereo is not None:
+            left, right = grab_stereo()
+        else:
+            fr = stereo_cam.grab()  # type: ignore[attr-defined]
+            left, right = fr.left.image, fr.right.image
+        rec: dict[str, object] = {"plan_index": k, "T_base_tool": T_base_tool}
+        try:
+            d = detect_board(img, board)
+            dl = detect_board(left, board)
+            dr = detect_board(right, board)
+            common, il, ir = np.intersect1d(dl.ids, dr.ids, return_indices=True)
+            T_cb = pnp(intrinsics, d.corners, d.object_points)
+            T_sb, rms = stereo_board_pose(stereo, dl.corners[il], dr.corners[ir], dl.object_points[il])
+            rec.update(detected=True, T_cam_board=T_cb, T_stereo_board=T_sb, stereo_rms_px=rms)
+            Tg.append(T_base_tool)
+            Tc.append(T_cb)
+            Ts.append(T_sb)
+        except (BoardNotFoundError, ValueError) as e:
+            rec.update(detected=False, reason=str(e))
+        if session is not None:
+            session.append(rec, {"eye_in_hand": img, "left": left, "right": right})  # type: ignore[attr-defined]
+    return Tg, Tc, Ts
+
+
+def solve_registration_session(session: object) -> object:
+    """Re-solve a recorded registration session (``T_tool_cam`` is in its metadata)."""
+    from calib.registration import register_stereo
+    from calib.session import as_array
+
+    meta = session.meta  # type: ignore[attr-defined]
+    ok = [s for s in session.samples if s.get("detected")]  # type: ignore[attr-defined]
+    if not ok:
+        raise ValueError("the session has no sample where all three cameras saw the board")
+    return register_stereo(
+        np.array([as_array(s["T_base_tool"], (4, 4)) for s in ok]),
+        as_array(meta["T_tool_cam"], (4, 4)),
+        np.array([as_array(s["T_cam_board"], (4, 4)) for s in ok]),
+        np.array([as_array(s["T_stereo_board"], (4, 4)) for s in ok]),
+    )
+
+
+def write_registration_outputs(result: object, out_dir: object, extra: dict | None = None) -> dict[str, object]:
+    """``registration.yaml`` (T_base_link_stereo, translation m, quaternion x y z w, spread) in ``out_dir``."""
+    from pathlib import Path
+
+    from calib.io import save_pose_yaml
+
+    r = result
+    y = save_pose_yaml(
+        Path(out_dir) / "registration.yaml",  # type: ignore[arg-type]
+        r.T_base_stereo,  # type: ignore[attr-defined]
+        "base_link",
+        "stereo",
+        method="board seen by both cameras: T_base_tool T_tool_cam T_cam_board inv(T_stereo_board), SE(3) mean",
+        n_samples=len(r.samples),  # type: ignore[attr-defined]
+        rejected_samples=list(r.rejected),  # type: ignore[attr-defined]
+        spread_std_mm=[round(float(x), 4) for x in r.std_mm],  # type: ignore[attr-defined]
+        spread_rms_deg=round(float(r.std_deg), 5),  # type: ignore[attr-defined]
+        **(extra or {}),
+    )
+    return {"yaml": y}
+
+
 def run_registration_sim(
     cell: object,
     T_tool_cam: ArrayLike,
@@ -801,94 +908,48 @@ def run_registration_sim(
 ) -> RegistrationRun:
     """``T_base_stereo`` by the paper's route: the floor board seen by the eye-in-hand camera (from
     ``n_views`` robot poses) and by the stereo pair (``stereo``: a :class:`calib.camera.StereoCalibration`),
-    using the hand-eye result ``T_tool_cam``; writes ``registration.yaml`` (base -> stereo) when ``out_dir``."""
+    using the hand-eye result ``T_tool_cam``. With ``out_dir``: records a session (out_dir/session) and
+    writes ``registration.yaml``."""
     from pathlib import Path
 
-    from calib.board import BoardNotFoundError, detect_board
-    from calib.io import save_pose_yaml
-    from calib.registration import register_stereo, stereo_board_pose
-    from robots.driver import LimitError
+    from calib.registration import register_stereo
+    from calib.session import Session
 
     rng = rng or np.random.default_rng(0)
     board = cell.board.board  # type: ignore[attr-defined]
     intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
-    arm = cell.arm  # type: ignore[attr-defined]
-    Tg, Tc, Ts = [], [], []
-    for _, q in sim_handeye_targets(cell, n_views, rng, distance_m=(0.3, 0.4)):
-        if len(Tg) >= n_views:
-            break
-        if q is None:
-            continue
-        try:
-            arm.move_joints(q)
-        except LimitError:
-            continue
-        try:
-            d = detect_board(cell.eye_in_hand.grab().image, board)  # type: ignore[attr-defined]
-            fr = cell.stereo.grab()  # type: ignore[attr-defined]
-            dl = detect_board(fr.left.image, board)
-            dr = detect_board(fr.right.image, board)
-        except BoardNotFoundError:
-            continue
-        Tg.append(arm.flange_pose())
-        Tc.append(pnp(intr, d.corners, d.object_points))
-        Ts.append(stereo_board_pose(stereo, dl.corners, dr.corners, dl.object_points)[0])
+    session = None
+    if out_dir is not None:
+        session = Session.create(
+            Path(out_dir) / "session",  # type: ignore[arg-type]
+            "registration",
+            {
+                "robot": "sim",
+                "board": board_to_meta(board),
+                "intrinsics": intrinsics_to_meta(intr),
+                "T_tool_cam": np.asarray(T_tool_cam),
+                "stereo_left": intrinsics_to_meta(stereo.left),  # type: ignore[attr-defined]
+                "stereo_right": intrinsics_to_meta(stereo.right),  # type: ignore[attr-defined]
+                "T_right_left": np.asarray(stereo.T_right_left),  # type: ignore[attr-defined]
+            },
+        )
+    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.3, 0.4))
+    Tg, Tc, Ts = capture_registration(
+        cell.arm,
+        cell.eye_in_hand,
+        cell.stereo,
+        board,
+        intr,
+        stereo,
+        targets,
+        session,
+        n_wanted=n_views,  # type: ignore[attr-defined]
+    )
     if not Tg:
         raise ValueError("the board was never seen by both the eye-in-hand camera and the stereo pair")
     res = register_stereo(np.array(Tg), T_tool_cam, np.array(Tc), np.array(Ts))
     e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)  # type: ignore[attr-defined]
     files: dict[str, object] = {}
     if out_dir is not None:
-        files["yaml"] = save_pose_yaml(
-            Path(out_dir) / "registration.yaml",  # type: ignore[arg-type]
-            res.T_base_stereo,
-            "base_link",
-            "stereo",
-            method="board seen by both cameras (T_base_tool T_tool_cam T_cam_board inv(T_stereo_board)), SE(3) mean",
-            n_samples=len(res.samples),
-            rejected_samples=list(res.rejected),
-            spread_std_mm=[round(float(x), 4) for x in res.std_mm],
-            spread_rms_deg=round(res.std_deg, 5),
-            error_vs_truth_mm=round(e_t * 1000.0, 4),
-        )
+        files = write_registration_outputs(res, out_dir, {"robot": "sim", "error_vs_truth_mm": round(e_t * 1000, 4)})
     return RegistrationRun(res, files, e_t * 1000.0, float(np.degrees(e_r)))
-
-
-def run_handeye_trials_sim(
-    n_trials: int,
-    n_poses: int = 20,
-    *,
-    seed: int = 0,
-    method: str = "refined",
-    water: str = "air",
-    progress: bool = False,
-) -> TrialStats:
-    """The paper's Table IV experiment on the simulated cell: ``n_trials`` independent calibrations of the same
-    cell (same hidden mounting), each from ``n_poses`` freshly planned poses."""
-    import tempfile
-
-    from robots.sim.cell import make_lab_cell
-
-    def solve(k: int, _: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        cell = make_lab_cell(seed=seed, water=water)
-        with tempfile.TemporaryDirectory(prefix="handeye-trial-") as d:
-            run = run_handeye_sim(cell, n_poses, method, np.random.default_rng([seed, k]), d)
-        return run.result.T_tool_cam, cell.truth.T_flange_cam
-
-    return run_trials(n_trials, solve, np.random.default_rng(seed), method=method, n_poses=n_poses, progress=progress)
-
-
-def parse_board(spec: str, square_m: float, marker_m: float | None = None, dictionary: str = "DICT_5X5_100") -> Board:
-    """``"9x6"`` (inner corners) -> Checkerboard; ``"charuco:7x5"`` (squares) -> CharucoTarget (needs ``marker_m``)."""
-    from calib.board import CharucoTarget
-
-    kind, _, dims = spec.rpartition(":")
-    try:
-        a, b = (int(v) for v in dims.lower().split("x"))
-    except ValueError:
-        raise ValueError(f"board {spec!r}: expected COLSxROWS, e.g. 9x6 (inner corners) or charuco:7x5") from None
-    if kind in ("", "checkerboard", "chessboard"):
-        return Checkerboard(a, b, square_m)
-    if kind == "charuco":
-        return CharucoTarget(a, b, square_m, marker_m if marker_m is not None else 0.75 * square_m, dictionary)
-    raise ValueError(f"board {spec!r}: unknown kind {kind!r}; use checkerboard or charuco")

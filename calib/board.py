@@ -246,7 +246,8 @@ def _detect_checkerboard(gray: NDArray[np.uint8], board: Checkerboard, opts: Det
             gray, board.pattern_size, flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY
         )
     elif opts.method == "classic":
-        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+        # FAST_CHECK only bails out early on images without a board; found corners are unchanged
+        flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
         found, corners = cv2.findChessboardCorners(gray, board.pattern_size, flags=flags)
         if found:
             crit = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 30, 0.01)

@@ -1,0 +1,230 @@
+#!/usr/bin/env python
+"""Stereo-to-base registration at the bench: find T_base_link_stereo (the fixed stereo pair's left camera).
+
+Route "paper" (default): the board lying in the cell is seen at once by the eye-in-hand camera and the stereo
+pair from several robot poses; each gives T_base_stereo = T_base_tool T_tool_cam T_cam_board inv(T_stereo_board)
+and the estimates are averaged on SE(3), with their spread printed. Every sample (three images + one JSON
+line) is appended to the session directory as it is taken; --solve-only DIR re-solves a recorded session.
+Route "axzb": the board is carried by the gripper in front of the stereo pair (AX = ZB, OpenCV's
+calibrateRobotWorldHandEye); on the simulated cell this runs with the stereo calibration views.
+
+Inputs: --handeye handeye.yaml (from scripts/calibrate_handeye.py) and --stereo DIR with left.yaml/right.yaml
+(from scripts/calibrate_camera.py --stereo). On the simulated cell, missing inputs are produced first (a
+20-pose hand-eye calibration and a stereo calibration with a carried board). Output: registration.yaml
+(translation m, quaternion x y z w, spread).
+
+Examples
+--------
+  python scripts/register_stereo.py                       # simulated cell -> runs/registration-<date>/
+  python scripts/register_stereo.py --route axzb
+  python scripts/register_stereo.py --solve-only runs/registration-20261213-150000
+  python scripts/register_stereo.py --robot ur --robot-ip 192.168.1.10 --camera 0 --intrinsics cam.yaml \\
+      --left-camera 1 --right-camera 2 --stereo stereo/ --handeye handeye.yaml --board-center 0.45 0.45 0
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--robot", choices=["sim", "ur"], default="sim", help="simulated cell (default) or a UR arm")
+    p.add_argument("--robot-ip", help="UR controller address (with --robot ur)")
+    p.add_argument("--camera", default="0", help="eye-in-hand camera device (with --robot ur)")
+    p.add_argument("--intrinsics", type=Path, help="eye-in-hand camera_info YAML (with --robot ur)")
+    p.add_argument("--left-camera", help="stereo left camera device (with --robot ur)")
+    p.add_argument("--right-camera", help="stereo right camera device (with --robot ur)")
+    p.add_argument("--board", default="9x6", help="board: COLSxROWS inner corners (default 9x6)")
+    p.add_argument("--square-m", type=float, default=0.03, help="board square side, m (default 0.03)")
+    p.add_argument("--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"), help="board centre, base_link m")
+    p.add_argument("--handeye", type=Path, help="handeye.yaml (T_tool0_camera)")
+    p.add_argument("--stereo", type=Path, help="directory with the stereo pair's left.yaml and right.yaml")
+    p.add_argument("--route", choices=["paper", "axzb"], default="paper", help="registration route (default paper)")
+    p.add_argument("--views", type=int, default=6, help="robot poses to observe the board from (default 6)")
+    p.add_argument("--out", type=Path, help="output directory (default runs/registration-<date>)")
+    p.add_argument("--solve-only", type=Path, metavar="DIR", help="re-solve the session recorded in DIR")
+    p.add_argument("--seed", type=int, default=0, help="simulated cell seed (default 0)")
+    p.add_argument("--water", default="air", help="simulated water preset (default air)")
+    return p
+
+
+def _report(res, truth=None) -> None:
+    from robots.frames import pose_error, translation_quat_xyzw
+
+    t, q = translation_quat_xyzw(res.T_base_stereo)
+    print("\nT_base_link_stereo:")
+    print(f"  translation (m)       {t[0]:+.5f} {t[1]:+.5f} {t[2]:+.5f}")
+    print(f"  quaternion (x y z w)  {q[0]:+.6f} {q[1]:+.6f} {q[2]:+.6f} {q[3]:+.6f}")
+    if hasattr(res, "std_mm"):
+        s = res.std_mm
+        print(
+            f"  spread over {len(res.used)} samples: std {s[0]:.3f} / {s[1]:.3f} / {s[2]:.3f} mm, {res.std_deg:.4f} deg"
+        )
+        print(f"  rejected samples      {list(res.rejected) or 'none'}")
+    else:
+        print(f"  residuals (median)    {np.median(res.residual_mm):.3f} mm, {np.median(res.residual_deg):.4f} deg")
+    if truth is not None:
+        e_t, e_r = pose_error(res.T_base_stereo, truth)
+        print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    from calib.bench import (
+        run_handeye_sim,
+        run_registration_sim,
+        run_stereo_calibration_sim,
+        solve_registration_session,
+        write_registration_outputs,
+    )
+    from calib.camera import load_stereo_camera_info, save_stereo_camera_info
+    from calib.io import load_pose_yaml, save_pose_yaml
+    from calib.session import Session
+
+    try:
+        if args.solve_only:
+            d = args.solve_only if (args.solve_only / "session.json").is_file() else args.solve_only / "session"
+            session = Session.open(d, "registration")
+            res = solve_registration_session(session)
+            out = args.out or args.solve_only
+            files = write_registration_outputs(res, out, {"session": str(session.directory)})
+            _report(res)
+            print(f"\nwrote {files['yaml']}")
+            return 0
+
+        out = args.out or Path("runs") / f"registration-{dt.datetime.now():%Y%m%d-%H%M%S}"
+        if args.robot == "ur":
+            return _ur(args, out)
+
+        from robots.sim.cell import make_lab_cell
+
+        cell = make_lab_cell(seed=args.seed, water=args.water)
+        rng = np.random.default_rng(args.seed + 7)
+        if args.stereo:
+            stereo = load_stereo_camera_info(args.stereo)
+            axzb = None
+        else:
+            print("no --stereo given: calibrating the simulated stereo pair with a board carried by the gripper ...")
+            sr = run_stereo_calibration_sim(cell, 12, rng)
+            stereo, axzb = sr.stereo, sr.axzb
+            save_stereo_camera_info(out / "stereo", stereo)
+            print(
+                f"  {sr.n_views} views, RMS {stereo.rms:.3f} px, baseline {stereo.baseline * 1000:.2f} mm "
+                f"(error vs truth {sr.baseline_error_mm:.3f} mm, {sr.rotation_error_deg:.4f} deg); "
+                f"wrote {out / 'stereo'}"
+            )
+        if args.route == "axzb":
+            if axzb is None:
+                sr = run_stereo_calibration_sim(cell, 12, rng)
+                axzb = sr.axzb
+            y = save_pose_yaml(
+                out / "registration.yaml",
+                axzb.T_base_stereo,
+                "base_link",
+                "stereo",
+                method=f"AX=ZB ({axzb.method}), board carried by the gripper",
+            )
+            _report(axzb, cell.truth.T_base_stereo)
+            print(f"\nwrote {y}")
+            return 0
+        if args.handeye:
+            T_tool_cam = load_pose_yaml(args.handeye).T
+        else:
+            print("no --handeye given: running a 20-pose hand-eye calibration on the simulated cell first ...")
+            he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye")
+            T_tool_cam = he.result.T_tool_cam
+            print(f"  hand-eye error vs truth {he.error_mm:.3f} mm, {he.error_deg:.4f} deg; wrote {he.files['yaml']}")
+        run = run_registration_sim(cell, T_tool_cam, stereo, args.views, rng, out)
+        _report(run.result, cell.truth.T_base_stereo)
+        print(f"\nwrote {run.files['yaml']} (session in {out / 'session'})")
+        return 0
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 1
+
+
+def _ur(args, out: Path) -> int:
+    from calib.bench import (
+        board_to_meta,
+        capture_registration,
+        intrinsics_to_meta,
+        parse_board,
+        plan_joint_targets,
+        plan_view_poses,
+        solve_registration_session,
+        write_registration_outputs,
+    )
+    from calib.camera import load_camera_info, load_stereo_camera_info
+    from calib.io import load_pose_yaml
+    from calib.session import Session
+    from robots.camera import OpenCVCamera
+    from robots.frames import inv_T, make_T
+    from robots.ur import URDriver  # lazy: only needed on the real arm
+
+    need = [args.robot_ip, args.intrinsics, args.left_camera, args.right_camera, args.stereo, args.handeye]
+    if any(v is None for v in need) or args.board_center is None:
+        print(
+            "--robot ur needs --robot-ip --intrinsics --left-camera --right-camera --stereo --handeye --board-center",
+            file=sys.stderr,
+        )
+        return 2
+
+    def dev(s: str) -> int | str:
+        return int(s) if str(s).isdigit() else s
+
+    board = parse_board(args.board, args.square_m)
+    intr = load_camera_info(args.intrinsics)
+    stereo = load_stereo_camera_info(args.stereo)
+    T_tool_cam = load_pose_yaml(args.handeye).T
+    eih = OpenCVCamera(dev(args.camera), intr)
+    left, right = OpenCVCamera(dev(args.left_camera), stereo.left), OpenCVCamera(dev(args.right_camera), stereo.right)
+    session = Session.create(
+        out / "session",
+        "registration",
+        {
+            "robot": "ur",
+            "board": board_to_meta(board),
+            "intrinsics": intrinsics_to_meta(intr),
+            "T_tool_cam": T_tool_cam,
+            "T_right_left": stereo.T_right_left,
+        },
+    )
+    arm = URDriver(args.robot_ip)
+    try:
+        T_base_board = make_T(np.diag([1.0, -1.0, -1.0]), args.board_center)
+        T_cam = plan_view_poses(
+            T_base_board, np.zeros(3), 3 * args.views, np.random.default_rng(args.seed), distance_m=(0.3, 0.4)
+        )
+        targets = plan_joint_targets(
+            arm.model, T_cam @ inv_T(make_T(np.eye(3), [0.0, -0.06, 0.035])), arm.joint_positions()
+        )
+        capture_registration(
+            arm,
+            eih,
+            None,
+            board,
+            intr,
+            stereo,
+            targets,
+            session,
+            n_wanted=args.views,
+            grab_stereo=lambda: (left.grab().image, right.grab().image),
+            settle_s=0.5,
+        )
+    finally:
+        arm.close()
+    res = solve_registration_session(session)
+    files = write_registration_outputs(res, out, {"robot": "ur"})
+    _report(res)
+    print(f"\nwrote {files['yaml']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
