@@ -7,18 +7,36 @@ since a cylinder's axis point can slide along it), radius within 5 mm.
 
 from __future__ import annotations
 
+import contextlib
+import csv
+import io
 import math
+import os
+import sys
+import tempfile
+import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from tqdm import tqdm
 
 __all__ = [
+    "FitRecord",
     "PoseErrors",
+    "StereoEvalReport",
+    "StereoSample",
     "SuccessCriteria",
     "SyntheticCloud",
     "axis_errors",
+    "evaluate_stereo",
     "make_synthetic_cloud",
+    "plot_cloud_with_cylinder",
+    "samples_from_cell",
+    "samples_from_dataset",
 ]
 
 
@@ -127,3 +145,380 @@ def make_synthetic_cloud(
     on = np.zeros(len(P), dtype=bool)
     on[:n_cylinder] = True
     return SyntheticCloud(P, N, centre, axis, radius, on)
+
+
+# ------------------------------------------------------------------------------------------------ stereo samples
+@dataclass(frozen=True)
+class StereoSample:
+    """One raw stereo pair with truth: images (H, W, 3) BGR, the rectification (``calib.camera.Rectification``),
+    the left target mask (H, W) bool, the left depth (H, W) m (inf = nothing) and the true cylinders in the stereo
+    (left camera) frame as ``(axis_point (3,), axis_dir (3,), radius)``."""
+
+    name: str
+    left: NDArray[np.uint8]
+    right: NDArray[np.uint8]
+    rectification: object
+    K_left: NDArray[np.float64]
+    dist_left: NDArray[np.float64]
+    mask: NDArray[np.bool_]
+    depth: NDArray[np.float32]
+    cylinders: tuple[tuple[NDArray, NDArray, float], ...]
+
+
+def samples_from_dataset(path: str | os.PathLike, max_frames: int | None = None) -> Iterator[StereoSample]:
+    """The frames of a simulator ``stereo-air`` dataset (``robots.sim.dataset``) as :class:`StereoSample`."""
+    from calib.camera import StereoCalibration, rectify_stereo
+    from robots.sim.dataset import pose_from_json, read_dataset
+
+    ds = read_dataset(path)
+    if ds.meta.get("preset") != "stereo-air":
+        raise ValueError(f"{path} holds a {ds.meta.get('preset')!r} dataset; evaluate_stereo needs 'stereo-air'")
+    left, right = ds.intrinsics(key="left"), ds.intrinsics(key="right")
+    rect = rectify_stereo(StereoCalibration(left, right, pose_from_json(ds.meta["T_right_left"])))
+    n = len(ds) if max_frames is None else min(len(ds), max_frames)
+    for i in range(n):
+        rec = ds.frames[i]
+        cyls = tuple(
+            (np.asarray(c["axis_point_m"], float), np.asarray(c["axis_dir"], float), float(c["radius_m"]))
+            for c in rec["cylinders_stereo"]
+        )
+        yield StereoSample(f"{i:06d}", ds.image(i, "left"), ds.image(i, "right"), rect, left.K, left.dist,
+                           ds.mask(i), ds.depth(i), cyls)  # fmt: skip
+
+
+def samples_from_cell(n: int, seed: int = 0, water: str = "coastal") -> Iterator[StereoSample]:
+    """``n`` stereo pairs of the simulated lab cell (``robots.sim.cell.make_lab_cell``) under ``water``, the
+    cylinder re-placed at random for each (radius 4-10 cm); truth from the simulator."""
+    from calib.camera import StereoCalibration, rectify_stereo
+    from robots.sim.cell import make_lab_cell
+
+    cell = make_lab_cell(seed, water=water, with_board=False)
+    cam = cell.stereo
+    rect = rectify_stereo(StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left))
+    rng = np.random.default_rng([seed, 77])
+    for i in range(n):
+        cell.randomize_cylinder(rng, radius_range=(0.04, 0.1), length_range=(0.3, 0.6))
+        frame = cam.grab()
+        truth = cam.truth
+        c = cell.truth.cylinder.in_frame(np.linalg.inv(truth.T_base_stereo))
+        yield StereoSample(f"{water}-{i:04d}", frame.left.image, frame.right.image, rect, cam.left_intrinsics.K,
+                           cam.left_intrinsics.dist, truth.left.target_mask, truth.left.depth,
+                           ((np.asarray(c.axis_point), np.asarray(c.axis_dir), float(c.radius)),))  # fmt: skip
+
+
+def _assign_components(
+    sample: StereoSample, min_pixels: int, max_surface_err: float = 0.01
+) -> list[tuple[NDArray[np.bool_], int]]:
+    """Per true cylinder, the pixels of the target mask whose true 3-D point (from the true depth) lies on that
+    cylinder's lateral surface (within ``max_surface_err`` m), largest connected part, if >= ``min_pixels``.
+    This separates cylinders that touch in the image and leaves out their flat end caps."""
+    v, u = np.nonzero(sample.mask & np.isfinite(sample.depth))
+    if u.size == 0:
+        return []
+    z = sample.depth[v, u].astype(np.float64)
+    uv = np.column_stack([u, v]).astype(np.float64)[:, None, :]
+    xy = cv2.undistortPoints(uv, sample.K_left, sample.dist_left).reshape(-1, 2)
+    P = np.column_stack([xy * z[:, None], z])
+    out = []
+    for j, (a, d, r) in enumerate(sample.cylinders):
+        du = d / np.linalg.norm(d)
+        on = np.abs(np.linalg.norm(np.cross(du, P - a), axis=1) - r) < max_surface_err
+        m = np.zeros(sample.mask.shape, np.uint8)
+        m[v[on], u[on]] = 1
+        n, lab, stats, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        if n < 2:
+            continue
+        k = 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+        if stats[k, cv2.CC_STAT_AREA] >= min_pixels:
+            out.append((lab == k, j))
+    return out
+
+
+# ------------------------------------------------------------------------------------------------ evaluation
+@dataclass(frozen=True)
+class FitRecord:
+    """One fit of one target by one method: errors vs truth, time (ms), cloud size and the fit's own verdict."""
+
+    sample: str
+    target: int
+    method: str
+    angle_deg: float
+    offset_mm: float
+    radius_mm: float
+    ms: float
+    n_points: int
+    fitness: float
+    reliable: bool
+    success: bool
+
+
+@dataclass(frozen=True)
+class StereoEvalReport:
+    """What :func:`evaluate_stereo` measured: per-fit records, per-method summary rows, a markdown table, the
+    stage timings (ms, medians) and the figures written (paths)."""
+
+    records: tuple[FitRecord, ...]
+    summary: dict[str, dict[str, float]]
+    markdown: str
+    stage_ms: dict[str, float]
+    figures: tuple[Path, ...] = ()
+    n_samples: int = 0
+    n_targets: int = 0
+    missed: int = 0
+
+
+def _atomic_save_fig(fig, path: Path) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=110, bbox_inches="tight")
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+
+
+def plot_cloud_with_cylinder(points: NDArray, fit, path: str | os.PathLike, *, title: str = "", max_points: int = 4000,
+                             seed: int = 0) -> Path:  # fmt: skip
+    """The paper's Fig. 4 analogue: the ROI cloud (inliers coloured) with the fitted cylinder drawn as a wireframe."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    rng = np.random.default_rng(seed)
+    P = np.asarray(points, float)
+    inl = np.zeros(len(P), bool)
+    inl[fit.inliers[fit.inliers < len(P)]] = True
+    sel = rng.choice(len(P), min(max_points, len(P)), replace=False)
+    fig = plt.figure(figsize=(6.4, 5.2))
+    ax = fig.add_subplot(projection="3d")
+    ax.scatter(*P[sel][~inl[sel]].T, s=1, c="0.6", label="outliers")
+    ax.scatter(*P[sel][inl[sel]].T, s=1, c="tab:orange", label="inliers")
+    d = fit.axis_dir / np.linalg.norm(fit.axis_dir)
+    e1 = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(d, e1)
+    t = np.linspace(fit.extent[0], fit.extent[1], 12)
+    ph = np.linspace(0, 2 * np.pi, 36)
+    T, PH = np.meshgrid(t, ph)
+    S = (fit.axis_point[:, None, None] + d[:, None, None] * T
+         + fit.radius * (np.cos(PH) * e1[:, None, None] + np.sin(PH) * e2[:, None, None]))  # fmt: skip
+    ax.plot_wireframe(S[0], S[1], S[2], color="tab:blue", linewidth=0.4, alpha=0.6)
+    ax.set_xlabel("x [m]")
+    ax.set_ylabel("y [m]")
+    ax.set_zlabel("z [m]")
+    ax.set_title(title or f"{fit.method}: r = {1000 * fit.radius:.1f} mm, fitness {fit.fitness:.2f}")
+    ax.legend(loc="upper left", markerscale=6)
+    with contextlib.suppress(AttributeError, ValueError):  # equal axes where matplotlib supports it
+        ax.set_box_aspect(np.ptp(P[sel], axis=0))
+    _atomic_save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
+def _summary(records: list[FitRecord], methods: Iterable[str]) -> dict[str, dict[str, float]]:
+    out = {}
+    for m in methods:
+        rs = [r for r in records if r.method == m]
+        if not rs:
+            continue
+        a = np.array([[r.angle_deg, r.offset_mm, r.radius_mm, r.ms, r.success, r.n_points, r.reliable] for r in rs])
+        out[m] = {
+            "fits": len(rs),
+            "success_pct": 100.0 * a[:, 4].mean(),
+            "angle_deg_median": float(np.median(a[:, 0])),
+            "angle_deg_p95": float(np.percentile(a[:, 0], 95)),
+            "offset_mm_median": float(np.median(a[:, 1])),
+            "offset_mm_p95": float(np.percentile(a[:, 1], 95)),
+            "radius_mm_median": float(np.median(a[:, 2])),
+            "radius_mm_p95": float(np.percentile(a[:, 2], 95)),
+            "ms_median": float(np.median(a[:, 3])),
+            "ms_p95": float(np.percentile(a[:, 3], 95)),
+            "points_median": float(np.median(a[:, 5])),
+            "reliable_pct": 100.0 * a[:, 6].mean(),
+        }
+    return out
+
+
+def _markdown(summary: dict[str, dict[str, float]], title: str) -> str:
+    head = ("| method | fits | success % | axis err deg (median / p95) | axis point mm (median / p95) | "
+            "radius mm (median / p95) | ms per fit (median / p95) | points | x RANSAC time |")  # fmt: skip
+    lines = [f"**{title}**", "", head, "| " + " | ".join(["---"] * 9) + " |"]
+    base = summary.get("ransac", {}).get("ms_median")
+    for m, s in summary.items():
+        ratio = f"{s['ms_median'] / base:.1f}" if base else "-"
+        cells = [
+            m,
+            f"{s['fits']:.0f}",
+            f"{s['success_pct']:.1f}",
+            f"{s['angle_deg_median']:.2f} / {s['angle_deg_p95']:.2f}",
+            f"{s['offset_mm_median']:.1f} / {s['offset_mm_p95']:.1f}",
+            f"{s['radius_mm_median']:.1f} / {s['radius_mm_p95']:.1f}",
+            f"{s['ms_median']:.1f} / {s['ms_p95']:.1f}",
+            f"{s['points_median']:.0f}",
+            ratio,
+        ]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def _boxplot(records: list[FitRecord], methods: list[str], path: Path, title: str, criteria) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 4, figsize=(13, 3.6))
+    cols = [("angle_deg", "axis error [deg]", math.degrees(criteria.max_angle)),
+            ("offset_mm", "axis point error [mm]", 1000 * criteria.max_offset),
+            ("radius_mm", "radius error [mm]", 1000 * criteria.max_radius_error),
+            ("ms", "time per fit [ms]", None)]  # fmt: skip
+    for ax, (key, label, limit) in zip(axes, cols, strict=True):
+        data = [[getattr(r, key) for r in records if r.method == m] or [np.nan] for m in methods]
+        ax.boxplot(data, tick_labels=methods, showfliers=True)
+        if limit is not None:
+            ax.axhline(limit, color="tab:red", linestyle="--", linewidth=0.8, label="success limit")
+            ax.legend(fontsize=7)
+        if key == "ms":
+            ax.set_yscale("log")
+        ax.set_ylabel(label)
+    fig.suptitle(title)
+    fig.tight_layout()
+    _atomic_save_fig(fig, path)
+    plt.close(fig)
+    return path
+
+
+def evaluate_stereo(
+    frames: str | os.PathLike | Iterable[StereoSample],
+    methods: Iterable[str] = ("ransac", "pso", "de"),
+    out_dir: str | os.PathLike | None = None,
+    *,
+    roi_source: str = "truth",
+    max_frames: int | None = None,
+    config=None,
+    criteria: SuccessCriteria | None = None,
+    min_pixels: int = 1500,
+    seed: int = 0,
+    title: str | None = None,
+    progress: bool = True,
+) -> StereoEvalReport:
+    """Fig. 7 analogue: fit every visible target of every stereo pair with each method and score it vs truth.
+
+    frames: a ``stereo-air`` dataset directory or an iterable of :class:`StereoSample`. roi_source: ``"truth"`` (the
+    true target mask per cylinder: evaluates the 3-D stage alone) or ``"mono"`` (the mono detector's ROI and mask,
+    i.e. the full stereo path; a missed detection counts as a failure of every method). config: a
+    :class:`detect.stereo_pipeline.StereoConfig` (cloud and fit settings; its ``method`` is overridden). Writes
+    ``pose_eval.md``, ``pose_eval.csv``, ``pose_eval_boxplot.png`` and ``pose_eval_cloud.png`` into ``out_dir``.
+    """
+    from detect.cylinder import fit_cylinder
+    from detect.stereo_pipeline import StereoConfig, roi_cloud
+
+    methods = list(methods)
+    if roi_source not in ("truth", "mono"):
+        raise ValueError(f"roi_source must be 'truth' or 'mono', got {roi_source!r}")
+    crit = criteria or SuccessCriteria()
+    cfg = config or StereoConfig()
+    samples = samples_from_dataset(frames, max_frames) if isinstance(frames, (str, os.PathLike)) else frames
+    records: list[FitRecord] = []
+    stage: dict[str, list[float]] = {"bm": [], "reproject": [], "normals": []}
+    best_fig = None
+    n_samples = n_targets = missed = 0
+    bar = tqdm(
+        samples, desc="stereo eval", unit="pair", file=sys.stderr, disable=not (progress and sys.stderr.isatty())
+    )
+    for sample in bar:
+        n_samples += 1
+        rect = sample.rectification
+        L, R = rect.remap(sample.left, sample.right)
+        targets = _assign_components(sample, min_pixels)
+        rois: list[tuple[NDArray[np.bool_] | None, int]] = []
+        if roi_source == "truth":
+            for comp, j in targets:
+                m = cv2.remap(comp.astype(np.uint8) * 255, *rect.maps[0], cv2.INTER_NEAREST) > 127
+                rois.append((m, j))
+        else:
+            from detect.pipeline import DetectConfig, detect
+
+            det = detect(L, cfg.detect if cfg.detect is not None else DetectConfig())
+            for comp, j in targets:
+                m_true = cv2.remap(comp.astype(np.uint8) * 255, *rect.maps[0], cv2.INTER_NEAREST) > 127
+                hit = det.present and det.mask is not None and np.count_nonzero(det.mask & m_true) > 0.3 * m_true.sum()
+                rois.append((det.mask if hit else None, j))
+        for mask, j in rois:
+            n_targets += 1
+            a_t, d_t, r_t = sample.cylinders[j]
+            if mask is None:
+                missed += 1
+                for m in methods:
+                    records.append(
+                        FitRecord(sample.name, j, m, 90.0, math.inf, math.inf, math.nan, 0, 0.0, False, False)
+                    )
+                continue
+            ys, xs = np.nonzero(mask)
+            h, w = mask.shape
+            mg = cfg.roi_margin
+            x0, y0 = max(int(xs.min()) - mg, 0), max(int(ys.min()) - mg, 0)
+            roi = (x0, y0, min(int(xs.max()) + mg, w - 1) - x0 + 1, min(int(ys.max()) + mg, h - 1) - y0 + 1)
+            P, N, cloud, t = roi_cloud(L, R, rect, roi, cfg, mask)
+            for k in stage:
+                stage[k].append(t[k])
+            rng = np.random.default_rng([seed, n_targets])
+            if len(P) > cfg.max_points:
+                sel = rng.choice(len(P), cfg.max_points, replace=False)
+                P, N = P[sel], N[sel]
+            for m in methods:
+                if len(P) < 30:
+                    records.append(FitRecord(sample.name, j, m, 90.0, math.inf, math.inf, math.nan, len(P), 0.0,
+                                             False, False))  # fmt: skip
+                    continue
+                t0 = time.perf_counter()
+                fit = fit_cylinder(P, N, m, distance_threshold=cfg.distance_threshold, normal_weight=cfg.normal_weight,
+                                   radius_range=cfg.radius_range, seed=rng)  # fmt: skip
+                ms = 1e3 * (time.perf_counter() - t0)
+                e = axis_errors(fit.axis_point, fit.axis_dir, fit.radius, a_t, d_t, r_t)
+                ok = e.success(crit)
+                records.append(FitRecord(sample.name, j, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
+                                         ms, len(P), fit.fitness, fit.reliable, ok))  # fmt: skip
+                if m == methods[0] and ok and (best_fig is None or len(P) > best_fig[0]):
+                    best_fig = (len(P), P, fit, sample.name)
+    summary = _summary(records, methods)
+    ttl = title or f"Cylinder pose from stereo ({n_samples} pairs, {n_targets} targets, ROI: {roi_source})"
+    md = _markdown(summary, ttl)
+    stage_ms = {k: float(np.median(v)) for k, v in stage.items() if v}
+    if stage_ms:
+        md += "\nStage medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in stage_ms.items()) + "\n"
+    if missed:
+        md += f"\nMono stage missed {missed} of {n_targets} targets (counted as failures).\n"
+    figures: list[Path] = []
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        _write_text(out / "pose_eval.md", md)
+        buf = io.StringIO()
+        wr = csv.writer(buf)
+        wr.writerow([f.name for f in FitRecord.__dataclass_fields__.values()])
+        for r in records:
+            wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
+        _write_text(out / "pose_eval.csv", buf.getvalue())
+        if records:
+            figures.append(_boxplot(records, methods, out / "pose_eval_boxplot.png", ttl, crit))
+        if best_fig is not None:
+            _, P, fit, name = best_fig
+            label = f"pair {name}: {fit.method}, r = {1000 * fit.radius:.1f} mm"
+            figures.append(plot_cloud_with_cylinder(P, fit, out / "pose_eval_cloud.png", title=label))
+    return StereoEvalReport(tuple(records), summary, md, stage_ms, tuple(figures), n_samples, n_targets, missed)
+
+
+def _write_text(path: Path, text: str) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise

@@ -43,7 +43,8 @@ class MatcherOptions:
     """Block-matching settings. ``matcher`` "bm" = SAD ``cv2.StereoBM`` (the paper), "sgbm" = ``cv2.StereoSGBM``.
 
     ``num_disparities`` must be a positive multiple of 16, ``block_size`` odd (5..255 for BM, >= 1 for SGBM).
-    ``P1``/``P2`` (SGBM smoothness) default to 8/32 * channels * block_size^2 when None.
+    ``P1``/``P2`` (SGBM smoothness) default to 8/32 * channels * block_size^2 when None. ``pad_left``: pad the pair
+    with black columns so the matcher also covers the first ``max_disparity`` columns (OpenCV leaves them empty).
     """
 
     matcher: str = "bm"
@@ -58,6 +59,7 @@ class MatcherOptions:
     disp12_max_diff: int = -1
     P1: int | None = None
     P2: int | None = None
+    pad_left: bool = True
 
     def __post_init__(self) -> None:
         if self.matcher not in ("bm", "sgbm"):
@@ -179,22 +181,35 @@ def compute_disparity(
     # Half a block plus BM's pre-filter window (9 px by default) keeps the crop's border effects out of the ROI.
     half = opt.block_size // 2 + 5
     t0 = time.perf_counter()
-    cx0 = max(0, x - opt.max_disparity - half)
+    # Left pad (pad_left): OpenCV leaves the first max_disparity columns of its input unmatched; padding the pair
+    # with black columns moves that dead band off the image, so targets at the left border still get depth (the
+    # black right-image pad never matches texture). Applied the same way to full frames and ROIs.
+    cx0 = x - opt.max_disparity - half
+    if not opt.pad_left:
+        cx0 = max(0, cx0)
     cx1 = min(w, x + rw + half)
     cy0, cy1 = max(0, y - half), min(h, y + rh + half)
     # StereoBM needs the crop wider than numDisparities + block; widen to the left (or right) when it is not.
     need = opt.num_disparities + opt.block_size + 1
     if cx1 - cx0 < need:
-        cx0 = max(0, cx1 - need)
-        cx1 = min(w, cx0 + need)
+        cx0 = min(cx0, cx1 - need) if opt.pad_left else max(0, cx1 - need)
+        cx1 = min(w, cx0 + need) if cx0 >= 0 else cx1
     if cy1 - cy0 < opt.block_size:
         cy0, cy1 = max(0, cy0 - opt.block_size), min(h, cy1 + opt.block_size)
-    Lc = np.ascontiguousarray(L[cy0:cy1, cx0:cx1])
-    Rc = np.ascontiguousarray(R[cy0:cy1, cx0:cx1])
+    pad = max(0, -cx0)
+    Lc = np.ascontiguousarray(L[cy0:cy1, max(cx0, 0) : cx1])
+    Rc = np.ascontiguousarray(R[cy0:cy1, max(cx0, 0) : cx1])
+    if pad:
+        Lc = cv2.copyMakeBorder(Lc, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0)
+        Rc = cv2.copyMakeBorder(Rc, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0)
     raw = _matcher(opt).compute(Lc, Rc)
     ms = 1e3 * (time.perf_counter() - t0)
     dc = raw.astype(np.float32) / 16.0  # fixed point, 4 fractional bits
     dc[raw < opt.min_disparity * 16] = np.nan  # OpenCV marks unmatched pixels (minDisparity - 1) * 16
+    if pad:
+        # A left pixel u with d > u would match into the pad: not a real correspondence.
+        us = np.arange(cx0, cx1, dtype=np.float32)[None, :]
+        dc[dc > us] = np.nan
     disp = np.full((h, w), np.nan, dtype=np.float32)
     ys, xs = slice(y - cy0, y - cy0 + rh), slice(x - cx0, x - cx0 + rw)
     disp[y : y + rh, x : x + rw] = dc[ys, xs]

@@ -35,21 +35,28 @@ __all__ = ["StereoConfig", "StereoDetection", "detect_stereo", "matcher_for_dept
 
 @dataclass(frozen=True)
 class StereoConfig:
-    """Settings of :func:`detect_stereo`.
+    """Settings of :func:`detect_stereo` (and of the cloud/fit stage of :func:`detect.pose_eval.evaluate_stereo`).
 
     detect: the mono stage's ``DetectConfig`` (its ``K``/``radius`` are filled in from the rectification and
-        ``radius``); None = its defaults. matcher: block matching; None = StereoBM with a disparity range
-        derived from ``depth_range`` (m). method/distance_threshold/normal_weight/fit_options: the cylinder fit.
+        ``radius``); None = its defaults.
+    matcher: block matching; None = StereoBM with ``block_size`` and a disparity range derived from ``depth_range``
+        (m). A 9 px block cuts the radius bias of 15 px blocks on curved surfaces (measured on stereo-air: median
+        +1.9 mm at 15 px, +0.2 mm at 9 px).
+    method, distance_threshold, normal_weight, fit_options: the cylinder fit (:func:`detect.cylinder.fit_cylinder`).
     radius: known cylinder radius (m): enables the mono pose and bounds the fit to ``(1 -+ radius_tolerance) r``;
-        without it the fit uses ``radius_range``. roi_margin: px added around the mono ROI. use_mask: keep only
-        cloud points inside the (dilated by ``mask_dilate`` px) target mask. max_points: random subsample of the
-        cloud for the fit. init_from_mono: start PSO/DE from the mono pose. max_axis_disagreement_deg /
-        max_offset_m: stereo-vs-mono consistency thresholds.
+        without it the fit uses ``radius_range``.
+    roi_margin: px added around the mono ROI. use_mask: keep only cloud points inside the target mask, eroded by
+        ``mask_erode`` px (block matching fattens the foreground by up to half a block beyond the silhouette; those
+        points sit off the surface and bias the radius). max_points: random subsample of the cloud for the fit.
+    normal_step, normal_smoothing: :func:`detect.stereo.organized_normals`.
+    init_from_mono: start PSO/DE from the mono pose.
+    max_axis_disagreement_deg, max_offset_m: stereo-vs-mono consistency thresholds.
     """
 
     detect: object | None = None
     matcher: MatcherOptions | None = None
     depth_range: tuple[float, float] = (0.5, 2.5)
+    block_size: int = 9
     method: str = "ransac"
     distance_threshold: float = 0.01
     normal_weight: float = 0.1
@@ -59,9 +66,9 @@ class StereoConfig:
     radius_range: tuple[float, float] = (0.01, 0.25)
     roi_margin: int = 16
     use_mask: bool = True
-    mask_dilate: int = 3
-    normal_step: int = 2
-    normal_smoothing: int = 2
+    mask_erode: int = 5
+    normal_step: int = 3
+    normal_smoothing: int = 4
     max_points: int = 20000
     init_from_mono: bool = False
     seed: int | None = 0
@@ -121,7 +128,7 @@ def roi_cloud(
     """ROI-limited cloud with normals in the stereo frame: returns ``points (N, 3)``, ``normals (N, 3)`` (the valid,
     masked ones), the organized cloud and timings (ms) of "bm", "reproject", "normals"."""
     cfg = config or StereoConfig()
-    opt = cfg.matcher or matcher_for_depth_range(rectification.P2, cfg.depth_range)
+    opt = cfg.matcher or matcher_for_depth_range(rectification.P2, cfg.depth_range, cfg.block_size)
     t: dict[str, float] = {}
     disp = compute_disparity(left_rect, right_rect, opt, roi)
     t["bm"] = disp.ms
@@ -135,9 +142,9 @@ def roi_cloud(
         x, y = cloud.origin
         h, w = keep.shape
         m = mask[y : y + h, x : x + w]
-        if cfg.mask_dilate > 0:
-            k = 2 * cfg.mask_dilate + 1
-            m = cv2.dilate(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
+        if cfg.mask_erode > 0:
+            k = 2 * cfg.mask_erode + 1
+            m = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
         keep &= m
     return cloud.points[keep], N[keep], cloud, t
 

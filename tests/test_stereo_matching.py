@@ -24,7 +24,6 @@ from detect.stereo import (
 from robots.camera import CameraIntrinsics
 
 MUG = Path(__file__).resolve().parent / "data" / "pcl-mug"
-SGBM_MIDDLEBURY = MatcherOptions(matcher="sgbm", block_size=5, P1=200, P2=800)  # the SOURCE.md baseline
 
 
 def _ideal_rig(f=500.0, w=320, h=240, baseline=0.1) -> StereoCalibration:
@@ -144,13 +143,20 @@ def test_roi_matching_equals_full_frame_bm(cones):
 @pytest.mark.realdata
 def test_middlebury_cones_bad_pixels_near_opencv_reference(cones):
     left, right, gt, nonocc = cones
-    bm = evaluate_disparity(compute_disparity(left, right).disparity, gt, nonocc, min_x=64)
-    sg = evaluate_disparity(compute_disparity(left, right, SGBM_MIDDLEBURY).disparity, gt, nonocc, min_x=64)
-    # Reference (OpenCV 5.1, SOURCE.md): BM(15) 16.0 / 15.4 %, SGBM 5.5 / 4.6 % (unmatched counted bad).
+    like_opencv = MatcherOptions(pad_left=False)
+    bm = evaluate_disparity(compute_disparity(left, right, like_opencv).disparity, gt, nonocc, min_x=64)
+    sgbm_opts = MatcherOptions(matcher="sgbm", block_size=5, P1=200, P2=800, pad_left=False)
+    sg = evaluate_disparity(compute_disparity(left, right, sgbm_opts).disparity, gt, nonocc, min_x=64)
+    # Reference (OpenCV 5.1, SOURCE.md): BM(15) 16.0 / 15.4 %, SGBM 5.5 / 4.6 % (unmatched counted bad, x >= 64).
     # Our BM differs only by uniqueness/texture settings: allow 1.5 points either way.
     assert bm.bad1 == pytest.approx(16.0, abs=1.5) and bm.bad2 == pytest.approx(15.4, abs=1.5)
     assert sg.bad1 == pytest.approx(5.5, abs=1.0) and sg.bad2 == pytest.approx(4.6, abs=1.0)
     assert bm.bad2 <= bm.bad1 and 80 < bm.density < 95
+    # Left padding (our default) matches the columns OpenCV leaves empty: over the whole width (x >= 0) it
+    # scores like the reference does on x >= 64 (measured 14.3 % vs 21.8 % unpadded).
+    padded = evaluate_disparity(compute_disparity(left, right).disparity, gt, nonocc, min_x=0)
+    unpadded = evaluate_disparity(compute_disparity(left, right, like_opencv).disparity, gt, nonocc, min_x=0)
+    assert padded.bad1 < 16.0 < unpadded.bad1
 
 
 @pytest.mark.realdata
