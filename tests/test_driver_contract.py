@@ -182,7 +182,9 @@ def test_stop_brings_a_streaming_arm_to_rest(backend: Backend) -> None:
     np.testing.assert_allclose(d.joint_velocities(), 0.0, atol=1e-2)  # at rest (UROptions.rest_velocity)
     q_stopped = backend.truth_q()
     backend.settle(0.1)
-    np.testing.assert_allclose(backend.truth_q(), q_stopped, atol=1e-9)  # and it stays put
+    # And it stays put: stop() returns once |qd| <= 1e-2 rad/s (UROptions.rest_velocity); the last of a 2 rad/s^2
+    # deceleration from there covers v^2 / 2a = 2.5e-5 rad.
+    np.testing.assert_allclose(backend.truth_q(), q_stopped, atol=1e-4)
     # 0.5 rad/s stopped at 2 rad/s^2 (UR) travels 0.0625 rad at most; it never runs on.
     assert abs(q_stopped[0] - q[0]) < 0.07
 
