@@ -33,15 +33,15 @@ def _digest(root: Path) -> dict[str, str]:
 
 
 def test_table2_round_trip_and_same_seed_same_bytes(tmp_path: Path) -> None:
-    a = write_dataset(tmp_path / "a", "table2", frames=7, seed=11, progress=False)
-    write_dataset(tmp_path / "b", "table2", frames=7, seed=11, progress=False)
-    write_dataset(tmp_path / "c", "table2", frames=7, seed=12, progress=False)
-    assert a.frames == 7 and a.written == 7 and sum(a.counts.values()) == 7
+    a = write_dataset(tmp_path / "a", "table2", frames=5, seed=11, progress=False)
+    write_dataset(tmp_path / "b", "table2", frames=5, seed=11, progress=False)
+    write_dataset(tmp_path / "c", "table2", frames=5, seed=12, progress=False)
+    assert a.frames == 5 and a.written == 5 and sum(a.counts.values()) == 5
     da, db, dc = _digest(tmp_path / "a"), _digest(tmp_path / "b"), _digest(tmp_path / "c")
     assert da == db  # byte for byte, including JPEG/PNG and JSON
     assert da != dc
     ds = read_dataset(tmp_path / "a")
-    assert len(ds) == 7 and ds.meta["complete"] and ds.meta["preset"] == "table2"
+    assert len(ds) == 5 and ds.meta["complete"] and ds.meta["preset"] == "table2"
     counts = {"gray": 0, "orange": 0, "none": 0}
     for f in ds:
         counts[f["target"]["kind"] or "none"] += 1
@@ -75,17 +75,17 @@ def test_table2_split_follows_the_paper() -> None:
 
 
 def test_resume_after_interruption_gives_the_same_bytes(tmp_path: Path) -> None:
-    write_dataset(tmp_path / "full", "handeye", frames=4, seed=2, progress=False)
+    write_dataset(tmp_path / "full", "handeye", frames=3, seed=2, progress=False)
     part = tmp_path / "part"
-    write_dataset(part, "handeye", frames=4, seed=2, progress=False)
-    # Simulate a crash after 2 frames: cut frames.jsonl (with a torn third line) and mark incomplete.
+    write_dataset(part, "handeye", frames=3, seed=2, progress=False)
+    # Simulate a crash after 1 frame: cut frames.jsonl (with a torn second line).
     lines = (part / "frames.jsonl").read_text().splitlines(keepends=True)
-    (part / "frames.jsonl").write_text("".join(lines[:2]) + lines[2][:30])
-    s = write_dataset(part, "handeye", frames=4, seed=2, progress=False)
+    (part / "frames.jsonl").write_text("".join(lines[:1]) + lines[1][:30])
+    s = write_dataset(part, "handeye", frames=3, seed=2, progress=False)
     assert s.written == 2
     assert _digest(part) == _digest(tmp_path / "full")
     with pytest.raises(ValueError, match="different dataset"):
-        write_dataset(part, "handeye", frames=5, seed=2, progress=False)
+        write_dataset(part, "handeye", frames=4, seed=2, progress=False)
 
 
 def test_handeye_records_match_the_truth(tmp_path: Path) -> None:

@@ -304,7 +304,7 @@ def make_lab_cell(
     distractors: list[Stone] = []
     for _ in range(stones):
         for _try in range(100):
-            x, y = rng.uniform(0.25, 0.8), rng.uniform(-0.55, 0.3)
+            x, y = rng.uniform(0.25, 0.8), rng.uniform(-0.55, 0.2)  # clear of the board at y >= 0.31
             if not (0.3 < x < 0.65 and -0.35 < y < 0.35):  # keep the target region free
                 break
         radii = (float(rng.uniform(0.03, 0.07)), float(rng.uniform(0.025, 0.05)), float(rng.uniform(0.02, 0.04)))
