@@ -32,7 +32,11 @@ class DetectConfig:
     enhance, roi, shape: stage options. work_width: processing width in pixels (None = full resolution).
     compute_roi: also compute ROI_area and ROI_color (the paper's Table I; not needed for the decision).
     refine: sub-pixel refinement of the lines on the full-resolution image.
-    refine_halfwidth: search half-width (full-res pixels) across each line; refine_samples: points per line.
+    refine_search, refine_halfwidth: search half-widths (full-res pixels) across each line of the first (wide)
+        and second (narrow) refinement pass; refine_samples: points per line; edge_reference: ``"inner"``
+        (edge = steepest change from the object's colour just inside; accurate in air and clear water) or
+        ``"outer"`` (outermost strong change from the background's colour; finds a dark limb's edge in turbid
+        water but can overshoot onto background texture). See :func:`refine_line`.
     max_candidates: regions (best shape score first) given to the silhouette checks.
     min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
         of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
@@ -46,7 +50,9 @@ class DetectConfig:
     work_width: int | None = 320
     compute_roi: bool = True
     refine: bool = True
+    refine_search: float = 8.0
     refine_halfwidth: float = 4.0
+    edge_reference: str = "inner"
     refine_samples: int = 48
     max_candidates: int = 3
     min_support: float = 0.6
@@ -110,6 +116,7 @@ def refine_line(
     halfwidth: float = 6.0,
     samples: int = 48,
     groups: int = 8,
+    reference: str = "inner",
 ) -> LineFit:
     """Sub-pixel refinement of one silhouette line on a (H, W) or (H, W, 3) uint8 image.
 
@@ -121,8 +128,12 @@ def refine_line(
     background's level outside; the edge is its steepest rise (parabolic sub-sample peak), which stays on
     the true edge when forward scatter blurs it symmetrically, and ignores texture edges of the background
     (whose colours are all far from the object's). A least-squares line through the edge points gives the
-    new line (same orientation). Returns a :class:`LineFit`; with fewer than 3 edges, the input line, support < 0.4.
+    new line (same orientation). ``reference="outer"`` instead measures the distance to the background's
+    colour (the outer end) and takes its outermost strong rise. Returns a :class:`LineFit`; with fewer than
+    3 edges, the input line and support < 0.4.
     """
+    if reference not in ("inner", "outer"):
+        raise ValueError(f"reference must be 'inner' or 'outer', got {reference!r}")
     n = np.asarray(line[:2], dtype=np.float64)
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
     t = np.linspace(0.1, 0.9, samples)
@@ -145,24 +156,45 @@ def refine_line(
     pts: list[NDArray] = []
     steps: list[float] = []
     inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
+    outer_sel = offsets <= offsets[0] + 2.0  # the background's colour, at the outer end
     for g in range(groups):
         rows = np.arange(g * m, (g + 1) * m)
         rows = rows[ok[rows]]
         if len(rows) < max(2, m // 2):
             continue
         mean = prof[rows].mean(axis=0)  # (O, C)
-        inner = mean[inner_sel].mean(axis=0)
-        dist = np.sqrt(np.sum((mean - inner) ** 2, axis=1))
-        deriv = -np.diff(dist)  # > 0 where the distance drops going inwards
-        j = int(np.argmax(deriv))
-        if j == 0 or j == len(deriv) - 1 or deriv[j] <= 0:
-            continue
+        if reference == "outer":
+            # Distance to the background's colour rises at the silhouette, going inwards; a pipe's dark limb
+            # can make the lit/shadow boundary further in the stronger edge, so take the OUTERMOST strong rise.
+            ref = mean[outer_sel].mean(axis=0)
+            dist = np.sqrt(np.sum((mean - ref) ** 2, axis=1))
+            deriv = np.diff(dist)
+            start = int(np.count_nonzero(outer_sel))
+            peak = float(deriv[start:].max()) if len(deriv) > start else 0.0
+            if peak <= 0:
+                continue
+            j = -1
+            for i in range(max(start, 1), len(deriv) - 1):
+                if deriv[i] >= 0.35 * peak and deriv[i] >= deriv[i - 1] and deriv[i] >= deriv[i + 1]:
+                    j = i
+                    break
+            if j < 0:
+                continue
+            step = float(dist[-4:].mean())
+        else:
+            ref = mean[inner_sel].mean(axis=0)
+            dist = np.sqrt(np.sum((mean - ref) ** 2, axis=1))
+            deriv = -np.diff(dist)  # > 0 where the distance drops going inwards
+            j = int(np.argmax(deriv))
+            if j == 0 or j == len(deriv) - 1 or deriv[j] <= 0:
+                continue
+            step = float(dist[: max(j - 2, 1)].mean())
         ym, y0, yp = deriv[j - 1], deriv[j], deriv[j + 1]
         den = ym - 2 * y0 + yp
         frac = 0.5 * (ym - yp) / den if den < 0 else 0.0
         off = offsets[0] + 0.25 * (j + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
         pts.append(base[rows].mean(axis=0) + off * n)
-        steps.append(float(dist[: max(j - 2, 1)].mean()))
+        steps.append(step)
     support = len(pts) / groups
     if len(pts) < 3:
         return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
@@ -287,7 +319,16 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
             c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
             half = 0.5 * length / s * dvec
             span = (c_full - half, c_full + half)
-            fits = [refine_line(image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples) for ln in cand_lines]
+            ref = cfg.edge_reference
+            fits = [
+                refine_line(image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, reference=ref)
+                for ln in cand_lines
+            ]
+            # Second pass, narrow, around the first: the first may start several pixels inside a dark limb.
+            fits = [
+                refine_line(image_bgr, f.line, span, cfg.refine_halfwidth, cfg.refine_samples, reference=ref)
+                for f in fits
+            ]
             cand_lines = np.stack([f.line for f in fits])
             q = _line_quality(fits, cand_lines)
             if not quality:

@@ -1,0 +1,540 @@
+"""Evaluation of the single-image pipeline against ground truth: the paper's Tables I-III (Oleari et al., MARIS).
+
+A dataset is a directory with ``frames.jsonl`` (one JSON object per frame, as written by
+``scripts/make_dataset.py``): ``image`` and ``mask`` (paths relative to the directory), ``intrinsics.K``
+(3x3), and ``target`` with ``present``, ``kind`` (``"orange"``/``"gray"``/null) and, when present,
+``cylinder_cam`` (``axis_point_m`` (3,), ``axis_dir`` (3,), ``radius_m``) in the camera frame (metres).
+
+* Table I: mean share of the image covered by ROI_color and ROI_area, on the raw and on the pre-processed
+  frame, and their ratio (paper: 9.32% / 33.18% / 3.72 raw, 9.07% / 11.98% / 1.31 pre-processed).
+* Table II: TP, TN, FP, FN, precision, recall, accuracy, 1-FPR and F-measure per target colour and in total
+  (paper total: precision 91.0%, recall 97.4%, accuracy 91.3%, 1-FPR 76.6%, F 94.1%), plus the mask IoU.
+* Table III: mono camera-axis distance, mean and std over a sequence, and its error against the truth
+  (paper: 1441 +- 169 mm over 302 frames, no ground truth).
+
+The "known target colour" of ROI_color is calibrated from the data, as an operator would pick it from a
+labelled frame: the mean colour of the true-mask pixels of the first ``calibration_frames`` frames of each
+kind (raw and pre-processed separately). Distances are camera centre to axis (the closest axis point).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from detect.enhance import enhance
+from detect.pipeline import DetectConfig, Detection, detect, draw_detection
+from detect.roi import quantize_hue, roi_area, roi_color
+
+__all__ = [
+    "PAPER_TABLE1",
+    "PAPER_TABLE2",
+    "PAPER_TABLE3",
+    "DetectionReport",
+    "FrameRecord",
+    "FrameResult",
+    "evaluate_dataset",
+    "load_dataset",
+    "rocking_sequence",
+    "save_worst_grid",
+    "write_text_atomic",
+]
+
+PAPER_TABLE1 = {"raw": (9.32, 33.18, 3.72), "pre": (9.07, 11.98, 1.31)}  # ROI_color %, ROI_area %, ratio
+PAPER_TABLE2 = {"precision": 91.0, "recall": 97.4, "accuracy": 91.3, "1-FPR": 76.6, "F": 94.1}  # total, %
+PAPER_TABLE3 = {"mean_mm": 1441.0, "std_mm": 169.0, "frames": 302}
+
+
+@dataclass(frozen=True)
+class FrameRecord:
+    """One labelled frame. image/mask: paths, or in-memory (H, W, 3) uint8 / (H, W) bool arrays; K: (3, 3);
+    kind: "orange", "gray" or None (no target);
+    axis_point, axis_dir: (3,) camera frame (m) or None; radius: m or None; index: frame number."""
+
+    index: int
+    image: Path | NDArray[np.uint8]
+    mask: Path | NDArray[np.bool_] | None
+    K: NDArray[np.float64]
+    kind: str | None
+    axis_point: NDArray[np.float64] | None = None
+    axis_dir: NDArray[np.float64] | None = None
+    radius: float | None = None
+    time_s: float = math.nan
+
+    @property
+    def present(self) -> bool:
+        return self.kind is not None
+
+    @property
+    def distance(self) -> float:
+        """True camera-axis distance (m), nan without a target."""
+        if self.axis_point is None or self.axis_dir is None:
+            return math.nan
+        a = self.axis_dir / np.linalg.norm(self.axis_dir)
+        return float(np.linalg.norm(self.axis_point - (self.axis_point @ a) * a))
+
+
+@dataclass(frozen=True)
+class FrameResult:
+    """Per-frame outcome. iou: mask IoU (nan unless both present); distance, distance_true: m (nan if none);
+    roi_*: shares of the image (0..1) of ROI_area / ROI_color, raw and pre-processed (nan if not computed)."""
+
+    index: int
+    kind: str | None
+    present: bool
+    detected: bool
+    iou: float
+    distance: float
+    distance_true: float
+    score: float
+    timings_ms: dict[str, float]
+    roi_area_raw: float = math.nan
+    roi_color_raw: float = math.nan
+    roi_area_pre: float = math.nan
+    roi_color_pre: float = math.nan
+
+    @property
+    def outcome(self) -> str:
+        return ("T" if self.detected == self.present else "F") + ("P" if self.detected else "N")
+
+
+@dataclass(frozen=True)
+class DetectionReport:
+    """Result of :func:`evaluate_dataset`: the per-frame results and the three tables as markdown and CSV.
+
+    counts: {"orange"/"gray"/"total": {"TP", "TN", "FP", "FN"}}; metrics: {row: {"precision", "recall",
+    "accuracy", "1-FPR", "F"}} in %; iou_mean, iou_median: over true positives.
+    """
+
+    frames: tuple[FrameResult, ...]
+    table1_md: str
+    table2_md: str
+    table3_md: str
+    table1_csv: str
+    table2_csv: str
+    table3_csv: str
+    counts: dict[str, dict[str, int]]
+    metrics: dict[str, dict[str, float]]
+    iou_mean: float
+    iou_median: float
+    timings_median_ms: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def markdown(self) -> str:
+        return "\n\n".join([self.table1_md, self.table2_md, self.table3_md])
+
+
+# ------------------------------------------------------------------------------------------------- loading
+
+
+def load_dataset(dataset_dir: str | os.PathLike[str]) -> list[FrameRecord]:
+    """Read ``frames.jsonl`` of a dataset directory (module doc) into :class:`FrameRecord` s, sorted by index.
+
+    Raises ``ValueError`` when the directory has no ``frames.jsonl`` or a line lacks a field.
+    """
+    root = Path(dataset_dir)
+    path = root / "frames.jsonl"
+    if not path.is_file():
+        raise ValueError(
+            f"{root} has no frames.jsonl: write a dataset with `python scripts/make_dataset.py table2 --out {root}`"
+        )
+    out: list[FrameRecord] = []
+    for n, line in enumerate(path.read_text().splitlines()):
+        if not line.strip():
+            continue
+        try:
+            rec = json.loads(line)
+            tgt = rec.get("target", {}) or {}
+            present = bool(tgt.get("present", False))
+            cyl = tgt.get("cylinder_cam") if present else None
+            out.append(
+                FrameRecord(
+                    index=int(rec.get("index", n)),
+                    image=root / rec["image"],
+                    mask=(root / rec["mask"]) if rec.get("mask") else None,
+                    K=np.asarray(rec["intrinsics"]["K"], dtype=np.float64),
+                    kind=(tgt.get("kind") or "target") if present else None,
+                    axis_point=None if cyl is None else np.asarray(cyl["axis_point_m"], dtype=np.float64),
+                    axis_dir=None if cyl is None else np.asarray(cyl["axis_dir"], dtype=np.float64),
+                    radius=None if cyl is None else float(cyl["radius_m"]),
+                    time_s=float(rec.get("time_s", math.nan)),
+                )
+            )
+        except (KeyError, TypeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}:{n + 1}: malformed frame record ({exc!r})") from exc
+    return sorted(out, key=lambda r: r.index)
+
+
+def _read(rec: FrameRecord) -> tuple[NDArray[np.uint8], NDArray[np.bool_] | None]:
+    if isinstance(rec.image, np.ndarray):
+        return rec.image, (None if rec.mask is None else np.asarray(rec.mask, dtype=bool))
+    img = cv2.imread(str(rec.image), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"cannot read image {rec.image}")
+    mask = None
+    if rec.mask is not None:
+        m = cv2.imread(str(rec.mask), cv2.IMREAD_GRAYSCALE)
+        if m is None:
+            raise ValueError(f"cannot read mask {rec.mask}")
+        mask = m > 127
+    return img, mask
+
+
+# ---------------------------------------------------------------------------------------------- evaluation
+
+
+def _work(image: NDArray[np.uint8], cfg: DetectConfig) -> NDArray[np.uint8]:
+    H, W = image.shape[:2]
+    if cfg.work_width is None or cfg.work_width >= W:
+        return image
+    s = cfg.work_width / W
+    return cv2.resize(image, (cfg.work_width, max(int(round(H * s)), 8)), interpolation=cv2.INTER_AREA)
+
+
+def _calibrate_colours(
+    records: Sequence[FrameRecord], cfg: DetectConfig, n: int
+) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """Mean (raw, pre-processed) BGR of the true-mask pixels over the first ``n`` frames of each kind."""
+    sums: dict[str, list[list[NDArray]]] = {}
+    for rec in records:
+        if rec.kind is None or rec.mask is None or len(sums.get(rec.kind, [[]])[0]) >= n:
+            continue
+        img, mask = _read(rec)
+        work = _work(img, cfg)
+        m = cv2.resize(mask.view(np.uint8), (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
+        if not m.any():
+            continue
+        pre = enhance(work, cfg.enhance)
+        acc = sums.setdefault(rec.kind, [[], []])
+        acc[0].append(work[m].mean(axis=0))
+        acc[1].append(pre[m].mean(axis=0))
+    return {k: (np.mean(v[0], axis=0), np.mean(v[1], axis=0)) for k, v in sums.items()}
+
+
+def evaluate_dataset(
+    dataset: str | os.PathLike[str] | Sequence[FrameRecord],
+    config: DetectConfig | None = None,
+    *,
+    table1: bool = True,
+    calibration_frames: int = 20,
+    progress: bool | None = None,
+    max_frames: int | None = None,
+) -> DetectionReport:
+    """Run :func:`detect.pipeline.detect` over a dataset (a directory or loaded records) and build Tables I-III.
+
+    config: pipeline settings (radius and K are taken per frame from the records for the mono pose).
+    table1: also compute ROI_area / ROI_color shares raw and pre-processed (about 2 ms per frame more).
+    progress: tqdm bar on stderr (default: when stderr is a TTY). Returns a :class:`DetectionReport`.
+    """
+    records = load_dataset(dataset) if isinstance(dataset, str | os.PathLike) else list(dataset)
+    if max_frames is not None:
+        records = records[:max_frames]
+    if not records:
+        raise ValueError("the dataset has no frames")
+    cfg = config or DetectConfig()
+    cfg = replace(cfg, compute_roi=False)
+    colours = _calibrate_colours(records, cfg, calibration_frames) if table1 else {}
+    show = sys.stderr.isatty() if progress is None else progress
+    results: list[FrameResult] = []
+    for rec in tqdm(records, desc="detect", unit="frame", disable=not show, file=sys.stderr):
+        img, mask = _read(rec)
+        fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
+        det = detect(img, fcfg)
+        iou = math.nan
+        if det.present and mask is not None and rec.present:
+            union = np.count_nonzero(det.mask | mask)
+            iou = float(np.count_nonzero(det.mask & mask) / union) if union else 0.0
+        rois = {}
+        if table1 and rec.kind in colours:
+            rois = _roi_shares(img, cfg, colours[rec.kind])
+        results.append(
+            FrameResult(
+                index=rec.index,
+                kind=rec.kind,
+                present=rec.present,
+                detected=det.present,
+                iou=iou,
+                distance=det.mono.distance if det.mono is not None else math.nan,
+                distance_true=rec.distance,
+                score=det.score,
+                timings_ms=dict(det.timings_ms),
+                **rois,
+            )
+        )
+    return build_report(results)
+
+
+def _roi_shares(image: NDArray[np.uint8], cfg: DetectConfig, colour: tuple[NDArray, NDArray]) -> dict[str, float]:
+    work = _work(image, cfg)
+    pre = enhance(work, cfg.enhance)
+    out = {}
+    for name, img, c in (("raw", work, colour[0]), ("pre", pre, colour[1])):
+        levels = quantize_hue(img, cfg.roi.hue_levels)
+        area = roi_area(levels, cfg.roi.hue_levels, cfg.roi.max_fraction, cfg.roi.min_pixels)
+        col = roi_color(img, np.clip(np.rint(c), 0, 255).astype(np.uint8), cfg.roi.color_threshold)
+        out[f"roi_area_{name}"] = float(area.mean())
+        out[f"roi_color_{name}"] = float(col.mean())
+    return out
+
+
+def _rates(c: dict[str, int]) -> dict[str, float]:
+    tp, tn, fp, fn = c["TP"], c["TN"], c["FP"], c["FN"]
+
+    def pct(a: float, b: float) -> float:
+        return 100.0 * a / b if b else math.nan
+
+    p, r = pct(tp, tp + fp), pct(tp, tp + fn)
+    f = 2 * p * r / (p + r) if (p + r) > 0 else math.nan
+    return {"precision": p, "recall": r, "accuracy": pct(tp + tn, tp + tn + fp + fn), "1-FPR": pct(tn, tn + fp), "F": f}
+
+
+def _md(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "|".join("---" for _ in header) + "|"]
+    lines += ["| " + " | ".join(str(x) for x in row) + " |" for row in rows]
+    return "\n".join(lines)
+
+
+def _csv(header: Sequence[str], rows: Iterable[Sequence[object]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(header)
+    w.writerows(rows)
+    return buf.getvalue()
+
+
+def _f(x: float, nd: int = 1) -> str:
+    return "n/a" if x is None or not np.isfinite(x) else f"{x:.{nd}f}"
+
+
+def build_report(results: Sequence[FrameResult]) -> DetectionReport:
+    """Tables I-III from per-frame results (see the module doc for the paper's figures they sit beside)."""
+    results = tuple(results)
+    # Table I
+    t1_rows = []
+    for name, label in (("raw", "without pre-processing"), ("pre", "with pre-processing")):
+        col = np.array([getattr(r, f"roi_color_{name}") for r in results], dtype=float)
+        area = np.array([getattr(r, f"roi_area_{name}") for r in results], dtype=float)
+        ok = np.isfinite(col) & np.isfinite(area)
+        mc, ma = (100 * float(np.mean(col[ok])), 100 * float(np.mean(area[ok]))) if ok.any() else (math.nan,) * 2
+        paper = PAPER_TABLE1[name]
+        t1_rows.append(
+            [label, _f(mc, 2), _f(ma, 2), _f(ma / mc if mc else math.nan, 2), int(ok.sum())]
+            + [f"{paper[0]:.2f}", f"{paper[1]:.2f}", f"{paper[2]:.2f}"]
+        )
+    t1_head = ["", "ROI_color %", "ROI_area %", "area/color", "frames", "paper color %", "paper area %", "paper ratio"]
+    # Table II
+    kinds = sorted({r.kind for r in results if r.kind is not None})
+    negatives = [r for r in results if not r.present]
+    neg = {"TN": sum(not r.detected for r in negatives), "FP": sum(r.detected for r in negatives)}
+    counts: dict[str, dict[str, int]] = {}
+    for k in kinds:
+        pos = [r for r in results if r.kind == k]
+        counts[k] = {"TP": sum(r.detected for r in pos), "FN": sum(not r.detected for r in pos), **neg}
+    counts["total"] = {
+        "TP": sum(c["TP"] for k, c in counts.items() if k in kinds),
+        "FN": sum(c["FN"] for k, c in counts.items() if k in kinds),
+        **neg,
+    }
+    metrics = {k: _rates(c) for k, c in counts.items()}
+    ious = np.array([r.iou for r in results if r.present and r.detected and np.isfinite(r.iou)])
+    t2_head = ["target", "TP", "TN", "FP", "FN", "precision %", "recall %", "accuracy %", "1-FPR %", "F %", "mask IoU"]
+    t2_rows = []
+    for k, c in counts.items():
+        m = metrics[k]
+        sel = [r.iou for r in results if (k == "total" or r.kind == k) and r.detected and np.isfinite(r.iou)]
+        t2_rows.append(
+            [k, c["TP"], c["TN"], c["FP"], c["FN"]]
+            + [_f(m[x]) for x in ("precision", "recall", "accuracy", "1-FPR", "F")]
+            + [_f(float(np.mean(sel)) if sel else math.nan, 3)]
+        )
+    p = PAPER_TABLE2
+    t2_rows.append(["paper total", "", "", "", "", p["precision"], p["recall"], p["accuracy"], p["1-FPR"], p["F"], ""])
+    # Table III
+    with_pose = [r for r in results if np.isfinite(r.distance)]
+    d = np.array([r.distance for r in with_pose]) * 1e3
+    dt = np.array([r.distance_true for r in with_pose]) * 1e3
+    err = d - dt
+    rel = 100 * np.abs(err) / dt if len(dt) else np.array([])
+    t3_head = ["", "frames", "mean mm", "std mm", "truth mean mm", "error mean mm", "error std mm", "median |error| %"]
+    t3_rows = [
+        [
+            "ours",
+            len(with_pose),
+            _f(float(d.mean()) if len(d) else math.nan, 0),
+            _f(float(d.std()) if len(d) else math.nan, 0),
+            _f(float(dt.mean()) if len(dt) else math.nan, 0),
+            _f(float(err.mean()) if len(err) else math.nan, 0),
+            _f(float(err.std()) if len(err) else math.nan, 0),
+            _f(float(np.median(rel)) if len(rel) else math.nan, 2),
+        ],
+        ["paper", PAPER_TABLE3["frames"], PAPER_TABLE3["mean_mm"], PAPER_TABLE3["std_mm"], "n/a", "n/a", "n/a", "n/a"],
+    ]
+    stages = sorted({k for r in results for k in r.timings_ms})
+    timings = {k: float(np.median([r.timings_ms.get(k, math.nan) for r in results])) for k in stages}
+    return DetectionReport(
+        frames=results,
+        table1_md="Table I: ROI pixel share (mean over frames with a target)\n\n" + _md(t1_head, t1_rows),
+        table2_md="Table II: detection (negatives are the frames without a target, shared by every row)\n\n"
+        + _md(t2_head, t2_rows),
+        table3_md="Table III: mono distance camera-axis\n\n" + _md(t3_head, t3_rows),
+        table1_csv=_csv(t1_head, t1_rows),
+        table2_csv=_csv(t2_head, t2_rows),
+        table3_csv=_csv(t3_head, t3_rows),
+        counts=counts,
+        metrics=metrics,
+        iou_mean=float(ious.mean()) if len(ious) else math.nan,
+        iou_median=float(np.median(ious)) if len(ious) else math.nan,
+        timings_median_ms=timings,
+    )
+
+
+# ------------------------------------------------------------------------------------------------- output
+
+
+def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
+    """Write text via a temporary file in the same directory and ``os.replace``."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def save_worst_grid(
+    records: Sequence[FrameRecord],
+    report: DetectionReport,
+    path: str | os.PathLike[str],
+    config: DetectConfig | None = None,
+    n: int = 6,
+) -> int:
+    """PNG grid of the worst false positives (highest score) and false negatives (largest missed target),
+    each with the detection overlay and the true mask outline (yellow). Returns the number of tiles."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    cfg = config or DetectConfig()
+    by_index = {r.index: r for r in records}
+    fps = sorted((r for r in report.frames if r.outcome == "FP"), key=lambda r: -r.score)[:n]
+    fns = [r for r in report.frames if r.outcome == "FN"]
+    bad_tp = sorted((r for r in report.frames if r.outcome == "TP" and r.iou < 0.5), key=lambda r: r.iou)
+    areas = {}
+    for r in fns:
+        _, m = _read(by_index[r.index])
+        areas[r.index] = int(m.sum()) if m is not None else 0
+    fns = sorted(fns, key=lambda r: -areas[r.index])[:n]
+    tiles = (
+        [("FP", r) for r in fps]
+        + [("FN", r) for r in fns]
+        + [("TP, IoU<0.5", r) for r in bad_tp[: max(0, n - len(fns))]]
+    )
+    cols = 3
+    rows = max(1, math.ceil(len(tiles) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 3.4 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, (what, r) in zip(axes.ravel(), tiles, strict=False):
+        rec = by_index[r.index]
+        img, mask = _read(rec)
+        fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
+        over = draw_detection(img, detect(img, fcfg))
+        if mask is not None and mask.any():
+            contours, _ = cv2.findContours(mask.view(np.uint8), cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
+            cv2.drawContours(over, contours, -1, (0, 255, 255), 1)
+        ax.imshow(over[:, :, ::-1])
+        ax.set_title(f"{what}: frame {r.index} ({r.kind or 'no target'})", fontsize=9)
+    if not tiles:
+        axes[0, 0].text(0.5, 0.5, "no false positives or negatives", ha="center", va="center")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=90)
+        os.replace(tmp, path)
+    finally:
+        plt.close(fig)
+        Path(tmp).unlink(missing_ok=True)
+    return len(tiles)
+
+
+def rocking_sequence(
+    n: int = 60,
+    *,
+    range_m: float = 1.5,
+    kind: str = "orange",
+    water: str = "turbid-lake",
+    radius: float = 0.06,
+    length: float = 0.8,
+    seed: int = 0,
+) -> list[FrameRecord]:
+    """The Table III setting: one pipe on the seabed seen by a camera on a floating support, rocking in roll
+    and pitch (4 and 3 deg, 5 s period, 5 Hz capture, as the simulator's ``table2`` preset) at ``range_m``
+    from the axis; rendered in memory with the simulator (``robots.sim``) and ``water``. Returns records
+    with in-memory images and exact truth."""
+    from robots.frames import T_from_translation_rotvec, inv_T, make_T
+    from robots.sim.render import render
+    from robots.sim.scene import Cylinder, Floor, Scene
+    from robots.sim.water import apply_water
+
+    g = np.random.default_rng(seed)
+    K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])
+    from robots.camera import CameraIntrinsics
+
+    intr = CameraIntrinsics(K, 640, 480)
+    cyl = Cylinder.on_floor(0.0, 0.0, 0.3, kind=kind, radius=radius, length=length, seed=1)
+    scene = Scene(floor=Floor(texture="seabed", seed=1, color_bgr=(95.0, 145.0, 155.0)), cylinders=(cyl,))
+    # Camera above the pipe's centre, 55 deg elevation, looking at it, at range_m from the axis.
+    el = math.radians(55.0)
+    side = np.cross([0.0, 0.0, 1.0], cyl.axis_dir)
+    side /= np.linalg.norm(side)
+    eye = cyl.axis_point + range_m * (math.cos(el) * side + math.sin(el) * np.array([0.0, 0.0, 1.0]))
+    z = cyl.axis_point - eye
+    z /= np.linalg.norm(z)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x /= np.linalg.norm(x)
+    T0 = make_T(np.stack([x, np.cross(z, x), z], axis=1), eye)
+    out = []
+    w = 2 * math.pi / 5.0
+    for i in range(n):
+        t = 0.2 * i
+        rock = [math.radians(4.0) * math.sin(w * t), math.radians(3.0) * math.sin(1.37 * w * t + 1.0), 0.0]
+        T = T0 @ T_from_translation_rotvec(np.zeros(3), rock)
+        r = render(scene, intr, T)
+        img = apply_water(r.image, r.depth, water, g, K=K)
+        T_cam_base = inv_T(T)
+        p = T_cam_base[:3, :3] @ cyl.axis_point + T_cam_base[:3, 3]
+        a = T_cam_base[:3, :3] @ cyl.axis_dir
+        out.append(FrameRecord(i, img, r.target_mask, K, kind, p, a, radius, t))
+    return out
+
+
+def detections_for(records: Sequence[FrameRecord], config: DetectConfig | None = None) -> list[Detection]:
+    """Detections of a few records (for demos and tests)."""
+    cfg = config or DetectConfig()
+    out = []
+    for rec in records:
+        img, _ = _read(rec)
+        fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
+        out.append(detect(img, fcfg))
+    return out
