@@ -53,7 +53,7 @@ def test_table2_round_trip_and_same_seed_same_bytes(tmp_path: Path) -> None:
         if not t["present"]:
             assert not mask.any()
             continue
-        assert 1.8 - 0.3 < t["range_m"] < 3.0 + 0.3  # ranges 1.8-3 m to the aim point, plus the aim jitter
+        assert 1.8 <= t["range_m"] <= 3.0  # the paper's lake ranges (camera to the target's centre)
         assert mask.sum() == t["mask_pixels"] >= 400
         # The stored truth is consistent: base-frame cylinder seen through the stored pose = the camera-frame one.
         T = ds.pose(i, "T_base_cam")

@@ -15,8 +15,10 @@ A dataset directory holds ``dataset.json`` (preset, seed, frame count, per-kind 
   ``images/`` PNG, the joint angles, ``T_base_flange`` and the exact corner pixels per frame; the hidden
   ``T_flange_cam`` and ``T_base_board`` are in ``dataset.json["truth"]``.
 
-Poses in records are ``{"translation_m": [x, y, z], "quat_xyzw": [x, y, z, w]}`` (``T_a_b`` maps b to a);
-cylinders ``{"axis_point_m", "axis_dir", "radius_m", "length_m", "kind"}`` with ``axis_point`` the centre.
+In ``table2`` and ``stereo-air`` the ``base`` frame is the scene's world frame (z up, the floor at z = 0);
+in ``handeye`` it is the UR5's ``base_link``. Poses in records are
+``{"translation_m": [x, y, z], "quat_xyzw": [x, y, z, w]}`` (``T_a_b`` maps b to a); cylinders
+``{"axis_point_m", "axis_dir", "radius_m", "length_m", "kind"}`` with ``axis_point`` the centre.
 Every frame draws from ``np.random.default_rng([seed, index, preset_code])``, so a frame does not depend
 on the ones before it: the same seed gives the same bytes, and an interrupted run resumes where it stopped.
 """

@@ -835,6 +835,10 @@ def render(
     Returns the picture and its exact ground truth (see :class:`Render`). ``supersample`` (or
     ``options.supersample``) averages 2x2 rays per pixel for the picture.
     """
+    if not isinstance(scene, Scene):
+        raise ValueError(f"scene must be a robots.sim.scene.Scene, got {type(scene).__name__}")
+    if not isinstance(intrinsics, CameraIntrinsics):
+        raise ValueError(f"intrinsics must be a robots.camera.CameraIntrinsics, got {type(intrinsics).__name__}")
     opts = options or RenderOptions()
     if supersample and not opts.supersample:
         opts = RenderOptions(True, opts.near, opts.board_black, opts.board_white)
