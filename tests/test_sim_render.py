@@ -7,6 +7,8 @@ import math
 import cv2
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from calib.board import CharucoTarget, Checkerboard
 from robots.camera import CameraIntrinsics, project_points
@@ -227,3 +229,42 @@ def test_render_is_deterministic() -> None:
     T = look_at([1.0, -0.3, 0.7], [0.45, 0.0, 0.0])
     scene = Scene(floor=Floor(texture="seabed", seed=5), cylinders=(Cylinder.on_floor(0.45, 0.0, math.pi / 3),))
     np.testing.assert_array_equal(render(scene, DISTORTED, T).image, render(scene, DISTORTED, T).image)
+
+
+def test_looking_down_the_axis_shows_the_cap_as_a_disc() -> None:
+    cyl = Cylinder(np.array([0.5, 0.0, 0.3]), np.array([0.0, 0.0, 1.0]), 0.08, 0.4)
+    T = look_at([0.5, 0.0, 1.3], [0.5, 0.0, 0.3], up=(1.0, 0.0, 0.0))  # on the axis, 0.8 m above the top cap
+    r = render(Scene(cylinders=(cyl,)), PINHOLE, T)
+    radius_px = 600.0 * 0.08 / 0.8
+    # Disc area pi R^2 within the perimeter's 1-px band (2 pi R px), and the depth is the cap's everywhere.
+    assert abs(r.target_mask.sum() - math.pi * radius_px**2) < 2 * math.pi * radius_px
+    np.testing.assert_allclose(r.depth[r.target_mask], 0.8, atol=1e-5)  # float32 depth of a 0.8 m plane
+    v, u = np.nonzero(r.target_mask)
+    assert np.hypot(u - 319.5, v - 239.5).max() < radius_px + 1.0
+
+
+@settings(max_examples=12, deadline=None)
+@given(
+    x=st.floats(0.3, 0.7),
+    y=st.floats(-0.3, 0.3),
+    yaw=st.floats(-math.pi, math.pi),
+    radius=st.floats(0.03, 0.12),
+    dist=st.floats(0.4, 2.5),
+    el=st.floats(0.3, 1.5),
+    az=st.floats(-math.pi, math.pi),
+)
+def test_random_views_put_every_cylinder_pixel_on_its_surface(x, y, yaw, radius, dist, el, az) -> None:
+    cyl = Cylinder.on_floor(x, y, yaw, radius=radius, length=0.6)
+    eye = cyl.axis_point + dist * np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    T = look_at(eye, cyl.axis_point)
+    small = CameraIntrinsics(np.array([[150.0, 0.0, 79.5], [0.0, 150.0, 59.5], [0.0, 0.0, 1.0]]), 160, 120)
+    r = render(Scene(cylinders=(cyl,)), small, T)
+    assert r.target_mask[55:65, 75:85].any()  # the camera looks at the centre: it is seen there
+    P = transform_points(T, _pixel_points(r.depth, r.target_mask, small.K))
+    q = P - cyl.axis_point
+    s = q @ cyl.axis_dir
+    radial = np.linalg.norm(q - s[:, None] * cyl.axis_dir, axis=1)
+    tol = 1e-6 * 50 * max(dist, 1.0)  # float32 ray casting: ~1e-7 relative, times a safety factor
+    on_side = np.abs(radial - radius) < tol
+    on_cap = (np.abs(np.abs(s) - 0.3) < tol) & (radial <= radius + tol)
+    assert (on_side | on_cap).all()
