@@ -283,7 +283,7 @@ def time_methods(
 ) -> dict[str, float]:
     """Best-of-``repeats`` wall time (ms) per method on ``data``, plus "opencv-tsai" and "ours-tsai-raw"."""
     out: dict[str, float] = {}
-    quiet = HandEyeOptions(check=False)
+    quiet = HandEyeOptions(check=False, quality_report=False)
 
     def best(fn: Callable[[], object]) -> float:
         ts = []
@@ -561,7 +561,12 @@ def _board_center_base(placement: object) -> NDArray[np.float64]:
 
 
 def sim_handeye_targets(
-    cell: object, n: int, rng: np.random.Generator, *, distance_m: tuple[float, float] = (0.3, 0.45)
+    cell: object,
+    n: int,
+    rng: np.random.Generator,
+    *,
+    distance_m: tuple[float, float] = (0.3, 0.45),
+    max_tilt_deg: float = 35.0,
 ) -> list[tuple[int, NDArray[np.float64] | None]]:
     """Joint targets for a hand-eye calibration on the cell: camera views of the floor board from a spread of
     directions (:func:`plan_view_poses`), through the NOMINAL camera mounting (what a user would know), IK-ed
@@ -570,7 +575,9 @@ def sim_handeye_targets(
 
     bp = cell.board  # type: ignore[attr-defined]
     P = bp.board.object_points()
-    T_base_cam = plan_view_poses(bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m)
+    T_base_cam = plan_view_poses(
+        bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m, max_tilt_deg=max_tilt_deg
+    )
     T_flange = T_base_cam @ inv_T(NOMINAL_T_FLANGE_CAM)
     arm = cell.arm  # type: ignore[attr-defined]
 
@@ -953,3 +960,86 @@ def run_registration_sim(
     if out_dir is not None:
         files = write_registration_outputs(res, out_dir, {"robot": "sim", "error_vs_truth_mm": round(e_t * 1000, 4)})
     return RegistrationRun(res, files, e_t * 1000.0, float(np.degrees(e_r)))
+
+
+@dataclass(frozen=True)
+class CameraCalibrationRun:
+    """Eye-in-hand intrinsics calibrated on the cell, with errors against the hidden truth
+    (focal length %, principal point px)."""
+
+    calibration: object
+    n_views: int
+    focal_error_pct: float
+    principal_point_error_px: float
+
+
+def run_camera_calibration_sim(
+    cell: object, n_views: int = 15, rng: np.random.Generator | None = None, *, progress: bool = False
+) -> CameraCalibrationRun:
+    """Calibrate the eye-in-hand camera's intrinsics from views of the floor board (tilts up to 45 deg)."""
+    from calib.board import BoardNotFoundError, detect_board
+    from calib.camera import calibrate_camera
+    from robots.driver import LimitError
+
+    rng = rng or np.random.default_rng(0)
+    board = cell.board.board  # type: ignore[attr-defined]
+    arm = cell.arm  # type: ignore[attr-defined]
+    ips, ops = [], []
+    for _, q in sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.45), max_tilt_deg=45.0):
+        if len(ips) >= n_views:
+            break
+        if q is None:
+            continue
+        try:
+            arm.move_joints(q)
+            d = detect_board(cell.eye_in_hand.grab().image, board)  # type: ignore[attr-defined]
+        except (LimitError, BoardNotFoundError):
+            continue
+        ips.append(d.corners)
+        ops.append(d.object_points)
+    intr_true = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    cal = calibrate_camera(ips, ops, intr_true.size)
+    K, Kt = cal.intrinsics.K, intr_true.K
+    f_err = 100.0 * float(abs(K[0, 0] - Kt[0, 0]) / Kt[0, 0])
+    c_err = float(np.hypot(K[0, 2] - Kt[0, 2], K[1, 2] - Kt[1, 2]))
+    return CameraCalibrationRun(cal, len(ips), f_err, c_err)
+
+
+def run_handeye_trials_sim(
+    n_trials: int,
+    n_poses: int = 20,
+    *,
+    seed: int = 0,
+    method: str = "refined",
+    water: str = "air",
+    progress: bool = False,
+) -> TrialStats:
+    """The paper's Table IV experiment on the simulated cell: ``n_trials`` independent calibrations of the same
+    cell (same hidden mounting), each from ``n_poses`` freshly planned poses."""
+    import tempfile
+
+    from robots.sim.cell import make_lab_cell
+
+    def solve(k: int, _: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        cell = make_lab_cell(seed=seed, water=water)
+        with tempfile.TemporaryDirectory(prefix="handeye-trial-") as d:
+            run = run_handeye_sim(cell, n_poses, method, np.random.default_rng([seed, k]), d)
+        return run.result.T_tool_cam, cell.truth.T_flange_cam
+
+    return run_trials(n_trials, solve, np.random.default_rng(seed), method=method, n_poses=n_poses, progress=progress)
+
+
+def parse_board(spec: str, square_m: float, marker_m: float | None = None, dictionary: str = "DICT_5X5_100") -> Board:
+    """``"9x6"`` (inner corners) -> Checkerboard; ``"charuco:7x5"`` (squares) -> CharucoTarget (needs ``marker_m``)."""
+    from calib.board import CharucoTarget
+
+    kind, _, dims = spec.rpartition(":")
+    try:
+        a, b = (int(v) for v in dims.lower().split("x"))
+    except ValueError:
+        raise ValueError(f"board {spec!r}: expected COLSxROWS, e.g. 9x6 (inner corners) or charuco:7x5") from None
+    if kind in ("", "checkerboard", "chessboard"):
+        return Checkerboard(a, b, square_m)
+    if kind == "charuco":
+        return CharucoTarget(a, b, square_m, marker_m if marker_m is not None else 0.75 * square_m, dictionary)
+    raise ValueError(f"board {spec!r}: unknown kind {kind!r}; use checkerboard or charuco")

@@ -206,7 +206,8 @@ class HandEyeOptions:
     camera-board distance, 0.1 mm at 0.4 m, which keeps the result unit-free) and ``robot_sigma_rad``;
     set ``robot_sigma_rad=0`` to treat the robot as exact. Samples beyond the chi-square
     ``outlier_quantile`` (pose) or ``outlier_px_factor`` x the median reprojection RMS (corners, at least
-    ``outlier_px_min``) are rejected and the problem re-solved.
+    ``outlier_px_min``) are rejected and the problem re-solved. ``quality_report=False`` with
+    ``check=False`` skips the report (``result.quality`` is then None), e.g. for timing the solvers alone.
     """
 
     check: bool = True
@@ -227,6 +228,7 @@ class HandEyeOptions:
     outlier_px_min: float = 1.0
     reject_outliers: bool = True
     init_methods: tuple[str, ...] = ("tsai", "park", "horaud", "andreff")
+    quality_report: bool = True
 
 
 @dataclass(frozen=True)
@@ -448,7 +450,7 @@ class _Solution:
     trans_mm: NDArray[np.float64]
     reproj_px: NDArray[np.float64]
     rejected: tuple[int, ...]
-    quality: MotionQuality
+    quality: MotionQuality | None
 
 
 @dataclass(frozen=True)
@@ -469,7 +471,7 @@ class HandEyeResult:
     residual_trans_mm: NDArray[np.float64]
     residual_px: NDArray[np.float64]
     rejected: tuple[int, ...]
-    quality: MotionQuality
+    quality: MotionQuality | None
     init_method: str = ""
 
     @property
@@ -502,7 +504,7 @@ class EyeToHandResult:
     residual_trans_mm: NDArray[np.float64]
     residual_px: NDArray[np.float64]
     rejected: tuple[int, ...]
-    quality: MotionQuality
+    quality: MotionQuality | None
     init_method: str = ""
 
     @property
@@ -672,18 +674,24 @@ def _refine_corners(
             return np.concatenate([r, (dd[keep] / sig_prior).ravel()])
 
         if model_robot:
-            from scipy.sparse import lil_matrix
+            from scipy.sparse import coo_matrix
 
             rows = np.repeat(np.flatnonzero(mask), 2)  # corner index of each residual row
-            S = lil_matrix((n_corner_rows + 6 * int(keep.sum()), 12 + 6 * n), dtype=np.int8)
-            S[:n_corner_rows, :12] = 1
             samp = sample_of[rows]
-            for k in range(6):
-                S[np.arange(n_corner_rows), 12 + 6 * samp + k] = 1
+            r_idx = np.arange(n_corner_rows)
             kept = np.flatnonzero(keep)
-            for m, i in enumerate(kept):
-                for k in range(6):
-                    S[n_corner_rows + 6 * m + k, 12 + 6 * i + k] = 1
+            n_rows = n_corner_rows + 6 * len(kept)
+            # corner rows depend on X, Y (12) and their sample's robot correction (6); prior rows on one each
+            ri = [np.repeat(r_idx, 12), np.repeat(r_idx, 6), n_corner_rows + np.arange(6 * len(kept))]
+            ci = [
+                np.tile(np.arange(12), n_corner_rows),
+                (12 + 6 * samp[:, None] + np.arange(6)).ravel(),
+                (12 + 6 * kept[:, None] + np.arange(6)).ravel(),
+            ]
+            S = coo_matrix(
+                (np.ones(sum(len(r) for r in ri), np.int8), (np.concatenate(ri), np.concatenate(ci))),
+                shape=(n_rows, 12 + 6 * n),
+            ).tocsr()
             x0 = np.zeros(12 + 6 * n)
             sol = least_squares(
                 fun, x0, jac_sparsity=S, loss=opts.loss, f_scale=opts.f_scale, method="trf", x_scale="jac"
@@ -741,7 +749,7 @@ def _solve(
     """Solve ``A_i X B_i = Y`` (A_i plays ``T_base_tool``, B_i ``T_cam_target``)."""
     if method not in METHODS:
         raise ValueError(f"unknown hand-eye method {method!r}; choose one of {', '.join(METHODS)}")
-    quality = motion_quality(A, B, opts, setup=setup)
+    quality = motion_quality(A, B, opts, setup=setup) if (opts.check or opts.quality_report) else None
     if opts.check:
         check_motions(quality)
     L = _data_scale(B)

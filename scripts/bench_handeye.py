@@ -1,0 +1,88 @@
+#!/usr/bin/env python
+"""Hand-eye solvers side by side: time (ms) and accuracy for 20 and 80 poses, next to OpenCV's Tsai.
+
+Data: synthetic eye-in-hand sets (calib.bench.synthetic_eye_in_hand: views of a 9x6 board planned like the
+bench script's, corner noise 0.2 px, robot repeatability 0.1 mm). "ours-tsai-raw" is calib.handeye.tsai_lenz
+alone; the method rows go through calibrate_hand_eye (motion check off, so they time the solver plus the
+data-scale normalisation); "refined+corners" is the bundle adjustment over corner pixels. Times are the best
+of --repeats runs on this machine; errors are the mean over --sets data sets against the known truth.
+
+  python scripts/bench_handeye.py                 # 20 and 80 poses, 3 data sets each
+  python scripts/bench_handeye.py --poses 20 40 80 --sets 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--poses", type=int, nargs="+", default=[20, 80], help="pose counts to compare (default 20 80)")
+    p.add_argument("--sets", type=int, default=3, help="data sets per pose count for the errors (default 3)")
+    p.add_argument("--repeats", type=int, default=3, help="timing repeats, best taken (default 3)")
+    p.add_argument("--corner-noise-px", type=float, default=0.2, help="corner noise, px per axis (default 0.2)")
+    p.add_argument("--robot-noise-mm", type=float, default=0.1, help="robot repeatability, mm per axis (default 0.1)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+
+    from calib.bench import errors_vs_truth, synthetic_eye_in_hand, time_methods
+    from calib.handeye import METHODS, HandEyeOptions, calibrate_hand_eye
+
+    quiet = HandEyeOptions(check=False)
+    rows: dict[str, dict[int, tuple[float, float, float]]] = {}
+    for n in args.poses:
+        errs: dict[str, list[tuple[float, float]]] = {}
+        times: dict[str, float] = {}
+        for k in range(args.sets):
+            d = synthetic_eye_in_hand(
+                n,
+                np.random.default_rng([args.seed, n, k]),
+                corner_noise_px=args.corner_noise_px,
+                robot_noise_m=args.robot_noise_mm / 1000.0,
+            )
+            if k == 0:
+                times = time_methods(d, METHODS, repeats=args.repeats)
+            extra = {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
+            for m in METHODS:
+                errs.setdefault(m, []).append(
+                    errors_vs_truth(calibrate_hand_eye(d.T_base_tool, d.T_cam_target, m, options=quiet), d.T_tool_cam)
+                )
+            errs.setdefault("refined+corners", []).append(
+                errors_vs_truth(
+                    calibrate_hand_eye(d.T_base_tool, d.T_cam_target, "refined", options=quiet, **extra), d.T_tool_cam
+                )
+            )
+        for name, ms in times.items():
+            e = np.mean(errs[name], axis=0) if name in errs else (np.nan, np.nan)
+            rows.setdefault(name, {})[n] = (ms, float(e[0]), float(e[1]))
+
+    ref = "opencv-tsai"
+    head = " | ".join(f"{n} poses: ms | x OpenCV Tsai | err mm | err deg" for n in args.poses)
+    print(
+        f"hand-eye solvers, corner noise {args.corner_noise_px} px, robot {args.robot_noise_mm} mm, "
+        f"{args.sets} data sets per size\n"
+    )
+    print(f"| method | {head} |")
+    print("|---|" + "---|---|---|---|" * len(args.poses))
+    for name, by_n in rows.items():
+        cells = []
+        for n in args.poses:
+            ms, em, ed = by_n[n]
+            ratio = ms / rows[ref][n][0]
+            cells.append(
+                f"{ms:.2f} | {ratio:.2f} | "
+                + ("-" if np.isnan(em) else f"{em:.3f}")
+                + " | "
+                + ("-" if np.isnan(ed) else f"{ed:.4f}")
+            )
+        print(f"| {name} | " + " | ".join(cells) + " |")
+    print("\nours-tsai-raw equals opencv-tsai to 1e-6 (tests/test_calib_handeye.py); '-' = not an estimate of its own")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
