@@ -38,8 +38,9 @@ True on a frozen stream; a protective stop makes ``moveJ`` return False instead 
 RTDE is asked only for ``timestamp, actual_q, actual_qd, actual_TCP_pose, safety_status_bits,
 robot_status_bits`` (ur_rtde's control interface sets up its own register recipe).
 
-Gripper: ur_rtde has no generic gripper; :class:`NullGripper` raises a clear error unless a
-:class:`~robots.driver.Gripper` is passed to :class:`URDriver`.
+Gripper: :class:`ToolIOGripper` drives a gripper wired to the tool connector (one tool digital output closes
+it, one tool digital input reports an object), through ur_rtde's ``RTDEIOInterface``; any other
+:class:`~robots.driver.Gripper` can be passed in; without one, :class:`NullGripper` raises a clear error.
 
 References: Universal Robots, "Real-Time Data Exchange (RTDE) Guide" (package format, safety status
 bits); ur_rtde 1.6 documentation (RTDEControlInterface, setWatchdog, servoJ parameters and the
@@ -83,6 +84,7 @@ __all__ = [
     "RTDE_PORT",
     "T_BASE_URBASE",
     "NullGripper",
+    "ToolIOGripper",
     "URDriver",
     "UROptions",
     "T_base_flange_from_ur_pose",
@@ -112,6 +114,7 @@ RTDE_VARIABLES = (
     "safety_status_bits",
     "robot_status_bits",
 )
+TOOL_IO_VARIABLES = ("actual_digital_input_bits", "actual_digital_output_bits")  # only with a ToolIOGripper
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,8 @@ class UROptions:
         (3 = 6 ms at 500 Hz, for a real controller and a machine following ur_rtde's real-time advice; raise it
         on a loaded machine without real-time priority, where scheduling alone can delay samples that long).
     watchdog_hz: robot-side RTDE watchdog (``setWatchdog``); 0 disables it (not recommended).
+    rt_priority: real-time priority of ur_rtde's receive threads (passed to both interfaces; 0 = ur_rtde's default,
+        which takes the maximum on a real-time kernel, < 0 = leave the scheduling alone).
     servo_lookahead_s, servo_gain: passed to ``servoJ`` (ur_rtde ranges 0.03..0.2 s, 100..2000).
     stop_deceleration: rad/s^2 of ``stopJ`` on stop/close.
     move_poll_s: period of the health/arrival checks during a blocking ``move_joints``.
@@ -144,6 +149,7 @@ class UROptions:
     rtde_frequency_hz: float = 500.0
     stale_cycles: int = 3
     watchdog_hz: float = 10.0
+    rt_priority: int = 0
     servo_lookahead_s: float = 0.1
     servo_gain: float = 300.0
     stop_deceleration: float = 2.0
@@ -268,13 +274,12 @@ def _recv_exact(sock: socket.socket, n: int) -> bytes:
 # Layout of the state the child publishes in shared memory (float64 slots), guarded by a sequence counter.
 _SEQ, _SAMPLED, _TS, _TS_SINCE = 0, 1, 2, 3
 _Q, _QD, _POSE = slice(4, 10), slice(10, 16), slice(16, 22)
-_SBITS, _RBITS = 22, 23
-_N_SLOTS = 24
+_SBITS, _RBITS, _DIN, _DOUT = 22, 23, 24, 25
+_N_SLOTS = 26
+_TOOL_BIT0 = 16  # tool digital inputs/outputs are bits 16-17 of actual_digital_input/output_bits
 
 
-def _child_main(
-    conn: Any, shared: Any, host: str, frequency: float, watchdog_hz: float, variables: tuple[str, ...]
-) -> None:
+def _child_main(conn: Any, shared: Any, host: str, cfg: dict[str, Any]) -> None:
     """Body of the ur_rtde process: construct the interfaces, then serve requests until told or orphaned.
 
     A sampler thread copies the receive interface's state into ``shared`` every millisecond (seqlock:
@@ -289,11 +294,19 @@ def _child_main(
     import rtde_receive
 
     parent = os.getppid()
+    frequency, watchdog_hz, prio = cfg["frequency"], cfg["watchdog_hz"], cfg["rt_priority"]
+    io = None
     try:
-        r = rtde_receive.RTDEReceiveInterface(host, frequency, list(variables))
-        c = rtde_control.RTDEControlInterface(host, frequency)
+        r = rtde_receive.RTDEReceiveInterface(host, frequency, list(cfg["variables"]), False, False, prio)
+        c = rtde_control.RTDEControlInterface(
+            host, frequency, rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT, 50002, prio
+        )
+        if cfg["tool_io"]:
+            import rtde_io
+
+            io = rtde_io.RTDEIOInterface(host)
         c.setTcp([0.0] * 6)  # the TCP is the flange: poses from the robot are T_urbase_tool0
-        if watchdog_hz > 0:
+        if watchdog_hz > 0:  # last: from here on this process must kick it every 1 / watchdog_hz s
             c.setWatchdog(watchdog_hz)
     except Exception as exc:  # noqa: BLE001 - reported to the parent, which raises RobotConnectionError
         conn.send(("error", f"ur_rtde could not connect: {type(exc).__name__}: {exc}"))
@@ -307,6 +320,7 @@ def _child_main(
             ts = r.getTimestamp()
             q, qd, pose = r.getActualQ(), r.getActualQd(), r.getActualTCPPose()
             sbits, rbits = r.getSafetyStatusBits(), r.getRobotStatus()
+            din, dout = (r.getActualDigitalInputBits(), r.getActualDigitalOutputBits()) if io else (0, 0)
             now = time.monotonic()
             if ts != last_ts:
                 last_ts, since = ts, now
@@ -314,6 +328,7 @@ def _child_main(
             shared[_SAMPLED], shared[_TS], shared[_TS_SINCE] = now, ts, since
             shared[_Q], shared[_QD], shared[_POSE] = q, qd, pose
             shared[_SBITS], shared[_RBITS] = float(sbits), float(rbits)
+            shared[_DIN], shared[_DOUT] = float(din), float(dout)  # exact: the tool bits are below 2^53
             shared[_SEQ] += 1
             time.sleep(0.001)
 
@@ -364,6 +379,11 @@ def _child_main(
             elif name == "speed_stop":
                 (dec,) = args
                 result = bool(c.speedStop(dec))
+            elif name == "tool_out":
+                index, value = args
+                if io is None:
+                    raise ValueError("no RTDE IO interface (the driver was built without a tool-I/O gripper)")
+                result = bool(io.setToolDigitalOut(index, value))
             elif name == "movej":
                 q, v, a = args
                 result = bool(c.moveJ(list(q), v, a, True))  # async: the parent watches the state meanwhile
@@ -394,13 +414,20 @@ class _Child:
     the driver's latch) when the shared state shows a fault, so a blocked request cannot hide one.
     """
 
-    def __init__(self, host: str, options: UROptions) -> None:
+    def __init__(self, host: str, options: UROptions, tool_io: bool = False) -> None:
         ctx = mp.get_context("spawn")
         self.shared = ctx.Array("d", _N_SLOTS, lock=False)
         self.conn, child_conn = ctx.Pipe(duplex=True)
+        cfg = {
+            "frequency": options.rtde_frequency_hz,
+            "watchdog_hz": options.watchdog_hz,
+            "rt_priority": options.rt_priority,
+            "variables": RTDE_VARIABLES + (TOOL_IO_VARIABLES if tool_io else ()),
+            "tool_io": tool_io,
+        }
         self.proc = ctx.Process(
             target=_child_main,
-            args=(child_conn, self.shared, host, options.rtde_frequency_hz, options.watchdog_hz, RTDE_VARIABLES),
+            args=(child_conn, self.shared, host, cfg),
             name=f"ur_rtde-{host}",
             daemon=True,
         )
@@ -501,6 +528,8 @@ class _State:
     status_bits: int
     age_s: float  # how long the robot timestamp had not advanced when the child last sampled it (s, wall clock)
     sample_age_s: float  # how old the child's last sample is (s); large = the ur_rtde process is stuck
+    digital_in: int = 0  # actual_digital_input_bits (tool inputs: bits 16-17); only with a ToolIOGripper
+    digital_out: int = 0  # actual_digital_output_bits
 
 
 class NullGripper:
@@ -526,6 +555,81 @@ class NullGripper:
     def grasp_detected(self) -> bool:
         self._fail()
         return False
+
+
+class ToolIOGripper:
+    """A gripper wired to the UR tool connector: one tool digital output closes it, one tool input says "held".
+
+    For grippers with an I/O interface (pneumatic, or electric ones in I/O mode with an "object detected"
+    output). The output is set through ur_rtde's ``RTDEIOInterface`` in the driver's child process and read back,
+    with the input, from RTDE (``actual_digital_output_bits`` / ``actual_digital_input_bits``, tool bits 16-17).
+
+    There is no width sensor: :meth:`width` is ``open_width`` when open, ``closed_width`` when closed on nothing,
+    and NaN while holding an object (its width is unknown). ``settle_s`` is how long a stroke takes.
+    Pass it to :class:`URDriver` (``gripper=ToolIOGripper(...)``); it is unusable on its own.
+    """
+
+    def __init__(
+        self,
+        close_output: int = 0,
+        object_input: int = 0,
+        *,
+        open_width: float = 0.085,
+        closed_width: float = 0.0,
+        settle_s: float = 0.3,
+    ) -> None:
+        for name, v in (("close_output", close_output), ("object_input", object_input)):
+            if v not in (0, 1):
+                raise ValueError(f"{name} must be tool digital I/O 0 or 1 (the UR tool connector has two), got {v!r}")
+        if not (math.isfinite(open_width) and open_width > 0 and 0 <= closed_width < open_width):
+            raise ValueError(f"need 0 <= closed_width < open_width (m), got {closed_width}, {open_width}")
+        if not (math.isfinite(settle_s) and settle_s >= 0):
+            raise ValueError(f"settle_s must be >= 0 s, got {settle_s}")
+        self.close_output = int(close_output)
+        self.object_input = int(object_input)
+        self.open_width = float(open_width)
+        self.closed_width = float(closed_width)
+        self.settle_s = float(settle_s)
+        self._driver: weakref.ReferenceType[URDriver] | None = None
+
+    def _bind(self, driver: URDriver) -> None:
+        self._driver = weakref.ref(driver)
+
+    def _arm(self) -> URDriver:
+        d = self._driver() if self._driver is not None else None
+        if d is None:
+            raise RobotError("this ToolIOGripper is not attached to a URDriver: pass it as URDriver(gripper=...)")
+        return d
+
+    def _set(self, closed: bool) -> None:
+        d = self._arm()
+        d._call(d.options.call_timeout_s, "tool_out", self.close_output, closed)
+        d._wait(self.settle_s)
+        if self._closed() != closed:
+            raise RobotError(
+                f"tool output {self.close_output} reads back {'open' if closed else 'closed'} after "
+                f"{self.settle_s:.2f} s: the gripper did not follow the command"
+            )
+
+    def _closed(self) -> bool:
+        return bool(self._arm()._poll().digital_out >> (_TOOL_BIT0 + self.close_output) & 1)
+
+    def open(self) -> None:
+        self._set(False)
+
+    def close(self) -> bool:
+        self._set(True)
+        return self.grasp_detected()
+
+    def width(self) -> float:
+        if not self._closed():
+            return self.open_width
+        return math.nan if self.grasp_detected() else self.closed_width
+
+    def grasp_detected(self) -> bool:
+        st = self._arm()._poll()
+        closed = st.digital_out >> (_TOOL_BIT0 + self.close_output) & 1
+        return bool(closed and st.digital_in >> (_TOOL_BIT0 + self.object_input) & 1)
 
 
 class URDriver:
@@ -564,6 +668,9 @@ class URDriver:
         self.workspace = workspace if workspace is not None else WorkspaceLimits()
         self.options = options if options is not None else UROptions()
         self._gripper: Gripper = gripper if gripper is not None else NullGripper()
+        self._tool_io = isinstance(gripper, ToolIOGripper)
+        if isinstance(gripper, ToolIOGripper):
+            gripper._bind(self)
         self._child: _Child | None = None
         self._fault: tuple[SafetyStatus, str] | None = None
         self._state: _State | None = None
@@ -588,7 +695,7 @@ class URDriver:
             return
         self._raise_if_latched()
         probe_controller(self.host, self.options.probe_timeout_s)
-        child = _Child(self.host, self.options)
+        child = _Child(self.host, self.options, tool_io=self._tool_io)
         self._child = child
         self._servo_last = None
         deadline = time.monotonic() + self.options.call_timeout_s
@@ -711,7 +818,7 @@ class URDriver:
         sampled, ts, since, vals, sbits, rbits = raw
         st = _State(
             float(ts), np.array(vals[_Q]), np.array(vals[_QD]), np.array(vals[_POSE]), sbits, rbits,
-            age_s=sampled - since, sample_age_s=now - sampled,
+            age_s=sampled - since, sample_age_s=now - sampled, digital_in=int(vals[_DIN]), digital_out=int(vals[_DOUT]),
         )  # fmt: skip
         self._check(st)
         return st
@@ -933,6 +1040,15 @@ class URDriver:
             if time.monotonic() > deadline:
                 raise self._latch(SafetyStatus.FAULT, f"{self.host} did not come to rest after speedStop", RobotError)
             time.sleep(self.options.move_poll_s)
+
+    def _wait(self, seconds: float) -> None:
+        """Let ``seconds`` pass while checking the robot's health every ``move_poll_s``."""
+        end = time.monotonic() + seconds
+        while True:
+            self._poll()
+            if time.monotonic() >= end:
+                return
+            time.sleep(min(self.options.move_poll_s, max(0.0, end - time.monotonic())))
 
     def _stop_streaming(self) -> None:
         if self._servo_last is not None:

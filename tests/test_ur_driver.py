@@ -25,8 +25,10 @@ from robots.kinematics import HOME_Q, ArmModel, find_example_robot_urdf
 from robots.ur import (
     RTDE_VARIABLES,
     T_BASE_URBASE,
+    TOOL_IO_VARIABLES,
     NullGripper,
     T_base_flange_from_ur_pose,
+    ToolIOGripper,
     URDriver,
     UROptions,
     probe_controller,
@@ -380,3 +382,32 @@ def test_speed_joints_that_would_sweep_out_of_the_workspace_is_refused(ur) -> No
     with pytest.raises(ValueError):
         d.speed_joints(np.array([0.1, 0, 0, 0, 0, 0]), duration=0.0)
     assert fake.state()["commands_seen"] == seen
+
+
+@pytest.mark.serial
+def test_tool_io_gripper_closes_detects_and_opens() -> None:
+    gripper = ToolIOGripper(close_output=0, object_input=0, settle_s=0.3)
+    with FakeUR(next_host()) as fake:
+        d = URDriver(fake.host, gripper=gripper, options=FAKE_OPTIONS)
+        try:
+            assert list(RTDE_VARIABLES + TOOL_IO_VARIABLES) in fake.state()["outputs"]
+            assert d.gripper.width() == gripper.open_width and not d.gripper.grasp_detected()
+            assert d.gripper.close() is True  # the fake's gripper closes on an object in 0.2 s
+            assert fake.state()["tool_do"] & 1
+            assert np.isnan(d.gripper.width())  # holding an object of unknown width
+            d.gripper.open()
+            assert fake.state()["tool_do"] == 0 and not d.gripper.grasp_detected()
+            fake.control("set_object", present=False)
+            assert d.gripper.close() is False  # closed on nothing
+            assert d.gripper.width() == gripper.closed_width
+        finally:
+            d.close()
+
+
+def test_tool_io_gripper_arguments_and_binding() -> None:
+    with pytest.raises(ValueError, match="tool digital"):
+        ToolIOGripper(close_output=2)
+    with pytest.raises(ValueError, match="closed_width"):
+        ToolIOGripper(open_width=0.01, closed_width=0.02)
+    with pytest.raises(RobotError, match="not attached"):
+        ToolIOGripper().open()

@@ -283,6 +283,12 @@ class FakeController:
         self.listeners: list[socket.socket] = []
         self.conns: list[socket.socket] = []
         self.rtde_streams: list[dict] = []  # per started RTDE connection: sock, recipe, period
+        self.input_recipes: list[list[str]] = []
+        # Tool I/O and a gripper wired to it: tool digital output 0 closes it (fully closed 0.2 s later), tool
+        # digital input 0 reports "object held" while it is closed on an object.
+        self.tool_do = 0  # bits 0-1
+        self.gripper_since = 0.0  # monotonic time of the last change of tool output 0
+        self.object_present = True
 
     # ---------------------------------------------------------------- sockets
     def listen(self, port: int, handler) -> None:
@@ -368,6 +374,7 @@ class FakeController:
                 types = [rtde_type(n) for n in names]
                 fmt = ">" + "".join(TYPE_FMT.get(t, "") for t in types)
                 inputs[rid] = (names, fmt)
+                self.input_recipes.append(names)
                 self._send(conn, "I", struct.pack(">B", rid) + ",".join(types).encode())
             elif kind == "S":
                 with self.lock:
@@ -395,7 +402,14 @@ class FakeController:
     def _apply_inputs(self, names: list[str], values: list) -> None:
         with self.lock:
             self.last_input = time.monotonic()
-            for name, val in zip(names, values, strict=True):
+            got = dict(zip(names, values, strict=True))
+            if "tool_digital_output_mask" in got and "tool_digital_output" in got:
+                mask, bits = int(got["tool_digital_output_mask"]), int(got["tool_digital_output"])
+                new = (self.tool_do & ~mask) | (bits & mask)
+                if (new ^ self.tool_do) & 1:
+                    self.gripper_since = time.monotonic()
+                self.tool_do = new & 0b11
+            for name, val in got.items():
                 if name.startswith("input_int_register_"):
                     self.in_int[int(name.rsplit("_", 1)[1])] = int(val)
                 elif name.startswith("input_double_register_"):
@@ -424,6 +438,11 @@ class FakeController:
                 v = 4 if self.protective_stop else 1  # bit 2 protective stop, bit 0 normal mode
             elif n == "runtime_state":
                 v = 2 if self.program_running else 1  # playing / stopped
+            elif n == "actual_digital_output_bits":
+                v = self.tool_do << 16  # tool outputs are bits 16-17
+            elif n == "actual_digital_input_bits":
+                closed = self.tool_do & 1 and time.monotonic() - self.gripper_since > 0.2
+                v = (1 << 16) if closed and self.object_present else 0  # tool input 0: object held
             elif n == "speed_scaling" or n == "target_speed_fraction":
                 v = 1.0
             elif n.startswith("output_int_register_"):
@@ -689,6 +708,8 @@ class FakeController:
                         pass
                 self.rtde_streams = []
                 self.program_running = False
+            elif cmd == "set_object":
+                self.object_present = bool(msg["present"])
             elif cmd == "set_q":
                 self.arm.q = np.array(msg["q"], dtype=np.float64)
             elif cmd != "state":
@@ -707,6 +728,8 @@ class FakeController:
                 "rtde_requests": "".join(self.rtde_requests),
                 "dashboard_requests": self.dashboard_requests[-20:],
                 "outputs": [s["names"] for s in self.rtde_streams],
+                "inputs": self.input_recipes,
+                "tool_do": self.tool_do,
             }
 
 
