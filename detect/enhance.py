@@ -30,7 +30,7 @@ class EnhanceOptions:
 
     contrast_mask: apply ``L_out = gain L - (gain - 1) medianBlur(L)`` (paper: gain 1.5).
     median_ksize: odd median kernel (pixels of the image as processed; the pipeline processes at its
-        working resolution, 320 px wide by default, so 15 there covers ~30 px of a 640 px frame).
+        working resolution, 256 px wide by default, so 15 there covers ~40 px of a 640 px frame).
     median_downscale: compute the median on a copy shrunk by this factor (kernel shrunk likewise) and resize
         it back (ours: 2, ~10x faster, the low-pass the mask subtracts barely changes; 1 = paper-faithful).
     gain: contrast-mask gain (1.5 in the paper: ``1.5 L - 0.5 L_blur``).

@@ -2,7 +2,7 @@
 silhouette lines and the mono cylinder pose (Eq. (1)-(2)).
 
 ``detect(image_bgr, config)`` works on a (H, W, 3) uint8 BGR frame of any size. Internally it processes a copy
-resized to ``config.work_width`` pixels wide (320 by default: the ROI and shape stages need no more, and it
+resized to ``config.work_width`` pixels wide (256 by default: the ROI and shape stages need no more, and it
 keeps the whole pipeline within a few milliseconds), then refines the two silhouette lines on the
 full-resolution image with sub-pixel edge localisation, so the mono pose does not lose accuracy to the
 reduced resolution. Every output is in full-resolution pixels: ``(u, v)`` = (col, row), lines ``(a, b, c)``
@@ -33,7 +33,8 @@ class DetectConfig:
     compute_roi: also compute ROI_area and ROI_color (the paper's Table I; not needed for the decision).
     refine: sub-pixel refinement of the lines on the full-resolution image.
     refine_search, refine_halfwidth: search half-widths (full-res pixels) across each line of the first (wide)
-        and second (narrow) refinement pass; refine_samples: points per line; edge_reference: ``"inner"``
+        and last (narrow) of three refinement passes; refine_samples: points per line, averaged in
+        refine_groups runs; edge_reference: ``"inner"``
         (edge = steepest change from the object's colour just inside; accurate in air and clear water) or
         ``"outer"`` (outermost strong change from the background's colour; finds a dark limb's edge in turbid
         water but can overshoot onto background texture). See :func:`refine_line`.
@@ -47,13 +48,14 @@ class DetectConfig:
     enhance: EnhanceOptions = EnhanceOptions()
     roi: RoiOptions = RoiOptions()
     shape: ShapeOptions = ShapeOptions()
-    work_width: int | None = 320
+    work_width: int | None = 256
     compute_roi: bool = True
     refine: bool = True
-    refine_search: float = 8.0
+    refine_search: float = 12.0
     refine_halfwidth: float = 4.0
     edge_reference: str = "inner"
     refine_samples: int = 48
+    refine_groups: int = 12
     max_candidates: int = 3
     min_support: float = 0.6
     max_rms_px: float = 3.0
@@ -199,10 +201,11 @@ def refine_line(
     if len(pts) < 3:
         return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
     P = np.array(pts)
-    c = P.mean(axis=0)
-    _, _, vt = np.linalg.svd(P - c)
-    d = vt[0]
-    new_n = np.array([-d[1], d[0]])
+    # Huber line fit: a group that locked onto a stone or a snow flake must not tilt the line.
+    vx, vy, px, py = cv2.fitLine(P.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+    c = np.array([px, py], dtype=np.float64)
+    new_n = np.array([-vy, vx], dtype=np.float64)
+    new_n /= np.linalg.norm(new_n)
     if new_n @ n < 0:
         new_n = -new_n
     new = np.array([new_n[0], new_n[1], -(new_n @ c)])

@@ -73,7 +73,7 @@ class RoiOptions:
     hue_levels: int = 16
     max_fraction: float = 0.5
     min_pixels: int = 20
-    color_threshold: float = 40.0
+    color_threshold: float = 20.0
     target_colors_bgr: tuple[tuple[int, int, int], ...] = (ORANGE_BGR, GRAY_BGR)
 
     def __post_init__(self) -> None:
@@ -125,7 +125,7 @@ class ShapeOptions:
     k: int = 5
     feature_bins: int = 16
     grad_max: float = 600.0
-    grad_weight: float = 0.5
+    grad_weight: float = 0.0
     grad_blur: bool = True
     hue_shift: int = 30
     min_chroma: int = 20
@@ -156,7 +156,7 @@ class ShapeOptions:
     min_width: float = 3.0
     min_aspect: float = 2.0
     min_fill: float = 0.75
-    min_inside: float = 0.85
+    min_inside: float = 0.75
     band_margin: float = 1.5
     min_coverage: float = 0.5
 

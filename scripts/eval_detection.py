@@ -1,0 +1,91 @@
+#!/usr/bin/env python
+"""Evaluate the mono-camera detector on a labelled dataset: the paper's Tables I-III (Oleari et al., MARIS).
+
+Runs detect.pipeline.detect over every frame of a dataset written by scripts/make_dataset.py (or any folder
+with the same frames.jsonl), prints Tables I (ROI share), II (detection) and III (mono distance) as markdown
+and CSV next to the paper's figures, writes them to --out with a PNG grid of the worst false positives and
+false negatives, and (unless --no-sequence) renders the Table III rocking sequence at --sequence-range-m.
+
+Examples:
+  python scripts/make_dataset.py table2 --out data/table2
+  python scripts/eval_detection.py data/table2 --out results/detection
+  python scripts/eval_detection.py data/table2 --frames 100 --no-table1
+
+Exit code: 0 when the targets are met (F >= 97%, 1-FPR >= 90%, mean mask IoU >= 0.7), 1 when not, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from detect.evaluate import (
+    evaluate_dataset,
+    load_dataset,
+    rocking_sequence,
+    save_worst_grid,
+    write_text_atomic,
+)
+from detect.pipeline import DetectConfig
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("dataset", type=Path, help="dataset directory with frames.jsonl (scripts/make_dataset.py)")
+    ap.add_argument("--out", type=Path, default=Path("results/detection"), help="where tables and the grid go")
+    ap.add_argument("--frames", type=int, default=None, help="evaluate only the first N frames")
+    ap.add_argument("--no-table1", action="store_true", help="skip the ROI_area/ROI_color shares (faster)")
+    ap.add_argument("--no-sequence", action="store_true", help="skip the rendered Table III rocking sequence")
+    ap.add_argument("--sequence-frames", type=int, default=60, help="frames of the rocking sequence (5 Hz)")
+    ap.add_argument("--sequence-range-m", type=float, default=1.5, help="camera-axis distance of the sequence, m")
+    ap.add_argument("--sequence-water", default="air", help="water preset of the sequence (air, clear, turbid-lake)")
+    ap.add_argument("--grid", type=int, default=6, help="tiles per kind (FP, FN) in the worst-case grid")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    args = ap.parse_args(argv)
+
+    try:
+        records = load_dataset(args.dataset)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.frames is not None:
+        records = records[: args.frames]
+    cfg = DetectConfig()
+    report = evaluate_dataset(records, cfg, table1=not args.no_table1, progress=not args.no_progress)
+    args.out.mkdir(parents=True, exist_ok=True)
+    print(f"# Detection on {args.dataset} ({len(records)} frames)\n")
+    print(report.markdown)
+    print("\nCSV:\n")
+    for name, text in (("table1", report.table1_csv), ("table2", report.table2_csv), ("table3", report.table3_csv)):
+        print(text)
+        write_text_atomic(args.out / f"{name}.csv", text)
+    timing = ", ".join(f"{k} {v:.2f}" for k, v in report.timings_median_ms.items())
+    print(f"median ms per stage (640x480, this machine): {timing}")
+    md = report.markdown
+    if not args.no_sequence:
+        seq = rocking_sequence(args.sequence_frames, range_m=args.sequence_range_m, water=args.sequence_water)
+        seq_report = evaluate_dataset(seq, cfg, table1=False, progress=not args.no_progress)
+        title = (
+            f"Table III (rendered rocking sequence, {args.sequence_frames} frames at "
+            f"{args.sequence_range_m * 1e3:.0f} mm, water {args.sequence_water})"
+        )
+        seq_md = seq_report.table3_md.replace("Table III: mono distance camera-axis", title)
+        print("\n" + seq_md + "\n")
+        print(seq_report.table3_csv)
+        write_text_atomic(args.out / "table3_sequence.csv", seq_report.table3_csv)
+        md += "\n\n" + seq_md
+    write_text_atomic(args.out / "tables.md", md + "\n")
+    n = save_worst_grid(records, report, args.out / "worst_cases.png", cfg, n=args.grid)
+    print(f"wrote {args.out / 'tables.md'}, CSVs and {args.out / 'worst_cases.png'} ({n} tiles)")
+    tot = report.metrics["total"]
+    ok = tot["F"] >= 97.0 and tot["1-FPR"] >= 90.0 and report.iou_mean >= 0.7
+    print(
+        f"targets (F >= 97 %, 1-FPR >= 90 %, IoU >= 0.7): F {tot['F']:.1f} %, 1-FPR {tot['1-FPR']:.1f} %, "
+        f"IoU {report.iou_mean:.3f} -> {'met' if ok else 'NOT met'}"
+    )
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
