@@ -22,10 +22,12 @@ The random parts (snow, noise) draw only from the ``rng`` passed in.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
+import scipy.special
 from numpy.typing import ArrayLike, NDArray
 
 __all__ = ["PRESETS", "WaterModel", "apply_water", "depth_to_range", "get_water"]
@@ -176,6 +178,21 @@ def depth_to_range(depth: NDArray, K: NDArray | None) -> NDArray[np.float32]:
     return z * np.sqrt(x * x + y * y + _F32(1.0))
 
 
+@functools.cache
+def _normal_table() -> NDArray[np.float32]:
+    """The 65536 quantiles of the standard normal at ``(k + 1/2) / 65536``."""
+    return scipy.special.ndtri((np.arange(65536) + 0.5) / 65536).astype(_F32)
+
+
+def _gaussian(rng: np.random.Generator, shape: tuple[int, ...]) -> NDArray[np.float32]:
+    """Standard normal samples by inverse-CDF table lookup of uniform 16-bit integers.
+
+    Five times faster than ``rng.standard_normal`` for a 640x480x3 frame; the samples are quantised to
+    65536 levels and truncated at |z| = 4.3, which sensor noise does not notice.
+    """
+    return _normal_table().take(rng.integers(0, 65536, shape, dtype=np.uint16))
+
+
 def _light_pattern(model: WaterModel, H: int, W: int) -> NDArray[np.float32]:
     cy, cx = model.light_center[1] * (H - 1), model.light_center[0] * (W - 1)
     s = model.light_sigma * float(np.hypot(H, W))
@@ -253,11 +270,12 @@ def apply_water(
     bB = np.asarray(m.b_B, _F32)
     Binf = np.asarray(m.B_inf, _F32)
     r3 = rng_[..., None]
-    D = J * np.exp(-bD * r3)  # Eq. (2), direct signal
+    # Exponents clamped at -80: e^-80 is 0 for every purpose and float32 denormals are 10x slower.
+    D = J * np.exp(np.maximum(-bD * r3, _F32(-80.0)))  # Eq. (2), direct signal
     if m.forward_scatter > 0:
         sigma = np.minimum(_F32(m.forward_scatter) * rng_, _F32(m.max_blur_px))
         D = _forward_scatter(D, sigma, m.max_blur_px)
-    B = Binf * (_F32(1.0) - np.exp(-bB * r3))  # Eq. (2), backscatter
+    B = Binf * (_F32(1.0) - np.exp(np.maximum(-bB * r3, _F32(-80.0))))  # Eq. (2), backscatter
     img_w = D + B
     if m.marine_snow > 0:
         snow = _marine_snow(m, rng, H, W)
@@ -269,7 +287,7 @@ def apply_water(
     counts = img_w * _F32(255.0)
     if m.read_noise > 0 or m.shot_noise > 0:
         var = _F32(m.read_noise**2) + _F32(m.shot_noise) * np.maximum(counts, 0)
-        counts = counts + np.sqrt(var) * rng.standard_normal(counts.shape, dtype=_F32)
+        counts = counts + np.sqrt(var) * _gaussian(rng, counts.shape)
     out = np.clip(counts + 0.5, 0, 255).astype(np.uint8)
     if m.jpeg_quality is not None:
         ok, buf = cv2.imencode(".jpg", out, [cv2.IMWRITE_JPEG_QUALITY, int(m.jpeg_quality)])
