@@ -45,7 +45,7 @@ from approach.grasp import (
     WristPerception,
     detector_wrist_perception,
 )
-from robots.frames import average_T, inv_T, make_T, pose_error
+from robots.frames import inv_T, make_T, pose_error
 
 __all__ = [
     "LAB_AIR",
@@ -116,7 +116,7 @@ class TrialsOptions:
     truth_noise: TruthNoise = TruthNoise()
     record: bool = True
     n_handeye_views: int = 15
-    n_stereo_views: int = 10
+    n_stereo_views: int = 12
     detect_config: Any = None
     stereo_config: Any = None
 
@@ -150,9 +150,13 @@ def truth_calibration(cell: Any) -> CellCalibration:
     return CellCalibration(tr.T_flange_cam, tr.T_base_stereo, cell.eye_in_hand.intrinsics, stereo, source="truth")
 
 
-def _board_views_around(T_base_cam_center: NDArray, target: NDArray, n: int, rng: np.random.Generator) -> NDArray:
-    """Board poses ``T_base_board`` (n, 4, 4) held in front of a camera: 0.7-1.1 of the camera-target distance,
-    tilted up to ±35° and rolled ±30°, printed side towards the camera (the board's z points away from it)."""
+def _board_views_around(
+    T_base_cam_center: NDArray, target: NDArray, n: int, rng: np.random.Generator, board_centre: NDArray
+) -> NDArray:
+    """Board poses ``T_base_board`` (n, 4, 4) held in front of a camera, as a person would for a stereo
+    calibration: the board's centre at 0.35-0.75 of the camera-target distance, spread over the field of view,
+    tilted up to ±40° and rolled ±30°, printed side towards the camera (the board's z points away from it).
+    ``board_centre`` (3,) is the printed area's centre in the board frame."""
     from scipy.spatial.transform import Rotation
 
     C = T_base_cam_center[:3, 3]
@@ -160,15 +164,39 @@ def _board_views_around(T_base_cam_center: NDArray, target: NDArray, n: int, rng
     dist = float(np.linalg.norm(target - C))
     out = np.empty((n, 4, 4))
     for k in range(n):
-        d = dist * rng.uniform(0.55, 0.8)
-        lateral = R_cam @ np.array([rng.uniform(-0.12, 0.12), rng.uniform(-0.08, 0.08), 0.0]) * d
+        d = dist * rng.uniform(0.35, 0.75)
+        lateral = R_cam @ np.array([rng.uniform(-0.22, 0.22), rng.uniform(-0.15, 0.15), 0.0]) * d
         centre = C + d * R_cam[:, 2] + lateral
         tilt = Rotation.from_rotvec(
-            np.array([rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.5, 0.5)])
+            np.array([rng.uniform(-0.7, 0.7), rng.uniform(-0.7, 0.7), rng.uniform(-0.5, 0.5)])
         ).as_matrix()
         R_board = R_cam @ tilt  # board z along the camera's z: printed face looks back at the camera
-        out[k] = make_T(R_board, centre)
+        out[k] = make_T(R_board, centre - R_board @ board_centre)
     return out
+
+
+def _half_turn_checked(image: NDArray[np.uint8], det: Any, board: Any) -> Any:
+    """Workaround for a half-turned checkerboard order from ``calib.board.detect_board``: its colour test
+    samples four squares at the board's corners and gives up (keeping the order) when one of them lies outside
+    the image. Here every inner square votes: square (a, b) is black iff a + b is even (``calib.board`` docs),
+    so for cols + rows odd a half turn swaps the black and white means."""
+    if getattr(board, "half_turn_ambiguous", True) or not hasattr(board, "cols"):
+        return det
+    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+    ii, jj = np.tile(np.arange(board.cols), board.rows), np.repeat(np.arange(board.rows), board.cols)
+    H, _ = cv2.findHomography(np.column_stack([ii, jj]).astype(np.float64), det.corners.reshape(-1, 2))
+    if H is None:
+        return det
+    a, b = np.meshgrid(np.arange(board.cols - 1), np.arange(board.rows - 1))
+    centres = np.column_stack([a.ravel() + 0.5, b.ravel() + 0.5, np.ones(a.size)]) @ H.T
+    uv = np.round(centres[:, :2] / centres[:, 2:]).astype(int)
+    h, w = gray.shape
+    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
+    vals = gray[uv[inside, 1], uv[inside, 0]].astype(np.float64)
+    black = ((a.ravel() + b.ravel()) % 2 == 0)[inside]
+    if black.all() or not black.any() or vals[black].mean() < vals[~black].mean():
+        return det
+    return replace(det, corners=det.corners[::-1].copy())  # row-major order reversed = the half turn
 
 
 def calibrate_cell(
@@ -176,7 +204,7 @@ def calibrate_cell(
     rng: np.random.Generator | int | None = 0,
     *,
     n_handeye_views: int = 15,
-    n_stereo_views: int = 10,
+    n_stereo_views: int = 12,
     out_dir: str | os.PathLike | None = None,
 ) -> tuple[CellCalibration, CalibrationReport]:
     """Calibrate the simulated cell as a lab would, with the :mod:`calib` package (never the truth).
@@ -186,23 +214,27 @@ def calibrate_cell(
        refined hand-eye calibration (``calibrate_hand_eye``, Tsai-Lenz initialised) from the detected corners.
     2. Stereo pair: a board held at ``n_stereo_views`` poses in front of the rig (``calibrate_stereo``).
     3. Registration (paper Sec. IV-B): ``T_base_stereo = T_base_flange T_flange_cam T_cam_board T_stereo_board^-1``
-       for the floor board, averaged on SE(3) over the eye-in-hand views.
+       for the floor board (its stereo pose from both images, ``calib.registration.stereo_board_pose``), averaged
+       on SE(3) over the eye-in-hand views with outlier rejection (``calib.registration.register_stereo``).
     With ``out_dir``, writes ``handeye.yaml``, ``registration.yaml``, ``wrist.yaml`` (camera_info),
     ``stereo/left.yaml``, ``stereo/right.yaml`` and ``stereo/extrinsics.yaml`` (T_right_left).
     """
     from calib.bench import plan_view_poses, pnp
     from calib.board import BoardNotFoundError, DetectOptions, detect_board
-    from calib.camera import calibrate_camera, calibrate_stereo
+    from calib.camera import CalibrationOptions, calibrate_camera, calibrate_stereo
     from calib.handeye import calibrate_hand_eye
+    from calib.registration import register_stereo, stereo_board_pose
     from robots.sim.cell import NOMINAL_T_FLANGE_CAM
     from robots.sim.scene import BoardPlacement
 
     t0 = time.perf_counter()
     g = np.random.default_rng(rng)
     arm, model = cell.arm, cell.arm.model
-    # OpenCV's sector-based detector: the "classic" path's half-turn fix misorders the floor board seen
-    # obliquely by the stereo pair (a 180 deg registration error on seed 0), "sb" orders it right.
-    det_opt = DetectOptions(method="sb")
+    # OpenCV's classic detector (sub-pixel refined; the sector-based one takes ~0.36 s a view here), with
+    # the half-turn order re-checked by :func:`_half_turn_checked`.
+    det_opt = DetectOptions(method="classic")
+    # k3 stays 0: 10-15 views of one board cannot separate it from k1, k2 (it came out as -1.0 with k2 0.2).
+    cal_opt = CalibrationOptions(flags=cv2.CALIB_FIX_K3)
     bp = cell.board
     if bp is None:
         raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
@@ -224,7 +256,7 @@ def calibrate_cell(
             continue
         img = cell.eye_in_hand.grab().image
         try:
-            det = detect_board(img, board, det_opt)
+            det = _half_turn_checked(img, detect_board(img, board, det_opt), board)
         except BoardNotFoundError:
             continue
         flange.append(arm.flange_pose())
@@ -233,7 +265,7 @@ def calibrate_cell(
     arm.move_joints(q_home)
     if len(flange) < 6:
         raise ValueError(f"the board was seen in only {len(flange)} eye-in-hand views; need at least 6")
-    wrist_cal = calibrate_camera(corners, objp, cell.eye_in_hand.intrinsics.size)
+    wrist_cal = calibrate_camera(corners, objp, cell.eye_in_hand.intrinsics.size, cal_opt)
     wrist = wrist_cal.intrinsics
     T_cam_board = np.stack([pnp(wrist, c, p) for c, p in zip(corners, objp, strict=True)])
     try:
@@ -245,15 +277,33 @@ def calibrate_cell(
     # 2. stereo pair: a board held in front of the rig (the simulator places it; detection is estimated)
     scene0 = cell.scene
     T_bs_true = cell.truth.T_base_stereo  # only to hold the board where the rig can see it
-    held = _board_views_around(T_bs_true, bp.corners_base().mean(axis=0), 4 * n_stereo_views, g)
+    held = _board_views_around(
+        T_bs_true, bp.corners_base().mean(axis=0), 4 * n_stereo_views, g, board.object_points().mean(axis=0)
+    )
     lp, rp, op = [], [], []
+    from robots.camera import project_points
+
+    left_true = cell.stereo.left_intrinsics
+    right_true = cell.stereo.right_intrinsics
+    T_rl_true = cell.truth.T_right_left
     for T_bb in held:
         if len(lp) == n_stereo_views:
             break
+        # The person holding the board keeps it in both views (simulator side: no render for a missed pose).
+        P_left = (inv_T(T_bs_true) @ T_bb @ np.c_[board.object_points(), np.ones(board.n_corners)].T).T[:, :3]
+        if not all(
+            np.all((uv > 20) & (uv < np.array(cam.size) - 20))
+            for uv, cam in (
+                (project_points(left_true, P_left), left_true),
+                (project_points(right_true, P_left @ T_rl_true[:3, :3].T + T_rl_true[:3, 3]), right_true),
+            )
+        ):
+            continue
         cell.scene = replace(scene0, boards=(BoardPlacement(board, T_bb),), cylinders=())
         fr = cell.stereo.grab()
         try:
-            dl, dr = detect_board(fr.left.image, board, det_opt), detect_board(fr.right.image, board, det_opt)
+            dl = _half_turn_checked(fr.left.image, detect_board(fr.left.image, board, det_opt), board)
+            dr = _half_turn_checked(fr.right.image, detect_board(fr.right.image, board, det_opt), board)
         except BoardNotFoundError:
             continue
         if len(dl.corners) != len(dr.corners):
@@ -264,15 +314,16 @@ def calibrate_cell(
     cell.scene = scene0
     if len(lp) < 4:
         raise ValueError(f"the stereo pair saw the held board in only {len(lp)} views; need at least 4")
-    st = calibrate_stereo(lp, rp, op, cell.stereo.left_intrinsics.size)
+    st = calibrate_stereo(lp, rp, op, cell.stereo.left_intrinsics.size, options=cal_opt)
     stereo = st.stereo
 
     # 3. registration with the floor board
     fr = cell.stereo.grab()
-    d_left = detect_board(fr.left.image, board, det_opt)
-    T_stereo_board = pnp(stereo.left, d_left.corners, d_left.object_points)
-    T_base_board = average_T(np.stack(flange) @ T_flange_cam @ T_cam_board)
-    T_base_stereo = T_base_board @ inv_T(T_stereo_board)
+    d_left = _half_turn_checked(fr.left.image, detect_board(fr.left.image, board, det_opt), board)
+    d_right = _half_turn_checked(fr.right.image, detect_board(fr.right.image, board, det_opt), board)
+    T_stereo_board, _ = stereo_board_pose(stereo, d_left.corners, d_right.corners, d_left.object_points)
+    reg = register_stereo(np.stack(flange), T_flange_cam, T_cam_board, T_stereo_board)
+    T_base_stereo = reg.T_base_stereo
 
     cal = CellCalibration(T_flange_cam, T_base_stereo, wrist, stereo, source="estimated on the simulated cell")
     tr = cell.truth
