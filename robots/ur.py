@@ -11,12 +11,15 @@ True on a frozen stream; a protective stop makes ``moveJ`` return False instead 
    there" (refused / unreachable) from "something silent there" before ur_rtde is ever constructed.
    The dashboard server (29999) must greet within the same timeout. Both failures raise
    :class:`~robots.driver.RobotConnectionError` with a message naming the cause, in < 3 s.
-2. **Isolation**: ur_rtde lives in a child process (``multiprocessing`` with ``spawn``), fed through a
-   pipe of small requests. The parent waits on each answer with a timeout and kills the child when
-   it hangs or dies (a segfault shows up as exit code -11); the caller's process stays responsive.
-3. **Health from data, not from flags**: every answer carries the robot's RTDE ``timestamp`` and how
-   long it has not advanced (measured in the child, which samples it every 2 ms). No advance for
+2. **Isolation**: ur_rtde lives in a child process, a fresh ``python -c`` interpreter started with
+   ``subprocess`` (so it never re-runs the caller's script, as ``multiprocessing``'s spawn would), fed small
+   pickled requests through a socket pair. The parent waits on each answer with a timeout and kills the child
+   when it hangs or dies (a segfault shows up as exit code -11); the caller's process stays responsive.
+3. **Health from data, not from flags**: a sampler thread in the child copies the robot state into a shared
+   memory page every millisecond, with the robot's RTDE ``timestamp`` and since when it has not advanced.
+   The parent reads it without a round trip, also while a request is pending. No advance for
    ``stale_cycles`` robot cycles -> :class:`~robots.driver.StaleDataError`; ``isConnected()`` is never used.
+   A sampler that stops publishing (a hung child) or a dead child -> :class:`~robots.driver.RobotConnectionError`.
 4. **Latching**: a stale stream, a dropped link, a dead child, a stopped control script, a protective or
    emergency stop all *latch* a fault: streaming stops, the child is stopped (servoStop/stopJ if it still
    answers) and killed, so ur_rtde's reconnect thread dies with it, and every later command raises
@@ -50,14 +53,20 @@ real-time-priority advice for 500 Hz loops).
 from __future__ import annotations
 
 import contextlib
+import json
 import math
-import multiprocessing as mp
+import mmap
+import multiprocessing.connection as mpc
 import os
 import socket
 import struct
+import subprocess
+import sys
+import tempfile
 import time
 import weakref
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -279,6 +288,15 @@ _N_SLOTS = 26
 _TOOL_BIT0 = 16  # tool digital inputs/outputs are bits 16-17 of actual_digital_input/output_bits
 
 
+def _child_entry() -> None:
+    """``python -c`` entry point of the child: argv = connection fd, state file, host, JSON config."""
+    fd, path, host, cfg = int(sys.argv[1]), sys.argv[2], sys.argv[3], json.loads(sys.argv[4])
+    with open(path, "r+b") as f:
+        mm = mmap.mmap(f.fileno(), 8 * _N_SLOTS)
+    shared = np.ndarray((_N_SLOTS,), dtype=np.float64, buffer=mm)
+    _child_main(mpc.Connection(fd), shared, host, cfg)
+
+
 def _child_main(conn: Any, shared: Any, host: str, cfg: dict[str, Any]) -> None:
     """Body of the ur_rtde process: construct the interfaces, then serve requests until told or orphaned.
 
@@ -401,7 +419,8 @@ def _child_main(conn: Any, shared: Any, host: str, cfg: dict[str, Any]) -> None:
                 return
             else:
                 raise ValueError(f"unknown request {name!r}")
-            last_input = time.monotonic()
+            if name != "tool_out":  # every control command writes input_int_register_0: a watchdog kick
+                last_input = time.monotonic()
             conn.send(("ok", result))
         except Exception as exc:  # noqa: BLE001 - the parent turns it into a typed error
             conn.send(("error", f"{name}: {type(exc).__name__}: {exc}"))
@@ -415,39 +434,53 @@ class _Child:
     """
 
     def __init__(self, host: str, options: UROptions, tool_io: bool = False) -> None:
-        ctx = mp.get_context("spawn")
-        self.shared = ctx.Array("d", _N_SLOTS, lock=False)
-        self.conn, child_conn = ctx.Pipe(duplex=True)
+        # The state page: a small file in /dev/shm (RAM) mapped by both processes, unlinked once both have it.
+        fd, path = tempfile.mkstemp(prefix="ur_rtde-state-", dir="/dev/shm" if os.path.isdir("/dev/shm") else None)
+        try:
+            os.ftruncate(fd, 8 * _N_SLOTS)
+            self._mm = mmap.mmap(fd, 8 * _N_SLOTS)
+        finally:
+            os.close(fd)
+        self.shared = np.ndarray((_N_SLOTS,), dtype=np.float64, buffer=self._mm)
+        ours, theirs = socket.socketpair()
+        self.conn = mpc.Connection(os.dup(ours.fileno()))
+        ours.close()
         cfg = {
             "frequency": options.rtde_frequency_hz,
             "watchdog_hz": options.watchdog_hz,
             "rt_priority": options.rt_priority,
-            "variables": RTDE_VARIABLES + (TOOL_IO_VARIABLES if tool_io else ()),
+            "variables": list(RTDE_VARIABLES + (TOOL_IO_VARIABLES if tool_io else ())),
             "tool_io": tool_io,
         }
-        self.proc = ctx.Process(
-            target=_child_main,
-            args=(child_conn, self.shared, host, cfg),
-            name=f"ur_rtde-{host}",
-            daemon=True,
-        )
-        self.proc.start()
-        child_conn.close()
+        env = dict(os.environ)  # the child imports robots.ur from wherever this process found it
+        root = str(Path(__file__).resolve().parents[1])
+        env["PYTHONPATH"] = root + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        try:
+            self.proc = subprocess.Popen(
+                [sys.executable, "-c", "from robots.ur import _child_entry; _child_entry()",
+                 str(theirs.fileno()), path, host, json.dumps(cfg)],
+                pass_fds=(theirs.fileno(),), env=env, stdin=subprocess.DEVNULL,
+            )  # fmt: skip
+        finally:
+            theirs.close()
         self.host = host
-        self._finalizer = weakref.finalize(self, _kill_process, self.proc)
+        self._finalizer = weakref.finalize(self, _end_process, self.proc, self.conn)
         try:
             self._answer(options.start_timeout_s, "connect", None)
         except RobotError:
             self.kill()
             raise
+        finally:
+            with contextlib.suppress(OSError):
+                os.unlink(path)  # both sides have it mapped (or the child is gone)
 
     def read(self, timeout_s: float) -> tuple[float, float, float, list[float], int, int] | None:
         """(sampled_at, timestamp, ts_since, values[24], safety_bits, status_bits); None before the first sample
         or when no consistent copy could be taken within ``timeout_s`` (a writer stuck mid-write)."""
         deadline = time.monotonic() + timeout_s
         while True:
-            seq = self.shared[_SEQ]
-            vals = self.shared[:]
+            seq = float(self.shared[_SEQ])
+            vals = self.shared.copy()
             if seq == vals[_SEQ] and int(seq) % 2 == 0:
                 if seq == 0:
                     return None
@@ -464,8 +497,9 @@ class _Child:
         return self._answer(timeout_s, req[0], health)
 
     def _died(self, what: str) -> RobotConnectionError:
-        self.proc.join(timeout=0.5)  # it closed the pipe: let it finish dying to read its exit code
-        code = self.proc.exitcode
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout=0.5)  # it closed the pipe: let it finish dying to read its exit code
+        code = self.proc.returncode
         self.kill()
         how = f"signal {-code}" + (" (segfault)" if code == -11 else "") if code and code < 0 else f"code {code}"
         return RobotConnectionError(f"the ur_rtde process for {self.host} died during {what!r} (exit {how})")
@@ -495,24 +529,36 @@ class _Child:
         return msg[1]
 
     def alive(self) -> bool:
-        return self.proc.is_alive()
+        return self.proc.poll() is None
 
     def close(self, timeout_s: float) -> None:
         with contextlib.suppress(RobotError):
             if self.alive():
                 self.request(timeout_s, None, "close")
-        self.proc.join(timeout=0.2)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            self.proc.wait(timeout=0.2)
         self.kill()  # ur_rtde's disconnect() only sleeps; the kernel closes the sockets of a dead process
 
     def kill(self) -> None:
-        self._finalizer()
+        """Kill now (a fault: the child may be hung or racing a reconnect). Garbage collection and interpreter
+        exit instead run the graceful path: "close" (servoStop, stopJ, stopScript), then kill."""
+        if self._finalizer.alive:
+            self._finalizer.detach()
+            _end_process(self.proc, self.conn, graceful=False)
 
 
-def _kill_process(proc: mp.process.BaseProcess) -> None:
+def _end_process(proc: subprocess.Popen, conn: Any, graceful: bool = True) -> None:
+    """Ask the child to stop the arm and its script (when it still answers), then kill it. Runs at most once."""
     with contextlib.suppress(Exception):
-        if proc.is_alive():
+        if graceful and proc.poll() is None:
+            conn.send(("close",))
+            conn.poll(1.0)
+    with contextlib.suppress(Exception):
+        if proc.poll() is None:
             proc.kill()
-        proc.join(timeout=2.0)
+        proc.wait(timeout=2.0)
+    with contextlib.suppress(Exception):
+        conn.close()
 
 
 # --------------------------------------------------------------------------------------------- driver
@@ -833,7 +879,7 @@ class URDriver:
                 SafetyStatus.DISCONNECTED,
                 f"the ur_rtde process for {self.host} "
                 + (
-                    f"died (exit code {self._child.proc.exitcode})"
+                    f"died (exit code {self._child.proc.returncode})"
                     if dead
                     else f"stopped publishing state {st.sample_age_s * 1000:.0f} ms ago (hung)"
                 )

@@ -288,8 +288,8 @@ def test_hung_child_is_detected_and_killed(ur) -> None:
     with pytest.raises(RobotConnectionError, match="hung"):
         d.servo_joints(q, DT)
     assert time.monotonic() - t0 < 1.5  # call timeout 1 s; the shared-state check fires after 0.25 s
-    proc.join(timeout=2.0)
-    assert not proc.is_alive()
+    proc.wait(timeout=2.0)
+    assert proc.poll() is not None
 
 
 @pytest.mark.serial
@@ -411,3 +411,39 @@ def test_tool_io_gripper_arguments_and_binding() -> None:
         ToolIOGripper(open_width=0.01, closed_width=0.02)
     with pytest.raises(RobotError, match="not attached"):
         ToolIOGripper().open()
+
+
+_CALLER = """
+import sys, time
+import numpy as np
+from robots.ur import URDriver, UROptions
+d = URDriver(sys.argv[1], options=UROptions(stale_cycles=25))
+q = d.joint_positions()
+for _ in range(50):
+    d.servo_joints(q, 0.002)
+print("streaming", flush=True)
+time.sleep(30)
+"""
+
+
+@pytest.mark.serial
+def test_when_the_caller_dies_the_child_stops_the_arm_and_the_script(tmp_path) -> None:
+    import subprocess
+    import sys
+
+    with FakeUR(next_host()) as fake:
+        script = tmp_path / "caller.py"
+        script.write_text(_CALLER)
+        caller = subprocess.Popen([sys.executable, str(script), fake.host], stdout=subprocess.PIPE, text=True)
+        try:
+            assert caller.stdout.readline().strip() == "streaming"
+            caller.kill()  # SIGKILL: no cleanup code of the caller runs
+            caller.wait(timeout=5)
+            # The orphaned child notices at once (pipe closed, new parent) and runs servoStop, stopJ, stopScript.
+            assert wait_until(lambda: not fake.state()["program_running"], timeout=2.0)
+            st = fake.state()
+            assert st["commands_seen"].get("255", 0) >= 1  # stopScript, not just the watchdog
+            assert st["commands_seen"].get("16", 0) >= 1  # servoStop
+        finally:
+            if caller.poll() is None:
+                caller.kill()
