@@ -181,8 +181,8 @@ class GraspOptions:
     """Tunables of the sequence (metres, radians unless the name says otherwise).
 
     standoff_m: eye-in-hand camera centre to cylinder axis at the viewpoint.
-    refine_iterations: wrist views after the first one, each re-aimed with the refined axis (0: the paper's
-        single stereo-guided viewpoint).
+    refine_iterations: wrist views after the first one (0: the paper's single stereo-guided viewpoint). The
+        second view is turned about the axis to triangulate it; the third aligns with the triangulated axis.
     refine: how a wrist view refines the axis: "plane" (into the interpretation plane of the projected axis,
         :func:`refine_with_axis_plane`, and with two views their intersection, :func:`triangulate_axis`; needs
         only the lines, not the radius) or "mono" (the full mono pose, Eq. 2, whose distance hinges on the
@@ -207,7 +207,7 @@ class GraspOptions:
     """
 
     standoff_m: float = 0.35
-    refine_iterations: int = 1
+    refine_iterations: int = 2
     refine: str = "plane"
     refine_turn_deg: float = 25.0
     fallback_turns_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
@@ -549,10 +549,14 @@ class GraspSequence:
                 (t, f * self.opt.standoff_m) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)
             ]
             clamp = True
-        else:
+        elif len(self.planes) < 2:
             # A refinement view turned about the axis by a fixed angle: two interpretation planes that meet at
             # that angle triangulate the axis (depth included), which one view cannot.
             turns = [(self.opt.refine_turn_deg, self.opt.standoff_m), (-self.opt.refine_turn_deg, self.opt.standoff_m)]
+            clamp = False
+        else:
+            # The axis is triangulated: align with it from where the camera is (the final, measured view).
+            turns = [(0.0, self.opt.standoff_m), (self.opt.refine_turn_deg, self.opt.standoff_m)]
             clamp = False
         self.view_candidates = []
         for turn, standoff in turns:

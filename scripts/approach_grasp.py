@@ -46,7 +46,7 @@ def _parser() -> argparse.ArgumentParser:
         "--radius-m", type=float, default=0.03, help="cylinder radius (m): the sim's pipe and the mono prior"
     )
     p.add_argument("--standoff-m", type=float, default=0.35, help="eye-in-hand camera to axis distance (m)")
-    p.add_argument("--refine-views", type=int, default=1, help="eye-in-hand refinement views after the first")
+    p.add_argument("--refine-views", type=int, default=2, help="eye-in-hand refinement views after the first")
     p.add_argument("--velocity-scaling", type=float, default=0.5, help="fraction of the joint velocity limits")
     p.add_argument(
         "--water", default="lab-air", help="simulator water preset: lab-air, air, clear, coastal, turbid-lake"

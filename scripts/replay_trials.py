@@ -1,0 +1,129 @@
+#!/usr/bin/env python
+"""Repeated approach-and-grasp trials on the simulated cell: the paper's Table V analogue (Δθ), recorded and
+replayable offline.
+
+Runs N trials (default 15) with randomized cylinder placements on the simulated lab cell, with calibrations
+ESTIMATED on the cell first (hand-eye, stereo pair, registration; or read from the files you give), records
+every trial into --out (stereo pair and wrist images as PNG, one JSON line per trial in trials.jsonl, appended
+as each trial ends), prints Δθ (mean ± std, degrees) next to the paper's 2.09 ± 1.71 deg together with the error
+of every stage against the simulator's truth, and writes a Δθ histogram, an eye-in-hand frame with Δθ drawn
+and the joint trajectories against their limits (PNG).
+
+With --replay DIR it re-runs the wrist perception on the images recorded in DIR with other settings and
+recomputes Δθ offline (no simulator, no arm).
+
+Examples::
+
+    python scripts/replay_trials.py                        # 15 trials, ./seagrasp-trials
+    python scripts/replay_trials.py -n 5 --perception truth --out /tmp/t
+    python scripts/replay_trials.py --replay /tmp/t --view first --bisector
+
+Exit code: 0 when every trial grasped its cylinder (replay: when every image was detected), 1 otherwise,
+2 on bad arguments.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("-n", "--trials", type=int, default=15, help="number of trials (default 15, as in the paper)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the cell, the placements and the noise")
+    p.add_argument(
+        "--out", type=Path, default=Path("seagrasp-trials"), help="recording folder (default ./seagrasp-trials)"
+    )
+    p.add_argument("--perception", choices=("detectors", "truth"), default="detectors",
+                   help="'truth' builds perception from the simulator's truth plus noise (debugging)")  # fmt: skip
+    p.add_argument(
+        "--water", default="lab-air", help="water preset: lab-air (default), air, clear, coastal, turbid-lake"
+    )
+    p.add_argument("--radius-m", type=float, default=0.03, help="pipe radius (m); its diameter must fit 85 mm")
+    p.add_argument("--standoff-m", type=float, default=0.35, help="eye-in-hand camera to axis distance (m)")
+    p.add_argument("--refine-views", type=int, default=2, help="eye-in-hand refinement views after the first")
+    p.add_argument("--calibration-dir", type=Path, default=None,
+                   help="holds handeye.yaml, registration.yaml, wrist.yaml, stereo/ (default: calibrate)")  # fmt: skip
+    p.add_argument("--no-record", action="store_true", help="do not write images and JSON lines")
+    p.add_argument("--replay", type=Path, default=None, help="replay a recorded folder offline instead of running")
+    p.add_argument("--view", choices=("first", "final"), default="final", help="replay: which wrist view")
+    p.add_argument("--bisector", action="store_true", help="replay: Δθ from the image bisector, without K")
+    p.add_argument("--work-width", type=int, default=None, help="replay: detector processing width (px)")
+    return p
+
+
+def _replay(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
+    from approach.trials import PAPER_TABLE_V, replay_trials
+
+    cfg = None
+    if args.work_width is not None:
+        from detect.pipeline import DetectConfig
+
+        cfg = replace(DetectConfig(), work_width=args.work_width)
+    try:
+        rep = replay_trials(
+            args.replay, detect_config=cfg, use_K=not args.bisector, view=0 if args.view == "first" else -1
+        )
+    except FileNotFoundError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    print("| trial | recorded Δθ (deg) | replayed Δθ (deg) |\n| --- | --- | --- |")
+    for k, (a, b) in enumerate(zip(rep.recorded_deg, rep.delta_theta_deg, strict=True)):
+        print(f"| {k} | {a:.3f} | {b:.3f} |")
+    print(f"\nreplayed Δθ ({args.view} view, {'bisector' if args.bisector else 'calibrated K'}): "
+          f"{rep.mean_deg:.2f} ± {rep.std_deg:.2f} deg over {rep.n - rep.not_detected}/{rep.n} detected; "
+          f"paper {PAPER_TABLE_V[0]:.2f} ± {PAPER_TABLE_V[1]:.2f} deg; {rep.seconds:.1f} s")  # fmt: skip
+    return 0 if rep.not_detected == 0 else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    if args.replay is not None:
+        return _replay(args)
+    if args.trials < 1:
+        print("error: --trials must be >= 1", file=sys.stderr)
+        return 2
+    from approach.grasp import GraspOptions
+    from approach.trials import LAB_AIR, TrialsOptions, load_calibration, run_trials
+    from robots.sim.cell import make_lab_cell
+
+    water = LAB_AIR if args.water == "lab-air" else args.water
+    cal = None
+    if args.calibration_dir is not None:
+        d = args.calibration_dir
+        try:
+            cal = load_calibration(d / "handeye.yaml", d / "registration.yaml", d / "wrist.yaml", d / "stereo")
+        except (OSError, ValueError) as e:
+            print(f"error: cannot read the calibration in {d}: {e}", file=sys.stderr)
+            return 2
+    opts = TrialsOptions(
+        perception=args.perception,
+        water=water,
+        radius_m=args.radius_m,
+        record=not args.no_record,
+        grasp=GraspOptions(standoff_m=args.standoff_m, refine_iterations=args.refine_views),
+    )
+    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m)
+    if cal is None:
+        print("calibrating the simulated cell first (hand-eye, stereo pair, registration) ...", file=sys.stderr)
+    rep = run_trials(cell, args.trials, cal, args.seed, args.out, opts, progress=True)
+    if rep.calibration is not None:
+        c = rep.calibration
+        print(f"calibration ({c.seconds:.1f} s): hand-eye {c.handeye_mm:.2f} mm / {c.handeye_deg:.3f} deg, "
+              f"registration {c.registration_mm:.2f} mm / {c.registration_deg:.3f} deg from the truth\n")  # fmt: skip
+    print(rep.table_markdown)
+    for t in rep.trials:
+        if not t.success:
+            print(f"trial {t.index}: {t.message}")
+    print("\nfiles:")
+    for k, v in rep.files.items():
+        print(f"  {k}: {v}")
+    return 0 if rep.successes == rep.n else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
