@@ -155,7 +155,9 @@ def _vec(x: ArrayLike | None, n: int, name: str, default: float = 0.0) -> NDArra
 def _check_extrema(traj: Any, limits: JointLimits, what: str) -> None:
     """Position extrema of a Ruckig trajectory against the joint limits (the pip build ignores them)."""
     for j, b in enumerate(traj.position_extrema):
-        if b.min < limits.lower[j] or b.max > limits.upper[j]:
+        # 1e-9 rad: a rest-to-rest profile ending exactly on a limit reports it to rounding; the samples
+        # themselves are then checked strictly by validate_trajectory.
+        if b.min < limits.lower[j] - 1e-9 or b.max > limits.upper[j] + 1e-9:
             raise LimitError(
                 f"{what}: joint {j} would reach [{b.min:.4f}, {b.max:.4f}] rad, outside its limit "
                 f"[{limits.lower[j]:.4f}, {limits.upper[j]:.4f}] rad; nothing moved"
