@@ -68,6 +68,7 @@ class PSOOptions:
     """Global-best particle swarm (Kennedy & Eberhart 1995) with constriction-like constants."""
 
     n_particles: int = 64
+    topology: str = "ring"  # "ring" (local best) or "global"
     max_generations: int = 150
     inertia: tuple[float, float] = (0.9, 0.4)  # linearly decreasing: explore first, then converge
     c_personal: float = 1.49
@@ -79,6 +80,10 @@ class PSOOptions:
     # Graduated objective: truncation at scale * threshold, the scales in turn (generations split evenly).
     # A wide first stage gives the swarm a basin to find; the last (1.0) is the true criterion.
     search_scales: tuple[float, ...] = (4.0, 2.0, 1.0)
+    # Per stage, weight of the normal guide mean(min((n . c_d)^2 / sin^2(15 deg), 1)): a cylinder's normals are
+    # orthogonal to its axis whatever its position and radius, so this steers the direction early; the last
+    # stage (0) is the pure Eq. (5) objective.
+    normal_guide: tuple[float, ...] = (1.0, 0.3, 0.0)
 
 
 @dataclass(frozen=True)
@@ -92,6 +97,7 @@ class DEOptions:
     recombination: float = 0.7
     subsample: int = 1024
     search_scales: tuple[float, ...] = (4.0, 2.0, 1.0)  # as PSOOptions.search_scales, one DE run per scale
+    normal_guide: tuple[float, ...] = (1.0, 0.3, 0.0)  # as PSOOptions.normal_guide
 
 
 @dataclass(frozen=True)
@@ -430,10 +436,17 @@ def _ransac(P, Pt, Nsample, Nt, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOpti
     return (X[bi, :3], X[bi, 3:6], float(X[bi, 6])), it, it * m + len(top) * n
 
 
-def _msac_cost(P, PP, Nrm, NP, a, d, r, w, thr) -> NDArray:
-    """Truncated quadratic (MSAC) cost of B models, mean over points, in [0, 1]; smooth enough for PSO/DE."""
+def _msac_cost(P, PP, Nrm, NP, a, d, r, w, thr, coarse: float | None = None) -> NDArray:
+    """Truncated quadratic (MSAC) cost of B models, mean over points, in [0, 1]; smooth enough for PSO/DE.
+
+    With ``coarse`` (m), 1 % of a second truncated quadratic at that wide scale is added: far from any cylinder
+    every MSAC cost is exactly 1 (flat, and DE would declare convergence at once); the wide term still ranks them.
+    """
     dists = _batch_distances(P, PP, Nrm, NP, a, d, r, w)
-    return np.mean(np.minimum(dists / thr, 1.0) ** 2, axis=1)
+    cost = np.mean(np.minimum(dists / thr, 1.0) ** 2, axis=1)
+    if coarse is not None:
+        cost = cost + 0.01 * np.mean(np.minimum(dists / coarse, 1.0) ** 2, axis=1)
+    return cost
 
 
 def _bounds(P: NDArray, r_lo: float, r_hi: float) -> NDArray:
@@ -458,25 +471,39 @@ def _pso(cost, bounds, x0, rng, opt: PSOOptions):
     per_stage = max(1, opt.max_generations // len(scales))
     pbest = X.copy()
     gen = evals = 0
-    for stage, scale in enumerate(scales):
+    for stage, (scale, guide) in enumerate(zip(scales, opt.normal_guide, strict=True)):
+        if stage > 0:
+            # New stage: the swarm has contracted on the last objective. Re-launch it (fresh velocities, half the
+            # particles re-scattered in position and radius, keeping their direction) so it can explore again.
+            V = rng.uniform(-1, 1, (k, 5)) * vmax
+            half = rng.random(k) < 0.5
+            X[half, 2:] = lo[2:] + rng.random((int(half.sum()), 3)) * span[2:]
         # The objective changed: re-score the personal bests (and the swarm) under it.
-        f = cost(X, scale)
-        pf = cost(pbest, scale)
+        f = cost(X, scale, guide)
+        pf = cost(pbest, scale, guide)
         evals += 2 * k
         better = f < pf
         pbest[better], pf[better] = X[better], f[better]
         g = int(np.argmin(pf))
         gbest, gf = pbest[g].copy(), float(pf[g])
         stall = 0
-        for _ in range(per_stage):
+        for i in range(per_stage):
             gen += 1
-            frac = gen / (per_stage * len(scales))
+            frac = (i + 1) / per_stage
             inertia = opt.inertia[0] + (opt.inertia[1] - opt.inertia[0]) * frac
             r1, r2 = rng.random((k, 5)), rng.random((k, 5))
-            V = inertia * V + opt.c_personal * r1 * (pbest - X) + opt.c_global * r2 * (gbest - X)
+            if opt.topology == "ring":
+                # lbest PSO: each particle follows the best of itself and its ring neighbours, which keeps
+                # several basins alive far longer than one global best (Kennedy & Mendes 2002).
+                nb = np.stack([np.roll(pf, 1), pf, np.roll(pf, -1)])
+                pick = (np.argmin(nb, axis=0) - 1 + np.arange(k)) % k
+                guide_x = pbest[pick]
+            else:
+                guide_x = gbest
+            V = inertia * V + opt.c_personal * r1 * (pbest - X) + opt.c_global * r2 * (guide_x - X)
             V = np.clip(V, -vmax, vmax)
             X = np.clip(X + V, lo, hi)
-            f = cost(X, scale)
+            f = cost(X, scale, guide)
             evals += k
             better = f < pf
             pbest[better], pf[better] = X[better], f[better]
@@ -495,9 +522,9 @@ def _de(cost, bounds, x0, rng, opt: DEOptions):
     nit = nfev = 0
     per_stage = max(1, opt.max_generations // len(opt.search_scales))
     x = x0
-    for scale in opt.search_scales:
+    for scale, guide in zip(opt.search_scales, opt.normal_guide, strict=True):
         res = differential_evolution(
-            lambda Xt, s=scale: cost(np.atleast_2d(Xt.T), s),
+            lambda Xt, s=scale, g=guide: cost(np.atleast_2d(Xt.T), s, g),
             bounds=[tuple(b) for b in bounds],
             popsize=opt.popsize,
             maxiter=per_stage,
@@ -747,10 +774,16 @@ def fit_cylinder(
         # A truncation wider than about the radius counts the cylinder's inside as inliers and flattens the
         # objective, so the graduated stages never go beyond r_max / 2 (and never below the threshold).
         widest = max(distance_threshold, 0.5 * r_hi)
+        coarse = max(float(bounds[2, 1]) / 2, 10 * distance_threshold)
 
-        def cost(X: NDArray, scale: float = 1.0) -> NDArray:
+        sin2 = math.sin(math.radians(15.0)) ** 2
+
+        def cost(X: NDArray, scale: float = 1.0, guide: float = 0.0) -> NDArray:
             a, d, r = chart.to_model(X)
-            return _msac_cost(Ps, PPs, Ns, NPs, a, d, r, w, min(scale * distance_threshold, widest))
+            c = _msac_cost(Ps, PPs, Ns, NPs, a, d, r, w, min(scale * distance_threshold, widest), coarse)
+            if guide > 0 and Ns is not None:
+                c = c + guide * np.mean(np.minimum(_dot3(Ns, d.astype(np.float32)) ** 2 / sin2, 1.0), axis=1)
+            return c
 
         x0 = None
         if init_model is not None:

@@ -1,0 +1,137 @@
+#!/usr/bin/env python
+"""Benchmark the stereo pose stages side by side, in milliseconds, with ratios.
+
+Rows: block matching on the full rectified frame vs only the target's ROI (the paper saved 15 % per frame);
+reprojection full vs ROI; normals from the organized ROI cloud vs k-NN PCA on the same points; on PCL's mug cloud
+our organized normals vs PCL 1.13's k=50 normals (760 ms) and our RANSAC vs PCL's cylinder stage (55 ms); and the
+three estimators on the stereo-air target clouds (20k points) and on the mug (23843 points), PSO and DE relative to
+RANSAC (the paper's ordering; target >= 10x). Medians over ``--repeat`` runs; OpenCV on one thread.
+
+Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
+folder by the simulator.
+
+Examples:
+  python scripts/bench_pose.py
+  python scripts/bench_pose.py --dataset data/stereo-air --frames 5 --repeat 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from detect.cylinder import fit_cylinder
+from detect.pcd import read_pcd
+from detect.pose_eval import _assign_components, samples_from_dataset
+from detect.stereo import compute_disparity, estimate_normals_knn, organized_normals, reproject_roi
+from detect.stereo_pipeline import StereoConfig, matcher_for_depth_range, roi_cloud
+
+REPO = Path(__file__).resolve().parents[1]
+MUG = REPO / "tests" / "data" / "pcl-mug"
+PCL_MS = {"normals": 760.0, "cylinder": 55.0}
+
+
+def _median_ms(repeat: int, fn, *args, **kwargs) -> float:
+    """Median wall time (ms) of ``fn(*args, **kwargs)`` over ``repeat`` runs."""
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn(*args, **kwargs)
+        ts.append(1e3 * (time.perf_counter() - t0))
+    return float(np.median(ts))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", type=Path, default=None, help="stereo-air dataset dir (default: render 3 pairs)")
+    p.add_argument("--frames", type=int, default=3, help="pairs to use (default: %(default)s)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per measurement, median reported (default: 3)")
+    p.add_argument("--seed", type=int, default=0)
+    args = p.parse_args(argv)
+    if args.frames < 1 or args.repeat < 1:
+        p.error("--frames and --repeat must be >= 1")
+    cv2.setNumThreads(1)
+    tmp = None
+    ds = args.dataset
+    if ds is None:
+        from robots.sim.dataset import write_dataset
+
+        tmp = tempfile.TemporaryDirectory(prefix="bench_pose_")
+        ds = Path(tmp.name)
+        print(f"rendering {args.frames} stereo-air pairs ...", file=sys.stderr)
+        write_dataset(ds, "stereo-air", frames=args.frames, seed=args.seed, progress=False)
+
+    cfg = StereoConfig()
+    rows: dict[str, list[float]] = {k: [] for k in ("bm_full", "bm_roi", "rep_full", "rep_roi", "n_org", "n_knn")}
+    fits: dict[str, list[float]] = {"ransac": [], "pso": [], "de": []}
+    npts = []
+    for s in samples_from_dataset(ds, args.frames):
+        rect = s.rectification
+        L, R = rect.remap(s.left, s.right)
+        opt = matcher_for_depth_range(rect.P2, cfg.depth_range, cfg.block_size)
+        for comp, _j in _assign_components(s, 1500)[:1]:
+            m = cv2.remap(comp.astype(np.uint8) * 255, *rect.maps[0], cv2.INTER_NEAREST) > 127
+            ys, xs = np.nonzero(m)
+            roi = (int(xs.min()) - 16, int(ys.min()) - 16, int(np.ptp(xs)) + 33, int(np.ptp(ys)) + 33)
+            full = compute_disparity(L, R, opt)
+            part = compute_disparity(L, R, opt, roi)
+            rep = args.repeat
+            rows["bm_full"].append(_median_ms(rep, compute_disparity, L, R, opt))
+            rows["bm_roi"].append(_median_ms(rep, compute_disparity, L, R, opt, roi))
+            rows["rep_full"].append(_median_ms(rep, reproject_roi, full, rect.Q, R1=rect.R1))
+            rows["rep_roi"].append(_median_ms(rep, reproject_roi, part, rect.Q, R1=rect.R1))
+            cloud = reproject_roi(part, rect.Q, R1=rect.R1)
+            rows["n_org"].append(_median_ms(rep, organized_normals, cloud.points, step=3, smoothing=4))
+            P, N, _, _ = roi_cloud(L, R, rect, roi, cfg, m)
+            rng = np.random.default_rng(args.seed)
+            if len(P) > cfg.max_points:
+                sel = rng.choice(len(P), cfg.max_points, replace=False)
+                P, N = P[sel], N[sel]
+            npts.append(len(P))
+            rows["n_knn"].append(_median_ms(1, estimate_normals_knn, P, k=20))
+            kw = dict(distance_threshold=0.01, radius_range=(0.01, 0.25), seed=args.seed)
+            for meth in fits:
+                fits[meth].append(_median_ms(rep if meth == "ransac" else 1, fit_cylinder, P, N, meth, **kw))
+
+    med = {k: float(np.median(v)) for k, v in rows.items() if v}
+    fmed = {k: float(np.median(v)) for k, v in fits.items() if v}
+    # PCL's mug cloud.
+    cloud = read_pcd(MUG / "table_scene_mug_stereo_textured.pcd").xyz()
+    mug_org = _median_ms(args.repeat, organized_normals, cloud)
+    dump = np.loadtxt(MUG / "mug_cylinder_stage_input_full.xyzn")
+    Pm, Nm = dump[:, :3], dump[:, 3:]
+    mug_kw = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1), seed=args.seed)
+    mug = {m: _median_ms(args.repeat if m == "ransac" else 1, fit_cylinder, Pm, Nm, m, **mug_kw) for m in fits}
+
+    print(f"Stereo pose stages, ms (median of {args.repeat}; {len(npts)} targets, median {np.median(npts):.0f} points)")
+    print()
+    print("| stage | variant A | ms | variant B | ms | B / A |")
+    print("| --- | --- | --- | --- | --- | --- |")
+
+    def row(stage, a, ta, b, tb):
+        print(f"| {stage} | {a} | {ta:.1f} | {b} | {tb:.1f} | {tb / ta:.2f} |")
+
+    row("block matching (BM, 9 px)", "full frame 640x480", med["bm_full"], "target ROI", med["bm_roi"])
+    row("reprojection", "full frame", med["rep_full"], "target ROI", med["rep_roi"])
+    row("normals (ROI cloud)", "organized (ours)", med["n_org"], "k-NN PCA k=20", med["n_knn"])
+    row("normals, PCL mug 640x480", "organized (ours)", mug_org, "PCL 1.13 k=50 (reported)", PCL_MS["normals"])
+    row("cylinder fit, mug 23843 pts", "RANSAC (ours)", mug["ransac"], "PCL 1.13 RANSAC (reported)", PCL_MS["cylinder"])
+    for m in ("pso", "de"):
+        row(f"cylinder fit, stereo-air {np.median(npts):.0f} pts", "RANSAC", fmed["ransac"], m.upper(), fmed[m])
+        row("cylinder fit, mug 23843 pts", "RANSAC", mug["ransac"], m.upper(), mug[m])
+    saving = 100 * (1 - med["bm_roi"] / med["bm_full"])
+    print()
+    print(f"ROI block matching saves {saving:.0f} % of the full-frame time (the paper: 15 %).")
+    if tmp is not None:
+        tmp.cleanup()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

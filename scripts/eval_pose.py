@@ -1,0 +1,127 @@
+#!/usr/bin/env python
+"""Evaluate cylinder pose estimation from stereo (the paper's Fig. 7 analogue): RANSAC vs PSO vs DE.
+
+For every stereo pair of a simulator ``stereo-air`` dataset (and optionally of the simulated lab cell under
+water) each visible target is cut out (by the true mask, or by the mono detector with ``--roi mono``), turned into
+an ROI-limited cloud with normals and fitted by each method. A fit succeeds when its axis is within 5 deg, its axis
+point within 2 cm of the true axis line and its radius within 5 mm. Prints the table (success rate, error medians
+and 95th percentiles, time per fit) and writes ``pose_eval.md``, ``pose_eval.csv``, ``pose_eval_boxplot.png`` and
+``pose_eval_cloud.png`` (the paper's Fig. 4 analogue) into ``--out`` (one sub-folder per condition).
+
+Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %), 1 otherwise
+(``--no-check``: 0 whenever the evaluation ran), 2 on bad arguments.
+
+Examples:
+  python scripts/eval_pose.py                                  # renders a 60-pair stereo-air set into --out
+  python scripts/eval_pose.py data/stereo-air --max-frames 20  # an existing dataset, first 20 pairs
+  python scripts/eval_pose.py --underwater coastal --underwater-frames 20
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+
+from detect.pose_eval import evaluate_stereo, samples_from_cell  # noqa: E402
+from detect.stereo_pipeline import StereoConfig  # noqa: E402
+
+TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("dataset", nargs="?", type=Path, help="stereo-air dataset dir (default: render one into --out)")
+    p.add_argument("--out", type=Path, default=Path("pose_eval_out"), help="output folder (default: %(default)s)")
+    p.add_argument("--methods", default="ransac,pso,de", help="comma-separated: ransac, pso, de (default: all)")
+    p.add_argument("--max-frames", type=int, default=None, help="use only the first N pairs")
+    p.add_argument("--frames", type=int, default=60, help="pairs to render when no dataset is given (default: 60)")
+    p.add_argument(
+        "--roi",
+        choices=("truth", "mono"),
+        default="truth",
+        help="target region: the true mask (3-D stage alone) or the mono detector (whole stereo path)",
+    )
+    p.add_argument(
+        "--underwater",
+        default=None,
+        metavar="WATER",
+        help="also evaluate the simulated cell under this water preset (clear, coastal, turbid-lake)",
+    )
+    p.add_argument("--underwater-frames", type=int, default=20, help="pairs for --underwater (default: 20)")
+    p.add_argument("--threshold-m", type=float, default=0.01, help="inlier threshold of Eq. 5 (default: 0.01)")
+    p.add_argument("--normal-weight", type=float, default=0.1, help="weight of the angle term (default: 0.1)")
+    p.add_argument("--radius-min-m", type=float, default=0.01, help="smallest radius searched (default: 0.01)")
+    p.add_argument("--radius-max-m", type=float, default=0.25, help="largest radius searched (default: 0.25)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the fits and of a rendered dataset")
+    p.add_argument("--no-check", action="store_true", help="exit 0 even when a success target is missed")
+    args = p.parse_args(argv)
+
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    bad = [m for m in methods if m not in TARGETS]
+    if bad or not methods:
+        p.error(f"unknown method(s) {bad}; choose from {sorted(TARGETS)}")
+    if not 0 < args.radius_min_m < args.radius_max_m:
+        p.error("need 0 < --radius-min-m < --radius-max-m")
+    cfg = StereoConfig(
+        distance_threshold=args.threshold_m,
+        normal_weight=args.normal_weight,
+        radius_range=(args.radius_min_m, args.radius_max_m),
+    )
+    dataset = args.dataset
+    if dataset is None:
+        from robots.sim.dataset import write_dataset
+
+        dataset = args.out / "stereo-air"
+        print(f"rendering {args.frames} stereo-air pairs into {dataset} (resumable) ...", file=sys.stderr)
+        write_dataset(dataset, "stereo-air", frames=args.frames, seed=args.seed)
+    elif not dataset.is_dir():
+        p.error(f"{dataset} is not a directory")
+
+    ok = True
+    runs = [("stereo-air", dataset)]
+    if args.underwater:
+        runs.append(
+            (f"underwater-{args.underwater}", samples_from_cell(args.underwater_frames, args.seed, args.underwater))
+        )
+    for name, frames in runs:
+        try:
+            rep = evaluate_stereo(
+                frames,
+                methods,
+                args.out / name,
+                roi_source=args.roi,
+                max_frames=args.max_frames,
+                config=cfg,
+                seed=args.seed,
+                title=f"{name}: cylinder pose from stereo, ROI {args.roi}",
+            )
+        except ValueError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return 2
+        print(rep.markdown)
+        for f in rep.figures:
+            print(f"wrote {f}")
+        for m, s in rep.summary.items():
+            met = s["success_pct"] >= TARGETS[m]
+            ok &= met or name != "stereo-air"  # the targets are set for stereo-air
+            print(
+                f"{name} {m}: success {s['success_pct']:.1f} % (target {TARGETS[m]:.0f} %) {'ok' if met else 'MISSED'}"
+            )
+        if "ransac" in rep.summary:
+            base = rep.summary["ransac"]["ms_median"]
+            for m in ("pso", "de"):
+                if m in rep.summary:
+                    print(
+                        f"{name} {m} / ransac time per fit: {rep.summary[m]['ms_median'] / base:.1f}x (target >= 10x)"
+                    )
+        print()
+    return 0 if ok or args.no_check else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
