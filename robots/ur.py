@@ -703,16 +703,17 @@ class URDriver:
         options: UROptions | None = None,
         connect: bool = True,
     ) -> None:
-        from robots.kinematics import ArmModel
-
         self.host = _check_host(host)
+        self.options = options if options is not None else UROptions()
+        if connect:
+            probe_controller(self.host, self.options.probe_timeout_s)  # fail fast, before loading the arm model
+        from robots.kinematics import ArmModel  # Pinocchio: 0.4 s to import
         self.model = model if model is not None else ArmModel.ur5()
         if self.model.nq != 6:
             raise ValueError(f"URDriver drives 6-joint arms; the model has {self.model.nq} joints")
         self.model.frame_id(tool_frame)  # ValueError naming the known frames when unknown
         self.tool_frame = tool_frame
         self.workspace = workspace if workspace is not None else WorkspaceLimits()
-        self.options = options if options is not None else UROptions()
         self._gripper: Gripper = gripper if gripper is not None else NullGripper()
         self._tool_io = isinstance(gripper, ToolIOGripper)
         if isinstance(gripper, ToolIOGripper):
