@@ -690,6 +690,9 @@ class URDriver:
     gripper : the gripper, if any; default :class:`NullGripper`.
     options : :class:`UROptions`.
     connect : connect in the constructor (``connect()`` is then a no-op).
+
+    Besides the :class:`~robots.driver.RobotDriver` methods: :meth:`speed_joints` (``speedJ``). Not thread-safe:
+    drive it from one thread (the 500 Hz loop); the ur_rtde process serialises everything it is sent anyway.
     """
 
     def __init__(
@@ -708,6 +711,7 @@ class URDriver:
         if connect:
             probe_controller(self.host, self.options.probe_timeout_s)  # fail fast, before loading the arm model
         from robots.kinematics import ArmModel  # Pinocchio: 0.4 s to import
+
         self.model = model if model is not None else ArmModel.ur5()
         if self.model.nq != 6:
             raise ValueError(f"URDriver drives 6-joint arms; the model has {self.model.nq} joints")
