@@ -33,8 +33,9 @@ class DetectConfig:
     compute_roi: also compute ROI_area and ROI_color (the paper's Table I; not needed for the decision).
     refine: sub-pixel refinement of the lines on the full-resolution image.
     refine_search, refine_halfwidth: search half-widths (full-res pixels) across each line of the first (wide)
-        and last (narrow) of three refinement passes; refine_samples: points per line, averaged in
-        refine_groups runs; edge_reference: ``"inner"``
+        and second (narrow) refinement pass; refine_samples: points per line, averaged in
+        refine_groups runs; max_refine_shift: working-resolution pixels a refined line may move from the
+        segmented region's edge before it is redone with the narrow window only; edge_reference: ``"inner"``
         (edge = steepest change from the object's colour just inside; accurate in air and clear water) or
         ``"outer"`` (outermost strong change from the background's colour; finds a dark limb's edge in turbid
         water but can overshoot onto background texture). See :func:`refine_line`.
@@ -56,6 +57,7 @@ class DetectConfig:
     edge_reference: str = "inner"
     refine_samples: int = 48
     refine_groups: int = 12
+    max_refine_shift: float = 6.0
     max_candidates: int = 3
     min_support: float = 0.6
     max_rms_px: float = 3.0
@@ -323,15 +325,21 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
             half = 0.5 * length / s * dvec
             span = (c_full - half, c_full + half)
             ref = cfg.edge_reference
-            fits = [
-                refine_line(image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, reference=ref)
-                for ln in cand_lines
-            ]
-            # Second pass, narrow, around the first: the first may start several pixels inside a dark limb.
-            fits = [
-                refine_line(image_bgr, f.line, span, cfg.refine_halfwidth, cfg.refine_samples, reference=ref)
-                for f in fits
-            ]
+            centre_h = np.array([*c_full, 1.0])
+            fits = []
+            for ln in cand_lines:
+                # Wide pass (the working-resolution line may be pixels off), then narrow around its result.
+                fit = refine_line(image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, cfg.refine_groups, ref)
+                fit = refine_line(
+                    image_bgr, fit.line, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
+                )
+                # A line that wandered off the segmented region's edge latched onto another edge (seabed
+                # texture): redo it with the narrow window only.
+                if abs(fit.line @ centre_h - ln @ centre_h) > cfg.max_refine_shift / s:
+                    fit = refine_line(
+                        image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
+                    )
+                fits.append(fit)
             cand_lines = np.stack([f.line for f in fits])
             q = _line_quality(fits, cand_lines)
             if not quality:

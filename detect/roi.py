@@ -116,6 +116,8 @@ class ShapeOptions:
         share of the component's longest side, gap in pixels.
     angle_tol_deg: two segments are parallel within this angle (also the angle-histogram bin width).
     min_width: pixels between the two lines. min_aspect: rectangle length / width.
+    min_length_fraction: rectangle length as a share of the image diagonal (a grasp target is not a speck:
+        fish fins and coral edges are short).
     min_fill: share of the rotated rectangle covered by the component (the paper's area test).
     min_inside: share of the component inside the band of the two lines (extended by ``band_margin`` px).
     min_coverage: summed segment length / (2 x rectangle length).
@@ -153,8 +155,9 @@ class ShapeOptions:
     min_segment_fraction: float = 0.25
     max_line_gap: int = 4
     angle_tol_deg: float = 6.0
-    min_width: float = 3.0
+    min_width: float = 5.0
     min_aspect: float = 2.0
+    min_length_fraction: float = 0.12
     min_fill: float = 0.75
     min_inside: float = 0.75
     band_margin: float = 1.5
@@ -625,7 +628,11 @@ def _test_component(
     centre = (float(centre_local[0] + x0), float(centre_local[1] + y0))
     rect = (centre, (float(length), float(width)), float(np.degrees(np.arctan2(direction[1], direction[0]))))
     passed = (
-        fill >= opt.min_fill and inside >= opt.min_inside and aspect >= opt.min_aspect and coverage >= opt.min_coverage
+        fill >= opt.min_fill
+        and inside >= opt.min_inside
+        and aspect >= opt.min_aspect
+        and coverage >= opt.min_coverage
+        and length >= opt.min_length_fraction * float(np.hypot(*image_size))
     )
     seg_img = segs[[s1, s2]] + np.array([x0, y0, x0, y0], dtype=np.float64)
     score = float(fill * inside * coverage * np.count_nonzero(in_rect)) if passed else 0.0

@@ -1,0 +1,114 @@
+"""detect.enhance: the contrast mask and CLAHE on CIELAB L, input validation, and behaviour on real water."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from detect.enhance import EnhanceOptions, check_bgr, contrast_mask, enhance, image_statistics
+from detect.pipeline import detect
+
+
+def _noise_image(seed: int = 0, shape: tuple[int, int] = (120, 160)) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    base = cv2.GaussianBlur(rng.normal(0, 1, shape).astype(np.float32), (0, 0), 4) * 40 + 120
+    img = np.dstack([base * 0.6, base, base * 0.8]) + rng.normal(0, 3, (*shape, 3))
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_contrast_mask_is_the_papers_formula() -> None:
+    L = _noise_image()[:, :, 1]
+    out = contrast_mask(L, ksize=15, gain=1.5)
+    ref = np.clip(np.rint(1.5 * L.astype(float) - 0.5 * cv2.medianBlur(L, 15).astype(float)), 0, 255)
+    # addWeighted rounds once; the reference rounds once: at most one grey level apart.
+    assert np.max(np.abs(out.astype(int) - ref.astype(int))) <= 1
+
+
+def test_downscaled_median_approximates_the_exact_one() -> None:
+    L = _noise_image(1)[:, :, 1]
+    exact = contrast_mask(L, 15, 1.5, downscale=1).astype(int)
+    fast = contrast_mask(L, 15, 1.5, downscale=2).astype(int)
+    # The low-pass differs slightly; the mask subtracts half of it: a few grey levels on smooth content.
+    assert np.mean(np.abs(exact - fast)) < 3.0
+
+
+def test_enhance_changes_lightness_only_and_switches_work() -> None:
+    img = _noise_image(2)
+    off = enhance(img, EnhanceOptions(contrast_mask=False, clahe=False))
+    assert np.array_equal(off, img)
+    out = enhance(img)
+    lab_in = cv2.cvtColor(img, cv2.COLOR_BGR2LAB).astype(int)
+    lab_out = cv2.cvtColor(out, cv2.COLOR_BGR2LAB).astype(int)
+    # Chroma survives the L-only edit up to the BGR round trip's rounding and gamut clipping.
+    assert np.median(np.abs(lab_in[..., 1:] - lab_out[..., 1:])) <= 2
+    assert image_statistics(out).local_contrast > 1.5 * image_statistics(img).local_contrast
+
+
+@pytest.mark.parametrize(
+    ("bad", "match"),
+    [
+        (np.zeros((0, 0, 3), np.uint8), "empty"),
+        (np.full((20, 20, 3), np.nan, np.float32), "NaN"),
+        (np.zeros((20, 20), np.uint8), "grayscale"),
+        (np.zeros((20, 20, 1), np.uint8), "grayscale"),
+        (np.zeros((20, 20, 3), np.float64), "uint8"),
+        (np.zeros((20, 20, 4), np.uint8), "BGRA"),
+        (np.zeros((4, 4, 3), np.uint8), "too small"),
+        ([[1, 2, 3]], "numpy array"),
+    ],
+)
+def test_bad_input_raises_value_error_with_a_message(bad: object, match: str) -> None:
+    with pytest.raises(ValueError, match=match):
+        check_bgr(bad)
+    with pytest.raises(ValueError, match=match):
+        detect(bad)  # type: ignore[arg-type]
+
+
+def test_options_are_validated() -> None:
+    with pytest.raises(ValueError, match="odd"):
+        EnhanceOptions(median_ksize=4)
+    with pytest.raises(ValueError, match="gain"):
+        EnhanceOptions(gain=0.5)
+    with pytest.raises(ValueError, match="CLAHE"):
+        EnhanceOptions(clahe_clip=0.0)
+
+
+EUVP = Path(__file__).parent / "data" / "underwater" / "euvp-samples-funiegan"
+
+
+def _euvp_pairs(root: Path) -> list[tuple[np.ndarray, np.ndarray]]:
+    pairs = []
+    for f in sorted((root / "A").glob("*.jpg")):
+        pairs.append((cv2.imread(str(f)), cv2.imread(str(root / "GTr_A" / f.name))))
+    return pairs
+
+
+def test_real_underwater_photos_gain_local_contrast_keep_colour_and_have_no_target() -> None:
+    pairs = _euvp_pairs(EUVP)
+    assert len(pairs) == 6
+    for raw, good in pairs:
+        s_raw, s_enh, s_good = image_statistics(raw), image_statistics(enhance(raw)), image_statistics(good)
+        # Scattering lowered local contrast: pre-processing restores at least the good reference's level.
+        assert s_enh.local_contrast > 1.5 * s_raw.local_contrast
+        assert s_enh.local_contrast > 0.9 * s_good.local_contrast
+        assert s_enh.rms_contrast >= s_raw.rms_contrast
+        # It edits lightness only: the colour cast is unchanged (within 1 unit of rounding), not "corrected".
+        assert abs(s_enh.colour_cast - s_raw.colour_cast) < 1.0
+        # CLAHE's clip limit keeps clipping negligible.
+        assert s_enh.saturated_fraction < 0.01
+        # No pipe in these photographs.
+        assert not detect(raw).present
+
+
+@pytest.mark.realdata
+def test_detector_says_absent_on_all_23_euvp_photos(shared_data: Path) -> None:
+    root = shared_data / "underwater" / "euvp-samples-funiegan"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    images = [cv2.imread(str(f)) for d in ("A", "GTr_A") for f in sorted((root / d).glob("*.jpg"))]
+    assert len(images) == 46
+    present = [i for i, img in enumerate(images) if detect(img).present]
+    assert present == []
