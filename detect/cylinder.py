@@ -571,7 +571,7 @@ def _refine(P, model, inl, rng, max_points: int = 1000):
     x, lam = x0, 1e-3
     R = residuals(np.vstack([x, x + steps[1:]]))
     cost = float(R[:, 0] @ R[:, 0])
-    for _ in range(20):
+    for _ in range(12):
         J = (R[:, 1:] - R[:, :1]) / h
         JtJ, g = J.T @ J, J.T @ R[:, 0]
         delta = np.linalg.solve(JtJ + lam * np.diag(np.diag(JtJ) + 1e-12), -g)
@@ -611,7 +611,8 @@ def _local_consensus(
     a0, d0, r0 = model
     d0 = d0 / np.linalg.norm(d0)
     dist0 = np.linalg.norm(np.cross(d0, P - a0), axis=1)
-    near = np.flatnonzero(np.abs(dist0 - r0) < thr / max(1.0 - w, 1e-6) + 0.5 * thr)  # only these can become inliers
+    band = np.flatnonzero(np.abs(dist0 - r0) < thr / max(1.0 - w, 1e-6) + 0.5 * thr)  # only these can be inliers
+    near = band
     if near.size > max_points:  # the candidates are compared on one subsample, so its noise mostly cancels
         near = rng.choice(near, max_points, replace=False)
     Q = np.ascontiguousarray(P[near].T, dtype=np.float32)
@@ -649,7 +650,7 @@ def _local_consensus(
         if counts[i, j] > best_count:
             best, best_count = (A[i], D[i], float(radii[j])), int(counts[i, j])
     a, d, _ = best
-    r = _best_radius(P, Nrm, a, d, thr, w)
+    r = _best_radius(P[band], None if Nrm is None else Nrm[band], a, d, thr, w)
     return (a, d, float(np.clip(r, r_lo, r_hi))) if r is not None else best
 
 

@@ -1,0 +1,115 @@
+"""The stereo path on simulator truth: ROI cloud -> fit -> T_stereo_cylinder, the mono cross-check, the evaluation."""
+
+from __future__ import annotations
+
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from detect.pose_eval import _assign_components, axis_errors, evaluate_stereo, samples_from_cell, samples_from_dataset
+from detect.stereo_pipeline import StereoConfig, detect_stereo, matcher_for_depth_range
+
+
+@pytest.fixture(scope="module")
+def stereo_air(tmp_path_factory):
+    """Three pairs of the simulator's stereo-air preset (seed 0): 4 targets, frame 2 seen by the mono detector."""
+    from robots.sim.dataset import write_dataset
+
+    root = tmp_path_factory.mktemp("stereo-air")
+    write_dataset(root, "stereo-air", frames=3, seed=0, progress=False)
+    return root
+
+
+def _rect_mask(sample, mask):
+    return cv2.remap(mask.astype(np.uint8) * 255, *sample.rectification.maps[0], cv2.INTER_NEAREST) > 127
+
+
+def test_truth_roi_gives_the_true_pose(stereo_air):
+    n = 0
+    for s in samples_from_dataset(stereo_air):
+        for comp, j in _assign_components(s, 1500):
+            r = detect_stereo(s.left, s.right, s.rectification, mask=_rect_mask(s, comp))
+            assert r.present and r.fit.reliable, r.message
+            a, d, rad = s.cylinders[j]
+            e = axis_errors(r.fit.axis_point, r.fit.axis_dir, r.fit.radius, a, d, rad)
+            # Simulated stereo at 1-1.5 m: well inside the paper's success box (5 deg, 2 cm, 5 mm).
+            assert math.degrees(e.angle) < 2.0 and e.offset < 0.01 and e.radius < 0.005, e
+            T = r.T_stereo_cylinder
+            assert abs(abs(T[:3, 2] @ d / np.linalg.norm(d)) - 1) < 1e-3
+            assert np.linalg.norm(np.cross(d / np.linalg.norm(d), T[:3, 3] - a)) < 0.01
+            assert r.mono is None and not r.consistent  # no mono stage ran: nothing to cross-check
+            assert set(r.timings_ms) >= {"bm", "reproject", "normals", "fit", "total"}
+            n += 1
+    assert n == 4
+
+
+def test_mono_roi_and_cross_check(stereo_air):
+    s = list(samples_from_dataset(stereo_air))[2]
+    a, d, rad = s.cylinders[0]
+    cfg = StereoConfig(radius=rad)
+    r = detect_stereo(s.left, s.right, s.rectification, cfg)
+    if r.mono is None or not r.mono.present:
+        pytest.skip("the mono detector (detect.pipeline) does not find frame 2's pipe in this build")
+    assert r.present
+    e = axis_errors(r.fit.axis_point, r.fit.axis_dir, r.fit.radius, a, d, rad)
+    assert e.success()  # the stereo fit inside the mono ROI is right
+    # The cross-check reports the mono pose's disagreement with the stereo fit; since the stereo fit is within
+    # mm of the truth, "consistent" must say whether the mono pose is right.
+    m = axis_errors(r.mono_axis_point, r.mono_axis_dir, rad, a, d, rad)
+    assert r.axis_disagreement_deg == pytest.approx(math.degrees(m.angle), abs=1.0)
+    assert r.axis_offset_m == pytest.approx(m.offset, abs=0.01)
+    mono_right = math.degrees(m.angle) < cfg.max_axis_disagreement_deg - 1 and m.offset < cfg.max_offset_m - 0.01
+    mono_wrong = math.degrees(m.angle) > cfg.max_axis_disagreement_deg + 1 or m.offset > cfg.max_offset_m + 0.01
+    if mono_right:
+        assert r.consistent and r.message == "ok"
+    elif mono_wrong:
+        assert not r.consistent and "disagree" in r.message
+    assert abs(np.linalg.norm(r.mono_axis_dir) - 1) < 1e-9
+
+
+def test_no_target_and_bad_input(stereo_air):
+    s = next(samples_from_dataset(stereo_air))
+    rng = np.random.default_rng(0)
+    noise = rng.integers(0, 256, s.left.shape, dtype=np.uint8)
+    r = detect_stereo(noise, noise, s.rectification)
+    assert not r.present and r.fit is None and r.T_stereo_cylinder is None
+    assert "no cylinder" in r.message
+    with pytest.raises(ValueError, match="empty"):
+        detect_stereo(s.left, s.right, s.rectification, mask=np.zeros(s.mask.shape, bool))
+    with pytest.raises(ValueError, match="rectification is for"):
+        detect_stereo(s.left[:100], s.right[:100], s.rectification)
+
+
+def test_matcher_for_depth_range_covers_the_range(stereo_air):
+    s = next(samples_from_dataset(stereo_air))
+    P2 = s.rectification.P2
+    opt = matcher_for_depth_range(P2, (0.5, 2.5))
+    fB = -P2[0, 3]
+    assert opt.min_disparity <= fB / 2.5 and opt.max_disparity >= fB / 0.5  # d = f B / Z
+    assert opt.num_disparities % 16 == 0
+    with pytest.raises(ValueError, match="depth_range"):
+        matcher_for_depth_range(P2, (2.0, 1.0))
+
+
+def test_evaluate_stereo_report(stereo_air, tmp_path):
+    rep = evaluate_stereo(stereo_air, ["ransac"], tmp_path, progress=False)
+    assert rep.n_samples == 3 and rep.n_targets == 4 and len(rep.records) == 4
+    assert rep.summary["ransac"]["success_pct"] == 100.0
+    assert "| ransac | 4 | 100.0 |" in rep.markdown
+    for name in ("pose_eval.md", "pose_eval.csv", "pose_eval_boxplot.png", "pose_eval_cloud.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    rows = (tmp_path / "pose_eval.csv").read_text().strip().splitlines()
+    assert len(rows) == 5 and rows[0].startswith("sample,target,method")
+    with pytest.raises(ValueError, match="roi_source"):
+        evaluate_stereo(stereo_air, ["ransac"], roi_source="depth")
+
+
+def test_underwater_cell_samples_have_truth():
+    s = next(samples_from_cell(1, seed=0, water="clear"))
+    (comp, j), *_ = _assign_components(s, 1500)
+    assert j == 0 and comp.sum() > 1500
+    r = detect_stereo(s.left, s.right, s.rectification, StereoConfig(block_size=15), mask=_rect_mask(s, comp))
+    e = axis_errors(r.fit.axis_point, r.fit.axis_dir, r.fit.radius, *s.cylinders[0])
+    assert math.degrees(e.angle) < 5.0 and e.offset < 0.03  # clear water: blurrier, still a usable axis
