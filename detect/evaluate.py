@@ -482,7 +482,7 @@ def rocking_sequence(
     n: int = 60,
     *,
     range_m: float = 1.5,
-    kind: str = "orange",
+    kind: str | None = "orange",
     water: str = "turbid-lake",
     radius: float = 0.06,
     length: float = 0.8,
@@ -491,10 +491,11 @@ def rocking_sequence(
     """The Table III setting: one pipe on the seabed seen by a camera on a floating support, rocking in roll
     and pitch (4 and 3 deg, 5 s period, 5 Hz capture, as the simulator's ``table2`` preset) at ``range_m``
     from the axis; rendered in memory with the simulator (``robots.sim``) and ``water``. Returns records
-    with in-memory images and exact truth."""
+    with in-memory images and exact truth. ``kind=None`` renders the same seabed and stones without the
+    pipe (negatives). Three stones lie beside the pipe as distractors."""
     from robots.frames import T_from_translation_rotvec, inv_T, make_T
     from robots.sim.render import render
-    from robots.sim.scene import Cylinder, Floor, Scene
+    from robots.sim.scene import Cylinder, Floor, Scene, Stone
     from robots.sim.water import apply_water
 
     g = np.random.default_rng(seed)
@@ -502,8 +503,13 @@ def rocking_sequence(
     from robots.camera import CameraIntrinsics
 
     intr = CameraIntrinsics(K, 640, 480)
-    cyl = Cylinder.on_floor(0.0, 0.0, 0.3, kind=kind, radius=radius, length=length, seed=1)
-    scene = Scene(floor=Floor(texture="seabed", seed=1, color_bgr=(95.0, 145.0, 155.0)), cylinders=(cyl,))
+    cyl = Cylinder.on_floor(0.0, 0.0, 0.3, kind=kind or "orange", radius=radius, length=length, seed=1)
+    stones = tuple(
+        Stone(make_T(np.eye(3), [x, y, 0.02]), (0.06, 0.04, 0.03), (90.0, 100.0, 110.0), seed=j)
+        for j, (x, y) in enumerate([(0.35, 0.25), (-0.4, -0.2), (0.1, -0.45)])
+    )
+    floor = Floor(texture="seabed", seed=1, color_bgr=(95.0, 145.0, 155.0))
+    scene = Scene(floor=floor, cylinders=(cyl,) if kind else (), distractors=stones)
     # Camera above the pipe's centre, 55 deg elevation, looking at it, at range_m from the axis.
     el = math.radians(55.0)
     side = np.cross([0.0, 0.0, 1.0], cyl.axis_dir)
@@ -525,7 +531,10 @@ def rocking_sequence(
         T_cam_base = inv_T(T)
         p = T_cam_base[:3, :3] @ cyl.axis_point + T_cam_base[:3, 3]
         a = T_cam_base[:3, :3] @ cyl.axis_dir
-        out.append(FrameRecord(i, img, r.target_mask, K, kind, p, a, radius, t))
+        if kind is None:
+            out.append(FrameRecord(i, img, r.target_mask, K, None, time_s=t))
+        else:
+            out.append(FrameRecord(i, img, r.target_mask, K, kind, p, a, radius, t))
     return out
 
 

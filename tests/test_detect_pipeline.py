@@ -1,0 +1,142 @@
+"""detect.pipeline and detect.evaluate on rendered frames with exact truth (robots.sim) and drawn pipes."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from detect.evaluate import evaluate_dataset, load_dataset, rocking_sequence, save_worst_grid
+from detect.mono import tangent_lines
+from detect.pipeline import DetectConfig, detect, draw_detection
+
+
+def _iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.count_nonzero(a & b) / max(np.count_nonzero(a | b), 1))
+
+
+def _line_errors(lines: np.ndarray, truth: np.ndarray, at: np.ndarray) -> list[tuple[float, float]]:
+    """(offset px at pixel ``at``, angle deg) of each detected line against the matching true line."""
+    out = []
+    x = np.array([*at, 1.0])
+    for ln in lines:
+        k = int(np.argmax([ln[:2] @ t[:2] for t in truth]))
+        ang = math.degrees(math.acos(min(1.0, float(ln[:2] @ truth[k][:2]))))
+        out.append((float(ln @ x - truth[k] @ x), ang))
+    return out
+
+
+@pytest.fixture(scope="module")
+def air_frames() -> list:
+    return rocking_sequence(3, range_m=1.5, water="air")
+
+
+def test_rendered_pipe_in_air_lines_mask_and_pose(air_frames: list) -> None:
+    for rec in air_frames:
+        det = detect(rec.image, DetectConfig(K=rec.K, radius=rec.radius))
+        assert det.present
+        assert _iou(det.mask, rec.mask) > 0.85  # the silhouette, up to the caps' blur: well above the 0.7 target
+        truth = tangent_lines(rec.axis_point, rec.axis_dir, rec.radius, rec.K)
+        ys, xs = np.nonzero(rec.mask)
+        for off, ang in _line_errors(det.lines, truth, np.array([xs.mean(), ys.mean()])):
+            # Sub-pixel refinement on the full image: a pixel and a degree (the mono target needs ~1 px).
+            assert abs(off) < 1.0
+            assert ang < 1.0
+        assert det.mono is not None
+        assert abs(det.mono.distance - rec.distance) / rec.distance < 0.03  # the 3 % target at 1.5 m
+        x, y, w, h = det.bbox
+        assert det.mask[y : y + h, x : x + w].sum() == det.mask.sum()
+        assert {"enhance", "roi", "shape", "refine", "mono", "total"} <= set(det.timings_ms)
+
+
+def test_rendered_turbid_orange_found_and_empty_seabed_absent() -> None:
+    for rec in rocking_sequence(2, range_m=2.0, water="turbid-lake", kind="orange"):
+        det = detect(rec.image)
+        assert det.present
+        assert _iou(det.mask, rec.mask) > 0.7  # the Table II mask-IoU target
+        assert det.mono is None  # no radius/K configured: no pose
+    for rec in rocking_sequence(2, range_m=2.0, water="turbid-lake", kind=None, seed=3):
+        assert not detect(rec.image).present  # seabed and stones only
+
+
+def test_drawn_pipe_lines_are_sub_pixel() -> None:
+    rng = np.random.default_rng(5)
+    H, W = 480, 640
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 5) * 20
+    img = np.clip(np.array([90.0, 150.0, 170.0]) + bg[..., None] + rng.normal(0, 3, (H, W, 3)), 0, 255)
+    c, ang, length, width = np.array([330.0, 250.0]), 0.4, 360.0, 44.0
+    d, n = np.array([math.cos(ang), math.sin(ang)]), np.array([-math.sin(ang), math.cos(ang)])
+    # Supersampled (4x4) coverage, so the edge is where a true antialiased edge would be.
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    cover = np.zeros((H, W))
+    for dy in sub:
+        for dx in sub:
+            P = np.stack([uu + dx - c[0], vv + dy - c[1]], axis=-1)
+            cover += ((np.abs(P @ d) <= length / 2) & (np.abs(P @ n) <= width / 2)) / 16
+    img = img * (1 - cover[..., None]) + np.array([20.0, 105.0, 235.0]) * cover[..., None]
+    img = np.clip(img, 0, 255).astype(np.uint8)
+    truth = np.array([[n[0], n[1], -(n @ c) + width / 2], [-n[0], -n[1], n @ c + width / 2]])
+    det = detect(img)
+    assert det.present
+    for off, a in _line_errors(det.lines, truth, c):
+        assert abs(off) < 0.5  # sharp synthetic edge: half a pixel
+        assert a < 0.5
+
+
+def test_config_and_overlay() -> None:
+    with pytest.raises(ValueError, match="both"):
+        DetectConfig(radius=0.05)
+    with pytest.raises(ValueError, match="work_width"):
+        DetectConfig(work_width=10)
+    img = np.full((120, 160, 3), 90, np.uint8)
+    det = detect(img, DetectConfig(compute_roi=True))
+    assert not det.present and det.mask is None and det.lines is None and det.bbox is None
+    assert det.roi_area is not None and det.roi_area.shape == (det.work_size[1], det.work_size[0])
+    out = draw_detection(img, det)
+    assert out.shape == img.shape and out is not img
+    assert np.any(out != img)  # the label text
+
+
+def test_evaluate_dataset_written_by_the_simulator(tmp_path: Path) -> None:
+    from robots.sim.dataset import write_dataset
+
+    write_dataset(tmp_path / "t2", "table2", frames=6, progress=False)
+    records = load_dataset(tmp_path / "t2")
+    assert len(records) == 6
+    report = evaluate_dataset(records, progress=False)
+    total = report.counts["total"]
+    assert sum(total.values()) == 6
+    assert sum(r.kind is not None for r in records) == total["TP"] + total["FN"]
+    # The frame outcomes are the pipeline's own decisions against the records' truth.
+    for rec, res in zip(records, report.frames, strict=True):
+        assert res.present == rec.present
+    correct = total["TP"] + total["TN"]
+    assert correct >= 4  # a floor for 6 turbid frames; the 965-frame figures are in scripts/eval_detection.py
+    for name in ("Table I", "Table II", "Table III", "paper"):
+        assert name in report.markdown
+    assert report.table2_csv.splitlines()[0].startswith("target,TP,TN,FP,FN")
+    n = save_worst_grid(records, report, tmp_path / "grid.png")
+    assert (tmp_path / "grid.png").stat().st_size > 1000 or n == 0
+    with pytest.raises(ValueError, match="frames.jsonl"):
+        load_dataset(tmp_path / "missing")
+
+
+def test_eval_script_runs(tmp_path: Path) -> None:
+    import importlib.util
+
+    from robots.sim.dataset import write_dataset
+
+    write_dataset(tmp_path / "t2", "table2", frames=3, progress=False)
+    spec = importlib.util.spec_from_file_location(
+        "eval_detection", Path(__file__).parents[1] / "scripts/eval_detection.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    rc = mod.main([str(tmp_path / "t2"), "--out", str(tmp_path / "out"), "--no-sequence", "--no-progress"])
+    assert rc in (0, 1)  # 1 = targets not met on 3 frames; the run itself succeeded
+    assert (tmp_path / "out" / "tables.md").is_file()
+    assert mod.main([str(tmp_path / "nope"), "--no-progress"]) == 2
