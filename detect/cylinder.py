@@ -817,10 +817,17 @@ def fit_cylinder(
             timings,
         )
 
-    def score(mdl):  # float64, PCL's criterion exactly
+    def score(mdl):  # float64, PCL's criterion exactly: the inliers reported
         return _inliers64(P, Nrm, mdl[0], mdl[1], mdl[2], w, distance_threshold)
 
-    inl = score(model)
+    def score32(mdl):  # float32 (3, M) layout, for the intermediate steps (a few borderline points may differ)
+        dd = mdl[1] / np.linalg.norm(mdl[1])
+        return np.flatnonzero(
+            _batch_distances(P32, PP, N32, NP, mdl[0][None], dd[None], np.array([mdl[2]]), w)[0] < distance_threshold
+        )
+
+    if refine:
+        inl = score32(model)
     if refine and inl.size > 5:
         t1 = time.perf_counter()
         for _ in range(2):
@@ -828,16 +835,16 @@ def fit_cylinder(
             if not (r_lo <= cand[2] <= r_hi):
                 break
             moved = np.linalg.norm(np.cross(cand[1] / np.linalg.norm(cand[1]), model[1] / np.linalg.norm(model[1])))
-            model, inl = cand, score(cand)
+            model, inl = cand, score32(cand)
             if moved < 1e-4:
                 break
         timings["refine"] = 1e3 * (time.perf_counter() - t1)
         t1 = time.perf_counter()
         cand = _local_consensus(P, Nrm, model, distance_threshold, w, rng, r_lo, r_hi)
-        inl_c = score(cand)
-        if inl_c.size > inl.size:
-            model, inl = cand, inl_c
+        if score32(cand).size > inl.size:
+            model = cand
         timings["consensus"] = 1e3 * (time.perf_counter() - t1)
+    inl = score(model)
     return _result(
         model,
         inl,
