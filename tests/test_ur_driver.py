@@ -447,3 +447,32 @@ def test_when_the_caller_dies_the_child_stops_the_arm_and_the_script(tmp_path) -
         finally:
             if caller.poll() is None:
                 caller.kill()
+
+
+@pytest.mark.serial
+def test_emergency_stop_during_a_move_raises_and_latches(ur) -> None:
+    d, fake = ur
+    threading.Timer(0.2, fake.control, args=("emergency_stop",)).start()
+    with pytest.raises(SafetyStopError, match="emergency"):
+        d.move_joints(HOME_Q + np.array([0.8, 0, 0, 0, 0, 0]))
+    assert d.safety_status().value == "emergency_stop"
+    with pytest.raises(FaultLatchedError):
+        d.servo_joints(d._state.q, DT)
+
+
+@pytest.mark.serial
+def test_script_stopped_from_the_dashboard_latches_a_fault(ur) -> None:
+    d, fake = ur
+    with socket.create_connection((fake.host, 29999), timeout=1.0) as dash:
+        dash.recv(256)  # greeting
+        dash.sendall(b"stop\n")  # what the pendant's stop button or another client does
+        assert dash.recv(256).startswith(b"Stopped")
+    with pytest.raises(RobotConnectionError, match="stopped running"):
+        for _ in range(100):  # the next RTDE packages show "program not running": within a few ms
+            d.joint_positions()
+            time.sleep(0.005)
+    with pytest.raises(FaultLatchedError):
+        d.move_joints(HOME_Q)
+    d.rearm()  # re-uploads the control script
+    assert fake.state()["program_running"]
+    d.move_joints(HOME_Q + np.array([0.05, 0, 0, 0, 0, 0]))

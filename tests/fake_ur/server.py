@@ -265,6 +265,7 @@ class FakeController:
         self.frozen = False
         self.program_running = False
         self.protective_stop = False
+        self.emergency_stop = False
         self.script = ""
         self.scripts_received = 0
         self.in_int = [0] * 48
@@ -435,7 +436,8 @@ class FakeController:
             elif n == "robot_status_bits":
                 v = 1 | (2 if self.program_running else 0)  # power on | program running
             elif n == "safety_status_bits":
-                v = 4 if self.protective_stop else 1  # bit 2 protective stop, bit 0 normal mode
+                # bit 0 normal mode, bit 2 protective stop, bits 6-7 robot emergency stop / emergency stopped
+                v = (1 << 6 | 1 << 7) if self.emergency_stop else (4 if self.protective_stop else 1)
             elif n == "runtime_state":
                 v = 2 if self.program_running else 1  # playing / stopped
             elif n == "actual_digital_output_bits":
@@ -562,7 +564,7 @@ class FakeController:
             self.watchdog_tripped += 1
             self._stop_program()  # rtde_set_watchdog(..., "stop"): the program is stopped
             return
-        if self.protective_stop:
+        if self.protective_stop or self.emergency_stop:
             return
         cmd = self.in_int[off]
         regs = self.in_double[off : off + 24]
@@ -695,6 +697,9 @@ class FakeController:
                 self._raise_protective_stop()
             elif cmd == "clear_protective_stop":
                 self.protective_stop = False
+            elif cmd == "emergency_stop":
+                self._raise_protective_stop()  # the arm halts the same way; the bits differ
+                self.protective_stop, self.emergency_stop = False, True
             elif cmd == "drop":
                 for srv in self.listeners:
                     with contextlib.suppress(OSError):
