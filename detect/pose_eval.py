@@ -291,12 +291,18 @@ def plot_cloud_with_cylinder(points: NDArray, fit, path: str | os.PathLike, *, t
     P = np.asarray(points, float)
     inl = np.zeros(len(P), bool)
     inl[fit.inliers[fit.inliers < len(P)]] = True
-    sel = rng.choice(len(P), min(max_points, len(P)), replace=False)
+    # Show the cylinder's neighbourhood only: stray stereo points metres away would shrink it to a dot.
+    d = fit.axis_dir / np.linalg.norm(fit.axis_dir)
+    t_ax = (P - fit.axis_point) @ d
+    radial = np.linalg.norm(np.cross(d, P - fit.axis_point), axis=1)
+    near = (radial < 3 * fit.radius) & (t_ax > fit.extent[0] - 2 * fit.radius) & (t_ax < fit.extent[1] + 2 * fit.radius)
+    idx = np.flatnonzero(near)
+    sel = rng.choice(idx, min(max_points, idx.size), replace=False)
     fig = plt.figure(figsize=(6.4, 5.2))
     ax = fig.add_subplot(projection="3d")
-    ax.scatter(*P[sel][~inl[sel]].T, s=1, c="0.6", label="outliers")
-    ax.scatter(*P[sel][inl[sel]].T, s=1, c="tab:orange", label="inliers")
-    d = fit.axis_dir / np.linalg.norm(fit.axis_dir)
+    out_sel, in_sel = sel[~inl[sel]], sel[inl[sel]]
+    ax.scatter(*P[out_sel].T, s=1, c="0.55", alpha=0.5, label=f"other points ({100 * (1 - fit.fitness):.0f} %)")
+    ax.scatter(*P[in_sel].T, s=2, c="tab:orange", label=f"inliers ({100 * fit.fitness:.0f} %)")
     e1 = np.cross(d, [1.0, 0, 0] if abs(d[0]) < 0.9 else [0, 1.0, 0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(d, e1)
@@ -309,10 +315,11 @@ def plot_cloud_with_cylinder(points: NDArray, fit, path: str | os.PathLike, *, t
     ax.set_xlabel("x [m]")
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
+    ax.view_init(elev=-60, azim=-75)  # roughly the camera's view: x right, y down, z away
     ax.set_title(title or f"{fit.method}: r = {1000 * fit.radius:.1f} mm, fitness {fit.fitness:.2f}")
     ax.legend(loc="upper left", markerscale=6)
     with contextlib.suppress(AttributeError, ValueError):  # equal axes where matplotlib supports it
-        ax.set_box_aspect(np.ptp(P[sel], axis=0))
+        ax.set_box_aspect(np.ptp(np.vstack([P[sel], S.reshape(3, -1).T]), axis=0))
     _atomic_save_fig(fig, path)
     plt.close(fig)
     return path
