@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import matplotlib
@@ -53,6 +54,12 @@ def main(argv: list[str] | None = None) -> int:
         help="also evaluate the simulated cell under this water preset (clear, coastal, turbid-lake)",
     )
     p.add_argument("--underwater-frames", type=int, default=20, help="pairs for --underwater (default: 20)")
+    p.add_argument(
+        "--underwater-block",
+        type=int,
+        default=15,
+        help="BM block size under water, px (default: 15; blur and low texture need larger blocks than air's 9)",
+    )
     p.add_argument("--threshold-m", type=float, default=0.01, help="inlier threshold of Eq. 5 (default: 0.01)")
     p.add_argument("--normal-weight", type=float, default=0.1, help="weight of the angle term (default: 0.1)")
     p.add_argument("--radius-min-m", type=float, default=0.01, help="smallest radius searched (default: 0.01)")
@@ -83,12 +90,17 @@ def main(argv: list[str] | None = None) -> int:
         p.error(f"{dataset} is not a directory")
 
     ok = True
-    runs = [("stereo-air", dataset)]
+    runs = [("stereo-air", dataset, cfg)]
     if args.underwater:
+        uw_cfg = replace(cfg, block_size=args.underwater_block)
         runs.append(
-            (f"underwater-{args.underwater}", samples_from_cell(args.underwater_frames, args.seed, args.underwater))
+            (
+                f"underwater-{args.underwater}",
+                samples_from_cell(args.underwater_frames, args.seed, args.underwater),
+                uw_cfg,
+            )
         )
-    for name, frames in runs:
+    for name, frames, run_cfg in runs:
         try:
             rep = evaluate_stereo(
                 frames,
@@ -96,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
                 args.out / name,
                 roi_source=args.roi,
                 max_frames=args.max_frames,
-                config=cfg,
+                config=run_cfg,
                 seed=args.seed,
                 title=f"{name}: cylinder pose from stereo, ROI {args.roi}",
             )
