@@ -226,6 +226,7 @@ class HandEyeOptions:
     outlier_quantile: float = 0.999
     outlier_px_factor: float = 3.0
     outlier_px_min: float = 1.0
+    corner_clip_sigma: float = 4.0
     reject_outliers: bool = True
     init_methods: tuple[str, ...] = ("tsai", "park", "horaud", "andreff")
     quality_report: bool = True
@@ -658,8 +659,9 @@ def _refine_corners(
     X, Y = X0, Y0
     d = np.zeros((n, 6))
     keep = np.ones(n, bool)
-    for round_ in range(3):
-        mask = keep[sample_of]
+    corner_ok = np.ones(len(uv_all), bool)
+    for round_ in range(4):
+        mask = keep[sample_of] & corner_ok
         r0 = (project(predicted(X, Y, d if model_robot else None)) - uv_all)[mask].ravel()
         sigma_px = max(1.4826 * float(np.median(np.abs(r0))), 1e-3)
         Xb, Yb, db = X, Y, d.copy()
@@ -692,22 +694,27 @@ def _refine_corners(
                 (np.ones(sum(len(r) for r in ri), np.int8), (np.concatenate(ri), np.concatenate(ci))),
                 shape=(n_rows, 12 + 6 * n),
             ).tocsr()
+            # Linear loss here: with the robot corrections scipy's robust losses crawl (thousands of
+            # iterations); robustness comes from dropping corners beyond corner_clip_sigma and outlier samples.
             x0 = np.zeros(12 + 6 * n)
-            sol = least_squares(
-                fun, x0, jac_sparsity=S, loss=opts.loss, f_scale=opts.f_scale, method="trf", x_scale="jac"
-            )
+            sol = least_squares(fun, x0, jac_sparsity=S, method="trf", x_scale="jac")
             d = db + sol.x[12:].reshape(n, 6)
         else:
             sol = least_squares(fun, np.zeros(12), loss=opts.loss, f_scale=opts.f_scale, method="trf")
         X, Y = Xb @ _exp_se3(sol.x[:6], L), Yb @ _exp_se3(sol.x[6:12], L)
-        if not opts.reject_outliers or round_ == 2:
+        if not opts.reject_outliers or round_ == 3:
             break
         rms = per_sample_rms(predicted(X, Y, None))
         thresh = max(opts.outlier_px_factor * float(np.median(rms[keep])), opts.outlier_px_min)
         new_keep = rms <= thresh
-        if new_keep.sum() < 3 or np.array_equal(new_keep, keep):
+        e = np.linalg.norm(project(predicted(X, Y, d if model_robot else None)) - uv_all, axis=1)
+        sig = 1.4826 * float(np.median(e[mask])) / 1.1774  # median of a 2-D Gaussian norm is 1.1774 sigma
+        new_ok = e <= opts.corner_clip_sigma * max(sig, 1e-3)
+        if new_keep.sum() < 3:
             break
-        keep = new_keep
+        if np.array_equal(new_keep, keep) and np.array_equal(new_ok, corner_ok):
+            break
+        keep, corner_ok = new_keep, new_ok
     return X, Y, tuple(int(k) for k in np.flatnonzero(~keep)), per_sample_rms(predicted(X, Y, None))
 
 

@@ -1,0 +1,117 @@
+"""calib.registration on synthetic data with known truth: the paper's chain, SE(3) averaging and outliers,
+the joint stereo board pose, and the AX = ZB route."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.bench import DEFAULT_BOARD, default_intrinsics, project_board
+from calib.camera import StereoCalibration
+from calib.registration import register_stereo, register_stereo_axzb, stereo_board_pose
+from robots.frames import inv_T, make_T, pose_error
+
+T_BASE_STEREO = make_T(Rotation.from_euler("xyz", [-130.0, 2.0, 95.0], degrees=True).as_matrix(), [1.3, 0.05, 0.8])
+T_TOOL_CAM = make_T(Rotation.from_euler("z", 3.0, degrees=True).as_matrix(), [0.0, -0.06, 0.035])
+T_BASE_BOARD = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.45, 0.0])
+
+
+def _views(rng, n):
+    Tg = np.array(
+        [
+            make_T(
+                Rotation.from_euler(
+                    "xyz", [180 + rng.normal(0, 15), rng.normal(0, 15), rng.uniform(-90, 90)], degrees=True
+                ).as_matrix(),
+                [0.45, 0.45, 0.4] + rng.normal(0, 0.05, 3),
+            )
+            for _ in range(n)
+        ]
+    )
+    Tc = inv_T(Tg @ T_TOOL_CAM) @ T_BASE_BOARD
+    Ts = inv_T(T_BASE_STEREO) @ T_BASE_BOARD
+    return Tg, Tc, Ts
+
+
+def test_chain_is_exact_without_noise():
+    Tg, Tc, Ts = _views(np.random.default_rng(0), 5)
+    r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts)
+    e_t, e_r = pose_error(r.T_base_stereo, T_BASE_STEREO)
+    assert e_t < 1e-9 and e_r < 1e-9  # pure composition
+    assert r.samples.shape == (5, 4, 4) and r.dev_mm.max() < 1e-6
+
+
+def test_average_and_spread_with_noise_and_an_outlier():
+    rng = np.random.default_rng(1)
+    Tg, Tc, Ts = _views(rng, 10)
+    Tc = Tc.copy()
+    Tc[:, :3, 3] += rng.normal(0, 5e-4, (10, 3))  # 0.5 mm camera noise per axis
+    Tc[3, :3, 3] += [0.02, 0.0, 0.0]  # one bad observation, 20 mm off
+    r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts)
+    assert r.rejected == (3,)
+    assert pose_error(r.T_base_stereo, T_BASE_STEREO)[0] < 1e-3  # mean of 9 samples with 0.5 mm noise
+    assert np.all(r.std_mm < 1.5) and r.dev_mm[3] > 10.0  # spread reported, the outlier stands out
+
+
+def test_mismatched_inputs_raise():
+    Tg, Tc, Ts = _views(np.random.default_rng(2), 4)
+    with pytest.raises(ValueError, match="robot poses"):
+        register_stereo(Tg[:3], T_TOOL_CAM, Tc, Ts)
+    with pytest.raises(ValueError, match="rotation block"):
+        register_stereo(Tg, np.diag([1.0, 1.0, -1.0, 1.0]), Tc, Ts)
+
+
+def test_stereo_board_pose_uses_both_cameras():
+    """Joint left+right fit: closer to the truth than left-only PnP in depth (board ~1.2 m away, 0.2 px noise)."""
+    intr = default_intrinsics()
+    T_right_left = make_T(Rotation.from_euler("y", -1.0, degrees=True).as_matrix(), [-0.1, 0.0, 0.0])
+    st = StereoCalibration(intr, intr, T_right_left)
+    P = DEFAULT_BOARD.object_points()
+    rng = np.random.default_rng(3)
+    errs_joint, errs_left = [], []
+    for _ in range(15):
+        T = make_T(
+            Rotation.from_euler("xyz", [150 + rng.normal(0, 5), rng.normal(0, 10), 0], degrees=True).as_matrix(),
+            [rng.normal(0, 0.05), rng.normal(0, 0.05), 1.2],
+        )
+        uvl, _ = project_board(intr, T, P)
+        uvr, _ = project_board(intr, T_right_left @ T, P)
+        uvl = uvl + rng.normal(0, 0.2, uvl.shape)
+        uvr = uvr + rng.normal(0, 0.2, uvr.shape)
+        Tj, rms = stereo_board_pose(st, uvl, uvr, P)
+        Tl, _ = stereo_board_pose(st, uvl, None, P)
+        errs_joint.append(pose_error(Tj, T)[0])
+        errs_left.append(pose_error(Tl, T)[0])
+        assert 0.15 < rms < 0.45  # 2-D RMS of the 0.2 px per-axis noise is 0.28 px
+    assert np.mean(errs_joint) < np.mean(errs_left)
+    assert np.mean(errs_joint) < 2e-3  # m
+    with pytest.raises(ValueError, match="shape"):
+        stereo_board_pose(st, uvl, uvr[:10], P)
+
+
+@pytest.mark.parametrize("method", ["shah", "li"])
+def test_axzb_route(method):
+    """Board on the gripper, fixed stereo: exact without noise, and the same answer in mm (unit-free)."""
+    rng = np.random.default_rng(4)
+    T_tool_board = make_T(np.diag([1.0, -1.0, -1.0]), [-0.12, 0.075, 0.01])
+    Tg = np.array(
+        [
+            make_T(Rotation.from_rotvec(rng.normal(0, 0.4, 3)).as_matrix(), [0.7, 0.05, 0.3] + rng.normal(0, 0.08, 3))
+            for _ in range(12)
+        ]
+    )
+    Ts = inv_T(T_BASE_STEREO) @ Tg @ T_tool_board
+    r = register_stereo_axzb(Tg, Ts, method)
+    assert pose_error(r.T_base_stereo, T_BASE_STEREO)[0] < 1e-6
+    assert pose_error(r.T_tool_board, T_tool_board)[0] < 1e-6
+    assert r.residual_mm.max() < 1e-3
+    Tg_mm, Ts_mm = Tg.copy(), Ts.copy()
+    Tg_mm[:, :3, 3] *= 1000
+    Ts_mm[:, :3, 3] *= 1000
+    r_mm = register_stereo_axzb(Tg_mm, Ts_mm, method)
+    assert np.allclose(r_mm.T_base_stereo[:3, 3] / 1000, r.T_base_stereo[:3, 3], atol=1e-6)
+    with pytest.raises(ValueError, match="shah"):
+        register_stereo_axzb(Tg, Ts, "tsai")
+    with pytest.raises(ValueError, match=">= 3"):
+        register_stereo_axzb(Tg[:2], Ts[:2])

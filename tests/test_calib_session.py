@@ -1,0 +1,66 @@
+"""calib.session and calib.io: append-as-taken, crash recovery (torn last line), resume, pose YAML round trip."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import yaml
+
+from calib.io import load_pose_yaml, save_pose_yaml
+from calib.session import Session, as_array
+from robots.frames import T_from_translation_rotvec, pose_error
+
+
+def test_append_and_reopen(tmp_path):
+    s = Session.create(tmp_path / "s", "handeye", {"board": {"type": "checkerboard"}})
+    img = np.zeros((8, 10, 3), np.uint8)
+    img[2, 3] = (1, 2, 3)
+    T = np.eye(4)
+    for k in range(3):
+        assert s.append({"T_base_tool": T, "k": k, "x": np.float64(0.5)}, {"camera": img}) == k
+    again = Session.open(tmp_path / "s", "handeye")
+    assert len(again) == 3 and again.meta["board"]["type"] == "checkerboard"
+    np.testing.assert_array_equal(again.image(again.samples[2], "camera"), img)  # PNG is lossless
+    np.testing.assert_allclose(as_array(again.samples[1]["T_base_tool"], (4, 4)), T)
+
+
+def test_torn_last_line_is_dropped_and_cut(tmp_path):
+    """A crash while writing a sample leaves a partial line: reading ignores it, reopening truncates it, and the
+    next append starts on a clean line."""
+    s = Session.create(tmp_path / "s", "handeye")
+    s.append({"k": 0})
+    s.append({"k": 1})
+    with open(tmp_path / "s" / "samples.jsonl", "a") as f:
+        f.write('{"k": 2, "T_base_tool": [[1, 0')  # the process died here
+    again = Session.open(tmp_path / "s")
+    assert [x["k"] for x in again.samples] == [0, 1]
+    again.append({"k": 2})
+    lines = (tmp_path / "s" / "samples.jsonl").read_text().splitlines()
+    assert len(lines) == 3 and all(line.endswith("}") for line in lines)
+    assert [x["k"] for x in Session.open(tmp_path / "s").samples] == [0, 1, 2]
+
+
+def test_refuses_to_overwrite_and_wrong_kind(tmp_path):
+    Session.create(tmp_path / "s", "handeye").append({"k": 0})
+    with pytest.raises(ValueError, match="--resume"):
+        Session.create(tmp_path / "s", "handeye")
+    with pytest.raises(ValueError, match="registration"):
+        Session.open(tmp_path / "s", "registration")
+    with pytest.raises(ValueError, match="not a recording session"):
+        Session.open(tmp_path / "nothing")
+
+
+def test_pose_yaml_roundtrip(tmp_path):
+    T = T_from_translation_rotvec([0.01, -0.02, 0.05], [0.1, -0.2, 0.3])
+    p = save_pose_yaml(tmp_path / "he.yaml", T, "tool0", "camera", method="refined", residuals_deg=[0.1, 0.2])
+    text = p.read_text()
+    assert "x y z w" in text  # the file says the quaternion order
+    doc = yaml.safe_load(text)
+    assert doc["parent_frame"] == "tool0" and doc["child_frame"] == "camera" and "date" in doc
+    back = load_pose_yaml(p)
+    e_t, e_r = pose_error(back.T, T)
+    assert e_t < 1e-12 and e_r < 1e-9
+    assert back["method"] == "refined"
+    (tmp_path / "bad.yaml").write_text("translation: {x: 1}\n")
+    with pytest.raises(ValueError, match="pose YAML"):
+        load_pose_yaml(tmp_path / "bad.yaml")
