@@ -285,6 +285,7 @@ class FakeController:
         self.conns: list[socket.socket] = []
         self.rtde_streams: list[dict] = []  # per started RTDE connection: sock, recipe, period
         self.input_recipes: list[list[str]] = []
+        self.send_locks: dict[socket.socket, threading.RLock] = {}
         # Tool I/O and a gripper wired to it: tool digital output 0 closes it (fully closed 0.2 s later), tool
         # digital input 0 reports "object held" while it is closed on an object.
         self.tool_do = 0  # bits 0-1
@@ -322,6 +323,7 @@ class FakeController:
         finally:
             with self.lock:
                 self.rtde_streams = [s for s in self.rtde_streams if s["sock"] is not conn]
+                self.send_locks.pop(conn, None)
             with contextlib.suppress(OSError):
                 conn.close()
 
@@ -377,18 +379,14 @@ class FakeController:
                 inputs[rid] = (names, fmt)
                 self.input_recipes.append(names)
                 self._send(conn, "I", struct.pack(">B", rid) + ",".join(types).encode())
-            elif kind == "S":
-                with self.lock:
-                    for s in self.rtde_streams:
-                        if s["sock"] is conn:
-                            s["started"] = True
-                self._send(conn, "S", b"\x01")
-            elif kind == "P":
-                with self.lock:
-                    for s in self.rtde_streams:
-                        if s["sock"] is conn:
-                            s["started"] = False
-                self._send(conn, "P", b"\x01")
+            elif kind in "SP":
+                # The reply must reach the client before (after "P": instead of) any data package.
+                with self._send_lock(conn):
+                    self._send(conn, kind, b"\x01")
+                    with self.lock:
+                        for s in self.rtde_streams:
+                            if s["sock"] is conn:
+                                s["started"] = kind == "S"
             elif kind == "U":
                 rid = body[0]
                 if rid in inputs:
@@ -398,7 +396,12 @@ class FakeController:
             # other package types are ignored, as the controller does
 
     def _send(self, conn: socket.socket, kind: str, payload: bytes) -> None:
-        conn.sendall(struct.pack(">HB", 3 + len(payload), ord(kind)) + payload)
+        with self._send_lock(conn):  # the 500 Hz loop and the request handler share the socket
+            conn.sendall(struct.pack(">HB", 3 + len(payload), ord(kind)) + payload)
+
+    def _send_lock(self, conn: socket.socket) -> threading.RLock:
+        with self.lock:
+            return self.send_locks.setdefault(conn, threading.RLock())
 
     def _apply_inputs(self, names: list[str], values: list) -> None:
         with self.lock:
