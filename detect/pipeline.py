@@ -40,6 +40,8 @@ class DetectConfig:
         ``"outer"`` (outermost strong change from the background's colour; finds a dark limb's edge in turbid
         water but can overshoot onto background texture). See :func:`refine_line`.
     max_candidates: regions (best shape score first) given to the silhouette checks.
+    timer: ``"wall"`` (perf_counter) or ``"cpu"`` (this thread's CPU time: meaningful with one OpenCV thread on
+        a loaded machine) for ``Detection.timings_ms``.
     min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
         of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
         between the two lines); failing them turns the detection into "absent".
@@ -59,6 +61,7 @@ class DetectConfig:
     refine_groups: int = 12
     max_refine_shift: float = 6.0
     max_candidates: int = 3
+    timer: str = "wall"
     min_support: float = 0.6
     max_rms_px: float = 3.0
     min_edge_contrast: float = 2.0
@@ -161,38 +164,31 @@ def refine_line(
     steps: list[float] = []
     inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
     outer_sel = offsets <= offsets[0] + 2.0  # the background's colour, at the outer end
+    if reference == "inner":
+        return _refine_inner(prof, ok, base, offsets, n, inner_sel, groups, m, line)
     for g in range(groups):
         rows = np.arange(g * m, (g + 1) * m)
         rows = rows[ok[rows]]
         if len(rows) < max(2, m // 2):
             continue
         mean = prof[rows].mean(axis=0)  # (O, C)
-        if reference == "outer":
-            # Distance to the background's colour rises at the silhouette, going inwards; a pipe's dark limb
-            # can make the lit/shadow boundary further in the stronger edge, so take the OUTERMOST strong rise.
-            ref = mean[outer_sel].mean(axis=0)
-            dist = np.sqrt(np.sum((mean - ref) ** 2, axis=1))
-            deriv = np.diff(dist)
-            start = int(np.count_nonzero(outer_sel))
-            peak = float(deriv[start:].max()) if len(deriv) > start else 0.0
-            if peak <= 0:
-                continue
-            j = -1
-            for i in range(max(start, 1), len(deriv) - 1):
-                if deriv[i] >= 0.35 * peak and deriv[i] >= deriv[i - 1] and deriv[i] >= deriv[i + 1]:
-                    j = i
-                    break
-            if j < 0:
-                continue
-            step = float(dist[-4:].mean())
-        else:
-            ref = mean[inner_sel].mean(axis=0)
-            dist = np.sqrt(np.sum((mean - ref) ** 2, axis=1))
-            deriv = -np.diff(dist)  # > 0 where the distance drops going inwards
-            j = int(np.argmax(deriv))
-            if j == 0 or j == len(deriv) - 1 or deriv[j] <= 0:
-                continue
-            step = float(dist[: max(j - 2, 1)].mean())
+        # Distance to the background's colour rises at the silhouette, going inwards; a pipe's dark limb
+        # can make the lit/shadow boundary further in the stronger edge, so take the OUTERMOST strong rise.
+        ref = mean[outer_sel].mean(axis=0)
+        dist = np.sqrt(np.sum((mean - ref) ** 2, axis=1))
+        deriv = np.diff(dist)
+        start = int(np.count_nonzero(outer_sel))
+        peak = float(deriv[start:].max()) if len(deriv) > start else 0.0
+        if peak <= 0:
+            continue
+        j = -1
+        for i in range(max(start, 1), len(deriv) - 1):
+            if deriv[i] >= 0.35 * peak and deriv[i] >= deriv[i - 1] and deriv[i] >= deriv[i + 1]:
+                j = i
+                break
+        if j < 0:
+            continue
+        step = float(dist[-4:].mean())
         ym, y0, yp = deriv[j - 1], deriv[j], deriv[j + 1]
         den = ym - 2 * y0 + yp
         frac = 0.5 * (ym - yp) / den if den < 0 else 0.0
@@ -202,7 +198,51 @@ def refine_line(
     support = len(pts) / groups
     if len(pts) < 3:
         return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
-    P = np.array(pts)
+    return _fit_points(np.array(pts), n, support, np.array(steps))
+
+
+def _refine_inner(
+    prof: NDArray[np.float32],
+    ok: NDArray[np.bool_],
+    base: NDArray[np.float64],
+    offsets: NDArray[np.float64],
+    n: NDArray[np.float64],
+    inner_sel: NDArray[np.bool_],
+    groups: int,
+    m: int,
+    line: NDArray[np.float64],
+) -> LineFit:
+    """The ``reference="inner"`` edge search of :func:`refine_line`, vectorised over the groups."""
+    G, n_off, C = groups, prof.shape[1], prof.shape[2]
+    okg = ok[: G * m].reshape(G, m).astype(np.float32)
+    cnt = okg.sum(axis=1)
+    mean = (prof[: G * m].reshape(G, m, n_off, C) * okg[:, :, None, None]).sum(axis=1) / np.maximum(cnt, 1)[
+        :, None, None
+    ]
+    inner = mean[:, inner_sel].mean(axis=1)  # (G, C)
+    dist = np.sqrt(np.sum((mean - inner[:, None, :]) ** 2, axis=2))  # (G, n_off)
+    deriv = -np.diff(dist, axis=1)  # > 0 where the distance drops going inwards
+    j = np.argmax(deriv, axis=1)
+    gi = np.arange(G)
+    valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[gi, j] > 0)
+    jc = np.clip(j, 1, n_off - 3)
+    ym, y0, yp = deriv[gi, jc - 1], deriv[gi, jc], deriv[gi, jc + 1]
+    den = ym - 2 * y0 + yp
+    frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+    off = offsets[0] + 0.25 * (jc + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
+    centres = (base[: G * m].reshape(G, m, 2) * okg[:, :, None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
+    P = centres + off[:, None] * n[None, :]
+    csum = np.cumsum(dist, axis=1)
+    upto = np.maximum(jc - 2, 1)
+    steps = csum[gi, upto - 1] / upto  # mean distance outside the edge: the colour step
+    P, steps = P[valid], steps[valid]
+    support = float(valid.sum()) / G
+    if len(P) < 3:
+        return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
+    return _fit_points(P, n, support, steps)
+
+
+def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
     # Huber line fit: a group that locked onto a stone or a snow flake must not tilt the line.
     vx, vy, px, py = cv2.fitLine(P.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     c = np.array([px, py], dtype=np.float64)
@@ -284,13 +324,15 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
 
     Raises ``ValueError`` for an empty, non-uint8, grayscale or non-finite image.
     """
-    t_start = time.perf_counter()
-    image_bgr = check_bgr(image_bgr)
     cfg = config or DetectConfig()
+    # Wall time by default; CPU time of this thread for benchmarks on a shared machine (with one OpenCV thread).
+    clock = time.thread_time if cfg.timer == "cpu" else time.perf_counter
+    t_start = clock()
+    image_bgr = check_bgr(image_bgr)
     H, W = image_bgr.shape[:2]
     timings: dict[str, float] = {}
 
-    t = time.perf_counter()
+    t = clock()
     if cfg.work_width is not None and cfg.work_width < W:
         s = cfg.work_width / W
         work = cv2.resize(image_bgr, (cfg.work_width, max(int(round(H * s)), 8)), interpolation=cv2.INTER_AREA)
@@ -298,20 +340,20 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     else:
         s, work = 1.0, image_bgr
     enhanced = enhance(work, cfg.enhance)
-    timings["enhance"] = (time.perf_counter() - t) * 1e3
+    timings["enhance"] = (clock() - t) * 1e3
 
-    t = time.perf_counter()
+    t = clock()
     area = color = None
     if cfg.compute_roi:
         area = roi_area(quantize_hue(enhanced, cfg.roi.hue_levels), cfg.roi.hue_levels, cfg.roi.max_fraction)
         color = roi_color(enhanced, cfg.roi.target_colors_bgr, cfg.roi.color_threshold)
-    timings["roi"] = (time.perf_counter() - t) * 1e3
+    timings["roi"] = (clock() - t) * 1e3
 
-    t = time.perf_counter()
+    t = clock()
     shape = roi_shape(enhanced, cfg.shape)
-    timings["shape"] = (time.perf_counter() - t) * 1e3
+    timings["shape"] = (clock() - t) * 1e3
 
-    t = time.perf_counter()
+    t = clock()
     mask = lines = bbox = segments = None
     quality: dict[str, float] = {}
     chosen = None
@@ -354,9 +396,9 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
         if mask.any():
             x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             bbox = (int(x), int(y), int(bw), int(bh))
-    timings["refine"] = (time.perf_counter() - t) * 1e3
+    timings["refine"] = (clock() - t) * 1e3
 
-    t = time.perf_counter()
+    t = clock()
     pose = None
     if lines is not None and cfg.radius is not None and cfg.K is not None:
         (cu, cv_), _, _ = chosen.rect
@@ -365,8 +407,8 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
             pose = mono_pose(lines, cfg.K, cfg.radius, interior_uv=interior)
         except ValueError:
             pose = None  # degenerate geometry for this frame: report the detection without a pose
-    timings["mono"] = (time.perf_counter() - t) * 1e3
-    timings["total"] = (time.perf_counter() - t_start) * 1e3
+    timings["mono"] = (clock() - t) * 1e3
+    timings["total"] = (clock() - t_start) * 1e3
     return Detection(
         present=bool(lines is not None),
         mask=mask,

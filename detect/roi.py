@@ -73,7 +73,7 @@ class RoiOptions:
     hue_levels: int = 16
     max_fraction: float = 0.5
     min_pixels: int = 20
-    color_threshold: float = 20.0
+    color_threshold: float = 12.0
     target_colors_bgr: tuple[tuple[int, int, int], ...] = (ORANGE_BGR, GRAY_BGR)
 
     def __post_init__(self) -> None:
@@ -110,7 +110,8 @@ class ShapeOptions:
         (0: off, as in the paper).
     tol: stop when no centre moves more than this (feature units; a bin is 4-8 units wide).
     max_iter, seed: Lloyd iterations and the seed of the k-means++ initialisation.
-    open_ksize: opening of each cluster mask before connected components (0 disables).
+    open_ksize: opening of each cluster mask before connected components (0 disables); close_ksize: closing
+        before it (0 disables).
     min_area_fraction, max_area_fraction: candidate component area bounds (share of the image).
     hough_threshold, min_segment_fraction, max_line_gap: ``cv2.HoughLinesP`` votes, minimum segment length as a
         share of the component's longest side, gap in pixels.
@@ -149,6 +150,7 @@ class ShapeOptions:
     tol: float = 0.5
     seed: int = 0
     open_ksize: int = 3
+    close_ksize: int = 0
     min_area_fraction: float = 0.002
     max_area_fraction: float = 0.4
     hough_threshold: int = 10
@@ -284,10 +286,13 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     ``neutral_hue``. ``"hs"`` (ours): ``(S cos h, S sin h)`` in ``color_bins`` levels each over -256..256:
     shading-invariant like hue, continuous through gray (where hue is undefined), and it separates a
     saturated orange from a yellowish sand that hue alone puts a few units apart. ``"lab"``: CIELAB a, b
-    (not shading-invariant: a pipe's shadowed side leaves its cluster). Gradient: ``feature_bins`` levels spanning
-    ``grad_weight`` x 180 (hue) or x 100 (lab) feature units, saturating at ``grad_max``.
+    (not shading-invariant: a pipe's shadowed side leaves its cluster). ``"residual"`` (ours, default): see
+    ``_residual_features``. Gradient: ``feature_bins`` levels spanning ``grad_weight`` x 180 (hue) or x 100
+    (hs, lab) feature units, saturating at ``grad_max``; left out when ``grad_weight`` is 0.
     """
     opt = options or ShapeOptions()
+    if opt.color_feature == "residual" and opt.grad_weight <= 0:
+        return _residual_features(image_bgr, None, opt)  # no gradient feature: skip HSV and Sobel
     hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
     # A 3x3 blur first: pre-processing sharpens sensor noise, which would otherwise look like edges.
     gray = cv2.blur(hsv[:, :, 2], (3, 3)) if opt.grad_blur else hsv[:, :, 2]
@@ -345,7 +350,7 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     return Features(F, (nc, nc, nb), (q, q, gs), (False, False, False), 2)
 
 
-def _residual_features(image_bgr: NDArray[np.uint8], grad: NDArray[np.uint8], opt: ShapeOptions) -> Features:
+def _residual_features(image_bgr: NDArray[np.uint8], grad: NDArray[np.uint8] | None, opt: ShapeOptions) -> Features:
     """CIELAB (L, a, b) minus the local background, in robust z-scores (ours, ``color_feature="residual"``).
 
     The background is a median over ``background_px`` (computed on a copy shrunk 4x): it follows the water
@@ -377,7 +382,7 @@ def _residual_features(image_bgr: NDArray[np.uint8], grad: NDArray[np.uint8], op
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
-    if opt.grad_weight > 0:
+    if opt.grad_weight > 0 and grad is not None:
         gs = opt.grad_weight * 2 * opt.residual_clip / (opt.feature_bins - 1)
         F = np.dstack([chans[1], chans[2], chans[0], grad])
         return Features(F, (nc, nc, nc, opt.feature_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient)
@@ -690,25 +695,55 @@ def roi_shape(
     min_area = opt.min_area_fraction * h * w
     max_area = opt.max_area_fraction * h * w
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.open_ksize, opt.open_ksize)) if opt.open_ksize else None
+    ck = opt.close_ksize
+    close_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ck, ck)) if ck else None
     candidates: list[ShapeCandidate] = []
+    sizes = np.bincount(labels.ravel() + 1, minlength=len(centres) + 1)[1:]  # pixels per cluster (-1 skipped)
+    # Windows to label in: the whole image or, when only salient pixels were clustered, the boxes of the
+    # salient regions big enough to hold a candidate (every group's region lies inside one of them).
+    windows: list[tuple[int, int, int, int, int]] = [(0, 0, w, h, -1)]
+    ccu = None
+    if feat.salient is not None:
+        pad = 2 + max(opt.open_ksize, ck)
+        nu, ccu, su, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
+        windows = []
+        for i in np.flatnonzero(su[:, cv2.CC_STAT_AREA] >= min_area):
+            if i == 0:
+                continue
+            x, y, bw, bh = (int(v) for v in su[i, :4])
+            windows.append((max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h), int(i)))
+    seen: set[tuple[int, ...]] = set()
     for c, members in enumerate(groups):
-        mask = np.isin(labels, members).view(np.uint8) if len(members) > 1 else (labels == members[0]).view(np.uint8)
-        if roi is not None:
-            mask &= roi.view(np.uint8)
-        if kernel is not None:
-            mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-        n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
-        areas = stats[:, cv2.CC_STAT_AREA]
-        keep = np.flatnonzero((areas >= min_area) & (areas <= max_area))
-        for i in keep[keep > 0]:
-            x, y, bw, bh, area = (int(v) for v in stats[i])
-            crop = (cc[y - 1 if y else 0 : y + bh + 1, x - 1 if x else 0 : x + bw + 1] == i).astype(np.uint8)
-            ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
-            crop = np.pad(crop, 1)
-            cand = _test_component(crop, (ox - 1, oy - 1), area, c, len(candidates), opt, (w, h))
-            if cand.passed:
-                cand = replace(cand, region=crop.astype(bool))
-            candidates.append(cand)
+        key = tuple(sorted(members))
+        if key in seen or sizes[list(members)].sum() < min_area:
+            continue  # a duplicate group, or too few pixels for any candidate: skip its labelling
+        seen.add(key)
+        for wx0, wy0, wx1, wy1, ui in windows:
+            sub = labels[wy0:wy1, wx0:wx1]
+            mask = np.isin(sub, members) if len(members) > 1 else sub == members[0]
+            if ccu is not None:
+                mask &= ccu[wy0:wy1, wx0:wx1] == ui
+            mask = mask.view(np.uint8)
+            if roi is not None:
+                mask &= roi[wy0:wy1, wx0:wx1].view(np.uint8)
+            if close_kernel is not None:
+                # Bridge a pipe's lit and shadowed strips: its middle can be as bright as the background.
+                mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, close_kernel)
+            if kernel is not None:
+                mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
+            n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            areas = stats[:, cv2.CC_STAT_AREA]
+            keep = np.flatnonzero((areas >= min_area) & (areas <= max_area))
+            for i in keep[keep > 0]:
+                x, y, bw, bh, area = (int(v) for v in stats[i])
+                ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
+                crop = (cc[oy : y + bh + 1, ox : x + bw + 1] == i).astype(np.uint8)
+                crop = np.pad(crop, 1)
+                origin = (wx0 + ox - 1, wy0 + oy - 1)
+                cand = _test_component(crop, origin, area, c, len(candidates), opt, (w, h))
+                if cand.passed:
+                    cand = replace(cand, region=crop.astype(bool))
+                candidates.append(cand)
     ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: -c.score))
     best = ranked[0] if ranked else None
     mask = None

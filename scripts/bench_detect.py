@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -77,7 +76,11 @@ def main(argv: list[str] | None = None) -> int:
     if not frames:
         print("error: no frames", file=sys.stderr)
         return 2
-    variants = {"paper-faithful": paper_config(), "ours": DetectConfig(compute_roi=False)}
+    timer = "cpu" if args.threads == 1 else "wall"
+    variants = {
+        "paper-faithful": replace(paper_config(), timer=timer),
+        "ours": DetectConfig(compute_roi=False, timer=timer),
+    }
     stages = ("enhance", "shape", "refine", "mono", "total")
     med: dict[str, dict[str, float]] = {}
     found: dict[str, int] = {}
@@ -87,18 +90,16 @@ def main(argv: list[str] | None = None) -> int:
         hits = 0
         for i in range(n_runs):
             img, K, r = frames[i % len(frames)]
-            t0 = time.perf_counter()
             det = detect(img, replace(cfg, K=K, radius=r))
-            wall = (time.perf_counter() - t0) * 1e3
-            for s in stages[:-1]:
+            for s in stages:
                 times[s].append(det.timings_ms.get(s, 0.0))
-            times["total"].append(wall)
             hits += det.present
         med[name] = {s: float(np.median(v)) for s, v in times.items()}
         found[name] = hits
         print(f"{name}: {n_runs} runs, detected in {hits}/{n_runs}", file=sys.stderr)
     h, w = frames[0][0].shape[:2]
-    print(f"ms per stage, median, {w}x{h}, {args.threads} OpenCV thread(s)\n")
+    clock = "CPU time of the thread" if timer == "cpu" else "wall time"
+    print(f"ms per stage ({clock}), median, {w}x{h}, {args.threads} OpenCV thread(s)\n")
     print("| stage | paper-faithful ms | ours ms | ratio (paper-faithful / ours) | paper (i7-3770) ms |")
     print("|---|---|---|---|---|")
     for s in stages:
