@@ -152,7 +152,7 @@ class UROptions:
     """
 
     probe_timeout_s: float = 1.0
-    start_timeout_s: float = 15.0
+    start_timeout_s: float = 10.0
     call_timeout_s: float = 1.0
     sampler_timeout_s: float = 0.25
     rtde_frequency_hz: float = 500.0
