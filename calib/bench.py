@@ -598,15 +598,15 @@ def record_handeye_sim(
     n_poses: int,
     plan_seed: int,
     *,
-    robot_noise_rad: float = 5e-5,
+    robot_noise_rad: float = 1.1e-4,
     progress: bool = False,
 ) -> CaptureStats:
     """Record (or, for a reopened session, continue) a hand-eye session on the cell.
 
     The plan is regenerated from ``plan_seed`` (deterministic), and plan entries already in the session are
     skipped, so a resumed session ends with the same poses an uninterrupted one would have.
-    ``robot_noise_rad`` (rad per joint, the arm's tracking noise) models repeatability (5e-5 rad gives
-    ~0.05-0.1 mm at the flange).
+    ``robot_noise_rad`` (rad per joint, the arm's tracking noise on the reported joints) models the robot's
+    repeatability: 1.1e-4 rad gives ~0.1 mm RMS at the flange near the home pose.
     """
     board = cell.board.board  # type: ignore[attr-defined]
     intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
@@ -659,7 +659,7 @@ def run_handeye_sim(
     rng: np.random.Generator | None = None,
     out_dir: object | None = None,
     *,
-    robot_noise_rad: float = 5e-5,
+    robot_noise_rad: float = 1.1e-4,
     progress: bool = False,
     options: HandEyeOptions | None = None,
 ) -> HandEyeRun:

@@ -30,7 +30,7 @@ Oleari et al., MARIS (the paper this project follows), Table IV: repeatability o
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
@@ -822,7 +822,9 @@ def calibrate_hand_eye(
     ``options.init_methods``) with the smallest median residual, refined by robust nonlinear least squares
     over the board poses (scipy ``least_squares``, soft-L1 loss, residuals in units of their robust spread),
     and then, when ``corners`` (N arrays (M_i, 2) px), ``object_points`` ((M, 3) shared or N arrays (M_i, 3),
-    board frame) and ``intrinsics`` are given, over the corner reprojection error. Outlier samples are
+    board frame) and ``intrinsics`` are given, by a bundle adjustment over the corner reprojection errors
+    that also estimates small corrections of the reported robot poses under a repeatability prior
+    (:func:`_refine_corners`; corners beyond ``corner_clip_sigma`` are dropped). Outlier samples are
     rejected (``result.rejected``) and the problem re-solved without them.
 
     Raises ``ValueError`` for degenerate motion sets (see :func:`motion_quality`) unless ``options.check``
@@ -871,5 +873,5 @@ def compare_methods(
     q = motion_quality(T_base_tool, T_cam_target, opts)
     if opts.check:
         check_motions(q)
-    quiet = HandEyeOptions(**{**opts.__dict__, "check": False})
+    quiet = replace(opts, check=False)
     return {m: calibrate_hand_eye(T_base_tool, T_cam_target, m, options=quiet, **kwargs) for m in methods}

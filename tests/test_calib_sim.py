@@ -26,7 +26,7 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
     cell = make_lab_cell(seed=1)
     run = run_handeye_sim(cell, 12, rng=np.random.default_rng(5), out_dir=tmp_path)
     assert run.capture.recorded == 12
-    assert run.error_mm < 0.5 and run.error_deg < 0.05  # the target (rendered corners, 0.05 mm robot)
+    assert run.error_mm < 0.5 and run.error_deg < 0.05  # the target (rendered corners, 0.1 mm robot)
     doc = load_pose_yaml(run.files["yaml"])
     assert doc["parent_frame"] == "tool0" and doc["child_frame"] == "camera" and doc["method"] == "refined"
     assert pose_error(doc.T, cell.truth.T_flange_cam)[0] < 0.5e-3
