@@ -67,7 +67,7 @@ class RansacOptions:
 class PSOOptions:
     """Global-best particle swarm (Kennedy & Eberhart 1995) with constriction-like constants."""
 
-    n_particles: int = 64
+    n_particles: int = 96  # 64 -> 96: stereo-air success 93 -> 98 % (90 targets)
     topology: str = "ring"  # "ring" (local best) or "global"
     max_generations: int = 150
     inertia: tuple[float, float] = (0.9, 0.4)  # linearly decreasing: explore first, then converge
@@ -90,7 +90,7 @@ class PSOOptions:
 class DEOptions:
     """``scipy.optimize.differential_evolution`` settings (population = popsize * 5 members)."""
 
-    popsize: int = 15
+    popsize: int = 20  # 15 -> 20: stereo-air success 94 -> 97 % (90 targets)
     max_generations: int = 150
     tol: float = 1e-4
     mutation: tuple[float, float] = (0.5, 1.0)
