@@ -29,7 +29,14 @@ import numpy as np
 from detect.cylinder import fit_cylinder
 from detect.pcd import read_pcd
 from detect.pose_eval import _assign_components, samples_from_dataset
-from detect.stereo import compute_disparity, estimate_normals_knn, organized_normals, reproject_roi
+from detect.stereo import (
+    MatcherOptions,
+    compute_disparity,
+    estimate_normals_knn,
+    evaluate_disparity,
+    organized_normals,
+    reproject_roi,
+)
 from detect.stereo_pipeline import StereoConfig, matcher_for_depth_range, roi_cloud
 
 REPO = Path(__file__).resolve().parents[1]
@@ -128,9 +135,51 @@ def main(argv: list[str] | None = None) -> int:
     saving = 100 * (1 - med["bm_roi"] / med["bm_full"])
     print()
     print(f"ROI block matching saves {saving:.0f} % of the full-frame time (the paper: 15 %).")
+    _middlebury(args.repeat)
     if tmp is not None:
         tmp.cleanup()
     return 0
+
+
+def _middlebury(repeat: int) -> None:
+    """Matcher accuracy on Middlebury (../shared/data): bad-1/bad-2 % on Cones (non-occluded, unmatched = bad) and
+    the metric depth error on Motorcycle (Z = f B / (d + doffs)), next to OpenCV's reference numbers."""
+    base = REPO.parent / "shared" / "data" / "middlebury"
+    if not base.is_dir():
+        print(f"\n(Middlebury not found at {base}: accuracy table skipped)")
+        return
+    cones = base / "cones-2003-q"
+    L, R = cv2.imread(str(cones / "left.png")), cv2.imread(str(cones / "right.png"))
+    gt = cv2.imread(str(cones / "disp_left_gt.tif"), cv2.IMREAD_UNCHANGED)
+    nonocc = cv2.imread(str(cones / "nonocc_mask.png"))[..., 0] > 0
+    moto = base / "motorcycle-2014-q"
+    ML, MR = cv2.imread(str(moto / "left.png")), cv2.imread(str(moto / "right.png"))
+    mgt = np.load(moto / "disp_gt.npz")["arr_0"]
+    f, B, doffs = 994.978, 0.193001, 31.086  # px, m, px (SOURCE.md)
+    variants = [
+        ("BM 15 px, no pad (OpenCV ref 16.0 / 15.4)", MatcherOptions(pad_left=False)),
+        ("BM 15 px, left pad (ours)", MatcherOptions()),
+        ("BM 9 px, left pad (stereo path)", MatcherOptions(block_size=9)),
+        ("SGBM 5 px P1 200 P2 800 (OpenCV ref 5.5 / 4.6)", MatcherOptions("sgbm", block_size=5, P1=200, P2=800)),
+    ]
+    print()
+    print("Middlebury: Cones non-occluded (x >= 64, unmatched counted bad) and Motorcycle depth")
+    print()
+    print("| matcher | Cones bad-1 % | bad-2 % | density % | ms | Motorcycle median abs depth err mm | median rel % |")
+    print("| --- | --- | --- | --- | --- | --- | --- |")
+    for name, opt in variants:
+        d = compute_disparity(L, R, opt).disparity
+        sc = evaluate_disparity(d, gt, nonocc, min_x=64)
+        ms = _median_ms(repeat, compute_disparity, L, R, opt)
+        md = compute_disparity(ML, MR, opt).disparity
+        ok = np.isfinite(md) & np.isfinite(mgt)
+        ok[:, :64] = False
+        z, zg = f * B / (md[ok] + doffs), f * B / (mgt[ok] + doffs)
+        err = np.abs(z - zg)
+        print(
+            f"| {name} | {sc.bad1:.1f} | {sc.bad2:.1f} | {sc.density:.1f} | {ms:.1f} | "
+            f"{1000 * np.median(err):.1f} | {100 * np.median(err / zg):.2f} |"
+        )
 
 
 if __name__ == "__main__":
