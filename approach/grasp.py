@@ -180,7 +180,9 @@ def _default_tcp() -> NDArray[np.float64]:
 class GraspOptions:
     """Tunables of the sequence (metres, radians unless the name says otherwise).
 
-    standoff_m: eye-in-hand camera centre to cylinder axis at the viewpoint.
+    standoff_m: eye-in-hand camera centre to cylinder axis at the viewpoint. 0.45 m: the 6 cm pipe then spans
+        ~80 px of the 640 px wrist image, which the mono detector finds in 11 of 12 lab-cell placements
+        (at 0.35 m, ~100 px and touching both image borders, in 2 of 12).
     refine_iterations: wrist views after the first one (0: the paper's single stereo-guided viewpoint). The
         second view is turned about the axis to triangulate it; the third aligns with the triangulated axis.
     refine: how a wrist view refines the axis: "plane" (into the interpretation plane of the projected axis,
@@ -193,6 +195,8 @@ class GraspOptions:
         looking down by these angles (and 15 % closer) are tried in order.
     tolerate_refine_miss: a refinement view that does not see the cylinder keeps the earlier estimate
         (noted in the result) instead of failing the run.
+    search_turns_deg: when the first wrist view does not see the cylinder, views turned about the axis by these
+        angles (positive: towards looking down) are tried before the run fails as "not detected".
     max_delta_theta_deg: a final Δθ above this fails the run (the wrist camera does not see an aligned axis).
     radius_m: known cylinder radius for the mono pose (the paper's assumption); None: the stereo estimate.
     approach: "top" (gripper comes down, perpendicular to the axis: for cylinders on the floor) or "view"
@@ -206,12 +210,13 @@ class GraspOptions:
     workspace: box and minimum height for the flange, the TCP and the camera, checked before moving.
     """
 
-    standoff_m: float = 0.35
+    standoff_m: float = 0.45
     refine_iterations: int = 2
     refine: str = "plane"
     refine_turn_deg: float = 25.0
     fallback_turns_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
     tolerate_refine_miss: bool = True
+    search_turns_deg: tuple[float, ...] = (30.0, -30.0)
     max_delta_theta_deg: float = 10.0
     radius_m: float | None = None
     approach: str = "top"
@@ -275,6 +280,7 @@ class GraspResult:
     stereo_frame: Any = field(default=None, repr=False)
     stereo_estimate: CylinderEstimate | None = None  # stereo frame, as the perception returned it
     notes: tuple[str, ...] = ()  # what went differently from the plan without failing (fallbacks taken)
+    missed_images: tuple[NDArray[np.uint8], ...] = field(default=(), repr=False)  # wrist views without a detection
 
     @property
     def delta_theta_deg(self) -> tuple[float, ...]:
@@ -486,6 +492,9 @@ class GraspSequence:
         self.planes: list[tuple[NDArray[np.float64], NDArray[np.float64]]] = []
         self.view_candidates: list[NDArray[np.float64]] = []
         self.notes: list[str] = []
+        self.missed: list[NDArray[np.uint8]] = []
+        self.search_left: list[float] = list(self.opt.search_turns_deg)
+        self.search_turn = 0.0
 
     # ------------------------------------------------------------------------------------- driver
     def _q(self) -> NDArray[np.float64]:
@@ -545,10 +554,11 @@ class GraspSequence:
         if not self.views:
             # The paper's viewpoint first; then, should the arm not reach it, turned about the axis towards
             # looking down (still aligned: any v_z ⟂ c keeps v_y ∥ c) and closer.
-            turns = [(0.0, self.opt.standoff_m)] + [
-                (t, f * self.opt.standoff_m) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)
+            t0 = self.search_turn
+            turns = [(t0, self.opt.standoff_m)] + [
+                (t0 + t, f * self.opt.standoff_m) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)
             ]
-            clamp = True
+            clamp = t0 >= 0.0
         elif len(self.planes) < 2:
             # A refinement view turned about the axis by a fixed angle: two interpretation planes that meet at
             # that angle triangulate the axis (depth included), which one view cannot.
@@ -600,6 +610,14 @@ class GraspSequence:
         image = self.undistort(np.asarray(getattr(frame, "image", frame)))
         obs = self.wrist_perception(image, self.cal.K_wrist, self.radius)
         if not obs.present or obs.lines is None:
+            self.missed.append(np.asarray(image))
+            if not self.views and self.search_left:
+                # Not seen from the stereo-guided viewpoint: look again from one turned about the axis.
+                self.search_turn = self.search_left.pop(0)
+                self.notes.append(
+                    f"view 1 not detected; looking again turned {self.search_turn:+.0f} deg about the axis"
+                )
+                return State.VIEWPOINT
             if self.views and self.opt.tolerate_refine_miss:
                 # The cylinder was confirmed at an earlier view: go on with that estimate, and say so.
                 self.notes.append(f"refinement view {len(self.views) + 1}: cylinder not detected, kept view 1")
@@ -761,4 +779,5 @@ class GraspSequence:
             stereo_frame=self.stereo_frame,
             stereo_estimate=self.est_stereo,
             notes=tuple(self.notes),
+            missed_images=tuple(self.missed),
         )

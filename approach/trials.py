@@ -105,6 +105,9 @@ class TrialsOptions:
     water: water model of the cell (default: :data:`LAB_AIR`). radius_m / length_m: the target pipe
         (its diameter must fit the 85 mm gripper). known_radius: give the mono stage the nominal radius.
     record: write images and JSON lines. n_handeye_views / n_stereo_views: views for calibrating the cell.
+    supersample: render the cell with 2x2 rays per pixel (when the cell is built here). A real sensor
+        integrates over each pixel; without it the pipe's millimetre texture aliases at 1.2 m, differently in
+        the two stereo images, and the stereo fit fails on 6 of 10 placements (0 of 10 with it).
     """
 
     perception: str = "detectors"
@@ -119,6 +122,7 @@ class TrialsOptions:
     n_stereo_views: int = 12
     detect_config: Any = None
     stereo_config: Any = None
+    supersample: bool = True
 
     def __post_init__(self) -> None:
         if self.perception not in ("detectors", "truth"):
@@ -685,7 +689,9 @@ def run_trials(
     if cell is None:
         from robots.sim.cell import make_lab_cell
 
-        cell = make_lab_cell(seed, water=opt.water, radius=opt.radius_m, length=opt.length_m)
+        cell = make_lab_cell(
+            seed, water=opt.water, radius=opt.radius_m, length=opt.length_m, supersample=opt.supersample
+        )
     elif callable(cell) and not hasattr(cell, "arm"):
         cell = cell(seed)
     out = Path(out_dir) if out_dir is not None else None
@@ -841,6 +847,8 @@ def _record_trial(
         files["stereo_right"] = str(
             atomic_write_png(d / "stereo_right.png", res.stereo_frame.right.image).relative_to(out)
         )
+    for k, img in enumerate(res.missed_images):
+        files[f"wrist_missed_{k}"] = str(atomic_write_png(d / f"wrist_missed_{k}.png", img).relative_to(out))
     views = []
     for k, v in enumerate(res.views):
         p = atomic_write_png(d / f"wrist_{k}.png", v.image)
@@ -873,6 +881,7 @@ def _record_trial(
             "success": res.success,
             "message": res.message,
             "failed_state": res.failed_state,
+            "notes": list(res.notes),
             "error": res.error,
             "delta_theta_deg": list(rec.delta_theta_deg),
             "true_delta_theta_deg": list(rec.true_delta_theta_deg),

@@ -45,12 +45,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--radius-m", type=float, default=0.03, help="cylinder radius (m): the sim's pipe and the mono prior"
     )
-    p.add_argument("--standoff-m", type=float, default=0.35, help="eye-in-hand camera to axis distance (m)")
+    p.add_argument("--standoff-m", type=float, default=0.45, help="eye-in-hand camera to axis distance (m)")
     p.add_argument("--refine-views", type=int, default=2, help="eye-in-hand refinement views after the first")
     p.add_argument("--velocity-scaling", type=float, default=0.5, help="fraction of the joint velocity limits")
     p.add_argument(
         "--water", default="lab-air", help="simulator water preset: lab-air, air, clear, coastal, turbid-lake"
     )
+    p.add_argument("--no-supersample", action="store_true", help="render without 2x2 anti-aliasing (faster)")
     p.add_argument("--seed", type=int, default=0, help="simulator seed (cell, placement, noise)")
     p.add_argument("--out", type=Path, default=None, help="write the calibration and the run's images here")
     p.add_argument("-v", "--verbose", action="store_true", help="log every state as it runs")
@@ -123,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     from robots.sim.cell import make_lab_cell
 
     water = LAB_AIR if args.water == "lab-air" else args.water
-    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m)
+    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m, supersample=not args.no_supersample)
     if cal is None:
         print("calibrating the simulated cell (hand-eye, stereo pair, registration) ...", file=sys.stderr)
         cal, rep = calibrate_cell(cell, args.seed, out_dir=None if args.out is None else args.out / "calibration")

@@ -32,6 +32,7 @@ from pathlib import Path
 def _parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("-n", "--trials", type=int, default=15, help="number of trials (default 15, as in the paper)")
+    p.add_argument("--no-supersample", action="store_true", help="render without 2x2 anti-aliasing (faster)")
     p.add_argument("--seed", type=int, default=0, help="seed of the cell, the placements and the noise")
     p.add_argument(
         "--out", type=Path, default=Path("seagrasp-trials"), help="recording folder (default ./seagrasp-trials)"
@@ -42,7 +43,7 @@ def _parser() -> argparse.ArgumentParser:
         "--water", default="lab-air", help="water preset: lab-air (default), air, clear, coastal, turbid-lake"
     )
     p.add_argument("--radius-m", type=float, default=0.03, help="pipe radius (m); its diameter must fit 85 mm")
-    p.add_argument("--standoff-m", type=float, default=0.35, help="eye-in-hand camera to axis distance (m)")
+    p.add_argument("--standoff-m", type=float, default=0.45, help="eye-in-hand camera to axis distance (m)")
     p.add_argument("--refine-views", type=int, default=2, help="eye-in-hand refinement views after the first")
     p.add_argument("--calibration-dir", type=Path, default=None,
                    help="holds handeye.yaml, registration.yaml, wrist.yaml, stereo/ (default: calibrate)")  # fmt: skip
@@ -107,7 +108,7 @@ def main(argv: list[str] | None = None) -> int:
         record=not args.no_record,
         grasp=GraspOptions(standoff_m=args.standoff_m, refine_iterations=args.refine_views),
     )
-    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m)
+    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m, supersample=not args.no_supersample)
     if cal is None:
         print("calibrating the simulated cell first (hand-eye, stereo pair, registration) ...", file=sys.stderr)
     rep = run_trials(cell, args.trials, cal, args.seed, args.out, opts, progress=True)
