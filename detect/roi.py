@@ -116,7 +116,8 @@ class ShapeOptions:
     hough_threshold, min_segment_fraction, max_line_gap: ``cv2.HoughLinesP`` votes, minimum segment length as a
         share of the component's longest side, gap in pixels.
     angle_tol_deg: two segments are parallel within this angle (also the angle-histogram bin width).
-    min_width: pixels between the two lines. min_aspect: rectangle length / width.
+    min_width: pixels between the two lines. min_aspect, max_aspect: bounds of rectangle length / width (a
+        grasping target is a pipe, not a hair-thin edge highlight).
     min_length_fraction: rectangle length as a share of the image diagonal (a grasp target is not a speck:
         fish fins and coral edges are short).
     min_fill: share of the rotated rectangle covered by the component (the paper's area test).
@@ -157,8 +158,9 @@ class ShapeOptions:
     min_segment_fraction: float = 0.25
     max_line_gap: int = 4
     angle_tol_deg: float = 6.0
-    min_width: float = 5.0
+    min_width: float = 3.0
     min_aspect: float = 2.0
+    max_aspect: float = 12.0
     min_length_fraction: float = 0.12
     min_fill: float = 0.75
     min_inside: float = 0.75
@@ -635,7 +637,7 @@ def _test_component(
     passed = (
         fill >= opt.min_fill
         and inside >= opt.min_inside
-        and aspect >= opt.min_aspect
+        and opt.min_aspect <= aspect <= opt.max_aspect
         and coverage >= opt.min_coverage
         and length >= opt.min_length_fraction * float(np.hypot(*image_size))
     )
