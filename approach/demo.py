@@ -1,0 +1,419 @@
+"""The main job: the whole lab scenario on the simulated cell, measured against the truth and the paper.
+
+Stages (each a function returning a :class:`StageResult`; later stages use what earlier ones estimated,
+never the simulator's truth, which is read only to score):
+
+1. camera calibration of the eye-in-hand camera (Zhang, from its hand-eye views of the floor board) and of
+   the stereo pair (a board carried by the gripper);
+2. hand-eye calibration from 20 arm motions (Tsai-Lenz and the robust refinement) and stereo-to-base
+   registration through the floor board seen by both cameras (paper Sec. IV, Table IV);
+3. mono-camera detection on a small underwater set of gray, orange and empty frames (Tables I–III);
+4. stereo pose estimation by RANSAC, PSO and DE on in-air stereo pairs (Fig. 7);
+5. approach-and-grasp trials with Δθ (Table V).
+
+:func:`run_demo` runs them, writes ``report.md`` / ``report.html`` with the pictures and calibration files,
+and returns a :class:`DemoResult` whose ``ok`` is False when any stage failed.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from approach.report import Report
+
+__all__ = ["DemoOptions", "DemoResult", "StageResult", "run_demo"]
+
+PAPER = {
+    "table2_total": "F 94.1 %, 1-FPR 76.6 %, precision 91.0 %, recall 97.4 %, accuracy 91.3 %",
+    "table3": "1441 ± 169 mm over 302 frames (no ground truth)",
+    "table4_std_mm": (0.22, 1.61, 3.44),
+    "table5": (2.09, 1.71),
+}
+
+
+@dataclass(frozen=True)
+class DemoOptions:
+    """``quick`` shrinks every stage (for a smoke run under a minute); ``progress`` shows tqdm bars."""
+
+    seed: int = 0
+    out_dir: Path = Path("seagrasp-demo")
+    quick: bool = False
+    progress: bool = True
+
+    def n(self, full: int, quick: int) -> int:
+        return quick if self.quick else full
+
+
+@dataclass(frozen=True)
+class StageResult:
+    """One stage: ``rows`` are (quantity, ours, truth or target, paper) for the summary and the report."""
+
+    name: str
+    ok: bool
+    seconds: float
+    rows: tuple[tuple[str, str, str, str], ...] = ()
+    message: str = ""
+    images: tuple[tuple[str, str], ...] = ()  # (path relative to out_dir, caption)
+    files: tuple[tuple[str, str], ...] = ()  # (path relative to out_dir, description)
+    text: str = ""  # markdown tables or notes for the report
+
+
+@dataclass(frozen=True)
+class DemoResult:
+    stages: tuple[StageResult, ...]
+    out_dir: Path
+    report_md: Path | None
+    report_html: Path | None
+    seconds: float
+
+    @property
+    def ok(self) -> bool:
+        return all(s.ok for s in self.stages)
+
+
+@dataclass
+class _Context:
+    """What the stages hand on to each other (mutable on purpose: it is the demo's working state)."""
+
+    options: DemoOptions
+    out: Path
+    cell: Any = None
+    calibration: Any = None  # approach.grasp.CellCalibration, estimated in stages 1-2
+    stereo_calibration: Any = None
+    wrist_intrinsics: Any = None
+    handeye_samples: dict[str, Any] = field(default_factory=dict)
+
+
+def _rel(ctx: _Context, p: Any) -> str:
+    return str(Path(p).resolve().relative_to(ctx.out.resolve()))
+
+
+def _mm(x: float) -> str:
+    return f"{x * 1e3:.2f} mm"
+
+
+def _deg(x_rad: float) -> str:
+    return f"{math.degrees(x_rad):.3f}°"
+
+
+# ----------------------------------------------------------------------------------- 1. camera calibration
+def stage_cameras(ctx: _Context) -> StageResult:
+    """Eye-in-hand intrinsics from the hand-eye views of the floor board; stereo pair from a carried board."""
+    import cv2
+
+    from calib.bench import (
+        handeye_inputs_from_session,
+        new_handeye_session,
+        record_handeye_sim,
+        run_stereo_calibration_sim,
+    )
+    from calib.camera import CalibrationOptions, calibrate_camera, save_camera_info, save_stereo_camera_info
+    from robots.frames import pose_error
+    from robots.sim.cell import make_lab_cell
+
+    o = ctx.options
+    from approach.trials import TrialsOptions
+
+    topt = TrialsOptions()
+    # The lab preset of the trials (in air with a real sensor's noise) and a pipe the 85 mm gripper can hold.
+    ctx.cell = cell = make_lab_cell(o.seed, water=topt.water, radius=topt.radius_m, length=topt.length_m)
+    rng = np.random.default_rng([o.seed, 1])
+    cal_dir = ctx.out / "calibration"
+    n_poses = o.n(20, 12)
+    session = new_handeye_session(cal_dir / "handeye_session", cell, {"robot": "sim", "n_poses": n_poses})
+    record_handeye_sim(cell, session, n_poses, int(rng.integers(0, 2**31)), progress=o.progress)
+    data = handeye_inputs_from_session(session)
+    ctx.handeye_samples = data
+    # k3 stays fixed: a dozen views of one board cannot separate it from k1 and k2.
+    wrist = calibrate_camera(
+        data["corners"],
+        data["object_points"],
+        cell.eye_in_hand.intrinsics.size,
+        CalibrationOptions(flags=cv2.CALIB_FIX_K3),
+    )
+    ctx.wrist_intrinsics = wrist.intrinsics
+    wrist_yaml = save_camera_info(cal_dir / "wrist.yaml", wrist.intrinsics, "wrist")
+    st = run_stereo_calibration_sim(cell, o.n(12, 8), rng, calibrate_intrinsics=True, progress=o.progress)
+    ctx.stereo_calibration = st.stereo
+    left_yaml, right_yaml = save_stereo_camera_info(cal_dir / "stereo", st.stereo)
+    K_true = cell.eye_in_hand.intrinsics.K
+    f_err = abs(wrist.intrinsics.K[0, 0] - K_true[0, 0])
+    c_err = float(np.hypot(*(wrist.intrinsics.K[:2, 2] - K_true[:2, 2])))
+    _, r_err = pose_error(st.stereo.T_right_left, cell.truth.T_right_left)
+    rows = (
+        ("eye-in-hand views used", f"{len(wrist.used)} of {len(data['corners'])}", "", ""),
+        ("eye-in-hand reprojection RMS", f"{wrist.rms:.3f} px", "corner noise only", ""),
+        ("eye-in-hand focal length error", f"{f_err:.2f} px", "0 px", ""),
+        ("eye-in-hand principal point error", f"{c_err:.2f} px", "0 px", ""),
+        ("stereo reprojection RMS", f"{st.stereo.rms:.3f} px", "", ""),
+        ("stereo baseline error", f"{st.baseline_error_mm:.2f} mm", "0 mm", ""),
+        ("stereo relative rotation error", f"{math.degrees(r_err):.3f}°", "0°", ""),
+    )
+    files = (
+        (_rel(ctx, wrist_yaml), "eye-in-hand intrinsics (ROS camera_info)"),
+        (_rel(ctx, left_yaml), "stereo left camera (ROS camera_info with rectification R, P)"),
+        (_rel(ctx, right_yaml), "stereo right camera (ROS camera_info with rectification R, P)"),
+    )
+    return StageResult("camera calibration", True, 0.0, rows, files=files)
+
+
+# ------------------------------------------------------------------------- 2. hand-eye and registration
+def stage_handeye(ctx: _Context) -> StageResult:
+    """Tsai-Lenz and the refined hand-eye on the recorded motions (with the ESTIMATED intrinsics), then the
+    paper's stereo-to-base registration through the floor board; errors against the hidden truth."""
+    from approach.grasp import CellCalibration
+    from calib.bench import pnp, run_registration_sim, write_handeye_outputs
+    from calib.handeye import calibrate_hand_eye, motion_quality
+    from robots.frames import pose_error
+
+    if ctx.wrist_intrinsics is None or ctx.stereo_calibration is None:
+        raise RuntimeError("camera calibration (stage 1) did not finish")
+    o, cell, data = ctx.options, ctx.cell, ctx.handeye_samples
+    intr = ctx.wrist_intrinsics
+    Tg = data["T_base_tool"]
+    # Board poses again with the estimated intrinsics: the session's were computed with the nominal ones.
+    Tc = np.stack([pnp(intr, c, p) for c, p in zip(data["corners"], data["object_points"], strict=True)])
+    quality = motion_quality(Tg, Tc)
+    tsai = calibrate_hand_eye(Tg, Tc, "tsai")
+    refined = calibrate_hand_eye(
+        Tg, Tc, "refined", corners=data["corners"], object_points=data["object_points"], intrinsics=intr
+    )
+    cal_dir = ctx.out / "calibration"
+    truth = cell.truth
+    e_t, e_r = pose_error(tsai.T_tool_cam, truth.T_flange_cam)
+    e_t2, e_r2 = pose_error(refined.T_tool_cam, truth.T_flange_cam)
+    he_files = write_handeye_outputs(
+        refined, cal_dir, extra={"robot": "sim", "error_vs_truth_mm": round(e_t2 * 1e3, 4)}
+    )
+    reg = run_registration_sim(
+        cell, refined.T_tool_cam, ctx.stereo_calibration, o.n(6, 4), np.random.default_rng([o.seed, 2]),
+        cal_dir / "registration", progress=o.progress,
+    )  # fmt: skip
+    ctx.calibration = CellCalibration(
+        refined.T_tool_cam, reg.result.T_base_stereo, intr, ctx.stereo_calibration, source="estimated by the demo"
+    )
+    rows = (
+        ("motions used (rejected)", f"{len(refined.used)} ({len(refined.rejected)})", "", "paper: 15 poses"),
+        (
+            "motion rotation-axis spread",
+            f"{quality.axis_spread:.2f} (angles {quality.angle_range_deg[0]:.0f}–{quality.angle_range_deg[1]:.0f}°)",
+            "> 0.3: not about one axis",
+            "",
+        ),
+        ("Tsai-Lenz error vs truth", f"{e_t * 1e3:.2f} mm, {math.degrees(e_r):.3f}°", "0", ""),
+        ("refined error vs truth", f"{e_t2 * 1e3:.2f} mm, {math.degrees(e_r2):.3f}°", "≤ 0.5 mm, 0.05°", ""),
+        ("refined residual RMS", f"{refined.rms_trans_mm:.2f} mm, {refined.rms_rot_deg:.3f}°", "", ""),
+        ("registration error vs truth", f"{reg.error_mm:.2f} mm, {reg.error_deg:.3f}°", "0", ""),
+    )
+    images = ((_rel(ctx, he_files["plot"]), "hand-eye residuals per sample (refined)"),)
+    files = (
+        (_rel(ctx, he_files["yaml"]), "hand-eye calibration T_tool0_camera (translation m, quaternion x y z w)"),
+        (_rel(ctx, reg.files["yaml"]), "stereo-to-base registration T_base_link_stereo"),
+    )
+    return StageResult("hand-eye and registration", True, 0.0, rows, images=images, files=files)
+
+
+# ------------------------------------------------------------------------------------ 3. mono detection
+def stage_detection(ctx: _Context) -> StageResult:
+    """Tables I-III on a small underwater set written by the simulator (gray, orange and empty frames), and a
+    rocking sequence at 1.5 m for the mono distance (Table III)."""
+    import cv2
+
+    from approach.report import atomic_write_text
+    from detect.evaluate import evaluate_dataset, rocking_sequence
+    from detect.pipeline import DetectConfig, detect, draw_detection
+    from robots.sim.dataset import write_dataset
+
+    o = ctx.options
+    ds_dir = ctx.out / "datasets" / "table2-small"
+    write_dataset(ds_dir, "table2", frames=o.n(60, 18), seed=o.seed)
+    rep = evaluate_dataset(ds_dir, progress=o.progress)
+    seq = rocking_sequence(o.n(30, 10), range_m=1.5, seed=o.seed)
+    dets = [detect(r.image, DetectConfig(K=r.K, radius=r.radius)) for r in seq]
+    d = np.array([x.mono.distance for x in dets if x.mono is not None])
+    d_true = np.array([r.distance for r, x in zip(seq, dets, strict=True) if x.mono is not None])
+    figs = ctx.out / "figures"
+    figs.mkdir(parents=True, exist_ok=True)
+    overlay = [draw_detection(r.image, x) for r, x in zip(seq[:2], dets[:2], strict=True)]
+    cv2.imwrite(str(figs / "detection_overlay.png"), np.hstack(overlay))
+    tot = rep.metrics["total"]
+    rows = [
+        ("Table II F-measure", f"{tot['F']:.1f} %", "≥ 97 %", "94.1 %"),
+        ("Table II 1-FPR", f"{tot['1-FPR']:.1f} %", "≥ 90 %", "76.6 %"),
+        ("Table II precision / recall", f"{tot['precision']:.1f} / {tot['recall']:.1f} %", "", "91.0 / 97.4 %"),
+        ("mask IoU (median)", f"{rep.iou_median:.2f}", "≥ 0.7", "not reported"),
+    ]
+    if d.size:
+        err = np.abs(d - d_true) / d_true
+        rows.append(
+            ("Table III mono distance", f"{1e3 * d.mean():.0f} ± {1e3 * d.std():.0f} mm",
+             f"{1e3 * d_true.mean():.0f} mm", "1441 ± 169 mm")
+        )  # fmt: skip
+        rows.append(("Table III distance error (mean)", f"{100 * err.mean():.2f} %", "< 3 %", "no ground truth"))
+    atomic_write_text(ds_dir.parent / "detection_tables.md", rep.markdown + "\n")
+    ok = d.size > 0 and tot["F"] > 0
+    return StageResult(
+        "mono detection",
+        ok,
+        0.0,
+        tuple(rows),
+        images=(("figures/detection_overlay.png", "mono detections on turbid-lake frames (contour lines, mask)"),),
+        files=((_rel(ctx, ds_dir.parent / "detection_tables.md"), "Tables I-III of this run (markdown)"),),
+        text=rep.markdown,
+        message="" if ok else "no mono pose on the rocking sequence",
+    )
+
+
+# ----------------------------------------------------------------------------------------- 4. stereo pose
+def stage_stereo_pose(ctx: _Context) -> StageResult:
+    """Fig. 7 analogue: RANSAC, PSO and DE on in-air stereo pairs of the cell, rectified with the ESTIMATED
+    stereo calibration (stage 1), the ROI from the mono detector."""
+    from calib.camera import rectify_stereo
+    from detect.pose_eval import StereoSample, evaluate_stereo
+
+    o, cell = ctx.options, ctx.cell
+    if ctx.stereo_calibration is None:
+        raise RuntimeError("stereo calibration (stage 1) did not finish")
+    rect = rectify_stereo(ctx.stereo_calibration)
+    cam = cell.stereo
+    rng = np.random.default_rng([o.seed, 4])
+    scene0 = cell.scene
+    samples = []
+    for i in range(o.n(12, 4)):
+        cell.randomize_cylinder(rng, radius_range=(0.04, 0.08), length_range=(0.3, 0.6))
+        fr = cam.grab()
+        tr = cam.truth
+        c = cell.truth.cylinder.in_frame(np.linalg.inv(tr.T_base_stereo))
+        samples.append(
+            StereoSample(f"air-{i:03d}", fr.left.image, fr.right.image, rect, ctx.stereo_calibration.left.K,
+                         ctx.stereo_calibration.left.dist, tr.left.target_mask, tr.left.depth,
+                         ((np.asarray(c.axis_point), np.asarray(c.axis_dir), float(c.radius)),))
+        )  # fmt: skip
+    cell.scene = scene0
+    out = ctx.out / "stereo_pose"
+    rep = evaluate_stereo(samples, out_dir=out, roi_source="mono", seed=o.seed, progress=o.progress)
+    rows = []
+    for m in ("ransac", "pso", "de"):
+        s = rep.summary.get(m, {})
+        rows.append(
+            (f"{m.upper()} success / time per fit", f"{s.get('success_pct', math.nan):.0f} % / "
+             f"{s.get('ms_median', math.nan):.1f} ms", "≥ 95 % (RANSAC), ≥ 90 %", "similar but unsatisfactory")
+        )  # fmt: skip
+    images = tuple((_rel(ctx, p), p.stem.replace("_", " ")) for p in rep.figures if str(p).endswith(".png"))
+    ok = rep.summary.get("ransac", {}).get("success_pct", 0.0) > 50.0
+    return StageResult("stereo pose", ok, 0.0, tuple(rows), images=images, text=rep.markdown,
+                       message="" if ok else "RANSAC found fewer than half of the cylinders")  # fmt: skip
+
+
+# ------------------------------------------------------------------------------------------- 5. trials
+def stage_trials(ctx: _Context) -> StageResult:
+    """Table V analogue: approach-and-grasp trials with the ESTIMATED calibration of stages 1-2."""
+    from approach.trials import run_trials
+
+    o = ctx.options
+    if ctx.calibration is None:
+        raise RuntimeError("hand-eye calibration and registration (stage 2) did not finish")
+    n = o.n(15, 3)
+    out = ctx.out / "trials"
+    rep = run_trials(ctx.cell, n, ctx.calibration, seed=o.seed, out_dir=out, progress=o.progress)
+    pm, ps = PAPER["table5"]
+    rows = [
+        ("Δθ at the stereo-guided viewpoint", f"{rep.first_mean_deg:.2f} ± {rep.first_std_deg:.2f}°", "",
+         f"{pm:.2f} ± {ps:.2f}°"),
+        ("Δθ after eye-in-hand refinement", f"{rep.mean_deg:.2f} ± {rep.std_deg:.2f}°", "≤ 1.0 ± 0.8°", "—"),
+        ("grasp success", f"{rep.successes}/{rep.n}", f"{rep.n}/{rep.n}", "15/15"),
+    ]  # fmt: skip
+    captions = {
+        "delta_theta_histogram": "Δθ histogram over the trials",
+        "eye_in_hand_delta_theta": "an eye-in-hand frame with the measured Δθ",
+        "joint_trajectories": "the arm's joint trajectories against their limits",
+    }
+    images = tuple((_rel(ctx, rep.files[k]), c) for k, c in captions.items() if k in rep.files)
+    files = ((_rel(ctx, out / "trials.jsonl"), "recorded trials (JSON lines; replay with scripts/replay_trials.py)"),)
+    ok = rep.successes == rep.n
+    failed = [t.message for t in rep.trials if not t.success]
+    return StageResult("approach-and-grasp trials", ok, 0.0, tuple(rows), images=images, files=files,
+                       text=rep.table_markdown, message="; ".join(failed[:3]))  # fmt: skip
+
+
+STAGES: tuple[tuple[str, Callable[[_Context], StageResult]], ...] = (
+    ("camera calibration", stage_cameras),
+    ("hand-eye and registration", stage_handeye),
+    ("mono detection", stage_detection),
+    ("stereo pose", stage_stereo_pose),
+    ("approach-and-grasp trials", stage_trials),
+)
+
+
+def run_demo(options: DemoOptions | None = None) -> DemoResult:
+    """Run every stage (a failed stage is reported and the others still run where they can), then write the
+    report. Returns the stages' results; ``result.ok`` is False when any stage failed."""
+    o = options or DemoOptions()
+    out = Path(o.out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    ctx = _Context(o, out)
+    t0 = time.perf_counter()
+    results: list[StageResult] = []
+    for k, (name, fn) in enumerate(STAGES, 1):
+        if o.progress:
+            print(f"[{k}/{len(STAGES)}] {name} ...", file=sys.stderr, flush=True)
+        ts = time.perf_counter()
+        try:
+            r = fn(ctx)
+        except Exception as e:  # noqa: BLE001 - a failed stage is reported, not raised: the demo goes on
+            tb = traceback.format_exc(limit=3)
+            r = StageResult(name, False, 0.0, message=f"{type(e).__name__}: {e}", text=f"```\n{tb}\n```")
+        results.append(StageResult(**{**r.__dict__, "seconds": time.perf_counter() - ts}))
+    seconds = time.perf_counter() - t0
+    md, page = _write_report(ctx, results, seconds)
+    return DemoResult(tuple(results), out, md, page, seconds)
+
+
+def _write_report(ctx: _Context, results: list[StageResult], seconds: float) -> tuple[Path, Path]:
+    o = ctx.options
+    r = Report("seagrasp demo: the lab scenario on the simulated cell")
+    r.paragraph(
+        f"Seed {o.seed}{', quick run' if o.quick else ''}; {seconds:.0f} s on this machine. Every estimate below is "
+        "scored against the simulator's hidden ground truth; the paper's figures (Oleari et al., MARIS) are real "
+        "lake and lab data, so they are context, not a target."
+    )
+    r.table(
+        ["stage", "status", "seconds"],
+        [[s.name, "ok" if s.ok else f"FAILED: {s.message}", f"{s.seconds:.1f}"] for s in results],
+    )
+    for s in results:
+        r.heading(s.name)
+        if s.rows:
+            r.table(["quantity", "ours", "truth / target", "paper"], s.rows)
+        if not s.ok:
+            r.paragraph(f"Stage failed: {s.message}")
+        if s.text:
+            r.preformatted(s.text)
+        for path, caption in s.images:
+            r.image(path, caption)
+        for path, description in s.files:
+            r.file(path, description)
+    return r.write(ctx.out)
+
+
+def format_summary(result: DemoResult) -> str:
+    """The one-screen summary printed at the end of the demo."""
+    lines = [f"seagrasp demo — {result.seconds:.0f} s — report: {result.report_html}"]
+    for s in result.stages:
+        lines.append(
+            f"\n{'ok  ' if s.ok else 'FAIL'} {s.name} ({s.seconds:.1f} s){': ' + s.message if s.message else ''}"
+        )
+        for q, ours, truth, paper in s.rows:
+            extra = "".join(f"  [{lbl} {v}]" for lbl, v in (("target", truth), ("paper", paper)) if v)
+            lines.append(f"     {q:<38} {ours}{extra}")
+    lines.append("\nall stages succeeded" if result.ok else "\nSOME STAGES FAILED")
+    return "\n".join(lines)
