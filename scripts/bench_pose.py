@@ -5,7 +5,8 @@ Rows: block matching on the full rectified frame vs only the target's ROI (the p
 reprojection full vs ROI; normals from the organized ROI cloud vs k-NN PCA on the same points; on PCL's mug cloud
 our organized normals vs PCL 1.13's k=50 normals (760 ms) and our RANSAC vs PCL's cylinder stage (55 ms); and the
 three estimators on the stereo-air target clouds (20k points) and on the mug (23843 points), PSO and DE relative to
-RANSAC (the paper's ordering; target >= 10x). Medians over ``--repeat`` runs; OpenCV on one thread.
+RANSAC (the paper's ordering; target >= 10x). Medians of process CPU time over ``--repeat`` runs; OpenCV and BLAS
+on one thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads).
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator.
@@ -16,6 +17,10 @@ Examples:
 """
 
 from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")  # before numpy: one thread, so CPU time is this job's work
 
 import argparse
 import sys
@@ -45,12 +50,13 @@ PCL_MS = {"normals": 760.0, "cylinder": 55.0}
 
 
 def _median_ms(repeat: int, fn, *args, **kwargs) -> float:
-    """Median wall time (ms) of ``fn(*args, **kwargs)`` over ``repeat`` runs."""
+    """Median process CPU time (ms) of ``fn(*args, **kwargs)`` over ``repeat`` runs. CPU time, not wall time: on a
+    shared machine the wall clock mostly measures the other jobs (OpenCV and BLAS run on one thread here)."""
     ts = []
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn(*args, **kwargs)
-        ts.append(1e3 * (time.perf_counter() - t0))
+        ts.append(1e3 * (time.process_time() - t0))
     return float(np.median(ts))
 
 
@@ -116,7 +122,10 @@ def main(argv: list[str] | None = None) -> int:
     mug_kw = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1), seed=args.seed)
     mug = {m: _median_ms(args.repeat if m == "ransac" else 1, fit_cylinder, Pm, Nm, m, **mug_kw) for m in fits}
 
-    print(f"Stereo pose stages, ms (median of {args.repeat}; {len(npts)} targets, median {np.median(npts):.0f} points)")
+    print(
+        f"Stereo pose stages, CPU ms (median of {args.repeat}; {len(npts)} targets, "
+        f"median {np.median(npts):.0f} points)"
+    )
     print()
     print("| stage | variant A | ms | variant B | ms | B / A |")
     print("| --- | --- | --- | --- | --- | --- |")
