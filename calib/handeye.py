@@ -24,6 +24,9 @@ References
 R. Y. Tsai, R. K. Lenz, "A new technique for fully autonomous and efficient 3D robotics hand/eye
 calibration", IEEE Trans. Robotics and Automation 5(3):345-358, 1989.
 F. Park, B. Martin, "Robot sensor calibration: solving AX = XB on the Euclidean group", IEEE TRA 10(5), 1994.
+K. Strobl, G. Hirzinger, "Optimal hand-eye calibration", IROS 2006 (why a metric-free closed form is only an
+initialisation: the refinement here minimises the measurement errors themselves, board poses or corner pixels,
+with the robot's reported poses corrected under a repeatability prior).
 Oleari et al., MARIS (the paper this project follows), Table IV: repeatability of the hand-eye calibration.
 """
 
