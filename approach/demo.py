@@ -18,6 +18,7 @@ and returns a :class:`DemoResult` whose ``ok`` is False when any stage failed.
 from __future__ import annotations
 
 import math
+import shutil
 import sys
 import time
 import traceback
@@ -125,7 +126,9 @@ def stage_cameras(ctx: _Context) -> StageResult:
 
     topt = TrialsOptions()
     # The lab preset of the trials (in air with a real sensor's noise) and a pipe the 85 mm gripper can hold.
-    ctx.cell = cell = make_lab_cell(o.seed, water=topt.water, radius=topt.radius_m, length=topt.length_m)
+    ctx.cell = cell = make_lab_cell(
+        o.seed, water=topt.water, radius=topt.radius_m, length=topt.length_m, supersample=topt.supersample
+    )
     rng = np.random.default_rng([o.seed, 1])
     cal_dir = ctx.out / "calibration"
     n_poses = o.n(20, 12)
@@ -345,6 +348,8 @@ def stage_trials(ctx: _Context) -> StageResult:
                        text=rep.table_markdown, message="; ".join(failed[:3]))  # fmt: skip
 
 
+OUTPUT_FOLDERS = ("calibration", "datasets", "figures", "stereo_pose", "trials")
+
 STAGES: tuple[tuple[str, Callable[[_Context], StageResult]], ...] = (
     ("camera calibration", stage_cameras),
     ("hand-eye and registration", stage_handeye),
@@ -360,6 +365,9 @@ def run_demo(options: DemoOptions | None = None) -> DemoResult:
     o = options or DemoOptions()
     out = Path(o.out_dir)
     out.mkdir(parents=True, exist_ok=True)
+    # A new run replaces the previous run's outputs (only the folders the demo itself writes).
+    for sub in OUTPUT_FOLDERS:
+        shutil.rmtree(out / sub, ignore_errors=True)
     ctx = _Context(o, out)
     t0 = time.perf_counter()
     results: list[StageResult] = []
