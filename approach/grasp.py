@@ -69,6 +69,8 @@ __all__ = [
     "detector_wrist_perception",
     "grasp_pose",
     "axis_plane",
+    "contour_angle_deg",
+    "contour_distance",
     "refine_with_axis_plane",
     "triangulate_axis",
     "turn_towards_down",
@@ -197,6 +199,11 @@ class GraspOptions:
         (noted in the result) instead of failing the run.
     search_turns_deg: when the first wrist view does not see the cylinder, views turned about the axis by these
         angles (positive: towards looking down) are tried before the run fails as "not detected".
+    max_contour_angle_deg: the two contour lines of a detection must be this parallel (see
+        :func:`contour_angle_deg`), else the detection counts as a miss.
+    max_width_error: relative disagreement allowed between the camera-axis distance implied by the contours
+        and the known radius (:func:`contour_distance`) and the current estimate's (the stereo estimate is
+        within ~2 % at 0.45 m); beyond it the detection counts as a miss.
     max_delta_theta_deg: a final Δθ above this fails the run (the wrist camera does not see an aligned axis).
     radius_m: known cylinder radius for the mono pose (the paper's assumption); None: the stereo estimate.
     approach: "top" (gripper comes down, perpendicular to the axis: for cylinders on the floor) or "view"
@@ -217,6 +224,8 @@ class GraspOptions:
     fallback_turns_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
     tolerate_refine_miss: bool = True
     search_turns_deg: tuple[float, ...] = (30.0, -30.0)
+    max_contour_angle_deg: float = 1.0
+    max_width_error: float = 0.06
     max_delta_theta_deg: float = 10.0
     radius_m: float | None = None
     approach: str = "top"
@@ -336,6 +345,27 @@ def grasp_pose(
         a = np.asarray(view_dir, dtype=np.float64)  # standing cylinder: come from the side it was seen from
     R = viewpoint_axes(a, c, R_ref)
     return make_T(R, cylinder_base.axis_point + offset_m * R[:, 2])
+
+
+def contour_angle_deg(lines: ArrayLike) -> float:
+    """Angle (deg, [0, 90]) between the two contour lines (2, 3) in the image.
+
+    Seen from a viewpoint orthogonal to the axis the silhouettes of a cylinder are parallel (the axis'
+    vanishing point is at infinity); a 2 deg depth tilt of the axis makes an 80 px wide pipe's silhouettes
+    converge by only ~0.3 deg at f = 600 px. Larger angles mean one line is not a silhouette.
+    """
+    L = np.asarray(lines, dtype=np.float64)
+    n = L[:, :2] / np.linalg.norm(L[:, :2], axis=1)[:, None]
+    return float(np.rad2deg(np.arccos(min(1.0, abs(float(n[0] @ n[1]))))))
+
+
+def contour_distance(lines: ArrayLike, K: ArrayLike, radius: float) -> float:
+    """Camera-to-axis distance (m) implied by the two contour lines (2, 3) and the radius (m), paper Eq. (1):
+    ``n_i = K^T l_i`` normalized, ``d = r / sin(acos|n_1 · n_2| / 2)``."""
+    n = np.asarray(lines, dtype=np.float64) @ np.asarray(K, dtype=np.float64)
+    n /= np.linalg.norm(n, axis=1)[:, None]
+    half = 0.5 * np.arccos(min(1.0, abs(float(n[0] @ n[1]))))
+    return float(radius / np.sin(half)) if half > 1e-9 else float("inf")
 
 
 def turn_towards_down(s_z: ArrayLike, axis_dir: ArrayLike, angle: float, *, clamp: bool) -> NDArray[np.float64]:
@@ -609,6 +639,24 @@ class GraspSequence:
         frame = self.wrist_camera.grab()
         image = self.undistort(np.asarray(getattr(frame, "image", frame)))
         obs = self.wrist_perception(image, self.cal.K_wrist, self.radius)
+        spread = contour_angle_deg(obs.lines) if obs.present and obs.lines is not None else float("nan")
+        if obs.present and obs.lines is not None and spread > self.opt.max_contour_angle_deg:
+            # At an aligned viewpoint (v_z ⟂ axis) the axis' vanishing point is at infinity: both silhouettes
+            # are parallel to within ~0.3 deg. Lines further apart are a misdetection, not a measurement.
+            self.notes.append(f"view {len(self.views) + 1}: contour lines {spread:.1f} deg apart, rejected")
+            obs = replace(obs, present=False)
+        if obs.present and obs.lines is not None and self.cyl is not None and np.isfinite(self.radius):
+            # The apparent width must match the known radius at the estimated distance (paper Eq. 1 read
+            # backwards): a silhouette found on a shadow's edge widens the pipe by 5-25 %.
+            T_bc = self._T_base_cam(q)
+            w = self.cyl.axis_point - T_bc[:3, 3]
+            D = float(np.linalg.norm(w - (w @ self.cyl.axis_dir) * self.cyl.axis_dir))
+            d = contour_distance(obs.lines, self.cal.K_wrist, self.radius)
+            if abs(d - D) > self.opt.max_width_error * D:
+                self.notes.append(
+                    f"view {len(self.views) + 1}: contours imply {d:.3f} m to the axis, estimate {D:.3f} m, rejected"
+                )
+                obs = replace(obs, present=False)
         if not obs.present or obs.lines is None:
             self.missed.append(np.asarray(image))
             if not self.views and self.search_left:
