@@ -331,10 +331,14 @@ def _summary(records: list[FitRecord], methods: Iterable[str]) -> dict[str, dict
         rs = [r for r in records if r.method == m]
         if not rs:
             continue
-        a = np.array([[r.angle_deg, r.offset_mm, r.radius_mm, r.ms, r.success, r.n_points, r.reliable] for r in rs])
+        # Success over every target; error and time distributions over the fits that ran (a target the mono
+        # stage missed has no fit, and would only put inf/nan into them).
+        ran = [r for r in rs if np.isfinite(r.ms)] or rs
+        a = np.array([[r.angle_deg, r.offset_mm, r.radius_mm, r.ms, r.n_points, r.reliable] for r in ran])
         out[m] = {
-            "fits": len(rs),
-            "success_pct": 100.0 * a[:, 4].mean(),
+            "targets": len(rs),
+            "fits": len([r for r in rs if np.isfinite(r.ms)]),
+            "success_pct": 100.0 * float(np.mean([r.success for r in rs])),
             "angle_deg_median": float(np.median(a[:, 0])),
             "angle_deg_p95": float(np.percentile(a[:, 0], 95)),
             "offset_mm_median": float(np.median(a[:, 1])),
@@ -343,14 +347,14 @@ def _summary(records: list[FitRecord], methods: Iterable[str]) -> dict[str, dict
             "radius_mm_p95": float(np.percentile(a[:, 2], 95)),
             "ms_median": float(np.median(a[:, 3])),
             "ms_p95": float(np.percentile(a[:, 3], 95)),
-            "points_median": float(np.median(a[:, 5])),
-            "reliable_pct": 100.0 * a[:, 6].mean(),
+            "points_median": float(np.median(a[:, 4])),
+            "reliable_pct": 100.0 * float(np.mean(a[:, 5])),
         }
     return out
 
 
 def _markdown(summary: dict[str, dict[str, float]], title: str) -> str:
-    head = ("| method | fits | success % | axis err deg (median / p95) | axis point mm (median / p95) | "
+    head = ("| method | targets / fits | success % | axis err deg (median / p95) | axis point mm (median / p95) | "
             "radius mm (median / p95) | ms per fit (median / p95) | points | x RANSAC time |")  # fmt: skip
     lines = [f"**{title}**", "", head, "| " + " | ".join(["---"] * 9) + " |"]
     base = summary.get("ransac", {}).get("ms_median")
@@ -358,7 +362,7 @@ def _markdown(summary: dict[str, dict[str, float]], title: str) -> str:
         ratio = f"{s['ms_median'] / base:.1f}" if base else "-"
         cells = [
             m,
-            f"{s['fits']:.0f}",
+            f"{s['targets']:.0f} / {s['fits']:.0f}",
             f"{s['success_pct']:.1f}",
             f"{s['angle_deg_median']:.2f} / {s['angle_deg_p95']:.2f}",
             f"{s['offset_mm_median']:.1f} / {s['offset_mm_p95']:.1f}",
@@ -383,7 +387,7 @@ def _boxplot(records: list[FitRecord], methods: list[str], path: Path, title: st
             ("radius_mm", "radius error [mm]", 1000 * criteria.max_radius_error),
             ("ms", "time per fit [ms]", None)]  # fmt: skip
     for ax, (key, label, limit) in zip(axes, cols, strict=True):
-        data = [[getattr(r, key) for r in records if r.method == m] or [np.nan] for m in methods]
+        data = [[getattr(r, key) for r in records if r.method == m and np.isfinite(r.ms)] or [0.0] for m in methods]
         ax.boxplot(data, tick_labels=methods, showfliers=True)
         if limit is not None:
             ax.axhline(limit, color="tab:red", linestyle="--", linewidth=0.8, label="success limit")

@@ -97,7 +97,7 @@ def test_evaluate_stereo_report(stereo_air, tmp_path):
     rep = evaluate_stereo(stereo_air, ["ransac"], tmp_path, progress=False)
     assert rep.n_samples == 3 and rep.n_targets == 4 and len(rep.records) == 4
     assert rep.summary["ransac"]["success_pct"] == 100.0
-    assert "| ransac | 4 | 100.0 |" in rep.markdown
+    assert "| ransac | 4 / 4 | 100.0 |" in rep.markdown
     for name in ("pose_eval.md", "pose_eval.csv", "pose_eval_boxplot.png", "pose_eval_cloud.png"):
         assert (tmp_path / name).stat().st_size > 0
     rows = (tmp_path / "pose_eval.csv").read_text().strip().splitlines()
