@@ -143,3 +143,72 @@ def test_minimum_tool_height_is_enforced_before_moving(model):
     _assert_safe(arm)
     tcp_z = [(model.fk(q) @ seq.opt.T_flange_tcp)[2, 3] for q in arm.history.q[::10]]
     assert min(tcp_z) > 0.05  # refused before moving: the TCP never went below the limit
+
+
+def test_geometry_helpers_against_analytic_projections():
+    from approach.grasp import (
+        axis_plane,
+        contour_angle_deg,
+        contour_distance,
+        triangulate_axis,
+        turn_towards_down,
+    )
+
+    rng = np.random.default_rng(7)
+    p, d = np.array([0.5, 0.1, 0.03]), np.array([0.8, 0.6, 0.0])
+    truth = CylinderEstimate(p, d, RADIUS, "base")
+    planes = []
+    for k, eye in enumerate(([0.6, -0.2, 0.4], [0.3, 0.25, 0.35])):
+        T_base_cam = _look_at(np.array(eye), p + 0.02 * k * d)
+        T_cam_base = inv_T(T_base_cam)
+        lines = project_cylinder_contours(K, T_cam_base[:3, :3] @ p + T_cam_base[:3, 3], T_cam_base[:3, :3] @ d, RADIUS)
+        dist = np.linalg.norm(np.cross(T_base_cam[:3, 3] - p, d / np.linalg.norm(d)))
+        assert contour_distance(lines, K, RADIUS) == pytest.approx(dist, rel=1e-9)  # Eq. (1), exact
+        planes.append(axis_plane(lines, K, T_base_cam))
+    # two interpretation planes meet in the true axis, from any prior (float roundoff only)
+    prior = CylinderEstimate(p + rng.normal(0, 0.02, 3), d + rng.normal(0, 0.1, 3), RADIUS, "base")
+    tri = triangulate_axis(prior, planes[0], planes[1])
+    assert abs(abs(tri.axis_dir @ truth.axis_dir) - 1.0) < 1e-9
+    w = tri.axis_point - p
+    assert np.linalg.norm(w - (w @ truth.axis_dir) * truth.axis_dir) < 1e-9
+    # nearly parallel silhouettes of an aligned view; a line moved off the silhouette is caught by both gates
+    lines = project_cylinder_contours(K, np.array([0.0, 0.0, 0.45]), np.array([0.0, 1.0, 0.0]), RADIUS)
+    assert contour_angle_deg(lines) < 1e-9
+    shadowed = lines.copy()
+    shadowed[1, 2] -= 10.0 * np.sign(shadowed[1, 0])  # 10 px outwards, as on a shadow's edge
+    assert contour_distance(shadowed, K, RADIUS) < 0.94 * 0.45
+    tilted = lines.copy()
+    tilted[0, :2] = [np.cos(0.05), np.sin(0.05)]
+    assert contour_angle_deg(tilted) > 2.0
+    # turning about the axis keeps the view orthogonal to it and stops at straight down when clamped
+    s = np.array([1.0, 0.0, -0.3])
+    c = np.array([0.0, 1.0, 0.0])
+    for ang in (0.1, 0.3, 1.5):
+        out = turn_towards_down(s, c, ang, clamp=True)
+        assert abs(out @ c) < 1e-12 and np.linalg.norm(out) == pytest.approx(1.0)
+    np.testing.assert_allclose(turn_towards_down(s, c, 1.5, clamp=True), [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_first_view_miss_searches_and_bad_contours_are_rejected(model):
+    arm, seq = _cell(model)
+    exact = seq.wrist_perception
+    calls = [0]
+
+    def flaky(image, K_, radius):
+        calls[0] += 1
+        obs = exact(image, K_, radius)
+        if calls[0] == 1:
+            return WristObservation(False)  # the stereo-guided view misses
+        if calls[0] == 2:
+            bad = obs.lines.copy()
+            bad[1, 2] -= 12.0 * np.sign(bad[1, 0])  # a silhouette on a shadow's edge
+            return WristObservation(True, bad, obs.mono)
+        return obs
+
+    seq.wrist_perception = flaky
+    res = seq.run()
+    assert res.success, res.message
+    assert any("looking again turned" in n for n in res.notes)
+    assert any("rejected" in n for n in res.notes)
+    assert len(res.missed_images) == 2
+    _assert_safe(arm)
