@@ -19,6 +19,7 @@ __all__ = [
     "clahe_lightness",
     "contrast_mask",
     "enhance",
+    "enhance_lab",
     "image_statistics",
     "ImageStatistics",
 ]
@@ -112,6 +113,14 @@ def enhance(image_bgr: NDArray[np.uint8], options: EnhanceOptions | None = None)
     opt = options or EnhanceOptions()
     if not (opt.contrast_mask or opt.clahe):
         return image_bgr.copy()
+    return cv2.cvtColor(enhance_lab(image_bgr, opt), cv2.COLOR_LAB2BGR)
+
+
+def enhance_lab(image_bgr: NDArray[np.uint8], options: EnhanceOptions | None = None) -> NDArray[np.uint8]:
+    """Like :func:`enhance` but returns the pre-processed image in CIELAB (OpenCV 8-bit), (H, W, 3) uint8,
+    for stages that work in CIELAB (it saves the round trip through BGR)."""
+    image_bgr = check_bgr(image_bgr)
+    opt = options or EnhanceOptions()
     lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
     L = lab[:, :, 0].copy()
     if opt.contrast_mask:
@@ -119,7 +128,7 @@ def enhance(image_bgr: NDArray[np.uint8], options: EnhanceOptions | None = None)
     if opt.clahe:
         L = clahe_lightness(L, opt.clahe_clip, opt.clahe_tiles)
     lab[:, :, 0] = L
-    return cv2.cvtColor(lab, cv2.COLOR_LAB2BGR)
+    return lab
 
 
 @dataclass(frozen=True)

@@ -281,7 +281,9 @@ class Features:
     salient: NDArray[np.bool_] | None = None
 
 
-def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None) -> Features:
+def shape_features(
+    image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None, lab: NDArray[np.uint8] | None = None
+) -> Features:
     """Per-pixel features for ROI_shape: colour, then quantized Sobel gradient magnitude of V.
 
     ``color_feature="hue"`` (paper): shifted HSV hue 0..179 (1 unit per level), low-chroma pixels set to
@@ -294,7 +296,7 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     """
     opt = options or ShapeOptions()
     if opt.color_feature == "residual" and opt.grad_weight <= 0:
-        return _residual_features(image_bgr, None, opt)  # no gradient feature: skip HSV and Sobel
+        return _residual_features(image_bgr, None, opt, lab)  # no gradient feature: skip HSV and Sobel
     hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
     # A 3x3 blur first: pre-processing sharpens sensor noise, which would otherwise look like edges.
     gray = cv2.blur(hsv[:, :, 2], (3, 3)) if opt.grad_blur else hsv[:, :, 2]
@@ -314,7 +316,7 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
         return Features(F, (180, nb), (1.0, opt.grad_weight * 180.0 / (nb - 1)), (True, False), 1)
     gs = opt.grad_weight * 100.0 / (nb - 1)
     if opt.color_feature == "residual":
-        return _residual_features(image_bgr, grad, opt)
+        return _residual_features(image_bgr, grad, opt, lab)
     if opt.color_feature == "lab":
         lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
         q = 256 // opt.color_bins
@@ -352,16 +354,23 @@ def shape_features(image_bgr: NDArray[np.uint8], options: ShapeOptions | None = 
     return Features(F, (nc, nc, nb), (q, q, gs), (False, False, False), 2)
 
 
-def _residual_features(image_bgr: NDArray[np.uint8], grad: NDArray[np.uint8] | None, opt: ShapeOptions) -> Features:
+def _residual_features(
+    image_bgr: NDArray[np.uint8],
+    grad: NDArray[np.uint8] | None,
+    opt: ShapeOptions,
+    lab: NDArray[np.uint8] | None = None,
+) -> Features:
     """CIELAB (L, a, b) minus the local background, in robust z-scores (ours, ``color_feature="residual"``).
 
     The background is a median over ``background_px`` (computed on a copy shrunk 4x): it follows the water
     veil, the range-dependent colour cast and the uneven artificial light, which dominate turbid frames, so
     that what remains is what differs from its surroundings -- a pipe's colour or lightness offset --
     while the seabed's texture is zero-mean noise. Each channel is divided by its robust spread (1.4826 MAD,
-    floored at ``min_residual_sigma``) and clipped to +-``residual_clip`` sigmas.
+    floored at ``min_residual_sigma``) and clipped to +-``residual_clip`` sigmas. ``lab``: the image in
+    CIELAB if already computed.
     """
-    lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+    if lab is None:
+        lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
     h, w = lab.shape[:2]
     small = cv2.resize(lab, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
     k = max(3, int(opt.background_px / 4) | 1)
@@ -678,16 +687,22 @@ def _cluster_groups(centres: NDArray[np.float64], merge: float, circular: bool) 
 
 
 def roi_shape(
-    image_bgr: NDArray[np.uint8], options: ShapeOptions | None = None, roi: NDArray[np.bool_] | None = None
+    image_bgr: NDArray[np.uint8],
+    options: ShapeOptions | None = None,
+    roi: NDArray[np.bool_] | None = None,
+    *,
+    lab: NDArray[np.uint8] | None = None,
 ) -> ShapeResult:
     """ROI_shape: K-means segmentation, regions, Hough lines and the rectangle test (module doc).
 
-    image_bgr: (H, W, 3) uint8, normally pre-processed; roi: optional (H, W) bool restricting the search.
+    image_bgr: (H, W, 3) uint8, normally pre-processed; roi: optional (H, W) bool restricting the search;
+    lab: optional CIELAB of the pre-processed image (``enhance_lab``): the "residual" features then use it
+    instead of converting ``image_bgr``.
     Returns a :class:`ShapeResult`; ``present`` is the paper's shape-based decision.
     """
     image_bgr = check_bgr(image_bgr)
     opt = options or ShapeOptions()
-    feat = shape_features(image_bgr, opt)
+    feat = shape_features(image_bgr, opt, lab)
     cluster = kmeans_histogram if opt.kmeans == "histogram" else kmeans_pixels
     labels, centres = cluster(feat, opt)
     h, w = labels.shape
