@@ -548,7 +548,7 @@ def _refine(P, model, inl, rng, max_points: int = 1000):
     ``optimizeModelCoefficients`` minimizes), in the 5-parameter chart around the current axis.
 
     The angular term is left out on purpose: smoothed normals (k = 50 on the mug) bias the axis by degrees,
-    while the Euclidean residuals pin it; consensus with normals is restored by :func:`_local_consensus`.
+    while the Euclidean residuals pin it; the count with normals can then be raised by :func:`_local_consensus`.
     """
     a0, d0, r0 = model
     if inl.size > max_points:
@@ -689,6 +689,7 @@ def fit_cylinder(
     init: tuple[ArrayLike, ArrayLike, float] | CylinderFit | None = None,
     options: RansacOptions | PSOOptions | DEOptions | None = None,
     refine: bool = True,
+    local_consensus: bool = False,
     min_fitness: float = 0.1,
     min_inliers: int = 30,
 ) -> CylinderFit:
@@ -709,7 +710,11 @@ def fit_cylinder(
     init : an initial model ``(axis_point, axis_dir, radius)`` or a previous fit (e.g. the mono pose or RANSAC):
         PSO seeds part of its swarm around it, DE puts it in its population, RANSAC ignores it.
     options : :class:`RansacOptions`, :class:`PSOOptions` or :class:`DEOptions` matching ``method``.
-    refine : least-squares refinement on the inliers (kept only if it does not lose inliers).
+    refine : least-squares refinement (Levenberg-Marquardt) of the Eq. (3) residuals on the inliers, twice.
+    local_consensus : after the refinement, search within 1 deg / a tenth of the threshold for the model with the
+        most inliers by Eq. (5) (LO-RANSAC style) and the exact best radius. It raises the *count* (the PCL mug:
+        median 11460 -> 11560 inliers, PCL 11479) but not the geometric accuracy (stereo-air: same success, offset
+        median 1.6 -> 1.9 mm) and doubles the cost, so it is off by default; use it to compete on PCL's criterion.
     min_fitness, min_inliers : below these the fit is returned with ``reliable=False`` and a message.
 
     Returns
@@ -839,6 +844,7 @@ def fit_cylinder(
             if moved < 1e-4:
                 break
         timings["refine"] = 1e3 * (time.perf_counter() - t1)
+    if refine and local_consensus and inl.size > 5:
         t1 = time.perf_counter()
         cand = _local_consensus(P, Nrm, model, distance_threshold, w, rng, r_lo, r_hi)
         if score32(cand).size > inl.size:

@@ -119,7 +119,9 @@ def main(argv: list[str] | None = None) -> int:
     mug_org = _median_ms(args.repeat, organized_normals, cloud)
     dump = np.loadtxt(MUG / "mug_cylinder_stage_input_full.xyzn")
     Pm, Nm = dump[:, :3], dump[:, 3:]
-    mug_kw = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1), seed=args.seed)
+    mug_kw = dict(
+        distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1), seed=args.seed, local_consensus=True
+    )
     mug = {m: _median_ms(args.repeat if m == "ransac" else 1, fit_cylinder, Pm, Nm, m, **mug_kw) for m in fits}
 
     print(
@@ -137,10 +139,16 @@ def main(argv: list[str] | None = None) -> int:
     row("reprojection", "full frame", med["rep_full"], "target ROI", med["rep_roi"])
     row("normals (ROI cloud)", "organized (ours)", med["n_org"], "k-NN PCA k=20", med["n_knn"])
     row("normals, PCL mug 640x480", "organized (ours)", mug_org, "PCL 1.13 k=50 (reported)", PCL_MS["normals"])
-    row("cylinder fit, mug 23843 pts", "RANSAC (ours)", mug["ransac"], "PCL 1.13 RANSAC (reported)", PCL_MS["cylinder"])
+    row(
+        "cylinder fit, mug 23843 pts",
+        "RANSAC + consensus",
+        mug["ransac"],
+        "PCL 1.13 RANSAC (reported)",
+        PCL_MS["cylinder"],
+    )
     for m in ("pso", "de"):
         row(f"cylinder fit, stereo-air {np.median(npts):.0f} pts", "RANSAC", fmed["ransac"], m.upper(), fmed[m])
-        row("cylinder fit, mug 23843 pts", "RANSAC", mug["ransac"], m.upper(), mug[m])
+        row("cylinder fit, mug 23843 pts (+ consensus)", "RANSAC", mug["ransac"], m.upper(), mug[m])
     saving = 100 * (1 - med["bm_roi"] / med["bm_full"])
     print()
     print(f"ROI block matching saves {saving:.0f} % of the full-frame time (the paper: 15 %).")

@@ -28,7 +28,7 @@ PCL_AXIS_POINT = np.array([0.05197066, 0.1726559, 0.834861])
 PCL_AXIS = np.array([0.02290129, -0.8367437, -0.5471157])
 PCL_RADIUS = 0.03876456
 PCL_INLIERS = 11479
-MUG_KW = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1))
+MUG_KW = dict(distance_threshold=0.05, normal_weight=0.1, radius_range=(0.0, 0.1), local_consensus=True)
 
 
 MUG_DIR = Path(__file__).resolve().parent / "data" / "pcl-mug"
