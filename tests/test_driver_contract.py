@@ -156,16 +156,19 @@ def test_servo_loop_at_500_hz_holds_the_period_and_tracks(backend: Backend) -> N
     t = np.arange(1, n + 1) * DT
     # Raised cosine on joints 0 and 5: starts and ends at rest, peak 0.31 rad/s (well under the 3.15 rad/s limit).
     s = 0.1 * (1 - np.cos(2 * np.pi * t / (n * DT))) / 2
-    start = backend.clock()
+    stamps = [backend.clock()]
     for k in range(n):
         q = q0.copy()
         q[0] += s[k]
         q[5] -= s[k]
         d.servo_joints(q, DT)
-    elapsed = backend.clock() - start
-    # The period is held by a deadline clock: never faster than 500 Hz (0.5 % for float rounding), and at most
-    # 30 % slower on average on a loaded 2-core CI machine (typical: < 1 %).
-    assert n * DT * 0.995 <= elapsed <= n * DT * 1.3, f"{n} cycles took {elapsed:.3f} s"
+        stamps.append(backend.clock())
+    periods = np.diff(stamps)
+    # The period is held by a deadline clock: the loop never runs faster than 500 Hz (0.5 % for float rounding),
+    # and the typical (median) cycle is 2 ms within 10 %. A loaded 2-core CI machine delays single cycles by
+    # several ms (the mean then drifts), which is why the mean is not asserted.
+    assert stamps[-1] - stamps[0] >= n * DT * 0.995, f"{n} cycles took only {stamps[-1] - stamps[0]:.3f} s"
+    assert DT * 0.95 <= np.median(periods) <= DT * 1.1, f"median period {np.median(periods) * 1e3:.3f} ms"
     d.stop()
     # The raised cosine returns to q0 at rest; 2e-3 rad: one servo step of lag plus stop deceleration.
     np.testing.assert_allclose(backend.truth_q(), q0, atol=2e-3)
