@@ -22,11 +22,14 @@ limited ``servoj`` tracking, ``speedj`` with an acceleration ramp, ``stopj`` dec
 tool pose is the UR5 URDF's ``tool0`` in its ``base`` frame (the controller's base, rotated 180 deg
 about z from ``base_link``) via Pinocchio, so a driver's frame conversion is checked against the URDF.
 
-Faults, driven by JSON lines on stdin (one reply line each on stdout):
+Faults, driven by JSON lines on stdin (one reply line each on stdout, with the fake's state):
 ``{"cmd": "silent"}`` stop answering anything (and accept new connections silently),
-``{"cmd": "freeze"}`` stop streaming data packages (sockets stay open),
+``{"cmd": "freeze"}`` / ``"unfreeze"`` stop / resume streaming data packages (sockets stay open),
 ``{"cmd": "drop"}`` close every connection and stop listening,
-``{"cmd": "protective_stop"}`` / ``{"cmd": "clear_protective_stop"}``, ``{"cmd": "state"}``.
+``{"cmd": "protective_stop"}`` / ``"clear_protective_stop"``, ``{"cmd": "emergency_stop"}``,
+``{"cmd": "set_object", "present": false}`` (the tool-I/O gripper then closes on nothing),
+``{"cmd": "set_q", "q": [...]}``, ``{"cmd": "state"}``.
+The tool connector carries a gripper: tool digital output 0 closes it in 0.2 s, tool input 0 reports an object.
 The process exits when stdin closes or after ``--lifetime`` seconds, whichever comes first.
 Every socket binds to the given 127.0.0.x address only.
 """
