@@ -197,8 +197,9 @@ class GraspOptions:
         looking down by these angles (and 15 % closer) are tried in order.
     tolerate_refine_miss: a refinement view that does not see the cylinder keeps the earlier estimate
         (noted in the result) instead of failing the run.
-    search_turns_deg: when the first wrist view does not see the cylinder, views turned about the axis by these
-        angles (positive: towards looking down) are tried before the run fails as "not detected".
+    search_views: when the first wrist view does not see the cylinder, views turned about the axis by these
+        angles (deg; positive: towards looking down) at these multiples of the standoff are tried, in order,
+        before the run fails as "not detected".
     max_contour_angle_deg: the two contour lines of a detection must be this parallel (see
         :func:`contour_angle_deg`), else the detection counts as a miss.
     max_width_error: relative disagreement allowed between the camera-axis distance implied by the contours
@@ -223,7 +224,7 @@ class GraspOptions:
     refine_turn_deg: float = 25.0
     fallback_turns_deg: tuple[float, ...] = (15.0, 30.0, 45.0, 60.0)
     tolerate_refine_miss: bool = True
-    search_turns_deg: tuple[float, ...] = (30.0, -30.0)
+    search_views: tuple[tuple[float, float], ...] = ((30.0, 1.0), (-30.0, 1.0), (0.0, 1.2), (50.0, 1.1))
     max_contour_angle_deg: float = 1.0
     max_width_error: float = 0.06
     max_delta_theta_deg: float = 10.0
@@ -523,8 +524,9 @@ class GraspSequence:
         self.view_candidates: list[NDArray[np.float64]] = []
         self.notes: list[str] = []
         self.missed: list[NDArray[np.uint8]] = []
-        self.search_left: list[float] = list(self.opt.search_turns_deg)
-        self.search_turn = 0.0
+        self.search_left: list[tuple[float, float]] = list(self.opt.search_views)
+        self.search_turn, self.search_scale = 0.0, 1.0
+        self.refine_missed = False
 
     # ------------------------------------------------------------------------------------- driver
     def _q(self) -> NDArray[np.float64]:
@@ -584,18 +586,17 @@ class GraspSequence:
         if not self.views:
             # The paper's viewpoint first; then, should the arm not reach it, turned about the axis towards
             # looking down (still aligned: any v_z ⟂ c keeps v_y ∥ c) and closer.
-            t0 = self.search_turn
-            turns = [(t0, self.opt.standoff_m)] + [
-                (t0 + t, f * self.opt.standoff_m) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)
-            ]
+            t0, s0 = self.search_turn, self.search_scale * self.opt.standoff_m
+            turns = [(t0, s0)] + [(t0 + t, f * s0) for t in self.opt.fallback_turns_deg for f in (1.0, 0.85)]
             clamp = t0 >= 0.0
-        elif len(self.planes) < 2:
+        elif len(self.planes) < 2 and not self.refine_missed:
             # A refinement view turned about the axis by a fixed angle: two interpretation planes that meet at
             # that angle triangulate the axis (depth included), which one view cannot.
             turns = [(self.opt.refine_turn_deg, self.opt.standoff_m), (-self.opt.refine_turn_deg, self.opt.standoff_m)]
             clamp = False
         else:
-            # The axis is triangulated: align with it from where the camera is (the final, measured view).
+            # The axis is triangulated (or a turned view missed): align with it, the optical axis in the last
+            # accepted interpretation plane, so that the axis projects onto the image's y axis.
             turns = [(0.0, self.opt.standoff_m), (self.opt.refine_turn_deg, self.opt.standoff_m)]
             clamp = False
         self.view_candidates = []
@@ -661,15 +662,22 @@ class GraspSequence:
             self.missed.append(np.asarray(image))
             if not self.views and self.search_left:
                 # Not seen from the stereo-guided viewpoint: look again from one turned about the axis.
-                self.search_turn = self.search_left.pop(0)
+                self.search_turn, self.search_scale = self.search_left.pop(0)
                 self.notes.append(
-                    f"view 1 not detected; looking again turned {self.search_turn:+.0f} deg about the axis"
+                    f"view 1 not detected; looking again turned {self.search_turn:+.0f} deg about the axis "
+                    f"from {self.search_scale * self.opt.standoff_m:.2f} m"
                 )
                 return State.VIEWPOINT
             if self.views and self.opt.tolerate_refine_miss:
                 # The cylinder was confirmed at an earlier view: go on with that estimate, and say so.
-                self.notes.append(f"refinement view {len(self.views) + 1}: cylinder not detected, kept view 1")
-                self.views_left = 0
+                self.views_left -= 1
+                if self.views_left > 0:
+                    # Next, align within the last accepted view's interpretation plane (Δθ -> 0 there).
+                    self.refine_missed = True
+                    self.s_z = self.cyl.axis_point - self.views[-1].T_base_cam[:3, 3]
+                    self.notes.append(f"refinement view missed; aligning in view {len(self.views)}'s axis plane")
+                    return State.VIEWPOINT
+                self.notes.append(f"last refinement view missed; kept the estimate of {len(self.views)} view(s)")
                 return State.PREGRASP
             raise NotDetectedError("the eye-in-hand camera does not see the cylinder at the viewpoint")
         dth = delta_theta_from_lines(obs.lines, self.cal.K_wrist)

@@ -595,6 +595,8 @@ class TrialsReport:
     seconds: float
     files: dict[str, str]
     table_markdown: str
+    joint_limits_ok: bool = True  # the arm's recorded history (every 2 ms cycle) within every joint limit
+    trials_seconds: float = float("nan")  # wall clock of the trials alone (without calibrating the cell)
 
     @property
     def success_rate(self) -> float:
@@ -674,7 +676,8 @@ def run_trials(
     Parameters
     ----------
     cell : a ``robots.sim.cell.LabCell``, a factory ``seed -> LabCell``, or None (``make_lab_cell`` with the
-        options' water and pipe size).
+        options' water, pipe size and supersampling). Build your own with ``supersample=True`` and a pipe that
+        fits the 85 mm gripper (``radius=0.03``) for the detectors' sake.
     calibration : estimated calibration; None calibrates the cell first (:func:`calibrate_cell`) and writes the
         files into ``out_dir/calibration``.
     seed : seeds the cell (when built here), the placements and the perception.
@@ -712,14 +715,19 @@ def run_trials(
     q_home = arm.joint_positions()
     jsonl = None
     if out is not None and opt.record:
+        import shutil
+
+        for old in out.glob("trial_[0-9][0-9]"):  # a new run: no stale images from an earlier one
+            shutil.rmtree(old)
         jsonl = out / "trials.jsonl"
-        jsonl.write_text("")  # a new run
+        jsonl.write_text("")
     truth = cell.truth
     he_mm, he_rad = pose_error(calibration.T_flange_cam, truth.T_flange_cam)
     rg_mm, rg_rad = pose_error(calibration.T_base_stereo, truth.T_base_stereo)
 
     trials: list[TrialRecord] = []
     results: list[GraspResult] = []
+    t_trials = time.perf_counter()
     it = range(n)
     if progress:
         from tqdm import tqdm
@@ -817,6 +825,8 @@ def run_trials(
         time.perf_counter() - t_start,
         files,
         "",
+        _history_within_limits(arm),
+        time.perf_counter() - t_trials,
     )
     if out is not None:
         files.update(_write_plots(out, report, results, arm))
@@ -829,6 +839,13 @@ def run_trials(
 
         files["table_v"] = str(atomic_write_text(out / "table_v.md", table + "\n"))
     return report
+
+
+def _history_within_limits(arm: Any) -> bool:
+    h, lim = arm.history, arm.limits
+    return bool(
+        np.all(h.q >= lim.lower) and np.all(h.q <= lim.upper) and np.all(np.abs(h.qd) <= lim.velocity * (1 + 1e-9))
+    )
 
 
 def _record_trial(
@@ -937,7 +954,8 @@ def table_v_markdown(report: TrialsReport) -> str:
         ]
     rows.append(
         f"\n{report.n} trials, perception: {report.perception}, calibration: {report.calibration_source}; "
-        f"{report.seconds:.1f} s wall clock."
+        f"{report.trials_seconds:.1f} s for the trials, {report.seconds:.1f} s in all; joint history within every "
+        f"limit: {report.joint_limits_ok}."
     )
     return "\n".join(rows)
 
