@@ -113,8 +113,9 @@ class ShapeOptions:
     open_ksize: opening of each cluster mask before connected components (0 disables); close_ksize: closing
         before it (0 disables).
     min_area_fraction, max_area_fraction: candidate component area bounds (share of the image).
-    hough_threshold, min_segment_fraction, max_line_gap: ``cv2.HoughLinesP`` votes, minimum segment length as a
-        share of the component's longest side, gap in pixels.
+    hough_threshold, min_segment_fraction, max_line_gap, line_gap_fraction: ``cv2.HoughLinesP`` votes, minimum
+        segment length as a share of the component's longest side, gap in pixels: ``line_gap_fraction`` of the
+        longest side, at least ``max_line_gap`` and at most 3 times it.
     angle_tol_deg: two segments are parallel within this angle (also the angle-histogram bin width).
     min_width: pixels between the two lines. min_aspect, max_aspect: bounds of rectangle length / width (a
         grasping target is a pipe, not a hair-thin edge highlight).
@@ -122,7 +123,12 @@ class ShapeOptions:
         fish fins and coral edges are short).
     min_fill: share of the rotated rectangle covered by the component (the paper's area test).
     min_inside: share of the component inside the band of the two lines (extended by ``band_margin`` px).
-    min_coverage: summed segment length / (2 x rectangle length).
+    min_coverage: length of the two segments (``extent="region"``: of all segments on the two lines) /
+        (2 x rectangle length).
+    extent: the rectangle's length from the two Hough segments (``"segments"``, the paper) or from the
+        region's pixels between the lines (``"region"``: robust to broken edges). With ``"region"`` and
+        ``line_gap_fraction=0.08`` gray-pipe recall on the simulated table2 frames rises by ~10 points, but
+        2 of the 46 real EUVP photos then get a false detection; the defaults keep them at none.
     """
 
     kmeans: Literal["histogram", "pixels"] = "histogram"
@@ -157,6 +163,7 @@ class ShapeOptions:
     hough_threshold: int = 10
     min_segment_fraction: float = 0.25
     max_line_gap: int = 4
+    line_gap_fraction: float = 0.0
     angle_tol_deg: float = 6.0
     min_width: float = 3.0
     min_aspect: float = 2.0
@@ -166,6 +173,7 @@ class ShapeOptions:
     min_inside: float = 0.75
     band_margin: float = 1.5
     min_coverage: float = 0.5
+    extent: Literal["segments", "region"] = "segments"
 
     def __post_init__(self) -> None:
         if self.kmeans not in ("histogram", "pixels"):
@@ -558,9 +566,9 @@ def _test_component(
     if by1 < h:
         edge[max(by1 - 1, 0) :, :] = 0
     min_len = max(opt.min_segment_fraction * longest, 2.0 * opt.min_width)
-    segs = cv2.HoughLinesP(
-        edge, 1.0, np.pi / 180.0, opt.hough_threshold, minLineLength=min_len, maxLineGap=opt.max_line_gap
-    )
+    # Gaps scale with the region: a long pipe's edge is broken by snow and stones more often.
+    gap = int(round(min(max(opt.max_line_gap, opt.line_gap_fraction * longest), 3 * opt.max_line_gap)))
+    segs = cv2.HoughLinesP(edge, 1.0, np.pi / 180.0, opt.hough_threshold, minLineLength=min_len, maxLineGap=gap)
     if segs is None or len(segs) < 2:
         return fail()
     segs = segs.reshape(-1, 4).astype(np.float64)
@@ -618,18 +626,32 @@ def _test_component(
     width = offs[1] - offs[0]
     if width < opt.min_width:
         return fail()
-    ends = np.concatenate([segs[[s1, s2], :2], segs[[s1, s2], 2:]]) @ direction
-    lo, hi = float(ends.min()), float(ends.max())
-    length = hi - lo
-    aspect = length / width
-    coverage = float((lengths[s1] + lengths[s2]) / (2.0 * length))
-    # Rotated rectangle spanned by the two segments; area test against the component.
     ys, xs = np.nonzero(comp)
     P = np.stack([xs, ys], axis=1).astype(np.float64)
     a_n = P @ normal
     a_d = P @ direction
     m = opt.band_margin
     in_band = (a_n >= offs[0] - m) & (a_n <= offs[1] + m)
+    if opt.extent == "region" and np.count_nonzero(in_band) > 0:
+        # The body's extent along the axis from the region itself (1st-99th percentile of its pixels in
+        # the band): a noisy contour breaks the Hough segments into pieces shorter than the pipe.
+        lo, hi = (float(v) for v in np.percentile(a_d[in_band], [1, 99]))
+    else:
+        ends = np.concatenate([segs[[s1, s2], :2], segs[[s1, s2], 2:]]) @ direction
+        lo, hi = float(ends.min()), float(ends.max())
+    length = max(hi - lo, 1.0)
+    aspect = length / width
+    if opt.extent == "region":
+        # Coverage: every segment parallel to and on one of the two lines counts (broken edges add up).
+        mids = (segs[:, :2] + segs[:, 2:]) / 2.0
+        cover = 0.0
+        for ln in lines:
+            on = (np.abs(mids @ ln[:2] + ln[2]) <= 2.0) & (ang_diff(angles, angles[s1]) <= opt.angle_tol_deg)
+            cover += min(float(lengths[on].sum()), length)
+        coverage = cover / (2.0 * length)
+    else:
+        coverage = float((lengths[s1] + lengths[s2]) / (2.0 * length))
+    # Rotated rectangle spanned by the two lines over that extent; area test against the component.
     in_rect = in_band & (a_d >= lo - m) & (a_d <= hi + m)
     fill = float(np.count_nonzero(in_rect) / max((width + 1.0) * (length + 1.0), 1.0))
     inside = float(np.count_nonzero(in_band) / len(P))
