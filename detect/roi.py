@@ -55,8 +55,8 @@ __all__ = [
     "roi_shape",
 ]
 
-ORANGE_BGR: tuple[int, int, int] = (0, 110, 230)  # the paper's orange target, in air
-GRAY_BGR: tuple[int, int, int] = (128, 128, 128)  # the paper's gray target, in air
+ORANGE_BGR: tuple[int, int, int] = (20, 105, 235)  # the orange target in air (as robots.sim.scene)
+GRAY_BGR: tuple[int, int, int] = (135, 135, 128)  # the gray target in air (as robots.sim.scene)
 
 
 @dataclass(frozen=True)
