@@ -303,17 +303,26 @@ def stage_stereo_pose(ctx: _Context) -> StageResult:
         )  # fmt: skip
     cell.scene = scene0
     out = ctx.out / "stereo_pose"
-    rep = evaluate_stereo(samples, out_dir=out, roi_source="mono", seed=o.seed, progress=o.progress)
+    # Fig. 7 compares the fitting methods, so the 3-D stage is scored on the true target mask first; the same
+    # pairs then go through the full path (the mono detector's ROI) with RANSAC, the method the trials use.
+    rep = evaluate_stereo(samples, out_dir=out, roi_source="truth", seed=o.seed, progress=o.progress)
+    full = evaluate_stereo(samples, ("ransac",), roi_source="mono", seed=o.seed, progress=o.progress)
     rows = []
     for m in ("ransac", "pso", "de"):
         s = rep.summary.get(m, {})
         rows.append(
-            (f"{m.upper()} success / time per fit", f"{s.get('success_pct', math.nan):.0f} % / "
-             f"{s.get('ms_median', math.nan):.1f} ms", "≥ 95 % (RANSAC), ≥ 90 %", "similar but unsatisfactory")
+            (f"{m.upper()} success / ms per fit (true ROI)", f"{s.get('success_pct', math.nan):.0f} % / "
+             f"{s.get('ms_median', math.nan):.1f} ms", "≥ 95 % RANSAC, ≥ 90 % PSO/DE", "similar, unsatisfactory")
         )  # fmt: skip
+    s = rep.summary.get("ransac", {})
+    rows.append(("RANSAC axis / point / radius error (median)", f"{s.get('angle_deg_median', math.nan):.2f}° / "
+                 f"{s.get('offset_mm_median', math.nan):.1f} mm / {s.get('radius_mm_median', math.nan):.1f} mm",
+                 "5° / 20 mm / 5 mm", ""))  # fmt: skip
+    sf = full.summary.get("ransac", {})
+    rows.append(("RANSAC success with the mono ROI", f"{sf.get('success_pct', math.nan):.0f} %", "", ""))
     images = tuple((_rel(ctx, p), p.stem.replace("_", " ")) for p in rep.figures if str(p).endswith(".png"))
-    ok = rep.summary.get("ransac", {}).get("success_pct", 0.0) > 50.0
-    return StageResult("stereo pose", ok, 0.0, tuple(rows), images=images, text=rep.markdown,
+    ok = s.get("success_pct", 0.0) >= 50.0
+    return StageResult("stereo pose", ok, 0.0, tuple(rows), images=images, text=rep.markdown + "\n\n" + full.markdown,
                        message="" if ok else "RANSAC found fewer than half of the cylinders")  # fmt: skip
 
 
