@@ -231,7 +231,7 @@ def stage_detection(ctx: _Context) -> StageResult:
     rocking sequence at 1.5 m for the mono distance (Table III)."""
     import cv2
 
-    from approach.report import atomic_write_text
+    from calib.io import atomic_write_text
     from detect.evaluate import evaluate_dataset, rocking_sequence
     from detect.pipeline import DetectConfig, detect, draw_detection
     from robots.sim.dataset import write_dataset

@@ -484,14 +484,13 @@ def handeye_inputs_from_session(session: object) -> dict[str, object]:
 
 def plot_handeye_residuals(result: HandEyeResult, path: object, title: str = "hand-eye residuals") -> object:
     """Bar plot of the per-sample residuals (deg, mm, px); rejected samples in red. Written atomically."""
-    import io as _io
 
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from calib.io import atomic_write_bytes
+    from calib.io import atomic_save_figure
 
     n = len(result.residual_rot_deg)
     colors = ["tab:red" if i in result.rejected else "tab:blue" for i in range(n)]
@@ -507,10 +506,9 @@ def plot_handeye_residuals(result: HandEyeResult, path: object, title: str = "ha
     axes[-1].set_xlabel("sample (red: rejected as outlier)")
     axes[0].set_title(f"{title}: method {result.method}")
     fig.tight_layout()
-    buf = _io.BytesIO()
-    fig.savefig(buf, format="png", dpi=100)
+    out = atomic_save_figure(fig, path, dpi=100)  # type: ignore[arg-type]
     plt.close(fig)
-    return atomic_write_bytes(path, buf.getvalue())  # type: ignore[arg-type]
+    return out
 
 
 def write_handeye_outputs(

@@ -30,7 +30,9 @@ from robots.frames import T_from_translation_quat_xyzw, translation_quat_xyzw
 
 __all__ = [
     "PoseFile",
+    "atomic_save_figure",
     "atomic_write_bytes",
+    "atomic_write_png",
     "atomic_write_text",
     "load_pose_yaml",
     "read_filestorage",
@@ -48,6 +50,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
+        # mkstemp creates 0600; a calibration file or picture is for the whole lab to read.
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, p)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
@@ -55,8 +59,24 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
     return p
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
+    """Render a matplotlib figure to PNG in memory and write it atomically (the figure is left open)."""
+    import io
+
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=dpi, bbox_inches="tight")
+    return atomic_write_bytes(path, buf.getvalue())
 
 
 def atomic_write_png(path: str | os.PathLike, image: NDArray) -> Path:

@@ -15,12 +15,13 @@ Unmatched stereo pixels are NaN, as PCL writes them. Coordinates are whatever th
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
+
+from calib.io import atomic_write_bytes
 
 __all__ = ["PCDCloud", "lzf_decompress", "read_pcd", "write_pcd"]
 
@@ -200,23 +201,14 @@ def write_pcd(path: str | os.PathLike, cloud: PCDCloud, data: str = "binary") ->
         f"WIDTH {cloud.width}\nHEIGHT {cloud.height}\nVIEWPOINT {' '.join(str(v) for v in cloud.viewpoint)}\n"
         f"POINTS {n}\nDATA {data}\n"
     )
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(head.encode("ascii"))
-            if data == "ascii":
-                for i in range(n):
-                    f.write((" ".join(" ".join(repr(v.item()) for v in c[i]) for c in cols) + "\n").encode("ascii"))
-            else:
-                rec = np.dtype([(nm, c.dtype, (c.shape[1],)) if c.shape[1] > 1 else (nm, c.dtype)
-                                for nm, c in zip(names, cols, strict=True)])  # fmt: skip
-                out = np.empty(n, dtype=rec)
-                for nm, c in zip(names, cols, strict=True):
-                    out[nm] = c if c.shape[1] > 1 else c[:, 0]
-                f.write(out.tobytes())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    if data == "ascii":
+        body = "".join(" ".join(" ".join(repr(v.item()) for v in c[i]) for c in cols) + "\n" for i in range(n))
+        payload = body.encode("ascii")
+    else:
+        rec = np.dtype([(nm, c.dtype, (c.shape[1],)) if c.shape[1] > 1 else (nm, c.dtype)
+                        for nm, c in zip(names, cols, strict=True)])  # fmt: skip
+        out = np.empty(n, dtype=rec)
+        for nm, c in zip(names, cols, strict=True):
+            out[nm] = c if c.shape[1] > 1 else c[:, 0]
+        payload = out.tobytes()
+    atomic_write_bytes(path, head.encode("ascii") + payload)

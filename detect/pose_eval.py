@@ -13,7 +13,6 @@ import io
 import math
 import os
 import sys
-import tempfile
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -23,6 +22,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from tqdm import tqdm
+
+from calib.io import atomic_save_figure, atomic_write_text
 
 __all__ = [
     "FitRecord",
@@ -267,17 +268,6 @@ class StereoEvalReport:
     missed: int = 0
 
 
-def _atomic_save_fig(fig, path: Path) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.stem, suffix=".png")
-    os.close(fd)
-    try:
-        fig.savefig(tmp, dpi=110, bbox_inches="tight")
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-
-
 def plot_cloud_with_cylinder(points: NDArray, fit, path: str | os.PathLike, *, title: str = "", max_points: int = 4000,
                              seed: int = 0) -> Path:  # fmt: skip
     """The paper's Fig. 4 analogue: the ROI cloud (inliers coloured) with the fitted cylinder drawn as a wireframe."""
@@ -320,7 +310,7 @@ def plot_cloud_with_cylinder(points: NDArray, fit, path: str | os.PathLike, *, t
     ax.legend(loc="upper left", markerscale=6)
     with contextlib.suppress(AttributeError, ValueError):  # equal axes where matplotlib supports it
         ax.set_box_aspect(np.ptp(np.vstack([P[sel], S.reshape(3, -1).T]), axis=0))
-    _atomic_save_fig(fig, path)
+    atomic_save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -397,7 +387,7 @@ def _boxplot(records: list[FitRecord], methods: list[str], path: Path, title: st
         ax.set_ylabel(label)
     fig.suptitle(title)
     fig.tight_layout()
-    _atomic_save_fig(fig, path)
+    atomic_save_figure(fig, path)
     plt.close(fig)
     return path
 
@@ -507,13 +497,13 @@ def evaluate_stereo(
     if out_dir is not None:
         out = Path(out_dir)
         out.mkdir(parents=True, exist_ok=True)
-        _write_text(out / "pose_eval.md", md)
+        atomic_write_text(out / "pose_eval.md", md)
         buf = io.StringIO()
         wr = csv.writer(buf)
         wr.writerow([f.name for f in FitRecord.__dataclass_fields__.values()])
         for r in records:
             wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
-        _write_text(out / "pose_eval.csv", buf.getvalue())
+        atomic_write_text(out / "pose_eval.csv", buf.getvalue())
         if records:
             figures.append(_boxplot(records, methods, out / "pose_eval_boxplot.png", ttl, crit))
         if best_fig is not None:
@@ -521,15 +511,3 @@ def evaluate_stereo(
             label = f"pair {name}: {fit.method}, r = {1000 * fit.radius:.1f} mm"
             figures.append(plot_cloud_with_cylinder(P, fit, out / "pose_eval_cloud.png", title=label))
     return StereoEvalReport(tuple(records), summary, md, stage_ms, tuple(figures), n_samples, n_targets, missed)
-
-
-def _write_text(path: Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
