@@ -72,6 +72,7 @@ __all__ = [
     "contour_angle_deg",
     "contour_distance",
     "refine_with_axis_plane",
+    "repair_contours",
     "triangulate_axis",
     "turn_towards_down",
     "refine_with_mono",
@@ -205,6 +206,8 @@ class GraspOptions:
     max_width_error: relative disagreement allowed between the camera-axis distance implied by the contours
         and the known radius (:func:`contour_distance`) and the current estimate's (the stereo estimate is
         within ~2 % at 0.45 m); beyond it the detection counts as a miss.
+    repair_contours: when a detection fails those gates, keep its silhouette whose inner side looks like the
+        pipe and rebuild the other from the known radius (:func:`repair_contours`) instead of rejecting it.
     max_delta_theta_deg: a final Δθ above this fails the run (the wrist camera does not see an aligned axis).
     radius_m: known cylinder radius for the mono pose (the paper's assumption); None: the stereo estimate.
     approach: "top" (gripper comes down, perpendicular to the axis: for cylinders on the floor) or "view"
@@ -227,6 +230,7 @@ class GraspOptions:
     search_views: tuple[tuple[float, float], ...] = ((30.0, 1.0), (-30.0, 1.0), (0.0, 1.2), (50.0, 1.1))
     max_contour_angle_deg: float = 1.0
     max_width_error: float = 0.06
+    repair_contours: bool = True
     max_delta_theta_deg: float = 10.0
     radius_m: float | None = None
     approach: str = "top"
@@ -367,6 +371,80 @@ def contour_distance(lines: ArrayLike, K: ArrayLike, radius: float) -> float:
     n /= np.linalg.norm(n, axis=1)[:, None]
     half = 0.5 * np.arccos(min(1.0, abs(float(n[0] @ n[1]))))
     return float(radius / np.sin(half)) if half > 1e-9 else float("inf")
+
+
+def repair_contours(
+    image: NDArray[np.uint8],
+    lines: ArrayLike,
+    K: ArrayLike,
+    radius: float,
+    distance: float,
+    axis_dir_cam: ArrayLike,
+    *,
+    band_px: tuple[float, float] = (2.0, 6.0),
+    min_contrast_ratio: float = 1.5,
+) -> tuple[NDArray[np.float64], int] | None:
+    """Keep the trustworthy one of two contour lines (2, 3) and rebuild the other from the radius.
+
+    Which line is right: the pixels just inside a true silhouette (``band_px`` from it) have the pipe's colour,
+    those inside a line found on a shadow's outer edge have the shadow's. The line whose inner band is closer
+    (BGR distance) to the colour along the middle between the lines wins, if by ``min_contrast_ratio``.
+    The other silhouette follows from the kept one's tangent plane (normal ``n_t = K^T l``, interior on its
+    positive side), the axis direction (the estimate's ``axis_dir_cam``, camera frame, made parallel to that
+    plane) and the half-angle ``α = asin(r / D)`` the pipe subtends at ``distance`` D (paper Eq. 1): in the
+    cross-section with basis ``(u_T, n_t)``, ``u_T`` the tangent direction, the other tangent direction is at
+    ``2α`` and its normal is ``n_2 = sin 2α u_T - cos 2α n_t``; ``l_2 = K^{-T} n_2``.
+
+    Returns ``(lines (2, 3), index of the kept line)`` or None when the colour test is ambiguous.
+    """
+    L = np.asarray(lines, dtype=np.float64).copy()
+    L /= np.linalg.norm(L[:, :2], axis=1)[:, None]
+    Km = np.asarray(K, dtype=np.float64)
+    H, W = image.shape[:2]
+    vv = np.arange(0, H, 4, dtype=np.float64)
+    if np.any(np.abs(L[:, 0]) < 0.3):
+        return None  # far from vertical in the image: not an aligned view
+    U = np.stack([-(L[k, 1] * vv + L[k, 2]) / L[k, 0] for k in range(2)])  # (2, rows) u of each line
+    mid = 0.5 * (U[0] + U[1])
+    x_mid = np.array([mid[len(vv) // 2], vv[len(vv) // 2], 1.0])
+    L *= np.sign(L @ x_mid)[:, None]  # interior on the positive side of both
+    img = image.astype(np.float64)
+
+    def band_colour(offsets_u: NDArray[np.float64]) -> NDArray[np.float64] | None:
+        u = np.round(offsets_u).astype(int)
+        ok = (u >= 0) & (u < W)
+        if ok.sum() < 10:
+            return None
+        return img[vv[ok].astype(int), u[ok]].mean(axis=0)
+
+    centre = band_colour(mid)
+    dists = []
+    for k in range(2):
+        inward = np.sign(L[k, 0])  # +u is inside when a > 0
+        cols = [band_colour(U[k] + inward * t) for t in np.linspace(band_px[0], band_px[1], 3)]
+        if centre is None or any(c is None for c in cols):
+            return None
+        dists.append(float(np.linalg.norm(np.mean(cols, axis=0) - centre)))
+    good = int(np.argmin(dists))
+    if max(dists) < min_contrast_ratio * max(min(dists), 1.0):
+        return None
+    n_t = Km.T @ L[good]
+    n_t /= np.linalg.norm(n_t)
+    d = np.asarray(axis_dir_cam, dtype=np.float64)
+    d = d - (d @ n_t) * n_t
+    if np.linalg.norm(d) < 1e-6 or not (0.0 < radius < distance):
+        return None
+    d /= np.linalg.norm(d)
+    u_t = np.cross(d, n_t)
+    if u_t[2] < 0:
+        u_t = -u_t  # the tangent direction points forward, out of the camera
+    alpha = float(np.arcsin(radius / distance))
+    n2 = np.sin(2 * alpha) * u_t - np.cos(2 * alpha) * n_t
+    l2 = np.linalg.solve(Km.T, n2)
+    l2 /= np.linalg.norm(l2[:2])
+    out = L.copy()
+    out[1 - good] = l2 * np.sign(l2 @ x_mid)
+    return out, good
 
 
 def turn_towards_down(s_z: ArrayLike, axis_dir: ArrayLike, angle: float, *, clamp: bool) -> NDArray[np.float64]:
@@ -635,29 +713,53 @@ class GraspSequence:
         self._execute(self.plan, checked=True)
         return State.OBSERVE
 
+    def _check_contours(
+        self, obs: WristObservation, image: NDArray[np.uint8], q: NDArray[np.float64]
+    ) -> WristObservation:
+        """Gate a detection by geometry; when it fails, try to keep its one trustworthy silhouette.
+
+        At an aligned viewpoint (v_z ⟂ axis) the axis' vanishing point is at infinity: both silhouettes are
+        parallel to within ~0.3 deg (:func:`contour_angle_deg`), and their apparent width must match the known
+        radius at the estimated distance (paper Eq. 1 read backwards, :func:`contour_distance`). A silhouette
+        found on a shadow's edge breaks the width test; :func:`repair_contours` then keeps the line whose inner
+        side looks like the pipe and rebuilds the other from the radius. Non-parallel lines are rejected.
+        """
+        n = len(self.views) + 1
+        T_bc = self._T_base_cam(q)
+        D = float("nan")
+        if self.cyl is not None:
+            w = self.cyl.axis_point - T_bc[:3, 3]
+            D = float(np.linalg.norm(w - (w @ self.cyl.axis_dir) * self.cyl.axis_dir))
+        spread = contour_angle_deg(obs.lines)
+        problem = ""
+        if spread > self.opt.max_contour_angle_deg:
+            # Which of two crossing lines is the silhouette cannot be told from colour (a tilted line may run
+            # inside the pipe): rejected.
+            self.notes.append(f"view {n}: contour lines {spread:.1f} deg apart, rejected")
+            return replace(obs, present=False)
+        if np.isfinite(D) and np.isfinite(self.radius):
+            d = contour_distance(obs.lines, self.cal.K_wrist, self.radius)
+            if abs(d - D) > self.opt.max_width_error * D:
+                problem = f"contours imply {d:.3f} m to the axis, estimate {D:.3f} m"
+        if not problem:
+            return obs
+        fixed = None
+        if self.opt.repair_contours and np.isfinite(D) and np.isfinite(self.radius) and self.cyl is not None:
+            d_cam = inv_T(T_bc)[:3, :3] @ self.cyl.axis_dir
+            fixed = repair_contours(image, obs.lines, self.cal.K_wrist, self.radius, D, d_cam)
+        if fixed is None:
+            self.notes.append(f"view {n}: {problem}, rejected")
+            return replace(obs, present=False)
+        self.notes.append(f"view {n}: {problem}; kept silhouette {fixed[1] + 1}, the other rebuilt from the radius")
+        return replace(obs, lines=fixed[0], mono=None)
+
     def _observe(self) -> State:
         q = self._q()
         frame = self.wrist_camera.grab()
         image = self.undistort(np.asarray(getattr(frame, "image", frame)))
         obs = self.wrist_perception(image, self.cal.K_wrist, self.radius)
-        spread = contour_angle_deg(obs.lines) if obs.present and obs.lines is not None else float("nan")
-        if obs.present and obs.lines is not None and spread > self.opt.max_contour_angle_deg:
-            # At an aligned viewpoint (v_z ⟂ axis) the axis' vanishing point is at infinity: both silhouettes
-            # are parallel to within ~0.3 deg. Lines further apart are a misdetection, not a measurement.
-            self.notes.append(f"view {len(self.views) + 1}: contour lines {spread:.1f} deg apart, rejected")
-            obs = replace(obs, present=False)
-        if obs.present and obs.lines is not None and self.cyl is not None and np.isfinite(self.radius):
-            # The apparent width must match the known radius at the estimated distance (paper Eq. 1 read
-            # backwards): a silhouette found on a shadow's edge widens the pipe by 5-25 %.
-            T_bc = self._T_base_cam(q)
-            w = self.cyl.axis_point - T_bc[:3, 3]
-            D = float(np.linalg.norm(w - (w @ self.cyl.axis_dir) * self.cyl.axis_dir))
-            d = contour_distance(obs.lines, self.cal.K_wrist, self.radius)
-            if abs(d - D) > self.opt.max_width_error * D:
-                self.notes.append(
-                    f"view {len(self.views) + 1}: contours imply {d:.3f} m to the axis, estimate {D:.3f} m, rejected"
-                )
-                obs = replace(obs, present=False)
+        if obs.present and obs.lines is not None:
+            obs = self._check_contours(obs, image, q)
         if not obs.present or obs.lines is None:
             self.missed.append(np.asarray(image))
             if not self.views and self.search_left:

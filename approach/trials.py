@@ -407,12 +407,16 @@ def detector_stereo_perception(
     config: Any = None,
     radius: float | None = None,
     detect_config: Any = None,
+    fallback_normal_weights: tuple[float, ...] = (0.03,),
 ) -> StereoPerception:
     """Stereo perception with the project's stereo path (paper Sec. IV-A), ``detect.stereo_pipeline.detect_stereo``:
     rectification from the ESTIMATED pair calibration, mono ROI on the left image, ROI-limited block matching and
     cloud, RANSAC cylinder fit. Returns the cylinder in the stereo (left camera) frame, at the middle of its
     visible part. ``config``: a ``StereoConfig``; ``radius``: the known radius (bounds the fit, enables the
-    mono cross-check). Unreliable fits raise :class:`NotDetectedError` with the pipeline's message.
+    mono cross-check). When the fit is unreliable it is repeated with the ``fallback_normal_weights`` (noisy
+    stereo normals at 1.2 m can starve the Eq. 5 score of inliers; a smaller angular weight finds the pipe,
+    less accurately, and the wrist camera refines it). Still unreliable: :class:`NotDetectedError` with the
+    pipeline's messages.
     """
     from calib.camera import rectify_stereo
     from detect.stereo_pipeline import StereoConfig, detect_stereo
@@ -430,10 +434,19 @@ def detector_stereo_perception(
 
     def perceive(frame: Any) -> CylinderEstimate:
         calls[0] += 1
-        run_cfg = replace(cfg, seed=(cfg.seed or 0) + calls[0])
-        det = detect_stereo(frame.left.image, frame.right.image, rect, run_cfg)
-        if not det.present or det.T_stereo_cylinder is None:
-            raise NotDetectedError(f"stereo: no reliable cylinder ({det.message})")
+        msgs = []
+        for w in (cfg.normal_weight, *fallback_normal_weights):
+            run_cfg = replace(cfg, seed=(cfg.seed or 0) + calls[0], normal_weight=w)
+            det = detect_stereo(frame.left.image, frame.right.image, rect, run_cfg)
+            if det.present and det.T_stereo_cylinder is not None:
+                break
+            msgs.append(f"normal weight {w}: {det.message}")
+            if det.fit is None:  # the mono stage found nothing: another fit will not help
+                break
+        else:
+            det = None
+        if det is None or not det.present or det.T_stereo_cylinder is None:
+            raise NotDetectedError(f"stereo: no reliable cylinder ({'; '.join(msgs)})")
         T = det.T_stereo_cylinder
         return CylinderEstimate(T[:3, 3], T[:3, 2], float(det.fit.radius), "stereo", score=float(det.fit.fitness))
 
