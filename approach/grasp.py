@@ -388,7 +388,8 @@ def repair_contours(
 
     Which line is right: the pixels just inside a true silhouette (``band_px`` from it) have the pipe's colour,
     those inside a line found on a shadow's outer edge have the shadow's. The line whose inner band is closer
-    (BGR distance) to the colour along the middle between the lines wins, if by ``min_contrast_ratio``.
+    in chromaticity (``BGR / (B + G + R)``, blind to the shading that darkens the pipe's edges) to the colour
+    along the middle between the lines wins, if by ``min_contrast_ratio`` (and by more than 0.01).
     The other silhouette follows from the kept one's tangent plane (normal ``n_t = K^T l``, interior on its
     positive side), the axis direction (the estimate's ``axis_dir_cam``, camera frame, made parallel to that
     plane) and the half-angle ``α = asin(r / D)`` the pipe subtends at ``distance`` D (paper Eq. 1): in the
@@ -409,6 +410,7 @@ def repair_contours(
     x_mid = np.array([mid[len(vv) // 2], vv[len(vv) // 2], 1.0])
     L *= np.sign(L @ x_mid)[:, None]  # interior on the positive side of both
     img = image.astype(np.float64)
+    img /= img.sum(axis=2, keepdims=True) + 1.0  # chromaticity: Lambert shading darkens the pipe's edges
 
     def band_colour(offsets_u: NDArray[np.float64]) -> NDArray[np.float64] | None:
         u = np.round(offsets_u).astype(int)
@@ -426,7 +428,7 @@ def repair_contours(
             return None
         dists.append(float(np.linalg.norm(np.mean(cols, axis=0) - centre)))
     good = int(np.argmin(dists))
-    if max(dists) < min_contrast_ratio * max(min(dists), 1.0):
+    if max(dists) < min_contrast_ratio * max(min(dists), 0.01):
         return None
     n_t = Km.T @ L[good]
     n_t /= np.linalg.norm(n_t)

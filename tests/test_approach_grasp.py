@@ -212,3 +212,39 @@ def test_first_view_miss_searches_and_bad_contours_are_rejected(model):
     assert any("rejected" in n for n in res.notes)
     assert len(res.missed_images) == 2
     _assert_safe(arm)
+
+
+def test_repair_keeps_the_true_silhouette_on_a_rendered_view():
+    import cv2
+
+    from approach.grasp import contour_distance, repair_contours
+    from approach.viewpoint import viewpoint_pose
+    from robots.sim.cell import make_lab_cell
+
+    cell = make_lab_cell(4, radius=0.03)
+    tr = cell.truth
+    c = tr.cylinder
+    T_view = viewpoint_pose(c.axis_point, c.axis_dir, [0.0, 0.3, -1.0], 0.45)
+    q = cell.arm.model.ik(T_view @ inv_T(tr.T_flange_cam), q_near=cell.arm.joint_positions())
+    cell.arm.move_joints(q)
+    intr = cell.eye_in_hand.intrinsics
+    image = cv2.undistort(cell.eye_in_hand.grab().image, intr.K, intr.dist)
+    T_cam_base = inv_T(cell.truth.T_base_cam)
+    p, d = T_cam_base[:3, :3] @ c.axis_point + T_cam_base[:3, 3], T_cam_base[:3, :3] @ c.axis_dir
+    true_lines = project_cylinder_contours(intr.K, p, d, c.radius)
+    D = float(np.linalg.norm(np.cross(p, d)))
+    for bad in (0, 1):
+        lines = true_lines.copy()
+        centre_u = -(lines[:, 1] * 240 + lines[:, 2]) / lines[:, 0]
+        outward = np.sign(centre_u[bad] - centre_u.mean())
+        lines[bad, 2] -= 12.0 * outward * lines[bad, 0]  # the silhouette pushed 12 px outwards, onto the floor
+        assert contour_distance(lines, intr.K, c.radius) < 0.9 * D  # the width test fails
+        fixed, kept = repair_contours(image, lines, intr.K, c.radius, D, d)
+        assert kept == 1 - bad
+        # the rebuilt silhouette lies on the true one: 0.2 px at the image centre row (pinhole geometry, exact
+        # distance and direction given here)
+        u_fixed = -(fixed[bad, 1] * 240 + fixed[bad, 2]) / fixed[bad, 0]
+        u_true = -(true_lines[bad, 1] * 240 + true_lines[bad, 2]) / true_lines[bad, 0]
+        assert abs(u_fixed - u_true) < 0.2
+    # a flat image gives no colour evidence: no repair
+    assert repair_contours(np.zeros_like(image), lines, intr.K, c.radius, D, d) is None
