@@ -12,6 +12,14 @@ States (:class:`State`), in order::
         (REFINE loops back to VIEWPOINT ``refine_iterations`` times with the refined axis)
     -> PREGRASP -> APPROACH -> GRASP -> LIFT -> VERIFY -> DONE
 
+The wrist views: (1) the paper's stereo-guided viewpoint (Δθ there is the paper's measure); (2) one turned
+25° about the axis, so that the two interpretation planes of the projected axis triangulate it
+(:func:`triangulate_axis`); (3) one aligned with the triangulated axis (Δθ there is ours after refinement).
+Each detection is gated by geometry (parallel silhouettes, width consistent with the known radius); a
+silhouette on a shadow's edge is repaired from the other one (:func:`repair_contours`); a first view that
+sees nothing is retried from views turned about the axis; unreachable viewpoints fall back to turned/closer
+ones. Every such deviation is listed in :attr:`GraspResult.notes`.
+
 Every state is logged with its wall-clock duration. Any failure — cylinder not detected, IK unreachable, a
 limit (joint, velocity, acceleration, workspace box, minimum tool height), a driver fault (protective stop,
 disconnect, latched fault), a missed grasp — ends the run in ``FAILED`` with the arm stopped and a message

@@ -248,7 +248,8 @@ def calibrate_cell(
     q_home = arm.joint_positions()
 
     # 1. eye-in-hand views of the floor board
-    T_views = plan_view_poses(bp.T_base_board, centre_board, n_handeye_views + 6, g, distance_m=(0.3, 0.45))
+    # 0.4-0.6 m: the 30 x 21 cm board then fits the 640 x 480 view even when tilted (at 0.3 m it is cut off)
+    T_views = plan_view_poses(bp.T_base_board, centre_board, 2 * n_handeye_views + 6, g, distance_m=(0.4, 0.6))
     flange, corners, objp = [], [], []
     for T_bc in T_views:
         if len(flange) == n_handeye_views:
@@ -989,7 +990,11 @@ def _write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult]
     ax.axvline(PAPER_TABLE_V[0], color="k", ls="--", label=f"paper mean {PAPER_TABLE_V[0]}°")
     ax.set_xlabel("Δθ (deg)")
     ax.set_ylabel("trials")
-    ax.set_title(f"Δθ over {report.n} trials (ours {report.mean_deg:.2f} ± {report.std_deg:.2f}°)")
+    ax.set_title(
+        f"Δθ over {report.n} trials: stereo-guided {report.first_mean_deg:.2f} ± {report.first_std_deg:.2f}°, "
+        f"refined {report.mean_deg:.2f} ± {report.std_deg:.2f}°",
+        fontsize=9,
+    )
     ax.legend(fontsize=8)
     fig.tight_layout()
     p = out / "delta_theta_hist.png"
