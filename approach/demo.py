@@ -278,52 +278,57 @@ def stage_detection(ctx: _Context) -> StageResult:
 
 # ----------------------------------------------------------------------------------------- 4. stereo pose
 def stage_stereo_pose(ctx: _Context) -> StageResult:
-    """Fig. 7 analogue: RANSAC, PSO and DE on in-air stereo pairs of the cell, rectified with the ESTIMATED
-    stereo calibration (stage 1), the ROI from the mono detector."""
+    """Fig. 7 analogue: RANSAC, PSO and DE on the simulator's in-air ``stereo-air`` pairs (pipes on sand and
+    stones, the paper's Fig. 7 setting, rectified with the dataset's calibration files), scored on the true
+    target mask so that the 3-D stage alone is compared, as in the paper; then the lab cell's own pair, with
+    the ESTIMATED stereo calibration (stage 1) and the mono detector's ROI, through the full path."""
     from calib.camera import rectify_stereo
     from detect.pose_eval import StereoSample, evaluate_stereo
+    from robots.sim.dataset import write_dataset
 
     o, cell = ctx.options, ctx.cell
     if ctx.stereo_calibration is None:
         raise RuntimeError("stereo calibration (stage 1) did not finish")
+    ds_dir = ctx.out / "datasets" / "stereo-air"
+    write_dataset(ds_dir, "stereo-air", frames=o.n(16, 4), seed=o.seed)
+    out = ctx.out / "stereo_pose"
+    rep = evaluate_stereo(ds_dir, out_dir=out, roi_source="truth", seed=o.seed, progress=o.progress)
+
     rect = rectify_stereo(ctx.stereo_calibration)
     cam = cell.stereo
     rng = np.random.default_rng([o.seed, 4])
     scene0 = cell.scene
     samples = []
-    for i in range(o.n(12, 4)):
-        cell.randomize_cylinder(rng, radius_range=(0.04, 0.08), length_range=(0.3, 0.6))
+    for i in range(o.n(8, 3)):
+        cell.randomize_cylinder(rng)
         fr = cam.grab()
         tr = cam.truth
         c = cell.truth.cylinder.in_frame(np.linalg.inv(tr.T_base_stereo))
         samples.append(
-            StereoSample(f"air-{i:03d}", fr.left.image, fr.right.image, rect, ctx.stereo_calibration.left.K,
+            StereoSample(f"cell-{i:03d}", fr.left.image, fr.right.image, rect, ctx.stereo_calibration.left.K,
                          ctx.stereo_calibration.left.dist, tr.left.target_mask, tr.left.depth,
                          ((np.asarray(c.axis_point), np.asarray(c.axis_dir), float(c.radius)),))
         )  # fmt: skip
     cell.scene = scene0
-    out = ctx.out / "stereo_pose"
-    # Fig. 7 compares the fitting methods, so the 3-D stage is scored on the true target mask first; the same
-    # pairs then go through the full path (the mono detector's ROI) with RANSAC, the method the trials use.
-    rep = evaluate_stereo(samples, out_dir=out, roi_source="truth", seed=o.seed, progress=o.progress)
     full = evaluate_stereo(samples, ("ransac",), roi_source="mono", seed=o.seed, progress=o.progress)
     rows = []
     for m in ("ransac", "pso", "de"):
         s = rep.summary.get(m, {})
         rows.append(
-            (f"{m.upper()} success / ms per fit (true ROI)", f"{s.get('success_pct', math.nan):.0f} % / "
+            (f"{m.upper()} success / ms per fit", f"{s.get('success_pct', math.nan):.0f} % / "
              f"{s.get('ms_median', math.nan):.1f} ms", "≥ 95 % RANSAC, ≥ 90 % PSO/DE", "similar, unsatisfactory")
         )  # fmt: skip
     s = rep.summary.get("ransac", {})
     rows.append(("RANSAC axis / point / radius error (median)", f"{s.get('angle_deg_median', math.nan):.2f}° / "
                  f"{s.get('offset_mm_median', math.nan):.1f} mm / {s.get('radius_mm_median', math.nan):.1f} mm",
-                 "5° / 20 mm / 5 mm", ""))  # fmt: skip
+                 "success: 5° / 20 mm / 5 mm", ""))  # fmt: skip
     sf = full.summary.get("ransac", {})
-    rows.append(("RANSAC success with the mono ROI", f"{sf.get('success_pct', math.nan):.0f} %", "", ""))
+    rows.append(("lab cell pair, estimated calibration, mono ROI", f"{sf.get('success_pct', math.nan):.0f} % "
+                 f"(radius median {sf.get('radius_mm_median', math.nan):.1f} mm)", "", ""))  # fmt: skip
     images = tuple((_rel(ctx, p), p.stem.replace("_", " ")) for p in rep.figures if str(p).endswith(".png"))
-    ok = s.get("success_pct", 0.0) >= 50.0
+    ok = s.get("success_pct", 0.0) >= 75.0
     return StageResult("stereo pose", ok, 0.0, tuple(rows), images=images, text=rep.markdown + "\n\n" + full.markdown,
-                       message="" if ok else "RANSAC found fewer than half of the cylinders")  # fmt: skip
+                       message="" if ok else "RANSAC: under 75 % success on the stereo-air targets")  # fmt: skip
 
 
 # ------------------------------------------------------------------------------------------- 5. trials
