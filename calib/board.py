@@ -12,10 +12,11 @@ Board frame of a :class:`Checkerboard` (the simulator renders boards from exactl
 
 :func:`detect_board` returns the corners in this order. OpenCV's chessboard detector may start from any
 of the board's corners and may list a row in either direction; we fix the order (1) by handedness (the
-board's ``x × y`` must point away from the camera) and (2) by colour: the square ``(-1, -1)`` must be
-black. A 180° turn of the board maps square ``(a, b)`` to ``(cols-2-a, rows-2-b)``, which keeps the
-colouring when ``cols + rows`` is even; such boards (e.g. 8x6, 7x7) are ambiguous under a half turn and
-the order is then OpenCV's. Prefer ``cols + rows`` odd (e.g. 9x6) or a ChArUco target when the camera
+board's ``x × y`` must point away from the camera) and (2) by colour: every inner square must have the
+colour of the rule above (the black ones darker on average than the white ones). A 180° turn of the
+board maps square ``(a, b)`` to ``(cols-2-a, rows-2-b)``, which keeps the colouring when
+``cols + rows`` is even; such boards (e.g. 8x6, 7x7) are ambiguous under a half turn and the order is then
+OpenCV's. Prefer ``cols + rows`` odd (e.g. 9x6) or a ChArUco target when the camera
 may see the board from both sides of a half turn (hand-eye calibration).
 
 :class:`CharucoTarget` uses OpenCV's own ChArUco board frame (origin at the outer board corner,
@@ -190,14 +191,20 @@ def _gray(image: NDArray) -> NDArray[np.uint8]:
     return img
 
 
-def _square_intensity(gray: NDArray[np.uint8], H: NDArray[np.float64], a: int, b: int) -> float:
-    """Mean grey level near the centre of square (a, b), through the board-to-image homography ``H``."""
+def _square_means(
+    gray: NDArray[np.uint8], H: NDArray[np.float64], a: NDArray[np.int64], b: NDArray[np.int64]
+) -> NDArray[np.float64]:
+    """Mean grey level (n,) near the centres of squares ``(a, b)`` (n,), through the board-to-image homography
+    ``H`` (board (i, j, 1) corner indices -> pixels); NaN for a square whose samples all fall outside the image."""
     offs = np.array([[0.5, 0.5], [0.35, 0.35], [0.65, 0.35], [0.35, 0.65], [0.65, 0.65]])
-    pts = np.column_stack([a + offs[:, 0], b + offs[:, 1], np.ones(len(offs))]) @ H.T
-    uv = pts[:, :2] / pts[:, 2:3]
+    src = np.stack([a[:, None] + offs[None, :, 0], b[:, None] + offs[None, :, 1], np.ones((len(a), len(offs)))], -1)
+    pts = src @ H.T
+    uv = np.round(pts[..., :2] / pts[..., 2:3]).astype(np.int64)
     h, w = gray.shape
-    vals = [float(gray[int(round(v)), int(round(u))]) for u, v in uv if 0 <= round(u) < w and 0 <= round(v) < h]
-    return float(np.mean(vals)) if vals else float("nan")
+    inside = (uv[..., 0] >= 0) & (uv[..., 0] < w) & (uv[..., 1] >= 0) & (uv[..., 1] < h)
+    vals = np.where(inside, gray[np.clip(uv[..., 1], 0, h - 1), np.clip(uv[..., 0], 0, w - 1)], 0).astype(np.float64)
+    n = inside.sum(axis=1)
+    return np.where(n > 0, vals.sum(axis=1) / np.maximum(n, 1), np.nan)
 
 
 def _fix_checkerboard_order(
@@ -212,15 +219,21 @@ def _fix_checkerboard_order(
     if du[0] * dv[1] - du[1] * dv[0] < 0:
         c = c[:, ::-1]
     if not board.half_turn_ambiguous:
-        # Colour: square (-1, -1) is black and its neighbour (0, -1) white; otherwise it is a half turn.
+        # Colour: square (a, b) is black iff a + b is even. Every INNER square (between detected corners, so
+        # always in the image) votes; a half turn maps (a, b) to (cols-2-a, rows-2-b), which swaps the two
+        # colour classes when cols + rows is odd. (Testing only the four outer squares failed whenever one
+        # of them lay outside the image, on oblique or close views, and kept a 180°-flipped order.)
         ii, jj = np.tile(np.arange(board.cols), board.rows), np.repeat(np.arange(board.rows), board.cols)
         src = np.column_stack([ii, jj])
         H, _ = cv2.findHomography(src.astype(np.float64), c.reshape(-1, 2))
         if H is not None:
-            dark = _square_intensity(gray, H, -1, -1) + _square_intensity(gray, H, board.cols - 1, board.rows - 2)
-            light = _square_intensity(gray, H, 0, -1) + _square_intensity(gray, H, board.cols - 2, board.rows - 2)
-            # (cols-1, rows-2) has parity cols+rows-3 = even (black) when cols+rows is odd; (cols-2, rows-2) white.
-            if np.isfinite(dark) and np.isfinite(light) and dark > light:
+            b, a = np.mgrid[0 : board.rows - 1, 0 : board.cols - 1]
+            a, b = a.ravel(), b.ravel()
+            means = _square_means(gray, H, a, b)
+            black = (a + b) % 2 == 0
+            ok = np.isfinite(means)
+            # cols, rows >= 2 and cols + rows odd: there are >= 2 inner squares, of both colours
+            if (ok & black).any() and (ok & ~black).any() and means[ok & black].mean() > means[ok & ~black].mean():
                 c = c[::-1, ::-1]
     return c.reshape(-1, 2)
 

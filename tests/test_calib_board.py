@@ -118,3 +118,47 @@ def test_sb_method_and_bad_inputs():
         Checkerboard(9, 6, -1.0)
     with pytest.raises(ValueError, match="dictionary"):
         CharucoTarget(5, 4, 0.04, 0.03, "DICT_NOPE")
+
+
+def _half_turned_by_opencv(monkeypatch):
+    """Make ``cv2.findChessboardCorners`` list the corners from the opposite board corner, as it does on some
+    oblique views (the floor board seen by the lab cell's stereo pair): the order fix must undo the half turn."""
+    real = cv2.findChessboardCorners
+
+    def reversed_order(*args, **kwargs):
+        found, corners = real(*args, **kwargs)
+        return found, None if corners is None else corners[::-1].copy()
+
+    monkeypatch.setattr(cv2, "findChessboardCorners", reversed_order)
+
+
+@pytest.mark.parametrize("half_turned", [False, True])
+def test_order_on_rendered_lab_cell_views(monkeypatch, half_turned):
+    """The floor board of make_lab_cell(0) seen by the stereo left camera, and an eye-in-hand view whose corner
+    square (-1, -1) lies outside the image (the old four-square colour test gave up there and kept a
+    180°-flipped order: 150 px corner errors, 283 mm board-pose errors)."""
+    from calib.bench import look_at
+    from robots.sim.cell import make_lab_cell
+    from robots.sim.render import render
+
+    cell = make_lab_cell(0)
+    bp = cell.board
+    board = bp.board
+    T = bp.T_base_board
+    centre = T[:3, :3] @ board.object_points().mean(axis=0) + T[:3, 3]
+    # 0.4 m above the board, moved 9 cm along its x: the first column of squares leaves the image
+    shift = 0.09 * T[:3, 0]
+    T_base_cam = look_at(centre + shift + [0.0, 0.0, 0.4], centre + shift, up=T[:3, 1])
+    wrist = render(cell.scene, cell.eye_in_hand.intrinsics, T_base_cam)
+    ii, jj = np.tile(np.arange(board.cols), board.rows), np.repeat(np.arange(board.rows), board.cols)
+    H, _ = cv2.findHomography(np.column_stack([ii, jj]).astype(np.float64), wrist.board_corners)
+    u, v, w = H @ [-0.5, -0.5, 1.0]
+    assert not (0 <= u / w < 640 and 0 <= v / w < 480)  # the view really has a test square outside the image
+    frame = cell.stereo.grab()
+    views = ((frame.left.image, cell.stereo.truth.left.board_corners), (wrist.image, wrist.board_corners))
+    if half_turned:
+        _half_turned_by_opencv(monkeypatch)
+    for image, truth in views:
+        det = detect_board(image, board)
+        # rendered corners, sub-pixel detection: well under a pixel; a half turn would be > 100 px off
+        assert np.abs(det.corners - truth).max() < 1.0
