@@ -22,7 +22,14 @@ from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.mono import MonoPose, mono_pose
 from detect.roi import RoiOptions, ShapeOptions, quantize_hue, roi_area, roi_color, roi_shape
 
-__all__ = ["DetectConfig", "Detection", "detect", "draw_detection", "refine_line"]
+__all__ = ["FALLBACK_SHAPE", "DetectConfig", "Detection", "detect", "draw_detection", "refine_line"]
+
+
+# Second ROI_shape pass (when the first finds nothing): a wider background window and a stronger residual blur.
+# A pipe seen from close up covers much of the default 60 px median window and vanishes from the residual;
+# the blur joins the halves of a gray pipe that shading splits. Not the first pass: the blurred region also
+# takes in a pipe's shadow, and its outline then misplaces a line (mono distance off by ~20 %).
+FALLBACK_SHAPE = ShapeOptions(background_px=100.0, residual_blur=2.5)
 
 
 @dataclass(frozen=True)
@@ -51,6 +58,7 @@ class DetectConfig:
     enhance: EnhanceOptions = EnhanceOptions()
     roi: RoiOptions = RoiOptions()
     shape: ShapeOptions = ShapeOptions()
+    fallback_shape: ShapeOptions | None = FALLBACK_SHAPE
     work_width: int | None = 256
     compute_roi: bool = True
     refine: bool = True
@@ -66,6 +74,7 @@ class DetectConfig:
     max_rms_px: float = 3.0
     min_edge_contrast: float = 2.0
     max_line_angle_deg: float = 8.0
+    min_width_px: float = 10.0
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -124,6 +133,7 @@ def refine_line(
     samples: int = 48,
     groups: int = 8,
     reference: str = "inner",
+    inner: tuple[float, float] = (2.0, 4.0),
 ) -> LineFit:
     """Sub-pixel refinement of one silhouette line on a (H, W) or (H, W, 3) uint8 image.
 
@@ -162,7 +172,7 @@ def refine_line(
     m = samples // groups
     pts: list[NDArray] = []
     steps: list[float] = []
-    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
+    inner_sel = (offsets >= inner[0]) & (offsets <= inner[1])  # the object's own colour, just inside the edge
     outer_sel = offsets <= offsets[0] + 2.0  # the background's colour, at the outer end
     if reference == "inner":
         return _refine_inner(prof, ok, base, offsets, n, inner_sel, groups, m, line)
@@ -252,7 +262,11 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
         new_n = -new_n
     new = np.array([new_n[0], new_n[1], -(new_n @ c)])
     res = P @ new[:2] + new[2]
-    return LineFit(new, support, float(np.sqrt(np.mean(res * res))), float(np.median(steps)))
+    med = float(np.median(steps))
+    # Spread of the colour step along the line: an object's silhouette keeps its contrast, the boundary of
+    # a texture patch or of a shading gradient does not.
+    cv = float(1.4826 * np.median(np.abs(steps - med)) / max(med, 1e-9))
+    return LineFit(new, support, float(np.sqrt(np.mean(res * res))), med, cv)
 
 
 @dataclass(frozen=True)
@@ -265,6 +279,7 @@ class LineFit:
     support: float
     rms_px: float
     contrast: float
+    contrast_cv: float = float("inf")
 
 
 def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, float]:
@@ -273,6 +288,7 @@ def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, 
         "support": min(f.support for f in fits),
         "rms_px": max(f.rms_px for f in fits),
         "contrast": min(f.contrast for f in fits),
+        "contrast_cv": max(f.contrast_cv for f in fits),
         "angle_deg": float(np.degrees(np.arccos(min(cos, 1.0)))),
     }
 
@@ -285,6 +301,7 @@ def _accept(q: dict[str, float], cfg: DetectConfig) -> bool:
         and q["rms_px"] <= cfg.max_rms_px
         and q["contrast"] >= cfg.min_edge_contrast
         and q["angle_deg"] <= cfg.max_line_angle_deg
+        and q.get("width_px", np.inf) >= cfg.min_width_px
     )
 
 
@@ -349,54 +366,64 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
         color = roi_color(enhanced, cfg.roi.target_colors_bgr, cfg.roi.color_threshold)
     timings["roi"] = (clock() - t) * 1e3
 
-    t = clock()
-    shape = roi_shape(enhanced, cfg.shape)
-    timings["shape"] = (clock() - t) * 1e3
-
-    t = clock()
     mask = lines = bbox = segments = None
     quality: dict[str, float] = {}
     chosen = None
-    # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
-    for cand in shape.ranked[: cfg.max_candidates]:
-        cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
-        if cfg.refine:
-            (cu, cv_), (length, _), ang = cand.rect
-            dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
-            c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
-            half = 0.5 * length / s * dvec
-            span = (c_full - half, c_full + half)
-            ref = cfg.edge_reference
-            centre_h = np.array([*c_full, 1.0])
-            fits = []
-            for ln in cand_lines:
-                # Wide pass (the working-resolution line may be pixels off), then narrow around its result.
-                fit = refine_line(image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, cfg.refine_groups, ref)
-                fit = refine_line(
-                    image_bgr, fit.line, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
-                )
-                # A line that wandered off the segmented region's edge latched onto another edge (seabed
-                # texture): redo it with the narrow window only.
-                if abs(fit.line @ centre_h - ln @ centre_h) > cfg.max_refine_shift / s:
+    timings["shape"] = timings["refine"] = 0.0
+    passes = [cfg.shape] if cfg.fallback_shape is None else [cfg.shape, cfg.fallback_shape]
+    for shape_opt in passes:
+        # A second pass with the fallback options only when the first found no accepted target.
+        t = clock()
+        shape = roi_shape(enhanced, shape_opt)
+        timings["shape"] += (clock() - t) * 1e3
+        t = clock()
+        # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
+        for cand in shape.ranked[: cfg.max_candidates]:
+            cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
+            if cfg.refine:
+                (cu, cv_), (length, _), ang = cand.rect
+                dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+                c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
+                half = 0.5 * length / s * dvec
+                span = (c_full - half, c_full + half)
+                ref = cfg.edge_reference
+                centre_h = np.array([*c_full, 1.0])
+                fits = []
+                for ln in cand_lines:
+                    # Wide pass (the working-resolution line may be pixels off), then narrow around its result.
                     fit = refine_line(
-                        image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
+                        image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, cfg.refine_groups, ref
                     )
-                fits.append(fit)
-            cand_lines = np.stack([f.line for f in fits])
-            q = _line_quality(fits, cand_lines)
-            if not quality:
+                    fit = refine_line(
+                        image_bgr, fit.line, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
+                    )
+                    # A line that wandered off the segmented region's edge latched onto another edge (seabed
+                    # texture): redo it with the narrow window only.
+                    if abs(fit.line @ centre_h - ln @ centre_h) > cfg.max_refine_shift / s:
+                        fit = refine_line(
+                            image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
+                        )
+                    fits.append(fit)
+                cand_lines = np.stack([f.line for f in fits])
+                q = _line_quality(fits, cand_lines)
+                q["width_px"] = float(sum(abs(ln @ centre_h) for ln in cand_lines))
+                if not quality:
+                    quality = q
+                if not _accept(q, cfg):
+                    continue
                 quality = q
-            if not _accept(q, cfg):
-                continue
-            quality = q
-        chosen, lines, segments = cand, cand_lines, cand.segments
-        break
+            chosen, lines, segments = cand, cand_lines, cand.segments
+            break
+        timings["refine"] += (clock() - t) * 1e3
+        if chosen is not None:
+            break
+    t = clock()
     if chosen is not None:
         mask = _full_mask(chosen.region, chosen.bbox[:2], s, (W, H), lines if cfg.refine else None)
         if mask.any():
             x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             bbox = (int(x), int(y), int(bw), int(bh))
-    timings["refine"] = (clock() - t) * 1e3
+    timings["refine"] += (clock() - t) * 1e3
 
     t = clock()
     pose = None

@@ -146,6 +146,7 @@ class ShapeOptions:
     min_residual_sigma: float = 1.5
     residual_blur: float = 1.5
     salient_sigma: float = 3.0
+    salient_low_sigma: float = 0.0
     residual_clip: float = 8.0
     lightness_bins: int = 16
     lightness_weight: float = 1.0
@@ -167,13 +168,20 @@ class ShapeOptions:
     angle_tol_deg: float = 6.0
     min_width: float = 3.0
     min_aspect: float = 2.0
-    max_aspect: float = 12.0
+    max_aspect: float = 16.0
     min_length_fraction: float = 0.12
     min_fill: float = 0.75
     min_inside: float = 0.75
     band_margin: float = 1.5
     min_coverage: float = 0.5
     extent: Literal["segments", "region"] = "segments"
+    lines: Literal["hybrid", "contour", "hough"] = "hybrid"
+    side_bin_px: float = 1.0
+    side_tol_px: float = 1.5
+    side_cap_trim: float = 0.0
+    min_side_coverage: float = 0.6
+    border_px: float = 3.0
+    max_clutter: float = 0.45
 
     def __post_init__(self) -> None:
         if self.kmeans not in ("histogram", "pixels"):
@@ -206,6 +214,7 @@ class ShapeCandidate:
     score: float
     component: int = field(repr=False, default=0)
     region: NDArray[np.bool_] | None = field(repr=False, default=None)
+    lines_from: str = ""
 
 
 @dataclass(frozen=True)
@@ -399,6 +408,13 @@ def _residual_features(
         sal2 += z * z * (opt.lightness_weight**2 if c == 0 else 1.0)
         chans.append(np.clip((z + opt.residual_clip) * (nc / (2 * opt.residual_clip)), 0, nc - 1).astype(np.uint8))
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
+    if salient is not None and 0 < opt.salient_low_sigma < opt.salient_sigma:
+        # Hysteresis (as Canny's): weaker pixels join when connected to a salient one. A gray pipe's
+        # shadowed half differs from the sand by less than its lit half; alone it would halve the region.
+        weak = (sal2 > opt.salient_low_sigma**2).view(np.uint8)
+        _, cc = cv2.connectedComponents(weak, connectivity=8)
+        seeds = np.unique(cc[salient])
+        salient = np.isin(cc, seeds[seeds > 0])
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
     if opt.grad_weight > 0 and grad is not None:
@@ -525,7 +541,205 @@ def _line_through(p: NDArray, direction: NDArray) -> NDArray[np.float64]:
     return np.array([n[0], n[1], -(n @ p)])
 
 
+def _hough_pair(
+    comp: NDArray[np.uint8],
+    contour: NDArray,
+    border: tuple[int, int, int, int],
+    longest: float,
+    opt: ShapeOptions,
+    ang_diff,
+) -> tuple | None:
+    """The paper's line pair: probabilistic Hough on the contour, the dominant direction of the length-weighted
+    angle histogram, the longest segment and the longest parallel one at least ``min_width`` away, each
+    refined by least squares on the contour points near it. Returns ``(lines (2, 3), pair (2, 4), segs (N, 4),
+    lengths (N,), angles (N,) deg)`` in crop pixels, or None."""
+    bx0, by0, bx1, by1 = border
+    h, w = comp.shape
+    edge = np.zeros_like(comp)
+    cv2.drawContours(edge, [contour], -1, 255, 1)
+    if bx0 >= 0:
+        edge[:, : bx0 + 2] = 0
+    if by0 >= 0:
+        edge[: by0 + 2, :] = 0
+    if bx1 < w:
+        edge[:, max(bx1 - 1, 0) :] = 0
+    if by1 < h:
+        edge[max(by1 - 1, 0) :, :] = 0
+    min_len = max(opt.min_segment_fraction * longest, 2.0 * opt.min_width)
+    # Gaps scale with the region: a long pipe's edge is broken by snow and stones more often.
+    gap = int(round(min(max(opt.max_line_gap, opt.line_gap_fraction * longest), 3 * opt.max_line_gap)))
+    segs = cv2.HoughLinesP(edge, 1.0, np.pi / 180.0, opt.hough_threshold, minLineLength=min_len, maxLineGap=gap)
+    if segs is None or len(segs) < 2:
+        return None
+    segs = segs.reshape(-1, 4).astype(np.float64)
+    vec = segs[:, 2:] - segs[:, :2]
+    lengths = np.hypot(vec[:, 0], vec[:, 1])
+    angles = np.degrees(np.arctan2(vec[:, 1], vec[:, 0])) % 180.0
+    # Angle histogram (length-weighted, circular over 180 deg): the dominant direction of the contour.
+    nbins = max(int(round(180.0 / opt.angle_tol_deg)), 1)
+    bins = (angles / (180.0 / nbins)).astype(int) % nbins
+    hist = np.bincount(bins, weights=lengths, minlength=nbins)
+    smooth = hist + np.roll(hist, 1) + np.roll(hist, -1)
+    peak = int(np.argmax(smooth))
+    peak_angle = (peak + 0.5) * 180.0 / nbins
+
+    near = np.flatnonzero(ang_diff(angles, peak_angle) <= 1.5 * opt.angle_tol_deg)
+    if len(near) < 2:
+        return None
+    order = near[np.argsort(-lengths[near])]
+    s1 = order[0]
+    d1 = vec[s1] / lengths[s1]
+    line1 = _line_through(segs[s1, :2], d1)
+    s2 = None
+    for j in order[1:]:
+        mid = (segs[j, :2] + segs[j, 2:]) / 2.0
+        if abs(line1 @ np.array([*mid, 1.0])) >= opt.min_width and ang_diff(angles[j], angles[s1]) <= opt.angle_tol_deg:
+            s2 = j
+            break
+    if s2 is None:
+        return None
+    # Refine each line by least squares on the contour points near it (Hough is quantized to 1 px / 1 deg).
+    pts = contour.reshape(-1, 2).astype(np.float64)
+    lines = []
+    for s in (s1, s2):
+        d = vec[s] / lengths[s]
+        ln = _line_through(segs[s, :2], d)
+        along = (pts - segs[s, :2]) @ d
+        sel = (np.abs(pts @ ln[:2] + ln[2]) <= 1.5) & (along >= -1) & (along <= lengths[s] + 1)
+        if sel.sum() >= 5:
+            vx, vy, px, py = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+            ln = _line_through(np.array([px, py]), np.array([vx, vy]))
+        lines.append(ln)
+    return np.array(lines), segs[[s1, s2]], segs, lengths, angles
+
+
+def _contour_sides(
+    contour: NDArray,
+    comp: NDArray[np.uint8],
+    border: tuple[int, int, int, int],
+    opt: ShapeOptions,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], float] | None:
+    """The two long sides of a region measured on its contour (ours, ``lines="contour"``).
+
+    The axis direction starts from the region's second moments. Along it, in bins of ``side_bin_px``, the
+    outermost contour point on each side of the axis is that side's silhouette point; a robust line fit
+    (Huber, then the points within ``side_tol_px``) gives each side's line, and the share of bins whose
+    point lies on the line is that side's coverage. The direction is then re-taken from the two lines and
+    the measurement repeated once. Unlike Hough segments on a wiggly working-resolution contour, the
+    coverage adds up every straight piece of a side, so a pipe whose edge is broken by sand texture or
+    shading keeps a coverage near 1 while a stone's curved outline stays low.
+
+    contour: (N, 1, 2) crop pixels; comp: the (h, w) uint8 crop; border: the image border in crop pixels
+    (x0, y0, x1, y1): silhouette points on it are a cut, not an edge, and their bins are left out.
+    Returns ``(lines (2, 3), pair (2, 4) inlier extents of the two lines, coverage = the smaller side's)``
+    or None.
+    """
+    bx0, by0, bx1, by1 = border
+    pts = contour.reshape(-1, 2).astype(np.float64)
+    cut = (pts[:, 0] <= bx0 + 1) | (pts[:, 1] <= by0 + 1) | (pts[:, 0] >= bx1 - 1) | (pts[:, 1] >= by1 - 1)
+    mo = cv2.moments(comp, binaryImage=True)
+    if mo["m00"] <= 0:
+        return None
+    theta = 0.5 * np.arctan2(2.0 * mo["mu11"], mo["mu20"] - mo["mu02"])
+    direction = np.array([np.cos(theta), np.sin(theta)])
+    centroid = np.array([mo["m10"], mo["m01"]]) / mo["m00"]
+    result = None
+    for _ in range(2):
+        normal = np.array([-direction[1], direction[0]])
+        a_d = (pts - centroid) @ direction
+        a_n = (pts - centroid) @ normal
+        lo, hi = float(a_d.min()), float(a_d.max())
+        nb = max(int((hi - lo) / opt.side_bin_px), 4)
+        b = np.minimum(((a_d - lo) / max(hi - lo, 1e-9) * nb).astype(int), nb - 1)
+        fits = []
+        for sign in (-1.0, 1.0):
+            side = sign * a_n > 0
+            if np.count_nonzero(side) < 4:
+                return None
+            # Outermost point of this side per bin (index of the max of sign * a_n).
+            order = np.lexsort((sign * a_n, b))
+            order = order[side[order]]
+            ends = np.r_[np.flatnonzero(np.diff(b[order]) != 0), len(order) - 1]
+            sel = order[ends]
+            n_bins = len(sel)  # a side along the image border is cut, not straight: its bins still count
+            sel = sel[~cut[sel]]
+            if len(sel) < max(4, nb // 4):
+                return None
+            q = pts[sel]
+            off = sign * a_n[sel]
+            med = float(np.median(off))
+            near = np.abs(off - med) <= max(opt.side_tol_px * 2.0, 0.15 * med)
+            if np.count_nonzero(near) < 3:
+                return None
+            vx, vy, px, py = cv2.fitLine(q[near].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
+            ln = _line_through(np.array([px, py]), np.array([vx, vy]))
+            res = np.abs(q @ ln[:2] + ln[2])
+            inl = res <= opt.side_tol_px
+            if np.count_nonzero(inl) >= 3:
+                vx, vy, px, py = cv2.fitLine(q[inl].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+                ln = _line_through(np.array([px, py]), np.array([vx, vy]))
+                inl = np.abs(q @ ln[:2] + ln[2]) <= opt.side_tol_px
+            # Bins of the caps (within ``side_cap_trim`` widths of the ends) are left out: a cap's ellipse
+            # bends the outline there on a pipe and a box alike.
+            trim = opt.side_cap_trim * 2.0 * abs(med)
+            mid_bins = (a_d[sel] >= lo + trim) & (a_d[sel] <= hi - trim)
+            n_mid = max(int(n_bins * max(hi - lo - 2 * trim, 0.0) / max(hi - lo, 1e-9)), 1)
+            cover = (
+                float(np.count_nonzero(inl & mid_bins) / n_mid) if trim > 0 else float(np.count_nonzero(inl) / n_bins)
+            )
+            cover = min(cover, 1.0)
+            along = q[inl] @ direction if np.any(inl) else q @ direction
+            dl = np.array([ln[1], -ln[0]])
+            if dl @ direction < 0:
+                dl = -dl
+            foot = q[inl][0] if np.any(inl) else q[0]
+            foot = foot - (foot @ ln[:2] + ln[2]) * ln[:2]
+            a0 = float(along.min() - foot @ direction)
+            a1 = float(along.max() - foot @ direction)
+            seg = np.r_[foot + a0 * dl / max(dl @ direction, 1e-9), foot + a1 * dl / max(dl @ direction, 1e-9)]
+            fits.append((ln, seg, cover, dl))
+        # A side running along the image border is the border's line (vignetting, a blurred residual), not
+        # an object's edge.
+        for f in fits:
+            x_a, y_a, x_b, y_b = f[1]
+            for lo_b, hi_b, c_a, c_b in ((bx0, bx1, x_a, x_b), (by0, by1, y_a, y_b)):
+                if (
+                    max(abs(c_a - lo_b), abs(c_b - lo_b)) <= opt.border_px
+                    or max(abs(c_a - hi_b), abs(c_b - hi_b)) <= opt.border_px
+                ):
+                    return None
+        d0, d1 = fits[0][3], fits[1][3]
+        if float(np.degrees(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))) > opt.angle_tol_deg:
+            return None
+        result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
+        new_dir = d0 + d1
+        direction = new_dir / np.linalg.norm(new_dir)
+    return result
+
+
 def _test_component(
+    comp: NDArray[np.uint8],
+    offset: tuple[int, int],
+    area: int,
+    label: int,
+    index: int,
+    opt: ShapeOptions,
+    image_size: tuple[int, int],
+) -> ShapeCandidate:
+    """The rectangle test of one component with ``opt.lines``; ``"hybrid"``: the Hough pair first (its lines
+    sit on straight edge pieces: the silhouette rather than a shadow's outline merged with it), the contour's
+    sides when the Hough pair fails."""
+    if opt.lines != "hybrid":
+        return _test_lines(comp, offset, area, label, index, opt, image_size)
+    cand = _test_lines(comp, offset, area, label, index, replace(opt, lines="hough"), image_size)
+    if cand.passed:
+        return replace(cand, lines_from="hough")
+    return replace(
+        _test_lines(comp, offset, area, label, index, replace(opt, lines="contour"), image_size), lines_from="contour"
+    )
+
+
+def _test_lines(
     comp: NDArray[np.uint8],
     offset: tuple[int, int],
     area: int,
@@ -552,76 +766,31 @@ def _test_component(
     # Cheap necessary conditions before the Hough transform: most background fragments stop here.
     if shortest < opt.min_width or longest < opt.min_aspect * shortest * 0.8 or area < 0.5 * opt.min_fill * rw * rh:
         return fail(aspect=float(longest / max(shortest, 1e-9)), fill=float(area / max(rw * rh, 1e-9)))
-    edge = np.zeros_like(comp)
-    cv2.drawContours(edge, [contour], -1, 255, 1)
     # The image border is straight: a region cut by it must not get its lines from the cut.
     bx0, by0 = -x0, -y0
     bx1, by1 = image_size[0] - 1 - x0, image_size[1] - 1 - y0
-    if bx0 >= 0:
-        edge[:, : bx0 + 2] = 0
-    if by0 >= 0:
-        edge[: by0 + 2, :] = 0
-    if bx1 < w:
-        edge[:, max(bx1 - 1, 0) :] = 0
-    if by1 < h:
-        edge[max(by1 - 1, 0) :, :] = 0
-    min_len = max(opt.min_segment_fraction * longest, 2.0 * opt.min_width)
-    # Gaps scale with the region: a long pipe's edge is broken by snow and stones more often.
-    gap = int(round(min(max(opt.max_line_gap, opt.line_gap_fraction * longest), 3 * opt.max_line_gap)))
-    segs = cv2.HoughLinesP(edge, 1.0, np.pi / 180.0, opt.hough_threshold, minLineLength=min_len, maxLineGap=gap)
-    if segs is None or len(segs) < 2:
-        return fail()
-    segs = segs.reshape(-1, 4).astype(np.float64)
-    vec = segs[:, 2:] - segs[:, :2]
-    lengths = np.hypot(vec[:, 0], vec[:, 1])
-    angles = np.degrees(np.arctan2(vec[:, 1], vec[:, 0])) % 180.0
-    # Angle histogram (length-weighted, circular over 180 deg): the dominant direction of the contour.
-    nbins = max(int(round(180.0 / opt.angle_tol_deg)), 1)
-    bins = (angles / (180.0 / nbins)).astype(int) % nbins
-    hist = np.bincount(bins, weights=lengths, minlength=nbins)
-    smooth = hist + np.roll(hist, 1) + np.roll(hist, -1)
-    peak = int(np.argmax(smooth))
-    peak_angle = (peak + 0.5) * 180.0 / nbins
 
     def ang_diff(a: NDArray | float, b: float) -> NDArray:
         d = np.abs(np.asarray(a) - b) % 180.0
         return np.minimum(d, 180.0 - d)
 
-    near = np.flatnonzero(ang_diff(angles, peak_angle) <= 1.5 * opt.angle_tol_deg)
-    if len(near) < 2:
-        return fail()
-    order = near[np.argsort(-lengths[near])]
-    s1 = order[0]
-    d1 = vec[s1] / lengths[s1]
-    line1 = _line_through(segs[s1, :2], d1)
-    s2 = None
-    for j in order[1:]:
-        mid = (segs[j, :2] + segs[j, 2:]) / 2.0
-        if abs(line1 @ np.array([*mid, 1.0])) >= opt.min_width and ang_diff(angles[j], angles[s1]) <= opt.angle_tol_deg:
-            s2 = j
-            break
-    if s2 is None:
-        return fail()
-    # Refine each line by least squares on the contour points near it (Hough is quantized to 1 px / 1 deg).
-    pts = contour.reshape(-1, 2).astype(np.float64)
-    lines = []
-    for s in (s1, s2):
-        d = vec[s] / lengths[s]
-        ln = _line_through(segs[s, :2], d)
-        along = (pts - segs[s, :2]) @ d
-        sel = (np.abs(pts @ ln[:2] + ln[2]) <= 1.5) & (along >= -1) & (along <= lengths[s] + 1)
-        if sel.sum() >= 5:
-            vx, vy, px, py = cv2.fitLine(pts[sel].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
-            ln = _line_through(np.array([px, py]), np.array([vx, vy]))
-        lines.append(ln)
-    lines = np.array(lines)
+    if opt.lines == "contour":
+        sides = _contour_sides(contour, comp, (bx0, by0, bx1, by1), opt)
+        if sides is None:
+            return fail()
+        lines, pair, side_cover = sides
+    else:
+        found = _hough_pair(comp, contour, (bx0, by0, bx1, by1), longest, opt, ang_diff)
+        if found is None:
+            return fail()
+        lines, pair, segs, lengths, angles = found
     dirs = np.array([[lines[i, 1], -lines[i, 0]] for i in range(2)])
     if dirs[0] @ dirs[1] < 0:
         dirs[1] = -dirs[1]
     direction = dirs[0] + dirs[1]
     direction /= np.linalg.norm(direction)
     normal = np.array([-direction[1], direction[0]])
-    mids = [(segs[s, :2] + segs[s, 2:]) / 2.0 for s in (s1, s2)]
+    mids = (pair[:, :2] + pair[:, 2:]) / 2.0
     offs = sorted(float(normal @ m) for m in mids)
     width = offs[1] - offs[0]
     if width < opt.min_width:
@@ -632,25 +801,31 @@ def _test_component(
     a_d = P @ direction
     m = opt.band_margin
     in_band = (a_n >= offs[0] - m) & (a_n <= offs[1] + m)
-    if opt.extent == "region" and np.count_nonzero(in_band) > 0:
+    region_extent = opt.extent == "region" or opt.lines == "contour"
+    if region_extent and np.count_nonzero(in_band) > 0:
         # The body's extent along the axis from the region itself (1st-99th percentile of its pixels in
         # the band): a noisy contour breaks the Hough segments into pieces shorter than the pipe.
         lo, hi = (float(v) for v in np.percentile(a_d[in_band], [1, 99]))
     else:
-        ends = np.concatenate([segs[[s1, s2], :2], segs[[s1, s2], 2:]]) @ direction
+        ends = np.concatenate([pair[:, :2], pair[:, 2:]]) @ direction
         lo, hi = float(ends.min()), float(ends.max())
     length = max(hi - lo, 1.0)
     aspect = length / width
-    if opt.extent == "region":
+    if opt.lines == "contour":
+        coverage = side_cover
+    elif opt.extent == "region":
         # Coverage: every segment parallel to and on one of the two lines counts (broken edges add up).
         mids = (segs[:, :2] + segs[:, 2:]) / 2.0
         cover = 0.0
         for ln in lines:
-            on = (np.abs(mids @ ln[:2] + ln[2]) <= 2.0) & (ang_diff(angles, angles[s1]) <= opt.angle_tol_deg)
+            on = (np.abs(mids @ ln[:2] + ln[2]) <= 2.0) & (
+                ang_diff(angles, float(np.degrees(np.arctan2(-lines[0, 0], lines[0, 1])) % 180.0)) <= opt.angle_tol_deg
+            )
             cover += min(float(lengths[on].sum()), length)
         coverage = cover / (2.0 * length)
     else:
-        coverage = float((lengths[s1] + lengths[s2]) / (2.0 * length))
+        pl = np.hypot(*(pair[:, 2:] - pair[:, :2]).T)
+        coverage = float(pl.sum() / (2.0 * length))
     # Rotated rectangle spanned by the two lines over that extent; area test against the component.
     in_rect = in_band & (a_d >= lo - m) & (a_d <= hi + m)
     fill = float(np.count_nonzero(in_rect) / max((width + 1.0) * (length + 1.0), 1.0))
@@ -669,10 +844,10 @@ def _test_component(
         fill >= opt.min_fill
         and inside >= opt.min_inside
         and opt.min_aspect <= aspect <= opt.max_aspect
-        and coverage >= opt.min_coverage
+        and coverage >= (opt.min_side_coverage if opt.lines == "contour" else opt.min_coverage)
         and length >= opt.min_length_fraction * float(np.hypot(*image_size))
     )
-    seg_img = segs[[s1, s2]] + np.array([x0, y0, x0, y0], dtype=np.float64)
+    seg_img = pair + np.array([x0, y0, x0, y0], dtype=np.float64)
     score = float(fill * inside * coverage * np.count_nonzero(in_rect)) if passed else 0.0
     return ShapeCandidate(
         label, area, bbox, lines_img, seg_img, rect, fill, inside, aspect, coverage, passed, score, component=index
@@ -780,10 +955,15 @@ def roi_shape(
                 crop = np.pad(crop, 1)
                 origin = (wx0 + ox - 1, wy0 + oy - 1)
                 cand = _test_component(crop, origin, area, c, len(candidates), opt, (w, h))
+                if cand.passed and feat.salient is not None and opt.max_clutter < 1.0:
+                    clutter = _clutter(feat.salient, crop, origin, cand.rect[1][1])
+                    if clutter > opt.max_clutter:
+                        cand = replace(cand, passed=False, score=0.0)
                 if cand.passed:
                     cand = replace(cand, region=crop.astype(bool))
                 candidates.append(cand)
-    ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: -c.score))
+    # Hybrid: a pair confirmed by straight Hough segments ranks first (a contour's sides can include a shadow).
+    ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: (c.lines_from == "contour", -c.score)))
     best = ranked[0] if ranked else None
     mask = None
     if best is not None:
@@ -791,6 +971,38 @@ def roi_shape(
         x0, y0, bw, bh = best.bbox
         _paste(mask, best.region, x0, y0)
     return ShapeResult(best is not None, best, mask, labels, tuple(candidates), ranked)
+
+
+def _clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[int, int], width: float) -> float:
+    """Share of salient pixels in a ring one pipe-width wide around a region (2 px off its outline).
+
+    A pipe on the seabed stands out from a locally plain background; a straight-sided patch of coral or of a
+    fish's pattern is one salient piece among many. salient: (H, W) bool; crop: the region's (h, w) uint8
+    crop whose top-left pixel is ``origin``; width: px."""
+    H, W = salient.shape
+    r = int(np.ceil(max(width, 4.0))) + 2
+    x0, y0 = origin[0] - r, origin[1] - r
+    big = np.pad(crop, r)
+    outer = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
+    ring = (outer > 0) & (inner == 0)
+    win = np.zeros(big.shape, bool)
+    _paste_from(win, salient, x0, y0)
+    inside = np.zeros(big.shape, bool)
+    _paste_from(inside, np.ones((H, W), bool), x0, y0)
+    ring &= inside  # only the part of the ring inside the image
+    n = int(np.count_nonzero(ring))
+    return float(np.count_nonzero(win & ring) / n) if n else 0.0
+
+
+def _paste_from(dst: NDArray[np.bool_], src: NDArray[np.bool_], x0: int, y0: int) -> None:
+    """dst[i, j] = src[y0 + i, x0 + j] where that lies inside src."""
+    h, w = dst.shape
+    H, W = src.shape
+    sy0, sx0 = max(y0, 0), max(x0, 0)
+    sy1, sx1 = min(y0 + h, H), min(x0 + w, W)
+    if sy1 > sy0 and sx1 > sx0:
+        dst[sy0 - y0 : sy1 - y0, sx0 - x0 : sx1 - x0] = src[sy0:sy1, sx0:sx1]
 
 
 def _paste(dst: NDArray[np.bool_], crop: NDArray[np.bool_], x0: int, y0: int) -> None:
