@@ -108,63 +108,49 @@ def _deg(x_rad: float) -> str:
 
 # ----------------------------------------------------------------------------------- 1. camera calibration
 def stage_cameras(ctx: _Context) -> StageResult:
-    """Eye-in-hand intrinsics from the hand-eye views of the floor board; stereo pair from a carried board."""
-    import cv2
-
-    from calib.bench import (
-        handeye_inputs_from_session,
-        new_handeye_session,
-        record_handeye_sim,
-        run_stereo_calibration_sim,
-    )
-    from calib.camera import CalibrationOptions, calibrate_camera, save_camera_info, save_stereo_camera_info
-    from robots.frames import pose_error
+    """The cell's calibration chain (``calib.bench.calibrate_sim_cell``: hand-eye session, eye-in-hand intrinsics
+    from its views of the floor board, refined hand-eye, stereo pair from a carried board, registration); this
+    stage reports the cameras' part, stage 2 the hand-eye and the registration."""
+    from approach.grasp import CellCalibration
+    from approach.trials import TrialsOptions
+    from calib.bench import calibrate_sim_cell
     from robots.sim.cell import make_lab_cell
 
     o = ctx.options
-    from approach.trials import TrialsOptions
-
     topt = TrialsOptions()
     # The lab preset of the trials (in air with a real sensor's noise) and a pipe the 85 mm gripper can hold.
     ctx.cell = cell = make_lab_cell(
         o.seed, water=topt.water, radius=topt.radius_m, length=topt.length_m, supersample=topt.supersample
     )
-    rng = np.random.default_rng([o.seed, 1])
-    cal_dir = ctx.out / "calibration"
-    n_poses = o.n(20, 12)
-    session = new_handeye_session(cal_dir / "handeye_session", cell, {"robot": "sim", "n_poses": n_poses})
-    record_handeye_sim(cell, session, n_poses, int(rng.integers(0, 2**31)), progress=o.progress)
-    data = handeye_inputs_from_session(session)
-    ctx.handeye_samples = data
-    # k3 stays fixed: a dozen views of one board cannot separate it from k1 and k2.
-    wrist = calibrate_camera(
-        data["corners"],
-        data["object_points"],
-        cell.eye_in_hand.intrinsics.size,
-        CalibrationOptions(flags=cv2.CALIB_FIX_K3),
+    r = calibrate_sim_cell(
+        cell,
+        np.random.default_rng([o.seed, 1]),
+        n_handeye_views=o.n(20, 12),
+        n_stereo_views=o.n(12, 8),
+        n_registration_views=o.n(6, 4),
+        out_dir=ctx.out / "calibration",
+        progress=o.progress,
     )
-    ctx.wrist_intrinsics = wrist.intrinsics
-    wrist_yaml = save_camera_info(cal_dir / "wrist.yaml", wrist.intrinsics, "wrist")
-    st = run_stereo_calibration_sim(cell, o.n(12, 8), rng, calibrate_intrinsics=True, progress=o.progress)
-    ctx.stereo_calibration = st.stereo
-    left_yaml, right_yaml = save_stereo_camera_info(cal_dir / "stereo", st.stereo)
-    K_true = cell.eye_in_hand.intrinsics.K
-    f_err = abs(wrist.intrinsics.K[0, 0] - K_true[0, 0])
-    c_err = float(np.hypot(*(wrist.intrinsics.K[:2, 2] - K_true[:2, 2])))
-    _, r_err = pose_error(st.stereo.T_right_left, cell.truth.T_right_left)
+    ctx.handeye_samples = {"sim_cell_calibration": r}  # stage 2 reports its hand-eye and registration
+    ctx.wrist_intrinsics = r.wrist.intrinsics
+    ctx.stereo_calibration = r.stereo
+    ctx.calibration = CellCalibration(
+        r.T_tool_cam, r.T_base_stereo, r.wrist.intrinsics, r.stereo, source="estimated by the demo"
+    )
+    e = r.errors
     rows = (
-        ("eye-in-hand views used", f"{len(wrist.used)} of {len(data['corners'])}", "", ""),
-        ("eye-in-hand reprojection RMS", f"{wrist.rms:.3f} px", "corner noise only", ""),
-        ("eye-in-hand focal length error", f"{f_err:.2f} px", "0 px", ""),
-        ("eye-in-hand principal point error", f"{c_err:.2f} px", "0 px", ""),
-        ("stereo reprojection RMS", f"{st.stereo.rms:.3f} px", "", ""),
-        ("stereo baseline error", f"{st.baseline_error_mm:.2f} mm", "0 mm", ""),
-        ("stereo relative rotation error", f"{math.degrees(r_err):.3f}°", "0°", ""),
+        ("eye-in-hand views used", f"{len(r.wrist.used)} of {r.capture.recorded}", "", ""),
+        ("eye-in-hand reprojection RMS", f"{r.wrist.rms:.3f} px", "corner noise only", ""),
+        ("eye-in-hand focal length error", f"{e.wrist_focal_px:.2f} px", "0 px", ""),
+        ("eye-in-hand principal point error", f"{e.wrist_principal_point_px:.2f} px", "0 px", ""),
+        ("stereo reprojection RMS", f"{r.stereo.rms:.3f} px", "", ""),
+        ("stereo baseline error", f"{e.stereo_baseline_mm:.2f} mm", "0 mm", ""),
+        ("stereo relative rotation error", f"{e.stereo_rotation_deg:.3f}°", "0°", ""),
     )
     files = (
-        (_rel(ctx, wrist_yaml), "eye-in-hand intrinsics (ROS camera_info)"),
-        (_rel(ctx, left_yaml), "stereo left camera (ROS camera_info with rectification R, P)"),
-        (_rel(ctx, right_yaml), "stereo right camera (ROS camera_info with rectification R, P)"),
+        (_rel(ctx, r.files["wrist_camera_info"]), "eye-in-hand intrinsics (ROS camera_info)"),
+        (_rel(ctx, r.files["stereo_left"]), "stereo left camera (ROS camera_info with rectification R, P)"),
+        (_rel(ctx, r.files["stereo_right"]), "stereo right camera (ROS camera_info with rectification R, P)"),
     )
     return StageResult("camera calibration", True, 0.0, rows, files=files)
 
@@ -172,38 +158,12 @@ def stage_cameras(ctx: _Context) -> StageResult:
 # ------------------------------------------------------------------------- 2. hand-eye and registration
 def stage_handeye(ctx: _Context) -> StageResult:
     """Tsai-Lenz and the refined hand-eye on the recorded motions (with the ESTIMATED intrinsics), then the
-    paper's stereo-to-base registration through the floor board; errors against the hidden truth."""
-    from approach.grasp import CellCalibration
-    from calib.bench import pnp, run_registration_sim, write_handeye_outputs
-    from calib.handeye import calibrate_hand_eye, motion_quality
-    from robots.frames import pose_error
-
-    if ctx.wrist_intrinsics is None or ctx.stereo_calibration is None:
+    paper's stereo-to-base registration through the floor board, as estimated in stage 1's calibration chain;
+    errors against the hidden truth."""
+    r = ctx.handeye_samples.get("sim_cell_calibration")
+    if r is None or ctx.calibration is None:
         raise RuntimeError("camera calibration (stage 1) did not finish")
-    o, cell, data = ctx.options, ctx.cell, ctx.handeye_samples
-    intr = ctx.wrist_intrinsics
-    Tg = data["T_base_tool"]
-    # Board poses again with the estimated intrinsics: the session's were computed with the nominal ones.
-    Tc = np.stack([pnp(intr, c, p) for c, p in zip(data["corners"], data["object_points"], strict=True)])
-    quality = motion_quality(Tg, Tc)
-    tsai = calibrate_hand_eye(Tg, Tc, "tsai")
-    refined = calibrate_hand_eye(
-        Tg, Tc, "refined", corners=data["corners"], object_points=data["object_points"], intrinsics=intr
-    )
-    cal_dir = ctx.out / "calibration"
-    truth = cell.truth
-    e_t, e_r = pose_error(tsai.T_tool_cam, truth.T_flange_cam)
-    e_t2, e_r2 = pose_error(refined.T_tool_cam, truth.T_flange_cam)
-    he_files = write_handeye_outputs(
-        refined, cal_dir, extra={"robot": "sim", "error_vs_truth_mm": round(e_t2 * 1e3, 4)}
-    )
-    reg = run_registration_sim(
-        cell, refined.T_tool_cam, ctx.stereo_calibration, o.n(6, 4), np.random.default_rng([o.seed, 2]),
-        cal_dir / "registration", progress=o.progress,
-    )  # fmt: skip
-    ctx.calibration = CellCalibration(
-        refined.T_tool_cam, reg.result.T_base_stereo, intr, ctx.stereo_calibration, source="estimated by the demo"
-    )
+    e, quality, refined = r.errors, r.motion_quality, r.refined
     rows = (
         ("motions used (rejected)", f"{len(refined.used)} ({len(refined.rejected)})", "", "paper: 15 poses"),
         (
@@ -212,15 +172,15 @@ def stage_handeye(ctx: _Context) -> StageResult:
             "> 0.3: not about one axis",
             "",
         ),
-        ("Tsai-Lenz error vs truth", f"{e_t * 1e3:.2f} mm, {math.degrees(e_r):.3f}°", "0", ""),
-        ("refined error vs truth", f"{e_t2 * 1e3:.2f} mm, {math.degrees(e_r2):.3f}°", "≤ 0.5 mm, 0.05°", ""),
+        ("Tsai-Lenz error vs truth", f"{e.handeye_tsai_mm:.2f} mm, {e.handeye_tsai_deg:.3f}°", "0", ""),
+        ("refined error vs truth", f"{e.handeye_mm:.2f} mm, {e.handeye_deg:.3f}°", "≤ 0.5 mm, 0.05°", ""),
         ("refined residual RMS", f"{refined.rms_trans_mm:.2f} mm, {refined.rms_rot_deg:.3f}°", "", ""),
-        ("registration error vs truth", f"{reg.error_mm:.2f} mm, {reg.error_deg:.3f}°", "0", ""),
+        ("registration error vs truth", f"{e.registration_mm:.2f} mm, {e.registration_deg:.3f}°", "0", ""),
     )
-    images = ((_rel(ctx, he_files["plot"]), "hand-eye residuals per sample (refined)"),)
+    images = ((_rel(ctx, r.files["handeye_residuals"]), "hand-eye residuals per sample (refined)"),)
     files = (
-        (_rel(ctx, he_files["yaml"]), "hand-eye calibration T_tool0_camera (translation m, quaternion x y z w)"),
-        (_rel(ctx, reg.files["yaml"]), "stereo-to-base registration T_base_link_stereo"),
+        (_rel(ctx, r.files["handeye"]), "hand-eye calibration T_tool0_camera (translation m, quaternion x y z w)"),
+        (_rel(ctx, r.files["registration"]), "stereo-to-base registration T_base_link_stereo"),
     )
     return StageResult("hand-eye and registration", True, 0.0, rows, images=images, files=files)
 

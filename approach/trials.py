@@ -45,7 +45,7 @@ from approach.grasp import (
     WristPerception,
     detector_wrist_perception,
 )
-from robots.frames import inv_T, make_T, pose_error
+from robots.frames import inv_T, pose_error
 
 __all__ = [
     "LAB_AIR",
@@ -154,55 +154,6 @@ def truth_calibration(cell: Any) -> CellCalibration:
     return CellCalibration(tr.T_flange_cam, tr.T_base_stereo, cell.eye_in_hand.intrinsics, stereo, source="truth")
 
 
-def _board_views_around(
-    T_base_cam_center: NDArray, target: NDArray, n: int, rng: np.random.Generator, board_centre: NDArray
-) -> NDArray:
-    """Board poses ``T_base_board`` (n, 4, 4) held in front of a camera, as a person would for a stereo
-    calibration: the board's centre at 0.35-0.75 of the camera-target distance, spread over the field of view,
-    tilted up to ±40° and rolled ±30°, printed side towards the camera (the board's z points away from it).
-    ``board_centre`` (3,) is the printed area's centre in the board frame."""
-    from scipy.spatial.transform import Rotation
-
-    C = T_base_cam_center[:3, 3]
-    R_cam = T_base_cam_center[:3, :3]
-    dist = float(np.linalg.norm(target - C))
-    out = np.empty((n, 4, 4))
-    for k in range(n):
-        d = dist * rng.uniform(0.35, 0.75)
-        lateral = R_cam @ np.array([rng.uniform(-0.22, 0.22), rng.uniform(-0.15, 0.15), 0.0]) * d
-        centre = C + d * R_cam[:, 2] + lateral
-        tilt = Rotation.from_rotvec(
-            np.array([rng.uniform(-0.7, 0.7), rng.uniform(-0.7, 0.7), rng.uniform(-0.5, 0.5)])
-        ).as_matrix()
-        R_board = R_cam @ tilt  # board z along the camera's z: printed face looks back at the camera
-        out[k] = make_T(R_board, centre - R_board @ board_centre)
-    return out
-
-
-def _half_turn_checked(image: NDArray[np.uint8], det: Any, board: Any) -> Any:
-    """Workaround for a half-turned checkerboard order from ``calib.board.detect_board``: its colour test
-    samples four squares at the board's corners and gives up (keeping the order) when one of them lies outside
-    the image. Here every inner square votes: square (a, b) is black iff a + b is even (``calib.board`` docs),
-    so for cols + rows odd a half turn swaps the black and white means."""
-    if getattr(board, "half_turn_ambiguous", True) or not hasattr(board, "cols"):
-        return det
-    gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
-    ii, jj = np.tile(np.arange(board.cols), board.rows), np.repeat(np.arange(board.rows), board.cols)
-    H, _ = cv2.findHomography(np.column_stack([ii, jj]).astype(np.float64), det.corners.reshape(-1, 2))
-    if H is None:
-        return det
-    a, b = np.meshgrid(np.arange(board.cols - 1), np.arange(board.rows - 1))
-    centres = np.column_stack([a.ravel() + 0.5, b.ravel() + 0.5, np.ones(a.size)]) @ H.T
-    uv = np.round(centres[:, :2] / centres[:, 2:]).astype(int)
-    h, w = gray.shape
-    inside = (uv[:, 0] >= 0) & (uv[:, 0] < w) & (uv[:, 1] >= 0) & (uv[:, 1] < h)
-    vals = gray[uv[inside, 1], uv[inside, 0]].astype(np.float64)
-    black = ((a.ravel() + b.ravel()) % 2 == 0)[inside]
-    if black.all() or not black.any() or vals[black].mean() < vals[~black].mean():
-        return det
-    return replace(det, corners=det.corners[::-1].copy())  # row-major order reversed = the half turn
-
-
 def calibrate_cell(
     cell: Any,
     rng: np.random.Generator | int | None = 0,
@@ -211,143 +162,32 @@ def calibrate_cell(
     n_stereo_views: int = 12,
     out_dir: str | os.PathLike | None = None,
 ) -> tuple[CellCalibration, CalibrationReport]:
-    """Calibrate the simulated cell as a lab would, with the :mod:`calib` package (never the truth).
-
-    1. Eye-in-hand: the arm views the floor board from ``n_handeye_views`` poses (planned with the NOMINAL
-       camera mounting, ``calib.bench.plan_view_poses``); Zhang intrinsics (``calibrate_camera``) and the
-       refined hand-eye calibration (``calibrate_hand_eye``, Tsai-Lenz initialised) from the detected corners.
-    2. Stereo pair: a board held at ``n_stereo_views`` poses in front of the rig (``calibrate_stereo``).
-    3. Registration (paper Sec. IV-B): ``T_base_stereo = T_base_flange T_flange_cam T_cam_board T_stereo_board^-1``
-       for the floor board (its stereo pose from both images, ``calib.registration.stereo_board_pose``), averaged
-       on SE(3) over the eye-in-hand views with outlier rejection (``calib.registration.register_stereo``).
-    With ``out_dir``, writes ``handeye.yaml``, ``registration.yaml``, ``wrist.yaml`` (camera_info),
-    ``stereo/left.yaml``, ``stereo/right.yaml`` and ``stereo/extrinsics.yaml`` (T_right_left).
+    """Calibrate the simulated cell as a lab would (never with its truth): :func:`calib.bench.calibrate_sim_cell`
+    (hand-eye session, eye-in-hand intrinsics, refined hand-eye, stereo pair, the paper's registration through
+    the floor board), as the :class:`approach.grasp.CellCalibration` the grasp sequence takes and a
+    :class:`CalibrationReport` of its errors against the truth. With ``out_dir`` the files listed there are
+    written (``handeye.yaml``, ``registration.yaml``, ``wrist.yaml``, ``stereo/*.yaml``), readable
+    with :func:`load_calibration`.
     """
-    from calib.bench import plan_view_poses, pnp
-    from calib.board import BoardNotFoundError, DetectOptions, detect_board
-    from calib.camera import CalibrationOptions, calibrate_camera, calibrate_stereo
-    from calib.handeye import calibrate_hand_eye
-    from calib.registration import register_stereo, stereo_board_pose
-    from robots.sim.cell import NOMINAL_T_FLANGE_CAM
-    from robots.sim.scene import BoardPlacement
+    from calib.bench import calibrate_sim_cell
 
-    t0 = time.perf_counter()
-    g = np.random.default_rng(rng)
-    arm, model = cell.arm, cell.arm.model
-    # OpenCV's classic detector (sub-pixel refined; the sector-based one takes ~0.36 s a view here), with
-    # the half-turn order re-checked by :func:`_half_turn_checked`.
-    det_opt = DetectOptions(method="classic")
-    # k3 stays 0: 10-15 views of one board cannot separate it from k1, k2 (it came out as -1.0 with k2 0.2).
-    cal_opt = CalibrationOptions(flags=cv2.CALIB_FIX_K3)
-    bp = cell.board
-    if bp is None:
-        raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
-    board = bp.board
-    x0, x1, y0, y1 = bp.printed_extent()
-    centre_board = np.array([(x0 + x1) / 2 - board.square, (y0 + y1) / 2 - board.square, 0.0])
-    q_home = arm.joint_positions()
-
-    # 1. eye-in-hand views of the floor board
-    # 0.4-0.6 m: the 30 x 21 cm board then fits the 640 x 480 view even when tilted (at 0.3 m it is cut off)
-    T_views = plan_view_poses(bp.T_base_board, centre_board, 2 * n_handeye_views + 6, g, distance_m=(0.4, 0.6))
-    flange, corners, objp = [], [], []
-    for T_bc in T_views:
-        if len(flange) == n_handeye_views:
-            break
-        try:
-            q = model.ik(T_bc @ inv_T(NOMINAL_T_FLANGE_CAM), q_near=q_home)
-            arm.move_joints(q)
-        except Exception:  # noqa: BLE001 - an unreachable or refused view is skipped, as at the bench
-            continue
-        img = cell.eye_in_hand.grab().image
-        try:
-            det = _half_turn_checked(img, detect_board(img, board, det_opt), board)
-        except BoardNotFoundError:
-            continue
-        flange.append(arm.flange_pose())
-        corners.append(det.corners)
-        objp.append(det.object_points)
-    arm.move_joints(q_home)
-    if len(flange) < 6:
-        raise ValueError(f"the board was seen in only {len(flange)} eye-in-hand views; need at least 6")
-    wrist_cal = calibrate_camera(corners, objp, cell.eye_in_hand.intrinsics.size, cal_opt)
-    wrist = wrist_cal.intrinsics
-    T_cam_board = np.stack([pnp(wrist, c, p) for c, p in zip(corners, objp, strict=True)])
-    try:
-        he = calibrate_hand_eye(np.stack(flange), T_cam_board, corners=corners, object_points=objp, intrinsics=wrist)
-    except (AttributeError, cv2.error):  # corner refinement unavailable in this OpenCV build: board poses only
-        he = calibrate_hand_eye(np.stack(flange), T_cam_board)
-    T_flange_cam = he.T_tool_cam
-
-    # 2. stereo pair: a board held in front of the rig (the simulator places it; detection is estimated)
-    scene0 = cell.scene
-    T_bs_true = cell.truth.T_base_stereo  # only to hold the board where the rig can see it
-    held = _board_views_around(
-        T_bs_true, bp.corners_base().mean(axis=0), 4 * n_stereo_views, g, board.object_points().mean(axis=0)
+    r = calibrate_sim_cell(cell, rng, n_handeye_views=n_handeye_views, n_stereo_views=n_stereo_views, out_dir=out_dir)
+    source = (
+        f"estimated on the simulated cell ({len(r.refined.used)} hand-eye views, {r.stereo_run.n_views} stereo views)"
     )
-    lp, rp, op = [], [], []
-    from robots.camera import project_points
-
-    left_true = cell.stereo.left_intrinsics
-    right_true = cell.stereo.right_intrinsics
-    T_rl_true = cell.truth.T_right_left
-    for T_bb in held:
-        if len(lp) == n_stereo_views:
-            break
-        # The person holding the board keeps it in both views (simulator side: no render for a missed pose).
-        P_left = (inv_T(T_bs_true) @ T_bb @ np.c_[board.object_points(), np.ones(board.n_corners)].T).T[:, :3]
-        if not all(
-            np.all((uv > 20) & (uv < np.array(cam.size) - 20))
-            for uv, cam in (
-                (project_points(left_true, P_left), left_true),
-                (project_points(right_true, P_left @ T_rl_true[:3, :3].T + T_rl_true[:3, 3]), right_true),
-            )
-        ):
-            continue
-        cell.scene = replace(scene0, boards=(BoardPlacement(board, T_bb),), cylinders=())
-        fr = cell.stereo.grab()
-        try:
-            dl = _half_turn_checked(fr.left.image, detect_board(fr.left.image, board, det_opt), board)
-            dr = _half_turn_checked(fr.right.image, detect_board(fr.right.image, board, det_opt), board)
-        except BoardNotFoundError:
-            continue
-        if len(dl.corners) != len(dr.corners):
-            continue
-        lp.append(dl.corners)
-        rp.append(dr.corners)
-        op.append(dl.object_points)
-    cell.scene = scene0
-    if len(lp) < 4:
-        raise ValueError(f"the stereo pair saw the held board in only {len(lp)} views; need at least 4")
-    st = calibrate_stereo(lp, rp, op, cell.stereo.left_intrinsics.size, options=cal_opt)
-    stereo = st.stereo
-
-    # 3. registration with the floor board
-    fr = cell.stereo.grab()
-    d_left = _half_turn_checked(fr.left.image, detect_board(fr.left.image, board, det_opt), board)
-    d_right = _half_turn_checked(fr.right.image, detect_board(fr.right.image, board, det_opt), board)
-    T_stereo_board, _ = stereo_board_pose(stereo, d_left.corners, d_right.corners, d_left.object_points)
-    reg = register_stereo(np.stack(flange), T_flange_cam, T_cam_board, T_stereo_board)
-    T_base_stereo = reg.T_base_stereo
-
-    cal = CellCalibration(T_flange_cam, T_base_stereo, wrist, stereo, source="estimated on the simulated cell")
-    tr = cell.truth
-    he_mm, he_rad = pose_error(T_flange_cam, tr.T_flange_cam)
-    rg_mm, rg_rad = pose_error(T_base_stereo, tr.T_base_stereo)
-    files = save_calibration(cal, out_dir) if out_dir is not None else {}
+    cal = CellCalibration(r.T_tool_cam, r.T_base_stereo, r.wrist.intrinsics, r.stereo, source=source)
+    e = r.errors
     report = CalibrationReport(
-        1e3 * he_mm,
-        float(np.rad2deg(he_rad)),
-        1e3 * rg_mm,
-        float(np.rad2deg(rg_rad)),
-        float(wrist_cal.rms),
-        float(stereo.rms),
-        time.perf_counter() - t0,
-        files,
+        e.handeye_mm,
+        e.handeye_deg,
+        e.registration_mm,
+        e.registration_deg,
+        float(r.wrist.rms),
+        float(r.stereo.rms),
+        r.seconds,
+        {k: str(v) for k, v in r.files.items()},
     )
-    return replace(
-        cal, source=f"estimated on the simulated cell ({len(flange)} hand-eye views, {len(lp)} stereo views)"
-    ), report
+    return cal, report
 
 
 def save_calibration(cal: CellCalibration, out_dir: str | os.PathLike) -> dict[str, str]:

@@ -21,7 +21,10 @@ from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T, pose_error, translation_quat_xyzw
 
 __all__ = [
+    "SimCellCalibration",
+    "SimCellErrors",
     "SyntheticHandEye",
+    "calibrate_sim_cell",
     "TrialStats",
     "look_at",
     "plan_view_poses",
@@ -909,12 +912,15 @@ def run_registration_sim(
     rng: np.random.Generator | None = None,
     out_dir: object | None = None,
     *,
+    intrinsics: CameraIntrinsics | None = None,
+    session_dir: object | None = None,
     progress: bool = False,
 ) -> RegistrationRun:
     """``T_base_stereo`` by the paper's route: the floor board seen by the eye-in-hand camera (from
     ``n_views`` robot poses) and by the stereo pair (``stereo``: a :class:`calib.camera.StereoCalibration`),
-    using the hand-eye result ``T_tool_cam``. With ``out_dir``: records a session (out_dir/session) and
-    writes ``registration.yaml``."""
+    using the hand-eye result ``T_tool_cam``. ``intrinsics``: the eye-in-hand camera's (estimated) intrinsics
+    for its board poses (None: the camera's own). With ``out_dir``: records a session (``session_dir``, default
+    out_dir/session) and writes ``registration.yaml``."""
     from pathlib import Path
 
     from calib.registration import register_stereo
@@ -922,11 +928,11 @@ def run_registration_sim(
 
     rng = rng or np.random.default_rng(0)
     board = cell.board.board  # type: ignore[attr-defined]
-    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    intr = intrinsics if intrinsics is not None else cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
     session = None
     if out_dir is not None:
         session = Session.create(
-            Path(out_dir) / "session",  # type: ignore[arg-type]
+            Path(session_dir if session_dir is not None else Path(out_dir) / "session"),  # type: ignore[arg-type]
             "registration",
             {
                 "robot": "sim",
@@ -1001,6 +1007,187 @@ def run_camera_calibration_sim(
     f_err = 100.0 * float(abs(K[0, 0] - Kt[0, 0]) / Kt[0, 0])
     c_err = float(np.hypot(K[0, 2] - Kt[0, 2], K[1, 2] - Kt[1, 2]))
     return CameraCalibrationRun(cal, len(ips), f_err, c_err)
+
+
+@dataclass(frozen=True)
+class SimCellErrors:
+    """Errors of a :class:`SimCellCalibration` against the simulator's hidden truth: hand-eye (Tsai-Lenz and
+    refined) and registration (mm, deg), stereo baseline (mm) and relative rotation (deg), eye-in-hand focal
+    length and principal point (px)."""
+
+    handeye_tsai_mm: float
+    handeye_tsai_deg: float
+    handeye_mm: float
+    handeye_deg: float
+    registration_mm: float
+    registration_deg: float
+    stereo_baseline_mm: float
+    stereo_rotation_deg: float
+    wrist_focal_px: float
+    wrist_principal_point_px: float
+
+
+@dataclass(frozen=True)
+class SimCellCalibration:
+    """Everything :func:`calibrate_sim_cell` estimated, with its errors against the truth and the files written.
+
+    ``T_tool_cam`` (4, 4) is the refined hand-eye result (``refined.T_tool_cam``); ``wrist`` the eye-in-hand
+    :class:`calib.camera.CameraCalibration`; ``stereo`` the pair's :class:`calib.camera.StereoCalibration`
+    (``stereo_run`` has its capture); ``registration`` the :class:`calib.registration.RegistrationResult`
+    (``T_base_stereo``). ``files``: name -> path (empty without ``out_dir``); ``session_dirs``: the recorded
+    hand-eye and registration sessions.
+    """
+
+    T_tool_cam: NDArray[np.float64]
+    tsai: HandEyeResult
+    refined: HandEyeResult
+    wrist: object
+    stereo: object
+    stereo_run: StereoCalibrationRun
+    registration: object
+    capture: CaptureStats
+    motion_quality: object
+    errors: SimCellErrors
+    files: dict[str, object]
+    session_dirs: dict[str, object]
+    seconds: float
+
+    @property
+    def T_base_stereo(self) -> NDArray[np.float64]:
+        return self.registration.T_base_stereo  # type: ignore[attr-defined]
+
+
+def calibrate_sim_cell(
+    cell: object,
+    rng: np.random.Generator | int | None = 0,
+    *,
+    n_handeye_views: int = 20,
+    n_stereo_views: int = 12,
+    n_registration_views: int = 6,
+    out_dir: object | None = None,
+    progress: bool = False,
+) -> SimCellCalibration:
+    """Calibrate the simulated cell (``robots.sim.cell.make_lab_cell``) as a lab would, never with its truth.
+
+    1. Hand-eye session (:func:`record_handeye_sim`): the arm views the floor board from ``n_handeye_views``
+       poses planned with the NOMINAL camera mounting; each sample is appended to the session as taken.
+    2. Eye-in-hand intrinsics (Zhang, ``calibrate_camera``, k3 fixed) from that session's corners; the board
+       poses ``T_cam_board`` are recomputed with them (the session's used the nominal intrinsics).
+    3. Hand-eye ``AX = XB``: Tsai-Lenz, then refined on the corners (``calib.handeye.calibrate_hand_eye``).
+    4. Stereo pair with its intrinsics from a board carried by the gripper (:func:`run_stereo_calibration_sim`).
+    5. Registration (paper Sec. IV-B, :func:`run_registration_sim`): the floor board seen by both the wrist
+       camera (from ``n_registration_views`` poses) and the pair,
+       ``T_base_stereo = T_base_tool T_tool_cam T_cam_board T_stereo_board^-1``, averaged on SE(3).
+
+    With ``out_dir``: ``handeye.yaml`` + ``handeye_residuals.png``, ``wrist.yaml`` (ROS camera_info),
+    ``stereo/left.yaml``, ``stereo/right.yaml`` (camera_info with rectification), ``stereo/extrinsics.yaml``
+    (``T_right_left``), ``registration.yaml`` (pose YAML, translation m, quaternion x y z w), and the sessions
+    ``handeye_session/`` and ``registration_session/``. Without it the hand-eye session goes to a temporary
+    directory that is removed. The arm is returned to its starting joints.
+    """
+    import tempfile
+    from pathlib import Path
+
+    from calib.camera import CalibrationOptions, calibrate_camera, save_camera_info, save_stereo_camera_info
+    from calib.handeye import motion_quality
+    from calib.io import save_pose_yaml
+
+    t0 = time.perf_counter()
+    g = np.random.default_rng(rng)
+    if getattr(cell, "board", None) is None:
+        raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
+    arm = cell.arm  # type: ignore[attr-defined]
+    q_start = arm.joint_positions()
+    tmp = tempfile.TemporaryDirectory(prefix="sim-cell-calib-") if out_dir is None else None
+    d = Path(out_dir if out_dir is not None else tmp.name)  # type: ignore[union-attr, arg-type]
+    try:
+        plan_seed = int(g.integers(0, 2**31))
+        session = new_handeye_session(
+            d / "handeye_session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_handeye_views}
+        )
+        capture = record_handeye_sim(cell, session, n_handeye_views, plan_seed, progress=progress)
+        data = handeye_inputs_from_session(session)
+        if len(data["corners"]) < 4:  # type: ignore[arg-type]
+            raise ValueError(
+                f"the board was seen in only {len(data['corners'])} eye-in-hand views; need at least 4 "  # type: ignore[arg-type]
+                "(is the floor board within reach of the planned views?)"
+            )
+        # k3 stays fixed: a dozen views of one board cannot separate it from k1 and k2 (it came out as -1.0).
+        size = cell.eye_in_hand.intrinsics.size  # type: ignore[attr-defined]
+        wrist = calibrate_camera(
+            data["corners"], data["object_points"], size, CalibrationOptions(flags=cv2.CALIB_FIX_K3)
+        )  # type: ignore[arg-type]
+        intr = wrist.intrinsics
+        Tg = np.asarray(data["T_base_tool"])
+        Tc = np.stack([pnp(intr, c, p) for c, p in zip(data["corners"], data["object_points"], strict=True)])  # type: ignore[call-overload]
+        quality = motion_quality(Tg, Tc)
+        tsai = calibrate_hand_eye(Tg, Tc, "tsai")
+        refined = calibrate_hand_eye(
+            Tg, Tc, "refined", corners=data["corners"], object_points=data["object_points"], intrinsics=intr
+        )  # type: ignore[arg-type]
+        arm.move_joints(q_start)
+        st = run_stereo_calibration_sim(cell, n_stereo_views, g, calibrate_intrinsics=True, progress=progress)
+        stereo = st.stereo
+        reg = run_registration_sim(
+            cell,
+            refined.T_tool_cam,
+            stereo,
+            n_registration_views,
+            g,
+            d if out_dir is not None else None,
+            intrinsics=intr,
+            session_dir=d / "registration_session",
+            progress=progress,
+        )
+    finally:
+        arm.move_joints(q_start)
+        if tmp is not None:
+            tmp.cleanup()
+    truth = cell.truth  # type: ignore[attr-defined]
+    K, Kt = intr.K, cell.eye_in_hand.intrinsics.K  # type: ignore[attr-defined]
+    e_tsai = errors_vs_truth(tsai, truth.T_flange_cam)
+    e_ref = errors_vs_truth(refined, truth.T_flange_cam)
+    errors = SimCellErrors(
+        *e_tsai,
+        *e_ref,
+        reg.error_mm,
+        reg.error_deg,
+        st.baseline_error_mm,
+        st.rotation_error_deg,
+        float(abs(K[0, 0] - Kt[0, 0])),
+        float(np.hypot(*(K[:2, 2] - Kt[:2, 2]))),
+    )
+    files: dict[str, object] = {}
+    sessions: dict[str, object] = {}
+    if out_dir is not None:
+        he = write_handeye_outputs(refined, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_ref[0], 4)})
+        left, right = save_stereo_camera_info(d / "stereo", stereo)
+        ext = save_pose_yaml(d / "stereo" / "extrinsics.yaml", stereo.T_right_left, "right", "left")  # type: ignore[attr-defined]
+        files = {
+            "handeye": he["yaml"],
+            "handeye_residuals": he["plot"],
+            "wrist_camera_info": save_camera_info(d / "wrist.yaml", intr, "wrist"),
+            "stereo_left": left,
+            "stereo_right": right,
+            "stereo_extrinsics": ext,
+            "registration": reg.files["yaml"],
+        }
+        sessions = {"handeye": session.directory, "registration": d / "registration_session"}  # type: ignore[attr-defined]
+    return SimCellCalibration(
+        refined.T_tool_cam,
+        tsai,
+        refined,
+        wrist,
+        stereo,
+        st,
+        reg.result,
+        capture,
+        quality,
+        errors,
+        files,
+        sessions,
+        time.perf_counter() - t0,
+    )
 
 
 def run_handeye_trials_sim(

@@ -10,8 +10,8 @@ Examples::
     python scripts/approach_grasp.py --perception truth    # debugging: perception from the simulator's truth
     python scripts/approach_grasp.py --handeye out/handeye.yaml --registration out/registration.yaml \\
         --wrist-camera-info out/wrist.yaml --stereo-dir out/stereo
-    python scripts/approach_grasp.py --robot ur --robot-ip 192.168.1.10 --camera 0 --stereo-left 1 \\
-        --stereo-right 2 --handeye ... --registration ... --wrist-camera-info ... --stereo-dir ...
+    python scripts/approach_grasp.py --robot ur --robot-ip 192.168.1.10 --gripper tool-io --camera 0 \\
+        --stereo-left 1 --stereo-right 2 --handeye ... --registration ... --wrist-camera-info ... --stereo-dir ...
 
 Prints every state with its duration (ms), Δθ (deg) at each wrist view and, on the simulator, the errors
 against the truth. Exit code 0 when the cylinder was grasped and lifted, 1 when the run failed safely, 2 on
@@ -36,6 +36,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--camera", default="0", help="eye-in-hand camera device index or path (with --robot ur)")
     p.add_argument("--stereo-left", default="1", help="left stereo camera device (with --robot ur)")
     p.add_argument("--stereo-right", default="2", help="right stereo camera device (with --robot ur)")
+    p.add_argument("--gripper", choices=("none", "tool-io"), default="none",
+                   help="with --robot ur: how the gripper is driven. tool-io: tool digital output 0 closes it, tool "
+                   "input 0 reports a held object (robots.ur.ToolIOGripper). none: no gripper (refused: the "
+                   "sequence opens and closes it)")  # fmt: skip
     p.add_argument("--handeye", type=Path, help="handeye.yaml (T_tool0_camera) from scripts/calibrate_handeye.py")
     p.add_argument("--registration", type=Path, help="registration YAML (T_base_link_stereo) from register_stereo.py")
     p.add_argument("--wrist-camera-info", type=Path, help="eye-in-hand camera_info YAML (intrinsics)")
@@ -150,6 +154,10 @@ def _run_ur(args: argparse.Namespace, cal, gopt) -> int:
     if not args.robot_ip:
         print("error: --robot ur needs --robot-ip", file=sys.stderr)
         return 2
+    if args.gripper == "none":
+        print("error: the grasp opens and closes a gripper; say how it is driven with --gripper tool-io "
+              "(tool digital output 0 closes it, tool input 0 reports a held object)", file=sys.stderr)  # fmt: skip
+        return 2
     if cal is None or cal.stereo is None:
         print("error: a real cell needs --handeye, --registration, --wrist-camera-info and --stereo-dir",
               file=sys.stderr)  # fmt: skip
@@ -159,7 +167,7 @@ def _run_ur(args: argparse.Namespace, cal, gopt) -> int:
     from robots.camera import CameraError, OpenCVCamera
     from robots.driver import RobotError
     from robots.kinematics import ArmModel
-    from robots.ur import URDriver
+    from robots.ur import ToolIOGripper, URDriver
 
     def dev(x: str) -> int | str:
         return int(x) if x.isdigit() else x
@@ -169,7 +177,11 @@ def _run_ur(args: argparse.Namespace, cal, gopt) -> int:
         pair = _StereoPair(OpenCVCamera(dev(args.stereo_left), cal.stereo.left),
                            OpenCVCamera(dev(args.stereo_right), cal.stereo.right))  # fmt: skip
         model = ArmModel.ur5()
-        driver = URDriver(args.robot_ip, model=model, workspace=gopt.workspace)
+        # The driver checks the workspace at the gripper TCP (the lowest point, what GraspSequence checks too).
+        if "tcp" not in model.frame_names:
+            model.add_frame("tcp", "tool0", gopt.T_flange_tcp)
+        gripper = ToolIOGripper(close_output=0, object_input=0)
+        driver = URDriver(args.robot_ip, model=model, workspace=gopt.workspace, tool_frame="tcp", gripper=gripper)
     except (CameraError, RobotError, OSError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

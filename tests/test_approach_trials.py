@@ -14,7 +14,6 @@ from approach.grasp import WristObservation
 from approach.trials import (
     LAB_AIR,
     TrialsOptions,
-    _half_turn_checked,
     calibrate_cell,
     load_calibration,
     replay_trials,
@@ -22,15 +21,14 @@ from approach.trials import (
     save_calibration,
     sim_contact_model,
 )
-from calib.board import detect_board
 from robots.frames import make_T, pose_error
 from robots.sim.cell import make_lab_cell
 
 
 @pytest.fixture(scope="module")
-def calibrated():
+def calibrated(tmp_path_factory):
     cell = make_lab_cell(3, water=LAB_AIR, radius=0.03)
-    cal, rep = calibrate_cell(cell, 3, n_handeye_views=12, n_stereo_views=10)
+    cal, rep = calibrate_cell(cell, 3, n_handeye_views=12, n_stereo_views=10, out_dir=tmp_path_factory.mktemp("cal"))
     return cell, cal, rep
 
 
@@ -52,17 +50,12 @@ def test_estimated_calibration_close_to_truth(calibrated, tmp_path):
     np.testing.assert_allclose(back.T_base_stereo, cal.T_base_stereo, atol=1e-9)
     np.testing.assert_allclose(back.wrist.K, cal.wrist.K, atol=1e-6)
     np.testing.assert_allclose(back.stereo.T_right_left, cal.stereo.T_right_left, atol=1e-9)
-
-
-def test_half_turned_board_order_is_repaired(calibrated):
-    cell, _, _ = calibrated
-    frame = cell.stereo.grab()
-    det = detect_board(frame.left.image, cell.board.board)
-    truth = cell.stereo.truth.left.board_corners
-    flipped = type(det)(det.corners[::-1].copy(), det.ids, det.object_points)
-    for d in (det, flipped):
-        fixed = _half_turn_checked(frame.left.image, d, cell.board.board)
-        assert np.abs(fixed.corners - truth).max() < 1.0  # sub-pixel corners in the true order
+    # the files calibrate_cell wrote (calib.bench.calibrate_sim_cell) read back into the same calibration
+    f = rep.files
+    written = load_calibration(f["handeye"], f["registration"], f["wrist_camera_info"], Path(f["stereo_left"]).parent)
+    np.testing.assert_allclose(written.T_flange_cam, cal.T_flange_cam, atol=1e-9)
+    np.testing.assert_allclose(written.T_base_stereo, cal.T_base_stereo, atol=1e-9)
+    np.testing.assert_allclose(written.stereo.T_right_left, cal.stereo.T_right_left, atol=1e-9)
 
 
 def test_recorded_trials_and_replay(calibrated, tmp_path):

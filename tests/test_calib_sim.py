@@ -83,3 +83,31 @@ def test_calibrate_handeye_script_cycle(tmp_path, capsys):
     assert sum(1 for x in Session.open(tmp_path / "session").samples if x["detected"]) == 10
     assert mod.main(["--solve-only", str(tmp_path), "--method", "park", "--out", str(tmp_path / "park")]) == 0
     assert load_pose_yaml(tmp_path / "park" / "handeye.yaml")["method"] == "park"
+
+
+def test_calibrate_sim_cell_chain_against_truth(tmp_path):
+    """The one calibration chain of the simulated cell: hand-eye, wrist intrinsics, stereo, registration."""
+    from calib.bench import calibrate_sim_cell
+    from calib.camera import load_camera_info, load_stereo_camera_info
+
+    cell = make_lab_cell(seed=2)
+    q0 = cell.arm.joint_positions()
+    r = calibrate_sim_cell(cell, 4, n_handeye_views=10, n_stereo_views=8, n_registration_views=4, out_dir=tmp_path)
+    e = r.errors
+    # rendered corners, 0.1 mm robot repeatability: the issue's hand-eye target (0.5 mm, 0.05 deg), refined
+    assert e.handeye_mm < 0.5 and e.handeye_deg < 0.05
+    assert e.handeye_mm == pytest.approx(1e3 * pose_error(r.T_tool_cam, cell.truth.T_flange_cam)[0])
+    # registration through an estimated pair at ~1.2 m (1 % of focal length is 12 mm of depth): 5 mm, 0.3 deg
+    assert e.registration_mm < 5.0 and e.registration_deg < 0.3
+    assert e.registration_mm == pytest.approx(1e3 * pose_error(r.T_base_stereo, cell.truth.T_base_stereo)[0])
+    # Zhang on 10 views of one board: focal length and principal point within 2 px of the truth
+    assert e.wrist_focal_px < 2.0 and e.wrist_principal_point_px < 2.0
+    np.testing.assert_allclose(cell.arm.joint_positions(), q0, atol=1e-6)  # the arm is back where it started
+    assert pose_error(load_pose_yaml(r.files["handeye"]).T, r.T_tool_cam)[0] < 1e-9
+    assert pose_error(load_pose_yaml(r.files["registration"]).T, r.T_base_stereo)[0] < 1e-9
+    np.testing.assert_allclose(load_camera_info(r.files["wrist_camera_info"]).K, r.wrist.intrinsics.K, atol=1e-6)
+    st = load_stereo_camera_info(tmp_path / "stereo")
+    np.testing.assert_allclose(st.left.K, r.stereo.left.K, atol=1e-6)
+    assert len(Session.open(r.session_dirs["handeye"], "handeye").samples) >= 10
+    with pytest.raises(ValueError, match="board"):
+        calibrate_sim_cell(make_lab_cell(seed=2, with_board=False), 0)
