@@ -730,7 +730,7 @@ def _test_component(
     sit on straight edge pieces: the silhouette rather than a shadow's outline merged with it), the contour's
     sides when the Hough pair fails."""
     if opt.lines != "hybrid":
-        return _test_lines(comp, offset, area, label, index, opt, image_size)
+        return replace(_test_lines(comp, offset, area, label, index, opt, image_size), lines_from=opt.lines)
     cand = _test_lines(comp, offset, area, label, index, replace(opt, lines="hough"), image_size)
     if cand.passed:
         return replace(cand, lines_from="hough")
