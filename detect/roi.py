@@ -29,6 +29,7 @@ paper's false positives (rocks, boxes).
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field, replace
 from typing import Literal
 
@@ -712,8 +713,10 @@ def _contour_sides(
         if float(np.degrees(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))) > opt.angle_tol_deg:
             return None
         result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
-        new_dir = d0 + d1
-        direction = new_dir / np.linalg.norm(new_dir)
+        new_dir = (d0 + d1) / np.linalg.norm(d0 + d1)
+        if abs(float(new_dir @ direction)) > np.cos(np.radians(1.0)):
+            break  # the moments' axis was already the sides' direction: a second pass changes nothing
+        direction = new_dir
     return result
 
 
@@ -731,12 +734,16 @@ def _test_component(
     sides when the Hough pair fails."""
     if opt.lines != "hybrid":
         return replace(_test_lines(comp, offset, area, label, index, opt, image_size), lines_from=opt.lines)
-    cand = _test_lines(comp, offset, area, label, index, replace(opt, lines="hough"), image_size)
-    if cand.passed:
-        return replace(cand, lines_from="hough")
-    return replace(
-        _test_lines(comp, offset, area, label, index, replace(opt, lines="contour"), image_size), lines_from="contour"
-    )
+    cand = _test_lines(comp, offset, area, label, index, _with_lines(opt, "hough"), image_size)
+    if cand.passed or (cand.lines is None and cand.aspect > 0):
+        return replace(cand, lines_from="hough")  # passed, or failed the cheap tests both variants share
+    cand = _test_lines(comp, offset, area, label, index, _with_lines(opt, "contour"), image_size)
+    return replace(cand, lines_from="contour")
+
+
+@functools.lru_cache(maxsize=16)
+def _with_lines(opt: ShapeOptions, lines: str) -> ShapeOptions:
+    return replace(opt, lines=lines)
 
 
 def _test_lines(
@@ -927,6 +934,7 @@ def roi_shape(
             x, y, bw, bh = (int(v) for v in su[i, :4])
             windows.append((max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h), int(i)))
     seen: set[tuple[int, ...]] = set()
+    tested: dict[tuple, ShapeCandidate] = {}
     for c, members in enumerate(groups):
         key = tuple(sorted(members))
         if key in seen or sizes[list(members)].sum() < min_area:
@@ -954,6 +962,11 @@ def roi_shape(
                 crop = (cc[oy : y + bh + 1, ox : x + bw + 1] == i).astype(np.uint8)
                 crop = np.pad(crop, 1)
                 origin = (wx0 + ox - 1, wy0 + oy - 1)
+                # The same region often comes from several cluster groups: test it once.
+                key = (origin, crop.shape, area, hash(crop.tobytes()))
+                if key in tested:
+                    candidates.append(replace(tested[key], label=c, component=len(candidates), passed=False))
+                    continue  # a duplicate never ranks: the pipeline's few silhouette checks go to other regions
                 cand = _test_component(crop, origin, area, c, len(candidates), opt, (w, h))
                 if cand.passed and feat.salient is not None and opt.max_clutter < 1.0:
                     clutter = _clutter(feat.salient, crop, origin, cand.rect[1][1])
@@ -961,6 +974,7 @@ def roi_shape(
                         cand = replace(cand, passed=False, score=0.0)
                 if cand.passed:
                     cand = replace(cand, region=crop.astype(bool))
+                tested[key] = cand
                 candidates.append(cand)
     # Hybrid: a pair confirmed by straight Hough segments ranks first (a contour's sides can include a shadow).
     ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: (c.lines_from == "contour", -c.score)))

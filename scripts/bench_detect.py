@@ -45,8 +45,24 @@ def paper_config() -> DetectConfig:
             grad_weight=1.0,
             merge_colour=0.0,
             min_chroma=0,
+            lines="hough",
+            max_aspect=12.0,
+            max_clutter=1.0,
         ),
+        fallback_shape=None,
+        min_width_px=0.0,
         work_width=None,
+        compute_roi=False,
+    )
+
+
+def hough_only_config() -> DetectConfig:
+    """Ours with the paper's Hough segment pair only and one ROI_shape pass (the default before the contour
+    sides, the clutter ring and the fallback pass were added)."""
+    return DetectConfig(
+        shape=ShapeOptions(lines="hough", max_aspect=12.0, max_clutter=1.0),
+        fallback_shape=None,
+        min_width_px=0.0,
         compute_roi=False,
     )
 
@@ -79,13 +95,14 @@ def main(argv: list[str] | None = None) -> int:
     timer = "cpu" if args.threads == 1 else "wall"
     variants = {
         "paper-faithful": replace(paper_config(), timer=timer),
+        "ours, Hough pair only": replace(hough_only_config(), timer=timer),
         "ours": DetectConfig(compute_roi=False, timer=timer),
     }
     stages = ("enhance", "shape", "refine", "mono", "total")
     med: dict[str, dict[str, float]] = {}
     found: dict[str, int] = {}
     for name, cfg in variants.items():
-        n_runs = args.n if name == "ours" else max(20, args.n // 5)  # the paper variant is slow; fewer runs
+        n_runs = args.n if name != "paper-faithful" else max(20, args.n // 5)  # the paper variant is slow; fewer runs
         times: dict[str, list[float]] = {s: [] for s in stages}
         hits = 0
         for i in range(n_runs):
@@ -100,13 +117,19 @@ def main(argv: list[str] | None = None) -> int:
     h, w = frames[0][0].shape[:2]
     clock = "CPU time of the thread" if timer == "cpu" else "wall time"
     print(f"ms per stage ({clock}), median, {w}x{h}, {args.threads} OpenCV thread(s)\n")
-    print("| stage | paper-faithful ms | ours ms | ratio (paper-faithful / ours) | paper (i7-3770) ms |")
-    print("|---|---|---|---|---|")
+    print(
+        "| stage | paper-faithful ms | ours, Hough pair only ms | ours ms | ratio (paper-faithful / ours)"
+        " | paper (i7-3770) ms |"
+    )
+    print("|---|---|---|---|---|---|")
     for s in stages:
-        p, o = med["paper-faithful"][s], med["ours"][s]
+        p, hh, o = med["paper-faithful"][s], med["ours, Hough pair only"][s], med["ours"][s]
         ratio = f"{p / o:.1f}x" if o > 0 else "n/a"
         paper = f"{PAPER_MS[s]:.2f}" if s in PAPER_MS else ""
-        print(f"| {s} | {p:.2f} | {o:.2f} | {ratio} | {paper} |")
+        print(f"| {s} | {p:.2f} | {hh:.2f} | {o:.2f} | {ratio} | {paper} |")
+    print("\n| variant | frames detected |\n|---|---|")
+    for name, hits in found.items():
+        print(f"| {name} | {hits}/{args.n if name != 'paper-faithful' else max(20, args.n // 5)} |")
     ok = med["ours"]["total"] <= 10.0
     print(
         f"\nours, whole mono pipeline: {med['ours']['total']:.2f} ms median (target <= 10 ms): "
