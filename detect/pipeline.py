@@ -52,6 +52,11 @@ class DetectConfig:
     min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
         of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
         between the two lines); failing them turns the detection into "absent".
+    min_width_px: full-resolution pixels between the refined lines below which a detection is "absent": the
+        mono distance ``d = r / sin(half-angle)`` (Eq. 2) loses ~10 % per 0.5 px of edge error at 10 px, and
+        the straight-sided patches of real reef photos (EUVP, 256 px wide) that pass the shape test are 5-9 px.
+    fallback_shape: ROI_shape options of a second pass run only when the first finds no accepted target
+        (None: one pass); see :data:`FALLBACK_SHAPE`.
     radius: m, known cylinder radius; with ``K`` (3, 3) full-resolution intrinsics it enables the mono pose.
     """
 

@@ -24,7 +24,10 @@ Where we differ from the paper on purpose (see ``ShapeOptions``): features of lo
 neutral hue so the gray target and the water do not scatter over random hues; the component mask is opened
 before labelling so thin bridges to the background do not merge regions; and the rectangle test also checks
 elongation and that the component stays inside the band of its two lines, which removes most of the
-paper's false positives (rocks, boxes).
+paper's false positives (rocks, boxes). The two lines come, by default, from the paper's Hough pair or, when
+it fails, from the region's two long sides measured on its contour (``ShapeOptions.lines``): a pipe whose
+outline is broken by texture, shading or a close-up view keeps straight sides even when no single Hough
+segment spans them.
 """
 
 from __future__ import annotations
@@ -130,6 +133,20 @@ class ShapeOptions:
         region's pixels between the lines (``"region"``: robust to broken edges). With ``"region"`` and
         ``line_gap_fraction=0.08`` gray-pipe recall on the simulated table2 frames rises by ~10 points, but
         2 of the 46 real EUVP photos then get a false detection; the defaults keep them at none.
+    lines: where the two lines come from. ``"hough"``: the paper's pair of Hough segments (with ``extent`` and
+        ``min_coverage``). ``"contour"`` (ours): the region's two long sides measured on its contour (see
+        ``_contour_sides``; extent from the region, coverage = the straight share of the weaker side, tested
+        against ``min_side_coverage``). ``"hybrid"`` (default): the Hough pair first, the contour's sides when
+        it fails; Hough-confirmed candidates rank first. On the simulator's table2 frames the Hough pair
+        alone finds 46 % of the gray pipes (their salient region's outline wiggles by a pixel or two and
+        breaks every long segment) and none of four close-up lab-cell wrist views; see tests/test_detect_recall.py.
+    side_bin_px, side_tol_px: ``"contour"``: bin length along the axis and the distance (px) within which a
+        side's outermost point counts as on its line.
+    border_px: ``"contour"``: a side within this many px of the image border, along it, is rejected (it is the
+        border's cut or vignetting, not an object's edge).
+    max_clutter: a passed region is rejected when more than this share of a ring one pipe-width wide around it
+        is salient too (a straight-sided piece of coral or of a fish's pattern among many salient pieces;
+        pipes on the simulated seabeds: at most 0.39). 1 disables.
     """
 
     kmeans: Literal["histogram", "pixels"] = "histogram"
@@ -147,7 +164,6 @@ class ShapeOptions:
     min_residual_sigma: float = 1.5
     residual_blur: float = 1.5
     salient_sigma: float = 3.0
-    salient_low_sigma: float = 0.0
     residual_clip: float = 8.0
     lightness_bins: int = 16
     lightness_weight: float = 1.0
@@ -179,7 +195,6 @@ class ShapeOptions:
     lines: Literal["hybrid", "contour", "hough"] = "hybrid"
     side_bin_px: float = 1.0
     side_tol_px: float = 1.5
-    side_cap_trim: float = 0.0
     min_side_coverage: float = 0.6
     border_px: float = 3.0
     max_clutter: float = 0.45
@@ -409,13 +424,6 @@ def _residual_features(
         sal2 += z * z * (opt.lightness_weight**2 if c == 0 else 1.0)
         chans.append(np.clip((z + opt.residual_clip) * (nc / (2 * opt.residual_clip)), 0, nc - 1).astype(np.uint8))
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
-    if salient is not None and 0 < opt.salient_low_sigma < opt.salient_sigma:
-        # Hysteresis (as Canny's): weaker pixels join when connected to a salient one. A gray pipe's
-        # shadowed half differs from the sand by less than its lit half; alone it would halve the region.
-        weak = (sal2 > opt.salient_low_sigma**2).view(np.uint8)
-        _, cc = cv2.connectedComponents(weak, connectivity=8)
-        seeds = np.unique(cc[salient])
-        salient = np.isin(cc, seeds[seeds > 0])
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
     if opt.grad_weight > 0 and grad is not None:
@@ -680,15 +688,7 @@ def _contour_sides(
                 vx, vy, px, py = cv2.fitLine(q[inl].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
                 ln = _line_through(np.array([px, py]), np.array([vx, vy]))
                 inl = np.abs(q @ ln[:2] + ln[2]) <= opt.side_tol_px
-            # Bins of the caps (within ``side_cap_trim`` widths of the ends) are left out: a cap's ellipse
-            # bends the outline there on a pipe and a box alike.
-            trim = opt.side_cap_trim * 2.0 * abs(med)
-            mid_bins = (a_d[sel] >= lo + trim) & (a_d[sel] <= hi - trim)
-            n_mid = max(int(n_bins * max(hi - lo - 2 * trim, 0.0) / max(hi - lo, 1e-9)), 1)
-            cover = (
-                float(np.count_nonzero(inl & mid_bins) / n_mid) if trim > 0 else float(np.count_nonzero(inl) / n_bins)
-            )
-            cover = min(cover, 1.0)
+            cover = float(np.count_nonzero(inl) / n_bins)
             along = q[inl] @ direction if np.any(inl) else q @ direction
             dl = np.array([ln[1], -ln[0]])
             if dl @ direction < 0:
@@ -771,7 +771,13 @@ def _test_lines(
     (_, _), (rw, rh), _ = cv2.minAreaRect(contour)
     longest, shortest = max(rw, rh), min(rw, rh)
     # Cheap necessary conditions before the Hough transform: most background fragments stop here.
-    if shortest < opt.min_width or longest < opt.min_aspect * shortest * 0.8 or area < 0.5 * opt.min_fill * rw * rh:
+    too_short = longest < 0.9 * opt.min_length_fraction * float(np.hypot(*image_size))  # the final length test
+    if (
+        too_short
+        or shortest < opt.min_width
+        or longest < opt.min_aspect * shortest * 0.8
+        or area < 0.5 * opt.min_fill * rw * rh
+    ):
         return fail(aspect=float(longest / max(shortest, 1e-9)), fill=float(area / max(rw * rh, 1e-9)))
     # The image border is straight: a region cut by it must not get its lines from the cut.
     bx0, by0 = -x0, -y0
