@@ -168,7 +168,9 @@ class DetectOptions:
     use) or "sb" (``findChessboardCornersSB``, more robust to blur). ``subpix_window`` is the largest half
     size (px) of the ``cornerSubPix`` search window, capped at 0.45 x the smallest corner spacing unless
     ``adaptive_window`` is False (OpenCV's calibration samples use a fixed 11). ``min_charuco_corners``:
-    fewer detected ChArUco corners is "not found" (a pose from fewer is unreliable).
+    fewer detected ChArUco corners is "not found" (a pose from fewer is unreliable). ``border_px``: a checkerboard
+    corner closer than this to the image edge means the board is cut off (OpenCV can then report a "found"
+    board with the last row snapped onto the edge, 16 px from the true corners); it is "not found".
     """
 
     method: str = "classic"
@@ -176,6 +178,7 @@ class DetectOptions:
     adaptive_window: bool = True
     min_charuco_corners: int = 6
     fix_order: bool = True
+    border_px: float = 2.0
 
 
 def _gray(image: NDArray) -> NDArray[np.uint8]:
@@ -282,6 +285,13 @@ def _detect_checkerboard(gray: NDArray[np.uint8], board: Checkerboard, opts: Det
             "board is in view, in focus and evenly lit, or try DetectOptions(method='sb')"
         )
     uv = corners.reshape(-1, 2).astype(np.float64)
+    h, w = gray.shape
+    edge = float(np.min(np.minimum(np.minimum(uv[:, 0], w - 1 - uv[:, 0]), np.minimum(uv[:, 1], h - 1 - uv[:, 1]))))
+    if edge < opts.border_px:
+        raise BoardNotFoundError(
+            f"checkerboard {board.cols}x{board.rows}: a corner lies {edge:.1f} px from the image edge, so the board "
+            "is probably cut off there; move the camera or the board so that the whole board is in view"
+        )
     if opts.fix_order:
         uv = _fix_checkerboard_order(gray, uv, board)
     return BoardDetection(uv, np.arange(board.n_corners, dtype=np.int64), board.object_points())

@@ -162,3 +162,23 @@ def test_order_on_rendered_lab_cell_views(monkeypatch, half_turned):
         det = detect_board(image, board)
         # rendered corners, sub-pixel detection: well under a pixel; a half turn would be > 100 px off
         assert np.abs(det.corners - truth).max() < 1.0
+
+
+def test_board_cut_off_by_the_image_edge_is_not_found():
+    """A rendered eye-in-hand view of the lab cell's floor board whose last row lies ~15 px below the image:
+    OpenCV reports a full board with that row snapped onto the edge (16 px off); it must be "not found"."""
+    from calib.bench import plan_view_poses
+    from robots.sim.cell import make_lab_cell
+    from robots.sim.render import render
+
+    cell = make_lab_cell(0)
+    bp = cell.board
+    T = plan_view_poses(
+        bp.T_base_board, bp.board.object_points().mean(axis=0), 18, np.random.default_rng(0), distance_m=(0.25, 0.35)
+    )
+    view = render(cell.scene, cell.eye_in_hand.intrinsics, T[17])
+    assert view.board_corners[:, 1].max() > 480  # truly cut off: a true corner is outside the 480-row image
+    with pytest.raises(BoardNotFoundError, match="image edge"):
+        detect_board(view.image, bp.board)
+    det = detect_board(view.image, bp.board, DetectOptions(border_px=0.0))  # the check off: the wrong corners
+    assert np.abs(det.corners - view.board_corners).max() > 5.0
