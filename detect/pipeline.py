@@ -138,7 +138,6 @@ def refine_line(
     samples: int = 48,
     groups: int = 8,
     reference: str = "inner",
-    inner: tuple[float, float] = (2.0, 4.0),
 ) -> LineFit:
     """Sub-pixel refinement of one silhouette line on a (H, W) or (H, W, 3) uint8 image.
 
@@ -177,7 +176,7 @@ def refine_line(
     m = samples // groups
     pts: list[NDArray] = []
     steps: list[float] = []
-    inner_sel = (offsets >= inner[0]) & (offsets <= inner[1])  # the object's own colour, just inside the edge
+    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
     outer_sel = offsets <= offsets[0] + 2.0  # the background's colour, at the outer end
     if reference == "inner":
         return _refine_inner(prof, ok, base, offsets, n, inner_sel, groups, m, line)
@@ -278,7 +277,7 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
 class LineFit:
     """A refined silhouette line: line (3,) normalised; support: share of profile groups with an edge;
     rms_px: spread of the edge points about the line (px); contrast: median colour step across the edge
-    (BGR distance, 0..441)."""
+    (BGR distance, 0..441); contrast_cv: its robust relative spread along the line (diagnostic only)."""
 
     line: NDArray[np.float64]
     support: float
