@@ -23,7 +23,7 @@ import sys
 import time
 import traceback
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -88,10 +88,9 @@ class _Context:
     options: DemoOptions
     out: Path
     cell: Any = None
-    calibration: Any = None  # approach.grasp.CellCalibration, estimated in stages 1-2
+    cell_calibration: Any = None  # calib.bench.SimCellCalibration: the whole chain, run in stage 1
+    calibration: Any = None  # approach.grasp.CellCalibration built from it: what the trials use
     stereo_calibration: Any = None
-    wrist_intrinsics: Any = None
-    handeye_samples: dict[str, Any] = field(default_factory=dict)
 
 
 def _rel(ctx: _Context, p: Any) -> str:
@@ -131,8 +130,7 @@ def stage_cameras(ctx: _Context) -> StageResult:
         out_dir=ctx.out / "calibration",
         progress=o.progress,
     )
-    ctx.handeye_samples = {"sim_cell_calibration": r}  # stage 2 reports its hand-eye and registration
-    ctx.wrist_intrinsics = r.wrist.intrinsics
+    ctx.cell_calibration = r  # stage 2 reports its hand-eye and registration
     ctx.stereo_calibration = r.stereo
     ctx.calibration = CellCalibration(
         r.T_tool_cam, r.T_base_stereo, r.wrist.intrinsics, r.stereo, source="estimated by the demo"
@@ -160,12 +158,12 @@ def stage_handeye(ctx: _Context) -> StageResult:
     """Tsai-Lenz and the refined hand-eye on the recorded motions (with the ESTIMATED intrinsics), then the
     paper's stereo-to-base registration through the floor board, as estimated in stage 1's calibration chain;
     errors against the hidden truth."""
-    r = ctx.handeye_samples.get("sim_cell_calibration")
+    r = ctx.cell_calibration
     if r is None or ctx.calibration is None:
         raise RuntimeError("camera calibration (stage 1) did not finish")
     e, quality, refined = r.errors, r.motion_quality, r.refined
     rows = (
-        ("motions used (rejected)", f"{len(refined.used)} ({len(refined.rejected)})", "", "paper: 15 poses"),
+        ("motions used (rejected)", f"{len(refined.used)} ({len(refined.rejected)})", "", "15 poses"),
         (
             "motion rotation-axis spread",
             f"{quality.axis_spread:.2f} (angles {quality.angle_range_deg[0]:.0f}–{quality.angle_range_deg[1]:.0f}°)",
@@ -182,16 +180,17 @@ def stage_handeye(ctx: _Context) -> StageResult:
         (_rel(ctx, r.files["handeye"]), "hand-eye calibration T_tool0_camera (translation m, quaternion x y z w)"),
         (_rel(ctx, r.files["registration"]), "stereo-to-base registration T_base_link_stereo"),
     )
-    return StageResult("hand-eye and registration", True, 0.0, rows, images=images, files=files)
+    return StageResult(
+        "hand-eye and registration", True, 0.0, rows, "timed in stage 1 (one calibration chain)", images, files
+    )
 
 
 # ------------------------------------------------------------------------------------ 3. mono detection
 def stage_detection(ctx: _Context) -> StageResult:
     """Tables I-III on a small underwater set written by the simulator (gray, orange and empty frames), and a
     rocking sequence at 1.5 m for the mono distance (Table III)."""
-    import cv2
 
-    from calib.io import atomic_write_text
+    from calib.io import atomic_write_png, atomic_write_text
     from detect.evaluate import evaluate_dataset, rocking_sequence
     from detect.pipeline import DetectConfig, detect, draw_detection
     from robots.sim.dataset import write_dataset
@@ -200,14 +199,6 @@ def stage_detection(ctx: _Context) -> StageResult:
     ds_dir = ctx.out / "datasets" / "table2-small"
     write_dataset(ds_dir, "table2", frames=o.n(60, 18), seed=o.seed)
     rep = evaluate_dataset(ds_dir, progress=o.progress)
-    seq = rocking_sequence(o.n(30, 10), range_m=1.5, seed=o.seed)
-    dets = [detect(r.image, DetectConfig(K=r.K, radius=r.radius)) for r in seq]
-    d = np.array([x.mono.distance for x in dets if x.mono is not None])
-    d_true = np.array([r.distance for r, x in zip(seq, dets, strict=True) if x.mono is not None])
-    figs = ctx.out / "figures"
-    figs.mkdir(parents=True, exist_ok=True)
-    overlay = [draw_detection(r.image, x) for r, x in zip(seq[:2], dets[:2], strict=True)]
-    cv2.imwrite(str(figs / "detection_overlay.png"), np.hstack(overlay))
     tot = rep.metrics["total"]
     rows = [
         ("Table II F-measure", f"{tot['F']:.1f} %", "≥ 97 %", "94.1 %"),
@@ -215,24 +206,39 @@ def stage_detection(ctx: _Context) -> StageResult:
         ("Table II precision / recall", f"{tot['precision']:.1f} / {tot['recall']:.1f} %", "", "91.0 / 97.4 %"),
         ("mask IoU (median)", f"{rep.iou_median:.2f}", "≥ 0.7", "not reported"),
     ]
-    if d.size:
+    # Table III: a pipe 1.5 m away seen from a rocking support, in the paper's turbid lake and in air.
+    overlay = []
+    have_pose = {}
+    for water in ("turbid-lake", "air"):
+        seq = rocking_sequence(o.n(30, 10), range_m=1.5, water=water, seed=o.seed)
+        dets = [detect(r.image, DetectConfig(K=r.K, radius=r.radius)) for r in seq]
+        overlay += [draw_detection(r.image, x) for r, x in zip(seq[:1], dets[:1], strict=True)]
+        d = np.array([x.mono.distance for x in dets if x.mono is not None])
+        d_true = np.array([r.distance for r, x in zip(seq, dets, strict=True) if x.mono is not None])
+        have_pose[water] = d.size > 0
+        if not d.size:
+            rows.append((f"Table III mono distance ({water})", "no mono pose", "", ""))
+            continue
         err = np.abs(d - d_true) / d_true
         rows.append(
-            ("Table III mono distance", f"{1e3 * d.mean():.0f} ± {1e3 * d.std():.0f} mm",
-             f"{1e3 * d_true.mean():.0f} mm", "1441 ± 169 mm")
+            (f"Table III mono distance ({water}, {d.size}/{len(seq)} frames)",
+             f"{1e3 * d.mean():.0f} ± {1e3 * d.std():.0f} mm (error median {100 * np.median(err):.1f} %)",
+             f"{1e3 * d_true.mean():.0f} mm, error < 3 %, std < 50 mm",
+             "1441 ± 169 mm" if water != "air" else "")
         )  # fmt: skip
-        rows.append(("Table III distance error (mean)", f"{100 * err.mean():.2f} %", "< 3 %", "no ground truth"))
-    atomic_write_text(ds_dir.parent / "detection_tables.md", rep.markdown + "\n")
-    ok = d.size > 0 and tot["F"] > 0
+    overlay_png = atomic_write_png(ctx.out / "figures" / "detection_overlay.png", np.hstack(overlay))
+    tables = atomic_write_text(ds_dir.parent / "detection_tables.md", rep.markdown + "\n")
+    # The stage fails when detection is broken, not when it misses a paper-beating target (those are reported).
+    ok = tot["F"] >= 80.0 and have_pose["air"]
     return StageResult(
         "mono detection",
         ok,
         0.0,
         tuple(rows),
-        images=(("figures/detection_overlay.png", "mono detections on turbid-lake frames (contour lines, mask)"),),
-        files=((_rel(ctx, ds_dir.parent / "detection_tables.md"), "Tables I-III of this run (markdown)"),),
+        images=((_rel(ctx, overlay_png), "mono detections (contour lines, mask): turbid lake and air at 1.5 m"),),
+        files=((_rel(ctx, tables), "Tables I-III of this run (markdown)"),),
         text=rep.markdown,
-        message="" if ok else "no mono pose on the rocking sequence",
+        message="" if ok else f"F-measure {tot['F']:.1f} % or no mono pose in air",
     )
 
 
