@@ -457,26 +457,13 @@ class _Solution:
     quality: MotionQuality | None
 
 
-@dataclass(frozen=True)
-class HandEyeResult:
-    """Eye-in-hand calibration.
+class _SampleResiduals:
+    """RMS of the per-sample residuals over the samples kept (the ones not in ``rejected``)."""
 
-    ``T_tool_cam`` (4, 4) and ``T_base_target`` (4, 4), in the input's length unit; per-sample residuals
-    ``residual_rot_deg`` (N,) and ``residual_trans_mm`` (N,) (the board origin predicted from sample i vs
-    ``T_base_target``, assuming metres), ``residual_px`` (N,) RMS corner reprojection per sample (NaN when
-    no corners were given); ``rejected``: indices of samples dropped as outliers; ``method``, and for
-    "refined" the closed form it started from (``init_method``).
-    """
-
-    T_tool_cam: NDArray[np.float64]
-    T_base_target: NDArray[np.float64]
-    method: str
     residual_rot_deg: NDArray[np.float64]
     residual_trans_mm: NDArray[np.float64]
     residual_px: NDArray[np.float64]
     rejected: tuple[int, ...]
-    quality: MotionQuality | None
-    init_method: str = ""
 
     @property
     def used(self) -> tuple[int, ...]:
@@ -497,7 +484,29 @@ class HandEyeResult:
 
 
 @dataclass(frozen=True)
-class EyeToHandResult:
+class HandEyeResult(_SampleResiduals):
+    """Eye-in-hand calibration.
+
+    ``T_tool_cam`` (4, 4) and ``T_base_target`` (4, 4), in the input's length unit; per-sample residuals
+    ``residual_rot_deg`` (N,) and ``residual_trans_mm`` (N,) (the board origin predicted from sample i vs
+    ``T_base_target``, assuming metres), ``residual_px`` (N,) RMS corner reprojection per sample (NaN when
+    no corners were given); ``rejected``: indices of samples dropped as outliers; ``method``, and for
+    "refined" the closed form it started from (``init_method``).
+    """
+
+    T_tool_cam: NDArray[np.float64]
+    T_base_target: NDArray[np.float64]
+    method: str
+    residual_rot_deg: NDArray[np.float64]
+    residual_trans_mm: NDArray[np.float64]
+    residual_px: NDArray[np.float64]
+    rejected: tuple[int, ...]
+    quality: MotionQuality | None
+    init_method: str = ""
+
+
+@dataclass(frozen=True)
+class EyeToHandResult(_SampleResiduals):
     """Eye-to-hand calibration: ``T_base_cam`` (4, 4) of the fixed camera and ``T_tool_target`` (4, 4) of the
     board in the gripper; residuals as in :class:`HandEyeResult` (the board origin in the tool frame)."""
 
@@ -510,18 +519,6 @@ class EyeToHandResult:
     rejected: tuple[int, ...]
     quality: MotionQuality | None
     init_method: str = ""
-
-    @property
-    def used(self) -> tuple[int, ...]:
-        return tuple(i for i in range(len(self.residual_rot_deg)) if i not in self.rejected)
-
-    @property
-    def rms_rot_deg(self) -> float:
-        return float(np.sqrt(np.mean(self.residual_rot_deg[list(self.used)] ** 2)))
-
-    @property
-    def rms_trans_mm(self) -> float:
-        return float(np.sqrt(np.mean(self.residual_trans_mm[list(self.used)] ** 2)))
 
 
 # ----------------------------------------------------------------------------------------- refinement
