@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 from calib.board import Board, Checkerboard
 from calib.handeye import METHODS, HandEyeOptions, HandEyeResult, calibrate_hand_eye, tsai_lenz
 from robots.camera import CameraIntrinsics
-from robots.frames import inv_T, make_T, pose_error, translation_quat_xyzw
+from robots.frames import inv_T, look_at, make_T, pose_error, translation_quat_xyzw
 
 __all__ = [
     "SimCellCalibration",
@@ -26,7 +26,6 @@ __all__ = [
     "SyntheticHandEye",
     "calibrate_sim_cell",
     "TrialStats",
-    "look_at",
     "plan_view_poses",
     "project_board",
     "run_trials",
@@ -37,24 +36,6 @@ __all__ = [
 
 # Oleari et al. (MARIS), Table IV: standard deviation of the hand-eye translation over repeated calibrations.
 PAPER_TABLE_IV_STD_MM = (0.22, 1.61, 3.44)
-
-
-def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0), roll: float = 0.0) -> NDArray:
-    """``T_base_cam`` (4, 4) of a camera at ``eye`` (3,) m whose optical axis (z) points at ``target`` (3,),
-    with image ``-y`` towards ``up`` and then rolled by ``roll`` rad about the optical axis."""
-    eye, target, up = (np.asarray(v, dtype=np.float64) for v in (eye, target, up))
-    z = target - eye
-    n = np.linalg.norm(z)
-    if n < 1e-9:
-        raise ValueError("look_at: eye and target coincide")
-    z /= n
-    x = np.cross(z, up)
-    if np.linalg.norm(x) < 1e-6:  # looking along `up`: any perpendicular will do
-        x = np.cross(z, [1.0, 0.0, 0.0] if abs(z[0]) < 0.9 else [0.0, 1.0, 0.0])
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    R = np.column_stack([x, y, z]) @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
-    return make_T(R, eye)
 
 
 def plan_view_poses(

@@ -19,6 +19,7 @@ __all__ = [
     "average_T",
     "compose",
     "inv_T",
+    "look_at",
     "make_T",
     "pose_error",
     "pose_from_T_rotvec",
@@ -179,3 +180,26 @@ def average_T(Ts: ArrayLike) -> NDArray[np.float64]:
     A = as_Ts(Ts, "Ts")
     R = Rotation.from_matrix(A[:, :3, :3]).mean().as_matrix()
     return make_T(R, A[:, :3, 3].mean(axis=0))
+
+
+def look_at(
+    eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0), roll: float = 0.0
+) -> NDArray[np.float64]:
+    """``T_world_cam`` (4, 4) of a camera at ``eye`` (3,) whose optical axis (z) points at ``target`` (3,), with
+    the image's ``-y`` (up in the picture) towards ``up``, then rolled by ``roll`` rad about the optical axis.
+
+    Camera axes are OpenCV's: x right, y down, z forward. Raises ``ValueError`` when ``eye == target`` or the
+    viewing direction is parallel to ``up`` (pass another ``up``).
+    """
+    e = np.asarray(eye, dtype=np.float64)
+    z = np.asarray(target, dtype=np.float64) - e
+    n = np.linalg.norm(z)
+    if n < 1e-9:
+        raise ValueError("look_at: eye and target coincide")
+    z /= n
+    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    if np.linalg.norm(x) < 1e-9:
+        raise ValueError("look_at: viewing direction is parallel to 'up'; pass another up vector")
+    x /= np.linalg.norm(x)
+    R = np.column_stack([x, np.cross(z, x), z]) @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
+    return make_T(R, e)

@@ -14,20 +14,13 @@ from approach.grasp import CellCalibration, CylinderEstimate, GraspOptions, Gras
 from detect.mono import mono_pose
 from robots.camera import CameraIntrinsics
 from robots.driver import SafetyStatus, WorkspaceLimits
-from robots.frames import inv_T, make_T
+from robots.frames import inv_T, look_at, make_T
 from robots.kinematics import ArmModel
 from robots.sim.arm import FAULT_KINDS, SimArm
 
 K = np.array([[600.0, 0.0, 320.0], [0.0, 600.0, 240.0], [0.0, 0.0, 1.0]])
 T_FLANGE_CAM = make_T(Rotation.from_euler("z", 90, degrees=True).as_matrix(), [0.0, -0.08, 0.03])
 RADIUS = 0.03
-
-
-def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
-    z = (target - eye) / np.linalg.norm(target - eye)
-    x = np.cross(z, [0.0, 0.0, 1.0])
-    x /= np.linalg.norm(x)
-    return make_T(np.column_stack([x, np.cross(z, x), z]), eye)
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +33,7 @@ def _cell(model, p=(0.5, 0.25, 0.03), d=(1.0, 0.3, 0.0), *, seen=True, holds=Tru
     contact model that puts the cylinder between the fingers when the TCP is within 1 cm of its axis."""
     arm = SimArm(model, **arm_kw)
     p, d = np.asarray(p, float), np.asarray(d, float) / np.linalg.norm(d)
-    T_base_stereo = _look_at(np.array([-0.1, 0.9, 0.9]), p)
+    T_base_stereo = look_at(np.array([-0.1, 0.9, 0.9]), p)
     cal = CellCalibration(T_FLANGE_CAM, T_base_stereo, CameraIntrinsics(K, 640, 480))
     opt = options or GraspOptions()
 
@@ -159,7 +152,7 @@ def test_geometry_helpers_against_analytic_projections():
     truth = CylinderEstimate(p, d, RADIUS, "base")
     planes = []
     for k, eye in enumerate(([0.6, -0.2, 0.4], [0.3, 0.25, 0.35])):
-        T_base_cam = _look_at(np.array(eye), p + 0.02 * k * d)
+        T_base_cam = look_at(np.array(eye), p + 0.02 * k * d)
         T_cam_base = inv_T(T_base_cam)
         lines = project_cylinder_contours(K, T_cam_base[:3, :3] @ p + T_cam_base[:3, 3], T_cam_base[:3, :3] @ d, RADIUS)
         dist = np.linalg.norm(np.cross(T_base_cam[:3, 3] - p, d / np.linalg.norm(d)))

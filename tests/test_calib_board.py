@@ -137,7 +137,7 @@ def test_order_on_rendered_lab_cell_views(monkeypatch, half_turned):
     """The floor board of make_lab_cell(0) seen by the stereo left camera, and an eye-in-hand view whose corner
     square (-1, -1) lies outside the image (the old four-square colour test gave up there and kept a
     180°-flipped order: 150 px corner errors, 283 mm board-pose errors)."""
-    from calib.bench import look_at
+    from robots.frames import look_at
     from robots.sim.cell import make_lab_cell
     from robots.sim.render import render
 

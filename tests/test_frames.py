@@ -128,3 +128,20 @@ def test_invalid_transforms_are_refused_with_reasons() -> None:
         T_from_pose_rotvec(np.zeros(7))
     with pytest.raises(ValueError, match="at least one"):
         compose()
+
+
+def test_look_at_points_the_optical_axis_and_keeps_image_up():
+    from robots.frames import look_at
+
+    T = look_at([1.0, 0.0, 1.0], [0.0, 0.0, 0.0], roll=0.0)
+    z = T[:3, 2]
+    np.testing.assert_allclose(z, np.array([-1.0, 0.0, -1.0]) / np.sqrt(2), atol=1e-12)
+    assert T[:3, 1] @ np.array([0.0, 0.0, 1.0]) < 0  # image y (down) points away from world up
+    np.testing.assert_allclose(T[:3, :3].T @ T[:3, :3], np.eye(3), atol=1e-12)
+    rolled = look_at([1.0, 0.0, 1.0], [0.0, 0.0, 0.0], roll=np.pi / 2)
+    np.testing.assert_allclose(rolled[:3, 2], z, atol=1e-12)  # roll turns about the optical axis only
+    np.testing.assert_allclose(rolled[:3, 0], T[:3, 1], atol=1e-12)
+    with pytest.raises(ValueError, match="parallel"):
+        look_at([0.0, 0.0, 1.0], [0.0, 0.0, 0.0])
+    with pytest.raises(ValueError, match="coincide"):
+        look_at([0.0, 0.0, 0.0], [0.0, 0.0, 0.0])

@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from robots.camera import Camera, CameraError, CameraIntrinsics, Frame, OpenCVCamera, project_points
-from robots.frames import inv_T, make_T, pose_error, transform_points
+from robots.frames import inv_T, look_at, make_T, pose_error, transform_points
 from robots.kinematics import HOME_Q
 from robots.sim.cameras import SimEyeInHandCamera, SimStereoCamera
-from robots.sim.cell import CYLINDER_REGION, look_at, make_lab_cell, rocking_motion
+from robots.sim.cell import CYLINDER_REGION, make_lab_cell, rocking_motion
 from robots.sim.scene import Cylinder, Scene
 
 K = np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]])

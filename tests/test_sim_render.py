@@ -12,8 +12,7 @@ from hypothesis import strategies as st
 
 from calib.board import CharucoTarget, Checkerboard
 from robots.camera import CameraIntrinsics, project_points
-from robots.frames import inv_T, make_T, transform_points
-from robots.sim.cell import look_at
+from robots.frames import inv_T, look_at, make_T, transform_points
 from robots.sim.render import RenderOptions, cylinder_image_lines, render
 from robots.sim.scene import BoardPlacement, Box, Cylinder, Floor, Scene, Stone, board_on_floor
 

@@ -26,7 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.board import CharucoTarget, Checkerboard
 from robots.camera import CameraIntrinsics
-from robots.frames import T_from_translation_rotvec, as_T, inv_T, make_T
+from robots.frames import T_from_translation_rotvec, as_T, inv_T, look_at, make_T
 from robots.sim.arm import SimArm, SimGripper
 from robots.sim.cameras import PoseFn, SimEyeInHandCamera, SimStereoCamera
 from robots.sim.scene import BoardPlacement, Cylinder, Floor, Scene, Stone, board_on_floor
@@ -37,28 +37,12 @@ __all__ = [
     "NOMINAL_T_FLANGE_CAM",
     "CellTruth",
     "LabCell",
-    "look_at",
     "make_lab_cell",
     "rocking_motion",
 ]
 
 # Where target centres are drawn (base frame, m): reachable by the UR5 with the camera 0.3-0.4 m above.
 CYLINDER_REGION = {"x": (0.35, 0.6), "y": (-0.3, 0.3)}
-
-
-def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike = (0.0, 0.0, 1.0)) -> NDArray[np.float64]:
-    """``T_base_cam`` (4, 4) of a camera at ``eye`` whose z axis points at ``target`` and whose image "up" is ``up``."""
-    e = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - e
-    if np.linalg.norm(z) < 1e-9:
-        raise ValueError("look_at: eye and target coincide")
-    z /= np.linalg.norm(z)
-    x = np.cross(z, np.asarray(up, dtype=np.float64))
-    if np.linalg.norm(x) < 1e-9:
-        raise ValueError("look_at: viewing direction is parallel to 'up'; pass another up vector")
-    x /= np.linalg.norm(x)
-    y = np.cross(z, x)
-    return make_T(np.stack([x, y, z], axis=1), e)
 
 
 @dataclass(frozen=True)

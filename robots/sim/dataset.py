@@ -47,12 +47,13 @@ from robots.frames import (
     T_from_translation_quat_xyzw,
     T_from_translation_rotvec,
     inv_T,
+    look_at,
     make_T,
     pose_from_T_rotvec,
     translation_quat_xyzw,
 )
 from robots.kinematics import HOME_Q, UnreachableError
-from robots.sim.cell import look_at, make_lab_cell
+from robots.sim.cell import make_lab_cell
 from robots.sim.render import cylinder_image_lines, render
 from robots.sim.scene import GRAY_BGR, ORANGE_BGR, Cylinder, Floor, Scene, Stone
 from robots.sim.water import PRESETS as WATER_PRESETS
