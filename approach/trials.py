@@ -45,6 +45,7 @@ from approach.grasp import (
     WristPerception,
     detector_wrist_perception,
 )
+from calib.io import append_line, atomic_save_figure
 from robots.frames import inv_T, pose_error
 
 __all__ = [
@@ -466,13 +467,6 @@ def _axis_errors(est: CylinderEstimate | None, axis_point: NDArray, axis_dir: ND
     return ang, 1e3 * float(np.linalg.norm(w - (w @ axis_dir) * axis_dir))
 
 
-def _append_jsonl(path: Path, obj: dict) -> None:
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(json.dumps(obj) + "\n")
-        f.flush()
-        os.fsync(f.fileno())
-
-
 def _ms(x: tuple[float, ...] | list[float]) -> tuple[float, float]:
     a = np.asarray([v for v in x if np.isfinite(v)], dtype=np.float64)
     return (float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0) if a.size else (float("nan"),) * 2
@@ -745,39 +739,37 @@ def _record_trial(
             "radius": e.radius,
         }
 
-    _append_jsonl(
-        jsonl,
-        {
-            "trial": i,
-            "success": res.success,
-            "message": res.message,
-            "failed_state": res.failed_state,
-            "notes": list(res.notes),
-            "error": res.error,
-            "delta_theta_deg": list(rec.delta_theta_deg),
-            "true_delta_theta_deg": list(rec.true_delta_theta_deg),
-            "errors": rec.errors,
-            "truth": {
-                "axis_point": cyl.axis_point.tolist(),
-                "axis_dir": cyl.axis_dir.tolist(),
-                "radius": cyl.radius,
-                "length": cyl.length,
-                "T_flange_cam": np.asarray(T_fc_true).tolist(),
-            },
-            "stereo_estimate": est(res.stereo_estimate),
-            "cylinder_base_stereo": est(res.cylinder_stereo),
-            "cylinder_base_refined": est(res.cylinder_refined),
-            "K_wrist": cal.K_wrist.tolist(),
-            "views": views,
-            "files": files,
-            "states": [
-                {"state": r.state, "t_start_s": r.t_start, "seconds": r.seconds, "ok": r.ok, "message": r.message}
-                for r in res.records
-            ],
-            "seconds": rec.seconds,
-            "sim_seconds": rec.sim_seconds,
+    record = {
+        "trial": i,
+        "success": res.success,
+        "message": res.message,
+        "failed_state": res.failed_state,
+        "notes": list(res.notes),
+        "error": res.error,
+        "delta_theta_deg": list(rec.delta_theta_deg),
+        "true_delta_theta_deg": list(rec.true_delta_theta_deg),
+        "errors": rec.errors,
+        "truth": {
+            "axis_point": cyl.axis_point.tolist(),
+            "axis_dir": cyl.axis_dir.tolist(),
+            "radius": cyl.radius,
+            "length": cyl.length,
+            "T_flange_cam": np.asarray(T_fc_true).tolist(),
         },
-    )
+        "stereo_estimate": est(res.stereo_estimate),
+        "cylinder_base_stereo": est(res.cylinder_stereo),
+        "cylinder_base_refined": est(res.cylinder_refined),
+        "K_wrist": cal.K_wrist.tolist(),
+        "views": views,
+        "files": files,
+        "states": [
+            {"state": r.state, "t_start_s": r.t_start, "seconds": r.seconds, "ok": r.ok, "message": r.message}
+            for r in res.records
+        ],
+        "seconds": rec.seconds,
+        "sim_seconds": rec.sim_seconds,
+    }
+    append_line(jsonl, json.dumps(record))
 
 
 def table_v_markdown(report: TrialsReport) -> str:
@@ -838,7 +830,7 @@ def _write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult]
     ax.legend(fontsize=8)
     fig.tight_layout()
     p = out / "delta_theta_hist.png"
-    _save_fig(fig, p)
+    atomic_save_figure(fig, p)
     plt.close(fig)
     files["delta_theta_histogram"] = str(p)
 
@@ -877,16 +869,10 @@ def _write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult]
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     p = out / "joint_trajectories.png"
-    _save_fig(fig, p)
+    atomic_save_figure(fig, p)
     plt.close(fig)
     files["joint_trajectories"] = str(p)
     return files
-
-
-def _save_fig(fig: Any, path: Path) -> None:
-    tmp = path.with_name(f".{path.name}.tmp.png")
-    fig.savefig(tmp, dpi=110)
-    os.replace(tmp, path)
 
 
 def draw_delta_theta(image: NDArray[np.uint8], lines: ArrayLike, delta_theta_deg: float, K: ArrayLike | None = None):

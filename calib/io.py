@@ -30,6 +30,7 @@ from robots.frames import T_from_translation_quat_xyzw, translation_quat_xyzw
 
 __all__ = [
     "PoseFile",
+    "append_line",
     "atomic_save_figure",
     "atomic_write_bytes",
     "atomic_write_png",
@@ -68,6 +69,15 @@ def _umask() -> int:
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
     """Write ``text`` (UTF-8) to ``path`` atomically."""
     return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def append_line(path: str | os.PathLike, line: str) -> None:
+    """Append one line (a JSON-lines record) to ``path`` and make it durable (flush + fsync) before returning,
+    so a recording session that crashes afterwards loses nothing it reported as taken."""
+    with open(path, "a", encoding="utf-8") as f:
+        f.write(line if line.endswith("\n") else line + "\n")
+        f.flush()
+        os.fsync(f.fileno())
 
 
 def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:

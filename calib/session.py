@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from calib.io import atomic_write_png, atomic_write_text
+from calib.io import append_line, atomic_write_png, atomic_write_text
 
 __all__ = ["Session", "as_array"]
 
@@ -134,10 +134,7 @@ class Session:
         if files:
             rec["images"] = files
         line = json.dumps(rec, separators=(",", ":")) + "\n"
-        with open(self.directory / _SAMPLES, "a", encoding="utf-8") as f:
-            f.write(line)
-            f.flush()
-            os.fsync(f.fileno())
+        append_line(self.directory / _SAMPLES, line)
         self._samples.append(json.loads(line))
         return idx
 
