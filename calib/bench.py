@@ -6,9 +6,12 @@ Everything takes an explicit ``np.random.default_rng`` and returns frozen datacl
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any, TypedDict
 
 import cv2
 import numpy as np
@@ -16,9 +19,21 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
 from calib.board import Board, Checkerboard
-from calib.handeye import METHODS, HandEyeOptions, HandEyeResult, calibrate_hand_eye, tsai_lenz
-from robots.camera import CameraIntrinsics
+from calib.handeye import METHODS, HandEyeOptions, HandEyeResult, MotionQuality, calibrate_hand_eye, tsai_lenz
+from robots.camera import Camera, CameraIntrinsics
+from robots.driver import RobotDriver
 from robots.frames import inv_T, look_at, make_T, pose_error, translation_quat_xyzw
+
+if TYPE_CHECKING:
+    # For annotations only: these are imported lazily where used (robots.sim imports calib.board, so importing it
+    # here would be circular; robots.kinematics loads Pinocchio).
+    from calib.camera import CameraCalibration, StereoCalibration
+    from calib.registration import AXZBResult, RegistrationResult
+    from calib.session import Session
+    from robots.kinematics import ArmModel
+    from robots.sim.cameras import SimStereoCamera
+    from robots.sim.cell import LabCell
+    from robots.sim.scene import BoardPlacement
 
 __all__ = [
     "SimCellCalibration",
@@ -224,14 +239,20 @@ def run_trials(
 
 
 def synthetic_trial_solver(
-    n_poses: int, method: str = "refined", *, use_corners: bool = True, **kwargs: float
+    n_poses: int, method: str = "refined", *, use_corners: bool = True, **kwargs: Any
 ) -> Callable[[int, np.random.Generator], tuple[NDArray[np.float64], NDArray[np.float64]]]:
     """A ``solve`` for :func:`run_trials` on :func:`synthetic_eye_in_hand` data."""
 
     def solve(_: int, rng: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         d = synthetic_eye_in_hand(n_poses, rng, **kwargs)
-        extra = {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
-        r = calibrate_hand_eye(d.T_base_tool, d.T_cam_target, method, **(extra if use_corners else {}))
+        r = calibrate_hand_eye(
+            d.T_base_tool,
+            d.T_cam_target,
+            method,
+            corners=list(d.corners) if use_corners else None,
+            object_points=d.object_points if use_corners else None,
+            intrinsics=d.intrinsics if use_corners else None,
+        )
         return r.T_tool_cam, d.T_tool_cam
 
     return solve
@@ -288,11 +309,15 @@ def time_methods(
         )
     )
     out["ours-tsai-raw"] = best(lambda: tsai_lenz(Tg, Tc))
-    extra = {"corners": data.corners, "object_points": data.object_points, "intrinsics": data.intrinsics}
+    corners, objs, intr = list(data.corners), data.object_points, data.intrinsics
     for m in methods:
         out[m] = best(lambda m=m: calibrate_hand_eye(Tg, Tc, m, options=quiet))
         if m == "refined" and with_corners:
-            out["refined+corners"] = best(lambda: calibrate_hand_eye(Tg, Tc, "refined", options=quiet, **extra))
+            out["refined+corners"] = best(
+                lambda: calibrate_hand_eye(
+                    Tg, Tc, "refined", corners=corners, object_points=objs, intrinsics=intr, options=quiet
+                )
+            )
     return out
 
 
@@ -350,7 +375,7 @@ def intrinsics_from_meta(m: dict) -> CameraIntrinsics:
 
 
 def plan_joint_targets(
-    model: object,
+    model: ArmModel,
     T_base_flange_targets: NDArray[np.float64],
     q_start: ArrayLike,
     *,
@@ -366,7 +391,7 @@ def plan_joint_targets(
     q_prev = np.asarray(q_start, dtype=np.float64)
     for k, T in enumerate(T_base_flange_targets):
         try:
-            q = model.ik(T, "flange", q_near=q_prev)  # type: ignore[attr-defined]
+            q = model.ik(T, "flange", q_near=q_prev)
         except (UnreachableError, ValueError):
             out.append((k, None))
             continue
@@ -379,12 +404,12 @@ def plan_joint_targets(
 
 
 def capture_handeye(
-    arm: object,
-    camera: object,
+    arm: RobotDriver,
+    camera: Camera,
     board: Board,
     intrinsics: CameraIntrinsics,
     joint_targets: Sequence[tuple[int, NDArray[np.float64] | None]],
-    session: object,
+    session: Session,
     *,
     n_wanted: int | None = None,
     settle_s: float = 0.0,
@@ -402,8 +427,9 @@ def capture_handeye(
     from calib.board import BoardNotFoundError, detect_board
     from robots.driver import LimitError
 
-    unreachable, missed = [], []
-    got = sum(1 for s in session.samples if s.get("detected"))  # type: ignore[attr-defined]
+    unreachable: list[int] = []
+    missed: list[int] = []
+    got = sum(1 for s in session.samples if s.get("detected"))
     for k, q in tqdm(joint_targets, desc="poses", disable=not progress):
         if n_wanted is not None and got >= n_wanted:
             break
@@ -411,7 +437,7 @@ def capture_handeye(
             unreachable.append(k)
             continue
         try:
-            arm.move_joints(q)  # type: ignore[attr-defined]
+            arm.move_joints(q)
         except LimitError:
             unreachable.append(k)
             continue
@@ -421,9 +447,9 @@ def capture_handeye(
                 idle(settle_s)
             else:
                 time.sleep(settle_s)
-        q_meas = arm.joint_positions()  # type: ignore[attr-defined]
-        T_base_tool = arm.flange_pose()  # type: ignore[attr-defined]
-        frame = camera.grab()  # type: ignore[attr-defined]
+        q_meas = arm.joint_positions()
+        T_base_tool = arm.flange_pose()
+        frame = camera.grab()
         rec: dict[str, object] = {"plan_index": k, "q": q_meas, "T_base_tool": T_base_tool, "stamp": frame.timestamp}
         try:
             det = detect_board(frame.image, board)
@@ -433,20 +459,37 @@ def capture_handeye(
         except BoardNotFoundError as e:
             rec.update(detected=False, reason=str(e))
             missed.append(k)
-        session.append(rec, {"camera": frame.image})  # type: ignore[attr-defined]
+        session.append(rec, {"camera": frame.image})
     return CaptureStats(len(joint_targets), tuple(unreachable), tuple(missed), got)
 
 
-def handeye_inputs_from_session(session: object) -> dict[str, object]:
+class HandEyeInputs(TypedDict):
+    """What :func:`handeye_inputs_from_session` returns: ``T_base_tool`` and ``T_cam_target`` (N, 4, 4), the
+    corners (N arrays (M_i, 2) px) with their board points (N arrays (M_i, 3) m), the session's intrinsics and
+    the session index of each sample."""
+
+    T_base_tool: NDArray[np.float64]
+    T_cam_target: NDArray[np.float64]
+    corners: list[NDArray[np.float64]]
+    object_points: list[NDArray[np.float64]]
+    intrinsics: CameraIntrinsics
+    sample_index: list[int]
+
+
+def handeye_inputs_from_session(session: Session) -> HandEyeInputs:
     """Arrays for :func:`calib.handeye.calibrate_hand_eye` from a recorded session (detected samples only)."""
     from calib.session import as_array
 
-    meta = session.meta  # type: ignore[attr-defined]
+    meta = session.meta
     board = board_from_meta(meta["board"])
     intr = intrinsics_from_meta(meta["intrinsics"])
     P = board.object_points()
-    Tg, Tc, corners, objs, idx = [], [], [], [], []
-    for s in session.samples:  # type: ignore[attr-defined]
+    Tg: list[NDArray[np.float64]] = []
+    Tc: list[NDArray[np.float64]] = []
+    corners: list[NDArray[np.float64]] = []
+    objs: list[NDArray[np.float64]] = []
+    idx: list[int] = []
+    for s in session.samples:
         if not s.get("detected"):
             continue
         Tg.append(as_array(s["T_base_tool"], (4, 4)))
@@ -466,7 +509,7 @@ def handeye_inputs_from_session(session: object) -> dict[str, object]:
     }
 
 
-def plot_handeye_residuals(result: HandEyeResult, path: object, title: str = "hand-eye residuals") -> object:
+def plot_handeye_residuals(result: HandEyeResult, path: str | os.PathLike, title: str = "hand-eye residuals") -> Path:
     """Bar plot of the per-sample residuals (deg, mm, px); rejected samples in red. Written atomically."""
 
     import matplotlib
@@ -490,21 +533,25 @@ def plot_handeye_residuals(result: HandEyeResult, path: object, title: str = "ha
     axes[-1].set_xlabel("sample (red: rejected as outlier)")
     axes[0].set_title(f"{title}: method {result.method}")
     fig.tight_layout()
-    out = atomic_save_figure(fig, path, dpi=100)  # type: ignore[arg-type]
+    out = atomic_save_figure(fig, path, dpi=100)
     plt.close(fig)
     return out
 
 
 def write_handeye_outputs(
-    result: HandEyeResult, out_dir: object, *, parent: str = "tool0", child: str = "camera", extra: dict | None = None
-) -> dict[str, object]:
+    result: HandEyeResult,
+    out_dir: str | os.PathLike,
+    *,
+    parent: str = "tool0",
+    child: str = "camera",
+    extra: dict | None = None,
+) -> dict[str, Path]:
     """``handeye.yaml`` (T_parent_child, translation m, quaternion x y z w, method, residuals, date) and
     ``handeye_residuals.png`` in ``out_dir``; returns name -> path."""
-    from pathlib import Path
 
     from calib.io import save_pose_yaml
 
-    d = Path(out_dir)  # type: ignore[arg-type]
+    d = Path(out_dir)
     info = {
         "method": result.method,
         "init_method": result.init_method,
@@ -530,20 +577,28 @@ class HandEyeRun:
 
     result: HandEyeResult
     capture: CaptureStats
-    files: dict[str, object]
-    session_dir: object
+    files: dict[str, Path]
+    session_dir: Path
     error_mm: float
     error_deg: float
 
 
-def _board_center_base(placement: object) -> NDArray[np.float64]:
-    T = placement.T_base_board  # type: ignore[attr-defined]
-    c = placement.board.object_points().mean(axis=0)  # type: ignore[attr-defined]
+def _floor_board(cell: LabCell) -> BoardPlacement:
+    """The cell's floor board (placement and definition); a clear error when the cell was built without one."""
+    bp = cell.board
+    if bp is None:
+        raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
+    return bp
+
+
+def _board_center_base(placement: BoardPlacement) -> NDArray[np.float64]:
+    T = placement.T_base_board
+    c = placement.board.object_points().mean(axis=0)
     return T[:3, :3] @ c + T[:3, 3]
 
 
 def sim_handeye_targets(
-    cell: object,
+    cell: LabCell,
     n: int,
     rng: np.random.Generator,
     *,
@@ -555,13 +610,13 @@ def sim_handeye_targets(
     from the arm's current joints; 3x more candidates than needed, since some are out of reach."""
     from robots.sim.cell import NOMINAL_T_FLANGE_CAM
 
-    bp = cell.board  # type: ignore[attr-defined]
+    bp = _floor_board(cell)
     P = bp.board.object_points()
     T_base_cam = plan_view_poses(
         bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m, max_tilt_deg=max_tilt_deg
     )
     T_flange = T_base_cam @ inv_T(NOMINAL_T_FLANGE_CAM)
-    arm = cell.arm  # type: ignore[attr-defined]
+    arm = cell.arm
 
     def ok(q: NDArray[np.float64]) -> bool:
         try:
@@ -575,8 +630,8 @@ def sim_handeye_targets(
 
 
 def record_handeye_sim(
-    cell: object,
-    session: object,
+    cell: LabCell,
+    session: Session,
     n_poses: int,
     plan_seed: int,
     *,
@@ -590,44 +645,47 @@ def record_handeye_sim(
     ``robot_noise_rad`` (rad per joint, the arm's tracking noise on the reported joints) models the robot's
     repeatability: 1.1e-4 rad gives ~0.1 mm RMS at the flange near the home pose.
     """
-    board = cell.board.board  # type: ignore[attr-defined]
-    intr = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
-    arm = cell.arm  # type: ignore[attr-defined]
+    board = _floor_board(cell).board
+    intr = cell.eye_in_hand.intrinsics
+    arm = cell.arm
     targets = sim_handeye_targets(cell, n_poses, np.random.default_rng(plan_seed))
-    done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}  # type: ignore[attr-defined]
+    done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}
     todo = [(k, q) for k, q in targets if k not in done]
     if robot_noise_rad > 0:
         arm.inject_fault("tracking_noise", sigma=robot_noise_rad)
     try:
-        return capture_handeye(arm, cell.eye_in_hand, board, intr, todo, session, n_wanted=n_poses, progress=progress)  # type: ignore[attr-defined]
+        return capture_handeye(arm, cell.eye_in_hand, board, intr, todo, session, n_wanted=n_poses, progress=progress)
     finally:
         if robot_noise_rad > 0:
             arm.clear_faults()
 
 
 def solve_handeye_session(
-    session: object, method: str = "refined", *, use_corners: bool = True, options: HandEyeOptions | None = None
+    session: Session, method: str = "refined", *, use_corners: bool = True, options: HandEyeOptions | None = None
 ) -> HandEyeResult:
     """Solve a recorded eye-in-hand session (the motion checks run first and raise on degenerate sets)."""
     data = handeye_inputs_from_session(session)
-    extra = (
-        {"corners": data["corners"], "object_points": data["object_points"], "intrinsics": data["intrinsics"]}
-        if use_corners
-        else {}
+    return calibrate_hand_eye(
+        data["T_base_tool"],
+        data["T_cam_target"],
+        method,
+        corners=data["corners"] if use_corners else None,
+        object_points=data["object_points"] if use_corners else None,
+        intrinsics=data["intrinsics"] if use_corners else None,
+        options=options,
     )
-    return calibrate_hand_eye(data["T_base_tool"], data["T_cam_target"], method, options=options, **extra)
 
 
-def new_handeye_session(directory: object, cell: object, meta: dict | None = None) -> object:
+def new_handeye_session(directory: str | os.PathLike, cell: LabCell, meta: dict | None = None) -> Session:
     """A fresh hand-eye session for the cell (board and intrinsics recorded in its metadata)."""
     from calib.session import Session
 
     return Session.create(
-        directory,  # type: ignore[arg-type]
+        directory,
         "handeye",
         {
-            "board": board_to_meta(cell.board.board),  # type: ignore[attr-defined]
-            "intrinsics": intrinsics_to_meta(cell.eye_in_hand.intrinsics),  # type: ignore[attr-defined]
+            "board": board_to_meta(_floor_board(cell).board),
+            "intrinsics": intrinsics_to_meta(cell.eye_in_hand.intrinsics),
             "setup": "eye-in-hand",
             **(meta or {}),
         },
@@ -635,11 +693,11 @@ def new_handeye_session(directory: object, cell: object, meta: dict | None = Non
 
 
 def run_handeye_sim(
-    cell: object,
+    cell: LabCell,
     n_poses: int = 20,
     method: str = "refined",
     rng: np.random.Generator | None = None,
-    out_dir: object | None = None,
+    out_dir: str | os.PathLike | None = None,
     *,
     robot_noise_rad: float = 1.1e-4,
     progress: bool = False,
@@ -653,7 +711,6 @@ def run_handeye_sim(
     against the hidden ``cell.truth.T_flange_cam`` is part of the result.
     """
     import tempfile
-    from pathlib import Path
 
     rng = rng or np.random.default_rng(0)
     d = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="handeye-"))
@@ -661,9 +718,9 @@ def run_handeye_sim(
     session = new_handeye_session(d / "session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_poses})
     stats = record_handeye_sim(cell, session, n_poses, plan_seed, robot_noise_rad=robot_noise_rad, progress=progress)
     res = solve_handeye_session(session, method, options=options)
-    e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)  # type: ignore[attr-defined]
+    e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)
     files = write_handeye_outputs(res, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_mm, 4)})
-    return HandEyeRun(res, stats, files, session.directory, e_mm, e_deg)  # type: ignore[attr-defined]
+    return HandEyeRun(res, stats, files, session.directory, e_mm, e_deg)
 
 
 @dataclass(frozen=True)
@@ -671,8 +728,8 @@ class StereoCalibrationRun:
     """Stereo calibration on the cell with a board carried by the gripper; the same views give the ``AX = ZB``
     registration. ``error_*``: against the hidden truth (baseline mm, rotation deg; registration mm, deg)."""
 
-    stereo: object
-    axzb: object
+    stereo: StereoCalibration
+    axzb: AXZBResult
     T_tool_board: NDArray[np.float64]
     n_views: int
     baseline_error_mm: float
@@ -687,7 +744,7 @@ SIM_STEREO_AIM = np.array([0.48, 0.05, 0.0])
 
 
 def run_stereo_calibration_sim(
-    cell: object,
+    cell: LabCell,
     n_views: int = 12,
     rng: np.random.Generator | None = None,
     *,
@@ -703,21 +760,21 @@ def run_stereo_calibration_sim(
     from dataclasses import replace
 
     from calib.board import BoardNotFoundError, detect_board
-    from calib.camera import StereoCalibration, calibrate_stereo
+    from calib.camera import calibrate_stereo
     from calib.registration import register_stereo_axzb, stereo_board_pose
     from robots.driver import LimitError
     from robots.sim.scene import BoardPlacement
 
     rng = rng or np.random.default_rng(0)
-    board = cell.board.board  # type: ignore[attr-defined]
+    board = _floor_board(cell).board
     P = board.object_points()
     c = P.mean(axis=0)
     R_tb = np.diag([1.0, -1.0, -1.0])  # board z = -tool z: the printed face looks out along the tool z
     T_tool_board = make_T(R_tb, -R_tb @ c + [0.0, 0.0, 0.01])
-    arm = cell.arm  # type: ignore[attr-defined]
-    scene0 = cell.scene  # type: ignore[attr-defined]
-    stereo_cam = cell.stereo  # type: ignore[attr-defined]
-    T_flange = []
+    arm = cell.arm
+    scene0 = cell.scene
+    stereo_cam = cell.stereo
+    T_flange: list[NDArray[np.float64]] = []
     for _ in range(4 * n_views):
         # along the rig's nominal optical axis, 0.6-0.85 m in front of it, +-0.1 m off the axis
         axis = SIM_STEREO_AIM - SIM_STEREO_NOMINAL_EYE
@@ -730,7 +787,11 @@ def run_stereo_calibration_sim(
         T_base_board = T @ make_T(R_tb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
         T_flange.append(T_base_board @ inv_T(T_tool_board))
     plan = plan_joint_targets(arm.model, np.array(T_flange), arm.joint_positions())
-    ipl, ipr, ops, Tg, Ts = [], [], [], [], []
+    ipl: list[NDArray[np.float64]] = []
+    ipr: list[NDArray[np.float64]] = []
+    ops: list[NDArray[np.float64]] = []
+    Tg: list[NDArray[np.float64]] = []
+    Ts: list[NDArray[np.float64]] = []
     try:
         for _, q in plan:
             if len(Tg) >= n_views:
@@ -741,7 +802,7 @@ def run_stereo_calibration_sim(
                 arm.move_joints(q)
             except LimitError:
                 continue
-            cell.scene = replace(scene0, boards=(BoardPlacement(board, arm.true_pose("flange") @ T_tool_board),))  # type: ignore[attr-defined]
+            cell.scene = replace(scene0, boards=(BoardPlacement(board, arm.true_pose("flange") @ T_tool_board),))
             fr = stereo_cam.grab()
             try:
                 dl = detect_board(fr.left.image, board)
@@ -753,7 +814,7 @@ def run_stereo_calibration_sim(
             ops.append(P)
             Tg.append(arm.flange_pose())
     finally:
-        cell.scene = scene0  # type: ignore[attr-defined]
+        cell.scene = scene0
     if len(Tg) < 4:
         raise ValueError(f"the stereo pair saw the carried board in only {len(Tg)} poses; need >= 4")
     size = stereo_cam.left_intrinsics.size
@@ -765,7 +826,7 @@ def run_stereo_calibration_sim(
     for cl, cr in zip(ipl, ipr, strict=True):
         Ts.append(stereo_board_pose(st, cl, cr, P)[0])
     axzb = register_stereo_axzb(np.array(Tg), np.array(Ts))
-    truth = cell.truth  # type: ignore[attr-defined]
+    truth = cell.truth
     e_b = abs(st.baseline - float(np.linalg.norm(truth.T_right_left[:3, 3]))) * 1000.0
     e_r = float(np.degrees(pose_error(st.T_right_left, truth.T_right_left)[1]))
     e_t, e_a = pose_error(axzb.T_base_stereo, truth.T_base_stereo)
@@ -776,21 +837,21 @@ def run_stereo_calibration_sim(
 class RegistrationRun:
     """The paper's registration on the cell: result, files written, error against the hidden truth (mm, deg)."""
 
-    result: object
-    files: dict[str, object]
+    result: RegistrationResult
+    files: dict[str, Path]
     error_mm: float
     error_deg: float
 
 
 def capture_registration(
-    arm: object,
-    eye_in_hand: object,
-    stereo_cam: object,
+    arm: RobotDriver,
+    eye_in_hand: Camera,
+    stereo_cam: SimStereoCamera | None,
     board: Board,
     intrinsics: CameraIntrinsics,
-    stereo: object,
+    stereo: StereoCalibration,
     joint_targets: Sequence[tuple[int, NDArray[np.float64] | None]],
-    session: object | None,
+    session: Session | None,
     *,
     n_wanted: int,
     grab_stereo: Callable[[], tuple[NDArray, NDArray]] | None = None,
@@ -815,18 +876,20 @@ def capture_registration(
         if q is None:
             continue
         try:
-            arm.move_joints(q)  # type: ignore[attr-defined]
+            arm.move_joints(q)
         except LimitError:
             continue
         if settle_s > 0:
             time.sleep(settle_s)
-        T_base_tool = arm.flange_pose()  # type: ignore[attr-defined]
-        img = eye_in_hand.grab().image  # type: ignore[attr-defined]
+        T_base_tool = arm.flange_pose()
+        img = eye_in_hand.grab().image
         if grab_stereo is not None:
             left, right = grab_stereo()
-        else:
-            fr = stereo_cam.grab()  # type: ignore[attr-defined]
+        elif stereo_cam is not None:
+            fr = stereo_cam.grab()
             left, right = fr.left.image, fr.right.image
+        else:
+            raise ValueError("capture_registration needs a stereo_cam with grab() or a grab_stereo function")
         rec: dict[str, object] = {"plan_index": k, "T_base_tool": T_base_tool}
         try:
             d = detect_board(img, board)
@@ -842,17 +905,17 @@ def capture_registration(
         except (BoardNotFoundError, ValueError) as e:
             rec.update(detected=False, reason=str(e))
         if session is not None:
-            session.append(rec, {"eye_in_hand": img, "left": left, "right": right})  # type: ignore[attr-defined]
+            session.append(rec, {"eye_in_hand": img, "left": left, "right": right})
     return Tg, Tc, Ts
 
 
-def solve_registration_session(session: object) -> object:
+def solve_registration_session(session: Session) -> RegistrationResult:
     """Re-solve a recorded registration session (``T_tool_cam`` is in its metadata)."""
     from calib.registration import register_stereo
     from calib.session import as_array
 
-    meta = session.meta  # type: ignore[attr-defined]
-    ok = [s for s in session.samples if s.get("detected")]  # type: ignore[attr-defined]
+    meta = session.meta
+    ok = [s for s in session.samples if s.get("detected")]
     if not ok:
         raise ValueError("the session has no sample where all three cameras saw the board")
     return register_stereo(
@@ -863,38 +926,39 @@ def solve_registration_session(session: object) -> object:
     )
 
 
-def write_registration_outputs(result: object, out_dir: object, extra: dict | None = None) -> dict[str, object]:
+def write_registration_outputs(
+    result: RegistrationResult, out_dir: str | os.PathLike, extra: dict | None = None
+) -> dict[str, Path]:
     """``registration.yaml`` (T_base_link_stereo, translation m, quaternion x y z w, spread) in ``out_dir``."""
-    from pathlib import Path
 
     from calib.io import save_pose_yaml
 
     r = result
     y = save_pose_yaml(
-        Path(out_dir) / "registration.yaml",  # type: ignore[arg-type]
-        r.T_base_stereo,  # type: ignore[attr-defined]
+        Path(out_dir) / "registration.yaml",
+        r.T_base_stereo,
         "base_link",
         "stereo",
         method="board seen by both cameras: T_base_tool T_tool_cam T_cam_board inv(T_stereo_board), SE(3) mean",
-        n_samples=len(r.samples),  # type: ignore[attr-defined]
-        rejected_samples=list(r.rejected),  # type: ignore[attr-defined]
-        spread_std_mm=[round(float(x), 4) for x in r.std_mm],  # type: ignore[attr-defined]
-        spread_rms_deg=round(float(r.std_deg), 5),  # type: ignore[attr-defined]
+        n_samples=len(r.samples),
+        rejected_samples=list(r.rejected),
+        spread_std_mm=[round(float(x), 4) for x in r.std_mm],
+        spread_rms_deg=round(float(r.std_deg), 5),
         **(extra or {}),
     )
     return {"yaml": y}
 
 
 def run_registration_sim(
-    cell: object,
+    cell: LabCell,
     T_tool_cam: ArrayLike,
-    stereo: object,
+    stereo: StereoCalibration,
     n_views: int = 6,
     rng: np.random.Generator | None = None,
-    out_dir: object | None = None,
+    out_dir: str | os.PathLike | None = None,
     *,
     intrinsics: CameraIntrinsics | None = None,
-    session_dir: object | None = None,
+    session_dir: str | os.PathLike | None = None,
     progress: bool = False,
 ) -> RegistrationRun:
     """``T_base_stereo`` by the paper's route: the floor board seen by the eye-in-hand camera (from
@@ -902,27 +966,26 @@ def run_registration_sim(
     using the hand-eye result ``T_tool_cam``. ``intrinsics``: the eye-in-hand camera's (estimated) intrinsics
     for its board poses (None: the camera's own). With ``out_dir``: records a session (``session_dir``, default
     out_dir/session) and writes ``registration.yaml``."""
-    from pathlib import Path
 
     from calib.registration import register_stereo
     from calib.session import Session
 
     rng = rng or np.random.default_rng(0)
-    board = cell.board.board  # type: ignore[attr-defined]
-    intr = intrinsics if intrinsics is not None else cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
-    session = None
+    board = _floor_board(cell).board
+    intr = intrinsics if intrinsics is not None else cell.eye_in_hand.intrinsics
+    session: Session | None = None
     if out_dir is not None:
         session = Session.create(
-            Path(session_dir if session_dir is not None else Path(out_dir) / "session"),  # type: ignore[arg-type]
+            Path(session_dir if session_dir is not None else Path(out_dir) / "session"),
             "registration",
             {
                 "robot": "sim",
                 "board": board_to_meta(board),
                 "intrinsics": intrinsics_to_meta(intr),
                 "T_tool_cam": np.asarray(T_tool_cam),
-                "stereo_left": intrinsics_to_meta(stereo.left),  # type: ignore[attr-defined]
-                "stereo_right": intrinsics_to_meta(stereo.right),  # type: ignore[attr-defined]
-                "T_right_left": np.asarray(stereo.T_right_left),  # type: ignore[attr-defined]
+                "stereo_left": intrinsics_to_meta(stereo.left),
+                "stereo_right": intrinsics_to_meta(stereo.right),
+                "T_right_left": np.asarray(stereo.T_right_left),
             },
         )
     targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.3, 0.4))
@@ -935,13 +998,13 @@ def run_registration_sim(
         stereo,
         targets,
         session,
-        n_wanted=n_views,  # type: ignore[attr-defined]
+        n_wanted=n_views,
     )
     if not Tg:
         raise ValueError("the board was never seen by both the eye-in-hand camera and the stereo pair")
     res = register_stereo(np.array(Tg), T_tool_cam, np.array(Tc), np.array(Ts))
-    e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)  # type: ignore[attr-defined]
-    files: dict[str, object] = {}
+    e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)
+    files: dict[str, Path] = {}
     if out_dir is not None:
         files = write_registration_outputs(res, out_dir, {"robot": "sim", "error_vs_truth_mm": round(e_t * 1000, 4)})
     return RegistrationRun(res, files, e_t * 1000.0, float(np.degrees(e_r)))
@@ -952,14 +1015,14 @@ class CameraCalibrationRun:
     """Eye-in-hand intrinsics calibrated on the cell, with errors against the hidden truth
     (focal length %, principal point px)."""
 
-    calibration: object
+    calibration: CameraCalibration
     n_views: int
     focal_error_pct: float
     principal_point_error_px: float
 
 
 def run_camera_calibration_sim(
-    cell: object, n_views: int = 15, rng: np.random.Generator | None = None, *, progress: bool = False
+    cell: LabCell, n_views: int = 15, rng: np.random.Generator | None = None, *, progress: bool = False
 ) -> CameraCalibrationRun:
     """Calibrate the eye-in-hand camera's intrinsics from views of the floor board (tilts up to 45 deg)."""
     from calib.board import BoardNotFoundError, detect_board
@@ -967,9 +1030,10 @@ def run_camera_calibration_sim(
     from robots.driver import LimitError
 
     rng = rng or np.random.default_rng(0)
-    board = cell.board.board  # type: ignore[attr-defined]
-    arm = cell.arm  # type: ignore[attr-defined]
-    ips, ops = [], []
+    board = _floor_board(cell).board
+    arm = cell.arm
+    ips: list[NDArray[np.float64]] = []
+    ops: list[NDArray[np.float64]] = []
     for _, q in sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.45), max_tilt_deg=45.0):
         if len(ips) >= n_views:
             break
@@ -977,12 +1041,12 @@ def run_camera_calibration_sim(
             continue
         try:
             arm.move_joints(q)
-            d = detect_board(cell.eye_in_hand.grab().image, board)  # type: ignore[attr-defined]
+            d = detect_board(cell.eye_in_hand.grab().image, board)
         except (LimitError, BoardNotFoundError):
             continue
         ips.append(d.corners)
         ops.append(d.object_points)
-    intr_true = cell.eye_in_hand.intrinsics  # type: ignore[attr-defined]
+    intr_true = cell.eye_in_hand.intrinsics
     cal = calibrate_camera(ips, ops, intr_true.size)
     K, Kt = cal.intrinsics.K, intr_true.K
     f_err = 100.0 * float(abs(K[0, 0] - Kt[0, 0]) / Kt[0, 0])
@@ -1022,30 +1086,30 @@ class SimCellCalibration:
     T_tool_cam: NDArray[np.float64]
     tsai: HandEyeResult
     refined: HandEyeResult
-    wrist: object
-    stereo: object
+    wrist: CameraCalibration
+    stereo: StereoCalibration
     stereo_run: StereoCalibrationRun
-    registration: object
+    registration: RegistrationResult
     capture: CaptureStats
-    motion_quality: object
+    motion_quality: MotionQuality
     errors: SimCellErrors
-    files: dict[str, object]
-    session_dirs: dict[str, object]
+    files: dict[str, Path]
+    session_dirs: dict[str, Path]
     seconds: float
 
     @property
     def T_base_stereo(self) -> NDArray[np.float64]:
-        return self.registration.T_base_stereo  # type: ignore[attr-defined]
+        return self.registration.T_base_stereo
 
 
 def calibrate_sim_cell(
-    cell: object,
+    cell: LabCell,
     rng: np.random.Generator | int | None = 0,
     *,
     n_handeye_views: int = 20,
     n_stereo_views: int = 12,
     n_registration_views: int = 6,
-    out_dir: object | None = None,
+    out_dir: str | os.PathLike | None = None,
     progress: bool = False,
 ) -> SimCellCalibration:
     """Calibrate the simulated cell (``robots.sim.cell.make_lab_cell``) as a lab would, never with its truth.
@@ -1067,7 +1131,6 @@ def calibrate_sim_cell(
     directory that is removed. The arm is returned to its starting joints.
     """
     import tempfile
-    from pathlib import Path
 
     from calib.camera import CalibrationOptions, calibrate_camera, save_camera_info, save_stereo_camera_info
     from calib.handeye import motion_quality
@@ -1075,12 +1138,15 @@ def calibrate_sim_cell(
 
     t0 = time.perf_counter()
     g = np.random.default_rng(rng)
-    if getattr(cell, "board", None) is None:
-        raise ValueError("the cell has no calibration board on the floor; build it with with_board=True")
-    arm = cell.arm  # type: ignore[attr-defined]
+    _floor_board(cell)  # fail before anything moves
+    arm = cell.arm
     q_start = arm.joint_positions()
-    tmp = tempfile.TemporaryDirectory(prefix="sim-cell-calib-") if out_dir is None else None
-    d = Path(out_dir if out_dir is not None else tmp.name)  # type: ignore[union-attr, arg-type]
+    tmp: tempfile.TemporaryDirectory[str] | None = None
+    if out_dir is None:
+        tmp = tempfile.TemporaryDirectory(prefix="sim-cell-calib-")
+        d = Path(tmp.name)
+    else:
+        d = Path(out_dir)
     try:
         plan_seed = int(g.integers(0, 2**31))
         session = new_handeye_session(
@@ -1088,24 +1154,24 @@ def calibrate_sim_cell(
         )
         capture = record_handeye_sim(cell, session, n_handeye_views, plan_seed, progress=progress)
         data = handeye_inputs_from_session(session)
-        if len(data["corners"]) < 4:  # type: ignore[arg-type]
+        if len(data["corners"]) < 4:
             raise ValueError(
-                f"the board was seen in only {len(data['corners'])} eye-in-hand views; need at least 4 "  # type: ignore[arg-type]
+                f"the board was seen in only {len(data['corners'])} eye-in-hand views; need at least 4 "
                 "(is the floor board within reach of the planned views?)"
             )
         # k3 stays fixed: a dozen views of one board cannot separate it from k1 and k2 (it came out as -1.0).
-        size = cell.eye_in_hand.intrinsics.size  # type: ignore[attr-defined]
+        size = cell.eye_in_hand.intrinsics.size
         wrist = calibrate_camera(
             data["corners"], data["object_points"], size, CalibrationOptions(flags=cv2.CALIB_FIX_K3)
-        )  # type: ignore[arg-type]
+        )
         intr = wrist.intrinsics
         Tg = np.asarray(data["T_base_tool"])
-        Tc = np.stack([pnp(intr, c, p) for c, p in zip(data["corners"], data["object_points"], strict=True)])  # type: ignore[call-overload]
+        Tc = np.stack([pnp(intr, c, p) for c, p in zip(data["corners"], data["object_points"], strict=True)])
         quality = motion_quality(Tg, Tc)
         tsai = calibrate_hand_eye(Tg, Tc, "tsai")
         refined = calibrate_hand_eye(
             Tg, Tc, "refined", corners=data["corners"], object_points=data["object_points"], intrinsics=intr
-        )  # type: ignore[arg-type]
+        )
         arm.move_joints(q_start)
         st = run_stereo_calibration_sim(cell, n_stereo_views, g, calibrate_intrinsics=True, progress=progress)
         stereo = st.stereo
@@ -1124,8 +1190,8 @@ def calibrate_sim_cell(
         arm.move_joints(q_start)
         if tmp is not None:
             tmp.cleanup()
-    truth = cell.truth  # type: ignore[attr-defined]
-    K, Kt = intr.K, cell.eye_in_hand.intrinsics.K  # type: ignore[attr-defined]
+    truth = cell.truth
+    K, Kt = intr.K, cell.eye_in_hand.intrinsics.K
     e_tsai = errors_vs_truth(tsai, truth.T_flange_cam)
     e_ref = errors_vs_truth(refined, truth.T_flange_cam)
     errors = SimCellErrors(
@@ -1138,12 +1204,12 @@ def calibrate_sim_cell(
         float(abs(K[0, 0] - Kt[0, 0])),
         float(np.hypot(*(K[:2, 2] - Kt[:2, 2]))),
     )
-    files: dict[str, object] = {}
-    sessions: dict[str, object] = {}
+    files: dict[str, Path] = {}
+    sessions: dict[str, Path] = {}
     if out_dir is not None:
         he = write_handeye_outputs(refined, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_ref[0], 4)})
         left, right = save_stereo_camera_info(d / "stereo", stereo)
-        ext = save_pose_yaml(d / "stereo" / "extrinsics.yaml", stereo.T_right_left, "right", "left")  # type: ignore[attr-defined]
+        ext = save_pose_yaml(d / "stereo" / "extrinsics.yaml", stereo.T_right_left, "right", "left")
         files = {
             "handeye": he["yaml"],
             "handeye_residuals": he["plot"],
@@ -1153,7 +1219,7 @@ def calibrate_sim_cell(
             "stereo_extrinsics": ext,
             "registration": reg.files["yaml"],
         }
-        sessions = {"handeye": session.directory, "registration": d / "registration_session"}  # type: ignore[attr-defined]
+        sessions = {"handeye": session.directory, "registration": d / "registration_session"}
     return SimCellCalibration(
         refined.T_tool_cam,
         tsai,
