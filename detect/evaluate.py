@@ -36,7 +36,7 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from detect.enhance import enhance
-from detect.pipeline import DetectConfig, Detection, detect, draw_detection
+from detect.pipeline import DetectConfig, Detection, detect, downscale, draw_detection
 from detect.roi import quantize_hue, roi_area, roi_color
 
 __all__ = [
@@ -197,17 +197,14 @@ def _read(rec: FrameRecord) -> tuple[NDArray[np.uint8], NDArray[np.bool_] | None
 
 
 def _work(image: NDArray[np.uint8], cfg: DetectConfig) -> NDArray[np.uint8]:
-    H, W = image.shape[:2]
-    if cfg.work_width is None or cfg.work_width >= W:
-        return image
-    s = cfg.work_width / W
-    return cv2.resize(image, (cfg.work_width, max(int(round(H * s)), 8)), interpolation=cv2.INTER_AREA)
+    return downscale(image, cfg.work_width)  # the pipeline's working image
 
 
-def _calibrate_colours(
+def _calibration_means(
     records: Sequence[FrameRecord], cfg: DetectConfig, n: int
-) -> dict[str, tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """Mean (raw, pre-processed) BGR of the true-mask pixels over the first ``n`` frames of each kind."""
+) -> dict[str, tuple[NDArray[np.float64], ...]]:
+    """Per kind, over its first ``n`` frames: mean BGR of the true-mask pixels raw, pre-processed, then of the
+    other pixels (the background) raw, pre-processed; each (3,)."""
     sums: dict[str, list[list[NDArray]]] = {}
     for rec in records:
         if rec.kind is None or rec.mask is None or len(sums.get(rec.kind, [[]])[0]) >= n:
@@ -215,13 +212,44 @@ def _calibrate_colours(
         img, mask = _read(rec)
         work = _work(img, cfg)
         m = cv2.resize(mask.view(np.uint8), (work.shape[1], work.shape[0]), interpolation=cv2.INTER_NEAREST) > 0
-        if not m.any():
+        if not m.any() or m.all():
             continue
         pre = enhance(work, cfg.enhance)
-        acc = sums.setdefault(rec.kind, [[], []])
-        acc[0].append(work[m].mean(axis=0))
-        acc[1].append(pre[m].mean(axis=0))
-    return {k: (np.mean(v[0], axis=0), np.mean(v[1], axis=0)) for k, v in sums.items()}
+        acc = sums.setdefault(rec.kind, [[], [], [], []])
+        for i, x in enumerate((work[m], pre[m], work[~m], pre[~m])):
+            acc[i].append(x.mean(axis=0))
+    return {k: tuple(np.mean(a, axis=0) for a in v) for k, v in sums.items()}
+
+
+def _delta_e(bgr1: NDArray, bgr2: NDArray) -> float:
+    """CIELAB distance (OpenCV 8-bit scale, as :func:`detect.roi.roi_color`) between two (3,) BGR colours."""
+    px = np.clip(np.rint(np.stack([bgr1, bgr2])), 0, 255).astype(np.uint8).reshape(2, 1, 3)
+    lab = cv2.cvtColor(px, cv2.COLOR_BGR2LAB).reshape(2, 3).astype(np.float64)
+    return float(np.linalg.norm(lab[0] - lab[1]))
+
+
+def _table1_note(results: Sequence[FrameResult], means: dict[str, tuple[NDArray, ...]], threshold: float) -> str:
+    """Per-kind Table I shares and how far each calibrated target colour lies from the mean background colour:
+    when that separation is near ``threshold``, ROI_color takes in the water itself and exceeds ROI_area."""
+    rows = []
+    for kind in sorted(means):
+        t_raw, t_pre, b_raw, b_pre = means[kind]
+        rs = [r for r in results if r.kind == kind and np.isfinite(r.roi_color_raw)]
+        if not rs:
+            continue
+        shares = [100 * float(np.mean([getattr(r, a) for r in rs])) for a in ("roi_color_raw", "roi_area_raw")]
+        shares += [100 * float(np.mean([getattr(r, a) for r in rs])) for a in ("roi_color_pre", "roi_area_pre")]
+        rows.append(
+            [kind, len(rs)]
+            + [_f(x, 2) for x in shares]
+            + [_f(_delta_e(t_raw, b_raw)), _f(_delta_e(t_pre, b_pre)), _f(threshold)]
+        )
+    head = ["target", "frames", "color % raw", "area % raw", "color % pre", "area % pre"]
+    head += ["target-background dE raw", "dE pre", "roi_color threshold"]
+    return (
+        "Table I per target colour (dE: CIELAB distance of the calibrated target colour to the mean background)\n\n"
+        + _md(head, rows)
+    )
 
 
 def evaluate_dataset(
@@ -246,7 +274,8 @@ def evaluate_dataset(
         raise ValueError("the dataset has no frames")
     cfg = config or DetectConfig()
     cfg = replace(cfg, compute_roi=False)
-    colours = _calibrate_colours(records, cfg, calibration_frames) if table1 else {}
+    means = _calibration_means(records, cfg, calibration_frames) if table1 else {}
+    colours = {k: (v[0], v[1]) for k, v in means.items()}
     show = sys.stderr.isatty() if progress is None else progress
     results: list[FrameResult] = []
     for rec in tqdm(records, desc="detect", unit="frame", disable=not show, file=sys.stderr):
@@ -274,7 +303,11 @@ def evaluate_dataset(
                 **rois,
             )
         )
-    return build_report(results)
+    report = build_report(results)
+    if means:
+        note = _table1_note(results, means, cfg.roi.color_threshold)
+        report = replace(report, table1_md=report.table1_md + "\n\n" + note)
+    return report
 
 
 def _roi_shares(image: NDArray[np.uint8], cfg: DetectConfig, colour: tuple[NDArray, NDArray]) -> dict[str, float]:

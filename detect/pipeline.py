@@ -22,7 +22,7 @@ from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.mono import MonoPose, mono_pose
 from detect.roi import RoiOptions, ShapeOptions, quantize_hue, roi_area, roi_color, roi_shape
 
-__all__ = ["FALLBACK_SHAPE", "DetectConfig", "Detection", "detect", "draw_detection", "refine_line"]
+__all__ = ["FALLBACK_SHAPE", "DetectConfig", "Detection", "detect", "downscale", "draw_detection", "refine_line"]
 
 
 # Second ROI_shape pass (when the first finds nothing): a wider background window and a stronger residual blur.
@@ -340,6 +340,20 @@ def _full_mask(
     return out
 
 
+def downscale(image: NDArray[np.uint8], width: int | None) -> NDArray[np.uint8]:
+    """The working-resolution copy of a (H, W[, 3]) uint8 image: ``width`` px wide, aspect kept (at least 8 px
+    high), by pixel-area averaging; the image itself when ``width`` is None or not smaller than W.
+
+    One ``INTER_AREA`` resize (~0.9 ms for 640 -> 256 px). A two-step resize (integer-factor fast path, then
+    the rest) takes ~0.5 ms and differs by ~0.6 grey levels on average, but the ROI_shape thresholds are tuned
+    on this image: it cost in-air mask IoU (0.85 -> 0.79) and mono accuracy, so it is not used.
+    """
+    H, W = image.shape[:2]
+    if width is None or width >= W:
+        return image
+    return cv2.resize(image, (width, max(int(round(H * width / W)), 8)), interpolation=cv2.INTER_AREA)
+
+
 def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> Detection:
     """Detect a cylindrical target in one (H, W, 3) uint8 BGR frame; module doc for conventions.
 
@@ -354,12 +368,8 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     timings: dict[str, float] = {}
 
     t = clock()
-    if cfg.work_width is not None and cfg.work_width < W:
-        s = cfg.work_width / W
-        work = cv2.resize(image_bgr, (cfg.work_width, max(int(round(H * s)), 8)), interpolation=cv2.INTER_AREA)
-        s = work.shape[1] / W
-    else:
-        s, work = 1.0, image_bgr
+    work = downscale(image_bgr, cfg.work_width)
+    s = work.shape[1] / W
     enhanced = enhance(work, cfg.enhance)
     timings["enhance"] = (clock() - t) * 1e3
 

@@ -11,7 +11,7 @@ import pytest
 
 from detect.evaluate import evaluate_dataset, load_dataset, rocking_sequence, save_worst_grid
 from detect.mono import tangent_lines
-from detect.pipeline import DetectConfig, detect, draw_detection
+from detect.pipeline import DetectConfig, detect, downscale, draw_detection
 
 
 def _iou(a: np.ndarray, b: np.ndarray) -> float:
@@ -118,6 +118,11 @@ def test_evaluate_dataset_written_by_the_simulator(tmp_path: Path) -> None:
     assert correct >= 4  # a floor for 6 turbid frames; the 965-frame figures are in scripts/eval_detection.py
     for name in ("Table I", "Table II", "Table III", "paper"):
         assert name in report.markdown
+    # Table I per colour: one row per target kind present, with the calibrated target-background separation.
+    per_kind = report.table1_md.split("Table I per target colour")[1]
+    for kind in {r.kind for r in records if r.kind is not None}:
+        row = next(line for line in per_kind.splitlines() if line.startswith(f"| {kind} |"))
+        assert float(row.split("|")[7]) > 0.0  # dE raw: the target is never exactly the background's colour
     assert report.table2_csv.splitlines()[0].startswith("target,TP,TN,FP,FN")
     n = save_worst_grid(records, report, tmp_path / "grid.png")
     assert (tmp_path / "grid.png").stat().st_size > 1000 or n == 0
@@ -140,3 +145,14 @@ def test_eval_script_runs(tmp_path: Path) -> None:
     assert rc in (0, 1)  # 1 = targets not met on 3 frames; the run itself succeeded
     assert (tmp_path / "out" / "tables.md").is_file()
     assert mod.main([str(tmp_path / "nope"), "--no-progress"]) == 2
+
+
+def test_downscale_is_area_averaging() -> None:
+    rng = np.random.default_rng(3)
+    img = rng.integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    out = downscale(img, 256)
+    assert out.shape == (192, 256, 3) and out.dtype == np.uint8
+    # The working image the ROI_shape thresholds were tuned on: exactly OpenCV's pixel-area average.
+    assert np.array_equal(out, cv2.resize(img, (256, 192), interpolation=cv2.INTER_AREA))
+    assert downscale(img, None) is img and downscale(img, 640) is img
+    assert downscale(img[:10, :40], 32).shape == (8, 32, 3)  # at least 8 px high
