@@ -14,7 +14,12 @@ A dataset is a directory with ``frames.jsonl`` (one JSON object per frame, as wr
 
 The "known target colour" of ROI_color is calibrated from the data, as an operator would pick it from a
 labelled frame: the mean colour of the true-mask pixels of the first ``calibration_frames`` frames of each
-kind (raw and pre-processed separately). Distances are camera centre to axis (the closest axis point).
+kind (raw and pre-processed separately). "Close" means within ``min(RoiOptions.color_threshold, dE / 2)``,
+dE the CIELAB distance of that colour to the mean colour of the other pixels of the same frames: a pixel
+nearer the target's colour than the midpoint to the water's. A fixed threshold is meaningless where the
+water veils the target: on the simulated turbid lake a gray pipe is dE ~3 from the water raw (~10
+pre-processed), and a 12-unit threshold then selects half the image. Distances are camera centre to axis
+(the closest axis point).
 """
 
 from __future__ import annotations
@@ -228,9 +233,11 @@ def _delta_e(bgr1: NDArray, bgr2: NDArray) -> float:
     return float(np.linalg.norm(lab[0] - lab[1]))
 
 
-def _table1_note(results: Sequence[FrameResult], means: dict[str, tuple[NDArray, ...]], threshold: float) -> str:
-    """Per-kind Table I shares and how far each calibrated target colour lies from the mean background colour:
-    when that separation is near ``threshold``, ROI_color takes in the water itself and exceeds ROI_area."""
+def _table1_note(
+    results: Sequence[FrameResult], means: dict[str, tuple[NDArray, ...]], thresholds: dict[str, tuple[float, float]]
+) -> str:
+    """Per-kind Table I shares, how far each calibrated target colour lies from the mean background colour
+    (dE) and the ROI_color thresholds used (raw, pre-processed)."""
     rows = []
     for kind in sorted(means):
         t_raw, t_pre, b_raw, b_pre = means[kind]
@@ -242,10 +249,11 @@ def _table1_note(results: Sequence[FrameResult], means: dict[str, tuple[NDArray,
         rows.append(
             [kind, len(rs)]
             + [_f(x, 2) for x in shares]
-            + [_f(_delta_e(t_raw, b_raw)), _f(_delta_e(t_pre, b_pre)), _f(threshold)]
+            + [_f(_delta_e(t_raw, b_raw)), _f(_delta_e(t_pre, b_pre))]
+            + [_f(x) for x in thresholds[kind]]
         )
     head = ["target", "frames", "color % raw", "area % raw", "color % pre", "area % pre"]
-    head += ["target-background dE raw", "dE pre", "roi_color threshold"]
+    head += ["target-background dE raw", "dE pre", "threshold raw", "threshold pre"]
     return (
         "Table I per target colour (dE: CIELAB distance of the calibrated target colour to the mean background)\n\n"
         + _md(head, rows)
@@ -275,6 +283,7 @@ def evaluate_dataset(
     cfg = config or DetectConfig()
     cfg = replace(cfg, compute_roi=False)
     means = _calibration_means(records, cfg, calibration_frames) if table1 else {}
+    thresholds = _colour_thresholds(means, cfg.roi.color_threshold)
     colours = {k: (v[0], v[1]) for k, v in means.items()}
     show = sys.stderr.isatty() if progress is None else progress
     results: list[FrameResult] = []
@@ -288,7 +297,7 @@ def evaluate_dataset(
             iou = float(np.count_nonzero(det.mask & mask) / union) if union else 0.0
         rois = {}
         if table1 and rec.kind in colours:
-            rois = _roi_shares(img, cfg, colours[rec.kind])
+            rois = _roi_shares(img, cfg, colours[rec.kind], thresholds[rec.kind])
         results.append(
             FrameResult(
                 index=rec.index,
@@ -305,19 +314,29 @@ def evaluate_dataset(
         )
     report = build_report(results)
     if means:
-        note = _table1_note(results, means, cfg.roi.color_threshold)
+        note = _table1_note(results, means, thresholds)
         report = replace(report, table1_md=report.table1_md + "\n\n" + note)
     return report
 
 
-def _roi_shares(image: NDArray[np.uint8], cfg: DetectConfig, colour: tuple[NDArray, NDArray]) -> dict[str, float]:
+def _colour_thresholds(means: dict[str, tuple[NDArray, ...]], limit: float) -> dict[str, tuple[float, float]]:
+    """Per kind, the (raw, pre-processed) ROI_color threshold: half the target-background CIELAB distance,
+    at most ``limit`` (module doc)."""
+    return {
+        k: (min(limit, 0.5 * _delta_e(v[0], v[2])), min(limit, 0.5 * _delta_e(v[1], v[3]))) for k, v in means.items()
+    }
+
+
+def _roi_shares(
+    image: NDArray[np.uint8], cfg: DetectConfig, colour: tuple[NDArray, NDArray], threshold: tuple[float, float]
+) -> dict[str, float]:
     work = _work(image, cfg)
     pre = enhance(work, cfg.enhance)
     out = {}
-    for name, img, c in (("raw", work, colour[0]), ("pre", pre, colour[1])):
+    for name, img, c, th in (("raw", work, colour[0], threshold[0]), ("pre", pre, colour[1], threshold[1])):
         levels = quantize_hue(img, cfg.roi.hue_levels)
         area = roi_area(levels, cfg.roi.hue_levels, cfg.roi.max_fraction, cfg.roi.min_pixels)
-        col = roi_color(img, np.clip(np.rint(c), 0, 255).astype(np.uint8), cfg.roi.color_threshold)
+        col = roi_color(img, np.clip(np.rint(c), 0, 255).astype(np.uint8), th)
         out[f"roi_area_{name}"] = float(area.mean())
         out[f"roi_color_{name}"] = float(col.mean())
     return out

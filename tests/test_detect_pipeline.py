@@ -122,7 +122,11 @@ def test_evaluate_dataset_written_by_the_simulator(tmp_path: Path) -> None:
     per_kind = report.table1_md.split("Table I per target colour")[1]
     for kind in {r.kind for r in records if r.kind is not None}:
         row = next(line for line in per_kind.splitlines() if line.startswith(f"| {kind} |"))
-        assert float(row.split("|")[7]) > 0.0  # dE raw: the target is never exactly the background's colour
+        cells = [float(x) for x in row.split("|")[7:11]]  # dE raw, dE pre, threshold raw, threshold pre
+        assert cells[0] > 0.0  # the target is never exactly the background's colour
+        # "Close to the target colour": nearer it than the midpoint to the background, at most the configured 12.
+        for de, th in ((cells[0], cells[2]), (cells[1], cells[3])):
+            assert th == pytest.approx(min(12.0, de / 2), abs=0.1)  # both printed to one decimal: <= 0.05 + 0.025 apart
     assert report.table2_csv.splitlines()[0].startswith("target,TP,TN,FP,FN")
     n = save_worst_grid(records, report, tmp_path / "grid.png")
     assert (tmp_path / "grid.png").stat().st_size > 1000 or n == 0
