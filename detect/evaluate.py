@@ -30,7 +30,6 @@ import json
 import math
 import os
 import sys
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -40,6 +39,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from calib.io import atomic_save_figure
 from detect.enhance import enhance
 from detect.pipeline import DetectConfig, Detection, detect, downscale, draw_detection
 from detect.roi import quantize_hue, roi_area, roi_color
@@ -55,7 +55,6 @@ __all__ = [
     "load_dataset",
     "rocking_sequence",
     "save_worst_grid",
-    "write_text_atomic",
 ]
 
 PAPER_TABLE1 = {"raw": (9.32, 33.18, 3.72), "pre": (9.07, 11.98, 1.31)}  # ROI_color %, ROI_area %, ratio
@@ -456,20 +455,6 @@ def build_report(results: Sequence[FrameResult]) -> DetectionReport:
 # ------------------------------------------------------------------------------------------------- output
 
 
-def write_text_atomic(path: str | os.PathLike[str], text: str) -> None:
-    """Write text via a temporary file in the same directory and ``os.replace``."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def save_worst_grid(
     records: Sequence[FrameRecord],
     report: DetectionReport,
@@ -517,16 +502,10 @@ def save_worst_grid(
     if not tiles:
         axes[0, 0].text(0.5, 0.5, "no false positives or negatives", ha="center", va="center")
     fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=90)
-        os.replace(tmp, path)
+        atomic_save_figure(fig, path, dpi=90)
     finally:
         plt.close(fig)
-        Path(tmp).unlink(missing_ok=True)
     return len(tiles)
 
 

@@ -20,12 +20,12 @@ import argparse
 import sys
 from pathlib import Path
 
+from calib.io import atomic_write_text
 from detect.evaluate import (
     evaluate_dataset,
     load_dataset,
     rocking_sequence,
     save_worst_grid,
-    write_text_atomic,
 )
 from detect.pipeline import DetectConfig
 
@@ -59,7 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     print("\nCSV:\n")
     for name, text in (("table1", report.table1_csv), ("table2", report.table2_csv), ("table3", report.table3_csv)):
         print(text)
-        write_text_atomic(args.out / f"{name}.csv", text)
+        atomic_write_text(args.out / f"{name}.csv", text)
     timing = ", ".join(f"{k} {v:.2f}" for k, v in report.timings_median_ms.items())
     print(f"median ms per stage (640x480, this machine): {timing}")
     md = report.markdown
@@ -73,9 +73,9 @@ def main(argv: list[str] | None = None) -> int:
         seq_md = seq_report.table3_md.replace("Table III: mono distance camera-axis", title)
         print("\n" + seq_md + "\n")
         print(seq_report.table3_csv)
-        write_text_atomic(args.out / "table3_sequence.csv", seq_report.table3_csv)
+        atomic_write_text(args.out / "table3_sequence.csv", seq_report.table3_csv)
         md += "\n\n" + seq_md
-    write_text_atomic(args.out / "tables.md", md + "\n")
+    atomic_write_text(args.out / "tables.md", md + "\n")
     n = save_worst_grid(records, report, args.out / "worst_cases.png", cfg, n=args.grid)
     print(f"wrote {args.out / 'tables.md'}, CSVs and {args.out / 'worst_cases.png'} ({n} tiles)")
     tot = report.metrics["total"]
