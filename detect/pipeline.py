@@ -22,14 +22,33 @@ from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.mono import MonoPose, mono_pose
 from detect.roi import RoiOptions, ShapeOptions, quantize_hue, roi_area, roi_color, roi_shape
 
-__all__ = ["FALLBACK_SHAPE", "DetectConfig", "Detection", "detect", "downscale", "draw_detection", "refine_line"]
+__all__ = [
+    "CHROMA_SHAPE",
+    "CLOSE_UP_SHAPE",
+    "DetectConfig",
+    "Detection",
+    "detect",
+    "downscale",
+    "draw_detection",
+    "refine_line",
+]
 
 
-# Second ROI_shape pass (when the first finds nothing): a wider background window and a stronger residual blur.
-# A pipe seen from close up covers much of the default 60 px median window and vanishes from the residual;
-# the blur joins the halves of a gray pipe that shading splits. Not the first pass: the blurred region also
-# takes in a pipe's shadow, and its outline then misplaces a line (mono distance off by ~20 %).
-FALLBACK_SHAPE = ShapeOptions(background_px=100.0, residual_blur=2.5)
+# Further ROI_shape passes, each run only when the passes before it found no accepted target.
+# CLOSE_UP_SHAPE: a wider background window and a stronger residual blur. A pipe seen from close up covers much
+# of the default 60 px median window and vanishes from the residual; the blur joins the halves of a gray pipe
+# that shading splits. Not the first pass: the blurred region also takes in a pipe's shadow, and its outline
+# then misplaces a line (mono distance off by ~20 %).
+CLOSE_UP_SHAPE = ShapeOptions(background_px=100.0, residual_blur=2.5)
+# CHROMA_SHAPE: saliency and clusters from the chroma residual (a, b) alone, at 2 sigma. Shading splits a gray
+# pipe's lightness residual into a lit and a shadowed strip with a terminator between them that matches the
+# background, so the first passes often segment half a pipe; its chroma offset from the seabed (in green water:
+# less yellow) is weak (~2-3 sigma) but uniform across the whole body. The sides of a whole body that points away
+# from the camera converge by up to ~7 deg (perspective), hence 9 deg between them (6 in the other passes, where
+# 9 let two straight-sided patches of the real EUVP photos through). Last, because at 2 sigma more of the seabed
+# and of a real photo's colour patches is salient; the edge-contrast spread check (DetectConfig.max_contrast_cv)
+# sorts those out. On the simulated table2 frames it recovers ~4 % of the gray pipes.
+CHROMA_SHAPE = ShapeOptions(lightness_weight=0.0, salient_sigma=2.0, angle_tol_deg=9.0)
 
 
 @dataclass(frozen=True)
@@ -52,18 +71,22 @@ class DetectConfig:
     min_support, max_rms_px, min_edge_contrast, max_line_angle_deg: silhouette checks after refinement (share
         of profiles with an edge, edge-point spread in px, median edge gradient in grey levels per px, angle
         between the two lines); failing them turns the detection into "absent".
+    max_contrast_cv: largest robust relative spread of the colour step along either refined line (``LineFit``):
+        an object's silhouette keeps its contrast along its length; the straight boundary of a colour patch on
+        a turtle's shell or a ray's fin does not. Simulated pipes that pass the other checks: at most 0.72; the
+        real EUVP photos' straight patches that pass them: 0.88-0.93.
     min_width_px: full-resolution pixels between the refined lines below which a detection is "absent": the
         mono distance ``d = r / sin(half-angle)`` (Eq. 2) loses ~10 % per 0.5 px of edge error at 10 px, and
         the straight-sided patches of real reef photos (EUVP, 256 px wide) that pass the shape test are 5-9 px.
-    fallback_shape: ROI_shape options of a second pass run only when the first finds no accepted target
-        (None: one pass); see :data:`FALLBACK_SHAPE`.
+    fallback_shapes: ROI_shape options of further passes, each run only when the passes before it found no
+        accepted target (empty: one pass); see :data:`CLOSE_UP_SHAPE` and :data:`CHROMA_SHAPE`.
     radius: m, known cylinder radius; with ``K`` (3, 3) full-resolution intrinsics it enables the mono pose.
     """
 
     enhance: EnhanceOptions = EnhanceOptions()
     roi: RoiOptions = RoiOptions()
     shape: ShapeOptions = ShapeOptions()
-    fallback_shape: ShapeOptions | None = FALLBACK_SHAPE
+    fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
     work_width: int | None = 256
     compute_roi: bool = True
     refine: bool = True
@@ -80,6 +103,7 @@ class DetectConfig:
     min_edge_contrast: float = 2.0
     max_line_angle_deg: float = 8.0
     min_width_px: float = 10.0
+    max_contrast_cv: float = 0.8
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -277,7 +301,7 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
 class LineFit:
     """A refined silhouette line: line (3,) normalised; support: share of profile groups with an edge;
     rms_px: spread of the edge points about the line (px); contrast: median colour step across the edge
-    (BGR distance, 0..441); contrast_cv: its robust relative spread along the line (diagnostic only)."""
+    (BGR distance, 0..441); contrast_cv: its robust relative spread along the line (1.4826 MAD / median)."""
 
     line: NDArray[np.float64]
     support: float
@@ -306,6 +330,7 @@ def _accept(q: dict[str, float], cfg: DetectConfig) -> bool:
         and q["contrast"] >= cfg.min_edge_contrast
         and q["angle_deg"] <= cfg.max_line_angle_deg
         and q.get("width_px", np.inf) >= cfg.min_width_px
+        and q.get("contrast_cv", 0.0) <= cfg.max_contrast_cv
     )
 
 
@@ -384,9 +409,7 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     quality: dict[str, float] = {}
     chosen = None
     timings["shape"] = timings["refine"] = 0.0
-    passes = [cfg.shape] if cfg.fallback_shape is None else [cfg.shape, cfg.fallback_shape]
-    for shape_opt in passes:
-        # A second pass with the fallback options only when the first found no accepted target.
+    for shape_opt in (cfg.shape, *cfg.fallback_shapes):
         t = clock()
         shape = roi_shape(enhanced, shape_opt)
         timings["shape"] += (clock() - t) * 1e3

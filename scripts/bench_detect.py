@@ -49,7 +49,7 @@ def paper_config() -> DetectConfig:
             max_aspect=12.0,
             max_clutter=1.0,
         ),
-        fallback_shape=None,
+        fallback_shapes=(),
         min_width_px=0.0,
         work_width=None,
         compute_roi=False,
@@ -61,7 +61,7 @@ def hough_only_config() -> DetectConfig:
     sides, the clutter ring and the fallback pass were added)."""
     return DetectConfig(
         shape=ShapeOptions(lines="hough", max_aspect=12.0, max_clutter=1.0),
-        fallback_shape=None,
+        fallback_shapes=(),
         min_width_px=0.0,
         compute_roi=False,
     )

@@ -16,7 +16,7 @@ from detect.roi import ShapeOptions, roi_shape
 
 # The paper's pair of Hough segments on the region's contour and one ROI_shape pass (the previous default).
 HOUGH_ONLY = DetectConfig(
-    shape=ShapeOptions(lines="hough", max_aspect=12.0, max_clutter=1.0), fallback_shape=None, min_width_px=0.0
+    shape=ShapeOptions(lines="hough", max_aspect=12.0, max_clutter=1.0), fallback_shapes=(), min_width_px=0.0
 )
 
 
@@ -131,6 +131,40 @@ def test_contour_sides_reject_curved_outlines_and_border_strips() -> None:
 
 def test_fallback_pass_only_when_the_first_finds_nothing(wrist_views: list) -> None:
     image, _ = wrist_views[0]  # a gray pipe filling a third of the view
-    assert not detect(image, replace(DetectConfig(), fallback_shape=None)).present  # first pass alone misses
+    assert not detect(image, replace(DetectConfig(), fallback_shapes=())).present  # first pass alone misses
     det = detect(image)
     assert det.present and det.timings_ms["shape"] > 0
+
+
+def _table2_frames(indices: tuple[int, ...]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    """Frames of the simulator's seed-0 table2 dataset, rendered here: (image, true mask, true lines (2, 3))."""
+    from robots.sim.dataset import _table2_frame, _table2_plan
+
+    plan = _table2_plan(965, 0)
+    out = []
+    for i in indices:
+        rec, files = _table2_frame(i, plan[i], 0)
+        image = cv2.imdecode(np.frombuffer(files[rec["image"]], np.uint8), cv2.IMREAD_COLOR)
+        mask = cv2.imdecode(np.frombuffer(files[rec["mask"]], np.uint8), cv2.IMREAD_GRAYSCALE) > 0
+        out.append((image, mask, np.array(rec["target"]["image_lines"])))
+    return out
+
+
+def _line_offset_px(found: np.ndarray, true: np.ndarray, mask: np.ndarray) -> float:
+    """Largest distance (px) from the true silhouette line's points on the mask to the nearer found line."""
+    vs, us = np.nonzero(mask)
+    near = np.abs(us * true[0] + vs * true[1] + true[2]) < 1.0
+    P = np.stack([us[near], vs[near], np.ones(np.count_nonzero(near))], axis=1)
+    return float(min(np.abs(P @ ln).max() for ln in found))
+
+
+def test_chroma_pass_finds_gray_pipes_the_lightness_passes_split() -> None:
+    # Gray pipes of table2 (turbid lake, 1.8-3 m) whose lightness residual is split by the terminator into a lit
+    # and a shadowed strip: the first two passes find no straight-sided region, the chroma pass the whole body.
+    without = replace(DetectConfig(), fallback_shapes=DetectConfig().fallback_shapes[:-1])
+    for image, mask, lines in _table2_frames((127, 148, 280, 734)):
+        assert not detect(image, without).present
+        det = detect(image)
+        assert det.present
+        assert _iou(det.mask, mask) > 0.65  # 0.70-0.92 on these frames
+        assert max(_line_offset_px(det.lines, ln, mask) for ln in lines) < 4.0
