@@ -204,7 +204,7 @@ def stage_detection(ctx: _Context) -> StageResult:
         ("Table II F-measure", f"{tot['F']:.1f} %", "≥ 97 %", "94.1 %"),
         ("Table II 1-FPR", f"{tot['1-FPR']:.1f} %", "≥ 90 %", "76.6 %"),
         ("Table II precision / recall", f"{tot['precision']:.1f} / {tot['recall']:.1f} %", "", "91.0 / 97.4 %"),
-        ("mask IoU (median)", f"{rep.iou_median:.2f}", "≥ 0.7", "not reported"),
+        ("mask IoU (mean over true positives)", f"{rep.iou_mean:.2f}", "≥ 0.7", "not reported"),
     ]
     # Table III: a pipe 1.5 m away seen from a rocking support, in the paper's turbid lake and in air.
     overlay = []
