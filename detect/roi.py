@@ -921,6 +921,7 @@ def roi_shape(
         groups.append(list(range(len(centres))))  # every salient pixel: a pipe split across clusters
     min_area = opt.min_area_fraction * h * w
     max_area = opt.max_area_fraction * h * w
+    min_length = 0.9 * opt.min_length_fraction * float(np.hypot(w, h))  # the cheap length test of _test_lines
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.open_ksize, opt.open_ksize)) if opt.open_ksize else None
     ck = opt.close_ksize
     close_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ck, ck)) if ck else None
@@ -961,7 +962,10 @@ def roi_shape(
                 mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
             n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
             areas = stats[:, cv2.CC_STAT_AREA]
-            keep = np.flatnonzero((areas >= min_area) & (areas <= max_area))
+            # A region whose box diagonal is below the length test's bound cannot pass it (its rectangle's sides
+            # are at most that diagonal): leave it out before the crop and the contour.
+            long_enough = np.hypot(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) >= min_length
+            keep = np.flatnonzero((areas >= min_area) & (areas <= max_area) & long_enough)
             for i in keep[keep > 0]:
                 x, y, bw, bh, area = (int(v) for v in stats[i])
                 ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
