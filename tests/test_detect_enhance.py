@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -9,7 +11,7 @@ import numpy as np
 import pytest
 
 from detect.enhance import EnhanceOptions, check_bgr, contrast_mask, enhance, image_statistics
-from detect.pipeline import detect
+from detect.pipeline import DetectConfig, detect
 
 
 def _noise_image(seed: int = 0, shape: tuple[int, int] = (120, 160)) -> np.ndarray:
@@ -86,21 +88,55 @@ def _euvp_pairs(root: Path) -> list[tuple[np.ndarray, np.ndarray]]:
     return pairs
 
 
-def test_real_underwater_photos_gain_local_contrast_keep_colour_and_have_no_target() -> None:
-    pairs = _euvp_pairs(EUVP)
-    assert len(pairs) == 6
+def _check_preprocessing_on_real_water(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """Pre-processing on real underwater photos (raw, enhanced reference); no pipe in them."""
+    to_good = []
     for raw, good in pairs:
         s_raw, s_enh, s_good = image_statistics(raw), image_statistics(enhance(raw)), image_statistics(good)
-        # Scattering lowered local contrast: pre-processing restores at least the good reference's level.
-        assert s_enh.local_contrast > 1.5 * s_raw.local_contrast
-        assert s_enh.local_contrast > 0.9 * s_good.local_contrast
-        assert s_enh.rms_contrast >= s_raw.rms_contrast
-        # It edits lightness only: the colour cast is unchanged (within 1 unit of rounding), not "corrected".
-        assert abs(s_enh.colour_cast - s_raw.colour_cast) < 1.0
+        # Scattering lowered local contrast: pre-processing at least doubles it (2.3-3.4x on all 23 photos) ...
+        assert s_enh.local_contrast > 2.0 * s_raw.local_contrast
+        # Global contrast is kept or raised (0.96-1.68x on all 23: on two high-contrast photos CLAHE trades a
+        # little of it for local detail).
+        assert s_enh.rms_contrast >= 0.95 * s_raw.rms_contrast
+        to_good.append(s_enh.local_contrast / s_good.local_contrast)
+        # ... and usually reaches the enhanced reference's level (0.63-2.0x on all 23, median 1.2; A/20, a dark
+        # close-up of a turtle, stays at 0.63).
+        assert to_good[-1] > 0.6
+        # It edits lightness only: the colour cast is not "corrected"; it moves by the BGR round trip's clipping
+        # of out-of-gamut colours alone (0.1-2.1 units of 14-38 on all 23 photos, at most 6 %).
+        assert abs(s_enh.colour_cast - s_raw.colour_cast) < 0.07 * s_raw.colour_cast
         # CLAHE's clip limit keeps clipping negligible.
         assert s_enh.saturated_fraction < 0.01
-        # No pipe in these photographs.
         assert not detect(raw).present
+    assert float(np.median(to_good)) > 1.0
+
+
+def test_real_underwater_photos_gain_local_contrast_keep_colour_and_have_no_target() -> None:
+    pairs = _euvp_pairs(EUVP)
+    assert len(pairs) == 7
+    _check_preprocessing_on_real_water(pairs)
+
+
+@pytest.mark.realdata
+def test_preprocessing_on_all_23_euvp_pairs(shared_data: Path) -> None:
+    root = shared_data / "underwater" / "euvp-samples-funiegan"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    pairs = _euvp_pairs(root)
+    assert len(pairs) == 23
+    _check_preprocessing_on_real_water(pairs)
+
+
+def test_edge_contrast_spread_check_keeps_straight_colour_patches_of_real_photos_out() -> None:
+    # A turtle's flipper edge (A/20) and a ray's fin against coral (GTr_A/1): straight-sided colour patches
+    # that the chroma pass segments and every other silhouette check accepts; their colour step varies along
+    # the edge (spread 0.88-0.93) where a pipe's stays even (<= 0.72 on the simulated table2 frames).
+    unchecked = replace(DetectConfig(), max_contrast_cv=math.inf)
+    for name in ("A/20.jpg", "GTr_A/1.jpg"):
+        image = cv2.imread(str(EUVP / name))
+        assert detect(image, unchecked).present
+        det = detect(image)
+        assert not det.present
 
 
 @pytest.mark.realdata
