@@ -408,7 +408,7 @@ def _residual_features(
     small = cv2.resize(lab, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
     k = max(3, int(opt.background_px / 4) | 1)
     bg = cv2.resize(cv2.medianBlur(small, min(k, 255)), (w, h), interpolation=cv2.INTER_LINEAR)
-    res = lab.astype(np.float32) - bg.astype(np.float32)
+    res = cv2.subtract(lab, bg, dtype=cv2.CV_32F)  # exact: integer differences
     if opt.residual_blur > 0:
         # Sensor noise, JPEG blocks and marine snow are pixel-scale; a pipe is tens of pixels wide.
         res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur)
@@ -416,13 +416,20 @@ def _residual_features(
     chans = []
     sal2 = np.zeros((h, w), np.float32)
     for c in range(3):
-        r = res[:, :, c]
-        sub = r[::4, ::4]
+        sub = res[::4, ::4, c]
         med = float(np.median(sub))
         sigma = max(1.4826 * float(np.median(np.abs(sub - med))), opt.min_residual_sigma)
-        z = (r - med) / sigma
-        sal2 += z * z * (opt.lightness_weight**2 if c == 0 else 1.0)
-        chans.append(np.clip((z + opt.residual_clip) * (nc / (2 * opt.residual_clip)), 0, nc - 1).astype(np.uint8))
+        z = res[:, :, c] - med  # a contiguous float32 copy, then worked on in place
+        z /= sigma
+        weight = opt.lightness_weight**2 if c == 0 else 1.0
+        if weight:
+            sq = z * z
+            if weight != 1.0:
+                sq *= weight
+            sal2 += sq
+        z += opt.residual_clip
+        z *= nc / (2 * opt.residual_clip)
+        chans.append(np.clip(z, 0, nc - 1, out=z).astype(np.uint8))
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
