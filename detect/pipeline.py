@@ -31,6 +31,7 @@ __all__ = [
     "downscale",
     "draw_detection",
     "refine_line",
+    "refine_lines",
 ]
 
 
@@ -179,6 +180,8 @@ def refine_line(
     """
     if reference not in ("inner", "outer"):
         raise ValueError(f"reference must be 'inner' or 'outer', got {reference!r}")
+    if reference == "inner":
+        return refine_lines(image, np.asarray(line, dtype=np.float64)[None, :], span, halfwidth, samples, groups)[0]
     n = np.asarray(line[:2], dtype=np.float64)
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
     t = np.linspace(0.1, 0.9, samples)
@@ -200,10 +203,7 @@ def refine_line(
     m = samples // groups
     pts: list[NDArray] = []
     steps: list[float] = []
-    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
     outer_sel = offsets <= offsets[0] + 2.0  # the background's colour, at the outer end
-    if reference == "inner":
-        return _refine_inner(prof, ok, base, offsets, n, inner_sel, groups, m, line)
     for g in range(groups):
         rows = np.arange(g * m, (g + 1) * m)
         rows = rows[ok[rows]]
@@ -239,45 +239,70 @@ def refine_line(
     return _fit_points(np.array(pts), n, support, np.array(steps))
 
 
-def _refine_inner(
-    prof: NDArray[np.float32],
-    ok: NDArray[np.bool_],
-    base: NDArray[np.float64],
-    offsets: NDArray[np.float64],
-    n: NDArray[np.float64],
-    inner_sel: NDArray[np.bool_],
-    groups: int,
-    m: int,
-    line: NDArray[np.float64],
-) -> LineFit:
-    """The ``reference="inner"`` edge search of :func:`refine_line`, vectorised over the groups."""
-    G, n_off, C = groups, prof.shape[1], prof.shape[2]
-    okg = ok[: G * m].reshape(G, m).astype(np.float32)
-    cnt = okg.sum(axis=1)
-    mean = (prof[: G * m].reshape(G, m, n_off, C) * okg[:, :, None, None]).sum(axis=1) / np.maximum(cnt, 1)[
-        :, None, None
-    ]
-    inner = mean[:, inner_sel].mean(axis=1)  # (G, C)
-    dist = np.sqrt(np.sum((mean - inner[:, None, :]) ** 2, axis=2))  # (G, n_off)
-    deriv = -np.diff(dist, axis=1)  # > 0 where the distance drops going inwards
-    j = np.argmax(deriv, axis=1)
-    gi = np.arange(G)
-    valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[gi, j] > 0)
+def refine_lines(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    halfwidth: float = 6.0,
+    samples: int = 48,
+    groups: int = 8,
+) -> list[LineFit]:
+    """:func:`refine_line` with ``reference="inner"`` for (L, 3) lines at once (one profile read for all of
+    them; each line's result is the same as on its own). Returns L :class:`LineFit`."""
+    lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
+    L = len(lines)
+    N = lines[:, :2]  # (L, 2) normals
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    t = np.linspace(0.1, 0.9, samples)
+    base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
+    base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
+    offsets = np.arange(-halfwidth, halfwidth + 1e-9, 0.25)
+    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
+    H, W = image.shape[:2]
+    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
+    n_off = len(offsets)
+    prof = cv2.remap(
+        image,
+        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
+        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    C = 1 if prof.ndim == 2 else prof.shape[2]
+    prof = prof.reshape(L, samples, n_off, C)
+    m = samples // groups
+    G = groups
+    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
+    okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
+    cnt = okg.sum(axis=2)  # (L, G)
+    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
+        ..., None, None
+    ]  # (L, G, O, C)
+    inner = mean[:, :, inner_sel].mean(axis=2)  # (L, G, C)
+    dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
+    deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
+    j = np.argmax(deriv, axis=2)  # (L, G)
+    li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
+    valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
     jc = np.clip(j, 1, n_off - 3)
-    ym, y0, yp = deriv[gi, jc - 1], deriv[gi, jc], deriv[gi, jc + 1]
+    ym, y0, yp = deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1]
     den = ym - 2 * y0 + yp
     frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
     off = offsets[0] + 0.25 * (jc + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
-    centres = (base[: G * m].reshape(G, m, 2) * okg[:, :, None]).sum(axis=1) / np.maximum(cnt, 1)[:, None]
-    P = centres + off[:, None] * n[None, :]
-    csum = np.cumsum(dist, axis=1)
+    centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
+    P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
+    csum = np.cumsum(dist, axis=2)
     upto = np.maximum(jc - 2, 1)
-    steps = csum[gi, upto - 1] / upto  # mean distance outside the edge: the colour step
-    P, steps = P[valid], steps[valid]
-    support = float(valid.sum()) / G
-    if len(P) < 3:
-        return LineFit(np.asarray(line, dtype=np.float64), support, np.inf, 0.0)
-    return _fit_points(P, n, support, steps)
+    steps = csum[li, gi, upto - 1] / upto  # mean distance outside the edge: the colour step
+    fits = []
+    for k in range(L):
+        v = valid[k]
+        support = float(v.sum()) / G
+        if v.sum() < 3:
+            fits.append(LineFit(lines[k].copy(), support, np.inf, 0.0))
+        else:
+            fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
+    return fits
 
 
 def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
@@ -308,6 +333,30 @@ class LineFit:
     rms_px: float
     contrast: float
     contrast_cv: float = float("inf")
+
+
+def _refine_candidate(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    centre_h: NDArray[np.float64],
+    s: float,
+    cfg: DetectConfig,
+) -> list[LineFit]:
+    """Both silhouette lines of a candidate: a wide pass (the working-resolution lines may be pixels off), then
+    a narrow one around its result; a line that wandered more than ``max_refine_shift`` from the segmented
+    region's edge latched onto another edge (seabed texture) and is redone with the narrow window only."""
+    args = (cfg.refine_samples, cfg.refine_groups)
+    if cfg.edge_reference == "inner":
+        wide = refine_lines(image, lines, span, cfg.refine_search, *args)
+        fits = refine_lines(image, np.stack([f.line for f in wide]), span, cfg.refine_halfwidth, *args)
+    else:
+        wide = [refine_line(image, ln, span, cfg.refine_search, *args, "outer") for ln in lines]
+        fits = [refine_line(image, f.line, span, cfg.refine_halfwidth, *args, "outer") for f in wide]
+    for k, ln in enumerate(lines):
+        if abs(fits[k].line @ centre_h - ln @ centre_h) > cfg.max_refine_shift / s:
+            fits[k] = refine_line(image, ln, span, cfg.refine_halfwidth, *args, cfg.edge_reference)
+    return fits
 
 
 def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, float]:
@@ -423,24 +472,8 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
                 c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
                 half = 0.5 * length / s * dvec
                 span = (c_full - half, c_full + half)
-                ref = cfg.edge_reference
                 centre_h = np.array([*c_full, 1.0])
-                fits = []
-                for ln in cand_lines:
-                    # Wide pass (the working-resolution line may be pixels off), then narrow around its result.
-                    fit = refine_line(
-                        image_bgr, ln, span, cfg.refine_search, cfg.refine_samples, cfg.refine_groups, ref
-                    )
-                    fit = refine_line(
-                        image_bgr, fit.line, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
-                    )
-                    # A line that wandered off the segmented region's edge latched onto another edge (seabed
-                    # texture): redo it with the narrow window only.
-                    if abs(fit.line @ centre_h - ln @ centre_h) > cfg.max_refine_shift / s:
-                        fit = refine_line(
-                            image_bgr, ln, span, cfg.refine_halfwidth, cfg.refine_samples, cfg.refine_groups, ref
-                        )
-                    fits.append(fit)
+                fits = _refine_candidate(image_bgr, cand_lines, span, centre_h, s, cfg)
                 cand_lines = np.stack([f.line for f in fits])
                 q = _line_quality(fits, cand_lines)
                 q["width_px"] = float(sum(abs(ln @ centre_h) for ln in cand_lines))
