@@ -25,6 +25,7 @@ from detect.roi import RoiOptions, ShapeOptions, quantize_hue, roi_area, roi_col
 __all__ = [
     "CHROMA_SHAPE",
     "CLOSE_UP_SHAPE",
+    "FLOOR_SHAPE",
     "DetectConfig",
     "Detection",
     "detect",
@@ -50,6 +51,9 @@ CLOSE_UP_SHAPE = ShapeOptions(background_px=100.0, residual_blur=2.5)
 # and of a real photo's colour patches is salient; the edge-contrast spread check (DetectConfig.max_contrast_cv)
 # sorts those out. On the simulated table2 frames it recovers ~4 % of the gray pipes.
 CHROMA_SHAPE = ShapeOptions(lightness_weight=0.0, salient_sigma=2.0, angle_tol_deg=9.0)
+# FLOOR_SHAPE: experimental, no default pass (see detect.roi._floor_line_features): features across the floor's
+# colour line, which cast shadows stay on.
+FLOOR_SHAPE = ShapeOptions(color_feature="floor")
 
 
 @dataclass(frozen=True)
@@ -460,7 +464,9 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     timings["shape"] = timings["refine"] = 0.0
     for shape_opt in (cfg.shape, *cfg.fallback_shapes):
         t = clock()
-        shape = roi_shape(enhanced, shape_opt)
+        # The floor-line features rest on the linear image formation that pre-processing's lightness remapping
+        # bends: they read the frame as taken.
+        shape = roi_shape(work if shape_opt.color_feature == "floor" else enhanced, shape_opt)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.

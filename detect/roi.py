@@ -98,8 +98,9 @@ class ShapeOptions:
     grad_blur: 3x3 box blur before Sobel.
     hue_shift: added to OpenCV hue (mod 180) so the circular cut falls on magenta, absent underwater.
     min_chroma: pixels whose chroma (max - min of B, G, R) is below it get ``neutral_hue`` (their hue is noise).
-    color_feature: ``"hue"`` (paper), ``"hs"`` (ours: the hue-saturation disk, shading-invariant) or ``"lab"``
-        (CIELAB a, b); color_bins: levels per colour coordinate for "hs" and "lab".
+    color_feature: ``"hue"`` (paper), ``"hs"`` (ours: the hue-saturation disk, shading-invariant), ``"lab"``
+        (CIELAB a, b), ``"residual"`` (ours, default) or ``"floor"`` (ours, experimental: see
+        ``_floor_line_features``); color_bins: levels per colour coordinate for "hs", "lab", "residual", "floor".
     lightness_bins, lightness_weight: "hs" only: add the (pre-processed) lightness V as a feature in this many
         levels spanning ``lightness_weight`` x 100 units (0 bins: off). A gray pipe in green water differs from
         the veil mostly in lightness; the colour-only merge of clusters still reunites a pipe's lit and
@@ -158,7 +159,7 @@ class ShapeOptions:
     hue_shift: int = 30
     min_chroma: int = 20
     neutral_hue: int = 0
-    color_feature: Literal["hue", "hs", "lab", "residual"] = "residual"
+    color_feature: Literal["hue", "hs", "lab", "residual", "floor"] = "residual"
     color_bins: int = 32
     background_px: float = 60.0
     min_residual_sigma: float = 1.5
@@ -328,6 +329,8 @@ def shape_features(
     (hs, lab) feature units, saturating at ``grad_max``; left out when ``grad_weight`` is 0.
     """
     opt = options or ShapeOptions()
+    if opt.color_feature == "floor":
+        return _floor_line_features(image_bgr, opt)
     if opt.color_feature == "residual" and opt.grad_weight <= 0:
         return _residual_features(image_bgr, None, opt, lab)  # no gradient feature: skip HSV and Sobel
     hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
@@ -439,6 +442,56 @@ def _residual_features(
         return Features(F, (nc, nc, nc, opt.feature_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient)
     F = np.dstack([chans[1], chans[2], chans[0]])
     return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient)
+
+
+def _floor_line_features(image_bgr: NDArray[np.uint8], opt: ShapeOptions) -> Features:
+    """Colour residual across the floor's own colour line, in robust z-scores (ours, ``color_feature="floor"``).
+
+    Image formation under water (Akkaynak-Treibitz; in air with no veil): a pixel is ``V + s A``, ``V`` the
+    backscatter veil at that range, ``A`` the albedo times the direct transmission, ``s`` the illumination.
+    Over a neighbourhood the veil is one colour, so every floor pixel -- lit, textured or in a cast shadow --
+    lies on the line ``V + s A_floor``: the seabed's dominant colour variation. The residual from the local
+    background (median over ``background_px``, as ``"residual"``) is projected onto the plane orthogonal to
+    that line's direction (the residuals' first principal axis): what remains is zero-mean noise on the floor
+    and in shadows, and ``s (A_pipe)_perp`` on a pipe, one direction for its lit and its shadowed side alike.
+    The two plane coordinates, each divided by its robust spread (1.4826 MAD, floored at
+    ``min_residual_sigma``) and clipped to +-``residual_clip``, are the features; pixels whose norm exceeds
+    ``salient_sigma`` are salient. Linear in the image: give it the frame before pre-processing, whose
+    lightness remapping bends the line. image_bgr: (H, W, 3) uint8.
+
+    Not a default pass, measured on the simulator: on table2 (turbid lake, hard floor shadows) it segments the
+    whole pipe without its cast shadow where the "residual" pass takes the shadowed half and the shadow (mean
+    mask IoU 0.71 as the first pass, 0.64 for the default; as a second opinion on every detection 0.705), but
+    its lines give no better mono distance (median error 20-30 % either way), and with one global colour line
+    it fails on floors of several colours (the in-air rocking sequence's algae patches: IoU 0.85 -> 0.54) and
+    let two real EUVP photos through when first.
+    """
+    h, w = image_bgr.shape[:2]
+    small = cv2.resize(image_bgr, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
+    k = max(3, int(opt.background_px / 4) | 1)
+    bg = cv2.resize(cv2.medianBlur(small, min(k, 255)), (w, h), interpolation=cv2.INTER_LINEAR)
+    res = cv2.subtract(image_bgr, bg, dtype=cv2.CV_32F)
+    if opt.residual_blur > 0:
+        res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur)
+    sub = res[::4, ::4].reshape(-1, 3).astype(np.float64)
+    _, vecs = np.linalg.eigh(sub.T @ sub / max(len(sub), 1))  # ascending: the last is the floor's colour line
+    nc = opt.color_bins
+    chans = []
+    sal2 = np.zeros((h, w), np.float32)
+    for axis in (vecs[:, 1], vecs[:, 0]):
+        z = res @ axis.astype(np.float32)
+        zs = z[::4, ::4]
+        med = float(np.median(zs))
+        sigma = max(1.4826 * float(np.median(np.abs(zs - med))), opt.min_residual_sigma)
+        z -= med
+        z /= sigma
+        sal2 += z * z
+        z += opt.residual_clip
+        z *= nc / (2 * opt.residual_clip)
+        chans.append(np.clip(z, 0, nc - 1, out=z).astype(np.uint8))
+    salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
+    q = 2 * opt.residual_clip / nc
+    return Features(np.dstack(chans), (nc, nc), (q, q), (False, False), 2, salient)
 
 
 def _codes(feat: Features) -> NDArray[np.int32]:

@@ -168,3 +168,14 @@ def test_chroma_pass_finds_gray_pipes_the_lightness_passes_split() -> None:
         assert det.present
         assert _iou(det.mask, mask) > 0.65  # 0.70-0.92 on these frames
         assert max(_line_offset_px(det.lines, ln, mask) for ln in lines) < 4.0
+
+
+def test_floor_line_features_segment_the_pipe_without_its_cast_shadow() -> None:
+    # table2 frames where the default passes segment the pipe's shadowed half with its hard floor shadow: across
+    # the floor's colour line (lit, textured and shadowed floor alike) only the pipe remains.
+    from detect.pipeline import FLOOR_SHAPE
+
+    floor_only = replace(DetectConfig(), shape=FLOOR_SHAPE, fallback_shapes=())
+    for image, mask, _ in _table2_frames((5, 13, 154)):
+        assert _iou(detect(image).mask, mask) < 0.45  # 0.24-0.36
+        assert _iou(detect(image, floor_only).mask, mask) > 0.7  # 0.73-0.80
