@@ -137,10 +137,12 @@ class ShapeOptions:
     lines: where the two lines come from. ``"hough"``: the paper's pair of Hough segments (with ``extent`` and
         ``min_coverage``). ``"contour"`` (ours): the region's two long sides measured on its contour (see
         ``_contour_sides``; extent from the region, coverage = the straight share of the weaker side, tested
-        against ``min_side_coverage``). ``"hybrid"`` (default): the Hough pair first, the contour's sides when
-        it fails; Hough-confirmed candidates rank first. On the simulator's table2 frames the Hough pair
-        alone finds 46 % of the gray pipes (their salient region's outline wiggles by a pixel or two and
-        breaks every long segment) and none of four close-up lab-cell wrist views; see tests/test_detect_recall.py.
+        against ``min_side_coverage``). ``"hybrid"`` (default): the Hough pair on every region and, only when no
+        region passes with one, the contour's sides of the regions without a pair (Hough-confirmed candidates
+        would rank first anyway; measuring the sides only when needed saves ~10 % of the frame time). On the
+        simulator's table2 frames the Hough pair alone finds 46 % of the gray pipes (their salient region's
+        outline wiggles by a pixel or two and breaks every long segment) and none of four close-up lab-cell
+        wrist views; see tests/test_detect_recall.py.
     side_bin_px, side_tol_px: ``"contour"``: bin length along the axis and the distance (px) within which a
         side's outermost point counts as on its line.
     border_px: ``"contour"``: a side within this many px of the image border, along it, is rejected (it is the
@@ -789,16 +791,27 @@ def _test_component(
     opt: ShapeOptions,
     image_size: tuple[int, int],
 ) -> ShapeCandidate:
-    """The rectangle test of one component with ``opt.lines``; ``"hybrid"``: the Hough pair first (its lines
-    sit on straight edge pieces: the silhouette rather than a shadow's outline merged with it), the contour's
-    sides when the Hough pair fails."""
-    if opt.lines != "hybrid":
-        return replace(_test_lines(comp, offset, area, label, index, opt, image_size), lines_from=opt.lines)
-    cand = _test_lines(comp, offset, area, label, index, _with_lines(opt, "hough"), image_size)
-    if cand.passed or (cand.lines is None and cand.aspect > 0):
-        return replace(cand, lines_from="hough")  # passed, or failed the cheap tests both variants share
-    cand = _test_lines(comp, offset, area, label, index, _with_lines(opt, "contour"), image_size)
-    return replace(cand, lines_from="contour")
+    """The rectangle test of one component with ``opt.lines`` (``"hough"`` or ``"contour"``); :func:`roi_shape`
+    runs ``"hybrid"``: the Hough pair on every region (its lines sit on straight edge pieces: the silhouette
+    rather than a shadow's outline merged with it), the contour's sides only when no region has a pair."""
+    if opt.lines == "hybrid":
+        raise ValueError("_test_component tests one line source, 'hough' or 'contour'; roi_shape runs the hybrid")
+    return replace(_test_lines(comp, offset, area, label, index, opt, image_size), lines_from=opt.lines)
+
+
+def _clutter_checked(
+    cand: ShapeCandidate,
+    salient: NDArray[np.bool_] | None,
+    crop: NDArray[np.uint8],
+    origin: tuple[int, int],
+    opt: ShapeOptions,
+) -> ShapeCandidate:
+    """A passed candidate fails when its surroundings are cluttered (``max_clutter``); a passed one keeps its
+    region."""
+    cluttered = cand.passed and salient is not None and opt.max_clutter < 1.0
+    if cluttered and _clutter(salient, crop, origin, cand.rect[1][1]) > opt.max_clutter:
+        return replace(cand, passed=False, score=0.0)
+    return replace(cand, region=crop.astype(bool)) if cand.passed else cand
 
 
 @functools.lru_cache(maxsize=16)
@@ -1002,6 +1015,7 @@ def roi_shape(
             windows.append((max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h), int(i)))
     seen: set[tuple[int, ...]] = set()
     tested: dict[tuple, ShapeCandidate] = {}
+    deferred: list[tuple[NDArray[np.uint8], tuple[int, int], int, int, tuple, int]] = []
     for c, members in enumerate(groups):
         key = tuple(sorted(members))
         if key in seen or sizes[list(members)].sum() < min_area:
@@ -1037,16 +1051,21 @@ def roi_shape(
                 if key in tested:
                     candidates.append(replace(tested[key], label=c, component=len(candidates), passed=False))
                     continue  # a duplicate never ranks: the pipeline's few silhouette checks go to other regions
-                cand = _test_component(crop, origin, area, c, len(candidates), opt, (w, h))
-                if cand.passed and feat.salient is not None and opt.max_clutter < 1.0:
-                    clutter = _clutter(feat.salient, crop, origin, cand.rect[1][1])
-                    if clutter > opt.max_clutter:
-                        cand = replace(cand, passed=False, score=0.0)
-                if cand.passed:
-                    cand = replace(cand, region=crop.astype(bool))
+                if opt.lines == "hybrid":
+                    cand = _test_component(crop, origin, area, c, len(candidates), _with_lines(opt, "hough"), (w, h))
+                    if not cand.passed and not (cand.lines is None and cand.aspect > 0):
+                        deferred.append((crop, origin, area, c, key, len(candidates)))
+                else:
+                    cand = _test_component(crop, origin, area, c, len(candidates), opt, (w, h))
+                cand = _clutter_checked(cand, feat.salient, crop, origin, opt)
                 tested[key] = cand
                 candidates.append(cand)
-    # Hybrid: a pair confirmed by straight Hough segments ranks first (a contour's sides can include a shadow).
+    # Hybrid: a pair confirmed by straight Hough segments ranks before any contour sides (which can include a
+    # shadow), so the contour sides of the regions without a Hough pair are measured only when no region has one.
+    if deferred and not any(c.passed for c in candidates):
+        for crop, origin, area, c, key, index in deferred:
+            cand = _test_component(crop, origin, area, c, index, _with_lines(opt, "contour"), (w, h))
+            candidates[index] = tested[key] = _clutter_checked(cand, feat.salient, crop, origin, opt)
     ranked = tuple(sorted((c for c in candidates if c.passed), key=lambda c: (c.lines_from == "contour", -c.score)))
     best = ranked[0] if ranked else None
     mask = None
