@@ -572,9 +572,10 @@ def kmeans_histogram(feat: Features, options: ShapeOptions | None = None) -> tup
             break
     lut = np.zeros(total_bins, np.int32)
     lut[occupied] = assign
-    labels = lut[code]
-    if feat.salient is not None:
-        labels[~feat.salient] = -1
+    if feat.salient is None:
+        return lut[code], centres
+    labels = np.full(code.shape, -1, np.int32)
+    labels[feat.salient] = lut[sel]  # only the salient pixels were clustered
     return labels, centres
 
 
@@ -1008,7 +1009,12 @@ def roi_shape(
         pad = 2 + max(opt.open_ksize, ck)
         nu, ccu, su, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
         windows = []
-        for i in np.flatnonzero(su[:, cv2.CC_STAT_AREA] >= min_area):
+        # A region lies inside its salient region's box (the opening, the closing and the ROI do not leave it),
+        # so boxes whose diagonal is below the length bound hold no candidate.
+        big = (su[:, cv2.CC_STAT_AREA] >= min_area) & (
+            np.hypot(su[:, cv2.CC_STAT_WIDTH], su[:, cv2.CC_STAT_HEIGHT]) >= min_length
+        )
+        for i in np.flatnonzero(big):
             if i == 0:
                 continue
             x, y, bw, bh = (int(v) for v in su[i, :4])
