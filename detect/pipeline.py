@@ -20,7 +20,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.mono import MonoPose, mono_pose
-from detect.roi import RoiOptions, ShapeOptions, quantize_hue, roi_area, roi_color, roi_shape
+from detect.roi import RoiOptions, ShapeCandidate, ShapeOptions, quantize_hue, roi_area, roi_color, roi_shape
 
 __all__ = [
     "CHROMA_SHAPE",
@@ -363,6 +363,32 @@ def _refine_candidate(
     return fits
 
 
+def _first_accepted(
+    image: NDArray[np.uint8], cands: tuple[ShapeCandidate, ...], s: float, cfg: DetectConfig
+) -> tuple[ShapeCandidate | None, NDArray[np.float64] | None, NDArray[np.float64] | None, dict[str, float]]:
+    """The first candidate whose refined full-resolution lines pass the silhouette checks: ``(candidate, lines
+    (2, 3), Hough segments, its checks)``, or ``(None, None, None, the first candidate's checks)``."""
+    first: dict[str, float] = {}
+    for cand in cands:
+        cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
+        if not cfg.refine:
+            return cand, cand_lines, cand.segments, {}
+        (cu, cv_), (length, _), ang = cand.rect
+        dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+        c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
+        half = 0.5 * length / s * dvec
+        span = (c_full - half, c_full + half)
+        centre_h = np.array([*c_full, 1.0])
+        fits = _refine_candidate(image, cand_lines, span, centre_h, s, cfg)
+        cand_lines = np.stack([f.line for f in fits])
+        q = _line_quality(fits, cand_lines)
+        q["width_px"] = float(sum(abs(ln @ centre_h) for ln in cand_lines))
+        if _accept(q, cfg):
+            return cand, cand_lines, cand.segments, q
+        first = first or q
+    return None, None, None, first
+
+
 def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, float]:
     cos = abs(float(lines[0, :2] @ lines[1, :2]))
     return {
@@ -463,34 +489,27 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     chosen = None
     timings["shape"] = timings["refine"] = 0.0
     for shape_opt in (cfg.shape, *cfg.fallback_shapes):
-        t = clock()
         # The floor-line features rest on the linear image formation that pre-processing's lightness remapping
         # bends: they read the frame as taken.
-        shape = roi_shape(work if shape_opt.color_feature == "floor" else enhanced, shape_opt)
+        src = work if shape_opt.color_feature == "floor" else enhanced
+        t = clock()
+        shape = roi_shape(src, shape_opt)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
-        for cand in shape.ranked[: cfg.max_candidates]:
-            cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
-            if cfg.refine:
-                (cu, cv_), (length, _), ang = cand.rect
-                dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
-                c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
-                half = 0.5 * length / s * dvec
-                span = (c_full - half, c_full + half)
-                centre_h = np.array([*c_full, 1.0])
-                fits = _refine_candidate(image_bgr, cand_lines, span, centre_h, s, cfg)
-                cand_lines = np.stack([f.line for f in fits])
-                q = _line_quality(fits, cand_lines)
-                q["width_px"] = float(sum(abs(ln @ centre_h) for ln in cand_lines))
-                if not quality:
-                    quality = q
-                if not _accept(q, cfg):
-                    continue
-                quality = q
-            chosen, lines, segments = cand, cand_lines, cand.segments
-            break
+        chosen, lines, segments, q = _first_accepted(image_bgr, shape.ranked[: cfg.max_candidates], s, cfg)
         timings["refine"] += (clock() - t) * 1e3
+        if chosen is None and shape.sides_skipped and len(shape.ranked) < cfg.max_candidates:
+            # Every Hough-confirmed region failed the silhouette checks: the contour sides of the others, which
+            # rank after them, get the remaining tries.
+            quality = quality or q
+            t = clock()
+            rest = roi_shape(src, shape_opt, all_sides=True).ranked[len(shape.ranked) : cfg.max_candidates]
+            timings["shape"] += (clock() - t) * 1e3
+            t = clock()
+            chosen, lines, segments, q = _first_accepted(image_bgr, rest, s, cfg)
+            timings["refine"] += (clock() - t) * 1e3
+        quality = q if chosen is not None else (quality or q)
         if chosen is not None:
             break
     t = clock()

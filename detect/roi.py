@@ -240,7 +240,9 @@ class ShapeCandidate:
 class ShapeResult:
     """ROI_shape output. present: a candidate passed; best: that candidate; mask: its (H, W) bool region;
     labels: (H, W) int32 cluster per pixel (-1: not clustered); candidates: every tested region (for
-    diagnostics); ranked: the passed ones, best first."""
+    diagnostics); ranked: the passed ones, best first; sides_skipped: hybrid lines only, the contour sides of
+    some regions were not measured because a Hough pair passed (``roi_shape(..., all_sides=True)`` measures
+    them: they rank after every Hough-confirmed candidate)."""
 
     present: bool
     best: ShapeCandidate | None
@@ -248,6 +250,7 @@ class ShapeResult:
     labels: NDArray[np.int32]
     candidates: tuple[ShapeCandidate, ...]
     ranked: tuple[ShapeCandidate, ...] = ()
+    sides_skipped: bool = False
 
 
 # --------------------------------------------------------------------------------------------- ROI_area/color
@@ -976,12 +979,14 @@ def roi_shape(
     roi: NDArray[np.bool_] | None = None,
     *,
     lab: NDArray[np.uint8] | None = None,
+    all_sides: bool = False,
 ) -> ShapeResult:
     """ROI_shape: K-means segmentation, regions, Hough lines and the rectangle test (module doc).
 
     image_bgr: (H, W, 3) uint8, normally pre-processed; roi: optional (H, W) bool restricting the search;
     lab: optional CIELAB of the pre-processed image (``enhance_lab``): the "residual" features then use it
-    instead of converting ``image_bgr``.
+    instead of converting ``image_bgr``. all_sides: with hybrid lines, measure the contour sides of the
+    regions without a Hough pair even when another region has one (see ``ShapeResult.sides_skipped``).
     Returns a :class:`ShapeResult`; ``present`` is the paper's shape-based decision.
     """
     image_bgr = check_bgr(image_bgr)
@@ -1068,7 +1073,8 @@ def roi_shape(
                 candidates.append(cand)
     # Hybrid: a pair confirmed by straight Hough segments ranks before any contour sides (which can include a
     # shadow), so the contour sides of the regions without a Hough pair are measured only when no region has one.
-    if deferred and not any(c.passed for c in candidates):
+    skipped = bool(deferred) and not all_sides and any(c.passed for c in candidates)
+    if deferred and not skipped:
         for crop, origin, area, c, key, index in deferred:
             cand = _test_component(crop, origin, area, c, index, _with_lines(opt, "contour"), (w, h))
             candidates[index] = tested[key] = _clutter_checked(cand, feat.salient, crop, origin, opt)
@@ -1079,7 +1085,7 @@ def roi_shape(
         mask = np.zeros((h, w), bool)
         x0, y0, bw, bh = best.bbox
         _paste(mask, best.region, x0, y0)
-    return ShapeResult(best is not None, best, mask, labels, tuple(candidates), ranked)
+    return ShapeResult(best is not None, best, mask, labels, tuple(candidates), ranked, skipped)
 
 
 def _clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[int, int], width: float) -> float:
