@@ -25,6 +25,7 @@ from detect.roi import RoiOptions, ShapeCandidate, ShapeOptions, quantize_hue, r
 __all__ = [
     "CHROMA_SHAPE",
     "CLOSE_UP_SHAPE",
+    "body_extent_lines",
     "FLOOR_SHAPE",
     "DetectConfig",
     "Detection",
@@ -80,6 +81,14 @@ class DetectConfig:
         an object's silhouette keeps its contrast along its length; the straight boundary of a colour patch on
         a turtle's shell or a ray's fin does not. Simulated pipes that pass the other checks: at most 0.72; the
         real EUVP photos' straight patches that pass them: 0.88-0.93.
+    body_extent, body_level, body_min_move: after the checks, measure the body's extent across the accepted lines
+        on the floor-line residual profile (:func:`body_extent_lines`) and move a line that lies more than
+        ``body_min_move`` widths from it there (a pipe's shadowed half beside its own floor shadow is segmented
+        as one dark band; its lit half alone is another); the mask becomes the band between the final lines.
+        Measured on the simulator: table2 (turbid lake, hard floor shadows) mean mask IoU 0.640 -> 0.703 on
+        seed 0, 0.615 -> 0.685 on seed 1 (not used to choose the parameters); the rocking sequence at 1.5 m,
+        turbid lake: median distance error 13.0 -> 6.8 %, std 205 -> 125 mm; in air: 0.66 % both, std 48 ->
+        36 mm.
     min_width_px: full-resolution pixels between the refined lines below which a detection is "absent": the
         mono distance ``d = r / sin(half-angle)`` (Eq. 2) loses ~10 % per 0.5 px of edge error at 10 px, and
         the straight-sided patches of real reef photos (EUVP, 256 px wide) that pass the shape test are 5-9 px.
@@ -109,6 +118,9 @@ class DetectConfig:
     max_line_angle_deg: float = 8.0
     min_width_px: float = 10.0
     max_contrast_cv: float = 0.8
+    body_extent: bool = True
+    body_level: float = 0.35
+    body_min_move: float = 0.15
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -363,6 +375,15 @@ def _refine_candidate(
     return fits
 
 
+def _span(cand: ShapeCandidate, s: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The two full-resolution ends of a candidate's rectangle on its axis (working-resolution scale ``s``)."""
+    (cu, cv_), (length, _), ang = cand.rect
+    dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+    c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
+    half = 0.5 * length / s * dvec
+    return c_full - half, c_full + half
+
+
 def _first_accepted(
     image: NDArray[np.uint8], cands: tuple[ShapeCandidate, ...], s: float, cfg: DetectConfig
 ) -> tuple[ShapeCandidate | None, NDArray[np.float64] | None, NDArray[np.float64] | None, dict[str, float]]:
@@ -373,12 +394,8 @@ def _first_accepted(
         cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
         if not cfg.refine:
             return cand, cand_lines, cand.segments, {}
-        (cu, cv_), (length, _), ang = cand.rect
-        dvec = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
-        c_full = (np.array([cu, cv_]) + 0.5) / s - 0.5
-        half = 0.5 * length / s * dvec
-        span = (c_full - half, c_full + half)
-        centre_h = np.array([*c_full, 1.0])
+        span = _span(cand, s)
+        centre_h = np.array([*(0.5 * (span[0] + span[1])), 1.0])
         fits = _refine_candidate(image, cand_lines, span, centre_h, s, cfg)
         cand_lines = np.stack([f.line for f in fits])
         q = _line_quality(fits, cand_lines)
@@ -387,6 +404,117 @@ def _first_accepted(
             return cand, cand_lines, cand.segments, q
         first = first or q
     return None, None, None, first
+
+
+def body_extent_lines(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    level: float = 0.35,
+    min_move: float = 0.15,
+    noise_sigmas: float = 4.0,
+    min_snr: float = 3.0,
+) -> NDArray[np.float64] | None:
+    """The target's extent across its two silhouette lines from the floor-line residual (ours).
+
+    Image formation (Akkaynak-Treibitz; in air the veil is 0): a pixel is ``V + s A`` with the veil ``V`` and the
+    albedo-times-transmission ``A`` of the surface, and its illumination ``s``. Beside the target, lit floor,
+    textured floor and the target's cast shadow all lie on the floor's colour line ``V + s A_floor``; the target
+    does not, on its lit and on its shadowed side alike. Colour profiles across the lines (1 px steps, the
+    band and 1.5 widths beyond each line, 24 positions along the central 80 % of ``span``) are taken relative to
+    the floor colour F (median beyond 0.6 widths outside), and the distance e to the line through F along the
+    floor samples' first principal axis is taken, median along the axis. From the inner maximum, the body
+    extends while e exceeds ``level`` of the way from the floor's median e to that maximum (the edges of a step
+    blurred by forward scatter; a shadowed side's e is lower than a lit one's). A line more than ``min_move``
+    widths from its end is moved there, parallel to itself.
+
+    image: (H, W, 3) uint8 BGR, full resolution; lines: (2, 3) with the target on their positive side; span: two
+    (2,) pixels on the target's axis bounding its length (as :func:`refine_line`). Returns the (2, 3) lines,
+    or None when nothing moves or the profile is unclear (maximum under ``min_snr`` x ``noise_sigmas`` robust
+    sigmas of the floor, or an extent under half or over 2.5 times the lines' width).
+    """
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    c = 0.5 * (p0 + p1)
+    n0 = lines[0, :2] if lines[0] @ [*c, 1.0] >= 0 else -lines[0, :2]  # into the target from line 0
+    d = np.array([n0[1], -n0[0]])
+    half = 0.4 * abs(float((p1 - p0) @ d))
+    w0, w1 = abs(float(lines[0] @ [*c, 1.0])), abs(float(lines[1] @ [*c, 1.0]))
+    width = w0 + w1
+    if width < 2.0:
+        return None
+    offs = np.arange(-w0 - 1.5 * width, w1 + 1.5 * width + 0.5, 1.0)
+    base = c[None, :] + np.linspace(-half, half, 24)[:, None] * d[None, :]
+    grid = base[:, None, :] + offs[None, :, None] * n0[None, None, :]
+    prof = cv2.remap(
+        image, grid[..., 0].astype(np.float32), grid[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float64)  # fmt: skip
+    outer = (offs < -w0 - 0.6 * width) | (offs > w1 + 0.6 * width)
+    floor = prof[:, outer].reshape(-1, 3)
+    F = np.median(floor, axis=0)
+    X = floor - F
+    u = np.linalg.eigh(X.T @ X / len(X))[1][:, 2]  # the floor's colour line: its brightness variation
+    r = prof - F
+    e = np.median(np.linalg.norm(r - (r @ u)[..., None] * u, axis=2), axis=0)  # (O,) off the floor line
+    e_floor = float(np.median(e[outer]))
+    sigma = max(1.4826 * float(np.median(np.abs(e[outer] - e_floor))), 0.3)
+    inside = np.flatnonzero((offs > -w0) & (offs < w1))
+    k0 = int(inside[np.argmax(e[inside])])
+    if e[k0] < e_floor + min_snr * noise_sigmas * sigma:
+        return None
+    lvl = e_floor + level * (e[k0] - e_floor)
+
+    def end(step: int) -> float:
+        j = k0
+        while 0 <= j + step < len(e) and e[j + step] > lvl:
+            j += step
+        if not 0 <= j + step < len(e):
+            return float(offs[j])
+        t = (e[j] - lvl) / (e[j] - e[j + step])  # > 0: e[j] > lvl >= e[j + step]
+        return float(offs[j] + t * (offs[j + step] - offs[j]))
+
+    a, b = end(-1), end(1)
+    if not 0.5 * width <= b - a <= 2.5 * width:
+        return None
+    moved = (abs(a + w0) > min_move * width, abs(b - w1) > min_move * width)
+    if not any(moved):
+        return None
+    out = np.array(lines, dtype=np.float64)
+    for k, (o, mv) in enumerate(zip((a, b), moved, strict=True)):
+        if mv:
+            p = c + o * n0
+            out[k, 2] = -(out[k, :2] @ p)
+    return out
+
+
+def _band_mask(lines: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np.bool_]:
+    """(H, W) bool band between two lines (target on their positive side, 1 px slack) over the axial extent of
+    ``mask`` (computed in the box of the band's four corners only)."""
+    bx, by, bw, bh = cv2.boundingRect(mask.view(np.uint8))
+    vs, us = np.nonzero(mask[by : by + bh, bx : bx + bw])
+    d = np.array([lines[0, 1], -lines[0, 0]])
+    along = (us + bx) * d[0] + (vs + by) * d[1]
+    a0, a1 = float(along.min()), float(along.max())
+    corners = []
+    for ln in lines:  # where each line meets the two axial limits (d . p = a)
+        M = np.array([ln[:2], d])
+        for a in (a0, a1):
+            corners.append(np.linalg.solve(M, [-ln[2], a]))
+    C = np.array(corners)
+    H, W = mask.shape
+    u0, v0 = (max(int(np.floor(v)) - 2, 0) for v in C.min(axis=0))
+    u1, v1 = (int(np.ceil(v)) + 3 for v in C.max(axis=0))
+    u1, v1 = min(u1, W), min(v1, H)
+    out = np.zeros((H, W), bool)
+    if u1 <= u0 or v1 <= v0:
+        return out
+    vg, ug = np.mgrid[v0:v1, u0:u1]
+    axial = ug * d[0] + vg * d[1]
+    band = (axial >= a0) & (axial <= a1)
+    for ln in lines:
+        band &= ln[0] * ug + ln[1] * vg + ln[2] >= -1.0
+    out[v0:v1, u0:u1] = band
+    return out
 
 
 def _line_quality(fits: list[LineFit], lines: NDArray[np.float64]) -> dict[str, float]:
@@ -515,6 +643,12 @@ def detect(image_bgr: NDArray[np.uint8], config: DetectConfig | None = None) -> 
     t = clock()
     if chosen is not None:
         mask = _full_mask(chosen.region, chosen.bbox[:2], s, (W, H), lines if cfg.refine else None)
+        if cfg.refine and cfg.body_extent and mask.any():
+            body = body_extent_lines(image_bgr, lines, _span(chosen, s), cfg.body_level, cfg.body_min_move)
+            quality["body_moved"] = 0.0 if body is None else 1.0
+            if body is not None:
+                lines = body
+                mask = _band_mask(lines, mask)
         if mask.any():
             x, y, bw, bh = cv2.boundingRect(mask.view(np.uint8))
             bbox = (int(x), int(y), int(bw), int(bh))

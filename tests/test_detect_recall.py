@@ -175,7 +175,22 @@ def test_floor_line_features_segment_the_pipe_without_its_cast_shadow() -> None:
     # the floor's colour line (lit, textured and shadowed floor alike) only the pipe remains.
     from detect.pipeline import FLOOR_SHAPE
 
-    floor_only = replace(DetectConfig(), shape=FLOOR_SHAPE, fallback_shapes=())
+    floor_only = replace(DetectConfig(), shape=FLOOR_SHAPE, fallback_shapes=(), body_extent=False)
+    regions_only = replace(DetectConfig(), body_extent=False)
     for image, mask, _ in _table2_frames((5, 13, 154)):
-        assert _iou(detect(image).mask, mask) < 0.45  # 0.24-0.36
+        assert _iou(detect(image, regions_only).mask, mask) < 0.45  # 0.24-0.36
         assert _iou(detect(image, floor_only).mask, mask) > 0.7  # 0.73-0.80
+
+
+def test_body_extent_moves_lines_off_the_shadow_onto_the_pipe() -> None:
+    # The same kind of frames: the accepted region is the pipe's shadowed half with its floor shadow (or one
+    # half); the floor-line residual profile across it shows where the body ends, and the lines move there.
+    regions_only = replace(DetectConfig(), body_extent=False)
+    for image, mask, lines in _table2_frames((5, 13, 81)):
+        before, after = detect(image, regions_only), detect(image)
+        assert after.present and after.quality["body_moved"] == 1.0
+        assert _iou(before.mask, mask) < 0.4  # 0.25-0.36
+        assert _iou(after.mask, mask) > 0.7  # 0.75-0.91
+        off_before = max(_line_offset_px(before.lines, ln, mask) for ln in lines)
+        off_after = max(_line_offset_px(after.lines, ln, mask) for ln in lines)
+        assert off_after < 0.6 * off_before  # 17-28 px -> 4-11 px
