@@ -82,13 +82,14 @@ class DetectConfig:
         a turtle's shell or a ray's fin does not. Simulated pipes that pass the other checks: at most 0.72; the
         real EUVP photos' straight patches that pass them: 0.88-0.93.
     body_extent, body_level, body_min_move: after the checks, measure the body's extent across the accepted lines
-        on the floor-line residual profile (:func:`body_extent_lines`) and move a line that lies more than
-        ``body_min_move`` widths from it there (a pipe's shadowed half beside its own floor shadow is segmented
-        as one dark band; its lit half alone is another); the mask becomes the band between the final lines.
-        Measured on the simulator: table2 (turbid lake, hard floor shadows) mean mask IoU 0.640 -> 0.703 on
-        seed 0, 0.615 -> 0.685 on seed 1 (not used to choose the parameters); the rocking sequence at 1.5 m,
-        turbid lake: median distance error 13.0 -> 6.8 %, std 205 -> 125 mm; in air: 0.66 % both, std 48 ->
-        36 mm.
+        on the floor-line residual profile (:func:`body_extent_lines`) and move a line whose end lies more than
+        ``body_min_move`` widths from it (a pipe's shadowed half beside its own floor shadow is segmented as
+        one dark band, its lit half alone as another; under 5 % of the width the sub-pixel edge is kept); the
+        mask becomes the band between the final lines. Measured on the simulator (level and move chosen on
+        seed-0 table2 and the rocking sequences): table2 (turbid lake, hard floor shadows) mean mask IoU
+        0.640 -> 0.724 on seed 0, 0.615 -> 0.703 on seed 1; rocking sequence at 1.5 m in the turbid lake:
+        1491 +- 205 -> 1554 +- 28 mm (median error 13.0 -> 3.3 %); in air: 1477 +- 48 -> 1492 +- 12 mm
+        (median error 0.66 % both).
     min_width_px: full-resolution pixels between the refined lines below which a detection is "absent": the
         mono distance ``d = r / sin(half-angle)`` (Eq. 2) loses ~10 % per 0.5 px of edge error at 10 px, and
         the straight-sided patches of real reef photos (EUVP, 256 px wide) that pass the shape test are 5-9 px.
@@ -120,7 +121,7 @@ class DetectConfig:
     max_contrast_cv: float = 0.8
     body_extent: bool = True
     body_level: float = 0.35
-    body_min_move: float = 0.15
+    body_min_move: float = 0.05
     radius: float | None = None
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
@@ -426,7 +427,7 @@ def body_extent_lines(
     floor samples' first principal axis is taken, median along the axis. From the inner maximum, the body
     extends while e exceeds ``level`` of the way from the floor's median e to that maximum (the edges of a step
     blurred by forward scatter; a shadowed side's e is lower than a lit one's). A line more than ``min_move``
-    widths from its end is moved there, parallel to itself.
+    widths from its end is moved there: through that end measured in four runs along the axis.
 
     image: (H, W, 3) uint8 BGR, full resolution; lines: (2, 3) with the target on their positive side; span: two
     (2,) pixels on the target's axis bounding its length (as :func:`refine_line`). Returns the (2, 3) lines,
@@ -455,7 +456,8 @@ def body_extent_lines(
     X = floor - F
     u = np.linalg.eigh(X.T @ X / len(X))[1][:, 2]  # the floor's colour line: its brightness variation
     r = prof - F
-    e = np.median(np.linalg.norm(r - (r @ u)[..., None] * u, axis=2), axis=0)  # (O,) off the floor line
+    e_all = np.linalg.norm(r - (r @ u)[..., None] * u, axis=2)  # (S, O) off the floor line
+    e = np.median(e_all, axis=0)
     e_floor = float(np.median(e[outer]))
     sigma = max(1.4826 * float(np.median(np.abs(e[outer] - e_floor))), 0.3)
     inside = np.flatnonzero((offs > -w0) & (offs < w1))
@@ -464,7 +466,7 @@ def body_extent_lines(
         return None
     lvl = e_floor + level * (e[k0] - e_floor)
 
-    def end(step: int) -> float:
+    def end(e: NDArray[np.float64], step: int) -> float:
         j = k0
         while 0 <= j + step < len(e) and e[j + step] > lvl:
             j += step
@@ -473,17 +475,26 @@ def body_extent_lines(
         t = (e[j] - lvl) / (e[j] - e[j + step])  # > 0: e[j] > lvl >= e[j + step]
         return float(offs[j] + t * (offs[j + step] - offs[j]))
 
-    a, b = end(-1), end(1)
+    a, b = end(e, -1), end(e, 1)
     if not 0.5 * width <= b - a <= 2.5 * width:
         return None
     moved = (abs(a + w0) > min_move * width, abs(b - w1) > min_move * width)
     if not any(moved):
         return None
     out = np.array(lines, dtype=np.float64)
-    for k, (o, mv) in enumerate(zip((a, b), moved, strict=True)):
-        if mv:
-            p = c + o * n0
-            out[k, 2] = -(out[k, :2] @ p)
+    # A moved end is measured in four runs along the axis and a line fitted through them: perspective makes a
+    # pipe's sides converge, so the old line's direction is not kept.
+    along = np.linspace(-half, half, 24)
+    runs = np.array_split(np.arange(24), 4)
+    for k, (mv, step) in enumerate(zip(moved, (-1, 1), strict=True)):
+        if not mv:
+            continue
+        pts = np.array([c + along[g].mean() * d + end(np.median(e_all[g], axis=0), step) * n0 for g in runs])
+        vx, vy, px, py = cv2.fitLine(pts.astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
+        nk = np.array([-vy, vx], dtype=np.float64) / np.hypot(vx, vy)
+        if nk @ out[k, :2] < 0:
+            nk = -nk
+        out[k] = [nk[0], nk[1], -(nk @ [px, py])]
     return out
 
 

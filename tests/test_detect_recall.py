@@ -161,10 +161,11 @@ def _line_offset_px(found: np.ndarray, true: np.ndarray, mask: np.ndarray) -> fl
 def test_chroma_pass_finds_gray_pipes_the_lightness_passes_split() -> None:
     # Gray pipes of table2 (turbid lake, 1.8-3 m) whose lightness residual is split by the terminator into a lit
     # and a shadowed strip: the first two passes find no straight-sided region, the chroma pass the whole body.
-    without = replace(DetectConfig(), fallback_shapes=DetectConfig().fallback_shapes[:-1])
+    passes = replace(DetectConfig(), body_extent=False)  # the chroma pass's own lines
+    without = replace(passes, fallback_shapes=passes.fallback_shapes[:-1])
     for image, mask, lines in _table2_frames((127, 148, 280, 734)):
         assert not detect(image, without).present
-        det = detect(image)
+        det = detect(image, passes)
         assert det.present
         assert _iou(det.mask, mask) > 0.65  # 0.70-0.92 on these frames
         assert max(_line_offset_px(det.lines, ln, mask) for ln in lines) < 4.0
