@@ -85,11 +85,11 @@ class DetectConfig:
         on the floor-line residual profile (:func:`body_extent_lines`) and move a line whose end lies more than
         ``body_min_move`` widths from it (a pipe's shadowed half beside its own floor shadow is segmented as
         one dark band, its lit half alone as another; under 5 % of the width the sub-pixel edge is kept); the
-        mask becomes the band between the final lines. Measured on the simulator (level and move chosen on
-        seed-0 table2 and the rocking sequences): table2 (turbid lake, hard floor shadows) mean mask IoU
-        0.640 -> 0.724 on seed 0, 0.615 -> 0.703 on seed 1; rocking sequence at 1.5 m in the turbid lake:
-        1491 +- 205 -> 1554 +- 28 mm (median error 13.0 -> 3.3 %); in air: 1477 +- 48 -> 1492 +- 12 mm
-        (median error 0.66 % both).
+        mask becomes the band between the final lines. Measured on the simulator (parameters chosen on the
+        seed-0 table2, the rocking sequences and the lab cell's wrist views): table2 (turbid lake, hard floor
+        shadows) mean mask IoU 0.640 -> 0.708 on seed 0, 0.615 -> 0.690 on seed 1; table2 mono distance median
+        error 21.5 -> 18.6 %; rocking sequence at 1.5 m in the turbid lake 1491 +- 205 -> 1554 +- 28 mm (median
+        error 13.0 -> 3.3 %), in air 1477 +- 48 -> 1492 +- 12 mm (0.66 % both); 15/15 demo trials either way.
     min_width_px: full-resolution pixels between the refined lines below which a detection is "absent": the
         mono distance ``d = r / sin(half-angle)`` (Eq. 2) loses ~10 % per 0.5 px of edge error at 10 px, and
         the straight-sided patches of real reef photos (EUVP, 256 px wide) that pass the shape test are 5-9 px.
@@ -427,7 +427,9 @@ def body_extent_lines(
     floor samples' first principal axis is taken, median along the axis. From the inner maximum, the body
     extends while e exceeds ``level`` of the way from the floor's median e to that maximum (the edges of a step
     blurred by forward scatter; a shadowed side's e is lower than a lit one's). A line more than ``min_move``
-    widths from its end is moved there: through that end measured in four runs along the axis.
+    widths from its end is moved there: through that end measured in four runs along the axis. Inwards only
+    over floor-like colours (median e under 0.6 ``level`` of the range: a cast shadow, not the pipe's own
+    shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it).
 
     image: (H, W, 3) uint8 BGR, full resolution; lines: (2, 3) with the target on their positive side; span: two
     (2,) pixels on the target's axis bounding its length (as :func:`refine_line`). Returns the (2, 3) lines,
@@ -478,7 +480,15 @@ def body_extent_lines(
     a, b = end(e, -1), end(e, 1)
     if not 0.5 * width <= b - a <= 2.5 * width:
         return None
-    moved = (abs(a + w0) > min_move * width, abs(b - w1) > min_move * width)
+    moved = [abs(a + w0) > min_move * width, abs(b - w1) > min_move * width]
+    # A line moves inwards only over floor-like colours (a cast shadow, the background): a pipe's own shadowed
+    # side is darker, so less far off the floor line, than its lit side, but not floor-like.
+    cut_level = e_floor + 0.6 * level * (e[k0] - e_floor)
+    for k, (new_end, old_end) in enumerate(((a, -w0), (b, w1))):
+        inwards = (new_end > old_end) if k == 0 else (new_end < old_end)
+        if moved[k] and inwards:
+            cut = (offs >= min(new_end, old_end)) & (offs <= max(new_end, old_end))
+            moved[k] = bool(np.any(cut)) and float(np.median(e[cut])) <= cut_level
     if not any(moved):
         return None
     out = np.array(lines, dtype=np.float64)
