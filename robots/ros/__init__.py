@@ -1,6 +1,6 @@
 """ROS 2 interchange without ROS: message conversion (tf, CameraInfo, Image, JointState), rosbag2/MCAP bags, a
-small tf buffer, and the naming rules of ROS tools. Needs the optional ``rosbags`` package (``pip install
-seagrasp[ros]``).
+small tf buffer, and (from :mod:`robots.ros_names`) the naming rules of ROS tools. Needs the optional ``rosbags``
+package (``pip install seagrasp[ros]``).
 
 Conventions as everywhere (README, "Conventions"): a ``TransformStamped`` from ``a`` to ``b`` is our ``T_a_b``;
 quaternions x y z w; stamps are integer nanoseconds.
@@ -22,8 +22,8 @@ from robots.ros._messages import (
     transform_msg,
     typestore,
 )
-from robots.ros._names import UR_JOINT_NAMES, RosNames, check_camera_name, check_frame_id, optical_frame
 from robots.ros._tf import TfBuffer
+from robots.ros_names import UR_JOINT_NAMES, RosNames, check_camera_name, check_frame_id, optical_frame
 
 __all__ = [
     "UR_JOINT_NAMES",

@@ -1,5 +1,8 @@
 """ROS names: the topics and frames a UR lab uses, and the rules ROS tools apply to camera and frame names.
 
+Plain Python (no ``rosbags``), so the calibration outputs check their names without the ``ros`` extra;
+:mod:`robots.ros` re-exports it.
+
 Defaults follow REP 103 (x forward, y left, z up; camera optical frames x right, y down, z forward, named
 ``*_optical_frame``), REP 105 and the names ur_robot_driver publishes (``/joint_states`` with
 ``shoulder_pan_joint`` ... ``wrist_3_joint``, frames ``base_link`` and ``tool0``). ``camera_info_manager`` accepts
