@@ -420,8 +420,8 @@ def save_stereo_camera_info(
     rect = rectify_stereo(stereo, alpha)
     d = Path(directory)
     return (
-        save_camera_info(d / "left.yaml", stereo.left, f"{name}/left", rect.R1, rect.P1),
-        save_camera_info(d / "right.yaml", stereo.right, f"{name}/right", rect.R2, rect.P2),
+        save_camera_info(d / "left.yaml", stereo.left, f"{name}_left", rect.R1, rect.P1),
+        save_camera_info(d / "right.yaml", stereo.right, f"{name}_right", rect.R2, rect.P2),
     )
 
 

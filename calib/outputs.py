@@ -1,28 +1,47 @@
 """The files a calibration leaves behind: ``handeye.yaml`` with its residual plot, the eye-to-hand ``T_base_cam``
-(``eye_to_hand.yaml`` by default) with its residual plot, and ``registration.yaml``.
+(``eye_to_hand.yaml`` by default) with its residual plot, and ``registration.yaml``; and for a ROS 2 system an
+easy_handeye2 ``.calib`` file and a launch file that publishes the calibration as static transforms.
 
 Poses are written by :func:`robots.io.save_pose_yaml` (parent and child frame names, translation m,
-quaternion x y z w) with the solver's figures of merit beside them.
+quaternion x y z w) with the solver's figures of merit beside them; every YAML here is also OpenCV
+``FileStorage`` YAML (:func:`robots.io.dump_yaml`).
+
+The ROS files: easy_handeye2 keeps a calibration in ``~/.ros2/easy_handeye2/calibrations/<name>.calib``, YAML of its
+``HandeyeCalibration`` message: ``parameters`` (``name``, ``calibration_type`` ``eye_in_hand`` | ``eye_on_base``,
+``robot_base_frame``, ``robot_effector_frame``, ``tracking_base_frame``: the camera, ``tracking_marker_frame``: the
+board) and ``transform`` (``translation`` m, ``rotation`` quaternion x y z w) from the effector (eye-in-hand) or the
+robot base (eye-on-base) to the camera. The launch file starts one tf2_ros ``static_transform_publisher`` per
+transform with its named flags (``--x --y --z --qx --qy --qz --qw --frame-id --child-frame-id``; ROS 2 Humble and
+later).
 """
 
 from __future__ import annotations
 
 import os
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
+from numpy.typing import ArrayLike
 
 from calib.handeye import EyeToHandResult, HandEyeResult
 from calib.registration import RegistrationResult
-from robots.io import atomic_save_figure, pose_to_dict, save_pose_yaml
+from robots.frames import as_T, translation_quat_xyzw
+from robots.io import atomic_save_figure, atomic_write_text, dump_yaml, pose_to_dict, save_pose_yaml
+from robots.ros_names import check_camera_name, check_frame_id
 
 __all__ = [
+    "STATIC_TF_FLAGS",
     "plot_handeye_residuals",
+    "static_tf_arguments",
+    "write_easy_handeye2_calib",
+    "write_static_tf_launch",
     "write_eye_to_hand_outputs",
     "write_handeye_outputs",
     "write_registration_outputs",
+    "write_ros_exports",
 ]
 
 
@@ -121,3 +140,126 @@ def write_registration_outputs(
         **(extra or {}),
     )
     return {"yaml": y}
+
+
+CALIBRATION_TYPES = ("eye_in_hand", "eye_on_base")
+"""easy_handeye2's calibration types."""
+
+STATIC_TF_FLAGS = ("--x", "--y", "--z", "--qx", "--qy", "--qz", "--qw", "--frame-id", "--child-frame-id")
+"""The tf2_ros ``static_transform_publisher`` flags we pass (translation m, quaternion x y z w, parent, child)."""
+
+
+def write_easy_handeye2_calib(
+    path: str | os.PathLike,
+    T_parent_camera: ArrayLike,
+    *,
+    name: str,
+    calibration_type: str = "eye_in_hand",
+    robot_base_frame: str = "base_link",
+    robot_effector_frame: str = "tool0",
+    tracking_base_frame: str = "wrist_optical_frame",
+    tracking_marker_frame: str = "board",
+) -> Path:
+    """An easy_handeye2 ``.calib`` file (module docstring) holding ``T_parent_camera`` (4, 4): ``T_tool0_cam`` for
+    ``eye_in_hand``, ``T_base_cam`` for ``eye_on_base``. ``name`` is the calibration's name (letters, digits,
+    ``_``: easy_handeye2 makes it the file and namespace name). Written atomically; ``ValueError`` for a bad
+    name, frame or type."""
+    check_camera_name(name)
+    if calibration_type not in CALIBRATION_TYPES:
+        raise ValueError(f"calibration_type {calibration_type!r}: {' or '.join(CALIBRATION_TYPES)}")
+    frames = {"robot_base_frame": robot_base_frame, "robot_effector_frame": robot_effector_frame,
+              "tracking_base_frame": tracking_base_frame, "tracking_marker_frame": tracking_marker_frame}  # fmt: skip
+    for what, f in frames.items():
+        check_frame_id(f, what)
+    t, q = translation_quat_xyzw(as_T(T_parent_camera, "T_parent_camera"))
+    doc = {
+        "parameters": {"name": name, "calibration_type": calibration_type, **frames},
+        "transform": {
+            "translation": {"x": float(t[0]), "y": float(t[1]), "z": float(t[2])},
+            "rotation": {"x": float(q[0]), "y": float(q[1]), "z": float(q[2]), "w": float(q[3])},
+        },
+    }
+    return atomic_write_text(path, dump_yaml(doc, flow_leaves=False))  # block style, as easy_handeye2 writes it
+
+
+def static_tf_arguments(T_parent_child: ArrayLike, parent: str, child: str) -> list[str]:
+    """The ``static_transform_publisher`` arguments publishing ``T_parent_child`` (4, 4): translation m and
+    quaternion x y z w (``repr`` of the floats: exact), then ``--frame-id parent --child-frame-id child``."""
+    check_frame_id(parent, "parent frame")
+    check_frame_id(child, "child frame")
+    t, q = translation_quat_xyzw(as_T(T_parent_child, "T_parent_child"))
+    values = [repr(float(v)) for v in (*t, *q)] + [parent, child]
+    return [x for flag, v in zip(STATIC_TF_FLAGS, values, strict=True) for x in (flag, v)]
+
+
+def write_static_tf_launch(
+    path: str | os.PathLike, transforms: Sequence[tuple[ArrayLike, str, str]], *, source: str = "seagrasp"
+) -> Path:
+    """A ROS 2 Python launch file (``ros2 launch <path>``) with one tf2_ros ``static_transform_publisher`` per
+    ``(T_parent_child, parent, child)``; ``source`` is said in its docstring. Written atomically."""
+    if not transforms:
+        raise ValueError("transforms: give at least one (T_parent_child, parent, child)")
+    nodes = []
+    for T, parent, child in transforms:
+        args = static_tf_arguments(T, parent, child)
+        node_name = f"static_tf_{parent}_to_{child}".replace("/", "_")
+        pairs = ",\n".join(f"                {args[i]!r}, {args[i + 1]!r}" for i in range(0, len(args), 2))
+        nodes.append(
+            "        Node(\n"
+            "            package='tf2_ros',\n"
+            "            executable='static_transform_publisher',\n"
+            f"            name={node_name!r},\n"
+            "            arguments=[\n"
+            f"{pairs},\n"
+            "            ],\n"
+            "        ),"
+        )
+    text = (
+        f'"""Static transforms of the cell calibrated by {source}: ros2 launch <this file>.\n\n'
+        "Each transform maps points in the child frame to the parent frame (translation m, quaternion x y z w).\n"
+        '"""\n\n'
+        "from launch import LaunchDescription\n"
+        "from launch_ros.actions import Node\n\n\n"
+        "def generate_launch_description():\n"
+        "    return LaunchDescription([\n" + "\n".join(nodes) + "\n    ])\n"
+    )
+    return atomic_write_text(path, text)
+
+
+def write_ros_exports(
+    out_dir: str | os.PathLike,
+    *,
+    T_flange_cam: ArrayLike | None = None,
+    T_base_stereo: ArrayLike | None = None,
+    name: str = "seagrasp",
+    base_frame: str = "base_link",
+    flange_frame: str = "tool0",
+    wrist_frame: str = "wrist_optical_frame",
+    stereo_frame: str = "stereo_left_optical_frame",
+    board_frame: str = "board",
+) -> dict[str, Path]:
+    """The ROS files of a cell's calibration in ``out_dir``: ``<name>_eye_in_hand.calib`` (from ``T_flange_cam``),
+    ``<name>_stereo_eye_on_base.calib`` (from ``T_base_stereo``) and ``<name>_static_tf.launch.py`` publishing
+    both (``flange_frame`` -> ``wrist_frame``, ``base_frame`` -> ``stereo_frame``). Returns name -> path
+    (``eye_in_hand``, ``eye_on_base``, ``launch``) for what was given."""
+    d = Path(out_dir)
+    out: dict[str, Path] = {}
+    tfs: list[tuple[ArrayLike, str, str]] = []
+    if T_flange_cam is not None:
+        out["eye_in_hand"] = write_easy_handeye2_calib(
+            d / f"{name}_eye_in_hand.calib", T_flange_cam, name=f"{name}_eye_in_hand", calibration_type="eye_in_hand",
+            robot_base_frame=base_frame, robot_effector_frame=flange_frame, tracking_base_frame=wrist_frame,
+            tracking_marker_frame=board_frame,
+        )  # fmt: skip
+        tfs.append((T_flange_cam, flange_frame, wrist_frame))
+    if T_base_stereo is not None:
+        out["eye_on_base"] = write_easy_handeye2_calib(
+            d / f"{name}_stereo_eye_on_base.calib", T_base_stereo, name=f"{name}_stereo_eye_on_base",
+            calibration_type="eye_on_base", robot_base_frame=base_frame, robot_effector_frame=flange_frame,
+            tracking_base_frame=stereo_frame, tracking_marker_frame=board_frame,
+        )  # fmt: skip
+        tfs.append((T_base_stereo, base_frame, stereo_frame))
+    if not tfs:
+        raise ValueError("give T_flange_cam and/or T_base_stereo (a hand-eye or registration result)")
+    out["launch"] = write_static_tf_launch(d / f"{name}_static_tf.launch.py", tfs, source=name)
+    return out

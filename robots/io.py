@@ -10,7 +10,11 @@ Pose files (hand-eye, registration) look like::
     rotation: {x: 0.0, y: 0.0, z: 0.7071, w: 0.7071}
     ...extra keys (method, residuals, date)...
 
-The layout follows easy_handeye / ROS ``geometry_msgs/Transform``, with the quaternion order spelled out.
+The translation and rotation follow ROS ``geometry_msgs/Transform``, with the quaternion order spelled out
+(easy_handeye2's own ``.calib`` layout is written by :func:`calib.outputs.write_easy_handeye2_calib`).
+
+Every YAML we write is also OpenCV ``FileStorage`` YAML (:func:`dump_yaml`): block sequences indented under their
+key, leaf lists in flow style, no line folding, so ``cv2.FileStorage`` and :func:`read_filestorage` read it.
 """
 
 from __future__ import annotations
@@ -39,6 +43,7 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_png",
     "atomic_write_text",
+    "dump_yaml",
     "intrinsics_from_dict",
     "intrinsics_to_dict",
     "load_pose_yaml",
@@ -192,7 +197,28 @@ def save_pose_yaml(
         f"# T_{parent_frame}_{child_frame}: maps points in '{child_frame}' to '{parent_frame}'.\n"
         "# translation in metres; rotation is a unit quaternion ordered x y z w.\n"
     )
-    return atomic_write_text(path, header + yaml.safe_dump(doc, sort_keys=False))
+    return atomic_write_text(path, header + dump_yaml(doc))
+
+
+class _FileStorageDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper with sequences indented under their key (``cv2.FileStorage`` refuses the indentless
+    ``key:\n- item`` PyYAML writes by default: "Incorrect indentation")."""
+
+    def increase_indent(self, flow: bool = False, indentless: bool = False) -> None:
+        return super().increase_indent(flow, False)
+
+
+def dump_yaml(doc: Mapping[str, Any], *, flow_leaves: bool = True) -> str:
+    """``doc`` (plain types, see :func:`to_plain`) as YAML that both PyYAML and OpenCV ``FileStorage`` parse.
+
+    Mappings in block style (with ``flow_leaves``, leaf lists and mappings in flow style: ``[1.0, 2.0]``,
+    ``{x: 0.1, y: 0.2}``), sequences indented under their key, and strings never folded over lines (``FileStorage``
+    cannot read a multi-line quoted scalar). Key order kept.
+    """
+    return yaml.dump(
+        dict(doc), Dumper=_FileStorageDumper, sort_keys=False, default_flow_style=None if flow_leaves else False,
+        width=float("inf"), allow_unicode=True,
+    )  # fmt: skip
 
 
 def load_pose_yaml(path: str | os.PathLike) -> PoseFile:
@@ -214,13 +240,17 @@ def _node_value(node: cv2.FileNode) -> Any:
     if node.isNone():
         return None
     if node.isMap():
-        if node.keys() and set(node.keys()) >= {"rows", "cols", "data"} and node.mat() is not None:
-            return np.asarray(node.mat(), dtype=np.float64)
-        m = node.mat()
-        if m is not None:
-            return np.asarray(m, dtype=np.float64)
         names = node.keys()  # a FileNode is not iterable
-        return {k: _node_value(node.getNode(k)) for k in names}
+        if {"rows", "cols", "dt", "data"} <= set(names):  # an !!opencv-matrix
+            return np.asarray(node.mat(), dtype=np.float64)
+        out = {k: _node_value(node.getNode(k)) for k in names}
+        if {"rows", "cols", "data"} <= set(out) and isinstance(out["data"], list):
+            # a ROS camera_info matrix ({rows, cols, data} without OpenCV's dt): node.mat() asserts on it
+            try:
+                return np.asarray(out["data"], dtype=np.float64).reshape(int(out["rows"]), int(out["cols"]))
+            except (TypeError, ValueError):
+                return out
+        return out
     if node.isSeq():
         return [_node_value(node.at(i)) for i in range(node.size())]
     if node.isString():
