@@ -53,7 +53,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--calibration-dir", type=Path, default=None,
                    help="holds handeye.yaml, registration.yaml, wrist.yaml, stereo/ (default: calibrate)")  # fmt: skip
     p.add_argument("--no-record", action="store_true", help="do not write images and JSON lines")
-    p.add_argument("--replay", type=Path, default=None, help="replay a recorded folder offline instead of running")
+    p.add_argument("--replay", type=Path, default=None,
+                   help="replay a recorded folder (or a bag of export_ros.py trials) offline instead of running")
     p.add_argument("--view", choices=("first", "final"), default="final", help="replay: which wrist view")
     p.add_argument("--bisector", action="store_true", help="replay: Δθ from the image bisector, without K")
     p.add_argument("--work-width", type=int, default=None, help="replay: detector processing width (px)")
@@ -61,6 +62,18 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _replay(args: argparse.Namespace) -> int:
+    if (args.replay / "metadata.yaml").is_file():  # a rosbag2 bag (export_ros.py trials): unpack it, then replay
+        import tempfile
+
+        from approach.ros_trials import import_trials_bag
+
+        with tempfile.TemporaryDirectory() as tmp:
+            import_trials_bag(args.replay, Path(tmp) / "run")
+            return _replay_dir(args, Path(tmp) / "run")
+    return _replay_dir(args, args.replay)
+
+
+def _replay_dir(args: argparse.Namespace, run_dir: Path) -> int:
     from dataclasses import replace
 
     from approach.trials import replay_trials
@@ -71,7 +84,7 @@ def _replay(args: argparse.Namespace) -> int:
     if args.work_width is not None:
         detect_options = replace(DetectOptions(), work_width=args.work_width)
     rep = replay_trials(
-        args.replay, detect_options=detect_options, use_K=not args.bisector, view=0 if args.view == "first" else -1
+        run_dir, detect_options=detect_options, use_K=not args.bisector, view=0 if args.view == "first" else -1
     )
     print("| trial | recorded Δθ (deg) | replayed Δθ (deg) |\n| --- | --- | --- |")
     for k, (a, b) in enumerate(zip(rep.recorded_deg, rep.delta_theta_deg, strict=True)):

@@ -14,9 +14,10 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rosbags.highlevel import AnyReader
 from rosbags.interfaces import Qos, QosDurability, QosHistory, QosLiveliness, QosReliability, QosTime
-from rosbags.rosbag2 import StoragePlugin, Writer
+from rosbags.rosbag2 import Reader, StoragePlugin, Writer
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
 
 from robots.ros._messages import typestore
 
@@ -100,8 +101,23 @@ def _bag_dir(path: str | os.PathLike) -> Path:
 
 def bag_topics(path: str | os.PathLike) -> dict[str, tuple[str, int]]:
     """Topic -> (message type, message count) of a bag."""
-    with AnyReader([_bag_dir(path)], default_typestore=typestore()) as r:
+    with Reader(_bag_dir(path)) as r:
         return {c.topic: (c.msgtype, c.msgcount) for c in r.connections}
+
+
+def _store_for(connections: Sequence[Any]) -> Typestore:
+    """Our typestore, plus the types a bag defines itself (a lab's own messages, from their recorded ``.msg``
+    definitions) when it has any we lack."""
+    base = typestore()
+    extra: dict[str, Any] = {}
+    for c in connections:
+        if c.msgtype not in base.types and c.msgdef and c.msgdef.data:
+            extra.update(get_types_from_msg(c.msgdef.data, c.msgtype))
+    if not extra:
+        return base
+    store = get_typestore(Stores.ROS2_HUMBLE)  # a fresh one: a bag's types must not change the shared store
+    store.register(extra)
+    return store
 
 
 def read_bag(path: str | os.PathLike, topics: Sequence[str] | None = None) -> Iterator[BagMessage]:
@@ -109,7 +125,9 @@ def read_bag(path: str | os.PathLike, topics: Sequence[str] | None = None) -> It
 
     Types the bag defines itself (its recorded message definitions) are read as well as the standard ones.
     """
-    with AnyReader([_bag_dir(path)], default_typestore=typestore()) as r:
+    # rosbags' Reader, not its AnyReader: AnyReader takes a directory named *.bag for a ROS 1 bag file.
+    with Reader(_bag_dir(path)) as r:
         conns = [c for c in r.connections if topics is None or c.topic in topics]
+        store = _store_for(conns)
         for conn, t, raw in r.messages(connections=conns):
-            yield BagMessage(conn.topic, conn.msgtype, int(t), r.deserialize(raw, conn.msgtype))
+            yield BagMessage(conn.topic, conn.msgtype, int(t), store.deserialize_cdr(raw, conn.msgtype))
