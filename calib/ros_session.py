@@ -31,6 +31,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+from tqdm import tqdm
 
 from calib.board import Board, BoardNotFoundError, board_from_dict, board_to_dict
 from calib.capture import measure_board_pose
@@ -224,13 +225,15 @@ def import_handeye_bag(
     model: ArmModel | None = None,
     options: BagImportOptions = _DEFAULT_IMPORT,
     meta: Mapping[str, Any] | None = None,
+    progress: bool = False,
 ) -> tuple[Session, BagImportStats]:
     """An eye-in-hand session in the new ``directory`` from a ROS 2 recording ``bag`` (module docstring).
 
     ``board``: the calibration board (default: the one a bag written by :func:`export_session_bag` names);
     ``intrinsics``: the camera's (default: the bag's ``camera_info`` on ``names.camera_info_topic("wrist")``);
     ``model``: the arm's kinematics, used when the bag has ``/joint_states`` but no ``tf`` from
-    ``names.base_frame`` to ``names.flange_frame``. ``meta``: more metadata for the session.
+    ``names.base_frame`` to ``names.flange_frame``. ``meta``: more metadata for the session; ``progress``: a
+    progress bar over the images.
 
     Raises
     ------
@@ -283,7 +286,7 @@ def import_handeye_bag(
     })  # fmt: skip
     moving = repeated = no_pose = detected = 0
     last: np.ndarray | None = None
-    for t, msg in sorted(images, key=lambda x: x[0]):
+    for t, msg in tqdm(sorted(images, key=lambda x: x[0]), desc="images", disable=not progress):
         speed = _speed(t, js_t, js, names, window)
         if speed is not None and speed > options.max_joint_speed_rad_s:
             moving += 1

@@ -96,7 +96,7 @@ def _main(args: argparse.Namespace) -> int:
     model = ArmModel.for_robot(args.robot_model) if args.robot_model else None
     with folder:
         session, st = import_handeye_bag(args.bag, args.out / "session", board, names, intrinsics=intr, model=model,
-                                         options=options)  # fmt: skip
+                                         options=options, progress=sys.stderr.isatty())  # fmt: skip
     print(f"{st.images} images on {names.image_topic('wrist')}: {st.samples} samples ({st.detected} with the board; "
           f"flange poses from {st.pose_source}); skipped {st.moving} taken while moving, {st.repeated} at a pose "
           f"already sampled, {st.no_pose} without a flange pose")  # fmt: skip
