@@ -13,8 +13,9 @@ flange pose on ``/tf`` (``base_link`` -> ``tool0``) and the sample's fields as J
 flange pose on ``/tf`` (any chain ``base_link`` -> ... -> ``tool0``, as robot_state_publisher writes it) or
 ``/joint_states`` (through the arm's kinematics) becomes an eye-in-hand session that
 :func:`calib.session.solve_handeye_session` (``calibrate_handeye --solve-only``) solves. One sample per standing
-pose: an image is taken when the arm stands still at it (joint speed below a bound, where the bag says) and
-has moved since the last sample taken; the board is found as the bench does (:func:`calib.capture.measure_board_pose`).
+pose: an image is taken when the arm stands still at it (joint speed, or else the flange speed from tf, below a
+bound, where the bag can tell) and has moved since the last sample taken; the board is found as the bench does
+(:func:`calib.capture.measure_board_pose`).
 
 Frames and topics: :class:`robots.ros.RosNames`. Stamps: ns since the epoch; the session's ``stamp`` field in s.
 """
@@ -156,10 +157,13 @@ class BagImportOptions:
     ----------
     max_joint_speed_rad_s : float
         Largest joint speed (rad/s) at an image's time for it to count as taken standing still (from the joint
-        states' velocities, else from neighbouring joint states within ``speed_window_s``; not checked when the bag
-        says nothing).
+        states' velocities, else from neighbouring joint states within ``speed_window_s``).
+    max_flange_speed_m_s, max_flange_speed_deg_s : float
+        Without joint states: largest flange speed (m/s, deg/s) between the tf poses ``speed_window_s / 2`` before
+        and after the image (0.005 m/s and 0.57 deg/s are what 0.01 rad/s of the joints gives at 0.5 m reach).
+        Not checked when the bag cannot tell (no joint states, no tf samples around the image).
     speed_window_s : float
-        Neighbouring joint states within this time (s) estimate the speed when the states carry no velocity.
+        The time (s) over which the speed is estimated when the joint states carry no velocity.
     min_motion_m, min_motion_deg : float
         An image becomes a new sample only when the flange moved more than ``min_motion_m`` (m) or turned more than
         ``min_motion_deg`` (deg) since the last sample taken.
@@ -168,13 +172,16 @@ class BagImportOptions:
     """
 
     max_joint_speed_rad_s: float = 0.01
+    max_flange_speed_m_s: float = 0.005
+    max_flange_speed_deg_s: float = 0.57
     speed_window_s: float = 0.25
     min_motion_m: float = 0.002
     min_motion_deg: float = 0.5
     max_pose_age_s: float = 0.05
 
     def __post_init__(self) -> None:
-        for k in ("max_joint_speed_rad_s", "speed_window_s", "min_motion_m", "min_motion_deg", "max_pose_age_s"):
+        for k in ("max_joint_speed_rad_s", "max_flange_speed_m_s", "max_flange_speed_deg_s", "speed_window_s",
+                  "min_motion_m", "min_motion_deg", "max_pose_age_s"):  # fmt: skip
             if not getattr(self, k) >= 0:
                 raise ValueError(f"BagImportOptions.{k}: need a value >= 0, got {getattr(self, k)}")
 
@@ -213,6 +220,19 @@ def _speed(t: int, stamps: list[int], states: list[Any], names: RosNames, window
     j = near[0]
     dq = joint_positions(states[j], names.joint_names) - joint_positions(msg, names.joint_names)
     return float(np.max(np.abs(dq)) / (abs(stamps[j] - stamps[k]) * 1e-9))
+
+
+def _flange_moving(tf: TfBuffer, names: RosNames, t: int, window: int, age: int, options: BagImportOptions) -> bool:
+    """True when the flange's tf poses half a ``window`` (ns) before and after ``t`` show it moving faster than
+    ``options`` allow; False when they do not, or when tf has no sample there to tell."""
+    try:
+        a = tf.lookup(names.base_frame, names.flange_frame, t - window // 2, age)
+        b = tf.lookup(names.base_frame, names.flange_frame, t + window // 2, age)
+    except ValueError:
+        return False
+    e_t, e_r = pose_error(a, b)
+    dt = window * 1e-9
+    return e_t / dt > options.max_flange_speed_m_s or np.degrees(e_r) / dt > options.max_flange_speed_deg_s
 
 
 def import_handeye_bag(
@@ -289,6 +309,9 @@ def import_handeye_bag(
     for t, msg in tqdm(sorted(images, key=lambda x: x[0]), desc="images", disable=not progress):
         speed = _speed(t, js_t, js, names, window)
         if speed is not None and speed > options.max_joint_speed_rad_s:
+            moving += 1
+            continue
+        if speed is None and use_tf and _flange_moving(tf, names, t, window, age, options):
             moving += 1
             continue
         q = None
