@@ -28,6 +28,7 @@ from calib.board import Board, BoardNotFoundError, BoardOptions, board_pose, det
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T
 from robots.io import atomic_write_text, read_filestorage
+from robots.ros_names import check_camera_name
 
 __all__ = [
     "CalibrationOptions",
@@ -389,8 +390,10 @@ def save_camera_info(
 ) -> Path:
     """Write ROS ``camera_info`` YAML (camera_calibration_parsers layout), atomically.
 
-    Mono: ``R`` = I and ``P`` = [K | 0]. Stereo: pass the rectification ``R`` and ``P`` of this camera.
+    Mono: ``R`` = I and ``P`` = [K | 0]. Stereo: pass the rectification ``R`` and ``P`` of this camera. ``name``:
+    letters, digits and ``_`` (``camera_info_manager`` refuses others: ``ValueError``).
     """
+    check_camera_name(name)
     K = intr.K
     dist = intr.dist
     model = "plumb_bob" if len(dist) <= 5 else "rational_polynomial"

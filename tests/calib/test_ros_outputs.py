@@ -14,7 +14,7 @@ import pytest
 import yaml
 
 from approach.calibration import save_stereo_extrinsics
-from calib.camera import StereoCalibration, save_camera_info, save_stereo_camera_info
+from calib.camera import StereoCalibration, read_camera_info, save_camera_info, save_stereo_camera_info
 from calib.handeye import calibrate_eye_to_hand, calibrate_hand_eye
 from calib.outputs import (
     write_eye_to_hand_outputs,
@@ -85,9 +85,13 @@ def test_every_yaml_we_write_reads_in_filestorage(written, kind):
     assert ours.keys() == py.keys() and all(_same(ours[k], py[k]) for k in py), kind
 
 
-def test_camera_names_are_valid_for_camera_info_manager(written):
+def test_camera_names_are_valid_for_camera_info_manager(written, tmp_path):
     for kind in ("camera", "stereo_left", "stereo_right"):
         check_camera_name(yaml.safe_load(written[0][kind].read_text())["camera_name"])
+    intr = read_camera_info(written[0]["camera"]).intrinsics
+    with pytest.raises(ValueError, match="stereo_left"):  # the name camera_info_manager would refuse
+        save_camera_info(tmp_path / "x.yaml", intr, "stereo/left")
+    assert not (tmp_path / "x.yaml").exists()
 
 
 def _easy_handeye2_message_types():

@@ -3,6 +3,7 @@ against composed poses, and the ROS naming rules."""
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 import pytest
 
@@ -53,6 +54,14 @@ def test_messages_round_trip():
     rgb = image_msg(img, "f", 0)
     rgb.encoding, rgb.data = "rgb8", img[:, :, ::-1].reshape(-1).copy()
     np.testing.assert_array_equal(image_from_msg(rgb), img)
+    # a compressed picture (image_transport's png format) decodes losslessly
+    from robots.ros import typestore
+
+    ok, png = cv2.imencode(".png", img)
+    compressed = typestore().types["sensor_msgs/msg/CompressedImage"](
+        header=image_msg(img, "f", 0).header, format="bgr8; png compressed bgr8", data=png.ravel()
+    )
+    np.testing.assert_array_equal(image_from_msg(compressed), img)
     # joint order by name, whatever order (and tf_prefix) the driver uses
     q = rng.uniform(-3, 3, 6)
     shuffled = joint_state_msg([f"ur_{n}" for n in UR_JOINT_NAMES[::-1]], q[::-1], 0)
