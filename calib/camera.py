@@ -27,7 +27,7 @@ from numpy.typing import ArrayLike, NDArray
 from calib.board import Board, BoardNotFoundError, BoardOptions, board_pose, detect_board
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T
-from robots.io import atomic_write_text, read_filestorage
+from robots.io import atomic_write_text, dump_yaml, read_filestorage
 from robots.ros_names import check_camera_name
 
 __all__ = [
@@ -413,7 +413,7 @@ def save_camera_info(
         "rectification_matrix": _mat(3, 3, R),
         "projection_matrix": _mat(3, 4, P),
     }
-    return atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+    return atomic_write_text(path, dump_yaml(doc))  # FileStorage-compatible YAML
 
 
 def save_stereo_camera_info(
