@@ -23,6 +23,7 @@ from typing import Any
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike
+from tqdm import tqdm
 
 from approach.recording import TRIALS_JSONL
 from calib.camera import StereoCalibration, rectify_stereo
@@ -73,9 +74,11 @@ def export_trials_bag(
     T_flange_cam: ArrayLike | None = None,
     T_base_stereo: ArrayLike | None = None,
     stereo: StereoCalibration | None = None,
+    progress: bool = False,
 ) -> int:
     """Write the recording folder ``run_dir`` as a new rosbag2 (MCAP) directory ``bag`` (module docstring);
-    returns the number of messages. ``stereo``: the pair's calibration for its ``camera_info`` (rectified R, P)."""
+    returns the number of messages. ``stereo``: the pair's calibration for its ``camera_info`` (rectified R, P);
+    ``progress``: a progress bar over the runs."""
     d = Path(run_dir)
     rows = _read_rows(d)
     stereo_info = None
@@ -91,7 +94,7 @@ def export_trials_bag(
             static.append(transform_msg(T_base_stereo, names.base_frame, names.stereo_frame("left"), t))
         if static:
             w.write(names.tf_static, tf_message(static), t)
-        for row in rows:
+        for row in tqdm(rows, desc="runs", disable=not progress):
             t += _NS
             placed: dict[str, list[Any]] = {}
 

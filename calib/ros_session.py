@@ -99,13 +99,15 @@ def export_session_bag(
     T_flange_cam: ArrayLike | None = None,
     T_base_stereo: ArrayLike | None = None,
     stereo_info: Mapping[str, Any] | None = None,
+    progress: bool = False,
 ) -> int:
     """Write ``session`` as a new rosbag2 (MCAP) directory ``bag`` (module docstring: the topics); returns the
     number of messages.
 
     ``T_flange_cam`` / ``T_base_stereo`` (4, 4): the calibration to put on ``/tf_static`` (a registration
     session's ``T_flange_cam`` is taken from its metadata). ``stereo_info``: ``left`` / ``right`` -> ``(intrinsics,
-    R, P)`` for the pair's ``camera_info`` (a session's metadata holds only the eye-in-hand intrinsics).
+    R, P)`` for the pair's ``camera_info`` (a session's metadata holds only the eye-in-hand intrinsics);
+    ``progress``: a progress bar over the samples.
     """
     meta = session.meta
     intr = intrinsics_from_dict(meta["intrinsics"]) if "intrinsics" in meta else None
@@ -122,7 +124,7 @@ def export_session_bag(
         if static:
             w.write(names.tf_static, tf_message(static), t0)
         w.write(names.records, string_msg(json.dumps(to_plain(meta, nonfinite_to_none=True))), t0)
-        for s, t in zip(session.samples, stamps, strict=True):
+        for s, t in tqdm(list(zip(session.samples, stamps, strict=True)), desc="samples", disable=not progress):
             for name in s.get("images") or {}:
                 cam = _CAMERA_OF_IMAGE.get(name)
                 if cam is None:

@@ -136,13 +136,15 @@ def _main(args: argparse.Namespace) -> int:
             s, r = cal["stereo"], rectify_stereo(cal["stereo"])
             stereo_info = {"left": (s.left, r.R1, r.P1), "right": (s.right, r.R2, r.P2)}
         n = export_session_bag(session, args.out, names, T_flange_cam=cal["T_flange_cam"],
-                               T_base_stereo=cal["T_base_stereo"], stereo_info=stereo_info)  # fmt: skip
+                               T_base_stereo=cal["T_base_stereo"], stereo_info=stereo_info,
+                               progress=sys.stderr.isatty())  # fmt: skip
         print(f"wrote {args.out}: {n} messages from {len(session)} samples of the {session.meta.get('kind')} session")
     else:
         from approach.ros_trials import export_trials_bag
 
         n = export_trials_bag(args.source, args.out, names, T_flange_cam=cal["T_flange_cam"],
-                              T_base_stereo=cal["T_base_stereo"], stereo=cal["stereo"])  # fmt: skip
+                              T_base_stereo=cal["T_base_stereo"], stereo=cal["stereo"],
+                              progress=sys.stderr.isatty())  # fmt: skip
         print(f"wrote {args.out}: {n} messages")
     return 0
 
