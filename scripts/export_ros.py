@@ -10,10 +10,10 @@
 A bag holds the images (/wrist/image_raw, /stereo/left|right/image_raw) with their camera_info, /joint_states
 (ur_robot_driver's joint names), the flange pose on /tf (base_link -> tool0), the samples' or runs' records as JSON
 (std_msgs/String on /seagrasp/detections and /seagrasp/records) and, with --calibration-dir, the calibration on
-/tf_static (tool0 -> wrist_optical_frame, base_link -> stereo_left_optical_frame). `ros2 bag info BAG` and
-`ros2 bag play BAG` take it; no ROS installation is needed to write it (the rosbags package: pip install
-seagrasp[ros]). import_ros.py reads such bags back. Frame and topic names: the flags below (REP 103/105 and
-ur_robot_driver's names by default).
+/tf_static (tool0 -> wrist_optical_frame, base_link -> stereo_left_optical_frame). The bag is rosbag2 metadata
+version 8 plus one MCAP file (any MCAP reader takes the file alone); no ROS installation is needed to write it (the
+rosbags package: pip install seagrasp[ros]). import_ros.py reads such bags back. Frame and topic names: the flags
+below (REP 103/105 and ur_robot_driver's names by default).
 
 Examples::
 

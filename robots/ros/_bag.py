@@ -1,9 +1,10 @@
 """rosbag2 files with MCAP storage, written and read by ``rosbags`` (pure Python; no ROS installation).
 
-A bag is a directory holding ``metadata.yaml`` and ``<name>_0.mcap``; ``ros2 bag play`` and ``ros2 bag info``
-take it, and the ``mcap`` tools read the ``.mcap`` file alone. Messages are CDR-serialized with ROS 2 Humble's
-definitions (:func:`robots.ros.typestore`). ``/tf_static`` is offered with transient-local durability, as tf2's
-static broadcaster does, so a late subscriber of ``ros2 bag play`` still receives it.
+A bag is a directory holding ``metadata.yaml`` (rosbag2 metadata version 8, what ``rosbags`` writes; not checked
+here against an installed ``ros2 bag``, whose older releases read only older versions) and one ``.mcap`` file,
+which the ``mcap`` tools and readers take on its own (a test reads it with the ``mcap`` package). Messages are
+CDR-serialized with ROS 2 Humble's definitions (:func:`robots.ros.typestore`). ``/tf_static`` is offered with
+transient-local durability, as tf2's static broadcaster does, so a late subscriber of a playback still receives it.
 """
 
 from __future__ import annotations
