@@ -5,6 +5,13 @@ matching and reprojection to the target; the cylinder is fitted to that cloud (R
 :mod:`detect.cylinder`) and the mono pose (from the two silhouette lines and the known radius) is kept as an
 independent check. Both estimates are reported.
 
+Where the paper's stereo fails (little texture under water, a thin pipe far away) the contours still show: the
+mono stage also runs on the rectified right image, and the two views' contour lines give the axis and radius by
+silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
+mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
+``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
+whose ``conflicts`` name a cloud fit that disagrees with the silhouettes.
+
 Frames: ``stereo`` = the left camera (raw, unrectified), where ``T_stereo_cylinder`` lives; ``rect`` = the
 rectified left camera (``p_rect = R1 p_stereo``), where the mono stage runs. ``T_stereo_cylinder``: origin on the
 axis at the middle of the visible part, z along the axis (see :func:`detect.cylinder.cylinder_pose`).
@@ -29,8 +36,17 @@ from detect.cylinder import (
     cylinder_pose,
     fit_cylinder,
 )
+from detect.fusion import (
+    AxisEstimate,
+    FusedAxis,
+    FusionOptions,
+    cloud_fit_covariance,
+    fuse_axes,
+    transform_estimate,
+)
 from detect.geometry import CylinderAxis, MonoPose
 from detect.pipeline import Detection, DetectOptions, detect
+from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
@@ -106,11 +122,25 @@ class StereoOptions:
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
+    silhouette : SilhouetteStereoOptions or None
+        Silhouette stereo from both views' contour lines (runs the mono stage on the right image too); None:
+        off (no ``silhouette``, and ``fused`` from the cloud fit alone).
+    radius_sigma : float
+        m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
+        diameter.
+    max_silhouette_chi2 : float
+        Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (the right view found
+        another edge); tuned on: stereo-air and the lab cell.
+    fusion : FusionOptions
     """
 
     detect: DetectOptions | None = None
     radius: float | None = None  # m
     radius_tolerance: float = 0.3  # fraction of radius
+    silhouette: SilhouetteStereoOptions | None = SilhouetteStereoOptions()
+    radius_sigma: float = 0.001  # m
+    max_silhouette_chi2: float = 50.0  # per dof
+    fusion: FusionOptions = FusionOptions()
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
     # Radii of 1-25 cm: the pipes of the stereo-air scenes with a margin.
@@ -149,8 +179,16 @@ class StereoDetection:
         Both within ``options.check`` (False when there is nothing to compare).
     cloud, points, normals
         The organized ROI cloud and the (N, 3) points and normals given to the fit, m.
+    silhouette : SilhouetteStereo or None
+        Silhouette stereo in the stereo frame (its covariance in the chart of its axis there); with one view
+        (the right image without contours) and a known radius it is the mono pose with its covariance.
+    right : Detection or None
+        The mono stage on the rectified right image.
+    fused : FusedAxis or None
+        The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "bm", "reproject", "normals", "fit", "total" (those that ran).
+        "rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion", "total"
+        (those that ran).
     """
 
     present: bool
@@ -167,6 +205,9 @@ class StereoDetection:
     cloud: OrganizedCloud | None = field(default=None, repr=False)
     points: NDArray[np.float64] | None = field(default=None, repr=False)
     normals: NDArray[np.float64] | None = field(default=None, repr=False)
+    silhouette: SilhouetteStereo | None = None
+    right: Detection | None = field(default=None, repr=False)
+    fused: FusedAxis | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
@@ -247,6 +288,131 @@ def _mono_in_stereo(mono: MonoPose | None, R1: NDArray) -> CylinderAxis | None:
     return mono.axis.transformed(T_stereo_rect, "stereo")
 
 
+def _contour_view(det: Detection | None, K: NDArray, T_cam_ref: NDArray, groups: int) -> SilhouetteView | None:
+    """The detection's two contour lines as a :class:`SilhouetteView` (None without both lines).
+
+    Each line's extent: its segments' end points projected onto it; its edge-point spread: the silhouette
+    checks' ``rms_px`` (0.5 px when unrefined) over ``groups x support`` points.
+    """
+    if det is None or not det.present or det.lines is None:
+        return None
+    L = np.asarray(det.lines, dtype=np.float64)
+    if det.segments is not None:
+        pts = np.asarray(det.segments, dtype=np.float64).reshape(-1, 2)
+    elif det.bbox is not None:
+        x, y, w, h = det.bbox
+        pts = np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
+    else:
+        return None
+    ends = []
+    for ln in L:
+        d = np.array([-ln[1], ln[0]])
+        foot = -ln[2] * ln[:2]  # the line's point nearest the origin
+        t = pts @ d
+        if t.max() - t.min() < 2.0:
+            return None
+        ends.append([foot + t.min() * d, foot + t.max() * d])
+    q = det.quality
+    sigma = float(q.get("rms_px", math.nan))
+    if not (np.isfinite(sigma) and sigma > 0):
+        sigma = 0.5
+    n = max(3.0, groups * float(q.get("support", 1.0)))
+    return SilhouetteView(L, K, T_cam_ref, np.array(ends), [sigma, sigma], [n, n])
+
+
+def _pair_mismatch(left: SilhouetteView, right: SilhouetteView, d_range: tuple[float, float]) -> str | None:
+    """Why the right view's contours are not the left's target (None when they plausibly are): their lines
+    differ by more than 10 deg, or their disparity at the left contours' middle row is outside ``d_range`` (px)."""
+    sim = left.lines[:, :2] @ right.lines[:, :2].T
+    order = (0, 1) if sim[0, 0] + sim[1, 1] >= sim[0, 1] + sim[1, 0] else (1, 0)
+    worst = min(sim[0, order[0]], sim[1, order[1]])
+    if worst < math.cos(math.radians(10.0)):
+        return f"right contours {math.degrees(math.acos(min(1.0, worst))):.0f} deg off the left ones"
+    v = float(left.ends[..., 1].mean())
+    disp = []
+    for j in range(2):
+        ll, lr = left.lines[j], right.lines[order[j]]
+        if abs(ll[0]) < 0.05 or abs(lr[0]) < 0.05:  # near-horizontal contours: disparity unmeasurable here
+            return None
+        disp.append(-(ll[1] * v + ll[2]) / ll[0] + (lr[1] * v + lr[2]) / lr[0])
+    d = float(np.mean(disp))
+    if not d_range[0] - 8.0 <= d <= d_range[1] + 8.0:
+        return f"right contours at disparity {d:.0f} px, outside {d_range[0]:.0f}-{d_range[1]:.0f} px"
+    return None
+
+
+def _silhouettes(
+    det: Detection,
+    R_img: NDArray,
+    rectification,
+    opt: StereoOptions,
+    dopt: DetectOptions,
+    timings: dict[str, float],
+) -> tuple[SilhouetteStereo | None, Detection | None, str]:
+    """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
+    covariance when the right view does not match and the radius is known; a message."""
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]  # the right rectified camera sits at +B on x
+    groups = dopt.refine.groups if dopt.refine is not None else 12
+    left = _contour_view(det, K1, np.eye(4), groups)
+    if left is None:
+        return None, None, "no contour lines on the left"
+    t0 = time.perf_counter()
+    ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
+    right_det = detect(R_img, ropt)
+    timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    right = _contour_view(right_det, K2, T_right_rect, groups)
+    m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+    why = "no contour lines on the right" if right is None else _pair_mismatch(
+        left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
+    )  # fmt: skip
+    prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+    views = [left] if why is not None else [left, right]
+    if len(views) == 1 and prior is None:
+        timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+        return None, right_det, why or ""
+    res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    if res.axis is None or res.covariance is None:
+        return res, right_det, res.message
+    T_stereo_rect = np.eye(4)
+    T_stereo_rect[:3, :3] = np.asarray(rectification.R1, dtype=np.float64).T
+    est = transform_estimate(AxisEstimate("s", res.axis, res.covariance), T_stereo_rect, "stereo")
+    closed = res.closed_form.transformed(T_stereo_rect, "stereo") if res.closed_form is not None else None
+    res = replace(res, axis=est.axis, covariance=est.covariance, closed_form=closed)
+    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+
+
+def _fuse(
+    fit: CylinderFit | None,
+    points: NDArray | None,
+    sil: SilhouetteStereo | None,
+    opt: StereoOptions,
+    n_cloud: int,
+) -> FusedAxis | None:
+    """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
+    without a radius prior, the pair is not degenerate) fused by covariance."""
+    ests = []
+    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
+        # One independent depth per matching block; the fit saw a subsample of n_cloud points.
+        density = len(points) / max(n_cloud, len(points))
+        per_block = max(1.0, opt.cloud.block_size**2 * density)
+        C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
+        if C is not None:
+            ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
+    if sil is not None and sil.axis is not None and sil.covariance is not None:
+        name = "silhouette" if np.isfinite(sil.epipolar_angle_deg) else "mono"
+        ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
+            opt.radius is not None or not sil.degenerate
+        )
+        ests.append(AxisEstimate(name, sil.axis, sil.covariance, bool(ok)))
+    return fuse_axes(ests, opt.fusion) if ests else None
+
+
 def detect_stereo(
     left: NDArray,
     right: NDArray,
@@ -296,6 +462,8 @@ def detect_stereo(
     timings["rectify"] = 1e3 * (time.perf_counter() - t0)
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
+    sil = right_det = None
+    sil_msg = ""
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:
@@ -306,6 +474,8 @@ def detect_stereo(
         if not det.present or det.bbox is None:
             timings["total"] = 1e3 * (time.perf_counter() - t_all)
             return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det, timings_ms=timings)
+        if opt.silhouette is not None:
+            sil, right_det, sil_msg = _silhouettes(det, R, rectification, opt, dopt, timings)
         roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
@@ -321,14 +491,22 @@ def detect_stereo(
     timings.update(tc)
     mono_axis = _mono_in_stereo(det.mono if det is not None else None, rectification.R1)
     rng = np.random.default_rng(opt.seed)
+    n_cloud = len(P)
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
+    extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
+        t0 = time.perf_counter()
+        fused = _fuse(None, None, sil, opt, n_cloud)
+        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
         timings["total"] = 1e3 * (time.perf_counter() - t_all)
+        msg = f"only {len(P)} stereo points in the ROI (texture? disparity range?)"
+        if fused is not None:
+            msg += f"; {fused.message}"
         return StereoDetection(
-            False, f"only {len(P)} stereo points in the ROI (texture? disparity range?)", roi=roi_m, mono=det,
-            mono_axis=mono_axis, cloud=cloud, points=P, normals=N, timings_ms=timings,
+            False, msg, roi=roi_m, mono=det, mono_axis=mono_axis, cloud=cloud, points=P, normals=N,
+            fused=fused, timings_ms=timings, **extra,
         )  # fmt: skip
     criterion = opt.criterion
     if opt.radius is not None:
@@ -347,10 +525,17 @@ def detect_stereo(
         angle = math.degrees(mono_axis.angle_to(fit.axis))
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
+    t0 = time.perf_counter()
+    fused = _fuse(fit, P, sil, opt, n_cloud)
+    timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message
     if mono_axis is not None and T is not None and not consistent:
         msg += f"; stereo and mono disagree ({angle:.1f} deg, {100 * offset:.1f} cm)"
+    if fused is not None:
+        msg += f"; {fused.message}"
+    elif sil_msg:
+        msg += f"; {sil_msg}"
     return StereoDetection(
         present=fit.reliable,
         message=msg,
@@ -366,5 +551,7 @@ def detect_stereo(
         cloud=cloud,
         points=P,
         normals=N,
+        fused=fused,
         timings_ms=timings,
+        **extra,
     )

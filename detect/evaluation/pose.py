@@ -29,7 +29,8 @@ from detect.geometry import CylinderAxis
 from detect.pipeline import DetectOptions, detect
 from detect.stereo_pipeline import StereoOptions, roi_cloud
 from robots.io import atomic_save_figure, atomic_write_text, pose_from_dict
-from robots.sim.cell import make_lab_cell
+from robots.sim.cell import LabCell, make_lab_cell
+from robots.sim.water import WaterModel
 from robots.sim.dataset import read_dataset
 
 __all__ = [
@@ -197,20 +198,40 @@ def samples_from_dataset(path: str | os.PathLike, max_frames: int | None = None)
                            ds.mask(i), ds.depth(i), cyls)  # fmt: skip
 
 
-def samples_from_cell(n: int, seed: int = 0, water: str = "coastal") -> Iterator[StereoSample]:
+def samples_from_cell(
+    n: int,
+    seed: int = 0,
+    water: str | WaterModel = "coastal",
+    *,
+    calibration: StereoCalibration | None = None,
+    cell: LabCell | None = None,
+    radius_range: tuple[float, float] = (0.04, 0.1),
+    length_range: tuple[float, float] = (0.3, 0.6),
+    supersample: bool = False,
+) -> Iterator[StereoSample]:
     """``n`` stereo pairs of the simulated lab cell (``robots.sim.cell.make_lab_cell``) under ``water``, the
-    cylinder re-placed at random for each (radius 4-10 cm); truth from the simulator."""
+    cylinder re-placed at random for each (radius in ``radius_range``, length in ``length_range``, m); truth from
+    the simulator.
 
-    cell = make_lab_cell(seed, water=water, with_board=False)
+    ``calibration``: the pair's ESTIMATED calibration (e.g. ``calib.sim_cell.run_stereo_calibration_sim``),
+    which then rectifies the pairs; None: the simulator's true one. ``cell``: an existing cell (its water and
+    supersampling as built); None builds one from ``seed``, ``water`` and ``supersample``.
+    """
+
+    if cell is None:
+        cell = make_lab_cell(seed, water=water, with_board=False, supersample=supersample)
     cam = cell.stereo
-    rect = rectify_stereo(StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left))
+    if calibration is None:
+        calibration = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
+    rect = rectify_stereo(calibration)
+    name = water if isinstance(water, str) else water.name
     rng = np.random.default_rng([seed, 77])
     for i in range(n):
-        cell.randomize_cylinder(rng, radius_range=(0.04, 0.1), length_range=(0.3, 0.6))
+        cell.randomize_cylinder(rng, radius_range=radius_range, length_range=length_range)
         frame = cam.grab()
         truth = cam.truth
         c = cell.truth.cylinder.in_frame(np.linalg.inv(truth.T_base_stereo), "stereo")
-        yield StereoSample(f"{water}-{i:04d}", frame.left.image, frame.right.image, rect, cam.left_intrinsics.K,
+        yield StereoSample(f"{name}-{i:04d}", frame.left.image, frame.right.image, rect, cam.left_intrinsics.K,
                            cam.left_intrinsics.dist, truth.left.target_mask, truth.left.depth,
                            (CylinderAxis(c.axis_point, c.axis_dir, c.radius, "stereo"),))  # fmt: skip
 

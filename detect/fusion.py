@@ -1,0 +1,263 @@
+"""One cylinder from several estimates, weighted by their covariances, with an honest reliability.
+
+Every estimate is a :class:`detect.geometry.CylinderAxis` with a (5, 5) covariance in the local chart of
+:func:`detect.silhouette_stereo.axis_chart` (two rotations of the direction, rad; two shifts across the axis, m;
+the radius, m). :func:`fuse_axes` re-expresses each in the chart of the most precise one (a point's slide along
+the axis carries no information and is dropped), tests each against it by the Mahalanobis distance of their
+difference, and averages the agreeing ones by information (the inverse covariances):
+``x = (sum S_k^-1)^-1 sum S_k^-1 x_k``, covariance ``(sum S_k^-1)^-1``.
+
+An estimate that disagrees with the reference beyond ``max_mahalanobis`` is left out and named in
+``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. The result is
+``reliable`` when its predicted 2-sigma errors meet :class:`FusionOptions`' limits (default: the paper's Fig. 7
+success criteria), the reference estimate has no reason to be distrusted (``trusted``) and nothing conflicts
+with it unexplained.
+
+:func:`cloud_fit_covariance` gives a cylinder fit's covariance from its inliers: Gauss-Newton information of the
+radial residuals, scaled by their spread and by the correlation of block-matching depths (one independent
+measurement per matching block).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from detect.geometry import CylinderAxis
+from detect.silhouette_stereo import axis_chart, chart_basis
+
+__all__ = [
+    "AxisEstimate",
+    "FusedAxis",
+    "FusionOptions",
+    "chart_coordinates",
+    "cloud_fit_covariance",
+    "fuse_axes",
+    "transform_estimate",
+]
+
+
+@dataclass(frozen=True)
+class FusionOptions:
+    """Settings of :func:`fuse_axes`.
+
+    max_mahalanobis: squared Mahalanobis distance (5 dof) beyond which an estimate conflicts with the
+        reference: chi^2(5) at 99.9 %.
+    max_angle_rad, max_offset_m, max_radius_m: the fused estimate is reliable when 2 sigma of each is below
+        these: the paper's Fig. 7 success criteria (5 deg, 2 cm, 5 mm).
+    """
+
+    max_mahalanobis: float = 20.5
+    max_angle_rad: float = math.radians(5.0)
+    max_offset_m: float = 0.02
+    max_radius_m: float = 0.005
+
+
+@dataclass(frozen=True)
+class AxisEstimate:
+    """One estimate to fuse: ``name`` ("cloud", "silhouette", "mono"), its axis, its (5, 5) chart covariance
+    (:func:`detect.silhouette_stereo.axis_chart` at ``axis``) and whether its own checks passed (``trusted``:
+    e.g. a reliable fit, silhouettes with a plausible chi^2)."""
+
+    name: str
+    axis: CylinderAxis
+    covariance: NDArray[np.float64]
+    trusted: bool = True
+
+    def __post_init__(self) -> None:
+        C = np.asarray(self.covariance, dtype=np.float64)
+        if C.shape != (5, 5) or not np.all(np.isfinite(C)):
+            raise ValueError(f"covariance of {self.name!r} must be a finite (5, 5) array, got shape {C.shape}")
+        object.__setattr__(self, "covariance", 0.5 * (C + C.T))
+
+
+@dataclass(frozen=True)
+class FusedAxis:
+    """Result of :func:`fuse_axes`.
+
+    axis: the fused cylinder (frame of the inputs); covariance (5, 5) in its chart; sigma_angle (rad),
+    sigma_offset (m), sigma_radius (m): 1 sigma (larger principal values); used: the estimates averaged;
+    conflicts: name -> squared Mahalanobis distance of those left out; reliable; message.
+    """
+
+    axis: CylinderAxis
+    covariance: NDArray[np.float64] = field(repr=False)
+    sigma_angle: float
+    sigma_offset: float
+    sigma_radius: float
+    used: tuple[str, ...]
+    conflicts: dict[str, float]
+    reliable: bool
+    message: str
+
+
+def chart_coordinates(axis: CylinderAxis, ref: CylinderAxis, basis: NDArray | None = None) -> NDArray[np.float64]:
+    """The chart coordinates (5,) of ``axis`` around ``ref`` (:func:`detect.silhouette_stereo.axis_chart`'s
+    inverse): the direction (signed towards ``ref``'s) as ``a / (a . a_ref)`` on ``e1, e2``; the point where the
+    axis crosses the plane through ``ref.point`` perpendicular to ``a_ref``, on ``e1, e2``; the radius difference.
+
+    Raises ``ValueError`` when the axes are perpendicular (no crossing to compare).
+    """
+    E = chart_basis(ref.direction) if basis is None else basis
+    a = axis.direction if axis.direction @ ref.direction >= 0 else -axis.direction
+    c = float(a @ ref.direction)
+    if c < 1e-6:
+        raise ValueError("the axes are perpendicular: their chart coordinates are undefined")
+    t = float((ref.point - axis.point) @ ref.direction) / c
+    q = axis.point + t * a - ref.point
+    return np.array([a @ E[0] / c, a @ E[1] / c, q @ E[0], q @ E[1], axis.radius - ref.radius])
+
+
+def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray) -> tuple[NDArray, NDArray]:
+    """The estimate's coordinates and covariance in the chart of ``ref`` (first-order, numeric Jacobian)."""
+    x0 = chart_coordinates(est.axis, ref, E)
+    Eo = chart_basis(est.axis.direction)
+    J = np.empty((5, 5))
+    h = 1e-6
+    for k in range(5):
+        dz = np.zeros(5)
+        dz[k] = h
+        p, a, r = axis_chart(est.axis, dz, Eo)
+        J[:, k] = (chart_coordinates(CylinderAxis(p, a, r, est.axis.frame), ref, E) - x0) / h
+    return x0, J @ est.covariance @ J.T
+
+
+def _sigmas(C: NDArray) -> tuple[float, float, float]:
+    return (
+        math.sqrt(max(float(np.linalg.eigvalsh(C[:2, :2])[-1]), 0.0)),
+        math.sqrt(max(float(np.linalg.eigvalsh(C[2:4, 2:4])[-1]), 0.0)),
+        math.sqrt(max(float(C[4, 4]), 0.0)),
+    )
+
+
+def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None = None) -> FusedAxis:
+    """Fuse cylinder estimates by their covariances (module docstring).
+
+    The reference is the trusted estimate with the smallest covariance (by determinant), else the smallest
+    overall. Estimates whose axis is perpendicular to the reference's conflict with it (distance inf).
+
+    Raises
+    ------
+    ValueError
+        No estimates, or estimates in different frames.
+    """
+    opt = options or FusionOptions()
+    ests = list(estimates)
+    if not ests:
+        raise ValueError("estimates is empty: nothing to fuse")
+    frames = {e.axis.frame for e in ests}
+    if len(frames) > 1:
+        raise ValueError(f"estimates are in different frames {sorted(frames)}: express them in one frame")
+
+    def size(e: AxisEstimate) -> float:
+        return float(np.sum(np.log(np.maximum(np.linalg.eigvalsh(e.covariance), 1e-30))))
+
+    pool = [e for e in ests if e.trusted] or ests
+    ref_est = min(pool, key=size)
+    ref = ref_est.axis
+    E = chart_basis(ref.direction)
+    used: list[tuple[str, NDArray, NDArray]] = []
+    conflicts: dict[str, float] = {}
+    for e in ests:
+        if e is ref_est:
+            used.append((e.name, np.zeros(5), e.covariance))
+            continue
+        try:
+            x, C = _transfer(e, ref, E)
+        except ValueError:
+            conflicts[e.name] = math.inf
+            continue
+        S = C + ref_est.covariance
+        m2 = float(x @ np.linalg.solve(S, x))
+        if not e.trusted:  # failed its own checks: reported when it also disagrees, never averaged in
+            if m2 > opt.max_mahalanobis:
+                conflicts[e.name] = m2
+            continue
+        if m2 > opt.max_mahalanobis:
+            conflicts[e.name] = m2
+            continue
+        used.append((e.name, x, C))
+    info = sum(np.linalg.inv(C) for _, _, C in used)
+    cov = np.linalg.inv(info)
+    x = cov @ sum(np.linalg.inv(C) @ xk for _, xk, C in used)
+    p, a, r = axis_chart(ref, x, E)
+    axis = CylinderAxis(p, a, r if r > 0 else ref.radius, ref.frame)
+    # The fused covariance, expressed in the chart of the fused axis (it moved by x).
+    _, cov_f = _transfer(AxisEstimate("fused", CylinderAxis(ref.point, ref.direction, ref.radius, ref.frame), cov),
+                         axis, chart_basis(axis.direction))  # fmt: skip
+    s_a, s_o, s_r = _sigmas(cov_f)
+    precise = s_a * 2 <= opt.max_angle_rad and s_o * 2 <= opt.max_offset_m and s_r * 2 <= opt.max_radius_m
+    reliable = bool(ref_est.trusted and precise)
+    names = tuple(n for n, _, _ in used)
+    msg = f"fused {'+'.join(names)} (2 sigma: {math.degrees(2 * s_a):.1f} deg, {200 * s_o:.1f} cm, {2e3 * s_r:.1f} mm)"
+    if conflicts:
+        msg += "; left out, disagreeing with " + ref_est.name + ": " + ", ".join(
+            f"{k} (Mahalanobis^2 {v:.0f})" for k, v in conflicts.items()
+        )
+    if not ref_est.trusted:
+        msg += f"; {ref_est.name} failed its own checks"
+    if not precise:
+        msg += "; too uncertain for the Fig. 7 criteria"
+    return FusedAxis(axis, cov_f, s_a, s_o, s_r, names, conflicts, reliable, msg)
+
+
+def cloud_fit_covariance(
+    points: ArrayLike,
+    axis: CylinderAxis,
+    inliers: ArrayLike,
+    *,
+    points_per_measurement: float = 1.0,
+    min_sigma_m: float = 0.0,
+) -> NDArray[np.float64] | None:
+    """Chart covariance (5, 5) of a cylinder fitted to ``points[inliers]`` (N, 3) m.
+
+    Radial residuals ``rho_i = |a x (x_i - p)| - r``; information ``J^T J / sigma^2`` with ``sigma`` their robust
+    spread (1.4826 MAD, at least ``min_sigma_m``), divided by ``points_per_measurement`` (neighbouring stereo
+    depths share one matching block: not independent). None with fewer than 10 inliers or a singular
+    information (an arc too short to fix the radius).
+    """
+    P = np.asarray(points, dtype=np.float64)[np.asarray(inliers)]
+    if len(P) < 10:
+        return None
+    E = chart_basis(axis.direction)
+
+    def rho(x: NDArray) -> NDArray:
+        p, a, r = axis_chart(axis, x, E)
+        return np.linalg.norm(np.cross(a, P - p), axis=1) - r
+
+    r0 = rho(np.zeros(5))
+    J = np.empty((len(P), 5))
+    for k in range(5):
+        dz = np.zeros(5)
+        dz[k] = 1e-6
+        J[:, k] = (rho(dz) - r0) / 1e-6
+    med = float(np.median(r0))
+    sigma = max(1.4826 * float(np.median(np.abs(r0 - med))), min_sigma_m, 1e-6)
+    H = J.T @ J / sigma**2
+    sv = np.linalg.svd(H, compute_uv=False)
+    if sv[-1] <= 0 or sv[0] / sv[-1] > 1e14:
+        return None
+    C = np.linalg.inv(H) * max(points_per_measurement, 1.0)
+    # The residuals' median is the fit's radius bias seen from its own inliers: add it as a radius variance.
+    C[4, 4] += med**2
+    return 0.5 * (C + C.T)
+
+
+def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) -> AxisEstimate:
+    """The estimate in another frame: its axis by :meth:`CylinderAxis.transformed`, its covariance carried into
+    the chart of the new axis (the chart basis is built per frame, so a rotation mixes its coordinates)."""
+    new_axis = est.axis.transformed(T_new_old, new_frame)
+    Eo, En = chart_basis(est.axis.direction), chart_basis(new_axis.direction)
+    J = np.empty((5, 5))
+    h = 1e-6
+    for k in range(5):
+        dz = np.zeros(5)
+        dz[k] = h
+        p, a, r = axis_chart(est.axis, dz, Eo)
+        moved = CylinderAxis(p, a, r, est.axis.frame).transformed(T_new_old, new_frame)
+        J[:, k] = chart_coordinates(moved, new_axis, En) / h
+    return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
