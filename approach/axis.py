@@ -3,7 +3,8 @@
 Each wrist view measures the interpretation plane of the projected axis precisely (paper Eq. 1 applied to
 the axis, :func:`detect.geometry.axis_plane`) but not the depth along it. :func:`refine_with_axis_plane`
 moves the estimate into one such plane; two planes seen from views turned about the axis meet in the axis
-(:func:`triangulate_axis`); :func:`refine_with_mono` takes the mono pose instead (paper Eq. 2).
+(:func:`triangulate_axis`, re-exported from its home :func:`detect.geometry.intersect_axis_planes`);
+:func:`refine_with_mono` takes the mono pose instead (paper Eq. 2).
 :func:`turn_towards_down` turns a viewing direction about the axis (the refinement and fallback views);
 :func:`grasp_pose` is the gripper's pose on the axis.
 
@@ -21,6 +22,7 @@ from scipy.spatial.transform import Rotation
 
 from approach.viewpoint import viewpoint_axes
 from detect.geometry import CylinderAxis, axis_plane
+from detect.geometry import intersect_axis_planes as triangulate_axis
 from robots.frames import make_T
 
 __all__ = [
@@ -79,36 +81,6 @@ def turn_towards_down(s_z: ArrayLike, axis_dir: ArrayLike, angle: float, *, clam
     if clamp and abs(step) > abs(to_down):
         step = to_down
     return Rotation.from_rotvec(step * c).apply(s)
-
-
-def triangulate_axis(
-    prior: CylinderAxis,
-    plane_a: AxisPlane,
-    plane_b: AxisPlane,
-    *,
-    min_angle_rad: float = float(np.deg2rad(5.0)),
-) -> CylinderAxis:
-    """The axis as the intersection of two interpretation planes ``(n, C)``, base frame.
-
-    Direction ``n_a × n_b`` (signed like the prior's); point: the one on both planes nearest the prior's
-    point, ``p = p_0 - N^T (N N^T)^{-1} (N p_0 - b)`` with ``N = [n_a; n_b]``, ``b_i = n_i · C_i``. Planes
-    closer than ``min_angle_rad`` are ill-conditioned: the prior is then only projected onto ``plane_b``.
-    The radius and frame are the prior's.
-    """
-    (na, Ca), (nb, Cb) = plane_a, plane_b
-    d = np.cross(na, nb)
-    if np.linalg.norm(d) < np.sin(min_angle_rad):
-        p = prior.point - ((prior.point - Cb) @ nb) * nb
-        dd = prior.direction - (prior.direction @ nb) * nb
-        return replace(prior, point=p, direction=dd / np.linalg.norm(dd))
-    d /= np.linalg.norm(d)
-    if d @ prior.direction < 0:
-        d = -d
-    N = np.stack([na, nb])
-    b = np.array([na @ Ca, nb @ Cb])
-    p0 = prior.point
-    p = p0 - N.T @ np.linalg.solve(N @ N.T, N @ p0 - b)
-    return replace(prior, point=p, direction=d)
 
 
 def refine_with_axis_plane(

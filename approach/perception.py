@@ -41,11 +41,15 @@ __all__ = [
 
 @dataclass(frozen=True)
 class StereoEstimate:
-    """The stereo perception's cylinder: ``axis`` (stereo frame) and the fit's ``fitness`` (inlier fraction;
-    nan when the estimator has none)."""
+    """The stereo perception's cylinder: ``axis`` (stereo frame), the cloud fit's ``fitness`` (inlier fraction;
+    nan when the estimator has none), the predicted 1-sigma errors (``sigma_angle`` rad, ``sigma_offset_m``
+    across the axis; nan when unknown) and ``source``: what it came from (e.g. ``"cloud+silhouette"``)."""
 
     axis: CylinderAxis
     fitness: float = float("nan")
+    sigma_angle: float = float("nan")
+    sigma_offset_m: float = float("nan")
+    source: str = ""
 
 
 @dataclass(frozen=True)
@@ -104,9 +108,11 @@ def detector_stereo_perception(
 ) -> StereoPerception:
     """Stereo perception with the project's stereo path (paper Sec. IV-A), ``detect.stereo_pipeline.detect_stereo``.
 
-    Rectification from the ESTIMATED pair calibration, mono ROI on the left image, ROI-limited block matching
-    and cloud, RANSAC cylinder fit; the cylinder comes back in the stereo (left camera) frame, at the middle of
-    its visible part.
+    Rectification from the ESTIMATED pair calibration, mono ROI and contours on the left image, contours on the
+    right, ROI-limited block matching and cloud, RANSAC cylinder fit, silhouette stereo, and their fusion by
+    covariance (``StereoDetection.fused``); the cylinder comes back in the stereo (left camera) frame, near the
+    middle of its visible part. The fused estimate is used when it is reliable (its predicted errors meet the
+    Fig. 7 criteria); otherwise, as before the fusion existed, a reliable cloud fit.
 
     Parameters
     ----------
@@ -127,8 +133,8 @@ def detector_stereo_perception(
     Returns
     -------
     StereoPerception
-        Raises :class:`NotDetectedError` with the pipeline's messages when no fit is reliable. Each call
-        seeds the fit with the options' seed plus the call count.
+        Raises :class:`NotDetectedError` with the pipeline's messages when neither the fusion nor a fit is
+        reliable. Each call seeds the fit with the options' seed plus the call count.
     """
     rect = rectify_stereo(stereo_calibration)
     cfg = options or StereoOptions(
@@ -144,19 +150,23 @@ def detector_stereo_perception(
     def perceive(frame: StereoFrame) -> StereoEstimate:
         calls[0] += 1
         msgs = []
+        fallback = None
         for w in (cfg.criterion.normal_weight, *fallback_normal_weights):
             run_cfg = replace(cfg, seed=(cfg.seed or 0) + calls[0], criterion=replace(cfg.criterion, normal_weight=w))
             det = detect_stereo(frame.left.image, frame.right.image, rect, run_cfg)
-            if det.present and det.T_stereo_cylinder is not None:
-                break
+            fitness = float(det.fit.fitness) if det.fit is not None else float("nan")
+            if det.fused is not None and det.fused.reliable:
+                f = det.fused
+                return StereoEstimate(f.axis, fitness, f.sigma_angle, f.sigma_offset, "+".join(f.used))
+            if fallback is None and det.present and det.T_stereo_cylinder is not None and det.fit is not None:
+                T = det.T_stereo_cylinder
+                fallback = StereoEstimate(CylinderAxis(T[:3, 3], T[:3, 2], float(det.fit.radius), "stereo"), fitness,
+                                          source="cloud (fusion unreliable)")  # fmt: skip
             msgs.append(f"normal weight {w}: {det.message}")
-            if det.fit is None:  # the mono stage found nothing: another fit will not help
+            if det.fit is None and det.fused is None:  # the mono stage found nothing: another fit will not help
                 break
-        else:
-            det = None
-        if det is None or not det.present or det.T_stereo_cylinder is None or det.fit is None:
+        if fallback is None:
             raise NotDetectedError(f"stereo: no reliable cylinder ({'; '.join(msgs)})")
-        T = det.T_stereo_cylinder
-        return StereoEstimate(CylinderAxis(T[:3, 3], T[:3, 2], float(det.fit.radius), "stereo"), float(det.fit.fitness))
+        return fallback
 
     return perceive

@@ -195,8 +195,11 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
     names = tuple(n for n, _, _ in used)
     msg = f"fused {'+'.join(names)} (2 sigma: {math.degrees(2 * s_a):.1f} deg, {200 * s_o:.1f} cm, {2e3 * s_r:.1f} mm)"
     if conflicts:
-        msg += "; left out, disagreeing with " + ref_est.name + ": " + ", ".join(
-            f"{k} (Mahalanobis^2 {v:.0f})" for k, v in conflicts.items()
+        msg += (
+            "; left out, disagreeing with "
+            + ref_est.name
+            + ": "
+            + ", ".join(f"{k} (Mahalanobis^2 {v:.0f})" for k, v in conflicts.items())
         )
     if not ref_est.trusted:
         msg += f"; {ref_est.name} failed its own checks"

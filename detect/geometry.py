@@ -59,6 +59,7 @@ __all__ = [
     "axis_plane",
     "check_lines",
     "interpretation_planes",
+    "intersect_axis_planes",
     "mono_pose",
     "normalize_line",
     "projected_axis_line",
@@ -358,3 +359,34 @@ def axis_plane(
     l0 = axis_line_from_silhouettes(lines, K)
     n = T[:3, :3] @ interpretation_planes(l0, K)[0]
     return n / np.linalg.norm(n), T[:3, 3].copy()
+
+
+def intersect_axis_planes(
+    prior: CylinderAxis,
+    plane_a: tuple[NDArray[np.float64], NDArray[np.float64]],
+    plane_b: tuple[NDArray[np.float64], NDArray[np.float64]],
+    *,
+    min_angle_rad: float = float(np.deg2rad(5.0)),
+) -> CylinderAxis:
+    """The axis as the intersection of two axis interpretation planes ``(n, C)`` (:func:`axis_plane`), one frame.
+
+    Direction ``n_a x n_b`` (signed like the prior's); point: the one on both planes nearest the prior's
+    point, ``p = p_0 - N^T (N N^T)^{-1} (N p_0 - b)`` with ``N = [n_a; n_b]``, ``b_i = n_i . C_i``. Planes
+    closer than ``min_angle_rad`` are ill-conditioned: the prior is then only projected onto ``plane_b``.
+    The radius and frame are the prior's. (Two views' four tangent planes, which also give the radius and a
+    covariance, are :func:`detect.silhouette_stereo.silhouette_stereo`.)
+    """
+    (na, Ca), (nb, Cb) = plane_a, plane_b
+    d = np.cross(na, nb)
+    if np.linalg.norm(d) < np.sin(min_angle_rad):
+        p = prior.point - ((prior.point - Cb) @ nb) * nb
+        dd = prior.direction - (prior.direction @ nb) * nb
+        return replace(prior, point=p, direction=dd / np.linalg.norm(dd))
+    d /= np.linalg.norm(d)
+    if d @ prior.direction < 0:
+        d = -d
+    N = np.stack([na, nb])
+    b = np.array([na @ Ca, nb @ Cb])
+    p0 = prior.point
+    p = p0 - N.T @ np.linalg.solve(N @ N.T, N @ p0 - b)
+    return replace(prior, point=p, direction=d)

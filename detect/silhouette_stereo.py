@@ -117,8 +117,10 @@ class SilhouetteView:
         if ends.shape != (2, 2, 2) or not np.all(np.isfinite(ends)):
             raise ValueError(f"ends must be (2, 2, 2) finite pixels (line, end, (u, v)), got shape {ends.shape}")
         # Project the ends onto their lines: only their position along the line matters.
-        ends = ends - (np.einsum("lej,lj->le", ends, self.lines[:, :2]) + self.lines[:, None, 2])[..., None] * (
-            self.lines[:, None, :2]
+        ends = (
+            ends
+            - (np.einsum("lej,lj->le", ends, self.lines[:, :2]) + self.lines[:, None, 2])[..., None]
+            * (self.lines[:, None, :2])
         )
         if np.any(np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1) < 1.0):
             raise ValueError("each line's ends must be at least 1 px apart along it (its observed extent)")
@@ -432,7 +434,11 @@ def silhouette_stereo(
     ]  # fmt: skip
     cf = _closed_form(views, radius_prior)
     if cf is None:
-        return _failed("the tangent planes determine no cylinder (coincident planes, or no positive radius)")
+        # Rank-deficient planes: the views' tangent planes coincide (the axis along the baseline).
+        return _failed(
+            "the tangent planes determine no cylinder (coincident planes: axis along the baseline?)",
+            degenerate=len(views) >= 2,
+        )
     closed = CylinderAxis(cf[0], cf[1], cf[2], frame)
     epi = math.nan
     if len(views) >= 2:

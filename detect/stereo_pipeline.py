@@ -463,7 +463,6 @@ def detect_stereo(
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = None
-    sil_msg = ""
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:
@@ -475,7 +474,7 @@ def detect_stereo(
             timings["total"] = 1e3 * (time.perf_counter() - t_all)
             return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det, timings_ms=timings)
         if opt.silhouette is not None:
-            sil, right_det, sil_msg = _silhouettes(det, R, rectification, opt, dopt, timings)
+            sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
         roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
@@ -532,10 +531,6 @@ def detect_stereo(
     msg = fit.message
     if mono_axis is not None and T is not None and not consistent:
         msg += f"; stereo and mono disagree ({angle:.1f} deg, {100 * offset:.1f} cm)"
-    if fused is not None:
-        msg += f"; {fused.message}"
-    elif sil_msg:
-        msg += f"; {sil_msg}"
     return StereoDetection(
         present=fit.reliable,
         message=msg,

@@ -8,13 +8,22 @@ point within 2 cm of the true axis line and its radius within 5 mm. Prints the t
 and 95th percentiles, time per fit) and writes ``pose_eval.md``, ``pose_eval.csv``, ``pose_eval_boxplot.png`` and
 ``pose_eval_cloud.png`` (the paper's Fig. 4 analogue) into ``--out`` (one sub-folder per condition).
 
-Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %), 1 otherwise
+With ``--full-path`` it instead scores every estimate of the whole stereo path
+(``detect.stereo_pipeline.detect_stereo``: mono ROI and contours, right contours, ROI cloud fit, mono pose,
+silhouette stereo, their fusion) under each condition: the cell in air, clear, coastal and turbid-lake water
+(pipes of radius 4-10 cm), and the lab cell's own pair (3 cm pipes at 1.2-1.4 m, lab lighting, supersampled)
+rectified with an ESTIMATED stereo calibration (a board carried by the gripper). ``--independent-seed`` repeats
+every condition on other cells and placements (not tuned on), reported separately.
+
+Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %; with
+``--full-path``: the fusion 98 % in air, 90 % in clear and coastal water and on the lab pair), 1 otherwise
 (``--no-check``: 0 whenever the evaluation ran), 2 on bad arguments.
 
 Examples:
   python scripts/eval_pose.py                                  # renders a 60-pair stereo-air set into --out
   python scripts/eval_pose.py data/stereo-air --max-frames 20  # an existing dataset, first 20 pairs
   python scripts/eval_pose.py --underwater coastal --underwater-frames 20
+  python scripts/eval_pose.py --full-path --full-path-frames 20 --independent-seed 5
 """
 
 from __future__ import annotations
@@ -28,11 +37,57 @@ import matplotlib
 
 matplotlib.use("Agg")
 
+import numpy as np  # noqa: E402
+
+from approach.trials import LAB_AIR  # noqa: E402
+from calib.sim_cell import run_stereo_calibration_sim  # noqa: E402
 from detect.cylinder import CylinderCriterion  # noqa: E402
-from detect.evaluation.pose import evaluate_stereo, samples_from_cell  # noqa: E402
-from detect.stereo_pipeline import StereoOptions  # noqa: E402
+from detect.evaluation.pose import evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
+from detect.stereo_pipeline import CloudOptions, StereoOptions  # noqa: E402
+from robots.sim.cell import make_lab_cell  # noqa: E402
 
 TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
+# The fusion's success targets of the full path (issue 19); turbid water is reported only.
+FULL_PATH_TARGETS = {"air": 98.0, "clear": 90.0, "coastal": 90.0, "lab-pair": 90.0}
+
+
+def _full_path(args) -> bool:
+    """Score the whole stereo path under every condition (and an independent set); True when targets are met."""
+    ok = True
+    seeds = [("tuning", args.seed)] + ([("independent", args.independent_seed)] if args.independent_seed is not None
+                                       else [])  # fmt: skip
+    for label, seed in seeds:
+        for water in ("air", "clear", "coastal", "turbid-lake", "lab-pair"):
+            if water == "lab-pair":
+                cell = make_lab_cell(seed, water=LAB_AIR, radius=0.03, length=0.5, supersample=True)
+                run = run_stereo_calibration_sim(cell, 12, np.random.default_rng([seed, 7]))
+                print(
+                    f"{label} lab pair: estimated calibration, baseline error {run.baseline_error_mm:.2f} mm, "
+                    f"rotation error {run.rotation_error_deg:.3f} deg ({run.n_views} views)",
+                    file=sys.stderr,
+                )
+                samples = samples_from_cell(args.full_path_frames, seed, LAB_AIR, calibration=run.stereo, cell=cell,
+                                            radius_range=(0.03, 0.03), length_range=(0.5, 0.5))  # fmt: skip
+                cfg = StereoOptions(
+                    cloud=CloudOptions(depth_range=(0.8, 1.8)),
+                    criterion=CylinderCriterion(distance_threshold=0.015, radius_range=(0.01, 0.25)),
+                )
+            else:
+                samples = samples_from_cell(args.full_path_frames, seed, water)
+                cfg = StereoOptions(cloud=CloudOptions(block_size=args.underwater_block))
+            rep = evaluate_full_path(samples, cfg, args.out / f"full-{label}-{water}", known_radius=True,
+                                     title=f"{label} set (seed {seed}), {water}: full stereo path")  # fmt: skip
+            print(rep.markdown)
+            got = rep.summary["fused"]["success_pct"]
+            target = FULL_PATH_TARGETS.get(water)
+            if target is not None:
+                met = got >= target
+                ok &= met or label != "tuning"
+                print(f"{label} {water} fused: success {got:.1f} % (target {target:.0f} %) {'ok' if met else 'MISSED'}")
+            else:
+                print(f"{label} {water} fused: success {got:.1f} % (reported)")
+            print()
+    return ok
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -67,7 +122,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--radius-max-m", type=float, default=0.25, help="largest radius searched (default: 0.25)")
     p.add_argument("--seed", type=int, default=0, help="seed of the fits and of a rendered dataset")
     p.add_argument("--no-check", action="store_true", help="exit 0 even when a success target is missed")
+    p.add_argument("--full-path", action="store_true", help="score the whole stereo path per condition (see above)")
+    p.add_argument("--full-path-frames", type=int, default=20, help="pairs per condition (default: 20)")
+    p.add_argument("--independent-seed", type=int, default=None, help="also score cells of this seed, separately")
     args = p.parse_args(argv)
+    if args.full_path:
+        if args.full_path_frames < 1:
+            p.error("--full-path-frames must be >= 1")
+        return 0 if _full_path(args) or args.no_check else 1
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     bad = [m for m in methods if m not in TARGETS]

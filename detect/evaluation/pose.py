@@ -15,7 +15,7 @@ import os
 import sys
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -27,11 +27,11 @@ from calib.camera import StereoCalibration, rectify_stereo
 from detect.cylinder import CylinderFit, fit_cylinder
 from detect.geometry import CylinderAxis
 from detect.pipeline import DetectOptions, detect
-from detect.stereo_pipeline import StereoOptions, roi_cloud
+from detect.stereo_pipeline import StereoOptions, detect_stereo, roi_cloud
 from robots.io import atomic_save_figure, atomic_write_text, pose_from_dict
 from robots.sim.cell import LabCell, make_lab_cell
-from robots.sim.water import WaterModel
 from robots.sim.dataset import read_dataset
+from robots.sim.water import WaterModel
 
 __all__ = [
     "FitRecord",
@@ -40,7 +40,9 @@ __all__ = [
     "StereoSample",
     "SuccessCriteria",
     "SyntheticCloud",
+    "FULL_PATH_METHODS",
     "axis_errors",
+    "evaluate_full_path",
     "evaluate_stereo",
     "make_synthetic_cloud",
     "plot_cloud_with_cylinder",
@@ -541,3 +543,103 @@ def evaluate_stereo(
             label = f"pair {name}: {fit.method}, r = {1000 * fit.radius:.1f} mm"
             figures.append(plot_cloud_with_cylinder(P, fit, out / "pose_eval_cloud.png", title=label))
     return StereoEvalReport(tuple(records), summary, md, stage_ms, tuple(figures), n_samples, n_targets, missed)
+
+
+# ------------------------------------------------------------------------------------------- the full path
+FULL_PATH_METHODS = ("cloud", "mono", "silhouette", "fused")
+
+
+def _found_target(sample: StereoSample, det) -> int:
+    """Index of the true cylinder whose visible surface the detection's mask (rectified left) covers most."""
+    if det is None or det.mask is None:
+        return 0
+    rect = sample.rectification
+    best, j_best = 0, 0
+    for comp, j in _assign_components(sample, 50):
+        m = cv2.remap(comp.astype(np.uint8) * 255, *rect.maps[0], cv2.INTER_NEAREST) > 127
+        k = int(np.count_nonzero(m & det.mask))
+        if k > best:
+            best, j_best = k, j
+    return j_best
+
+
+def evaluate_full_path(
+    samples: Iterable[StereoSample],
+    options: StereoOptions | None = None,
+    out_dir: str | os.PathLike | None = None,
+    *,
+    criteria: SuccessCriteria | None = None,
+    known_radius: bool = True,
+    title: str = "full stereo path",
+    progress: bool = True,
+) -> StereoEvalReport:
+    """Every estimate of :func:`detect.stereo_pipeline.detect_stereo` on raw pairs, scored vs truth (Fig. 7).
+
+    The full path: rectification (the sample's, e.g. from an estimated calibration), the mono stage's ROI and
+    contours on the left image, the right image's contours, the ROI cloud fit (``"cloud"``), the mono pose
+    (``"mono"``), silhouette stereo (``"silhouette"``) and their fusion (``"fused"``). Each sample's first
+    cylinder is the target (the lab cell has one); a method without an estimate fails. ``known_radius``: give
+    the pipeline the true radius (as the grasp does). ``FitRecord.reliable`` is the method's own verdict (the
+    fit's ``reliable``, the fusion's ``reliable``; silhouettes and mono: not degenerate), ``ms`` the whole
+    path's time for ``"fused"`` and the stage's for the others. Writes ``pose_eval.md`` / ``.csv`` into
+    ``out_dir``.
+    """
+    crit = criteria or SuccessCriteria()
+    opt = options or StereoOptions()
+    records: list[FitRecord] = []
+    stage: dict[str, list[float]] = {}
+    bar = tqdm(samples, desc=title, unit="pair", file=sys.stderr, disable=not (progress and sys.stderr.isatty()))
+    n = 0
+    for s in bar:
+        n += 1
+        truth = s.cylinders[0]
+        if len(s.cylinders) > 1 and known_radius:  # the radius of the target the mono stage will pick
+            probe = detect(s.rectification.remap(s.left, s.right)[0], opt.detect or DetectOptions())
+            truth = s.cylinders[_found_target(s, probe)]
+        run = replace(opt, radius=truth.radius) if known_radius else opt
+        det = detect_stereo(s.left, s.right, s.rectification, run)
+        if len(s.cylinders) > 1 and not known_radius:  # score the target the mono stage picked
+            truth = s.cylinders[_found_target(s, det.mono)]
+        for k, v in det.timings_ms.items():
+            stage.setdefault(k, []).append(v)
+        sil = det.silhouette
+        one_view = sil is not None and not np.isfinite(sil.epipolar_angle_deg)
+        t = det.timings_ms
+        est = {
+            "cloud": (det.axis, det.fit is not None and det.fit.reliable, t.get("fit", math.nan),
+                      len(det.points) if det.points is not None else 0, det.fit.fitness if det.fit else 0.0),
+            "mono": (det.mono_axis, det.mono_axis is not None, t.get("mono", math.nan), 0, math.nan),
+            "silhouette": (sil.axis if sil is not None and not one_view else None,
+                           sil is not None and not sil.degenerate, t.get("silhouette", math.nan), 0, math.nan),
+            "fused": (det.fused.axis if det.fused else None, det.fused is not None and det.fused.reliable,
+                      t.get("total", math.nan), 0, math.nan),
+        }  # fmt: skip
+        for m, (ax, rel, ms, npts, fitness) in est.items():
+            e = axis_errors(ax, truth)
+            records.append(FitRecord(s.name, 0, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
+                                     ms if ax is not None else math.nan, npts, fitness, bool(rel),
+                                     e.success(crit)))  # fmt: skip
+    summary = _summary(records, FULL_PATH_METHODS)
+    ttl = f"{title} ({n} pairs, radius {'known' if known_radius else 'unknown'})"
+    md = _markdown(summary, ttl)
+    fused = [r for r in records if r.method == "fused"]
+    rel = [r for r in fused if r.reliable]
+    unrel = [r for r in fused if not r.reliable]
+    if fused:
+        md += (f"\nFused marked reliable: {len(rel)} of {len(fused)}; success among them "
+               f"{100 * np.mean([r.success for r in rel]) if rel else math.nan:.1f} %, among the rest "
+               f"{100 * np.mean([r.success for r in unrel]) if unrel else math.nan:.1f} %.\n")  # fmt: skip
+    stage_ms = {k: float(np.median(v)) for k, v in stage.items()}
+    if stage_ms:
+        md += "\nStage medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in stage_ms.items()) + "\n"
+    if out_dir is not None:
+        out = Path(out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "pose_eval.md", md)
+        buf = io.StringIO()
+        wr = csv.writer(buf)
+        wr.writerow(list(FitRecord.__dataclass_fields__))
+        for r in records:
+            wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
+        atomic_write_text(out / "pose_eval.csv", buf.getvalue())
+    return StereoEvalReport(tuple(records), summary, md, stage_ms, (), n, n, 0)

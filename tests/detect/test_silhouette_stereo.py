@@ -1,0 +1,148 @@
+"""Silhouette stereo on analytic contour lines: exact recovery, covariance that matches the scatter, the mono pose
+as its one-view case, degenerate geometry reported, bad input refused."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from detect.fusion import chart_coordinates
+from detect.geometry import CylinderAxis, mono_pose, silhouette_lines
+from detect.silhouette_stereo import (
+    SilhouetteView,
+    axis_chart,
+    chart_basis,
+    epipolar_angle,
+    silhouette_stereo,
+)
+
+K = np.array([[630.0, 0.0, 320.0], [0.0, 630.0, 240.0], [0.0, 0.0, 1.0]])
+B = 0.1  # m, the lab cell's baseline
+T_LEFT = np.eye(4)
+T_RIGHT = np.eye(4)
+T_RIGHT[0, 3] = -B  # rectified right camera at +B on x
+SIGMA = 0.3  # px, edge-point spread
+N_POINTS = 12.0
+
+
+def _project(P, T):
+    X = P @ T[:3, :3].T + T[:3, 3]
+    x = X @ K.T
+    return x[:, :2] / x[:, 2:]
+
+
+def _view(axis: CylinderAxis, T, rng=None, length=0.4) -> SilhouetteView:
+    """The cylinder's true contour lines in a view, perturbed as a line fit through N_POINTS edge points of
+    spread SIGMA would be (offset at the middle and slope over the extent, independently)."""
+    R, t = T[:3, :3], T[:3, 3]
+    lines = silhouette_lines(R @ axis.point + t, R @ axis.direction, axis.radius, K)
+    ends = _project(np.array([axis.point - length / 2 * axis.direction, axis.point + length / 2 * axis.direction]), T)
+    if rng is not None:
+        mid = ends.mean(axis=0)
+        span = float(np.linalg.norm(ends[1] - ends[0]))
+        for j in range(2):
+            off = lines[j, :2] @ mid + lines[j, 2] + rng.normal(0, SIGMA / math.sqrt(N_POINTS))
+            th = rng.normal(0, SIGMA * math.sqrt(12 / N_POINTS) / span)
+            c, s = math.cos(th), math.sin(th)
+            ab = np.array([c * lines[j, 0] - s * lines[j, 1], s * lines[j, 0] + c * lines[j, 1]])
+            lines[j] = [ab[0], ab[1], off - ab @ mid]
+    return SilhouetteView(lines, K, T, np.stack([ends, ends]), [SIGMA, SIGMA], [N_POINTS, N_POINTS])
+
+
+def _axis(yaw: float, tilt: float = 0.2, r: float = 0.03) -> CylinderAxis:
+    a = np.array([math.cos(yaw), math.sin(yaw), tilt])
+    return CylinderAxis([0.05, 0.1, 1.3], a, r, "rect")
+
+
+def _chart_error(est: CylinderAxis, truth: CylinderAxis) -> np.ndarray:
+    """Truth minus estimate in the estimate's chart (the fusion's coordinates)."""
+    return chart_coordinates(truth, est)
+
+
+@pytest.mark.parametrize("yaw_deg", [30.0, 70.0, 120.0])
+def test_exact_lines_give_the_exact_cylinder(yaw_deg):
+    truth = _axis(math.radians(yaw_deg))
+    res = silhouette_stereo([_view(truth, T_LEFT), _view(truth, T_RIGHT)], frame="rect")
+    assert res.axis is not None and not res.degenerate, res.message
+    assert res.axis.angle_to(truth) < 1e-7
+    assert truth.distance_to(res.axis.point) < 1e-7  # m
+    assert res.axis.radius == pytest.approx(truth.radius, abs=1e-8)
+    assert res.chi2 < 1e-6 and res.dof == 3
+    # The closed form alone is already exact on exact planes.
+    assert res.closed_form.angle_to(truth) < 1e-7 and truth.distance_to(res.closed_form.point) < 1e-7
+
+
+def test_covariance_matches_the_scatter():
+    """Over noisy repetitions the normalised squared chart error averages 5 (its dof) when the covariance is
+    right; an over- or under-confident covariance is off by its squared factor."""
+    rng = np.random.default_rng(3)
+    truth = _axis(math.radians(60.0))
+    m2 = []
+    for _ in range(60):
+        res = silhouette_stereo([_view(truth, T_LEFT, rng), _view(truth, T_RIGHT, rng)])
+        e = _chart_error(res.axis, truth)
+        # Undo the chi2/dof inflation: this test checks the information matrix itself.
+        cov = res.covariance / max(1.0, res.chi2 / res.dof)
+        m2.append(float(e @ np.linalg.solve(cov, e)))
+    # Mean of 60 chi2(5) draws: 5 +- 0.41 (1 sigma); 1.5x over- or under-confidence moves it to 2.2 or 11.
+    assert 3.5 < np.mean(m2) < 7.0, np.mean(m2)
+
+
+def test_one_view_with_the_radius_is_the_mono_pose():
+    truth = _axis(math.radians(40.0))
+    v = _view(truth, T_LEFT)
+    mono = mono_pose(v.lines, K, truth.radius)
+    res = silhouette_stereo([v], radius_prior=(truth.radius, 1e-6))
+    assert res.degenerate and not np.isfinite(res.epipolar_angle_deg)
+    assert res.axis.angle_to(mono.axis) < 1e-7
+    assert mono.axis.distance_to(res.axis.point) < 1e-7
+    assert res.sigma_offset > 1e-4  # one view: depth from the width, mm-level at 1.3 m even with exact lines
+
+
+def test_axis_along_the_baseline_is_degenerate():
+    truth = CylinderAxis([0.05, 0.1, 1.3], [1.0, 0.0, 0.0], 0.03, "rect")  # a horizontal pipe in a rectified pair
+    assert epipolar_angle(truth.point, truth.direction, np.zeros(3), [B, 0.0, 0.0]) == pytest.approx(0.0)
+    views = [_view(truth, T_LEFT), _view(truth, T_RIGHT)]
+    res = silhouette_stereo(views)
+    assert res.degenerate
+    # Without the radius the depth along the baseline is unobserved: no estimate, or one that says so.
+    assert res.axis is None or res.sigma_offset > 0.05, res.message
+    # A known radius gives depth from the width: a confident estimate again, near the truth.
+    res_r = silhouette_stereo(views, radius_prior=(truth.radius, 1e-4))
+    assert res_r.degenerate and res_r.axis is not None
+    assert truth.distance_to(res_r.axis.point) < 1e-6 and res_r.sigma_offset < 0.01
+
+
+def test_near_epipolar_axis_is_flagged_and_uncertain():
+    far = silhouette_stereo([_view(_axis(math.radians(60.0)), T) for T in (T_LEFT, T_RIGHT)])
+    near = silhouette_stereo([_view(_axis(math.radians(4.0), tilt=0.0), T) for T in (T_LEFT, T_RIGHT)])
+    assert not far.degenerate and near.degenerate
+    assert near.epipolar_angle_deg < 10.0 < far.epipolar_angle_deg
+    assert near.sigma_offset > 5 * far.sigma_offset  # depth error ~ 1 / sin(angle to the epipolar plane)
+
+
+def test_chart_round_trip():
+    a = _axis(1.0)
+    E = chart_basis(a.direction)
+    assert np.allclose(E @ E.T, np.eye(2)) and np.allclose(E @ a.direction, 0.0)
+    p, d, r = axis_chart(a, np.zeros(5), E)
+    assert np.allclose(p, a.point) and np.allclose(d, a.direction) and r == a.radius
+
+
+def test_bad_input():
+    truth = _axis(1.0)
+    v = _view(truth, T_LEFT)
+    with pytest.raises(ValueError, match="empty"):
+        silhouette_stereo([])
+    with pytest.raises(ValueError, match="radius_prior"):
+        silhouette_stereo([v])
+    with pytest.raises(ValueError, match="radius_prior"):
+        silhouette_stereo([v], radius_prior=(-0.03, 0.001))
+    with pytest.raises(ValueError, match="ends"):
+        SilhouetteView(v.lines, K, T_LEFT, np.zeros((2, 2)), [0.3, 0.3], [12, 12])
+    with pytest.raises(ValueError, match="sigma_px"):
+        SilhouetteView(v.lines, K, T_LEFT, v.ends, [0.0, 0.3], [12, 12])
+    with pytest.raises(ValueError, match="shape"):
+        SilhouetteView(np.zeros((3, 3)), K, T_LEFT, v.ends, [0.3, 0.3], [12, 12])
