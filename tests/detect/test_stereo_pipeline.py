@@ -15,6 +15,7 @@ from detect.evaluation.pose import (
     samples_from_cell,
     samples_from_dataset,
 )
+from detect.geometry import CylinderAxis, silhouette_lines
 from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range
 
 
@@ -123,3 +124,84 @@ def test_underwater_cell_samples_have_truth():
     r = detect_stereo(s.left, s.right, s.rectification, opt, mask=_rect_mask(s, comp))
     e = axis_errors(r.axis, s.cylinders[0])
     assert math.degrees(e.angle) < 5.0 and e.offset < 0.03  # clear water: blurrier, still a usable axis
+
+
+# ------------------------------------------------------------------------------ silhouette stereo and fusion
+def _ideal_pair(B: float = 0.1):
+    """An ideal rectified pair (no distortion, right camera at +B on x) and its rectification."""
+    from calib.camera import StereoCalibration, rectify_stereo
+    from robots.camera import CameraIntrinsics
+
+    K = np.array([[630.0, 0.0, 319.5], [0.0, 630.0, 239.5], [0.0, 0.0, 1.0]])
+    T_right_left = np.eye(4)
+    T_right_left[0, 3] = -B
+    return K, rectify_stereo(StereoCalibration(CameraIntrinsics(K, 640, 480), CameraIntrinsics(K, 640, 480),
+                                               T_right_left))  # fmt: skip
+
+
+def _draw_textureless(axis: CylinderAxis, length: float, K, T_cam: np.ndarray, rng) -> np.ndarray:
+    """A uniformly coloured pipe (the band between its true contour lines, cut at its projected ends) on a
+    smooth seabed, 4x4 supersampled: nothing for block matching to match on the pipe."""
+    H, W = 480, 640
+    R, t = T_cam[:3, :3], T_cam[:3, 3]
+    p, a = R @ axis.point + t, R @ axis.direction
+    lines = silhouette_lines(p, a, axis.radius, K)
+    ends = np.array([p - length / 2 * a, p + length / 2 * a]) @ K.T
+    ends = ends[:, :2] / ends[:, 2:]
+    d = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    cover = np.zeros((H, W))
+    for dy in sub:
+        for dx in sub:
+            u, v = uu + dx, vv + dy
+            inside = np.ones((H, W), bool)
+            for ln in lines:
+                inside &= ln[0] * u + ln[1] * v + ln[2] >= 0
+            s = (u - ends[0, 0]) * d[0] + (v - ends[0, 1]) * d[1]
+            inside &= (s >= 0) & (s <= np.linalg.norm(ends[1] - ends[0]))
+            cover += inside / 16
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 8) * 25
+    img = np.array([95.0, 140.0, 150.0]) + bg[..., None]
+    img = img * (1 - cover[..., None]) + np.array([20.0, 105.0, 235.0]) * cover[..., None]
+    return np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
+
+
+def test_silhouette_stereo_needs_no_texture():
+    rng = np.random.default_rng(2)
+    K, rect = _ideal_pair()
+    truth = CylinderAxis([0.02, 0.05, 1.3], [0.8, 0.45, 0.4], 0.03, "stereo")
+    T_left, T_right = np.eye(4), np.eye(4)
+    T_right[0, 3] = -0.1
+    L = _draw_textureless(truth, 0.5, K, T_left, rng)
+    R = _draw_textureless(truth, 0.5, K, T_right, rng)
+    r = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8))), rectified=True)
+    assert r.mono is not None and r.mono.present and r.right is not None and r.right.present
+    sil = r.silhouette
+    assert sil is not None and sil.axis is not None and not sil.degenerate, r.message
+    assert sil.axis.frame == "stereo"
+    e = axis_errors(sil.axis, truth)
+    # Sharp synthetic edges (~0.3 px): far inside the Fig. 7 box, with the radius unknown to the pipeline.
+    assert math.degrees(e.angle) < 1.0 and e.offset < 0.005 and e.radius < 0.001, e
+    # The prediction covers the error: within 4 sigma.
+    assert math.degrees(e.angle) < 4 * math.degrees(sil.sigma_angle) + 0.05
+    assert e.offset < 4 * sil.sigma_offset + 0.001
+    assert r.fused is not None and "silhouette" in r.fused.used and r.fused.reliable, r.fused.message
+    assert axis_errors(r.fused.axis, truth).success()
+    assert {"mono_right", "silhouette", "fusion"} <= set(r.timings_ms)
+
+
+def test_fused_estimate_on_the_lab_pair():
+    """One pair of the lab cell (3 cm pipe at ~1.3 m, 0.1 m baseline): the fused estimate meets
+    the Fig. 7 criteria, and says so."""
+    from approach.trials import LAB_AIR
+
+    s = next(samples_from_cell(1, seed=3, water=LAB_AIR, radius_range=(0.03, 0.03),
+                               length_range=(0.5, 0.5)))  # fmt: skip
+    truth = s.cylinders[0]
+    opt = StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), radius=truth.radius)
+    r = detect_stereo(s.left, s.right, s.rectification, opt)
+    assert r.fused is not None, r.message
+    assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
+    assert r.fused.reliable
+    assert r.silhouette is not None and r.silhouette.axis is not None

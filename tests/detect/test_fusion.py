@@ -1,0 +1,123 @@
+"""Covariance-weighted fusion of cylinder estimates: agreeing ones averaged, a disagreeing one flagged and left
+out, reliability from the predicted errors; covariances carried across frames; a cloud fit's covariance."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from detect.fusion import (
+    AxisEstimate,
+    chart_coordinates,
+    cloud_fit_covariance,
+    fuse_axes,
+    transform_estimate,
+)
+from detect.geometry import CylinderAxis
+from detect.silhouette_stereo import axis_chart, chart_basis
+
+TRUTH = CylinderAxis([0.1, -0.05, 1.2], [0.8, 0.5, 0.3], 0.03, "stereo")
+# 1 sigma: 0.5 deg, 3 mm across the axis, 1 mm radius.
+COV = np.diag([math.radians(0.5) ** 2] * 2 + [0.003**2] * 2 + [0.001**2])
+
+
+def _perturbed(x, name, cov=COV, trusted=True) -> AxisEstimate:
+    p, a, r = axis_chart(TRUTH, x, chart_basis(TRUTH.direction))
+    return AxisEstimate(name, CylinderAxis(p, a, r, "stereo"), cov, trusted)
+
+
+def test_agreeing_estimates_are_averaged_by_information():
+    a = _perturbed([0.004, 0.0, 0.002, 0.0, 0.0005], "silhouette")
+    b = _perturbed([-0.004, 0.0, -0.002, 0.0, -0.0005], "cloud")
+    f = fuse_axes([a, b])
+    assert set(f.used) == {"silhouette", "cloud"} and not f.conflicts
+    # Equal covariances: the mean, i.e. the truth; the variance halves.
+    assert f.axis.angle_to(TRUTH) < 1e-4 and TRUTH.distance_to(f.axis.point) < 1e-5
+    assert f.axis.radius == pytest.approx(TRUTH.radius, abs=1e-6)
+    assert f.sigma_offset == pytest.approx(0.003 / math.sqrt(2), rel=0.02)
+    assert f.reliable  # 2 sigma: 0.7 deg, 4 mm, 1.4 mm: inside the Fig. 7 box
+
+
+def test_a_precise_estimate_dominates():
+    a = _perturbed(np.zeros(5), "silhouette")
+    b = _perturbed([0.0, 0.0, 0.01, 0.0, 0.0], "cloud", cov=COV * 25)  # 1 cm off, 5x the sigma: 2 sigma of b
+    f = fuse_axes([a, b])
+    assert "cloud" in f.used
+    assert TRUTH.distance_to(f.axis.point) == pytest.approx(0.01 / 26, rel=0.05)  # weights 25 : 1
+
+
+def test_a_disagreeing_fit_is_flagged_and_left_out():
+    sil = _perturbed(np.zeros(5), "silhouette")
+    cloud = _perturbed([0.0, 0.0, 0.03, 0.0, 0.01], "cloud")  # 3 cm and 1 cm of radius off: 10 sigma
+    f = fuse_axes([sil, cloud])
+    assert f.used == ("silhouette",) and "cloud" in f.conflicts and f.conflicts["cloud"] > 20.5
+    assert "disagreeing" in f.message
+    assert f.axis.angle_to(TRUTH) < 1e-9 and TRUTH.distance_to(f.axis.point) < 1e-9
+
+
+def test_reliability_is_the_predicted_error_and_the_reference_checks():
+    loose = _perturbed(np.zeros(5), "silhouette", cov=COV * 100)  # 2 sigma: 10 deg, 6 cm, 2 cm
+    assert not fuse_axes([loose]).reliable
+    untrusted = _perturbed(np.zeros(5), "silhouette", trusted=False)
+    f = fuse_axes([untrusted])
+    assert not f.reliable and "failed its own checks" in f.message
+    # A trusted estimate is the reference even when an untrusted one is more precise; the untrusted one is
+    # never averaged in.
+    f = fuse_axes([untrusted, _perturbed([0.0, 0.0, 0.001, 0.0, 0.0], "cloud", cov=COV * 4)])
+    assert f.used == ("cloud",) and f.reliable
+
+
+def test_transform_keeps_the_uncertainty():
+    est = _perturbed(np.zeros(5), "silhouette", cov=COV + 1e-7 * np.ones((5, 5)))
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.3, -1.0, 0.5]).as_matrix()
+    T[:3, 3] = [0.2, 0.1, -0.4]
+    moved = transform_estimate(est, T, "base_link")
+    assert moved.axis.frame == "base_link"
+    f0, f1 = fuse_axes([est]), fuse_axes([moved])
+    assert f1.sigma_angle == pytest.approx(f0.sigma_angle, rel=1e-4)
+    assert f1.sigma_offset == pytest.approx(f0.sigma_offset, rel=1e-4)
+    back = transform_estimate(moved, np.linalg.inv(T), "stereo")
+    assert np.allclose(back.covariance, est.covariance, rtol=1e-4, atol=1e-12)
+    assert np.allclose(chart_coordinates(back.axis, est.axis), 0.0, atol=1e-9)
+
+
+def test_cloud_fit_covariance_has_the_size_of_the_noise():
+    """Points on a half cylinder with 1 mm noise: the predicted radius sigma has the size least squares gives
+    (about 1 mm / sqrt(N) times the arc's geometry factor), and block correlation scales it."""
+    rng = np.random.default_rng(0)
+    E = chart_basis(TRUTH.direction)
+    e1, e2 = E
+    sig = []
+    for _ in range(5):
+        phi = rng.uniform(-math.pi / 2, math.pi / 2, 800)
+        t = rng.uniform(-0.2, 0.2, 800)
+        P = (
+            TRUTH.point
+            + t[:, None] * TRUTH.direction
+            + TRUTH.radius * (np.cos(phi)[:, None] * e1 + np.sin(phi)[:, None] * e2)
+        )
+        P += rng.normal(0, 0.001, P.shape)
+        C = cloud_fit_covariance(P, TRUTH, np.arange(len(P)))
+        sig.append(math.sqrt(C[4, 4]))
+    # 1 mm noise on 800 points over a half arc: the radius is known to ~0.1 mm (a few x 1 mm / sqrt(800)).
+    assert 0.03e-3 < np.median(sig) < 0.3e-3
+    assert cloud_fit_covariance(P[:5], TRUTH, np.arange(5)) is None  # too few inliers
+    # Block-matched depths count once per block: the covariance grows by the points per measurement.
+    C1 = cloud_fit_covariance(P, TRUTH, np.arange(len(P)))
+    C9 = cloud_fit_covariance(P, TRUTH, np.arange(len(P)), points_per_measurement=9.0)
+    assert np.allclose(C9[:4, :4], 9 * C1[:4, :4])
+
+
+def test_bad_input():
+    with pytest.raises(ValueError, match="empty"):
+        fuse_axes([])
+    a = _perturbed(np.zeros(5), "a")
+    b = AxisEstimate("b", CylinderAxis(TRUTH.point, TRUTH.direction, 0.03, "base_link"), COV)
+    with pytest.raises(ValueError, match="frames"):
+        fuse_axes([a, b])
+    with pytest.raises(ValueError, match="covariance"):
+        AxisEstimate("c", TRUTH, np.eye(4))
