@@ -5,8 +5,10 @@ Rows: block matching on the full rectified frame vs only the target's ROI (the p
 reprojection full vs ROI; normals from the organized ROI cloud vs k-NN PCA on the same points; on PCL's mug cloud
 our organized normals vs PCL 1.13's k=50 normals (760 ms) and our RANSAC vs PCL's cylinder stage (55 ms); and the
 three estimators on the stereo-air target clouds (20k points) and on the mug (23843 points), PSO and DE relative to
-RANSAC (the paper's ordering; target >= 10x). Medians of process CPU time over ``--repeat`` runs; OpenCV and BLAS
-on one thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads).
+RANSAC (the paper's ordering; target >= 10x); and the whole stereo frame (``detect_stereo`` with the mono ROI) as
+the paper runs it (cloud fit only) vs with the right contours, silhouette stereo and the fusion, with the
+fused frame's stage medians (issue 16's budget: one camera frame, 33 ms). Medians of process CPU time over
+``--repeat`` runs; OpenCV and BLAS on one thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads).
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator.
@@ -49,7 +51,7 @@ from detect.stereo import (
     organized_normals,
     reproject_roi,
 )
-from detect.stereo_pipeline import StereoOptions, matcher_for_depth_range, roi_cloud
+from detect.stereo_pipeline import StereoOptions, detect_stereo, matcher_for_depth_range, roi_cloud
 
 REPO = Path(__file__).resolve().parents[1]
 MUG = REPO / "tests" / "data" / "pcl-mug"
@@ -167,10 +169,35 @@ def main(argv: list[str] | None = None) -> int:
     saving = 100 * (1 - med["bm_roi"] / med["bm_full"])
     print()
     print(f"ROI block matching saves {saving:.0f} % of the full-frame time (the paper: 15 %).")
+    _whole_frame(ds, args.frames, args.repeat)
     _middlebury(args.repeat)
     if tmp is not None:
         tmp.cleanup()
     return 0
+
+
+def _whole_frame(ds: Path, frames: int, repeat: int) -> None:
+    """CPU ms of one whole stereo frame (raw pair in, mono ROI, cloud fit) without and with the silhouettes and
+    the fusion, and the fused frame's stage medians (wall ms of the single-threaded stages)."""
+    paper, fused, stages = [], [], {}
+    for s in samples_from_dataset(ds, frames):
+        off = StereoOptions(silhouette=None)
+        on = StereoOptions()
+        paper.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, off))
+        fused.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, on))
+        for k, v in detect_stereo(s.left, s.right, s.rectification, on).timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    a, b = float(np.median(paper)), float(np.median(fused))
+    print()
+    print(f"Whole stereo frame, CPU ms (median over {len(paper)} stereo-air pairs x {repeat} runs)")
+    print()
+    print("| frame | variant A | ms | variant B | ms | B / A |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours, silhouettes, fusion | "
+          f"{b:.1f} | {b / a:.2f} |")  # fmt: skip
+    print()
+    print("Fused frame, stage medians (ms): " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in stages.items()))
+    print(f"One camera frame is 33 ms: the fused frame takes {b / 33.3:.1f} frames on one core.")
 
 
 def _middlebury(repeat: int) -> None:

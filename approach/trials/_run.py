@@ -213,6 +213,7 @@ def run_trials(
         errs["stereo_radius_mm"] = 1e3 * (stereo_est.radius - cyl.radius) if stereo_est is not None else float("nan")
         errs["base_axis_deg"], errs["base_offset_mm"] = _axis_errors(res.cylinder_stereo, truth_base)
         errs["refined_axis_deg"], errs["refined_offset_mm"] = _axis_errors(res.cylinder_refined, truth_base)
+        errs["wrist_views"] = float(len(res.views))
         rec = TrialRecord(
             i,
             res.success,

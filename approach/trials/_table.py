@@ -10,7 +10,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from approach.grasp import GraspResult
-from approach.trials._records import TrialsReport
+from approach.trials._records import TrialsReport, mean_std
 from detect.geometry import axis_line_from_silhouettes
 from robots.io import atomic_save_figure, atomic_write_png
 from robots.paper import PAPER_TABLE_V
@@ -31,6 +31,8 @@ def table_v_markdown(report: TrialsReport) -> str:
         f"| {PAPER_TABLE_V[0]:.2f} ± {PAPER_TABLE_V[1]:.2f} |",
         f"| Δθ after eye-in-hand refinement (deg, measured) | {report.mean_deg:.2f} ± {report.std_deg:.2f} | — |",
         f"| grasp success | {report.successes}/{report.n} | 15/15 |",
+        f"| wrist views per trial | {pm(mean_std([t.errors.get('wrist_views', np.nan) for t in report.trials]), 1)} "
+        "| — |",
     ]
     if s is not None:
         rows += [
