@@ -12,8 +12,9 @@ A cylinder (axis point ``p``, unit direction ``a``, radius ``r``) is tangent to 
 
 That closed form is then refined by Gauss-Newton on the pixel residuals of each measured line against the
 predicted contour (:func:`detect.geometry.silhouette_lines`): per line, the offset at its observed middle and
-its slope over its observed length, each whitened by its standard deviation from the line fit (``sigma_px``
-edge-point spread over ``n_points`` points: offset ``sigma / sqrt(n)``, slope ``sigma sqrt(12 / n) / length``).
+its slope over its observed length, whitened by their covariance: from the line fit (``sigma_px`` edge-point
+spread over ``n_points`` points: offset ``sigma / sqrt(n)``, slope ``sigma sqrt(12 / n) / length``) plus a
+systematic edge offset ``bias_px`` shared by the same side of the cylinder in every view.
 The covariance is the inverse of the Gauss-Newton information matrix in a local chart of the cylinder
 (:func:`axis_chart`): rotations of the direction about ``e1, e2`` (rad), shifts of the axis across itself along
 ``e1, e2`` (m) and the radius (m), with ``e1, e2`` orthonormal and perpendicular to the axis.
@@ -65,8 +66,11 @@ class SilhouetteStereoOptions:
     min_epipolar_angle_deg: below this angle between the axis and the epipolar plane through it (deg) the pair's
         depth comes from the apparent width alone: ``degenerate``. The depth error grows as ``1 / sin`` of this
         angle; at 10 deg it is 6x the error across the pipe; tuned on: the lab cell's placements.
-    min_sigma_px: floor of the edge-point spread (px): the line fit's own spread misses edge bias (blur, the
-        renderer's anti-aliasing); tuned on: the lab cell and stereo-air.
+    min_sigma_px: floor of the edge-point spread (px).
+    edge_bias_px: 1 sigma of a line's systematic offset (px), added in quadrature to the offset the line fit
+        predicts: the fit's own spread misses where the edge detector puts the edge of a blurred, shaded,
+        anti-aliased silhouette, the same way on the same side in every view; tuned on: the lab cell (detected vs
+        true contour lines of 8 pairs: one side ~0.1 px, the other ~0.9 px inside, RMS 0.6 px).
     max_iterations, tolerance: Gauss-Newton stops after this many steps or when the step's chart norm is below
         ``tolerance`` (rad / m).
     max_cond: an information matrix with a larger condition number is singular: no estimate.
@@ -74,6 +78,7 @@ class SilhouetteStereoOptions:
 
     min_epipolar_angle_deg: float = 10.0  # deg
     min_sigma_px: float = 0.15  # px
+    edge_bias_px: float = 0.6  # px
     max_iterations: int = 15
     tolerance: float = 1e-7  # rad / m
     max_cond: float = 1e14
@@ -98,6 +103,8 @@ class SilhouetteView:
         Per line, the spread of its edge points about it (px, 1 sigma).
     n_points : (2,) float64
         Per line, the number of independent edge points it was fitted to.
+    bias_px : float
+        1 sigma of each line's systematic offset (px), independent of ``n_points``.
     """
 
     lines: NDArray[np.float64]
@@ -106,6 +113,7 @@ class SilhouetteView:
     ends: NDArray[np.float64]
     sigma_px: NDArray[np.float64]
     n_points: NDArray[np.float64]
+    bias_px: float = 0.0
     _K_inv: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -138,8 +146,8 @@ class SilhouetteView:
 
     @property
     def sigma_offset(self) -> NDArray[np.float64]:
-        """Per line (2,), px: 1 sigma of its offset at the middle of its extent, ``sigma / sqrt(n)``."""
-        return self.sigma_px / np.sqrt(self.n_points)
+        """Per line (2,), px: 1 sigma of its offset at the middle of its extent, ``sqrt(sigma^2 / n + bias^2)``."""
+        return np.sqrt(self.sigma_px**2 / self.n_points + self.bias_px**2)
 
     @property
     def sigma_across(self) -> NDArray[np.float64]:
@@ -343,6 +351,30 @@ def _match(pred: NDArray, meas: NDArray) -> NDArray[np.int64]:
     return np.array([0, 1]) if s[0, 0] + s[1, 1] >= s[0, 1] + s[1, 0] else np.array([1, 0])
 
 
+def _whitener(
+    views: Sequence[SilhouetteView], order: list[NDArray[np.int64]], radius_prior: tuple[float, float] | None
+) -> NDArray[np.float64]:
+    """``L^-1`` (M, M) with ``L L^T`` the covariance of the raw residuals (:func:`_residuals`' order).
+
+    Offsets: ``sigma^2 / n + bias^2``; the bias is shared by the lines of the same side of the cylinder in every
+    view (the same shading and the same background meet there: the edge detector errs the same way), so the
+    views' disparity is not blurred by it. Slopes (difference of the offsets at the two ends): ``12 sigma^2 / n``.
+    """
+    M = 4 * len(views) + (radius_prior is not None)
+    C = np.zeros((M, M))
+    for k, v in enumerate(views):
+        for j in range(2):
+            C[4 * k + 2 * j, 4 * k + 2 * j] = v.sigma_offset[j] ** 2
+            C[4 * k + 2 * j + 1, 4 * k + 2 * j + 1] = v.sigma_across[j] ** 2
+            for k2 in range(k):
+                j2 = int(np.flatnonzero(order[k2] == order[k][j])[0])
+                c = v.bias_px * views[k2].bias_px
+                C[4 * k + 2 * j, 4 * k2 + 2 * j2] = C[4 * k2 + 2 * j2, 4 * k + 2 * j] = c
+    if radius_prior is not None:
+        C[-1, -1] = radius_prior[1] ** 2
+    return np.linalg.inv(np.linalg.cholesky(C))
+
+
 def _residuals(
     x: NDArray,
     base: CylinderAxis,
@@ -350,8 +382,10 @@ def _residuals(
     views: Sequence[SilhouetteView],
     order: list[NDArray[np.int64]],
     radius_prior: tuple[float, float] | None,
+    W: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
-    """Whitened residuals: per line, offset at its middle / sigma_offset and slope / sigma_slope."""
+    """Whitened residuals ``W r``: per line, its offset (px) at its middle from the predicted contour and the
+    difference of its offsets at its two ends (px, the slope over its length); the radius from the prior."""
     p, a, r = axis_chart(base, x, E)
     if not r > 0:
         return None
@@ -361,11 +395,11 @@ def _residuals(
         if pred is None:
             return None
         s = np.einsum("lj,lej->le", pred[o, :2], v.ends) + pred[o, 2][:, None]  # (2 lines, 2 ends) px
-        out[4 * k : 4 * k + 4 : 2] = 0.5 * (s[:, 0] + s[:, 1]) / v.sigma_offset
-        out[4 * k + 1 : 4 * k + 4 : 2] = (s[:, 1] - s[:, 0]) / v.sigma_across
+        out[4 * k : 4 * k + 4 : 2] = 0.5 * (s[:, 0] + s[:, 1])
+        out[4 * k + 1 : 4 * k + 4 : 2] = s[:, 1] - s[:, 0]
     if radius_prior is not None:
-        out[-1] = (r - radius_prior[0]) / radius_prior[1]
-    return out
+        out[-1] = r - radius_prior[0]
+    return W @ out
 
 
 def _jacobian(f, x: NDArray, f0: NDArray, steps: NDArray) -> NDArray[np.float64] | None:
@@ -426,10 +460,10 @@ def silhouette_stereo(
         radius_prior = (r0, sr)
     elif len(views) == 1:
         raise ValueError("one view gives the radius only with radius_prior (its width is distance x radius)")
-    floor = opt.min_sigma_px
+    floor, bias = opt.min_sigma_px, opt.edge_bias_px
     views = [
-        v if np.all(v.sigma_px >= floor) else SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends,
-                                                             np.maximum(v.sigma_px, floor), v.n_points)
+        v if np.all(v.sigma_px >= floor) and v.bias_px >= bias else SilhouetteView(
+            v.lines, v.K, v.T_cam_ref, v.ends, np.maximum(v.sigma_px, floor), v.n_points, max(v.bias_px, bias))
         for v in views
     ]  # fmt: skip
     cf = _closed_form(views, radius_prior)
@@ -453,8 +487,10 @@ def silhouette_stereo(
             return _failed("a camera centre lies inside the closed-form cylinder", epi, degenerate, closed)
         order.append(_match(pred, v.lines))
 
+    W = _whitener(views, order, radius_prior)
+
     def f(x: NDArray) -> NDArray | None:
-        return _residuals(x, base, E, views, order, radius_prior)
+        return _residuals(x, base, E, views, order, radius_prior, W)
 
     x = np.zeros(5)
     r = f(x)
@@ -492,8 +528,9 @@ def silhouette_stereo(
     for v in views:
         pred = contour_lines_in_view(axis.point, axis.direction, axis.radius, v.K, v.T_cam_ref)
         order2.append(_match(pred, v.lines) if pred is not None else np.array([0, 1]))
-    r2 = _residuals(np.zeros(5), axis, E2, views, order2, radius_prior)
-    J2 = None if r2 is None else _jacobian(lambda z: _residuals(z, axis, E2, views, order2, radius_prior),
+    W2 = _whitener(views, order2, radius_prior)
+    r2 = _residuals(np.zeros(5), axis, E2, views, order2, radius_prior, W2)
+    J2 = None if r2 is None else _jacobian(lambda z: _residuals(z, axis, E2, views, order2, radius_prior, W2),
                                            np.zeros(5), r2, steps)  # fmt: skip
     if r2 is None or J2 is None:
         return _failed("the refined cylinder does not project into every view", epi, degenerate, closed)

@@ -402,6 +402,12 @@ def _fuse(
         density = len(points) / max(n_cloud, len(points))
         per_block = max(1.0, opt.cloud.block_size**2 * density)
         C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
+        if C is not None and opt.radius is not None:
+            # A fit to the visible arc that misses the known radius by b is biased: its axis sits ~b too far
+            # along the line of sight (the arc fixes the surface, not the centre). Count b as an error of the
+            # radius and of the position across the axis.
+            b2 = (float(fit.axis.radius) - float(opt.radius)) ** 2
+            C = C + np.diag([0.0, 0.0, b2, b2, b2])
         if C is not None:
             ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
     if sil is not None and sil.axis is not None and sil.covariance is not None:

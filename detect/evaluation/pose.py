@@ -281,6 +281,9 @@ class FitRecord:
     fitness: float
     reliable: bool
     success: bool
+    sigma_angle_deg: float = math.nan  # the estimate's own 1-sigma predictions (nan: none)
+    sigma_offset_mm: float = math.nan
+    sigma_radius_mm: float = math.nan
 
 
 @dataclass(frozen=True)
@@ -549,6 +552,21 @@ def evaluate_stereo(
 FULL_PATH_METHODS = ("cloud", "mono", "silhouette", "fused")
 
 
+def _coverage(records: list[FitRecord]) -> str:
+    """How often each method's predicted 2 sigma covers its actual error (95 % when the sigmas are honest)."""
+    out = []
+    for m in ("silhouette", "fused"):
+        rs = [r for r in records if r.method == m and np.isfinite(r.sigma_offset_mm)]
+        if not rs:
+            continue
+        cov = [np.mean([getattr(r, k) <= 2 * getattr(r, f"sigma_{k}") for r in rs]) for k in
+               ("angle_deg", "offset_mm", "radius_mm")]  # fmt: skip
+        out.append(f"{m} {100 * cov[0]:.0f} / {100 * cov[1]:.0f} / {100 * cov[2]:.0f} % of {len(rs)}")
+    if not out:
+        return ""
+    return "\nActual error within the predicted 2 sigma (axis / point / radius): " + "; ".join(out) + ".\n"
+
+
 def _found_target(sample: StereoSample, det) -> int:
     """Index of the true cylinder whose visible surface the detection's mask (rectified left) covers most."""
     if det is None or det.mask is None:
@@ -614,11 +632,15 @@ def evaluate_full_path(
             "fused": (det.fused.axis if det.fused else None, det.fused is not None and det.fused.reliable,
                       t.get("total", math.nan), 0, math.nan),
         }  # fmt: skip
+        sig = {"silhouette": sil if sil is not None and not one_view else None, "fused": det.fused}
         for m, (ax, rel, ms, npts, fitness) in est.items():
             e = axis_errors(ax, truth)
+            g = sig.get(m)
+            sd = (math.nan,) * 3 if g is None or ax is None else (
+                math.degrees(g.sigma_angle), 1000 * g.sigma_offset, 1000 * g.sigma_radius)  # fmt: skip
             records.append(FitRecord(s.name, 0, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
                                      ms if ax is not None else math.nan, npts, fitness, bool(rel),
-                                     e.success(crit)))  # fmt: skip
+                                     e.success(crit), *sd))  # fmt: skip
     summary = _summary(records, FULL_PATH_METHODS)
     ttl = f"{title} ({n} pairs, radius {'known' if known_radius else 'unknown'})"
     md = _markdown(summary, ttl)
@@ -629,6 +651,7 @@ def evaluate_full_path(
         md += (f"\nFused marked reliable: {len(rel)} of {len(fused)}; success among them "
                f"{100 * np.mean([r.success for r in rel]) if rel else math.nan:.1f} %, among the rest "
                f"{100 * np.mean([r.success for r in unrel]) if unrel else math.nan:.1f} %.\n")  # fmt: skip
+    md += _coverage(records)
     stage_ms = {k: float(np.median(v)) for k, v in stage.items()}
     if stage_ms:
         md += "\nStage medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in stage_ms.items()) + "\n"

@@ -11,6 +11,7 @@ import pytest
 from detect.fusion import chart_coordinates
 from detect.geometry import CylinderAxis, mono_pose, silhouette_lines
 from detect.silhouette_stereo import (
+    SilhouetteStereoOptions,
     SilhouetteView,
     axis_chart,
     chart_basis,
@@ -79,15 +80,36 @@ def test_covariance_matches_the_scatter():
     right; an over- or under-confident covariance is off by its squared factor."""
     rng = np.random.default_rng(3)
     truth = _axis(math.radians(60.0))
+    no_bias = SilhouetteStereoOptions(edge_bias_px=0.0)  # the simulated lines have the line-fit noise only
     m2 = []
     for _ in range(60):
-        res = silhouette_stereo([_view(truth, T_LEFT, rng), _view(truth, T_RIGHT, rng)])
+        res = silhouette_stereo([_view(truth, T_LEFT, rng), _view(truth, T_RIGHT, rng)], no_bias)
         e = _chart_error(res.axis, truth)
         # Undo the chi2/dof inflation: this test checks the information matrix itself.
         cov = res.covariance / max(1.0, res.chi2 / res.dof)
         m2.append(float(e @ np.linalg.solve(cov, e)))
     # Mean of 60 chi2(5) draws: 5 +- 0.41 (1 sigma); 1.5x over- or under-confidence moves it to 2.2 or 11.
     assert 3.5 < np.mean(m2) < 7.0, np.mean(m2)
+
+
+def test_an_edge_bias_shared_by_both_views_is_expected():
+    """Both views see one side's edge 0.9 px inside the pipe (its shading): with the shared-bias model the
+    chi^2 stays small and the prediction covers the error, while the same shift in one view only would not
+    be a shared bias and raises the chi^2."""
+    truth = _axis(math.radians(60.0))
+    views = [_view(truth, T) for T in (T_LEFT, T_RIGHT)]
+
+    def shifted(v, dc):
+        lines = v.lines.copy()
+        k = int(np.argmax(lines[:, 0]))  # the same physical side in both views (the near-identical geometry)
+        lines[k, 2] -= dc  # the line moves dc px towards the target (its positive side)
+        return SilhouetteView(lines, v.K, v.T_cam_ref, v.ends, v.sigma_px, v.n_points)
+
+    both = silhouette_stereo([shifted(v, 0.9) for v in views])
+    one = silhouette_stereo([shifted(views[0], 0.9), views[1]])
+    assert both.chi2 < 3.0 < one.chi2
+    assert truth.distance_to(both.axis.point) < 2 * both.sigma_offset
+    assert abs(both.axis.radius - truth.radius) < 2 * both.sigma_radius
 
 
 def test_one_view_with_the_radius_is_the_mono_pose():
@@ -105,12 +127,13 @@ def test_axis_along_the_baseline_is_degenerate():
     truth = CylinderAxis([0.05, 0.1, 1.3], [1.0, 0.0, 0.0], 0.03, "rect")  # a horizontal pipe in a rectified pair
     assert epipolar_angle(truth.point, truth.direction, np.zeros(3), [B, 0.0, 0.0]) == pytest.approx(0.0)
     views = [_view(truth, T_LEFT), _view(truth, T_RIGHT)]
-    res = silhouette_stereo(views)
+    opt = SilhouetteStereoOptions(edge_bias_px=0.0)  # the geometry alone: line-fit noise, no edge bias
+    res = silhouette_stereo(views, opt)
     assert res.degenerate
     # Without the radius the depth along the baseline is unobserved: no estimate, or one that says so.
     assert res.axis is None or res.sigma_offset > 0.05, res.message
     # A known radius gives depth from the width: a confident estimate again, near the truth.
-    res_r = silhouette_stereo(views, radius_prior=(truth.radius, 1e-4))
+    res_r = silhouette_stereo(views, opt, radius_prior=(truth.radius, 1e-4))
     assert res_r.degenerate and res_r.axis is not None
     assert truth.distance_to(res_r.axis.point) < 1e-6 and res_r.sigma_offset < 0.01
 
