@@ -36,6 +36,7 @@ from detect.cylinder import (
     cylinder_pose,
     fit_cylinder,
 )
+from detect.enhance import EnhanceOptions, enhance
 from detect.fusion import (
     AxisEstimate,
     FusedAxis,
@@ -71,22 +72,25 @@ __all__ = [
 class CloudOptions:
     """The ROI-limited cloud with normals that the cylinder is fitted to (:func:`roi_cloud`).
 
-    ``matcher``: None = StereoBM with ``block_size`` and a disparity range covering ``depth_range``. A small
+    ``matcher``: None = StereoBM with ``block_size``; given: its settings (e.g. SGBM); either way with a
+    disparity range covering ``depth_range``. A small
     block biases the radius less on curved surfaces. ``use_mask``: keep only points inside the target mask,
     eroded by ``mask_erode`` (block matching fattens the foreground by up to half a block beyond the
     silhouette; those points sit off the surface and bias the radius). ``normal_step`` and
-    ``normal_smoothing``: :func:`detect.stereo.organized_normals`.
+    ``normal_smoothing``: :func:`detect.stereo.organized_normals`. ``enhance``: match the pre-processed pair
+    (:func:`detect.enhance.enhance`, the paper's contrast mask and CLAHE) instead of the raw one; None: raw.
     """
 
     depth_range: tuple[float, float] = (0.5, 2.5)  # m (near, far); the stereo-air scenes' depths
     block_size: int = 9  # px, StereoBM block; tuned on: stereo-air (radius bias)
-    matcher: MatcherOptions | None = None  # None: from block_size and depth_range
+    matcher: MatcherOptions | None = None  # None: BM with block_size; the range always from depth_range
     roi_margin: int = 16  # px added around the ROI; tuned on: stereo-air
     use_mask: bool = True  # keep only the points inside the target mask
     mask_erode: int = 5  # px; tuned on: stereo-air
     normal_step: int = 3  # px; tuned on: stereo-air
     normal_smoothing: int = 4  # px; tuned on: stereo-air
     max_points: int = 20000  # random subsample of the cloud for the fit; tuned on: stereo-air (time)
+    enhance: EnhanceOptions | None = None
 
 
 @dataclass(frozen=True)
@@ -211,8 +215,12 @@ class StereoDetection:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-def matcher_for_depth_range(P2: NDArray, depth_range: tuple[float, float], block_size: int = 15) -> MatcherOptions:
-    """StereoBM options whose disparity range covers ``depth_range`` (m): ``d = f B / Z`` with ``f B = -P2[0, 3]``.
+def matcher_for_depth_range(
+    P2: NDArray, depth_range: tuple[float, float], block_size: int = 15, template: MatcherOptions | None = None
+) -> MatcherOptions:
+    """Matcher options whose disparity range covers ``depth_range`` (m): ``d = f B / Z`` with ``f B = -P2[0, 3]``.
+
+    ``template``: the other settings (None: StereoBM with ``block_size``).
 
     Raises
     ------
@@ -228,6 +236,8 @@ def matcher_for_depth_range(P2: NDArray, depth_range: tuple[float, float], block
     d_min = max(int(math.floor(fB / z1)) - 1, 0)
     d_max = int(math.ceil(fB / z0)) + 1
     num = max(16, int(math.ceil((d_max - d_min) / 16.0)) * 16)
+    if template is not None:
+        return replace(template, num_disparities=num, min_disparity=d_min)
     return MatcherOptions(num_disparities=num, min_disparity=d_min, block_size=block_size)
 
 
@@ -255,11 +265,15 @@ def roi_cloud(
     Returns
     -------
     points (N, 3) m, normals (N, 3) unit (the valid, masked ones), the organized cloud and the timings (ms) of
-    "bm", "reproject", "normals".
+    "bm", "reproject", "normals" (and "enhance").
     """
     opt = options or CloudOptions()
-    matcher = opt.matcher or matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size)
+    matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)
     t: dict[str, float] = {}
+    if opt.enhance is not None:
+        t0 = time.perf_counter()
+        left_rect, right_rect = enhance(left_rect, opt.enhance), enhance(right_rect, opt.enhance)
+        t["enhance"] = 1e3 * (time.perf_counter() - t0)
     disp = compute_disparity(left_rect, right_rect, matcher, roi)
     t["bm"] = disp.ms
     cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5)

@@ -42,7 +42,9 @@ import numpy as np  # noqa: E402
 from approach.trials import LAB_AIR  # noqa: E402
 from calib.sim_cell import run_stereo_calibration_sim  # noqa: E402
 from detect.cylinder import CylinderCriterion  # noqa: E402
+from detect.enhance import EnhanceOptions  # noqa: E402
 from detect.evaluation.pose import evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
+from detect.stereo import MatcherOptions  # noqa: E402
 from detect.stereo_pipeline import CloudOptions, StereoOptions  # noqa: E402
 from robots.sim.cell import make_lab_cell  # noqa: E402
 
@@ -57,7 +59,7 @@ def _full_path(args) -> bool:
     seeds = [("tuning", args.seed)] + ([("independent", args.independent_seed)] if args.independent_seed is not None
                                        else [])  # fmt: skip
     for label, seed in seeds:
-        for water in ("air", "clear", "coastal", "turbid-lake", "lab-pair"):
+        for water in [c.strip() for c in args.conditions.split(",") if c.strip()]:
             if water == "lab-pair":
                 cell = make_lab_cell(seed, water=LAB_AIR, radius=0.03, length=0.5, supersample=True)
                 run = run_stereo_calibration_sim(cell, 12, np.random.default_rng([seed, 7]))
@@ -75,7 +77,17 @@ def _full_path(args) -> bool:
             else:
                 samples = samples_from_cell(args.full_path_frames, seed, water)
                 cfg = StereoOptions(cloud=CloudOptions(block_size=args.underwater_block))
-            rep = evaluate_full_path(samples, cfg, args.out / f"full-{label}-{water}", known_radius=True,
+            if args.matcher == "sgbm":  # OpenCV's Middlebury settings (bench_pose: bad-2 4.6 % on Cones)
+                sgbm = MatcherOptions("sgbm", block_size=5, P1=200, P2=800)
+                cfg = replace(cfg, cloud=replace(cfg.cloud, matcher=sgbm))
+            if args.enhance:
+                cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
+            tag = (
+                f"{label}-{water}"
+                + (f"-{args.matcher}" if args.matcher != "bm" else "")
+                + ("-enh" if args.enhance else "")
+            )
+            rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True,
                                      title=f"{label} set (seed {seed}), {water}: full stereo path")  # fmt: skip
             print(rep.markdown)
             got = rep.summary["fused"]["success_pct"]
@@ -125,6 +137,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--full-path", action="store_true", help="score the whole stereo path per condition (see above)")
     p.add_argument("--full-path-frames", type=int, default=20, help="pairs per condition (default: 20)")
     p.add_argument("--independent-seed", type=int, default=None, help="also score cells of this seed, separately")
+    p.add_argument("--matcher", choices=("bm", "sgbm"), default="bm", help="--full-path cloud matcher (default bm)")
+    p.add_argument("--enhance", action="store_true", help="--full-path: match the pre-processed (enhanced) pair")
+    p.add_argument(
+        "--conditions",
+        default="air,clear,coastal,turbid-lake,lab-pair",
+        help="--full-path conditions, comma-separated (default: all)",
+    )
     args = p.parse_args(argv)
     if args.full_path:
         if args.full_path_frames < 1:
