@@ -79,6 +79,7 @@ class CloudOptions:
     silhouette; those points sit off the surface and bias the radius). ``normal_step`` and
     ``normal_smoothing``: :func:`detect.stereo.organized_normals`. ``enhance``: match the pre-processed pair
     (:func:`detect.enhance.enhance`, the paper's contrast mask and CLAHE) instead of the raw one; None: raw.
+    ``disparity_bias_px``: the fit's covariance for the fusion (:func:`detect.fusion.fuse_axes`).
     """
 
     depth_range: tuple[float, float] = (0.5, 2.5)  # m (near, far); the stereo-air scenes' depths
@@ -91,6 +92,10 @@ class CloudOptions:
     normal_smoothing: int = 4  # px; tuned on: stereo-air
     max_points: int = 20000  # random subsample of the cloud for the fit; tuned on: stereo-air (time)
     enhance: EnhanceOptions | None = None
+    # px, 1 sigma of a systematic disparity error of the matched surface (block fattening, sub-pixel locking),
+    # in the fusion a position error of Z^2 / (f B) times it; tuned on: the lab cell and the cell in air
+    # (cloud-fit axis offsets from the truth: medians 10 and 5 mm).
+    disparity_bias_px: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -407,6 +412,7 @@ def _fuse(
     sil: SilhouetteStereo | None,
     opt: StereoOptions,
     n_cloud: int,
+    fB: float,
 ) -> FusedAxis | None:
     """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
     without a radius prior, the pair is not degenerate) fused by covariance."""
@@ -416,6 +422,11 @@ def _fuse(
         density = len(points) / max(n_cloud, len(points))
         per_block = max(1.0, opt.cloud.block_size**2 * density)
         C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
+        if C is not None:
+            # The matched surface's systematic depth error, Z^2 / (f B) per pixel of disparity.
+            z = float(np.linalg.norm(fit.axis.point))
+            s2 = (z * z / fB * opt.cloud.disparity_bias_px) ** 2
+            C = C + np.diag([0.0, 0.0, s2, s2, 0.0])
         if C is not None and opt.radius is not None:
             # A fit to the visible arc that misses the known radius by b is biased: its axis sits ~b too far
             # along the line of sight (the arc fixes the surface, not the centre). Count b as an error of the
@@ -517,7 +528,7 @@ def detect_stereo(
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
         t0 = time.perf_counter()
-        fused = _fuse(None, None, sil, opt, n_cloud)
+        fused = _fuse(None, None, sil, opt, n_cloud, 1.0)
         timings["fusion"] = 1e3 * (time.perf_counter() - t0)
         timings["total"] = 1e3 * (time.perf_counter() - t_all)
         msg = f"only {len(P)} stereo points in the ROI (texture? disparity range?)"
@@ -545,7 +556,7 @@ def detect_stereo(
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
     t0 = time.perf_counter()
-    fused = _fuse(fit, P, sil, opt, n_cloud)
+    fused = _fuse(fit, P, sil, opt, n_cloud, -float(rectification.P2[0, 3]))
     timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message
