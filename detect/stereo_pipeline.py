@@ -47,6 +47,7 @@ from detect.fusion import (
 )
 from detect.geometry import CylinderAxis, MonoPose
 from detect.pipeline import Detection, DetectOptions, detect
+from detect.silhouette import RefineOptions, passes_checks, refine_silhouette, silhouette_quality
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 from detect.stereo import (
     MatcherOptions,
@@ -360,6 +361,32 @@ def _pair_mismatch(left: SilhouetteView, right: SilhouetteView, d_range: tuple[f
     return None
 
 
+def _transfer_view(
+    src: SilhouetteView, image: NDArray, shift_px: float, K: NDArray, T_cam_ref: NDArray, dopt: DetectOptions
+) -> SilhouetteView | None:
+    """The source view's contours moved ``shift_px`` along ``u`` (minus the disparity: left to right) and
+    refined on the other image (:func:`detect.silhouette.refine_silhouette`); None when the refined lines fail
+    the mono stage's silhouette checks. The rectified pair shares its rows, so a contour moves along ``u``;
+    its depth change along the pipe is left to the refinement's search window."""
+    lines = src.lines.copy()
+    lines[:, 2] -= lines[:, 0] * shift_px  # a (u - shift) + b v + c = 0
+    ends = src.ends + np.array([shift_px, 0.0])
+    e0, e1 = ends[0], ends[1]
+    if np.linalg.norm(e0[0] - e1[0]) > np.linalg.norm(e0[0] - e1[1]):  # the lines run opposite ways
+        e1 = e1[::-1]
+    span = (0.5 * (e0[0] + e1[0]), 0.5 * (e0[1] + e1[1]))
+    W = image.shape[1]
+    work = min(1.0, dopt.work_width / W) if dopt.work_width else 1.0
+    fits = refine_silhouette(image, lines, span, work, dopt.refine or RefineOptions())
+    q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
+    if not passes_checks(q, dopt.checks):
+        return None
+    groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
+    sigma = max(float(q["rms_px"]), 1e-3)
+    n = max(3.0, groups * float(q["support"]))
+    return SilhouetteView(np.stack([f.line for f in fits]), K, T_cam_ref, ends, [sigma, sigma], [n, n])
+
+
 def _silhouettes(
     det: Detection,
     R_img: NDArray,
@@ -390,20 +417,74 @@ def _silhouettes(
         left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
     )  # fmt: skip
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+    if why is not None and prior is not None:
+        # The right detection is missing or another object's: move the left contours by the disparity of the
+        # left view's mono pose and refine them on the right image.
+        mono = silhouette_stereo([left], opt.silhouette, radius_prior=prior, frame="rect")
+        if mono.axis is not None and mono.axis.point[2] > 0:
+            moved = _transfer_view(left, R_img, P2[0, 3] / mono.axis.point[2], K2, T_right_rect, dopt)
+            if moved is not None:
+                right, why = moved, None
     views = [left] if why is not None else [left, right]
     if len(views) == 1 and prior is None:
         timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
         return None, right_det, why or ""
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
     timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    res = _to_stereo(res, rectification)
+    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+
+
+def _to_stereo(res: SilhouetteStereo, rectification) -> SilhouetteStereo:
+    """A rectified-frame silhouette result in the stereo frame (``p_stereo = R1^T p_rect``), covariance carried."""
     if res.axis is None or res.covariance is None:
-        return res, right_det, res.message
+        return res
     T_stereo_rect = np.eye(4)
     T_stereo_rect[:3, :3] = np.asarray(rectification.R1, dtype=np.float64).T
     est = transform_estimate(AxisEstimate("s", res.axis, res.covariance), T_stereo_rect, "stereo")
     closed = res.closed_form.transformed(T_stereo_rect, "stereo") if res.closed_form is not None else None
-    res = replace(res, axis=est.axis, covariance=est.covariance, closed_form=closed)
-    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+    return replace(res, axis=est.axis, covariance=est.covariance, closed_form=closed)
+
+
+def _from_right(
+    L_img: NDArray, R_img: NDArray, rectification, opt: StereoOptions, dopt: DetectOptions, timings: dict[str, float]
+) -> tuple[SilhouetteStereo, Detection, tuple[int, int, int, int], NDArray[np.bool_]] | None:
+    """When the mono stage misses the target on the left: the right image's detection, its mono pose (known
+    radius) giving the disparity, its contours moved to the left and refined there; the silhouette result, the
+    right detection, and the left ROI and mask (the right mask moved by the disparity). None when the right
+    image has no target either, or no radius is known."""
+    if opt.radius is None:
+        return None
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
+    groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
+    t0 = time.perf_counter()
+    right_det = detect(R_img, replace(dopt, K=K2))
+    timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    right = _contour_view(right_det, K2, T_right_rect, groups)
+    if right is None or right_det.mask is None:
+        return None
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    mono = silhouette_stereo([right], opt.silhouette, radius_prior=prior, frame="rect")
+    if mono.axis is None or not mono.axis.point[2] > 0:
+        return None
+    d = -P2[0, 3] / mono.axis.point[2]  # px, > 0: the left image sees the target d px further right
+    left = _transfer_view(right, L_img, d, K1, np.eye(4), dopt)
+    res = silhouette_stereo([left, right] if left is not None else [right], opt.silhouette, radius_prior=prior,
+                            frame="rect")  # fmt: skip
+    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    shift = int(round(d))
+    mask = np.zeros_like(right_det.mask)
+    if shift < mask.shape[1]:
+        mask[:, shift:] = right_det.mask[:, : mask.shape[1] - shift]
+    if not mask.any():
+        return None
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    return _to_stereo(res, rectification), right_det, (int(x), int(y), int(w), int(h)), mask
 
 
 def _fuse(
@@ -502,11 +583,16 @@ def detect_stereo(
         det = detect(L, dopt)
         timings["mono"] = 1e3 * (time.perf_counter() - t0)
         if not det.present or det.bbox is None:
-            timings["total"] = 1e3 * (time.perf_counter() - t_all)
-            return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det, timings_ms=timings)
-        if opt.silhouette is not None:
-            sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
-        roi, mask = det.bbox, det.mask
+            rescued = _from_right(L, R, rectification, opt, dopt, timings) if opt.silhouette is not None else None
+            if rescued is None:
+                timings["total"] = 1e3 * (time.perf_counter() - t_all)
+                return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det,
+                                       timings_ms=timings)  # fmt: skip
+            sil, right_det, roi, mask = rescued
+        else:
+            if opt.silhouette is not None:
+                sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
+            roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
         if xs.size == 0:
