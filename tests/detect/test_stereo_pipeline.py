@@ -205,3 +205,31 @@ def test_fused_estimate_on_the_lab_pair():
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
     assert r.silhouette is not None and r.silhouette.axis is not None
+
+
+def test_contours_moved_to_the_other_view_land_on_its_edges():
+    """The left contours moved by a disparity 3 px off and refined on the right image find the right contours
+    (the repair of a right view whose detection is missing or another object's)."""
+    from detect.pipeline import DetectOptions
+    from detect.silhouette_stereo import SilhouetteView
+    from detect.stereo_pipeline import _transfer_view
+
+    rng = np.random.default_rng(4)
+    K, _ = _ideal_pair()
+    truth = CylinderAxis([-0.03, 0.04, 1.25], [0.7, 0.6, 0.3], 0.03, "stereo")
+    T_right = np.eye(4)
+    T_right[0, 3] = -0.1
+    R = _draw_textureless(truth, 0.5, K, T_right, rng)
+    lines_left = silhouette_lines(truth.point, truth.direction, truth.radius, K)
+    lines_right = silhouette_lines(T_right[:3, :3] @ truth.point + T_right[:3, 3], truth.direction, truth.radius, K)
+    ends = np.array([truth.point - 0.2 * truth.direction, truth.point + 0.2 * truth.direction]) @ K.T
+    ends = ends[:, :2] / ends[:, 2:]
+    left = SilhouetteView(lines_left, K, np.eye(4), np.stack([ends, ends]), [0.3, 0.3], [12, 12])
+    disparity = 630.0 * 0.1 / truth.point[2]
+    moved = _transfer_view(left, R, -(disparity + 3.0), K, T_right, DetectOptions())
+    assert moved is not None
+    mid = moved.ends.mean(axis=(0, 1))
+    for ln in moved.lines:
+        k = int(np.argmax(lines_right[:, :2] @ ln[:2]))
+        on = mid - (ln @ [*mid, 1.0]) * ln[:2]  # the refined line's point nearest the middle
+        assert abs(lines_right[k] @ [*on, 1.0]) < 0.5  # px: on the drawn (sharp) edge, not the moved guess
