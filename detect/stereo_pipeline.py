@@ -133,8 +133,13 @@ class StereoOptions:
         Seeds the subsample and the fit.
     check : CrossCheckOptions
     silhouette : SilhouetteStereoOptions or None
-        Silhouette stereo from both views' contour lines (runs the mono stage on the right image too); None:
-        off (no ``silhouette``, and ``fused`` from the cloud fit alone).
+        Silhouette stereo from both views' contour lines; None: off (no ``silhouette``, and ``fused`` from the
+        cloud fit alone).
+    detect_right : bool
+        Find the right contours with the mono stage on the right image (checked against the left ones, and
+        replaced by the moved left ones when they do not match); False: with a known radius, move the left
+        contours by the disparity of the left mono pose and refine them on the right image (no second mono
+        stage: a few ms instead of a full detection).
     radius_sigma : float
         m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
         diameter.
@@ -148,6 +153,7 @@ class StereoOptions:
     radius: float | None = None  # m
     radius_tolerance: float = 0.3  # fraction of radius
     silhouette: SilhouetteStereoOptions | None = SilhouetteStereoOptions()
+    detect_right: bool = True
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     fusion: FusionOptions = FusionOptions()
@@ -406,17 +412,20 @@ def _silhouettes(
     left = _contour_view(det, K1, np.eye(4), groups)
     if left is None:
         return None, None, "no contour lines on the left"
-    t0 = time.perf_counter()
-    ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
-    right_det = detect(R_img, ropt)
-    timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    right = _contour_view(right_det, K2, T_right_rect, groups)
-    m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
-    why = "no contour lines on the right" if right is None else _pair_mismatch(
-        left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
-    )  # fmt: skip
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+    right_det = right = None
+    why = "the right contours come from the left ones"
+    if opt.detect_right or prior is None:
+        t0 = time.perf_counter()
+        ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
+        right_det = detect(R_img, ropt)
+        timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+        right = _contour_view(right_det, K2, T_right_rect, groups)
+        m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+        why = "no contour lines on the right" if right is None else _pair_mismatch(
+            left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
+        )  # fmt: skip
+    t0 = time.perf_counter()
     if why is not None and prior is not None:
         # The right detection is missing or another object's: move the left contours by the disparity of the
         # left view's mono pose and refine them on the right image.

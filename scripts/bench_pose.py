@@ -179,25 +179,31 @@ def main(argv: list[str] | None = None) -> int:
 def _whole_frame(ds: Path, frames: int, repeat: int) -> None:
     """CPU ms of one whole stereo frame (raw pair in, mono ROI, cloud fit) without and with the silhouettes and
     the fusion, and the fused frame's stage medians (wall ms of the single-threaded stages)."""
-    paper, fused, stages = [], [], {}
+    paper, fused, moved, stages = [], [], [], {}
     for s in samples_from_dataset(ds, frames):
-        off = StereoOptions(silhouette=None)
-        on = StereoOptions()
+        r = s.cylinders[0].radius  # a known radius, as the grasp has (the moved right contours need it)
+        off = StereoOptions(silhouette=None, radius=r)
+        on = StereoOptions(radius=r)
         paper.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, off))
         fused.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, on))
+        moved.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification,
+                                StereoOptions(radius=r, detect_right=False)))  # fmt: skip
         for k, v in detect_stereo(s.left, s.right, s.rectification, on).timings_ms.items():
             stages.setdefault(k, []).append(v)
-    a, b = float(np.median(paper)), float(np.median(fused))
+    a, b, c = float(np.median(paper)), float(np.median(fused)), float(np.median(moved))
     print()
     print(f"Whole stereo frame, CPU ms (median over {len(paper)} stereo-air pairs x {repeat} runs)")
     print()
     print("| frame | variant A | ms | variant B | ms | B / A |")
     print("| --- | --- | --- | --- | --- | --- |")
-    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours, silhouettes, fusion | "
-          f"{b:.1f} | {b / a:.2f} |")  # fmt: skip
+    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours (mono stage), silhouettes, "
+          f"fusion | {b:.1f} | {b / a:.2f} |")  # fmt: skip
+    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours moved from the left, "
+          f"silhouettes, fusion | {c:.1f} | {c / a:.2f} |")  # fmt: skip
     print()
     print("Fused frame, stage medians (ms): " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in stages.items()))
-    print(f"One camera frame is 33 ms: the fused frame takes {b / 33.3:.1f} frames on one core.")
+    print(f"One camera frame is 33 ms: the fused frame takes {b / 33.3:.1f} frames on one core "
+          f"({c / 33.3:.1f} with the moved right contours).")  # fmt: skip
 
 
 def _middlebury(repeat: int) -> None:

@@ -82,10 +82,13 @@ def _full_path(args) -> bool:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, matcher=sgbm))
             if args.enhance:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
+            if args.moved_right:
+                cfg = replace(cfg, detect_right=False)
             tag = (
                 f"{label}-{water}"
                 + (f"-{args.matcher}" if args.matcher != "bm" else "")
                 + ("-enh" if args.enhance else "")
+                + ("-moved" if args.moved_right else "")
             )
             rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True,
                                      title=f"{label} set (seed {seed}), {water}: full stereo path")  # fmt: skip
@@ -139,6 +142,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--independent-seed", type=int, default=None, help="also score cells of this seed, separately")
     p.add_argument("--matcher", choices=("bm", "sgbm"), default="bm", help="--full-path cloud matcher (default bm)")
     p.add_argument("--enhance", action="store_true", help="--full-path: match the pre-processed (enhanced) pair")
+    p.add_argument(
+        "--moved-right",
+        action="store_true",
+        help="--full-path: right contours moved from the left and refined, no second mono stage",
+    )
     p.add_argument(
         "--conditions",
         default="air,clear,coastal,turbid-lake,lab-pair",
