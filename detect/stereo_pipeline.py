@@ -505,7 +505,8 @@ def _fuse(
     fB: float,
 ) -> FusedAxis | None:
     """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
-    without a radius prior, the pair is not degenerate) fused by covariance."""
+    without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
+    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
     ests = []
     if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
         # One independent depth per matching block; the fit saw a subsample of n_cloud points.
