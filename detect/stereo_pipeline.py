@@ -27,6 +27,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect.body_extent import body_extent_lines
 from detect.cylinder import (
     CylinderCriterion,
     CylinderFit,
@@ -371,8 +372,9 @@ def _transfer_view(
     src: SilhouetteView, image: NDArray, shift_px: float, K: NDArray, T_cam_ref: NDArray, dopt: DetectOptions
 ) -> SilhouetteView | None:
     """The source view's contours moved ``shift_px`` along ``u`` (minus the disparity: left to right) and
-    refined on the other image (:func:`detect.silhouette.refine_silhouette`); None when the refined lines fail
-    the mono stage's silhouette checks. The rectified pair shares its rows, so a contour moves along ``u``;
+    refined on the other image (:func:`detect.silhouette.refine_silhouette`, then the body extent as the mono
+    stage does, :func:`detect.body_extent.body_extent_lines`); None when the refined lines fail the mono stage's
+    silhouette checks. The rectified pair shares its rows, so a contour moves along ``u``;
     its depth change along the pipe is left to the refinement's search window."""
     lines = src.lines.copy()
     lines[:, 2] -= lines[:, 0] * shift_px  # a (u - shift) + b v + c = 0
@@ -387,10 +389,15 @@ def _transfer_view(
     q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
     if not passes_checks(q, dopt.checks):
         return None
+    refined = np.stack([f.line for f in fits])
+    if dopt.body_extent is not None:  # as the mono stage does: off a shaded side or a cast shadow's edge
+        body = body_extent_lines(image, refined, span, dopt.body_extent)
+        if body is not None:
+            refined = body
     groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
     sigma = max(float(q["rms_px"]), 1e-3)
     n = max(3.0, groups * float(q["support"]))
-    return SilhouetteView(np.stack([f.line for f in fits]), K, T_cam_ref, ends, [sigma, sigma], [n, n])
+    return SilhouetteView(refined, K, T_cam_ref, ends, [sigma, sigma], [n, n])
 
 
 def _silhouettes(
