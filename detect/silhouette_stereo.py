@@ -496,7 +496,7 @@ def silhouette_stereo(
     r = f(x)
     if r is None:
         return _failed("the closed-form cylinder does not project into every view", epi, degenerate, closed)
-    steps = np.full(5, 1e-6)  # rad / m: central differences, far above rounding of px-scale residuals
+    steps = np.full(5, 1e-6)  # rad / m: forward differences, far above rounding of px-scale residuals
     # Levenberg-Marquardt on the 5 chart coordinates; the Jacobian is recomputed only after an accepted step.
     lam = 1e-6
     J = _jacobian(f, x, r, steps)
@@ -522,6 +522,9 @@ def silhouette_stereo(
                 break
     p, a, rad = axis_chart(base, x, E)
     axis = CylinderAxis(_nearest_on_axis(p, a, *_anchor_ray(views[0])), a, rad, frame)
+    if len(views) >= 2:  # the refined axis decides the geometry
+        epi = math.degrees(epipolar_angle(axis.point, axis.direction, views[0].centre, views[1].centre))
+        degenerate = epi < opt.min_epipolar_angle_deg
     # Covariance in the chart of the refined axis (its own basis), from a fresh Jacobian there.
     E2 = chart_basis(axis.direction)
     order2 = []
