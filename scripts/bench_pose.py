@@ -41,6 +41,7 @@ from detect.cylinder import (
     RansacOptions,
     fit_cylinder,
 )
+from detect.enhance import enhance
 from detect.evaluation.pose import _assign_components, samples_from_dataset
 from detect.pcd import read_pcd
 from detect.stereo import (
@@ -221,22 +222,26 @@ def _middlebury(repeat: int) -> None:
     ML, MR = cv2.imread(str(moto / "left.png")), cv2.imread(str(moto / "right.png"))
     mgt = np.load(moto / "disp_gt.npz")["arr_0"]
     f, B, doffs = 994.978, 0.193001, 31.086  # px, m, px (SOURCE.md)
+    sgbm = MatcherOptions("sgbm", block_size=5, P1=200, P2=800)
     variants = [
-        ("BM 15 px, no pad (OpenCV ref 16.0 / 15.4)", MatcherOptions(pad_left=False)),
-        ("BM 15 px, left pad (ours)", MatcherOptions()),
-        ("BM 9 px, left pad (stereo path)", MatcherOptions(block_size=9)),
-        ("SGBM 5 px P1 200 P2 800 (OpenCV ref 5.5 / 4.6)", MatcherOptions("sgbm", block_size=5, P1=200, P2=800)),
+        ("BM 15 px, no pad (OpenCV ref 16.0 / 15.4)", MatcherOptions(pad_left=False), False),
+        ("BM 15 px, left pad (ours)", MatcherOptions(), False),
+        ("BM 9 px, left pad (stereo path)", MatcherOptions(block_size=9), False),
+        ("SGBM 5 px P1 200 P2 800 (OpenCV ref 5.5 / 4.6)", sgbm, False),
+        ("BM 9 px on the enhanced pair (contrast mask + CLAHE)", MatcherOptions(block_size=9), True),
+        ("SGBM 5 px on the enhanced pair", sgbm, True),
     ]
     print()
     print("Middlebury: Cones non-occluded (x >= 64, unmatched counted bad) and Motorcycle depth")
     print()
     print("| matcher | Cones bad-1 % | bad-2 % | density % | ms | Motorcycle median abs depth err mm | median rel % |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    for name, opt in variants:
-        d = compute_disparity(L, R, opt).disparity
+    for name, opt, enh in variants:
+        Lc, Rc, MLc, MRc = (enhance(x) for x in (L, R, ML, MR)) if enh else (L, R, ML, MR)
+        d = compute_disparity(Lc, Rc, opt).disparity
         sc = evaluate_disparity(d, gt, nonocc, min_x=64)
-        ms = _median_ms(repeat, compute_disparity, L, R, opt)
-        md = compute_disparity(ML, MR, opt).disparity
+        ms = _median_ms(repeat, compute_disparity, Lc, Rc, opt)
+        md = compute_disparity(MLc, MRc, opt).disparity
         ok = np.isfinite(md) & np.isfinite(mgt)
         ok[:, :64] = False
         z, zg = f * B / (md[ok] + doffs), f * B / (mgt[ok] + doffs)
