@@ -192,12 +192,16 @@ def test_silhouette_stereo_needs_no_texture():
 
 
 def test_fused_estimate_on_the_lab_pair():
-    """One pair of the lab cell (3 cm pipe at ~1.3 m, 0.1 m baseline): the fused estimate meets
-    the Fig. 7 criteria, and says so."""
+    """One pair of the lab cell (3 cm pipe at ~1.3 m, 0.1 m baseline): the fused estimate meets the Fig. 7
+    criteria and says so; the approach's stereo perception returns it."""
+    from approach.perception import detector_stereo_perception
     from approach.trials import LAB_AIR
+    from calib.camera import StereoCalibration
+    from robots.camera import Frame, StereoFrame
+    from robots.sim.cell import make_lab_cell
 
-    s = next(samples_from_cell(1, seed=3, water=LAB_AIR, radius_range=(0.03, 0.03),
-                               length_range=(0.5, 0.5)))  # fmt: skip
+    cell = make_lab_cell(3, water=LAB_AIR, with_board=False)
+    s = next(samples_from_cell(1, seed=3, cell=cell, radius_range=(0.03, 0.03), length_range=(0.5, 0.5)))
     truth = s.cylinders[0]
     opt = StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), radius=truth.radius)
     r = detect_stereo(s.left, s.right, s.rectification, opt)
@@ -205,6 +209,13 @@ def test_fused_estimate_on_the_lab_pair():
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
     assert r.silhouette is not None and r.silhouette.axis is not None
+    cam = cell.stereo
+    calib = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
+    perceive = detector_stereo_perception(calib, options=opt)
+    est = perceive(StereoFrame(Frame(s.left, 0.0), Frame(s.right, 0.0), 0.0))
+    assert "silhouette" in est.source and est.axis.frame == "stereo"
+    assert axis_errors(est.axis, truth).success()
+    assert est.sigma_offset_m < 0.01  # 2 sigma inside the 2 cm criterion: why it was returned
 
 
 def test_contours_moved_to_the_other_view_land_on_its_edges():
