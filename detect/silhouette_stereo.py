@@ -65,8 +65,9 @@ class SilhouetteStereoOptions:
 
     min_epipolar_angle_deg: below this angle between the axis and the epipolar plane through it (deg) the pair's
         depth comes from the apparent width alone: ``degenerate``. The depth error grows as ``1 / sin`` of this
-        angle; at 10 deg it is 6x the error across the pipe; tuned on: the lab cell's placements.
-    min_sigma_px: floor of the edge-point spread (px).
+        angle; at 10 deg it is 6x the error across the pipe (set from that growth, not tuned).
+    min_sigma_px: floor of the edge-point spread (px): a line fit of a few edge points can claim less than the
+        renderer's and the edge search's sub-pixel resolution (set, not tuned).
     edge_bias_px: 1 sigma of a line's systematic offset (px), added in quadrature to the offset the line fit
         predicts: the fit's own spread misses where the edge detector puts the edge of a blurred, shaded,
         anti-aliased silhouette, the same way on the same side in every view; tuned on: the lab cell (detected vs

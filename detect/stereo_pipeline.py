@@ -145,8 +145,9 @@ class StereoOptions:
         m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
         diameter.
     max_silhouette_chi2 : float
-        Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (the right view found
-        another edge); tuned on: stereo-air and the lab cell.
+        Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (a view found another
+        edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
+        chi^2 / dof).
     fusion : FusionOptions
     """
 
