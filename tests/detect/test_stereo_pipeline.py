@@ -244,3 +244,21 @@ def test_contours_moved_to_the_other_view_land_on_its_edges():
         k = int(np.argmax(lines_right[:, :2] @ ln[:2]))
         on = mid - (ln @ [*mid, 1.0]) * ln[:2]  # the refined line's point nearest the middle
         assert abs(lines_right[k] @ [*on, 1.0]) < 0.5  # px: on the drawn (sharp) edge, not the moved guess
+
+
+def test_evaluate_full_path_scores_every_estimate(tmp_path):
+    from detect.evaluation.pose import FULL_PATH_METHODS, evaluate_full_path
+
+    samples = list(samples_from_cell(1, seed=1, water="clear"))
+    rep = evaluate_full_path(samples, StereoOptions(cloud=CloudOptions(block_size=15)), tmp_path, progress=False)
+    assert set(rep.summary) == set(FULL_PATH_METHODS) and rep.n_samples == 1
+    assert len(rep.records) == len(FULL_PATH_METHODS)
+    by = {r.method: r for r in rep.records}
+    # Success is the Fig. 7 box on the recorded errors.
+    for m, r in by.items():
+        assert r.success == (r.angle_deg <= 5.0 and r.offset_mm <= 20.0 and r.radius_mm <= 5.0), m
+    assert np.isfinite(by["fused"].sigma_offset_mm) and np.isnan(by["cloud"].sigma_offset_mm)
+    if np.isfinite(by["mono"].offset_mm):
+        assert by["mono"].radius_mm == pytest.approx(0.0, abs=1e-9)  # the known radius, given to the mono pose
+    assert (tmp_path / "pose_eval.md").read_text().startswith("**full stereo path")
+    assert (tmp_path / "pose_eval.csv").read_text().count("\n") == 1 + len(FULL_PATH_METHODS)
