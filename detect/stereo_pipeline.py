@@ -564,7 +564,7 @@ def detect_stereo(
     options : StereoOptions or None
     roi : (x, y, w, h) or None
         Rectified left pixels. With ``roi`` and/or ``mask`` the mono stage is skipped (e.g. truth ROIs for
-        evaluation).
+        evaluation), and with it the silhouettes (they need the mono stage's contours).
     mask : (H, W) bool or None
         The target in rectified left pixels.
     rectified : bool
@@ -573,8 +573,12 @@ def detect_stereo(
     Returns
     -------
     StereoDetection
-        ``present=False`` with a message when the mono stage finds nothing, the ROI holds fewer than 30
-        points or the fit is unreliable.
+        ``present=False`` with a message when the mono stage finds nothing (on either image), the ROI holds
+        fewer than 30 points or the fit is unreliable: ``present`` and ``message`` are the cloud fit's, as in
+        the paper's path. ``silhouette`` and ``fused`` are filled whenever they exist, also without a
+        reliable fit (a textureless pipe); ``fused.reliable`` is their verdict. When the mono stage misses the
+        target on the left but finds it on the right (known radius), the right contours, moved to the left
+        image, give the ROI.
 
     Raises
     ------
