@@ -215,17 +215,22 @@ def cloud_fit_covariance(
     *,
     points_per_measurement: float = 1.0,
     min_sigma_m: float = 0.0,
+    max_points: int = 2000,
 ) -> NDArray[np.float64] | None:
     """Chart covariance (5, 5) of a cylinder fitted to ``points[inliers]`` (N, 3) m.
 
     Radial residuals ``rho_i = |a x (x_i - p)| - r``; information ``J^T J / sigma^2`` with ``sigma`` their robust
     spread (1.4826 MAD, at least ``min_sigma_m``), divided by ``points_per_measurement`` (neighbouring stereo
-    depths share one matching block: not independent). None with fewer than 10 inliers or a singular
-    information (an arc too short to fix the radius).
+    depths share one matching block: not independent). More than ``max_points`` inliers: computed on an even
+    subsample and scaled by the count (time). None with fewer than 10 inliers or a singular information (an
+    arc too short to fix the radius).
     """
     P = np.asarray(points, dtype=np.float64)[np.asarray(inliers)]
     if len(P) < 10:
         return None
+    n_all = len(P)
+    if n_all > max_points:  # the information is a sum over points: an even subsample, scaled, estimates it
+        P = P[np.linspace(0, n_all - 1, max_points).astype(np.int64)]
     E = chart_basis(axis.direction)
 
     def rho(x: NDArray) -> NDArray:
@@ -240,7 +245,7 @@ def cloud_fit_covariance(
         J[:, k] = (rho(dz) - r0) / 1e-6
     med = float(np.median(r0))
     sigma = max(1.4826 * float(np.median(np.abs(r0 - med))), min_sigma_m, 1e-6)
-    H = J.T @ J / sigma**2
+    H = J.T @ J / sigma**2 * (n_all / len(P))
     sv = np.linalg.svd(H, compute_uv=False)
     if sv[-1] <= 0 or sv[0] / sv[-1] > 1e14:
         return None

@@ -110,6 +110,9 @@ def test_cloud_fit_covariance_has_the_size_of_the_noise():
     C1 = cloud_fit_covariance(P, TRUTH, np.arange(len(P)))
     C9 = cloud_fit_covariance(P, TRUTH, np.arange(len(P)), points_per_measurement=9.0)
     assert np.allclose(C9[:4, :4], 9 * C1[:4, :4])
+    # An even subsample of the inliers, scaled by the count, estimates the same information.
+    C_sub = cloud_fit_covariance(P, TRUTH, np.arange(len(P)), max_points=200)
+    assert np.allclose(np.sqrt(np.diag(C_sub)), np.sqrt(np.diag(C1)), rtol=0.3)
 
 
 def test_bad_input():
