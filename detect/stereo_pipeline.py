@@ -5,6 +5,13 @@ matching and reprojection to the target; the cylinder is fitted to that cloud (R
 :mod:`detect.cylinder`) and the mono pose (from the two silhouette lines and the known radius) is kept as an
 independent check. Both estimates are reported.
 
+Where the paper's stereo fails (little texture under water, a thin pipe far away) the contours still show: the
+mono stage also runs on the rectified right image, and the two views' contour lines give the axis and radius by
+silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
+mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
+``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
+whose ``conflicts`` name a cloud fit that disagrees with the silhouettes.
+
 Frames: ``stereo`` = the left camera (raw, unrectified), where ``T_stereo_cylinder`` lives; ``rect`` = the
 rectified left camera (``p_rect = R1 p_stereo``), where the mono stage runs. ``T_stereo_cylinder``: origin on the
 axis at the middle of the visible part, z along the axis (see :func:`detect.cylinder.cylinder_pose`).
@@ -20,6 +27,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect.body_extent import body_extent_lines
 from detect.cylinder import (
     CylinderCriterion,
     CylinderFit,
@@ -29,8 +37,19 @@ from detect.cylinder import (
     cylinder_pose,
     fit_cylinder,
 )
+from detect.enhance import EnhanceOptions, enhance
+from detect.fusion import (
+    AxisEstimate,
+    FusedAxis,
+    FusionOptions,
+    cloud_fit_covariance,
+    fuse_axes,
+    transform_estimate,
+)
 from detect.geometry import CylinderAxis, MonoPose
 from detect.pipeline import Detection, DetectOptions, detect
+from detect.silhouette import RefineOptions, passes_checks, refine_silhouette, silhouette_quality
+from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
@@ -55,22 +74,30 @@ __all__ = [
 class CloudOptions:
     """The ROI-limited cloud with normals that the cylinder is fitted to (:func:`roi_cloud`).
 
-    ``matcher``: None = StereoBM with ``block_size`` and a disparity range covering ``depth_range``. A small
+    ``matcher``: None = StereoBM with ``block_size``; given: its settings (e.g. SGBM); either way with a
+    disparity range covering ``depth_range``. A small
     block biases the radius less on curved surfaces. ``use_mask``: keep only points inside the target mask,
     eroded by ``mask_erode`` (block matching fattens the foreground by up to half a block beyond the
     silhouette; those points sit off the surface and bias the radius). ``normal_step`` and
-    ``normal_smoothing``: :func:`detect.stereo.organized_normals`.
+    ``normal_smoothing``: :func:`detect.stereo.organized_normals`. ``enhance``: match the pre-processed pair
+    (:func:`detect.enhance.enhance`, the paper's contrast mask and CLAHE) instead of the raw one; None: raw.
+    ``disparity_bias_px``: the fit's covariance for the fusion (:func:`detect.fusion.fuse_axes`).
     """
 
     depth_range: tuple[float, float] = (0.5, 2.5)  # m (near, far); the stereo-air scenes' depths
     block_size: int = 9  # px, StereoBM block; tuned on: stereo-air (radius bias)
-    matcher: MatcherOptions | None = None  # None: from block_size and depth_range
+    matcher: MatcherOptions | None = None  # None: BM with block_size; the range always from depth_range
     roi_margin: int = 16  # px added around the ROI; tuned on: stereo-air
     use_mask: bool = True  # keep only the points inside the target mask
     mask_erode: int = 5  # px; tuned on: stereo-air
     normal_step: int = 3  # px; tuned on: stereo-air
     normal_smoothing: int = 4  # px; tuned on: stereo-air
     max_points: int = 20000  # random subsample of the cloud for the fit; tuned on: stereo-air (time)
+    enhance: EnhanceOptions | None = None
+    # px, 1 sigma of a systematic disparity error of the matched surface (block fattening, sub-pixel locking),
+    # in the fusion a position error of Z^2 / (f B) times it; tuned on: the lab cell and the cell in air
+    # (cloud-fit axis offsets from the truth: medians 10 and 5 mm).
+    disparity_bias_px: float = 0.3
 
 
 @dataclass(frozen=True)
@@ -106,11 +133,32 @@ class StereoOptions:
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
+    silhouette : SilhouetteStereoOptions or None
+        Silhouette stereo from both views' contour lines; None: off (no ``silhouette``, and ``fused`` from the
+        cloud fit alone).
+    detect_right : bool
+        Find the right contours with the mono stage on the right image (checked against the left ones, and
+        replaced by the moved left ones when they do not match); False: with a known radius, move the left
+        contours by the disparity of the left mono pose and refine them on the right image (no second mono
+        stage: a few ms instead of a full detection).
+    radius_sigma : float
+        m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
+        diameter.
+    max_silhouette_chi2 : float
+        Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (a view found another
+        edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
+        chi^2 / dof).
+    fusion : FusionOptions
     """
 
     detect: DetectOptions | None = None
     radius: float | None = None  # m
     radius_tolerance: float = 0.3  # fraction of radius
+    silhouette: SilhouetteStereoOptions | None = SilhouetteStereoOptions()
+    detect_right: bool = True
+    radius_sigma: float = 0.001  # m
+    max_silhouette_chi2: float = 50.0  # per dof
+    fusion: FusionOptions = FusionOptions()
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
     # Radii of 1-25 cm: the pipes of the stereo-air scenes with a margin.
@@ -149,8 +197,16 @@ class StereoDetection:
         Both within ``options.check`` (False when there is nothing to compare).
     cloud, points, normals
         The organized ROI cloud and the (N, 3) points and normals given to the fit, m.
+    silhouette : SilhouetteStereo or None
+        Silhouette stereo in the stereo frame (its covariance in the chart of its axis there); with one view
+        (the right image without contours) and a known radius it is the mono pose with its covariance.
+    right : Detection or None
+        The mono stage on the rectified right image.
+    fused : FusedAxis or None
+        The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "bm", "reproject", "normals", "fit", "total" (those that ran).
+        "rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion", "total"
+        (those that ran).
     """
 
     present: bool
@@ -167,11 +223,18 @@ class StereoDetection:
     cloud: OrganizedCloud | None = field(default=None, repr=False)
     points: NDArray[np.float64] | None = field(default=None, repr=False)
     normals: NDArray[np.float64] | None = field(default=None, repr=False)
+    silhouette: SilhouetteStereo | None = None
+    right: Detection | None = field(default=None, repr=False)
+    fused: FusedAxis | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
 
 
-def matcher_for_depth_range(P2: NDArray, depth_range: tuple[float, float], block_size: int = 15) -> MatcherOptions:
-    """StereoBM options whose disparity range covers ``depth_range`` (m): ``d = f B / Z`` with ``f B = -P2[0, 3]``.
+def matcher_for_depth_range(
+    P2: NDArray, depth_range: tuple[float, float], block_size: int = 15, template: MatcherOptions | None = None
+) -> MatcherOptions:
+    """Matcher options whose disparity range covers ``depth_range`` (m): ``d = f B / Z`` with ``f B = -P2[0, 3]``.
+
+    ``template``: the other settings (None: StereoBM with ``block_size``).
 
     Raises
     ------
@@ -187,6 +250,8 @@ def matcher_for_depth_range(P2: NDArray, depth_range: tuple[float, float], block
     d_min = max(int(math.floor(fB / z1)) - 1, 0)
     d_max = int(math.ceil(fB / z0)) + 1
     num = max(16, int(math.ceil((d_max - d_min) / 16.0)) * 16)
+    if template is not None:
+        return replace(template, num_disparities=num, min_disparity=d_min)
     return MatcherOptions(num_disparities=num, min_disparity=d_min, block_size=block_size)
 
 
@@ -214,11 +279,15 @@ def roi_cloud(
     Returns
     -------
     points (N, 3) m, normals (N, 3) unit (the valid, masked ones), the organized cloud and the timings (ms) of
-    "bm", "reproject", "normals".
+    "bm", "reproject", "normals" (and "enhance").
     """
     opt = options or CloudOptions()
-    matcher = opt.matcher or matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size)
+    matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)
     t: dict[str, float] = {}
+    if opt.enhance is not None:
+        t0 = time.perf_counter()
+        left_rect, right_rect = enhance(left_rect, opt.enhance), enhance(right_rect, opt.enhance)
+        t["enhance"] = 1e3 * (time.perf_counter() - t0)
     disp = compute_disparity(left_rect, right_rect, matcher, roi)
     t["bm"] = disp.ms
     cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5)
@@ -247,6 +316,233 @@ def _mono_in_stereo(mono: MonoPose | None, R1: NDArray) -> CylinderAxis | None:
     return mono.axis.transformed(T_stereo_rect, "stereo")
 
 
+def _contour_view(det: Detection | None, K: NDArray, T_cam_ref: NDArray, groups: int) -> SilhouetteView | None:
+    """The detection's two contour lines as a :class:`SilhouetteView` (None without both lines).
+
+    Each line's extent: its segments' end points projected onto it; its edge-point spread: the silhouette
+    checks' ``rms_px`` (0.5 px when unrefined) over ``groups x support`` points.
+    """
+    if det is None or not det.present or det.lines is None:
+        return None
+    L = np.asarray(det.lines, dtype=np.float64)
+    if det.segments is not None:
+        pts = np.asarray(det.segments, dtype=np.float64).reshape(-1, 2)
+    elif det.bbox is not None:
+        x, y, w, h = det.bbox
+        pts = np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
+    else:
+        return None
+    ends = []
+    for ln in L:
+        d = np.array([-ln[1], ln[0]])
+        foot = -ln[2] * ln[:2]  # the line's point nearest the origin
+        t = pts @ d
+        if t.max() - t.min() < 2.0:
+            return None
+        ends.append([foot + t.min() * d, foot + t.max() * d])
+    q = det.quality
+    sigma = float(q.get("rms_px", math.nan))
+    if not (np.isfinite(sigma) and sigma > 0):
+        sigma = 0.5
+    n = max(3.0, groups * float(q.get("support", 1.0)))
+    return SilhouetteView(L, K, T_cam_ref, np.array(ends), [sigma, sigma], [n, n])
+
+
+def _pair_mismatch(left: SilhouetteView, right: SilhouetteView, d_range: tuple[float, float]) -> str | None:
+    """Why the right view's contours are not the left's target (None when they plausibly are): their lines
+    differ by more than 10 deg, or their disparity at the left contours' middle row is outside ``d_range`` (px)."""
+    sim = left.lines[:, :2] @ right.lines[:, :2].T
+    order = (0, 1) if sim[0, 0] + sim[1, 1] >= sim[0, 1] + sim[1, 0] else (1, 0)
+    worst = min(sim[0, order[0]], sim[1, order[1]])
+    if worst < math.cos(math.radians(10.0)):
+        return f"right contours {math.degrees(math.acos(min(1.0, worst))):.0f} deg off the left ones"
+    v = float(left.ends[..., 1].mean())
+    disp = []
+    for j in range(2):
+        ll, lr = left.lines[j], right.lines[order[j]]
+        if abs(ll[0]) < 0.05 or abs(lr[0]) < 0.05:  # near-horizontal contours: disparity unmeasurable here
+            return None
+        disp.append(-(ll[1] * v + ll[2]) / ll[0] + (lr[1] * v + lr[2]) / lr[0])
+    d = float(np.mean(disp))
+    if not d_range[0] - 8.0 <= d <= d_range[1] + 8.0:
+        return f"right contours at disparity {d:.0f} px, outside {d_range[0]:.0f}-{d_range[1]:.0f} px"
+    return None
+
+
+def _transfer_view(
+    src: SilhouetteView, image: NDArray, shift_px: float, K: NDArray, T_cam_ref: NDArray, dopt: DetectOptions
+) -> SilhouetteView | None:
+    """The source view's contours moved ``shift_px`` along ``u`` (minus the disparity: left to right) and
+    refined on the other image (:func:`detect.silhouette.refine_silhouette`, then the body extent as the mono
+    stage does, :func:`detect.body_extent.body_extent_lines`); None when the refined lines fail the mono stage's
+    silhouette checks. The rectified pair shares its rows, so a contour moves along ``u``;
+    its depth change along the pipe is left to the refinement's search window."""
+    lines = src.lines.copy()
+    lines[:, 2] -= lines[:, 0] * shift_px  # a (u - shift) + b v + c = 0
+    ends = src.ends + np.array([shift_px, 0.0])
+    e0, e1 = ends[0], ends[1]
+    if np.linalg.norm(e0[0] - e1[0]) > np.linalg.norm(e0[0] - e1[1]):  # the lines run opposite ways
+        e1 = e1[::-1]
+    span = (0.5 * (e0[0] + e1[0]), 0.5 * (e0[1] + e1[1]))
+    W = image.shape[1]
+    work = min(1.0, dopt.work_width / W) if dopt.work_width else 1.0
+    fits = refine_silhouette(image, lines, span, work, dopt.refine or RefineOptions())
+    q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
+    if not passes_checks(q, dopt.checks):
+        return None
+    refined = np.stack([f.line for f in fits])
+    if dopt.body_extent is not None:  # as the mono stage does: off a shaded side or a cast shadow's edge
+        body = body_extent_lines(image, refined, span, dopt.body_extent)
+        if body is not None:
+            refined = body
+    groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
+    sigma = max(float(q["rms_px"]), 1e-3)
+    n = max(3.0, groups * float(q["support"]))
+    return SilhouetteView(refined, K, T_cam_ref, ends, [sigma, sigma], [n, n])
+
+
+def _silhouettes(
+    det: Detection,
+    R_img: NDArray,
+    rectification,
+    opt: StereoOptions,
+    dopt: DetectOptions,
+    timings: dict[str, float],
+) -> tuple[SilhouetteStereo | None, Detection | None, str]:
+    """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
+    covariance when the right view does not match and the radius is known; a message."""
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]  # the right rectified camera sits at +B on x
+    groups = dopt.refine.groups if dopt.refine is not None else 12
+    left = _contour_view(det, K1, np.eye(4), groups)
+    if left is None:
+        return None, None, "no contour lines on the left"
+    prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+    right_det = right = None
+    why = "the right contours come from the left ones"
+    if opt.detect_right or prior is None:
+        t0 = time.perf_counter()
+        ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
+        right_det = detect(R_img, ropt)
+        timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+        right = _contour_view(right_det, K2, T_right_rect, groups)
+        m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+        why = "no contour lines on the right" if right is None else _pair_mismatch(
+            left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
+        )  # fmt: skip
+    t0 = time.perf_counter()
+    if why is not None and prior is not None:
+        # The right detection is missing or another object's: move the left contours by the disparity of the
+        # left view's mono pose and refine them on the right image.
+        mono = silhouette_stereo([left], opt.silhouette, radius_prior=prior, frame="rect")
+        if mono.axis is not None and mono.axis.point[2] > 0:
+            moved = _transfer_view(left, R_img, P2[0, 3] / mono.axis.point[2], K2, T_right_rect, dopt)
+            if moved is not None:
+                right, why = moved, None
+    views = [left] if why is not None else [left, right]
+    if len(views) == 1 and prior is None:
+        timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+        return None, right_det, why or ""
+    res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    res = _to_stereo(res, rectification)
+    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+
+
+def _to_stereo(res: SilhouetteStereo, rectification) -> SilhouetteStereo:
+    """A rectified-frame silhouette result in the stereo frame (``p_stereo = R1^T p_rect``), covariance carried."""
+    if res.axis is None or res.covariance is None:
+        return res
+    T_stereo_rect = np.eye(4)
+    T_stereo_rect[:3, :3] = np.asarray(rectification.R1, dtype=np.float64).T
+    est = transform_estimate(AxisEstimate("s", res.axis, res.covariance), T_stereo_rect, "stereo")
+    closed = res.closed_form.transformed(T_stereo_rect, "stereo") if res.closed_form is not None else None
+    return replace(res, axis=est.axis, covariance=est.covariance, closed_form=closed)
+
+
+def _from_right(
+    L_img: NDArray, R_img: NDArray, rectification, opt: StereoOptions, dopt: DetectOptions, timings: dict[str, float]
+) -> tuple[SilhouetteStereo, Detection, tuple[int, int, int, int], NDArray[np.bool_]] | None:
+    """When the mono stage misses the target on the left: the right image's detection, its mono pose (known
+    radius) giving the disparity, its contours moved to the left and refined there; the silhouette result, the
+    right detection, and the left ROI and mask (the right mask moved by the disparity). None when the right
+    image has no target either, or no radius is known."""
+    if opt.radius is None:
+        return None
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
+    groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
+    t0 = time.perf_counter()
+    right_det = detect(R_img, replace(dopt, K=K2))
+    timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    right = _contour_view(right_det, K2, T_right_rect, groups)
+    if right is None or right_det.mask is None:
+        return None
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    mono = silhouette_stereo([right], opt.silhouette, radius_prior=prior, frame="rect")
+    if mono.axis is None or not mono.axis.point[2] > 0:
+        return None
+    d = -P2[0, 3] / mono.axis.point[2]  # px, > 0: the left image sees the target d px further right
+    left = _transfer_view(right, L_img, d, K1, np.eye(4), dopt)
+    res = silhouette_stereo([left, right] if left is not None else [right], opt.silhouette, radius_prior=prior,
+                            frame="rect")  # fmt: skip
+    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    shift = int(round(d))
+    mask = np.zeros_like(right_det.mask)
+    if shift < mask.shape[1]:
+        mask[:, shift:] = right_det.mask[:, : mask.shape[1] - shift]
+    if not mask.any():
+        return None
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    return _to_stereo(res, rectification), right_det, (int(x), int(y), int(w), int(h)), mask
+
+
+def _fuse(
+    fit: CylinderFit | None,
+    points: NDArray | None,
+    sil: SilhouetteStereo | None,
+    opt: StereoOptions,
+    n_cloud: int,
+    fB: float,
+) -> FusedAxis | None:
+    """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
+    without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
+    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
+    ests = []
+    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
+        # One independent depth per matching block; the fit saw a subsample of n_cloud points.
+        density = len(points) / max(n_cloud, len(points))
+        per_block = max(1.0, opt.cloud.block_size**2 * density)
+        C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
+        if C is not None:
+            # The matched surface's systematic depth error, Z^2 / (f B) per pixel of disparity.
+            z = float(np.linalg.norm(fit.axis.point))
+            s2 = (z * z / fB * opt.cloud.disparity_bias_px) ** 2
+            C = C + np.diag([0.0, 0.0, s2, s2, 0.0])
+        if C is not None and opt.radius is not None:
+            # A fit to the visible arc that misses the known radius by b is biased: its axis sits ~b too far
+            # along the line of sight (the arc fixes the surface, not the centre). Count b as an error of the
+            # radius and of the position across the axis.
+            b2 = (float(fit.axis.radius) - float(opt.radius)) ** 2
+            C = C + np.diag([0.0, 0.0, b2, b2, b2])
+        if C is not None:
+            ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
+    if sil is not None and sil.axis is not None and sil.covariance is not None:
+        name = "silhouette" if np.isfinite(sil.epipolar_angle_deg) else "mono"
+        ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
+            opt.radius is not None or not sil.degenerate
+        )
+        ests.append(AxisEstimate(name, sil.axis, sil.covariance, bool(ok)))
+    return fuse_axes(ests, opt.fusion) if ests else None
+
+
 def detect_stereo(
     left: NDArray,
     right: NDArray,
@@ -268,7 +564,7 @@ def detect_stereo(
     options : StereoOptions or None
     roi : (x, y, w, h) or None
         Rectified left pixels. With ``roi`` and/or ``mask`` the mono stage is skipped (e.g. truth ROIs for
-        evaluation).
+        evaluation), and with it the silhouettes (they need the mono stage's contours).
     mask : (H, W) bool or None
         The target in rectified left pixels.
     rectified : bool
@@ -277,8 +573,12 @@ def detect_stereo(
     Returns
     -------
     StereoDetection
-        ``present=False`` with a message when the mono stage finds nothing, the ROI holds fewer than 30
-        points or the fit is unreliable.
+        ``present=False`` with a message when the mono stage finds nothing (on either image), the ROI holds
+        fewer than 30 points or the fit is unreliable: ``present`` and ``message`` are the cloud fit's, as in
+        the paper's path. ``silhouette`` and ``fused`` are filled whenever they exist, also without a
+        reliable fit (a textureless pipe); ``fused.reliable`` is their verdict. When the mono stage misses the
+        target on the left but finds it on the right (known radius), the right contours, moved to the left
+        image, give the ROI.
 
     Raises
     ------
@@ -296,6 +596,7 @@ def detect_stereo(
     timings["rectify"] = 1e3 * (time.perf_counter() - t0)
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
+    sil = right_det = None
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:
@@ -304,9 +605,16 @@ def detect_stereo(
         det = detect(L, dopt)
         timings["mono"] = 1e3 * (time.perf_counter() - t0)
         if not det.present or det.bbox is None:
-            timings["total"] = 1e3 * (time.perf_counter() - t_all)
-            return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det, timings_ms=timings)
-        roi, mask = det.bbox, det.mask
+            rescued = _from_right(L, R, rectification, opt, dopt, timings) if opt.silhouette is not None else None
+            if rescued is None:
+                timings["total"] = 1e3 * (time.perf_counter() - t_all)
+                return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det,
+                                       timings_ms=timings)  # fmt: skip
+            sil, right_det, roi, mask = rescued
+        else:
+            if opt.silhouette is not None:
+                sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
+            roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
         if xs.size == 0:
@@ -321,14 +629,22 @@ def detect_stereo(
     timings.update(tc)
     mono_axis = _mono_in_stereo(det.mono if det is not None else None, rectification.R1)
     rng = np.random.default_rng(opt.seed)
+    n_cloud = len(P)
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
+    extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
+        t0 = time.perf_counter()
+        fused = _fuse(None, None, sil, opt, n_cloud, 1.0)
+        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
         timings["total"] = 1e3 * (time.perf_counter() - t_all)
+        msg = f"only {len(P)} stereo points in the ROI (texture? disparity range?)"
+        if fused is not None:
+            msg += f"; {fused.message}"
         return StereoDetection(
-            False, f"only {len(P)} stereo points in the ROI (texture? disparity range?)", roi=roi_m, mono=det,
-            mono_axis=mono_axis, cloud=cloud, points=P, normals=N, timings_ms=timings,
+            False, msg, roi=roi_m, mono=det, mono_axis=mono_axis, cloud=cloud, points=P, normals=N,
+            fused=fused, timings_ms=timings, **extra,
         )  # fmt: skip
     criterion = opt.criterion
     if opt.radius is not None:
@@ -347,6 +663,9 @@ def detect_stereo(
         angle = math.degrees(mono_axis.angle_to(fit.axis))
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
+    t0 = time.perf_counter()
+    fused = _fuse(fit, P, sil, opt, n_cloud, -float(rectification.P2[0, 3]))
+    timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message
     if mono_axis is not None and T is not None and not consistent:
@@ -366,5 +685,7 @@ def detect_stereo(
         cloud=cloud,
         points=P,
         normals=N,
+        fused=fused,
         timings_ms=timings,
+        **extra,
     )

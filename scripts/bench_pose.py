@@ -5,8 +5,10 @@ Rows: block matching on the full rectified frame vs only the target's ROI (the p
 reprojection full vs ROI; normals from the organized ROI cloud vs k-NN PCA on the same points; on PCL's mug cloud
 our organized normals vs PCL 1.13's k=50 normals (760 ms) and our RANSAC vs PCL's cylinder stage (55 ms); and the
 three estimators on the stereo-air target clouds (20k points) and on the mug (23843 points), PSO and DE relative to
-RANSAC (the paper's ordering; target >= 10x). Medians of process CPU time over ``--repeat`` runs; OpenCV and BLAS
-on one thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads).
+RANSAC (the paper's ordering; target >= 10x); and the whole stereo frame (``detect_stereo`` with the mono ROI) as
+the paper runs it (cloud fit only) vs with the right contours, silhouette stereo and the fusion, with the
+fused frame's stage medians (issue 16's budget: one camera frame, 33 ms). Medians of process CPU time over
+``--repeat`` runs; OpenCV and BLAS on one thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads).
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator.
@@ -39,6 +41,7 @@ from detect.cylinder import (
     RansacOptions,
     fit_cylinder,
 )
+from detect.enhance import enhance
 from detect.evaluation.pose import _assign_components, samples_from_dataset
 from detect.pcd import read_pcd
 from detect.stereo import (
@@ -49,7 +52,7 @@ from detect.stereo import (
     organized_normals,
     reproject_roi,
 )
-from detect.stereo_pipeline import StereoOptions, matcher_for_depth_range, roi_cloud
+from detect.stereo_pipeline import StereoOptions, detect_stereo, matcher_for_depth_range, roi_cloud
 
 REPO = Path(__file__).resolve().parents[1]
 MUG = REPO / "tests" / "data" / "pcl-mug"
@@ -167,10 +170,41 @@ def main(argv: list[str] | None = None) -> int:
     saving = 100 * (1 - med["bm_roi"] / med["bm_full"])
     print()
     print(f"ROI block matching saves {saving:.0f} % of the full-frame time (the paper: 15 %).")
+    _whole_frame(ds, args.frames, args.repeat)
     _middlebury(args.repeat)
     if tmp is not None:
         tmp.cleanup()
     return 0
+
+
+def _whole_frame(ds: Path, frames: int, repeat: int) -> None:
+    """CPU ms of one whole stereo frame (raw pair in, mono ROI, cloud fit) without and with the silhouettes and
+    the fusion, and the fused frame's stage medians (wall ms of the single-threaded stages)."""
+    paper, fused, moved, stages = [], [], [], {}
+    for s in samples_from_dataset(ds, frames):
+        r = s.cylinders[0].radius  # a known radius, as the grasp has (the moved right contours need it)
+        off = StereoOptions(silhouette=None, radius=r)
+        on = StereoOptions(radius=r)
+        paper.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, off))
+        fused.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification, on))
+        moved.append(_median_ms(repeat, detect_stereo, s.left, s.right, s.rectification,
+                                StereoOptions(radius=r, detect_right=False)))  # fmt: skip
+        for k, v in detect_stereo(s.left, s.right, s.rectification, on).timings_ms.items():
+            stages.setdefault(k, []).append(v)
+    a, b, c = float(np.median(paper)), float(np.median(fused)), float(np.median(moved))
+    print()
+    print(f"Whole stereo frame, CPU ms (median over {len(paper)} stereo-air pairs x {repeat} runs)")
+    print()
+    print("| frame | variant A | ms | variant B | ms | B / A |")
+    print("| --- | --- | --- | --- | --- | --- |")
+    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours (mono stage), silhouettes, "
+          f"fusion | {b:.1f} | {b / a:.2f} |")  # fmt: skip
+    print(f"| detect_stereo, mono ROI | cloud fit (paper) | {a:.1f} | + right contours moved from the left, "
+          f"silhouettes, fusion | {c:.1f} | {c / a:.2f} |")  # fmt: skip
+    print()
+    print("Fused frame, stage medians (ms): " + ", ".join(f"{k} {np.median(v):.1f}" for k, v in stages.items()))
+    print(f"One camera frame is 33 ms: the fused frame takes {b / 33.3:.1f} frames on one core "
+          f"({c / 33.3:.1f} with the moved right contours).")  # fmt: skip
 
 
 def _middlebury(repeat: int) -> None:
@@ -188,22 +222,26 @@ def _middlebury(repeat: int) -> None:
     ML, MR = cv2.imread(str(moto / "left.png")), cv2.imread(str(moto / "right.png"))
     mgt = np.load(moto / "disp_gt.npz")["arr_0"]
     f, B, doffs = 994.978, 0.193001, 31.086  # px, m, px (SOURCE.md)
+    sgbm = MatcherOptions("sgbm", block_size=5, P1=200, P2=800)
     variants = [
-        ("BM 15 px, no pad (OpenCV ref 16.0 / 15.4)", MatcherOptions(pad_left=False)),
-        ("BM 15 px, left pad (ours)", MatcherOptions()),
-        ("BM 9 px, left pad (stereo path)", MatcherOptions(block_size=9)),
-        ("SGBM 5 px P1 200 P2 800 (OpenCV ref 5.5 / 4.6)", MatcherOptions("sgbm", block_size=5, P1=200, P2=800)),
+        ("BM 15 px, no pad (OpenCV ref 16.0 / 15.4)", MatcherOptions(pad_left=False), False),
+        ("BM 15 px, left pad (ours)", MatcherOptions(), False),
+        ("BM 9 px, left pad (stereo path)", MatcherOptions(block_size=9), False),
+        ("SGBM 5 px P1 200 P2 800 (OpenCV ref 5.5 / 4.6)", sgbm, False),
+        ("BM 9 px on the enhanced pair (contrast mask + CLAHE)", MatcherOptions(block_size=9), True),
+        ("SGBM 5 px on the enhanced pair", sgbm, True),
     ]
     print()
     print("Middlebury: Cones non-occluded (x >= 64, unmatched counted bad) and Motorcycle depth")
     print()
     print("| matcher | Cones bad-1 % | bad-2 % | density % | ms | Motorcycle median abs depth err mm | median rel % |")
     print("| --- | --- | --- | --- | --- | --- | --- |")
-    for name, opt in variants:
-        d = compute_disparity(L, R, opt).disparity
+    for name, opt, enh in variants:
+        Lc, Rc, MLc, MRc = (enhance(x) for x in (L, R, ML, MR)) if enh else (L, R, ML, MR)
+        d = compute_disparity(Lc, Rc, opt).disparity
         sc = evaluate_disparity(d, gt, nonocc, min_x=64)
-        ms = _median_ms(repeat, compute_disparity, L, R, opt)
-        md = compute_disparity(ML, MR, opt).disparity
+        ms = _median_ms(repeat, compute_disparity, Lc, Rc, opt)
+        md = compute_disparity(MLc, MRc, opt).disparity
         ok = np.isfinite(md) & np.isfinite(mgt)
         ok[:, :64] = False
         z, zg = f * B / (md[ok] + doffs), f * B / (mgt[ok] + doffs)

@@ -15,6 +15,7 @@ from detect.evaluation.pose import (
     samples_from_cell,
     samples_from_dataset,
 )
+from detect.geometry import CylinderAxis, silhouette_lines
 from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range
 
 
@@ -123,3 +124,141 @@ def test_underwater_cell_samples_have_truth():
     r = detect_stereo(s.left, s.right, s.rectification, opt, mask=_rect_mask(s, comp))
     e = axis_errors(r.axis, s.cylinders[0])
     assert math.degrees(e.angle) < 5.0 and e.offset < 0.03  # clear water: blurrier, still a usable axis
+
+
+# ------------------------------------------------------------------------------ silhouette stereo and fusion
+def _ideal_pair(B: float = 0.1):
+    """An ideal rectified pair (no distortion, right camera at +B on x) and its rectification."""
+    from calib.camera import StereoCalibration, rectify_stereo
+    from robots.camera import CameraIntrinsics
+
+    K = np.array([[630.0, 0.0, 319.5], [0.0, 630.0, 239.5], [0.0, 0.0, 1.0]])
+    T_right_left = np.eye(4)
+    T_right_left[0, 3] = -B
+    return K, rectify_stereo(StereoCalibration(CameraIntrinsics(K, 640, 480), CameraIntrinsics(K, 640, 480),
+                                               T_right_left))  # fmt: skip
+
+
+def _draw_textureless(axis: CylinderAxis, length: float, K, T_cam: np.ndarray, rng) -> np.ndarray:
+    """A uniformly coloured pipe (the band between its true contour lines, cut at its projected ends) on a
+    smooth seabed, 4x4 supersampled: nothing for block matching to match on the pipe."""
+    H, W = 480, 640
+    R, t = T_cam[:3, :3], T_cam[:3, 3]
+    p, a = R @ axis.point + t, R @ axis.direction
+    lines = silhouette_lines(p, a, axis.radius, K)
+    ends = np.array([p - length / 2 * a, p + length / 2 * a]) @ K.T
+    ends = ends[:, :2] / ends[:, 2:]
+    d = (ends[1] - ends[0]) / np.linalg.norm(ends[1] - ends[0])
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    cover = np.zeros((H, W))
+    for dy in sub:
+        for dx in sub:
+            u, v = uu + dx, vv + dy
+            inside = np.ones((H, W), bool)
+            for ln in lines:
+                inside &= ln[0] * u + ln[1] * v + ln[2] >= 0
+            s = (u - ends[0, 0]) * d[0] + (v - ends[0, 1]) * d[1]
+            inside &= (s >= 0) & (s <= np.linalg.norm(ends[1] - ends[0]))
+            cover += inside / 16
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 8) * 25
+    img = np.array([95.0, 140.0, 150.0]) + bg[..., None]
+    img = img * (1 - cover[..., None]) + np.array([20.0, 105.0, 235.0]) * cover[..., None]
+    return np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
+
+
+def test_silhouette_stereo_needs_no_texture():
+    rng = np.random.default_rng(2)
+    K, rect = _ideal_pair()
+    truth = CylinderAxis([0.02, 0.05, 1.3], [0.8, 0.45, 0.4], 0.03, "stereo")
+    T_left, T_right = np.eye(4), np.eye(4)
+    T_right[0, 3] = -0.1
+    L = _draw_textureless(truth, 0.5, K, T_left, rng)
+    R = _draw_textureless(truth, 0.5, K, T_right, rng)
+    r = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8))), rectified=True)
+    assert r.mono is not None and r.mono.present and r.right is not None and r.right.present
+    sil = r.silhouette
+    assert sil is not None and sil.axis is not None and not sil.degenerate, r.message
+    assert sil.axis.frame == "stereo"
+    e = axis_errors(sil.axis, truth)
+    # Sharp synthetic edges (~0.3 px): far inside the Fig. 7 box, with the radius unknown to the pipeline.
+    assert math.degrees(e.angle) < 1.0 and e.offset < 0.005 and e.radius < 0.001, e
+    # The prediction covers the error: within 4 sigma.
+    assert math.degrees(e.angle) < 4 * math.degrees(sil.sigma_angle) + 0.05
+    assert e.offset < 4 * sil.sigma_offset + 0.001
+    assert r.fused is not None and "silhouette" in r.fused.used and r.fused.reliable, r.fused.message
+    assert axis_errors(r.fused.axis, truth).success()
+    assert {"mono_right", "silhouette", "fusion"} <= set(r.timings_ms)
+
+
+def test_fused_estimate_on_the_lab_pair():
+    """One pair of the lab cell (3 cm pipe at ~1.3 m, 0.1 m baseline): the fused estimate meets the Fig. 7
+    criteria and says so; the approach's stereo perception returns it."""
+    from approach.perception import detector_stereo_perception
+    from approach.trials import LAB_AIR
+    from calib.camera import StereoCalibration
+    from robots.camera import Frame, StereoFrame
+    from robots.sim.cell import make_lab_cell
+
+    cell = make_lab_cell(3, water=LAB_AIR, with_board=False)
+    s = next(samples_from_cell(1, seed=3, cell=cell, radius_range=(0.03, 0.03), length_range=(0.5, 0.5)))
+    truth = s.cylinders[0]
+    opt = StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), radius=truth.radius)
+    r = detect_stereo(s.left, s.right, s.rectification, opt)
+    assert r.fused is not None, r.message
+    assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
+    assert r.fused.reliable
+    assert r.silhouette is not None and r.silhouette.axis is not None
+    cam = cell.stereo
+    calib = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
+    perceive = detector_stereo_perception(calib, options=opt)
+    est = perceive(StereoFrame(Frame(s.left, 0.0), Frame(s.right, 0.0), 0.0))
+    assert "silhouette" in est.source and est.axis.frame == "stereo"
+    assert axis_errors(est.axis, truth).success()
+    assert est.sigma_offset_m < 0.01  # 2 sigma inside the 2 cm criterion: why it was returned
+
+
+def test_contours_moved_to_the_other_view_land_on_its_edges():
+    """The left contours moved by a disparity 3 px off and refined on the right image find the right contours
+    (the repair of a right view whose detection is missing or another object's)."""
+    from detect.pipeline import DetectOptions
+    from detect.silhouette_stereo import SilhouetteView
+    from detect.stereo_pipeline import _transfer_view
+
+    rng = np.random.default_rng(4)
+    K, _ = _ideal_pair()
+    truth = CylinderAxis([-0.03, 0.04, 1.25], [0.7, 0.6, 0.3], 0.03, "stereo")
+    T_right = np.eye(4)
+    T_right[0, 3] = -0.1
+    R = _draw_textureless(truth, 0.5, K, T_right, rng)
+    lines_left = silhouette_lines(truth.point, truth.direction, truth.radius, K)
+    lines_right = silhouette_lines(T_right[:3, :3] @ truth.point + T_right[:3, 3], truth.direction, truth.radius, K)
+    ends = np.array([truth.point - 0.2 * truth.direction, truth.point + 0.2 * truth.direction]) @ K.T
+    ends = ends[:, :2] / ends[:, 2:]
+    left = SilhouetteView(lines_left, K, np.eye(4), np.stack([ends, ends]), [0.3, 0.3], [12, 12])
+    disparity = 630.0 * 0.1 / truth.point[2]
+    moved = _transfer_view(left, R, -(disparity + 3.0), K, T_right, DetectOptions())
+    assert moved is not None
+    mid = moved.ends.mean(axis=(0, 1))
+    for ln in moved.lines:
+        k = int(np.argmax(lines_right[:, :2] @ ln[:2]))
+        on = mid - (ln @ [*mid, 1.0]) * ln[:2]  # the refined line's point nearest the middle
+        assert abs(lines_right[k] @ [*on, 1.0]) < 0.5  # px: on the drawn (sharp) edge, not the moved guess
+
+
+def test_evaluate_full_path_scores_every_estimate(tmp_path):
+    from detect.evaluation.pose import FULL_PATH_METHODS, evaluate_full_path
+
+    samples = list(samples_from_cell(1, seed=1, water="clear"))
+    rep = evaluate_full_path(samples, StereoOptions(cloud=CloudOptions(block_size=15)), tmp_path, progress=False)
+    assert set(rep.summary) == set(FULL_PATH_METHODS) and rep.n_samples == 1
+    assert len(rep.records) == len(FULL_PATH_METHODS)
+    by = {r.method: r for r in rep.records}
+    # Success is the Fig. 7 box on the recorded errors.
+    for m, r in by.items():
+        assert r.success == (r.angle_deg <= 5.0 and r.offset_mm <= 20.0 and r.radius_mm <= 5.0), m
+    assert np.isfinite(by["fused"].sigma_offset_mm) and np.isnan(by["cloud"].sigma_offset_mm)
+    if np.isfinite(by["mono"].offset_mm):
+        assert by["mono"].radius_mm == pytest.approx(0.0, abs=1e-9)  # the known radius, given to the mono pose
+    assert (tmp_path / "pose_eval.md").read_text().startswith("**full stereo path")
+    assert (tmp_path / "pose_eval.csv").read_text().count("\n") == 1 + len(FULL_PATH_METHODS)
