@@ -20,6 +20,12 @@ Two scorings (the README's, verbatim in effect):
 
 Angles are degrees from the image x axis with v pointing down, in [0, 180) (``atan2(dv, du) mod 180``);
 differences wrap at 180 deg. Pixels are ``(u, v)`` = (col, row).
+
+Tuning and held-out splits (:func:`split_of`), fixed by file name before any tuning: the positives and the
+negatives each sorted by file name, every third one starting with the third (sorted index 2, 5, 8, ...) is
+**held out**, the rest is the **tuning** split. On ``real-pipes-dev`` that holds out ``uw_pos_02``, ``uw_pos_08``,
+``air_neg_05``, ``uw_neg_03`` and ``uw_neg_07`` (2 of the 8 positives, 3 of the 11 negatives); detector
+defaults may be chosen on the tuning split only, and the held-out figures are reported separately.
 """
 
 from __future__ import annotations
@@ -47,12 +53,15 @@ __all__ = [
     "RealReport",
     "angle_diff_deg",
     "detection_axis_deg",
+    "SPLITS",
     "evaluate_dir",
     "load_labels",
     "mask_centroid",
     "point_segment_distance",
     "save_contact_sheet",
     "score_image",
+    "split_of",
+    "split_report",
     "summarize",
     "write_report",
 ]
@@ -202,6 +211,21 @@ def load_labels(root: str | os.PathLike[str]) -> list[ImageLabel]:
     return [ImageLabel(name, pos, tuple(axes.get(name, ()))) for name, pos in present.items()]
 
 
+SPLITS = ("all", "tune", "held-out")
+"""The splits :func:`split_report` knows: every image, the tuning split, the held-out split."""
+
+
+def split_of(labels: Sequence[ImageLabel]) -> dict[str, str]:
+    """``{file: "tune" | "held-out"}`` (module doc): within the positives and within the negatives, sorted by file
+    name, sorted index 2, 5, 8, ... is held out. Depends on the file names and the present flags only."""
+    out: dict[str, str] = {}
+    for present in (True, False):
+        names = sorted(lab.file for lab in labels if lab.present == present)
+        for i, name in enumerate(names):
+            out[name] = "held-out" if i % 3 == 2 else "tune"
+    return out
+
+
 # ------------------------------------------------------------------------------------------------ geometry
 def point_segment_distance(p: ArrayLike, a: ArrayLike, b: ArrayLike) -> float:
     """px, Euclidean distance from point ``p`` (2,) to the segment ``a``-``b`` (2,) (its nearer end beyond them)."""
@@ -339,6 +363,17 @@ class RealReport:
             "false_alarms_on_target": self.off_target + fa_neg,
             "angle_err_median_deg": float(np.median(errs)) if errs else math.nan,
         }
+
+
+def split_report(labels: Sequence[ImageLabel], report: RealReport, split: str) -> RealReport:
+    """The scores of one split (:data:`SPLITS`; "all" returns ``report``) of ``labels`` (the labels behind
+    ``report``, same files)."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
+    if split == "all":
+        return report
+    which = split_of(labels)
+    return RealReport(tuple(s for s in report.scores if which[s.file] == split))
 
 
 def evaluate_dir(
