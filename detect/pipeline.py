@@ -23,6 +23,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from detect.body_extent import BodyExtentOptions, band_mask, body_extent_lines
 from detect.enhance import EnhanceOptions, check_bgr, enhance
+from detect.evidence import BodyEvidence, EvidenceOptions, RankOptions, accepts, body_evidence, valid_area
 from detect.geometry import MonoPose, mono_pose
 from detect.roi import (
     FeatureOptions,
@@ -96,6 +97,13 @@ class DetectOptions:
         extent; None: the working-resolution lines of the best region, unchecked.
     checks : SilhouetteChecks
         The silhouette checks after refinement; failing them turns a region into "absent".
+    evidence : EvidenceOptions or None
+        The body between the refined lines (:func:`detect.evidence.body_evidence`): with it every pass's
+        candidates are judged by their checks and their body evidence together (``rank``) and the accepted one
+        of the largest ``score x strength`` wins, over the passes run; None: the first candidate that passes the
+        checks wins (the shape ranking decides, as in the paper). Needs ``refine``.
+    rank : RankOptions
+        Acceptance and ranking by body evidence.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -122,6 +130,8 @@ class DetectOptions:
     max_candidates: int = 3
     refine: RefineOptions | None = RefineOptions()
     checks: SilhouetteChecks = SilhouetteChecks()
+    evidence: EvidenceOptions | None = EvidenceOptions()
+    rank: RankOptions = RankOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -166,7 +176,8 @@ class Detection:
         The winner's rectangle score.
     quality : dict
         The silhouette checks' values (:func:`detect.silhouette.silhouette_quality`), of the winner or else of
-        the first candidate checked; "body_moved" 1.0 when the body extent moved a line.
+        the first candidate checked; "body_moved" 1.0 when the body extent moved a line; with body evidence
+        also "strength", "body_step", "body_support", "one_sided" (:class:`detect.evidence.BodyEvidence`).
     """
 
     present: bool
@@ -221,6 +232,36 @@ def _first_accepted(
             return cand, cand_lines, cand.segments, q
         first = first or q
     return None, None, None, first
+
+
+def _best_by_evidence(
+    image: NDArray[np.uint8],
+    cands: tuple[ShapeCandidate, ...],
+    s: float,
+    area: tuple[int, int, int, int],
+    opt: DetectOptions,
+) -> tuple[list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]], dict[str, float]]:
+    """Every candidate accepted on its checks and body evidence (:func:`detect.evidence.accepts`), as
+    ``(rank value, candidate, full-resolution lines (2, 3), quality)``, and the first candidate's quality."""
+    assert opt.refine is not None and opt.evidence is not None
+    out = []
+    first: dict[str, float] = {}
+    for cand in cands:
+        cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
+        span = _span(cand, s)
+        fits = refine_silhouette(image, cand_lines, span, s, opt.refine)
+        cand_lines = np.stack([f.line for f in fits])
+        q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
+        ev = body_evidence(image, cand_lines, span, area, opt.evidence)
+        q |= _evidence_values(ev)
+        first = first or q
+        if accepts(q, ev, opt.checks, opt.rank):
+            out.append((cand.score * ev.strength, cand, cand_lines, q))
+    return out, first
+
+
+def _evidence_values(ev: BodyEvidence) -> dict[str, float]:
+    return {"strength": ev.strength, "body_step": ev.step, "body_support": ev.support, "one_sided": ev.one_sided}
 
 
 def _full_mask(
@@ -315,11 +356,36 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     quality: dict[str, float] = {}
     chosen = None
     timings["shape"] = timings["refine"] = 0.0
+    by_evidence = opt.evidence is not None and opt.refine is not None
+    area_full = (0, 0, W, H)
+    if by_evidence:
+        # The picture's extent (letterbox / pillarbox bars cut), found on the working copy, in full-resolution px.
+        wa = valid_area(work)
+        lo = np.ceil((np.array(wa[:2]) + 0.5) / s - 0.5).astype(int)  # first working pixel inside
+        hi = np.floor((np.array(wa[2:]) - 0.5) / s + 0.5).astype(int)  # one past the last
+        area_full = (int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H))
+    pool: list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]] = []
     for shape_opt in (opt.shape, *opt.fallback_shapes):
         t = clock()
         shape = roi_shape(enhanced, shape_opt)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
+        if by_evidence:
+            found, q = _best_by_evidence(image_bgr, shape.ranked[: opt.max_candidates], s, area_full, opt)
+            timings["refine"] += (clock() - t) * 1e3
+            if not found and shape.sides_skipped and len(shape.ranked) < opt.max_candidates:
+                quality = quality or q
+                t = clock()
+                rest = measure_skipped_sides(shape, shape_opt).ranked[len(shape.ranked) : opt.max_candidates]
+                timings["shape"] += (clock() - t) * 1e3
+                t = clock()
+                found, q = _best_by_evidence(image_bgr, rest, s, area_full, opt)
+                timings["refine"] += (clock() - t) * 1e3
+            quality = quality or q
+            pool += found
+            if pool and max(f[3]["strength"] for f in pool) >= opt.rank.confident_strength:
+                break
+            continue
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
         chosen, lines, segments, q = _first_accepted(image_bgr, shape.ranked[: opt.max_candidates], s, opt)
         timings["refine"] += (clock() - t) * 1e3
@@ -336,6 +402,9 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
         quality = q if chosen is not None else (quality or q)
         if chosen is not None:
             break
+    if pool:
+        _, chosen, lines, quality = max(pool, key=lambda f: f[0])
+        segments = chosen.segments
     t = clock()
     if chosen is not None:
         refined = opt.refine is not None

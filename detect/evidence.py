@@ -1,0 +1,288 @@
+"""What a cylinder's body shows between its two silhouette lines, measured on the full-resolution image (ours;
+the paper ranks regions by their shape alone).
+
+A pipe is a body *between* two edges: across each silhouette its colour steps away from what lies beyond, on
+both sides, and it does so along the whole visible length. The strongest pair of straight edges in a picture
+often is not such a body: the boundary of a colour patch (a plank beside its neighbours, a sand band, the shadow
+line of a bar) has the body's colour on one side; an ROV part or a letterbox bar at the image edge has no
+outside at all. :func:`body_evidence` reads the colour (CIELAB) in a band just inside the lines and in two
+strips just outside them, in runs along the axis, and reports per run the weaker side's colour step, so an
+occluded stretch (a fish, weeds) lowers the share of supporting runs but not the contrast of the rest.
+
+:func:`valid_area` finds the part of a frame that holds picture: rows and columns at the edges that are flat
+(letterbox and pillarbox bars, black or any uniform colour) are outside, and a silhouette line lying along the
+edge of the valid area is the frame's cut, never a pipe's side.
+
+Pixels ``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on their positive side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+
+from detect.geometry import check_lines
+from detect.silhouette import SilhouetteChecks
+
+__all__ = ["BodyEvidence", "EvidenceOptions", "RankOptions", "accepts", "body_evidence", "valid_area"]
+
+
+@dataclass(frozen=True)
+class EvidenceOptions:
+    """Options of :func:`body_evidence` (full-resolution pixels; tuned on: table2 seed 0, table2-hard and the
+    tuning split of real-pipes-dev).
+
+    Attributes
+    ----------
+    runs : int
+        Stretches along the central 80 % of the axis, each measured on its own.
+    samples_per_run : int
+        Cross-sections per run, averaged.
+    edge_gap : float
+        Share of the body width left out on each side of a line (the blurred edge and a line that is a pixel
+        or two off), at least 1.5 px.
+    strip : float
+        Width of each outside strip as a share of the body width, at least 3 px.
+    min_run_step : float
+        CIELAB units (8-bit L, a, b): a run supports a body when its weaker side steps by at least this much.
+    border_margin_px : float
+        A line whose visible length lies within this distance of the valid area's edge is the frame's cut.
+    full_step : float
+        CIELAB units of the weaker step at which the step's factor of :attr:`BodyEvidence.strength` reaches 1
+        (a clearly visible body is not more of a pipe for being more contrasted).
+    full_one_sided : float
+        Weaker / stronger step ratio at which that factor reaches 1.
+    """
+
+    runs: int = 12
+    samples_per_run: int = 4
+    edge_gap: float = 0.12
+    strip: float = 0.4
+    min_run_step: float = 4.0
+    border_margin_px: float = 4.0
+    full_step: float = 10.0
+    full_one_sided: float = 0.5
+
+
+@dataclass(frozen=True)
+class BodyEvidence:
+    """The body between two lines (:func:`body_evidence`).
+
+    Attributes
+    ----------
+    step : float
+        CIELAB units, median over the supporting runs of the weaker side's colour step (0 when none).
+    support : float
+        Share of the runs whose weaker side steps by at least ``min_run_step`` (both sides differ from the
+        body there).
+    one_sided : float
+        Median over runs of weaker step / stronger step, 0..1: near 0 for the boundary of a colour patch, near
+        1 for a body that stands out on both sides.
+    on_border : bool
+        A line lies along the valid area's edge (or outside it).
+    strength : float
+        0..1, ``min(step / full_step, 1) * support * min(one_sided / full_one_sided, 1)``; 0 on the border.
+    """
+
+    step: float
+    support: float
+    one_sided: float
+    on_border: bool
+    strength: float = 0.0
+
+
+@dataclass(frozen=True)
+class RankOptions:
+    """How body evidence decides and ranks the candidates of :func:`detect.pipeline.detect` (tuned on: table2
+    seed 0, table2-hard and the tuning split of real-pipes-dev).
+
+    Attributes
+    ----------
+    min_strength : float
+        A candidate whose :attr:`BodyEvidence.strength` is below it is no body, whatever its edges.
+    body_strength : float
+        At or above it a candidate is a body on its own evidence: the edge-contrast checks (the step at the
+        edge and its spread, :class:`detect.silhouette.SilhouetteChecks`) are waived -- a soft edge, or one
+        broken by fish and weeds, still bounds a body that stands out on both sides along its length.
+    body_max_angle_deg : float
+        deg between the two lines allowed to such a body (a pipe in strong perspective converges).
+    confident_strength : float
+        A ROI_shape pass whose best accepted candidate reaches it ends the search (later passes are run only
+        while the evidence is weaker: they cost time).
+    """
+
+    min_strength: float = 0.25
+    body_strength: float = 0.8
+    body_max_angle_deg: float = 10.0
+    confident_strength: float = 0.9
+
+
+def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> bool:
+    """Whether a refined candidate is a target: its silhouette checks (:func:`detect.silhouette.passes_checks`
+    values ``quality``) and its body evidence together (:class:`RankOptions`). Never on the valid area's edge."""
+    if evidence.on_border or evidence.strength < rank.min_strength:
+        return False
+    q, c = quality, checks
+    structural = q["support"] >= c.min_support and q["rms_px"] <= c.max_rms_px and q["width_px"] >= c.min_width_px
+    if not structural:
+        return False
+    edges = (
+        q["contrast"] >= c.min_edge_contrast
+        and q["contrast_cv"] <= c.max_contrast_cv
+        and q["angle_deg"] <= c.max_line_angle_deg
+    )
+    body = evidence.strength >= rank.body_strength and q["angle_deg"] <= rank.body_max_angle_deg
+    return edges or body
+
+
+def valid_area(image_bgr: NDArray[np.uint8], max_std: float = 3.0, max_fraction: float = 0.25) -> tuple[int, ...]:
+    """The box ``(u0, v0, u1, v1)`` (exclusive ends) of a frame without its flat edge bars.
+
+    A row (column) at the top or bottom (left or right) edge belongs to a bar while its grey-level standard
+    deviation is at most ``max_std`` and its mean within ``2 max_std`` of the edge row's: letterbox and pillarbox
+    bars, of any uniform colour. At most ``max_fraction`` of each side is cut (a flat picture is not a bar).
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8
+    max_std : float
+        Grey levels (tuned on: table2-hard's letterbox bars, which carry sensor noise of ~1 level).
+    max_fraction : float
+        Share of the height (width) each side may lose.
+
+    Returns
+    -------
+    (u0, v0, u1, v1) : ints, px
+    """
+    gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
+    H, W = gray.shape
+    row_mean, row_std = gray.mean(axis=1), gray.std(axis=1)
+    col_mean, col_std = gray.mean(axis=0), gray.std(axis=0)
+
+    def run(mean: NDArray, std: NDArray, limit: int) -> int:
+        n = 0
+        while n < limit and std[n] <= max_std and abs(mean[n] - mean[0]) <= 2 * max_std:
+            n += 1
+        return n
+
+    lim_v, lim_u = int(max_fraction * H), int(max_fraction * W)
+    v0 = run(row_mean, row_std, lim_v)
+    v1 = H - run(row_mean[::-1], row_std[::-1], lim_v)
+    u0 = run(col_mean, col_std, lim_u)
+    u1 = W - run(col_mean[::-1], col_std[::-1], lim_u)
+    return (u0, v0, u1, v1)
+
+
+def body_evidence(
+    image_bgr: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    area: tuple[int, int, int, int] | None = None,
+    options: EvidenceOptions | None = None,
+) -> BodyEvidence:
+    """How much the band between two silhouette lines looks like a body standing out on both sides.
+
+    Cross-sections perpendicular to the mean axis at ``runs x samples_per_run`` points along the central 80 %
+    of ``span`` are read (bilinear, CIELAB of the bilinear BGR): an inside band from ``edge_gap`` of the width
+    inside one line to as far inside the other, and a strip ``strip`` widths wide beyond each line (after the
+    same gap). Per run the colour steps (Euclidean CIELAB distance) between the inside mean and each outside
+    mean; the weaker one is that run's evidence. Samples outside the image or ``area`` leave their run
+    unsupported.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8
+        Full resolution.
+    lines : (2, 3) float64
+        Normalised, the target on their positive side.
+    span : two (2,) pixels
+        On the axis, bounding the target's length.
+    area : (u0, v0, u1, v1) or None
+        The valid area (:func:`valid_area`); None: the whole image.
+    options : EvidenceOptions
+
+    Returns
+    -------
+    BodyEvidence
+
+    Raises
+    ------
+    ValueError
+        ``lines`` not two finite image lines.
+    """
+    lines = check_lines(lines)
+    opt = options or EvidenceOptions()
+    H, W = image_bgr.shape[:2]
+    u0, v0, u1, v1 = area if area is not None else (0, 0, W, H)
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    if length < 1.0:
+        return BodyEvidence(0.0, 0.0, 0.0, False)
+    d = axis / length
+    n = np.array([-d[1], d[0]])
+    # Signed distance of the axis points to each line along n: the lines' crossings of each cross-section.
+    S = opt.runs * opt.samples_per_run
+    t = np.linspace(0.1, 0.9, S)
+    base = p0[None, :] + t[:, None] * axis[None, :]  # (S, 2)
+    cross = []
+    for ln in lines:
+        den = float(ln[:2] @ n)
+        if abs(den) < 1e-6:
+            return BodyEvidence(0.0, 0.0, 0.0, False)  # a line along the cross-section: no body between
+        cross.append(-(base @ ln[:2] + ln[2]) / den)  # (S,) offset along n where the section meets the line
+    o0, o1 = np.minimum(cross[0], cross[1]), np.maximum(cross[0], cross[1])
+    width = o1 - o0
+    on_border = _on_border(lines, base, cross, (u0, v0, u1, v1), opt.border_margin_px)
+    gap = np.maximum(opt.edge_gap * width, 1.5)
+    strip = np.maximum(opt.strip * width, 3.0)
+    k = 5  # samples across each of the three bands
+    f = np.linspace(0.0, 1.0, k)
+    inside = (o0 + gap)[:, None] + f[None, :] * np.maximum(width - 2 * gap, 0.0)[:, None]
+    out0 = (o0 - gap)[:, None] - f[None, :] * strip[:, None]
+    out1 = (o1 + gap)[:, None] + f[None, :] * strip[:, None]
+    offs = np.concatenate([out0, inside, out1], axis=1)  # (S, 3k)
+    pts = base[:, None, :] + offs[..., None] * n[None, None, :]  # (S, 3k, 2)
+    ok = (pts[..., 0] >= u0) & (pts[..., 0] <= u1 - 1) & (pts[..., 1] >= v0) & (pts[..., 1] <= v1 - 1)
+    bgr = cv2.remap(image_bgr, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)  # (S, 3k, 3)
+    R, m = opt.runs, opt.samples_per_run
+    lab = lab.reshape(R, m, 3 * k, 3)
+    okr = ok.reshape(R, m, 3 * k).all(axis=(1, 2))  # a run with any sample off the picture has no evidence
+    means = lab.reshape(R, m, 3, k, 3).mean(axis=(1, 3))  # (R, 3 bands, 3)
+    s0 = np.linalg.norm(means[:, 1] - means[:, 0], axis=1)
+    s1 = np.linalg.norm(means[:, 1] - means[:, 2], axis=1)
+    weak, strong = np.minimum(s0, s1), np.maximum(s0, s1)
+    good = okr & (weak >= opt.min_run_step)
+    support = float(good.sum()) / R
+    step = float(np.median(weak[good])) if good.any() else 0.0
+    ratio = weak / np.maximum(strong, 1e-6)
+    one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
+    strength = 0.0
+    if not on_border:
+        strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
+    return BodyEvidence(step, support, one_sided, on_border, float(strength))
+
+
+def _on_border(
+    lines: NDArray[np.float64],
+    base: NDArray[np.float64],
+    cross: list[NDArray[np.float64]],
+    area: tuple[int, int, int, int],
+    margin: float,
+) -> bool:
+    """Whether either line, over the visible length, lies within ``margin`` px of the valid area's edge (or
+    beyond it) for most of its length."""
+    u0, v0, u1, v1 = area
+    d = base[1] - base[0]
+    n = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
+    for c in cross:
+        P = base + c[:, None] * n[None, :]
+        dist = np.minimum.reduce([P[:, 0] - u0, u1 - 1 - P[:, 0], P[:, 1] - v0, v1 - 1 - P[:, 1]])
+        if np.mean(dist < margin) > 0.5:
+            return True
+    return False
