@@ -55,6 +55,13 @@ class EvidenceOptions:
         (a clearly visible body is not more of a pipe for being more contrasted).
     full_one_sided : float
         Weaker / stronger step ratio at which that factor reaches 1.
+    full_across : float
+        Shading across the body (the range of its mean lightness profile across) / the weaker step at which that
+        factor reaches 1: a lit cylinder's surface turns from the light, a plank's, a band of sand's or a
+        painted stripe's is flat.
+    max_texture : float
+        The inside's texture (lightness spread about its mean profile across) / the weaker step above which the
+        band is no body (burnt-in text, wood grain, a patch of gravel).
     """
 
     runs: int = 12
@@ -65,6 +72,8 @@ class EvidenceOptions:
     border_margin_px: float = 4.0
     full_step: float = 10.0
     full_one_sided: float = 0.5
+    full_across: float = 1.0
+    max_texture: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -84,7 +93,12 @@ class BodyEvidence:
     on_border : bool
         A line lies along the valid area's edge (or outside it).
     strength : float
-        0..1, ``min(step / full_step, 1) * support * min(one_sided / full_one_sided, 1)``; 0 on the border.
+        0..1, ``min(step / full_step, 1) * support * min(one_sided / full_one_sided, 1) * min(across / step /
+        full_across, 1)``; 0 on the border or when ``texture / step`` exceeds ``max_texture``.
+    texture : float
+        CIELAB L units, median over runs of the inside's spread about the run's mean profile across.
+    across : float
+        CIELAB L units, median over runs of the range of the inside's mean profile across (shading).
     """
 
     step: float
@@ -92,6 +106,8 @@ class BodyEvidence:
     one_sided: float
     on_border: bool
     strength: float = 0.0
+    texture: float = 0.0
+    across: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -260,12 +276,19 @@ def body_evidence(
     good = okr & (weak >= opt.min_run_step)
     support = float(good.sum()) / R
     step = float(np.median(weak[good])) if good.any() else 0.0
+    # Inside the body: its texture (the spread of the inside samples of a run about their run's mean profile
+    # across, lightness) and how much its mean profile across varies (shading of a curved surface).
+    inner = lab.reshape(R, m, 3, k, 3)[:, :, 1, :, 0]  # (R, m, k) lightness inside
+    prof = inner.mean(axis=1)  # (R, k)
+    texture = float(np.median(np.sqrt(((inner - prof[:, None, :]) ** 2).mean(axis=(1, 2)))))
+    across = float(np.median(prof.max(axis=1) - prof.min(axis=1)))
     ratio = weak / np.maximum(strong, 1e-6)
     one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
     strength = 0.0
-    if not on_border:
+    if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
-    return BodyEvidence(step, support, one_sided, on_border, float(strength))
+        strength *= min(across / (step * opt.full_across), 1.0)
+    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across)
 
 
 def _on_border(

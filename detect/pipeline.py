@@ -261,7 +261,8 @@ def _best_by_evidence(
 
 
 def _evidence_values(ev: BodyEvidence) -> dict[str, float]:
-    return {"strength": ev.strength, "body_step": ev.step, "body_support": ev.support, "one_sided": ev.one_sided}
+    return {"strength": ev.strength, "body_step": ev.step, "body_support": ev.support, "one_sided": ev.one_sided,
+            "texture": ev.texture, "across": ev.across}
 
 
 def _full_mask(
