@@ -120,9 +120,10 @@ class RankOptions:
     min_strength : float
         A candidate whose :attr:`BodyEvidence.strength` is below it is no body, whatever its edges.
     body_strength : float
-        At or above it a candidate is a body on its own evidence: the edge-contrast checks (the step at the
-        edge and its spread, :class:`detect.silhouette.SilhouetteChecks`) are waived -- a soft edge, or one
-        broken by fish and weeds, still bounds a body that stands out on both sides along its length.
+        At or above it a candidate is a body on its own evidence: the edge-contrast level check
+        (``SilhouetteChecks.min_edge_contrast``) is waived -- a soft edge still bounds a body that stands out on
+        both sides along its length. The spread check stays: waiving it too lets the straight stripes of a
+        turtle's shell and a ray's back through (2 of the 46 EUVP photos, spread 0.88 and 0.93).
     body_max_angle_deg : float
         deg between the two lines allowed to such a body (a pipe in strong perspective converges).
     confident_strength : float
@@ -150,7 +151,11 @@ def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: Silhouett
         and q["contrast_cv"] <= c.max_contrast_cv
         and q["angle_deg"] <= c.max_line_angle_deg
     )
-    body = evidence.strength >= rank.body_strength and q["angle_deg"] <= rank.body_max_angle_deg
+    body = (
+        evidence.strength >= rank.body_strength
+        and q["contrast_cv"] <= c.max_contrast_cv
+        and q["angle_deg"] <= rank.body_max_angle_deg
+    )
     return edges or body
 
 
