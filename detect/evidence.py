@@ -159,18 +159,23 @@ def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: Silhouett
     return edges or body
 
 
-def valid_area(image_bgr: NDArray[np.uint8], max_std: float = 3.0, max_fraction: float = 0.25) -> tuple[int, ...]:
+def valid_area(
+    image_bgr: NDArray[np.uint8], max_std: float = 2.0, min_step: float = 10.0, max_fraction: float = 0.25
+) -> tuple[int, int, int, int]:
     """The box ``(u0, v0, u1, v1)`` (exclusive ends) of a frame without its flat edge bars.
 
-    A row (column) at the top or bottom (left or right) edge belongs to a bar while its grey-level standard
-    deviation is at most ``max_std`` and its mean within ``2 max_std`` of the edge row's: letterbox and pillarbox
-    bars, of any uniform colour. At most ``max_fraction`` of each side is cut (a flat picture is not a bar).
+    A run of rows (columns) at the top or bottom (left or right) edge is a bar when each has a grey-level
+    standard deviation of at most ``max_std`` and a mean within ``2 max_std`` of the edge row's, and the picture
+    beside it (two rows on, past JPEG ringing) steps away from the bar's mean by at least ``min_step``:
+    letterbox and pillarbox bars of any uniform colour. Featureless water fades into the frame edge without
+    such a step and is kept. At most ``max_fraction`` of each side is cut.
 
     Parameters
     ----------
     image_bgr : (H, W, 3) uint8
-    max_std : float
-        Grey levels (tuned on: table2-hard's letterbox bars, which carry sensor noise of ~1 level).
+    max_std, min_step : float
+        Grey levels (tuned on: table2-hard's letterbox bars: std 0 inside, <= 1.7 in the JPEG ringing at their
+        edge, a step of 25-70 levels to the picture).
     max_fraction : float
         Share of the height (width) each side may lose.
 
@@ -180,21 +185,18 @@ def valid_area(image_bgr: NDArray[np.uint8], max_std: float = 3.0, max_fraction:
     """
     gray = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2GRAY).astype(np.float32)
     H, W = gray.shape
-    row_mean, row_std = gray.mean(axis=1), gray.std(axis=1)
-    col_mean, col_std = gray.mean(axis=0), gray.std(axis=0)
 
     def run(mean: NDArray, std: NDArray, limit: int) -> int:
         n = 0
         while n < limit and std[n] <= max_std and abs(mean[n] - mean[0]) <= 2 * max_std:
             n += 1
-        return n
+        beyond = min(n + 2, len(mean) - 1)
+        return n if 0 < n < limit and abs(mean[beyond] - mean[:n].mean()) >= min_step else 0
 
+    rm, rs, cm, cs = gray.mean(axis=1), gray.std(axis=1), gray.mean(axis=0), gray.std(axis=0)
     lim_v, lim_u = int(max_fraction * H), int(max_fraction * W)
-    v0 = run(row_mean, row_std, lim_v)
-    v1 = H - run(row_mean[::-1], row_std[::-1], lim_v)
-    u0 = run(col_mean, col_std, lim_u)
-    u1 = W - run(col_mean[::-1], col_std[::-1], lim_u)
-    return (u0, v0, u1, v1)
+    u0, v0 = run(cm, cs, lim_u), run(rm, rs, lim_v)
+    return (u0, v0, W - run(cm[::-1], cs[::-1], lim_u), H - run(rm[::-1], rs[::-1], lim_v))
 
 
 def body_evidence(

@@ -10,8 +10,11 @@ the layout and the scorings). detect.pipeline.detect runs with its default optio
   axis (mean direction of the two silhouette lines) within 20 deg of the segment's; a detection elsewhere on a
   positive is a false alarm and the pipe a miss.
 
-Prints the per-image table (angle error deg, centroid distance px) and the totals; writes table.md, table.csv
-and contact_sheet.png (each photo with its detection and its labelled axis in magenta) to --out.
+Prints the per-image table (angle error deg, centroid distance px) and the totals, then the totals of the
+tuning and the held-out split apart (fixed by file name: within the positives and within the negatives, sorted by
+name, every third one starting with the third is held out; on real-pipes-dev uw_pos_02, uw_pos_08, air_neg_05,
+uw_neg_03, uw_neg_07; detector defaults are chosen on the tuning split only); writes table.md, table.csv and
+contact_sheet.png (each photo with its detection and its labelled axis in magenta) to --out.
 
 Examples:
   python scripts/eval_real.py ../shared/data/real-pipes-dev
@@ -26,7 +29,15 @@ import argparse
 import sys
 from pathlib import Path
 
-from detect.evaluation.real import evaluate_dir, save_contact_sheet, table_csv, table_markdown, write_report
+from detect.evaluation.real import (
+    evaluate_dir,
+    save_contact_sheet,
+    split_report,
+    table_csv,
+    table_markdown,
+    totals_markdown,
+    write_report,
+)
 from robots.cli import OperatorParser, OutputFolder, run_operator
 
 
@@ -55,6 +66,9 @@ def _main(args: argparse.Namespace) -> int:
         labels, dets, report = evaluate_dir(root, progress=tick)
         title = f"Detector on {root} ({len(labels)} images, default DetectOptions)"
         print(f"# {title}\n\n{table_markdown(report)}\nCSV:\n\n{table_csv(report)}")
+        for split in ("tune", "held-out"):
+            part = split_report(labels, report, split)
+            print(f"## {split} split ({len(part.scores)} images)\n\n{totals_markdown(part)}")
         paths = write_report(out.path, title, report)
         if not args.no_sheet:
             paths.append(save_contact_sheet(out.path / "contact_sheet.png", root, labels, dets, report))
