@@ -59,6 +59,9 @@ class EvidenceOptions:
         Shading across the body (the range of its mean lightness profile across) / the weaker step at which that
         factor reaches 1: a lit cylinder's surface turns from the light, a plank's, a band of sand's or a
         painted stripe's is flat.
+    flat_factor : float
+        The shading factor's floor: a flat body ranks below a shaded one but is not refused for it (under
+        diffuse light, or drawn, a pipe is flat too).
     max_texture : float
         The inside's texture (lightness spread about its mean profile across) / the weaker step above which the
         band is no body (burnt-in text, wood grain, a patch of gravel).
@@ -73,6 +76,7 @@ class EvidenceOptions:
     full_step: float = 10.0
     full_one_sided: float = 0.5
     full_across: float = 1.0
+    flat_factor: float = 0.5
     max_texture: float = 0.5
 
 
@@ -93,8 +97,8 @@ class BodyEvidence:
     on_border : bool
         A line lies along the valid area's edge (or outside it).
     strength : float
-        0..1, ``min(step / full_step, 1) * support * min(one_sided / full_one_sided, 1) * min(across / step /
-        full_across, 1)``; 0 on the border or when ``texture / step`` exceeds ``max_texture``.
+        0..1, ``min(step / full_step, 1) * support * min(one_sided / full_one_sided, 1) * max(min(across /
+        step / full_across, 1), flat_factor)``; 0 on the border or when ``texture / step`` exceeds ``max_texture``.
     texture : float
         CIELAB L units, median over runs of the inside's spread about the run's mean profile across.
     across : float
@@ -294,7 +298,7 @@ def body_evidence(
     strength = 0.0
     if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
-        strength *= min(across / (step * opt.full_across), 1.0)
+        strength *= max(min(across / (step * opt.full_across), 1.0), opt.flat_factor)
     return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across)
 
 

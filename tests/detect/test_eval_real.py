@@ -24,6 +24,8 @@ from detect.evaluation.real import (
     point_segment_distance,
     save_contact_sheet,
     score_image,
+    split_of,
+    split_report,
     write_report,
 )
 from detect.pipeline import Detection
@@ -53,6 +55,16 @@ def _det(centroid, angle_deg: float, *, half=5, flip_second=False) -> Detection:
 
 ABSENT = Detection(False, None, None, None, None, {})
 HORIZONTAL = ImageLabel("pos.png", True, (AxisLabel((100.0, 150.0), (300.0, 150.0), 10.0),))
+
+
+def test_split_holds_out_every_third_positive_and_negative_by_name():
+    labels = [ImageLabel(f"p{i}.png", True, HORIZONTAL.axes) for i in (3, 1, 5, 2, 4, 6, 7)]
+    labels += [ImageLabel(f"n{i}.png", False) for i in (2, 1, 3)]
+    which = split_of(labels)
+    assert sorted(f for f, s in which.items() if s == "held-out") == ["n3.png", "p3.png", "p6.png"]
+    assert split_of(list(reversed(labels))) == which  # by name, not by order
+    with pytest.raises(ValueError, match="split"):
+        split_report(labels, RealReport(()), "dev")
 
 
 # ------------------------------------------------------------------------------------------------ geometry
@@ -202,20 +214,27 @@ def test_evaluate_and_write_a_synthetic_directory(tmp_path):
 # ------------------------------------------------------------------------------------------------ real data
 @pytest.mark.realdata
 def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
-    """README of real-pipes-dev, measured with the detector as of 2026-12-18: on-target 3 of 8 positives found,
-    three more detections off the pipe, 2 false alarms on the 11 negatives. A detector change that moves these
-    figures must update this test (and say so)."""
+    """real-pipes-dev with the detector that ranks by body evidence (detect.evidence): on-target 6 of 8 (the
+    README's 3 of 8 was the detector before it), one detection off the pipe (the banana beside the lying can),
+    the 2 false alarms on the 11 negatives (diver, furniture edge) unchanged. Per split (detect.evaluation.real):
+    tuning 5 of 6 and no false alarm on its 8 negatives; held-out 1 of 2 and both false alarms on its 3
+    negatives. A detector change that moves these figures must update this test (and say so)."""
     root = shared_data / "real-pipes-dev"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
     labels, dets, report = evaluate_dir(root)
     t = report.totals()
     assert (t["positives"], t["negatives"]) == (8, 11)
-    assert t["on_target"] == 3
-    assert t["off_target"] == 3
+    assert t["on_target"] == 6
+    assert t["off_target"] == 1
     assert t["false_alarms_negatives"] == 2
-    assert t["plain_detected"] == 6
+    assert t["plain_detected"] == 7
     errs = report.angle_errors_deg
-    assert len(errs) == 3 and all(e <= 20.0 for e in errs)
+    assert len(errs) == 6 and all(e <= 20.0 for e in errs)
+    assert np.median(errs) <= 3.0  # hand-drawn labels are +-3 deg
+    tune, held = (split_report(labels, report, s).totals() for s in ("tune", "held-out"))
+    assert (tune["positives"], tune["negatives"], held["positives"], held["negatives"]) == (6, 8, 2, 3)
+    assert (tune["on_target"], tune["off_target"], tune["false_alarms_negatives"]) == (5, 1, 0)
+    assert (held["on_target"], held["off_target"], held["false_alarms_negatives"]) == (1, 0, 2)
     sheet = save_contact_sheet(tmp_path / "sheet.png", root, labels, dets, report)
     assert cv2.imread(str(sheet)).shape[1] > 1000  # four tiles a row

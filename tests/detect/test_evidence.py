@@ -67,7 +67,7 @@ def test_a_flat_stripe_has_no_shading_across():
     cyl = body_evidence(_cylinder(np.random.default_rng(2)), LINES, SPAN)
     assert flat.one_sided > 0.5 and flat.support == 1.0  # a body's contrast ...
     assert flat.across < 0.2 * flat.step  # ... without shading (noise only)
-    assert flat.strength < 0.3 < cyl.strength
+    assert flat.strength <= EvidenceOptions().flat_factor < cyl.strength  # ranks below, is not refused
 
 
 def test_a_textured_stripe_is_no_body():

@@ -269,10 +269,11 @@ def test_wrist_views_found(wrist: list[View], wrist_found: list[Detection]) -> N
     assert np.median(iou) > 0.88
 
 
-def test_fallback_passes_run_only_when_the_first_finds_nothing(wrist: list[View], wrist_found: list[Detection]) -> None:
+def test_fallback_passes_run_only_while_the_evidence_is_weak(wrist: list[View], wrist_found: list[Detection]) -> None:
     first = [detect(v.image, replace(DEFAULT, fallback_shapes=())) for v in wrist]
     for f, d in zip(first, wrist_found, strict=True):
-        if f.present:  # the first pass accepted a region: the fallbacks never ran, same result
+        if f.present and f.quality["strength"] >= DEFAULT.rank.confident_strength:
+            # the first pass found a confident body (detect.evidence.RankOptions): the fallbacks never ran
             assert d.present and np.array_equal(f.lines, d.lines) and np.array_equal(f.mask, d.mask)
     rescued = [_hit(d, v) for f, d, v in zip(first, wrist_found, wrist, strict=True) if not f.present]
     # A close-up pipe covers much of the first pass's 60 px background window: the first pass alone finds
