@@ -131,14 +131,16 @@ class RankOptions:
     body_max_angle_deg : float
         deg between the two lines allowed to such a body (a pipe in strong perspective converges).
     confident_strength : float
-        A ROI_shape pass whose best accepted candidate reaches it ends the search (later passes are run only
-        while the evidence is weaker: they cost time).
+        A candidate that reaches it ends the search: the candidates after it in its pass are not refined and
+        later passes are not run (they cost time). 0.9 instead: table2-hard 113 instead of 105 of the 232 pipes
+        found on the pipe, but ~15 % more time per table2 frame than 0.7 (table2: the same F, IoU 0.706 vs 0.712
+        on its first 200 frames).
     """
 
     min_strength: float = 0.25
     body_strength: float = 0.8
     body_max_angle_deg: float = 10.0
-    confident_strength: float = 0.9
+    confident_strength: float = 0.7
 
 
 def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> bool:

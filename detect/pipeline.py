@@ -241,8 +241,10 @@ def _best_by_evidence(
     area: tuple[int, int, int, int],
     opt: DetectOptions,
 ) -> tuple[list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]], dict[str, float]]:
-    """Every candidate accepted on its checks and body evidence (:func:`detect.evidence.accepts`), as
-    ``(rank value, candidate, full-resolution lines (2, 3), quality)``, and the first candidate's quality."""
+    """The candidates accepted on their checks and body evidence (:func:`detect.evidence.accepts`), as
+    ``(rank value, candidate, full-resolution lines (2, 3), quality)``, and the first candidate's quality. The
+    candidates after one whose body is clear (``RankOptions.confident_strength``) are not refined: they rank
+    after it by shape, and the refinement is the costly part."""
     assert opt.refine is not None and opt.evidence is not None
     out = []
     first: dict[str, float] = {}
@@ -257,6 +259,8 @@ def _best_by_evidence(
         first = first or q
         if accepts(q, ev, opt.checks, opt.rank):
             out.append((cand.score * ev.strength, cand, cand_lines, q))
+            if ev.strength >= opt.rank.confident_strength:
+                break
     return out, first
 
 
