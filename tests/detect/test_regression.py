@@ -263,10 +263,10 @@ def test_contour_sides_find_pipes_where_the_hough_pair_fails(
 
 def test_wrist_views_found(wrist: list[View], wrist_found: list[Detection]) -> None:
     iou = np.array([_iou(d.mask, v.mask) for v, d in zip(wrist, wrist_found, strict=True)])
-    # Measured: all 16 present, 15 with IoU > 0.5 (one on the wrong region, 0.05), 14 over 0.8, median 0.92.
-    assert np.mean(iou > 0.5) >= 0.85
-    assert np.mean(iou > 0.8) >= 0.75
-    assert np.median(iou) > 0.88
+    # Measured: all 16 present and over 0.85, median 0.98 (view 12, a gray pipe, was on the wrong region, IoU
+    # 0.08, before candidates were ranked by body evidence; detect.evidence).
+    assert np.mean(iou > 0.8) >= 0.9
+    assert np.median(iou) > 0.9
 
 
 def test_fallback_passes_run_only_while_the_evidence_is_weak(wrist: list[View], wrist_found: list[Detection]) -> None:
