@@ -315,11 +315,15 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     """Detect a cylindrical target in one frame (module doc for the conventions).
 
     Steps: :func:`downscale`, :func:`detect.enhance.enhance`, optionally ROI_area / ROI_color, then per
-    ROI_shape pass (``shape``, then ``fallback_shapes`` while nothing is accepted) the ranked regions through
-    :func:`detect.silhouette.refine_silhouette` and the silhouette checks (when every Hough-confirmed region
-    fails them, the contour sides the pass skipped, :func:`detect.roi.measure_skipped_sides`); the accepted
-    region's mask and lines, moved to the body's extent (:func:`detect.body_extent.body_extent_lines`); and,
-    with ``radius`` and ``K``, the mono pose (:func:`detect.geometry.mono_pose`, Eq. (1)-(2)).
+    ROI_shape pass (``shape``, then ``fallback_shapes`` while nothing is accepted -- with ``evidence``: while no
+    clear body is found) the ranked regions through :func:`detect.silhouette.refine_silhouette`, the silhouette
+    checks and, with ``evidence``, the body between the lines inside the frame's valid area
+    (:func:`detect.evidence.valid_area`, :func:`detect.evidence.body_evidence`, :func:`detect.evidence.accepts`;
+    when every Hough-confirmed region fails, the contour sides the pass skipped,
+    :func:`detect.roi.measure_skipped_sides`); the accepted region (the first one, or with ``evidence`` the one of
+    largest shape score x body strength over the passes run) with its mask and lines, moved to the body's extent
+    (:func:`detect.body_extent.body_extent_lines`); and, with ``radius`` and ``K``, the mono pose
+    (:func:`detect.geometry.mono_pose`, Eq. (1)-(2)).
 
     Parameters
     ----------
