@@ -132,15 +132,16 @@ class RankOptions:
         deg between the two lines allowed to such a body (a pipe in strong perspective converges).
     confident_strength : float
         A candidate that reaches it ends the search: the candidates after it in its pass are not refined and
-        later passes are not run (they cost time). 0.9 instead: table2-hard 113 instead of 105 of the 232 pipes
-        found on the pipe, but ~15 % more time per table2 frame than 0.7 (table2: the same F, IoU 0.706 vs 0.712
-        on its first 200 frames).
+        later passes are not run (they cost time). Tuned on: table2 and table2-hard (paired CPU times on the
+        first 40 table2 frames, ratio to the shape ranking alone: 0.5 median 1.04 / mean 1.03, 0.7 1.06 / 1.30,
+        0.9 1.10 / 1.46; table2-hard detections on the pipe of 232: 95, 105, 113; table2 F the same, the tuning
+        split of real-pipes-dev the same).
     """
 
     min_strength: float = 0.25
     body_strength: float = 0.8
     body_max_angle_deg: float = 10.0
-    confident_strength: float = 0.7
+    confident_strength: float = 0.5
 
 
 def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> bool:

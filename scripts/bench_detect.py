@@ -65,11 +65,12 @@ TUNING_RECORD = (
     "downscale: one INTER_AREA resize ~0.9 ms (640 -> 256 px); a two-step resize ~0.5 ms but in-air mask IoU"
     " 0.85 -> 0.79",
     "body evidence (detect.evidence; candidates of every pass judged by the body between their lines, ranked by"
-    " shape score x strength, search ended at the first strength >= 0.7): table2 (965) F 97.8 -> 98.0 %, 1-FPR"
-    " 98.6 -> 99.5 %, IoU 0.715 -> 0.722; table2-hard (300) F 86.5 -> 87.1 %, 1-FPR 22.1 -> 42.6 %, IoU 0.235 ->"
-    " 0.338, detections on the pipe (IoU > 0.3) 72 -> 105 of 232; real-pipes-dev on-target 3/8 -> 6/8 (tuning"
-    " split 2/6 -> 5/6); this bench 14.8 -> 14.8 ms best; confident_strength 0.9: +8 pipes on table2-hard, ~15 %"
-    " more time per table2 frame",
+    " shape score x strength, search ended at the first strength >= 0.5): table2 (965) F 97.8 -> 98.0 %, 1-FPR"
+    " 98.6 -> 99.5 %, IoU 0.715 -> 0.717, mono median error 17.6 -> 17.5 %; table2-hard (300) F 86.5 -> 87.1 %,"
+    " 1-FPR 22.1 -> 42.6 %, IoU 0.235 -> 0.311, detections on the pipe (IoU > 0.3) 72 -> 95 of 232;"
+    " real-pipes-dev on-target 3/8 -> 6/8 (tuning split 2/6 -> 5/6); paired CPU time on 40 table2 frames 1.04x"
+    " (median) the shape ranking alone; confident_strength 0.7 / 0.9: 105 / 113 on the pipe in table2-hard at"
+    " 1.30x / 1.46x the mean time",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )
