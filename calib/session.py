@@ -5,9 +5,14 @@ Layout::
     DIR/session.json     what was recorded (kind, board, camera, robot, options), written atomically
     DIR/samples.jsonl    one JSON object per sample, appended as taken (flush + fsync)
     DIR/images/NNNN_<name>.png   the images of sample NNNN, written (atomically) before its JSON line
+    DIR/session.lock     held (``fcntl.flock``) by the one process recording into the session
 
-A sample whose JSON line is incomplete (the process died while writing it) is ignored on reading and
-cut off when the session is reopened for appending, so ``--resume`` continues from the last whole sample.
+A sample whose JSON line is incomplete (the process died while writing it: only the last line can be) is
+ignored on reading, with a warning, and cut off by the next append, so ``--resume`` continues from the last
+whole sample; reading never modifies the files. Any other malformed line, and a sample index duplicated or out
+of order, is damage: reading raises ``ValueError`` naming the file and the line. ``--resume`` continues with the
+settings recorded in ``session.json`` (:meth:`Session.resume_settings`).
+
 Arrays in samples are stored as nested lists; :func:`as_array` turns them back. Sessions recorded before the
 frame names settled (``T_base_tool``, ``T_cam_target``, ``T_tool_cam``) are read with today's names
 (``T_base_flange``, ``T_cam_board``, ``T_flange_cam``): :data:`LEGACY_KEYS`, applied once, on reading.
@@ -23,8 +28,10 @@ session: per sample ``T_base_flange``, ``corners``, ``ids``, ``T_cam_board``), :
 from __future__ import annotations
 
 import datetime as _dt
+import fcntl
 import json
 import os
+import weakref
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TypedDict
@@ -45,7 +52,14 @@ from calib.handeye import (
 )
 from calib.registration import RegistrationOptions, RegistrationResult, register_stereo
 from robots.camera import CameraIntrinsics
-from robots.io import append_line, atomic_write_png, atomic_write_text, intrinsics_from_dict, to_plain
+from robots.io import (
+    append_line,
+    atomic_write_png,
+    atomic_write_text,
+    intrinsics_from_dict,
+    read_json_lines,
+    to_plain,
+)
 
 __all__ = [
     "LEGACY_KEYS",
@@ -60,6 +74,7 @@ __all__ = [
 
 _META = "session.json"
 _SAMPLES = "samples.jsonl"
+_LOCK = "session.lock"
 _IMAGES = "images"
 
 # Old key -> today's, for samples and metadata recorded by earlier versions.
@@ -81,25 +96,98 @@ def as_array(x: Any, shape: tuple[int, ...] | None = None) -> NDArray[np.float64
     return a.reshape(shape) if shape is not None else a
 
 
+class _SessionLock:
+    """An exclusive ``fcntl.flock`` on ``DIR/session.lock``, held while this object lives (or until ``release``).
+
+    ``flock`` conflicts between two open descriptions even in one process, so the sessions of one process
+    share one lock per directory (:data:`_HELD`): a process that reopens its own session to continue it
+    (``--resume`` in a test, a retry loop) is not locked out by itself; another process is.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        path = directory / _LOCK
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            holder = path.read_text(encoding="utf-8", errors="replace").strip() or "?"
+            raise ValueError(
+                f"{directory} is being recorded by another process (pid {holder} holds {path}); wait for it to "
+                "finish, or stop it, before resuming this session"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd: int | None = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the description releases the flock
+            self._fd = None
+
+    def __del__(self) -> None:
+        self.release()
+
+
+# directory (resolved) -> the lock this process holds on it; an entry disappears with its last session.
+_HELD: weakref.WeakValueDictionary[str, _SessionLock] = weakref.WeakValueDictionary()
+
+
+def _acquire(directory: Path) -> _SessionLock:
+    key = str(directory.resolve())
+    lock = _HELD.get(key)
+    if lock is None or lock._fd is None:
+        lock = _SessionLock(directory)
+        _HELD[key] = lock
+    return lock
+
+
+def _check_indices(path: Path, samples: list[dict[str, Any]]) -> None:
+    """Each line holds the sample whose ``index`` is its position; a duplicated or missing one is damage."""
+    seen: dict[int, int] = {}
+    for line, s in enumerate(samples, start=1):
+        k = s.get("index")
+        if not isinstance(k, int) or isinstance(k, bool):
+            raise ValueError(f"{path}: line {line} has no integer sample index; the file is damaged")
+        if k in seen:
+            raise ValueError(
+                f"{path}: sample index {k} appears twice (lines {seen[k]} and {line}); the session was recorded "
+                "by two processes at once or edited: keep one of the two lines by hand before solving"
+            )
+        seen[k] = line
+        if k != line - 1:
+            raise ValueError(f"{path}: line {line} holds sample index {k}, expected {line - 1}; the file is damaged")
+
+
 class Session:
     """An append-only recording directory (see the module docstring).
 
     ``Session.create(dir, kind, meta)`` starts a new one (the directory must be empty or absent);
-    ``Session.open(dir)`` opens an existing one to read it or to append more samples (``--resume``).
+    ``Session.open(dir)`` opens an existing one to read it, or to append more samples (``--resume``).
+
+    Opening only reads: the files are never modified by a reader (``--solve-only``). A process that records
+    (``create``, ``open(..., record=True)`` or the first :meth:`append`) holds an exclusive lock on
+    ``DIR/session.lock`` until :meth:`close` (or the end of the process), so a second recorder of the same
+    session is refused instead of interleaving its samples and overwriting the images.
     """
 
     def __init__(self, directory: Path, meta: dict[str, Any], samples: list[dict[str, Any]]) -> None:
         self.directory = directory
         self.meta = meta
         self._samples = samples
+        self._lock: _SessionLock | None = None
 
     # ------------------------------------------------------------------------------------- opening
     @classmethod
     def create(cls, directory: str | os.PathLike, kind: str, meta: Mapping[str, Any] | None = None) -> Session:
         d = Path(directory)
         if d.exists() and any(d.iterdir()):
-            raise ValueError(f"{d} is not empty; pass --resume {d} to continue it, or choose a new directory")
+            raise ValueError(
+                f"{d} is not empty: choose a new directory (the calibration scripts continue a "
+                f"session with --resume {d})"
+            )
         (d / _IMAGES).mkdir(parents=True, exist_ok=True)
+        lock = _acquire(d)
         doc = {
             "kind": kind,
             "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds"),
@@ -108,49 +196,69 @@ class Session:
         }
         atomic_write_text(d / _META, json.dumps(doc, indent=2) + "\n")
         (d / _SAMPLES).touch()
-        return cls(d, doc, [])
+        s = cls(d, doc, [])
+        s._lock = lock
+        return s
 
     @classmethod
-    def open(cls, directory: str | os.PathLike, kind: str | None = None) -> Session:
+    def open(cls, directory: str | os.PathLike, kind: str | None = None, *, record: bool = False) -> Session:
+        """Read the session in ``directory`` (of ``kind`` when given); with ``record`` also take its lock now.
+
+        A torn last line of ``samples.jsonl`` (a crash while writing it) is skipped with a warning and stays on
+        disk until the next :meth:`append` cuts it; nothing is written by opening.
+
+        Raises
+        ------
+        ValueError
+            Not a session, another kind, a malformed line other than the last (naming the file and line), a
+            sample index duplicated or out of order, or (``record``) another process recording into it.
+        """
         d = Path(directory)
         if not (d / _META).is_file():
             raise ValueError(f"{d} is not a recording session (no {_META}); record one first")
-        meta = _current_keys(json.loads((d / _META).read_text(encoding="utf-8")))
+        try:
+            meta = _current_keys(json.loads((d / _META).read_text(encoding="utf-8")))
+        except (json.JSONDecodeError, UnicodeDecodeError, AttributeError) as e:
+            raise ValueError(f"{d / _META} is damaged (not a JSON object: {e}); restore it from a copy") from None
         if kind is not None and meta.get("kind") != kind:
             raise ValueError(f"{d} holds a {meta.get('kind')!r} session, not {kind!r}")
-        samples, good_bytes = cls._read_samples(d / _SAMPLES)
-        path = d / _SAMPLES
-        if path.is_file() and path.stat().st_size != good_bytes:
-            # a torn last line from a crash: cut it so appends start on a clean line
-            with open(path, "r+b") as f:
-                f.truncate(good_bytes)
-                f.flush()
-                os.fsync(f.fileno())
-        return cls(d, meta, samples)
+        s = cls(d, meta, [])
+        if record:
+            s._lock = _acquire(d)
+        s._samples = cls._read_samples(d / _SAMPLES)
+        return s
 
     @staticmethod
-    def _read_samples(path: Path) -> tuple[list[dict[str, Any]], int]:
-        samples: list[dict[str, Any]] = []
-        good = 0
+    def _read_samples(path: Path) -> list[dict[str, Any]]:
         if not path.is_file():
-            return samples, 0
-        data = path.read_bytes()
-        pos = 0
-        for raw in data.splitlines(keepends=True):
-            pos += len(raw)
-            if not raw.endswith(b"\n"):
-                break  # incomplete last line
-            try:
-                samples.append(_current_keys(json.loads(raw)))
-            except json.JSONDecodeError:
-                break
-            good = pos
-        return samples, good
+            return []
+        records, _ = read_json_lines(path, what="sample")
+        samples = [_current_keys(r) for r in records]
+        _check_indices(path, samples)
+        return samples
+
+    def close(self) -> None:
+        """Stop recording: release this session's hold on the lock (the process's last one frees it)."""
+        self._lock = None
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     # ------------------------------------------------------------------------------------- writing
     def append(self, sample: Mapping[str, Any], images: Mapping[str, NDArray] | None = None) -> int:
         """Write ``images`` (name -> (H, W[, 3]) uint8 BGR) as PNGs, then append ``sample`` as one JSON line
-        (flushed and fsynced). Returns the sample's index."""
+        (flushed and fsynced). Returns the sample's index.
+
+        The first append takes the session's lock and re-reads ``samples.jsonl``, so samples another process
+        appended since this one opened it are never overwritten. Raises ``ValueError`` when another process
+        records into the session.
+        """
+        if self._lock is None:
+            self._lock = _acquire(self.directory)
+            self._samples = self._read_samples(self.directory / _SAMPLES)
         idx = len(self._samples)
         rec = {"index": idx, "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")}
         files = {}
@@ -159,16 +267,45 @@ class Session:
             atomic_write_png(self.directory / rel, img)
             files[name] = rel
         rec.update(_json(dict(sample)))
+        rec["index"] = idx  # the position is the index, whatever ``sample`` holds
         if files:
             rec["images"] = files
         line = json.dumps(rec, separators=(",", ":")) + "\n"
-        append_line(self.directory / _SAMPLES, line)
+        append_line(self.directory / _SAMPLES, line)  # cuts a torn last line first
         self._samples.append(json.loads(line))
         return idx
 
     def update_meta(self, **fields: Any) -> None:
         self.meta.update(_json(fields))
         atomic_write_text(self.directory / _META, json.dumps(self.meta, indent=2) + "\n")
+
+    def resume_settings(self, given: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+        """The settings to continue this session with: the recorded value of each key of ``given``.
+
+        ``given`` holds the command line's values (key = the metadata name, flag ``--key`` with ``_`` as
+        ``-``), ``defaults`` the parser's defaults. A setting left at its default takes the recorded value; one
+        the session did not record (an older session) keeps the given value; a given value that differs from
+        both raises.
+
+        Raises
+        ------
+        ValueError
+            A flag contradicts the recorded setting (the message names both; drop the flag to continue).
+        """
+        out: dict[str, Any] = {}
+        for key, value in given.items():
+            if key not in self.meta:
+                out[key] = value
+                continue
+            recorded = self.meta[key]
+            if value != recorded and value != defaults.get(key):
+                flag = "--" + key.replace("_", "-")
+                raise ValueError(
+                    f"{flag} {value} contradicts the session {self.directory}, recorded with {key} {recorded!r}; "
+                    f"drop {flag} to continue with the recorded setting, or record a new session"
+                )
+            out[key] = recorded
+        return out
 
     # ------------------------------------------------------------------------------------- reading
     @property
@@ -184,7 +321,7 @@ class Session:
             raise ValueError(f"sample {sample.get('index')} has no image {name!r}")
         img = cv2.imread(str(self.directory / rel), cv2.IMREAD_UNCHANGED)
         if img is None:
-            raise ValueError(f"cannot read {self.directory / rel}")
+            raise ValueError(f"cannot read {self.directory / rel} (sample {sample.get('index')}, image {name!r})")
         return img
 
 

@@ -186,7 +186,7 @@ class OutputFolder:
             raise OperatorError(f"{self.flag} {self.path}: {p} is not writable; choose another {self.flag}")
         return self.path
 
-    def discard_if_empty(self, ignore: Sequence[str] = ("session.json",)) -> bool:
+    def discard_if_empty(self, ignore: Sequence[str] = ("session.json", "session.lock")) -> bool:
         """Remove the folder if this run created it and it holds no file but those named in ``ignore`` (a session's
         header without samples is not a result). Return whether it was removed."""
         if self.existed or not self.path.is_dir():

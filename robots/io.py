@@ -15,11 +15,15 @@ The layout follows easy_handeye / ROS ``geometry_msgs/Transform``, with the quat
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import io
+import json
 import math
 import os
-import tempfile
+import re
+import secrets
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -42,37 +46,68 @@ __all__ = [
     "intrinsics_from_dict",
     "intrinsics_to_dict",
     "load_pose_yaml",
+    "load_yaml",
     "pose_from_dict",
     "pose_to_dict",
     "read_filestorage",
+    "read_json_lines",
     "save_pose_yaml",
     "to_plain",
 ]
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
+    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, ``os.replace``).
+
+    The temp file is ``.NAME.<pid>.<random>.tmp``, created with mode 0666 less the process umask (a calibration
+    file or picture is for the whole lab to read; the umask is never touched, so no other thread's file is
+    created world-writable). A temp file left by a writer that was killed (its pid no longer runs) is removed at
+    the next atomic write into that folder.
+    """
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=".tmp")
+    tmp = p.parent / f".{p.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp"
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)  # the umask applies, as for open()
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        # mkstemp creates 0600; a calibration file or picture is for the whole lab to read.
-        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, p)
     except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+        tmp.unlink(missing_ok=True)
         raise
+    _remove_stale_temps(p.parent)
     return p
 
 
-def _umask() -> int:
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+_TEMP = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{8}\.tmp$")
+
+
+def _remove_stale_temps(folder: Path) -> None:
+    """Delete the atomic-write temp files in ``folder`` whose writer process is gone (killed mid-write)."""
+    try:
+        entries = [e.name for e in os.scandir(folder) if e.name.startswith(".") and e.name.endswith(".tmp")]
+    except OSError:
+        return
+    for name in entries:
+        m = _TEMP.match(name)
+        if m is None or _pid_alive(int(m.group(1))):
+            continue
+        with contextlib.suppress(OSError):
+            (folder / name).unlink()
+
+
+def _pid_alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True  # ours: another thread may be writing it now
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:
+        return True  # exists, owned by someone else
+    return True
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
@@ -82,11 +117,73 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> Path:
 
 def append_line(path: str | os.PathLike, line: str) -> None:
     """Append one line (a JSON-lines record) to ``path`` and make it durable (flush + fsync) before returning,
-    so a recording session that crashes afterwards loses nothing it reported as taken."""
-    with open(path, "a", encoding="utf-8") as f:
-        f.write(line if line.endswith("\n") else line + "\n")
+    so a recording session that crashes afterwards loses nothing it reported as taken.
+
+    A torn last line (no final newline: a writer died while writing it, see :func:`read_json_lines`) is cut
+    off first, so the new line starts on a line of its own; nothing else of the file is changed.
+    """
+    data = (line if line.endswith("\n") else line + "\n").encode("utf-8")
+    with open(path, "a+b") as f:
+        end = f.seek(0, os.SEEK_END)
+        if end:
+            keep = _whole_lines_size(f, end)
+            if keep != end:
+                f.truncate(keep)
+        f.write(data)
         f.flush()
         os.fsync(f.fileno())
+
+
+def _whole_lines_size(f: Any, end: int) -> int:
+    """Bytes of the binary file ``f`` (size ``end``) up to and including its last newline."""
+    pos = end
+    while pos > 0:
+        start = max(0, pos - 4096)
+        f.seek(start)
+        chunk = f.read(pos - start)
+        k = chunk.rfind(b"\n")
+        if k >= 0:
+            return start + k + 1
+        pos = start
+    return 0
+
+
+def read_json_lines(path: str | os.PathLike, *, what: str = "record") -> tuple[list[Any], int]:
+    """The records of a JSON-lines file and the size (bytes) of its whole lines; the file is not modified.
+
+    Only the last line can be a crash artefact: when it has no final newline (the writer died while writing
+    it) it is skipped with a :class:`RuntimeWarning` and left on disk (:func:`append_line` cuts it before it
+    appends). A malformed line anywhere else (not JSON, blank, not an object) is damage, not a crash.
+
+    Raises
+    ------
+    ValueError
+        Naming the file and the line (1-based) that is not a JSON object (``what`` names a record in the message).
+    """
+    p = Path(path)
+    data = p.read_bytes()
+    records: list[Any] = []
+    good = 0
+    lines = data.splitlines(keepends=True)
+    for i, raw in enumerate(lines, start=1):
+        if not raw.endswith(b"\n"):  # only the last line can lack its newline
+            warnings.warn(
+                f"{p}: line {i} is incomplete (the writer stopped while writing it); that {what} is ignored",
+                RuntimeWarning,
+                stacklevel=2,
+            )
+            break
+        try:
+            rec = json.loads(raw)
+        except (json.JSONDecodeError, UnicodeDecodeError) as e:
+            raise ValueError(f"{p}: line {i} is not a JSON {what} ({e.msg if hasattr(e, 'msg') else e}); the file "
+                             "is damaged: restore it from a copy or remove that line by hand") from None  # fmt: skip
+        if not isinstance(rec, dict):
+            raise ValueError(f"{p}: line {i} is not a JSON object but {type(rec).__name__}; the file is damaged: "
+                             "restore it from a copy or remove that line by hand")  # fmt: skip
+        records.append(rec)
+        good += len(raw)
+    return records, good
 
 
 def atomic_save_figure(fig: Any, path: str | os.PathLike, dpi: int = 110) -> Path:
@@ -163,6 +260,28 @@ def intrinsics_from_dict(d: Mapping[str, Any]) -> CameraIntrinsics:
         raise ValueError(f"not an intrinsics record (needs K, dist, width, height): {e}") from None
 
 
+def load_yaml(path: str | os.PathLike) -> Any:
+    """The document of the YAML file ``path`` (``yaml.safe_load``: plain types only, no tags that build objects).
+
+    Raises
+    ------
+    ValueError
+        Naming the file: it cannot be read, is not valid YAML, or uses a tag (``!!python/...``) safe loading refuses.
+    """
+    p = Path(path)
+    try:
+        with open(p, encoding="utf-8") as f:
+            return yaml.safe_load(f)
+    except (OSError, UnicodeDecodeError) as e:
+        raise ValueError(f"{p}: cannot read it ({e})") from None
+    except yaml.YAMLError as e:
+        where = getattr(e, "problem_mark", None)
+        at = f" at line {where.line + 1}, column {where.column + 1}" if where is not None else ""
+        raise ValueError(
+            f"{p}: not valid YAML{at} ({getattr(e, 'problem', None) or e}); fix or re-create the file"
+        ) from None
+
+
 class PoseFile(dict):
     """What :func:`load_pose_yaml` returns: the file's keys plus ``T`` (4, 4)."""
 
@@ -197,8 +316,7 @@ def save_pose_yaml(
 
 def load_pose_yaml(path: str | os.PathLike) -> PoseFile:
     """Read a file written by :func:`save_pose_yaml`; the result has all keys plus ``T`` (4, 4)."""
-    with open(path, encoding="utf-8") as f:
-        doc = yaml.safe_load(f)
+    doc = load_yaml(path)
     try:
         tr, ro = doc["translation"], doc["rotation"]
         t = [tr["x"], tr["y"], tr["z"]]

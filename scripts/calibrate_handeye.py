@@ -186,7 +186,9 @@ def _ur(args, out: Path) -> int:
         folder.check_writable()
     intr = load_camera_info(_intrinsics_path(args))
     board = _board(args)
-    session = Session.open(_session_dir(args.resume), "handeye") if args.resume else None
+    session = Session.open(_session_dir(args.resume), "handeye", record=True) if args.resume else None
+    if session is not None:
+        vars(args).update(session.resume_settings({"poses": args.poses}, vars(_parser().parse_args([]))))
     if args.poses_file:
         qs = json.loads(args.poses_file.read_text())
         targets = [(k, np.asarray(q, dtype=np.float64)) for k, q in enumerate(qs)]
@@ -232,7 +234,7 @@ def _ur(args, out: Path) -> int:
                 session = Session.create(out / "session", "handeye", {
                     "robot": "ur", "robot_ip": args.robot_ip, "robot_model": settings.robot_model,
                     "camera": str(args.camera), "board": board_to_dict(board), "intrinsics": intrinsics_to_dict(intr),
-                    "plan_seed": args.seed, "setup": "eye-in-hand",
+                    "plan_seed": args.seed, "setup": "eye-in-hand", "poses": args.poses,
                 })  # fmt: skip
             stats = capture(
                 ScaledDriver(arm, settings.speed_scale, settings.accel_scale),
@@ -348,7 +350,9 @@ def _main(args) -> int:
     folder.check_writable()
     with folder:
         if args.resume:
-            session = Session.open(_session_dir(args.resume), "handeye")
+            session = Session.open(_session_dir(args.resume), "handeye", record=True)
+            vars(args).update(session.resume_settings({"water": args.water, "poses": args.poses},
+                                                      vars(_parser().parse_args([]))))  # fmt: skip
             seed, plan_seed = int(session.meta["cell_seed"]), int(session.meta["plan_seed"])
             print(f"resuming {session.directory}: {len(session)} samples recorded")
         else:
@@ -357,7 +361,7 @@ def _main(args) -> int:
         if cell.board is None or cell.board.board != _board(args):
             print(f"note: the simulated cell's board is {cell.board.board if cell.board else None}; using it")
         if not args.resume:
-            meta = {"robot": "sim", "cell_seed": seed, "plan_seed": plan_seed, "water": args.water}
+            meta = {"robot": "sim", "cell_seed": seed, "plan_seed": plan_seed, "water": args.water, "poses": args.poses}
             # The estimated intrinsics when there are some (--intrinsics, or calibrate_camera's DIR/wrist.yaml), as
             # a lab has; else the simulated camera's own.
             estimated = _sim_intrinsics(args)

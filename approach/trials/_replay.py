@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import cv2
 import numpy as np
@@ -16,8 +16,9 @@ from approach.perception import WristPerception, detector_wrist_perception
 from approach.recording import TRIALS_JSONL
 from approach.trials._records import mean_std
 from detect.pipeline import DetectOptions
+from robots.io import read_json_lines
 
-__all__ = ["ReplayReport", "replay_trials"]
+__all__ = ["ReplayReport", "read_trial_records", "replay_trials"]
 
 
 @dataclass(frozen=True)
@@ -31,6 +32,25 @@ class ReplayReport:
     not_detected: int
     n: int
     seconds: float
+
+
+def read_trial_records(path: str | os.PathLike) -> list[dict[str, Any]]:
+    """The trial records of a recording's ``trials.jsonl``, read only (:func:`robots.io.read_json_lines`: a torn
+    last line is skipped with a warning).
+
+    Raises
+    ------
+    ValueError
+        A malformed line other than the last (file and line named), or a trial recorded twice (its index named).
+    """
+    rows, _ = read_json_lines(path, what="trial record")
+    seen: dict[Any, int] = {}
+    for line, row in enumerate(rows, start=1):
+        k = row.get("trial")
+        if k in seen:
+            raise ValueError(f"{path}: trial {k} is recorded twice (lines {seen[k]} and {line}); keep one by hand")
+        seen[k] = line
+    return rows
 
 
 def replay_trials(
@@ -54,13 +74,19 @@ def replay_trials(
         raise FileNotFoundError(f"{path} not found: record a run first (scripts/replay_trials.py --out {d})")
     fn = perception or detector_wrist_perception(detect_options)
     new, old, missing = [], [], 0
-    with open(path, encoding="utf-8") as f:
-        rows = [json.loads(line) for line in f if line.strip()]
+    rows = read_trial_records(path)
     for row in rows:
-        if not row["views"]:
+        if not row.get("views"):
             continue
-        v = row["views"][view]
+        try:
+            v = row["views"][view]
+        except IndexError:
+            raise ValueError(f"view must index the wrist views of trial {row.get('trial')} "
+                             f"({len(row['views'])} views), got {view}") from None  # fmt: skip
         img = cv2.imread(str(d / v["image"]), cv2.IMREAD_COLOR)
+        if img is None:
+            raise ValueError(f"{d / v['image']}: the wrist image of trial {row.get('trial')} is missing or not an "
+                             f"image; restore it, or remove that trial's line from {path}")  # fmt: skip
         K = np.asarray(row["K_wrist"], dtype=np.float64)
         radius = (row.get("cylinder_base_stereo") or {}).get("radius")
         if radius is None:  # no stereo estimate: the grasp's prior (a real run) or the simulator's truth
