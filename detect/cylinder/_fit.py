@@ -14,6 +14,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from detect.cylinder._chart import _frame_with_first
+from detect.cylinder._evidence import SurfaceEvidence, surface_evidence
 from detect.cylinder._global import DEOptions, PSOOptions, _global_search
 from detect.cylinder._local import _polish
 from detect.cylinder._model import CylinderCriterion, _batch_distances, _check_model, _inlier_indices
@@ -43,9 +44,14 @@ class CylinderFit:
     fitness : float
         ``K / n_points``.
     reliable : bool
-        False when the fit should not be used: no model, or fewer inliers than ``criterion`` asks.
+        True only when the points hold this cylinder: enough inliers (``criterion.min_fitness``,
+        ``min_inliers``), the radius inside ``criterion.radius_range``, the cylinder explaining the inliers
+        clearly better than a plane or a sphere, and the inliers covering the surface as a cylinder's would
+        (angular span around the axis, length along it): ``evidence`` and ``detect.cylinder._evidence``.
     message : str
-        "ok", or why the fit is unreliable.
+        "ok", or why the fit is unreliable ("no cylinder: ..." when another shape explains the points).
+    evidence : SurfaceEvidence or None
+        The model comparison and coverage behind ``reliable``; None without a model.
     method : str
         "ransac", "pso" or "de".
     criterion : CylinderCriterion
@@ -58,6 +64,9 @@ class CylinderFit:
         Hypotheses (RANSAC) or generations (PSO, DE).
     evaluations : int
         Point-to-model distances computed by the search.
+    subsampled : int
+        Points the search and refinement used when a large cloud without normals was subsampled (0: all);
+        the inliers, fitness and extent are always over all finite points.
     seconds : float
         Wall time of the whole fit.
     timings_ms : dict
@@ -75,6 +84,8 @@ class CylinderFit:
     extent: tuple[float, float] = (0.0, 0.0)
     iterations: int = 0
     evaluations: int = 0
+    evidence: SurfaceEvidence | None = None
+    subsampled: int = 0
     seconds: float = 0.0
     timings_ms: dict[str, float] = field(default_factory=dict)
 
@@ -163,6 +174,7 @@ def fit_cylinder(
     seed: int | np.random.Generator | None = None,
     init: tuple[ArrayLike, ArrayLike, float] | CylinderAxis | CylinderFit | None = None,
     frame: str = "cloud",
+    max_points: int | None = 5_000,
 ) -> CylinderFit:
     """Fit a cylinder to a point cloud by RANSAC, particle swarm (PSO) or differential evolution (DE).
 
@@ -191,6 +203,12 @@ def fit_cylinder(
         it, DE puts it in its population, RANSAC ignores it.
     frame : str
         The frame of ``points``, given to the result's :class:`CylinderAxis`.
+    max_points : int or None
+        Without normals, a larger cloud is fitted on this many points drawn at random (the k-NN normals of the
+        hypotheses and the search cost grow with the cloud, the accuracy hardly); the reported inliers are over
+        all points. None: all points. Default: tuned on: ``make_synthetic_cloud`` clouds of 20k and 200k
+        points with 2 mm noise (6 seeds: 5000 gave the smallest worst radius and axis errors of 2000, 5000 and
+        10000; the k-NN normals of a denser sample are noisier); with normals the cloud is used as given.
 
     Returns
     -------
@@ -200,10 +218,12 @@ def fit_cylinder(
     Raises
     ------
     ValueError
-        Bad shapes, too few finite points, an unknown method, options of another method, or an ``init``
-        without a positive radius.
+        Bad shapes, too few finite points, an unknown method, options of another method, an ``init``
+        without a positive radius, or ``max_points`` below 100.
     """
     t0 = time.perf_counter()
+    if max_points is not None and (not isinstance(max_points, int | np.integer) or max_points < 100):
+        raise ValueError(f"max_points must be an integer >= 100 or None, got {max_points!r}")
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     crit = criterion if criterion is not None else CylinderCriterion()
@@ -216,7 +236,12 @@ def fit_cylinder(
     r_lo, r_hi = _radius_bounds(crit.radius_range, P_all)
     w = crit.normal_weight if Nrm is not None else 0.0
     centre = P_all.mean(axis=0)
-    P = P_all - centre  # centred coordinates keep |v|^2 - proj^2 well conditioned
+    P_full = P_all - centre  # centred coordinates keep |v|^2 - proj^2 well conditioned
+    P = P_full
+    subsampled = 0
+    if Nrm is None and max_points is not None and len(P_full) > max_points:
+        P = P_full[np.sort(rng.choice(len(P_full), int(max_points), replace=False))]
+        subsampled = len(P)
     # Scoring runs in float32 (half the memory traffic); refinement and the result stay float64.
     P32 = np.ascontiguousarray(P.T, dtype=np.float32)  # (3, M): rows of contiguous coordinates
     PP = np.sum(P32 * P32, axis=0)
@@ -237,7 +262,7 @@ def fit_cylinder(
     def no_model(message: str) -> CylinderFit:
         return CylinderFit(
             axis=None, inliers=np.array([], dtype=np.int64), fitness=0.0, reliable=False, message=message,
-            method=method, criterion=crit, n_points=len(P), iterations=int(iterations), evaluations=int(evals),
+            method=method, criterion=crit, n_points=len(P_full), iterations=int(iterations), evaluations=int(evals),
             seconds=time.perf_counter() - t0, timings_ms=timings,
         )  # fmt: skip
 
@@ -252,19 +277,16 @@ def fit_cylinder(
 
     model, local_timings = _polish(P, Nrm, model, score32, thr, w, rng, r_lo, r_hi, opt.local_consensus)
     timings.update(local_timings)
-    inl = _inlier_indices(P, Nrm, model[0], model[1], model[2], w, thr)  # float64, PCL's criterion exactly
-    if not model[2] > 0:
+    if not (np.all(np.isfinite(model[0])) and np.all(np.isfinite(model[1])) and model[2] > 0):
         return no_model(f"degenerate model (radius {model[2]} m)")
+    P = P_full  # inliers, extent and evidence over every finite point
+    inl = _inlier_indices(P, Nrm, model[0], model[1], model[2], w, thr)  # float64, PCL's criterion exactly
     point, direction, extent = _canonical_axis(model, P[inl])
     n = len(P)
     fitness = inl.size / n
-    reliable = fitness >= crit.min_fitness and inl.size >= crit.min_inliers
-    message = "ok"
-    if not reliable:
-        message = (
-            f"unreliable: {inl.size} inliers = {fitness:.1%} of {n} finite points (need >= {crit.min_fitness:.0%} "
-            f"and >= {crit.min_inliers}); the cloud may hold no cylinder"
-        )
+    evidence = surface_evidence(P[inl], point, direction, float(model[2]))
+    message = _verdict(crit, inl.size, n, float(model[2]), r_lo, r_hi, evidence)
+    reliable = message == "ok"
     return CylinderFit(
         axis=CylinderAxis(point + centre, direction, float(model[2]), frame),
         inliers=idx[inl].astype(np.int64),
@@ -277,9 +299,41 @@ def fit_cylinder(
         extent=extent,
         iterations=int(iterations),
         evaluations=int(evals),
+        evidence=evidence,
+        subsampled=subsampled,
         seconds=time.perf_counter() - t0,
         timings_ms=timings,
     )
+
+
+def _verdict(crit: CylinderCriterion, k: int, n: int, r: float, r_lo: float, r_hi: float, ev: SurfaceEvidence) -> str:
+    """ "ok" when the fit is reliable, else why not (the first failed test)."""
+    fitness = k / n
+    if fitness < crit.min_fitness or k < crit.min_inliers:
+        return (
+            f"unreliable: {k} inliers = {fitness:.1%} of {n} finite points (need >= {crit.min_fitness:.0%} "
+            f"and >= {crit.min_inliers}); the cloud may hold no cylinder"
+        )
+    if crit.radius_range is not None and not r_lo <= r <= r_hi:
+        return f"unreliable: radius {r:.4f} m outside radius_range ({r_lo:g}, {r_hi:g}) m"
+    if ev.residual_ratio > crit.max_residual_ratio:
+        other = "plane" if ev.rms_plane <= ev.rms_sphere else "sphere"
+        best = min(ev.rms_plane, ev.rms_sphere)
+        return (
+            f"unreliable: no cylinder: a {other} explains the inliers as well (RMS {1e3 * best:.2f} mm against the "
+            f"cylinder's {1e3 * ev.rms_cylinder:.2f} mm; need the cylinder's <= {crit.max_residual_ratio:g}x)"
+        )
+    if ev.coverage_deg < crit.min_coverage_deg:
+        return (
+            f"unreliable: no cylinder: the inliers span {ev.coverage_deg:.0f} deg around the axis (need >= "
+            f"{crit.min_coverage_deg:g} deg): a strip, not the side of a cylinder"
+        )
+    if ev.extent_radii < crit.min_extent_radii:
+        return (
+            f"unreliable: no cylinder: the inliers extend {ev.extent_radii:.2f} radii along the axis (need >= "
+            f"{crit.min_extent_radii:g}): a ring, not a pipe"
+        )
+    return "ok"
 
 
 def _canonical_axis(model, P_inliers: NDArray) -> tuple[NDArray, NDArray, tuple[float, float]]:

@@ -55,6 +55,17 @@ class CylinderCriterion:
         and the no-cylinder tests (a plane, uniform noise).
     min_inliers : int
         Inlier count below which the fit is unreliable. Default: tuned on: the same.
+    max_residual_ratio : float
+        The cylinder's RMS distance over its inliers must be at most this fraction of the least-squares plane's
+        and sphere's over the same points (``detect.cylinder._evidence``), else the fit is unreliable: a plane or
+        a sphere explains the points as well. Default: tuned on: stereo-air (successful fits <= 0.38), a plane
+        (4.3) and a sphere.
+    min_coverage_deg : float
+        deg, the inliers' angular span around the axis below which the fit is unreliable (a strip of a plane).
+        Default: tuned on: stereo-air (successful fits >= 90 deg; a stereo view sees at most 180), a plane.
+    min_extent_radii : float
+        The inliers' length along the axis, in radii, below which the fit is unreliable (a belt of a sphere).
+        Default: tuned on: the PCL mug (2.6 radii) and a sphere (0.8).
 
     Raises
     ------
@@ -68,14 +79,26 @@ class CylinderCriterion:
     radius_range: tuple[float, float] | None = None  # m
     min_fitness: float = 0.1  # fraction of the finite points
     min_inliers: int = 30  # points
+    max_residual_ratio: float = 0.5  # dimensionless
+    min_coverage_deg: float = 60.0  # deg
+    min_extent_radii: float = 1.0  # radii
 
     def __post_init__(self) -> None:
         if not (self.distance_threshold > 0 and np.isfinite(self.distance_threshold)):
             raise ValueError(f"distance_threshold must be > 0, got {self.distance_threshold}")
-        if not 0.0 <= self.normal_weight < 1.0:
+        if not (isinstance(self.normal_weight, int | float) and 0.0 <= self.normal_weight < 1.0):
             raise ValueError(f"normal_weight must be in [0, 1), got {self.normal_weight}")
+        for name in ("min_fitness", "max_residual_ratio", "min_coverage_deg", "min_extent_radii"):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
+                raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")
+        if not isinstance(self.min_inliers, int | np.integer) or self.min_inliers < 0:
+            raise ValueError(f"min_inliers must be an integer >= 0, got {self.min_inliers!r}")
         if self.radius_range is not None:
-            lo, hi = (float(v) for v in self.radius_range)
+            try:
+                lo, hi = (float(v) for v in self.radius_range)
+            except (TypeError, ValueError):
+                raise ValueError(f"radius_range must be (min, max) in metres, got {self.radius_range!r}") from None
             if not (np.isfinite(lo) and np.isfinite(hi)) or lo < 0 or hi <= lo:
                 raise ValueError(
                     f"radius_range must be (min, max) with 0 <= min < max (metres), got {self.radius_range}"

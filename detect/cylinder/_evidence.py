@@ -1,0 +1,102 @@
+"""Is the fitted cylinder the shape of the points? The model comparison behind ``CylinderFit.reliable``.
+
+An inlier count says only that many points lie near the model. A plane lies near a cylinder of large radius
+along a strip, a sphere along a belt, noise near any model: each gives a confident count. So the inliers must
+also look like a cylinder's (:func:`surface_evidence`):
+
+* **shape**: the cylinder's RMS distance over its inliers (Eq. 3, ``d_E``) is clearly below that of the
+  least-squares plane and of the least-squares sphere of the same points (a plane and a sphere have 3 and 4
+  parameters against the cylinder's 5; a cylinder that merely ties with them is not evidence of one);
+* **coverage**: the inliers spread around the axis (angular span of the occupied 10-degree sectors), as the
+  visible side of a cylinder does, not a thin strip;
+* **extent**: they extend along the axis (in radii), as a pipe does, not a belt of a sphere.
+
+Points are ``(K, 3)`` float64 in one frame, metres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from detect.cylinder._chart import _frame_with_first
+
+__all__ = ["SurfaceEvidence", "surface_evidence"]
+
+_SECTORS = 36  # 10-degree sectors around the axis
+# A sector counts as covered when it holds this fraction of the points an even spread over the span would give
+# it: stray inliers on the far side do not widen the coverage.
+_SECTOR_SHARE = 0.1
+
+
+@dataclass(frozen=True)
+class SurfaceEvidence:
+    """How well the inliers support a cylinder (see the module docstring).
+
+    Attributes
+    ----------
+    rms_cylinder, rms_plane, rms_sphere : float
+        m: RMS distance of the inliers to the fitted cylinder (``d_E``), to their least-squares plane and
+        sphere (inf for fewer than 4 points or a degenerate sphere).
+    coverage_deg : float
+        Angular span around the axis of the covered sectors, degrees (360 at most; a stereo view sees <= 180).
+    extent_radii : float
+        Length of the inliers along the axis divided by the radius.
+    """
+
+    rms_cylinder: float
+    rms_plane: float
+    rms_sphere: float
+    coverage_deg: float
+    extent_radii: float
+
+    @property
+    def residual_ratio(self) -> float:
+        """``rms_cylinder / min(rms_plane, rms_sphere)``: below 1 the cylinder explains the points better."""
+        best = min(self.rms_plane, self.rms_sphere)
+        return self.rms_cylinder / best if best > 0 else float("inf")
+
+
+def _rms(x: NDArray) -> float:
+    return float(np.sqrt(np.mean(x * x))) if x.size else float("inf")
+
+
+def _plane_rms(Q: NDArray) -> float:
+    """RMS distance to the total-least-squares plane: the smallest singular value of the centred points."""
+    s = np.linalg.svd(Q - Q.mean(axis=0), compute_uv=False)
+    return float(s[-1] / np.sqrt(len(Q)))
+
+
+def _sphere_rms(Q: NDArray) -> float:
+    """RMS distance to the algebraic least-squares sphere ``|p|^2 = 2 c.p + (R^2 - |c|^2)``."""
+    if len(Q) < 4:
+        return float("inf")
+    q0 = Q.mean(axis=0)
+    X = Q - q0  # centred: better conditioned
+    A = np.column_stack([2.0 * X, np.ones(len(X))])
+    sol, *_ = np.linalg.lstsq(A, np.sum(X * X, axis=1), rcond=None)
+    c, k = sol[:3], sol[3]
+    R2 = k + c @ c
+    if not np.isfinite(R2) or R2 <= 0:
+        return float("inf")
+    return _rms(np.linalg.norm(X - c, axis=1) - np.sqrt(R2))
+
+
+def surface_evidence(P_inliers: NDArray, axis_point: NDArray, axis_dir: NDArray, radius: float) -> SurfaceEvidence:
+    """The evidence (:class:`SurfaceEvidence`) that the inliers ``(K, 3)`` lie on the cylinder
+    ``(axis_point (3,), axis_dir (3,), radius m)`` rather than on a plane or a sphere."""
+    Q = np.asarray(P_inliers, dtype=np.float64)
+    if len(Q) < 3:
+        return SurfaceEvidence(float("inf"), 0.0, 0.0, 0.0, 0.0)
+    F = _frame_with_first(np.asarray(axis_dir, dtype=np.float64))  # e1 = axis
+    V = (Q - axis_point) @ F  # axial, and two radial coordinates
+    rms_cyl = _rms(np.hypot(V[:, 1], V[:, 2]) - radius)  # Eq. (3), d_E
+    theta = np.arctan2(V[:, 2], V[:, 1])
+    counts = np.bincount(((theta + np.pi) / (2 * np.pi) * _SECTORS).astype(int) % _SECTORS, minlength=_SECTORS)
+    occupied = counts > 0
+    even = len(Q) / max(int(occupied.sum()), 1)
+    covered = int(np.sum(counts >= _SECTOR_SHARE * even))
+    ext = float(np.ptp(V[:, 0])) / radius if radius > 0 else 0.0
+    return SurfaceEvidence(rms_cyl, _plane_rms(Q), _sphere_rms(Q), 360.0 * covered / _SECTORS, ext)
