@@ -21,7 +21,7 @@ from collections.abc import Callable
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from detect.geometry import axis_line_from_silhouettes, projected_axis_line
+from detect.geometry import axis_line_from_silhouettes, check_lines, projected_axis_line
 from detect.pipeline import Detection, DetectOptions, detect
 from robots.check import as_bgr
 
@@ -45,11 +45,34 @@ def axis_angle_from_lines(lines: ArrayLike, K: ArrayLike | None = None) -> float
     Positive when the axis leans towards ``+u`` as ``v`` grows (clockwise on screen). Turning the
     camera about its optical axis by ``-angle`` (``R_base_cam @ Rz(-angle)``) makes the axis vertical.
     """
-    a, b, _ = axis_line_from_silhouettes(lines, K)
+    a, b, _ = axis_line_from_silhouettes(_contour_pair(lines), K)
     du, dv = b, -a  # direction of the line a u + b v + c = 0
     if dv < 0.0 or (dv == 0.0 and du < 0.0):  # an axis has no sign: take the downward-pointing one
         du, dv = -du, -dv
     return float(np.arctan2(du, dv))
+
+
+# A cylinder's two contours converge only by perspective (the detector accepts 8 deg, ``SilhouetteChecks``); far
+# wider, or one line twice, and they are not the two sides of one cylinder: there is no axis to measure.
+_MAX_CONTOUR_ANGLE_DEG = 30.0
+_MIN_CONTOUR_GAP_PX = 0.5
+
+
+def _contour_pair(lines: ArrayLike) -> NDArray[np.float64]:
+    """The two contour lines (2, 3), checked to be two sides of one cylinder (distinct, nearly parallel)."""
+    L = check_lines(lines, "lines")
+    cos = abs(float(L[0, :2] @ L[1, :2]))
+    angle = float(np.degrees(np.arccos(min(cos, 1.0))))
+    if angle > _MAX_CONTOUR_ANGLE_DEG:
+        raise ValueError(
+            f"lines: the two contours are {angle:.1f} deg apart (at most {_MAX_CONTOUR_ANGLE_DEG:g} for the two sides "
+            "of one cylinder): not a cylinder's silhouette"
+        )
+    if angle < 1e-6:
+        sign = 1.0 if L[0, :2] @ L[1, :2] >= 0 else -1.0
+        if abs(L[0, 2] - sign * L[1, 2]) < _MIN_CONTOUR_GAP_PX:
+            raise ValueError("lines: the two contours coincide: no cylinder width, no axis to measure")
+    return L
 
 
 def fold_angle_deg(angle_rad: float) -> float:
@@ -59,7 +82,11 @@ def fold_angle_deg(angle_rad: float) -> float:
 
 
 def delta_theta_from_lines(lines: ArrayLike, K: ArrayLike | None = None) -> float:
-    """Δθ (degrees, in [0, 90]) between the projected axis (from the contours (2, 3)) and the image y axis."""
+    """Δθ (degrees, in [0, 90]) between the projected axis (from the contours (2, 3)) and the image y axis.
+
+    Raises ``ValueError`` (naming ``lines``) when the two lines are not two sides of one cylinder: coincident,
+    or more than 30 deg apart; and for a malformed ``K``.
+    """
     return fold_angle_deg(axis_angle_from_lines(lines, K))
 
 

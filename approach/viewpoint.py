@@ -16,7 +16,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from robots.check import check_unit
+from robots.check import check_positive, check_unit, check_vec3
 from robots.frames import make_T
 
 __all__ = ["DEFAULT_MIN_ANGLE_RAD", "nearest_axis_point", "viewpoint_axes", "viewpoint_pose"]
@@ -55,6 +55,8 @@ def viewpoint_axes(
     """
     s = check_unit(s_z, "s_z")
     c = check_unit(c_z, "c_z")
+    if not (np.isfinite(min_angle_rad) and 0.0 <= min_angle_rad < np.pi / 2):
+        raise ValueError(f"min_angle_rad must be an angle in [0, pi/2) rad, got {min_angle_rad!r}")
     perp = s - (s @ c) * c  # orthogonalize the ray against the axis
     sin_angle = float(np.linalg.norm(perp))
     if sin_angle < np.sin(min_angle_rad):
@@ -84,8 +86,8 @@ def nearest_axis_point(
     With ``w = a0 - o`` and unit directions ``c`` (axis), ``s`` (ray), the axis parameter is
     ``t = ((c·s)(s·w) - (c·w)) / (1 - (c·s)^2)``. Parallel lines raise ``ValueError``.
     """
-    a0 = np.asarray(axis_point, dtype=np.float64).reshape(3)
-    o = np.asarray(ray_origin, dtype=np.float64).reshape(3)
+    a0 = check_vec3(axis_point, "axis_point")
+    o = check_vec3(ray_origin, "ray_origin")
     c = check_unit(axis_dir, "axis_dir")
     s = check_unit(ray_dir, "ray_dir")
     cs = float(c @ s)
@@ -123,11 +125,8 @@ def viewpoint_pose(
     standoff : float, m
         Distance between the eye-in-hand camera centre and the cylinder axis, > 0.
     """
-    if not np.isfinite(standoff) or standoff <= 0.0:
-        raise ValueError(f"standoff must be a positive distance in metres, got {standoff}")
+    standoff = check_positive(standoff, "standoff", "m")
     R = viewpoint_axes(s_z, axis_dir, R_ref, min_angle_rad=min_angle_rad)
-    a0 = np.asarray(axis_point, dtype=np.float64).reshape(-1)
-    if a0.shape != (3,) or not np.all(np.isfinite(a0)):
-        raise ValueError(f"expected a finite axis_point of shape (3,), got {np.asarray(axis_point).shape}")
+    a0 = check_vec3(axis_point, "axis_point")
     target = a0 if ray_origin is None else nearest_axis_point(a0, axis_dir, ray_origin, s_z)
     return make_T(R, target - standoff * R[:, 2])

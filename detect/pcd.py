@@ -120,10 +120,19 @@ def _parse_header(f) -> tuple[dict[str, list[str]], int]:
 
 
 def read_pcd(path: str | os.PathLike) -> PCDCloud:
-    """Read a PCD file (ascii, binary or binary_compressed) into a :class:`PCDCloud`."""
+    """Read a PCD file (ascii, binary or binary_compressed) into a :class:`PCDCloud`.
+
+    Raises ``ValueError`` naming the file: a missing or malformed header (negative sizes, ``POINTS`` other than
+    ``WIDTH * HEIGHT``), an unsupported type, or data shorter than the header says (a truncated file).
+    """
     path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such PCD file")
     with path.open("rb") as f:
-        header, offset = _parse_header(f)
+        try:
+            header, offset = _parse_header(f)
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
         body = f.read()
     try:
         names = header["FIELDS"]
@@ -136,7 +145,15 @@ def read_pcd(path: str | os.PathLike) -> PCDCloud:
         raise ValueError(f"{path}: malformed PCD header ({e}); need FIELDS, SIZE, TYPE, WIDTH, DATA") from e
     if not (len(names) == len(sizes) == len(types) == len(counts)):
         raise ValueError(f"{path}: FIELDS/SIZE/TYPE/COUNT lengths differ in the header")
-    n = int(header.get("POINTS", [str(width * height)])[0])
+    if len(set(names)) != len(names) or not names:
+        raise ValueError(f"{path}: FIELDS must name each field once, got {names}")
+    if width < 0 or height < 1 or any(c < 1 for c in counts):
+        raise ValueError(f"{path}: WIDTH {width} / HEIGHT {height} / COUNT {counts}: need WIDTH >= 0, HEIGHT >= 1 "
+                         "and each COUNT >= 1")  # fmt: skip
+    try:
+        n = int(header.get("POINTS", [str(width * height)])[0])
+    except ValueError:
+        raise ValueError(f"{path}: POINTS {header['POINTS']} is not a number") from None
     if n != width * height:
         raise ValueError(f"{path}: POINTS {n} != WIDTH*HEIGHT {width * height}")
     dtypes = []
@@ -154,7 +171,10 @@ def read_pcd(path: str | os.PathLike) -> PCDCloud:
         table = vals[: n * total].reshape(n, total)
         col = 0
         for name, dt, c in dtypes:
-            arr = table[:, col : col + c].astype(np.float64 if dt.kind == "f" else np.int64).astype(dt)
+            try:
+                arr = table[:, col : col + c].astype(np.float64 if dt.kind == "f" else np.int64).astype(dt)
+            except (ValueError, OverflowError) as e:
+                raise ValueError(f"{path}: field {name!r} holds a value that is not a {dt} number ({e})") from None
             fields[name] = arr[:, 0] if c == 1 else arr
             col += c
     elif kind == "binary":
@@ -167,7 +187,15 @@ def read_pcd(path: str | os.PathLike) -> PCDCloud:
         if len(body) < 8:
             raise ValueError(f"{path}: binary_compressed data is shorter than its 8-byte size header")
         csize, usize = np.frombuffer(body[:8], dtype="<u4")
-        raw = lzf_decompress(body[8 : 8 + int(csize)], int(usize))
+        need = n * sum(c * dt.itemsize for _, dt, c in dtypes)
+        if int(usize) != need or len(body) < 8 + int(csize):
+            raise ValueError(f"{path}: binary_compressed sizes ({csize} compressed, {usize} uncompressed, "
+                             f"{len(body) - 8} bytes present) do not match {n} points of the header ({need} bytes): "
+                             "truncated or damaged")  # fmt: skip
+        try:
+            raw = lzf_decompress(body[8 : 8 + int(csize)], int(usize))
+        except ValueError as e:
+            raise ValueError(f"{path}: {e}") from None
         pos = 0
         for name, dt, c in dtypes:
             nbytes = n * c * dt.itemsize
@@ -176,7 +204,12 @@ def read_pcd(path: str | os.PathLike) -> PCDCloud:
             pos += nbytes
     else:
         raise ValueError(f"{path}: unsupported DATA {kind!r} (ascii, binary, binary_compressed)")
-    vp = tuple(float(v) for v in header.get("VIEWPOINT", [0, 0, 0, 1, 0, 0, 0]))
+    try:
+        vp = tuple(float(v) for v in header.get("VIEWPOINT", [0, 0, 0, 1, 0, 0, 0]))
+    except ValueError:
+        raise ValueError(f"{path}: VIEWPOINT {header['VIEWPOINT']} is not 7 numbers") from None
+    if len(vp) != 7:
+        raise ValueError(f"{path}: VIEWPOINT needs 7 numbers (tx ty tz qw qx qy qz), got {len(vp)}")
     return PCDCloud(fields, width, height, vp, kind)
 
 

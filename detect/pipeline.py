@@ -37,6 +37,7 @@ from detect.roi import (
     roi_shape,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
+from robots.check import check_K, check_positive
 
 __all__ = [
     "CHROMA_SHAPE",
@@ -128,15 +129,21 @@ class DetectOptions:
     K: NDArray[np.float64] | None = field(default=None, repr=False)
 
     def __post_init__(self) -> None:
-        if self.work_width is not None and self.work_width < 32:
-            raise ValueError(f"work_width must be >= 32 px or None, got {self.work_width}")
+        w = self.work_width
+        if w is not None and (not isinstance(w, int | np.integer) or isinstance(w, bool) or w < 32):
+            raise ValueError(f"work_width must be an integer >= 32 px or None, got {self.work_width!r}")
         if (self.radius is None) != (self.K is None):
             raise ValueError("the mono pose needs both radius (m) and K (3, 3); give both or neither")
+        if self.radius is not None:
+            object.__setattr__(self, "radius", check_positive(self.radius, "radius", "m"))
         if self.K is not None:
-            K = np.asarray(self.K, dtype=np.float64)
-            if K.shape != (3, 3):
-                raise ValueError(f"K must be (3, 3), got {K.shape}")
-            object.__setattr__(self, "K", K)
+            object.__setattr__(self, "K", check_K(self.K, "K"))
+        if not isinstance(self.max_candidates, int | np.integer) or self.max_candidates < 1:
+            raise ValueError(f"max_candidates must be an integer >= 1, got {self.max_candidates!r}")
+        if not callable(self.clock):
+            raise ValueError(f"clock must be a callable returning seconds (time.perf_counter), got {self.clock!r}")
+        if not isinstance(self.fallback_shapes, tuple):
+            raise ValueError(f"fallback_shapes must be a tuple of ShapeOptions, got {self.fallback_shapes!r}")
 
 
 @dataclass(frozen=True)

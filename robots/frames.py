@@ -62,32 +62,49 @@ def _check_homogeneous(A: NDArray[np.float64], name: str) -> None:
         raise ValueError(f"{name} contains NaN or inf")
     if not np.allclose(A[:, 3, :], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
         raise ValueError(f"{name}: last row of a homogeneous transform must be [0, 0, 0, 1]")
-    R = A[:, :3, :3]
-    err = np.abs(R @ np.swapaxes(R, 1, 2) - np.eye(3)).max()
+    _check_rotation(A[:, :3, :3], f"{name} (rotation block)")
+
+
+def _check_rotation(R: NDArray[np.float64], name: str) -> None:
+    """``R`` (..., 3, 3) finite, orthonormal within :data:`_ORTHONORMAL_TOL` and det +1, else ``ValueError``."""
+    if not np.all(np.isfinite(R)):
+        raise ValueError(f"{name} contains NaN or inf")
+    err = float(np.abs(R @ np.swapaxes(R, -1, -2) - np.eye(3)).max()) if R.size else 0.0
     if err > _ORTHONORMAL_TOL or np.any(np.linalg.det(R) < 0):
         raise ValueError(
-            f"{name}: rotation block is not a proper rotation (|R R^T - I| = {err:.1e}); "
+            f"{name}: not a proper rotation (|R R^T - I| = {err:.1e}, det {np.min(np.linalg.det(R)):+.3f}); "
             "re-orthonormalize it or check the units of the input"
         )
 
 
 def make_T(R: ArrayLike, t: ArrayLike) -> NDArray[np.float64]:
-    """Build ``T`` (4, 4) from a rotation matrix ``R`` (3, 3) and a translation ``t`` (3,) in metres."""
+    """Build ``T`` (4, 4) from a rotation matrix ``R`` (3, 3) and a translation ``t`` (3,) in metres.
+
+    Raises ``ValueError`` naming ``R`` or ``t``: wrong shape, NaN or inf, or ``R`` not a proper rotation.
+    """
     R = np.asarray(R, dtype=np.float64)
     t = np.asarray(t, dtype=np.float64).reshape(-1)
     if R.shape != (3, 3) or t.shape != (3,):
         raise ValueError(f"expected R (3, 3) and t (3,), got {R.shape} and {t.shape}")
+    _check_rotation(R, "R")
+    if not np.all(np.isfinite(t)):
+        raise ValueError(f"t must be a finite translation (m), got {t.tolist()!r}")
     T = np.eye(4)
     T[:3, :3] = R
     T[:3, 3] = t
     return T
 
 
-def inv_T(T: ArrayLike) -> NDArray[np.float64]:
-    """Inverse of a rigid transform (4, 4) or a stack (N, 4, 4): ``T_b_a`` from ``T_a_b``."""
+def inv_T(T: ArrayLike, name: str = "T") -> NDArray[np.float64]:
+    """Inverse of a rigid transform (4, 4) or a stack (N, 4, 4): ``T_b_a`` from ``T_a_b``.
+
+    Raises ``ValueError`` naming ``name`` for another shape, NaN or inf, or a matrix that is not rigid (the
+    transpose inverts only a rotation).
+    """
     A = np.asarray(T, dtype=np.float64)
-    if A.shape[-2:] != (4, 4):
-        raise ValueError(f"expected (4, 4) or (N, 4, 4) homogeneous transform, got shape {A.shape}")
+    if A.ndim < 2 or A.shape[-2:] != (4, 4):
+        raise ValueError(f"expected (4, 4) or (N, 4, 4) homogeneous transform for {name}, got shape {A.shape}")
+    _check_homogeneous(A.reshape(-1, 4, 4), name)
     R = A[..., :3, :3]
     t = A[..., :3, 3]
     out = np.zeros_like(A)
@@ -109,10 +126,11 @@ def compose(*Ts: ArrayLike) -> NDArray[np.float64]:
 
 
 def transform_points(T_a_b: ArrayLike, P_b: ArrayLike) -> NDArray[np.float64]:
-    """Map points ``P_b`` (N, 3) or (3,) in frame b to frame a with ``T_a_b`` (4, 4)."""
-    T = np.asarray(T_a_b, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"expected (4, 4) homogeneous transform, got shape {T.shape}")
+    """Map points ``P_b`` (N, 3) or (3,) in frame b to frame a with ``T_a_b`` (4, 4).
+
+    NaN points (unmatched stereo pixels) map to NaN; ``T_a_b`` must be rigid (:func:`as_T`, ``ValueError``).
+    """
+    T = as_T(T_a_b, "T_a_b")
     P = np.asarray(P_b, dtype=np.float64)
     if P.shape[-1] != 3:
         raise ValueError(f"expected points of shape (N, 3) or (3,), got {P.shape}")
@@ -141,7 +159,10 @@ def translation_quat_xyzw(T: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np
 
 def T_from_translation_rotvec(t: ArrayLike, rotvec: ArrayLike) -> NDArray[np.float64]:
     """``T`` from a translation (3,) m and a rotation vector (3,) rad (axis * angle)."""
-    return make_T(Rotation.from_rotvec(np.asarray(rotvec, dtype=np.float64)).as_matrix(), t)
+    r = np.asarray(rotvec, dtype=np.float64)
+    if r.shape != (3,) or not np.all(np.isfinite(r)):
+        raise ValueError(f"rotvec must be a finite rotation vector (3,) in radians, got {r.tolist()!r}")
+    return make_T(Rotation.from_rotvec(r).as_matrix(), t)
 
 
 def T_from_pose_rotvec(pose: ArrayLike) -> NDArray[np.float64]:
@@ -161,7 +182,15 @@ def pose_from_T_rotvec(T: ArrayLike) -> NDArray[np.float64]:
 def rotation_angle(R_a: ArrayLike, R_b: ArrayLike | None = None) -> float:
     """Angle (rad) of the rotation ``R_a`` (3, 3), or of ``R_a^T R_b`` when ``R_b`` is given."""
     Ra = np.asarray(R_a, dtype=np.float64)
-    R = Ra if R_b is None else Ra.T @ np.asarray(R_b, dtype=np.float64)
+    if Ra.shape != (3, 3):
+        raise ValueError(f"expected a rotation R_a of shape (3, 3), got {Ra.shape}")
+    _check_rotation(Ra, "R_a")
+    if R_b is not None:
+        Rb = np.asarray(R_b, dtype=np.float64)
+        if Rb.shape != (3, 3):
+            raise ValueError(f"expected a rotation R_b of shape (3, 3), got {Rb.shape}")
+        _check_rotation(Rb, "R_b")
+    R = Ra if R_b is None else Ra.T @ Rb
     return float(Rotation.from_matrix(R).magnitude())
 
 
@@ -191,15 +220,25 @@ def look_at(
     Camera axes are OpenCV's: x right, y down, z forward. Raises ``ValueError`` when ``eye == target`` or the
     viewing direction is parallel to ``up`` (pass another ``up``).
     """
-    e = np.asarray(eye, dtype=np.float64)
-    z = np.asarray(target, dtype=np.float64) - e
+    e = _finite3(eye, "eye")
+    z = _finite3(target, "target") - e
+    u = _finite3(up, "up")
+    if not np.isfinite(roll):
+        raise ValueError(f"roll must be a finite angle (rad), got {roll!r}")
     n = np.linalg.norm(z)
     if n < 1e-9:
         raise ValueError("look_at: eye and target coincide")
     z /= n
-    x = np.cross(z, np.asarray(up, dtype=np.float64))
+    x = np.cross(z, u)
     if np.linalg.norm(x) < 1e-9:
         raise ValueError("look_at: viewing direction is parallel to 'up'; pass another up vector")
     x /= np.linalg.norm(x)
     R = np.column_stack([x, np.cross(z, x), z]) @ Rotation.from_rotvec([0.0, 0.0, roll]).as_matrix()
     return make_T(R, e)
+
+
+def _finite3(v: ArrayLike, name: str) -> NDArray[np.float64]:
+    a = np.asarray(v, dtype=np.float64)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be a finite 3-vector (m), got {np.asarray(v).tolist()!r}")
+    return a

@@ -14,6 +14,8 @@ import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from robots.check import check_K
+
 __all__ = [
     "Camera",
     "CameraError",
@@ -26,9 +28,17 @@ __all__ = [
 ]
 
 
+_DIST_SIZES = (0, 4, 5, 8, 12, 14)  # OpenCV's distortion models (0: none)
+
+
 @dataclass(frozen=True)
 class CameraIntrinsics:
-    """Pinhole intrinsics: ``K`` (3, 3), distortion (5,) in OpenCV order, image size in pixels."""
+    """Pinhole intrinsics: ``K`` (3, 3), distortion (5,) in OpenCV order, image size in pixels.
+
+    Raises ``ValueError`` naming the field: ``K`` not a finite pinhole matrix with ``fx, fy > 0``
+    (:func:`robots.check.check_K`), a size that is not a positive integer, or a distortion vector of another
+    length than OpenCV's 4, 5, 8, 12 or 14 (or with NaN).
+    """
 
     K: NDArray[np.float64]
     width: int
@@ -36,11 +46,19 @@ class CameraIntrinsics:
     dist: NDArray[np.float64] = field(default_factory=lambda: np.zeros(5))
 
     def __post_init__(self) -> None:
-        K = np.asarray(self.K, dtype=np.float64)
-        if K.shape != (3, 3):
-            raise ValueError(f"expected K of shape (3, 3), got {K.shape}")
-        object.__setattr__(self, "K", K)
-        object.__setattr__(self, "dist", np.asarray(self.dist, dtype=np.float64).reshape(-1))
+        object.__setattr__(self, "K", check_K(self.K, "K"))
+        for name in ("width", "height"):
+            v = getattr(self, name)
+            if not isinstance(v, int | np.integer) or isinstance(v, bool) or v <= 0:
+                raise ValueError(f"{name} must be a positive image size in pixels, got {v!r}")
+            object.__setattr__(self, name, int(v))
+        dist = np.asarray(self.dist, dtype=np.float64).reshape(-1)
+        if dist.size not in _DIST_SIZES or not np.all(np.isfinite(dist)):
+            raise ValueError(
+                f"dist must be 4, 5, 8, 12 or 14 finite OpenCV distortion coefficients (k1, k2, p1, p2[, k3, ...]), "
+                f"got {dist.size}: {dist.tolist()!r}"
+            )
+        object.__setattr__(self, "dist", dist)
 
     @property
     def size(self) -> tuple[int, int]:
