@@ -126,7 +126,7 @@ def viewpoint_pose(
         Distance between the eye-in-hand camera centre and the cylinder axis, > 0.
     """
     standoff = check_positive(standoff, "standoff", "m")
-    R = viewpoint_axes(s_z, axis_dir, R_ref, min_angle_rad=min_angle_rad)
+    R = viewpoint_axes(check_unit(s_z, "s_z"), check_unit(axis_dir, "axis_dir"), R_ref, min_angle_rad=min_angle_rad)
     a0 = check_vec3(axis_point, "axis_point")
     target = a0 if ray_origin is None else nearest_axis_point(a0, axis_dir, ray_origin, s_z)
     return make_T(R, target - standoff * R[:, 2])

@@ -279,13 +279,16 @@ class Session:
         self.meta.update(_json(fields))
         atomic_write_text(self.directory / _META, json.dumps(self.meta, indent=2) + "\n")
 
-    def resume_settings(self, given: Mapping[str, Any], defaults: Mapping[str, Any]) -> dict[str, Any]:
+    def resume_settings(
+        self, given: Mapping[str, Any], defaults: Mapping[str, Any], *, may_change: tuple[str, ...] = ()
+    ) -> dict[str, Any]:
         """The settings to continue this session with: the recorded value of each key of ``given``.
 
         ``given`` holds the command line's values (key = the metadata name, flag ``--key`` with ``_`` as
         ``-``), ``defaults`` the parser's defaults. A setting left at its default takes the recorded value; one
         the session did not record (an older session) keeps the given value; a given value that differs from
-        both raises.
+        both raises, except for the keys of ``may_change`` (e.g. the pose count: asking for more poses extends
+        the session), which take the given value and, when this process records, are written to the metadata.
 
         Raises
         ------
@@ -298,6 +301,11 @@ class Session:
                 out[key] = value
                 continue
             recorded = self.meta[key]
+            if key in may_change and value != recorded and value != defaults.get(key):
+                out[key] = value
+                if self._lock is not None:
+                    self.update_meta(**{key: value})
+                continue
             if value != recorded and value != defaults.get(key):
                 flag = "--" + key.replace("_", "-")
                 raise ValueError(

@@ -188,7 +188,8 @@ def _ur(args, out: Path) -> int:
     board = _board(args)
     session = Session.open(_session_dir(args.resume), "handeye", record=True) if args.resume else None
     if session is not None:
-        vars(args).update(session.resume_settings({"poses": args.poses}, vars(_parser().parse_args([]))))
+        defaults = vars(_parser().parse_args([]))
+        vars(args).update(session.resume_settings({"poses": args.poses}, defaults, may_change=("poses",)))
     if args.poses_file:
         qs = json.loads(args.poses_file.read_text())
         targets = [(k, np.asarray(q, dtype=np.float64)) for k, q in enumerate(qs)]
@@ -351,8 +352,8 @@ def _main(args) -> int:
     with folder:
         if args.resume:
             session = Session.open(_session_dir(args.resume), "handeye", record=True)
-            vars(args).update(session.resume_settings({"water": args.water, "poses": args.poses},
-                                                      vars(_parser().parse_args([]))))  # fmt: skip
+            given, defaults = {"water": args.water, "poses": args.poses}, vars(_parser().parse_args([]))
+            vars(args).update(session.resume_settings(given, defaults, may_change=("poses",)))
             seed, plan_seed = int(session.meta["cell_seed"]), int(session.meta["plan_seed"])
             print(f"resuming {session.directory}: {len(session)} samples recorded")
         else:
