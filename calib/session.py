@@ -105,6 +105,7 @@ class _SessionLock:
     """
 
     def __init__(self, directory: Path) -> None:
+        self._fd: int | None = None
         path = directory / _LOCK
         fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o666)
         try:
@@ -118,7 +119,7 @@ class _SessionLock:
             ) from None
         os.ftruncate(fd, 0)
         os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd: int | None = fd
+        self._fd = fd
 
     def release(self) -> None:
         if self._fd is not None:
