@@ -271,3 +271,42 @@ def test_dry_run_prints_the_plan_and_the_arm_does_not_move(tmp_path: Path, camer
         assert r.returncode == 2 and "--yes" in r.stderr and len(r.stderr.strip().splitlines()) == 1
         np.testing.assert_allclose(np.array(fake.state()["q"]), q_before, atol=1e-9)
         assert not (tmp_path / "he").exists()
+
+
+def test_damaged_or_busy_sessions_are_refused_at_the_command_line_and_left_as_they_were(tmp_path: Path) -> None:
+    """--solve-only on a session with a garbage line, --resume with a contradicting --water, --resume of a session
+    another process records: one line, exit 2, the files untouched (trials.jsonl: tests/fuzz/test_damage.py)."""
+    from calib.session import Session
+
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    meta = {"robot": "sim", "cell_seed": 0, "plan_seed": 1, "water": "air", "poses": 8}
+    for name in ("damaged", "ok"):
+        s = Session.create(cwd / name, "handeye", meta)
+        for k in range(3):
+            s.append({"detected": False, "k": k})
+        s.close()
+    samples = cwd / "damaged" / "samples.jsonl"
+    lines = samples.read_bytes().splitlines(keepends=True)
+    samples.write_bytes(b"".join([lines[0], b"garbage\n", *lines[1:]]))
+
+    def files() -> dict[str, bytes]:
+        return {str(p): p.read_bytes() for p in sorted(cwd.rglob("*")) if p.is_file() and p.name != "session.lock"}
+
+    before, names = files(), {p.name for p in cwd.iterdir()}
+    holder = Session.open(cwd / "ok", "handeye", record=True)  # "another process" for the subprocess
+    try:
+        cases = [
+            ("calibrate_handeye.py", ["--solve-only", "damaged"], "line 2"),
+            ("calibrate_handeye.py", ["--resume", "ok", "--water", "coastal"], "another process"),
+        ]
+        for script, args, needle in cases:
+            r = _run(script, *args, cwd=cwd)
+            _assert_operator_error(r, cwd, names)
+            assert needle in r.stderr, f"{script} {args}: {r.stderr}"
+    finally:
+        holder.close()
+    r = _run("calibrate_handeye.py", "--resume", "ok", "--water", "coastal", cwd=cwd)
+    _assert_operator_error(r, cwd, names)
+    assert "contradicts" in r.stderr and "water 'air'" in r.stderr
+    assert files() == before, "a refused command modified its input"
