@@ -788,3 +788,31 @@ def review_plan(
     if ask:
         confirm(question.format(n=n), yes=yes)
     return True
+
+
+# ------------------------------------------------------------------------------------------------ argument types
+def positive_int(s: str) -> int:
+    """argparse ``type``: an integer >= 1 (a count of frames, poses, trials); refused at parse time with exit 2."""
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"{s} is not a count >= 1")
+    return v
+
+
+def non_negative_int(s: str) -> int:
+    """argparse ``type``: an integer >= 0 (0 meaning "none", e.g. ``--trials 0``)."""
+    try:
+        v = int(s)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"{s} is not a count >= 0")
+    return v
+
+
+def positive_float(s: str) -> float:
+    """argparse ``type``: a finite number > 0 (a length in metres, a time in seconds: the flag names the unit)."""
+    return _positive(s)

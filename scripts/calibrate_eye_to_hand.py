@@ -47,6 +47,7 @@ from numpy.typing import NDArray
 from calib.board import Board, board_to_dict, parse_board
 from calib.camera import load_camera_info
 from calib.capture import capture, limit_joint_moves, measure_board_pose, plan_board_poses, plan_joint_targets
+from calib.handeye import METHODS
 from calib.outputs import write_eye_to_hand_outputs
 from calib.session import Session, solve_eye_to_hand_session
 from robots.camera import Camera, CameraIntrinsics, Frame, StereoCamera
@@ -60,6 +61,7 @@ from robots.cli import (
     add_robot_arguments,
     connect_ur,
     open_cli_camera,
+    positive_int,
     review_plan,
     robot_settings,
     run_operator,
@@ -86,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--board-offset-m", type=float, default=0.01,
                    help="the board's face in front of the flange face along the flange z, m, for planning only (the "
                    "mounting is estimated; default 0.01)")  # fmt: skip
-    p.add_argument("--poses", type=int, default=15, help="number of samples with the board to record (default 15)")
+    p.add_argument("--poses", type=positive_int, default=15, help="samples with the board to record (default 15)")
     p.add_argument("--distance-m", type=float, nargs=2, default=[0.6, 0.85], metavar=("MIN", "MAX"),
                    help="camera to board centre, m (default 0.6 0.85: a 9x6 board of 30 mm squares fills a third of "
                    "a 640 px picture at f = 600 px)")  # fmt: skip
@@ -102,7 +104,8 @@ def _parser() -> argparse.ArgumentParser:
                    "camera, centred in its picture, --camera-standoff-m away")  # fmt: skip
     p.add_argument("--camera-standoff-m", type=float, default=0.7,
                    help="with --camera-guess-here: board centre to camera, m (default 0.7)")
-    p.add_argument("--method", default="refined", help="tsai, park, horaud, andreff, daniilidis or refined")
+    p.add_argument("--method", default="refined", choices=METHODS,
+                   help="tsai, park, horaud, andreff, daniilidis or refined")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--child-frame", default="fixed_camera",
                    help="the fixed camera's frame name in eye_to_hand.yaml (default fixed_camera)")

@@ -52,7 +52,7 @@ from approach.calibration import CalibrationDir
 from calib.board import board_to_dict, parse_board
 from calib.camera import load_camera_info
 from calib.capture import ViewPlanOptions, capture, limit_joint_moves, measure_board_pose, plan_visible_views
-from calib.handeye import motion_quality
+from calib.handeye import METHODS, motion_quality
 from calib.outputs import write_handeye_outputs
 from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from robots.camera import CameraIntrinsics
@@ -66,7 +66,9 @@ from robots.cli import (
     add_robot_arguments,
     board_center_from_tcp,
     connect_ur,
+    non_negative_int,
     open_cli_camera,
+    positive_int,
     review_plan,
     robot_settings,
     run_operator,
@@ -86,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the shared calibration folder: reads DIR/wrist.yaml, writes DIR/handeye.yaml")
     p.add_argument("--board", default="9x6", help="board: COLSxROWS inner corners, or charuco:SXxSY (default 9x6)")
     p.add_argument("--square-m", type=float, default=0.03, help="board square side in metres (default 0.03)")
-    p.add_argument("--poses", type=int, default=20, help="number of samples to record (default 20)")
+    p.add_argument("--poses", type=positive_int, default=20, help="number of samples to record (default 20)")
     p.add_argument("--poses-file", type=Path, help="JSON list of joint configurations [rad] to visit instead")
     p.add_argument(
         "--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -109,12 +111,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar=("X", "Y", "Z"),
         help="rough camera position on the flange, m, used only to aim the views (default 0 -0.06 0.035)",
     )
-    p.add_argument("--method", default="refined", help="tsai, park, horaud, andreff, daniilidis or refined")
+    p.add_argument("--method", default="refined", choices=METHODS,
+                   help="tsai, park, horaud, andreff, daniilidis or refined")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--out", type=Path, help="output directory (default runs/handeye-<date>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
     p.add_argument("--solve-only", type=Path, metavar="DIR", help="re-solve the session recorded in DIR")
-    p.add_argument("--trials", type=int, default=0, help="repeat the simulated calibration N times (Table IV)")
+    p.add_argument("--trials", type=non_negative_int, default=0, help="simulated calibrations to repeat (Table IV)")
     p.add_argument("--seed", type=int, default=0, help="simulated cell and pose-plan seed (default 0)")
     p.add_argument("--water", default="air", help="simulated water preset: air, clear, coastal, turbid-lake")
     p.add_argument("--parent-frame", default="tool0", help="parent frame name in handeye.yaml (default tool0)")

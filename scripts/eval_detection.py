@@ -27,6 +27,7 @@ from detect.evaluation.detection import (
     save_worst_grid,
 )
 from detect.pipeline import DetectOptions
+from robots.cli import non_negative_int, positive_int
 from robots.io import atomic_write_text
 
 
@@ -34,13 +35,13 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", type=Path, help="dataset directory with frames.jsonl (scripts/make_dataset.py)")
     ap.add_argument("--out", type=Path, default=Path("results/detection"), help="where tables and the grid go")
-    ap.add_argument("--frames", type=int, default=None, help="evaluate only the first N frames")
+    ap.add_argument("--frames", type=positive_int, default=None, help="evaluate only the first N frames")
     ap.add_argument("--no-table1", action="store_true", help="skip the ROI_area/ROI_color shares (faster)")
     ap.add_argument("--no-sequence", action="store_true", help="skip the rendered Table III rocking sequence")
-    ap.add_argument("--sequence-frames", type=int, default=60, help="frames of the rocking sequence (5 Hz)")
+    ap.add_argument("--sequence-frames", type=positive_int, default=60, help="frames of the rocking sequence (5 Hz)")
     ap.add_argument("--sequence-range-m", type=float, default=1.5, help="camera-axis distance of the sequence, m")
     ap.add_argument("--sequence-water", default="air", help="water preset of the sequence (air, clear, turbid-lake)")
-    ap.add_argument("--grid", type=int, default=6, help="tiles per kind (FP, FN) in the worst-case grid")
+    ap.add_argument("--grid", type=non_negative_int, default=6, help="tiles per kind (FP, FN) in the worst-case grid")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
     args = ap.parse_args(argv)
 

@@ -31,6 +31,7 @@ matplotlib.use("Agg")
 from detect.cylinder import CylinderCriterion  # noqa: E402
 from detect.evaluation.pose import evaluate_stereo, samples_from_cell  # noqa: E402
 from detect.stereo_pipeline import StereoOptions  # noqa: E402
+from robots.cli import positive_int  # noqa: E402
 
 TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
 
@@ -40,8 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dataset", nargs="?", type=Path, help="stereo-air dataset dir (default: render one into --out)")
     p.add_argument("--out", type=Path, default=Path("pose_eval_out"), help="output folder (default: %(default)s)")
     p.add_argument("--methods", default="ransac,pso,de", help="comma-separated: ransac, pso, de (default: all)")
-    p.add_argument("--max-frames", type=int, default=None, help="use only the first N pairs")
-    p.add_argument("--frames", type=int, default=60, help="pairs to render when no dataset is given (default: 60)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="use only the first N pairs")
+    p.add_argument("--frames", type=positive_int, default=60, help="pairs to render without a dataset (default: 60)")
     p.add_argument(
         "--roi",
         choices=("truth", "mono"),
@@ -54,7 +55,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="WATER",
         help="also evaluate the simulated cell under this water preset (clear, coastal, turbid-lake)",
     )
-    p.add_argument("--underwater-frames", type=int, default=20, help="pairs for --underwater (default: 20)")
+    p.add_argument("--underwater-frames", type=positive_int, default=20, help="pairs for --underwater (default: 20)")
     p.add_argument(
         "--underwater-block",
         type=int,
