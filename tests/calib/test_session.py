@@ -1,4 +1,5 @@
-"""calib.session and robots.io: append-as-taken, crash recovery (torn last line), resume, pose YAML round trip."""
+"""calib.session and robots.io: append-as-taken, crash recovery (torn last line), resume, the recording lock, atomic
+writes (mode, stale temp files), pose YAML round trip. File damage at large: tests/fuzz/test_damage.py."""
 
 from __future__ import annotations
 
@@ -8,7 +9,7 @@ import yaml
 
 from calib.session import Session, as_array
 from robots.frames import T_from_translation_rotvec, pose_error
-from robots.io import load_pose_yaml, save_pose_yaml
+from robots.io import atomic_write_bytes, load_pose_yaml, load_yaml, save_pose_yaml
 
 
 def test_append_and_reopen(tmp_path):
@@ -25,15 +26,19 @@ def test_append_and_reopen(tmp_path):
 
 
 def test_torn_last_line_is_dropped_and_cut(tmp_path):
-    """A crash while writing a sample leaves a partial line: reading ignores it, reopening truncates it, and the
-    next append starts on a clean line."""
+    """A crash while writing a sample leaves a partial line: reading ignores it (with a warning) and leaves it on
+    disk, the next append cuts it and starts on a clean line."""
     s = Session.create(tmp_path / "s", "handeye")
     s.append({"k": 0})
     s.append({"k": 1})
+    s.close()
     with open(tmp_path / "s" / "samples.jsonl", "a") as f:
         f.write('{"k": 2, "T_base_flange": [[1, 0')  # the process died here
-    again = Session.open(tmp_path / "s")
+    torn = (tmp_path / "s" / "samples.jsonl").read_bytes()
+    with pytest.warns(RuntimeWarning, match="line 3 is incomplete"):
+        again = Session.open(tmp_path / "s")
     assert [x["k"] for x in again.samples] == [0, 1]
+    assert (tmp_path / "s" / "samples.jsonl").read_bytes() == torn  # a reader never writes
     again.append({"k": 2})
     lines = (tmp_path / "s" / "samples.jsonl").read_text().splitlines()
     assert len(lines) == 3 and all(line.endswith("}") for line in lines)
@@ -116,3 +121,43 @@ def test_sessions_of_the_previous_version_read_with_todays_key_names(tmp_path):
     (reg / "samples.jsonl").write_text(json.dumps(rec) + "\n")
     res = solve_registration_session(Session.open(reg, "registration"))
     np.testing.assert_allclose(res.T_base_stereo, np.eye(4), atol=1e-12)
+
+
+def test_atomic_write_never_touches_the_umask_and_gives_the_umask_mode(tmp_path, monkeypatch):
+    """The file is created 0666 less the process umask by os.open: the umask itself is never set (another
+    thread's file created meanwhile would be world-writable)."""
+    import os
+
+    mask = os.umask(0o022)
+    os.umask(mask)
+    monkeypatch.setattr(os, "umask", lambda *a: pytest.fail("atomic_write_bytes changed the umask"))
+    p = atomic_write_bytes(tmp_path / "a" / "f.yaml", b"x: 1\n")
+    assert p.stat().st_mode & 0o777 == 0o666 & ~mask
+    assert [q.name for q in p.parent.iterdir()] == ["f.yaml"]
+
+
+def test_session_lock_is_shared_in_one_process_and_freed_on_close(tmp_path):
+    """A process that reopens its own session to continue it is not locked out by itself; the lock file holds
+    the recorder's pid."""
+    import os
+
+    s = Session.create(tmp_path / "s", "handeye")
+    s.append({"k": 0})
+    again = Session.open(tmp_path / "s", record=True)
+    assert again.append({"k": 1}) == 1
+    assert (tmp_path / "s" / "session.lock").read_text().strip() == str(os.getpid())
+    s.close()
+    again.close()
+    assert [x["k"] for x in Session.open(tmp_path / "s").samples] == [0, 1]
+
+
+def test_load_yaml_names_the_file_for_invalid_yaml_and_tags(tmp_path):
+    p = tmp_path / "bad.yaml"
+    p.write_text("a: !!python/object/apply:os.system ['true']\n")
+    with pytest.raises(ValueError, match="bad.yaml"):
+        load_yaml(p)
+    p.write_text("a: [1\n")
+    with pytest.raises(ValueError, match=r"bad.yaml: not valid YAML at line \d+"):
+        load_pose_yaml(p)
+    with pytest.raises(ValueError, match="cannot read"):
+        load_yaml(tmp_path / "missing.yaml")

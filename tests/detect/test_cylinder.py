@@ -214,6 +214,55 @@ def test_no_cylinder_is_reported_unreliable():
     assert not fit.reliable and fit.fitness < 0.1
 
 
+@pytest.mark.parametrize("method", ["ransac", "pso", "de"])
+def test_a_plane_and_a_sphere_are_no_cylinder_for_any_method(method):
+    """Issue 17: each method fitted a plane (r 0.36-0.42 m) and a sphere as reliable; the model comparison (the
+    least-squares plane or sphere explains the inliers as well) now says there is no cylinder."""
+    rng = np.random.default_rng(1)
+    plane = np.column_stack([rng.uniform(-0.3, 0.3, (3000, 2)), 0.8 + rng.normal(0, 0.001, 3000)])
+    v = rng.normal(size=(4000, 3))
+    sphere = 0.15 * v / np.linalg.norm(v, axis=1, keepdims=True)
+    sphere = sphere[sphere[:, 2] < 0] + rng.normal(0, 0.0005, (np.sum(sphere[:, 2] < 0), 3))
+    opts = {"ransac": None, "pso": PSOOptions(max_generations=30), "de": DEOptions(max_generations=30)}[method]
+    for cloud in (plane, sphere):
+        fit = fit_cylinder(cloud, None, method, options=opts, seed=0)
+        assert not fit.reliable and "no cylinder" in fit.message, (fit.message, fit.evidence)
+        assert fit.evidence is not None and fit.evidence.residual_ratio > SYNTH.max_residual_ratio
+
+
+def test_an_impossible_radius_range_is_unreliable():
+    """Issue 17: radius_range=(5, 10) m on a 4 cm pipe gave r 5.47 m, "reliable"."""
+    c = make_synthetic_cloud(np.random.default_rng(2))
+    fit = fit_cylinder(c.points, c.normals, criterion=CylinderCriterion(0.005, radius_range=(5.0, 10.0)), seed=0)
+    assert not fit.reliable and ("no cylinder" in fit.message or "radius_range" in fit.message), fit.message
+
+
+def test_a_real_cylinder_keeps_its_evidence():
+    """The same checks pass a pipe seen over 90 deg and over 180 deg (stereo-air fits: ratio <= 0.38, coverage >=
+    90 deg)."""
+    for arc in (90.0, 180.0):
+        c = make_synthetic_cloud(np.random.default_rng(3), visible_arc_deg=arc)
+        fit = fit_cylinder(c.points, c.normals, criterion=SYNTH, seed=0)
+        assert fit.reliable and fit.message == "ok", fit.message
+        assert fit.evidence.residual_ratio < 0.3 and arc - 30 <= fit.evidence.coverage_deg <= arc + 40
+        assert abs(fit.radius - c.truth.radius) < 0.002  # 2x the 1 mm point noise
+
+
+def test_a_large_cloud_without_normals_is_subsampled_and_stays_accurate():
+    """Issue 17: 50k points without normals gave a 41 % radius error; the search now runs on max_points random
+    points (the inliers over all of them). Timing: scripts/bench_robustness.py's report (1M points 0.46 s)."""
+    n = 60_000
+    c = make_synthetic_cloud(np.random.default_rng(4), n_cylinder=int(0.66 * n), n_plane=int(0.3 * n),
+                             n_clutter=int(0.04 * n), noise=0.002)  # fmt: skip
+    fit = fit_cylinder(c.points, None, criterion=SYNTH, seed=0)
+    assert fit.subsampled == 5000 and fit.n_points == len(c.points)
+    assert fit.reliable
+    assert abs(fit.radius - c.truth.radius) / c.truth.radius < 0.05  # measured <= 3.6 % over 6 clouds
+    assert _angle_deg(fit.axis_dir, c.truth.direction) < 1.5  # measured <= 0.83 deg
+    on = np.flatnonzero(c.on_cylinder)
+    assert np.isin(fit.inliers, on).mean() > 0.9  # the inliers over all points are the pipe's
+
+
 def test_a_fit_without_model_has_no_axis_and_no_pose():
     # Two points with parallel normals: RANSAC draws no hypothesis at all.
     P = np.array([[0.0, 0.0, 0.0], [0.0, 0.05, 0.0]])
@@ -253,6 +302,9 @@ def test_bad_input_raises_value_error(kwargs, match):
         (lambda: CylinderCriterion(radius_range=(-1, 0.1)), "radius_range"),
         (lambda: CylinderCriterion(distance_threshold=0.0), "distance_threshold"),
         (lambda: CylinderCriterion(normal_weight=1.0), "normal_weight"),
+        (lambda: CylinderCriterion(radius_range=(0.1, 0.2, 0.3)), "radius_range"),
+        (lambda: CylinderCriterion(min_coverage_deg=float("nan")), "min_coverage_deg"),
+        (lambda: CylinderCriterion(min_inliers=-1), "min_inliers"),
         (lambda: PSOOptions(topology="star"), "topology"),
         (lambda: DEOptions(search_scales=(2.0, 1.0)), "one entry per stage"),
     ],
