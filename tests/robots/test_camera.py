@@ -368,3 +368,20 @@ def test_a_bad_class_spec_says_what_is_wrong(lab_module: str) -> None:
         open_camera("no_such_lab_module:Camera")
     with pytest.raises(CameraError, match="StereoCamera: it lacks left_intrinsics, right_intrinsics"):
         open_stereo_camera(f"{lab_module}:MonoAnyKeywords")
+
+
+@pytest.mark.parametrize(
+    ("K", "size", "dist", "match"),
+    [
+        (np.zeros((3, 3)), (640, 480), np.zeros(5), "K"),
+        (np.diag([np.nan, 500.0, 1.0]), (640, 480), np.zeros(5), "K"),
+        (np.diag([500.0, 500.0, 1.0]), (-640, 480), np.zeros(5), "width"),
+        (np.diag([500.0, 500.0, 1.0]), (640, 0), np.zeros(5), "height"),
+        (np.diag([500.0, 500.0, 1.0]), (640, 480), np.zeros(3), "dist"),
+        (np.diag([500.0, 500.0, 1.0]), (640, 480), [0, 0, 0, np.nan], "dist"),
+    ],
+)
+def test_intrinsics_refuse_zero_nan_k_bad_size_and_distortion(K, size, dist, match) -> None:
+    """Issue 17: a camera_info with a zero or NaN K, a negative width or three distortion values was accepted."""
+    with pytest.raises(ValueError, match=match):
+        CameraIntrinsics(K, *size, np.asarray(dist, dtype=np.float64))

@@ -17,6 +17,7 @@ from robots.frames import (
     average_T,
     compose,
     inv_T,
+    look_at,
     make_T,
     pose_error,
     pose_from_T_rotvec,
@@ -128,6 +129,32 @@ def test_invalid_transforms_are_refused_with_reasons() -> None:
         T_from_pose_rotvec(np.zeros(7))
     with pytest.raises(ValueError, match="at least one"):
         compose()
+
+
+def test_helpers_refuse_nan_and_non_rigid_naming_the_argument() -> None:
+    """Issue 17: inv_T, transform_points, make_T and look_at passed NaN and non-rigid matrices through."""
+    scaled = np.diag([2.0, 1.0, 1.0, 1.0])
+    nan = np.eye(4)
+    nan[0, 3] = np.nan
+    for T in (scaled, nan, np.diag([1.0, 1.0, -1.0, 1.0])):
+        with pytest.raises(ValueError, match="T"):
+            inv_T(T)
+        with pytest.raises(ValueError, match="T_a_b"):
+            transform_points(T, np.zeros((2, 3)))
+        with pytest.raises(ValueError, match="T"):
+            inv_T(np.stack([np.eye(4), T]))
+    with pytest.raises(ValueError, match="R"):
+        make_T(np.diag([2.0, 1.0, 1.0]), np.zeros(3))
+    with pytest.raises(ValueError, match="t must be"):
+        make_T(np.eye(3), [0.0, np.inf, 0.0])
+    with pytest.raises(ValueError, match="eye"):
+        look_at([np.nan, 0, 0], [0, 0, 1])
+    with pytest.raises(ValueError, match="roll"):
+        look_at([1, 0, 0], [0, 0, 0], roll=np.nan)
+    with pytest.raises(ValueError, match="R_b"):
+        rotation_angle(np.eye(3), np.ones((3, 3)))
+    P = transform_points(np.eye(4), np.array([[np.nan, 0, 0], [1, 2, 3]]))  # unmatched stereo pixels stay NaN
+    assert np.isnan(P[0]).all() and np.array_equal(P[1], [1, 2, 3])
 
 
 def test_look_at_points_the_optical_axis_and_keeps_image_up():
