@@ -456,10 +456,14 @@ def read_camera_info(path: str | os.PathLike) -> CameraInfo:
             f"{p}: not a ROS camera_info YAML (needs image_width, image_height, camera_matrix, "
             f"distortion_coefficients): {e}"
         ) from None
-    R = np.asarray(doc.get("rectification_matrix", {}).get("data", np.eye(3).ravel()), dtype=np.float64).reshape(3, 3)
-    P_default = np.column_stack([K, np.zeros(3)]).ravel()
-    P = np.asarray(doc.get("projection_matrix", {}).get("data", P_default), dtype=np.float64).reshape(3, 4)
-    return CameraInfo(CameraIntrinsics(K, w, h, dist), str(doc.get("camera_name", "")), R, P)
+    try:
+        R_data = doc.get("rectification_matrix", {}).get("data", np.eye(3).ravel())
+        R = np.asarray(R_data, dtype=np.float64).reshape(3, 3)
+        P_default = np.column_stack([K, np.zeros(3)]).ravel()
+        P = np.asarray(doc.get("projection_matrix", {}).get("data", P_default), dtype=np.float64).reshape(3, 4)
+        return CameraInfo(CameraIntrinsics(K, w, h, dist), str(doc.get("camera_name", "")), R, P)
+    except (AttributeError, TypeError, ValueError) as e:
+        raise ValueError(f"{p}: not a usable camera_info: {e}") from None
 
 
 def load_camera_info(path: str | os.PathLike) -> CameraIntrinsics:

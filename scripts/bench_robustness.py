@@ -18,6 +18,9 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import os
+import signal
+import subprocess
 import sys
 import tempfile
 import time
@@ -31,6 +34,7 @@ from scipy.spatial.transform import Rotation
 
 from approach.alignment import delta_theta_from_lines
 from approach.viewpoint import viewpoint_pose
+from calib.camera import load_camera_info, save_camera_info
 from calib.handeye import calibrate_hand_eye
 from calib.registration import register_stereo
 from calib.session import Session
@@ -41,7 +45,7 @@ from detect.pcd import PCDCloud, read_pcd, write_pcd
 from detect.pipeline import DetectOptions, detect
 from robots.camera import CameraIntrinsics
 from robots.frames import as_T, inv_T, look_at, make_T, transform_points
-from robots.io import append_line, load_pose_yaml, read_json_lines, save_pose_yaml
+from robots.io import append_line, atomic_write_bytes, load_pose_yaml, read_json_lines, save_pose_yaml
 from robots.kinematics import ArmModel
 
 OUTCOMES = ("clear error", "honest result", "traceback", "silent wrong", "data lost")
@@ -97,9 +101,11 @@ def case_frames(rng, ctx):
 
 
 def case_intrinsics(rng, ctx):
-    K = _hostile(rng, 9).reshape(3, 3)
-    K[2] = [0, 0, 1]
-    intr = CameraIntrinsics(K, int(rng.integers(-2, 2000)), 480, np.zeros(int(rng.integers(0, 9))))
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    if rng.random() < 0.6:  # one entry broken
+        K[int(rng.integers(2)), int(rng.integers(3))] = rng.choice(SPECIAL)
+    size = int(rng.choice([640, 0, -640, 10**6]))
+    intr = CameraIntrinsics(K, size, 480, np.zeros(int(rng.choice([0, 3, 4, 5, 6, 8]))))
     if not (np.all(np.isfinite(intr.K)) and intr.K[0, 0] > 0 and intr.width > 0):
         raise Wrong(f"accepted {intr}")
 
@@ -180,11 +186,20 @@ def case_kinematics(rng, ctx):
 
 def case_detect(rng, ctx):
     shape = [(0, 0, 3), (1, 1, 3), (40, 30, 3), (90, 120, 3), (60, 80), (60, 80, 4)][int(rng.integers(6))]
-    img = (rng.random(shape) * 255).astype([np.uint8, np.float32, np.uint16][int(rng.integers(3))])
+    img = (rng.random(shape) * 255).astype([np.uint8, np.uint8, np.float32, np.uint16][int(rng.integers(4))])
     det = detect(img)
     if det.present and det.lines is None:
         raise Wrong("present without lines")
-    DetectOptions(radius=float(_hostile(rng, 1)[0]), K=_hostile(rng, 9).reshape(3, 3))
+
+
+def case_detect_options(rng, ctx):
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    if rng.random() < 0.5:
+        K[int(rng.integers(2)), int(rng.integers(3))] = rng.choice(SPECIAL)
+    radius = float(rng.choice([0.05, 0.0, -0.05, np.nan, np.inf]))
+    opts = DetectOptions(radius=radius, K=K, work_width=int(rng.choice([256, 16, -1])))
+    if not (opts.radius > 0 and np.isfinite(opts.radius) and opts.K[0, 0] > 0 and np.all(np.isfinite(opts.K))):
+        raise Wrong(f"accepted radius {opts.radius}, K {opts.K.tolist()}")
 
 
 def _digest(d: Path) -> str:
@@ -269,6 +284,118 @@ def case_pcd(rng, ctx):
         raise Wrong("a truncated PCD read as another cloud")
 
 
+def case_camera_info(rng, ctx):
+    d = Path(tempfile.mkdtemp(dir=ctx["tmp"]))
+    K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
+    p = save_camera_info(d / "c.yaml", CameraIntrinsics(K, 640, 480), "wrist")
+    raw = p.read_bytes()
+    how = rng.choice(["truncate", "nan", "zero", "width", "dist"])
+    if how == "truncate":
+        raw = raw[: int(rng.integers(0, len(raw)))]
+    elif how == "nan":
+        raw = raw.replace(b"600.0", b".nan", 1)
+    elif how == "zero":
+        raw = raw.replace(b"600.0", b"0.0", 1)
+    elif how == "width":
+        raw = raw.replace(b"image_width: 640", b"image_width: -640")
+    else:
+        raw = raw.replace(b"data: [0.0, 0.0, 0.0, 0.0, 0.0]", b"data: [0.0, 0.0, 0.0]")
+    p.write_bytes(raw)
+    intr = load_camera_info(p)
+    if not (np.allclose(intr.K, K) and intr.width == 640):
+        raise Wrong(f"a damaged camera_info ({how}) loaded as {intr}")
+
+
+def case_two_recorders(rng, ctx):
+    """A second process records into the session the first records (``--resume`` started twice)."""
+    d = Path(tempfile.mkdtemp(dir=ctx["tmp"])) / "s"
+    first = Session.create(d, "handeye")
+    first.append({"k": 0})
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the second recorder
+        os.close(r)
+        code = 0
+        try:
+            second = Session.open(d, "handeye", record=True)
+            second.append({"k": "second"})
+            code = 3  # it recorded: the lock did not hold
+        except ValueError:
+            code = 0
+        os.write(w, bytes([code]))
+        os._exit(0)
+    os.close(w)
+    code = os.read(r, 1)[0]
+    os.close(r)
+    os.waitpid(pid, 0)
+    first.append({"k": 1})
+    first.close()
+    got = [x["k"] for x in Session.open(d).samples]
+    if code or got != [0, 1]:
+        raise Lost(f"two recorders at once: samples {got}")
+    raise ValueError("refused")  # the second recorder's outcome: a clear error
+
+
+def case_kill_atomic(rng, ctx):
+    """kill -9 while a process writes a file atomically: the target holds a whole version, the temp goes."""
+    d = Path(tempfile.mkdtemp(dir=ctx["tmp"]))
+    target = d / "f.bin"
+    atomic_write_bytes(target, b"0" * 8 * 20000)
+    pid = os.fork()
+    if pid == 0:
+        k = 1
+        while True:
+            atomic_write_bytes(target, (f"{k:08d}" * 20000).encode())
+            k += 1
+    time.sleep(float(rng.uniform(0.0, 0.05)))
+    os.kill(pid, signal.SIGKILL)
+    os.waitpid(pid, 0)
+    body = target.read_bytes()
+    if body != body[:8] * 20000:
+        raise Lost("the target holds a partial version")
+    atomic_write_bytes(d / "next.txt", b"x")
+    if [q.name for q in d.iterdir() if q.name.endswith(".tmp")]:
+        raise Lost("a dead writer's temp file was left")
+
+
+SCRIPT_CASES = [
+    ("calibrate_handeye.py", ["--trials", "-3"]),
+    ("calibrate_handeye.py", ["--method", "bogus"]),
+    ("calibrate_handeye.py", ["--solve-only", "no-such-session"]),
+    ("calibrate_handeye.py", ["--poses", "0"]),
+    ("calibrate_eye_to_hand.py", ["--method", "bogus"]),
+    ("eval_detection.py", ["x", "--frames", "-2"]),
+    ("eval_pose.py", ["--max-frames", "-2"]),
+    ("replay_trials.py", ["--replay", "no-such-recording"]),
+    ("replay_trials.py", ["-n", "1", "--standoff-m", "-1", "--out", "t"]),
+    ("approach_grasp.py", ["--standoff-m", "-1"]),
+    ("calibrate_camera.py", ["--views", "0", "--out", "cam"]),
+    ("register_stereo.py", ["--solve-only", "no-such-session"]),
+]
+
+
+def run_scripts(tmp: str) -> tuple[Counter[str], list[str]]:
+    """Each script with an impossible argument: exit 2, no traceback, nothing left behind."""
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "PYTHONPATH": str(root)}
+    tally: Counter[str] = Counter()
+    notes = []
+    for script, args in SCRIPT_CASES:
+        cwd = Path(tempfile.mkdtemp(dir=tmp))
+        r = subprocess.run([sys.executable, str(root / "scripts" / script), *args], capture_output=True, text=True,
+                           cwd=cwd, env=env, timeout=300, stdin=subprocess.DEVNULL)  # fmt: skip
+        left = [q.name for q in cwd.iterdir()]
+        if "Traceback" in r.stderr:
+            tally["traceback"] += 1
+            notes.append(f"  scripts {script} {' '.join(args)}: traceback {r.stderr.strip().splitlines()[-1][:120]}")
+        elif r.returncode != 2 or left:
+            tally["silent wrong"] += 1
+            notes.append(f"  scripts {script} {' '.join(args)}: exit {r.returncode}, left {left}")
+        else:
+            tally["clear error"] += 1
+    return tally, notes
+
+
 AREAS: dict[str, Callable] = {
     "frame helpers": case_frames,
     "intrinsics": case_intrinsics,
@@ -279,7 +406,11 @@ AREAS: dict[str, Callable] = {
     "registration": case_registration,
     "kinematics": case_kinematics,
     "detect": case_detect,
+    "DetectOptions": case_detect_options,
+    "camera_info YAML": case_camera_info,
     "sessions": case_session,
+    "two recorders": case_two_recorders,
+    "kill during atomic write": case_kill_atomic,
     "trial records": case_trials,
     "pose YAML": case_yaml,
     "PCD": case_pcd,
@@ -307,6 +438,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cases", type=int, default=40, help="cases per area (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of the cases (default: %(default)s)")
     p.add_argument("--areas", default=None, help="comma-separated subset of: " + ", ".join(AREAS))
+    p.add_argument("--no-scripts", action="store_true", help="skip the script cases (a subprocess each, ~2 s)")
     args = p.parse_args(argv)
     if args.cases < 1:
         p.error(f"--cases {args.cases}: need at least 1")
@@ -332,6 +464,10 @@ def main(argv: list[str] | None = None) -> int:
                     examples.append(f"  {area} case {i}: {outcome}: {why[:150]}")
             rows.append((area, tally))
             print(f"{area}: {sum(tally.values())} cases", file=sys.stderr)
+        if not args.no_scripts and args.areas is None:
+            tally, notes = run_scripts(tmp)
+            rows.append(("scripts (exit 2, one line)", tally))
+            examples += notes
     head = "| area | cases | " + " | ".join(OUTCOMES) + " |"
     print(head)
     print("|" + " --- |" * (len(OUTCOMES) + 2))
