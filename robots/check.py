@@ -27,9 +27,14 @@ def check_K(K: ArrayLike, name: str = "K") -> NDArray[np.float64]:
     ValueError
         Wrong shape, NaN or inf, ``fx <= 0`` or ``fy <= 0``, or a last row other than ``[0, 0, 1]``.
     """
-    A = np.asarray(K, dtype=np.float64)
-    if A.shape != (3, 3) or not np.all(np.isfinite(A)):
-        raise ValueError(f"expected finite intrinsics {name} of shape (3, 3), got shape {A.shape}: {A.tolist()!r}")
+    try:
+        A = np.asarray(K, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} must be a (3, 3) camera matrix of numbers, got {K!r}") from None
+    if A.shape != (3, 3):
+        raise ValueError(f"expected intrinsics {name} of shape (3, 3), got shape {A.shape}")
+    if not np.all(np.isfinite(A)):
+        raise ValueError(f"intrinsics {name} contain NaN or inf: {A.tolist()!r}")
     if A[0, 0] <= 0 or A[1, 1] <= 0 or abs(A[2, 2] - 1.0) > 1e-9 or np.any(A[2, :2] != 0):
         raise ValueError(
             f"{name} must be an upper-triangular pinhole matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
