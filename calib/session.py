@@ -27,12 +27,13 @@ session: per sample ``T_base_flange``, ``corners``, ``ids``, ``T_cam_board``), :
 
 from __future__ import annotations
 
+import contextlib
 import datetime as _dt
 import fcntl
 import json
 import os
 import weakref
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any, TypedDict
 
@@ -351,11 +352,27 @@ class HandEyeInputs(TypedDict):
     sample_index: list[int]
 
 
+@contextlib.contextmanager
+def _sample_fields(session: Session, sample: Mapping[str, Any]) -> Iterator[None]:
+    """Turn a missing or malformed field of ``sample`` into a ``ValueError`` naming the file and the sample."""
+    try:
+        yield
+    except (KeyError, TypeError, ValueError, IndexError) as e:
+        what = f"no field {e}" if isinstance(e, KeyError) else str(e)
+        raise ValueError(
+            f"{session.directory / _SAMPLES}: sample {sample.get('index')} is damaged ({what}); remove its line "
+            "by hand or record the session again"
+        ) from None
+
+
 def handeye_inputs_from_session(session: Session) -> HandEyeInputs:
     """Arrays for :func:`calib.handeye.calibrate_hand_eye` (eye-in-hand) or
     :func:`calib.handeye.calibrate_eye_to_hand` from a recorded session (detected samples only; board and
     intrinsics from its metadata). Raises ``ValueError`` when no sample saw the board."""
     meta = session.meta
+    for key in ("board", "intrinsics"):
+        if key not in meta:
+            raise ValueError(f"{session.directory / _META} has no {key!r}: not a hand-eye session, or damaged")
     board = board_from_dict(meta["board"])
     intr = intrinsics_from_dict(meta["intrinsics"])
     P = board.object_points()
@@ -367,11 +384,14 @@ def handeye_inputs_from_session(session: Session) -> HandEyeInputs:
     for s in session.samples:
         if not s.get("detected"):
             continue
-        T_base_flange.append(as_array(s["T_base_flange"], (4, 4)))
-        T_cam_board.append(as_array(s["T_cam_board"], (4, 4)))
-        corners.append(as_array(s["corners"], (-1, 2)))
-        objs.append(P[np.asarray(s["ids"], dtype=int)])
-        idx.append(int(s["index"]))
+        with _sample_fields(session, s):
+            T_base_flange.append(as_array(s["T_base_flange"], (4, 4)))
+            T_cam_board.append(as_array(s["T_cam_board"], (4, 4)))
+            corners.append(as_array(s["corners"], (-1, 2)))
+            objs.append(P[np.asarray(s["ids"], dtype=int)])
+            if len(corners[-1]) != len(objs[-1]):
+                raise ValueError(f"{len(corners[-1])} corners for {len(objs[-1])} ids")
+            idx.append(int(s["index"]))
     if not T_base_flange:
         raise ValueError("the session has no sample with the board detected; record more poses")
     return {
@@ -453,10 +473,17 @@ def solve_registration_session(session: Session, options: RegistrationOptions | 
     ok = [s for s in session.samples if s.get("detected")]
     if not ok:
         raise ValueError("the session has no sample where all three cameras saw the board")
+    if "T_flange_cam" not in session.meta:
+        raise ValueError(f"{session.directory / _META} has no T_flange_cam: not a registration session, or damaged")
+    fields: dict[str, list[NDArray[np.float64]]] = {"T_base_flange": [], "T_cam_board": [], "T_stereo_board": []}
+    for s in ok:
+        with _sample_fields(session, s):
+            for key, out in fields.items():
+                out.append(as_array(s[key], (4, 4)))
     return register_stereo(
-        np.array([as_array(s["T_base_flange"], (4, 4)) for s in ok]),
+        np.array(fields["T_base_flange"]),
         as_array(session.meta["T_flange_cam"], (4, 4)),
-        np.array([as_array(s["T_cam_board"], (4, 4)) for s in ok]),
-        np.array([as_array(s["T_stereo_board"], (4, 4)) for s in ok]),
+        np.array(fields["T_cam_board"]),
+        np.array(fields["T_stereo_board"]),
         options,
     )

@@ -200,3 +200,23 @@ def test_kill_during_atomic_writes_loses_no_version_and_temps_are_cleaned(tmp_pa
     atomic_write_bytes(tmp_path / "other.txt", b"x")
     assert not stale.exists()
     assert not [q for q in tmp_path.iterdir() if q.name.endswith(".tmp")]
+
+
+def test_a_sample_missing_a_field_is_named_not_a_traceback(tmp_path):
+    """A line that is valid JSON but lacks what the solver needs (edited by hand, written by an old version)."""
+    from calib.board import board_to_dict, parse_board
+    from calib.session import handeye_inputs_from_session, solve_registration_session
+    from robots.camera import CameraIntrinsics
+    from robots.io import intrinsics_to_dict
+
+    intr = CameraIntrinsics(np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]]), 640, 480)
+    meta = {"board": board_to_dict(parse_board("9x6", 0.03)), "intrinsics": intrinsics_to_dict(intr)}
+    s = Session.create(tmp_path / "he", "handeye", meta)
+    s.append({"detected": True, "T_base_flange": np.eye(4), "T_cam_board": np.eye(4), "corners": [[1, 2]], "ids": [0]})
+    s.append({"detected": True, "T_base_flange": np.eye(4), "corners": [[1, 2]], "ids": [0]})  # no T_cam_board
+    with pytest.raises(ValueError, match=r"sample 1 is damaged \(no field 'T_cam_board'\)"):
+        handeye_inputs_from_session(s)
+    r = Session.create(tmp_path / "reg", "registration", {"T_flange_cam": np.eye(4)})
+    r.append({"detected": True, "T_base_flange": np.eye(4), "T_cam_board": np.eye(4), "T_stereo_board": [1, 2]})
+    with pytest.raises(ValueError, match="sample 0 is damaged"):
+        solve_registration_session(r)
