@@ -146,7 +146,10 @@ def _matcher(opt: MatcherOptions, channels: int = 1):
 def _clip_roi(roi: ArrayLike | None, w: int, h: int) -> tuple[int, int, int, int]:
     if roi is None:
         return (0, 0, w, h)
-    x, y, rw, rh = (int(round(float(v))) for v in np.asarray(roi).reshape(-1)[:4])
+    r = np.asarray(roi, dtype=np.float64).reshape(-1)
+    if r.size != 4 or not np.all(np.isfinite(r)):
+        raise ValueError(f"roi must be 4 finite numbers (x, y, w, h) px, got {roi!r}")
+    x, y, rw, rh = (int(round(float(v))) for v in r)
     x0, y0, x1, y1 = max(x, 0), max(y, 0), min(x + rw, w), min(y + rh, h)
     if x1 <= x0 or y1 <= y0:
         raise ValueError(f"roi {roi} (x, y, w, h) does not overlap the {w}x{h} image")
@@ -166,6 +169,8 @@ def compute_disparity(
     if L.shape != R.shape:
         raise ValueError(f"left and right images differ in size: {L.shape} vs {R.shape}")
     h, w = L.shape
+    if h <= opt.block_size:
+        raise ValueError(f"left_rect is {w}x{h} px: block matching needs more than {opt.block_size} rows (block_size)")
     x, y, rw, rh = _clip_roi(roi, w, h)
     # Half a block plus BM's pre-filter window (9 px by default) keeps the crop's border effects out of the ROI.
     half = opt.block_size // 2 + 5
@@ -183,7 +188,7 @@ def compute_disparity(
     if cx1 - cx0 < need:
         cx0 = min(cx0, cx1 - need) if opt.pad_left else max(0, cx1 - need)
         cx1 = min(w, cx0 + need) if cx0 >= 0 else cx1
-    if cy1 - cy0 < opt.block_size:
+    if cy1 - cy0 <= opt.block_size:  # StereoBM refuses a crop exactly one block high
         cy0, cy1 = max(0, cy0 - opt.block_size), min(h, cy1 + opt.block_size)
     pad = max(0, -cx0)
     Lc = np.ascontiguousarray(L[cy0:cy1, max(cx0, 0) : cx1])

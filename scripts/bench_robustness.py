@@ -43,6 +43,7 @@ from detect.cylinder import CylinderCriterion, fit_cylinder
 from detect.evaluation.pose import make_synthetic_cloud
 from detect.pcd import PCDCloud, read_pcd, write_pcd
 from detect.pipeline import DetectOptions, detect
+from detect.stereo import MatcherOptions, compute_disparity
 from robots.camera import CameraIntrinsics
 from robots.frames import as_T, inv_T, look_at, make_T, transform_points
 from robots.io import append_line, atomic_write_bytes, load_pose_yaml, read_json_lines, save_pose_yaml
@@ -284,6 +285,17 @@ def case_pcd(rng, ctx):
         raise Wrong("a truncated PCD read as another cloud")
 
 
+def case_stereo(rng, ctx):
+    h, w = int(rng.integers(1, 80)), int(rng.integers(1, 120))
+    L = (rng.random((h, w)) * 255).astype(np.uint8)
+    roi = None if rng.random() < 0.3 else [float(v) for v in rng.integers(-20, 100, 4)]
+    if roi is not None and rng.random() < 0.2:
+        roi[int(rng.integers(4))] = float("nan")
+    res = compute_disparity(L, np.roll(L, -2, axis=1), MatcherOptions(block_size=int(rng.choice([5, 9, 15]))), roi=roi)
+    if res.disparity.shape != (h, w):
+        raise Wrong(f"disparity of shape {res.disparity.shape} for a {w}x{h} frame")
+
+
 def case_camera_info(rng, ctx):
     d = Path(tempfile.mkdtemp(dir=ctx["tmp"]))
     K = np.array([[600.0, 0, 320], [0, 600, 240], [0, 0, 1]])
@@ -407,6 +419,7 @@ AREAS: dict[str, Callable] = {
     "kinematics": case_kinematics,
     "detect": case_detect,
     "DetectOptions": case_detect_options,
+    "stereo matching": case_stereo,
     "camera_info YAML": case_camera_info,
     "sessions": case_session,
     "two recorders": case_two_recorders,

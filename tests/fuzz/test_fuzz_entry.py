@@ -22,6 +22,7 @@ from calib.registration import register_stereo
 from calib.synthetic import synthetic_eye_in_hand
 from detect.cylinder import CylinderCriterion, fit_cylinder
 from detect.pipeline import DetectOptions, detect
+from detect.stereo import MatcherOptions, compute_disparity
 from robots.camera import CameraIntrinsics
 from robots.check import check_K
 from robots.frames import as_T, inv_T, look_at, make_T, transform_points
@@ -315,3 +316,26 @@ def test_detect_options_refuse_bad_values(radius, k, work_width):
     assert opts.radius > 0 and math.isfinite(opts.radius)
     check_K(opts.K)
     assert opts.work_width >= 32
+
+
+# ------------------------------------------------------------------------------------------------ stereo
+@settings(max_examples=15, deadline=None)
+@given(
+    st.integers(1, 60),
+    st.integers(1, 90),
+    st.sampled_from([5, 9, 15]),
+    st.one_of(st.none(), st.lists(st.one_of(st.integers(-20, 100), st.just(math.nan)), min_size=4, max_size=4)),
+    st.integers(0, 2**31),
+)
+def test_block_matching_on_small_frames_and_odd_rois(h, w, block, roi, seed):
+    """Issue 17 found a crop exactly one block high made OpenCV raise: now a disparity map or a ValueError."""
+    rng = np.random.default_rng(seed)
+    L = (rng.random((h, w)) * 255).astype(np.uint8)
+    try:
+        res = compute_disparity(L, np.roll(L, -2, axis=1), MatcherOptions(block_size=block), roi=roi)
+    except ValueError as e:
+        _names(e, "roi", "left_rect", "image")
+        return
+    assert res.disparity.shape == (h, w)
+    ok = np.isfinite(res.disparity)
+    assert np.all(res.disparity[ok] >= 0)
