@@ -181,8 +181,16 @@ def case_registration(rng, ctx):
 
 def case_kinematics(rng, ctx):
     arm = ctx["arm"]
-    q = _hostile(rng, 6)
-    as_T(arm.fk(q))
+    if rng.random() < 0.5:
+        as_T(arm.fk(_hostile(rng, 6)))
+        return
+    q = rng.uniform(-2.0, 2.0, 6)
+    T, mode = _corrupt(arm.fk(q), rng)
+    sol = arm.ik(T, q_near=q + 0.05, rng=np.random.default_rng(0))
+    if mode:
+        raise Wrong(f"IK solved a broken pose (mode {mode})")
+    if not np.allclose(arm.fk(sol), T, atol=1e-6):
+        raise Wrong("IK returned a configuration that misses the pose")
 
 
 def case_detect(rng, ctx):
