@@ -185,8 +185,8 @@ class Session:
         d = Path(directory)
         if d.exists() and any(d.iterdir()):
             raise ValueError(
-                f"{d} is not empty: choose a new directory (the calibration scripts continue a "
-                f"session with --resume {d})"
+                f"{d} is not empty: choose another output folder (--out), or continue the session with --resume "
+                "where the script has it (calibrate_handeye.py)"
             )
         (d / _IMAGES).mkdir(parents=True, exist_ok=True)
         lock = _acquire(d)

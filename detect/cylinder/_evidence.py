@@ -4,11 +4,15 @@ An inlier count says only that many points lie near the model. A plane lies near
 along a strip, a sphere along a belt, noise near any model: each gives a confident count. So the inliers must
 also look like a cylinder's (:func:`surface_evidence`):
 
-* **shape**: the cylinder's RMS distance over its inliers (Eq. 3, ``d_E``) is clearly below that of the
-  least-squares plane and of the least-squares sphere of the same points (a plane and a sphere have 3 and 4
-  parameters against the cylinder's 5; a cylinder that merely ties with them is not evidence of one);
+* **shape**: the cylinder's RMS distance over its inliers (Eq. 3, ``d_E``) is not above that of the
+  least-squares plane and of the least-squares sphere of the same points (a cylinder fitted to a clean plane is
+  a strip the plane fits far better, one fitted to a sphere a belt the sphere fits exactly; the allowance for
+  the noise of the RMS is ``CylinderCriterion.max_residual_ratio``);
 * **coverage**: the inliers spread around the axis (angular span of the occupied 10-degree sectors), as the
-  visible side of a cylinder does, not a thin strip;
+  visible side of a cylinder does, not a thin strip (this, not the RMS, tells a plane as noisy as the
+  threshold from a pipe);
+* **cross-section**: the radius is well above their RMS distance to the cylinder (a noisy line fits any thin
+  cylinder);
 * **extent**: they extend along the axis (in radii), as a pipe does, not a belt of a sphere.
 
 Points are ``(K, 3)`` float64 in one frame, metres.

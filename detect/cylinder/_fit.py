@@ -323,6 +323,11 @@ def _verdict(crit: CylinderCriterion, k: int, n: int, r: float, r_lo: float, r_h
             f"unreliable: no cylinder: a {other} explains the inliers as well (RMS {1e3 * best:.2f} mm against the "
             f"cylinder's {1e3 * ev.rms_cylinder:.2f} mm; need the cylinder's <= {crit.max_residual_ratio:g}x)"
         )
+    if r < crit.min_radius_over_rms * ev.rms_cylinder:
+        return (
+            f"unreliable: no cylinder: radius {1e3 * r:.2f} mm is within the noise of the points (RMS "
+            f"{1e3 * ev.rms_cylinder:.2f} mm; need the radius >= {crit.min_radius_over_rms:g}x): a line, not a pipe"
+        )
     if ev.coverage_deg < crit.min_coverage_deg:
         return (
             f"unreliable: no cylinder: the inliers span {ev.coverage_deg:.0f} deg around the axis (need >= "

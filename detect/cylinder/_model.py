@@ -58,11 +58,18 @@ class CylinderCriterion:
     max_residual_ratio : float
         The cylinder's RMS distance over its inliers must be at most this fraction of the least-squares plane's
         and sphere's over the same points (``detect.cylinder._evidence``), else the fit is unreliable: a plane or
-        a sphere explains the points as well. Default: tuned on: stereo-air (successful fits <= 0.38), a plane
-        (4.3) and a sphere.
+        a sphere explains the points as well. Default: tuned on: stereo-air (successful fits <= 0.38), the lab
+        cell's approach trials (a 30 mm pipe at 1.2-1.6 m: 0.50-0.86, one good fit 1.18), clean planes (4.3) and
+        spheres (> 10). Planes as noisy as the threshold reach 0.8-1.25 too: ``min_coverage_deg`` tells those
+        apart, so this test is a guard against clean planes and spheres, with room for the noise of the RMS.
     min_coverage_deg : float
         deg, the inliers' angular span around the axis below which the fit is unreliable (a strip of a plane).
-        Default: tuned on: stereo-air (successful fits >= 90 deg; a stereo view sees at most 180), a plane.
+        Default: tuned on: stereo-air (successful fits >= 90 deg; a stereo view sees at most 180), the lab
+        cell's trials (>= 100), planes with 0.5-5 mm noise at 5 and 10 mm thresholds (20-60).
+    min_radius_over_rms : float
+        The radius must be this many times the inliers' RMS distance to the cylinder: a cross-section within the
+        noise is not measured (a noisy line fits any thin cylinder). Default: tuned on: the lab cell's trials
+        (>= 5), stereo-air (>= 20), the PCL mug (35) and noisy lines (< 2).
     min_extent_radii : float
         The inliers' length along the axis, in radii, below which the fit is unreliable (a belt of a sphere).
         Default: tuned on: the PCL mug (2.6 radii) and a sphere (0.8).
@@ -79,8 +86,9 @@ class CylinderCriterion:
     radius_range: tuple[float, float] | None = None  # m
     min_fitness: float = 0.1  # fraction of the finite points
     min_inliers: int = 30  # points
-    max_residual_ratio: float = 0.5  # dimensionless
-    min_coverage_deg: float = 60.0  # deg
+    max_residual_ratio: float = 1.25  # dimensionless
+    min_coverage_deg: float = 75.0  # deg
+    min_radius_over_rms: float = 3.0  # dimensionless
     min_extent_radii: float = 1.0  # radii
 
     def __post_init__(self) -> None:
@@ -88,7 +96,13 @@ class CylinderCriterion:
             raise ValueError(f"distance_threshold must be > 0, got {self.distance_threshold}")
         if not (isinstance(self.normal_weight, int | float) and 0.0 <= self.normal_weight < 1.0):
             raise ValueError(f"normal_weight must be in [0, 1), got {self.normal_weight}")
-        for name in ("min_fitness", "max_residual_ratio", "min_coverage_deg", "min_extent_radii"):
+        for name in (
+            "min_fitness",
+            "max_residual_ratio",
+            "min_coverage_deg",
+            "min_radius_over_rms",
+            "min_extent_radii",
+        ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and np.isfinite(v) and v >= 0):
                 raise ValueError(f"{name} must be a finite number >= 0, got {v!r}")

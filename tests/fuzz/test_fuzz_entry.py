@@ -136,7 +136,9 @@ def test_viewpoint_pose_is_rigid_at_standoff_or_refused(point, axis, ray, stando
     _rigid_ok(T)
     c = np.asarray(axis) / np.linalg.norm(axis)
     w = T[:3, 3] - np.asarray(point)
-    assert np.linalg.norm(w - (w @ c) * c) == pytest.approx(standoff, rel=1e-6)  # the standoff from the axis
+    # The standoff from the axis, to float64 rounding of the coordinates (the strategy reaches 1e12 m).
+    tol = 1e-14 * (1.0 + float(np.abs(point).max()))
+    assert np.linalg.norm(w - (w @ c) * c) == pytest.approx(standoff, rel=1e-6, abs=tol)
 
 
 @FAST
