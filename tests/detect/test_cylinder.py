@@ -230,6 +230,14 @@ def test_a_plane_and_a_sphere_are_no_cylinder_for_any_method(method):
         assert fit.evidence is not None and fit.evidence.residual_ratio > SYNTH.max_residual_ratio
 
 
+def test_a_noisy_line_is_no_pipe():
+    """A thin line of points fits a cylinder of the noise's radius: the cross-section is not measured."""
+    rng = np.random.default_rng(0)
+    line = np.outer(rng.uniform(-0.3, 0.3, 1500), [1.0, 0.5, 0.2]) + rng.normal(0, 1e-4, (1500, 3))
+    fit = fit_cylinder(line, None, criterion=CylinderCriterion(0.005), seed=0)
+    assert not fit.reliable and "no cylinder" in fit.message, fit.message
+
+
 def test_an_impossible_radius_range_is_unreliable():
     """Issue 17: radius_range=(5, 10) m on a 4 cm pipe gave r 5.47 m, "reliable"."""
     c = make_synthetic_cloud(np.random.default_rng(2))
