@@ -33,6 +33,7 @@ _SECTORS = 36  # 10-degree sectors around the axis
 # A sector counts as covered when it holds this fraction of the points an even spread over the span would give
 # it: stray inliers on the far side do not widen the coverage.
 _SECTOR_SHARE = 0.1
+_MAX_POINTS = 2000  # points the statistics use (the extent uses all)
 
 
 @dataclass(frozen=True)
@@ -68,9 +69,9 @@ def _rms(x: NDArray) -> float:
 
 
 def _plane_rms(Q: NDArray) -> float:
-    """RMS distance to the total-least-squares plane: the smallest singular value of the centred points."""
-    s = np.linalg.svd(Q - Q.mean(axis=0), compute_uv=False)
-    return float(s[-1] / np.sqrt(len(Q)))
+    """RMS distance to the total-least-squares plane: the root of the smallest eigenvalue of the covariance."""
+    X = Q - Q.mean(axis=0)
+    return float(np.sqrt(max(np.linalg.eigvalsh(X.T @ X / len(X))[0], 0.0)))
 
 
 def _sphere_rms(Q: NDArray) -> float:
@@ -80,7 +81,10 @@ def _sphere_rms(Q: NDArray) -> float:
     q0 = Q.mean(axis=0)
     X = Q - q0  # centred: better conditioned
     A = np.column_stack([2.0 * X, np.ones(len(X))])
-    sol, *_ = np.linalg.lstsq(A, np.sum(X * X, axis=1), rcond=None)
+    try:  # normal equations: (4, 4), well conditioned on centred points
+        sol = np.linalg.solve(A.T @ A, A.T @ np.sum(X * X, axis=1))
+    except np.linalg.LinAlgError:
+        return float("inf")
     c, k = sol[:3], sol[3]
     R2 = k + c @ c
     if not np.isfinite(R2) or R2 <= 0:
@@ -91,10 +95,14 @@ def _sphere_rms(Q: NDArray) -> float:
 def surface_evidence(P_inliers: NDArray, axis_point: NDArray, axis_dir: NDArray, radius: float) -> SurfaceEvidence:
     """The evidence (:class:`SurfaceEvidence`) that the inliers ``(K, 3)`` lie on the cylinder
     ``(axis_point (3,), axis_dir (3,), radius m)`` rather than on a plane or a sphere."""
-    Q = np.asarray(P_inliers, dtype=np.float64)
-    if len(Q) < 3:
+    Q_all = np.asarray(P_inliers, dtype=np.float64)
+    if len(Q_all) < 3:
         return SurfaceEvidence(float("inf"), 0.0, 0.0, 0.0, 0.0)
-    F = _frame_with_first(np.asarray(axis_dir, dtype=np.float64))  # e1 = axis
+    d = np.asarray(axis_dir, dtype=np.float64)
+    ext = float(np.ptp(Q_all @ d)) / radius if radius > 0 else 0.0
+    # Every ``step``-th point: RMS values and sector shares are statistics, a few thousand points settle them.
+    Q = Q_all[:: max(1, len(Q_all) // _MAX_POINTS)]
+    F = _frame_with_first(d)  # e1 = axis
     V = (Q - axis_point) @ F  # axial, and two radial coordinates
     rms_cyl = _rms(np.hypot(V[:, 1], V[:, 2]) - radius)  # Eq. (3), d_E
     theta = np.arctan2(V[:, 2], V[:, 1])
@@ -102,5 +110,4 @@ def surface_evidence(P_inliers: NDArray, axis_point: NDArray, axis_dir: NDArray,
     occupied = counts > 0
     even = len(Q) / max(int(occupied.sum()), 1)
     covered = int(np.sum(counts >= _SECTOR_SHARE * even))
-    ext = float(np.ptp(V[:, 0])) / radius if radius > 0 else 0.0
     return SurfaceEvidence(rms_cyl, _plane_rms(Q), _sphere_rms(Q), 360.0 * covered / _SECTORS, ext)
