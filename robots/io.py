@@ -315,17 +315,38 @@ def save_pose_yaml(
 
 
 def load_pose_yaml(path: str | os.PathLike) -> PoseFile:
-    """Read a file written by :func:`save_pose_yaml`; the result has all keys plus ``T`` (4, 4)."""
+    """Read a file written by :func:`save_pose_yaml`; the result has all keys plus ``T`` (4, 4).
+
+    Raises
+    ------
+    ValueError
+        Naming the file: not YAML, no translation x y z / rotation x y z w, a value that is not a finite number,
+        a quaternion far from unit norm, or a file cut inside its pose (it ends, without a final newline, on a
+        line of the translation or rotation: the last number may have lost digits).
+    """
     doc = load_yaml(path)
     try:
         tr, ro = doc["translation"], doc["rotation"]
-        t = [tr["x"], tr["y"], tr["z"]]
-        q = [ro["x"], ro["y"], ro["z"], ro["w"]]
-    except (KeyError, TypeError) as e:
+        t = [float(tr["x"]), float(tr["y"]), float(tr["z"])]
+        q = [float(ro["x"]), float(ro["y"]), float(ro["z"]), float(ro["w"])]
+    except (KeyError, TypeError, ValueError) as e:
         raise ValueError(f"{path}: not a pose YAML (needs translation x y z and rotation x y z w): {e}") from None
+    text = Path(path).read_text(encoding="utf-8")
+    last = text.rstrip("\n").rsplit("\n", 1)[-1].strip()
+    if not text.endswith("\n") and _POSE_LINE.match(last):
+        raise ValueError(f"{path}: the file ends inside its pose ({last!r}, no final newline): it was cut while "
+                         "being written or copied; write it again")  # fmt: skip
+    try:
+        T = T_from_translation_quat_xyzw(t, q)
+    except ValueError as e:
+        raise ValueError(f"{path}: {e}") from None
     out = PoseFile(doc)
-    out["T"] = T_from_translation_quat_xyzw(t, q)
+    out["T"] = T
     return out
+
+
+# A line of the pose in a pose YAML: a translation/rotation key, or one of their x y z w entries.
+_POSE_LINE = re.compile(r"^(translation|rotation)\b|^[xyzw]\s*:|.*\{[^}]*$")
 
 
 def _node_value(node: cv2.FileNode) -> Any:
