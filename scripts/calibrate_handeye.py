@@ -52,7 +52,7 @@ from approach.calibration import CalibrationDir
 from calib.board import board_to_dict, parse_board
 from calib.camera import load_camera_info
 from calib.capture import ViewPlanOptions, capture, limit_joint_moves, measure_board_pose, plan_visible_views
-from calib.handeye import motion_quality
+from calib.handeye import METHODS, motion_quality
 from calib.outputs import write_handeye_outputs
 from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from robots.camera import CameraIntrinsics
@@ -66,7 +66,9 @@ from robots.cli import (
     add_robot_arguments,
     board_center_from_tcp,
     connect_ur,
+    non_negative_int,
     open_cli_camera,
+    positive_int,
     review_plan,
     robot_settings,
     run_operator,
@@ -86,7 +88,7 @@ def _parser() -> argparse.ArgumentParser:
                    help="the shared calibration folder: reads DIR/wrist.yaml, writes DIR/handeye.yaml")
     p.add_argument("--board", default="9x6", help="board: COLSxROWS inner corners, or charuco:SXxSY (default 9x6)")
     p.add_argument("--square-m", type=float, default=0.03, help="board square side in metres (default 0.03)")
-    p.add_argument("--poses", type=int, default=20, help="number of samples to record (default 20)")
+    p.add_argument("--poses", type=positive_int, default=20, help="number of samples to record (default 20)")
     p.add_argument("--poses-file", type=Path, help="JSON list of joint configurations [rad] to visit instead")
     p.add_argument(
         "--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
@@ -109,12 +111,13 @@ def _parser() -> argparse.ArgumentParser:
         metavar=("X", "Y", "Z"),
         help="rough camera position on the flange, m, used only to aim the views (default 0 -0.06 0.035)",
     )
-    p.add_argument("--method", default="refined", help="tsai, park, horaud, andreff, daniilidis or refined")
+    p.add_argument("--method", default="refined", choices=METHODS,
+                   help="tsai, park, horaud, andreff, daniilidis or refined")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--out", type=Path, help="output directory (default runs/handeye-<date>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
     p.add_argument("--solve-only", type=Path, metavar="DIR", help="re-solve the session recorded in DIR")
-    p.add_argument("--trials", type=int, default=0, help="repeat the simulated calibration N times (Table IV)")
+    p.add_argument("--trials", type=non_negative_int, default=0, help="simulated calibrations to repeat (Table IV)")
     p.add_argument("--seed", type=int, default=0, help="simulated cell and pose-plan seed (default 0)")
     p.add_argument("--water", default="air", help="simulated water preset: air, clear, coastal, turbid-lake")
     p.add_argument("--parent-frame", default="tool0", help="parent frame name in handeye.yaml (default tool0)")
@@ -186,7 +189,10 @@ def _ur(args, out: Path) -> int:
         folder.check_writable()
     intr = load_camera_info(_intrinsics_path(args))
     board = _board(args)
-    session = Session.open(_session_dir(args.resume), "handeye") if args.resume else None
+    session = Session.open(_session_dir(args.resume), "handeye", record=True) if args.resume else None
+    if session is not None:
+        defaults = vars(_parser().parse_args([]))
+        vars(args).update(session.resume_settings({"poses": args.poses}, defaults, may_change=("poses",)))
     if args.poses_file:
         qs = json.loads(args.poses_file.read_text())
         targets = [(k, np.asarray(q, dtype=np.float64)) for k, q in enumerate(qs)]
@@ -232,7 +238,7 @@ def _ur(args, out: Path) -> int:
                 session = Session.create(out / "session", "handeye", {
                     "robot": "ur", "robot_ip": args.robot_ip, "robot_model": settings.robot_model,
                     "camera": str(args.camera), "board": board_to_dict(board), "intrinsics": intrinsics_to_dict(intr),
-                    "plan_seed": args.seed, "setup": "eye-in-hand",
+                    "plan_seed": args.seed, "setup": "eye-in-hand", "poses": args.poses,
                 })  # fmt: skip
             stats = capture(
                 ScaledDriver(arm, settings.speed_scale, settings.accel_scale),
@@ -348,7 +354,9 @@ def _main(args) -> int:
     folder.check_writable()
     with folder:
         if args.resume:
-            session = Session.open(_session_dir(args.resume), "handeye")
+            session = Session.open(_session_dir(args.resume), "handeye", record=True)
+            given, defaults = {"water": args.water, "poses": args.poses}, vars(_parser().parse_args([]))
+            vars(args).update(session.resume_settings(given, defaults, may_change=("poses",)))
             seed, plan_seed = int(session.meta["cell_seed"]), int(session.meta["plan_seed"])
             print(f"resuming {session.directory}: {len(session)} samples recorded")
         else:
@@ -357,7 +365,7 @@ def _main(args) -> int:
         if cell.board is None or cell.board.board != _board(args):
             print(f"note: the simulated cell's board is {cell.board.board if cell.board else None}; using it")
         if not args.resume:
-            meta = {"robot": "sim", "cell_seed": seed, "plan_seed": plan_seed, "water": args.water}
+            meta = {"robot": "sim", "cell_seed": seed, "plan_seed": plan_seed, "water": args.water, "poses": args.poses}
             # The estimated intrinsics when there are some (--intrinsics, or calibrate_camera's DIR/wrist.yaml), as
             # a lab has; else the simulated camera's own.
             estimated = _sim_intrinsics(args)
