@@ -4,7 +4,8 @@
 directions into a short-move tour of joint targets whose predicted view holds the whole board (the real arm),
 :func:`plan_board_poses` board poses in
 front of a fixed camera (eye-to-hand: the board on the flange), :func:`plan_joint_targets` turns flange targets into
-joint targets and :func:`limit_joint_moves` caps how far each move and the whole plan turn a joint. :func:`capture`
+joint targets, :func:`tour_joint_targets` orders them in short moves and :func:`limit_joint_moves` caps how far each
+move and the whole plan turn a joint (:func:`plan_short_moves`: both). :func:`capture`
 visits them: move -> settle -> grab -> find the board -> record, appending each
 sample to a :class:`calib.session.Session` as it is taken (so a crash loses nothing). What "find the board"
 records is a *measure* (images by name -> sample fields, raising :class:`calib.board.BoardNotFoundError` when
@@ -52,9 +53,11 @@ __all__ = [
     "measure_stereo_corners",
     "plan_board_poses",
     "plan_joint_targets",
+    "plan_short_moves",
     "plan_view_poses",
     "plan_visible_views",
     "predicted_in_image",
+    "tour_joint_targets",
 ]
 
 JointTargets = Sequence[tuple[int, NDArray[np.float64] | None]]
@@ -133,13 +136,17 @@ def plan_joint_targets(
     q_start: ArrayLike,
     *,
     check: Callable[[NDArray[np.float64]], bool] | None = None,
+    chain_seeds: bool = True,
 ) -> list[tuple[int, NDArray[np.float64] | None]]:
-    """IK for each flange target (n, 4, 4), each seeded with the previous solution (short joint moves).
+    """IK for each flange target (n, 4, 4): each seeded with the previous solution (``chain_seeds``: short moves in
+    plan order), or every one with ``q_start`` (6,) rad (``chain_seeds=False``: all in ``q_start``'s arm
+    configuration, for :func:`tour_joint_targets` to order).
 
     Returns (plan index, q (6,) rad or None when unreachable or refused by ``check``) for every target.
     """
     out: list[tuple[int, NDArray[np.float64] | None]] = []
-    q_prev = np.asarray(q_start, dtype=np.float64)
+    q0 = np.asarray(q_start, dtype=np.float64)
+    q_prev = q0
     for k, T in enumerate(T_base_flange_targets):
         try:
             q = model.ik(T, "flange", q_near=q_prev)
@@ -150,7 +157,45 @@ def plan_joint_targets(
             out.append((k, None))
             continue
         out.append((k, q))
-        q_prev = q
+        q_prev = q if chain_seeds else q0
+    return out
+
+
+def tour_joint_targets(
+    targets: JointTargets,
+    q_start: ArrayLike,
+    *,
+    max_joint_step_rad: float,
+    lead: int | None = None,
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """The order of visit with short moves: a nearest-neighbour tour from ``q_start`` (6,) rad, each step to the
+    remaining target whose largest single joint change is smallest.
+
+    The plan decides WHICH views come first, the tour only their order: while any of the first ``lead`` reachable
+    targets in plan order (all when None) is left within ``max_joint_step_rad``, the tour goes to the nearest of
+    those; then on through the others. So a capture that stops after ``lead`` samples gets the views the plan
+    would have given, in a short-move order. The tour ends when every remaining target is more than
+    ``max_joint_step_rad`` away; those follow as None, and so do the unreachable (None) ones, with their plan
+    indices. Joint values are compared as given (IK seeded near ``q_start`` returns the nearest equivalents; see
+    :func:`limit_joint_moves` for the whole-turn unwinding and the final check).
+    """
+    q_prev = np.asarray(q_start, dtype=np.float64)
+    reach = [(k, np.asarray(q, dtype=np.float64)) for k, q in targets if q is not None]
+    n_lead = len(reach) if lead is None else max(0, int(lead))
+    left = dict(reach)
+    first = {k for k, _ in reach[:n_lead]}
+    out: list[tuple[int, NDArray[np.float64] | None]] = []
+    while left:
+        step = {k: float(np.max(np.abs(q - q_prev))) for k, q in left.items()}
+        near = [k for k in left if step[k] <= max_joint_step_rad]
+        if not near:
+            break
+        pool = [k for k in near if k in first] or near
+        k = min(pool, key=step.__getitem__)
+        q_prev = left.pop(k)
+        out.append((k, q_prev))
+    out += [(k, None) for k in left]
+    out += [(k, None) for k, q in targets if q is None]
     return out
 
 
@@ -204,6 +249,30 @@ def limit_joint_moves(
         out.append((k, q_new))
         q_prev = q_new
     return out
+
+
+def plan_short_moves(
+    targets: JointTargets,
+    q_start: ArrayLike,
+    limits: JointLimits,
+    *,
+    max_joint_step_rad: float,
+    max_turn_rad: float = 2 * np.pi,
+    lead: int | None = None,
+    why: Callable[[int, str], None] | None = None,
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """Joint targets (plan index, q (6,) rad or None) in a short-move order that every move keeps under the caps:
+    :func:`tour_joint_targets` (the first ``lead`` reachable views first) then :func:`limit_joint_moves` (whole-turn
+    unwinding, ``max_joint_step_rad`` per move, ``max_turn_rad`` from ``q_start`` (6,) rad over the plan).
+    ``why(plan index, reason)`` is told why each reachable target was dropped."""
+    toured = tour_joint_targets(targets, q_start, max_joint_step_rad=max_joint_step_rad, lead=lead)
+    if why is not None:
+        reachable = {k for k, q in targets if q is not None}
+        for k, q in toured:
+            if q is None and k in reachable:
+                why(k, f"no move to it from the other views stays under {np.degrees(max_joint_step_rad):.1f} deg")
+    return limit_joint_moves(toured, q_start, limits, max_joint_step_rad=max_joint_step_rad,
+                             max_turn_rad=max_turn_rad, why=why)  # fmt: skip
 
 
 def predicted_in_image(
@@ -305,16 +374,10 @@ def plan_visible_views(
                 break
         if k not in found:
             (unreachable if fits else not_in_image).append(k)
-    tour: list[tuple[int, NDArray[np.float64]]] = []
-    q_prev = q0
-    left = dict(found)
-    while left:
-        k = min(left, key=lambda i: float(np.max(np.abs(left[i] - q_prev))))
-        if np.max(np.abs(left[k] - q_prev)) > opt.max_joint_step_rad:
-            break
-        q_prev = left.pop(k)
-        tour.append((k, q_prev))
-    return ViewPlan(tuple(tour), n, tuple(not_in_image), tuple(unreachable), tuple(sorted(left)))
+    toured = tour_joint_targets(list(found.items()), q0, max_joint_step_rad=opt.max_joint_step_rad)
+    tour = tuple((k, q) for k, q in toured if q is not None)
+    over_cap = tuple(sorted(k for k, q in toured if q is None))
+    return ViewPlan(tour, n, tuple(not_in_image), tuple(unreachable), over_cap)
 
 
 # ------------------------------------------------------------------------------------------ measures

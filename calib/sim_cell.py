@@ -13,6 +13,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
+from collections.abc import Callable, Collection
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -35,12 +36,14 @@ from calib.camera import (
 from calib.capture import (
     CaptureStats,
     JointTargets,
+    ViewPlanOptions,
     capture,
     measure_board_pose,
     measure_corners,
     measure_registration,
     measure_stereo_corners,
     plan_joint_targets,
+    plan_short_moves,
     plan_view_poses,
 )
 from calib.handeye import HandEyeResult, MotionQuality, RefineOptions, calibrate_hand_eye, motion_quality
@@ -57,6 +60,7 @@ from calib.synthetic import TrialStats, errors_vs_truth, run_trials
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, look_at, make_T, pose_error
 from robots.io import intrinsics_from_dict, intrinsics_to_dict, save_pose_yaml
+from robots.kinematics import UnreachableError
 from robots.sim.cell import NOMINAL_STEREO_AIM, NOMINAL_STEREO_EYE, NOMINAL_T_FLANGE_CAM, LabCell, make_lab_cell
 from robots.sim.scene import BoardPlacement
 
@@ -79,6 +83,11 @@ __all__ = [
 ]
 
 
+MAX_JOINT_STEP_RAD = ViewPlanOptions().max_joint_step_rad
+"""The largest joint change of one planned move on the cell, rad: the real arm's planned views' cap (the bench
+scripts' ``--max-joint-step-deg`` default), so the simulated captures move as the real ones may."""
+
+
 def _floor_board(cell: LabCell) -> BoardPlacement:
     """The cell's floor board (placement and definition); a clear error when the cell was built without one."""
     bp = cell.board
@@ -95,16 +104,33 @@ def sim_handeye_targets(
     *,
     distance_m: tuple[float, float] = (0.3, 0.45),
     max_tilt_deg: float = 35.0,
+    skip: Collection[int] = (),
+    lead: int | None = None,
+    max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> JointTargets:
     """Joint targets for a calibration on the cell: camera views of the floor board from a spread of
     directions (:func:`calib.capture.plan_view_poses`), through the NOMINAL camera mounting (what a user would
-    know), IK-ed from the arm's current joints; 3x more candidates than needed, since some are out of reach."""
+    know), IK-ed from the arm's current joints; 3x more candidates than needed, since some are out of reach.
+
+    Plan indices in ``skip`` (a resumed session's) are left out; the rest are visited in short moves
+    (:func:`calib.capture.plan_short_moves`: the first ``lead`` (default ``n``) reachable views of the plan first,
+    every move under ``max_joint_step_rad``, no joint more than a revolution from where it started)."""
     bp = _floor_board(cell)
     P = bp.board.object_points()
     T_base_cam = plan_view_poses(
         bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m, max_tilt_deg=max_tilt_deg
     )
     T_base_flange = T_base_cam @ inv_T(NOMINAL_T_FLANGE_CAM)
+    arm = cell.arm
+    q0 = arm.joint_positions()
+    targets = plan_joint_targets(arm.model, T_base_flange, q0, check=_reachable(cell), chain_seeds=False)
+    todo = [(k, q) for k, q in targets if k not in skip]
+    lead = n if lead is None else lead
+    return plan_short_moves(todo, q0, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=lead)
+
+
+def _reachable(cell: LabCell) -> Callable[[NDArray[np.float64]], bool]:
+    """``q -> bool``: within the arm's joint limits, the tool inside its workspace box."""
     arm = cell.arm
 
     def ok(q: NDArray[np.float64]) -> bool:
@@ -115,7 +141,7 @@ def sim_handeye_targets(
             return False
         return True
 
-    return plan_joint_targets(arm.model, T_base_flange, arm.joint_positions(), check=ok)
+    return ok
 
 
 def new_handeye_session(
@@ -151,16 +177,19 @@ def record_handeye_sim(
     samples have the board.
 
     The plan is regenerated from ``plan_seed`` (deterministic), and plan entries already in the session are
-    skipped, so a resumed session ends with the same poses an uninterrupted one would have. Board poses are
+    skipped, so a resumed session ends with the same poses an uninterrupted one would have (in another order of
+    visit: the short-move tour starts from where the arm stands). Board poses are
     measured with the intrinsics recorded in the session's metadata (:func:`new_handeye_session`).
     ``robot_noise_rad`` (rad per joint, the arm's tracking noise on the reported joints) models the robot's
     repeatability: 1.1e-4 rad gives ~0.1 mm RMS at the flange near the home pose.
     """
     board = _floor_board(cell).board
     arm = cell.arm
-    targets = sim_handeye_targets(cell, n_poses, np.random.default_rng(plan_seed))
     done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}
-    todo = [(k, q) for k, q in targets if k not in done]
+    n_done = sum(1 for s in session.samples if s.get("detected"))
+    todo = sim_handeye_targets(
+        cell, n_poses, np.random.default_rng(plan_seed), skip=done, lead=max(0, n_poses - n_done)
+    )
     intr = intrinsics_from_dict(session.meta["intrinsics"]) if "intrinsics" in session.meta else None
     measure = measure_board_pose(board, intr or cell.eye_in_hand.intrinsics)
     if robot_noise_rad > 0:
@@ -237,13 +266,18 @@ def run_stereo_calibration_sim(
     rng: np.random.Generator | None = None,
     *,
     calibrate_intrinsics: bool = False,
+    max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
     progress: bool = False,
 ) -> StereoCalibrationRun:
     """Calibrate the cell's stereo pair from views of a board held by the gripper, then solve ``AX = ZB``.
 
     The board (the cell's, mounted on the flange face, printed side out) is moved through ``n_views`` poses
     in front of the rig (aimed with the rig's NOMINAL position), tilted up to ~25 deg; both cameras'
-    intrinsics are taken as known unless ``calibrate_intrinsics``. The scene is restored afterwards.
+    intrinsics are taken as known unless ``calibrate_intrinsics``. The poses are visited in short moves
+    (:func:`calib.capture.plan_short_moves`: every move under ``max_joint_step_rad``, no joint more than a revolution
+    from where it started) from a holding pose the arm is first jogged to (the board facing the rig on its nominal
+    axis, as an operator jogs the real arm before an eye-to-hand run). The scene and the arm's joints are restored
+    afterwards (the jog back).
     Raises ``ValueError`` when the pair saw the board in fewer than 4 poses.
     """
     rng = rng or np.random.default_rng(0)
@@ -255,11 +289,20 @@ def run_stereo_calibration_sim(
     arm = cell.arm
     scene0 = cell.scene
     stereo_cam = cell.stereo
+    axis = NOMINAL_STEREO_AIM - NOMINAL_STEREO_EYE
+    axis /= np.linalg.norm(axis)
+    # The operator's jog (as before a real eye-to-hand run): the board held facing the rig on its nominal axis, so
+    # that the planned moves stay short (from the cell's tool-down start, wrist 2 turns about half a revolution).
+    T_hold = look_at(NOMINAL_STEREO_EYE + 0.725 * axis, NOMINAL_STEREO_EYE) @ make_T(R_fb, -R_fb @ c)
+    q_start = arm.joint_positions()
+    try:
+        q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=q_start)
+    except UnreachableError as e:
+        raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
+    arm.move_joints(q_hold)
     T_base_flange: list[NDArray[np.float64]] = []
     for _ in range(4 * n_views):
         # along the rig's nominal optical axis, 0.6-0.85 m in front of it, +-0.1 m off the axis
-        axis = NOMINAL_STEREO_AIM - NOMINAL_STEREO_EYE
-        axis /= np.linalg.norm(axis)
         centre = NOMINAL_STEREO_EYE + rng.uniform(0.6, 0.85) * axis + rng.uniform(-0.1, 0.1, 3)
         # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
         T = look_at(centre, NOMINAL_STEREO_EYE, roll=rng.uniform(-np.pi, np.pi))
@@ -267,7 +310,14 @@ def run_stereo_calibration_sim(
         T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
         T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
         T_base_flange.append(T_base_board @ inv_T(T_flange_board))
-    plan = plan_joint_targets(arm.model, np.array(T_base_flange), arm.joint_positions())
+    q0 = arm.joint_positions()
+    plan = plan_short_moves(
+        plan_joint_targets(arm.model, np.array(T_base_flange), q0, check=_reachable(cell), chain_seeds=False),
+        q0,
+        arm.limits,
+        max_joint_step_rad=max_joint_step_rad,
+        lead=n_views,
+    )
 
     def carry_board() -> None:  # the board moves with the flange
         cell.scene = replace(scene0, boards=(BoardPlacement(board, arm.true_pose("flange") @ T_flange_board),))
@@ -285,6 +335,7 @@ def run_stereo_calibration_sim(
         )
     finally:
         cell.scene = scene0
+        arm.move_joints(q_start)  # the jog back
     samples = stats.samples
     if len(samples) < 4:
         raise ValueError(f"the stereo pair saw the carried board in only {len(samples)} poses; need >= 4")

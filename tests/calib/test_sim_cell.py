@@ -40,20 +40,25 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
 
 
 def test_crash_and_resume_gives_the_same_samples(tmp_path):
-    """Record 4 samples, tear the log as a crash would, resume to 6: same plan entries as one run of 6."""
-    cell = make_lab_cell(seed=2)
-    s = Session.create(tmp_path / "a", "handeye", {"plan_seed": 9})
-    record_handeye_sim(cell, s, 4, plan_seed=9)
-    with open(tmp_path / "a" / "samples.jsonl", "a") as f:
-        f.write('{"index": 99, "broken')
-    cell2 = make_lab_cell(seed=2)
-    resumed = Session.open(tmp_path / "a")
-    record_handeye_sim(cell2, resumed, 6, plan_seed=9)
+    """A 6-pose session torn after its 4th sample as a crash would, resumed: the same plan entries as one run of 6
+    (in another order: the resumed tour starts from where the arm stands), every move under the joint cap."""
     ref = Session.create(tmp_path / "b", "handeye")
     record_handeye_sim(make_lab_cell(seed=2), ref, 6, plan_seed=9)
-    got = [x["plan_index"] for x in Session.open(tmp_path / "a").samples if x["detected"]]
     want = [x["plan_index"] for x in ref.samples if x["detected"]]
-    assert got == want and len(got) == 6
+    s = Session.create(tmp_path / "a", "handeye", {"plan_seed": 9})
+    record_handeye_sim(make_lab_cell(seed=2), s, 6, plan_seed=9)
+    lines = (tmp_path / "a" / "samples.jsonl").read_text().splitlines(keepends=True)
+    kept = [x for x in s.samples[:4]]
+    (tmp_path / "a" / "samples.jsonl").write_text("".join(lines[: len(kept)]) + '{"index": 99, "broken')
+    cell2 = make_lab_cell(seed=2)
+    resumed = Session.open(tmp_path / "a")
+    assert len(resumed.samples) == 4
+    q_start = cell2.arm.joint_positions()
+    record_handeye_sim(cell2, resumed, 6, plan_seed=9)
+    got = [x["plan_index"] for x in Session.open(tmp_path / "a").samples if x["detected"]]
+    assert sorted(got) == sorted(want) and len(got) == 6
+    q = np.array([q_start] + [x["q"] for x in Session.open(tmp_path / "a").samples[4:]])
+    assert np.degrees(np.abs(np.diff(q, axis=0)).max()) < 90.0 + 0.1  # the cap; 0.1 deg: tracking noise
 
 
 def test_board_poses_are_measured_with_the_sessions_intrinsics(tmp_path):
