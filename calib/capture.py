@@ -35,7 +35,7 @@ from calib.camera import StereoCalibration
 from calib.registration import stereo_board_pose
 from calib.session import Session
 from robots.camera import Camera, CameraIntrinsics, StereoCamera, project_points
-from robots.driver import JointLimits, LimitError, RobotDriver
+from robots.driver import JointLimits, LimitError, RobotDriver, WorkspaceLimits
 from robots.frames import inv_T, look_at
 from robots.kinematics import ArmModel, UnreachableError
 
@@ -58,6 +58,7 @@ __all__ = [
     "plan_visible_views",
     "predicted_in_image",
     "tour_joint_targets",
+    "within_reach",
 ]
 
 JointTargets = Sequence[tuple[int, NDArray[np.float64] | None]]
@@ -159,6 +160,25 @@ def plan_joint_targets(
         out.append((k, q))
         q_prev = q if chain_seeds else q0
     return out
+
+
+def within_reach(
+    model: ArmModel, limits: JointLimits, workspace: WorkspaceLimits, tool_frame: str | None = None
+) -> Callable[[NDArray[np.float64]], bool]:
+    """``q -> bool`` for :func:`plan_joint_targets`' ``check``: ``q`` (6,) rad within the joint position ``limits``
+    and ``tool_frame`` (default the flange) inside the ``workspace`` box (:meth:`robots.driver.WorkspaceLimits.check`,
+    the driver's own test, so a kept target is one the driver accepts)."""
+    frame = tool_frame or model.flange_frame
+
+    def ok(q: NDArray[np.float64]) -> bool:
+        try:
+            limits.check_position(q, "q")
+            workspace.check(model.fk(q, frame)[:3, 3], "tool")
+        except ValueError:
+            return False
+        return True
+
+    return ok
 
 
 def tour_joint_targets(

@@ -45,6 +45,7 @@ from calib.capture import (
     plan_joint_targets,
     plan_short_moves,
     plan_view_poses,
+    within_reach,
 )
 from calib.handeye import HandEyeResult, MotionQuality, RefineOptions, calibrate_hand_eye, motion_quality
 from calib.outputs import write_handeye_outputs, write_registration_outputs
@@ -80,6 +81,8 @@ __all__ = [
     "run_registration_sim",
     "run_stereo_calibration_sim",
     "sim_handeye_targets",
+    "sim_stereo_targets",
+    "StereoViewPlan",
 ]
 
 
@@ -130,18 +133,9 @@ def sim_handeye_targets(
 
 
 def _reachable(cell: LabCell) -> Callable[[NDArray[np.float64]], bool]:
-    """``q -> bool``: within the arm's joint limits, the tool inside its workspace box."""
+    """``q -> bool``: within the cell arm's joint limits, its tool inside its workspace box."""
     arm = cell.arm
-
-    def ok(q: NDArray[np.float64]) -> bool:
-        try:
-            arm.limits.check_position(q, "q")
-            arm.workspace.check(arm.model.fk(q, arm.tool_frame)[:3, 3], "tool")
-        except ValueError:
-            return False
-        return True
-
-    return ok
+    return within_reach(arm.model, arm.limits, arm.workspace, arm.tool_frame)
 
 
 def new_handeye_session(
@@ -260,12 +254,59 @@ class StereoCalibrationRun:
     axzb_error_deg: float
 
 
+@dataclass(frozen=True)
+class StereoViewPlan:
+    """The cell's stereo-calibration plan: the board's mounting on the flange ``T_flange_board`` (4, 4), the joints
+    ``q_hold`` (6,) rad the arm is jogged to first (the board facing the rig on its nominal axis) and the joint
+    ``targets`` from there (short moves, :func:`calib.capture.plan_short_moves`)."""
+
+    T_flange_board: NDArray[np.float64]
+    q_hold: NDArray[np.float64]
+    targets: JointTargets
+
+
+def sim_stereo_targets(
+    cell: LabCell, n_views: int, rng: np.random.Generator, *, max_joint_step_rad: float = MAX_JOINT_STEP_RAD
+) -> StereoViewPlan:
+    """Plan :func:`run_stereo_calibration_sim`'s views: ``4 n_views`` board poses in front of the rig (aimed with its
+    NOMINAL position: 0.6-0.85 m along its axis, +-0.1 m off it, rolled anywhere, tilted ~14 deg RMS), IK-ed from the
+    holding pose, in short moves with the first ``n_views`` reachable ones first. Raises ``ValueError`` when the arm
+    cannot hold the board facing the rig."""
+    board = _floor_board(cell).board
+    c = board.object_points().mean(axis=0)
+    R_fb = np.diag([1.0, -1.0, -1.0])  # board z = -flange z: the printed face looks out along the flange z
+    T_flange_board = make_T(R_fb, -R_fb @ c + [0.0, 0.0, 0.01])
+    arm = cell.arm
+    axis = NOMINAL_STEREO_AIM - NOMINAL_STEREO_EYE
+    axis /= np.linalg.norm(axis)
+    # The operator's jog (as before a real eye-to-hand run): the board held facing the rig on its nominal axis, so
+    # that the planned moves stay short (from the cell's tool-down start, a wrist turns 130-160 deg).
+    T_hold = look_at(NOMINAL_STEREO_EYE + 0.725 * axis, NOMINAL_STEREO_EYE) @ make_T(R_fb, -R_fb @ c)
+    try:
+        q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=arm.joint_positions())
+    except UnreachableError as e:
+        raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
+    T_base_flange = np.empty((4 * n_views, 4, 4))
+    for k in range(4 * n_views):
+        centre = NOMINAL_STEREO_EYE + rng.uniform(0.6, 0.85) * axis + rng.uniform(-0.1, 0.1, 3)
+        # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
+        T = look_at(centre, NOMINAL_STEREO_EYE, roll=rng.uniform(-np.pi, np.pi))
+        tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
+        T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
+        T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
+        T_base_flange[k] = T_base_board @ inv_T(T_flange_board)
+    ik = plan_joint_targets(arm.model, T_base_flange, q_hold, check=_reachable(cell), chain_seeds=False)
+    plan = plan_short_moves(ik, q_hold, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=n_views)
+    return StereoViewPlan(T_flange_board, q_hold, plan)
+
+
 def run_stereo_calibration_sim(
     cell: LabCell,
     n_views: int = 12,
     rng: np.random.Generator | None = None,
     *,
     calibrate_intrinsics: bool = False,
+    stereo: StereoCalibration | None = None,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
     progress: bool = False,
 ) -> StereoCalibrationRun:
@@ -273,7 +314,9 @@ def run_stereo_calibration_sim(
 
     The board (the cell's, mounted on the flange face, printed side out) is moved through ``n_views`` poses
     in front of the rig (aimed with the rig's NOMINAL position), tilted up to ~25 deg; both cameras'
-    intrinsics are taken as known unless ``calibrate_intrinsics``. The poses are visited in short moves
+    intrinsics are taken as known (the renderer's) unless ``calibrate_intrinsics``; with ``stereo`` (an earlier
+    calibration, e.g. a calibration folder's) the pair is not recalibrated and ``AX = ZB`` measures the board
+    through it (the run's ``stereo`` is that one). The poses are visited in short moves
     (:func:`calib.capture.plan_short_moves`: every move under ``max_joint_step_rad``, no joint more than a revolution
     from where it started) from a holding pose the arm is first jogged to (the board facing the rig on its nominal
     axis, as an operator jogs the real arm before an eye-to-hand run). The scene and the arm's joints are restored
@@ -283,46 +326,18 @@ def run_stereo_calibration_sim(
     rng = rng or np.random.default_rng(0)
     board = _floor_board(cell).board
     P = board.object_points()
-    c = P.mean(axis=0)
-    R_fb = np.diag([1.0, -1.0, -1.0])  # board z = -flange z: the printed face looks out along the flange z
-    T_flange_board = make_T(R_fb, -R_fb @ c + [0.0, 0.0, 0.01])
     arm = cell.arm
     scene0 = cell.scene
     stereo_cam = cell.stereo
-    axis = NOMINAL_STEREO_AIM - NOMINAL_STEREO_EYE
-    axis /= np.linalg.norm(axis)
-    # The operator's jog (as before a real eye-to-hand run): the board held facing the rig on its nominal axis, so
-    # that the planned moves stay short (from the cell's tool-down start, wrist 2 turns about half a revolution).
-    T_hold = look_at(NOMINAL_STEREO_EYE + 0.725 * axis, NOMINAL_STEREO_EYE) @ make_T(R_fb, -R_fb @ c)
     q_start = arm.joint_positions()
-    try:
-        q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=q_start)
-    except UnreachableError as e:
-        raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
-    arm.move_joints(q_hold)
-    T_base_flange: list[NDArray[np.float64]] = []
-    for _ in range(4 * n_views):
-        # along the rig's nominal optical axis, 0.6-0.85 m in front of it, +-0.1 m off the axis
-        centre = NOMINAL_STEREO_EYE + rng.uniform(0.6, 0.85) * axis + rng.uniform(-0.1, 0.1, 3)
-        # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
-        T = look_at(centre, NOMINAL_STEREO_EYE, roll=rng.uniform(-np.pi, np.pi))
-        tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
-        T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
-        T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
-        T_base_flange.append(T_base_board @ inv_T(T_flange_board))
-    q0 = arm.joint_positions()
-    plan = plan_short_moves(
-        plan_joint_targets(arm.model, np.array(T_base_flange), q0, check=_reachable(cell), chain_seeds=False),
-        q0,
-        arm.limits,
-        max_joint_step_rad=max_joint_step_rad,
-        lead=n_views,
-    )
+    stereo_plan = sim_stereo_targets(cell, n_views, rng, max_joint_step_rad=max_joint_step_rad)
+    T_flange_board, plan = stereo_plan.T_flange_board, stereo_plan.targets
 
     def carry_board() -> None:  # the board moves with the flange
         cell.scene = replace(scene0, boards=(BoardPlacement(board, arm.true_pose("flange") @ T_flange_board),))
 
     try:
+        arm.move_joints(stereo_plan.q_hold)  # the operator's jog
         stats = capture(
             arm,
             {},
@@ -343,11 +358,12 @@ def run_stereo_calibration_sim(
     ipr = [s["corners_right"] for s in samples]
     ops = [P] * len(samples)
     size = stereo_cam.left_intrinsics.size
-    if calibrate_intrinsics:
-        res = calibrate_stereo(ipl, ipr, ops, size)
+    if stereo is not None:
+        st = stereo
+    elif calibrate_intrinsics:
+        st = calibrate_stereo(ipl, ipr, ops, size).stereo
     else:
-        res = calibrate_stereo(ipl, ipr, ops, size, stereo_cam.left_intrinsics, stereo_cam.right_intrinsics)
-    st: StereoCalibration = res.stereo
+        st = calibrate_stereo(ipl, ipr, ops, size, stereo_cam.left_intrinsics, stereo_cam.right_intrinsics).stereo
     T_stereo_board = [stereo_board_pose(st, cl, cr, P)[0] for cl, cr in zip(ipl, ipr, strict=True)]
     axzb = register_stereo_axzb(np.array([s["T_base_flange"] for s in samples]), np.array(T_stereo_board))
     truth = cell.truth

@@ -53,7 +53,14 @@ import numpy as np
 from approach.calibration import CalibrationDir
 from calib.board import board_to_dict, parse_board
 from calib.camera import load_camera_info, load_stereo_camera_info, save_stereo_camera_info
-from calib.capture import capture, limit_joint_moves, measure_registration, plan_joint_targets, plan_view_poses
+from calib.capture import (
+    capture,
+    measure_registration,
+    plan_joint_targets,
+    plan_short_moves,
+    plan_view_poses,
+    within_reach,
+)
 from calib.outputs import write_registration_outputs
 from calib.session import Session, solve_registration_session
 from robots.cli import (
@@ -254,6 +261,25 @@ def _sim(args, out: Path) -> int:
     return 0
 
 
+NOMINAL_T_FLANGE_CAM = make_T(np.eye(3), [0.0, -0.06, 0.035])
+"""The planning's eye-in-hand mounting (4, 4): a camera ~6 cm off the flange axis, 3.5 cm forward (the lab cell's
+nominal one); the views' margin absorbs a few cm of difference."""
+
+
+def plan_registration_views(arm, q0, board_center, n: int, seed: int, max_joint_step_rad: float, *, why=None):
+    """Joint targets (plan index, q (6,) rad or None) for the paper route: ``3 n`` eye-in-hand views of the flat,
+    face-up board centred at ``board_center`` (3,) m (base_link) from 0.3-0.4 m (:func:`calib.capture.plan_view_poses`),
+    IK-ed from ``q0`` (6,) rad in its arm configuration, within the driver's joint limits and workspace, and
+    visited in short moves (:func:`calib.capture.plan_short_moves`: the plan's first ``n`` reachable views first,
+    every move under ``max_joint_step_rad``, no joint more than a revolution from ``q0``). ``arm``: a driver with
+    ``model``, ``limits``, ``workspace`` and ``tool_frame``; ``why(plan index, reason)`` hears the dropped ones."""
+    T_base_board = make_T(np.diag([1.0, -1.0, -1.0]), np.asarray(board_center, dtype=np.float64))
+    T_cam = plan_view_poses(T_base_board, np.zeros(3), 3 * n, np.random.default_rng(seed), distance_m=(0.3, 0.4))
+    ok = within_reach(arm.model, arm.limits, arm.workspace, arm.tool_frame)
+    ik = plan_joint_targets(arm.model, T_cam @ inv_T(NOMINAL_T_FLANGE_CAM), q0, check=ok, chain_seeds=False)
+    return plan_short_moves(ik, q0, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=n, why=why)
+
+
 def _ur(args, out: Path) -> int:
     """The real arm, route paper: plan from where the arm stands, show the plan, confirm, record, solve."""
     if args.route == "axzb":
@@ -280,15 +306,9 @@ def _ur(args, out: Path) -> int:
             print(f"board centre from the {arm.tool_frame}: {np.round(1e3 * center, 1).tolist()} mm in base_link")
         else:
             center = np.asarray(args.board_center, dtype=np.float64)
-        T_base_board = make_T(np.diag([1.0, -1.0, -1.0]), center)
-        T_cam = plan_view_poses(
-            T_base_board, np.zeros(3), 3 * (args.views or 6), np.random.default_rng(args.seed), distance_m=(0.3, 0.4)
-        )
-        targets = plan_joint_targets(arm.model, T_cam @ inv_T(make_T(np.eye(3), [0.0, -0.06, 0.035])), q0)
         notes: dict[int, str] = {}
-        targets = limit_joint_moves(
-            targets, q0, arm.limits, max_joint_step_rad=np.radians(args.max_joint_step_deg), why=notes.__setitem__
-        )
+        cap = np.radians(args.max_joint_step_deg)
+        targets = plan_registration_views(arm, q0, center, args.views or 6, args.seed, cap, why=notes.__setitem__)
         if not review_plan(arm.model, q0, targets, frame=arm.tool_frame, notes=notes, dry_run=args.dry_run,
                            yes=args.yes, question="move the arm through up to {n} poses?",
                            too_few="no planned pose is reachable within the caps; move the arm closer to the board or "
