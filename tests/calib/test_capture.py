@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from calib.board import Checkerboard
-from calib.capture import ViewPlan, ViewPlanOptions, plan_visible_views, predicted_in_image
+from calib.capture import ViewPlan, ViewPlanOptions, limit_joint_moves, plan_visible_views, predicted_in_image
 from robots.camera import CameraIntrinsics
 from robots.frames import T_from_translation_rotvec, inv_T, make_T
 from robots.kinematics import HOME_Q, ArmModel
@@ -85,3 +85,75 @@ def test_a_board_that_never_fits_plans_nothing(arm: ArmModel) -> None:
     huge = 10.0 * OUTLINE  # 3 m x 2 m: no distance in the grid fits it
     p = plan_visible_views(arm, HOME_Q, T_BASE_BOARD, huge, INTR, T_FLANGE_CAM, 6, np.random.default_rng(0))
     assert p.targets == () and len(p.not_in_image) == 6
+
+
+# ------------------------------------------------------------------------------- the cap on every capture plan
+def _script(name: str):
+    """A bench script as a module (its planning functions; nothing runs)."""
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / f"{name}.py"
+    sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(f"_h14_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _moves(q_start: np.ndarray, targets) -> tuple[np.ndarray, float]:
+    """The largest joint change of each move (deg) visiting ``targets`` in order from ``q_start``, and the furthest
+    any joint gets from where it started (deg)."""
+    q = np.array([q_start] + [q for _, q in targets if q is not None])
+    return np.degrees(np.abs(np.diff(q, axis=0)).max(axis=1)), float(np.degrees(np.abs(q - q[0]).max()))
+
+
+def _capture_plans():
+    """Every capture plan the project makes, as (name, q_start, targets, views wanted), on the simulated cell
+    (seed 3, the chain test's; seed 0 passes too: the largest moves 61-89 deg) and on a UR5 at its home joints: the cell's hand-eye, intrinsics and stereo calibrations, the
+    real arm's hand-eye views, eye-to-hand (calibrate_eye_to_hand.py) and the paper route's registration
+    (register_stereo.py --robot ur)."""
+    from calib.sim_cell import sim_handeye_targets, sim_stereo_targets
+
+    make_lab_cell = pytest.importorskip("robots.sim.cell").make_lab_cell
+    e2h, reg = _script("calibrate_eye_to_hand"), _script("register_stereo")
+    cap = np.radians(90.0)
+    plans = []
+    for seed in (3,):
+        cell = make_lab_cell(seed)
+        q0 = cell.arm.joint_positions()
+        plans.append((f"cell {seed} hand-eye", q0, sim_handeye_targets(cell, 20, np.random.default_rng(seed)), 20))
+        t = sim_handeye_targets(cell, 15, np.random.default_rng(seed + 3), distance_m=(0.28, 0.45), max_tilt_deg=45.0)
+        plans.append((f"cell {seed} intrinsics", q0, t, 15))
+        sp = sim_stereo_targets(cell, 12, np.random.default_rng(seed))
+        plans.append((f"cell {seed} stereo", sp.q_hold, sp.targets, 12))
+        centre = cell.board.T_base_board @ np.r_[cell.board.board.object_points().mean(axis=0), 1.0]
+        plans.append((f"cell {seed} registration (UR path)", q0,
+                      reg.plan_registration_views(cell.arm, q0, centre[:3], 6, seed, cap), 6))  # fmt: skip
+        board = cell.board.board
+        T_fb = e2h.nominal_T_flange_board(board, 0.01)
+        T_guess = e2h.look_at(e2h.NOMINAL_EYE, e2h.NOMINAL_AIM)
+        cell.arm.move_joints(e2h.holding_pose(cell.arm.model, T_guess, T_fb, board, 0.65, q0))  # the operator's jog
+        q_hold, todo, _ = e2h.plan_targets(cell.arm, T_guess, T_fb, board, 45, seed, (0.5, 0.8), 90.0)
+        plans.append((f"cell {seed} eye-to-hand", q_hold, todo, 15))
+    arm = ArmModel.ur5()
+    real = plan_visible_views(arm, HOME_Q, T_BASE_BOARD, OUTLINE, INTR, T_FLANGE_CAM, 30, np.random.default_rng(3))
+    plans.append(("UR5 hand-eye views", HOME_Q, limit_joint_moves(real.targets, HOME_Q, arm.limits,
+                                                                  max_joint_step_rad=cap), 10))  # fmt: skip
+    return plans
+
+
+@pytest.mark.slow
+def test_every_move_of_every_capture_plan_stays_under_the_joint_cap() -> None:
+    """The per-move cap of the real arm's planned views (90 deg, ``--max-joint-step-deg``) and no joint more than one
+    revolution from where the plan starts, in every capture plan, the simulator's own included (its stereo
+    calibration once turned wrist 3 by 7.26 rad in one move); and the cap leaves each plan the views it wants."""
+    worst = {}
+    for name, q0, targets, wanted in _capture_plans():
+        steps, turn = _moves(q0, targets)
+        worst[name] = float(steps.max())
+        assert steps.max() <= 90.0 + 1e-9, f"{name}: a move turns a joint {steps.max():.1f} deg"
+        assert turn <= 360.0 + 1e-9, f"{name}: a joint ends {turn:.1f} deg from where it started"
+        assert len(steps) >= wanted, f"{name}: only {len(steps)} of {wanted} views within the cap"
+    print({k: round(v, 1) for k, v in worst.items()})
