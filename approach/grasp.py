@@ -60,11 +60,11 @@ from approach.grasp_types import (
     StateRecord,
     ViewRecord,
 )
-from approach.perception import StereoPerception, WristObservation, WristPerception
+from approach.perception import StereoEstimate, StereoPerception, WristObservation, WristPerception
 from approach.trajectory import JointTrajectory, cartesian_line, plan_joint_segment, stream_trajectory
 from approach.viewpoint import viewpoint_pose
-from detect.geometry import axis_plane
-from robots.camera import Camera, StereoCamera, StereoFrame
+from detect.geometry import CylinderAxis, axis_plane
+from robots.camera import Camera, CameraError, StereoCamera, StereoFrame
 from robots.driver import LimitError, RobotDriver
 from robots.frames import inv_T, transform_points
 from robots.kinematics import ArmModel, UnreachableError
@@ -72,8 +72,10 @@ from robots.kinematics import ArmModel, UnreachableError
 __all__ = [
     "GraspMissedError",
     "GraspOptions",
+    "GraspPreview",
     "GraspResult",
     "GraspSequence",
+    "PreviewMove",
     "RunState",
     "State",
     "StateRecord",
@@ -105,6 +107,43 @@ class _FailedAfterUpdate(Exception):
 
 
 Step = Callable[[RunState, _RunLog], tuple[State, RunState]]
+
+
+@dataclass(frozen=True)
+class PreviewMove:
+    """One move of :meth:`GraspSequence.preview`: what it is (``label``), its joint target ``q`` (6,) rad, the
+    largest joint change from the move's start (rad) and which joint (0-based), the planned duration (s), and
+    ``check``: "" when the whole planned trajectory passed the workspace check, else the refusal."""
+
+    label: str
+    q: NDArray[np.float64]
+    max_step_rad: float
+    joint: int
+    duration_s: float
+    check: str = ""
+
+
+@dataclass(frozen=True)
+class GraspPreview:
+    """What a run can know before the first wrist image (:meth:`GraspSequence.preview`; nothing moves).
+
+    ``stereo_frame`` and ``stereo`` (the stereo estimate, stereo frame) when the pair was grabbed and saw the
+    pipe; ``cylinder`` that estimate in the base frame; ``q_start`` (6,) rad where the arm stands; ``moves`` in order
+    (the first wrist viewpoint, then the pre-grasp, approach and lift planned on the stereo estimate);
+    ``after_first_image``: what only the wrist images decide; ``failure``: why planning stopped ("" when it did
+    not). ``ok``: every planned move passed its checks and nothing failed."""
+
+    q_start: NDArray[np.float64]
+    stereo_frame: StereoFrame | None
+    stereo: StereoEstimate | None
+    cylinder: CylinderAxis | None
+    moves: tuple[PreviewMove, ...]
+    after_first_image: tuple[str, ...]
+    failure: str = ""
+
+    @property
+    def ok(self) -> bool:
+        return not self.failure and all(not m.check for m in self.moves)
 
 
 class GraspSequence:
@@ -370,34 +409,43 @@ class GraspSequence:
             )
         return State.PREGRASP, run
 
-    def _pregrasp(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
-        assert run.cylinder is not None
-        q0 = self._q()
+    def _pregrasp_plan(
+        self, cylinder: CylinderAxis, view_dir: NDArray[np.float64], q0: NDArray[np.float64]
+    ) -> tuple[JointTrajectory, NDArray[np.float64]]:
+        """The joint move from ``q0`` to the pre-grasp pose of ``cylinder`` (base) and the flange pose at the grasp."""
         T_bf0 = self.model.fk(q0, self.flange)
         R_ref = (T_bf0 @ self.opt.T_flange_tcp)[:3, :3]
-        view_dir = run.views[-1].T_base_cam[:3, 2] if run.views else run.s_z
-        T_grasp = grasp_pose(run.cylinder, view_dir, R_ref, self.opt.approach, self.opt.grasp_offset_m)
+        T_grasp = grasp_pose(cylinder, view_dir, R_ref, self.opt.approach, self.opt.grasp_offset_m)
         T_pre = T_grasp.copy()
         T_pre[:3, 3] -= self.opt.pregrasp_m * T_grasp[:3, 2]
         inv_tcp = inv_T(self.opt.T_flange_tcp)
         q_pre = self.model.ik(T_pre @ inv_tcp, frame=self.flange, q_near=q0)
-        traj = plan_joint_segment(q0, q_pre, self.driver.limits, self.opt.trajectory)
+        return plan_joint_segment(q0, q_pre, self.driver.limits, self.opt.trajectory), T_grasp @ inv_tcp
+
+    def _approach_plan(self, q0: NDArray[np.float64], T_base_grasp_flange: NDArray[np.float64]) -> JointTrajectory:
+        """The straight line from ``q0`` (the pre-grasp) to the grasp."""
+        return cartesian_line(self.model, q0, T_base_grasp_flange, self.driver.limits, self.opt.trajectory,
+                              self.opt.cartesian, frame=self.flange)  # fmt: skip
+
+    def _lift_plan(self, q0: NDArray[np.float64]) -> JointTrajectory:
+        """The straight line ``lift_m`` up (base +z) from ``q0``."""
+        T = self.model.fk(q0, self.flange)
+        T[2, 3] += self.opt.lift_m
+        return cartesian_line(self.model, q0, T, self.driver.limits, self.opt.trajectory, self.opt.cartesian,
+                              frame=self.flange)  # fmt: skip
+
+    def _pregrasp(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
+        assert run.cylinder is not None
+        view_dir = run.views[-1].T_base_cam[:3, 2] if run.views else run.s_z
+        assert view_dir is not None
+        traj, T_base_grasp_flange = self._pregrasp_plan(run.cylinder, view_dir, self._q())
         self.driver.gripper.open()
         self._execute(traj, log)
-        return State.APPROACH, replace(run, T_base_grasp_flange=T_grasp @ inv_tcp)
+        return State.APPROACH, replace(run, T_base_grasp_flange=T_base_grasp_flange)
 
     def _approach(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
         assert run.T_base_grasp_flange is not None
-        traj = cartesian_line(
-            self.model,
-            self._q(),
-            run.T_base_grasp_flange,
-            self.driver.limits,
-            self.opt.trajectory,
-            self.opt.cartesian,
-            frame=self.flange,
-        )
-        self._execute(traj, log)
+        self._execute(self._approach_plan(self._q(), run.T_base_grasp_flange), log)
         return State.GRASP, run
 
     def _grasp(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
@@ -411,13 +459,7 @@ class GraspSequence:
         return State.LIFT, run
 
     def _lift(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
-        q0 = self._q()
-        T = self.model.fk(q0, self.flange)
-        T[2, 3] += self.opt.lift_m
-        traj = cartesian_line(
-            self.model, q0, T, self.driver.limits, self.opt.trajectory, self.opt.cartesian, frame=self.flange
-        )
-        self._execute(traj, log)
+        self._execute(self._lift_plan(self._q()), log)
         return State.VERIFY, run
 
     def _verify(self, run: RunState, log: _RunLog) -> tuple[State, RunState]:
@@ -430,13 +472,89 @@ class GraspSequence:
             )
         return State.DONE, run
 
+    # ------------------------------------------------------------------------------------- preview
+    def _preview_move(self, label: str, q0: NDArray[np.float64], traj: JointTrajectory) -> PreviewMove:
+        dq = np.abs(traj.q[-1] - q0)
+        j = int(np.argmax(dq))
+        check = ""
+        try:
+            self._check_workspace(traj)
+        except LimitError as e:
+            check = str(e)
+        return PreviewMove(label, traj.q[-1].copy(), float(dq[j]), j, traj.duration, check)
+
+    def preview(self) -> GraspPreview:
+        """Plan what can be known before the first wrist image, without moving the arm.
+
+        Grabs the stereo pair and runs the stereo perception (DETECT_STEREO, LOCATE), builds the first viewpoint
+        and its IK (VIEWPOINT, IK: the fallbacks too) and plans the joint move there (PLAN), exactly as :meth:`run`
+        would from where the arm stands; then, as if the first wrist view confirmed the stereo estimate, the
+        pre-grasp move (from that viewpoint), the straight approach and the lift. Every trajectory goes through the
+        workspace check the run applies before streaming. The refinement views, the search views and the final
+        grasp come from the wrist images (``after_first_image`` says which). Never raises for an expected failure
+        (``failure`` holds it); the gripper is not touched.
+        """
+        opt = self.opt
+        q0 = self._q()
+        run = RunState(search_left=tuple(opt.search_views))
+        log = _RunLog()
+        later = []
+        if opt.refine_iterations > 0:
+            later.append(f"wrist views 2..{1 + opt.refine_iterations}: turned {opt.refine_turn_deg:g} deg about the "
+                         "axis, then aligned with it, as the first wrist image places the axis")  # fmt: skip
+        later += [
+            f"if the first wrist view does not see the pipe: up to {len(opt.search_views)} search views turned about "
+            "the axis (" + ", ".join(f"{t:+g} deg at {f:g}x" for t, f in opt.search_views) + ")",
+            "the grasp itself: pre-grasp, approach and lift are re-planned from the axis the wrist views refine "
+            f"(shown here on the stereo estimate), and Δθ (a final Δθ above {opt.max_delta_theta_deg:g} deg stops "
+            "the run)",
+        ]
+        moves: list[PreviewMove] = []
+
+        def result(failure: str = "") -> GraspPreview:
+            return GraspPreview(q0, log.stereo_frame, run.stereo, run.cylinder, tuple(moves), tuple(later), failure)
+
+        try:
+            _, run = self._detect_stereo(run, log)
+        except (NotDetectedError, CameraError, ValueError) as e:
+            later.insert(0, "the stereo estimate and everything planned on it: the first viewpoint, its joint "
+                         "targets, the workspace check of the moves")  # fmt: skip
+            return result(f"{State.DETECT_STEREO.value}: {type(e).__name__}: {e}")
+        _, run = self._locate(run, log)
+        _, run = self._viewpoint(run, log)
+        try:
+            _, run = self._ik(run, log)
+        except UnreachableError as e:
+            return result(f"{State.IK.value}: no candidate viewpoint is reachable: {e}")
+        assert run.q_goal is not None
+        traj = plan_joint_segment(q0, run.q_goal, self.driver.limits, opt.trajectory)
+        moves.append(self._preview_move("wrist view 1 (stereo-guided viewpoint)", q0, traj))
+        q_view = traj.q[-1]
+        assert run.cylinder is not None
+        try:
+            traj, T_grasp_flange = self._pregrasp_plan(run.cylinder, self._T_base_cam(q_view)[:3, 2], q_view)
+            moves.append(self._preview_move("pre-grasp (on the stereo estimate)", q_view, traj))
+            q = traj.q[-1]
+            traj = self._approach_plan(q, T_grasp_flange)
+            moves.append(self._preview_move("approach to the grasp (straight line)", q, traj))
+            q = traj.q[-1]
+            traj = self._lift_plan(q)
+            moves.append(self._preview_move(f"lift {1e3 * opt.lift_m:.0f} mm", q, traj))
+        except (UnreachableError, LimitError, ValueError) as e:
+            return result(f"the grasp on the stereo estimate: {type(e).__name__}: {e}")
+        return result()
+
     # ------------------------------------------------------------------------------------- loop
-    def run(self) -> GraspResult:
+    def run(self, preview: GraspPreview | None = None) -> GraspResult:
         """Run the sequence once from the arm's current state; never raises for an expected failure.
 
         Each state's step takes the :class:`RunState` so far and returns the next state and the updated
         record; a failure keeps the last record (and the log of what was seen and sent), stops the arm and
         ends the run in ``FAILED``. Interrupts (``KeyboardInterrupt``) stop the arm and propagate.
+
+        ``preview``: a :meth:`preview` the operator confirmed, with a stereo estimate: the run starts from its stereo
+        frame and estimate (DETECT_STEREO is not repeated), so the first move is the one shown, provided the arm
+        has not moved since (``ValueError`` otherwise).
         """
         steps: dict[State, Step] = {
             State.DETECT_STEREO: self._detect_stereo,
@@ -457,6 +575,13 @@ class GraspSequence:
         log = _RunLog()
         t_run = time.perf_counter()
         state = State.DETECT_STEREO
+        if preview is not None and preview.stereo is not None:
+            if np.max(np.abs(self._q() - preview.q_start)) > 1e-3:
+                raise ValueError("the arm moved since the preview: preview again before running")
+            log.stereo_frame = preview.stereo_frame
+            run = replace(run, stereo=preview.stereo)
+            log.records.append(StateRecord(state.value, 0.0, 0.0, True, "from the confirmed preview"))
+            state = State.LOCATE
         while state is not State.DONE:
             t0 = time.perf_counter()
             try:

@@ -235,3 +235,41 @@ def test_repair_keeps_the_true_silhouette_on_a_rendered_view():
         assert abs(u_fixed - u_true) < 0.2
     # a flat image gives no colour evidence: no repair
     assert repair_contours(np.zeros_like(image), lines, intr.K, c.radius, D, d) is None
+
+
+def test_preview_plans_the_first_moves_without_moving_and_the_run_makes_them(model):
+    """The dry run's preview: the stereo-guided viewpoint's joint target and largest joint change, and the grasp on the
+    stereo estimate, each workspace-checked, with the arm still; the run it starts makes that first move."""
+    arm, seq = _cell(model)
+    q0 = arm.true_joint_positions()
+    n_hist = arm.history.t.shape[0]
+    p = seq.preview()
+    assert p.ok, p.failure
+    np.testing.assert_array_equal(arm.true_joint_positions(), q0)
+    assert arm.history.t.shape[0] == n_hist  # not one cycle commanded
+    assert [m.label.split()[0] for m in p.moves] == ["wrist", "pre-grasp", "approach", "lift"]
+    first = p.moves[0]
+    assert first.max_step_rad == pytest.approx(np.max(np.abs(first.q - q0))) and first.duration_s > 0
+    assert any("wrist views 2..3" in s for s in p.after_first_image)
+    res = seq.run(preview=p)
+    assert res.success, res.message
+    np.testing.assert_allclose(res.trajectories[0].q[-1], first.q, atol=1e-9)  # the move shown is the move made
+    # exact perception: the grasp planned on the stereo estimate is where the run grasps (the refinement changes
+    # nothing; the fingers may be turned half a revolution about the approach, the wrist camera elsewhere)
+    T_run, T_pre = model.fk(res.trajectories[-2].q[-1]), model.fk(p.moves[2].q)
+    assert np.linalg.norm(T_run[:3, 3] - T_pre[:3, 3]) < 1e-3  # 1 mm: IK tolerance
+    assert abs(T_run[:3, 2] @ T_pre[:3, 2]) > np.cos(np.radians(0.1))  # the same approach direction
+    with pytest.raises(ValueError, match="moved since the preview"):
+        seq.run(preview=p)
+
+
+def test_preview_reports_a_workspace_refusal_and_what_needs_the_images(model):
+    ws = WorkspaceLimits(min_tool_z=0.05)  # the cylinder's axis lies at 3 cm: the grasp breaks the minimum height
+    _, seq = _cell(model, options=GraspOptions(workspace=ws))
+    p = seq.preview()
+    assert not p.ok and not p.failure
+    assert p.moves[0].check == "" and any("minimum tool height" in m.check for m in p.moves[1:])
+    _, seq = _cell(model, seen=False)
+    p = seq.preview()
+    assert p.failure.startswith("detect_stereo") and p.moves == ()
+    assert "the first viewpoint, its joint targets" in p.after_first_image[0]
