@@ -676,7 +676,8 @@ def open_cli_stereo(
 @dataclass(frozen=True)
 class PlannedMove:
     """One planned move: its plan index, joint target (6,) rad (None: skipped, ``note`` says why), the pose it reaches
-    ``T_base_frame`` (4, 4), and its largest joint change from the previous target (rad) and which joint that is."""
+    ``T_base_frame`` (4, 4), and its largest joint change from the previous target (rad) and which joint that is;
+    ``label`` names it instead of the index, ``note`` of a planned move is printed after it."""
 
     index: int
     q: NDArray[np.float64] | None
@@ -684,6 +685,7 @@ class PlannedMove:
     max_step_rad: float
     joint: int
     note: str = ""
+    label: str = ""  # printed instead of the plan index (e.g. "wrist view 1"), with ``note`` after the move
 
 
 def preview_moves(
@@ -716,15 +718,17 @@ def format_plan(moves: Sequence[PlannedMove], frame: str = "tcp") -> str:
              "shows x, y, rx, ry negated):"]  # fmt: skip
     n_ok = 0
     for m in moves:
+        name = f"  {m.label}:" if m.label else f"  {m.index:3d}:"
         if m.q is None or m.T_base_frame is None:
-            lines.append(f"  {m.index:3d}: skipped ({m.note})")
+            lines.append(f"{name} skipped ({m.note})")
             continue
         n_ok += 1
         p = pose_from_T_rotvec(m.T_base_frame)
         xyz, rv = 1e3 * p[:3], np.degrees(p[3:])
-        lines.append(f"  {m.index:3d}: {xyz[0]:+8.1f} {xyz[1]:+8.1f} {xyz[2]:+8.1f} mm  {rv[0]:+7.1f} {rv[1]:+7.1f} "
+        where = "\n    " if m.label else " "
+        lines.append(f"{name}{where}{xyz[0]:+8.1f} {xyz[1]:+8.1f} {xyz[2]:+8.1f} mm  {rv[0]:+7.1f} {rv[1]:+7.1f} "
                      f"{rv[2]:+7.1f} deg  largest joint change {math.degrees(m.max_step_rad):6.1f} deg "
-                     f"({JOINT_LABELS[m.joint]})")  # fmt: skip
+                     f"({JOINT_LABELS[m.joint]})" + (f"; {m.note}" if m.note else ""))  # fmt: skip
     steps = [m.max_step_rad for m in moves if m.q is not None]
     worst = f"; largest joint change {math.degrees(max(steps)):.1f} deg" if steps else ""
     lines.append(f"{n_ok} moves planned, {len(moves) - n_ok} skipped{worst}")

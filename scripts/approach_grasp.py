@@ -31,10 +31,15 @@ object-detect input, --gripper-object-pin) at a width near the pipe's diameter. 
 has no physics: its tool-I/O gripper reports an object whenever it is closed, so against it success says only that
 the whole sequence ran; tests/test_chain.py checks the grasp pose against the simulated pipe separately.
 
-On the real arm the settings (model, speed, TCP, workspace) and where the tool is are printed and must be confirmed
-at the terminal before the run (--yes skips the prompt; --dry-run stops there: the approach's moves are planned
-from what the cameras see, so they cannot be listed before the run). Every planned trajectory is checked against
-the workspace before it streams.
+Before the first move the plan is printed: on the real arm the settings (model, speed, TCP, workspace) and where the
+tool is, then what can be known before the first wrist image, from the stereo pair's picture (nothing moves): the
+stereo estimate in base_link, the stereo-guided viewpoint's joint target with the largest joint change of the move
+(deg) and the workspace check of its whole trajectory, and the pre-grasp, approach and lift planned on the stereo
+estimate, each checked the same way; then what only the wrist images decide (the refinement views, the search views,
+the final grasp). On the real arm it must be confirmed at the terminal (--yes skips the prompt); --dry-run stops
+after it (on the simulator too; exit code 0 when every move passes its checks, 1 when not). A plan that fails its
+checks is not run. The run starts from the stereo estimate shown. Every planned trajectory is checked against the
+workspace before it streams.
 
 Prints every state with its duration (ms), Δθ (deg) at each wrist view and, on the simulator, the errors
 against the truth. Exit code 0 when the cylinder was grasped and lifted, 1 when the run failed safely, 2 on
@@ -53,7 +58,7 @@ from pathlib import Path
 import numpy as np
 
 from approach.calibration import CellCalibration, load_calibration, load_calibration_dir
-from approach.grasp import GraspOptions, GraspResult, GraspSequence
+from approach.grasp import GraspOptions, GraspPreview, GraspResult, GraspSequence
 from approach.perception import detector_stereo_perception, detector_wrist_perception
 from approach.recording import record_run
 from approach.trajectory import TrajectoryOptions
@@ -62,6 +67,7 @@ from robots.cli import (
     OperatorError,
     OperatorParser,
     OutputFolder,
+    PlannedMove,
     add_camera_arguments,
     add_gripper_arguments,
     add_plan_arguments,
@@ -69,6 +75,7 @@ from robots.cli import (
     add_stereo_camera_arguments,
     confirm,
     connect_ur,
+    format_plan,
     format_settings,
     open_cli_camera,
     open_cli_stereo,
@@ -132,6 +139,29 @@ def _print_result(res: GraspResult) -> None:
         print(f"wrist view {k + 1}: Δθ = {v.delta_theta_deg:.3f} deg (measured from the contour lines)")
 
 
+def _print_preview(p: GraspPreview, model, T_flange_tcp: np.ndarray) -> None:
+    """The moves known before the first wrist image (TCP in base_link, mm and deg; largest joint change, deg; the
+    workspace check of each whole trajectory), then what only the images decide."""
+    if p.cylinder is not None:
+        c = p.cylinder
+        print(f"stereo estimate (base_link): axis point {np.round(1e3 * c.point, 1).tolist()} mm, direction "
+              f"{np.round(c.direction, 3).tolist()}")  # fmt: skip
+    moves = [
+        PlannedMove(k, m.q, model.fk(m.q, model.flange_frame) @ T_flange_tcp, m.max_step_rad, m.joint,
+                    f"{m.duration_s:.1f} s, " + ("workspace ok" if not m.check else f"REFUSED: {m.check}"),
+                    m.label)  # fmt: skip
+        for k, m in enumerate(p.moves)
+    ]
+    if moves:
+        print(format_plan(moves, "tcp"))
+    if p.failure:
+        print(f"planning stopped: {p.failure}")
+    print("known only after the first image" + (" (the stereo pair's)" if p.stereo is None else " of the wrist camera")
+          + ":")
+    for line in p.after_first_image:
+        print(f"  - {line}")
+
+
 def _print_outcome(res: GraspResult) -> None:
     print(("SUCCESS: " if res.success else "FAILED (arm stopped): ") + res.message)
 
@@ -177,7 +207,13 @@ def _run_sim(args: argparse.Namespace, cal: CellCalibration | None, gopt: GraspO
               f"{rep.registration_mm:.2f} mm / {rep.registration_deg:.3f} deg ({rep.seconds:.1f} s)")  # fmt: skip
     opts = TrialsOptions(perception=args.perception, water=water, radius_m=args.radius_m, grasp=gopt)
     truth_cyl = cell.truth.cylinder
-    res = sim_sequence_factory(cell, cal, opts, np.random.default_rng(args.seed))().run()
+    seq = sim_sequence_factory(cell, cal, opts, np.random.default_rng(args.seed))()
+    if args.dry_run:
+        preview = seq.preview()
+        _print_preview(preview, cell.arm.model, gopt.T_flange_tcp)
+        print("dry run: nothing moved")
+        return 0 if preview.ok else 1
+    res = seq.run()
     if args.out is not None:
         record_run(args.out, 0, res, cal.K_wrist, opts.grasp.radius_m, extra={"robot": "sim", "seed": args.seed})
     _print_result(res)
@@ -223,11 +259,6 @@ def _run_ur(args: argparse.Namespace, cal: CellCalibration | None, gopt: GraspOp
                         need_gripper=True)  # fmt: skip
     try:
         print(format_settings(driver, settings))
-        if args.dry_run:
-            print("dry run: nothing moved (the approach's moves are planned from what the cameras see)")
-            return 0
-        confirm("run the approach and grasp with these settings?", yes=args.yes)
-
         wrist = open_cli_camera(args, cal.wrist, _sim_camera(args, driver))
         if args.camera == "sim" and args.stereo_side_by_side is None and args.stereo_camera is None:
             args.stereo_camera = "sim"  # the simulated cell's pair beside its eye-in-hand camera
@@ -243,7 +274,17 @@ def _run_ur(args: argparse.Namespace, cal: CellCalibration | None, gopt: GraspOp
             gopt,
         )
         try:
-            res = seq.run()
+            # The plan from the stereo pair's picture (nothing moves), shown before the first move.
+            preview = seq.preview()
+            _print_preview(preview, driver.model, gopt.T_flange_tcp)
+            if args.dry_run:
+                print("dry run: nothing moved")
+                return 0 if preview.ok else 1
+            if not preview.ok:
+                print("FAILED (nothing moved): the plan does not pass its checks; see above")
+                return 1
+            confirm("run the approach and grasp: the first move as shown, then the wrist views?", yes=args.yes)
+            res = seq.run(preview=preview)
         finally:
             close_camera(wrist)
             close_camera(pair)
