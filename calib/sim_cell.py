@@ -218,19 +218,22 @@ def run_handeye_sim(
     robot_noise_rad: float = 1.1e-4,
     progress: bool = False,
     refine: RefineOptions | None = None,
+    intrinsics: CameraIntrinsics | None = None,
 ) -> HandEyeRun:
     """Record and solve an eye-in-hand calibration on the simulated cell (``robots.sim.cell.make_lab_cell``).
 
     The arm visits planned views of the floor board; every sample goes to a session in ``out_dir``/session
-    (a temporary directory when None) as it is taken. Intrinsics are the camera's own
-    (``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot into ``out_dir``; the error
-    against the hidden ``cell.truth.T_flange_cam`` is part of the result. The motion checks run first (and raise
-    on a degenerate set); ``refine``: as in :func:`calib.handeye.calibrate_hand_eye`.
+    (a temporary directory when None) as it is taken. Board poses are measured with ``intrinsics`` (an estimate, as
+    a lab has; None: the camera's own, ``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot
+    into ``out_dir``; the error against the hidden ``cell.truth.T_flange_cam`` is part of the result. The motion
+    checks run first (and raise on a degenerate set); ``refine``: as in :func:`calib.handeye.calibrate_hand_eye`.
     """
     rng = rng or np.random.default_rng(0)
     d = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="handeye-"))
     plan_seed = int(rng.integers(0, 2**31))
-    session = new_handeye_session(d / "session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_poses})
+    session = new_handeye_session(
+        d / "session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_poses}, intrinsics
+    )
     stats = record_handeye_sim(cell, session, n_poses, plan_seed, robot_noise_rad=robot_noise_rad, progress=progress)
     res = solve_handeye_session(session, method, refine=refine)
     e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)

@@ -219,12 +219,21 @@ def _sim(args, out: Path) -> int:
 
     cell = make_lab_cell(seed=args.seed, water=args.water)
     rng = np.random.default_rng(args.seed + 7)
+    # The estimates a lab has (--intrinsics, --stereo, --handeye, or the calibration folder's), never the renderer's.
+    if args.intrinsics:
+        intr = load_camera_info(args.intrinsics)
+        print(f"eye-in-hand board poses measured with the intrinsics of {args.intrinsics}")
+    else:
+        intr = None
+        print("no --intrinsics: the eye-in-hand board poses use the simulated camera's true intrinsics (give "
+              "--intrinsics or --calibration-dir for estimated ones)")  # fmt: skip
     if args.stereo:
         stereo = load_stereo_camera_info(args.stereo)
         axzb = None
     else:
-        print("no --stereo given: calibrating the simulated stereo pair with a board carried by the gripper ...")
-        sr = run_stereo_calibration_sim(cell, 12, rng)
+        print("no --stereo given: calibrating the simulated stereo pair (intrinsics too) with a board carried by the "
+              "gripper ...")  # fmt: skip
+        sr = run_stereo_calibration_sim(cell, 12, rng, calibrate_intrinsics=True)
         stereo, axzb = sr.stereo, sr.axzb
         save_stereo_camera_info(out / "stereo", stereo)
         print(
@@ -233,9 +242,8 @@ def _sim(args, out: Path) -> int:
             f"wrote {out / 'stereo'}"
         )
     if args.route == "axzb":
-        if axzb is None:
-            sr = run_stereo_calibration_sim(cell, 12, rng)
-            axzb = sr.axzb
+        if axzb is None:  # the board carried in front of the pair, measured through the given calibration
+            axzb = run_stereo_calibration_sim(cell, 12, rng, stereo=stereo).axzb
         y = save_pose_yaml(
             out / "registration.yaml",
             axzb.T_base_stereo,
@@ -251,10 +259,10 @@ def _sim(args, out: Path) -> int:
         T_flange_cam = load_pose_yaml(args.handeye).T
     else:
         print("no --handeye given: running a 20-pose hand-eye calibration on the simulated cell first ...")
-        he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye")
+        he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye", intrinsics=intr)
         T_flange_cam = he.result.T_flange_cam
         print(f"  hand-eye error vs truth {he.error_mm:.3f} mm, {he.error_deg:.4f} deg; wrote {he.files['yaml']}")
-    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out)
+    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out, intrinsics=intr)
     _report(run.result, cell.truth.T_base_stereo)
     print(f"\nwrote {run.files['yaml']} (session in {out / 'session'})")
     _publish(args, run.files)

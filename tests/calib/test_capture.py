@@ -111,9 +111,9 @@ def _moves(q_start: np.ndarray, targets) -> tuple[np.ndarray, float]:
 
 def _capture_plans():
     """Every capture plan the project makes, as (name, q_start, targets, views wanted), on the simulated cell
-    (seed 3, the chain test's; seed 0 passes too: the largest moves 61-89 deg) and on a UR5 at its home joints: the cell's hand-eye, intrinsics and stereo calibrations, the
-    real arm's hand-eye views, eye-to-hand (calibrate_eye_to_hand.py) and the paper route's registration
-    (register_stereo.py --robot ur)."""
+    (seed 3, the chain test's; seed 0 passes too: the largest moves 61-89 deg) and on a UR5 at its home joints:
+    the cell's hand-eye, intrinsics and stereo calibrations, the real arm's hand-eye views, eye-to-hand
+    (calibrate_eye_to_hand.py) and the paper route's registration (register_stereo.py --robot ur)."""
     from calib.sim_cell import sim_handeye_targets, sim_stereo_targets
 
     make_lab_cell = pytest.importorskip("robots.sim.cell").make_lab_cell

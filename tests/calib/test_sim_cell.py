@@ -141,3 +141,71 @@ def test_calibrate_sim_cell_chain_against_truth(tmp_path):
     assert len(Session.open(r.session_dirs["handeye"], "handeye").samples) >= 10
     with pytest.raises(ValueError, match="board"):
         calibrate_sim_cell(make_lab_cell(seed=2, with_board=False), 0)
+
+
+def _script(name: str):
+    import importlib.util
+    import sys
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[2] / "scripts" / f"{name}.py"
+    sys.path.insert(0, str(path.parent))
+    spec = importlib.util.spec_from_file_location(f"_h14_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def _calibration_folder(d, cell, focal_scale: float):
+    """A calibration folder as the bench scripts write it, holding the cell's true calibrations except the eye-in-hand
+    focal length, scaled by ``focal_scale`` (what calibrate_camera might have estimated)."""
+    from dataclasses import replace
+
+    from approach.calibration import CalibrationDir, save_stereo_extrinsics
+    from calib.camera import StereoCalibration, save_camera_info, save_stereo_camera_info
+    from robots.io import save_pose_yaml
+
+    folder = CalibrationDir(d)
+    true = cell.eye_in_hand.intrinsics
+    K = true.K.copy()
+    K[0, 0] *= focal_scale
+    K[1, 1] *= focal_scale
+    save_camera_info(folder.wrist, replace(true, K=K), "wrist")
+    st = StereoCalibration(cell.stereo.left_intrinsics, cell.stereo.right_intrinsics, cell.truth.T_right_left)
+    save_stereo_camera_info(folder.stereo, st)
+    save_stereo_extrinsics(folder.stereo_extrinsics, st)
+    save_pose_yaml(folder.handeye, cell.truth.T_flange_cam, "tool0", "camera")
+    return folder, K
+
+
+def test_the_simulated_chain_measures_with_the_calibration_folders_intrinsics(tmp_path, capsys):
+    """Given a calibration folder, the simulated paths use ITS eye-in-hand intrinsics, never the renderer's: a focal
+    length 2 % off in DIR/wrist.yaml moves register_stereo's registration, and is what calibrate_handeye measures the
+    board with and what approach_grasp's sequence and its sim camera see."""
+    cell = make_lab_cell(seed=3)
+    reg = _script("register_stereo")
+    runs = {}
+    for name, scale in (("true", 1.0), ("off", 1.02)):
+        folder, K = _calibration_folder(tmp_path / name, cell, scale)
+        assert reg.main(["--calibration-dir", str(folder.root), "--seed", "3", "--views", "2",
+                         "--out", str(tmp_path / f"reg-{name}")]) == 0  # fmt: skip
+        runs[name] = load_pose_yaml(folder.registration).T
+    assert "measured with the intrinsics of" in capsys.readouterr().out
+    e_true = 1e3 * pose_error(runs["true"], cell.truth.T_base_stereo)[0]
+    moved = 1e3 * pose_error(runs["off"], runs["true"])[0]
+    # 2 % of the ~0.35 m board distance is ~7 mm along each view: the registration follows the folder's K
+    assert e_true < 5.0 and moved > 3.0, (e_true, moved)
+
+    # calibrate_handeye's simulated path records the folder's K in its session, which measures the board poses with
+    # it (test_board_poses_are_measured_with_the_sessions_intrinsics)
+    he = _script("calibrate_handeye")
+    path, intr = he._sim_intrinsics(he._parser().parse_args(["--calibration-dir", str(tmp_path / "off")]))
+    np.testing.assert_allclose(intr.K, K)
+
+    ag = _script("approach_grasp")
+    args = ag._parser().parse_args(["--calibration-dir", str(tmp_path / "off")])
+    cal = ag._calibration_from_args(args)
+    np.testing.assert_allclose(cal.K_wrist, K)  # the sequence's K (GraspSequence reads cal.K_wrist only)
+    from robots.sim.driven_camera import DrivenSimCamera
+
+    np.testing.assert_allclose(DrivenSimCamera(cell.arm, cell, intrinsics=cal.wrist).intrinsics.K, K)
