@@ -13,7 +13,7 @@ from __future__ import annotations
 import os
 import tempfile
 import time
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -45,12 +45,21 @@ from calib.capture import (
     plan_joint_targets,
     plan_short_moves,
     plan_view_poses,
+    predicted_in_image,
     within_reach,
 )
-from calib.handeye import HandEyeResult, MotionQuality, RefineOptions, calibrate_hand_eye, motion_quality
+from calib.handeye import (
+    HandEyeResult,
+    MotionQuality,
+    RefineOptions,
+    SpreadLimits,
+    calibrate_hand_eye,
+    motion_quality,
+)
 from calib.outputs import write_handeye_outputs, write_registration_outputs
 from calib.registration import (
     AXZBResult,
+    RegistrationOptions,
     RegistrationResult,
     register_stereo,
     register_stereo_axzb,
@@ -73,6 +82,7 @@ __all__ = [
     "SimCellErrors",
     "StereoCalibrationRun",
     "calibrate_sim_cell",
+    "floor_board_placements",
     "new_handeye_session",
     "record_handeye_sim",
     "run_camera_calibration_sim",
@@ -89,6 +99,25 @@ __all__ = [
 MAX_JOINT_STEP_RAD = ViewPlanOptions().max_joint_step_rad
 """The largest joint change of one planned move on the cell, rad: the real arm's planned views' cap (the bench
 scripts' ``--max-joint-step-deg`` default), so the simulated captures move as the real ones may."""
+
+
+NOMINAL_RIG_CAMERA = CameraIntrinsics(np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480)
+"""What a lab knows of each stereo camera before calibrating it (the datasheet: 640x480 at f ~ 600 px), for planning."""
+
+STEREO_DISTANCE_M = (0.6, 0.85)
+"""How far in front of the rig the carried board goes, m (along its nominal axis)."""
+
+STEREO_OFF_AXIS = (0.14, 0.14)
+"""How far off the rig's axis the carried board's centre goes, as fractions of its distance (image x, image y): about
++-0.1 m. Tuned on: the lab cell, seeds 0-5 (``scripts/bench_registration.py``): spreading the board over the whole
+picture ((0.3, 0.25)) made the floor-board registration worse (mean 8.4 mm from 12 views, 2.7 mm from 24, against
+2.4 mm) and the ``AX = ZB`` one too (1.0 mm against 0.46 mm)."""
+
+STEREO_INTRINSICS_OPTIONS = CalibrationOptions(flags=cv2.CALIB_FIX_K3)
+"""How the pair's intrinsics are calibrated from the carried board: k3 fixed (at 0), as for the wrist camera. Tuned
+on: the lab cell, seeds 0-5 (``scripts/bench_registration.py``, 12 views): the carried board covers the middle of the
+pictures, and a k3 fitted there (-2.3 on seed 0) bends the periphery where the floor board is seen; fixing it took the
+floor-board registration from 3.7 mm mean / 6.4 mm worst to 2.4 / 4.1 mm."""
 
 
 def _floor_board(cell: LabCell) -> BoardPlacement:
@@ -269,19 +298,29 @@ class StereoViewPlan:
 
 
 def sim_stereo_targets(
-    cell: LabCell, n_views: int, rng: np.random.Generator, *, max_joint_step_rad: float = MAX_JOINT_STEP_RAD
+    cell: LabCell,
+    n_views: int,
+    rng: np.random.Generator,
+    *,
+    distance_m: tuple[float, float] = STEREO_DISTANCE_M,
+    off_axis: tuple[float, float] = STEREO_OFF_AXIS,
+    max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> StereoViewPlan:
     """Plan :func:`run_stereo_calibration_sim`'s views: ``4 n_views`` board poses in front of the rig (aimed with its
-    NOMINAL position: 0.6-0.85 m along its axis, +-0.1 m off it, rolled anywhere, tilted ~14 deg RMS), IK-ed from the
-    holding pose, in short moves with the first ``n_views`` reachable ones first. Raises ``ValueError`` when the arm
-    cannot hold the board facing the rig."""
+    NOMINAL pose and a nominal 640x480 camera at f = 600 px): ``distance_m`` along its axis, off it by up to
+    ``off_axis`` (image x, image y) times that distance, rolled anywhere, tilted ~14 deg RMS, kept when the whole
+    board (outer squares) is predicted 20 px inside the picture; IK-ed from the holding pose, in short moves with the
+    first ``n_views`` reachable ones first. Raises ``ValueError`` when the arm cannot hold the board facing the rig."""
     board = _floor_board(cell).board
-    c = board.object_points().mean(axis=0)
+    P = board.object_points()
+    c = P.mean(axis=0)
+    lo, hi = P.min(axis=0) - board.square, P.max(axis=0) + board.square
+    outline = np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     R_fb = np.diag([1.0, -1.0, -1.0])  # board z = -flange z: the printed face looks out along the flange z
     T_flange_board = make_T(R_fb, -R_fb @ c + [0.0, 0.0, 0.01])
     arm = cell.arm
-    axis = NOMINAL_STEREO_AIM - NOMINAL_STEREO_EYE
-    axis /= np.linalg.norm(axis)
+    T_base_rig = look_at(NOMINAL_STEREO_EYE, NOMINAL_STEREO_AIM)
+    axis = T_base_rig[:3, 2]
     # The operator's jog (as before a real eye-to-hand run): the board held facing the rig on its nominal axis, so
     # that the planned moves stay short (from the cell's tool-down start, a wrist turns 130-160 deg).
     T_hold = look_at(NOMINAL_STEREO_EYE + 0.725 * axis, NOMINAL_STEREO_EYE) @ make_T(R_fb, -R_fb @ c)
@@ -289,15 +328,21 @@ def sim_stereo_targets(
         q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=arm.joint_positions())
     except UnreachableError as e:
         raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
-    T_base_flange = np.empty((4 * n_views, 4, 4))
-    for k in range(4 * n_views):
-        centre = NOMINAL_STEREO_EYE + rng.uniform(0.6, 0.85) * axis + rng.uniform(-0.1, 0.1, 3)
+    poses: list[NDArray[np.float64]] = []
+    for _ in range(40 * n_views):
+        if len(poses) == 4 * n_views:
+            break
+        d = rng.uniform(*distance_m)
+        ox, oy = rng.uniform(-1.0, 1.0, 2) * np.asarray(off_axis) * d
+        centre = NOMINAL_STEREO_EYE + d * axis + ox * T_base_rig[:3, 0] + oy * T_base_rig[:3, 1]
         # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
         T = look_at(centre, NOMINAL_STEREO_EYE, roll=rng.uniform(-np.pi, np.pi))
         tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
         T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
         T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
-        T_base_flange[k] = T_base_board @ inv_T(T_flange_board)
+        if predicted_in_image(NOMINAL_RIG_CAMERA, inv_T(T_base_rig) @ T_base_board, outline, 20.0):
+            poses.append(T_base_board @ inv_T(T_flange_board))
+    T_base_flange = np.array(poses).reshape(-1, 4, 4)
     ik = plan_joint_targets(arm.model, T_base_flange, q_hold, check=_reachable(cell), chain_seeds=False)
     plan = plan_short_moves(ik, q_hold, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=n_views)
     return StereoViewPlan(T_flange_board, q_hold, plan)
@@ -309,22 +354,29 @@ def run_stereo_calibration_sim(
     rng: np.random.Generator | None = None,
     *,
     calibrate_intrinsics: bool = False,
+    intrinsics_options: CalibrationOptions | None = None,
     stereo: StereoCalibration | None = None,
+    distance_m: tuple[float, float] = STEREO_DISTANCE_M,
+    off_axis: tuple[float, float] = STEREO_OFF_AXIS,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
+    axzb_spread: SpreadLimits | None = None,
     progress: bool = False,
 ) -> StereoCalibrationRun:
     """Calibrate the cell's stereo pair from views of a board held by the gripper, then solve ``AX = ZB``.
 
     The board (the cell's, mounted on the flange face, printed side out) is moved through ``n_views`` poses
-    in front of the rig (aimed with the rig's NOMINAL position), tilted up to ~25 deg; both cameras'
-    intrinsics are taken as known (the renderer's) unless ``calibrate_intrinsics``; with ``stereo`` (an earlier
+    in front of the rig (:func:`sim_stereo_targets`, ``distance_m``, ``off_axis``), tilted up to ~25 deg; both cameras'
+    intrinsics are taken as known (the renderer's) unless ``calibrate_intrinsics`` (then with ``intrinsics_options``,
+    default :data:`STEREO_INTRINSICS_OPTIONS`); with ``stereo`` (an earlier
     calibration, e.g. a calibration folder's) the pair is not recalibrated and ``AX = ZB`` measures the board
     through it (the run's ``stereo`` is that one). The poses are visited in short moves
     (:func:`calib.capture.plan_short_moves`: every move under ``max_joint_step_rad``, no joint more than a revolution
     from where it started) from a holding pose the arm is first jogged to (the board facing the rig on its nominal
     axis, as an operator jogs the real arm before an eye-to-hand run). The scene and the arm's joints are restored
-    afterwards (the jog back).
-    Raises ``ValueError`` when the pair saw the board in fewer than 4 poses.
+    afterwards (the jog back). ``axzb_spread``: the ``AX = ZB`` refusal limits (default
+    :func:`calib.registration.register_stereo_axzb`'s).
+    Raises ``ValueError`` when the pair saw the board in fewer than 4 poses, or the ``AX = ZB`` samples scatter
+    beyond ``axzb_spread``.
     """
     rng = rng or np.random.default_rng(0)
     board = _floor_board(cell).board
@@ -333,7 +385,9 @@ def run_stereo_calibration_sim(
     scene0 = cell.scene
     stereo_cam = cell.stereo
     q_start = arm.joint_positions()
-    stereo_plan = sim_stereo_targets(cell, n_views, rng, max_joint_step_rad=max_joint_step_rad)
+    stereo_plan = sim_stereo_targets(
+        cell, n_views, rng, distance_m=distance_m, off_axis=off_axis, max_joint_step_rad=max_joint_step_rad
+    )
     T_flange_board, plan = stereo_plan.T_flange_board, stereo_plan.targets
 
     def carry_board() -> None:  # the board moves with the flange
@@ -364,11 +418,12 @@ def run_stereo_calibration_sim(
     if stereo is not None:
         st = stereo
     elif calibrate_intrinsics:
-        st = calibrate_stereo(ipl, ipr, ops, size).stereo
+        st = calibrate_stereo(ipl, ipr, ops, size, options=intrinsics_options or STEREO_INTRINSICS_OPTIONS).stereo
     else:
         st = calibrate_stereo(ipl, ipr, ops, size, stereo_cam.left_intrinsics, stereo_cam.right_intrinsics).stereo
     T_stereo_board = [stereo_board_pose(st, cl, cr, P)[0] for cl, cr in zip(ipl, ipr, strict=True)]
-    axzb = register_stereo_axzb(np.array([s["T_base_flange"] for s in samples]), np.array(T_stereo_board))
+    spread = {} if axzb_spread is None else {"spread": axzb_spread}
+    axzb = register_stereo_axzb(np.array([s["T_base_flange"] for s in samples]), np.array(T_stereo_board), **spread)
     truth = cell.truth
     e_b = abs(st.baseline - float(np.linalg.norm(truth.T_right_left[:3, 3]))) * 1000.0
     e_r = float(np.degrees(pose_error(st.T_right_left, truth.T_right_left)[1]))
@@ -387,6 +442,23 @@ class RegistrationRun:
     error_deg: float
 
 
+def floor_board_placements(cell: LabCell, n: int, *, shift_m: float = 0.1, yaw_deg: float = 25.0) -> list[NDArray]:
+    """``n`` poses ``T_base_board`` (4, 4) of the cell's floor board, face up on the floor: its own first, then moved
+    in turn ``shift_m`` along +-x, +-y of the board and turned +-``yaw_deg`` about its normal (about its centre), as
+    an operator moves the board between registration samples."""
+    bp = _floor_board(cell)
+    c = bp.board.object_points().mean(axis=0)
+    moves = [(0.0, 0.0, 0.0), (1, 1, 1), (-1, -1, -1), (1, -1, -1), (-1, 1, 1), (0, 1, 1), (0, -1, -1), (1, 0, 1)]
+    out = []
+    for k in range(n):
+        dx, dy, dyaw = moves[k % len(moves)]
+        R = Rotation.from_euler("z", dyaw * yaw_deg, degrees=True).as_matrix()
+        # turn about the board centre, then shift in the board's plane
+        T_move = make_T(R, c - R @ c + shift_m * np.array([dx, dy, 0.0]))
+        out.append(bp.T_base_board @ T_move)
+    return out
+
+
 def run_registration_sim(
     cell: LabCell,
     T_flange_cam: ArrayLike,
@@ -396,17 +468,23 @@ def run_registration_sim(
     out_dir: str | os.PathLike | None = None,
     *,
     intrinsics: CameraIntrinsics | None = None,
+    board_placements: Sequence[ArrayLike] = (),
+    options: RegistrationOptions | None = None,
     session_dir: str | os.PathLike | None = None,
     progress: bool = False,
 ) -> RegistrationRun:
     """``T_base_stereo`` by the paper's route: the floor board seen by the eye-in-hand camera (from
     ``n_views`` robot poses) and by the stereo pair (``stereo``: a :class:`calib.camera.StereoCalibration`),
     using the hand-eye result ``T_flange_cam``. ``intrinsics``: the eye-in-hand camera's (estimated) intrinsics
-    for its board poses (None: the camera's own). With ``out_dir``: records a session (``session_dir``, default
-    out_dir/session) and writes ``registration.yaml``. Raises ``ValueError`` when no pose saw the board in all
-    three cameras."""
+    for its board poses (None: the camera's own). ``board_placements``: poses ``T_base_board`` (4, 4) the floor
+    board is moved to in turn (:func:`floor_board_placements`), ``n_views`` split among them, so the pair sees it in
+    several poses (its error on one board pose is common to every sample of that pose); empty: the board stays. The
+    scene is restored afterwards. ``options``: :func:`calib.registration.register_stereo`'s. With ``out_dir``:
+    records a session (``session_dir``, default out_dir/session) and writes ``registration.yaml``. Raises
+    ``ValueError`` when no pose saw the board in all three cameras."""
     rng = rng or np.random.default_rng(0)
-    board = _floor_board(cell).board
+    bp = _floor_board(cell)
+    board = bp.board
     intr = intrinsics if intrinsics is not None else cell.eye_in_hand.intrinsics
     session: Session | None = None
     if out_dir is not None:
@@ -423,18 +501,27 @@ def run_registration_sim(
                 "T_right_left": np.asarray(stereo.T_right_left),
             },
         )
-    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.3, 0.4))
-    stats = capture(
-        cell.arm,
-        {"eye_in_hand": cell.eye_in_hand},
-        measure_registration(board, intr, stereo),
-        targets,
-        session,
-        stereo=cell.stereo,
-        n_wanted=n_views,
-        progress=progress,
-    )
-    samples = stats.samples
+    placements = [np.asarray(T, dtype=np.float64) for T in board_placements] or [bp.T_base_board]
+    scene0 = cell.scene
+    samples: list[dict[str, Any]] = []
+    try:
+        for k, T_base_board in enumerate(placements):
+            cell.scene = replace(scene0, boards=(replace(bp, T_base_board=T_base_board), *scene0.boards[1:]))
+            n_k = (n_views * (k + 1)) // len(placements) - (n_views * k) // len(placements)
+            targets = sim_handeye_targets(cell, n_k, rng, distance_m=(0.3, 0.4))
+            stats = capture(
+                cell.arm,
+                {"eye_in_hand": cell.eye_in_hand},
+                measure_registration(board, intr, stereo),
+                targets,
+                session,
+                stereo=cell.stereo,
+                n_wanted=(len(samples) if session is not None else 0) + n_k,  # capture counts the session's
+                progress=progress,
+            )
+            samples += stats.samples
+    finally:
+        cell.scene = scene0
     if not samples:
         raise ValueError("the board was never seen by both the eye-in-hand camera and the stereo pair")
     res = register_stereo(
@@ -442,6 +529,7 @@ def run_registration_sim(
         T_flange_cam,
         np.array([s["T_cam_board"] for s in samples]),
         np.array([s["T_stereo_board"] for s in samples]),
+        options,
     )
     e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)
     files: dict[str, Path] = {}

@@ -85,6 +85,11 @@ def test_bench_chain_against_the_fake_controller(tmp_path: Path, mode: str, mode
         out = _run("approach_grasp.py", *robot, "--gripper", "tool-io", "--camera", "sim", "--calibration-dir",
                    str(cal), "--out", str(run), "--yes")  # fmt: skip
         assert "SUCCESS" in out
+        # the plan shown before the first move: the stereo-guided viewpoint, its whole trajectory workspace-checked
+        lines = out.splitlines()
+        shown = lines[lines.index("  wrist view 1 (stereo-guided viewpoint):") + 1]
+        assert "workspace ok" in shown and "known only after the first image of the wrist camera:" in out
+        tcp_shown_mm = np.array([float(v) for v in shown.split("mm")[0].split()])
 
     rows = [json.loads(line) for line in (run / "trials.jsonl").read_text().splitlines() if line.strip()]
     assert len(rows) == 1 and rows[0]["success"] and rows[0]["robot"] == "ur" and not rows[0]["faults"]
@@ -93,6 +98,10 @@ def test_bench_chain_against_the_fake_controller(tmp_path: Path, mode: str, mode
     # the fingers closed around the simulated pipe: the TCP at the end of the approach (the trajectory before the
     # lift) lies on the true axis, its closing direction across it
     arm = ArmModel.for_robot(model)
+    # the first move made is the one shown (the TCP printed to 0.1 mm)
+    q_view = np.asarray(rec["trajectories"][0]["q_end"])
+    tcp_view_mm = 1e3 * (arm.fk(q_view, arm.flange_frame) @ GraspOptions().T_flange_tcp)[:3, 3]
+    np.testing.assert_allclose(tcp_view_mm, tcp_shown_mm, atol=0.1)
     q_grasp = np.asarray(rec["trajectories"][-2]["q_end"])
     T_base_tcp = arm.fk(q_grasp, arm.flange_frame) @ GraspOptions().T_flange_tcp
     cyl = truth_cell.truth.cylinder
