@@ -45,6 +45,7 @@ __all__ = [
     "ViewPlan",
     "ViewPlanOptions",
     "Measure",
+    "board_outline",
     "capture",
     "limit_joint_moves",
     "measure_board_pose",
@@ -411,14 +412,32 @@ def measure_corners(board: Board, image: str = "camera") -> Measure:
     return measure
 
 
+def board_outline(board: Board) -> NDArray[np.float64]:
+    """The corners (4, 3) m, board frame, of the board's outer squares: what a picture must hold for the whole board."""
+    P = board.object_points()
+    lo, hi = P.min(axis=0) - board.square, P.max(axis=0) + board.square
+    return np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+
+
+def _whole_board_pose(board: Board, intrinsics: CameraIntrinsics, corners: NDArray, object_points: NDArray):
+    """``T_cam_board`` (4, 4) by PnP, refused (:class:`calib.board.BoardNotFoundError`) when the board's outer squares
+    leave the picture: the checkerboard finder then snaps the edge row of corners towards the picture's edge (a 0.8 deg
+    tilt error at 0.4 m on the lab cell, 20 mm at the stereo pair's 1.3 m), so a cut-off board is no measurement."""
+    T = board_pose(intrinsics, corners, object_points)
+    if not predicted_in_image(intrinsics, T, board_outline(board), 0.0):
+        raise BoardNotFoundError("the board's outer squares leave the picture (cut off): its edge corners are biased")
+    return T
+
+
 def measure_board_pose(board: Board, intrinsics: CameraIntrinsics, image: str = "camera") -> Measure:
     """:func:`measure_corners` plus the board pose ``T_cam_board`` (4, 4) by PnP through ``intrinsics``, in the
     camera whose picture is ``image``: the eye-in-hand camera (the board fixed), or a fixed camera watching the
-    board on the flange (eye-to-hand)."""
+    board on the flange (eye-to-hand). A board whose outer squares leave the picture is not seen."""
 
     def measure(images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Any]:
         d = detect_board(images[image], board)
-        return {"corners": d.corners, "ids": d.ids, "T_cam_board": board_pose(intrinsics, d.corners, d.object_points)}
+        T_cam_board = _whole_board_pose(board, intrinsics, d.corners, d.object_points)
+        return {"corners": d.corners, "ids": d.ids, "T_cam_board": T_cam_board}
 
     return measure
 
@@ -437,8 +456,9 @@ def measure_stereo_corners(board: Board) -> Measure:
 
 def measure_registration(board: Board, intrinsics: CameraIntrinsics, stereo: StereoCalibration) -> Measure:
     """The board in the eye-in-hand camera and the stereo pair at once (images "eye_in_hand", "left", "right"):
-    ``T_cam_board`` (PnP through ``intrinsics``), ``T_stereo_board`` in the left camera (both views, through
-    ``stereo``, on the corners both saw) and its reprojection RMS ``stereo_rms_px``."""
+    ``T_cam_board`` (PnP through ``intrinsics``; not seen when the board's outer squares leave the wrist picture),
+    ``T_stereo_board`` in the left camera (both views, through ``stereo``, on the corners both saw) and its
+    reprojection RMS ``stereo_rms_px``."""
 
     def measure(images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Any]:
         try:
@@ -446,7 +466,7 @@ def measure_registration(board: Board, intrinsics: CameraIntrinsics, stereo: Ste
             dl = detect_board(images["left"], board)
             dr = detect_board(images["right"], board)
             _, il, ir = np.intersect1d(dl.ids, dr.ids, return_indices=True)
-            T_cam_board = board_pose(intrinsics, d.corners, d.object_points)
+            T_cam_board = _whole_board_pose(board, intrinsics, d.corners, d.object_points)
             T_stereo_board, rms = stereo_board_pose(stereo, dl.corners[il], dr.corners[ir], dl.object_points[il])
         except ValueError as e:  # too few common corners for a pose counts as not seen
             raise BoardNotFoundError(str(e)) from None

@@ -37,6 +37,7 @@ from calib.capture import (
     CaptureStats,
     JointTargets,
     ViewPlanOptions,
+    board_outline,
     capture,
     measure_board_pose,
     measure_corners,
@@ -44,7 +45,7 @@ from calib.capture import (
     measure_stereo_corners,
     plan_joint_targets,
     plan_short_moves,
-    plan_view_poses,
+    plan_visible_views,
     predicted_in_image,
     within_reach,
 )
@@ -101,8 +102,9 @@ MAX_JOINT_STEP_RAD = ViewPlanOptions().max_joint_step_rad
 scripts' ``--max-joint-step-deg`` default), so the simulated captures move as the real ones may."""
 
 
-NOMINAL_RIG_CAMERA = CameraIntrinsics(np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480)
-"""What a lab knows of each stereo camera before calibrating it (the datasheet: 640x480 at f ~ 600 px), for planning."""
+NOMINAL_CAMERA = CameraIntrinsics(np.array([[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480)
+"""What a lab knows of each of the cell's cameras before calibrating it (the datasheet: 640x480 at f ~ 600 px), for
+planning."""
 
 STEREO_DISTANCE_M = (0.6, 0.85)
 """How far in front of the rig the carried board goes, m (along its nominal axis)."""
@@ -134,29 +136,39 @@ def sim_handeye_targets(
     n: int,
     rng: np.random.Generator,
     *,
-    distance_m: tuple[float, float] = (0.3, 0.45),
+    distance_m: tuple[float, float] = (0.3, 0.6),
     max_tilt_deg: float = 35.0,
     skip: Collection[int] = (),
     lead: int | None = None,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> JointTargets:
-    """Joint targets for a calibration on the cell: camera views of the floor board from a spread of
-    directions (:func:`calib.capture.plan_view_poses`), through the NOMINAL camera mounting (what a user would
-    know), IK-ed from the arm's current joints; 3x more candidates than needed, since some are out of reach.
+    """Joint targets for a calibration on the cell: camera views of the floor board from ``3 n`` directions (3x more
+    than needed, since some are out of reach), each at the nearest distance in ``distance_m`` whose predicted picture
+    holds the whole board 50 px inside (:func:`calib.capture.plan_visible_views`, the real arm's planner, through the
+    NOMINAL camera mounting and a nominal 640x480 camera at f = 600 px: what a user would know), IK-ed from the arm's
+    current joints in its arm configuration.
 
     Plan indices in ``skip`` (a resumed session's) are left out; the rest are visited in short moves
     (:func:`calib.capture.plan_short_moves`: the first ``lead`` (default ``n``) reachable views of the plan first,
     every move under ``max_joint_step_rad``, no joint more than a revolution from where it started)."""
     bp = _floor_board(cell)
-    P = bp.board.object_points()
-    T_base_cam = plan_view_poses(
-        bp.T_base_board, P.mean(axis=0), 3 * n, rng, distance_m=distance_m, max_tilt_deg=max_tilt_deg
-    )
-    T_base_flange = T_base_cam @ inv_T(NOMINAL_T_FLANGE_CAM)
+    c = bp.board.object_points().mean(axis=0)
     arm = cell.arm
     q0 = arm.joint_positions()
-    targets = plan_joint_targets(arm.model, T_base_flange, q0, check=_reachable(cell), chain_seeds=False)
-    todo = [(k, q) for k, q in targets if k not in skip]
+    plan = plan_visible_views(
+        arm.model,
+        q0,
+        bp.T_base_board @ make_T(np.eye(3), c),  # the board frame at its centre
+        board_outline(bp.board) - [c[0], c[1], 0.0],
+        NOMINAL_CAMERA,
+        NOMINAL_T_FLANGE_CAM,
+        3 * n,
+        rng,
+        ViewPlanOptions(distance_m=distance_m, max_tilt_deg=max_tilt_deg, max_joint_step_rad=np.inf),
+        check=_reachable(cell),
+    )
+    found = dict(plan.targets)
+    todo = [(k, found.get(k)) for k in range(plan.directions) if k not in skip]  # plan order: the spiral's spread
     lead = n if lead is None else lead
     return plan_short_moves(todo, q0, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=lead)
 
@@ -312,10 +324,8 @@ def sim_stereo_targets(
     board (outer squares) is predicted 20 px inside the picture; IK-ed from the holding pose, in short moves with the
     first ``n_views`` reachable ones first. Raises ``ValueError`` when the arm cannot hold the board facing the rig."""
     board = _floor_board(cell).board
-    P = board.object_points()
-    c = P.mean(axis=0)
-    lo, hi = P.min(axis=0) - board.square, P.max(axis=0) + board.square
-    outline = np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    c = board.object_points().mean(axis=0)
+    outline = board_outline(board)
     R_fb = np.diag([1.0, -1.0, -1.0])  # board z = -flange z: the printed face looks out along the flange z
     T_flange_board = make_T(R_fb, -R_fb @ c + [0.0, 0.0, 0.01])
     arm = cell.arm
@@ -340,7 +350,7 @@ def sim_stereo_targets(
         tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
         T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
         T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
-        if predicted_in_image(NOMINAL_RIG_CAMERA, inv_T(T_base_rig) @ T_base_board, outline, 20.0):
+        if predicted_in_image(NOMINAL_CAMERA, inv_T(T_base_rig) @ T_base_board, outline, 20.0):
             poses.append(T_base_board @ inv_T(T_flange_board))
     T_base_flange = np.array(poses).reshape(-1, 4, 4)
     ik = plan_joint_targets(arm.model, T_base_flange, q_hold, check=_reachable(cell), chain_seeds=False)
@@ -508,7 +518,7 @@ def run_registration_sim(
         for k, T_base_board in enumerate(placements):
             cell.scene = replace(scene0, boards=(replace(bp, T_base_board=T_base_board), *scene0.boards[1:]))
             n_k = (n_views * (k + 1)) // len(placements) - (n_views * k) // len(placements)
-            targets = sim_handeye_targets(cell, n_k, rng, distance_m=(0.3, 0.4))
+            targets = sim_handeye_targets(cell, n_k, rng)
             stats = capture(
                 cell.arm,
                 {"eye_in_hand": cell.eye_in_hand},
@@ -558,7 +568,7 @@ def run_camera_calibration_sim(
     rng = rng or np.random.default_rng(0)
     board = _floor_board(cell).board
     P = board.object_points()
-    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.45), max_tilt_deg=45.0)
+    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.6), max_tilt_deg=45.0)
     stats = capture(
         cell.arm, {"camera": cell.eye_in_hand}, measure_corners(board), targets, n_wanted=n_views, progress=progress
     )

@@ -124,7 +124,7 @@ def _capture_plans():
         cell = make_lab_cell(seed)
         q0 = cell.arm.joint_positions()
         plans.append((f"cell {seed} hand-eye", q0, sim_handeye_targets(cell, 20, np.random.default_rng(seed)), 20))
-        t = sim_handeye_targets(cell, 15, np.random.default_rng(seed + 3), distance_m=(0.28, 0.45), max_tilt_deg=45.0)
+        t = sim_handeye_targets(cell, 15, np.random.default_rng(seed + 3), distance_m=(0.28, 0.6), max_tilt_deg=45.0)
         plans.append((f"cell {seed} intrinsics", q0, t, 15))
         sp = sim_stereo_targets(cell, 12, np.random.default_rng(seed))
         plans.append((f"cell {seed} stereo", sp.q_hold, sp.targets, 12))
