@@ -310,12 +310,14 @@ def add_gripper_arguments(p: argparse.ArgumentParser) -> None:
                    help="tool digital input that is set while an object is held (default 0)")
 
 
-def add_plan_arguments(p: argparse.ArgumentParser, *, max_joint_step_deg: float = 90.0) -> None:
-    """``--dry-run``, ``--yes``, ``--max-joint-step-deg``."""
+def add_plan_arguments(
+    p: argparse.ArgumentParser, *, max_joint_step_deg: float = 90.0, dry_run_help: str | None = None
+) -> None:
+    """``--dry-run`` (``dry_run_help``: the script's own help for it), ``--yes``, ``--max-joint-step-deg``."""
     g = p.add_argument_group("plan and confirmation (with --robot ur)")
     g.add_argument("--dry-run", action="store_true",
-                   help="connect, plan, print the planned poses (mm, deg) and the largest joint change of each move "
-                   "(deg), and exit without moving (cameras are not opened)")  # fmt: skip
+                   help=dry_run_help or "connect, plan, print the planned poses (mm, deg) and the largest joint change "
+                   "of each move (deg), and exit without moving (cameras are not opened)")  # fmt: skip
     g.add_argument("--yes", action="store_true",
                    help="move without asking (the plan is still printed); without it the plan must be confirmed at "
                    "the terminal, and a non-interactive run refuses")  # fmt: skip

@@ -114,7 +114,10 @@ def _parser() -> argparse.ArgumentParser:
     add_stereo_camera_arguments(p, left="1", right="2")
     add_robot_arguments(p, speed_scale=0.5, accel_scale=0.25, settle_s=None, speed_aliases=("--velocity-scaling",))
     add_gripper_arguments(p)
-    add_plan_arguments(p)
+    add_plan_arguments(p, dry_run_help="print what can be planned before the first wrist image (from one picture "
+                       "of the stereo pair: the viewpoint's joint target and largest joint change, the grasp on the "
+                       "stereo estimate, each workspace-checked) and what only the wrist images decide, then exit "
+                       "without moving (the cameras are opened; on the simulator too)")  # fmt: skip
     return p
 
 
