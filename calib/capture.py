@@ -4,7 +4,8 @@
 directions into a short-move tour of joint targets whose predicted view holds the whole board (the real arm),
 :func:`plan_board_poses` board poses in
 front of a fixed camera (eye-to-hand: the board on the flange), :func:`plan_joint_targets` turns flange targets into
-joint targets and :func:`limit_joint_moves` caps how far each move and the whole plan turn a joint. :func:`capture`
+joint targets, :func:`tour_joint_targets` orders them in short moves and :func:`limit_joint_moves` caps how far each
+move and the whole plan turn a joint (:func:`plan_short_moves`: both). :func:`capture`
 visits them: move -> settle -> grab -> find the board -> record, appending each
 sample to a :class:`calib.session.Session` as it is taken (so a crash loses nothing). What "find the board"
 records is a *measure* (images by name -> sample fields, raising :class:`calib.board.BoardNotFoundError` when
@@ -34,7 +35,7 @@ from calib.camera import StereoCalibration
 from calib.registration import stereo_board_pose
 from calib.session import Session
 from robots.camera import Camera, CameraIntrinsics, StereoCamera, project_points
-from robots.driver import JointLimits, LimitError, RobotDriver
+from robots.driver import JointLimits, LimitError, RobotDriver, WorkspaceLimits
 from robots.frames import inv_T, look_at
 from robots.kinematics import ArmModel, UnreachableError
 
@@ -44,6 +45,7 @@ __all__ = [
     "ViewPlan",
     "ViewPlanOptions",
     "Measure",
+    "board_outline",
     "capture",
     "limit_joint_moves",
     "measure_board_pose",
@@ -52,9 +54,12 @@ __all__ = [
     "measure_stereo_corners",
     "plan_board_poses",
     "plan_joint_targets",
+    "plan_short_moves",
     "plan_view_poses",
     "plan_visible_views",
     "predicted_in_image",
+    "tour_joint_targets",
+    "within_reach",
 ]
 
 JointTargets = Sequence[tuple[int, NDArray[np.float64] | None]]
@@ -133,13 +138,17 @@ def plan_joint_targets(
     q_start: ArrayLike,
     *,
     check: Callable[[NDArray[np.float64]], bool] | None = None,
+    chain_seeds: bool = True,
 ) -> list[tuple[int, NDArray[np.float64] | None]]:
-    """IK for each flange target (n, 4, 4), each seeded with the previous solution (short joint moves).
+    """IK for each flange target (n, 4, 4): each seeded with the previous solution (``chain_seeds``: short moves in
+    plan order), or every one with ``q_start`` (6,) rad (``chain_seeds=False``: all in ``q_start``'s arm
+    configuration, for :func:`tour_joint_targets` to order).
 
     Returns (plan index, q (6,) rad or None when unreachable or refused by ``check``) for every target.
     """
     out: list[tuple[int, NDArray[np.float64] | None]] = []
-    q_prev = np.asarray(q_start, dtype=np.float64)
+    q0 = np.asarray(q_start, dtype=np.float64)
+    q_prev = q0
     for k, T in enumerate(T_base_flange_targets):
         try:
             q = model.ik(T, "flange", q_near=q_prev)
@@ -150,7 +159,64 @@ def plan_joint_targets(
             out.append((k, None))
             continue
         out.append((k, q))
-        q_prev = q
+        q_prev = q if chain_seeds else q0
+    return out
+
+
+def within_reach(
+    model: ArmModel, limits: JointLimits, workspace: WorkspaceLimits, tool_frame: str | None = None
+) -> Callable[[NDArray[np.float64]], bool]:
+    """``q -> bool`` for :func:`plan_joint_targets`' ``check``: ``q`` (6,) rad within the joint position ``limits``
+    and ``tool_frame`` (default the flange) inside the ``workspace`` box (:meth:`robots.driver.WorkspaceLimits.check`,
+    the driver's own test, so a kept target is one the driver accepts)."""
+    frame = tool_frame or model.flange_frame
+
+    def ok(q: NDArray[np.float64]) -> bool:
+        try:
+            limits.check_position(q, "q")
+            workspace.check(model.fk(q, frame)[:3, 3], "tool")
+        except ValueError:
+            return False
+        return True
+
+    return ok
+
+
+def tour_joint_targets(
+    targets: JointTargets,
+    q_start: ArrayLike,
+    *,
+    max_joint_step_rad: float,
+    lead: int | None = None,
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """The order of visit with short moves: a nearest-neighbour tour from ``q_start`` (6,) rad, each step to the
+    remaining target whose largest single joint change is smallest.
+
+    The plan decides WHICH views come first, the tour only their order: while any of the first ``lead`` reachable
+    targets in plan order (all when None) is left within ``max_joint_step_rad``, the tour goes to the nearest of
+    those; then on through the others. So a capture that stops after ``lead`` samples gets the views the plan
+    would have given, in a short-move order. The tour ends when every remaining target is more than
+    ``max_joint_step_rad`` away; those follow as None, and so do the unreachable (None) ones, with their plan
+    indices. Joint values are compared as given (IK seeded near ``q_start`` returns the nearest equivalents; see
+    :func:`limit_joint_moves` for the whole-turn unwinding and the final check).
+    """
+    q_prev = np.asarray(q_start, dtype=np.float64)
+    reach = [(k, np.asarray(q, dtype=np.float64)) for k, q in targets if q is not None]
+    n_lead = len(reach) if lead is None else max(0, int(lead))
+    left = dict(reach)
+    first = {k for k, _ in reach[:n_lead]}
+    out: list[tuple[int, NDArray[np.float64] | None]] = []
+    while left:
+        step = {k: float(np.max(np.abs(q - q_prev))) for k, q in left.items()}
+        near = [k for k in left if step[k] <= max_joint_step_rad]
+        if not near:
+            break
+        pool = [k for k in near if k in first] or near
+        k = min(pool, key=step.__getitem__)
+        q_prev = left.pop(k)
+        out.append((k, q_prev))
+    out += [(k, None) for k in left]
+    out += [(k, None) for k, q in targets if q is None]
     return out
 
 
@@ -204,6 +270,30 @@ def limit_joint_moves(
         out.append((k, q_new))
         q_prev = q_new
     return out
+
+
+def plan_short_moves(
+    targets: JointTargets,
+    q_start: ArrayLike,
+    limits: JointLimits,
+    *,
+    max_joint_step_rad: float,
+    max_turn_rad: float = 2 * np.pi,
+    lead: int | None = None,
+    why: Callable[[int, str], None] | None = None,
+) -> list[tuple[int, NDArray[np.float64] | None]]:
+    """Joint targets (plan index, q (6,) rad or None) in a short-move order that every move keeps under the caps:
+    :func:`tour_joint_targets` (the first ``lead`` reachable views first) then :func:`limit_joint_moves` (whole-turn
+    unwinding, ``max_joint_step_rad`` per move, ``max_turn_rad`` from ``q_start`` (6,) rad over the plan).
+    ``why(plan index, reason)`` is told why each reachable target was dropped."""
+    toured = tour_joint_targets(targets, q_start, max_joint_step_rad=max_joint_step_rad, lead=lead)
+    if why is not None:
+        reachable = {k for k, q in targets if q is not None}
+        for k, q in toured:
+            if q is None and k in reachable:
+                why(k, f"no move to it from the other views stays under {np.degrees(max_joint_step_rad):.1f} deg")
+    return limit_joint_moves(toured, q_start, limits, max_joint_step_rad=max_joint_step_rad,
+                             max_turn_rad=max_turn_rad, why=why)  # fmt: skip
 
 
 def predicted_in_image(
@@ -305,16 +395,10 @@ def plan_visible_views(
                 break
         if k not in found:
             (unreachable if fits else not_in_image).append(k)
-    tour: list[tuple[int, NDArray[np.float64]]] = []
-    q_prev = q0
-    left = dict(found)
-    while left:
-        k = min(left, key=lambda i: float(np.max(np.abs(left[i] - q_prev))))
-        if np.max(np.abs(left[k] - q_prev)) > opt.max_joint_step_rad:
-            break
-        q_prev = left.pop(k)
-        tour.append((k, q_prev))
-    return ViewPlan(tuple(tour), n, tuple(not_in_image), tuple(unreachable), tuple(sorted(left)))
+    toured = tour_joint_targets(list(found.items()), q0, max_joint_step_rad=opt.max_joint_step_rad)
+    tour = tuple((k, q) for k, q in toured if q is not None)
+    over_cap = tuple(sorted(k for k, q in toured if q is None))
+    return ViewPlan(tour, n, tuple(not_in_image), tuple(unreachable), over_cap)
 
 
 # ------------------------------------------------------------------------------------------ measures
@@ -328,14 +412,32 @@ def measure_corners(board: Board, image: str = "camera") -> Measure:
     return measure
 
 
+def board_outline(board: Board) -> NDArray[np.float64]:
+    """The corners (4, 3) m, board frame, of the board's outer squares: what a picture must hold for the whole board."""
+    P = board.object_points()
+    lo, hi = P.min(axis=0) - board.square, P.max(axis=0) + board.square
+    return np.array([[x, y, 0.0] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+
+
+def _whole_board_pose(board: Board, intrinsics: CameraIntrinsics, corners: NDArray, object_points: NDArray):
+    """``T_cam_board`` (4, 4) by PnP, refused (:class:`calib.board.BoardNotFoundError`) when the board's outer squares
+    leave the picture: the checkerboard finder then snaps the edge row of corners towards the picture's edge (a 0.8 deg
+    tilt error at 0.4 m on the lab cell, 20 mm at the stereo pair's 1.3 m), so a cut-off board is no measurement."""
+    T = board_pose(intrinsics, corners, object_points)
+    if not predicted_in_image(intrinsics, T, board_outline(board), 0.0):
+        raise BoardNotFoundError("the board's outer squares leave the picture (cut off): its edge corners are biased")
+    return T
+
+
 def measure_board_pose(board: Board, intrinsics: CameraIntrinsics, image: str = "camera") -> Measure:
     """:func:`measure_corners` plus the board pose ``T_cam_board`` (4, 4) by PnP through ``intrinsics``, in the
     camera whose picture is ``image``: the eye-in-hand camera (the board fixed), or a fixed camera watching the
-    board on the flange (eye-to-hand)."""
+    board on the flange (eye-to-hand). A board whose outer squares leave the picture is not seen."""
 
     def measure(images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Any]:
         d = detect_board(images[image], board)
-        return {"corners": d.corners, "ids": d.ids, "T_cam_board": board_pose(intrinsics, d.corners, d.object_points)}
+        T_cam_board = _whole_board_pose(board, intrinsics, d.corners, d.object_points)
+        return {"corners": d.corners, "ids": d.ids, "T_cam_board": T_cam_board}
 
     return measure
 
@@ -354,8 +456,9 @@ def measure_stereo_corners(board: Board) -> Measure:
 
 def measure_registration(board: Board, intrinsics: CameraIntrinsics, stereo: StereoCalibration) -> Measure:
     """The board in the eye-in-hand camera and the stereo pair at once (images "eye_in_hand", "left", "right"):
-    ``T_cam_board`` (PnP through ``intrinsics``), ``T_stereo_board`` in the left camera (both views, through
-    ``stereo``, on the corners both saw) and its reprojection RMS ``stereo_rms_px``."""
+    ``T_cam_board`` (PnP through ``intrinsics``; not seen when the board's outer squares leave the wrist picture),
+    ``T_stereo_board`` in the left camera (both views, through ``stereo``, on the corners both saw) and its
+    reprojection RMS ``stereo_rms_px``."""
 
     def measure(images: Mapping[str, NDArray[np.uint8]]) -> dict[str, Any]:
         try:
@@ -363,7 +466,7 @@ def measure_registration(board: Board, intrinsics: CameraIntrinsics, stereo: Ste
             dl = detect_board(images["left"], board)
             dr = detect_board(images["right"], board)
             _, il, ir = np.intersect1d(dl.ids, dr.ids, return_indices=True)
-            T_cam_board = board_pose(intrinsics, d.corners, d.object_points)
+            T_cam_board = _whole_board_pose(board, intrinsics, d.corners, d.object_points)
             T_stereo_board, rms = stereo_board_pose(stereo, dl.corners[il], dr.corners[ir], dl.object_points[il])
         except ValueError as e:  # too few common corners for a pose counts as not seen
             raise BoardNotFoundError(str(e)) from None

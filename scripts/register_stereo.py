@@ -53,7 +53,14 @@ import numpy as np
 from approach.calibration import CalibrationDir
 from calib.board import board_to_dict, parse_board
 from calib.camera import load_camera_info, load_stereo_camera_info, save_stereo_camera_info
-from calib.capture import capture, limit_joint_moves, measure_registration, plan_joint_targets, plan_view_poses
+from calib.capture import (
+    capture,
+    measure_registration,
+    plan_joint_targets,
+    plan_short_moves,
+    plan_view_poses,
+    within_reach,
+)
 from calib.outputs import write_registration_outputs
 from calib.session import Session, solve_registration_session
 from robots.cli import (
@@ -212,12 +219,21 @@ def _sim(args, out: Path) -> int:
 
     cell = make_lab_cell(seed=args.seed, water=args.water)
     rng = np.random.default_rng(args.seed + 7)
+    # The estimates a lab has (--intrinsics, --stereo, --handeye, or the calibration folder's), never the renderer's.
+    if args.intrinsics:
+        intr = load_camera_info(args.intrinsics)
+        print(f"eye-in-hand board poses measured with the intrinsics of {args.intrinsics}")
+    else:
+        intr = None
+        print("no --intrinsics: the eye-in-hand board poses use the simulated camera's true intrinsics (give "
+              "--intrinsics or --calibration-dir for estimated ones)")  # fmt: skip
     if args.stereo:
         stereo = load_stereo_camera_info(args.stereo)
         axzb = None
     else:
-        print("no --stereo given: calibrating the simulated stereo pair with a board carried by the gripper ...")
-        sr = run_stereo_calibration_sim(cell, 12, rng)
+        print("no --stereo given: calibrating the simulated stereo pair (intrinsics too) with a board carried by the "
+              "gripper ...")  # fmt: skip
+        sr = run_stereo_calibration_sim(cell, 12, rng, calibrate_intrinsics=True)
         stereo, axzb = sr.stereo, sr.axzb
         save_stereo_camera_info(out / "stereo", stereo)
         print(
@@ -226,9 +242,8 @@ def _sim(args, out: Path) -> int:
             f"wrote {out / 'stereo'}"
         )
     if args.route == "axzb":
-        if axzb is None:
-            sr = run_stereo_calibration_sim(cell, 12, rng)
-            axzb = sr.axzb
+        if axzb is None:  # the board carried in front of the pair, measured through the given calibration
+            axzb = run_stereo_calibration_sim(cell, 12, rng, stereo=stereo).axzb
         y = save_pose_yaml(
             out / "registration.yaml",
             axzb.T_base_stereo,
@@ -244,14 +259,33 @@ def _sim(args, out: Path) -> int:
         T_flange_cam = load_pose_yaml(args.handeye).T
     else:
         print("no --handeye given: running a 20-pose hand-eye calibration on the simulated cell first ...")
-        he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye")
+        he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye", intrinsics=intr)
         T_flange_cam = he.result.T_flange_cam
         print(f"  hand-eye error vs truth {he.error_mm:.3f} mm, {he.error_deg:.4f} deg; wrote {he.files['yaml']}")
-    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out)
+    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out, intrinsics=intr)
     _report(run.result, cell.truth.T_base_stereo)
     print(f"\nwrote {run.files['yaml']} (session in {out / 'session'})")
     _publish(args, run.files)
     return 0
+
+
+NOMINAL_T_FLANGE_CAM = make_T(np.eye(3), [0.0, -0.06, 0.035])
+"""The planning's eye-in-hand mounting (4, 4): a camera ~6 cm off the flange axis, 3.5 cm forward (the lab cell's
+nominal one); the views' margin absorbs a few cm of difference."""
+
+
+def plan_registration_views(arm, q0, board_center, n: int, seed: int, max_joint_step_rad: float, *, why=None):
+    """Joint targets (plan index, q (6,) rad or None) for the paper route: ``3 n`` eye-in-hand views of the flat,
+    face-up board centred at ``board_center`` (3,) m (base_link) from 0.3-0.4 m (:func:`calib.capture.plan_view_poses`),
+    IK-ed from ``q0`` (6,) rad in its arm configuration, within the driver's joint limits and workspace, and
+    visited in short moves (:func:`calib.capture.plan_short_moves`: the plan's first ``n`` reachable views first,
+    every move under ``max_joint_step_rad``, no joint more than a revolution from ``q0``). ``arm``: a driver with
+    ``model``, ``limits``, ``workspace`` and ``tool_frame``; ``why(plan index, reason)`` hears the dropped ones."""
+    T_base_board = make_T(np.diag([1.0, -1.0, -1.0]), np.asarray(board_center, dtype=np.float64))
+    T_cam = plan_view_poses(T_base_board, np.zeros(3), 3 * n, np.random.default_rng(seed), distance_m=(0.3, 0.4))
+    ok = within_reach(arm.model, arm.limits, arm.workspace, arm.tool_frame)
+    ik = plan_joint_targets(arm.model, T_cam @ inv_T(NOMINAL_T_FLANGE_CAM), q0, check=ok, chain_seeds=False)
+    return plan_short_moves(ik, q0, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=n, why=why)
 
 
 def _ur(args, out: Path) -> int:
@@ -280,15 +314,9 @@ def _ur(args, out: Path) -> int:
             print(f"board centre from the {arm.tool_frame}: {np.round(1e3 * center, 1).tolist()} mm in base_link")
         else:
             center = np.asarray(args.board_center, dtype=np.float64)
-        T_base_board = make_T(np.diag([1.0, -1.0, -1.0]), center)
-        T_cam = plan_view_poses(
-            T_base_board, np.zeros(3), 3 * (args.views or 6), np.random.default_rng(args.seed), distance_m=(0.3, 0.4)
-        )
-        targets = plan_joint_targets(arm.model, T_cam @ inv_T(make_T(np.eye(3), [0.0, -0.06, 0.035])), q0)
         notes: dict[int, str] = {}
-        targets = limit_joint_moves(
-            targets, q0, arm.limits, max_joint_step_rad=np.radians(args.max_joint_step_deg), why=notes.__setitem__
-        )
+        cap = np.radians(args.max_joint_step_deg)
+        targets = plan_registration_views(arm, q0, center, args.views or 6, args.seed, cap, why=notes.__setitem__)
         if not review_plan(arm.model, q0, targets, frame=arm.tool_frame, notes=notes, dry_run=args.dry_run,
                            yes=args.yes, question="move the arm through up to {n} poses?",
                            too_few="no planned pose is reachable within the caps; move the arm closer to the board or "
