@@ -22,6 +22,8 @@ distance) before the closed forms and the refinement. Reports are in mm and degr
 Modules (private, re-exported here): ``_closed_form`` (our Tsai-Lenz and the unit-normalised closed forms),
 ``_opencv`` (OpenCV's Park, Horaud, Andreff, Daniilidis), ``_motion`` (motion pairs, the motion-quality report
 and its checks), ``_refine`` (robust refinement over board poses, bundle adjustment over corners),
+``_noise`` (the session's robot, board-pose and pixel noise by robust variance-component estimation, and the
+covariance of the hand-eye transform), ``_loo`` (held-out scoring of the methods, the "auto" choice),
 ``_result`` (result types and per-sample residuals), ``_spread`` (when a result is too scattered to use:
 :class:`SpreadLimits`, :class:`UnusableCalibrationError`, shared with :mod:`calib.registration`),
 ``_calibrate`` (the entry points).
@@ -39,7 +41,9 @@ Oleari et al., MARIS (the paper this project follows), Table IV: repeatability o
 
 from calib.handeye._calibrate import METHODS, calibrate_eye_to_hand, calibrate_hand_eye, compare_methods
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
+from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
+from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
 from calib.handeye._spread import SpreadLimits, UnusableCalibrationError, check_spread
@@ -47,10 +51,16 @@ from calib.handeye._spread import SpreadLimits, UnusableCalibrationError, check_
 __all__ = [
     "CLOSED_FORM_METHODS",
     "METHODS",
+    "Covariance",
     "EyeToHandResult",
     "HandEyeResult",
+    "LooOptions",
+    "LooReport",
+    "LooScore",
     "MotionCheckOptions",
     "MotionQuality",
+    "NoiseEstimate",
+    "NoiseOptions",
     "RefineOptions",
     "SpreadLimits",
     "UnusableCalibrationError",

@@ -7,23 +7,31 @@ Convention: ``A`` = the robot poses (``T_base_flange`` (N, 4, 4), inverted for e
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
+from calib.handeye._loo import LooOptions, leave_one_out
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
-from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms
+from calib.handeye._noise import NoiseFit, covariance_of_X, estimate_noise, exp_T, linearise, pixel_sigma, pnp_cofactors
+from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms, undistort_to_pixels
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
 from calib.handeye._spread import SpreadLimits, check_spread
 from robots.camera import CameraIntrinsics
 from robots.frames import average_T, inv_T
 
-METHODS = (*CLOSED_FORM_METHODS, "refined")
+METHODS = (*CLOSED_FORM_METHODS, "refined", "auto")
+"""Every method name of :func:`calibrate_hand_eye`: the closed forms, "refined" and "auto" (the held-out winner);
+"refined+corners" (the bundle adjustment, what "refined" does when corners are given) is accepted too."""
+
+_REFINED = ("refined", "refined+corners")
 
 _DEFAULT_MOTION = MotionCheckOptions()  # frozen: a safe default argument
 _DEFAULT_REFINE = RefineOptions()
 _DEFAULT_SPREAD = SpreadLimits()
+_DEFAULT_LOO = LooOptions()
 
 _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
 
@@ -65,6 +73,98 @@ def _quality(
     return quality
 
 
+class _Session:
+    """One data set ``A_i X B_i = Y`` with what the solvers need beside it (corners, intrinsics, the data scale,
+    the PnP cofactors and the pixel noise); ``robot_inverted``: ``A`` is ``inv(T_base_flange)`` (eye-to-hand)."""
+
+    def __init__(
+        self,
+        A: NDArray[np.float64],
+        B: NDArray[np.float64],
+        corner_data: _CornerData | None,
+        intrinsics: CameraIntrinsics | None,
+        robot_inverted: bool,
+    ) -> None:
+        self.A, self.B, self.corner_data, self.intrinsics = A, B, corner_data, intrinsics
+        self.robot_inverted = robot_inverted
+        self.L = data_scale(B)
+        self.cof: NDArray[np.float64] | None = None
+        self.pixel_px = float("nan")
+        if corner_data is not None and intrinsics is not None:
+            uv = [undistort_to_pixels(c, intrinsics) for c in corner_data[0]]
+            self.cof = pnp_cofactors(B, corner_data[1], intrinsics.K, self.L)
+            self.pixel_px = pixel_sigma(B, uv, corner_data[1], intrinsics.K)
+
+        self.theta: NDArray[np.float64] | None = None  # the session's variance components, once known
+
+    def noise_fit(self, X: NDArray, Y: NDArray, idx: NDArray[np.int64], fixed: NDArray | None = None) -> NoiseFit:
+        """Robust REML noise and the (X, Y) covariance at X, Y over samples ``idx`` (``fixed``: known components)."""
+        lin = linearise(X, Y, self.A[idx], self.B[idx], self.L, robot_inverted=self.robot_inverted)
+        cof = None if self.cof is None else self.cof[idx]
+        return estimate_noise(lin, self.L, camera_cofactors=cof, pixel_px=self.pixel_px, fixed=fixed)
+
+    def fit(
+        self, method: str, idx: NDArray[np.int64], refine: RefineOptions, start: _Fitted | None = None
+    ) -> _Fitted:
+        """``method`` on samples ``idx``: a closed form, "refined" (robust over board poses, then weighted by the
+        estimated noise) or "refined+corners" (then the bundle adjustment with the estimated robot noise).
+        ``start``: a refined solution to start the noise-weighted steps from instead of the closed-form search
+        and the robust pose refinement (the held-out folds start from the full session's: the weighted optimum
+        does not depend on the start, and it saves most of the cost)."""
+        A, B, L = self.A[idx], self.B[idx], self.L
+        if method not in _REFINED:
+            X = closed_form(method, A, B)
+            return _Fitted(X, average_T(A @ X @ B), "", ())
+        if start is not None:
+            return self._polish(method, idx, refine, start.X, start.Y, start.init, ())
+        best, best_cost, init = None, np.inf, ""
+        for m in refine.init_methods:
+            try:
+                Xm = closed_form(m, A, B)
+            except ValueError:
+                continue
+            rr, tt = sample_residuals(Xm, average_T(A @ Xm @ B), A, B)
+            cost = float(np.median(tt / L + rr))  # unit-free: translation in data scales, rotation in rad
+            if cost < best_cost:
+                best, best_cost, init = Xm, cost, m
+        if best is None:
+            raise ValueError("no closed-form hand-eye solver succeeded on these poses; check the motions")
+        X, Y, rej = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
+        return self._polish(method, idx, refine, X, Y, init, rej)
+
+    def _polish(
+        self, method: str, idx: NDArray[np.int64], refine: RefineOptions, X: NDArray, Y: NDArray, init: str, rej
+    ) -> _Fitted:
+        A, L = self.A[idx], self.L
+        kept = np.setdiff1d(np.arange(len(idx)), rej)
+        # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
+        noise = None
+        for _ in range(3):
+            f = self.noise_fit(X, Y, idx[kept], self.theta)
+            X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
+            if np.max(np.abs(f.dp)) < 1e-9:
+                break
+        reproj = None
+        if method == "refined+corners" and self.corner_data is not None:
+            cs = [self.corner_data[0][k] for k in idx]
+            ps = [self.corner_data[1][k] for k in idx]
+            prior = None
+            if refine.noise_from_data and noise is not None:
+                floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
+                prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
+            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior)
+        return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj)
+
+
+@dataclass(frozen=True)
+class _Fitted:
+    X: NDArray[np.float64]
+    Y: NDArray[np.float64]
+    init: str
+    rejected: tuple[int, ...]
+    reproj: NDArray[np.float64] | None = None
+
+
 def _solve(
     A: NDArray[np.float64],
     B: NDArray[np.float64],
@@ -73,56 +173,73 @@ def _solve(
     corner_data: _CornerData | None,
     intrinsics: CameraIntrinsics | None,
     quality: MotionQuality | None,
+    *,
+    robot_inverted: bool = False,
+    loo: LooOptions = _DEFAULT_LOO,
 ) -> Solution:
-    """Solve ``A_i X B_i = Y`` (A_i plays ``T_base_flange``, B_i ``T_cam_board``)."""
-    L = data_scale(B)
+    """Solve ``A_i X B_i = Y`` (A_i plays ``T_base_flange``, B_i ``T_cam_board``), with the noise estimated from
+    the data, the covariance of ``X`` and, for "auto", the held-out scores of every candidate."""
+    ses = _Session(A, B, corner_data, intrinsics, robot_inverted)
+    n = len(A)
+    report = None
+    if method == "auto":
+        # the noise is the session's: estimated once on every sample, then the folds are weighted with it
+        full = ses.fit("refined", np.arange(n), refine)
+        ses.theta = ses.noise_fit(full.X, full.Y, np.setdiff1d(np.arange(n), full.rejected)).theta
+        # the full fit starts the refined folds
 
-    def Y_of(X: NDArray) -> NDArray[np.float64]:
-        return average_T(A @ X @ B)
-
-    init = ""
-    rejected: tuple[int, ...] = ()
-    reproj = np.full(len(A), np.nan)
-    if method != "refined":
-        X = closed_form(method, A, B)
-        Y = Y_of(X)
-    else:
-        best, best_cost = None, np.inf
-        for m in refine.init_methods:
-            try:
-                Xm = closed_form(m, A, B)
-            except ValueError:
-                continue
-            rr, tt = sample_residuals(Xm, Y_of(Xm), A, B)
-            cost = float(np.median(tt / L + rr))  # unit-free: translation in data scales, rotation in rad
-            if cost < best_cost:
-                best, best_cost, init = Xm, cost, m
-        if best is None:
-            raise ValueError("no closed-form hand-eye solver succeeded on these poses; check the motions")
-        X, Y, rejected = refine_pose(best, Y_of(best), A, B, L, refine)
-        if corner_data is not None:
-            X, Y, rejected, reproj = refine_corners(X, Y, A, *corner_data, intrinsics, L, refine)
-    if corner_data is not None and method != "refined":
+        cands = loo.candidates or (
+            *CLOSED_FORM_METHODS, "refined", *(("refined+corners",) if corner_data is not None else ())
+        )
+        report = leave_one_out(
+            A, B, lambda m, idx: _xy(ses.fit(m, idx, refine, full)), cands, CLOSED_FORM_METHODS, ses.L,
+            corner_data=corner_data, intrinsics=intrinsics, options=loo,
+        )  # fmt: skip
+        method = report.winner
+    elif method == "refined" and corner_data is not None:
+        method = "refined+corners"  # what "refined" has always meant with corners
+    fitted = ses.fit(method, np.arange(n), refine)
+    X, Y = fitted.X, fitted.Y
+    reproj = fitted.reproj if fitted.reproj is not None else np.full(n, np.nan)
+    if corner_data is not None and method not in _REFINED:
         reproj = reprojection_rms(X, Y, A, corner_data, intrinsics)
+    kept = np.setdiff1d(np.arange(n), fitted.rejected)
+    f = ses.noise_fit(X, Y, kept)
+    cov = covariance_of_X(X, f.cov_p[:6, :6], ses.L)
     rot, trans = sample_residuals(X, Y, A, B)
-    return Solution(X, Y, method, init, np.degrees(rot), trans * 1000.0, reproj, rejected, quality)
+    name = "refined" if method == "refined+corners" and report is None else method
+    return Solution(
+        X, Y, name, fitted.init, np.degrees(rot), trans * 1000.0, reproj, fitted.rejected, quality, f.noise, cov, report
+    )
+
+
+def _xy(f: _Fitted) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    return f.X, f.Y
 
 
 def _check_method(method: str) -> None:
-    if method not in METHODS:
+    if method not in (*METHODS, "refined+corners"):
         raise ValueError(f"unknown hand-eye method {method!r}; choose one of {', '.join(METHODS)}")
+
+
+def _hand_eye_result(s: Solution) -> HandEyeResult:
+    return HandEyeResult(
+        s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method,
+        s.noise, s.covariance, s.loo,
+    )  # fmt: skip
 
 
 def calibrate_hand_eye(
     T_base_flange: ArrayLike,
     T_cam_board: ArrayLike,
-    method: str = "refined",
+    method: str = "auto",
     *,
     corners: Sequence[ArrayLike] | None = None,
     object_points: Sequence[ArrayLike] | ArrayLike | None = None,
     intrinsics: CameraIntrinsics | None = None,
     motion: MotionCheckOptions | None = _DEFAULT_MOTION,
     refine: RefineOptions = _DEFAULT_REFINE,
+    loo: LooOptions = _DEFAULT_LOO,
 ) -> HandEyeResult:
     """Eye-in-hand calibration: ``T_flange_cam`` and ``T_base_board`` from N samples of
     ``T_base_flange[i] @ T_flange_cam @ T_cam_board[i] = T_base_board``.
@@ -134,12 +251,18 @@ def calibrate_hand_eye(
     T_cam_board : (N, 4, 4)
         Board poses in the camera (solvePnP), same length unit.
     method : str
-        "tsai" (ours, :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined":
-        the closed form of ``refine.init_methods`` with the smallest median residual, refined by robust
-        nonlinear least squares over the board poses (residuals in units of their robust spread) and then,
-        with ``corners``, by a bundle adjustment over the corner reprojection errors that also estimates
-        small corrections of the reported robot poses under a repeatability prior. Outlier samples are
-        rejected (``result.rejected``) and the problem re-solved without them.
+        "auto" (default): every candidate of ``loo`` (the closed forms, "refined", and with corners
+        "refined+corners") scored by held-out prediction on this session (:class:`LooOptions`), the winner
+        returned (``result.method``) with every score and the margin in ``result.loo``. "tsai" (ours,
+        :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
+        of ``refine.init_methods`` with the smallest median residual, refined by robust nonlinear least
+        squares over the board poses (residuals in units of their robust spread), then by Gauss-Newton steps
+        weighted by the noise estimated from the session, and then, with ``corners`` ("refined+corners"), by a
+        bundle adjustment over the corner reprojection errors that also estimates small corrections of the
+        reported robot poses under that estimated robot noise. Outlier samples are rejected
+        (``result.rejected``) and the problem re-solved without them. Every result carries the session's
+        noise (``result.noise``) and the covariance of ``T_flange_cam`` (``result.covariance``); it is the
+        noise-weighted least-squares estimator's, so for a closed form it is a lower bound.
     corners : N arrays (M_i, 2) px, optional
         Detected corners; needs ``object_points`` ((M, 3) shared or N arrays (M_i, 3), board frame) and the
         camera ``intrinsics`` with them.
@@ -148,6 +271,8 @@ def calibrate_hand_eye(
         (``result.quality`` is then None), e.g. to time the solvers alone.
     refine : RefineOptions
         Tunables of "refined" (default :class:`RefineOptions`).
+    loo : LooOptions
+        Folds and candidates of "auto".
 
     Raises
     ------
@@ -159,8 +284,7 @@ def calibrate_hand_eye(
     T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     q = _quality(T_bf, T_cb, motion, "eye-in-hand")
-    s = _solve(T_bf, T_cb, method, refine, cd, intrinsics, q)
-    return HandEyeResult(s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method)
+    return _hand_eye_result(_solve(T_bf, T_cb, method, refine, cd, intrinsics, q, loo=loo))
 
 
 def calibrate_eye_to_hand(
@@ -174,6 +298,7 @@ def calibrate_eye_to_hand(
     motion: MotionCheckOptions | None = _DEFAULT_MOTION,
     refine: RefineOptions = _DEFAULT_REFINE,
     spread: SpreadLimits = _DEFAULT_SPREAD,
+    loo: LooOptions = _DEFAULT_LOO,
 ) -> EyeToHandResult:
     """Eye-to-hand calibration: a fixed camera watches a board carried by the flange.
 
@@ -196,8 +321,11 @@ def calibrate_eye_to_hand(
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     T_flange_base = inv_T(T_bf)
     q = _quality(T_flange_base, T_cb, motion, "eye-to-hand")
-    s = _solve(T_flange_base, T_cb, method, refine, cd, intrinsics, q)
-    r = EyeToHandResult(s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method)
+    s = _solve(T_flange_base, T_cb, method, refine, cd, intrinsics, q, robot_inverted=True, loo=loo)
+    r = EyeToHandResult(
+        s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method,
+        s.noise, s.covariance, s.loo,
+    )  # fmt: skip
     check_spread(
         "eye-to-hand calibration (T_base_cam)",
         r.rms_trans_mm,
@@ -220,6 +348,7 @@ def compare_methods(
     intrinsics: CameraIntrinsics | None = None,
     motion: MotionCheckOptions | None = _DEFAULT_MOTION,
     refine: RefineOptions = _DEFAULT_REFINE,
+    loo: LooOptions = _DEFAULT_LOO,
 ) -> dict[str, HandEyeResult]:
     """Several methods on the same eye-in-hand data; name -> :class:`HandEyeResult`. The motion check runs
     once and every result carries its report. Raises as :func:`calibrate_hand_eye`."""
@@ -230,8 +359,5 @@ def compare_methods(
     q = _quality(T_bf, T_cb, motion, "eye-in-hand")
     out = {}
     for m in methods:
-        s = _solve(T_bf, T_cb, m, refine, cd, intrinsics, q)
-        out[m] = HandEyeResult(
-            s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method
-        )
+        out[m] = _hand_eye_result(_solve(T_bf, T_cb, m, refine, cd, intrinsics, q, loo=loo))
     return out

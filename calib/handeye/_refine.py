@@ -35,6 +35,8 @@ class RefineOptions:
     which keeps the result unit-free) and ``robot_sigma_rad`` (0 treats the robot as exact); samples whose
     reprojection RMS exceeds ``outlier_px_factor`` x the median (and ``outlier_px_min``) are rejected and
     corners beyond ``corner_clip_sigma`` x the robust pixel spread dropped (inf keeps them all).
+    ``noise_from_data``: the robot prior is the session's estimated noise instead (the fixed prior is then
+    only the fallback).
     """
 
     # the closed forms tried as the start; tuned on: the synthetic eye-in-hand sets (calib.synthetic)
@@ -49,6 +51,9 @@ class RefineOptions:
     outlier_px_factor: float = 3.0  # x the median per-sample reprojection RMS; tuned on: the synthetic eye-in-hand sets
     outlier_px_min: float = 1.0  # px; tuned on: the synthetic eye-in-hand sets
     corner_clip_sigma: float = 4.0  # robust pixel sigmas; tuned on: the lab-cell hand-eye sessions
+    # True: the bundle adjustment's robot prior is the robot noise estimated from the session itself
+    # (calib.handeye._noise), not robot_sigma / robot_sigma_rad; a real arm's error is not the lab cell's 0.1 mm
+    noise_from_data: bool = True
 
 
 def _exp_se3(p: NDArray[np.float64], L: float) -> NDArray[np.float64]:
@@ -110,7 +115,7 @@ def refine_pose(
     return X, Y, rejected
 
 
-def _undistort_to_pixels(uv: NDArray[np.float64], intr: CameraIntrinsics) -> NDArray[np.float64]:
+def undistort_to_pixels(uv: NDArray[np.float64], intr: CameraIntrinsics) -> NDArray[np.float64]:
     """Distortion-free pixel coordinates (N, 2) of detected corners, so refinement can use a pinhole model."""
     if not np.any(intr.dist):
         return uv
@@ -134,6 +139,7 @@ def refine_corners(
     intr: CameraIntrinsics,
     L: float,
     opts: RefineOptions,
+    robot_noise: tuple[float, float] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64]]:
     """Robust bundle adjustment over corner reprojection errors.
 
@@ -142,19 +148,24 @@ def refine_corners(
     (translation, input unit; default ``robot_sigma_rel`` x the data scale) and ``robot_sigma_rad``. Minimises
     ``sum rho((r_px / sigma_px)^2) + sum |d_i / sigma_robot|^2`` (maximum likelihood under pixel noise and
     robot noise). Without the robot term a 0.1 mm robot error is explained by tilting the camera (a lateral
-    shift and a small rotation look alike in the image), which biases ``X``'s rotation. Returns X, Y,
-    rejected samples, per-sample RMS (px).
+    shift and a small rotation look alike in the image), which biases ``X``'s rotation. ``robot_noise``
+    (translation in the input unit, rotation rad), when given, replaces the prior of ``opts``: the noise
+    estimated from the session (:func:`calib.handeye._noise.estimate_noise`). Returns X, Y, rejected samples,
+    per-sample RMS (px).
     """
     K = intr.K
     n = len(A)
-    uv = [_undistort_to_pixels(c, intr) for c in corners]
+    uv = [undistort_to_pixels(c, intr) for c in corners]
     sample_of = np.concatenate([np.full(len(c), k) for k, c in enumerate(corners)])
     P_all = np.concatenate(objects)
     uv_all = np.concatenate(uv)
     Ainv = inv_T(A)
     sig_t = opts.robot_sigma if opts.robot_sigma is not None else opts.robot_sigma_rel * L
-    sig_prior = np.array([opts.robot_sigma_rad] * 3 + [sig_t / L] * 3)  # in parameter units (rad, L)
-    model_robot = opts.robot_sigma_rad > 0 and sig_t > 0
+    sig_r = opts.robot_sigma_rad
+    if robot_noise is not None:
+        sig_t, sig_r = robot_noise
+    sig_prior = np.array([sig_r] * 3 + [sig_t / L] * 3)  # in parameter units (rad, L)
+    model_robot = sig_r > 0 and sig_t > 0
 
     def predicted(X: NDArray, Y: NDArray, d: NDArray | None) -> NDArray[np.float64]:
         """T_cam_board (N, 4, 4) for X, Y and robot corrections d (N, 6)."""

@@ -13,7 +13,9 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from calib.handeye._loo import LooReport
 from calib.handeye._motion import MotionQuality
+from calib.handeye._noise import Covariance, NoiseEstimate
 from robots.frames import inv_T
 
 
@@ -39,6 +41,9 @@ class Solution:
     reproj_px: NDArray[np.float64]  # (N,) px, NaN without corners
     rejected: tuple[int, ...]
     quality: MotionQuality | None
+    noise: NoiseEstimate | None = None
+    covariance: Covariance | None = None
+    loo: LooReport | None = None
 
 
 class _SampleResiduals:
@@ -75,7 +80,11 @@ class HandEyeResult(_SampleResiduals):
     ``residual_rot_deg`` (N,) and ``residual_trans_mm`` (N,) (the board origin predicted from sample i vs
     ``T_base_board``, assuming metres), ``residual_px`` (N,) RMS corner reprojection per sample (NaN when
     no corners were given); ``rejected``: indices of samples dropped as outliers; ``method``, and for
-    "refined" the closed form it started from (``init_method``).
+    "refined" the closed form it started from (``init_method``); ``noise``: the robot, board-pose and pixel
+    noise estimated from the session (:class:`calib.handeye.NoiseEstimate`); ``covariance`` of
+    ``T_flange_cam`` in the flange frame (:class:`calib.handeye.Covariance`: 1 sigma per axis, mm and deg);
+    ``loo``: with method "auto", every candidate's held-out score and which won
+    (:class:`calib.handeye.LooReport`).
     """
 
     T_flange_cam: NDArray[np.float64]
@@ -87,12 +96,16 @@ class HandEyeResult(_SampleResiduals):
     rejected: tuple[int, ...]
     quality: MotionQuality | None
     init_method: str = ""
+    noise: NoiseEstimate | None = None
+    covariance: Covariance | None = None
+    loo: LooReport | None = None
 
 
 @dataclass(frozen=True)
 class EyeToHandResult(_SampleResiduals):
     """Eye-to-hand calibration: ``T_base_cam`` (4, 4) of the fixed camera and ``T_flange_board`` (4, 4) of the
-    board in the gripper; residuals as in :class:`HandEyeResult` (the board origin in the flange frame)."""
+    board in the gripper; residuals, ``noise``, ``covariance`` (of ``T_base_cam``, in the base frame) and ``loo``
+    as in :class:`HandEyeResult` (the board origin in the flange frame)."""
 
     T_base_cam: NDArray[np.float64]
     T_flange_board: NDArray[np.float64]
@@ -103,3 +116,6 @@ class EyeToHandResult(_SampleResiduals):
     rejected: tuple[int, ...]
     quality: MotionQuality | None
     init_method: str = ""
+    noise: NoiseEstimate | None = None
+    covariance: Covariance | None = None
+    loo: LooReport | None = None

@@ -1,0 +1,382 @@
+"""Noise from the session itself and the covariance of the hand-eye transform.
+
+Convention: ``A`` = the robot poses (``T_base_flange`` (N, 4, 4), inverted for eye-to-hand), ``B`` =
+``T_cam_board`` (N, 4, 4), ``X`` the hand-eye transform, ``Y`` the fixed board, ``A_i X B_i = Y``; ``L`` the
+data scale (median camera-board distance, input length unit). Perturbations are 6-vectors
+``(rotation vector rad, translation / L)``.
+
+Noise model (one sample i). The robot reports ``T_base_flange_i exp(d_i)`` instead of the true flange pose,
+``d_i`` in the flange frame with rotation ``N(0, s_rr^2 I)`` and translation ``N(0, s_rt^2 I)``; the camera
+measures ``exp(e_i) T_cam_board_i`` with ``e_i`` (camera frame) either ``N(0, s_px^2 C_i)`` where ``C_i`` is the
+PnP cofactor ``(J_i^T J_i)^-1`` of the board's corners (with corners: ``s_px`` is the pixel noise, estimated from
+each view's own PnP residuals), or, without corners, rotation ``N(0, s_cr^2 I)`` and translation
+``N(0, s_ct^2 I)`` (the latter indistinguishable from the robot's translation noise, so estimated with it).
+The residual ``r_i`` (6,) of :func:`pose_residuals` (predicted minus measured board pose,
+translation / L, rotation) is linearised in the unknowns' perturbations (``X``, ``Y``: 12) and in the noises,
+``r_i = J_i dp + G_i d_i + H_i e_i``, so ``Cov(r_i) = sum_k s_k^2 Q_ki`` with one cofactor block ``Q_ki`` per
+variance component.
+
+The variance components are estimated by restricted maximum likelihood on the stacked residuals (iterative
+MINQUE / Foerstner's variance-component estimation: ``sum_l tr(P Q_k P Q_l) s_l^2 = v^T Q_k v``,
+``P = W - W J (J^T W J)^-1 J^T W``, ``v = P l``), which accounts for the 12 fitted parameters. Robust: a
+sample whose Mahalanobis distance exceeds ``sqrt(chi2_6(huber_quantile))`` gets its covariance inflated (a Huber
+weight), so one bad view does not inflate the noise of all. The covariance of ``X`` is then
+``(J^T W J)^-1`` (the weighted least-squares estimator's, the "refined" method's), rotated into ``X``'s parent
+frame (flange for eye-in-hand, base for eye-to-hand).
+
+References
+----------
+W. Foerstner, "Ein Verfahren zur Schaetzung von Varianz- und Kovarianzkomponenten", AVN 1979 (iterative VCE).
+K.-R. Koch, "Parameter Estimation and Hypothesis Testing in Linear Models", Springer 1999, ch. 3.6 (MINQUE, REML).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.optimize import nnls
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from robots.frames import inv_T, make_T
+
+_H = 1e-6  # perturbation step of the numerical Jacobians (rad, and fractions of L)
+
+
+@dataclass(frozen=True)
+class NoiseOptions:
+    """Tunables of :func:`estimate_noise`.
+
+    ``huber_quantile``: chi-square (6 dof) quantile beyond which a sample is down-weighted (1.0: plain REML);
+    ``max_iter`` / ``tol``: REML iterations and relative change at which they stop; ``floor``: the smallest
+    standard deviation a component may take (fraction of L for lengths, rad for angles), because a component
+    the data cannot see would otherwise collapse to zero and make the weights singular.
+    """
+
+    huber_quantile: float = 0.99  # chi-square quantile, 6 dof; tuned on: the synthetic eye-in-hand sets
+    max_iter: int = 30  # REML iterations; tuned on: the synthetic eye-in-hand sets (converges in 5-15)
+    tol: float = 1e-4  # relative change of every component; tuned on: the synthetic eye-in-hand sets
+    floor: float = 1e-7  # fraction of L / rad; far below any real noise (0.04 um at 0.4 m)
+
+
+@dataclass(frozen=True)
+class NoiseEstimate:
+    """The noise the session shows (1 sigma per axis).
+
+    ``robot_trans`` (input length unit) and ``robot_rot_rad``: the robot's reported-pose error (without corners
+    ``robot_trans`` includes the board-pose translation noise: the two look alike); ``pixel_px``: the corner
+    noise (NaN without corners); ``camera_trans`` / ``camera_rot_rad``: the board-pose error, the median over
+    views of the PnP covariance's per-axis RMS with corners, ``camera_rot_rad`` estimated directly without
+    (``camera_trans`` NaN);
+    ``weights`` (N,): the robust weight of each sample (1 = full, smaller = partly discounted);
+    ``redundancy``: degrees of freedom left (6 N - 12); ``iterations`` of the REML.
+    """
+
+    robot_trans: float
+    robot_rot_rad: float
+    pixel_px: float
+    camera_trans: float
+    camera_rot_rad: float
+    weights: NDArray[np.float64]
+    redundancy: int
+    iterations: int
+
+    @property
+    def robot_trans_mm(self) -> float:
+        return 1000.0 * self.robot_trans  # assuming metres, as every report here
+
+    @property
+    def robot_rot_deg(self) -> float:
+        return float(np.degrees(self.robot_rot_rad))
+
+    @property
+    def camera_trans_mm(self) -> float:
+        return 1000.0 * self.camera_trans
+
+    @property
+    def camera_rot_deg(self) -> float:
+        return float(np.degrees(self.camera_rot_rad))
+
+    def format(self) -> str:
+        px = "-" if not np.isfinite(self.pixel_px) else f"{self.pixel_px:.3f} px"
+        cam_t = "-" if not np.isfinite(self.camera_trans) else f"{self.camera_trans_mm:.3f} mm"
+        return (
+            f"noise from the data (1 sigma per axis): robot {self.robot_trans_mm:.3f} mm / "
+            f"{self.robot_rot_deg:.4f} deg, board pose {cam_t} / "
+            f"{self.camera_rot_deg:.4f} deg, corners {px}; "
+            f"{int(np.sum(self.weights < 0.999))} of {len(self.weights)} samples down-weighted"
+        )
+
+
+@dataclass(frozen=True)
+class Covariance:
+    """Covariance of the hand-eye transform ``X`` (``T_flange_cam``; ``T_base_cam`` for eye-to-hand).
+
+    ``cov`` (6, 6): ``(rotation rad, translation in the input length unit)`` of the left perturbation
+    ``X_est = exp(e) X_true``, both in ``X``'s parent frame (flange; base for eye-to-hand): ``e_rot`` is the
+    rotation vector of ``R_est R_true^T``, ``e_trans = t_est - t_true``.
+    """
+
+    cov: NDArray[np.float64]
+
+    @property
+    def sigma_rot_deg(self) -> NDArray[np.float64]:
+        """(3,) deg, 1 sigma about the parent frame's x, y, z."""
+        return np.degrees(np.sqrt(np.diag(self.cov)[:3]))
+
+    @property
+    def sigma_trans_mm(self) -> NDArray[np.float64]:
+        """(3,) mm along the parent frame's x, y, z (assuming metres)."""
+        return 1000.0 * np.sqrt(np.diag(self.cov)[3:])
+
+    @property
+    def rot_deg(self) -> float:
+        """RMS norm of the rotation error, deg: sqrt of the trace of its covariance."""
+        return float(np.degrees(np.sqrt(np.trace(self.cov[:3, :3]))))
+
+    @property
+    def trans_mm(self) -> float:
+        """RMS norm of the translation error, mm (assuming metres)."""
+        return float(1000.0 * np.sqrt(np.trace(self.cov[3:, 3:])))
+
+    def error_of(self, X_est: NDArray[np.float64], X_true: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The error 6-vector ``(rot rad, trans)`` of ``X_est`` against ``X_true`` in this covariance's terms."""
+        e_rot = Rotation.from_matrix(X_est[:3, :3] @ X_true[:3, :3].T).as_rotvec()
+        return np.concatenate([e_rot, X_est[:3, 3] - X_true[:3, 3]])
+
+    def format(self) -> str:
+        s_r, s_t = self.sigma_rot_deg, self.sigma_trans_mm
+        return (
+            f"1 sigma: translation x {s_t[0]:.3f} y {s_t[1]:.3f} z {s_t[2]:.3f} mm, "
+            f"rotation x {s_r[0]:.4f} y {s_r[1]:.4f} z {s_r[2]:.4f} deg"
+        )
+
+
+def exp_T(p: NDArray[np.float64], L: float) -> NDArray[np.float64]:
+    """``T(p)`` (4, 4) of a perturbation ``p`` (6,) = (rotation vector rad, translation / L)."""
+    return make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:6] * L)
+
+
+def pose_residuals(
+    X: NDArray[np.float64], Y: NDArray[np.float64], A: NDArray[np.float64], B: NDArray[np.float64], L: float
+) -> NDArray[np.float64]:
+    """(N, 6): predicted minus measured board pose in the camera, ``(translation / L, rotation vector)``,
+    predicted ``inv(X) inv(A_i) Y``, rotation of ``R_pred R_meas^T``."""
+    P = inv_T(X) @ inv_T(A) @ Y
+    dt = (P[:, :3, 3] - B[:, :3, 3]) / L
+    dr = Rotation.from_matrix(P[:, :3, :3] @ np.swapaxes(B[:, :3, :3], 1, 2)).as_rotvec()
+    return np.hstack([dt, dr])
+
+
+@dataclass(frozen=True)
+class Linearised:
+    """Per-sample Jacobians of :func:`pose_residuals` (each (N, 6, 6)): in ``X`` and ``Y`` (right perturbations),
+    in the robot's pose error ``d_i`` (flange frame) and in the camera's ``e_i`` (left, camera frame)."""
+
+    r: NDArray[np.float64]  # (N, 6)
+    JX: NDArray[np.float64]
+    JY: NDArray[np.float64]
+    G: NDArray[np.float64]
+    H: NDArray[np.float64]
+
+
+def linearise(
+    X: NDArray[np.float64],
+    Y: NDArray[np.float64],
+    A: NDArray[np.float64],
+    B: NDArray[np.float64],
+    L: float,
+    *,
+    robot_inverted: bool = False,
+) -> Linearised:
+    """Central-difference Jacobians of :func:`pose_residuals` at ``X``, ``Y`` (each sample's residual depends only
+    on its own robot and camera pose, so those Jacobians are per-sample blocks). ``robot_inverted``: ``A`` is
+    ``inv(T_base_flange)`` (eye-to-hand), so the robot error enters as ``exp(-d) A``."""
+    n = len(A)
+    JX, JY, G, H = (np.empty((n, 6, 6)) for _ in range(4))
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = _H
+        Ep, Em = exp_T(e, L), exp_T(-e, L)
+        JX[:, :, k] = (pose_residuals(X @ Ep, Y, A, B, L) - pose_residuals(X @ Em, Y, A, B, L)) / (2 * _H)
+        JY[:, :, k] = (pose_residuals(X, Y @ Ep, A, B, L) - pose_residuals(X, Y @ Em, A, B, L)) / (2 * _H)
+        Ap, Am = (Em @ A, Ep @ A) if robot_inverted else (A @ Ep, A @ Em)
+        G[:, :, k] = (pose_residuals(X, Y, Ap, B, L) - pose_residuals(X, Y, Am, B, L)) / (2 * _H)
+        H[:, :, k] = (pose_residuals(X, Y, A, Ep @ B, L) - pose_residuals(X, Y, A, Em @ B, L)) / (2 * _H)
+    return Linearised(pose_residuals(X, Y, A, B, L), JX, JY, G, H)
+
+
+def pnp_cofactors(
+    B: NDArray[np.float64], objects: list[NDArray[np.float64]], K: NDArray[np.float64], L: float
+) -> NDArray[np.float64]:
+    """(N, 6, 6) PnP cofactors ``(J_i^T J_i)^-1`` of the left camera-frame perturbation ``e`` of each board pose
+    (``P_cam' = P_cam + w x P_cam + v L``), pinhole ``K`` (distortion left out of the Jacobian: it changes it by
+    the distortion's few per cent); times ``s_px^2`` they are the board poses' covariances."""
+    out = np.empty((len(B), 6, 6))
+    fx, fy = K[0, 0], K[1, 1]
+    for i, (T, P) in enumerate(zip(B, objects, strict=True)):
+        Pc = P @ T[:3, :3].T + T[:3, 3]
+        x, y, z = Pc[:, 0], Pc[:, 1], Pc[:, 2]
+        dpi = np.zeros((len(P), 2, 3))  # d(u, v) / d P_cam
+        dpi[:, 0, 0] = fx / z
+        dpi[:, 0, 2] = -fx * x / z**2
+        dpi[:, 1, 1] = fy / z
+        dpi[:, 1, 2] = -fy * y / z**2
+        dP = np.zeros((len(P), 3, 6))
+        dP[:, :, :3] = -np.stack(
+            [
+                np.stack([np.zeros_like(x), -z, y], axis=1),
+                np.stack([z, np.zeros_like(x), -x], axis=1),
+                np.stack([-y, x, np.zeros_like(x)], axis=1),
+            ],
+            axis=1,
+        )  # d(w x P) / dw = -[P]_x
+        dP[:, :, 3:] = np.eye(3) * L
+        J = np.einsum("nij,njk->nik", dpi, dP).reshape(-1, 6)
+        out[i] = np.linalg.inv(J.T @ J)
+    return out
+
+
+def pixel_sigma(
+    B: NDArray[np.float64],
+    corners: list[NDArray[np.float64]],
+    objects: list[NDArray[np.float64]],
+    K: NDArray[np.float64],
+) -> float:
+    """Corner noise (px, 1 sigma per axis) from each view's own board-pose fit: the robust (median-based) RMS of
+    the reprojection residuals of the undistorted ``corners`` through ``B``, corrected for the 6 pose
+    parameters per view (``2 M / (2 M - 6)``)."""
+    res, m, p = [], 0, 0
+    for T, uv, P in zip(B, corners, objects, strict=True):
+        Pc = P @ T[:3, :3].T + T[:3, 3]
+        proj = np.column_stack([K[0, 0] * Pc[:, 0] / Pc[:, 2] + K[0, 2], K[1, 1] * Pc[:, 1] / Pc[:, 2] + K[1, 2]])
+        res.append((proj - uv).ravel())
+        m += 2 * len(P)
+        p += 6
+    r = np.concatenate(res)
+    s2 = float(np.median(r**2)) / chi2.ppf(0.5, 1)  # the median of chi2_1 is 0.455: robust to stray corners
+    return float(np.sqrt(s2 * m / max(m - p, 1)))
+
+
+@dataclass(frozen=True)
+class NoiseFit:
+    """What :func:`estimate_noise` found: the noise, the (12, 12) covariance of the (X, Y) perturbations, the
+    weighted least-squares step from the linearisation point and the variance components (p units)."""
+
+    noise: NoiseEstimate
+    cov_p: NDArray[np.float64]  # (12, 12) of (X, Y) perturbations
+    dp: NDArray[np.float64]  # (12,) the weighted least-squares step from the point of linearisation
+    theta: NDArray[np.float64]  # the variance components (robot rot, robot trans, [board rot]) in p units
+
+
+def estimate_noise(
+    lin: Linearised,
+    L: float,
+    *,
+    camera_cofactors: NDArray[np.float64] | None = None,
+    pixel_px: float = float("nan"),
+    options: NoiseOptions | None = None,
+    fixed: NDArray[np.float64] | None = None,
+) -> NoiseFit:
+    """Variance components of the session (module docstring) by robust REML at the linearisation ``lin``.
+
+    ``camera_cofactors`` (N, 6, 6) and ``pixel_px``: the PnP cofactors and the pixel noise (with corners; the
+    camera term is then fixed at ``pixel_px^2 C_i``); None estimates an isotropic board-pose noise instead.
+    ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``) to weight with instead of estimating
+    them (the folds of the held-out scoring reuse the session's). Returns the noise, the (12, 12) covariance of
+    the ``(X, Y)`` perturbations and the weighted least-squares step.
+    """
+    opt = options or NoiseOptions()
+    n = len(lin.r)
+    J = np.concatenate([lin.JX, lin.JY], axis=2)  # (N, 6, 12)
+    Qs = [
+        np.einsum("nik,njk->nij", lin.G[:, :, :3], lin.G[:, :, :3]),  # robot rotation
+        np.einsum("nik,njk->nij", lin.G[:, :, 3:], lin.G[:, :, 3:]),  # robot translation
+    ]
+    if camera_cofactors is None:
+        # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
+        # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
+        Qs.append(np.einsum("nik,njk->nij", lin.H[:, :, :3], lin.H[:, :, :3]))
+        Q_fixed = np.zeros((n, 6, 6))
+    else:
+        Q_fixed = pixel_px**2 * np.einsum("nik,nkl,njl->nij", lin.H, camera_cofactors, lin.H)
+    m = len(Qs)
+    # start: every component explains the residuals alone, a quarter each
+    r2 = float(np.mean(lin.r**2))
+    theta = np.full(m, max(r2 / m, opt.floor**2))
+    w = np.ones(n)
+    c2 = chi2.ppf(opt.huber_quantile, 6) if opt.huber_quantile < 1.0 else np.inf
+    Jbig = J.reshape(6 * n, 12)
+    iterations = 0
+    if fixed is not None:
+        theta = np.asarray(fixed, dtype=np.float64)
+    for iterations in range(1, 0 if fixed is not None else opt.max_iter + 1):  # noqa: B007 (the count is reported)
+        Qw = [Q / w[:, None, None] for Q in Qs]  # a down-weighted sample's covariance is inflated by 1 / w
+        S = np.tensordot(theta, Qw, axes=1) + Q_fixed / w[:, None, None]
+        Wb = np.linalg.inv(S)  # (N, 6, 6) block weights
+        WJ = np.einsum("nij,njk->nik", Wb, J).reshape(6 * n, 12)
+        Wl = np.einsum("nij,nj->ni", Wb, -lin.r).reshape(-1)
+        Ninv = np.linalg.inv(Jbig.T @ WJ)
+        P = -WJ @ Ninv @ WJ.T
+        for i in range(n):
+            P[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] += Wb[i]
+        v = Wl - WJ @ (Ninv @ (Jbig.T @ Wl))  # P l
+
+        def times_blocks(Qb: NDArray[np.float64], P: NDArray[np.float64] = P) -> NDArray[np.float64]:
+            """P @ blockdiag(Qb) without forming the block-diagonal matrix."""
+            return np.einsum("anj,njk->ank", P.reshape(6 * n, n, 6), Qb).reshape(6 * n, 6 * n)
+
+        PQ = [times_blocks(Q) for Q in Qw]
+        Smat = np.array([[np.sum(PQ[a] * PQ[b].T) for b in range(m)] for a in range(m)])
+        vb = v.reshape(n, 6)
+        q = np.array([np.einsum("ni,nij,nj->", vb, Q, vb) for Q in Qw])
+        if camera_cofactors is not None:
+            PQf = times_blocks(Q_fixed / w[:, None, None])
+            q = q - np.array([np.sum(PQ[a] * PQf.T) for a in range(m)])
+        # non-negative: a component the data cannot tell from another goes to its floor instead of below zero
+        new = np.maximum(nnls(Smat, q)[0], opt.floor**2)
+        # robust weights from the Mahalanobis distance of each sample's fitted residual
+        rhat = np.einsum("nij,nj->ni", S, v.reshape(n, 6))
+        d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w  # distance under the unweighted covariance
+        w_new = np.where(d2 > c2, np.sqrt(c2 / np.maximum(d2, 1e-300)), 1.0)
+        done = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
+        done = done and np.allclose(w_new, w, atol=1e-3)
+        theta, w = new, w_new
+        if done:
+            break
+    S = (np.tensordot(theta, Qs, axes=1) + Q_fixed) / w[:, None, None]
+    Wb = np.linalg.inv(S)
+    WJ = np.einsum("nij,njk->nik", Wb, J)
+    Nm = np.einsum("nji,njk->ik", J, WJ)
+    cov_p = np.linalg.inv(Nm)
+    dp = cov_p @ np.einsum("nji,nj->i", WJ, -lin.r)
+    s = np.sqrt(theta)
+    if camera_cofactors is None:
+        cam_r, cam_t = float(s[2]), float("nan")
+    else:
+        d = np.diagonal(camera_cofactors, axis1=1, axis2=2)
+        cam_r = float(pixel_px * np.median(np.sqrt(d[:, :3].mean(axis=1))))
+        cam_t = float(pixel_px * L * np.median(np.sqrt(d[:, 3:].mean(axis=1))))
+    noise = NoiseEstimate(
+        robot_trans=float(s[1] * L),
+        robot_rot_rad=float(s[0]),
+        pixel_px=float(pixel_px),
+        camera_trans=cam_t,
+        camera_rot_rad=cam_r,
+        weights=w,
+        redundancy=6 * n - 12,
+        iterations=iterations,
+    )
+    return NoiseFit(noise, cov_p, dp, theta)
+
+
+def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: float) -> Covariance:
+    """The (6, 6) covariance of the right perturbation ``X exp(p)`` (units of ``p``) as :class:`Covariance` in
+    ``X``'s parent frame: rotation ``R_X p_rot``, translation ``L R_X p_trans``."""
+    R = X[:3, :3]
+    G = np.zeros((6, 6))
+    G[:3, :3] = R
+    G[3:, 3:] = L * R
+    return Covariance(G @ cov_pX @ G.T)
