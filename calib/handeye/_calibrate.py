@@ -115,8 +115,9 @@ class _Session:
         if method not in _REFINED:
             X = closed_form(method, A, B)
             return _Fitted(X, average_T(A @ X @ B), "", ())
-        if start is not None:
-            return self._polish(method, idx, refine, start.X, start.Y, start.init, ())
+        if start is not None:  # its outliers stay out (refine_pose would find them again)
+            rej = tuple(int(k) for k in np.flatnonzero(np.isin(idx, start.rejected)))
+            return self._polish(method, idx, refine, start.X, start.Y, start.init, rej)
         best, best_cost, init = None, np.inf, ""
         for m in refine.init_methods:
             try:
@@ -139,9 +140,11 @@ class _Session:
         kept = np.setdiff1d(np.arange(len(idx)), rej)
         # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
         noise = None
+        theta = self.theta
         for _ in range(3):
-            f = self.noise_fit(X, Y, idx[kept], self.theta)
+            f = self.noise_fit(X, Y, idx[kept], theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
+            theta = f.theta  # estimated once; the later steps only re-linearise
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
         reproj = None
@@ -201,7 +204,7 @@ def _solve(
     fitted = ses.fit(method, np.arange(n), refine)
     X, Y = fitted.X, fitted.Y
     reproj = fitted.reproj if fitted.reproj is not None else np.full(n, np.nan)
-    if corner_data is not None and method not in _REFINED:
+    if corner_data is not None and fitted.reproj is None:
         reproj = reprojection_rms(X, Y, A, corner_data, intrinsics)
     kept = np.setdiff1d(np.arange(n), fitted.rejected)
     f = ses.noise_fit(X, Y, kept)

@@ -7,8 +7,11 @@ Each method is fitted without the views of a fold and predicts their board poses
 ``inv(X) inv(A_k) Y``; the prediction error of the held-out views is a method's score. With corners the score
 is the RMS distance (px) of the held-out corners from their prediction (through the camera's distortion), which
 is what the calibration is for: it ranks methods by how well they predict what the camera will see. Without
-corners it is ``rms(translation error) / L + rms(rotation error, rad)`` of the held-out board poses, ``L`` the
-median camera-board distance, so the score is unit-free. Up to ``max_folds`` views this is leave-one-out; with
+corners it is the RMS over held-out views of ``sqrt(|translation error|^2 / L^2 + |rotation error, rad|^2)`` of
+their board poses, ``L`` the median camera-board distance, so the score is unit-free. The worst ``trim``
+fraction of the held-out views is left out of each score: a view that no method predicts (a bad PnP, a robot
+that had not settled) says nothing about the methods and would only drown their differences.
+Up to ``max_folds`` views this is leave-one-out; with
 more, views are dealt round-robin into ``max_folds`` folds (k-fold cross-validation), which bounds the cost.
 """
 
@@ -36,12 +39,13 @@ class LooOptions:
     ``max_folds``: leave-one-out up to this many views, round-robin k-fold beyond; ``candidates``: the methods
     scored (None: every closed form, "refined" and, with corners, "refined+corners"); ``model_warning``: a
     refinement whose score is this factor worse than the best closed form's is reported as a model that does not
-    hold on the data.
+    hold on the data; ``trim``: the fraction of worst-predicted views left out of each score.
     """
 
     max_folds: int = 8  # folds; bounds the cost at 8 fits per method (tuned on: Tabb's 88 views, ETH's 40)
     candidates: tuple[str, ...] | None = None
     model_warning: float = 1.1  # score ratio; 10 % worse than a closed form is beyond fold-to-fold scatter
+    trim: float = 0.1  # fraction of held-out views left out of each score; tuned on: the synthetic outlier sets
 
 
 @dataclass(frozen=True)
@@ -134,11 +138,12 @@ def leave_one_out(
     n = len(A)
     folds = folds_of(n, opt.max_folds)
     with_corners = corner_data is not None and intrinsics is not None
+    n_trim = int(np.floor(opt.trim * n))
     scores: list[LooScore] = []
     for m in methods:
         if progress is not None:
             progress(m)
-        dt2, dr2, px2, npx = 0.0, 0.0, 0.0, 0
+        dt2, dr2, px2, npx = np.zeros(n), np.zeros(n), np.zeros(n), np.zeros(n)  # per held-out view
         failed = ""
         for held in folds:
             train = np.setdiff1d(np.arange(n), held)
@@ -148,19 +153,20 @@ def leave_one_out(
                 failed = str(e).split(";")[0]
                 break
             P = inv_T(X) @ inv_T(A[held]) @ Y  # predicted T_cam_board of the held-out views
-            dt2 += float(np.sum((P[:, :3, 3] - B[held, :3, 3]) ** 2))
+            dt2[held] = np.sum((P[:, :3, 3] - B[held, :3, 3]) ** 2, axis=1)
             E = P[:, :3, :3] @ np.swapaxes(B[held, :3, :3], 1, 2)
-            dr2 += float(np.sum(Rotation.from_matrix(E).magnitude() ** 2))
+            dr2[held] = Rotation.from_matrix(E).magnitude() ** 2
             if with_corners:
                 for k, Tk in zip(held, P, strict=True):
-                    s, c = _corner_rms(Tk, corner_data[0][k], corner_data[1][k], intrinsics)
-                    px2, npx = px2 + s, npx + c
+                    px2[k], npx[k] = _corner_rms(Tk, corner_data[0][k], corner_data[1][k], intrinsics)
         if failed:
             scores.append(LooScore(m, np.nan, np.nan, np.nan, np.inf, failed))
             continue
-        t_rms, r_rms = np.sqrt(dt2 / n), np.sqrt(dr2 / n)
-        px = float(np.sqrt(px2 / npx)) if with_corners and npx else float("nan")
-        score = px if with_corners else float(t_rms / L + r_rms)
+        per_view = px2 / np.maximum(npx, 1) if with_corners else dt2 / L**2 + dr2
+        keep = np.argsort(per_view)[: n - n_trim]  # the views no method predicts are left out (module docstring)
+        t_rms, r_rms = np.sqrt(np.mean(dt2[keep])), np.sqrt(np.mean(dr2[keep]))
+        px = float(np.sqrt(np.sum(px2[keep]) / np.sum(npx[keep]))) if with_corners else float("nan")
+        score = px if with_corners else float(np.sqrt(np.mean(per_view[keep])))
         scores.append(LooScore(m, 1000.0 * float(t_rms), float(np.degrees(r_rms)), px, score))
     ok = [s for s in scores if np.isfinite(s.score)]
     if not ok:

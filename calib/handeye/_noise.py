@@ -299,6 +299,8 @@ def estimate_noise(
         # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
         # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
         Qs.append(np.einsum("nik,njk->nij", lin.H[:, :, :3], lin.H[:, :, :3]))
+        # PnP's translation error is mostly along the optical axis: one component per camera axis
+        Qs += [np.einsum("ni,nj->nij", lin.H[:, :, 3 + a], lin.H[:, :, 3 + a]) for a in range(3)]
         Q_fixed = np.zeros((n, 6, 6))
     else:
         Q_fixed = pixel_px**2 * np.einsum("nik,nkl,njl->nij", lin.H, camera_cofactors, lin.H)
@@ -308,39 +310,41 @@ def estimate_noise(
     theta = np.full(m, max(r2 / m, opt.floor**2))
     w = np.ones(n)
     c2 = chi2.ppf(opt.huber_quantile, 6) if opt.huber_quantile < 1.0 else np.inf
-    Jbig = J.reshape(6 * n, 12)
     iterations = 0
     if fixed is not None:
         theta = np.asarray(fixed, dtype=np.float64)
+    mm = np.matmul
+    Jt = np.swapaxes(J, 1, 2)
     for iterations in range(1, 0 if fixed is not None else opt.max_iter + 1):  # noqa: B007 (the count is reported)
         Qw = [Q / w[:, None, None] for Q in Qs]  # a down-weighted sample's covariance is inflated by 1 / w
-        S = np.tensordot(theta, Qw, axes=1) + Q_fixed / w[:, None, None]
+        Qf = Q_fixed / w[:, None, None]
+        S = np.tensordot(theta, Qw, axes=1) + Qf
         Wb = np.linalg.inv(S)  # (N, 6, 6) block weights
-        WJ = np.einsum("nij,njk->nik", Wb, J).reshape(6 * n, 12)
-        Wl = np.einsum("nij,nj->ni", Wb, -lin.r).reshape(-1)
-        Ninv = np.linalg.inv(Jbig.T @ WJ)
-        P = -WJ @ Ninv @ WJ.T
-        for i in range(n):
-            P[6 * i : 6 * i + 6, 6 * i : 6 * i + 6] += Wb[i]
-        v = Wl - WJ @ (Ninv @ (Jbig.T @ Wl))  # P l
-
-        def times_blocks(Qb: NDArray[np.float64], P: NDArray[np.float64] = P) -> NDArray[np.float64]:
-            """P @ blockdiag(Qb) without forming the block-diagonal matrix."""
-            return np.einsum("anj,njk->ank", P.reshape(6 * n, n, 6), Qb).reshape(6 * n, 6 * n)
-
-        PQ = [times_blocks(Q) for Q in Qw]
-        Smat = np.array([[np.sum(PQ[a] * PQ[b].T) for b in range(m)] for a in range(m)])
-        vb = v.reshape(n, 6)
-        q = np.array([np.einsum("ni,nij,nj->", vb, Q, vb) for Q in Qw])
+        WJ = mm(Wb, J)  # (N, 6, 12)
+        Ninv = np.linalg.inv(np.sum(mm(Jt, WJ), axis=0))
+        Wl = mm(Wb, -lin.r[:, :, None])[:, :, 0]
+        v = Wl - mm(WJ, Ninv @ np.sum(mm(Jt, Wl[:, :, None]), axis=0))[:, :, 0]  # P l, per sample
+        # tr(P Q_a P Q_b) with P = W - W J N^-1 J^T W and block-diagonal W, Q: every term is a sum over samples
+        WQ = [mm(Wb, Q) for Q in [*Qw, Qf]]
+        M = [np.sum(mm(mm(Jt, WQa), WJ), axis=0) for WQa in WQ]  # J^T W Q_a W J (12, 12)
+        k = len(WQ)
+        T = np.empty((k, k))
+        for x in range(k):
+            for y in range(x, k):
+                t1 = np.sum(np.trace(mm(WQ[x], WQ[y]), axis1=1, axis2=2))
+                C = np.sum(mm(mm(Jt, mm(WQ[x], WQ[y])), WJ), axis=0)  # J^T W Q_x W Q_y W J
+                T[x, y] = T[y, x] = t1 - 2.0 * np.trace(Ninv @ C) + np.trace(Ninv @ M[x] @ Ninv @ M[y])
+        Smat = T[:m, :m]
+        q = np.array([np.einsum("ni,nij,nj->", v, Q, v) for Q in Qw])
         if camera_cofactors is not None:
-            PQf = times_blocks(Q_fixed / w[:, None, None])
-            q = q - np.array([np.sum(PQ[a] * PQf.T) for a in range(m)])
+            q = q - T[:m, m]
         # non-negative: a component the data cannot tell from another goes to its floor instead of below zero
         new = np.maximum(nnls(Smat, q)[0], opt.floor**2)
         # robust weights from the Mahalanobis distance of each sample's fitted residual
-        rhat = np.einsum("nij,nj->ni", S, v.reshape(n, 6))
+        rhat = mm(S, v[:, :, None])[:, :, 0]
         d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w  # distance under the unweighted covariance
         w_new = np.where(d2 > c2, np.sqrt(c2 / np.maximum(d2, 1e-300)), 1.0)
+        w_new = 0.5 * (w + w_new)  # damped: weights and components can otherwise settle into a 2-cycle
         done = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
         done = done and np.allclose(w_new, w, atol=1e-3)
         theta, w = new, w_new
@@ -354,7 +358,7 @@ def estimate_noise(
     dp = cov_p @ np.einsum("nji,nj->i", WJ, -lin.r)
     s = np.sqrt(theta)
     if camera_cofactors is None:
-        cam_r, cam_t = float(s[2]), float("nan")
+        cam_r, cam_t = float(s[2]), float(np.sqrt(np.mean(theta[3:6])) * L)
     else:
         d = np.diagonal(camera_cofactors, axis1=1, axis2=2)
         cam_r = float(pixel_px * np.median(np.sqrt(d[:, :3].mean(axis=1))))

@@ -100,7 +100,10 @@ def test_every_method_exact_on_noise_free_data(method):
     assert e_t < 1e-6 and e_r < 1e-6  # closed forms are exact without noise; refinement keeps it
     assert pose_error(r.T_base_board, Y_TRUE)[0] < 1e-6
     assert r.residual_rot_deg.shape == (10,) and r.residual_trans_mm.max() < 1e-3
-    assert r.method == method
+    if method == "auto":  # the held-out winner, named, with every candidate's score
+        assert r.method == r.loo.winner and r.method in METHODS and len(r.loo.scores) == 6
+    else:
+        assert r.method == method
 
 
 @pytest.mark.parametrize("method", METHODS)
@@ -227,13 +230,15 @@ def test_outlier_sample_is_rejected():
     T_cb = d.T_cam_board.copy()
     T_cb[7, :3, :3] = Rotation.from_euler("x", 4.0, degrees=True).as_matrix() @ T_cb[7, :3, :3]  # a bad PnP
     T_cb[7, :3, 3] += [0.01, 0.0, 0.02]
-    r = calibrate_hand_eye(d.T_base_flange, T_cb)
+    r = calibrate_hand_eye(d.T_base_flange, T_cb, "refined")
     assert 7 in r.rejected and len(r.rejected) <= 2
     e_t, e_r = pose_error(r.T_flange_cam, d.T_flange_cam)
     assert e_t < 1e-3 and np.degrees(e_r) < 0.1  # as good as without the outlier (pose-only refinement)
     park = calibrate_hand_eye(d.T_base_flange, T_cb, "park")
     assert pose_error(park.T_flange_cam, d.T_flange_cam)[0] > 2 * e_t  # the closed form is dragged by it
     assert r.residual_rot_deg[7] > 2.0  # and the per-sample residual points at it
+    auto = calibrate_hand_eye(d.T_base_flange, T_cb)  # held-out scoring sees that the closed forms are dragged
+    assert auto.method == "refined" and auto.loo.margin > 2.0
 
 
 def test_eye_to_hand():
