@@ -115,9 +115,12 @@ class _Session:
         if method not in _REFINED:
             X = closed_form(method, A, B)
             return _Fitted(X, average_T(A @ X @ B), "", ())
-        if start is not None:  # its outliers stay out (refine_pose would find them again)
+        if start is not None and self.cof is not None:  # its outliers stay out (refine_pose would find them again)
             rej = tuple(int(k) for k in np.flatnonzero(np.isin(idx, start.rejected)))
             return self._polish(method, idx, refine, start.X, start.Y, start.init, rej)
+        if start is not None:  # without corners refine_pose is the refinement: run it, from the start given
+            X, Y, rej = refine_pose(start.X, start.Y, A, B, L, refine)
+            return self._polish(method, idx, refine, X, Y, start.init, rej)
         best, best_cost, init = None, np.inf, ""
         for m in refine.init_methods:
             try:
@@ -141,7 +144,9 @@ class _Session:
         # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
         noise = None
         theta = self.theta
-        for _ in range(3):
+        # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
+        # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
+        for _ in range(3 if self.cof is not None else 0):
             f = self.noise_fit(X, Y, idx[kept], theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
             theta = f.theta  # estimated once; the later steps only re-linearise

@@ -215,8 +215,9 @@ def test_refined_meets_accuracy_target_on_realistic_noise():
     for seed in range(3):
         d = synthetic_eye_in_hand(20, np.random.default_rng(100 + seed), corner_noise_px=0.2, robot_noise_m=1e-4)
         r = calibrate_hand_eye(
-            d.T_base_flange, d.T_cam_board, corners=d.corners, object_points=d.object_points, intrinsics=d.intrinsics
-        )
+            d.T_base_flange, d.T_cam_board, "refined", corners=d.corners, object_points=d.object_points,
+            intrinsics=d.intrinsics,
+        )  # fmt: skip
         e_t, e_r = pose_error(r.T_flange_cam, d.T_flange_cam)
         assert e_t < 0.5e-3 and np.degrees(e_r) < 0.05
         # 2-D RMS of 0.2 px per axis is 0.28 px; the robot's 0.1 mm adds ~0.1 px
