@@ -24,7 +24,7 @@ from robots.frames import average_T, inv_T
 
 METHODS = (*CLOSED_FORM_METHODS, "refined", "auto")
 """Every method name of :func:`calibrate_hand_eye`: the closed forms, "refined" and "auto" (the held-out winner);
-"refined+corners" (the bundle adjustment, what "refined" does when corners are given) is accepted too."""
+"refined+corners" (the bundle adjustment over the corner pixels after "refined") is accepted too."""
 
 _REFINED = ("refined", "refined+corners")
 
@@ -133,6 +133,11 @@ class _Session:
                 best, best_cost, init = Xm, cost, m
         if best is None:
             raise ValueError("no closed-form hand-eye solver succeeded on these poses; check the motions")
+        if self.cof is not None:
+            # With corners the board poses' covariances are known (PnP), so the noise-weighted steps are the
+            # refinement, robust by their Huber weights; refine_pose's per-axis spread ignores the robot's noise
+            # and drops good samples when it is large (up to half of them at 1 mm).
+            return self._polish(method, idx, refine, best, average_T(A @ best @ B), init, ())
         X, Y, rej = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
         return self._polish(method, idx, refine, X, Y, init, rej)
 
@@ -146,7 +151,7 @@ class _Session:
         theta = self.theta
         # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
         # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
-        for _ in range(3 if self.cof is not None else 0):
+        for _ in range(4 if self.cof is not None else 0):
             f = self.noise_fit(X, Y, idx[kept], theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
             theta = f.theta  # estimated once; the later steps only re-linearise
@@ -204,8 +209,6 @@ def _solve(
             corner_data=corner_data, intrinsics=intrinsics, options=loo,
         )  # fmt: skip
         method = report.winner
-    elif method == "refined" and corner_data is not None:
-        method = "refined+corners"  # what "refined" has always meant with corners
     fitted = ses.fit(method, np.arange(n), refine)
     X, Y = fitted.X, fitted.Y
     reproj = fitted.reproj if fitted.reproj is not None else np.full(n, np.nan)
@@ -215,10 +218,10 @@ def _solve(
     f = ses.noise_fit(X, Y, kept)
     cov = covariance_of_X(X, f.cov_p[:6, :6], ses.L)
     rot, trans = sample_residuals(X, Y, A, B)
-    name = "refined" if method == "refined+corners" and report is None else method
     return Solution(
-        X, Y, name, fitted.init, np.degrees(rot), trans * 1000.0, reproj, fitted.rejected, quality, f.noise, cov, report
-    )
+        X, Y, method, fitted.init, np.degrees(rot), trans * 1000.0, reproj, fitted.rejected, quality,
+        f.noise, cov, report,
+    )  # fmt: skip
 
 
 def _xy(f: _Fitted) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -263,13 +266,14 @@ def calibrate_hand_eye(
         "refined+corners") scored by held-out prediction on this session (:class:`LooOptions`), the winner
         returned (``result.method``) with every score and the margin in ``result.loo``. "tsai" (ours,
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
-        of ``refine.init_methods`` with the smallest median residual, refined by robust nonlinear least
-        squares over the board poses (residuals in units of their robust spread), then by Gauss-Newton steps
-        weighted by the noise estimated from the session, and then, with ``corners`` ("refined+corners"), by a
-        bundle adjustment over the corner reprojection errors that also estimates small corrections of the
-        reported robot poses under that estimated robot noise. Outlier samples are rejected
-        (``result.rejected``) and the problem re-solved without them. Every result carries the session's
-        noise (``result.noise``) and the covariance of ``T_flange_cam`` (``result.covariance``); it is the
+        of ``refine.init_methods`` with the smallest median residual, refined by maximum likelihood under the
+        noise estimated from the session: with ``corners`` Gauss-Newton steps weighted by each board pose's PnP
+        covariance and the estimated robot noise (robust Huber weights); without, robust nonlinear least
+        squares over the board poses (residuals in units of their robust spread, outlier samples rejected in
+        ``result.rejected`` and the problem re-solved without them). "refined+corners": then a bundle
+        adjustment over the corner reprojection errors that also estimates small corrections of the reported
+        robot poses under the estimated robot noise. Every result carries the session's noise
+        (``result.noise``) and the covariance of ``T_flange_cam`` (``result.covariance``); it is the
         noise-weighted least-squares estimator's, so for a closed form it is a lower bound.
     corners : N arrays (M_i, 2) px, optional
         Detected corners; needs ``object_points`` ((M, 3) shared or N arrays (M_i, 3), board frame) and the

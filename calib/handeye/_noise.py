@@ -19,8 +19,9 @@ variance component.
 The variance components are estimated by restricted maximum likelihood on the stacked residuals (iterative
 MINQUE / Foerstner's variance-component estimation: ``sum_l tr(P Q_k P Q_l) s_l^2 = v^T Q_k v``,
 ``P = W - W J (J^T W J)^-1 J^T W``, ``v = P l``), which accounts for the 12 fitted parameters. Robust: a
-sample whose Mahalanobis distance exceeds ``sqrt(chi2_6(huber_quantile))`` gets its covariance inflated (a Huber
-weight), so one bad view does not inflate the noise of all. The covariance of ``X`` is then
+sample whose Mahalanobis distance under the plain estimate exceeds ``sqrt(chi2_6(huber_quantile))`` gets its
+covariance inflated (a Huber weight) and REML runs again, so one bad view does not inflate the noise of all.
+The covariance of ``X`` is then
 ``(J^T W J)^-1`` (the weighted least-squares estimator's, the "refined" method's), rotated into ``X``'s parent
 frame (flange for eye-in-hand, base for eye-to-hand).
 
@@ -50,7 +51,8 @@ class NoiseOptions:
     """Tunables of :func:`estimate_noise`.
 
     ``huber_quantile``: chi-square (6 dof) quantile beyond which a sample is down-weighted (1.0: plain REML);
-    ``max_iter`` / ``tol``: REML iterations and relative change at which they stop; ``floor``: the smallest
+    ``max_iter`` / ``tol``: REML iterations (both stages together) and relative change at which a stage stops;
+    ``floor``: the smallest
     standard deviation a component may take (fraction of L for lengths, rad for angles), because a component
     the data cannot see would otherwise collapse to zero and make the weights singular.
     """
@@ -315,6 +317,7 @@ def estimate_noise(
         theta = np.asarray(fixed, dtype=np.float64)
     mm = np.matmul
     Jt = np.swapaxes(J, 1, 2)
+    weighted = False
     for iterations in range(1, 0 if fixed is not None else opt.max_iter + 1):  # noqa: B007 (the count is reported)
         Qw = [Q / w[:, None, None] for Q in Qs]  # a down-weighted sample's covariance is inflated by 1 / w
         Qf = Q_fixed / w[:, None, None]
@@ -340,15 +343,19 @@ def estimate_noise(
             q = q - T[:m, m]
         # non-negative: a component the data cannot tell from another goes to its floor instead of below zero
         new = np.maximum(nnls(Smat, q)[0], opt.floor**2)
-        # robust weights from the Mahalanobis distance of each sample's fitted residual
-        rhat = mm(S, v[:, :, None])[:, :, 0]
-        d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w  # distance under the unweighted covariance
-        w_new = np.where(d2 > c2, np.sqrt(c2 / np.maximum(d2, 1e-300)), 1.0)
-        w_new = 0.5 * (w + w_new)  # damped: weights and components can otherwise settle into a 2-cycle
-        done = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
-        done = done and np.allclose(w_new, w, atol=1e-3)
-        theta, w = new, w_new
-        if done:
+        converged = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
+        theta = new
+        if converged and not weighted and np.isfinite(c2):
+            # Robust in two stages: plain REML first, then each sample's Huber weight from its Mahalanobis
+            # distance under that estimate, held fixed while REML runs again (re-weighting on every iteration
+            # can spiral: every sample down-weighted, the components shrinking with them).
+            rhat = mm(S, v[:, :, None])[:, :, 0]
+            d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w
+            w = np.where(d2 > c2, np.sqrt(c2 / np.maximum(d2, 1e-300)), 1.0)
+            weighted = True
+            if np.all(w == 1.0):
+                break
+        elif converged:
             break
     S = (np.tensordot(theta, Qs, axes=1) + Q_fixed) / w[:, None, None]
     Wb = np.linalg.inv(S)
