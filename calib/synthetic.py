@@ -268,7 +268,7 @@ def time_methods(
             method=cv2.CALIB_HAND_EYE_TSAI,
         )
     )
-    out["ours-tsai-raw"] = best(lambda: tsai_lenz(T_base_flange, T_cam_board))
+    out["ours-tsai-raw"] = best(lambda: tsai_lenz(T_base_flange, T_cam_board, motion=None))
     corners, objs, intr = list(data.corners), data.object_points, data.intrinsics
     for m in methods:
         out[m] = best(lambda m=m: calibrate_hand_eye(T_base_flange, T_cam_board, m, motion=None))

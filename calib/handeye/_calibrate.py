@@ -135,8 +135,8 @@ class _Session:
             raise ValueError("no closed-form hand-eye solver succeeded on these poses; check the motions")
         if self.cof is not None:
             # With corners the board poses' covariances are known (PnP), so the noise-weighted steps are the
-            # refinement, robust by their Huber weights; refine_pose's per-axis spread ignores the robot's noise
-            # and drops good samples when it is large (up to half of them at 1 mm).
+            # refinement, robust by their capped-distance weights; refine_pose's per-axis spread ignores the
+            # robot's noise and drops good samples when it is large (up to half of them at 1 mm).
             return self._polish(method, idx, refine, best, average_T(A @ best @ B), init, ())
         X, Y, rej = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
         return self._polish(method, idx, refine, X, Y, init, rej)
@@ -268,7 +268,7 @@ def calibrate_hand_eye(
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
         of ``refine.init_methods`` with the smallest median residual, refined by maximum likelihood under the
         noise estimated from the session: with ``corners`` Gauss-Newton steps weighted by each board pose's PnP
-        covariance and the estimated robot noise (robust Huber weights); without, robust nonlinear least
+        covariance and the estimated robot noise (robust: capped-distance weights); without, robust nonlinear least
         squares over the board poses (residuals in units of their robust spread, outlier samples rejected in
         ``result.rejected`` and the problem re-solved without them). "refined+corners": then a bundle
         adjustment over the corner reprojection errors that also estimates small corrections of the reported

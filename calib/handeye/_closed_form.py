@@ -10,11 +10,13 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.spatial.transform import Rotation
 
-from calib.handeye._motion import motion_pairs
+from calib.handeye._motion import MotionCheckOptions, check_motions, motion_pairs, motion_quality
 from calib.handeye._opencv import OPENCV_METHODS, opencv_hand_eye
 from robots.frames import make_T
 
 CLOSED_FORM_METHODS = ("tsai", *OPENCV_METHODS)
+
+_DEFAULT_MOTION = MotionCheckOptions()  # frozen: a safe default argument
 
 # OpenCV's Tsai keeps only motions with 0.3 <= 2 sin(theta/2) <= 1.7, i.e. 17.2 deg <= theta <= 116.4 deg:
 # smaller ones carry little information and beyond ~120 deg the modified Rodrigues vector loses accuracy.
@@ -35,15 +37,33 @@ def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
     )
 
 
-def tsai_lenz(T_base_flange: ArrayLike, T_cam_board: ArrayLike) -> NDArray[np.float64]:
+def tsai_lenz(
+    T_base_flange: ArrayLike, T_cam_board: ArrayLike, *, motion: MotionCheckOptions | None = _DEFAULT_MOTION
+) -> NDArray[np.float64]:
     """``T_flange_cam`` (4, 4) by Tsai & Lenz (1989), as formulated in OpenCV's ``calibrateHandEye`` (TSAI).
 
     ``T_base_flange`` (N, 4, 4) robot flange poses, ``T_cam_board`` (N, 4, 4) board poses in the camera; any
     length unit (the result is in the same unit). Uses every pair i < j whose rotations (robot and camera)
     have ``0.3 <= |P| <= 1.7`` for the modified Rodrigues vector ``P = 2 sin(theta/2) n`` (Eq. (9)), as
     OpenCV does. Rotation from Eq. (12) by linear least squares, rescaled by Eq. (14); translation from
-    Eq. (15). Raises ``ValueError`` when fewer than 2 motions qualify.
+    Eq. (15). On data that passes the checks the result equals ``cv2.calibrateHandEye`` (TSAI).
+
+    ``motion``: the motion checks (:func:`calib.handeye.motion_quality`) run first; None skips them.
+
+    Raises
+    ------
+    ValueError
+        Fewer than 2 motions qualify; or a failed motion check, naming the problem: rotations all about one
+        axis, too small, pure translations, inverted camera or robot poses, or robot and camera samples that do
+        not pair up (e.g. shifted by one).
     """
+    if motion is not None:
+        check_motions(motion_quality(T_base_flange, T_cam_board, motion))
+    return _tsai_lenz(T_base_flange, T_cam_board)
+
+
+def _tsai_lenz(T_base_flange: ArrayLike, T_cam_board: ArrayLike) -> NDArray[np.float64]:
+    """:func:`tsai_lenz` without the motion checks (the solvers here run them once per data set)."""
     A, B, _, _ = motion_pairs(T_base_flange, T_cam_board)
     # P = 2 sin(theta/2) n: twice the vector part of the unit quaternion with w >= 0.  # Eq. (9)
     Pg = 2.0 * Rotation.from_matrix(A[:, :3, :3]).as_quat(canonical=True)[:, :3]
@@ -85,7 +105,7 @@ def closed_form(method: str, A: NDArray[np.float64], B: NDArray[np.float64]) -> 
     the data scale first (unit independence). Raises ``ValueError`` when the solver fails or returns NaN."""
     s = data_scale(B)
     As, Bs = _scaled(A, s), _scaled(B, s)
-    X = tsai_lenz(As, Bs) if method == "tsai" else opencv_hand_eye(method, As, Bs)
+    X = _tsai_lenz(As, Bs) if method == "tsai" else opencv_hand_eye(method, As, Bs)
     if not np.all(np.isfinite(X)):
         raise ValueError(f"the {method} solver returned NaN on these poses; check the motions")
     X[:3, 3] *= s

@@ -20,7 +20,8 @@ The variance components are estimated by restricted maximum likelihood on the st
 MINQUE / Foerstner's variance-component estimation: ``sum_l tr(P Q_k P Q_l) s_l^2 = v^T Q_k v``,
 ``P = W - W J (J^T W J)^-1 J^T W``, ``v = P l``), which accounts for the 12 fitted parameters. Robust: a
 sample whose Mahalanobis distance under the plain estimate exceeds ``sqrt(chi2_6(huber_quantile))`` gets its
-covariance inflated (a Huber weight) and REML runs again, so one bad view does not inflate the noise of all.
+covariance inflated (by d^2 / threshold, which caps its weighted distance) and REML runs again, so one bad
+view does not inflate the noise of all.
 The covariance of ``X`` is then
 ``(J^T W J)^-1`` (the weighted least-squares estimator's, the "refined" method's), rotated into ``X``'s parent
 frame (flange for eye-in-hand, base for eye-to-hand).
@@ -51,7 +52,8 @@ class NoiseOptions:
     """Tunables of :func:`estimate_noise`.
 
     ``huber_quantile``: chi-square (6 dof) quantile beyond which a sample is down-weighted (1.0: plain REML);
-    ``max_iter`` / ``tol``: REML iterations (both stages together) and relative change at which a stage stops;
+    ``max_iter`` / ``tol``: REML iterations (both stages together; the second starts by half-way at the latest)
+    and relative change at which a stage stops;
     ``floor``: the smallest
     standard deviation a component may take (fraction of L for lengths, rad for angles), because a component
     the data cannot see would otherwise collapse to zero and make the weights singular.
@@ -59,7 +61,7 @@ class NoiseOptions:
 
     huber_quantile: float = 0.99  # chi-square quantile, 6 dof; tuned on: the synthetic eye-in-hand sets
     max_iter: int = 30  # REML iterations; tuned on: the synthetic eye-in-hand sets (converges in 5-15)
-    tol: float = 1e-4  # relative change of every component; tuned on: the synthetic eye-in-hand sets
+    tol: float = 1e-3  # relative change of every variance (0.05 % of a sigma); tuned on: the synthetic sets
     floor: float = 1e-7  # fraction of L / rad; far below any real noise (0.04 um at 0.4 m)
 
 
@@ -345,13 +347,18 @@ def estimate_noise(
         new = np.maximum(nnls(Smat, q)[0], opt.floor**2)
         converged = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
         theta = new
-        if converged and not weighted and np.isfinite(c2):
-            # Robust in two stages: plain REML first, then each sample's Huber weight from its Mahalanobis
+        if (converged or iterations == opt.max_iter // 2) and not weighted and np.isfinite(c2):
+            # Robust in two stages: plain REML first, then each sample's weight from its Mahalanobis
             # distance under that estimate, held fixed while REML runs again (re-weighting on every iteration
             # can spiral: every sample down-weighted, the components shrinking with them).
             rhat = mm(S, v[:, :, None])[:, :, 0]
             d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w
-            w = np.where(d2 > c2, np.sqrt(c2 / np.maximum(d2, 1e-300)), 1.0)
+            # distances relative to their median (a chi2_6 median, 5.35, when the model holds): one blunder
+            # mis-scales the plain estimate, and unscaled distances would then flag every sample or none
+            d2 = d2 * chi2.ppf(0.5, 6) / max(float(np.median(d2)), 1e-300)
+            # weight c2 / d2 beyond c2: a sample's weighted distance is capped at c2, so a blunder adds no more to
+            # the noise than a sample at the threshold (a Huber weight, sqrt(c2 / d2), would let it add sqrt(d2 c2))
+            w = np.where(d2 > c2, c2 / np.maximum(d2, 1e-300), 1.0)
             weighted = True
             if np.all(w == 1.0):
                 break

@@ -1,0 +1,143 @@
+"""calib.handeye: the noise a session shows, the covariance of T_flange_cam, held-out choice of the method, and
+the motion checks of the public Tsai-Lenz; against simulated truth and on the real sets (Tabb, ETH).
+
+Convention: ``T_bf`` = ``T_base_flange`` (N, 4, 4), ``T_cb`` = ``T_cam_board`` (N, 4, 4).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from calib.handeye import CLOSED_FORM_METHODS, LooOptions, calibrate_eye_to_hand, calibrate_hand_eye, tsai_lenz
+from calib.synthetic import synthetic_eye_in_hand
+from robots.frames import inv_T, make_T
+
+X_TRUE = make_T(Rotation.from_euler("xyz", [10.0, -5.0, 80.0], degrees=True).as_matrix(), [0.03, -0.05, 0.08])
+Y_TRUE = make_T(Rotation.from_euler("xyz", [180.0, 0.0, 30.0], degrees=True).as_matrix(), [0.5, 0.1, 0.02])
+
+
+def _session(seed, n=20, px=0.2, mm=1.0, deg=0.01):
+    d = synthetic_eye_in_hand(
+        n, np.random.default_rng(seed), corner_noise_px=px, robot_noise_m=mm / 1000.0, robot_noise_rad=np.radians(deg)
+    )
+    return d, {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
+
+
+# ------------------------------------------------------------------------------------------- noise
+def test_noise_is_recovered_from_the_session():
+    """Robot 1 mm / 0.01 deg and corners 0.2 px: each estimated from one 20-view session."""
+    est = []
+    for seed in range(4):
+        d, extra = _session(200 + seed)
+        n = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", **extra).noise
+        est.append([n.pixel_px, n.robot_trans_mm, n.robot_rot_deg])
+    px, mm, deg = np.median(est, axis=0)
+    assert abs(px - 0.2) < 0.02  # 2 x 54 x 20 residuals: the pixel noise to a few per cent
+    assert abs(mm - 1.0) < 0.25  # 120 robot-pose residual dof: ~10 % scatter per session, 25 % bound
+    assert 0.004 < deg < 0.02  # robot rotation is the weakest component (0.01 deg against 0.04 deg of PnP)
+
+
+def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
+    d, extra = _session(210, mm=0.1, deg=0.002)
+    T_cb = d.T_cam_board.copy()
+    T_cb[5, :3, 3] += [0.0, 0.0, 0.01]  # a 10 mm PnP blunder
+    r = calibrate_hand_eye(d.T_base_flange, T_cb, "refined", **extra)
+    assert r.noise.weights[5] < 0.2 and np.sum(r.noise.weights < 0.99) <= 2
+    assert r.noise.robot_trans_mm < 0.3  # 0.1 mm true: the blunder did not inflate it
+
+
+# -------------------------------------------------------------------------------------- covariance
+def test_covariance_covers_the_truth():
+    """Small version of scripts/bench_handeye_coverage.py: 16 sessions at two noise levels, per-axis 95 %
+    intervals hold the truth 85-100 % of the time (96 axis checks: 2 sigma of the binomial is +-4.5 %)."""
+    inside, ratio = [], []
+    for seed in range(16):
+        mm, deg = (1.0, 0.01) if seed % 2 else (0.1, 0.002)
+        d, extra = _session(300 + seed, mm=mm, deg=deg)
+        r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None, **extra)
+        e = r.covariance.error_of(r.T_flange_cam, d.T_flange_cam)
+        sig = np.sqrt(np.diag(r.covariance.cov))
+        inside.append(np.abs(e) <= 1.96 * sig)
+        ratio.append(np.linalg.norm(e[3:]) / (r.covariance.trans_mm / 1000.0))
+    assert 0.85 <= np.mean(inside) <= 1.0
+    assert 0.5 < np.sqrt(np.mean(np.square(ratio))) < 1.5  # the predicted size is the true size, not 10x off
+    assert r.covariance.sigma_trans_mm.shape == (3,) and np.all(r.covariance.sigma_rot_deg > 0)
+
+
+def test_eye_to_hand_has_noise_and_covariance():
+    rng = np.random.default_rng(8)
+    T_base_cam = make_T(Rotation.from_euler("xyz", [-120.0, 0.0, 90.0], degrees=True).as_matrix(), [1.2, 0.0, 0.8])
+    T_flange_board = make_T(np.eye(3), [0.0, 0.0, 0.05])
+    R = Rotation.from_rotvec(rng.normal(size=(15, 3)) * 0.4).as_matrix()
+    T_bf = np.array([make_T(Ri, [0.5, 0.0, 0.4] + rng.normal(size=3) * 0.1) for Ri in R])
+    T_cb = inv_T(T_base_cam) @ T_bf @ T_flange_board
+    T_cb[:, :3, 3] += rng.normal(size=(15, 3)) * 1e-3  # 1 mm board-pose noise
+    r = calibrate_eye_to_hand(T_bf, T_cb)
+    e = r.covariance.error_of(r.T_base_cam, T_base_cam)
+    assert np.all(np.abs(e) <= 4.0 * np.sqrt(np.diag(r.covariance.cov)))  # inside 4 sigma on every axis
+    # poses only: the 1 mm shows up, as robot or board-pose translation (they look alike without corners)
+    assert 0.5 < np.hypot(r.noise.robot_trans_mm, r.noise.camera_trans_mm) < 2.0
+
+
+# ------------------------------------------------------------------------------------- held-out choice
+def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
+    d, extra = _session(400, n=8, mm=0.1, deg=0.002)
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, **extra)
+    rep = r.loo
+    assert {s.method for s in rep.scores} == {*CLOSED_FORM_METHODS, "refined", "refined+corners"}
+    assert rep.folds == 8 and rep.metric == "corner px"  # 8 views: leave-one-out proper
+    best_cf = min(rep.score_of(m).score for m in CLOSED_FORM_METHODS)
+    assert rep.score_of(r.method).score <= best_cf and rep.margin >= 1.0
+    assert rep.winner in ("refined", "refined+corners")  # at 0.1 mm the refinement predicts best
+    assert 0.2 < rep.score_of(rep.winner).px < 0.5  # held-out corners: the pixel noise plus the robot's
+    assert "wins" in rep.format()
+
+
+def test_auto_says_when_the_refinement_model_does_not_hold():
+    """Corners from a camera whose intrinsics are 3 % off: the refinement's model is wrong; the report says so
+    or a closed form wins."""
+    d, extra = _session(401, n=10, mm=0.1, deg=0.002)
+    K = d.intrinsics.K.copy()
+    K[0, 0] *= 1.03
+    extra["intrinsics"] = type(d.intrinsics)(K, d.intrinsics.width, d.intrinsics.height, d.intrinsics.dist)
+    cands = ("tsai", "park", "refined", "refined+corners")
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, loo=LooOptions(max_folds=5, candidates=cands), **extra)
+    assert r.loo.folds == 5
+    best_cf = min(r.loo.score_of(m).score for m in ("tsai", "park"))
+    assert r.loo.score_of(r.method).score <= best_cf
+    assert r.method in ("tsai", "park") or r.loo.margin >= 1.0
+
+
+# --------------------------------------------------------------------------- public Tsai-Lenz checks
+def _poses(rng, n=12, spread=0.6):
+    T_bf = np.array(
+        [
+            make_T(Rotation.from_rotvec(rng.normal(size=3) * spread).as_matrix(), rng.normal(size=3) * 0.2)
+            for _ in range(n)
+        ]
+    )
+    return T_bf, inv_T(X_TRUE) @ inv_T(T_bf) @ Y_TRUE
+
+
+def test_tsai_lenz_refuses_one_axis_motions():
+    rng = np.random.default_rng(2)
+    T_bf = np.array(
+        [make_T(Rotation.from_rotvec([0, 0, a]).as_matrix(), rng.normal(size=3) * 0.2) for a in np.linspace(0, 1.5, 11)]
+    )
+    with pytest.raises(ValueError, match="one axis"):
+        tsai_lenz(T_bf, inv_T(X_TRUE) @ inv_T(T_bf) @ Y_TRUE)
+
+
+def test_tsai_lenz_refuses_inverted_camera_poses():
+    T_bf, T_cb = _poses(np.random.default_rng(3))
+    with pytest.raises(ValueError, match="camera poses look inverted"):
+        tsai_lenz(T_bf, inv_T(T_cb))
+
+
+def test_tsai_lenz_refuses_pairs_shifted_by_one():
+    T_bf, T_cb = _poses(np.random.default_rng(4))
+    with pytest.raises(ValueError, match="do not fit one hand-eye transform"):
+        tsai_lenz(T_bf[1:], T_cb[:-1])
+    assert np.allclose(tsai_lenz(T_bf, T_cb), X_TRUE, atol=1e-9)  # the same poses, paired: exact
