@@ -23,6 +23,7 @@ HARNESS = (
     "robots.sim",
     "calib.sim_cell",
     "calib.synthetic",
+    "calib.real_sets",
     "detect.evaluation",
     "approach.trials",
     "approach.demo",

@@ -6,62 +6,13 @@ Convention: ``T_bf`` = ``T_base_flange`` (N, 4, 4), ``T_cb`` = ``T_cam_board`` (
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import cv2
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation, Slerp
 
-from calib.handeye import METHODS, calibrate_hand_eye, motion_quality, tsai_lenz
-from robots.frames import T_from_translation_quat_xyzw, inv_T, make_T, pose_error, rotation_angle
-
-DATA = Path(__file__).resolve().parents[1] / "data"
-
-
-def _orthonormal(R):
-    U, _, Vt = np.linalg.svd(R)
-    return U @ Vt
-
-
-def load_tabb():
-    """T_base_flange (88, 4, 4) mm, T_cam_board (88, 4, 4) mm, reference T_flange_cam and T_base_board (mm).
-
-    robot_cali.txt holds B_i = base -> hand (T_flange_base), printed to 6 decimals, so it is re-orthonormalised;
-    Tabb's model is A_i X = Z B_i with A_i = T_cam_board, X = T_board_base, Z = T_cam_tool (SOURCE.md).
-    """
-    d = DATA / "tabb-rwhec-dataset1"
-    tok = (d / "robot_cali.txt").read_text().split()
-    n = int(tok[0])
-    B = np.array(tok[1 : 1 + 16 * n], dtype=float).reshape(n, 4, 4)
-    T_flange_base = np.array([make_T(_orthonormal(b[:3, :3]), b[:3, 3]) for b in B])
-    T_cb = []
-    for line in (d / "cali.txt").read_text().splitlines()[1:]:
-        if line.strip():
-            v = np.array(line.split()[1:], dtype=float)
-            T_cb.append(make_T(_orthonormal(v[9:18].reshape(3, 3)), v[18:21]))
-    ref = (d / "rwhe_AA_RPI_transformations.txt").read_text().split()
-    X = np.array(ref[1:17], dtype=float).reshape(4, 4)
-    Z = np.array(ref[19:35], dtype=float).reshape(4, 4)
-    X = make_T(_orthonormal(X[:3, :3]), X[:3, 3])
-    Z = make_T(_orthonormal(Z[:3, :3]), Z[:3, 3])
-    return inv_T(T_flange_base), np.array(T_cb), inv_T(Z), inv_T(X)
-
-
-def load_ethz(n: int = 40):
-    """Hand poses SLERP-ed to ``n`` evenly spread camera timestamps; camera rows are T_board_cam (m)."""
-    d = DATA / "ethz-asl-handeye-robot-arm"
-    h = np.loadtxt(d / "robot_arm_complete_bag_color_and_ir_base_link_sr300_hinge.csv", delimiter=",")
-    c = np.loadtxt(d / "robot_arm_complete_bag_color_and_ir_target_ir.csv", delimiter=",")
-    h = h[np.argsort(h[:, 0])]
-    h = h[np.unique(h[:, 0], return_index=True)[1]]
-    c = c[(c[:, 0] > h[0, 0]) & (c[:, 0] < h[-1, 0])]
-    c = c[np.linspace(0, len(c) - 1, n).round().astype(int)]
-    R = Slerp(h[:, 0], Rotation.from_quat(h[:, 4:8]))(c[:, 0]).as_matrix()
-    t = np.column_stack([np.interp(c[:, 0], h[:, 0], h[:, k]) for k in (1, 2, 3)])
-    T_bf = np.array([make_T(Ri, ti) for Ri, ti in zip(R, t, strict=True)])
-    T_board_cam = np.array([T_from_translation_quat_xyzw(r[1:4], r[4:8] / np.linalg.norm(r[4:8])) for r in c])
-    return T_bf, T_board_cam
+from calib.handeye import CLOSED_FORM_METHODS, METHODS, calibrate_hand_eye, motion_quality, tsai_lenz
+from calib.real_sets import load_ethz, load_tabb, orthonormal
+from robots.frames import inv_T, make_T, pose_error, rotation_angle
 
 
 @pytest.fixture(scope="module")
@@ -91,6 +42,19 @@ def test_tabb_every_method_against_tabbs_reference(tabb, method):
     if method == "refined":
         # robust refinement lands nearer Tabb's (reprojection-based) reference than any closed form
         assert e_t < 40.0 and np.degrees(pose_error(r.T_flange_cam, X_ref)[1]) < 0.3
+    if method == "auto":
+        _assert_never_worse_than_a_closed_form(r)
+        # Tabb's 88 views: 8 folds; Andreff predicts the held-out board poses best (5.2 vs 7.5-8.7 mm for the
+        # others); the covariance prices the result at mm level in this data's mm (2 m to the board)
+        assert r.loo.folds == 8 and r.method == "andreff"
+        assert 1.0 < r.covariance.trans_mm / 1000.0 < 20.0  # data in mm: trans_mm reads 1000 x mm
+
+
+def _assert_never_worse_than_a_closed_form(r):
+    """The issue's target: the default's held-out score is no worse than the best closed form's."""
+    best_cf = min(r.loo.score_of(m).score for m in CLOSED_FORM_METHODS if np.isfinite(r.loo.score_of(m).score))
+    assert r.loo.score_of(r.method).score <= best_cf
+    assert {s.method for s in r.loo.scores} >= {*CLOSED_FORM_METHODS, "refined"}
 
 
 def test_tabb_quality_report(tabb):
@@ -116,6 +80,9 @@ def test_ethz_methods_agree(ethz):
     assert rot < 0.6  # deg; the streams are unsynchronised (median angle mismatch ~0.3 deg)
     assert trans < 0.015  # m
     np.testing.assert_allclose(res["park"].T_flange_cam[:3, 3], [0.0003, -0.0193, -0.0008], atol=5e-3)  # SOURCE.md
+    _assert_never_worse_than_a_closed_form(res["auto"])
+    # unsynchronised streams: the session's own noise says a few mm and tenths of a degree per pose
+    assert 1.0 < res["auto"].noise.robot_trans_mm < 20.0 and res["auto"].covariance.trans_mm < 10.0
 
 
 def test_ethz_inverted_camera_poses_are_caught(ethz):
@@ -146,7 +113,7 @@ def test_tabb_corner_detection_matches_opencv_extrinsics(shared_data):
         )
         det = detect_board(img, board)
         T = board_pose(intr, det.corners, det.object_points)
-        T_ref = make_T(_orthonormal(v[9:18].reshape(3, 3)), v[18:21])
+        T_ref = make_T(orthonormal(v[9:18].reshape(3, 3)), v[18:21])
         # 8x6 is half-turn ambiguous: accept the reference or its half turn about the board centre
         flip = make_T(np.diag([-1.0, -1.0, 1.0]), [7 * 28.5, 5 * 28.5, 0.0])
         e = min(pose_error(T, T_ref)[0], pose_error(T @ flip, T_ref)[0])
