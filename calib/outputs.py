@@ -78,7 +78,32 @@ def _residual_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, Any]:
         "reprojection_rms_px": None if not np.isfinite(result.rms_px) else round(result.rms_px, 4),
         "residuals_deg": [round(float(x), 5) for x in result.residual_rot_deg],
         "residuals_mm": [round(float(x), 4) for x in result.residual_trans_mm],
+        **_uncertainty_fields(result),
     }
+
+
+def _uncertainty_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, Any]:
+    """The session's noise (1 sigma per axis), the result's 1 sigma per axis (parent frame) and, for method "auto",
+    the held-out scores: plain numbers (mm and deg assume metres; None when not estimated)."""
+
+    def num(x: float, nd: int) -> float | None:
+        return round(float(x), nd) if np.isfinite(x) else None
+
+    out: dict[str, Any] = {}
+    if result.noise is not None:
+        n = result.noise
+        out |= {"noise_robot_mm": num(n.robot_trans_mm, 4), "noise_robot_deg": num(n.robot_rot_deg, 5),
+                "noise_board_mm": num(n.camera_trans_mm, 4), "noise_board_deg": num(n.camera_rot_deg, 5),
+                "noise_pixel_px": num(n.pixel_px, 4)}  # fmt: skip
+    if result.covariance is not None:
+        c = result.covariance
+        out |= {"sigma_trans_mm": [num(x, 4) for x in c.sigma_trans_mm],
+                "sigma_rot_deg": [num(x, 5) for x in c.sigma_rot_deg]}  # fmt: skip
+    if result.loo is not None:
+        out |= {"loo_folds": result.loo.folds, "loo_metric": result.loo.metric,
+                "loo_scores": {s.method: num(s.score, 6) for s in result.loo.scores},
+                "loo_margin_over_best_closed_form": num(result.loo.margin, 4)}  # fmt: skip
+    return out
 
 
 def write_eye_to_hand_outputs(

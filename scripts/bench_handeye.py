@@ -9,6 +9,12 @@ of --repeats runs on this machine; errors are the mean over --sets data sets aga
 
   python scripts/bench_handeye.py                 # 20 and 80 poses, 3 data sets each
   python scripts/bench_handeye.py --poses 20 40 80 --sets 5
+  python scripts/bench_handeye.py --real          # held-out scores of every method on the real sets
+
+--real: Tabb's Dataset 1 (88 views, mm) and the ETH-ASL arm (40 views, m) from tests/data, no corners (board poses
+only); every method's held-out prediction error (k-fold, calib.handeye "auto") and the method "auto" returns,
+with the noise the session shows and the 1-sigma of T_flange_cam. The OpenCV stereo sample has no robot poses
+and is not a hand-eye set.
 """
 
 from __future__ import annotations
@@ -19,7 +25,23 @@ import sys
 import numpy as np
 
 from calib.handeye import METHODS, calibrate_hand_eye
+from calib.real_sets import load_ethz, load_tabb
 from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, time_methods
+from robots.frames import inv_T
+
+
+def real_sets() -> int:
+    """Every method's held-out figures on the real sets, and the one "auto" chooses."""
+    T_bf, T_cb, _, _ = load_tabb()
+    T_bf_e, T_board_cam = load_ethz()
+    sets = {"Tabb dataset 1 (mm: figures read 1000x)": (T_bf, T_cb), "ETH-ASL arm (m)": (T_bf_e, inv_T(T_board_cam))}
+    for name, (A, B) in sets.items():
+        r = calibrate_hand_eye(A, B)
+        print(f"## {name}: {len(A)} views\n")
+        print(r.loo.format())
+        print(r.noise.format())
+        print(f"T_flange_cam {r.covariance.format()}\n")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -30,7 +52,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--corner-noise-px", type=float, default=0.2, help="corner noise, px per axis (default 0.2)")
     p.add_argument("--robot-noise-mm", type=float, default=0.1, help="robot repeatability, mm per axis (default 0.1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--real", action="store_true", help="held-out scores of every method on the real sets instead")
     args = p.parse_args(argv)
+    if args.real:
+        return real_sets()
 
     rows: dict[str, dict[int, tuple[float, float, float]]] = {}
     for n in args.poses:

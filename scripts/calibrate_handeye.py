@@ -109,7 +109,9 @@ def _parser() -> argparse.ArgumentParser:
         metavar=("X", "Y", "Z"),
         help="rough camera position on the flange, m, used only to aim the views (default 0 -0.06 0.035)",
     )
-    p.add_argument("--method", default="refined", help="tsai, park, horaud, andreff, daniilidis or refined")
+    p.add_argument("--method", default="auto",
+                   help="auto (default: every method scored on held-out views of the session, the best kept), tsai, "
+                   "park, horaud, andreff, daniilidis, refined or refined+corners")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--out", type=Path, help="output directory (default runs/handeye-<date>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
@@ -133,6 +135,12 @@ def _print_result(res, truth=None) -> None:
     print(f"  residual RMS          {res.rms_rot_deg:.4f} deg, {res.rms_trans_mm:.3f} mm", end="")
     print(f", reprojection {res.rms_px:.3f} px" if np.isfinite(res.rms_px) else "")
     print(f"  samples used          {len(res.used)}; rejected as outliers: {list(res.rejected) or 'none'}")
+    if res.covariance is not None:
+        print(f"  uncertainty           {res.covariance.format()} (tool0 frame)")
+    if res.noise is not None:
+        print(f"  {res.noise.format()}")
+    if res.loo is not None:
+        print(res.loo.format())
     if truth is not None:
         e_t, e_r = pose_error(res.T_flange_cam, truth)
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
