@@ -151,10 +151,11 @@ class _Session:
         theta = self.theta
         # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
         # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
-        for _ in range(4 if self.cof is not None else 0):
-            f = self.noise_fit(X, Y, idx[kept], theta)
+        for it in range(10 if self.cof is not None else 0):
+            # the noise is re-estimated while the steps are large (a poor start mis-prices it), then held
+            f = self.noise_fit(X, Y, idx[kept], theta if (self.theta is not None or it > 3) else None)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
-            theta = f.theta  # estimated once; the later steps only re-linearise
+            theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
         reproj = None

@@ -398,3 +398,19 @@ def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: floa
     G[:3, :3] = R
     G[3:, 3:] = L * R
     return Covariance(G @ cov_pX @ G.T)
+
+
+def sample_information(
+    lin: Linearised, theta: NDArray[np.float64], camera_cofactors: NDArray[np.float64], pixel_px: float
+) -> NDArray[np.float64]:
+    """(N, 12, 12) Fisher information ``J_i^T Cov(r_i)^-1 J_i`` of each sample about the (X, Y) perturbations,
+    for the corner model (robot components ``theta`` = (rotation, translation / L) variances, board poses
+    ``pixel_px^2 C_i``)."""
+    G, H = lin.G, lin.H
+    S = (
+        theta[0] * np.einsum("nik,njk->nij", G[:, :, :3], G[:, :, :3])
+        + theta[1] * np.einsum("nik,njk->nij", G[:, :, 3:], G[:, :, 3:])
+        + pixel_px**2 * np.einsum("nik,nkl,njl->nij", H, camera_cofactors, H)
+    )
+    J = np.concatenate([lin.JX, lin.JY], axis=2)
+    return np.einsum("nki,nkl,nlj->nij", J, np.linalg.inv(S), J)

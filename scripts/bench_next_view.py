@@ -1,0 +1,147 @@
+#!/usr/bin/env python
+"""Next-best views against random views: how many poses until T_flange_cam is within the target of the truth.
+
+Simulated eye-in-hand geometry (calib.synthetic's board, camera and hand-eye truth; no arm model, so every
+candidate counts as reachable): --candidates camera poses around the board (calib.capture.plan_view_poses, tilts
+to 50 deg, rolls to 90 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
+--robot-mm / --robot-deg. Both strategies start from the same --start random views. "next-best" adds the view
+calib.next_view.propose_next_view picks and stops when the PREDICTED error meets the targets (RMS norm,
+--target-mm / --target-deg); "random" adds random views and is stopped by an oracle, the first pose count at
+which its TRUE error is within the targets. The table gives, per seed, the poses used and the true error at the
+stop (the random column is flattered by its oracle). Capped at --max-poses.
+
+  python scripts/bench_next_view.py                    # 10 seeds, robot 0.5 mm / 0.01 deg, 0.2 px
+  python scripts/bench_next_view.py --robot-mm 1.0 --seeds 5
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from calib.board import board_pose
+from calib.capture import plan_view_poses, predicted_in_image
+from calib.handeye import calibrate_hand_eye
+from calib.next_view import NextViewOptions, propose_next_view
+from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
+from robots.frames import inv_T, make_T, pose_error
+
+
+class SimulatedCell:
+    """Views of the synthetic board, measured as they are taken (noisy corners, PnP, noisy robot report)."""
+
+    def __init__(self, rng: np.random.Generator, n_candidates: int, px: float, robot_m: float, robot_rad: float):
+        self.rng, self.px, self.robot_m, self.robot_rad = rng, px, robot_m, robot_rad
+        self.X = SYNTHETIC_T_FLANGE_CAM
+        self.Y = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.1, 0.02])
+        self.intr = default_intrinsics()
+        self.P = DEFAULT_BOARD.object_points()
+        T_base_cam = plan_view_poses(
+            self.Y, self.P.mean(axis=0), n_candidates, rng, distance_m=(0.3, 0.6), max_tilt_deg=40.0, max_roll_deg=60.0
+        )
+        T_bf = T_base_cam @ inv_T(self.X)
+        ok = [predicted_in_image(self.intr, inv_T(T) @ self.Y, self.P, 20.0) for T in T_base_cam]
+        self.candidates = T_bf[np.flatnonzero(ok)]  # the flange poses whose view holds the whole board
+
+    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Take candidate k: (reported T_base_flange, T_cam_board by PnP, corners)."""
+        T_true = self.candidates[k]
+        uv, _ = project_board(self.intr, inv_T(T_true @ self.X) @ self.Y, self.P)
+        corners = uv + self.rng.normal(0.0, self.px, uv.shape)
+        T_rep = T_true.copy()
+        T_rep[:3, :3] = T_true[:3, :3] @ Rotation.from_rotvec(self.rng.normal(0.0, self.robot_rad, 3)).as_matrix()
+        T_rep[:3, 3] += self.rng.normal(0.0, self.robot_m, 3)
+        return T_rep, board_pose(self.intr, corners, self.P), corners
+
+
+def solve(cell: SimulatedCell, taken: list, data: dict):
+    A = np.array([data[k][0] for k in taken])
+    B = np.array([data[k][1] for k in taken])
+    r = calibrate_hand_eye(
+        A, B, "refined", corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr, motion=None
+    )
+    return r, A, B
+
+
+def run_seed(seed: int, args) -> tuple[tuple[int, float, float], tuple[int, float, float]]:
+    rng = np.random.default_rng(seed)
+    cell = SimulatedCell(rng, args.candidates, args.px, args.robot_mm / 1000.0, np.radians(args.robot_deg))
+    order = rng.permutation(len(cell.candidates))
+    data = {}
+
+    def take(k: int) -> None:
+        if k not in data:
+            data[k] = cell.measure(k)
+
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
+    # next-best
+    taken = [int(k) for k in order[: args.start]]
+    for k in taken:
+        take(k)
+    while True:
+        r, A, B = solve(cell, taken, data)
+        if len(taken) >= args.max_poses:
+            break
+        rest = [k for k in range(len(cell.candidates)) if k not in taken]
+        prop = propose_next_view(r, A, B, cell.candidates[rest], cell.P, cell.intr, opts)
+        if prop.reached or prop.index < 0:
+            break
+        taken.append(rest[prop.index])
+        take(taken[-1])
+    e = pose_error(r.T_flange_cam, cell.X)
+    nbv = (len(taken), 1000.0 * e[0], float(np.degrees(e[1])))
+    # random, stopped by the oracle
+    data_r: dict = {}
+    for n in range(args.start, args.max_poses + 1):
+        taken = [int(k) for k in order[:n]]
+        for k in taken:
+            if k not in data_r:
+                data_r[k] = data[k] if k in data else cell.measure(k)
+        r, _, _ = solve(cell, taken, data_r)
+        e = pose_error(r.T_flange_cam, cell.X)
+        if 1000.0 * e[0] <= args.target_mm and np.degrees(e[1]) <= args.target_deg:
+            break
+    rnd = (n, 1000.0 * e[0], float(np.degrees(e[1])))
+    return nbv, rnd
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=int, default=10, help="simulated sessions (default 10)")
+    p.add_argument("--candidates", type=int, default=150, help="candidate views per session (default 150)")
+    p.add_argument("--start", type=int, default=4, help="random views both strategies start with (default 4)")
+    p.add_argument("--max-poses", type=int, default=40, help="cap on the poses of either strategy (default 40)")
+    p.add_argument("--px", type=float, default=0.2, help="corner noise, px per axis (default 0.2)")
+    p.add_argument("--robot-mm", type=float, default=0.5, help="robot translation noise, mm per axis (default 0.5)")
+    p.add_argument("--robot-deg", type=float, default=0.01, help="robot rotation noise, deg per axis (default 0.01)")
+    p.add_argument("--target-mm", type=float, default=0.5, help="target error, mm (default 0.5)")
+    p.add_argument("--target-deg", type=float, default=0.05, help="target error, deg (default 0.05)")
+    args = p.parse_args(argv)
+    print(
+        f"next-best vs random views: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, target "
+        f"{args.target_mm} mm / {args.target_deg} deg, {args.start} random views to start, cap {args.max_poses}\n"
+    )
+    print("| seed | next-best poses | true err mm | true err deg | random poses (oracle stop) | err mm | err deg |")
+    print("|---|---|---|---|---|---|---|")
+    rows = []
+    for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc="seeds"):
+        nbv, rnd = run_seed(seed, args)
+        rows.append((nbv, rnd))
+        cells = f"{nbv[0]} | {nbv[1]:.3f} | {nbv[2]:.4f} | {rnd[0]} | {rnd[1]:.3f} | {rnd[2]:.4f}"
+        print(f"| {seed} | {cells} |", flush=True)
+    nb = np.array([r[0] for r in rows])
+    ra = np.array([r[1] for r in rows])
+    ok = np.mean((nb[:, 1] <= args.target_mm) & (nb[:, 2] <= args.target_deg))
+    print(
+        f"\nnext-best: median {np.median(nb[:, 0]):.0f} poses (max {nb[:, 0].max():.0f}), within the target vs truth "
+        f"in {100 * ok:.0f} % of seeds; random: median {np.median(ra[:, 0]):.0f} poses (max {ra[:, 0].max():.0f})"
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
