@@ -33,7 +33,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.board import board_pose
 from calib.camera import StereoCalibration
-from calib.handeye import SpreadLimits, check_spread
+from calib.handeye import Covariance, SpreadLimits, check_spread
 from robots.frames import as_T, as_Ts, average_T, inv_T, make_T
 
 __all__ = [
@@ -82,6 +82,7 @@ class RegistrationResult:
     std_mm: NDArray[np.float64]
     std_deg: float
     rejected: tuple[int, ...]
+    covariance: Covariance | None = None
 
     @property
     def used(self) -> tuple[int, ...]:
@@ -105,18 +106,56 @@ def _deviations(T_samples: NDArray[np.float64], T_mean: NDArray[np.float64]) -> 
     return dt, dr
 
 
+def _mean_covariance(
+    samples: NDArray[np.float64],
+    T_mean: NDArray[np.float64],
+    T_base_flange: NDArray[np.float64],
+    T_base_cam: NDArray[np.float64],
+    hand_eye: Covariance | None,
+) -> Covariance | None:
+    """Covariance (6, 6) of the SE(3) mean of ``samples`` (N, 4, 4) in :class:`calib.handeye.Covariance`'s terms
+    (rotation vector of ``R_est R_true^T``, translation difference; base frame): their scatter / N, plus
+    ``hand_eye`` carried to each sample and averaged. A hand-eye error (rotation ``w``, translation ``d``, flange
+    frame) turns sample i by ``R_bf w`` (``T_base_flange`` (N, 4, 4)) about the camera centre ``T_base_cam[i]``
+    (N, 4, 4), so it moves its origin by ``(R_bf w) x p_i + R_bf d``, ``p_i`` the stereo origin seen from the camera
+    centre."""
+    n = len(samples)
+    if n < 2:
+        return None
+    e = np.hstack(
+        [Rotation.from_matrix(samples[:, :3, :3] @ T_mean[:3, :3].T).as_rotvec(), samples[:, :3, 3] - T_mean[:3, 3]]
+    )
+    cov = np.cov(e, rowvar=False, ddof=1) / n
+    if hand_eye is not None:
+        p = samples[:, :3, 3] - T_base_cam[:, :3, 3]
+        px = np.zeros((n, 3, 3))
+        px[:, 0, 1], px[:, 0, 2], px[:, 1, 2] = -p[:, 2], p[:, 1], -p[:, 0]
+        px = px - np.swapaxes(px, 1, 2)  # [p]_x
+        R_bf = T_base_flange[:, :3, :3]
+        M = np.zeros((n, 6, 6))
+        M[:, :3, :3] = R_bf
+        M[:, 3:, :3] = -px @ R_bf  # (R w) x p = -[p]_x R w
+        M[:, 3:, 3:] = R_bf
+        Mm = M.mean(axis=0)
+        cov = cov + Mm @ hand_eye.cov @ Mm.T
+    return Covariance(cov)
+
+
 def register_stereo(
     T_base_flange: ArrayLike,
     T_flange_cam: ArrayLike,
     T_cam_board: ArrayLike,
     T_stereo_board: ArrayLike,
     options: RegistrationOptions | None = None,
+    *,
+    hand_eye_covariance: Covariance | None = None,
 ) -> RegistrationResult:
     """``T_base_stereo`` from N simultaneous observations of one board (the paper's registration).
 
     ``T_base_flange`` (N, 4, 4) robot poses, ``T_flange_cam`` (4, 4) hand-eye result, ``T_cam_board`` (N, 4, 4) board
     in the eye-in-hand camera, ``T_stereo_board`` (N, 4, 4) or (4, 4) board in the stereo (left) camera (one
-    pose when the board and the rig did not move); ``options`` the outlier rejection and the spread limits.
+    pose when the board and the rig did not move); ``options`` the outlier rejection and the spread limits;
+    ``hand_eye_covariance``: ``T_flange_cam``'s (``HandEyeResult.covariance``), added to the result's.
 
     Raises
     ------
@@ -161,7 +200,8 @@ def register_stereo(
     std_mm = samples[used, :3, 3].std(axis=0, ddof=1) * 1000.0 if len(used) > 1 else np.zeros(3)
     std_deg = float(np.degrees(np.sqrt(np.mean(dr_all[used] ** 2)))) if len(used) > 1 else 0.0
     rejected = tuple(int(i) for i in np.setdiff1d(np.arange(len(samples)), used))
-    r = RegistrationResult(T, samples, dt_all * 1000.0, np.degrees(dr_all), std_mm, std_deg, rejected)
+    cov = _mean_covariance(samples[used], T, T_bf[used], (T_bf @ T_fc)[used], hand_eye_covariance)
+    r = RegistrationResult(T, samples, dt_all * 1000.0, np.degrees(dr_all), std_mm, std_deg, rejected, cov)
     check_spread("registration (T_base_stereo)", r.spread_mm, r.spread_deg, len(used), opts.spread, r, _CHECK)
     return r
 

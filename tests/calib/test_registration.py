@@ -11,7 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from calib.board import detect_board
 from calib.camera import StereoCalibration
-from calib.handeye import SpreadLimits, UnusableCalibrationError
+from calib.handeye import Covariance, SpreadLimits, UnusableCalibrationError
 from calib.registration import RegistrationOptions, register_stereo, register_stereo_axzb, stereo_board_pose
 from calib.session import Session, solve_registration_session
 from calib.synthetic import DEFAULT_BOARD, default_intrinsics, project_board
@@ -240,3 +240,23 @@ def test_stereo_board_pose_on_the_cell_is_exact_with_the_rendered_corners():
     for T, _ in (stereo_board_pose(stereo, cl, cr, P), stereo_board_pose(stereo, cl, None, P)):
         e_t, e_r = pose_error(T, T_true)
         assert e_t < 1e-6 and e_r < 1e-6  # exact corners: only the solver's tolerance remains
+
+
+def test_registration_covariance_covers_the_truth_and_carries_the_hand_eye_error():
+    """The mean's covariance from the samples' scatter holds the truth (36 trials, 6 axes, per-axis 95 %), and a
+    hand-eye covariance adds its own, common error (it does not average out)."""
+    inside = []
+    for seed in range(36):
+        rng = np.random.default_rng(900 + seed)
+        Tg, Tc, Ts = _views(rng, 8)
+        Tc = Tc.copy()
+        Tc[:, :3, 3] += rng.normal(0, 1e-3, (8, 3))  # 1 mm board-pose noise per axis
+        dR = Rotation.from_rotvec(rng.normal(0, 1e-3, (8, 3))).as_matrix()
+        Tc[:, :3, :3] = dR @ Tc[:, :3, :3]  # 1 mrad
+        r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts)
+        e = r.covariance.error_of(r.T_base_stereo, T_BASE_STEREO)
+        inside.append(np.abs(e) <= 1.96 * np.sqrt(np.diag(r.covariance.cov)))
+    assert 0.85 <= np.mean(inside) <= 1.0
+    he = Covariance(np.diag([1e-6] * 3 + [1e-6] * 3))  # 1 mrad, 1 mm per axis
+    r2 = register_stereo(Tg, T_TOOL_CAM, Tc, Ts, hand_eye_covariance=he)
+    assert r2.covariance.trans_mm > r.covariance.trans_mm + 1.0  # at least the hand-eye's 1.7 mm RMS norm
