@@ -5,10 +5,10 @@ Simulated eye-in-hand geometry (calib.synthetic's board, camera and hand-eye tru
 candidate counts as reachable): --candidates camera poses around the board (calib.capture.plan_view_poses, tilts
 to 50 deg, rolls to 90 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
 --robot-mm / --robot-deg. Both strategies start from the same --start random views. "next-best" adds the view
-calib.next_view.propose_next_view picks and stops when the PREDICTED error meets the targets (RMS norm,
---target-mm / --target-deg); "random" adds random views and is stopped by an oracle, the first pose count at
-which its TRUE error is within the targets. The table gives, per seed, the poses used and the true error at the
-stop (the random column is flattered by its oracle). Capped at --max-poses.
+calib.next_view.propose_next_view picks, "random" adds random views. Each is stopped two ways: "predicted"
+when calib.next_view says the targets are met (95 % bound, at least 8 views), "oracle" at the first pose count
+whose TRUE error is within --target-mm / --target-deg (what no real session can know: it measures the ordering
+alone). The table gives, per seed, the poses used and the true error at the stop. Capped at --max-poses.
 
   python scripts/bench_next_view.py                    # 10 seeds, robot 0.5 mm / 0.01 deg, 0.2 px
   python scripts/bench_next_view.py --robot-mm 1.0 --seeds 5
@@ -67,46 +67,48 @@ def solve(cell: SimulatedCell, taken: list, data: dict):
     return r, A, B
 
 
-def run_seed(seed: int, args) -> tuple[tuple[int, float, float], tuple[int, float, float]]:
-    rng = np.random.default_rng(seed)
-    cell = SimulatedCell(rng, args.candidates, args.px, args.robot_mm / 1000.0, np.radians(args.robot_deg))
-    order = rng.permutation(len(cell.candidates))
-    data = {}
-
-    def take(k: int) -> None:
-        if k not in data:
-            data[k] = cell.measure(k)
-
-    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
-    # next-best
-    taken = [int(k) for k in order[: args.start]]
-    for k in taken:
-        take(k)
+def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
+    """Add views one by one (``pick(result, A, B, rest) -> candidate index``) up to --max-poses; per pose count:
+    (n, true err mm, true err deg, predicted done)."""
+    taken = list(first)
+    out = []
     while True:
+        for k in taken:
+            if k not in data:
+                data[k] = cell.measure(k)
         r, A, B = solve(cell, taken, data)
-        if len(taken) >= args.max_poses:
-            break
+        e = pose_error(r.T_flange_cam, cell.X)
         rest = [k for k in range(len(cell.candidates)) if k not in taken]
         prop = propose_next_view(r, A, B, cell.candidates[rest], cell.P, cell.intr, opts)
-        if prop.reached or prop.index < 0:
-            break
-        taken.append(rest[prop.index])
-        take(taken[-1])
-    e = pose_error(r.T_flange_cam, cell.X)
-    nbv = (len(taken), 1000.0 * e[0], float(np.degrees(e[1])))
-    # random, stopped by the oracle
-    data_r: dict = {}
-    for n in range(args.start, args.max_poses + 1):
-        taken = [int(k) for k in order[:n]]
-        for k in taken:
-            if k not in data_r:
-                data_r[k] = data[k] if k in data else cell.measure(k)
-        r, _, _ = solve(cell, taken, data_r)
-        e = pose_error(r.T_flange_cam, cell.X)
-        if 1000.0 * e[0] <= args.target_mm and np.degrees(e[1]) <= args.target_deg:
-            break
-    rnd = (n, 1000.0 * e[0], float(np.degrees(e[1])))
-    return nbv, rnd
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.reached))
+        if len(taken) >= args.max_poses or prop.index < 0:
+            return out
+        taken.append(rest[pick(prop, rest)])
+
+
+def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float]:
+    """The first pose count that is done (by the oracle: true error within the targets; else predicted)."""
+    for n, em, ed, done in seq:
+        if (em <= args.target_mm and ed <= args.target_deg) if oracle else done:
+            return n, em, ed
+    return seq[-1][:3]
+
+
+def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
+    rng = np.random.default_rng(seed)
+    cell = SimulatedCell(rng, args.candidates, args.px, args.robot_mm / 1000.0, np.radians(args.robot_deg))
+    order = [int(k) for k in rng.permutation(len(cell.candidates))]
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
+    data: dict = {}  # a view is measured once, whichever strategy takes it first
+    nbv = _sequence(cell, order[: args.start], lambda prop, rest: prop.index, data, args, opts)
+    rnd = _sequence(cell, order[: args.start], lambda prop, rest: rest.index(next(k for k in order if k in rest)),
+                    data, args, opts)  # fmt: skip
+    return {
+        "next-best, predicted stop": _stop(nbv, args, False),
+        "next-best, oracle stop": _stop(nbv, args, True),
+        "random, predicted stop": _stop(rnd, args, False),
+        "random, oracle stop": _stop(rnd, args, True),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -125,21 +127,21 @@ def main(argv: list[str] | None = None) -> int:
         f"next-best vs random views: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, target "
         f"{args.target_mm} mm / {args.target_deg} deg, {args.start} random views to start, cap {args.max_poses}\n"
     )
-    print("| seed | next-best poses | true err mm | true err deg | random poses (oracle stop) | err mm | err deg |")
-    print("|---|---|---|---|---|---|---|")
+    names = ("next-best, predicted stop", "next-best, oracle stop", "random, predicted stop", "random, oracle stop")
+    print("| seed | " + " | ".join(f"{n}: poses, err mm, err deg" for n in names) + " |")
+    print("|---" * 5 + "|")
     rows = []
     for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc="seeds"):
-        nbv, rnd = run_seed(seed, args)
-        rows.append((nbv, rnd))
-        cells = f"{nbv[0]} | {nbv[1]:.3f} | {nbv[2]:.4f} | {rnd[0]} | {rnd[1]:.3f} | {rnd[2]:.4f}"
+        res = run_seed(seed, args)
+        rows.append(res)
+        cells = " | ".join(f"{res[n][0]}, {res[n][1]:.3f}, {res[n][2]:.4f}" for n in names)
         print(f"| {seed} | {cells} |", flush=True)
-    nb = np.array([r[0] for r in rows])
-    ra = np.array([r[1] for r in rows])
-    ok = np.mean((nb[:, 1] <= args.target_mm) & (nb[:, 2] <= args.target_deg))
-    print(
-        f"\nnext-best: median {np.median(nb[:, 0]):.0f} poses (max {nb[:, 0].max():.0f}), within the target vs truth "
-        f"in {100 * ok:.0f} % of seeds; random: median {np.median(ra[:, 0]):.0f} poses (max {ra[:, 0].max():.0f})"
-    )
+    print()
+    for n in names:
+        a = np.array([r[n] for r in rows])
+        ok = np.mean((a[:, 1] <= args.target_mm) & (a[:, 2] <= args.target_deg))
+        print(f"{n:26s}: median {np.median(a[:, 0]):4.0f} poses (max {a[:, 0].max():.0f}), within the target vs "
+              f"truth in {100 * ok:3.0f} % of seeds")  # fmt: skip
     return 0
 
 
