@@ -3,7 +3,7 @@
 
 Simulated eye-in-hand geometry (calib.synthetic's board, camera and hand-eye truth; no arm model, so every
 candidate counts as reachable): --candidates camera poses around the board (calib.capture.plan_view_poses, tilts
-to 50 deg, rolls to 90 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
+to 40 deg, rolls to 60 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
 --robot-mm / --robot-deg. Both strategies start from the same --start random views. "next-best" adds the view
 calib.next_view.propose_next_view picks, "random" adds random views. Each is stopped two ways: "predicted"
 when calib.next_view says the targets are met (95 % bound, at least 8 views), "oracle" at the first pose count
@@ -34,15 +34,25 @@ from robots.frames import inv_T, make_T, pose_error
 class SimulatedCell:
     """Views of the synthetic board, measured as they are taken (noisy corners, PnP, noisy robot report)."""
 
-    def __init__(self, rng: np.random.Generator, n_candidates: int, px: float, robot_m: float, robot_rad: float):
+    def __init__(
+        self,
+        rng: np.random.Generator,
+        n_candidates: int,
+        px: float,
+        robot_m: float,
+        robot_rad: float,
+        max_tilt_deg: float = 40.0,
+        max_roll_deg: float = 60.0,
+    ):
         self.rng, self.px, self.robot_m, self.robot_rad = rng, px, robot_m, robot_rad
         self.X = SYNTHETIC_T_FLANGE_CAM
         self.Y = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.1, 0.02])
         self.intr = default_intrinsics()
         self.P = DEFAULT_BOARD.object_points()
         T_base_cam = plan_view_poses(
-            self.Y, self.P.mean(axis=0), n_candidates, rng, distance_m=(0.3, 0.6), max_tilt_deg=40.0, max_roll_deg=60.0
-        )
+            self.Y, self.P.mean(axis=0), n_candidates, rng, distance_m=(0.3, 0.6), max_tilt_deg=max_tilt_deg,
+            max_roll_deg=max_roll_deg,
+        )  # fmt: skip
         T_bf = T_base_cam @ inv_T(self.X)
         ok = [predicted_in_image(self.intr, inv_T(T) @ self.Y, self.P, 20.0) for T in T_base_cam]
         self.candidates = T_bf[np.flatnonzero(ok)]  # the flange poses whose view holds the whole board

@@ -49,10 +49,11 @@ from pathlib import Path
 import numpy as np
 
 from approach.calibration import CalibrationDir
-from calib.board import board_to_dict, parse_board
+from calib.board import board_from_dict, board_to_dict, parse_board
 from calib.camera import load_camera_info
 from calib.capture import ViewPlanOptions, capture, limit_joint_moves, measure_board_pose, plan_visible_views
-from calib.handeye import motion_quality
+from calib.handeye import calibrate_hand_eye, motion_quality
+from calib.next_view import NextViewOptions, propose_next_view
 from calib.outputs import write_handeye_outputs
 from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from robots.camera import CameraIntrinsics
@@ -113,6 +114,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="auto (default: every method scored on held-out views of the session, the best kept), tsai, "
                    "park, horaud, andreff, daniilidis, refined or refined+corners")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
+    p.add_argument("--target-mm", type=float,
+                   help="with --robot ur: after --nbv-start views take, one at a time, the planned view that most "
+                   "reduces the predicted uncertainty, until the 95 %% bound of the translation error is below this "
+                   "(mm) and that of the rotation below --target-deg (or --poses samples)")
+    p.add_argument("--target-deg", type=float, help="rotation target (deg) of the next-best-view mode")
+    p.add_argument("--nbv-start", type=int, default=6, help="views of the tour before next-best views (default 6)")
     p.add_argument("--out", type=Path, help="output directory (default runs/handeye-<date>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
     p.add_argument("--solve-only", type=Path, metavar="DIR", help="re-solve the session recorded in DIR")
@@ -161,6 +168,16 @@ def _solve_and_write(session, args, out: Path, truth=None) -> int:
         extra["error_vs_truth_mm"] = round(pose_error(res.T_flange_cam, truth)[0] * 1000, 4)
     files = write_handeye_outputs(res, out, parent=args.parent_frame, child=args.child_frame, extra=extra)
     _print_result(res, truth)
+    if (args.target_mm is not None or args.target_deg is not None) and np.isfinite(res.rms_px):
+        opts = NextViewOptions(
+            target_mm=args.target_mm if args.target_mm is not None else np.inf,
+            target_deg=args.target_deg if args.target_deg is not None else np.inf,
+        )
+        d = handeye_inputs_from_session(session)
+        P = board_from_dict(session.meta["board"]).object_points()
+        prop = propose_next_view(res, d["T_base_flange"], d["T_cam_board"], np.empty((0, 4, 4)), P, d["intrinsics"],
+                                 opts)  # fmt: skip
+        print(f"  target: {prop.format(opts)}")
     print(f"\nwrote {files['yaml']} and {files['plot']}")
     if args.calibration_dir is not None:
         dest = CalibrationDir(args.calibration_dir).handeye
@@ -242,23 +259,63 @@ def _ur(args, out: Path) -> int:
                     "camera": str(args.camera), "board": board_to_dict(board), "intrinsics": intrinsics_to_dict(intr),
                     "plan_seed": args.seed, "setup": "eye-in-hand",
                 })  # fmt: skip
-            stats = capture(
-                ScaledDriver(arm, settings.speed_scale, settings.accel_scale),
-                {"camera": camera},
-                measure_board_pose(board, intr),
-                todo,
-                session,
-                n_wanted=args.poses,
-                settle_s=settings.settle_s,
-                progress=True,
-            )
-        print(
-            f"recorded {stats.recorded} samples; unreachable {len(stats.unreachable)}, "
-            f"board not found {len(stats.not_detected)}"
-        )
+            driver = ScaledDriver(arm, settings.speed_scale, settings.accel_scale)
+            if args.target_mm is not None or args.target_deg is not None:
+                _capture_next_best(arm, driver, camera, board, intr, todo, session, settings, args)
+            else:
+                stats = capture(driver, {"camera": camera}, measure_board_pose(board, intr), todo, session,
+                                n_wanted=args.poses, settle_s=settings.settle_s, progress=True)  # fmt: skip
+                print(
+                    f"recorded {stats.recorded} samples; unreachable {len(stats.unreachable)}, "
+                    f"board not found {len(stats.not_detected)}"
+                )
     finally:
         arm.close()
     return _solve_and_write(session, args, out)
+
+
+def _capture_next_best(arm, driver, camera, board, intr, todo, session, settings, args) -> None:
+    """Record --nbv-start views of the tour, then, one at a time, the planned view (reachable, within the joint
+    limits and the step cap from where the arm stands, board predicted in the image) that most reduces the
+    predicted uncertainty of T_tool0_camera (calib.next_view), until the prediction meets --target-mm /
+    --target-deg (95 % bound, at least 8 views) or --poses samples are recorded."""
+    opts = NextViewOptions(
+        target_mm=args.target_mm if args.target_mm is not None else np.inf,
+        target_deg=args.target_deg if args.target_deg is not None else np.inf,
+    )
+    measure = measure_board_pose(board, intr)
+    left = [(k, q) for k, q in todo if q is not None]
+    start = min(args.nbv_start, args.poses)
+    stats = capture(driver, {"camera": camera}, measure, left, session, n_wanted=start, settle_s=settings.settle_s,
+                    progress=True)  # fmt: skip
+    visited = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}
+    left = [(k, q) for k, q in left if k not in visited]
+    step = np.radians(args.max_joint_step_deg)
+    P = board.object_points()
+    while left and sum(1 for s in session.samples if s.get("detected")) < args.poses:
+        data = handeye_inputs_from_session(session)
+        A, B = data["T_base_flange"], data["T_cam_board"]
+        q_now = arm.joint_positions()
+        near = [(k, q) for k, q in left if np.max(np.abs(q - q_now)) <= step]
+        if not near:
+            print("next-best view: no planned view left within --max-joint-step-deg of the arm; stopping")
+            return
+        try:
+            res = calibrate_hand_eye(A, B, "refined", corners=data["corners"], object_points=data["object_points"],
+                                     intrinsics=intr, motion=None)  # fmt: skip
+            cands = np.array([arm.model.fk(q, "flange") for _, q in near])
+            prop = propose_next_view(res, A, B, cands, P, intr, opts)
+        except ValueError as e:  # too few views for a solution yet: keep to the tour
+            print(f"next-best view: {str(e).split(';')[0]}; taking the next view of the tour")
+            prop = None
+        if prop is not None:
+            print(f"next-best view after {len(A)} views: {prop.format(opts)}")
+            if prop.reached or prop.index < 0:
+                return
+        k, q = near[prop.index if prop is not None else 0]
+        left = [(j, qj) for j, qj in left if j != k]
+        capture(driver, {"camera": camera}, measure, [(k, q)], session, settle_s=settings.settle_s)
+    print(f"recorded {stats.recorded} tour samples, then next-best views up to {len(session)} samples")
 
 
 def _board_outline(board) -> np.ndarray:
