@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sessions", type=int, default=60, help="simulated sessions per noise level (default 60)")
     p.add_argument("--poses", type=int, default=20, help="views per session (default 20)")
-    p.add_argument("--method", default="refined", help="hand-eye method (default refined)")
+    p.add_argument("--method", default="refined-poses", help="hand-eye method (default refined-poses)")
     p.add_argument("--no-corners", action="store_true", help="calibrate from board poses only")
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args(argv)

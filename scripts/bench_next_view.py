@@ -72,8 +72,9 @@ def solve(cell: SimulatedCell, taken: list, data: dict):
     A = np.array([data[k][0] for k in taken])
     B = np.array([data[k][1] for k in taken])
     r = calibrate_hand_eye(
-        A, B, "refined", corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr, motion=None
-    )
+        A, B, "refined-poses", corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
+        motion=None,
+    )  # fmt: skip
     return r, A, B
 
 

@@ -112,7 +112,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--method", default="auto",
                    help="auto (default: every method scored on held-out views of the session, the best kept), tsai, "
-                   "park, horaud, andreff, daniilidis, refined or refined+corners")  # fmt: skip
+                   "park, horaud, andreff, daniilidis, refined or refined-poses (no bundle adjustment)")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--target-mm", type=float,
                    help="with --robot ur: after --nbv-start views take, one at a time, the planned view that most "

@@ -24,9 +24,9 @@ from robots.frames import average_T, inv_T
 
 METHODS = (*CLOSED_FORM_METHODS, "refined", "auto")
 """Every method name of :func:`calibrate_hand_eye`: the closed forms, "refined" and "auto" (the held-out winner);
-"refined+corners" (the bundle adjustment over the corner pixels after "refined") is accepted too."""
+"refined-poses" ("refined" without its bundle adjustment over the corner pixels) is accepted too."""
 
-_REFINED = ("refined", "refined+corners")
+_REFINED = ("refined", "refined-poses")
 
 _DEFAULT_MOTION = MotionCheckOptions()  # frozen: a safe default argument
 _DEFAULT_REFINE = RefineOptions()
@@ -106,8 +106,9 @@ class _Session:
     def fit(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, start: _Fitted | None = None
     ) -> _Fitted:
-        """``method`` on samples ``idx``: a closed form, "refined" (robust over board poses, then weighted by the
-        estimated noise) or "refined+corners" (then the bundle adjustment with the estimated robot noise).
+        """``method`` on samples ``idx``: a closed form, "refined-poses" (over the board poses: weighted by the
+        estimated noise with corners, robust per-axis spread without) or "refined" (with corners, then the bundle
+        adjustment under the estimated robot noise).
         ``start``: a refined solution to start the noise-weighted steps from instead of the closed-form search
         and the robust pose refinement (the held-out folds start from the full session's: the weighted optimum
         does not depend on the start, and it saves most of the cost)."""
@@ -159,7 +160,7 @@ class _Session:
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
         reproj = None
-        if method == "refined+corners" and self.corner_data is not None:
+        if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]
             ps = [self.corner_data[1][k] for k in idx]
             prior = None
@@ -203,7 +204,7 @@ def _solve(
         # the full fit starts the refined folds
 
         cands = loo.candidates or (
-            *CLOSED_FORM_METHODS, "refined", *(("refined+corners",) if corner_data is not None else ())
+            *CLOSED_FORM_METHODS, "refined", *(("refined-poses",) if corner_data is not None else ())
         )
         report = leave_one_out(
             A, B, lambda m, idx: _xy(ses.fit(m, idx, refine, full)), cands, CLOSED_FORM_METHODS, ses.L,
@@ -230,7 +231,7 @@ def _xy(f: _Fitted) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
 
 
 def _check_method(method: str) -> None:
-    if method not in (*METHODS, "refined+corners"):
+    if method not in (*METHODS, "refined-poses"):
         raise ValueError(f"unknown hand-eye method {method!r}; choose one of {', '.join(METHODS)}")
 
 
@@ -264,16 +265,17 @@ def calibrate_hand_eye(
         Board poses in the camera (solvePnP), same length unit.
     method : str
         "auto" (default): every candidate of ``loo`` (the closed forms, "refined", and with corners
-        "refined+corners") scored by held-out prediction on this session (:class:`LooOptions`), the winner
+        "refined-poses") scored by held-out prediction on this session (:class:`LooOptions`), the winner
         returned (``result.method``) with every score and the margin in ``result.loo``. "tsai" (ours,
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
-        of ``refine.init_methods`` with the smallest median residual, refined by maximum likelihood under the
-        noise estimated from the session: with ``corners`` Gauss-Newton steps weighted by each board pose's PnP
-        covariance and the estimated robot noise (robust: capped-distance weights); without, robust nonlinear least
-        squares over the board poses (residuals in units of their robust spread, outlier samples rejected in
-        ``result.rejected`` and the problem re-solved without them). "refined+corners": then a bundle
-        adjustment over the corner reprojection errors that also estimates small corrections of the reported
-        robot poses under the estimated robot noise. Every result carries the session's noise
+        of ``refine.init_methods`` with the smallest median residual, refined over the board poses: with
+        ``corners`` by maximum likelihood under the noise estimated from the session (Gauss-Newton steps weighted
+        by each board pose's PnP covariance and the estimated robot noise; robust: capped-distance weights),
+        without by robust nonlinear least squares (residuals in units of their robust spread, outlier samples
+        rejected in ``result.rejected`` and the problem re-solved without them); then, with ``corners``, by a
+        bundle adjustment over the corner reprojection errors that also estimates small corrections of the
+        reported robot poses under the estimated robot noise. "refined-poses": "refined" without the bundle
+        adjustment. Every result carries the session's noise
         (``result.noise``) and the covariance of ``T_flange_cam`` (``result.covariance``); it is the
         noise-weighted least-squares estimator's, so for a closed form it is a lower bound.
     corners : N arrays (M_i, 2) px, optional

@@ -37,7 +37,7 @@ class LooOptions:
     """Tunables of the leave-one-out choice (method "auto").
 
     ``max_folds``: leave-one-out up to this many views, round-robin k-fold beyond; ``candidates``: the methods
-    scored (None: every closed form, "refined" and, with corners, "refined+corners"); ``model_warning``: a
+    scored (None: every closed form, "refined" and, with corners, "refined-poses"); ``model_warning``: a
     refinement whose score is this factor worse than the best closed form's is reported as a model that does not
     hold on the data; ``trim``: the fraction of worst-predicted views left out of each score.
     """

@@ -31,7 +31,7 @@ def test_noise_is_recovered_from_the_session():
     est = []
     for seed in range(4):
         d, extra = _session(200 + seed)
-        n = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", **extra).noise
+        n = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", **extra).noise
         est.append([n.pixel_px, n.robot_trans_mm, n.robot_rot_deg])
     px, mm, deg = np.median(est, axis=0)
     assert abs(px - 0.2) < 0.02  # 2 x 54 x 20 residuals: the pixel noise to a few per cent
@@ -43,7 +43,7 @@ def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
     d, extra = _session(210, mm=0.1, deg=0.002)
     T_cb = d.T_cam_board.copy()
     T_cb[5, :3, 3] += [0.0, 0.0, 0.01]  # a 10 mm PnP blunder
-    r = calibrate_hand_eye(d.T_base_flange, T_cb, "refined", **extra)
+    r = calibrate_hand_eye(d.T_base_flange, T_cb, "refined-poses", **extra)
     assert r.noise.weights[5] < 0.2 and np.sum(r.noise.weights < 0.99) <= 2
     assert r.noise.robot_trans_mm < 0.3  # 0.1 mm true: the blunder did not inflate it
 
@@ -56,7 +56,7 @@ def test_covariance_covers_the_truth():
     for seed in range(16):
         mm, deg = (1.0, 0.01) if seed % 2 else (0.1, 0.002)
         d, extra = _session(300 + seed, mm=mm, deg=deg)
-        r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None, **extra)
+        r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, **extra)
         e = r.covariance.error_of(r.T_flange_cam, d.T_flange_cam)
         sig = np.sqrt(np.diag(r.covariance.cov))
         inside.append(np.abs(e) <= 1.96 * sig)
@@ -86,11 +86,11 @@ def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
     d, extra = _session(400, n=8, mm=0.1, deg=0.002)
     r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, **extra)
     rep = r.loo
-    assert {s.method for s in rep.scores} == {*CLOSED_FORM_METHODS, "refined", "refined+corners"}
+    assert {s.method for s in rep.scores} == {*CLOSED_FORM_METHODS, "refined", "refined-poses"}
     assert rep.folds == 8 and rep.metric == "corner px"  # 8 views: leave-one-out proper
     best_cf = min(rep.score_of(m).score for m in CLOSED_FORM_METHODS)
     assert rep.score_of(r.method).score <= best_cf and rep.margin >= 1.0
-    assert rep.winner in ("refined", "refined+corners")  # at 0.1 mm the refinement predicts best
+    assert rep.winner in ("refined", "refined-poses")  # at 0.1 mm the refinement predicts best
     assert 0.2 < rep.score_of(rep.winner).px < 0.5  # held-out corners: the pixel noise plus the robot's
     assert "wins" in rep.format()
 
@@ -102,7 +102,7 @@ def test_auto_says_when_the_refinement_model_does_not_hold():
     K = d.intrinsics.K.copy()
     K[0, 0] *= 1.03
     extra["intrinsics"] = type(d.intrinsics)(K, d.intrinsics.width, d.intrinsics.height, d.intrinsics.dist)
-    cands = ("tsai", "park", "refined", "refined+corners")
+    cands = ("tsai", "park", "refined", "refined-poses")
     r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, loo=LooOptions(max_folds=5, candidates=cands), **extra)
     assert r.loo.folds == 5
     best_cf = min(r.loo.score_of(m).score for m in ("tsai", "park"))
