@@ -199,7 +199,7 @@ def _solve(
     report = None
     if method == "auto":
         # the noise is the session's: estimated once on every sample, then the folds are weighted with it
-        full = ses.fit("refined", np.arange(n), refine)
+        full = ses.fit("refined-poses", np.arange(n), refine)  # the pose-level fit: cheap, no bundle adjustment
         ses.theta = ses.noise_fit(full.X, full.Y, np.setdiff1d(np.arange(n), full.rejected)).theta
         # the full fit starts the refined folds
 
@@ -211,7 +211,11 @@ def _solve(
             corner_data=corner_data, intrinsics=intrinsics, options=loo,
         )  # fmt: skip
         method = report.winner
-    fitted = ses.fit(method, np.arange(n), refine)
+        fitted = full if method == "refined-poses" or (method == "refined" and corner_data is None) else None
+    else:
+        fitted = None
+    if fitted is None:
+        fitted = ses.fit(method, np.arange(n), refine)
     X, Y = fitted.X, fitted.Y
     reproj = fitted.reproj if fitted.reproj is not None else np.full(n, np.nan)
     if corner_data is not None and fitted.reproj is None:

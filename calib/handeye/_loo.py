@@ -42,7 +42,7 @@ class LooOptions:
     hold on the data; ``trim``: the fraction of worst-predicted views left out of each score.
     """
 
-    max_folds: int = 8  # folds; bounds the cost at 8 fits per method (tuned on: Tabb's 88 views, ETH's 40)
+    max_folds: int = 5  # folds; bounds the cost at 5 fits per method (5-fold: the usual bias-variance choice)
     candidates: tuple[str, ...] | None = None
     model_warning: float = 1.1  # score ratio; 10 % worse than a closed form is beyond fold-to-fold scatter
     trim: float = 0.1  # fraction of held-out views left out of each score; tuned on: the synthetic outlier sets

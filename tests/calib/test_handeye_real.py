@@ -44,9 +44,9 @@ def test_tabb_every_method_against_tabbs_reference(tabb, method):
         assert e_t < 40.0 and np.degrees(pose_error(r.T_flange_cam, X_ref)[1]) < 0.3
     if method == "auto":
         _assert_never_worse_than_a_closed_form(r)
-        # Tabb's 88 views: 8 folds; Andreff predicts the held-out board poses best (5.2 vs 7.5-8.7 mm for the
-        # others); the covariance prices the result at mm level in this data's mm (2 m to the board)
-        assert r.loo.folds == 8 and r.method == "andreff"
+        # Tabb's 88 views: 5 folds; Andreff and the refinement predict the held-out board poses best (4.4-4.8 vs
+        # 6.8-7.9 mm for the others); the covariance prices the result at mm level in this data's mm (2 m away)
+        assert r.loo.folds == 5 and r.method in ("andreff", "refined")
         assert 1.0 < r.covariance.trans_mm / 1000.0 < 20.0  # data in mm: trans_mm reads 1000 x mm
 
 

@@ -87,7 +87,7 @@ def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
     r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, **extra)
     rep = r.loo
     assert {s.method for s in rep.scores} == {*CLOSED_FORM_METHODS, "refined", "refined-poses"}
-    assert rep.folds == 8 and rep.metric == "corner px"  # 8 views: leave-one-out proper
+    assert rep.folds == 5 and rep.n_samples == 8 and rep.metric == "corner px"  # 5-fold
     best_cf = min(rep.score_of(m).score for m in CLOSED_FORM_METHODS)
     assert rep.score_of(r.method).score <= best_cf and rep.margin >= 1.0
     assert rep.winner in ("refined", "refined-poses")  # at 0.1 mm the refinement predicts best
