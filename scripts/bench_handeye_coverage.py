@@ -21,6 +21,7 @@ import time
 
 import numpy as np
 from scipy.stats import chi2
+from tqdm import tqdm
 
 from calib.handeye import calibrate_hand_eye
 from calib.synthetic import synthetic_eye_in_hand
@@ -32,7 +33,7 @@ def run_level(
     px: float, mm: float, deg: float, sessions: int, poses: int, method: str, corners: bool, seed: int
 ) -> dict[str, float]:
     inside, inside6, est, err, pred = [], [], [], [], []
-    for s in range(sessions):
+    for s in tqdm(range(sessions), disable=not sys.stderr.isatty(), desc=f"{px} px, {mm} mm", leave=False):
         d = synthetic_eye_in_hand(
             poses,
             np.random.default_rng([seed, s, int(px * 100), int(mm * 100)]),

@@ -94,7 +94,6 @@ class _Session:
             uv = [undistort_to_pixels(c, intrinsics) for c in corner_data[0]]
             self.cof = pnp_cofactors(B, corner_data[1], intrinsics.K, self.L)
             self.pixel_px = pixel_sigma(B, uv, corner_data[1], intrinsics.K)
-
         self.theta: NDArray[np.float64] | None = None  # the session's variance components, once known
 
     def noise_fit(self, X: NDArray, Y: NDArray, idx: NDArray[np.int64], fixed: NDArray | None = None) -> NoiseFit:
@@ -198,11 +197,10 @@ def _solve(
     n = len(A)
     report = None
     if method == "auto":
-        # the noise is the session's: estimated once on every sample, then the folds are weighted with it
-        full = ses.fit("refined-poses", np.arange(n), refine)  # the pose-level fit: cheap, no bundle adjustment
+        # The noise is the session's: estimated once on every sample (the pose-level fit: cheap, no bundle
+        # adjustment), then the folds are weighted with it; that fit also starts the refined folds.
+        full = ses.fit("refined-poses", np.arange(n), refine)
         ses.theta = ses.noise_fit(full.X, full.Y, np.setdiff1d(np.arange(n), full.rejected)).theta
-        # the full fit starts the refined folds
-
         cands = loo.candidates or (
             *CLOSED_FORM_METHODS, "refined", *(("refined-poses",) if corner_data is not None else ())
         )
