@@ -1,0 +1,46 @@
+"""calib.next_view: the proposed view is visible and reduces the predicted uncertainty most; the stop rule."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from calib.capture import plan_view_poses, predicted_in_image
+from calib.handeye import calibrate_hand_eye, predict_covariance
+from calib.next_view import NextViewOptions, propose_next_view
+from calib.synthetic import synthetic_eye_in_hand
+from robots.frames import inv_T
+
+
+def _start(seed=7, n=6):
+    d = synthetic_eye_in_hand(n, np.random.default_rng(seed), corner_noise_px=0.2, robot_noise_m=3e-4)
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", corners=d.corners,
+                           object_points=d.object_points, intrinsics=d.intrinsics, motion=None)  # fmt: skip
+    T_base_cam = plan_view_poses(d.T_base_board, d.object_points.mean(axis=0), 40, np.random.default_rng(seed + 1),
+                                 max_tilt_deg=45.0, max_roll_deg=60.0)  # fmt: skip
+    return d, r, T_base_cam @ inv_T(d.T_flange_cam)
+
+
+def test_the_proposal_is_visible_and_the_best_of_the_candidates():
+    d, r, cands = _start()
+    o = NextViewOptions(target_mm=0.01, target_deg=0.001)  # out of reach: always propose
+    p = propose_next_view(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics, o)
+    assert p.index >= 0 and not p.reached and 0 < p.visible <= len(cands)
+    T_cb = inv_T(r.T_flange_cam) @ inv_T(cands[p.index]) @ r.T_base_board
+    assert predicted_in_image(d.intrinsics, T_cb, d.object_points, o.margin_px)
+    now, after = predict_covariance(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics)
+    assert p.after.trans_mm < now.trans_mm and p.after.rot_deg <= now.rot_deg  # information only adds
+    # no visible candidate does better on the proposal's own score than the one proposed
+    k = float(np.sqrt(7.8147 / 3.0))
+    score = [k * max(c.trans_mm / o.target_mm, c.rot_deg / o.target_deg) for c in after]
+    T_cbs = inv_T(r.T_flange_cam) @ inv_T(cands) @ r.T_base_board
+    vis = [i for i, T in enumerate(T_cbs) if predicted_in_image(d.intrinsics, T, d.object_points, o.margin_px)]
+    assert score[p.index] <= min(score[i] for i in vis) + 1e-9
+
+
+def test_done_only_with_enough_views_and_a_met_target():
+    d, r, cands = _start()
+    loose = NextViewOptions(target_mm=100.0, target_deg=10.0)
+    assert not propose_next_view(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics,
+                                 loose).reached  # 6 views < min_poses  # fmt: skip
+    d, r, cands = _start(n=10)
+    assert propose_next_view(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics, loose).reached
