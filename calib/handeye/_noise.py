@@ -343,8 +343,10 @@ def estimate_noise(
         q = np.array([np.einsum("ni,nij,nj->", v, Q, v) for Q in Qw])
         if camera_cofactors is not None:
             q = q - T[:m, m]
-        # non-negative: a component the data cannot tell from another goes to its floor instead of below zero
-        new = np.maximum(nnls(Smat, q)[0], opt.floor**2)
+        # Non-negative, and falling at most 10x per iteration: a component the data cannot see decays to its
+        # floor over the iterations; dropped there at once it makes the weights singular and the iteration
+        # then cycles between two wrong answers (seen at 1 mm robot noise, 0.01 deg of robot rotation).
+        new = np.maximum(nnls(Smat, q)[0], np.maximum(0.1 * theta, opt.floor**2))
         converged = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
         theta = new
         if (converged or iterations == opt.max_iter // 2) and not weighted and np.isfinite(c2):
