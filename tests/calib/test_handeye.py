@@ -61,7 +61,10 @@ def _cv_tsai(T_bf, T_cb):
 def test_tsai_equals_opencv(seed, noise):
     rng = np.random.default_rng(seed)
     T_bf, T_cb = _random_poses(rng, 12, spread_rad=[0.3, 0.6, 1.0, 2.0][seed], noise=noise)
-    ours, cv = tsai_lenz(T_bf, T_cb), _cv_tsai(T_bf, T_cb)
+    # 1e-2 rad and m per pose is beyond what the motion checks accept (motions fit to 2 deg / 5 %): the formula
+    # itself is compared there, the checked function everywhere else
+    ours = tsai_lenz(T_bf, T_cb, motion=None) if noise >= 1e-2 else tsai_lenz(T_bf, T_cb)
+    cv = _cv_tsai(T_bf, T_cb)
     e_t, e_r = pose_error(ours, cv)
     assert e_t < 1e-6 and e_r < 1e-6  # the tolerance (m, rad); same pairs, same equations
     if noise == 0.0:
