@@ -15,7 +15,16 @@ from numpy.typing import ArrayLike, NDArray
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
 from calib.handeye._loo import LooOptions, leave_one_out
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
-from calib.handeye._noise import NoiseFit, covariance_of_X, estimate_noise, exp_T, linearise, pixel_sigma, pnp_cofactors
+from calib.handeye._noise import (
+    NoiseEstimate,
+    NoiseFit,
+    covariance_of_X,
+    estimate_noise,
+    exp_T,
+    linearise,
+    pixel_sigma,
+    pnp_cofactors,
+)
 from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms, undistort_to_pixels
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
 from calib.handeye._spread import SpreadLimits, check_spread
@@ -147,14 +156,16 @@ class _Session:
         A, L = self.A[idx], self.L
         kept = np.setdiff1d(np.arange(len(idx)), rej)
         # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
-        noise = None
+        noise, estimated = None, None
         theta = self.theta
         # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
         # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
-        for it in range(10 if self.cof is not None else 0):
-            # the noise is re-estimated while the steps are large (a poor start mis-prices it), then held
-            f = self.noise_fit(X, Y, idx[kept], theta if (self.theta is not None or it > 3) else None)
+        for it in range(8 if self.cof is not None else 0):
+            # the noise is estimated at the start and again after two steps (a poor start mis-prices it), then held
+            f = self.noise_fit(X, Y, idx[kept], None if self.theta is None and it in (0, 2) else theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
+            if self.theta is None and it in (0, 2):
+                estimated = f.noise  # the last REML estimate (later steps hold its components)
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
@@ -167,7 +178,7 @@ class _Session:
                 floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
                 prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
             X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior)
-        return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj)
+        return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj, estimated, theta if estimated else None)
 
 
 @dataclass(frozen=True)
@@ -177,6 +188,8 @@ class _Fitted:
     init: str
     rejected: tuple[int, ...]
     reproj: NDArray[np.float64] | None = None
+    noise: NoiseEstimate | None = None  # the REML estimate of the noise-weighted steps, when they ran
+    theta: NDArray[np.float64] | None = None  # its variance components
 
 
 def _solve(
@@ -219,12 +232,13 @@ def _solve(
     if corner_data is not None and fitted.reproj is None:
         reproj = reprojection_rms(X, Y, A, corner_data, intrinsics)
     kept = np.setdiff1d(np.arange(n), fitted.rejected)
-    f = ses.noise_fit(X, Y, kept)
+    f = ses.noise_fit(X, Y, kept, fitted.theta)  # the refinement's own noise estimate when it made one
+    noise = fitted.noise if fitted.noise is not None else f.noise
     cov = covariance_of_X(X, f.cov_p[:6, :6], ses.L)
     rot, trans = sample_residuals(X, Y, A, B)
     return Solution(
         X, Y, method, fitted.init, np.degrees(rot), trans * 1000.0, reproj, fitted.rejected, quality,
-        f.noise, cov, report,
+        noise, cov, report,
     )  # fmt: skip
 
 

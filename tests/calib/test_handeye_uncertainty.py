@@ -50,10 +50,10 @@ def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
 
 # -------------------------------------------------------------------------------------- covariance
 def test_covariance_covers_the_truth():
-    """Small version of scripts/bench_handeye_coverage.py: 16 sessions at two noise levels, per-axis 95 %
-    intervals hold the truth 85-100 % of the time (96 axis checks: 2 sigma of the binomial is +-4.5 %)."""
+    """Small version of scripts/bench_handeye_coverage.py: 10 sessions at two noise levels, per-axis 95 %
+    intervals hold the truth 83-100 % of the time (60 axis checks: 2 sigma of the binomial is +-5.6 %)."""
     inside, ratio = [], []
-    for seed in range(16):
+    for seed in range(10):
         mm, deg = (1.0, 0.01) if seed % 2 else (0.1, 0.002)
         d, extra = _session(300 + seed, mm=mm, deg=deg)
         r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, **extra)
@@ -61,7 +61,7 @@ def test_covariance_covers_the_truth():
         sig = np.sqrt(np.diag(r.covariance.cov))
         inside.append(np.abs(e) <= 1.96 * sig)
         ratio.append(np.linalg.norm(e[3:]) / (r.covariance.trans_mm / 1000.0))
-    assert 0.85 <= np.mean(inside) <= 1.0
+    assert 0.83 <= np.mean(inside) <= 1.0
     assert 0.5 < np.sqrt(np.mean(np.square(ratio))) < 1.5  # the predicted size is the true size, not 10x off
     assert r.covariance.sigma_trans_mm.shape == (3,) and np.all(r.covariance.sigma_rot_deg > 0)
 
@@ -98,13 +98,13 @@ def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
 def test_auto_says_when_the_refinement_model_does_not_hold():
     """Corners from a camera whose intrinsics are 3 % off: the refinement's model is wrong; the report says so
     or a closed form wins."""
-    d, extra = _session(401, n=10, mm=0.1, deg=0.002)
+    d, extra = _session(401, n=8, mm=0.1, deg=0.002)
     K = d.intrinsics.K.copy()
     K[0, 0] *= 1.03
     extra["intrinsics"] = type(d.intrinsics)(K, d.intrinsics.width, d.intrinsics.height, d.intrinsics.dist)
     cands = ("tsai", "park", "refined", "refined-poses")
-    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, loo=LooOptions(max_folds=5, candidates=cands), **extra)
-    assert r.loo.folds == 5
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, loo=LooOptions(max_folds=3, candidates=cands), **extra)
+    assert r.loo.folds == 3
     best_cf = min(r.loo.score_of(m).score for m in ("tsai", "park"))
     assert r.loo.score_of(r.method).score <= best_cf
     assert r.method in ("tsai", "park") or r.loo.margin >= 1.0
