@@ -10,6 +10,11 @@ Examples:
   python scripts/make_dataset.py table2 --out data/table2
   python scripts/eval_detection.py data/table2 --out results/detection
   python scripts/eval_detection.py data/table2 --frames 100 --no-table1
+  python scripts/eval_detection.py data/table2 --workers 1          # in this process
+  python scripts/eval_detection.py data/table2 --ray auto           # on this machine's Ray cluster
+
+The frames run on --workers processes (default: every core) or on a Ray cluster (--ray ADDRESS); the tables are
+the same bytes whichever runs them (the timing line aside).
 
 Exit code: 0 when the targets are met (F >= 97%, 1-FPR >= 90%, mean mask IoU >= 0.7), 1 when not, 2 on bad input.
 """
@@ -28,6 +33,7 @@ from detect.evaluation.detection import (
 )
 from detect.pipeline import DetectOptions
 from robots.io import atomic_write_text
+from robots.parallel import add_batch_arguments, batch_options
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -42,9 +48,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sequence-water", default="air", help="water preset of the sequence (air, clear, turbid-lake)")
     ap.add_argument("--grid", type=int, default=6, help="tiles per kind (FP, FN) in the worst-case grid")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_batch_arguments(ap)
     args = ap.parse_args(argv)
 
     try:
+        batch = batch_options(args, "detect", progress=False if args.no_progress else None)
         records = load_dataset(args.dataset)
     except ValueError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -52,7 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.frames is not None:
         records = records[: args.frames]
     cfg = DetectOptions()
-    report = evaluate_dataset(records, cfg, table1=not args.no_table1, progress=not args.no_progress)
+    report = evaluate_dataset(records, cfg, table1=not args.no_table1, progress=not args.no_progress, batch=batch)
     args.out.mkdir(parents=True, exist_ok=True)
     print(f"# Detection on {args.dataset} ({len(records)} frames)\n")
     print(report.markdown)
@@ -65,7 +73,7 @@ def main(argv: list[str] | None = None) -> int:
     md = report.markdown
     if not args.no_sequence:
         seq = rocking_sequence(args.sequence_frames, range_m=args.sequence_range_m, water=args.sequence_water)
-        seq_report = evaluate_dataset(seq, cfg, table1=False, progress=not args.no_progress)
+        seq_report = evaluate_dataset(seq, cfg, table1=False, progress=not args.no_progress, batch=batch)
         title = (
             f"Table III (rendered rocking sequence, {args.sequence_frames} frames at "
             f"{args.sequence_range_m * 1e3:.0f} mm, water {args.sequence_water})"

@@ -29,15 +29,14 @@ import io
 import json
 import math
 import os
-import sys
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from detect.enhance import enhance
 from detect.pipeline import Detection, DetectOptions, detect, downscale, draw_detection
@@ -46,6 +45,7 @@ from robots.camera import CameraIntrinsics
 from robots.frames import T_from_translation_rotvec, inv_T, make_T
 from robots.io import atomic_save_figure
 from robots.paper import PAPER_TABLE1, PAPER_TABLE2, PAPER_TABLE3
+from robots.parallel import BatchOptions, batch_map
 from robots.sim.render import render
 from robots.sim.scene import Cylinder, Floor, Scene, Stone
 from robots.sim.water import apply_water
@@ -266,12 +266,15 @@ def evaluate_dataset(
     calibration_frames: int = 20,
     progress: bool | None = None,
     max_frames: int | None = None,
+    batch: BatchOptions | None = None,
 ) -> DetectionReport:
     """Run :func:`detect.pipeline.detect` over a dataset (a directory or loaded records) and build Tables I-III.
 
     config: pipeline settings (radius and K are taken per frame from the records for the mono pose).
     table1: also compute ROI_area / ROI_color shares raw and pre-processed (about 2 ms per frame more).
-    progress: tqdm bar on stderr (default: when stderr is a TTY). Returns a :class:`DetectionReport`.
+    progress: tqdm bar on stderr (default: when stderr is a TTY). batch: where the frames run
+    (:func:`robots.parallel.batch_map`; default in this process); the report is the same with any workers.
+    Returns a :class:`DetectionReport`.
     """
     records = load_dataset(dataset) if isinstance(dataset, str | os.PathLike) else list(dataset)
     if max_frames is not None:
@@ -283,38 +286,47 @@ def evaluate_dataset(
     means = _calibration_means(records, cfg, calibration_frames) if table1 else {}
     thresholds = _colour_thresholds(means, cfg.roi.color_threshold)
     colours = {k: (v[0], v[1]) for k, v in means.items()}
-    show = sys.stderr.isatty() if progress is None else progress
-    results: list[FrameResult] = []
-    for rec in tqdm(records, desc="detect", unit="frame", disable=not show, file=sys.stderr):
-        img, mask = _read(rec)
-        fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
-        det = detect(img, fcfg)
-        iou = math.nan
-        if det.present and mask is not None and rec.present:
-            union = np.count_nonzero(det.mask | mask)
-            iou = float(np.count_nonzero(det.mask & mask) / union) if union else 0.0
-        rois = {}
-        if table1 and rec.kind in colours:
-            rois = _roi_shares(img, cfg, colours[rec.kind], thresholds[rec.kind])
-        results.append(
-            FrameResult(
-                index=rec.index,
-                kind=rec.kind,
-                present=rec.present,
-                detected=det.present,
-                iou=iou,
-                distance=det.mono.distance if det.mono is not None else math.nan,
-                distance_true=rec.distance,
-                score=det.score,
-                timings_ms=dict(det.timings_ms),
-                **rois,
-            )
-        )
+    task = partial(_frame_result, cfg=cfg, table1=table1, colours=colours, thresholds=thresholds)
+    opt = replace(batch or BatchOptions(workers=1), progress=progress, desc="detect")
+    results = list(batch_map(task, records, opt, label=lambda _i, rec: f"frame {rec.index}"))
     report = build_report(results)
     if means:
         note = _table1_note(results, means, thresholds)
         report = replace(report, table1_md=report.table1_md + "\n\n" + note)
     return report
+
+
+def _frame_result(
+    rec: FrameRecord,
+    *,
+    cfg: DetectOptions,
+    table1: bool,
+    colours: dict[str, tuple[NDArray, NDArray]],
+    thresholds: dict[str, tuple[float, float]],
+) -> FrameResult:
+    """One frame of :func:`evaluate_dataset`: detect, score against the record's truth (a batch item)."""
+    img, mask = _read(rec)
+    fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
+    det = detect(img, fcfg)
+    iou = math.nan
+    if det.present and mask is not None and rec.present:
+        union = np.count_nonzero(det.mask | mask)
+        iou = float(np.count_nonzero(det.mask & mask) / union) if union else 0.0
+    rois = {}
+    if table1 and rec.kind in colours:
+        rois = _roi_shares(img, cfg, colours[rec.kind], thresholds[rec.kind])
+    return FrameResult(
+        index=rec.index,
+        kind=rec.kind,
+        present=rec.present,
+        detected=det.present,
+        iou=iou,
+        distance=det.mono.distance if det.mono is not None else math.nan,
+        distance_true=rec.distance,
+        score=det.score,
+        timings_ms=dict(det.timings_ms),
+        **rois,
+    )
 
 
 def _colour_thresholds(means: dict[str, tuple[NDArray, ...]], limit: float) -> dict[str, tuple[float, float]]:

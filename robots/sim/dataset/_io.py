@@ -8,22 +8,23 @@ line.
 
 from __future__ import annotations
 
+import contextlib
+import functools
 import json
 import os
-import sys
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol
 
 import cv2
 import numpy as np
 from numpy.typing import NDArray
-from tqdm import tqdm
 
 from robots.camera import CameraIntrinsics
 from robots.io import atomic_write_bytes, atomic_write_text, intrinsics_from_dict, pose_from_dict
+from robots.parallel import BatchOptions, batch_map
 from robots.sim.dataset._handeye import HandeyeFrames
 from robots.sim.dataset._records import Files, Record, dumps
 from robots.sim.dataset._stereo import StereoAirFrames
@@ -58,6 +59,17 @@ def _frame_source(preset: str, n: int, seed: int) -> _FrameSource:
     if preset == "stereo-air":
         return StereoAirFrames(n, seed)
     return HandeyeFrames(n, seed)
+
+
+@functools.lru_cache(maxsize=2)
+def _worker_source(preset: str, n: int, seed: int) -> _FrameSource:
+    """The frame source of a worker process, built once per process (the handeye preset builds a whole cell)."""
+    return _frame_source(preset, n, seed)
+
+
+def _frame_task(spec: tuple[str, int, int], i: int) -> tuple[Record, Files]:
+    """Frame ``i`` of the dataset ``spec`` = (preset, frames, seed): what a batch worker computes."""
+    return _worker_source(*spec).frame(i)
 
 
 @dataclass(frozen=True)
@@ -95,6 +107,7 @@ def write_dataset(
     frames: int | None = None,
     seed: int = 0,
     progress: bool = True,
+    batch: BatchOptions | None = None,
 ) -> DatasetSummary:
     """Write (or resume) a dataset of ``preset`` into the directory ``out``.
 
@@ -111,6 +124,9 @@ def write_dataset(
         the same bytes, whether written at once or resumed.
     progress : bool
         A progress bar on stderr (when it is a terminal).
+    batch : BatchOptions, optional
+        Where the frames are rendered (:func:`robots.parallel.batch_map`; default: in this process). This
+        process writes them in frame order, so the files are the same bytes with any number of workers.
 
     Returns
     -------
@@ -153,24 +169,20 @@ def write_dataset(
     start = _existing_lines(fpath)
     t0 = time.perf_counter()
     source.prepare(root)
-    bar = tqdm(
-        total=n,
-        initial=start,
-        desc=f"{preset} frames",
-        unit="frame",
-        file=sys.stderr,
-        disable=not (progress and sys.stderr.isatty()),
-    )
-    with open(fpath, "a", encoding="utf-8") as f:
-        for i in range(start, n):
-            rec, files = source.frame(i)
+    opt = replace(batch or BatchOptions(workers=1), progress=None if progress else False, desc=f"{preset} frames")
+    todo = range(start, n)
+    if opt.backend == "inline":
+        frames_out = batch_map(source.frame, todo, opt, label=lambda _k, i: f"{preset} frame {i}")
+    else:
+        task = functools.partial(_frame_task, (preset, n, seed))
+        frames_out = batch_map(task, todo, opt, label=lambda _k, i: f"{preset} frame {i}")
+    with open(fpath, "a", encoding="utf-8") as f, contextlib.closing(frames_out):
+        for rec, files in frames_out:
             for rel, data in files.items():
                 atomic_write_bytes(root / rel, data)
             f.write(dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
-            bar.update(1)
-    bar.close()
     atomic_write_text(hpath, dumps({**header, "complete": True}) + "\n")
     return DatasetSummary(root, preset, n, n - start, dict(header["counts"]), time.perf_counter() - t0)
 

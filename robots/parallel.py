@@ -1,0 +1,386 @@
+"""One batch engine: a pure per-item function mapped over items on every core, or on a Ray cluster, in item order.
+
+Evaluation, dataset generation and trial replay are independent per frame or trial. :func:`batch_map` runs
+``fn(item)`` for every item and yields the results **in item order**, as they become available in that order,
+so the caller writes each one with the project's atomic writers and appenders (:mod:`robots.io`) exactly as a
+loop would. Where the work runs is :class:`BatchOptions`:
+
+- ``workers=1``: in this process, a plain loop (no pickling, no start-up).
+- ``workers=N``: ``N`` worker processes started with ``spawn`` (a fresh interpreter each: no inherited threads,
+  locks or open cameras; ``fn`` and the items must pickle, so ``fn`` is a module-level function or a
+  ``functools.partial`` of one). ``None`` is the machine's cores (the CPU affinity of this process).
+- ``ray_address``: one Ray task per item on a cluster (``pip install seagrasp[ray]``): an address such as
+  ``"ray://head:10001"`` or ``"head:6379"``; ``"auto"`` joins the cluster running on this machine
+  (``ray start --head``) or, when there is none, starts one in this process with ``workers`` CPUs. Every node
+  needs seagrasp installed (the same version), as the tasks import ``fn``'s module there.
+
+**Same results**: an item's result depends only on the item (each item carries its own seed, e.g.
+``np.random.default_rng([seed, index, code])``), never on which process ran it or what ran before, so the
+output files are byte-identical whatever the backend. The engine makes thread use part of that contract:
+**library threads are pinned** to ``threads_per_worker`` (default 1) in every worker and, for ``workers=1``,
+in this process for the duration of the map: OpenCV through ``cv2.setNumThreads``, BLAS/OpenMP through
+``threadpoolctl`` when it is installed and through ``OMP_NUM_THREADS``/``OPENBLAS_NUM_THREADS``/
+``MKL_NUM_THREADS`` set in the environment the worker interpreters start with (before they import numpy). Two
+workers then use two cores, not four: the OpenBLAS and OpenCV pools only burn CPU on our per-frame sizes.
+
+**Errors**: an exception in ``fn`` surfaces in the caller as :class:`BatchItemError` naming the item (its
+index and label) with the worker's traceback, when the stream reaches that item; results before it have been
+yielded. A worker process that dies (killed, out of memory) fails the items it held the same way instead of
+hanging. Closing the stream early (``break``, an exception in the caller, Ctrl-C) terminates the workers and
+waits for them: no orphaned or zombie processes are left.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+import sys
+import traceback
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import Future, ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+import cv2
+from tqdm import tqdm
+
+try:  # optional: limits BLAS/OpenMP pools already loaded in a process
+    from threadpoolctl import threadpool_limits
+except ImportError:  # pragma: no cover - depends on the environment
+    threadpool_limits = None
+
+__all__ = ["BatchItemError", "BatchOptions", "add_batch_arguments", "batch_map", "batch_options", "default_workers"]
+
+T = TypeVar("T")
+R = TypeVar("R")
+
+_THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
+
+
+def default_workers() -> int:
+    """The machine's cores available to this process (its CPU affinity where the OS has one)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # pragma: no cover - macOS, Windows
+        return max(1, os.cpu_count() or 1)
+
+
+@dataclass(frozen=True)
+class BatchOptions:
+    """Where and how :func:`batch_map` runs.
+
+    workers : processes (count); ``None``: :func:`default_workers`; ``1``: in this process. With Ray, the CPUs
+        of a local cluster started here (``None``: all of them).
+    ray_address : a Ray cluster address, ``"auto"`` (module doc), or ``None`` for local processes.
+    threads_per_worker : library threads (OpenCV, BLAS) per worker (count); 1 because our per-item work
+        is a 640x480 frame or a small cloud, where a second thread costs more than it gains.
+    in_flight : items submitted ahead of the one the stream waits for, per worker (count): bounds memory
+        while keeping every worker busy when item times vary.
+    progress : a progress bar on stderr; ``None``: when stderr is a terminal.
+    desc : the progress bar's label.
+    """
+
+    workers: int | None = None
+    ray_address: str | None = None
+    threads_per_worker: int = 1
+    in_flight: int = 4
+    progress: bool | None = None
+    desc: str = "items"
+
+    def __post_init__(self) -> None:
+        if self.workers is not None and (not isinstance(self.workers, int) or self.workers < 1):
+            raise ValueError(f"workers must be None (all cores) or an int >= 1, got {self.workers!r}")
+        if self.threads_per_worker < 1:
+            raise ValueError(f"threads_per_worker must be >= 1, got {self.threads_per_worker}")
+        if self.in_flight < 1:
+            raise ValueError(f"in_flight must be >= 1, got {self.in_flight}")
+        if self.ray_address is not None and not str(self.ray_address).strip():
+            raise ValueError("ray_address must be an address, 'auto', or None")
+
+    @property
+    def n_workers(self) -> int:
+        """The resolved process count (``workers`` or the machine's cores)."""
+        return default_workers() if self.workers is None else self.workers
+
+    @property
+    def backend(self) -> str:
+        """``"inline"``, ``"processes"`` or ``"ray"``: where the items run."""
+        if self.ray_address is not None:
+            return "ray"
+        return "inline" if self.n_workers == 1 else "processes"
+
+
+class BatchItemError(RuntimeError):
+    """An item of a batch failed: ``index`` (position in the items), ``label`` (what the caller calls it) and the
+    worker's ``remote_traceback`` (text)."""
+
+    def __init__(self, index: int, label: str, message: str, remote_traceback: str = "") -> None:
+        self.index = index
+        self.label = label
+        self.remote_traceback = remote_traceback
+        text = f"{label} failed: {message}"
+        if remote_traceback:
+            text += "\n--- worker traceback ---\n" + remote_traceback.rstrip()
+        super().__init__(text)
+
+    def __reduce__(self) -> tuple[Any, ...]:  # picklable across processes
+        return (_rebuild_item_error, (self.index, self.label, str(self), self.remote_traceback))
+
+
+def _rebuild_item_error(index: int, label: str, text: str, tb: str) -> BatchItemError:
+    e = BatchItemError.__new__(BatchItemError)
+    RuntimeError.__init__(e, text)
+    e.index, e.label, e.remote_traceback = index, label, tb
+    return e
+
+
+# --------------------------------------------------------------------------------------------- thread pinning
+
+_pinned_threads: int | None = None  # per process: what the worker initializer (or a Ray task) last set
+
+
+def _pin_threads(n: int) -> None:
+    """Pin this process's library thread pools to ``n`` threads (OpenCV, and BLAS/OpenMP via threadpoolctl)."""
+    global _pinned_threads
+    if _pinned_threads == n:
+        return
+    cv2.setNumThreads(n)
+    if threadpool_limits is not None:
+        threadpool_limits(limits=n)
+    _pinned_threads = n
+
+
+@contextlib.contextmanager
+def _pinned_here(n: int) -> Iterator[None]:
+    """``n`` library threads in this process while the block runs, the previous settings after it."""
+    old_cv = cv2.getNumThreads()
+    limiter = threadpool_limits(limits=n) if threadpool_limits is not None else contextlib.nullcontext()
+    cv2.setNumThreads(n)
+    try:
+        with limiter:
+            yield
+    finally:
+        cv2.setNumThreads(old_cv)
+
+
+@contextlib.contextmanager
+def _thread_env(n: int) -> Iterator[None]:
+    """The BLAS/OpenMP thread variables set to ``n`` (unless the user set them) while worker interpreters start,
+    so that they read them before importing numpy."""
+    saved = {k: os.environ.get(k) for k in _THREAD_ENV}
+    for k in _THREAD_ENV:
+        os.environ.setdefault(k, str(n))
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def _init_worker(threads: int) -> None:
+    _pin_threads(threads)
+
+
+# ------------------------------------------------------------------------------------------------ the workers
+
+_OK, _ERR = 0, 1
+
+
+def _call(fn: Callable[[Any], Any], item: Any, threads: int) -> tuple[int, Any]:
+    """Run ``fn(item)`` in a worker; an exception comes back as text (the exception itself may not pickle)."""
+    _pin_threads(threads)
+    try:
+        return _OK, fn(item)
+    except Exception as e:  # noqa: BLE001 - reported to the caller as the item's error
+        return _ERR, (f"{type(e).__name__}: {e}", traceback.format_exc())
+
+
+def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
+    status, value = out
+    if status == _ERR:
+        message, tb = value
+        raise BatchItemError(index, label, message, tb)
+    return value
+
+
+def _inline(fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], threads: int) -> Iterator[R]:
+    with _pinned_here(threads):
+        for i, item in enumerate(items):
+            try:
+                r = fn(item)
+            except Exception as e:
+                raise BatchItemError(i, labels(i, item), f"{type(e).__name__}: {e}", traceback.format_exc()) from e
+            yield r
+
+
+def _terminate(ex: ProcessPoolExecutor) -> None:
+    """Stop an executor's worker processes now and reap them (no zombies), whatever they are doing."""
+    procs = list((getattr(ex, "_processes", None) or {}).values())  # no public handle before Python 3.14
+    ex.shutdown(wait=False, cancel_futures=True)
+    for p in procs:
+        if p.is_alive():
+            p.terminate()
+    for p in procs:
+        p.join(timeout=5)
+        if p.is_alive():  # pragma: no cover - SIGTERM ignored
+            p.kill()
+            p.join()
+
+
+def _processes(
+    fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], opt: BatchOptions
+) -> Iterator[R]:
+    n = min(opt.n_workers, len(items))
+    window = n * opt.in_flight
+    with _thread_env(opt.threads_per_worker):
+        ex = ProcessPoolExecutor(
+            n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+            initargs=(opt.threads_per_worker,),
+        )  # fmt: skip
+        pending: deque[tuple[int, Future]] = deque()
+        nxt = 0
+        try:
+            while nxt < len(items) and len(pending) < window:  # the workers start with the first submissions
+                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
+                nxt += 1
+        except BaseException:
+            _terminate(ex)
+            raise
+    done = False
+    try:
+        while pending:
+            i, fut = pending.popleft()
+            try:
+                out = fut.result()
+            except BrokenProcessPool as e:
+                raise BatchItemError(i, labels(i, items[i]), f"its worker process died ({e})") from e
+            yield _unwrap(i, labels(i, items[i]), out)
+            if nxt < len(items):
+                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
+                nxt += 1
+        done = True
+    finally:
+        if done:
+            ex.shutdown(wait=True)
+        else:  # an item failed, the caller stopped reading, or Ctrl-C: nothing keeps running
+            _terminate(ex)
+
+
+def _ray_init(address: str, workers: int | None) -> Any:
+    try:
+        import ray  # optional dependency: pip install seagrasp[ray]
+    except ImportError as e:
+        raise ValueError("ray_address needs Ray: pip install 'seagrasp[ray]' (or pip install ray)") from e
+    if not ray.is_initialized():
+        if address == "auto":
+            try:
+                ray.init(address="auto", log_to_driver=False)
+            except ConnectionError:  # no cluster on this machine: start one here
+                ray.init(num_cpus=workers, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(address=address, log_to_driver=False)
+    return ray
+
+
+def _ray(fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], opt: BatchOptions) -> Iterator[R]:
+    assert opt.ray_address is not None
+    ray = _ray_init(opt.ray_address, opt.workers)
+    task = ray.remote(num_cpus=1, max_retries=0)(_call)
+    fn_ref = ray.put(fn)  # shipped once, not once per item
+    window = max(1, int(ray.cluster_resources().get("CPU", 1))) * opt.in_flight
+    pending: deque[tuple[int, Any]] = deque()
+    nxt = 0
+    done = False
+    try:
+        while pending or nxt < len(items):
+            while nxt < len(items) and len(pending) < window:
+                pending.append((nxt, task.remote(fn_ref, items[nxt], opt.threads_per_worker)))
+                nxt += 1
+            i, ref = pending.popleft()
+            try:
+                out = ray.get(ref)
+            except ray.exceptions.RayError as e:  # the task's worker died, the node was lost
+                raise BatchItemError(i, labels(i, items[i]), f"its Ray task failed ({type(e).__name__}: {e})") from e
+            yield _unwrap(i, labels(i, items[i]), out)
+        done = True
+    finally:
+        if not done:
+            for _, ref in pending:
+                ray.cancel(ref, force=True)
+
+
+def batch_map(
+    fn: Callable[[T], R],
+    items: Iterable[T],
+    options: BatchOptions | None = None,
+    *,
+    label: Callable[[int, T], str] | None = None,
+) -> Iterator[R]:
+    """Yield ``fn(item)`` for every item, in item order, computed where ``options`` says (module doc).
+
+    Parameters
+    ----------
+    fn : a pure function of one item; for processes and Ray it must pickle (a module-level function or a
+        ``functools.partial`` of one), as must the items and the results.
+    items : the items (materialised into a list up front: the engine needs their count and random access).
+    options : :class:`BatchOptions`; ``None`` runs in this process.
+    label : names item ``i`` in errors (default ``"item {i}"``), e.g. ``lambda i, rec: f"frame {rec.index}"``.
+
+    Returns
+    -------
+    An iterator of the results in item order. Close it (or let it finish) to release the workers; a ``for``
+    loop does.
+
+    Raises
+    ------
+    BatchItemError
+        When the stream reaches an item whose ``fn`` raised or whose worker died (later items are cancelled).
+    ValueError
+        ``ray_address`` given without Ray installed.
+    """
+    opt = options or BatchOptions(workers=1)
+    seq = list(items)
+    name = label or (lambda i, _item: f"item {i}")
+    show = sys.stderr.isatty() if opt.progress is None else opt.progress
+    if not seq:
+        return
+    if opt.backend == "ray":
+        it = _ray(fn, seq, name, opt)
+    elif opt.backend == "processes":
+        it = _processes(fn, seq, name, opt)
+    else:
+        it = _inline(fn, seq, name, opt.threads_per_worker)
+    bar = tqdm(total=len(seq), desc=opt.desc, unit="item", disable=not show, file=sys.stderr)
+    with contextlib.closing(it), bar:
+        for r in it:
+            bar.update(1)
+            yield r
+
+
+# ----------------------------------------------------------------------------------------------- script flags
+
+
+def add_batch_arguments(p: Any) -> None:
+    """Add ``--workers N`` and ``--ray ADDRESS`` to an argparse parser (read back with :func:`batch_options`)."""
+    p.add_argument(
+        "--workers", type=int, default=None,
+        help=f"worker processes (default: this machine's cores, {default_workers()}; 1: in this process)",
+    )  # fmt: skip
+    p.add_argument(
+        "--ray", metavar="ADDRESS", default=None,
+        help="run on a Ray cluster (pip install 'seagrasp[ray]'): its address, or 'auto' (this machine's cluster, "
+        "or a local one started here); results are identical to a local run",
+    )  # fmt: skip
+
+
+def batch_options(args: Any, desc: str, *, progress: bool | None = None) -> BatchOptions:
+    """The :class:`BatchOptions` of parsed ``--workers`` / ``--ray`` flags; ``ValueError`` for ``--workers`` < 1."""
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers {args.workers}: need 1 or more")
+    return BatchOptions(workers=args.workers, ray_address=args.ray, progress=progress, desc=desc)
