@@ -14,7 +14,11 @@ Examples:
   python scripts/make_dataset.py table2 --out data/table2
   python scripts/make_dataset.py table2-hard --frames 300 --out /tmp/hard
   python scripts/make_dataset.py stereo-air --frames 20 --seed 3 --out /tmp/stereo
-An interrupted run is resumed by running the same command again.
+  python scripts/make_dataset.py table2 --workers 1 --out data/table2     # in this process
+  python scripts/make_dataset.py table2 --ray auto --out data/table2      # on this machine's Ray cluster
+An interrupted run is resumed by running the same command again. Frames are rendered on --workers processes
+(default: every core) or on a Ray cluster (--ray ADDRESS) and written here in frame order: the same bytes
+whichever renders them.
 """
 
 from __future__ import annotations
@@ -22,6 +26,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from robots.parallel import add_batch_arguments, batch_options
 from robots.sim.dataset import DATASET_PRESETS, write_dataset
 
 
@@ -32,9 +37,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=None, help="number of frames (default: the preset's size)")
     p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_batch_arguments(p)
     args = p.parse_args(argv)
     try:
-        s = write_dataset(args.out, args.preset, frames=args.frames, seed=args.seed, progress=not args.no_progress)
+        batch = batch_options(args, f"{args.preset} frames")
+        s = write_dataset(
+            args.out, args.preset, frames=args.frames, seed=args.seed, progress=not args.no_progress, batch=batch
+        )
     except ValueError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

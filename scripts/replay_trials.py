@@ -19,6 +19,8 @@ Examples::
     python scripts/replay_trials.py                        # 15 trials, ./seagrasp-trials
     python scripts/replay_trials.py -n 5 --perception truth --out /tmp/t
     python scripts/replay_trials.py --replay /tmp/t --view first --bisector
+    python scripts/replay_trials.py --replay /tmp/t --workers 1     # in this process (default: every core)
+    python scripts/replay_trials.py -n 40 --ray auto                # trials on this machine's Ray cluster
 
 Exit code: 0 when every trial grasped its cylinder (replay: when every image was detected), 1 otherwise,
 2 on an operator error (one line on stderr saying what to do: a missing folder, an unwritable --out, an impossible
@@ -29,9 +31,11 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from pathlib import Path
 
 from robots.cli import OperatorError, OperatorParser, OutputFolder, run_operator
+from robots.parallel import BatchOptions, add_batch_arguments, batch_options
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -57,10 +61,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--view", choices=("first", "final"), default="final", help="replay: which wrist view")
     p.add_argument("--bisector", action="store_true", help="replay: Δθ from the image bisector, without K")
     p.add_argument("--work-width", type=int, default=None, help="replay: detector processing width (px)")
+    add_batch_arguments(p)
     return p
 
 
-def _replay(args: argparse.Namespace) -> int:
+def _replay(args: argparse.Namespace, batch: BatchOptions) -> int:
     from dataclasses import replace
 
     from approach.trials import replay_trials
@@ -71,7 +76,11 @@ def _replay(args: argparse.Namespace) -> int:
     if args.work_width is not None:
         detect_options = replace(DetectOptions(), work_width=args.work_width)
     rep = replay_trials(
-        args.replay, detect_options=detect_options, use_K=not args.bisector, view=0 if args.view == "first" else -1
+        args.replay,
+        detect_options=detect_options,
+        use_K=not args.bisector,
+        view=0 if args.view == "first" else -1,
+        batch=batch,
     )
     print("| trial | recorded Δθ (deg) | replayed Δθ (deg) |\n| --- | --- | --- |")
     for k, (a, b) in enumerate(zip(rep.recorded_deg, rep.delta_theta_deg, strict=True)):
@@ -80,6 +89,13 @@ def _replay(args: argparse.Namespace) -> int:
           f"{rep.mean_deg:.2f} ± {rep.std_deg:.2f} deg over {rep.n - rep.not_detected}/{rep.n} detected; "
           f"paper {PAPER_TABLE_V[0]:.2f} ± {PAPER_TABLE_V[1]:.2f} deg; {rep.seconds:.1f} s")  # fmt: skip
     return 0 if rep.not_detected == 0 else 1
+
+
+def _batch(args: argparse.Namespace, desc: str) -> BatchOptions:
+    try:
+        return batch_options(args, desc)
+    except ValueError as e:
+        raise OperatorError(str(e)) from e
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -91,9 +107,10 @@ def _main(args: argparse.Namespace) -> int:
     if args.replay is not None:
         if not args.replay.is_dir():
             raise OperatorError(f"--replay {args.replay}: no such folder (a --out of an earlier run)")
-        return _replay(args)
+        return _replay(args, _batch(args, "replay"))
     if args.trials < 1:
         raise OperatorError(f"--trials {args.trials}: need at least 1")
+    batch = _batch(args, "trials")
     for flag, v in (("--radius-m", args.radius_m), ("--standoff-m", args.standoff_m)):
         if not v > 0:
             raise OperatorError(f"{flag} {v}: need a positive length in metres")
@@ -103,10 +120,10 @@ def _main(args: argparse.Namespace) -> int:
     if not args.no_record:
         folder.check_writable()
     with folder:
-        return _run(args)
+        return _run(args, batch)
 
 
-def _run(args: argparse.Namespace) -> int:
+def _run(args: argparse.Namespace, batch: BatchOptions) -> int:
     from approach.calibration import load_calibration_dir
     from approach.grasp import GraspOptions
     from approach.trials import LAB_AIR, TrialsOptions, run_trials
@@ -126,10 +143,11 @@ def _run(args: argparse.Namespace) -> int:
         record=not args.no_record,
         grasp=GraspOptions(standoff_m=args.standoff_m, refine_iterations=args.refine_views),
     )
-    cell = make_lab_cell(args.seed, water=water, radius=args.radius_m, supersample=not args.no_supersample)
+    # a factory, not a cell: every trial runs on a fresh cell of the seed, so any --workers gives the same trials
+    cell = partial(make_lab_cell, water=water, radius=args.radius_m, supersample=not args.no_supersample)
     if cal is None:
         print("calibrating the simulated cell first (hand-eye, stereo pair, registration) ...", file=sys.stderr)
-    rep = run_trials(cell, args.trials, cal, args.seed, args.out, opts, progress=True)
+    rep = run_trials(cell, args.trials, cal, args.seed, args.out, opts, progress=True, batch=batch)
     if rep.calibration is not None:
         c = rep.calibration
         print(f"calibration ({c.seconds:.1f} s): hand-eye {c.handeye_mm:.2f} mm / {c.handeye_deg:.3f} deg, "

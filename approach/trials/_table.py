@@ -12,9 +12,10 @@ from numpy.typing import ArrayLike, NDArray
 from approach.grasp import GraspResult
 from approach.trials._records import TrialsReport
 from detect.geometry import axis_line_from_silhouettes
+from robots.driver import JointLimits
 from robots.io import atomic_save_figure, atomic_write_png
 from robots.paper import PAPER_TABLE_V
-from robots.sim.arm import SimArm
+from robots.sim.arm import JointHistory
 
 __all__ = ["draw_delta_theta", "table_v_markdown", "write_plots"]
 
@@ -53,9 +54,12 @@ def table_v_markdown(report: TrialsReport) -> str:
     return "\n".join(rows)
 
 
-def write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult], arm: SimArm) -> dict[str, str]:
+def write_plots(
+    out: Path, report: TrialsReport, results: Sequence[GraspResult], history: JointHistory, limits: JointLimits
+) -> dict[str, str]:
     """Write ``delta_theta_hist.png``, ``eye_in_hand_delta_theta.png`` and ``joint_trajectories.png`` into
-    ``out``; returns their paths by name."""
+    ``out``; returns their paths by name. ``history``: the arm's joint history over the run (sim time, s),
+    ``limits``: its joint limits."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -91,8 +95,7 @@ def write_plots(out: Path, report: TrialsReport, results: Sequence[GraspResult],
             break
 
     # joint trajectories against their limits
-    h = arm.history
-    lim = arm.limits
+    h, lim = history, limits
     step = max(1, h.t.shape[0] // 4000)
     fig, axes = plt.subplots(2, 1, figsize=(8, 5.5), sharex=True)
     for j in range(h.q.shape[1]):
