@@ -25,16 +25,21 @@ workers then use two cores, not four: the OpenBLAS and OpenCV pools only burn CP
 
 **Errors**: an exception in ``fn`` surfaces in the caller as :class:`BatchItemError` naming the item (its
 index and label) with the worker's traceback, when the stream reaches that item; results before it have been
-yielded. A worker process that dies (killed, out of memory) fails the items it held the same way instead of
-hanging. Closing the stream early (``break``, an exception in the caller, Ctrl-C) terminates the workers and
-waits for them: no orphaned or zombie processes are left.
+yielded. A worker process that dies (killed, out of memory) fails the stream instead of hanging: the error
+names the first unfinished item and lists every item in flight (one of them took the worker down). Closing
+the stream early (``break``, an exception in the caller, Ctrl-C) terminates the workers and waits for them.
+On Linux a worker also ends when the process that started it is killed outright (SIGTERM, SIGKILL), through
+``prctl(PR_SET_PDEATHSIG)``; that fires when the *thread* that started the worker ends, so call
+:func:`batch_map` from a thread that outlives the stream. No orphaned or zombie processes are left.
 """
 
 from __future__ import annotations
 
 import contextlib
+import ctypes
 import multiprocessing
 import os
+import signal
 import sys
 import traceback
 from collections import deque
@@ -57,6 +62,7 @@ __all__ = ["BatchItemError", "BatchOptions", "add_batch_arguments", "batch_map",
 T = TypeVar("T")
 R = TypeVar("R")
 
+_PR_SET_PDEATHSIG = 1  # <sys/prctl.h>
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
@@ -183,7 +189,22 @@ def _thread_env(n: int) -> Iterator[None]:
                 os.environ[k] = v
 
 
-def _init_worker(threads: int) -> None:
+def _die_with_parent(parent_pid: int) -> None:
+    """Ask Linux to send this worker SIGTERM when the process that started it dies, however it dies (SIGTERM,
+    SIGKILL, a crash: no ``finally`` of ours runs then), so that no worker outlives its run."""
+    if not sys.platform.startswith("linux"):  # pragma: no cover - elsewhere the workers end after their item
+        return
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl
+        return
+    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+        os._exit(1)
+
+
+def _init_worker(threads: int, parent_pid: int) -> None:
+    _die_with_parent(parent_pid)
     _pin_threads(threads)
 
 
@@ -241,7 +262,7 @@ def _processes(
     with _thread_env(opt.threads_per_worker):
         ex = ProcessPoolExecutor(
             n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-            initargs=(opt.threads_per_worker,),
+            initargs=(opt.threads_per_worker, os.getpid()),
         )  # fmt: skip
         pending: deque[tuple[int, Future]] = deque()
         nxt = 0
@@ -258,8 +279,10 @@ def _processes(
             i, fut = pending.popleft()
             try:
                 out = fut.result()
-            except BrokenProcessPool as e:
-                raise BatchItemError(i, labels(i, items[i]), f"its worker process died ({e})") from e
+            except BrokenProcessPool as e:  # which of the items in flight killed it is not known
+                held = ", ".join([labels(i, items[i])] + [labels(k, items[k]) for k, _ in pending])
+                msg = f"a worker process died (killed, out of memory, a crash in native code) while {held} were running"
+                raise BatchItemError(i, labels(i, items[i]), msg) from e
             yield _unwrap(i, labels(i, items[i]), out)
             if nxt < len(items):
                 pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))

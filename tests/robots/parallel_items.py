@@ -1,0 +1,35 @@
+"""Item functions for tests/robots/test_parallel.py, in a module of their own: spawned workers import it, so it
+imports nothing heavy (a worker starts in a fraction of a second)."""
+
+from __future__ import annotations
+
+import os
+import time
+
+import numpy as np
+
+
+def seeded(i: int) -> tuple[int, np.ndarray, int]:
+    """A seeded item that finishes in reverse order (early items sleep longest): order must come from the engine."""
+    time.sleep(0.02 * (8 - i))
+    return i, np.random.default_rng([5, i]).normal(size=4), os.getpid()
+
+
+def fails_at_3(i: int) -> int:
+    if i == 3:
+        raise ValueError(f"bad item {i}")
+    return i
+
+
+def dies_at_2(i: int) -> int:
+    if i == 2:
+        os._exit(3)  # the worker process vanishes (an OOM kill, a segfault)
+    time.sleep(0.05)
+    return i
+
+
+def pid_then_sleep(i: int) -> int:
+    """The first two items report their worker's pid; the others keep it busy for 30 s."""
+    if i >= 2:
+        time.sleep(30)
+    return os.getpid()

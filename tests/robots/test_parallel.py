@@ -1,0 +1,137 @@
+"""The batch engine (robots.parallel): the same results in item order on 1 and 2 workers and on a local Ray
+cluster, a failing item named in the error, a dead worker reported instead of a hang, no workers left behind.
+
+The item functions live in ``parallel_items.py`` beside this file: spawned workers import it to run them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+from pathlib import Path
+
+import parallel_items
+import pytest
+from parallel_items import dies_at_2, fails_at_3, seeded
+
+from robots.parallel import BatchItemError, BatchOptions, batch_map
+from robots.sim.dataset import write_dataset
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _digest(root: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
+
+
+def _alive(pid: int) -> bool:
+    """A process that exists and is not a zombie."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except (FileNotFoundError, ProcessLookupError):
+        return False
+    return state != "Z"
+
+
+def test_results_in_item_order_same_as_in_process():
+    items = list(range(8))
+    here = list(batch_map(seeded, items, BatchOptions(workers=1)))
+    two = list(batch_map(seeded, items, BatchOptions(workers=2)))
+    assert [r[0] for r in two] == items  # item order, though the later items finished first
+    for a, b in zip(here, two, strict=True):
+        assert a[1].tobytes() == b[1].tobytes()  # the item's own seed: bit-identical
+    assert {r[2] for r in here} == {os.getpid()}
+    assert os.getpid() not in {r[2] for r in two} and len({r[2] for r in two}) == 2
+
+
+def test_failing_item_is_named_after_the_results_before_it():
+    got = []
+    with pytest.raises(BatchItemError, match=r"frame 3 failed: ValueError: bad item 3") as e:
+        for r in batch_map(fails_at_3, range(8), BatchOptions(workers=2), label=lambda _k, i: f"frame {i}"):
+            got.append(r)
+    assert got == [0, 1, 2]
+    assert e.value.index == 3 and "fails_at_3" in e.value.remote_traceback
+    with pytest.raises(BatchItemError, match="frame 3 failed"):  # the same error in this process
+        list(batch_map(fails_at_3, range(5), BatchOptions(workers=1), label=lambda _k, i: f"frame {i}"))
+
+
+def test_dead_worker_fails_its_item_without_hanging():
+    t0 = time.perf_counter()
+    got = []
+    with pytest.raises(BatchItemError, match="a worker process died") as e:
+        got.extend(batch_map(dies_at_2, range(6), BatchOptions(workers=2, in_flight=1)))
+    assert set(got) <= {0, 1} and "item 2" in str(e.value)  # the culprit is among the items named in flight
+    assert time.perf_counter() - t0 < 30  # seconds: a hang would sit here forever
+
+
+_SCRIPT = textwrap.dedent(
+    """
+    import sys, time
+    from robots.parallel import BatchOptions, batch_map
+    from parallel_items import pid_then_sleep
+    for pid in batch_map(pid_then_sleep, range(40), BatchOptions(workers=2, in_flight=1)):
+        print(pid, flush=True)
+    """
+)
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_run_leaves_no_workers(sig):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+    p = subprocess.Popen([sys.executable, "-c", _SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    pids = [int(p.stdout.readline()), int(p.stdout.readline())]  # both workers are running an item of 30 s now
+    assert all(_alive(pid) for pid in pids)
+    p.send_signal(sig)
+    p.wait(timeout=20)
+    deadline = time.monotonic() + 10  # s: the orphaned workers notice their parent is gone
+    while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(pid) for pid in pids)
+
+
+@pytest.fixture(scope="module")
+def dataset_here(tmp_path_factory) -> dict[str, str]:
+    """The file digests of a small table2 dataset written in this process."""
+    root = tmp_path_factory.mktemp("here")
+    write_dataset(root, "table2", frames=2, seed=4, progress=False, batch=BatchOptions(workers=1))
+    return _digest(root)
+
+
+def test_dataset_bytes_same_on_two_workers(dataset_here, tmp_path):
+    write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=BatchOptions(workers=2))
+    assert len(dataset_here) == 1 + 1 + 2 * 2  # dataset.json, frames.jsonl, an image and a mask a frame
+    assert _digest(tmp_path) == dataset_here
+
+
+def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
+    ray = pytest.importorskip("ray", reason="Ray not installed (pip install 'seagrasp[ray]')")
+    ray.cloudpickle.register_pickle_by_value(parallel_items)  # Ray's workers do not see this test folder
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        opt = BatchOptions(ray_address="auto")
+        write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=opt)
+        assert _digest(tmp_path) == dataset_here
+        with pytest.raises(BatchItemError, match="frame 3 failed: ValueError: bad item 3"):
+            list(batch_map(fails_at_3, range(6), opt, label=lambda _k, i: f"frame {i}"))
+    finally:
+        ray.shutdown()
+        ray.cloudpickle.unregister_pickle_by_value(parallel_items)
+
+
+def test_script_flags_refuse_zero_workers(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "scripts"))
+    try:
+        import make_dataset
+    finally:
+        sys.path.pop(0)
+    assert make_dataset.main(["table2", "--out", str(tmp_path / "d"), "--workers", "0"]) == 2
+    assert "--workers 0" in capsys.readouterr().err
