@@ -8,7 +8,9 @@ loop would. Where the work runs is :class:`BatchOptions`:
 - ``workers=1``: in this process, a plain loop (no pickling, no start-up).
 - ``workers=N``: ``N`` worker processes started with ``spawn`` (a fresh interpreter each: no inherited threads,
   locks or open cameras; ``fn`` and the items must pickle, so ``fn`` is a module-level function or a
-  ``functools.partial`` of one). ``None`` is the machine's cores (the CPU affinity of this process).
+  ``functools.partial`` of one). ``None`` is the machine's cores (the CPU affinity of this process). The
+  workers start on the first map (a second or more each: they import numpy, OpenCV and ``fn``'s modules) and
+  serve the next maps of this process until it ends or :func:`shutdown_pools`.
 - ``ray_address``: one Ray task per item on a cluster (``pip install seagrasp[ray]``): an address such as
   ``"ray://head:10001"`` or ``"head:6379"``; ``"auto"`` joins the cluster running on this machine
   (``ray start --head``) or, when there is none, starts one in this process with ``workers`` CPUs. Every node
@@ -57,7 +59,15 @@ try:  # optional: limits BLAS/OpenMP pools already loaded in a process
 except ImportError:  # pragma: no cover - depends on the environment
     threadpool_limits = None
 
-__all__ = ["BatchItemError", "BatchOptions", "add_batch_arguments", "batch_map", "batch_options", "default_workers"]
+__all__ = [
+    "BatchItemError",
+    "BatchOptions",
+    "add_batch_arguments",
+    "batch_map",
+    "batch_options",
+    "default_workers",
+    "shutdown_pools",
+]
 
 T = TypeVar("T")
 R = TypeVar("R")
@@ -254,28 +264,56 @@ def _terminate(ex: ProcessPoolExecutor) -> None:
             p.join()
 
 
+_pools: dict[tuple[int, int], ProcessPoolExecutor] = {}  # (workers, threads) -> a running pool of this process
+
+
+def _pool(n: int, threads: int) -> ProcessPoolExecutor:
+    """The pool of ``n`` workers with ``threads`` library threads, started on first use and kept for the next map
+    of this process (a spawned worker takes a second or more to import numpy, OpenCV and the job's modules)."""
+    key = (n, threads)
+    ex = _pools.get(key)
+    if ex is None or getattr(ex, "_broken", False) or getattr(ex, "_shutdown_thread", False):
+        with _thread_env(threads):
+            ex = ProcessPoolExecutor(
+                n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+                initargs=(threads, os.getpid()),
+            )  # fmt: skip
+            # start every worker now, while the environment holds the thread variables
+            for f in [ex.submit(os.getpid) for _ in range(n)]:
+                f.result()
+        _pools[key] = ex
+    return ex
+
+
+def _drop_pool(ex: ProcessPoolExecutor) -> None:
+    """Terminate a pool (an item failed, the stream was closed early) and forget it."""
+    for k, v in list(_pools.items()):
+        if v is ex:
+            del _pools[k]
+    _terminate(ex)
+
+
+def shutdown_pools() -> None:
+    """Stop this process's idle worker pools (they also end with the process)."""
+    while _pools:
+        _, ex = _pools.popitem()
+        ex.shutdown(wait=True)
+
+
 def _processes(
     fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], opt: BatchOptions
 ) -> Iterator[R]:
-    n = min(opt.n_workers, len(items))
+    n = opt.n_workers
     window = n * opt.in_flight
-    with _thread_env(opt.threads_per_worker):
-        ex = ProcessPoolExecutor(
-            n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-            initargs=(opt.threads_per_worker, os.getpid()),
-        )  # fmt: skip
-        pending: deque[tuple[int, Future]] = deque()
-        nxt = 0
-        try:
-            while nxt < len(items) and len(pending) < window:  # the workers start with the first submissions
-                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
-                nxt += 1
-        except BaseException:
-            _terminate(ex)
-            raise
+    ex = _pool(n, opt.threads_per_worker)
+    pending: deque[tuple[int, Future]] = deque()
+    nxt = 0
     done = False
     try:
-        while pending:
+        while pending or nxt < len(items):
+            while nxt < len(items) and len(pending) < window:
+                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
+                nxt += 1
             i, fut = pending.popleft()
             try:
                 out = fut.result()
@@ -284,15 +322,10 @@ def _processes(
                 msg = f"a worker process died (killed, out of memory, a crash in native code) while {held} were running"
                 raise BatchItemError(i, labels(i, items[i]), msg) from e
             yield _unwrap(i, labels(i, items[i]), out)
-            if nxt < len(items):
-                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
-                nxt += 1
         done = True
     finally:
-        if done:
-            ex.shutdown(wait=True)
-        else:  # an item failed, the caller stopped reading, or Ctrl-C: nothing keeps running
-            _terminate(ex)
+        if not done:  # an item failed, the caller stopped reading, or Ctrl-C: nothing keeps running
+            _drop_pool(ex)
 
 
 def _ray_init(address: str, workers: int | None) -> Any:

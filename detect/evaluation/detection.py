@@ -55,6 +55,7 @@ __all__ = [
     "FrameRecord",
     "FrameResult",
     "evaluate_dataset",
+    "evaluate_frame",
     "load_dataset",
     "rocking_sequence",
     "save_worst_grid",
@@ -286,7 +287,7 @@ def evaluate_dataset(
     means = _calibration_means(records, cfg, calibration_frames) if table1 else {}
     thresholds = _colour_thresholds(means, cfg.roi.color_threshold)
     colours = {k: (v[0], v[1]) for k, v in means.items()}
-    task = partial(_frame_result, cfg=cfg, table1=table1, colours=colours, thresholds=thresholds)
+    task = partial(evaluate_frame, cfg=cfg, table1=table1, colours=colours, thresholds=thresholds)
     opt = replace(batch or BatchOptions(workers=1), progress=progress, desc="detect")
     results = list(batch_map(task, records, opt, label=lambda _i, rec: f"frame {rec.index}"))
     report = build_report(results)
@@ -296,7 +297,7 @@ def evaluate_dataset(
     return report
 
 
-def _frame_result(
+def evaluate_frame(
     rec: FrameRecord,
     *,
     cfg: DetectOptions,
@@ -304,7 +305,11 @@ def _frame_result(
     colours: dict[str, tuple[NDArray, NDArray]],
     thresholds: dict[str, tuple[float, float]],
 ) -> FrameResult:
-    """One frame of :func:`evaluate_dataset`: detect, score against the record's truth (a batch item)."""
+    """One frame of :func:`evaluate_dataset`: detect, score against the record's truth (a batch item).
+
+    cfg: the pipeline settings (K and radius are the record's); table1: also the ROI shares, with the
+    calibrated target ``colours`` (raw, pre-processed BGR per kind) and their ``thresholds``.
+    """
     img, mask = _read(rec)
     fcfg = replace(cfg, K=rec.K, radius=rec.radius) if rec.radius is not None else replace(cfg, K=None, radius=None)
     det = detect(img, fcfg)
