@@ -10,7 +10,8 @@ loop would. Where the work runs is :class:`BatchOptions`:
   locks or open cameras; ``fn`` and the items must pickle, so ``fn`` is a module-level function or a
   ``functools.partial`` of one). ``None`` is the machine's cores (the CPU affinity of this process). The
   workers start on the first map (a second or more each: they import numpy, OpenCV and ``fn``'s modules) and
-  serve the next maps of this process until it ends or :func:`shutdown_pools`.
+  serve the next maps of this process until it ends or :func:`shutdown_pools`; until the first of them is
+  ready, this process runs the items itself, so a short map is never slower than a loop by much.
 - ``ray_address``: one Ray task per item on a cluster (``pip install seagrasp[ray]``): an address such as
   ``"ray://head:10001"`` or ``"head:6379"``; ``"auto"`` joins the cluster running on this machine
   (``ray start --head``) or, when there is none, starts one in this process with ``workers`` CPUs. Every node
@@ -39,6 +40,8 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import functools
+import importlib
 import multiprocessing
 import os
 import signal
@@ -95,6 +98,8 @@ class BatchOptions:
         is a 640x480 frame or a small cloud, where a second thread costs more than it gains.
     in_flight : items submitted ahead of the one the stream waits for, per worker (count): bounds memory
         while keeping every worker busy when item times vary.
+    start_here : while no worker has started yet (seconds for a new pool), run the items in this process;
+        False waits for the workers (items that may crash their process, tests of the workers themselves).
     progress : a progress bar on stderr; ``None``: when stderr is a terminal.
     desc : the progress bar's label.
     """
@@ -103,6 +108,7 @@ class BatchOptions:
     ray_address: str | None = None
     threads_per_worker: int = 1
     in_flight: int = 4
+    start_here: bool = True
     progress: bool | None = None
     desc: str = "items"
 
@@ -240,14 +246,18 @@ def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
     return value
 
 
+def _here(fn: Callable[[T], R], item: T, index: int, label: str) -> R:
+    """``fn(item)`` in this process, an exception raised as the item's :class:`BatchItemError`."""
+    try:
+        return fn(item)
+    except Exception as e:
+        raise BatchItemError(index, label, f"{type(e).__name__}: {e}", traceback.format_exc()) from e
+
+
 def _inline(fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], threads: int) -> Iterator[R]:
     with _pinned_here(threads):
         for i, item in enumerate(items):
-            try:
-                r = fn(item)
-            except Exception as e:
-                raise BatchItemError(i, labels(i, item), f"{type(e).__name__}: {e}", traceback.format_exc()) from e
-            yield r
+            yield _here(fn, item, i, labels(i, item))
 
 
 def _terminate(ex: ProcessPoolExecutor) -> None:
@@ -267,22 +277,35 @@ def _terminate(ex: ProcessPoolExecutor) -> None:
 _pools: dict[tuple[int, int], ProcessPoolExecutor] = {}  # (workers, threads) -> a running pool of this process
 
 
-def _pool(n: int, threads: int) -> ProcessPoolExecutor:
-    """The pool of ``n`` workers with ``threads`` library threads, started on first use and kept for the next map
-    of this process (a spawned worker takes a second or more to import numpy, OpenCV and the job's modules)."""
+def _warm(modules: tuple[str, ...]) -> int:
+    """A worker's first task of a map: import the modules of the map's function (a no-op once imported)."""
+    for m in modules:
+        importlib.import_module(m)
+    return os.getpid()
+
+
+def _modules_of(fn: Callable[..., Any]) -> tuple[str, ...]:
+    while isinstance(fn, functools.partial):
+        fn = fn.func
+    mod = getattr(fn, "__module__", None)
+    return (mod,) if mod and mod != "__main__" else ()
+
+
+def _pool(n: int, threads: int, modules: tuple[str, ...]) -> tuple[ProcessPoolExecutor, list[Future]]:
+    """The pool of ``n`` workers with ``threads`` library threads, started on first use and kept for the next maps
+    of this process, and one warm-up task per worker importing ``modules`` (done: that worker is ready)."""
     key = (n, threads)
     ex = _pools.get(key)
-    if ex is None or getattr(ex, "_broken", False) or getattr(ex, "_shutdown_thread", False):
-        with _thread_env(threads):
-            ex = ProcessPoolExecutor(
-                n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-                initargs=(threads, os.getpid()),
-            )  # fmt: skip
-            # start every worker now, while the environment holds the thread variables
-            for f in [ex.submit(os.getpid) for _ in range(n)]:
-                f.result()
-        _pools[key] = ex
-    return ex
+    if ex is not None and not getattr(ex, "_broken", False) and not getattr(ex, "_shutdown_thread", False):
+        return ex, [ex.submit(_warm, modules) for _ in range(n)]
+    with _thread_env(threads):  # the workers are spawned by these first submissions
+        ex = ProcessPoolExecutor(
+            n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
+            initargs=(threads, os.getpid()),
+        )  # fmt: skip
+        ready = [ex.submit(_warm, modules) for _ in range(n)]
+    _pools[key] = ex
+    return ex, ready
 
 
 def _drop_pool(ex: ProcessPoolExecutor) -> None:
@@ -305,11 +328,16 @@ def _processes(
 ) -> Iterator[R]:
     n = opt.n_workers
     window = n * opt.in_flight
-    ex = _pool(n, opt.threads_per_worker)
+    ex, ready = _pool(n, opt.threads_per_worker, _modules_of(fn))
     pending: deque[tuple[int, Future]] = deque()
     nxt = 0
     done = False
     try:
+        # Until a worker has started and imported fn's modules (seconds), this process runs the items itself.
+        with _pinned_here(opt.threads_per_worker):
+            while opt.start_here and nxt < len(items) and not any(f.done() for f in ready):
+                yield _here(fn, items[nxt], nxt, labels(nxt, items[nxt]))
+                nxt += 1
         while pending or nxt < len(items):
             while nxt < len(items) and len(pending) < window:
                 pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
@@ -324,7 +352,9 @@ def _processes(
             yield _unwrap(i, labels(i, items[i]), out)
         done = True
     finally:
-        if not done:  # an item failed, the caller stopped reading, or Ctrl-C: nothing keeps running
+        # An item failed, the caller stopped reading, Ctrl-C, or the map ended before any worker was ready (the
+        # interpreter would wait at exit for the workers' imports): nothing keeps running.
+        if not done or (opt.start_here and not any(f.done() for f in ready)):
             _drop_pool(ex)
 
 
@@ -408,7 +438,7 @@ def batch_map(
         return
     if opt.backend == "ray":
         it = _ray(fn, seq, name, opt)
-    elif opt.backend == "processes":
+    elif opt.backend == "processes" and len(seq) > 1:  # one item: a worker would only add its start-up
         it = _processes(fn, seq, name, opt)
     else:
         it = _inline(fn, seq, name, opt.threads_per_worker)

@@ -144,7 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     variants: dict[str, BatchOptions] = {
         "1 worker": BatchOptions(workers=1, progress=False),
         "1 worker, 2 threads": BatchOptions(workers=1, threads_per_worker=2, progress=False),
-        "2 workers": BatchOptions(workers=2, progress=False),
+        "2 workers": BatchOptions(workers=2, start_here=False, progress=False),
     }
     if not args.no_ray:
         try:

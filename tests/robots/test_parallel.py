@@ -19,7 +19,7 @@ import parallel_items
 import pytest
 from parallel_items import dies_at_2, fails_at_3, seeded
 
-from robots.parallel import BatchItemError, BatchOptions, batch_map
+from robots.parallel import BatchItemError, BatchOptions, batch_map, shutdown_pools
 from robots.sim.dataset import write_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -42,10 +42,13 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+WORKERS = BatchOptions(workers=2, start_here=False)  # every item on a worker, none in this process
+
+
 def test_results_in_item_order_same_as_in_process():
     items = list(range(8))
     here = list(batch_map(seeded, items, BatchOptions(workers=1)))
-    two = list(batch_map(seeded, items, BatchOptions(workers=2)))
+    two = list(batch_map(seeded, items, WORKERS))
     assert [r[0] for r in two] == items  # item order, though the later items finished first
     for a, b in zip(here, two, strict=True):
         assert a[1].tobytes() == b[1].tobytes()  # the item's own seed: bit-identical
@@ -56,7 +59,7 @@ def test_results_in_item_order_same_as_in_process():
 def test_failing_item_is_named_after_the_results_before_it():
     got = []
     with pytest.raises(BatchItemError, match=r"frame 3 failed: ValueError: bad item 3") as e:
-        for r in batch_map(fails_at_3, range(8), BatchOptions(workers=2), label=lambda _k, i: f"frame {i}"):
+        for r in batch_map(fails_at_3, range(8), WORKERS, label=lambda _k, i: f"frame {i}"):
             got.append(r)
     assert got == [0, 1, 2]
     assert e.value.index == 3 and "fails_at_3" in e.value.remote_traceback
@@ -68,7 +71,7 @@ def test_dead_worker_fails_its_item_without_hanging():
     t0 = time.perf_counter()
     got = []
     with pytest.raises(BatchItemError, match="a worker process died") as e:
-        got.extend(batch_map(dies_at_2, range(6), BatchOptions(workers=2, in_flight=1)))
+        got.extend(batch_map(dies_at_2, range(6), BatchOptions(workers=2, in_flight=1, start_here=False)))
     assert set(got) <= {0, 1} and "item 2" in str(e.value)  # the culprit is among the items named in flight
     assert time.perf_counter() - t0 < 30  # seconds: a hang would sit here forever
 
@@ -78,7 +81,7 @@ _SCRIPT = textwrap.dedent(
     import sys, time
     from robots.parallel import BatchOptions, batch_map
     from parallel_items import pid_then_sleep
-    for pid in batch_map(pid_then_sleep, range(40), BatchOptions(workers=2, in_flight=1)):
+    for pid in batch_map(pid_then_sleep, range(40), BatchOptions(workers=2, in_flight=1, start_here=False)):
         print(pid, flush=True)
     """
 )
@@ -107,7 +110,7 @@ def dataset_here(tmp_path_factory) -> dict[str, str]:
 
 
 def test_dataset_bytes_same_on_two_workers(dataset_here, tmp_path):
-    write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=BatchOptions(workers=2))
+    write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=WORKERS)
     assert len(dataset_here) == 1 + 1 + 2 * 2  # dataset.json, frames.jsonl, an image and a mask a frame
     assert _digest(tmp_path) == dataset_here
 
@@ -125,6 +128,12 @@ def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
     finally:
         ray.shutdown()
         ray.cloudpickle.unregister_pickle_by_value(parallel_items)
+
+
+def test_short_map_runs_here_while_the_workers_start():
+    shutdown_pools()  # a new pool: its workers take longer to start than these two items (0.3 s)
+    got = list(batch_map(seeded, range(2), BatchOptions(workers=2)))
+    assert [r[0] for r in got] == [0, 1] and {r[2] for r in got} == {os.getpid()}
 
 
 def test_script_flags_refuse_zero_workers(tmp_path, capsys):
