@@ -69,6 +69,7 @@ __all__ = [
     "batch_map",
     "batch_options",
     "default_workers",
+    "library_threads",
     "shutdown_pools",
 ]
 
@@ -176,8 +177,10 @@ def _pin_threads(n: int) -> None:
 
 
 @contextlib.contextmanager
-def _pinned_here(n: int) -> Iterator[None]:
-    """``n`` library threads in this process while the block runs, the previous settings after it."""
+def library_threads(n: int) -> Iterator[None]:
+    """``n`` library threads (OpenCV, and BLAS/OpenMP when threadpoolctl is installed) in this process while the
+    block runs, the previous settings after it: for work outside :func:`batch_map` whose threads only burn CPU
+    (per-frame OpenCV calls on 640x480 images, small least-squares problems)."""
     old_cv = cv2.getNumThreads()
     limiter = threadpool_limits(limits=n) if threadpool_limits is not None else contextlib.nullcontext()
     cv2.setNumThreads(n)
@@ -255,7 +258,7 @@ def _here(fn: Callable[[T], R], item: T, index: int, label: str) -> R:
 
 
 def _inline(fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], threads: int) -> Iterator[R]:
-    with _pinned_here(threads):
+    with library_threads(threads):
         for i, item in enumerate(items):
             yield _here(fn, item, i, labels(i, item))
 
@@ -334,7 +337,7 @@ def _processes(
     done = False
     try:
         # Until a worker has started and imported fn's modules (seconds), this process runs the items itself.
-        with _pinned_here(opt.threads_per_worker):
+        with library_threads(opt.threads_per_worker):
             while opt.start_here and nxt < len(items) and not any(f.done() for f in ready):
                 yield _here(fn, items[nxt], nxt, labels(nxt, items[nxt]))
                 nxt += 1

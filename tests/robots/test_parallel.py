@@ -15,10 +15,12 @@ import textwrap
 import time
 from pathlib import Path
 
+import numpy as np
 import parallel_items
 import pytest
 from parallel_items import dies_at_2, fails_at_3, seeded
 
+from detect.evaluation.detection import evaluate_dataset, load_dataset
 from robots.parallel import BatchItemError, BatchOptions, batch_map, shutdown_pools
 from robots.sim.dataset import write_dataset
 
@@ -102,27 +104,35 @@ def test_interrupted_run_leaves_no_workers(sig):
 
 
 @pytest.fixture(scope="module")
-def dataset_here(tmp_path_factory) -> dict[str, str]:
-    """The file digests of a small table2 dataset written in this process."""
+def dataset_here(tmp_path_factory) -> tuple[Path, dict[str, str]]:
+    """A small table2 dataset written in this process, and its file digests."""
     root = tmp_path_factory.mktemp("here")
     write_dataset(root, "table2", frames=2, seed=4, progress=False, batch=BatchOptions(workers=1))
-    return _digest(root)
+    return root, _digest(root)
 
 
-def test_dataset_bytes_same_on_two_workers(dataset_here, tmp_path):
+def test_dataset_and_evaluation_same_on_two_workers(dataset_here, tmp_path):
+    root, digests = dataset_here
     write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=WORKERS)
-    assert len(dataset_here) == 1 + 1 + 2 * 2  # dataset.json, frames.jsonl, an image and a mask a frame
-    assert _digest(tmp_path) == dataset_here
+    assert len(digests) == 1 + 1 + 2 * 2  # dataset.json, frames.jsonl, an image and a mask a frame
+    assert _digest(tmp_path) == digests
+    records = load_dataset(root) * 2  # four frames, two per worker
+    here = evaluate_dataset(records, table1=False, progress=False)
+    two = evaluate_dataset(records, table1=False, progress=False, batch=WORKERS)
+    assert two.table2_csv == here.table2_csv and two.table3_csv == here.table3_csv
+    for key in ("iou", "distance", "score"):  # bit-identical per frame (nan where nothing was detected)
+        np.testing.assert_array_equal([getattr(f, key) for f in two.frames], [getattr(f, key) for f in here.frames])
 
 
 def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
+    _, digests = dataset_here
     ray = pytest.importorskip("ray", reason="Ray not installed (pip install 'seagrasp[ray]')")
     ray.cloudpickle.register_pickle_by_value(parallel_items)  # Ray's workers do not see this test folder
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
     try:
         opt = BatchOptions(ray_address="auto")
         write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=opt)
-        assert _digest(tmp_path) == dataset_here
+        assert _digest(tmp_path) == digests
         with pytest.raises(BatchItemError, match="frame 3 failed: ValueError: bad item 3"):
             list(batch_map(fails_at_3, range(6), opt, label=lambda _k, i: f"frame {i}"))
     finally:
