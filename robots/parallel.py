@@ -278,6 +278,7 @@ def _terminate(ex: ProcessPoolExecutor) -> None:
 
 
 _pools: dict[tuple[int, int], ProcessPoolExecutor] = {}  # (workers, threads) -> a running pool of this process
+_warmed: dict[tuple[int, int], set[str]] = {}  # (workers, threads) -> modules its workers have imported
 
 
 def _warm(modules: tuple[str, ...]) -> int:
@@ -296,10 +297,14 @@ def _modules_of(fn: Callable[..., Any]) -> tuple[str, ...]:
 
 def _pool(n: int, threads: int, modules: tuple[str, ...]) -> tuple[ProcessPoolExecutor, list[Future]]:
     """The pool of ``n`` workers with ``threads`` library threads, started on first use and kept for the next maps
-    of this process, and one warm-up task per worker importing ``modules`` (done: that worker is ready)."""
+    of this process, and the warm-up tasks importing ``modules`` (one per worker; one done: a worker is ready)."""
     key = (n, threads)
     ex = _pools.get(key)
     if ex is not None and not getattr(ex, "_broken", False) and not getattr(ex, "_shutdown_thread", False):
+        if set(modules) <= _warmed.setdefault(key, set()):
+            done: Future = Future()
+            done.set_result(0)
+            return ex, [done]
         return ex, [ex.submit(_warm, modules) for _ in range(n)]
     with _thread_env(threads):  # the workers are spawned by these first submissions
         ex = ProcessPoolExecutor(
@@ -308,6 +313,7 @@ def _pool(n: int, threads: int, modules: tuple[str, ...]) -> tuple[ProcessPoolEx
         )  # fmt: skip
         ready = [ex.submit(_warm, modules) for _ in range(n)]
     _pools[key] = ex
+    _warmed[key] = set()
     return ex, ready
 
 
@@ -316,13 +322,15 @@ def _drop_pool(ex: ProcessPoolExecutor) -> None:
     for k, v in list(_pools.items()):
         if v is ex:
             del _pools[k]
+            _warmed.pop(k, None)
     _terminate(ex)
 
 
 def shutdown_pools() -> None:
     """Stop this process's idle worker pools (they also end with the process)."""
     while _pools:
-        _, ex = _pools.popitem()
+        key, ex = _pools.popitem()
+        _warmed.pop(key, None)
         ex.shutdown(wait=True)
 
 
@@ -352,6 +360,10 @@ def _processes(
                 held = ", ".join([labels(i, items[i])] + [labels(k, items[k]) for k, _ in pending])
                 msg = f"a worker process died (killed, out of memory, a crash in native code) while {held} were running"
                 raise BatchItemError(i, labels(i, items[i]), msg) from e
+            except Exception as e:  # the function, the item or the result did not pickle
+                msg = f"{type(e).__name__}: {e} (for workers, fn, its items and results must pickle)"
+                raise BatchItemError(i, labels(i, items[i]), msg) from e
+            _warmed.setdefault((n, opt.threads_per_worker), set()).update(_modules_of(fn))
             yield _unwrap(i, labels(i, items[i]), out)
         done = True
     finally:

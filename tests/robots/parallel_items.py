@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 
 import numpy as np
 
@@ -33,3 +34,12 @@ def pid_then_sleep(i: int) -> int:
     if i >= 2:
         time.sleep(30)
     return os.getpid()
+
+
+def closure() -> Callable[[int], int]:
+    """A local function: it cannot pickle."""
+
+    def inner(i: int) -> int:
+        return i
+
+    return inner

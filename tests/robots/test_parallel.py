@@ -65,6 +65,8 @@ def test_failing_item_is_named_after_the_results_before_it():
             got.append(r)
     assert got == [0, 1, 2]
     assert e.value.index == 3 and "fails_at_3" in e.value.remote_traceback
+    with pytest.raises(BatchItemError, match="item 0 failed: .* must pickle"):
+        list(batch_map(parallel_items.closure(), range(3), WORKERS))
     with pytest.raises(BatchItemError, match="frame 3 failed"):  # the same error in this process
         list(batch_map(fails_at_3, range(5), BatchOptions(workers=1), label=lambda _k, i: f"frame {i}"))
 
