@@ -9,13 +9,16 @@ Three jobs, each per item independent (robots.parallel.batch_map):
              (the chain without the detectors and without calibrating: arm, planner, renders, contact)
 
 Variants: "1 worker" (in this process, library threads pinned to 1), "1 worker, 2 threads" (OpenCV/BLAS on two
-threads: what threads alone buy), "2 workers" (two spawned processes), "ray" (a local Ray cluster of 2 CPUs).
+threads: what threads alone buy), "2 workers" (two spawned processes), "2 workers, start here" (the default,
+which runs items in this process until a worker is ready), "ray" (a local Ray cluster of 2 CPUs).
 The Ray cluster and the worker pool start once (their start-up is printed on its own line) and every variant
 runs each job once untimed first (imports, render caches), so the rows are the steady state of a long run.
 Columns: wall s, CPU s (this process and its worker processes, read from /proc; n/a for Ray, whose workers
 are the raylet's children), time to the first result (detection only; its frame function is evaluate_dataset's own),
-speed-up = wall of "1 worker" / wall, items/s, and "same": the output equals the 1-worker output (report
-tables, dataset bytes, trial records without their wall-clock fields). The 1-minute load average is printed
+speed-up = wall of "1 worker" / wall, items/s, "idle bound" = processes x CPU of "1 worker" / CPU (the speed-up
+an otherwise idle machine would give if every process had a core: what the engine's own overhead allows), and
+"same": the output equals the 1-worker output (report tables, dataset bytes, trial records without their
+wall-clock fields). The 1-minute load average is printed
 with every row: the machine may be shared, and the figures mean little when the load exceeds the cores.
 
 Examples:
@@ -145,7 +148,8 @@ def main(argv: list[str] | None = None) -> int:
         "1 worker": BatchOptions(workers=1, progress=False),
         "1 worker, 2 threads": BatchOptions(workers=1, threads_per_worker=2, progress=False),
         "2 workers": BatchOptions(workers=2, start_here=False, progress=False),
-    }
+        "2 workers, start here": BatchOptions(workers=2, progress=False),  # the default: items run here until
+    }  # a worker is ready; the pool is warm in this bench, so this row differs from "2 workers" by noise only
     if not args.no_ray:
         try:
             import ray
@@ -210,8 +214,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 _HEAD = (
-    "| job | items | variant | wall s | CPU s | first result s | speed-up | items/s | same | load 1 min |\n"
-    "|---|---:|---|---:|---:|---:|---:|---:|---|---:|"
+    "| job | items | variant | wall s | CPU s | first result s | speed-up | items/s | idle bound | same | load 1 min |\n"
+    "|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|"
 )
 
 
@@ -219,9 +223,11 @@ def _print_row(r: Row, rows: list[Row]) -> None:
     base = next(x for x in rows if x.job == r.job and x.items == r.items and x.variant == "1 worker")
     cpu = "n/a" if r.cpu_s is None else f"{r.cpu_s:.2f}"
     first = "n/a" if r.first_s != r.first_s else f"{r.first_s:.2f}"
+    procs = 2 if r.variant.startswith("2 workers") else 1
+    bound = "n/a" if r.cpu_s is None or base.cpu_s is None else f"{procs * base.cpu_s / r.cpu_s:.2f}x"
     print(
-        f"| {r.job} | {r.items} | {r.variant} | {r.wall_s:.2f} | {cpu} | {first} | "
-        f"{base.wall_s / r.wall_s:.2f}x | {r.items / r.wall_s:.1f} | {'yes' if r.same else 'NO'} | {r.load:.2f} |",
+        f"| {r.job} | {r.items} | {r.variant} | {r.wall_s:.2f} | {cpu} | {first} | {base.wall_s / r.wall_s:.2f}x | "
+        f"{r.items / r.wall_s:.1f} | {bound} | {'yes' if r.same else 'NO'} | {r.load:.2f} |",
         flush=True,
     )
 
