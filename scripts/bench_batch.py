@@ -21,6 +21,10 @@ an otherwise idle machine would give if every process had a core: what the engin
 wall-clock fields). The 1-minute load average is printed
 with every row: the machine may be shared, and the figures mean little when the load exceeds the cores.
 
+Before the detection rows, a machine ceiling: the same frames detected by one process alone and by two
+independent processes side by side, without the engine; 2 x alone / side by side is the most any 2-worker
+run can reach on this machine now (another tenant's load, shared cores).
+
 Examples:
   python scripts/bench_batch.py                               # detection 1..1000 frames, dataset 10/40, trials 4
   python scripts/bench_batch.py --frames 1 10 100 1000 10000  # detection up to 10^4 frames
@@ -34,6 +38,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import json
+import multiprocessing
 import os
 import resource
 import sys
@@ -47,7 +52,7 @@ from pathlib import Path
 from approach.trials import TrialsOptions, run_trials, truth_calibration
 from detect.evaluation.detection import build_report, evaluate_frame, load_dataset
 from detect.pipeline import DetectOptions
-from robots.parallel import BatchOptions, batch_map, default_workers
+from robots.parallel import BatchOptions, batch_map, default_workers, library_threads
 from robots.sim.cell import make_lab_cell
 from robots.sim.dataset import write_dataset
 
@@ -117,6 +122,35 @@ def _dataset(n: int, root: Path, batch: BatchOptions, first: Callable[[], None])
     return _digest(root)
 
 
+def _ceiling_job(root: str, n: int, out: multiprocessing.Queue) -> None:
+    """Detect ``n`` frames of the dataset ``root`` in a fresh process, no engine; put the wall time (s)."""
+    pool = load_dataset(root)
+    task = partial(evaluate_frame, cfg=replace(DetectOptions(), compute_roi=False), table1=False, colours={},
+                   thresholds={})  # fmt: skip
+    with library_threads(1):
+        for r in pool[:5]:  # warm: caches, first-call allocations
+            task(r)
+        t0 = time.perf_counter()
+        for k in range(n):
+            task(pool[k % len(pool)])
+        out.put(time.perf_counter() - t0)
+
+
+def _ceiling(root: Path, n: int) -> tuple[float, float]:
+    """Wall s of one process detecting ``n`` frames alone, then the mean of two such processes side by side."""
+    ctx = multiprocessing.get_context("spawn")
+    walls = []
+    for k in (1, 2):
+        q = ctx.Queue()
+        procs = [ctx.Process(target=_ceiling_job, args=(str(root), n, q)) for _ in range(k)]
+        for p in procs:
+            p.start()
+        walls.append(sum(q.get() for _ in procs) / k)
+        for p in procs:
+            p.join()
+    return walls[0], walls[1]
+
+
 def _strip(o: object) -> object:
     if isinstance(o, dict):
         return {k: _strip(v) for k, v in o.items() if k not in ("seconds", "t_start_s")}  # wall-clock fields
@@ -142,6 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--dataset-frames", type=int, nargs="+", default=[10, 40], help="dataset frame counts")
     ap.add_argument("--trials", type=int, nargs="+", default=[4], help="trial counts")
     ap.add_argument("--no-ray", action="store_true", help="skip the Ray variant")
+    ap.add_argument("--ceiling", type=int, default=300,
+                    help="frames of the machine-ceiling check (2 processes side by side vs 1; 0: skip)")  # fmt: skip
     ap.add_argument("--target", type=float, default=1.8, help="speed-up wanted on 2 workers (x)")
     args = ap.parse_args(argv)
     variants: dict[str, BatchOptions] = {
@@ -184,11 +220,18 @@ def main(argv: list[str] | None = None) -> int:
             rows.append(Row(job, n, name, wall, None if name == "ray" else cpu, first, out == ref, load))
             _print_row(rows[-1], rows)
 
-    print(_HEAD)
+    pool: list = []
     if "detection" in args.jobs:
         src = tmp / "pool"
         write_dataset(src, "table2", frames=args.pool, seed=0, progress=False, batch=BatchOptions(progress=False))
         pool = load_dataset(src)
+        if args.ceiling:
+            one, two = _ceiling(src, args.ceiling)
+            print(f"machine ceiling (no engine): {args.ceiling} frames in one process alone {one:.2f} s, in each "
+                  f"of two side by side {two:.2f} s -> {2 * one / two:.2f}x at best on 2 workers (load "
+                  f"{os.getloadavg()[0]:.2f})")  # fmt: skip
+    print(_HEAD)
+    if pool:
         for n in args.frames:
             records = [replace(pool[k % len(pool)], index=k) for k in range(n)]
             bench("detection", n, lambda opt, mark, records=records: _detection(records, opt, mark))
@@ -214,8 +257,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 _HEAD = (
-    "| job | items | variant | wall s | CPU s | first result s | speed-up | items/s | idle bound | same | load 1 min |\n"
-    "|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|"
+    "| job | items | variant | wall s | CPU s | first result s | speed-up | items/s | idle bound | same | load 1 min |"
+    "\n|---|---:|---|---:|---:|---:|---:|---:|---:|---|---:|"
 )
 
 
