@@ -6,7 +6,9 @@ y axis seen by the eye-in-hand camera at the stereo-guided viewpoint: 2.09° ± 
 confirmation -> grasp) on randomized cylinder placements with ESTIMATED calibrations, records every trial
 (images, poses, detections, one JSON line each, appended as taken), and reports Δθ next to the paper's row
 with the error of every stage against the simulator's hidden truth. :func:`replay_trials` re-runs the
-wrist perception offline on the recorded images with other settings.
+wrist perception offline on the recorded images with other settings. Given a cell factory, every trial is an
+independent item (a fresh cell of the seed, its own generator), so both run on any number of workers or a Ray
+cluster (:mod:`robots.parallel`) with the same records.
 
 This module is the simulator's side of the experiment: it reads the hidden truth, but only to score the
 results and to model contact between the fingers and the cylinder; :class:`approach.grasp.GraspSequence`
