@@ -27,7 +27,8 @@ from numpy.typing import ArrayLike, NDArray
 from calib.board import Board, BoardNotFoundError, BoardOptions, board_pose, detect_board
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T
-from robots.io import atomic_write_text, read_filestorage
+from robots.io import atomic_write_text, dump_yaml, read_filestorage
+from robots.ros_names import check_camera_name
 
 __all__ = [
     "CalibrationOptions",
@@ -389,8 +390,10 @@ def save_camera_info(
 ) -> Path:
     """Write ROS ``camera_info`` YAML (camera_calibration_parsers layout), atomically.
 
-    Mono: ``R`` = I and ``P`` = [K | 0]. Stereo: pass the rectification ``R`` and ``P`` of this camera.
+    Mono: ``R`` = I and ``P`` = [K | 0]. Stereo: pass the rectification ``R`` and ``P`` of this camera. ``name``:
+    letters, digits and ``_`` (``camera_info_manager`` refuses others: ``ValueError``).
     """
+    check_camera_name(name)
     K = intr.K
     dist = intr.dist
     model = "plumb_bob" if len(dist) <= 5 else "rational_polynomial"
@@ -410,7 +413,7 @@ def save_camera_info(
         "rectification_matrix": _mat(3, 3, R),
         "projection_matrix": _mat(3, 4, P),
     }
-    return atomic_write_text(path, yaml.safe_dump(doc, sort_keys=False, default_flow_style=None))
+    return atomic_write_text(path, dump_yaml(doc))  # FileStorage-compatible YAML
 
 
 def save_stereo_camera_info(
@@ -420,8 +423,8 @@ def save_stereo_camera_info(
     rect = rectify_stereo(stereo, alpha)
     d = Path(directory)
     return (
-        save_camera_info(d / "left.yaml", stereo.left, f"{name}/left", rect.R1, rect.P1),
-        save_camera_info(d / "right.yaml", stereo.right, f"{name}/right", rect.R2, rect.P2),
+        save_camera_info(d / "left.yaml", stereo.left, f"{name}_left", rect.R1, rect.P1),
+        save_camera_info(d / "right.yaml", stereo.right, f"{name}_right", rect.R2, rect.P2),
     )
 
 
