@@ -26,14 +26,17 @@ in this process for the duration of the map: OpenCV through ``cv2.setNumThreads`
 ``MKL_NUM_THREADS`` set in the environment the worker interpreters start with (before they import numpy). Two
 workers then use two cores, not four: the OpenBLAS and OpenCV pools only burn CPU on our per-frame sizes.
 
-**Errors**: an exception in ``fn`` surfaces in the caller as :class:`BatchItemError` naming the item (its
-index and label) with the worker's traceback, when the stream reaches that item; results before it have been
-yielded. A worker process that dies (killed, out of memory) fails the stream instead of hanging: the error
-names the first unfinished item and lists every item in flight (one of them took the worker down). Closing
-the stream early (``break``, an exception in the caller, Ctrl-C) terminates the workers and waits for them.
-On Linux a worker also ends when the process that started it is killed outright (SIGTERM, SIGKILL), through
-``prctl(PR_SET_PDEATHSIG)``; that fires when the *thread* that started the worker ends, so call
-:func:`batch_map` from a thread that outlives the stream. No orphaned or zombie processes are left.
+**Errors**: an exception in ``fn`` reaches the caller as that same exception (type, message), with a note
+naming the item (and, from a worker, the worker's traceback), when the stream reaches that item: code that
+catches ``ValueError`` around a loop catches it around the map. Results before it have been yielded and
+later items are cancelled. :class:`BatchItemError` names the item when there is no exception to pass on: an
+exception or result that does not pickle, a Ray task that failed, or a worker process that died (killed,
+out of memory): the stream fails instead of hanging, naming the first unfinished item and every item in
+flight (one of them took the worker down). Closing the stream early (``break``, an exception in the caller,
+Ctrl-C) terminates the workers and waits for them. On Linux a worker also ends when the process that started
+it is killed outright (SIGTERM, SIGKILL), through ``prctl(PR_SET_PDEATHSIG)``; that fires when the *thread*
+that started the worker ends, so call :func:`batch_map` from a thread that outlives the stream. No orphaned
+or zombie processes are left.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ import functools
 import importlib
 import multiprocessing
 import os
+import pickle
 import signal
 import sys
 import traceback
@@ -137,8 +141,8 @@ class BatchOptions:
 
 
 class BatchItemError(RuntimeError):
-    """An item of a batch failed: ``index`` (position in the items), ``label`` (what the caller calls it) and the
-    worker's ``remote_traceback`` (text)."""
+    """An item of a batch failed with no exception of its own to pass on (module doc): ``index`` (position in
+    the items), ``label`` (what the caller calls it) and the worker's ``remote_traceback`` (text, may be empty)."""
 
     def __init__(self, index: int, label: str, message: str, remote_traceback: str = "") -> None:
         self.index = index
@@ -233,28 +237,38 @@ _OK, _ERR = 0, 1
 
 
 def _call(fn: Callable[[Any], Any], item: Any, threads: int) -> tuple[int, Any]:
-    """Run ``fn(item)`` in a worker; an exception comes back as text (the exception itself may not pickle)."""
+    """Run ``fn(item)`` in a worker; an exception comes back with its traceback text, as the exception itself
+    when it pickles and as text when it does not."""
     _pin_threads(threads)
     try:
         return _OK, fn(item)
-    except Exception as e:  # noqa: BLE001 - reported to the caller as the item's error
-        return _ERR, (f"{type(e).__name__}: {e}", traceback.format_exc())
+    except Exception as e:  # noqa: BLE001 - re-raised in the caller as the item's error
+        tb = traceback.format_exc()
+        try:
+            pickle.dumps(e)
+        except Exception:  # noqa: BLE001 - an exception that does not pickle travels as text
+            return _ERR, (None, f"{type(e).__name__}: {e}", tb)
+        return _ERR, (e, f"{type(e).__name__}: {e}", tb)
 
 
 def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
     status, value = out
     if status == _ERR:
-        message, tb = value
-        raise BatchItemError(index, label, message, tb)
+        exc, message, tb = value
+        if exc is None:
+            raise BatchItemError(index, label, message, tb)
+        exc.add_note(f"{label} failed on a worker; its traceback there:\n{tb.rstrip()}")
+        raise exc
     return value
 
 
 def _here(fn: Callable[[T], R], item: T, index: int, label: str) -> R:
-    """``fn(item)`` in this process, an exception raised as the item's :class:`BatchItemError`."""
+    """``fn(item)`` in this process; an exception is the item's own, with a note naming the item."""
     try:
         return fn(item)
     except Exception as e:
-        raise BatchItemError(index, label, f"{type(e).__name__}: {e}", traceback.format_exc()) from e
+        e.add_note(f"{label} failed")
+        raise
 
 
 def _inline(fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], threads: int) -> Iterator[R]:
@@ -440,8 +454,10 @@ def batch_map(
 
     Raises
     ------
+    Exception
+        The exception an item's ``fn`` raised, with a note naming the item (later items are cancelled).
     BatchItemError
-        When the stream reaches an item whose ``fn`` raised or whose worker died (later items are cancelled).
+        An item whose worker died, whose exception or result does not pickle, or whose Ray task failed.
     ValueError
         ``ray_address`` given without Ray installed.
     """

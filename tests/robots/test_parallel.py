@@ -60,15 +60,16 @@ def test_results_in_item_order_same_as_in_process():
 
 def test_failing_item_is_named_after_the_results_before_it():
     got = []
-    with pytest.raises(BatchItemError, match=r"frame 3 failed: ValueError: bad item 3") as e:
+    with pytest.raises(ValueError, match=r"bad item 3") as e:  # the item's own exception, as from a loop
         for r in batch_map(fails_at_3, range(8), WORKERS, label=lambda _k, i: f"frame {i}"):
             got.append(r)
     assert got == [0, 1, 2]
-    assert e.value.index == 3 and "fails_at_3" in e.value.remote_traceback
+    assert "frame 3 failed on a worker" in e.value.__notes__[0] and "fails_at_3" in e.value.__notes__[0]
     with pytest.raises(BatchItemError, match="item 0 failed: .* must pickle"):
         list(batch_map(parallel_items.closure(), range(3), WORKERS))
-    with pytest.raises(BatchItemError, match="frame 3 failed"):  # the same error in this process
+    with pytest.raises(ValueError, match="bad item 3") as e:  # the same error in this process
         list(batch_map(fails_at_3, range(5), BatchOptions(workers=1), label=lambda _k, i: f"frame {i}"))
+    assert e.value.__notes__ == ["frame 3 failed"]
 
 
 def test_dead_worker_fails_its_item_without_hanging():
@@ -135,8 +136,9 @@ def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
         opt = BatchOptions(ray_address="auto")
         write_dataset(tmp_path, "table2", frames=2, seed=4, progress=False, batch=opt)
         assert _digest(tmp_path) == digests
-        with pytest.raises(BatchItemError, match="frame 3 failed: ValueError: bad item 3"):
+        with pytest.raises(ValueError, match="bad item 3") as e:
             list(batch_map(fails_at_3, range(6), opt, label=lambda _k, i: f"frame {i}"))
+        assert "frame 3 failed on a worker" in e.value.__notes__[0]
     finally:
         ray.shutdown()
         ray.cloudpickle.unregister_pickle_by_value(parallel_items)
