@@ -46,6 +46,7 @@ from detect.enhance import EnhanceOptions  # noqa: E402
 from detect.evaluation.pose import evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
 from detect.stereo import MatcherOptions  # noqa: E402
 from detect.stereo_pipeline import CloudOptions, StereoOptions  # noqa: E402
+from robots.cli import positive_int  # noqa: E402
 from robots.sim.cell import make_lab_cell  # noqa: E402
 
 TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
@@ -110,8 +111,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("dataset", nargs="?", type=Path, help="stereo-air dataset dir (default: render one into --out)")
     p.add_argument("--out", type=Path, default=Path("pose_eval_out"), help="output folder (default: %(default)s)")
     p.add_argument("--methods", default="ransac,pso,de", help="comma-separated: ransac, pso, de (default: all)")
-    p.add_argument("--max-frames", type=int, default=None, help="use only the first N pairs")
-    p.add_argument("--frames", type=int, default=60, help="pairs to render when no dataset is given (default: 60)")
+    p.add_argument("--max-frames", type=positive_int, default=None, help="use only the first N pairs")
+    p.add_argument("--frames", type=positive_int, default=60, help="pairs to render without a dataset (default: 60)")
     p.add_argument(
         "--roi",
         choices=("truth", "mono"),
@@ -124,7 +125,7 @@ def main(argv: list[str] | None = None) -> int:
         metavar="WATER",
         help="also evaluate the simulated cell under this water preset (clear, coastal, turbid-lake)",
     )
-    p.add_argument("--underwater-frames", type=int, default=20, help="pairs for --underwater (default: 20)")
+    p.add_argument("--underwater-frames", type=positive_int, default=20, help="pairs for --underwater (default: 20)")
     p.add_argument(
         "--underwater-block",
         type=int,
@@ -138,7 +139,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="seed of the fits and of a rendered dataset")
     p.add_argument("--no-check", action="store_true", help="exit 0 even when a success target is missed")
     p.add_argument("--full-path", action="store_true", help="score the whole stereo path per condition (see above)")
-    p.add_argument("--full-path-frames", type=int, default=20, help="pairs per condition (default: 20)")
+    p.add_argument("--full-path-frames", type=positive_int, default=20, help="pairs per condition (default: 20)")
     p.add_argument("--independent-seed", type=int, default=None, help="also score cells of this seed, separately")
     p.add_argument("--matcher", choices=("bm", "sgbm"), default="bm", help="--full-path cloud matcher (default bm)")
     p.add_argument("--enhance", action="store_true", help="--full-path: match the pre-processed (enhanced) pair")
