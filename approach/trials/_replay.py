@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from approach.recording import TRIALS_JSONL
 from approach.trials._records import mean_std
 from detect.pipeline import DetectOptions
 from robots.io import read_json_lines
+from robots.parallel import BatchOptions, batch_map
 
 __all__ = ["ReplayReport", "read_trial_records", "replay_trials"]
 
@@ -60,20 +62,21 @@ def replay_trials(
     use_K: bool = True,
     view: int = -1,
     perception: WristPerception | None = None,
+    batch: BatchOptions | None = None,
 ) -> ReplayReport:
     """Re-run the wrist perception on a recorded run's images (``trials.jsonl``) and recompute Δθ.
 
     ``detect_options``: other ``detect.pipeline.DetectOptions`` settings; ``use_K=False`` measures Δθ with the
     image bisector instead of the calibrated interpretation planes; ``view``: which wrist view (-1: final,
-    0: the stereo-guided one); ``perception``: any other wrist perception function.
+    0: the stereo-guided one); ``perception``: any other wrist perception function (it must pickle to run on
+    workers). ``batch``: where the images are perceived (:func:`robots.parallel.batch_map`; default here).
     """
     t0 = time.perf_counter()
     d = Path(run_dir)
     path = d / TRIALS_JSONL
     if not path.is_file():
         raise FileNotFoundError(f"{path} not found: record a run first (scripts/replay_trials.py --out {d})")
-    fn = perception or detector_wrist_perception(detect_options)
-    new, old, missing = [], [], 0
+    old, jobs = [], []
     rows = read_trial_records(path)
     for row in rows:
         if not row.get("views"):
@@ -83,20 +86,38 @@ def replay_trials(
         except IndexError:
             raise ValueError(f"view must index the wrist views of trial {row.get('trial')} "
                              f"({len(row['views'])} views), got {view}") from None  # fmt: skip
-        img = cv2.imread(str(d / v["image"]), cv2.IMREAD_COLOR)
-        if img is None:
-            raise ValueError(f"{d / v['image']}: the wrist image of trial {row.get('trial')} is missing or not an "
-                             f"image; restore it, or remove that trial's line from {path}")  # fmt: skip
         K = np.asarray(row["K_wrist"], dtype=np.float64)
         radius = (row.get("cylinder_base_stereo") or {}).get("radius")
         if radius is None:  # no stereo estimate: the grasp's prior (a real run) or the simulator's truth
             radius = row["radius_m"] if "radius_m" in row else row["truth"]["radius"]
         old.append(float(v["delta_theta_deg"]))
-        obs = fn(img, K, float(radius))
-        if not obs.present or obs.lines is None:
-            missing += 1
-            new.append(float("nan"))
-            continue
-        new.append(delta_theta_from_lines(obs.lines, K if use_K else None))
+        jobs.append((d / v["image"], K, float(radius), row.get("trial")))
+    task = partial(_replay_view, detect_options=detect_options, perception=perception, use_K=use_K, jsonl=path)
+    opt = replace(batch or BatchOptions(workers=1), desc="replay")
+    seen = list(batch_map(task, jobs, opt, label=lambda _i, job: f"trial {job[3]}"))
+    new = [float("nan") if x is None else x for x in seen]
+    missing = sum(x is None for x in seen)
     mean, std = mean_std(new)
     return ReplayReport(tuple(new), tuple(old), mean, std, missing, len(new), time.perf_counter() - t0)
+
+
+def _replay_view(
+    job: tuple[Path, np.ndarray, float, Any],
+    *,
+    detect_options: DetectOptions | None,
+    perception: WristPerception | None,
+    use_K: bool,
+    jsonl: Path,
+) -> float | None:
+    """Δθ (deg) of one recorded wrist image ``(path, K (3, 3), radius m, trial)``, None when nothing is detected;
+    ``ValueError`` when the image is missing or unreadable (``jsonl``: the recording's trials.jsonl)."""
+    image_path, K, radius, trial = job
+    img = cv2.imread(str(image_path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise ValueError(f"{image_path}: the wrist image of trial {trial} is missing or not an "
+                         f"image; restore it, or remove that trial's line from {jsonl}")  # fmt: skip
+    fn = perception or detector_wrist_perception(detect_options)
+    obs = fn(img, K, radius)
+    if not obs.present or obs.lines is None:
+        return None
+    return delta_theta_from_lines(obs.lines, K if use_K else None)
