@@ -270,7 +270,11 @@ def import_handeye_bag(
     js: list[Any] = []
     recorded_meta: dict[str, Any] | None = None
     info = None
-    wanted = [img_topic, info_topic, names.joint_states, names.tf, names.tf_static, names.records]
+    # A bag export_session_bag wrote carries each sample's own record on the detections topic; its flange pose
+    # (the matrix as recorded) is preferred over tf's quaternion, which rounds it by an ulp, so a session comes
+    # back bit for bit and solves to the same result.
+    recorded_flange: dict[int, np.ndarray] = {}
+    wanted = [img_topic, info_topic, names.joint_states, names.tf, names.tf_static, names.records, names.detections]
     for m in read_bag(bag, [*wanted, img_topic.replace("image_raw", "image_raw/compressed")]):
         if m.topic == names.tf or m.topic == names.tf_static:
             tf.add(m.msg, static=m.topic == names.tf_static)
@@ -281,6 +285,10 @@ def import_handeye_bag(
             info = info or m.msg
         elif m.topic == names.records and recorded_meta is None:
             recorded_meta = json.loads(m.msg.data)
+        elif m.topic == names.detections:
+            T = _recorded_flange(m.msg.data)
+            if T is not None:
+                recorded_flange[m.stamp] = T
         elif m.topic.startswith(img_topic):
             images.append((stamp_ns(m.msg.header) or m.stamp, m.msg))
     if not images:
@@ -324,6 +332,9 @@ def import_handeye_bag(
         try:
             if use_tf:
                 T_base_flange = tf.lookup(names.base_frame, names.flange_frame, t, age)
+                T_rec = recorded_flange.get(t)
+                if T_rec is not None and max(pose_error(T_rec, T_base_flange)) <= 1e-9:
+                    T_base_flange = T_rec
             elif q is not None and model is not None:
                 T_base_flange = model.fk(q, names.flange_frame if names.flange_frame in model.frame_names else "tool0")
             else:
@@ -348,6 +359,17 @@ def import_handeye_bag(
         last = T_base_flange
     stats = BagImportStats(len(images), len(session), detected, moving, repeated, no_pose, session.meta["pose_source"])
     return session, stats
+
+
+def _recorded_flange(text: str) -> np.ndarray | None:
+    """The (4, 4) flange pose of a sample record written by :func:`export_session_bag`, or None when the message
+    is not such a record (another tool's detections, a trial's)."""
+    try:
+        rec = json.loads(text)
+        T = np.asarray(rec["T_base_flange"], dtype=np.float64)
+    except (ValueError, TypeError, KeyError):
+        return None
+    return T if T.shape == (4, 4) and np.all(np.isfinite(T)) else None
 
 
 def flange_camera_from_tf(bag: str | os.PathLike, names: RosNames = _DEFAULT_NAMES) -> np.ndarray | None:

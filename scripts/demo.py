@@ -15,10 +15,11 @@ import sys
 from pathlib import Path
 
 from approach.demo import DemoOptions, format_summary, run_demo
+from robots.cli import OperatorParser
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--seed", type=int, default=0, help="seed of the simulated cell and of every random choice")
     ap.add_argument("--out", type=Path, default=Path("seagrasp-demo"), help="output folder (default: %(default)s)")
     ap.add_argument("--quick", action="store_true", help="small stages: a smoke run in under a minute")

@@ -32,13 +32,13 @@ from detect.evaluation.detection import (
     save_worst_grid,
 )
 from detect.pipeline import DetectOptions
-from robots.cli import non_negative_int, positive_int
+from robots.cli import OperatorParser, non_negative_int, positive_int
 from robots.io import atomic_write_text
 from robots.parallel import add_batch_arguments, batch_options
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("dataset", type=Path, help="dataset directory with frames.jsonl (scripts/make_dataset.py)")
     ap.add_argument("--out", type=Path, default=Path("results/detection"), help="where tables and the grid go")
     ap.add_argument("--frames", type=positive_int, default=None, help="evaluate only the first N frames")

@@ -46,7 +46,7 @@ from detect.enhance import EnhanceOptions  # noqa: E402
 from detect.evaluation.pose import evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
 from detect.stereo import MatcherOptions  # noqa: E402
 from detect.stereo_pipeline import CloudOptions, StereoOptions  # noqa: E402
-from robots.cli import positive_int  # noqa: E402
+from robots.cli import OperatorParser, positive_int  # noqa: E402
 from robots.sim.cell import make_lab_cell  # noqa: E402
 
 TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
@@ -107,7 +107,7 @@ def _full_path(args) -> bool:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("dataset", nargs="?", type=Path, help="stereo-air dataset dir (default: render one into --out)")
     p.add_argument("--out", type=Path, default=Path("pose_eval_out"), help="output folder (default: %(default)s)")
     p.add_argument("--methods", default="ransac,pso,de", help="comma-separated: ransac, pso, de (default: all)")

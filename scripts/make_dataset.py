@@ -26,12 +26,13 @@ from __future__ import annotations
 import argparse
 import sys
 
+from robots.cli import OperatorParser
 from robots.parallel import add_batch_arguments, batch_options
 from robots.sim.dataset import DATASET_PRESETS, write_dataset
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("preset", choices=sorted(DATASET_PRESETS), help="which dataset to write")
     p.add_argument("--out", required=True, help="output directory (created; resumed if it holds the same dataset)")
     p.add_argument("--frames", type=int, default=None, help="number of frames (default: the preset's size)")

@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
+from robots.cli import OperatorParser
 from robots.frames import make_T, pose_error
 from robots.kinematics import HOME_Q, ArmModel
 from robots.sim.arm import SimArm
@@ -88,7 +89,7 @@ def format_stops(stops: Sequence[TourStop]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--speed", type=float, default=1.05, help="joint speed cap, rad/s (default 1.05, UR default)")
     ap.add_argument("--acceleration", type=float, default=1.4, help="joint acceleration cap, rad/s^2 (default 1.4)")
     ap.add_argument("--realtime", action="store_true", help="pace the simulated 500 Hz clock to the wall clock")

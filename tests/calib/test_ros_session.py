@@ -43,23 +43,34 @@ def test_session_bag_session_solves_the_same(sim_session, tmp_path):
     back, stats = import_handeye_bag(tmp_path / "bag", tmp_path / "back")
     assert (stats.samples, stats.moving, stats.repeated, stats.pose_source) == (len(s), 0, 0, "tf")
     a, b = handeye_inputs_from_session(s), handeye_inputs_from_session(Session.open(tmp_path / "back"))
-    # the same pictures (lossless) -> the same corners and board poses; flange poses through a quaternion: 1 ulp-ish
+    # the same pictures (lossless) -> the same corners and board poses; the flange poses are the recorded matrices
+    # (the sample records on /seagrasp/detections), which agree with tf's quaternions to an ulp
     assert a["sample_index"] == b["sample_index"]
     for x, y in zip(a["corners"], b["corners"], strict=True):
         np.testing.assert_array_equal(x, y)
     np.testing.assert_array_equal(a["T_cam_board"], b["T_cam_board"])
-    np.testing.assert_allclose(a["T_base_flange"], b["T_base_flange"], atol=1e-15)
+    np.testing.assert_array_equal(a["T_base_flange"], b["T_base_flange"])
     np.testing.assert_array_equal(b["intrinsics"].K, a["intrinsics"].K)  # through camera_info: bit for bit
     np.testing.assert_array_equal(b["intrinsics"].dist, a["intrinsics"].dist)
-    for method in ("tsai", "park"):  # closed forms: equal to 1e-9 (they agree to 1e-15)
+    for method in ("tsai", "park", "refined", "auto"):
         np.testing.assert_allclose(solve_handeye_session(back, method).T_flange_cam,
                                    solve_handeye_session(s, method).T_flange_cam, atol=1e-9)  # fmt: skip
-    np.testing.assert_allclose(solve_handeye_session(back, use_corners=False).T_flange_cam,
-                               solve_handeye_session(s, use_corners=False).T_flange_cam, atol=1e-9)  # fmt: skip
-    # the bundle adjustment stops at least_squares' default xtol 1e-8: a 1e-16 change of its input moves the
-    # stopping point by that much, so 1e-7 here
-    np.testing.assert_allclose(solve_handeye_session(back).T_flange_cam, solve_handeye_session(s).T_flange_cam,
-                               atol=1e-7)  # fmt: skip
+
+
+def test_session_bag_without_sample_records_takes_the_flange_from_tf(sim_session, tmp_path):
+    """A bag of another tool has no sample records: the flange poses come from tf, within an ulp of the matrices,
+    and the closed forms solve to the same result to 1e-9."""
+    cell, s = sim_session
+    names = RosNames(detections="/other/detections")
+    export_session_bag(s, tmp_path / "bag", T_flange_cam=cell.truth.T_flange_cam, names=names)
+    back, stats = import_handeye_bag(tmp_path / "bag", tmp_path / "back")
+    a, b = handeye_inputs_from_session(s), handeye_inputs_from_session(back)
+    assert stats.samples == len(s)
+    np.testing.assert_allclose(a["T_base_flange"], b["T_base_flange"], atol=1e-15)
+    assert any(not np.array_equal(x, y) for x, y in zip(a["T_base_flange"], b["T_base_flange"], strict=True))
+    for method in ("tsai", "park"):
+        np.testing.assert_allclose(solve_handeye_session(back, method).T_flange_cam,
+                                   solve_handeye_session(s, method).T_flange_cam, atol=1e-9)  # fmt: skip
 
 
 def test_ros_style_recording_one_sample_per_standing_pose(sim_session, tmp_path):
