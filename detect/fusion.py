@@ -115,15 +115,21 @@ def chart_coordinates(axis: CylinderAxis, ref: CylinderAxis, basis: NDArray | No
 def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray) -> tuple[NDArray, NDArray]:
     """The estimate's coordinates and covariance in the chart of ``ref`` (first-order, numeric Jacobian)."""
     x0 = chart_coordinates(est.axis, ref, E)
-    Eo = chart_basis(est.axis.direction)
+    J = _chart_jacobian(est.axis, lambda moved: chart_coordinates(moved, ref, E) - x0)
+    return x0, J @ est.covariance @ J.T
+
+
+def _chart_jacobian(axis: CylinderAxis, f, h: float = 1e-6) -> NDArray:
+    """(5, 5) forward-difference Jacobian of ``f`` (an axis -> 5 chart coordinates, zero at ``axis``) with respect
+    to ``axis``'s own chart coordinates; ``h`` in the chart's units (m, rad)."""
+    E = chart_basis(axis.direction)
     J = np.empty((5, 5))
-    h = 1e-6
     for k in range(5):
         dz = np.zeros(5)
         dz[k] = h
-        p, a, r = axis_chart(est.axis, dz, Eo)
-        J[:, k] = (chart_coordinates(CylinderAxis(p, a, r, est.axis.frame), ref, E) - x0) / h
-    return x0, J @ est.covariance @ J.T
+        p, a, r = axis_chart(axis, dz, E)
+        J[:, k] = f(CylinderAxis(p, a, r, axis.frame)) / h
+    return J
 
 
 def _sigmas(C: NDArray) -> tuple[float, float, float]:
@@ -259,13 +265,7 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     """The estimate in another frame: its axis by :meth:`CylinderAxis.transformed`, its covariance carried into
     the chart of the new axis (the chart basis is built per frame, so a rotation mixes its coordinates)."""
     new_axis = est.axis.transformed(T_new_old, new_frame)
-    Eo, En = chart_basis(est.axis.direction), chart_basis(new_axis.direction)
-    J = np.empty((5, 5))
-    h = 1e-6
-    for k in range(5):
-        dz = np.zeros(5)
-        dz[k] = h
-        p, a, r = axis_chart(est.axis, dz, Eo)
-        moved = CylinderAxis(p, a, r, est.axis.frame).transformed(T_new_old, new_frame)
-        J[:, k] = chart_coordinates(moved, new_axis, En) / h
+    En = chart_basis(new_axis.direction)
+    J = _chart_jacobian(est.axis,
+                        lambda moved: chart_coordinates(moved.transformed(T_new_old, new_frame), new_axis, En))
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)

@@ -530,15 +530,7 @@ def evaluate_stereo(
         md += f"\nMono stage missed {missed} of {n_targets} targets (counted as failures).\n"
     figures: list[Path] = []
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "pose_eval.md", md)
-        buf = io.StringIO()
-        wr = csv.writer(buf)
-        wr.writerow([f.name for f in FitRecord.__dataclass_fields__.values()])
-        for r in records:
-            wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
-        atomic_write_text(out / "pose_eval.csv", buf.getvalue())
+        out = _write_tables(out_dir, md, records)
         if records:
             figures.append(_boxplot(records, methods, out / "pose_eval_boxplot.png", ttl, crit))
         if best_fig is not None:
@@ -546,6 +538,20 @@ def evaluate_stereo(
             label = f"pair {name}: {fit.method}, r = {1000 * fit.radius:.1f} mm"
             figures.append(plot_cloud_with_cylinder(P, fit, out / "pose_eval_cloud.png", title=label))
     return StereoEvalReport(tuple(records), summary, md, stage_ms, tuple(figures), n_samples, n_targets, missed)
+
+
+def _write_tables(out_dir: str | Path, md: str, records: list[FitRecord]) -> Path:
+    """Write ``pose_eval.md`` and ``pose_eval.csv`` (one row per fit record) into ``out_dir`` (created)."""
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "pose_eval.md", md)
+    buf = io.StringIO()
+    wr = csv.writer(buf)
+    wr.writerow(list(FitRecord.__dataclass_fields__))
+    for r in records:
+        wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
+    atomic_write_text(out / "pose_eval.csv", buf.getvalue())
+    return out
 
 
 # ------------------------------------------------------------------------------------------- the full path
@@ -656,13 +662,5 @@ def evaluate_full_path(
     if stage_ms:
         md += "\nStage medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in stage_ms.items()) + "\n"
     if out_dir is not None:
-        out = Path(out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(out / "pose_eval.md", md)
-        buf = io.StringIO()
-        wr = csv.writer(buf)
-        wr.writerow(list(FitRecord.__dataclass_fields__))
-        for r in records:
-            wr.writerow([getattr(r, k) for k in FitRecord.__dataclass_fields__])
-        atomic_write_text(out / "pose_eval.csv", buf.getvalue())
+        _write_tables(out_dir, md, records)
     return StereoEvalReport(tuple(records), summary, md, stage_ms, (), n, n, 0)
