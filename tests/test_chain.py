@@ -5,8 +5,9 @@ packages leave up to 5 ms late; the cameras are ``sim``: the simulated cell of `
 pose the real ``URDriver`` reports. Only the scripts' command lines are used, in the order a lab runs them, all
 sharing one ``--calibration-dir``:
 
-calibrate_camera (eye-in-hand, then the stereo pair; the simulated cell's own arm: calibrate_camera takes no
-robot) -> calibrate_handeye --robot ur -> register_stereo --robot ur -> approach_grasp --robot ur --out RUN ->
+calibrate_camera --target stereo (the fixed pair, from a board the simulated cell's own arm carries) ->
+calibrate_camera --robot ur (the wrist camera's intrinsics from views of the floor board the fake arm moves it
+through) -> calibrate_handeye --robot ur -> register_stereo --robot ur -> approach_grasp --robot ur --out RUN ->
 replay_trials --replay RUN.
 
 The fake has no physics and its tool-I/O gripper reports an object whenever it is closed, so approach_grasp's
@@ -27,6 +28,7 @@ import pytest
 from fake_ur import FakeUR, next_host
 
 from approach.grasp import GraspOptions
+from calib.camera import load_camera_info
 from robots.frames import pose_error
 from robots.io import load_pose_yaml
 from robots.kinematics import ArmModel
@@ -57,9 +59,8 @@ def test_bench_chain_against_the_fake_controller(tmp_path: Path, mode: str, mode
     center = [f"{v:.4f}" for v in board_center[:3]]  # what a lab measures with --board-center-here
 
     t0 = time.monotonic()
-    _run("calibrate_camera.py", "--calibration-dir", str(cal), "--seed", str(SEED))
     _run("calibrate_camera.py", "--target", "stereo", "--calibration-dir", str(cal), "--seed", str(SEED))
-    assert (cal / "wrist.yaml").is_file() and (cal / "stereo" / "extrinsics.yaml").is_file()
+    assert (cal / "stereo" / "extrinsics.yaml").is_file()
     ext = load_pose_yaml(cal / "stereo" / "extrinsics.yaml")
     assert (ext["parent_frame"], ext["child_frame"]) == ("right", "left")  # T_right_left
 
@@ -68,6 +69,18 @@ def test_bench_chain_against_the_fake_controller(tmp_path: Path, mode: str, mode
         # a 4 Hz robot watchdog: the fake's threads and the scripts share 2 loaded cores (see test_ur_driver.py)
         robot = ["--robot", "ur", "--robot-ip", host, "--robot-model", model, "--seed", str(SEED)]
         robot += ["--watchdog-hz", "4"]
+        out = _run("calibrate_camera.py", *robot, "--camera", "sim", "--calibration-dir", str(cal), "--yes",
+                   "--board-center", *center, "--out", str(tmp_path / "camera"), *FAST)  # fmt: skip
+        assert "planning with a nominal pinhole: 640x480 px, f 554.3 px (60.0 deg across)" in out  # not the truth
+        n_images = len(list((tmp_path / "camera" / "session" / "images").glob("*_camera.png")))
+        assert n_images >= 15  # every view recorded as taken, 15 with the board
+        K, Kt = load_camera_info(cal / "wrist.yaml").K, truth_cell.eye_in_hand.intrinsics.K
+        f_pct = 100.0 * abs(K[0, 0] - Kt[0, 0]) / Kt[0, 0]
+        c_px = float(np.hypot(K[0, 2] - Kt[0, 2], K[1, 2] - Kt[1, 2]))
+        print(f"wrist intrinsics vs truth: focal {f_pct:.3f} %, principal point {c_px:.3f} px")
+        # noise-free renders of 15 tilted views: the simulated cell's own intrinsics run gets 0.08 % / 0.23 px; 5x
+        assert f_pct < 0.4 and c_px < 1.2, out
+
         out = _run("calibrate_handeye.py", *robot, "--camera", "sim", "--calibration-dir", str(cal), "--yes",
                    "--board-center", *center, "--poses", "10", "--out", str(tmp_path / "handeye"), *FAST)  # fmt: skip
         he = load_pose_yaml(cal / "handeye.yaml")
