@@ -289,9 +289,8 @@ def _planning_intrinsics(args, size: tuple[int, int] | None) -> CameraIntrinsics
     principal point at the picture centre, no distortion: f = (w / 2) / tan(hfov / 2)."""
     if args.intrinsics_guess is not None:
         return load_camera_info(args.intrinsics_guess)
-    if not (np.isfinite(args.hfov_deg) and 10.0 <= args.hfov_deg <= 170.0):
-        raise OperatorError(f"--hfov-deg {args.hfov_deg}: give the camera's horizontal field of view, 10..170 deg")
-    assert size is not None
+    if size is None:
+        raise ValueError("size: the picture's (width, height) px are needed without --intrinsics-guess")
     w, h = size
     f = 0.5 * w / np.tan(0.5 * np.radians(args.hfov_deg))
     return CameraIntrinsics(np.array([[f, 0.0, (w - 1) / 2], [0.0, f, (h - 1) / 2], [0.0, 0.0, 1.0]]), w, h)
@@ -309,6 +308,8 @@ def _ur(args, opts: CalibrationOptions) -> int:
         OutputFolder(args.calibration_dir, "--calibration-dir").check_writable()
     if args.board_center is None and not args.board_center_here:
         raise OperatorError("--robot ur needs --board-center X Y Z (base_link, m) or --board-center-here")
+    if not (np.isfinite(args.hfov_deg) and 10.0 <= args.hfov_deg <= 170.0):
+        raise OperatorError(f"--hfov-deg {args.hfov_deg}: give the camera's horizontal field of view, 10..170 deg")
     board = parse_board(args.board, args.square_m)
     guess = _planning_intrinsics(args, None) if args.intrinsics_guess is not None else None
     if guess is None and (args.width is None) != (args.height is None):

@@ -1,12 +1,18 @@
-"""calib.camera on OpenCV's own stereo chessboard samples (reproduce OpenCV's numbers) and synthetic views."""
+"""calib.camera on OpenCV's own stereo chessboard samples (reproduce OpenCV's numbers) and synthetic views; the
+wrist camera's calibration on the arm (scripts/calibrate_camera.py --robot ur) at the command line against the fake
+UR controller: operator errors, the dry run's plan, nothing moved without --yes."""
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from fake_ur import FakeUR, next_host
 
 from calib.board import BoardOptions, Checkerboard, detect_board
 from calib.camera import (
@@ -154,3 +160,69 @@ def test_too_few_views_raise():
         calibrate_camera([uv, uv], [P, P], (640, 480))
     with pytest.raises(ValueError, match="image points"):
         calibrate_camera([uv[:10]] * 5, [P] * 5, (640, 480))
+
+
+# ------------------------------------------------------------------------------- on the arm, at the command line
+ROOT = Path(__file__).resolve().parents[2]
+NOWHERE = "127.0.0.254"  # loopback, nothing listens: the connection is refused at once
+
+
+def _script(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run([sys.executable, str(ROOT / "scripts" / "calibrate_camera.py"), *args], capture_output=True,
+                          text=True, timeout=120, cwd=cwd, env=env, stdin=subprocess.DEVNULL)  # fmt: skip
+
+
+def _one_line_exit_2(r: subprocess.CompletedProcess) -> str:
+    assert r.returncode == 2, f"exit code {r.returncode}; stderr: {r.stderr[-1500:]}"
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr[-1500:]
+    return lines[0]
+
+
+def test_arm_calibration_operator_errors_are_one_line(tmp_path: Path) -> None:
+    ur = ["--robot", "ur", "--robot-ip", NOWHERE, "--camera", "0", "--out", "cam", "--calibration-dir", "cal"]
+    assert "--board-center" in _one_line_exit_2(_script(*ur, cwd=tmp_path))
+    assert "--hfov-deg" in _one_line_exit_2(_script(*ur, "--board-center-here", "--hfov-deg", "0", cwd=tmp_path))
+    assert "--robot-ip" in _one_line_exit_2(_script(*ur, "--board-center-here", cwd=tmp_path))  # nobody there
+    assert not any(tmp_path.iterdir())  # no folder left behind
+
+
+@pytest.mark.serial
+def test_arm_calibration_dry_run_plans_tilted_views_and_moves_nothing(tmp_path: Path) -> None:
+    """--dry-run: the plan (from a 60 deg nominal pinhole over the sim camera's 640x480, or --intrinsics-guess
+    without opening the camera) is printed and nothing moves; without --yes a non-interactive run refuses."""
+    guess = save_camera_info(tmp_path / "guess.yaml", CameraIntrinsics(np.array(
+        [[600.0, 0.0, 319.5], [0.0, 600.0, 239.5], [0.0, 0.0, 1.0]]), 640, 480), "guess")  # fmt: skip
+    with FakeUR(next_host(), mode="eseries", model="ur5e", lifetime=60.0) as fake:
+        q_before = np.array(fake.state()["q"])
+        ur = ["--robot", "ur", "--robot-ip", fake.host, "--robot-model", "ur5e", "--seed", "3", "--views", "8",
+              "--board-center", "0.45", "0.45", "0.0", "--out", "cam", "--calibration-dir", "cal"]  # fmt: skip
+        r = _script(*ur, "--camera", "sim", "--dry-run", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-2000:]
+        # f = (640 / 2) / tan(30 deg) = 554.3 px, the picture size asked of the camera
+        assert "planning with a nominal pinhole: 640x480 px, f 554.3 px (60.0 deg across)" in r.stdout
+        assert "24 view directions" in r.stdout and "nothing moved" in r.stdout
+        tilts = _planned_tilts_deg(r.stdout)
+        assert len(tilts) >= 8 and max(tilts) > 25.0  # tilted views: what separates the focal length from distance
+        r = _script(*ur, "--camera", "/dev/no-such-camera", "--intrinsics-guess", str(guess), "--dry-run", cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-2000:]  # the camera was not opened
+        assert "f 600.0 px" in r.stdout and "nothing moved" in r.stdout
+        r = _script(*ur, "--camera", "sim", cwd=tmp_path)
+        assert "--yes" in _one_line_exit_2(r)
+        np.testing.assert_allclose(np.array(fake.state()["q"]), q_before, atol=1e-9)
+        assert not {"1", "9", "11"} & set(fake.state()["commands_seen"])  # no movej, speedj, servoj
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["guess.yaml"]  # no folder left behind
+
+
+def _planned_tilts_deg(stdout: str) -> list[float]:
+    """The planned tool0 poses' tilts from straight down, deg, from the printed plan (rotation vector, deg)."""
+    from scipy.spatial.transform import Rotation
+
+    tilts = []
+    for line in stdout.splitlines():
+        if "largest joint change" in line and " mm " in line:
+            rv = np.radians([float(v) for v in line.split(" mm ")[1].split("deg")[0].split()])
+            z = Rotation.from_rotvec(rv).as_matrix()[:, 2]
+            tilts.append(float(np.degrees(np.arccos(np.clip(-z[2], -1.0, 1.0)))))
+    return tilts
