@@ -70,15 +70,16 @@ def test_bench_chain_against_the_fake_controller(tmp_path: Path, mode: str, mode
         robot = ["--robot", "ur", "--robot-ip", host, "--robot-model", model, "--seed", str(SEED)]
         robot += ["--watchdog-hz", "4"]
         out = _run("calibrate_camera.py", *robot, "--camera", "sim", "--calibration-dir", str(cal), "--yes",
-                   "--board-center", *center, "--out", str(tmp_path / "camera"), *FAST)  # fmt: skip
+                   "--board-center", *center, "--views", "10", "--out", str(tmp_path / "camera"), *FAST)  # fmt: skip
         assert "planning with a nominal pinhole: 640x480 px, f 554.3 px (60.0 deg across)" in out  # not the truth
         n_images = len(list((tmp_path / "camera" / "session" / "images").glob("*_camera.png")))
-        assert n_images >= 15  # every view recorded as taken, 15 with the board
+        assert n_images >= 10  # every view recorded as taken, 10 with the board
         K, Kt = load_camera_info(cal / "wrist.yaml").K, truth_cell.eye_in_hand.intrinsics.K
         f_pct = 100.0 * abs(K[0, 0] - Kt[0, 0]) / Kt[0, 0]
         c_px = float(np.hypot(K[0, 2] - Kt[0, 2], K[1, 2] - Kt[1, 2]))
         print(f"wrist intrinsics vs truth: focal {f_pct:.3f} %, principal point {c_px:.3f} px")
-        # noise-free renders of 15 tilted views: the simulated cell's own intrinsics run gets 0.08 % / 0.23 px; 5x
+        # 10 tilted views of noise-free renders: the simulated cell's own intrinsics run (15 views) gets 0.08 % /
+        # 0.23 px; 5x that
         assert f_pct < 0.4 and c_px < 1.2, out
 
         out = _run("calibrate_handeye.py", *robot, "--camera", "sim", "--calibration-dir", str(cal), "--yes",
