@@ -383,6 +383,8 @@ def _ur(args, opts: CalibrationOptions) -> int:
             wrist.parent.mkdir(parents=True, exist_ok=True)
             print(f"wrote {save_camera_info(wrist, cal.intrinsics, args.name)}")
     finally:
+        if camera is not None and hasattr(camera, "close"):
+            camera.close()
         arm.close()
     return 0
 
