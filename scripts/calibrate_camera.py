@@ -352,8 +352,7 @@ def _ur(args, opts: CalibrationOptions) -> int:
         if not review_plan(arm.model, q0, todo, frame=arm.tool_frame, notes=notes, dry_run=args.dry_run, yes=args.yes,
                            question="move the arm through up to {n} views?", min_poses=min_views,
                            too_few=f"{{n}} planned views are reachable within the caps; an intrinsic calibration needs "
-                           f"at least {min_views}: move the arm over the board, check --board-center, or raise "
-                           f"--max-joint-step-deg"):  # fmt: skip
+                           f"at least {min_views}: {_too_few_hint(plan)}"):  # fmt: skip
             return 0
         if camera is None:
             camera = open_cli_camera(args, None, _sim_camera(args, arm))
@@ -387,6 +386,16 @@ def _ur(args, opts: CalibrationOptions) -> int:
             camera.close()
         arm.close()
     return 0
+
+
+def _too_few_hint(plan) -> str:
+    """What to change when too few views were planned, from why the view directions were dropped."""
+    if len(plan.not_in_image) > plan.directions // 2:
+        lo, hi = INTRINSICS_VIEWS.distance_m
+        return (f"the board would not fit in the picture at {lo}-{hi} m in {len(plan.not_in_image)} of "
+                f"{plan.directions} directions: check --hfov-deg (wider if the lens is wider) or --intrinsics-guess, "
+                f"and --board / --square-m")  # fmt: skip
+    return "move the arm over the board, check --board-center, or raise --max-joint-step-deg"
 
 
 def _sim_camera(args, driver):
