@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Camera intrinsics (mono) or a stereo pair, from image files or live capture; writes ROS camera_info YAML.
+"""Camera intrinsics (mono) or a stereo pair, from image files, live capture or the arm; writes ROS camera_info YAML.
 
 Mono: per-view reprojection errors are printed and outlier views (> 3x the median, at least 1 px) are dropped
 and the calibration repeated. Stereo: both cameras are calibrated alone, then stereoCalibrate with fixed
@@ -145,7 +145,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-reject", action="store_true", help="keep every view (no outlier rejection)")
     p.add_argument("--out", type=Path, help="output directory (default runs/camera-<date>)")
     p.add_argument("--calibration-dir", type=Path, metavar="DIR",
-                   help="write into the shared calibration folder instead (DIR/wrist.yaml, DIR/stereo/*.yaml)")
+                   help="write into the shared calibration folder instead (DIR/wrist.yaml, DIR/stereo/*.yaml); "
+                   "with --robot ur the recorded views still go to --out")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="simulated cell seed")
     add_camera_arguments(p, default=None, help_extra=" (live capture; without it: images or the simulated cell)")
     add_robot_arguments(p)
