@@ -231,10 +231,10 @@ class Session:
         return s
 
     @staticmethod
-    def _read_samples(path: Path) -> list[dict[str, Any]]:
+    def _read_samples(path: Path, warn_torn: bool = True) -> list[dict[str, Any]]:
         if not path.is_file():
             return []
-        records, _ = read_json_lines(path, what="sample")
+        records, _ = read_json_lines(path, what="sample", warn_torn=warn_torn)
         samples = [_current_keys(r) for r in records]
         _check_indices(path, samples)
         return samples
@@ -260,7 +260,8 @@ class Session:
         """
         if self._lock is None:
             self._lock = _acquire(self.directory)
-            self._samples = self._read_samples(self.directory / _SAMPLES)
+            # a torn tail was reported when the session was opened, and append_line cuts it below
+            self._samples = self._read_samples(self.directory / _SAMPLES, warn_torn=False)
         idx = len(self._samples)
         rec = {"index": idx, "time": _dt.datetime.now(_dt.UTC).isoformat(timespec="milliseconds")}
         files = {}

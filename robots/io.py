@@ -153,12 +153,15 @@ def _whole_lines_size(f: Any, end: int) -> int:
     return 0
 
 
-def read_json_lines(path: str | os.PathLike, *, what: str = "record") -> tuple[list[Any], int]:
+def read_json_lines(
+    path: str | os.PathLike, *, what: str = "record", warn_torn: bool = True
+) -> tuple[list[Any], int]:
     """The records of a JSON-lines file and the size (bytes) of its whole lines; the file is not modified.
 
     Only the last line can be a crash artefact: when it has no final newline (the writer died while writing
-    it) it is skipped with a :class:`RuntimeWarning` and left on disk (:func:`append_line` cuts it before it
-    appends). A malformed line anywhere else (not JSON, blank, not an object) is damage, not a crash.
+    it) it is skipped, with a :class:`RuntimeWarning` unless ``warn_torn`` is False (a writer about to cut it
+    re-reading a file its opener already warned about), and left on disk (:func:`append_line` cuts it before
+    it appends). A malformed line anywhere else (not JSON, blank, not an object) is damage, not a crash.
 
     Raises
     ------
@@ -172,11 +175,12 @@ def read_json_lines(path: str | os.PathLike, *, what: str = "record") -> tuple[l
     lines = data.splitlines(keepends=True)
     for i, raw in enumerate(lines, start=1):
         if not raw.endswith(b"\n"):  # only the last line can lack its newline
-            warnings.warn(
-                f"{p}: line {i} is incomplete (the writer stopped while writing it); that {what} is ignored",
-                RuntimeWarning,
-                stacklevel=2,
-            )
+            if warn_torn:
+                warnings.warn(
+                    f"{p}: line {i} is incomplete (the writer stopped while writing it); that {what} is ignored",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
             break
         try:
             rec = json.loads(raw)

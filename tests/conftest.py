@@ -2,9 +2,18 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
+from hypothesis import settings
+
+# The property suites (tests/fuzz) draw the same examples on every run, so the suite is repeatable: a failure in
+# CI is a real finding, reproduced by rerunning. HYPOTHESIS_PROFILE=explore draws new ones (and
+# scripts/bench_robustness.py tries hundreds per area).
+settings.register_profile("repeatable", derandomize=True, database=None)
+settings.register_profile("explore", derandomize=False)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "repeatable"))
 
 REPO = Path(__file__).resolve().parents[1]
 TEST_DATA = REPO / "tests" / "data"

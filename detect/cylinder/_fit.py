@@ -285,7 +285,7 @@ def fit_cylinder(
     n = len(P)
     fitness = inl.size / n
     evidence = surface_evidence(P[inl], point, direction, float(model[2]))
-    message = _verdict(crit, inl.size, n, float(model[2]), r_lo, r_hi, evidence)
+    message = _verdict(crit, inl.size, n, float(model[2]), r_lo, r_hi, evidence, Nrm is not None)
     reliable = message == "ok"
     return CylinderFit(
         axis=CylinderAxis(point + centre, direction, float(model[2]), frame),
@@ -306,8 +306,10 @@ def fit_cylinder(
     )
 
 
-def _verdict(crit: CylinderCriterion, k: int, n: int, r: float, r_lo: float, r_hi: float, ev: SurfaceEvidence) -> str:
-    """ "ok" when the fit is reliable, else why not (the first failed test)."""
+def _verdict(
+    crit: CylinderCriterion, k: int, n: int, r: float, r_lo: float, r_hi: float, ev: SurfaceEvidence, normals: bool
+) -> str:
+    """ "ok" when the fit is reliable, else why not (the first failed test); ``normals``: the fit used them."""
     fitness = k / n
     if fitness < crit.min_fitness or k < crit.min_inliers:
         return (
@@ -322,6 +324,12 @@ def _verdict(crit: CylinderCriterion, k: int, n: int, r: float, r_lo: float, r_h
         return (
             f"unreliable: no cylinder: a {other} explains the inliers as well (RMS {1e3 * best:.2f} mm against the "
             f"cylinder's {1e3 * ev.rms_cylinder:.2f} mm; need the cylinder's <= {crit.max_residual_ratio:g}x)"
+        )
+    if not normals and r <= crit.distance_threshold:  # with normals, d_N keeps points off the axis
+        return (
+            f"unreliable: no cylinder: radius {1e3 * r:.2f} mm is within the inlier threshold "
+            f"({1e3 * crit.distance_threshold:.2f} mm) and there are no normals: the band of inliers holds the "
+            "axis, so a blob or a rod fits as well as a pipe's surface"
         )
     if r < crit.min_radius_over_rms * ev.rms_cylinder:
         return (

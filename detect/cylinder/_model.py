@@ -69,7 +69,9 @@ class CylinderCriterion:
     min_radius_over_rms : float
         The radius must be this many times the inliers' RMS distance to the cylinder: a cross-section within the
         noise is not measured (a noisy line fits any thin cylinder). Default: tuned on: the lab cell's trials
-        (>= 5), stereo-air (>= 20), the PCL mug (35) and noisy lines (< 2).
+        (>= 5), stereo-air (>= 20), the PCL mug (35) and noisy lines (< 2). Without normals a radius at or
+        below ``distance_threshold`` is never reliable either: the inlier band then holds the axis, and a blob
+        fits (with normals the angular term keeps such points out: PCL's mug, r 39 mm at 0.05).
     min_extent_radii : float
         The inliers' length along the axis, in radii, below which the fit is unreliable (a belt of a sphere).
         Default: tuned on: the PCL mug (2.6 radii) and a sphere (0.8).

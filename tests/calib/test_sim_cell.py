@@ -51,7 +51,8 @@ def test_crash_and_resume_gives_the_same_samples(tmp_path):
     kept = [x for x in s.samples[:4]]
     (tmp_path / "a" / "samples.jsonl").write_text("".join(lines[: len(kept)]) + '{"index": 99, "broken')
     cell2 = make_lab_cell(seed=2)
-    resumed = Session.open(tmp_path / "a")
+    with pytest.warns(RuntimeWarning, match="line 5 is incomplete"):  # the torn tail is reported once
+        resumed = Session.open(tmp_path / "a")
     assert len(resumed.samples) == 4
     q_start = cell2.arm.joint_positions()
     record_handeye_sim(cell2, resumed, 6, plan_seed=9)

@@ -11,7 +11,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -163,6 +163,7 @@ def test_delta_theta_refuses_coincident_and_perpendicular_contours():
 # ------------------------------------------------------------------------------------------------ cylinder fit
 @FAST
 @given(st.integers(0, 2**31), st.sampled_from(["plane", "sphere", "noise", "line", "tiny"]), st.booleans())
+@example(106761, "tiny", False)  # a 1 mm blob fitted as a 2 mm "reliable" cylinder at a 5 mm threshold
 def test_fit_cylinder_on_non_cylinders_is_never_reliable(seed, shape, with_normals):
     rng = np.random.default_rng(seed)
     n = 1500
