@@ -98,6 +98,7 @@ def _cases(camera_info: Path, blocker: Path) -> list[tuple[str, list[str]]]:
     ]
 
 
+@pytest.mark.slow
 def test_operator_errors_are_one_line_exit_2_and_leave_no_folder(tmp_path: Path, camera_info: Path) -> None:
     cwd = tmp_path / "cwd"
     cwd.mkdir()
@@ -250,6 +251,7 @@ def test_robotiq_from_the_flags_drives_the_fake_urcap() -> None:
             assert g.width() == pytest.approx(0.085)
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_dry_run_prints_the_plan_and_the_arm_does_not_move(tmp_path: Path, camera_info: Path) -> None:
     with FakeUR(next_host(), mode="eseries", model="ur5e", lifetime=60.0) as fake:
@@ -273,6 +275,7 @@ def test_dry_run_prints_the_plan_and_the_arm_does_not_move(tmp_path: Path, camer
         assert not (tmp_path / "he").exists()
 
 
+@pytest.mark.slow
 def test_damaged_or_busy_sessions_are_refused_at_the_command_line_and_left_as_they_were(tmp_path: Path) -> None:
     """--solve-only on a session with a garbage line, --resume with a contradicting --water, --resume of a session
     another process records: one line, exit 2, the files untouched (trials.jsonl: tests/fuzz/test_damage.py)."""

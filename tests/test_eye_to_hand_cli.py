@@ -53,6 +53,7 @@ def _check(doc, truth, what: str) -> tuple[float, float]:
     return e_t, e_r
 
 
+@pytest.mark.slow
 def test_simulated_default_calibrates_the_cells_fixed_camera(tmp_path: Path) -> None:
     cal = tmp_path / "cal"
     out = _run("--seed", str(SEED), "--poses", "12", "--out", str(tmp_path / "e2h"), "--calibration-dir", str(cal))

@@ -188,6 +188,7 @@ def test_arm_calibration_operator_errors_are_one_line(tmp_path: Path) -> None:
     assert not any(tmp_path.iterdir())  # no folder left behind
 
 
+@pytest.mark.slow
 @pytest.mark.serial
 def test_arm_calibration_dry_run_plans_tilted_views_and_moves_nothing(tmp_path: Path) -> None:
     """--dry-run: the plan (from a 60 deg nominal pinhole over the sim camera's 640x480, or --intrinsics-guess

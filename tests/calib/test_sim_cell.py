@@ -97,6 +97,7 @@ def test_stereo_calibration_and_registration_on_the_cell():
     assert np.all(rr.result.std_mm < 1.0)
 
 
+@pytest.mark.slow
 def test_calibrate_handeye_script_cycle(tmp_path, capsys):
     import importlib.util
     from pathlib import Path

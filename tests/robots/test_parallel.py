@@ -127,6 +127,7 @@ def test_dataset_and_evaluation_same_on_two_workers(dataset_here, tmp_path):
         np.testing.assert_array_equal([getattr(f, key) for f in two.frames], [getattr(f, key) for f in here.frames])
 
 
+@pytest.mark.slow
 def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
     _, digests = dataset_here
     ray = pytest.importorskip("ray", reason="Ray not installed (pip install 'seagrasp[ray]')")
