@@ -545,6 +545,24 @@ def format_settings(driver: URDriver, s: RobotSettings) -> str:
     ])  # fmt: skip
 
 
+def add_board_center_arguments(p: argparse.ArgumentParser) -> None:
+    """``--board-center X Y Z``, ``--board-center-here`` and ``--board-standoff-m``: where the floor board lies
+    for the arm scripts (read by :func:`board_center_from_tcp` for ``--board-center-here``)."""
+    p.add_argument(
+        "--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
+        help="board centre in base_link, m (with --robot ur; the board lies flat, face up). The pendant's Base view "
+        "shows x and y negated: enter -X, -Y, Z of what it shows",
+    )  # fmt: skip
+    p.add_argument(
+        "--board-center-here", action="store_true",
+        help="with --robot ur: take the board centre from the current TCP (or flange): point the tool's z axis at "
+        "the board centre from --board-standoff-m away (straight down: the centre is that far below the TCP)",
+    )  # fmt: skip
+    p.add_argument("--board-standoff-m", type=float, default=0.0,
+                   help="with --board-center-here: TCP to board centre along the TCP's z axis, m (default 0: a "
+                   "pointer tip touching the centre)")  # fmt: skip
+
+
 def board_center_from_tcp(T_base_tcp: ArrayLike, standoff_m: float) -> NDArray[np.float64]:
     """The board centre (3,) in ``base_link``, m: ``standoff_m`` along the TCP's z axis from the TCP.
 

@@ -83,6 +83,7 @@ from robots.cli import (
     OperatorParser,
     OutputFolder,
     ScaledDriver,
+    add_board_center_arguments,
     add_camera_arguments,
     add_plan_arguments,
     add_robot_arguments,
@@ -116,19 +117,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--robot-ip", help="UR controller address (with --robot ur)")
     p.add_argument("--target", choices=["eye-in-hand", "stereo"], default="eye-in-hand", help="simulated camera")
     p.add_argument("--views", type=int, default=15, help="views to capture, simulated or on the arm (default 15)")
-    p.add_argument(
-        "--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
-        help="board centre in base_link, m (with --robot ur; the board lies flat, face up). The pendant's Base view "
-        "shows x and y negated: enter -X, -Y, Z of what it shows",
-    )
-    p.add_argument(
-        "--board-center-here", action="store_true",
-        help="with --robot ur: take the board centre from the current TCP (or flange), --board-standoff-m along the "
-        "tool's z axis (straight down: that far below the TCP)",
-    )
-    p.add_argument("--board-standoff-m", type=float, default=0.0,
-                   help="with --board-center-here: TCP to board centre along the TCP's z axis, m (default 0: a "
-                   "pointer tip touching the centre)")  # fmt: skip
+    add_board_center_arguments(p)
     p.add_argument("--hfov-deg", type=float, default=60.0,
                    help="with --robot ur: the camera's horizontal field of view, deg, for planning the views before "
                    "the intrinsics are known (default 60, a wide-ish guess; narrower moves the views back)")

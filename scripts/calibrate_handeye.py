@@ -62,6 +62,7 @@ from robots.cli import (
     OperatorParser,
     OutputFolder,
     ScaledDriver,
+    add_board_center_arguments,
     add_camera_arguments,
     add_plan_arguments,
     add_robot_arguments,
@@ -91,19 +92,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--square-m", type=float, default=0.03, help="board square side in metres (default 0.03)")
     p.add_argument("--poses", type=positive_int, default=20, help="number of samples to record (default 20)")
     p.add_argument("--poses-file", type=Path, help="JSON list of joint configurations [rad] to visit instead")
-    p.add_argument(
-        "--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
-        help="board centre in base_link, m (with --robot ur; the board lies flat, face up). The pendant's Base view "
-        "shows x and y negated: enter -X, -Y, Z of what it shows",
-    )
-    p.add_argument(
-        "--board-center-here", action="store_true",
-        help="take the board centre from the current TCP (or flange): point the tool's z axis at the board centre "
-        "from --board-standoff-m away (straight down: the centre is that far below the TCP)",
-    )
-    p.add_argument("--board-standoff-m", type=float, default=0.0,
-                   help="with --board-center-here: TCP to board centre along the TCP's z axis, m (default 0: a "
-                   "pointer tip touching the centre)")  # fmt: skip
+    add_board_center_arguments(p)
     p.add_argument(
         "--nominal-cam",
         type=float,

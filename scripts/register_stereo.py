@@ -68,6 +68,7 @@ from robots.cli import (
     OperatorParser,
     OutputFolder,
     ScaledDriver,
+    add_board_center_arguments,
     add_camera_arguments,
     add_plan_arguments,
     add_robot_arguments,
@@ -106,13 +107,7 @@ def _parser() -> argparse.ArgumentParser:
                    "registration.yaml")  # fmt: skip
     p.add_argument("--board", default="9x6", help="board: COLSxROWS inner corners (default 9x6)")
     p.add_argument("--square-m", type=float, default=0.03, help="board square side, m (default 0.03)")
-    p.add_argument("--board-center", type=float, nargs=3, metavar=("X", "Y", "Z"),
-                   help="board centre in base_link, m (with --robot ur; flat, face up). The pendant's Base view shows "
-                   "x and y negated: enter -X, -Y, Z of what it shows")  # fmt: skip
-    p.add_argument("--board-center-here", action="store_true",
-                   help="take the board centre from the current TCP (or flange), --board-standoff-m along its z axis")
-    p.add_argument("--board-standoff-m", type=float, default=0.0,
-                   help="with --board-center-here: TCP to board centre along the TCP's z axis, m (default 0)")
+    add_board_center_arguments(p)
     p.add_argument("--handeye", type=Path, help="handeye.yaml (T_tool0_camera)")
     p.add_argument("--stereo", type=Path, help="directory with the stereo pair's left.yaml and right.yaml")
     p.add_argument("--route", choices=["paper", "axzb"], default="paper", help="registration route (default paper)")
