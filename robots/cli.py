@@ -815,26 +815,24 @@ def review_plan(
 
 
 # ------------------------------------------------------------------------------------------------ argument types
-def positive_int(s: str) -> int:
-    """argparse ``type``: an integer >= 1 (a count of frames, poses, trials); refused at parse time with exit 2."""
+def _count_at_least(s: str, lo: int) -> int:
     try:
         v = int(s)
     except ValueError:
         raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"{s} is not a count >= 1")
+    if v < lo:
+        raise argparse.ArgumentTypeError(f"{s} is not a count >= {lo}")
     return v
+
+
+def positive_int(s: str) -> int:
+    """argparse ``type``: an integer >= 1 (a count of frames, poses, trials); refused at parse time with exit 2."""
+    return _count_at_least(s, 1)
 
 
 def non_negative_int(s: str) -> int:
     """argparse ``type``: an integer >= 0 (0 meaning "none", e.g. ``--trials 0``)."""
-    try:
-        v = int(s)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{s!r} is not an integer") from None
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"{s} is not a count >= 0")
-    return v
+    return _count_at_least(s, 0)
 
 
 def positive_float(s: str) -> float:

@@ -91,6 +91,43 @@ def _jitter_water(base: WaterModel, g: np.random.Generator) -> WaterModel:
     )
 
 
+def table2_record(
+    i: int,
+    t: float,
+    kind: str,
+    cyls: list[Cylinder],
+    T_base_cam: NDArray[np.float64],
+    water: WaterModel,
+    quality: int,
+    mask_pixels: int,
+) -> Record:
+    """The ``frames.jsonl`` record of frame ``i`` at time ``t`` s: its files, the camera, the target (the first of
+    ``cyls``, in base and camera frames, with its range, its ``mask_pixels`` and its image lines) and the water."""
+    name = f"{i:06d}"
+    target: Record = {"present": kind != "none", "kind": None if kind == "none" else kind}
+    if cyls:
+        c = cyls[0]
+        c_cam = c.in_frame(inv_T(T_base_cam), "cam")
+        target.update(
+            cylinder_base=cylinder_to_json(c),
+            cylinder_cam=cylinder_to_json(c_cam),
+            range_m=float(np.linalg.norm(c_cam.axis_point)),
+            mask_pixels=mask_pixels,
+            image_lines=cylinder_image_lines(c, TABLE2_INTRINSICS, T_base_cam).tolist(),
+        )
+    return {
+        "index": i,
+        "time_s": t,
+        "image": f"images/{name}.jpg",
+        "mask": f"masks/{name}.png",
+        "jpeg_quality": quality,
+        "intrinsics": intrinsics_to_dict(TABLE2_INTRINSICS),
+        "T_base_cam": pose_to_dict(T_base_cam),
+        "target": target,
+        "water": water_to_json(water),
+    }
+
+
 def _table2_frame(i: int, kind: str, seed: int) -> tuple[Record, Files]:
     """Frame ``i`` (of kind ``kind``) of the dataset of ``seed``: its record and its files."""
     g = np.random.default_rng([seed, i, CODE])
@@ -125,29 +162,7 @@ def _table2_frame(i: int, kind: str, seed: int) -> tuple[Record, Files]:
         if kind == "none" or r.target_mask.sum() >= _MIN_MASK_PX:
             break
     image = apply_water(r.image, r.depth, water, g, K=TABLE2_INTRINSICS.K)
-    name = f"{i:06d}"
-    target: Record = {"present": kind != "none", "kind": None if kind == "none" else kind}
-    if cyls:
-        c = cyls[0]
-        c_cam = c.in_frame(inv_T(T_base_cam), "cam")
-        target.update(
-            cylinder_base=cylinder_to_json(c),
-            cylinder_cam=cylinder_to_json(c_cam),
-            range_m=float(np.linalg.norm(c_cam.axis_point)),
-            mask_pixels=int(r.target_mask.sum()),
-            image_lines=cylinder_image_lines(c, TABLE2_INTRINSICS, T_base_cam).tolist(),
-        )
-    rec = {
-        "index": i,
-        "time_s": t,
-        "image": f"images/{name}.jpg",
-        "mask": f"masks/{name}.png",
-        "jpeg_quality": quality,
-        "intrinsics": intrinsics_to_dict(TABLE2_INTRINSICS),
-        "T_base_cam": pose_to_dict(T_base_cam),
-        "target": target,
-        "water": water_to_json(water),
-    }
+    rec = table2_record(i, t, kind, cyls, T_base_cam, water, quality, int(r.target_mask.sum()))
     files = {rec["image"]: jpg(image, quality), rec["mask"]: png(r.target_mask.astype(np.uint8) * 255)}
     return rec, files
 

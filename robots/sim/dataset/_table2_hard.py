@@ -23,9 +23,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from robots.frames import T_from_translation_rotvec, inv_T, make_T
-from robots.io import intrinsics_to_dict, pose_to_dict
-from robots.sim.dataset._records import Files, Record, cylinder_to_json, jpg, png, water_to_json
+from robots.frames import T_from_translation_rotvec, make_T
+from robots.sim.dataset._records import Files, Record, jpg, png
 from robots.sim.dataset._stones import floor_distance, strew_stones
 from robots.sim.dataset._table2 import (
     _FRAME_PERIOD_S,
@@ -35,9 +34,10 @@ from robots.sim.dataset._table2 import (
     Table2Frames,
     _jitter_water,
     table2_camera_pose,
+    table2_record,
 )
 from robots.sim.post import Letterbox, TextOverlay, burn_in_text, letterbox, letterbox_region
-from robots.sim.render import Render, cylinder_image_lines, render
+from robots.sim.render import Render, render
 from robots.sim.scene import Box, Cylinder, Distractor, Floor, Scene, Stone
 from robots.sim.water import PRESETS as WATER_PRESETS
 from robots.sim.water import apply_water
@@ -235,18 +235,6 @@ def hard_frame(i: int, kind: str, seed: int) -> HardFrame:
         mask &= ~letterbox_region(mask.shape, bars)
     if text is not None:
         image = burn_in_text(image, text)
-    name = f"{i:06d}"
-    target: Record = {"present": kind != "none", "kind": None if kind == "none" else kind}
-    if cyls:
-        c = cyls[0]
-        c_cam = c.in_frame(inv_T(T_base_cam), "cam")
-        target.update(
-            cylinder_base=cylinder_to_json(c),
-            cylinder_cam=cylinder_to_json(c_cam),
-            range_m=float(np.linalg.norm(c_cam.axis_point)),
-            mask_pixels=int(mask.sum()),
-            image_lines=cylinder_image_lines(c, TABLE2_INTRINSICS, T_base_cam).tolist(),
-        )
     counts = np.bincount(r.object_id.ravel(), minlength=len(r.labels))
     first = scene.distractor_id(0)
     hard: Record = {
@@ -259,18 +247,7 @@ def hard_frame(i: int, kind: str, seed: int) -> HardFrame:
         "letterbox_px": None if bars is None else [bars.top_px, bars.bottom_px, bars.left_px, bars.right_px],
         "overlay": None if text is None else text.text,
     }
-    rec = {
-        "index": i,
-        "time_s": t,
-        "image": f"images/{name}.jpg",
-        "mask": f"masks/{name}.png",
-        "jpeg_quality": quality,
-        "intrinsics": intrinsics_to_dict(TABLE2_INTRINSICS),
-        "T_base_cam": pose_to_dict(T_base_cam),
-        "target": target,
-        "water": water_to_json(water),
-        "hard": hard,
-    }
+    rec = {**table2_record(i, t, kind, cyls, T_base_cam, water, quality, int(mask.sum())), "hard": hard}
     return HardFrame(scene, r, image, mask, rec)
 
 
