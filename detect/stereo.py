@@ -246,17 +246,50 @@ def reproject_roi(
     return OrganizedCloud(pts, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
 
 
-def _nan_box_mean(P: NDArray, valid: NDArray, radius: int) -> NDArray[np.float32]:
-    """Mean of the valid points in each (2 radius + 1)^2 window, defined wherever the window holds one (so
-    differences next to small holes still exist); NaN where the window is empty."""
-    filled = np.where(valid[..., None], P, 0.0).astype(np.float32)
+def _nan_box_mean(X: list[NDArray], valid: NDArray, radius: int) -> list[NDArray[np.float32]]:
+    """Per coordinate plane (h, w) float32 (0 where invalid), the mean of the valid points in each
+    (2 radius + 1)^2 window, defined wherever the window holds one (so differences next to small holes still
+    exist); NaN where the window is empty."""
     k = (2 * radius + 1, 2 * radius + 1)
-    s = cv2.boxFilter(filled, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
     c = cv2.boxFilter(valid.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = s / c[..., None]
-    out[c < 0.5] = np.nan
+    empty = c < 0.5
+    c[empty] = 1.0
+    out = []
+    for x in X:
+        s = cv2.boxFilter(x, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        s /= c
+        s[empty] = np.nan
+        out.append(s)
     return out
+
+
+def _normals_rows(P: NDArray, step: int, smoothing: int, vp: NDArray) -> NDArray[np.float64]:
+    """:func:`organized_normals` of a block of rows (h, w, 3); one coordinate plane (h, w) at a time, so every
+    operation runs on contiguous arrays."""
+    h, w = P.shape[:2]
+    X = [np.ascontiguousarray(P[..., i], dtype=np.float32) for i in range(3)]
+    valid = np.isfinite(X[0]) & np.isfinite(X[1]) & np.isfinite(X[2])
+    S = _nan_box_mean([np.where(valid, x, np.float32(0.0)) for x in X], valid, smoothing) if smoothing > 0 else X
+    out = np.full((h, w, 3), np.nan)
+    s = step
+    if not (h > 2 * s and w > 2 * s):
+        return out
+    du = [x[s:-s, 2 * s :] - x[s:-s, : -2 * s] for x in S]  # S[i, j+s] - S[i, j-s]
+    dv = [x[2 * s :, s:-s] - x[: -2 * s, s:-s] for x in S]  # S[i+s, j] - S[i-s, j]
+    n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
+    inner = P[s:-s, s:-s]
+    toward = sum(n[i] * (vp[i] - inner[..., i]) for i in range(3))  # n . (viewpoint - p), float64
+    norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    good = valid[s:-s, s:-s] & (norm > 0)
+    scale = np.where(good, np.where(toward < 0, -1.0, 1.0) / np.where(good, norm, 1.0), np.nan)
+    out[s:-s, s:-s] = np.stack([n[0] * scale, n[1] * scale, n[2] * scale], axis=-1)
+    return out
+
+
+# Pixels per block of rows of organized_normals: a block's planes stay in the cache. Tuned on: the PCL mug
+# (640x480) and a 286x280 px ROI of it, CPU time of blocks of 16-256 rows and of the whole image (whole: 3x slower;
+# 40k-120k pixels per block within 10 % of each other).
+_NORMAL_BLOCK_PIXELS = 65536
 
 
 def organized_normals(
@@ -267,31 +300,22 @@ def organized_normals(
     ``n = (S[i, j+s] - S[i, j-s]) x (S[i+s, j] - S[i-s, j])`` with ``S`` the cloud smoothed by a NaN-aware box mean
     of radius ``smoothing`` pixels (the idea of PCL's integral-image ``AVERAGE_3D_GRADIENT``), normalized and
     oriented toward ``viewpoint`` (the camera centre: ``n . (viewpoint - p) > 0``). Points that are NaN stay NaN.
-    Cost: a few passes over the image (float32), whatever the neighbourhood size (``scripts/bench_pose.py``
-    compares it with k-NN PCA).
+    Cost: a few passes over the image (float32), whatever the neighbourhood size, in blocks of rows (each with
+    the ``step + smoothing`` rows around it that its normals read, so the blocks give the normals of the whole
+    image exactly); ``scripts/bench_pose.py`` compares it with k-NN PCA and PCL.
     """
     P = np.asarray(points)
     if P.ndim != 3 or P.shape[2] != 3:
         raise ValueError(f"points must be an organized (h, w, 3) cloud, got {P.shape}; use estimate_normals_knn")
-    valid = np.all(np.isfinite(P), axis=-1)
-    S = _nan_box_mean(P, valid, smoothing) if smoothing > 0 else P.astype(np.float32)
-    s = step
-    h, w = valid.shape
-    n = np.full((h, w, 3), np.nan, dtype=np.float32)
-    if h > 2 * s and w > 2 * s:
-        du = S[s:-s, 2 * s :] - S[s:-s, : -2 * s]
-        dv = S[2 * s :, s:-s] - S[: -2 * s, s:-s]
-        n[s:-s, s:-s, 0] = du[..., 1] * dv[..., 2] - du[..., 2] * dv[..., 1]
-        n[s:-s, s:-s, 1] = du[..., 2] * dv[..., 0] - du[..., 0] * dv[..., 2]
-        n[s:-s, s:-s, 2] = du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0]
-    norm = np.sqrt(np.sum(n * n, axis=-1))
-    good = valid & (norm > 0)
-    out = np.full((h, w, 3), np.nan)
-    nv = n[good] / norm[good][:, None]
     vp = np.asarray(viewpoint, dtype=np.float64)
-    flip = np.sum(nv * (vp - P[good]), axis=1) < 0
-    nv[flip] *= -1.0
-    out[good] = nv
+    h, w = P.shape[:2]
+    halo = step + max(smoothing, 0)
+    rows = max(1, _NORMAL_BLOCK_PIXELS // max(w, 1))
+    out = np.empty(P.shape, dtype=np.float64)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        a, b = max(0, r0 - halo), min(h, r1 + halo)
+        out[r0:r1] = _normals_rows(P[a:b], step, smoothing, vp)[r0 - a : r1 - a]
     return out
 
 

@@ -11,6 +11,7 @@ import pytest
 from scipy.spatial import cKDTree
 
 from calib.camera import StereoCalibration, rectify_stereo
+from detect import stereo
 from detect.cylinder import CylinderCriterion, fit_cylinder
 from detect.pcd import read_pcd
 from detect.stereo import (
@@ -100,6 +101,13 @@ def test_organized_normals_on_a_sphere():
     # The box mean (radius 2 px) flattens the sphere a little; no noise, so 2 deg covers it.
     assert np.median(ang) < 1.0 and np.percentile(ang, 95) < 2.0
     assert np.all(np.sum(N[ok] * -P[ok], axis=-1) > 0)  # toward the camera
+    # Computed in blocks of rows, each with the rows its normals read: blocks of 7 rows give the same normals.
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(stereo, "_NORMAL_BLOCK_PIXELS", 7 * P.shape[1])
+        assert np.array_equal(organized_normals(P), N, equal_nan=True)
+        assert np.array_equal(
+            organized_normals(P, step=3, smoothing=4), stereo._normals_rows(P, 3, 4, np.zeros(3)), equal_nan=True
+        )
 
 
 def test_knn_normals_on_a_sphere():
