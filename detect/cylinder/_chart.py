@@ -9,7 +9,6 @@ log for a global search).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -46,13 +45,19 @@ class _Chart:
         return a, d, (np.exp(rho) if self.log_radius else rho)
 
     def from_model(self, a: NDArray, d: NDArray, r: float) -> NDArray:
-        dl = self.R0.T @ (d / np.linalg.norm(d))
-        if dl[0] < 0:
-            dl = -dl
-        th = math.acos(float(np.clip(dl[2], -1.0, 1.0)))
-        ph = math.atan2(dl[1], dl[0])
-        st, ct, sp, cp = math.sin(th), math.cos(th), math.sin(ph), math.cos(ph)
-        e_th = self.R0 @ np.array([ct * cp, ct * sp, -st])
-        e_ph = self.R0 @ np.array([-sp, cp, 0.0])
-        rho = math.log(max(r, 1e-9)) if self.log_radius else r
-        return np.array([th, ph, float((a - self.centre) @ e_th), float((a - self.centre) @ e_ph), rho])
+        """The chart coordinates (5,) of one model; see :meth:`from_models`."""
+        return self.from_models(np.asarray(a, float)[None], np.asarray(d, float)[None], np.array([float(r)]))[0]
+
+    def from_models(self, a: NDArray, d: NDArray, r: NDArray) -> NDArray:
+        """The chart coordinates (K, 5) of K models: axis points a (K, 3), directions d (K, 3) (any length and
+        sign: the direction is taken into the chart's hemisphere), radii r (K,) m."""
+        dl = (d / np.linalg.norm(d, axis=1, keepdims=True)) @ self.R0
+        dl = np.where(dl[:, :1] < 0, -dl, dl)
+        th = np.arccos(np.clip(dl[:, 2], -1.0, 1.0))
+        ph = np.arctan2(dl[:, 1], dl[:, 0])
+        st, ct, sp, cp = np.sin(th), np.cos(th), np.sin(ph), np.cos(ph)
+        e_th = np.column_stack([ct * cp, ct * sp, -st]) @ self.R0.T
+        e_ph = np.column_stack([-sp, cp, np.zeros_like(sp)]) @ self.R0.T
+        v = a - self.centre
+        rho = np.log(np.maximum(r, 1e-9)) if self.log_radius else np.asarray(r, dtype=np.float64)
+        return np.column_stack([th, ph, np.sum(v * e_th, axis=1), np.sum(v * e_ph, axis=1), rho])

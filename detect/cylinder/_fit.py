@@ -116,13 +116,13 @@ def _prepare(points: ArrayLike, normals: ArrayLike | None) -> tuple[NDArray, NDA
         raise ValueError(
             f"points must have shape (N, 3), got {P.shape}; reshape an organized cloud with .reshape(-1, 3)"
         )
-    valid = np.all(np.isfinite(P), axis=1)
-    Nrm = None
+    valid = np.isfinite(P[:, 0]) & np.isfinite(P[:, 1]) & np.isfinite(P[:, 2])
+    Nrm = nn = None
     if normals is not None:
         Nrm = np.asarray(normals, dtype=np.float64)
         if Nrm.shape != P.shape:
             raise ValueError(f"normals must have the shape of points {P.shape}, got {Nrm.shape}")
-        nn = np.linalg.norm(Nrm, axis=1)
+        nn = np.sqrt(np.einsum("ij,ij->i", Nrm, Nrm))
         valid &= np.isfinite(nn) & (nn > 1e-9)
     idx = np.flatnonzero(valid)
     if idx.size == 0:
@@ -130,9 +130,12 @@ def _prepare(points: ArrayLike, normals: ArrayLike | None) -> tuple[NDArray, NDA
     if idx.size < 2 or (Nrm is None and idx.size < 5):
         need = 2 if Nrm is not None else 5
         raise ValueError(f"need at least {need} finite points for a cylinder, got {idx.size}")
-    P = P[idx]
+    if idx.size < len(P):  # a copy only when some rows are dropped
+        P = P[idx]
+        if Nrm is not None:
+            Nrm, nn = Nrm[idx], nn[idx]
     if Nrm is not None:
-        Nrm = Nrm[idx] / np.linalg.norm(Nrm[idx], axis=1, keepdims=True)
+        Nrm = Nrm / nn[:, None]
     return P, Nrm, idx
 
 

@@ -56,11 +56,13 @@ def _refine(P, model, inl, rng, max_points: int = 1000):
     h = np.array([1e-6, 1e-6, 1e-7, 1e-7, 1e-7])
     steps = np.vstack([np.zeros(5), np.diag(h)])
 
-    def residuals(X):  # (K, 5) -> (M, K)
+    QQ = np.einsum("ij,ij->i", Q, Q)[:, None]
+
+    def residuals(X):  # (K, 5) -> (M, K); |q - a|^2 and (q - a) . d expanded into (M, 3) x (3, K) products
         a, d, r = chart.to_model(X)
-        v = Q[:, None, :] - a[None]
-        proj = np.einsum("mkj,kj->mk", v, d)
-        return np.sqrt(np.maximum(np.einsum("mkj,mkj->mk", v, v) - proj * proj, 0.0)) - r  # Eq. (3), signed
+        proj = Q @ d.T - np.sum(a * d, axis=1)
+        v2 = QQ - 2.0 * (Q @ a.T) + np.sum(a * a, axis=1)
+        return np.sqrt(np.maximum(v2 - proj * proj, 0.0)) - r  # Eq. (3), signed
 
     x, lam = x0, 1e-3
     R = residuals(np.vstack([x, x + steps[1:]]))

@@ -140,12 +140,11 @@ def _parts64(P: NDArray, Nrm: NDArray | None, c_p: NDArray, c_d: NDArray, rows: 
     dist = np.sqrt(np.maximum(np.einsum("ij,ij->i", v, v) - proj * proj, 0.0))
     if Nrm is None:
         return dist, None
-    if rows is None:
-        rows = slice(None)
-    n_v = np.einsum("ij,ij->i", Nrm[rows], v[rows])
-    n_d = Nrm[rows] @ c_d
-    nn = np.sqrt(np.einsum("ij,ij->i", Nrm[rows], Nrm[rows]))
-    cos = np.abs(n_v - proj[rows] * n_d) / np.maximum(dist[rows] * nn, 1e-300)  # |n . r_perp| / (|r_perp| |n|)
+    Nr, vr, pr, dr = (Nrm, v, proj, dist) if rows is None else (Nrm[rows], v[rows], proj[rows], dist[rows])
+    n_v = np.einsum("ij,ij->i", Nr, vr)
+    n_d = Nr @ c_d
+    nn = np.sqrt(np.einsum("ij,ij->i", Nr, Nr))
+    cos = np.abs(n_v - pr * n_d) / np.maximum(dr * nn, 1e-300)  # |n . r_perp| / (|r_perp| |n|)
     return dist, np.arccos(np.minimum(cos, 1.0))  # Eq. (4), folded to [0, pi/2] by the abs
 
 

@@ -40,6 +40,31 @@ class RansacOptions:
     local_consensus: LocalConsensusOptions | None = None  # None: off; tuned on: stereo-air (no accuracy gain)
 
 
+def _two_point_models(P, Nrm, i, j, sin_min: float, r_lo: float, r_hi: float, thr: float, w: float):
+    """The cylinders of the pairs ``(i[k], j[k])`` of points P (M, 3) with unit normals Nrm (M, 3): axis points
+    (K, 3), unit directions (K, 3) and radii (K,) of the pairs that give one (normals at least ``asin(sin_min)``
+    apart, radius in ``[r_lo, r_hi]`` m, both points within the Eq. (5) threshold of it)."""
+    p1, p2, n1, n2 = P[i], P[j], Nrm[i], Nrm[j]
+    axis = np.cross(n1, n2)  # both normal lines cross the axis at right angles
+    sn = np.linalg.norm(axis, axis=1)
+    ok = sn > sin_min
+    axis = axis[ok] / sn[ok, None]
+    p1, p2, n1, n2 = p1[ok], p2[ok], n1[ok], n2[ok]
+    # Closest points of the normal lines p1 + u n1 and p2 + v n2 (their common perpendicular is the axis).
+    w0 = p1 - p2
+    b = np.sum(n1 * n2, axis=1)
+    dd, e = np.sum(n1 * w0, axis=1), np.sum(n2 * w0, axis=1)
+    den = np.maximum(1.0 - b * b, 1e-12)
+    u = (b * e - dd) / den
+    v = (e - b * dd) / den
+    c = 0.5 * ((p1 + u[:, None] * n1) + (p2 + v[:, None] * n2))
+    r1 = np.linalg.norm(np.cross(axis, p1 - c), axis=1)
+    r2 = np.linalg.norm(np.cross(axis, p2 - c), axis=1)
+    r = 0.5 * (r1 + r2)
+    ok = (r >= r_lo) & (r <= r_hi) & (np.abs(r1 - r2) < thr / max(1.0 - w, 1e-6))
+    return c[ok], axis[ok], r[ok]
+
+
 def _ransac(P, Pt, Nsample, Nt, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOptions):
     """2-point RANSAC: hypotheses from (point, normal) pairs of P (M, 3) with ``Nsample``; scoring on the float32
     transposed cloud ``Pt`` (3, M) with normals ``Nt`` (None: d_E only)."""
@@ -58,29 +83,10 @@ def _ransac(P, Pt, Nsample, Nt, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOpti
     while it < min(needed, opt.max_iterations):
         B = min(opt.batch_size, opt.max_iterations - it)
         it += B
-        i = rng.integers(0, n, B)
-        j = rng.integers(0, n, B)
-        p1, p2, n1, n2 = P[i], P[j], Nsample[i], Nsample[j]
-        axis = np.cross(n1, n2)  # both normal lines cross the axis at right angles
-        sn = np.linalg.norm(axis, axis=1)
-        ok = sn > sin_min
-        axis = axis[ok] / sn[ok, None]
-        p1, p2, n1, n2 = p1[ok], p2[ok], n1[ok], n2[ok]
-        # Closest points of the normal lines p1 + u n1 and p2 + v n2 (their common perpendicular is the axis).
-        w0 = p1 - p2
-        b = np.sum(n1 * n2, axis=1)
-        dd, e = np.sum(n1 * w0, axis=1), np.sum(n2 * w0, axis=1)
-        den = np.maximum(1.0 - b * b, 1e-12)
-        u = (b * e - dd) / den
-        v = (e - b * dd) / den
-        c = 0.5 * ((p1 + u[:, None] * n1) + (p2 + v[:, None] * n2))
-        r1 = np.linalg.norm(np.cross(axis, p1 - c), axis=1)
-        r2 = np.linalg.norm(np.cross(axis, p2 - c), axis=1)
-        r = 0.5 * (r1 + r2)
-        ok = (r >= r_lo) & (r <= r_hi) & (np.abs(r1 - r2) < thr / max(1.0 - w, 1e-6))
-        if not np.any(ok):
+        a, d, r = _two_point_models(P, Nsample, rng.integers(0, n, B), rng.integers(0, n, B), sin_min, r_lo, r_hi,
+                                    thr, w)  # fmt: skip
+        if len(r) == 0:
             continue
-        a, d, r = c[ok], axis[ok], r[ok]
         scores = np.count_nonzero(_batch_distances(Ps, PPs, Ns, NPs, a, d, r, w) < thr, axis=1)
         k = min(opt.top_k, len(scores))
         top = np.argpartition(-scores, k - 1)[:k]
