@@ -194,7 +194,8 @@ def fit_cylinder(
         estimates normals by k-NN PCA only to draw its hypotheses.
     method : {"ransac", "pso", "de"}
         2-point minimal samples with normals (batched, adaptive termination), or a global search of the
-        5-parameter chart minimizing a truncated quadratic of Eq. (5).
+        5-parameter chart minimizing a truncated quadratic of Eq. (5), started (with normals) on the cylinders
+        of 2-point minimal samples.
     criterion : CylinderCriterion or None
         The inlier test, the radii searched and the reliability thresholds; None: its defaults.
     options : RansacOptions, PSOOptions or DEOptions, or None

@@ -253,9 +253,9 @@ def inlier_mask(
 
 
 def _dot3(Xt: NDArray, Y: NDArray) -> NDArray:
-    """(3, M) x (B, 3) -> (B, M) dot products by broadcasting along contiguous rows of length M. With an inner size
-    of 3 a BLAS matmul (and its threads on a shared machine) costs more than it saves."""
-    return Y[:, 0:1] * Xt[0] + Y[:, 1:2] * Xt[1] + Y[:, 2:3] * Xt[2]
+    """(3, M) x (B, 3) -> (B, M) dot products, one matrix product in the dtype of ``Xt``. (Broadcasting the three
+    rows instead costs 5-12x the CPU of the product at B x M = 32 x 256 to 128 x 1024, one BLAS thread or two.)"""
+    return Y.astype(Xt.dtype, copy=False) @ Xt
 
 
 def _batch_parts(
@@ -273,7 +273,22 @@ def _batch_parts(
         return dist, None
     n_perp = (NP - _dot3(Nt, a)) - proj * _dot3(Nt, d)  # n . r_perp
     cos = np.minimum(np.abs(n_perp) / np.maximum(dist, dt.type(1e-12)), 1)
-    return dist, np.arccos(cos)  # Eq. (4), folded by the abs
+    return dist, _arccos_fast(cos)  # Eq. (4), folded by the abs
+
+
+def _arccos_fast(x: NDArray) -> NDArray:
+    """arccos on [0, 1] within 6.7e-5 rad (Abramowitz and Stegun 4.4.45), a quarter of ``np.arccos``'s CPU in
+    float32: the batched scoring's Eq. (4). At the normal weights used (<= 0.5) the error in Eq. (5) is < 4e-5
+    of its m / rad units, far inside every threshold; the reported inliers use the exact angle."""
+    t = x.dtype.type
+    p = t(-0.0187293) * x
+    p += t(0.0742610)
+    p *= x
+    p += t(-0.2121144)
+    p *= x
+    p += t(1.5707288)
+    p *= np.sqrt(t(1) - x)
+    return p
 
 
 def _batch_distances(

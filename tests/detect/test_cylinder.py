@@ -149,7 +149,8 @@ def test_pso_de_start_from_initial_model(method):
     tilt = np.cross(c.axis_dir, [0, 0, 1.0])
     init_dir = c.axis_dir + math.radians(3) * tilt / np.linalg.norm(tilt)
     init = (c.axis_point + [0.005, 0, 0], init_dir, c.radius + 0.003)
-    opts = PSOOptions(max_generations=45) if method == "pso" else DEOptions(max_generations=45)
+    # No minimal samples: the prior alone starts the search.
+    opts = (PSOOptions if method == "pso" else DEOptions)(max_generations=15, sample_fraction=0.0)
     fit = fit_cylinder(c.points, c.normals, method, CylinderCriterion(distance_threshold=0.01), opts, init=init, seed=0)
     e = axis_errors(fit.axis, c.truth)
     assert math.degrees(e.angle) < 1.0 and e.offset < 0.003  # a third of the default budget, from a close start
@@ -189,14 +190,13 @@ def test_ransac_beats_pcl_on_the_mug(mug, seed):
 @pytest.mark.parametrize("method", ["pso", "de"])
 def test_pso_and_de_reach_pcl_fitness_on_the_mug(mug, method):
     P, N, _ = mug
-    counts = []
     for seed in (0, 1):
         fit = fit_cylinder(P, N, method, MUG, MUG_OPTIONS[method], seed=seed)
         assert _angle_deg(fit.axis_dir, PCL_AXIS) < 2.0  # global search from scratch lands on the mug
-        counts.append(fit.n_inliers)
-    # Measured over 10 seeds: PSO 9/10 and DE 10/10 reach PCL's count; all within 1.5% of it.
-    assert max(counts) >= PCL_INLIERS
-    assert min(counts) >= 0.985 * PCL_INLIERS
+        # Measured over seeds 0-9: PSO and DE reach PCL's count every time (11512-11601), axes <= 1.1 deg off.
+        assert fit.n_inliers >= PCL_INLIERS
+        # The search's budget: 32 particles (40 members) x 256 points x 45 generations and a re-scoring per stage.
+        assert fit.evaluations <= 60 * 40 * 256
 
 
 # ------------------------------------------------------------------------------------------------ failures
@@ -315,6 +315,7 @@ def test_bad_input_raises_value_error(kwargs, match):
         (lambda: CylinderCriterion(min_inliers=-1), "min_inliers"),
         (lambda: PSOOptions(topology="star"), "topology"),
         (lambda: DEOptions(search_scales=(2.0, 1.0)), "one entry per stage"),
+        (lambda: PSOOptions(sample_fraction=1.5), "sample_fraction"),
     ],
 )
 def test_bad_options_raise_value_error(make, match):
