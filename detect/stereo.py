@@ -105,7 +105,9 @@ class OrganizedCloud:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
     def valid(self) -> NDArray[np.bool_]:
-        return np.all(np.isfinite(self.points), axis=-1)
+        """(h, w) bool: the pixels whose point is finite."""
+        P = self.points
+        return np.isfinite(P[..., 0]) & np.isfinite(P[..., 1]) & np.isfinite(P[..., 2])
 
 
 def rectify_pair(left: NDArray, right: NDArray, rectification) -> tuple[NDArray, NDArray]:
@@ -219,9 +221,10 @@ def reproject_roi(
     max_depth: float = np.inf,
 ) -> OrganizedCloud:
     """Organized cloud of the ROI only: ``[X Y Z W]^T = Q [u v d 1]^T`` (``cv2.reprojectImageTo3D`` on the crop with
-    ``Q`` shifted by the crop origin). With ``R1`` (rectification rotation) points are rotated back into the left
-    camera frame ``stereo`` (``P_stereo = R1^T P_rect``); else they stay in ``rect``. Depths beyond ``max_depth``
-    (m) become NaN."""
+    ``Q`` shifted by the crop origin, float32). With ``R1`` (rectification rotation) points are rotated back into
+    the left camera frame ``stereo`` (``P_stereo = R1^T P_rect``, ``cv2.transform``); else they stay in ``rect``.
+    Pixels without a positive disparity, and rectified depths ``Z <= 0`` or beyond ``max_depth`` (m), become NaN.
+    Points are returned as float64."""
     t0 = time.perf_counter()
     if isinstance(disparity, DisparityResult):
         disp, roi = disparity.disparity, roi if roi is not None else disparity.roi
@@ -232,18 +235,20 @@ def reproject_roi(
         raise ValueError(f"Q must be (4, 4), got {Qm.shape}")
     h, w = disp.shape
     x, y, rw, rh = _clip_roi(roi, w, h)
-    crop = np.ascontiguousarray(disp[y : y + rh, x : x + rw])
+    crop = disp[y : y + rh, x : x + rw]
     shift = np.eye(4)
     shift[0, 3], shift[1, 3] = x, y  # crop pixel (j, i) is frame pixel (x + j, y + i)
-    invalid = ~np.isfinite(crop) | (crop <= 0)
-    pts = cv2.reprojectImageTo3D(np.where(invalid, 1.0, crop).astype(np.float32), Qm @ shift).astype(np.float64)
-    pts[invalid] = np.nan
-    pts[~(pts[..., 2] > 0) | (pts[..., 2] > max_depth)] = np.nan
+    invalid = ~(crop > 0)  # NaN (unmatched) or not positive
+    pts = cv2.reprojectImageTo3D(np.where(invalid, np.float32(1.0), crop).astype(np.float32), Qm @ shift)
+    z = pts[..., 2]
+    bad = invalid | ~(z > 0) | (z > max_depth)  # the rectified depth
     frame = "rect"
     if R1 is not None:
-        pts = pts @ np.asarray(R1, dtype=np.float64)  # row vectors: (R1^T p)^T = p^T R1
+        pts = cv2.transform(pts, np.asarray(R1, dtype=np.float64).T)  # R1^T p per pixel
         frame = "stereo"
-    return OrganizedCloud(pts, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
+    out = pts.astype(np.float64)
+    out[bad] = np.nan
+    return OrganizedCloud(out, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
 
 
 def _nan_box_mean(X: list[NDArray], valid: NDArray, radius: int) -> list[NDArray[np.float32]]:
