@@ -222,9 +222,9 @@ def reproject_roi(
 ) -> OrganizedCloud:
     """Organized cloud of the ROI only: ``[X Y Z W]^T = Q [u v d 1]^T`` (``cv2.reprojectImageTo3D`` on the crop with
     ``Q`` shifted by the crop origin, float32). With ``R1`` (rectification rotation) points are rotated back into
-    the left camera frame ``stereo`` (``P_stereo = R1^T P_rect``, ``cv2.transform``); else they stay in ``rect``.
-    Pixels without a positive disparity, and rectified depths ``Z <= 0`` or beyond ``max_depth`` (m), become NaN.
-    Points are returned as float64."""
+    the left camera frame ``stereo`` (``P_stereo = R1^T P_rect``, ``cv2.transform`` in float64); else they stay in
+    ``rect``. Pixels without a positive disparity, and rectified depths ``Z <= 0`` or beyond ``max_depth`` (m),
+    become NaN."""
     t0 = time.perf_counter()
     if isinstance(disparity, DisparityResult):
         disp, roi = disparity.disparity, roi if roi is not None else disparity.roi
@@ -242,11 +242,11 @@ def reproject_roi(
     pts = cv2.reprojectImageTo3D(np.where(invalid, np.float32(1.0), crop).astype(np.float32), Qm @ shift)
     z = pts[..., 2]
     bad = invalid | ~(z > 0) | (z > max_depth)  # the rectified depth
+    out = pts.astype(np.float64)
     frame = "rect"
     if R1 is not None:
-        pts = cv2.transform(pts, np.asarray(R1, dtype=np.float64).T)  # R1^T p per pixel
+        out = cv2.transform(out, np.asarray(R1, dtype=np.float64).T)  # R1^T p per pixel, float64
         frame = "stereo"
-    out = pts.astype(np.float64)
     out[bad] = np.nan
     return OrganizedCloud(out, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
 
