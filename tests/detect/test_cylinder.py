@@ -24,6 +24,8 @@ from detect.cylinder import (
     inlier_mask,
     normal_angle,
 )
+from detect.cylinder._chart import _Chart, _frame_with_first
+from detect.cylinder._model import _arccos_fast
 from detect.evaluation.pose import axis_errors, make_synthetic_cloud
 from detect.geometry import CylinderAxis
 
@@ -160,6 +162,24 @@ def test_pso_de_start_from_initial_model(method):
         c.points, c.normals, method, CylinderCriterion(distance_threshold=0.01), opts, init=axis, seed=0
     )
     assert np.array_equal(again.inliers, fit.inliers)
+
+
+def test_chart_round_trip_of_many_models_and_the_fast_arccos_bound():
+    """The search's two shortcuts: K models into the chart and back are the same cylinders (the PSO/DE start on
+    minimal samples goes through it), and the scoring's arccos stays within its stated 6.7e-5 rad."""
+    rng = np.random.default_rng(3)
+    d = rng.normal(size=(200, 3))
+    a, r = rng.normal(0, 0.2, (200, 3)), rng.uniform(0.005, 0.3, 200)
+    chart = _Chart(_frame_with_first(np.array([0.3, -0.2, 0.9])), rng.normal(0, 0.1, 3), log_radius=True)
+    a2, d2, r2 = chart.to_model(chart.from_models(a, d, r))
+    d = d / np.linalg.norm(d, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.abs(np.sum(d * d2, axis=1)), 1.0, atol=1e-12)  # same line direction
+    np.testing.assert_allclose(np.linalg.norm(np.cross(d, a2 - a), axis=1), 0.0, atol=1e-12)  # a2 on the axis
+    np.testing.assert_allclose(r2, r, rtol=1e-12)
+    np.testing.assert_allclose(chart.from_model(a[0], d[0], r[0]), chart.from_models(a[:1], d[:1], r[:1])[0])
+    x = np.linspace(0.0, 1.0, 200_001)
+    for dtype in (np.float64, np.float32):
+        assert np.max(np.abs(_arccos_fast(x.astype(dtype)) - np.arccos(x))) < 6.8e-5
 
 
 def test_cylinder_pose_frame():
