@@ -56,7 +56,7 @@ class PSOOptions:
 
     n_particles: int = 32  # tuned on: stereo-air and the PCL mug (success rate, CPU time)
     topology: str = "ring"  # "ring" (lbest, Kennedy and Mendes 2002) or "global"; tuned on: stereo-air
-    max_generations: int = 45  # over all stages; tuned on: stereo-air and the PCL mug
+    max_generations: int = 45  # over all stages; tuned on: stereo-air and the PCL mug (30-90)
     inertia: tuple[float, float] = (0.9, 0.4)  # linearly decreasing per stage (Shi and Eberhart 1998)
     c_personal: float = 1.49  # Clerc's constriction constants (Eberhart and Shi 2000)
     c_global: float = 1.49  # as c_personal
@@ -82,11 +82,11 @@ class DEOptions:
 
     The population has ``popsize * 5`` members (5 parameters); each stage starts from the last one's
     population. ``sample_fraction`` and ``local_consensus`` as :class:`PSOOptions`. Defaults: tuned on: as
-    :class:`PSOOptions` (40 members x 256 points x 45 generations).
+    :class:`PSOOptions` (40 members x 256 points x 30 generations).
     """
 
     popsize: int = 8  # members per parameter; tuned on: stereo-air and the PCL mug (success rate, CPU time)
-    max_generations: int = 45  # over all stages; tuned on: stereo-air and the PCL mug
+    max_generations: int = 30  # over all stages; tuned on: stereo-air and the PCL mug (30, 45, 60)
     tol: float = 1e-4  # scipy's relative convergence tolerance; tuned on: stereo-air
     mutation: tuple[float, float] = (0.5, 1.0)  # dithering range; scipy's default
     recombination: float = 0.7  # crossover probability; scipy's default

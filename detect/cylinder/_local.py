@@ -95,7 +95,9 @@ def _local_consensus(P, Nrm, model, thr, w, rng, r_lo, r_hi, opt: LocalConsensus
     rounds, n_axes, max_points, max_tilt_deg = opt.rounds, opt.n_axes, opt.max_points, opt.max_tilt_deg
     a0, d0, r0 = model
     d0 = d0 / np.linalg.norm(d0)
-    dist0 = np.linalg.norm(np.cross(d0, P - a0), axis=1)
+    v0 = P - a0
+    proj0 = v0 @ d0
+    dist0 = np.sqrt(np.maximum(np.einsum("ij,ij->i", v0, v0) - proj0 * proj0, 0.0))  # to the axis
     band = np.flatnonzero(np.abs(dist0 - r0) < thr / max(1.0 - w, 1e-6) + 0.5 * thr)  # only these can be inliers
     near = band
     if near.size > max_points:  # the candidates are compared on one subsample, so its noise mostly cancels
@@ -145,18 +147,20 @@ def _best_radius(P, Nrm, a, d, thr, w) -> float | None:
     an interval overlap, found by one sort of the interval ends."""
     v = P - a
     rp = v - (v @ d)[:, None] * d
-    dist = np.linalg.norm(rp, axis=1)
+    dist = np.sqrt(np.einsum("ij,ij->i", rp, rp))
     if Nrm is None:
         h = np.full_like(dist, thr / (1.0 - w))
     else:
-        cos = np.minimum(np.abs(np.sum(rp * Nrm, axis=1)) / np.maximum(dist, 1e-12), 1.0)
+        cos = np.minimum(np.abs(np.einsum("ij,ij->i", rp, Nrm)) / np.maximum(dist, 1e-12), 1.0)
         h = (thr - w * np.arccos(cos)) / (1.0 - w)
     ok = h > 0
     if not np.any(ok):
         return None
-    ends = np.concatenate([dist[ok] - h[ok], dist[ok] + h[ok]])
-    kind = np.concatenate([np.ones(ok.sum()), -np.ones(ok.sum())])
-    order = np.lexsort((kind, ends))  # at a tie, close (-1) before open (+1): the test is strict
+    # Closes (-1) first, then opens (+1), sorted stably by position: at a tie a close comes before an open (the
+    # test is strict), as a sort by (position, kind) would put them, at half its CPU.
+    ends = np.concatenate([dist[ok] + h[ok], dist[ok] - h[ok]])
+    kind = np.concatenate([-np.ones(ok.sum()), np.ones(ok.sum())])
+    order = np.argsort(ends, kind="stable")
     depth = np.cumsum(kind[order])
     k = int(np.argmax(depth))
     return 0.5 * (ends[order][k] + ends[order][min(k + 1, len(order) - 1)])
