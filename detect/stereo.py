@@ -275,19 +275,21 @@ def _normals_rows(P: NDArray, step: int, smoothing: int, vp: NDArray) -> NDArray
     X = [np.ascontiguousarray(P[..., i], dtype=np.float32) for i in range(3)]
     valid = np.isfinite(X[0]) & np.isfinite(X[1]) & np.isfinite(X[2])
     S = _nan_box_mean([np.where(valid, x, np.float32(0.0)) for x in X], valid, smoothing) if smoothing > 0 else X
-    out = np.full((h, w, 3), np.nan)
     s = step
     if not (h > 2 * s and w > 2 * s):
-        return out
+        return np.full((h, w, 3), np.nan)
     du = [x[s:-s, 2 * s :] - x[s:-s, : -2 * s] for x in S]  # S[i, j+s] - S[i, j-s]
     dv = [x[2 * s :, s:-s] - x[: -2 * s, s:-s] for x in S]  # S[i+s, j] - S[i-s, j]
     n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
-    inner = P[s:-s, s:-s]
-    toward = sum(n[i] * (vp[i] - inner[..., i]) for i in range(3))  # n . (viewpoint - p), float64
+    vp32 = vp.astype(np.float32)
+    toward = sum(n[i] * (vp32[i] - X[i][s:-s, s:-s]) for i in range(3))  # n . (viewpoint - p)
     norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
     good = valid[s:-s, s:-s] & (norm > 0)
-    scale = np.where(good, np.where(toward < 0, -1.0, 1.0) / np.where(good, norm, 1.0), np.nan)
-    out[s:-s, s:-s] = np.stack([n[0] * scale, n[1] * scale, n[2] * scale], axis=-1)
+    scale = np.where(good, np.where(toward < 0, -norm, norm), np.nan)  # oriented toward the viewpoint
+    out = np.empty((h, w, 3))
+    out[:s], out[-s:], out[:, :s], out[:, -s:] = np.nan, np.nan, np.nan, np.nan
+    for i in range(3):
+        out[s:-s, s:-s, i] = n[i] / scale
     return out
 
 
