@@ -15,7 +15,7 @@ coarse term ranks models far from any cylinder, where every truncated cost is ex
 Where the time goes: the objective is evaluated once per particle (member) and generation on one fixed
 subsample, in one pass over it (Eq. 5's distances feed both truncations); with normals the swarm (population)
 starts on the cylinders of 2-point minimal samples, which is what lets a small swarm and few generations find
-the basin that a uniform start needs ~20x the distances to find (``PSOOptions``). The least-squares refinement
+the basin that a uniform start needs ~30x the distances to find (``PSOOptions``). The least-squares refinement
 on all points follows (``_local``).
 """
 
@@ -51,7 +51,7 @@ class PSOOptions:
 
     Defaults: tuned on: stereo-air (90 targets, success rate at least RANSAC's) and the PCL mug (10 seeds, PCL's
     inlier count), for CPU time: 32 particles x 256 points x 45 generations with every particle on a sample
-    succeed as often as 96 x 1024 x 150 from a uniform start, at a twentieth of the point distances.
+    succeed as often as 96 x 1024 x 150 from a uniform start, at a thirtieth of the point distances.
     """
 
     n_particles: int = 32  # tuned on: stereo-air and the PCL mug (success rate, CPU time)
