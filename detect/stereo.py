@@ -105,7 +105,9 @@ class OrganizedCloud:
     timings_ms: dict[str, float] = field(default_factory=dict)
 
     def valid(self) -> NDArray[np.bool_]:
-        return np.all(np.isfinite(self.points), axis=-1)
+        """(h, w) bool: the pixels whose point is finite."""
+        P = self.points
+        return np.isfinite(P[..., 0]) & np.isfinite(P[..., 1]) & np.isfinite(P[..., 2])
 
 
 def rectify_pair(left: NDArray, right: NDArray, rectification) -> tuple[NDArray, NDArray]:
@@ -219,9 +221,10 @@ def reproject_roi(
     max_depth: float = np.inf,
 ) -> OrganizedCloud:
     """Organized cloud of the ROI only: ``[X Y Z W]^T = Q [u v d 1]^T`` (``cv2.reprojectImageTo3D`` on the crop with
-    ``Q`` shifted by the crop origin). With ``R1`` (rectification rotation) points are rotated back into the left
-    camera frame ``stereo`` (``P_stereo = R1^T P_rect``); else they stay in ``rect``. Depths beyond ``max_depth``
-    (m) become NaN."""
+    ``Q`` shifted by the crop origin, float32). With ``R1`` (rectification rotation) points are rotated back into
+    the left camera frame ``stereo`` (``P_stereo = R1^T P_rect``, ``cv2.transform`` in float64); else they stay in
+    ``rect``. Pixels without a positive disparity, and rectified depths ``Z <= 0`` or beyond ``max_depth`` (m),
+    become NaN."""
     t0 = time.perf_counter()
     if isinstance(disparity, DisparityResult):
         disp, roi = disparity.disparity, roi if roi is not None else disparity.roi
@@ -232,31 +235,68 @@ def reproject_roi(
         raise ValueError(f"Q must be (4, 4), got {Qm.shape}")
     h, w = disp.shape
     x, y, rw, rh = _clip_roi(roi, w, h)
-    crop = np.ascontiguousarray(disp[y : y + rh, x : x + rw])
+    crop = disp[y : y + rh, x : x + rw]
     shift = np.eye(4)
     shift[0, 3], shift[1, 3] = x, y  # crop pixel (j, i) is frame pixel (x + j, y + i)
-    invalid = ~np.isfinite(crop) | (crop <= 0)
-    pts = cv2.reprojectImageTo3D(np.where(invalid, 1.0, crop).astype(np.float32), Qm @ shift).astype(np.float64)
-    pts[invalid] = np.nan
-    pts[~(pts[..., 2] > 0) | (pts[..., 2] > max_depth)] = np.nan
+    invalid = ~(crop > 0)  # NaN (unmatched) or not positive
+    pts = cv2.reprojectImageTo3D(np.where(invalid, np.float32(1.0), crop).astype(np.float32), Qm @ shift)
+    z = pts[..., 2]
+    bad = invalid | ~(z > 0) | (z > max_depth)  # the rectified depth
+    out = pts.astype(np.float64)
     frame = "rect"
     if R1 is not None:
-        pts = pts @ np.asarray(R1, dtype=np.float64)  # row vectors: (R1^T p)^T = p^T R1
+        out = cv2.transform(out, np.asarray(R1, dtype=np.float64).T)  # R1^T p per pixel, float64
         frame = "stereo"
-    return OrganizedCloud(pts, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
+    out[bad] = np.nan
+    return OrganizedCloud(out, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
 
 
-def _nan_box_mean(P: NDArray, valid: NDArray, radius: int) -> NDArray[np.float32]:
-    """Mean of the valid points in each (2 radius + 1)^2 window, defined wherever the window holds one (so
-    differences next to small holes still exist); NaN where the window is empty."""
-    filled = np.where(valid[..., None], P, 0.0).astype(np.float32)
+def _nan_box_mean(X: list[NDArray], valid: NDArray, radius: int) -> list[NDArray[np.float32]]:
+    """Per coordinate plane (h, w) float32 (0 where invalid), the mean of the valid points in each
+    (2 radius + 1)^2 window, defined wherever the window holds one (so differences next to small holes still
+    exist); NaN where the window is empty."""
     k = (2 * radius + 1, 2 * radius + 1)
-    s = cv2.boxFilter(filled, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
     c = cv2.boxFilter(valid.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = s / c[..., None]
-    out[c < 0.5] = np.nan
+    empty = c < 0.5
+    c[empty] = 1.0
+    out = []
+    for x in X:
+        s = cv2.boxFilter(x, -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT)
+        s /= c
+        s[empty] = np.nan
+        out.append(s)
     return out
+
+
+def _normals_rows(P: NDArray, step: int, smoothing: int, vp: NDArray) -> NDArray[np.float64]:
+    """:func:`organized_normals` of a block of rows (h, w, 3); one coordinate plane (h, w) at a time, so every
+    operation runs on contiguous arrays."""
+    h, w = P.shape[:2]
+    X = [np.ascontiguousarray(P[..., i], dtype=np.float32) for i in range(3)]
+    valid = np.isfinite(X[0]) & np.isfinite(X[1]) & np.isfinite(X[2])
+    S = _nan_box_mean([np.where(valid, x, np.float32(0.0)) for x in X], valid, smoothing) if smoothing > 0 else X
+    s = step
+    if not (h > 2 * s and w > 2 * s):
+        return np.full((h, w, 3), np.nan)
+    du = [x[s:-s, 2 * s :] - x[s:-s, : -2 * s] for x in S]  # S[i, j+s] - S[i, j-s]
+    dv = [x[2 * s :, s:-s] - x[: -2 * s, s:-s] for x in S]  # S[i+s, j] - S[i-s, j]
+    n = (du[1] * dv[2] - du[2] * dv[1], du[2] * dv[0] - du[0] * dv[2], du[0] * dv[1] - du[1] * dv[0])
+    vp32 = vp.astype(np.float32)
+    toward = sum(n[i] * (vp32[i] - X[i][s:-s, s:-s]) for i in range(3))  # n . (viewpoint - p)
+    norm = np.sqrt(n[0] * n[0] + n[1] * n[1] + n[2] * n[2])
+    good = valid[s:-s, s:-s] & (norm > 0)
+    scale = np.where(good, np.where(toward < 0, -norm, norm), np.nan)  # oriented toward the viewpoint
+    out = np.empty((h, w, 3))
+    out[:s], out[-s:], out[:, :s], out[:, -s:] = np.nan, np.nan, np.nan, np.nan
+    for i in range(3):
+        out[s:-s, s:-s, i] = n[i] / scale
+    return out
+
+
+# Pixels per block of rows of organized_normals: a block's planes stay in the cache. Tuned on: the PCL mug
+# (640x480) and a 286x280 px ROI of it, CPU time of blocks of 16-256 rows and of the whole image (whole: 3x slower;
+# 40k-120k pixels per block within 10 % of each other).
+_NORMAL_BLOCK_PIXELS = 65536
 
 
 def organized_normals(
@@ -267,31 +307,22 @@ def organized_normals(
     ``n = (S[i, j+s] - S[i, j-s]) x (S[i+s, j] - S[i-s, j])`` with ``S`` the cloud smoothed by a NaN-aware box mean
     of radius ``smoothing`` pixels (the idea of PCL's integral-image ``AVERAGE_3D_GRADIENT``), normalized and
     oriented toward ``viewpoint`` (the camera centre: ``n . (viewpoint - p) > 0``). Points that are NaN stay NaN.
-    Cost: a few passes over the image (float32), whatever the neighbourhood size (``scripts/bench_pose.py``
-    compares it with k-NN PCA).
+    Cost: a few passes over the image (float32), whatever the neighbourhood size, in blocks of rows (each with
+    the ``step + smoothing`` rows around it that its normals read, so the blocks give the normals of the whole
+    image exactly); ``scripts/bench_pose.py`` compares it with k-NN PCA and PCL.
     """
     P = np.asarray(points)
     if P.ndim != 3 or P.shape[2] != 3:
         raise ValueError(f"points must be an organized (h, w, 3) cloud, got {P.shape}; use estimate_normals_knn")
-    valid = np.all(np.isfinite(P), axis=-1)
-    S = _nan_box_mean(P, valid, smoothing) if smoothing > 0 else P.astype(np.float32)
-    s = step
-    h, w = valid.shape
-    n = np.full((h, w, 3), np.nan, dtype=np.float32)
-    if h > 2 * s and w > 2 * s:
-        du = S[s:-s, 2 * s :] - S[s:-s, : -2 * s]
-        dv = S[2 * s :, s:-s] - S[: -2 * s, s:-s]
-        n[s:-s, s:-s, 0] = du[..., 1] * dv[..., 2] - du[..., 2] * dv[..., 1]
-        n[s:-s, s:-s, 1] = du[..., 2] * dv[..., 0] - du[..., 0] * dv[..., 2]
-        n[s:-s, s:-s, 2] = du[..., 0] * dv[..., 1] - du[..., 1] * dv[..., 0]
-    norm = np.sqrt(np.sum(n * n, axis=-1))
-    good = valid & (norm > 0)
-    out = np.full((h, w, 3), np.nan)
-    nv = n[good] / norm[good][:, None]
     vp = np.asarray(viewpoint, dtype=np.float64)
-    flip = np.sum(nv * (vp - P[good]), axis=1) < 0
-    nv[flip] *= -1.0
-    out[good] = nv
+    h, w = P.shape[:2]
+    halo = step + max(smoothing, 0)
+    rows = max(1, _NORMAL_BLOCK_PIXELS // max(w, 1))
+    out = np.empty(P.shape, dtype=np.float64)
+    for r0 in range(0, h, rows):
+        r1 = min(h, r0 + rows)
+        a, b = max(0, r0 - halo), min(h, r1 + halo)
+        out[r0:r1] = _normals_rows(P[a:b], step, smoothing, vp)[r0 - a : r1 - a]
     return out
 
 
