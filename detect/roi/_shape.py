@@ -39,14 +39,57 @@ class RegionOptions:
 
 
 @dataclass(frozen=True)
+class JoinOptions:
+    """Options of the join of collinear fragments (:func:`join_fragments`; pixels of the image as processed).
+
+    A fish or a weed in front of a pipe cuts its region into pieces that each fail the length test; pieces
+    of one cluster group (one colour) that lie on one axis, have one width and leave a gap an occluder can
+    fill are joined, and the join is tested as one more region (its visible length judged as one body). Ours
+    (the paper tests each region alone); tuned on: table2-hard seed 0, checked on table2 seed 0 and the 46
+    EUVP photos.
+
+    Attributes
+    ----------
+    min_area_fraction : float
+        A fragment's area as a share of the image (smaller specks are not pieces of a pipe).
+    min_aspect : float
+        A fragment's length / width (from its second moments; rounder pieces have no direction).
+    max_angle_deg : float
+        deg, between each fragment's axis and the line through the two centroids.
+    max_offset : float
+        The centroids' distance across that line, in mean widths.
+    max_width_ratio : float
+        Wider / narrower fragment.
+    max_gap : float
+        The gap between the fragments' ends along the line, in mean widths (a fish is about a pipe wide).
+    min_gap_salient : float
+        Share of each gap's pixels that stand out from the background (the salient pixels of the residual
+        features): an occluder or the pipe's own unclustered pixels fill a real gap, plain seabed does not
+        (a faint rail broken by noise). Without salient pixels (the paper's hue features) nothing is joined.
+    max_fragments : int
+        Fragments per cluster-group window considered (largest first), bounding the pair tests.
+    """
+
+    min_area_fraction: float = 0.0006
+    min_aspect: float = 1.5
+    max_angle_deg: float = 12.0
+    max_offset: float = 0.35
+    max_width_ratio: float = 1.6
+    max_gap: float = 2.0
+    min_gap_salient: float = 0.5
+    max_fragments: int = 12
+
+
+@dataclass(frozen=True)
 class ShapeOptions:
-    """Options of :func:`roi_shape`, one object per step."""
+    """Options of :func:`roi_shape`, one object per step; ``join`` None: no fragment joining (the paper's)."""
 
     features: FeatureOptions = FeatureOptions()
     clustering: ClusterOptions = ClusterOptions()
     regions: RegionOptions = RegionOptions()
     lines: LinePairOptions = LinePairOptions()
     rectangle: RectangleOptions = RectangleOptions()
+    join: JoinOptions | None = JoinOptions()
 
 
 @dataclass(frozen=True)
@@ -196,10 +239,16 @@ def roi_shape(
             # are at most that diagonal): leave it out before the crop and the contour.
             long_enough = np.hypot(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) >= min_length
             keep = np.flatnonzero((areas >= min_area) & (areas <= max_area) & long_enough)
+            regions = []
             for i in keep[keep > 0]:
                 x, y, bw, bh, area = (int(v) for v in stats[i])
                 ox, oy = (x - 1 if x else 0), (y - 1 if y else 0)
                 crop = (cc[oy : y + bh + 1, ox : x + bw + 1] == i).astype(np.uint8)
+                regions.append((crop, ox, oy, area))
+            if opt.join is not None and feat.salient is not None:
+                sal = feat.salient[wy0:wy1, wx0:wx1]
+                regions += join_fragments(cc, stats, sal, opt.join, (h, w), max_area, min_length)
+            for crop, ox, oy, area in regions:
                 crop = np.pad(crop, 1)
                 origin = (wx0 + ox - 1, wy0 + oy - 1)
                 # The same region often comes from several cluster groups: test it once.
@@ -277,3 +326,124 @@ def _result(
         x0, y0, _, _ = best.bbox
         paste(mask, best.region, x0, y0)
     return ShapeResult(best is not None, best, mask, labels, tuple(candidates), ranked, skipped, salient)
+
+
+def join_fragments(
+    cc: NDArray[np.int32],
+    stats: NDArray[np.int32],
+    salient: NDArray[np.bool_],
+    opt: JoinOptions,
+    image_hw: tuple[int, int],
+    max_area: float,
+    min_length: float,
+) -> list[tuple[NDArray[np.uint8], int, int, int]]:
+    """Collinear fragments of one cluster-group mask joined into regions (:class:`JoinOptions`).
+
+    Each fragment's centroid, axis, length and width come from its second moments (a uniform band of length
+    L has variance L^2 / 12 along it). Two fragments join when each axis lies within ``max_angle_deg`` of the
+    line through their centroids, the centroids are within ``max_offset`` mean widths across it, the widths
+    agree within ``max_width_ratio`` and the gap between their ends is at most ``max_gap`` mean widths;
+    joined pairs chain. A chain's region is its fragments with each gap between neighbours along the line
+    filled by the convex hull of the two neighbours (the occluder's place), kept when at least
+    ``min_gap_salient`` of every gap is salient, it spans at least ``min_length`` px and has at most
+    ``max_area`` pixels.
+
+    Parameters
+    ----------
+    cc, stats : (h, w) int32 and (n, 5) int32
+        ``cv2.connectedComponentsWithStats`` of the mask (label 0 the background).
+    salient : (h, w) bool
+        The salient pixels of the same window.
+    image_hw : (H, W)
+        The image's size (for ``min_area_fraction``).
+
+    Returns
+    -------
+    list of (crop (h', w') uint8, x0, y0, area)
+        Each joined region's crop with a one-pixel margin where the mask allows, its top-left pixel in ``cc``.
+    """
+    areas = stats[:, cv2.CC_STAT_AREA]
+    ids = np.flatnonzero(areas >= opt.min_area_fraction * image_hw[0] * image_hw[1])
+    ids = ids[ids > 0]
+    if len(ids) < 2:
+        return []
+    ids = ids[np.argsort(-areas[ids], kind="stable")][: opt.max_fragments]
+    # Second moments of the fragments, from their boxes only.
+    frags = []
+    for i in ids:
+        x, y, bw, bh, _ = (int(v) for v in stats[i])
+        vs, us = np.nonzero(cc[y : y + bh, x : x + bw] == i)
+        P = np.stack([us + x, vs + y], axis=1).astype(np.float64)
+        c = P.mean(axis=0)
+        evals, evecs = np.linalg.eigh(np.cov((P - c).T) if len(P) > 2 else np.eye(2))
+        length, width = np.sqrt(12.0 * max(evals[1], 0.0)), np.sqrt(12.0 * max(evals[0], 0.0))
+        if width < 1.0 or length < opt.min_aspect * width:
+            continue
+        frags.append((int(i), c, evecs[:, 1], length, width))
+    if len(frags) < 2:
+        return []
+    cos_tol = np.cos(np.radians(opt.max_angle_deg))
+    parent = list(range(len(frags)))
+
+    def root(k: int) -> int:
+        while parent[k] != k:
+            parent[k] = parent[parent[k]]
+            k = parent[k]
+        return k
+
+    for a in range(len(frags)):
+        _, ca, da, la, wa = frags[a]
+        for b in range(a + 1, len(frags)):
+            _, cb, db, lb, wb = frags[b]
+            v = cb - ca
+            dist = float(np.hypot(*v))
+            if dist < 1e-9 or max(wa, wb) > opt.max_width_ratio * min(wa, wb):
+                continue
+            d = v / dist
+            wm = 0.5 * (wa + wb)
+            gap = dist - 0.5 * (la + lb)
+            if abs(d @ da) < cos_tol or abs(d @ db) < cos_tol or gap > opt.max_gap * wm:
+                continue
+            # Across the line through the centroids: each fragment's far end must stay on it too.
+            n = np.array([-d[1], d[0]])
+            off = max(abs(n @ da) * 0.5 * la, abs(n @ db) * 0.5 * lb)
+            if off > opt.max_offset * wm:
+                continue
+            parent[root(b)] = root(a)
+    chains: dict[int, list[int]] = {}
+    for k in range(len(frags)):
+        chains.setdefault(root(k), []).append(k)
+    out = []
+    H, W = cc.shape
+    for members in chains.values():
+        if len(members) < 2:
+            continue
+        labels_ = [frags[k][0] for k in members]
+        x0 = min(int(stats[i, 0]) for i in labels_)
+        y0 = min(int(stats[i, 1]) for i in labels_)
+        x1 = max(int(stats[i, 0] + stats[i, 2]) for i in labels_)
+        y1 = max(int(stats[i, 1] + stats[i, 3]) for i in labels_)
+        if np.hypot(x1 - x0, y1 - y0) < min_length:
+            continue  # the chain's box cannot hold a rectangle long enough
+        ox, oy = max(x0 - 1, 0), max(y0 - 1, 0)
+        sub = cc[oy : min(y1 + 1, H), ox : min(x1 + 1, W)]
+        crop = np.isin(sub, labels_).astype(np.uint8)
+        # Neighbours along the chain's direction (its largest fragment's axis): fill the gap between each two.
+        axis = frags[members[0]][2]
+        order = sorted(members, key=lambda k: float(frags[k][1] @ axis))
+        sal = salient[oy : oy + sub.shape[0], ox : ox + sub.shape[1]]
+        bridged = True
+        for k0, k1 in zip(order[:-1], order[1:], strict=True):
+            pts = np.argwhere((sub == frags[k0][0]) | (sub == frags[k1][0]))[:, ::-1].astype(np.int32)
+            hull = np.zeros_like(crop)
+            cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
+            gap = (hull > 0) & (crop == 0)
+            n_gap = int(np.count_nonzero(gap))
+            if n_gap and np.count_nonzero(gap & sal) < opt.min_gap_salient * n_gap:
+                bridged = False  # plain background between the pieces: not one body behind an occluder
+                break
+            crop |= hull
+        area = int(np.count_nonzero(crop))
+        if bridged and area <= max_area:
+            out.append((crop, ox, oy, area))
+    return out

@@ -147,6 +147,30 @@ def test_roi_shape_rejects_blobs_and_plain_backgrounds() -> None:
     assert not roi_shape(img).present
 
 
+def test_roi_shape_joins_a_pipe_cut_by_a_fish_but_not_across_plain_seabed() -> None:
+    rng = np.random.default_rng(5)
+    bg = _background(rng)
+    # 90 px long: each piece beside a 22 px fish is shorter than the length test's 48 px (0.12 x diagonal).
+    img, truth = _draw_pipe(bg, (160, 120), 0.4, 90, 16, (20, 105, 235))
+    fish = img.copy()
+    cv2.ellipse(fish, (160, 120), (11, 34), np.degrees(0.4), 0, 360, (170, 180, 185), -1)
+    assert not roi_shape(fish, ShapeOptions(join=None)).present
+    res = roi_shape(fish)
+    assert res.present and res.best is not None
+    length, width = res.best.rect[1]
+    assert 80 < length < 100 and 12 < width < 20  # the whole visible body, fish gap included
+    c = np.array([160.0, 120.0, 1.0])
+    for ln in res.best.lines:
+        k = int(np.argmax([ln[:2] @ t[:2] for t in truth]))
+        assert abs(ln @ c - truth[k] @ c) < 2.5
+    # The same gap left as plain seabed: two short pieces, not one body.
+    gap = img.copy()
+    band = np.zeros(img.shape[:2], np.uint8)
+    cv2.ellipse(band, (160, 120), (11, 34), np.degrees(0.4), 0, 360, 1, -1)
+    gap[band > 0] = bg[band > 0]
+    assert not roi_shape(gap).present
+
+
 def test_paper_variant_runs() -> None:
     rng = np.random.default_rng(4)
     img, _ = _draw_pipe(_background(rng), (160, 120), 1.2, 200, 24, (20, 105, 235))
