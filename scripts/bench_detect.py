@@ -14,9 +14,15 @@ least disturbed figure on a shared machine (as timeit advises); the ratio column
 The paper (i7-3770): 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation alone.
 Run on one core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms.
 
+With --accuracy DATASET it scores, instead of timing, the literal paper-faithful variant, the corrected one
+(:func:`paper_fixed_options`) and ours on a table2 dataset: on the frames the correction was chosen on
+(--tune-frames, default 0:160 of table2 seed 0) and on the frames it did not see (the rest), with the verdict
+on why the literal variant fails there.
+
 Examples:
   python scripts/bench_detect.py                        # 8 rendered frames, 25 rounds
   python scripts/bench_detect.py --dataset data/table2  # frames from a dataset
+  python scripts/bench_detect.py --accuracy data/table2 # the paper's variants' Table II figures and the verdict
 """
 
 from __future__ import annotations
@@ -32,7 +38,7 @@ import cv2
 import numpy as np
 
 from detect.enhance import EnhanceOptions
-from detect.evaluation.detection import load_dataset, rocking_sequence
+from detect.evaluation.detection import evaluate_dataset, load_dataset, rocking_sequence
 from detect.pipeline import DetectOptions, detect
 from detect.roi import (
     ClusterOptions,
@@ -93,6 +99,61 @@ def paper_options() -> DetectOptions:
     )
 
 
+def paper_fixed_options() -> DetectOptions:
+    """The paper-faithful variant with the two faults of its configuration corrected (issue 15, item 5).
+
+    The paper's: the pre-processing, per-pixel K-means on (hue, gradient), no cluster merging, the Hough segment
+    pair, the rectangle test, one pass. Fixes: the 256 px working width (the pixel thresholds of the regions,
+    lines and rectangle test are tuned at it; the literal variant applies them at 640 px), the gradient at 0.1
+    of the hue's weight (at 1.0 it swamps the hue and the clusters follow edges, not colours) and k = 4
+    clusters (the paper's 3 merge the pipe with the seabed's darker blotches). Chosen on: table2 seed 0 frames
+    0-159, the largest F of 8 variants (working width 640 / 256, gradient weight 1.0 / 0.3 / 0.1 / 0, k 3 / 4,
+    minimum chroma 0 / 20); ``--accuracy`` reports it on the frames it did not see.
+    """
+    p = paper_options()
+    feat = replace(p.shape.features, grad_weight=0.1)
+    shape = replace(p.shape, features=feat, clustering=replace(p.shape.clustering, k=4))
+    return replace(p, work_width=256, shape=shape)
+
+
+def paper_accuracy(dataset: Path, tune: slice) -> int:
+    """Print Table II figures of the literal and the corrected paper variant and of ours on the ``tune`` frames
+    of ``dataset`` and on the rest, and the verdict on the literal variant. Returns the exit code (0)."""
+    records = load_dataset(dataset)
+    splits = {"tuning frames": records[tune], "frames not seen": records[: tune.start] + records[tune.stop :]}
+    variants = {
+        "paper-faithful (literal)": paper_options(),
+        "paper-faithful, corrected": paper_fixed_options(),
+        "ours": DetectOptions(compute_roi=False),
+    }
+    print(f"Table II figures on {dataset} (tuning frames {tune.start}:{tune.stop}, the rest not seen)\n")
+    print("| variant | frames | orange found | gray found | false alarms | F % | 1-FPR % | mask IoU |")
+    print("|---|---|---|---|---|---|---|---|")
+    found: dict[tuple[str, str], dict[str, dict[str, int]]] = {}
+    for split, recs in splits.items():
+        if not recs:
+            continue
+        for name, cfg in variants.items():
+            rep = evaluate_dataset(recs, cfg, table1=False, progress=False)
+            c, m = rep.counts, rep.metrics["total"]
+            found[name, split] = c
+            o, g, t = c["orange"], c["gray"], c["total"]
+            print(
+                f"| {name} | {split} ({len(recs)}) | {o['TP']}/{o['TP'] + o['FN']} | {g['TP']}/{g['TP'] + g['FN']} |"
+                f" {t['FP']}/{t['FP'] + t['TN']} | {m['F']:.1f} | {m['1-FPR']:.1f} | {rep.iou_mean:.3f} |"
+            )
+    seen = found.get(("paper-faithful, corrected", "frames not seen"))
+    if seen is not None:
+        o, g = seen["orange"], seen["gray"]
+        print(
+            "\nverdict: the variant's configuration is at fault for the orange pipes (corrected, it finds"
+            f" {o['TP']} of {o['TP'] + o['FN']} on frames it did not see), the dataset for the gray ones"
+            f" ({g['TP']} of {g['TP'] + g['FN']}): in the simulated turbid lake a gray pipe has no hue contrast to"
+            " the water, and the paper's hue feature cannot see it; ours clusters lightness and chroma residuals."
+        )
+    return 0
+
+
 def hough_only_options() -> DetectOptions:
     """Ours with the paper's Hough segment pair only and one ROI_shape pass (the default before the contour
     sides, the clutter ring and the fallback pass were added)."""
@@ -125,8 +186,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=8, help="distinct frames to load or render")
     ap.add_argument("--n", type=int, default=200, help="timed runs per variant (median reported)")
     ap.add_argument("--threads", type=int, default=1, help="OpenCV threads (the target is one core)")
+    ap.add_argument("--accuracy", type=Path, default=None, help="table2 dataset: score the paper's variants instead")
+    ap.add_argument("--tune-frames", default="0:160", help="START:STOP, the frames the correction was chosen on")
     args = ap.parse_args(argv)
     cv2.setNumThreads(args.threads)
+    if args.accuracy is not None:
+        try:
+            a, b = (int(x) for x in args.tune_frames.split(":"))
+        except ValueError:
+            print(f"error: --tune-frames must be START:STOP, got {args.tune_frames!r}", file=sys.stderr)
+            return 2
+        return paper_accuracy(args.accuracy, slice(a, b))
     frames = _frames(args)
     if not frames:
         print("error: no frames", file=sys.stderr)

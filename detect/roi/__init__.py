@@ -18,7 +18,8 @@ Where we differ from the paper on purpose: the residual features cluster only th
 their local background; clusters of one colour are also tested together; the masks are opened before
 labelling so thin bridges to the background do not merge regions; the rectangle test also checks elongation,
 that the region stays inside the band of its two lines and that its surroundings are not cluttered, which
-removes most of the paper's false positives (rocks, boxes).
+removes most of the paper's false positives (rocks, boxes); collinear fragments of one colour whose gap an
+occluder fills (a fish or a weed in front of the pipe) are also tested joined (:func:`join_fragments`).
 """
 
 from detect.roi._features import ColorFeature, FeatureOptions, Features, shape_features
@@ -27,10 +28,12 @@ from detect.roi._kmeans import ClusterOptions, KMeans, cluster_groups, kmeans_hi
 from detect.roi._lines import LinePairOptions, LineSource
 from detect.roi._rectangle import RectangleOptions, ShapeCandidate, rectangle_test
 from detect.roi._shape import (
+    JoinOptions,
     RegionOptions,
     ShapeOptions,
     ShapeResult,
     SkippedRegion,
+    join_fragments,
     measure_skipped_sides,
     roi_shape,
 )
@@ -56,6 +59,8 @@ __all__ = [
     "RectangleOptions",
     "rectangle_test",
     "RegionOptions",
+    "JoinOptions",
+    "join_fragments",
     "ShapeOptions",
     "ShapeCandidate",
     "ShapeResult",
