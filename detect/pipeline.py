@@ -38,14 +38,17 @@ from detect.roi import (
     roi_shape,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
+from detect.verifier import Verifier, candidate_features
 from robots.check import check_K, check_positive
 
 __all__ = [
     "CHROMA_SHAPE",
     "CLOSE_UP_SHAPE",
+    "Candidate",
     "DetectOptions",
     "Detection",
     "detect",
+    "detect_candidates",
     "downscale",
     "draw_detection",
 ]
@@ -104,7 +107,10 @@ class DetectOptions:
         of the largest ``score x strength`` wins, over the passes run; None: the first candidate that passes the
         checks wins (the shape ranking decides, as in the paper). Needs ``refine``.
     rank : RankOptions
-        Acceptance and ranking by body evidence.
+        Acceptance and ranking by body evidence (the hand-made rule).
+    verifier : Verifier or None
+        With ``evidence``: candidates are accepted and ranked by the learned verifier's p
+        (:mod:`detect.verifier`) instead of ``rank``'s rule; None: the hand-made rule.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -133,6 +139,7 @@ class DetectOptions:
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
     rank: RankOptions = RankOptions()
+    verifier: Verifier | None = None
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -241,34 +248,135 @@ def _first_accepted(
     return None, None, None, first
 
 
-def _best_by_evidence(
+@dataclass(frozen=True)
+class Candidate:
+    """One refined candidate of the body-evidence search (:func:`detect_candidates`; full-resolution pixels).
+
+    Attributes
+    ----------
+    pass_index : int
+        The ROI_shape pass (0: ``shape``, then ``fallback_shapes``).
+    order : int
+        Its place in that pass's ranking.
+    skipped : bool
+        From the contour sides the pass skipped (:func:`detect.roi.measure_skipped_sides`).
+    region : ShapeCandidate
+        The ROI_shape region.
+    lines : (2, 3) float64
+        The refined silhouette lines.
+    span : two (2,) float64
+        The ends of its rectangle on its axis.
+    quality : dict
+        Silhouette checks and body evidence (:class:`Detection` ``quality`` keys), with the verifier's "p" when
+        one was used.
+    evidence : BodyEvidence
+    features : (len(detect.verifier.FEATURES),) float64
+        :func:`detect.verifier.candidate_features`.
+    hand_accepted : bool
+        :func:`detect.evidence.accepts` (the hand-made acceptance).
+    """
+
+    pass_index: int
+    order: int
+    skipped: bool
+    region: ShapeCandidate = field(repr=False)
+    lines: NDArray[np.float64]
+    span: tuple[NDArray[np.float64], NDArray[np.float64]] = field(repr=False)
+    quality: dict[str, float]
+    evidence: BodyEvidence
+    features: NDArray[np.float64] = field(repr=False)
+    hand_accepted: bool
+
+
+def _judge(
     image: NDArray[np.uint8],
-    cands: tuple[ShapeCandidate, ...],
+    cand: ShapeCandidate,
     s: float,
     area: tuple[int, int, int, int],
     opt: DetectOptions,
-) -> tuple[list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]], dict[str, float]]:
-    """The candidates accepted on their checks and body evidence (:func:`detect.evidence.accepts`), as
-    ``(rank value, candidate, full-resolution lines (2, 3), quality)``, and the first candidate's quality. The
-    candidates after one whose body is clear (``RankOptions.confident_strength``) are not refined: they rank
-    after it by shape, and the refinement is the costly part."""
+    where: tuple[int, int, bool],
+) -> Candidate:
+    """Refine one region's lines on the full-resolution image and measure its checks, body evidence and
+    features; ``where`` = (pass index, order, skipped)."""
     assert opt.refine is not None and opt.evidence is not None
-    out = []
+    cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
+    span = _span(cand, s)
+    fits = refine_silhouette(image, cand_lines, span, s, opt.refine)
+    cand_lines = np.stack([f.line for f in fits])
+    q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
+    ev = body_evidence(image, cand_lines, span, area, opt.evidence)
+    q |= _evidence_values(ev)
+    x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
+    hand = accepts(q, ev, opt.checks, opt.rank)
+    if opt.verifier is not None:
+        q["p"] = float(opt.verifier.probability(x)[0])
+    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)
+
+
+def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
+    """``(accepted, rank value, confident)`` of a candidate: by the hand-made rule (:func:`detect.evidence.accepts`,
+    shape score x body strength, ``RankOptions.confident_strength``) or, with ``opt.verifier``, by its p (the
+    border and the structural checks stay hard: a frame's cut is never a silhouette)."""
+    v = opt.verifier
+    if v is None:
+        return c.hand_accepted, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
+    q, k = c.quality, opt.checks
+    structural = q["support"] >= k.min_support and q["rms_px"] <= k.max_rms_px and q["width_px"] >= k.min_width_px
+    p = q["p"]
+    return (not c.evidence.on_border and structural and p >= v.threshold), p, p >= v.confident
+
+
+def _search(
+    image_bgr: NDArray[np.uint8],
+    enhanced: NDArray[np.uint8],
+    s: float,
+    area: tuple[int, int, int, int],
+    opt: DetectOptions,
+    timings: dict[str, float],
+    *,
+    exhaustive: bool = False,
+) -> tuple[list[tuple[float, Candidate]], dict[str, float], list[Candidate]]:
+    """The body-evidence search over the ROI_shape passes: ``(accepted (rank value, candidate), the first
+    candidate's quality, every candidate judged)``. Per pass its ranked regions are judged in order, then --
+    when none was accepted and the pass skipped contour sides -- those; a confident candidate ends its pass and
+    the search. ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
+    pool: list[tuple[float, Candidate]] = []
+    judged: list[Candidate] = []
     first: dict[str, float] = {}
-    for cand in cands:
-        cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
-        span = _span(cand, s)
-        fits = refine_silhouette(image, cand_lines, span, s, opt.refine)
-        cand_lines = np.stack([f.line for f in fits])
-        q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
-        ev = body_evidence(image, cand_lines, span, area, opt.evidence)
-        q |= _evidence_values(ev)
-        first = first or q
-        if accepts(q, ev, opt.checks, opt.rank):
-            out.append((cand.score * ev.strength, cand, cand_lines, q))
-            if ev.strength >= opt.rank.confident_strength:
-                break
-    return out, first
+    for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
+        t = opt.clock()
+        shape = roi_shape(enhanced, shape_opt)
+        timings["shape"] += (opt.clock() - t) * 1e3
+        found = 0
+        confident = False
+        groups = [(shape.ranked[: opt.max_candidates], False, 0)]
+        for group, skipped, offset in groups:
+            t = opt.clock()
+            for j, cand in enumerate(group):
+                c = _judge(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
+                judged.append(c)
+                first = first or c.quality
+                ok, value, sure = _accepted(c, opt)
+                if ok:
+                    pool.append((value, c))
+                    found += 1
+                    confident |= sure
+                    if sure and not exhaustive:
+                        break
+            timings["refine"] += (opt.clock() - t) * 1e3
+            if (
+                not skipped
+                and (exhaustive or not found)
+                and shape.sides_skipped
+                and len(shape.ranked) < opt.max_candidates
+            ):
+                t = opt.clock()
+                rest = measure_skipped_sides(shape, shape_opt).ranked[len(shape.ranked) : opt.max_candidates]
+                timings["shape"] += (opt.clock() - t) * 1e3
+                groups.append((rest, True, len(shape.ranked)))
+        if confident and not exhaustive:
+            break
+    return pool, first, judged
 
 
 def _evidence_values(ev: BodyEvidence) -> dict[str, float]:
@@ -316,6 +424,39 @@ def downscale(image: NDArray[np.uint8], width: int | None) -> NDArray[np.uint8]:
     if width is None or width >= W:
         return image
     return cv2.resize(image, (width, max(int(round(H * width / W)), 8)), interpolation=cv2.INTER_AREA)
+
+
+def _valid_area_full(work: NDArray[np.uint8], s: float, size: tuple[int, int]) -> tuple[int, int, int, int]:
+    """The picture's extent (letterbox / pillarbox bars cut, :func:`detect.evidence.valid_area`), found on the
+    working copy (scale ``s``), in full-resolution px ``(u0, v0, u1, v1)`` of an image of ``size`` (W, H)."""
+    W, H = size
+    wa = valid_area(work)
+    lo = np.ceil((np.array(wa[:2]) + 0.5) / s - 0.5).astype(int)  # first working pixel inside
+    hi = np.floor((np.array(wa[2:]) - 0.5) / s + 0.5).astype(int)  # one past the last
+    return int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H)
+
+
+def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -> list[Candidate]:
+    """Every candidate the body-evidence search of :func:`detect` can judge on one frame, each judged: all
+    ROI_shape passes, ``max_candidates`` regions each and the skipped contour sides, with no early end (the
+    training data of ``scripts/train_verifier.py``; :func:`detect` judges a prefix of these).
+
+    Raises
+    ------
+    ValueError
+        As :func:`detect`, and when ``options`` has no ``evidence`` or no ``refine`` (no body-evidence search).
+    """
+    opt = options or DetectOptions()
+    if opt.evidence is None or opt.refine is None:
+        raise ValueError("detect_candidates needs DetectOptions with evidence and refine (the body-evidence search)")
+    image_bgr = check_bgr(image_bgr)
+    H, W = image_bgr.shape[:2]
+    work = downscale(image_bgr, opt.work_width)
+    s = work.shape[1] / W
+    timings = {"shape": 0.0, "refine": 0.0}
+    _, _, judged = _search(image_bgr, enhance(work, opt.enhance), s, _valid_area_full(work, s, (W, H)), opt,
+                           timings, exhaustive=True)  # fmt: skip
+    return judged
 
 
 def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -> Detection:
@@ -373,35 +514,16 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     chosen = None
     timings["shape"] = timings["refine"] = 0.0
     by_evidence = opt.evidence is not None and opt.refine is not None
-    area_full = (0, 0, W, H)
     if by_evidence:
-        # The picture's extent (letterbox / pillarbox bars cut), found on the working copy, in full-resolution px.
-        wa = valid_area(work)
-        lo = np.ceil((np.array(wa[:2]) + 0.5) / s - 0.5).astype(int)  # first working pixel inside
-        hi = np.floor((np.array(wa[2:]) - 0.5) / s + 0.5).astype(int)  # one past the last
-        area_full = (int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H))
-    pool: list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]] = []
-    for shape_opt in (opt.shape, *opt.fallback_shapes):
+        pool, quality, _ = _search(image_bgr, enhanced, s, _valid_area_full(work, s, (W, H)), opt, timings)
+        if pool:
+            best = max(pool, key=lambda f: f[0])[1]
+            chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
+    for shape_opt in () if by_evidence else (opt.shape, *opt.fallback_shapes):
         t = clock()
         shape = roi_shape(enhanced, shape_opt)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
-        if by_evidence:
-            found, q = _best_by_evidence(image_bgr, shape.ranked[: opt.max_candidates], s, area_full, opt)
-            timings["refine"] += (clock() - t) * 1e3
-            if not found and shape.sides_skipped and len(shape.ranked) < opt.max_candidates:
-                quality = quality or q
-                t = clock()
-                rest = measure_skipped_sides(shape, shape_opt).ranked[len(shape.ranked) : opt.max_candidates]
-                timings["shape"] += (clock() - t) * 1e3
-                t = clock()
-                found, q = _best_by_evidence(image_bgr, rest, s, area_full, opt)
-                timings["refine"] += (clock() - t) * 1e3
-            quality = quality or q
-            pool += found
-            if pool and max(f[3]["strength"] for f in pool) >= opt.rank.confident_strength:
-                break
-            continue
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
         chosen, lines, segments, q = _first_accepted(image_bgr, shape.ranked[: opt.max_candidates], s, opt)
         timings["refine"] += (clock() - t) * 1e3
@@ -418,9 +540,6 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
         quality = q if chosen is not None else (quality or q)
         if chosen is not None:
             break
-    if pool:
-        _, chosen, lines, quality = max(pool, key=lambda f: f[0])
-        segments = chosen.segments
     t = clock()
     if chosen is not None:
         refined = opt.refine is not None
