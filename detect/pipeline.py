@@ -274,6 +274,9 @@ class Candidate:
         :func:`detect.verifier.candidate_features`.
     hand_accepted : bool
         :func:`detect.evidence.accepts` (the hand-made acceptance).
+    eligible : bool
+        Off the valid area's edge and through the structural checks (support, rms, width): what the verifier
+        path keeps as hard conditions.
     """
 
     pass_index: int
@@ -286,6 +289,7 @@ class Candidate:
     evidence: BodyEvidence
     features: NDArray[np.float64] = field(repr=False)
     hand_accepted: bool
+    eligible: bool
 
 
 def _judge(
@@ -308,9 +312,12 @@ def _judge(
     q |= _evidence_values(ev)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
+    k = opt.checks
+    eligible = not ev.on_border and q["support"] >= k.min_support and q["rms_px"] <= k.max_rms_px
+    eligible &= q["width_px"] >= k.min_width_px
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
-    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)
+    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand, bool(eligible))
 
 
 def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
@@ -320,10 +327,8 @@ def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
     v = opt.verifier
     if v is None:
         return c.hand_accepted, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
-    q, k = c.quality, opt.checks
-    structural = q["support"] >= k.min_support and q["rms_px"] <= k.max_rms_px and q["width_px"] >= k.min_width_px
-    p = q["p"]
-    return (not c.evidence.on_border and structural and p >= v.threshold), p, p >= v.confident
+    p = c.quality["p"]
+    return c.eligible and p >= v.threshold, p, p >= v.confident
 
 
 def _search(

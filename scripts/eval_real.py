@@ -16,9 +16,14 @@ name, every third one starting with the third is held out; on real-pipes-dev uw_
 uw_neg_03, uw_neg_07; detector defaults are chosen on the tuning split only); writes table.md, table.csv and
 contact_sheet.png (each photo with its detection and its labelled axis in magenta) to --out.
 
+--split tune runs the tuning split alone (the held-out images are not read: use it while choosing anything);
+--negatives FOLDER (repeatable) also runs every photograph of a folder with no pipe and counts its false alarms.
+
 Examples:
   python scripts/eval_real.py ../shared/data/real-pipes-dev
   python scripts/eval_real.py ../shared/data/real-pipes-dev --out results/real-dev
+  python scripts/eval_real.py ../shared/data/real-pipes-dev --split tune \
+      --negatives ../shared/data/underwater/euvp-samples-funiegan/A
 
 Exit code 0 after a scoring (whatever the figures), 2 on a malformed directory (one line on stderr).
 """
@@ -30,7 +35,9 @@ import sys
 from pathlib import Path
 
 from detect.evaluation.real import (
+    SPLITS,
     evaluate_dir,
+    evaluate_negatives,
     save_contact_sheet,
     split_report,
     table_csv,
@@ -46,6 +53,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("dir", type=Path, help="directory with images/, labels.csv and axes.csv")
     p.add_argument("--out", type=Path, default=None, help="output folder (default results/real/<DIR's name>)")
     p.add_argument("--no-sheet", action="store_true", help="skip the contact sheet")
+    p.add_argument("--split", choices=SPLITS, default="all",
+                   help="score only this split (default all; 'tune' never reads the held-out images)")
+    p.add_argument("--negatives", type=Path, action="append", default=[],
+                   help="folder of photographs with no pipe whose false alarms are counted (repeatable)")
     return p
 
 
@@ -63,12 +74,19 @@ def _main(args: argparse.Namespace) -> int:
             n += 1
             print(f"  [{n}] {name}", file=sys.stderr, flush=True)
 
-        labels, dets, report = evaluate_dir(root, progress=tick)
-        title = f"Detector on {root} ({len(labels)} images, default DetectOptions)"
+        labels, dets, report = evaluate_dir(root, progress=tick, split=args.split)
+        which = "" if args.split == "all" else f", {args.split} split"
+        title = f"Detector on {root} ({len(labels)} images{which}, default DetectOptions)"
         print(f"# {title}\n\n{table_markdown(report)}\nCSV:\n\n{table_csv(report)}")
-        for split in ("tune", "held-out"):
+        for split in ("tune", "held-out") if args.split == "all" else ():
             part = split_report(labels, report, split)
             print(f"## {split} split ({len(part.scores)} images)\n\n{totals_markdown(part)}")
+        if args.negatives:
+            print("## folders with no pipe\n\n| folder | images | false alarms | rate % | files |\n" + "|---" * 5 + "|")
+        for folder in args.negatives:
+            found = evaluate_negatives(folder, progress=tick)
+            fa = [name for name, det in found if det.present]
+            print(f"| {folder} | {len(found)} | {len(fa)} | {100 * len(fa) / len(found):.1f} | {' '.join(fa)} |")
         paths = write_report(out.path, title, report)
         if not args.no_sheet:
             paths.append(save_contact_sheet(out.path / "contact_sheet.png", root, labels, dets, report))

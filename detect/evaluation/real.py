@@ -55,6 +55,8 @@ __all__ = [
     "detection_axis_deg",
     "SPLITS",
     "evaluate_dir",
+    "evaluate_negatives",
+    "negative_images",
     "load_labels",
     "mask_centroid",
     "point_segment_distance",
@@ -382,13 +384,21 @@ def evaluate_dir(
     *,
     on_target: OnTargetOptions | None = None,
     progress: Callable[[str], None] | None = None,
+    split: str = "all",
 ) -> tuple[list[ImageLabel], list[Detection], RealReport]:
-    """Run :func:`detect.pipeline.detect` on every labelled image of ``root`` and score it (module doc).
+    """Run :func:`detect.pipeline.detect` on every labelled image of ``root`` in ``split`` (:data:`SPLITS`; the
+    other images are not even read: tuning runs ``"tune"`` and never sees the held-out ones) and score it (module
+    doc).
 
-    Returns the labels, the detections (same order) and the report. Raises as :func:`load_labels`, and
-    ValueError for an image OpenCV cannot read."""
+    Returns the labels of the split, the detections (same order) and the report. Raises as :func:`load_labels`,
+    and ValueError for an unknown split or an image OpenCV cannot read."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, got {split!r}")
     root = Path(root)
     labels = load_labels(root)
+    if split != "all":
+        which = split_of(labels)
+        labels = [lab for lab in labels if which[lab.file] == split]
     dets, scores = [], []
     for lab in labels:
         if progress is not None:
@@ -398,6 +408,38 @@ def evaluate_dir(
         dets.append(det)
         scores.append(score_image(lab, det, (img.shape[1], img.shape[0]), on_target))
     return labels, dets, RealReport(tuple(scores))
+
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+"""File endings :func:`negative_images` reads."""
+
+
+def negative_images(folder: str | os.PathLike[str]) -> list[Path]:
+    """The photographs of a folder of pictures with no pipe, sorted by name (files ending in
+    :data:`IMAGE_SUFFIXES`, links followed); FileNotFoundError when it is not a directory or holds none."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FileNotFoundError(f"{folder}: not a directory")
+    files = sorted(p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not files:
+        raise FileNotFoundError(f"{folder}: no images ({', '.join(IMAGE_SUFFIXES)})")
+    return files
+
+
+def evaluate_negatives(
+    folder: str | os.PathLike[str],
+    options: DetectOptions | None = None,
+    *,
+    progress: Callable[[str], None] | None = None,
+) -> list[tuple[str, Detection]]:
+    """Run :func:`detect.pipeline.detect` on every photograph of a folder with no pipe
+    (:func:`negative_images`); every detection is a false alarm. Returns ``(file name, detection)`` pairs."""
+    out = []
+    for path in negative_images(folder):
+        if progress is not None:
+            progress(path.name)
+        out.append((path.name, detect(_imread(path), options)))
+    return out
 
 
 def _imread(path: Path) -> NDArray[np.uint8]:

@@ -1,0 +1,430 @@
+#!/usr/bin/env python
+"""Train the detector's learned candidate verifier (detect/verifier.py) and cross-validate it against the
+hand-made ranking (detect/evidence.py: accepts, shape score x body strength).
+
+Every candidate detect.pipeline.detect can judge (detect.pipeline.detect_candidates: all ROI_shape passes,
+every ranked region, the skipped contour sides) is collected with its features and a label, "on the pipe or not":
+
+- simulated datasets (scripts/make_dataset.py table2, table2-hard): on the pipe when the centre of the
+  candidate's rectangle lies in the truth mask (dilated 3 px) and its axis is within 20 deg of the mask's;
+- a real-pipes-dev-style directory: its TUNING split only (detect/evaluation/real.py, split_of; the held-out
+  split is never read): on the pipe by the README's on-target test applied to the rectangle's centre;
+- folders of real photographs with no pipe (--negatives): every candidate is off the pipe.
+
+Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates), a logistic
+regression is fitted on the training folds, its acceptance threshold chosen there, and both rankings decide each
+held-out-fold image the way the pipeline does (passes in order, a confident candidate ends the search). The table
+gives per source: images, on-target detections, detections off the pipe (on a positive, or any on a negative),
+misses, and the on-target F (positives) or false-alarm rate (negative-only sources). The verifier is written to
+--out only when it makes fewer errors than the hand ranking summed over the sources' error rates (--force
+writes it anyway); it is then fitted on everything with the threshold chosen by cross-validation.
+
+Examples:
+  python scripts/train_verifier.py --sim data/table2 --sim data/table2-hard \\
+      --real ../shared/data/real-pipes-dev --negatives ../shared/data/underwater/euvp-samples-funiegan/A \\
+      --cache results/verifier/candidates.npz
+  python scripts/train_verifier.py --cache results/verifier/candidates.npz      # reuse the collected candidates
+
+Exit code 0 when the verifier won (and was written), 1 when the hand ranking won, 2 on bad input.
+"""
+
+from __future__ import annotations
+
+import argparse
+import io
+import math
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from numpy.typing import NDArray
+from tqdm import tqdm
+
+from detect.evaluation.detection import load_dataset
+from detect.evaluation.real import (
+    OnTargetOptions,
+    angle_diff_deg,
+    load_labels,
+    negative_images,
+    point_segment_distance,
+    split_of,
+)
+from detect.pipeline import Candidate, DetectOptions, detect_candidates
+from detect.verifier import FEATURES, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
+from robots.cli import OperatorParser, run_operator
+from robots.io import atomic_write_bytes
+
+MAX_ANGLE_DEG = 20.0  # the real-pipes-dev README's on-target angle, used for the simulated labels too
+
+# Per candidate, the columns of the cache besides the features: group (image id), source id, pass, order,
+# skipped, hand accepted, hand rank value, confident by hand, label (on the pipe), image positive, eligible for the
+# verifier (detect.pipeline.Candidate.eligible).
+_META = ("group", "source", "pass", "order", "skipped", "hand_ok", "hand_value", "hand_sure", "label", "positive",
+         "eligible")  # fmt: skip
+
+
+@dataclass
+class Collected:
+    """Candidates of many images: features (N, F), meta (N, len(_META)), source names, image count per source
+    and positives per source (images with no candidate are counted too)."""
+
+    X: NDArray[np.float64]
+    meta: NDArray[np.float64]
+    sources: list[str]
+    images: dict[int, list[tuple[int, bool]]]  # source -> [(group, positive)]
+
+
+def _axis_deg_of_mask(mask: NDArray[np.bool_]) -> float:
+    vs, us = np.nonzero(mask)
+    P = np.stack([us, vs], 1).astype(np.float64)
+    P -= P.mean(0)
+    w, V = np.linalg.eigh(P.T @ P)
+    d = V[:, -1]
+    return math.degrees(math.atan2(d[1], d[0])) % 180.0
+
+
+def _centre(c: Candidate) -> NDArray[np.float64]:
+    return 0.5 * (c.span[0] + c.span[1])
+
+
+def _cand_axis_deg(c: Candidate) -> float:
+    d = c.span[1] - c.span[0]
+    return math.degrees(math.atan2(d[1], d[0])) % 180.0
+
+
+def _sim_labeller(mask: NDArray[np.bool_] | None) -> Callable[[Candidate], bool]:
+    if mask is None or not mask.any():
+        return lambda c: False
+    grown = cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0
+    axis = _axis_deg_of_mask(mask)
+    H, W = mask.shape
+
+    def label(c: Candidate) -> bool:
+        u, v = np.round(_centre(c)).astype(int)
+        inside = 0 <= u < W and 0 <= v < H and bool(grown[v, u])
+        return inside and angle_diff_deg(_cand_axis_deg(c), axis) <= MAX_ANGLE_DEG
+
+    return label
+
+
+def _real_labeller(axes, size: tuple[int, int]) -> Callable[[Candidate], bool]:
+    opt = OnTargetOptions()
+    extra = opt.diag_fraction * math.hypot(*size)
+
+    def label(c: Candidate) -> bool:
+        return any(
+            point_segment_distance(_centre(c), ax.p1, ax.p2) <= ax.halfwidth_px + extra
+            and angle_diff_deg(_cand_axis_deg(c), ax.angle_deg) <= opt.max_angle_deg
+            for ax in axes
+        )
+
+    return label
+
+
+def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positive: bool, opt: DetectOptions):
+    rows_x, rows_m = [], []
+    for c in cands:
+        rows_x.append(c.features)
+        sure = c.evidence.strength >= opt.rank.confident_strength
+        value = c.region.score * c.evidence.strength
+        rows_m.append([group, source, c.pass_index, c.order, c.skipped, c.hand_accepted, value, sure,
+                       labeller(c), positive, c.eligible])  # fmt: skip
+    return rows_x, rows_m
+
+
+def collect(sims: Sequence[Path], real: Path | None, negatives: Sequence[Path], frames: int | None) -> Collected:
+    """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source."""
+    opt = DetectOptions()
+    X: list = []
+    M: list = []
+    sources: list[str] = []
+    images: dict[int, list[tuple[int, bool]]] = {}
+    group = 0
+
+    def add(name: str, items: list[tuple[Callable[[], tuple[NDArray, Callable, bool]]]]) -> None:
+        nonlocal group
+        sid = len(sources)
+        sources.append(name)
+        images[sid] = []
+        for load in tqdm(items, desc=name, unit="image", file=sys.stderr):
+            img, labeller, positive = load()
+            x, m = _rows(detect_candidates(img, opt), labeller, group, sid, positive, opt)
+            X.extend(x)
+            M.extend(m)
+            images[sid].append((group, positive))
+            group += 1
+
+    for root in sims:
+        recs = load_dataset(root)[:frames]
+
+        def sim_item(rec=None):
+            img = cv2.imread(str(rec.image), cv2.IMREAD_COLOR)
+            mask = None
+            if rec.present and rec.mask is not None:
+                mask = cv2.imread(str(rec.mask), cv2.IMREAD_GRAYSCALE) > 127
+            return img, _sim_labeller(mask), rec.present
+
+        add(root.name, [lambda r=r: sim_item(r) for r in recs])
+    if real is not None:
+        labels = load_labels(real)
+        which = split_of(labels)
+        tune = [lab for lab in labels if which[lab.file] == "tune"]  # the held-out split is never read
+
+        def real_item(lab=None):
+            img = cv2.imread(str(real / "images" / lab.file), cv2.IMREAD_COLOR)
+            return img, _real_labeller(lab.axes, (img.shape[1], img.shape[0])), lab.present
+
+        add(f"{real.name} (tune)", [lambda lab=lab: real_item(lab) for lab in tune])
+    for folder in negatives:
+        files = negative_images(folder)
+
+        def neg_item(path=None):
+            img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+            if img is None:
+                raise ValueError(f"{path}: OpenCV cannot read this image")
+            return img, (lambda c: False), False
+
+        add(f"negatives {folder.parent.name}/{folder.name}", [lambda p=p: neg_item(p) for p in files])
+    Xa = np.array(X, dtype=np.float64).reshape(-1, len(FEATURES))
+    return Collected(Xa, np.array(M, dtype=np.float64).reshape(-1, len(_META)), sources, images)
+
+
+def save_cache(path: Path, c: Collected) -> None:
+    buf = io.BytesIO()
+    img = np.array([(s, g, p) for s, lst in c.images.items() for g, p in lst], dtype=np.int64).reshape(-1, 3)
+    np.savez_compressed(buf, X=c.X, meta=c.meta, sources=np.array(c.sources), images=img,
+                        features=np.array(FEATURES))  # fmt: skip
+    atomic_write_bytes(path, buf.getvalue())
+
+
+def load_cache(path: Path) -> Collected:
+    d = np.load(path)
+    if tuple(d["features"]) != FEATURES:
+        raise ValueError(f"{path}: collected with other features than detect.verifier.FEATURES: collect again")
+    images: dict[int, list[tuple[int, bool]]] = {}
+    for s, g, p in d["images"]:
+        images.setdefault(int(s), []).append((int(g), bool(p)))
+    return Collected(d["X"], d["meta"], [str(s) for s in d["sources"]], images)
+
+
+# ---------------------------------------------------------------------------------------------- deciding
+def decide(meta: NDArray, accept: Callable[[NDArray], tuple[NDArray, NDArray, NDArray]]) -> dict[int, int | None]:
+    """Per image (group), the row index of the candidate the pipeline's search picks (detect.pipeline._search:
+    passes in order, a pass's ranked regions then -- when none was accepted -- its skipped sides, a confident one
+    ends the search; the largest rank value wins) under ``accept`` (rows -> accepted, value, confident), or None."""
+    ok, value, sure = accept(np.arange(len(meta)))
+    out: dict[int, int | None] = {}
+    order = np.lexsort((meta[:, 3], meta[:, 4], meta[:, 2], meta[:, 0]))  # group, pass, skipped, order
+    i = 0
+    n = len(order)
+    while i < n:
+        g = meta[order[i], 0]
+        j = i
+        while j < n and meta[order[j], 0] == g:
+            j += 1
+        rows = order[i:j]
+        best, best_v, stop = None, -np.inf, False
+        for p in np.unique(meta[rows, 2]):
+            in_pass = rows[meta[rows, 2] == p]
+            found = False
+            for skipped in (0.0, 1.0):
+                if skipped and found:
+                    break
+                for r in in_pass[meta[in_pass, 4] == skipped]:
+                    if ok[r]:
+                        found = True
+                        if value[r] > best_v:
+                            best, best_v = int(r), value[r]
+                        if sure[r]:
+                            stop = True
+                            break
+                if stop:
+                    break
+            if stop:
+                break
+        out[int(g)] = best
+        i = j
+    return out
+
+
+def tally(c: Collected, picks: dict[int, int | None], groups: set[int] | None = None) -> dict[str, dict[str, int]]:
+    """Per source: images, positives, on (detections on the pipe), off (detections off it: on a positive or on
+    a negative), miss (positives without a detection on the pipe)."""
+    out = {}
+    for sid, lst in c.images.items():
+        t = {"images": 0, "positives": 0, "on": 0, "off": 0, "miss": 0}
+        for g, pos in lst:
+            if groups is not None and g not in groups:
+                continue
+            r = picks.get(g)
+            t["images"] += 1
+            t["positives"] += pos
+            on = r is not None and bool(c.meta[r, 8])
+            t["on"] += on
+            t["off"] += r is not None and not on
+            t["miss"] += pos and not on
+        out[c.sources[sid]] = t
+    return out
+
+
+def error_rate(t: dict[str, int]) -> float:
+    """Errors per image of one source: (off + miss) / images."""
+    return (t["off"] + t["miss"]) / max(t["images"], 1)
+
+
+def objective(tallies: dict[str, dict[str, int]]) -> float:
+    """The mean over sources of their error rates (each source weighs the same, whatever its size)."""
+    return float(np.mean([error_rate(t) for t in tallies.values()]))
+
+
+def hand_accept(c: Collected):
+    m = c.meta
+    return lambda rows: (m[rows, 5] > 0, m[rows, 6], m[rows, 7] > 0)
+
+
+def _eligible(c: Collected) -> NDArray:
+    return c.meta[:, 10] > 0
+
+
+def verifier_accept(c: Collected, v: Verifier, hard: NDArray):
+    p = v.probability(c.X)
+    return lambda rows: (hard[rows] & (p[rows] >= v.threshold), p[rows], p[rows] >= v.confident)
+
+
+def _weights(c: Collected, rows: NDArray) -> NDArray:
+    """Each source's candidates weigh the same in total."""
+    src = c.meta[rows, 1].astype(int)
+    counts = np.bincount(src, minlength=len(c.sources)).astype(float)
+    w = 1.0 / np.maximum(counts[src], 1.0)
+    return w * len(rows) / w.sum()
+
+
+def fit(c: Collected, rows: NDArray, groups: set[int], l2: float, hard: NDArray, trained_on: str) -> Verifier:
+    """Fit on ``rows`` and choose the threshold and the confident level on the same images (``groups``)."""
+    mean, scale, w, b = fit_logistic(c.X[rows], c.meta[rows, 8], l2=l2, sample_weight=_weights(c, rows))
+    best = None
+    for thr in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8):
+        for conf in (0.8, 0.9, 0.95, 0.99):
+            if conf < thr:
+                continue
+            v = Verifier(mean, scale, w, b, thr, conf, trained_on)
+            sub = {g: r for g, r in decide(c.meta, verifier_accept(c, v, hard)).items() if g in groups}
+            obj = objective(tally(c, sub, groups))
+            if best is None or obj < best[0] - 1e-12:
+                best = (obj, v)
+    assert best is not None
+    return best[1]
+
+
+def cross_validate(c: Collected, folds: int, l2: float, seed: int = 0):
+    """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
+    rankings over all images and the per-fold verifiers."""
+    rng = np.random.default_rng(seed)
+    hard = _eligible(c)
+    fold_of: dict[int, int] = {}
+    for lst in c.images.values():  # stratified by source: each source spread over the folds
+        gs = [g for g, _ in lst]
+        rng.shuffle(gs)
+        for k, g in enumerate(gs):
+            fold_of[g] = k % folds
+    groups_all = c.meta[:, 0].astype(int)
+    picks_v: dict[int, int | None] = {}
+    vs = []
+    for k in range(folds):
+        train_groups = {g for g, f in fold_of.items() if f != k}
+        rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
+        v = fit(c, rows, train_groups, l2, hard, "cv fold")
+        vs.append(v)
+        test = {g for g, f in fold_of.items() if f == k}
+        picks = decide(c.meta, verifier_accept(c, v, hard))
+        picks_v |= {g: r for g, r in picks.items() if g in test}
+    picks_h = decide(c.meta, hand_accept(c))
+    return picks_h, picks_v, vs
+
+
+def cv_table(c: Collected, picks_h, picks_v) -> tuple[str, float, float]:
+    th, tv = tally(c, picks_h), tally(c, picks_v)
+
+    def f_on(t):
+        tp, fp, fn = t["on"], t["off"], t["miss"]
+        return 100 * 2 * tp / max(2 * tp + fp + fn, 1)
+
+    rows = ["| source | images (+) | hand: on / off / miss | verifier: on / off / miss | hand F on-target % or FA % "
+            "| verifier |", "|---|---|---|---|---|---|"]  # fmt: skip
+    for name in c.sources:
+        a, b = th[name], tv[name]
+        if a["positives"]:
+            fa, fb = f"F {f_on(a):.1f}", f"F {f_on(b):.1f}"
+        else:
+            fa, fb = f"FA {100 * a['off'] / a['images']:.1f}", f"FA {100 * b['off'] / b['images']:.1f}"
+        rows.append(f"| {name} | {a['images']} ({a['positives']}) | {a['on']} / {a['off']} / {a['miss']} | "
+                    f"{b['on']} / {b['off']} / {b['miss']} | {fa} | {fb} |")  # fmt: skip
+    oh, ov = objective(th), objective(tv)
+    rows.append(f"| mean error rate over sources | | | | {100 * oh:.2f} % | {100 * ov:.2f} % |")
+    return "\n".join(rows) + "\n", oh, ov
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = OperatorParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--sim", type=Path, action="append", default=[], help="simulated dataset dir (repeatable)")
+    p.add_argument("--real", type=Path, default=None, help="real-pipes-dev-style dir (its tuning split is used)")
+    p.add_argument("--negatives", type=Path, action="append", default=[],
+                   help="folder of real photographs with no pipe (repeatable)")  # fmt: skip
+    p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
+    p.add_argument("--cache", type=Path, default=None,
+                   help="NPZ of collected candidates: read when it exists and no source is given, else written")
+    p.add_argument("--folds", type=int, default=5, help="cross-validation folds (grouped by image)")
+    p.add_argument("--l2", type=float, default=1.0, help="L2 penalty on the standardised weights")
+    p.add_argument("--out", type=Path, default=WEIGHTS_PATH, help="where the weights go (default: the package's)")
+    p.add_argument("--force", action="store_true", help="write the weights even when the hand ranking wins")
+    return p
+
+
+def _main(args: argparse.Namespace) -> int:
+    given = bool(args.sim or args.real or args.negatives)
+    if not given and (args.cache is None or not args.cache.is_file()):
+        raise ValueError("give --sim, --real or --negatives sources, or an existing --cache")
+    for d in [*args.sim, *args.negatives, *([args.real] if args.real else [])]:
+        if not d.is_dir():
+            raise FileNotFoundError(f"{d}: not a directory")
+    if given:
+        c = collect(args.sim, args.real, args.negatives, args.frames)
+        if args.cache is not None:
+            save_cache(args.cache, c)
+    else:
+        c = load_cache(args.cache)
+    print(f"{len(c.X)} candidates of {sum(len(v) for v in c.images.values())} images, "
+          f"{int(c.meta[:, 8].sum())} on the pipe")  # fmt: skip
+    picks_h, picks_v, vs = cross_validate(c, args.folds, args.l2)
+    table, oh, ov = cv_table(c, picks_h, picks_v)
+    thr = float(np.median([v.threshold for v in vs]))
+    conf = float(np.median([v.confident for v in vs]))
+    print(f"## {args.folds}-fold cross-validation, grouped by image (thresholds per fold: "
+          f"{', '.join(f'{v.threshold:.1f}/{v.confident:.2f}' for v in vs)})\n\n{table}")  # fmt: skip
+    won = ov < oh
+    if not (won or args.force):
+        print("the hand ranking wins: weights not written")
+        return 1
+    hard = _eligible(c)
+    rows = np.arange(len(c.X))
+    mean, scale, w, b = fit_logistic(c.X, c.meta[:, 8], l2=args.l2, sample_weight=_weights(c, rows))
+    trained_on = ", ".join(f"{n} ({len(c.images[i])} images)" for i, n in enumerate(c.sources))
+    v = Verifier(mean, scale, w, b, thr, conf, f"{len(c.X)} candidates of: {trained_on}")
+    picks = decide(c.meta, verifier_accept(c, v, hard))
+    fit_table, _, _ = cv_table(c, picks_h, picks)
+    print(f"## fitted on everything (threshold {thr:.2f}, confident {conf:.2f}; in-sample)\n\n{fit_table}")
+    save_verifier(args.out, v, {"cv": table.splitlines(), "l2": args.l2, "folds": args.folds})
+    print(f"wrote {args.out}")
+    return 0 if won else 1
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = _parser().parse_args(argv)
+    return run_operator(lambda: _main(args))
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,108 @@
+"""The learned candidate verifier (detect.verifier): the logistic fit against a known model, the model's checks,
+the package's weights, and the pipeline's search with and without it (detect.pipeline.detect_candidates)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+
+from detect.pipeline import DetectOptions, detect, detect_candidates
+from detect.verifier import FEATURES, Verifier, candidate_features, fit_logistic, load_verifier, save_verifier
+
+
+def _drawn_pipe(seed: int = 3) -> np.ndarray:
+    """640x480 BGR: a shaded orange pipe (cosine shading across, 48 px wide, 12 deg) on a blotchy seabed."""
+    rng = np.random.default_rng(seed)
+    H, W = 480, 640
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 6) * 25
+    img = np.array([90.0, 140.0, 150.0]) + bg[..., None] + rng.normal(0, 2, (H, W, 3))
+    ang = np.radians(12.0)
+    d, n = np.array([np.cos(ang), np.sin(ang)]), np.array([-np.sin(ang), np.cos(ang)])
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    P = np.stack([uu - 320.0, vv - 240.0], axis=-1)
+    x = (P @ n) / 24.0  # -1..1 across the body
+    inside = (np.abs(P @ d) <= 220.0) & (np.abs(x) <= 1.0)
+    shade = 0.45 + 0.55 * np.sqrt(np.clip(1 - x**2, 0, 1)) * (0.75 + 0.25 * x)
+    body = np.array([30.0, 110.0, 230.0])[None, None, :] * shade[..., None]
+    img = np.where(inside[..., None], body, img)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_fit_logistic_recovers_a_known_model():
+    rng = np.random.default_rng(0)
+    X = rng.normal(size=(4000, 3)) * [1.0, 2.0, 0.5] + [0.0, 1.0, -1.0]
+    w_true, b_true = np.array([1.5, -0.5, 2.0]), 0.3  # on the raw features
+    p = 1 / (1 + np.exp(-(X @ w_true + b_true)))
+    y = (rng.random(len(p)) < p).astype(float)
+    mean, scale, w, b = fit_logistic(X, y, l2=0.0)
+    # Back to raw features: w_raw = w / scale, b_raw = b - w_raw . mean. 4000 samples: ~0.1 standard error.
+    w_raw = w / scale
+    assert np.allclose(w_raw, w_true, atol=0.2)
+    assert b - w_raw @ mean == pytest.approx(b_true, abs=0.2)
+
+
+def test_fit_logistic_penalty_shrinks_and_refuses_one_class():
+    rng = np.random.default_rng(1)
+    X = rng.normal(size=(200, 2))
+    y = (X[:, 0] > 0).astype(float)  # separable: unpenalised weights grow without bound
+    _, _, w_small, _ = fit_logistic(X, y, l2=100.0)
+    _, _, w_big, _ = fit_logistic(X, y, l2=0.1)
+    assert abs(w_small[0]) < abs(w_big[0])
+    with pytest.raises(ValueError, match="both classes"):
+        fit_logistic(X, np.ones(200))
+    with pytest.raises(ValueError, match=r"\(N, F\)"):
+        fit_logistic(X, y[:10])
+
+
+def _verifier(**kw) -> Verifier:
+    n = len(FEATURES)
+    args = dict(mean=np.zeros(n), scale=np.ones(n), weights=np.zeros(n), bias=0.0)
+    return Verifier(**(args | kw))
+
+
+def test_verifier_checks_its_arrays_and_levels():
+    with pytest.raises(ValueError, match="weights"):
+        _verifier(weights=np.zeros(3))
+    with pytest.raises(ValueError, match="scale"):
+        _verifier(scale=np.zeros(len(FEATURES)))
+    with pytest.raises(ValueError, match="FEATURES"):
+        _verifier(features=("a",) * len(FEATURES))
+    with pytest.raises(ValueError, match="probabilities"):
+        _verifier(threshold=1.5)
+    assert _verifier().probability(np.zeros(len(FEATURES)))[0] == pytest.approx(0.5)
+
+
+def test_save_and_load_round_trip(tmp_path):
+    rng = np.random.default_rng(2)
+    n = len(FEATURES)
+    v = _verifier(mean=rng.normal(size=n), scale=rng.random(n) + 0.5, weights=rng.normal(size=n), bias=-0.7,
+                  threshold=0.4, confident=0.9, trained_on="test")  # fmt: skip
+    save_verifier(tmp_path / "w.json", v, {"cv": ["a table"]})
+    back = load_verifier(tmp_path / "w.json")
+    X = rng.normal(size=(5, n))
+    assert np.allclose(back.probability(X), v.probability(X))
+    assert (back.threshold, back.confident, back.trained_on) == (0.4, 0.9, "test")
+
+
+def test_the_package_weights_load_and_say_what_they_were_trained_on():
+    v = load_verifier()
+    assert "table2" in v.trained_on and "real-pipes-dev (tune)" in v.trained_on
+
+
+def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
+    img = _drawn_pipe()
+    cands = detect_candidates(img)
+    assert cands and all(c.features.shape == (len(FEATURES),) for c in cands)
+    c = cands[0]
+    x = candidate_features(c.quality, c.region.score, float(np.linalg.norm(c.span[1] - c.span[0])), img.shape[1],
+                           c.pass_index, c.skipped)  # fmt: skip
+    assert np.array_equal(x, c.features)
+    hand = detect(img, DetectOptions(verifier=None))
+    learned = detect(img, DetectOptions(verifier=load_verifier()))
+    # A clean drawn pipe: both rankings take it, the verifier's p is reported.
+    assert hand.present and learned.present
+    assert learned.quality["p"] >= load_verifier().threshold
+    assert abs(np.degrees(np.arctan2(*hand.lines[0, :2])) - np.degrees(np.arctan2(*learned.lines[0, :2]))) < 1.0
+    with pytest.raises(ValueError, match="evidence"):
+        detect_candidates(img, DetectOptions(evidence=None))
