@@ -38,7 +38,7 @@ from detect.roi import (
     roi_shape,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
-from detect.verifier import Verifier, candidate_features
+from detect.verifier import Verifier, candidate_features, load_verifier
 from robots.check import check_K, check_positive
 
 __all__ = [
@@ -109,8 +109,10 @@ class DetectOptions:
     rank : RankOptions
         Acceptance and ranking by body evidence (the hand-made rule).
     verifier : Verifier or None
-        With ``evidence``: candidates are accepted and ranked by the learned verifier's p
-        (:mod:`detect.verifier`) instead of ``rank``'s rule; None: the hand-made rule.
+        With ``evidence``: a candidate the hand-made rule accepts must also reach the learned verifier's
+        threshold (:mod:`detect.verifier`; its p is reported as ``quality["p"]``); default the package's
+        weights (:func:`detect.verifier.load_verifier`, trained by ``scripts/train_verifier.py`` and kept because
+        they beat the hand-made rule alone on its cross-validation); None: the hand-made rule alone.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -139,7 +141,7 @@ class DetectOptions:
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
     rank: RankOptions = RankOptions()
-    verifier: Verifier | None = None
+    verifier: Verifier | None = field(default_factory=load_verifier)
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -274,9 +276,6 @@ class Candidate:
         :func:`detect.verifier.candidate_features`.
     hand_accepted : bool
         :func:`detect.evidence.accepts` (the hand-made acceptance).
-    eligible : bool
-        Off the valid area's edge and through the structural checks (support, rms, width): what the verifier
-        path keeps as hard conditions.
     """
 
     pass_index: int
@@ -289,7 +288,6 @@ class Candidate:
     evidence: BodyEvidence
     features: NDArray[np.float64] = field(repr=False)
     hand_accepted: bool
-    eligible: bool
 
 
 def _judge(
@@ -312,23 +310,17 @@ def _judge(
     q |= _evidence_values(ev)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
-    k = opt.checks
-    eligible = not ev.on_border and q["support"] >= k.min_support and q["rms_px"] <= k.max_rms_px
-    eligible &= q["width_px"] >= k.min_width_px
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
-    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand, bool(eligible))
+    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)
 
 
 def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
-    """``(accepted, rank value, confident)`` of a candidate: by the hand-made rule (:func:`detect.evidence.accepts`,
-    shape score x body strength, ``RankOptions.confident_strength``) or, with ``opt.verifier``, by its p (the
-    border and the structural checks stay hard: a frame's cut is never a silhouette)."""
-    v = opt.verifier
-    if v is None:
-        return c.hand_accepted, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
-    p = c.quality["p"]
-    return c.eligible and p >= v.threshold, p, p >= v.confident
+    """``(accepted, rank value, confident)`` of a candidate by the hand-made rule (:func:`detect.evidence.accepts`;
+    ranked by shape score x body strength; ``RankOptions.confident_strength``); with ``opt.verifier`` a candidate
+    the rule accepts is also refused when its p is below the verifier's threshold."""
+    ok = c.hand_accepted and (opt.verifier is None or c.quality["p"] >= opt.verifier.threshold)
+    return ok, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
 
 
 def _search(

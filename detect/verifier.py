@@ -107,9 +107,10 @@ def candidate_features(
     ], dtype=np.float64)  # fmt: skip
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Verifier:
-    """A fitted logistic verifier (module doc for the model).
+    """A fitted logistic verifier (module doc for the model); compared by identity (its arrays have no single
+    truth value), and :func:`load_verifier` returns one object per file.
 
     Attributes
     ----------
@@ -119,9 +120,8 @@ class Verifier:
         On the standardised features.
     bias : float
     threshold : float
-        p at or above which a candidate is accepted (chosen by cross-validation in the training script).
-    confident : float
-        p at or above which the search stops (later candidates and passes are not refined).
+        p below which a candidate the hand-made rule accepts is refused (0.5, not tuned: more likely off the
+        pipe than on it).
     trained_on : str
         What the weights were fitted on.
     features : tuple of str
@@ -133,7 +133,6 @@ class Verifier:
     weights: NDArray[np.float64] = field(repr=False)
     bias: float = 0.0
     threshold: float = 0.5
-    confident: float = 0.9
     trained_on: str = ""
     features: tuple[str, ...] = FEATURES
 
@@ -148,8 +147,8 @@ class Verifier:
             raise ValueError("Verifier.scale must be > 0 (standard deviations of the training features)")
         if tuple(self.features) != FEATURES:
             raise ValueError("Verifier.features differ from FEATURES: retrain it (scripts/train_verifier.py)")
-        if not (0.0 < self.threshold < 1.0 and 0.0 < self.confident <= 1.0):
-            raise ValueError(f"threshold and confident must be probabilities, got {self.threshold}, {self.confident}")
+        if not 0.0 < self.threshold < 1.0:
+            raise ValueError(f"threshold must be a probability in (0, 1), got {self.threshold}")
 
     def logit(self, X: ArrayLike) -> NDArray[np.float64]:
         """(N,) logits of an (N, F) or (F,) feature array."""
@@ -228,7 +227,6 @@ def save_verifier(path: str | os.PathLike[str], verifier: Verifier, extra: dict 
         "weights": verifier.weights.tolist(),
         "bias": verifier.bias,
         "threshold": verifier.threshold,
-        "confident": verifier.confident,
         "trained_on": verifier.trained_on,
         **(extra or {}),
     }
@@ -246,7 +244,6 @@ def _load(path: str) -> Verifier:
         weights=np.array(doc["weights"]),
         bias=float(doc["bias"]),
         threshold=float(doc["threshold"]),
-        confident=float(doc["confident"]),
         trained_on=str(doc.get("trained_on", "")),
         features=tuple(doc["features"]),
     )

@@ -11,13 +11,19 @@ every ranked region, the skipped contour sides) is collected with its features a
   split is never read): on the pipe by the README's on-target test applied to the rectangle's centre;
 - folders of real photographs with no pipe (--negatives): every candidate is off the pipe.
 
-Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates), a logistic
-regression is fitted on the training folds, its acceptance threshold chosen there, and both rankings decide each
-held-out-fold image the way the pipeline does (passes in order, a confident candidate ends the search). The table
-gives per source: images, on-target detections, detections off the pipe (on a positive, or any on a negative),
-misses, and the on-target F (positives) or false-alarm rate (negative-only sources). The verifier is written to
---out only when it makes fewer errors than the hand ranking summed over the sources' error rates (--force
-writes it anyway); it is then fitted on everything with the threshold chosen by cross-validation.
+How the verifier is used (detect.pipeline): a candidate the hand rule accepts is refused when its p is below the
+verifier's threshold; the hand rule's ranking and early end stay. (Letting p accept and rank on its own was tried
+and lost on the real tuning split and on table2: the simulated distractors dominate what it learns.)
+
+Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates; each source spread
+over the folds), a logistic regression is fitted on the training folds (each source's candidates weigh the same
+in total) and both rankings decide each held-out-fold image the way the pipeline does (passes in order, a
+confident candidate ends the search). The threshold is not tuned: 0.5, a candidate the model finds more likely
+off the pipe than on it is refused. The table gives per source: images, on-target detections, detections off the
+pipe (on a positive, or any on a negative), misses, and the on-target F (positives) or false-alarm rate
+(negative-only sources). The verifier is written to --out only when it makes fewer errors than the hand ranking
+(the mean over the sources of their error rates, an off-target detection counting as a false alarm and a miss as
+in real-pipes-dev's README); --force writes it anyway. It is then fitted on everything.
 
 Examples:
   python scripts/train_verifier.py --sim data/table2 --sim data/table2-hard \\
@@ -60,10 +66,8 @@ from robots.io import atomic_write_bytes
 MAX_ANGLE_DEG = 20.0  # the real-pipes-dev README's on-target angle, used for the simulated labels too
 
 # Per candidate, the columns of the cache besides the features: group (image id), source id, pass, order,
-# skipped, hand accepted, hand rank value, confident by hand, label (on the pipe), image positive, eligible for the
-# verifier (detect.pipeline.Candidate.eligible).
-_META = ("group", "source", "pass", "order", "skipped", "hand_ok", "hand_value", "hand_sure", "label", "positive",
-         "eligible")  # fmt: skip
+# skipped, hand accepted, hand rank value, confident by hand, label (on the pipe), image positive.
+_META = ("group", "source", "pass", "order", "skipped", "hand_ok", "hand_value", "hand_sure", "label", "positive")
 
 
 @dataclass
@@ -131,7 +135,7 @@ def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positiv
         sure = c.evidence.strength >= opt.rank.confident_strength
         value = c.region.score * c.evidence.strength
         rows_m.append([group, source, c.pass_index, c.order, c.skipped, c.hand_accepted, value, sure,
-                       labeller(c), positive, c.eligible])  # fmt: skip
+                       labeller(c), positive])  # fmt: skip
     return rows_x, rows_m
 
 
@@ -200,6 +204,23 @@ def save_cache(path: Path, c: Collected) -> None:
     atomic_write_bytes(path, buf.getvalue())
 
 
+def merge(parts: Sequence[Collected]) -> Collected:
+    """One collection of several (groups and sources renumbered)."""
+    X, M, sources, images = [], [], [], {}
+    g0 = 0
+    for c in parts:
+        meta = c.meta.copy()
+        meta[:, 0] += g0
+        meta[:, 1] += len(sources)
+        for sid, lst in c.images.items():
+            images[sid + len(sources)] = [(g + g0, pos) for g, pos in lst]
+        X.append(c.X)
+        M.append(meta)
+        g0 += sum(len(v) for v in c.images.values())
+        sources += c.sources
+    return Collected(np.vstack(X), np.vstack(M), sources, images)
+
+
 def load_cache(path: Path) -> Collected:
     d = np.load(path)
     if tuple(d["features"]) != FEATURES:
@@ -207,7 +228,7 @@ def load_cache(path: Path) -> Collected:
     images: dict[int, list[tuple[int, bool]]] = {}
     for s, g, p in d["images"]:
         images.setdefault(int(s), []).append((int(g), bool(p)))
-    return Collected(d["X"], d["meta"], [str(s) for s in d["sources"]], images)
+    return Collected(d["X"], d["meta"][:, : len(_META)], [str(s) for s in d["sources"]], images)
 
 
 # ---------------------------------------------------------------------------------------------- deciding
@@ -285,13 +306,11 @@ def hand_accept(c: Collected):
     return lambda rows: (m[rows, 5] > 0, m[rows, 6], m[rows, 7] > 0)
 
 
-def _eligible(c: Collected) -> NDArray:
-    return c.meta[:, 10] > 0
-
-
-def verifier_accept(c: Collected, v: Verifier, hard: NDArray):
-    p = v.probability(c.X)
-    return lambda rows: (hard[rows] & (p[rows] >= v.threshold), p[rows], p[rows] >= v.confident)
+def verifier_accept(c: Collected, v: Verifier):
+    """The pipeline's rule with the verifier (detect.pipeline._accepted): the hand rule's acceptance and p at or
+    above the threshold; the hand rule's rank value and confidence."""
+    m, p = c.meta, v.probability(c.X)
+    return lambda rows: ((m[rows, 5] > 0) & (p[rows] >= v.threshold), m[rows, 6], m[rows, 7] > 0)
 
 
 def _weights(c: Collected, rows: NDArray) -> NDArray:
@@ -302,28 +321,16 @@ def _weights(c: Collected, rows: NDArray) -> NDArray:
     return w * len(rows) / w.sum()
 
 
-def fit(c: Collected, rows: NDArray, groups: set[int], l2: float, hard: NDArray, trained_on: str) -> Verifier:
-    """Fit on ``rows`` and choose the threshold and the confident level on the same images (``groups``)."""
+def fit(c: Collected, rows: NDArray, l2: float, threshold: float, trained_on: str) -> Verifier:
+    """The verifier fitted on ``rows`` (each source's candidates weigh the same in total)."""
     mean, scale, w, b = fit_logistic(c.X[rows], c.meta[rows, 8], l2=l2, sample_weight=_weights(c, rows))
-    best = None
-    for thr in (0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8):
-        for conf in (0.8, 0.9, 0.95, 0.99):
-            if conf < thr:
-                continue
-            v = Verifier(mean, scale, w, b, thr, conf, trained_on)
-            sub = {g: r for g, r in decide(c.meta, verifier_accept(c, v, hard)).items() if g in groups}
-            obj = objective(tally(c, sub, groups))
-            if best is None or obj < best[0] - 1e-12:
-                best = (obj, v)
-    assert best is not None
-    return best[1]
+    return Verifier(mean, scale, w, b, threshold, trained_on)
 
 
-def cross_validate(c: Collected, folds: int, l2: float, seed: int = 0):
+def cross_validate(c: Collected, folds: int, l2: float, threshold: float, seed: int = 0):
     """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
     rankings over all images and the per-fold verifiers."""
     rng = np.random.default_rng(seed)
-    hard = _eligible(c)
     fold_of: dict[int, int] = {}
     for lst in c.images.values():  # stratified by source: each source spread over the folds
         gs = [g for g, _ in lst]
@@ -336,10 +343,10 @@ def cross_validate(c: Collected, folds: int, l2: float, seed: int = 0):
     for k in range(folds):
         train_groups = {g for g, f in fold_of.items() if f != k}
         rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
-        v = fit(c, rows, train_groups, l2, hard, "cv fold")
+        v = fit(c, rows, l2, threshold, "cv fold")
         vs.append(v)
         test = {g for g, f in fold_of.items() if f == k}
-        picks = decide(c.meta, verifier_accept(c, v, hard))
+        picks = decide(c.meta, verifier_accept(c, v))
         picks_v |= {g: r for g, r in picks.items() if g in test}
     picks_h = decide(c.meta, hand_accept(c))
     return picks_h, picks_v, vs
@@ -374,10 +381,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--negatives", type=Path, action="append", default=[],
                    help="folder of real photographs with no pipe (repeatable)")  # fmt: skip
     p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
-    p.add_argument("--cache", type=Path, default=None,
-                   help="NPZ of collected candidates: read when it exists and no source is given, else written")
+    p.add_argument("--cache", type=Path, action="append", default=[],
+                   help="NPZ of collected candidates: written when sources are given (one --cache), else read "
+                        "(repeatable: the collections are merged)")
     p.add_argument("--folds", type=int, default=5, help="cross-validation folds (grouped by image)")
-    p.add_argument("--l2", type=float, default=1.0, help="L2 penalty on the standardised weights")
+    p.add_argument("--l2", type=float, default=10.0,
+                   help="L2 penalty on the standardised weights (default 10, tuned on: this script's CV of table2, "
+                        "table2-hard, the real tuning split and the real negatives; 1 and 100 were tried)")
+    p.add_argument("--threshold", type=float, default=0.5,
+                   help="p below which a hand-accepted candidate is refused (default 0.5: more likely off the pipe "
+                        "than on it)")
     p.add_argument("--out", type=Path, default=WEIGHTS_PATH, help="where the weights go (default: the package's)")
     p.add_argument("--force", action="store_true", help="write the weights even when the hand ranking wins")
     return p
@@ -385,37 +398,34 @@ def _parser() -> argparse.ArgumentParser:
 
 def _main(args: argparse.Namespace) -> int:
     given = bool(args.sim or args.real or args.negatives)
-    if not given and (args.cache is None or not args.cache.is_file()):
-        raise ValueError("give --sim, --real or --negatives sources, or an existing --cache")
+    if not given and (not args.cache or not all(p.is_file() for p in args.cache)):
+        raise ValueError("give --sim, --real or --negatives sources, or existing --cache files")
+    if given and len(args.cache) > 1:
+        raise ValueError("collecting writes one --cache; give one")
     for d in [*args.sim, *args.negatives, *([args.real] if args.real else [])]:
         if not d.is_dir():
             raise FileNotFoundError(f"{d}: not a directory")
     if given:
         c = collect(args.sim, args.real, args.negatives, args.frames)
-        if args.cache is not None:
-            save_cache(args.cache, c)
+        if args.cache:
+            save_cache(args.cache[0], c)
     else:
-        c = load_cache(args.cache)
+        c = merge([load_cache(p) for p in args.cache])
     print(f"{len(c.X)} candidates of {sum(len(v) for v in c.images.values())} images, "
           f"{int(c.meta[:, 8].sum())} on the pipe")  # fmt: skip
-    picks_h, picks_v, vs = cross_validate(c, args.folds, args.l2)
+    picks_h, picks_v, _ = cross_validate(c, args.folds, args.l2, args.threshold)
     table, oh, ov = cv_table(c, picks_h, picks_v)
-    thr = float(np.median([v.threshold for v in vs]))
-    conf = float(np.median([v.confident for v in vs]))
-    print(f"## {args.folds}-fold cross-validation, grouped by image (thresholds per fold: "
-          f"{', '.join(f'{v.threshold:.1f}/{v.confident:.2f}' for v in vs)})\n\n{table}")  # fmt: skip
+    print(f"## {args.folds}-fold cross-validation, grouped by image (l2 {args.l2:g}, threshold {args.threshold:g})"
+          f"\n\n{table}")  # fmt: skip
     won = ov < oh
     if not (won or args.force):
         print("the hand ranking wins: weights not written")
         return 1
-    hard = _eligible(c)
-    rows = np.arange(len(c.X))
-    mean, scale, w, b = fit_logistic(c.X, c.meta[:, 8], l2=args.l2, sample_weight=_weights(c, rows))
     trained_on = ", ".join(f"{n} ({len(c.images[i])} images)" for i, n in enumerate(c.sources))
-    v = Verifier(mean, scale, w, b, thr, conf, f"{len(c.X)} candidates of: {trained_on}")
-    picks = decide(c.meta, verifier_accept(c, v, hard))
+    v = fit(c, np.arange(len(c.X)), args.l2, args.threshold, f"{len(c.X)} candidates of: {trained_on}")
+    picks = decide(c.meta, verifier_accept(c, v))
     fit_table, _, _ = cv_table(c, picks_h, picks)
-    print(f"## fitted on everything (threshold {thr:.2f}, confident {conf:.2f}; in-sample)\n\n{fit_table}")
+    print(f"## fitted on everything (in-sample)\n\n{fit_table}")
     save_verifier(args.out, v, {"cv": table.splitlines(), "l2": args.l2, "folds": args.folds})
     print(f"wrote {args.out}")
     return 0 if won else 1
