@@ -9,9 +9,10 @@ ROI_shape score and the pass that found it. :func:`candidate_features` turns the
 
     p = 1 / (1 + exp(-(w . (x - mean) / scale + b)))
 
-The weights are fitted by ``scripts/train_verifier.py`` (L2-regularised logistic regression, Newton's method;
-:func:`fit_logistic`) and stored in ``detect/verifier_weights.json`` with what they were trained on
-(:func:`load_verifier`; the file's ``trained_on`` says which data, its ``cv`` the cross-validation it won).
+The weights are fitted by ``scripts/train_verifier.py`` (L2-regularised logistic regression, Newton's method,
+the signs of :data:`SIGNS` kept; :func:`fit_logistic`) and stored in ``detect/verifier_weights.json`` with what
+they were trained on (:func:`load_verifier`; the file's ``trained_on`` says which data, its ``cv`` the
+cross-validation it won).
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from robots.io import atomic_write_text
 
 __all__ = [
     "FEATURES",
+    "SIGNS",
     "WEIGHTS_PATH",
     "Verifier",
     "candidate_features",
@@ -120,8 +122,8 @@ class Verifier:
         On the standardised features.
     bias : float
     threshold : float
-        p below which a candidate the hand-made rule accepts is refused (0.5, not tuned: more likely off the
-        pipe than on it).
+        p below which a candidate the hand-made rule accepts is refused (the package's: 0.3, tuned on the
+        training script's cross-validation).
     trained_on : str
         What the weights were fitted on.
     features : tuple of str
@@ -160,13 +162,29 @@ class Verifier:
         return 1.0 / (1.0 + np.exp(-np.clip(self.logit(X), -50.0, 50.0)))
 
 
+SIGNS = {"support": 1, "rms_px": -1, "log_contrast": 1, "contrast_cv": -1, "angle_deg": -1, "length": 1,
+         "strength": 1, "log_step": 1, "body_support": 1, "one_sided": 1, "texture_ratio": -1}  # fmt: skip
+"""The sign each feature's weight may take when the fit keeps signs (+1: never lowers p as it grows, -1: never
+raises it). Fitted freely, the package's model learns from turbid-water pipes and clear-air furniture that a
+strong edge and a long span mean no pipe (a clean drawn pipe gets p 0.3-0.44); with these signs kept it lost the
+cross-validation (``scripts/train_verifier.py --keep-signs``), so the package's weights are the free fit."""
+
+
 def fit_logistic(
-    X: ArrayLike, y: ArrayLike, *, l2: float = 1.0, sample_weight: ArrayLike | None = None, iterations: int = 50
+    X: ArrayLike,
+    y: ArrayLike,
+    *,
+    l2: float = 1.0,
+    sample_weight: ArrayLike | None = None,
+    signs: ArrayLike | None = None,
+    iterations: int = 50,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], float]:
-    """L2-regularised logistic regression by Newton's method on standardised features.
+    """L2-regularised logistic regression by Newton's method on standardised features, optionally with the sign
+    of some weights fixed.
 
     Minimises ``sum_i s_i [log(1 + exp(z_i)) - y_i z_i] + l2 / 2 |w|^2`` with ``z_i = w . x~_i + b`` and
-    ``x~ = (x - mean) / scale`` (the bias is not penalised).
+    ``x~ = (x - mean) / scale`` (the bias is not penalised). With ``signs``, an active set: the weight that most
+    breaks its sign is set to 0 and the rest refitted, until none does.
 
     Parameters
     ----------
@@ -175,6 +193,8 @@ def fit_logistic(
     l2 : float
         Penalty on the standardised weights (>= 0).
     sample_weight : (N,) float > 0 or None
+    signs : (F,) of -1, 0, +1 or None
+        +1: the weight must be >= 0, -1: <= 0, 0: free.
     iterations : int
         Newton steps at most (it stops when the step is below 1e-8).
 
@@ -200,11 +220,26 @@ def fit_logistic(
     mean = X.mean(axis=0)
     scale = X.std(axis=0)
     scale[scale < 1e-9] = 1.0  # a constant feature: its weight is penalised to 0
-    Z = np.hstack([(X - mean) / scale, np.ones((len(y), 1))])
     F = X.shape[1]
-    reg = np.full(F + 1, l2)
+    sg = np.zeros(F) if signs is None else np.asarray(signs, dtype=np.float64)
+    if sg.shape != (F,):
+        raise ValueError(f"signs must be ({F},), got {sg.shape}")
+    Z = np.hstack([(X - mean) / scale, np.ones((len(y), 1))])
+    free = np.ones(F + 1, bool)
+    while True:
+        theta = np.zeros(F + 1)
+        theta[free] = _newton(Z[:, free], y, s, l2, iterations)
+        bad = sg * theta[:F] < 0
+        if not bad.any():
+            return mean, scale, theta[:F], float(theta[F])
+        free[int(np.argmax(np.where(bad, np.abs(theta[:F]), -1.0)))] = False
+
+
+def _newton(Z: NDArray, y: NDArray, s: NDArray, l2: float, iterations: int) -> NDArray[np.float64]:
+    """The weights (the last one the unpenalised bias) of the logistic fit of :func:`fit_logistic`."""
+    reg = np.full(Z.shape[1], l2)
     reg[-1] = 0.0
-    theta = np.zeros(F + 1)
+    theta = np.zeros(Z.shape[1])
     for _ in range(iterations):
         p = 1.0 / (1.0 + np.exp(-np.clip(Z @ theta, -50, 50)))
         grad = Z.T @ (s * (p - y)) + reg * theta
@@ -213,7 +248,7 @@ def fit_logistic(
         theta -= step
         if np.max(np.abs(step)) < 1e-8:
             break
-    return mean, scale, theta[:F], float(theta[F])
+    return theta
 
 
 def save_verifier(path: str | os.PathLike[str], verifier: Verifier, extra: dict | None = None) -> str:

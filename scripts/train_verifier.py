@@ -9,7 +9,9 @@ every ranked region, the skipped contour sides) is collected with its features a
   candidate's rectangle lies in the truth mask (dilated 3 px) and its axis is within 20 deg of the mask's;
 - a real-pipes-dev-style directory: its TUNING split only (detect/evaluation/real.py, split_of; the held-out
   split is never read): on the pipe by the README's on-target test applied to the rectangle's centre;
-- folders of real photographs with no pipe (--negatives): every candidate is off the pipe.
+- folders of real photographs with no pipe (--negatives): every candidate is off the pipe;
+- --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
+  it; table2 is turbid water only): labelled as the simulated datasets.
 
 How the verifier is used (detect.pipeline): a candidate the hand rule accepts is refused when its p is below the
 verifier's threshold; the hand rule's ranking and early end stay. (Letting p accept and rank on its own was tried
@@ -18,18 +20,26 @@ and lost on the real tuning split and on table2: the simulated distractors domin
 Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates; each source spread
 over the folds), a logistic regression is fitted on the training folds (each source's candidates weigh the same
 in total) and both rankings decide each held-out-fold image the way the pipeline does (passes in order, a
-confident candidate ends the search). The threshold is not tuned: 0.5, a candidate the model finds more likely
-off the pipe than on it is refused. The table gives per source: images, on-target detections, detections off the
-pipe (on a positive, or any on a negative), misses, and the on-target F (positives) or false-alarm rate
-(negative-only sources). The verifier is written to --out only when it makes fewer errors than the hand ranking
-(the mean over the sources of their error rates, an off-target detection counting as a false alarm and a miss as
-in real-pipes-dev's README); --force writes it anyway. It is then fitted on everything.
+confident candidate ends the search). The threshold (--threshold, 0.3) and the penalty (--l2, 10) were chosen on
+this cross-validation (thresholds 0.2, 0.3, 0.5; penalties 1, 10, 100); keeping the weights' signs physical
+(--keep-signs, detect.verifier.SIGNS) was tried and lost. The table gives per source: images, on-target
+detections, detections off the pipe (on a positive, or any on a negative), misses, and the on-target F
+(positives) or false-alarm rate (negative-only sources). The verifier is written to --out only when it makes
+fewer errors than the hand ranking (the mean over the sources of their error rates, an off-target detection
+counting as a false alarm and a miss as in real-pipes-dev's README); --force writes it anyway. It is then fitted
+on everything.
 
 Examples:
   python scripts/train_verifier.py --sim data/table2 --sim data/table2-hard \\
       --real ../shared/data/real-pipes-dev --negatives ../shared/data/underwater/euvp-samples-funiegan/A \\
       --cache results/verifier/candidates.npz
   python scripts/train_verifier.py --cache results/verifier/candidates.npz      # reuse the collected candidates
+
+The package's weights (detect/verifier_weights.json) came from three collections merged (--cache a --cache b ...):
+--rocking 4; --sim table2 --sim table2-hard --real real-pipes-dev --negatives for EUVP A and GTr_A, the OpenCV
+stereo chessboard photos and Middlebury cones and aloe (a folder of links; not the motorcycle: its exhaust and fork
+are tubes); --negatives tabb-rwhec-dataset1/images (an office: cabinets, door, wall edges; its black stand pole
+and a paper roll are cylinders, a few candidates on them are mislabelled off the pipe).
 
 Exit code 0 when the verifier won (and was written), 1 when the hand ranking won, 2 on bad input.
 """
@@ -49,7 +59,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
-from detect.evaluation.detection import load_dataset
+from detect.evaluation.detection import load_dataset, rocking_sequence
 from detect.evaluation.real import (
     OnTargetOptions,
     angle_diff_deg,
@@ -59,7 +69,7 @@ from detect.evaluation.real import (
     split_of,
 )
 from detect.pipeline import Candidate, DetectOptions, detect_candidates
-from detect.verifier import FEATURES, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
+from detect.verifier import FEATURES, SIGNS, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
 from robots.cli import OperatorParser, run_operator
 from robots.io import atomic_write_bytes
 
@@ -139,9 +149,18 @@ def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positiv
     return rows_x, rows_m
 
 
-def collect(sims: Sequence[Path], real: Path | None, negatives: Sequence[Path], frames: int | None) -> Collected:
-    """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source."""
-    opt = DetectOptions()
+ROCKING = tuple((water, kind, range_m) for water in ("air", "clear") for kind in ("orange", "gray", None)
+                for range_m in (1.0, 2.0))  # fmt: skip
+"""The (water, kind, range m) of the in-memory rocking sequences (:func:`rocking_sequence`): the pipe in air and
+clear water, near and far, and the same scene without it; table2 is turbid water only."""
+
+
+def collect(
+    sims: Sequence[Path], real: Path | None, negatives: Sequence[Path], frames: int | None, rocking: int = 0
+) -> Collected:
+    """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source; ``rocking``
+    frames of each :data:`ROCKING` sequence first."""
+    opt = DetectOptions(verifier=None)
     X: list = []
     M: list = []
     sources: list[str] = []
@@ -161,6 +180,19 @@ def collect(sims: Sequence[Path], real: Path | None, negatives: Sequence[Path], 
             images[sid].append((group, positive))
             group += 1
 
+    if rocking:
+        items = []
+        for k, (water, kind, range_m) in enumerate(ROCKING):
+
+            def rock_item(water=water, kind=kind, range_m=range_m, seed=k):
+                recs = rocking_sequence(rocking, range_m=range_m, kind=kind, water=water, seed=seed)
+                return [(r.image, _sim_labeller(r.mask if kind else None), r.present) for r in recs]
+
+            items.append(rock_item)
+        flat: list = []
+        for make in tqdm(items, desc="rendering rocking sequences", unit="sequence", file=sys.stderr):
+            flat += make()
+        add("rocking air/clear", [lambda it=it: it for it in flat])
     for root in sims:
         recs = load_dataset(root)[:frames]
 
@@ -223,12 +255,15 @@ def merge(parts: Sequence[Collected]) -> Collected:
 
 def load_cache(path: Path) -> Collected:
     d = np.load(path)
-    if tuple(d["features"]) != FEATURES:
-        raise ValueError(f"{path}: collected with other features than detect.verifier.FEATURES: collect again")
+    stored = [str(f) for f in d["features"]]
+    missing = [f for f in FEATURES if f not in stored]
+    if missing:
+        raise ValueError(f"{path}: collected without the feature(s) {', '.join(missing)}: collect again")
+    cols = [stored.index(f) for f in FEATURES]  # a cache of more features serves a model of fewer
     images: dict[int, list[tuple[int, bool]]] = {}
     for s, g, p in d["images"]:
         images.setdefault(int(s), []).append((int(g), bool(p)))
-    return Collected(d["X"], d["meta"][:, : len(_META)], [str(s) for s in d["sources"]], images)
+    return Collected(d["X"][:, cols], d["meta"][:, : len(_META)], [str(s) for s in d["sources"]], images)
 
 
 # ---------------------------------------------------------------------------------------------- deciding
@@ -321,13 +356,15 @@ def _weights(c: Collected, rows: NDArray) -> NDArray:
     return w * len(rows) / w.sum()
 
 
-def fit(c: Collected, rows: NDArray, l2: float, threshold: float, trained_on: str) -> Verifier:
-    """The verifier fitted on ``rows`` (each source's candidates weigh the same in total)."""
-    mean, scale, w, b = fit_logistic(c.X[rows], c.meta[rows, 8], l2=l2, sample_weight=_weights(c, rows))
+def fit(c: Collected, rows: NDArray, l2: float, threshold: float, trained_on: str, signs: bool = False) -> Verifier:
+    """The verifier fitted on ``rows`` (each source's candidates weigh the same in total; with ``signs`` the signs
+    of detect.verifier.SIGNS are kept)."""
+    sg = [SIGNS.get(f, 0) if signs else 0 for f in FEATURES]
+    mean, scale, w, b = fit_logistic(c.X[rows], c.meta[rows, 8], l2=l2, sample_weight=_weights(c, rows), signs=sg)
     return Verifier(mean, scale, w, b, threshold, trained_on)
 
 
-def cross_validate(c: Collected, folds: int, l2: float, threshold: float, seed: int = 0):
+def cross_validate(c: Collected, folds: int, l2: float, threshold: float, signs: bool = False, seed: int = 0):
     """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
     rankings over all images and the per-fold verifiers."""
     rng = np.random.default_rng(seed)
@@ -343,7 +380,7 @@ def cross_validate(c: Collected, folds: int, l2: float, threshold: float, seed: 
     for k in range(folds):
         train_groups = {g for g, f in fold_of.items() if f != k}
         rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
-        v = fit(c, rows, l2, threshold, "cv fold")
+        v = fit(c, rows, l2, threshold, "cv fold", signs)
         vs.append(v)
         test = {g for g, f in fold_of.items() if f == k}
         picks = decide(c.meta, verifier_accept(c, v))
@@ -381,6 +418,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--negatives", type=Path, action="append", default=[],
                    help="folder of real photographs with no pipe (repeatable)")  # fmt: skip
     p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
+    p.add_argument("--rocking", type=int, default=0,
+                   help="also N frames of each in-memory rocking sequence in air and clear water (ROCKING)")
     p.add_argument("--cache", type=Path, action="append", default=[],
                    help="NPZ of collected candidates: written when sources are given (one --cache), else read "
                         "(repeatable: the collections are merged)")
@@ -388,16 +427,19 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--l2", type=float, default=10.0,
                    help="L2 penalty on the standardised weights (default 10, tuned on: this script's CV of table2, "
                         "table2-hard, the real tuning split and the real negatives; 1 and 100 were tried)")
-    p.add_argument("--threshold", type=float, default=0.5,
-                   help="p below which a hand-accepted candidate is refused (default 0.5: more likely off the pipe "
-                        "than on it)")
+    p.add_argument("--threshold", type=float, default=0.3,
+                   help="p below which a hand-accepted candidate is refused (default 0.3, tuned on: this script's "
+                        "cross-validation; 0.2, 0.3 and 0.5 were tried)")
+    p.add_argument("--keep-signs", action="store_true",
+                   help="keep the signs of detect.verifier.SIGNS (tried: it lost the cross-validation to the "
+                        "free fit, default)")
     p.add_argument("--out", type=Path, default=WEIGHTS_PATH, help="where the weights go (default: the package's)")
     p.add_argument("--force", action="store_true", help="write the weights even when the hand ranking wins")
     return p
 
 
 def _main(args: argparse.Namespace) -> int:
-    given = bool(args.sim or args.real or args.negatives)
+    given = bool(args.sim or args.real or args.negatives or args.rocking)
     if not given and (not args.cache or not all(p.is_file() for p in args.cache)):
         raise ValueError("give --sim, --real or --negatives sources, or existing --cache files")
     if given and len(args.cache) > 1:
@@ -406,14 +448,14 @@ def _main(args: argparse.Namespace) -> int:
         if not d.is_dir():
             raise FileNotFoundError(f"{d}: not a directory")
     if given:
-        c = collect(args.sim, args.real, args.negatives, args.frames)
+        c = collect(args.sim, args.real, args.negatives, args.frames, args.rocking)
         if args.cache:
             save_cache(args.cache[0], c)
     else:
         c = merge([load_cache(p) for p in args.cache])
     print(f"{len(c.X)} candidates of {sum(len(v) for v in c.images.values())} images, "
           f"{int(c.meta[:, 8].sum())} on the pipe")  # fmt: skip
-    picks_h, picks_v, _ = cross_validate(c, args.folds, args.l2, args.threshold)
+    picks_h, picks_v, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs)
     table, oh, ov = cv_table(c, picks_h, picks_v)
     print(f"## {args.folds}-fold cross-validation, grouped by image (l2 {args.l2:g}, threshold {args.threshold:g})"
           f"\n\n{table}")  # fmt: skip
@@ -422,7 +464,8 @@ def _main(args: argparse.Namespace) -> int:
         print("the hand ranking wins: weights not written")
         return 1
     trained_on = ", ".join(f"{n} ({len(c.images[i])} images)" for i, n in enumerate(c.sources))
-    v = fit(c, np.arange(len(c.X)), args.l2, args.threshold, f"{len(c.X)} candidates of: {trained_on}")
+    v = fit(c, np.arange(len(c.X)), args.l2, args.threshold, f"{len(c.X)} candidates of: {trained_on}",
+            args.keep_signs)
     picks = decide(c.meta, verifier_accept(c, v))
     fit_table, _, _ = cv_table(c, picks_h, picks)
     print(f"## fitted on everything (in-sample)\n\n{fit_table}")

@@ -68,7 +68,7 @@ def test_verifier_checks_its_arrays_and_levels():
         _verifier(scale=np.zeros(len(FEATURES)))
     with pytest.raises(ValueError, match="FEATURES"):
         _verifier(features=("a",) * len(FEATURES))
-    with pytest.raises(ValueError, match="probabilities"):
+    with pytest.raises(ValueError, match="probability"):
         _verifier(threshold=1.5)
     assert _verifier().probability(np.zeros(len(FEATURES)))[0] == pytest.approx(0.5)
 
@@ -77,17 +77,19 @@ def test_save_and_load_round_trip(tmp_path):
     rng = np.random.default_rng(2)
     n = len(FEATURES)
     v = _verifier(mean=rng.normal(size=n), scale=rng.random(n) + 0.5, weights=rng.normal(size=n), bias=-0.7,
-                  threshold=0.4, confident=0.9, trained_on="test")  # fmt: skip
+                  threshold=0.4, trained_on="test")  # fmt: skip
     save_verifier(tmp_path / "w.json", v, {"cv": ["a table"]})
     back = load_verifier(tmp_path / "w.json")
     X = rng.normal(size=(5, n))
     assert np.allclose(back.probability(X), v.probability(X))
-    assert (back.threshold, back.confident, back.trained_on) == (0.4, 0.9, "test")
+    assert (back.threshold, back.trained_on) == (0.4, "test")
 
 
 def test_the_package_weights_load_and_say_what_they_were_trained_on():
     v = load_verifier()
     assert "table2" in v.trained_on and "real-pipes-dev (tune)" in v.trained_on
+    assert "held-out" not in v.trained_on
+    assert DetectOptions().verifier is v  # the default, one object per file
 
 
 def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
@@ -99,10 +101,20 @@ def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
                            c.pass_index, c.skipped)  # fmt: skip
     assert np.array_equal(x, c.features)
     hand = detect(img, DetectOptions(verifier=None))
-    learned = detect(img, DetectOptions(verifier=load_verifier()))
-    # A clean drawn pipe: both rankings take it, the verifier's p is reported.
-    assert hand.present and learned.present
+    learned = detect(img)
+    # A clean drawn pipe: both take it (the verifier may veto one of its candidates, another of the same pipe
+    # wins), its p is reported.
+    assert hand.present and learned.present and "p" not in hand.quality
     assert learned.quality["p"] >= load_verifier().threshold
-    assert abs(np.degrees(np.arctan2(*hand.lines[0, :2])) - np.degrees(np.arctan2(*learned.lines[0, :2]))) < 1.0
+    inter = np.count_nonzero(hand.mask & learned.mask)
+    assert inter / np.count_nonzero(hand.mask | learned.mask) > 0.9
     with pytest.raises(ValueError, match="evidence"):
         detect_candidates(img, DetectOptions(evidence=None))
+
+
+def test_a_verifier_that_refuses_everything_leaves_the_frame_empty():
+    # The same weights with the bias pushed to -50: every p is ~0, below any threshold: a veto on every candidate.
+    v = load_verifier()
+    never = Verifier(v.mean, v.scale, v.weights, -50.0, v.threshold, "test: refuses all")
+    det = detect(_drawn_pipe(), DetectOptions(verifier=never))
+    assert not det.present and det.mask is None
