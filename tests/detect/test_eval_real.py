@@ -20,7 +20,9 @@ from detect.evaluation.real import (
     angle_diff_deg,
     detection_axis_deg,
     evaluate_dir,
+    evaluate_negatives,
     load_labels,
+    negative_images,
     point_segment_distance,
     save_contact_sheet,
     score_image,
@@ -209,6 +211,35 @@ def test_evaluate_and_write_a_synthetic_directory(tmp_path):
     assert [p.name for p in paths] == ["table.md", "table.csv"]
     assert paths[1].read_text().splitlines()[0].startswith("file,label,detected,on_target,angle_err_deg")
     assert cv2.imread(str(sheet)) is not None
+
+
+def test_the_tuning_split_never_reads_the_held_out_images(tmp_path):
+    # Negatives n0, n1, n2: n2 (sorted index 2) is held out. Its file is not an image: only reading it fails.
+    root = _write_dir(tmp_path / "d", GOOD_LABELS + ",0,n0.png\n,0,n1.png\n,0,n2.png\n", GOOD_AXES)
+    for name in ("n0.png", "n1.png"):
+        cv2.imwrite(str(root / "images" / name), np.full((H, W, 3), 90, np.uint8))
+    (root / "images" / "n2.png").write_bytes(b"not an image")
+    labels, dets, report = evaluate_dir(root, split="tune")
+    assert sorted(lab.file for lab in labels) == ["n0.png", "n1.png", "neg.png", "pos.png"]
+    assert len(dets) == len(report.scores) == 4
+    with pytest.raises(ValueError, match="n2.png"):
+        evaluate_dir(root)  # "all" reads it
+    with pytest.raises(ValueError, match="split"):
+        evaluate_dir(root, split="dev")
+
+
+def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
+    folder = tmp_path / "neg"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.full((H, W, 3), 90, np.uint8))
+    cv2.imwrite(str(folder / "b.jpg"), np.full((H, W, 3), 120, np.uint8))
+    (folder / "notes.txt").write_text("not an image")
+    found = evaluate_negatives(folder)
+    assert [name for name, _ in found] == ["a.png", "b.jpg"]
+    assert not any(det.present for _, det in found)  # flat grey: nothing to detect
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no images"):
+        negative_images(tmp_path / "empty")
 
 
 # ------------------------------------------------------------------------------------------------ real data
