@@ -89,7 +89,8 @@ def test_the_package_weights_load_and_say_what_they_were_trained_on():
     v = load_verifier()
     assert "table2" in v.trained_on and "real-pipes-dev (tune)" in v.trained_on
     assert "held-out" not in v.trained_on
-    assert DetectOptions().verifier is v  # the default, one object per file
+    assert load_verifier() is v  # one object per file
+    assert DetectOptions().verifier is None  # the hand-made rule is the default (detect.pipeline.DetectOptions)
 
 
 def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
@@ -100,8 +101,8 @@ def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
     x = candidate_features(c.quality, c.region.score, float(np.linalg.norm(c.span[1] - c.span[0])), img.shape[1],
                            c.pass_index, c.skipped)  # fmt: skip
     assert np.array_equal(x, c.features)
-    hand = detect(img, DetectOptions(verifier=None))
-    learned = detect(img)
+    hand = detect(img)
+    learned = detect(img, DetectOptions(verifier=load_verifier()))
     # A clean drawn pipe: both take it (the verifier may veto one of its candidates, another of the same pipe
     # wins), its p is reported.
     assert hand.present and learned.present and "p" not in hand.quality
