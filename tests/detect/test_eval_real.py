@@ -20,7 +20,9 @@ from detect.evaluation.real import (
     angle_diff_deg,
     detection_axis_deg,
     evaluate_dir,
+    evaluate_negatives,
     load_labels,
+    negative_images,
     point_segment_distance,
     save_contact_sheet,
     score_image,
@@ -28,7 +30,8 @@ from detect.evaluation.real import (
     split_report,
     write_report,
 )
-from detect.pipeline import Detection
+from detect.pipeline import Detection, DetectOptions
+from detect.verifier import load_verifier
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -211,11 +214,40 @@ def test_evaluate_and_write_a_synthetic_directory(tmp_path):
     assert cv2.imread(str(sheet)) is not None
 
 
+def test_the_tuning_split_never_reads_the_held_out_images(tmp_path):
+    # Negatives n0, n1, n2: n2 (sorted index 2) is held out. Its file is not an image: only reading it fails.
+    root = _write_dir(tmp_path / "d", GOOD_LABELS + ",0,n0.png\n,0,n1.png\n,0,n2.png\n", GOOD_AXES)
+    for name in ("n0.png", "n1.png"):
+        cv2.imwrite(str(root / "images" / name), np.full((H, W, 3), 90, np.uint8))
+    (root / "images" / "n2.png").write_bytes(b"not an image")
+    labels, dets, report = evaluate_dir(root, split="tune")
+    assert sorted(lab.file for lab in labels) == ["n0.png", "n1.png", "neg.png", "pos.png"]
+    assert len(dets) == len(report.scores) == 4
+    with pytest.raises(ValueError, match="n2.png"):
+        evaluate_dir(root)  # "all" reads it
+    with pytest.raises(ValueError, match="split"):
+        evaluate_dir(root, split="dev")
+
+
+def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
+    folder = tmp_path / "neg"
+    folder.mkdir()
+    cv2.imwrite(str(folder / "a.png"), np.full((H, W, 3), 90, np.uint8))
+    cv2.imwrite(str(folder / "b.jpg"), np.full((H, W, 3), 120, np.uint8))
+    (folder / "notes.txt").write_text("not an image")
+    found = evaluate_negatives(folder)
+    assert [name for name, _ in found] == ["a.png", "b.jpg"]
+    assert not any(det.present for _, det in found)  # flat grey: nothing to detect
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(FileNotFoundError, match="no images"):
+        negative_images(tmp_path / "empty")
+
+
 # ------------------------------------------------------------------------------------------------ real data
 @pytest.mark.realdata
 def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
     """real-pipes-dev with the detector that ranks by body evidence (detect.evidence): on-target 6 of 8 (the
-    README's 3 of 8 was the detector before it), one detection off the pipe (the banana beside the lying can),
+    README's 3 of 8 was the detector before it), one detection off the pipe (the grey toy beside the lying can),
     the 2 false alarms on the 11 negatives (diver, furniture edge) unchanged. Per split (detect.evaluation.real):
     tuning 5 of 6 and no false alarm on its 8 negatives; held-out 1 of 2 and both false alarms on its 3
     negatives. A detector change that moves these figures must update this test (and say so)."""
@@ -238,3 +270,20 @@ def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
     assert (held["on_target"], held["off_target"], held["false_alarms_negatives"]) == (1, 0, 2)
     sheet = save_contact_sheet(tmp_path / "sheet.png", root, labels, dets, report)
     assert cv2.imread(str(sheet)).shape[1] > 1000  # four tiles a row
+
+
+@pytest.mark.realdata
+@pytest.mark.slow
+def test_real_pipes_dev_with_the_learned_verifier(shared_data):
+    """With the learned verifier (detect.verifier, not the default): on-target 5 of 8, none off the pipe, 1 false
+    alarm on the 11 negatives. It removes the grey toy beside the lying can and the diver, and the held-out
+    encrusted pipeline with them (the held-out split measured once, after every choice)."""
+    root = shared_data / "real-pipes-dev"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    labels, _, vetoed = evaluate_dir(root, DetectOptions(verifier=load_verifier()))
+    v = vetoed.totals()
+    assert (v["on_target"], v["off_target"], v["false_alarms_negatives"]) == (5, 0, 1)
+    vt, vh = (split_report(labels, vetoed, s).totals() for s in ("tune", "held-out"))
+    assert (vt["on_target"], vt["off_target"], vt["false_alarms_negatives"]) == (5, 0, 0)
+    assert (vh["on_target"], vh["off_target"], vh["false_alarms_negatives"]) == (0, 0, 1)
