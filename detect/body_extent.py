@@ -46,6 +46,10 @@ class BodyExtentOptions:
     min_extent, max_extent : float
         Line widths: the smallest and largest body extent (the lines may hold a pipe and its cast shadow, or
         only a fifth of the body: its lit half).
+    shaded_ratio : float
+        The samples beyond one line are the pipe's shaded half when they lie nearer the body's colour line than
+        this share of their distance to the floor line of the other side (0.5: clearly nearer; tuned on: the
+        lab-cell wrist views with a shaded side, in air and under water).
     """
 
     level: float = 0.35
@@ -55,6 +59,7 @@ class BodyExtentOptions:
     min_peak_sigmas: float = 12.0
     min_extent: float = 0.3
     max_extent: float = 6.0
+    shaded_ratio: float = 0.5
 
 
 def body_extent_lines(
@@ -116,7 +121,8 @@ def body_extent_lines(
     for reach in (1.5 * width, max(1.5 * width, (opt.max_extent - 1.0) * width)):
         offs = np.arange(-w0 - reach, w1 + reach + 0.5, 1.0)
         outer = (offs < -w0 - reach + 0.9 * width) | (offs > w1 + reach - 0.9 * width)
-        e_all, e_floor, sigma = _floor_residual(image, base, n0, offs, outer)
+        prof = _profiles(image, base, n0, offs)
+        e_all, e_floor, sigma = _floor_residual(prof, outer)
         e = np.median(e_all, axis=0)
         inside = np.flatnonzero((offs > -w0) & (offs < w1))
         k0 = int(inside[np.argmax(e[inside])])
@@ -132,6 +138,35 @@ def body_extent_lines(
     a, b = ends
     if not opt.min_extent * width <= b - a <= opt.max_extent * width:
         return None
+    walk_all = None
+    shaded = _shaded_side(prof, offs, a, b, outer, opt.shaded_ratio)
+    if shaded and reach < (opt.max_extent - 1.0) * width:
+        # The lines hold only the lit half: beyond the terminator the pipe's shaded half lies on the body's own
+        # colour line, not the floor's. Its floor is further out on that side (the cast shadow, the floor beyond);
+        # the body there is where a colour is nearer the body's colour line than the floor's.
+        body = _colour_line(prof[:, (offs >= a) & (offs <= b)])
+        far = (opt.max_extent - 1.0) * width
+        lo, hi = (far, reach) if shaded < 0 else (reach, far)
+        offs = np.arange(-w0 - lo, w1 + hi + 0.5, 1.0)
+        outer = (offs < -w0 - lo + 0.9 * width) | (offs > w1 + hi - 0.9 * width)
+        prof = _profiles(image, base, n0, offs)
+        e_all, e_floor, sigma = _floor_residual(prof, outer)
+        e = np.median(e_all, axis=0)
+        inside = np.flatnonzero((offs > -w0) & (offs < w1))
+        k0 = int(inside[np.argmax(e[inside])])
+        lvl = e_floor + opt.extent_level * (e[k0] - e_floor)
+        e_body = _line_distance(prof, *body)
+        walk_all = e_all / np.maximum(e_all + e_body, 1e-9)  # (S, O): 1 on the body's colour line, 0 on the floor's
+        walk = np.median(walk_all, axis=0)
+        ends = (
+            _end(e, offs, k0, lvl, e_floor, opt.edge_level, -1, walk if shaded < 0 else None),
+            _end(e, offs, k0, lvl, e_floor, opt.edge_level, 1, walk if shaded > 0 else None),
+        )
+        if None in ends:
+            return None
+        a, b = ends
+        if not opt.min_extent * width <= b - a <= opt.max_extent * width:
+            return None
     moved = [abs(a + w0) > min_move * width, abs(b - w1) > min_move * width]
     # A line moves inwards only over floor-like colours (a cast shadow, the background): a pipe's own shadowed
     # side is darker, so less far off the floor line, than its lit side, but not floor-like.
@@ -151,7 +186,11 @@ def body_extent_lines(
     for k, (mv, step) in enumerate(zip(moved, (-1, 1), strict=True)):
         if not mv:
             continue
-        ends_k = [_end(np.median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step) for g in runs]
+        ends_k = [
+            _end(np.median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step,
+                 None if walk_all is None or step != shaded else np.median(walk_all[g], axis=0))
+            for g in runs
+        ]  # fmt: skip
         if None in ends_k:
             return None
         pts = np.array([c + along[g].mean() * d + ek * n0 for g, ek in zip(runs, ends_k, strict=True)])
@@ -164,43 +203,90 @@ def body_extent_lines(
 
 
 def _end(
-    e: NDArray[np.float64], offs: NDArray, k0: int, lvl: float, e_floor: float, edge_level: float, step: int
+    e: NDArray[np.float64],
+    offs: NDArray,
+    k0: int,
+    lvl: float,
+    e_floor: float,
+    edge_level: float,
+    step: int,
+    walk: NDArray[np.float64] | None = None,
 ) -> float | None:
     """The body's end on the residual profile e (O,) at ``offs`` (O,) px, from sample k0 in direction ``step``:
     ``edge_level`` of the way from the floor's residual up to the body's 2-4 samples inside its last sample
-    above ``lvl`` (the step between body and floor, not the strongest gradient: a shaded body's is at its
-    terminator); None when the body runs off the profile."""
+    above ``lvl`` (or, with ``walk`` (O,), its last sample with ``walk`` above 0.5) -- the step between body and
+    floor, not the strongest gradient: a shaded body's is at its terminator; None when the body runs off the
+    profile."""
     j = k0
-    while 0 <= j + step < len(e) and e[j + step] > lvl:
-        j += step
+    if walk is None:
+        while 0 <= j + step < len(e) and e[j + step] > lvl:
+            j += step
+    else:
+        while 0 <= j + step < len(e) and walk[j + step] > 0.5:
+            j += step
     if not 0 <= j + step < len(e):
         return None
     ins = np.clip(j - step * np.arange(2, 5), min(k0, j), max(k0, j))
     edge = e_floor + edge_level * (float(np.median(e[ins])) - e_floor)
     i = int(ins[0])
-    while e[i + step] > edge:  # stops at j + step at the latest: e[j + step] <= lvl <= edge
+    while 0 <= i + step < len(e) and e[i + step] > edge:
         i += step
+        if walk is not None and i == j + step:  # no crossing up to the walk's end: the end is the walk's
+            return float(offs[j] + 0.5 * (offs[j + step] - offs[j]))
+    if not 0 <= i + step < len(e):
+        return None
     t = (e[i] - edge) / (e[i] - e[i + step]) if e[i] > edge else 0.0
     return float(offs[i] + t * (offs[i + step] - offs[i]))
 
 
-def _floor_residual(
-    image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray, outer: NDArray
-) -> tuple[NDArray[np.float64], float, float]:
-    """Distance e (S, O) of the colour profiles at ``base`` (S, 2) + ``offs`` (O,) ``n0`` off the floor's colour
-    line (median colour F of the ``outer`` samples, their first principal axis), its floor median and robust
-    sigma."""
+def _profiles(image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray) -> NDArray:
+    """Colour profiles (S, O, 3) float64 at ``base`` (S, 2) + ``offs`` (O,) ``n0`` (bilinear)."""
     grid = base[:, None, :] + offs[None, :, None] * n0[None, None, :]
-    prof = cv2.remap(
+    return cv2.remap(
         image, grid[..., 0].astype(np.float32), grid[..., 1].astype(np.float32), cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float64)  # fmt: skip
-    floor = prof[:, outer].reshape(-1, 3)
-    F = np.median(floor, axis=0)
-    X = floor - F
-    u = np.linalg.eigh(X.T @ X / len(X))[1][:, 2]  # the floor's colour line: its brightness variation
+
+
+def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The colour line of ``samples`` (..., 3): their median colour and first principal axis (unit)."""
+    X = samples.reshape(-1, 3)
+    F = np.median(X, axis=0)
+    D = X - F
+    return F, np.linalg.eigh(D.T @ D / max(len(D), 1))[1][:, 2]
+
+
+def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance (...) of the colours ``prof`` (..., 3) to the colour line through F along u."""
     r = prof - F
-    e_all = np.linalg.norm(r - (r @ u)[..., None] * u, axis=2)  # (S, O) off the floor line
+    return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
+
+
+def _shaded_side(
+    prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float
+) -> int:
+    """-1 or +1 when the outer samples of that side of the profile (S, O, 3) lie on the body's colour line (the
+    samples in ``[a, b]``) rather than on the other side's floor line -- the lines hold a lit half and the
+    pipe's shaded half continues there --, 0 otherwise. On the body's line means nearer it than ``ratio`` times
+    the distance to the other side's floor line."""
+    body = _colour_line(prof[:, (offs >= a) & (offs <= b)])
+    lo, hi = outer & (offs < a), outer & (offs > b)
+    if not lo.any() or not hi.any():
+        return 0
+    sides = []
+    for here, there in ((lo, hi), (hi, lo)):
+        d_body = float(np.median(_line_distance(prof[:, here], *body)))
+        d_floor = float(np.median(_line_distance(prof[:, here], *_colour_line(prof[:, there]))))
+        sides.append(d_body < ratio * d_floor)
+    if sides[0] == sides[1]:
+        return 0
+    return -1 if sides[0] else 1
+
+
+def _floor_residual(prof: NDArray[np.float64], outer: NDArray) -> tuple[NDArray[np.float64], float, float]:
+    """Distance e (S, O) of the colour profiles ``prof`` (S, O, 3) off the floor's colour line (median colour F of
+    the ``outer`` samples, their first principal axis), its floor median and robust sigma."""
+    e_all = _line_distance(prof, *_colour_line(prof[:, outer]))  # (S, O) off the floor line
     e = np.median(e_all, axis=0)
     e_floor = float(np.median(e[outer]))
     sigma = max(1.4826 * float(np.median(np.abs(e[outer] - e_floor))), 0.3)

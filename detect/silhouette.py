@@ -184,28 +184,35 @@ def refine_lines(
     prof = prof.reshape(L, samples, n_off, C)
     m = samples // groups
     G = groups
-    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
     okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
     cnt = okg.sum(axis=2)  # (L, G)
     mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
         ..., None, None
     ]  # (L, G, O, C)
-    inner = mean[:, :, inner_sel].mean(axis=2)  # (L, G, C)
-    dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
-    deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
-    j = np.argmax(deriv, axis=2)  # (L, G)
+    step, xb = _step_response(mean)  # (L, G, X) colour step at the boundaries xb (X,) between samples
+    path = _straightest_edge(step, cnt >= max(2, m // 2))  # (L, G) boundary index of the best straight edge
     li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
-    valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
-    jc = np.clip(j, 1, n_off - 3)
-    ym, y0, yp = deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1]
+    # The local maximum within +-0.5 px of the straight edge, then a parabolic sub-sample peak.
+    X = step.shape[2]
+    cand = np.clip(path[..., None] + np.arange(-2, 3), 1, X - 2)  # (L, G, 5)
+    j = np.take_along_axis(cand, np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)[..., None], axis=2)[..., 0]
+    ym, y0, yp = step[li, gi, j - 1], step[li, gi, j], step[li, gi, j + 1]
     den = ym - 2 * y0 + yp
     frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
-    off = offsets[0] + 0.25 * (jc + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
+    off = offsets[0] + 0.25 * (xb[j] + frac)
+    med_step = np.median(np.where(cnt > 0, step[li, gi, path], np.nan), axis=1)  # (L,)
+    # A run has an edge where the step is a local maximum of at least a quarter of the line's median (a fish or a
+    # weed in front of the pipe leaves none).
+    valid = (
+        (cnt >= max(2, m // 2))
+        & (y0 >= ym)
+        & (y0 >= yp)
+        & (y0 > 0)
+        & (y0 >= 0.25 * np.nan_to_num(med_step, nan=np.inf)[:, None])
+    )
     centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
     P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
-    csum = np.cumsum(dist, axis=2)
-    upto = np.maximum(jc - 2, 1)
-    steps = csum[li, gi, upto - 1] / upto  # mean distance outside the edge: the colour step
+    steps = y0  # the colour step across the edge (BGR distance of the 2 px either side)
     fits = []
     for k in range(L):
         v = valid[k]
@@ -215,6 +222,52 @@ def refine_lines(
         else:
             fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
     return fits
+
+
+# Half-width of the two windows whose mean colours are compared across an edge: 8 samples of 0.25 px = 2 px (ours;
+# tuned on: the lab-cell wrist views in air and under water, table2 seed 0). Wider smooths over the fine
+# texture of seabed and pipe; narrower follows the noise.
+_STEP_HALF = 8
+
+
+def _step_response(mean: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """The colour step across each boundary of averaged profiles ``mean`` (L, G, O, C): the distance between
+    the mean colours of the ``_STEP_HALF`` samples on either side, (L, G, X), and the boundaries' positions
+    (X,) in samples (boundary ``x`` lies between samples ``x - 1`` and ``x``, position ``x - 0.5``).
+
+    The step of a symmetric blurred edge peaks at its centre, whatever the blur and whichever side is darker,
+    so neither the object's nor the background's colour needs to be known first.
+    """
+    k = _STEP_HALF
+    cs = np.concatenate([np.zeros_like(mean[:, :, :1]), np.cumsum(mean, axis=2, dtype=np.float64)], axis=2)
+    x = np.arange(k, mean.shape[2] - k + 1)
+    inner = (cs[:, :, x + k] - cs[:, :, x]) / k
+    outer = (cs[:, :, x] - cs[:, :, x - k]) / k
+    return np.sqrt(np.sum((inner - outer) ** 2, axis=3)).astype(np.float32), x - 0.5
+
+
+def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_]) -> NDArray[np.int64]:
+    """The boundary index (L, G) per run of the straight path through the runs of largest summed ``step``
+    (L, G, X); runs not ``ok`` do not count.
+
+    A silhouette is one straight edge over the whole visible length; a seabed or texture edge is strong in a
+    few runs only, so the sum over all runs along a straight path picks the silhouette even when the input line
+    is pixels off it and leans. Paths drift up to about half the profile's width from the first run to the last.
+    """
+    L, G, X = step.shape
+    g = np.arange(G) - 0.5 * (G - 1)
+    drift = np.arange(-(X // 2), X // 2 + 1, 2)  # samples between the first and the last run
+    idx = np.rint(np.arange(X)[None, :, None] + drift[:, None, None] * g[None, None, :] / max(G - 1, 1)).astype(int)
+    inside = (idx >= 0) & (idx < X)  # (D, X, G)
+    idx_c = np.clip(idx, 0, X - 1)
+    w = ok.astype(np.float32)
+    best = np.zeros((L, G), dtype=np.int64)
+    for k in range(L):
+        sk = step[k].T  # (X, G)
+        total = (np.where(inside, sk[idx_c, np.arange(G)[None, None, :]], 0.0) * w[k]).sum(axis=2)  # (D, X)
+        di, xi = np.unravel_index(int(np.argmax(total)), total.shape)
+        best[k] = idx_c[di, xi]
+    return best
 
 
 def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
