@@ -190,26 +190,24 @@ def refine_lines(
         ..., None, None
     ]  # (L, G, O, C)
     step, xb = _step_response(mean)  # (L, G, X) colour step at the boundaries xb (X,) between samples
-    path = _straightest_edge(step, cnt >= max(2, m // 2))  # (L, G) boundary index of the best straight edge
+    # The runs' centres lie (t[-m] - t[0]) |span| apart along the line: the straight path may lean by the input
+    # line's angular error, 2.5 deg at most (the working-resolution lines are a few tenths of a degree off).
+    extent = (t[(G - 1) * m] - t[0]) * float(np.linalg.norm(p1 - p0))
+    path = _straightest_edge(step, cnt >= max(2, m // 2), 4.0 * extent * np.tan(np.radians(2.5)))
     li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
-    # The local maximum within +-0.5 px of the straight edge, then a parabolic sub-sample peak.
+    # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
+    # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
     X = step.shape[2]
-    cand = np.clip(path[..., None] + np.arange(-2, 3), 1, X - 2)  # (L, G, 5)
-    j = np.take_along_axis(cand, np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)[..., None], axis=2)[..., 0]
-    ym, y0, yp = step[li, gi, j - 1], step[li, gi, j], step[li, gi, j + 1]
+    win = np.arange(-8, 9)
+    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L, G, 17)
+    jw = np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)
+    j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
+    jc = np.clip(j, 1, X - 2)
+    ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
     den = ym - 2 * y0 + yp
     frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
-    off = offsets[0] + 0.25 * (xb[j] + frac)
-    med_step = np.median(np.where(cnt > 0, step[li, gi, path], np.nan), axis=1)  # (L,)
-    # A run has an edge where the step is a local maximum of at least a quarter of the line's median (a fish or a
-    # weed in front of the pipe leaves none).
-    valid = (
-        (cnt >= max(2, m // 2))
-        & (y0 >= ym)
-        & (y0 >= yp)
-        & (y0 > 0)
-        & (y0 >= 0.25 * np.nan_to_num(med_step, nan=np.inf)[:, None])
-    )
+    off = offsets[0] + 0.25 * (xb[jc] + frac)
+    valid = (cnt >= max(2, m // 2)) & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
     centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
     P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
     steps = y0  # the colour step across the edge (BGR distance of the 2 px either side)
@@ -246,17 +244,19 @@ def _step_response(mean: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDAr
     return np.sqrt(np.sum((inner - outer) ** 2, axis=3)).astype(np.float32), x - 0.5
 
 
-def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_]) -> NDArray[np.int64]:
+def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drift: float) -> NDArray[np.int64]:
     """The boundary index (L, G) per run of the straight path through the runs of largest summed ``step``
-    (L, G, X); runs not ``ok`` do not count.
+    (L, G, X), drifting at most ``max_drift`` samples from the first run to the last; runs not ``ok`` do not
+    count.
 
     A silhouette is one straight edge over the whole visible length; a seabed or texture edge is strong in a
     few runs only, so the sum over all runs along a straight path picks the silhouette even when the input line
-    is pixels off it and leans. Paths drift up to about half the profile's width from the first run to the last.
+    is pixels off it and leans.
     """
     L, G, X = step.shape
     g = np.arange(G) - 0.5 * (G - 1)
-    drift = np.arange(-(X // 2), X // 2 + 1, 2)  # samples between the first and the last run
+    lim = int(min(max_drift, X // 2))
+    drift = np.arange(-lim, lim + 1, 2)  # samples between the first and the last run
     idx = np.rint(np.arange(X)[None, :, None] + drift[:, None, None] * g[None, None, :] / max(G - 1, 1)).astype(int)
     inside = (idx >= 0) & (idx < X)  # (D, X, G)
     idx_c = np.clip(idx, 0, X - 1)
