@@ -262,9 +262,7 @@ def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray
     return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
 
 
-def _shaded_side(
-    prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float
-) -> int:
+def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float) -> int:
     """-1 or +1 when the outer samples of that side of the profile (S, O, 3) lie on the body's colour line (the
     samples in ``[a, b]``) rather than on the other side's floor line -- the lines hold a lit half and the
     pipe's shaded half continues there --, 0 otherwise. On the body's line means nearer it than ``ratio`` times

@@ -46,6 +46,11 @@ class RefineOptions:
     max_shift_px : float
         Working-resolution px a refined line may move from the segmented region's edge before it is redone
         with the narrow window only (it latched onto another edge: seabed texture).
+    min_edge_gain : float
+        A refined line moves to the strongest straight colour step within ``search_px`` (:func:`straight_edges`)
+        when that step, summed over the visible length, is this many times the one along the line (tuned on:
+        the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and lines on the
+        edge 1.0-1.1; checked on table2 and real-pipes-dev).
     """
 
     search_px: float = 12.0
@@ -53,6 +58,7 @@ class RefineOptions:
     samples: int = 48
     groups: int = 12
     max_shift_px: float = 6.0
+    min_edge_gain: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -163,54 +169,26 @@ def refine_lines(
     """
     lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
     L = len(lines)
-    N = lines[:, :2]  # (L, 2) normals
-    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
-    t = np.linspace(0.1, 0.9, samples)
-    base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
-    base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
-    offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
-    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
-    H, W = image.shape[:2]
-    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
-    n_off = len(offsets)
-    prof = cv2.remap(
-        image,
-        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
-        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float32)
-    C = 1 if prof.ndim == 2 else prof.shape[2]
-    prof = prof.reshape(L, samples, n_off, C)
-    m = samples // groups
+    offsets, base, N, mean, cnt, okg, m = _run_profiles(image, lines, span, halfwidth_px, samples, groups)
     G = groups
-    okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
-    cnt = okg.sum(axis=2)  # (L, G)
-    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
-        ..., None, None
-    ]  # (L, G, O, C)
-    step, xb = _step_response(mean)  # (L, G, X) colour step at the boundaries xb (X,) between samples
-    # The runs' centres lie (t[-m] - t[0]) |span| apart along the line: the straight path may lean by the input
-    # line's angular error, 2.5 deg at most (the working-resolution lines are a few tenths of a degree off).
-    extent = (t[(G - 1) * m] - t[0]) * float(np.linalg.norm(p1 - p0))
-    path = _straightest_edge(step, cnt >= max(2, m // 2), 4.0 * extent * np.tan(np.radians(2.5)))
+    n_off = len(offsets)
+    inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
+    inner = mean[:, :, inner_sel].mean(axis=2)  # (L, G, C)
+    dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
+    deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
+    j = np.argmax(deriv, axis=2)  # (L, G)
     li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
-    # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
-    # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
-    X = step.shape[2]
-    win = np.arange(-8, 9)
-    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L, G, 17)
-    jw = np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)
-    j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
-    jc = np.clip(j, 1, X - 2)
-    ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
+    valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
+    jc = np.clip(j, 1, n_off - 3)
+    ym, y0, yp = deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1]
     den = ym - 2 * y0 + yp
     frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
-    off = offsets[0] + 0.25 * (xb[jc] + frac)
-    valid = (cnt >= max(2, m // 2)) & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
+    off = offsets[0] + 0.25 * (jc + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
     centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
     P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
-    steps = y0  # the colour step across the edge (BGR distance of the 2 px either side)
+    csum = np.cumsum(dist, axis=2)
+    upto = np.maximum(jc - 2, 1)
+    steps = csum[li, gi, upto - 1] / upto  # mean distance outside the edge: the colour step
     fits = []
     for k in range(L):
         v = valid[k]
@@ -268,6 +246,124 @@ def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drif
         di, xi = np.unravel_index(int(np.argmax(total)), total.shape)
         best[k] = idx_c[di, xi]
     return best
+
+
+def straight_edges(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    halfwidth_px: float,
+    samples: int = RefineOptions.samples,
+    groups: int = RefineOptions.groups,
+) -> tuple[list[LineFit], NDArray[np.float64]]:
+    """Each line moved to the strongest straight colour step within ``halfwidth_px`` of it, and how much stronger
+    that step is than the one on the line itself.
+
+    The profiles are read as in :func:`refine_lines`; in each run the colour step across every boundary is the
+    distance between the mean colours of the 2 px on either side (it peaks at the centre of a symmetric blurred
+    edge, whichever side is darker, and needs neither the object's nor the background's colour). The straight
+    path through the runs of largest summed step (leaning up to 2.5 deg off the input) is the silhouette: a
+    seabed or texture edge is strong in a few runs only. Each run then keeps its own strongest step within 2 px
+    of that path (sub-sample parabolic peak; none on the window's border: a fish, a weed), and a Huber line is
+    fitted through them as in :func:`refine_lines`.
+
+    Parameters
+    ----------
+    As :func:`refine_lines`.
+
+    Returns
+    -------
+    fits : list of L LineFit
+        ``contrast`` is the median step (BGR distance of the 2 px means); a line with fewer than 3 edges keeps
+        its input line, with ``rms_px`` inf.
+    gain : (L,) float64
+        The path's summed step over the summed step along the input line (>= 1; inf when the input line has
+        none).
+    """
+    lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
+    L = len(lines)
+    offsets, base, N, mean, cnt, okg, m = _run_profiles(image, lines, span, halfwidth_px, samples, groups)
+    G = groups
+    t = np.linspace(0.1, 0.9, samples)
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    step, xb = _step_response(mean)  # (L, G, X) colour step at the boundaries xb (X,) between samples
+    okr = cnt >= max(2, m // 2)
+    # The runs' centres lie (t[-m] - t[0]) |span| apart along the line: the straight path may lean by the input
+    # line's angular error, 2.5 deg at most (the working-resolution lines are a few tenths of a degree off).
+    extent = (t[(G - 1) * m] - t[0]) * float(np.linalg.norm(p1 - p0))
+    path = _straightest_edge(step, okr, 4.0 * extent * np.tan(np.radians(2.5)))
+    li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
+    # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
+    # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
+    X = step.shape[2]
+    win = np.arange(-8, 9)
+    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L, G, 17)
+    jw = np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)
+    j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
+    jc = np.clip(j, 1, X - 2)
+    ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
+    den = ym - 2 * y0 + yp
+    frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+    off = offsets[0] + 0.25 * (xb[jc] + frac)
+    valid = okr & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
+    centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
+    P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
+    steps = y0  # the colour step across the edge (BGR distance of the 2 px either side)
+    x0 = int(np.argmin(np.abs(offsets[0] + 0.25 * xb)))  # the boundary on the input line
+    on_line = step[:, :, np.clip(x0 + np.arange(-2, 3), 0, X - 1)].max(axis=2)  # (L, G) within 0.5 px of it
+    total_path = (step[li, gi, path] * okr).sum(axis=1)
+    total_line = (on_line * okr).sum(axis=1)
+    gain = np.where(total_line > 0, total_path / np.maximum(total_line, 1e-9), np.inf)
+    fits = []
+    for k in range(L):
+        v = valid[k]
+        support = float(v.sum()) / G
+        if v.sum() < 3:
+            fits.append(LineFit(lines[k].copy(), support, np.inf, 0.0))
+        else:
+            fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
+    return fits, np.maximum(gain, 1.0)
+
+
+def _run_profiles(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    halfwidth_px: float,
+    samples: int,
+    groups: int,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, int]:
+    """The colour profiles across the lines (L, 3) (:func:`refine_lines`), averaged in ``groups`` runs:
+    ``(offsets (O,) px, base points (L, S, 2), normals (L, 2), run means (L, G, O, C), samples per run (L, G),
+    in-image mask per profile (L, G, m) float32, m profiles per run)``."""
+    L = len(lines)
+    N = lines[:, :2]  # (L, 2) normals
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    t = np.linspace(0.1, 0.9, samples)
+    base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
+    base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
+    offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
+    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
+    H, W = image.shape[:2]
+    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
+    n_off = len(offsets)
+    prof = cv2.remap(
+        image,
+        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
+        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    C = 1 if prof.ndim == 2 else prof.shape[2]
+    prof = prof.reshape(L, samples, n_off, C)
+    m = samples // groups
+    G = groups
+    okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
+    cnt = okg.sum(axis=2)  # (L, G)
+    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
+        ..., None, None
+    ]  # (L, G, O, C)
+    return offsets, base, N, mean, cnt, okg, m
 
 
 def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
@@ -330,6 +426,17 @@ def refine_silhouette(
     for k, ln in enumerate(lines):
         if abs(fits[k].line @ centre_h - ln @ centre_h) > opt.max_shift_px / work_scale:
             fits[k] = refine_line(image, ln, span, opt.halfwidth_px, *args)
+    # A line that sits on a much weaker edge than a straight one beside it (the working-resolution line was
+    # outside the body, so "the object's colour just inside" was the background's) moves to the straight edge,
+    # and follows it while that gets any stronger (it may lean off the first window).
+    moved = np.zeros(len(fits), bool)
+    for _ in range(3):
+        straight, gain = straight_edges(image, np.stack([f.line for f in fits]), span, opt.search_px, *args)
+        take = np.where(moved, gain > 1.01, gain >= opt.min_edge_gain)
+        if not take.any():
+            break
+        fits = [st if t else f for f, st, t in zip(fits, straight, take, strict=True)]
+        moved |= take
     return fits
 
 
