@@ -144,7 +144,7 @@ def body_extent_lines(
         # The lines hold only the lit half: beyond the terminator the pipe's shaded half lies on the body's own
         # colour line, not the floor's. Its floor is further out on that side (the cast shadow, the floor beyond);
         # the body there is where a colour is nearer the body's colour line than the floor's.
-        body = _colour_line(prof[:, (offs >= a) & (offs <= b)])
+        body = _colour_line(prof[:, (offs >= a + 0.15 * (b - a)) & (offs <= b - 0.15 * (b - a))])
         far = (opt.max_extent - 1.0) * width
         lo, hi = (far, reach) if shaded < 0 else (reach, far)
         offs = np.arange(-w0 - lo, w1 + hi + 0.5, 1.0)
@@ -262,20 +262,35 @@ def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray
     return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
 
 
+def _colour_distance(prof: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance (...) of the colours ``prof`` (..., 3) to the colours ``ref`` (..., 3): to their colour line when
+    they spread along one (a floor's texture and shading), else to their median (a uniform patch has no line)."""
+    X = ref.reshape(-1, 3)
+    F = np.median(X, axis=0)
+    w, V = np.linalg.eigh((X - F).T @ (X - F) / max(len(X), 1))
+    if w[2] > 4.0 * max(w[1], 1e-9):  # one axis of twice the spread of any other: a line
+        return _line_distance(prof, F, V[:, 2])
+    return np.linalg.norm(prof - F, axis=-1)
+
+
 def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float) -> int:
     """-1 or +1 when the outer samples of that side of the profile (S, O, 3) lie on the body's colour line (the
-    samples in ``[a, b]``) rather than on the other side's floor line -- the lines hold a lit half and the
+    samples in ``[a, b]``) rather than on the other side's floor colours -- the lines hold a lit half and the
     pipe's shaded half continues there --, 0 otherwise. On the body's line means nearer it than ``ratio`` times
-    the distance to the other side's floor line."""
-    body = _colour_line(prof[:, (offs >= a) & (offs <= b)])
+    both the distance to the other side's floor colours (:func:`_colour_distance`) and the other side's distance
+    to the body's line."""
+    core = (offs >= a + 0.15 * (b - a)) & (offs <= b - 0.15 * (b - a))  # clear of the colours mixed at the ends
+    if not core.any():
+        return 0
+    body = _colour_line(prof[:, core])
     lo, hi = outer & (offs < a), outer & (offs > b)
     if not lo.any() or not hi.any():
         return 0
+    d_body = [float(np.median(_line_distance(prof[:, side], *body))) for side in (lo, hi)]
     sides = []
-    for here, there in ((lo, hi), (hi, lo)):
-        d_body = float(np.median(_line_distance(prof[:, here], *body)))
-        d_floor = float(np.median(_line_distance(prof[:, here], *_colour_line(prof[:, there]))))
-        sides.append(d_body < ratio * d_floor)
+    for k, (here, there) in enumerate(((lo, hi), (hi, lo))):
+        d_floor = float(np.median(_colour_distance(prof[:, here], prof[:, there])))
+        sides.append(d_body[k] < ratio * min(d_floor, d_body[1 - k]))
     if sides[0] == sides[1]:
         return 0
     return -1 if sides[0] else 1

@@ -255,9 +255,9 @@ def straight_edges(
     halfwidth_px: float,
     samples: int = RefineOptions.samples,
     groups: int = RefineOptions.groups,
-) -> tuple[list[LineFit], NDArray[np.float64]]:
-    """Each line moved to the strongest straight colour step within ``halfwidth_px`` of it, and how much stronger
-    that step is than the one on the line itself.
+) -> tuple[list[LineFit], NDArray[np.float64], NDArray[np.float64]]:
+    """Each line moved to the strongest straight colour step within ``halfwidth_px`` of it, that step's strength
+    and the strength of the step along the line itself.
 
     The profiles are read as in :func:`refine_lines`; in each run the colour step across every boundary is the
     distance between the mean colours of the 2 px on either side (it peaks at the centre of a symmetric blurred
@@ -276,9 +276,9 @@ def straight_edges(
     fits : list of L LineFit
         ``contrast`` is the median step (BGR distance of the 2 px means); a line with fewer than 3 edges keeps
         its input line, with ``rms_px`` inf.
-    gain : (L,) float64
-        The path's summed step over the summed step along the input line (>= 1; inf when the input line has
-        none).
+    path_step, line_step : (L,) float64
+        The step summed over the runs along the straight path found, and along the input line (within 0.5 px of
+        it); the path's is the larger.
     """
     lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
     L = len(lines)
@@ -313,7 +313,6 @@ def straight_edges(
     on_line = step[:, :, np.clip(x0 + np.arange(-2, 3), 0, X - 1)].max(axis=2)  # (L, G) within 0.5 px of it
     total_path = (step[li, gi, path] * okr).sum(axis=1)
     total_line = (on_line * okr).sum(axis=1)
-    gain = np.where(total_line > 0, total_path / np.maximum(total_line, 1e-9), np.inf)
     fits = []
     for k in range(L):
         v = valid[k]
@@ -322,7 +321,7 @@ def straight_edges(
             fits.append(LineFit(lines[k].copy(), support, np.inf, 0.0))
         else:
             fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
-    return fits, np.maximum(gain, 1.0)
+    return fits, total_path.astype(np.float64), np.minimum(total_line, total_path).astype(np.float64)
 
 
 def _run_profiles(
@@ -426,17 +425,27 @@ def refine_silhouette(
     for k, ln in enumerate(lines):
         if abs(fits[k].line @ centre_h - ln @ centre_h) > opt.max_shift_px / work_scale:
             fits[k] = refine_line(image, ln, span, opt.halfwidth_px, *args)
-    # A line that sits on a much weaker edge than a straight one beside it (the working-resolution line was
-    # outside the body, so "the object's colour just inside" was the background's) moves to the straight edge,
-    # and follows it while that gets any stronger (it may lean off the first window).
-    moved = np.zeros(len(fits), bool)
-    for _ in range(3):
-        straight, gain = straight_edges(image, np.stack([f.line for f in fits]), span, opt.search_px, *args)
+    # A line that sits on a much weaker edge than a straight one beside it moves to the straight edge, and
+    # follows it while that gets any stronger (it may lean off the first window). The search starts from the
+    # refined line and from the input line: when the input line was outside the body, "the object's colour just
+    # inside" was the background's and the refined line may have gone anywhere.
+    moved = np.zeros(2, bool)
+    start = np.stack([*(f.line for f in fits), *lines])
+    for it in range(3):
+        straight, path_step, line_step = straight_edges(image, start, span, opt.search_px, *args)
+        if it == 0:  # the stronger of the two searches; the refined line's own step is the reference
+            pick = np.where(path_step[2:] > path_step[:2], 2 + np.arange(2), np.arange(2))
+            straight, path_step = [straight[i] for i in pick], path_step[pick]
+        else:
+            straight, path_step, line_step = straight[:2], path_step[:2], line_step[:2]
+        ref = line_step[:2]
+        gain = np.where(ref > 0, path_step / np.maximum(ref, 1e-9), np.where(path_step > 0, np.inf, 1.0))
         take = np.where(moved, gain > 1.01, gain >= opt.min_edge_gain)
         if not take.any():
             break
         fits = [st if t else f for f, st, t in zip(fits, straight, take, strict=True)]
         moved |= take
+        start = np.stack([f.line for f in fits])
     return fits
 
 

@@ -14,11 +14,11 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from approach.alignment import NotDetectedError, delta_theta, true_delta_theta
+from approach.alignment import NotDetectedError, delta_theta, delta_theta_from_lines, true_delta_theta
 from approach.viewpoint import viewpoint_pose
 from robots.frames import inv_T, make_T
 from robots.sim.cell import make_lab_cell
-from robots.sim.render import render
+from robots.sim.render import cylinder_image_lines, render
 from robots.sim.water import apply_water, get_water
 
 ANGLES_DEG = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 30.0, 45.0)
@@ -26,8 +26,9 @@ LIGHT_ELEVATION_DEG = 35.0
 TARGET_DEG = 0.2  # issue 15's target
 
 
-def _wrist_view(angle_deg: float, water: str, seed: int = 3) -> tuple[np.ndarray, np.ndarray, float]:
-    """(image (H, W, 3) uint8 BGR, K (3, 3), true Δθ deg) of one shaded wrist view."""
+def _wrist_view(angle_deg: float, water: str, seed: int = 3) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """(image (H, W, 3) uint8 BGR, K (3, 3), true Δθ deg, the renderer's silhouette lines (2, 3)) of one shaded
+    wrist view."""
     cell = make_lab_cell(seed, water=water, target="orange", supersample=True, radius=0.03, distortion=False)
     rng = np.random.default_rng(seed)
     cyl = cell.randomize_cylinder(rng, kind="orange")
@@ -44,13 +45,16 @@ def _wrist_view(angle_deg: float, water: str, seed: int = 3) -> tuple[np.ndarray
     r = render(cell.scene, intr, T_base_cam, supersample=True)
     image = apply_water(r.image, r.depth, get_water(water), rng, K=intr.K)
     truth = true_delta_theta(intr.K, inv_T(T_base_cam), cyl.axis_point, cyl.axis_dir)
-    return image, intr.K, truth
+    return image, intr.K, truth, cylinder_image_lines(cyl, intr, T_base_cam)
 
 
 def _max_error_deg(water: str) -> float:
     worst = 0.0
     for ang in ANGLES_DEG:
-        image, K, truth = _wrist_view(ang, water)
+        image, K, truth, true_lines = _wrist_view(ang, water)
+        # The angle itself is computed exactly: on the true silhouette lines Δθ is the truth (so an error is the
+        # detected lines').
+        assert delta_theta_from_lines(true_lines, K) == pytest.approx(truth, abs=1e-6)
         try:
             worst = max(worst, abs(delta_theta(image, K=K) - truth))
         except NotDetectedError:
@@ -58,11 +62,10 @@ def _max_error_deg(water: str) -> float:
     return worst
 
 
-# Measured max |Δθ error| over ANGLES_DEG: air 0.54° (20°: the line beside the cast shadow 3.6 px out, leaning
-# 1.05°), coastal 1.23° (1°: both lines on the lit half, 58 px inside the shaded limb; 5°: the shadow-side line
-# 8 px out, leaning 1.7°). The remaining errors come from the segmentation (half the body, or body and shadow),
-# which the body extent repairs only in part. Target 0.2°, not met yet.
-@pytest.mark.xfail(strict=False, reason="issue 15 item 6 not met: measured max error air 0.54°, coastal 1.23°")
+# Measured max |Δθ error| over ANGLES_DEG (seed 3): air 0.037°, clear water 0.031°, coastal 0.116°; the Δθ of the
+# renderer's own silhouette lines is exact to 1e-4° at every angle, so what is left comes from the lines. Clear
+# water is measured, not tested (its views cost as much as a third case; coastal is the harder water).
+@pytest.mark.slow
 @pytest.mark.parametrize("water", ["air", "coastal"])
 def test_delta_theta_error_on_shaded_wrist_views(water: str) -> None:
     assert _max_error_deg(water) <= TARGET_DEG
