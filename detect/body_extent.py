@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.geometry import check_lines
+from detect.silhouette import RefineOptions, straighten_silhouette
 
 __all__ = ["BodyExtentOptions", "band_mask", "body_extent_lines"]
 
@@ -50,6 +51,13 @@ class BodyExtentOptions:
         The samples beyond one line are the pipe's shaded half when they lie nearer the body's colour line than
         this share of their distance to the floor line of the other side (0.5: clearly nearer; tuned on: the
         lab-cell wrist views with a shaded side, in air and under water).
+    straight_search_px : float
+        Full-resolution px: after the body's extent, a line moves to the strongest straight colour step
+        within this distance (:func:`detect.silhouette.straighten_silhouette`; the refinement's wide window) ...
+    min_edge_gain : float or None
+        ... when that step, summed over the visible length, is this many times the one along the line (tuned on:
+        the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and lines on the
+        edge 1.0-1.1); None: the lines are not moved to a straight edge.
     """
 
     level: float = 0.35
@@ -60,6 +68,8 @@ class BodyExtentOptions:
     min_extent: float = 0.3
     max_extent: float = 6.0
     shaded_ratio: float = 0.5
+    straight_search_px: float = RefineOptions.search_px
+    min_edge_gain: float | None = 1.5
 
 
 def body_extent_lines(
@@ -70,17 +80,22 @@ def body_extent_lines(
 ) -> NDArray[np.float64] | None:
     """The target's two silhouette lines moved to its body's extent across them, measured off the floor line.
 
-    Colour profiles across the lines (1 px steps, the band and 1.5 widths beyond each line, 24 positions along
-    the central 80 % of ``span``) are taken relative to the floor colour F (median beyond 0.6 widths outside);
-    e is the distance to the line through F along the floor samples' first principal axis, median along the
-    axis. From the inner maximum, the body extends while e exceeds ``extent_level`` of the way from the floor's
-    median e to that maximum; when it runs off the profile, the profile is taken again ``max_extent - 1``
-    widths beyond each line. Each end is then placed on the step between body and floor, not on the strongest
-    gradient (a shaded body's is at its terminator): ``edge_level`` of the way from the floor's e up to the
-    body's e 2-4 px inside the end. A line more than ``min_move`` widths from its end is moved there, through
-    that end measured in four runs along the axis (perspective makes a pipe's sides converge). Inwards only
-    over floor-like colours (median e of the cut under 0.6 ``level`` of the range: a cast shadow, not the
-    pipe's own shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it).
+    Colour profiles across the lines (1
+    px steps, the band and 1.5 widths beyond each line, 24 positions along the central 80 % of ``span``) are taken
+    relative to the floor colour F (median beyond 0.6 widths outside); e is the distance to the line through F along
+    the floor samples' first principal axis, median along the axis. From the inner maximum, the body extends while e
+    exceeds ``extent_level`` of the way from the floor's median e to that maximum; when it runs off the profile, the
+    profile is taken again ``max_extent - 1`` widths beyond each line. Each end is then placed on the step between
+    body and floor, not on the strongest gradient (a shaded body's is at its terminator): ``edge_level`` of the way
+    from the floor's e up to the body's e 2-4 px inside the end. A line more than ``min_move`` widths from its end
+    is moved there, through that end measured in four runs along the axis (perspective makes a pipe's sides
+    converge). Inwards only over floor-like colours (median e of the cut under 0.6 ``level`` of the range: a cast
+    shadow, not the pipe's own shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it). When the
+    colours beyond one line lie on the body's own colour line rather than the floor's (the lines hold only the lit
+    half, the shaded half continues there), the profile reaches ``max_extent - 1`` widths out on that side and the
+    body extends while a colour is nearer the body's colour line than the floor's. Last, a line that lies beside
+    a much stronger straight edge moves onto it (:func:`detect.silhouette.straighten_silhouette`,
+    ``min_edge_gain``).
 
     Parameters
     ----------
@@ -95,8 +110,9 @@ def body_extent_lines(
     Returns
     -------
     (2, 3) float64 or None
-        The lines, or None when nothing moves or the profile is unclear (maximum under ``min_peak_sigmas``
-        robust sigmas of the floor, or an extent outside ``min_extent``-``max_extent`` line widths).
+        The lines, or None when nothing moves (with an unclear profile -- maximum under ``min_peak_sigmas``
+        robust sigmas of the floor, or an extent outside ``min_extent``-``max_extent`` line widths -- only the
+        straight-edge move is made).
 
     Raises
     ------
@@ -105,6 +121,20 @@ def body_extent_lines(
     """
     check_lines(lines)
     opt = options or BodyExtentOptions()
+    body = _body_extent(image, lines, span, opt)
+    if opt.min_edge_gain is None:
+        return body
+    # After the body's extent: a line on a terminator would move onto the shading's steepest part inside.
+    straight = straighten_silhouette(
+        image, lines if body is None else body, span, opt.straight_search_px, opt.min_edge_gain
+    )
+    return body if straight is None else straight
+
+
+def _body_extent(
+    image: NDArray[np.uint8], lines: NDArray[np.float64], span: tuple[NDArray, NDArray], opt: BodyExtentOptions
+) -> NDArray[np.float64] | None:
+    """:func:`body_extent_lines` after the straight edges: the lines moved to the body's extent, or None."""
     min_move = opt.min_move
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
     c = 0.5 * (p0 + p1)

@@ -24,6 +24,8 @@ __all__ = [
     "refine_lines",
     "refine_silhouette",
     "silhouette_quality",
+    "straight_edges",
+    "straighten_silhouette",
 ]
 
 
@@ -46,11 +48,6 @@ class RefineOptions:
     max_shift_px : float
         Working-resolution px a refined line may move from the segmented region's edge before it is redone
         with the narrow window only (it latched onto another edge: seabed texture).
-    min_edge_gain : float
-        A refined line moves to the strongest straight colour step within ``search_px`` (:func:`straight_edges`)
-        when that step, summed over the visible length, is this many times the one along the line (tuned on:
-        the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and lines on the
-        edge 1.0-1.1; checked on table2 and real-pipes-dev).
     """
 
     search_px: float = 12.0
@@ -58,7 +55,6 @@ class RefineOptions:
     samples: int = 48
     groups: int = 12
     max_shift_px: float = 6.0
-    min_edge_gain: float = 1.5
 
 
 @dataclass(frozen=True)
@@ -234,18 +230,16 @@ def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drif
     L, G, X = step.shape
     g = np.arange(G) - 0.5 * (G - 1)
     lim = int(min(max_drift, X // 2))
-    drift = np.arange(-lim, lim + 1, 2)  # samples between the first and the last run
-    idx = np.rint(np.arange(X)[None, :, None] + drift[:, None, None] * g[None, None, :] / max(G - 1, 1)).astype(int)
-    inside = (idx >= 0) & (idx < X)  # (D, X, G)
-    idx_c = np.clip(idx, 0, X - 1)
-    w = ok.astype(np.float32)
-    best = np.zeros((L, G), dtype=np.int64)
-    for k in range(L):
-        sk = step[k].T  # (X, G)
-        total = (np.where(inside, sk[idx_c, np.arange(G)[None, None, :]], 0.0) * w[k]).sum(axis=2)  # (D, X)
-        di, xi = np.unravel_index(int(np.argmax(total)), total.shape)
-        best[k] = idx_c[di, xi]
-    return best
+    drift = np.arange(-lim, lim + 1, 4)  # samples (1 px steps) between the first and the last run
+    shift = np.rint(drift[:, None] * g[None, :] / max(G - 1, 1)).astype(int)  # (D, G)
+    pad = int(np.abs(shift).max(initial=0))
+    padded = np.zeros((L, G, X + 2 * pad), dtype=np.float32)
+    padded[:, :, pad : pad + X] = step * ok[..., None]
+    idx = pad + np.arange(X)[None, None, :] + shift[:, :, None]  # (D, G, X)
+    total = padded[:, np.arange(G)[None, :, None], idx].sum(axis=2)  # (L, D, X)
+    flat = np.argmax(total.reshape(L, -1), axis=1)
+    di, xi = np.unravel_index(flat, total.shape[1:])
+    return np.clip(xi[:, None] + shift[di], 0, X - 1)
 
 
 def straight_edges(
@@ -255,6 +249,8 @@ def straight_edges(
     halfwidth_px: float,
     samples: int = RefineOptions.samples,
     groups: int = RefineOptions.groups,
+    min_gain: float = 1.0,
+    reference: NDArray[np.int64] | None = None,
 ) -> tuple[list[LineFit], NDArray[np.float64], NDArray[np.float64]]:
     """Each line moved to the strongest straight colour step within ``halfwidth_px`` of it, that step's strength
     and the strength of the step along the line itself.
@@ -269,7 +265,13 @@ def straight_edges(
 
     Parameters
     ----------
-    As :func:`refine_lines`.
+    image, lines, span, halfwidth_px, samples, groups
+        As :func:`refine_lines`.
+    min_gain : float
+        A path is of use only when its summed step exceeds ``min_gain`` times the step along the line
+        ``reference[k]`` (default: the line itself); a line whose runs' largest steps sum to no more is left as it
+        is (its fit is its input line with ``rms_px`` inf, ``path_step`` its ``line_step``) without the search.
+    reference : (L,) int, optional
 
     Returns
     -------
@@ -291,36 +293,42 @@ def straight_edges(
     # The runs' centres lie (t[-m] - t[0]) |span| apart along the line: the straight path may lean by the input
     # line's angular error, 2.5 deg at most (the working-resolution lines are a few tenths of a degree off).
     extent = (t[(G - 1) * m] - t[0]) * float(np.linalg.norm(p1 - p0))
-    path = _straightest_edge(step, okr, 4.0 * extent * np.tan(np.radians(2.5)))
-    li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
+    X = step.shape[2]
+    x0 = int(np.argmin(np.abs(offsets[0] + 0.25 * xb)))  # the boundary on the input line
+    on_line = step[:, :, np.clip(x0 + np.arange(-2, 3), 0, X - 1)].max(axis=2)  # (L, G) within 0.5 px of it
+    total_line = (on_line * okr).sum(axis=1)
+    # No straight path sums more than the runs' largest steps: lines that cannot gain enough stay.
+    ref = np.arange(L) if reference is None else np.asarray(reference)
+    search = (step.max(axis=2) * okr).sum(axis=1) > min_gain * total_line[ref]
+    total_path = total_line.copy()
+    fits = [LineFit(ln.copy(), 0.0, np.inf, 0.0) for ln in lines]
+    if not search.any():
+        return fits, total_path.astype(np.float64), total_line.astype(np.float64)
+    sel = np.flatnonzero(search)
+    path = _straightest_edge(step[sel], okr[sel], 4.0 * extent * np.tan(np.radians(2.5)))
+    li, gi = np.meshgrid(sel, np.arange(G), indexing="ij")
     # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
     # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
-    X = step.shape[2]
     win = np.arange(-8, 9)
-    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L, G, 17)
-    jw = np.argmax(np.take_along_axis(step, cand, axis=2), axis=2)
+    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L', G, 17)
+    jw = np.argmax(np.take_along_axis(step[sel], cand, axis=2), axis=2)
     j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
     jc = np.clip(j, 1, X - 2)
     ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
     den = ym - 2 * y0 + yp
     frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
     off = offsets[0] + 0.25 * (xb[jc] + frac)
-    valid = okr & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
-    centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
-    P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
-    steps = y0  # the colour step across the edge (BGR distance of the 2 px either side)
-    x0 = int(np.argmin(np.abs(offsets[0] + 0.25 * xb)))  # the boundary on the input line
-    on_line = step[:, :, np.clip(x0 + np.arange(-2, 3), 0, X - 1)].max(axis=2)  # (L, G) within 0.5 px of it
-    total_path = (step[li, gi, path] * okr).sum(axis=1)
-    total_line = (on_line * okr).sum(axis=1)
-    fits = []
-    for k in range(L):
-        v = valid[k]
+    valid = okr[sel] & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
+    centres = (base[sel, : G * m].reshape(len(sel), G, m, 2) * okg[sel, ..., None]).sum(axis=2) / np.maximum(
+        cnt[sel], 1
+    )[..., None]
+    P = centres + off[..., None] * N[sel, None, :]  # (L', G, 2)
+    total_path[sel] = (step[li, gi, path] * okr[sel]).sum(axis=1)
+    for i, k in enumerate(sel):
+        v = valid[i]
         support = float(v.sum()) / G
-        if v.sum() < 3:
-            fits.append(LineFit(lines[k].copy(), support, np.inf, 0.0))
-        else:
-            fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
+        if v.sum() >= 3:  # y0: the colour step across the edge (BGR distance of the 2 px either side)
+            fits[k] = _fit_points(P[i][v], N[k], support, y0[i][v])
     return fits, total_path.astype(np.float64), np.minimum(total_line, total_path).astype(np.float64)
 
 
@@ -425,28 +433,62 @@ def refine_silhouette(
     for k, ln in enumerate(lines):
         if abs(fits[k].line @ centre_h - ln @ centre_h) > opt.max_shift_px / work_scale:
             fits[k] = refine_line(image, ln, span, opt.halfwidth_px, *args)
-    # A line that sits on a much weaker edge than a straight one beside it moves to the straight edge, and
-    # follows it while that gets any stronger (it may lean off the first window). The search starts from the
-    # refined line and from the input line: when the input line was outside the body, "the object's colour just
-    # inside" was the background's and the refined line may have gone anywhere.
+    return fits
+
+
+def straighten_silhouette(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    search_px: float = RefineOptions.search_px,
+    min_gain: float = 1.5,
+    samples: int = RefineOptions.samples,
+    groups: int = RefineOptions.groups,
+) -> NDArray[np.float64] | None:
+    """The refined lines (2, 3) of a detection, each moved to the strongest straight colour step within
+    ``search_px`` of it or of ``lines``' own input (:func:`straight_edges`) when that step, summed over the visible
+    length, is ``min_gain`` times the one along the line; None when no line moves.
+
+    :func:`refine_lines` places an edge where the colour leaves the object's colour measured 2-4 px inside the
+    line; when the working-resolution line lay outside the body, that colour was the background's and the line
+    stays on the background's texture (in the lab cell's wrist views 5-16 px out, leaning up to 1.7 deg). A
+    moved line then follows the straight edge while it gets any stronger (it may lean off the first window).
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, 3) uint8
+    lines : (2, 3) float64
+        Normalised refined lines, the target on their positive side.
+    span : two (2,) pixels
+        On the target's axis, bounding its length.
+    search_px : float
+        px, half-width of the search.
+    min_gain : float
+        Tuned on: the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and
+        lines on the edge 1.0-1.1.
+    samples, groups : int
+        As :func:`refine_lines`.
+
+    Raises
+    ------
+    ValueError
+        ``lines`` not two finite image lines.
+    """
+    lines = check_lines(lines)
+    args = (samples, groups)
+    out = np.array(lines, dtype=np.float64)
     moved = np.zeros(2, bool)
-    start = np.stack([*(f.line for f in fits), *lines])
-    for it in range(3):
-        straight, path_step, line_step = straight_edges(image, start, span, opt.search_px, *args)
-        if it == 0:  # the stronger of the two searches; the refined line's own step is the reference
-            pick = np.where(path_step[2:] > path_step[:2], 2 + np.arange(2), np.arange(2))
-            straight, path_step = [straight[i] for i in pick], path_step[pick]
-        else:
-            straight, path_step, line_step = straight[:2], path_step[:2], line_step[:2]
-        ref = line_step[:2]
-        gain = np.where(ref > 0, path_step / np.maximum(ref, 1e-9), np.where(path_step > 0, np.inf, 1.0))
-        take = np.where(moved, gain > 1.01, gain >= opt.min_edge_gain)
+    for _ in range(3):
+        gain_min = 1.01 if moved.any() else min_gain  # once moved, a line follows any stronger path
+        straight, path_step, line_step = straight_edges(image, out, span, search_px, *args, gain_min)
+        gain = np.where(line_step > 0, path_step / np.maximum(line_step, 1e-9), np.where(path_step > 0, np.inf, 1.0))
+        ok = np.array([np.isfinite(st.rms_px) for st in straight])
+        take = ok & np.where(moved, gain > 1.01, gain >= min_gain)
         if not take.any():
             break
-        fits = [st if t else f for f, st, t in zip(fits, straight, take, strict=True)]
+        out[take] = np.stack([st.line for st in straight])[take]
         moved |= take
-        start = np.stack([f.line for f in fits])
-    return fits
+    return out if moved.any() else None
 
 
 def silhouette_quality(fits: list[LineFit], centre_uv: NDArray[np.float64]) -> dict[str, float]:

@@ -7,8 +7,8 @@ import math
 
 import numpy as np
 
-from detect.body_extent import body_extent_lines
-from detect.silhouette import RefineOptions, refine_lines, refine_silhouette, straight_edges
+from detect.body_extent import BodyExtentOptions, body_extent_lines
+from detect.silhouette import RefineOptions, refine_lines, refine_silhouette, straight_edges, straighten_silhouette
 
 ORANGE = np.array([20.0, 105.0, 235.0])  # BGR albedo of the pipe
 SAND = np.array([90.0, 150.0, 170.0])
@@ -62,13 +62,15 @@ def test_a_line_outside_the_body_moves_to_the_silhouette() -> None:
     assert abs(_offset_and_angle(first[0].line, truth[0], c)[0]) > 2.0
     _, path_step, line_step = straight_edges(img, np.stack([bad, truth[1]]), span, RefineOptions.search_px)
     gain = path_step / line_step
-    assert gain[0] >= RefineOptions.min_edge_gain > gain[1]  # the line on the edge has nothing stronger beside it
-    fits = refine_silhouette(img, lines, span, work_scale=0.4)
-    for fit, t in zip(fits, truth, strict=True):
-        off, ang = _offset_and_angle(fit.line, t, c)
+    assert gain[0] >= BodyExtentOptions.min_edge_gain > gain[1]  # the line on the edge: nothing stronger beside it
+    refined = np.stack([f.line for f in refine_silhouette(img, lines, span, work_scale=0.4)])
+    out = straighten_silhouette(img, refined, span)
+    assert out is not None
+    for ln, t in zip(out, truth, strict=True):
+        off, ang = _offset_and_angle(ln, t, c)
         assert abs(off) < 0.3  # a sharp drawn edge on textured sand: a third of a pixel
         assert ang < 0.15  # 0.15 deg of lean moves the Δθ bisector by 0.075 deg
-        assert fit.support >= 0.9 and fit.rms_px < 1.0
+    assert straighten_silhouette(img, out, span) is None  # on the edges, nothing moves
 
 
 def _shaded_pipe(rng: np.random.Generator) -> tuple[np.ndarray, float, float, float]:
