@@ -169,7 +169,7 @@ def _body_extent(
     if not opt.min_extent * width <= b - a <= opt.max_extent * width:
         return None
     walk_all = None
-    shaded = _shaded_side(prof, offs, a, b, outer, opt.shaded_ratio)
+    shaded = _shaded_side(prof[::2], offs, a, b, outer, opt.shaded_ratio)  # every other position: colours only
     if shaded and reach < (opt.max_extent - 1.0) * width:
         # The lines hold only the lit half: beyond the terminator the pipe's shaded half lies on the body's own
         # colour line, not the floor's. Its floor is further out on that side (the cast shadow, the floor beyond);
@@ -292,15 +292,22 @@ def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray
     return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
 
 
-def _colour_distance(prof: NDArray[np.float64], ref: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Distance (...) of the colours ``prof`` (..., 3) to the colours ``ref`` (..., 3): to their colour line when
-    they spread along one (a floor's texture and shading), else to their median (a uniform patch has no line)."""
-    X = ref.reshape(-1, 3)
-    F = np.median(X, axis=0)
-    w, V = np.linalg.eigh((X - F).T @ (X - F) / max(len(X), 1))
+def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArray, V: NDArray) -> NDArray[np.float64]:
+    """Distance (...) of the colours ``prof`` (..., 3) to reference colours of mean F, covariance eigenvalues w
+    and eigenvectors V (ascending): to their colour line when they spread along one (a floor's texture and
+    shading), else to their mean (a uniform patch has no line)."""
     if w[2] > 4.0 * max(w[1], 1e-9):  # one axis of twice the spread of any other: a line
         return _line_distance(prof, F, V[:, 2])
     return np.linalg.norm(prof - F, axis=-1)
+
+
+def _moments(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray, NDArray]:
+    """Mean (3,), covariance eigenvalues (3,) and eigenvectors (3, 3) of colours ``samples`` (..., 3)."""
+    X = samples.reshape(-1, 3)
+    F = X.mean(axis=0)
+    D = X - F
+    w, V = np.linalg.eigh(D.T @ D / max(len(D), 1))
+    return F, w, V
 
 
 def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float) -> int:
@@ -310,20 +317,19 @@ def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, o
     both the distance to the other side's floor colours (:func:`_colour_distance`) and the other side's distance
     to the body's line."""
     core = (offs >= a + 0.15 * (b - a)) & (offs <= b - 0.15 * (b - a))  # clear of the colours mixed at the ends
-    if not core.any():
-        return 0
-    body = _colour_line(prof[:, core])
     lo, hi = outer & (offs < a), outer & (offs > b)
-    if not lo.any() or not hi.any():
+    if not core.any() or not lo.any() or not hi.any():
         return 0
-    d_body = [float(np.median(_line_distance(prof[:, side], *body))) for side in (lo, hi)]
-    sides = []
-    for k, (here, there) in enumerate(((lo, hi), (hi, lo))):
-        d_floor = float(np.median(_colour_distance(prof[:, here], prof[:, there])))
-        sides.append(d_body[k] < ratio * min(d_floor, d_body[1 - k]))
-    if sides[0] == sides[1]:
+    Fb, _, Vb = _moments(prof[:, core])
+    side = [prof[:, lo], prof[:, hi]]
+    d_body = [float(np.median(_line_distance(x, Fb, Vb[:, 2]))) for x in side]
+    near = []
+    for k in range(2):
+        d_floor = float(np.median(_colour_distance(side[k], *_moments(side[1 - k]))))
+        near.append(d_body[k] < ratio * min(d_floor, d_body[1 - k]))
+    if near[0] == near[1]:
         return 0
-    return -1 if sides[0] else 1
+    return -1 if near[0] else 1
 
 
 def _floor_residual(prof: NDArray[np.float64], outer: NDArray) -> tuple[NDArray[np.float64], float, float]:

@@ -442,7 +442,7 @@ def straighten_silhouette(
     span: tuple[NDArray, NDArray],
     search_px: float = RefineOptions.search_px,
     min_gain: float = 1.5,
-    samples: int = RefineOptions.samples,
+    samples: int = 24,
     groups: int = RefineOptions.groups,
 ) -> NDArray[np.float64] | None:
     """The refined lines (2, 3) of a detection, each moved to the strongest straight colour step within
@@ -467,7 +467,7 @@ def straighten_silhouette(
         Tuned on: the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and
         lines on the edge 1.0-1.1.
     samples, groups : int
-        As :func:`refine_lines`.
+        As :func:`refine_lines` (two profiles per run suffice here: the straight path averages over all runs).
 
     Raises
     ------
