@@ -93,9 +93,9 @@ def body_extent_lines(
     shadow, not the pipe's own shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it). When the
     colours beyond one line lie on the body's own colour line rather than the floor's (the lines hold only the lit
     half, the shaded half continues there), the profile reaches ``max_extent - 1`` widths out on that side and the
-    body extends while a colour is nearer the body's colour line than the floor's. Last, a line that lies beside
-    a much stronger straight edge moves onto it (:func:`detect.silhouette.straighten_silhouette`,
-    ``min_edge_gain``).
+    body extends while a colour is nearer the body's colour line than the floor's. Last, a line the body's extent
+    left where it was and that lies beside a much stronger straight edge moves onto it
+    (:func:`detect.silhouette.straighten_silhouette`, ``min_edge_gain``).
 
     Parameters
     ----------
@@ -124,11 +124,18 @@ def body_extent_lines(
     body = _body_extent(image, lines, span, opt)
     if opt.min_edge_gain is None:
         return body
-    # After the body's extent: a line on a terminator would move onto the shading's steepest part inside.
-    straight = straighten_silhouette(
-        image, lines if body is None else body, span, opt.straight_search_px, opt.min_edge_gain
-    )
-    return body if straight is None else straight
+    # After the body's extent, and only the lines it left where they were: before it, a line on a terminator
+    # would move onto the shading's steepest part inside; after it, a line it moved to a shaded limb would move
+    # on to the stronger edge of the cast shadow beside it.
+    out = np.array(lines if body is None else body, dtype=np.float64)
+    kept = np.ones(2, bool) if body is None else np.all(np.abs(body - lines) < 1e-9, axis=1)
+    straight = None
+    if kept.any():
+        straight = straighten_silhouette(image, out, span, opt.straight_search_px, opt.min_edge_gain)
+    if straight is None or not np.any(kept & np.any(straight != out, axis=1)):
+        return body
+    out[kept] = straight[kept]
+    return out
 
 
 def _body_extent(
