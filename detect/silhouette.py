@@ -445,9 +445,9 @@ def straighten_silhouette(
     samples: int = 24,
     groups: int = RefineOptions.groups,
 ) -> NDArray[np.float64] | None:
-    """The refined lines (2, 3) of a detection, each moved to the strongest straight colour step within
-    ``search_px`` of it or of ``lines``' own input (:func:`straight_edges`) when that step, summed over the visible
-    length, is ``min_gain`` times the one along the line; None when no line moves.
+    """The refined lines (2, 3) of a detection, each moved inwards to the strongest straight colour step within
+    ``search_px`` of it (:func:`straight_edges`) when that step, summed over the visible length, is ``min_gain``
+    times the one along the line; None when no line moves.
 
     :func:`refine_lines` places an edge where the colour leaves the object's colour measured 2-4 px inside the
     line; when the working-resolution line lay outside the body, that colour was the background's and the line
@@ -476,17 +476,22 @@ def straighten_silhouette(
     """
     lines = check_lines(lines)
     args = (samples, groups)
+    centre_h = np.array([*(0.5 * (np.asarray(span[0], dtype=np.float64) + np.asarray(span[1], dtype=np.float64))), 1.0])
     out = np.array(lines, dtype=np.float64)
     moved = np.zeros(2, bool)
     for _ in range(3):
         gain_min = 1.01 if moved.any() else min_gain  # once moved, a line follows any stronger path
         straight, path_step, line_step = straight_edges(image, out, span, search_px, *args, gain_min)
         gain = np.where(line_step > 0, path_step / np.maximum(line_step, 1e-9), np.where(path_step > 0, np.inf, 1.0))
+        new = np.stack([st.line for st in straight])
         ok = np.array([np.isfinite(st.rms_px) for st in straight])
+        # Inwards only (towards the target): a line outside the body lies on the background; beyond a shaded limb
+        # the stronger edge is the cast shadow's, not the body's.
+        ok &= new @ centre_h < lines @ centre_h
         take = ok & np.where(moved, gain > 1.01, gain >= min_gain)
         if not take.any():
             break
-        out[take] = np.stack([st.line for st in straight])[take]
+        out[take] = new[take]
         moved |= take
     return out if moved.any() else None
 
