@@ -62,7 +62,7 @@ def _max_error_deg(water: str) -> float:
     return worst
 
 
-# Measured max |Δθ error| over ANGLES_DEG (seed 3): air 0.037°, clear water 0.031°, coastal 0.116°; the Δθ of the
+# Measured max |Δθ error| over ANGLES_DEG (seed 3): air 0.073°, clear water 0.052°, coastal 0.116°; the Δθ of the
 # renderer's own silhouette lines is exact to 1e-4° at every angle, so what is left comes from the lines. Clear
 # water is measured, not tested (its views cost as much as a third case; coastal is the harder water).
 @pytest.mark.slow
