@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 
 from detect.body_extent import BodyExtentOptions, body_extent_lines
@@ -16,8 +17,6 @@ SAND = np.array([90.0, 150.0, 170.0])
 
 def _textured_floor(rng: np.random.Generator, H: int, W: int) -> np.ndarray:
     """(H, W, 3) float64: sand with a blotchy texture (edges of its own everywhere) and pixel noise."""
-    import cv2
-
     tex = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 2.5) * 40
     return SAND + tex[..., None] + rng.normal(0, 3, (H, W, 3))
 
