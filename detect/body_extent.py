@@ -18,6 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.geometry import check_lines
+from detect.silhouette import RefineOptions, straighten_silhouette
 
 __all__ = ["BodyExtentOptions", "band_mask", "body_extent_lines"]
 
@@ -46,6 +47,17 @@ class BodyExtentOptions:
     min_extent, max_extent : float
         Line widths: the smallest and largest body extent (the lines may hold a pipe and its cast shadow, or
         only a fifth of the body: its lit half).
+    shaded_ratio : float
+        The samples beyond one line are the pipe's shaded half when they lie nearer the body's colour line than
+        this share of their distance to the floor line of the other side (0.5: clearly nearer; tuned on: the
+        lab-cell wrist views with a shaded side, in air and under water).
+    straight_search_px : float
+        Full-resolution px: after the body's extent, a line moves to the strongest straight colour step
+        within this distance (:func:`detect.silhouette.straighten_silhouette`; the refinement's wide window) ...
+    min_edge_gain : float or None
+        ... when that step, summed over the visible length, is this many times the one along the line (tuned on:
+        the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and lines on the
+        edge 1.0-1.1); None: the lines are not moved to a straight edge.
     """
 
     level: float = 0.35
@@ -55,6 +67,9 @@ class BodyExtentOptions:
     min_peak_sigmas: float = 12.0
     min_extent: float = 0.3
     max_extent: float = 6.0
+    shaded_ratio: float = 0.5
+    straight_search_px: float = RefineOptions.search_px
+    min_edge_gain: float | None = 1.5
 
 
 def body_extent_lines(
@@ -65,17 +80,22 @@ def body_extent_lines(
 ) -> NDArray[np.float64] | None:
     """The target's two silhouette lines moved to its body's extent across them, measured off the floor line.
 
-    Colour profiles across the lines (1 px steps, the band and 1.5 widths beyond each line, 24 positions along
-    the central 80 % of ``span``) are taken relative to the floor colour F (median beyond 0.6 widths outside);
-    e is the distance to the line through F along the floor samples' first principal axis, median along the
-    axis. From the inner maximum, the body extends while e exceeds ``extent_level`` of the way from the floor's
-    median e to that maximum; when it runs off the profile, the profile is taken again ``max_extent - 1``
-    widths beyond each line. Each end is then placed on the step between body and floor, not on the strongest
-    gradient (a shaded body's is at its terminator): ``edge_level`` of the way from the floor's e up to the
-    body's e 2-4 px inside the end. A line more than ``min_move`` widths from its end is moved there, through
-    that end measured in four runs along the axis (perspective makes a pipe's sides converge). Inwards only
-    over floor-like colours (median e of the cut under 0.6 ``level`` of the range: a cast shadow, not the
-    pipe's own shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it).
+    Colour profiles across the lines (1
+    px steps, the band and 1.5 widths beyond each line, 24 positions along the central 80 % of ``span``) are taken
+    relative to the floor colour F (median beyond 0.6 widths outside); e is the distance to the line through F along
+    the floor samples' first principal axis, median along the axis. From the inner maximum, the body extends while e
+    exceeds ``extent_level`` of the way from the floor's median e to that maximum; when it runs off the profile, the
+    profile is taken again ``max_extent - 1`` widths beyond each line. Each end is then placed on the step between
+    body and floor, not on the strongest gradient (a shaded body's is at its terminator): ``edge_level`` of the way
+    from the floor's e up to the body's e 2-4 px inside the end. A line more than ``min_move`` widths from its end
+    is moved there, through that end measured in four runs along the axis (perspective makes a pipe's sides
+    converge). Inwards only over floor-like colours (median e of the cut under 0.6 ``level`` of the range: a cast
+    shadow, not the pipe's own shadowed side, which in the lab cell's wrist views sits at 0.28-0.30 of it). When the
+    colours beyond one line lie on the body's own colour line rather than the floor's (the lines hold only the lit
+    half, the shaded half continues there), the profile reaches ``max_extent - 1`` widths out on that side and the
+    body extends while a colour is nearer the body's colour line than the floor's. Last, a line the body's extent
+    left where it was and that lies beside a much stronger straight edge moves onto it
+    (:func:`detect.silhouette.straighten_silhouette`, ``min_edge_gain``).
 
     Parameters
     ----------
@@ -90,8 +110,9 @@ def body_extent_lines(
     Returns
     -------
     (2, 3) float64 or None
-        The lines, or None when nothing moves or the profile is unclear (maximum under ``min_peak_sigmas``
-        robust sigmas of the floor, or an extent outside ``min_extent``-``max_extent`` line widths).
+        The lines, or None when nothing moves (with an unclear profile -- maximum under ``min_peak_sigmas``
+        robust sigmas of the floor, or an extent outside ``min_extent``-``max_extent`` line widths -- only the
+        straight-edge move is made).
 
     Raises
     ------
@@ -100,6 +121,27 @@ def body_extent_lines(
     """
     check_lines(lines)
     opt = options or BodyExtentOptions()
+    body = _body_extent(image, lines, span, opt)
+    if opt.min_edge_gain is None:
+        return body
+    # After the body's extent, and only the lines it left where they were: before it, a line on a terminator
+    # would move onto the shading's steepest part inside; after it, a line it moved to a shaded limb would move
+    # on to the stronger edge of the cast shadow beside it.
+    out = np.array(lines if body is None else body, dtype=np.float64)
+    kept = np.ones(2, bool) if body is None else np.all(np.abs(body - lines) < 1e-9, axis=1)
+    straight = None
+    if kept.any():
+        straight = straighten_silhouette(image, out, span, opt.straight_search_px, opt.min_edge_gain)
+    if straight is None or not np.any(kept & np.any(straight != out, axis=1)):
+        return body
+    out[kept] = straight[kept]
+    return out
+
+
+def _body_extent(
+    image: NDArray[np.uint8], lines: NDArray[np.float64], span: tuple[NDArray, NDArray], opt: BodyExtentOptions
+) -> NDArray[np.float64] | None:
+    """:func:`body_extent_lines` after the straight edges: the lines moved to the body's extent, or None."""
     min_move = opt.min_move
     p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
     c = 0.5 * (p0 + p1)
@@ -116,7 +158,8 @@ def body_extent_lines(
     for reach in (1.5 * width, max(1.5 * width, (opt.max_extent - 1.0) * width)):
         offs = np.arange(-w0 - reach, w1 + reach + 0.5, 1.0)
         outer = (offs < -w0 - reach + 0.9 * width) | (offs > w1 + reach - 0.9 * width)
-        e_all, e_floor, sigma = _floor_residual(image, base, n0, offs, outer)
+        prof = _profiles(image, base, n0, offs)
+        e_all, e_floor, sigma = _floor_residual(prof, outer)
         e = np.median(e_all, axis=0)
         inside = np.flatnonzero((offs > -w0) & (offs < w1))
         k0 = int(inside[np.argmax(e[inside])])
@@ -132,6 +175,35 @@ def body_extent_lines(
     a, b = ends
     if not opt.min_extent * width <= b - a <= opt.max_extent * width:
         return None
+    walk_all = None
+    shaded = _shaded_side(prof[::2], offs, a, b, outer, opt.shaded_ratio)  # every other position: colours only
+    if shaded and reach < (opt.max_extent - 1.0) * width:
+        # The lines hold only the lit half: beyond the terminator the pipe's shaded half lies on the body's own
+        # colour line, not the floor's. Its floor is further out on that side (the cast shadow, the floor beyond);
+        # the body there is where a colour is nearer the body's colour line than the floor's.
+        body = _colour_line(prof[:, (offs >= a + 0.15 * (b - a)) & (offs <= b - 0.15 * (b - a))])
+        far = (opt.max_extent - 1.0) * width
+        lo, hi = (far, reach) if shaded < 0 else (reach, far)
+        offs = np.arange(-w0 - lo, w1 + hi + 0.5, 1.0)
+        outer = (offs < -w0 - lo + 0.9 * width) | (offs > w1 + hi - 0.9 * width)
+        prof = _profiles(image, base, n0, offs)
+        e_all, e_floor, sigma = _floor_residual(prof, outer)
+        e = np.median(e_all, axis=0)
+        inside = np.flatnonzero((offs > -w0) & (offs < w1))
+        k0 = int(inside[np.argmax(e[inside])])
+        lvl = e_floor + opt.extent_level * (e[k0] - e_floor)
+        e_body = _line_distance(prof, *body)
+        walk_all = e_all / np.maximum(e_all + e_body, 1e-9)  # (S, O): 1 on the body's colour line, 0 on the floor's
+        walk = np.median(walk_all, axis=0)
+        ends = (
+            _end(e, offs, k0, lvl, e_floor, opt.edge_level, -1, walk if shaded < 0 else None),
+            _end(e, offs, k0, lvl, e_floor, opt.edge_level, 1, walk if shaded > 0 else None),
+        )
+        if None in ends:
+            return None
+        a, b = ends
+        if not opt.min_extent * width <= b - a <= opt.max_extent * width:
+            return None
     moved = [abs(a + w0) > min_move * width, abs(b - w1) > min_move * width]
     # A line moves inwards only over floor-like colours (a cast shadow, the background): a pipe's own shadowed
     # side is darker, so less far off the floor line, than its lit side, but not floor-like.
@@ -151,7 +223,11 @@ def body_extent_lines(
     for k, (mv, step) in enumerate(zip(moved, (-1, 1), strict=True)):
         if not mv:
             continue
-        ends_k = [_end(np.median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step) for g in runs]
+        ends_k = [
+            _end(np.median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step,
+                 None if walk_all is None or step != shaded else np.median(walk_all[g], axis=0))
+            for g in runs
+        ]  # fmt: skip
         if None in ends_k:
             return None
         pts = np.array([c + along[g].mean() * d + ek * n0 for g, ek in zip(runs, ends_k, strict=True)])
@@ -164,43 +240,109 @@ def body_extent_lines(
 
 
 def _end(
-    e: NDArray[np.float64], offs: NDArray, k0: int, lvl: float, e_floor: float, edge_level: float, step: int
+    e: NDArray[np.float64],
+    offs: NDArray,
+    k0: int,
+    lvl: float,
+    e_floor: float,
+    edge_level: float,
+    step: int,
+    walk: NDArray[np.float64] | None = None,
 ) -> float | None:
     """The body's end on the residual profile e (O,) at ``offs`` (O,) px, from sample k0 in direction ``step``:
     ``edge_level`` of the way from the floor's residual up to the body's 2-4 samples inside its last sample
-    above ``lvl`` (the step between body and floor, not the strongest gradient: a shaded body's is at its
-    terminator); None when the body runs off the profile."""
+    above ``lvl`` (or, with ``walk`` (O,), its last sample with ``walk`` above 0.5) -- the step between body and
+    floor, not the strongest gradient: a shaded body's is at its terminator; None when the body runs off the
+    profile."""
     j = k0
-    while 0 <= j + step < len(e) and e[j + step] > lvl:
-        j += step
+    if walk is None:
+        while 0 <= j + step < len(e) and e[j + step] > lvl:
+            j += step
+    else:
+        while 0 <= j + step < len(e) and walk[j + step] > 0.5:
+            j += step
     if not 0 <= j + step < len(e):
         return None
     ins = np.clip(j - step * np.arange(2, 5), min(k0, j), max(k0, j))
     edge = e_floor + edge_level * (float(np.median(e[ins])) - e_floor)
     i = int(ins[0])
-    while e[i + step] > edge:  # stops at j + step at the latest: e[j + step] <= lvl <= edge
+    while 0 <= i + step < len(e) and e[i + step] > edge:
         i += step
+        if walk is not None and i == j + step:  # no crossing up to the walk's end: the end is the walk's
+            return float(offs[j] + 0.5 * (offs[j + step] - offs[j]))
+    if not 0 <= i + step < len(e):
+        return None
     t = (e[i] - edge) / (e[i] - e[i + step]) if e[i] > edge else 0.0
     return float(offs[i] + t * (offs[i + step] - offs[i]))
 
 
-def _floor_residual(
-    image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray, outer: NDArray
-) -> tuple[NDArray[np.float64], float, float]:
-    """Distance e (S, O) of the colour profiles at ``base`` (S, 2) + ``offs`` (O,) ``n0`` off the floor's colour
-    line (median colour F of the ``outer`` samples, their first principal axis), its floor median and robust
-    sigma."""
+def _profiles(image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray) -> NDArray:
+    """Colour profiles (S, O, 3) float64 at ``base`` (S, 2) + ``offs`` (O,) ``n0`` (bilinear)."""
     grid = base[:, None, :] + offs[None, :, None] * n0[None, None, :]
-    prof = cv2.remap(
+    return cv2.remap(
         image, grid[..., 0].astype(np.float32), grid[..., 1].astype(np.float32), cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float64)  # fmt: skip
-    floor = prof[:, outer].reshape(-1, 3)
-    F = np.median(floor, axis=0)
-    X = floor - F
-    u = np.linalg.eigh(X.T @ X / len(X))[1][:, 2]  # the floor's colour line: its brightness variation
+
+
+def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The colour line of ``samples`` (..., 3): their median colour and first principal axis (unit)."""
+    X = samples.reshape(-1, 3)
+    F = np.median(X, axis=0)
+    D = X - F
+    return F, np.linalg.eigh(D.T @ D / max(len(D), 1))[1][:, 2]
+
+
+def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Distance (...) of the colours ``prof`` (..., 3) to the colour line through F along u."""
     r = prof - F
-    e_all = np.linalg.norm(r - (r @ u)[..., None] * u, axis=2)  # (S, O) off the floor line
+    return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
+
+
+def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArray, V: NDArray) -> NDArray[np.float64]:
+    """Distance (...) of the colours ``prof`` (..., 3) to reference colours of mean F, covariance eigenvalues w
+    and eigenvectors V (ascending): to their colour line when they spread along one (a floor's texture and
+    shading), else to their mean (a uniform patch has no line)."""
+    if w[2] > 4.0 * max(w[1], 1e-9):  # one axis of twice the spread of any other: a line
+        return _line_distance(prof, F, V[:, 2])
+    return np.linalg.norm(prof - F, axis=-1)
+
+
+def _moments(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray, NDArray]:
+    """Mean (3,), covariance eigenvalues (3,) and eigenvectors (3, 3) of colours ``samples`` (..., 3)."""
+    X = samples.reshape(-1, 3)
+    F = X.mean(axis=0)
+    D = X - F
+    w, V = np.linalg.eigh(D.T @ D / max(len(D), 1))
+    return F, w, V
+
+
+def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, outer: NDArray, ratio: float) -> int:
+    """-1 or +1 when the outer samples of that side of the profile (S, O, 3) lie on the body's colour line (the
+    samples in ``[a, b]``) rather than on the other side's floor colours -- the lines hold a lit half and the
+    pipe's shaded half continues there --, 0 otherwise. On the body's line means nearer it than ``ratio`` times
+    both the distance to the other side's floor colours (:func:`_colour_distance`) and the other side's distance
+    to the body's line."""
+    core = (offs >= a + 0.15 * (b - a)) & (offs <= b - 0.15 * (b - a))  # clear of the colours mixed at the ends
+    lo, hi = outer & (offs < a), outer & (offs > b)
+    if not core.any() or not lo.any() or not hi.any():
+        return 0
+    Fb, _, Vb = _moments(prof[:, core])
+    side = [prof[:, lo], prof[:, hi]]
+    d_body = [float(np.median(_line_distance(x, Fb, Vb[:, 2]))) for x in side]
+    near = []
+    for k in range(2):
+        d_floor = float(np.median(_colour_distance(side[k], *_moments(side[1 - k]))))
+        near.append(d_body[k] < ratio * min(d_floor, d_body[1 - k]))
+    if near[0] == near[1]:
+        return 0
+    return -1 if near[0] else 1
+
+
+def _floor_residual(prof: NDArray[np.float64], outer: NDArray) -> tuple[NDArray[np.float64], float, float]:
+    """Distance e (S, O) of the colour profiles ``prof`` (S, O, 3) off the floor's colour line (median colour F of
+    the ``outer`` samples, their first principal axis), its floor median and robust sigma."""
+    e_all = _line_distance(prof, *_colour_line(prof[:, outer]))  # (S, O) off the floor line
     e = np.median(e_all, axis=0)
     e_floor = float(np.median(e[outer]))
     sigma = max(1.4826 * float(np.median(np.abs(e[outer] - e_floor))), 0.3)

@@ -24,6 +24,8 @@ __all__ = [
     "refine_lines",
     "refine_silhouette",
     "silhouette_quality",
+    "straight_edges",
+    "straighten_silhouette",
 ]
 
 
@@ -163,33 +165,10 @@ def refine_lines(
     """
     lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
     L = len(lines)
-    N = lines[:, :2]  # (L, 2) normals
-    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
-    t = np.linspace(0.1, 0.9, samples)
-    base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
-    base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
-    offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
-    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
-    H, W = image.shape[:2]
-    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
-    n_off = len(offsets)
-    prof = cv2.remap(
-        image,
-        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
-        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
-        cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float32)
-    C = 1 if prof.ndim == 2 else prof.shape[2]
-    prof = prof.reshape(L, samples, n_off, C)
-    m = samples // groups
+    offsets, base, N, mean, cnt, okg, m = _run_profiles(image, lines, span, halfwidth_px, samples, groups)
     G = groups
+    n_off = len(offsets)
     inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
-    okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
-    cnt = okg.sum(axis=2)  # (L, G)
-    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
-        ..., None, None
-    ]  # (L, G, O, C)
     inner = mean[:, :, inner_sel].mean(axis=2)  # (L, G, C)
     dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
     deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
@@ -215,6 +194,183 @@ def refine_lines(
         else:
             fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
     return fits
+
+
+# Half-width of the two windows whose mean colours are compared across an edge: 8 samples of 0.25 px = 2 px (ours;
+# tuned on: the lab-cell wrist views in air and under water, table2 seed 0). Wider smooths over the fine
+# texture of seabed and pipe; narrower follows the noise.
+_STEP_HALF = 8
+
+
+def _step_response(mean: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDArray[np.float64]]:
+    """The colour step across each boundary of averaged profiles ``mean`` (L, G, O, C): the distance between
+    the mean colours of the ``_STEP_HALF`` samples on either side, (L, G, X), and the boundaries' positions
+    (X,) in samples (boundary ``x`` lies between samples ``x - 1`` and ``x``, position ``x - 0.5``).
+
+    The step of a symmetric blurred edge peaks at its centre, whatever the blur and whichever side is darker,
+    so neither the object's nor the background's colour needs to be known first.
+    """
+    k = _STEP_HALF
+    cs = np.concatenate([np.zeros_like(mean[:, :, :1]), np.cumsum(mean, axis=2, dtype=np.float64)], axis=2)
+    x = np.arange(k, mean.shape[2] - k + 1)
+    inner = (cs[:, :, x + k] - cs[:, :, x]) / k
+    outer = (cs[:, :, x] - cs[:, :, x - k]) / k
+    return np.sqrt(np.sum((inner - outer) ** 2, axis=3)).astype(np.float32), x - 0.5
+
+
+def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drift: float) -> NDArray[np.int64]:
+    """The boundary index (L, G) per run of the straight path through the runs of largest summed ``step``
+    (L, G, X), drifting at most ``max_drift`` samples from the first run to the last; runs not ``ok`` do not
+    count.
+
+    A silhouette is one straight edge over the whole visible length; a seabed or texture edge is strong in a
+    few runs only, so the sum over all runs along a straight path picks the silhouette even when the input line
+    is pixels off it and leans.
+    """
+    L, G, X = step.shape
+    g = np.arange(G) - 0.5 * (G - 1)
+    lim = int(min(max_drift, X // 2))
+    drift = np.arange(-lim, lim + 1, 4)  # samples (1 px steps) between the first and the last run
+    shift = np.rint(drift[:, None] * g[None, :] / max(G - 1, 1)).astype(int)  # (D, G)
+    pad = int(np.abs(shift).max(initial=0))
+    padded = np.zeros((L, G, X + 2 * pad), dtype=np.float32)
+    padded[:, :, pad : pad + X] = step * ok[..., None]
+    idx = pad + np.arange(X)[None, None, :] + shift[:, :, None]  # (D, G, X)
+    total = padded[:, np.arange(G)[None, :, None], idx].sum(axis=2)  # (L, D, X)
+    flat = np.argmax(total.reshape(L, -1), axis=1)
+    di, xi = np.unravel_index(flat, total.shape[1:])
+    return np.clip(xi[:, None] + shift[di], 0, X - 1)
+
+
+def straight_edges(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    halfwidth_px: float,
+    samples: int = RefineOptions.samples,
+    groups: int = RefineOptions.groups,
+    min_gain: float = 1.0,
+    reference: NDArray[np.int64] | None = None,
+) -> tuple[list[LineFit], NDArray[np.float64], NDArray[np.float64]]:
+    """Each line moved to the strongest straight colour step within ``halfwidth_px`` of it, that step's strength
+    and the strength of the step along the line itself.
+
+    The profiles are read as in :func:`refine_lines`; in each run the colour step across every boundary is the
+    distance between the mean colours of the 2 px on either side (it peaks at the centre of a symmetric blurred
+    edge, whichever side is darker, and needs neither the object's nor the background's colour). The straight
+    path through the runs of largest summed step (leaning up to 2.5 deg off the input) is the silhouette: a
+    seabed or texture edge is strong in a few runs only. Each run then keeps its own strongest step within 2 px
+    of that path (sub-sample parabolic peak; none on the window's border: a fish, a weed), and a Huber line is
+    fitted through them as in :func:`refine_lines`.
+
+    Parameters
+    ----------
+    image, lines, span, halfwidth_px, samples, groups
+        As :func:`refine_lines`.
+    min_gain : float
+        A path is of use only when its summed step exceeds ``min_gain`` times the step along the line
+        ``reference[k]`` (default: the line itself); a line whose runs' largest steps sum to no more is left as it
+        is (its fit is its input line with ``rms_px`` inf, ``path_step`` its ``line_step``) without the search.
+    reference : (L,) int, optional
+
+    Returns
+    -------
+    fits : list of L LineFit
+        ``contrast`` is the median step (BGR distance of the 2 px means); a line with fewer than 3 edges keeps
+        its input line, with ``rms_px`` inf.
+    path_step, line_step : (L,) float64
+        The step summed over the runs along the straight path found, and along the input line (within 0.5 px of
+        it); the path's is the larger.
+    """
+    lines = np.asarray(lines, dtype=np.float64).reshape(-1, 3)
+    L = len(lines)
+    offsets, base, N, mean, cnt, okg, m = _run_profiles(image, lines, span, halfwidth_px, samples, groups)
+    G = groups
+    t = np.linspace(0.1, 0.9, samples)
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    step, xb = _step_response(mean)  # (L, G, X) colour step at the boundaries xb (X,) between samples
+    okr = cnt >= max(2, m // 2)
+    # The runs' centres lie (t[-m] - t[0]) |span| apart along the line: the straight path may lean by the input
+    # line's angular error, 2.5 deg at most (the working-resolution lines are a few tenths of a degree off).
+    extent = (t[(G - 1) * m] - t[0]) * float(np.linalg.norm(p1 - p0))
+    X = step.shape[2]
+    x0 = int(np.argmin(np.abs(offsets[0] + 0.25 * xb)))  # the boundary on the input line
+    on_line = step[:, :, np.clip(x0 + np.arange(-2, 3), 0, X - 1)].max(axis=2)  # (L, G) within 0.5 px of it
+    total_line = (on_line * okr).sum(axis=1)
+    # No straight path sums more than the runs' largest steps: lines that cannot gain enough stay.
+    ref = np.arange(L) if reference is None else np.asarray(reference)
+    search = (step.max(axis=2) * okr).sum(axis=1) > min_gain * total_line[ref]
+    total_path = total_line.copy()
+    fits = [LineFit(ln.copy(), 0.0, np.inf, 0.0) for ln in lines]
+    if not search.any():
+        return fits, total_path.astype(np.float64), total_line.astype(np.float64)
+    sel = np.flatnonzero(search)
+    path = _straightest_edge(step[sel], okr[sel], 4.0 * extent * np.tan(np.radians(2.5)))
+    li, gi = np.meshgrid(sel, np.arange(G), indexing="ij")
+    # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
+    # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
+    win = np.arange(-8, 9)
+    cand = np.clip(path[..., None] + win, 0, X - 1)  # (L', G, 17)
+    jw = np.argmax(np.take_along_axis(step[sel], cand, axis=2), axis=2)
+    j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
+    jc = np.clip(j, 1, X - 2)
+    ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
+    den = ym - 2 * y0 + yp
+    frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+    off = offsets[0] + 0.25 * (xb[jc] + frac)
+    valid = okr[sel] & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
+    centres = (base[sel, : G * m].reshape(len(sel), G, m, 2) * okg[sel, ..., None]).sum(axis=2) / np.maximum(
+        cnt[sel], 1
+    )[..., None]
+    P = centres + off[..., None] * N[sel, None, :]  # (L', G, 2)
+    total_path[sel] = (step[li, gi, path] * okr[sel]).sum(axis=1)
+    for i, k in enumerate(sel):
+        v = valid[i]
+        support = float(v.sum()) / G
+        if v.sum() >= 3:  # y0: the colour step across the edge (BGR distance of the 2 px either side)
+            fits[k] = _fit_points(P[i][v], N[k], support, y0[i][v])
+    return fits, total_path.astype(np.float64), np.minimum(total_line, total_path).astype(np.float64)
+
+
+def _run_profiles(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    halfwidth_px: float,
+    samples: int,
+    groups: int,
+) -> tuple[NDArray, NDArray, NDArray, NDArray, NDArray, NDArray, int]:
+    """The colour profiles across the lines (L, 3) (:func:`refine_lines`), averaged in ``groups`` runs:
+    ``(offsets (O,) px, base points (L, S, 2), normals (L, 2), run means (L, G, O, C), samples per run (L, G),
+    in-image mask per profile (L, G, m) float32, m profiles per run)``."""
+    L = len(lines)
+    N = lines[:, :2]  # (L, 2) normals
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    t = np.linspace(0.1, 0.9, samples)
+    base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
+    base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
+    offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
+    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
+    H, W = image.shape[:2]
+    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
+    n_off = len(offsets)
+    prof = cv2.remap(
+        image,
+        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
+        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
+        cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_REPLICATE,
+    ).astype(np.float32)
+    C = 1 if prof.ndim == 2 else prof.shape[2]
+    prof = prof.reshape(L, samples, n_off, C)
+    m = samples // groups
+    G = groups
+    okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
+    cnt = okg.sum(axis=2)  # (L, G)
+    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
+        ..., None, None
+    ]  # (L, G, O, C)
+    return offsets, base, N, mean, cnt, okg, m
 
 
 def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
@@ -278,6 +434,66 @@ def refine_silhouette(
         if abs(fits[k].line @ centre_h - ln @ centre_h) > opt.max_shift_px / work_scale:
             fits[k] = refine_line(image, ln, span, opt.halfwidth_px, *args)
     return fits
+
+
+def straighten_silhouette(
+    image: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    search_px: float = RefineOptions.search_px,
+    min_gain: float = 1.5,
+    samples: int = 24,
+    groups: int = RefineOptions.groups,
+) -> NDArray[np.float64] | None:
+    """The refined lines (2, 3) of a detection, each moved inwards to the strongest straight colour step within
+    ``search_px`` of it (:func:`straight_edges`) when that step, summed over the visible length, is ``min_gain``
+    times the one along the line; None when no line moves.
+
+    :func:`refine_lines` places an edge where the colour leaves the object's colour measured 2-4 px inside the
+    line; when the working-resolution line lay outside the body, that colour was the background's and the line
+    stays on the background's texture (in the lab cell's wrist views 5-16 px out, leaning up to 1.7 deg). A
+    moved line then follows the straight edge while it gets any stronger (it may lean off the first window).
+
+    Parameters
+    ----------
+    image : (H, W) or (H, W, 3) uint8
+    lines : (2, 3) float64
+        Normalised refined lines, the target on their positive side.
+    span : two (2,) pixels
+        On the target's axis, bounding its length.
+    search_px : float
+        px, half-width of the search.
+    min_gain : float
+        Tuned on: the lab-cell wrist views with a shaded side, whose lines outside the body gain 2.0-4.0 and
+        lines on the edge 1.0-1.1.
+    samples, groups : int
+        As :func:`refine_lines` (two profiles per run suffice here: the straight path averages over all runs).
+
+    Raises
+    ------
+    ValueError
+        ``lines`` not two finite image lines.
+    """
+    lines = check_lines(lines)
+    args = (samples, groups)
+    centre_h = np.array([*(0.5 * (np.asarray(span[0], dtype=np.float64) + np.asarray(span[1], dtype=np.float64))), 1.0])
+    out = np.array(lines, dtype=np.float64)
+    moved = np.zeros(2, bool)
+    for _ in range(3):
+        gain_min = 1.01 if moved.any() else min_gain  # once moved, a line follows any stronger path
+        straight, path_step, line_step = straight_edges(image, out, span, search_px, *args, gain_min)
+        gain = np.where(line_step > 0, path_step / np.maximum(line_step, 1e-9), np.where(path_step > 0, np.inf, 1.0))
+        new = np.stack([st.line for st in straight])
+        ok = np.array([np.isfinite(st.rms_px) for st in straight])
+        # Inwards only (towards the target): a line outside the body lies on the background; beyond a shaded limb
+        # the stronger edge is the cast shadow's, not the body's.
+        ok &= new @ centre_h < lines @ centre_h
+        take = ok & np.where(moved, gain > 1.01, gain >= min_gain)
+        if not take.any():
+            break
+        out[take] = new[take]
+        moved |= take
+    return out if moved.any() else None
 
 
 def silhouette_quality(fits: list[LineFit], centre_uv: NDArray[np.float64]) -> dict[str, float]:
