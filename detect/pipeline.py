@@ -45,6 +45,7 @@ __all__ = [
     "CLOSE_UP_SHAPE",
     "DetectOptions",
     "Detection",
+    "candidate_geometry",
     "detect",
     "downscale",
     "draw_detection",
@@ -500,3 +501,11 @@ def _draw_line(img: NDArray[np.uint8], line: ArrayLike, color: tuple[int, int, i
     if len(pts) >= 2:
         p, q = pts[0], pts[-1]
         cv2.line(img, (int(round(p[0])), int(round(p[1]))), (int(round(q[0])), int(round(q[1]))), color, 1, cv2.LINE_AA)
+
+
+def candidate_geometry(
+    cand: ShapeCandidate, scale: float
+) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], NDArray[np.float64]]]:
+    """A working-resolution ROI_shape candidate's lines (2, 3) and the two ends of its rectangle on its axis,
+    both in full-resolution pixels, as :func:`detect` refines them (``scale``: working / full width)."""
+    return np.stack([_to_full_line(ln, scale) for ln in cand.lines]), _span(cand, scale)

@@ -58,6 +58,7 @@ from detect.stereo import (
     rectify_pair,
     reproject_roi,
 )
+from detect.stereo_pairing import PairingOptions, band_polygon_mask, pair_candidates, view_candidates
 
 __all__ = [
     "CloudOptions",
@@ -149,6 +150,12 @@ class StereoOptions:
         edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
         chi^2 / dof).
     fusion : FusionOptions
+    pairing : PairingOptions or None
+        Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
+        candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
+        on one cylinder of the known radius gives the silhouettes and the ROI; when no pair passes, the mono
+        stage's path as without it. None: off (the mono stage's single detection per view; measured better on
+        the cell, see the README's stereo section).
     """
 
     detect: DetectOptions | None = None
@@ -159,6 +166,7 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     fusion: FusionOptions = FusionOptions()
+    pairing: PairingOptions | None = None
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
     # Radii of 1-25 cm: the pipes of the stereo-air scenes with a margin.
@@ -504,6 +512,38 @@ def _from_right(
     return _to_stereo(res, rectification), right_det, (int(x), int(y), int(w), int(h)), mask
 
 
+def _paired(
+    L_img: NDArray, R_img: NDArray, rectification, opt: StereoOptions, timings: dict[str, float]
+) -> tuple[SilhouetteStereo, tuple[int, int, int, int], NDArray[np.bool_]] | None:
+    """The best left/right candidate pair (:func:`detect.stereo_pairing.pair_candidates`): its silhouette
+    stereo in the stereo frame, and the left band's box and mask; None when no pair passes."""
+    assert opt.radius is not None and opt.pairing is not None
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
+    dopt = opt.detect if opt.detect is not None else DetectOptions()
+    t0 = time.perf_counter()
+    left = view_candidates(L_img, K1, np.eye(4), replace(dopt, radius=opt.radius, K=K1), opt.pairing)
+    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing) if left \
+        else []  # fmt: skip
+    timings["candidates"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+    pairs = pair_candidates(left, right, (m.min_disparity, m.min_disparity + m.num_disparities),
+                            (float(opt.radius), float(opt.radius_sigma)), opt.pairing, opt.silhouette)  # fmt: skip
+    timings["pairing"] = 1e3 * (time.perf_counter() - t0)
+    if not pairs:
+        return None
+    best = pairs[0]
+    mask = band_polygon_mask(best.left.view, L_img.shape[:2])
+    if not mask.any():
+        return None
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    return _to_stereo(best.silhouette, rectification), (int(x), int(y), int(w), int(h)), mask
+
+
 def _fuse(
     fit: CylinderFit | None,
     points: NDArray | None,
@@ -597,6 +637,12 @@ def detect_stereo(
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = None
+    paired = None
+    by_pair = opt.pairing is not None and opt.radius is not None and opt.silhouette is not None
+    if roi is None and mask is None and by_pair:
+        paired = _paired(L, R, rectification, opt, timings)
+        if paired is not None:
+            sil, roi, mask = paired
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:

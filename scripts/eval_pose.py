@@ -13,7 +13,10 @@ With ``--full-path`` it instead scores every estimate of the whole stereo path
 silhouette stereo, their fusion) under each condition: the cell in air, clear, coastal and turbid-lake water
 (pipes of radius 4-10 cm), and the lab cell's own pair (3 cm pipes at 1.2-1.4 m, lab lighting, supersampled)
 rectified with an ESTIMATED stereo calibration (a board carried by the gripper). ``--independent-seed`` repeats
-every condition on other cells and placements (not tuned on), reported separately.
+every condition on other cells and placements (not tuned on), reported separately. Every pair is made from its
+own seeds (placement and water noise, ``detect.evaluation.pose.CellPairs``), so ``--workers N`` (default: the
+machine's cores) and ``--ray ADDRESS`` render and score the pairs in parallel with the same records as
+``--workers 1`` (only the times differ).
 
 Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %; with
 ``--full-path``: the fusion 98 % in air, 90 % in clear and coastal water and on the lab pair), 1 otherwise
@@ -24,6 +27,7 @@ Examples:
   python scripts/eval_pose.py data/stereo-air --max-frames 20  # an existing dataset, first 20 pairs
   python scripts/eval_pose.py --underwater coastal --underwater-frames 20
   python scripts/eval_pose.py --full-path --full-path-frames 20 --independent-seed 5
+  python scripts/eval_pose.py --full-path --workers 2 --ray auto          # on this machine's Ray cluster
 """
 
 from __future__ import annotations
@@ -43,10 +47,12 @@ from approach.trials import LAB_AIR  # noqa: E402
 from calib.sim_cell import run_stereo_calibration_sim  # noqa: E402
 from detect.cylinder import CylinderCriterion  # noqa: E402
 from detect.enhance import EnhanceOptions  # noqa: E402
-from detect.evaluation.pose import evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
+from detect.evaluation.pose import CellPairs, evaluate_full_path, evaluate_stereo, samples_from_cell  # noqa: E402
 from detect.stereo import MatcherOptions  # noqa: E402
+from detect.stereo_pairing import PairingOptions  # noqa: E402
 from detect.stereo_pipeline import CloudOptions, StereoOptions  # noqa: E402
 from robots.cli import OperatorParser, positive_int  # noqa: E402
+from robots.parallel import add_batch_arguments, batch_options  # noqa: E402
 from robots.sim.cell import make_lab_cell  # noqa: E402
 
 TARGETS = {"ransac": 95.0, "pso": 90.0, "de": 90.0}
@@ -56,27 +62,29 @@ FULL_PATH_TARGETS = {"air": 98.0, "clear": 90.0, "coastal": 90.0, "lab-pair": 90
 
 def _full_path(args) -> bool:
     """Score the whole stereo path under every condition (and an independent set); True when targets are met."""
+    batch = batch_options(args, "pairs")
     ok = True
     seeds = [("tuning", args.seed)] + ([("independent", args.independent_seed)] if args.independent_seed is not None
                                        else [])  # fmt: skip
     for label, seed in seeds:
         for water in [c.strip() for c in args.conditions.split(",") if c.strip()]:
             if water == "lab-pair":
-                cell = make_lab_cell(seed, water=LAB_AIR, radius=0.03, length=0.5, supersample=True)
-                run = run_stereo_calibration_sim(cell, 12, np.random.default_rng([seed, 7]))
+                # The calibration moves the arm of its own cell; the pairs come from fresh cells of the same seed.
+                cal_cell = make_lab_cell(seed, water=LAB_AIR, radius=0.03, length=0.5, supersample=True)
+                run = run_stereo_calibration_sim(cal_cell, 12, np.random.default_rng([seed, 7]))
                 print(
                     f"{label} lab pair: estimated calibration, baseline error {run.baseline_error_mm:.2f} mm, "
                     f"rotation error {run.rotation_error_deg:.3f} deg ({run.n_views} views)",
                     file=sys.stderr,
                 )
-                samples = samples_from_cell(args.full_path_frames, seed, LAB_AIR, calibration=run.stereo, cell=cell,
-                                            radius_range=(0.03, 0.03), length_range=(0.5, 0.5))  # fmt: skip
+                samples = CellPairs(args.full_path_frames, seed, LAB_AIR, (0.03, 0.03), (0.5, 0.5), supersample=True,
+                                    with_board=True, cell_radius=0.03, cell_length=0.5, calibration=run.stereo)
                 cfg = StereoOptions(
                     cloud=CloudOptions(depth_range=(0.8, 1.8)),
                     criterion=CylinderCriterion(distance_threshold=0.015, radius_range=(0.01, 0.25)),
                 )
             else:
-                samples = samples_from_cell(args.full_path_frames, seed, water)
+                samples = CellPairs(args.full_path_frames, seed, water)
                 cfg = StereoOptions(cloud=CloudOptions(block_size=args.underwater_block))
             if args.matcher == "sgbm":  # OpenCV's Middlebury settings (bench_pose: bad-2 4.6 % on Cones)
                 sgbm = MatcherOptions("sgbm", block_size=5, P1=200, P2=800)
@@ -85,13 +93,16 @@ def _full_path(args) -> bool:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
             if args.moved_right:
                 cfg = replace(cfg, detect_right=False)
+            if args.pairing:
+                cfg = replace(cfg, pairing=PairingOptions())
             tag = (
                 f"{label}-{water}"
                 + (f"-{args.matcher}" if args.matcher != "bm" else "")
                 + ("-enh" if args.enhance else "")
                 + ("-moved" if args.moved_right else "")
+                + ("-paired" if args.pairing else "")
             )
-            rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True,
+            rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True, batch=batch,
                                      title=f"{label} set (seed {seed}), {water}: full stereo path")  # fmt: skip
             print(rep.markdown)
             got = rep.summary["fused"]["success_pct"]
@@ -149,11 +160,19 @@ def main(argv: list[str] | None = None) -> int:
         help="--full-path: right contours moved from the left and refined, no second mono stage",
     )
     p.add_argument(
+        "--pairing",
+        action="store_true",
+        help="--full-path: the target chosen by both views (detect.stereo_pairing), not by the left mono stage",
+    )
+    p.add_argument(
         "--conditions",
         default="air,clear,coastal,turbid-lake,lab-pair",
         help="--full-path conditions, comma-separated (default: all)",
     )
+    add_batch_arguments(p)
     args = p.parse_args(argv)
+    if args.workers is not None and args.workers < 1:
+        p.error(f"--workers {args.workers}: need 1 or more")
     if args.full_path:
         if args.full_path_frames < 1:
             p.error("--full-path-frames must be >= 1")

@@ -15,7 +15,8 @@ import os
 import sys
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
+from functools import partial
 from pathlib import Path
 
 import cv2
@@ -29,11 +30,13 @@ from detect.geometry import CylinderAxis
 from detect.pipeline import DetectOptions, detect
 from detect.stereo_pipeline import StereoOptions, detect_stereo, roi_cloud
 from robots.io import atomic_save_figure, atomic_write_text, pose_from_dict
+from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import LabCell, make_lab_cell
 from robots.sim.dataset import read_dataset
 from robots.sim.water import WaterModel
 
 __all__ = [
+    "CellPairs",
     "FitRecord",
     "PoseErrors",
     "StereoEvalReport",
@@ -42,12 +45,14 @@ __all__ = [
     "SyntheticCloud",
     "FULL_PATH_METHODS",
     "axis_errors",
+    "cell_sample",
     "evaluate_full_path",
     "evaluate_stereo",
     "make_synthetic_cloud",
     "plot_cloud_with_cylinder",
     "samples_from_cell",
     "samples_from_dataset",
+    "score_full_path",
 ]
 
 
@@ -200,6 +205,65 @@ def samples_from_dataset(path: str | os.PathLike, max_frames: int | None = None)
                            ds.mask(i), ds.depth(i), cyls)  # fmt: skip
 
 
+@dataclass(frozen=True)
+class CellPairs:
+    """``n`` stereo pairs of a simulated lab cell (``robots.sim.cell.make_lab_cell(seed, water, ...)``), pair ``i``
+    made from its own seeds only: the cylinder re-placed at random by ``np.random.default_rng([seed, 77, i])``
+    (radius in ``radius_range``, length in ``length_range``, m) in a cell built afresh, and the water noise drawn
+    by ``np.random.default_rng([seed, 78, i])``. A pair is therefore the same whichever process renders it and
+    whatever was rendered before (:func:`evaluate_full_path` on workers). Iterating yields :func:`cell_sample`
+    of ``0 .. n - 1``.
+
+    ``calibration``: the pair's ESTIMATED calibration (e.g. ``calib.sim_cell.run_stereo_calibration_sim`` on
+    another cell of the same arguments), which then rectifies the pairs; None: the simulator's true one.
+    ``cell_radius``, ``cell_length`` (m), ``with_board``, ``supersample``: the cell as built (``make_lab_cell``);
+    ``cell_radius`` None: its default.
+    """
+
+    n: int
+    seed: int = 0
+    water: str | WaterModel = "coastal"
+    radius_range: tuple[float, float] = (0.04, 0.1)
+    length_range: tuple[float, float] = (0.3, 0.6)
+    supersample: bool = False
+    with_board: bool = False
+    cell_radius: float | None = None
+    cell_length: float | None = None
+    calibration: StereoCalibration | None = field(default=None, repr=False)
+
+    def __len__(self) -> int:
+        return self.n
+
+    def __iter__(self) -> Iterator[StereoSample]:
+        return (cell_sample(self, i) for i in range(self.n))
+
+
+def cell_sample(spec: CellPairs, index: int) -> StereoSample:
+    """Pair ``index`` of ``spec`` (:class:`CellPairs`), with the simulator's truth."""
+    kw = {} if spec.cell_radius is None else {"radius": spec.cell_radius}
+    if spec.cell_length is not None:
+        kw["length"] = spec.cell_length
+    cell = make_lab_cell(spec.seed, water=spec.water, with_board=spec.with_board, supersample=spec.supersample, **kw)
+    cam = cell.stereo
+    calibration = spec.calibration
+    if calibration is None:
+        calibration = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
+    cell.randomize_cylinder(np.random.default_rng([spec.seed, 77, index]), radius_range=spec.radius_range,
+                            length_range=spec.length_range)  # fmt: skip
+    frame = cam.grab(rng=np.random.default_rng([spec.seed, 78, index]))
+    return _sample_of(cell, frame, rectify_stereo(calibration), index)
+
+
+def _sample_of(cell: LabCell, frame, rect, index: int) -> StereoSample:
+    cam = cell.stereo
+    truth = cam.truth
+    c = cell.truth.cylinder.in_frame(np.linalg.inv(truth.T_base_stereo), "stereo")
+    name = cam.water if isinstance(cam.water, str) else cam.water.name
+    return StereoSample(f"{name}-{index:04d}", frame.left.image, frame.right.image, rect, cam.left_intrinsics.K,
+                        cam.left_intrinsics.dist, truth.left.target_mask, truth.left.depth,
+                        (CylinderAxis(c.axis_point, c.axis_dir, c.radius, "stereo"),))  # fmt: skip
+
+
 def samples_from_cell(
     n: int,
     seed: int = 0,
@@ -211,31 +275,26 @@ def samples_from_cell(
     length_range: tuple[float, float] = (0.3, 0.6),
     supersample: bool = False,
 ) -> Iterator[StereoSample]:
-    """``n`` stereo pairs of the simulated lab cell (``robots.sim.cell.make_lab_cell``) under ``water``, the
-    cylinder re-placed at random for each (radius in ``radius_range``, length in ``length_range``, m); truth from
-    the simulator.
+    """``n`` stereo pairs of the simulated lab cell under ``water``, the cylinder re-placed at random for each
+    (radius in ``radius_range``, length in ``length_range``, m); truth from the simulator.
 
-    ``calibration``: the pair's ESTIMATED calibration (e.g. ``calib.sim_cell.run_stereo_calibration_sim``),
-    which then rectifies the pairs; None: the simulator's true one. ``cell``: an existing cell (its water and
-    supersampling as built); None builds one from ``seed``, ``water`` and ``supersample``.
+    ``cell`` None: the pairs of :class:`CellPairs` (each from its own seeds, a cell built from ``seed``,
+    ``water`` and ``supersample``). ``cell`` given: that cell (its water and supersampling as built), the
+    placements drawn one after the other from ``np.random.default_rng([seed, 77])`` and the noise from its
+    camera's generator (pair ``i`` depends on the pairs before it). ``calibration``: the pair's ESTIMATED
+    calibration, which then rectifies the pairs; None: the simulator's true one.
     """
-
     if cell is None:
-        cell = make_lab_cell(seed, water=water, with_board=False, supersample=supersample)
+        yield from CellPairs(n, seed, water, radius_range, length_range, supersample, calibration=calibration)
+        return
     cam = cell.stereo
     if calibration is None:
         calibration = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
     rect = rectify_stereo(calibration)
-    name = water if isinstance(water, str) else water.name
     rng = np.random.default_rng([seed, 77])
     for i in range(n):
         cell.randomize_cylinder(rng, radius_range=radius_range, length_range=length_range)
-        frame = cam.grab()
-        truth = cam.truth
-        c = cell.truth.cylinder.in_frame(np.linalg.inv(truth.T_base_stereo), "stereo")
-        yield StereoSample(f"{name}-{i:04d}", frame.left.image, frame.right.image, rect, cam.left_intrinsics.K,
-                           cam.left_intrinsics.dist, truth.left.target_mask, truth.left.depth,
-                           (CylinderAxis(c.axis_point, c.axis_dir, c.radius, "stereo"),))  # fmt: skip
+        yield _sample_of(cell, cam.grab(), rect, i)
 
 
 def _assign_components(
@@ -587,8 +646,59 @@ def _found_target(sample: StereoSample, det) -> int:
     return j_best
 
 
+def score_full_path(
+    sample: StereoSample,
+    options: StereoOptions | None = None,
+    criteria: SuccessCriteria | None = None,
+    known_radius: bool = True,
+) -> tuple[list[FitRecord], dict[str, float]]:
+    """One pair through :func:`detect.stereo_pipeline.detect_stereo`: a :class:`FitRecord` per method of
+    :data:`FULL_PATH_METHODS` (see :func:`evaluate_full_path`) and the path's stage timings (ms)."""
+    crit = criteria or SuccessCriteria()
+    opt = options or StereoOptions()
+    s = sample
+    truth = s.cylinders[0]
+    if len(s.cylinders) > 1 and known_radius:  # the radius of the target the mono stage will pick
+        probe = detect(s.rectification.remap(s.left, s.right)[0], opt.detect or DetectOptions())
+        truth = s.cylinders[_found_target(s, probe)]
+    run = replace(opt, radius=truth.radius) if known_radius else opt
+    det = detect_stereo(s.left, s.right, s.rectification, run)
+    if len(s.cylinders) > 1 and not known_radius:  # score the target the mono stage picked
+        truth = s.cylinders[_found_target(s, det.mono)]
+    sil = det.silhouette
+    one_view = sil is not None and not np.isfinite(sil.epipolar_angle_deg)
+    t = det.timings_ms
+    est = {
+        "cloud": (det.axis, det.fit is not None and det.fit.reliable, t.get("fit", math.nan),
+                  len(det.points) if det.points is not None else 0, det.fit.fitness if det.fit else 0.0),
+        "mono": (det.mono_axis, det.mono_axis is not None, t.get("mono", math.nan), 0, math.nan),
+        "silhouette": (sil.axis if sil is not None and not one_view else None,
+                       sil is not None and not sil.degenerate, t.get("silhouette", math.nan), 0, math.nan),
+        "fused": (det.fused.axis if det.fused else None, det.fused is not None and det.fused.reliable,
+                  t.get("total", math.nan), 0, math.nan),
+    }  # fmt: skip
+    sig = {"silhouette": sil if sil is not None and not one_view else None, "fused": det.fused}
+    records = []
+    for m, (ax, rel, ms, npts, fitness) in est.items():
+        e = axis_errors(ax, truth)
+        g = sig.get(m)
+        sd = (math.nan,) * 3 if g is None or ax is None else (
+            math.degrees(g.sigma_angle), 1000 * g.sigma_offset, 1000 * g.sigma_radius)  # fmt: skip
+        records.append(FitRecord(s.name, 0, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
+                                 ms if ax is not None else math.nan, npts, fitness, bool(rel),
+                                 e.success(crit), *sd))  # fmt: skip
+    return records, dict(t)
+
+
+def _score_cell_pair(
+    spec: CellPairs, options: StereoOptions, criteria: SuccessCriteria, known_radius: bool, index: int
+) -> tuple[list[FitRecord], dict[str, float]]:
+    """:func:`score_full_path` of pair ``index`` of ``spec``, rendered where it runs (a worker)."""
+    return score_full_path(cell_sample(spec, index), options, criteria, known_radius)
+
+
 def evaluate_full_path(
-    samples: Iterable[StereoSample],
+    samples: Iterable[StereoSample] | CellPairs,
     options: StereoOptions | None = None,
     out_dir: str | os.PathLike | None = None,
     *,
@@ -596,6 +706,7 @@ def evaluate_full_path(
     known_radius: bool = True,
     title: str = "full stereo path",
     progress: bool = True,
+    batch: BatchOptions | None = None,
 ) -> StereoEvalReport:
     """Every estimate of :func:`detect.stereo_pipeline.detect_stereo` on raw pairs, scored vs truth (Fig. 7).
 
@@ -607,46 +718,30 @@ def evaluate_full_path(
     fit's ``reliable``, the fusion's ``reliable``; silhouettes and mono: not degenerate), ``ms`` the whole
     path's time for ``"fused"`` and the stage's for the others. Writes ``pose_eval.md`` / ``.csv`` into
     ``out_dir``.
+
+    ``batch``: with :class:`CellPairs` as ``samples``, where the pairs are rendered and scored
+    (:func:`robots.parallel.batch_map`: worker processes or a Ray cluster, one task per pair); the records
+    are the same as in this process's loop, only the times (``ms``, the stage medians) differ from run to
+    run. None, or other samples: a loop in this process.
     """
     crit = criteria or SuccessCriteria()
     opt = options or StereoOptions()
     records: list[FitRecord] = []
     stage: dict[str, list[float]] = {}
-    bar = tqdm(samples, desc=title, unit="pair", file=sys.stderr, disable=not (progress and sys.stderr.isatty()))
+    if batch is not None and isinstance(samples, CellPairs):
+        fn = partial(_score_cell_pair, samples, opt, crit, known_radius)
+        show = progress and sys.stderr.isatty()
+        results = batch_map(fn, range(len(samples)), replace(batch, desc=title, progress=show),
+                            label=lambda i, _: f"pair {i} of {title}")  # fmt: skip
+    else:
+        bar = tqdm(samples, desc=title, unit="pair", file=sys.stderr, disable=not (progress and sys.stderr.isatty()))
+        results = (score_full_path(s, opt, crit, known_radius) for s in bar)
     n = 0
-    for s in bar:
+    for recs, timings in results:
         n += 1
-        truth = s.cylinders[0]
-        if len(s.cylinders) > 1 and known_radius:  # the radius of the target the mono stage will pick
-            probe = detect(s.rectification.remap(s.left, s.right)[0], opt.detect or DetectOptions())
-            truth = s.cylinders[_found_target(s, probe)]
-        run = replace(opt, radius=truth.radius) if known_radius else opt
-        det = detect_stereo(s.left, s.right, s.rectification, run)
-        if len(s.cylinders) > 1 and not known_radius:  # score the target the mono stage picked
-            truth = s.cylinders[_found_target(s, det.mono)]
-        for k, v in det.timings_ms.items():
+        records += recs
+        for k, v in timings.items():
             stage.setdefault(k, []).append(v)
-        sil = det.silhouette
-        one_view = sil is not None and not np.isfinite(sil.epipolar_angle_deg)
-        t = det.timings_ms
-        est = {
-            "cloud": (det.axis, det.fit is not None and det.fit.reliable, t.get("fit", math.nan),
-                      len(det.points) if det.points is not None else 0, det.fit.fitness if det.fit else 0.0),
-            "mono": (det.mono_axis, det.mono_axis is not None, t.get("mono", math.nan), 0, math.nan),
-            "silhouette": (sil.axis if sil is not None and not one_view else None,
-                           sil is not None and not sil.degenerate, t.get("silhouette", math.nan), 0, math.nan),
-            "fused": (det.fused.axis if det.fused else None, det.fused is not None and det.fused.reliable,
-                      t.get("total", math.nan), 0, math.nan),
-        }  # fmt: skip
-        sig = {"silhouette": sil if sil is not None and not one_view else None, "fused": det.fused}
-        for m, (ax, rel, ms, npts, fitness) in est.items():
-            e = axis_errors(ax, truth)
-            g = sig.get(m)
-            sd = (math.nan,) * 3 if g is None or ax is None else (
-                math.degrees(g.sigma_angle), 1000 * g.sigma_offset, 1000 * g.sigma_radius)  # fmt: skip
-            records.append(FitRecord(s.name, 0, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
-                                     ms if ax is not None else math.nan, npts, fitness, bool(rel),
-                                     e.success(crit), *sd))  # fmt: skip
     summary = _summary(records, FULL_PATH_METHODS)
     ttl = f"{title} ({n} pairs, radius {'known' if known_radius else 'unknown'})"
     md = _markdown(summary, ttl)

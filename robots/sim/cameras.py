@@ -254,8 +254,11 @@ class SimStereoCamera:
         """The right camera's intrinsics."""
         return self._right
 
-    def grab(self) -> StereoFrame:
-        """Render left at ``t`` and right at ``t + unsync_dt`` (each at the rig pose of its moment)."""
+    def grab(self, rng: np.random.Generator | None = None) -> StereoFrame:
+        """Render left at ``t`` and right at ``t + unsync_dt`` (each at the rig pose of its moment).
+
+        ``rng``: draws this frame's water noise (one seed per frame makes a frame independent of the frames
+        before it); None: the camera's own seeded generator."""
         t = float(self._clock()) if self._clock is not None else self._count * self._period
         self._count += 1
         T_left = as_T(self._pose(t), "T_base_stereo(t)")
@@ -263,8 +266,9 @@ class SimStereoCamera:
         T_right = T_left_r @ inv_T(self._T_right_left)
         rl = render(self.scene, self._left, T_left, options=self._opts)
         rr = render(self.scene, self._right, T_right, options=self._opts)
-        il = apply_water(rl.image, rl.depth, self.water, self._rng, K=self._left.K)
-        ir = apply_water(rr.image, rr.depth, self.water, self._rng, K=self._right.K)
+        g = self._rng if rng is None else rng
+        il = apply_water(rl.image, rl.depth, self.water, g, K=self._left.K)
+        ir = apply_water(rr.image, rr.depth, self.water, g, K=self._right.K)
         self._last = (T_left, T_right, rl, rr)
         return StereoFrame(Frame(il, t), Frame(ir, t + self.unsync_dt), t)
 
