@@ -7,6 +7,10 @@ the axis carries no information and is dropped), tests each against it by the Ma
 difference, and averages the agreeing ones by information (the inverse covariances):
 ``x = (sum S_k^-1)^-1 sum S_k^-1 x_k``, covariance ``(sum S_k^-1)^-1``.
 
+:func:`cloud_depth` measures what silhouettes are weakest at, their depth (with a baseline of a few degrees it
+comes mostly from the apparent width), from the stereo cloud: the estimate's axis slid along the line of sight
+until the cloud's points lie at its radius, combined with the estimate by their variances.
+
 An estimate that disagrees with the reference beyond ``max_mahalanobis`` is left out and named in
 ``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. The result is
 ``reliable`` when its predicted 2-sigma errors meet :class:`FusionOptions`' limits (default: the paper's Fig. 7
@@ -35,6 +39,7 @@ __all__ = [
     "FusedAxis",
     "FusionOptions",
     "chart_coordinates",
+    "cloud_depth",
     "cloud_fit_covariance",
     "fuse_axes",
     "transform_estimate",
@@ -269,3 +274,104 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     J = _chart_jacobian(est.axis,
                         lambda moved: chart_coordinates(moved.transformed(T_new_old, new_frame), new_axis, En))
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
+
+
+def cloud_depth(
+    estimate: AxisEstimate,
+    points: ArrayLike,
+    *,
+    points_per_measurement: float = 1.0,
+    depth_bias_m: float = 0.0,
+    search_m: float = 0.1,
+    step_m: float = 0.002,
+    inlier_m: float = 0.01,
+    min_inliers: int = 50,
+    max_points: int = 4000,
+    radius_prior: tuple[float, float] | None = None,
+) -> tuple[AxisEstimate, float] | None:
+    """The estimate's depth measured on the stereo cloud: its axis slid along the line of sight to the surface.
+
+    With ``a`` the axis direction, ``p`` its point and ``v`` the unit vector perpendicular to ``a`` from the
+    frame's origin (the camera centre) towards the axis, the slide ``t`` makes the points ``x_i`` lie at the
+    estimate's radius ``r``: residuals ``rho_i(t) = |a x (x_i - p) - t (a x v)| - r``. ``t`` is found on a grid of
+    ``step_m`` over ``+-search_m`` by the count of points within ``inlier_m`` (the cloud holds seabed and
+    mismatched points), then by Gauss-Newton on those within ``inlier_m``. Its variance: the residuals' robust
+    spread (1.4826 MAD) over their information, times ``points_per_measurement`` (neighbouring depths share a
+    matching block), plus ``depth_bias_m^2`` (the matched surface's systematic depth error). The measurement
+    ``t`` of the shift ``h x = t`` (``h`` the chart's shift along ``v``) updates the estimate's chart coordinates
+    by their covariance ``C``: ``x = C h^T t / s``, ``C' = C - C h^T h C / s`` with ``s = h C h^T + var_t``.
+    ``radius_prior`` ``(r0 m, sigma m)``: a known radius joins the update as a second measurement (the depth
+    and the radius of silhouettes are correlated through the apparent width: a deeper axis widens the radius
+    that fits the contours, which the known radius holds).
+
+    Parameters
+    ----------
+    estimate : AxisEstimate
+        In a camera frame (origin at the camera centre), e.g. silhouette stereo in the stereo frame.
+    points : (N, 3) float64
+        The cloud in the same frame, m.
+
+    Returns
+    -------
+    (AxisEstimate, float) or None
+        The updated estimate (name ``estimate.name + "+depth"``, trusted as ``estimate``) and the squared
+        Mahalanobis distance ``t^2 / s`` of the measured slide (large: the cloud and the estimate disagree on
+        the depth); None with fewer than ``min_inliers`` points at the best slide.
+    """
+    P = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    ax = estimate.axis
+    a, p, r = ax.direction, ax.point, float(ax.radius)
+    q = p - (p @ a) * a
+    if len(P) < min_inliers or float(np.linalg.norm(q)) <= r:
+        return None
+    v = q / np.linalg.norm(q)
+    w = np.cross(a, v)
+    if len(P) > max_points:  # an even subsample: the slide is one number
+        P = P[np.linspace(0, len(P) - 1, max_points).astype(np.int64)]
+    u = np.cross(a, P - p)
+    uw, uu = u @ w, np.einsum("ij,ij->i", u, u)
+
+    def dist(t: NDArray | float) -> NDArray:
+        return np.sqrt(np.maximum(uu - 2.0 * np.multiply.outer(t, uw) + np.square(t)[..., None], 0.0))
+
+    grid = np.arange(-search_m, search_m + 0.5 * step_m, step_m)
+    counts = np.count_nonzero(np.abs(dist(grid) - r) < inlier_m, axis=1)
+    k = int(np.argmax(counts))
+    if counts[k] < min_inliers:
+        return None
+    t = float(grid[k])
+    for _ in range(8):
+        d = dist(t)
+        rho = d - r
+        keep = np.abs(rho) < inlier_m
+        if np.count_nonzero(keep) < min_inliers:
+            return None
+        g = (t - uw[keep]) / np.maximum(d[keep], 1e-9)  # d rho / d t
+        dt = -float(g @ rho[keep]) / max(float(g @ g), 1e-12)
+        t += dt
+        if abs(dt) < 1e-6:
+            break
+    rho = dist(t) - r
+    keep = np.abs(rho) < inlier_m
+    g = (t - uw[keep]) / np.maximum(dist(t)[keep], 1e-9)
+    med = float(np.median(rho[keep]))
+    sigma = max(1.4826 * float(np.median(np.abs(rho[keep] - med))), 1e-4)
+    var_t = sigma**2 / max(float(g @ g), 1e-12) * max(points_per_measurement, 1.0) + depth_bias_m**2
+    E = chart_basis(a)
+    Hm = np.array([[0.0, 0.0, v @ E[0], v @ E[1], 0.0]])
+    z, Rm = np.array([t]), np.array([var_t])
+    if radius_prior is not None:
+        Hm = np.vstack([Hm, [0.0, 0.0, 0.0, 0.0, 1.0]])
+        z, Rm = np.array([t, float(radius_prior[0]) - r]), np.array([var_t, float(radius_prior[1]) ** 2])
+    C = estimate.covariance
+    S = Hm @ C @ Hm.T + np.diag(Rm)
+    G = C @ Hm.T @ np.linalg.inv(S)  # the gain
+    x = G @ z
+    C_new = C - G @ Hm @ C
+    s = float(S[0, 0])
+    pn, an, rn = axis_chart(ax, x, E)
+    moved = CylinderAxis(pn, an, rn, ax.frame)
+    # The covariance in the chart of the moved axis (it moved by x).
+    _, C_moved = _transfer(AxisEstimate("m", CylinderAxis(ax.point, ax.direction, ax.radius, ax.frame), C_new),
+                           moved, chart_basis(moved.direction))  # fmt: skip
+    return AxisEstimate(estimate.name + "+depth", moved, C_moved, estimate.trusted), t * t / s

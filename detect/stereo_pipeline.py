@@ -42,6 +42,7 @@ from detect.fusion import (
     AxisEstimate,
     FusedAxis,
     FusionOptions,
+    cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
     transform_estimate,
@@ -150,6 +151,15 @@ class StereoOptions:
         edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
         chi^2 / dof).
     fusion : FusionOptions
+    cloud_depth : bool
+        The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
+        slid along the line of sight to the matched surface, combined by the variances, with the known radius):
+        with a baseline of a few degrees the silhouettes' depth comes mostly from the apparent width, which a
+        contour a pixel off moves by centimetres, where the cloud's surface depth needs no contour. An update
+        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted. False: the silhouettes as
+        they are.
+    max_depth_chi2 : float
+        Squared Mahalanobis distance (1 dof) of the cloud's depth from the silhouettes': chi^2(1) at 99.9 %.
     pairing : PairingOptions or None
         Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
         candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
@@ -166,6 +176,8 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     fusion: FusionOptions = FusionOptions()
+    cloud_depth: bool = True
+    max_depth_chi2: float = 10.8
     pairing: PairingOptions | None = None
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
@@ -556,10 +568,12 @@ def _fuse(
     without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
     length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
     ests = []
-    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
+    per_block = 1.0
+    if points is not None and len(points):
         # One independent depth per matching block; the fit saw a subsample of n_cloud points.
         density = len(points) / max(n_cloud, len(points))
         per_block = max(1.0, opt.cloud.block_size**2 * density)
+    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
         C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
         if C is not None:
             # The matched surface's systematic depth error, Z^2 / (f B) per pixel of disparity.
@@ -579,7 +593,16 @@ def _fuse(
         ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
             opt.radius is not None or not sil.degenerate
         )
-        ests.append(AxisEstimate(name, sil.axis, sil.covariance, bool(ok)))
+        est = AxisEstimate(name, sil.axis, sil.covariance, bool(ok))
+        if opt.cloud_depth and points is not None and len(points):
+            z = float(np.linalg.norm(sil.axis.point))
+            prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+            got = cloud_depth(est, points, points_per_measurement=per_block,
+                              depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
+            if got is not None:
+                upd, m2 = got
+                est = replace(upd, trusted=upd.trusted and m2 <= opt.max_depth_chi2)
+        ests.append(est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
 

@@ -12,6 +12,7 @@ from scipy.spatial.transform import Rotation
 from detect.fusion import (
     AxisEstimate,
     chart_coordinates,
+    cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
     transform_estimate,
@@ -124,3 +125,44 @@ def test_bad_input():
         fuse_axes([a, b])
     with pytest.raises(ValueError, match="covariance"):
         AxisEstimate("c", TRUTH, np.eye(4))
+
+
+def _front_surface(axis: CylinderAxis, n: int, rng) -> np.ndarray:
+    """(n, 3) points on the half of the cylinder's surface that faces the camera at the origin, m."""
+    a, p = axis.direction, axis.point
+    q = p - (p @ a) * a
+    v = q / np.linalg.norm(q)
+    w = np.cross(a, v)
+    phi = rng.uniform(-0.45 * math.pi, 0.45 * math.pi, n)  # angle from the line of sight, the visible arc
+    s = rng.uniform(-0.2, 0.2, n)
+    return p + s[:, None] * a + axis.radius * (-np.cos(phi)[:, None] * v + np.sin(phi)[:, None] * w)
+
+
+def test_cloud_depth_moves_a_deep_silhouette_estimate_onto_the_surface():
+    rng = np.random.default_rng(3)
+    # The silhouettes put the axis 3 cm too deep along the line of sight, and say so (15 mm there).
+    q = TRUTH.point - (TRUTH.point @ TRUTH.direction) * TRUTH.direction
+    v = q / np.linalg.norm(q)
+    E = chart_basis(TRUTH.direction)
+    x = np.array([0.0, 0.0, 0.03 * (v @ E[0]), 0.03 * (v @ E[1]), 0.0])
+    cov = COV + 0.015**2 * np.outer(x / 0.03, x / 0.03)
+    est = _perturbed(x, "silhouette", cov)
+    P = _front_surface(TRUTH, 2000, rng) + rng.normal(0.0, 0.001, (2000, 3))  # 1 mm matching noise
+    P = np.vstack([P, rng.uniform(-0.3, 0.3, (600, 3)) + TRUTH.point])  # 23 % seabed and mismatches
+    upd, m2 = cloud_depth(est, P, radius_prior=(TRUTH.radius, 0.001))
+    assert upd.name == "silhouette+depth" and upd.trusted
+    # Within 2 mm of the truth across the axis (2x the noise), direction and radius kept.
+    assert TRUTH.distance_to(upd.axis.point) < 0.002
+    assert upd.axis.angle_to(TRUTH) < 1e-3 and abs(upd.axis.radius - TRUTH.radius) < 5e-4
+    # The slide (3 cm) against its 15 mm prediction: 2 sigma, chi^2 about 4.
+    assert 2.0 < m2 < 6.0
+    # The updated covariance is the smaller one along the line of sight.
+    assert upd.covariance[2:4, 2:4].trace() < cov[2:4, 2:4].trace()
+
+
+def test_cloud_depth_without_a_surface_measures_nothing():
+    rng = np.random.default_rng(4)
+    est = _perturbed(np.zeros(5), "silhouette")
+    far = rng.uniform(-0.5, 0.5, (500, 3)) + np.array([0.0, 0.0, 3.0])  # nothing within 10 cm of the pipe
+    assert cloud_depth(est, far) is None
+    assert cloud_depth(est, _front_surface(TRUTH, 20, rng)) is None  # under min_inliers points
