@@ -283,10 +283,10 @@ def cloud_depth(
     points_per_measurement: float = 1.0,
     depth_bias_m: float = 0.0,
     search_m: float = 0.1,
-    step_m: float = 0.002,
+    step_m: float = 0.004,
     inlier_m: float = 0.01,
     min_inliers: int = 50,
-    max_points: int = 4000,
+    max_points: int = 2000,
     radius_prior: tuple[float, float] | None = None,
 ) -> tuple[AxisEstimate, float] | None:
     """The estimate's depth measured on the stereo cloud: its axis slid along the line of sight to the surface.
@@ -310,6 +310,11 @@ def cloud_depth(
         In a camera frame (origin at the camera centre), e.g. silhouette stereo in the stereo frame.
     points : (N, 3) float64
         The cloud in the same frame, m.
+
+    ``search_m`` (m): the silhouettes' depth errors on the cell under water reach 5 cm (0.1: twice that, set);
+    ``step_m`` (m): under half ``inlier_m``, so the grid cannot step over the surface (set); ``inlier_m``
+    (m): the cloud-fit threshold of the cell (tuned on: stereo-air); ``max_points``: an even subsample, the
+    slide is one number (time).
 
     Returns
     -------
