@@ -266,11 +266,11 @@ def test_evaluate_full_path_scores_every_estimate(tmp_path):
 
 @pytest.mark.slow
 def test_full_path_on_workers_gives_the_records_of_one_process(tmp_path):
-    """Every pair made from its own seeds: two worker processes score the same records as this process (the
-    times aside), and a pair does not depend on the pairs before it."""
+    """Every pair made from its own seeds: two worker processes (each rendering one pair, the second without the
+    first before it) score the records this process scores (the times aside)."""
     from dataclasses import replace as dc_replace
 
-    from detect.evaluation.pose import CellPairs, cell_sample, evaluate_full_path
+    from detect.evaluation.pose import CellPairs, evaluate_full_path
     from robots.parallel import BatchOptions
 
     spec = CellPairs(2, seed=1, water="clear")
@@ -278,9 +278,7 @@ def test_full_path_on_workers_gives_the_records_of_one_process(tmp_path):
     here = evaluate_full_path(spec, opt, tmp_path / "one", progress=False)
     there = evaluate_full_path(spec, opt, tmp_path / "two", progress=False,
                                batch=BatchOptions(workers=2, start_here=False))  # fmt: skip
-    assert len(here.records) == 8
+    assert len(here.records) == 8 and {r.sample for r in here.records} == {"clear-0000", "clear-0001"}
     # repr: the records hold nan (no estimate's sigma), which == never matches.
     assert [repr(dc_replace(r, ms=0.0)) for r in here.records] == [repr(dc_replace(r, ms=0.0)) for r in there.records]
-    alone = cell_sample(spec, 1)
-    in_order = list(spec)[1]
-    assert np.array_equal(alone.left, in_order.left) and np.array_equal(alone.right, in_order.right)
+    assert (tmp_path / "two" / "pose_eval.csv").read_text().count("\n") == 9
