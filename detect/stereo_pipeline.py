@@ -10,7 +10,10 @@ mono stage also runs on the rectified right image, and the two views' contour li
 silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
 mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
 ``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
-whose ``conflicts`` name a cloud fit that disagrees with the silhouettes.
+whose ``conflicts`` name a cloud fit that disagrees with the silhouettes. The silhouettes' weakest coordinate,
+their depth, is also measured on the cloud (:func:`detect.fusion.cloud_depth`) before the fusion. With
+``StereoOptions.pairing`` the target is chosen by both views (:mod:`detect.stereo_pairing`) instead of by the
+left image's mono stage.
 
 Frames: ``stereo`` = the left camera (raw, unrectified), where ``T_stereo_cylinder`` lives; ``rect`` = the
 rectified left camera (``p_rect = R1 p_stereo``), where the mono stage runs. ``T_stereo_cylinder``: origin on the
@@ -225,8 +228,8 @@ class StereoDetection:
     fused : FusedAxis or None
         The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion", "total"
-        (those that ran).
+        "rectify", "mono", "mono_right", "silhouette", "candidates", "pairing", "bm", "reproject", "normals",
+        "fit", "fusion", "total" (those that ran).
     """
 
     present: bool
