@@ -83,6 +83,10 @@ class PairingOptions:
         the cell in coastal water, seed 0.
     disparity_margin_px : float
         px added on each side of the depth range's disparities (a pipe partly outside the range).
+    fallback : bool
+        In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
+        no reliable fused estimate (the search costs a candidate search on both images, about 150 ms on one
+        core where the mono stage stops at its first clear body); False: always.
     """
 
     per_pass: int = 3
@@ -92,6 +96,7 @@ class PairingOptions:
     max_chi2_per_dof: float = 20.0
     radius_tolerance: float = 0.35
     disparity_margin_px: float = 8.0
+    fallback: bool = True
 
 
 @dataclass(frozen=True)

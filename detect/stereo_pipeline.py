@@ -166,9 +166,9 @@ class StereoOptions:
     pairing : PairingOptions or None
         Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
         candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
-        on one cylinder of the known radius gives the silhouettes and the ROI; when no pair passes, the mono
-        stage's path as without it. None: off (the mono stage's single detection per view; measured better on
-        the cell, see the README's stereo section).
+        on one cylinder of the known radius gives the silhouettes and the ROI; by default only when the mono
+        stage's path gives no reliable fused estimate (``PairingOptions.fallback``). None: off (the mono
+        stage's single detection per view).
     """
 
     detect: DetectOptions | None = None
@@ -181,7 +181,7 @@ class StereoOptions:
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
-    pairing: PairingOptions | None = None
+    pairing: PairingOptions | None = PairingOptions()
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
     # Radii of 1-25 cm: the pipes of the stereo-air scenes with a margin.
@@ -644,7 +644,10 @@ def detect_stereo(
         the paper's path. ``silhouette`` and ``fused`` are filled whenever they exist, also without a
         reliable fit (a textureless pipe); ``fused.reliable`` is their verdict. When the mono stage misses the
         target on the left but finds it on the right (known radius), the right contours, moved to the left
-        image, give the ROI.
+        image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
+        chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no reliable fused
+        estimate, and its result only when it gives one (or the first gave no fused estimate at all); its
+        times then carry the prefix ``"paired_"``.
 
     Raises
     ------
@@ -652,23 +655,58 @@ def detect_stereo(
         Images of another size than the rectification's, or an empty ``mask``.
     """
     opt = options or StereoOptions()
-    timings: dict[str, float] = {}
     t_all = time.perf_counter()
-    t0 = t_all
     if rectified:
         L, R = left, right
     else:
         L, R = rectify_pair(left, right, rectification)
-    timings["rectify"] = 1e3 * (time.perf_counter() - t0)
+    rect_ms = 1e3 * (time.perf_counter() - t_all)
+    by_pair = opt.pairing is not None and opt.radius is not None and opt.silhouette is not None
+    if not by_pair or roi is not None or mask is not None:
+        return _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
+    if not opt.pairing.fallback:
+        return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
+    first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
+    if first.fused is not None and first.fused.reliable:
+        return first
+    second = _detect_rectified(L, R, rectification, opt, None, None, True, time.perf_counter(), 0.0, strict=True)
+    if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
+        timings = dict(first.timings_ms)
+        if second is not None:
+            timings |= {f"paired_{k}": v for k, v in second.timings_ms.items()}
+        else:
+            timings["paired_total"] = 1e3 * (time.perf_counter() - t_all) - first.timings_ms["total"]
+        timings["total"] = 1e3 * (time.perf_counter() - t_all)
+        return replace(first, timings_ms=timings)
+    timings = dict(first.timings_ms) | {f"paired_{k}": v for k, v in second.timings_ms.items()}
+    timings["total"] = 1e3 * (time.perf_counter() - t_all)
+    return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
+
+
+def _detect_rectified(
+    L: NDArray,
+    R: NDArray,
+    rectification,
+    opt: StereoOptions,
+    roi: tuple[int, int, int, int] | None,
+    mask: NDArray[np.bool_] | None,
+    paired: bool,
+    t_all: float,
+    rect_ms: float,
+    strict: bool = False,
+) -> StereoDetection | None:
+    """:func:`detect_stereo` on the rectified pair; ``paired``: the target chosen by both views (when no pair
+    passes: the mono stage's path, or None with ``strict``)."""
+    timings: dict[str, float] = {"rectify": rect_ms}
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = None
-    paired = None
-    by_pair = opt.pairing is not None and opt.radius is not None and opt.silhouette is not None
-    if roi is None and mask is None and by_pair:
-        paired = _paired(L, R, rectification, opt, timings)
-        if paired is not None:
-            sil, roi, mask = paired
+    if paired and roi is None and mask is None:
+        got = _paired(L, R, rectification, opt, timings)
+        if got is not None:
+            sil, roi, mask = got
+        elif strict:
+            return None
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:

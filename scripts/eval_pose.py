@@ -93,14 +93,14 @@ def _full_path(args) -> bool:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
             if args.moved_right:
                 cfg = replace(cfg, detect_right=False)
-            if args.pairing:
-                cfg = replace(cfg, pairing=PairingOptions())
+            if args.pairing != "fallback":
+                cfg = replace(cfg, pairing=None if args.pairing == "off" else PairingOptions(fallback=False))
             tag = (
                 f"{label}-{water}"
                 + (f"-{args.matcher}" if args.matcher != "bm" else "")
                 + ("-enh" if args.enhance else "")
                 + ("-moved" if args.moved_right else "")
-                + ("-paired" if args.pairing else "")
+                + (f"-pairing-{args.pairing}" if args.pairing != "fallback" else "")
             )
             rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True, batch=batch,
                                      title=f"{label} set (seed {seed}), {water}: full stereo path")  # fmt: skip
@@ -161,8 +161,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument(
         "--pairing",
-        action="store_true",
-        help="--full-path: the target chosen by both views (detect.stereo_pairing), not by the left mono stage",
+        choices=("fallback", "always", "off"),
+        default="fallback",
+        help="--full-path: the target chosen by both views (detect.stereo_pairing) when the mono stage's path is "
+        "unreliable (default), on every pair, or never",
     )
     p.add_argument(
         "--conditions",
