@@ -10,7 +10,10 @@ mono stage also runs on the rectified right image, and the two views' contour li
 silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
 mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
 ``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
-whose ``conflicts`` name a cloud fit that disagrees with the silhouettes.
+whose ``conflicts`` name a cloud fit that disagrees with the silhouettes. The silhouettes' weakest coordinate,
+their depth, is also measured on the cloud (:func:`detect.fusion.cloud_depth`) before the fusion. With
+``StereoOptions.pairing`` the target is chosen by both views (:mod:`detect.stereo_pairing`) instead of by the
+left image's mono stage.
 
 Frames: ``stereo`` = the left camera (raw, unrectified), where ``T_stereo_cylinder`` lives; ``rect`` = the
 rectified left camera (``p_rect = R1 p_stereo``), where the mono stage runs. ``T_stereo_cylinder``: origin on the
@@ -42,6 +45,7 @@ from detect.fusion import (
     AxisEstimate,
     FusedAxis,
     FusionOptions,
+    cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
     transform_estimate,
@@ -58,6 +62,7 @@ from detect.stereo import (
     rectify_pair,
     reproject_roi,
 )
+from detect.stereo_pairing import PairingOptions, band_polygon_mask, pair_candidates, view_candidates
 
 __all__ = [
     "CloudOptions",
@@ -149,6 +154,21 @@ class StereoOptions:
         edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
         chi^2 / dof).
     fusion : FusionOptions
+    cloud_depth : bool
+        The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
+        slid along the line of sight to the matched surface, combined by the variances, with the known radius):
+        with a baseline of a few degrees the silhouettes' depth comes mostly from the apparent width, which a
+        contour a pixel off moves by centimetres, where the cloud's surface depth needs no contour. An update
+        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted. False: the silhouettes as
+        they are.
+    max_depth_chi2 : float
+        Squared Mahalanobis distance (1 dof) of the cloud's depth from the silhouettes': chi^2(1) at 99.9 %.
+    pairing : PairingOptions or None
+        Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
+        candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
+        on one cylinder of the known radius gives the silhouettes and the ROI; by default only when the mono
+        stage's path gives no reliable fused estimate (``PairingOptions.fallback``). None: off (the mono
+        stage's single detection per view).
     """
 
     detect: DetectOptions | None = None
@@ -159,6 +179,9 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     fusion: FusionOptions = FusionOptions()
+    cloud_depth: bool = True
+    max_depth_chi2: float = 10.8
+    pairing: PairingOptions | None = PairingOptions()
     cloud: CloudOptions = CloudOptions()
     method: str = "ransac"
     # Radii of 1-25 cm: the pipes of the stereo-air scenes with a margin.
@@ -205,8 +228,8 @@ class StereoDetection:
     fused : FusedAxis or None
         The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion", "total"
-        (those that ran).
+        "rectify", "mono", "mono_right", "silhouette", "candidates", "pairing", "bm", "reproject", "normals",
+        "fit", "fusion", "total" (those that ran).
     """
 
     present: bool
@@ -504,6 +527,38 @@ def _from_right(
     return _to_stereo(res, rectification), right_det, (int(x), int(y), int(w), int(h)), mask
 
 
+def _paired(
+    L_img: NDArray, R_img: NDArray, rectification, opt: StereoOptions, timings: dict[str, float]
+) -> tuple[SilhouetteStereo, tuple[int, int, int, int], NDArray[np.bool_]] | None:
+    """The best left/right candidate pair (:func:`detect.stereo_pairing.pair_candidates`): its silhouette
+    stereo in the stereo frame, and the left band's box and mask; None when no pair passes."""
+    assert opt.radius is not None and opt.pairing is not None
+    P1 = np.asarray(rectification.P1, dtype=np.float64)
+    P2 = np.asarray(rectification.P2, dtype=np.float64)
+    K1, K2 = P1[:3, :3], P2[:3, :3]
+    T_right_rect = np.eye(4)
+    T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
+    dopt = opt.detect if opt.detect is not None else DetectOptions()
+    t0 = time.perf_counter()
+    left = view_candidates(L_img, K1, np.eye(4), replace(dopt, radius=opt.radius, K=K1), opt.pairing)
+    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing) if left \
+        else []  # fmt: skip
+    timings["candidates"] = 1e3 * (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+    pairs = pair_candidates(left, right, (m.min_disparity, m.min_disparity + m.num_disparities),
+                            (float(opt.radius), float(opt.radius_sigma)), opt.pairing, opt.silhouette)  # fmt: skip
+    timings["pairing"] = 1e3 * (time.perf_counter() - t0)
+    if not pairs:
+        return None
+    best = pairs[0]
+    mask = band_polygon_mask(best.left.view, L_img.shape[:2])
+    if not mask.any():
+        return None
+    x, y, w, h = cv2.boundingRect(mask.view(np.uint8))
+    return _to_stereo(best.silhouette, rectification), (int(x), int(y), int(w), int(h)), mask
+
+
 def _fuse(
     fit: CylinderFit | None,
     points: NDArray | None,
@@ -516,10 +571,12 @@ def _fuse(
     without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
     length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
     ests = []
-    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
+    per_block = 1.0
+    if points is not None and len(points):
         # One independent depth per matching block; the fit saw a subsample of n_cloud points.
         density = len(points) / max(n_cloud, len(points))
         per_block = max(1.0, opt.cloud.block_size**2 * density)
+    if fit is not None and fit.axis is not None and points is not None and len(fit.inliers):
         C = cloud_fit_covariance(points, fit.axis, fit.inliers, points_per_measurement=per_block)
         if C is not None:
             # The matched surface's systematic depth error, Z^2 / (f B) per pixel of disparity.
@@ -539,7 +596,16 @@ def _fuse(
         ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
             opt.radius is not None or not sil.degenerate
         )
-        ests.append(AxisEstimate(name, sil.axis, sil.covariance, bool(ok)))
+        est = AxisEstimate(name, sil.axis, sil.covariance, bool(ok))
+        if opt.cloud_depth and points is not None and len(points):
+            z = float(np.linalg.norm(sil.axis.point))
+            prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
+            got = cloud_depth(est, points, points_per_measurement=per_block,
+                              depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
+            if got is not None:
+                upd, m2 = got
+                est = replace(upd, trusted=upd.trusted and m2 <= opt.max_depth_chi2)
+        ests.append(est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
 
@@ -578,7 +644,10 @@ def detect_stereo(
         the paper's path. ``silhouette`` and ``fused`` are filled whenever they exist, also without a
         reliable fit (a textureless pipe); ``fused.reliable`` is their verdict. When the mono stage misses the
         target on the left but finds it on the right (known radius), the right contours, moved to the left
-        image, give the ROI.
+        image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
+        chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no reliable fused
+        estimate, and its result only when it gives one (or the first gave no fused estimate at all); its
+        times then carry the prefix ``"paired_"``.
 
     Raises
     ------
@@ -586,17 +655,58 @@ def detect_stereo(
         Images of another size than the rectification's, or an empty ``mask``.
     """
     opt = options or StereoOptions()
-    timings: dict[str, float] = {}
     t_all = time.perf_counter()
-    t0 = t_all
     if rectified:
         L, R = left, right
     else:
         L, R = rectify_pair(left, right, rectification)
-    timings["rectify"] = 1e3 * (time.perf_counter() - t0)
+    rect_ms = 1e3 * (time.perf_counter() - t_all)
+    by_pair = opt.pairing is not None and opt.radius is not None and opt.silhouette is not None
+    if not by_pair or roi is not None or mask is not None:
+        return _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
+    if not opt.pairing.fallback:
+        return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
+    first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
+    if first.fused is not None and first.fused.reliable:
+        return first
+    second = _detect_rectified(L, R, rectification, opt, None, None, True, time.perf_counter(), 0.0, strict=True)
+    if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
+        timings = dict(first.timings_ms)
+        if second is not None:
+            timings |= {f"paired_{k}": v for k, v in second.timings_ms.items()}
+        else:
+            timings["paired_total"] = 1e3 * (time.perf_counter() - t_all) - first.timings_ms["total"]
+        timings["total"] = 1e3 * (time.perf_counter() - t_all)
+        return replace(first, timings_ms=timings)
+    timings = dict(first.timings_ms) | {f"paired_{k}": v for k, v in second.timings_ms.items()}
+    timings["total"] = 1e3 * (time.perf_counter() - t_all)
+    return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
+
+
+def _detect_rectified(
+    L: NDArray,
+    R: NDArray,
+    rectification,
+    opt: StereoOptions,
+    roi: tuple[int, int, int, int] | None,
+    mask: NDArray[np.bool_] | None,
+    paired: bool,
+    t_all: float,
+    rect_ms: float,
+    strict: bool = False,
+) -> StereoDetection | None:
+    """:func:`detect_stereo` on the rectified pair; ``paired``: the target chosen by both views (when no pair
+    passes: the mono stage's path, or None with ``strict``)."""
+    timings: dict[str, float] = {"rectify": rect_ms}
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = None
+    if paired and roi is None and mask is None:
+        got = _paired(L, R, rectification, opt, timings)
+        if got is not None:
+            sil, roi, mask = got
+        elif strict:
+            return None
     if roi is None and mask is None:
         dopt = opt.detect if opt.detect is not None else DetectOptions()
         if opt.radius is not None:
