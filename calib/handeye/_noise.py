@@ -166,12 +166,14 @@ def exp_T(p: NDArray[np.float64], L: float) -> NDArray[np.float64]:
 def pose_residuals(
     X: NDArray[np.float64], Y: NDArray[np.float64], A: NDArray[np.float64], B: NDArray[np.float64], L: float
 ) -> NDArray[np.float64]:
-    """(N, 6): predicted minus measured board pose in the camera, ``(translation / L, rotation vector)``,
-    predicted ``inv(X) inv(A_i) Y``, rotation of ``R_pred R_meas^T``."""
+    """(..., 6): predicted minus measured board pose in the camera, ``(translation / L, rotation vector)``,
+    predicted ``inv(X) inv(A_i) Y``, rotation of ``R_pred R_meas^T``. The four may be stacks that broadcast
+    (``A``, ``B`` (N, 4, 4) and ``X``, ``Y`` (4, 4) for one session)."""
     P = inv_T(X) @ inv_T(A) @ Y
-    dt = (P[:, :3, 3] - B[:, :3, 3]) / L
-    dr = Rotation.from_matrix(P[:, :3, :3] @ np.swapaxes(B[:, :3, :3], 1, 2)).as_rotvec()
-    return np.hstack([dt, dr])
+    dt = (P[..., :3, 3] - B[..., :3, 3]) / L
+    R = P[..., :3, :3] @ np.swapaxes(B[..., :3, :3], -1, -2)
+    dr = Rotation.from_matrix(R.reshape(-1, 3, 3)).as_rotvec().reshape(R.shape[:-2] + (3,))
+    return np.concatenate([dt, dr], axis=-1)
 
 
 @dataclass(frozen=True)
@@ -198,18 +200,21 @@ def linearise(
     """Central-difference Jacobians of :func:`pose_residuals` at ``X``, ``Y`` (each sample's residual depends only
     on its own robot and camera pose, so those Jacobians are per-sample blocks). ``robot_inverted``: ``A`` is
     ``inv(T_base_flange)`` (eye-to-hand), so the robot error enters as ``exp(-d) A``."""
-    n = len(A)
-    JX, JY, G, H = (np.empty((n, 6, 6)) for _ in range(4))
-    for k in range(6):
-        e = np.zeros(6)
-        e[k] = _H
-        Ep, Em = exp_T(e, L), exp_T(-e, L)
-        JX[:, :, k] = (pose_residuals(X @ Ep, Y, A, B, L) - pose_residuals(X @ Em, Y, A, B, L)) / (2 * _H)
-        JY[:, :, k] = (pose_residuals(X, Y @ Ep, A, B, L) - pose_residuals(X, Y @ Em, A, B, L)) / (2 * _H)
-        Ap, Am = (Em @ A, Ep @ A) if robot_inverted else (A @ Ep, A @ Em)
-        G[:, :, k] = (pose_residuals(X, Y, Ap, B, L) - pose_residuals(X, Y, Am, B, L)) / (2 * _H)
-        H[:, :, k] = (pose_residuals(X, Y, A, Ep @ B, L) - pose_residuals(X, Y, A, Em @ B, L)) / (2 * _H)
-    return Linearised(pose_residuals(X, Y, A, B, L), JX, JY, G, H)
+    # every perturbed residual in one stacked evaluation: variant 0 is the point itself, then for each of the
+    # four Jacobians its 6 positive and 6 negative steps, (1 + 4 * 12, N, 6) residuals
+    steps = np.concatenate([_H * np.eye(6), -_H * np.eye(6)])
+    E = np.stack([exp_T(e, L) for e in steps])  # (12, 4, 4): E[k] = exp(+h e_k), E[6 + k] = exp(-h e_k)
+    Einv = np.concatenate([E[6:], E[:6]])  # exp(-p) for each step p
+    one = np.broadcast_to(np.eye(4), (12, 4, 4))
+    Xs = np.concatenate([X[None], X @ E, one @ X, one @ X, one @ X])[:, None]
+    Ys = np.concatenate([Y[None], one @ Y, Y @ E, one @ Y, one @ Y])[:, None]
+    Ar = (Einv[:, None] @ A[None]) if robot_inverted else (A[None] @ E[:, None])
+    As = np.concatenate([A[None], np.broadcast_to(A, (24, *A.shape)), Ar, np.broadcast_to(A, (12, *A.shape))])
+    Bs = np.concatenate([B[None], np.broadcast_to(B, (36, *B.shape)), E[:, None] @ B[None]])
+    r = pose_residuals(Xs, Ys, As, Bs, L)  # (49, N, 6)
+    d = (r[1:].reshape(4, 2, 6, len(A), 6)[:, 0] - r[1:].reshape(4, 2, 6, len(A), 6)[:, 1]) / (2 * _H)
+    JX, JY, G, H = (np.moveaxis(d[j], 0, -1) for j in range(4))  # (N, 6, 6): [sample, residual, step]
+    return Linearised(r[0], JX, JY, G, H)
 
 
 def pnp_cofactors(
@@ -330,15 +335,20 @@ def estimate_noise(
         Wl = mm(Wb, -lin.r[:, :, None])[:, :, 0]
         v = Wl - mm(WJ, Ninv @ np.sum(mm(Jt, Wl[:, :, None]), axis=0))[:, :, 0]  # P l, per sample
         # tr(P Q_a P Q_b) with P = W - W J N^-1 J^T W and block-diagonal W, Q: every term is a sum over samples
-        WQ = [mm(Wb, Q) for Q in [*Qw, Qf]]
-        M = [np.sum(mm(mm(Jt, WQa), WJ), axis=0) for WQa in WQ]  # J^T W Q_a W J (12, 12)
-        k = len(WQ)
-        T = np.empty((k, k))
-        for x in range(k):
-            for y in range(x, k):
-                t1 = np.sum(np.trace(mm(WQ[x], WQ[y]), axis1=1, axis2=2))
-                C = np.sum(mm(mm(Jt, mm(WQ[x], WQ[y])), WJ), axis=0)  # J^T W Q_x W Q_y W J
-                T[x, y] = T[y, x] = t1 - 2.0 * np.trace(Ninv @ C) + np.trace(Ninv @ M[x] @ Ninv @ M[y])
+        # with K = W J (W symmetric): J^T W Q_a W J = K^T Q_a K, and tr(N^-1 J^T W Q_a W Q_b W J) =
+        # sum_n tr(K_n N^-1 K_n^T Q_a W_n Q_b): every pair (a, b) in one contraction
+        Qa = np.stack([*Qw, Qf])  # (k, N, 6, 6)
+        k = len(Qa)
+        WQ = mm(Wb[None], Qa)  # W Q_a
+        WQt = np.swapaxes(WQ, -1, -2).reshape(k, -1)
+        KN = mm(mm(WJ, Ninv), np.swapaxes(WJ, 1, 2))  # (N, 6, 6) K N^-1 K^T
+        NM = Ninv @ np.sum(mm(mm(np.swapaxes(WJ, 1, 2)[None], Qa), WJ[None]), axis=1)  # N^-1 M_a (k, 12, 12)
+        # sum_n tr(U_n V_n) of two stacks is a dot product of U with V transposed: each term a (k, k) matmul
+        T = (
+            WQ.reshape(k, -1) @ WQt.T  # tr(W Q_a W Q_b)
+            - 2.0 * mm(KN[None], Qa).reshape(k, -1) @ WQt.T
+            + NM.reshape(k, -1) @ np.swapaxes(NM, -1, -2).reshape(k, -1).T
+        )
         Smat = T[:m, :m]
         q = np.array([np.einsum("ni,nij,nj->", v, Q, v) for Q in Qw])
         if camera_cofactors is not None:
