@@ -11,6 +11,14 @@ covariance of ``T_flange_cam`` predicted with it added (:func:`calib.handeye.pre
 trace) times ``sqrt(chi2_3(confidence) / 3)`` (a 95 % bound of a 3-D error norm): the pose that brings the worse of
 the two nearest its target. The calibration is done when the current prediction meets both targets with at least
 ``min_poses`` views.
+
+Before any view is taken, :func:`choose_views` plans a whole set the same way (a greedy optimal design): from the
+nominal mounting and board pose and the noise one expects, it adds one candidate at a time, each the one that
+brings the predicted error nearest its target. What it buys is spread where the hand-eye translation needs it:
+with the robot's translation noise dominant, each axis of ``T_flange_cam``'s translation is seen only through
+rotations about the other two (``t_Y = R_i t_X + ...``: the information on ``t_X`` is
+``sum_i (R_i - R_mean)^T (R_i - R_mean) / s^2``), so a set needs large rolls about the optical axis and tilts at
+the edge of the visible cap, in every direction; random views from the same candidates fill the cap's middle.
 """
 
 from __future__ import annotations
@@ -22,11 +30,11 @@ from numpy.typing import ArrayLike, NDArray
 from scipy.stats import chi2
 
 from calib.capture import predicted_in_image
-from calib.handeye import Covariance, HandEyeResult, predict_covariance
+from calib.handeye import Covariance, HandEyeResult, covariance_of_X, predict_covariance, view_information
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
 
-__all__ = ["NextViewOptions", "ViewProposal", "propose_next_view"]
+__all__ = ["NextViewOptions", "ViewProposal", "choose_views", "propose_next_view"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +114,68 @@ def propose_next_view(
         return ViewProposal(-1, now, None, reached, 0)
     best = int(np.argmin([_score(c, o) for c in after]))
     return ViewProposal(int(visible[best]), now, after[best], reached, len(visible))
+
+
+def _visible(
+    candidates: NDArray[np.float64], X: NDArray, Y: NDArray, P: NDArray, intrinsics: CameraIntrinsics, margin_px: float
+) -> NDArray[np.int64]:
+    T_cam_board = inv_T(X) @ inv_T(candidates) @ Y
+    return np.array(
+        [k for k in range(len(candidates)) if predicted_in_image(intrinsics, T_cam_board[k], P, margin_px)], dtype=int
+    )
+
+
+def choose_views(
+    candidates: ArrayLike,
+    n: int,
+    T_flange_cam: ArrayLike,
+    T_base_board: ArrayLike,
+    object_points: ArrayLike,
+    intrinsics: CameraIntrinsics,
+    *,
+    robot_sigma_m: float = 1e-3,
+    robot_sigma_rad: float = np.radians(0.02),
+    pixel_sigma_px: float = 0.2,
+    options: NextViewOptions | None = None,
+) -> NDArray[np.int64]:
+    """Indices (n,) into ``candidates`` (M, 4, 4) flange poses (reachable, within limits: the caller's) of a
+    hand-eye capture plan chosen before any view is taken (module docstring), in the order chosen.
+
+    ``T_flange_cam`` / ``T_base_board`` (4, 4): the nominal mounting and board pose (a few mm and degrees off
+    change the plan little: it depends on the geometry); ``object_points`` (K, 3) m the board's corners, all of
+    which a candidate must show ``options.margin_px`` inside the image; ``robot_sigma_m`` / ``robot_sigma_rad`` /
+    ``pixel_sigma_px``: the noise to plan for, 1 sigma per axis (defaults: a real arm's millimetre, issue 16).
+    Each step adds the candidate whose predicted covariance scores best (:func:`propose_next_view`'s score).
+
+    Raises
+    ------
+    ValueError
+        ``n`` < 1, or fewer than ``n`` candidates show the whole board.
+    """
+    o = options or NextViewOptions()
+    if n < 1:
+        raise ValueError(f"n must be at least 1 view, got {n}")
+    X = np.asarray(T_flange_cam, dtype=np.float64)
+    Y = np.asarray(T_base_board, dtype=np.float64)
+    C = as_Ts(candidates, "candidates")
+    P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
+    vis = _visible(C, X, Y, P, intrinsics, o.margin_px)
+    if len(vis) < n:
+        raise ValueError(
+            f"only {len(vis)} of {len(C)} candidates show the whole board, {n} views asked for; plan more candidates "
+            "or a wider spread"
+        )
+    L = 1.0  # metres: the perturbation units of the information below
+    info = view_information(X, Y, C[vis], P, intrinsics, robot_sigma_m, robot_sigma_rad, pixel_sigma_px, L)
+    # a weak prior (1 rad, 1 data scale) keeps the first few steps, whose information is rank-deficient, finite
+    total = np.eye(12)
+    free = np.ones(len(vis), dtype=bool)
+    chosen = []
+    for _ in range(n):
+        cov = np.linalg.inv(total + info[free])[:, :6, :6]  # (F, 6, 6) in perturbation units
+        scores = [_score(covariance_of_X(X, c, L), o) for c in cov]
+        k = int(np.flatnonzero(free)[int(np.argmin(scores))])
+        chosen.append(int(vis[k]))
+        total = total + info[k]
+        free[k] = False
+    return np.array(chosen, dtype=int)

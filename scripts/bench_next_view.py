@@ -10,8 +10,16 @@ when calib.next_view says the targets are met (95 % bound, at least 8 views), "o
 whose TRUE error is within --target-mm / --target-deg (what no real session can know: it measures the ordering
 alone). The table gives, per seed, the poses used and the true error at the stop. Capped at --max-poses.
 
+--plan N [N ...]: whole capture plans of N views chosen before the session instead, each measured and calibrated
+("refined-poses" on the corners) and compared with the truth over --seeds sessions: "spiral" is
+calib.capture.plan_view_poses' own set of N views (what calib.synthetic uses; tilts to --max-tilt-deg, rolls to
+--max-roll-deg), "random" N of the --candidates views, "chosen" the N that calib.next_view.choose_views picks from
+them (planned for the noise simulated). The table gives the median and 90th percentile of the true error and the
+share of sessions within the target.
+
   python scripts/bench_next_view.py                    # 10 seeds, robot 0.5 mm / 0.01 deg, 0.2 px
   python scripts/bench_next_view.py --robot-mm 1.0 --seeds 5
+  python scripts/bench_next_view.py --plan 15 20 25 30 --seeds 20 --robot-mm 1.0 --robot-deg 0.02 --max-roll-deg 180
 """
 
 from __future__ import annotations
@@ -26,7 +34,7 @@ from tqdm import tqdm
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye
-from calib.next_view import NextViewOptions, propose_next_view
+from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
 from robots.frames import inv_T, make_T, pose_error
 
@@ -105,9 +113,59 @@ def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float]:
     return seq[-1][:3]
 
 
+def _cell(rng: np.random.Generator, n_candidates: int, args) -> SimulatedCell:
+    return SimulatedCell(
+        rng, n_candidates, args.px, args.robot_mm / 1000.0, np.radians(args.robot_deg), args.max_tilt_deg,
+        args.max_roll_deg,
+    )  # fmt: skip
+
+
+def run_plans(n: int, seed: int, args) -> dict[str, tuple[float, float]]:
+    """True error (mm, deg) of each whole plan of ``n`` views on one simulated session."""
+    out = {}
+    rng = np.random.default_rng([seed, n])
+    spiral = _cell(rng, n, args)  # plan_view_poses' own n views (those that hold the whole board)
+    cell = _cell(rng, args.candidates, args)
+    plans = {
+        "spiral": (spiral, list(range(len(spiral.candidates)))),
+        "random": (cell, [int(k) for k in rng.permutation(len(cell.candidates))[:n]]),
+        "chosen": (cell, [int(k) for k in choose_views(
+            cell.candidates, n, cell.X, cell.Y, cell.P, cell.intr, robot_sigma_m=args.robot_mm / 1000.0,
+            robot_sigma_rad=np.radians(args.robot_deg), pixel_sigma_px=args.px,
+        )]),
+    }  # fmt: skip
+    for name, (c, taken) in plans.items():
+        data = {k: c.measure(k) for k in taken}
+        r, _, _ = solve(c, taken, data)
+        e = pose_error(r.T_flange_cam, c.X)
+        out[name] = (1000.0 * e[0], float(np.degrees(e[1])))
+    return out
+
+
+def plan_table(args) -> int:
+    print(
+        f"whole plans: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, views tilted to "
+        f"{args.max_tilt_deg} deg and rolled to {args.max_roll_deg} deg, {args.candidates} candidates, "
+        f"{args.seeds} sessions per cell; target {args.target_mm} mm / {args.target_deg} deg\n"
+    )
+    print("| views | plan | err mm: median | p90 | err deg: median | p90 | within target |")
+    print("|---|---|---|---|---|---|---|")
+    for n in args.plan:
+        res = [run_plans(n, s, args) for s in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=f"{n}")]
+        for name in ("spiral", "random", "chosen"):
+            e = np.array([r[name] for r in res])
+            ok = np.mean((e[:, 0] <= args.target_mm) & (e[:, 1] <= args.target_deg))
+            print(
+                f"| {n} | {name} | {np.median(e[:, 0]):.3f} | {np.percentile(e[:, 0], 90):.3f} | "
+                f"{np.median(e[:, 1]):.4f} | {np.percentile(e[:, 1], 90):.4f} | {100 * ok:.0f} % |",
+                flush=True,
+            )
+    return 0
+
+
 def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     rng = np.random.default_rng(seed)
-    cell = SimulatedCell(rng, args.candidates, args.px, args.robot_mm / 1000.0, np.radians(args.robot_deg))
+    cell = _cell(rng, args.candidates, args)
     order = [int(k) for k in rng.permutation(len(cell.candidates))]
     opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
     data: dict = {}  # a view is measured once, whichever strategy takes it first
@@ -133,7 +191,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot-deg", type=float, default=0.01, help="robot rotation noise, deg per axis (default 0.01)")
     p.add_argument("--target-mm", type=float, default=0.5, help="target error, mm (default 0.5)")
     p.add_argument("--target-deg", type=float, default=0.05, help="target error, deg (default 0.05)")
+    p.add_argument("--max-tilt-deg", type=float, default=40.0, help="candidate views' largest tilt (default 40)")
+    p.add_argument("--max-roll-deg", type=float, default=60.0, help="candidate views' largest roll (default 60)")
+    p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
     args = p.parse_args(argv)
+    if args.plan:
+        return plan_table(args)
     print(
         f"next-best vs random views: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, target "
         f"{args.target_mm} mm / {args.target_deg} deg, {args.start} random views to start, cap {args.max_poses}\n"

@@ -24,7 +24,7 @@ Modules (private, re-exported here): ``_closed_form`` (our Tsai-Lenz and the uni
 and its checks), ``_refine`` (robust refinement over board poses, bundle adjustment over corners),
 ``_noise`` (the session's robot, board-pose and pixel noise by robust variance-component estimation, and the
 covariance of the hand-eye transform), ``_loo`` (held-out scoring of the methods, the "auto" choice),
-``_predict`` (the covariance a view not yet taken would leave), ``_result`` (result types and per-sample
+``_predict`` (a view's information, the covariance a view not yet taken would leave), ``_result`` (results, per-sample
 residuals), ``_spread`` (when a result is too scattered to use:
 :class:`SpreadLimits`, :class:`UnusableCalibrationError`, shared with :mod:`calib.registration`),
 ``_calibrate`` (the entry points).
@@ -44,8 +44,8 @@ from calib.handeye._calibrate import METHODS, calibrate_eye_to_hand, calibrate_h
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
 from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
-from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions
-from calib.handeye._predict import predict_covariance
+from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X
+from calib.handeye._predict import predict_covariance, view_information
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
 from calib.handeye._spread import SpreadLimits, UnusableCalibrationError, check_spread
@@ -71,8 +71,10 @@ __all__ = [
     "check_spread",
     "check_motions",
     "compare_methods",
+    "covariance_of_X",
     "motion_pairs",
     "motion_quality",
     "predict_covariance",
     "tsai_lenz",
+    "view_information",
 ]

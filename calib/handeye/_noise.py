@@ -403,8 +403,9 @@ def estimate_noise(
 
 
 def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: float) -> Covariance:
-    """The (6, 6) covariance of the right perturbation ``X exp(p)`` (units of ``p``) as :class:`Covariance` in
-    ``X``'s parent frame: rotation ``R_X p_rot``, translation ``L R_X p_trans``."""
+    """The (6, 6) covariance of the right perturbation ``X exp(p)`` (units of ``p``: rotation rad, translation / the
+    data scale ``L``) as :class:`Covariance` in ``X``'s parent frame: rotation ``R_X p_rot``, translation
+    ``L R_X p_trans``."""
     R = X[:3, :3]
     G = np.zeros((6, 6))
     G[:3, :3] = R

@@ -43,17 +43,35 @@ def predict_covariance(
     Ac = as_Ts(candidates, "candidates") if len(np.asarray(candidates)) else np.empty((0, 4, 4))
     P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
     X, Y, L = result.T_flange_cam, result.T_base_board, data_scale(B)
-    floor = NoiseOptions().floor
-    theta = np.array([max(result.noise.robot_rot_rad, floor) ** 2, max(result.noise.robot_trans / L, floor) ** 2])
-    px = result.noise.pixel_px
-
-    def info(Ai: NDArray[np.float64], Bi: NDArray[np.float64]) -> NDArray[np.float64]:
-        cof = pnp_cofactors(Bi, [P] * len(Bi), intrinsics.K, L)
-        return sample_information(linearise(X, Y, Ai, Bi, L), theta, cof, px)
-
-    I0 = info(A, inv_T(X) @ inv_T(A) @ Y).sum(axis=0)  # the views taken, at their predicted (noise-free) poses
+    noise = (result.noise.robot_trans, result.noise.robot_rot_rad, result.noise.pixel_px)
+    I0 = view_information(X, Y, A, P, intrinsics, *noise, L).sum(axis=0)  # the views taken, noise-free
     now = covariance_of_X(X, np.linalg.inv(I0)[:6, :6], L)
     if not len(Ac):
         return now, []
-    Ic = info(Ac, inv_T(X) @ inv_T(Ac) @ Y)
+    Ic = view_information(X, Y, Ac, P, intrinsics, *noise, L)
     return now, [covariance_of_X(X, np.linalg.inv(I0 + Ii)[:6, :6], L) for Ii in Ic]
+
+
+def view_information(
+    T_flange_cam: NDArray[np.float64],
+    T_base_board: NDArray[np.float64],
+    T_base_flange: NDArray[np.float64],
+    object_points: NDArray[np.float64],
+    intrinsics: CameraIntrinsics,
+    robot_trans: float,
+    robot_rot_rad: float,
+    pixel_px: float,
+    L: float | None = None,
+) -> NDArray[np.float64]:
+    """(M, 12, 12) Fisher information about the ``(T_flange_cam, T_base_board)`` perturbations (units of
+    :mod:`calib.handeye._noise`, data scale ``L``) of a view from each flange pose ``T_base_flange`` (M, 4, 4),
+    taken at its noise-free board pose ``inv(X) inv(T_base_flange) Y``: the robot noise ``robot_trans`` (length
+    unit of the poses) / ``robot_rot_rad`` and the PnP covariance of ``object_points`` (K, 3) at ``pixel_px``;
+    ``L`` None: the data scale of these views. Information adds over views; its inverse is the covariance the
+    noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns its X block into mm and deg)."""
+    B = inv_T(T_flange_cam) @ inv_T(T_base_flange) @ T_base_board
+    L = data_scale(B) if L is None else L
+    floor = NoiseOptions().floor  # a zero noise would make the information infinite
+    theta = np.array([max(robot_rot_rad, floor) ** 2, max(robot_trans / L, floor) ** 2])
+    cof = pnp_cofactors(B, [object_points] * len(B), intrinsics.K, L)
+    return sample_information(linearise(T_flange_cam, T_base_board, T_base_flange, B, L), theta, cof, pixel_px)
