@@ -177,7 +177,7 @@ class _Session:
             if refine.noise_from_data and noise is not None:
                 floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
                 prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
-            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior)
+            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px)
         return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj, estimated, theta if estimated else None)
 
 

@@ -140,6 +140,7 @@ def refine_corners(
     L: float,
     opts: RefineOptions,
     robot_noise: tuple[float, float] | None = None,
+    pixel_px: float | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64]]:
     """Robust bundle adjustment over corner reprojection errors.
 
@@ -150,8 +151,10 @@ def refine_corners(
     robot noise). Without the robot term a 0.1 mm robot error is explained by tilting the camera (a lateral
     shift and a small rotation look alike in the image), which biases ``X``'s rotation. ``robot_noise``
     (translation in the input unit, rotation rad), when given, replaces the prior of ``opts``: the noise
-    estimated from the session (:func:`calib.handeye._noise.estimate_noise`). Returns X, Y, rejected samples,
-    per-sample RMS (px).
+    estimated from the session (:func:`calib.handeye._noise.estimate_noise`). ``pixel_px``, when given: the corner
+    noise (px, from each view's own PnP residuals, :func:`calib.handeye._noise.pixel_sigma`) that weights the
+    corner rows against the robot prior; None estimates it from the current reprojection residuals each round.
+    Returns X, Y, rejected samples, per-sample RMS (px).
     """
     K = intr.K
     n = len(A)
@@ -195,7 +198,13 @@ def refine_corners(
     for round_ in range(4):
         mask = keep[sample_of] & corner_ok
         r0 = (project(predicted(X, Y, d if model_robot else None)) - uv_all)[mask].ravel()
-        sigma_px = max(1.4826 * float(np.median(np.abs(r0))), 1e-3)
+        # The residuals at the start of a round hold the robot's error not yet corrected (1.5 px for 1 mm at 0.4 m
+        # in the first round): a sigma taken from them under-weights the corners against the robot prior, and the
+        # rounds stop as soon as no sample changes. The PnP residuals of each view do not see the robot.
+        sigma_px = pixel_px if pixel_px is not None and np.isfinite(pixel_px) else float("nan")
+        if not np.isfinite(sigma_px):
+            sigma_px = 1.4826 * float(np.median(np.abs(r0)))
+        sigma_px = max(sigma_px, 1e-3)
         Xb, Yb, db = X, Y, d.copy()
         n_corner_rows = 2 * int(mask.sum())
 
