@@ -52,7 +52,7 @@ def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
 def test_covariance_covers_the_truth():
     """Small version of scripts/bench_handeye_coverage.py: 10 sessions at two noise levels, per-axis 95 %
     intervals hold the truth 83-100 % of the time (60 axis checks: 2 sigma of the binomial is +-5.6 %)."""
-    inside, ratio = [], []
+    inside, ratio, ba_rot = [], [], []
     for seed in range(10):
         mm, deg = (1.0, 0.01) if seed % 2 else (0.1, 0.002)
         d, extra = _session(300 + seed, mm=mm, deg=deg)
@@ -61,8 +61,14 @@ def test_covariance_covers_the_truth():
         sig = np.sqrt(np.diag(r.covariance.cov))
         inside.append(np.abs(e) <= 1.96 * sig)
         ratio.append(np.linalg.norm(e[3:]) / (r.covariance.trans_mm / 1000.0))
+        if mm == 1.0:  # the bundle adjustment is described by the same covariance (it weights corners right)
+            b = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None, **extra)
+            eb = b.covariance.error_of(b.T_flange_cam, d.T_flange_cam)
+            ba_rot.append(np.linalg.norm(eb[:3]) / np.radians(b.covariance.rot_deg))
     assert 0.83 <= np.mean(inside) <= 1.0
     assert 0.5 < np.sqrt(np.mean(np.square(ratio))) < 1.5  # the predicted size is the true size, not 10x off
+    # corners weighted by the starting residuals (the robot error uncorrected) gave 2x the predicted rotation error
+    assert np.sqrt(np.mean(np.square(ba_rot))) < 1.5
     assert r.covariance.sigma_trans_mm.shape == (3,) and np.all(r.covariance.sigma_rot_deg > 0)
 
 

@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye, predict_covariance
-from calib.next_view import NextViewOptions, propose_next_view
+from calib.handeye import calibrate_hand_eye, covariance_of_X, predict_covariance, view_information
+from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.synthetic import synthetic_eye_in_hand
 from robots.frames import inv_T
 
@@ -44,3 +45,34 @@ def test_done_only_with_enough_views_and_a_met_target():
                                  loose).reached  # 6 views < min_poses  # fmt: skip
     d, r, cands = _start(n=10)
     assert propose_next_view(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics, loose).reached
+
+
+def test_a_chosen_plan_beats_the_spiral_and_random_views_of_the_same_count():
+    """1 mm robot noise: the translation of T_flange_cam is seen only through rotations, so the plan that spreads
+    them (large rolls, tilts at the cap's edge) is predicted better than the spiral and random picks."""
+    d = synthetic_eye_in_hand(4, np.random.default_rng(3))
+    X, Y, P, K = d.T_flange_cam, d.T_base_board, d.object_points, d.intrinsics
+    centre = P.mean(axis=0)
+    cands = plan_view_poses(Y, centre, 120, np.random.default_rng(4), max_tilt_deg=50.0,
+                            max_roll_deg=180.0) @ inv_T(X)  # fmt: skip
+    noise = (1e-3, np.radians(0.02), 0.2)
+    idx = choose_views(cands, 15, X, Y, P, K)
+
+    def trans_mm(T_bf):
+        return covariance_of_X(X, np.linalg.inv(view_information(X, Y, T_bf, P, K, *noise, 1.0).sum(0))[:6, :6],
+                               1.0).trans_mm  # fmt: skip
+
+    assert len(set(idx.tolist())) == 15
+    for k in idx:
+        assert predicted_in_image(K, inv_T(X) @ inv_T(cands[k]) @ Y, P, NextViewOptions().margin_px)
+    chosen = trans_mm(cands[idx])
+    spiral = trans_mm(plan_view_poses(Y, centre, 15, np.random.default_rng(5)) @ inv_T(X))
+    rng = np.random.default_rng(6)
+    vis = [k for k in range(len(cands)) if predicted_in_image(K, inv_T(X) @ inv_T(cands[k]) @ Y, P, 20.0)]
+    randoms = [trans_mm(cands[rng.choice(vis, 15, replace=False)]) for _ in range(5)]
+    assert chosen < 0.8 * spiral and chosen < 0.9 * min(randoms)
+    assert 0.2 < chosen < 0.7  # 1 mm per axis over 15 views and up to ~1 rad of spread: a few tenths of a mm
+    with pytest.raises(ValueError, match="show the whole board"):
+        choose_views(cands[:10], 15, X, Y, P, K)
+    with pytest.raises(ValueError, match="at least 1"):
+        choose_views(cands, 0, X, Y, P, K)
