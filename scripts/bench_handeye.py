@@ -10,6 +10,7 @@ of --repeats runs on this machine; errors are the mean over --sets data sets aga
   python scripts/bench_handeye.py                 # 20 and 80 poses, 3 data sets each
   python scripts/bench_handeye.py --poses 20 40 80 --sets 5
   python scripts/bench_handeye.py --real          # held-out scores of every method on the real sets
+  python scripts/bench_handeye.py --cpu           # CPU ms of each method, one thread, median of --repeats
 
 --real: Tabb's Dataset 1 (88 views, mm) and the ETH-ASL arm (40 views, m) from tests/data, no corners (board poses
 only); every method's held-out prediction error (k-fold, calib.handeye "auto") and the method "auto" returns,
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 
 import numpy as np
 
@@ -44,6 +46,31 @@ def real_sets() -> int:
     return 0
 
 
+def cpu_times(args) -> int:
+    """CPU time (ms, this process, median of --repeats) of every method with and without corners, --poses[0]
+    views; each call with the noise estimate and the covariance it returns (what a caller gets)."""
+    n = args.poses[0]
+    d = synthetic_eye_in_hand(
+        n, np.random.default_rng([args.seed, n]), corner_noise_px=args.corner_noise_px,
+        robot_noise_m=args.robot_noise_mm / 1000.0,
+    )  # fmt: skip
+    extra = {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
+    print(f"CPU ms per call, {n} poses, corner noise {args.corner_noise_px} px, robot {args.robot_noise_mm} mm\n")
+    print("| method | board poses only | with corners |")
+    print("|---|---|---|")
+    for m in METHODS:
+        cells = []
+        for kw in ({}, extra):
+            ts = []
+            for _ in range(args.repeats):
+                t0 = time.process_time()
+                calibrate_hand_eye(d.T_base_flange, d.T_cam_board, m, motion=None, **kw)
+                ts.append(time.process_time() - t0)
+            cells.append(f"{1000.0 * np.median(ts):.1f}")
+        print(f"| {m} | " + " | ".join(cells) + " |", flush=True)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--poses", type=int, nargs="+", default=[20, 80], help="pose counts to compare (default 20 80)")
@@ -53,9 +80,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--robot-noise-mm", type=float, default=0.1, help="robot repeatability, mm per axis (default 0.1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--real", action="store_true", help="held-out scores of every method on the real sets instead")
+    p.add_argument("--cpu", action="store_true", help="CPU ms of every method (set OMP_NUM_THREADS=1) instead")
     args = p.parse_args(argv)
     if args.real:
         return real_sets()
+    if args.cpu:
+        return cpu_times(args)
 
     rows: dict[str, dict[int, tuple[float, float, float]]] = {}
     for n in args.poses:

@@ -29,7 +29,10 @@ On the real arm (--robot ur) the views are planned to see the whole board: 3 x -
 board normal, each at the nearest distance whose predicted board outline (outer squares, through the intrinsics
 and the rough --nominal-cam mounting) lies 50 px inside the image, IK-ed from the current joints (one arm
 configuration, no wrist flips) and visited as a nearest-neighbour tour (calib.capture.plan_visible_views); the
-directions dropped are counted by cause. The plan is printed first (poses in mm and deg, the largest joint change
+directions dropped are counted by cause. --choose-views keeps, of those, the --poses views predicted to calibrate
+best (calib.next_view.choose_views: largest spread of rotations, planned for --plan-robot-mm of robot noise),
+visited in the tour's order; --max-tilt-deg / --max-roll-deg widen the directions it chooses from. The plan is
+printed first (poses in mm and deg, the largest joint change
 of each move) and must be confirmed at the terminal before the first move (--yes skips the prompt; --dry-run
 stops after the plan). A planned move that turns a joint by more than --max-joint-step-deg, or leaves a joint
 more than one turn from where it started, is re-planned by whole turns or skipped. Exit code 0 when solved, 1
@@ -53,7 +56,7 @@ from calib.board import board_from_dict, board_to_dict, parse_board
 from calib.camera import load_camera_info
 from calib.capture import ViewPlanOptions, capture, limit_joint_moves, measure_board_pose, plan_visible_views
 from calib.handeye import METHODS, calibrate_hand_eye, motion_quality
-from calib.next_view import NextViewOptions, propose_next_view
+from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.outputs import write_handeye_outputs
 from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from robots.camera import CameraIntrinsics
@@ -110,6 +113,15 @@ def _parser() -> argparse.ArgumentParser:
                    "reduces the predicted uncertainty, until the 95 %% bound of the translation error is below this "
                    "(mm) and that of the rotation below --target-deg (or --poses samples)")
     p.add_argument("--target-deg", type=float, help="rotation target (deg) of the next-best-view mode")
+    p.add_argument("--choose-views", action="store_true",
+                   help="with --robot ur: record the --poses planned views predicted to calibrate best "
+                   "(calib.next_view.choose_views) instead of the tour's first --poses")
+    p.add_argument("--plan-robot-mm", type=float, default=1.0,
+                   help="robot noise (mm per axis) --choose-views plans for (default 1.0: a real arm's absolute error)")
+    p.add_argument("--max-tilt-deg", type=float, default=ViewPlanOptions().max_tilt_deg,
+                   help=f"largest view tilt from the board normal, deg (default {ViewPlanOptions().max_tilt_deg:g})")
+    p.add_argument("--max-roll-deg", type=float, default=ViewPlanOptions().max_roll_deg,
+                   help=f"largest roll about the optical axis, deg (default {ViewPlanOptions().max_roll_deg:g})")
     p.add_argument("--nbv-start", type=int, default=6, help="views of the tour before next-best views (default 6)")
     p.add_argument("--out", type=Path, help="output directory (default runs/handeye-<date>)")
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
@@ -225,12 +237,16 @@ def _ur(args, out: Path) -> int:
             plan = plan_visible_views(
                 arm.model, q0, T_base_board, _board_outline(board), intr, make_T(np.eye(3), args.nominal_cam),
                 3 * args.poses, np.random.default_rng(seed),
-                ViewPlanOptions(max_joint_step_rad=np.radians(args.max_joint_step_deg)), check=_reachable(arm),
+                ViewPlanOptions(max_joint_step_rad=np.radians(args.max_joint_step_deg), max_tilt_deg=args.max_tilt_deg,
+                                max_roll_deg=args.max_roll_deg),
+                check=_reachable(arm),
             )  # fmt: skip
             targets = list(plan.targets)
             print(f"{plan.directions} view directions: {len(targets)} planned; dropped {len(plan.not_in_image)} (the "
                   f"board would not fit in the image), {len(plan.unreachable)} (out of reach), {len(plan.over_cap)} "
                   f"(over --max-joint-step-deg from every other view)")  # fmt: skip
+            if args.choose_views:
+                targets = _chosen(arm, targets, T_base_board, board, intr, args)
         done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s} if session is not None else set()
         notes: dict[int, str] = {}
         todo = limit_joint_moves(
@@ -266,6 +282,25 @@ def _ur(args, out: Path) -> int:
     finally:
         arm.close()
     return _solve_and_write(session, args, out)
+
+
+def _chosen(arm, targets, T_base_board, board, intr, args) -> list:
+    """The --poses of the planned ``targets`` (plan index, q) that calib.next_view.choose_views predicts best, in
+    the tour's order; all of them when there are no more than --poses or too few show the whole board."""
+    if len(targets) <= args.poses:
+        return targets
+    T_bf = np.array([arm.model.fk(q, "flange") for _, q in targets])
+    P = board.object_points()
+    P = P - np.array([*P.mean(axis=0)[:2], 0.0])  # the plan's board frame is the board's centre
+    try:
+        pick = choose_views(T_bf, args.poses, make_T(np.eye(3), args.nominal_cam), T_base_board, P, intr,
+                            robot_sigma_m=args.plan_robot_mm / 1000.0)  # fmt: skip
+    except ValueError as e:
+        print(f"--choose-views: {e}; keeping the tour")
+        return targets
+    keep = set(pick.tolist())
+    print(f"--choose-views: {len(keep)} of the {len(targets)} planned views, by predicted accuracy")
+    return [t for j, t in enumerate(targets) if j in keep]
 
 
 def _capture_next_best(arm, driver, camera, board, intr, todo, session, settings, args) -> None:
