@@ -11,6 +11,7 @@ frame) inside the 95 % interval (1.96 sigma); the target is 90-98 %. "chi2" is t
 
   python scripts/bench_handeye_coverage.py                       # 4 noise levels x 60 sessions, corners
   python scripts/bench_handeye_coverage.py --sessions 100 --no-corners --method refined
+  python scripts/bench_handeye_coverage.py --method auto --sessions 30 --level 0.2 1.0 0.01   # one level
 """
 
 from __future__ import annotations
@@ -71,6 +72,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--method", default="refined-poses", help="hand-eye method (default refined-poses)")
     p.add_argument("--no-corners", action="store_true", help="calibrate from board poses only")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--level", type=float, nargs=3, action="append", metavar=("PX", "MM", "DEG"),
+                   help="a noise level (corner px, robot mm, robot deg) instead of the four default ones; repeatable")
     args = p.parse_args(argv)
     corners = not args.no_corners
     print(
@@ -83,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     print("|---" * 13 + "|")
     total, n_total = 0.0, 0
-    for px, mm, deg in LEVELS:
+    for px, mm, deg in args.level or LEVELS:
         t0 = time.perf_counter()
         r = run_level(px, mm, deg, args.sessions, args.poses, args.method, corners, args.seed)
         dt = (time.perf_counter() - t0) / args.sessions

@@ -205,14 +205,16 @@ def linearise(
     steps = np.concatenate([_H * np.eye(6), -_H * np.eye(6)])
     E = np.stack([exp_T(e, L) for e in steps])  # (12, 4, 4): E[k] = exp(+h e_k), E[6 + k] = exp(-h e_k)
     Einv = np.concatenate([E[6:], E[:6]])  # exp(-p) for each step p
-    one = np.broadcast_to(np.eye(4), (12, 4, 4))
-    Xs = np.concatenate([X[None], X @ E, one @ X, one @ X, one @ X])[:, None]
-    Ys = np.concatenate([Y[None], one @ Y, Y @ E, one @ Y, one @ Y])[:, None]
+    X12, Y12 = np.broadcast_to(X, (12, 4, 4)), np.broadcast_to(Y, (12, 4, 4))
+    A12, B12 = np.broadcast_to(A, (12, *A.shape)), np.broadcast_to(B, (12, *B.shape))
+    Xs = np.concatenate([X[None], X @ E, X12, X12, X12])[:, None]
+    Ys = np.concatenate([Y[None], Y12, Y @ E, Y12, Y12])[:, None]
     Ar = (Einv[:, None] @ A[None]) if robot_inverted else (A[None] @ E[:, None])
-    As = np.concatenate([A[None], np.broadcast_to(A, (24, *A.shape)), Ar, np.broadcast_to(A, (12, *A.shape))])
-    Bs = np.concatenate([B[None], np.broadcast_to(B, (36, *B.shape)), E[:, None] @ B[None]])
+    As = np.concatenate([A[None], A12, A12, Ar, A12])
+    Bs = np.concatenate([B[None], B12, B12, B12, E[:, None] @ B[None]])
     r = pose_residuals(Xs, Ys, As, Bs, L)  # (49, N, 6)
-    d = (r[1:].reshape(4, 2, 6, len(A), 6)[:, 0] - r[1:].reshape(4, 2, 6, len(A), 6)[:, 1]) / (2 * _H)
+    steps_r = r[1:].reshape(4, 2, 6, len(A), 6)  # [Jacobian, sign, step, sample, residual]
+    d = (steps_r[:, 0] - steps_r[:, 1]) / (2 * _H)
     JX, JY, G, H = (np.moveaxis(d[j], 0, -1) for j in range(4))  # (N, 6, 6): [sample, residual, step]
     return Linearised(r[0], JX, JY, G, H)
 
@@ -336,7 +338,7 @@ def estimate_noise(
         v = Wl - mm(WJ, Ninv @ np.sum(mm(Jt, Wl[:, :, None]), axis=0))[:, :, 0]  # P l, per sample
         # tr(P Q_a P Q_b) with P = W - W J N^-1 J^T W and block-diagonal W, Q: every term is a sum over samples
         # with K = W J (W symmetric): J^T W Q_a W J = K^T Q_a K, and tr(N^-1 J^T W Q_a W Q_b W J) =
-        # sum_n tr(K_n N^-1 K_n^T Q_a W_n Q_b): every pair (a, b) in one contraction
+        # sum_n tr(K_n N^-1 K_n^T Q_a W_n Q_b)
         Qa = np.stack([*Qw, Qf])  # (k, N, 6, 6)
         k = len(Qa)
         WQ = mm(Wb[None], Qa)  # W Q_a
