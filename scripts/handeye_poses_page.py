@@ -105,6 +105,13 @@ def main(argv: list[str] | None = None) -> int:
         "noise down, so a 1 mm arm needs several times the poses of a 0.1 mm one for the same accuracy.",
         "- Views that tilt little leave the rotation about the optical axis and the translation along it poorly "
         "determined; tilts of 30 deg and more about different axes are worth more than extra poses.",
+        "- At a millimetre of robot noise the translation of `T_flange_cam` is seen only through the rotations between "
+        "views, about the other two axes: large rolls about the optical axis and tilts at the edge of what still shows "
+        "the board, in every direction. `scripts/calibrate_handeye.py --choose-views --max-tilt-deg 50 "
+        "--max-roll-deg 180` records the planned views predicted to calibrate best (`calib.next_view.choose_views`); "
+        "`scripts/bench_next_view.py --plan` measures what that buys at 1 mm / 0.02 deg (20 sessions: 20 chosen views "
+        "0.46 mm median, 0.69 mm 90th percentile; 25 views 0.33 / 0.47 mm; the spiral of 35 deg tilts and 40 deg "
+        "rolls 0.68 / 1.37 mm at 20).",
         "- The result's own 1σ (in brackets) tracks the true error: use it (in `handeye.yaml`, `sigma_trans_mm` and "
         "`sigma_rot_deg`) and `scripts/calibrate_handeye.py --target-mm/--target-deg` to stop when it is enough.",
         "",
