@@ -282,7 +282,9 @@ def calibrate_hand_eye(
     method : str
         "auto" (default): every candidate of ``loo`` (the closed forms, "refined", and with corners
         "refined-poses") scored by held-out prediction on this session (:class:`LooOptions`), the winner
-        returned (``result.method``) with every score and the margin in ``result.loo``. "tsai" (ours,
+        returned (``result.method``) with every score and the margin in ``result.loo``; with corners a closed form
+        that beats the best refinement only within the held-out scatter is a draw (``result.loo.draw``) and the
+        refinement is returned, whose covariance describes its error (:class:`LooOptions` ``model_z``). "tsai" (ours,
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
         of ``refine.init_methods`` with the smallest median residual, refined over the board poses: with
         ``corners`` by maximum likelihood under the noise estimated from the session (Gauss-Newton steps weighted

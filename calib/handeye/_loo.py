@@ -13,6 +13,12 @@ fraction of the held-out views is left out of each score: a view that no method 
 that had not settled) says nothing about the methods and would only drown their differences.
 Up to ``max_folds`` views this is leave-one-out; with
 more, views are dealt round-robin into ``max_folds`` folds (k-fold cross-validation), which bounds the cost.
+
+With corners a closed form wins over the best refinement only when it predicts the held-out views better by more
+than ``model_z`` standard errors of the paired per-view difference. At a millimetre of robot noise every method's
+held-out error is mostly that view's own robot error (the same for all), the methods' scores differ by less than
+their scatter, and the lowest score is a draw; the refinement is the maximum likelihood under the noise the session
+shows, and its covariance describes its error, which a closed form's (a lower bound) does not.
 """
 
 from __future__ import annotations
@@ -39,13 +45,17 @@ class LooOptions:
     ``max_folds``: leave-one-out up to this many views, round-robin k-fold beyond; ``candidates``: the methods
     scored (None: every closed form, "refined" and, with corners, "refined-poses"); ``model_warning``: a
     refinement whose score is this factor worse than the best closed form's is reported as a model that does not
-    hold on the data; ``trim``: the fraction of worst-predicted views left out of each score.
+    hold on the data; ``trim``: the fraction of worst-predicted views left out of each score; ``model_z``: with
+    corners, the paired standard errors by which a closed form must beat the best refinement to be chosen.
     """
 
     max_folds: int = 5  # folds; bounds the cost at 5 fits per method (5-fold: the usual bias-variance choice)
     candidates: tuple[str, ...] | None = None
     model_warning: float = 1.1  # score ratio; 10 % worse than a closed form is beyond fold-to-fold scatter
     trim: float = 0.1  # fraction of held-out views left out of each score; tuned on: the synthetic outlier sets
+    # standard errors of the paired per-view difference by which a closed form must beat the best refinement to win
+    # (with corners; module docstring); 2: a one-sided 98 % test; 0: the lower mean over the views both scores count
+    model_z: float = 2.0
 
 
 @dataclass(frozen=True)
@@ -64,9 +74,11 @@ class LooScore:
 
 @dataclass(frozen=True)
 class LooReport:
-    """Every candidate's :class:`LooScore`, the ``winner`` (lowest score), the best closed form and ``margin`` =
-    its score / the winner's (1.0 when a closed form won), the number of ``folds``, the ``metric`` ("corner px"
-    or "board pose") and ``warnings`` (e.g. a refinement whose model does not hold on this data)."""
+    """Every candidate's :class:`LooScore`, the ``winner`` (lowest score, but for a ``draw``: with corners, the
+    closed form that scored lower than the best refinement within the held-out scatter, which then wins), the best
+    closed form and ``margin`` = its score / the winner's (1.0 when a closed form won, below 1 for a draw), the
+    number of ``folds``, the ``metric`` ("corner px" or "board pose") and ``warnings`` (e.g. a refinement whose
+    model does not hold on this data)."""
 
     scores: tuple[LooScore, ...]
     winner: str
@@ -76,6 +88,7 @@ class LooReport:
     n_samples: int
     metric: str
     warnings: tuple[str, ...] = ()
+    draw: str = ""  # the closed form that scored lower than the winner within the held-out scatter, if one did
 
     def score_of(self, method: str) -> LooScore:
         for s in self.scores:
@@ -97,6 +110,11 @@ class LooReport:
         lines.append(
             f"  {self.winner} wins; the best closed form ({self.best_closed_form}) scores {self.margin:.3f}x the winner"
         )
+        if self.draw:
+            lines.append(
+                f"  {self.draw} scored lower within the held-out scatter: a draw, kept {self.winner} (whose covariance "
+                "describes its error)"
+            )
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
 
@@ -140,6 +158,7 @@ def leave_one_out(
     with_corners = corner_data is not None and intrinsics is not None
     n_trim = int(np.floor(opt.trim * n))
     scores: list[LooScore] = []
+    views: dict[str, NDArray[np.float64]] = {}  # per held-out view error of each method scored
     for m in methods:
         if progress is not None:
             progress(m)
@@ -164,6 +183,7 @@ def leave_one_out(
             continue
         per_view = px2 / np.maximum(npx, 1) if with_corners else dt2 / L**2 + dr2
         keep = np.argsort(per_view)[: n - n_trim]  # the views no method predicts are left out (module docstring)
+        views[m] = np.where(np.isin(np.arange(n), keep), per_view, np.nan)  # the views its score counts
         t_rms, r_rms = np.sqrt(np.mean(dt2[keep])), np.sqrt(np.mean(dr2[keep]))
         px = float(np.sqrt(np.sum(px2[keep]) / np.sum(npx[keep]))) if with_corners else float("nan")
         score = px if with_corners else float(np.sqrt(np.mean(per_view[keep])))
@@ -177,6 +197,14 @@ def leave_one_out(
     win = min(ok, key=lambda s: s.score)
     cf = [s for s in ok if s.method in closed_forms]
     best_cf = min(cf, key=lambda s: s.score) if cf else win
+    draw = ""
+    refined = [s for s in ok if s.method not in closed_forms]
+    if with_corners and win.method in closed_forms and refined:
+        best_r = min(refined, key=lambda s: s.score)
+        d = views[best_r.method] - views[win.method]  # paired: each view's own robot error cancels
+        d = d[np.isfinite(d)]  # the views both scores count
+        if len(d) > 1 and np.mean(d) <= opt.model_z * np.std(d, ddof=1) / np.sqrt(len(d)):
+            draw, win = win.method, best_r
     warnings = []
     for s in ok:
         if s.method not in closed_forms and cf and s.score > opt.model_warning * best_cf.score:
@@ -196,4 +224,5 @@ def leave_one_out(
         n,
         "corner px" if with_corners else "board pose",
         tuple(warnings),
+        draw,
     )

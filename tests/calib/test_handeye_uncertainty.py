@@ -101,6 +101,21 @@ def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
     assert "wins" in rep.format()
 
 
+def test_auto_keeps_the_refinement_when_a_closed_form_only_draws():
+    """1 mm robot noise: Tsai-Lenz predicts the held-out corners a little better by chance (each view's own robot
+    error dominates every method's score) and its rotation is 3.7 sigma off on one axis of the covariance;
+    "auto" keeps the refinement, whose covariance holds the truth, and says it was a draw."""
+    d, extra = _session([0, 4, 20, 100], mm=1.0, deg=0.01)
+    cands = ("tsai", "park", "horaud", "refined-poses")
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None, loo=LooOptions(candidates=cands), **extra)
+    assert r.method == "refined-poses" and r.loo.draw == "tsai" and r.loo.margin < 1.0 and "draw" in r.loo.format()
+    e = r.covariance.error_of(r.T_flange_cam, d.T_flange_cam)
+    assert np.all(np.abs(e) <= 2.5 * np.sqrt(np.diag(r.covariance.cov)))
+    lowest = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None,
+                                loo=LooOptions(candidates=cands, model_z=0.0), **extra)  # fmt: skip
+    assert lowest.method == "tsai" and not lowest.loo.draw
+
+
 def test_auto_says_when_the_refinement_model_does_not_hold():
     """Corners from a camera whose intrinsics are 3 % off: the refinement's model is wrong; the report says so
     or a closed form wins."""
