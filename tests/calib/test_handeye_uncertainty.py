@@ -52,7 +52,7 @@ def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
 def test_covariance_covers_the_truth():
     """Small version of scripts/bench_handeye_coverage.py: 10 sessions at two noise levels, per-axis 95 %
     intervals hold the truth 83-100 % of the time (60 axis checks: 2 sigma of the binomial is +-5.6 %)."""
-    inside, ratio = [], []
+    inside, ratio, ba_rot = [], [], []
     for seed in range(10):
         mm, deg = (1.0, 0.01) if seed % 2 else (0.1, 0.002)
         d, extra = _session(300 + seed, mm=mm, deg=deg)
@@ -61,8 +61,14 @@ def test_covariance_covers_the_truth():
         sig = np.sqrt(np.diag(r.covariance.cov))
         inside.append(np.abs(e) <= 1.96 * sig)
         ratio.append(np.linalg.norm(e[3:]) / (r.covariance.trans_mm / 1000.0))
+        if mm == 1.0:  # the bundle adjustment is described by the same covariance (it weights corners right)
+            b = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None, **extra)
+            eb = b.covariance.error_of(b.T_flange_cam, d.T_flange_cam)
+            ba_rot.append(np.linalg.norm(eb[:3]) / np.radians(b.covariance.rot_deg))
     assert 0.83 <= np.mean(inside) <= 1.0
     assert 0.5 < np.sqrt(np.mean(np.square(ratio))) < 1.5  # the predicted size is the true size, not 10x off
+    # corners weighted by the starting residuals (the robot error uncorrected) gave 2x the predicted rotation error
+    assert np.sqrt(np.mean(np.square(ba_rot))) < 1.5
     assert r.covariance.sigma_trans_mm.shape == (3,) and np.all(r.covariance.sigma_rot_deg > 0)
 
 
@@ -93,6 +99,21 @@ def test_auto_reports_every_candidate_and_never_loses_to_a_closed_form():
     assert rep.winner in ("refined", "refined-poses")  # at 0.1 mm the refinement predicts best
     assert 0.2 < rep.score_of(rep.winner).px < 0.5  # held-out corners: the pixel noise plus the robot's
     assert "wins" in rep.format()
+
+
+def test_auto_keeps_the_refinement_when_a_closed_form_only_draws():
+    """1 mm robot noise: Tsai-Lenz predicts the held-out corners a little better by chance (each view's own robot
+    error dominates every method's score) and its rotation is 3.7 sigma off on one axis of the covariance;
+    "auto" keeps the refinement, whose covariance holds the truth, and says it was a draw."""
+    d, extra = _session([0, 4, 20, 100], mm=1.0, deg=0.01)
+    cands = ("tsai", "park", "horaud", "refined-poses")
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None, loo=LooOptions(candidates=cands), **extra)
+    assert r.method == "refined-poses" and r.loo.draw == "tsai" and r.loo.margin < 1.0 and "draw" in r.loo.format()
+    e = r.covariance.error_of(r.T_flange_cam, d.T_flange_cam)
+    assert np.all(np.abs(e) <= 2.5 * np.sqrt(np.diag(r.covariance.cov)))
+    lowest = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None,
+                                loo=LooOptions(candidates=cands, model_z=0.0), **extra)  # fmt: skip
+    assert lowest.method == "tsai" and not lowest.loo.draw
 
 
 def test_auto_says_when_the_refinement_model_does_not_hold():
