@@ -14,7 +14,10 @@ together.
 
 Both routes refuse a result whose samples disagree by more than :class:`calib.handeye.SpreadLimits` (RMS over
 the kept samples of the deviation from the mean, route 1, or of the residuals, route 2) with
-:class:`calib.handeye.UnusableCalibrationError`, which carries the figures and the result.
+:class:`calib.handeye.UnusableCalibrationError`, which carries the figures and the result. Route 1 also refuses a
+result whose predicted 1-sigma error (its covariance, :attr:`RegistrationResult.covariance`) exceeds
+:class:`SigmaLimits`, with :class:`UncertainCalibrationError`; :func:`check_sigma` is the same test for any
+camera placed in the base frame (the eye-to-hand ``T_base_cam`` too).
 
 The stereo frame is the LEFT camera (README, "Conventions"). Lengths in metres (any unit works for the solution:
 translations are scaled to the data before OpenCV is called; the spread limits assume metres); reports in mm and
@@ -24,12 +27,15 @@ degrees.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
+from scipy.stats import norm
+from scipy.stats import t as student_t
 
 from calib.board import board_pose
 from calib.camera import StereoCalibration
@@ -40,6 +46,9 @@ __all__ = [
     "AXZBResult",
     "RegistrationOptions",
     "RegistrationResult",
+    "SigmaLimits",
+    "UncertainCalibrationError",
+    "check_sigma",
     "register_stereo",
     "register_stereo_axzb",
     "stereo_board_pose",
@@ -52,6 +61,61 @@ _DEFAULT_SPREAD = SpreadLimits()
 
 
 @dataclass(frozen=True)
+class SigmaLimits:
+    """The largest predicted error of a usable camera-in-base result (registration ``T_base_stereo``, eye-to-hand
+    ``T_base_cam``): the largest per-axis 1 sigma of its covariance (:class:`calib.handeye.Covariance`, base
+    frame), translation mm (poses in metres) and rotation deg.
+
+    Defaults ours: the spread limits (:class:`calib.handeye.SpreadLimits`, 5 mm / 0.5 deg RMS) carried through the
+    mean of the paper route's default 6 samples (5 / sqrt(6) = 2.0 mm, 0.5 / sqrt(6) = 0.2 deg): a result whose
+    samples just pass the spread test also passes this one, and one that a few samples or a poor hand-eye result
+    leave less certain does not. ``refuse=False`` returns it anyway (for diagnosis).
+    """
+
+    max_mm: float = 2.0  # mm, largest per-axis 1 sigma; ours (see above)
+    max_deg: float = 0.2  # deg, largest per-axis 1 sigma; ours (see above)
+    refuse: bool = True
+
+
+_DEFAULT_SIGMA = SigmaLimits()
+
+
+class UncertainCalibrationError(ValueError):
+    """A camera-in-base result whose predicted 1 sigma exceeds its :class:`SigmaLimits`.
+
+    Attributes: ``what`` (which calibration), ``sigma_mm`` and ``sigma_deg`` (the largest per-axis 1 sigma),
+    ``limits``, and the refused ``result`` itself (for diagnosis; do not use it to move the arm).
+    """
+
+    def __init__(
+        self, what: str, sigma_mm: float, sigma_deg: float, limits: SigmaLimits, result: Any, check: str = ""
+    ) -> None:
+        self.what = what
+        self.sigma_mm = sigma_mm
+        self.sigma_deg = sigma_deg
+        self.limits = limits
+        self.result = result
+        super().__init__(
+            f"{what} refused: its predicted 1 sigma is {sigma_mm:.2f} mm / {sigma_deg:.3f} deg on its worst axis "
+            f"(limit {limits.max_mm:g} mm / {limits.max_deg:g} deg; --max-sigma-mm, --max-sigma-deg set it); take "
+            "more or other poses" + (f", and check {check}" if check else "")
+        )
+
+
+def check_sigma(what: str, covariance: Covariance | None, limits: SigmaLimits, result: Any, check: str = "") -> None:
+    """Raise :class:`UncertainCalibrationError` when the largest per-axis 1 sigma of ``covariance`` (translation
+    mm, rotation deg) exceeds ``limits`` (and ``limits.refuse``); a NaN sigma counts as exceeding. ``covariance``
+    None (fewer than 2 samples: nothing to predict it from) is not judged. ``check``: what else the operator should
+    check."""
+    if not limits.refuse or covariance is None:
+        return
+    s_mm = float(np.max(covariance.sigma_trans_mm))
+    s_deg = float(np.max(covariance.sigma_rot_deg))
+    if not (s_mm <= limits.max_mm and s_deg <= limits.max_deg):
+        raise UncertainCalibrationError(what, s_mm, s_deg, limits, result, check)
+
+
+@dataclass(frozen=True)
 class RegistrationOptions:
     """Outlier rejection and refusal of :func:`register_stereo`.
 
@@ -59,7 +123,8 @@ class RegistrationOptions:
     ``reject_factor`` x the robust spread (1.4826 MAD), the spread floored at ``min_spread_m`` /
     ``min_spread_rad``; ``reject_outliers=False`` keeps them all. Then refuse the result when the kept
     samples' spread (:attr:`RegistrationResult.spread_mm`, :attr:`RegistrationResult.spread_deg`) exceeds
-    ``spread`` (``SpreadLimits(refuse=False)`` returns it anyway, for diagnosis).
+    ``spread`` (``SpreadLimits(refuse=False)`` returns it anyway, for diagnosis), or when its predicted 1 sigma
+    (:attr:`RegistrationResult.covariance`) exceeds ``sigma``.
     """
 
     reject_outliers: bool = True
@@ -67,6 +132,7 @@ class RegistrationOptions:
     min_spread_m: float = 2e-4  # m: the spread's floor, so near-noiseless data keeps its samples
     min_spread_rad: float = 2e-4  # rad: the same floor for rotations
     spread: SpreadLimits = _DEFAULT_SPREAD  # 5 mm / 0.5 deg RMS; issue default
+    sigma: SigmaLimits = _DEFAULT_SIGMA  # 2 mm / 0.2 deg, largest axis's 1 sigma; ours (SigmaLimits)
 
 
 @dataclass(frozen=True)
@@ -114,8 +180,10 @@ def _mean_covariance(
     hand_eye: Covariance | None,
 ) -> Covariance | None:
     """Covariance (6, 6) of the SE(3) mean of ``samples`` (N, 4, 4) in :class:`calib.handeye.Covariance`'s terms
-    (rotation vector of ``R_est R_true^T``, translation difference; base frame): their scatter / N, plus
-    ``hand_eye`` carried to each sample and averaged. A hand-eye error (rotation ``w``, translation ``d``, flange
+    (rotation vector of ``R_est R_true^T``, translation difference; base frame): their scatter / N, widened by
+    ``(t_{0.975, N-1} / z_{0.975})^2`` (Student's t: the scatter is estimated from the same N samples, so that
+    1.96 sigma is the t interval of their mean: x1.72 at N = 6, x1.14 at N = 20), plus ``hand_eye`` carried to each
+    sample and averaged. A hand-eye error (rotation ``w``, translation ``d``, flange
     frame) turns sample i by ``R_bf w`` (``T_base_flange`` (N, 4, 4)) about the camera centre ``T_base_cam[i]``
     (N, 4, 4), so it moves its origin by ``(R_bf w) x p_i + R_bf d``, ``p_i`` the stereo origin seen from the camera
     centre."""
@@ -125,7 +193,8 @@ def _mean_covariance(
     e = np.hstack(
         [Rotation.from_matrix(samples[:, :3, :3] @ T_mean[:3, :3].T).as_rotvec(), samples[:, :3, 3] - T_mean[:3, 3]]
     )
-    cov = np.cov(e, rowvar=False, ddof=1) / n
+    widen = (student_t.ppf(0.975, n - 1) / norm.ppf(0.975)) ** 2
+    cov = widen * np.cov(e, rowvar=False, ddof=1) / n
     if hand_eye is not None:
         p = samples[:, :3, 3] - T_base_cam[:, :3, 3]
         px = np.zeros((n, 3, 3))
@@ -162,6 +231,8 @@ def register_stereo(
     UnusableCalibrationError
         (a ``ValueError``) The kept samples' spread exceeds ``options.spread`` (unless its ``refuse`` is False);
         it carries the figures and the result.
+    UncertainCalibrationError
+        (a ``ValueError``) The predicted 1 sigma exceeds ``options.sigma`` (unless its ``refuse`` is False).
     ValueError
         Mismatched or malformed inputs.
     """
@@ -203,6 +274,7 @@ def register_stereo(
     cov = _mean_covariance(samples[used], T, T_bf[used], (T_bf @ T_fc)[used], hand_eye_covariance)
     r = RegistrationResult(T, samples, dt_all * 1000.0, np.degrees(dr_all), std_mm, std_deg, rejected, cov)
     check_spread("registration (T_base_stereo)", r.spread_mm, r.spread_deg, len(used), opts.spread, r, _CHECK)
+    check_sigma("registration (T_base_stereo)", cov, opts.sigma, r, _CHECK)
     return r
 
 

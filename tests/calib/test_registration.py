@@ -12,7 +12,14 @@ from scipy.spatial.transform import Rotation
 from calib.board import detect_board
 from calib.camera import StereoCalibration
 from calib.handeye import Covariance, SpreadLimits, UnusableCalibrationError
-from calib.registration import RegistrationOptions, register_stereo, register_stereo_axzb, stereo_board_pose
+from calib.registration import (
+    RegistrationOptions,
+    SigmaLimits,
+    UncertainCalibrationError,
+    register_stereo,
+    register_stereo_axzb,
+    stereo_board_pose,
+)
 from calib.session import Session, solve_registration_session
 from calib.synthetic import DEFAULT_BOARD, default_intrinsics, project_board
 from robots.cli import run_operator
@@ -22,6 +29,7 @@ from robots.sim.cell import make_lab_cell
 T_BASE_STEREO = make_T(Rotation.from_euler("xyz", [-130.0, 2.0, 95.0], degrees=True).as_matrix(), [1.3, 0.05, 0.8])
 T_TOOL_CAM = make_T(Rotation.from_euler("z", 3.0, degrees=True).as_matrix(), [0.0, -0.06, 0.035])
 T_BASE_BOARD = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.45, 0.0])
+DIAGNOSE = RegistrationOptions(spread=SpreadLimits(refuse=False), sigma=SigmaLimits(refuse=False))
 
 
 def _views(rng, n):
@@ -146,9 +154,33 @@ def test_a_scattered_registration_is_refused_with_its_figures():
     assert f"{e.spread_mm:.2f} mm" in text and "limit 5 mm / 0.5 deg" in text
     assert "more or other poses" in text and "hand-eye" in text and "board size" in text
     # refuse=False: the same result, returned for diagnosis
-    r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts, RegistrationOptions(spread=SpreadLimits(refuse=False)))
+    r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts, DIAGNOSE)
     np.testing.assert_array_equal(r.T_base_stereo, e.result.T_base_stereo)
     assert r.spread_mm == pytest.approx(e.spread_mm)
+
+
+def test_an_uncertain_registration_is_refused_on_its_predicted_sigma():
+    """Samples that agree well enough for the spread test (5 mm RMS) but are too few to pin the mean down, or a
+    hand-eye result too uncertain for any number of samples: refused on the predicted 1 sigma, figures in the text."""
+    Tg, Tc, Ts = _scattered(np.random.default_rng(11), 3, 2e-3)  # 3 samples, 2 mm per axis
+    with pytest.raises(UncertainCalibrationError) as info:
+        register_stereo(Tg, T_TOOL_CAM, Tc, Ts)
+    e = info.value
+    assert isinstance(e, ValueError) and e.limits == SigmaLimits()
+    assert e.result.spread_mm < 5.0  # the spread alone would have let it through
+    assert e.sigma_mm == pytest.approx(e.result.covariance.sigma_trans_mm.max()) and e.sigma_mm > 2.0
+    text = str(e)
+    assert f"{e.sigma_mm:.2f} mm" in text and "limit 2 mm / 0.2 deg" in text and "--max-sigma-mm" in text
+    r = register_stereo(Tg, T_TOOL_CAM, Tc, Ts, RegistrationOptions(sigma=SigmaLimits(max_mm=5.0)))
+    np.testing.assert_array_equal(r.T_base_stereo, e.result.T_base_stereo)
+    # ten good samples (0.1 mm) pass, unless the hand-eye result carried through is 3 mm uncertain
+    Tg, Tc, Ts = _scattered(np.random.default_rng(12), 10, 1e-4)
+    assert register_stereo(Tg, T_TOOL_CAM, Tc, Ts).covariance.sigma_trans_mm.max() < 0.1
+    he = Covariance(np.diag([1e-8] * 3 + [3e-3**2] * 3))
+    with pytest.raises(UncertainCalibrationError, match="registration"):
+        register_stereo(Tg, T_TOOL_CAM, Tc, Ts, hand_eye_covariance=he)
+    with pytest.raises(UncertainCalibrationError, match="0.2 deg"):  # a tighter limit the operator set
+        register_stereo(Tg, T_TOOL_CAM, Tc, Ts, RegistrationOptions(sigma=SigmaLimits(max_mm=0.01)))
 
 
 def test_spread_limits_in_mm_and_deg_each_refuse():
@@ -216,7 +248,7 @@ def test_solve_registration_session_passes_the_options(tmp_path):
         s.append({"detected": True, "T_base_flange": Tg[k], "T_cam_board": Tc[k], "T_stereo_board": Ts})
     with pytest.raises(UnusableCalibrationError):
         solve_registration_session(Session.open(s.directory, "registration"))
-    r = solve_registration_session(s, RegistrationOptions(spread=SpreadLimits(refuse=False)))
+    r = solve_registration_session(s, DIAGNOSE)
     assert r.spread_mm > 100.0
 
 
