@@ -148,8 +148,8 @@ def write_eye_to_hand_outputs(
 def write_registration_outputs(
     result: RegistrationResult, out_dir: str | os.PathLike, extra: dict[str, Any] | None = None
 ) -> dict[str, Path]:
-    """``registration.yaml`` (``T_base_link_stereo``, translation m, quaternion x y z w, spread) in ``out_dir``,
-    plus the ``extra`` fields; returns name -> path (``yaml``)."""
+    """``registration.yaml`` (``T_base_link_stereo``, translation m, quaternion x y z w, spread, 1 sigma per axis) in
+    ``out_dir``, plus the ``extra`` fields; returns name -> path (``yaml``)."""
     r = result
     y = save_pose_yaml(
         Path(out_dir) / "registration.yaml",
@@ -162,6 +162,8 @@ def write_registration_outputs(
         spread_std_mm=[round(float(x), 4) for x in r.std_mm],
         spread_rms_mm=round(r.spread_mm, 4),
         spread_rms_deg=round(float(r.std_deg), 5),
+        **({} if r.covariance is None else {"sigma_trans_mm": [round(float(x), 4) for x in r.covariance.sigma_trans_mm],
+                                            "sigma_rot_deg": [round(float(x), 5) for x in r.covariance.sigma_rot_deg]}),
         **(extra or {}),
     )
     return {"yaml": y}

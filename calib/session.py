@@ -43,6 +43,7 @@ from numpy.typing import NDArray
 
 from calib.board import board_from_dict
 from calib.handeye import (
+    Covariance,
     EyeToHandResult,
     HandEyeResult,
     MotionCheckOptions,
@@ -460,9 +461,12 @@ def solve_eye_to_hand_session(
     )
 
 
-def solve_registration_session(session: Session, options: RegistrationOptions | None = None) -> RegistrationResult:
+def solve_registration_session(
+    session: Session, options: RegistrationOptions | None = None, *, hand_eye_covariance: Covariance | None = None
+) -> RegistrationResult:
     """:func:`calib.registration.register_stereo` on a recorded registration session (``T_flange_cam`` in its
-    metadata), with ``options`` (default :class:`calib.registration.RegistrationOptions`).
+    metadata), with ``options`` (default :class:`calib.registration.RegistrationOptions`) and ``T_flange_cam``'s
+    ``hand_eye_covariance`` (added to the result's).
 
     Raises
     ------
@@ -487,4 +491,5 @@ def solve_registration_session(session: Session, options: RegistrationOptions | 
         np.array(fields["T_cam_board"]),
         np.array(fields["T_stereo_board"]),
         options,
+        hand_eye_covariance=hand_eye_covariance,
     )

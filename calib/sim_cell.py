@@ -10,6 +10,7 @@ only to report the errors. Everything takes an explicit ``np.random.default_rng`
 
 from __future__ import annotations
 
+import functools
 import os
 import tempfile
 import time
@@ -50,6 +51,7 @@ from calib.capture import (
     within_reach,
 )
 from calib.handeye import (
+    Covariance,
     HandEyeResult,
     MotionQuality,
     RefineOptions,
@@ -72,6 +74,7 @@ from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, look_at, make_T, pose_error
 from robots.io import intrinsics_from_dict, intrinsics_to_dict, save_pose_yaml
 from robots.kinematics import UnreachableError
+from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import NOMINAL_STEREO_AIM, NOMINAL_STEREO_EYE, NOMINAL_T_FLANGE_CAM, LabCell, make_lab_cell
 from robots.sim.scene import BoardPlacement
 
@@ -84,6 +87,7 @@ __all__ = [
     "StereoCalibrationRun",
     "calibrate_sim_cell",
     "floor_board_placements",
+    "handeye_trial_sim",
     "new_handeye_session",
     "record_handeye_sim",
     "run_camera_calibration_sim",
@@ -316,6 +320,9 @@ def sim_stereo_targets(
     *,
     distance_m: tuple[float, float] = STEREO_DISTANCE_M,
     off_axis: tuple[float, float] = STEREO_OFF_AXIS,
+    floor_share: float = 0.0,
+    floor_distance: tuple[float, float] = (0.6, 0.9),
+    max_roll_deg: float = 180.0,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> StereoViewPlan:
     """Plan :func:`run_stereo_calibration_sim`'s views: ``4 n_views`` board poses in front of the rig (aimed with its
@@ -338,15 +345,20 @@ def sim_stereo_targets(
         q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=arm.joint_positions())
     except UnreachableError as e:
         raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
+    to_floor = _floor_board(cell).T_base_board[:3, :3] @ c + _floor_board(cell).T_base_board[:3, 3] - NOMINAL_STEREO_EYE
+    floor_range = float(np.linalg.norm(to_floor))
+    T_base_floorview = look_at(NOMINAL_STEREO_EYE, NOMINAL_STEREO_EYE + to_floor)
     poses: list[NDArray[np.float64]] = []
     for _ in range(40 * n_views):
         if len(poses) == 4 * n_views:
             break
-        d = rng.uniform(*distance_m)
+        floor = int((len(poses) + 1) * floor_share) > int(len(poses) * floor_share)
+        T_dir = T_base_floorview if floor else T_base_rig
+        d = rng.uniform(*floor_distance) * floor_range if floor else rng.uniform(*distance_m)
         ox, oy = rng.uniform(-1.0, 1.0, 2) * np.asarray(off_axis) * d
-        centre = NOMINAL_STEREO_EYE + d * axis + ox * T_base_rig[:3, 0] + oy * T_base_rig[:3, 1]
+        centre = NOMINAL_STEREO_EYE + d * T_dir[:3, 2] + ox * T_dir[:3, 0] + oy * T_dir[:3, 1]
         # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
-        T = look_at(centre, NOMINAL_STEREO_EYE, roll=rng.uniform(-np.pi, np.pi))
+        T = look_at(centre, NOMINAL_STEREO_EYE, roll=np.radians(rng.uniform(-max_roll_deg, max_roll_deg)))
         tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
         T = T @ make_T(Rotation.from_rotvec(tilt).as_matrix(), np.zeros(3))
         T_base_board = T @ make_T(R_fb, np.zeros(3)) @ make_T(np.eye(3), -c)  # board z away from the rig
@@ -368,6 +380,9 @@ def run_stereo_calibration_sim(
     stereo: StereoCalibration | None = None,
     distance_m: tuple[float, float] = STEREO_DISTANCE_M,
     off_axis: tuple[float, float] = STEREO_OFF_AXIS,
+    floor_share: float = 0.0,
+    floor_distance: tuple[float, float] = (0.6, 0.9),
+    max_roll_deg: float = 180.0,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
     axzb_spread: SpreadLimits | None = None,
     progress: bool = False,
@@ -396,7 +411,8 @@ def run_stereo_calibration_sim(
     stereo_cam = cell.stereo
     q_start = arm.joint_positions()
     stereo_plan = sim_stereo_targets(
-        cell, n_views, rng, distance_m=distance_m, off_axis=off_axis, max_joint_step_rad=max_joint_step_rad
+        cell, n_views, rng, distance_m=distance_m, off_axis=off_axis, floor_share=floor_share,
+        floor_distance=floor_distance, max_roll_deg=max_roll_deg, max_joint_step_rad=max_joint_step_rad
     )
     T_flange_board, plan = stereo_plan.T_flange_board, stereo_plan.targets
 
@@ -480,6 +496,7 @@ def run_registration_sim(
     intrinsics: CameraIntrinsics | None = None,
     board_placements: Sequence[ArrayLike] = (),
     options: RegistrationOptions | None = None,
+    hand_eye_covariance: Covariance | None = None,
     session_dir: str | os.PathLike | None = None,
     progress: bool = False,
 ) -> RegistrationRun:
@@ -489,7 +506,8 @@ def run_registration_sim(
     for its board poses (None: the camera's own). ``board_placements``: poses ``T_base_board`` (4, 4) the floor
     board is moved to in turn (:func:`floor_board_placements`), ``n_views`` split among them, so the pair sees it in
     several poses (its error on one board pose is common to every sample of that pose); empty: the board stays. The
-    scene is restored afterwards. ``options``: :func:`calib.registration.register_stereo`'s. With ``out_dir``:
+    scene is restored afterwards. ``options``, ``hand_eye_covariance`` (``T_flange_cam``'s):
+    :func:`calib.registration.register_stereo`'s. With ``out_dir``:
     records a session (``session_dir``, default out_dir/session) and writes ``registration.yaml``. Raises
     ``ValueError`` when no pose saw the board in all three cameras."""
     rng = rng or np.random.default_rng(0)
@@ -540,6 +558,7 @@ def run_registration_sim(
         np.array([s["T_cam_board"] for s in samples]),
         np.array([s["T_stereo_board"] for s in samples]),
         options,
+        hand_eye_covariance=hand_eye_covariance,
     )
     e_t, e_r = pose_error(res.T_base_stereo, cell.truth.T_base_stereo)
     files: dict[str, Path] = {}
@@ -714,6 +733,7 @@ def calibrate_sim_cell(
             g,
             d if out_dir is not None else None,
             intrinsics=intr,
+            hand_eye_covariance=refined.covariance,
             session_dir=d / "registration_session",
             progress=progress,
         )
@@ -769,6 +789,18 @@ def calibrate_sim_cell(
 
 
 # ------------------------------------------------------------------------------------------ Table IV
+def handeye_trial_sim(
+    k: int, *, seed: int, n_poses: int, method: str, water: str
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Trial ``k`` of :func:`run_handeye_trials_sim`: ``(T_flange_cam estimate, truth)`` (4, 4) of a calibration of a
+    fresh cell of ``seed`` from ``n_poses`` poses planned with ``default_rng([seed, k])``: a function of its
+    arguments alone, so that it gives the same answer in any process."""
+    cell = make_lab_cell(seed=seed, water=water)
+    with tempfile.TemporaryDirectory(prefix="handeye-trial-") as d:
+        run = run_handeye_sim(cell, n_poses, method, np.random.default_rng([seed, k]), d)
+    return run.result.T_flange_cam, cell.truth.T_flange_cam
+
+
 def run_handeye_trials_sim(
     n_trials: int,
     n_poses: int = 20,
@@ -777,14 +809,14 @@ def run_handeye_trials_sim(
     method: str = "refined",
     water: str = "air",
     progress: bool = False,
+    batch: BatchOptions | None = None,
 ) -> TrialStats:
     """The paper's Table IV experiment on the simulated cell: ``n_trials`` independent calibrations of the same
-    cell (same hidden mounting), each from ``n_poses`` freshly planned poses."""
+    cell (same hidden mounting), each from ``n_poses`` freshly planned poses (:func:`handeye_trial_sim`).
 
-    def solve(k: int, _: np.random.Generator) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        cell = make_lab_cell(seed=seed, water=water)
-        with tempfile.TemporaryDirectory(prefix="handeye-trial-") as d:
-            run = run_handeye_sim(cell, n_poses, method, np.random.default_rng([seed, k]), d)
-        return run.result.T_flange_cam, cell.truth.T_flange_cam
-
-    return run_trials(n_trials, solve, np.random.default_rng(seed), method=method, n_poses=n_poses, progress=progress)
+    ``batch``: where the trials run (:func:`robots.parallel.batch_map`: worker processes or a Ray cluster; default
+    in this process); each trial has its own seed, so the statistics are the same wherever they ran."""
+    opts = batch or BatchOptions(workers=1, progress=progress, desc="trials")
+    solve = functools.partial(handeye_trial_sim, seed=seed, n_poses=n_poses, method=method, water=water)
+    results = list(batch_map(solve, range(n_trials), opts, label=lambda i, k: f"trial {k}"))
+    return run_trials(n_trials, lambda k, _: results[k], np.random.default_rng(seed), method=method, n_poses=n_poses)

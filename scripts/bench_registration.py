@@ -39,7 +39,7 @@ from robots.camera import project_points
 from robots.frames import inv_T, transform_points
 from robots.sim.cell import CYLINDER_REGION, make_lab_cell
 
-DIAGNOSE = RegistrationOptions(spread=SpreadLimits(refuse=False), sigma=SigmaLimits(refuse=False))  # report, never refuse
+DIAGNOSE = RegistrationOptions(spread=SpreadLimits(refuse=False), sigma=SigmaLimits(refuse=False))  # never refuse
 PAIR_PLANS = {  # intrinsics options, off-axis fractions, distances (m)
     "k3 free, near the axis": (CalibrationOptions(), STEREO_OFF_AXIS, STEREO_DISTANCE_M),
     "k3 fixed, near the axis": (STEREO_INTRINSICS_OPTIONS, STEREO_OFF_AXIS, STEREO_DISTANCE_M),

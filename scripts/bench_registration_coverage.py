@@ -59,8 +59,9 @@ def session(poses: int, level: tuple[float, ...], rng: np.random.Generator) -> t
         uv_l, _ = project_board(intr, T_stereo_board_true, d.object_points)
         uv_r, _ = project_board(intr, T_RIGHT_LEFT @ T_stereo_board_true, d.object_points)
         T_sb.append(
-            stereo_board_pose(stereo, uv_l + rng.normal(0, px, uv_l.shape), uv_r + rng.normal(0, px, uv_r.shape),
-                              d.object_points)[0]  # fmt: skip
+            stereo_board_pose(
+                stereo, uv_l + rng.normal(0, px, uv_l.shape), uv_r + rng.normal(0, px, uv_r.shape), d.object_points
+            )[0]  # fmt: skip
         )
     cov_he = Covariance(np.diag([np.radians(he_deg)] * 3 + [he_mm * 1e-3] * 3) ** 2)
     e_he = rng.multivariate_normal(np.zeros(6), cov_he.cov)
@@ -101,8 +102,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0, help="base seed (default 0)")
     args = p.parse_args(argv)
     print(f"registration coverage: {args.sessions} sessions per row; 1 sigma from RegistrationResult.covariance")
-    print("| poses | px | robot mm / deg | hand-eye 1s mm / deg | true err mm | pred 1s mm | true err deg "
-          "| pred 1s deg | 95 % coverage (per axis) | 95 % ellipsoid | refused (2 mm, 0.2 deg) | s/session |")
+    print(
+        "| poses | px | robot mm / deg | hand-eye 1s mm / deg | true err mm | pred 1s mm | true err deg "
+        "| pred 1s deg | 95 % coverage (per axis) | 95 % ellipsoid | refused (2 mm, 0.2 deg) | s/session |"
+    )
     print("|" + "---|" * 12)
     total, n_total = 0.0, 0
     for poses in args.poses:

@@ -6,8 +6,10 @@ flange axis, --board-offset-m in front of the flange face). The arm carries it t
 the camera (calib.capture.plan_board_poses around a rough camera pose: --camera-guess X Y Z with --camera-aim, or
 --camera-guess-here), grabs a picture at each, finds the board, and appends every sample (image PNG + one JSON line)
 to the session directory as it is taken. The solver (AX = XB on the fixed camera, refined over the corner pixels)
-finds T_base_cam and the board's mounting T_flange_board; a result whose residual spread exceeds 5 mm / 0.5 deg is
-refused with its figures (exit code 2). Outputs in the output directory: eye_to_hand.yaml (parent base_link, child
+finds T_base_cam and the board's mounting T_flange_board; a result whose residual spread exceeds 5 mm / 0.5 deg, or
+whose predicted 1 sigma (its covariance, largest axis) exceeds --max-sigma-mm / --max-sigma-deg (default 2 mm / 0.2
+deg: calib.registration.SigmaLimits), is refused with its figures (exit code 2).
+Outputs in the output directory: eye_to_hand.yaml (parent base_link, child
 --child-frame; translation m, quaternion x y z w, method, residuals, T_flange_board) and eye_to_hand_residuals.png.
 With --calibration-dir DIR the camera's intrinsics default to DIR/stereo/left.yaml (the fixed camera most cells have
 is the stereo pair's left; give --intrinsics for any other) and eye_to_hand.yaml is also written to
@@ -49,6 +51,7 @@ from calib.camera import load_camera_info
 from calib.capture import capture, limit_joint_moves, measure_board_pose, plan_board_poses, plan_joint_targets
 from calib.handeye import METHODS
 from calib.outputs import write_eye_to_hand_outputs
+from calib.registration import SigmaLimits, check_sigma
 from calib.session import Session, solve_eye_to_hand_session
 from robots.camera import Camera, CameraIntrinsics, Frame, StereoCamera
 from robots.cli import (
@@ -61,6 +64,7 @@ from robots.cli import (
     add_robot_arguments,
     connect_ur,
     open_cli_camera,
+    positive_float,
     positive_int,
     review_plan,
     robot_settings,
@@ -107,6 +111,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--method", default="refined", choices=METHODS,
                    help="tsai, park, horaud, andreff, daniilidis or refined")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
+    add_sigma_arguments(p)
     p.add_argument("--child-frame", default="fixed_camera",
                    help="the fixed camera's frame name in eye_to_hand.yaml (default fixed_camera)")
     p.add_argument("--out", type=Path, help="output directory (default runs/eye-to-hand-<date>)")
@@ -120,6 +125,20 @@ def _parser() -> argparse.ArgumentParser:
 
 
 # ------------------------------------------------------------------------------------------------ the pieces
+def add_sigma_arguments(p: argparse.ArgumentParser) -> None:
+    """``--max-sigma-mm`` / ``--max-sigma-deg``: the refusal on the predicted 1 sigma (:class:`SigmaLimits`)."""
+    d = SigmaLimits()
+    p.add_argument("--max-sigma-mm", type=positive_float, default=d.max_mm,
+                   help="refuse a result whose predicted 1 sigma (its covariance, worst axis) exceeds this, mm "
+                   f"(default {d.max_mm:g}: the 5 mm spread limit through a 6-sample mean)")  # fmt: skip
+    p.add_argument("--max-sigma-deg", type=positive_float, default=d.max_deg,
+                   help=f"the same for rotation, deg (default {d.max_deg:g})")
+
+
+def sigma_limits(args) -> SigmaLimits:
+    return SigmaLimits(max_mm=args.max_sigma_mm, max_deg=args.max_sigma_deg)
+
+
 def nominal_T_flange_board(board: Board, offset_m: float) -> NDArray[np.float64]:
     """The board's planned mounting ``T_flange_board`` (4, 4): its centre on the flange axis ``offset_m`` in front of
     the flange face, its printed side (-z) looking out along the flange z (board z = -flange z)."""
@@ -204,10 +223,13 @@ def record_eye_to_hand(driver, camera: Camera, board: Board, intrinsics: CameraI
 
 def solve_and_write(session: Session, out: Path, *, method: str = "refined", use_corners: bool = True,
                     child: str = "fixed_camera", name: str = "eye_to_hand", truth=None, publish: Path | None = None,
-                    extra: dict | None = None):  # fmt: skip
-    """Solve the eye-to-hand session (refused when scattered), print it, write ``<name>.yaml`` and its plot into
+                    extra: dict | None = None, sigma: SigmaLimits | None = None):  # fmt: skip
+    """Solve the eye-to-hand session (refused when scattered, or when its predicted 1 sigma exceeds ``sigma``:
+    :func:`calib.registration.check_sigma`, nothing written), print it, write ``<name>.yaml`` and its plot into
     ``out`` and copy the YAML to ``publish`` when given. Returns the result."""
     res = solve_eye_to_hand_session(session, method, use_corners=use_corners)
+    check_sigma(f"eye-to-hand calibration (T_base_{child})", res.covariance, sigma or SigmaLimits(), res,
+                "the fixed camera's intrinsics, that the board is rigid on the flange and the board size used")
     info = {"session": str(session.directory), "robot": session.meta.get("robot", "?"), **(extra or {})}
     if truth is not None:
         info["error_vs_truth_mm"] = round(pose_error(res.T_base_cam, truth)[0] * 1000, 4)
@@ -221,6 +243,8 @@ def solve_and_write(session: Session, out: Path, *, method: str = "refined", use
     print(f"  residual RMS          {res.rms_rot_deg:.4f} deg, {res.rms_trans_mm:.3f} mm", end="")
     print(f", reprojection {res.rms_px:.3f} px" if np.isfinite(res.rms_px) else "")
     print(f"  samples used          {len(res.used)}; rejected as outliers: {list(res.rejected) or 'none'}")
+    if res.covariance is not None:
+        print(f"  predicted             {res.covariance.format()}")
     if truth is not None:
         e_t, e_r = pose_error(res.T_base_cam, truth)
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
@@ -345,7 +369,7 @@ def _run(args, out: Path) -> int:
             camera.close()
             truth = _sim_truth(args) if args.camera == SIM else None
             solve_and_write(session, out, method=args.method, use_corners=not args.no_corners, child=args.child_frame,
-                            truth=truth, publish=_publish_path(args))  # fmt: skip
+                            truth=truth, publish=_publish_path(args), sigma=sigma_limits(args))  # fmt: skip
     finally:
         if args.robot == "ur":
             arm.close()
@@ -368,7 +392,7 @@ def _main(args) -> int:
             args.seed, args.water = int(session.meta.get("cell_seed", 0)), session.meta.get("water", "air")
             truth = _sim_truth(args)
         solve_and_write(session, out, method=args.method, use_corners=not args.no_corners, child=args.child_frame,
-                        truth=truth, publish=_publish_path(args))  # fmt: skip
+                        truth=truth, publish=_publish_path(args), sigma=sigma_limits(args))  # fmt: skip
         return 0
     return _run(args, args.out or Path("runs") / f"eye-to-hand-{dt.datetime.now():%Y%m%d-%H%M%S}")
 

@@ -77,6 +77,7 @@ from robots.cli import (
 )
 from robots.frames import make_T, pose_error, translation_quat_xyzw
 from robots.io import intrinsics_to_dict
+from robots.parallel import add_batch_arguments, batch_options
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -115,6 +116,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, metavar="DIR", help="continue recording the session in DIR")
     p.add_argument("--solve-only", type=Path, metavar="DIR", help="re-solve the session recorded in DIR")
     p.add_argument("--trials", type=non_negative_int, default=0, help="simulated calibrations to repeat (Table IV)")
+    add_batch_arguments(p)  # --workers / --ray for --trials
     p.add_argument("--seed", type=int, default=0, help="simulated cell and pose-plan seed (default 0)")
     p.add_argument("--water", default="air", help="simulated water preset: air, clear, coastal, turbid-lake")
     p.add_argument("--parent-frame", default="tool0", help="parent frame name in handeye.yaml (default tool0)")
@@ -188,8 +190,9 @@ def _trials(args) -> int:
         return 2
     print(f"{args.trials} simulated calibrations x {args.poses} poses (cell seed {args.seed}, water {args.water}) ...")
     stats = run_handeye_trials_sim(
-        args.trials, args.poses, seed=args.seed, method=args.method, water=args.water, progress=sys.stderr.isatty()
-    )
+        args.trials, args.poses, seed=args.seed, method=args.method, water=args.water,
+        batch=batch_options(args, "trials"),
+    )  # fmt: skip
     print(summarize_trials(stats))
     return 0
 

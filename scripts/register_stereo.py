@@ -16,7 +16,10 @@ T_flange_board) and registration_residuals.png.
 Inputs: --handeye handeye.yaml (from scripts/calibrate_handeye.py) and --stereo DIR with left.yaml/right.yaml
 (from scripts/calibrate_camera.py --stereo). On the simulated cell, missing inputs are produced first (a
 20-pose hand-eye calibration and a stereo calibration with a carried board). Output: registration.yaml
-(translation m, quaternion x y z w, spread).
+(translation m, quaternion x y z w, spread, predicted 1 sigma per axis). A result whose samples scatter beyond
+5 mm / 0.5 deg RMS, or whose predicted 1 sigma (the samples' scatter over their number, Student-t widened, plus the
+hand-eye result's own sigma from handeye.yaml, on the worst axis) exceeds --max-sigma-mm / --max-sigma-deg (default
+2 mm / 0.2 deg; route axzb: the eye-to-hand result's), is refused (exit code 2, nothing written).
 
 With --calibration-dir DIR (the calibration folder every bench script shares; layout in approach/calibration.py and
 the README) the inputs default to DIR/wrist.yaml, DIR/stereo/ and DIR/handeye.yaml, and registration.yaml is also
@@ -61,7 +64,9 @@ from calib.capture import (
     plan_view_poses,
     within_reach,
 )
+from calib.handeye import Covariance
 from calib.outputs import write_registration_outputs
+from calib.registration import RegistrationOptions
 from calib.session import Session, solve_registration_session
 from robots.cli import (
     OperatorError,
@@ -89,10 +94,12 @@ from calibrate_eye_to_hand import (  # noqa: E402
     NOMINAL_AIM,
     NOMINAL_EYE,
     LeftCamera,
+    add_sigma_arguments,
     camera_from_here,
     nominal_T_flange_board,
     plan_targets,
     record_eye_to_hand,
+    sigma_limits,
     solve_and_write,
 )
 
@@ -111,6 +118,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--handeye", type=Path, help="handeye.yaml (T_tool0_camera)")
     p.add_argument("--stereo", type=Path, help="directory with the stereo pair's left.yaml and right.yaml")
     p.add_argument("--route", choices=["paper", "axzb"], default="paper", help="registration route (default paper)")
+    add_sigma_arguments(p)
     p.add_argument("--views", type=int, default=None,
                    help="robot poses to observe the board from (default 6; route axzb on the real arm: 15)")
     g = p.add_argument_group("route axzb on the real arm (the board on the flange, seen by the stereo pair's left "
@@ -161,6 +169,23 @@ def _publish(args, files) -> None:
         print(f"wrote {dest}")
 
 
+def _options(args) -> RegistrationOptions:
+    """The registration's refusal: the default spread limits, --max-sigma-mm / --max-sigma-deg."""
+    return RegistrationOptions(sigma=sigma_limits(args))
+
+
+def _handeye_covariance(doc) -> Covariance | None:
+    """``T_flange_cam``'s covariance from a handeye.yaml (its per-axis ``sigma_trans_mm``, ``sigma_rot_deg``: the
+    file keeps no correlations, so diagonal), or from a session's metadata; None when it has none."""
+    if doc.get("sigma_trans_mm") is None or doc.get("sigma_rot_deg") is None:
+        return None
+    s = np.concatenate([np.radians(np.asarray(doc["sigma_rot_deg"], dtype=float)),
+                        1e-3 * np.asarray(doc["sigma_trans_mm"], dtype=float)])  # fmt: skip
+    if s.shape != (6,) or not np.all(np.isfinite(s)):
+        return None
+    return Covariance(np.diag(s**2))
+
+
 def _report(res, truth=None) -> None:
     t, q = translation_quat_xyzw(res.T_base_stereo)
     print("\nT_base_link_stereo:")
@@ -172,6 +197,8 @@ def _report(res, truth=None) -> None:
             f"  spread over {len(res.used)} samples: std {s[0]:.3f} / {s[1]:.3f} / {s[2]:.3f} mm, {res.std_deg:.4f} deg"
         )
         print(f"  rejected samples      {list(res.rejected) or 'none'}")
+        if res.covariance is not None:
+            print(f"  predicted             {res.covariance.format()}")
     else:
         print(f"  residuals (median)    {np.median(res.residual_mm):.3f} mm, {np.median(res.residual_deg):.4f} deg")
     if truth is not None:
@@ -189,7 +216,8 @@ def _main(args) -> int:
     if args.solve_only:
         d = args.solve_only if (args.solve_only / "session.json").is_file() else args.solve_only / "session"
         session = Session.open(d, "registration")
-        res = solve_registration_session(session)
+        res = solve_registration_session(session, _options(args),
+                                         hand_eye_covariance=_handeye_covariance(session.meta))  # fmt: skip
         out = args.out or args.solve_only
         OutputFolder(out).check_writable()
         files = write_registration_outputs(res, out, {"session": str(session.directory)})
@@ -251,13 +279,15 @@ def _sim(args, out: Path) -> int:
         _publish(args, {"yaml": y})
         return 0
     if args.handeye:
-        T_flange_cam = load_pose_yaml(args.handeye).T
+        doc = load_pose_yaml(args.handeye)
+        T_flange_cam, he_cov = doc.T, _handeye_covariance(doc)
     else:
         print("no --handeye given: running a 20-pose hand-eye calibration on the simulated cell first ...")
         he = run_handeye_sim(cell, 20, rng=rng, out_dir=out / "handeye", intrinsics=intr)
-        T_flange_cam = he.result.T_flange_cam
+        T_flange_cam, he_cov = he.result.T_flange_cam, he.result.covariance
         print(f"  hand-eye error vs truth {he.error_mm:.3f} mm, {he.error_deg:.4f} deg; wrote {he.files['yaml']}")
-    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out, intrinsics=intr)
+    run = run_registration_sim(cell, T_flange_cam, stereo, args.views or 6, rng, out, intrinsics=intr,
+                               options=_options(args), hand_eye_covariance=he_cov)  # fmt: skip
     _report(run.result, cell.truth.T_base_stereo)
     print(f"\nwrote {run.files['yaml']} (session in {out / 'session'})")
     _publish(args, run.files)
@@ -300,7 +330,8 @@ def _ur(args, out: Path) -> int:
     board = parse_board(args.board, args.square_m)
     intr = load_camera_info(args.intrinsics)
     stereo = load_stereo_camera_info(args.stereo)
-    T_flange_cam = load_pose_yaml(args.handeye).T
+    he_doc = load_pose_yaml(args.handeye)
+    T_flange_cam, he_cov = he_doc.T, _handeye_covariance(he_doc)
     arm = connect_ur(args.robot_ip, settings)
     try:
         q0 = arm.joint_positions()
@@ -326,6 +357,7 @@ def _ur(args, out: Path) -> int:
                 "robot": "ur", "robot_model": settings.robot_model, "board": board_to_dict(board),
                 "intrinsics": intrinsics_to_dict(intr), "T_flange_cam": T_flange_cam,
                 "T_right_left": stereo.T_right_left,
+                **{k: he_doc[k] for k in ("sigma_trans_mm", "sigma_rot_deg") if he_doc.get(k) is not None},
             })  # fmt: skip
             capture(
                 ScaledDriver(arm, settings.speed_scale, settings.accel_scale),
@@ -340,7 +372,7 @@ def _ur(args, out: Path) -> int:
             )
     finally:
         arm.close()
-    res = solve_registration_session(session)
+    res = solve_registration_session(session, _options(args), hand_eye_covariance=he_cov)
     files = write_registration_outputs(res, out, {"robot": "ur"})
     _report(res)
     print(f"\nwrote {files['yaml']}")
@@ -400,7 +432,8 @@ def _ur_axzb(args, out: Path) -> int:
                 truth = make_lab_cell(args.seed, args.water).truth.T_base_stereo
             publish = CalibrationDir(args.calibration_dir).registration if args.calibration_dir else None
             solve_and_write(session, out, child="stereo", name="registration", truth=truth, publish=publish,
-                            extra={"route": "axzb: the board on the flange seen by the left camera (eye-to-hand)"})
+                            extra={"route": "axzb: the board on the flange seen by the left camera (eye-to-hand)"},
+                            sigma=sigma_limits(args))  # fmt: skip
     finally:
         arm.close()
     return 0

@@ -58,9 +58,16 @@ def test_simulated_default_calibrates_the_cells_fixed_camera(tmp_path: Path) -> 
     cal = tmp_path / "cal"
     out = _run("--seed", str(SEED), "--poses", "12", "--out", str(tmp_path / "e2h"), "--calibration-dir", str(cal))
     assert "error vs simulator truth" in out
+    assert "predicted             1 sigma: translation" in out
     doc = load_pose_yaml(cal / "eye_to_hand.yaml")
     assert doc["child_frame"] == "fixed_camera" and (tmp_path / "e2h" / "eye_to_hand_residuals.png").is_file()
     _check(doc, _truth(SEED), "simulated default")
+    # the same session re-solved under a 1 um limit on the predicted 1 sigma: refused in one line, nothing written
+    p = subprocess.run([sys.executable, str(ROOT / "scripts" / "calibrate_eye_to_hand.py"), "--solve-only",
+                        str(tmp_path / "e2h"), "--out", str(tmp_path / "strict"), "--max-sigma-mm", "0.001"],
+                       capture_output=True, text=True, timeout=300, cwd=ROOT)  # fmt: skip
+    assert p.returncode == 2 and len(p.stderr.splitlines()) == 1, p.stderr
+    assert "predicted 1 sigma" in p.stderr and "limit 0.001 mm" in p.stderr and not (tmp_path / "strict").exists()
 
 
 def _hold(model: ArmModel, q_near) -> list[float]:

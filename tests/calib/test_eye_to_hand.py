@@ -12,6 +12,7 @@ from calib.board import board_to_dict
 from calib.capture import capture, measure_board_pose, plan_board_poses, plan_joint_targets
 from calib.handeye import SpreadLimits, UnusableCalibrationError, calibrate_eye_to_hand
 from calib.outputs import write_eye_to_hand_outputs
+from calib.registration import SigmaLimits, UncertainCalibrationError, check_sigma
 from calib.session import Session, solve_eye_to_hand_session
 from robots.camera import CameraIntrinsics, Frame
 from robots.frames import inv_T, look_at, make_T, pose_error
@@ -65,6 +66,22 @@ def test_a_scattered_eye_to_hand_result_is_refused():
     # the same data with the board rigid again is accepted
     T_bf, T_cb = _carried_board_views(rng, 15)
     assert calibrate_eye_to_hand(T_bf, T_cb).rms_trans_mm < 1e-6
+
+
+def test_an_uncertain_eye_to_hand_result_is_refused_on_its_predicted_sigma():
+    """Six poses, the board 3 mm off per axis each time: the residual spread (~4.5 mm) passes the 5 mm limit, the
+    predicted 1 sigma (~3 mm per axis) does not pass the 2 mm default; the truth is where the covariance says."""
+    rng = np.random.default_rng(2)
+    T_bf, T_cb = _carried_board_views(rng, 6)
+    T_cb[:, :3, 3] += rng.normal(0, 3e-3, (6, 3))
+    r = calibrate_eye_to_hand(T_bf, T_cb)  # the spread test passes
+    assert r.rms_trans_mm < 5.0 and r.covariance is not None
+    e = r.covariance.error_of(r.T_base_cam, T_BASE_CAM)
+    assert np.all(np.abs(e) <= 3.0 * np.sqrt(np.diag(r.covariance.cov)))  # 3 sigma per axis
+    with pytest.raises(UncertainCalibrationError, match="eye-to-hand") as info:
+        check_sigma("eye-to-hand calibration", r.covariance, SigmaLimits(), r)
+    assert info.value.sigma_mm == pytest.approx(r.covariance.sigma_trans_mm.max()) and info.value.sigma_mm > 2.0
+    check_sigma("eye-to-hand calibration", r.covariance, SigmaLimits(max_mm=5.0), r)  # the operator's own limit
 
 
 # ------------------------------------------------------------------------------------- on the simulated cell

@@ -189,7 +189,9 @@ def test_the_simulated_chain_measures_with_the_calibration_folders_intrinsics(tm
     runs = {}
     for name, scale in (("true", 1.0), ("off", 1.02)):
         folder, K = _calibration_folder(tmp_path / name, cell, scale)
+        # two views pin down no scatter (Student's t with 1 dof: a predicted sigma ~6x theirs), so no sigma refusal
         assert reg.main(["--calibration-dir", str(folder.root), "--seed", "3", "--views", "2",
+                         "--max-sigma-mm", "100", "--max-sigma-deg", "10",
                          "--out", str(tmp_path / f"reg-{name}")]) == 0  # fmt: skip
         runs[name] = load_pose_yaml(folder.registration).T
     assert "measured with the intrinsics of" in capsys.readouterr().out
