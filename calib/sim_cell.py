@@ -72,7 +72,7 @@ from calib.session import Session, handeye_inputs_from_session, solve_handeye_se
 from calib.synthetic import TrialStats, errors_vs_truth, run_trials
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, look_at, make_T, pose_error
-from robots.io import intrinsics_from_dict, intrinsics_to_dict, save_pose_yaml
+from robots.io import intrinsics_from_dict, intrinsics_to_dict, pose_to_dict, save_pose_yaml
 from robots.kinematics import UnreachableError
 from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import NOMINAL_STEREO_AIM, NOMINAL_STEREO_EYE, NOMINAL_T_FLANGE_CAM, LabCell, make_lab_cell
@@ -118,6 +118,16 @@ STEREO_OFF_AXIS = (0.14, 0.14)
 +-0.1 m. Tuned on: the lab cell, seeds 0-5 (``scripts/bench_registration.py``): spreading the board over the whole
 picture ((0.3, 0.25)) made the floor-board registration worse (mean 8.4 mm from 12 views, 2.7 mm from 24, against
 2.4 mm) and the ``AX = ZB`` one too (1.0 mm against 0.46 mm)."""
+
+STEREO_MAX_ROLL_DEG = 90.0
+"""How far the carried board is rolled about the line to the rig, +-deg (uniform)."""
+
+REGISTRATION_ROUTES = ("axzb", "paper")
+"""The routes :func:`calibrate_sim_cell` registers the pair by (its step 5)."""
+
+REGISTRATION_ROUTE = "axzb"
+"""The route :func:`calibrate_sim_cell` takes by default. Tuned on: the lab cell as the demo builds it, seeds 0-5
+(``scripts/bench_registration.py --chain``)."""
 
 STEREO_INTRINSICS_OPTIONS = CalibrationOptions(flags=cv2.CALIB_FIX_K3)
 """How the pair's intrinsics are calibrated from the carried board: k3 fixed (at 0), as for the wrist camera. Tuned
@@ -320,9 +330,7 @@ def sim_stereo_targets(
     *,
     distance_m: tuple[float, float] = STEREO_DISTANCE_M,
     off_axis: tuple[float, float] = STEREO_OFF_AXIS,
-    floor_share: float = 0.0,
-    floor_distance: tuple[float, float] = (0.6, 0.9),
-    max_roll_deg: float = 180.0,
+    max_roll_deg: float = STEREO_MAX_ROLL_DEG,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> StereoViewPlan:
     """Plan :func:`run_stereo_calibration_sim`'s views: ``4 n_views`` board poses in front of the rig (aimed with its
@@ -345,18 +353,13 @@ def sim_stereo_targets(
         q_hold = arm.model.ik(T_hold @ inv_T(T_flange_board), "flange", q_near=arm.joint_positions())
     except UnreachableError as e:
         raise ValueError(f"the arm cannot hold the board facing the stereo pair: {e}") from None
-    to_floor = _floor_board(cell).T_base_board[:3, :3] @ c + _floor_board(cell).T_base_board[:3, 3] - NOMINAL_STEREO_EYE
-    floor_range = float(np.linalg.norm(to_floor))
-    T_base_floorview = look_at(NOMINAL_STEREO_EYE, NOMINAL_STEREO_EYE + to_floor)
     poses: list[NDArray[np.float64]] = []
     for _ in range(40 * n_views):
         if len(poses) == 4 * n_views:
             break
-        floor = int((len(poses) + 1) * floor_share) > int(len(poses) * floor_share)
-        T_dir = T_base_floorview if floor else T_base_rig
-        d = rng.uniform(*floor_distance) * floor_range if floor else rng.uniform(*distance_m)
+        d = rng.uniform(*distance_m)
         ox, oy = rng.uniform(-1.0, 1.0, 2) * np.asarray(off_axis) * d
-        centre = NOMINAL_STEREO_EYE + d * T_dir[:3, 2] + ox * T_dir[:3, 0] + oy * T_dir[:3, 1]
+        centre = NOMINAL_STEREO_EYE + d * axis + ox * T_base_rig[:3, 0] + oy * T_base_rig[:3, 1]
         # a frame at the board centre with z towards the rig, rolled, then tilted about its x/y axes
         T = look_at(centre, NOMINAL_STEREO_EYE, roll=np.radians(rng.uniform(-max_roll_deg, max_roll_deg)))
         tilt = rng.normal(0.0, np.radians(14.0), 3) * [1.0, 1.0, 0.0]
@@ -380,9 +383,7 @@ def run_stereo_calibration_sim(
     stereo: StereoCalibration | None = None,
     distance_m: tuple[float, float] = STEREO_DISTANCE_M,
     off_axis: tuple[float, float] = STEREO_OFF_AXIS,
-    floor_share: float = 0.0,
-    floor_distance: tuple[float, float] = (0.6, 0.9),
-    max_roll_deg: float = 180.0,
+    max_roll_deg: float = STEREO_MAX_ROLL_DEG,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
     axzb_spread: SpreadLimits | None = None,
     progress: bool = False,
@@ -411,9 +412,9 @@ def run_stereo_calibration_sim(
     stereo_cam = cell.stereo
     q_start = arm.joint_positions()
     stereo_plan = sim_stereo_targets(
-        cell, n_views, rng, distance_m=distance_m, off_axis=off_axis, floor_share=floor_share,
-        floor_distance=floor_distance, max_roll_deg=max_roll_deg, max_joint_step_rad=max_joint_step_rad
-    )
+        cell, n_views, rng, distance_m=distance_m, off_axis=off_axis, max_roll_deg=max_roll_deg,
+        max_joint_step_rad=max_joint_step_rad,
+    )  # fmt: skip
     T_flange_board, plan = stereo_plan.T_flange_board, stereo_plan.targets
 
     def carry_board() -> None:  # the board moves with the flange
@@ -626,9 +627,11 @@ class SimCellCalibration:
 
     ``T_flange_cam`` (4, 4) is the refined hand-eye result (``refined.T_flange_cam``); ``wrist`` the eye-in-hand
     :class:`calib.camera.CameraCalibration`; ``stereo`` the pair's :class:`calib.camera.StereoCalibration`
-    (``stereo_run`` has its capture); ``registration`` the :class:`calib.registration.RegistrationResult`
-    (``T_base_stereo``). ``files``: name -> path (empty without ``out_dir``); ``session_dirs``: the recorded
-    hand-eye and registration sessions; ``seconds``: wall time.
+    (``stereo_run`` has its capture); ``registration`` the registration by ``registration_route``: the
+    :class:`calib.registration.AXZBResult` of the stereo calibration's views (``"axzb"``) or the paper route's
+    :class:`calib.registration.RegistrationResult` (``"paper"``), both with ``T_base_stereo``. ``files``: name ->
+    path (empty without ``out_dir``); ``session_dirs``: the recorded hand-eye session (and the paper route's
+    registration session); ``seconds``: wall time.
     """
 
     T_flange_cam: NDArray[np.float64]
@@ -637,13 +640,14 @@ class SimCellCalibration:
     wrist: CameraCalibration
     stereo: StereoCalibration
     stereo_run: StereoCalibrationRun
-    registration: RegistrationResult
+    registration: RegistrationResult | AXZBResult
     capture: CaptureStats
     motion_quality: MotionQuality
     errors: SimCellErrors
     files: dict[str, Path]
     session_dirs: dict[str, Path]
     seconds: float
+    registration_route: str
 
     @property
     def T_base_stereo(self) -> NDArray[np.float64]:
@@ -657,6 +661,7 @@ def calibrate_sim_cell(
     n_handeye_views: int = 20,
     n_stereo_views: int = 12,
     n_registration_views: int = 6,
+    registration_route: str = REGISTRATION_ROUTE,
     out_dir: str | os.PathLike | None = None,
     progress: bool = False,
 ) -> SimCellCalibration:
@@ -668,17 +673,23 @@ def calibrate_sim_cell(
        poses ``T_cam_board`` are recomputed with them (the session's used the nominal intrinsics).
     3. Hand-eye ``AX = XB``: Tsai-Lenz, then refined on the corners (``calib.handeye.calibrate_hand_eye``).
     4. Stereo pair with its intrinsics from a board carried by the gripper (:func:`run_stereo_calibration_sim`).
-    5. Registration (paper Sec. IV-B, :func:`run_registration_sim`): the floor board seen by both the wrist
-       camera (from ``n_registration_views`` poses) and the pair,
-       ``T_base_stereo = T_base_flange T_flange_cam T_cam_board T_stereo_board^-1``, averaged on SE(3).
+    5. Registration by ``registration_route`` (default :data:`REGISTRATION_ROUTE`): ``"axzb"``, ``AX = ZB`` on the
+       stereo calibration's own views (the carried board, ``calib.registration.register_stereo_axzb``: no more
+       moves); or ``"paper"`` (paper Sec. IV-B, :func:`run_registration_sim`): the floor board seen by both the
+       wrist camera (from ``n_registration_views`` poses) and the pair,
+       ``T_base_stereo = T_base_flange T_flange_cam T_cam_board T_stereo_board^-1``, averaged on SE(3), with the
+       refined hand-eye covariance carried into its own.
 
     With ``out_dir``: ``handeye.yaml`` + ``handeye_residuals.png``, ``wrist.yaml`` (ROS camera_info),
     ``stereo/left.yaml``, ``stereo/right.yaml`` (camera_info with rectification), ``stereo/extrinsics.yaml``
     (``T_right_left``), ``registration.yaml`` (pose YAML, translation m, quaternion x y z w), and the sessions
-    ``handeye_session/`` and ``registration_session/``. Without it the hand-eye session goes to a temporary
-    directory that is removed. The arm is returned to its starting joints. Raises ``ValueError`` when the cell
-    has no floor board or the wrist camera saw it in fewer than 4 views.
+    ``handeye_session/`` and (route ``"paper"``) ``registration_session/``. Without it the hand-eye session goes to
+    a temporary directory that is removed. The arm is returned to its starting joints. Raises ``ValueError`` when
+    the cell has no floor board, the wrist camera saw it in fewer than 4 views, or the route is unknown; the
+    registration's refusals as its route's.
     """
+    if registration_route not in REGISTRATION_ROUTES:
+        raise ValueError(f"registration_route must be one of {REGISTRATION_ROUTES}, got {registration_route!r}")
     t0 = time.perf_counter()
     g = np.random.default_rng(rng)
     _floor_board(cell)  # fail before anything moves
@@ -725,18 +736,20 @@ def calibrate_sim_cell(
         arm.move_joints(q_start)
         st = run_stereo_calibration_sim(cell, n_stereo_views, g, calibrate_intrinsics=True, progress=progress)
         stereo = st.stereo
-        reg = run_registration_sim(
-            cell,
-            refined.T_flange_cam,
-            stereo,
-            n_registration_views,
-            g,
-            d if out_dir is not None else None,
-            intrinsics=intr,
-            hand_eye_covariance=refined.covariance,
-            session_dir=d / "registration_session",
-            progress=progress,
-        )
+        reg: RegistrationRun | None = None
+        if registration_route == "paper":
+            reg = run_registration_sim(
+                cell,
+                refined.T_flange_cam,
+                stereo,
+                n_registration_views,
+                g,
+                d if out_dir is not None else None,
+                intrinsics=intr,
+                hand_eye_covariance=refined.covariance,
+                session_dir=d / "registration_session",
+                progress=progress,
+            )
     finally:
         arm.move_joints(q_start)
         if tmp is not None:
@@ -745,11 +758,12 @@ def calibrate_sim_cell(
     K, Kt = intr.K, cell.eye_in_hand.intrinsics.K
     e_tsai = errors_vs_truth(tsai, truth.T_flange_cam)
     e_ref = errors_vs_truth(refined, truth.T_flange_cam)
+    registration: RegistrationResult | AXZBResult = st.axzb if reg is None else reg.result
+    e_reg = (st.axzb_error_mm, st.axzb_error_deg) if reg is None else (reg.error_mm, reg.error_deg)
     errors = SimCellErrors(
         *e_tsai,
         *e_ref,
-        reg.error_mm,
-        reg.error_deg,
+        *e_reg,
         st.baseline_error_mm,
         st.rotation_error_deg,
         float(abs(K[0, 0] - Kt[0, 0])),
@@ -768,9 +782,11 @@ def calibrate_sim_cell(
             "stereo_left": left,
             "stereo_right": right,
             "stereo_extrinsics": ext,
-            "registration": reg.files["yaml"],
+            "registration": reg.files["yaml"] if reg is not None else _save_axzb(d, st.axzb, e_reg[0]),
         }
-        sessions = {"handeye": session.directory, "registration": d / "registration_session"}
+        sessions = {"handeye": session.directory}
+        if reg is not None:
+            sessions["registration"] = d / "registration_session"
     return SimCellCalibration(
         refined.T_flange_cam,
         tsai,
@@ -778,13 +794,31 @@ def calibrate_sim_cell(
         wrist,
         stereo,
         st,
-        reg.result,
+        registration,
         stats,
         quality,
         errors,
         files,
         sessions,
         time.perf_counter() - t0,
+        registration_route,
+    )
+
+
+def _save_axzb(d: Path, axzb: AXZBResult, error_mm: float) -> Path:
+    """``registration.yaml`` of the ``AX = ZB`` route (as ``scripts/register_stereo.py --route axzb`` writes it on the
+    cell), with its residuals and the board's mounting found with it."""
+    return save_pose_yaml(
+        d / "registration.yaml",
+        axzb.T_base_stereo,
+        "base_link",
+        "stereo",
+        method=f"AX=ZB ({axzb.method}), board carried by the gripper (the stereo calibration's views)",
+        residual_rms_mm=round(axzb.spread_mm, 4),
+        residual_rms_deg=round(axzb.spread_deg, 5),
+        T_flange_board=pose_to_dict(axzb.T_flange_board),
+        robot="sim",
+        error_vs_truth_mm=round(error_mm, 4),
     )
 
 

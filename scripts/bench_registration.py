@@ -13,6 +13,11 @@ placements, 2 poses each). Rows: variants; columns: seeds, then the mean and the
 table: the error at the pipe's placements (``workspace_error_mm``), what the approach's first viewpoint inherits.
 
     python scripts/bench_registration.py [--seeds 0 1 2 3 4 5] [--views 12 24] [--placements 1 3]
+
+``--chain``: instead, the simulated cell's own calibration chain as the demo runs it
+(``calib.sim_cell.calibrate_sim_cell`` on the trials' lab cell, ``default_rng([seed, 1])``: estimated wrist
+intrinsics and hand-eye), its paper route and the AX = ZB route of the same stereo views side by side, seeds as
+columns, then the mean and the worst.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ import time
 import cv2
 import numpy as np
 
+from approach.trials import TrialsOptions
 from calib.camera import CalibrationOptions
 from calib.handeye import SpreadLimits
 from calib.registration import RegistrationOptions, SigmaLimits
@@ -31,6 +37,7 @@ from calib.sim_cell import (
     STEREO_DISTANCE_M,
     STEREO_INTRINSICS_OPTIONS,
     STEREO_OFF_AXIS,
+    calibrate_sim_cell,
     floor_board_placements,
     run_registration_sim,
     run_stereo_calibration_sim,
@@ -67,6 +74,48 @@ def workspace_error_mm(cell, stereo, T_base_stereo) -> float:
     return float(1e3 * np.sqrt(np.mean(np.sum((P_est - P_base) ** 2, axis=1))))
 
 
+def chain(seeds: list[int]) -> int:
+    """``--chain``: calibrate_sim_cell as the demo calls it, both routes from one run (the paper route's run also
+    holds the AX = ZB result of its stereo views)."""
+    topt = TrialsOptions()
+    rows: dict[str, list[tuple[float, float]]] = {}
+    pipe: dict[str, list[float]] = {}
+    t0 = time.perf_counter()
+    for seed in seeds:
+        cell = make_lab_cell(seed, water=topt.water, radius=topt.radius_m, length=topt.length_m,
+                             supersample=topt.supersample)  # fmt: skip
+        r = calibrate_sim_cell(cell, np.random.default_rng([seed, 1]), registration_route="paper")
+        st = r.stereo_run
+        rows.setdefault("hand-eye (refined)", []).append((r.errors.handeye_mm, r.errors.handeye_deg))
+        rows.setdefault("pair baseline, rotation", []).append((st.baseline_error_mm, st.rotation_error_deg))
+        rows.setdefault("paper route (floor board)", []).append((r.errors.registration_mm, r.errors.registration_deg))
+        rows.setdefault("AX=ZB (stereo views)", []).append((st.axzb_error_mm, st.axzb_error_deg))
+        s = r.registration.covariance
+        rows.setdefault("paper route: predicted 1 sigma, worst axis", []).append(
+            (float(s.sigma_trans_mm.max()), float(s.sigma_rot_deg.max()))
+        )
+        pipe.setdefault("paper route (floor board)", []).append(workspace_error_mm(cell, st.stereo, r.T_base_stereo))
+        pipe.setdefault("AX=ZB (stereo views)", []).append(workspace_error_mm(cell, st.stereo, st.axzb.T_base_stereo))
+        print(f"seed {seed} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+    _table(f"the cell's calibration chain (demo's lab cell, {st.n_views} stereo views): error vs truth, mm/deg",
+           seeds, rows, pipe)  # fmt: skip
+    return 0
+
+
+def _table(title: str, seeds: list[int], rows: dict, pipe: dict) -> None:
+    w = max(len(k) for k in [*rows, *pipe]) + 1
+    print(title)
+    print(f"{'variant':<{w}}" + "".join(f"{'seed ' + str(s):>13}" for s in seeds) + f"{'mean':>13}{'worst':>13}")
+    for name, v in rows.items():
+        a = np.array(v)
+        cells = "".join(f"{m:7.2f}/{d:5.3f}" for m, d in a)
+        print(f"{name:<{w}}{cells}{a[:, 0].mean():7.2f}/{a[:, 1].mean():5.3f}{a[:, 0].max():7.2f}/{a[:, 1].max():5.3f}")
+    print("\nwhere the pipe lies: points triangulated by the estimated pair, through the registration, RMS mm vs truth")
+    for name, v in pipe.items():
+        a = np.array(v)
+        print(f"{name:<{w}}" + "".join(f"{m:13.2f}" for m in a) + f"{a.mean():13.2f}{a.max():13.2f}")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4, 5], help="cell seeds (default 0-5)")
@@ -75,7 +124,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--poses", type=int, default=6, help="registration robot poses in all (default 6)")
     p.add_argument("--plans", nargs="+", default=list(PAIR_PLANS), choices=list(PAIR_PLANS), metavar="PLAN",
                    help="pair calibration plans (default all: " + "; ".join(PAIR_PLANS) + ")")  # fmt: skip
+    p.add_argument("--chain", action="store_true", help="the cell's own calibration chain, both routes (see above)")
     args = p.parse_args(argv)
+    if args.chain:
+        return chain(args.seeds)
     rows: dict[str, list[tuple[float, float]]] = {}
     pipe: dict[str, list[float]] = {}
     t0 = time.perf_counter()
@@ -106,17 +158,8 @@ def main(argv: list[str] | None = None) -> int:
                         workspace_error_mm(cell, st.stereo, r.result.T_base_stereo)
                     )
             print(f"seed {seed}: {plan} done ({time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
-    w = max(len(k) for k in rows) + 1
-    print("registration error vs truth, mm/deg (hand-eye and wrist intrinsics at the truth; 6 robot poses)")
-    print(f"{'variant':<{w}}" + "".join(f"{'seed ' + str(s):>13}" for s in args.seeds) + f"{'mean':>13}{'worst':>13}")
-    for name, v in rows.items():
-        a = np.array(v)
-        cells = "".join(f"{m:7.2f}/{d:5.3f}" for m, d in a)
-        print(f"{name:<{w}}{cells}{a[:, 0].mean():7.2f}/{a[:, 1].mean():5.3f}{a[:, 0].max():7.2f}/{a[:, 1].max():5.3f}")
-    print("\nwhere the pipe lies: points triangulated by the estimated pair, through the registration, RMS mm vs truth")
-    for name, v in pipe.items():
-        a = np.array(v)
-        print(f"{name:<{w}}" + "".join(f"{m:13.2f}" for m in a) + f"{a.mean():13.2f}{a.max():13.2f}")
+    _table("registration error vs truth, mm/deg (hand-eye and wrist intrinsics at the truth; 6 robot poses)",
+           args.seeds, rows, pipe)  # fmt: skip
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
 

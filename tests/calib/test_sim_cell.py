@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from calib.registration import AXZBResult
 from calib.session import Session, solve_handeye_session
 from calib.sim_cell import (
     calibrate_sim_cell,
@@ -129,8 +130,11 @@ def test_calibrate_sim_cell_chain_against_truth(tmp_path):
     # rendered corners, 0.1 mm robot repeatability: the hand-eye target (0.5 mm, 0.05 deg), refined
     assert e.handeye_mm < 0.5 and e.handeye_deg < 0.05
     assert e.handeye_mm == pytest.approx(1e3 * pose_error(r.T_flange_cam, cell.truth.T_flange_cam)[0])
-    # registration through an estimated pair at ~1.2 m (1 % of focal length is 12 mm of depth): 5 mm, 0.3 deg
-    assert e.registration_mm < 5.0 and e.registration_deg < 0.3
+    # the default route: AX = ZB on the pair's own 8 calibration views (the carried board, 0.6-0.85 m), no floor
+    # board at the picture's edge 1.3 m away; 2 mm / 0.2 deg (bench_registration --chain: seeds 0-5 at 12 views)
+    assert r.registration_route == "axzb" and isinstance(r.registration, AXZBResult)
+    assert e.registration_mm < 2.0 and e.registration_deg < 0.2
+    assert e.registration_mm == pytest.approx(r.stereo_run.axzb_error_mm)
     assert e.registration_mm == pytest.approx(1e3 * pose_error(r.T_base_stereo, cell.truth.T_base_stereo)[0])
     # Zhang on 10 views of one board: focal length and principal point within 2 px of the truth
     assert e.wrist_focal_px < 2.0 and e.wrist_principal_point_px < 2.0
@@ -143,6 +147,8 @@ def test_calibrate_sim_cell_chain_against_truth(tmp_path):
     assert len(Session.open(r.session_dirs["handeye"], "handeye").samples) >= 10
     with pytest.raises(ValueError, match="board"):
         calibrate_sim_cell(make_lab_cell(seed=2, with_board=False), 0)
+    with pytest.raises(ValueError, match="registration_route"):
+        calibrate_sim_cell(cell, 0, registration_route="floor")
 
 
 def _script(name: str):
