@@ -6,7 +6,8 @@ never the simulator's truth, which is read only to score):
 1. camera calibration of the eye-in-hand camera (Zhang, from its hand-eye views of the floor board) and of
    the stereo pair (a board carried by the gripper);
 2. hand-eye calibration from 20 arm motions (Tsai-Lenz and the robust refinement) and stereo-to-base
-   registration through the floor board seen by both cameras (paper Sec. IV, Table IV);
+   registration (``calib.sim_cell.REGISTRATION_ROUTE``: AX = ZB on the stereo calibration's views; the paper's
+   route through the floor board seen by both cameras, Sec. IV, is the other);
 3. mono-camera detection on a small underwater set of gray, orange and empty frames (Tables I–III);
 4. stereo pose estimation by RANSAC, PSO and DE on in-air stereo pairs (Fig. 7);
 5. approach-and-grasp trials with Δθ (Table V).
@@ -158,8 +159,8 @@ def stage_cameras(ctx: _Context) -> StageResult:
 # ------------------------------------------------------------------------- 2. hand-eye and registration
 def stage_handeye(ctx: _Context) -> StageResult:
     """Tsai-Lenz and the refined hand-eye on the recorded motions (with the ESTIMATED intrinsics), then the
-    paper's stereo-to-base registration through the floor board, as estimated in stage 1's calibration chain;
-    errors against the hidden truth."""
+    stereo-to-base registration, as estimated in stage 1's calibration chain (its route:
+    ``SimCellCalibration.registration_route``); errors against the hidden truth."""
     r = ctx.cell_calibration
     if r is None or ctx.calibration is None:
         raise RuntimeError("camera calibration (stage 1) did not finish")
