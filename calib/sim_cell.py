@@ -98,6 +98,8 @@ __all__ = [
     "sim_handeye_targets",
     "sim_stereo_targets",
     "StereoViewPlan",
+    "REGISTRATION_ROUTE",
+    "STEREO_VIEWS",
 ]
 
 
@@ -120,7 +122,15 @@ picture ((0.3, 0.25)) made the floor-board registration worse (mean 8.4 mm from 
 2.4 mm) and the ``AX = ZB`` one too (1.0 mm against 0.46 mm)."""
 
 STEREO_MAX_ROLL_DEG = 90.0
-"""How far the carried board is rolled about the line to the rig, +-deg (uniform)."""
+"""How far the carried board is rolled about the line to the rig, +-deg (uniform). Tuned on: the demo's lab cell,
+seeds 0-5, 12 views (``scripts/bench_registration.py --chain``): rolled anywhere (+-180 deg), the capped short-move
+tour kept only 10-31 of the 48 planned views (seed 1: 10, so 10 views instead of 12) and ``AX = ZB`` was 0.84 / 1.91 mm
+(mean / worst) from the truth; +-90 deg keeps 19-30 and gives 0.61 / 1.43 mm."""
+
+STEREO_VIEWS = 16
+"""How many views of the carried board calibrate the pair (and give the ``AX = ZB`` registration) in
+:func:`calibrate_sim_cell`, the demo and the trials. Tuned on: the demo's lab cell, seeds 0-5, with
+:data:`STEREO_MAX_ROLL_DEG` (``AX = ZB`` vs truth, mean / worst): 12 views 0.61 / 1.43 mm, 16 views 0.52 / 1.19 mm."""
 
 REGISTRATION_ROUTES = ("axzb", "paper")
 """The routes :func:`calibrate_sim_cell` registers the pair by (its step 5)."""
@@ -659,7 +669,7 @@ def calibrate_sim_cell(
     rng: np.random.Generator | int | None = 0,
     *,
     n_handeye_views: int = 20,
-    n_stereo_views: int = 12,
+    n_stereo_views: int = STEREO_VIEWS,
     n_registration_views: int = 6,
     registration_route: str = REGISTRATION_ROUTE,
     out_dir: str | os.PathLike | None = None,

@@ -8,7 +8,7 @@ import numpy as np
 
 from approach.calibration import CellCalibration
 from approach.trials._records import CalibrationReport
-from calib.sim_cell import calibrate_sim_cell
+from calib.sim_cell import STEREO_VIEWS, calibrate_sim_cell
 from robots.sim.cell import LabCell
 
 __all__ = ["calibrate_cell"]
@@ -19,7 +19,7 @@ def calibrate_cell(
     rng: np.random.Generator | int | None = 0,
     *,
     n_handeye_views: int = 15,
-    n_stereo_views: int = 12,
+    n_stereo_views: int = STEREO_VIEWS,
     out_dir: str | os.PathLike | None = None,
 ) -> tuple[CellCalibration, CalibrationReport]:
     """Calibrate the simulated cell as a lab would (never with its truth): :func:`calib.sim_cell.calibrate_sim_cell`

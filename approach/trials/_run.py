@@ -29,6 +29,7 @@ from approach.trials._truth import (
     truth_stereo_perception,
     truth_wrist_perception,
 )
+from calib.sim_cell import STEREO_VIEWS
 from detect.geometry import CylinderAxis
 from detect.pipeline import DetectOptions
 from detect.stereo_pipeline import StereoOptions
@@ -68,7 +69,7 @@ class TrialsOptions:
     truth_noise: TruthNoise = TruthNoise()
     record: bool = True
     n_handeye_views: int = 15
-    n_stereo_views: int = 12
+    n_stereo_views: int = STEREO_VIEWS
     detect_options: DetectOptions | None = None
     stereo_options: StereoOptions | None = None
     supersample: bool = True
