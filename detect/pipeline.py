@@ -82,7 +82,8 @@ class DetectOptions:
     roi : RoiOptions
         ROI_area / ROI_color.
     compute_roi : bool
-        Also return ROI_area and ROI_color (the paper's Table I): an output, the decision does not use them.
+        Also return ROI_area and ROI_color (the paper's Table I): an output the decision does not use (off by
+        default: ~7 ms of a frame; :func:`detect.evaluation.detection.evaluate_dataset` computes Table I itself).
     work_width : int or None
         px, processing width (None: full resolution); ours, chosen for speed, the shape thresholds are tuned at
         it (table2 seed 0).
@@ -124,7 +125,7 @@ class DetectOptions:
 
     enhance: EnhanceOptions = EnhanceOptions()
     roi: RoiOptions = RoiOptions()
-    compute_roi: bool = True
+    compute_roi: bool = False
     work_width: int | None = 256
     shape: ShapeOptions = ShapeOptions()
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
