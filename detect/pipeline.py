@@ -359,6 +359,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     work = downscale(image_bgr, opt.work_width)
     s = work.shape[1] / W
     enhanced = enhance(work, opt.enhance)
+    lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)  # the residual features' input, shared by every pass
     timings["enhance"] = (clock() - t) * 1e3
 
     t = clock()
@@ -384,7 +385,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     pool: list[tuple[float, ShapeCandidate, NDArray[np.float64], dict[str, float]]] = []
     for shape_opt in (opt.shape, *opt.fallback_shapes):
         t = clock()
-        shape = roi_shape(enhanced, shape_opt)
+        shape = roi_shape(enhanced, shape_opt, lab=lab)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
         if by_evidence:

@@ -181,9 +181,10 @@ def _residual_features(
     chans = []
     sal2 = np.zeros((h, w), np.float32)
     for c in range(3):
-        sub = res[::4, ::4, c]
-        med = float(np.median(sub))
-        sigma = max(1.4826 * float(np.median(np.abs(sub - med))), opt.min_residual_sigma)
+        sub = res[::4, ::4, c].ravel()  # a copy: _median partitions it in place
+        med = _median(sub)
+        np.subtract(sub, np.float32(med), out=sub)
+        sigma = max(1.4826 * _median(np.abs(sub, out=sub)), opt.min_residual_sigma)
         z = res[:, :, c] - med  # a contiguous float32 copy, then worked on in place
         z /= sigma
         weight = opt.lightness_weight**2 if c == 0 else 1.0
@@ -204,3 +205,15 @@ def _residual_features(
         return Features(F, (nc, nc, nc, opt.grad_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient)
     F = np.dstack([chans[1], chans[2], chans[0]])
     return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient)
+
+
+def _median(x: NDArray[np.float32]) -> float:
+    """``float(np.median(x))`` of a finite 1-D float32 array, bit for bit, at a fraction of its overhead; ``x`` is
+    partitioned in place. As numpy: the mean, in float32, of the one or two middle order statistics."""
+    n = len(x)
+    half = n // 2
+    if n % 2:
+        x.partition(half)
+        return float(x[half])
+    x.partition((half - 1, half))
+    return float(np.mean(x[half - 1 : half + 1]))

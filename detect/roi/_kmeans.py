@@ -65,10 +65,12 @@ def cluster(feat: Features, options: ClusterOptions | None = None) -> tuple[NDAr
     return (kmeans_histogram if opt.method is KMeans.HISTOGRAM else kmeans_pixels)(feat, opt)
 
 
-def _codes(feat: Features) -> NDArray[np.int32]:
-    code = np.zeros(feat.F.shape[:2], np.int32)
-    for d, n in enumerate(feat.levels):
-        code = code * n + feat.F[:, :, d]
+def _codes(F: NDArray[np.uint8], levels: tuple[int, ...]) -> NDArray[np.int32]:
+    """The histogram bin of each feature vector, ``F`` (..., D) uint8 -> (...) int32 (row-major over ``levels``)."""
+    code = F[..., 0].astype(np.int32)
+    for d in range(1, len(levels)):
+        code *= levels[d]
+        code += F[..., d]
     return code
 
 
@@ -95,29 +97,37 @@ def kmeans_histogram(feat: Features, options: ClusterOptions | None = None) -> t
         Feature units; ``k' = min(k, occupied bins)``.
     """
     opt = options or ClusterOptions()
-    code = _codes(feat)
+    shape = feat.F.shape[:2]
+    rows = feat.F.reshape(-1, feat.F.shape[2])
+    # Only the clustered pixels' bins are needed (a tenth of the frame or less when ``salient`` is set).
+    picked = None if feat.salient is None else np.flatnonzero(feat.salient)
+    sel = _codes(rows if picked is None else rows[picked], feat.levels)
     total_bins = int(np.prod(feat.levels))
-    sel = code.ravel() if feat.salient is None else code[feat.salient]
     counts = np.bincount(sel, minlength=total_bins)
     if not counts.any():
-        return np.full(code.shape, -1, np.int32), np.zeros((1, len(feat.levels)))
+        return np.full(shape, -1, np.int32), np.zeros((1, len(feat.levels)))
     occupied = np.flatnonzero(counts)
     weights = counts[occupied].astype(np.float64)
     X = np.stack(np.unravel_index(occupied, feat.levels), axis=1).astype(np.float64) * np.asarray(feat.scale)
     spec = zip(feat.levels, feat.scale, feat.circular, strict=True)
     period = np.array([lv * sc if c else np.inf for lv, sc, c in spec])
     circ = np.isfinite(period)
+    D = X.shape[1]
 
     def sqdist(c: NDArray) -> NDArray:
-        """Squared distances (N, m) from every bin to each of the m centres ``c`` (m, D)."""
-        diff = np.abs(X[:, None, :] - c[None, :, :])
-        if circ.any():
-            diff[..., circ] = np.minimum(diff[..., circ], period[circ] - diff[..., circ])
-        return np.einsum("nmd,nmd->nm", diff, diff)
+        """Squared distances (N, m) from every bin to each of the m centres ``c`` (m, D), summed over the
+        features in order (one (N, m) plane at a time: no (N, m, D) temporary)."""
+        out = np.zeros((len(X), len(c)))
+        for dim in range(D):
+            diff = X[:, dim, None] - c[None, :, dim]
+            if circ[dim]:
+                diff = np.abs(diff, out=diff)
+                diff = np.minimum(diff, period[dim] - diff, out=diff)
+            out += np.multiply(diff, diff, out=diff)
+        return out
 
     k = min(opt.k, len(occupied))
     rng = np.random.default_rng(opt.seed)
-    D = X.shape[1]
     centres = np.empty((k, D))
     centres[0] = X[np.argmax(weights)]  # start at the most common feature (the background)
     d2 = sqdist(centres[:1])[:, 0]
@@ -152,9 +162,9 @@ def kmeans_histogram(feat: Features, options: ClusterOptions | None = None) -> t
     lut = np.zeros(total_bins, np.int32)
     lut[occupied] = assign
     if feat.salient is None:
-        return lut[code], centres
-    labels = np.full(code.shape, -1, np.int32)
-    labels[feat.salient] = lut[sel]  # only the salient pixels were clustered
+        return lut[sel].reshape(shape), centres
+    labels = np.full(shape, -1, np.int32)
+    labels.ravel()[picked] = lut[sel]  # only the salient pixels were clustered
     return labels, centres
 
 
