@@ -50,6 +50,7 @@ import os
 import pickle
 import signal
 import sys
+import time
 import traceback
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -101,8 +102,13 @@ class BatchOptions:
     ray_address : a Ray cluster address, ``"auto"`` (module doc), or ``None`` for local processes.
     threads_per_worker : library threads (OpenCV, BLAS) per worker (count); 1 because our per-item work
         is a 640x480 frame or a small cloud, where a second thread costs more than it gains.
-    in_flight : items submitted ahead of the one the stream waits for, per worker (count): bounds memory
+    in_flight : worker tasks submitted ahead of the one the stream waits for, per worker (count): bounds memory
         while keeping every worker busy when item times vary.
+    task_s : s of work a worker task aims at. A task costs this process and the worker ~0.7 ms of CPU
+        (pickling, queues, thread wake-ups: 3-4 % of a 20 ms frame, on a core the workers need), so items
+        shorter than ``task_s`` travel several to a task (as many as the workers' measured item time fits,
+        at most 16, fewer near the end so that no worker waits for another's last task); longer items, and
+        the first tasks of a map, one at a time. 0: one item per task. Ray: one task per item always.
     start_here : while no worker has started yet (seconds for a new pool), run the items in this process;
         False waits for the workers (items that may crash their process, tests of the workers themselves).
     progress : a progress bar on stderr; ``None``: when stderr is a terminal.
@@ -113,6 +119,7 @@ class BatchOptions:
     ray_address: str | None = None
     threads_per_worker: int = 1
     in_flight: int = 4
+    task_s: float = 0.1
     start_here: bool = True
     progress: bool | None = None
     desc: str = "items"
@@ -124,6 +131,8 @@ class BatchOptions:
             raise ValueError(f"threads_per_worker must be >= 1, got {self.threads_per_worker}")
         if self.in_flight < 1:
             raise ValueError(f"in_flight must be >= 1, got {self.in_flight}")
+        if not self.task_s >= 0:
+            raise ValueError(f"task_s must be >= 0 s, got {self.task_s}")
         if self.ray_address is not None and not str(self.ray_address).strip():
             raise ValueError("ray_address must be an address, 'auto', or None")
 
@@ -251,6 +260,18 @@ def _call(fn: Callable[[Any], Any], item: Any, threads: int) -> tuple[int, Any]:
         return _ERR, (e, f"{type(e).__name__}: {e}", tb)
 
 
+def _call_chunk(fn: Callable[[Any], Any], items: list[Any], threads: int) -> tuple[list[tuple[int, Any]], float]:
+    """:func:`_call` for each of a task's items in turn, up to and including the first that fails, and the
+    task's wall time in s (the caller sizes the next tasks by it)."""
+    t0 = time.perf_counter()
+    outs = []
+    for item in items:
+        outs.append(_call(fn, item, threads))
+        if outs[-1][0] == _ERR:
+            break
+    return outs, time.perf_counter() - t0
+
+
 def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
     status, value = out
     if status == _ERR:
@@ -348,13 +369,23 @@ def shutdown_pools() -> None:
         ex.shutdown(wait=True)
 
 
+def _task_size(target_s: float, spent_s: float, spent_items: int, remaining: int, workers: int) -> int:
+    """Items for the next worker task: as many as ``target_s`` holds at the mean item time so far, at most 16
+    and at most an eighth of what each worker has left; 1 before any task has come back."""
+    if target_s <= 0 or spent_items == 0 or spent_s <= 0:
+        return 1
+    fits = int(target_s * spent_items / spent_s)
+    return max(1, min(fits, 16, remaining // (8 * workers)))
+
+
 def _processes(
     fn: Callable[[T], R], items: Sequence[T], labels: Callable[[int, T], str], opt: BatchOptions
 ) -> Iterator[R]:
     n = opt.n_workers
     window = n * opt.in_flight
     ex, ready = _pool(n, opt.threads_per_worker, _modules_of(fn))
-    pending: deque[tuple[int, Future]] = deque()
+    pending: deque[tuple[int, int, Future]] = deque()  # (first item, item count, task)
+    spent_s, spent_items = 0.0, 0  # the workers' time on the tasks done so far, and their items
     nxt = 0
     done = False
     try:
@@ -365,20 +396,25 @@ def _processes(
                 nxt += 1
         while pending or nxt < len(items):
             while nxt < len(items) and len(pending) < window:
-                pending.append((nxt, ex.submit(_call, fn, items[nxt], opt.threads_per_worker)))
-                nxt += 1
-            i, fut = pending.popleft()
+                size = _task_size(opt.task_s, spent_s, spent_items, len(items) - nxt, n)
+                chunk = list(items[nxt : nxt + size])
+                pending.append((nxt, size, ex.submit(_call_chunk, fn, chunk, opt.threads_per_worker)))
+                nxt += size
+            i, size, fut = pending.popleft()
             try:
-                out = fut.result()
+                outs, task_s = fut.result()
             except BrokenProcessPool as e:  # which of the items in flight killed it is not known
-                held = ", ".join([labels(i, items[i])] + [labels(k, items[k]) for k, _ in pending])
+                held = ", ".join(labels(k, items[k]) for j, m, _ in [(i, size, fut), *pending] for k in range(j, j + m))
                 msg = f"a worker process died (killed, out of memory, a crash in native code) while {held} were running"
                 raise BatchItemError(i, labels(i, items[i]), msg) from e
-            except Exception as e:  # the function, the item or the result did not pickle
-                msg = f"{type(e).__name__}: {e} (for workers, fn, its items and results must pickle)"
+            except Exception as e:  # the function, the items or the results did not pickle
+                last = "" if size == 1 else f"; its task held it and the next {size - 1} items"
+                msg = f"{type(e).__name__}: {e} (for workers, fn, its items and results must pickle{last})"
                 raise BatchItemError(i, labels(i, items[i]), msg) from e
             _warmed.setdefault((n, opt.threads_per_worker), set()).update(_modules_of(fn))
-            yield _unwrap(i, labels(i, items[i]), out)
+            spent_s, spent_items = spent_s + task_s, spent_items + len(outs)
+            for k, out in enumerate(outs, start=i):
+                yield _unwrap(k, labels(k, items[k]), out)
         done = True
     finally:
         # An item failed, the caller stopped reading, Ctrl-C, or the map ended before any worker was ready (the

@@ -17,7 +17,11 @@ def seeded(i: int) -> tuple[int, np.ndarray, int]:
 
 
 def fails_at_3(i: int) -> int:
-    if i == 3:
+    return fails_at(i, 3)
+
+
+def fails_at(i: int, bad: int) -> int:
+    if i == bad:
         raise ValueError(f"bad item {i}")
     return i
 

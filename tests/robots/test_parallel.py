@@ -13,15 +13,16 @@ import subprocess
 import sys
 import textwrap
 import time
+from functools import partial
 from pathlib import Path
 
 import numpy as np
 import parallel_items
 import pytest
-from parallel_items import dies_at_2, fails_at_3, seeded
+from parallel_items import dies_at_2, fails_at, fails_at_3, seeded
 
 from detect.evaluation.detection import evaluate_dataset, load_dataset
-from robots.parallel import BatchItemError, BatchOptions, batch_map, shutdown_pools
+from robots.parallel import BatchItemError, BatchOptions, _task_size, batch_map, shutdown_pools
 from robots.sim.dataset import write_dataset
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -65,11 +66,27 @@ def test_failing_item_is_named_after_the_results_before_it():
             got.append(r)
     assert got == [0, 1, 2]
     assert "frame 3 failed on a worker" in e.value.__notes__[0] and "fails_at_3" in e.value.__notes__[0]
+    got = []
+    with pytest.raises(ValueError, match=r"bad item 150") as e:  # fast items: several to a worker task
+        for r in batch_map(partial(fails_at, bad=150), range(400), WORKERS, label=lambda _k, i: f"frame {i}"):
+            got.append(r)
+    assert got == list(range(150)) and "frame 150 failed on a worker" in e.value.__notes__[0]
     with pytest.raises(BatchItemError, match="item 0 failed: .* must pickle"):
         list(batch_map(parallel_items.closure(), range(3), WORKERS))
     with pytest.raises(ValueError, match="bad item 3") as e:  # the same error in this process
         list(batch_map(fails_at_3, range(5), BatchOptions(workers=1), label=lambda _k, i: f"frame {i}"))
     assert e.value.__notes__ == ["frame 3 failed"]
+
+
+def test_short_items_travel_several_to_a_task():
+    # s, items: 1 until a task has come back; as many as 50 ms hold at the mean item time; at most 16; an eighth
+    # of each worker's remaining items near the end; 0 s: one item per task.
+    assert _task_size(0.05, 0.0, 0, 1000, 2) == 1
+    assert _task_size(0.05, 0.20, 10, 1000, 2) == 2  # 20 ms items
+    assert _task_size(0.05, 0.01, 10, 1000, 2) == 16  # 1 ms items: capped
+    assert _task_size(0.05, 0.01, 10, 40, 2) == 2  # the tail: 40 // 16
+    assert _task_size(0.0, 0.01, 10, 1000, 2) == 1
+    assert _task_size(0.05, 1.0, 10, 1000, 2) == 1  # 100 ms items: one at a time
 
 
 def test_dead_worker_fails_its_item_without_hanging():
