@@ -34,12 +34,13 @@ from approach.report import Report
 from approach.trials import TrialsOptions, run_trials
 from calib.camera import StereoCalibration, rectify_stereo
 from calib.sim_cell import SimCellCalibration, calibrate_sim_cell
-from detect.evaluation.detection import evaluate_dataset, rocking_sequence
+from detect.evaluation.detection import FrameRecord, evaluate_dataset, rocking_sequence
 from detect.evaluation.pose import StereoSample, evaluate_stereo
 from detect.geometry import CylinderAxis
-from detect.pipeline import DetectOptions, detect, draw_detection
+from detect.pipeline import Detection, DetectOptions, detect, draw_detection
 from robots.io import atomic_write_png, atomic_write_text
 from robots.paper import PAPER_TABLE2, PAPER_TABLE_V
+from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import LabCell, make_lab_cell
 from robots.sim.dataset import write_dataset
 
@@ -49,12 +50,17 @@ __all__ = ["DemoOptions", "DemoResult", "StageResult", "run_demo"]
 
 @dataclass(frozen=True)
 class DemoOptions:
-    """``quick`` shrinks every stage (for a smoke run under a minute); ``progress`` shows tqdm bars."""
+    """``quick`` shrinks every stage (for a smoke run under a minute); ``progress`` shows tqdm bars; ``batch``
+    is where the per-frame work of stages 3 and 4 runs (:func:`robots.parallel.batch_map`: rendering the
+    datasets, detecting their frames and the rocking sequences; None: in this process). The report's figures
+    are the same with any workers: every frame carries its own seed. The calibration chain and the trials
+    share the one cell and its generator, so they run in this process."""
 
     seed: int = 0
     out_dir: Path = Path("seagrasp-demo")
     quick: bool = False
     progress: bool = True
+    batch: BatchOptions | None = None
 
     def n(self, full: int, quick: int) -> int:
         return quick if self.quick else full
@@ -195,8 +201,8 @@ def stage_detection(ctx: _Context) -> StageResult:
 
     o = ctx.options
     ds_dir = ctx.out / "datasets" / "table2-small"
-    write_dataset(ds_dir, "table2", frames=o.n(60, 18), seed=o.seed)
-    rep = evaluate_dataset(ds_dir, progress=o.progress)
+    write_dataset(ds_dir, "table2", frames=o.n(60, 18), seed=o.seed, progress=o.progress, batch=o.batch)
+    rep = evaluate_dataset(ds_dir, progress=o.progress, batch=o.batch)
     tot = rep.metrics["total"]
     rows = [
         ("Table II F-measure", f"{tot['F']:.1f} %", "≥ 97 %", f"{PAPER_TABLE2['F']:.1f} %"),
@@ -209,7 +215,7 @@ def stage_detection(ctx: _Context) -> StageResult:
     have_pose = {}
     for water in ("turbid-lake", "air"):
         seq = rocking_sequence(o.n(30, 10), range_m=1.5, water=water, seed=o.seed)
-        dets = [detect(r.image, DetectOptions(K=r.K, radius=r.radius)) for r in seq]
+        dets = list(batch_map(_detect_record, seq, o.batch, label=lambda i, _r, w=water: f"{w} rocking frame {i}"))
         overlay += [draw_detection(r.image, x) for r, x in zip(seq[:1], dets[:1], strict=True)]
         d = np.array([x.mono.distance for x in dets if x.mono is not None])
         d_true = np.array([r.distance for r, x in zip(seq, dets, strict=True) if x.mono is not None])
@@ -240,6 +246,11 @@ def stage_detection(ctx: _Context) -> StageResult:
     )
 
 
+def _detect_record(rec: FrameRecord) -> Detection:
+    """The mono detector on one rendered frame with its intrinsics and radius (a batch item)."""
+    return detect(rec.image, DetectOptions(K=rec.K, radius=rec.radius))
+
+
 # ----------------------------------------------------------------------------------------- 4. stereo pose
 def stage_stereo_pose(ctx: _Context) -> StageResult:
     """Fig. 7 analogue: RANSAC, PSO and DE on the simulator's in-air ``stereo-air`` pairs (pipes on sand and
@@ -251,7 +262,7 @@ def stage_stereo_pose(ctx: _Context) -> StageResult:
     if ctx.stereo_calibration is None:
         raise RuntimeError("stereo calibration (stage 1) did not finish")
     ds_dir = ctx.out / "datasets" / "stereo-air"
-    write_dataset(ds_dir, "stereo-air", frames=o.n(16, 4), seed=o.seed)
+    write_dataset(ds_dir, "stereo-air", frames=o.n(16, 4), seed=o.seed, progress=o.progress, batch=o.batch)
     out = ctx.out / "stereo_pose"
     rep = evaluate_stereo(ds_dir, out_dir=out, roi_source="truth", seed=o.seed, progress=o.progress)
 
