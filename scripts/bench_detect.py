@@ -8,20 +8,26 @@ sub-pixel lines at full resolution); "Hough pair only": ours with the paper's li
 include the mono pose. Frames: the first --frames of a dataset directory, or, without one, frames rendered by
 the simulator (turbid lake water, orange and gray pipes at 2.2 m from a rocking support).
 
-Timing is round-robin (each round runs every frame through every variant), about --n runs per variant. Each
-stage gets the median over all runs and the "best": the median over frames of each frame's fastest run, the
-least disturbed figure on a shared machine (as timeit advises); the ratio column and the target check use it.
-The paper (i7-3770): 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation alone.
-Run on one core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms.
+Timing is round-robin (each round runs every frame through every variant), about --n runs per variant, half
+timed by the thread's CPU time (the stages' own cost, whatever else the machine runs) and half by the wall
+clock; every stage gets its median and p99 over all runs, with ratios against the variants ours replaces
+(the paper-faithful pipeline, ours with the Table I masks computed as the default did before) and against
+the paper's figures (i7-3770: 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation).
+--save writes the figures as JSON; --baseline reads such a file from an earlier run (this script run against
+another checkout: PYTHONPATH=<checkout> python scripts/bench_detect.py --save before.json) and adds the
+before / after column. Run on one core (OpenCV threads set to 1, as the target says). Exit code 0 when ours
+takes <= 10 ms median and <= 20 ms p99 of CPU time.
 
 Examples:
   python scripts/bench_detect.py                        # 8 rendered frames, 25 rounds
   python scripts/bench_detect.py --dataset data/table2  # frames from a dataset
+  python scripts/bench_detect.py --dataset data/table2 --frames 80 --baseline before.json
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -119,67 +125,106 @@ def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, floa
     return [(r.image, r.K, r.radius) for r in seq[:: max(1, len(seq) // args.frames)]][: args.frames]
 
 
+STAGES = ("enhance", "roi", "shape", "refine", "mono", "total")
+CLOCKS = {"CPU": time.thread_time, "wall": time.perf_counter}
+
+
+def _stats(runs: list[list[dict[str, float]]]) -> dict[str, tuple[float, float, float]]:
+    """Per stage: the median and p99 over every run, and the "best" (median over frames of each frame's fastest
+    run), ms."""
+    flat = [x for fr in runs for x in fr]
+    fastest = [min(fr, key=lambda x: x["total"]) for fr in runs if fr]
+    return {
+        st: (
+            float(np.median([x[st] for x in flat])),
+            float(np.percentile([x[st] for x in flat], 99)),
+            float(np.median([x[st] for x in fastest])),
+        )
+        for st in STAGES
+    }
+
+
+def _ratio(a: float, b: float) -> str:
+    return f"{a / b:.2f}x" if min(a, b) > 0.005 else "n/a"  # n/a: a stage one of them does not run
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, default=None, help="dataset directory (default: render frames)")
     ap.add_argument("--frames", type=int, default=8, help="distinct frames to load or render")
     ap.add_argument("--n", type=int, default=200, help="timed runs per variant (median reported)")
     ap.add_argument("--threads", type=int, default=1, help="OpenCV threads (the target is one core)")
+    ap.add_argument("--save", type=Path, default=None, help="write the figures to this JSON file")
+    ap.add_argument("--baseline", type=Path, default=None,
+                    help="a --save file of an earlier run (e.g. another checkout): before / after")  # fmt: skip
     args = ap.parse_args(argv)
     cv2.setNumThreads(args.threads)
     frames = _frames(args)
     if not frames:
         print("error: no frames", file=sys.stderr)
         return 2
-    clock = time.thread_time if args.threads == 1 else time.perf_counter
+    base = json.loads(args.baseline.read_text()) if args.baseline else None
     variants = {
-        "paper-faithful": replace(paper_options(), clock=clock),
-        "ours, Hough pair only": replace(hough_only_options(), clock=clock),
-        "ours": DetectOptions(compute_roi=False, clock=clock),
+        "paper-faithful": paper_options(),
+        "ours, Hough pair only": hough_only_options(),
+        "ours, with Table I masks": DetectOptions(compute_roi=True),  # the default before compute_roi went off
+        "ours": DetectOptions(compute_roi=False),
     }
-    stages = ("enhance", "shape", "refine", "mono", "total")
-    rounds = max(1, args.n // len(frames))
+    rounds = max(2, args.n // len(frames))
     # Round-robin: every frame through every variant in each round, so a change of machine load hits all
-    # alike; the paper-faithful variant is slow and runs in every fifth round only.
-    runs: dict[str, list[list[dict[str, float]]]] = {v: [[] for _ in frames] for v in variants}
+    # alike; even rounds time the stages by this thread's CPU time, odd rounds by the wall clock. The
+    # paper-faithful variant is slow and runs in two rounds of every ten only.
+    runs = {c: {v: [[] for _ in frames] for v in variants} for c in CLOCKS}
     hits: dict[str, int] = dict.fromkeys(variants, 0)
     for r in range(rounds):
+        clock = "CPU" if r % 2 == 0 else "wall"
         for f, (img, K, rad) in enumerate(frames):
             for name, cfg in variants.items():
-                if name == "paper-faithful" and r % 5:
+                if name == "paper-faithful" and r % 10 > 1:
                     continue
-                det = detect(img, replace(cfg, K=K, radius=rad))
-                runs[name][f].append({s: det.timings_ms.get(s, 0.0) for s in stages})
+                det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
+                runs[clock][name][f].append({st: det.timings_ms.get(st, 0.0) for st in STAGES})
                 hits[name] += det.present
     h, w = frames[0][0].shape[:2]
-    clock_name = "CPU time of the thread" if args.threads == 1 else "wall time"
     print(
-        f"ms per stage ({clock_name}), {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds}"
-        f" rounds, load average {os.getloadavg()[0]:.2f}. median: over all runs; best: median over frames of each"
-        " frame's fastest run (the least disturbed figure on a shared machine, as timeit advises; the ratios and"
-        " the target check use it)\n"
+        f"ms per stage, {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds (half timed"
+        f" by the thread's CPU time, half by the wall clock), load average {os.getloadavg()[0]:.2f}; median / p99"
+        " over every run. The paper (i7-3770) gives the whole mono processing and the shape segmentation alone.\n"
     )
-    med = {v: {s: float(np.median([x[s] for fr in runs[v] for x in fr])) for s in stages} for v in variants}
-    best = {v: {s: float(np.median([min(fr, key=lambda x: x["total"])[s] for fr in runs[v]])) for s in stages}
-            for v in variants}  # fmt: skip
+    stats = {c: {v: _stats(runs[c][v]) for v in variants} for c in CLOCKS}
     names = list(variants)
-    print("| stage | " + " | ".join(f"{v} median / best ms" for v in names) + " | ratio (paper-faithful / ours) |"
-          " paper (i7-3770) ms |")  # fmt: skip
-    print("|---" * (len(names) + 3) + "|")
-    for s in stages:
-        cells = " | ".join(f"{med[v][s]:.2f} / {best[v][s]:.2f}" for v in names)
-        ratio = f"{best['paper-faithful'][s] / best['ours'][s]:.1f}x" if best["ours"][s] > 0 else "n/a"
-        paper = f"{PAPER_MS[s]:.2f}" if s in PAPER_MS else ""
-        print(f"| {s} | {cells} | {ratio} | {paper} |")
-    print("\n| variant | frames detected |\n|---|---|")
+    for c in CLOCKS:
+        head = " | ".join(f"{v} median / p99" for v in names)
+        cols = "paper-faithful / ours | with Table I / ours | paper / ours"
+        if base:
+            cols += " | before / after (ours, median)"
+        print(f"**{c} time**\n\n| stage | {head} | {cols} |")
+        print("|---" * (len(names) + 4 + bool(base)) + "|")
+        for st in STAGES:
+            ours = stats[c]["ours"][st][0]
+            cells = " | ".join(f"{stats[c][v][st][0]:.2f} / {stats[c][v][st][1]:.2f}" for v in names)
+            paper = f"{PAPER_MS[st]:.2f} ms: {_ratio(PAPER_MS[st], ours)}" if st in PAPER_MS else ""
+            row = (f"| {st} | {cells} | {_ratio(stats[c]['paper-faithful'][st][0], ours)} | "
+                   f"{_ratio(stats[c]['ours, with Table I masks'][st][0], ours)} | {paper} |")  # fmt: skip
+            if base:
+                before = base["stats"][c]["ours"][st][0]
+                row += f" {before:.2f} -> {ours:.2f} ms: {_ratio(before, ours)} |"
+            print(row)
+        print()
+    print("| variant | frames detected |\n|---|---|")
     for name in names:
-        n_runs = sum(len(fr) for fr in runs[name])
+        n_runs = sum(len(fr) for c in CLOCKS for fr in runs[c][name])
         print(f"| {name} | {hits[name]}/{n_runs} |")
-    ok = best["ours"]["total"] <= 10.0
+    med, p99, best = stats["CPU"]["ours"]["total"]
+    ok = med <= 10.0 and p99 <= 20.0
     print(
-        f"\nours, whole mono pipeline: {best['ours']['total']:.2f} ms per frame, best (median over all runs"
-        f" {med['ours']['total']:.2f} ms; target <= 10 ms): " + ("met" if ok else "NOT met")
+        f"\nours, whole mono pipeline, CPU: median {med:.2f} ms, p99 {p99:.2f} ms (targets <= 10 and <= 20 ms): "
+        + ("met" if ok else "NOT met")
+        + f"; each frame's fastest run, median over frames: {best:.2f} ms (the least disturbed figure)"
     )
+    if args.save:
+        record = {"frames": len(frames), "rounds": rounds, "load": os.getloadavg()[0], "stats": stats}
+        args.save.write_text(json.dumps(record, indent=1) + "\n")
     print("\ntuning record (from the commit history, measured then; not re-measured here):")
     for line in TUNING_RECORD:
         print(f"- {line}")
