@@ -134,7 +134,14 @@ def kmeans_histogram(feat: Features, options: ClusterOptions | None = None) -> t
     for j in range(1, k):  # k-means++ seeding, pixel-weighted
         p = weights * d2
         tot = p.sum()
-        idx = rng.choice(len(X), p=p / tot) if tot > 0 else j % len(X)
+        if tot > 0:
+            # The weighted draw by the inverse CDF of one uniform number (what rng.choice(p=...) does, without
+            # its argument checks, a third of this function's time).
+            cdf = np.cumsum(p / tot)
+            cdf /= cdf[-1]
+            idx = int(cdf.searchsorted(rng.random(), side="right"))
+        else:
+            idx = j % len(X)
         centres[j] = X[idx]
         d2 = np.minimum(d2, sqdist(centres[j : j + 1])[:, 0])
     assign = np.full(len(X), -1, np.int64)
