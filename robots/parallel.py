@@ -104,9 +104,9 @@ class BatchOptions:
         is a 640x480 frame or a small cloud, where a second thread costs more than it gains.
     in_flight : worker tasks submitted ahead of the one the stream waits for, per worker (count): bounds memory
         while keeping every worker busy when item times vary.
-    task_s : s of work a worker task aims at. A task costs this process and the worker ~0.7 ms of CPU
+    task_s : s of CPU work a worker task aims at. A task costs this process and the worker ~0.7 ms of CPU
         (pickling, queues, thread wake-ups: 3-4 % of a 20 ms frame, on a core the workers need), so items
-        shorter than ``task_s`` travel several to a task (as many as the workers' measured item time fits,
+        shorter than ``task_s`` travel several to a task (as many as the workers' measured CPU per item fits,
         at most 16, fewer near the end so that no worker waits for another's last task); longer items, and
         the first tasks of a map, one at a time. 0: one item per task. Ray: one task per item always.
     start_here : while no worker has started yet (seconds for a new pool), run the items in this process;
@@ -262,14 +262,15 @@ def _call(fn: Callable[[Any], Any], item: Any, threads: int) -> tuple[int, Any]:
 
 def _call_chunk(fn: Callable[[Any], Any], items: list[Any], threads: int) -> tuple[list[tuple[int, Any]], float]:
     """:func:`_call` for each of a task's items in turn, up to and including the first that fails, and the
-    task's wall time in s (the caller sizes the next tasks by it)."""
-    t0 = time.perf_counter()
+    task's CPU time in s (the caller sizes the next tasks by it: CPU, not wall, so that a loaded machine, which
+    stretches the wall time but not the per-task cost, does not shrink the tasks)."""
+    t0 = time.process_time()
     outs = []
     for item in items:
         outs.append(_call(fn, item, threads))
         if outs[-1][0] == _ERR:
             break
-    return outs, time.perf_counter() - t0
+    return outs, time.process_time() - t0
 
 
 def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
@@ -370,7 +371,7 @@ def shutdown_pools() -> None:
 
 
 def _task_size(target_s: float, spent_s: float, spent_items: int, remaining: int, workers: int) -> int:
-    """Items for the next worker task: as many as ``target_s`` holds at the mean item time so far, at most 16
+    """Items for the next worker task: as many as ``target_s`` holds at the mean CPU per item so far, at most 16
     and at most an eighth of what each worker has left; 1 before any task has come back."""
     if target_s <= 0 or spent_items == 0 or spent_s <= 0:
         return 1
@@ -385,7 +386,7 @@ def _processes(
     window = n * opt.in_flight
     ex, ready = _pool(n, opt.threads_per_worker, _modules_of(fn))
     pending: deque[tuple[int, int, Future]] = deque()  # (first item, item count, task)
-    spent_s, spent_items = 0.0, 0  # the workers' time on the tasks done so far, and their items
+    spent_s, spent_items = 0.0, 0  # the workers' CPU time on the tasks done so far, and their items
     nxt = 0
     done = False
     try:
