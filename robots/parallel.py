@@ -119,7 +119,7 @@ class BatchOptions:
     ray_address: str | None = None
     threads_per_worker: int = 1
     in_flight: int = 4
-    task_s: float = 0.1
+    task_s: float = 0.25
     start_here: bool = True
     progress: bool | None = None
     desc: str = "items"
