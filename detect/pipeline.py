@@ -86,7 +86,8 @@ class DetectOptions:
     roi : RoiOptions
         ROI_area / ROI_color.
     compute_roi : bool
-        Also return ROI_area and ROI_color (the paper's Table I): an output, the decision does not use them.
+        Also return ROI_area and ROI_color (the paper's Table I): an output the decision does not use (off by
+        default: ~7 ms of a frame; :func:`detect.evaluation.detection.evaluate_dataset` computes Table I itself).
     work_width : int or None
         px, processing width (None: full resolution); ours, chosen for speed, the shape thresholds are tuned at
         it (table2 seed 0).
@@ -135,7 +136,7 @@ class DetectOptions:
 
     enhance: EnhanceOptions = EnhanceOptions()
     roi: RoiOptions = RoiOptions()
-    compute_roi: bool = True
+    compute_roi: bool = False
     work_width: int | None = 256
     shape: ShapeOptions = ShapeOptions()
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
@@ -499,6 +500,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     work = downscale(image_bgr, opt.work_width)
     s = work.shape[1] / W
     enhanced = enhance(work, opt.enhance)
+    lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)  # the residual features' input, shared by every pass
     timings["enhance"] = (clock() - t) * 1e3
 
     t = clock()
@@ -521,7 +523,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
     for shape_opt in () if by_evidence else (opt.shape, *opt.fallback_shapes):
         t = clock()
-        shape = roi_shape(enhanced, shape_opt)
+        shape = roi_shape(enhanced, shape_opt, lab=lab)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
