@@ -47,11 +47,12 @@ __all__ = [
     "Candidate",
     "DetectOptions",
     "Detection",
-    "candidate_geometry",
     "detect",
     "detect_candidates",
     "downscale",
     "draw_detection",
+    "judge_candidate",
+    "valid_area_full",
 ]
 
 
@@ -294,7 +295,7 @@ class Candidate:
     hand_accepted: bool
 
 
-def _judge(
+def judge_candidate(
     image: NDArray[np.uint8],
     cand: ShapeCandidate,
     s: float,
@@ -302,9 +303,31 @@ def _judge(
     opt: DetectOptions,
     where: tuple[int, int, bool],
 ) -> Candidate:
-    """Refine one region's lines on the full-resolution image and measure its checks, body evidence and
-    features; ``where`` = (pass index, order, skipped)."""
-    assert opt.refine is not None and opt.evidence is not None
+    """One ROI_shape region judged as :func:`detect` judges it: its lines refined on the full-resolution image
+    (:func:`detect.silhouette.refine_silhouette`), its silhouette checks, body evidence and verifier features.
+
+    Parameters
+    ----------
+    image : (H, W, 3) uint8
+        The full-resolution BGR frame.
+    cand : ShapeCandidate
+        A region of a working-resolution ROI_shape pass.
+    s : float
+        Working / full width.
+    area : (u0, v0, u1, v1) int
+        The frame's valid area in full-resolution px (:func:`valid_area_full`).
+    opt : DetectOptions
+        Its ``refine`` and ``evidence`` must be set.
+    where : (int, int, bool)
+        (pass index, order in the pass, from the skipped contour sides).
+
+    Raises
+    ------
+    ValueError
+        ``opt.refine`` or ``opt.evidence`` is None.
+    """
+    if opt.refine is None or opt.evidence is None:
+        raise ValueError("judge_candidate needs DetectOptions.refine and DetectOptions.evidence: give both, not None")
     cand_lines = np.stack([_to_full_line(ln, s) for ln in cand.lines])
     span = _span(cand, s)
     fits = refine_silhouette(image, cand_lines, span, s, opt.refine)
@@ -354,7 +377,7 @@ def _search(
         for group, skipped, offset in groups:
             t = opt.clock()
             for j, cand in enumerate(group):
-                c = _judge(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
+                c = judge_candidate(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
                 judged.append(c)
                 first = first or c.quality
                 ok, value, sure = _accepted(c, opt)
@@ -427,7 +450,7 @@ def downscale(image: NDArray[np.uint8], width: int | None) -> NDArray[np.uint8]:
     return cv2.resize(image, (width, max(int(round(H * width / W)), 8)), interpolation=cv2.INTER_AREA)
 
 
-def _valid_area_full(work: NDArray[np.uint8], s: float, size: tuple[int, int]) -> tuple[int, int, int, int]:
+def valid_area_full(work: NDArray[np.uint8], s: float, size: tuple[int, int]) -> tuple[int, int, int, int]:
     """The picture's extent (letterbox / pillarbox bars cut, :func:`detect.evidence.valid_area`), found on the
     working copy (scale ``s``), in full-resolution px ``(u0, v0, u1, v1)`` of an image of ``size`` (W, H)."""
     W, H = size
@@ -455,7 +478,7 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     work = downscale(image_bgr, opt.work_width)
     s = work.shape[1] / W
     timings = {"shape": 0.0, "refine": 0.0}
-    _, _, judged = _search(image_bgr, enhance(work, opt.enhance), s, _valid_area_full(work, s, (W, H)), opt,
+    _, _, judged = _search(image_bgr, enhance(work, opt.enhance), s, valid_area_full(work, s, (W, H)), opt,
                            timings, exhaustive=True)  # fmt: skip
     return judged
 
@@ -517,7 +540,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     timings["shape"] = timings["refine"] = 0.0
     by_evidence = opt.evidence is not None and opt.refine is not None
     if by_evidence:
-        pool, quality, _ = _search(image_bgr, enhanced, s, _valid_area_full(work, s, (W, H)), opt, timings)
+        pool, quality, _ = _search(image_bgr, enhanced, s, valid_area_full(work, s, (W, H)), opt, timings)
         if pool:
             best = max(pool, key=lambda f: f[0])[1]
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
@@ -622,10 +645,3 @@ def _draw_line(img: NDArray[np.uint8], line: ArrayLike, color: tuple[int, int, i
         p, q = pts[0], pts[-1]
         cv2.line(img, (int(round(p[0])), int(round(p[1]))), (int(round(q[0])), int(round(q[1]))), color, 1, cv2.LINE_AA)
 
-
-def candidate_geometry(
-    cand: ShapeCandidate, scale: float
-) -> tuple[NDArray[np.float64], tuple[NDArray[np.float64], NDArray[np.float64]]]:
-    """A working-resolution ROI_shape candidate's lines (2, 3) and the two ends of its rectangle on its axis,
-    both in full-resolution pixels, as :func:`detect` refines them (``scale``: working / full width)."""
-    return np.stack([_to_full_line(ln, scale) for ln in cand.lines]), _span(cand, scale)

@@ -30,7 +30,7 @@ x (``T_right_rect``). Pixels ``(u, v)``, lines ``(a, b, c)`` normalised, the tar
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
@@ -38,10 +38,9 @@ from numpy.typing import NDArray
 
 from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
-from detect.evidence import EvidenceOptions, accepts, body_evidence, valid_area
-from detect.pipeline import DetectOptions, candidate_geometry, downscale
+from detect.evidence import EvidenceOptions
+from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
 from detect.roi import roi_shape
-from detect.silhouette import RefineOptions, refine_silhouette, silhouette_quality
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 
 __all__ = [
@@ -209,27 +208,19 @@ def view_candidates(
     work = downscale(image, dopt.work_width)
     s = work.shape[1] / W
     enhanced = enhance(work, dopt.enhance)
-    wa = valid_area(work)
-    lo = np.ceil((np.array(wa[:2]) + 0.5) / s - 0.5).astype(int)
-    hi = np.floor((np.array(wa[2:]) - 0.5) / s + 0.5).astype(int)
-    area = (int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H))
-    ev_opt = dopt.evidence or EvidenceOptions()
-    groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
+    area = valid_area_full(work, s, (W, H))
+    if dopt.evidence is None:
+        dopt = replace(dopt, evidence=EvidenceOptions())
+    groups = dopt.refine.groups
     out: list[ViewCandidate] = []
     for p, shape_opt in enumerate((dopt.shape, *dopt.fallback_shapes)):
         shape = roi_shape(enhanced, shape_opt)
         for k, cand in enumerate(shape.ranked[: popt.per_pass]):
-            lines, span = candidate_geometry(cand, s)
-            fits = refine_silhouette(image, lines, span, s, dopt.refine)
-            lines = np.stack([f.line for f in fits])
+            judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
+            lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence
             mid = 0.5 * (span[0] + span[1])
-            q = silhouette_quality(fits, mid)
-            ev = body_evidence(image, lines, span, area, ev_opt)
-            q |= {"strength": ev.strength, "body_step": ev.step, "body_support": ev.support,
-                  "one_sided": ev.one_sided, "texture": ev.texture, "across": ev.across}  # fmt: skip
             if ev.strength < popt.min_strength:
                 continue
-            ok = accepts(q, ev, dopt.checks, dopt.rank)
             if dopt.body_extent is not None:
                 body = body_extent_lines(image, lines, span, dopt.body_extent)
                 if body is not None:
@@ -241,7 +232,8 @@ def view_candidates(
             view = _view(lines, span, q, K, T_cam_ref, groups)
             if view is None:
                 continue
-            out.append(ViewCandidate(view, np.array(span), float(cand.score), float(ev.strength), bool(ok), q, p, k))
+            ok = judged.hand_accepted
+            out.append(ViewCandidate(view, np.array(span), float(cand.score), float(ev.strength), ok, q, p, k))
     return out
 
 
