@@ -10,6 +10,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
+from drawn_band import band_coverage
 
 from detect.evaluation.detection import evaluate_dataset, load_dataset, rocking_sequence, save_worst_grid
 from detect.geometry import silhouette_lines
@@ -60,19 +61,11 @@ def test_drawn_pipe_lines_are_sub_pixel() -> None:
     H, W = 480, 640
     bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), 5) * 20
     img = np.clip(np.array([90.0, 150.0, 170.0]) + bg[..., None] + rng.normal(0, 3, (H, W, 3)), 0, 255)
-    c, ang, length, width = np.array([330.0, 250.0]), 0.4, 360.0, 44.0
-    d, n = np.array([math.cos(ang), math.sin(ang)]), np.array([-math.sin(ang), math.cos(ang)])
+    c = np.array([330.0, 250.0])
     # Supersampled (4x4) coverage, so the edge is where a true antialiased edge would be.
-    sub = (np.arange(4) + 0.5) / 4 - 0.5
-    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
-    cover = np.zeros((H, W))
-    for dy in sub:
-        for dx in sub:
-            P = np.stack([uu + dx - c[0], vv + dy - c[1]], axis=-1)
-            cover += ((np.abs(P @ d) <= length / 2) & (np.abs(P @ n) <= width / 2)) / 16
+    cover, truth = band_coverage((W, H), c, 0.4, 360.0, 44.0)
     img = img * (1 - cover[..., None]) + np.array([20.0, 105.0, 235.0]) * cover[..., None]
     img = np.clip(img, 0, 255).astype(np.uint8)
-    truth = np.array([[n[0], n[1], -(n @ c) + width / 2], [-n[0], -n[1], n @ c + width / 2]])
     det = detect(img)
     assert det.present
     for off, a in _line_errors(det.lines, truth, c):

@@ -7,6 +7,7 @@ import math
 
 import cv2
 import numpy as np
+from drawn_band import band_coverage
 
 from detect.body_extent import BodyExtentOptions, body_extent_lines
 from detect.silhouette import RefineOptions, refine_lines, refine_silhouette, straight_edges, straighten_silhouette
@@ -26,16 +27,9 @@ def _tilted_pipe(rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, tupl
     44 px wide at 0.4 rad, drawn with 4x4 supersampled coverage (the edge where an antialiased one would be)."""
     H, W = 480, 640
     c, ang, length, width = np.array([330.0, 250.0]), 0.4, 360.0, 44.0
-    d, n = np.array([math.cos(ang), math.sin(ang)]), np.array([-math.sin(ang), math.cos(ang)])
-    sub = (np.arange(4) + 0.5) / 4 - 0.5
-    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
-    cover = np.zeros((H, W))
-    for dy in sub:
-        for dx in sub:
-            P = np.stack([uu + dx - c[0], vv + dy - c[1]], axis=-1)
-            cover += ((np.abs(P @ d) <= length / 2) & (np.abs(P @ n) <= width / 2)) / 16
+    d = np.array([math.cos(ang), math.sin(ang)])
+    cover, truth = band_coverage((W, H), c, ang, length, width)
     img = _textured_floor(rng, H, W) * (1 - cover[..., None]) + ORANGE * cover[..., None]
-    truth = np.array([[n[0], n[1], -(n @ c) + width / 2], [-n[0], -n[1], n @ c + width / 2]])
     return np.clip(img, 0, 255).astype(np.uint8), truth, (c - 0.45 * length * d, c + 0.45 * length * d)
 
 
