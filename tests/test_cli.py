@@ -11,6 +11,7 @@ import io
 import os
 import subprocess
 import sys
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -100,17 +101,22 @@ def _cases(camera_info: Path, blocker: Path) -> list[tuple[str, list[str]]]:
 
 @pytest.mark.slow
 def test_operator_errors_are_one_line_exit_2_and_leave_no_folder(tmp_path: Path, camera_info: Path) -> None:
-    cwd = tmp_path / "cwd"
-    cwd.mkdir()
-    blocker = cwd / "a-file"
-    blocker.write_text("not a folder")
-    before = {p.name for p in cwd.iterdir()}
-    for script, args in _cases(camera_info, blocker):
+    # Each case in its own folder, two at a time: the cases are independent subprocesses (~2 s of imports each).
+    def one(i: int) -> None:
+        cwd = tmp_path / f"cwd{i}"
+        cwd.mkdir()
+        blocker = cwd / "a-file"
+        blocker.write_text("not a folder")
+        before = {p.name for p in cwd.iterdir()}
+        script, args = _cases(camera_info, blocker)[i]
         r = _run(script, *args, cwd=cwd)
         try:
             _assert_operator_error(r, cwd, before)
         except AssertionError as e:
             raise AssertionError(f"{script} {' '.join(args)}: {e}") from None
+
+    with ThreadPoolExecutor(2) as pool:
+        list(pool.map(one, range(len(_cases(camera_info, tmp_path / "a-file")))))
 
 
 # ------------------------------------------------------------------------------------------------ the pieces
