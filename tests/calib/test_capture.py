@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 from calib.board import Checkerboard
 from calib.capture import ViewPlan, ViewPlanOptions, limit_joint_moves, plan_visible_views, predicted_in_image
@@ -88,18 +89,6 @@ def test_a_board_that_never_fits_plans_nothing(arm: ArmModel) -> None:
 
 
 # ------------------------------------------------------------------------------- the cap on every capture plan
-def _script(name: str):
-    """A bench script as a module (its planning functions; nothing runs)."""
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "scripts" / f"{name}.py"
-    sys.path.insert(0, str(path.parent))
-    spec = importlib.util.spec_from_file_location(f"_h14_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _moves(q_start: np.ndarray, targets) -> tuple[np.ndarray, float]:
@@ -117,7 +106,7 @@ def _capture_plans():
     from calib.sim_cell import sim_handeye_targets, sim_stereo_targets
 
     make_lab_cell = pytest.importorskip("robots.sim.cell").make_lab_cell
-    e2h, reg = _script("calibrate_eye_to_hand"), _script("register_stereo")
+    e2h, reg = load_script("calibrate_eye_to_hand"), load_script("register_stereo")
     cap = np.radians(90.0)
     plans = []
     for seed in (3,):

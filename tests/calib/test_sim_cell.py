@@ -7,6 +7,7 @@ import json
 
 import numpy as np
 import pytest
+from script_module import load_script
 
 from calib.registration import AXZBResult
 from calib.session import Session, solve_handeye_session
@@ -100,14 +101,7 @@ def test_stereo_calibration_and_registration_on_the_cell():
 
 @pytest.mark.slow
 def test_calibrate_handeye_script_cycle(tmp_path, capsys):
-    import importlib.util
-    from pathlib import Path
-
-    spec = importlib.util.spec_from_file_location(
-        "calibrate_handeye", Path(__file__).resolve().parents[2] / "scripts" / "calibrate_handeye.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("calibrate_handeye")
     assert mod.main(["--out", str(tmp_path), "--poses", "8", "--seed", "3"]) == 0
     out = capsys.readouterr().out
     assert "motion quality" in out and "error vs simulator truth" in out
@@ -151,19 +145,6 @@ def test_calibrate_sim_cell_chain_against_truth(tmp_path):
         calibrate_sim_cell(cell, 0, registration_route="floor")
 
 
-def _script(name: str):
-    import importlib.util
-    import sys
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[2] / "scripts" / f"{name}.py"
-    sys.path.insert(0, str(path.parent))
-    spec = importlib.util.spec_from_file_location(f"_h14_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def _calibration_folder(d, cell, focal_scale: float):
     """A calibration folder as the bench scripts write it, holding the cell's true calibrations except the eye-in-hand
     focal length, scaled by ``focal_scale`` (what calibrate_camera might have estimated)."""
@@ -191,7 +172,7 @@ def test_the_simulated_chain_measures_with_the_calibration_folders_intrinsics(tm
     length 2 % off in DIR/wrist.yaml moves register_stereo's registration, and is what calibrate_handeye measures the
     board with and what approach_grasp's sequence and its sim camera see."""
     cell = make_lab_cell(seed=3)
-    reg = _script("register_stereo")
+    reg = load_script("register_stereo")
     runs = {}
     for name, scale in (("true", 1.0), ("off", 1.02)):
         folder, K = _calibration_folder(tmp_path / name, cell, scale)
@@ -208,11 +189,11 @@ def test_the_simulated_chain_measures_with_the_calibration_folders_intrinsics(tm
 
     # calibrate_handeye's simulated path records the folder's K in its session, which measures the board poses with
     # it (test_board_poses_are_measured_with_the_sessions_intrinsics)
-    he = _script("calibrate_handeye")
+    he = load_script("calibrate_handeye")
     path, intr = he._sim_intrinsics(he._parser().parse_args(["--calibration-dir", str(tmp_path / "off")]))
     np.testing.assert_allclose(intr.K, K)
 
-    ag = _script("approach_grasp")
+    ag = load_script("approach_grasp")
     args = ag._parser().parse_args(["--calibration-dir", str(tmp_path / "off")])
     cal = ag._calibration_from_args(args)
     np.testing.assert_allclose(cal.K_wrist, K)  # the sequence's K (GraspSequence reads cal.K_wrist only)

@@ -11,6 +11,7 @@ import cv2
 import numpy as np
 import pytest
 from drawn_band import band_coverage
+from script_module import load_script
 
 from detect.evaluation.detection import evaluate_dataset, load_dataset, rocking_sequence, save_worst_grid
 from detect.geometry import silhouette_lines
@@ -121,16 +122,10 @@ def test_evaluate_dataset_written_by_the_simulator(tmp_path: Path) -> None:
 
 
 def test_eval_script_runs(tmp_path: Path) -> None:
-    import importlib.util
-
     from robots.sim.dataset import write_dataset
 
     write_dataset(tmp_path / "t2", "table2", frames=3, progress=False)
-    spec = importlib.util.spec_from_file_location(
-        "eval_detection", Path(__file__).resolve().parents[2] / "scripts/eval_detection.py"
-    )
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("eval_detection")
     rc = mod.main([str(tmp_path / "t2"), "--out", str(tmp_path / "out"), "--no-sequence", "--no-progress"])
     assert rc in (0, 1)  # 1 = targets not met on 3 frames; the run itself succeeded
     assert (tmp_path / "out" / "tables.md").is_file()
