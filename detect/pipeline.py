@@ -353,6 +353,7 @@ def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
 def _search(
     image_bgr: NDArray[np.uint8],
     enhanced: NDArray[np.uint8],
+    lab: NDArray[np.uint8],
     s: float,
     area: tuple[int, int, int, int],
     opt: DetectOptions,
@@ -360,7 +361,8 @@ def _search(
     *,
     exhaustive: bool = False,
 ) -> tuple[list[tuple[float, Candidate]], dict[str, float], list[Candidate]]:
-    """The body-evidence search over the ROI_shape passes: ``(accepted (rank value, candidate), the first
+    """The body-evidence search over the ROI_shape passes (``lab``: ``enhanced`` in CIELAB, shared by every pass):
+    ``(accepted (rank value, candidate), the first
     candidate's quality, every candidate judged)``. Per pass its ranked regions are judged in order, then --
     when none was accepted and the pass skipped contour sides -- those; a confident candidate ends its pass and
     the search. ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
@@ -369,7 +371,7 @@ def _search(
     first: dict[str, float] = {}
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
-        shape = roi_shape(enhanced, shape_opt)
+        shape = roi_shape(enhanced, shape_opt, lab=lab)
         timings["shape"] += (opt.clock() - t) * 1e3
         found = 0
         confident = False
@@ -478,8 +480,9 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     work = downscale(image_bgr, opt.work_width)
     s = work.shape[1] / W
     timings = {"shape": 0.0, "refine": 0.0}
-    _, _, judged = _search(image_bgr, enhance(work, opt.enhance), s, valid_area_full(work, s, (W, H)), opt,
-                           timings, exhaustive=True)  # fmt: skip
+    enhanced = enhance(work, opt.enhance)
+    lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)
+    _, _, judged = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings, exhaustive=True)
     return judged
 
 
@@ -540,7 +543,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     timings["shape"] = timings["refine"] = 0.0
     by_evidence = opt.evidence is not None and opt.refine is not None
     if by_evidence:
-        pool, quality, _ = _search(image_bgr, enhanced, s, valid_area_full(work, s, (W, H)), opt, timings)
+        pool, quality, _ = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings)
         if pool:
             best = max(pool, key=lambda f: f[0])[1]
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments

@@ -208,13 +208,14 @@ def view_candidates(
     work = downscale(image, dopt.work_width)
     s = work.shape[1] / W
     enhanced = enhance(work, dopt.enhance)
+    lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)  # the residual features' input, shared by every pass
     area = valid_area_full(work, s, (W, H))
     if dopt.evidence is None:
         dopt = replace(dopt, evidence=EvidenceOptions())
     groups = dopt.refine.groups
     out: list[ViewCandidate] = []
     for p, shape_opt in enumerate((dopt.shape, *dopt.fallback_shapes)):
-        shape = roi_shape(enhanced, shape_opt)
+        shape = roi_shape(enhanced, shape_opt, lab=lab)
         for k, cand in enumerate(shape.ranked[: popt.per_pass]):
             judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
             lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence
