@@ -38,7 +38,7 @@ from detect.roi import (
     roi_shape,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
-from detect.verifier import Verifier, candidate_features
+from detect.verifier import Verifier, candidate_features, load_verifier
 from robots.check import check_K, check_positive
 
 __all__ = [
@@ -113,11 +113,10 @@ class DetectOptions:
         Acceptance and ranking by body evidence (the hand-made rule).
     verifier : Verifier or None
         With ``evidence``: a candidate the hand-made rule accepts must also reach the learned verifier's
-        threshold (:mod:`detect.verifier`; ``DetectOptions(verifier=load_verifier())`` for the package's weights;
-        its p is reported as ``quality["p"]``). None (default): the hand-made rule alone. Not the default although
-        it won its cross-validation (``scripts/train_verifier.py``): it learned from its data that a strong,
-        clean edge is rarely a pipe, and refuses clean drawn pipes (p 0.006 for the textureless pipe of the
-        silhouette-stereo test).
+        threshold (:mod:`detect.verifier`; its p is reported as ``quality["p"]``). Default: the package's weights
+        (:func:`detect.verifier.load_verifier`; tuned on: ``scripts/train_verifier.py``'s cross-validation, which
+        it won against the hand-made rule, grouped by image and leaving each source out); None: the hand-made
+        rule alone.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -146,7 +145,7 @@ class DetectOptions:
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
     rank: RankOptions = RankOptions()
-    verifier: Verifier | None = None
+    verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None

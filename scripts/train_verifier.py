@@ -48,10 +48,11 @@ from __future__ import annotations
 
 import argparse
 import io
+import json
 import math
 import sys
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import cv2
@@ -59,6 +60,7 @@ import numpy as np
 from numpy.typing import NDArray
 from tqdm import tqdm
 
+from approach.viewpoint import viewpoint_pose
 from detect.evaluation.detection import load_dataset, rocking_sequence
 from detect.evaluation.real import (
     OnTargetOptions,
@@ -71,7 +73,11 @@ from detect.evaluation.real import (
 from detect.pipeline import Candidate, DetectOptions, detect_candidates
 from detect.verifier import FEATURES, SIGNS, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
 from robots.cli import OperatorParser, run_operator
+from robots.frames import make_T
 from robots.io import atomic_write_bytes
+from robots.sim.cell import make_lab_cell
+from robots.sim.render import render
+from robots.sim.water import apply_water, get_water
 
 MAX_ANGLE_DEG = 20.0  # the real-pipes-dev README's on-target angle, used for the simulated labels too
 
@@ -110,16 +116,20 @@ def _cand_axis_deg(c: Candidate) -> float:
 
 
 def _sim_labeller(mask: NDArray[np.bool_] | None) -> Callable[[Candidate], bool]:
+    """On the pipe: the candidate's centre in the truth mask (dilated 3 px) and its axis within MAX_ANGLE_DEG of
+    the axis of the mask's connected component there (a frame may show several pipes)."""
     if mask is None or not mask.any():
         return lambda c: False
-    grown = cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8)) > 0
-    axis = _axis_deg_of_mask(mask)
+    grown = cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8))
+    n, comp = cv2.connectedComponents(grown)
+    axes = [0.0] + [_axis_deg_of_mask(mask & (comp == k)) if (mask & (comp == k)).sum() > 2 else 0.0
+                    for k in range(1, n)]  # fmt: skip
     H, W = mask.shape
 
     def label(c: Candidate) -> bool:
         u, v = np.round(_centre(c)).astype(int)
-        inside = 0 <= u < W and 0 <= v < H and bool(grown[v, u])
-        return inside and angle_diff_deg(_cand_axis_deg(c), axis) <= MAX_ANGLE_DEG
+        k = int(comp[v, u]) if 0 <= u < W and 0 <= v < H else 0
+        return k > 0 and angle_diff_deg(_cand_axis_deg(c), axes[k]) <= MAX_ANGLE_DEG
 
     return label
 
@@ -149,17 +159,103 @@ def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positiv
     return rows_x, rows_m
 
 
+def _pair(view: tuple[NDArray[np.uint8], NDArray[np.bool_]]) -> tuple[NDArray[np.uint8], Callable]:
+    return view[0], _sim_labeller(view[1])
+
+
 ROCKING = tuple((water, kind, range_m) for water in ("air", "clear") for kind in ("orange", "gray", None)
                 for range_m in (1.0, 2.0))  # fmt: skip
 """The (water, kind, range m) of the in-memory rocking sequences (:func:`rocking_sequence`): the pipe in air and
 clear water, near and far, and the same scene without it; table2 is turbid water only."""
 
 
+def drawn_pipe(seed: int) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+    """A clean pipe drawn in clear air, 640x480 BGR and its (H, W) bool mask: a band of random colour, angle,
+    width (16-90 px) and length (4-12 widths), 4x4 supersampled edges, flat or shaded across (a cylinder lit from
+    one side), on a smooth background of another colour: the clean, textureless pipes the turbid-water renders
+    never show (the detector tests draw such pipes: tests/detect/drawn_band.py, the silhouette-stereo test)."""
+    rng = np.random.default_rng(seed)
+    H, W = 480, 640
+    ang = rng.uniform(0, np.pi)
+    width = rng.uniform(16, 90)
+    length = min(rng.uniform(4, 12) * width, 560.0)
+    c = np.array([rng.uniform(0.35, 0.65) * W, rng.uniform(0.35, 0.65) * H])
+    d, n = np.array([np.cos(ang), np.sin(ang)]), np.array([-np.sin(ang), np.cos(ang)])
+    sub = (np.arange(4) + 0.5) / 4 - 0.5
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    cover = np.zeros((H, W))
+    across = np.zeros((H, W))
+    for dy in sub:
+        for dx in sub:
+            P = np.stack([uu + dx - c[0], vv + dy - c[1]], axis=-1)
+            x = P @ n / (width / 2)
+            cover += ((np.abs(P @ d) <= length / 2) & (np.abs(x) <= 1)) / 16
+            across += np.clip(x, -1, 1) / 16
+    bg_col = rng.uniform(40, 220, 3)
+    body_col = rng.uniform(20, 240, 3)
+    while np.linalg.norm(body_col - bg_col) < 60:  # a visible pipe
+        body_col = rng.uniform(20, 240, 3)
+    bg = cv2.GaussianBlur(rng.normal(0, 1, (H, W)).astype(np.float32), (0, 0), rng.uniform(4, 12))
+    img = bg_col + bg[..., None] * rng.uniform(0, 30)
+    shade = np.ones((H, W))
+    if rng.random() < 0.5:  # shaded across the body, lit from one side
+        x = across * rng.choice([-1, 1])
+        shade = 0.45 + 0.55 * np.sqrt(np.clip(1 - x**2, 0, 1)) * (0.75 + 0.25 * x)
+    img = img * (1 - cover[..., None]) + body_col * shade[..., None] * cover[..., None]
+    img = img + rng.normal(0, rng.uniform(0.5, 3), img.shape)
+    return np.clip(img, 0, 255).astype(np.uint8), cover > 0.5
+
+
+def wrist_view(seed: int) -> tuple[NDArray[np.uint8], NDArray[np.bool_]]:
+    """One eye-in-hand view of the lab cell (:func:`robots.sim.cell.make_lab_cell`) on the approach viewpoint at
+    0.3-0.6 m from a 3 cm pipe, turned up to 45 deg about the optical axis, one distant light 25-60 deg above the
+    floor; air or clear water, orange or gray by seed: (image, truth mask)."""
+    rng = np.random.default_rng(seed)
+    water = ("air", "clear")[seed % 2]
+    kind = ("orange", "gray")[(seed // 2) % 2]
+    cell = make_lab_cell(seed, water=water, target=kind, radius=0.03, distortion=False, with_board=False)
+    cyl = cell.randomize_cylinder(rng, kind=kind)
+    side = np.cross([0.0, 0.0, 1.0], cyl.axis_dir)
+    side /= np.linalg.norm(side)
+    el = math.radians(rng.uniform(25, 60))
+    cell.scene = replace(cell.scene, light_dir=math.cos(el) * side + math.sin(el) * np.array([0.0, 0.0, 1.0]))
+    T_base_cam = viewpoint_pose(cyl.axis_point, cyl.axis_dir, cyl.axis_point - cell.truth.T_base_stereo[:3, 3],
+                                rng.uniform(0.3, 0.6))  # fmt: skip
+    a = math.radians(rng.uniform(-45, 45))
+    Rz = np.array([[math.cos(a), -math.sin(a), 0.0], [math.sin(a), math.cos(a), 0.0], [0.0, 0.0, 1.0]])
+    T_base_cam = T_base_cam @ make_T(Rz, np.zeros(3))
+    intr = cell.eye_in_hand.intrinsics
+    r = render(cell.scene, intr, T_base_cam)
+    return apply_water(r.image, r.depth, get_water(water), rng, K=intr.K), r.target_mask
+
+
+def _stereo_items(root: Path, frames: int | None) -> list[Callable[[], tuple[NDArray, Callable, bool]]]:
+    """The left images of a stereo dataset of robots.sim.dataset (frames.jsonl with "left" and "mask")."""
+    recs = [json.loads(line) for line in (root / "frames.jsonl").read_text().splitlines() if line.strip()][:frames]
+
+    def item(rec: dict) -> tuple[NDArray, Callable, bool]:
+        img = cv2.imread(str(root / rec["left"]), cv2.IMREAD_COLOR)
+        mask = cv2.imread(str(root / rec["mask"]), cv2.IMREAD_GRAYSCALE) > 127 if rec.get("mask") else None
+        present = mask is not None and bool(mask.any())
+        return img, _sim_labeller(mask), present
+
+    return [lambda r=r: item(r) for r in recs]
+
+
 def collect(
-    sims: Sequence[Path], real: Path | None, negatives: Sequence[Path], frames: int | None, rocking: int = 0
+    sims: Sequence[Path],
+    real: Path | None,
+    negatives: Sequence[Path],
+    frames: int | None,
+    rocking: int = 0,
+    *,
+    stereo: Sequence[Path] = (),
+    drawn: int = 0,
+    wrist: int = 0,
 ) -> Collected:
     """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source; ``rocking``
-    frames of each :data:`ROCKING` sequence first."""
+    frames of each :data:`ROCKING` sequence first, then ``drawn`` :func:`drawn_pipe` s, ``wrist``
+    :func:`wrist_view` s and the left images of the ``stereo`` datasets (the first ``frames``)."""
     opt = DetectOptions(verifier=None)
     X: list = []
     M: list = []
@@ -193,6 +289,12 @@ def collect(
         for make in tqdm(items, desc="rendering rocking sequences", unit="sequence", file=sys.stderr):
             flat += make()
         add("rocking air/clear", [lambda it=it: it for it in flat])
+    if drawn:
+        add("drawn clean pipes", [lambda k=k: (*_pair(drawn_pipe(k)), True) for k in range(drawn)])
+    if wrist:
+        add("wrist views air/clear", [lambda k=k: (*_pair(wrist_view(k)), True) for k in range(wrist)])
+    for root in stereo:
+        add(f"{root.name} (left)", _stereo_items(root, frames))
     for root in sims:
         recs = load_dataset(root)[:frames]
 
@@ -364,22 +466,28 @@ def fit(c: Collected, rows: NDArray, l2: float, threshold: float, trained_on: st
     return Verifier(mean, scale, w, b, threshold, trained_on)
 
 
-def cross_validate(c: Collected, folds: int, l2: float, threshold: float, signs: bool = False, seed: int = 0):
+def cross_validate(
+    c: Collected, folds: int, l2: float, threshold: float, signs: bool = False, seed: int = 0, by_source: bool = False
+):
     """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
-    rankings over all images and the per-fold verifiers."""
+    rankings over all images and the per-fold verifiers. ``by_source``: one fold per source (leave one source
+    out: how the verifier does on a kind of picture it never saw)."""
     rng = np.random.default_rng(seed)
     fold_of: dict[int, int] = {}
-    for lst in c.images.values():  # stratified by source: each source spread over the folds
+    for sid, lst in c.images.items():  # stratified by source: each source spread over the folds
         gs = [g for g, _ in lst]
         rng.shuffle(gs)
         for k, g in enumerate(gs):
-            fold_of[g] = k % folds
+            fold_of[g] = sid if by_source else k % folds
+    folds = len(c.images) if by_source else folds
     groups_all = c.meta[:, 0].astype(int)
     picks_v: dict[int, int | None] = {}
     vs = []
     for k in range(folds):
         train_groups = {g for g, f in fold_of.items() if f != k}
         rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
+        if not rows.size:
+            continue
         v = fit(c, rows, l2, threshold, "cv fold", signs)
         vs.append(v)
         test = {g for g, f in fold_of.items() if f == k}
@@ -420,6 +528,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
     p.add_argument("--rocking", type=int, default=0,
                    help="also N frames of each in-memory rocking sequence in air and clear water (ROCKING)")
+    p.add_argument("--stereo", type=Path, action="append", default=[],
+                   help="simulated stereo dataset dir (robots.sim.dataset, e.g. stereo-air): its left images")
+    p.add_argument("--drawn", type=int, default=0, help="also N clean drawn pipes in air (drawn_pipe)")
+    p.add_argument("--wrist", type=int, default=0, help="also N eye-in-hand views of the lab cell (wrist_view)")
     p.add_argument("--cache", type=Path, action="append", default=[],
                    help="NPZ of collected candidates: written when sources are given (one --cache), else read "
                         "(repeatable: the collections are merged)")
@@ -439,16 +551,17 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def _main(args: argparse.Namespace) -> int:
-    given = bool(args.sim or args.real or args.negatives or args.rocking)
+    given = bool(args.sim or args.real or args.negatives or args.rocking or args.stereo or args.drawn or args.wrist)
     if not given and (not args.cache or not all(p.is_file() for p in args.cache)):
         raise ValueError("give --sim, --real or --negatives sources, or existing --cache files")
     if given and len(args.cache) > 1:
         raise ValueError("collecting writes one --cache; give one")
-    for d in [*args.sim, *args.negatives, *([args.real] if args.real else [])]:
+    for d in [*args.sim, *args.stereo, *args.negatives, *([args.real] if args.real else [])]:
         if not d.is_dir():
             raise FileNotFoundError(f"{d}: not a directory")
     if given:
-        c = collect(args.sim, args.real, args.negatives, args.frames, args.rocking)
+        c = collect(args.sim, args.real, args.negatives, args.frames, args.rocking, stereo=args.stereo,
+                    drawn=args.drawn, wrist=args.wrist)
         if args.cache:
             save_cache(args.cache[0], c)
     else:
@@ -459,6 +572,9 @@ def _main(args: argparse.Namespace) -> int:
     table, oh, ov = cv_table(c, picks_h, picks_v)
     print(f"## {args.folds}-fold cross-validation, grouped by image (l2 {args.l2:g}, threshold {args.threshold:g})"
           f"\n\n{table}")  # fmt: skip
+    picks_h, picks_s, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs, by_source=True)
+    source_table, _, ov_source = cv_table(c, picks_h, picks_s)
+    print(f"## leave one source out (each source decided by a verifier fitted on the others)\n\n{source_table}")
     won = ov < oh
     if not (won or args.force):
         print("the hand ranking wins: weights not written")
@@ -469,7 +585,8 @@ def _main(args: argparse.Namespace) -> int:
     picks = decide(c.meta, verifier_accept(c, v))
     fit_table, _, _ = cv_table(c, picks_h, picks)
     print(f"## fitted on everything (in-sample)\n\n{fit_table}")
-    save_verifier(args.out, v, {"cv": table.splitlines(), "l2": args.l2, "folds": args.folds})
+    save_verifier(args.out, v, {"cv": table.splitlines(), "cv_by_source": source_table.splitlines(), "l2": args.l2,
+                                "folds": args.folds})  # fmt: skip
     print(f"wrote {args.out}")
     return 0 if won else 1
 
