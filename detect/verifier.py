@@ -122,7 +122,7 @@ class Verifier:
         On the standardised features.
     bias : float
     threshold : float
-        p below which a candidate the hand-made rule accepts is refused (the package's: 0.3, tuned on the
+        p below which a candidate the hand-made rule accepts is refused (the package's: 0.15, tuned on the
         training script's cross-validation).
     trained_on : str
         What the weights were fitted on.

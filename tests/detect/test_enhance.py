@@ -132,7 +132,7 @@ def test_edge_contrast_spread_check_keeps_straight_colour_patches_of_real_photos
     # A turtle's flipper edge (A/20) and a ray's fin against coral (GTr_A/1): straight-sided colour patches
     # that the chroma pass segments and every other silhouette check accepts; their colour step varies along
     # the edge (spread 0.88-0.93) where a pipe's stays even (<= 0.72 on the simulated table2 frames).
-    unchecked = replace(DetectOptions(), checks=SilhouetteChecks(max_contrast_cv=math.inf))
+    unchecked = replace(DetectOptions(verifier=None), checks=SilhouetteChecks(max_contrast_cv=math.inf))
     for name in ("A/20.jpg", "GTr_A/1.jpg"):
         image = cv2.imread(str(EUVP / name))
         assert detect(image, unchecked).present

@@ -6,6 +6,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 import pytest
+from drawn_band import band_coverage
 
 from detect.pipeline import DetectOptions, detect, detect_candidates
 from detect.verifier import FEATURES, Verifier, candidate_features, fit_logistic, load_verifier, save_verifier
@@ -89,8 +90,10 @@ def test_the_package_weights_load_and_say_what_they_were_trained_on():
     v = load_verifier()
     assert "table2" in v.trained_on and "real-pipes-dev (tune)" in v.trained_on
     assert "held-out" not in v.trained_on
+    # Clean pipes in air and clear water, and real pictures of furniture (the verifier once refused clean pipes).
+    assert "drawn clean pipes" in v.trained_on and "wrist views" in v.trained_on and "tabb" in v.trained_on
     assert load_verifier() is v  # one object per file
-    assert DetectOptions().verifier is None  # the hand-made rule is the default (detect.pipeline.DetectOptions)
+    assert DetectOptions().verifier is v  # the package's verifier is the default (detect.pipeline.DetectOptions)
 
 
 def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
@@ -101,8 +104,8 @@ def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
     x = candidate_features(c.quality, c.region.score, float(np.linalg.norm(c.span[1] - c.span[0])), img.shape[1],
                            c.pass_index, c.skipped)  # fmt: skip
     assert np.array_equal(x, c.features)
-    hand = detect(img)
-    learned = detect(img, DetectOptions(verifier=load_verifier()))
+    hand = detect(img, DetectOptions(verifier=None))
+    learned = detect(img)
     # A clean drawn pipe: both take it (the verifier may veto one of its candidates, another of the same pipe
     # wins), its p is reported.
     assert hand.present and learned.present and "p" not in hand.quality
@@ -119,3 +122,27 @@ def test_a_verifier_that_refuses_everything_leaves_the_frame_empty():
     never = Verifier(v.mean, v.scale, v.weights, -50.0, v.threshold, "test: refuses all")
     det = detect(_drawn_pipe(), DetectOptions(verifier=never))
     assert not det.present and det.mask is None
+
+
+@pytest.mark.parametrize(
+    ("body_bgr", "floor_bgr", "angle_deg", "width_px"),
+    [
+        ((20, 105, 235), (95, 140, 150), 30.0, 16.0),  # the silhouette-stereo test's colours
+        ((150, 150, 150), (235, 235, 230), 20.0, 40.0),
+        ((240, 240, 240), (60, 60, 60), 80.0, 20.0),
+    ],
+)
+def test_the_default_verifier_takes_clean_pipes_in_air(body_bgr, floor_bgr, angle_deg, width_px):
+    """Flat, textureless pipes on a plain floor in clear air (an orange one on a sand-coloured floor, a grey one
+    on a white table, a white one on a dark floor): the default detector, verifier included, finds each on its
+    truth. The verifier trained without clean pipes refused the first (p 0.011; 0.006 for the silhouette-stereo
+    test's pipe)."""
+    cover, _ = band_coverage((640, 480), np.array([330.0, 250.0]), np.radians(angle_deg), 300.0, width_px)
+    rng = np.random.default_rng(5)
+    img = np.array(floor_bgr, float) * (1 - cover[..., None]) + np.array(body_bgr, float) * cover[..., None]
+    img = np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
+    det = detect(img)
+    truth = cover > 0.5
+    assert det.present, det.quality
+    assert det.quality["p"] >= load_verifier().threshold
+    assert np.count_nonzero(det.mask & truth) / np.count_nonzero(det.mask | truth) > 0.7  # 0.82-0.9 measured
