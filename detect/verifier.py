@@ -165,9 +165,10 @@ class Verifier:
 SIGNS = {"support": 1, "rms_px": -1, "log_contrast": 1, "contrast_cv": -1, "angle_deg": -1, "length": 1,
          "strength": 1, "log_step": 1, "body_support": 1, "one_sided": 1, "texture_ratio": -1}  # fmt: skip
 """The sign each feature's weight may take when the fit keeps signs (+1: never lowers p as it grows, -1: never
-raises it). Fitted freely, the package's model learns from turbid-water pipes and clear-air furniture that a
-strong edge and a long span mean no pipe (a clean drawn pipe gets p 0.3-0.44); with these signs kept it lost the
-cross-validation (``scripts/train_verifier.py --keep-signs``), so the package's weights are the free fit."""
+raises it). Fitted freely on turbid-water pipes and clear-air furniture alone, the model learns that a strong
+edge means no pipe and refuses clean pipes; the package's training data therefore hold clean pipes in air and
+clear water too (``scripts/train_verifier.py``). With these signs kept the fit lost the cross-validation
+(``--keep-signs``), so the package's weights are the free fit."""
 
 
 def fit_logistic(
