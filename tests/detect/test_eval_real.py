@@ -31,7 +31,6 @@ from detect.evaluation.real import (
     write_report,
 )
 from detect.pipeline import Detection, DetectOptions
-from detect.verifier import load_verifier
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -246,11 +245,12 @@ def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
 # ------------------------------------------------------------------------------------------------ real data
 @pytest.mark.realdata
 def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
-    """real-pipes-dev with the detector that ranks by body evidence (detect.evidence): on-target 6 of 8 (the
-    README's 3 of 8 was the detector before it), one detection off the pipe (the grey toy beside the lying can),
-    the 2 false alarms on the 11 negatives (diver, furniture edge) unchanged. Per split (detect.evaluation.real):
-    tuning 5 of 6 and no false alarm on its 8 negatives; held-out 1 of 2 and both false alarms on its 3
-    negatives. A detector change that moves these figures must update this test (and say so)."""
+    """real-pipes-dev with the default detector (body evidence, detect.evidence, and the learned verifier,
+    detect.verifier): on-target 6 of 8 (the README's 3 of 8 was the detector before both), none off the pipe (the
+    verifier vetoes the grey toy beside the lying can; the can itself gets no ROI_shape region), the 2 false
+    alarms on the 11 negatives unchanged. Per split (detect.evaluation.real): tuning 5 of 6, nothing off the pipe
+    and no false alarm on its 8 negatives; held-out (measured once, after every choice) 1 of 2 and 2 false alarms
+    on its 3 negatives. A detector change that moves these figures must update this test (and say so)."""
     root = shared_data / "real-pipes-dev"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
@@ -258,15 +258,15 @@ def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
     t = report.totals()
     assert (t["positives"], t["negatives"]) == (8, 11)
     assert t["on_target"] == 6
-    assert t["off_target"] == 1
+    assert t["off_target"] == 0
     assert t["false_alarms_negatives"] == 2
-    assert t["plain_detected"] == 7
+    assert t["plain_detected"] == 6
     errs = report.angle_errors_deg
     assert len(errs) == 6 and all(e <= 20.0 for e in errs)
     assert np.median(errs) <= 3.0  # hand-drawn labels are +-3 deg
     tune, held = (split_report(labels, report, s).totals() for s in ("tune", "held-out"))
     assert (tune["positives"], tune["negatives"], held["positives"], held["negatives"]) == (6, 8, 2, 3)
-    assert (tune["on_target"], tune["off_target"], tune["false_alarms_negatives"]) == (5, 1, 0)
+    assert (tune["on_target"], tune["off_target"], tune["false_alarms_negatives"]) == (5, 0, 0)
     assert (held["on_target"], held["off_target"], held["false_alarms_negatives"]) == (1, 0, 2)
     sheet = save_contact_sheet(tmp_path / "sheet.png", root, labels, dets, report)
     assert cv2.imread(str(sheet)).shape[1] > 1000  # four tiles a row
@@ -274,16 +274,15 @@ def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
 
 @pytest.mark.realdata
 @pytest.mark.slow
-def test_real_pipes_dev_with_the_learned_verifier(shared_data):
-    """With the learned verifier (detect.verifier, not the default): on-target 5 of 8, none off the pipe, 1 false
-    alarm on the 11 negatives. It removes the grey toy beside the lying can and the diver, and the held-out
-    encrusted pipeline with them (the held-out split measured once, after every choice)."""
+def test_real_pipes_dev_with_the_hand_rule_alone(shared_data):
+    """Without the verifier (DetectOptions(verifier=None)): on-target 6 of 8 and one detection off the pipe (the
+    grey toy beside the lying can, tuning split), the same 2 false alarms on the negatives (held-out)."""
     root = shared_data / "real-pipes-dev"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
-    labels, _, vetoed = evaluate_dir(root, DetectOptions(verifier=load_verifier()))
-    v = vetoed.totals()
-    assert (v["on_target"], v["off_target"], v["false_alarms_negatives"]) == (5, 0, 1)
-    vt, vh = (split_report(labels, vetoed, s).totals() for s in ("tune", "held-out"))
-    assert (vt["on_target"], vt["off_target"], vt["false_alarms_negatives"]) == (5, 0, 0)
-    assert (vh["on_target"], vh["off_target"], vh["false_alarms_negatives"]) == (0, 0, 1)
+    labels, _, hand = evaluate_dir(root, DetectOptions(verifier=None))
+    h = hand.totals()
+    assert (h["on_target"], h["off_target"], h["false_alarms_negatives"]) == (6, 1, 2)
+    ht, hh = (split_report(labels, hand, s).totals() for s in ("tune", "held-out"))
+    assert (ht["on_target"], ht["off_target"], ht["false_alarms_negatives"]) == (5, 1, 0)
+    assert (hh["on_target"], hh["off_target"], hh["false_alarms_negatives"]) == (1, 0, 2)
