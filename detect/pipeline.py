@@ -24,6 +24,7 @@ from numpy.typing import ArrayLike, NDArray
 from detect.body_extent import BodyExtentOptions, band_mask, body_extent_lines
 from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.evidence import BodyEvidence, EvidenceOptions, RankOptions, accepts, body_evidence, valid_area
+from detect.flat_patch import FlatPatchOptions, flat_patch
 from detect.geometry import MonoPose, mono_pose
 from detect.roi import (
     FeatureOptions,
@@ -118,6 +119,10 @@ class DetectOptions:
         it won its cross-validation (``scripts/train_verifier.py``): it learned from its data that a strong,
         clean edge is rarely a pipe, and refuses clean drawn pipes (p 0.006 for the textureless pipe of the
         silhouette-stereo test).
+    flat_patch : FlatPatchOptions or None
+        With ``evidence``: a candidate the hand-made rule accepts is refused when the body between its lines is
+        flat and differs from its surroundings mainly in lightness (:func:`detect.flat_patch.flat_patch`: a
+        plank, a shadow); None: not tested.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -147,6 +152,7 @@ class DetectOptions:
     evidence: EvidenceOptions | None = EvidenceOptions()
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = None
+    flat_patch: FlatPatchOptions | None = FlatPatchOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -337,6 +343,8 @@ def judge_candidate(
     q |= _evidence_values(ev)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
+    if hand and opt.flat_patch is not None:
+        hand = not flat_patch(image, cand_lines, span, opt.flat_patch).is_patch
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
     return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)
