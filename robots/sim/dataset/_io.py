@@ -34,7 +34,7 @@ from robots.sim.dataset._table2_hard import Table2HardFrames
 __all__ = ["DATASET_PRESETS", "FORMAT_VERSION", "Dataset", "DatasetSummary", "read_dataset", "write_dataset"]
 
 FORMAT_VERSION = 1
-DATASET_PRESETS = {"table2": 965, "table2-hard": 965, "stereo-air": 60, "handeye": 25}  # preset -> default frame count
+DATASET_PRESETS = {"table2": 965, "table2-hard": 300, "stereo-air": 60, "handeye": 25}  # preset -> default frame count
 
 
 class _FrameSource(Protocol):

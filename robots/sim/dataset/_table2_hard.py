@@ -1,7 +1,7 @@
 """The ``table2-hard`` preset: ``table2``'s frames with the clutter that fools detectors on real footage.
 
 Same split, camera, water and record format as ``table2`` (:mod:`._table2`; ``scripts/eval_detection.py``
-reads it unchanged), each frame drawn from its own stream, with randomised per frame:
+reads it unchanged), 300 frames by default, each frame drawn from its own stream, with randomised per frame:
 
 * straight-edged distractors on the floor: ropes (thin long cylinders), planks (long boxes), rails (long
   metal bars), fins (flat dark boxes);
