@@ -66,6 +66,12 @@ class JoinOptions:
         Share of each gap's pixels that stand out from the background (the salient pixels of the residual
         features): an occluder or the pipe's own unclustered pixels fill a real gap, plain seabed does not
         (a faint rail broken by noise). Without salient pixels (the paper's hue features) nothing is joined.
+    max_occluded_gap : float
+        A longer gap, up to this many mean widths, is joined when it is filled by an occluder: at least
+        ``min_occluded_salient`` of it salient (a fish swimming along the pipe, a clump of weeds). Tuned on:
+        table2-hard seed 0 (checked on table2 seed 0, the 46 EUVP photos, the tuning split of real-pipes-dev).
+    min_occluded_salient : float
+        Share of such a long gap that must be salient.
     max_fragments : int
         Fragments per cluster-group window considered (largest first), bounding the pair tests.
     """
@@ -77,6 +83,8 @@ class JoinOptions:
     max_width_ratio: float = 1.6
     max_gap: float = 2.0
     min_gap_salient: float = 0.5
+    max_occluded_gap: float = 3.5
+    min_occluded_salient: float = 0.85
     max_fragments: int = 12
 
 
@@ -342,11 +350,11 @@ def join_fragments(
     Each fragment's centroid, axis, length and width come from its second moments (a uniform band of length
     L has variance L^2 / 12 along it). Two fragments join when each axis lies within ``max_angle_deg`` of the
     line through their centroids, the centroids are within ``max_offset`` mean widths across it, the widths
-    agree within ``max_width_ratio`` and the gap between their ends is at most ``max_gap`` mean widths;
+    agree within ``max_width_ratio`` and the gap between their ends is at most ``max_occluded_gap`` mean widths;
     joined pairs chain. A chain's region is its fragments with each gap between neighbours along the line
     filled by the convex hull of the two neighbours (the occluder's place), kept when at least
-    ``min_gap_salient`` of every gap is salient, it spans at least ``min_length`` px and has at most
-    ``max_area`` pixels.
+    ``min_gap_salient`` of every gap is salient (``min_occluded_salient`` of a gap longer than ``max_gap``
+    widths), it spans at least ``min_length`` px and has at most ``max_area`` pixels.
 
     Parameters
     ----------
@@ -383,6 +391,7 @@ def join_fragments(
     if len(frags) < 2:
         return []
     cos_tol = np.cos(np.radians(opt.max_angle_deg))
+    longest = max(opt.max_gap, opt.max_occluded_gap)
     parent = list(range(len(frags)))
 
     def root(k: int) -> int:
@@ -402,7 +411,7 @@ def join_fragments(
             d = v / dist
             wm = 0.5 * (wa + wb)
             gap = dist - 0.5 * (la + lb)
-            if abs(d @ da) < cos_tol or abs(d @ db) < cos_tol or gap > opt.max_gap * wm:
+            if abs(d @ da) < cos_tol or abs(d @ db) < cos_tol or gap > longest * wm:
                 continue
             # Across the line through the centroids: each fragment's far end must stay on it too.
             n = np.array([-d[1], d[0]])
@@ -439,7 +448,10 @@ def join_fragments(
             cv2.fillConvexPoly(hull, cv2.convexHull(pts), 1)
             gap = (hull > 0) & (crop == 0)
             n_gap = int(np.count_nonzero(gap))
-            if n_gap and np.count_nonzero(gap & sal) < opt.min_gap_salient * n_gap:
+            (_, c0, _, l0, w0), (_, c1, _, l1, w1) = frags[k0], frags[k1]
+            long_gap = float(np.hypot(*(c1 - c0))) - 0.5 * (l0 + l1) > opt.max_gap * 0.5 * (w0 + w1)
+            need = opt.min_occluded_salient if long_gap else opt.min_gap_salient
+            if n_gap and np.count_nonzero(gap & sal) < need * n_gap:
                 bridged = False  # plain background between the pieces: not one body behind an occluder
                 break
             crop |= hull

@@ -11,6 +11,7 @@ from detect.roi import (
     ColorFeature,
     FeatureOptions,
     Features,
+    JoinOptions,
     KMeans,
     ShapeOptions,
     kmeans_histogram,
@@ -168,6 +169,27 @@ def test_roi_shape_joins_a_pipe_cut_by_a_fish_but_not_across_plain_seabed() -> N
     band = np.zeros(img.shape[:2], np.uint8)
     cv2.ellipse(band, (160, 120), (11, 34), np.degrees(0.4), 0, 360, 1, -1)
     gap[band > 0] = bg[band > 0]
+    assert not roi_shape(gap).present
+
+
+def test_roi_shape_joins_across_a_long_gap_only_when_an_occluder_fills_it() -> None:
+    rng = np.random.default_rng(7)
+    bg = _background(rng)
+    # A fish swimming along the pipe hides 44 px (2.75 widths) of it: each 43 px piece fails the 48 px length
+    # test, and the fish, wider than the pipe, makes pipe and fish together no rectangle.
+    img, _ = _draw_pipe(bg, (160, 120), 0.4, 130, 16, (20, 105, 235))
+    band = np.zeros(img.shape[:2], np.uint8)
+    cv2.ellipse(band, (160, 120), (22, 26), np.degrees(0.4), 0, 360, 1, -1)
+    fish = img.copy()
+    fish[band > 0] = (170, 180, 185)
+    short = ShapeOptions(join=JoinOptions(max_occluded_gap=0.0))  # gaps up to max_gap (2 widths) only
+    assert not roi_shape(fish, short).present
+    res = roi_shape(fish)
+    assert res.present and res.best is not None
+    length, width = res.best.rect[1]
+    assert 120 < length < 140 and 12 < width < 20  # the whole visible body, the fish's gap included
+    gap = img.copy()
+    gap[band > 0] = bg[band > 0]  # the same gap as plain seabed: two short pieces, not one body
     assert not roi_shape(gap).present
 
 
