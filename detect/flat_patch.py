@@ -49,7 +49,7 @@ class FlatPatchOptions:
         is flat (planks 0.25 median, rendered pipes 0.86; tuned on: table2-hard seed 0).
     min_chroma_share : float
         Share of that weaker step in the chromatic plane (a, b) at or above which a flat body still differs in
-        colour from its surroundings and is kept (planks 0.5 median, a drawn orange pipe on sand about 0.9).
+        colour from its surroundings and is kept (planks 0.5 median, the drawn orange pipe of the tests 0.96).
     """
 
     sections: int = 24
