@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -48,6 +48,7 @@ from robots.check import check_K
 from robots.frames import as_T
 
 __all__ = [
+    "OutlierLineOptions",
     "SilhouetteStereo",
     "SilhouetteStereoOptions",
     "SilhouetteView",
@@ -56,6 +57,7 @@ __all__ = [
     "contour_lines_in_view",
     "epipolar_angle",
     "silhouette_stereo",
+    "without_outlier_line",
 ]
 
 
@@ -560,3 +562,85 @@ def silhouette_stereo(
             else "; one view: depth from the width and the radius prior"
         )
     return SilhouetteStereo(axis, cov, s_ang, s_off, s_rad, chi2, dof, epi, degenerate, msg, closed)
+
+
+@dataclass(frozen=True)
+class OutlierLineOptions:
+    """Settings of :func:`without_outlier_line`.
+
+    min_chi2_per_dof: the full fit's chi^2 per degree of freedom from which one line is suspected (a true
+        four-line pair stays near 1; a cast shadow's edge taken for one contour gives 6-12); tuned on: the
+        cell in coastal water, seed 0.
+    max_chi2_per_dof: the fit without the suspect must reproject onto the other lines this well (chi^2 over
+        the remaining degrees of freedom); set: ~1.4 sigma per residual.
+    min_ratio: and this many times better than without any other line (else the four lines do not say which
+        one is wrong: two views of two lines leave 2 degrees of freedom once one line goes); tuned on: the
+        cell in coastal water, seed 0 (the shadow edge 40x, an ambiguous pair 3.5x).
+    """
+
+    min_chi2_per_dof: float = 4.0
+    max_chi2_per_dof: float = 2.0
+    min_ratio: float = 10.0
+
+
+# px: a line's edge spread that gives it no weight (its residuals whitened by this are ~0).
+_NO_WEIGHT_PX = 1e4
+
+
+def without_outlier_line(
+    views: Sequence[SilhouetteView],
+    full: SilhouetteStereo,
+    options: SilhouetteStereoOptions | None = None,
+    outlier: OutlierLineOptions | None = None,
+    *,
+    radius_prior: tuple[float, float] | None = None,
+    frame: str = "ref",
+) -> tuple[SilhouetteStereo, tuple[int, int] | None]:
+    """The silhouette stereo of ``views`` without the one line that the others contradict, when exactly one does.
+
+    A cast shadow's edge or a shading terminator taken for a contour in one view is a line of the surface
+    (or of the seabed), not a tangent plane: the other three planes agree on a cylinder of the known radius
+    that this line misses. Each line in turn is given no weight (``sigma_px`` of 1e4 px) and the rest fitted;
+    the line is refused when the full fit's chi^2 per dof is at least ``outlier.min_chi2_per_dof``, the fit
+    without it reprojects within ``outlier.max_chi2_per_dof`` (chi^2 over ``dof - 2``) and at least
+    ``outlier.min_ratio`` times better than the fit without any other line.
+
+    Parameters
+    ----------
+    views : sequence of SilhouetteView
+        Two or more views (as given to :func:`silhouette_stereo` for ``full``).
+    full : SilhouetteStereo
+        Their fit with all lines.
+    options, radius_prior, frame
+        As for :func:`silhouette_stereo`.
+
+    Returns
+    -------
+    (SilhouetteStereo, (view index, line index) or None)
+        The fit without the refused line (its ``dof`` still counts the line's two residuals; its ``chi2``
+        is that of the others), or ``full`` and None when no line is singled out.
+    """
+    out = outlier or OutlierLineOptions()
+    views = list(views)
+    if len(views) < 2 or full.axis is None or full.dof <= 2 or full.chi2 / full.dof < out.min_chi2_per_dof:
+        return full, None
+    tries = []
+    for k, v in enumerate(views):
+        for j in range(2):
+            sig = v.sigma_px.copy()
+            sig[j] = _NO_WEIGHT_PX
+            vs = list(views)
+            vs[k] = SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px)
+            res = silhouette_stereo(vs, options, radius_prior=radius_prior, frame=frame)
+            if res.axis is not None:
+                tries.append((res.chi2 / (res.dof - 2), (k, j), res))
+    if len(tries) < 2:
+        return full, None
+    tries.sort(key=lambda t: t[0])
+    best, second = tries[0], tries[1]
+    if best[0] > out.max_chi2_per_dof or best[0] * out.min_ratio > second[0]:
+        return full, None
+    res = best[2]
+    k, j = best[1]
+    msg = res.message + f"; line {j} of view {k} refused (chi2/dof {full.chi2 / full.dof:.1f} -> {best[0]:.2f})"
+    return replace(res, message=msg), best[1]

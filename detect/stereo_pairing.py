@@ -40,7 +40,7 @@ from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
 from detect.evidence import EvidenceOptions
 from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
-from detect.roi import roi_shape
+from detect.roi import ShapeOptions, roi_shape
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 
 __all__ = [
@@ -84,8 +84,15 @@ class PairingOptions:
         px added on each side of the depth range's disparities (a pipe partly outside the range).
     fallback : bool
         In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
-        no reliable fused estimate (the search costs a candidate search on both images, about 150 ms on one
-        core where the mono stage stops at its first clear body); False: always.
+        no reliable fused estimate from two views (the search costs a candidate search on both images, about
+        150 ms on one core where the mono stage stops at its first clear body); False: always.
+    min_aspect, min_side_coverage : float or None
+        The rectangle test of every ROI_shape pass relaxed to these (:class:`detect.roi.RectangleOptions`;
+        None: the mono stage's own). One image must not take a stubby region for a pipe (a box, a rock), but
+        a region whose two views pass the pair test is one cylinder of the known radius whatever its
+        length: a short pipe seen end-on shows a length of 1.5-2.5 widths and straight sides along 40-60 %
+        of it (its cap takes the rest), which the mono stage's 2.0 and 0.6 refuse. Tuned on: the cell in air
+        and coastal water, seed 0 (two placements of a 8-10 cm pipe, 0.3 m long, found by neither view).
     """
 
     per_pass: int = 3
@@ -96,6 +103,8 @@ class PairingOptions:
     radius_tolerance: float = 0.35
     disparity_margin_px: float = 8.0
     fallback: bool = True
+    min_aspect: float | None = 1.5
+    min_side_coverage: float | None = 0.4
 
 
 @dataclass(frozen=True)
@@ -167,6 +176,16 @@ def _view(lines: NDArray, span: tuple[NDArray, NDArray], q: dict[str, float], K:
     return SilhouetteView(lines, K, T, np.array(ends), [sigma, sigma], [n, n])
 
 
+def _relaxed(shape: ShapeOptions, popt: PairingOptions) -> ShapeOptions:
+    """``shape`` with its rectangle test relaxed to ``popt.min_aspect`` and ``popt.min_side_coverage``."""
+    rect = shape.rectangle
+    if popt.min_aspect is not None:
+        rect = replace(rect, min_aspect=min(rect.min_aspect, popt.min_aspect))
+    if popt.min_side_coverage is not None:
+        rect = replace(rect, min_side_coverage=min(rect.min_side_coverage, popt.min_side_coverage))
+    return replace(shape, rectangle=rect)
+
+
 def view_candidates(
     image: NDArray[np.uint8],
     K: NDArray,
@@ -175,7 +194,8 @@ def view_candidates(
     options: PairingOptions | None = None,
 ) -> list[ViewCandidate]:
     """The first ``per_pass`` regions of every ROI_shape pass of ``detect_options`` (``shape``, then
-    ``fallback_shapes``; all passes run) as candidates with refined lines.
+    ``fallback_shapes``; all passes run, their rectangle test relaxed by ``options``) as candidates with
+    refined lines.
 
     As in :func:`detect.pipeline.detect`: the working copy (``work_width``), enhanced; per region the lines
     refined on the full-resolution image, the silhouette checks' values, the body evidence inside the frame's
@@ -215,7 +235,7 @@ def view_candidates(
     groups = dopt.refine.groups
     out: list[ViewCandidate] = []
     for p, shape_opt in enumerate((dopt.shape, *dopt.fallback_shapes)):
-        shape = roi_shape(enhanced, shape_opt, lab=lab)
+        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab)
         for k, cand in enumerate(shape.ranked[: popt.per_pass]):
             judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
             lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence

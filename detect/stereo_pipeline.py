@@ -53,7 +53,14 @@ from detect.fusion import (
 from detect.geometry import CylinderAxis, MonoPose
 from detect.pipeline import Detection, DetectOptions, detect
 from detect.silhouette import RefineOptions, passes_checks, refine_silhouette, silhouette_quality
-from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
+from detect.silhouette_stereo import (
+    OutlierLineOptions,
+    SilhouetteStereo,
+    SilhouetteStereoOptions,
+    SilhouetteView,
+    silhouette_stereo,
+    without_outlier_line,
+)
 from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
@@ -153,6 +160,9 @@ class StereoOptions:
         Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (a view found another
         edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
         chi^2 / dof).
+    outlier_line : OutlierLineOptions or None
+        Refuse the one contour line of the two views that the other three contradict (a cast shadow's edge
+        or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); None: off.
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -178,6 +188,7 @@ class StereoOptions:
     detect_right: bool = True
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
+    outlier_line: OutlierLineOptions | None = OutlierLineOptions()
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -470,6 +481,8 @@ def _silhouettes(
         timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
         return None, right_det, why or ""
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    if len(views) == 2 and opt.outlier_line is not None:
+        res, _ = without_outlier_line(views, res, opt.silhouette, opt.outlier_line, radius_prior=prior, frame="rect")
     timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
     res = _to_stereo(res, rectification)
     return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
@@ -646,8 +659,8 @@ def detect_stereo(
         target on the left but finds it on the right (known radius), the right contours, moved to the left
         image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
         chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no reliable fused
-        estimate, and its result only when it gives one (or the first gave no fused estimate at all); its
-        times then carry the prefix ``"paired_"``.
+        estimate from both views' silhouettes, and its result only when it gives one (or the first gave no
+        fused estimate at all); its times then carry the prefix ``"paired_"``.
 
     Raises
     ------
@@ -667,7 +680,7 @@ def detect_stereo(
     if not opt.pairing.fallback:
         return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
     first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
-    if first.fused is not None and first.fused.reliable:
+    if first.fused is not None and first.fused.reliable and _two_views(first.silhouette):
         return first
     second = _detect_rectified(L, R, rectification, opt, None, None, True, time.perf_counter(), 0.0, strict=True)
     if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
@@ -681,6 +694,12 @@ def detect_stereo(
     timings = dict(first.timings_ms) | {f"paired_{k}": v for k, v in second.timings_ms.items()}
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
+
+
+def _two_views(sil: SilhouetteStereo | None) -> bool:
+    """Silhouette stereo of both views (not the mono pose of one): a one-view estimate rests on one image's
+    decision, which the other view never confirmed (a cap's rim taken for the sides passes one view's checks)."""
+    return sil is not None and bool(np.isfinite(sil.epipolar_angle_deg))
 
 
 def _detect_rectified(
