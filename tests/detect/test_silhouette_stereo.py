@@ -17,6 +17,7 @@ from detect.silhouette_stereo import (
     chart_basis,
     epipolar_angle,
     silhouette_stereo,
+    without_outlier_line,
 )
 
 K = np.array([[630.0, 0.0, 320.0], [0.0, 630.0, 240.0], [0.0, 0.0, 1.0]])
@@ -169,3 +170,30 @@ def test_bad_input():
         SilhouetteView(v.lines, K, T_LEFT, v.ends, [0.0, 0.3], [12, 12])
     with pytest.raises(ValueError, match="shape"):
         SilhouetteView(np.zeros((3, 3)), K, T_LEFT, v.ends, [0.3, 0.3], [12, 12])
+
+
+def test_without_outlier_line_refuses_a_shadow_edge_and_keeps_a_true_pair():
+    """A cast shadow's edge taken for one contour (the line moved 8 px off the body and tilted 3 deg, as on the
+    cell in coastal water) is the one line the other three contradict: refused, the axis back within the Fig. 7
+    criteria; with four true lines nothing is refused."""
+    truth = _axis(math.radians(30.0), r=0.06)
+    rng = np.random.default_rng(3)
+    left, right = _view(truth, T_LEFT, rng), _view(truth, T_RIGHT, rng)
+    prior = (truth.radius, 0.001)
+    clean = silhouette_stereo([left, right], radius_prior=prior, frame="rect")
+    same, dropped = without_outlier_line([left, right], clean, radius_prior=prior, frame="rect")
+    assert dropped is None and same is clean
+    L = left.lines.copy()
+    mid = left.ends[1].mean(axis=0)
+    th = math.radians(3.0)
+    c, s = math.cos(th), math.sin(th)
+    ab = np.array([c * L[1, 0] - s * L[1, 1], s * L[1, 0] + c * L[1, 1]])
+    L[1] = [ab[0], ab[1], (L[1, :2] @ mid + L[1, 2] + 8.0) - ab @ mid]  # 8 px outward at its middle, tilted
+    shadowed = SilhouetteView(L, K, T_LEFT, left.ends, left.sigma_px, left.n_points)
+    full = silhouette_stereo([shadowed, right], radius_prior=prior, frame="rect")
+    assert math.degrees(full.axis.angle_to(truth)) > 5.0 or full.axis.distance_to(truth.point) > 0.02
+    got, dropped = without_outlier_line([shadowed, right], full, radius_prior=prior, frame="rect")
+    assert dropped == (0, 1)
+    assert math.degrees(got.axis.angle_to(truth)) < 2.0
+    assert got.axis.distance_to(truth.point) < 0.02
+    assert abs(got.axis.radius - truth.radius) < 0.002
