@@ -282,3 +282,28 @@ def test_full_path_on_workers_gives_the_records_of_one_process(tmp_path):
     # repr: the records hold nan (no estimate's sigma), which == never matches.
     assert [repr(dc_replace(r, ms=0.0)) for r in here.records] == [repr(dc_replace(r, ms=0.0)) for r in there.records]
     assert (tmp_path / "two" / "pose_eval.csv").read_text().count("\n") == 9
+
+
+@pytest.mark.slow
+def test_a_stubby_pipe_neither_view_finds_alone_is_found_by_both():
+    """The cell in air, pair 15 of seed 0: an 8 cm pipe 0.3 m long standing towards the camera (length under 2
+    widths in the image, its cap taking half the outline): the mono stage refuses it in both views, the
+    pair search with the relaxed rectangle test finds it in both, and the fused estimate meets the Fig. 7
+    criteria and says so."""
+    from dataclasses import replace as dc_replace
+
+    from detect.evaluation.pose import CellPairs, cell_sample
+    from detect.pipeline import DetectOptions, detect
+
+    s = cell_sample(CellPairs(16, seed=0, water="air"), 15)
+    truth = s.cylinders[0]
+    L, R = s.rectification.remap(s.left, s.right)
+    assert not detect(L, DetectOptions()).present and not detect(R, DetectOptions()).present
+    opt = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius)
+    r = detect_stereo(s.left, s.right, s.rectification, opt)
+    assert r.fused is not None and "chosen by both views" in r.message, r.message
+    assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
+    assert r.fused.reliable
+    strict = dc_replace(opt, pairing=dc_replace(opt.pairing, min_aspect=None, min_side_coverage=None))
+    r0 = detect_stereo(s.left, s.right, s.rectification, strict)
+    assert r0.fused is None or not r0.fused.reliable  # the mono stage's rectangle test: nothing trusted
