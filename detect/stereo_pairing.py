@@ -86,6 +86,11 @@ class PairingOptions:
         In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
         no reliable fused estimate from two views (the search costs a candidate search on both images, about
         150 ms on one core where the mono stage stops at its first clear body); False: always.
+    transfer : int
+        In :func:`detect.stereo_pipeline.detect_stereo`: when no pair passes, this many of both views' best
+        candidates (shape score x body strength) are moved into the other view by their mono pose's disparity
+        and refined there (the other view's region test refused the target), and the pairs tested again; 0:
+        off. Set (a view's first two candidates: the pipe and its best rival).
     min_aspect, min_side_coverage : float or None
         The rectangle test of every ROI_shape pass relaxed to these (:class:`detect.roi.RectangleOptions`;
         None: the mono stage's own). One image must not take a stubby region for a pipe (a box, a rock), but
@@ -104,6 +109,7 @@ class PairingOptions:
     disparity_margin_px: float = 8.0
     fallback: bool = True
     min_aspect: float | None = 1.5
+    transfer: int = 2
     min_side_coverage: float | None = 0.4
 
 

@@ -554,13 +554,34 @@ def _paired(
     dopt = opt.detect if opt.detect is not None else DetectOptions()
     t0 = time.perf_counter()
     left = view_candidates(L_img, K1, np.eye(4), replace(dopt, radius=opt.radius, K=K1), opt.pairing)
-    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing) if left \
-        else []  # fmt: skip
+    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing)
     timings["candidates"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
-    pairs = pair_candidates(left, right, (m.min_disparity, m.min_disparity + m.num_disparities),
-                            (float(opt.radius), float(opt.radius_sigma)), opt.pairing, opt.silhouette)  # fmt: skip
+    d_range = (m.min_disparity, m.min_disparity + m.num_disparities)
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    pairs = pair_candidates(left, right, d_range, prior, opt.pairing, opt.silhouette)
+    if not pairs and opt.pairing.transfer > 0:
+        # A view's region test refused the target (a stubby outline, a broken side): the other view's best
+        # candidates, moved by their mono pose's disparity and refined on this image, stand in for it.
+        # The sides of a short pipe pointing at the camera converge beyond the mono stage's 8 deg; the pair test
+        # judges the moved lines (set: the pair test's 10 deg between the views' lines, and a margin).
+        checks = replace(dopt.checks, max_line_angle_deg=max(dopt.checks.max_line_angle_deg, 12.0))
+        ranked = sorted([(c, True) for c in left] + [(c, False) for c in right],
+                        key=lambda cv: -cv[0].score * cv[0].strength)[: opt.pairing.transfer]  # fmt: skip
+        for c, is_left in ranked:
+            mono = silhouette_stereo([c.view], opt.silhouette, radius_prior=prior, frame="rect")
+            if mono.axis is None or not mono.axis.point[2] > 0:
+                continue
+            shift = P2[0, 3] / mono.axis.point[2] * (1.0 if is_left else -1.0)  # px along u, into the other view
+            other, K_o, T_o = (R_img, K2, T_right_rect) if is_left else (L_img, K1, np.eye(4))
+            moved = _transfer_view(c.view, other, shift, K_o, T_o, replace(dopt, radius=opt.radius, K=K_o, checks=checks))
+            if moved is None:
+                continue
+            mc = replace(c, view=moved, span=c.span + np.array([shift, 0.0]), accepted=False)
+            pairs += pair_candidates([c] if is_left else [mc], [mc] if is_left else [c], d_range, prior, opt.pairing,
+                                     opt.silhouette)  # fmt: skip
+        pairs.sort(key=lambda p: -p.rank_value)
     timings["pairing"] = 1e3 * (time.perf_counter() - t0)
     if not pairs:
         return None
