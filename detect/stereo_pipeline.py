@@ -575,7 +575,9 @@ def _paired(
                 continue
             shift = P2[0, 3] / mono.axis.point[2] * (1.0 if is_left else -1.0)  # px along u, into the other view
             other, K_o, T_o = (R_img, K2, T_right_rect) if is_left else (L_img, K1, np.eye(4))
-            moved = _transfer_view(c.view, other, shift, K_o, T_o, replace(dopt, radius=opt.radius, K=K_o, checks=checks))
+            moved = _transfer_view(
+                c.view, other, shift, K_o, T_o, replace(dopt, radius=opt.radius, K=K_o, checks=checks)
+            )
             if moved is None:
                 continue
             mc = replace(c, view=moved, span=c.span + np.array([shift, 0.0]), accepted=False)
