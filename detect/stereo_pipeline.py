@@ -163,6 +163,10 @@ class StereoOptions:
     outlier_line : OutlierLineOptions or None
         Refuse the one contour line of the two views that the other three contradict (a cast shadow's edge
         or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); None: off.
+    lazy_fit : bool
+        Skip the cloud's cylinder fit when both views' silhouettes, with the cloud's depth
+        (``cloud_depth``), are reliable on their own (``fit`` None, ``present`` False, ``fused`` from them):
+        the fit would only be checked against them. False: always fit (the paper's path).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -189,6 +193,7 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
+    lazy_fit: bool = False
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -798,6 +803,19 @@ def _detect_rectified(
             False, msg, roi=roi_m, mono=det, mono_axis=mono_axis, cloud=cloud, points=P, normals=N,
             fused=fused, timings_ms=timings, **extra,
         )  # fmt: skip
+    fB = -float(rectification.P2[0, 3])
+    if opt.lazy_fit and _two_views(sil):
+        # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
+        # path's costliest stage after the mono stages) would only be checked against them.
+        t0 = time.perf_counter()
+        fused = _fuse(None, P, sil, opt, n_cloud, fB)
+        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
+        if fused is not None and fused.reliable:
+            timings["total"] = 1e3 * (time.perf_counter() - t_all)
+            return StereoDetection(
+                False, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", roi=roi_m, mono=det,
+                mono_axis=mono_axis, cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
+            )  # fmt: skip
     criterion = opt.criterion
     if opt.radius is not None:
         rr = (opt.radius * (1 - opt.radius_tolerance), opt.radius * (1 + opt.radius_tolerance))
@@ -816,7 +834,7 @@ def _detect_rectified(
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
     t0 = time.perf_counter()
-    fused = _fuse(fit, P, sil, opt, n_cloud, -float(rectification.P2[0, 3]))
+    fused = _fuse(fit, P, sil, opt, n_cloud, fB)
     timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message

@@ -93,6 +93,8 @@ def _full_path(args) -> bool:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
             if args.moved_right:
                 cfg = replace(cfg, detect_right=False)
+            if args.lazy_fit:
+                cfg = replace(cfg, lazy_fit=True)
             if args.pairing != "fallback":
                 cfg = replace(cfg, pairing=None if args.pairing == "off" else PairingOptions(fallback=False))
             tag = (
@@ -100,6 +102,7 @@ def _full_path(args) -> bool:
                 + (f"-{args.matcher}" if args.matcher != "bm" else "")
                 + ("-enh" if args.enhance else "")
                 + ("-moved" if args.moved_right else "")
+                + ("-lazy" if args.lazy_fit else "")
                 + (f"-pairing-{args.pairing}" if args.pairing != "fallback" else "")
             )
             rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True, batch=batch,
@@ -158,6 +161,11 @@ def main(argv: list[str] | None = None) -> int:
         "--moved-right",
         action="store_true",
         help="--full-path: right contours moved from the left and refined, no second mono stage",
+    )
+    p.add_argument(
+        "--lazy-fit",
+        action="store_true",
+        help="--full-path: no cloud fit when both views' silhouettes with the cloud's depth are reliable",
     )
     p.add_argument(
         "--pairing",

@@ -189,6 +189,12 @@ def test_silhouette_stereo_needs_no_texture():
     assert r.fused is not None and "silhouette" in r.fused.used and r.fused.reliable, r.fused.message
     assert axis_errors(r.fused.axis, truth).success()
     assert {"mono_right", "silhouette", "fusion"} <= set(r.timings_ms)
+    # lazy_fit: the silhouettes are reliable on their own, so the cloud fit is skipped and the same estimate kept.
+    assert r.fit is not None and "fit" in r.timings_ms
+    lazy = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), lazy_fit=True),
+                         rectified=True)  # fmt: skip
+    assert lazy.fit is None and "fit" not in lazy.timings_ms and not lazy.present
+    assert lazy.fused is not None and lazy.fused.reliable and axis_errors(lazy.fused.axis, truth).success()
 
 
 def test_fused_estimate_on_the_lab_pair():
