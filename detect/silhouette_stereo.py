@@ -576,11 +576,18 @@ class OutlierLineOptions:
     min_ratio: and this many times better than without any other line (else the four lines do not say which
         one is wrong: two views of two lines leave 2 degrees of freedom once one line goes); tuned on: the
         cell in coastal water, seed 0 (the shadow edge 40x, an ambiguous pair 3.5x).
+    min_cloud_gain, cloud_inlier_m: in :func:`detect.stereo_pipeline.detect_stereo`, when no single line is to
+        blame, one side's two lines (a cast shadow's edge seen by both views) are refused when the cylinder
+        without them holds this many times the cloud points (within ``cloud_inlier_m``, m) of the four-line
+        fit's; tuned on: the cell in coastal water, seed 0 (the shadow side 1.6x, an ambiguous pair 1.1x);
+        the cloud-fit threshold of the cell (stereo-air).
     """
 
     min_chi2_per_dof: float = 4.0
     max_chi2_per_dof: float = 2.0
     min_ratio: float = 10.0
+    min_cloud_gain: float = 1.3
+    cloud_inlier_m: float = 0.01
 
 
 # px: a line's edge spread that gives it no weight (its residuals whitened by this are ~0).

@@ -48,6 +48,7 @@ __all__ = [
     "PairingOptions",
     "ViewCandidate",
     "band_polygon_mask",
+    "match_lines",
     "pair_candidates",
     "view_candidates",
 ]
@@ -269,7 +270,7 @@ def _row_range(view: SilhouetteView, j: int) -> tuple[float, float]:
     return float(v.min()), float(v.max())
 
 
-def _match_lines(a: SilhouetteView, b: SilhouetteView) -> tuple[int, int]:
+def match_lines(a: SilhouetteView, b: SilhouetteView) -> tuple[int, int]:
     """Which line of ``b`` matches each of ``a``'s: the same orientation (target on the same side)."""
     sim = a.lines[:, :2] @ b.lines[:, :2].T
     return (0, 1) if sim[0, 0] + sim[1, 1] >= sim[0, 1] + sim[1, 0] else (1, 0)
@@ -335,7 +336,7 @@ def pair_candidates(
     out = []
     for a in left:
         for b in right:
-            order = _match_lines(a.view, b.view)
+            order = match_lines(a.view, b.view)
             if min(a.view.lines[0, :2] @ b.view.lines[order[0], :2],
                    a.view.lines[1, :2] @ b.view.lines[order[1], :2]) < math.cos(math.radians(10.0)):  # fmt: skip
                 continue

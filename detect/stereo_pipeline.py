@@ -69,7 +69,13 @@ from detect.stereo import (
     rectify_pair,
     reproject_roi,
 )
-from detect.stereo_pairing import PairingOptions, band_polygon_mask, pair_candidates, view_candidates
+from detect.stereo_pairing import (
+    PairingOptions,
+    band_polygon_mask,
+    match_lines,
+    pair_candidates,
+    view_candidates,
+)
 
 __all__ = [
     "CloudOptions",
@@ -447,9 +453,11 @@ def _silhouettes(
     opt: StereoOptions,
     dopt: DetectOptions,
     timings: dict[str, float],
-) -> tuple[SilhouetteStereo | None, Detection | None, str]:
+) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None]:
     """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
-    covariance when the right view does not match and the radius is known; a message."""
+    covariance when the right view does not match and the radius is known; the right detection; the two views
+    (frame ``rect``) when their four lines disagree (chi^2 per dof from ``outlier_line.min_chi2_per_dof``) and
+    no single line is to blame (:func:`_side_by_cloud` may tell), else None."""
     P1 = np.asarray(rectification.P1, dtype=np.float64)
     P2 = np.asarray(rectification.P2, dtype=np.float64)
     K1, K2 = P1[:3, :3], P2[:3, :3]
@@ -458,7 +466,7 @@ def _silhouettes(
     groups = dopt.refine.groups if dopt.refine is not None else 12
     left = _contour_view(det, K1, np.eye(4), groups)
     if left is None:
-        return None, None, "no contour lines on the left"
+        return None, None, None
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
     right_det = right = None
     why = "the right contours come from the left ones"
@@ -484,13 +492,16 @@ def _silhouettes(
     views = [left] if why is not None else [left, right]
     if len(views) == 1 and prior is None:
         timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
-        return None, right_det, why or ""
+        return None, right_det, None
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    suspect = None  # the two views, when their four lines disagree and no single line is to blame
     if len(views) == 2 and opt.outlier_line is not None:
-        res, _ = without_outlier_line(views, res, opt.silhouette, opt.outlier_line, radius_prior=prior, frame="rect")
+        res, dropped = without_outlier_line(views, res, opt.silhouette, opt.outlier_line, radius_prior=prior,
+                                            frame="rect")  # fmt: skip
+        if dropped is None and res.dof > 0 and res.chi2 / res.dof >= opt.outlier_line.min_chi2_per_dof:
+            suspect = views
     timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
-    res = _to_stereo(res, rectification)
-    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+    return _to_stereo(res, rectification), right_det, suspect
 
 
 def _to_stereo(res: SilhouetteStereo, rectification) -> SilhouetteStereo:
@@ -724,6 +735,50 @@ def detect_stereo(
     return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
 
 
+def _cloud_inliers(axis: CylinderAxis, P: NDArray, inlier_m: float) -> int:
+    """How many of the points ``P`` (N, 3) lie within ``inlier_m`` of the cylinder's surface."""
+    d = np.linalg.norm(np.cross(axis.direction, P - axis.point), axis=1) - axis.radius
+    return int(np.count_nonzero(np.abs(d) < inlier_m))
+
+
+def _side_by_cloud(
+    views: list[SilhouetteView], sil: SilhouetteStereo | None, P: NDArray, rectification, opt: StereoOptions
+) -> SilhouetteStereo | None:
+    """When the two views' four lines disagree and no single line is to blame, the cloud tells which side's
+    pair of lines is a cast shadow's edge (a curve on the seabed that both cameras see the same way): each
+    side's two lines (one per view) given no weight in turn, the rest fitted with the known radius and slid to
+    the cloud's depth (:func:`detect.fusion.cloud_depth`); the side drop whose cylinder holds at least
+    ``outlier_line.min_cloud_gain`` times the cloud points of the four-line fit (within
+    ``outlier_line.cloud_inlier_m``), and the most, replaces it. Frame ``stereo`` in and out; ``sil`` as it was
+    when the cloud does not tell."""
+    assert opt.outlier_line is not None and opt.radius is not None and sil is not None and sil.axis is not None
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    tol = opt.outlier_line.cloud_inlier_m
+
+    def support(res: SilhouetteStereo) -> int:
+        if res.axis is None or res.covariance is None:
+            return 0
+        got = cloud_depth(AxisEstimate("s", res.axis, res.covariance), P, radius_prior=prior, inlier_m=tol)
+        return 0 if got is None else _cloud_inliers(got[0].axis, P, tol)
+
+    base = support(sil)
+    best, best_n = None, base * opt.outlier_line.min_cloud_gain
+    order = match_lines(views[0], views[1])
+    for j in range(2):
+        vs = []
+        for k, v in enumerate(views):
+            sig = v.sigma_px.copy()
+            sig[j if k == 0 else order[j]] = 1e4  # px: no weight
+            vs.append(SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px))
+        res = _to_stereo(silhouette_stereo(vs, opt.silhouette, radius_prior=prior, frame="rect"), rectification)
+        n = support(res)
+        if n > best_n and n > 0:
+            best, best_n = res, n
+    if best is None:
+        return sil
+    return replace(best, message=best.message + f"; the cloud refused one side's lines ({base} -> {best_n} points)")
+
+
 def _two_views(sil: SilhouetteStereo | None) -> bool:
     """Silhouette stereo of both views (not the mono pose of one): a one-view estimate rests on one image's
     decision, which the other view never confirmed (a cap's rim taken for the sides passes one view's checks)."""
@@ -747,7 +802,7 @@ def _detect_rectified(
     timings: dict[str, float] = {"rectify": rect_ms}
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
-    sil = right_det = None
+    sil = right_det = suspect = None
     if paired and roi is None and mask is None:
         got = _paired(L, R, rectification, opt, timings)
         if got is not None:
@@ -770,7 +825,7 @@ def _detect_rectified(
             sil, right_det, roi, mask = rescued
         else:
             if opt.silhouette is not None:
-                sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
+                sil, right_det, suspect = _silhouettes(det, R, rectification, opt, dopt, timings)
             roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
@@ -790,6 +845,10 @@ def _detect_rectified(
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
+    if suspect is not None and len(P) >= 30:
+        t0 = time.perf_counter()
+        sil = _side_by_cloud(suspect, sil, P, rectification, opt)
+        timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (time.perf_counter() - t0)
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
         t0 = time.perf_counter()
