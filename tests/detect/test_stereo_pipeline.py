@@ -313,3 +313,59 @@ def test_a_stubby_pipe_neither_view_finds_alone_is_found_by_both():
     strict = dc_replace(opt, pairing=dc_replace(opt.pairing, min_aspect=None, min_side_coverage=None))
     r0 = detect_stereo(s.left, s.right, s.rectification, strict)
     assert r0.fused is None or not r0.fused.reliable  # the mono stage's rectangle test: nothing trusted
+
+
+def test_the_cloud_refuses_a_shadow_edge_both_views_see():
+    """A cast shadow's edge beside one side of the pipe (a 3-D line on the seabed, so both views see it where a
+    line of the world projects, not where that side's tangent plane does) taken for that side's contour in both
+    views: no single line is to blame, and the cloud (the visible surface and the seabed) tells which side's
+    pair to refuse; the estimate without it meets the Fig. 7 criteria, the four-line one does not."""
+    from detect.silhouette_stereo import SilhouetteView, silhouette_stereo, without_outlier_line
+    from detect.stereo_pipeline import _side_by_cloud, _to_stereo
+
+    rng = np.random.default_rng(5)
+    K, rect = _ideal_pair()
+    truth = CylinderAxis([0.02, 0.08, 1.2], [0.85, 0.4, 0.35], 0.07, "stereo")
+    a, p, r = truth.direction, truth.point, truth.radius
+    T_right = np.eye(4)
+    T_right[0, 3] = -0.1
+    down = np.cross(a, np.cross([0.0, 1.0, 0.0], a))
+    down /= np.linalg.norm(down)
+    shadow = p + 1.5 * r * down  # the shadow's edge: a line along the pipe, 0.5 r beyond its lower side
+    views = []
+    for T in (np.eye(4), T_right):
+        R, t = T[:3, :3], T[:3, 3]
+        lines = silhouette_lines(R @ p + t, R @ a, r, K)
+        X = np.array([shadow - 0.2 * a, shadow + 0.2 * a]) @ R.T + t
+        x = X @ K.T
+        u = x[:, :2] / x[:, 2:]
+        ln = np.cross([*u[0], 1.0], [*u[1], 1.0])
+        ln /= np.hypot(ln[0], ln[1])
+        mid = 0.5 * (u[0] + u[1])
+        j = int(np.argmin(np.abs(lines @ [*mid, 1.0])))  # the side next to the shadow
+        centre = (np.array([p]) @ R.T + t) @ K.T
+        inside = centre[0, :2] / centre[0, 2]
+        lines[j] = ln if ln @ [*inside, 1.0] > 0 else -ln
+        ends = np.array([p - 0.2 * a, p + 0.2 * a]) @ R.T + t
+        ends = ends @ K.T
+        ends = ends[:, :2] / ends[:, 2:]
+        views.append(SilhouetteView(lines, K, T, np.stack([ends, ends]), [0.3, 0.3], [12, 12]))
+    prior = (r, 0.001)
+    opt = StereoOptions(radius=r)
+    full = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    assert full.chi2 / full.dof >= opt.outlier_line.min_chi2_per_dof
+    assert without_outlier_line(views, full, opt.silhouette, opt.outlier_line, radius_prior=prior)[1] is None
+    silhouette_stereo_fit = _to_stereo(full, rect)
+    assert not axis_errors(silhouette_stereo_fit.axis, truth).success()
+    # The cloud: the half of the surface facing the camera, and the seabed 1.3 r below the axis, 2 mm noise.
+    E = np.stack([down, np.cross(a, down)])
+    th = rng.uniform(0, 2 * math.pi, 4000)
+    s = rng.uniform(-0.2, 0.2, 4000)
+    surf = p + s[:, None] * a + r * (np.cos(th)[:, None] * E[0] + np.sin(th)[:, None] * E[1])
+    surf = surf[np.einsum("ij,ij->i", surf - p, -surf) > 0]  # facing the camera at the origin
+    ground = p + 1.3 * r * down + rng.uniform(-0.25, 0.25, (2000, 1)) * a + rng.uniform(-0.2, 0.2, (2000, 1)) \
+        * np.cross(a, down)  # fmt: skip
+    P = np.vstack([surf, ground]) + rng.normal(0, 0.002, (len(surf) + len(ground), 3))
+    got = _side_by_cloud(views, silhouette_stereo_fit, P, rect, opt)
+    assert got is not silhouette_stereo_fit and "the cloud refused one side" in got.message
+    assert axis_errors(got.axis, truth).success(), axis_errors(got.axis, truth)
