@@ -168,9 +168,7 @@ class StereoOptions:
         chi^2 / dof).
     outlier_line : OutlierLineOptions or None
         Refuse the one contour line of the two views that the other three contradict (a cast shadow's edge
-        or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); when no
-        single line is to blame, the cloud may refuse one side's two lines (the same shadow in both views);
-        when it does not either, the four lines are not trusted. None: off.
+        or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); None: off.
     lazy_fit : bool
         Skip the cloud's cylinder fit when both views' silhouettes, with the cloud's depth
         (``cloud_depth``), are reliable on their own (``fit`` None, ``present`` False, ``fused`` from them):
@@ -620,11 +618,10 @@ def _fuse(
     opt: StereoOptions,
     n_cloud: int,
     fB: float,
-    sil_doubted: bool = False,
 ) -> FusedAxis | None:
-    """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible, not
-    ``sil_doubted`` and, without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the
-    rectified pair's focal length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
+    """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
+    without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
+    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
     ests = []
     per_block = 1.0
     if points is not None and len(points):
@@ -648,10 +645,8 @@ def _fuse(
             ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
     if sil is not None and sil.axis is not None and sil.covariance is not None:
         name = "silhouette" if np.isfinite(sil.epipolar_angle_deg) else "mono"
-        ok = (
-            not sil_doubted
-            and (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2)
-            and (opt.radius is not None or not sil.degenerate)
+        ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
+            opt.radius is not None or not sil.degenerate
         )
         est = AxisEstimate(name, sil.axis, sil.covariance, bool(ok))
         if opt.cloud_depth and points is not None and len(points):
@@ -850,17 +845,14 @@ def _detect_rectified(
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
-    doubted = False  # four lines that disagree, with neither a line nor a side to blame: not trusted
-    if suspect is not None:
+    if suspect is not None and len(P) >= 30:
         t0 = time.perf_counter()
-        resolved = _side_by_cloud(suspect, sil, P, rectification, opt) if len(P) >= 30 else sil
-        doubted = resolved is sil
-        sil = resolved
+        sil = _side_by_cloud(suspect, sil, P, rectification, opt)
         timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (time.perf_counter() - t0)
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
         t0 = time.perf_counter()
-        fused = _fuse(None, None, sil, opt, n_cloud, 1.0, doubted)
+        fused = _fuse(None, None, sil, opt, n_cloud, 1.0)
         timings["fusion"] = 1e3 * (time.perf_counter() - t0)
         timings["total"] = 1e3 * (time.perf_counter() - t_all)
         msg = f"only {len(P)} stereo points in the ROI (texture? disparity range?)"
@@ -875,7 +867,7 @@ def _detect_rectified(
         # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
         # path's costliest stage after the mono stages) would only be checked against them.
         t0 = time.perf_counter()
-        fused = _fuse(None, P, sil, opt, n_cloud, fB, doubted)
+        fused = _fuse(None, P, sil, opt, n_cloud, fB)
         timings["fusion"] = 1e3 * (time.perf_counter() - t0)
         if fused is not None and fused.reliable:
             timings["total"] = 1e3 * (time.perf_counter() - t_all)
@@ -901,7 +893,7 @@ def _detect_rectified(
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
     t0 = time.perf_counter()
-    fused = _fuse(fit, P, sil, opt, n_cloud, fB, doubted)
+    fused = _fuse(fit, P, sil, opt, n_cloud, fB)
     timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message
