@@ -53,7 +53,14 @@ from detect.fusion import (
 from detect.geometry import CylinderAxis, MonoPose
 from detect.pipeline import Detection, DetectOptions, detect
 from detect.silhouette import RefineOptions, passes_checks, refine_silhouette, silhouette_quality
-from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
+from detect.silhouette_stereo import (
+    OutlierLineOptions,
+    SilhouetteStereo,
+    SilhouetteStereoOptions,
+    SilhouetteView,
+    silhouette_stereo,
+    without_outlier_line,
+)
 from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
@@ -62,7 +69,13 @@ from detect.stereo import (
     rectify_pair,
     reproject_roi,
 )
-from detect.stereo_pairing import PairingOptions, band_polygon_mask, pair_candidates, view_candidates
+from detect.stereo_pairing import (
+    PairingOptions,
+    band_polygon_mask,
+    match_lines,
+    pair_candidates,
+    view_candidates,
+)
 
 __all__ = [
     "CloudOptions",
@@ -153,6 +166,13 @@ class StereoOptions:
         Silhouettes whose chi^2 per degree of freedom exceeds this are not trusted (a view found another
         edge): a loose gate, ~7 sigma per residual (set, not tuned; the covariance is already scaled up by
         chi^2 / dof).
+    outlier_line : OutlierLineOptions or None
+        Refuse the one contour line of the two views that the other three contradict (a cast shadow's edge
+        or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); None: off.
+    lazy_fit : bool
+        Skip the cloud's cylinder fit when both views' silhouettes, with the cloud's depth
+        (``cloud_depth``), are reliable on their own (``fit`` None, ``present`` False, ``fused`` from them):
+        the fit would only be checked against them. False: always fit (the paper's path).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -178,6 +198,8 @@ class StereoOptions:
     detect_right: bool = True
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
+    outlier_line: OutlierLineOptions | None = OutlierLineOptions()
+    lazy_fit: bool = False
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -431,9 +453,11 @@ def _silhouettes(
     opt: StereoOptions,
     dopt: DetectOptions,
     timings: dict[str, float],
-) -> tuple[SilhouetteStereo | None, Detection | None, str]:
+) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None]:
     """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
-    covariance when the right view does not match and the radius is known; a message."""
+    covariance when the right view does not match and the radius is known; the right detection; the two views
+    (frame ``rect``) when their four lines disagree (chi^2 per dof from ``outlier_line.min_chi2_per_dof``) and
+    no single line is to blame (:func:`_side_by_cloud` may tell), else None."""
     P1 = np.asarray(rectification.P1, dtype=np.float64)
     P2 = np.asarray(rectification.P2, dtype=np.float64)
     K1, K2 = P1[:3, :3], P2[:3, :3]
@@ -442,7 +466,7 @@ def _silhouettes(
     groups = dopt.refine.groups if dopt.refine is not None else 12
     left = _contour_view(det, K1, np.eye(4), groups)
     if left is None:
-        return None, None, "no contour lines on the left"
+        return None, None, None
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
     right_det = right = None
     why = "the right contours come from the left ones"
@@ -468,11 +492,16 @@ def _silhouettes(
     views = [left] if why is not None else [left, right]
     if len(views) == 1 and prior is None:
         timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
-        return None, right_det, why or ""
+        return None, right_det, None
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    suspect = None  # the two views, when their four lines disagree and no single line is to blame
+    if len(views) == 2 and opt.outlier_line is not None:
+        res, dropped = without_outlier_line(views, res, opt.silhouette, opt.outlier_line, radius_prior=prior,
+                                            frame="rect")  # fmt: skip
+        if dropped is None and res.dof > 0 and res.chi2 / res.dof >= opt.outlier_line.min_chi2_per_dof:
+            suspect = views
     timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
-    res = _to_stereo(res, rectification)
-    return res, right_det, res.message + (f"; right view left out ({why})" if why else "")
+    return _to_stereo(res, rectification), right_det, suspect
 
 
 def _to_stereo(res: SilhouetteStereo, rectification) -> SilhouetteStereo:
@@ -541,13 +570,36 @@ def _paired(
     dopt = opt.detect if opt.detect is not None else DetectOptions()
     t0 = time.perf_counter()
     left = view_candidates(L_img, K1, np.eye(4), replace(dopt, radius=opt.radius, K=K1), opt.pairing)
-    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing) if left \
-        else []  # fmt: skip
+    right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing)
     timings["candidates"] = 1e3 * (time.perf_counter() - t0)
     t0 = time.perf_counter()
     m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
-    pairs = pair_candidates(left, right, (m.min_disparity, m.min_disparity + m.num_disparities),
-                            (float(opt.radius), float(opt.radius_sigma)), opt.pairing, opt.silhouette)  # fmt: skip
+    d_range = (m.min_disparity, m.min_disparity + m.num_disparities)
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    pairs = pair_candidates(left, right, d_range, prior, opt.pairing, opt.silhouette)
+    if not pairs and opt.pairing.transfer > 0:
+        # A view's region test refused the target (a stubby outline, a broken side): the other view's best
+        # candidates, moved by their mono pose's disparity and refined on this image, stand in for it.
+        # The sides of a short pipe pointing at the camera converge beyond the mono stage's 8 deg; the pair test
+        # judges the moved lines (set: the pair test's 10 deg between the views' lines, and a margin).
+        checks = replace(dopt.checks, max_line_angle_deg=max(dopt.checks.max_line_angle_deg, 12.0))
+        ranked = sorted([(c, True) for c in left] + [(c, False) for c in right],
+                        key=lambda cv: -cv[0].score * cv[0].strength)[: opt.pairing.transfer]  # fmt: skip
+        for c, is_left in ranked:
+            mono = silhouette_stereo([c.view], opt.silhouette, radius_prior=prior, frame="rect")
+            if mono.axis is None or not mono.axis.point[2] > 0:
+                continue
+            shift = P2[0, 3] / mono.axis.point[2] * (1.0 if is_left else -1.0)  # px along u, into the other view
+            other, K_o, T_o = (R_img, K2, T_right_rect) if is_left else (L_img, K1, np.eye(4))
+            moved = _transfer_view(
+                c.view, other, shift, K_o, T_o, replace(dopt, radius=opt.radius, K=K_o, checks=checks)
+            )
+            if moved is None:
+                continue
+            mc = replace(c, view=moved, span=c.span + np.array([shift, 0.0]), accepted=False)
+            pairs += pair_candidates([c] if is_left else [mc], [mc] if is_left else [c], d_range, prior, opt.pairing,
+                                     opt.silhouette)  # fmt: skip
+        pairs.sort(key=lambda p: -p.rank_value)
     timings["pairing"] = 1e3 * (time.perf_counter() - t0)
     if not pairs:
         return None
@@ -646,8 +698,8 @@ def detect_stereo(
         target on the left but finds it on the right (known radius), the right contours, moved to the left
         image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
         chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no reliable fused
-        estimate, and its result only when it gives one (or the first gave no fused estimate at all); its
-        times then carry the prefix ``"paired_"``.
+        estimate from both views' silhouettes, and its result only when it gives one (or the first gave no
+        fused estimate at all); its times then carry the prefix ``"paired_"``.
 
     Raises
     ------
@@ -667,7 +719,7 @@ def detect_stereo(
     if not opt.pairing.fallback:
         return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
     first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
-    if first.fused is not None and first.fused.reliable:
+    if first.fused is not None and first.fused.reliable and _two_views(first.silhouette):
         return first
     second = _detect_rectified(L, R, rectification, opt, None, None, True, time.perf_counter(), 0.0, strict=True)
     if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
@@ -681,6 +733,56 @@ def detect_stereo(
     timings = dict(first.timings_ms) | {f"paired_{k}": v for k, v in second.timings_ms.items()}
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
+
+
+def _cloud_inliers(axis: CylinderAxis, P: NDArray, inlier_m: float) -> int:
+    """How many of the points ``P`` (N, 3) lie within ``inlier_m`` of the cylinder's surface."""
+    d = np.linalg.norm(np.cross(axis.direction, P - axis.point), axis=1) - axis.radius
+    return int(np.count_nonzero(np.abs(d) < inlier_m))
+
+
+def _side_by_cloud(
+    views: list[SilhouetteView], sil: SilhouetteStereo | None, P: NDArray, rectification, opt: StereoOptions
+) -> SilhouetteStereo | None:
+    """When the two views' four lines disagree and no single line is to blame, the cloud tells which side's
+    pair of lines is a cast shadow's edge (a curve on the seabed that both cameras see the same way): each
+    side's two lines (one per view) given no weight in turn, the rest fitted with the known radius and slid to
+    the cloud's depth (:func:`detect.fusion.cloud_depth`); the side drop whose cylinder holds at least
+    ``outlier_line.min_cloud_gain`` times the cloud points of the four-line fit (within
+    ``outlier_line.cloud_inlier_m``), and the most, replaces it. Frame ``stereo`` in and out; ``sil`` as it was
+    when the cloud does not tell."""
+    assert opt.outlier_line is not None and opt.radius is not None and sil is not None and sil.axis is not None
+    prior = (float(opt.radius), float(opt.radius_sigma))
+    tol = opt.outlier_line.cloud_inlier_m
+
+    def support(res: SilhouetteStereo) -> int:
+        if res.axis is None or res.covariance is None:
+            return 0
+        got = cloud_depth(AxisEstimate("s", res.axis, res.covariance), P, radius_prior=prior, inlier_m=tol)
+        return 0 if got is None else _cloud_inliers(got[0].axis, P, tol)
+
+    base = support(sil)
+    best, best_n = None, base * opt.outlier_line.min_cloud_gain
+    order = match_lines(views[0], views[1])
+    for j in range(2):
+        vs = []
+        for k, v in enumerate(views):
+            sig = v.sigma_px.copy()
+            sig[j if k == 0 else order[j]] = 1e4  # px: no weight
+            vs.append(SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px))
+        res = _to_stereo(silhouette_stereo(vs, opt.silhouette, radius_prior=prior, frame="rect"), rectification)
+        n = support(res)
+        if n > best_n and n > 0:
+            best, best_n = res, n
+    if best is None:
+        return sil
+    return replace(best, message=best.message + f"; the cloud refused one side's lines ({base} -> {best_n} points)")
+
+
+def _two_views(sil: SilhouetteStereo | None) -> bool:
+    """Silhouette stereo of both views (not the mono pose of one): a one-view estimate rests on one image's
+    decision, which the other view never confirmed (a cap's rim taken for the sides passes one view's checks)."""
+    return sil is not None and bool(np.isfinite(sil.epipolar_angle_deg))
 
 
 def _detect_rectified(
@@ -700,7 +802,7 @@ def _detect_rectified(
     timings: dict[str, float] = {"rectify": rect_ms}
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
-    sil = right_det = None
+    sil = right_det = suspect = None
     if paired and roi is None and mask is None:
         got = _paired(L, R, rectification, opt, timings)
         if got is not None:
@@ -723,7 +825,7 @@ def _detect_rectified(
             sil, right_det, roi, mask = rescued
         else:
             if opt.silhouette is not None:
-                sil, right_det, _ = _silhouettes(det, R, rectification, opt, dopt, timings)
+                sil, right_det, suspect = _silhouettes(det, R, rectification, opt, dopt, timings)
             roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
@@ -743,6 +845,10 @@ def _detect_rectified(
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
+    if suspect is not None and len(P) >= 30:
+        t0 = time.perf_counter()
+        sil = _side_by_cloud(suspect, sil, P, rectification, opt)
+        timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (time.perf_counter() - t0)
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
         t0 = time.perf_counter()
@@ -756,6 +862,19 @@ def _detect_rectified(
             False, msg, roi=roi_m, mono=det, mono_axis=mono_axis, cloud=cloud, points=P, normals=N,
             fused=fused, timings_ms=timings, **extra,
         )  # fmt: skip
+    fB = -float(rectification.P2[0, 3])
+    if opt.lazy_fit and _two_views(sil):
+        # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
+        # path's costliest stage after the mono stages) would only be checked against them.
+        t0 = time.perf_counter()
+        fused = _fuse(None, P, sil, opt, n_cloud, fB)
+        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
+        if fused is not None and fused.reliable:
+            timings["total"] = 1e3 * (time.perf_counter() - t_all)
+            return StereoDetection(
+                False, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", roi=roi_m, mono=det,
+                mono_axis=mono_axis, cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
+            )  # fmt: skip
     criterion = opt.criterion
     if opt.radius is not None:
         rr = (opt.radius * (1 - opt.radius_tolerance), opt.radius * (1 + opt.radius_tolerance))
@@ -774,7 +893,7 @@ def _detect_rectified(
         offset = mono_axis.distance_to(fit.axis.point)
         consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
     t0 = time.perf_counter()
-    fused = _fuse(fit, P, sil, opt, n_cloud, -float(rectification.P2[0, 3]))
+    fused = _fuse(fit, P, sil, opt, n_cloud, fB)
     timings["fusion"] = 1e3 * (time.perf_counter() - t0)
     timings["total"] = 1e3 * (time.perf_counter() - t_all)
     msg = fit.message
