@@ -27,15 +27,19 @@ from detect.evidence import BodyEvidence, EvidenceOptions, RankOptions, accepts,
 from detect.geometry import MonoPose, mono_pose
 from detect.roi import (
     FeatureOptions,
+    Features,
     LinePairOptions,
     RoiOptions,
     ShapeCandidate,
     ShapeOptions,
+    ShapeResult,
     measure_skipped_sides,
     quantize_hue,
     roi_area,
     roi_color,
     roi_shape,
+    salient_holds,
+    shape_features,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
 from detect.verifier import Verifier, candidate_features
@@ -99,6 +103,11 @@ class DetectOptions:
         :data:`CLOSE_UP_SHAPE` and :data:`CHROMA_SHAPE`.
     max_candidates : int
         Regions per pass (best shape score first) given to the silhouette checks (tuned on: table2 seed 0).
+    share_passes : bool
+        The passes share their work, with the same result: a pass whose background window and blur are the first
+        pass's (:data:`CHROMA_SHAPE`) reuses its residual, and a pass whose salient pixels hold no component big
+        enough for a region (:func:`detect.roi.salient_holds`) ends after its features. False: every pass
+        computes everything (the variant ``scripts/bench_detect.py`` compares against).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -142,6 +151,7 @@ class DetectOptions:
     shape: ShapeOptions = ShapeOptions()
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
     max_candidates: int = 3
+    share_passes: bool = True
     refine: RefineOptions | None = RefineOptions()
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
@@ -350,6 +360,29 @@ def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
     return ok, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
 
 
+def _shape_pass(
+    enhanced: NDArray[np.uint8],
+    lab: NDArray[np.uint8],
+    shape_opt: ShapeOptions,
+    opt: DetectOptions,
+    earlier: list[Features],
+) -> ShapeResult | None:
+    """One ROI_shape pass; None when it cannot rank a region (``opt.share_passes``: its salient pixels hold no
+    component reaching the regions' area and the rectangle test's length bounds, as :func:`detect.roi.roi_shape`
+    applies them). ``earlier``: this frame's features so far (their residual is reused; this pass's appended)."""
+    if not opt.share_passes:
+        return roi_shape(enhanced, shape_opt, lab=lab)
+    feat = shape_features(enhanced, shape_opt.features, lab, residual=earlier[0] if earlier else None)
+    earlier.append(feat)
+    if feat.salient is not None:
+        h, w = feat.salient.shape
+        min_area = shape_opt.regions.min_area_fraction * h * w
+        min_length = 0.9 * shape_opt.rectangle.min_length_fraction * float(np.hypot(w, h))
+        if not salient_holds(feat.salient, min_area, min_length):
+            return None
+    return roi_shape(enhanced, shape_opt, lab=lab, features=feat)
+
+
 def _search(
     image_bgr: NDArray[np.uint8],
     enhanced: NDArray[np.uint8],
@@ -369,10 +402,13 @@ def _search(
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
     first: dict[str, float] = {}
+    feats: list[Features] = []
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
-        shape = roi_shape(enhanced, shape_opt, lab=lab)
+        shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (opt.clock() - t) * 1e3
+        if shape is None:
+            continue
         found = 0
         confident = False
         groups = [(shape.ranked[: opt.max_candidates], False, 0)]
@@ -547,10 +583,13 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
         if pool:
             best = max(pool, key=lambda f: f[0])[1]
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
+    feats: list[Features] = []
     for shape_opt in () if by_evidence else (opt.shape, *opt.fallback_shapes):
         t = clock()
-        shape = roi_shape(enhanced, shape_opt, lab=lab)
+        shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (clock() - t) * 1e3
+        if shape is None:
+            continue
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
         chosen, lines, segments, q = _first_accepted(image_bgr, shape.ranked[: opt.max_candidates], s, opt)

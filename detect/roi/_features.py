@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import enum
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -100,6 +100,11 @@ class Features:
         How many leading features are colour (the rest: gradient).
     salient : (H, W) bool or None
         The pixels to cluster (None: all).
+    residual : (H, W, 3) float32 or None
+        RESIDUAL: CIELAB minus the local background, blurred (before the z-scores), for another pass with the
+        same background window and blur (:func:`shape_features` ``residual``).
+    residual_of : (background_px, residual_blur_px) or None
+        The options ``residual`` was computed with.
     """
 
     F: NDArray[np.uint8]
@@ -107,11 +112,17 @@ class Features:
     scale: tuple[float, ...]
     circular: tuple[bool, ...]
     colour_dims: int
-    salient: NDArray[np.bool_] | None = None
+    salient: NDArray[np.bool_] | None = field(default=None, repr=False)
+    residual: NDArray[np.float32] | None = field(default=None, repr=False)
+    residual_of: tuple[float, float] | None = None
 
 
 def shape_features(
-    image_bgr: NDArray[np.uint8], options: FeatureOptions | None = None, lab: NDArray[np.uint8] | None = None
+    image_bgr: NDArray[np.uint8],
+    options: FeatureOptions | None = None,
+    lab: NDArray[np.uint8] | None = None,
+    *,
+    residual: Features | None = None,
 ) -> Features:
     """Per-pixel features of ROI_shape: the colour feature, then the quantized Sobel gradient magnitude of V.
 
@@ -131,6 +142,10 @@ def shape_features(
     options : FeatureOptions
     lab : (H, W, 3) uint8 or None
         The image in CIELAB if already computed (RESIDUAL only).
+    residual : Features or None
+        Features of the same image (RESIDUAL): when they were computed with this ``background_px`` and
+        ``residual_blur_px``, their ``residual`` is used instead of computing it again (bit for bit the same
+        result; a fallback pass that only re-weighs the residual costs its z-scores alone).
 
     Returns
     -------
@@ -138,8 +153,13 @@ def shape_features(
         Colour features first (hue; or residual a, b, L), the gradient last.
     """
     opt = options or FeatureOptions()
+    res = None
+    if residual is not None and residual.residual_of == (opt.background_px, opt.residual_blur_px):
+        res = residual.residual
+        if res.shape[:2] != image_bgr.shape[:2]:
+            raise ValueError(f"residual: features of a {res.shape[1]}x{res.shape[0]} image, not of this one")
     if opt.color is ColorFeature.RESIDUAL and opt.grad_weight <= 0:
-        return _residual_features(image_bgr, None, opt, lab)  # no gradient feature: skip HSV and Sobel
+        return _residual_features(image_bgr, None, opt, lab, res)  # no gradient feature: skip HSV and Sobel
     hsv = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2HSV)
     k = opt.grad_blur_ksize
     gray = cv2.blur(hsv[:, :, 2], (k, k)) if k > 1 else hsv[:, :, 2]
@@ -149,7 +169,7 @@ def shape_features(
     nb = opt.grad_bins
     grad = np.minimum(mag * ((nb - 1) / opt.grad_max), nb - 1).astype(np.uint8)
     if opt.color is ColorFeature.RESIDUAL:
-        return _residual_features(image_bgr, grad, opt, lab)
+        return _residual_features(image_bgr, grad, opt, lab, res)
     hue = hsv[:, :, 0].astype(np.int16)
     hue = ((hue + opt.hue_shift) % 180).astype(np.uint8)
     if opt.min_chroma > 0:
@@ -165,18 +185,13 @@ def _residual_features(
     grad: NDArray[np.uint8] | None,
     opt: FeatureOptions,
     lab: NDArray[np.uint8] | None = None,
+    res: NDArray[np.float32] | None = None,
 ) -> Features:
-    """The RESIDUAL colour feature (:func:`shape_features`), with ``grad`` (H, W) uint8 appended if given."""
-    if lab is None:
-        lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
-    h, w = lab.shape[:2]
-    small = cv2.resize(lab, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
-    k = max(3, int(opt.background_px / 4) | 1)
-    bg = cv2.resize(cv2.medianBlur(small, min(k, 255)), (w, h), interpolation=cv2.INTER_LINEAR)
-    res = cv2.subtract(lab, bg, dtype=cv2.CV_32F)  # exact: integer differences
-    if opt.residual_blur_px > 0:
-        # Sensor noise, JPEG blocks and marine snow are pixel-scale; a pipe is tens of pixels wide.
-        res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur_px)
+    """The RESIDUAL colour feature (:func:`shape_features`), with ``grad`` (H, W) uint8 appended if given;
+    ``res`` the residual of an earlier call with the same background window and blur."""
+    if res is None:
+        res = _residual(image_bgr if lab is None else None, lab, opt)
+    h, w = res.shape[:2]
     nc = opt.color_bins
     chans = []
     sal2 = np.zeros((h, w), np.float32)
@@ -197,14 +212,32 @@ def _residual_features(
         z *= nc / (2 * opt.residual_clip)
         chans.append(np.clip(z, 0, nc - 1, out=z).astype(np.uint8))
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
+    key = (opt.background_px, opt.residual_blur_px)
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
     if opt.grad_weight > 0 and grad is not None:
         gs = opt.grad_weight * 2 * opt.residual_clip / (opt.grad_bins - 1)
         F = np.dstack([chans[1], chans[2], chans[0], grad])
-        return Features(F, (nc, nc, nc, opt.grad_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient)
+        return Features(F, (nc, nc, nc, opt.grad_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient, res, key)
     F = np.dstack([chans[1], chans[2], chans[0]])
-    return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient)
+    return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient, res, key)
+
+
+def _residual(
+    image_bgr: NDArray[np.uint8] | None, lab: NDArray[np.uint8] | None, opt: FeatureOptions
+) -> NDArray[np.float32]:
+    """CIELAB (``lab``, or converted from ``image_bgr``) minus its local background, blurred: (H, W, 3) float32."""
+    if lab is None:
+        lab = cv2.cvtColor(image_bgr, cv2.COLOR_BGR2LAB)
+    h, w = lab.shape[:2]
+    small = cv2.resize(lab, (max(w // 4, 4), max(h // 4, 4)), interpolation=cv2.INTER_AREA)
+    k = max(3, int(opt.background_px / 4) | 1)
+    bg = cv2.resize(cv2.medianBlur(small, min(k, 255)), (w, h), interpolation=cv2.INTER_LINEAR)
+    res = cv2.subtract(lab, bg, dtype=cv2.CV_32F)  # exact: integer differences
+    if opt.residual_blur_px > 0:
+        # Sensor noise, JPEG blocks and marine snow are pixel-scale; a pipe is tens of pixels wide.
+        res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur_px)
+    return res
 
 
 def _median(x: NDArray[np.float32]) -> float:
@@ -217,3 +250,15 @@ def _median(x: NDArray[np.float32]) -> float:
         return float(x[half])
     x.partition((half - 1, half))
     return float(np.mean(x[half - 1 : half + 1]))
+
+
+def salient_holds(salient: NDArray[np.bool_], min_area_px: float, min_length_px: float) -> bool:
+    """Whether some 8-connected component of the (H, W) bool ``salient`` pixels has at least ``min_area_px``
+    pixels and a bounding-box diagonal of at least ``min_length_px`` px: the bound ROI_shape's regions must
+    reach (a region of clustered pixels lies inside one such component, so without one a pass ranks nothing)."""
+    _, _, stats, _ = cv2.connectedComponentsWithStats(salient.view(np.uint8), connectivity=8)
+    stats = stats[1:]
+    big = (stats[:, cv2.CC_STAT_AREA] >= min_area_px) & (
+        np.hypot(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) >= min_length_px
+    )
+    return bool(big.any())

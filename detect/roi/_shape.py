@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.enhance import check_bgr
-from detect.roi._features import FeatureOptions, shape_features
+from detect.roi._features import FeatureOptions, Features, shape_features
 from detect.roi._kmeans import ClusterOptions, cluster, cluster_groups
 from detect.roi._lines import LinePairOptions, LineSource
 from detect.roi._rectangle import RectangleOptions, ShapeCandidate, clutter_checked, paste, rectangle_test
@@ -149,6 +149,7 @@ def roi_shape(
     roi: NDArray[np.bool_] | None = None,
     *,
     lab: NDArray[np.uint8] | None = None,
+    features: Features | None = None,
 ) -> ShapeResult:
     """ROI_shape: K-means segmentation, regions, line pairs and the rotated-rectangle test.
 
@@ -169,6 +170,8 @@ def roi_shape(
     lab : (H, W, 3) uint8 or None
         CIELAB of the pre-processed image (``enhance_lab``), used by the RESIDUAL features instead of converting
         ``image_bgr``.
+    features : Features or None
+        ``shape_features(image_bgr, options.features, lab)`` if already computed.
 
     Returns
     -------
@@ -177,7 +180,7 @@ def roi_shape(
     image_bgr = check_bgr(image_bgr)
     opt = options or ShapeOptions()
     reg, rect = opt.regions, opt.rectangle
-    feat = shape_features(image_bgr, opt.features, lab)
+    feat = shape_features(image_bgr, opt.features, lab) if features is None else features
     labels, centres = cluster(feat, opt.clustering)
     h, w = labels.shape
     groups = cluster_groups(centres[:, : feat.colour_dims], opt.clustering.merge_colour, feat.circular[0])
