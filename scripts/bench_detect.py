@@ -43,6 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from detect import pipeline
 from detect.enhance import EnhanceOptions
 from detect.evaluation.detection import evaluate_dataset, load_dataset, rocking_sequence
 from detect.pipeline import DetectOptions, detect
@@ -173,6 +174,30 @@ def hough_only_options() -> DetectOptions:
     )
 
 
+def before_options() -> DetectOptions:
+    """Ours as before the passes shared their work (``share_passes=False``): every ROI_shape pass computes its
+    own residual and clusters whatever its salient pixels hold (the same detections)."""
+    return DetectOptions(compute_roi=False, share_passes=False)
+
+
+def _counting() -> dict[str, int]:
+    """Count the ROI_shape passes run to the end and the candidates judged by :func:`detect` (wraps the
+    pipeline's module functions for this process)."""
+    counts = {"passes": 0, "judged": 0}
+    shape, judge = pipeline.roi_shape, pipeline.judge_candidate
+
+    def counted_shape(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        counts["passes"] += 1
+        return shape(*a, **k)
+
+    def counted_judge(*a, **k):  # noqa: ANN002, ANN003, ANN202
+        counts["judged"] += 1
+        return judge(*a, **k)
+
+    pipeline.roi_shape, pipeline.judge_candidate = counted_shape, counted_judge
+    return counts
+
+
 def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, float]]:
     if args.dataset is not None:
         recs = [r for r in load_dataset(args.dataset)[: args.frames]]
@@ -217,6 +242,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", type=int, default=1, help="OpenCV threads (the target is one core)")
     ap.add_argument("--accuracy", type=Path, default=None, help="table2 dataset: score the paper's variants instead")
     ap.add_argument("--tune-frames", default="0:160", help="START:STOP, the frames the correction was chosen on")
+    ap.add_argument("--quick", action="store_true", help="time only ours against ours with the passes apart")
     ap.add_argument("--save", type=Path, default=None, help="write the figures to this JSON file")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a --save file of an earlier run (e.g. another checkout): before / after")  # fmt: skip
@@ -238,23 +264,31 @@ def main(argv: list[str] | None = None) -> int:
         "paper-faithful": paper_options(),
         "ours, Hough pair only": hough_only_options(),
         "ours, with Table I masks": DetectOptions(compute_roi=True),  # the default before compute_roi went off
+        "ours, passes apart": before_options(),
         "ours": DetectOptions(compute_roi=False),
     }
+    if args.quick:
+        variants = {k: v for k, v in variants.items() if k in ("ours, passes apart", "ours")}
     rounds = max(2, args.n // len(frames))
     # Round-robin: every frame through every variant in each round, so a change of machine load hits all
     # alike; even rounds time the stages by this thread's CPU time, odd rounds by the wall clock. The
     # paper-faithful variant is slow and runs in two rounds of every ten only.
     runs = {c: {v: [[] for _ in frames] for v in variants} for c in CLOCKS}
     hits: dict[str, int] = dict.fromkeys(variants, 0)
+    counts = _counting()
+    work: dict[str, list[int]] = {v: [0, 0] for v in variants}  # passes run to the end, candidates judged
     for r in range(rounds):
         clock = "CPU" if r % 2 == 0 else "wall"
         for f, (img, K, rad) in enumerate(frames):
             for name, cfg in variants.items():
                 if name == "paper-faithful" and r % 10 > 1:
                     continue
+                n0 = dict(counts)
                 det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
                 runs[clock][name][f].append({st: det.timings_ms.get(st, 0.0) for st in STAGES})
                 hits[name] += det.present
+                work[name][0] += counts["passes"] - n0["passes"]
+                work[name][1] += counts["judged"] - n0["judged"]
     h, w = frames[0][0].shape[:2]
     print(
         f"ms per stage, {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds (half timed"
@@ -263,28 +297,32 @@ def main(argv: list[str] | None = None) -> int:
     )
     stats = {c: {v: _stats(runs[c][v]) for v in variants} for c in CLOCKS}
     names = list(variants)
+    ref = {"paper-faithful": "paper-faithful", "with Table I": "ours, with Table I masks",
+           "passes apart": "ours, passes apart"}  # fmt: skip
+    ref = {k: v for k, v in ref.items() if v in variants}
     for c in CLOCKS:
         head = " | ".join(f"{v} median / p99" for v in names)
-        cols = "paper-faithful / ours | with Table I / ours | paper / ours"
+        cols = " | ".join(f"{k} / ours" for k in ref) + " | paper / ours"
         if base:
             cols += " | before / after (ours, median)"
         print(f"**{c} time**\n\n| stage | {head} | {cols} |")
-        print("|---" * (len(names) + 4 + bool(base)) + "|")
+        print("|---" * (len(names) + len(ref) + 2 + bool(base)) + "|")
         for st in STAGES:
             ours = stats[c]["ours"][st][0]
             cells = " | ".join(f"{stats[c][v][st][0]:.2f} / {stats[c][v][st][1]:.2f}" for v in names)
             paper = f"{PAPER_MS[st]:.2f} ms: {_ratio(PAPER_MS[st], ours)}" if st in PAPER_MS else ""
-            row = (f"| {st} | {cells} | {_ratio(stats[c]['paper-faithful'][st][0], ours)} | "
-                   f"{_ratio(stats[c]['ours, with Table I masks'][st][0], ours)} | {paper} |")  # fmt: skip
+            ratios = " | ".join(_ratio(stats[c][v][st][0], ours) for v in ref.values())
+            row = f"| {st} | {cells} | {ratios} | {paper} |"
             if base:
                 before = base["stats"][c]["ours"][st][0]
                 row += f" {before:.2f} -> {ours:.2f} ms: {_ratio(before, ours)} |"
             print(row)
         print()
-    print("| variant | frames detected |\n|---|---|")
+    print("| variant | frames detected | ROI_shape passes run to the end per frame | candidates judged per frame |")
+    print("|---|---|---|---|")
     for name in names:
         n_runs = sum(len(fr) for c in CLOCKS for fr in runs[c][name])
-        print(f"| {name} | {hits[name]}/{n_runs} |")
+        print(f"| {name} | {hits[name]}/{n_runs} | {work[name][0] / n_runs:.2f} | {work[name][1] / n_runs:.2f} |")
     med, p99, best = stats["CPU"]["ours"]["total"]
     ok = med <= 10.0 and p99 <= 20.0
     print(
