@@ -108,6 +108,9 @@ class DetectOptions:
         pass's (:data:`CHROMA_SHAPE`) reuses its residual, and a pass whose salient pixels hold no component big
         enough for a region (:func:`detect.roi.salient_holds`) ends after its features. False: every pass
         computes everything (the variant ``scripts/bench_detect.py`` compares against).
+    stop_on_accepted : bool
+        With ``evidence``: the first pass with an accepted candidate ends the search (False: only a confident one,
+        ``RankOptions.confident_strength``, does; the later passes' candidates may outrank it).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -152,6 +155,7 @@ class DetectOptions:
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
     max_candidates: int = 3
     share_passes: bool = True
+    stop_on_accepted: bool = False
     refine: RefineOptions | None = RefineOptions()
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
@@ -436,7 +440,7 @@ def _search(
                 rest = measure_skipped_sides(shape, shape_opt).ranked[len(shape.ranked) : opt.max_candidates]
                 timings["shape"] += (opt.clock() - t) * 1e3
                 groups.append((rest, True, len(shape.ranked)))
-        if confident and not exhaustive:
+        if (confident or (found and opt.stop_on_accepted)) and not exhaustive:
             break
     return pool, first, judged
 

@@ -1,10 +1,17 @@
-"""The exact shortcuts of ROI_shape's features and K-means give numpy's own results bit for bit."""
+"""The exact shortcuts of ROI_shape's features, K-means and passes give the results without them bit for bit."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import cv2
 import numpy as np
 import pytest
 
+from detect import pipeline
+from detect.enhance import enhance
+from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
+from detect.roi import ShapeOptions, roi_shape, salient_holds, shape_features
 from detect.roi._features import _median
 
 
@@ -30,3 +37,64 @@ def test_kmeans_seeding_draw_is_rng_choice():
         cdf = np.cumsum(p)
         cdf /= cdf[-1]
         assert int(cdf.searchsorted(a.random(), side="right")) == int(b.choice(len(w), p=p))
+
+
+def _scene(seed: int, band: bool) -> np.ndarray:
+    """A 640 x 480 frame of water with uneven light and pixel noise, with a gray band across it when ``band``."""
+    rng = np.random.default_rng(seed)
+    light = np.linspace(-20.0, 20.0, 480)[:, None, None]
+    img = np.array([95.0, 120.0, 80.0]) + light + rng.normal(0, 4, (480, 640, 3))
+    if band:
+        box = cv2.boxPoints(((330.0, 250.0), (420.0, 46.0), 23.0)).astype(np.int32)
+        cover = cv2.fillConvexPoly(np.zeros((480, 640), np.uint8), box, 255, cv2.LINE_AA)[..., None] / 255.0
+        img = img * (1 - cover) + (np.array([150.0, 150.0, 145.0]) + rng.normal(0, 3, img.shape)) * cover
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_a_pass_reusing_the_residual_gets_the_same_features():
+    img = enhance(downscale(_scene(3, True), 256))
+    lab = cv2.cvtColor(img, cv2.COLOR_BGR2LAB)
+    first = shape_features(img, ShapeOptions().features, lab)
+    for opt in (CHROMA_SHAPE.features, CLOSE_UP_SHAPE.features):
+        own = shape_features(img, opt, lab)
+        shared = shape_features(img, opt, lab, residual=first)
+        assert np.array_equal(own.F, shared.F) and np.array_equal(own.salient, shared.salient)
+    # CHROMA_SHAPE has the first pass's window and blur: its residual is the first pass's array itself.
+    assert shape_features(img, CHROMA_SHAPE.features, lab, residual=first).residual is first.residual
+    assert shape_features(img, CLOSE_UP_SHAPE.features, lab, residual=first).residual is not first.residual
+    with pytest.raises(ValueError, match="residual"):
+        shape_features(img[:100], CHROMA_SHAPE.features, lab[:100], residual=first)
+
+
+def test_passes_sharing_work_detect_the_same(monkeypatch):
+    calls = []
+    shape = pipeline.roi_shape
+    monkeypatch.setattr(pipeline, "roi_shape", lambda *a, **k: calls.append(1) or shape(*a, **k))
+    for band in (True, False):
+        img = _scene(5, band)
+        apart = detect(img, DetectOptions(share_passes=False))
+        n_apart, calls[:] = len(calls), []
+        shared = detect(img, DetectOptions())
+        assert shared.present == apart.present == band
+        if band:
+            assert np.array_equal(shared.lines, apart.lines) and np.array_equal(shared.mask, apart.mask)
+        assert shared.quality == apart.quality
+        if not band:
+            # Plain seabed: no salient component can hold a region, so no pass clusters (all three did).
+            assert n_apart == 3 and not calls
+        calls[:] = []
+
+
+def test_salient_holds_is_the_bound_roi_shape_applies():
+    img = enhance(downscale(_scene(5, True), 256))
+    feat = shape_features(img, ShapeOptions().features)
+    h, w = feat.salient.shape
+    rect = ShapeOptions().rectangle
+    min_area, min_length = 0.002 * h * w, 0.9 * rect.min_length_fraction * float(np.hypot(w, h))
+    assert salient_holds(feat.salient, min_area, min_length) and roi_shape(img, features=feat).candidates
+    # Keep only salient specks smaller than the area bound: nothing can be ranked, and roi_shape agrees.
+    n, cc, stats, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
+    specks = np.isin(cc, np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area)) & feat.salient
+    assert specks.any() and not salient_holds(specks, min_area, min_length)
+    feat_specks = replace(feat, salient=specks)
+    assert not roi_shape(img, features=feat_specks).candidates
