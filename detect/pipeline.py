@@ -108,9 +108,6 @@ class DetectOptions:
         pass's (:data:`CHROMA_SHAPE`) reuses its residual, and a pass whose salient pixels hold no component big
         enough for a region (:func:`detect.roi.salient_holds`) ends after its features. False: every pass
         computes everything (the variant ``scripts/bench_detect.py`` compares against).
-    stop_on_accepted : bool
-        With ``evidence``: the first pass with an accepted candidate ends the search (False: only a confident one,
-        ``RankOptions.confident_strength``, does; the later passes' candidates may outrank it).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -155,7 +152,6 @@ class DetectOptions:
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
     max_candidates: int = 3
     share_passes: bool = True
-    stop_on_accepted: bool = False
     refine: RefineOptions | None = RefineOptions()
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
@@ -392,21 +388,23 @@ def _search(
     enhanced: NDArray[np.uint8],
     lab: NDArray[np.uint8],
     s: float,
-    area: tuple[int, int, int, int],
+    work: NDArray[np.uint8],
     opt: DetectOptions,
     timings: dict[str, float],
     *,
     exhaustive: bool = False,
 ) -> tuple[list[tuple[float, Candidate]], dict[str, float], list[Candidate]]:
-    """The body-evidence search over the ROI_shape passes (``lab``: ``enhanced`` in CIELAB, shared by every pass):
-    ``(accepted (rank value, candidate), the first
-    candidate's quality, every candidate judged)``. Per pass its ranked regions are judged in order, then --
-    when none was accepted and the pass skipped contour sides -- those; a confident candidate ends its pass and
-    the search. ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
+    """The body-evidence search over the ROI_shape passes (``lab``: ``enhanced`` in CIELAB, shared by every pass;
+    ``work`` the working copy, whose valid area is found when the first candidate is judged):
+    ``(accepted (rank value, candidate), the first candidate's quality, every candidate judged)``. Per pass its
+    ranked regions are judged in order, then -- when none was accepted and the pass skipped contour sides --
+    those; a confident candidate ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
+    are always judged (training data)."""
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
     first: dict[str, float] = {}
     feats: list[Features] = []
+    area: tuple[int, int, int, int] | None = None  # a frame without candidates never needs it
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
@@ -419,6 +417,8 @@ def _search(
         for group, skipped, offset in groups:
             t = opt.clock()
             for j, cand in enumerate(group):
+                if area is None:
+                    area = valid_area_full(work, s, image_bgr.shape[1::-1])
                 c = judge_candidate(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
                 judged.append(c)
                 first = first or c.quality
@@ -440,7 +440,7 @@ def _search(
                 rest = measure_skipped_sides(shape, shape_opt).ranked[len(shape.ranked) : opt.max_candidates]
                 timings["shape"] += (opt.clock() - t) * 1e3
                 groups.append((rest, True, len(shape.ranked)))
-        if (confident or (found and opt.stop_on_accepted)) and not exhaustive:
+        if confident and not exhaustive:
             break
     return pool, first, judged
 
@@ -522,7 +522,7 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     timings = {"shape": 0.0, "refine": 0.0}
     enhanced = enhance(work, opt.enhance)
     lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)
-    _, _, judged = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings, exhaustive=True)
+    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=True)
     return judged
 
 
@@ -583,7 +583,7 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     timings["shape"] = timings["refine"] = 0.0
     by_evidence = opt.evidence is not None and opt.refine is not None
     if by_evidence:
-        pool, quality, _ = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings)
+        pool, quality, _ = _search(image_bgr, enhanced, lab, s, work, opt, timings)
         if pool:
             best = max(pool, key=lambda f: f[0])[1]
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
