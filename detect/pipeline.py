@@ -106,8 +106,9 @@ class DetectOptions:
     share_passes : bool
         The passes share their work, with the same result: a pass whose background window and blur are the first
         pass's (:data:`CHROMA_SHAPE`) reuses its residual, and a pass whose salient pixels hold no component big
-        enough for a region (:func:`detect.roi.salient_holds`) ends after its features. False: every pass
-        computes everything (the variant ``scripts/bench_detect.py`` compares against).
+        enough for a region (:func:`detect.roi.salient_holds`) ends after its features; the frame's valid area is
+        found when a candidate first needs it. False: every pass computes everything, the valid area first (the
+        pipeline before, which ``scripts/bench_detect.py`` compares against).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -404,7 +405,9 @@ def _search(
     judged: list[Candidate] = []
     first: dict[str, float] = {}
     feats: list[Features] = []
-    area: tuple[int, int, int, int] | None = None  # a frame without candidates never needs it
+    # A frame without candidates never needs the valid area (share_passes False: found first, as before).
+    size = (image_bgr.shape[1], image_bgr.shape[0])
+    area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
@@ -418,7 +421,7 @@ def _search(
             t = opt.clock()
             for j, cand in enumerate(group):
                 if area is None:
-                    area = valid_area_full(work, s, image_bgr.shape[1::-1])
+                    area = valid_area_full(work, s, size)
                 c = judge_candidate(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
                 judged.append(c)
                 first = first or c.quality
