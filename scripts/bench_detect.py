@@ -84,6 +84,12 @@ TUNING_RECORD = (
     " real-pipes-dev on-target 3/8 -> 6/8 (tuning split 2/6 -> 5/6); paired CPU time on 40 table2 frames 1.04x"
     " (median) the shape ranking alone; confident_strength 0.7 / 0.9: 105 / 113 on the pipe in table2-hard at"
     " 1.30x / 1.46x the mean time",
+    "passes sharing their work (DetectOptions.share_passes): detections identical on all 965 table2 + 300"
+    " table2-hard frames; ROI_shape passes run to the end per table2 frame 1.59 -> 1.23 (candidates judged 0.82"
+    " either way); CPU per frame under load 11-20, table2 mean 25.4 -> 24.8 ms, p99 62 -> 57 ms, median unchanged"
+    " (the median frame runs one pass). Ending the search at the first pass with an accepted, not confident,"
+    " candidate (not kept): 0.01 (table2) / 0.12 (table2-hard) fewer passes per frame, IoU 0.7240 -> 0.7231 and"
+    " 0.3287 -> 0.3195, F unchanged; k = 4 clusters: table2 IoU 0.7250, CPU 0.996x (not kept)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )
