@@ -38,7 +38,6 @@ from detect.roi import (
     roi_area,
     roi_color,
     roi_shape,
-    salient_holds,
     shape_features,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
@@ -105,10 +104,9 @@ class DetectOptions:
         Regions per pass (best shape score first) given to the silhouette checks (tuned on: table2 seed 0).
     share_passes : bool
         The passes share their work, with the same result: a pass whose background window and blur are the first
-        pass's (:data:`CHROMA_SHAPE`) reuses its residual, and a pass whose salient pixels hold no component big
-        enough for a region (:func:`detect.roi.salient_holds`) ends after its features; the frame's valid area is
-        found when a candidate first needs it. False: every pass computes everything, the valid area first (the
-        pipeline before, which ``scripts/bench_detect.py`` compares against).
+        pass's (:data:`CHROMA_SHAPE`) reuses its residual, and the frame's valid area is found when a candidate
+        first needs it. False: every pass computes its own residual, the valid area first (the variant
+        ``scripts/bench_detect.py`` compares against).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -367,20 +365,13 @@ def _shape_pass(
     shape_opt: ShapeOptions,
     opt: DetectOptions,
     earlier: list[Features],
-) -> ShapeResult | None:
-    """One ROI_shape pass; None when it cannot rank a region (``opt.share_passes``: its salient pixels hold no
-    component reaching the regions' area and the rectangle test's length bounds, as :func:`detect.roi.roi_shape`
-    applies them). ``earlier``: this frame's features so far (their residual is reused; this pass's appended)."""
+) -> ShapeResult:
+    """One ROI_shape pass; with ``opt.share_passes`` on features that reuse the residual of ``earlier`` (this
+    frame's features so far, this pass's appended) when it has the same background window and blur."""
     if not opt.share_passes:
         return roi_shape(enhanced, shape_opt, lab=lab)
     feat = shape_features(enhanced, shape_opt.features, lab, residual=earlier[0] if earlier else None)
     earlier.append(feat)
-    if feat.salient is not None:
-        h, w = feat.salient.shape
-        min_area = shape_opt.regions.min_area_fraction * h * w
-        min_length = 0.9 * shape_opt.rectangle.min_length_fraction * float(np.hypot(w, h))
-        if not salient_holds(feat.salient, min_area, min_length):
-            return None
     return roi_shape(enhanced, shape_opt, lab=lab, features=feat)
 
 
@@ -412,8 +403,6 @@ def _search(
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (opt.clock() - t) * 1e3
-        if shape is None:
-            continue
         found = 0
         confident = False
         groups = [(shape.ranked[: opt.max_candidates], False, 0)]
@@ -595,8 +584,6 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
         t = clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (clock() - t) * 1e3
-        if shape is None:
-            continue
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
         chosen, lines, segments, q = _first_accepted(image_bgr, shape.ranked[: opt.max_candidates], s, opt)

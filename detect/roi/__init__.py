@@ -22,7 +22,7 @@ removes most of the paper's false positives (rocks, boxes); collinear fragments 
 occluder fills (a fish or a weed in front of the pipe) are also tested joined (:func:`join_fragments`).
 """
 
-from detect.roi._features import ColorFeature, FeatureOptions, Features, salient_holds, shape_features
+from detect.roi._features import ColorFeature, FeatureOptions, Features, shape_features
 from detect.roi._hue import GRAY_BGR, ORANGE_BGR, RoiOptions, quantize_hue, roi_area, roi_color
 from detect.roi._kmeans import ClusterOptions, KMeans, cluster_groups, kmeans_histogram, kmeans_pixels
 from detect.roi._lines import LinePairOptions, LineSource
@@ -48,7 +48,6 @@ __all__ = [
     "ColorFeature",
     "FeatureOptions",
     "Features",
-    "salient_holds",
     "shape_features",
     "KMeans",
     "ClusterOptions",

@@ -251,14 +251,3 @@ def _median(x: NDArray[np.float32]) -> float:
     x.partition((half - 1, half))
     return float(np.mean(x[half - 1 : half + 1]))
 
-
-def salient_holds(salient: NDArray[np.bool_], min_area_px: float, min_length_px: float) -> bool:
-    """Whether some 8-connected component of the (H, W) bool ``salient`` pixels has at least ``min_area_px``
-    pixels and a bounding-box diagonal of at least ``min_length_px`` px: the bound ROI_shape's regions must
-    reach (a region of clustered pixels lies inside one such component, so without one a pass ranks nothing)."""
-    _, _, stats, _ = cv2.connectedComponentsWithStats(salient.view(np.uint8), connectivity=8)
-    stats = stats[1:]
-    big = (stats[:, cv2.CC_STAT_AREA] >= min_area_px) & (
-        np.hypot(stats[:, cv2.CC_STAT_WIDTH], stats[:, cv2.CC_STAT_HEIGHT]) >= min_length_px
-    )
-    return bool(big.any())

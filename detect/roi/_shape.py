@@ -116,7 +116,7 @@ class ShapeResult:
     best : ShapeCandidate or None
         The first of ``ranked``; ``mask`` its (H, W) bool region.
     labels : (H, W) int32
-        Cluster per pixel (-1: not clustered).
+        Cluster per pixel (-1: not clustered; all -1 when no salient region can hold a candidate).
     candidates : tuple of ShapeCandidate
         Every tested region, for diagnostics.
     ranked : tuple of ShapeCandidate
@@ -181,11 +181,7 @@ def roi_shape(
     opt = options or ShapeOptions()
     reg, rect = opt.regions, opt.rectangle
     feat = shape_features(image_bgr, opt.features, lab) if features is None else features
-    labels, centres = cluster(feat, opt.clustering)
-    h, w = labels.shape
-    groups = cluster_groups(centres[:, : feat.colour_dims], opt.clustering.merge_colour, feat.circular[0])
-    if feat.salient is not None and len(centres) > 1:
-        groups.append(list(range(len(centres))))  # every salient pixel: a pipe split across clusters
+    h, w = feat.F.shape[:2]
     min_area = reg.min_area_fraction * h * w
     max_area = reg.max_area_fraction * h * w
     min_length = 0.9 * rect.min_length_fraction * float(np.hypot(w, h))  # the cheap length test of rectangle_test
@@ -196,7 +192,6 @@ def roi_shape(
     hybrid = opt.lines.source is LineSource.HYBRID
     first_source = LineSource.HOUGH if hybrid else opt.lines.source
     candidates: list[ShapeCandidate] = []
-    sizes = np.bincount(labels.ravel() + 1, minlength=len(centres) + 1)[1:]  # pixels per cluster (-1 skipped)
     # Windows to label in: the whole image or, when only salient pixels were clustered, the boxes of the
     # salient regions big enough to hold a candidate (every group's region lies inside one of them).
     windows: list[tuple[int, int, int, int, int]] = [(0, 0, w, h, -1)]
@@ -215,6 +210,13 @@ def roi_shape(
                 continue
             x, y, bw, bh = (int(v) for v in su[i, :4])
             windows.append((max(x - pad, 0), max(y - pad, 0), min(x + bw + pad, w), min(y + bh + pad, h), int(i)))
+        if not windows:
+            return _result([], np.full((h, w), -1, np.int32), (), feat.salient)  # nothing can pass: no clustering
+    labels, centres = cluster(feat, opt.clustering)
+    groups = cluster_groups(centres[:, : feat.colour_dims], opt.clustering.merge_colour, feat.circular[0])
+    if feat.salient is not None and len(centres) > 1:
+        groups.append(list(range(len(centres))))  # every salient pixel: a pipe split across clusters
+    sizes = np.bincount(labels.ravel() + 1, minlength=len(centres) + 1)[1:]  # pixels per cluster (-1 skipped)
     seen: set[tuple[int, ...]] = set()
     tested: dict[tuple, ShapeCandidate] = {}
     deferred: list[SkippedRegion] = []

@@ -8,10 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
-from detect import pipeline
 from detect.enhance import enhance
 from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
-from detect.roi import ShapeOptions, roi_shape, salient_holds, shape_features
+from detect.roi import ShapeOptions, _shape, roi_shape, shape_features
 from detect.roi._features import _median
 
 
@@ -68,33 +67,31 @@ def test_a_pass_reusing_the_residual_gets_the_same_features():
 
 def test_passes_sharing_work_detect_the_same(monkeypatch):
     calls = []
-    shape = pipeline.roi_shape
-    monkeypatch.setattr(pipeline, "roi_shape", lambda *a, **k: calls.append(1) or shape(*a, **k))
+    cluster = _shape.cluster
+    monkeypatch.setattr(_shape, "cluster", lambda *a, **k: calls.append(1) or cluster(*a, **k))
     for band in (True, False):
         img = _scene(5, band)
         apart = detect(img, DetectOptions(share_passes=False))
-        n_apart, calls[:] = len(calls), []
         shared = detect(img, DetectOptions())
         assert shared.present == apart.present == band
         if band:
             assert np.array_equal(shared.lines, apart.lines) and np.array_equal(shared.mask, apart.mask)
         assert shared.quality == apart.quality
         if not band:
-            # Plain seabed: no salient component can hold a region, so no pass clusters (all three did).
-            assert n_apart == 3 and not calls
+            # Plain water: no salient region can hold a candidate, so no pass clusters.
+            assert not calls
         calls[:] = []
 
 
-def test_salient_holds_is_the_bound_roi_shape_applies():
+def test_roi_shape_clusters_only_salient_regions_that_can_hold_a_candidate(monkeypatch):
     img = enhance(downscale(_scene(5, True), 256))
     feat = shape_features(img, ShapeOptions().features)
+    assert roi_shape(img, features=feat).candidates
+    # Keep only the salient specks below the regions' area bound: no candidate, and nothing is clustered.
     h, w = feat.salient.shape
-    rect = ShapeOptions().rectangle
-    min_area, min_length = 0.002 * h * w, 0.9 * rect.min_length_fraction * float(np.hypot(w, h))
-    assert salient_holds(feat.salient, min_area, min_length) and roi_shape(img, features=feat).candidates
-    # Keep only salient specks smaller than the area bound: nothing can be ranked, and roi_shape agrees.
-    n, cc, stats, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
-    specks = np.isin(cc, np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < min_area)) & feat.salient
-    assert specks.any() and not salient_holds(specks, min_area, min_length)
-    feat_specks = replace(feat, salient=specks)
-    assert not roi_shape(img, features=feat_specks).candidates
+    _, cc, stats, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
+    specks = np.isin(cc, np.flatnonzero(stats[:, cv2.CC_STAT_AREA] < 0.002 * h * w)) & feat.salient
+    assert specks.any()
+    monkeypatch.setattr(_shape, "cluster", lambda *a, **k: pytest.fail("clustered"))
+    res = roi_shape(img, features=replace(feat, salient=specks))
+    assert not res.candidates and not res.present and (res.labels == -1).all()
