@@ -57,6 +57,7 @@ from detect.roi import (
     RectangleOptions,
     ShapeOptions,
 )
+from detect.roi import _shape as roi_shape_module
 from detect.silhouette import SilhouetteChecks
 from robots.paper import PAPER_MS
 
@@ -84,12 +85,14 @@ TUNING_RECORD = (
     " real-pipes-dev on-target 3/8 -> 6/8 (tuning split 2/6 -> 5/6); paired CPU time on 40 table2 frames 1.04x"
     " (median) the shape ranking alone; confident_strength 0.7 / 0.9: 105 / 113 on the pipe in table2-hard at"
     " 1.30x / 1.46x the mean time",
-    "passes sharing their work (DetectOptions.share_passes): detections identical on all 965 table2 + 300"
-    " table2-hard frames; ROI_shape passes run to the end per table2 frame 1.59 -> 1.23 (candidates judged 0.82"
-    " either way); CPU per frame under load 11-20, table2 mean 25.4 -> 24.8 ms, p99 62 -> 57 ms, median unchanged"
-    " (the median frame runs one pass). Ending the search at the first pass with an accepted, not confident,"
-    " candidate (not kept): 0.01 (table2) / 0.12 (table2-hard) fewer passes per frame, IoU 0.7240 -> 0.7231 and"
-    " 0.3287 -> 0.3195, F unchanged; k = 4 clusters: table2 IoU 0.7250, CPU 0.996x (not kept)",
+    "passes sharing their work (the CHROMA_SHAPE pass reuses the first pass's residual, DetectOptions.share_passes;"
+    " roi_shape clusters only when a salient region can hold a candidate): detections identical on all 965 table2"
+    " + 300 table2-hard frames; ROI_shape passes clustered per table2 frame 1.59 -> 1.23 (candidates judged 0.82"
+    " either way); the same gate in the pipeline, by its own connected components with stats (0.5 ms), cost more"
+    " than the K-means it saved. Ending the search at the first pass with an accepted, not confident, candidate"
+    " (not kept): 0.01 (table2) / 0.12 (table2-hard) fewer passes per frame, IoU 0.7240 -> 0.7231 and"
+    " 0.3287 -> 0.3195, F unchanged; k = 4 clusters: table2 IoU 0.7250, CPU 0.996x (not kept); working width 192"
+    " with the pixel knobs scaled: CPU 0.80x, table2 F 97.95 -> 97.46, table2-hard F 87.78 -> 86.90 (not kept)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )
@@ -187,20 +190,20 @@ def before_options() -> DetectOptions:
 
 
 def _counting() -> dict[str, int]:
-    """Count the ROI_shape passes run to the end and the candidates judged by :func:`detect` (wraps the
-    pipeline's module functions for this process)."""
+    """Count the ROI_shape passes that cluster (K-means run) and the candidates judged by :func:`detect` (wraps
+    the module functions for this process)."""
     counts = {"passes": 0, "judged": 0}
-    shape, judge = pipeline.roi_shape, pipeline.judge_candidate
+    cluster, judge = roi_shape_module.cluster, pipeline.judge_candidate
 
-    def counted_shape(*a, **k):  # noqa: ANN002, ANN003, ANN202
+    def counted_cluster(*a, **k):  # noqa: ANN002, ANN003, ANN202
         counts["passes"] += 1
-        return shape(*a, **k)
+        return cluster(*a, **k)
 
     def counted_judge(*a, **k):  # noqa: ANN002, ANN003, ANN202
         counts["judged"] += 1
         return judge(*a, **k)
 
-    pipeline.roi_shape, pipeline.judge_candidate = counted_shape, counted_judge
+    roi_shape_module.cluster, pipeline.judge_candidate = counted_cluster, counted_judge
     return counts
 
 
@@ -282,7 +285,7 @@ def main(argv: list[str] | None = None) -> int:
     runs = {c: {v: [[] for _ in frames] for v in variants} for c in CLOCKS}
     hits: dict[str, int] = dict.fromkeys(variants, 0)
     counts = _counting()
-    work: dict[str, list[int]] = {v: [0, 0] for v in variants}  # passes run to the end, candidates judged
+    work: dict[str, list[int]] = {v: [0, 0] for v in variants}  # passes clustered, candidates judged
     for r in range(rounds):
         clock = "CPU" if r % 2 == 0 else "wall"
         for f, (img, K, rad) in enumerate(frames):
@@ -324,7 +327,7 @@ def main(argv: list[str] | None = None) -> int:
                 row += f" {before:.2f} -> {ours:.2f} ms: {_ratio(before, ours)} |"
             print(row)
         print()
-    print("| variant | frames detected | ROI_shape passes run to the end per frame | candidates judged per frame |")
+    print("| variant | frames detected | ROI_shape passes clustered per frame | candidates judged per frame |")
     print("|---|---|---|---|")
     for name in names:
         n_runs = sum(len(fr) for c in CLOCKS for fr in runs[c][name])
