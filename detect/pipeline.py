@@ -28,15 +28,18 @@ from detect.flat_patch import FlatPatchOptions, flat_patch
 from detect.geometry import MonoPose, mono_pose
 from detect.roi import (
     FeatureOptions,
+    Features,
     LinePairOptions,
     RoiOptions,
     ShapeCandidate,
     ShapeOptions,
+    ShapeResult,
     measure_skipped_sides,
     quantize_hue,
     roi_area,
     roi_color,
     roi_shape,
+    shape_features,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
 from detect.verifier import Verifier, candidate_features, load_verifier
@@ -100,6 +103,11 @@ class DetectOptions:
         :data:`CLOSE_UP_SHAPE` and :data:`CHROMA_SHAPE`.
     max_candidates : int
         Regions per pass (best shape score first) given to the silhouette checks (tuned on: table2 seed 0).
+    share_passes : bool
+        The passes share their work, with the same result: a pass whose background window and blur are the first
+        pass's (:data:`CHROMA_SHAPE`) reuses its residual, and the frame's valid area is found when a candidate
+        first needs it. False: every pass computes its own residual, the valid area first (the variant
+        ``scripts/bench_detect.py`` compares against).
     refine : RefineOptions or None
         Sub-pixel refinement of the lines on the full-resolution image, then the silhouette checks and the body
         extent; None: the working-resolution lines of the best region, unchecked.
@@ -146,6 +154,7 @@ class DetectOptions:
     shape: ShapeOptions = ShapeOptions()
     fallback_shapes: tuple[ShapeOptions, ...] = (CLOSE_UP_SHAPE, CHROMA_SHAPE)
     max_candidates: int = 3
+    share_passes: bool = True
     refine: RefineOptions | None = RefineOptions()
     checks: SilhouetteChecks = SilhouetteChecks()
     evidence: EvidenceOptions | None = EvidenceOptions()
@@ -357,28 +366,49 @@ def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:
     return ok, c.region.score * c.evidence.strength, c.evidence.strength >= opt.rank.confident_strength
 
 
+def _shape_pass(
+    enhanced: NDArray[np.uint8],
+    lab: NDArray[np.uint8],
+    shape_opt: ShapeOptions,
+    opt: DetectOptions,
+    earlier: list[Features],
+) -> ShapeResult:
+    """One ROI_shape pass; with ``opt.share_passes`` on features that reuse the residual of ``earlier`` (this
+    frame's features so far, this pass's appended) when it has the same background window and blur."""
+    if not opt.share_passes:
+        return roi_shape(enhanced, shape_opt, lab=lab)
+    feat = shape_features(enhanced, shape_opt.features, lab, residual=earlier[0] if earlier else None)
+    earlier.append(feat)
+    return roi_shape(enhanced, shape_opt, lab=lab, features=feat)
+
+
 def _search(
     image_bgr: NDArray[np.uint8],
     enhanced: NDArray[np.uint8],
     lab: NDArray[np.uint8],
     s: float,
-    area: tuple[int, int, int, int],
+    work: NDArray[np.uint8],
     opt: DetectOptions,
     timings: dict[str, float],
     *,
     exhaustive: bool = False,
 ) -> tuple[list[tuple[float, Candidate]], dict[str, float], list[Candidate]]:
-    """The body-evidence search over the ROI_shape passes (``lab``: ``enhanced`` in CIELAB, shared by every pass):
-    ``(accepted (rank value, candidate), the first
-    candidate's quality, every candidate judged)``. Per pass its ranked regions are judged in order, then --
-    when none was accepted and the pass skipped contour sides -- those; a confident candidate ends its pass and
-    the search. ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
+    """The body-evidence search over the ROI_shape passes (``lab``: ``enhanced`` in CIELAB, shared by every pass;
+    ``work`` the working copy, whose valid area is found when the first candidate is judged):
+    ``(accepted (rank value, candidate), the first candidate's quality, every candidate judged)``. Per pass its
+    ranked regions are judged in order, then -- when none was accepted and the pass skipped contour sides --
+    those; a confident candidate ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
+    are always judged (training data)."""
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
     first: dict[str, float] = {}
+    feats: list[Features] = []
+    # A frame without candidates never needs the valid area (share_passes False: found first, as before).
+    size = (image_bgr.shape[1], image_bgr.shape[0])
+    area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
-        shape = roi_shape(enhanced, shape_opt, lab=lab)
+        shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (opt.clock() - t) * 1e3
         found = 0
         confident = False
@@ -386,6 +416,8 @@ def _search(
         for group, skipped, offset in groups:
             t = opt.clock()
             for j, cand in enumerate(group):
+                if area is None:
+                    area = valid_area_full(work, s, size)
                 c = judge_candidate(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
                 judged.append(c)
                 first = first or c.quality
@@ -489,7 +521,7 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     timings = {"shape": 0.0, "refine": 0.0}
     enhanced = enhance(work, opt.enhance)
     lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)
-    _, _, judged = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings, exhaustive=True)
+    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=True)
     return judged
 
 
@@ -550,13 +582,14 @@ def detect(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -
     timings["shape"] = timings["refine"] = 0.0
     by_evidence = opt.evidence is not None and opt.refine is not None
     if by_evidence:
-        pool, quality, _ = _search(image_bgr, enhanced, lab, s, valid_area_full(work, s, (W, H)), opt, timings)
+        pool, quality, _ = _search(image_bgr, enhanced, lab, s, work, opt, timings)
         if pool:
             best = max(pool, key=lambda f: f[0])[1]
             chosen, lines, quality, segments = best.region, best.lines, dict(best.quality), best.region.segments
+    feats: list[Features] = []
     for shape_opt in () if by_evidence else (opt.shape, *opt.fallback_shapes):
         t = clock()
-        shape = roi_shape(enhanced, shape_opt, lab=lab)
+        shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
         timings["shape"] += (clock() - t) * 1e3
         t = clock()
         # The shape test ranks the regions; the full-resolution silhouette checks pick the first real one.
