@@ -59,6 +59,7 @@ from calib.handeye import (
     calibrate_hand_eye,
     motion_quality,
 )
+from calib.next_view import NextViewOptions, choose_views
 from calib.outputs import write_handeye_outputs, write_registration_outputs
 from calib.registration import (
     AXZBResult,
@@ -82,6 +83,9 @@ __all__ = [
     "CameraCalibrationRun",
     "HandEyeRun",
     "RegistrationRun",
+    "HANDEYE_VIEW_PLAN",
+    "HandEyeViewPlan",
+    "SPIRAL_VIEW_PLAN",
     "SimCellCalibration",
     "SimCellErrors",
     "StereoCalibrationRun",
@@ -155,22 +159,61 @@ def _floor_board(cell: LabCell) -> BoardPlacement:
 
 
 # ------------------------------------------------------------------------------------------ hand-eye
+@dataclass(frozen=True)
+class HandEyeViewPlan:
+    """How the cell plans a hand-eye capture (:func:`sim_handeye_targets`).
+
+    ``max_tilt_deg`` / ``max_roll_deg``: view directions within this cone around the board normal, rolls about the
+    optical axis within +-this; ``margin_px``: free picture border around the predicted board (through the nominal
+    mounting); ``directions``: view directions planned per view wanted (some are out of reach); ``choose``: the
+    views wanted are the ones :func:`calib.next_view.choose_views` predicts best for ``plan_robot_mm`` /
+    ``plan_robot_deg`` / ``plan_px`` of noise (1 sigma per axis), the others follow as spares in the order it ranks
+    them; False keeps the spiral's order.
+
+    Tuned on: the lab cell, seeds 0-9, 20 views, 0.2 px and 1 mm / 0.02 deg of robot noise
+    (``scripts/bench_next_view.py --cell``). At 1 mm the translation of ``T_flange_cam`` along the optical axis is
+    seen only through tilts (its information per view ~ sin^2 of the tilt from the mean view direction) and across
+    it only through rolls, so the views must be wide; the fake UR5 reaches fewer of them, hence more directions.
+    """
+
+    max_tilt_deg: float = 60.0  # deg; tuned on: the lab cell (bench_next_view --cell)
+    max_roll_deg: float = 90.0  # deg; the 90 deg joint-step cap keeps wrist moves between +-90 deg rolls in two moves
+    margin_px: float = 30.0  # px; covers the nominal mounting error (~1.5 deg: 10 px at 0.4 m); tuned on: the lab cell
+    directions: int = 4  # view directions per view wanted; tuned on: the lab cell (about half are reachable at 60 deg)
+    choose: bool = True
+    plan_robot_mm: float = 1.0  # mm per axis: a real arm's absolute error (issue 16)
+    plan_robot_deg: float = 0.02  # deg per axis; tuned on: nothing (a real arm's order of magnitude)
+    plan_px: float = 0.2  # px per axis (issue 16's level)
+
+
+HANDEYE_VIEW_PLAN = HandEyeViewPlan()
+"""The cell's hand-eye capture plan (:func:`calibrate_sim_cell`, :func:`run_handeye_sim`, the demo and the trials)."""
+
+SPIRAL_VIEW_PLAN = HandEyeViewPlan(max_tilt_deg=35.0, max_roll_deg=40.0, margin_px=50.0, directions=3, choose=False)
+"""The spiral's first reachable views, tilts to 35 deg and rolls to 40 deg: the hand-eye plan before
+:data:`HANDEYE_VIEW_PLAN`, still the plan of the paper route's registration views."""
+
+
 def sim_handeye_targets(
     cell: LabCell,
     n: int,
     rng: np.random.Generator,
     *,
     distance_m: tuple[float, float] = (0.3, 0.6),
-    max_tilt_deg: float = 35.0,
+    max_tilt_deg: float | None = None,
+    plan: HandEyeViewPlan = HANDEYE_VIEW_PLAN,
     skip: Collection[int] = (),
     lead: int | None = None,
     max_joint_step_rad: float = MAX_JOINT_STEP_RAD,
 ) -> JointTargets:
-    """Joint targets for a calibration on the cell: camera views of the floor board from ``3 n`` directions (3x more
-    than needed, since some are out of reach), each at the nearest distance in ``distance_m`` whose predicted picture
-    holds the whole board 50 px inside (:func:`calib.capture.plan_visible_views`, the real arm's planner, through the
-    NOMINAL camera mounting and a nominal 640x480 camera at f = 600 px: what a user would know), IK-ed from the arm's
-    current joints in its arm configuration.
+    """Joint targets for a calibration on the cell: camera views of the floor board from ``plan.directions x n``
+    directions (more than needed, since some are out of reach), each at the nearest distance in ``distance_m`` whose
+    predicted picture holds the whole board ``plan.margin_px`` inside (:func:`calib.capture.plan_visible_views`, the
+    real arm's planner, through the NOMINAL camera mounting and a nominal 640x480 camera at f = 600 px: what a user
+    would know), IK-ed in the arm's configuration. With ``plan.choose`` the reachable views (IK-ed from the arm's
+    home, so that a resumed session ranks the same ones) are ranked by :func:`calib.next_view.choose_views` (the best
+    ``n`` first); else they keep the spiral's order (IK-ed from the arm's current joints).
+    ``max_tilt_deg`` overrides ``plan.max_tilt_deg``.
 
     Plan indices in ``skip`` (a resumed session's) are left out; the rest are visited in short moves
     (:func:`calib.capture.plan_short_moves`: the first ``lead`` (default ``n``) reachable views of the plan first,
@@ -179,20 +222,35 @@ def sim_handeye_targets(
     c = bp.board.object_points().mean(axis=0)
     arm = cell.arm
     q0 = arm.joint_positions()
-    plan = plan_visible_views(
+    tilt = plan.max_tilt_deg if max_tilt_deg is None else max_tilt_deg
+    # A ranking changes with the set it ranks: IK from the arm's home, not from where the arm stands, so that a
+    # resumed session ranks the same views (the spiral's order does not depend on which directions are found)
+    views = plan_visible_views(
         arm.model,
-        q0,
+        arm.model.home if plan.choose else q0,
         bp.T_base_board @ make_T(np.eye(3), c),  # the board frame at its centre
         board_outline(bp.board) - [c[0], c[1], 0.0],
         NOMINAL_CAMERA,
         NOMINAL_T_FLANGE_CAM,
-        3 * n,
+        plan.directions * n,
         rng,
-        ViewPlanOptions(distance_m=distance_m, max_tilt_deg=max_tilt_deg, max_joint_step_rad=np.inf),
+        ViewPlanOptions(distance_m=distance_m, max_tilt_deg=tilt, max_roll_deg=plan.max_roll_deg,
+                        margin_px=plan.margin_px, max_joint_step_rad=np.inf),
         check=_reachable(cell),
-    )
-    found = dict(plan.targets)
-    todo = [(k, found.get(k)) for k in range(plan.directions) if k not in skip]  # plan order: the spiral's spread
+    )  # fmt: skip
+    found = dict(views.targets)
+    order = list(range(views.directions))  # the spiral's order: its spread
+    if plan.choose and found:
+        ks = sorted(found)
+        T_bf = np.array([arm.model.fk(found[k], "flange") for k in ks])
+        P = bp.board.object_points()
+        ranked = choose_views(
+            T_bf, len(ks), NOMINAL_T_FLANGE_CAM, bp.T_base_board, P, NOMINAL_CAMERA,
+            robot_sigma_m=plan.plan_robot_mm / 1000.0, robot_sigma_rad=np.radians(plan.plan_robot_deg),
+            pixel_sigma_px=plan.plan_px, options=NextViewOptions(margin_px=0.0),
+        )  # fmt: skip
+        order = [ks[i] for i in ranked] + [k for k in order if k not in found]
+    todo = [(k, found.get(k)) for k in order if k not in skip]
     lead = n if lead is None else lead
     return plan_short_moves(todo, q0, arm.limits, max_joint_step_rad=max_joint_step_rad, lead=lead)
 
@@ -231,23 +289,30 @@ def record_handeye_sim(
     *,
     robot_noise_rad: float = 1.1e-4,
     progress: bool = False,
+    plan: HandEyeViewPlan = HANDEYE_VIEW_PLAN,
 ) -> CaptureStats:
     """Record (or, for a reopened session, continue) an eye-in-hand session on the cell until ``n_poses``
     samples have the board.
 
-    The plan is regenerated from ``plan_seed`` (deterministic), and plan entries already in the session are
-    skipped, so a resumed session ends with the same poses an uninterrupted one would have (in another order of
-    visit: the short-move tour starts from where the arm stands). Board poses are
+    The plan is regenerated from ``plan_seed`` (deterministic), plan entries already in the session are skipped
+    and the arm first returns to the session's last recorded joints, so a resumed session ends with the same poses
+    an uninterrupted one would have. Board poses are
     measured with the intrinsics recorded in the session's metadata (:func:`new_handeye_session`).
     ``robot_noise_rad`` (rad per joint, the arm's tracking noise on the reported joints) models the robot's
-    repeatability: 1.1e-4 rad gives ~0.1 mm RMS at the flange near the home pose.
+    repeatability: 1.1e-4 rad gives ~0.1 mm RMS at the flange near the home pose. ``plan``: how the views are
+    planned (:func:`sim_handeye_targets`).
     """
     board = _floor_board(cell).board
     arm = cell.arm
     done = {int(s["plan_index"]) for s in session.samples if "plan_index" in s}
     n_done = sum(1 for s in session.samples if s.get("detected"))
+    last = [s["q"] for s in session.samples if "q" in s]
+    if last:
+        # back where the session left off, so that the short-move tour goes on as it would have: from elsewhere (a
+        # restarted cell stands at home) a view of the plan may be out of one move's reach and another taken instead
+        arm.move_joints(np.asarray(last[-1], dtype=np.float64))
     todo = sim_handeye_targets(
-        cell, n_poses, np.random.default_rng(plan_seed), skip=done, lead=max(0, n_poses - n_done)
+        cell, n_poses, np.random.default_rng(plan_seed), plan=plan, skip=done, lead=max(0, n_poses - n_done)
     )
     intr = intrinsics_from_dict(session.meta["intrinsics"]) if "intrinsics" in session.meta else None
     measure = measure_board_pose(board, intr or cell.eye_in_hand.intrinsics)
@@ -284,6 +349,7 @@ def run_handeye_sim(
     progress: bool = False,
     refine: RefineOptions | None = None,
     intrinsics: CameraIntrinsics | None = None,
+    plan: HandEyeViewPlan = HANDEYE_VIEW_PLAN,
 ) -> HandEyeRun:
     """Record and solve an eye-in-hand calibration on the simulated cell (``robots.sim.cell.make_lab_cell``).
 
@@ -291,7 +357,8 @@ def run_handeye_sim(
     (a temporary directory when None) as it is taken. Board poses are measured with ``intrinsics`` (an estimate, as
     a lab has; None: the camera's own, ``cell.eye_in_hand.intrinsics``). Writes handeye.yaml and the residual plot
     into ``out_dir``; the error against the hidden ``cell.truth.T_flange_cam`` is part of the result. The motion
-    checks run first (and raise on a degenerate set); ``refine``: as in :func:`calib.handeye.calibrate_hand_eye`.
+    checks run first (and raise on a degenerate set); ``refine``: as in :func:`calib.handeye.calibrate_hand_eye`;
+    ``plan``: the view plan (:func:`sim_handeye_targets`).
     """
     rng = rng or np.random.default_rng(0)
     d = Path(out_dir) if out_dir is not None else Path(tempfile.mkdtemp(prefix="handeye-"))
@@ -299,7 +366,9 @@ def run_handeye_sim(
     session = new_handeye_session(
         d / "session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_poses}, intrinsics
     )
-    stats = record_handeye_sim(cell, session, n_poses, plan_seed, robot_noise_rad=robot_noise_rad, progress=progress)
+    stats = record_handeye_sim(
+        cell, session, n_poses, plan_seed, robot_noise_rad=robot_noise_rad, progress=progress, plan=plan
+    )
     res = solve_handeye_session(session, method, refine=refine)
     e_mm, e_deg = errors_vs_truth(res, cell.truth.T_flange_cam)
     files = write_handeye_outputs(res, d, extra={"robot": "sim", "error_vs_truth_mm": round(e_mm, 4)})
@@ -547,7 +616,7 @@ def run_registration_sim(
         for k, T_base_board in enumerate(placements):
             cell.scene = replace(scene0, boards=(replace(bp, T_base_board=T_base_board), *scene0.boards[1:]))
             n_k = (n_views * (k + 1)) // len(placements) - (n_views * k) // len(placements)
-            targets = sim_handeye_targets(cell, n_k, rng)
+            targets = sim_handeye_targets(cell, n_k, rng, plan=SPIRAL_VIEW_PLAN)
             stats = capture(
                 cell.arm,
                 {"eye_in_hand": cell.eye_in_hand},
@@ -598,7 +667,7 @@ def run_camera_calibration_sim(
     rng = rng or np.random.default_rng(0)
     board = _floor_board(cell).board
     P = board.object_points()
-    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.6), max_tilt_deg=45.0)
+    targets = sim_handeye_targets(cell, n_views, rng, distance_m=(0.28, 0.6), max_tilt_deg=45.0, plan=SPIRAL_VIEW_PLAN)
     stats = capture(
         cell.arm, {"camera": cell.eye_in_hand}, measure_corners(board), targets, n_wanted=n_views, progress=progress
     )
@@ -674,11 +743,13 @@ def calibrate_sim_cell(
     registration_route: str = REGISTRATION_ROUTE,
     out_dir: str | os.PathLike | None = None,
     progress: bool = False,
+    handeye_plan: HandEyeViewPlan = HANDEYE_VIEW_PLAN,
 ) -> SimCellCalibration:
     """Calibrate the simulated cell (``robots.sim.cell.make_lab_cell``) as a lab would, never with its truth.
 
     1. Hand-eye session (:func:`record_handeye_sim`): the arm views the floor board from ``n_handeye_views``
-       poses planned with the NOMINAL camera mounting; each sample is appended to the session as taken.
+       poses planned with the NOMINAL camera mounting (``handeye_plan``, :func:`sim_handeye_targets`); each sample
+       is appended to the session as taken.
     2. Eye-in-hand intrinsics (Zhang, ``calibrate_camera``, k3 fixed) from that session's corners; the board
        poses ``T_cam_board`` are recomputed with them (the session's used the nominal intrinsics).
     3. Hand-eye ``AX = XB``: Tsai-Lenz, then refined on the corners (``calib.handeye.calibrate_hand_eye``).
@@ -716,7 +787,7 @@ def calibrate_sim_cell(
         session = new_handeye_session(
             d / "handeye_session", cell, {"robot": "sim", "plan_seed": plan_seed, "n_poses": n_handeye_views}
         )
-        stats = record_handeye_sim(cell, session, n_handeye_views, plan_seed, progress=progress)
+        stats = record_handeye_sim(cell, session, n_handeye_views, plan_seed, progress=progress, plan=handeye_plan)
         data = handeye_inputs_from_session(session)
         if len(data["corners"]) < 4:
             raise ValueError(

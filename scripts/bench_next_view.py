@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -35,8 +36,10 @@ from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
+from calib.sim_cell import HANDEYE_VIEW_PLAN, SPIRAL_VIEW_PLAN, sim_handeye_targets
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
 from robots.frames import inv_T, make_T, pose_error
+from robots.sim.cell import make_lab_cell
 
 
 class SimulatedCell:
@@ -76,11 +79,35 @@ class SimulatedCell:
         return T_rep, board_pose(self.intr, corners, self.P), corners
 
 
-def solve(cell: SimulatedCell, taken: list, data: dict):
+class LabCellViews:
+    """The views the simulated lab cell's arm can reach (``calib.sim_cell.sim_handeye_targets``: its planner, IK and
+    limits, the nominal mounting), measured synthetically as they are taken: the true flange pose of each joint
+    target, corners projected through the cell's true mounting and camera with --px noise (PnP), the robot's report
+    off by --robot-mm / --robot-deg. ``candidates`` (M, 4, 4) flange poses, ``q`` (M, 6) rad, in the plan's order
+    of visit (``plan``'s ranking under the joint-step cap); views whose board leaves the true picture are dropped."""
+
+    def __init__(self, seed: int, n: int, plan, args, rng: np.random.Generator):
+        self.rng, self.px = rng, args.px
+        self.robot_m, self.robot_rad = args.robot_mm / 1000.0, np.radians(args.robot_deg)
+        cell = make_lab_cell(seed=seed)
+        self.X, self.Y = cell.truth.T_flange_cam, cell.board.T_base_board
+        self.intr = cell.eye_in_hand.intrinsics
+        self.P = cell.board.board.object_points()
+        targets = sim_handeye_targets(cell, n, np.random.default_rng([seed, 7]), plan=plan)
+        q = np.array([q for _, q in targets if q is not None])
+        T_bf = np.array([cell.arm.model.fk(qi, "flange") for qi in q])
+        seen = [predicted_in_image(self.intr, inv_T(T @ self.X) @ self.Y, self.P, 2.0) for T in T_bf]
+        self.q, self.candidates = q[seen], T_bf[seen]
+        self.q0 = cell.arm.joint_positions()
+
+    measure = SimulatedCell.measure
+
+
+def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
     A = np.array([data[k][0] for k in taken])
     B = np.array([data[k][1] for k in taken])
     r = calibrate_hand_eye(
-        A, B, "refined-poses", corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
+        A, B, method, corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
         motion=None,
     )  # fmt: skip
     return r, A, B
@@ -167,7 +194,7 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     rng = np.random.default_rng(seed)
     cell = _cell(rng, args.candidates, args)
     order = [int(k) for k in rng.permutation(len(cell.candidates))]
-    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
     data: dict = {}  # a view is measured once, whichever strategy takes it first
     nbv = _sequence(cell, order[: args.start], lambda prop, rest: prop.index, data, args, opts)
     rnd = _sequence(cell, order[: args.start], lambda prop, rest: rest.index(next(k for k in order if k in rest)),
@@ -178,6 +205,123 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
         "random, predicted stop": _stop(rnd, args, False),
         "random, oracle stop": _stop(rnd, args, True),
     }
+
+
+def _cell_views(seed: int, n: int, name: str, args) -> LabCellViews:
+    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(HANDEYE_VIEW_PLAN, choose=False), "chosen": HANDEYE_VIEW_PLAN}
+    return LabCellViews(seed, n, plan[name], args, np.random.default_rng([seed, n, 11]))
+
+
+def cell_plan_table(args) -> int:
+    """--cell-plan: the first N views of each cell plan (its order of visit), measured and calibrated (--method)."""
+    print(
+        f"the lab cell's plans (calib.sim_cell.sim_handeye_targets; measured synthetically): corners {args.px} px, "
+        f"robot {args.robot_mm} mm / {args.robot_deg} deg, method {args.method}, {args.seeds} cells (seeds 0-"
+        f"{args.seeds - 1}); target {args.target_mm} mm / {args.target_deg} deg\n"
+        "spiral: tilts to 35 deg, rolls to 40 deg (the plan before); wide: tilts to "
+        f"{HANDEYE_VIEW_PLAN.max_tilt_deg:g} deg, rolls to {HANDEYE_VIEW_PLAN.max_roll_deg:g} deg in the spiral's "
+        "order; chosen: those ranked by calib.next_view.choose_views (the cell's plan now)\n"
+    )
+    print("| views | plan | err mm: median | p90 | err deg: median | p90 | within target | predicted 1 sigma mm |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n in args.cell_plan:
+        res: dict[str, list] = {k: [] for k in ("spiral", "wide", "chosen")}
+        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=f"{n}"):
+            for name in res:
+                v = _cell_views(seed, n, name, args)
+                taken = list(range(min(n, len(v.candidates))))
+                data = {k: v.measure(k) for k in taken}
+                r, _, _ = solve(v, taken, data, args.method)
+                e = pose_error(r.T_flange_cam, v.X)
+                res[name].append((1000.0 * e[0], float(np.degrees(e[1])), r.covariance.trans_mm, len(taken)))
+        for name, rows in res.items():
+            e = np.array(rows)
+            ok = np.mean((e[:, 0] <= args.target_mm) & (e[:, 1] <= args.target_deg))
+            short = "" if e[:, 3].min() == n else f" (only {e[:, 3].min():.0f} views in a cell)"
+            print(
+                f"| {n} | {name}{short} | {np.median(e[:, 0]):.3f} | {np.percentile(e[:, 0], 90):.3f} | "
+                f"{np.median(e[:, 1]):.4f} | {np.percentile(e[:, 1], 90):.4f} | {100 * ok:.0f} % | "
+                f"{np.median(e[:, 2]):.3f} |",
+                flush=True,
+            )
+    return 0
+
+
+def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
+    """Views added one at a time from ``first`` (``pick(proposal, within, rest, taken) -> index or None``; ``within``:
+    the candidates left that the arm reaches from the last view under the joint-step cap, which the proposal ranks)
+    up to --max-poses; per pose count: (n, true err mm, true err deg, predicted done)."""
+    taken, out = list(first), []
+    cap = np.radians(args.max_joint_step_deg)
+    while True:
+        for k in taken:
+            if k not in data:
+                data[k] = v.measure(k)
+        r, A, B = solve(v, taken, data)
+        e = pose_error(r.T_flange_cam, v.X)
+        rest = [k for k in range(len(v.candidates)) if k not in taken]
+        within = [k for k in rest if np.max(np.abs(v.q[k] - v.q[taken[-1]])) <= cap]
+        prop = propose_next_view(r, A, B, v.candidates[within], v.P, v.intr, opts)
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.reached))
+        nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
+        if nxt is None:
+            return out
+        taken.append(nxt)
+
+
+def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
+    """--cell: next-best, random and the two plans' orders on one cell, each stopped by prediction and by truth."""
+    chosen = _cell_views(seed, args.max_poses, "chosen", args)
+    spiral = _cell_views(seed, args.max_poses, "spiral", args)
+    rng = np.random.default_rng([seed, 99])
+    order = [int(k) for k in rng.permutation(len(chosen.candidates))]
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
+
+    def prefix(prop, within, rest, taken):
+        return len(taken)
+
+    def random_pick(prop, within, rest, taken):
+        return next((k for k in order if k in within), next(k for k in order if k in rest))
+
+    def next_best(prop, within, rest, taken):
+        return within[prop.index] if prop.index >= 0 else random_pick(prop, within, rest, taken)
+
+    data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
+    start = order[: args.start]
+    seqs = {
+        "next-best": _grow(chosen, start, next_best, data, args, opts),
+        "random": _grow(chosen, start, random_pick, data, args, opts),
+        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, {}, args, opts),
+    }
+    out = {}
+    for name, seq in seqs.items():
+        out[f"{name}, predicted stop"] = _stop(seq, args, False)
+        out[f"{name}, oracle stop"] = _stop(seq, args, True)
+    return out
+
+
+def cell_table(args) -> int:
+    print(
+        f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
+        f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
+        f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
+        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random\n"
+    )
+    rows = []
+    for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc="cells"):
+        rows.append(cell_seed(seed, args))
+        print(f"seed {seed}: " + "; ".join(f"{k} {v[0]}" for k, v in rows[-1].items()), flush=True)
+    print("\n| strategy | stop | poses: median | max | capped | true error mm: median | within target |")
+    print("|---|---|---|---|---|---|---|")
+    for name in rows[0]:
+        a = np.array([r[name] for r in rows])
+        ok = np.mean((a[:, 1] <= args.target_mm) & (a[:, 2] <= args.target_deg))
+        strategy, stop = name.split(", ")
+        capped = 100 * np.mean(a[:, 0] >= args.max_poses)
+        print(f"| {strategy} | {stop} | {np.median(a[:, 0]):.0f} | {a[:, 0].max():.0f} | {capped:.0f} % | "
+              f"{np.median(a[:, 1]):.3f} | {100 * ok:.0f} % |")  # fmt: skip
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -194,9 +338,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-tilt-deg", type=float, default=40.0, help="candidate views' largest tilt (default 40)")
     p.add_argument("--max-roll-deg", type=float, default=60.0, help="candidate views' largest roll (default 60)")
     p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
+    p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
+    p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
+    p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
+    p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
+                   help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
+    p.add_argument("--max-joint-step-deg", type=float, default=90.0,
+                   help="--cell: largest joint change of one move (default 90, the cell's cap)")
     args = p.parse_args(argv)
     if args.plan:
         return plan_table(args)
+    if args.cell_plan:
+        return cell_plan_table(args)
+    if args.cell:
+        return cell_table(args)
     print(
         f"next-best vs random views: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, target "
         f"{args.target_mm} mm / {args.target_deg} deg, {args.start} random views to start, cap {args.max_poses}\n"

@@ -111,9 +111,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
     p.add_argument("--target-mm", type=float,
                    help="with --robot ur: after --nbv-start views take, one at a time, the planned view that most "
-                   "reduces the predicted uncertainty, until the 95 %% bound of the translation error is below this "
-                   "(mm) and that of the rotation below --target-deg (or --poses samples)")
+                   "reduces the predicted uncertainty, until the translation error of T_tool0_camera is predicted "
+                   "within this (mm) of the truth with probability --confidence, and its rotation within "
+                   "--target-deg (or --poses samples); the solved result reports the same bounds")
     p.add_argument("--target-deg", type=float, help="rotation target (deg) of the next-best-view mode")
+    p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
+                   help="probability of the targets' bounds (default 0.95: 'within 0.5 mm, 95 %% sure'; 0.5: the "
+                   "median error)")
     p.add_argument("--choose-views", action="store_true",
                    help="with --robot ur: record the --poses planned views predicted to calibrate best "
                    "(calib.next_view.choose_views) instead of the tour's first --poses")
@@ -177,6 +181,7 @@ def _solve_and_write(session, args, out: Path, truth=None) -> int:
         opts = NextViewOptions(
             target_mm=args.target_mm if args.target_mm is not None else np.inf,
             target_deg=args.target_deg if args.target_deg is not None else np.inf,
+            confidence=args.confidence,
         )
         d = handeye_inputs_from_session(session)
         P = board_from_dict(session.meta["board"]).object_points()
@@ -310,10 +315,11 @@ def _capture_next_best(arm, driver, camera, board, intr, todo, session, settings
     """Record --nbv-start views of the tour, then, one at a time, the planned view (reachable, within the joint
     limits and the step cap from where the arm stands, board predicted in the image) that most reduces the
     predicted uncertainty of T_tool0_camera (calib.next_view), until the prediction meets --target-mm /
-    --target-deg (95 % bound, at least 8 views) or --poses samples are recorded."""
+    --target-deg (bounds at --confidence, at least 8 views) or --poses samples are recorded."""
     opts = NextViewOptions(
         target_mm=args.target_mm if args.target_mm is not None else np.inf,
         target_deg=args.target_deg if args.target_deg is not None else np.inf,
+        confidence=args.confidence,
     )
     measure = measure_board_pose(board, intr)
     left = [(k, q) for k, q in todo if q is not None]
@@ -422,6 +428,8 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def _main(args) -> int:
+    if not 0.0 < args.confidence < 1.0:
+        raise ValueError(f"--confidence must be a probability in (0, 1), e.g. 0.95; got {args.confidence}")
     if args.trials:
         return _trials(args)
     if args.solve_only:

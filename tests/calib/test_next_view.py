@@ -7,7 +7,7 @@ import pytest
 
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye, covariance_of_X, predict_covariance, view_information
-from calib.next_view import NextViewOptions, choose_views, propose_next_view
+from calib.next_view import NextViewOptions, bounds, choose_views, error_bound, propose_next_view
 from calib.synthetic import synthetic_eye_in_hand
 from robots.frames import inv_T
 
@@ -31,8 +31,7 @@ def test_the_proposal_is_visible_and_the_best_of_the_candidates():
     now, after = predict_covariance(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics)
     assert p.after.trans_mm < now.trans_mm and p.after.rot_deg <= now.rot_deg  # information only adds
     # no visible candidate does better on the proposal's own score than the one proposed
-    k = float(np.sqrt(7.8147 / 3.0))
-    score = [k * max(c.trans_mm / o.target_mm, c.rot_deg / o.target_deg) for c in after]
+    score = [max(bounds(c, o.confidence)[0] / o.target_mm, bounds(c, o.confidence)[1] / o.target_deg) for c in after]
     T_cbs = inv_T(r.T_flange_cam) @ inv_T(cands) @ r.T_base_board
     vis = [i for i, T in enumerate(T_cbs) if predicted_in_image(d.intrinsics, T, d.object_points, o.margin_px)]
     assert score[p.index] <= min(score[i] for i in vis) + 1e-9
@@ -76,3 +75,21 @@ def test_a_chosen_plan_beats_the_spiral_and_random_views_of_the_same_count():
         choose_views(cands[:10], 15, X, Y, P, K)
     with pytest.raises(ValueError, match="at least 1"):
         choose_views(cands, 0, X, Y, P, K)
+
+
+@pytest.mark.parametrize("sigmas", [(1.0, 1.0, 1.0), (1.0, 0.3, 0.1), (0.2, 0.2, 1.0), (1.0, 0.0, 0.0)])
+@pytest.mark.parametrize("p", [0.5, 0.95])
+def test_the_error_bound_holds_the_error_with_the_stated_probability(sigmas, p):
+    """The bound a target is compared with is the quantile of the error norm: checked against 100 000 Gaussian draws
+    of a rotated covariance. The RMS norm times sqrt(chi2_3(p) / 3) was one only for an isotropic error."""
+    rng = np.random.default_rng(1)
+    R = np.linalg.qr(rng.normal(size=(3, 3)))[0]
+    cov = R @ np.diag(np.square(sigmas)) @ R.T
+    e = rng.normal(size=(100_000, 3)) * sigmas
+    want = np.quantile(np.linalg.norm(e, axis=1), p)
+    assert error_bound(cov, p) == pytest.approx(want, rel=0.015)  # Box's approximation: < 1 % on these shapes
+    if sigmas == (1.0, 0.0, 0.0) and p == 0.95:  # one weak axis: the old bound held 89 %, not 95 %
+        old = np.sqrt(np.trace(cov)) * np.sqrt(7.8147 / 3.0)
+        assert np.mean(np.linalg.norm(e, axis=1) <= old) == pytest.approx(0.893, abs=0.005)
+    with pytest.raises(ValueError, match="confidence"):
+        error_bound(cov, 1.0)

@@ -42,8 +42,9 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
 
 
 def test_crash_and_resume_gives_the_same_samples(tmp_path):
-    """A 6-pose session torn after its 4th sample as a crash would, resumed: the same plan entries as one run of 6
-    (in another order: the resumed tour starts from where the arm stands), every move under the joint cap."""
+    """A 6-pose session torn after its 4th sample as a crash would, resumed on a restarted cell (its arm at home):
+    the same plan entries as one run of 6 (the arm first returns to the last recorded joints), every move of the
+    tour under the joint cap."""
     ref = Session.create(tmp_path / "b", "handeye")
     record_handeye_sim(make_lab_cell(seed=2), ref, 6, plan_seed=9)
     want = [x["plan_index"] for x in ref.samples if x["detected"]]
@@ -56,11 +57,10 @@ def test_crash_and_resume_gives_the_same_samples(tmp_path):
     with pytest.warns(RuntimeWarning, match="line 5 is incomplete"):  # the torn tail is reported once
         resumed = Session.open(tmp_path / "a")
     assert len(resumed.samples) == 4
-    q_start = cell2.arm.joint_positions()
     record_handeye_sim(cell2, resumed, 6, plan_seed=9)
     got = [x["plan_index"] for x in Session.open(tmp_path / "a").samples if x["detected"]]
     assert sorted(got) == sorted(want) and len(got) == 6
-    q = np.array([q_start] + [x["q"] for x in Session.open(tmp_path / "a").samples[4:]])
+    q = np.array([x["q"] for x in Session.open(tmp_path / "a").samples[3:]])
     assert np.degrees(np.abs(np.diff(q, axis=0)).max()) < 90.0 + 0.1  # the cap; 0.1 deg: tracking noise
 
 
