@@ -26,6 +26,8 @@ from __future__ import annotations
 
 import argparse
 import sys
+import tempfile
+import time
 from dataclasses import replace
 
 import numpy as np
@@ -35,8 +37,14 @@ from tqdm import tqdm
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye
-from calib.next_view import NextViewOptions, choose_views, propose_next_view
-from calib.sim_cell import HANDEYE_VIEW_PLAN, SPIRAL_VIEW_PLAN, sim_handeye_targets
+from calib.next_view import NextViewOptions, bounds, choose_views, propose_next_view
+from calib.session import Session, handeye_inputs_from_session
+from calib.sim_cell import (
+    HANDEYE_VIEW_PLAN,
+    SPIRAL_VIEW_PLAN,
+    run_handeye_sim,
+    sim_handeye_targets,
+)
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
 from robots.frames import inv_T, make_T, pose_error
 from robots.sim.cell import make_lab_cell
@@ -132,12 +140,13 @@ def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opt
         taken.append(rest[pick(prop, rest)])
 
 
-def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float]:
-    """The first pose count that is done (by the oracle: true error within the targets; else predicted)."""
+def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float, bool]:
+    """The first pose count that is done (by the oracle: true error within the targets; else predicted), its true
+    errors and True; the last pose count and False when none is."""
     for n, em, ed, done in seq:
         if (em <= args.target_mm and ed <= args.target_deg) if oracle else done:
-            return n, em, ed
-    return seq[-1][:3]
+            return n, em, ed, True
+    return (*seq[-1][:3], False)
 
 
 def _cell(rng: np.random.Generator, n_candidates: int, args) -> SimulatedCell:
@@ -262,7 +271,7 @@ def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextV
         rest = [k for k in range(len(v.candidates)) if k not in taken]
         within = [k for k in rest if np.max(np.abs(v.q[k] - v.q[taken[-1]])) <= cap]
         prop = propose_next_view(r, A, B, v.candidates[within], v.P, v.intr, opts)
-        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.reached))
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.now))
         nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
         if nxt is None:
             return out
@@ -296,9 +305,17 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     }
     out = {}
     for name, seq in seqs.items():
-        out[f"{name}, predicted stop"] = _stop(seq, args, False)
+        for c in (args.confidence, 0.5):
+            done = [(n, em, ed, _reached(now, n, args, c)) for n, em, ed, now in seq]
+            out[f"{name}, predicted stop ({100 * c:g} %)"] = _stop(done, args, False)
         out[f"{name}, oracle stop"] = _stop(seq, args, True)
     return out
+
+
+def _reached(now, n: int, args, confidence: float) -> bool:
+    """Whether the prediction ``now`` meets the targets at ``confidence`` with enough views (the stop rule)."""
+    mm, deg = bounds(now, confidence)
+    return mm <= args.target_mm and deg <= args.target_deg and n >= NextViewOptions().min_poses
 
 
 def cell_table(args) -> int:
@@ -312,15 +329,59 @@ def cell_table(args) -> int:
     for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc="cells"):
         rows.append(cell_seed(seed, args))
         print(f"seed {seed}: " + "; ".join(f"{k} {v[0]}" for k, v in rows[-1].items()), flush=True)
-    print("\n| strategy | stop | poses: median | max | capped | true error mm: median | within target |")
+    print("\n| strategy | stop | poses: median | max | never stopped | true error mm: median | within target |")
     print("|---|---|---|---|---|---|---|")
     for name in rows[0]:
         a = np.array([r[name] for r in rows])
         ok = np.mean((a[:, 1] <= args.target_mm) & (a[:, 2] <= args.target_deg))
         strategy, stop = name.split(", ")
-        capped = 100 * np.mean(a[:, 0] >= args.max_poses)
+        capped = 100 * np.mean(a[:, 3] == 0)
         print(f"| {strategy} | {stop} | {np.median(a[:, 0]):.0f} | {a[:, 0].max():.0f} | {capped:.0f} % | "
               f"{np.median(a[:, 1]):.3f} | {100 * ok:.0f} % |")  # fmt: skip
+    return 0
+
+
+def rendered_table(args) -> int:
+    """--rendered N: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the board
+    rendered and detected, the cell's 0.1 mm robot), before (spiral) and after (chosen); each session then solved
+    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners."""
+    print(
+        f"the lab cell's rendered hand-eye capture, {args.rendered} views, cells 0-{args.seeds - 1}: error of "
+        f"'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
+        f"{args.robot_deg} deg added\n"
+    )
+    print("| plan | as recorded: mm median / max | deg median / max | noise added: mm median / p90 | "
+          "deg median / p90 | within target | CPU s per capture |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for name, plan in (("spiral", SPIRAL_VIEW_PLAN), ("chosen", HANDEYE_VIEW_PLAN)):
+        rows = []
+        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=name):
+            t0 = time.process_time()
+            with tempfile.TemporaryDirectory() as d:
+                run = run_handeye_sim(make_lab_cell(seed=seed), args.rendered, rng=np.random.default_rng(seed),
+                                      out_dir=d, plan=plan)  # fmt: skip
+                cpu = time.process_time() - t0
+                data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+            rng = np.random.default_rng([seed, 5])
+            A = np.array(data["T_base_flange"])
+            A[:, :3, :3] = A[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg),
+                                                                             (len(A), 3))).as_matrix()  # fmt: skip
+            A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
+            intr, P = data["intrinsics"], data["object_points"]
+            uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
+            B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
+            r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
+            e = pose_error(r.T_flange_cam, make_lab_cell(seed=seed).truth.T_flange_cam)
+            rows.append((run.error_mm, run.error_deg, 1000.0 * e[0], float(np.degrees(e[1])), cpu))
+        a = np.array(rows)
+        ok = np.mean((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg))
+        print(
+            f"| {name} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
+            f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} | "
+            f"{np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {100 * ok:.0f} % | "
+            f"{np.median(a[:, 4]):.1f} |",
+            flush=True,
+        )
     return 0
 
 
@@ -340,6 +401,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
     p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
     p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
+    p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
     p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
     p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
                    help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
@@ -350,6 +412,8 @@ def main(argv: list[str] | None = None) -> int:
         return plan_table(args)
     if args.cell_plan:
         return cell_plan_table(args)
+    if args.rendered:
+        return rendered_table(args)
     if args.cell:
         return cell_table(args)
     print(

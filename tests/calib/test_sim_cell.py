@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from script_module import load_script
 
+from calib.handeye import covariance_of_X, view_information
 from calib.registration import AXZBResult
-from calib.session import Session, solve_handeye_session
+from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from calib.sim_cell import (
     calibrate_sim_cell,
     new_handeye_session,
@@ -32,6 +33,15 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
     run = run_handeye_sim(cell, 12, rng=np.random.default_rng(5), out_dir=tmp_path)
     assert run.capture.recorded == 12
     assert run.error_mm < 0.5 and run.error_deg < 0.05  # the target (rendered corners, 0.1 mm robot)
+    # the views are wide enough for a real arm: the covariance these 12 would give at 1 mm / 0.02 deg of robot noise
+    # and 0.2 px (calib.handeye.view_information); the spiral of tilts to 35 deg and rolls to 40 deg gives ~1.6 mm
+    data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+    X, Y = run.result.T_flange_cam, run.result.T_base_board
+    info = view_information(X, Y, np.asarray(data["T_base_flange"]), data["object_points"][0], data["intrinsics"],
+                            1e-3, np.radians(0.02), 0.2, 1.0).sum(axis=0)  # fmt: skip
+    at_1mm = covariance_of_X(X, np.linalg.inv(info)[:6, :6], 1.0)
+    print(f"12 views at 1 mm: predicted {at_1mm.trans_mm:.3f} mm / {at_1mm.rot_deg:.4f} deg (1 sigma, RMS norm)")
+    assert at_1mm.trans_mm < 0.8 and at_1mm.rot_deg < 0.03
     doc = load_pose_yaml(run.files["yaml"])
     assert doc["parent_frame"] == "tool0" and doc["child_frame"] == "camera" and doc["method"] == "refined"
     assert pose_error(doc.T, cell.truth.T_flange_cam)[0] < 0.5e-3
