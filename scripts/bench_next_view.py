@@ -6,9 +6,10 @@ candidate counts as reachable): --candidates camera poses around the board (cali
 to 40 deg, rolls to 60 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
 --robot-mm / --robot-deg. Both strategies start from the same --start random views. "next-best" adds the view
 calib.next_view.propose_next_view picks, "random" adds random views. Each is stopped two ways: "predicted"
-when calib.next_view says the targets are met (95 % bound, at least 8 views), "oracle" at the first pose count
-whose TRUE error is within --target-mm / --target-deg (what no real session can know: it measures the ordering
-alone). The table gives, per seed, the poses used and the true error at the stop. Capped at --max-poses.
+when calib.next_view says the targets are met (bounds at --confidence, default 95 %, at least 8 views),
+"oracle" at the first pose count whose TRUE error is within --target-mm / --target-deg (what no real session can
+know: it measures the ordering alone). The table gives, per seed, the poses used and the true error at the stop.
+Capped at --max-poses.
 
 --plan N [N ...]: whole capture plans of N views chosen before the session instead, each measured and calibrated
 ("refined-poses" on the corners) and compared with the truth over --seeds sessions: "spiral" is
@@ -20,11 +21,25 @@ share of sessions within the target.
   python scripts/bench_next_view.py                    # 10 seeds, robot 0.5 mm / 0.01 deg, 0.2 px
   python scripts/bench_next_view.py --robot-mm 1.0 --seeds 5
   python scripts/bench_next_view.py --plan 15 20 25 30 --seeds 20 --robot-mm 1.0 --robot-deg 0.02 --max-roll-deg 180
+
+--cell: the same on the simulated lab cell's own reachable views (calib.sim_cell.sim_handeye_targets: its planner,
+IK, limits and joint-step cap, tilts to 60 deg and rolls to 90 deg), measured synthetically (the cell's true
+mounting and camera, --px, --robot-mm / --robot-deg): next-best and random views (each move under
+--max-joint-step-deg), the cell's chosen plan in its order of visit and the spiral plan it replaced (tilts to 35
+deg, rolls to 40 deg); stopped by prediction at --confidence and at 50 %, and by the truth.
+--cell-plan N [N ...]: the first N views of the cell's plans (spiral, wide in the spiral's order, chosen),
+calibrated with --method. --rendered N: the cell's capture as it runs (rendered, detected), before and after,
+solved as recorded and with the noise added to the recorded session.
+
+  python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --rendered 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 import tempfile
 import time
@@ -235,7 +250,7 @@ def cell_plan_table(args) -> int:
     print("|---|---|---|---|---|---|---|---|")
     for n in args.cell_plan:
         res: dict[str, list] = {k: [] for k in ("spiral", "wide", "chosen")}
-        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=f"{n}"):
+        for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
             for name in res:
                 v = _cell_views(seed, n, name, args)
                 taken = list(range(min(n, len(v.candidates))))
@@ -326,9 +341,10 @@ def cell_table(args) -> int:
         f"under {args.max_joint_step_deg:g} deg per joint for next-best and random\n"
     )
     rows = []
-    for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc="cells"):
+    for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
         rows.append(cell_seed(seed, args))
-        print(f"seed {seed}: " + "; ".join(f"{k} {v[0]}" for k, v in rows[-1].items()), flush=True)
+        print(f"seed {seed}: " + json.dumps({k: [int(v[0]), round(v[1], 4), round(v[2], 5), bool(v[3])]
+                                             for k, v in rows[-1].items()}), flush=True)  # fmt: skip
     print("\n| strategy | stop | poses: median | max | never stopped | true error mm: median | within target |")
     print("|---|---|---|---|---|---|---|")
     for name in rows[0]:
@@ -388,6 +404,7 @@ def rendered_table(args) -> int:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=10, help="simulated sessions (default 10)")
+    p.add_argument("--first-seed", type=int, default=0, help="--cell / --cell-plan: the first cell seed (default 0)")
     p.add_argument("--candidates", type=int, default=150, help="candidate views per session (default 150)")
     p.add_argument("--start", type=int, default=4, help="random views both strategies start with (default 4)")
     p.add_argument("--max-poses", type=int, default=40, help="cap on the poses of either strategy (default 40)")

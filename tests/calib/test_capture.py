@@ -103,7 +103,7 @@ def _capture_plans():
     (seed 3, the chain test's; seed 0 passes too: the largest moves 61-89 deg) and on a UR5 at its home joints:
     the cell's hand-eye, intrinsics and stereo calibrations, the real arm's hand-eye views, eye-to-hand
     (calibrate_eye_to_hand.py) and the paper route's registration (register_stereo.py --robot ur)."""
-    from calib.sim_cell import sim_handeye_targets, sim_stereo_targets
+    from calib.sim_cell import SPIRAL_VIEW_PLAN, sim_handeye_targets, sim_stereo_targets
 
     make_lab_cell = pytest.importorskip("robots.sim.cell").make_lab_cell
     e2h, reg = load_script("calibrate_eye_to_hand"), load_script("register_stereo")
@@ -113,7 +113,8 @@ def _capture_plans():
         cell = make_lab_cell(seed)
         q0 = cell.arm.joint_positions()
         plans.append((f"cell {seed} hand-eye", q0, sim_handeye_targets(cell, 20, np.random.default_rng(seed)), 20))
-        t = sim_handeye_targets(cell, 15, np.random.default_rng(seed + 3), distance_m=(0.28, 0.6), max_tilt_deg=45.0)
+        t = sim_handeye_targets(cell, 15, np.random.default_rng(seed + 3), distance_m=(0.28, 0.6), max_tilt_deg=45.0,
+                                plan=SPIRAL_VIEW_PLAN)  # fmt: skip
         plans.append((f"cell {seed} intrinsics", q0, t, 15))
         sp = sim_stereo_targets(cell, 12, np.random.default_rng(seed))
         plans.append((f"cell {seed} stereo", sp.q_hold, sp.targets, 12))
