@@ -106,12 +106,16 @@ def main(argv: list[str] | None = None) -> int:
         "- Views that tilt little leave the rotation about the optical axis and the translation along it poorly "
         "determined; tilts of 30 deg and more about different axes are worth more than extra poses.",
         "- At a millimetre of robot noise the translation of `T_flange_cam` is seen only through the rotations between "
-        "views, about the other two axes: large rolls about the optical axis and tilts at the edge of what still shows "
-        "the board, in every direction. `scripts/calibrate_handeye.py --choose-views --max-tilt-deg 50 "
-        "--max-roll-deg 180` records the planned views predicted to calibrate best (`calib.next_view.choose_views`); "
-        "`scripts/bench_next_view.py --plan` measures what that buys at 1 mm / 0.02 deg (20 sessions: 20 chosen views "
-        "0.46 mm median, 0.69 mm 90th percentile; 25 views 0.33 / 0.47 mm; the spiral of 35 deg tilts and 40 deg "
-        "rolls 0.68 / 1.37 mm at 20).",
+        "views: along the optical axis only through tilts (the information per view grows as the squared sine of the "
+        "tilt from the mean view direction), across it only through rolls about the optical axis. So the views must "
+        "tilt to the edge of what still shows the board, in every direction, and roll far. The simulated cell plans "
+        "that way (`calib.sim_cell.HANDEYE_VIEW_PLAN`: tilts to 60 deg, rolls to 90 deg, its reachable views ranked "
+        "by `calib.next_view.choose_views`); on a real arm `scripts/calibrate_handeye.py --choose-views "
+        "--max-tilt-deg 60 --max-roll-deg 90` does the same. `scripts/bench_next_view.py --cell`, `--cell-plan` and "
+        "`--rendered` measure what it buys at 1 mm / 0.02 deg against the spiral of 35 deg tilts and 40 deg rolls.",
+        "- `--target-mm/--target-deg` mean: within that of the truth with probability `--confidence` (default 95 %), "
+        "as predicted from the covariance; at 1 mm of robot noise a 95 % bound of 0.5 mm takes far more poses than a "
+        "median error of 0.5 mm (`--confidence 0.5`).",
         "- The result's own 1σ (in brackets) tracks the true error: use it (in `handeye.yaml`, `sigma_trans_mm` and "
         "`sigma_rot_deg`) and `scripts/calibrate_handeye.py --target-mm/--target-deg` to stop when it is enough.",
         "",
