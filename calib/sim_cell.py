@@ -170,13 +170,15 @@ class HandEyeViewPlan:
     ``plan_robot_deg`` / ``plan_px`` of noise (1 sigma per axis), the others follow as spares in the order it ranks
     them; False keeps the spiral's order.
 
-    Tuned on: the lab cell, seeds 0-9, 20 views, 0.2 px and 1 mm / 0.02 deg of robot noise
-    (``scripts/bench_next_view.py --cell``). At 1 mm the translation of ``T_flange_cam`` along the optical axis is
-    seen only through tilts (its information per view ~ sin^2 of the tilt from the mean view direction) and across
-    it only through rolls, so the views must be wide; the fake UR5 reaches fewer of them, hence more directions.
+    Tuned on: the lab cell, seeds 0-4, 20 views, the covariance predicted at 0.2 px and 1 mm / 0.02 deg of robot
+    noise (tilts to 60 or 65 deg, rolls to 90 or 180 deg, 4 or 6 directions per view within 5 % of each other;
+    ``scripts/bench_next_view.py --cell-plan`` and ``--rendered`` measure the plan). At 1 mm the translation of
+    ``T_flange_cam`` along the optical axis is seen only through tilts (its information per view ~ sin^2 of the tilt
+    from the mean view direction) and across it only through rolls, so the views must be wide; the cell's UR5
+    reaches about half of the directions at these tilts, hence more directions than views.
     """
 
-    max_tilt_deg: float = 60.0  # deg; tuned on: the lab cell (bench_next_view --cell)
+    max_tilt_deg: float = 60.0  # deg; tuned on: the lab cell (see above)
     max_roll_deg: float = 90.0  # deg; the 90 deg joint-step cap keeps wrist moves between +-90 deg rolls in two moves
     margin_px: float = 30.0  # px; covers the nominal mounting error (~1.5 deg: 10 px at 0.4 m); tuned on: the lab cell
     directions: int = 4  # view directions per view wanted; tuned on: the lab cell (about half are reachable at 60 deg)
