@@ -6,9 +6,10 @@ candidate counts as reachable): --candidates camera poses around the board (cali
 to 40 deg, rolls to 60 deg, 0.3-0.6 m), each measured when taken with corner noise --px and robot noise
 --robot-mm / --robot-deg. Both strategies start from the same --start random views. "next-best" adds the view
 calib.next_view.propose_next_view picks, "random" adds random views. Each is stopped two ways: "predicted"
-when calib.next_view says the targets are met (95 % bound, at least 8 views), "oracle" at the first pose count
-whose TRUE error is within --target-mm / --target-deg (what no real session can know: it measures the ordering
-alone). The table gives, per seed, the poses used and the true error at the stop. Capped at --max-poses.
+when calib.next_view says the targets are met (bounds at --confidence, default 95 %, at least 8 views),
+"oracle" at the first pose count whose TRUE error is within --target-mm / --target-deg (what no real session can
+know: it measures the ordering alone). The table gives, per seed, the poses used and the true error at the stop.
+Capped at --max-poses.
 
 --plan N [N ...]: whole capture plans of N views chosen before the session instead, each measured and calibrated
 ("refined-poses" on the corners) and compared with the truth over --seeds sessions: "spiral" is
@@ -20,12 +21,29 @@ share of sessions within the target.
   python scripts/bench_next_view.py                    # 10 seeds, robot 0.5 mm / 0.01 deg, 0.2 px
   python scripts/bench_next_view.py --robot-mm 1.0 --seeds 5
   python scripts/bench_next_view.py --plan 15 20 25 30 --seeds 20 --robot-mm 1.0 --robot-deg 0.02 --max-roll-deg 180
+
+--cell: the same on the simulated lab cell's own reachable views (calib.sim_cell.sim_handeye_targets: its planner,
+IK, limits and joint-step cap, tilts to 60 deg and rolls to 90 deg), measured synthetically (the cell's true
+mounting and camera, --px, --robot-mm / --robot-deg): next-best and random views (each move under
+--max-joint-step-deg), the cell's chosen plan in its order of visit and the spiral plan it replaced (tilts to 35
+deg, rolls to 40 deg); stopped by prediction at --confidence and at 50 %, and by the truth.
+--cell-plan N [N ...]: the first N views of the cell's plans (spiral, wide in the spiral's order, chosen),
+calibrated with --method. --rendered N: the cell's capture as it runs (rendered, detected), before and after,
+solved as recorded and with the noise added to the recorded session.
+
+  python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --rendered 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import tempfile
+import time
+from dataclasses import replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -34,9 +52,17 @@ from tqdm import tqdm
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye
-from calib.next_view import NextViewOptions, choose_views, propose_next_view
+from calib.next_view import NextViewOptions, bounds, choose_views, propose_next_view
+from calib.session import Session, handeye_inputs_from_session
+from calib.sim_cell import (
+    HANDEYE_VIEW_PLAN,
+    SPIRAL_VIEW_PLAN,
+    run_handeye_sim,
+    sim_handeye_targets,
+)
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
 from robots.frames import inv_T, make_T, pose_error
+from robots.sim.cell import make_lab_cell
 
 
 class SimulatedCell:
@@ -76,11 +102,35 @@ class SimulatedCell:
         return T_rep, board_pose(self.intr, corners, self.P), corners
 
 
-def solve(cell: SimulatedCell, taken: list, data: dict):
+class LabCellViews:
+    """The views the simulated lab cell's arm can reach (``calib.sim_cell.sim_handeye_targets``: its planner, IK and
+    limits, the nominal mounting), measured synthetically as they are taken: the true flange pose of each joint
+    target, corners projected through the cell's true mounting and camera with --px noise (PnP), the robot's report
+    off by --robot-mm / --robot-deg. ``candidates`` (M, 4, 4) flange poses, ``q`` (M, 6) rad, in the plan's order
+    of visit (``plan``'s ranking under the joint-step cap); views whose board leaves the true picture are dropped."""
+
+    def __init__(self, seed: int, n: int, plan, args, rng: np.random.Generator):
+        self.rng, self.px = rng, args.px
+        self.robot_m, self.robot_rad = args.robot_mm / 1000.0, np.radians(args.robot_deg)
+        cell = make_lab_cell(seed=seed)
+        self.X, self.Y = cell.truth.T_flange_cam, cell.board.T_base_board
+        self.intr = cell.eye_in_hand.intrinsics
+        self.P = cell.board.board.object_points()
+        targets = sim_handeye_targets(cell, n, np.random.default_rng([seed, 7]), plan=plan)
+        q = np.array([q for _, q in targets if q is not None])
+        T_bf = np.array([cell.arm.model.fk(qi, "flange") for qi in q])
+        seen = [predicted_in_image(self.intr, inv_T(T @ self.X) @ self.Y, self.P, 2.0) for T in T_bf]
+        self.q, self.candidates = q[seen], T_bf[seen]
+        self.q0 = cell.arm.joint_positions()
+
+    measure = SimulatedCell.measure
+
+
+def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
     A = np.array([data[k][0] for k in taken])
     B = np.array([data[k][1] for k in taken])
     r = calibrate_hand_eye(
-        A, B, "refined-poses", corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
+        A, B, method, corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
         motion=None,
     )  # fmt: skip
     return r, A, B
@@ -105,12 +155,13 @@ def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opt
         taken.append(rest[pick(prop, rest)])
 
 
-def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float]:
-    """The first pose count that is done (by the oracle: true error within the targets; else predicted)."""
+def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float, bool]:
+    """The first pose count that is done (by the oracle: true error within the targets; else predicted), its true
+    errors and True; the last pose count and False when none is."""
     for n, em, ed, done in seq:
         if (em <= args.target_mm and ed <= args.target_deg) if oracle else done:
-            return n, em, ed
-    return seq[-1][:3]
+            return n, em, ed, True
+    return (*seq[-1][:3], False)
 
 
 def _cell(rng: np.random.Generator, n_candidates: int, args) -> SimulatedCell:
@@ -167,7 +218,7 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     rng = np.random.default_rng(seed)
     cell = _cell(rng, args.candidates, args)
     order = [int(k) for k in rng.permutation(len(cell.candidates))]
-    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg)
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
     data: dict = {}  # a view is measured once, whichever strategy takes it first
     nbv = _sequence(cell, order[: args.start], lambda prop, rest: prop.index, data, args, opts)
     rnd = _sequence(cell, order[: args.start], lambda prop, rest: rest.index(next(k for k in order if k in rest)),
@@ -180,9 +231,180 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     }
 
 
+def _cell_views(seed: int, n: int, name: str, args) -> LabCellViews:
+    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(HANDEYE_VIEW_PLAN, choose=False), "chosen": HANDEYE_VIEW_PLAN}
+    return LabCellViews(seed, n, plan[name], args, np.random.default_rng([seed, n, 11]))
+
+
+def cell_plan_table(args) -> int:
+    """--cell-plan: the first N views of each cell plan (its order of visit), measured and calibrated (--method)."""
+    print(
+        f"the lab cell's plans (calib.sim_cell.sim_handeye_targets; measured synthetically): corners {args.px} px, "
+        f"robot {args.robot_mm} mm / {args.robot_deg} deg, method {args.method}, {args.seeds} cells (seeds 0-"
+        f"{args.seeds - 1}); target {args.target_mm} mm / {args.target_deg} deg\n"
+        "spiral: tilts to 35 deg, rolls to 40 deg (the plan before); wide: tilts to "
+        f"{HANDEYE_VIEW_PLAN.max_tilt_deg:g} deg, rolls to {HANDEYE_VIEW_PLAN.max_roll_deg:g} deg in the spiral's "
+        "order; chosen: those ranked by calib.next_view.choose_views (the cell's plan now)\n"
+    )
+    print("| views | plan | err mm: median | p90 | err deg: median | p90 | within target | predicted 1 sigma mm |")
+    print("|---|---|---|---|---|---|---|---|")
+    for n in args.cell_plan:
+        res: dict[str, list] = {k: [] for k in ("spiral", "wide", "chosen")}
+        for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+            for name in res:
+                v = _cell_views(seed, n, name, args)
+                taken = list(range(min(n, len(v.candidates))))
+                data = {k: v.measure(k) for k in taken}
+                r, _, _ = solve(v, taken, data, args.method)
+                e = pose_error(r.T_flange_cam, v.X)
+                res[name].append((1000.0 * e[0], float(np.degrees(e[1])), r.covariance.trans_mm, len(taken)))
+        for name, rows in res.items():
+            e = np.array(rows)
+            ok = np.mean((e[:, 0] <= args.target_mm) & (e[:, 1] <= args.target_deg))
+            short = "" if e[:, 3].min() == n else f" (only {e[:, 3].min():.0f} views in a cell)"
+            print(
+                f"| {n} | {name}{short} | {np.median(e[:, 0]):.3f} | {np.percentile(e[:, 0], 90):.3f} | "
+                f"{np.median(e[:, 1]):.4f} | {np.percentile(e[:, 1], 90):.4f} | {100 * ok:.0f} % | "
+                f"{np.median(e[:, 2]):.3f} |",
+                flush=True,
+            )
+    return 0
+
+
+def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
+    """Views added one at a time from ``first`` (``pick(proposal, within, rest, taken) -> index or None``; ``within``:
+    the candidates left that the arm reaches from the last view under the joint-step cap, which the proposal ranks)
+    up to --max-poses; per pose count: (n, true err mm, true err deg, predicted done)."""
+    taken, out = list(first), []
+    cap = np.radians(args.max_joint_step_deg)
+    while True:
+        for k in taken:
+            if k not in data:
+                data[k] = v.measure(k)
+        r, A, B = solve(v, taken, data)
+        e = pose_error(r.T_flange_cam, v.X)
+        rest = [k for k in range(len(v.candidates)) if k not in taken]
+        within = [k for k in rest if np.max(np.abs(v.q[k] - v.q[taken[-1]])) <= cap]
+        prop = propose_next_view(r, A, B, v.candidates[within], v.P, v.intr, opts)
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.now))
+        nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
+        if nxt is None:
+            return out
+        taken.append(nxt)
+
+
+def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
+    """--cell: next-best, random and the two plans' orders on one cell, each stopped by prediction and by truth."""
+    chosen = _cell_views(seed, args.max_poses, "chosen", args)
+    spiral = _cell_views(seed, args.max_poses, "spiral", args)
+    rng = np.random.default_rng([seed, 99])
+    order = [int(k) for k in rng.permutation(len(chosen.candidates))]
+    opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
+
+    def prefix(prop, within, rest, taken):
+        return len(taken)
+
+    def random_pick(prop, within, rest, taken):
+        return next((k for k in order if k in within), next(k for k in order if k in rest))
+
+    def next_best(prop, within, rest, taken):
+        return within[prop.index] if prop.index >= 0 else random_pick(prop, within, rest, taken)
+
+    data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
+    start = order[: args.start]
+    seqs = {
+        "next-best": _grow(chosen, start, next_best, data, args, opts),
+        "random": _grow(chosen, start, random_pick, data, args, opts),
+        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, {}, args, opts),
+    }
+    out = {}
+    for name, seq in seqs.items():
+        for c in (args.confidence, 0.5):
+            done = [(n, em, ed, _reached(now, n, args, c)) for n, em, ed, now in seq]
+            out[f"{name}, predicted stop ({100 * c:g} %)"] = _stop(done, args, False)
+        out[f"{name}, oracle stop"] = _stop(seq, args, True)
+    return out
+
+
+def _reached(now, n: int, args, confidence: float) -> bool:
+    """Whether the prediction ``now`` meets the targets at ``confidence`` with enough views (the stop rule)."""
+    mm, deg = bounds(now, confidence)
+    return mm <= args.target_mm and deg <= args.target_deg and n >= NextViewOptions().min_poses
+
+
+def cell_table(args) -> int:
+    print(
+        f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
+        f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
+        f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
+        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random\n"
+    )
+    rows = []
+    for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+        rows.append(cell_seed(seed, args))
+        print(f"seed {seed}: " + json.dumps({k: [int(v[0]), round(v[1], 4), round(v[2], 5), bool(v[3])]
+                                             for k, v in rows[-1].items()}), flush=True)  # fmt: skip
+    print("\n| strategy | stop | poses: median | max | never stopped | true error mm: median | within target |")
+    print("|---|---|---|---|---|---|---|")
+    for name in rows[0]:
+        a = np.array([r[name] for r in rows])
+        ok = np.mean((a[:, 1] <= args.target_mm) & (a[:, 2] <= args.target_deg))
+        strategy, stop = name.split(", ")
+        capped = 100 * np.mean(a[:, 3] == 0)
+        print(f"| {strategy} | {stop} | {np.median(a[:, 0]):.0f} | {a[:, 0].max():.0f} | {capped:.0f} % | "
+              f"{np.median(a[:, 1]):.3f} | {100 * ok:.0f} % |")  # fmt: skip
+    return 0
+
+
+def rendered_table(args) -> int:
+    """--rendered N: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the board
+    rendered and detected, the cell's 0.1 mm robot), before (spiral) and after (chosen); each session then solved
+    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners."""
+    print(
+        f"the lab cell's rendered hand-eye capture, {args.rendered} views, cells 0-{args.seeds - 1}: error of "
+        f"'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
+        f"{args.robot_deg} deg added\n"
+    )
+    print("| plan | as recorded: mm median / max | deg median / max | noise added: mm median / p90 | "
+          "deg median / p90 | within target | CPU s per capture |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|")
+    for name, plan in (("spiral", SPIRAL_VIEW_PLAN), ("chosen", HANDEYE_VIEW_PLAN)):
+        rows = []
+        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=name):
+            t0 = time.process_time()
+            with tempfile.TemporaryDirectory() as d:
+                run = run_handeye_sim(make_lab_cell(seed=seed), args.rendered, rng=np.random.default_rng(seed),
+                                      out_dir=d, plan=plan)  # fmt: skip
+                cpu = time.process_time() - t0
+                data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+            rng = np.random.default_rng([seed, 5])
+            A = np.array(data["T_base_flange"])
+            A[:, :3, :3] = A[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg),
+                                                                             (len(A), 3))).as_matrix()  # fmt: skip
+            A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
+            intr, P = data["intrinsics"], data["object_points"]
+            uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
+            B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
+            r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
+            e = pose_error(r.T_flange_cam, make_lab_cell(seed=seed).truth.T_flange_cam)
+            rows.append((run.error_mm, run.error_deg, 1000.0 * e[0], float(np.degrees(e[1])), cpu))
+        a = np.array(rows)
+        ok = np.mean((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg))
+        print(
+            f"| {name} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
+            f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} | "
+            f"{np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {100 * ok:.0f} % | "
+            f"{np.median(a[:, 4]):.1f} |",
+            flush=True,
+        )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=10, help="simulated sessions (default 10)")
+    p.add_argument("--first-seed", type=int, default=0, help="--cell / --cell-plan: the first cell seed (default 0)")
     p.add_argument("--candidates", type=int, default=150, help="candidate views per session (default 150)")
     p.add_argument("--start", type=int, default=4, help="random views both strategies start with (default 4)")
     p.add_argument("--max-poses", type=int, default=40, help="cap on the poses of either strategy (default 40)")
@@ -194,9 +416,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--max-tilt-deg", type=float, default=40.0, help="candidate views' largest tilt (default 40)")
     p.add_argument("--max-roll-deg", type=float, default=60.0, help="candidate views' largest roll (default 60)")
     p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
+    p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
+    p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
+    p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
+    p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
+    p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
+                   help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
+    p.add_argument("--max-joint-step-deg", type=float, default=90.0,
+                   help="--cell: largest joint change of one move (default 90, the cell's cap)")
     args = p.parse_args(argv)
     if args.plan:
         return plan_table(args)
+    if args.cell_plan:
+        return cell_plan_table(args)
+    if args.rendered:
+        return rendered_table(args)
+    if args.cell:
+        return cell_table(args)
     print(
         f"next-best vs random views: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, target "
         f"{args.target_mm} mm / {args.target_deg} deg, {args.start} random views to start, cap {args.max_poses}\n"

@@ -9,8 +9,9 @@ import numpy as np
 import pytest
 from script_module import load_script
 
+from calib.handeye import covariance_of_X, view_information
 from calib.registration import AXZBResult
-from calib.session import Session, solve_handeye_session
+from calib.session import Session, handeye_inputs_from_session, solve_handeye_session
 from calib.sim_cell import (
     calibrate_sim_cell,
     new_handeye_session,
@@ -32,6 +33,15 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
     run = run_handeye_sim(cell, 12, rng=np.random.default_rng(5), out_dir=tmp_path)
     assert run.capture.recorded == 12
     assert run.error_mm < 0.5 and run.error_deg < 0.05  # the issue's target (rendered corners, 0.1 mm robot)
+    # the views are wide enough for a real arm: the covariance these 12 would give at 1 mm / 0.02 deg of robot noise
+    # and 0.2 px (calib.handeye.view_information); the spiral of tilts to 35 deg and rolls to 40 deg gives ~1.6 mm
+    data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+    X, Y = run.result.T_flange_cam, run.result.T_base_board
+    info = view_information(X, Y, np.asarray(data["T_base_flange"]), data["object_points"][0], data["intrinsics"],
+                            1e-3, np.radians(0.02), 0.2, 1.0).sum(axis=0)  # fmt: skip
+    at_1mm = covariance_of_X(X, np.linalg.inv(info)[:6, :6], 1.0)
+    print(f"12 views at 1 mm: predicted {at_1mm.trans_mm:.3f} mm / {at_1mm.rot_deg:.4f} deg (1 sigma, RMS norm)")
+    assert at_1mm.trans_mm < 0.8 and at_1mm.rot_deg < 0.03
     doc = load_pose_yaml(run.files["yaml"])
     assert doc["parent_frame"] == "tool0" and doc["child_frame"] == "camera" and doc["method"] == "refined"
     assert pose_error(doc.T, cell.truth.T_flange_cam)[0] < 0.5e-3
@@ -42,8 +52,9 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
 
 
 def test_crash_and_resume_gives_the_same_samples(tmp_path):
-    """A 6-pose session torn after its 4th sample as a crash would, resumed: the same plan entries as one run of 6
-    (in another order: the resumed tour starts from where the arm stands), every move under the joint cap."""
+    """A 6-pose session torn after its 4th sample as a crash would, resumed on a restarted cell (its arm at home):
+    the same plan entries as one run of 6 (the arm first returns to the last recorded joints), every move of the
+    tour under the joint cap."""
     ref = Session.create(tmp_path / "b", "handeye")
     record_handeye_sim(make_lab_cell(seed=2), ref, 6, plan_seed=9)
     want = [x["plan_index"] for x in ref.samples if x["detected"]]
@@ -56,11 +67,10 @@ def test_crash_and_resume_gives_the_same_samples(tmp_path):
     with pytest.warns(RuntimeWarning, match="line 5 is incomplete"):  # the torn tail is reported once
         resumed = Session.open(tmp_path / "a")
     assert len(resumed.samples) == 4
-    q_start = cell2.arm.joint_positions()
     record_handeye_sim(cell2, resumed, 6, plan_seed=9)
     got = [x["plan_index"] for x in Session.open(tmp_path / "a").samples if x["detected"]]
     assert sorted(got) == sorted(want) and len(got) == 6
-    q = np.array([q_start] + [x["q"] for x in Session.open(tmp_path / "a").samples[4:]])
+    q = np.array([x["q"] for x in Session.open(tmp_path / "a").samples[3:]])
     assert np.degrees(np.abs(np.diff(q, axis=0)).max()) < 90.0 + 0.1  # the cap; 0.1 deg: tracking noise
 
 
