@@ -21,11 +21,14 @@ from calib.capture import plan_view_poses
 from calib.handeye import METHODS, HandEyeResult, calibrate_hand_eye, tsai_lenz
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, make_T, pose_error, translation_quat_xyzw
+from robots.kinematics import ArmModel, UnreachableError
 from robots.paper import PAPER_TABLE_IV_STD_MM
+from robots.ur_models import T_BASELINK_DHBASE, DHParameters, dh_fk, ur_model
 
 __all__ = [
     "DEFAULT_BOARD",
     "SYNTHETIC_T_FLANGE_CAM",
+    "RealArmOptions",
     "SyntheticHandEye",
     "TrialStats",
     "default_intrinsics",
@@ -34,6 +37,7 @@ __all__ = [
     "run_trials",
     "summarize_trials",
     "synthetic_eye_in_hand",
+    "synthetic_real_arm",
     "synthetic_trial_solver",
     "time_methods",
 ]
@@ -125,6 +129,98 @@ def synthetic_eye_in_hand(
     T_base_flange[:, :3, :3] = T_base_flange_true[:, :3, :3] @ dR
     T_base_flange[:, :3, 3] += rng.normal(0.0, robot_noise_m, (n_poses, 3))
     return SyntheticHandEye(T_base_flange, T_base_flange_true, T_cam_board, corners, P, intr, X, Y)
+
+
+@dataclass(frozen=True)
+class RealArmOptions:
+    """How :func:`synthetic_real_arm` departs from an ideal session, each knob with its unit.
+
+    The arm (a UR of ``robot_model``) reports its flange through the nominal DH table while it really moves
+    through a table with joint offsets drawn with ``joint_offset_deg`` per joint and link lengths and offsets
+    (``a``, ``d``) drawn with ``link_mm``: a systematic, pose-dependent error of the order of a real arm's absolute
+    accuracy, not white noise. The camera is modelled by a published matrix: the true focal lengths and principal
+    point moved by ``intrinsics_px`` (each drawn with that sigma), never re-estimated. Corners carry
+    ``corner_noise_px`` per axis; the reported poses carry ``repeat_m`` / ``repeat_rad`` of white repeatability on
+    top.
+    """
+
+    robot_model: str = "ur5e"
+    joint_offset_deg: float = 0.02  # deg per joint; with link_mm: ~1 mm / 0.05-0.1 deg absolute (the issue's arm)
+    link_mm: float = 0.4  # mm per a and d entry
+    intrinsics_px: float = 3.0  # px per fx, fy, cx, cy ("a few px off" the true matrix)
+    corner_noise_px: float = 0.3  # px per axis (0.2-0.5 px: a real chessboard detector)
+    repeat_m: float = 2e-5  # m per axis (a UR's repeatability is 0.03-0.1 mm)
+    repeat_rad: float = 1e-5  # rad per rotation-vector axis
+    max_tilt_deg: float = 50.0  # deg: the views' spread (calib.capture.plan_view_poses); a lab's wide set
+    max_roll_deg: float = 90.0  # deg
+
+
+def synthetic_real_arm(
+    n_poses: int,
+    rng: np.random.Generator,
+    options: RealArmOptions | None = None,
+    *,
+    T_flange_cam: ArrayLike | None = None,
+    board: Checkerboard | None = None,
+) -> tuple[SyntheticHandEye, NDArray[np.float64]]:
+    """A rehearsal of a real eye-in-hand session (issue 16's independent set): ``n_poses`` views of a board by a
+    UR whose kinematics are off (:class:`RealArmOptions`), seen through a camera whose published matrix is off.
+
+    The views are planned as :func:`synthetic_eye_in_hand`'s, the joint angles by the nominal model's IK (views it
+    cannot reach are planned again), the true flange poses by the perturbed DH table at those angles. Returns the
+    session (``T_base_flange`` as reported, ``T_base_flange_true`` as it was, ``T_cam_board`` by PnP with the
+    published matrix, ``intrinsics`` the published matrix, ``corners`` from the true camera) and the absolute pose
+    error per view (n, 2): translation m and rotation rad of the reported flange against the true one.
+    """
+    opt = options or RealArmOptions()
+    X = SYNTHETIC_T_FLANGE_CAM if T_flange_cam is None else np.asarray(T_flange_cam, dtype=np.float64)
+    board = board or DEFAULT_BOARD
+    spec = ur_model(opt.robot_model)
+    arm = ArmModel.for_robot(opt.robot_model)
+    dh = spec.dh
+    true_dh = dh.plus(
+        DHParameters(
+            np.radians(rng.normal(0.0, opt.joint_offset_deg, 6)),
+            np.where(dh.a != 0.0, rng.normal(0.0, opt.link_mm * 1e-3, 6), 0.0),
+            rng.normal(0.0, opt.link_mm * 1e-3, 6),
+            np.zeros(6),
+        )
+    )
+    true_intr = default_intrinsics()
+    K_pub = true_intr.K.copy()
+    K_pub[[0, 1, 0, 1], [0, 1, 2, 2]] += rng.normal(0.0, opt.intrinsics_px, 4)
+    published = CameraIntrinsics(K_pub, true_intr.width, true_intr.height)
+    Y = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.1, 0.02])  # flat on the table in front of the robot
+    P = board.object_points()
+    T_bf, T_bf_true, T_cb, corners = [], [], [], []
+    q_near = arm.home
+    while len(T_bf) < n_poses:
+        for T_base_cam in plan_view_poses(
+            Y, P.mean(axis=0), n_poses, rng, max_tilt_deg=opt.max_tilt_deg, max_roll_deg=opt.max_roll_deg
+        ):
+            if len(T_bf) == n_poses:
+                break
+            try:
+                q = arm.ik(T_base_cam @ inv_T(X), q_near=q_near, rng=rng)
+            except UnreachableError:
+                continue  # plan another
+            T_true = T_BASELINK_DHBASE @ dh_fk(true_dh, q)
+            uv, inside = project_board(true_intr, inv_T(T_true @ X) @ Y, P)
+            if not inside.all():
+                continue
+            c = uv + rng.normal(0.0, opt.corner_noise_px, uv.shape)
+            T_rep = T_BASELINK_DHBASE @ dh_fk(dh, q)
+            T_rep[:3, :3] = T_rep[:3, :3] @ Rotation.from_rotvec(rng.normal(0.0, opt.repeat_rad, 3)).as_matrix()
+            T_rep[:3, 3] += rng.normal(0.0, opt.repeat_m, 3)
+            T_bf.append(T_rep)
+            T_bf_true.append(T_true)
+            corners.append(c)
+            T_cb.append(board_pose(published, c, P))
+            q_near = q
+    T_bf_a, T_true_a = np.array(T_bf), np.array(T_bf_true)
+    err = np.array([pose_error(a, b) for a, b in zip(T_bf_a, T_true_a, strict=True)])
+    data = SyntheticHandEye(T_bf_a, T_true_a, np.array(T_cb), np.array(corners), P, published, X, Y)
+    return data, err
 
 
 # ---------------------------------------------------------------------------------------------- trials
@@ -245,18 +341,19 @@ def summarize_trials(stats: TrialStats, paper_std_mm: Sequence[float] = PAPER_TA
 def time_methods(
     data: SyntheticHandEye, methods: Sequence[str] = METHODS, repeats: int = 3, with_corners: bool = True
 ) -> dict[str, float]:
-    """Best-of-``repeats`` wall time (ms) per method on ``data`` (motion checks off: the solvers alone), plus
-    "opencv-tsai" (``cv2.calibrateHandEye``), "ours-tsai-raw" (:func:`calib.handeye.tsai_lenz`) and, with
+    """Median over ``repeats`` of the CPU time (ms, this thread: ``time.thread_time``, not the wall clock, which
+    other processes on a loaded machine inflate) per method on ``data`` (motion checks off: the solvers alone),
+    plus "opencv-tsai" (``cv2.calibrateHandEye``), "ours-tsai-raw" (:func:`calib.handeye.tsai_lenz`) and, with
     ``with_corners``, "refined+corners"."""
     out: dict[str, float] = {}
 
     def best(fn: Callable[[], object]) -> float:
         ts = []
         for _ in range(repeats):
-            t0 = time.perf_counter()
+            t0 = time.thread_time()
             fn()
-            ts.append(time.perf_counter() - t0)
-        return min(ts) * 1000.0
+            ts.append(time.thread_time() - t0)
+        return float(np.median(ts)) * 1000.0
 
     T_base_flange, T_cam_board = data.T_base_flange, data.T_cam_board
     out["opencv-tsai"] = best(

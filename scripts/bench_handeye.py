@@ -4,13 +4,20 @@
 Data: synthetic eye-in-hand sets (calib.synthetic.synthetic_eye_in_hand: views of a 9x6 board planned like the
 bench script's, corner noise 0.2 px, robot repeatability 0.1 mm). "ours-tsai-raw" is calib.handeye.tsai_lenz
 alone; the method rows go through calibrate_hand_eye (motion check off, so they time the solver plus the
-data-scale normalisation); "refined+corners" is the bundle adjustment over corner pixels. Times are the best
-of --repeats runs on this machine; errors are the mean over --sets data sets against the known truth.
+data-scale normalisation); "refined+corners" is the bundle adjustment over corner pixels. Times are CPU ms
+(this thread), the median of --repeats runs; errors are the mean over --sets data sets against the known truth.
 
   python scripts/bench_handeye.py                 # 20 and 80 poses, 3 data sets each
   python scripts/bench_handeye.py --poses 20 40 80 --sets 5
   python scripts/bench_handeye.py --real          # held-out scores of every method on the real sets
   python scripts/bench_handeye.py --cpu           # CPU ms of each method, one thread, median of --repeats
+  python scripts/bench_handeye.py --rehearse --sets 10   # the independent real set, rehearsed in simulation
+
+--rehearse: issue 16's independent set in simulation (calib.synthetic.synthetic_real_arm): 8 views by a UR5e whose
+DH table is off (joint offsets 0.02 deg, lengths 0.4 mm: a systematic error of ~1 mm, not white noise), a published
+camera matrix a few px off (3 px per entry, not re-estimated), corners at 0.3 px. Every method and "auto" with and
+without corners against the truth and against the closed forms' consensus (the mean of Park, Horaud, Daniilidis);
+medians over --sets sessions, and how often each lands within 0.1 deg / 1 mm of the consensus.
 
 --real: Tabb's Dataset 1 (88 views, mm) and the ETH-ASL arm (40 views, m) from tests/data, no corners (board poses
 only); every method's held-out prediction error (k-fold, calib.handeye "auto") and the method "auto" returns,
@@ -28,8 +35,8 @@ import numpy as np
 
 from calib.handeye import METHODS, calibrate_hand_eye
 from calib.real_sets import load_ethz, load_tabb
-from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, time_methods
-from robots.frames import inv_T
+from calib.synthetic import RealArmOptions, errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm, time_methods
+from robots.frames import average_T, inv_T, pose_error
 
 
 def real_sets() -> int:
@@ -43,6 +50,45 @@ def real_sets() -> int:
         print(r.loo.format())
         print(r.noise.format())
         print(f"T_flange_cam {r.covariance.format()}\n")
+    return 0
+
+
+def rehearse(args) -> int:
+    """Every method and "auto" on rehearsals of the independent real set, against the truth and the consensus."""
+    opt = RealArmOptions()  # its defaults: the issue's arm (0.3 px corners, not --corner-noise-px)
+    rows: dict[str, list[tuple[float, float, float, float]]] = {}
+    chose: dict[str, list[str]] = {"auto": [], "auto+corners": []}
+    abs_err = []
+    for k in range(args.sets):
+        d, err = synthetic_real_arm(8, np.random.default_rng([args.seed, k]), opt)
+        abs_err.append(err)
+        extra = {"corners": list(d.corners), "object_points": d.object_points, "intrinsics": d.intrinsics}
+        res = {m: calibrate_hand_eye(d.T_base_flange, d.T_cam_board, m, motion=None) for m in METHODS}
+        for m in ("refined", "auto"):
+            res[m + "+corners"] = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, m, motion=None, **extra)
+        cons = average_T(np.array([res[m].T_flange_cam for m in ("park", "horaud", "daniilidis")]))
+        for m, r in res.items():
+            et, er = errors_vs_truth(r, d.T_flange_cam)
+            ct, cr = pose_error(r.T_flange_cam, cons)
+            rows.setdefault(m, []).append((et, er, 1000.0 * ct, float(np.degrees(cr))))
+        chose["auto"].append(res["auto"].method + ("*" if res["auto"].loo.consensus else ""))
+        chose["auto+corners"].append(res["auto+corners"].method + ("*" if res["auto+corners"].loo.consensus else ""))
+        print(f"session {k}: auto chose {chose['auto'][-1]}, with corners {chose['auto+corners'][-1]}", flush=True)
+    e = np.concatenate(abs_err)
+    print(
+        f"\n{args.sets} rehearsals, 8 views: the arm's absolute pose error {1000 * np.median(e[:, 0]):.2f} mm / "
+        f"{np.degrees(np.median(e[:, 1])):.3f} deg (median over views)\n"
+    )
+    print("| method | vs truth mm | vs truth deg | vs consensus mm | vs consensus deg | within 0.1 deg / 1 mm |")
+    print("|---|---|---|---|---|---|")
+    for m, v in rows.items():
+        a = np.array(v)
+        within = np.mean((a[:, 2] <= 1.0) & (a[:, 3] <= 0.1))
+        med = np.median(a, axis=0)
+        print(f"| {m} | {med[0]:.2f} | {med[1]:.3f} | {med[2]:.2f} | {med[3]:.3f} | {100 * within:.0f} % |")
+    print("\nmedians over sessions; * = the consensus overruled the held-out winner (calib.handeye._consensus)")
+    for m, c in chose.items():
+        print(f"{m} chose: " + ", ".join(c))
     return 0
 
 
@@ -75,13 +121,16 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--poses", type=int, nargs="+", default=[20, 80], help="pose counts to compare (default 20 80)")
     p.add_argument("--sets", type=int, default=3, help="data sets per pose count for the errors (default 3)")
-    p.add_argument("--repeats", type=int, default=3, help="timing repeats, best taken (default 3)")
+    p.add_argument("--repeats", type=int, default=3, help="timing repeats, median taken (default 3)")
     p.add_argument("--corner-noise-px", type=float, default=0.2, help="corner noise, px per axis (default 0.2)")
     p.add_argument("--robot-noise-mm", type=float, default=0.1, help="robot repeatability, mm per axis (default 0.1)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--real", action="store_true", help="held-out scores of every method on the real sets instead")
     p.add_argument("--cpu", action="store_true", help="CPU ms of every method (set OMP_NUM_THREADS=1) instead")
+    p.add_argument("--rehearse", action="store_true", help="the independent real set rehearsed in simulation")
     args = p.parse_args(argv)
+    if args.rehearse:
+        return rehearse(args)
     if args.real:
         return real_sets()
     if args.cpu:

@@ -7,12 +7,13 @@ Convention: ``A`` = the robot poses (``T_base_flange`` (N, 4, 4), inverted for e
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
+from calib.handeye._consensus import consensus_of, overrule
 from calib.handeye._loo import LooOptions, leave_one_out
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
 from calib.handeye._noise import (
@@ -169,7 +170,7 @@ class _Session:
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
-        reproj = None
+        reproj, fit_px = None, float("nan")
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]
             ps = [self.corner_data[1][k] for k in idx]
@@ -177,8 +178,11 @@ class _Session:
             if refine.noise_from_data and noise is not None:
                 floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
                 prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
-            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px)
-        return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj, estimated, theta if estimated else None)
+            X, Y, rej, reproj, fit_px = refine_corners(
+                X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px
+            )
+        rej_ = tuple(int(idx[k]) for k in rej)
+        return _Fitted(X, Y, init, rej_, reproj, estimated, theta if estimated else None, fit_px)
 
 
 @dataclass(frozen=True)
@@ -190,6 +194,7 @@ class _Fitted:
     reproj: NDArray[np.float64] | None = None
     noise: NoiseEstimate | None = None  # the REML estimate of the noise-weighted steps, when they ran
     theta: NDArray[np.float64] | None = None  # its variance components
+    fit_px: float = float("nan")  # the bundle adjustment's corner RMS per axis (px) with its robot corrections
 
 
 def _solve(
@@ -223,6 +228,18 @@ def _solve(
         )  # fmt: skip
         method = report.winner
         fitted = full if method == "refined-poses" or (method == "refined" and corner_data is None) else None
+        if method not in CLOSED_FORM_METHODS:
+            fitted = fitted or ses.fit(method, np.arange(n), refine)
+            solved = {}
+            for m in loo.consensus_methods:
+                try:
+                    solved[m] = closed_form(m, A, B)
+                except ValueError:
+                    continue
+            chosen, why = overrule(report, fitted.X, consensus_of(solved, ses.L, loo), ses.L, loo)
+            if chosen:
+                report = replace(report, winner=chosen, consensus=why, margin=1.0)
+                method, fitted = chosen, None
     else:
         fitted = None
     if fitted is None:

@@ -24,7 +24,7 @@ shows, and its covariance describes its error, which a closed form's (a lower bo
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -56,6 +56,13 @@ class LooOptions:
     # standard errors of the paired per-view difference by which a closed form must beat the best refinement to win
     # (with corners; module docstring); 2: a one-sided 98 % test; 0: the lower mean over the views both scores count
     model_z: float = 2.0
+    # The closed forms' consensus (calib.handeye._consensus): these metric-free solvers agree on a real arm when the
+    # data are good (the issue's independent set: within 0.06 deg / 0.6 mm of the vendor's result); paper: Park &
+    # Martin 1994, Horaud & Dornaika 1995, Daniilidis 1999 solve the same least-squares problem three ways
+    consensus_methods: tuple[str, ...] = ("park", "horaud", "daniilidis")
+    consensus_deg: float = 0.1  # deg; each member within this of the consensus (the issue's target tolerance)
+    # fraction of the data scale L (median camera-board distance): 1 mm at 0.4 m, the issue's target tolerance
+    consensus_rel: float = 2.5e-3
 
 
 @dataclass(frozen=True)
@@ -70,6 +77,9 @@ class LooScore:
     px: float
     score: float
     failed: str = ""
+    # (N,) each held-out view's squared error in the score's unit (px^2 or unit-free), NaN where the score leaves the
+    # view out (trimmed) or the method failed: for paired comparisons of two methods
+    per_view: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -89,6 +99,7 @@ class LooReport:
     metric: str
     warnings: tuple[str, ...] = ()
     draw: str = ""  # the closed form that scored lower than the winner within the held-out scatter, if one did
+    consensus: str = ""  # why the closed forms' consensus overruled the held-out winner, if it did
 
     def score_of(self, method: str) -> LooScore:
         for s in self.scores:
@@ -115,8 +126,22 @@ class LooReport:
                 f"  {self.draw} scored lower within the held-out scatter: a draw, kept {self.winner} (whose covariance "
                 "describes its error)"
             )
+        if self.consensus:
+            lines.append(f"  {self.consensus}")
         lines += [f"  warning: {w}" for w in self.warnings]
         return "\n".join(lines)
+
+
+def significantly_better(a: LooScore, b: LooScore, z: float) -> bool:
+    """Whether ``a`` predicts the held-out views better than ``b`` by more than ``z`` standard errors of the paired
+    per-view difference (each view's own robot error cancels in the pair; the views both scores count)."""
+    if a.per_view is None or b.per_view is None:
+        return a.score < b.score
+    d = b.per_view - a.per_view
+    d = d[np.isfinite(d)]
+    if len(d) < 2:
+        return a.score < b.score
+    return bool(np.mean(d) > z * np.std(d, ddof=1) / np.sqrt(len(d)))
 
 
 def folds_of(n: int, max_folds: int) -> list[NDArray[np.int64]]:
@@ -187,7 +212,7 @@ def leave_one_out(
         t_rms, r_rms = np.sqrt(np.mean(dt2[keep])), np.sqrt(np.mean(dr2[keep]))
         px = float(np.sqrt(np.sum(px2[keep]) / np.sum(npx[keep]))) if with_corners else float("nan")
         score = px if with_corners else float(np.sqrt(np.mean(per_view[keep])))
-        scores.append(LooScore(m, 1000.0 * float(t_rms), float(np.degrees(r_rms)), px, score))
+        scores.append(LooScore(m, 1000.0 * float(t_rms), float(np.degrees(r_rms)), px, score, "", views[m]))
     ok = [s for s in scores if np.isfinite(s.score)]
     if not ok:
         raise ValueError(
@@ -201,9 +226,7 @@ def leave_one_out(
     refined = [s for s in ok if s.method not in closed_forms]
     if with_corners and win.method in closed_forms and refined:
         best_r = min(refined, key=lambda s: s.score)
-        d = views[best_r.method] - views[win.method]  # paired: each view's own robot error cancels
-        d = d[np.isfinite(d)]  # the views both scores count
-        if len(d) > 1 and np.mean(d) <= opt.model_z * np.std(d, ddof=1) / np.sqrt(len(d)):
+        if not significantly_better(win, best_r, opt.model_z):
             draw, win = win.method, best_r
     warnings = []
     for s in ok:

@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix
+from scipy.sparse import coo_matrix, csr_matrix
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -59,6 +59,27 @@ class RefineOptions:
 def _exp_se3(p: NDArray[np.float64], L: float) -> NDArray[np.float64]:
     """Right perturbation ``T(p)`` from (rotvec, translation / L)."""
     return make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:6] * L)
+
+
+def _skew(v: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``[v]x`` (..., 3, 3) of vectors ``v`` (..., 3): ``[v]x w = v x w``."""
+    S = np.zeros((*v.shape[:-1], 3, 3))
+    S[..., 0, 1], S[..., 0, 2], S[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    S[..., 1, 0], S[..., 2, 0], S[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return S
+
+
+def _right_jacobian(w: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The right Jacobian of SO(3) (..., 3, 3) at rotation vectors ``w`` (..., 3):
+    ``R(w + dw) = R(w) exp([J_r(w) dw]x)`` to first order; ``J_r = I - (1 - cos t)/t^2 W + (t - sin t)/t^3 W^2``,
+    ``W = [w]x``, ``t = |w|`` (the series' first terms below 1e-4 rad, where the closed form loses digits)."""
+    t = np.linalg.norm(w, axis=-1)[..., None, None]
+    W = _skew(w)
+    small = t < 1e-4
+    ts = np.where(small, 1.0, t)
+    a = np.where(small, 0.5 - t**2 / 24.0, (1.0 - np.cos(ts)) / ts**2)
+    b = np.where(small, 1.0 / 6.0 - t**2 / 120.0, (ts - np.sin(ts)) / ts**3)
+    return np.eye(3) - a * W + b * (W @ W)
 
 
 def _pose_residual_vec(
@@ -115,6 +136,86 @@ def refine_pose(
     return X, Y, rejected
 
 
+def _corner_jacobian(
+    Xb: NDArray[np.float64],
+    Yb: NDArray[np.float64],
+    Ainv: NDArray[np.float64],
+    db: NDArray[np.float64],
+    P_all: NDArray[np.float64],
+    sample_of: NDArray[np.int64],
+    mask: NDArray[np.bool_],
+    keep: NDArray[np.bool_],
+    K: NDArray[np.float64],
+    L: float,
+    sigma_px: float,
+    sig_prior: NDArray[np.float64],
+):
+    """The analytic Jacobian (sparse CSR) of the bundle adjustment's residuals (:func:`refine_corners`) in its
+    parameters ``p`` = [X (rotvec, t / L) (6), Y (6), robot corrections (N, 6)]: a function of ``p``.
+
+    A corner ``P`` (board) of sample i lands at ``P_cam = R_x^T (inv(Xb) D_i^T (Ainv_i Yb (R_y P + t_y L)
+    - t_i L) - t_x L)`` with ``R_x = R(w_x)``, ``D_i = R(w_i)`` (the correction's rotation, ``(w_i, t_i)`` =
+    ``db_i + p_i``); the rotations' derivatives by the right Jacobian (``d(R(w) v) = -R(w) [v]x J_r(w) dw``),
+    the pixels' by the pinhole's (skew kept). Its columns equal central differences to ~1e-8 (tests).
+    """
+    n = len(Ainv)
+    rows_c = np.flatnonzero(mask)  # the kept corners, in residual order (two rows each: u, v)
+    samp = sample_of[rows_c]
+    P = P_all[rows_c]
+    kept = np.flatnonzero(keep)
+    n_c = len(rows_c)
+    R_Xb, t_Xb = Xb[:3, :3], Xb[:3, 3]
+    R_Yb, t_Yb = Yb[:3, :3], Yb[:3, 3]
+    fx, s_, fy = K[0, 0], K[0, 1], K[1, 1]
+    # sparsity: corner rows on X, Y (12) and their sample's correction (6); prior rows on one parameter each
+    r_idx = np.arange(2 * n_c)
+    ri = np.concatenate([np.repeat(r_idx, 18), 2 * n_c + np.arange(6 * len(kept))])
+    samp2 = np.repeat(samp, 2)
+    ci = np.concatenate(
+        [
+            np.column_stack([np.tile(np.arange(12), (2 * n_c, 1)), 12 + 6 * samp2[:, None] + np.arange(6)]).ravel(),
+            (12 + 6 * kept[:, None] + np.arange(6)).ravel(),
+        ]
+    )
+    prior_vals = np.tile(1.0 / sig_prior, len(kept))
+    shape = (2 * n_c + 6 * len(kept), 12 + 6 * n)
+
+    def jac(p: NDArray[np.float64]) -> csr_matrix:
+        wx, tx, wy, ty = p[0:3], p[3:6], p[6:9], p[9:12]
+        dd = db + p[12:].reshape(n, 6)
+        Rx, Ry = Rotation.from_rotvec(wx).as_matrix(), Rotation.from_rotvec(wy).as_matrix()
+        Rd = Rotation.from_rotvec(dd[:, :3]).as_matrix()  # (N, 3, 3)
+        q = P @ Ry.T  # R_y P
+        pb = (q + ty * L) @ R_Yb.T + t_Yb  # in base
+        RA = Ainv[samp, :3, :3]
+        pa = np.einsum("kij,kj->ki", RA, pb) + Ainv[samp, :3, 3]
+        u = pa - dd[samp, 3:] * L
+        RdT = np.swapaxes(Rd, 1, 2)[samp]
+        pd = np.einsum("kij,kj->ki", RdT, u)
+        w = (pd - t_Xb) @ R_Xb - tx * L  # inv(Xb) pd - t_x L
+        M = Rx.T @ R_Xb.T  # d P_cam / d pd
+        pc = w @ Rx  # R_x^T w
+        z = pc[:, 2]
+        Jp = np.zeros((n_c, 2, 3))  # d(u, v) / d P_cam, divided by the pixel sigma
+        Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s_ / z, -(fx * pc[:, 0] + s_ * pc[:, 1]) / z**2
+        Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * pc[:, 1] / z**2
+        Jp /= sigma_px
+        # d P_cam / d params (n_c, 3, 18): [w_x, t_x, w_y, t_y, w_i, t_i]
+        G = np.empty((n_c, 3, 18))
+        G[:, :, 0:3] = Rx.T @ _skew(w) @ _right_jacobian(-wx)  # R(-w) = R(w)^T
+        G[:, :, 3:6] = -L * Rx.T
+        MD = np.einsum("ij,kjl->kil", M, RdT)  # d P_cam / d pa
+        MDA = MD @ RA @ R_Yb  # d P_cam / d (R_y P + t_y L)
+        G[:, :, 6:9] = -MDA @ (Ry @ _skew(P) @ _right_jacobian(wy))
+        G[:, :, 9:12] = L * MDA
+        G[:, :, 12:15] = np.einsum("ij,kjl->kil", M, RdT @ _skew(u) @ _right_jacobian(-dd[samp, :3]))
+        G[:, :, 15:18] = -L * MD
+        vals = np.concatenate([(Jp @ G).ravel(), prior_vals])
+        return coo_matrix((vals, (ri, ci)), shape=shape).tocsr()
+
+    return jac
+
+
 def undistort_to_pixels(uv: NDArray[np.float64], intr: CameraIntrinsics) -> NDArray[np.float64]:
     """Distortion-free pixel coordinates (N, 2) of detected corners, so refinement can use a pinhole model."""
     if not np.any(intr.dist):
@@ -141,7 +242,7 @@ def refine_corners(
     opts: RefineOptions,
     robot_noise: tuple[float, float] | None = None,
     pixel_px: float | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64]]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64], float]:
     """Robust bundle adjustment over corner reprojection errors.
 
     Corners of sample i are predicted as ``K inv(X) inv(A_i exp(d_i)) Y P_board``, where ``d_i`` (6,) is a
@@ -154,7 +255,8 @@ def refine_corners(
     estimated from the session (:func:`calib.handeye._noise.estimate_noise`). ``pixel_px``, when given: the corner
     noise (px, from each view's own PnP residuals, :func:`calib.handeye._noise.pixel_sigma`) that weights the
     corner rows against the robot prior; None estimates it from the current reprojection residuals each round.
-    Returns X, Y, rejected samples, per-sample RMS (px).
+    Returns X, Y, rejected samples, per-sample RMS (px, the reported robot poses) and the RMS per axis (px) of the
+    kept corners with the robot corrections applied: the model's fit, to compare with the pixel noise.
     """
     K = intr.K
     n = len(A)
@@ -206,7 +308,6 @@ def refine_corners(
             sigma_px = 1.4826 * float(np.median(np.abs(r0)))
         sigma_px = max(sigma_px, 1e-3)
         Xb, Yb, db = X, Y, d.copy()
-        n_corner_rows = 2 * int(mask.sum())
 
         def fun(p: NDArray, Xb=Xb, Yb=Yb, db=db, mask=mask, keep=keep, sigma_px=sigma_px) -> NDArray[np.float64]:
             Xp, Yp = Xb @ _exp_se3(p[:6], L), Yb @ _exp_se3(p[6:12], L)
@@ -217,26 +318,11 @@ def refine_corners(
             return np.concatenate([r, (dd[keep] / sig_prior).ravel()])
 
         if model_robot:
-            rows = np.repeat(np.flatnonzero(mask), 2)  # corner index of each residual row
-            samp = sample_of[rows]
-            r_idx = np.arange(n_corner_rows)
-            kept = np.flatnonzero(keep)
-            n_rows = n_corner_rows + 6 * len(kept)
-            # corner rows depend on X, Y (12) and their sample's robot correction (6); prior rows on one each
-            ri = [np.repeat(r_idx, 12), np.repeat(r_idx, 6), n_corner_rows + np.arange(6 * len(kept))]
-            ci = [
-                np.tile(np.arange(12), n_corner_rows),
-                (12 + 6 * samp[:, None] + np.arange(6)).ravel(),
-                (12 + 6 * kept[:, None] + np.arange(6)).ravel(),
-            ]
-            S = coo_matrix(
-                (np.ones(sum(len(r) for r in ri), np.int8), (np.concatenate(ri), np.concatenate(ci))),
-                shape=(n_rows, 12 + 6 * n),
-            ).tocsr()
+            jac = _corner_jacobian(Xb, Yb, Ainv, db, P_all, sample_of, mask, keep, K, L, sigma_px, sig_prior)
             # Linear loss here: with the robot corrections scipy's robust losses crawl (thousands of
             # iterations); robustness comes from dropping corners beyond corner_clip_sigma and outlier samples.
             x0 = np.zeros(12 + 6 * n)
-            sol = least_squares(fun, x0, jac_sparsity=S, method="trf", x_scale="jac")
+            sol = least_squares(fun, x0, jac=jac, method="trf", x_scale="jac", tr_solver="lsmr")
             d = db + sol.x[12:].reshape(n, 6)
         else:
             sol = least_squares(fun, np.zeros(12), loss=opts.loss, f_scale=opts.f_scale, method="trf")
@@ -254,7 +340,11 @@ def refine_corners(
         if np.array_equal(new_keep, keep) and np.array_equal(new_ok, corner_ok):
             break
         keep, corner_ok = new_keep, new_ok
-    return X, Y, tuple(int(k) for k in np.flatnonzero(~keep)), per_sample_rms(predicted(X, Y, None))
+    mask = keep[sample_of] & corner_ok
+    e_fit = (project(predicted(X, Y, d if model_robot else None)) - uv_all)[mask]
+    fit_px = float(np.sqrt(np.mean(np.sum(e_fit**2, axis=1)) / 2.0))  # per axis, robot corrections applied
+    rejected = tuple(int(k) for k in np.flatnonzero(~keep))
+    return X, Y, rejected, per_sample_rms(predicted(X, Y, None)), fit_px
 
 
 def reprojection_rms(

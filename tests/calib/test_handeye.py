@@ -22,6 +22,7 @@ from calib.handeye import (
     motion_quality,
     tsai_lenz,
 )
+from calib.handeye._refine import _corner_jacobian, _exp_se3
 from calib.synthetic import run_trials, synthetic_eye_in_hand, synthetic_trial_solver
 from robots.frames import inv_T, make_T, pose_error
 
@@ -275,3 +276,37 @@ def test_table_iv_stds_under_half_a_millimetre():
     stats = run_trials(10, synthetic_trial_solver(20), np.random.default_rng(2024), method="refined", n_poses=20)
     assert np.all(stats.std_mm < 0.5)
     assert stats.trans_err.max() < 0.5e-3 and np.degrees(stats.rot_err.max()) < 0.05
+
+
+def test_bundle_adjustment_jacobian_equals_central_differences():
+    """The analytic Jacobian of the corner bundle adjustment against central differences of its forward model
+    (each corner through ``inv(X') inv(A_i exp(d_i)) Y'`` and the pinhole with skew), at a point away from zero."""
+    rng = np.random.default_rng(5)
+    d = synthetic_eye_in_hand(4, rng)
+    n, L = 4, 0.4
+    K = d.intrinsics.K.copy()
+    K[0, 1] = 0.7  # a skewed pinhole exercises every term
+    P = np.concatenate([d.object_points] * n)
+    sample_of = np.repeat(np.arange(n), len(d.object_points))
+    mask = rng.random(len(P)) > 0.2  # some corners dropped, as the clipping does
+    keep = np.array([True, True, False, True])  # one sample rejected: its prior rows go
+    Ainv = inv_T(d.T_base_flange)
+    db = rng.normal(0.0, 1e-3, (n, 6))
+    sig_prior = np.array([2e-4] * 3 + [2.5e-4] * 3)
+
+    def residual(p):
+        Xp, Yp = d.T_flange_cam @ _exp_se3(p[:6], L), d.T_base_board @ _exp_se3(p[6:12], L)
+        dd = db + p[12:].reshape(n, 6)
+        T = np.array([inv_T(Xp) @ inv_T(_exp_se3(dd[i], L)) @ Ainv[i] @ Yp for i in range(n)])[sample_of]
+        Pc = np.einsum("kij,kj->ki", T[:, :3, :3], P) + T[:, :3, 3]
+        uv = (Pc / Pc[:, 2:]) @ K.T
+        return np.concatenate([(uv[mask, :2] / 0.3).ravel(), (dd[keep] / sig_prior).ravel()])
+
+    p = rng.normal(0.0, 0.02, 12 + 6 * n)
+    J = _corner_jacobian(
+        d.T_flange_cam, d.T_base_board, Ainv, db, P, sample_of, mask, keep, K, L, 0.3, sig_prior
+    )(p).toarray()
+    h = 1e-6
+    J_fd = np.column_stack([(residual(p + h * e) - residual(p - h * e)) / (2 * h) for e in np.eye(len(p))])
+    assert J.shape == J_fd.shape
+    assert np.max(np.abs(J - J_fd)) < 1e-5 * np.max(np.abs(J_fd))  # central differences' own error is ~h^2
