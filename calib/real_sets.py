@@ -7,16 +7,22 @@ Convention: ``T_bf`` = ``T_base_flange`` (N, 4, 4), ``T_cb`` = ``T_cam_board`` (
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
+import cv2
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation, Slerp
 
-from robots.frames import T_from_translation_quat_xyzw, inv_T, make_T
+from calib.board import BoardNotFoundError, Checkerboard, board_pose, detect_board
+from robots.camera import CameraIntrinsics
+from robots.frames import T_from_translation_quat_xyzw, inv_T, make_T, pose_error
 
-__all__ = ["DATA", "load_ethz", "load_tabb", "orthonormal"]
+__all__ = ["DATA", "SHARED_DATA", "TabbCorners", "load_ethz", "load_tabb", "load_tabb_corners", "orthonormal"]
 
 DATA = Path(__file__).resolve().parents[1] / "tests" / "data"
+SHARED_DATA = Path(__file__).resolve().parents[2] / "shared" / "data"  # ../shared/data beside the checkout
 
 
 def orthonormal(R):
@@ -63,3 +69,55 @@ def load_ethz(n: int = 40):
     T_bf = np.array([make_T(Ri, ti) for Ri, ti in zip(R, t, strict=True)])
     T_board_cam = np.array([T_from_translation_quat_xyzw(r[1:4], r[4:8] / np.linalg.norm(r[4:8])) for r in c])
     return T_bf, T_board_cam
+
+
+@dataclass(frozen=True)
+class TabbCorners:
+    """Tabb's Dataset 1 with corners (mm): ``T_bf`` (N, 4, 4), ``T_cb`` (N, 4, 4) by our PnP on ``corners`` (N arrays
+    (48, 2) px, as detected) of ``object_points`` (48, 3) mm with Tabb's published camera ``intrinsics``; ``views``
+    (N,) the image indices kept (the board found), and Tabb's reference ``X_ref`` (T_flange_cam), ``Y_ref``."""
+
+    T_bf: NDArray[np.float64]
+    T_cb: NDArray[np.float64]
+    corners: list[NDArray[np.float64]]
+    object_points: NDArray[np.float64]
+    intrinsics: CameraIntrinsics
+    views: NDArray[np.int64]
+    X_ref: NDArray[np.float64]
+    Y_ref: NDArray[np.float64]
+
+
+def load_tabb_corners(root: Path | None = None) -> TabbCorners:
+    """Tabb's 88 images (``root``: default ``../shared/data/tabb-rwhec-dataset1``) with their chessboard corners
+    (8 x 6 inner, 28.5 mm), the camera matrix and distortion Tabb published (cali.txt, not re-estimated) and the
+    robot poses of :func:`load_tabb`. The board's 8 x 6 corners repeat under a half turn, so of the two orders the
+    one whose PnP pose lies nearer Tabb's own extrinsics for that image is kept. Raises ``FileNotFoundError`` when
+    the images are absent."""
+    d = (root or SHARED_DATA / "tabb-rwhec-dataset1") / "images"
+    if not d.is_dir():
+        raise FileNotFoundError(f"Tabb's images are not at {d}; see ../shared/data/README.md")
+    T_bf, T_cb_tabb, X_ref, Y_ref = load_tabb()
+    line = (DATA / "tabb-rwhec-dataset1" / "cali.txt").read_text().splitlines()[1].split()[1:]
+    v = np.array(line, dtype=float)
+    intr = CameraIntrinsics(v[:9].reshape(3, 3), 640, 480, v[21:26])
+    board = Checkerboard(8, 6, 28.5)  # mm, as the robot poses
+    keep, T_cb, corners = [], [], []
+    for k in range(len(T_bf)):
+        img = cv2.imread(str(d / f"image{k:02d}.png"))
+        if img is None:
+            raise FileNotFoundError(f"{d / f'image{k:02d}.png'} is missing or unreadable")
+        try:
+            det = detect_board(img, board)
+        except BoardNotFoundError:
+            continue
+        c = det.corners
+        flipped = c[::-1].copy()  # the half turn: corner i <-> 47 - i
+        T = board_pose(intr, c, det.object_points)
+        T_f = board_pose(intr, flipped, det.object_points)
+        if pose_error(T_f, T_cb_tabb[k])[1] < pose_error(T, T_cb_tabb[k])[1]:
+            c, T = flipped, T_f
+        keep.append(k)
+        T_cb.append(T)
+        corners.append(c)
+    idx = np.array(keep, dtype=np.int64)
+    return TabbCorners(T_bf[idx], np.array(T_cb), corners, board.object_points(), intr, idx, X_ref, Y_ref)

@@ -33,8 +33,8 @@ import time
 
 import numpy as np
 
-from calib.handeye import METHODS, calibrate_hand_eye
-from calib.real_sets import load_ethz, load_tabb
+from calib.handeye import CLOSED_FORM_METHODS, METHODS, calibrate_hand_eye
+from calib.real_sets import load_ethz, load_tabb, load_tabb_corners
 from calib.synthetic import RealArmOptions, errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm, time_methods
 from robots.frames import average_T, inv_T, pose_error
 
@@ -43,13 +43,36 @@ def real_sets() -> int:
     """Every method's held-out figures on the real sets, and the one "auto" chooses."""
     T_bf, T_cb, _, _ = load_tabb()
     T_bf_e, T_board_cam = load_ethz()
-    sets = {"Tabb dataset 1 (mm: figures read 1000x)": (T_bf, T_cb), "ETH-ASL arm (m)": (T_bf_e, inv_T(T_board_cam))}
-    for name, (A, B) in sets.items():
-        r = calibrate_hand_eye(A, B)
-        print(f"## {name}: {len(A)} views\n")
+    sets = {
+        "Tabb dataset 1 (mm: figures read 1000x)": (T_bf, T_cb, {}),
+        "ETH-ASL arm (m)": (T_bf_e, inv_T(T_board_cam), {}),
+    }
+    try:
+        tc = load_tabb_corners()
+    except FileNotFoundError as e:
+        print(f"Tabb with corners skipped: {e}\n")
+    else:
+        extra = {"corners": tc.corners, "object_points": tc.object_points, "intrinsics": tc.intrinsics}
+        sets["Tabb dataset 1, its corners, published camera (mm: read 1000x)"] = (tc.T_bf, tc.T_cb, extra)
+    for name, (A, B, extra) in sets.items():
+        t0 = time.process_time()
+        r = calibrate_hand_eye(A, B, **extra)
+        print(f"## {name}: {len(A)} views, auto {time.process_time() - t0:.1f} s CPU\n")
         print(r.loo.format())
         print(r.noise.format())
         print(f"T_flange_cam {r.covariance.format()}\n")
+        if name.startswith("Tabb"):
+            _, _, X_ref, _ = load_tabb()
+            cons = average_T(np.array([r.T_flange_cam for r in (
+                calibrate_hand_eye(A, B, m, motion=None) for m in ("park", "horaud", "daniilidis")
+            )]))  # fmt: skip
+            print("| method | vs Tabb's reference mm | deg | vs the consensus mm | deg |\n|---|---|---|---|---|")
+            for m in (*CLOSED_FORM_METHODS, "refined", "refined-poses", "auto"):
+                rm = r if m == "auto" else calibrate_hand_eye(A, B, m, motion=None, **extra)
+                et, er = pose_error(rm.T_flange_cam, X_ref)
+                ct, cr = pose_error(rm.T_flange_cam, cons)
+                print(f"| {m} | {et:.2f} | {np.degrees(er):.3f} | {ct:.2f} | {np.degrees(cr):.3f} |")
+            print()
     return 0
 
 

@@ -13,7 +13,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
-from calib.handeye._consensus import consensus_of, overrule
+from calib.handeye._consensus import overrule
 from calib.handeye._loo import LooOptions, leave_one_out
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
 from calib.handeye._noise import (
@@ -231,14 +231,15 @@ def _solve(
         if method not in CLOSED_FORM_METHODS:
             fitted = fitted or ses.fit(method, np.arange(n), refine)
             solved = {}
-            for m in loo.consensus_methods:
+            for m in CLOSED_FORM_METHODS:
                 try:
                     solved[m] = closed_form(m, A, B)
                 except ValueError:
                     continue
-            chosen, why = overrule(report, fitted.X, consensus_of(solved, ses.L, loo), ses.L, loo)
+            chosen, why = overrule(report, fitted.X, solved, ses.L, loo)
             if chosen:
-                report = replace(report, winner=chosen, consensus=why, margin=1.0)
+                margin = report.score_of(report.best_closed_form).score / report.score_of(chosen).score
+                report = replace(report, winner=chosen, consensus=why, margin=float(margin))
                 method, fitted = chosen, None
     else:
         fitted = None

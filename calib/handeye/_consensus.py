@@ -54,24 +54,36 @@ def _within(trans: float, rot_rad: float, L: float, options: LooOptions) -> bool
 
 
 def overrule(
-    report: LooReport, X_winner: NDArray[np.float64], cons: Consensus | None, L: float, options: LooOptions
+    report: LooReport,
+    X_winner: NDArray[np.float64],
+    solutions: Mapping[str, NDArray[np.float64]],
+    L: float,
+    options: LooOptions,
 ) -> tuple[str, str]:
     """The method to return instead of the held-out winner (a refinement with full-session solution ``X_winner``),
-    and the reason, or ``("", "")`` when the winner stands: it stands unless the consensus members agree, the winner
-    lies outside their tolerance, and it is not significantly better (``options.model_z``) than each member that
-    was scored."""
+    and the reason, or ``("", "")`` when the winner stands. ``solutions``: the closed forms' full-session ``X``.
+
+    The winner stands unless the consensus members agree, the winner lies outside their tolerance, and it is not
+    significantly better (``options.model_z``) than each member that was scored. Otherwise the closed form that
+    predicts the held-out views best among those within the tolerance of the consensus is returned."""
+    cons = consensus_of(solutions, L, options)
     if cons is None or not cons.agree:
         return "", ""
     t, r = pose_error(X_winner, cons.X)
     if _within(t, r, L, options):
         return "", ""
     win = report.score_of(report.winner)
-    members = [
-        s for s in report.scores if s.method in cons.spread and np.isfinite(s.score)
-    ]
+    members = [s for s in report.scores if s.method in cons.spread and np.isfinite(s.score)]
     if not members or all(significantly_better(win, s, options.model_z) for s in members):
         return "", ""
-    best = min(members, key=lambda s: s.score)
+    near = [
+        s
+        for s in report.scores
+        if s.method in solutions
+        and np.isfinite(s.score)
+        and _within(*pose_error(solutions[s.method], cons.X), L, options)
+    ]
+    best = min(near, key=lambda s: s.score)  # the members are near
     worst_t = max(v[0] for v in cons.spread.values()) / L
     worst_r = np.degrees(max(v[1] for v in cons.spread.values()))
     reason = (

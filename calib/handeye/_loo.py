@@ -19,6 +19,10 @@ than ``model_z`` standard errors of the paired per-view difference. At a millime
 held-out error is mostly that view's own robot error (the same for all), the methods' scores differ by less than
 their scatter, and the lowest score is a draw; the refinement is the maximum likelihood under the noise the session
 shows, and its covariance describes its error, which a closed form's (a lower bound) does not.
+
+The other way round, a refinement does not depart from an agreeing consensus of the metric-free closed forms unless
+it predicts the held-out views significantly better (:mod:`calib.handeye._consensus`): on a real arm its model can
+fail without its residuals showing it.
 """
 
 from __future__ import annotations
@@ -85,8 +89,10 @@ class LooScore:
 @dataclass(frozen=True)
 class LooReport:
     """Every candidate's :class:`LooScore`, the ``winner`` (lowest score, but for a ``draw``: with corners, the
-    closed form that scored lower than the best refinement within the held-out scatter, which then wins), the best
-    closed form and ``margin`` = its score / the winner's (1.0 when a closed form won, below 1 for a draw), the
+    closed form that scored lower than the best refinement within the held-out scatter, which then wins; or the
+    closed form near the closed forms' ``consensus`` that overruled a refinement, which says why), the best
+    closed form and ``margin`` = its score / the winner's (1.0 when the best closed form won, below 1 for a draw or
+    a consensus member that predicts a little worse than the best closed form), the
     number of ``folds``, the ``metric`` ("corner px" or "board pose") and ``warnings`` (e.g. a refinement whose
     model does not hold on this data)."""
 

@@ -11,8 +11,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from calib.handeye import CLOSED_FORM_METHODS, LooOptions, calibrate_eye_to_hand, calibrate_hand_eye, tsai_lenz
-from calib.synthetic import synthetic_eye_in_hand
-from robots.frames import inv_T, make_T
+from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
+from robots.frames import average_T, inv_T, make_T, pose_error
 
 X_TRUE = make_T(Rotation.from_euler("xyz", [10.0, -5.0, 80.0], degrees=True).as_matrix(), [0.03, -0.05, 0.08])
 Y_TRUE = make_T(Rotation.from_euler("xyz", [180.0, 0.0, 30.0], degrees=True).as_matrix(), [0.5, 0.1, 0.02])
@@ -129,6 +129,24 @@ def test_auto_says_when_the_refinement_model_does_not_hold():
     best_cf = min(r.loo.score_of(m).score for m in ("tsai", "park"))
     assert r.loo.score_of(r.method).score <= best_cf
     assert r.method in ("tsai", "park") or r.loo.margin >= 1.0
+
+
+def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
+    """Issue 16's independent set rehearsed: 8 views by a UR5e whose DH table is off (~1 mm, systematic), a published
+    camera matrix a few px off, no corners. Park, Horaud and Daniilidis agree; the pose refinement lands 2 mm /
+    0.23 deg from them without predicting the held-out views significantly better, so "auto" returns a closed form
+    with them and says why. Against the truth that is the better rotation (the refinement's model does not hold)."""
+    d, err = synthetic_real_arm(8, np.random.default_rng([0, 6]))
+    assert 0.3 < 1000 * np.median(err[:, 0]) < 3.0  # the arm's absolute error: of the order of a millimetre
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None)
+    cons = average_T(np.array([calibrate_hand_eye(d.T_base_flange, d.T_cam_board, m, motion=None).T_flange_cam
+                               for m in ("park", "horaud", "daniilidis")]))  # fmt: skip
+    t, rot = pose_error(r.T_flange_cam, cons)
+    assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
+    assert r.loo.consensus and "does not hold" in r.loo.format()
+    refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
+    assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
+    assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
 
 
 # --------------------------------------------------------------------------- public Tsai-Lenz checks
