@@ -1,4 +1,5 @@
-"""Synthetic eye-in-hand data with known truth, the paper's Table IV trials, and solver timing (harness).
+"""Synthetic eye-in-hand data with known truth, a rehearsal of a real arm's session (systematic kinematic error, a
+published camera matrix a few px off), the paper's Table IV trials, and solver timing (harness).
 
 Everything takes an explicit ``np.random.default_rng`` and returns frozen dataclasses. Poses ``T_a_b`` (4, 4)
 map points in b to a; lengths in metres, pixels ``(u, v)``.

@@ -24,6 +24,7 @@ Modules (private, re-exported here): ``_closed_form`` (our Tsai-Lenz and the uni
 and its checks), ``_refine`` (robust refinement over board poses, bundle adjustment over corners),
 ``_noise`` (the session's robot, board-pose and pixel noise by robust variance-component estimation, and the
 covariance of the hand-eye transform), ``_loo`` (held-out scoring of the methods, the "auto" choice),
+``_consensus`` (the closed forms' consensus, which overrules a refinement that departs from it unproven),
 ``_predict`` (a view's information, the covariance a view not yet taken would leave), ``_result`` (results, per-sample
 residuals), ``_spread`` (when a result is too scattered to use:
 :class:`SpreadLimits`, :class:`UnusableCalibrationError`, shared with :mod:`calib.registration`),

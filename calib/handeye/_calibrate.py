@@ -170,7 +170,7 @@ class _Session:
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
-        reproj, fit_px = None, float("nan")
+        reproj = None
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]
             ps = [self.corner_data[1][k] for k in idx]
@@ -178,11 +178,8 @@ class _Session:
             if refine.noise_from_data and noise is not None:
                 floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
                 prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
-            X, Y, rej, reproj, fit_px = refine_corners(
-                X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px
-            )
-        rej_ = tuple(int(idx[k]) for k in rej)
-        return _Fitted(X, Y, init, rej_, reproj, estimated, theta if estimated else None, fit_px)
+            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px)
+        return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj, estimated, theta if estimated else None)
 
 
 @dataclass(frozen=True)
@@ -194,7 +191,6 @@ class _Fitted:
     reproj: NDArray[np.float64] | None = None
     noise: NoiseEstimate | None = None  # the REML estimate of the noise-weighted steps, when they ran
     theta: NDArray[np.float64] | None = None  # its variance components
-    fit_px: float = float("nan")  # the bundle adjustment's corner RMS per axis (px) with its robot corrections
 
 
 def _solve(

@@ -242,7 +242,7 @@ def refine_corners(
     opts: RefineOptions,
     robot_noise: tuple[float, float] | None = None,
     pixel_px: float | None = None,
-) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64], float]:
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64]]:
     """Robust bundle adjustment over corner reprojection errors.
 
     Corners of sample i are predicted as ``K inv(X) inv(A_i exp(d_i)) Y P_board``, where ``d_i`` (6,) is a
@@ -255,8 +255,7 @@ def refine_corners(
     estimated from the session (:func:`calib.handeye._noise.estimate_noise`). ``pixel_px``, when given: the corner
     noise (px, from each view's own PnP residuals, :func:`calib.handeye._noise.pixel_sigma`) that weights the
     corner rows against the robot prior; None estimates it from the current reprojection residuals each round.
-    Returns X, Y, rejected samples, per-sample RMS (px, the reported robot poses) and the RMS per axis (px) of the
-    kept corners with the robot corrections applied: the model's fit, to compare with the pixel noise.
+    Returns X, Y, rejected samples, per-sample RMS (px).
     """
     K = intr.K
     n = len(A)
@@ -340,11 +339,7 @@ def refine_corners(
         if np.array_equal(new_keep, keep) and np.array_equal(new_ok, corner_ok):
             break
         keep, corner_ok = new_keep, new_ok
-    mask = keep[sample_of] & corner_ok
-    e_fit = (project(predicted(X, Y, d if model_robot else None)) - uv_all)[mask]
-    fit_px = float(np.sqrt(np.mean(np.sum(e_fit**2, axis=1)) / 2.0))  # per axis, robot corrections applied
-    rejected = tuple(int(k) for k in np.flatnonzero(~keep))
-    return X, Y, rejected, per_sample_rms(predicted(X, Y, None)), fit_px
+    return X, Y, tuple(int(k) for k in np.flatnonzero(~keep)), per_sample_rms(predicted(X, Y, None))
 
 
 def reprojection_rms(
