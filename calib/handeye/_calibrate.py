@@ -298,7 +298,10 @@ def calibrate_hand_eye(
         "refined-poses") scored by held-out prediction on this session (:class:`LooOptions`), the winner
         returned (``result.method``) with every score and the margin in ``result.loo``; with corners a closed form
         that beats the best refinement only within the held-out scatter is a draw (``result.loo.draw``) and the
-        refinement is returned, whose covariance describes its error (:class:`LooOptions` ``model_z``). "tsai" (ours,
+        refinement is returned, whose covariance describes its error (:class:`LooOptions` ``model_z``); a
+        refinement that lands outside the tolerance of an agreeing Park-Horaud-Daniilidis consensus without
+        predicting the held-out views significantly better is overruled: the closed form near the consensus that
+        predicts best is returned and ``result.loo.consensus`` says why (:mod:`calib.handeye._consensus`). "tsai" (ours,
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
         of ``refine.init_methods`` with the smallest median residual, refined over the board poses: with
         ``corners`` by maximum likelihood under the noise estimated from the session (Gauss-Newton steps weighted
