@@ -94,9 +94,16 @@ def rehearse(args) -> int:
             et, er = errors_vs_truth(r, d.T_flange_cam)
             ct, cr = pose_error(r.T_flange_cam, cons)
             rows.setdefault(m, []).append((et, er, 1000.0 * ct, float(np.degrees(cr))))
-        chose["auto"].append(res["auto"].method + ("*" if res["auto"].loo.consensus else ""))
-        chose["auto+corners"].append(res["auto+corners"].method + ("*" if res["auto+corners"].loo.consensus else ""))
-        print(f"session {k}: auto chose {chose['auto'][-1]}, with corners {chose['auto+corners'][-1]}", flush=True)
+        cells = []
+        for m in ("auto", "auto+corners"):
+            chose[m].append(res[m].method + ("*" if res[m].loo.consensus else ""))
+            et, er, ct, cr = rows[m][-1]
+            rt, rr = rows["refined+corners" if m == "auto+corners" else "refined"][-1][:2]
+            cells.append(
+                f"{m} {chose[m][-1]}: truth {et:.2f} mm {er:.3f} deg (refined {rt:.2f} / {rr:.3f}), "
+                f"consensus {ct:.2f} mm {cr:.3f} deg"
+            )
+        print(f"session {k}: " + "; ".join(cells), flush=True)
     e = np.concatenate(abs_err)
     print(
         f"\n{args.sets} rehearsals, 8 views: the arm's absolute pose error {1000 * np.median(e[:, 0]):.2f} mm / "

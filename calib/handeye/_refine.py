@@ -14,7 +14,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import least_squares
-from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse import csr_matrix
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
@@ -168,8 +168,6 @@ def _corner_jacobian(
     R_Yb, t_Yb = Yb[:3, :3], Yb[:3, 3]
     fx, s_, fy = K[0, 0], K[0, 1], K[1, 1]
     # sparsity: corner rows on X, Y (12) and their sample's correction (6); prior rows on one parameter each
-    r_idx = np.arange(2 * n_c)
-    ri = np.concatenate([np.repeat(r_idx, 18), 2 * n_c + np.arange(6 * len(kept))])
     samp2 = np.repeat(samp, 2)
     ci = np.concatenate(
         [
@@ -179,6 +177,8 @@ def _corner_jacobian(
     )
     prior_vals = np.tile(1.0 / sig_prior, len(kept))
     shape = (2 * n_c + 6 * len(kept), 12 + 6 * n)
+    # the entries above are already in CSR order (rows ascending, columns ascending within a row): no sort per call
+    indptr = np.concatenate([np.arange(0, 18 * 2 * n_c + 1, 18), 18 * 2 * n_c + 1 + np.arange(6 * len(kept))])
 
     def jac(p: NDArray[np.float64]) -> csr_matrix:
         wx, tx, wy, ty = p[0:3], p[3:6], p[6:9], p[9:12]
@@ -211,7 +211,7 @@ def _corner_jacobian(
         G[:, :, 12:15] = np.einsum("ij,kjl->kil", M, RdT @ _skew(u) @ _right_jacobian(-dd[samp, :3]))
         G[:, :, 15:18] = -L * MD
         vals = np.concatenate([(Jp @ G).ravel(), prior_vals])
-        return coo_matrix((vals, (ri, ci)), shape=shape).tocsr()
+        return csr_matrix((vals, ci, indptr), shape=shape)
 
     return jac
 
