@@ -224,15 +224,17 @@ def _solve(
         )  # fmt: skip
         method = report.winner
         fitted = full if method == "refined-poses" or (method == "refined" and corner_data is None) else None
-        if method not in CLOSED_FORM_METHODS:
-            fitted = fitted or ses.fit(method, np.arange(n), refine)
-            solved = {}
-            for m in CLOSED_FORM_METHODS:
-                try:
-                    solved[m] = closed_form(m, A, B)
-                except ValueError:
-                    continue
-            chosen, why = overrule(report, fitted.X, solved, ses.L, loo)
+        solved = {}
+        for m in CLOSED_FORM_METHODS:
+            try:
+                solved[m] = closed_form(m, A, B)
+            except ValueError:
+                continue
+        if method in solved or method not in CLOSED_FORM_METHODS:
+            if method not in CLOSED_FORM_METHODS:
+                fitted = fitted or ses.fit(method, np.arange(n), refine)
+            X_win = solved[method] if method in CLOSED_FORM_METHODS else fitted.X
+            chosen, why = overrule(report, X_win, solved, ses.L, loo)
             if chosen:
                 margin = report.score_of(report.best_closed_form).score / report.score_of(chosen).score
                 report = replace(report, winner=chosen, consensus=why, margin=float(margin))

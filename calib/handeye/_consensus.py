@@ -11,7 +11,8 @@ model can fail without its residuals showing it: a systematic kinematic error or
 pixels off is absorbed by the per-view robot corrections and the camera, and the refinement moves by more than its
 own covariance admits. So "auto" lets a refinement depart from an agreeing consensus only when it predicts the
 held-out views significantly better than every member (``LooOptions.model_z`` paired standard errors); otherwise
-it returns the member that predicts best, and the report says why.
+it returns the closed form near the consensus that predicts best, and the report says why. The same holds for a
+closed form that won outright but lies away from the others (Tsai-Lenz solves the rotation first, on its own).
 """
 
 from __future__ import annotations
@@ -60,8 +61,9 @@ def overrule(
     L: float,
     options: LooOptions,
 ) -> tuple[str, str]:
-    """The method to return instead of the held-out winner (a refinement with full-session solution ``X_winner``),
-    and the reason, or ``("", "")`` when the winner stands. ``solutions``: the closed forms' full-session ``X``.
+    """The method to return instead of the held-out winner (full-session solution ``X_winner``: a refinement, or a
+    closed form such as Tsai-Lenz that won outright), and the reason, or ``("", "")`` when the winner stands.
+    ``solutions``: the closed forms' full-session ``X``.
 
     The winner stands unless the consensus members agree, the winner lies outside their tolerance, and it is not
     significantly better (``options.model_z``) than each member that was scored. Otherwise the closed form that
@@ -89,7 +91,8 @@ def overrule(
     reason = (
         f"the closed forms {', '.join(cons.spread)} agree (each within {worst_t:.2g} L / {worst_r:.3f} deg of their "
         f"mean); {report.winner} lies {t / L:.2g} L / {np.degrees(r):.3f} deg from it and does not predict the "
-        f"held-out views significantly better ({options.model_z:g} paired standard errors): its model does not "
-        f"hold on this data; returned {best.method} (L = the median camera-board distance, {L:.4g})"
+        f"held-out views significantly better ({options.model_z:g} paired standard errors)"
+        + (": its model does not hold on this data" if report.winner not in solutions else "")
+        + f"; returned {best.method} (L = the median camera-board distance, {L:.4g})"
     )
     return best.method, reason
