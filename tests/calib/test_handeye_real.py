@@ -81,6 +81,9 @@ def test_ethz_methods_agree(ethz):
     assert trans < 0.015  # m
     np.testing.assert_allclose(res["park"].T_flange_cam[:3, 3], [0.0003, -0.0193, -0.0008], atol=5e-3)  # SOURCE.md
     _assert_never_worse_than_a_closed_form(res["auto"])
+    # the refinement lies 0.43 deg from the agreeing Park/Horaud/Daniilidis without predicting the held-out views
+    # significantly better (unsynchronised samples break its model): "auto" lands with the closed forms
+    assert res["auto"].method in ("park", "horaud", "daniilidis") and res["auto"].loo.consensus
     # unsynchronised streams: the session's own noise says a few mm and tenths of a degree per pose
     assert 1.0 < res["auto"].noise.robot_trans_mm < 20.0 and res["auto"].covariance.trans_mm < 10.0
 
