@@ -21,8 +21,10 @@ medians over --sets sessions, and how often each lands within 0.1 deg / 1 mm of 
 
 --real: Tabb's Dataset 1 (88 views, mm) and the ETH-ASL arm (40 views, m) from tests/data, no corners (board poses
 only); every method's held-out prediction error (k-fold, calib.handeye "auto") and the method "auto" returns,
-with the noise the session shows and the 1-sigma of T_flange_cam. The OpenCV stereo sample has no robot poses
-and is not a hand-eye set.
+with the noise the session shows and the 1-sigma of T_flange_cam; then Tabb's set again with its corners (our
+detector on its 88 images in ../shared/data, Tabb's published camera matrix, skipped when the images are absent),
+the nearest real analogue of issue 16's independent set, with every method against Tabb's reference and the closed
+forms' consensus. The OpenCV stereo sample has no robot poses and is not a hand-eye set.
 """
 
 from __future__ import annotations
