@@ -7,12 +7,13 @@ Convention: ``A`` = the robot poses (``T_base_flange`` (N, 4, 4), inverted for e
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
+from calib.handeye._consensus import overrule
 from calib.handeye._loo import LooOptions, leave_one_out
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
 from calib.handeye._noise import (
@@ -223,6 +224,21 @@ def _solve(
         )  # fmt: skip
         method = report.winner
         fitted = full if method == "refined-poses" or (method == "refined" and corner_data is None) else None
+        solved = {}
+        for m in CLOSED_FORM_METHODS:
+            try:
+                solved[m] = closed_form(m, A, B)
+            except ValueError:
+                continue
+        if method in solved or method not in CLOSED_FORM_METHODS:
+            if method not in CLOSED_FORM_METHODS:
+                fitted = fitted or ses.fit(method, np.arange(n), refine)
+            X_win = solved[method] if method in CLOSED_FORM_METHODS else fitted.X
+            chosen, why = overrule(report, X_win, solved, ses.L, loo)
+            if chosen:
+                margin = report.score_of(report.best_closed_form).score / report.score_of(chosen).score
+                report = replace(report, winner=chosen, consensus=why, margin=float(margin))
+                method, fitted = chosen, None
     else:
         fitted = None
     if fitted is None:
@@ -284,7 +300,10 @@ def calibrate_hand_eye(
         "refined-poses") scored by held-out prediction on this session (:class:`LooOptions`), the winner
         returned (``result.method``) with every score and the margin in ``result.loo``; with corners a closed form
         that beats the best refinement only within the held-out scatter is a draw (``result.loo.draw``) and the
-        refinement is returned, whose covariance describes its error (:class:`LooOptions` ``model_z``). "tsai" (ours,
+        refinement is returned, whose covariance describes its error (:class:`LooOptions` ``model_z``); a
+        refinement that lands outside the tolerance of an agreeing Park-Horaud-Daniilidis consensus without
+        predicting the held-out views significantly better is overruled: the closed form near the consensus that
+        predicts best is returned and ``result.loo.consensus`` says why (:mod:`calib.handeye._consensus`). "tsai" (ours,
         :func:`tsai_lenz`), "park", "horaud", "andreff", "daniilidis" (OpenCV), or "refined": the closed form
         of ``refine.init_methods`` with the smallest median residual, refined over the board poses: with
         ``corners`` by maximum likelihood under the noise estimated from the session (Gauss-Newton steps weighted
