@@ -6,12 +6,15 @@ so the caller writes each one with the project's atomic writers and appenders (:
 loop would. Where the work runs is :class:`BatchOptions`:
 
 - ``workers=1``: in this process, a plain loop (no pickling, no start-up).
-- ``workers=N``: ``N`` worker processes started with ``spawn`` (a fresh interpreter each: no inherited threads,
-  locks or open cameras; ``fn`` and the items must pickle, so ``fn`` is a module-level function or a
-  ``functools.partial`` of one). ``None`` is the machine's cores (the CPU affinity of this process). The
-  workers start on the first map (a second or more each: they import numpy, OpenCV and ``fn``'s modules) and
-  serve the next maps of this process until it ends or :func:`shutdown_pools`; until the first of them is
-  ready, this process runs the items itself, so a short map is never slower than a loop by much.
+- ``workers=N``: ``N`` worker processes, none of which inherits this process's threads, locks or open cameras
+  (``fn`` and the items must pickle, so ``fn`` is a module-level function or a ``functools.partial`` of one).
+  ``None`` is the machine's cores (the CPU affinity of this process), or ``SEAGRASP_WORKERS`` when it is set
+  (a shared machine, a test run). By default (``start_method="forkserver"``, on Linux and macOS) one fresh
+  interpreter imports numpy, OpenCV and ``fn``'s modules once (1-3 s of CPU for the detectors and the
+  simulated cell) and the workers are forked from it, ready in milliseconds; with ``"spawn"`` every worker is
+  a fresh interpreter doing those imports itself, the start-up cost times ``N``. The workers start on the first
+  map and serve the next maps of this process until it ends or :func:`shutdown_pools`; until the first of them
+  is ready, this process runs the items itself, so a short map is never slower than a loop by much.
 - ``ray_address``: one Ray task per item on a cluster (``pip install seagrasp[ray]``): an address such as
   ``"ray://head:10001"`` or ``"head:6379"``; ``"auto"`` joins the cluster running on this machine
   (``ray start --head``) or, when there is none, starts one in this process with ``workers`` CPUs. Every node
@@ -34,9 +37,10 @@ exception or result that does not pickle, a Ray task that failed, or a worker pr
 out of memory): the stream fails instead of hanging, naming the first unfinished item and every item in
 flight (one of them took the worker down). Closing the stream early (``break``, an exception in the caller,
 Ctrl-C) terminates the workers and waits for them. On Linux a worker also ends when the process that started
-it is killed outright (SIGTERM, SIGKILL), through ``prctl(PR_SET_PDEATHSIG)``; that fires when the *thread*
-that started the worker ends, so call :func:`batch_map` from a thread that outlives the stream. No orphaned
-or zombie processes are left.
+it is killed outright (SIGTERM, SIGKILL): each worker watches this process through a ``pidfd`` (Linux 5.3+;
+on older kernels ``prctl(PR_SET_PDEATHSIG)`` on the process that forked it, which fires when the *thread* that
+started it ends, so call :func:`batch_map` from a thread that outlives the stream). No orphaned or zombie
+processes are left.
 """
 
 from __future__ import annotations
@@ -48,8 +52,10 @@ import importlib
 import multiprocessing
 import os
 import pickle
+import select
 import signal
 import sys
+import threading
 import time
 import traceback
 from collections import deque
@@ -85,12 +91,25 @@ _PR_SET_PDEATHSIG = 1  # <sys/prctl.h>
 _THREAD_ENV = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 
+WORKERS_ENV = "SEAGRASP_WORKERS"
+
+
 def default_workers() -> int:
-    """The machine's cores available to this process (its CPU affinity where the OS has one)."""
+    """The worker count of ``workers=None``: ``SEAGRASP_WORKERS`` when it is set (an int >= 1: a shared machine,
+    a test run whose test workers hold the cores already), else the machine's cores available to this process
+    (its CPU affinity where the OS has one). ``ValueError`` when the variable is not an int >= 1."""
+    env = os.environ.get(WORKERS_ENV, "").strip()
+    if env:
+        if not env.isdigit() or int(env) < 1:
+            raise ValueError(f"{WORKERS_ENV}={env!r}: set it to a worker count >= 1, or unset it for every core")
+        return int(env)
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - macOS, Windows
         return max(1, os.cpu_count() or 1)
+
+
+_START_METHODS = tuple(m for m in ("forkserver", "spawn") if m in multiprocessing.get_all_start_methods())
 
 
 @dataclass(frozen=True)
@@ -111,6 +130,8 @@ class BatchOptions:
         the first tasks of a map, one at a time. 0: one item per task. Ray: one task per item always.
     start_here : while no worker has started yet (seconds for a new pool), run the items in this process;
         False waits for the workers (items that may crash their process, tests of the workers themselves).
+    start_method : how workers start (module doc): ``"forkserver"`` (imports once, workers forked from that
+        interpreter) or ``"spawn"`` (imports in every worker; the only one on Windows, where it is the default).
     progress : a progress bar on stderr; ``None``: when stderr is a terminal.
     desc : the progress bar's label.
     """
@@ -121,6 +142,7 @@ class BatchOptions:
     in_flight: int = 4
     task_s: float = 0.25
     start_here: bool = True
+    start_method: str = _START_METHODS[0]
     progress: bool | None = None
     desc: str = "items"
 
@@ -133,6 +155,8 @@ class BatchOptions:
             raise ValueError(f"in_flight must be >= 1, got {self.in_flight}")
         if not self.task_s >= 0:
             raise ValueError(f"task_s must be >= 0 s, got {self.task_s}")
+        if self.start_method not in _START_METHODS:
+            raise ValueError(f"start_method must be one of {_START_METHODS}, got {self.start_method!r}")
         if self.ray_address is not None and not str(self.ray_address).strip():
             raise ValueError("ray_address must be an address, 'auto', or None")
 
@@ -221,17 +245,36 @@ def _thread_env(n: int) -> Iterator[None]:
                 os.environ[k] = v
 
 
+def _exit_when_gone(pidfd: int) -> None:
+    select.select([pidfd], [], [])  # readable once that process has ended
+    os._exit(1)
+
+
 def _die_with_parent(parent_pid: int) -> None:
-    """Ask Linux to send this worker SIGTERM when the process that started it dies, however it dies (SIGTERM,
-    SIGKILL, a crash: no ``finally`` of ours runs then), so that no worker outlives its run."""
+    """End this worker when the process that runs the map (``parent_pid``) dies, however it dies (SIGTERM,
+    SIGKILL, a crash: no ``finally`` of ours runs then), so that no worker outlives its run. A forkserver's
+    workers are children of the fork server, which lives on while they do, so the map's process is watched
+    itself: a daemon thread waits on its pidfd. Without pidfds, Linux's parent-death signal (on the process
+    that forked this one)."""
+    if hasattr(os, "pidfd_open"):
+        try:
+            fd = os.pidfd_open(parent_pid)
+        except ProcessLookupError:  # it died before this worker got here
+            os._exit(1)
+        except OSError:  # pragma: no cover - a kernel before 5.3
+            pass
+        else:
+            threading.Thread(target=_exit_when_gone, args=(fd,), daemon=True, name="parent-watch").start()
+            return
     if not sys.platform.startswith("linux"):  # pragma: no cover - elsewhere the workers end after their item
         return
+    ppid = os.getppid()
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
     except (OSError, AttributeError):  # pragma: no cover - no prctl
         return
-    if os.getppid() != parent_pid:  # the parent died before prctl took effect
+    if os.getppid() != ppid:  # the parent died before prctl took effect
         os._exit(1)
 
 
@@ -313,8 +356,9 @@ def _terminate(ex: ProcessPoolExecutor) -> None:
             p.join()
 
 
-_pools: dict[tuple[int, int], ProcessPoolExecutor] = {}  # (workers, threads) -> a running pool of this process
-_warmed: dict[tuple[int, int], set[str]] = {}  # (workers, threads) -> modules its workers have imported
+_PoolKey = tuple[int, int, str]  # (workers, threads, start method)
+_pools: dict[_PoolKey, ProcessPoolExecutor] = {}  # a running pool of this process for each key
+_warmed: dict[_PoolKey, set[str]] = {}  # the modules each pool's workers have imported
 
 
 def _warm(modules: tuple[str, ...]) -> int:
@@ -331,10 +375,20 @@ def _modules_of(fn: Callable[..., Any]) -> tuple[str, ...]:
     return (mod,) if mod and mod != "__main__" else ()
 
 
-def _pool(n: int, threads: int, modules: tuple[str, ...]) -> tuple[ProcessPoolExecutor, list[Future]]:
-    """The pool of ``n`` workers with ``threads`` library threads, started on first use and kept for the next maps
-    of this process, and the warm-up tasks importing ``modules`` (one per worker; one done: a worker is ready)."""
-    key = (n, threads)
+def _context(method: str, modules: tuple[str, ...]) -> multiprocessing.context.BaseContext:
+    """The start method's context; for the fork server, the modules it imports before forking any worker (used
+    when it starts: on the first pool of this process, or again after it died)."""
+    ctx = multiprocessing.get_context(method)
+    if method == "forkserver":
+        ctx.set_forkserver_preload(["__main__", __name__, *modules])
+    return ctx
+
+
+def _pool(n: int, threads: int, method: str, modules: tuple[str, ...]) -> tuple[ProcessPoolExecutor, list[Future]]:
+    """The pool of ``n`` workers with ``threads`` library threads started by ``method``, started on first use and
+    kept for the next maps of this process, and the warm-up tasks importing ``modules`` (one per worker; one
+    done: a worker is ready)."""
+    key = (n, threads, method)
     ex = _pools.get(key)
     if ex is not None and not getattr(ex, "_broken", False) and not getattr(ex, "_shutdown_thread", False):
         if set(modules) <= _warmed.setdefault(key, set()):
@@ -342,10 +396,9 @@ def _pool(n: int, threads: int, modules: tuple[str, ...]) -> tuple[ProcessPoolEx
             done.set_result(0)
             return ex, [done]
         return ex, [ex.submit(_warm, modules) for _ in range(n)]
-    with _thread_env(threads):  # the workers are spawned by these first submissions
+    with _thread_env(threads):  # the workers (and a fork server) start in these first submissions
         ex = ProcessPoolExecutor(
-            n, mp_context=multiprocessing.get_context("spawn"), initializer=_init_worker,
-            initargs=(threads, os.getpid()),
+            n, mp_context=_context(method, modules), initializer=_init_worker, initargs=(threads, os.getpid()),
         )  # fmt: skip
         ready = [ex.submit(_warm, modules) for _ in range(n)]
     _pools[key] = ex
@@ -384,7 +437,8 @@ def _processes(
 ) -> Iterator[R]:
     n = opt.n_workers
     window = n * opt.in_flight
-    ex, ready = _pool(n, opt.threads_per_worker, _modules_of(fn))
+    key = (n, opt.threads_per_worker, opt.start_method)
+    ex, ready = _pool(*key, _modules_of(fn))
     pending: deque[tuple[int, int, Future]] = deque()  # (first item, item count, task)
     spent_s, spent_items = 0.0, 0  # the workers' CPU time on the tasks done so far, and their items
     nxt = 0
@@ -412,7 +466,7 @@ def _processes(
                 last = "" if size == 1 else f"; its task held it and the next {size - 1} items"
                 msg = f"{type(e).__name__}: {e} (for workers, fn, its items and results must pickle{last})"
                 raise BatchItemError(i, labels(i, items[i]), msg) from e
-            _warmed.setdefault((n, opt.threads_per_worker), set()).update(_modules_of(fn))
+            _warmed.setdefault(key, set()).update(_modules_of(fn))
             spent_s, spent_items = spent_s + task_s, spent_items + len(outs)
             for k, out in enumerate(outs, start=i):
                 yield _unwrap(k, labels(k, items[k]), out)

@@ -11,7 +11,6 @@ import io
 import os
 import subprocess
 import sys
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -99,24 +98,24 @@ def _cases(camera_info: Path, blocker: Path) -> list[tuple[str, list[str]]]:
     ]
 
 
-@pytest.mark.slow
-def test_operator_errors_are_one_line_exit_2_and_leave_no_folder(tmp_path: Path, camera_info: Path) -> None:
-    # Each case in its own folder, two at a time: the cases are independent subprocesses (~2 s of imports each).
-    def one(i: int) -> None:
-        cwd = tmp_path / f"cwd{i}"
-        cwd.mkdir()
-        blocker = cwd / "a-file"
-        blocker.write_text("not a folder")
-        before = {p.name for p in cwd.iterdir()}
-        script, args = _cases(camera_info, blocker)[i]
-        r = _run(script, *args, cwd=cwd)
-        try:
-            _assert_operator_error(r, cwd, before)
-        except AssertionError as e:
-            raise AssertionError(f"{script} {' '.join(args)}: {e}") from None
+_N_CASES = len(_cases(Path("camera.yaml"), Path("a-file")))
 
-    with ThreadPoolExecutor(2) as pool:
-        list(pool.map(one, range(len(_cases(camera_info, tmp_path / "a-file")))))
+
+@pytest.mark.slow
+@pytest.mark.parametrize("case", range(_N_CASES), ids=lambda i: f"{i}-{_cases(Path('c'), Path('b'))[i][0][:-3]}")
+def test_operator_errors_are_one_line_exit_2_and_leave_no_folder(tmp_path: Path, camera_info: Path, case: int) -> None:
+    # One case per test (a subprocess of ~2 s of imports each): pytest-xdist spreads them over the cores.
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    blocker = cwd / "a-file"
+    blocker.write_text("not a folder")
+    before = {p.name for p in cwd.iterdir()}
+    script, args = _cases(camera_info, blocker)[case]
+    r = _run(script, *args, cwd=cwd)
+    try:
+        _assert_operator_error(r, cwd, before)
+    except AssertionError as e:
+        raise AssertionError(f"{script} {' '.join(args)}: {e}") from None
 
 
 # ------------------------------------------------------------------------------------------------ the pieces

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
-import itertools
+import fcntl
 import json
 import os
+import socket
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -79,13 +81,42 @@ def wait_until(pred, timeout: float, period: float = 0.01) -> bool:
     return bool(pred())
 
 
-_HOSTS = itertools.count(10)
+# The fake's listening ports (server.py): ur_rtde and the Robotiq URCap fix them, so each fake needs an address of
+# its own. A reservation is a lock on a file named after the address, held until this process ends: other test
+# processes (pytest-xdist workers, other checkouts' runs) skip it, and this process never reuses an address whose
+# ports may still be in TIME_WAIT from an earlier fake.
+_PORTS = (30004, 29999, 30003, 63352)
+_LOCKS = Path(tempfile.gettempdir()) / "seagrasp-fake-ur"
+_held: list[int] = []  # this process's reservations (file descriptors of the held locks)
+
+
+def _ports_free(host: str) -> bool:
+    """True when every port of the fake binds on ``host`` now (nothing listening there, nothing in TIME_WAIT)."""
+    for port in _PORTS:
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            try:
+                s.bind((host, port))
+            except OSError:
+                return False
+    return True
 
 
 def next_host() -> str:
-    """A fresh loopback address per call (127.P.0.N, P from this process id), so no two fakes or tests share
-    an address: ur_rtde's ports are fixed, and a just-closed port lingers in TIME_WAIT."""
-    n = next(_HOSTS)
-    if n > 250:
-        raise RuntimeError("ran out of loopback addresses for fake UR controllers in this process")
-    return f"127.{20 + os.getpid() % 200}.0.{n}"
+    """A loopback address (127.P.0.N) reserved for one fake controller of this process until it ends: no other
+    process that reserves addresses here gets it, and its ports were free when it was reserved, so tests with a
+    fake run in parallel (pytest-xdist) and beside other test runs on the machine. The search starts at an address
+    derived from the process id (few collisions to step over)."""
+    _LOCKS.mkdir(exist_ok=True)
+    start = os.getpid() % 200
+    for k in range(200 * 240):
+        host = f"127.{20 + (start + k // 240) % 200}.0.{10 + k % 240}"
+        fd = os.open(_LOCKS / host, os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:  # another process holds it, or this one did before
+            os.close(fd)
+            continue
+        _held.append(fd)  # held even when the ports are busy: skipped by everyone from now on
+        if _ports_free(host):
+            return host
+    raise RuntimeError(f"no free loopback address for a fake UR controller (locks in {_LOCKS})")

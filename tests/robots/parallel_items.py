@@ -16,6 +16,11 @@ def seeded(i: int) -> tuple[int, np.ndarray, int]:
     return i, np.random.default_rng([5, i]).normal(size=4), os.getpid()
 
 
+def start_cost(_i: int) -> tuple[int, float]:
+    """This worker's pid and the CPU time its process has used so far (s): its start-up, imports included."""
+    return os.getpid(), time.process_time()
+
+
 def fails_at_3(i: int) -> int:
     return fails_at(i, 3)
 

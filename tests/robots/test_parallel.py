@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import parallel_items
 import pytest
-from parallel_items import dies_at_2, fails_at, fails_at_3, seeded
+from parallel_items import dies_at_2, fails_at, fails_at_3, seeded, start_cost
 
 from detect.evaluation.detection import evaluate_dataset, load_dataset
 from robots.parallel import BatchItemError, BatchOptions, _task_size, batch_map, shutdown_pools
@@ -114,10 +114,11 @@ def test_interrupted_run_leaves_no_workers(sig):
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
     p = subprocess.Popen([sys.executable, "-c", _SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     pids = [int(p.stdout.readline()), int(p.stdout.readline())]  # both workers are running an item of 30 s now
-    assert all(_alive(pid) for pid in pids)
+    pids.append(int(Path(f"/proc/{pids[0]}/stat").read_text().rsplit(")", 1)[1].split()[1]))  # the fork server
+    assert pids[2] != p.pid and all(_alive(pid) for pid in pids)
     p.send_signal(sig)
     p.wait(timeout=20)
-    deadline = time.monotonic() + 10  # s: the orphaned workers notice their parent is gone
+    deadline = time.monotonic() + 10  # s: the orphaned workers notice their parent is gone, then the server
     while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not any(_alive(pid) for pid in pids)
@@ -163,9 +164,24 @@ def test_ray_local_cluster_same_bytes(dataset_here, tmp_path):
 
 
 def test_short_map_runs_here_while_the_workers_start():
-    shutdown_pools()  # a new pool: its workers take longer to start than these two items (0.3 s)
-    got = list(batch_map(seeded, range(2), BatchOptions(workers=2)))
+    shutdown_pools()  # a new pool of spawned workers: they take longer to start than these two items (0.3 s)
+    got = list(batch_map(seeded, range(2), BatchOptions(workers=2, start_method="spawn")))
     assert [r[0] for r in got] == [0, 1] and {r[2] for r in got} == {os.getpid()}
+
+
+def test_forked_workers_start_without_importing_again():
+    # A worker's CPU time at its first item is its start-up: a spawned one has imported numpy, OpenCV and the
+    # engine itself (0.3-0.5 s here), one forked from the fork server has them already (a few ms).
+    first: dict[str, list[float]] = {}
+    for method in ("forkserver", "spawn"):
+        shutdown_pools()
+        seen: dict[int, float] = {}
+        opt = BatchOptions(workers=2, start_here=False, start_method=method)
+        for pid, cpu_s in batch_map(start_cost, range(8), opt):
+            seen.setdefault(pid, cpu_s)
+        first[method] = sorted(seen.values())
+    assert first["forkserver"] and first["spawn"]  # the workers that took an item (one may take them all)
+    assert max(first["forkserver"]) < 0.05 < 0.15 < min(first["spawn"]), first
 
 
 def test_script_flags_refuse_zero_workers(tmp_path, capsys):
