@@ -103,6 +103,10 @@ def default_workers() -> int:
         if not env.isdigit() or int(env) < 1:
             raise ValueError(f"{WORKERS_ENV}={env!r}: set it to a worker count >= 1, or unset it for every core")
         return int(env)
+    return _cores()
+
+
+def _cores() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
     except AttributeError:  # pragma: no cover - macOS, Windows
@@ -578,7 +582,8 @@ def add_batch_arguments(p: Any) -> None:
     """Add ``--workers N`` and ``--ray ADDRESS`` to an argparse parser (read back with :func:`batch_options`)."""
     p.add_argument(
         "--workers", type=int, default=None,
-        help=f"worker processes (default: this machine's cores, {default_workers()}; 1: in this process)",
+        help=f"worker processes (default: ${WORKERS_ENV} if set, else this machine's cores, {_cores()}; 1: in this "
+        "process)",
     )  # fmt: skip
     p.add_argument(
         "--ray", metavar="ADDRESS", default=None,

@@ -192,3 +192,14 @@ def test_script_flags_refuse_zero_workers(tmp_path, capsys):
         sys.path.pop(0)
     assert make_dataset.main(["table2", "--out", str(tmp_path / "d"), "--workers", "0"]) == 2
     assert "--workers 0" in capsys.readouterr().err
+
+
+def test_default_worker_count_follows_seagrasp_workers(monkeypatch):
+    monkeypatch.setenv("SEAGRASP_WORKERS", "3")
+    assert BatchOptions().n_workers == 3 and BatchOptions(workers=2).n_workers == 2
+    monkeypatch.delenv("SEAGRASP_WORKERS")
+    assert BatchOptions().n_workers == len(os.sched_getaffinity(0))
+    for bad in ("0", "two", "-1"):
+        monkeypatch.setenv("SEAGRASP_WORKERS", bad)
+        with pytest.raises(ValueError, match="SEAGRASP_WORKERS"):
+            _ = BatchOptions().n_workers
