@@ -37,10 +37,11 @@ exception or result that does not pickle, a Ray task that failed, or a worker pr
 out of memory): the stream fails instead of hanging, naming the first unfinished item and every item in
 flight (one of them took the worker down). Closing the stream early (``break``, an exception in the caller,
 Ctrl-C) terminates the workers and waits for them. On Linux a worker also ends when the process that started
-it is killed outright (SIGTERM, SIGKILL): each worker watches this process through a ``pidfd`` (Linux 5.3+;
-on older kernels ``prctl(PR_SET_PDEATHSIG)`` on the process that forked it, which fires when the *thread* that
-started it ends, so call :func:`batch_map` from a thread that outlives the stream). No orphaned or zombie
-processes are left.
+it is killed outright (SIGTERM, SIGKILL): each worker watches this process through a ``pidfd`` (Linux 5.3+).
+On older kernels a worker has only ``prctl(PR_SET_PDEATHSIG)`` on the process that forked it, which covers
+``"spawn"`` (it fires when the *thread* that started the worker ends, so call :func:`batch_map` from a thread
+that outlives the stream) but not the fork server, which outlives a killed script while its workers do: use
+``start_method="spawn"`` there. No orphaned or zombie processes are left.
 """
 
 from __future__ import annotations
