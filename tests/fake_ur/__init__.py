@@ -19,7 +19,12 @@ class FakeUR:
     """Start ``server.py`` on ``host`` as a child process; ``control()`` sends it one fault/query command.
 
     ``mode`` (``"cb3"``/``"eseries"``), ``model`` and ``jitter_ms`` are the server's ``--mode``, ``--model``,
-    ``--jitter-ms``; None/0 keep the original fake (``--mode original``)."""
+    ``--jitter-ms``; None/0 keep the original fake (``--mode original``). The server ends when its stdin closes
+    (``close()``, or this process ending however it ends); ``lifetime`` (s) is only a backstop, given to the server
+    as at least ``MIN_LIFETIME_S``: on a loaded machine (the suite on both cores beside other runs) a test takes
+    2-3 times as long, and a fake that left mid-test failed the test, not the code under test."""
+
+    MIN_LIFETIME_S = 600.0
 
     def __init__(
         self,
@@ -32,7 +37,7 @@ class FakeUR:
         model: str | None = None,
         jitter_ms: float = 0.0,
     ) -> None:
-        args = [sys.executable, str(SERVER), "--host", host, "--lifetime", str(lifetime)]
+        args = [sys.executable, str(SERVER), "--host", host, "--lifetime", str(max(lifetime, self.MIN_LIFETIME_S))]
         args += ["--pose-error-m", str(pose_error_m), "--jitter-ms", str(jitter_ms)]
         args += ["--mode", mode or "original"]  # the server's own default is cb3
         args += ["--model", model] if model else []
