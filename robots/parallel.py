@@ -380,13 +380,47 @@ def _modules_of(fn: Callable[..., Any]) -> tuple[str, ...]:
     return (mod,) if mod and mod != "__main__" else ()
 
 
+@contextlib.contextmanager
+def _server_path(method: str) -> Iterator[None]:
+    """``PYTHONPATH`` set to this process's ``sys.path`` while a fork server may start: Python 3.11's fork server
+    neither takes the parent's ``sys.path`` nor imports ``__main__``, so a function's module found through a
+    path added at run time (a script's folder, a test folder) would not be preloaded, and each forked worker
+    would import it (and what it imports) itself, as a spawned one does."""
+    if method != "forkserver":
+        yield
+        return
+    saved = os.environ.get("PYTHONPATH")
+    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    try:
+        yield
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONPATH", None)
+        else:
+            os.environ["PYTHONPATH"] = saved
+
+
 def _context(method: str, modules: tuple[str, ...]) -> multiprocessing.context.BaseContext:
     """The start method's context; for the fork server, the modules it imports before forking any worker (used
     when it starts: on the first pool of this process, or again after it died)."""
     ctx = multiprocessing.get_context(method)
     if method == "forkserver":
-        ctx.set_forkserver_preload(["__main__", __name__, *modules])
+        ctx.set_forkserver_preload([__name__, *_main_module(), *modules])
     return ctx
+
+
+def _main_module() -> tuple[str, ...]:
+    """The running script as a module name the fork server can import (its folder is on ``sys.path``), or the
+    module of ``python -m``: each worker runs ``__main__`` again (as ``spawn`` does, guarded by ``if __name__ ==
+    "__main__"``), and with its imports preloaded that costs milliseconds."""
+    main = sys.modules.get("__main__")
+    spec = getattr(main, "__spec__", None)
+    if spec is not None and spec.name:
+        return (spec.name,)
+    path = getattr(main, "__file__", None)
+    if path and path.endswith(".py") and os.path.dirname(os.path.abspath(path)) in map(os.path.abspath, sys.path):
+        return (os.path.basename(path)[:-3],)
+    return ()
 
 
 def _pool(n: int, threads: int, method: str, modules: tuple[str, ...]) -> tuple[ProcessPoolExecutor, list[Future]]:
@@ -401,7 +435,7 @@ def _pool(n: int, threads: int, method: str, modules: tuple[str, ...]) -> tuple[
             done.set_result(0)
             return ex, [done]
         return ex, [ex.submit(_warm, modules) for _ in range(n)]
-    with _thread_env(threads):  # the workers (and a fork server) start in these first submissions
+    with _thread_env(threads), _server_path(method):  # the workers (and a fork server) start in these submissions
         ex = ProcessPoolExecutor(
             n, mp_context=_context(method, modules), initializer=_init_worker, initargs=(threads, os.getpid()),
         )  # fmt: skip
