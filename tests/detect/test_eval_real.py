@@ -251,7 +251,8 @@ def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
     on the 11 negatives (2 with the verifier or the flat-patch refusal, detect.flat_patch, alone: together they
     refuse the diver's body and the candidate after it). Per split (detect.evaluation.real): tuning 5 of 6,
     nothing off the pipe and no false alarm on its 8 negatives; held-out (measured once, after every choice) 1 of
-    2 and 1 false alarm on its 3 negatives. A detector change that moves these figures must update this test (and say so)."""
+    2 and 1 false alarm on its 3 negatives. A detector change that moves these figures must update this test (and
+    say so)."""
     root = shared_data / "real-pipes-dev"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
