@@ -351,8 +351,12 @@ def judge_candidate(
     q |= _evidence_values(ev)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
-    if hand and opt.flat_patch is not None:
-        hand = not flat_patch(image, cand_lines, span, opt.flat_patch).is_patch
+    if hand and opt.flat_patch is not None and flat_patch(image, cand_lines, span, opt.flat_patch).is_patch:
+        # Refined lines can hold one half of a shaded pipe (or the shaded half and its shadow), which is flat and
+        # differs in lightness; the body's extent across them joins the other half, whose shading and colour a
+        # plank does not have.
+        body = None if opt.body_extent is None else body_extent_lines(image, cand_lines, span, opt.body_extent)
+        hand = body is not None and not flat_patch(image, body, span, opt.flat_patch).is_patch
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
     return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)

@@ -71,8 +71,10 @@ def test_passes_sharing_work_detect_the_same(monkeypatch):
     monkeypatch.setattr(_shape, "cluster", lambda *a, **k: calls.append(1) or cluster(*a, **k))
     for band in (True, False):
         img = _scene(5, band)
-        apart = detect(img, DetectOptions(share_passes=False))
-        shared = detect(img, DetectOptions())
+        # A flat grey band differs from the water mainly in lightness: the flat-patch refusal (on by default)
+        # would refuse it, and this test is about the passes.
+        apart = detect(img, DetectOptions(share_passes=False, flat_patch=None))
+        shared = detect(img, DetectOptions(flat_patch=None))
         assert shared.present == apart.present == band
         if band:
             assert np.array_equal(shared.lines, apart.lines) and np.array_equal(shared.mask, apart.mask)

@@ -86,3 +86,14 @@ def test_the_pipeline_refuses_a_plank_and_keeps_a_flat_orange_pipe() -> None:
     assert not detect(plank).present
     orange, _, _ = _band(_orange, rng)
     assert detect(orange).present
+
+
+def test_a_flat_grey_pipe_on_a_lighter_floor_is_refused_by_design() -> None:
+    """The cue's limit, stated: a textureless grey pipe under diffuse light on a floor of the same hue differs only
+    in lightness and is flat across, as a plank is; the default refuses it, ``flat_patch=None`` finds it."""
+    def grey(x: np.ndarray) -> np.ndarray:
+        return np.broadcast_to(0.6 * SAND.mean() * np.ones(3), (*x.shape, 3))
+
+    grey, _, _ = _band(grey, np.random.default_rng(4))
+    assert detect(grey, DetectOptions(flat_patch=None)).present
+    assert not detect(grey).present

@@ -134,14 +134,15 @@ def test_a_verifier_that_refuses_everything_leaves_the_frame_empty():
 )
 def test_the_default_verifier_takes_clean_pipes_in_air(body_bgr, floor_bgr, angle_deg, width_px):
     """Flat, textureless pipes on a plain floor in clear air (an orange one on a sand-coloured floor, a grey one
-    on a white table, a white one on a dark floor): the default detector, verifier included, finds each on its
-    truth. The verifier trained without clean pipes refused the first (p 0.011; 0.006 for the silhouette-stereo
-    test's pipe)."""
+    on a white table, a white one on a dark floor): the verifier takes each on its truth. The verifier trained
+    without clean pipes refused the first (p 0.011; 0.006 for the silhouette-stereo test's pipe). The flat-patch
+    refusal is off here: it refuses, by design, a flat body that differs from its floor only in lightness (the
+    grey band on the white table; see test_flat_patch)."""
     cover, _ = band_coverage((640, 480), np.array([330.0, 250.0]), np.radians(angle_deg), 300.0, width_px)
     rng = np.random.default_rng(5)
     img = np.array(floor_bgr, float) * (1 - cover[..., None]) + np.array(body_bgr, float) * cover[..., None]
     img = np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8)
-    det = detect(img)
+    det = detect(img, DetectOptions(flat_patch=None))
     truth = cover > 0.5
     assert det.present, det.quality
     assert det.quality["p"] >= load_verifier().threshold
