@@ -40,7 +40,7 @@ from calib.registration import register_stereo
 from calib.session import Session
 from calib.synthetic import synthetic_eye_in_hand
 from detect.cylinder import CylinderCriterion, fit_cylinder
-from detect.evaluation.pose import make_synthetic_cloud
+from detect.evaluation.pose import make_non_cylinder_cloud, make_synthetic_cloud
 from detect.pcd import PCDCloud, read_pcd, write_pcd
 from detect.pipeline import DetectOptions, detect
 from detect.stereo import MatcherOptions, compute_disparity
@@ -130,15 +130,8 @@ def case_delta_theta(rng, ctx):
 
 def case_cylinder(rng, ctx):
     shape = rng.choice(["plane", "sphere", "noise", "range", "cylinder"])
-    n = 1500
-    if shape == "plane":
-        P = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.normal(0, 0.001, n)])
-    elif shape == "sphere":
-        v = rng.normal(size=(n, 3))
-        P = 0.15 * v / np.linalg.norm(v, axis=1, keepdims=True)
-        P = P[P[:, 2] < 0]
-    elif shape == "noise":
-        P = rng.uniform(-0.3, 0.3, (n, 3))
+    if shape in ("plane", "sphere", "noise"):
+        P = make_non_cylinder_cloud(rng, shape)
     else:
         c = make_synthetic_cloud(rng, n_cylinder=1500, n_plane=500)
         rr = (5.0, 10.0) if shape == "range" else (0.01, 0.1)

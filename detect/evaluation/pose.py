@@ -48,6 +48,8 @@ __all__ = [
     "cell_sample",
     "evaluate_full_path",
     "evaluate_stereo",
+    "NON_CYLINDERS",
+    "make_non_cylinder_cloud",
     "make_synthetic_cloud",
     "plot_cloud_with_cylinder",
     "samples_from_cell",
@@ -167,6 +169,34 @@ def make_synthetic_cloud(
     on = np.zeros(len(P), dtype=bool)
     on[:n_cylinder] = True
     return SyntheticCloud(P, N, CylinderAxis(centre, axis, radius, "camera"), on)
+
+
+NON_CYLINDERS = ("plane", "sphere", "noise", "line", "tiny")
+
+
+def make_non_cylinder_cloud(rng: np.random.Generator, shape: str, n: int = 1500) -> NDArray[np.float64]:
+    """(m, 3) points, m of the order of ``n``, of a shape no cylinder fit should call reliable: "plane" (0.6 m
+    square, 1 mm thick), "sphere" (the lower half of a 0.15 m sphere's surface), "noise" (uniform in a 0.6 m cube),
+    "line" (a 0.6 m segment, 0.1 mm noise) or "tiny" (40 points in a 1 mm blob); metres.
+
+    Raises
+    ------
+    ValueError
+        ``shape`` not one of :data:`NON_CYLINDERS`.
+    """
+    if shape == "plane":
+        return np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.normal(0, 0.001, n)])
+    if shape == "sphere":
+        v = rng.normal(size=(n, 3))
+        P = 0.15 * v / np.linalg.norm(v, axis=1, keepdims=True)
+        return P[P[:, 2] < 0]
+    if shape == "noise":
+        return rng.uniform(-0.3, 0.3, (n, 3))
+    if shape == "line":
+        return np.outer(rng.uniform(-0.3, 0.3, n), [1.0, 0.5, 0.2]) + rng.normal(0, 1e-4, (n, 3))
+    if shape == "tiny":
+        return rng.normal(0, 1e-3, (40, 3))
+    raise ValueError(f"shape must be one of {', '.join(NON_CYLINDERS)}, not {shape!r}")
 
 
 # ------------------------------------------------------------------------------------------------ stereo samples

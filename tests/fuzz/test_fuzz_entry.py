@@ -21,6 +21,7 @@ from calib.handeye import calibrate_hand_eye
 from calib.registration import register_stereo
 from calib.synthetic import synthetic_eye_in_hand
 from detect.cylinder import CylinderCriterion, fit_cylinder
+from detect.evaluation.pose import NON_CYLINDERS, make_non_cylinder_cloud, make_synthetic_cloud
 from detect.pipeline import DetectOptions, detect
 from detect.stereo import MatcherOptions, compute_disparity
 from robots.camera import CameraIntrinsics
@@ -162,23 +163,11 @@ def test_delta_theta_refuses_coincident_and_perpendicular_contours():
 
 # ------------------------------------------------------------------------------------------------ cylinder fit
 @FAST
-@given(st.integers(0, 2**31), st.sampled_from(["plane", "sphere", "noise", "line", "tiny"]), st.booleans())
+@given(st.integers(0, 2**31), st.sampled_from(NON_CYLINDERS), st.booleans())
 @example(106761, "tiny", False)  # a 1 mm blob fitted as a 2 mm "reliable" cylinder at a 5 mm threshold
 def test_fit_cylinder_on_non_cylinders_is_never_reliable(seed, shape, with_normals):
     rng = np.random.default_rng(seed)
-    n = 1500
-    if shape == "plane":
-        P = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.normal(0, 0.001, n)])
-    elif shape == "sphere":
-        v = rng.normal(size=(n, 3))
-        P = 0.15 * v / np.linalg.norm(v, axis=1, keepdims=True)
-        P = P[P[:, 2] < 0]
-    elif shape == "noise":
-        P = rng.uniform(-0.3, 0.3, (n, 3))
-    elif shape == "line":
-        P = np.outer(rng.uniform(-0.3, 0.3, n), [1.0, 0.5, 0.2]) + rng.normal(0, 1e-4, (n, 3))
-    else:
-        P = rng.normal(0, 1e-3, (40, 3))
+    P = make_non_cylinder_cloud(rng, shape)
     N = None
     if with_normals:
         N = rng.normal(size=P.shape)
@@ -191,10 +180,14 @@ def test_fit_cylinder_on_non_cylinders_is_never_reliable(seed, shape, with_norma
     assert fit.message != "ok"
 
 
+def test_non_cylinder_clouds_refuse_an_unknown_shape():
+    with pytest.raises(ValueError, match="shape must be one of plane, sphere"):
+        make_non_cylinder_cloud(np.random.default_rng(0), "torus")
+
+
 @FAST
 @given(st.floats(0.5, 20.0), st.integers(0, 2**31))
 def test_fit_cylinder_impossible_radius_range_is_unreliable(lo, seed):
-    from detect.evaluation.pose import make_synthetic_cloud
 
     c = make_synthetic_cloud(np.random.default_rng(seed), n_cylinder=1500, n_plane=500)
     fit = fit_cylinder(c.points, c.normals, criterion=CylinderCriterion(0.005, radius_range=(lo, 2 * lo)), seed=0)
