@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect.geometry import check_lines
+from detect.geometry import check_lines, cross_sections
 from detect.silhouette import SilhouetteChecks
 
 __all__ = ["BodyEvidence", "EvidenceOptions", "RankOptions", "accepts", "body_evidence", "valid_area"]
@@ -247,26 +247,13 @@ def body_evidence(
     opt = options or EvidenceOptions()
     H, W = image_bgr.shape[:2]
     u0, v0, u1, v1 = area if area is not None else (0, 0, W, H)
-    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
-    axis = p1 - p0
-    length = float(np.linalg.norm(axis))
-    if length < 1.0:
-        return BodyEvidence(0.0, 0.0, 0.0, False)
-    d = axis / length
-    n = np.array([-d[1], d[0]])
-    # Signed distance of the axis points to each line along n: the lines' crossings of each cross-section.
-    S = opt.runs * opt.samples_per_run
-    t = np.linspace(0.1, 0.9, S)
-    base = p0[None, :] + t[:, None] * axis[None, :]  # (S, 2)
-    cross = []
-    for ln in lines:
-        den = float(ln[:2] @ n)
-        if abs(den) < 1e-6:
-            return BodyEvidence(0.0, 0.0, 0.0, False)  # a line along the cross-section: no body between
-        cross.append(-(base @ ln[:2] + ln[2]) / den)  # (S,) offset along n where the section meets the line
-    o0, o1 = np.minimum(cross[0], cross[1]), np.maximum(cross[0], cross[1])
+    sections = cross_sections(lines, span, opt.runs * opt.samples_per_run)
+    if sections is None:
+        return BodyEvidence(0.0, 0.0, 0.0, False)  # no length, or a line along the cross-sections: no body between
+    base, n, cross = sections  # (S, 2), (2,), (2, S)
+    o0, o1 = cross.min(axis=0), cross.max(axis=0)
     width = o1 - o0
-    on_border = _on_border(lines, base, cross, (u0, v0, u1, v1), opt.border_margin_px)
+    on_border = _on_border(lines, base, n, cross, (u0, v0, u1, v1), opt.border_margin_px)
     gap = np.maximum(opt.edge_gap * width, 1.5)
     strip = np.maximum(opt.strip * width, 3.0)
     k = 5  # samples across each of the three bands
@@ -308,15 +295,14 @@ def body_evidence(
 def _on_border(
     lines: NDArray[np.float64],
     base: NDArray[np.float64],
-    cross: list[NDArray[np.float64]],
+    n: NDArray[np.float64],
+    cross: NDArray[np.float64],
     area: tuple[int, int, int, int],
     margin: float,
 ) -> bool:
     """Whether either line, over the visible length, lies within ``margin`` px of the valid area's edge (or
     beyond it) for most of its length."""
     u0, v0, u1, v1 = area
-    d = base[1] - base[0]
-    n = np.array([-d[1], d[0]]) / max(float(np.linalg.norm(d)), 1e-12)
     for c in cross:
         P = base + c[:, None] * n[None, :]
         dist = np.minimum.reduce([P[:, 0] - u0, u1 - 1 - P[:, 0], P[:, 1] - v0, v1 - 1 - P[:, 1]])

@@ -23,7 +23,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect.geometry import check_lines
+from detect.geometry import check_lines, cross_sections
 
 __all__ = ["FlatPatch", "FlatPatchOptions", "flat_patch"]
 
@@ -109,21 +109,11 @@ def flat_patch(
     """
     lines = check_lines(lines)
     opt = options or FlatPatchOptions()
-    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
-    axis = p1 - p0
-    length = float(np.linalg.norm(axis))
-    if length < 1.0:
+    sections = cross_sections(lines, span, opt.sections)
+    if sections is None:
         return FlatPatch(0.0, 0.0, False)
-    d = axis / length
-    n = np.array([-d[1], d[0]])
-    base = p0[None, :] + np.linspace(0.1, 0.9, opt.sections)[:, None] * axis[None, :]  # (S, 2)
-    cross = []
-    for ln in lines:
-        den = float(ln[:2] @ n)
-        if abs(den) < 1e-6:
-            return FlatPatch(0.0, 0.0, False)
-        cross.append(-(base @ ln[:2] + ln[2]) / den)
-    o0, o1 = np.minimum(cross[0], cross[1]), np.maximum(cross[0], cross[1])
+    base, n, cross = sections  # (S, 2), (2,), (2, S)
+    o0, o1 = cross.min(axis=0), cross.max(axis=0)
     f = np.linspace(-opt.outside, 1.0 + opt.outside, opt.samples)
     offs = o0[:, None] + f[None, :] * (o1 - o0)[:, None]  # (S, k) along n
     pts = (base[:, None, :] + offs[..., None] * n[None, None, :]).astype(np.float32)

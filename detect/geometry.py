@@ -58,6 +58,7 @@ __all__ = [
     "axis_line_from_silhouettes",
     "axis_plane",
     "check_lines",
+    "cross_sections",
     "interpretation_planes",
     "intersect_axis_planes",
     "mono_pose",
@@ -245,6 +246,45 @@ def check_lines(lines: ArrayLike, name: str = "lines") -> NDArray[np.float64]:
             f"expected {name} of shape (2, 3) (two homogeneous lines a u + b v + c = 0), got {L.shape}"
         )
     return np.stack([normalize_line(L[0]), normalize_line(L[1])])
+
+
+def cross_sections(
+    lines: NDArray[np.float64], span: tuple[ArrayLike, ArrayLike], count: int
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]] | None:
+    """Cross-sections of the band between two lines: ``count`` points ``base`` evenly over the central 80 % of
+    ``span`` (from 0.1 to 0.9 of the way), the unit normal ``n`` of the span (``d`` turned +90 deg) and, for each
+    section, the offsets along ``n`` where it meets each line.
+
+    Parameters
+    ----------
+    lines : (2, 3) float64
+        Normalised lines ``a u + b v + c = 0`` (:func:`check_lines`), px.
+    span : ((2,), (2,))
+        The band's visible extent along its axis, px.
+    count : int
+        Sections.
+
+    Returns
+    -------
+    (base (count, 2), n (2,), cross (2, count)) or None
+        px; ``cross[i, k]``: the signed offset along ``n`` from ``base[k]`` to line i. None when the span is
+        under 1 px or a line runs along the sections (no band between).
+    """
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in span)
+    axis = p1 - p0
+    length = float(np.linalg.norm(axis))
+    if length < 1.0:
+        return None
+    d = axis / length
+    n = np.array([-d[1], d[0]])
+    base = p0[None, :] + np.linspace(0.1, 0.9, count)[:, None] * axis[None, :]
+    cross = []
+    for ln in lines:
+        den = float(ln[:2] @ n)
+        if abs(den) < 1e-6:
+            return None
+        cross.append(-(base @ ln[:2] + ln[2]) / den)  # signed distance along n to where the section meets the line
+    return base, n, np.stack(cross)
 
 
 def interpretation_planes(lines: ArrayLike, K: ArrayLike) -> NDArray[np.float64]:
