@@ -176,11 +176,9 @@ def refine_lines(
     li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
     valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
     jc = np.clip(j, 1, n_off - 3)
-    ym, y0, yp = deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1]
-    den = ym - 2 * y0 + yp
-    frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+    frac = _parabolic_peak(deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1])
     off = offsets[0] + 0.25 * (jc + 0.5 + frac)  # deriv[j] sits between samples j and j + 1
-    centres = (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
+    centres = _run_centres(base, okg, cnt)
     P = centres + off[..., None] * N[:, None, :]  # (L, G, 2)
     csum = np.cumsum(dist, axis=2)
     upto = np.maximum(jc - 2, 1)
@@ -240,6 +238,20 @@ def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drif
     flat = np.argmax(total.reshape(L, -1), axis=1)
     di, xi = np.unravel_index(flat, total.shape[1:])
     return np.clip(xi[:, None] + shift[di], 0, X - 1)
+
+
+def _parabolic_peak(ym: NDArray, y0: NDArray, yp: NDArray) -> NDArray[np.float64]:
+    """Sub-sample offset, in samples, of the vertex of the parabola through (-1, ym), (0, y0), (1, yp); 0 where
+    it does not open downwards (no peak)."""
+    den = ym - 2 * y0 + yp
+    return np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+
+
+def _run_centres(base: NDArray, okg: NDArray, cnt: NDArray) -> NDArray[np.float64]:
+    """(L, G, 2) px, the mean of each run's sample points on the picture: ``base`` (L, >= G m, 2), ``okg``
+    (L, G, m) float32 (1 on the picture), ``cnt`` (L, G) its sums."""
+    L, G, m = okg.shape
+    return (base[:, : G * m].reshape(L, G, m, 2) * okg[..., None]).sum(axis=2) / np.maximum(cnt, 1)[..., None]
 
 
 def straight_edges(
@@ -314,14 +326,11 @@ def straight_edges(
     jw = np.argmax(np.take_along_axis(step[sel], cand, axis=2), axis=2)
     j = np.take_along_axis(cand, jw[..., None], axis=2)[..., 0]
     jc = np.clip(j, 1, X - 2)
-    ym, y0, yp = step[li, gi, jc - 1], step[li, gi, jc], step[li, gi, jc + 1]
-    den = ym - 2 * y0 + yp
-    frac = np.where(den < 0, 0.5 * (ym - yp) / np.where(den < 0, den, -1.0), 0.0)
+    y0 = step[li, gi, jc]
+    frac = _parabolic_peak(step[li, gi, jc - 1], y0, step[li, gi, jc + 1])
     off = offsets[0] + 0.25 * (xb[jc] + frac)
     valid = okr[sel] & (jw > 0) & (jw < len(win) - 1) & (j == jc) & (y0 > 0)
-    centres = (base[sel, : G * m].reshape(len(sel), G, m, 2) * okg[sel, ..., None]).sum(axis=2) / np.maximum(
-        cnt[sel], 1
-    )[..., None]
+    centres = _run_centres(base[sel], okg[sel], cnt[sel])
     P = centres + off[..., None] * N[sel, None, :]  # (L', G, 2)
     total_path[sel] = (step[li, gi, path] * okr[sel]).sum(axis=1)
     for i, k in enumerate(sel):
