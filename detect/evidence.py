@@ -103,6 +103,18 @@ class BodyEvidence:
         CIELAB L units, median over runs of the inside's spread about the run's mean profile across.
     across : float
         CIELAB L units, median over runs of the range of the inside's mean profile across (shading).
+    between : float
+        0..1, share of the runs (on the picture) whose inside lightness lies between the two outsides' (a
+        staircase: wall, door frame, door; the top, front and shadow of a desk) rather than above or below both
+        (a body standing out of its surroundings). Not used by :attr:`strength` (a verifier feature).
+    jump : float
+        0..1, median over runs of the largest step between neighbouring samples of the inside's mean profile
+        across / the profile's range plus ``min_run_step``: near 1 when the band holds two flat surfaces with an
+        edge between them, lower for a cylinder's smooth shading or a flat band. Not used by :attr:`strength`.
+    along : float
+        Spread (median absolute deviation, CIELAB L units) of the runs' inside mean lightness along the axis:
+        a pipe's body keeps its colour along its length, a band across furniture and clutter does not. Not used
+        by :attr:`strength`.
     """
 
     step: float
@@ -112,6 +124,9 @@ class BodyEvidence:
     strength: float = 0.0
     texture: float = 0.0
     across: float = 0.0
+    between: float = 0.0
+    jump: float = 0.0
+    along: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -285,11 +300,18 @@ def body_evidence(
     across = float(np.median(prof.max(axis=1) - prof.min(axis=1)))
     ratio = weak / np.maximum(strong, 1e-6)
     one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
+    # Staircase vs body: is the inside's lightness between the two outsides' (an edge of two surfaces seen as a
+    # band) or beyond both (a body)? And is the profile across two flat levels with a jump (two surfaces)?
+    Lm = means[:, :, 0]  # (R, 3) lightness of outside 0, inside, outside 1
+    between = float(np.mean((Lm[okr, 1] - Lm[okr, 0]) * (Lm[okr, 1] - Lm[okr, 2]) < 0)) if okr.any() else 0.0
+    rng = prof.max(axis=1) - prof.min(axis=1)
+    jump = float(np.median(np.abs(np.diff(prof, axis=1)).max(axis=1) / (rng + opt.min_run_step)))
+    along = float(np.median(np.abs(Lm[:, 1] - np.median(Lm[:, 1]))))
     strength = 0.0
     if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
         strength *= max(min(across / (step * opt.full_across), 1.0), opt.flat_factor)
-    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across)
+    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across, between, jump, along)
 
 
 def _on_border(

@@ -3,8 +3,11 @@
 
 Runs detect.pipeline.detect over every frame of a dataset written by scripts/make_dataset.py (or any folder
 with the same frames.jsonl), prints Tables I (ROI share), II (detection) and III (mono distance) as markdown
-and CSV next to the paper's figures, writes them to --out with a PNG grid of the worst false positives and
-false negatives, and (unless --no-sequence) renders the Table III rocking sequence at --sequence-range-m.
+and CSV next to the paper's figures (Table II twice: the paper's plain scoring, where a detection anywhere on a
+frame with a pipe is a hit, and on target, where it must lie on the true pipe: centroid within the true axis's
+halfwidth + 3 % of the diagonal, axis within 20 deg, the rule of the real dev set's README), writes them to --out
+with a PNG grid of the worst false positives and false negatives, and (unless --no-sequence) renders the Table III
+rocking sequence at --sequence-range-m.
 
 Examples:
   python scripts/make_dataset.py table2 --out data/table2
@@ -93,6 +96,9 @@ def main(argv: list[str] | None = None) -> int:
         f"targets (F >= 97 %, 1-FPR >= 90 %, IoU >= 0.7): F {tot['F']:.1f} %, 1-FPR {tot['1-FPR']:.1f} %, "
         f"IoU {report.iou_mean:.3f} -> {'met' if ok else 'NOT met'}"
     )
+    on = report.metrics_on_target.get("total")
+    if on is not None:
+        print(f"on target: F {on['F']:.1f} %, precision {on['precision']:.1f} %, recall {on['recall']:.1f} %")
     return 0 if ok else 1
 
 

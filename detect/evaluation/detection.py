@@ -9,6 +9,11 @@ A dataset is a directory with ``frames.jsonl`` (one JSON object per frame, as wr
   frame, and their ratio (paper: 9.32% / 33.18% / 3.72 raw, 9.07% / 11.98% / 1.31 pre-processed).
 * Table II: TP, TN, FP, FN, precision, recall, accuracy, 1-FPR and F-measure per target colour and in total
   (paper total: precision 91.0%, recall 97.4%, accuracy 91.3%, 1-FPR 76.6%, F 94.1%), plus the mask IoU.
+* Table II on target (ours): the same counts with the real dev set's on-target rule (:mod:`detect.evaluation.real`)
+  applied to the truth mask: a detection on a frame with a target counts only when its mask centroid lies within
+  the true axis segment's halfwidth + 3 % of the image diagonal and its axis within 20 deg of it
+  (:func:`truth_axes`); a detection elsewhere (a plank beside the pipe) is a false alarm and the pipe a miss. The
+  paper's scoring (the plain rows) counts it as a hit.
 * Table III: mono camera-axis distance, mean and std over a sequence, and its error against the truth
   (paper: 1441 +- 169 mm over 302 frames, no ground truth).
 
@@ -39,6 +44,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.enhance import enhance
+from detect.evaluation.real import AxisLabel, ImageLabel, OnTargetOptions, score_image
 from detect.pipeline import Detection, DetectOptions, detect, downscale, draw_detection
 from detect.roi import quantize_hue, roi_area, roi_color
 from robots.camera import CameraIntrinsics
@@ -52,13 +58,16 @@ from robots.sim.water import apply_water
 
 __all__ = [
     "DetectionReport",
+    "build_report",
     "FrameRecord",
     "FrameResult",
     "evaluate_dataset",
     "evaluate_frame",
     "load_dataset",
+    "on_target",
     "rocking_sequence",
     "save_worst_grid",
+    "truth_axes",
 ]
 
 
@@ -94,7 +103,9 @@ class FrameRecord:
 @dataclass(frozen=True)
 class FrameResult:
     """Per-frame outcome. iou: mask IoU (nan unless both present); distance, distance_true: m (nan if none);
-    roi_*: shares of the image (0..1) of ROI_area / ROI_color, raw and pre-processed (nan if not computed)."""
+    roi_*: shares of the image (0..1) of ROI_area / ROI_color, raw and pre-processed (nan if not computed);
+    on_target: on a frame with a target and a truth mask, whether the detection lies on it (module doc; False when
+    nothing was detected), else None."""
 
     index: int
     kind: str | None
@@ -109,6 +120,7 @@ class FrameResult:
     roi_color_raw: float = math.nan
     roi_area_pre: float = math.nan
     roi_color_pre: float = math.nan
+    on_target: bool | None = None
 
     @property
     def outcome(self) -> str:
@@ -120,7 +132,10 @@ class DetectionReport:
     """Result of :func:`evaluate_dataset`: the per-frame results and the three tables as markdown and CSV.
 
     counts: {"orange"/"gray"/"total": {"TP", "TN", "FP", "FN"}}; metrics: {row: {"precision", "recall",
-    "accuracy", "1-FPR", "F"}} in %; iou_mean, iou_median: over true positives.
+    "accuracy", "1-FPR", "F"}} in %; iou_mean, iou_median: over true positives. counts_on_target,
+    metrics_on_target: the same rows scored on target (module doc; TP: detections on the pipe, FP: the negatives'
+    false alarms plus detections off the pipe, FN: frames with a target and no detection on it), empty when a
+    detected frame with a target has no truth mask.
     """
 
     frames: tuple[FrameResult, ...]
@@ -135,6 +150,8 @@ class DetectionReport:
     iou_mean: float
     iou_median: float
     timings_median_ms: dict[str, float] = field(default_factory=dict)
+    counts_on_target: dict[str, dict[str, int]] = field(default_factory=dict)
+    metrics_on_target: dict[str, dict[str, float]] = field(default_factory=dict)
 
     @property
     def markdown(self) -> str:
@@ -180,6 +197,42 @@ def load_dataset(dataset_dir: str | os.PathLike[str]) -> list[FrameRecord]:
         except (KeyError, TypeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}:{n + 1}: malformed frame record ({exc!r})") from exc
     return sorted(out, key=lambda r: r.index)
+
+
+def truth_axes(mask: NDArray[np.bool_], join_px: int = 3, min_pixels: int = 20) -> tuple[AxisLabel, ...]:
+    """The axis segments of the targets in a truth mask, as the real dev set labels them by hand: per piece of
+    the (H, W) bool mask (pieces closer than ``join_px`` px joined: a thin occluder does not split a pipe), its
+    principal axis through the pixels' mean, from the smallest to the largest projection of a pixel on it, and a
+    halfwidth of pixel count / (2 x that length) px. Pieces of fewer than ``min_pixels`` pixels are left out."""
+    mask = np.asarray(mask, dtype=bool)
+    if mask.ndim != 2:
+        raise ValueError(f"mask must be (H, W) bool, got shape {mask.shape}")
+    k = 2 * join_px + 1
+    n, comp = cv2.connectedComponents(cv2.dilate(mask.view(np.uint8), np.ones((k, k), np.uint8)))
+    out = []
+    for i in range(1, n):
+        vs, us = np.nonzero(mask & (comp == i))
+        if len(us) < min_pixels:
+            continue
+        P = np.stack([us, vs], 1).astype(np.float64)
+        c = P.mean(axis=0)
+        d = np.linalg.eigh((P - c).T @ (P - c))[1][:, -1]  # the direction of largest spread
+        t = (P - c) @ d
+        length = max(float(t.max() - t.min()), 1.0)
+        a, b = c + t.min() * d, c + t.max() * d
+        out.append(AxisLabel((float(a[0]), float(a[1])), (float(b[0]), float(b[1])), len(us) / (2.0 * length)))
+    return tuple(out)
+
+
+def on_target(det: Detection, mask: NDArray[np.bool_], options: OnTargetOptions | None = None) -> bool:
+    """Whether a detection lies on a target of the truth mask (H, W) bool: the real dev set's rule
+    (:func:`detect.evaluation.real.score_image`) against :func:`truth_axes`; False when nothing was detected or
+    the mask holds no target."""
+    axes = truth_axes(mask)
+    if not det.present or not axes:
+        return False
+    H, W = mask.shape
+    return bool(score_image(ImageLabel("", True, axes), det, (W, H), options).on_target)
 
 
 def _read(rec: FrameRecord) -> tuple[NDArray[np.uint8], NDArray[np.bool_] | None]:
@@ -317,6 +370,7 @@ def evaluate_frame(
     if det.present and mask is not None and rec.present:
         union = np.count_nonzero(det.mask | mask)
         iou = float(np.count_nonzero(det.mask & mask) / union) if union else 0.0
+    on = on_target(det, mask) if rec.present and mask is not None else None
     rois = {}
     if table1 and rec.kind in colours:
         rois = _roi_shares(img, cfg, colours[rec.kind], thresholds[rec.kind])
@@ -331,6 +385,7 @@ def evaluate_frame(
         score=det.score,
         timings_ms=dict(det.timings_ms),
         **rois,
+        on_target=on,
     )
 
 
@@ -427,6 +482,15 @@ def build_report(results: Sequence[FrameResult]) -> DetectionReport:
             + [_f(m[x]) for x in ("precision", "recall", "accuracy", "1-FPR", "F")]
             + [_f(float(np.mean(sel)) if sel else math.nan, 3)]
         )
+    counts_on, metrics_on = _on_target_counts(results, kinds, neg)
+    for k, c in counts_on.items():
+        m = metrics_on[k]
+        sel = [r.iou for r in results if (k == "total" or r.kind == k) and r.on_target and np.isfinite(r.iou)]
+        t2_rows.append(
+            [f"{k} on target", c["TP"], c["TN"], c["FP"], c["FN"]]
+            + [_f(m[x]) for x in ("precision", "recall", "accuracy", "1-FPR", "F")]
+            + [_f(float(np.mean(sel)) if sel else math.nan, 3)]
+        )
     p = PAPER_TABLE2
     t2_rows.append(["paper total", "", "", "", "", p["precision"], p["recall"], p["accuracy"], p["1-FPR"], p["F"], ""])
     # Table III
@@ -454,7 +518,8 @@ def build_report(results: Sequence[FrameResult]) -> DetectionReport:
     return DetectionReport(
         frames=results,
         table1_md="Table I: ROI pixel share (mean over frames with a target)\n\n" + _md(t1_head, t1_rows),
-        table2_md="Table II: detection (negatives are the frames without a target, shared by every row)\n\n"
+        table2_md="Table II: detection (negatives are the frames without a target, shared by every row; \"on target\": "
+        "a detection off the true pipe is a false alarm and a miss)\n\n"
         + _md(t2_head, t2_rows),
         table3_md="Table III: mono distance camera-axis\n\n" + _md(t3_head, t3_rows),
         table1_csv=_csv(t1_head, t1_rows),
@@ -465,7 +530,25 @@ def build_report(results: Sequence[FrameResult]) -> DetectionReport:
         iou_mean=float(ious.mean()) if len(ious) else math.nan,
         iou_median=float(np.median(ious)) if len(ious) else math.nan,
         timings_median_ms=timings,
+        counts_on_target=counts_on,
+        metrics_on_target=metrics_on,
     )
+
+
+def _on_target_counts(
+    results: Sequence[FrameResult], kinds: Sequence[str], neg: dict[str, int]
+) -> tuple[dict[str, dict[str, int]], dict[str, dict[str, float]]]:
+    """Table II's counts and rates on target (module doc): empty when a detected frame with a target was not
+    scored on target (no truth mask)."""
+    if any(r.present and r.detected and r.on_target is None for r in results):
+        return {}, {}
+    counts: dict[str, dict[str, int]] = {}
+    for k in (*kinds, "total"):
+        pos = [r for r in results if r.present and (k == "total" or r.kind == k)]
+        on = sum(bool(r.on_target) for r in pos)
+        off = sum(r.detected and not r.on_target for r in pos)
+        counts[k] = {"TP": on, "TN": neg["TN"], "FP": neg["FP"] + off, "FN": len(pos) - on}
+    return counts, {k: _rates(c) for k, c in counts.items()}
 
 
 # ------------------------------------------------------------------------------------------------- output

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
+from detect.evaluation.detection import FrameResult, build_report, on_target, truth_axes
 from detect.evaluation.real import (
     AxisLabel,
     ImageLabel,
@@ -288,3 +289,55 @@ def test_real_pipes_dev_with_the_hand_rule_alone(shared_data):
     ht, hh = (split_report(labels, hand, s).totals() for s in ("tune", "held-out"))
     assert (ht["on_target"], ht["off_target"], ht["false_alarms_negatives"]) == (5, 1, 0)
     assert (hh["on_target"], hh["off_target"], hh["false_alarms_negatives"]) == (1, 0, 2)
+
+
+# ------------------------------------------------------------------------ the simulator scored on target
+def _band_mask(centre, angle_deg: float, length: float, width: float) -> np.ndarray:
+    """(H, W) bool: a length x width px band centred on ``centre`` along ``angle_deg``."""
+    box = cv2.boxPoints(((float(centre[0]), float(centre[1])), (length, width), angle_deg))
+    mask = np.zeros((H, W), np.uint8)
+    cv2.fillPoly(mask, [np.round(box).astype(np.int32)], 1)
+    return mask.astype(bool)
+
+
+def test_truth_axes_are_the_pieces_principal_axes():
+    mask = _band_mask((150, 120), 30.0, 200, 20) | _band_mask((330, 240), 90.0, 80, 10)
+    mask[10:13, 10:13] = True  # 9 px: below min_pixels, no target
+    axes = sorted(truth_axes(mask), key=lambda a: a.p1[0] + a.p2[0])
+    assert len(axes) == 2
+    long, short = axes
+    assert angle_diff_deg(long.angle_deg, 30.0) < 1.0 and angle_diff_deg(short.angle_deg, 90.0) < 1.0
+    # Length and halfwidth to a pixel or two (the band's rasterised ends and sides).
+    assert math.dist(long.p1, long.p2) == pytest.approx(200, abs=3) and long.halfwidth_px == pytest.approx(10, abs=1)
+    assert math.dist(short.p1, short.p2) == pytest.approx(80, abs=3) and short.halfwidth_px == pytest.approx(5, abs=1)
+    # A thin occluder across the pipe (2 px) leaves it one target; a wide gap splits it.
+    cut = _band_mask((150, 120), 30.0, 200, 20) & ~_band_mask((150, 120), 120.0, 60, 2)
+    assert len(truth_axes(cut)) == 1
+    assert len(truth_axes(_band_mask((150, 120), 30.0, 200, 20) & ~_band_mask((150, 120), 120.0, 60, 20))) == 2
+    with pytest.raises(ValueError, match="mask"):
+        truth_axes(np.zeros((3, 4, 2), bool))
+
+
+def test_on_target_against_a_truth_mask():
+    mask = _band_mask((200, 150), 0.0, 200, 20)  # halfwidth 10 px + 15 px (3 % of the diagonal)
+    assert on_target(_det((200, 150), 5.0), mask)
+    assert on_target(_det((200, 126), 0.0), mask)  # 24 px off the axis
+    assert not on_target(_det((200, 120), 0.0), mask)  # 30 px: the plank beside the pipe
+    assert not on_target(_det((200, 150), 30.0), mask)  # across the pipe
+    assert not on_target(ABSENT, mask) and not on_target(_det((200, 150), 0.0), np.zeros((H, W), bool))
+
+
+def test_the_report_scores_off_target_detections_as_a_false_alarm_and_a_miss():
+    def frame(i, kind, detected, on):
+        return FrameResult(i, kind, kind is not None, detected, math.nan, math.nan, math.nan, 1.0, {}, on_target=on)
+
+    frames = [frame(0, "orange", True, True), frame(1, "orange", True, False), frame(2, "gray", False, False),
+              frame(3, None, True, None), frame(4, None, False, None)]  # fmt: skip
+    rep = build_report(frames)
+    assert rep.counts["total"] == {"TP": 2, "FN": 1, "TN": 1, "FP": 1}  # the paper's scoring: 1 is a hit
+    assert rep.counts_on_target["total"] == {"TP": 1, "FN": 2, "TN": 1, "FP": 2}  # on target: 1 is both
+    assert rep.counts_on_target["orange"] == {"TP": 1, "FN": 1, "TN": 1, "FP": 2}
+    assert rep.metrics_on_target["total"]["F"] == pytest.approx(100 * 2 / (2 + 2 + 2))
+    assert "total on target" in rep.table2_md
+    # Without truth masks a detected positive cannot be scored on target: no such rows.
+    assert build_report([frame(0, "orange", True, None)]).counts_on_target == {}
