@@ -548,7 +548,15 @@ def _on_target_counts(
         on = sum(bool(r.on_target) for r in pos)
         off = sum(r.detected and not r.on_target for r in pos)
         counts[k] = {"TP": on, "TN": neg["TN"], "FP": neg["FP"] + off, "FN": len(pos) - on}
-    return counts, {k: _rates(c) for k, c in counts.items()}
+    metrics = {k: _rates(c) for k, c in counts.items()}
+    n_neg = neg["TN"] + neg["FP"]
+    for k, m in metrics.items():
+        # An off-target detection is both a false alarm and a miss: accuracy is per frame (on target or correctly
+        # empty), and 1-FPR stays the negatives' (the off-target detections are not frames without a target).
+        frames = n_neg + counts[k]["TP"] + counts[k]["FN"]
+        m["accuracy"] = 100.0 * (counts[k]["TP"] + neg["TN"]) / frames if frames else math.nan
+        m["1-FPR"] = 100.0 * neg["TN"] / n_neg if n_neg else math.nan
+    return counts, metrics
 
 
 # ------------------------------------------------------------------------------------------------- output

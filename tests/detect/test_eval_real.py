@@ -337,7 +337,10 @@ def test_the_report_scores_off_target_detections_as_a_false_alarm_and_a_miss():
     assert rep.counts["total"] == {"TP": 2, "FN": 1, "TN": 1, "FP": 1}  # the paper's scoring: 1 is a hit
     assert rep.counts_on_target["total"] == {"TP": 1, "FN": 2, "TN": 1, "FP": 2}  # on target: 1 is both
     assert rep.counts_on_target["orange"] == {"TP": 1, "FN": 1, "TN": 1, "FP": 2}
-    assert rep.metrics_on_target["total"]["F"] == pytest.approx(100 * 2 / (2 + 2 + 2))
+    m = rep.metrics_on_target["total"]
+    assert m["F"] == pytest.approx(100 * 2 / (2 + 2 + 2))
+    assert m["1-FPR"] == rep.metrics["total"]["1-FPR"] == pytest.approx(50.0)  # the negatives' own rate
+    assert m["accuracy"] == pytest.approx(100 * 2 / 5)  # frames 0 and 4 are right
     assert "total on target" in rep.table2_md
     # Without truth masks a detected positive cannot be scored on target: no such rows.
     assert build_report([frame(0, "orange", True, None)]).counts_on_target == {}
