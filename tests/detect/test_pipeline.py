@@ -103,6 +103,14 @@ def test_evaluate_dataset_written_by_the_simulator(tmp_path: Path) -> None:
         assert res.present == rec.present
     correct = total["TP"] + total["TN"]
     assert correct >= 4  # a floor for 6 turbid frames; the 965-frame figures are in scripts/eval_detection.py
+    # On target: every frame with a pipe is scored against its truth mask; a detection covering most of the pipe
+    # lies on it; the paper's hits are at least the detections on the pipe.
+    for res in report.frames:
+        assert (res.on_target is not None) == res.present
+        if res.present and res.detected and res.iou > 0.5:
+            assert res.on_target
+    on = report.counts_on_target["total"]
+    assert on["TP"] <= total["TP"] and on["TP"] + on["FN"] == total["TP"] + total["FN"] and on["TN"] == total["TN"]
     for name in ("Table I", "Table II", "Table III", "paper"):
         assert name in report.markdown
     # Table I per colour: one row per target kind present, with the calibrated target-background separation.
