@@ -17,7 +17,9 @@ uw_neg_03, uw_neg_07; detector defaults are chosen on the tuning split only); wr
 contact_sheet.png (each photo with its detection and its labelled axis in magenta) to --out.
 
 --split tune runs the tuning split alone (the held-out images are not read: use it while choosing anything);
---negatives FOLDER (repeatable) also runs every photograph of a folder with no pipe and counts its false alarms.
+--negatives FOLDER (repeatable) also runs every photograph of a folder with no pipe and counts its false alarms:
+a table per folder of what let each through (the verifier's p, body evidence, silhouette checks) and
+false_alarms.png, each drawn over its photo.
 
 Examples:
   python scripts/eval_real.py ../shared/data/real-pipes-dev
@@ -38,13 +40,16 @@ from detect.evaluation.real import (
     SPLITS,
     evaluate_dir,
     evaluate_negatives,
+    false_alarm_table,
     save_contact_sheet,
+    save_false_alarm_sheet,
     split_report,
     table_csv,
     table_markdown,
     totals_markdown,
     write_report,
 )
+from detect.pipeline import Detection
 from robots.cli import OperatorParser, OutputFolder, run_operator
 
 
@@ -83,11 +88,20 @@ def _main(args: argparse.Namespace) -> int:
             print(f"## {split} split ({len(part.scores)} images)\n\n{totals_markdown(part)}")
         if args.negatives:
             print("## folders with no pipe\n\n| folder | images | false alarms | rate % | files |\n" + "|---" * 5 + "|")
+        alarms: list[tuple[Path, Detection]] = []
+        tables = []
         for folder in args.negatives:
             found = evaluate_negatives(folder, progress=tick)
             fa = [name for name, det in found if det.present]
             print(f"| {folder} | {len(found)} | {len(fa)} | {100 * len(fa) / len(found):.1f} | {' '.join(fa)} |")
+            alarms += [(folder / name, det) for name, det in found if det.present]
+            if fa:
+                tables.append(f"### {folder}\n\n{false_alarm_table(found)}")
+        if tables:
+            print("\n## what let the false alarms through (Detection.quality)\n\n" + "\n".join(tables))
         paths = write_report(out.path, title, report)
+        if alarms and not args.no_sheet:
+            paths.append(save_false_alarm_sheet(out.path / "false_alarms.png", alarms))
         if not args.no_sheet:
             paths.append(save_contact_sheet(out.path / "contact_sheet.png", root, labels, dets, report))
     print("wrote " + ", ".join(str(p) for p in paths))

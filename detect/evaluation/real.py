@@ -56,11 +56,13 @@ __all__ = [
     "SPLITS",
     "evaluate_dir",
     "evaluate_negatives",
+    "false_alarm_table",
     "negative_images",
     "load_labels",
     "mask_centroid",
     "point_segment_distance",
     "save_contact_sheet",
+    "save_false_alarm_sheet",
     "score_image",
     "split_of",
     "split_report",
@@ -562,6 +564,48 @@ def save_contact_sheet(
              for lab, det, sc in zip(labels, dets, report.scores, strict=True)]  # fmt: skip
     if not tiles:
         raise ValueError("no images to draw")
+    return atomic_write_png(path, _sheet(tiles, tile_width, cols))
+
+
+FALSE_ALARM_COLUMNS = ("p", "strength", "body_step", "one_sided", "across", "texture", "between", "jump", "along",
+                       "contrast", "contrast_cv", "angle_deg", "width_px")  # fmt: skip
+"""The ``Detection.quality`` values :func:`false_alarm_table` lists: what let a false alarm through (the verifier's
+p, body evidence, silhouette checks)."""
+
+
+def false_alarm_table(found: Sequence[tuple[str, Detection]]) -> str:
+    """Markdown table of the detections among ``(name, detection)`` pairs of photographs with no pipe, one row
+    each with its :data:`FALSE_ALARM_COLUMNS` (blank where a detection lacks one)."""
+    rows = ["| image | " + " | ".join(FALSE_ALARM_COLUMNS) + " |", "|---" * (len(FALSE_ALARM_COLUMNS) + 1) + "|"]
+    for name, det in found:
+        if det.present:
+            cells = [format(det.quality[k], ".2f") if k in det.quality else "" for k in FALSE_ALARM_COLUMNS]
+            rows.append(f"| {name} | " + " | ".join(cells) + " |")
+    return "\n".join(rows) + "\n"
+
+
+def save_false_alarm_sheet(
+    path: str | os.PathLike[str],
+    found: Sequence[tuple[Path, Detection]],
+    *,
+    tile_px: tuple[int, int] = (400, 300),
+    cols: int = 4,
+) -> Path | None:
+    """PNG (atomic) of the false alarms among ``(image path, detection)`` pairs of photographs with no pipe, drawn
+    as :func:`save_contact_sheet` draws them; None (nothing written) when there is none."""
+    alarms = [(f, d) for f, d in found if d.present]
+    if not alarms:
+        return None
+    tiles = []
+    for f, det in alarms:
+        img = _imread(Path(f))
+        lab = ImageLabel(Path(f).name, False)
+        tiles.append(_tile(img, lab, det, score_image(lab, det, (img.shape[1], img.shape[0])), tile_px))
+    return atomic_write_png(path, _sheet(tiles, tile_px[0], cols))
+
+
+def _sheet(tiles: Sequence[NDArray[np.uint8]], tile_width: int, cols: int) -> NDArray[np.uint8]:
+    """Tiles in rows of ``cols``, padded white."""
     cell_h = max(t.shape[0] for t in tiles)
     pad = 6
     rows = []
@@ -571,7 +615,7 @@ def save_contact_sheet(
         sep = np.full((cell_h, pad, 3), 255, np.uint8)
         rows.append(np.hstack([x for t in row for x in (t, sep)][:-1]))
         rows.append(np.full((pad, rows[-1].shape[1], 3), 255, np.uint8))
-    return atomic_write_png(path, np.vstack(rows[:-1]))
+    return np.vstack(rows[:-1])
 
 
 def write_report(out: str | os.PathLike[str], title: str, report: RealReport) -> list[Path]:

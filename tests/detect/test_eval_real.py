@@ -7,6 +7,7 @@ import math
 import os
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
@@ -22,10 +23,12 @@ from detect.evaluation.real import (
     detection_axis_deg,
     evaluate_dir,
     evaluate_negatives,
+    false_alarm_table,
     load_labels,
     negative_images,
     point_segment_distance,
     save_contact_sheet,
+    save_false_alarm_sheet,
     score_image,
     split_of,
     split_report,
@@ -241,6 +244,14 @@ def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
     (tmp_path / "empty").mkdir()
     with pytest.raises(FileNotFoundError, match="no images"):
         negative_images(tmp_path / "empty")
+    # The false alarms' table (what let them through) and sheet: only the detections, each with its values.
+    alarm = replace(_det((200, 150), 0.0), quality={"p": 0.42, "jump": 0.61})
+    table = false_alarm_table([("a.png", ABSENT), ("b.jpg", alarm)])
+    assert "a.png" not in table and "| b.jpg | 0.42 |" in table and "0.61" in table
+    assert save_false_alarm_sheet(tmp_path / "fa.png", [(folder / "a.png", ABSENT)]) is None
+    sheet = save_false_alarm_sheet(tmp_path / "fa.png", [(folder / "a.png", ABSENT), (folder / "b.jpg", alarm)])
+    h, w = cv2.imread(str(sheet)).shape[:2]
+    assert w == 400 and h > 300  # one 400 x 300 tile and its caption below
 
 
 # ------------------------------------------------------------------------------------------------ real data
