@@ -251,7 +251,7 @@ def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
     assert save_false_alarm_sheet(tmp_path / "fa.png", [(folder / "a.png", ABSENT)]) is None
     sheet = save_false_alarm_sheet(tmp_path / "fa.png", [(folder / "a.png", ABSENT), (folder / "b.jpg", alarm)])
     h, w = cv2.imread(str(sheet)).shape[:2]
-    assert w == 400 and h > 300  # one 400 x 300 tile and its caption below
+    assert w == 4 * 400 + 3 * 6 and h > 300  # a row of four 400 x 300 tiles (one drawn), 6 px apart; its caption
 
 
 # ------------------------------------------------------------------------------------------------ real data
