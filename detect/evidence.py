@@ -18,6 +18,7 @@ Pixels ``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on th
 
 from __future__ import annotations
 
+import statistics
 from dataclasses import dataclass
 
 import cv2
@@ -302,16 +303,23 @@ def body_evidence(
     one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
     # Staircase vs body: is the inside's lightness between the two outsides' (an edge of two surfaces seen as a
     # band) or beyond both (a body)? And is the profile across two flat levels with a jump (two surfaces)?
-    Lm = means[:, :, 0]  # (R, 3) lightness of outside 0, inside, outside 1
-    between = float(np.mean((Lm[okr, 1] - Lm[okr, 0]) * (Lm[okr, 1] - Lm[okr, 2]) < 0)) if okr.any() else 0.0
-    rng = prof.max(axis=1) - prof.min(axis=1)
-    jump = float(np.median(np.abs(np.diff(prof, axis=1)).max(axis=1) / (rng + opt.min_run_step)))
-    along = float(np.median(np.abs(Lm[:, 1] - np.median(Lm[:, 1]))))
+    # On R = 12 runs of 5 samples, Python on lists costs a fifth of numpy's median on arrays this small.
+    L = means[:, :, 0].tolist()  # per run: lightness of outside 0, inside, outside 1
+    stair = [(i - a) * (i - b) < 0 for (a, i, b), o in zip(L, okr.tolist(), strict=True) if o]
+    between = sum(stair) / len(stair) if stair else 0.0
+    jump = statistics.median(
+        max(abs(r[j + 1] - r[j]) for j in range(len(r) - 1)) / (max(r) - min(r) + opt.min_run_step)
+        for r in prof.tolist()
+    )
+    inner_L = [i for _, i, _ in L]
+    mid = statistics.median(inner_L)
+    along = statistics.median(abs(x - mid) for x in inner_L)
     strength = 0.0
     if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
         strength *= max(min(across / (step * opt.full_across), 1.0), opt.flat_factor)
-    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across, between, jump, along)
+    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across, float(between),
+                        float(jump), float(along))
 
 
 def _on_border(
