@@ -18,7 +18,6 @@ Pixels ``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on th
 
 from __future__ import annotations
 
-import statistics
 from dataclasses import dataclass
 
 import cv2
@@ -104,18 +103,6 @@ class BodyEvidence:
         CIELAB L units, median over runs of the inside's spread about the run's mean profile across.
     across : float
         CIELAB L units, median over runs of the range of the inside's mean profile across (shading).
-    between : float
-        0..1, share of the runs (on the picture) whose inside lightness lies between the two outsides' (a
-        staircase: wall, door frame, door; the top, front and shadow of a desk) rather than above or below both
-        (a body standing out of its surroundings). Not used by :attr:`strength` (a verifier feature).
-    jump : float
-        0..1, median over runs of the largest step between neighbouring samples of the inside's mean profile
-        across / the profile's range plus ``min_run_step``: near 1 when the band holds two flat surfaces with an
-        edge between them, lower for a cylinder's smooth shading or a flat band. Not used by :attr:`strength`.
-    along : float
-        Spread (median absolute deviation, CIELAB L units) of the runs' inside mean lightness along the axis:
-        a pipe's body keeps its colour along its length, a band across furniture and clutter does not. Not used
-        by :attr:`strength`.
     """
 
     step: float
@@ -125,9 +112,6 @@ class BodyEvidence:
     strength: float = 0.0
     texture: float = 0.0
     across: float = 0.0
-    between: float = 0.0
-    jump: float = 0.0
-    along: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -301,25 +285,11 @@ def body_evidence(
     across = float(np.median(prof.max(axis=1) - prof.min(axis=1)))
     ratio = weak / np.maximum(strong, 1e-6)
     one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
-    # Staircase vs body: is the inside's lightness between the two outsides' (an edge of two surfaces seen as a
-    # band) or beyond both (a body)? And is the profile across two flat levels with a jump (two surfaces)?
-    # On R = 12 runs of 5 samples, Python on lists costs a fifth of numpy's median on arrays this small.
-    L = means[:, :, 0].tolist()  # per run: lightness of outside 0, inside, outside 1
-    stair = [(i - a) * (i - b) < 0 for (a, i, b), o in zip(L, okr.tolist(), strict=True) if o]
-    between = sum(stair) / len(stair) if stair else 0.0
-    jump = statistics.median(
-        max(abs(r[j + 1] - r[j]) for j in range(len(r) - 1)) / (max(r) - min(r) + opt.min_run_step)
-        for r in prof.tolist()
-    )
-    inner_L = [i for _, i, _ in L]
-    mid = statistics.median(inner_L)
-    along = statistics.median(abs(x - mid) for x in inner_L)
     strength = 0.0
     if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)
         strength *= max(min(across / (step * opt.full_across), 1.0), opt.flat_factor)
-    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across, float(between),
-                        float(jump), float(along))
+    return BodyEvidence(step, support, one_sided, on_border, float(strength), texture, across)
 
 
 def _on_border(

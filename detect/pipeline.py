@@ -450,7 +450,7 @@ def _search(
 
 def _evidence_values(ev: BodyEvidence) -> dict[str, float]:
     return {"strength": ev.strength, "body_step": ev.step, "body_support": ev.support, "one_sided": ev.one_sided,
-            "texture": ev.texture, "across": ev.across, "between": ev.between, "jump": ev.jump, "along": ev.along}
+            "texture": ev.texture, "across": ev.across}
 
 
 def _full_mask(

@@ -58,9 +58,6 @@ FEATURES = (
     "pass_1",  # found by the second ROI_shape pass (CLOSE_UP_SHAPE)
     "pass_2",  # found by the third (CHROMA_SHAPE)
     "skipped_side",  # from the contour sides a pass skipped
-    "between",  # BodyEvidence.between: share of runs whose inside lies between the outsides (a staircase)
-    "jump",  # BodyEvidence.jump: the profile across as two levels with a jump, 0..1
-    "along_ratio",  # BodyEvidence.along / step (capped at 3): the body's colour changing along its length
 )
 """Names of the entries of :func:`candidate_features`, in order."""
 
@@ -78,7 +75,7 @@ def candidate_features(
     quality : dict
         Its silhouette checks and body evidence values (``Detection.quality`` keys: "support", "rms_px",
         "contrast", "contrast_cv", "angle_deg", "width_px", "strength", "body_step", "body_support",
-        "one_sided", "texture", "across", "between", "jump", "along").
+        "one_sided", "texture", "across").
     score : float
         Its ROI_shape rectangle score.
     length_px, image_width_px : float, int
@@ -109,9 +106,6 @@ def candidate_features(
         float(pass_index == 1),
         float(pass_index >= 2),
         float(skipped),
-        q["between"],
-        q["jump"],
-        min(q["along"] / step, 3.0),
     ], dtype=np.float64)  # fmt: skip
 
 

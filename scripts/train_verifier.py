@@ -29,10 +29,6 @@ confident candidate ends the search); a second table leaves one source out at a 
 verifier fitted on the other sources: how it does on a kind of picture it never saw). The penalty (--l2, 10)
 was chosen on this cross-validation (penalties 1, 10, 100; again 3, 10, 30 on the package's collection, within
 0.2 % of each other); keeping the weights' signs physical (--keep-signs, detect.verifier.SIGNS) was tried and lost.
-The last three features (between, jump, along_ratio: detect.evidence.BodyEvidence) were added for the office's false
-alarms (desk and shelf edges, a door edge, a baseboard: surfaces in a staircase, two levels across the band, a
-colour that changes along it); on the package's collection they won this cross-validation over the 17 before them
-(mean error over the sources 19.7 -> 16.2 %, leaving a source out 20.4 -> 19.7 %; jump alone 16.2 / 20.3 %).
 The threshold (--threshold, 0.15) trades the veto's two effects: on the package's collection the cross-validated
 error rate falls from 24.8 % (hand rule) to 20.3 % at 0.15 and 14.9 % at 0.3, but above 0.15 the veto also
 removes detections off the pipe on table2-hard's positive frames, which the paper's plain scoring counts as hits

@@ -567,8 +567,8 @@ def save_contact_sheet(
     return atomic_write_png(path, _sheet(tiles, tile_width, cols))
 
 
-FALSE_ALARM_COLUMNS = ("p", "strength", "body_step", "one_sided", "across", "texture", "between", "jump", "along",
-                       "contrast", "contrast_cv", "angle_deg", "width_px")  # fmt: skip
+FALSE_ALARM_COLUMNS = ("p", "strength", "body_step", "one_sided", "across", "texture", "contrast", "contrast_cv",
+                       "angle_deg", "width_px")  # fmt: skip
 """The ``Detection.quality`` values :func:`false_alarm_table` lists: what let a false alarm through (the verifier's
 p, body evidence, silhouette checks)."""
 

@@ -245,7 +245,7 @@ def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
     with pytest.raises(FileNotFoundError, match="no images"):
         negative_images(tmp_path / "empty")
     # The false alarms' table (what let them through) and sheet: only the detections, each with its values.
-    alarm = replace(_det((200, 150), 0.0), quality={"p": 0.42, "jump": 0.61})
+    alarm = replace(_det((200, 150), 0.0), quality={"p": 0.42, "across": 0.61})
     table = false_alarm_table([("a.png", ABSENT), ("b.jpg", alarm)])
     assert "a.png" not in table and "| b.jpg | 0.42 |" in table and "0.61" in table
     assert save_false_alarm_sheet(tmp_path / "fa.png", [(folder / "a.png", ABSENT)]) is None
@@ -258,30 +258,30 @@ def test_a_folder_of_negatives_is_scored_image_by_image(tmp_path):
 @pytest.mark.realdata
 def test_real_pipes_dev_reproduces_the_readme(shared_data, tmp_path):
     """real-pipes-dev with the default detector (body evidence, detect.evidence, and the learned verifier,
-    detect.verifier): on-target 5 of 8, none off the pipe (the verifier vetoes the grey toy beside the lying can;
-    the can itself gets no ROI_shape region), 1 false alarm on the 11 negatives. Per split
-    (detect.evaluation.real): tuning 5 of 6, nothing off the pipe and no false alarm on its 8 negatives; held-out
-    (measured once, after every choice) 0 of 2 and 1 false alarm on its 3 negatives: the verifier with the body's
-    between / jump / along features refuses the held-out oil-spill pipeline (p 0.06; 0.18 with the features
-    before them, whose figures were 6 of 8, held-out 1 of 2, axis error median 2.6 deg). A detector change that
-    moves these figures must update this test (and say so)."""
+    detect.verifier): on-target 6 of 8 (the README's 3 of 8 was the detector before both), none off the pipe (the
+    verifier vetoes the grey toy beside the lying can; the can itself gets no ROI_shape region), 1 false alarm
+    on the 11 negatives (2 with the verifier or the flat-patch refusal, detect.flat_patch, alone: together they
+    refuse the diver's body and the candidate after it). Per split (detect.evaluation.real): tuning 5 of 6,
+    nothing off the pipe and no false alarm on its 8 negatives; held-out (measured once, after every choice) 1 of
+    2 and 1 false alarm on its 3 negatives. A detector change that moves these figures must update this test (and
+    say so)."""
     root = shared_data / "real-pipes-dev"
     if not root.is_dir():
         pytest.skip(f"{root} not found")
     labels, dets, report = evaluate_dir(root)
     t = report.totals()
     assert (t["positives"], t["negatives"]) == (8, 11)
-    assert t["on_target"] == 5
+    assert t["on_target"] == 6
     assert t["off_target"] == 0
     assert t["false_alarms_negatives"] == 1
-    assert t["plain_detected"] == 5
+    assert t["plain_detected"] == 6
     errs = report.angle_errors_deg
-    assert len(errs) == 5 and all(e <= 20.0 for e in errs)
-    assert np.median(errs) <= 4.0  # 3.5 deg: hand-drawn labels are +-3 deg (the issue's target, <= 3, not met)
+    assert len(errs) == 6 and all(e <= 20.0 for e in errs)
+    assert np.median(errs) <= 3.0  # hand-drawn labels are +-3 deg
     tune, held = (split_report(labels, report, s).totals() for s in ("tune", "held-out"))
     assert (tune["positives"], tune["negatives"], held["positives"], held["negatives"]) == (6, 8, 2, 3)
     assert (tune["on_target"], tune["off_target"], tune["false_alarms_negatives"]) == (5, 0, 0)
-    assert (held["on_target"], held["off_target"], held["false_alarms_negatives"]) == (0, 0, 1)
+    assert (held["on_target"], held["off_target"], held["false_alarms_negatives"]) == (1, 0, 1)
     sheet = save_contact_sheet(tmp_path / "sheet.png", root, labels, dets, report)
     assert cv2.imread(str(sheet)).shape[1] > 1000  # four tiles a row
 

@@ -132,24 +132,3 @@ def test_a_soft_edged_body_is_accepted_on_its_evidence():
     assert not accepts(_good_quality(contrast_cv=0.9), strong, checks, rank)  # the spread check stays
     assert accepts(_good_quality(), weak, checks, rank)  # sharp edges and a body above min_strength
     assert not accepts(_good_quality(), BodyEvidence(5.0, 0.3, 0.2, False, 0.1), checks, rank)
-
-
-def test_a_staircase_of_surfaces_is_told_from_a_body():
-    """A desk's top, front and shadow (or a wall, a door frame and the door): three flat surfaces whose middle
-    band lies between its neighbours in lightness, the front face's top half lit and its lower half in shade
-    (two levels with a jump across); the shaded cylinder's lightness is not between its sides' and varies smoothly."""
-    rng = np.random.default_rng(5)
-    img = _floor(rng, 60.0)
-    img[: int(V0)] += 120.0  # the lit desk top above
-    img[int(V0) : int(V1)] += 60.0  # the front face between: lighter than below, darker than above
-    img[int(V0) : int(0.5 * (V0 + V1))] += 30.0  # its upper half catches more light: two levels
-    stair = body_evidence(_u8(img), LINES, SPAN)
-    cyl = body_evidence(_cylinder(np.random.default_rng(0)), LINES, SPAN)
-    assert stair.between == 1.0 and cyl.between == 0.0  # every run; none
-    assert stair.jump > 0.8  # one neighbour-to-neighbour step holds the whole range (30 / (30 + 4) = 0.88)
-    assert cyl.jump < 0.6  # cos shading over 5 samples: the largest step is about half the range
-    # Colour along the length: a band that darkens from one end to the other (across furniture and clutter)
-    # against the cylinder's constant body.
-    fade = _cylinder(np.random.default_rng(0)).astype(np.float64)
-    fade[int(V0) + 1 : int(V1)] *= np.linspace(1.0, 0.4, W)[None, :, None]
-    assert body_evidence(_u8(fade), LINES, SPAN).along > 5 * max(cyl.along, 1.0)

@@ -147,18 +147,3 @@ def test_the_default_verifier_takes_clean_pipes_in_air(body_bgr, floor_bgr, angl
     assert det.present, det.quality
     assert det.quality["p"] >= load_verifier().threshold
     assert np.count_nonzero(det.mask & truth) / np.count_nonzero(det.mask | truth) > 0.7  # 0.82-0.9 measured
-
-
-@pytest.mark.realdata
-def test_the_office_photos_red_extinguisher_and_wastebasket_are_not_pipes(shared_data):
-    """Tabb's office (hand-eye dataset 1; no pipe): with the verifier before the body's between / jump / along
-    features it fired on the red fire extinguisher in image02 and image59 and on the black wastebasket in image19;
-    the package's verifier refuses them, the hand rule alone takes each. All 88 images:
-    scripts/eval_real.py --negatives."""
-    root = shared_data / "tabb-rwhec-dataset1" / "images"
-    if not root.is_dir():
-        pytest.skip(f"{root} not found")
-    files = ("image02.png", "image19.png", "image59.png")
-    imgs = [cv2.imread(str(root / f), cv2.IMREAD_COLOR) for f in files]
-    assert not any(detect(img).present for img in imgs)
-    assert all(detect(img, DetectOptions(verifier=None)).present for img in imgs)  # the hand rule takes each
