@@ -31,6 +31,7 @@ from detect.roi import (
     Features,
     LinePairOptions,
     RoiOptions,
+    SegmentOptions,
     ShapeCandidate,
     ShapeOptions,
     ShapeResult,
@@ -39,6 +40,7 @@ from detect.roi import (
     roi_area,
     roi_color,
     roi_shape,
+    segment_pairs,
     shape_features,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
@@ -130,6 +132,10 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when the body between its lines is
         flat and differs from its surroundings mainly in lightness (:func:`detect.flat_patch.flat_patch`: a
         plank, a shadow); None: not tested.
+    segments : SegmentOptions or None
+        With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
+        segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
+        across colour clusters or merged with a neighbour is no K-means region); None: K-means regions only.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -161,6 +167,7 @@ class DetectOptions:
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
+    segments: SegmentOptions | None = None
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -445,6 +452,26 @@ def _search(
                 groups.append((rest, True, len(shape.ranked)))
         if confident and not exhaustive:
             break
+    if opt.segments is not None and (exhaustive or not pool):
+        t = opt.clock()
+        # The first pass's background residual when it has one (a pipe differs from its local background in
+        # lightness or in colour), else the pre-processed CIELAB.
+        res = feats[0] if feats and feats[0].residual is not None else None
+        planes, salient = (lab, None) if res is None else (res.residual, res.salient)
+        pairs = segment_pairs(planes, opt.segments, salient=salient)
+        timings["shape"] += (opt.clock() - t) * 1e3
+        t = opt.clock()
+        for j, cand in enumerate(pairs):
+            area = area or valid_area_full(work, s, size)
+            c = judge_candidate(image_bgr, cand, s, area, opt, (len(opt.fallback_shapes) + 1, j, False))
+            judged.append(c)
+            first = first or c.quality
+            ok, value, sure = _accepted(c, opt)
+            if ok:
+                pool.append((value, c))
+                if sure and not exhaustive:
+                    break
+        timings["refine"] += (opt.clock() - t) * 1e3
     return pool, first, judged
 
 

@@ -13,6 +13,8 @@ Pure functions on (H, W[, 3]) arrays; pixels ``(u, v)`` = (col, row), lines ``(a
   ``cv2.kmeans``), connected regions, a line pair per region (the paper's two parallel Hough segments, or ours:
   the region's two long sides measured on its contour) and the rotated-rectangle test that decides whether a
   target is present. :func:`measure_skipped_sides` is the explicit second step of the hybrid line pair.
+* :func:`segment_pairs` (ours): a second region source, pairs of long near-parallel edge segments
+  (:func:`edge_segments`) as :class:`ShapeCandidate` bands, for a pipe that no colour cluster holds whole.
 
 Where we differ from the paper on purpose: the residual features cluster only the pixels that stand out from
 their local background; clusters of one colour are also tested together; the masks are opened before
@@ -27,6 +29,7 @@ from detect.roi._hue import GRAY_BGR, ORANGE_BGR, RoiOptions, quantize_hue, roi_
 from detect.roi._kmeans import ClusterOptions, KMeans, cluster_groups, kmeans_histogram, kmeans_pixels
 from detect.roi._lines import LinePairOptions, LineSource
 from detect.roi._rectangle import RectangleOptions, ShapeCandidate, rectangle_test
+from detect.roi._segments import SegmentOptions, edge_segments, segment_pairs
 from detect.roi._shape import (
     JoinOptions,
     RegionOptions,
@@ -67,4 +70,7 @@ __all__ = [
     "SkippedRegion",
     "roi_shape",
     "measure_skipped_sides",
+    "SegmentOptions",
+    "edge_segments",
+    "segment_pairs",
 ]
