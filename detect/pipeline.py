@@ -35,6 +35,8 @@ from detect.roi import (
     ShapeCandidate,
     ShapeOptions,
     ShapeResult,
+    UnionOptions,
+    cluster_unions,
     measure_skipped_sides,
     quantize_hue,
     roi_area,
@@ -135,7 +137,11 @@ class DetectOptions:
     segments : SegmentOptions or None
         With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
         segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
-        across colour clusters or merged with a neighbour is no K-means region); None: K-means regions only.
+        across colour clusters or merged with a neighbour is no K-means region); None (default): not used.
+    unions : UnionOptions or None
+        As ``segments``, with the unions of touching fragments of different clusters of the first pass
+        (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on; tuned on: table2-hard seed 0
+        and the tuning split of real-pipes-dev); None: not used.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -168,6 +174,7 @@ class DetectOptions:
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
     segments: SegmentOptions | None = None
+    unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -417,9 +424,11 @@ def _search(
     # A frame without candidates never needs the valid area (share_passes False: found first, as before).
     size = (image_bgr.shape[1], image_bgr.shape[0])
     area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
+    first_shape: tuple[ShapeResult, ShapeOptions] | None = None
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
+        first_shape = first_shape or (shape, shape_opt)
         timings["shape"] += (opt.clock() - t) * 1e3
         found = 0
         confident = False
@@ -452,13 +461,18 @@ def _search(
                 groups.append((rest, True, len(shape.ranked)))
         if confident and not exhaustive:
             break
-    if opt.segments is not None and (exhaustive or not pool):
+    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not pool):
+        # One more pass from the region sources beyond single clusters, judged like the others.
         t = opt.clock()
-        # The first pass's background residual when it has one (a pipe differs from its local background in
-        # lightness or in colour), else the pre-processed CIELAB.
-        res = feats[0] if feats and feats[0].residual is not None else None
-        planes, salient = (lab, None) if res is None else (res.residual, res.salient)
-        pairs = segment_pairs(planes, opt.segments, salient=salient)
+        pairs: tuple[ShapeCandidate, ...] = ()
+        if opt.unions is not None and first_shape is not None:
+            pairs += cluster_unions(*first_shape, opt.unions)
+        if opt.segments is not None:
+            # The first pass's background residual when it has one (a pipe differs from its local background in
+            # lightness or in colour), else the pre-processed CIELAB.
+            res = feats[0] if feats and feats[0].residual is not None else None
+            planes, salient = (lab, None) if res is None else (res.residual, res.salient)
+            pairs += segment_pairs(planes, opt.segments, salient=salient)
         timings["shape"] += (opt.clock() - t) * 1e3
         t = opt.clock()
         for j, cand in enumerate(pairs):

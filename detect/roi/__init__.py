@@ -14,7 +14,8 @@ Pure functions on (H, W[, 3]) arrays; pixels ``(u, v)`` = (col, row), lines ``(a
   the region's two long sides measured on its contour) and the rotated-rectangle test that decides whether a
   target is present. :func:`measure_skipped_sides` is the explicit second step of the hybrid line pair.
 * :func:`segment_pairs` (ours): a second region source, pairs of long near-parallel edge segments
-  (:func:`edge_segments`) as :class:`ShapeCandidate` bands, for a pipe that no colour cluster holds whole.
+  (:func:`edge_segments`) as :class:`ShapeCandidate` bands, for a pipe that no colour cluster holds whole;
+  :func:`cluster_unions` (ours): unions of touching fragments of different clusters, rectangle-tested.
 
 Where we differ from the paper on purpose: the residual features cluster only the pixels that stand out from
 their local background; clusters of one colour are also tested together; the masks are opened before
@@ -40,6 +41,7 @@ from detect.roi._shape import (
     measure_skipped_sides,
     roi_shape,
 )
+from detect.roi._unions import UnionOptions, cluster_unions
 
 __all__ = [
     "ORANGE_BGR",
@@ -73,4 +75,6 @@ __all__ = [
     "SegmentOptions",
     "edge_segments",
     "segment_pairs",
+    "UnionOptions",
+    "cluster_unions",
 ]

@@ -1,0 +1,172 @@
+"""Region proposals from unions of touching fragments of different K-means clusters (ours).
+
+A pipe's lit top, shaded underside and printed band fall into different colour clusters; each piece alone is a
+wedge or a strip without two parallel sides, and ROI_shape's union of every salient pixel also takes in whatever
+touches the pipe (a banana beside a can, a fish on a pipe). The union of two or three *touching* pieces of
+different clusters is local: it joins the halves of one body without its neighbours, which are other pieces. Each
+union is tested exactly as a ROI_shape region (:func:`detect.roi.rectangle_test`, the clutter ring).
+
+Pixels of the image as processed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import cv2
+import numpy as np
+
+from detect.roi._lines import LineSource
+from detect.roi._rectangle import ShapeCandidate, clutter_checked, rectangle_test
+from detect.roi._shape import ShapeOptions, ShapeResult
+
+__all__ = ["UnionOptions", "cluster_unions"]
+
+
+@dataclass(frozen=True)
+class UnionOptions:
+    """Options of :func:`cluster_unions` (pixels of the image as processed).
+
+    Defaults: ours, tuned on: table2-hard seed 0's frames that the K-means passes leave empty and the tuning split
+    of real-pipes-dev (checked on the 46 EUVP photos); ``min_fragment_fraction`` is ROI_shape's minimum region
+    area (:class:`detect.roi.RegionOptions`).
+
+    Attributes
+    ----------
+    min_fragment_fraction : float
+        A fragment's area as a share of the image (smaller specks are not a piece of a body).
+    touch_px : int
+        px, two fragments touch when one dilated by this much overlaps the other.
+    close_ksize : int
+        px, elliptic closing of a union (the thin seam between a lit and a shaded strip; 0: none).
+    max_members : int
+        2 or 3: pairs of touching fragments, and with 3 also chains of three.
+    max_unions : int
+        Unions tested per frame, largest first (bounds the cost on cluttered frames).
+    max_candidates : int
+        Passed unions returned, best first.
+    """
+
+    min_fragment_fraction: float = 0.002
+    touch_px: int = 1
+    close_ksize: int = 3
+    max_members: int = 3
+    max_unions: int = 60
+    max_candidates: int = 3
+
+    def __post_init__(self) -> None:
+        if self.max_members not in (2, 3):
+            raise ValueError(f"max_members must be 2 or 3, got {self.max_members!r}")
+        if self.max_unions < 1 or self.max_candidates < 1:
+            raise ValueError("max_unions and max_candidates must be >= 1")
+
+
+def cluster_unions(
+    result: ShapeResult, shape: ShapeOptions | None = None, options: UnionOptions | None = None
+) -> tuple[ShapeCandidate, ...]:
+    """Unions of touching fragments of different clusters that pass the rectangle test, best first.
+
+    Each cluster of ``result.labels`` is opened (``shape.regions.open_ksize``) and cut into connected fragments
+    of at least ``min_fragment_fraction`` of the image; fragments of different clusters touch when one dilated by
+    ``touch_px`` overlaps the other. Every touching pair, and with ``max_members`` 3 every chain of three, is
+    joined (closed by ``close_ksize``) and, when its box can hold a long enough rectangle and its area is within
+    ``shape.regions``' bounds, tested by :func:`detect.roi.rectangle_test` (Hough pair, else contour sides) and
+    the clutter ring; at most ``max_unions`` unions, largest first.
+
+    Parameters
+    ----------
+    result : ShapeResult
+        A :func:`detect.roi.roi_shape` pass (its ``labels`` and ``salient``).
+    shape : ShapeOptions
+        That pass's options.
+    options : UnionOptions
+
+    Returns
+    -------
+    tuple of ShapeCandidate
+        Passed, ``label`` -2, ``lines_from`` the line source that passed, by score.
+    """
+    sopt = shape or ShapeOptions()
+    opt = options or UnionOptions()
+    labels = result.labels
+    h, w = labels.shape
+    reg, rect = sopt.regions, sopt.rectangle
+    min_area, max_area = reg.min_area_fraction * h * w, reg.max_area_fraction * h * w
+    min_length = 0.9 * rect.min_length_fraction * float(np.hypot(w, h))
+    k = int(labels.max()) + 1
+    if k < 2:
+        return ()
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (reg.open_ksize,) * 2) if reg.open_ksize else None
+    frag = np.zeros((h, w), np.int32)
+    boxes: list[tuple[int, int, int, int]] = []
+    areas: list[int] = []
+    for c in range(k):
+        m = (labels == c).view(np.uint8)
+        if kernel is not None:
+            m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
+        n, cc, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        keep = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= opt.min_fragment_fraction * h * w)
+        keep = keep[keep > 0]
+        lut = np.zeros(n, np.int32)
+        lut[keep] = np.arange(len(boxes) + 1, len(boxes) + 1 + len(keep))
+        ids = lut[cc]
+        frag[ids > 0] = ids[ids > 0]
+        for i in keep:
+            x, y, bw, bh, a = (int(v) for v in st[i])
+            boxes.append((x, y, x + bw, y + bh))
+            areas.append(a)
+    if len(boxes) < 2:
+        return ()
+    # Touching fragments: the labels under each fragment's dilation.
+    big = cv2.dilate(frag.astype(np.float32), np.ones((2 * opt.touch_px + 1,) * 2, np.uint8))  # max label nearby
+    small = -cv2.dilate(-np.where(frag > 0, frag, 1 << 20).astype(np.float32), np.ones((2 * opt.touch_px + 1,) * 2))
+    pairs = set()
+    for a_img in (big, small):
+        a_lab = a_img.astype(np.int64)
+        sel = (frag > 0) & (a_lab > 0) & (a_lab < (1 << 20)) & (a_lab != frag)
+        for p, q in zip(frag[sel].ravel(), a_lab[sel].ravel(), strict=True):
+            pairs.add((min(int(p), int(q)), max(int(p), int(q))))
+    groups = {tuple(p) for p in pairs}
+    if opt.max_members == 3:
+        nbrs: dict[int, set[int]] = {}
+        for p, q in pairs:
+            nbrs.setdefault(p, set()).add(q)
+            nbrs.setdefault(q, set()).add(p)
+        for b, ns in nbrs.items():
+            for a in ns:
+                for c in ns:
+                    if a < c:
+                        groups.add(tuple(sorted((a, b, c))))
+
+    def box(g: tuple[int, ...]) -> tuple[int, int, int, int]:
+        bs = [boxes[i - 1] for i in g]
+        return min(b[0] for b in bs), min(b[1] for b in bs), max(b[2] for b in bs), max(b[3] for b in bs)
+
+    todo = []
+    for g in groups:
+        x0, y0, x1, y1 = box(g)
+        area = sum(areas[i - 1] for i in g)
+        if np.hypot(x1 - x0, y1 - y0) >= min_length and min_area <= area <= max_area:
+            todo.append((area, g))
+    todo.sort(key=lambda t: -t[0])
+    close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.close_ksize,) * 2) if opt.close_ksize else None
+    out = []
+    for _, g in todo[: opt.max_unions]:
+        x0, y0, x1, y1 = box(g)
+        ox, oy = max(x0 - 2, 0), max(y0 - 2, 0)
+        sub = frag[oy : min(y1 + 2, h), ox : min(x1 + 2, w)]
+        crop = np.isin(sub, g).astype(np.uint8)
+        if close is not None:
+            crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, close)
+        crop = np.pad(crop, 1)
+        origin = (ox - 1, oy - 1)
+        n_px = int(np.count_nonzero(crop))
+        for src in (LineSource.HOUGH, LineSource.CONTOUR):
+            cand = rectangle_test(crop, origin, n_px, -2, len(out), src, sopt.lines, rect, (w, h))
+            if cand.passed:
+                cand = clutter_checked(cand, result.salient, crop, origin, rect.max_clutter)
+                break
+        if cand.passed:
+            out.append(cand)
+    out.sort(key=lambda c: (c.lines_from == "contour", -c.score))
+    return tuple(replace(c, component=i) for i, c in enumerate(out[: opt.max_candidates]))
