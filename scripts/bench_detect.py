@@ -109,6 +109,7 @@ def paper_options() -> DetectOptions:
             rectangle=RectangleOptions(max_aspect=12.0, max_clutter=1.0),
         ),
         fallback_shapes=(),
+        unions=None,
         checks=SilhouetteChecks(min_width_px=0.0),
         work_width=None,
         compute_roi=False,
