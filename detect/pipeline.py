@@ -139,9 +139,9 @@ class DetectOptions:
         segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
         across colour clusters or merged with a neighbour is no K-means region); None (default): not used.
     unions : UnionOptions or None
-        As ``segments``, with the unions of touching fragments of different clusters of the first pass
-        (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on; tuned on: table2-hard seed 0
-        and the tuning split of real-pipes-dev); None: not used.
+        As ``segments``, with the unions of touching fragments of different clusters of the first
+        ``unions.passes`` passes (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on;
+        tuned on: table2-hard seed 0 and the tuning split of real-pipes-dev); None: not used.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -424,11 +424,11 @@ def _search(
     # A frame without candidates never needs the valid area (share_passes False: found first, as before).
     size = (image_bgr.shape[1], image_bgr.shape[0])
     area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
-    first_shape: tuple[ShapeResult, ShapeOptions] | None = None
+    shapes: list[tuple[ShapeResult, ShapeOptions]] = []  # the passes run, for the cluster unions
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
-        first_shape = first_shape or (shape, shape_opt)
+        shapes.append((shape, shape_opt))
         timings["shape"] += (opt.clock() - t) * 1e3
         found = 0
         confident = False
@@ -465,8 +465,8 @@ def _search(
         # One more pass from the region sources beyond single clusters, judged like the others.
         t = opt.clock()
         pairs: tuple[ShapeCandidate, ...] = ()
-        if opt.unions is not None and first_shape is not None:
-            pairs += cluster_unions(*first_shape, opt.unions)
+        for shape, shape_opt in shapes[: 0 if opt.unions is None else opt.unions.passes]:
+            pairs += cluster_unions(shape, shape_opt, opt.unions)
         if opt.segments is not None:
             # The first pass's background residual when it has one (a pipe differs from its local background in
             # lightness or in colour), else the pre-processed CIELAB.

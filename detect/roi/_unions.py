@@ -45,6 +45,8 @@ class UnionOptions:
         Unions tested per frame, largest first (bounds the cost on cluttered frames).
     max_candidates : int
         Passed unions returned, best first.
+    passes : int
+        In :func:`detect.pipeline.detect`: the clusterings of this many ROI_shape passes (first first) are joined.
     """
 
     min_fragment_fraction: float = 0.002
@@ -53,12 +55,13 @@ class UnionOptions:
     max_members: int = 3
     max_unions: int = 60
     max_candidates: int = 3
+    passes: int = 1
 
     def __post_init__(self) -> None:
         if self.max_members not in (2, 3):
             raise ValueError(f"max_members must be 2 or 3, got {self.max_members!r}")
-        if self.max_unions < 1 or self.max_candidates < 1:
-            raise ValueError("max_unions and max_candidates must be >= 1")
+        if self.max_unions < 1 or self.max_candidates < 1 or self.passes < 1:
+            raise ValueError("max_unions, max_candidates and passes must be >= 1")
 
 
 def cluster_unions(
