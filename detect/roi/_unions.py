@@ -15,6 +15,7 @@ from dataclasses import dataclass, replace
 
 import cv2
 import numpy as np
+from numpy.typing import NDArray
 
 from detect.roi._lines import LineSource
 from detect.roi._rectangle import ShapeCandidate, clutter_checked, rectangle_test
@@ -45,6 +46,9 @@ class UnionOptions:
         Unions tested per frame, largest first (bounds the cost on cluttered frames).
     max_candidates : int
         Passed unions returned, best first.
+    min_member_span : float
+        Every fragment of a union spans at least this share of its rectangle's length (the lit and the shaded
+        strip of one body run along all of it; a blob beside a straight object does not); 0: not tested.
     passes : int
         In :func:`detect.pipeline.detect`: the clusterings of this many ROI_shape passes (first first) are joined.
     """
@@ -55,6 +59,7 @@ class UnionOptions:
     max_members: int = 3
     max_unions: int = 60
     max_candidates: int = 3
+    min_member_span: float = 0.0
     passes: int = 1
 
     def __post_init__(self) -> None:
@@ -169,7 +174,21 @@ def cluster_unions(
             if cand.passed:
                 cand = clutter_checked(cand, result.salient, crop, origin, rect.max_clutter)
                 break
-        if cand.passed:
+        if cand.passed and (opt.min_member_span <= 0 or _spans(sub, g, (ox, oy), cand) >= opt.min_member_span):
             out.append(cand)
     out.sort(key=lambda c: (c.lines_from == "contour", -c.score))
     return tuple(replace(c, component=i) for i, c in enumerate(out[: opt.max_candidates]))
+
+
+def _spans(sub: NDArray[np.int32], group: tuple[int, ...], origin: tuple[int, int], cand: ShapeCandidate) -> float:
+    """The smallest share of the candidate's rectangle length that one fragment of ``group`` spans along its axis
+    (``sub``: the fragment labels of the crop whose top-left pixel is ``origin``; 1st-99th percentile)."""
+    (cu, cv_), (length, _), ang = cand.rect
+    d = np.array([np.cos(np.radians(ang)), np.sin(np.radians(ang))])
+    worst = 1.0
+    for i in group:
+        vs, us = np.nonzero(sub == i)
+        a = (us + origin[0] - cu) * d[0] + (vs + origin[1] - cv_) * d[1]
+        lo, hi = np.percentile(a, [1, 99])
+        worst = min(worst, float((hi - lo) / max(length, 1.0)))
+    return worst

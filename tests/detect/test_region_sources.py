@@ -34,6 +34,7 @@ def _covered(cand, gt_work: np.ndarray) -> float:
     return float(np.count_nonzero(m & gt_work) / np.count_nonzero(gt_work))
 
 
+@pytest.mark.slow
 def test_a_pipe_split_across_clusters_and_touching_a_neighbour_is_found_by_the_union_of_its_pieces() -> None:
     # table2-hard seed 0 frame 37, rendered as the dataset writes it: an orange pipe whose pieces fall into
     # different clusters; no ROI_shape pass has a region holding half of it, and the detector without the
