@@ -31,14 +31,18 @@ from detect.roi import (
     Features,
     LinePairOptions,
     RoiOptions,
+    SegmentOptions,
     ShapeCandidate,
     ShapeOptions,
     ShapeResult,
+    UnionOptions,
+    cluster_unions,
     measure_skipped_sides,
     quantize_hue,
     roi_area,
     roi_color,
     roi_shape,
+    segment_pairs,
     shape_features,
 )
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
@@ -130,6 +134,14 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when the body between its lines is
         flat and differs from its surroundings mainly in lightness (:func:`detect.flat_patch.flat_patch`: a
         plank, a shadow); None: not tested.
+    segments : SegmentOptions or None
+        With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
+        segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
+        across colour clusters or merged with a neighbour is no K-means region); None (default): not used.
+    unions : UnionOptions or None
+        As ``segments``, with the unions of touching fragments of different clusters of the first
+        ``unions.passes`` passes (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on;
+        tuned on: table2-hard seed 0 and the tuning split of real-pipes-dev); None: not used.
     body_extent : BodyExtentOptions or None
         After the checks, the lines move to the body's extent across them (:func:`body_extent_lines`) and the
         mask becomes the band between them; None: the refined lines are kept.
@@ -161,6 +173,8 @@ class DetectOptions:
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
+    segments: SegmentOptions | None = None
+    unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None
@@ -410,9 +424,11 @@ def _search(
     # A frame without candidates never needs the valid area (share_passes False: found first, as before).
     size = (image_bgr.shape[1], image_bgr.shape[0])
     area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
+    shapes: list[tuple[ShapeResult, ShapeOptions]] = []  # the passes run, for the cluster unions
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
+        shapes.append((shape, shape_opt))
         timings["shape"] += (opt.clock() - t) * 1e3
         found = 0
         confident = False
@@ -445,6 +461,31 @@ def _search(
                 groups.append((rest, True, len(shape.ranked)))
         if confident and not exhaustive:
             break
+    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not pool):
+        # One more pass from the region sources beyond single clusters, judged like the others.
+        t = opt.clock()
+        pairs: tuple[ShapeCandidate, ...] = ()
+        for shape, shape_opt in shapes[: 0 if opt.unions is None else opt.unions.passes]:
+            pairs += cluster_unions(shape, shape_opt, opt.unions)
+        if opt.segments is not None:
+            # The first pass's background residual when it has one (a pipe differs from its local background in
+            # lightness or in colour), else the pre-processed CIELAB.
+            res = feats[0] if feats and feats[0].residual is not None else None
+            planes, salient = (lab, None) if res is None else (res.residual, res.salient)
+            pairs += segment_pairs(planes, opt.segments, salient=salient)
+        timings["shape"] += (opt.clock() - t) * 1e3
+        t = opt.clock()
+        for j, cand in enumerate(pairs):
+            area = area or valid_area_full(work, s, size)
+            c = judge_candidate(image_bgr, cand, s, area, opt, (len(opt.fallback_shapes) + 1, j, False))
+            judged.append(c)
+            first = first or c.quality
+            ok, value, sure = _accepted(c, opt)
+            if ok:
+                pool.append((value, c))
+                if sure and not exhaustive:
+                    break
+        timings["refine"] += (opt.clock() - t) * 1e3
     return pool, first, judged
 
 
