@@ -35,6 +35,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -221,6 +222,41 @@ def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, floa
 
 
 STAGES = ("enhance", "roi", "shape", "refine", "mono", "total")
+
+
+class Checkout:
+    """Ours as another checkout has it (``--against``): a worker process with that checkout first on its path
+    loads the same frames and times one detection per request, so its runs interleave with this process's frame
+    by frame (the same load on both; CPU time is each process's own thread)."""
+
+    def __init__(self, path: Path, args: argparse.Namespace) -> None:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", "--frames", str(args.frames),
+               "--threads", str(args.threads)]  # fmt: skip
+        if args.dataset is not None:
+            cmd += ["--dataset", str(args.dataset.resolve())]
+        env = dict(os.environ, PYTHONPATH=str(path.resolve()))
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+    def __call__(self, frame: int, clock: str) -> tuple[dict[str, float], bool]:
+        self.proc.stdin.write(f"{frame} {clock}\n")
+        self.proc.stdin.flush()
+        reply = json.loads(self.proc.stdout.readline())
+        return reply["timings"], reply["present"]
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _serve(args: argparse.Namespace) -> int:
+    """The worker of :class:`Checkout`: one line ``FRAME CLOCK`` in, one JSON line of stage timings out."""
+    frames = _frames(args)
+    for line in sys.stdin:
+        f, clock = line.split()
+        img, K, rad = frames[int(f)]
+        det = detect(img, DetectOptions(K=K, radius=rad, clock=CLOCKS[clock]))
+        print(json.dumps({"timings": det.timings_ms, "present": det.present}), flush=True)
+    return 0
 CLOCKS = {"CPU": time.thread_time, "wall": time.perf_counter}
 
 
@@ -253,6 +289,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tune-frames", default="0:160", help="START:STOP, the frames the correction was chosen on")
     ap.add_argument("--quick", action="store_true", help="time only ours against ours with the passes apart")
     ap.add_argument("--save", type=Path, default=None, help="write the figures to this JSON file")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="another checkout's root: its ours timed side by side, frame by frame (before / after)")
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the --against worker
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a --save file of an earlier run (e.g. another checkout): before / after")  # fmt: skip
     args = ap.parse_args(argv)
@@ -264,6 +303,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --tune-frames must be START:STOP, got {args.tune_frames!r}", file=sys.stderr)
             return 2
         return paper_accuracy(args.accuracy, slice(a, b))
+    if args.serve:
+        return _serve(args)
+    if args.against is not None and not (args.against / "detect" / "pipeline.py").is_file():
+        print(f"error: --against {args.against}: not a checkout (no detect/pipeline.py)", file=sys.stderr)
+        return 2
     frames = _frames(args)
     if not frames:
         print("error: no frames", file=sys.stderr)
@@ -278,6 +322,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.quick:
         variants = {k: v for k, v in variants.items() if k in ("ours, passes apart", "ours")}
+    if args.against is not None:
+        variants = {"before (--against)": Checkout(args.against, args), "ours": variants["ours"]}
     rounds = max(2, args.n // len(frames))
     # Round-robin: every frame through every variant in each round, so a change of machine load hits all
     # alike; even rounds time the stages by this thread's CPU time, odd rounds by the wall clock. The
@@ -289,15 +335,23 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(rounds):
         clock = "CPU" if r % 2 == 0 else "wall"
         for f, (img, K, rad) in enumerate(frames):
-            for name, cfg in variants.items():
+            order = list(variants.items())
+            for name, cfg in order if (r // 2 + f) % 2 == 0 else order[::-1]:  # who goes first alternates
                 if name == "paper-faithful" and r % 10 > 1:
                     continue
                 n0 = dict(counts)
-                det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
-                runs[clock][name][f].append({st: det.timings_ms.get(st, 0.0) for st in STAGES})
-                hits[name] += det.present
+                if isinstance(cfg, Checkout):
+                    timings, present = cfg(f, clock)
+                else:
+                    det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
+                    timings, present = det.timings_ms, det.present
+                runs[clock][name][f].append({st: timings.get(st, 0.0) for st in STAGES})
+                hits[name] += present
                 work[name][0] += counts["passes"] - n0["passes"]
                 work[name][1] += counts["judged"] - n0["judged"]
+    for cfg in variants.values():
+        if isinstance(cfg, Checkout):
+            cfg.close()
     h, w = frames[0][0].shape[:2]
     print(
         f"ms per stage, {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds (half timed"
@@ -307,7 +361,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = {c: {v: _stats(runs[c][v]) for v in variants} for c in CLOCKS}
     names = list(variants)
     ref = {"paper-faithful": "paper-faithful", "with Table I": "ours, with Table I masks",
-           "passes apart": "ours, passes apart"}  # fmt: skip
+           "passes apart": "ours, passes apart", "before": "before (--against)"}  # fmt: skip
     ref = {k: v for k, v in ref.items() if v in variants}
     for c in CLOCKS:
         head = " | ".join(f"{v} median / p99" for v in names)

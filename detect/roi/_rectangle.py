@@ -273,7 +273,7 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     H, W = salient.shape
     r = int(np.ceil(max(width, 4.0))) + 2
     x0, y0 = origin[0] - r, origin[1] - r
-    big = np.pad(crop, r)
+    big = pad_zeros(crop, r)
     outer = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     ring = (outer > 0) & (inner == 0)
@@ -284,6 +284,15 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     ring &= inside  # only the part of the ring inside the image
     n = int(np.count_nonzero(ring))
     return float(np.count_nonzero(win & ring) / n) if n else 0.0
+
+
+def pad_zeros(crop: NDArray, r: int) -> NDArray:
+    """``np.pad(crop, r)`` of a 2-D array (zeros ``r`` px wide around it), without its per-call overhead (a tenth
+    of a millisecond, called per region and per clutter ring)."""
+    h, w = crop.shape
+    out = np.zeros((h + 2 * r, w + 2 * r), crop.dtype)
+    out[r : r + h, r : r + w] = crop
+    return out
 
 
 def paste_from(dst: NDArray[np.bool_], src: NDArray[np.bool_], x0: int, y0: int) -> None:

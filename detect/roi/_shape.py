@@ -12,7 +12,14 @@ from detect.enhance import check_bgr
 from detect.roi._features import FeatureOptions, Features, shape_features
 from detect.roi._kmeans import ClusterOptions, cluster, cluster_groups
 from detect.roi._lines import LinePairOptions, LineSource
-from detect.roi._rectangle import RectangleOptions, ShapeCandidate, clutter_checked, paste, rectangle_test
+from detect.roi._rectangle import (
+    RectangleOptions,
+    ShapeCandidate,
+    clutter_checked,
+    pad_zeros,
+    paste,
+    rectangle_test,
+)
 
 
 @dataclass(frozen=True)
@@ -206,7 +213,7 @@ def roi_shape(
     ccu = None
     if feat.salient is not None:
         pad = 2 + max(reg.open_ksize, ck)
-        nu, ccu, su, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
+        nu, ccu, su = _components(feat.salient.view(np.uint8))
         windows = []
         # A region lies inside its salient region's box (the opening, the closing and the ROI do not leave it),
         # so boxes whose diagonal is below the length bound hold no candidate.
@@ -246,7 +253,7 @@ def roi_shape(
                 mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, close_kernel)
             if kernel is not None:
                 mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-            n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            n, cc, stats = _components(mask)
             areas = stats[:, cv2.CC_STAT_AREA]
             # A region whose box diagonal is below the length test's bound cannot pass it (its rectangle's sides
             # are at most that diagonal): leave it out before the crop and the contour.
@@ -262,7 +269,7 @@ def roi_shape(
                 sal = feat.salient[wy0:wy1, wx0:wx1]
                 regions += join_fragments(cc, stats, sal, opt.join, (h, w), max_area, min_length)
             for crop, ox, oy, area in regions:
-                crop = np.pad(crop, 1)
+                crop = pad_zeros(crop, 1)
                 origin = (wx0 + ox - 1, wy0 + oy - 1)
                 # The same region often comes from several cluster groups: test it once.
                 key = (origin, crop.shape, area, hash(crop.tobytes()))
@@ -282,6 +289,15 @@ def roi_shape(
         _measure_sides(candidates, deferred, feat.salient, opt, (w, h))
         deferred = []
     return _result(candidates, labels, tuple(deferred), feat.salient)
+
+
+def _components(mask: NDArray[np.uint8]) -> tuple[int, NDArray[np.int32], NDArray[np.int32]]:
+    """8-connected regions of a (h, w) uint8 mask: ``(n, labels (h, w) int32, stats (n, 5) int32)`` as
+    ``cv2.connectedComponentsWithStats`` (label 0 the background; stats x, y, w, h, area), with the BBDT
+    algorithm: the same labels and stats, at ~0.4-0.7x the time of OpenCV's default (Spaghetti) with stats on
+    the 256 x 192 masks of ROI_shape (one thread; ``scripts/bench_detect.py``)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    return n, labels, stats
 
 
 def measure_skipped_sides(result: ShapeResult, options: ShapeOptions | None = None) -> ShapeResult:
