@@ -17,6 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._median import median
 from detect.geometry import check_lines
 from detect.silhouette import RefineOptions, straighten_silhouette
 
@@ -160,7 +161,7 @@ def _body_extent(
         outer = (offs < -w0 - reach + 0.9 * width) | (offs > w1 + reach - 0.9 * width)
         prof = _profiles(image, base, n0, offs)
         e_all, e_floor, sigma = _floor_residual(prof, outer)
-        e = np.median(e_all, axis=0)
+        e = median(e_all, axis=0)
         inside = np.flatnonzero((offs > -w0) & (offs < w1))
         k0 = int(inside[np.argmax(e[inside])])
         if e[k0] < e_floor + opt.min_peak_sigmas * sigma:
@@ -188,13 +189,13 @@ def _body_extent(
         outer = (offs < -w0 - lo + 0.9 * width) | (offs > w1 + hi - 0.9 * width)
         prof = _profiles(image, base, n0, offs)
         e_all, e_floor, sigma = _floor_residual(prof, outer)
-        e = np.median(e_all, axis=0)
+        e = median(e_all, axis=0)
         inside = np.flatnonzero((offs > -w0) & (offs < w1))
         k0 = int(inside[np.argmax(e[inside])])
         lvl = e_floor + opt.extent_level * (e[k0] - e_floor)
         e_body = _line_distance(prof, *body)
         walk_all = e_all / np.maximum(e_all + e_body, 1e-9)  # (S, O): 1 on the body's colour line, 0 on the floor's
-        walk = np.median(walk_all, axis=0)
+        walk = median(walk_all, axis=0)
         ends = (
             _end(e, offs, k0, lvl, e_floor, opt.edge_level, -1, walk if shaded < 0 else None),
             _end(e, offs, k0, lvl, e_floor, opt.edge_level, 1, walk if shaded > 0 else None),
@@ -212,7 +213,7 @@ def _body_extent(
         inwards = (new_end > old_end) if k == 0 else (new_end < old_end)
         if moved[k] and inwards:
             cut = (offs >= min(new_end, old_end)) & (offs <= max(new_end, old_end))
-            moved[k] = bool(np.any(cut)) and float(np.median(e[cut])) <= cut_level
+            moved[k] = bool(np.any(cut)) and float(median(e[cut])) <= cut_level
     if not any(moved):
         return None
     out = np.array(lines, dtype=np.float64)
@@ -224,8 +225,8 @@ def _body_extent(
         if not mv:
             continue
         ends_k = [
-            _end(np.median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step,
-                 None if walk_all is None or step != shaded else np.median(walk_all[g], axis=0))
+            _end(median(e_all[g], axis=0), offs, k0, lvl, e_floor, opt.edge_level, step,
+                 None if walk_all is None or step != shaded else median(walk_all[g], axis=0))
             for g in runs
         ]  # fmt: skip
         if None in ends_k:
@@ -264,7 +265,7 @@ def _end(
     if not 0 <= j + step < len(e):
         return None
     ins = np.clip(j - step * np.arange(2, 5), min(k0, j), max(k0, j))
-    edge = e_floor + edge_level * (float(np.median(e[ins])) - e_floor)
+    edge = e_floor + edge_level * (float(median(e[ins])) - e_floor)
     i = int(ins[0])
     while 0 <= i + step < len(e) and e[i + step] > edge:
         i += step
@@ -288,7 +289,7 @@ def _profiles(image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[n
 def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The colour line of ``samples`` (..., 3): their median colour and first principal axis (unit)."""
     X = samples.reshape(-1, 3)
-    F = np.median(X, axis=0)
+    F = median(X, axis=0)
     D = X - F
     return F, np.linalg.eigh(D.T @ D / max(len(D), 1))[1][:, 2]
 
@@ -329,10 +330,10 @@ def _shaded_side(prof: NDArray[np.float64], offs: NDArray, a: float, b: float, o
         return 0
     Fb, _, Vb = _moments(prof[:, core])
     side = [prof[:, lo], prof[:, hi]]
-    d_body = [float(np.median(_line_distance(x, Fb, Vb[:, 2]))) for x in side]
+    d_body = [float(median(_line_distance(x, Fb, Vb[:, 2]))) for x in side]
     near = []
     for k in range(2):
-        d_floor = float(np.median(_colour_distance(side[k], *_moments(side[1 - k]))))
+        d_floor = float(median(_colour_distance(side[k], *_moments(side[1 - k]))))
         near.append(d_body[k] < ratio * min(d_floor, d_body[1 - k]))
     if near[0] == near[1]:
         return 0
@@ -343,9 +344,9 @@ def _floor_residual(prof: NDArray[np.float64], outer: NDArray) -> tuple[NDArray[
     """Distance e (S, O) of the colour profiles ``prof`` (S, O, 3) off the floor's colour line (median colour F of
     the ``outer`` samples, their first principal axis), its floor median and robust sigma."""
     e_all = _line_distance(prof, *_colour_line(prof[:, outer]))  # (S, O) off the floor line
-    e = np.median(e_all, axis=0)
-    e_floor = float(np.median(e[outer]))
-    sigma = max(1.4826 * float(np.median(np.abs(e[outer] - e_floor))), 0.3)
+    e = median(e_all, axis=0)
+    e_floor = float(median(e[outer]))
+    sigma = max(1.4826 * float(median(np.abs(e[outer] - e_floor))), 0.3)
     return e_all, e_floor, sigma
 
 

@@ -13,6 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._median import median
 from detect.geometry import check_lines
 
 __all__ = [
@@ -393,10 +394,10 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
         new_n = -new_n
     new = np.array([new_n[0], new_n[1], -(new_n @ c)])
     res = P @ new[:2] + new[2]
-    med = float(np.median(steps))
+    med = float(median(steps))
     # Spread of the colour step along the line: an object's silhouette keeps its contrast, the boundary of
     # a texture patch or of a shading gradient does not.
-    cv = float(1.4826 * np.median(np.abs(steps - med)) / max(med, 1e-9))
+    cv = float(1.4826 * median(np.abs(steps - med)) / max(med, 1e-9))
     return LineFit(new, support, float(np.sqrt(np.mean(res * res))), med, cv)
 
 

@@ -6,6 +6,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._median import median
 from detect.roi._lines import LinePairOptions, line_through
 
 
@@ -77,7 +78,7 @@ def contour_sides(
                 return None
             q = pts[sel]
             off = sign * a_n[sel]
-            med = float(np.median(off))
+            med = float(median(off))
             near = np.abs(off - med) <= max(opt.side_tol_px * 2.0, 0.15 * med)
             if np.count_nonzero(near) < 3:
                 return None

@@ -9,6 +9,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._median import median
+
 
 class ColorFeature(enum.Enum):
     """The colour feature of ROI_shape.
@@ -196,10 +198,10 @@ def _residual_features(
     chans = []
     sal2 = np.zeros((h, w), np.float32)
     for c in range(3):
-        sub = res[::4, ::4, c].ravel()  # a copy: _median partitions it in place
-        med = _median(sub)
+        sub = res[::4, ::4, c].ravel()  # a copy, worked on in place
+        med = float(median(sub))
         np.subtract(sub, np.float32(med), out=sub)
-        sigma = max(1.4826 * _median(np.abs(sub, out=sub)), opt.min_residual_sigma)
+        sigma = max(1.4826 * float(median(np.abs(sub, out=sub))), opt.min_residual_sigma)
         z = res[:, :, c] - med  # a contiguous float32 copy, then worked on in place
         z /= sigma
         weight = opt.lightness_weight**2 if c == 0 else 1.0
@@ -238,16 +240,3 @@ def _residual(
         # Sensor noise, JPEG blocks and marine snow are pixel-scale; a pipe is tens of pixels wide.
         res = cv2.GaussianBlur(res, (0, 0), opt.residual_blur_px)
     return res
-
-
-def _median(x: NDArray[np.float32]) -> float:
-    """``float(np.median(x))`` of a finite 1-D float32 array, bit for bit, at a fraction of its overhead; ``x`` is
-    partitioned in place. As numpy: the mean, in float32, of the one or two middle order statistics."""
-    n = len(x)
-    half = n // 2
-    if n % 2:
-        x.partition(half)
-        return float(x[half])
-    x.partition((half - 1, half))
-    return float(np.mean(x[half - 1 : half + 1]))
-
