@@ -382,7 +382,7 @@ def band_mask(lines: NDArray[np.float64], mask: NDArray[np.bool_]) -> NDArray[np
     out = np.zeros((H, W), bool)
     if u1 <= u0 or v1 <= v0:
         return out
-    vg, ug = np.mgrid[v0:v1, u0:u1]
+    vg, ug = np.arange(v0, v1)[:, None], np.arange(u0, u1)[None, :]  # broadcast: the same sums as a grid
     axial = ug * d[0] + vg * d[1]
     band = (axial >= a0) & (axial <= a1)
     for ln in lines:

@@ -477,7 +477,7 @@ def _full_mask(
     mx, my = np.meshgrid(uu, vv)
     up = cv2.remap(c8, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=0) > 127
     if lines is not None:
-        vg, ug = np.mgrid[v0:v1, u0:u1]
+        vg, ug = np.arange(v0, v1)[:, None], np.arange(u0, u1)[None, :]  # broadcast: the same sums as a grid
         for ln in lines:
             up &= ln[0] * ug + ln[1] * vg + ln[2] >= -1.0
     out[v0:v1, u0:u1] = up

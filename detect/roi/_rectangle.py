@@ -280,7 +280,7 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     win = np.zeros(big.shape, bool)
     paste_from(win, salient, x0, y0)
     inside = np.zeros(big.shape, bool)
-    paste_from(inside, np.ones((H, W), bool), x0, y0)
+    inside[max(-y0, 0) : max(H - y0, 0), max(-x0, 0) : max(W - x0, 0)] = True
     ring &= inside  # only the part of the ring inside the image
     n = int(np.count_nonzero(ring))
     return float(np.count_nonzero(win & ring) / n) if n else 0.0
