@@ -279,11 +279,9 @@ def _end(
 
 def _profiles(image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray) -> NDArray:
     """Colour profiles (S, O, 3) float64 at ``base`` (S, 2) + ``offs`` (O,) ``n0`` (bilinear)."""
-    grid = base[:, None, :] + offs[None, :, None] * n0[None, None, :]
-    return cv2.remap(
-        image, grid[..., 0].astype(np.float32), grid[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    ).astype(np.float64)  # fmt: skip
+    gu = (base[:, None, 0] + offs[None, :] * n0[0]).astype(np.float32)  # one coordinate at a time: the same sums
+    gv = (base[:, None, 1] + offs[None, :] * n0[1]).astype(np.float32)
+    return cv2.remap(image, gu, gv, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).astype(np.float64)
 
 
 def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:

@@ -360,14 +360,16 @@ def _run_profiles(
     base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
     base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
     offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
-    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
+    # The sample grid base + offset * normal (L, S, O), one coordinate at a time (the same sums as one 4-D grid).
+    gu = base[:, :, None, 0] + offsets[None, None, :] * N[:, None, None, 0]
+    gv = base[:, :, None, 1] + offsets[None, None, :] * N[:, None, None, 1]
     H, W = image.shape[:2]
-    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
+    ok = ((gu >= 0) & (gu <= W - 1) & (gv >= 0) & (gv <= H - 1)).all(axis=2)
     n_off = len(offsets)
     prof = cv2.remap(
         image,
-        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
-        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
+        gu.reshape(L * samples, n_off).astype(np.float32),
+        gv.reshape(L * samples, n_off).astype(np.float32),
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float32)
@@ -377,9 +379,10 @@ def _run_profiles(
     G = groups
     okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
     cnt = okg.sum(axis=2)  # (L, G)
-    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
-        ..., None, None
-    ]  # (L, G, O, C)
+    runs = prof[:, : G * m].reshape(L, G, m, n_off, C)
+    if not okg.all():  # profiles off the image do not count (when all count, x 1.0 changes nothing)
+        runs = runs * okg[..., None, None]
+    mean = runs.sum(axis=2) / np.maximum(cnt, 1)[..., None, None]  # (L, G, O, C)
     return offsets, base, N, mean, cnt, okg, m
 
 
