@@ -8,19 +8,45 @@ import cv2
 import numpy as np
 import pytest
 
+from detect._median import median
 from detect.enhance import enhance
 from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
 from detect.roi import ShapeOptions, _shape, roi_shape, shape_features
-from detect.roi._features import _median
 
 
-@pytest.mark.parametrize("n", [1, 2, 3, 3072, 3073])
+@pytest.mark.parametrize("n", [1, 2, 3, 24, 3072, 3073])
 def test_median_is_numpys_bit_for_bit(n):
     rng = np.random.default_rng(n)
-    for _ in range(20):
-        x = (rng.normal(size=n) * rng.uniform(0.1, 50)).astype(np.float32)
-        x[rng.random(n) < 0.2] = 0.0  # ties: many equal order statistics
-        assert _median(x.copy()) == float(np.median(x))
+    for _ in range(10):
+        for dtype in (np.float32, np.float64):
+            x = (rng.normal(size=n) * rng.uniform(0.1, 50)).astype(dtype)
+            x[rng.random(n) < 0.2] = 0.0  # ties: many equal order statistics
+            before = x.copy()
+            got, want = median(x), np.median(x)
+            assert got == want and type(got) is type(want) and np.array_equal(x, before)  # x not partitioned
+            X = rng.normal(size=(7, min(n, 64), 3)).astype(dtype)
+            for axis in (0, 1, -1):
+                got, want = median(X, axis=axis), np.median(X, axis=axis)
+                assert got.dtype == want.dtype and np.array_equal(got, want)
+            X[3, 0, 1] = np.nan  # numpy: NaN wherever one is taken into the median
+            assert np.array_equal(median(X, axis=1), np.median(X, axis=1), equal_nan=True)
+            assert np.isnan(median(X))
+    with pytest.raises(ValueError, match="float32 or float64"):
+        median(np.arange(5))
+    with pytest.raises(ValueError, match="empty"):
+        median(np.zeros((3, 0)), axis=1)
+
+
+def test_components_are_opencvs_default_labelling():
+    # roi_shape labels with the BBDT algorithm for its speed: the labels and stats of OpenCV's default.
+    rng = np.random.default_rng(4)
+    for _ in range(40):
+        h, w = (int(v) for v in rng.integers(8, 200, 2))
+        noise = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), rng.uniform(0.5, 4.0))
+        mask = (noise > rng.uniform(0.4, 0.6)).astype(np.uint8)
+        n, labels, stats = _shape._components(mask)
+        n_cv, labels_cv, stats_cv, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+        assert n == n_cv and np.array_equal(labels, labels_cv) and np.array_equal(stats, stats_cv)
 
 
 def test_kmeans_seeding_draw_is_rng_choice():
