@@ -13,10 +13,12 @@ timed by the thread's CPU time (the stages' own cost, whatever else the machine 
 clock; every stage gets its median and p99 over all runs, with ratios against the variants ours replaces
 (the paper-faithful pipeline, ours with the Table I masks computed as the default did before) and against
 the paper's figures (i7-3770: 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation).
---save writes the figures as JSON; --baseline reads such a file from an earlier run (this script run against
-another checkout: PYTHONPATH=<checkout> python scripts/bench_detect.py --save before.json) and adds the
-before / after column. Run on one core (OpenCV threads set to 1, as the target says). Exit code 0 when ours
-takes <= 10 ms median and <= 20 ms p99 of CPU time.
+--against CHECKOUT times that checkout's ours side by side with this one's in the same run (a worker process with
+the checkout first on its path loads the same frames and takes its turn frame by frame, who goes first
+alternating): before / after per stage, median and p99, under the same load. --save writes the figures as JSON;
+--baseline reads such a file from an earlier run and adds a before / after column (not interleaved). Run on one
+core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms median and <= 20 ms
+p99 of CPU time.
 
 With --accuracy DATASET it scores, instead of timing, the literal paper-faithful variant, the corrected one
 (:func:`paper_fixed_options`) and ours on a table2 dataset: on the frames the correction was chosen on
@@ -28,6 +30,8 @@ Examples:
   python scripts/bench_detect.py --dataset data/table2  # frames from a dataset
   python scripts/bench_detect.py --accuracy data/table2 # the paper's variants' Table II figures and the verdict
   python scripts/bench_detect.py --dataset data/table2 --frames 80 --baseline before.json
+  git archive <commit> | tar -x -C /tmp/before     # a checkout of the code before a change, then:
+  python scripts/bench_detect.py --dataset data/table2 --frames 150 --n 450 --against /tmp/before
 """
 
 from __future__ import annotations
@@ -385,6 +389,9 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|")
     for name in names:
         n_runs = sum(len(fr) for c in CLOCKS for fr in runs[c][name])
+        if isinstance(variants[name], Checkout):  # counted in this process only
+            print(f"| {name} | {hits[name]}/{n_runs} | n/a | n/a |")
+            continue
         print(f"| {name} | {hits[name]}/{n_runs} | {work[name][0] / n_runs:.2f} | {work[name][1] / n_runs:.2f} |")
     med, p99, best = stats["CPU"]["ours"]["total"]
     ok = med <= 10.0 and p99 <= 20.0
