@@ -193,38 +193,35 @@ def _residual_features(
     ``res`` the residual of an earlier call with the same background window and blur."""
     if res is None:
         res = _residual(image_bgr if lab is None else None, lab, opt)
+    h, w = res.shape[:2]
     nc = opt.color_bins
-    # Robust centre and spread per channel on every 4th pixel; then the z-scores of all three channels at once
-    # (each element the same float32 operations as channel by channel).
-    meds, sigmas = np.empty(3, np.float32), np.empty(3, np.float32)
+    chans = []
+    sal2 = np.zeros((h, w), np.float32)
     for c in range(3):
         sub = res[::4, ::4, c].ravel()  # a copy, worked on in place
         med = float(median(sub))
         np.subtract(sub, np.float32(med), out=sub)
-        meds[c] = med
-        sigmas[c] = max(1.4826 * float(median(np.abs(sub, out=sub))), opt.min_residual_sigma)
-    z = res - meds
-    z /= sigmas
-    sq = z * z
-    weight = opt.lightness_weight**2
-    if weight:
-        if weight != 1.0:
-            sq[:, :, 0] *= weight
-        sal2 = sq[:, :, 0] + sq[:, :, 1] + sq[:, :, 2]
-    else:
-        sal2 = sq[:, :, 1] + sq[:, :, 2]
-    z += opt.residual_clip
-    z *= nc / (2 * opt.residual_clip)
-    levels = np.clip(z, 0, nc - 1, out=z).astype(np.uint8)
+        sigma = max(1.4826 * float(median(np.abs(sub, out=sub))), opt.min_residual_sigma)
+        z = res[:, :, c] - med  # a contiguous float32 copy, then worked on in place
+        z /= sigma
+        weight = opt.lightness_weight**2 if c == 0 else 1.0
+        if weight:
+            sq = z * z
+            if weight != 1.0:
+                sq *= weight
+            sal2 += sq
+        z += opt.residual_clip
+        z *= nc / (2 * opt.residual_clip)
+        chans.append(np.clip(z, 0, nc - 1, out=z).astype(np.uint8))
     salient = sal2 > opt.salient_sigma**2 if opt.salient_sigma > 0 else None
     key = (opt.background_px, opt.residual_blur_px)
     q = 2 * opt.residual_clip / nc  # sigmas per level
     wl = opt.lightness_weight  # lightness relative to the two chroma residuals
     if opt.grad_weight > 0 and grad is not None:
         gs = opt.grad_weight * 2 * opt.residual_clip / (opt.grad_bins - 1)
-        F = np.dstack([levels[:, :, 1], levels[:, :, 2], levels[:, :, 0], grad])
+        F = np.dstack([chans[1], chans[2], chans[0], grad])
         return Features(F, (nc, nc, nc, opt.grad_bins), (q, q, q * wl, gs), (False,) * 4, 3, salient, res, key)
-    F = levels[:, :, [1, 2, 0]]
+    F = np.dstack([chans[1], chans[2], chans[0]])
     return Features(F, (nc, nc, nc), (q, q, q * wl), (False,) * 3, 3, salient, res, key)
 
 
