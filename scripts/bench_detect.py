@@ -98,6 +98,11 @@ TUNING_RECORD = (
     " (not kept): 0.01 (table2) / 0.12 (table2-hard) fewer passes per frame, IoU 0.7240 -> 0.7231 and"
     " 0.3287 -> 0.3195, F unchanged; k = 4 clusters: table2 IoU 0.7250, CPU 0.996x (not kept); working width 192"
     " with the pixel knobs scaled: CPU 0.80x, table2 F 97.95 -> 97.46, table2-hard F 87.78 -> 86.90 (not kept)",
+    "exact cuts of issue 20 (roi_shape labelling by BBDT, np.median's per-call overhead gone, profiles and masks"
+    " without full grids): detections identical on all 965 table2 + 300 table2-hard frames and on real-pipes-dev;"
+    " not kept: the lab of enhance_lab without the BGR round trip (0.5 ms; table2 IoU 0.7254 -> 0.7204,"
+    " table2-hard F 87.09 -> 85.27), a budget of 2 / 3 / 4 candidates judged per frame (table2-hard F 73.1 /"
+    " 81.2 / 83.4), refinement on 24 / 36 samples (table2 IoU 0.7208 / 0.7234, table2-hard F 86.98 / 85.71)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )
