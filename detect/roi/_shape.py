@@ -404,7 +404,7 @@ def join_fragments(
         vs, us = np.nonzero(cc[y : y + bh, x : x + bw] == i)
         P = np.stack([us + x, vs + y], axis=1).astype(np.float64)
         c = P.mean(axis=0)
-        evals, evecs = np.linalg.eigh(np.cov((P - c).T) if len(P) > 2 else np.eye(2))
+        evals, evecs = np.linalg.eigh(_covariance(P - c) if len(P) > 2 else np.eye(2))
         length, width = np.sqrt(12.0 * max(evals[1], 0.0)), np.sqrt(12.0 * max(evals[0], 0.0))
         if width < 1.0 or length < opt.min_aspect * width:
             continue
@@ -480,3 +480,13 @@ def join_fragments(
         if bridged and area <= max_area:
             out.append((crop, ox, oy, area))
     return out
+
+
+def _covariance(D: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cov(D.T)`` of points D (N, 2), N >= 2: numpy's own steps (a copy, its mean taken off again, the
+    product, divided by N - 1), the same bits without its argument handling (~20 us per fragment)."""
+    X = np.array(D.T, ndmin=2, dtype=np.float64)
+    X -= X.mean(axis=1)[:, None]
+    c = np.dot(X, X.T)
+    c *= np.true_divide(1, X.shape[1] - 1)
+    return c

@@ -49,6 +49,14 @@ def test_components_are_opencvs_default_labelling():
         assert n == n_cv and np.array_equal(labels, labels_cv) and np.array_equal(stats, stats_cv)
 
 
+def test_fragment_covariance_is_numpys():
+    rng = np.random.default_rng(6)
+    for n in (3, 4, 57, 2000):
+        P = np.stack([rng.integers(0, 256, n), rng.integers(0, 192, n)], axis=1).astype(np.float64)
+        D = P - P.mean(axis=0)
+        assert np.array_equal(_shape._covariance(D), np.cov(D.T))
+
+
 def test_kmeans_seeding_draw_is_rng_choice():
     # kmeans_histogram draws its k-means++ seeds by the inverse CDF of one uniform number: the same bins as
     # rng.choice(p=...) on the same stream, draw after draw (zero weights included).
