@@ -242,7 +242,12 @@ def roi_shape(
         seen.add(key)
         for wx0, wy0, wx1, wy1, ui in windows:
             sub = labels[wy0:wy1, wx0:wx1]
-            mask = np.isin(sub, members) if len(members) > 1 else sub == members[0]
+            if len(members) == len(centres):
+                mask = sub >= 0  # every cluster: every clustered pixel (labels are -1 or a cluster)
+            else:
+                mask = sub == members[0]
+                for m in members[1:]:  # np.isin's overhead exceeds a few comparisons
+                    mask |= sub == m
             if ccu is not None:
                 mask &= ccu[wy0:wy1, wx0:wx1] == ui
             mask = mask.view(np.uint8)
@@ -457,7 +462,10 @@ def join_fragments(
             continue  # the chain's box cannot hold a rectangle long enough
         ox, oy = max(x0 - 1, 0), max(y0 - 1, 0)
         sub = cc[oy : min(y1 + 1, H), ox : min(x1 + 1, W)]
-        crop = np.isin(sub, labels_).astype(np.uint8)
+        crop = sub == labels_[0]
+        for i in labels_[1:]:  # np.isin's overhead exceeds a few comparisons
+            crop |= sub == i
+        crop = crop.view(np.uint8)
         # Neighbours along the chain's direction (its largest fragment's axis): fill the gap between each two.
         axis = frags[members[0]][2]
         order = sorted(members, key=lambda k: float(frags[k][1] @ axis))
