@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._median import median
+from detect._reductions import median
 from detect.geometry import check_lines
 from detect.silhouette import RefineOptions, straighten_silhouette
 

@@ -13,7 +13,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._median import median
+from detect._reductions import median
+from detect._reductions import norm as _norm
 from detect.geometry import check_lines
 
 __all__ = [
@@ -392,7 +393,7 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
     vx, vy, px, py = cv2.fitLine(P.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     c = np.array([px, py], dtype=np.float64)
     new_n = np.array([-vy, vx], dtype=np.float64)
-    new_n /= np.linalg.norm(new_n)
+    new_n /= _norm(new_n)
     if new_n @ n < 0:
         new_n = -new_n
     new = np.array([new_n[0], new_n[1], -(new_n @ c)])

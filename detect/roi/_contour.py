@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._median import median
+from detect._reductions import median
+from detect._reductions import norm as _norm
 from detect.roi._lines import LinePairOptions, line_through
 
 
@@ -70,7 +71,7 @@ def contour_sides(
             # Outermost point of this side per bin (index of the max of sign * a_n).
             order = np.lexsort((sign * a_n, b))
             order = order[side[order]]
-            ends = np.r_[np.flatnonzero(np.diff(b[order]) != 0), len(order) - 1]
+            ends = np.concatenate((np.flatnonzero(np.diff(b[order]) != 0), [len(order) - 1]))
             sel = order[ends]
             n_bins = len(sel)  # a side along the image border is cut, not straight: its bins still count
             sel = sel[~cut[sel]]
@@ -99,7 +100,8 @@ def contour_sides(
             foot = foot - (foot @ ln[:2] + ln[2]) * ln[:2]
             a0 = float(along.min() - foot @ direction)
             a1 = float(along.max() - foot @ direction)
-            seg = np.r_[foot + a0 * dl / max(dl @ direction, 1e-9), foot + a1 * dl / max(dl @ direction, 1e-9)]
+            m = max(dl @ direction, 1e-9)
+            seg = np.concatenate((foot + a0 * dl / m, foot + a1 * dl / m))
             fits.append((ln, seg, cover, dl))
         # A side running along the image border is the border's line (vignetting, a blurred residual), not
         # an object's edge.
@@ -115,7 +117,7 @@ def contour_sides(
         if float(np.degrees(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))) > opt.angle_tol_deg:
             return None
         result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
-        new_dir = (d0 + d1) / np.linalg.norm(d0 + d1)
+        new_dir = (d0 + d1) / _norm(d0 + d1)
         if abs(float(new_dir @ direction)) > np.cos(np.radians(1.0)):
             break  # the moments' axis was already the sides' direction: a second pass changes nothing
         direction = new_dir

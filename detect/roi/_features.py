@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._median import median
+from detect._reductions import median
 
 
 class ColorFeature(enum.Enum):

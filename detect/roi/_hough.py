@@ -64,7 +64,7 @@ def hough_pair(
     nbins = max(int(round(180.0 / opt.angle_tol_deg)), 1)
     bins = (angles / (180.0 / nbins)).astype(int) % nbins
     hist = np.bincount(bins, weights=lengths, minlength=nbins)
-    smooth = hist + np.r_[hist[-1:], hist[:-1]] + np.r_[hist[1:], hist[:1]]  # np.roll by +1 and -1 (circular)
+    smooth = hist + np.concatenate((hist[-1:], hist[:-1])) + np.concatenate((hist[1:], hist[:1]))  # np.roll +1, -1
     peak = int(np.argmax(smooth))
     peak_angle = (peak + 0.5) * 180.0 / nbins
 

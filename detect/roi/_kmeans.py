@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import norm as _norm
 from detect.roi._features import Features
 
 
@@ -241,7 +242,7 @@ def cluster_groups(centres: NDArray[np.float64], merge: float, circular: bool) -
             diff = np.abs(centres[i] - centres[j])
             if circular:
                 diff = np.minimum(diff % 180.0, 180.0 - diff % 180.0)
-            if float(np.linalg.norm(diff)) <= merge:
+            if float(_norm(diff)) <= merge:
                 parent[find(i)] = find(j)
     merged: dict[int, list[int]] = {}
     for i in range(k):

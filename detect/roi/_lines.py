@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import norm as _norm
+
 
 class LineSource(enum.Enum):
     """The line pair of a region.
@@ -68,7 +70,7 @@ class LinePairOptions:
 def line_through(p: NDArray, direction: NDArray) -> NDArray[np.float64]:
     """The normalised line (3,) through the (2,) pixel ``p`` along the (2,) ``direction``."""
     n = np.array([-direction[1], direction[0]])
-    n /= np.linalg.norm(n)
+    n /= _norm(n)
     return np.array([n[0], n[1], -(n @ p)])
 
 

@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import norm as _norm
 from detect.roi._contour import contour_sides
 from detect.roi._hough import hough_pair
 from detect.roi._lines import LinePairOptions, LineSource
@@ -181,7 +182,7 @@ def rectangle_test(
     if dirs[0] @ dirs[1] < 0:
         dirs[1] = -dirs[1]
     direction = dirs[0] + dirs[1]
-    direction /= np.linalg.norm(direction)
+    direction /= _norm(direction)
     normal = np.array([-direction[1], direction[0]])
     mids = (pair[:, :2] + pair[:, 2:]) / 2.0
     offs = sorted(float(normal @ m) for m in mids)

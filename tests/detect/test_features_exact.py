@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from detect._median import median
+from detect._reductions import median, norm
 from detect.enhance import enhance
 from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
 from detect.roi import ShapeOptions, _shape, roi_shape, shape_features
@@ -47,6 +47,14 @@ def test_components_are_opencvs_default_labelling():
         n, labels, stats = _shape._components(mask)
         n_cv, labels_cv, stats_cv, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
         assert n == n_cv and np.array_equal(labels, labels_cv) and np.array_equal(stats, stats_cv)
+
+
+def test_norm_is_numpys():
+    rng = np.random.default_rng(7)
+    for n in (2, 3, 17):
+        for _ in range(50):
+            x = rng.normal(size=n) * 10.0 ** rng.integers(-3, 4)
+            assert norm(x) == np.linalg.norm(x)
 
 
 def test_fragment_covariance_is_numpys():

@@ -1,9 +1,10 @@
-"""``np.median`` bit for bit, without its per-call overhead.
+"""``np.median`` and ``np.linalg.norm`` of small arrays bit for bit, without their per-call overhead.
 
-The detector takes dozens of medians of small arrays per frame (profiles of a few hundred samples, a handful of
-runs); ``np.median`` spends ~30 us per call on dispatch, copies and checks that these do not need. Same order
-statistics (one ``partition``), the same mean of the two middle ones in the array's own dtype, and NaN
-propagated as numpy does (a NaN anywhere: NaN).
+The detector takes dozens of medians and hundreds of vector lengths of small arrays per frame (profiles of a few
+hundred samples, 2- and 3-vectors); ``np.median`` spends ~30 us per call and ``np.linalg.norm`` a few us on
+dispatch, copies and checks these do not need. :func:`median`: the same order statistics (one ``partition``),
+the same mean of the two middle ones in the array's own dtype, NaN propagated as numpy does (a NaN anywhere:
+NaN). :func:`norm`: numpy's own steps for a vector (``sqrt(x.dot(x))``).
 """
 
 from __future__ import annotations
@@ -11,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["median"]
+__all__ = ["median", "norm"]
 
 
 def median(x: NDArray[np.floating], axis: int | None = None) -> np.floating | NDArray[np.floating]:
@@ -53,3 +54,8 @@ def median(x: NDArray[np.floating], axis: int | None = None) -> np.floating | ND
     pick[ax] = n - 1
     last = part[tuple(pick)]
     return np.where(np.isnan(last), last, mid)
+
+
+def norm(x: NDArray[np.float64]) -> np.float64:
+    """``np.linalg.norm(x)`` of a 1-D float64 array (its code path for a vector: ``sqrt(x.dot(x))``)."""
+    return np.sqrt(x.dot(x))
