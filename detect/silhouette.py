@@ -175,7 +175,7 @@ def refine_lines(
     dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
     deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
     j = np.argmax(deriv, axis=2)  # (L, G)
-    li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
+    li, gi = np.arange(L)[:, None], np.arange(G)[None, :]  # index (L, G) by broadcasting, as a meshgrid would
     valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
     jc = np.clip(j, 1, n_off - 3)
     frac = _parabolic_peak(deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1])
@@ -320,7 +320,7 @@ def straight_edges(
         return fits, total_path.astype(np.float64), total_line.astype(np.float64)
     sel = np.flatnonzero(search)
     path = _straightest_edge(step[sel], okr[sel], 4.0 * extent * np.tan(np.radians(2.5)))
-    li, gi = np.meshgrid(sel, np.arange(G), indexing="ij")
+    li, gi = sel[:, None], np.arange(G)[None, :]  # index (L', G) by broadcasting, as a meshgrid would
     # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
     # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
     win = np.arange(-8, 9)
