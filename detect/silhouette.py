@@ -13,6 +13,8 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import median
+from detect._reductions import norm as _norm
 from detect.geometry import check_lines
 
 __all__ = [
@@ -173,7 +175,7 @@ def refine_lines(
     dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
     deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
     j = np.argmax(deriv, axis=2)  # (L, G)
-    li, gi = np.meshgrid(np.arange(L), np.arange(G), indexing="ij")
+    li, gi = np.arange(L)[:, None], np.arange(G)[None, :]  # index (L, G) by broadcasting, as a meshgrid would
     valid = (cnt >= max(2, m // 2)) & (j > 0) & (j < n_off - 2) & (deriv[li, gi, j] > 0)
     jc = np.clip(j, 1, n_off - 3)
     frac = _parabolic_peak(deriv[li, gi, jc - 1], deriv[li, gi, jc], deriv[li, gi, jc + 1])
@@ -318,7 +320,7 @@ def straight_edges(
         return fits, total_path.astype(np.float64), total_line.astype(np.float64)
     sel = np.flatnonzero(search)
     path = _straightest_edge(step[sel], okr[sel], 4.0 * extent * np.tan(np.radians(2.5)))
-    li, gi = np.meshgrid(sel, np.arange(G), indexing="ij")
+    li, gi = sel[:, None], np.arange(G)[None, :]  # index (L', G) by broadcasting, as a meshgrid would
     # Each run's own strongest step within +-2 px of the straight edge, then a parabolic sub-sample peak; a run
     # whose strongest step there lies on the window's border has no edge of its own (a fish, a weed).
     win = np.arange(-8, 9)
@@ -359,14 +361,16 @@ def _run_profiles(
     base = p0[None, :] + t[:, None] * (p1 - p0)[None, :]
     base = np.stack([base - (base @ ln[:2] + ln[2])[:, None] * ln[None, :2] for ln in lines])  # (L, S, 2) on each line
     offsets = np.arange(-halfwidth_px, halfwidth_px + 1e-9, 0.25)
-    grid = base[:, :, None, :] + offsets[None, None, :, None] * N[:, None, None, :]  # (L, S, O, 2)
+    # The sample grid base + offset * normal (L, S, O), one coordinate at a time (the same sums as one 4-D grid).
+    gu = base[:, :, None, 0] + offsets[None, None, :] * N[:, None, None, 0]
+    gv = base[:, :, None, 1] + offsets[None, None, :] * N[:, None, None, 1]
     H, W = image.shape[:2]
-    ok = ((grid[..., 0] >= 0) & (grid[..., 0] <= W - 1) & (grid[..., 1] >= 0) & (grid[..., 1] <= H - 1)).all(axis=2)
+    ok = ((gu >= 0) & (gu <= W - 1) & (gv >= 0) & (gv <= H - 1)).all(axis=2)
     n_off = len(offsets)
     prof = cv2.remap(
         image,
-        grid[..., 0].reshape(L * samples, n_off).astype(np.float32),
-        grid[..., 1].reshape(L * samples, n_off).astype(np.float32),
+        gu.reshape(L * samples, n_off).astype(np.float32),
+        gv.reshape(L * samples, n_off).astype(np.float32),
         cv2.INTER_LINEAR,
         borderMode=cv2.BORDER_REPLICATE,
     ).astype(np.float32)
@@ -376,9 +380,10 @@ def _run_profiles(
     G = groups
     okg = ok[:, : G * m].reshape(L, G, m).astype(np.float32)
     cnt = okg.sum(axis=2)  # (L, G)
-    mean = (prof[:, : G * m].reshape(L, G, m, n_off, C) * okg[..., None, None]).sum(axis=2) / np.maximum(cnt, 1)[
-        ..., None, None
-    ]  # (L, G, O, C)
+    runs = prof[:, : G * m].reshape(L, G, m, n_off, C)
+    if not okg.all():  # profiles off the image do not count (when all count, x 1.0 changes nothing)
+        runs = runs * okg[..., None, None]
+    mean = runs.sum(axis=2) / np.maximum(cnt, 1)[..., None, None]  # (L, G, O, C)
     return offsets, base, N, mean, cnt, okg, m
 
 
@@ -388,15 +393,15 @@ def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, 
     vx, vy, px, py = cv2.fitLine(P.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     c = np.array([px, py], dtype=np.float64)
     new_n = np.array([-vy, vx], dtype=np.float64)
-    new_n /= np.linalg.norm(new_n)
+    new_n /= _norm(new_n)
     if new_n @ n < 0:
         new_n = -new_n
     new = np.array([new_n[0], new_n[1], -(new_n @ c)])
     res = P @ new[:2] + new[2]
-    med = float(np.median(steps))
+    med = float(median(steps))
     # Spread of the colour step along the line: an object's silhouette keeps its contrast, the boundary of
     # a texture patch or of a shading gradient does not.
-    cv = float(1.4826 * np.median(np.abs(steps - med)) / max(med, 1e-9))
+    cv = float(1.4826 * median(np.abs(steps - med)) / max(med, 1e-9))
     return LineFit(new, support, float(np.sqrt(np.mean(res * res))), med, cv)
 
 

@@ -13,10 +13,12 @@ timed by the thread's CPU time (the stages' own cost, whatever else the machine 
 clock; every stage gets its median and p99 over all runs, with ratios against the variants ours replaces
 (the paper-faithful pipeline, ours with the Table I masks computed as the default did before) and against
 the paper's figures (i7-3770: 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation).
---save writes the figures as JSON; --baseline reads such a file from an earlier run (this script run against
-another checkout: PYTHONPATH=<checkout> python scripts/bench_detect.py --save before.json) and adds the
-before / after column. Run on one core (OpenCV threads set to 1, as the target says). Exit code 0 when ours
-takes <= 10 ms median and <= 20 ms p99 of CPU time.
+--against CHECKOUT times that checkout's ours side by side with this one's in the same run (a worker process with
+the checkout first on its path loads the same frames and takes its turn frame by frame, who goes first
+alternating): before / after per stage, median and p99, under the same load. --save writes the figures as JSON;
+--baseline reads such a file from an earlier run and adds a before / after column (not interleaved). Run on one
+core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms median and <= 20 ms
+p99 of CPU time.
 
 With --accuracy DATASET it scores, instead of timing, the literal paper-faithful variant, the corrected one
 (:func:`paper_fixed_options`) and ours on a table2 dataset: on the frames the correction was chosen on
@@ -28,6 +30,8 @@ Examples:
   python scripts/bench_detect.py --dataset data/table2  # frames from a dataset
   python scripts/bench_detect.py --accuracy data/table2 # the paper's variants' Table II figures and the verdict
   python scripts/bench_detect.py --dataset data/table2 --frames 80 --baseline before.json
+  git archive <commit> | tar -x -C /tmp/before     # a checkout of the code before a change, then:
+  python scripts/bench_detect.py --dataset data/table2 --frames 150 --n 450 --against /tmp/before
 """
 
 from __future__ import annotations
@@ -35,6 +39,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import subprocess
 import sys
 import time
 from dataclasses import replace
@@ -93,6 +98,11 @@ TUNING_RECORD = (
     " (not kept): 0.01 (table2) / 0.12 (table2-hard) fewer passes per frame, IoU 0.7240 -> 0.7231 and"
     " 0.3287 -> 0.3195, F unchanged; k = 4 clusters: table2 IoU 0.7250, CPU 0.996x (not kept); working width 192"
     " with the pixel knobs scaled: CPU 0.80x, table2 F 97.95 -> 97.46, table2-hard F 87.78 -> 86.90 (not kept)",
+    "exact cuts of issue 20 (roi_shape labelling by BBDT, np.median's per-call overhead gone, profiles and masks"
+    " without full grids): detections identical on all 965 table2 + 300 table2-hard frames and on real-pipes-dev;"
+    " not kept: the lab of enhance_lab without the BGR round trip (0.5 ms; table2 IoU 0.7254 -> 0.7204,"
+    " table2-hard F 87.09 -> 85.27), a budget of 2 / 3 / 4 candidates judged per frame (table2-hard F 73.1 /"
+    " 81.2 / 83.4), refinement on 24 / 36 samples (table2 IoU 0.7208 / 0.7234, table2-hard F 86.98 / 85.71)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )
@@ -222,6 +232,41 @@ def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, floa
 
 
 STAGES = ("enhance", "roi", "shape", "refine", "mono", "total")
+
+
+class Checkout:
+    """Ours as another checkout has it (``--against``): a worker process with that checkout first on its path
+    loads the same frames and times one detection per request, so its runs interleave with this process's frame
+    by frame (the same load on both; CPU time is each process's own thread)."""
+
+    def __init__(self, path: Path, args: argparse.Namespace) -> None:
+        cmd = [sys.executable, str(Path(__file__).resolve()), "--serve", "--frames", str(args.frames),
+               "--threads", str(args.threads)]  # fmt: skip
+        if args.dataset is not None:
+            cmd += ["--dataset", str(args.dataset.resolve())]
+        env = dict(os.environ, PYTHONPATH=str(path.resolve()))
+        self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+
+    def __call__(self, frame: int, clock: str) -> tuple[dict[str, float], bool]:
+        self.proc.stdin.write(f"{frame} {clock}\n")
+        self.proc.stdin.flush()
+        reply = json.loads(self.proc.stdout.readline())
+        return reply["timings"], reply["present"]
+
+    def close(self) -> None:
+        self.proc.stdin.close()
+        self.proc.wait()
+
+
+def _serve(args: argparse.Namespace) -> int:
+    """The worker of :class:`Checkout`: one line ``FRAME CLOCK`` in, one JSON line of stage timings out."""
+    frames = _frames(args)
+    for line in sys.stdin:
+        f, clock = line.split()
+        img, K, rad = frames[int(f)]
+        det = detect(img, DetectOptions(K=K, radius=rad, clock=CLOCKS[clock]))
+        print(json.dumps({"timings": det.timings_ms, "present": det.present}), flush=True)
+    return 0
 CLOCKS = {"CPU": time.thread_time, "wall": time.perf_counter}
 
 
@@ -254,6 +299,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tune-frames", default="0:160", help="START:STOP, the frames the correction was chosen on")
     ap.add_argument("--quick", action="store_true", help="time only ours against ours with the passes apart")
     ap.add_argument("--save", type=Path, default=None, help="write the figures to this JSON file")
+    ap.add_argument("--against", type=Path, default=None,
+                    help="another checkout's root: its ours timed side by side, frame by frame (before / after)")
+    ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the --against worker
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a --save file of an earlier run (e.g. another checkout): before / after")  # fmt: skip
     args = ap.parse_args(argv)
@@ -265,6 +313,11 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: --tune-frames must be START:STOP, got {args.tune_frames!r}", file=sys.stderr)
             return 2
         return paper_accuracy(args.accuracy, slice(a, b))
+    if args.serve:
+        return _serve(args)
+    if args.against is not None and not (args.against / "detect" / "pipeline.py").is_file():
+        print(f"error: --against {args.against}: not a checkout (no detect/pipeline.py)", file=sys.stderr)
+        return 2
     frames = _frames(args)
     if not frames:
         print("error: no frames", file=sys.stderr)
@@ -279,6 +332,8 @@ def main(argv: list[str] | None = None) -> int:
     }
     if args.quick:
         variants = {k: v for k, v in variants.items() if k in ("ours, passes apart", "ours")}
+    if args.against is not None:
+        variants = {"before (--against)": Checkout(args.against, args), "ours": variants["ours"]}
     rounds = max(2, args.n // len(frames))
     # Round-robin: every frame through every variant in each round, so a change of machine load hits all
     # alike; even rounds time the stages by this thread's CPU time, odd rounds by the wall clock. The
@@ -290,15 +345,23 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(rounds):
         clock = "CPU" if r % 2 == 0 else "wall"
         for f, (img, K, rad) in enumerate(frames):
-            for name, cfg in variants.items():
+            order = list(variants.items())
+            for name, cfg in order if (r // 2 + f) % 2 == 0 else order[::-1]:  # who goes first alternates
                 if name == "paper-faithful" and r % 10 > 1:
                     continue
                 n0 = dict(counts)
-                det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
-                runs[clock][name][f].append({st: det.timings_ms.get(st, 0.0) for st in STAGES})
-                hits[name] += det.present
+                if isinstance(cfg, Checkout):
+                    timings, present = cfg(f, clock)
+                else:
+                    det = detect(img, replace(cfg, K=K, radius=rad, clock=CLOCKS[clock]))
+                    timings, present = det.timings_ms, det.present
+                runs[clock][name][f].append({st: timings.get(st, 0.0) for st in STAGES})
+                hits[name] += present
                 work[name][0] += counts["passes"] - n0["passes"]
                 work[name][1] += counts["judged"] - n0["judged"]
+    for cfg in variants.values():
+        if isinstance(cfg, Checkout):
+            cfg.close()
     h, w = frames[0][0].shape[:2]
     print(
         f"ms per stage, {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds (half timed"
@@ -308,7 +371,7 @@ def main(argv: list[str] | None = None) -> int:
     stats = {c: {v: _stats(runs[c][v]) for v in variants} for c in CLOCKS}
     names = list(variants)
     ref = {"paper-faithful": "paper-faithful", "with Table I": "ours, with Table I masks",
-           "passes apart": "ours, passes apart"}  # fmt: skip
+           "passes apart": "ours, passes apart", "before": "before (--against)"}  # fmt: skip
     ref = {k: v for k, v in ref.items() if v in variants}
     for c in CLOCKS:
         head = " | ".join(f"{v} median / p99" for v in names)
@@ -332,6 +395,9 @@ def main(argv: list[str] | None = None) -> int:
     print("|---|---|---|---|")
     for name in names:
         n_runs = sum(len(fr) for c in CLOCKS for fr in runs[c][name])
+        if isinstance(variants[name], Checkout):  # counted in this process only
+            print(f"| {name} | {hits[name]}/{n_runs} | n/a | n/a |")
+            continue
         print(f"| {name} | {hits[name]}/{n_runs} | {work[name][0] / n_runs:.2f} | {work[name][1] / n_runs:.2f} |")
     med, p99, best = stats["CPU"]["ours"]["total"]
     ok = med <= 10.0 and p99 <= 20.0

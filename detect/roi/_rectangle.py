@@ -8,6 +8,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import norm as _norm
 from detect.roi._contour import contour_sides
 from detect.roi._hough import hough_pair
 from detect.roi._lines import LinePairOptions, LineSource
@@ -181,7 +182,7 @@ def rectangle_test(
     if dirs[0] @ dirs[1] < 0:
         dirs[1] = -dirs[1]
     direction = dirs[0] + dirs[1]
-    direction /= np.linalg.norm(direction)
+    direction /= _norm(direction)
     normal = np.array([-direction[1], direction[0]])
     mids = (pair[:, :2] + pair[:, 2:]) / 2.0
     offs = sorted(float(normal @ m) for m in mids)
@@ -273,17 +274,26 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     H, W = salient.shape
     r = int(np.ceil(max(width, 4.0))) + 2
     x0, y0 = origin[0] - r, origin[1] - r
-    big = np.pad(crop, r)
+    big = pad_zeros(crop, r)
     outer = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
     inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     ring = (outer > 0) & (inner == 0)
     win = np.zeros(big.shape, bool)
     paste_from(win, salient, x0, y0)
     inside = np.zeros(big.shape, bool)
-    paste_from(inside, np.ones((H, W), bool), x0, y0)
+    inside[max(-y0, 0) : max(H - y0, 0), max(-x0, 0) : max(W - x0, 0)] = True
     ring &= inside  # only the part of the ring inside the image
     n = int(np.count_nonzero(ring))
     return float(np.count_nonzero(win & ring) / n) if n else 0.0
+
+
+def pad_zeros(crop: NDArray, r: int) -> NDArray:
+    """``np.pad(crop, r)`` of a 2-D array (zeros ``r`` px wide around it), without its per-call overhead (a tenth
+    of a millisecond, called per region and per clutter ring)."""
+    h, w = crop.shape
+    out = np.zeros((h + 2 * r, w + 2 * r), crop.dtype)
+    out[r : r + h, r : r + w] = crop
+    return out
 
 
 def paste_from(dst: NDArray[np.bool_], src: NDArray[np.bool_], x0: int, y0: int) -> None:

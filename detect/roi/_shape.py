@@ -12,7 +12,14 @@ from detect.enhance import check_bgr
 from detect.roi._features import FeatureOptions, Features, shape_features
 from detect.roi._kmeans import ClusterOptions, cluster, cluster_groups
 from detect.roi._lines import LinePairOptions, LineSource
-from detect.roi._rectangle import RectangleOptions, ShapeCandidate, clutter_checked, paste, rectangle_test
+from detect.roi._rectangle import (
+    RectangleOptions,
+    ShapeCandidate,
+    clutter_checked,
+    pad_zeros,
+    paste,
+    rectangle_test,
+)
 
 
 @dataclass(frozen=True)
@@ -206,7 +213,7 @@ def roi_shape(
     ccu = None
     if feat.salient is not None:
         pad = 2 + max(reg.open_ksize, ck)
-        nu, ccu, su, _ = cv2.connectedComponentsWithStats(feat.salient.view(np.uint8), connectivity=8)
+        nu, ccu, su = _components(feat.salient.view(np.uint8))
         windows = []
         # A region lies inside its salient region's box (the opening, the closing and the ROI do not leave it),
         # so boxes whose diagonal is below the length bound hold no candidate.
@@ -235,7 +242,12 @@ def roi_shape(
         seen.add(key)
         for wx0, wy0, wx1, wy1, ui in windows:
             sub = labels[wy0:wy1, wx0:wx1]
-            mask = np.isin(sub, members) if len(members) > 1 else sub == members[0]
+            if len(members) == len(centres):
+                mask = sub >= 0  # every cluster: every clustered pixel (labels are -1 or a cluster)
+            else:
+                mask = sub == members[0]
+                for m in members[1:]:  # np.isin's overhead exceeds a few comparisons
+                    mask |= sub == m
             if ccu is not None:
                 mask &= ccu[wy0:wy1, wx0:wx1] == ui
             mask = mask.view(np.uint8)
@@ -246,7 +258,7 @@ def roi_shape(
                 mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, close_kernel)
             if kernel is not None:
                 mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
-            n, cc, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
+            n, cc, stats = _components(mask)
             areas = stats[:, cv2.CC_STAT_AREA]
             # A region whose box diagonal is below the length test's bound cannot pass it (its rectangle's sides
             # are at most that diagonal): leave it out before the crop and the contour.
@@ -262,7 +274,7 @@ def roi_shape(
                 sal = feat.salient[wy0:wy1, wx0:wx1]
                 regions += join_fragments(cc, stats, sal, opt.join, (h, w), max_area, min_length)
             for crop, ox, oy, area in regions:
-                crop = np.pad(crop, 1)
+                crop = pad_zeros(crop, 1)
                 origin = (wx0 + ox - 1, wy0 + oy - 1)
                 # The same region often comes from several cluster groups: test it once.
                 key = (origin, crop.shape, area, hash(crop.tobytes()))
@@ -282,6 +294,15 @@ def roi_shape(
         _measure_sides(candidates, deferred, feat.salient, opt, (w, h))
         deferred = []
     return _result(candidates, labels, tuple(deferred), feat.salient)
+
+
+def _components(mask: NDArray[np.uint8]) -> tuple[int, NDArray[np.int32], NDArray[np.int32]]:
+    """8-connected regions of a (h, w) uint8 mask: ``(n, labels (h, w) int32, stats (n, 5) int32)`` as
+    ``cv2.connectedComponentsWithStats`` (label 0 the background; stats x, y, w, h, area), with the BBDT
+    algorithm: the same labels and stats, at ~0.4-0.7x the time of OpenCV's default (Spaghetti) with stats on
+    the 256 x 192 masks of ROI_shape (one thread; ``scripts/bench_detect.py``)."""
+    n, labels, stats, _ = cv2.connectedComponentsWithStatsWithAlgorithm(mask, 8, cv2.CV_32S, cv2.CCL_BBDT)
+    return n, labels, stats
 
 
 def measure_skipped_sides(result: ShapeResult, options: ShapeOptions | None = None) -> ShapeResult:
@@ -388,7 +409,7 @@ def join_fragments(
         vs, us = np.nonzero(cc[y : y + bh, x : x + bw] == i)
         P = np.stack([us + x, vs + y], axis=1).astype(np.float64)
         c = P.mean(axis=0)
-        evals, evecs = np.linalg.eigh(np.cov((P - c).T) if len(P) > 2 else np.eye(2))
+        evals, evecs = np.linalg.eigh(_covariance(P - c) if len(P) > 2 else np.eye(2))
         length, width = np.sqrt(12.0 * max(evals[1], 0.0)), np.sqrt(12.0 * max(evals[0], 0.0))
         if width < 1.0 or length < opt.min_aspect * width:
             continue
@@ -441,7 +462,10 @@ def join_fragments(
             continue  # the chain's box cannot hold a rectangle long enough
         ox, oy = max(x0 - 1, 0), max(y0 - 1, 0)
         sub = cc[oy : min(y1 + 1, H), ox : min(x1 + 1, W)]
-        crop = np.isin(sub, labels_).astype(np.uint8)
+        crop = sub == labels_[0]
+        for i in labels_[1:]:  # np.isin's overhead exceeds a few comparisons
+            crop |= sub == i
+        crop = crop.view(np.uint8)
         # Neighbours along the chain's direction (its largest fragment's axis): fill the gap between each two.
         axis = frags[members[0]][2]
         order = sorted(members, key=lambda k: float(frags[k][1] @ axis))
@@ -464,3 +488,13 @@ def join_fragments(
         if bridged and area <= max_area:
             out.append((crop, ox, oy, area))
     return out
+
+
+def _covariance(D: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``np.cov(D.T)`` of points D (N, 2), N >= 2: numpy's own steps (a copy, its mean taken off again, the
+    product, divided by N - 1), the same bits without its argument handling (~20 us per fragment)."""
+    X = np.array(D.T, ndmin=2, dtype=np.float64)
+    X -= X.mean(axis=1)[:, None]
+    c = np.dot(X, X.T)
+    c *= np.true_divide(1, X.shape[1] - 1)
+    return c
