@@ -102,8 +102,9 @@ def _residual_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, Any]:
 
 
 def _uncertainty_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, Any]:
-    """The session's noise (1 sigma per axis), the result's 1 sigma per axis (parent frame) and, for method "auto",
-    the held-out scores: plain numbers (mm and deg assume metres; None when not estimated)."""
+    """The session's noise (1 sigma per axis), the result's 1 sigma per axis (parent frame), whether the
+    refinement's model holds (``model_holds``, and ``model_reason`` in one line when it does not) and, for method
+    "auto", the held-out scores: plain numbers (mm and deg assume metres; None when not estimated)."""
 
     def num(x: float, nd: int) -> float | None:
         return round(float(x), nd) if np.isfinite(x) else None
@@ -122,6 +123,10 @@ def _uncertainty_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, An
         out |= {"loo_folds": result.loo.folds, "loo_metric": result.loo.metric,
                 "loo_scores": {s.method: num(s.score, 6) for s in result.loo.scores},
                 "loo_margin_over_best_closed_form": num(result.loo.margin, 4)}  # fmt: skip
+    if result.model is not None:
+        out["model_holds"] = bool(result.model.holds)
+        if not result.model.holds:
+            out["model_reason"] = result.model.reason
     return out
 
 

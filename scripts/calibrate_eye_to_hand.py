@@ -245,6 +245,10 @@ def solve_and_write(session: Session, out: Path, *, method: str = "refined", use
     print(f"  samples used          {len(res.used)}; rejected as outliers: {list(res.rejected) or 'none'}")
     if res.covariance is not None:
         print(f"  predicted             {res.covariance.format()}")
+    if res.noise is not None:
+        print(f"  {res.noise.format()}")
+    if res.model is not None:
+        print(f"  {res.model.format()}")
     if truth is not None:
         e_t, e_r = pose_error(res.T_base_cam, truth)
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")

@@ -157,6 +157,8 @@ def _print_result(res, truth=None) -> None:
         print(f"  {res.noise.format()}")
     if res.loo is not None:
         print(res.loo.format())
+    if res.model is not None:
+        print(f"  {res.model.format()}")
     if truth is not None:
         e_t, e_r = pose_error(res.T_flange_cam, truth)
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")

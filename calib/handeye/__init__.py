@@ -25,6 +25,7 @@ and its checks), ``_refine`` (robust refinement over board poses, bundle adjustm
 ``_noise`` (the session's robot, board-pose and pixel noise by robust variance-component estimation, and the
 covariance of the hand-eye transform), ``_loo`` (held-out scoring of the methods, the "auto" choice),
 ``_consensus`` (the closed forms' consensus, which overrules a refinement that departs from it unproven),
+``_model_check`` (whether the refinement's model holds on the data: a flag with a one-line reason),
 ``_predict`` (a view's information, the covariance a view not yet taken would leave), ``_result`` (results, per-sample
 residuals), ``_spread`` (when a result is too scattered to use:
 :class:`SpreadLimits`, :class:`UnusableCalibrationError`, shared with :mod:`calib.registration`),
@@ -44,6 +45,7 @@ Oleari et al., MARIS (the paper this project follows), Table IV: repeatability o
 from calib.handeye._calibrate import METHODS, calibrate_eye_to_hand, calibrate_hand_eye, compare_methods
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
 from calib.handeye._loo import LooOptions, LooReport, LooScore
+from calib.handeye._model_check import ModelCheck, ModelCheckOptions
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
 from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X
 from calib.handeye._predict import predict_covariance, view_information
@@ -60,6 +62,8 @@ __all__ = [
     "LooOptions",
     "LooReport",
     "LooScore",
+    "ModelCheck",
+    "ModelCheckOptions",
     "MotionCheckOptions",
     "MotionQuality",
     "NoiseEstimate",

@@ -14,7 +14,8 @@ from numpy.typing import ArrayLike, NDArray
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
 from calib.handeye._consensus import overrule
-from calib.handeye._loo import LooOptions, leave_one_out
+from calib.handeye._loo import LooOptions, LooReport, leave_one_out
+from calib.handeye._model_check import ModelCheck, ModelCheckOptions, check_model, trimmed_rms
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
 from calib.handeye._noise import (
     NoiseEstimate,
@@ -25,6 +26,7 @@ from calib.handeye._noise import (
     linearise,
     pixel_sigma,
     pnp_cofactors,
+    pose_residuals,
 )
 from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms, undistort_to_pixels
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
@@ -42,6 +44,7 @@ _DEFAULT_MOTION = MotionCheckOptions()  # frozen: a safe default argument
 _DEFAULT_REFINE = RefineOptions()
 _DEFAULT_SPREAD = SpreadLimits()
 _DEFAULT_LOO = LooOptions()
+_DEFAULT_CHECK = ModelCheckOptions()
 
 _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
 
@@ -204,6 +207,7 @@ def _solve(
     *,
     robot_inverted: bool = False,
     loo: LooOptions = _DEFAULT_LOO,
+    check: ModelCheckOptions = _DEFAULT_CHECK,
 ) -> Solution:
     """Solve ``A_i X B_i = Y`` (A_i plays ``T_base_flange``, B_i ``T_cam_board``), with the noise estimated from
     the data, the covariance of ``X`` and, for "auto", the held-out scores of every candidate."""
@@ -250,12 +254,53 @@ def _solve(
     kept = np.setdiff1d(np.arange(n), fitted.rejected)
     f = ses.noise_fit(X, Y, kept, fitted.theta)  # the refinement's own noise estimate when it made one
     noise = fitted.noise if fitted.noise is not None else f.noise
+    model = _model_check(ses, X, Y, reproj, noise, method, report, loo, check)
+    if report is not None and not model.holds and report.draw and method not in CLOSED_FORM_METHODS:
+        # The draw went to the refinement because its covariance describes its error; with its model broken it
+        # does not, so the closed form that predicted the held-out views better is returned.
+        why = f"the refinement's model does not hold, so the draw goes to {report.draw}"
+        margin = report.score_of(report.best_closed_form).score / report.score_of(report.draw).score
+        report = replace(report, winner=report.draw, draw="", warnings=(*report.warnings, why), margin=float(margin))
+        return _solve_fixed(ses, report.winner, refine, quality, report, model)
+    return _solution(ses, fitted, method, quality, noise, f, report, model, reproj)
+
+
+def _solution(
+    ses: _Session, fitted: _Fitted, method: str, quality: MotionQuality | None, noise: NoiseEstimate, f: NoiseFit,
+    report: LooReport | None, model: ModelCheck, reproj: NDArray[np.float64],
+) -> Solution:  # fmt: skip
+    X, Y = fitted.X, fitted.Y
     cov = covariance_of_X(X, f.cov_p[:6, :6], ses.L)
-    rot, trans = sample_residuals(X, Y, A, B)
+    rot, trans = sample_residuals(X, Y, ses.A, ses.B)
     return Solution(
         X, Y, method, fitted.init, np.degrees(rot), trans * 1000.0, reproj, fitted.rejected, quality,
-        noise, cov, report,
+        noise, cov, report, model,
     )  # fmt: skip
+
+
+def _solve_fixed(
+    ses: _Session, method: str, refine: RefineOptions, quality: MotionQuality | None, report: LooReport,
+    model: ModelCheck,
+) -> Solution:  # fmt: skip
+    """The solution of ``method`` on every sample, with the held-out ``report`` and ``model`` verdict already made."""
+    n = len(ses.A)
+    fitted = ses.fit(method, np.arange(n), refine)
+    reproj = np.full(n, np.nan)
+    if ses.corner_data is not None:
+        reproj = reprojection_rms(fitted.X, fitted.Y, ses.A, ses.corner_data, ses.intrinsics)
+    f = ses.noise_fit(fitted.X, fitted.Y, np.setdiff1d(np.arange(n), fitted.rejected), fitted.theta)
+    return _solution(ses, fitted, method, quality, f.noise, f, report, model, reproj)
+
+
+def _model_check(
+    ses: _Session, X: NDArray, Y: NDArray, reproj: NDArray, noise: NoiseEstimate, method: str,
+    report: LooReport | None, loo: LooOptions, check: ModelCheckOptions,
+) -> ModelCheck:  # fmt: skip
+    """:func:`check_model` of a solution: its own residual in the held-out metric, trimmed as the scores are."""
+    with_corners = ses.corner_data is not None
+    per_view = reproj**2 if with_corners else np.sum(pose_residuals(X, Y, ses.A, ses.B, ses.L) ** 2, axis=1)
+    fit = trimmed_rms(per_view, loo.trim)
+    return check_model(noise, method, report, fit, with_corners=with_corners, options=check)
 
 
 def _xy(f: _Fitted) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -270,7 +315,7 @@ def _check_method(method: str) -> None:
 def _hand_eye_result(s: Solution) -> HandEyeResult:
     return HandEyeResult(
         s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method,
-        s.noise, s.covariance, s.loo,
+        s.noise, s.covariance, s.loo, s.model,
     )  # fmt: skip
 
 
@@ -285,6 +330,7 @@ def calibrate_hand_eye(
     motion: MotionCheckOptions | None = _DEFAULT_MOTION,
     refine: RefineOptions = _DEFAULT_REFINE,
     loo: LooOptions = _DEFAULT_LOO,
+    check: ModelCheckOptions = _DEFAULT_CHECK,
 ) -> HandEyeResult:
     """Eye-in-hand calibration: ``T_flange_cam`` and ``T_base_board`` from N samples of
     ``T_base_flange[i] @ T_flange_cam @ T_cam_board[i] = T_base_board``.
@@ -325,6 +371,10 @@ def calibrate_hand_eye(
         Tunables of "refined" (default :class:`RefineOptions`).
     loo : LooOptions
         Folds and candidates of "auto".
+    check : ModelCheckOptions
+        The bounds of ``result.model``, the verdict whether the refinement's model holds on this data
+        (:mod:`calib.handeye._model_check`); with "auto" a refinement whose model does not hold loses a draw to
+        the closed form that predicted the held-out views better.
 
     Raises
     ------
@@ -336,7 +386,7 @@ def calibrate_hand_eye(
     T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     q = _quality(T_bf, T_cb, motion, "eye-in-hand")
-    return _hand_eye_result(_solve(T_bf, T_cb, method, refine, cd, intrinsics, q, loo=loo))
+    return _hand_eye_result(_solve(T_bf, T_cb, method, refine, cd, intrinsics, q, loo=loo, check=check))
 
 
 def calibrate_eye_to_hand(
@@ -351,6 +401,7 @@ def calibrate_eye_to_hand(
     refine: RefineOptions = _DEFAULT_REFINE,
     spread: SpreadLimits = _DEFAULT_SPREAD,
     loo: LooOptions = _DEFAULT_LOO,
+    check: ModelCheckOptions = _DEFAULT_CHECK,
 ) -> EyeToHandResult:
     """Eye-to-hand calibration: a fixed camera watches a board carried by the flange.
 
@@ -373,10 +424,10 @@ def calibrate_eye_to_hand(
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     T_flange_base = inv_T(T_bf)
     q = _quality(T_flange_base, T_cb, motion, "eye-to-hand")
-    s = _solve(T_flange_base, T_cb, method, refine, cd, intrinsics, q, robot_inverted=True, loo=loo)
+    s = _solve(T_flange_base, T_cb, method, refine, cd, intrinsics, q, robot_inverted=True, loo=loo, check=check)
     r = EyeToHandResult(
         s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method,
-        s.noise, s.covariance, s.loo,
+        s.noise, s.covariance, s.loo, s.model,
     )  # fmt: skip
     check_spread(
         "eye-to-hand calibration (T_base_cam)",

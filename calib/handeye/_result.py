@@ -14,6 +14,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from calib.handeye._loo import LooReport
+from calib.handeye._model_check import ModelCheck
 from calib.handeye._motion import MotionQuality
 from calib.handeye._noise import Covariance, NoiseEstimate
 from robots.frames import inv_T
@@ -44,6 +45,7 @@ class Solution:
     noise: NoiseEstimate | None = None
     covariance: Covariance | None = None
     loo: LooReport | None = None
+    model: ModelCheck | None = None
 
 
 class _SampleResiduals:
@@ -84,7 +86,8 @@ class HandEyeResult(_SampleResiduals):
     noise estimated from the session (:class:`calib.handeye.NoiseEstimate`); ``covariance`` of
     ``T_flange_cam`` in the flange frame (:class:`calib.handeye.Covariance`: 1 sigma per axis, mm and deg);
     ``loo``: with method "auto", every candidate's held-out score and which won
-    (:class:`calib.handeye.LooReport`).
+    (:class:`calib.handeye.LooReport`); ``model``: whether the refinement's model holds on this data, with a
+    one-line reason when it does not (:class:`calib.handeye.ModelCheck`).
     """
 
     T_flange_cam: NDArray[np.float64]
@@ -99,13 +102,14 @@ class HandEyeResult(_SampleResiduals):
     noise: NoiseEstimate | None = None
     covariance: Covariance | None = None
     loo: LooReport | None = None
+    model: ModelCheck | None = None
 
 
 @dataclass(frozen=True)
 class EyeToHandResult(_SampleResiduals):
     """Eye-to-hand calibration: ``T_base_cam`` (4, 4) of the fixed camera and ``T_flange_board`` (4, 4) of the
-    board in the gripper; residuals, ``noise``, ``covariance`` (of ``T_base_cam``, in the base frame) and ``loo``
-    as in :class:`HandEyeResult` (the board origin in the flange frame)."""
+    board in the gripper; residuals, ``noise``, ``covariance`` (of ``T_base_cam``, in the base frame), ``loo`` and
+    ``model`` as in :class:`HandEyeResult` (the board origin in the flange frame)."""
 
     T_base_cam: NDArray[np.float64]
     T_flange_board: NDArray[np.float64]
@@ -119,3 +123,4 @@ class EyeToHandResult(_SampleResiduals):
     noise: NoiseEstimate | None = None
     covariance: Covariance | None = None
     loo: LooReport | None = None
+    model: ModelCheck | None = None
