@@ -48,6 +48,8 @@ def test_tabb_every_method_against_tabbs_reference(tabb, method):
         # 6.8-7.9 mm for the others); the covariance prices the result at mm level in this data's mm (2 m away)
         assert r.loo.folds == 5 and r.method in ("andreff", "refined")
         assert 1.0 < r.covariance.trans_mm / 1000.0 < 20.0  # data in mm: trans_mm reads 1000 x mm
+        # the pose-level model holds: held-out as good as the fit (1.01x), no consensus to depart from
+        assert r.model.holds and r.model.heldout_ratio < 1.5
 
 
 def _assert_never_worse_than_a_closed_form(r):
@@ -84,6 +86,7 @@ def test_ethz_methods_agree(ethz):
     # the refinement lies 0.43 deg from the agreeing Park/Horaud/Daniilidis without predicting the held-out views
     # significantly better (unsynchronised samples break its model): "auto" lands with the closed forms
     assert res["auto"].method in ("park", "horaud", "daniilidis") and res["auto"].loo.consensus
+    assert not res["auto"].model.holds and "closed forms" in res["auto"].model.reason  # the flag says so
     # unsynchronised streams: the session's own noise says a few mm and tenths of a degree per pose
     assert 1.0 < res["auto"].noise.robot_trans_mm < 20.0 and res["auto"].covariance.trans_mm < 10.0
 

@@ -144,9 +144,28 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
     assert r.loo.consensus and "does not hold" in r.loo.format()
+    assert not r.model.holds and "closed forms" in r.model.reason  # the flag says so too
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
     assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
     assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
+
+
+def test_the_result_says_when_the_model_does_not_hold():
+    """With corners the rehearsed arm (DH off: ~0.04 deg of true rotation error, systematic; the camera matrix 3 px
+    off) shows a robot rotation noise far beyond its true error: the per-view corrections absorb what the model
+    lacks, and the result says so. A healthy session of the same size (1 mm / 0.01 deg white robot noise, 0.2 px)
+    holds: its estimate is near its truth."""
+    d, err = synthetic_real_arm(8, np.random.default_rng([0, 2]))
+    extra = {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None, **extra)
+    assert np.degrees(np.sqrt(np.mean(err[:, 1] ** 2) / 3)) < 0.05  # the arm's true error per axis: inside the bound
+    assert not r.model.holds and r.model.robot_rot_deg > 2 * 0.05 and "rotation noise" in r.model.reason
+    assert r.method in CLOSED_FORM_METHODS  # the draw goes to the closed form (the refinement's covariance is wrong)
+    h, extra = _session([1, 0], n=8, mm=1.0, deg=0.01)
+    ok = calibrate_hand_eye(h.T_base_flange, h.T_cam_board, motion=None, **extra)
+    assert ok.model.holds and ok.model.reason == "" and ok.model.robot_rot_deg < 0.05
+    assert 1.0 < ok.model.heldout_ratio < 2.5 and abs(ok.model.pixel_px - 0.2) < 0.03
+    assert errors_vs_truth(ok, h.T_flange_cam)[0] < 1.0  # mm: the result it vouches for is near the truth
 
 
 # --------------------------------------------------------------------------- public Tsai-Lenz checks

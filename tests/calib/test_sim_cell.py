@@ -44,6 +44,7 @@ def test_handeye_on_the_cell_meets_the_target(tmp_path):
     assert at_1mm.trans_mm < 0.8 and at_1mm.rot_deg < 0.03
     doc = load_pose_yaml(run.files["yaml"])
     assert doc["parent_frame"] == "tool0" and doc["child_frame"] == "camera" and doc["method"] == "refined"
+    assert run.result.model.holds and doc["model_holds"] is True and "model_reason" not in doc  # the model holds
     assert pose_error(doc.T, cell.truth.T_flange_cam)[0] < 0.5e-3
     assert run.files["plot"].stat().st_size > 1000
     # offline re-solve of the recorded session gives the same answer
