@@ -197,6 +197,17 @@ def _gaussian(rng: np.random.Generator, shape: tuple[int, ...]) -> NDArray[np.fl
     return _normal_table().take(rng.integers(0, 65536, shape, dtype=np.uint16))
 
 
+def _transmission(b: NDArray[np.float32], r3: NDArray[np.float32]) -> NDArray[np.float32]:
+    """``exp(-b r)`` (H, W, 3) of the attenuation coefficients ``b`` (3,) 1/m over the ranges ``r3`` (H, W, 1) m.
+
+    A channel with ``b = 0`` (no medium: a model in air with only a sensor's noise) transmits fully at every range,
+    ``inf`` (nothing hit) included, where ``b r`` would be ``0 * inf`` = NaN. Exponents are clamped at -80: e^-80
+    is 0 for every purpose, and float32 denormals are slow.
+    """
+    br = np.multiply(b, r3, out=np.zeros(np.broadcast_shapes(b.shape, r3.shape), _F32), where=b > 0)
+    return np.exp(-np.minimum(br, _F32(80.0)))
+
+
 def _light_pattern(model: WaterModel, H: int, W: int) -> NDArray[np.float32]:
     """Gain (H, W) of the artificial light: ``1 - s + s * spot``, a Gaussian spot of strength ``s``."""
     cy, cx = model.light_center[1] * (H - 1), model.light_center[0] * (W - 1)
@@ -283,12 +294,11 @@ def apply_water(
     bB = np.asarray(m.b_B, _F32)
     Binf = np.asarray(m.B_inf, _F32)
     r3 = rng_[..., None]
-    # Exponents clamped at -80: e^-80 is 0 for every purpose, and float32 denormals are slow.
-    D = J * np.exp(np.maximum(-bD * r3, _F32(-80.0)))  # Eq. (2), direct signal
+    D = J * _transmission(bD, r3)  # Eq. (2), direct signal
     if m.forward_scatter > 0:
         sigma = np.minimum(_F32(m.forward_scatter) * rng_, _F32(m.max_blur_px))
         D = _forward_scatter(D, sigma, m.max_blur_px)
-    B = Binf * (_F32(1.0) - np.exp(np.maximum(-bB * r3, _F32(-80.0))))  # Eq. (2), backscatter
+    B = Binf * (_F32(1.0) - _transmission(bB, r3))  # Eq. (2), backscatter
     img_w = D + B
     if m.marine_snow > 0:
         snow = _marine_snow(m, rng, H, W)

@@ -36,6 +36,18 @@ def test_air_is_the_identity() -> None:
     assert out is not img and PRESETS["air"].is_identity
 
 
+def test_no_medium_with_a_sensor_passes_pixels_that_see_nothing() -> None:
+    """A model in air with only a sensor's effects (b = 0, exposure, as the trials' lab preset): a pixel whose ray hits
+    nothing (range inf) keeps its picture like any other; 0 * inf made it NaN, then an arbitrary count."""
+    img = _patches()
+    depth = np.full((H, W), 1.0, np.float32)
+    depth[:10] = np.inf
+    with np.errstate(all="raise"):
+        out = apply_water(img, depth, WaterModel(name="sensor", exposure=0.5), np.random.default_rng(0), K=K)
+    np.testing.assert_array_equal(out[:10], out[10:20])  # the same picture at range 1 m and at inf
+    assert out[0, 0, 0] == 115 and out[0, -1, 0] == 10  # 230 and 20 at half exposure
+
+
 @pytest.mark.parametrize("name", ["clear", "coastal", "turbid-lake"])
 def test_equation_2_per_channel(name: str) -> None:
     m = _bare(PRESETS[name])
