@@ -452,8 +452,9 @@ def _summary(records: list[FitRecord], methods: Iterable[str]) -> dict[str, dict
             continue
         # Success over every target; error and time distributions over the fits that ran (a target the mono
         # stage missed has no fit, and would only put inf/nan into them).
-        ran = [r for r in rs if np.isfinite(r.ms)] or rs
+        ran = [r for r in rs if np.isfinite(r.ms)]
         a = np.array([[r.angle_deg, r.offset_mm, r.radius_mm, r.ms, r.n_points, r.reliable] for r in ran])
+        a = a if ran else np.full((1, 6), np.nan)  # no fit ran: no distribution (its misses' inf made inf - inf)
         out[m] = {
             "targets": len(rs),
             "fits": len([r for r in rs if np.isfinite(r.ms)]),

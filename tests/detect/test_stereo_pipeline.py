@@ -266,6 +266,8 @@ def test_evaluate_full_path_scores_every_estimate(tmp_path):
     assert np.isfinite(by["fused"].sigma_offset_mm) and np.isnan(by["cloud"].sigma_offset_mm)
     if np.isfinite(by["mono"].offset_mm):
         assert by["mono"].radius_mm == pytest.approx(0.0, abs=1e-9)  # the known radius, given to the mono pose
+    else:  # no mono fit ran: no error distribution (not inf - inf)
+        assert rep.summary["mono"]["fits"] == 0 and np.isnan(rep.summary["mono"]["offset_mm_p95"])
     assert (tmp_path / "pose_eval.md").read_text().startswith("**full stereo path")
     assert (tmp_path / "pose_eval.csv").read_text().count("\n") == 1 + len(FULL_PATH_METHODS)
 
