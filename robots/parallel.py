@@ -321,6 +321,12 @@ def _call_chunk(fn: Callable[[Any], Any], items: list[Any], threads: int) -> tup
     return outs, time.process_time() - t0
 
 
+def _call_pickled(payload: bytes, threads: int) -> tuple[list[tuple[int, Any]], float]:
+    """:func:`_call_chunk` of a task pickled by the map's process (``pickle.dumps((fn, items))``)."""
+    fn, items = pickle.loads(payload)
+    return _call_chunk(fn, items, threads)
+
+
 def _unwrap(index: int, label: str, out: tuple[int, Any]) -> Any:
     status, value = out
     if status == _ERR:
@@ -488,11 +494,20 @@ def _processes(
             while opt.start_here and nxt < len(items) and not any(f.done() for f in ready):
                 yield _here(fn, items[nxt], nxt, labels(nxt, items[nxt]))
                 nxt += 1
-        while pending or nxt < len(items):
-            while nxt < len(items) and len(pending) < window:
+        unpicklable = False  # a task that did not pickle is the last one submitted
+        while pending or (nxt < len(items) and not unpicklable):
+            while nxt < len(items) and len(pending) < window and not unpicklable:
                 size = _task_size(opt.task_s, spent_s, spent_items, len(items) - nxt, n)
-                chunk = list(items[nxt : nxt + size])
-                pending.append((nxt, size, ex.submit(_call_chunk, fn, chunk, opt.threads_per_worker)))
+                # Pickled here, not in the executor's feeder thread: a function or item that does not pickle fails
+                # its own task in this thread, in item order. The feeder would fail it from its thread, racing the
+                # pool's shutdown after that failure (an InvalidStateError logged there for the next task).
+                try:
+                    task = ex.submit(_call_pickled, pickle.dumps((fn, list(items[nxt : nxt + size]))),
+                                     opt.threads_per_worker)  # fmt: skip
+                except Exception as e:  # noqa: BLE001 - whatever pickling raised is the task's error
+                    task, unpicklable = Future(), True
+                    task.set_exception(e)
+                pending.append((nxt, size, task))
                 nxt += size
             i, size, fut = pending.popleft()
             try:

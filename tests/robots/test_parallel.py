@@ -12,6 +12,7 @@ import signal
 import subprocess
 import sys
 import textwrap
+import threading
 import time
 from functools import partial
 from pathlib import Path
@@ -59,7 +60,7 @@ def test_results_in_item_order_same_as_in_process():
     assert os.getpid() not in {r[2] for r in two} and len({r[2] for r in two}) == 2
 
 
-def test_failing_item_is_named_after_the_results_before_it():
+def test_failing_item_is_named_after_the_results_before_it(monkeypatch):
     got = []
     with pytest.raises(ValueError, match=r"bad item 3") as e:  # the item's own exception, as from a loop
         for r in batch_map(fails_at_3, range(8), WORKERS, label=lambda _k, i: f"frame {i}"):
@@ -71,8 +72,12 @@ def test_failing_item_is_named_after_the_results_before_it():
         for r in batch_map(partial(fails_at, bad=150), range(400), WORKERS, label=lambda _k, i: f"frame {i}"):
             got.append(r)
     assert got == list(range(150)) and "frame 150 failed on a worker" in e.value.__notes__[0]
-    with pytest.raises(BatchItemError, match="item 0 failed: .* must pickle"):
-        list(batch_map(parallel_items.closure(), range(3), WORKERS))
+    thread_errors = []
+    monkeypatch.setattr(threading, "excepthook", lambda a: thread_errors.append(repr(a.exc_value)))
+    for _ in range(8):  # the feeder thread raced the pool's shutdown in ~1 of 6 maps (InvalidStateError logged)
+        with pytest.raises(BatchItemError, match="item 0 failed: .* must pickle"):
+            list(batch_map(parallel_items.closure(), range(3), WORKERS))
+    assert thread_errors == []  # the unpicklable task failed in this thread, nothing in the pool's threads
     with pytest.raises(ValueError, match="bad item 3") as e:  # the same error in this process
         list(batch_map(fails_at_3, range(5), BatchOptions(workers=1), label=lambda _k, i: f"frame {i}"))
     assert e.value.__notes__ == ["frame 3 failed"]
