@@ -39,7 +39,7 @@ from scipy.stats import t as student_t
 
 from calib.board import board_pose
 from calib.camera import StereoCalibration
-from calib.handeye import Covariance, SpreadLimits, check_spread
+from calib.handeye import Covariance, NoiseEstimate, SpreadLimits, check_spread, session_uncertainty
 from robots.frames import as_T, as_Ts, average_T, inv_T, make_T
 
 __all__ = [
@@ -321,13 +321,17 @@ def stereo_board_pose(
 @dataclass(frozen=True)
 class AXZBResult:
     """Board carried by the gripper, seen by the stereo camera: ``T_base_stereo`` and ``T_flange_board`` (4, 4);
-    per-sample residuals of ``T_base_flange_i T_flange_board = T_base_stereo T_stereo_board_i`` (mm, deg)."""
+    per-sample residuals of ``T_base_flange_i T_flange_board = T_base_stereo T_stereo_board_i`` (mm, deg); the
+    session's ``noise`` (robot and board-pose, 1 sigma per axis) and the ``covariance`` of ``T_base_stereo`` (base
+    frame), both of the eye-to-hand pose model this problem is (:func:`calib.handeye.session_uncertainty`)."""
 
     T_base_stereo: NDArray[np.float64]
     T_flange_board: NDArray[np.float64]
     residual_mm: NDArray[np.float64]
     residual_deg: NDArray[np.float64]
     method: str
+    noise: NoiseEstimate | None = None
+    covariance: Covariance | None = None
 
     @property
     def spread_mm(self) -> float:
@@ -346,6 +350,7 @@ def register_stereo_axzb(
     method: str = "shah",
     *,
     spread: SpreadLimits = _DEFAULT_SPREAD,
+    sigma: SigmaLimits | None = None,
 ) -> AXZBResult:
     """``AX = ZB`` registration with OpenCV's ``calibrateRobotWorldHandEye`` (method "shah" or "li").
 
@@ -354,13 +359,17 @@ def register_stereo_axzb(
     roles swap: the board plays OpenCV's camera and the stereo rig its world, so ``world2cam =
     inv(T_stereo_board)`` and ``base2gripper = inv(T_base_flange)``; OpenCV's ``base2world`` is then
     ``T_stereo_base`` and ``gripper2cam`` is ``T_board_flange``. Translations are divided by the data scale
-    first (Li's solver is not unit-free). ``T_base_flange``, ``T_stereo_board``: (N, 4, 4), N >= 3.
+    first (Li's solver is not unit-free). ``T_base_flange``, ``T_stereo_board``: (N, 4, 4), N >= 3. The result
+    carries the session's noise and the covariance of ``T_base_stereo`` (the eye-to-hand pose model:
+    :func:`calib.handeye.session_uncertainty`).
 
     Raises
     ------
     UnusableCalibrationError
         (a ``ValueError``) The residuals' RMS (:attr:`AXZBResult.spread_mm`, :attr:`AXZBResult.spread_deg`)
         exceeds ``spread`` (unless ``spread.refuse`` is False); it carries the figures and the result.
+    UncertainCalibrationError
+        (a ``ValueError``) With ``sigma`` given, the covariance's largest per-axis 1 sigma exceeds it.
     ValueError
         An unknown method, unpaired or too few poses, or OpenCV failed.
     """
@@ -388,12 +397,15 @@ def register_stereo_axzb(
     T_board_flange = make_T(R_gc, np.asarray(t_gc).reshape(3) * s)  # OpenCV gripper2cam == our T_board_flange
     T_base_stereo, T_flange_board = inv_T(T_stereo_base), inv_T(T_board_flange)
     E = inv_T(T_base_stereo @ T_sb) @ T_bf @ T_flange_board
+    noise, cov = session_uncertainty(T_base_stereo, T_flange_board, T_bf, T_sb, setup="eye-to-hand")
     r = AXZBResult(
         T_base_stereo,
         T_flange_board,
         np.linalg.norm(E[:, :3, 3], axis=1) * 1000.0,
         np.degrees(Rotation.from_matrix(E[:, :3, :3]).magnitude()),
         method,
+        noise,
+        cov,
     )
     check_spread(
         f"AX=ZB registration ({method}, T_base_stereo)",
@@ -404,4 +416,7 @@ def register_stereo_axzb(
         r,
         "that the board is rigid on the flange, the stereo calibration and the board size used",
     )
+    if sigma is not None:
+        check = "that the board is rigid on the flange, the stereo calibration and the board size used"
+        check_sigma(f"AX=ZB registration ({method}, T_base_stereo)", cov, sigma, r, check)
     return r

@@ -42,7 +42,13 @@ with the robot's reported poses corrected under a repeatability prior).
 Oleari et al., MARIS (the paper this project follows), Table IV: repeatability of the hand-eye calibration.
 """
 
-from calib.handeye._calibrate import METHODS, calibrate_eye_to_hand, calibrate_hand_eye, compare_methods
+from calib.handeye._calibrate import (
+    METHODS,
+    calibrate_eye_to_hand,
+    calibrate_hand_eye,
+    compare_methods,
+    session_uncertainty,
+)
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
 from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._model_check import ModelCheck, ModelCheckOptions
@@ -80,6 +86,7 @@ __all__ = [
     "motion_pairs",
     "motion_quality",
     "predict_covariance",
+    "session_uncertainty",
     "tsai_lenz",
     "view_information",
 ]

@@ -18,6 +18,7 @@ from calib.handeye._loo import LooOptions, LooReport, leave_one_out
 from calib.handeye._model_check import ModelCheck, ModelCheckOptions, check_model, trimmed_rms
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, check_pair, motion_quality
 from calib.handeye._noise import (
+    Covariance,
     NoiseEstimate,
     NoiseFit,
     covariance_of_X,
@@ -32,7 +33,7 @@ from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, re
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
 from calib.handeye._spread import SpreadLimits, check_spread
 from robots.camera import CameraIntrinsics
-from robots.frames import average_T, inv_T
+from robots.frames import as_T, average_T, inv_T
 
 METHODS = (*CLOSED_FORM_METHODS, "refined", "auto")
 """Every method name of :func:`calibrate_hand_eye`: the closed forms, "refined" and "auto" (the held-out winner);
@@ -439,6 +440,34 @@ def calibrate_eye_to_hand(
         "the fixed camera's intrinsics, that the board is rigid on the flange and the board size used",
     )
     return r
+
+
+def session_uncertainty(
+    T_hand_eye: ArrayLike,
+    T_fixed: ArrayLike,
+    T_base_flange: ArrayLike,
+    T_cam_board: ArrayLike,
+    *,
+    setup: str = "eye-in-hand",
+) -> tuple[NoiseEstimate, Covariance]:
+    """The noise a session of board poses shows at a solution found elsewhere, and that solution's covariance.
+
+    ``T_hand_eye`` / ``T_fixed`` (4, 4): ``T_flange_cam`` / ``T_base_board`` for ``setup`` "eye-in-hand",
+    ``T_base_cam`` / ``T_flange_board`` for "eye-to-hand" (OpenCV's AX = ZB registration is this problem with the
+    stereo rig as the camera); ``T_base_flange``, ``T_cam_board`` (N, 4, 4) as :func:`calibrate_hand_eye` takes
+    them. Returns the robust REML noise of the pose-level model (:class:`calib.handeye.NoiseEstimate`, the board-pose
+    noise estimated with the robot's) and the covariance of ``T_hand_eye`` in its parent frame
+    (:class:`calib.handeye.Covariance`): the noise-weighted least-squares estimator's, what "refined" reports, so for
+    another solver's solution a lower bound. Raises ``ValueError`` for unpaired poses or an unknown ``setup``.
+    """
+    if setup not in ("eye-in-hand", "eye-to-hand"):
+        raise ValueError(f"setup must be 'eye-in-hand' or 'eye-to-hand', got {setup!r}")
+    T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
+    inverted = setup == "eye-to-hand"
+    X, Y = as_T(T_hand_eye, "T_hand_eye"), as_T(T_fixed, "T_fixed")
+    ses = _Session(inv_T(T_bf) if inverted else T_bf, T_cb, None, None, inverted)
+    f = ses.noise_fit(X, Y, np.arange(len(T_bf)))
+    return f.noise, covariance_of_X(X, f.cov_p[:6, :6], ses.L)
 
 
 def compare_methods(

@@ -119,6 +119,7 @@ def test_axzb_route(method):
     Ts = inv_T(T_BASE_STEREO) @ Tg @ T_flange_board
     r = register_stereo_axzb(Tg, Ts, method)
     assert pose_error(r.T_base_stereo, T_BASE_STEREO)[0] < 1e-6
+    assert r.covariance.trans_mm < 1e-3 and r.noise.robot_trans_mm < 1e-3  # exact data: nothing to fear
     assert pose_error(r.T_flange_board, T_flange_board)[0] < 1e-6
     assert r.residual_mm.max() < 1e-3
     Tg_mm, Ts_mm = Tg.copy(), Ts.copy()
@@ -225,6 +226,13 @@ def test_a_scattered_axzb_registration_is_refused():
     r = register_stereo_axzb(Tg, Ts, spread=SpreadLimits(refuse=False))
     assert r.spread_mm == pytest.approx(info.value.spread_mm)
     assert r.spread_mm == pytest.approx(np.sqrt(np.mean(r.residual_mm**2)))
+    # the session's own noise (without corners the board-pose translation shows as the robot's) and the covariance
+    # of the eye-to-hand pose model: 20 mm per axis seen, the truth inside 3 sigma on every axis
+    assert 12.0 < np.hypot(r.noise.robot_trans_mm, r.noise.camera_trans_mm) < 30.0
+    e = r.covariance.error_of(r.T_base_stereo, T_BASE_STEREO)
+    assert np.all(np.abs(e) <= 3.0 * np.sqrt(np.diag(r.covariance.cov))) and r.covariance.trans_mm > 5.0
+    with pytest.raises(UncertainCalibrationError, match="AX=ZB"):  # refused on its predicted sigma when asked
+        register_stereo_axzb(Tg, Ts, spread=SpreadLimits(refuse=False), sigma=SigmaLimits())
 
 
 def test_the_refusal_is_an_operator_error_at_the_cli():
