@@ -16,8 +16,11 @@ Three figures give it away, each against a bound a healthy session stays inside:
 * the held-out prediction (:mod:`calib.handeye._loo`, method "auto") much worse than the fit's own residual in
   the same metric (``heldout_ratio``): the fit holds what does not generalise to a view it did not see.
 
-A fourth is the consensus rule's verdict (:mod:`calib.handeye._consensus`): a refinement that departs from the
-agreeing closed forms without predicting better.
+The consensus rule (:mod:`calib.handeye._consensus`: a refinement that departs from agreeing closed forms without
+predicting better is overruled) is not one of them: on healthy 8-view sessions at 1 mm of robot noise it overrules
+the refinement in about 1 of 5, where nothing is broken. Without corners the robot's rotation noise cannot be
+told from the board poses', so only the held-out figure can speak: a session of board poses alone whose model
+fails smoothly (a systematic kinematic error, unsynchronised samples) may pass.
 """
 
 from __future__ import annotations
@@ -112,6 +115,4 @@ def check_model(
                     f"{method} predicts the held-out views {ratio:.1f}x worse than it fits them "
                     f"(beyond {opt.heldout_ratio:g}x)"
                 )
-        if "does not hold" in loo.consensus:  # the consensus rule overruled a refinement
-            why.append("the refinement departs from the agreeing closed forms without predicting held-out views better")
     return ModelCheck(not why, "; ".join(why), rot, px, ratio)

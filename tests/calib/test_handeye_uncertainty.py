@@ -144,7 +144,9 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
     assert r.loo.consensus and "does not hold" in r.loo.format()
-    assert not r.model.holds and "closed forms" in r.model.reason  # the flag says so too
+    # without corners the check cannot see it (the robot's rotation noise is not told from the board poses'; the
+    # held-out prediction is as good as the fit): the consensus rule is what catches this set
+    assert r.model.holds and r.model.heldout_ratio < 2.5 and np.isnan(r.model.robot_rot_deg)
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
     assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
     assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
