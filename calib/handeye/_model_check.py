@@ -7,8 +7,9 @@ The refinement and the covariance assume independent per-view noise of the robot
 session, :mod:`calib.handeye._noise`), exact intrinsics, a rigid board and synchronised samples. When that fails
 (a systematic kinematic error, a published camera matrix a few pixels off, a stream of unsynchronised poses) the
 residuals still fit, because the estimated noise grows to hold what the model lacks, so the result looks fine.
-Three figures give it away, each against a bound a healthy session stays inside:
+Three figures give it away, each against a bound a healthy session stays inside, and a fourth fact:
 
+* a noise component at the ceiling of its estimate (:attr:`calib.handeye.NoiseEstimate.at_bound`);
 * the robot's estimated rotation noise beyond what an arm's joints give (``robot_max_deg``): the per-view robot
   corrections have absorbed the camera's or the kinematics' systematic error;
 * the pixel noise of the board poses' own fits beyond what a chessboard detector gives (``pixel_max_px``): the
@@ -93,6 +94,11 @@ def check_model(
     px = float("nan")
     if noise is not None:
         px = noise.pixel_px
+        if noise.at_bound:
+            why.append(
+                f"the estimated {' and '.join(noise.at_bound)} noise sits at its bound (NoiseOptions.ceiling): the "
+                "residuals hold more than any noise the model knows"
+            )
         if with_corners:
             rot = noise.robot_rot_deg
             if rot > opt.robot_max_deg:

@@ -45,6 +45,8 @@ from scipy.stats import chi2
 from robots.frames import inv_T, make_T
 
 _H = 1e-6  # perturbation step of the numerical Jacobians (rad, and fractions of L)
+# the variance components in their order (without corners the board translation has one per camera axis)
+_COMPONENTS = ("robot rotation", "robot translation", "board rotation", *["board translation"] * 3)
 
 
 @dataclass(frozen=True)
@@ -56,13 +58,18 @@ class NoiseOptions:
     and relative change at which a stage stops;
     ``floor``: the smallest
     standard deviation a component may take (fraction of L for lengths, rad for angles), because a component
-    the data cannot see would otherwise collapse to zero and make the weights singular.
+    the data cannot see would otherwise collapse to zero and make the weights singular; ``ceiling``: the largest
+    (same units), because two components the data cannot tell apart (the robot's and the board poses' rotation,
+    eye-to-hand on a few samples) can otherwise trade places without bound, one growing past any meaning until the
+    weights are singular. A component at the ceiling is reported (:attr:`NoiseEstimate.at_bound`): the model does
+    not hold on the data.
     """
 
     huber_quantile: float = 0.99  # chi-square quantile, 6 dof; tuned on: the synthetic eye-in-hand sets
     max_iter: int = 30  # REML iterations; tuned on: the synthetic eye-in-hand sets (converges in 5-15)
     tol: float = 1e-3  # relative change of every variance (0.05 % of a sigma); tuned on: the synthetic sets
     floor: float = 1e-7  # fraction of L / rad; far below any real noise (0.04 um at 0.4 m)
+    ceiling: float = 0.1  # fraction of L / rad; far above any real noise (40 mm at 0.4 m, 5.7 deg)
 
 
 @dataclass(frozen=True)
@@ -75,7 +82,9 @@ class NoiseEstimate:
     views of the PnP covariance's per-axis RMS with corners, ``camera_rot_rad`` estimated directly without
     (``camera_trans`` NaN);
     ``weights`` (N,): the robust weight of each sample (1 = full, smaller = partly discounted);
-    ``redundancy``: degrees of freedom left (6 N - 12); ``iterations`` of the REML.
+    ``redundancy``: degrees of freedom left (6 N - 12); ``iterations`` of the REML; ``at_bound``: the components
+    that ended at :attr:`NoiseOptions.ceiling` ("robot rotation", "robot translation", "board rotation", "board
+    translation"), empty when none did.
     """
 
     robot_trans: float
@@ -86,6 +95,7 @@ class NoiseEstimate:
     weights: NDArray[np.float64]
     redundancy: int
     iterations: int
+    at_bound: tuple[str, ...] = ()
 
     @property
     def robot_trans_mm(self) -> float:
@@ -358,7 +368,10 @@ def estimate_noise(
         # Non-negative, and falling at most 10x per iteration: a component the data cannot see decays to its
         # floor over the iterations; dropped there at once it makes the weights singular and the iteration
         # then cycles between two wrong answers (seen at 1 mm robot noise, 0.01 deg of robot rotation).
-        new = np.maximum(nnls(Smat, q)[0], np.maximum(0.1 * theta, opt.floor**2))
+        # Bounded above by the ceiling (module docstring of NoiseOptions), and below also by 1e-12 of the largest
+        # component: the block weights stay invertible (that relative floor bites only past a 0.1 L or 0.1 rad sigma).
+        lo = np.maximum(np.maximum(0.1 * theta, opt.floor**2), 1e-12 * min(float(np.max(theta)), opt.ceiling**2))
+        new = np.minimum(np.maximum(nnls(Smat, q)[0], lo), opt.ceiling**2)
         converged = bool(np.all(np.abs(new - theta) <= opt.tol * np.maximum(theta, opt.floor**2)))
         theta = new
         if (converged or iterations == opt.max_iter // 2) and not weighted and np.isfinite(c2):
@@ -400,6 +413,7 @@ def estimate_noise(
         weights=w,
         redundancy=6 * n - 12,
         iterations=iterations,
+        at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS, theta, strict=False) if t >= opt.ceiling**2)),
     )
     return NoiseFit(noise, cov_p, dp, theta)
 

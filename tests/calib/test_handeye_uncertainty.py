@@ -9,8 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from script_module import load_script
 
-from calib.handeye import CLOSED_FORM_METHODS, LooOptions, calibrate_eye_to_hand, calibrate_hand_eye, tsai_lenz
+from calib.handeye import (
+    CLOSED_FORM_METHODS,
+    LooOptions,
+    NoiseOptions,
+    SpreadLimits,
+    calibrate_eye_to_hand,
+    calibrate_hand_eye,
+    tsai_lenz,
+)
 from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import average_T, inv_T, make_T, pose_error
 
@@ -201,3 +210,21 @@ def test_tsai_lenz_refuses_pairs_shifted_by_one():
     with pytest.raises(ValueError, match="do not fit one hand-eye transform"):
         tsai_lenz(T_bf[1:], T_cb[:-1])
     assert np.allclose(tsai_lenz(T_bf, T_cb), X_TRUE, atol=1e-9)  # the same poses, paired: exact
+
+
+def test_noise_components_the_data_cannot_tell_apart_stay_bounded():
+    """Eye-to-hand on 12 poses (scripts/bench_eye_to_hand_coverage.py, lowest noise level, its 24th session): the
+    pose refinement keeps 8 samples, on which the robot's and the board poses' rotation noise trade places; the
+    robot's grew without bound until the weights were singular (LinAlgError). Now it stops at the ceiling and the
+    result says its model does not hold; the closed form on all 12 samples estimates sane noise and holds."""
+    bench = load_script("bench_eye_to_hand_coverage")
+    rng = np.random.default_rng([12, 100, 10, 500, 50])
+    for _ in range(24):
+        T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
+    free = SpreadLimits(refuse=False)
+    r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=free)
+    assert r.noise.at_bound == ("robot rotation",) and not r.model.holds and "at its bound" in r.model.reason
+    assert np.isclose(r.noise.robot_rot_rad, NoiseOptions().ceiling)
+    tsai = calibrate_eye_to_hand(T_bf, T_cb, "tsai", motion=None, spread=free)
+    assert tsai.noise.at_bound == () and tsai.model.holds and tsai.noise.robot_rot_deg < 0.1  # 0.01 deg true
+    assert pose_error(tsai.T_base_cam, bench.T_BASE_CAM)[0] < 3e-3  # m: within 3 sigma of its covariance
