@@ -201,6 +201,10 @@ def _report(res, truth=None) -> None:
             print(f"  predicted             {res.covariance.format()}")
     else:
         print(f"  residuals (median)    {np.median(res.residual_mm):.3f} mm, {np.median(res.residual_deg):.4f} deg")
+        if res.covariance is not None:
+            print(f"  predicted             {res.covariance.format()}")
+        if res.noise is not None:
+            print(f"  {res.noise.format()}")
     if truth is not None:
         e_t, e_r = pose_error(res.T_base_stereo, truth)
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
