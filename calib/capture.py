@@ -315,13 +315,21 @@ class ViewPlanOptions:
     """Knobs of :func:`plan_visible_views` (eye-in-hand views of a board on a real arm).
 
     Defaults tuned on: the lab cell (seed 3, 9x6 board of 30 mm squares, 640x480 at f = 600 px) driven through the
-    fake UR5 controller, with the rough ``--nominal-cam`` mounting (a few mm and ~4 deg off the truth).
+    fake UR5 controller, with the rough ``--nominal-cam`` mounting (a few mm and ~4 deg off the truth). The view
+    spread (``max_tilt_deg``, ``max_roll_deg``) is the widest that ``scripts/bench_capture_plan.py`` finds safe on
+    the UR5, UR5e and UR10e from their home joints, 3 directions per view wanted: every seed plans the views wanted
+    (10 or 20) within the joint limits and the 90 deg joint-step tour, every planned view sees the whole board
+    through the true mounting, and the views come no nearer the elbow or wrist singularity than the 35 / 40 deg
+    plan's did. Rolls past 40 deg break the tour (wrist 3 then jumps more than the cap between views: 6 of 10 views
+    on the UR5 at 90 deg), tilts of 60 deg stretch the UR5's elbow to |sin q3| = 0.02; at 50 deg tilt the predicted
+    95 % bound of 10 views at 1 mm / 0.02 deg / 0.2 px falls from 2.9-3.0 mm / 0.14-0.16 deg to 2.2-2.3 mm /
+    0.093-0.097 deg.
     """
 
     distance_m: tuple[float, float] = (0.3, 0.6)  # camera to board centre, m: the nearest that fits is taken
     distance_step_m: float = 0.02  # m, the distance grid searched per view direction
-    max_tilt_deg: float = 35.0  # deg, view directions within this cone around the board normal
-    max_roll_deg: float = 40.0  # deg, rolls about the optical axis within +-this
+    max_tilt_deg: float = 50.0  # deg, view directions within this cone around the board normal; tuned on: see above
+    max_roll_deg: float = 40.0  # deg, rolls about the optical axis within +-this; tuned on: see above
     margin_px: float = 50.0  # px kept free around the predicted board outline (covers the nominal mounting error)
     max_joint_step_rad: float = np.pi / 2  # rad, the largest joint change of one move in the tour
 

@@ -56,7 +56,9 @@ def test_predicted_in_image_smoke_and_degenerate() -> None:
 
 def test_every_planned_view_sees_the_whole_board_with_the_margin(arm: ArmModel, plan: ViewPlan) -> None:
     margin = ViewPlanOptions().margin_px
-    assert len(plan.targets) >= plan.directions // 2  # most directions survive (the rest: out of the UR5's reach)
+    # a third survive at the least (the rest: out of the UR5's reach at 50 deg tilts, or over the tour's cap): the
+    # real arm plans 3 directions per view wanted
+    assert len(plan.targets) >= plan.directions // 3
     for _, q in plan.targets:
         assert predicted_in_image(INTR, _T_cam_board(arm, q, T_FLANGE_CAM), OUTLINE, margin)
 
