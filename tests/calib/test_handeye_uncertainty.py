@@ -9,8 +9,17 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from script_module import load_script
 
-from calib.handeye import CLOSED_FORM_METHODS, LooOptions, calibrate_eye_to_hand, calibrate_hand_eye, tsai_lenz
+from calib.handeye import (
+    CLOSED_FORM_METHODS,
+    LooOptions,
+    NoiseOptions,
+    SpreadLimits,
+    calibrate_eye_to_hand,
+    calibrate_hand_eye,
+    tsai_lenz,
+)
 from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import average_T, inv_T, make_T, pose_error
 
@@ -144,9 +153,30 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
     assert r.loo.consensus and "does not hold" in r.loo.format()
+    # without corners the check cannot see it (the robot's rotation noise is not told from the board poses'; the
+    # held-out prediction is as good as the fit): the consensus rule is what catches this set
+    assert r.model.holds and r.model.heldout_ratio < 2.5 and np.isnan(r.model.robot_rot_deg)
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
     assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
     assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
+
+
+def test_the_result_says_when_the_model_does_not_hold():
+    """With corners the rehearsed arm (DH off: ~0.04 deg of true rotation error, systematic; the camera matrix 3 px
+    off) shows a robot rotation noise far beyond its true error: the per-view corrections absorb what the model
+    lacks, and the result says so. A healthy session of the same size (1 mm / 0.01 deg white robot noise, 0.2 px)
+    holds: its estimate is near its truth."""
+    d, err = synthetic_real_arm(8, np.random.default_rng([0, 2]))
+    extra = {"corners": d.corners, "object_points": d.object_points, "intrinsics": d.intrinsics}
+    r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None, **extra)
+    assert np.degrees(np.sqrt(np.mean(err[:, 1] ** 2) / 3)) < 0.05  # the arm's true error per axis: inside the bound
+    assert not r.model.holds and r.model.robot_rot_deg > 2 * 0.05 and "rotation noise" in r.model.reason
+    assert r.method in CLOSED_FORM_METHODS  # the draw goes to the closed form (the refinement's covariance is wrong)
+    h, extra = _session([1, 0], n=8, mm=1.0, deg=0.01)
+    ok = calibrate_hand_eye(h.T_base_flange, h.T_cam_board, motion=None, **extra)
+    assert ok.model.holds and ok.model.reason == "" and ok.model.robot_rot_deg < 0.05
+    assert 1.0 < ok.model.heldout_ratio < 2.5 and abs(ok.model.pixel_px - 0.2) < 0.03
+    assert errors_vs_truth(ok, h.T_flange_cam)[0] < 1.0  # mm: the result it vouches for is near the truth
 
 
 # --------------------------------------------------------------------------- public Tsai-Lenz checks
@@ -180,3 +210,21 @@ def test_tsai_lenz_refuses_pairs_shifted_by_one():
     with pytest.raises(ValueError, match="do not fit one hand-eye transform"):
         tsai_lenz(T_bf[1:], T_cb[:-1])
     assert np.allclose(tsai_lenz(T_bf, T_cb), X_TRUE, atol=1e-9)  # the same poses, paired: exact
+
+
+def test_noise_components_the_data_cannot_tell_apart_stay_bounded():
+    """Eye-to-hand on 12 poses (scripts/bench_eye_to_hand_coverage.py, lowest noise level, its 24th session): the
+    pose refinement keeps 8 samples, on which the robot's and the board poses' rotation noise trade places; the
+    robot's grew without bound until the weights were singular (LinAlgError). Now it stops at the ceiling and the
+    result says its model does not hold; the closed form on all 12 samples estimates sane noise and holds."""
+    bench = load_script("bench_eye_to_hand_coverage")
+    rng = np.random.default_rng([12, 100, 10, 500, 50])
+    for _ in range(24):
+        T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
+    free = SpreadLimits(refuse=False)
+    r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=free)
+    assert r.noise.at_bound == ("robot rotation",) and not r.model.holds and "at its bound" in r.model.reason
+    assert np.isclose(r.noise.robot_rot_rad, NoiseOptions().ceiling)
+    tsai = calibrate_eye_to_hand(T_bf, T_cb, "tsai", motion=None, spread=free)
+    assert tsai.noise.at_bound == () and tsai.model.holds and tsai.noise.robot_rot_deg < 0.1  # 0.01 deg true
+    assert pose_error(tsai.T_base_cam, bench.T_BASE_CAM)[0] < 3e-3  # m: within 3 sigma of its covariance
