@@ -24,6 +24,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import median
 from detect.geometry import check_lines, cross_sections
 from detect.silhouette import SilhouetteChecks
 
@@ -276,15 +277,15 @@ def body_evidence(
     weak, strong = np.minimum(s0, s1), np.maximum(s0, s1)
     good = okr & (weak >= opt.min_run_step)
     support = float(good.sum()) / R
-    step = float(np.median(weak[good])) if good.any() else 0.0
+    step = float(median(weak[good])) if good.any() else 0.0
     # Inside the body: its texture (the spread of the inside samples of a run about their run's mean profile
     # across, lightness) and how much its mean profile across varies (shading of a curved surface).
     inner = lab.reshape(R, m, 3, k, 3)[:, :, 1, :, 0]  # (R, m, k) lightness inside
     prof = inner.mean(axis=1)  # (R, k)
-    texture = float(np.median(np.sqrt(((inner - prof[:, None, :]) ** 2).mean(axis=(1, 2)))))
-    across = float(np.median(prof.max(axis=1) - prof.min(axis=1)))
+    texture = float(median(np.sqrt(((inner - prof[:, None, :]) ** 2).mean(axis=(1, 2)))))
+    across = float(median(prof.max(axis=1) - prof.min(axis=1)))
     ratio = weak / np.maximum(strong, 1e-6)
-    one_sided = float(np.median(ratio[okr])) if okr.any() else 0.0
+    one_sided = float(median(ratio[okr])) if okr.any() else 0.0
     strength = 0.0
     if not on_border and step > 0 and texture <= opt.max_texture * step:
         strength = min(step / opt.full_step, 1.0) * support * min(one_sided / opt.full_one_sided, 1.0)

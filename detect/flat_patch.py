@@ -23,6 +23,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
+from detect._reductions import median
 from detect.geometry import check_lines, cross_sections
 
 __all__ = ["FlatPatch", "FlatPatchOptions", "flat_patch"]
@@ -118,7 +119,7 @@ def flat_patch(
     offs = o0[:, None] + f[None, :] * (o1 - o0)[:, None]  # (S, k) along n
     pts = (base[:, None, :] + offs[..., None] * n[None, None, :]).astype(np.float32)
     bgr = cv2.remap(image_bgr, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    profile = np.median(cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32), axis=0)  # (k, 3)
+    profile = median(cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32), axis=0)  # (k, 3)
     inner = profile[(f >= opt.inside) & (f <= 1.0 - opt.inside)]
     beyond = [profile[f <= -0.5 * opt.outside].mean(axis=0), profile[f >= 1.0 + 0.5 * opt.outside].mean(axis=0)]
     body = inner.mean(axis=0)
