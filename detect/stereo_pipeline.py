@@ -171,8 +171,9 @@ class StereoOptions:
         or a shading terminator in one view: :func:`detect.silhouette_stereo.without_outlier_line`); None: off.
     lazy_fit : bool
         Skip the cloud's cylinder fit when both views' silhouettes, with the cloud's depth
-        (``cloud_depth``), are reliable on their own (``fit`` None, ``present`` False, ``fused`` from them):
-        the fit would only be checked against them. False: always fit (the paper's path).
+        (``cloud_depth``), are reliable on their own: the fit would only be checked against them. The result
+        then says so (``fit`` None, ``fit_skipped`` True; ``present``, ``axis`` and ``T_stereo_cylinder`` are
+        the fused estimate's). False: always fit (the paper's path).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -199,7 +200,7 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
-    lazy_fit: bool = False
+    lazy_fit: bool = True  # the same success on 200 pairs of every condition (commit message)
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -221,14 +222,18 @@ class StereoDetection:
     Attributes
     ----------
     present : bool
-        A reliable stereo fit exists.
+        A reliable estimate of the target exists: the cloud fit's (the paper's path), or, when the fit was
+        skipped (``fit_skipped``), the fused silhouettes'.
     message : str
     fit : CylinderFit or None
-        None when no fit ran (no ROI, too few points).
+        None when no fit ran (no ROI, too few points, or skipped: ``fit_skipped``).
     axis : CylinderAxis or None
-        The fitted cylinder, frame "stereo" (None without a model).
+        The fitted cylinder, frame "stereo" (None without a model); with ``fit_skipped`` the fused estimate's.
     T_stereo_cylinder : (4, 4) float64 or None
-        From :func:`detect.cylinder.cylinder_pose`.
+        From :func:`detect.cylinder.cylinder_pose` of ``axis``.
+    fit_skipped : bool
+        The cloud fit did not run because both views' silhouettes with the cloud's depth were reliable
+        (``StereoOptions.lazy_fit``).
     roi : (x, y, w, h) or None
         Rectified left pixels matched (the ROI with its margin).
     mono : Detection or None
@@ -259,6 +264,7 @@ class StereoDetection:
     fit: CylinderFit | None = None
     axis: CylinderAxis | None = None
     T_stereo_cylinder: NDArray[np.float64] | None = None
+    fit_skipped: bool = False
     roi: tuple[int, int, int, int] | None = None
     mono: Detection | None = field(default=None, repr=False)
     mono_axis: CylinderAxis | None = None
@@ -872,7 +878,8 @@ def _detect_rectified(
         if fused is not None and fused.reliable:
             timings["total"] = 1e3 * (time.perf_counter() - t_all)
             return StereoDetection(
-                False, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", roi=roi_m, mono=det,
+                True, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", axis=fused.axis,
+                T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
                 mono_axis=mono_axis, cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip
     criterion = opt.criterion

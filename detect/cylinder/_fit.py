@@ -369,16 +369,18 @@ def _canonical_axis(model, P_inliers: NDArray) -> tuple[NDArray, NDArray, tuple[
     return a, d, extent
 
 
-def cylinder_pose(fit: CylinderFit) -> NDArray[np.float64]:
-    """``T_cloud_cylinder`` (4, 4): origin at ``fit.axis.point``, z along ``fit.axis.direction``, x and y
-    completing a right-handed frame (the rotation about the axis is arbitrary for a cylinder).
+def cylinder_pose(fit: CylinderFit | CylinderAxis) -> NDArray[np.float64]:
+    """``T_cloud_cylinder`` (4, 4) of a fit's axis (or of an axis): origin at ``axis.point``, z along
+    ``axis.direction``, x and y completing a right-handed frame (the rotation about the axis is arbitrary for a
+    cylinder).
 
     Raises
     ------
     ValueError
         The fit has no model.
     """
-    if fit.axis is None:
+    axis = fit if isinstance(fit, CylinderAxis) else fit.axis
+    if axis is None:
         raise ValueError(f"the fit has no model ({fit.message}); there is no pose to return")
-    R = _frame_with_first(fit.axis.direction)  # columns e1 = axis, e2, e3
-    return make_T(np.column_stack([R[:, 1], R[:, 2], R[:, 0]]), fit.axis.point)
+    R = _frame_with_first(axis.direction)  # columns e1 = axis, e2, e3
+    return make_T(np.column_stack([R[:, 1], R[:, 2], R[:, 0]]), axis.point)

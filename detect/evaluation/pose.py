@@ -699,7 +699,8 @@ def score_full_path(
     one_view = sil is not None and not np.isfinite(sil.epipolar_angle_deg)
     t = det.timings_ms
     est = {
-        "cloud": (det.axis, det.fit is not None and det.fit.reliable, t.get("fit", math.nan),
+        "cloud": (det.fit.axis if det.fit is not None else None, det.fit is not None and det.fit.reliable,
+                  t.get("fit", math.nan),
                   len(det.points) if det.points is not None else 0, det.fit.fitness if det.fit else 0.0),
         "mono": (det.mono_axis, det.mono_axis is not None, t.get("mono", math.nan), 0, math.nan),
         "silhouette": (sil.axis if sil is not None and not one_view else None,

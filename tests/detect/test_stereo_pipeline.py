@@ -189,12 +189,14 @@ def test_silhouette_stereo_needs_no_texture():
     assert r.fused is not None and "silhouette" in r.fused.used and r.fused.reliable, r.fused.message
     assert axis_errors(r.fused.axis, truth).success()
     assert {"mono_right", "silhouette", "fusion"} <= set(r.timings_ms)
-    # lazy_fit: the silhouettes are reliable on their own, so the cloud fit is skipped and the same estimate kept.
-    assert r.fit is not None and "fit" in r.timings_ms
-    lazy = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), lazy_fit=True),
+    # lazy_fit (the default): the silhouettes are reliable on their own, so the cloud fit is skipped, and the
+    # result says so; the paper's path (lazy_fit False) fits.
+    lazy = r
+    assert lazy.fit is None and "fit" not in lazy.timings_ms and lazy.fit_skipped and lazy.present
+    assert lazy.axis is lazy.fused.axis and np.allclose(lazy.T_stereo_cylinder[:3, 2], lazy.fused.axis.direction)
+    full = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), lazy_fit=False),
                          rectified=True)  # fmt: skip
-    assert lazy.fit is None and "fit" not in lazy.timings_ms and not lazy.present
-    assert lazy.fused is not None and lazy.fused.reliable and axis_errors(lazy.fused.axis, truth).success()
+    assert full.fit is not None and "fit" in full.timings_ms and not full.fit_skipped
 
 
 def test_fused_estimate_on_the_lab_pair():
