@@ -40,7 +40,7 @@ from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
 from detect.evidence import EvidenceOptions
 from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
-from detect.roi import ShapeOptions, roi_shape
+from detect.roi import Features, ShapeOptions, roi_shape, shape_features
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 
 __all__ = [
@@ -241,8 +241,13 @@ def view_candidates(
         dopt = replace(dopt, evidence=EvidenceOptions())
     groups = dopt.refine.groups
     out: list[ViewCandidate] = []
+    feats: list[Features] = []
     for p, shape_opt in enumerate((dopt.shape, *dopt.fallback_shapes)):
-        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab)
+        # As the mono stage shares its passes (DetectOptions.share_passes): a pass with the first pass's
+        # background window and blur reuses its residual (the same features).
+        feat = shape_features(enhanced, shape_opt.features, lab, residual=feats[0] if feats else None)
+        feats.append(feat)
+        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab, features=feat)
         for k, cand in enumerate(shape.ranked[: popt.per_pass]):
             judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
             lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence
