@@ -405,17 +405,55 @@ def _residuals(
     return W @ out
 
 
-def _jacobian(f, x: NDArray, f0: NDArray, steps: NDArray) -> NDArray[np.float64] | None:
-    """Forward differences (the residuals are smooth; 1e-6 steps keep the truncation error far below noise)."""
-    J = np.empty((len(f0), len(x)))
-    for k in range(len(x)):
-        dx = np.zeros(len(x))
-        dx[k] = steps[k]
-        fp = f(x + dx)
-        if fp is None:
+def _residuals_many(
+    X: NDArray,
+    base: CylinderAxis,
+    E: NDArray,
+    views: Sequence[SilhouetteView],
+    order: list[NDArray[np.int64]],
+    radius_prior: tuple[float, float] | None,
+    W: NDArray[np.float64],
+) -> NDArray[np.float64] | None:
+    """:func:`_residuals` at each row of ``X`` (m, 5) at once: (m, M) whitened residuals, None when any row's
+    cylinder does not project (a camera inside it, or the radius not positive)."""
+    d = base.direction + X[:, :1] * E[0] + X[:, 1:2] * E[1]
+    a = d / np.sqrt(np.einsum("mi,mi->m", d, d))[:, None]  # (m, 3)
+    p = base.point + X[:, 2:3] * E[0] + X[:, 3:4] * E[1]
+    r = base.radius + X[:, 4]
+    if not (r > 0).all():
+        return None
+    out = np.empty((len(X), 4 * len(views) + (radius_prior is not None)))
+    for k, (v, o) in enumerate(zip(views, order, strict=True)):
+        R, t = v.T_cam_ref[:3, :3], v.T_cam_ref[:3, 3]
+        pc, ac = p @ R.T + t, a @ R.T
+        q = pc - np.einsum("mi,mi->m", pc, ac)[:, None] * ac
+        dist = np.sqrt(np.einsum("mi,mi->m", q, q))
+        if not (dist > r).all():
             return None
-        J[:, k] = (fp - f0) / steps[k]
-    return J
+        e1 = q / dist[:, None]
+        # ac x e1, written out (np.cross costs ~30 us of argument handling a call)
+        e2 = np.column_stack([ac[:, 1] * e1[:, 2] - ac[:, 2] * e1[:, 1], ac[:, 2] * e1[:, 0] - ac[:, 0] * e1[:, 2],
+                              ac[:, 0] * e1[:, 1] - ac[:, 1] * e1[:, 0]])  # fmt: skip
+        sn = (r / dist)[:, None]
+        cs = np.sqrt(1.0 - sn * sn)
+        lines = np.stack([sn * e1 + cs * e2, sn * e1 - cs * e2], axis=1) @ v.K_inv  # (m, 2, 3)
+        lines = lines / np.hypot(lines[..., 0], lines[..., 1])[..., None]
+        pred = lines[:, o]
+        sv = np.einsum("mlj,lej->mle", pred[..., :2], v.ends) + pred[..., 2][..., None]  # (m, 2 lines, 2 ends)
+        out[:, 4 * k : 4 * k + 4 : 2] = 0.5 * (sv[..., 0] + sv[..., 1])
+        out[:, 4 * k + 1 : 4 * k + 4 : 2] = sv[..., 1] - sv[..., 0]
+    if radius_prior is not None:
+        out[:, -1] = r - radius_prior[0]
+    return out @ W.T
+
+
+def _jacobian(fm, x: NDArray, f0: NDArray, steps: NDArray) -> NDArray[np.float64] | None:
+    """Forward differences (the residuals are smooth; 1e-6 steps keep the truncation error far below noise),
+    the five displaced residual vectors from one call of ``fm`` (:func:`_residuals_many`)."""
+    F = fm(x + np.diag(steps))
+    if F is None:
+        return None
+    return ((F - f0) / steps[:, None]).T
 
 
 def _failed(message: str, epi: float = math.nan, degenerate: bool = False, closed=None) -> SilhouetteStereo:
@@ -495,6 +533,9 @@ def silhouette_stereo(
     def f(x: NDArray) -> NDArray | None:
         return _residuals(x, base, E, views, order, radius_prior, W)
 
+    def fm(X: NDArray) -> NDArray | None:
+        return _residuals_many(X, base, E, views, order, radius_prior, W)
+
     x = np.zeros(5)
     r = f(x)
     if r is None:
@@ -502,7 +543,7 @@ def silhouette_stereo(
     steps = np.full(5, 1e-6)  # rad / m: forward differences, far above rounding of px-scale residuals
     # Levenberg-Marquardt on the 5 chart coordinates; the Jacobian is recomputed only after an accepted step.
     lam = 1e-6
-    J = _jacobian(f, x, r, steps)
+    J = _jacobian(fm, x, r, steps)
     for _ in range(opt.max_iterations):
         if J is None:
             break
@@ -518,7 +559,7 @@ def silhouette_stereo(
             lam = max(lam / 10, 1e-9)
             if np.linalg.norm(dx) < opt.tolerance or gain < 1e-10 * max(1.0, r @ r):
                 break
-            J = _jacobian(f, x, r, steps)
+            J = _jacobian(fm, x, r, steps)
         else:
             lam *= 10
             if lam > 1e3:
@@ -536,7 +577,7 @@ def silhouette_stereo(
         order2.append(_match(pred, v.lines) if pred is not None else np.array([0, 1]))
     W2 = _whitener(views, order2, radius_prior)
     r2 = _residuals(np.zeros(5), axis, E2, views, order2, radius_prior, W2)
-    J2 = None if r2 is None else _jacobian(lambda z: _residuals(z, axis, E2, views, order2, radius_prior, W2),
+    J2 = None if r2 is None else _jacobian(lambda Z: _residuals_many(Z, axis, E2, views, order2, radius_prior, W2),
                                            np.zeros(5), r2, steps)  # fmt: skip
     if r2 is None or J2 is None:
         return _failed("the refined cylinder does not project into every view", epi, degenerate, closed)

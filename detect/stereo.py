@@ -17,6 +17,7 @@ See the README's "Conventions" section.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cv2
@@ -159,9 +160,15 @@ def _clip_roi(roi: ArrayLike | None, w: int, h: int) -> tuple[int, int, int, int
 
 
 def compute_disparity(
-    left_rect: NDArray, right_rect: NDArray, options: MatcherOptions | None = None, roi: ArrayLike | None = None
+    left_rect: NDArray,
+    right_rect: NDArray,
+    options: MatcherOptions | None = None,
+    roi: ArrayLike | None = None,
+    *,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> DisparityResult:
-    """SAD block matching on a rectified pair, optionally restricted to ``roi`` = (x, y, w, h) pixels.
+    """SAD block matching on a rectified pair, optionally restricted to ``roi`` = (x, y, w, h) pixels; ``clock``
+    (s) times the matching (``DisparityResult.ms``).
 
     The crop is the ROI rows +- half a block and the columns ``[x0 - max_disparity - half block, x1 + half block]``
     of both images, so the disparities inside the ROI equal the full-frame ones (up to BM's border handling).
@@ -176,7 +183,7 @@ def compute_disparity(
     x, y, rw, rh = _clip_roi(roi, w, h)
     # Half a block plus BM's pre-filter window (9 px by default) keeps the crop's border effects out of the ROI.
     half = opt.block_size // 2 + 5
-    t0 = time.perf_counter()
+    t0 = clock()
     # Left pad (pad_left): OpenCV leaves the first max_disparity columns of its input unmatched; padding the pair
     # with black columns moves that dead band off the image, so targets at the left border still get depth (the
     # black right-image pad never matches texture). Applied the same way to full frames and ROIs.
@@ -199,7 +206,7 @@ def compute_disparity(
         Lc = cv2.copyMakeBorder(Lc, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0)
         Rc = cv2.copyMakeBorder(Rc, 0, 0, pad, 0, cv2.BORDER_CONSTANT, value=0)
     raw = _matcher(opt).compute(Lc, Rc)
-    ms = 1e3 * (time.perf_counter() - t0)
+    ms = 1e3 * (clock() - t0)
     dc = raw.astype(np.float32) / 16.0  # fixed point, 4 fractional bits
     dc[raw < opt.min_disparity * 16] = np.nan  # OpenCV marks unmatched pixels (minDisparity - 1) * 16
     if pad:
@@ -219,13 +226,14 @@ def reproject_roi(
     *,
     R1: ArrayLike | None = None,
     max_depth: float = np.inf,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> OrganizedCloud:
     """Organized cloud of the ROI only: ``[X Y Z W]^T = Q [u v d 1]^T`` (``cv2.reprojectImageTo3D`` on the crop with
     ``Q`` shifted by the crop origin, float32). With ``R1`` (rectification rotation) points are rotated back into
     the left camera frame ``stereo`` (``P_stereo = R1^T P_rect``, ``cv2.transform`` in float64); else they stay in
     ``rect``. Pixels without a positive disparity, and rectified depths ``Z <= 0`` or beyond ``max_depth`` (m),
-    become NaN."""
-    t0 = time.perf_counter()
+    become NaN. ``clock`` (s) times it (``timings_ms["reproject"]``)."""
+    t0 = clock()
     if isinstance(disparity, DisparityResult):
         disp, roi = disparity.disparity, roi if roi is not None else disparity.roi
     else:
@@ -248,7 +256,7 @@ def reproject_roi(
         out = cv2.transform(out, np.asarray(R1, dtype=np.float64).T)  # R1^T p per pixel, float64
         frame = "stereo"
     out[bad] = np.nan
-    return OrganizedCloud(out, (x, y), frame, {"reproject": 1e3 * (time.perf_counter() - t0)})
+    return OrganizedCloud(out, (x, y), frame, {"reproject": 1e3 * (clock() - t0)})
 
 
 def _nan_box_mean(X: list[NDArray], valid: NDArray, radius: int) -> list[NDArray[np.float32]]:

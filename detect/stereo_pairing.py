@@ -87,6 +87,13 @@ class PairingOptions:
         In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
         no reliable fused estimate from two views (the search costs a candidate search on both images, about
         150 ms on one core where the mono stage stops at its first clear body); False: always.
+    two_view_fallback : bool
+        With ``fallback``: search on every unreliable fused estimate of the mono stage's path. False: only when
+        it gave none, one from a single view (the right image without the target's contours), or one from both
+        views' silhouettes that the cloud contradicts (``FusedAxis.conflicts``: the two may have seen different
+        objects); an estimate that is merely not precise enough is kept. Tuned on: the cell in air, clear,
+        coastal and turbid water, seeds 0 and 5 (of 39 unreliable two-view estimates the search made one
+        succeed, one the cloud contradicted, and 8 reliable; it costs ~190 ms on one core each time).
     transfer : int
         In :func:`detect.stereo_pipeline.detect_stereo`: when no pair passes, this many of both views' best
         candidates (shape score x body strength) are moved into the other view by their mono pose's disparity
@@ -109,6 +116,7 @@ class PairingOptions:
     radius_tolerance: float = 0.35
     disparity_margin_px: float = 8.0
     fallback: bool = True
+    two_view_fallback: bool = False
     min_aspect: float | None = 1.5
     transfer: int = 2
     min_side_coverage: float | None = 0.4

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import cv2
@@ -151,6 +152,9 @@ class StereoOptions:
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
+    clock : callable
+        s, the clock of ``StereoDetection.timings_ms`` (and of the mono stage's): ``time.perf_counter`` (wall) or
+        ``time.thread_time`` (this thread's CPU time: meaningful with one OpenCV thread on a loaded machine).
     silhouette : SilhouetteStereoOptions or None
         Silhouette stereo from both views' contour lines; None: off (no ``silhouette``, and ``fused`` from the
         cloud fit alone).
@@ -213,6 +217,7 @@ class StereoOptions:
     init_from_mono: bool = False
     seed: int | None = 0
     check: CrossCheckOptions = CrossCheckOptions()
+    clock: Callable[[], float] = time.perf_counter
 
 
 @dataclass(frozen=True)
@@ -241,8 +246,8 @@ class StereoDetection:
     mono_axis : CylinderAxis or None
         The mono pose in the stereo frame (None without a known radius or a mono pose).
     axis_disagreement_deg, axis_offset_m : float
-        Stereo vs mono: the angle between the axes (deg); the distance of the stereo axis point from the mono
-        axis line (m). NaN without both.
+        Stereo (``axis``: the fit's, or the fused estimate's with ``fit_skipped``) vs mono: the angle between the
+        axes (deg); the distance of the stereo axis point from the mono axis line (m). NaN without both.
     consistent : bool
         Both within ``options.check`` (False when there is nothing to compare).
     cloud, points, normals
@@ -313,6 +318,8 @@ def roi_cloud(
     roi: tuple[int, int, int, int] | None,
     options: CloudOptions | None = None,
     mask: NDArray[np.bool_] | None = None,
+    *,
+    clock: Callable[[], float] = time.perf_counter,
 ) -> tuple[NDArray, NDArray, OrganizedCloud, dict[str, float]]:
     """ROI-limited cloud with normals in the stereo frame.
 
@@ -326,6 +333,8 @@ def roi_cloud(
     options : CloudOptions or None
     mask : (H, W) bool or None
         The target in rectified left pixels.
+    clock : callable
+        s, the clock of the timings (as ``StereoOptions.clock``).
 
     Returns
     -------
@@ -336,16 +345,17 @@ def roi_cloud(
     matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)
     t: dict[str, float] = {}
     if opt.enhance is not None:
-        t0 = time.perf_counter()
+        t0 = clock()
         left_rect, right_rect = enhance(left_rect, opt.enhance), enhance(right_rect, opt.enhance)
-        t["enhance"] = 1e3 * (time.perf_counter() - t0)
-    disp = compute_disparity(left_rect, right_rect, matcher, roi)
+        t["enhance"] = 1e3 * (clock() - t0)
+    disp = compute_disparity(left_rect, right_rect, matcher, roi, clock=clock)
     t["bm"] = disp.ms
-    cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5)
+    cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5,
+                         clock=clock)
     t["reproject"] = cloud.timings_ms["reproject"]
-    t0 = time.perf_counter()
+    t0 = clock()
     N = organized_normals(cloud.points, step=opt.normal_step, smoothing=opt.normal_smoothing)
-    t["normals"] = 1e3 * (time.perf_counter() - t0)
+    t["normals"] = 1e3 * (clock() - t0)
     keep = cloud.valid() & np.all(np.isfinite(N), axis=-1)
     if mask is not None and opt.use_mask:
         x, y = cloud.origin
@@ -477,16 +487,16 @@ def _silhouettes(
     right_det = right = None
     why = "the right contours come from the left ones"
     if opt.detect_right or prior is None:
-        t0 = time.perf_counter()
+        t0 = opt.clock()
         ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
         right_det = detect(R_img, ropt)
-        timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
+        timings["mono_right"] = 1e3 * (opt.clock() - t0)
         right = _contour_view(right_det, K2, T_right_rect, groups)
         m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
         why = "no contour lines on the right" if right is None else _pair_mismatch(
             left, right, (m.min_disparity, m.min_disparity + m.num_disparities)
         )  # fmt: skip
-    t0 = time.perf_counter()
+    t0 = opt.clock()
     if why is not None and prior is not None:
         # The right detection is missing or another object's: move the left contours by the disparity of the
         # left view's mono pose and refine them on the right image.
@@ -497,7 +507,7 @@ def _silhouettes(
                 right, why = moved, None
     views = [left] if why is not None else [left, right]
     if len(views) == 1 and prior is None:
-        timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+        timings["silhouette"] = 1e3 * (opt.clock() - t0)
         return None, right_det, None
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
     suspect = None  # the two views, when their four lines disagree and no single line is to blame
@@ -506,7 +516,7 @@ def _silhouettes(
                                             frame="rect")  # fmt: skip
         if dropped is None and res.dof > 0 and res.chi2 / res.dof >= opt.outlier_line.min_chi2_per_dof:
             suspect = views
-    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    timings["silhouette"] = 1e3 * (opt.clock() - t0)
     return _to_stereo(res, rectification), right_det, suspect
 
 
@@ -536,10 +546,10 @@ def _from_right(
     T_right_rect = np.eye(4)
     T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
     groups = dopt.refine.groups if dopt.refine is not None else RefineOptions().groups
-    t0 = time.perf_counter()
+    t0 = opt.clock()
     right_det = detect(R_img, replace(dopt, K=K2))
-    timings["mono_right"] = 1e3 * (time.perf_counter() - t0)
-    t0 = time.perf_counter()
+    timings["mono_right"] = 1e3 * (opt.clock() - t0)
+    t0 = opt.clock()
     right = _contour_view(right_det, K2, T_right_rect, groups)
     if right is None or right_det.mask is None:
         return None
@@ -551,7 +561,7 @@ def _from_right(
     left = _transfer_view(right, L_img, d, K1, np.eye(4), dopt)
     res = silhouette_stereo([left, right] if left is not None else [right], opt.silhouette, radius_prior=prior,
                             frame="rect")  # fmt: skip
-    timings["silhouette"] = 1e3 * (time.perf_counter() - t0)
+    timings["silhouette"] = 1e3 * (opt.clock() - t0)
     shift = int(round(d))
     mask = np.zeros_like(right_det.mask)
     if shift < mask.shape[1]:
@@ -573,12 +583,12 @@ def _paired(
     K1, K2 = P1[:3, :3], P2[:3, :3]
     T_right_rect = np.eye(4)
     T_right_rect[0, 3] = P2[0, 3] / P2[0, 0]
-    dopt = opt.detect if opt.detect is not None else DetectOptions()
-    t0 = time.perf_counter()
+    dopt = replace(opt.detect if opt.detect is not None else DetectOptions(), clock=opt.clock)
+    t0 = opt.clock()
     left = view_candidates(L_img, K1, np.eye(4), replace(dopt, radius=opt.radius, K=K1), opt.pairing)
     right = view_candidates(R_img, K2, T_right_rect, replace(dopt, radius=opt.radius, K=K2), opt.pairing)
-    timings["candidates"] = 1e3 * (time.perf_counter() - t0)
-    t0 = time.perf_counter()
+    timings["candidates"] = 1e3 * (opt.clock() - t0)
+    t0 = opt.clock()
     m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
     d_range = (m.min_disparity, m.min_disparity + m.num_disparities)
     prior = (float(opt.radius), float(opt.radius_sigma))
@@ -606,7 +616,7 @@ def _paired(
             pairs += pair_candidates([c] if is_left else [mc], [mc] if is_left else [c], d_range, prior, opt.pairing,
                                      opt.silhouette)  # fmt: skip
         pairs.sort(key=lambda p: -p.rank_value)
-    timings["pairing"] = 1e3 * (time.perf_counter() - t0)
+    timings["pairing"] = 1e3 * (opt.clock() - t0)
     if not pairs:
         return None
     best = pairs[0]
@@ -713,32 +723,47 @@ def detect_stereo(
         Images of another size than the rectification's, or an empty ``mask``.
     """
     opt = options or StereoOptions()
-    t_all = time.perf_counter()
+    t_all = opt.clock()
     if rectified:
         L, R = left, right
     else:
         L, R = rectify_pair(left, right, rectification)
-    rect_ms = 1e3 * (time.perf_counter() - t_all)
+    rect_ms = 1e3 * (opt.clock() - t_all)
     by_pair = opt.pairing is not None and opt.radius is not None and opt.silhouette is not None
     if not by_pair or roi is not None or mask is not None:
         return _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
     if not opt.pairing.fallback:
         return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
     first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
-    if first.fused is not None and first.fused.reliable and _two_views(first.silhouette):
+    if first.fused is not None and _two_views(first.silhouette) and (
+        first.fused.reliable or not (opt.pairing.two_view_fallback or first.fused.conflicts)
+    ):
         return first
-    second = _detect_rectified(L, R, rectification, opt, None, None, True, time.perf_counter(), 0.0, strict=True)
+    second = _detect_rectified(L, R, rectification, opt, None, None, True, opt.clock(), 0.0, strict=True)
     if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
         timings = dict(first.timings_ms)
         if second is not None:
             timings |= {f"paired_{k}": v for k, v in second.timings_ms.items()}
         else:
-            timings["paired_total"] = 1e3 * (time.perf_counter() - t_all) - first.timings_ms["total"]
-        timings["total"] = 1e3 * (time.perf_counter() - t_all)
+            timings["paired_total"] = 1e3 * (opt.clock() - t_all) - first.timings_ms["total"]
+        timings["total"] = 1e3 * (opt.clock() - t_all)
         return replace(first, timings_ms=timings)
     timings = dict(first.timings_ms) | {f"paired_{k}": v for k, v in second.timings_ms.items()}
-    timings["total"] = 1e3 * (time.perf_counter() - t_all)
+    timings["total"] = 1e3 * (opt.clock() - t_all)
     return replace(second, timings_ms=timings, message=second.message + "; the target chosen by both views")
+
+
+def _cross_check(
+    mono: CylinderAxis | None, stereo: CylinderAxis | None, check: CrossCheckOptions
+) -> tuple[float, float, bool]:
+    """The mono pose against the stereo estimate (one frame): the angle between the axes (deg), the distance of
+    the stereo axis point from the mono axis line (m), and whether both are within ``check``; NaN, NaN, False
+    without both."""
+    if mono is None or stereo is None:
+        return math.nan, math.nan, False
+    angle = math.degrees(mono.angle_to(stereo))
+    offset = mono.distance_to(stereo.point)
+    return angle, offset, angle <= check.max_axis_disagreement_deg and offset <= check.max_offset_m
 
 
 def _cloud_inliers(axis: CylinderAxis, P: NDArray, inlier_m: float) -> int:
@@ -816,16 +841,16 @@ def _detect_rectified(
         elif strict:
             return None
     if roi is None and mask is None:
-        dopt = opt.detect if opt.detect is not None else DetectOptions()
+        dopt = replace(opt.detect if opt.detect is not None else DetectOptions(), clock=opt.clock)
         if opt.radius is not None:
             dopt = replace(dopt, radius=opt.radius, K=K_rect)
-        t0 = time.perf_counter()
+        t0 = opt.clock()
         det = detect(L, dopt)
-        timings["mono"] = 1e3 * (time.perf_counter() - t0)
+        timings["mono"] = 1e3 * (opt.clock() - t0)
         if not det.present or det.bbox is None:
             rescued = _from_right(L, R, rectification, opt, dopt, timings) if opt.silhouette is not None else None
             if rescued is None:
-                timings["total"] = 1e3 * (time.perf_counter() - t_all)
+                timings["total"] = 1e3 * (opt.clock() - t_all)
                 return StereoDetection(False, "the mono stage found no cylinder (no ROI)", mono=det,
                                        timings_ms=timings)  # fmt: skip
             sil, right_det, roi, mask = rescued
@@ -843,7 +868,7 @@ def _detect_rectified(
     x0, y0 = max(int(roi[0]) - m, 0), max(int(roi[1]) - m, 0)
     x1, y1 = min(int(roi[0] + roi[2]) + m, w), min(int(roi[1] + roi[3]) + m, h)
     roi_m = (x0, y0, x1 - x0, y1 - y0)
-    P, N, cloud, tc = roi_cloud(L, R, rectification, roi_m, opt.cloud, mask)
+    P, N, cloud, tc = roi_cloud(L, R, rectification, roi_m, opt.cloud, mask, clock=opt.clock)
     timings.update(tc)
     mono_axis = _mono_in_stereo(det.mono if det is not None else None, rectification.R1)
     rng = np.random.default_rng(opt.seed)
@@ -852,15 +877,15 @@ def _detect_rectified(
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
         P, N = P[sel], N[sel]
     if suspect is not None and len(P) >= 30:
-        t0 = time.perf_counter()
+        t0 = opt.clock()
         sil = _side_by_cloud(suspect, sil, P, rectification, opt)
-        timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (time.perf_counter() - t0)
+        timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
-        t0 = time.perf_counter()
+        t0 = opt.clock()
         fused = _fuse(None, None, sil, opt, n_cloud, 1.0)
-        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
-        timings["total"] = 1e3 * (time.perf_counter() - t_all)
+        timings["fusion"] = 1e3 * (opt.clock() - t0)
+        timings["total"] = 1e3 * (opt.clock() - t_all)
         msg = f"only {len(P)} stereo points in the ROI (texture? disparity range?)"
         if fused is not None:
             msg += f"; {fused.message}"
@@ -872,15 +897,17 @@ def _detect_rectified(
     if opt.lazy_fit and _two_views(sil):
         # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
         # path's costliest stage after the mono stages) would only be checked against them.
-        t0 = time.perf_counter()
+        t0 = opt.clock()
         fused = _fuse(None, P, sil, opt, n_cloud, fB)
-        timings["fusion"] = 1e3 * (time.perf_counter() - t0)
+        timings["fusion"] = 1e3 * (opt.clock() - t0)
         if fused is not None and fused.reliable:
-            timings["total"] = 1e3 * (time.perf_counter() - t_all)
+            timings["total"] = 1e3 * (opt.clock() - t_all)
+            angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
             return StereoDetection(
                 True, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", axis=fused.axis,
                 T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
-                mono_axis=mono_axis, cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
+                mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
+                cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip
     criterion = opt.criterion
     if opt.radius is not None:
@@ -889,20 +916,15 @@ def _detect_rectified(
     init = None
     if opt.init_from_mono and mono_axis is not None and opt.method != "ransac" and opt.radius is not None:
         init = (mono_axis.point, mono_axis.direction, opt.radius)
-    t0 = time.perf_counter()
+    t0 = opt.clock()
     fit = fit_cylinder(P, N, opt.method, criterion, opt.fit, seed=rng, init=init, frame="stereo")
-    timings["fit"] = 1e3 * (time.perf_counter() - t0)
+    timings["fit"] = 1e3 * (opt.clock() - t0)
     T = cylinder_pose(fit) if fit.axis is not None else None
-    angle = offset = math.nan
-    consistent = False
-    if mono_axis is not None and fit.axis is not None:
-        angle = math.degrees(mono_axis.angle_to(fit.axis))
-        offset = mono_axis.distance_to(fit.axis.point)
-        consistent = angle <= opt.check.max_axis_disagreement_deg and offset <= opt.check.max_offset_m
-    t0 = time.perf_counter()
+    angle, offset, consistent = _cross_check(mono_axis, fit.axis, opt.check)
+    t0 = opt.clock()
     fused = _fuse(fit, P, sil, opt, n_cloud, fB)
-    timings["fusion"] = 1e3 * (time.perf_counter() - t0)
-    timings["total"] = 1e3 * (time.perf_counter() - t_all)
+    timings["fusion"] = 1e3 * (opt.clock() - t0)
+    timings["total"] = 1e3 * (opt.clock() - t_all)
     msg = fit.message
     if mono_axis is not None and T is not None and not consistent:
         msg += f"; stereo and mono disagree ({angle:.1f} deg, {100 * offset:.1f} cm)"

@@ -21,6 +21,9 @@ thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads), so CPU time is th
    per point, and the organized normals over image sizes.
 5. **whole frames** (``detect_stereo``: mono ROI, cloud fit, and with the silhouettes and fusion), and the
    matcher's accuracy on Middlebury.
+6. **stages**: ``detect_stereo`` per stage (this thread's CPU clock, ``StereoOptions.clock``), median and p90,
+   on the stereo-air pairs and on as many pairs of the simulated cell in clear and coastal water and of the lab
+   cell's own pair, the defaults against the ones they replaced, interleaved, with the fused success of each.
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator. ``--only`` runs some tables (e.g. ``--only cloud`` to compare two checkouts' stages).
@@ -29,6 +32,7 @@ Examples:
   python scripts/bench_pose.py
   python scripts/bench_pose.py --dataset data/stereo-air --frames 60 --repeat 5
   python scripts/bench_pose.py --dataset data/stereo-air --only cloud estimators
+  python scripts/bench_pose.py --dataset data/stereo-air --frames 20 --only stages
 """
 
 from __future__ import annotations
@@ -42,11 +46,13 @@ import math
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 
+from approach.trials import LAB_AIR
 from detect.cylinder import (
     CylinderCriterion,
     DEOptions,
@@ -56,7 +62,13 @@ from detect.cylinder import (
     fit_cylinder,
 )
 from detect.enhance import enhance
-from detect.evaluation.pose import _assign_components, axis_errors, make_synthetic_cloud, samples_from_dataset
+from detect.evaluation.pose import (
+    CellPairs,
+    _assign_components,
+    axis_errors,
+    make_synthetic_cloud,
+    samples_from_dataset,
+)
 from detect.pcd import read_pcd
 from detect.stereo import (
     MatcherOptions,
@@ -66,7 +78,8 @@ from detect.stereo import (
     organized_normals,
     reproject_roi,
 )
-from detect.stereo_pipeline import StereoOptions, detect_stereo, matcher_for_depth_range
+from detect.stereo_pairing import PairingOptions
+from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range
 
 REPO = Path(__file__).resolve().parents[1]
 MUG = REPO / "tests" / "data" / "pcl-mug"
@@ -75,7 +88,7 @@ FRAME_MS = 1000.0 / 30.0  # one camera frame at 30 fps
 # (AVERAGE_3D_GRADIENT) of the organized 640x480 cloud, and the cylinder RANSAC with its inliers and axis.
 PCL = {"normals_knn_ms": 760.0, "normals_integral_ms": 42.0, "cylinder_ms": 55.0, "inliers": 11479}
 PCL_AXIS = np.array([0.02290129, -0.8367437, -0.5471157])
-TABLES = ("cloud", "estimators", "mug", "scaling", "frames", "middlebury")
+TABLES = ("cloud", "estimators", "mug", "scaling", "frames", "middlebury", "stages")
 
 
 def _legacy() -> dict:
@@ -395,6 +408,69 @@ def _middlebury(repeat: int) -> None:
     )  # fmt: skip
 
 
+# The stages of ``StereoDetection.timings_ms`` in the table's order; the pair search (``detect.stereo_pairing``)
+# and the path it re-runs are summed into one column.
+STAGES = ("rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion")
+
+
+def _stage_conditions(frames: int, ds: Path, seed: int):
+    """(condition, samples, StereoOptions) of the per-stage table: ``ds``'s stereo-air pairs and the simulated
+    cell's pairs in clear and coastal water and the lab cell's own pair (its true calibration: the time does
+    not depend on the calibration's error), with ``eval_pose.py --full-path``'s settings."""
+    lab = StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)),
+                        criterion=CylinderCriterion(distance_threshold=0.015, radius_range=(0.01, 0.25)))  # fmt: skip
+    water = StereoOptions(cloud=CloudOptions(block_size=15))
+    return [
+        ("stereo-air", list(samples_from_dataset(ds, frames)), StereoOptions()),
+        ("clear", list(CellPairs(frames, seed, "clear")), water),
+        ("coastal", list(CellPairs(frames, seed, "coastal")), water),
+        ("lab pair", list(CellPairs(frames, seed, LAB_AIR, (0.03, 0.03), (0.5, 0.5), supersample=True,
+                                    with_board=True, cell_radius=0.03, cell_length=0.5)), lab),
+    ]  # fmt: skip
+
+
+def _stage_table(ds: Path, frames: int, seed: int) -> None:
+    """Per-stage CPU ms (median / p90 over the pairs where the stage ran, this thread's clock) of
+    ``detect_stereo`` with the session's defaults against the defaults they replace (the cloud fit on every
+    frame, the pair search whenever the fused estimate is unreliable), interleaved pair by pair, with the fused
+    estimate's success (Fig. 7) of each on the same pairs."""
+    before = {"lazy_fit": False, "pairing": PairingOptions(two_view_fallback=True)}
+    rows = []
+    for name, samples, cfg in _stage_conditions(frames, ds, seed):
+        got = {"before": {}, "after": {}}
+        ok = {"before": 0, "after": 0}
+        for s in samples:
+            truth = s.cylinders[0]
+            for v, extra in (("before", before), ("after", {})):
+                opt = replace(cfg, radius=truth.radius, clock=time.thread_time, **extra)
+                r = detect_stereo(s.left, s.right, s.rectification, opt)
+                t = r.timings_ms
+                pair = sum(x for k, x in t.items() if k.startswith("paired_") and k != "paired_total")
+                pair += t.get("candidates", 0.0) + t.get("pairing", 0.0)
+                for k in (*STAGES, "pair search", "total"):
+                    x = pair if k == "pair search" else t.get(k)
+                    if x:
+                        got[v].setdefault(k, []).append(x)
+                ok[v] += r.fused is not None and axis_errors(r.fused.axis, truth).success()
+        for k in (*STAGES, "pair search", "total"):
+            cells = []
+            for v in ("before", "after"):
+                x = got[v].get(k, [])
+                cells.append(f"{np.median(x):.1f} / {np.percentile(x, 90):.1f} ({len(x)})" if x else "-")
+            ratio = "-"
+            if got["before"].get(k) and got["after"].get(k) and k == "total":
+                ratio = f"{np.median(got['after'][k]) / np.median(got['before'][k]):.2f}"
+            rows.append([name, k, *cells, ratio])
+        rows.append([name, "fused success", f"{ok['before']} / {len(samples)}", f"{ok['after']} / {len(samples)}", ""])
+    _table(
+        f"6. detect_stereo per stage, CPU ms median / p90 (pairs where it ran), {frames} pairs per condition, known "
+        f"radius; before: lazy_fit False, pair search on every unreliable estimate; after: the defaults",
+        ["condition", "stage", "before", "after", "after / before"],
+        rows,
+    )
+    print(f"One camera frame is {FRAME_MS:.1f} ms.")
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", type=Path, default=None, help="stereo-air dataset dir (default: render 3 pairs)")
@@ -431,6 +507,8 @@ def main(argv: list[str] | None = None) -> int:
         _whole_frame(ds, args.frames, args.repeat)
     if "middlebury" in args.only:
         _middlebury(args.repeat)
+    if "stages" in args.only:
+        _stage_table(ds, args.frames, args.seed)
     if tmp is not None:
         tmp.cleanup()
     return 0

@@ -56,11 +56,11 @@ def test_truth_roi_gives_the_true_pose(stereo_air):
 def test_mono_roi_and_cross_check(stereo_air):
     s = list(samples_from_dataset(stereo_air))[2]
     truth = s.cylinders[0]
-    cfg = StereoOptions(radius=truth.radius)
+    cfg = StereoOptions(radius=truth.radius, lazy_fit=False)  # the paper's path: the cloud fit on every frame
     r = detect_stereo(s.left, s.right, s.rectification, cfg)
     if r.mono is None or not r.mono.present:
         pytest.skip("the mono detector (detect.pipeline) does not find frame 2's pipe in this build")
-    assert r.present
+    assert r.present and r.fit is not None and r.axis is r.fit.axis
     e = axis_errors(r.axis, truth)
     assert e.success()  # the stereo fit inside the mono ROI is right
     # The cross-check reports the mono pose's disagreement with the stereo fit; since the stereo fit is within
@@ -77,6 +77,13 @@ def test_mono_roi_and_cross_check(stereo_air):
     elif mono_wrong:
         assert not r.consistent and "disagree" in r.message
     assert abs(np.linalg.norm(r.mono_axis.direction) - 1) < 1e-9
+    # The default path skips the fit when the silhouettes are reliable; the cross-check is then the fused
+    # estimate's, which is as close to the truth.
+    lazy = detect_stereo(s.left, s.right, s.rectification, StereoOptions(radius=truth.radius))
+    if lazy.fit_skipped:
+        assert lazy.present and lazy.fit is None and axis_errors(lazy.axis, truth).success()
+        assert lazy.axis_disagreement_deg == pytest.approx(math.degrees(m.angle), abs=1.0)
+        assert lazy.axis_offset_m == pytest.approx(m.offset, abs=0.01)
 
 
 def test_no_target_and_bad_input(stereo_air):
