@@ -16,7 +16,8 @@ rectified with an ESTIMATED stereo calibration (a board carried by the gripper).
 every condition on other cells and placements (not tuned on), reported separately. Every pair is made from its
 own seeds (placement and water noise, ``detect.evaluation.pose.CellPairs``), so ``--workers N`` (default: the
 machine's cores) and ``--ray ADDRESS`` render and score the pairs in parallel with the same records as
-``--workers 1`` (only the times differ).
+``--workers 1`` (only the times differ). Its times are CPU ms of the thread that ran the pair
+(``StereoOptions.clock``), so a loaded machine does not inflate them.
 
 Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %; with
 ``--full-path``: the fusion 98 % in air, 90 % in clear and coastal water and on the lab pair), 1 otherwise
@@ -34,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import time
 from dataclasses import replace
 from pathlib import Path
 
@@ -93,16 +95,19 @@ def _full_path(args) -> bool:
                 cfg = replace(cfg, cloud=replace(cfg.cloud, enhance=EnhanceOptions()))
             if args.moved_right:
                 cfg = replace(cfg, detect_right=False)
-            if args.lazy_fit:
-                cfg = replace(cfg, lazy_fit=True)
+            if args.fit_always:
+                cfg = replace(cfg, lazy_fit=False)
             if args.pairing != "fallback":
-                cfg = replace(cfg, pairing=None if args.pairing == "off" else PairingOptions(fallback=False))
+                pairing = {"off": None, "always": PairingOptions(fallback=False),
+                           "unreliable": PairingOptions(two_view_fallback=True)}[args.pairing]  # fmt: skip
+                cfg = replace(cfg, pairing=pairing)
+            cfg = replace(cfg, clock=time.thread_time)  # the stage times: each pair's own CPU, whatever the load
             tag = (
                 f"{label}-{water}"
                 + (f"-{args.matcher}" if args.matcher != "bm" else "")
                 + ("-enh" if args.enhance else "")
                 + ("-moved" if args.moved_right else "")
-                + ("-lazy" if args.lazy_fit else "")
+                + ("-fit-always" if args.fit_always else "")
                 + (f"-pairing-{args.pairing}" if args.pairing != "fallback" else "")
             )
             rep = evaluate_full_path(samples, cfg, args.out / f"full-{tag}", known_radius=True, batch=batch,
@@ -163,16 +168,18 @@ def main(argv: list[str] | None = None) -> int:
         help="--full-path: right contours moved from the left and refined, no second mono stage",
     )
     p.add_argument(
-        "--lazy-fit",
+        "--fit-always",
         action="store_true",
-        help="--full-path: no cloud fit when both views' silhouettes with the cloud's depth are reliable",
+        help="--full-path: the cloud fit on every pair (the paper's path), also when both views' silhouettes with "
+        "the cloud's depth are reliable (by default the fit is then skipped: StereoOptions.lazy_fit)",
     )
     p.add_argument(
         "--pairing",
-        choices=("fallback", "always", "off"),
+        choices=("fallback", "unreliable", "always", "off"),
         default="fallback",
-        help="--full-path: the target chosen by both views (detect.stereo_pairing) when the mono stage's path is "
-        "unreliable (default), on every pair, or never",
+        help="--full-path: the target chosen by both views (detect.stereo_pairing) when the mono stage's path gives "
+        "no estimate, a one-view one or one the cloud contradicts (default), on every unreliable one, on every "
+        "pair, or never",
     )
     p.add_argument(
         "--conditions",
