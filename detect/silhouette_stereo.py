@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -141,6 +141,29 @@ class SilhouetteView:
             if not np.all(np.isfinite(v) & (v > 0)):
                 raise ValueError(f"{name} must be two positive finite numbers, got {v}")
             object.__setattr__(self, name, v)
+
+    def with_spread(self, sigma_px: ArrayLike, bias_px: float | None = None) -> SilhouetteView:
+        """This view with other edge spreads (``sigma_px`` (2,), px, positive; ``bias_px`` px, None: as it is),
+        its lines, camera and extents as they are (already checked: no second check of the geometry, which costs
+        more than the fit that asks for it).
+
+        Raises
+        ------
+        ValueError
+            ``sigma_px`` not two positive finite numbers, or ``bias_px`` negative.
+        """
+        sig = np.broadcast_to(np.asarray(sigma_px, dtype=np.float64), (2,)).copy()
+        if not np.all(np.isfinite(sig) & (sig > 0)):
+            raise ValueError(f"sigma_px must be two positive finite numbers, got {sig}")
+        bias = self.bias_px if bias_px is None else float(bias_px)
+        if not bias >= 0:
+            raise ValueError(f"bias_px must be >= 0 px, got {bias_px!r}")
+        out = object.__new__(SilhouetteView)
+        for f in fields(self):
+            object.__setattr__(out, f.name, getattr(self, f.name))
+        object.__setattr__(out, "sigma_px", sig)
+        object.__setattr__(out, "bias_px", bias)
+        return out
 
     @property
     def K_inv(self) -> NDArray[np.float64]:
@@ -503,8 +526,8 @@ def silhouette_stereo(
         raise ValueError("one view gives the radius only with radius_prior (its width is distance x radius)")
     floor, bias = opt.min_sigma_px, opt.edge_bias_px
     views = [
-        v if np.all(v.sigma_px >= floor) and v.bias_px >= bias else SilhouetteView(
-            v.lines, v.K, v.T_cam_ref, v.ends, np.maximum(v.sigma_px, floor), v.n_points, max(v.bias_px, bias))
+        v if np.all(v.sigma_px >= floor) and v.bias_px >= bias else v.with_spread(np.maximum(v.sigma_px, floor),
+                                                                                  max(v.bias_px, bias))
         for v in views
     ]  # fmt: skip
     cf = _closed_form(views, radius_prior)
@@ -678,7 +701,7 @@ def without_outlier_line(
             sig = v.sigma_px.copy()
             sig[j] = _NO_WEIGHT_PX
             vs = list(views)
-            vs[k] = SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px)
+            vs[k] = v.with_spread(sig)
             res = silhouette_stereo(vs, options, radius_prior=radius_prior, frame=frame)
             if res.axis is not None:
                 tries.append((res.chi2 / (res.dof - 2), (k, j), res))

@@ -800,7 +800,7 @@ def _side_by_cloud(
         for k, v in enumerate(views):
             sig = v.sigma_px.copy()
             sig[j if k == 0 else order[j]] = 1e4  # px: no weight
-            vs.append(SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px))
+            vs.append(v.with_spread(sig))
         res = _to_stereo(silhouette_stereo(vs, opt.silhouette, radius_prior=prior, frame="rect"), rectification)
         n = support(res)
         if n > best_n and n > 0:

@@ -197,3 +197,25 @@ def test_without_outlier_line_refuses_a_shadow_edge_and_keeps_a_true_pair():
     assert math.degrees(got.axis.angle_to(truth)) < 2.0
     assert got.axis.distance_to(truth.point) < 0.02
     assert abs(got.axis.radius - truth.radius) < 0.002
+
+
+def test_a_view_with_other_spreads_fits_as_a_view_built_with_them():
+    """``SilhouetteView.with_spread`` (no second check of the geometry) gives the fit of a view built afresh with
+    those spreads; bad spreads are refused as by the constructor."""
+    truth = _axis(math.radians(50.0))
+    left, right = _view(truth, T_LEFT, np.random.default_rng(4)), _view(truth, T_RIGHT, np.random.default_rng(5))
+    sig = [0.8, 2.5]
+    built = SilhouetteView(right.lines, K, T_RIGHT, right.ends, sig, right.n_points, 0.4)
+    moved = right.with_spread(sig, 0.4)
+    a = silhouette_stereo([left, built], frame="rect")
+    b = silhouette_stereo([left, moved], frame="rect")
+    assert a.axis is not None and b.axis is not None
+    assert b.axis.angle_to(a.axis) < 1e-9 and np.linalg.norm(b.axis.point - a.axis.point) < 1e-9
+    # The constructor projects the extents onto the lines again (a change in the last bits), which the forward
+    # differences of the covariance's Jacobian see at ~1e-8.
+    assert np.allclose(b.covariance, a.covariance, rtol=1e-6, atol=0) and b.chi2 == pytest.approx(a.chi2, rel=1e-6)
+    assert np.array_equal(moved.sigma_px, sig) and moved.bias_px == 0.4 and right.bias_px == 0.0
+    with pytest.raises(ValueError, match="sigma_px"):
+        right.with_spread([0.5, 0.0])
+    with pytest.raises(ValueError, match="bias_px"):
+        right.with_spread([0.5, 0.5], -1.0)
