@@ -108,19 +108,33 @@ def chart_coordinates(axis: CylinderAxis, ref: CylinderAxis, basis: NDArray | No
     Raises ``ValueError`` when the axes are perpendicular (no crossing to compare).
     """
     E = chart_basis(ref.direction) if basis is None else basis
-    a = axis.direction if axis.direction @ ref.direction >= 0 else -axis.direction
+    return _coordinates(axis.point, axis.direction, axis.radius, ref, E)
+
+
+def _coordinates(point: NDArray, direction: NDArray, radius: float, ref: CylinderAxis, E: NDArray) -> NDArray:
+    """:func:`chart_coordinates` of the axis ``(point, direction (unit), radius)`` in the basis ``E`` of ``ref``."""
+    a = direction if direction @ ref.direction >= 0 else -direction
     c = float(a @ ref.direction)
     if c < 1e-6:
         raise ValueError("the axes are perpendicular: their chart coordinates are undefined")
-    t = float((ref.point - axis.point) @ ref.direction) / c
-    q = axis.point + t * a - ref.point
-    return np.array([a @ E[0] / c, a @ E[1] / c, q @ E[0], q @ E[1], axis.radius - ref.radius])
+    t = float((ref.point - point) @ ref.direction) / c
+    q = point + t * a - ref.point
+    return np.array([a @ E[0] / c, a @ E[1] / c, q @ E[0], q @ E[1], radius - ref.radius])
 
 
-def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray) -> tuple[NDArray, NDArray]:
-    """The estimate's coordinates and covariance in the chart of ``ref`` (first-order, numeric Jacobian)."""
-    x0 = chart_coordinates(est.axis, ref, E)
-    J = _chart_jacobian(est.axis, lambda moved: chart_coordinates(moved, ref, E) - x0)
+def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray, h: float = 1e-6) -> tuple[NDArray, NDArray]:
+    """The estimate's coordinates and covariance in the chart of ``ref`` (first-order: forward differences of
+    ``h`` in the estimate's own chart, as :func:`_chart_jacobian`, on bare arrays: this runs for every estimate
+    of every fusion)."""
+    ax = est.axis
+    x0 = _coordinates(ax.point, ax.direction, ax.radius, ref, E)
+    Ea = chart_basis(ax.direction)
+    J = np.empty((5, 5))
+    for k in range(5):
+        dz = np.zeros(5)
+        dz[k] = h
+        p, a, r = axis_chart(ax, dz, Ea)
+        J[:, k] = (_coordinates(p, a / np.linalg.norm(a), r, ref, E) - x0) / h
     return x0, J @ est.covariance @ J.T
 
 

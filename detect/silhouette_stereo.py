@@ -238,9 +238,9 @@ def chart_basis(direction: ArrayLike) -> NDArray[np.float64]:
     a = a / np.linalg.norm(a)
     h = np.zeros(3)
     h[int(np.argmin(np.abs(a)))] = 1.0
-    e1 = np.cross(a, h)
+    e1 = _cross(a, h)
     e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(a, e1)])
+    return np.stack([e1, _cross(a, e1)])
 
 
 def axis_chart(
