@@ -192,8 +192,9 @@ class StereoOptions:
         Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
         candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
         on one cylinder of the known radius gives the silhouettes and the ROI; by default only when the mono
-        stage's path gives no reliable fused estimate (``PairingOptions.fallback``). None: off (the mono
-        stage's single detection per view).
+        stage's path gives no two-view fused estimate, or an unreliable one the cloud contradicts
+        (``PairingOptions.fallback``, ``PairingOptions.two_view_fallback``). None: off (the mono stage's
+        single detection per view).
     """
 
     detect: DetectOptions | None = None
@@ -204,7 +205,7 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
-    lazy_fit: bool = True  # the same success on 200 pairs of every condition (commit message)
+    lazy_fit: bool = True  # the same outcomes on 200 pairs of the cell (commit c9af0c8)
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -709,13 +710,16 @@ def detect_stereo(
     StereoDetection
         ``present=False`` with a message when the mono stage finds nothing (on either image), the ROI holds
         fewer than 30 points or the fit is unreliable: ``present`` and ``message`` are the cloud fit's, as in
-        the paper's path. ``silhouette`` and ``fused`` are filled whenever they exist, also without a
+        the paper's path, unless the fit was skipped (``fit_skipped``: both views' silhouettes with the cloud's
+        depth were reliable, ``StereoOptions.lazy_fit``; then ``present``, ``axis`` and the pose are the fused
+        estimate's). ``silhouette`` and ``fused`` are filled whenever they exist, also without a
         reliable fit (a textureless pipe); ``fused.reliable`` is their verdict. When the mono stage misses the
         target on the left but finds it on the right (known radius), the right contours, moved to the left
         image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
-        chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no reliable fused
-        estimate from both views' silhouettes, and its result only when it gives one (or the first gave no
-        fused estimate at all); its times then carry the prefix ``"paired_"``.
+        chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no fused
+        estimate from both views' silhouettes, or one that is unreliable and that the cloud contradicts (with
+        ``pairing.two_view_fallback``: any unreliable one), and its result only when it gives a reliable one (or
+        the first gave no fused estimate at all); its times then carry the prefix ``"paired_"``.
 
     Raises
     ------
