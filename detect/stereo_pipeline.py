@@ -205,7 +205,7 @@ class StereoOptions:
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
-    lazy_fit: bool = True  # the same outcomes on 200 pairs of the cell (commit c9af0c8)
+    lazy_fit: bool = True  # tuned on: the cell in air, water and the lab pair, seeds 0 and 5 (same outcomes)
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
