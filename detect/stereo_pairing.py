@@ -91,9 +91,11 @@ class PairingOptions:
         With ``fallback``: search on every unreliable fused estimate of the mono stage's path. False: only when
         it gave none, one from a single view (the right image without the target's contours), or one from both
         views' silhouettes that the cloud contradicts (``FusedAxis.conflicts``: the two may have seen different
-        objects); an estimate that is merely not precise enough is kept. Tuned on: the cell in air, clear,
-        coastal and turbid water, seeds 0 and 5 (of 39 unreliable two-view estimates the search made one
-        succeed, one the cloud contradicted, and 8 reliable; it costs ~190 ms on one core each time).
+        objects) or whose four lines fail this test's ``max_chi2_per_dof`` (not one cylinder); an estimate that
+        is merely not precise enough is kept. Tuned on: the cell in air, clear, coastal and turbid water, seeds
+        0 and 5, and stereo-air (of 39 unreliable two-view estimates of the cell the search made one succeed,
+        one the cloud contradicted, and 8 reliable; on stereo-air one whose lines were not one cylinder; it
+        costs ~190 ms on one core each time).
     transfer : int
         In :func:`detect.stereo_pipeline.detect_stereo`: when no pair passes, this many of both views' best
         candidates (shape score x body strength) are moved into the other view by their mono pose's disparity

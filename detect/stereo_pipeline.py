@@ -192,9 +192,9 @@ class StereoOptions:
         Choose the target by both views (:mod:`detect.stereo_pairing`, needs ``radius``): the first few
         candidates of every ROI_shape pass in each image, the left/right pair whose four contour lines agree
         on one cylinder of the known radius gives the silhouettes and the ROI; by default only when the mono
-        stage's path gives no two-view fused estimate, or an unreliable one the cloud contradicts
-        (``PairingOptions.fallback``, ``PairingOptions.two_view_fallback``). None: off (the mono stage's
-        single detection per view).
+        stage's path gives no two-view fused estimate, or an unreliable one that the cloud contradicts or
+        whose lines fail the pair test (``PairingOptions.fallback``, ``PairingOptions.two_view_fallback``).
+        None: off (the mono stage's single detection per view).
     """
 
     detect: DetectOptions | None = None
@@ -717,9 +717,10 @@ def detect_stereo(
         target on the left but finds it on the right (known radius), the right contours, moved to the left
         image, give the ROI. With ``options.pairing`` (and a known radius, no ``roi``/``mask``) the target
         chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no fused
-        estimate from both views' silhouettes, or one that is unreliable and that the cloud contradicts (with
-        ``pairing.two_view_fallback``: any unreliable one), and its result only when it gives a reliable one (or
-        the first gave no fused estimate at all); its times then carry the prefix ``"paired_"``.
+        estimate from both views' silhouettes, or an unreliable one that the cloud contradicts or whose four
+        lines are not one cylinder by the pair test (with ``pairing.two_view_fallback``: any unreliable one),
+        and its result only when it gives a reliable one (or the first gave no fused estimate at all); its
+        times then carry the prefix ``"paired_"``.
 
     Raises
     ------
@@ -740,7 +741,7 @@ def detect_stereo(
         return _detect_rectified(L, R, rectification, opt, roi, mask, True, t_all, rect_ms)
     first = _detect_rectified(L, R, rectification, opt, roi, mask, False, t_all, rect_ms)
     if first.fused is not None and _two_views(first.silhouette) and (
-        first.fused.reliable or not (opt.pairing.two_view_fallback or first.fused.conflicts)
+        first.fused.reliable or not (opt.pairing.two_view_fallback or _doubtful(first, opt.pairing))
     ):
         return first
     second = _detect_rectified(L, R, rectification, opt, None, None, True, opt.clock(), 0.0, strict=True)
@@ -812,6 +813,14 @@ def _side_by_cloud(
     if best is None:
         return sil
     return replace(best, message=best.message + f"; the cloud refused one side's lines ({base} -> {best_n} points)")
+
+
+def _doubtful(det: StereoDetection, pairing: PairingOptions) -> bool:
+    """The two-view estimate may be of another target: the cloud contradicts it (``fused.conflicts``), or its
+    four lines fail the pair test's own reprojection limit (``pairing.max_chi2_per_dof``: not one cylinder)."""
+    sil = det.silhouette
+    chi = sil.chi2 / sil.dof if sil is not None and sil.dof > 0 else 0.0
+    return bool(det.fused is not None and det.fused.conflicts) or chi > pairing.max_chi2_per_dof
 
 
 def _two_views(sil: SilhouetteStereo | None) -> bool:

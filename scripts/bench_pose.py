@@ -68,6 +68,7 @@ from detect.evaluation.pose import (
     axis_errors,
     make_synthetic_cloud,
     samples_from_dataset,
+    score_full_path,
 )
 from detect.pcd import read_pcd
 from detect.stereo import (
@@ -411,6 +412,9 @@ def _middlebury(repeat: int) -> None:
 # The stages of ``StereoDetection.timings_ms`` in the table's order; the pair search (``detect.stereo_pairing``)
 # and the path it re-runs are summed into one column.
 STAGES = ("rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion")
+# Rows of table 6: the stages, the pair search, the frame, and the frame without its two mono stages (what the
+# stereo path adds to the mono detector's own work, detect/pipeline.py).
+ROWS = (*STAGES, "pair search", "total", "total - mono stages")
 
 
 def _stage_conditions(frames: int, ds: Path, seed: int):
@@ -433,32 +437,32 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
     """Per-stage CPU ms (median / p90 over the pairs where the stage ran, this thread's clock) of
     ``detect_stereo`` with the session's defaults against the defaults they replace (the cloud fit on every
     frame, the pair search whenever the fused estimate is unreliable), interleaved pair by pair, with the fused
-    estimate's success (Fig. 7) of each on the same pairs."""
+    estimate's success (Fig. 7, as ``eval_pose.py --full-path`` scores it) of each on the same pairs."""
     before = {"lazy_fit": False, "pairing": PairingOptions(two_view_fallback=True)}
     rows = []
     for name, samples, cfg in _stage_conditions(frames, ds, seed):
         got = {"before": {}, "after": {}}
         ok = {"before": 0, "after": 0}
         for s in samples:
-            truth = s.cylinders[0]
             for v, extra in (("before", before), ("after", {})):
-                opt = replace(cfg, radius=truth.radius, clock=time.thread_time, **extra)
-                r = detect_stereo(s.left, s.right, s.rectification, opt)
-                t = r.timings_ms
+                # The pair scored as eval_pose --full-path scores it (the target the mono stage picks, its radius
+                # given); the times are detect_stereo's own stages.
+                recs, t = score_full_path(s, replace(cfg, clock=time.thread_time, **extra))
                 pair = sum(x for k, x in t.items() if k.startswith("paired_") and k != "paired_total")
                 pair += t.get("candidates", 0.0) + t.get("pairing", 0.0)
-                for k in (*STAGES, "pair search", "total"):
-                    x = pair if k == "pair search" else t.get(k)
+                rest = t["total"] - t.get("mono", 0.0) - t.get("mono_right", 0.0)
+                for k in ROWS:
+                    x = {"pair search": pair, "total - mono stages": rest}.get(k, t.get(k))
                     if x:
                         got[v].setdefault(k, []).append(x)
-                ok[v] += r.fused is not None and axis_errors(r.fused.axis, truth).success()
-        for k in (*STAGES, "pair search", "total"):
+                ok[v] += any(r.method == "fused" and r.success for r in recs)
+        for k in ROWS:
             cells = []
             for v in ("before", "after"):
                 x = got[v].get(k, [])
                 cells.append(f"{np.median(x):.1f} / {np.percentile(x, 90):.1f} ({len(x)})" if x else "-")
             ratio = "-"
-            if got["before"].get(k) and got["after"].get(k) and k == "total":
+            if got["before"].get(k) and got["after"].get(k) and k.startswith("total"):
                 ratio = f"{np.median(got['after'][k]) / np.median(got['before'][k]):.2f}"
             rows.append([name, k, *cells, ratio])
         rows.append([name, "fused success", f"{ok['before']} / {len(samples)}", f"{ok['after']} / {len(samples)}", ""])
