@@ -38,7 +38,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -142,6 +142,29 @@ class SilhouetteView:
                 raise ValueError(f"{name} must be two positive finite numbers, got {v}")
             object.__setattr__(self, name, v)
 
+    def with_spread(self, sigma_px: ArrayLike, bias_px: float | None = None) -> SilhouetteView:
+        """This view with other edge spreads (``sigma_px`` (2,), px, positive; ``bias_px`` px, None: as it is),
+        its lines, camera and extents as they are (already checked: no second check of the geometry, which costs
+        more than the fit that asks for it).
+
+        Raises
+        ------
+        ValueError
+            ``sigma_px`` not two positive finite numbers, or ``bias_px`` negative.
+        """
+        sig = np.broadcast_to(np.asarray(sigma_px, dtype=np.float64), (2,)).copy()
+        if not np.all(np.isfinite(sig) & (sig > 0)):
+            raise ValueError(f"sigma_px must be two positive finite numbers, got {sig}")
+        bias = self.bias_px if bias_px is None else float(bias_px)
+        if not bias >= 0:
+            raise ValueError(f"bias_px must be >= 0 px, got {bias_px!r}")
+        out = object.__new__(SilhouetteView)
+        for f in fields(self):
+            object.__setattr__(out, f.name, getattr(self, f.name))
+        object.__setattr__(out, "sigma_px", sig)
+        object.__setattr__(out, "bias_px", bias)
+        return out
+
     @property
     def K_inv(self) -> NDArray[np.float64]:
         """``K^-1`` (3, 3)."""
@@ -215,9 +238,9 @@ def chart_basis(direction: ArrayLike) -> NDArray[np.float64]:
     a = a / np.linalg.norm(a)
     h = np.zeros(3)
     h[int(np.argmin(np.abs(a)))] = 1.0
-    e1 = np.cross(a, h)
+    e1 = _cross(a, h)
     e1 /= np.linalg.norm(e1)
-    return np.stack([e1, np.cross(a, e1)])
+    return np.stack([e1, _cross(a, e1)])
 
 
 def axis_chart(
@@ -405,17 +428,55 @@ def _residuals(
     return W @ out
 
 
-def _jacobian(f, x: NDArray, f0: NDArray, steps: NDArray) -> NDArray[np.float64] | None:
-    """Forward differences (the residuals are smooth; 1e-6 steps keep the truncation error far below noise)."""
-    J = np.empty((len(f0), len(x)))
-    for k in range(len(x)):
-        dx = np.zeros(len(x))
-        dx[k] = steps[k]
-        fp = f(x + dx)
-        if fp is None:
+def _residuals_many(
+    X: NDArray,
+    base: CylinderAxis,
+    E: NDArray,
+    views: Sequence[SilhouetteView],
+    order: list[NDArray[np.int64]],
+    radius_prior: tuple[float, float] | None,
+    W: NDArray[np.float64],
+) -> NDArray[np.float64] | None:
+    """:func:`_residuals` at each row of ``X`` (m, 5) at once: (m, M) whitened residuals, None when any row's
+    cylinder does not project (a camera inside it, or the radius not positive)."""
+    d = base.direction + X[:, :1] * E[0] + X[:, 1:2] * E[1]
+    a = d / np.sqrt(np.einsum("mi,mi->m", d, d))[:, None]  # (m, 3)
+    p = base.point + X[:, 2:3] * E[0] + X[:, 3:4] * E[1]
+    r = base.radius + X[:, 4]
+    if not (r > 0).all():
+        return None
+    out = np.empty((len(X), 4 * len(views) + (radius_prior is not None)))
+    for k, (v, o) in enumerate(zip(views, order, strict=True)):
+        R, t = v.T_cam_ref[:3, :3], v.T_cam_ref[:3, 3]
+        pc, ac = p @ R.T + t, a @ R.T
+        q = pc - np.einsum("mi,mi->m", pc, ac)[:, None] * ac
+        dist = np.sqrt(np.einsum("mi,mi->m", q, q))
+        if not (dist > r).all():
             return None
-        J[:, k] = (fp - f0) / steps[k]
-    return J
+        e1 = q / dist[:, None]
+        # ac x e1, written out (np.cross costs ~30 us of argument handling a call)
+        e2 = np.column_stack([ac[:, 1] * e1[:, 2] - ac[:, 2] * e1[:, 1], ac[:, 2] * e1[:, 0] - ac[:, 0] * e1[:, 2],
+                              ac[:, 0] * e1[:, 1] - ac[:, 1] * e1[:, 0]])  # fmt: skip
+        sn = (r / dist)[:, None]
+        cs = np.sqrt(1.0 - sn * sn)
+        lines = np.stack([sn * e1 + cs * e2, sn * e1 - cs * e2], axis=1) @ v.K_inv  # (m, 2, 3)
+        lines = lines / np.hypot(lines[..., 0], lines[..., 1])[..., None]
+        pred = lines[:, o]
+        sv = np.einsum("mlj,lej->mle", pred[..., :2], v.ends) + pred[..., 2][..., None]  # (m, 2 lines, 2 ends)
+        out[:, 4 * k : 4 * k + 4 : 2] = 0.5 * (sv[..., 0] + sv[..., 1])
+        out[:, 4 * k + 1 : 4 * k + 4 : 2] = sv[..., 1] - sv[..., 0]
+    if radius_prior is not None:
+        out[:, -1] = r - radius_prior[0]
+    return out @ W.T
+
+
+def _jacobian(fm, x: NDArray, f0: NDArray, steps: NDArray) -> NDArray[np.float64] | None:
+    """Forward differences (the residuals are smooth; 1e-6 steps keep the truncation error far below noise),
+    the five displaced residual vectors from one call of ``fm`` (:func:`_residuals_many`)."""
+    F = fm(x + np.diag(steps))
+    if F is None:
+        return None
+    return ((F - f0) / steps[:, None]).T
 
 
 def _failed(message: str, epi: float = math.nan, degenerate: bool = False, closed=None) -> SilhouetteStereo:
@@ -465,8 +526,8 @@ def silhouette_stereo(
         raise ValueError("one view gives the radius only with radius_prior (its width is distance x radius)")
     floor, bias = opt.min_sigma_px, opt.edge_bias_px
     views = [
-        v if np.all(v.sigma_px >= floor) and v.bias_px >= bias else SilhouetteView(
-            v.lines, v.K, v.T_cam_ref, v.ends, np.maximum(v.sigma_px, floor), v.n_points, max(v.bias_px, bias))
+        v if np.all(v.sigma_px >= floor) and v.bias_px >= bias else v.with_spread(np.maximum(v.sigma_px, floor),
+                                                                                  max(v.bias_px, bias))
         for v in views
     ]  # fmt: skip
     cf = _closed_form(views, radius_prior)
@@ -495,6 +556,9 @@ def silhouette_stereo(
     def f(x: NDArray) -> NDArray | None:
         return _residuals(x, base, E, views, order, radius_prior, W)
 
+    def fm(X: NDArray) -> NDArray | None:
+        return _residuals_many(X, base, E, views, order, radius_prior, W)
+
     x = np.zeros(5)
     r = f(x)
     if r is None:
@@ -502,7 +566,7 @@ def silhouette_stereo(
     steps = np.full(5, 1e-6)  # rad / m: forward differences, far above rounding of px-scale residuals
     # Levenberg-Marquardt on the 5 chart coordinates; the Jacobian is recomputed only after an accepted step.
     lam = 1e-6
-    J = _jacobian(f, x, r, steps)
+    J = _jacobian(fm, x, r, steps)
     for _ in range(opt.max_iterations):
         if J is None:
             break
@@ -518,7 +582,7 @@ def silhouette_stereo(
             lam = max(lam / 10, 1e-9)
             if np.linalg.norm(dx) < opt.tolerance or gain < 1e-10 * max(1.0, r @ r):
                 break
-            J = _jacobian(f, x, r, steps)
+            J = _jacobian(fm, x, r, steps)
         else:
             lam *= 10
             if lam > 1e3:
@@ -536,7 +600,7 @@ def silhouette_stereo(
         order2.append(_match(pred, v.lines) if pred is not None else np.array([0, 1]))
     W2 = _whitener(views, order2, radius_prior)
     r2 = _residuals(np.zeros(5), axis, E2, views, order2, radius_prior, W2)
-    J2 = None if r2 is None else _jacobian(lambda z: _residuals(z, axis, E2, views, order2, radius_prior, W2),
+    J2 = None if r2 is None else _jacobian(lambda Z: _residuals_many(Z, axis, E2, views, order2, radius_prior, W2),
                                            np.zeros(5), r2, steps)  # fmt: skip
     if r2 is None or J2 is None:
         return _failed("the refined cylinder does not project into every view", epi, degenerate, closed)
@@ -637,7 +701,7 @@ def without_outlier_line(
             sig = v.sigma_px.copy()
             sig[j] = _NO_WEIGHT_PX
             vs = list(views)
-            vs[k] = SilhouetteView(v.lines, v.K, v.T_cam_ref, v.ends, sig, v.n_points, v.bias_px)
+            vs[k] = v.with_spread(sig)
             res = silhouette_stereo(vs, options, radius_prior=radius_prior, frame=frame)
             if res.axis is not None:
                 tries.append((res.chi2 / (res.dof - 2), (k, j), res))

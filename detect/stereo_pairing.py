@@ -40,7 +40,7 @@ from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
 from detect.evidence import EvidenceOptions
 from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
-from detect.roi import ShapeOptions, roi_shape
+from detect.roi import Features, ShapeOptions, roi_shape, shape_features
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 
 __all__ = [
@@ -87,6 +87,15 @@ class PairingOptions:
         In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
         no reliable fused estimate from two views (the search costs a candidate search on both images, about
         150 ms on one core where the mono stage stops at its first clear body); False: always.
+    two_view_fallback : bool
+        With ``fallback``: search on every unreliable fused estimate of the mono stage's path. False: only when
+        it gave none, one from a single view (the right image without the target's contours), or one from both
+        views' silhouettes that the cloud contradicts (``FusedAxis.conflicts``: the two may have seen different
+        objects) or whose four lines fail this test's ``max_chi2_per_dof`` (not one cylinder); an estimate that
+        is merely not precise enough is kept. Tuned on: the cell in air, clear, coastal and turbid water, seeds
+        0 and 5, and stereo-air (of 39 unreliable two-view estimates of the cell the search made one succeed,
+        one the cloud contradicted, and 8 reliable; on stereo-air one whose lines were not one cylinder; it
+        costs ~190 ms on one core each time).
     transfer : int
         In :func:`detect.stereo_pipeline.detect_stereo`: when no pair passes, this many of both views' best
         candidates (shape score x body strength) are moved into the other view by their mono pose's disparity
@@ -109,6 +118,7 @@ class PairingOptions:
     radius_tolerance: float = 0.35
     disparity_margin_px: float = 8.0
     fallback: bool = True
+    two_view_fallback: bool = False
     min_aspect: float | None = 1.5
     transfer: int = 2
     min_side_coverage: float | None = 0.4
@@ -241,8 +251,13 @@ def view_candidates(
         dopt = replace(dopt, evidence=EvidenceOptions())
     groups = dopt.refine.groups
     out: list[ViewCandidate] = []
+    feats: list[Features] = []
     for p, shape_opt in enumerate((dopt.shape, *dopt.fallback_shapes)):
-        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab)
+        # As the mono stage shares its passes (DetectOptions.share_passes): a pass with the first pass's
+        # background window and blur reuses its residual (the same features).
+        feat = shape_features(enhanced, shape_opt.features, lab, residual=feats[0] if feats else None)
+        feats.append(feat)
+        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab, features=feat)
         for k, cand in enumerate(shape.ranked[: popt.per_pass]):
             judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
             lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence
