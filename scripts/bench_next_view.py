@@ -51,7 +51,7 @@ from tqdm import tqdm
 
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye
+from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
 from calib.next_view import NextViewOptions, bounds, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
@@ -401,6 +401,104 @@ def rendered_table(args) -> int:
     return 0
 
 
+def bound_table(args) -> int:
+    """--bound N: the refinement's error over --sessions fresh noise draws of the same N views (the first N of the
+    cell's chosen plan, measured as LabCellViews does: the refinement's own noise model) against the Cramer-Rao
+    bound of that noise, per cell and pooled."""
+    n = args.bound
+    print(
+        f"Cramer-Rao bound vs the refinement: the first {n} views of the cell's plan, {args.sessions} noise draws "
+        f"per cell (seeds {args.first_seed}-{args.first_seed + args.seeds - 1}); corners {args.px} px, robot "
+        f"{args.robot_mm} mm per axis (base frame) / {args.robot_deg} deg per axis (flange frame)\n"
+        "bound: the inverse of the views' Fisher information (calib.handeye.view_information at the true noise, "
+        "mounting and board); efficiency = bound's mean squared error / the estimator's (1: at the bound)\n"
+    )
+    print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
+          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    pooled: dict[str, list] = {}
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        v = _cell_views(seed, n, "chosen", args)
+        taken = list(range(min(n, len(v.candidates))))
+        info = view_information(v.X, v.Y, v.candidates[taken], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+        crb = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+        errs: dict[str, list] = {m: [] for m in args.bound_methods}
+        for _ in tqdm(range(args.sessions), disable=not sys.stderr.isatty(), desc=f"cell {seed}"):
+            data = {k: v.measure(k) for k in taken}
+            for m in args.bound_methods:
+                r, _, _ = solve(v, taken, data, m)
+                errs[m].append((crb.error_of(r.T_flange_cam, v.X), r.covariance.trans_mm, r.noise.robot_trans_mm))
+        for m, rows in errs.items():
+            e = np.array([row[0] for row in rows])
+            ms = np.mean(e**2, axis=0)  # per axis: rot rad^2 (3), trans m^2 (3)
+            d = np.diag(crb.cov)
+            pooled.setdefault(m, []).append((ms, d))
+            axes = ", ".join(f"{1000 * np.sqrt(ms[3 + a]):.3f} / {1000 * np.sqrt(d[3 + a]):.3f}" for a in range(3))
+            print(
+                f"| {seed} | {m} | {1000 * np.sqrt(ms[3:].sum()):.3f} | {crb.trans_mm:.3f} | {axes} | "
+                f"{np.degrees(np.sqrt(ms[:3].sum())):.4f} | {crb.rot_deg:.4f} | "
+                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} |",
+                flush=True,
+            )
+    print()
+    for m, rows in pooled.items():
+        ms = np.sum([r[0] for r in rows], axis=0)
+        d = np.sum([r[1] for r in rows], axis=0)
+        print(f"{m}: efficiency (bound / measured mean squared error) translation {d[3:].sum() / ms[3:].sum():.2f} "
+              f"(x {d[3] / ms[3]:.2f}, y {d[4] / ms[4]:.2f}, z {d[5] / ms[5]:.2f}), rotation "
+              f"{d[:3].sum() / ms[:3].sum():.2f}")  # fmt: skip
+    return 0
+
+
+def _plan_variant(text: str):
+    """``TILT/ROLL[/DIRECTIONS]`` (deg, deg, view directions per view wanted) -> a chosen HandEyeViewPlan."""
+    f = [float(x) for x in text.split("/")]
+    d = int(f[2]) if len(f) > 2 else HANDEYE_VIEW_PLAN.directions
+    return replace(HANDEYE_VIEW_PLAN, max_tilt_deg=f[0], max_roll_deg=f[1], directions=d)
+
+
+def _gaussian_within(cov, args, rng: np.random.Generator) -> tuple[float, float, float]:
+    """Median and 90th percentile (mm) of the translation error norm of a zero-mean Gaussian ``cov`` (Covariance)
+    and the probability that both norms are within --target-mm / --target-deg (20 000 draws)."""
+    e = rng.multivariate_normal(np.zeros(6), cov.cov, 20_000)
+    et, er = 1000.0 * np.linalg.norm(e[:, 3:], axis=1), np.degrees(np.linalg.norm(e[:, :3], axis=1))
+    return float(np.median(et)), float(np.percentile(et, 90)), float(np.mean((et <= args.target_mm)
+                                                                         & (er <= args.target_deg)))
+
+
+def cell_bound_table(args) -> int:
+    """--cell-bound N [N ...]: the Cramer-Rao bound of the first N views of the cell's plan (as visited, IK, limits,
+    the joint-step cap) for each --variants plan, at the noise given; per cell, then the median over cells."""
+    print(
+        f"the Cramer-Rao bound of the cell's plans (the first N views as visited), cells {args.first_seed}-"
+        f"{args.first_seed + args.seeds - 1}; corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg; "
+        f"target {args.target_mm} mm / {args.target_deg} deg. Plans TILT/ROLL/DIRECTIONS (deg, deg, directions per "
+        "view wanted), chosen by calib.next_view.choose_views\n"
+    )
+    print("| plan | views | views reached (min) | bound RMS mm: median over cells | max | error median mm | p90 mm | "
+          "P(within target): median over cells | min | 95 % bound mm (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    for text in args.variants:
+        plan = _plan_variant(text)
+        for n in args.cell_bound:
+            rows = []
+            for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+                v = LabCellViews(seed, n, plan, args, np.random.default_rng([seed, n, 11]))
+                k = min(n, len(v.candidates))
+                info = view_information(v.X, v.Y, v.candidates[:k], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+                cov = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+                rows.append((k, cov.trans_mm, *_gaussian_within(cov, args, rng), bounds(cov, 0.95)[0]))
+            a = np.array(rows)
+            print(
+                f"| {text} | {n} | {a[:, 0].min():.0f} | {np.median(a[:, 1]):.3f} | {a[:, 1].max():.3f} | "
+                f"{np.median(a[:, 2]):.3f} | {np.median(a[:, 3]):.3f} | {np.median(a[:, 4]):.2f} | {a[:, 4].min():.2f} | "
+                f"{np.median(a[:, 5]):.3f} |",
+                flush=True,
+            )
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=int, default=10, help="simulated sessions (default 10)")
@@ -419,6 +517,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
     p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
     p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
+    p.add_argument("--bound", type=int, help="the refinement against the Cramer-Rao bound on this many cell views")
+    p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
+    p.add_argument("--variants", nargs="+", default=["60/90/4"],
+                   help="--cell-bound: plans TILT/ROLL[/DIRECTIONS] (deg, deg, per view wanted; default 60/90/4)")
+    p.add_argument("--sessions", type=int, default=100, help="--bound: noise draws per cell (default 100)")
+    p.add_argument("--bound-methods", nargs="+", default=["refined-poses", "refined"],
+                   help="--bound: the methods compared with the bound (default refined-poses refined)")
     p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
     p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
                    help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
@@ -431,6 +536,10 @@ def main(argv: list[str] | None = None) -> int:
         return cell_plan_table(args)
     if args.rendered:
         return rendered_table(args)
+    if args.bound:
+        return bound_table(args)
+    if args.cell_bound:
+        return cell_bound_table(args)
     if args.cell:
         return cell_table(args)
     print(
