@@ -294,29 +294,37 @@ def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextV
 
 
 def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
-    """--cell: next-best, random and the two plans' orders on one cell, each stopped by prediction and by truth."""
+    """--cell: next-best, random (the chosen plan's candidates, and the lab cone's: calib.capture's default real-arm
+    views, tilts to 35 deg and rolls to 40 deg) and the two plans' orders on one cell, each stopped by prediction
+    and by truth."""
     chosen = _cell_views(seed, args.max_poses, "chosen", args)
     spiral = _cell_views(seed, args.max_poses, "spiral", args)
     rng = np.random.default_rng([seed, 99])
     order = [int(k) for k in rng.permutation(len(chosen.candidates))]
+    lab_order = [int(k) for k in rng.permutation(len(spiral.candidates))]
     opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
 
     def prefix(prop, within, rest, taken):
         return len(taken)
 
-    def random_pick(prop, within, rest, taken):
-        return next((k for k in order if k in within), next(k for k in order if k in rest))
+    def random_of(order):
+        def pick(prop, within, rest, taken):
+            return next((k for k in order if k in within), next(k for k in order if k in rest))
+
+        return pick
 
     def next_best(prop, within, rest, taken):
-        return within[prop.index] if prop.index >= 0 else random_pick(prop, within, rest, taken)
+        return within[prop.index] if prop.index >= 0 else random_of(order)(prop, within, rest, taken)
 
     data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
+    lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
     seqs = {
         "next-best": _grow(chosen, start, next_best, data, args, opts),
-        "random": _grow(chosen, start, random_pick, data, args, opts),
+        "random": _grow(chosen, start, random_of(order), data, args, opts),
+        "random (lab cone 35/40)": _grow(spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts),
         "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, {}, args, opts),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts),
     }
     out = {}
     for name, seq in seqs.items():

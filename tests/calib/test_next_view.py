@@ -93,3 +93,30 @@ def test_the_error_bound_holds_the_error_with_the_stated_probability(sigmas, p):
         assert np.mean(np.linalg.norm(e, axis=1) <= old) == pytest.approx(0.893, abs=0.005)
     with pytest.raises(ValueError, match="confidence"):
         error_bound(cov, 1.0)
+
+
+def test_the_refinement_reaches_the_cramer_rao_bound_the_views_are_chosen_on():
+    """The Cramer-Rao bound of the simulator's own noise (1 mm per axis in the base frame, 0.02 deg at the flange,
+    0.2 px): over 24 sessions the noise-weighted refinement's squared error is the bound's (it cannot do better,
+    so a plan chosen on this information is chosen on what the estimator reaches); a closed form misses it in
+    rotation (Park: 1.6x the bound's squared error on these sessions)."""
+    noise = (1e-3, np.radians(0.02), 0.2)
+    se = {"refined-poses": [], "park": []}
+    tr = []
+    for s in range(24):
+        d = synthetic_eye_in_hand(12, np.random.default_rng(100 + s), corner_noise_px=noise[2], robot_noise_m=noise[0],
+                                  robot_noise_rad=noise[1])  # fmt: skip
+        X = d.T_flange_cam
+        info = view_information(X, d.T_base_board, d.T_base_flange_true, d.object_points, d.intrinsics, *noise, 1.0)
+        bound = covariance_of_X(X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+        tr.append(np.diag(bound.cov))
+        for m in se:
+            r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, m, corners=d.corners, object_points=d.object_points,
+                                   intrinsics=d.intrinsics, motion=None)  # fmt: skip
+            se[m].append(bound.error_of(r.T_flange_cam, X) ** 2)
+    t = np.sum(tr, axis=0)
+    ratio = {m: (np.sum(e, axis=0)[3:].sum() / t[3:].sum(), np.sum(e, axis=0)[:3].sum() / t[:3].sum())
+             for m, e in se.items()}  # fmt: skip
+    trans, rot = ratio["refined-poses"]
+    assert 0.7 < trans < 1.35 and 0.7 < rot < 1.4  # at the bound (1.02, 1.12 here; 72 squared axes each)
+    assert ratio["park"][1] > 1.45  # the test can tell an estimator off its bound
