@@ -470,8 +470,11 @@ def _gaussian_within(cov, args, rng: np.random.Generator) -> tuple[float, float,
     and the probability that both norms are within --target-mm / --target-deg (20 000 draws)."""
     e = rng.multivariate_normal(np.zeros(6), cov.cov, 20_000)
     et, er = 1000.0 * np.linalg.norm(e[:, 3:], axis=1), np.degrees(np.linalg.norm(e[:, :3], axis=1))
-    return float(np.median(et)), float(np.percentile(et, 90)), float(np.mean((et <= args.target_mm)
-                                                                         & (er <= args.target_deg)))
+    return (
+        float(np.median(et)),
+        float(np.percentile(et, 90)),
+        float(np.mean((et <= args.target_mm) & (er <= args.target_deg))),
+    )
 
 
 def cell_bound_table(args) -> int:
@@ -500,8 +503,8 @@ def cell_bound_table(args) -> int:
             a = np.array(rows)
             print(
                 f"| {text} | {n} | {a[:, 0].min():.0f} | {np.median(a[:, 1]):.3f} | {a[:, 1].max():.3f} | "
-                f"{np.median(a[:, 2]):.3f} | {np.median(a[:, 3]):.3f} | {np.median(a[:, 4]):.2f} | {a[:, 4].min():.2f} | "
-                f"{np.median(a[:, 5]):.3f} |",
+                f"{np.median(a[:, 2]):.3f} | {np.median(a[:, 3]):.3f} | {np.median(a[:, 4]):.2f} | "
+                f"{a[:, 4].min():.2f} | {np.median(a[:, 5]):.3f} |",
                 flush=True,
             )
     return 0
@@ -527,16 +530,32 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
     p.add_argument("--bound", type=int, help="the refinement against the Cramer-Rao bound on this many cell views")
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
-    p.add_argument("--variants", nargs="+", default=["60/90/4"],
-                   help="--cell-bound: plans TILT/ROLL[/DIRECTIONS] (deg, deg, per view wanted; default 60/90/4)")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["60/90/4"],
+        help="--cell-bound: plans TILT/ROLL[/DIRECTIONS] (deg, deg, per view wanted; default 60/90/4)",
+    )
     p.add_argument("--sessions", type=int, default=100, help="--bound: noise draws per cell (default 100)")
-    p.add_argument("--bound-methods", nargs="+", default=["refined-poses", "refined"],
-                   help="--bound: the methods compared with the bound (default refined-poses refined)")
+    p.add_argument(
+        "--bound-methods",
+        nargs="+",
+        default=["refined-poses", "refined"],
+        help="--bound: the methods compared with the bound (default refined-poses refined)",
+    )
     p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
-    p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
-                   help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
-    p.add_argument("--max-joint-step-deg", type=float, default=90.0,
-                   help="--cell: largest joint change of one move (default 90, the cell's cap)")
+    p.add_argument(
+        "--confidence",
+        type=float,
+        default=NextViewOptions().confidence,
+        help="probability of the predicted bounds the stop compares with the targets (default 0.95)",
+    )
+    p.add_argument(
+        "--max-joint-step-deg",
+        type=float,
+        default=90.0,
+        help="--cell: largest joint change of one move (default 90, the cell's cap)",
+    )
     args = p.parse_args(argv)
     if args.plan:
         return plan_table(args)
