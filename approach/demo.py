@@ -34,7 +34,7 @@ from approach.calibration import CellCalibration
 from approach.report import Report
 from approach.trials import TrialsOptions, run_trials
 from calib.camera import StereoCalibration, rectify_stereo
-from calib.sim_cell import STEREO_VIEWS, SimCellCalibration, calibrate_sim_cell
+from calib.sim_cell import HANDEYE_VIEWS, STEREO_VIEWS, SimCellCalibration, calibrate_sim_cell
 from detect.evaluation.detection import FrameRecord, evaluate_dataset, rocking_sequence
 from detect.evaluation.pose import StereoSample, evaluate_stereo
 from detect.geometry import CylinderAxis
@@ -133,7 +133,7 @@ def stage_cameras(ctx: _Context) -> StageResult:
     r = calibrate_sim_cell(
         cell,
         np.random.default_rng([o.seed, 1]),
-        n_handeye_views=o.n(20, 12),
+        n_handeye_views=o.n(HANDEYE_VIEWS, 12),
         n_stereo_views=o.n(STEREO_VIEWS, 8),
         n_registration_views=o.n(6, 4),
         out_dir=ctx.out / "calibration",

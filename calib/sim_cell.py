@@ -84,6 +84,7 @@ __all__ = [
     "HandEyeRun",
     "RegistrationRun",
     "HANDEYE_VIEW_PLAN",
+    "HANDEYE_VIEWS",
     "HandEyeViewPlan",
     "SPIRAL_VIEW_PLAN",
     "SimCellCalibration",
@@ -190,6 +191,12 @@ class HandEyeViewPlan:
 
 HANDEYE_VIEW_PLAN = HandEyeViewPlan()
 """The cell's hand-eye capture plan (:func:`calibrate_sim_cell`, :func:`run_handeye_sim`, the demo and the trials)."""
+
+HANDEYE_VIEWS = 30
+"""How many views the cell's hand-eye session takes in :func:`calibrate_sim_cell` (the demo's stage). At 1 mm of robot
+noise per axis the refinement is at the Cramer-Rao bound of its views (``scripts/bench_next_view.py --bound``), so
+only more views or wider ones bring the error down, and wider ones little (``--cell-bound``). Tuned on: the lab cell,
+cells 0-5, rendered capture with 1 mm / 0.02 deg / 0.2 px added (``--rendered``): TBD."""
 
 SPIRAL_VIEW_PLAN = HandEyeViewPlan(max_tilt_deg=35.0, max_roll_deg=40.0, margin_px=50.0, directions=3, choose=False)
 """The spiral's first reachable views, tilts to 35 deg and rolls to 40 deg: the hand-eye plan before
@@ -739,7 +746,7 @@ def calibrate_sim_cell(
     cell: LabCell,
     rng: np.random.Generator | int | None = 0,
     *,
-    n_handeye_views: int = 20,
+    n_handeye_views: int = HANDEYE_VIEWS,
     n_stereo_views: int = STEREO_VIEWS,
     n_registration_views: int = 6,
     registration_route: str = REGISTRATION_ROUTE,

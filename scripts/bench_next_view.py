@@ -232,7 +232,8 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
 
 
 def _cell_views(seed: int, n: int, name: str, args) -> LabCellViews:
-    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(HANDEYE_VIEW_PLAN, choose=False), "chosen": HANDEYE_VIEW_PLAN}
+    chosen = _plan_variant(args.cell_candidates) if getattr(args, "cell_candidates", None) else HANDEYE_VIEW_PLAN
+    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(chosen, choose=False), "chosen": chosen}
     return LabCellViews(seed, n, plan[name], args, np.random.default_rng([seed, n, 11]))
 
 
@@ -346,7 +347,8 @@ def cell_table(args) -> int:
         f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
         f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
         f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
-        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random\n"
+        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random; the chosen plan's candidates "
+        f"{args.cell_candidates or 'of the cell plan'} (TILT/ROLL/DIRECTIONS), the lab cone's 35/40\n"
     )
     rows = []
     for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
@@ -366,46 +368,59 @@ def cell_table(args) -> int:
 
 
 def rendered_table(args) -> int:
-    """--rendered N: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the board
-    rendered and detected, the cell's 0.1 mm robot), before (spiral) and after (chosen); each session then solved
-    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners."""
+    """--rendered N [N ...]: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the
+    board rendered and detected, the cell's 0.1 mm robot) for each --rendered-plans plan; each session then solved
+    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners, --draws
+    times (draw 0 as before: ``default_rng([seed, 5])``)."""
     print(
-        f"the lab cell's rendered hand-eye capture, {args.rendered} views, cells 0-{args.seeds - 1}: error of "
-        f"'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
-        f"{args.robot_deg} deg added\n"
+        f"the lab cell's rendered hand-eye capture, cells {args.first_seed}-{args.first_seed + args.seeds - 1}: error "
+        f"of 'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
+        f"{args.robot_deg} deg added ({args.draws} draws per session; median / p90 / max over the cells of draw 0, "
+        "within target: over every draw)\n"
     )
-    print("| plan | as recorded: mm median / max | deg median / max | noise added: mm median / p90 | "
-          "deg median / p90 | within target | CPU s per capture |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
-    for name, plan in (("spiral", SPIRAL_VIEW_PLAN), ("chosen", HANDEYE_VIEW_PLAN)):
-        rows = []
-        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=name):
-            t0 = time.process_time()
-            with tempfile.TemporaryDirectory() as d:
-                run = run_handeye_sim(make_lab_cell(seed=seed), args.rendered, rng=np.random.default_rng(seed),
-                                      out_dir=d, plan=plan)  # fmt: skip
-                cpu = time.process_time() - t0
-                data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
-            rng = np.random.default_rng([seed, 5])
-            A = np.array(data["T_base_flange"])
-            A[:, :3, :3] = A[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg),
-                                                                             (len(A), 3))).as_matrix()  # fmt: skip
-            A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
-            intr, P = data["intrinsics"], data["object_points"]
-            uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
-            B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
-            r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
-            e = pose_error(r.T_flange_cam, make_lab_cell(seed=seed).truth.T_flange_cam)
-            rows.append((run.error_mm, run.error_deg, 1000.0 * e[0], float(np.degrees(e[1])), cpu))
-        a = np.array(rows)
-        ok = np.mean((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg))
-        print(
-            f"| {name} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
-            f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} | "
-            f"{np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {100 * ok:.0f} % | "
-            f"{np.median(a[:, 4]):.1f} |",
-            flush=True,
-        )
+    print(
+        "| plan | views | as recorded: mm median / max | deg median / max | noise added: mm median / p90 / max | "
+        "deg median / p90 | cells within target (draw 0) | within target (all draws) | CPU s per capture |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    named = {"spiral": SPIRAL_VIEW_PLAN, "chosen": HANDEYE_VIEW_PLAN}
+    for name in args.rendered_plans:
+        plan = named[name] if name in named else _plan_variant(name)
+        for n in args.rendered:
+            rows, within = [], []
+            for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty(),
+                             desc=f"{name} {n}"):  # fmt: skip
+                t0 = time.process_time()
+                with tempfile.TemporaryDirectory() as d:
+                    run = run_handeye_sim(make_lab_cell(seed=seed), n, rng=np.random.default_rng(seed), out_dir=d,
+                                          plan=plan)  # fmt: skip
+                    cpu = time.process_time() - t0
+                    data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+                truth = make_lab_cell(seed=seed).truth.T_flange_cam
+                for draw in range(args.draws):
+                    rng = np.random.default_rng([seed, 5] if draw == 0 else [seed, 5, draw])
+                    A = np.array(data["T_base_flange"])
+                    dR = Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg), (len(A), 3))).as_matrix()
+                    A[:, :3, :3] = A[:, :3, :3] @ dR
+                    A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
+                    intr, P = data["intrinsics"], data["object_points"]
+                    uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
+                    B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
+                    r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
+                    e_t, e_r = pose_error(r.T_flange_cam, truth)
+                    e_mm, e_deg = 1000.0 * e_t, float(np.degrees(e_r))
+                    within.append(e_mm <= args.target_mm and e_deg <= args.target_deg)
+                    if draw == 0:
+                        rows.append((run.error_mm, run.error_deg, e_mm, float(e_deg), cpu))
+            a = np.array(rows)
+            ok = int(np.sum((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg)))
+            print(
+                f"| {name} | {n} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
+                f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} / "
+                f"{a[:, 2].max():.3f} | {np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {ok} of "
+                f"{len(a)} | {100 * np.mean(within):.0f} % | {np.median(a[:, 4]):.1f} |",
+                flush=True,
+            )
     return 0
 
 
@@ -527,8 +542,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
     p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
     p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
-    p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
+    p.add_argument("--rendered", type=int, nargs="+", help="the cell's rendered capture of these many views")
+    p.add_argument(
+        "--rendered-plans",
+        nargs="+",
+        default=["spiral", "chosen"],
+        help="--rendered: spiral, chosen (the cell's plan) or TILT/ROLL[/DIRECTIONS] (default spiral chosen)",
+    )
+    p.add_argument("--draws", type=int, default=1, help="--rendered: noise draws per recorded session (default 1)")
     p.add_argument("--bound", type=int, help="the refinement against the Cramer-Rao bound on this many cell views")
+    p.add_argument(
+        "--cell-candidates",
+        help="--cell / --cell-plan / --bound: the chosen plan's views TILT/ROLL[/DIRECTIONS] (default: the cell's)",
+    )
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
     p.add_argument(
         "--variants",

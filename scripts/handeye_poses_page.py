@@ -8,6 +8,8 @@ over
 --sessions sessions of the true error of T_flange_cam (mm / deg) and, beside it, the median predicted 1-sigma
 (the result's covariance, RMS norm). Three tables: error vs number of poses at three robot noise levels; vs the
 angular range of the views (the largest tilt from the board normal; rolls up to 1.5 x that); vs the corner noise.
+A fourth, the floor at 1 mm: the Cramer-Rao bound of the best views of three angular ranges (no sessions: the
+bound of calib.next_view.choose_views' picks, which the refinement reaches).
 
   python scripts/handeye_poses_page.py                 # 8 sessions per cell -> docs/handeye-poses.md
   python scripts/handeye_poses_page.py --sessions 20 --out /tmp/poses.md
@@ -24,14 +26,19 @@ import numpy as np
 from bench_next_view import SimulatedCell  # noqa: E402 - beside this script
 from tqdm import tqdm
 
-from calib.handeye import calibrate_hand_eye
-from robots.frames import pose_error
+from calib.capture import plan_view_poses, predicted_in_image
+from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
+from calib.next_view import bounds, choose_views
+from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics
+from robots.frames import inv_T, make_T, pose_error
 from robots.io import atomic_write_text
 
 POSES = (6, 8, 10, 15, 20, 30)
 ROBOT = ((0.1, 0.002), (0.5, 0.01), (1.0, 0.02))  # mm, deg per axis
 TILTS = (10.0, 20.0, 30.0, 40.0)  # deg
 PIXELS = (0.1, 0.2, 0.5, 1.0)  # px per axis
+FLOOR_POSES = (8, 10, 12, 15, 20, 30, 40)
+FLOOR_RANGES = ((35.0, 40.0), (60.0, 90.0), (70.0, 180.0))  # deg: largest tilt, largest roll
 
 
 def cell(n: int, px: float, mm: float, deg: float, tilt: float, sessions: int, seed: int) -> tuple[float, ...]:
@@ -51,6 +58,30 @@ def cell(n: int, px: float, mm: float, deg: float, tilt: float, sessions: int, s
         e = pose_error(r.T_flange_cam, c.X)
         rows.append((1000.0 * e[0], np.degrees(e[1]), r.covariance.trans_mm, r.covariance.rot_deg))
     return tuple(np.median(rows, axis=0)) if rows else (np.nan,) * 4
+
+
+def floor(ranges: tuple[float, float], poses: tuple[int, ...], seed: int) -> list[tuple[float, float, float]]:
+    """The Cramer-Rao bound at robot 1 mm / 0.02 deg per axis and 0.2 px of the best views a plan can take: per pose
+    count in ``poses``, (median error mm, probability within 0.5 mm and 0.05 deg, 95 % bound mm) of the zero-mean
+    Gaussian error the views chosen by :func:`calib.next_view.choose_views` among 400 candidates (tilts and rolls
+    to ``ranges``, 0.3-0.6 m, every one showing the board) leave; the noise-weighted refinement reaches it
+    (tests/calib/test_next_view.py)."""
+    X, K, P = SYNTHETIC_T_FLANGE_CAM, default_intrinsics(), DEFAULT_BOARD.object_points()
+    Y = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.1, 0.02])
+    rng = np.random.default_rng([seed, int(ranges[0]), int(ranges[1])])
+    T = plan_view_poses(Y, P.mean(axis=0), 400, rng, max_tilt_deg=ranges[0], max_roll_deg=ranges[1])
+    C = np.array([T_bc @ inv_T(X) for T_bc in T if predicted_in_image(K, inv_T(T_bc) @ Y, P, 20.0)])
+    noise = (1e-3, np.radians(0.02), 0.2)
+    idx = choose_views(C, max(poses), X, Y, P, K, robot_sigma_m=noise[0], robot_sigma_rad=noise[1],
+                       pixel_sigma_px=noise[2])  # fmt: skip
+    info = view_information(X, Y, C[idx], P, K, *noise, 1.0)
+    out = []
+    for n in poses:
+        cov = covariance_of_X(X, np.linalg.inv(info[:n].sum(axis=0))[:6, :6], 1.0)
+        e = rng.multivariate_normal(np.zeros(6), cov.cov, 20_000)
+        et, er = 1000.0 * np.linalg.norm(e[:, 3:], axis=1), np.degrees(np.linalg.norm(e[:, :3], axis=1))
+        out.append((float(np.median(et)), float(np.mean((et <= 0.5) & (er <= 0.05))), bounds(cov, 0.95)[0]))
+    return out
 
 
 def fmt(v: tuple[float, ...]) -> str:
@@ -97,6 +128,17 @@ def main(argv: list[str] | None = None) -> int:
         L.append(f"| {px} px | {fmt(cell(15, px, 0.1, 0.002, 35.0, args.sessions, args.seed))} |")
         bar.update()
     bar.close()
+    L += ["", "## The floor at 1 mm: the best views a plan can take (robot 1 mm / 0.02 deg, 0.2 px)", "",
+          "The Cramer-Rao bound of the views `calib.next_view.choose_views` picks among 400 candidates of each angular "
+          "range (no arm: every view counts as reachable), which the noise-weighted refinement reaches "
+          "(`scripts/bench_next_view.py --bound`): the median translation error, the chance of being within 0.5 mm "
+          "and 0.05 deg, and the 95 % bound. No choice of views does better at this noise.", "",
+          "| poses | " + " | ".join(f"tilts to {t:.0f} deg, rolls to {r:.0f} deg" for t, r in FLOOR_RANGES) + " |",
+          "|---" * (len(FLOOR_RANGES) + 1) + "|"]  # fmt: skip
+    floors = [floor(r, FLOOR_POSES, args.seed) for r in FLOOR_RANGES]
+    for i, n in enumerate(FLOOR_POSES):
+        L.append(f"| {n} | " + " | ".join(f"{f[i][0]:.2f} mm, {100 * f[i][1]:.0f} % within, 95 %: {f[i][2]:.2f} mm"
+                                          for f in floors) + " |")  # fmt: skip
     L += [
         "",
         "## Reading it",
@@ -114,6 +156,11 @@ def main(argv: list[str] | None = None) -> int:
         "--max-tilt-deg 60 --max-roll-deg 90` chooses the same way among the views it plans (not measured on the "
         "fake arm). `scripts/bench_next_view.py --cell`, `--cell-plan` and "
         "`--rendered` measure what it buys at 1 mm / 0.02 deg against the spiral of 35 deg tilts and 40 deg rolls.",
+        "- At 1 mm of robot noise the estimator is at its Cramer-Rao bound (`scripts/bench_next_view.py --bound`: "
+        "its mean squared error within 5 % of the bound's on the simulated cell), so no weighting does better: only "
+        "more views, or wider ones, help. The floor table says how much: with the best views 10 poses leave a median "
+        "error of about 0.5 mm (within 0.5 mm / 0.05 deg in about half of the sessions), 30 poses about 0.3 mm "
+        "(90 %); the views of a narrow cone (35 deg tilts, 40 deg rolls) need 30 poses for that median.",
         "- `--target-mm/--target-deg` mean: within that of the truth with probability `--confidence` (default 95 %), "
         "as predicted from the covariance; at 1 mm of robot noise a 95 % bound of 0.5 mm takes far more poses than a "
         "median error of 0.5 mm (`--confidence 0.5`).",
