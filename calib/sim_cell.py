@@ -197,10 +197,11 @@ HANDEYE_VIEWS = 40
 noise per axis the refinement is at the Cramer-Rao bound of its views (``scripts/bench_next_view.py --bound``: mean
 squared error within 5 % of the bound's), so only more views or wider ones bring the error down, and wider ones
 little (``--cell-bound``, median over cells 0-5: tilts to 70 deg and / or rolls to 180 deg lower the bound's RMS by
-6-14 % at 20 views and 1-11 % at 30, and at 70 / 180 deg one cell's tour kept only 9 of 30 views). Tuned on: the lab cell, cells 0-5, rendered capture with 1 mm / 0.02 deg / 0.2 px added, 20 noise draws per
-session (``--rendered``): within 0.5 mm / 0.05 deg in 55 / 70 / 85 % of the draws with 20 / 30 / 40 views (median
-error 0.50 / 0.51 / 0.39 mm on the first draw, p90 0.75 / 0.62 / 0.58 mm), for 12 s more CPU in
-:func:`calibrate_sim_cell` than 20 views."""
+6-14 % at 20 views and 1-11 % at 30, and at 70 / 180 deg one cell's tour kept only 9 of 30 views). Tuned on: the
+lab cell, cells 0-5, rendered capture with 1 mm / 0.02 deg / 0.2 px added, 20 noise draws per session
+(``--rendered``): within 0.5 mm / 0.05 deg in 55 / 70 / 85 % of the draws with 20 / 30 / 40 views (median error
+0.50 / 0.51 / 0.39 mm on the first draw, p90 0.75 / 0.62 / 0.58 mm), for 12 s more CPU in :func:`calibrate_sim_cell`
+than 20 views."""
 
 SPIRAL_VIEW_PLAN = HandEyeViewPlan(max_tilt_deg=35.0, max_roll_deg=40.0, margin_px=50.0, directions=3, choose=False)
 """The spiral's first reachable views, tilts to 35 deg and rolls to 40 deg: the hand-eye plan before

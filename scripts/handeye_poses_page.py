@@ -153,9 +153,9 @@ def main(argv: list[str] | None = None) -> int:
         "tilt to the edge of what still shows the board, in every direction, and roll far. The simulated cell plans "
         "that way (`calib.sim_cell.HANDEYE_VIEW_PLAN`: tilts to 60 deg, rolls to 90 deg, its reachable views ranked "
         "by `calib.next_view.choose_views`) and takes 40 of them (`calib.sim_cell.HANDEYE_VIEWS`: within 0.5 mm / "
-        "0.05 deg in 85 % of the noise draws on its rendered sessions, 55 % with 20); on a real arm `scripts/calibrate_handeye.py --choose-views "
-        "--max-tilt-deg 60 --max-roll-deg 90` chooses the same way among the views it plans (not measured on the "
-        "fake arm). `scripts/bench_next_view.py --cell`, `--cell-plan` and "
+        "0.05 deg in 85 % of the noise draws on its rendered sessions, 55 % with 20); on a real arm "
+        "`scripts/calibrate_handeye.py --choose-views --max-tilt-deg 60 --max-roll-deg 90` chooses the same way among "
+        "the views it plans (not measured on the fake arm). `scripts/bench_next_view.py --cell`, `--cell-plan` and "
         "`--rendered` measure what it buys at 1 mm / 0.02 deg against the spiral of 35 deg tilts and 40 deg rolls.",
         "- At 1 mm of robot noise the estimator is at its Cramer-Rao bound (`scripts/bench_next_view.py --bound`: "
         "its mean squared error within 5 % of the bound's on the simulated cell), so no weighting does better: only "
