@@ -31,9 +31,22 @@ deg, rolls to 40 deg); stopped by prediction at --confidence and at 50 %, and by
 calibrated with --method. --rendered N: the cell's capture as it runs (rendered, detected), before and after,
 solved as recorded and with the noise added to the recorded session.
 
+--cell also takes random views of the lab cone (calib.capture's default real-arm views: tilts to 35 deg, rolls to
+40 deg); --cell-candidates TILT/ROLL/DIRECTIONS replaces the cell plan's candidate views.
+--rendered N [N ...] --rendered-plans (spiral, chosen, TILT/ROLL/DIRECTIONS) --draws K: K noise draws per recorded
+session. --bound N: is the refinement at the Cramer-Rao bound? N views of the cell's plan measured --sessions times
+with fresh noise (the refinement's own noise model: translation per axis, rotation at the flange), the measured
+mean squared error against the inverse Fisher information (calib.handeye.view_information) at the true noise.
+--cell-bound N [N ...] --variants TILT/ROLL/DIRECTIONS ...: that bound for the cell's plans, and the share within
+the target it predicts (no sessions).
+
   python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
-  python scripts/bench_next_view.py --rendered 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --rendered 20 30 40 --rendered-plans chosen --draws 20 --seeds 6 --robot-mm 1.0 \
+      --robot-deg 0.02
+  python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --cell-bound 20 30 --seeds 6 --robot-mm 1.0 --robot-deg 0.02 --variants 60/90/4 \
+      60/180/4 70/90/5 70/180/6
 """
 
 from __future__ import annotations
