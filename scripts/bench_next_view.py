@@ -135,8 +135,36 @@ class LabCellViews:
         seen = [predicted_in_image(self.intr, inv_T(T @ self.X) @ self.Y, self.P, 2.0) for T in T_bf]
         self.q, self.candidates = q[seen], T_bf[seen]
         self.q0 = cell.arm.joint_positions()
+        self.model = cell.arm.model
+        self.joint_rad = np.radians(getattr(args, "joint_noise_deg", 0.0))
 
-    measure = SimulatedCell.measure
+    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Take candidate k as SimulatedCell does, or, with --joint-noise-deg, the robot's report off in joint space:
+        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size)."""
+        if not self.joint_rad:
+            return SimulatedCell.measure(self, k)
+        T_true = self.candidates[k]
+        uv, _ = project_board(self.intr, inv_T(T_true @ self.X) @ self.Y, self.P)
+        corners = uv + self.rng.normal(0.0, self.px, uv.shape)
+        T_rep = self.model.fk(self.q[k] + self.rng.normal(0.0, self.joint_rad, 6), "flange")
+        return T_rep, board_pose(self.intr, corners, self.P), corners
+
+    def robot_covariance(self, k: int) -> np.ndarray:
+        """(6, 6) covariance of view k's reported-flange error as a right perturbation (rotation vector rad,
+        translation m, flange frame): isotropic (--robot-mm, --robot-deg) or, with --joint-noise-deg, ``s^2 J J^T``
+        of the body Jacobian J (central differences of FK)."""
+        if not self.joint_rad:
+            return np.diag([self.robot_rad**2] * 3 + [self.robot_m**2] * 3)
+        T0, J = self.candidates[k], np.empty((6, 6))
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = 1e-6
+            xi = []
+            for T in (self.model.fk(self.q[k] + dq, "flange"), self.model.fk(self.q[k] - dq, "flange")):
+                R = T0[:3, :3].T @ T[:3, :3]
+                xi.append(np.concatenate([Rotation.from_matrix(R).as_rotvec(), T0[:3, :3].T @ (T[:3, 3] - T0[:3, 3])]))
+            J[:, j] = (xi[0] - xi[1]) / 2e-6
+        return self.joint_rad**2 * J @ J.T
 
 
 def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
@@ -437,17 +465,45 @@ def rendered_table(args) -> int:
     return 0
 
 
+def _exp6(p: np.ndarray) -> np.ndarray:
+    return make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:])
+
+
+def corner_information(v: LabCellViews, taken: list[int]) -> np.ndarray:
+    """(12, 12) Fisher information about the right perturbations of (T_flange_cam, T_base_board) (rotation vector
+    rad, translation m) of the corners of views ``taken``, each view's pixels with --px white noise and its robot
+    error with ``v.robot_covariance`` (central differences of the projected corners; the corner-level model, which
+    calib.handeye.view_information reduces to the board poses)."""
+    h, info = 1e-6, np.zeros((12, 12))
+    for k in taken:
+        A = v.candidates[k]
+
+        def px(p: np.ndarray, A=A) -> np.ndarray:  # p: X (6), Y (6), robot (6) perturbations
+            T_cam_board = inv_T(A @ _exp6(p[12:]) @ v.X @ _exp6(p[:6])) @ v.Y @ _exp6(p[6:12])
+            return project_board(v.intr, T_cam_board, v.P)[0].ravel()
+
+        J = np.column_stack([(px(h * e) - px(-h * e)) / (2 * h) for e in np.eye(18)])
+        S = v.px**2 * np.eye(len(J)) + J[:, 12:] @ v.robot_covariance(k) @ J[:, 12:].T
+        info += J[:, :12].T @ np.linalg.solve(S, J[:, :12])
+    return info
+
+
 def bound_table(args) -> int:
     """--bound N: the refinement's error over --sessions fresh noise draws of the same N views (the first N of the
     cell's chosen plan, measured as LabCellViews does: the refinement's own noise model) against the Cramer-Rao
     bound of that noise, per cell and pooled."""
     n = args.bound
+    noise = (
+        f"{args.robot_mm} mm per axis (base frame) / {args.robot_deg} deg per axis (flange frame)"
+        if not args.joint_noise_deg
+        else f"{args.joint_noise_deg} deg per joint (the report is FK of the noisy joints; bound: the corners' "
+        "information under that noise, corner_information)"
+    )
     print(
         f"Cramer-Rao bound vs the refinement: the first {n} views of the cell's plan, {args.sessions} noise draws "
         f"per cell (seeds {args.first_seed}-{args.first_seed + args.seeds - 1}); corners {args.px} px, robot "
-        f"{args.robot_mm} mm per axis (base frame) / {args.robot_deg} deg per axis (flange frame)\n"
-        "bound: the inverse of the views' Fisher information (calib.handeye.view_information at the true noise, "
-        "mounting and board); efficiency = bound's mean squared error / the estimator's (1: at the bound)\n"
+        f"{noise}\nbound: the inverse of the views' Fisher information (calib.handeye.view_information at the true "
+        "noise, mounting and board); efficiency = bound's mean squared error / the estimator's (1: at the bound)\n"
     )
     print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
           "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
@@ -456,8 +512,11 @@ def bound_table(args) -> int:
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         v = _cell_views(seed, n, "chosen", args)
         taken = list(range(min(n, len(v.candidates))))
-        info = view_information(v.X, v.Y, v.candidates[taken], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
-        crb = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+        if v.joint_rad:  # the bound of the joint-space noise, which the refinement does not model
+            crb = covariance_of_X(v.X, np.linalg.inv(corner_information(v, taken))[:6, :6], 1.0)
+        else:
+            info = view_information(v.X, v.Y, v.candidates[taken], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+            crb = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
         errs: dict[str, list] = {m: [] for m in args.bound_methods}
         for _ in tqdm(range(args.sessions), disable=not sys.stderr.isatty(), desc=f"cell {seed}"):
             data = {k: v.measure(k) for k in taken}
@@ -574,6 +633,12 @@ def main(argv: list[str] | None = None) -> int:
         nargs="+",
         default=["60/90/4"],
         help="--cell-bound: plans TILT/ROLL[/DIRECTIONS] (deg, deg, per view wanted; default 60/90/4)",
+    )
+    p.add_argument(
+        "--joint-noise-deg",
+        type=float,
+        default=0.0,
+        help="--bound: robot noise in joint space instead, deg per joint (default 0: Cartesian)",
     )
     p.add_argument("--sessions", type=int, default=100, help="--bound: noise draws per cell (default 100)")
     p.add_argument(
