@@ -502,8 +502,9 @@ def bound_table(args) -> int:
     print(
         f"Cramer-Rao bound vs the refinement: the first {n} views of the cell's plan, {args.sessions} noise draws "
         f"per cell (seeds {args.first_seed}-{args.first_seed + args.seeds - 1}); corners {args.px} px, robot "
-        f"{noise}\nbound: the inverse of the views' Fisher information (calib.handeye.view_information at the true "
-        "noise, mounting and board); efficiency = bound's mean squared error / the estimator's (1: at the bound)\n"
+        f"{noise}\nbound: the inverse of the views' Fisher information at the true noise, mounting and board "
+        f"({'corner_information' if args.joint_noise_deg else 'calib.handeye.view_information'}); efficiency = "
+        "bound's mean squared error / the estimator's (1: at the bound)\n"
     )
     print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
           "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
