@@ -31,9 +31,22 @@ deg, rolls to 40 deg); stopped by prediction at --confidence and at 50 %, and by
 calibrated with --method. --rendered N: the cell's capture as it runs (rendered, detected), before and after,
 solved as recorded and with the noise added to the recorded session.
 
+--cell also takes random views of the lab cone (calib.capture's default real-arm views: tilts to 35 deg, rolls to
+40 deg); --cell-candidates TILT/ROLL/DIRECTIONS replaces the cell plan's candidate views.
+--rendered N [N ...] --rendered-plans (spiral, chosen, TILT/ROLL/DIRECTIONS) --draws K: K noise draws per recorded
+session. --bound N: is the refinement at the Cramer-Rao bound? N views of the cell's plan measured --sessions times
+with fresh noise (the refinement's own noise model: translation per axis, rotation at the flange), the measured
+mean squared error against the inverse Fisher information (calib.handeye.view_information) at the true noise.
+--cell-bound N [N ...] --variants TILT/ROLL/DIRECTIONS ...: that bound for the cell's plans, and the share within
+the target it predicts (no sessions).
+
   python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
-  python scripts/bench_next_view.py --rendered 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --rendered 20 30 40 --rendered-plans chosen --draws 20 --seeds 6 --robot-mm 1.0 \
+      --robot-deg 0.02
+  python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --cell-bound 20 30 --seeds 6 --robot-mm 1.0 --robot-deg 0.02 --variants 60/90/4 \
+      60/180/4 70/90/5 70/180/6
 """
 
 from __future__ import annotations
@@ -51,7 +64,7 @@ from tqdm import tqdm
 
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye
+from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
 from calib.next_view import NextViewOptions, bounds, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
@@ -122,8 +135,36 @@ class LabCellViews:
         seen = [predicted_in_image(self.intr, inv_T(T @ self.X) @ self.Y, self.P, 2.0) for T in T_bf]
         self.q, self.candidates = q[seen], T_bf[seen]
         self.q0 = cell.arm.joint_positions()
+        self.model = cell.arm.model
+        self.joint_rad = np.radians(getattr(args, "joint_noise_deg", 0.0))
 
-    measure = SimulatedCell.measure
+    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Take candidate k as SimulatedCell does, or, with --joint-noise-deg, the robot's report off in joint space:
+        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size)."""
+        if not self.joint_rad:
+            return SimulatedCell.measure(self, k)
+        T_true = self.candidates[k]
+        uv, _ = project_board(self.intr, inv_T(T_true @ self.X) @ self.Y, self.P)
+        corners = uv + self.rng.normal(0.0, self.px, uv.shape)
+        T_rep = self.model.fk(self.q[k] + self.rng.normal(0.0, self.joint_rad, 6), "flange")
+        return T_rep, board_pose(self.intr, corners, self.P), corners
+
+    def robot_covariance(self, k: int) -> np.ndarray:
+        """(6, 6) covariance of view k's reported-flange error as a right perturbation (rotation vector rad,
+        translation m, flange frame): isotropic (--robot-mm, --robot-deg) or, with --joint-noise-deg, ``s^2 J J^T``
+        of the body Jacobian J (central differences of FK)."""
+        if not self.joint_rad:
+            return np.diag([self.robot_rad**2] * 3 + [self.robot_m**2] * 3)
+        T0, J = self.candidates[k], np.empty((6, 6))
+        for j in range(6):
+            dq = np.zeros(6)
+            dq[j] = 1e-6
+            xi = []
+            for T in (self.model.fk(self.q[k] + dq, "flange"), self.model.fk(self.q[k] - dq, "flange")):
+                R = T0[:3, :3].T @ T[:3, :3]
+                xi.append(np.concatenate([Rotation.from_matrix(R).as_rotvec(), T0[:3, :3].T @ (T[:3, 3] - T0[:3, 3])]))
+            J[:, j] = (xi[0] - xi[1]) / 2e-6
+        return self.joint_rad**2 * J @ J.T
 
 
 def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
@@ -232,7 +273,8 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
 
 
 def _cell_views(seed: int, n: int, name: str, args) -> LabCellViews:
-    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(HANDEYE_VIEW_PLAN, choose=False), "chosen": HANDEYE_VIEW_PLAN}
+    chosen = _plan_variant(args.cell_candidates) if getattr(args, "cell_candidates", None) else HANDEYE_VIEW_PLAN
+    plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(chosen, choose=False), "chosen": chosen}
     return LabCellViews(seed, n, plan[name], args, np.random.default_rng([seed, n, 11]))
 
 
@@ -294,29 +336,37 @@ def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextV
 
 
 def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
-    """--cell: next-best, random and the two plans' orders on one cell, each stopped by prediction and by truth."""
+    """--cell: next-best, random (the chosen plan's candidates, and the lab cone's: calib.capture's default real-arm
+    views, tilts to 35 deg and rolls to 40 deg) and the two plans' orders on one cell, each stopped by prediction
+    and by truth."""
     chosen = _cell_views(seed, args.max_poses, "chosen", args)
     spiral = _cell_views(seed, args.max_poses, "spiral", args)
     rng = np.random.default_rng([seed, 99])
     order = [int(k) for k in rng.permutation(len(chosen.candidates))]
+    lab_order = [int(k) for k in rng.permutation(len(spiral.candidates))]
     opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
 
     def prefix(prop, within, rest, taken):
         return len(taken)
 
-    def random_pick(prop, within, rest, taken):
-        return next((k for k in order if k in within), next(k for k in order if k in rest))
+    def random_of(order):
+        def pick(prop, within, rest, taken):
+            return next((k for k in order if k in within), next(k for k in order if k in rest))
+
+        return pick
 
     def next_best(prop, within, rest, taken):
-        return within[prop.index] if prop.index >= 0 else random_pick(prop, within, rest, taken)
+        return within[prop.index] if prop.index >= 0 else random_of(order)(prop, within, rest, taken)
 
     data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
+    lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
     seqs = {
         "next-best": _grow(chosen, start, next_best, data, args, opts),
-        "random": _grow(chosen, start, random_pick, data, args, opts),
+        "random": _grow(chosen, start, random_of(order), data, args, opts),
+        "random (lab cone 35/40)": _grow(spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts),
         "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, {}, args, opts),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts),
     }
     out = {}
     for name, seq in seqs.items():
@@ -338,7 +388,8 @@ def cell_table(args) -> int:
         f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
         f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
         f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
-        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random\n"
+        f"under {args.max_joint_step_deg:g} deg per joint for next-best and random; the chosen plan's candidates "
+        f"{args.cell_candidates or 'of the cell plan'} (TILT/ROLL/DIRECTIONS), the lab cone's 35/40\n"
     )
     rows = []
     for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
@@ -358,46 +409,192 @@ def cell_table(args) -> int:
 
 
 def rendered_table(args) -> int:
-    """--rendered N: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the board
-    rendered and detected, the cell's 0.1 mm robot), before (spiral) and after (chosen); each session then solved
-    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners."""
+    """--rendered N [N ...]: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the
+    board rendered and detected, the cell's 0.1 mm robot) for each --rendered-plans plan; each session then solved
+    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners, --draws
+    times (draw 0 as before: ``default_rng([seed, 5])``)."""
     print(
-        f"the lab cell's rendered hand-eye capture, {args.rendered} views, cells 0-{args.seeds - 1}: error of "
-        f"'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
-        f"{args.robot_deg} deg added\n"
+        f"the lab cell's rendered hand-eye capture, cells {args.first_seed}-{args.first_seed + args.seeds - 1}: error "
+        f"of 'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
+        f"{args.robot_deg} deg added ({args.draws} draws per session; median / p90 / max over the cells of draw 0, "
+        "within target: over every draw)\n"
     )
-    print("| plan | as recorded: mm median / max | deg median / max | noise added: mm median / p90 | "
-          "deg median / p90 | within target | CPU s per capture |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|")
-    for name, plan in (("spiral", SPIRAL_VIEW_PLAN), ("chosen", HANDEYE_VIEW_PLAN)):
-        rows = []
-        for seed in tqdm(range(args.seeds), disable=not sys.stderr.isatty(), desc=name):
-            t0 = time.process_time()
-            with tempfile.TemporaryDirectory() as d:
-                run = run_handeye_sim(make_lab_cell(seed=seed), args.rendered, rng=np.random.default_rng(seed),
-                                      out_dir=d, plan=plan)  # fmt: skip
-                cpu = time.process_time() - t0
-                data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
-            rng = np.random.default_rng([seed, 5])
-            A = np.array(data["T_base_flange"])
-            A[:, :3, :3] = A[:, :3, :3] @ Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg),
-                                                                             (len(A), 3))).as_matrix()  # fmt: skip
-            A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
-            intr, P = data["intrinsics"], data["object_points"]
-            uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
-            B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
-            r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
-            e = pose_error(r.T_flange_cam, make_lab_cell(seed=seed).truth.T_flange_cam)
-            rows.append((run.error_mm, run.error_deg, 1000.0 * e[0], float(np.degrees(e[1])), cpu))
-        a = np.array(rows)
-        ok = np.mean((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg))
-        print(
-            f"| {name} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
-            f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} | "
-            f"{np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {100 * ok:.0f} % | "
-            f"{np.median(a[:, 4]):.1f} |",
-            flush=True,
-        )
+    print(
+        "| plan | views | as recorded: mm median / max | deg median / max | noise added: mm median / p90 / max | "
+        "deg median / p90 | cells within target (draw 0) | within target (all draws) | CPU s per capture |"
+    )
+    print("|---|---|---|---|---|---|---|---|---|")
+    named = {"spiral": SPIRAL_VIEW_PLAN, "chosen": HANDEYE_VIEW_PLAN}
+    for name in args.rendered_plans:
+        plan = named[name] if name in named else _plan_variant(name)
+        for n in args.rendered:
+            rows, within = [], []
+            for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty(),
+                             desc=f"{name} {n}"):  # fmt: skip
+                t0 = time.process_time()
+                with tempfile.TemporaryDirectory() as d:
+                    run = run_handeye_sim(make_lab_cell(seed=seed), n, rng=np.random.default_rng(seed), out_dir=d,
+                                          plan=plan)  # fmt: skip
+                    cpu = time.process_time() - t0
+                    data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
+                truth = make_lab_cell(seed=seed).truth.T_flange_cam
+                for draw in range(args.draws):
+                    rng = np.random.default_rng([seed, 5] if draw == 0 else [seed, 5, draw])
+                    A = np.array(data["T_base_flange"])
+                    dR = Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg), (len(A), 3))).as_matrix()
+                    A[:, :3, :3] = A[:, :3, :3] @ dR
+                    A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
+                    intr, P = data["intrinsics"], data["object_points"]
+                    uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
+                    B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
+                    r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
+                    e_t, e_r = pose_error(r.T_flange_cam, truth)
+                    e_mm, e_deg = 1000.0 * e_t, float(np.degrees(e_r))
+                    within.append(e_mm <= args.target_mm and e_deg <= args.target_deg)
+                    if draw == 0:
+                        rows.append((run.error_mm, run.error_deg, e_mm, float(e_deg), cpu))
+            a = np.array(rows)
+            ok = int(np.sum((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg)))
+            print(
+                f"| {name} | {n} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
+                f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} / "
+                f"{a[:, 2].max():.3f} | {np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {ok} of "
+                f"{len(a)} | {100 * np.mean(within):.0f} % | {np.median(a[:, 4]):.1f} |",
+                flush=True,
+            )
+    return 0
+
+
+def _exp6(p: np.ndarray) -> np.ndarray:
+    return make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:])
+
+
+def corner_information(v: LabCellViews, taken: list[int]) -> np.ndarray:
+    """(12, 12) Fisher information about the right perturbations of (T_flange_cam, T_base_board) (rotation vector
+    rad, translation m) of the corners of views ``taken``, each view's pixels with --px white noise and its robot
+    error with ``v.robot_covariance`` (central differences of the projected corners; the corner-level model, which
+    calib.handeye.view_information reduces to the board poses)."""
+    h, info = 1e-6, np.zeros((12, 12))
+    for k in taken:
+        A = v.candidates[k]
+
+        def px(p: np.ndarray, A=A) -> np.ndarray:  # p: X (6), Y (6), robot (6) perturbations
+            T_cam_board = inv_T(A @ _exp6(p[12:]) @ v.X @ _exp6(p[:6])) @ v.Y @ _exp6(p[6:12])
+            return project_board(v.intr, T_cam_board, v.P)[0].ravel()
+
+        J = np.column_stack([(px(h * e) - px(-h * e)) / (2 * h) for e in np.eye(18)])
+        S = v.px**2 * np.eye(len(J)) + J[:, 12:] @ v.robot_covariance(k) @ J[:, 12:].T
+        info += J[:, :12].T @ np.linalg.solve(S, J[:, :12])
+    return info
+
+
+def bound_table(args) -> int:
+    """--bound N: the refinement's error over --sessions fresh noise draws of the same N views (the first N of the
+    cell's chosen plan, measured as LabCellViews does: the refinement's own noise model) against the Cramer-Rao
+    bound of that noise, per cell and pooled."""
+    n = args.bound
+    noise = (
+        f"{args.robot_mm} mm per axis (base frame) / {args.robot_deg} deg per axis (flange frame)"
+        if not args.joint_noise_deg
+        else f"{args.joint_noise_deg} deg per joint (the report is FK of the noisy joints; bound: the corners' "
+        "information under that noise, corner_information)"
+    )
+    print(
+        f"Cramer-Rao bound vs the refinement: the first {n} views of the cell's plan, {args.sessions} noise draws "
+        f"per cell (seeds {args.first_seed}-{args.first_seed + args.seeds - 1}); corners {args.px} px, robot "
+        f"{noise}\nbound: the inverse of the views' Fisher information at the true noise, mounting and board "
+        f"({'corner_information' if args.joint_noise_deg else 'calib.handeye.view_information'}); efficiency = "
+        "bound's mean squared error / the estimator's (1: at the bound)\n"
+    )
+    print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
+          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    pooled: dict[str, list] = {}
+    for seed in range(args.first_seed, args.first_seed + args.seeds):
+        v = _cell_views(seed, n, "chosen", args)
+        taken = list(range(min(n, len(v.candidates))))
+        if v.joint_rad:  # the bound of the joint-space noise, which the refinement does not model
+            crb = covariance_of_X(v.X, np.linalg.inv(corner_information(v, taken))[:6, :6], 1.0)
+        else:
+            info = view_information(v.X, v.Y, v.candidates[taken], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+            crb = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+        errs: dict[str, list] = {m: [] for m in args.bound_methods}
+        for _ in tqdm(range(args.sessions), disable=not sys.stderr.isatty(), desc=f"cell {seed}"):
+            data = {k: v.measure(k) for k in taken}
+            for m in args.bound_methods:
+                r, _, _ = solve(v, taken, data, m)
+                errs[m].append((crb.error_of(r.T_flange_cam, v.X), r.covariance.trans_mm, r.noise.robot_trans_mm))
+        for m, rows in errs.items():
+            e = np.array([row[0] for row in rows])
+            ms = np.mean(e**2, axis=0)  # per axis: rot rad^2 (3), trans m^2 (3)
+            d = np.diag(crb.cov)
+            pooled.setdefault(m, []).append((ms, d))
+            axes = ", ".join(f"{1000 * np.sqrt(ms[3 + a]):.3f} / {1000 * np.sqrt(d[3 + a]):.3f}" for a in range(3))
+            print(
+                f"| {seed} | {m} | {1000 * np.sqrt(ms[3:].sum()):.3f} | {crb.trans_mm:.3f} | {axes} | "
+                f"{np.degrees(np.sqrt(ms[:3].sum())):.4f} | {crb.rot_deg:.4f} | "
+                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} |",
+                flush=True,
+            )
+    print()
+    for m, rows in pooled.items():
+        ms = np.sum([r[0] for r in rows], axis=0)
+        d = np.sum([r[1] for r in rows], axis=0)
+        print(f"{m}: efficiency (bound / measured mean squared error) translation {d[3:].sum() / ms[3:].sum():.2f} "
+              f"(x {d[3] / ms[3]:.2f}, y {d[4] / ms[4]:.2f}, z {d[5] / ms[5]:.2f}), rotation "
+              f"{d[:3].sum() / ms[:3].sum():.2f}")  # fmt: skip
+    return 0
+
+
+def _plan_variant(text: str):
+    """``TILT/ROLL[/DIRECTIONS]`` (deg, deg, view directions per view wanted) -> a chosen HandEyeViewPlan."""
+    f = [float(x) for x in text.split("/")]
+    d = int(f[2]) if len(f) > 2 else HANDEYE_VIEW_PLAN.directions
+    return replace(HANDEYE_VIEW_PLAN, max_tilt_deg=f[0], max_roll_deg=f[1], directions=d)
+
+
+def _gaussian_within(cov, args, rng: np.random.Generator) -> tuple[float, float, float]:
+    """Median and 90th percentile (mm) of the translation error norm of a zero-mean Gaussian ``cov`` (Covariance)
+    and the probability that both norms are within --target-mm / --target-deg (20 000 draws)."""
+    e = rng.multivariate_normal(np.zeros(6), cov.cov, 20_000)
+    et, er = 1000.0 * np.linalg.norm(e[:, 3:], axis=1), np.degrees(np.linalg.norm(e[:, :3], axis=1))
+    return (
+        float(np.median(et)),
+        float(np.percentile(et, 90)),
+        float(np.mean((et <= args.target_mm) & (er <= args.target_deg))),
+    )
+
+
+def cell_bound_table(args) -> int:
+    """--cell-bound N [N ...]: the Cramer-Rao bound of the first N views of the cell's plan (as visited, IK, limits,
+    the joint-step cap) for each --variants plan, at the noise given; per cell, then the median over cells."""
+    print(
+        f"the Cramer-Rao bound of the cell's plans (the first N views as visited), cells {args.first_seed}-"
+        f"{args.first_seed + args.seeds - 1}; corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg; "
+        f"target {args.target_mm} mm / {args.target_deg} deg. Plans TILT/ROLL/DIRECTIONS (deg, deg, directions per "
+        "view wanted), chosen by calib.next_view.choose_views\n"
+    )
+    print("| plan | views | views reached (min) | bound RMS mm: median over cells | max | error median mm | p90 mm | "
+          "P(within target): median over cells | min | 95 % bound mm (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    for text in args.variants:
+        plan = _plan_variant(text)
+        for n in args.cell_bound:
+            rows = []
+            for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+                v = LabCellViews(seed, n, plan, args, np.random.default_rng([seed, n, 11]))
+                k = min(n, len(v.candidates))
+                info = view_information(v.X, v.Y, v.candidates[:k], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+                cov = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
+                rows.append((k, cov.trans_mm, *_gaussian_within(cov, args, rng), bounds(cov, 0.95)[0]))
+            a = np.array(rows)
+            print(
+                f"| {text} | {n} | {a[:, 0].min():.0f} | {np.median(a[:, 1]):.3f} | {a[:, 1].max():.3f} | "
+                f"{np.median(a[:, 2]):.3f} | {np.median(a[:, 3]):.3f} | {np.median(a[:, 4]):.2f} | "
+                f"{a[:, 4].min():.2f} | {np.median(a[:, 5]):.3f} |",
+                flush=True,
+            )
     return 0
 
 
@@ -418,12 +615,52 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--plan", type=int, nargs="+", help="compare whole plans of these view counts instead")
     p.add_argument("--cell", action="store_true", help="sequential views on the lab cell's reachable views instead")
     p.add_argument("--cell-plan", type=int, nargs="+", help="the lab cell's plans of these view counts instead")
-    p.add_argument("--rendered", type=int, help="the cell's rendered capture of this many views, before and after")
+    p.add_argument("--rendered", type=int, nargs="+", help="the cell's rendered capture of these many views")
+    p.add_argument(
+        "--rendered-plans",
+        nargs="+",
+        default=["spiral", "chosen"],
+        help="--rendered: spiral, chosen (the cell's plan) or TILT/ROLL[/DIRECTIONS] (default spiral chosen)",
+    )
+    p.add_argument("--draws", type=int, default=1, help="--rendered: noise draws per recorded session (default 1)")
+    p.add_argument("--bound", type=int, help="the refinement against the Cramer-Rao bound on this many cell views")
+    p.add_argument(
+        "--cell-candidates",
+        help="--cell / --cell-plan / --bound: the chosen plan's views TILT/ROLL[/DIRECTIONS] (default: the cell's)",
+    )
+    p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
+    p.add_argument(
+        "--variants",
+        nargs="+",
+        default=["60/90/4"],
+        help="--cell-bound: plans TILT/ROLL[/DIRECTIONS] (deg, deg, per view wanted; default 60/90/4)",
+    )
+    p.add_argument(
+        "--joint-noise-deg",
+        type=float,
+        default=0.0,
+        help="--bound: robot noise in joint space instead, deg per joint (default 0: Cartesian)",
+    )
+    p.add_argument("--sessions", type=int, default=100, help="--bound: noise draws per cell (default 100)")
+    p.add_argument(
+        "--bound-methods",
+        nargs="+",
+        default=["refined-poses", "refined"],
+        help="--bound: the methods compared with the bound (default refined-poses refined)",
+    )
     p.add_argument("--method", default="refined", help="--cell-plan's calibration method (default refined)")
-    p.add_argument("--confidence", type=float, default=NextViewOptions().confidence,
-                   help="probability of the predicted bounds the stop compares with the targets (default 0.95)")
-    p.add_argument("--max-joint-step-deg", type=float, default=90.0,
-                   help="--cell: largest joint change of one move (default 90, the cell's cap)")
+    p.add_argument(
+        "--confidence",
+        type=float,
+        default=NextViewOptions().confidence,
+        help="probability of the predicted bounds the stop compares with the targets (default 0.95)",
+    )
+    p.add_argument(
+        "--max-joint-step-deg",
+        type=float,
+        default=90.0,
+        help="--cell: largest joint change of one move (default 90, the cell's cap)",
+    )
     args = p.parse_args(argv)
     if args.plan:
         return plan_table(args)
@@ -431,6 +668,10 @@ def main(argv: list[str] | None = None) -> int:
         return cell_plan_table(args)
     if args.rendered:
         return rendered_table(args)
+    if args.bound:
+        return bound_table(args)
+    if args.cell_bound:
+        return cell_bound_table(args)
     if args.cell:
         return cell_table(args)
     print(
