@@ -298,21 +298,6 @@ def _cross(u: NDArray, v: NDArray) -> NDArray[np.float64]:
     return np.array([u[1] * v[2] - u[2] * v[1], u[2] * v[0] - u[0] * v[2], u[0] * v[1] - u[1] * v[0]])
 
 
-def _predict(p: NDArray, a: NDArray, r: float, R: NDArray, t: NDArray, K_inv: NDArray) -> NDArray | None:
-    """:func:`contour_lines_in_view` with ``K^-1`` given and no allocation beyond the result."""
-    pc, ac = R @ p + t, R @ a
-    q = pc - (pc @ ac) * ac
-    d = math.sqrt(q @ q)
-    if not d > r:
-        return None
-    e1 = q / d
-    e2 = _cross(ac, e1)
-    s = r / d
-    c = math.sqrt(1.0 - s * s)
-    lines = np.stack([s * e1 + c * e2, s * e1 - c * e2]) @ K_inv
-    return lines / np.hypot(lines[:, 0], lines[:, 1])[:, None]
-
-
 def _planes(view: SilhouetteView) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The view's two tangent planes in the reference frame: unit normals (2, 3) and offsets (2,)."""
     n_cam = interpretation_planes(view.lines, view.K)  # Eq. (1): n = K^T l, oriented with the line
@@ -410,22 +395,11 @@ def _residuals(
     radius_prior: tuple[float, float] | None,
     W: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
-    """Whitened residuals ``W r``: per line, its offset (px) at its middle from the predicted contour and the
-    difference of its offsets at its two ends (px, the slope over its length); the radius from the prior."""
-    p, a, r = axis_chart(base, x, E)
-    if not r > 0:
-        return None
-    out = np.empty(4 * len(views) + (radius_prior is not None))
-    for k, (v, o) in enumerate(zip(views, order, strict=True)):
-        pred = _predict(p, a, r, v.T_cam_ref[:3, :3], v.T_cam_ref[:3, 3], v.K_inv)
-        if pred is None:
-            return None
-        s = np.einsum("lj,lej->le", pred[o, :2], v.ends) + pred[o, 2][:, None]  # (2 lines, 2 ends) px
-        out[4 * k : 4 * k + 4 : 2] = 0.5 * (s[:, 0] + s[:, 1])
-        out[4 * k + 1 : 4 * k + 4 : 2] = s[:, 1] - s[:, 0]
-    if radius_prior is not None:
-        out[-1] = r - radius_prior[0]
-    return W @ out
+    """Whitened residuals ``W r`` at chart coordinates ``x`` (5,): per line, its offset (px) at its middle from
+    the predicted contour and the difference of its offsets at its two ends (px, the slope over its length); the
+    radius from the prior. None when the cylinder does not project. One row of :func:`_residuals_many`."""
+    out = _residuals_many(np.asarray(x, dtype=np.float64)[None, :], base, E, views, order, radius_prior, W)
+    return None if out is None else out[0]
 
 
 def _residuals_many(
@@ -437,8 +411,9 @@ def _residuals_many(
     radius_prior: tuple[float, float] | None,
     W: NDArray[np.float64],
 ) -> NDArray[np.float64] | None:
-    """:func:`_residuals` at each row of ``X`` (m, 5) at once: (m, M) whitened residuals, None when any row's
-    cylinder does not project (a camera inside it, or the radius not positive)."""
+    """Whitened residuals at each row of ``X`` (m, 5) at once (the chart of :func:`axis_chart`; the contours as
+    :func:`contour_lines_in_view` predicts them): (m, M), None when any row's cylinder does not project (a camera
+    inside it, or the radius not positive)."""
     d = base.direction + X[:, :1] * E[0] + X[:, 1:2] * E[1]
     a = d / np.sqrt(np.einsum("mi,mi->m", d, d))[:, None]  # (m, 3)
     p = base.point + X[:, 2:3] * E[0] + X[:, 3:4] * E[1]
