@@ -122,32 +122,24 @@ def _coordinates(point: NDArray, direction: NDArray, radius: float, ref: Cylinde
     return np.array([a @ E[0] / c, a @ E[1] / c, q @ E[0], q @ E[1], radius - ref.radius])
 
 
-def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray, h: float = 1e-6) -> tuple[NDArray, NDArray]:
-    """The estimate's coordinates and covariance in the chart of ``ref`` (first-order: forward differences of
-    ``h`` in the estimate's own chart, as :func:`_chart_jacobian`, on bare arrays: this runs for every estimate
-    of every fusion)."""
+def _transfer(est: AxisEstimate, ref: CylinderAxis, E: NDArray) -> tuple[NDArray, NDArray]:
+    """The estimate's coordinates and covariance in the chart of ``ref`` (first-order, :func:`_chart_jacobian`;
+    on bare arrays: this runs for every estimate of every fusion)."""
     ax = est.axis
     x0 = _coordinates(ax.point, ax.direction, ax.radius, ref, E)
-    Ea = chart_basis(ax.direction)
-    J = np.empty((5, 5))
-    for k in range(5):
-        dz = np.zeros(5)
-        dz[k] = h
-        p, a, r = axis_chart(ax, dz, Ea)
-        J[:, k] = (_coordinates(p, a / np.linalg.norm(a), r, ref, E) - x0) / h
+    J = _chart_jacobian(ax, lambda p, a, r: _coordinates(p, a / np.linalg.norm(a), r, ref, E) - x0)
     return x0, J @ est.covariance @ J.T
 
 
 def _chart_jacobian(axis: CylinderAxis, f, h: float = 1e-6) -> NDArray:
-    """(5, 5) forward-difference Jacobian of ``f`` (an axis -> 5 chart coordinates, zero at ``axis``) with respect
-    to ``axis``'s own chart coordinates; ``h`` in the chart's units (m, rad)."""
+    """(5, 5) forward-difference Jacobian of ``f`` (point (3,), direction (3,), radius -> 5 chart coordinates,
+    zero at ``axis``) with respect to ``axis``'s own chart coordinates; ``h`` in the chart's units (m, rad)."""
     E = chart_basis(axis.direction)
     J = np.empty((5, 5))
     for k in range(5):
         dz = np.zeros(5)
         dz[k] = h
-        p, a, r = axis_chart(axis, dz, E)
-        J[:, k] = f(CylinderAxis(p, a, r, axis.frame)) / h
+        J[:, k] = f(*axis_chart(axis, dz, E)) / h
     return J
 
 
@@ -285,8 +277,8 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     the chart of the new axis (the chart basis is built per frame, so a rotation mixes its coordinates)."""
     new_axis = est.axis.transformed(T_new_old, new_frame)
     En = chart_basis(new_axis.direction)
-    J = _chart_jacobian(est.axis,
-                        lambda moved: chart_coordinates(moved.transformed(T_new_old, new_frame), new_axis, En))
+    J = _chart_jacobian(est.axis, lambda p, a, r: chart_coordinates(
+        CylinderAxis(p, a, r, est.axis.frame).transformed(T_new_old, new_frame), new_axis, En))
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
 
 
