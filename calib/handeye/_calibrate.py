@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
 from calib.handeye._consensus import overrule
@@ -21,6 +22,7 @@ from calib.handeye._noise import (
     Covariance,
     NoiseEstimate,
     NoiseFit,
+    NoiseOptions,
     covariance_of_X,
     estimate_noise,
     exp_T,
@@ -46,6 +48,7 @@ _DEFAULT_REFINE = RefineOptions()
 _DEFAULT_SPREAD = SpreadLimits()
 _DEFAULT_LOO = LooOptions()
 _DEFAULT_CHECK = ModelCheckOptions()
+_DEFAULT_NOISE = NoiseOptions()
 
 _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
 
@@ -129,12 +132,9 @@ class _Session:
         if method not in _REFINED:
             X = closed_form(method, A, B)
             return _Fitted(X, average_T(A @ X @ B), "", ())
-        if start is not None and self.cof is not None:  # its outliers stay out (refine_pose would find them again)
+        if start is not None:  # its outliers stay out (the weighted steps would find them again)
             rej = tuple(int(k) for k in np.flatnonzero(np.isin(idx, start.rejected)))
             return self._polish(method, idx, refine, start.X, start.Y, start.init, rej)
-        if start is not None:  # without corners refine_pose is the refinement: run it, from the start given
-            X, Y, rej = refine_pose(start.X, start.Y, A, B, L, refine)
-            return self._polish(method, idx, refine, X, Y, start.init, rej)
         best, best_cost, init = None, np.inf, ""
         for m in refine.init_methods:
             try:
@@ -152,8 +152,11 @@ class _Session:
             # refinement, robust by their capped-distance weights; refine_pose's per-axis spread ignores the
             # robot's noise and drops good samples when it is large (up to half of them at 1 mm).
             return self._polish(method, idx, refine, best, average_T(A @ best @ B), init, ())
-        X, Y, rej = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
-        return self._polish(method, idx, refine, X, Y, init, rej)
+        # Without corners refine_pose (robust, per-component spread) is the start and the noise-weighted steps the
+        # refinement, as with corners: its outlier test ignores the residuals' correlations and rejected about one
+        # healthy sample in twelve eye-to-hand; a sample is rejected only when the weighted steps find it a blunder.
+        X, Y, _ = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
+        return self._polish(method, idx, refine, X, Y, init, ())
 
     def _polish(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, X: NDArray, Y: NDArray, init: str, rej
@@ -163,9 +166,7 @@ class _Session:
         # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
         noise, estimated = None, None
         theta = self.theta
-        # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
-        # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
-        for it in range(8 if self.cof is not None else 0):
+        for it in range(8):
             # the noise is estimated at the start and again after two steps (a poor start mis-prices it), then held
             f = self.noise_fit(X, Y, idx[kept], None if self.theta is None and it in (0, 2) else theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
@@ -174,6 +175,13 @@ class _Session:
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
+        if self.cof is None and estimated is not None and not rej:
+            # a blunder: its distance under the estimated noise beyond chi2_6(outlier_quantile) (its capped weight
+            # below c2(huber) / c2(outlier)); the steps are re-run without it, from where they ended
+            w_min = chi2.ppf(_DEFAULT_NOISE.huber_quantile, 6) / chi2.ppf(refine.outlier_quantile, 6)
+            bad = np.flatnonzero(estimated.weights < w_min)
+            if len(bad) and len(kept) - len(bad) >= 3:
+                return self._polish(method, idx, refine, X, Y, init, tuple(int(k) for k in kept[bad]))
         reproj = None
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]

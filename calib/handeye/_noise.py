@@ -9,8 +9,11 @@ Noise model (one sample i). The robot reports ``T_base_flange_i exp(d_i)`` inste
 ``d_i`` in the flange frame with rotation ``N(0, s_rr^2 I)`` and translation ``N(0, s_rt^2 I)``; the camera
 measures ``exp(e_i) T_cam_board_i`` with ``e_i`` (camera frame) either ``N(0, s_px^2 C_i)`` where ``C_i`` is the
 PnP cofactor ``(J_i^T J_i)^-1`` of the board's corners (with corners: ``s_px`` is the pixel noise, estimated from
-each view's own PnP residuals), or, without corners, rotation ``N(0, s_cr^2 I)`` and translation
-``N(0, s_ct^2 I)`` (the latter indistinguishable from the robot's translation noise, so estimated with it).
+each view's own PnP residuals), or, without corners, a rotation ``N(0, s_cr^2 I)`` about the board's own origin
+and a translation of that origin ``N(0, s_ca^2)`` along each camera axis a (PnP's error: the board turns about
+its centre, which the image pins down, and slides mostly along the optical axis; a rotation about the camera
+centre instead would move the board's origin by the angle times the distance, 1 mm per 0.05 deg at 1.2 m, a
+correlation the data do not have; modelled so, the eye-to-hand covariance held 78 % of its 95 % intervals).
 The residual ``r_i`` (6,) of :func:`pose_residuals` (predicted minus measured board pose,
 translation / L, rotation) is linearised in the unknowns' perturbations (``X``, ``Y``: 12) and in the noises,
 ``r_i = J_i dp + G_i d_i + H_i e_i``, so ``Cov(r_i) = sum_k s_k^2 Q_ki`` with one cofactor block ``Q_ki`` per
@@ -24,7 +27,12 @@ covariance inflated (by d^2 / threshold, which caps its weighted distance) and R
 view does not inflate the noise of all.
 The covariance of ``X`` is then
 ``(J^T W J)^-1`` (the weighted least-squares estimator's, the "refined" method's), rotated into ``X``'s parent
-frame (flange for eye-in-hand, base for eye-to-hand).
+frame (flange for eye-in-hand, base for eye-to-hand), and widened for the variance components' own uncertainty:
+each parameter's variance is ``sum_k s_k^2 D_kj`` (``D_k = N^-1 J^T W Q_k W J N^-1``), an estimate with
+Satterthwaite's ``nu_j = 2 (sum_k s_k^2 D_kj)^2 / (d_j^T Cov(s^2) d_j)`` degrees of freedom (``Cov(s^2) = 2 S^-1``,
+``S`` the REML system's ``tr(P Q_k P Q_l)``), so its 1.96-sigma interval is Student's: the sigma is scaled by
+``t_{0.975, nu_j} / z_{0.975}``. Two components the data cannot tell apart (the robot's and the board's rotation
+eye-to-hand on a few poses) enter through their covariance, so the widening is the ambiguity they leave in X.
 
 References
 ----------
@@ -40,7 +48,8 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation
-from scipy.stats import chi2
+from scipy.stats import chi2, norm
+from scipy.stats import t as student_t
 
 from robots.frames import inv_T, make_T
 
@@ -189,13 +198,16 @@ def pose_residuals(
 @dataclass(frozen=True)
 class Linearised:
     """Per-sample Jacobians of :func:`pose_residuals` (each (N, 6, 6)): in ``X`` and ``Y`` (right perturbations),
-    in the robot's pose error ``d_i`` (flange frame) and in the camera's ``e_i`` (left, camera frame)."""
+    in the robot's pose error ``d_i`` (flange frame) and in the camera's ``e_i`` (left, camera frame); ``Ho`` in the
+    camera's error written as a rotation about the board's origin and that origin's shift (both camera axes):
+    ``e_left = (w, v + t_i x w / L)``, ``t_i`` the board's position in the camera."""
 
     r: NDArray[np.float64]  # (N, 6)
     JX: NDArray[np.float64]
     JY: NDArray[np.float64]
     G: NDArray[np.float64]
     H: NDArray[np.float64]
+    Ho: NDArray[np.float64] | None = None  # in the board pose's error about its own origin (module docstring)
 
 
 def linearise(
@@ -226,7 +238,11 @@ def linearise(
     steps_r = r[1:].reshape(4, 2, 6, len(A), 6)  # [Jacobian, sign, step, sample, residual]
     d = (steps_r[:, 0] - steps_r[:, 1]) / (2 * _H)
     JX, JY, G, H = (np.moveaxis(d[j], 0, -1) for j in range(4))  # (N, 6, 6): [sample, residual, step]
-    return Linearised(r[0], JX, JY, G, H)
+    M = np.tile(np.eye(6), (len(B), 1, 1))  # d e_left / d (w, v): the lever arm of the board's origin
+    t = B[:, :3, 3] / L
+    M[:, 3, 1], M[:, 3, 2], M[:, 4, 2] = -t[:, 2], t[:, 1], -t[:, 0]  # M[3:, :3] = [t]x
+    M[:, 4, 0], M[:, 5, 0], M[:, 5, 1] = t[:, 2], -t[:, 1], t[:, 0]
+    return Linearised(r[0], JX, JY, G, H, H @ M)
 
 
 def pnp_cofactors(
@@ -283,13 +299,16 @@ def pixel_sigma(
 
 @dataclass(frozen=True)
 class NoiseFit:
-    """What :func:`estimate_noise` found: the noise, the (12, 12) covariance of the (X, Y) perturbations, the
-    weighted least-squares step from the linearisation point and the variance components (p units)."""
+    """What :func:`estimate_noise` found: the noise, the (12, 12) covariance of the (X, Y) perturbations (widened
+    for the variance components' own uncertainty: 1.96 of its sigmas is a 95 % Student interval), the weighted
+    least-squares step from the linearisation point, the variance components (p units) and the degrees of freedom
+    of each parameter's variance."""
 
     noise: NoiseEstimate
-    cov_p: NDArray[np.float64]  # (12, 12) of (X, Y) perturbations
+    cov_p: NDArray[np.float64]  # (12, 12) of (X, Y) perturbations, widened to Student intervals (module docstring)
     dp: NDArray[np.float64]  # (12,) the weighted least-squares step from the point of linearisation
     theta: NDArray[np.float64]  # the variance components (robot rot, robot trans, [board rot]) in p units
+    dof: NDArray[np.float64] | None = None  # (12,) Satterthwaite degrees of freedom of cov_p's diagonal
 
 
 def estimate_noise(
@@ -319,9 +338,10 @@ def estimate_noise(
     if camera_cofactors is None:
         # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
         # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
-        Qs.append(np.einsum("nik,njk->nij", lin.H[:, :, :3], lin.H[:, :, :3]))
+        Ho = lin.Ho if lin.Ho is not None else lin.H
+        Qs.append(np.einsum("nik,njk->nij", Ho[:, :, :3], Ho[:, :, :3]))
         # PnP's translation error is mostly along the optical axis: one component per camera axis
-        Qs += [np.einsum("ni,nj->nij", lin.H[:, :, 3 + a], lin.H[:, :, 3 + a]) for a in range(3)]
+        Qs += [np.einsum("ni,nj->nij", Ho[:, :, 3 + a], Ho[:, :, 3 + a]) for a in range(3)]
         Q_fixed = np.zeros((n, 6, 6))
     else:
         Q_fixed = pixel_px**2 * np.einsum("nik,nkl,njl->nij", lin.H, camera_cofactors, lin.H)
@@ -346,21 +366,7 @@ def estimate_noise(
         Ninv = np.linalg.inv(np.sum(mm(Jt, WJ), axis=0))
         Wl = mm(Wb, -lin.r[:, :, None])[:, :, 0]
         v = Wl - mm(WJ, Ninv @ np.sum(mm(Jt, Wl[:, :, None]), axis=0))[:, :, 0]  # P l, per sample
-        # tr(P Q_a P Q_b) with P = W - W J N^-1 J^T W and block-diagonal W, Q: every term is a sum over samples
-        # with K = W J (W symmetric): J^T W Q_a W J = K^T Q_a K, and tr(N^-1 J^T W Q_a W Q_b W J) =
-        # sum_n tr(K_n N^-1 K_n^T Q_a W_n Q_b)
-        Qa = np.stack([*Qw, Qf])  # (k, N, 6, 6)
-        k = len(Qa)
-        WQ = mm(Wb[None], Qa)  # W Q_a
-        WQt = np.swapaxes(WQ, -1, -2).reshape(k, -1)
-        KN = mm(mm(WJ, Ninv), np.swapaxes(WJ, 1, 2))  # (N, 6, 6) K N^-1 K^T
-        NM = Ninv @ np.sum(mm(mm(np.swapaxes(WJ, 1, 2)[None], Qa), WJ[None]), axis=1)  # N^-1 M_a (k, 12, 12)
-        # sum_n tr(U_n V_n) of two stacks is a dot product of U with V transposed: each term a (k, k) matmul
-        T = (
-            WQ.reshape(k, -1) @ WQt.T  # tr(W Q_a W Q_b)
-            - 2.0 * mm(KN[None], Qa).reshape(k, -1) @ WQt.T
-            + NM.reshape(k, -1) @ np.swapaxes(NM, -1, -2).reshape(k, -1).T
-        )
+        T, _ = _trace_system(Wb, WJ, Ninv, np.stack([*Qw, Qf]))
         Smat = T[:m, :m]
         q = np.array([np.einsum("ni,nij,nj->", v, Q, v) for Q in Qw])
         if camera_cofactors is not None:
@@ -395,8 +401,11 @@ def estimate_noise(
     Wb = np.linalg.inv(S)
     WJ = np.einsum("nij,njk->nik", Wb, J)
     Nm = np.einsum("nji,njk->ik", J, WJ)
-    cov_p = np.linalg.inv(Nm)
-    dp = cov_p @ np.einsum("nji,nj->i", WJ, -lin.r)
+    Ninv = np.linalg.inv(Nm)
+    dp = Ninv @ np.einsum("nji,nj->i", WJ, -lin.r)
+    Qa = np.stack([*Qs, Q_fixed]) / w[None, :, None, None]
+    dof, factor = _student_widening(theta, *_trace_system(Wb, WJ, Ninv, Qa), Ninv, opt.ceiling**2)
+    cov_p = factor[:, None] * Ninv * factor[None, :]
     s = np.sqrt(theta)
     if camera_cofactors is None:
         cam_r, cam_t = float(s[2]), float(np.sqrt(np.mean(theta[3:6])) * L)
@@ -415,7 +424,56 @@ def estimate_noise(
         iterations=iterations,
         at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS, theta, strict=False) if t >= opt.ceiling**2)),
     )
-    return NoiseFit(noise, cov_p, dp, theta)
+    return NoiseFit(noise, cov_p, dp, theta, dof)
+
+
+
+def _trace_system(
+    Wb: NDArray[np.float64], WJ: NDArray[np.float64], Ninv: NDArray[np.float64], Qa: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """REML's ``T_ab = tr(P Q_a P Q_b)`` (k, k) for block weights ``Wb`` (N, 6, 6), ``WJ = W J`` (N, 6, 12), ``Ninv``
+    = ``(J^T W J)^-1`` (12, 12) and cofactors ``Qa`` (k, N, 6, 6); and ``N^-1 M_a`` (k, 12, 12), ``M_a = J^T W Q_a
+    W J``, whose product with ``N^-1`` is component a's share of the parameters' covariance."""
+    mm = np.matmul
+    # tr(P Q_a P Q_b) with P = W - W J N^-1 J^T W and block-diagonal W, Q: every term is a sum over samples
+    # with K = W J (W symmetric): J^T W Q_a W J = K^T Q_a K, and tr(N^-1 J^T W Q_a W Q_b W J) =
+    # sum_n tr(K_n N^-1 K_n^T Q_a W_n Q_b)
+    k = len(Qa)
+    WQ = mm(Wb[None], Qa)  # W Q_a
+    WQt = np.swapaxes(WQ, -1, -2).reshape(k, -1)
+    KN = mm(mm(WJ, Ninv), np.swapaxes(WJ, 1, 2))  # (N, 6, 6) K N^-1 K^T
+    NM = Ninv @ np.sum(mm(mm(np.swapaxes(WJ, 1, 2)[None], Qa), WJ[None]), axis=1)  # N^-1 M_a (k, 12, 12)
+    # sum_n tr(U_n V_n) of two stacks is a dot product of U with V transposed: each term a (k, k) matmul
+    T = (
+        WQ.reshape(k, -1) @ WQt.T  # tr(W Q_a W Q_b)
+        - 2.0 * mm(KN[None], Qa).reshape(k, -1) @ WQt.T
+        + NM.reshape(k, -1) @ np.swapaxes(NM, -1, -2).reshape(k, -1).T
+    )
+    return T, NM
+
+
+def _student_widening(
+    theta: NDArray[np.float64], T: NDArray[np.float64], NM: NDArray[np.float64], Ninv: NDArray[np.float64],
+    ceiling2: float,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per-parameter Satterthwaite degrees of freedom (12,) of the variances in ``Ninv`` and the factors (12,)
+    ``t_{0.975, nu} / z_{0.975}`` that make 1.96 of their sigmas a Student interval (module docstring).
+
+    ``theta`` (m,) the estimated components, ``T`` and ``NM`` of :func:`_trace_system` (the last of its k rows the
+    fixed, known part). Components at the ceiling or below 1e-6 of the largest (at the floor: nothing estimated)
+    carry no uncertainty of their own; a singular system counts what it cannot determine as unknown (``pinv``)."""
+    m = len(theta)
+    share = np.diagonal(NM[:m] @ Ninv, axis1=1, axis2=2)  # (m, 12): D_k's diagonal, d var_j / d theta_k
+    act = np.flatnonzero((theta > 1e-6 * np.max(theta)) & (theta < ceiling2))
+    if len(act) == 0:
+        return np.full(Ninv.shape[0], np.inf), np.ones(Ninv.shape[0])
+    cov_theta = 2.0 * np.linalg.pinv(T[np.ix_(act, act)])
+    d = share[act]  # (a, 12) d var_j / d theta_k
+    var_of_var = np.einsum("aj,ab,bj->j", d, cov_theta, d)
+    var = np.diag(Ninv)
+    dof = 2.0 * var**2 / np.maximum(var_of_var, 1e-300)
+    factor = student_t.ppf(0.975, np.maximum(dof, 1.0)) / norm.ppf(0.975)
+    return dof, factor
 
 
 def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: float) -> Covariance:
