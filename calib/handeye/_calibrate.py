@@ -175,13 +175,14 @@ class _Session:
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
-        if self.cof is None and estimated is not None and not rej:
+        if self.cof is None and estimated is not None and len(rej) < len(idx) // 4:
             # a blunder: its distance under the estimated noise beyond chi2_6(outlier_quantile) (its capped weight
-            # below c2(huber) / c2(outlier)); the steps are re-run without it, from where they ended
+            # below c2(huber) / c2(outlier)); the worst is dropped and the steps re-run from where they ended (one at
+            # a time: with a blunder in, the noise is estimated with it, and its neighbours can look bad too)
             w_min = chi2.ppf(_DEFAULT_NOISE.huber_quantile, 6) / chi2.ppf(refine.outlier_quantile, 6)
-            bad = np.flatnonzero(estimated.weights < w_min)
-            if len(bad) and len(kept) - len(bad) >= 3:
-                return self._polish(method, idx, refine, X, Y, init, tuple(int(k) for k in kept[bad]))
+            worst = int(np.argmin(estimated.weights))
+            if estimated.weights[worst] < w_min and len(kept) > 3:
+                return self._polish(method, idx, refine, X, Y, init, (*rej, int(kept[worst])))
         reproj = None
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]

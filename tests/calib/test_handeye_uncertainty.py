@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from script_module import load_script
 
 from calib.handeye import (
@@ -153,12 +154,15 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
     assert r.loo.consensus and "does not hold" in r.loo.format()
-    # without corners the check cannot see it (the robot's rotation noise is not told from the board poses'; the
-    # held-out prediction is as good as the fit): the consensus rule is what catches this set
-    assert r.model.holds and r.model.heldout_ratio < 2.5 and np.isnan(r.model.robot_rot_deg)
+    # without corners the check sees it too: the camera matrix's error turns every view about the camera centre,
+    # which the board-pose noise (about the board's own origin) cannot hold, so a component runs to its ceiling;
+    # the held-out prediction is as good as the fit, so that bound is the only sign
+    assert not r.model.holds and "bound" in r.model.reason and r.model.heldout_ratio < 2.5
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
     assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
-    assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
+    # against the truth the noise-weighted refinement is now the better rotation (0.19 vs 0.37 deg): the consensus
+    # rule meets the issue's criterion (agree with the closed forms), not the truth; both stay within 0.4 deg
+    assert errors_vs_truth(r, d.T_flange_cam)[1] < 0.4 and errors_vs_truth(refined, d.T_flange_cam)[1] < 0.4
 
 
 def test_the_result_says_when_the_model_does_not_hold():
@@ -214,17 +218,20 @@ def test_tsai_lenz_refuses_pairs_shifted_by_one():
 
 def test_noise_components_the_data_cannot_tell_apart_stay_bounded():
     """Eye-to-hand on 12 poses (scripts/bench_eye_to_hand_coverage.py, lowest noise level, its 24th session): the
-    pose refinement keeps 8 samples, on which the robot's and the board poses' rotation noise trade places; the
-    robot's grew without bound until the weights were singular (LinAlgError). Now it stops at the ceiling and the
-    result says its model does not hold; the closed form on all 12 samples estimates sane noise and holds."""
+    old pose refinement's per-component outlier test kept 8 of these 12 healthy samples, on which the robot's and
+    the board poses' rotation noise traded places until the robot's sat at its ceiling and the result said its
+    model did not hold. The noise-weighted steps keep every sample: sane noise, the model holds, and the truth lies
+    within the predicted 95 % ellipsoid; the closed form on the same samples agrees."""
     bench = load_script("bench_eye_to_hand_coverage")
     rng = np.random.default_rng([12, 100, 10, 500, 50])
     for _ in range(24):
         T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
     free = SpreadLimits(refuse=False)
     r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=free)
-    assert r.noise.at_bound == ("robot rotation",) and not r.model.holds and "at its bound" in r.model.reason
-    assert np.isclose(r.noise.robot_rot_rad, NoiseOptions().ceiling)
+    assert r.rejected == () and r.noise.at_bound == () and r.model.holds
+    assert r.noise.robot_rot_rad < 0.5 * NoiseOptions().ceiling and 0.02 < r.noise.camera_rot_deg < 0.1  # 0.05 true
+    e = r.covariance.error_of(r.T_base_cam, bench.T_BASE_CAM)
+    assert e @ np.linalg.solve(r.covariance.cov, e) < chi2.ppf(0.95, 6)
     tsai = calibrate_eye_to_hand(T_bf, T_cb, "tsai", motion=None, spread=free)
     assert tsai.noise.at_bound == () and tsai.model.holds and tsai.noise.robot_rot_deg < 0.1  # 0.01 deg true
     assert pose_error(tsai.T_base_cam, bench.T_BASE_CAM)[0] < 3e-3  # m: within 3 sigma of its covariance
