@@ -413,8 +413,11 @@ def estimate_noise(
         d = np.diagonal(camera_cofactors, axis1=1, axis2=2)
         cam_r = float(pixel_px * np.median(np.sqrt(d[:, :3].mean(axis=1))))
         cam_t = float(pixel_px * L * np.median(np.sqrt(d[:, 3:].mean(axis=1))))
+    # without corners the robot's translation noise and the board poses' look alike (both isotropic once summed
+    # over the camera axes): which of the two REML gives it to is arbitrary, so robot_trans carries both (its doc)
+    robot_t2 = theta[1] + (float(np.mean(theta[3:6])) if camera_cofactors is None else 0.0)
     noise = NoiseEstimate(
-        robot_trans=float(s[1] * L),
+        robot_trans=float(np.sqrt(robot_t2) * L),
         robot_rot_rad=float(s[0]),
         pixel_px=float(pixel_px),
         camera_trans=cam_t,
