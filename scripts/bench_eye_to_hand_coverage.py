@@ -6,7 +6,8 @@ flange poses (rotations of 0.4 rad per axis about a mean pose, 8 cm of translati
 carrying --robot-mm / --robot-deg of noise per axis (flange frame) and the measured board poses (camera frame)
 --board-mm / --board-deg per axis (the stereo rig's board pose: a millimetre along the axes at 1.2 m). Solved by
 ``calib.handeye.calibrate_eye_to_hand`` ("refined", its covariance) and by ``calib.registration.register_stereo_axzb``
-(OpenCV's Shah AX = ZB, its covariance from ``calib.handeye.session_uncertainty``). Reported per noise level and
+(OpenCV's Shah AX = ZB refined by the eye-to-hand noise-weighted steps, its default, and Shah's own with
+``refine=False``, its covariance from ``calib.handeye.session_uncertainty``). Reported per noise level and
 solver: the true error (RMS norm over sessions, mm / deg), the predicted 1 sigma (median RMS norm), the fraction of
 per-axis errors (3 rotation + 3 translation, base frame) inside the 95 % interval (target 90-98 %), and the
 fraction of sessions inside the 95 % ellipsoid (chi2, 6 dof).
@@ -70,7 +71,7 @@ def main() -> int:
     for n in args.poses:
         for level in LEVELS:
             rng = np.random.default_rng([n, *[int(1e3 * v) for v in level]])
-            out = {"eye-to-hand": ([], []), "AX=ZB shah": ([], [])}
+            out = {"eye-to-hand": ([], []), "AX=ZB refined": ([], []), "AX=ZB shah": ([], [])}
             t = {k: 0.0 for k in out}
             for _ in range(args.sessions):
                 T_bf, T_cb = _session(rng, n, *level)
@@ -81,12 +82,17 @@ def main() -> int:
                 out["eye-to-hand"][1].append(r.covariance)
                 t0 = time.process_time()
                 a = register_stereo_axzb(T_bf, T_cb, spread=free)
+                t["AX=ZB refined"] += time.process_time() - t0
+                out["AX=ZB refined"][0].append(a.covariance.error_of(a.T_base_stereo, T_BASE_CAM))
+                out["AX=ZB refined"][1].append(a.covariance)
+                t0 = time.process_time()
+                a = register_stereo_axzb(T_bf, T_cb, spread=free, refine=False)
                 t["AX=ZB shah"] += time.process_time() - t0
                 out["AX=ZB shah"][0].append(a.covariance.error_of(a.T_base_stereo, T_BASE_CAM))
                 out["AX=ZB shah"][1].append(a.covariance)
             for k, (errs, covs) in out.items():
                 f = _figures(errs, covs)
-                print(f"{n:5d}  {level[0]:4.1f} / {level[1]:5.3f}  {level[2]:4.1f} / {level[3]:4.2f}  {k:12s}  "
+                print(f"{n:5d}  {level[0]:4.1f} / {level[1]:5.3f}  {level[2]:4.1f} / {level[3]:4.2f}  {k:13s}  "
                       f"{f[0]:7.3f} / {f[1]:.4f}   {f[2]:7.3f} / {f[3]:.4f}   {f[4]:10.1f}  {f[5]:15.1f}  "
                       f"{t[k] / args.sessions:8.3f}")  # fmt: skip
     return 0

@@ -47,6 +47,7 @@ from calib.handeye._calibrate import (
     calibrate_eye_to_hand,
     calibrate_hand_eye,
     compare_methods,
+    session_refinement,
     session_uncertainty,
 )
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
@@ -86,6 +87,7 @@ __all__ = [
     "motion_pairs",
     "motion_quality",
     "predict_covariance",
+    "session_refinement",
     "session_uncertainty",
     "tsai_lenz",
     "view_information",

@@ -479,6 +479,36 @@ def session_uncertainty(
     return f.noise, covariance_of_X(X, f.cov_p[:6, :6], ses.L)
 
 
+def session_refinement(
+    T_hand_eye: ArrayLike,
+    T_fixed: ArrayLike,
+    T_base_flange: ArrayLike,
+    T_cam_board: ArrayLike,
+    *,
+    setup: str = "eye-in-hand",
+    refine: RefineOptions = _DEFAULT_REFINE,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NoiseEstimate, Covariance]:
+    """The "refined-poses" refinement (noise-weighted steps under the session's own REML noise, blunders dropped)
+    started from a solution found elsewhere, e.g. OpenCV's AX = ZB.
+
+    Arguments as :func:`session_uncertainty`. Returns the refined ``T_hand_eye`` and ``T_fixed`` (4, 4), the indices
+    of the samples dropped as blunders, the session's noise and the refined ``T_hand_eye``'s covariance (its
+    parent frame), which describes this estimator (for the unrefined start it is only a lower bound). Raises
+    ``ValueError`` for unpaired poses or an unknown ``setup``.
+    """
+    if setup not in ("eye-in-hand", "eye-to-hand"):
+        raise ValueError(f"setup must be 'eye-in-hand' or 'eye-to-hand', got {setup!r}")
+    T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
+    inverted = setup == "eye-to-hand"
+    ses = _Session(inv_T(T_bf) if inverted else T_bf, T_cb, None, None, inverted)
+    n = len(T_bf)
+    X0, Y0 = as_T(T_hand_eye, "T_hand_eye"), as_T(T_fixed, "T_fixed")
+    fitted = ses._polish("refined-poses", np.arange(n), refine, X0, Y0, "", ())
+    f = ses.noise_fit(fitted.X, fitted.Y, np.setdiff1d(np.arange(n), fitted.rejected), fitted.theta)
+    noise = fitted.noise if fitted.noise is not None else f.noise
+    return fitted.X, fitted.Y, fitted.rejected, noise, covariance_of_X(fitted.X, f.cov_p[:6, :6], ses.L)
+
+
 def compare_methods(
     T_base_flange: ArrayLike,
     T_cam_board: ArrayLike,
