@@ -42,7 +42,7 @@ K.-R. Koch, "Parameter Estimation and Hypothesis Testing in Linear Models", Spri
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -309,6 +309,7 @@ class NoiseFit:
     dp: NDArray[np.float64]  # (12,) the weighted least-squares step from the point of linearisation
     theta: NDArray[np.float64]  # the variance components (robot rot, robot trans, [board rot]) in p units
     dof: NDArray[np.float64] | None = None  # (12,) Satterthwaite degrees of freedom of cov_p's diagonal
+    pivot: str = ""  # without corners: "board" or "camera", the board-pose rotation's pivot (estimate_noise)
 
 
 def estimate_noise(
@@ -319,15 +320,46 @@ def estimate_noise(
     pixel_px: float = float("nan"),
     options: NoiseOptions | None = None,
     fixed: NDArray[np.float64] | None = None,
+    pivot: str | None = None,
 ) -> NoiseFit:
     """Variance components of the session (module docstring) by robust REML at the linearisation ``lin``.
 
     ``camera_cofactors`` (N, 6, 6) and ``pixel_px``: the PnP cofactors and the pixel noise (with corners; the
-    camera term is then fixed at ``pixel_px^2 C_i``); None estimates an isotropic board-pose noise instead.
-    ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``) to weight with instead of estimating
-    them (the folds of the held-out scoring reuse the session's). Returns the noise, the (12, 12) covariance of
-    the ``(X, Y)`` perturbations and the weighted least-squares step.
+    camera term is then fixed at ``pixel_px^2 C_i``); None estimates an isotropic board-pose noise instead, its
+    rotation about ``pivot``: "board" (the board's origin) or "camera" (the camera centre); None (only without
+    ``fixed``) fits both and keeps the one of larger restricted likelihood (:attr:`NoiseFit.pivot`: a board pose
+    from its corners turns about the board, one through a camera matrix a few px off about the camera).
+    ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``, with its ``pivot``) to weight with
+    instead of estimating them (the folds of the held-out scoring reuse the session's). Returns the noise, the
+    (12, 12) covariance of the ``(X, Y)`` perturbations and the weighted least-squares step.
     """
+    if camera_cofactors is not None:
+        return _estimate(lin, L, lin.H, camera_cofactors, pixel_px, options, fixed)[0]
+    if pivot is None and fixed is not None:
+        raise ValueError("estimate_noise: fixed components need the pivot they were estimated with")
+    if pivot is not None:
+        if pivot not in ("board", "camera"):
+            raise ValueError(f"pivot must be 'board' or 'camera', got {pivot!r}")
+        Hb = lin.H if pivot == "camera" or lin.Ho is None else lin.Ho
+        return replace(_estimate(lin, L, Hb, None, pixel_px, options, fixed)[0], pivot=pivot)
+    fits = [(_estimate(lin, L, H, None, pixel_px, options, None), name)
+            for H, name in ((lin.Ho, "board"), (lin.H, "camera")) if H is not None]  # fmt: skip
+    # a fit with a component at its ceiling is a model that does not hold: the other pivot first, if it holds
+    (f, _), name = max(fits, key=lambda x: (not x[0][0].noise.at_bound, x[0][1]))
+    return replace(f, pivot=name)
+
+
+def _estimate(
+    lin: Linearised,
+    L: float,
+    Hb: NDArray[np.float64],
+    camera_cofactors: NDArray[np.float64] | None,
+    pixel_px: float,
+    options: NoiseOptions | None,
+    fixed: NDArray[np.float64] | None,
+) -> tuple[NoiseFit, float]:
+    """:func:`estimate_noise` with the board-pose error's Jacobian ``Hb`` (N, 6, 6) of the model without corners;
+    also the REML log-likelihood (up to a constant) at the estimate."""
     opt = options or NoiseOptions()
     n = len(lin.r)
     J = np.concatenate([lin.JX, lin.JY], axis=2)  # (N, 6, 12)
@@ -338,10 +370,9 @@ def estimate_noise(
     if camera_cofactors is None:
         # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
         # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
-        Ho = lin.Ho if lin.Ho is not None else lin.H
-        Qs.append(np.einsum("nik,njk->nij", Ho[:, :, :3], Ho[:, :, :3]))
+        Qs.append(np.einsum("nik,njk->nij", Hb[:, :, :3], Hb[:, :, :3]))
         # PnP's translation error is mostly along the optical axis: one component per camera axis
-        Qs += [np.einsum("ni,nj->nij", Ho[:, :, 3 + a], Ho[:, :, 3 + a]) for a in range(3)]
+        Qs += [np.einsum("ni,nj->nij", Hb[:, :, 3 + a], Hb[:, :, 3 + a]) for a in range(3)]
         Q_fixed = np.zeros((n, 6, 6))
     else:
         Q_fixed = pixel_px**2 * np.einsum("nik,nkl,njl->nij", lin.H, camera_cofactors, lin.H)
@@ -403,6 +434,10 @@ def estimate_noise(
     Nm = np.einsum("nji,njk->ik", J, WJ)
     Ninv = np.linalg.inv(Nm)
     dp = Ninv @ np.einsum("nji,nj->i", WJ, -lin.r)
+    v = np.einsum("nij,nj->ni", Wb, -lin.r) - np.einsum("nij,j->ni", WJ, dp)  # P l
+    loglik = -0.5 * float(
+        np.sum(np.linalg.slogdet(S)[1]) + np.linalg.slogdet(Nm)[1] + np.einsum("ni,ni->", -lin.r, v)
+    )
     Qa = np.stack([*Qs, Q_fixed]) / w[None, :, None, None]
     dof, factor = _student_widening(theta, *_trace_system(Wb, WJ, Ninv, Qa), Ninv, opt.ceiling**2)
     cov_p = factor[:, None] * Ninv * factor[None, :]
@@ -427,7 +462,7 @@ def estimate_noise(
         iterations=iterations,
         at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS, theta, strict=False) if t >= opt.ceiling**2)),
     )
-    return NoiseFit(noise, cov_p, dp, theta, dof)
+    return NoiseFit(noise, cov_p, dp, theta, dof), loglik
 
 
 

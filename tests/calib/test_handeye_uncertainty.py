@@ -143,9 +143,9 @@ def test_auto_says_when_the_refinement_model_does_not_hold():
 
 def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     """Issue 16's independent set rehearsed: 8 views by a UR5e whose DH table is off (~1 mm, systematic), a published
-    camera matrix a few px off, no corners. Park, Horaud and Daniilidis agree; the pose refinement lands 2 mm /
-    0.23 deg from them without predicting the held-out views significantly better, so "auto" returns a closed form
-    with them and says why. Against the truth that is the better rotation (the refinement's model does not hold)."""
+    camera matrix a few px off, no corners. Park, Horaud and Daniilidis agree; the old pose refinement landed 2 mm /
+    0.23 deg from them, the noise-weighted one lands with them; "auto" returns a closed form with them and says
+    why."""
     d, err = synthetic_real_arm(8, np.random.default_rng([0, 6]))
     assert 0.3 < 1000 * np.median(err[:, 0]) < 3.0  # the arm's absolute error: of the order of a millimetre
     r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None)
@@ -153,16 +153,19 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
                                for m in ("park", "horaud", "daniilidis")]))  # fmt: skip
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
-    assert r.loo.consensus and "does not hold" in r.loo.format()
-    # without corners the check sees it too: the camera matrix's error turns every view about the camera centre,
-    # which the board-pose noise (about the board's own origin) cannot hold, so a component runs to its ceiling;
-    # the held-out prediction is as good as the fit, so that bound is the only sign
-    assert not r.model.holds and "bound" in r.model.reason and r.model.heldout_ratio < 2.5
+    # the held-out winner, departing from the consensus unproven, is overruled (the pose refinement did win here; the
+    # noise-weighted one predicts 5 % worse than Andreff, which wins and is overruled)
+    assert r.loo.consensus and r.loo.winner in ("park", "horaud", "daniilidis")
+    # without corners the check cannot see it (the robot's rotation noise is not told from the board poses'; the
+    # held-out prediction is as good as the fit): the consensus rule is what catches this set
+    assert r.model.holds and r.model.heldout_ratio < 2.5 and np.isnan(r.model.robot_rot_deg)
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
-    assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
-    # against the truth the noise-weighted refinement is now the better rotation (0.19 vs 0.37 deg): the consensus
-    # rule meets the issue's criterion (agree with the closed forms), not the truth; both stay within 0.4 deg
-    assert errors_vs_truth(r, d.T_flange_cam)[1] < 0.4 and errors_vs_truth(refined, d.T_flange_cam)[1] < 0.4
+    # the noise-weighted refinement (board-pose rotation about the camera centre, chosen by likelihood: a camera
+    # matrix a few px off turns the views so) now lands with the consensus (was 2 mm / 0.23 deg from it)
+    t_ref, r_ref = pose_error(refined.T_flange_cam, cons)
+    assert t_ref < 1e-3 and np.degrees(r_ref) < 0.1
+    # against the truth all are ~0.4 deg off through the wrong camera matrix (auto 0.37, refined 0.39 deg)
+    assert errors_vs_truth(r, d.T_flange_cam)[1] < 0.45 and errors_vs_truth(refined, d.T_flange_cam)[1] < 0.45
 
 
 def test_the_result_says_when_the_model_does_not_hold():
@@ -229,7 +232,9 @@ def test_noise_components_the_data_cannot_tell_apart_stay_bounded():
     free = SpreadLimits(refuse=False)
     r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=free)
     assert r.rejected == () and r.noise.at_bound == () and r.model.holds
-    assert r.noise.robot_rot_rad < 0.5 * NoiseOptions().ceiling and 0.02 < r.noise.camera_rot_deg < 0.1  # 0.05 true
+    # the robot's and the board's rotation noise trade places on 12 poses; their sum is what the data show
+    assert r.noise.robot_rot_rad < 0.5 * NoiseOptions().ceiling
+    assert 0.03 < np.hypot(r.noise.robot_rot_deg, r.noise.camera_rot_deg) < 0.1  # 0.051 deg true
     e = r.covariance.error_of(r.T_base_cam, bench.T_BASE_CAM)
     assert e @ np.linalg.solve(r.covariance.cov, e) < chi2.ppf(0.95, 6)
     tsai = calibrate_eye_to_hand(T_bf, T_cb, "tsai", motion=None, spread=free)
