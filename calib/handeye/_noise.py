@@ -9,11 +9,13 @@ Noise model (one sample i). The robot reports ``T_base_flange_i exp(d_i)`` inste
 ``d_i`` in the flange frame with rotation ``N(0, s_rr^2 I)`` and translation ``N(0, s_rt^2 I)``; the camera
 measures ``exp(e_i) T_cam_board_i`` with ``e_i`` (camera frame) either ``N(0, s_px^2 C_i)`` where ``C_i`` is the
 PnP cofactor ``(J_i^T J_i)^-1`` of the board's corners (with corners: ``s_px`` is the pixel noise, estimated from
-each view's own PnP residuals), or, without corners, a rotation ``N(0, s_cr^2 I)`` about the board's own origin
-and a translation of that origin ``N(0, s_ca^2)`` along each camera axis a (PnP's error: the board turns about
-its centre, which the image pins down, and slides mostly along the optical axis; a rotation about the camera
-centre instead would move the board's origin by the angle times the distance, 1 mm per 0.05 deg at 1.2 m, a
-correlation the data do not have; modelled so, the eye-to-hand covariance held 78 % of its 95 % intervals).
+each view's own PnP residuals), or, without corners, a rotation ``N(0, s_cr^2 I)`` about a pivot and a
+translation of the board's origin ``N(0, s_ca^2)`` along each camera axis a. The pivot is chosen per session by
+the restricted likelihood: the board's origin (PnP's error from noisy corners: the board turns about itself,
+which the image pins down, and slides mostly along the optical axis) or the camera centre (a camera matrix a few
+px off turns every view's rays so). The two differ by the board's lever arm: about the camera centre the origin
+moves by the angle times the distance, 1 mm per 0.05 deg at 1.2 m; with the camera centre alone the eye-to-hand
+covariance held 78-88 % of its 95 % intervals on 12 poses.
 The residual ``r_i`` (6,) of :func:`pose_residuals` (predicted minus measured board pose,
 translation / L, rotation) is linearised in the unknowns' perturbations (``X``, ``Y``: 12) and in the noises,
 ``r_i = J_i dp + G_i d_i + H_i e_i``, so ``Cov(r_i) = sum_k s_k^2 Q_ki`` with one cofactor block ``Q_ki`` per
