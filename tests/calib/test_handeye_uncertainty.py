@@ -95,6 +95,19 @@ def test_eye_to_hand_has_noise_and_covariance():
     assert np.all(np.abs(e) <= 4.0 * np.sqrt(np.diag(r.covariance.cov)))  # inside 4 sigma on every axis
     # poses only: the 1 mm shows up, as robot or board-pose translation (they look alike without corners)
     assert 0.5 < np.hypot(r.noise.robot_trans_mm, r.noise.camera_trans_mm) < 2.0
+    # coverage, small (scripts/bench_eye_to_hand_coverage.py, its hardest row: 12 poses, 0.1 mm / 0.01 deg robot,
+    # 0.5 mm / 0.05 deg board): 16 sessions, 96 axis checks (2 sigma of the binomial +-4.5 %); the board-pose
+    # rotation about the camera centre with refine_pose's estimate held 79 % of the axes and 62 % of the sessions
+    bench = load_script("bench_eye_to_hand_coverage")
+    rng = np.random.default_rng([7, 0])
+    inside, ell = [], []
+    for _ in range(16):
+        T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
+        r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=SpreadLimits(refuse=False))
+        e = r.covariance.error_of(r.T_base_cam, bench.T_BASE_CAM)
+        inside.append(np.abs(e) <= 1.96 * np.sqrt(np.diag(r.covariance.cov)))
+        ell.append(e @ np.linalg.solve(r.covariance.cov, e) <= chi2.ppf(0.95, 6))
+    assert np.mean(inside) >= 0.86 and np.mean(ell) >= 0.8
 
 
 # ------------------------------------------------------------------------------------- held-out choice
