@@ -56,8 +56,9 @@ from scipy.stats import t as student_t
 from robots.frames import inv_T, make_T
 
 _H = 1e-6  # perturbation step of the numerical Jacobians (rad, and fractions of L)
-# the variance components in their order (without corners the board translation has one per camera axis)
-_COMPONENTS = ("robot rotation", "robot translation", "board rotation", *["board translation"] * 3)
+_COMPONENTS = {  # the variance components in their order, by the number of board rotation components
+    n: ("robot rotation", "robot translation", *["board rotation"] * n, *["board translation"] * 3) for n in (1, 3)
+}
 
 
 @dataclass(frozen=True)
@@ -311,7 +312,7 @@ class NoiseFit:
     dp: NDArray[np.float64]  # (12,) the weighted least-squares step from the point of linearisation
     theta: NDArray[np.float64]  # the variance components (robot rot, robot trans, [board rot]) in p units
     dof: NDArray[np.float64] | None = None  # (12,) Satterthwaite degrees of freedom of cov_p's diagonal
-    pivot: str = ""  # without corners: "board" or "camera", the board-pose rotation's pivot (estimate_noise)
+    pivot: str = ""  # without corners: the board-pose noise model, one of NOISE_MODELS (estimate_noise)
 
 
 def estimate_noise(
@@ -327,41 +328,60 @@ def estimate_noise(
     """Variance components of the session (module docstring) by robust REML at the linearisation ``lin``.
 
     ``camera_cofactors`` (N, 6, 6) and ``pixel_px``: the PnP cofactors and the pixel noise (with corners; the
-    camera term is then fixed at ``pixel_px^2 C_i``); None estimates an isotropic board-pose noise instead, its
-    rotation about ``pivot``: "board" (the board's origin) or "camera" (the camera centre); None (only without
-    ``fixed``) fits both and keeps the one of larger restricted likelihood (:attr:`NoiseFit.pivot`: a board pose
-    from its corners turns about the board, one through a camera matrix a few px off about the camera).
+    camera term is then fixed at ``pixel_px^2 C_i``); None estimates a board-pose noise instead, of model
+    ``pivot`` (:data:`NOISE_MODELS`: its rotation about the board's origin or the camera centre, isotropic or per
+    camera axis); None (only without ``fixed``) fits each and keeps the best by Schwarz's rule on the restricted
+    likelihood (:attr:`NoiseFit.pivot`: a board pose from its corners turns about the board, mostly about its
+    in-plane axes; one through a camera matrix a few px off about the camera).
     ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``, with its ``pivot``) to weight with
     instead of estimating them (the folds of the held-out scoring reuse the session's). Returns the noise, the
     (12, 12) covariance of the ``(X, Y)`` perturbations and the weighted least-squares step.
     """
     if camera_cofactors is not None:
-        return _estimate(lin, L, lin.H, camera_cofactors, pixel_px, options, fixed)[0]
+        return _estimate(lin, L, lin.H, 1, camera_cofactors, pixel_px, options, fixed)[0]
     if pivot is None and fixed is not None:
         raise ValueError("estimate_noise: fixed components need the pivot they were estimated with")
     if pivot is not None:
-        if pivot not in ("board", "camera"):
-            raise ValueError(f"pivot must be 'board' or 'camera', got {pivot!r}")
-        Hb = lin.H if pivot == "camera" or lin.Ho is None else lin.Ho
-        return replace(_estimate(lin, L, Hb, None, pixel_px, options, fixed)[0], pivot=pivot)
-    fits = [(_estimate(lin, L, H, None, pixel_px, options, None), name)
-            for H, name in ((lin.Ho, "board"), (lin.H, "camera")) if H is not None]  # fmt: skip
-    # a fit with a component at its ceiling is a model that does not hold: the other pivot first, if it holds
-    (f, _), name = max(fits, key=lambda x: (not x[0][0].noise.at_bound, x[0][1]))
+        if pivot not in NOISE_MODELS:
+            raise ValueError(f"pivot must be one of {', '.join(NOISE_MODELS)}, got {pivot!r}")
+        return replace(_estimate(lin, L, *_board_model(lin, pivot), None, pixel_px, options, fixed)[0], pivot=pivot)
+    # Schwarz's rule between the models (the restricted log-likelihood less half the number of components times the
+    # log of the number of residuals; Akaike's smaller penalty took the per-axis models on isotropic noise 1 in 4
+    # eye-to-hand sessions, at 85.8 vs 87.5 % coverage on 12 poses): a fit with a component at its ceiling is a
+    # model that does not hold, so one that holds goes first
+    fits = []
+    for name in NOISE_MODELS:
+        f, loglik = _estimate(lin, L, *_board_model(lin, name), None, pixel_px, options, None)
+        fits.append((not f.noise.at_bound, loglik - 0.5 * len(f.theta) * np.log(lin.r.size), name, f))
+    _, _, name, f = max(fits, key=lambda x: x[:2])
     return replace(f, pivot=name)
+
+
+NOISE_MODELS = ("board", "camera", "board, per axis", "camera, per axis")
+"""The board-pose noise models without corners (:func:`estimate_noise` ``pivot``): the rotation's pivot (the
+board's origin or the camera centre), isotropic or one component per camera axis (PnP's rotation error is mostly
+about the board's in-plane axes)."""
+
+
+def _board_model(lin: Linearised, name: str) -> tuple[NDArray[np.float64], int]:
+    """The board-pose error Jacobian (N, 6, 6) and the number of rotation components (1 or 3) of model ``name``."""
+    Hb = lin.Ho if name.startswith("board") and lin.Ho is not None else lin.H
+    return Hb, 3 if name.endswith("per axis") else 1
 
 
 def _estimate(
     lin: Linearised,
     L: float,
     Hb: NDArray[np.float64],
+    n_rot: int,
     camera_cofactors: NDArray[np.float64] | None,
     pixel_px: float,
     options: NoiseOptions | None,
     fixed: NDArray[np.float64] | None,
 ) -> tuple[NoiseFit, float]:
-    """:func:`estimate_noise` with the board-pose error's Jacobian ``Hb`` (N, 6, 6) of the model without corners;
-    also the REML log-likelihood (up to a constant) at the estimate."""
+    """:func:`estimate_noise` with the board-pose error's Jacobian ``Hb`` (N, 6, 6) of the model without corners and
+    its ``n_rot`` rotation components (1 isotropic, 3 per camera axis); also the REML log-likelihood (up to a
+    constant) at the estimate."""
     opt = options or NoiseOptions()
     n = len(lin.r)
     J = np.concatenate([lin.JX, lin.JY], axis=2)  # (N, 6, 12)
@@ -372,7 +392,10 @@ def _estimate(
     if camera_cofactors is None:
         # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
         # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
-        Qs.append(np.einsum("nik,njk->nij", Hb[:, :, :3], Hb[:, :, :3]))
+        if n_rot == 1:
+            Qs.append(np.einsum("nik,njk->nij", Hb[:, :, :3], Hb[:, :, :3]))
+        else:  # PnP's rotation error is mostly about the board's in-plane axes: one component per camera axis
+            Qs += [np.einsum("ni,nj->nij", Hb[:, :, a], Hb[:, :, a]) for a in range(3)]
         # PnP's translation error is mostly along the optical axis: one component per camera axis
         Qs += [np.einsum("ni,nj->nij", Hb[:, :, 3 + a], Hb[:, :, 3 + a]) for a in range(3)]
         Q_fixed = np.zeros((n, 6, 6))
@@ -445,14 +468,16 @@ def _estimate(
     cov_p = factor[:, None] * Ninv * factor[None, :]
     s = np.sqrt(theta)
     if camera_cofactors is None:
-        cam_r, cam_t = float(s[2]), float(np.sqrt(np.mean(theta[3:6])) * L)
+        rot, tr = theta[2 : 2 + n_rot], theta[2 + n_rot : 5 + n_rot]
+        cam_r, cam_t = float(np.sqrt(np.mean(rot))), float(np.sqrt(np.mean(tr)) * L)
     else:
         d = np.diagonal(camera_cofactors, axis1=1, axis2=2)
         cam_r = float(pixel_px * np.median(np.sqrt(d[:, :3].mean(axis=1))))
         cam_t = float(pixel_px * L * np.median(np.sqrt(d[:, 3:].mean(axis=1))))
     # without corners the robot's translation noise and the board poses' look alike (both isotropic once summed
     # over the camera axes): which of the two REML gives it to is arbitrary, so robot_trans carries both (its doc)
-    robot_t2 = theta[1] + (float(np.mean(theta[3:6])) if camera_cofactors is None else 0.0)
+    robot_t2 = theta[1] + (float(np.mean(theta[2 + n_rot : 5 + n_rot])) if camera_cofactors is None else 0.0)
+    ceil2 = opt.ceiling**2
     noise = NoiseEstimate(
         robot_trans=float(np.sqrt(robot_t2) * L),
         robot_rot_rad=float(s[0]),
@@ -462,7 +487,7 @@ def _estimate(
         weights=w,
         redundancy=6 * n - 12,
         iterations=iterations,
-        at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS, theta, strict=False) if t >= opt.ceiling**2)),
+        at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS[n_rot], theta, strict=False) if t >= ceil2)),
     )
     return NoiseFit(noise, cov_p, dp, theta, dof), loglik
 
