@@ -112,19 +112,19 @@ class _Session:
             self.cof = pnp_cofactors(B, corner_data[1], intrinsics.K, self.L)
             self.pixel_px = pixel_sigma(B, uv, corner_data[1], intrinsics.K)
         self.theta: NDArray[np.float64] | None = None  # the session's variance components, once known
-        self.pivot: str | None = None  # without corners: the board-pose rotation's pivot, chosen by the first fit
+        self.pivot: str | None = None  # without corners: the board-pose noise model of the last estimate
 
     def noise_fit(self, X: NDArray, Y: NDArray, idx: NDArray[np.int64], fixed: NDArray | None = None) -> NoiseFit:
         """Robust REML noise and the (X, Y) covariance at X, Y over samples ``idx`` (``fixed``: known components).
-        Without corners the first estimate of the session picks the board-pose noise's pivot
-        (:func:`estimate_noise`); every later one keeps it."""
+        Without corners every estimate picks the board-pose noise model (:func:`estimate_noise`); weighting with
+        ``fixed`` components uses the model of the last estimate (the one they came from)."""
         lin = linearise(X, Y, self.A[idx], self.B[idx], self.L, robot_inverted=self.robot_inverted)
         cof = None if self.cof is None else self.cof[idx]
         f = estimate_noise(
             lin, self.L, camera_cofactors=cof, pixel_px=self.pixel_px, fixed=fixed,
-            pivot=None if cof is not None else self.pivot,
+            pivot=None if cof is not None or fixed is None else self.pivot,
         )  # fmt: skip
-        if cof is None and self.pivot is None:
+        if cof is None and fixed is None:
             self.pivot = f.pivot
         return f
 
