@@ -11,6 +11,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy.stats import chi2
 
 from calib.handeye._closed_form import CLOSED_FORM_METHODS, closed_form, data_scale
 from calib.handeye._consensus import overrule
@@ -21,6 +22,7 @@ from calib.handeye._noise import (
     Covariance,
     NoiseEstimate,
     NoiseFit,
+    NoiseOptions,
     covariance_of_X,
     estimate_noise,
     exp_T,
@@ -46,6 +48,7 @@ _DEFAULT_REFINE = RefineOptions()
 _DEFAULT_SPREAD = SpreadLimits()
 _DEFAULT_LOO = LooOptions()
 _DEFAULT_CHECK = ModelCheckOptions()
+_DEFAULT_NOISE = NoiseOptions()
 
 _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
 
@@ -109,12 +112,21 @@ class _Session:
             self.cof = pnp_cofactors(B, corner_data[1], intrinsics.K, self.L)
             self.pixel_px = pixel_sigma(B, uv, corner_data[1], intrinsics.K)
         self.theta: NDArray[np.float64] | None = None  # the session's variance components, once known
+        self.pivot: str | None = None  # without corners: the board-pose noise model of the last estimate
 
     def noise_fit(self, X: NDArray, Y: NDArray, idx: NDArray[np.int64], fixed: NDArray | None = None) -> NoiseFit:
-        """Robust REML noise and the (X, Y) covariance at X, Y over samples ``idx`` (``fixed``: known components)."""
+        """Robust REML noise and the (X, Y) covariance at X, Y over samples ``idx`` (``fixed``: known components).
+        Without corners every estimate picks the board-pose noise model (:func:`estimate_noise`); weighting with
+        ``fixed`` components uses the model of the last estimate (the one they came from)."""
         lin = linearise(X, Y, self.A[idx], self.B[idx], self.L, robot_inverted=self.robot_inverted)
         cof = None if self.cof is None else self.cof[idx]
-        return estimate_noise(lin, self.L, camera_cofactors=cof, pixel_px=self.pixel_px, fixed=fixed)
+        f = estimate_noise(
+            lin, self.L, camera_cofactors=cof, pixel_px=self.pixel_px, fixed=fixed,
+            pivot=None if cof is not None or fixed is None else self.pivot,
+        )  # fmt: skip
+        if cof is None and fixed is None:
+            self.pivot = f.pivot
+        return f
 
     def fit(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, start: _Fitted | None = None
@@ -129,12 +141,9 @@ class _Session:
         if method not in _REFINED:
             X = closed_form(method, A, B)
             return _Fitted(X, average_T(A @ X @ B), "", ())
-        if start is not None and self.cof is not None:  # its outliers stay out (refine_pose would find them again)
+        if start is not None:  # its outliers stay out (the weighted steps would find them again)
             rej = tuple(int(k) for k in np.flatnonzero(np.isin(idx, start.rejected)))
             return self._polish(method, idx, refine, start.X, start.Y, start.init, rej)
-        if start is not None:  # without corners refine_pose is the refinement: run it, from the start given
-            X, Y, rej = refine_pose(start.X, start.Y, A, B, L, refine)
-            return self._polish(method, idx, refine, X, Y, start.init, rej)
         best, best_cost, init = None, np.inf, ""
         for m in refine.init_methods:
             try:
@@ -152,8 +161,11 @@ class _Session:
             # refinement, robust by their capped-distance weights; refine_pose's per-axis spread ignores the
             # robot's noise and drops good samples when it is large (up to half of them at 1 mm).
             return self._polish(method, idx, refine, best, average_T(A @ best @ B), init, ())
-        X, Y, rej = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
-        return self._polish(method, idx, refine, X, Y, init, rej)
+        # Without corners refine_pose (robust, per-component spread) is the start and the noise-weighted steps the
+        # refinement, as with corners: its outlier test ignores the residuals' correlations and rejected about one
+        # healthy sample in twelve eye-to-hand; a sample is rejected only when the weighted steps find it a blunder.
+        X, Y, _ = refine_pose(best, average_T(A @ best @ B), A, B, L, refine)
+        return self._polish(method, idx, refine, X, Y, init, ())
 
     def _polish(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, X: NDArray, Y: NDArray, init: str, rej
@@ -163,9 +175,7 @@ class _Session:
         # maximum likelihood under the session's own noise: Gauss-Newton steps re-weighted by the REML estimate
         noise, estimated = None, None
         theta = self.theta
-        # Without corners the board-pose noise model is coarse (isotropic rotation, per-axis translation): the
-        # robust per-component weighting of refine_pose stands, and the estimate only prices the result.
-        for it in range(8 if self.cof is not None else 0):
+        for it in range(8):
             # the noise is estimated at the start and again after two steps (a poor start mis-prices it), then held
             f = self.noise_fit(X, Y, idx[kept], None if self.theta is None and it in (0, 2) else theta)
             X, Y, noise = X @ exp_T(f.dp[:6], L), Y @ exp_T(f.dp[6:], L), f.noise
@@ -174,6 +184,14 @@ class _Session:
             theta = f.theta
             if np.max(np.abs(f.dp)) < 1e-9:
                 break
+        if self.cof is None and estimated is not None and len(rej) < len(idx) // 4:
+            # a blunder: its distance under the estimated noise beyond chi2_6(outlier_quantile) (its capped weight
+            # below c2(huber) / c2(outlier)); the worst is dropped and the steps re-run from where they ended (one at
+            # a time: with a blunder in, the noise is estimated with it, and its neighbours can look bad too)
+            w_min = chi2.ppf(_DEFAULT_NOISE.huber_quantile, 6) / chi2.ppf(refine.outlier_quantile, 6)
+            worst = int(np.argmin(estimated.weights))
+            if estimated.weights[worst] < w_min and len(kept) > 3:
+                return self._polish(method, idx, refine, X, Y, init, (*rej, int(kept[worst])))
         reproj = None
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]
@@ -468,6 +486,36 @@ def session_uncertainty(
     ses = _Session(inv_T(T_bf) if inverted else T_bf, T_cb, None, None, inverted)
     f = ses.noise_fit(X, Y, np.arange(len(T_bf)))
     return f.noise, covariance_of_X(X, f.cov_p[:6, :6], ses.L)
+
+
+def session_refinement(
+    T_hand_eye: ArrayLike,
+    T_fixed: ArrayLike,
+    T_base_flange: ArrayLike,
+    T_cam_board: ArrayLike,
+    *,
+    setup: str = "eye-in-hand",
+    refine: RefineOptions = _DEFAULT_REFINE,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NoiseEstimate, Covariance]:
+    """The "refined-poses" refinement (noise-weighted steps under the session's own REML noise, blunders dropped)
+    started from a solution found elsewhere, e.g. OpenCV's AX = ZB.
+
+    Arguments as :func:`session_uncertainty`. Returns the refined ``T_hand_eye`` and ``T_fixed`` (4, 4), the indices
+    of the samples dropped as blunders, the session's noise and the refined ``T_hand_eye``'s covariance (its
+    parent frame), which describes this estimator (for the unrefined start it is only a lower bound). Raises
+    ``ValueError`` for unpaired poses or an unknown ``setup``.
+    """
+    if setup not in ("eye-in-hand", "eye-to-hand"):
+        raise ValueError(f"setup must be 'eye-in-hand' or 'eye-to-hand', got {setup!r}")
+    T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
+    inverted = setup == "eye-to-hand"
+    ses = _Session(inv_T(T_bf) if inverted else T_bf, T_cb, None, None, inverted)
+    n = len(T_bf)
+    X0, Y0 = as_T(T_hand_eye, "T_hand_eye"), as_T(T_fixed, "T_fixed")
+    fitted = ses._polish("refined-poses", np.arange(n), refine, X0, Y0, "", ())
+    f = ses.noise_fit(fitted.X, fitted.Y, np.setdiff1d(np.arange(n), fitted.rejected), fitted.theta)
+    noise = fitted.noise if fitted.noise is not None else f.noise
+    return fitted.X, fitted.Y, fitted.rejected, noise, covariance_of_X(fitted.X, f.cov_p[:6, :6], ses.L)
 
 
 def compare_methods(

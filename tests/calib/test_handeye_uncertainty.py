@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from script_module import load_script
 
 from calib.handeye import (
@@ -94,6 +95,19 @@ def test_eye_to_hand_has_noise_and_covariance():
     assert np.all(np.abs(e) <= 4.0 * np.sqrt(np.diag(r.covariance.cov)))  # inside 4 sigma on every axis
     # poses only: the 1 mm shows up, as robot or board-pose translation (they look alike without corners)
     assert 0.5 < np.hypot(r.noise.robot_trans_mm, r.noise.camera_trans_mm) < 2.0
+    # coverage, small (scripts/bench_eye_to_hand_coverage.py, its hardest row: 12 poses, 0.1 mm / 0.01 deg robot,
+    # 0.5 mm / 0.05 deg board): 16 sessions, 96 axis checks (2 sigma of the binomial +-4.5 %); the board-pose
+    # rotation about the camera centre with refine_pose's estimate held 79 % of the axes and 62 % of the sessions
+    bench = load_script("bench_eye_to_hand_coverage")
+    rng = np.random.default_rng([7, 0])
+    inside, ell = [], []
+    for _ in range(16):
+        T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
+        r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=SpreadLimits(refuse=False))
+        e = r.covariance.error_of(r.T_base_cam, bench.T_BASE_CAM)
+        inside.append(np.abs(e) <= 1.96 * np.sqrt(np.diag(r.covariance.cov)))
+        ell.append(e @ np.linalg.solve(r.covariance.cov, e) <= chi2.ppf(0.95, 6))
+    assert np.mean(inside) >= 0.86 and np.mean(ell) >= 0.8
 
 
 # ------------------------------------------------------------------------------------- held-out choice
@@ -142,9 +156,9 @@ def test_auto_says_when_the_refinement_model_does_not_hold():
 
 def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
     """Issue 16's independent set rehearsed: 8 views by a UR5e whose DH table is off (~1 mm, systematic), a published
-    camera matrix a few px off, no corners. Park, Horaud and Daniilidis agree; the pose refinement lands 2 mm /
-    0.23 deg from them without predicting the held-out views significantly better, so "auto" returns a closed form
-    with them and says why. Against the truth that is the better rotation (the refinement's model does not hold)."""
+    camera matrix a few px off, no corners. Park, Horaud and Daniilidis agree; the old pose refinement landed 2 mm /
+    0.23 deg from them, the noise-weighted one lands with them; "auto" returns a closed form with them and says
+    why."""
     d, err = synthetic_real_arm(8, np.random.default_rng([0, 6]))
     assert 0.3 < 1000 * np.median(err[:, 0]) < 3.0  # the arm's absolute error: of the order of a millimetre
     r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, motion=None)
@@ -152,13 +166,19 @@ def test_auto_lands_with_agreeing_closed_forms_on_a_rehearsed_real_arm():
                                for m in ("park", "horaud", "daniilidis")]))  # fmt: skip
     t, rot = pose_error(r.T_flange_cam, cons)
     assert r.method in CLOSED_FORM_METHODS and t < 1e-3 and np.degrees(rot) < 0.1  # the issue's 1 mm / 0.1 deg
-    assert r.loo.consensus and "does not hold" in r.loo.format()
+    # the held-out winner, departing from the consensus unproven, is overruled (the pose refinement did win here; the
+    # noise-weighted one predicts 5 % worse than Andreff, which wins and is overruled)
+    assert r.loo.consensus and r.loo.winner in ("park", "horaud", "daniilidis")
     # without corners the check cannot see it (the robot's rotation noise is not told from the board poses'; the
     # held-out prediction is as good as the fit): the consensus rule is what catches this set
     assert r.model.holds and r.model.heldout_ratio < 2.5 and np.isnan(r.model.robot_rot_deg)
     refined = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined", motion=None)
-    assert np.degrees(pose_error(refined.T_flange_cam, cons)[1]) > 0.1  # the refinement departs
-    assert errors_vs_truth(r, d.T_flange_cam)[1] < errors_vs_truth(refined, d.T_flange_cam)[1] - 0.05  # deg
+    # the noise-weighted refinement (board-pose rotation about the camera centre, chosen by likelihood: a camera
+    # matrix a few px off turns the views so) now lands with the consensus (was 2 mm / 0.23 deg from it)
+    t_ref, r_ref = pose_error(refined.T_flange_cam, cons)
+    assert t_ref < 1e-3 and np.degrees(r_ref) < 0.1
+    # against the truth all are ~0.4 deg off through the wrong camera matrix (auto 0.37, refined 0.39 deg)
+    assert errors_vs_truth(r, d.T_flange_cam)[1] < 0.45 and errors_vs_truth(refined, d.T_flange_cam)[1] < 0.45
 
 
 def test_the_result_says_when_the_model_does_not_hold():
@@ -214,17 +234,22 @@ def test_tsai_lenz_refuses_pairs_shifted_by_one():
 
 def test_noise_components_the_data_cannot_tell_apart_stay_bounded():
     """Eye-to-hand on 12 poses (scripts/bench_eye_to_hand_coverage.py, lowest noise level, its 24th session): the
-    pose refinement keeps 8 samples, on which the robot's and the board poses' rotation noise trade places; the
-    robot's grew without bound until the weights were singular (LinAlgError). Now it stops at the ceiling and the
-    result says its model does not hold; the closed form on all 12 samples estimates sane noise and holds."""
+    old pose refinement's per-component outlier test kept 8 of these 12 healthy samples, on which the robot's and
+    the board poses' rotation noise traded places until the robot's sat at its ceiling and the result said its
+    model did not hold. The noise-weighted steps keep every sample: sane noise, the model holds, and the truth lies
+    within the predicted 95 % ellipsoid; the closed form on the same samples agrees."""
     bench = load_script("bench_eye_to_hand_coverage")
     rng = np.random.default_rng([12, 100, 10, 500, 50])
     for _ in range(24):
         T_bf, T_cb = bench._session(rng, 12, 0.1, 0.01, 0.5, 0.05)
     free = SpreadLimits(refuse=False)
     r = calibrate_eye_to_hand(T_bf, T_cb, "refined", motion=None, spread=free)
-    assert r.noise.at_bound == ("robot rotation",) and not r.model.holds and "at its bound" in r.model.reason
-    assert np.isclose(r.noise.robot_rot_rad, NoiseOptions().ceiling)
+    assert r.rejected == () and r.noise.at_bound == () and r.model.holds
+    # the robot's and the board's rotation noise trade places on 12 poses; their sum is what the data show
+    assert r.noise.robot_rot_rad < 0.5 * NoiseOptions().ceiling
+    assert 0.03 < np.hypot(r.noise.robot_rot_deg, r.noise.camera_rot_deg) < 0.1  # 0.051 deg true
+    e = r.covariance.error_of(r.T_base_cam, bench.T_BASE_CAM)
+    assert e @ np.linalg.solve(r.covariance.cov, e) < chi2.ppf(0.95, 6)
     tsai = calibrate_eye_to_hand(T_bf, T_cb, "tsai", motion=None, spread=free)
     assert tsai.noise.at_bound == () and tsai.model.holds and tsai.noise.robot_rot_deg < 0.1  # 0.01 deg true
     assert pose_error(tsai.T_base_cam, bench.T_BASE_CAM)[0] < 3e-3  # m: within 3 sigma of its covariance
