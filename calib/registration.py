@@ -328,9 +328,10 @@ def stereo_board_pose(
 @dataclass(frozen=True)
 class AXZBResult:
     """Board carried by the gripper, seen by the stereo camera: ``T_base_stereo`` and ``T_flange_board`` (4, 4);
-    per-sample residuals of ``T_base_flange_i T_flange_board = T_base_stereo T_stereo_board_i`` (mm, deg); the
-    session's ``noise`` (robot and board-pose, 1 sigma per axis) and the ``covariance`` of ``T_base_stereo`` (base
-    frame), both of the eye-to-hand pose model this problem is (:func:`calib.handeye.session_uncertainty`);
+    per-sample residuals of ``T_base_flange_i T_flange_board = T_base_stereo T_stereo_board_i`` (mm, deg; every
+    sample, the rejected ones too); the session's ``noise`` (robot and board-pose, 1 sigma per axis) and the
+    ``covariance`` of ``T_base_stereo`` (base frame), both of the eye-to-hand pose model this problem is
+    (:func:`calib.handeye.session_uncertainty`);
     ``refined``: OpenCV's solution was the start of the eye-to-hand refinement
     (:func:`calib.handeye.session_refinement`), which dropped the samples in ``rejected`` as blunders."""
 
@@ -345,14 +346,20 @@ class AXZBResult:
     rejected: tuple[int, ...] = ()
 
     @property
+    def used(self) -> tuple[int, ...]:
+        """Indices of the samples the solution rests on (all but ``rejected``)."""
+        return tuple(i for i in range(len(self.residual_mm)) if i not in self.rejected)
+
+    @property
     def spread_mm(self) -> float:
-        """RMS of ``residual_mm`` (mm): the translation figure the refusal judges."""
-        return float(np.sqrt(np.mean(self.residual_mm**2)))
+        """RMS of ``residual_mm`` over the used samples (mm): the translation figure the refusal judges (a blunder
+        the refinement dropped is reported in ``residual_mm``, not judged)."""
+        return float(np.sqrt(np.mean(self.residual_mm[list(self.used)] ** 2)))
 
     @property
     def spread_deg(self) -> float:
-        """RMS of ``residual_deg`` (deg): the rotation figure the refusal judges."""
-        return float(np.sqrt(np.mean(self.residual_deg**2)))
+        """RMS of ``residual_deg`` over the used samples (deg): the rotation figure the refusal judges."""
+        return float(np.sqrt(np.mean(self.residual_deg[list(self.used)] ** 2)))
 
 
 def register_stereo_axzb(
@@ -434,7 +441,7 @@ def register_stereo_axzb(
         f"AX=ZB registration ({method}, T_base_stereo)",
         r.spread_mm,
         r.spread_deg,
-        len(T_bf),
+        len(r.used),
         spread,
         r,
         "that the board is rigid on the flange, the stereo calibration and the board size used",

@@ -127,6 +127,14 @@ def test_axzb_route(method):
     Ts_mm[:, :3, 3] *= 1000
     r_mm = register_stereo_axzb(Tg_mm, Ts_mm, method)
     assert np.allclose(r_mm.T_base_stereo[:3, 3] / 1000, r.T_base_stereo[:3, 3], atol=1e-6)
+    # one board pose 300 mm off (a mis-detected board): the refinement drops it as a blunder, and the refusal
+    # judges the samples the solution rests on (the blunder's residual is still reported)
+    Ts_noisy = Ts.copy()
+    Ts_noisy[:, :3, 3] += rng.normal(0, 0.3e-3, (12, 3))
+    Ts_noisy[5, :3, 3] += [0.3, 0.0, 0.0]
+    r_b = register_stereo_axzb(Tg, Ts_noisy, method)
+    assert 5 in r_b.rejected and 5 not in r_b.used and r_b.residual_mm[5] > 200.0
+    assert r_b.spread_mm < 2.0 and pose_error(r_b.T_base_stereo, T_BASE_STEREO)[0] < 2e-3
     with pytest.raises(ValueError, match="shah"):
         register_stereo_axzb(Tg, Ts, "tsai")
     with pytest.raises(ValueError, match=">= 3"):
@@ -225,7 +233,7 @@ def test_a_scattered_axzb_registration_is_refused():
     assert info.value.spread_mm > 5.0
     r = register_stereo_axzb(Tg, Ts, spread=SpreadLimits(refuse=False))
     assert r.spread_mm == pytest.approx(info.value.spread_mm)
-    assert r.spread_mm == pytest.approx(np.sqrt(np.mean(r.residual_mm**2)))
+    assert r.spread_mm == pytest.approx(np.sqrt(np.mean(r.residual_mm[list(r.used)] ** 2)))  # the blunders aside
     # the session's own noise (without corners the board-pose translation shows as the robot's) and the covariance
     # of the eye-to-hand pose model: 20 mm per axis seen, the truth inside 3 sigma on every axis
     assert 12.0 < np.hypot(r.noise.robot_trans_mm, r.noise.camera_trans_mm) < 30.0
