@@ -8,9 +8,9 @@ Each candidate is kept only when the board outline, predicted through the curren
 ``T_base_board``, lies ``margin_px`` inside the image (:func:`calib.capture.predicted_in_image`). Its value is the
 covariance of ``T_flange_cam`` predicted with it added (:func:`calib.handeye.predict_covariance`), scored as
 ``max(bound_mm / target_mm, bound_deg / target_deg)``: each bound is the radius the 3-D error (translation, rotation)
-stays within with probability ``confidence`` under that covariance (:func:`error_bound`), so a target means what a
-user reads in it: "within 0.5 mm of the truth, 95 % sure". The calibration is done when the current prediction meets
-both targets with at least ``min_poses`` views.
+stays within with probability ``confidence`` under that covariance (:meth:`calib.handeye.Covariance.bounds`), so a
+target means what a user reads in it: "within 0.5 mm of the truth, 95 % sure". The calibration is done when the
+current prediction meets both targets with at least ``min_poses`` views.
 
 Before any view is taken, :func:`choose_views` plans a whole set the same way (a greedy optimal design): from the
 nominal mounting and board pose and the noise one expects, it adds one candidate at a time, each the one that
@@ -27,14 +27,13 @@ from dataclasses import dataclass
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
-from scipy.stats import chi2
 
 from calib.capture import predicted_in_image
 from calib.handeye import Covariance, HandEyeResult, covariance_of_X, predict_covariance, view_information
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
 
-__all__ = ["NextViewOptions", "ViewProposal", "bounds", "choose_views", "error_bound", "propose_next_view"]
+__all__ = ["NextViewOptions", "ViewProposal", "choose_views", "propose_next_view"]
 
 
 @dataclass(frozen=True)
@@ -42,9 +41,9 @@ class NextViewOptions:
     """Targets and visibility margin of :func:`propose_next_view`.
 
     ``target_mm`` / ``target_deg``: the error norms of ``T_flange_cam`` (translation, rotation) to stay under,
-    each with probability ``confidence`` as predicted from the covariance (:func:`error_bound`; 0.5: the median
-    error); ``margin_px``: free image border around the predicted board outline; ``min_poses``: never done with
-    fewer.
+    each with probability ``confidence`` as predicted from the covariance (:meth:`calib.handeye.Covariance.bounds`;
+    0.5: the median error); ``margin_px``: free image border around the predicted board outline; ``min_poses``:
+    never done with fewer.
     """
 
     target_mm: float = 0.5  # mm, issue 16's target
@@ -71,55 +70,19 @@ class ViewProposal:
         """One line: the predicted error bounds now and after the proposed view, at ``options.confidence``."""
         o = options or NextViewOptions()
         p = f"{100 * o.confidence:g} %"
-        mm, deg = bounds(self.now, o.confidence)
+        mm, deg = self.now.bounds(o.confidence)
         head = f"predicted {p} bound now {mm:.3f} mm / {deg:.4f} deg (target {o.target_mm} mm / {o.target_deg} deg)"
         if self.reached:
             return head + ": reached"
         if self.after is None:
             return head + ": no visible candidate left"
-        mm, deg = bounds(self.after, o.confidence)
+        mm, deg = self.after.bounds(o.confidence)
         return head + f"; next view #{self.index}: {mm:.3f} mm / {deg:.4f} deg"
-
-
-def error_bound(cov: ArrayLike, confidence: float) -> float:
-    """The radius (the unit of ``cov``'s square root) that a zero-mean Gaussian error with covariance ``cov``
-    (3, 3) stays within with probability ``confidence`` in (0, 1).
-
-    ``|e|^2 = sum_i l_i z_i^2`` over the eigenvalues ``l_i`` of ``cov`` is approximated by a scaled chi-square
-    ``g chi2_h`` with the same mean and variance (Box 1954, Theorem 3.1: ``g = sum l^2 / sum l``,
-    ``h = (sum l)^2 / sum l^2``), exact for an isotropic error (``h`` = 3) and for one dominant axis (``h`` = 1).
-    The RMS norm times ``sqrt(chi2_3(p) / 3)`` (1.62 at 95 %) would be a 95 % bound only for an isotropic error; a
-    weak axis, the usual shape of a hand-eye translation, makes it an 89 % one.
-
-    Raises ``ValueError`` for a ``confidence`` outside (0, 1).
-
-    References
-    ----------
-    G. E. P. Box, "Some theorems on quadratic forms applied in the study of analysis of variance problems, I",
-    Ann. Math. Statist. 25(2):290-302, 1954.
-    """
-    if not 0.0 < confidence < 1.0:
-        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    lam = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=np.float64).reshape(3, 3)), 0.0, None)
-    s1, s2 = float(lam.sum()), float((lam**2).sum())
-    if s1 <= 0.0:
-        return 0.0
-    g, h = s2 / s1, s1**2 / s2
-    return float(np.sqrt(g * chi2.ppf(confidence, h)))
-
-
-def bounds(c: Covariance, confidence: float) -> tuple[float, float]:
-    """(mm, deg): the translation and rotation error norms of ``c`` stay within these, each with probability
-    ``confidence`` (:func:`error_bound`; lengths assumed in metres)."""
-    return (
-        1000.0 * error_bound(c.cov[3:, 3:], confidence),
-        float(np.degrees(error_bound(c.cov[:3, :3], confidence))),
-    )
 
 
 def _score(c: Covariance, o: NextViewOptions) -> float:
     """The predicted error bound over its target, the worse of translation and rotation (done at <= 1)."""
-    mm, deg = bounds(c, o.confidence)
+    mm, deg = c.bounds(o.confidence)
     return max(mm / o.target_mm, deg / o.target_deg)
 
 

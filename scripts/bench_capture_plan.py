@@ -13,7 +13,7 @@ box, IK from the arm's home (where the fake controller of the tests starts), the
 * ``limit``: the smallest joint-limit margin over the planned views, deg; ``wrist`` / ``elbow``: the smallest
   ``|sin q5|`` / ``|sin q3|`` (UR wrist and elbow singularities at 0), ``smin``: the smallest singular value of the
   flange Jacobian (linear rows m/rad, angular rad/rad);
-* ``bound``: the 95 % error bound of T_flange_cam (mm / deg, :func:`calib.next_view.bounds`) predicted for the
+* ``bound``: the 95 % error bound of T_flange_cam (mm / deg, :meth:`calib.handeye.Covariance.bounds`) predicted for the
   --poses views the script records (the tour's first, and those calib.next_view.choose_views picks with
   --choose-views) at --robot-mm / --robot-deg / --px of noise.
 
@@ -29,7 +29,7 @@ import numpy as np
 
 from calib.capture import ViewPlanOptions, board_outline, plan_visible_views, predicted_in_image, within_reach
 from calib.handeye import covariance_of_X, view_information
-from calib.next_view import NextViewOptions, bounds, choose_views
+from calib.next_view import NextViewOptions, choose_views
 from robots.driver import WorkspaceLimits
 from robots.frames import inv_T, make_T
 from robots.kinematics import ArmModel
@@ -54,7 +54,7 @@ def _plan_figures(model, T_base_board, P_outline, P, intr, X_true, plan_opt, n, 
 
     def bound(idx):
         info = view_information(X_true, T_base_board, T_bf[idx], P, intr, mm / 1e3, np.radians(deg), rot, 1.0)
-        return bounds(covariance_of_X(X_true, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0), 0.95)
+        return covariance_of_X(X_true, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0).bounds(0.95)
 
     chosen = choose_views(T_bf, n, NOMINAL_CAM, T_base_board, P, intr, robot_sigma_m=mm / 1e3,
                           robot_sigma_rad=np.radians(deg), pixel_sigma_px=rot, options=NextViewOptions(margin_px=0.0))

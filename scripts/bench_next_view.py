@@ -65,7 +65,7 @@ from tqdm import tqdm
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
-from calib.next_view import NextViewOptions, bounds, choose_views, propose_next_view
+from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
     HANDEYE_VIEW_PLAN,
@@ -379,7 +379,7 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
 
 def _reached(now, n: int, args, confidence: float) -> bool:
     """Whether the prediction ``now`` meets the targets at ``confidence`` with enough views (the stop rule)."""
-    mm, deg = bounds(now, confidence)
+    mm, deg = now.bounds(confidence)
     return mm <= args.target_mm and deg <= args.target_deg and n >= NextViewOptions().min_poses
 
 
@@ -587,7 +587,7 @@ def cell_bound_table(args) -> int:
                 k = min(n, len(v.candidates))
                 info = view_information(v.X, v.Y, v.candidates[:k], v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
                 cov = covariance_of_X(v.X, np.linalg.inv(info.sum(axis=0))[:6, :6], 1.0)
-                rows.append((k, cov.trans_mm, *_gaussian_within(cov, args, rng), bounds(cov, 0.95)[0]))
+                rows.append((k, cov.trans_mm, *_gaussian_within(cov, args, rng), cov.bounds(0.95)[0]))
             a = np.array(rows)
             print(
                 f"| {text} | {n} | {a[:, 0].min():.0f} | {np.median(a[:, 1]):.3f} | {a[:, 1].max():.3f} | "

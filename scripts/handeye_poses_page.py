@@ -28,7 +28,7 @@ from tqdm import tqdm
 
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
-from calib.next_view import bounds, choose_views
+from calib.next_view import choose_views
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics
 from robots.frames import inv_T, make_T, pose_error
 from robots.io import atomic_write_text
@@ -80,7 +80,7 @@ def floor(ranges: tuple[float, float], poses: tuple[int, ...], seed: int) -> lis
         cov = covariance_of_X(X, np.linalg.inv(info[:n].sum(axis=0))[:6, :6], 1.0)
         e = rng.multivariate_normal(np.zeros(6), cov.cov, 20_000)
         et, er = 1000.0 * np.linalg.norm(e[:, 3:], axis=1), np.degrees(np.linalg.norm(e[:, :3], axis=1))
-        out.append((float(np.median(et)), float(np.mean((et <= 0.5) & (er <= 0.05))), bounds(cov, 0.95)[0]))
+        out.append((float(np.median(et)), float(np.mean((et <= 0.5) & (er <= 0.05))), cov.bounds(0.95)[0]))
     return out
 
 

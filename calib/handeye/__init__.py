@@ -54,7 +54,7 @@ from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
 from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._model_check import ModelCheck, ModelCheckOptions
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
-from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X
+from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X, error_bound
 from calib.handeye._predict import predict_covariance, view_information
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
@@ -84,6 +84,7 @@ __all__ = [
     "check_motions",
     "compare_methods",
     "covariance_of_X",
+    "error_bound",
     "motion_pairs",
     "motion_quality",
     "predict_covariance",

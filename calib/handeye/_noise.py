@@ -136,6 +136,33 @@ class NoiseEstimate:
         )
 
 
+def error_bound(cov: NDArray[np.float64], confidence: float) -> float:
+    """The radius (the unit of ``cov``'s square root) that a zero-mean Gaussian error with covariance ``cov``
+    (3, 3) stays within with probability ``confidence`` in (0, 1).
+
+    ``|e|^2 = sum_i l_i z_i^2`` over the eigenvalues ``l_i`` of ``cov`` is approximated by a scaled chi-square
+    ``g chi2_h`` with the same mean and variance (Box 1954, Theorem 3.1: ``g = sum l^2 / sum l``,
+    ``h = (sum l)^2 / sum l^2``), exact for an isotropic error (``h`` = 3) and for one dominant axis (``h`` = 1).
+    The RMS norm times ``sqrt(chi2_3(p) / 3)`` (1.62 at 95 %) would be a 95 % bound only for an isotropic error; a
+    weak axis, the usual shape of a hand-eye translation, makes it an 89 % one.
+
+    Raises ``ValueError`` for a ``confidence`` outside (0, 1).
+
+    References
+    ----------
+    G. E. P. Box, "Some theorems on quadratic forms applied in the study of analysis of variance problems, I",
+    Ann. Math. Statist. 25(2):290-302, 1954.
+    """
+    if not 0.0 < confidence < 1.0:
+        raise ValueError(f"confidence must be in (0, 1), got {confidence}")
+    lam = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=np.float64).reshape(3, 3)), 0.0, None)
+    s1, s2 = float(lam.sum()), float((lam**2).sum())
+    if s1 <= 0.0:
+        return 0.0
+    g, h = s2 / s1, s1**2 / s2
+    return float(np.sqrt(g * chi2.ppf(confidence, h)))
+
+
 @dataclass(frozen=True)
 class Covariance:
     """Covariance of the hand-eye transform ``X`` (``T_flange_cam``; ``T_base_cam`` for eye-to-hand).
@@ -166,6 +193,14 @@ class Covariance:
     def trans_mm(self) -> float:
         """RMS norm of the translation error, mm (assuming metres)."""
         return float(1000.0 * np.sqrt(np.trace(self.cov[3:, 3:])))
+
+    def bounds(self, confidence: float) -> tuple[float, float]:
+        """(mm, deg): the translation and rotation error norms stay within these, each with probability
+        ``confidence`` (:func:`error_bound`; lengths assumed in metres)."""
+        return (
+            1000.0 * error_bound(self.cov[3:, 3:], confidence),
+            float(np.degrees(error_bound(self.cov[:3, :3], confidence))),
+        )
 
     def error_of(self, X_est: NDArray[np.float64], X_true: NDArray[np.float64]) -> NDArray[np.float64]:
         """The error 6-vector ``(rot rad, trans)`` of ``X_est`` against ``X_true`` in this covariance's terms."""

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye, covariance_of_X, predict_covariance, view_information
-from calib.next_view import NextViewOptions, bounds, choose_views, error_bound, propose_next_view
+from calib.handeye import calibrate_hand_eye, covariance_of_X, error_bound, predict_covariance, view_information
+from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.synthetic import synthetic_eye_in_hand
 from robots.frames import inv_T
 
@@ -31,7 +31,7 @@ def test_the_proposal_is_visible_and_the_best_of_the_candidates():
     now, after = predict_covariance(r, d.T_base_flange, d.T_cam_board, cands, d.object_points, d.intrinsics)
     assert p.after.trans_mm < now.trans_mm and p.after.rot_deg <= now.rot_deg  # information only adds
     # no visible candidate does better on the proposal's own score than the one proposed
-    score = [max(bounds(c, o.confidence)[0] / o.target_mm, bounds(c, o.confidence)[1] / o.target_deg) for c in after]
+    score = [max(c.bounds(o.confidence)[0] / o.target_mm, c.bounds(o.confidence)[1] / o.target_deg) for c in after]
     T_cbs = inv_T(r.T_flange_cam) @ inv_T(cands) @ r.T_base_board
     vis = [i for i, T in enumerate(T_cbs) if predicted_in_image(d.intrinsics, T, d.object_points, o.margin_px)]
     assert score[p.index] <= min(score[i] for i in vis) + 1e-9
