@@ -14,7 +14,7 @@ the widths.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import cv2
@@ -425,6 +425,29 @@ def _search(
     size = (image_bgr.shape[1], image_bgr.shape[0])
     area: tuple[int, int, int, int] | None = None if opt.share_passes else valid_area_full(work, s, size)
     shapes: list[tuple[ShapeResult, ShapeOptions]] = []  # the passes run, for the cluster unions
+
+    def judge(group: Sequence[ShapeCandidate], where: tuple[int, int, bool]) -> tuple[int, bool]:
+        """Judge ``group`` in rank order (``where``: its pass, the first one's rank, skipped sides) into ``pool``
+        and ``judged``: (how many were accepted, whether one was confident; a confident one ends the group)."""
+        nonlocal area, first
+        found, confident = 0, False
+        t = opt.clock()
+        for j, cand in enumerate(group):
+            if area is None:
+                area = valid_area_full(work, s, size)
+            c = judge_candidate(image_bgr, cand, s, area, opt, (where[0], where[1] + j, where[2]))
+            judged.append(c)
+            first = first or c.quality
+            ok, value, sure = _accepted(c, opt)
+            if ok:
+                pool.append((value, c))
+                found += 1
+                confident |= sure
+                if sure and not exhaustive:
+                    break
+        timings["refine"] += (opt.clock() - t) * 1e3
+        return found, confident
+
     for i, shape_opt in enumerate((opt.shape, *opt.fallback_shapes)):
         t = opt.clock()
         shape = _shape_pass(enhanced, lab, shape_opt, opt, feats)
@@ -434,21 +457,9 @@ def _search(
         confident = False
         groups = [(shape.ranked[: opt.max_candidates], False, 0)]
         for group, skipped, offset in groups:
-            t = opt.clock()
-            for j, cand in enumerate(group):
-                if area is None:
-                    area = valid_area_full(work, s, size)
-                c = judge_candidate(image_bgr, cand, s, area, opt, (i, offset + j, skipped))
-                judged.append(c)
-                first = first or c.quality
-                ok, value, sure = _accepted(c, opt)
-                if ok:
-                    pool.append((value, c))
-                    found += 1
-                    confident |= sure
-                    if sure and not exhaustive:
-                        break
-            timings["refine"] += (opt.clock() - t) * 1e3
+            n_ok, sure = judge(group, (i, offset, skipped))
+            found += n_ok
+            confident |= sure
             if (
                 not skipped
                 and (exhaustive or not found)
@@ -474,18 +485,7 @@ def _search(
             planes, salient = (lab, None) if res is None else (res.residual, res.salient)
             pairs += segment_pairs(planes, opt.segments, salient=salient)
         timings["shape"] += (opt.clock() - t) * 1e3
-        t = opt.clock()
-        for j, cand in enumerate(pairs):
-            area = area or valid_area_full(work, s, size)
-            c = judge_candidate(image_bgr, cand, s, area, opt, (len(opt.fallback_shapes) + 1, j, False))
-            judged.append(c)
-            first = first or c.quality
-            ok, value, sure = _accepted(c, opt)
-            if ok:
-                pool.append((value, c))
-                if sure and not exhaustive:
-                    break
-        timings["refine"] += (opt.clock() - t) * 1e3
+        judge(pairs, (len(opt.fallback_shapes) + 1, 0, False))
     return pool, first, judged
 
 
