@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect._reductions import median
-from detect.geometry import check_lines, cross_sections
+from detect.geometry import check_lines, cross_sections, lab_at
 from detect.silhouette import SilhouetteChecks
 
 __all__ = ["BodyEvidence", "EvidenceOptions", "RankOptions", "accepts", "body_evidence", "valid_area"]
@@ -265,9 +265,7 @@ def body_evidence(
     offs = np.concatenate([out0, inside, out1], axis=1)  # (S, 3k)
     pts = base[:, None, :] + offs[..., None] * n[None, None, :]  # (S, 3k, 2)
     ok = (pts[..., 0] >= u0) & (pts[..., 0] <= u1 - 1) & (pts[..., 1] >= v0) & (pts[..., 1] <= v1 - 1)
-    bgr = cv2.remap(image_bgr, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
-                    borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
-    lab = cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)  # (S, 3k, 3)
+    lab = lab_at(image_bgr, pts)  # (S, 3k, 3)
     R, m = opt.runs, opt.samples_per_run
     lab = lab.reshape(R, m, 3 * k, 3)
     okr = ok.reshape(R, m, 3 * k).all(axis=(1, 2))  # a run with any sample off the picture has no evidence

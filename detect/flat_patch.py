@@ -19,12 +19,11 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 from numpy.typing import NDArray
 
 from detect._reductions import median
-from detect.geometry import check_lines, cross_sections
+from detect.geometry import check_lines, cross_sections, lab_at
 
 __all__ = ["FlatPatch", "FlatPatchOptions", "flat_patch"]
 
@@ -117,9 +116,8 @@ def flat_patch(
     o0, o1 = cross.min(axis=0), cross.max(axis=0)
     f = np.linspace(-opt.outside, 1.0 + opt.outside, opt.samples)
     offs = o0[:, None] + f[None, :] * (o1 - o0)[:, None]  # (S, k) along n
-    pts = (base[:, None, :] + offs[..., None] * n[None, None, :]).astype(np.float32)
-    bgr = cv2.remap(image_bgr, pts[..., 0], pts[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
-    profile = median(cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32), axis=0)  # (k, 3)
+    pts = base[:, None, :] + offs[..., None] * n[None, None, :]
+    profile = median(lab_at(image_bgr, pts), axis=0)  # (k, 3)
     inner = profile[(f >= opt.inside) & (f <= 1.0 - opt.inside)]
     beyond = [profile[f <= -0.5 * opt.outside].mean(axis=0), profile[f >= 1.0 + 0.5 * opt.outside].mean(axis=0)]
     body = inner.mean(axis=0)

@@ -46,6 +46,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, replace
 
+import cv2
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
@@ -59,6 +60,7 @@ __all__ = [
     "axis_plane",
     "check_lines",
     "cross_sections",
+    "lab_at",
     "interpretation_planes",
     "intersect_axis_planes",
     "mono_pose",
@@ -246,6 +248,15 @@ def check_lines(lines: ArrayLike, name: str = "lines") -> NDArray[np.float64]:
             f"expected {name} of shape (2, 3) (two homogeneous lines a u + b v + c = 0), got {L.shape}"
         )
     return np.stack([normalize_line(L[0]), normalize_line(L[1])])
+
+
+def lab_at(image_bgr: NDArray[np.uint8], pts: NDArray[np.float64]) -> NDArray[np.float32]:
+    """CIELAB (OpenCV's 8-bit scale, as float32) of ``image_bgr`` at the sub-pixel points ``pts`` (R, C, 2) px
+    (u, v), e.g. samples along :func:`cross_sections`: bilinear, the border replicated for points off the
+    picture. Shape (R, C, 3)."""
+    bgr = cv2.remap(image_bgr, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
+                    borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
+    return cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
 
 
 def cross_sections(
