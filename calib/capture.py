@@ -317,15 +317,11 @@ class ViewPlanOptions:
     Defaults tuned on: the lab cell (seed 3, 9x6 board of 30 mm squares, 640x480 at f = 600 px) driven through the
     fake UR5 controller, with the rough ``--nominal-cam`` mounting (a few mm and ~4 deg off the truth). The view
     spread (``max_tilt_deg``, ``max_roll_deg``) is the widest that ``scripts/bench_capture_plan.py`` finds safe on
-    the UR5, UR5e and UR10e from their home joints, 3 directions per view wanted: every seed plans the views wanted
-    (10 or 20) within the joint limits and the 90 deg joint-step tour, every planned view sees the whole board
-    through the true mounting, and the views stay about as far from the elbow and wrist singularities as the 35 / 40
-    deg plan's (the lowest |sin q3| over models and seeds 0.07 at 10 views, as before, and 0.09 at 20 where it was
-    0.12; |sin q5| >= 0.66; the flange Jacobian's smallest singular value >= 0.010 where it was >= 0.012). Rolls past
-    40 deg break the tour (wrist 3 then jumps more than the cap between views: 6 of 10 views on the UR5 at 90 deg),
-    tilts of 60 deg stretch the UR5's elbow to |sin q3| = 0.02. At 50 deg tilt the predicted 95 % bound at 1 mm /
-    0.02 deg / 0.2 px falls, for 10 views, from 2.9-3.0 mm / 0.14-0.16 deg to 2.2-2.3 mm / 0.093-0.097 deg, for 20
-    from 1.8-2.0 mm / 0.085-0.091 deg to 1.5-1.6 mm / 0.057-0.062 deg.
+    the UR5, UR5e and UR10e from their home joints: every seed plans the views wanted within the joint limits and the
+    joint-step cap of the tour, every planned view sees the whole board through the true mounting, and the views keep
+    the distance from the elbow and wrist singularities of the narrower 35 / 40 deg plan. Wider rolls break the tour
+    (the last wrist joint then jumps more than the cap between views); wider tilts stretch the UR5's elbow towards its
+    singularity. The bench prints the figures behind these limits and the predicted 95 % bound they buy.
     """
 
     distance_m: tuple[float, float] = (0.3, 0.6)  # camera to board centre, m: the nearest that fits is taken
