@@ -22,6 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from detect.body_extent import BodyExtentOptions, band_mask, body_extent_lines
+from detect.edge_pair import EdgePairOptions, edge_pair
 from detect.enhance import EnhanceOptions, check_bgr, enhance
 from detect.evidence import BodyEvidence, EvidenceOptions, RankOptions, accepts, body_evidence, valid_area
 from detect.flat_patch import FlatPatchOptions, flat_patch
@@ -134,6 +135,10 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when the body between its lines is
         flat and differs from its surroundings mainly in lightness (:func:`detect.flat_patch.flat_patch`: a
         plank, a shadow); None: not tested.
+    edge_pair : EdgePairOptions or None
+        With ``evidence``: a candidate the hand-made rule accepts is refused when one of its lines is no edge along
+        the visible length (:func:`detect.edge_pair.edge_pair`: the edge of one flat surface beside a parallel
+        texture line); None: not tested.
     segments : SegmentOptions or None
         With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
         segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
@@ -173,6 +178,7 @@ class DetectOptions:
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
+    edge_pair: EdgePairOptions | None = EdgePairOptions()
     segments: SegmentOptions | None = None
     unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
@@ -226,7 +232,8 @@ class Detection:
     quality : dict
         The silhouette checks' values (:func:`detect.silhouette.silhouette_quality`), of the winner or else of
         the first candidate checked; "body_moved" 1.0 when the body extent moved a line; with body evidence
-        also "strength", "body_step", "body_support", "one_sided" (:class:`detect.evidence.BodyEvidence`).
+        also "strength", "body_step", "body_support", "one_sided" (:class:`detect.evidence.BodyEvidence`) and, when
+        the edge-pair test ran, "edge_balance" (:class:`detect.edge_pair.EdgePair`).
     """
 
     present: bool
@@ -371,6 +378,10 @@ def judge_candidate(
         # plank does not have.
         body = None if opt.body_extent is None else body_extent_lines(image, cand_lines, span, opt.body_extent)
         hand = body is not None and not flat_patch(image, body, span, opt.flat_patch).is_patch
+    if hand and opt.edge_pair is not None:
+        pair = edge_pair(image, cand_lines, span, opt.edge_pair)
+        q["edge_balance"] = pair.balance
+        hand = not pair.one_step
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
     return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)

@@ -1,0 +1,121 @@
+"""Whether both lines of a candidate are edges along its visible length: a body has two silhouettes, the boundary
+of one surface beside a parallel texture line has one (ours; the paper has no such test).
+
+A cylinder is bounded by two silhouettes: across each of them the image steps from the body to what lies beyond,
+even on the shaded side (there the step is weak, but it is a step). The edge of a flat surface -- a door's edge
+beside the grain of its wood, a wall's corner beside a faint shadow line -- gives the line search one real edge
+and, parallel to it, a line where nothing steps: the "body" between them is one side of a single step.
+:func:`edge_pair` measures, per cross-section, the colour step across each line (the mean CIELAB just inside
+against just outside it), takes each line's median over the sections (a fish or a weed over part of the length
+does not move a median) and compares the weaker line's with the stronger's.
+
+Cross-sections are read as :func:`detect.evidence.body_evidence` reads them (bilinear BGR, CIELAB). Pixels
+``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on their positive side.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from detect._reductions import median
+from detect.geometry import check_lines, cross_sections, lab_at
+
+__all__ = ["EdgePair", "EdgePairOptions", "edge_pair"]
+
+
+@dataclass(frozen=True)
+class EdgePairOptions:
+    """Options of :func:`edge_pair` (tuned on: the Tabb office photos' flat edges and the on-target candidates of
+    table2 seed 0 and table2-hard seed 0; scripts/eval_real.py --negatives).
+
+    Attributes
+    ----------
+    sections : int
+        Cross-sections over the central 80 % of the span.
+    near, far : float
+        Shares of the body width: each line's inside is read from ``near`` to ``far`` widths inside it, its
+        outside from ``near`` to ``far`` widths beyond it (6 samples each; the blurred edge itself left out).
+    min_balance : float
+        Weaker line's median step / the stronger line's below which the weaker line is no edge and the band is
+        one step (the office's door edge beside its wood grain 0.04; the smallest of 1680 candidates on a
+        simulated pipe 0.075, a pipe's shaded side against its own shadow; real pipes of the tuning split 0.22).
+    """
+
+    sections: int = 24
+    near: float = 0.05
+    far: float = 0.3
+    min_balance: float = 0.06
+
+
+@dataclass(frozen=True)
+class EdgePair:
+    """The verdict of :func:`edge_pair`.
+
+    Attributes
+    ----------
+    weak_step, strong_step : float
+        CIELAB units (8-bit L, a, b): the two lines' median colour steps across them, weaker first.
+    balance : float
+        0..1, ``weak_step / strong_step`` (0 when neither line steps).
+    one_step : bool
+        ``balance < min_balance``: one line is no edge, not a pipe.
+    """
+
+    weak_step: float
+    strong_step: float
+    balance: float
+    one_step: bool
+
+
+def edge_pair(
+    image_bgr: NDArray[np.uint8],
+    lines: NDArray[np.float64],
+    span: tuple[NDArray, NDArray],
+    options: EdgePairOptions | None = None,
+) -> EdgePair:
+    """The colour step across each of two lines along their visible length, and whether one of them is no edge.
+
+    Parameters
+    ----------
+    image_bgr : (H, W, 3) uint8
+        Full resolution.
+    lines : (2, 3) float64
+        Normalised, the target on their positive side.
+    span : two (2,) pixels
+        On the axis, bounding the target's length.
+    options : EdgePairOptions
+
+    Returns
+    -------
+    EdgePair
+        Never one step when the lines are parallel to the sections or the span is shorter than a pixel.
+
+    Raises
+    ------
+    ValueError
+        ``lines`` not two finite image lines, or ``near``/``far`` not 0 <= near < far.
+    """
+    lines = check_lines(lines)
+    opt = options or EdgePairOptions()
+    if not 0.0 <= opt.near < opt.far:
+        raise ValueError(f"EdgePairOptions needs 0 <= near < far (shares of the width), got {opt.near}, {opt.far}")
+    sections = cross_sections(lines, span, opt.sections)
+    if sections is None:
+        return EdgePair(0.0, 0.0, 1.0, False)
+    base, n, cross = sections  # (S, 2), (2,), (2, S)
+    o0, o1 = cross.min(axis=0), cross.max(axis=0)
+    width = (o1 - o0)[:, None]
+    f = np.linspace(opt.near, opt.far, 6)[None, :]
+    # Offsets along n of the four windows: inside and outside of the line at o0, then of the line at o1.
+    offs = np.concatenate([o0[:, None] + f * width, o0[:, None] - f * width,
+                           o1[:, None] - f * width, o1[:, None] + f * width], axis=1)  # fmt: skip
+    lab = lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])  # (S, 24, 3)
+    means = lab.reshape(len(base), 4, 6, 3).mean(axis=2)  # (S, 4 windows, 3)
+    steps = [float(median(np.linalg.norm(means[:, 0] - means[:, 1], axis=1))),
+             float(median(np.linalg.norm(means[:, 2] - means[:, 3], axis=1)))]  # fmt: skip
+    weak, strong = min(steps), max(steps)
+    balance = weak / strong if strong > 1e-6 else 0.0
+    return EdgePair(weak, strong, balance, balance < opt.min_balance)
