@@ -5,11 +5,15 @@ hand-made ranking (detect/evidence.py: accepts, shape score x body strength).
 Every candidate detect.pipeline.detect can judge (detect.pipeline.detect_candidates: all ROI_shape passes,
 every ranked region, the skipped contour sides) is collected with its features and a label, "on the pipe or not":
 
-- simulated datasets (scripts/make_dataset.py table2, table2-hard): on the pipe when the centre of the
-  candidate's rectangle lies in the truth mask (dilated 3 px) and its axis is within 20 deg of the mask's;
+- simulated datasets (scripts/make_dataset.py table2, table2-hard): on the pipe by
+  detect.evaluation.detection.on_target applied to the candidate's detection (its refined lines, and as its mask
+  the band between them over its span): the rule every scoring of this project uses;
 - a real-pipes-dev-style directory: its TUNING split only (detect/evaluation/real.py, split_of; the held-out
-  split is never read): on the pipe by the README's on-target test applied to the rectangle's centre;
-- folders of real photographs with no pipe (--negatives): every candidate is off the pipe;
+  split is never read): on the pipe by the README's on-target test (score_image) of the same detection;
+- folders of real photographs with no pipe and no other cylinder (--negatives): every candidate is off the pipe.
+  A folder that shows cylinders which are not pipes does not belong here: its candidates on them are neither
+  pipes nor flat edges, and labelling them "off" teaches the verifier to refuse cylinders (the Tabb office's
+  fire extinguisher, wastebasket, paper roll and stand pole did; it is scored apart, eval_real.py --negatives);
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
 - clean pipes, which turbid water never shows (without them the verifier learned that a strong, clean edge is
@@ -50,8 +54,10 @@ The package's weights (detect/verifier_weights.json) came from two collections m
 --sim table2 --sim table2-hard; and --rocking 4 --drawn 60 --wrist 40 --stereo stereo-air --real real-pipes-dev
 --negatives for EUVP A and GTr_A, the OpenCV stereo chessboard photos, Middlebury cones and aloe (a folder of
 links; not the motorcycle: its exhaust and fork are tubes) and tabb-rwhec-dataset1/images (an office: cabinets,
-door, wall edges; its black stand pole and a paper roll are cylinders, a few candidates on them are mislabelled
-off the pipe).
+door, wall edges; its fire extinguisher, wastebasket, black stand pole and paper roll are cylinders, and the
+candidates on them were labelled off the pipe), with the older labelling rule (rectangle centre in the dilated
+truth mask). Not refitted since the labels became on_target's and the office left the negatives: the next
+collection should leave --negatives .../tabb-rwhec-dataset1/images out.
 
 Exit code 0 when the verifier won (and was written), 1 when the hand ranking won, 2 on bad input.
 """
@@ -73,16 +79,9 @@ from numpy.typing import NDArray
 from tqdm import tqdm
 
 from approach.viewpoint import viewpoint_pose
-from detect.evaluation.detection import load_dataset, rocking_sequence
-from detect.evaluation.real import (
-    OnTargetOptions,
-    angle_diff_deg,
-    load_labels,
-    negative_images,
-    point_segment_distance,
-    split_of,
-)
-from detect.pipeline import Candidate, DetectOptions, detect_candidates
+from detect.evaluation.detection import load_dataset, on_target, rocking_sequence
+from detect.evaluation.real import ImageLabel, load_labels, negative_images, score_image, split_of
+from detect.pipeline import Candidate, Detection, DetectOptions, detect_candidates
 from detect.verifier import FEATURES, SIGNS, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
 from robots.cli import OperatorParser, run_operator
 from robots.frames import make_T
@@ -90,8 +89,6 @@ from robots.io import atomic_write_bytes
 from robots.sim.cell import make_lab_cell
 from robots.sim.render import render
 from robots.sim.water import apply_water, get_water
-
-MAX_ANGLE_DEG = 20.0  # the real-pipes-dev README's on-target angle, used for the simulated labels too
 
 # Per candidate, the columns of the cache besides the features: group (image id), source id, pass, order,
 # skipped, hand accepted, hand rank value, confident by hand, label (on the pipe), image positive.
@@ -109,55 +106,36 @@ class Collected:
     images: dict[int, list[tuple[int, bool]]]  # source -> [(group, positive)]
 
 
-def _axis_deg_of_mask(mask: NDArray[np.bool_]) -> float:
-    vs, us = np.nonzero(mask)
-    P = np.stack([us, vs], 1).astype(np.float64)
-    P -= P.mean(0)
-    w, V = np.linalg.eigh(P.T @ P)
-    d = V[:, -1]
-    return math.degrees(math.atan2(d[1], d[0])) % 180.0
-
-
-def _centre(c: Candidate) -> NDArray[np.float64]:
-    return 0.5 * (c.span[0] + c.span[1])
-
-
-def _cand_axis_deg(c: Candidate) -> float:
-    d = c.span[1] - c.span[0]
-    return math.degrees(math.atan2(d[1], d[0])) % 180.0
+def _as_detection(c: Candidate, size: tuple[int, int]) -> Detection:
+    """The detection a candidate would make (what the on-target rule reads: a mask and the lines): its refined
+    lines, its mask the band between them over its span, in an image of ``size`` (W, H) px."""
+    p0, p1 = (np.asarray(p, dtype=np.float64) for p in c.span)
+    d = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
+    n = np.array([-d[1], d[0]])
+    corners = []
+    for end in (p0, p1):  # where the perpendicular through each end of the span meets each line
+        for a, b, cc in c.lines:
+            den = a * n[0] + b * n[1]
+            corners.append(end + (-(a * end[0] + b * end[1] + cc) / den if abs(den) > 1e-9 else 0.0) * n)
+    mask = np.zeros((size[1], size[0]), np.uint8)
+    poly = np.array([corners[0], corners[1], corners[3], corners[2]])
+    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
+    return Detection(True, mask > 0, c.lines, None, None, {})
 
 
 def _sim_labeller(mask: NDArray[np.bool_] | None) -> Callable[[Candidate], bool]:
-    """On the pipe: the candidate's centre in the truth mask (dilated 3 px) and its axis within MAX_ANGLE_DEG of
-    the axis of the mask's connected component there (a frame may show several pipes)."""
+    """On the pipe: :func:`detect.evaluation.detection.on_target` of the candidate's detection (the real dev set's
+    rule against the truth mask's pieces; one definition for the simulator, the real photographs and training)."""
     if mask is None or not mask.any():
         return lambda c: False
-    grown = cv2.dilate(mask.view(np.uint8), np.ones((7, 7), np.uint8))
-    n, comp = cv2.connectedComponents(grown)
-    axes = [0.0] + [_axis_deg_of_mask(mask & (comp == k)) if (mask & (comp == k)).sum() > 2 else 0.0
-                    for k in range(1, n)]  # fmt: skip
-    H, W = mask.shape
-
-    def label(c: Candidate) -> bool:
-        u, v = np.round(_centre(c)).astype(int)
-        k = int(comp[v, u]) if 0 <= u < W and 0 <= v < H else 0
-        return k > 0 and angle_diff_deg(_cand_axis_deg(c), axes[k]) <= MAX_ANGLE_DEG
-
-    return label
+    size = (mask.shape[1], mask.shape[0])
+    return lambda c: on_target(_as_detection(c, size), mask)
 
 
-def _real_labeller(axes, size: tuple[int, int]) -> Callable[[Candidate], bool]:
-    opt = OnTargetOptions()
-    extra = opt.diag_fraction * math.hypot(*size)
-
-    def label(c: Candidate) -> bool:
-        return any(
-            point_segment_distance(_centre(c), ax.p1, ax.p2) <= ax.halfwidth_px + extra
-            and angle_diff_deg(_cand_axis_deg(c), ax.angle_deg) <= opt.max_angle_deg
-            for ax in axes
-        )
-
-    return label
+def _real_labeller(label: ImageLabel, size: tuple[int, int]) -> Callable[[Candidate], bool]:
+    """On the pipe: the README's on-target test (:func:`detect.evaluation.real.score_image`) of the candidate's
+    detection."""
+    return lambda c: bool(label.present and score_image(label, _as_detection(c, size), size).on_target)
 
 
 def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positive: bool, opt: DetectOptions):
@@ -325,7 +303,7 @@ def collect(
 
         def real_item(lab=None):
             img = cv2.imread(str(real / "images" / lab.file), cv2.IMREAD_COLOR)
-            return img, _real_labeller(lab.axes, (img.shape[1], img.shape[0])), lab.present
+            return img, _real_labeller(lab, (img.shape[1], img.shape[0])), lab.present
 
         add(f"{real.name} (tune)", [lambda lab=lab: real_item(lab) for lab in tune])
     for folder in negatives:

@@ -3,6 +3,8 @@ the package's weights, and the pipeline's search with and without it (detect.pip
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import cv2
 import numpy as np
 import pytest
@@ -10,6 +12,7 @@ from drawn_band import band_coverage
 
 from detect.pipeline import DetectOptions, detect, detect_candidates
 from detect.verifier import FEATURES, Verifier, candidate_features, fit_logistic, load_verifier, save_verifier
+from scripts.train_verifier import _sim_labeller
 
 
 def _drawn_pipe(seed: int = 3) -> np.ndarray:
@@ -114,6 +117,19 @@ def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
     assert inter / np.count_nonzero(hand.mask | learned.mask) > 0.9
     with pytest.raises(ValueError, match="evidence"):
         detect_candidates(img, DetectOptions(evidence=None))
+    # scripts/train_verifier.py labels a candidate "on the pipe" by detect.evaluation.detection.on_target of the
+    # detection it would make; the drawn pipe's truth mask is the band |x| <= 1 over its length.
+    H, W = img.shape[:2]
+    ang = np.radians(12.0)
+    d, n = np.array([np.cos(ang), np.sin(ang)]), np.array([-np.sin(ang), np.cos(ang)])
+    vv, uu = np.mgrid[0:H, 0:W].astype(np.float64)
+    P = np.stack([uu - 320.0, vv - 240.0], axis=-1)
+    label = _sim_labeller((np.abs(P @ d) <= 220.0) & (np.abs(P @ n) <= 24.0))
+    on = [c for c in cands if c.hand_accepted]
+    assert on and all(label(c) for c in on)  # the accepted candidates of a clean pipe lie on it
+    shifted = np.array([[a, b, c - 150.0 * (a * n[0] + b * n[1])] for a, b, c in on[0].lines])
+    assert not label(replace(on[0], lines=shifted, span=tuple(p + 150.0 * n for p in on[0].span)))  # 3 widths off
+    assert not _sim_labeller(np.zeros((H, W), bool))(on[0])  # a frame with no pipe has no candidate on it
 
 
 def test_a_verifier_that_refuses_everything_leaves_the_frame_empty():
@@ -147,3 +163,4 @@ def test_the_default_verifier_takes_clean_pipes_in_air(body_bgr, floor_bgr, angl
     assert det.present, det.quality
     assert det.quality["p"] >= load_verifier().threshold
     assert np.count_nonzero(det.mask & truth) / np.count_nonzero(det.mask | truth) > 0.7  # 0.82-0.9 measured
+
