@@ -1,4 +1,4 @@
-"""Whether both lines of a candidate are edges along its visible length: a body has two silhouettes, the boundary
+"""Whether both lines of a candidate are edges of a body: a body has two silhouettes, the boundary
 of one surface beside a parallel texture line has one (ours; the paper has no such test).
 
 A cylinder is bounded by two silhouettes: across each of them the image steps from the body to what lies beyond,
@@ -8,6 +8,13 @@ and, parallel to it, a line where nothing steps: the "body" between them is one 
 :func:`edge_pair` measures, per cross-section, the colour step across each line (the mean CIELAB just inside
 against just outside it), takes each line's median over the sections (a fish or a weed over part of the length
 does not move a median) and compares the weaker line's with the stronger's.
+
+A soft single step is the other face of the same thing: a shadow line or a light band on a wall gives two
+parallel lines a few pixels apart with a ramp between them. Its "body" is not a body: its lightness lies between
+the two outsides' (a staircase, where a pipe is lighter or darker than both), its colour lies near the segment
+joining them in CIELAB (:attr:`EdgePair.between` small: ``(|b - o0| + |b - o1| - |o0 - o1|) / (|b - o0| + |b -
+o1|)``, 0 on the segment, 1 when both outsides match) and neither line steps much. A pipe beside its shadow is a
+staircase too, but with a strong step on its lit side, which is why the soft test needs all three.
 
 Cross-sections are read as :func:`detect.evidence.body_evidence` reads them (bilinear BGR, CIELAB). Pixels
 ``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on their positive side.
@@ -42,12 +49,21 @@ class EdgePairOptions:
         Weaker line's median step / the stronger line's below which the weaker line is no edge and the band is
         one step (the office's door edge beside its wood grain 0.04; the smallest of 1680 candidates on a
         simulated pipe 0.075, a pipe's shaded side against its own shadow; real pipes of the tuning split 0.22).
+    max_between : float
+        :attr:`EdgePair.between` below which a staircase body is one soft step (the office's wall band 0.02,
+        desk-side shadow 0.15, chair 0.23; its stand pole, a staircase between a white wall and a grey cabinet,
+        0.00 but with steps of 70-200 units).
+    max_soft_step : float
+        CIELAB units: a staircase whose stronger line steps less than this is soft (the three office edges 7-13;
+        the on-target staircases of table2-hard mostly 15-40).
     """
 
     sections: int = 24
     near: float = 0.05
     far: float = 0.3
     min_balance: float = 0.06
+    max_between: float = 0.3
+    max_soft_step: float = 15.0
 
 
 @dataclass(frozen=True)
@@ -60,14 +76,21 @@ class EdgePair:
         CIELAB units (8-bit L, a, b): the two lines' median colour steps across them, weaker first.
     balance : float
         0..1, ``weak_step / strong_step`` (0 when neither line steps).
+    between : float
+        0..1, how far the body's colour lies off the CIELAB segment joining the two outsides' (module doc).
+    staircase : bool
+        The body's lightness lies between the two outsides' (not lighter or darker than both).
     one_step : bool
-        ``balance < min_balance``: one line is no edge, not a pipe.
+        ``balance < min_balance`` (one line is no edge), or a soft staircase (``staircase``, ``between <
+        max_between`` and ``strong_step < max_soft_step``): not a pipe.
     """
 
     weak_step: float
     strong_step: float
     balance: float
     one_step: bool
+    between: float = 1.0
+    staircase: bool = False
 
 
 def edge_pair(
@@ -109,13 +132,25 @@ def edge_pair(
     o0, o1 = cross.min(axis=0), cross.max(axis=0)
     width = (o1 - o0)[:, None]
     f = np.linspace(opt.near, opt.far, 6)[None, :]
-    # Offsets along n of the four windows: inside and outside of the line at o0, then of the line at o1.
+    wide = np.linspace(0.25, 0.6, 8)[None, :]  # the outsides, past the edges' blur
+    body = np.linspace(0.15, 0.85, 15)[None, :]
+    # Offsets along n of the windows: inside and outside of the line at o0, then of the line at o1 (6 samples
+    # each), the two wide outsides (8 each) and the body (15).
     offs = np.concatenate([o0[:, None] + f * width, o0[:, None] - f * width,
-                           o1[:, None] - f * width, o1[:, None] + f * width], axis=1)  # fmt: skip
-    lab = lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])  # (S, 24, 3)
-    means = lab.reshape(len(base), 4, 6, 3).mean(axis=2)  # (S, 4 windows, 3)
+                           o1[:, None] - f * width, o1[:, None] + f * width,
+                           o0[:, None] - wide * width, o1[:, None] + wide * width,
+                           o0[:, None] + body * width], axis=1)  # fmt: skip
+    lab = lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])  # (S, 55, 3)
+    means = lab[:, :24].reshape(len(base), 4, 6, 3).mean(axis=2)  # (S, 4 windows, 3)
     steps = [float(median(np.linalg.norm(means[:, 0] - means[:, 1], axis=1))),
              float(median(np.linalg.norm(means[:, 2] - means[:, 3], axis=1)))]  # fmt: skip
     weak, strong = min(steps), max(steps)
     balance = weak / strong if strong > 1e-6 else 0.0
-    return EdgePair(weak, strong, balance, balance < opt.min_balance)
+    # The body and its outsides: medians over the sections of each sample, then the window's mean.
+    prof = median(lab[:, 24:], axis=0)  # (31, 3)
+    out0, out1, b = prof[:8].mean(axis=0), prof[8:16].mean(axis=0), prof[16:].mean(axis=0)
+    d0, d1 = float(np.linalg.norm(b - out0)), float(np.linalg.norm(b - out1))
+    between = (d0 + d1 - float(np.linalg.norm(out0 - out1))) / max(d0 + d1, 1e-6)
+    staircase = bool((b[0] - out0[0]) * (b[0] - out1[0]) < 0)
+    soft = staircase and between < opt.max_between and strong < opt.max_soft_step
+    return EdgePair(weak, strong, balance, balance < opt.min_balance or soft, between, staircase)
