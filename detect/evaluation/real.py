@@ -567,10 +567,10 @@ def save_contact_sheet(
     return atomic_write_png(path, _sheet(tiles, tile_width, cols))
 
 
-FALSE_ALARM_COLUMNS = ("p", "strength", "body_step", "one_sided", "across", "texture", "contrast", "contrast_cv",
-                       "angle_deg", "width_px")  # fmt: skip
+FALSE_ALARM_COLUMNS = ("p", "strength", "body_step", "one_sided", "across", "texture", "edge_balance", "contrast",
+                       "contrast_cv", "angle_deg", "width_px")  # fmt: skip
 """The ``Detection.quality`` values :func:`false_alarm_table` lists: what let a false alarm through (the verifier's
-p, body evidence, silhouette checks)."""
+p, body evidence, the edge-pair balance, silhouette checks)."""
 
 
 def false_alarm_table(found: Sequence[tuple[str, Detection]]) -> str:
