@@ -55,7 +55,7 @@ class EdgePairOptions:
         0.00 but with steps of 70-200 units).
     max_soft_step : float
         CIELAB units: a staircase whose stronger line steps less than this is soft (the three office edges 7-13;
-        the on-target staircases of table2-hard mostly 15-40).
+        at 15 table2-hard seed 0 loses 1 of its 144 pipes found, at 20 it loses 4).
     """
 
     sections: int = 24
