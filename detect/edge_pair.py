@@ -130,24 +130,21 @@ def edge_pair(
         return EdgePair(0.0, 0.0, 1.0, False)
     base, n, cross = sections  # (S, 2), (2,), (2, S)
     o0, o1 = cross.min(axis=0), cross.max(axis=0)
-    width = (o1 - o0)[:, None]
-    f = np.linspace(opt.near, opt.far, 6)[None, :]
-    wide = np.linspace(0.25, 0.6, 8)[None, :]  # the outsides, past the edges' blur
-    body = np.linspace(0.15, 0.85, 15)[None, :]
-    # Offsets along n of the windows: inside and outside of the line at o0, then of the line at o1 (6 samples
-    # each), the two wide outsides (8 each) and the body (15).
-    offs = np.concatenate([o0[:, None] + f * width, o0[:, None] - f * width,
-                           o1[:, None] - f * width, o1[:, None] + f * width,
-                           o0[:, None] - wide * width, o1[:, None] + wide * width,
-                           o0[:, None] + body * width], axis=1)  # fmt: skip
+    f, wide, body = np.linspace(opt.near, opt.far, 6), np.linspace(0.25, 0.6, 8), np.linspace(0.15, 0.85, 15)
+    # Offsets along n, as shares of the width from the line at o0 or o1: inside and outside of the line at o0,
+    # then of the line at o1 (6 samples each), the two wide outsides past the edges' blur (8 each), the body (15).
+    share = np.concatenate([f, -f, -f, f, -wide, wide, body])
+    at_o1 = np.zeros(len(share), bool)
+    at_o1[12:24] = at_o1[32:40] = True
+    offs = np.where(at_o1, o1[:, None], o0[:, None]) + share * (o1 - o0)[:, None]  # (S, 55)
     lab = lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])  # (S, 55, 3)
     means = lab[:, :24].reshape(len(base), 4, 6, 3).mean(axis=2)  # (S, 4 windows, 3)
-    steps = [float(median(np.linalg.norm(means[:, 0] - means[:, 1], axis=1))),
-             float(median(np.linalg.norm(means[:, 2] - means[:, 3], axis=1)))]  # fmt: skip
-    weak, strong = min(steps), max(steps)
+    across = np.linalg.norm(means[:, 0::2] - means[:, 1::2], axis=2)  # (S, 2): the step across each line
+    # One median over the sections: of each line's step, and of each sample of the outsides and the body.
+    steps = median(np.concatenate([across, lab[:, 24:].reshape(len(base), -1)], axis=1), axis=0)
+    weak, strong = float(min(steps[:2])), float(max(steps[:2]))
     balance = weak / strong if strong > 1e-6 else 0.0
-    # The body and its outsides: medians over the sections of each sample, then the window's mean.
-    prof = median(lab[:, 24:], axis=0)  # (31, 3)
+    prof = steps[2:].reshape(31, 3)  # the outsides' and the body's samples across, (31, 3)
     out0, out1, b = prof[:8].mean(axis=0), prof[8:16].mean(axis=0), prof[16:].mean(axis=0)
     d0, d1 = float(np.linalg.norm(b - out0)), float(np.linalg.norm(b - out1))
     between = (d0 + d1 - float(np.linalg.norm(out0 - out1))) / max(d0 + d1, 1e-6)
