@@ -6,10 +6,12 @@ from __future__ import annotations
 
 import math
 
+import cv2
 import numpy as np
 import pytest
 
 from detect.edge_pair import EdgePairOptions, edge_pair
+from detect.pipeline import DetectOptions, detect
 
 WALL, DOOR = np.array([200.0, 205.0, 210.0]), np.array([120.0, 170.0, 205.0])  # BGR: white wall, pale wood
 SIZE, CENTRE, ANGLE, LENGTH, WIDTH = (320, 240), np.array([160.0, 120.0]), 1.3, 200.0, 30.0
@@ -77,3 +79,22 @@ def test_degenerate_spans_and_bad_options():
         edge_pair(img, lines, span, EdgePairOptions(near=0.3, far=0.1))
     with pytest.raises(ValueError):
         edge_pair(img, np.zeros((2, 3)), span)
+
+
+@pytest.mark.realdata
+def test_the_office_flat_edges_are_refused_and_its_cylinders_kept(shared_data):
+    """The Tabb office photographs (no pipe; scripts/eval_real.py --negatives): the refusal turns the flat-edge
+    false alarms of a door's edge beside its grain (one line no edge) and a wall band (a soft staircase) into
+    empty frames (also a desk-side shadow and a chair's edge, not repeated here), and keeps the detection on the
+    fire extinguisher, a cylinder it must not refuse (the other flat edges of the office are two-edged slabs it
+    does not judge)."""
+    root = shared_data / "tabb-rwhec-dataset1" / "images"
+    if not root.is_dir():
+        pytest.skip(f"{root} not found")
+    without = DetectOptions(edge_pair=None)
+    for name in ("image75.png", "image22.png"):
+        img = cv2.imread(str(root / name), cv2.IMREAD_COLOR)
+        assert detect(img, without).present, name  # a false alarm without the test
+        assert not detect(img).present, name
+    kept = detect(cv2.imread(str(root / "image02.png"), cv2.IMREAD_COLOR))
+    assert kept.present and kept.quality["edge_balance"] > 3 * EdgePairOptions().min_balance
