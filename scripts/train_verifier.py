@@ -10,10 +10,14 @@ every ranked region, the skipped contour sides) is collected with its features a
   the band between them over its span): the rule every scoring of this project uses;
 - a real-pipes-dev-style directory: its TUNING split only (detect/evaluation/real.py, split_of; the held-out
   split is never read): on the pipe by the README's on-target test (score_image) of the same detection;
-- folders of real photographs with no pipe and no other cylinder (--negatives): every candidate is off the pipe.
-  A folder that shows cylinders which are not pipes does not belong here: its candidates on them are neither
-  pipes nor flat edges, and labelling them "off" teaches the verifier to refuse cylinders (the Tabb office's
-  fire extinguisher, wastebasket, paper roll and stand pole did; it is scored apart, eval_real.py --negatives);
+- folders of real photographs with no pipe (--negatives): every candidate is off the pipe. A folder that also
+  shows cylinders which are not pipes (the Tabb office: a fire extinguisher, a wastebasket, a paper roll, a
+  stand pole) labels its candidates on them "off" too, which teaches the verifier that a cylinder is no pipe;
+  left out, though, its flat edges are lost as negatives: refitted without the office (labels by on_target, the
+  edge-pair refusal on), the verifier won its cross-validation against the hand rule (mean error 17.8 % vs
+  18.5 %) but not against the package's weights on the same collection (17.1 %), and took 38 of the office's
+  88 photos (25 with the package's weights: 5 flat edges, 20 cylinders). The package's weights keep the office
+  in; what would serve both is a label per region (cylinders left out), not per folder;
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
 - clean pipes, which turbid water never shows (without them the verifier learned that a strong, clean edge is
@@ -56,8 +60,7 @@ The package's weights (detect/verifier_weights.json) came from two collections m
 links; not the motorcycle: its exhaust and fork are tubes) and tabb-rwhec-dataset1/images (an office: cabinets,
 door, wall edges; its fire extinguisher, wastebasket, black stand pole and paper roll are cylinders, and the
 candidates on them were labelled off the pipe), with the older labelling rule (rectangle centre in the dilated
-truth mask). Not refitted since the labels became on_target's and the office left the negatives: the next
-collection should leave --negatives .../tabb-rwhec-dataset1/images out.
+truth mask); the refit with on_target's labels (above) did not beat them.
 
 Exit code 0 when the verifier won (and was written), 1 when the hand ranking won, 2 on bad input.
 """
