@@ -16,8 +16,9 @@ every ranked region, the skipped contour sides) is collected with its features a
   left out, though, its flat edges are lost as negatives: refitted without the office (labels by on_target, the
   edge-pair refusal on), the verifier won its cross-validation against the hand rule (mean error 17.8 % vs
   18.5 %) but not against the package's weights on the same collection (17.1 %), and took 38 of the office's
-  88 photos (25 with the package's weights: 5 flat edges, 20 cylinders). The package's weights keep the office
-  in; what would serve both is a label per region (cylinders left out), not per folder;
+  88 photos (25 with the package's weights: 5 flat edges, 20 cylinders; 32 when only the 20 photos whose
+  detection lies on a cylinder are left out). The package's weights keep the office in; what would serve both
+  is a label per region (the cylinders' candidates left out), not per folder or photo;
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
 - clean pipes, which turbid water never shows (without them the verifier learned that a strong, clean edge is
