@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._reductions import median
+from detect._reductions import median, norms3
 from detect.geometry import check_lines
 from detect.silhouette import RefineOptions, straighten_silhouette
 
@@ -255,26 +255,28 @@ def _end(
     above ``lvl`` (or, with ``walk`` (O,), its last sample with ``walk`` above 0.5) -- the step between body and
     floor, not the strongest gradient: a shaded body's is at its terminator; None when the body runs off the
     profile."""
-    j = k0
-    if walk is None:
-        while 0 <= j + step < len(e) and e[j + step] > lvl:
-            j += step
-    else:
-        while 0 <= j + step < len(e) and walk[j + step] > 0.5:
-            j += step
-    if not 0 <= j + step < len(e):
+    j = _run_end(e if walk is None else walk, k0, step, lvl if walk is None else 0.5)
+    if j is None:
         return None
-    ins = np.clip(j - step * np.arange(2, 5), min(k0, j), max(k0, j))
+    lo, hi = min(k0, j), max(k0, j)
+    ins = [min(max(j - step * k, lo), hi) for k in (2, 3, 4)]
     edge = e_floor + edge_level * (float(median(e[ins])) - e_floor)
-    i = int(ins[0])
-    while 0 <= i + step < len(e) and e[i + step] > edge:
-        i += step
-        if walk is not None and i == j + step:  # no crossing up to the walk's end: the end is the walk's
-            return float(offs[j] + 0.5 * (offs[j + step] - offs[j]))
-    if not 0 <= i + step < len(e):
+    i = _run_end(e, ins[0], step, edge)
+    # With walk: no crossing up to the walk's end (j + step, inside the profile) -> the end is the walk's.
+    if walk is not None and (i is None or (i - j) * step >= 1):
+        return float(offs[j] + 0.5 * (offs[j + step] - offs[j]))
+    if i is None:
         return None
     t = (e[i] - edge) / (e[i] - e[i + step]) if e[i] > edge else 0.0
     return float(offs[i] + t * (offs[i + step] - offs[i]))
+
+
+def _run_end(x: NDArray[np.float64], k: int, step: int, level: float) -> int | None:
+    """The last index of the run of samples of ``x`` (O,) above ``level`` from ``k`` in direction ``step`` (``k``
+    itself when the next one is not above), or None when the run reaches the end of ``x``."""
+    ahead = x[k + 1 :] if step > 0 else x[:k][::-1]
+    stop = np.flatnonzero(~(ahead > level))
+    return None if not len(stop) else k + step * int(stop[0])
 
 
 def _profiles(image: NDArray[np.uint8], base: NDArray[np.float64], n0: NDArray[np.float64], offs: NDArray) -> NDArray:
@@ -295,7 +297,7 @@ def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDA
 def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
     """Distance (...) of the colours ``prof`` (..., 3) to the colour line through F along u."""
     r = prof - F
-    return np.linalg.norm(r - (r @ u)[..., None] * u, axis=-1)
+    return norms3(r - (r @ u)[..., None] * u)
 
 
 def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArray, V: NDArray) -> NDArray[np.float64]:
@@ -304,7 +306,7 @@ def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArr
     shading), else to their mean (a uniform patch has no line)."""
     if w[2] > 4.0 * max(w[1], 1e-9):  # one axis of twice the spread of any other: a line
         return _line_distance(prof, F, V[:, 2])
-    return np.linalg.norm(prof - F, axis=-1)
+    return norms3(prof - F)
 
 
 def _moments(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray, NDArray]:

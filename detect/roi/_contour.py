@@ -58,21 +58,26 @@ def contour_sides(
     result = None
     for _ in range(2):
         normal = np.array([-direction[1], direction[0]])
-        a_d = (pts - centroid) @ direction
-        a_n = (pts - centroid) @ normal
+        rel = pts - centroid
+        a_d = rel @ direction
+        a_n = rel @ normal
         lo, hi = float(a_d.min()), float(a_d.max())
         nb = max(int((hi - lo) / opt.side_bin_px), 4)
         b = np.minimum(((a_d - lo) / max(hi - lo, 1e-9) * nb).astype(int), nb - 1)
         fits = []
         for sign in (-1.0, 1.0):
-            side = sign * a_n > 0
-            if np.count_nonzero(side) < 4:
+            out = sign * a_n
+            side = np.flatnonzero(out > 0)
+            if len(side) < 4:
                 return None
-            # Outermost point of this side per bin (index of the max of sign * a_n).
-            order = np.lexsort((sign * a_n, b))
-            order = order[side[order]]
-            ends = np.concatenate((np.flatnonzero(np.diff(b[order]) != 0), [len(order) - 1]))
-            sel = order[ends]
+            # Outermost point of this side per bin: the last of its bin sorted by (bin, out), ties in index order
+            # (a stable sort of this side's points alone).
+            order = side[np.lexsort((out[side], b[side]))]
+            bo = b[order]
+            last = np.empty(len(bo), bool)
+            np.not_equal(bo[1:], bo[:-1], out=last[:-1])
+            last[-1] = True
+            sel = order[last]
             n_bins = len(sel)  # a side along the image border is cut, not straight: its bins still count
             sel = sel[~cut[sel]]
             if len(sel) < max(4, nb // 4):
@@ -114,7 +119,7 @@ def contour_sides(
                 ):
                     return None
         d0, d1 = fits[0][3], fits[1][3]
-        if float(np.degrees(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))) > opt.angle_tol_deg:
+        if float(np.degrees(np.arccos(min(max(d0 @ d1, -1.0), 1.0)))) > opt.angle_tol_deg:
             return None
         result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
         new_dir = (d0 + d1) / _norm(d0 + d1)

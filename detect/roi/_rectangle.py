@@ -116,6 +116,7 @@ def rectangle_test(
     lines_opt: LinePairOptions,
     opt: RectangleOptions,
     image_size: tuple[int, int],
+    contour: NDArray[np.int32] | None = None,
 ) -> ShapeCandidate:
     """The line pair and the rotated-rectangle test of one region.
 
@@ -131,6 +132,8 @@ def rectangle_test(
     area : int
         The region's pixels; ``label`` its cluster group, ``index`` its index among the tested regions.
     image_size : (W, H)
+    contour : (N, 1, 2) int32 or None
+        The crop's :func:`outer_contour` when already found (a region tested by both line sources).
 
     Returns
     -------
@@ -151,10 +154,10 @@ def rectangle_test(
             lines_from=source.value, **vals,
         )  # fmt: skip
 
-    contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
-    if not contours:
+    if contour is None:
+        contour = outer_contour(comp)
+    if contour is None:
         return fail()
-    contour = max(contours, key=len)
     (_, _), (rw, rh), _ = cv2.minAreaRect(contour)
     longest, shortest = max(rw, rh), min(rw, rh)
     # Cheap necessary conditions before the line pair: most background fragments stop here.
@@ -236,6 +239,13 @@ def rectangle_test(
         label, area, bbox, lines_img, seg_img, rect, fill, inside, aspect, coverage, passed, score,
         component=index, lines_from=source.value,
     )  # fmt: skip
+
+
+def outer_contour(comp: NDArray[np.uint8]) -> NDArray[np.int32] | None:
+    """The longest outer contour (N, 1, 2) int32 of a (h, w) uint8 crop (every point, crop pixels), or None for
+    an empty crop: the outline :func:`rectangle_test` measures."""
+    contours, _ = cv2.findContours(comp, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
+    return max(contours, key=len) if contours else None
 
 
 def clutter_checked(

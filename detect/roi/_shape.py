@@ -16,6 +16,7 @@ from detect.roi._rectangle import (
     RectangleOptions,
     ShapeCandidate,
     clutter_checked,
+    outer_contour,
     pad_zeros,
     paste,
     rectangle_test,
@@ -111,13 +112,14 @@ class ShapeOptions:
 class SkippedRegion:
     """A region whose contour sides :func:`roi_shape` left unmeasured (HYBRID lines, a Hough pair passed
     elsewhere). crop: (h, w) uint8 padded crop, top-left pixel ``origin`` (x0, y0); area: pixels; label: cluster
-    group; index: its place in ``ShapeResult.candidates``."""
+    group; index: its place in ``ShapeResult.candidates``; contour: its :func:`outer_contour` (found once)."""
 
     crop: NDArray[np.uint8] = field(repr=False)
     origin: tuple[int, int]
     area: int
     label: int
     index: int
+    contour: NDArray[np.int32] | None = field(repr=False, default=None)
 
 
 @dataclass(frozen=True)
@@ -281,10 +283,13 @@ def roi_shape(
                 if key in tested:
                     candidates.append(replace(tested[key], label=c, component=len(candidates), passed=False))
                     continue  # a duplicate never ranks: the pipeline's few silhouette checks go to other regions
-                cand = rectangle_test(crop, origin, area, c, len(candidates), first_source, opt.lines, rect, (w, h))
+                outline = outer_contour(crop)
+                cand = rectangle_test(
+                    crop, origin, area, c, len(candidates), first_source, opt.lines, rect, (w, h), outline
+                )
                 if hybrid and not cand.passed and not (cand.lines is None and cand.aspect > 0):
                     # No passing Hough pair (and not stopped by the cheap tests): the contour sides may pass.
-                    deferred.append(SkippedRegion(crop, origin, area, c, len(candidates)))
+                    deferred.append(SkippedRegion(crop, origin, area, c, len(candidates), outline))
                 cand = clutter_checked(cand, feat.salient, crop, origin, rect.max_clutter)
                 tested[key] = cand
                 candidates.append(cand)
@@ -342,7 +347,7 @@ def _measure_sides(
     """Replace each region's candidate (in place) by its contour-side test."""
     for r in regions:
         cand = rectangle_test(r.crop, r.origin, r.area, r.label, r.index, LineSource.CONTOUR, opt.lines,
-                              opt.rectangle, size)  # fmt: skip
+                              opt.rectangle, size, r.contour)  # fmt: skip
         candidates[r.index] = clutter_checked(cand, salient, r.crop, r.origin, opt.rectangle.max_clutter)
 
 
