@@ -10,6 +10,8 @@ from detect._reductions import median
 from detect._reductions import norm as _norm
 from detect.roi._lines import LinePairOptions, line_through
 
+_COS_1DEG = np.cos(np.radians(1.0))
+
 
 def contour_sides(
     contour: NDArray,
@@ -83,7 +85,7 @@ def contour_sides(
             if len(sel) < max(4, nb // 4):
                 return None
             q = pts[sel]
-            off = sign * a_n[sel]
+            off = out[sel]
             med = float(median(off))
             near = np.abs(off - med) <= max(opt.side_tol_px * 2.0, 0.15 * med)
             if np.count_nonzero(near) < 3:
@@ -96,22 +98,25 @@ def contour_sides(
                 vx, vy, px, py = cv2.fitLine(q[inl].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
                 ln = line_through(np.array([px, py]), np.array([vx, vy]))
                 inl = np.abs(q @ ln[:2] + ln[2]) <= opt.side_tol_px
-            cover = float(np.count_nonzero(inl) / n_bins)
-            along = q[inl] @ direction if np.any(inl) else q @ direction
+            n_inl = np.count_nonzero(inl)
+            cover = float(n_inl / n_bins)
+            on = q[inl] if n_inl else q
+            along = on @ direction
             dl = np.array([ln[1], -ln[0]])
             if dl @ direction < 0:
                 dl = -dl
-            foot = q[inl][0] if np.any(inl) else q[0]
+            foot = on[0]
             foot = foot - (foot @ ln[:2] + ln[2]) * ln[:2]
-            a0 = float(along.min() - foot @ direction)
-            a1 = float(along.max() - foot @ direction)
+            at = foot @ direction
+            a0 = float(along.min() - at)
+            a1 = float(along.max() - at)
             m = max(dl @ direction, 1e-9)
             seg = np.concatenate((foot + a0 * dl / m, foot + a1 * dl / m))
             fits.append((ln, seg, cover, dl))
         # A side running along the image border is the border's line (vignetting, a blurred residual), not
         # an object's edge.
         for f in fits:
-            x_a, y_a, x_b, y_b = f[1]
+            x_a, y_a, x_b, y_b = f[1].tolist()  # Python floats: the same differences, without numpy scalars
             for lo_b, hi_b, c_a, c_b in ((bx0, bx1, x_a, x_b), (by0, by1, y_a, y_b)):
                 if (
                     max(abs(c_a - lo_b), abs(c_b - lo_b)) <= opt.border_px
@@ -123,7 +128,7 @@ def contour_sides(
             return None
         result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
         new_dir = (d0 + d1) / _norm(d0 + d1)
-        if abs(float(new_dir @ direction)) > np.cos(np.radians(1.0)):
+        if abs(float(new_dir @ direction)) > _COS_1DEG:
             break  # the moments' axis was already the sides' direction: a second pass changes nothing
         direction = new_dir
     return result
