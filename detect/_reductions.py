@@ -4,8 +4,8 @@ The detector takes dozens of medians and hundreds of vector lengths of small arr
 hundred samples, 2- and 3-vectors); ``np.median`` spends ~30 us per call and ``np.linalg.norm`` a few us on
 dispatch, copies and checks these do not need. :func:`median`: the same order statistics (one ``partition``),
 the same mean of the two middle ones in the array's own dtype, NaN propagated as numpy does (a NaN anywhere:
-NaN). :func:`norm`: numpy's own steps for a vector (``sqrt(x.dot(x))``). :func:`norms3`: the lengths of many
-3-vectors (colours), ``np.linalg.norm(x, axis=-1)`` without the reduction over a 3-long axis (~5x faster).
+NaN). :func:`norm`: numpy's own steps for a vector (``sqrt(x.dot(x))``). :func:`norms`: the lengths of many
+colours, ``np.linalg.norm(x, axis=-1)`` without numpy's reduction over a 3-long axis.
 """
 
 from __future__ import annotations
@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["median", "norm", "norms3"]
+__all__ = ["median", "norm", "norms"]
 
 
 def median(x: NDArray[np.floating], axis: int | None = None) -> np.floating | NDArray[np.floating]:
@@ -62,16 +62,22 @@ def norm(x: NDArray[np.float64]) -> np.float64:
     return np.sqrt(x.dot(x))
 
 
-def norms3(x: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``np.linalg.norm(x, axis=-1)`` of a float64 array (..., 3), bit for bit: numpy's steps (the squares, summed
-    in order along the last axis, the square root) as three whole-array additions.
+
+def norms(x: NDArray[np.floating]) -> NDArray[np.floating]:
+    """``np.linalg.norm(x, axis=-1)`` (= ``np.sqrt(np.sum(x ** 2, axis=-1))``) of a float array whose last axis is
+    1 to 4 long (colours), bit for bit: numpy's steps -- the squares, added in order along that axis (numpy's
+    pairwise sum adds this few one after another), the square root -- as whole-array additions, without the
+    reduction over a short axis (~5x faster on profiles of a few thousand colours).
 
     Raises
     ------
     ValueError
-        The last axis is not 3 long.
+        The last axis is not 1 to 4 long.
     """
-    if x.shape[-1:] != (3,):
-        raise ValueError(f"norms3: x must have a last axis of length 3, got shape {x.shape}")
+    if x.ndim < 1 or not 1 <= x.shape[-1] <= 4:
+        raise ValueError(f"norms: x must have a last axis of length 1 to 4, got shape {x.shape}")
     s = x * x
-    return np.sqrt(s[..., 0] + s[..., 1] + s[..., 2])
+    acc = s[..., 0].copy()
+    for k in range(1, x.shape[-1]):
+        acc += s[..., k]
+    return np.sqrt(acc)

@@ -17,7 +17,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._reductions import median, norms3
+from detect._reductions import median, norms
 from detect.geometry import check_lines
 from detect.silhouette import RefineOptions, straighten_silhouette
 
@@ -297,7 +297,7 @@ def _colour_line(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDA
 def _line_distance(prof: NDArray[np.float64], F: NDArray[np.float64], u: NDArray[np.float64]) -> NDArray[np.float64]:
     """Distance (...) of the colours ``prof`` (..., 3) to the colour line through F along u."""
     r = prof - F
-    return norms3(r - (r @ u)[..., None] * u)
+    return norms(r - (r @ u)[..., None] * u)
 
 
 def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArray, V: NDArray) -> NDArray[np.float64]:
@@ -306,7 +306,7 @@ def _colour_distance(prof: NDArray[np.float64], F: NDArray[np.float64], w: NDArr
     shading), else to their mean (a uniform patch has no line)."""
     if w[2] > 4.0 * max(w[1], 1e-9):  # one axis of twice the spread of any other: a line
         return _line_distance(prof, F, V[:, 2])
-    return norms3(prof - F)
+    return norms(prof - F)
 
 
 def _moments(samples: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray, NDArray]:

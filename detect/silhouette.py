@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from numpy.typing import NDArray
 
-from detect._reductions import median
+from detect._reductions import median, norms
 from detect._reductions import norm as _norm
 from detect.geometry import check_lines
 
@@ -172,7 +172,7 @@ def refine_lines(
     n_off = len(offsets)
     inner_sel = (offsets >= 2.0) & (offsets <= 4.0)  # the object's own colour, just inside the edge
     inner = mean[:, :, inner_sel].mean(axis=2)  # (L, G, C)
-    dist = np.sqrt(np.sum((mean - inner[:, :, None, :]) ** 2, axis=3))  # (L, G, O)
+    dist = norms(mean - inner[:, :, None, :])  # (L, G, O)
     deriv = -np.diff(dist, axis=2)  # > 0 where the distance drops going inwards
     j = np.argmax(deriv, axis=2)  # (L, G)
     li, gi = np.arange(L)[:, None], np.arange(G)[None, :]  # index (L, G) by broadcasting, as a meshgrid would
@@ -215,7 +215,7 @@ def _step_response(mean: NDArray[np.float32]) -> tuple[NDArray[np.float32], NDAr
     x = np.arange(k, mean.shape[2] - k + 1)
     inner = (cs[:, :, x + k] - cs[:, :, x]) / k
     outer = (cs[:, :, x] - cs[:, :, x - k]) / k
-    return np.sqrt(np.sum((inner - outer) ** 2, axis=3)).astype(np.float32), x - 0.5
+    return norms(inner - outer).astype(np.float32), x - 0.5
 
 
 def _straightest_edge(step: NDArray[np.float32], ok: NDArray[np.bool_], max_drift: float) -> NDArray[np.int64]:

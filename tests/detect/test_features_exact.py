@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from detect._reductions import median, norm
+from detect._reductions import median, norm, norms
 from detect.enhance import enhance
 from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
 from detect.roi import ShapeOptions, _shape, roi_shape, shape_features
@@ -55,6 +55,16 @@ def test_norm_is_numpys():
         for _ in range(50):
             x = rng.normal(size=n) * 10.0 ** rng.integers(-3, 4)
             assert norm(x) == np.linalg.norm(x)
+    # Many colours' lengths (profiles across a line), float32 and float64, contiguous or not.
+    for dtype in (np.float32, np.float64):
+        for shape in [(1, 3), (5, 1), (2, 12, 33, 3), (24, 120, 3), (7, 4), (9, 2)]:
+            x = (rng.normal(size=shape) * 10.0 ** rng.integers(-3, 4)).astype(dtype)
+            for y in (x, x[::2]):
+                got = norms(y)
+                assert got.dtype == dtype and np.array_equal(got, np.linalg.norm(y, axis=-1))
+                assert np.array_equal(got, np.sqrt(np.sum(y**2, axis=-1)))
+    with pytest.raises(ValueError, match="last axis"):
+        norms(np.zeros((4, 5)))
 
 
 def test_fragment_covariance_is_numpys():
