@@ -112,17 +112,16 @@ def contour_sides(
             a1 = float(along.max() - at)
             m = max(dl @ direction, 1e-9)
             seg = np.concatenate((foot + a0 * dl / m, foot + a1 * dl / m))
-            fits.append((ln, seg, cover, dl))
-        # A side running along the image border is the border's line (vignetting, a blurred residual), not
-        # an object's edge.
-        for f in fits:
-            x_a, y_a, x_b, y_b = f[1].tolist()  # Python floats: the same differences, without numpy scalars
+            # A side running along the image border is the border's line (vignetting, a blurred residual), not
+            # an object's edge (tested as soon as the side is found: the other side is not needed then).
+            x_a, y_a, x_b, y_b = seg.tolist()  # Python floats: the same differences, without numpy scalars
             for lo_b, hi_b, c_a, c_b in ((bx0, bx1, x_a, x_b), (by0, by1, y_a, y_b)):
                 if (
                     max(abs(c_a - lo_b), abs(c_b - lo_b)) <= opt.border_px
                     or max(abs(c_a - hi_b), abs(c_b - hi_b)) <= opt.border_px
                 ):
                     return None
+            fits.append((ln, seg, cover, dl))
         d0, d1 = fits[0][3], fits[1][3]
         if float(np.degrees(np.arccos(min(max(d0 @ d1, -1.0), 1.0)))) > opt.angle_tol_deg:
             return None
