@@ -15,7 +15,9 @@ clock; every stage gets its median and p99 over all runs, with ratios against th
 the paper's figures (i7-3770: 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation).
 --against CHECKOUT times that checkout's ours side by side with this one's in the same run (a worker process with
 the checkout first on its path loads the same frames and takes its turn frame by frame, who goes first
-alternating): before / after per stage, median and p99, under the same load. --save writes the figures as JSON;
+alternating): before / after per stage, median and p99, under the same load. --profile prints, instead, the CPU time per function
+(each without the profiled functions it calls) and calls per frame for the frames around the median and the
+slowest 5 % -- what makes the tail. --save writes the figures as JSON;
 --baseline reads such a file from an earlier run and adds a before / after column (not interleaved). Run on one
 core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms median and <= 20 ms
 p99 of CPU time.
@@ -32,11 +34,13 @@ Examples:
   python scripts/bench_detect.py --dataset data/table2 --frames 80 --baseline before.json
   git archive <commit> | tar -x -C /tmp/before     # a checkout of the code before a change, then:
   python scripts/bench_detect.py --dataset data/table2 --frames 150 --n 450 --against /tmp/before
+  python scripts/bench_detect.py --dataset data/table2 --frames 200 --n 600 --profile  # where the tail's time goes
 """
 
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import os
 import subprocess
@@ -233,6 +237,83 @@ def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, floa
 
 STAGES = ("enhance", "roi", "shape", "refine", "mono", "total")
 
+# The functions --profile times (module, name as the caller looks it up); each one's time excludes the others'.
+PROFILED = (
+    ("detect.pipeline", ("downscale", "enhance", "shape_features", "roi_shape", "measure_skipped_sides",
+                         "cluster_unions", "valid_area_full", "judge_candidate", "refine_silhouette", "body_evidence",
+                         "flat_patch", "body_extent_lines", "_full_mask", "band_mask")),
+    ("detect.roi._shape", ("cluster", "rectangle_test", "clutter_checked", "join_fragments", "_components",
+                           "outer_contour")),
+    ("detect.roi._rectangle", ("hough_pair", "contour_sides")),
+    ("detect.body_extent", ("straighten_silhouette",)),
+)  # fmt: skip
+
+
+def profile(frames: list[tuple[np.ndarray, np.ndarray, float]], rounds: int) -> int:
+    """--profile: this thread's CPU time per function (:data:`PROFILED`, each without the time of the profiled
+    functions it calls; "detect (rest)" the remainder of :func:`detect`) and calls per frame, for the frames
+    around the median (40-60 % of the frames by their median total) and the slowest 5 % (95-100 %), over
+    ``rounds`` runs of every frame. Tells what makes the tail: passes, candidates, contour sides, unions."""
+    acc: dict[str, list[float]] = {}
+    stack: list[float] = []
+    saved = []
+
+    def timed(label: str, f):  # noqa: ANN001, ANN202
+        def g(*a, **k):  # noqa: ANN002, ANN003, ANN202
+            t0 = time.thread_time()
+            stack.append(0.0)
+            try:
+                return f(*a, **k)
+            finally:
+                dt = time.thread_time() - t0
+                inner = stack.pop()
+                cell = acc.setdefault(label, [0.0, 0])
+                cell[0] += dt - inner
+                cell[1] += 1
+                if stack:
+                    stack[-1] += dt
+
+        return g
+
+    for mod_name, names in PROFILED + (("detect.pipeline", ("detect",)),):
+        mod = importlib.import_module(mod_name)
+        for name in names:
+            saved.append((mod, name, getattr(mod, name)))
+            setattr(mod, name, timed("detect (rest)" if name == "detect" else name, getattr(mod, name)))
+    per: list[list[dict[str, list[float]]]] = [[] for _ in frames]
+    try:
+        for _ in range(rounds):
+            for f, (img, K, rad) in enumerate(frames):
+                acc.clear()
+                pipeline.detect(img, DetectOptions(K=K, radius=rad, clock=time.thread_time))
+                per[f].append({k: list(v) for k, v in acc.items()})
+    finally:
+        for mod, name, fn in saved:
+            setattr(mod, name, fn)
+    labels = sorted({k for runs in per for run in runs for k in run})
+    total = np.array([np.median([sum(v[0] for v in run.values()) for run in runs]) for runs in per]) * 1e3
+    order = np.argsort(total, kind="stable")
+    n = len(order)
+    groups = {"median frames (40-60 %)": order[int(0.4 * n) : max(int(0.6 * n), int(0.4 * n) + 1)],
+              "tail frames (95-100 %)": order[min(int(0.95 * n), n - 1) :]}  # fmt: skip
+
+    def cell(k: str, sel: np.ndarray) -> tuple[float, float]:
+        ms = [np.median([run.get(k, [0.0, 0])[0] for run in per[i]]) * 1e3 for i in sel]
+        calls = [np.median([run.get(k, [0.0, 0])[1] for run in per[i]]) for i in sel]
+        return float(np.mean(ms)), float(np.mean(calls))
+
+    rows = sorted(labels, key=lambda k: -cell(k, groups["tail frames (95-100 %)"])[0])
+    print(f"CPU ms per frame by function (each without the profiled functions it calls), {n} frames x {rounds}"
+          f" rounds, load average {os.getloadavg()[0]:.2f}; mean over each group of the frames' medians\n")  # fmt: skip
+    print("| function | " + " | ".join(f"{g}: ms (calls)" for g in groups) + " |")
+    print("|---" * (len(groups) + 1) + "|")
+    for k in rows:
+        print(f"| {k} | " + " | ".join("{:.2f} ({:.1f})".format(*cell(k, sel)) for sel in groups.values()) + " |")
+    print("| **total** | " + " | ".join(f"**{total[sel].mean():.2f}**" for sel in groups.values()) + " |")
+    print(f"\nper-frame total, median {np.median(total):.2f} ms, p95 {np.percentile(total, 95):.2f}, p99"
+          f" {np.percentile(total, 99):.2f}")  # fmt: skip
+    return 0
+
 
 class Checkout:
     """Ours as another checkout has it (``--against``): a worker process with that checkout first on its path
@@ -302,6 +383,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--against", type=Path, default=None,
                     help="another checkout's root: its ours timed side by side, frame by frame (before / after)")
     ap.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)  # the --against worker
+    ap.add_argument("--profile", action="store_true",
+                    help="CPU time per function for the median and the slowest 5%% of the frames (--n runs per frame)")
     ap.add_argument("--baseline", type=Path, default=None,
                     help="a --save file of an earlier run (e.g. another checkout): before / after")  # fmt: skip
     args = ap.parse_args(argv)
@@ -322,6 +405,8 @@ def main(argv: list[str] | None = None) -> int:
     if not frames:
         print("error: no frames", file=sys.stderr)
         return 2
+    if args.profile:
+        return profile(frames, max(1, args.n // len(frames)))
     base = json.loads(args.baseline.read_text()) if args.baseline else None
     variants = {
         "paper-faithful": paper_options(),
