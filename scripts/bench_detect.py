@@ -15,9 +15,9 @@ clock; every stage gets its median and p99 over all runs, with ratios against th
 the paper's figures (i7-3770: 74.82 ms for the whole mono processing, 149.6 ms for the shape segmentation).
 --against CHECKOUT times that checkout's ours side by side with this one's in the same run (a worker process with
 the checkout first on its path loads the same frames and takes its turn frame by frame, who goes first
-alternating): before / after per stage, median and p99, under the same load. --profile prints, instead, the CPU time per function
-(each without the profiled functions it calls) and calls per frame for the frames around the median and the
-slowest 5 % -- what makes the tail. --save writes the figures as JSON;
+alternating): before / after per stage, median and p99, under the same load. --profile prints, instead, the CPU
+time per function (each without the profiled functions it calls) and calls per frame for the frames around the
+median and the slowest 5 % -- what makes the tail. --save writes the figures as JSON;
 --baseline reads such a file from an earlier run and adds a before / after column (not interleaved). Run on one
 core (OpenCV threads set to 1, as the target says). Exit code 0 when ours takes <= 10 ms median and <= 20 ms
 p99 of CPU time.
