@@ -277,7 +277,7 @@ def profile(frames: list[tuple[np.ndarray, np.ndarray, float]], rounds: int) -> 
 
     for mod_name, names in PROFILED + (("detect.pipeline", ("detect",)),):
         mod = importlib.import_module(mod_name)
-        for name in names:
+        for name in (n for n in names if hasattr(mod, n)):  # an older checkout may lack one (PYTHONPATH=it)
             saved.append((mod, name, getattr(mod, name)))
             setattr(mod, name, timed("detect (rest)" if name == "detect" else name, getattr(mod, name)))
     per: list[list[dict[str, list[float]]]] = [[] for _ in frames]
