@@ -62,12 +62,11 @@ def norm(x: NDArray[np.float64]) -> np.float64:
     return np.sqrt(x.dot(x))
 
 
-
 def norms(x: NDArray[np.floating]) -> NDArray[np.floating]:
     """``np.linalg.norm(x, axis=-1)`` (= ``np.sqrt(np.sum(x ** 2, axis=-1))``) of a float array whose last axis is
-    1 to 4 long (colours), bit for bit: numpy's steps -- the squares, added in order along that axis (numpy's
-    pairwise sum adds this few one after another), the square root -- as whole-array additions, without the
-    reduction over a short axis (~5x faster on profiles of a few thousand colours).
+    1 to 4 long (colours), bit for bit: numpy's steps -- the squares, added in order along that axis (numpy
+    reduces so short an axis one element after another; from 8 on its pairwise sum regroups them), the square
+    root -- as whole-array additions, without the reduction (~5x faster on profiles of a few thousand colours).
 
     Raises
     ------
