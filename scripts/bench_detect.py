@@ -51,6 +51,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from tqdm import tqdm
 
 from detect import pipeline
 from detect.enhance import EnhanceOptions
@@ -281,13 +282,16 @@ def profile(frames: list[tuple[np.ndarray, np.ndarray, float]], rounds: int) -> 
             saved.append((mod, name, getattr(mod, name)))
             setattr(mod, name, timed("detect (rest)" if name == "detect" else name, getattr(mod, name)))
     per: list[list[dict[str, list[float]]]] = [[] for _ in frames]
+    bar = tqdm(total=rounds * len(frames), desc="profile", unit="frame", disable=not sys.stderr.isatty())
     try:
         for _ in range(rounds):
             for f, (img, K, rad) in enumerate(frames):
                 acc.clear()
                 pipeline.detect(img, DetectOptions(K=K, radius=rad, clock=time.thread_time))
                 per[f].append({k: list(v) for k, v in acc.items()})
+                bar.update(1)
     finally:
+        bar.close()
         for mod, name, fn in saved:
             setattr(mod, name, fn)
     labels = sorted({k for runs in per for run in runs for k in run})
