@@ -10,6 +10,8 @@ from detect._reductions import median
 from detect._reductions import norm as _norm
 from detect.roi._lines import LinePairOptions, line_through
 
+_COS_1DEG = np.cos(np.radians(1.0))
+
 
 def contour_sides(
     contour: NDArray,
@@ -58,27 +60,32 @@ def contour_sides(
     result = None
     for _ in range(2):
         normal = np.array([-direction[1], direction[0]])
-        a_d = (pts - centroid) @ direction
-        a_n = (pts - centroid) @ normal
+        rel = pts - centroid
+        a_d = rel @ direction
+        a_n = rel @ normal
         lo, hi = float(a_d.min()), float(a_d.max())
         nb = max(int((hi - lo) / opt.side_bin_px), 4)
         b = np.minimum(((a_d - lo) / max(hi - lo, 1e-9) * nb).astype(int), nb - 1)
         fits = []
         for sign in (-1.0, 1.0):
-            side = sign * a_n > 0
-            if np.count_nonzero(side) < 4:
+            out = sign * a_n
+            side = np.flatnonzero(out > 0)
+            if len(side) < 4:
                 return None
-            # Outermost point of this side per bin (index of the max of sign * a_n).
-            order = np.lexsort((sign * a_n, b))
-            order = order[side[order]]
-            ends = np.concatenate((np.flatnonzero(np.diff(b[order]) != 0), [len(order) - 1]))
-            sel = order[ends]
+            # Outermost point of this side per bin: the last of its bin sorted by (bin, out), ties in index order
+            # (a stable sort of this side's points alone).
+            order = side[np.lexsort((out[side], b[side]))]
+            bo = b[order]
+            last = np.empty(len(bo), bool)
+            np.not_equal(bo[1:], bo[:-1], out=last[:-1])
+            last[-1] = True
+            sel = order[last]
             n_bins = len(sel)  # a side along the image border is cut, not straight: its bins still count
             sel = sel[~cut[sel]]
             if len(sel) < max(4, nb // 4):
                 return None
             q = pts[sel]
-            off = sign * a_n[sel]
+            off = out[sel]
             med = float(median(off))
             near = np.abs(off - med) <= max(opt.side_tol_px * 2.0, 0.15 * med)
             if np.count_nonzero(near) < 3:
@@ -91,34 +98,36 @@ def contour_sides(
                 vx, vy, px, py = cv2.fitLine(q[inl].astype(np.float32), cv2.DIST_L2, 0, 0.01, 0.01).ravel()
                 ln = line_through(np.array([px, py]), np.array([vx, vy]))
                 inl = np.abs(q @ ln[:2] + ln[2]) <= opt.side_tol_px
-            cover = float(np.count_nonzero(inl) / n_bins)
-            along = q[inl] @ direction if np.any(inl) else q @ direction
+            n_inl = np.count_nonzero(inl)
+            cover = float(n_inl / n_bins)
+            on = q[inl] if n_inl else q
+            along = on @ direction
             dl = np.array([ln[1], -ln[0]])
             if dl @ direction < 0:
                 dl = -dl
-            foot = q[inl][0] if np.any(inl) else q[0]
+            foot = on[0]
             foot = foot - (foot @ ln[:2] + ln[2]) * ln[:2]
-            a0 = float(along.min() - foot @ direction)
-            a1 = float(along.max() - foot @ direction)
+            at = foot @ direction
+            a0 = float(along.min() - at)
+            a1 = float(along.max() - at)
             m = max(dl @ direction, 1e-9)
             seg = np.concatenate((foot + a0 * dl / m, foot + a1 * dl / m))
-            fits.append((ln, seg, cover, dl))
-        # A side running along the image border is the border's line (vignetting, a blurred residual), not
-        # an object's edge.
-        for f in fits:
-            x_a, y_a, x_b, y_b = f[1]
+            # A side running along the image border is the border's line (vignetting, a blurred residual), not
+            # an object's edge (tested as soon as the side is found: the other side is not needed then).
+            x_a, y_a, x_b, y_b = seg.tolist()  # Python floats: the same differences, without numpy scalars
             for lo_b, hi_b, c_a, c_b in ((bx0, bx1, x_a, x_b), (by0, by1, y_a, y_b)):
                 if (
                     max(abs(c_a - lo_b), abs(c_b - lo_b)) <= opt.border_px
                     or max(abs(c_a - hi_b), abs(c_b - hi_b)) <= opt.border_px
                 ):
                     return None
+            fits.append((ln, seg, cover, dl))
         d0, d1 = fits[0][3], fits[1][3]
-        if float(np.degrees(np.arccos(np.clip(d0 @ d1, -1.0, 1.0)))) > opt.angle_tol_deg:
+        if float(np.degrees(np.arccos(min(max(d0 @ d1, -1.0), 1.0)))) > opt.angle_tol_deg:
             return None
         result = (np.array([f[0] for f in fits]), np.array([f[1] for f in fits]), min(f[2] for f in fits))
         new_dir = (d0 + d1) / _norm(d0 + d1)
-        if abs(float(new_dir @ direction)) > np.cos(np.radians(1.0)):
+        if abs(float(new_dir @ direction)) > _COS_1DEG:
             break  # the moments' axis was already the sides' direction: a second pass changes nothing
         direction = new_dir
     return result
