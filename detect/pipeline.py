@@ -134,6 +134,11 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when the body between its lines is
         flat and differs from its surroundings mainly in lightness (:func:`detect.flat_patch.flat_patch`: a
         plank, a shadow); None: not tested.
+    stop_p : float or None
+        With ``verifier``: a confident candidate (``RankOptions.confident_strength``) ends the search only when
+        its verifier probability reaches ``stop_p`` too; until then the next candidates and passes are judged and
+        the accepted one of the largest rank value wins (tuned on: table2-hard seed 0, the CPU cost on table2);
+        None: the strength alone ends it.
     segments : SegmentOptions or None
         With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
         segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
@@ -173,6 +178,7 @@ class DetectOptions:
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
+    stop_p: float | None = 0.85
     segments: SegmentOptions | None = None
     unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
@@ -192,6 +198,8 @@ class DetectOptions:
             object.__setattr__(self, "K", check_K(self.K, "K"))
         if not isinstance(self.max_candidates, int | np.integer) or self.max_candidates < 1:
             raise ValueError(f"max_candidates must be an integer >= 1, got {self.max_candidates!r}")
+        if self.stop_p is not None and not 0.0 <= self.stop_p <= 1.0:
+            raise ValueError(f"stop_p must be a probability in [0, 1] or None, got {self.stop_p!r}")
         if not callable(self.clock):
             raise ValueError(f"clock must be a callable returning seconds (time.perf_counter), got {self.clock!r}")
         if not isinstance(self.fallback_shapes, tuple):
@@ -415,7 +423,7 @@ def _search(
     ``work`` the working copy, whose valid area is found when the first candidate is judged):
     ``(accepted (rank value, candidate), the first candidate's quality, every candidate judged)``. Per pass its
     ranked regions are judged in order, then -- when none was accepted and the pass skipped contour sides --
-    those; a confident candidate ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
+    those; a confident candidate (with ``stop_p``: one the verifier is sure of too) ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
     are always judged (training data)."""
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
@@ -439,6 +447,10 @@ def _search(
             judged.append(c)
             first = first or c.quality
             ok, value, sure = _accepted(c, opt)
+            # A strong body is not yet the pipe: a plank, a rail or a fin beside it is one too, and a pass
+            # that stops there never judges the pipe ranked after it (table2-hard's frames with a detection
+            # off the pipe). The search ends on a candidate the verifier is also sure of.
+            sure = sure and (opt.stop_p is None or opt.verifier is None or c.quality["p"] >= opt.stop_p)
             if ok:
                 pool.append((value, c))
                 found += 1
