@@ -423,8 +423,8 @@ def _search(
     ``work`` the working copy, whose valid area is found when the first candidate is judged):
     ``(accepted (rank value, candidate), the first candidate's quality, every candidate judged)``. Per pass its
     ranked regions are judged in order, then -- when none was accepted and the pass skipped contour sides --
-    those; a confident candidate (with ``stop_p``: one the verifier is sure of too) ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
-    are always judged (training data)."""
+    those; a confident candidate (with ``stop_p``: one the verifier is sure of too) ends its pass and the search.
+    ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
     first: dict[str, float] = {}
@@ -558,10 +558,13 @@ def valid_area_full(work: NDArray[np.uint8], s: float, size: tuple[int, int]) ->
     return int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H)
 
 
-def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -> list[Candidate]:
+def detect_candidates(
+    image_bgr: NDArray[np.uint8], options: DetectOptions | None = None, *, exhaustive: bool = True
+) -> list[Candidate]:
     """Every candidate the body-evidence search of :func:`detect` can judge on one frame, each judged: all
     ROI_shape passes, ``max_candidates`` regions each and the skipped contour sides, with no early end (the
-    training data of ``scripts/train_verifier.py``; :func:`detect` judges a prefix of these).
+    training data of ``scripts/train_verifier.py``; :func:`detect` judges a prefix of these). ``exhaustive``
+    False: the candidates :func:`detect`'s own search judges, in its order.
 
     Raises
     ------
@@ -578,7 +581,7 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     timings = {"shape": 0.0, "refine": 0.0}
     enhanced = enhance(work, opt.enhance)
     lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)
-    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=True)
+    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=exhaustive)
     return judged
 
 

@@ -15,6 +15,11 @@ Examples:
   python scripts/eval_detection.py data/table2 --frames 100 --no-table1
   python scripts/eval_detection.py data/table2 --workers 1          # in this process
   python scripts/eval_detection.py data/table2 --ray auto           # on this machine's Ray cluster
+  python scripts/eval_detection.py data/table2-hard --causes --no-table1 --no-sequence
+
+--causes adds the table of where F is lost, by cause (detect.evaluation.causes: no candidate on the pipe, the
+pipe's candidate refused and by which check, lost to a distractor ranked above it or judged after the search
+ended; on a table2-hard dataset also what a detection off the pipe lies on, by rendering the frame again).
 
 The frames run on --workers processes (default: every core) or on a Ray cluster (--ray ADDRESS); the tables are
 the same bytes whichever runs them (the timing line aside).
@@ -25,9 +30,12 @@ Exit code: 0 when the targets are met (F >= 97%, 1-FPR >= 90%, mean mask IoU >= 
 from __future__ import annotations
 
 import argparse
+import functools
+import json
 import sys
 from pathlib import Path
 
+from detect.evaluation.causes import SimLabeller, cause_table, frame_cause
 from detect.evaluation.detection import (
     evaluate_dataset,
     load_dataset,
@@ -37,7 +45,7 @@ from detect.evaluation.detection import (
 from detect.pipeline import DetectOptions
 from robots.cli import OperatorParser, non_negative_int, positive_int
 from robots.io import atomic_write_text
-from robots.parallel import add_batch_arguments, batch_options
+from robots.parallel import add_batch_arguments, batch_map, batch_options
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -52,6 +60,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--sequence-water", default="air", help="water preset of the sequence (air, clear, turbid-lake)")
     ap.add_argument("--grid", type=non_negative_int, default=6, help="tiles per kind (FP, FN) in the worst-case grid")
     ap.add_argument("--no-progress", action="store_true", help="no progress bar")
+    ap.add_argument("--causes", action="store_true", help="also the table of where F is lost, by cause")
     add_batch_arguments(ap)
     args = ap.parse_args(argv)
 
@@ -88,6 +97,10 @@ def main(argv: list[str] | None = None) -> int:
         atomic_write_text(args.out / "table3_sequence.csv", seq_report.table3_csv)
         md += "\n\n" + seq_md
     atomic_write_text(args.out / "tables.md", md + "\n")
+    if args.causes:
+        cause_md = _causes(args.dataset, records, cfg, batch)
+        print("\n" + cause_md + "\n")
+        md += "\n\n" + cause_md
     n = save_worst_grid(records, report, args.out / "worst_cases.png", cfg, n=args.grid)
     print(f"wrote {args.out / 'tables.md'}, CSVs and {args.out / 'worst_cases.png'} ({n} tiles)")
     tot = report.metrics["total"]
@@ -100,6 +113,18 @@ def main(argv: list[str] | None = None) -> int:
     if on is not None:
         print(f"on target: F {on['F']:.1f} %, precision {on['precision']:.1f} %, recall {on['recall']:.1f} %")
     return 0 if ok else 1
+
+
+def _causes(dataset: Path, records: list, cfg: DetectOptions, batch: object) -> str:
+    """The cause table (markdown) of ``records``; what detections lie on when the dataset is a table2-hard one."""
+    try:
+        meta = json.loads((dataset / "dataset.json").read_text())
+    except (OSError, json.JSONDecodeError):
+        meta = {}
+    labeller = SimLabeller(int(meta["seed"])) if meta.get("preset") == "table2-hard" else None
+    fn = functools.partial(frame_cause, options=cfg, labeller=labeller)
+    causes = list(batch_map(fn, records, batch, label=lambda i, rec: f"frame {rec.index}"))
+    return f"Where F is lost, by cause ({len(causes)} frames)\n\n" + cause_table(causes)
 
 
 if __name__ == "__main__":
