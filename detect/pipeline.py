@@ -140,9 +140,10 @@ class DetectOptions:
         the accepted one of the largest rank value wins (tuned on: table2-hard seed 0, the CPU cost on table2);
         None: the strength alone ends it.
     segments : SegmentOptions or None
-        With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
-        segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
-        across colour clusters or merged with a neighbour is no K-means region); None (default): not used.
+        With ``evidence``: when no ROI_shape pass found a candidate that ends the search (``stop_p``), pairs of
+        long near-parallel edge segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more
+        pass (a pipe split across colour clusters or merged with a neighbour is no K-means region); None
+        (default): not used.
     unions : UnionOptions or None
         As ``segments``, with the unions of touching fragments of different clusters of the first
         ``unions.passes`` passes (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on;
@@ -484,8 +485,9 @@ def _search(
                 groups.append((rest, True, len(shape.ranked)))
         if confident and not exhaustive:
             break
-    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not pool):
-        # One more pass from the region sources beyond single clusters, judged like the others.
+    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not confident):
+        # One more pass from the region sources beyond single clusters, judged like the others, when the passes
+        # found nothing they are sure of (a pipe split across clusters loses to a distractor they did accept).
         t = opt.clock()
         pairs: tuple[ShapeCandidate, ...] = ()
         for shape, shape_opt in shapes[: 0 if opt.unions is None else opt.unions.passes]:
