@@ -137,8 +137,9 @@ class DetectOptions:
     stop_p : float or None
         With ``verifier``: a confident candidate (``RankOptions.confident_strength``) ends the search only when
         its verifier probability reaches ``stop_p`` too; until then the next candidates and passes are judged and
-        the accepted one of the largest rank value wins (tuned on: table2-hard seed 0, the CPU cost on table2);
-        None: the strength alone ends it.
+        the accepted one of the largest rank value wins (tuned on: table2-hard seed 0, detections on the pipe,
+        against the CPU time on table2: ``scripts/eval_detection.py --causes``); None: the strength alone ends
+        it (strength alone is no sign of the pipe: a plank, a rail, a fin is as strong a body).
     segments : SegmentOptions or None
         With ``evidence``: when no ROI_shape pass found a candidate that ends the search (``stop_p``), pairs of
         long near-parallel edge segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more
@@ -179,7 +180,7 @@ class DetectOptions:
     rank: RankOptions = RankOptions()
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
-    stop_p: float | None = 0.85
+    stop_p: float | None = 0.8
     segments: SegmentOptions | None = None
     unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
