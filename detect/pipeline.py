@@ -182,7 +182,7 @@ class DetectOptions:
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
     stop_p: float | None = 0.8
     segments: SegmentOptions | None = None
-    unions: UnionOptions | None = UnionOptions(passes=3)
+    unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
     clock: Callable[[], float] = time.perf_counter
     radius: float | None = None

@@ -50,7 +50,9 @@ class UnionOptions:
         Every fragment of a union spans at least this share of its rectangle's length (the lit and the shaded
         strip of one body run along all of it; a blob beside a straight object does not); 0: not tested.
     passes : int
-        In :func:`detect.pipeline.detect`: the clusterings of this many ROI_shape passes (first first) are joined.
+        In :func:`detect.pipeline.detect`: the clusterings of this many ROI_shape passes (first first) are joined
+        (each pass clusters on other features, so a pipe's pieces touch in one clustering and not in another;
+        tuned on: table2-hard seed 0, with the tuning split of real-pipes-dev and EUVP checked).
     """
 
     min_fragment_fraction: float = 0.002
@@ -60,7 +62,7 @@ class UnionOptions:
     max_unions: int = 60
     max_candidates: int = 3
     min_member_span: float = 0.0
-    passes: int = 1
+    passes: int = 3
 
     def __post_init__(self) -> None:
         if self.max_members not in (2, 3):
