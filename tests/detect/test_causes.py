@@ -68,12 +68,13 @@ def test_a_confident_candidate_the_verifier_doubts_does_not_end_the_search(
     drawn: tuple[np.ndarray, np.ndarray],
 ) -> None:
     image, _ = drawn
-    # The band is confident (strength 0.5) with p 0.92: with stop_p at 1 it does not end the search and every
-    # ROI_shape pass runs; with stop_p None it ends the search where it is judged, first.
+    # The band is confident (strength 0.5) with p 0.92: with stop_p at 1 it does not end the search, every
+    # ROI_shape pass runs and then the cluster unions' pass (nothing ended the search); with stop_p None it ends
+    # the search where it is judged, first.
     opt = DetectOptions()
     every = detect_candidates(image, replace(opt, stop_p=1.0), exhaustive=False)
     first = detect_candidates(image, replace(opt, stop_p=None), exhaustive=False)
-    assert len(first) == 1 and len({c.pass_index for c in every}) == len(opt.fallback_shapes) + 1
+    assert len(first) == 1 and len({c.pass_index for c in every}) == len(opt.fallback_shapes) + 2
     with pytest.raises(ValueError, match="stop_p"):
         DetectOptions(stop_p=1.5)
 
