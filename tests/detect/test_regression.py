@@ -45,8 +45,11 @@ def _hough_lines(s: ShapeOptions) -> ShapeOptions:
 
 
 # Ours with every pass's line pair from the paper's Hough segments only: no contour sides.
-HOUGH_LINES = replace(
-    DEFAULT, shape=_hough_lines(DEFAULT.shape), fallback_shapes=tuple(map(_hough_lines, DEFAULT.fallback_shapes))
+HOUGH_LINES = replace(  # the cluster unions also fall back on contour sides: off, for Hough pairs alone
+    DEFAULT,
+    shape=_hough_lines(DEFAULT.shape),
+    fallback_shapes=tuple(map(_hough_lines, DEFAULT.fallback_shapes)),
+    unions=None,
 )
 
 
