@@ -139,10 +139,17 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when one of its lines is no edge along
         the visible length (:func:`detect.edge_pair.edge_pair`: the edge of one flat surface beside a parallel
         texture line); None: not tested.
+    stop_p : float or None
+        With ``verifier``: a confident candidate (``RankOptions.confident_strength``) ends the search only when
+        its verifier probability reaches ``stop_p`` too; until then the next candidates and passes are judged and
+        the accepted one of the largest rank value wins (tuned on: table2-hard seed 0, detections on the pipe,
+        against the CPU time on table2: ``scripts/eval_detection.py --causes``); None: the strength alone ends
+        it (strength alone is no sign of the pipe: a plank, a rail, a fin is as strong a body).
     segments : SegmentOptions or None
-        With ``evidence``: when no ROI_shape pass found an accepted candidate, pairs of long near-parallel edge
-        segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more pass (a pipe split
-        across colour clusters or merged with a neighbour is no K-means region); None (default): not used.
+        With ``evidence``: when no ROI_shape pass found a candidate that ends the search (``stop_p``), pairs of
+        long near-parallel edge segments (:func:`detect.roi.segment_pairs`) are judged the same way, as one more
+        pass (a pipe split across colour clusters or merged with a neighbour is no K-means region); None
+        (default): not used.
     unions : UnionOptions or None
         As ``segments``, with the unions of touching fragments of different clusters of the first
         ``unions.passes`` passes (:func:`detect.roi.cluster_unions`) ahead of the segment pairs (default: on;
@@ -179,6 +186,7 @@ class DetectOptions:
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
     edge_pair: EdgePairOptions | None = EdgePairOptions()
+    stop_p: float | None = 0.8
     segments: SegmentOptions | None = None
     unions: UnionOptions | None = UnionOptions()
     body_extent: BodyExtentOptions | None = BodyExtentOptions()
@@ -198,6 +206,8 @@ class DetectOptions:
             object.__setattr__(self, "K", check_K(self.K, "K"))
         if not isinstance(self.max_candidates, int | np.integer) or self.max_candidates < 1:
             raise ValueError(f"max_candidates must be an integer >= 1, got {self.max_candidates!r}")
+        if self.stop_p is not None and not 0.0 <= self.stop_p <= 1.0:
+            raise ValueError(f"stop_p must be a probability in [0, 1] or None, got {self.stop_p!r}")
         if not callable(self.clock):
             raise ValueError(f"clock must be a callable returning seconds (time.perf_counter), got {self.clock!r}")
         if not isinstance(self.fallback_shapes, tuple):
@@ -426,8 +436,8 @@ def _search(
     ``work`` the working copy, whose valid area is found when the first candidate is judged):
     ``(accepted (rank value, candidate), the first candidate's quality, every candidate judged)``. Per pass its
     ranked regions are judged in order, then -- when none was accepted and the pass skipped contour sides --
-    those; a confident candidate ends its pass and the search. ``exhaustive``: no early end, and the skipped sides
-    are always judged (training data)."""
+    those; a confident candidate (with ``stop_p``: one the verifier is sure of too) ends its pass and the search.
+    ``exhaustive``: no early end, and the skipped sides are always judged (training data)."""
     pool: list[tuple[float, Candidate]] = []
     judged: list[Candidate] = []
     first: dict[str, float] = {}
@@ -450,6 +460,10 @@ def _search(
             judged.append(c)
             first = first or c.quality
             ok, value, sure = _accepted(c, opt)
+            # A strong body is not yet the pipe: a plank, a rail or a fin beside it is one too, and a pass
+            # that stops there never judges the pipe ranked after it (table2-hard's frames with a detection
+            # off the pipe). The search ends on a candidate the verifier is also sure of.
+            sure = sure and (opt.stop_p is None or opt.verifier is None or c.quality["p"] >= opt.stop_p)
             if ok:
                 pool.append((value, c))
                 found += 1
@@ -483,8 +497,9 @@ def _search(
                 groups.append((rest, True, len(shape.ranked)))
         if confident and not exhaustive:
             break
-    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not pool):
-        # One more pass from the region sources beyond single clusters, judged like the others.
+    if (opt.segments is not None or opt.unions is not None) and (exhaustive or not confident):
+        # One more pass from the region sources beyond single clusters, judged like the others, when the passes
+        # found nothing they are sure of (a pipe split across clusters loses to a distractor they did accept).
         t = opt.clock()
         pairs: tuple[ShapeCandidate, ...] = ()
         for shape, shape_opt in shapes[: 0 if opt.unions is None else opt.unions.passes]:
@@ -557,10 +572,13 @@ def valid_area_full(work: NDArray[np.uint8], s: float, size: tuple[int, int]) ->
     return int(lo[0]), int(lo[1]), min(int(hi[0]), W), min(int(hi[1]), H)
 
 
-def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | None = None) -> list[Candidate]:
+def detect_candidates(
+    image_bgr: NDArray[np.uint8], options: DetectOptions | None = None, *, exhaustive: bool = True
+) -> list[Candidate]:
     """Every candidate the body-evidence search of :func:`detect` can judge on one frame, each judged: all
     ROI_shape passes, ``max_candidates`` regions each and the skipped contour sides, with no early end (the
-    training data of ``scripts/train_verifier.py``; :func:`detect` judges a prefix of these).
+    training data of ``scripts/train_verifier.py``; :func:`detect` judges a prefix of these). ``exhaustive``
+    False: the candidates :func:`detect`'s own search judges, in its order.
 
     Raises
     ------
@@ -577,7 +595,7 @@ def detect_candidates(image_bgr: NDArray[np.uint8], options: DetectOptions | Non
     timings = {"shape": 0.0, "refine": 0.0}
     enhanced = enhance(work, opt.enhance)
     lab = cv2.cvtColor(enhanced, cv2.COLOR_BGR2LAB)
-    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=True)
+    _, _, judged = _search(image_bgr, enhanced, lab, s, work, opt, timings, exhaustive=exhaustive)
     return judged
 
 
