@@ -42,6 +42,7 @@ from detect.cylinder import (
     fit_cylinder,
 )
 from detect.enhance import EnhanceOptions, enhance
+from detect.epipolar_search import BandSearchOptions, search_pair
 from detect.fusion import (
     AxisEstimate,
     FusedAxis,
@@ -163,6 +164,12 @@ class StereoOptions:
         replaced by the moved left ones when they do not match); False: with a known radius, move the left
         contours by the disparity of the left mono pose and refine them on the right image (no second mono
         stage: a few ms instead of a full detection).
+    band_search : BandSearchOptions or None
+        With a known radius, the right contours first searched along the left target's epipolar band over the
+        disparities of ``cloud.depth_range`` (:func:`detect.epipolar_search.search_pair`: the right image's
+        own strongest pair of edges of the left pair's shape, each with its own contrast), refined and checked
+        on the right image as the mono stage does; when that finds none, or one that does not match, the right
+        view's mono stage (``detect_right``). None: the mono stage on the right image always.
     radius_sigma : float
         m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
         diameter.
@@ -202,6 +209,7 @@ class StereoOptions:
     radius_tolerance: float = 0.3  # fraction of radius
     silhouette: SilhouetteStereoOptions | None = SilhouetteStereoOptions()
     detect_right: bool = True
+    band_search: BandSearchOptions | None = BandSearchOptions()
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
@@ -441,14 +449,32 @@ def _transfer_view(
     its depth change along the pipe is left to the refinement's search window."""
     lines = src.lines.copy()
     lines[:, 2] -= lines[:, 0] * shift_px  # a (u - shift) + b v + c = 0
-    ends = src.ends + np.array([shift_px, 0.0])
+    return _refined_view(lines, src.ends + np.array([shift_px, 0.0]), image, K, T_cam_ref, dopt)
+
+
+def _refined_view(
+    lines: NDArray,
+    ends: NDArray,
+    image: NDArray,
+    K: NDArray,
+    T_cam_ref: NDArray,
+    dopt: DetectOptions,
+    search_px: float | None = None,
+) -> SilhouetteView | None:
+    """Contour ``lines`` (2, 3) with ``ends`` (2, 2, 2) refined on ``image`` as the mono stage refines its
+    candidates (:func:`detect.silhouette.refine_silhouette`, its silhouette checks, then the body extent,
+    :func:`detect.body_extent.body_extent_lines`); None when the refined lines fail the checks. ``search_px``:
+    the refinement's first pass half-width (px) instead of ``dopt.refine``'s (lines already within a few px)."""
     e0, e1 = ends[0], ends[1]
     if np.linalg.norm(e0[0] - e1[0]) > np.linalg.norm(e0[0] - e1[1]):  # the lines run opposite ways
         e1 = e1[::-1]
     span = (0.5 * (e0[0] + e1[0]), 0.5 * (e0[1] + e1[1]))
     W = image.shape[1]
     work = min(1.0, dopt.work_width / W) if dopt.work_width else 1.0
-    fits = refine_silhouette(image, lines, span, work, dopt.refine or RefineOptions())
+    ref = dopt.refine or RefineOptions()
+    if search_px is not None:
+        ref = replace(ref, search_px=search_px)
+    fits = refine_silhouette(image, lines, span, work, ref)
     q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
     if not passes_checks(q, dopt.checks):
         return None
@@ -465,16 +491,18 @@ def _transfer_view(
 
 def _silhouettes(
     det: Detection,
+    L_img: NDArray,
     R_img: NDArray,
     rectification,
     opt: StereoOptions,
     dopt: DetectOptions,
     timings: dict[str, float],
-) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None]:
+) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None, bool]:
     """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
     covariance when the right view does not match and the radius is known; the right detection; the two views
     (frame ``rect``) when their four lines disagree (chi^2 per dof from ``outlier_line.min_chi2_per_dof``) and
-    no single line is to blame (:func:`_side_by_cloud` may tell), else None."""
+    no single line is to blame (:func:`_side_by_cloud` may tell), else None; whether the right contours came
+    from the band search (``opt.band_search``)."""
     P1 = np.asarray(rectification.P1, dtype=np.float64)
     P2 = np.asarray(rectification.P2, dtype=np.float64)
     K1, K2 = P1[:3, :3], P2[:3, :3]
@@ -483,11 +511,27 @@ def _silhouettes(
     groups = dopt.refine.groups if dopt.refine is not None else 12
     left = _contour_view(det, K1, np.eye(4), groups)
     if left is None:
-        return None, None, None
+        return None, None, None, False
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
     right_det = right = None
+    by_band = False
     why = "the right contours come from the left ones"
-    if opt.detect_right or prior is None:
+    if opt.band_search is not None and prior is not None:
+        # The right contours searched along the left target's epipolar band, judged on the right image: a few
+        # ms where the right view's mono stage takes as long as the left's. When they fail, the mono stage.
+        t0 = opt.clock()
+        m = matcher_for_depth_range(P2, opt.cloud.depth_range, opt.cloud.block_size)
+        d_range = (m.min_disparity, m.min_disparity + m.num_disparities)
+        found = search_pair(L_img, R_img, left.lines, left.ends, d_range, opt.band_search)
+        if found is not None:
+            right = _refined_view(found.lines, found.ends, R_img, K2, T_right_rect, dopt,
+                                  opt.band_search.refine_px)  # fmt: skip
+            if right is not None and _pair_mismatch(left, right, d_range) is None:
+                why, by_band = None, True
+            else:
+                right = None
+        timings["band_search"] = 1e3 * (opt.clock() - t0)
+    if right is None and (opt.detect_right or prior is None):
         t0 = opt.clock()
         ropt = replace(dopt, K=K2) if dopt.radius is not None else dopt
         right_det = detect(R_img, ropt)
@@ -509,7 +553,7 @@ def _silhouettes(
     views = [left] if why is not None else [left, right]
     if len(views) == 1 and prior is None:
         timings["silhouette"] = 1e3 * (opt.clock() - t0)
-        return None, right_det, None
+        return None, right_det, None, False
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
     suspect = None  # the two views, when their four lines disagree and no single line is to blame
     if len(views) == 2 and opt.outlier_line is not None:
@@ -517,8 +561,8 @@ def _silhouettes(
                                             frame="rect")  # fmt: skip
         if dropped is None and res.dof > 0 and res.chi2 / res.dof >= opt.outlier_line.min_chi2_per_dof:
             suspect = views
-    timings["silhouette"] = 1e3 * (opt.clock() - t0)
-    return _to_stereo(res, rectification), right_det, suspect
+    timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
+    return _to_stereo(res, rectification), right_det, suspect, by_band
 
 
 def _to_stereo(res: SilhouetteStereo, rectification) -> SilhouetteStereo:
@@ -847,6 +891,7 @@ def _detect_rectified(
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = suspect = None
+    by_band = False
     if paired and roi is None and mask is None:
         got = _paired(L, R, rectification, opt, timings)
         if got is not None:
@@ -869,7 +914,7 @@ def _detect_rectified(
             sil, right_det, roi, mask = rescued
         else:
             if opt.silhouette is not None:
-                sil, right_det, suspect = _silhouettes(det, R, rectification, opt, dopt, timings)
+                sil, right_det, suspect, by_band = _silhouettes(det, L, R, rectification, opt, dopt, timings)
             roi, mask = det.bbox, det.mask
     if roi is None:
         ys, xs = np.nonzero(mask)
@@ -893,6 +938,27 @@ def _detect_rectified(
         t0 = opt.clock()
         sil = _side_by_cloud(suspect, sil, P, rectification, opt)
         timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
+    fB = -float(rectification.P2[0, 3])
+    lazy = None  # the silhouettes with the cloud's depth, fused (the lazy fit's test)
+    if (opt.lazy_fit or by_band) and len(P) >= 30 and _two_views(sil):
+        t0 = opt.clock()
+        lazy = _fuse(None, P, sil, opt, n_cloud, fB)
+        timings["fusion"] = 1e3 * (opt.clock() - t0)
+    if by_band and not (lazy is not None and lazy.reliable):
+        # The band search's right contours give no reliable estimate: the right view's mono stage decides, as
+        # without the band search.
+        assert det is not None
+        sil, right_det, suspect, _ = _silhouettes(det, L, R, rectification, replace(opt, band_search=None), dopt,
+                                                  timings)  # fmt: skip
+        if suspect is not None and len(P) >= 30:
+            t0 = opt.clock()
+            sil = _side_by_cloud(suspect, sil, P, rectification, opt)
+            timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
+        lazy = None
+        if opt.lazy_fit and len(P) >= 30 and _two_views(sil):
+            t0 = opt.clock()
+            lazy = _fuse(None, P, sil, opt, n_cloud, fB)
+            timings["fusion"] = timings.get("fusion", 0.0) + 1e3 * (opt.clock() - t0)
     extra = {"silhouette": sil, "right": right_det}
     if len(P) < 30:
         t0 = opt.clock()
@@ -906,14 +972,11 @@ def _detect_rectified(
             False, msg, roi=roi_m, mono=det, mono_axis=mono_axis, cloud=cloud, points=P, normals=N,
             fused=fused, timings_ms=timings, **extra,
         )  # fmt: skip
-    fB = -float(rectification.P2[0, 3])
-    if opt.lazy_fit and _two_views(sil):
+    if opt.lazy_fit and lazy is not None:
         # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
         # path's costliest stage after the mono stages) would only be checked against them.
-        t0 = opt.clock()
-        fused = _fuse(None, P, sil, opt, n_cloud, fB)
-        timings["fusion"] = 1e3 * (opt.clock() - t0)
-        if fused is not None and fused.reliable:
+        fused = lazy
+        if fused.reliable:
             timings["total"] = 1e3 * (opt.clock() - t_all)
             angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
             return StereoDetection(
@@ -936,7 +999,7 @@ def _detect_rectified(
     angle, offset, consistent = _cross_check(mono_axis, fit.axis, opt.check)
     t0 = opt.clock()
     fused = _fuse(fit, P, sil, opt, n_cloud, fB)
-    timings["fusion"] = 1e3 * (opt.clock() - t0)
+    timings["fusion"] = timings.get("fusion", 0.0) + 1e3 * (opt.clock() - t0)
     timings["total"] = 1e3 * (opt.clock() - t_all)
     msg = fit.message
     if mono_axis is not None and T is not None and not consistent:

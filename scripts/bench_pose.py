@@ -79,7 +79,6 @@ from detect.stereo import (
     organized_normals,
     reproject_roi,
 )
-from detect.stereo_pairing import PairingOptions
 from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range
 
 REPO = Path(__file__).resolve().parents[1]
@@ -411,7 +410,7 @@ def _middlebury(repeat: int) -> None:
 
 # The stages of ``StereoDetection.timings_ms`` in the table's order; the pair search (``detect.stereo_pairing``)
 # and the path it re-runs are summed into one column.
-STAGES = ("rectify", "mono", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion")
+STAGES = ("rectify", "mono", "band_search", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion")
 # Rows of table 6: the stages, the pair search, the frame, and the frame without its two mono stages (what the
 # stereo path adds to the mono detector's own work, detect/pipeline.py).
 ROWS = (*STAGES, "pair search", "total", "total - mono stages")
@@ -438,7 +437,7 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
     ``detect_stereo`` with the session's defaults against the defaults they replace (the cloud fit on every
     frame, the pair search whenever the fused estimate is unreliable), interleaved pair by pair, with the fused
     estimate's success (Fig. 7, as ``eval_pose.py --full-path`` scores it) of each on the same pairs."""
-    before = {"lazy_fit": False, "pairing": PairingOptions(two_view_fallback=True)}
+    before = {"band_search": None}
     rows = []
     for name, samples, cfg in _stage_conditions(frames, ds, seed):
         got = {"before": {}, "after": {}}
