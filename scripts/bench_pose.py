@@ -22,8 +22,9 @@ thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads), so CPU time is th
 5. **whole frames** (``detect_stereo``: mono ROI, cloud fit, and with the silhouettes and fusion), and the
    matcher's accuracy on Middlebury.
 6. **stages**: ``detect_stereo`` per stage (this thread's CPU clock, ``StereoOptions.clock``), median and p90,
-   on the stereo-air pairs and on as many pairs of the simulated cell in clear and coastal water and of the lab
-   cell's own pair, the defaults against the ones they replaced, interleaved, with the fused success of each.
+   on the stereo-air pairs and on as many pairs of the simulated cell in clear, coastal and turbid-lake water
+   and of the lab cell's own pair, the defaults against the ones they replaced (the right view's mono stage
+   on every pair), interleaved, with the fused success of each and its reliable-but-wrong count.
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator. ``--only`` runs some tables (e.g. ``--only cloud`` to compare two checkouts' stages).
@@ -427,6 +428,7 @@ def _stage_conditions(frames: int, ds: Path, seed: int):
         ("stereo-air", list(samples_from_dataset(ds, frames)), StereoOptions()),
         ("clear", list(CellPairs(frames, seed, "clear")), water),
         ("coastal", list(CellPairs(frames, seed, "coastal")), water),
+        ("turbid-lake", list(CellPairs(frames, seed, "turbid-lake")), water),
         ("lab pair", list(CellPairs(frames, seed, LAB_AIR, (0.03, 0.03), (0.5, 0.5), supersample=True,
                                     with_board=True, cell_radius=0.03, cell_length=0.5)), lab),
     ]  # fmt: skip
@@ -434,14 +436,15 @@ def _stage_conditions(frames: int, ds: Path, seed: int):
 
 def _stage_table(ds: Path, frames: int, seed: int) -> None:
     """Per-stage CPU ms (median / p90 over the pairs where the stage ran, this thread's clock) of
-    ``detect_stereo`` with the session's defaults against the defaults they replace (the cloud fit on every
-    frame, the pair search whenever the fused estimate is unreliable), interleaved pair by pair, with the fused
-    estimate's success (Fig. 7, as ``eval_pose.py --full-path`` scores it) of each on the same pairs."""
+    ``detect_stereo`` with the defaults against the ones they replace (the right view's mono stage on every
+    pair: ``band_search`` None), interleaved pair by pair, with the fused estimate's success (Fig. 7, as
+    ``eval_pose.py --full-path`` scores it) and how many marked reliable were wrong, of each on the same pairs."""
     before = {"band_search": None}
     rows = []
     for name, samples, cfg in _stage_conditions(frames, ds, seed):
         got = {"before": {}, "after": {}}
         ok = {"before": 0, "after": 0}
+        wrong = {"before": 0, "after": 0}
         for s in samples:
             for v, extra in (("before", before), ("after", {})):
                 # The pair scored as eval_pose --full-path scores it (the target the mono stage picks, its radius
@@ -455,6 +458,7 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
                     if x:
                         got[v].setdefault(k, []).append(x)
                 ok[v] += any(r.method == "fused" and r.success for r in recs)
+                wrong[v] += any(r.method == "fused" and r.reliable and not r.success for r in recs)
         for k in ROWS:
             cells = []
             for v in ("before", "after"):
@@ -465,9 +469,10 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
                 ratio = f"{np.median(got['after'][k]) / np.median(got['before'][k]):.2f}"
             rows.append([name, k, *cells, ratio])
         rows.append([name, "fused success", f"{ok['before']} / {len(samples)}", f"{ok['after']} / {len(samples)}", ""])
+        rows.append([name, "reliable but wrong", str(wrong["before"]), str(wrong["after"]), ""])
     _table(
         f"6. detect_stereo per stage, CPU ms median / p90 (pairs where it ran), {frames} pairs per condition, known "
-        f"radius; before: lazy_fit False, pair search on every unreliable estimate; after: the defaults",
+        f"radius; before: the right view's mono stage on every pair (band_search None); after: the defaults",
         ["condition", "stage", "before", "after", "after / before"],
         rows,
     )

@@ -380,3 +380,33 @@ def test_the_cloud_refuses_a_shadow_edge_both_views_see():
     got = _side_by_cloud(views, silhouette_stereo_fit, P, rect, opt)
     assert got is not silhouette_stereo_fit and "the cloud refused one side" in got.message
     assert axis_errors(got.axis, truth).success(), axis_errors(got.axis, truth)
+
+
+def test_band_search_finds_the_right_contours_at_their_own_disparity():
+    """The left contours of a pipe receding in depth (disparity 44 -> 56 px along it) searched over the whole
+    disparity range of the cell land on the right image's drawn contours; a right image without the pipe gives
+    nothing (each right line needs its own contrast)."""
+    from detect.epipolar_search import search_pair
+
+    rng = np.random.default_rng(5)
+    K, _ = _ideal_pair()
+    truth = CylinderAxis([0.02, 0.03, 1.3], [0.75, 0.55, 0.37], 0.04, "stereo")
+    T_right = np.eye(4)
+    T_right[0, 3] = -0.1
+    L = _draw_textureless(truth, 0.5, K, np.eye(4), rng)
+    R = _draw_textureless(truth, 0.5, K, T_right, rng)
+    lines_left = silhouette_lines(truth.point, truth.direction, truth.radius, K)
+    lines_right = silhouette_lines(T_right[:3, :3] @ truth.point + T_right[:3, 3], truth.direction, truth.radius, K)
+    ends = np.array([truth.point - 0.2 * truth.direction, truth.point + 0.2 * truth.direction]) @ K.T
+    ends = ends[:, :2] / ends[:, 2:]
+    found = search_pair(L, R, lines_left, np.stack([ends, ends]), (20.0, 140.0))
+    assert found is not None
+    assert np.all(np.asarray(found.contrast) > 0.8)  # the same drawn edges: as strong as on the left
+    for ln, e in zip(found.lines, found.ends, strict=True):
+        k = int(np.argmax(lines_right[:, :2] @ ln[:2]))
+        for p in e:  # both ends of the found line on the drawn contour
+            assert abs(lines_right[k] @ [*p, 1.0]) < 1.0, (found.disparity_px, lines_right[k] @ [*p, 1.0])
+    flat = cv2.GaussianBlur(R, (0, 0), 25)  # the seabed without the pipe's edges
+    assert search_pair(L, flat, lines_left, np.stack([ends, ends]), (20.0, 140.0)) is None
+    with pytest.raises(ValueError, match="d_range"):
+        search_pair(L, R, lines_left, np.stack([ends, ends]), (140.0, 20.0))
