@@ -49,7 +49,7 @@ class BandSearchOptions:
     coarse_step_px: int = 2  # px; set: the Sobel edge's width
     min_contrast: float = 0.5  # fraction of the left line's; tuned on: the cell in air, clear and coastal water
     max_abs_b: float = 0.98  # |b| of a usable line (within ~11 deg of horizontal: none); set, not tuned
-    refine_px: float | None = 4.0  # px; set: the refinement's narrow pass (detect.silhouette.RefineOptions)
+    refine_px: float | None = 6.0  # px; tuned on: the lab pair and the cell in coastal water, seed 0
     fine_px: int = 4  # px, each line's own search around the pair's disparities; set, not tuned
     left_window_px: int = 8  # px across the left line where its edge's peak is sought; set, not tuned
 
