@@ -6,8 +6,10 @@ matching and reprojection to the target; the cylinder is fitted to that cloud (R
 independent check. Both estimates are reported.
 
 Where the paper's stereo fails (little texture under water, a thin pipe far away) the contours still show: the
-mono stage also runs on the rectified right image, and the two views' contour lines give the axis and radius by
-silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
+right view's contours are found (with a known radius first by a search along the left target's epipolar band,
+:mod:`detect.epipolar_search`, kept when it gives a reliable estimate; else by the mono stage on the rectified
+right image), and the two views' contour lines give the axis and radius by silhouette stereo
+(:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
 mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
 ``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
 whose ``conflicts`` name a cloud fit that disagrees with the silhouettes. The silhouettes' weakest coordinate,
@@ -265,12 +267,13 @@ class StereoDetection:
         Silhouette stereo in the stereo frame (its covariance in the chart of its axis there); with one view
         (the right image without contours) and a known radius it is the mono pose with its covariance.
     right : Detection or None
-        The mono stage on the rectified right image.
+        The mono stage on the rectified right image (None when it did not run: the band search found the right
+        contours, ``StereoOptions.band_search``).
     fused : FusedAxis or None
         The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "mono_right", "silhouette", "candidates", "pairing", "bm", "reproject", "normals",
-        "fit", "fusion", "total" (those that ran).
+        "rectify", "mono", "band_search", "mono_right", "silhouette", "candidates", "pairing", "bm", "reproject",
+        "normals", "fit", "fusion", "total" (those that ran).
     """
 
     present: bool
