@@ -68,17 +68,21 @@ class BandPair:
     contrast: tuple[float, float]
 
 
-def _gradient(gray: NDArray[np.float32], v0: int, v1: int) -> tuple[NDArray, NDArray]:
-    """Sobel gradients (u, v) of rows ``v0 .. v1 - 1`` (the rows around them read, so the band's are exact)."""
-    H = gray.shape[0]
+def _gradient(image: NDArray[np.uint8], v0: int, v1: int) -> tuple[NDArray, NDArray]:
+    """Sobel gradients (u, v) of the gray image's rows ``v0 .. v1 - 1`` (the rows around them read, so the band's
+    are those of the whole image)."""
+    H = image.shape[0]
     a, b = max(v0 - 1, 0), min(v1 + 1, H)
-    gx = cv2.Sobel(gray[a:b], cv2.CV_32F, 1, 0, ksize=3)[v0 - a : v0 - a + (v1 - v0)]
-    gy = cv2.Sobel(gray[a:b], cv2.CV_32F, 0, 1, ksize=3)[v0 - a : v0 - a + (v1 - v0)]
+    gray = _gray(image, a, b)
+    gx = cv2.Sobel(gray, cv2.CV_32F, 1, 0, ksize=3)[v0 - a : v0 - a + (v1 - v0)]
+    gy = cv2.Sobel(gray, cv2.CV_32F, 0, 1, ksize=3)[v0 - a : v0 - a + (v1 - v0)]
     return gx, gy
 
 
-def _gray(image: NDArray[np.uint8]) -> NDArray[np.float32]:
-    g = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else image
+def _gray(image: NDArray[np.uint8], v0: int, v1: int) -> NDArray[np.float32]:
+    """Rows ``v0 .. v1 - 1`` of the image in gray, float32 (only the rows the gradients read)."""
+    rows = image[v0:v1]
+    g = cv2.cvtColor(rows, cv2.COLOR_BGR2GRAY) if image.ndim == 3 else rows
     return g.astype(np.float32)
 
 
@@ -137,7 +141,7 @@ def search_pair(
     # ``left_window_px`` along the rows (a refined line sits at the body's extent, not always on the edge's peak).
     w = int(opt.left_window_px)
     lo, hi = max(v0 - w, 0), min(v1 + w, H)
-    glx, gly = _gradient(_gray(left_image), lo, hi)
+    glx, gly = _gradient(left_image, lo, hi)
     mean_left = np.zeros(2)
     offset = np.zeros(2)  # px along each line's normal from the line to its edge's peak
     for k in range(-w, w + 1):
@@ -156,27 +160,27 @@ def search_pair(
     L_peak[:, 2] -= offset
     U_left = -(L_peak[:, 1:2] * V + L_peak[:, 2:3]) / L_peak[:, 0:1]
     # The right image's gradient across each line (its polarity), smoothed along u over the coarse step.
-    grx, gry = _gradient(_gray(right_image), v0, v1)
+    grx, gry = _gradient(right_image, v0, v1)
     step = max(int(opt.coarse_step_px), 1)
     prof = []
     for j in range(2):
         g = sign[j] * (L[j, 0] * grx + L[j, 1] * gry)
         if step > 1:
             g = cv2.blur(g, (2 * (step // 2) + 1, 1))
-        prof.append(g)
+        # One zero column either side: a candidate off the image reads 0 (index clipped to -1 .. W, shifted by 1).
+        prof.append(np.pad(g, ((0, 0), (1, 1))).ravel())
     va_all, vb_all = float(V.min()), float(V.max())
     T = (V - va_all) / max(vb_all - va_all, 1.0)  # (2, K) in 0..1
 
     def scores(da: NDArray, db: NDArray) -> NDArray:
         """Mean signed gradient of each candidate (da[i], db[i]) per line: (2, n)."""
         D = da[None, None, :] + (db - da)[None, None, :] * T[:, :, None]  # (2, K, n)
-        U = np.rint(U_left[:, :, None] - D).astype(np.intp)
-        inside = (U >= 0) & (U < W)
-        Uc = np.clip(U, 0, W - 1)
+        U = np.rint(U_left[:, :, None] - D)
+        np.clip(U, -1, W, out=U)
+        idx = U.astype(np.intp) + ((V - v0) * (W + 2) + 1)[:, :, None]  # into the padded rows, flattened
         out = np.empty((2, da.size))
         for j in range(2):
-            val = prof[j][(V[j] - v0)[:, None], Uc[j]]
-            out[j] = np.where(inside[j], val, 0.0).mean(axis=0)
+            out[j] = prof[j].take(idx[j]).mean(axis=0, dtype=np.float64)
         return out
 
     G = np.abs(mean_left)
