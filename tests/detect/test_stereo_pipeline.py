@@ -224,6 +224,8 @@ def test_fused_estimate_on_the_lab_pair():
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
     assert r.silhouette is not None and r.silhouette.axis is not None
+    # The right contours came from the band search (kept: reliable), so the right view's mono stage never ran.
+    assert "band_search" in r.timings_ms and "mono_right" not in r.timings_ms and r.right is None
     cam = cell.stereo
     calib = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
     perceive = detector_stereo_perception(calib, options=opt)
