@@ -41,7 +41,9 @@ class BandSearchOptions:
     first pass half-width (px) of the lines' refinement on the right image by the caller
     (:func:`detect.stereo_pipeline.detect_stereo`): they sit within a few px of their edges already, and the
     mono stage's wide pass (for working-resolution lines) can latch onto a neighbouring edge; None: the mono
-    stage's.
+    stage's. ``max_chi2_per_dof``: for the caller, the four lines (left and found) agree as one cylinder (its
+    silhouette stereo's chi^2 per dof): then an unreliable estimate from them is kept rather than redone by the
+    right view's mono stage, which would find the same contours.
     """
 
     samples: int = 24  # set: enough rows for a straight edge, few enough for a few ms
@@ -49,6 +51,7 @@ class BandSearchOptions:
     coarse_step_px: int = 2  # px; set: the Sobel edge's width
     min_contrast: float = 0.5  # fraction of the left line's; tuned on: the cell in air, clear and coastal water
     max_abs_b: float = 0.98  # |b| of a usable line (within ~11 deg of horizontal: none); set, not tuned
+    max_chi2_per_dof: float = 4.0  # set, not tuned: the four lines within 2 sigma of one cylinder
     refine_px: float | None = 6.0  # px; tuned on: the lab pair and the cell in coastal water, seed 0
     fine_px: int = 4  # px, each line's own search around the pair's disparities; set, not tuned
     left_window_px: int = 8  # px across the left line where its edge's peak is sought; set, not tuned
