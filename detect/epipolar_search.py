@@ -31,12 +31,11 @@ class BandSearchOptions:
 
     ``samples``: rows sampled along each line, between ``end_margin`` (fraction of the span) of each end (a cap,
     a cut-off end). ``coarse_step_px``: disparity step of the first search (the gradient is smoothed over the
-    step, so no edge falls between two steps), then each line on its own over every pixel within
-    ``fine_px`` of the best. ``min_contrast``:
-    each right line's mean gradient across it, with the left line's polarity, at least this fraction of the
-    left line's (its own evidence on the right image), that one measured at its edge's peak within
-    ``left_window_px`` across the line (the search follows the peaks; the right lines keep the left ones'
-    offsets from them). ``max_abs_b``: lines closer to horizontal than this
+    step, so no edge falls between two steps), then each line on its own over every pixel within ``fine_px`` of
+    the best. ``min_contrast``: each right line's mean gradient across it, with the left line's polarity, at
+    least this fraction of the left line's (its own evidence on the right image), that one measured at its
+    edge's peak within ``left_window_px`` across the line (the search follows the peaks; the right lines keep
+    the left ones' offsets from them). ``max_abs_b``: lines closer to horizontal than this
     (``|a| < sqrt(1 - max_abs_b^2)``) have no measurable disparity along ``u``: no search. ``refine_px``: the
     first pass half-width (px) of the lines' refinement on the right image by the caller
     (:func:`detect.stereo_pipeline.detect_stereo`): they sit within a few px of their edges already, and the
@@ -49,7 +48,7 @@ class BandSearchOptions:
     samples: int = 24  # set: enough rows for a straight edge, few enough for a few ms
     end_margin: float = 0.1  # fraction of the span; set, not tuned
     coarse_step_px: int = 2  # px; set: the Sobel edge's width
-    min_contrast: float = 0.5  # fraction of the left line's; tuned on: the cell in air, clear and coastal water
+    min_contrast: float = 0.5  # fraction of the left line's; set, not tuned
     max_abs_b: float = 0.98  # |b| of a usable line (within ~11 deg of horizontal: none); set, not tuned
     max_chi2_per_dof: float = 4.0  # set, not tuned: the four lines within 2 sigma of one cylinder
     refine_px: float | None = 6.0  # px; tuned on: the lab pair and the cell in coastal water, seed 0
@@ -61,8 +60,8 @@ class BandSearchOptions:
 class BandPair:
     """Result of :func:`search_pair`: the right view's two lines (2, 3) (full-resolution px, oriented as the
     left ones), their ends (2, 2, 2) (each line's first and last sampled row), each line's disparities
-    ``(d_a, d_b)`` (2, 2) px at the rows ``(v_a, v_b)`` , and each right line's
-    contrast as a fraction of the left one's."""
+    ``(d_a, d_b)`` (2, 2) px at the rows ``(v_a, v_b)``, and each right line's contrast as a fraction of the
+    left one's."""
 
     lines: NDArray[np.float64]
     ends: NDArray[np.float64]
@@ -102,10 +101,11 @@ def search_pair(
 
     Score of a candidate ``(d_a, d_b)``, shared by both lines (one pipe's two sides lie at one depth on each
     row): per line ``j`` the mean over its sampled rows of ``s_j (a_j g_u + b_j g_v)`` at ``(u_j(v) - d(v), v)``
-    on the right image, ``g`` its Sobel gradient, ``s_j`` the sign of the line's mean gradient on the left image
-    (the target on the positive side: brighter or darker than its background), divided by that left mean
-    (its strongest within ``left_window_px`` across the line) and capped at 1, counted where the right edge
-    peaks across the line; summed over both lines.
+    on the right image, ``g`` its Sobel gradient, ``u_j`` the left line moved onto its edge's peak (the
+    strongest mean gradient within ``left_window_px`` across it), ``s_j`` the sign of that left mean (the target
+    on the positive side: brighter or darker than its background); divided by the left mean, capped at 1 and
+    counted where the right edge peaks across the line, summed over both lines. Then each line alone over
+    ``fine_px`` around the best, and the found lines moved back by their left offsets.
 
     Returns
     -------
