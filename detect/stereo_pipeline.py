@@ -500,13 +500,13 @@ def _silhouettes(
     opt: StereoOptions,
     dopt: DetectOptions,
     timings: dict[str, float],
-) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None, bool | str]:
+) -> tuple[SilhouetteStereo | None, Detection | None, list[SilhouetteView] | None, bool]:
     """Silhouette stereo of the mono detection and the right image's (stereo frame), or the mono pose with its
     covariance when the right view does not match and the radius is known; the right detection; the two views
     (frame ``rect``) when their four lines disagree (chi^2 per dof from ``outlier_line.min_chi2_per_dof``) and
     no single line is to blame (:func:`_side_by_cloud` may tell), else None; whether the right contours came
-    from the band search (``opt.band_search``): False, or "agree" / "disagree" (their four lines as one cylinder
-    within ``band_search.max_chi2_per_dof``) / "a line refused"."""
+    from the band search (``opt.band_search``: kept only when the four lines are one cylinder within its
+    ``max_chi2_per_dof``, else the right view's mono stage runs)."""
     P1 = np.asarray(rectification.P1, dtype=np.float64)
     P2 = np.asarray(rectification.P2, dtype=np.float64)
     K1, K2 = P1[:3, :3], P2[:3, :3]
@@ -518,7 +518,7 @@ def _silhouettes(
         return None, None, None, False
     prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
     right_det = right = None
-    by_band: bool | str = False
+    by_band = False
     why = "the right contours come from the left ones"
     if opt.band_search is not None and prior is not None:
         # The right contours searched along the left target's epipolar band, judged on the right image: a few
@@ -559,18 +559,18 @@ def _silhouettes(
         timings["silhouette"] = 1e3 * (opt.clock() - t0)
         return None, right_det, None, False
     res = silhouette_stereo(views, opt.silhouette, radius_prior=prior, frame="rect")
+    one_cylinder = res.dof > 0 and res.chi2 / res.dof <= (opt.band_search.max_chi2_per_dof if opt.band_search else 0)
+    if by_band and not one_cylinder:
+        # The band's right contours and the left ones are not one cylinder: the right view's mono stage decides,
+        # as without the band search (its lines are not worth the outlier search).
+        timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
+        return _silhouettes(det, L_img, R_img, rectification, replace(opt, band_search=None), dopt, timings)
     suspect = None  # the two views, when their four lines disagree and no single line is to blame
     if len(views) == 2 and opt.outlier_line is not None:
         res, dropped = without_outlier_line(views, res, opt.silhouette, opt.outlier_line, radius_prior=prior,
                                             frame="rect")  # fmt: skip
         if dropped is None and res.dof > 0 and res.chi2 / res.dof >= opt.outlier_line.min_chi2_per_dof:
             suspect = views
-        if dropped is not None:
-            by_band = by_band and "a line refused"
-    if by_band is True and opt.band_search is not None and res.dof > 0:
-        # The band's four lines agree as one cylinder (no line refused, chi^2 within the band's limit): the right
-        # view's mono stage would find the same contours.
-        by_band = "agree" if res.chi2 / res.dof <= opt.band_search.max_chi2_per_dof else "disagree"
     timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
     return _to_stereo(res, rectification), right_det, suspect, by_band
 
@@ -901,7 +901,7 @@ def _detect_rectified(
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = suspect = None
-    by_band: bool | str = False
+    by_band = False
     if paired and roi is None and mask is None:
         got = _paired(L, R, rectification, opt, timings)
         if got is not None:
@@ -954,10 +954,9 @@ def _detect_rectified(
         t0 = opt.clock()
         lazy = _fuse(None, P, sil, opt, n_cloud, fB)
         timings["fusion"] = 1e3 * (opt.clock() - t0)
-    agree = by_band == "agree" and suspect is None and lazy is not None and not lazy.conflicts
-    if by_band and not (lazy is not None and lazy.reliable) and not agree:
-        # The band search's right contours give no reliable estimate and their four lines do not agree (or the
-        # cloud contradicts them): the right view's mono stage decides, as without the band search.
+    if by_band and lazy is not None and lazy.conflicts and not lazy.reliable:
+        # The cloud contradicts the estimate from the band search's right contours: the right view's mono stage
+        # decides, as without the band search.
         assert det is not None
         sil, right_det, suspect, _ = _silhouettes(det, L, R, rectification, replace(opt, band_search=None), dopt,
                                                   timings)  # fmt: skip
