@@ -40,9 +40,8 @@ class BandSearchOptions:
     first pass half-width (px) of the lines' refinement on the right image by the caller
     (:func:`detect.stereo_pipeline.detect_stereo`): they sit within a few px of their edges already, and the
     mono stage's wide pass (for working-resolution lines) can latch onto a neighbouring edge; None: the mono
-    stage's. ``max_chi2_per_dof``: for the caller, the four lines (left and found) agree as one cylinder (its
-    silhouette stereo's chi^2 per dof): then an unreliable estimate from them is kept rather than redone by the
-    right view's mono stage, which would find the same contours.
+    stage's. ``max_chi2_per_dof``: for the caller, the four lines (left and found) must agree as one cylinder (its
+    silhouette stereo's chi^2 per dof) for the found ones to be kept.
     """
 
     samples: int = 24  # set: enough rows for a straight edge, few enough for a few ms

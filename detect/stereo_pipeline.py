@@ -5,17 +5,17 @@ matching and reprojection to the target; the cylinder is fitted to that cloud (R
 :mod:`detect.cylinder`) and the mono pose (from the two silhouette lines and the known radius) is kept as an
 independent check. Both estimates are reported.
 
-Where the paper's stereo fails (little texture under water, a thin pipe far away) the contours still show: the
-right view's contours are found (with a known radius first by a search along the left target's epipolar band,
-:mod:`detect.epipolar_search`, kept when it gives a reliable estimate; else by the mono stage on the rectified
-right image), and the two views' contour lines give the axis and radius by silhouette stereo
-(:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the
-mono pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
+Where the paper's stereo fails (little texture under water, a thin pipe far away) the contours still show: the right
+view's contours are found (with a known radius first by a search along the left target's epipolar band,
+:mod:`detect.epipolar_search`, kept when the four lines are one cylinder and the cloud does not contradict them;
+else by the mono stage on the rectified right image), and the two views' contour lines give the axis and radius by
+silhouette stereo (:mod:`detect.silhouette_stereo`, no texture needed). The cloud fit, the silhouettes (or the mono
+pose, when the right view has no contours) are fused by their covariances (:mod:`detect.fusion`) into
 ``StereoDetection.fused``, whose ``reliable`` flag says whether the predicted errors meet the Fig. 7 criteria and
-whose ``conflicts`` name a cloud fit that disagrees with the silhouettes. The silhouettes' weakest coordinate,
-their depth, is also measured on the cloud (:func:`detect.fusion.cloud_depth`) before the fusion. With
-``StereoOptions.pairing`` the target is chosen by both views (:mod:`detect.stereo_pairing`) instead of by the
-left image's mono stage.
+whose ``conflicts`` name a cloud fit that disagrees with the silhouettes. The silhouettes' weakest coordinate, their
+depth, is also measured on the cloud (:func:`detect.fusion.cloud_depth`) before the fusion. With
+``StereoOptions.pairing`` the target is chosen by both views (:mod:`detect.stereo_pairing`) instead of by the left
+image's mono stage.
 
 Frames: ``stereo`` = the left camera (raw, unrectified), where ``T_stereo_cylinder`` lives; ``rect`` = the
 rectified left camera (``p_rect = R1 p_stereo``), where the mono stage runs. ``T_stereo_cylinder``: origin on the
@@ -170,8 +170,9 @@ class StereoOptions:
         With a known radius, the right contours first searched along the left target's epipolar band over the
         disparities of ``cloud.depth_range`` (:func:`detect.epipolar_search.search_pair`: the right image's
         own strongest pair of edges of the left pair's shape, each with its own contrast), refined and checked
-        on the right image as the mono stage does; when that finds none, or one that does not match, the right
-        view's mono stage (``detect_right``). None: the mono stage on the right image always.
+        on the right image as the mono stage does, and kept when the four lines are one cylinder (chi^2 per dof
+        within ``band_search.max_chi2_per_dof``) and the cloud does not contradict the estimate (a conflict of an
+        unreliable one); else the right view's mono stage (``detect_right``). None: the mono stage always.
     radius_sigma : float
         m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
         diameter.
