@@ -27,8 +27,9 @@ from tqdm import tqdm
 from calib.camera import StereoCalibration, rectify_stereo
 from detect.cylinder import CylinderFit, fit_cylinder
 from detect.geometry import CylinderAxis
-from detect.pipeline import DetectOptions, detect
-from detect.stereo_pipeline import StereoOptions, detect_stereo, roi_cloud
+from detect.pipeline import Detection, DetectOptions, detect
+from detect.silhouette_stereo import contour_lines_in_view
+from detect.stereo_pipeline import StereoDetection, StereoOptions, detect_stereo, roi_cloud
 from robots.io import atomic_save_figure, atomic_write_text, pose_from_dict
 from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import LabCell, make_lab_cell
@@ -46,8 +47,11 @@ __all__ = [
     "FULL_PATH_METHODS",
     "axis_errors",
     "cell_sample",
+    "contour_error_px",
+    "diagnose_pair",
     "evaluate_full_path",
     "evaluate_stereo",
+    "failure_table",
     "NON_CYLINDERS",
     "make_non_cylinder_cloud",
     "make_synthetic_cloud",
@@ -373,6 +377,8 @@ class FitRecord:
     sigma_angle_deg: float = math.nan  # the estimate's own 1-sigma predictions (nan: none)
     sigma_offset_mm: float = math.nan
     sigma_radius_mm: float = math.nan
+    cause: str = ""  # the full path's fused record, failed or unreliable: which estimate failed (diagnose_pair)
+    detail: str = ""  # and what the diagnosis saw: each view's contour error (px), the path taken
 
 
 @dataclass(frozen=True)
@@ -663,6 +669,37 @@ def _coverage(records: list[FitRecord]) -> str:
     return "\nActual error within the predicted 2 sigma (axis / point / radius): " + "; ".join(out) + ".\n"
 
 
+def _errors_cell(r: FitRecord | None) -> str:
+    """"axis deg / point mm / radius mm" of a record (" ok" when it meets the criteria); "-" without an estimate."""
+    if r is None or not np.isfinite(r.offset_mm):
+        return "-"
+    return f"{r.angle_deg:.1f} / {r.offset_mm:.0f} / {r.radius_mm:.1f}" + (" ok" if r.success else "")
+
+
+def failure_table(records: Iterable[FitRecord]) -> str:
+    """Markdown: every pair whose fused estimate failed or was not trusted, with its cause
+    (:func:`diagnose_pair`) and each estimate's errors (axis deg / point mm / radius mm), then the count per
+    cause; "" when there is none."""
+    by_pair: dict[str, dict[str, FitRecord]] = {}
+    for r in records:
+        by_pair.setdefault(r.sample, {})[r.method] = r
+    rows, counts = [], {}
+    for name, rs in by_pair.items():
+        f = rs.get("fused")
+        if f is None or not f.cause:
+            continue
+        counts[f.cause] = counts.get(f.cause, 0) + 1
+        errs = [_errors_cell(rs.get(m)) for m in ("silhouette", "cloud", "mono", "fused")]
+        rows.append(f"| {name} | {f.cause} | {' | '.join(errs)} | {'yes' if f.reliable else 'no'} | {f.detail} |")
+    if not rows:
+        return ""
+    head = ["", "Failed or unreliable fused estimates (errors: axis deg / point mm / radius mm; ok: meets Fig. 7):",
+            "", "| pair | cause | silhouette | cloud | mono | fused | reliable | detail |",
+            "| " + " | ".join(["---"] * 8) + " |"]  # fmt: skip
+    tally = "Causes: " + ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1])) + "."
+    return "\n".join(head + rows + ["", tally]) + "\n"
+
+
 def _found_target(sample: StereoSample, det) -> int:
     """Index of the true cylinder whose visible surface the detection's mask (rectified left) covers most."""
     if det is None or det.mask is None:
@@ -675,6 +712,96 @@ def _found_target(sample: StereoSample, det) -> int:
         if k > best:
             best, j_best = k, j
     return j_best
+
+
+def contour_error_px(det: Detection | None, truth: CylinderAxis, rectification, view: str = "left") -> float:
+    """How far (px) a view's detected contour lines lie from the true cylinder's: the largest distance, at
+    the two ends of each detected line's extent (its segments' end points projected onto it), from the true
+    contour it matches (:func:`detect.silhouette_stereo.contour_lines_in_view` of ``truth``, frame "stereo",
+    in the rectified ``view`` "left" or "right"). inf when the detection has no lines or the truth does not
+    project (a camera inside it)."""
+    if det is None or not det.present or det.lines is None:
+        return math.inf
+    R1 = np.asarray(rectification.R1, dtype=np.float64)
+    P = np.asarray(rectification.P1 if view == "left" else rectification.P2, dtype=np.float64)
+    T_cam_rect = np.eye(4)
+    T_cam_rect[0, 3] = P[0, 3] / P[0, 0]  # 0 for the left view; the right rectified camera sits at +B on x
+    true = contour_lines_in_view(R1 @ truth.point, R1 @ truth.direction, truth.radius, P[:3, :3], T_cam_rect)
+    if true is None:
+        return math.inf
+    if det.segments is not None:
+        pts = np.asarray(det.segments, dtype=np.float64).reshape(-1, 2)
+    elif det.bbox is not None:
+        x, y, w, h = det.bbox
+        pts = np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
+    else:
+        return math.inf
+    worst = 0.0
+    for ln in np.asarray(det.lines, dtype=np.float64):
+        along = np.array([-ln[1], ln[0]])
+        t = pts @ along
+        ends = -ln[2] * ln[:2] + np.outer([t.min(), t.max()], along)
+        j = int(np.argmax(true[:, :2] @ ln[:2]))  # the true contour whose oriented normal it shares
+        worst = max(worst, float(np.max(np.abs(ends @ true[j, :2] + true[j, 2]))))
+    return worst
+
+
+def diagnose_pair(
+    det: StereoDetection,
+    errors: dict[str, PoseErrors],
+    truth: CylinderAxis,
+    rectification,
+    criteria: SuccessCriteria | None = None,
+    max_contour_px: float = 3.0,
+) -> tuple[str, str]:
+    """Why the full path's fused estimate of one pair failed or was not trusted: ``(cause, detail)``, ``("", "")``
+    for a reliable success.
+
+    ``errors``: :func:`axis_errors` of each of :data:`FULL_PATH_METHODS`. The first that applies: ``"no
+    estimate"``; ``"left ROI off the pipe"`` (the left mono detection's contours more than ``max_contour_px``
+    from the true ones, :func:`contour_error_px`); ``"right contours missing or wrong"``; ``"silhouette
+    degenerate"``; ``"fusion's choice"`` (the silhouettes or the cloud fit met the criteria, the fused estimate
+    did not); ``"silhouette and cloud off"``. When the target was chosen by both views (the pair search) the
+    mono detections are not the estimate's and only the estimates' errors decide. A success the fusion did not
+    trust is prefixed ``"unreliable: "``; a failure it trusted ``"reliable but wrong: "``. ``detail``: each
+    view's contour error (px), the path taken and the fusion's parts.
+    """
+    crit = criteria or SuccessCriteria()
+    ok = {m: e.success(crit) for m, e in errors.items()}
+    fused = det.fused
+    if fused is not None and fused.reliable and ok["fused"]:
+        return "", ""
+    paired = "chosen by both views" in det.message
+    left_px = contour_error_px(det.mono, truth, rectification, "left")
+    right_px = contour_error_px(det.right, truth, rectification, "right")
+    sil = det.silhouette
+    parts = [f"L {left_px:.1f} px, R {right_px:.1f} px"]
+    if paired:
+        parts.append("paired")
+    if det.fit_skipped:
+        parts.append("fit skipped")
+    if fused is not None:
+        parts.append("used " + "+".join(fused.used))
+        if fused.conflicts:
+            parts.append("refused " + "+".join(fused.conflicts))
+    detail = "; ".join(parts)
+    if fused is None:
+        return "no estimate", detail
+    if not paired and left_px > max_contour_px:
+        cause = "left ROI off the pipe"
+    elif not paired and right_px > max_contour_px and (sil is None or not ok["silhouette"]):
+        cause = "right contours missing or wrong"
+    elif sil is not None and sil.degenerate:
+        cause = "silhouette degenerate"
+    elif not ok["fused"] and (ok["silhouette"] or ok["cloud"]):
+        cause = "fusion's choice"
+    else:
+        cause = "silhouette and cloud off"
+    if ok["fused"]:
+        cause = "unreliable: " + cause
+    elif fused.reliable:
+        cause = "reliable but wrong: " + cause
+    return cause, detail
 
 
 def score_full_path(
@@ -710,15 +837,18 @@ def score_full_path(
                   t.get("total", math.nan), 0, math.nan),
     }  # fmt: skip
     sig = {"silhouette": sil if sil is not None and not one_view else None, "fused": det.fused}
+    errors = {m: axis_errors(v[0], truth) for m, v in est.items()}
+    cause, detail = diagnose_pair(det, errors, truth, s.rectification, crit)
     records = []
     for m, (ax, rel, ms, npts, fitness) in est.items():
-        e = axis_errors(ax, truth)
+        e = errors[m]
         g = sig.get(m)
         sd = (math.nan,) * 3 if g is None or ax is None else (
             math.degrees(g.sigma_angle), 1000 * g.sigma_offset, 1000 * g.sigma_radius)  # fmt: skip
+        why = (cause, detail) if m == "fused" else ("", "")
         records.append(FitRecord(s.name, 0, m, math.degrees(e.angle), 1000 * e.offset, 1000 * e.radius,
                                  ms if ax is not None else math.nan, npts, fitness, bool(rel),
-                                 e.success(crit), *sd))  # fmt: skip
+                                 e.success(crit), *sd, *why))  # fmt: skip
     return records, dict(t)
 
 
@@ -785,6 +915,7 @@ def evaluate_full_path(
                f"{100 * np.mean([r.success for r in rel]) if rel else math.nan:.1f} %, among the rest "
                f"{100 * np.mean([r.success for r in unrel]) if unrel else math.nan:.1f} %.\n")  # fmt: skip
     md += _coverage(records)
+    md += failure_table(records)
     stage_ms = {k: float(np.median(v)) for k, v in stage.items()}
     if stage_ms:
         md += "\nStage medians (ms): " + ", ".join(f"{k} {v:.1f}" for k, v in stage_ms.items()) + "\n"
