@@ -86,7 +86,9 @@ class FusedAxis:
 
     axis: the fused cylinder (frame of the inputs); covariance (5, 5) in its chart; sigma_angle (rad),
     sigma_offset (m), sigma_radius (m): 1 sigma (larger principal values); used: the estimates averaged;
-    conflicts: name -> squared Mahalanobis distance of those left out; reliable; message.
+    conflicts: name -> squared Mahalanobis distance of those left out; reliable; message; trusted: the
+    reference estimate passed its own checks (False: no estimate did, e.g. silhouettes whose depth the cloud
+    contradicts; the result may be of another object, not merely imprecise).
     """
 
     axis: CylinderAxis
@@ -98,6 +100,7 @@ class FusedAxis:
     conflicts: dict[str, float]
     reliable: bool
     message: str
+    trusted: bool = True
 
 
 def chart_coordinates(axis: CylinderAxis, ref: CylinderAxis, basis: NDArray | None = None) -> NDArray[np.float64]:
@@ -222,7 +225,7 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
         msg += f"; {ref_est.name} failed its own checks"
     if not precise:
         msg += "; too uncertain for the Fig. 7 criteria"
-    return FusedAxis(axis, cov_f, s_a, s_o, s_r, names, conflicts, reliable, msg)
+    return FusedAxis(axis, cov_f, s_a, s_o, s_r, names, conflicts, reliable, msg, bool(ref_est.trusted))
 
 
 def cloud_fit_covariance(

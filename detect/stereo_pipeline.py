@@ -816,11 +816,13 @@ def _side_by_cloud(
 
 
 def _doubtful(det: StereoDetection, pairing: PairingOptions) -> bool:
-    """The two-view estimate may be of another target: the cloud contradicts it (``fused.conflicts``), or its
-    four lines fail the pair test's own reprojection limit (``pairing.max_chi2_per_dof``: not one cylinder)."""
+    """The two-view estimate may be of another target: the cloud contradicts it (``fused.conflicts``, or the
+    silhouettes' own checks failed: ``fused.trusted`` False, e.g. the cloud's depth refutes them), or its four
+    lines fail the pair test's own reprojection limit (``pairing.max_chi2_per_dof``: not one cylinder)."""
     sil = det.silhouette
     chi = sil.chi2 / sil.dof if sil is not None and sil.dof > 0 else 0.0
-    return bool(det.fused is not None and det.fused.conflicts) or chi > pairing.max_chi2_per_dof
+    doubt = det.fused is not None and (bool(det.fused.conflicts) or not det.fused.trusted)
+    return doubt or chi > pairing.max_chi2_per_dof
 
 
 def _two_views(sil: SilhouetteStereo | None) -> bool:

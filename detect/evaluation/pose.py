@@ -753,13 +753,17 @@ def diagnose_pair(
     rectification,
     criteria: SuccessCriteria | None = None,
     max_contour_px: float = 3.0,
+    off_pipe_px: float = 20.0,
 ) -> tuple[str, str]:
     """Why the full path's fused estimate of one pair failed or was not trusted: ``(cause, detail)``, ``("", "")``
     for a reliable success.
 
     ``errors``: :func:`axis_errors` of each of :data:`FULL_PATH_METHODS`. The first that applies: ``"no
-    estimate"``; ``"left ROI off the pipe"`` (the left mono detection's contours more than ``max_contour_px``
-    from the true ones, :func:`contour_error_px`); ``"right contours missing or wrong"``; ``"silhouette
+    estimate"``; ``"no left contours"`` (the mono stage found nothing on the left; the right view's
+    rescued it); ``"left ROI off the pipe"`` (the left mono detection's contours more than ``off_pipe_px``
+    from the true ones, :func:`contour_error_px`: another object, the cast shadow); ``"left contours off"``
+    (more than ``max_contour_px``: on the pipe, one side misplaced); ``"right contours missing or wrong"``
+    (more than ``max_contour_px``, and the silhouettes failed); ``"silhouette
     degenerate"``; ``"fusion's choice"`` (the silhouettes or the cloud fit met the criteria, the fused estimate
     did not); ``"silhouette and cloud off"``. When the target was chosen by both views (the pair search) the
     mono detections are not the estimate's and only the estimates' errors decide. A success the fusion did not
@@ -787,8 +791,12 @@ def diagnose_pair(
     detail = "; ".join(parts)
     if fused is None:
         return "no estimate", detail
-    if not paired and left_px > max_contour_px:
+    if not paired and not np.isfinite(left_px):
+        cause = "no left contours"
+    elif not paired and left_px > off_pipe_px:
         cause = "left ROI off the pipe"
+    elif not paired and left_px > max_contour_px:
+        cause = "left contours off"
     elif not paired and right_px > max_contour_px and (sil is None or not ok["silhouette"]):
         cause = "right contours missing or wrong"
     elif sil is not None and sil.degenerate:
