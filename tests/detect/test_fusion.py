@@ -4,6 +4,7 @@ out, reliability from the predicted errors; covariances carried across frames; a
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -61,14 +62,15 @@ def test_a_disagreeing_fit_is_flagged_and_left_out():
 
 def test_reliability_is_the_predicted_error_and_the_reference_checks():
     loose = _perturbed(np.zeros(5), "silhouette", cov=COV * 100)  # 2 sigma: 10 deg, 6 cm, 2 cm
-    assert not fuse_axes([loose]).reliable
+    f = fuse_axes([loose])
+    assert not f.reliable and f.trusted  # merely imprecise: its own checks passed
     untrusted = _perturbed(np.zeros(5), "silhouette", trusted=False)
     f = fuse_axes([untrusted])
-    assert not f.reliable and "failed its own checks" in f.message
+    assert not f.reliable and not f.trusted and "failed its own checks" in f.message
     # A trusted estimate is the reference even when an untrusted one is more precise; the untrusted one is
     # never averaged in.
     f = fuse_axes([untrusted, _perturbed([0.0, 0.0, 0.001, 0.0, 0.0], "cloud", cov=COV * 4)])
-    assert f.used == ("cloud",) and f.reliable
+    assert f.used == ("cloud",) and f.reliable and f.trusted
 
 
 def test_transform_keeps_the_uncertainty():
@@ -166,3 +168,25 @@ def test_cloud_depth_without_a_surface_measures_nothing():
     far = rng.uniform(-0.5, 0.5, (500, 3)) + np.array([0.0, 0.0, 3.0])  # nothing within 10 cm of the pipe
     assert cloud_depth(est, far) is None
     assert cloud_depth(est, _front_surface(TRUTH, 20, rng)) is None  # under min_inliers points
+
+
+@pytest.mark.slow
+def test_silhouettes_the_cloud_refutes_send_the_target_to_both_views():
+    """The cell in turbid water, pair 12 of seed 0: both views' mono stages take the pipe's cast shadow's
+    outer edge for its lower contour (13 and 16 px off the true contours), so the four lines agree on a
+    cylinder ~9 cm from the pipe whose depth the cloud refutes; the fusion says its reference failed its own
+    checks (``trusted`` False), which sends the target to the pair search of both views, and its estimate
+    meets the Fig. 7 criteria and says so."""
+    from detect.evaluation.pose import CellPairs, axis_errors, cell_sample, contour_error_px
+    from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo
+
+    s = cell_sample(CellPairs(13, seed=0, water="turbid-lake"), 12)
+    truth = s.cylinders[0]
+    opt = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius)
+    first = detect_stereo(s.left, s.right, s.rectification, replace(opt, pairing=None))
+    assert contour_error_px(first.mono, truth, s.rectification, "left") > 5.0  # px: the shadow's edge
+    assert first.fused is not None and not first.fused.trusted and not first.fused.reliable
+    assert not axis_errors(first.fused.axis, truth).success()
+    r = detect_stereo(s.left, s.right, s.rectification, opt)
+    assert "chosen by both views" in r.message
+    assert r.fused is not None and r.fused.reliable and axis_errors(r.fused.axis, truth).success()
