@@ -673,7 +673,7 @@ def _fuse(
                               depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
             if got is not None:
                 upd, m2 = got
-                est = replace(upd, trusted=upd.trusted and m2 <= opt.max_depth_chi2)
+                est = upd if m2 <= opt.max_depth_chi2 else replace(est, trusted=False)
         ests.append(est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
