@@ -17,7 +17,10 @@ every condition on other cells and placements (not tuned on), reported separatel
 own seeds (placement and water noise, ``detect.evaluation.pose.CellPairs``), so ``--workers N`` (default: the
 machine's cores) and ``--ray ADDRESS`` render and score the pairs in parallel with the same records as
 ``--workers 1`` (only the times differ). Its times are CPU ms of the thread that ran the pair
-(``StereoOptions.clock``), so a loaded machine does not inflate them.
+(``StereoOptions.clock``), so a loaded machine does not inflate them. Each condition's report ends with its
+failure table (``detect.evaluation.pose.failure_table``): every pair whose fused estimate failed or was not
+trusted, the estimate to blame (the left ROI off the pipe, the right contours, degenerate silhouettes, the
+fusion's choice) with each view's contour error against the truth (px) and every estimate's errors.
 
 Exit code 0 when every method meets its target success rate (RANSAC 95 %, PSO and DE 90 %; with
 ``--full-path``: the fusion 98 % in air, 90 % in clear and coastal water and on the lab pair), 1 otherwise
