@@ -759,16 +759,17 @@ def diagnose_pair(
     for a reliable success.
 
     ``errors``: :func:`axis_errors` of each of :data:`FULL_PATH_METHODS`. The first that applies: ``"no
-    estimate"``; ``"no left contours"`` (the mono stage found nothing on the left; the right view's
-    rescued it); ``"left ROI off the pipe"`` (the left mono detection's contours more than ``off_pipe_px``
-    from the true ones, :func:`contour_error_px`: another object, the cast shadow); ``"left contours off"``
-    (more than ``max_contour_px``: on the pipe, one side misplaced); ``"right contours missing or wrong"``
-    (more than ``max_contour_px``, and the silhouettes failed); ``"silhouette
-    degenerate"``; ``"fusion's choice"`` (the silhouettes or the cloud fit met the criteria, the fused estimate
-    did not); ``"silhouette and cloud off"``. When the target was chosen by both views (the pair search) the
-    mono detections are not the estimate's and only the estimates' errors decide. A success the fusion did not
-    trust is prefixed ``"unreliable: "``; a failure it trusted ``"reliable but wrong: "``. ``detail``: each
-    view's contour error (px), the path taken and the fusion's parts.
+    estimate"``; ``"no left contours"`` (the mono stage found nothing on the left; the right view's rescued
+    it); ``"left ROI off the pipe"`` (the left mono detection's contours more than ``off_pipe_px`` from the
+    true ones, :func:`contour_error_px`: another object, the cast shadow); ``"left contours off"`` (more than
+    ``max_contour_px``: on the pipe, one side misplaced); ``"right contours missing or wrong"`` (more than
+    ``max_contour_px``, and the silhouettes failed); ``"silhouette degenerate"``; for a success the fusion did
+    not trust, ``"too uncertain"`` (its predicted errors beyond the criteria) or ``"failed its own checks"``
+    (``FusedAxis.trusted`` False); ``"fusion's choice"`` (the silhouettes or the cloud fit met the criteria,
+    the fused estimate did not); ``"silhouette and cloud off"``. When the target was chosen by both views (the
+    pair search) the mono detections are not the estimate's and only the estimates' errors decide. A success
+    the fusion did not trust is prefixed ``"unreliable: "``; a failure it trusted ``"reliable but wrong: "``.
+    ``detail``: each view's contour error (px), the path taken and the fusion's parts.
     """
     crit = criteria or SuccessCriteria()
     ok = {m: e.success(crit) for m, e in errors.items()}
@@ -801,7 +802,9 @@ def diagnose_pair(
         cause = "right contours missing or wrong"
     elif sil is not None and sil.degenerate:
         cause = "silhouette degenerate"
-    elif not ok["fused"] and (ok["silhouette"] or ok["cloud"]):
+    elif ok["fused"]:  # right, not trusted: why not
+        cause = "too uncertain" if fused.trusted else "failed its own checks"
+    elif ok["silhouette"] or ok["cloud"]:
         cause = "fusion's choice"
     else:
         cause = "silhouette and cloud off"

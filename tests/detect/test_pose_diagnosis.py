@@ -57,7 +57,7 @@ def test_contour_error_is_the_distance_from_the_true_contours():
 
 def test_the_cause_names_the_failed_estimate():
     ok, bad = PoseErrors(0.01, 0.002, 0.0), PoseErrors(0.2, 0.1, 0.0)
-    fused = SimpleNamespace(reliable=False, used=("silhouette",), conflicts={}, axis=TRUTH)
+    fused = SimpleNamespace(reliable=False, trusted=True, used=("silhouette",), conflicts={}, axis=TRUTH)
     sil = SimpleNamespace(degenerate=False)
 
     def det(left_lines, right_lines):
@@ -76,7 +76,8 @@ def test_the_cause_names_the_failed_estimate():
         "right contours missing or wrong")  # fmt: skip
     both_fine = det(_true_lines("left"), _true_lines("right"))
     assert diagnose_pair(both_fine, {**errs, "silhouette": ok}, TRUTH, RECT)[0] == "fusion's choice"
-    assert diagnose_pair(both_fine, {**errs, "fused": ok}, TRUTH, RECT)[0] == "unreliable: silhouette and cloud off"
+    assert diagnose_pair(both_fine, {**errs, "fused": ok}, TRUTH, RECT)[0] == "unreliable: too uncertain"
+    assert diagnose_pair(both_fine, errs, TRUTH, RECT)[0] == "silhouette and cloud off"
     trusted = StereoDetection(False, "x", mono=both_fine.mono, right=both_fine.right, silhouette=sil,
                               fused=SimpleNamespace(**{**vars(fused), "reliable": True}))  # fmt: skip
     assert diagnose_pair(trusted, errs, TRUTH, RECT)[0] == "reliable but wrong: silhouette and cloud off"
