@@ -1,12 +1,14 @@
 #!/usr/bin/env python
-"""Benchmark the mono-camera pipeline per stage at 640x480: paper-faithful variant vs ours, side by side.
+"""Benchmark the mono-camera pipeline per stage (640x480 frames, or real photos of any size): paper-faithful variant
+vs ours, side by side.
 
 Paper-faithful: pre-processing at full resolution with an exact 15 px median, ROI_shape with per-pixel
 cv2.kmeans on (hue, gradient), the paper's features and no cluster merging. Ours: the default DetectOptions
 (256 px working resolution, median on a half-size copy, histogram K-means on background-residual features,
 sub-pixel lines at full resolution); "Hough pair only": ours with the paper's line pair and one pass. All
 include the mono pose. Frames: the first --frames of a dataset directory, or, without one, frames rendered by
-the simulator (turbid lake water, orange and gray pipes at 2.2 m from a rocking support).
+the simulator (turbid lake water, orange and gray pipes at 2.2 m from a rocking support), or real photos
+(--images: files or folders, no pose).
 
 Timing is round-robin (each round runs every frame through every variant), about --n runs per variant, half
 timed by the thread's CPU time (the stages' own cost, whatever else the machine runs) and half by the wall
@@ -35,6 +37,7 @@ Examples:
   git archive <commit> | tar -x -C /tmp/before     # a checkout of the code before a change, then:
   python scripts/bench_detect.py --dataset data/table2 --frames 150 --n 450 --against /tmp/before
   python scripts/bench_detect.py --dataset data/table2 --frames 200 --n 600 --profile  # where the tail's time goes
+  python scripts/bench_detect.py --images ../shared/data/tabb-rwhec-dataset1/images --frames 88 --n 264 --profile
 """
 
 from __future__ import annotations
@@ -223,7 +226,30 @@ def _counting() -> dict[str, int]:
     return counts
 
 
-def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, float]]:
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff")
+
+
+def image_files(paths: list[Path]) -> list[Path]:
+    """The image files among ``paths`` (a file as it is; a folder's images, its subfolders' too, sorted)."""
+    out: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            out += sorted(f for f in p.rglob("*") if f.is_file() and f.suffix.lower() in IMAGE_SUFFIXES)
+        else:
+            out.append(p)
+    return out
+
+
+def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray | None, float | None]]:
+    """The frames to time: ``(BGR image, K, radius)``; photos (``--images``) have no K and no radius (no pose)."""
+    if args.images:
+        out = []
+        for f in image_files(args.images)[: args.frames]:
+            img = cv2.imread(str(f), cv2.IMREAD_COLOR)
+            if img is None:
+                raise ValueError(f"--images: {f} is not an image OpenCV can read; give image files or folders")
+            out.append((img, None, None))
+        return out
     if args.dataset is not None:
         recs = [r for r in load_dataset(args.dataset)[: args.frames]]
         out = []
@@ -234,6 +260,15 @@ def _frames(args: argparse.Namespace) -> list[tuple[np.ndarray, np.ndarray, floa
     seq = rocking_sequence(args.frames, range_m=2.2, water="turbid-lake", kind="orange")
     seq += rocking_sequence(args.frames, range_m=2.2, water="turbid-lake", kind="gray", seed=1)
     return [(r.image, r.K, r.radius) for r in seq[:: max(1, len(seq) // args.frames)]][: args.frames]
+
+
+def _sizes(frames: list[tuple[np.ndarray, np.ndarray | None, float | None]]) -> str:
+    """The frames' sizes, W x H: the one size, or how many sizes, the range of pixel counts and their median."""
+    shapes = sorted({f[0].shape[1::-1] for f in frames}, key=lambda wh: wh[0] * wh[1])
+    if len(shapes) == 1:
+        return "{}x{}".format(*shapes[0])
+    mp = np.median([f[0].shape[0] * f[0].shape[1] for f in frames]) / 1e6
+    return "{} sizes, {}x{} to {}x{} (median {:.2f} Mpx)".format(len(shapes), *shapes[0], *shapes[-1], mp)
 
 
 STAGES = ("enhance", "roi", "shape", "refine", "mono", "total")
@@ -307,8 +342,9 @@ def profile(frames: list[tuple[np.ndarray, np.ndarray, float]], rounds: int) -> 
         return float(np.mean(ms)), float(np.mean(calls))
 
     rows = sorted(labels, key=lambda k: -cell(k, groups["tail frames (95-100 %)"])[0])
-    print(f"CPU ms per frame by function (each without the profiled functions it calls), {n} frames x {rounds}"
-          f" rounds, load average {os.getloadavg()[0]:.2f}; mean over each group of the frames' medians\n")  # fmt: skip
+    print(f"CPU ms per frame by function (each without the profiled functions it calls), {n} frames"
+          f" ({_sizes(frames)}) x {rounds} rounds, load average {os.getloadavg()[0]:.2f}; mean over each group of"
+          " the frames' medians\n")  # fmt: skip
     print("| function | " + " | ".join(f"{g}: ms (calls)" for g in groups) + " |")
     print("|---" * (len(groups) + 1) + "|")
     for k in rows:
@@ -329,6 +365,7 @@ class Checkout:
                "--threads", str(args.threads)]  # fmt: skip
         if args.dataset is not None:
             cmd += ["--dataset", str(args.dataset.resolve())]
+        cmd += ["--images", *(str(p.resolve()) for p in args.images)] if args.images else []
         env = dict(os.environ, PYTHONPATH=str(path.resolve()))
         self.proc = subprocess.Popen(cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
 
@@ -377,6 +414,8 @@ def _ratio(a: float, b: float) -> str:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--dataset", type=Path, default=None, help="dataset directory (default: render frames)")
+    ap.add_argument("--images", type=Path, nargs="+", default=None, metavar="PATH",
+                    help="real photos instead (files or folders, any size; no pose): the first --frames of them")
     ap.add_argument("--frames", type=int, default=8, help="distinct frames to load or render")
     ap.add_argument("--n", type=int, default=200, help="timed runs per variant (median reported)")
     ap.add_argument("--threads", type=int, default=1, help="OpenCV threads (the target is one core)")
@@ -405,7 +444,14 @@ def main(argv: list[str] | None = None) -> int:
     if args.against is not None and not (args.against / "detect" / "pipeline.py").is_file():
         print(f"error: --against {args.against}: not a checkout (no detect/pipeline.py)", file=sys.stderr)
         return 2
-    frames = _frames(args)
+    if args.images and args.dataset is not None:
+        print("error: give --images or --dataset, not both", file=sys.stderr)
+        return 2
+    try:
+        frames = _frames(args)
+    except ValueError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
     if not frames:
         print("error: no frames", file=sys.stderr)
         return 2
@@ -451,11 +497,11 @@ def main(argv: list[str] | None = None) -> int:
     for cfg in variants.values():
         if isinstance(cfg, Checkout):
             cfg.close()
-    h, w = frames[0][0].shape[:2]
     print(
-        f"ms per stage, {w}x{h}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds (half timed"
-        f" by the thread's CPU time, half by the wall clock), load average {os.getloadavg()[0]:.2f}; median / p99"
-        " over every run. The paper (i7-3770) gives the whole mono processing and the shape segmentation alone.\n"
+        f"ms per stage, {_sizes(frames)}, {args.threads} OpenCV thread(s), {len(frames)} frames x {rounds} rounds"
+        f" (half timed by the thread's CPU time, half by the wall clock), load average {os.getloadavg()[0]:.2f};"
+        " median / p99 over every run. The paper (i7-3770) gives the whole mono processing and the shape"
+        " segmentation alone.\n"
     )
     stats = {c: {v: _stats(runs[c][v]) for v in variants} for c in CLOCKS}
     names = list(variants)
