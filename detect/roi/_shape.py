@@ -206,6 +206,10 @@ def roi_shape(
     kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ok_, ok_)) if ok_ else None
     ck = reg.close_ksize
     close_kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (ck, ck)) if ck else None
+    # A window mask with fewer pixels than this holds no region (the opening only removes pixels) and no two
+    # fragments to join: its labelling is skipped.
+    joins = opt.join is not None and feat.salient is not None
+    least = min(min_area, 2 * opt.join.min_area_fraction * h * w) if joins else min_area
     hybrid = opt.lines.source is LineSource.HYBRID
     first_source = LineSource.HOUGH if hybrid else opt.lines.source
     candidates: list[ShapeCandidate] = []
@@ -258,6 +262,8 @@ def roi_shape(
             if close_kernel is not None:
                 # Bridge a pipe's lit and shadowed strips: its middle can be as bright as the background.
                 mask = cv2.morphologyEx(mask, cv2.MORPH_CLOSE, close_kernel)
+            if cv2.countNonZero(mask) < least:
+                continue
             if kernel is not None:
                 mask = cv2.morphologyEx(mask, cv2.MORPH_OPEN, kernel)
             n, cc, stats = _components(mask)
