@@ -111,6 +111,12 @@ TUNING_RECORD = (
     " not kept: the lab of enhance_lab without the BGR round trip (0.5 ms; table2 IoU 0.7254 -> 0.7204,"
     " table2-hard F 87.09 -> 85.27), a budget of 2 / 3 / 4 candidates judged per frame (table2-hard F 73.1 /"
     " 81.2 / 83.4), refinement on 24 / 36 samples (table2 IoU 0.7208 / 0.7234, table2-hard F 86.98 / 85.71)",
+    "real photos (wave C2; Tabb's 88 office views 640x480, EUVP 256x256, real-pipes-dev, Middlebury): the cost is"
+    " the search, not the image size -- a scene without a pipe runs all 3 passes, ~30 regions tested per pass, ~12"
+    " contour sides, the unions and ~5 candidates judged (table2's median frame: 1.1 passes, 3 regions); ROI_shape's"
+    " windows too sparse for a region skip their labelling (exact; Tabb 169 -> 78 labellings per frame, CPU 1.05x);"
+    " not kept: the contour sides of the 6 largest skipped regions per pass only (4 fewer of Tabb's 25 detections,"
+    " but a table2-hard detection moved)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
 )

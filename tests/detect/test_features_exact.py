@@ -149,3 +149,39 @@ def test_roi_shape_clusters_only_salient_regions_that_can_hold_a_candidate(monke
     monkeypatch.setattr(_shape, "cluster", lambda *a, **k: pytest.fail("clustered"))
     res = roi_shape(img, features=replace(feat, salient=specks))
     assert not res.candidates and not res.present and (res.labels == -1).all()
+
+
+def _cluttered(seed: int) -> np.ndarray:
+    """A 640 x 480 frame of water with many coloured blobs and bars (many salient windows, clusters absent from
+    most of them) and one pipe."""
+    rng = np.random.default_rng(seed)
+    img = _scene(seed, True).astype(np.float64)
+    for _ in range(40):
+        colour = rng.uniform(30, 230, 3)
+        centre, size = rng.uniform((0, 0), (640, 480)), rng.uniform((8, 4), (70, 30))
+        box = cv2.boxPoints((tuple(centre), tuple(size), float(rng.uniform(0, 180)))).astype(np.int32)
+        cover = cv2.fillConvexPoly(np.zeros((480, 640), np.uint8), box, 1)[..., None].astype(bool)
+        img = np.where(cover, colour + rng.normal(0, 3, img.shape), img)
+    return np.clip(img, 0, 255).astype(np.uint8)
+
+
+def test_windows_too_sparse_for_a_region_skip_their_labelling_exactly(monkeypatch):
+    img = enhance(downscale(_cluttered(11), 256))
+    count = cv2.countNonZero
+    h, w = img.shape[:2]
+    opt = ShapeOptions()
+    least = min(opt.regions.min_area_fraction, 2 * opt.join.min_area_fraction) * h * w
+    seen = []
+    monkeypatch.setattr(cv2, "countNonZero", lambda m: seen.append(count(m)) or seen[-1])
+    skipping = roi_shape(img, opt)
+    assert sum(n < least for n in seen) >= 3 and sum(n >= least for n in seen) >= 3  # both kinds of windows
+    monkeypatch.setattr(cv2, "countNonZero", lambda m: 1 << 30)  # every window labelled
+    every = roi_shape(img, opt)
+
+    def fields(res):  # noqa: ANN001, ANN202
+        return [(c.label, c.area, c.bbox, c.passed, c.score, c.fill, c.inside, c.aspect, c.coverage, c.lines_from,
+                 None if c.lines is None else c.lines.tobytes()) for c in res.candidates]  # fmt: skip
+
+    assert fields(skipping) == fields(every) and len(every.candidates) >= 5
+    assert [c.component for c in skipping.ranked] == [c.component for c in every.ranked]
+    assert len(skipping.skipped) == len(every.skipped)
