@@ -138,16 +138,17 @@ class LabCellViews:
         self.model = cell.arm.model
         self.joint_rad = np.radians(getattr(args, "joint_noise_deg", 0.0))
 
-    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Take candidate k as SimulatedCell does, or, with --joint-noise-deg, the robot's report off in joint space:
-        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size)."""
+        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size). Also the
+        joints reported (6,) rad: the noisy ones, or the true ones under the Cartesian noise."""
         if not self.joint_rad:
-            return SimulatedCell.measure(self, k)
+            return (*SimulatedCell.measure(self, k), self.q[k])
         T_true = self.candidates[k]
         uv, _ = project_board(self.intr, inv_T(T_true @ self.X) @ self.Y, self.P)
         corners = uv + self.rng.normal(0.0, self.px, uv.shape)
-        T_rep = self.model.fk(self.q[k] + self.rng.normal(0.0, self.joint_rad, 6), "flange")
-        return T_rep, board_pose(self.intr, corners, self.P), corners
+        q_rep = self.q[k] + self.rng.normal(0.0, self.joint_rad, 6)
+        return self.model.fk(q_rep, "flange"), board_pose(self.intr, corners, self.P), corners, q_rep
 
     def robot_covariance(self, k: int) -> np.ndarray:
         """(6, 6) covariance of view k's reported-flange error as a right perturbation (rotation vector rad,
@@ -168,13 +169,20 @@ class LabCellViews:
 
 
 def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
+    """``method`` on views ``taken``; a name ending "+joints" gives the method the joints reported and the cell's arm
+    model (the joint model of the robot's noise; LabCellViews only)."""
     A = np.array([data[k][0] for k in taken])
     B = np.array([data[k][1] for k in taken])
+    joints = method.endswith(JOINTS)
     r = calibrate_hand_eye(
-        A, B, method, corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
-        motion=None,
+        A, B, method.removesuffix(JOINTS), corners=[data[k][2] for k in taken], object_points=cell.P,
+        intrinsics=cell.intr, motion=None, joints=np.array([data[k][3] for k in taken]) if joints else None,
+        arm=cell.model if joints else None,
     )  # fmt: skip
     return r, A, B
+
+
+JOINTS = "+joints"  # a method name's suffix: solve with the reported joints and the arm model
 
 
 def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -26,16 +27,21 @@ from calib.handeye._noise import (
     covariance_of_X,
     estimate_noise,
     exp_T,
+    joint_jacobians,
     linearise,
     pixel_sigma,
     pnp_cofactors,
     pose_residuals,
+    robot_covariances,
 )
 from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms, undistort_to_pixels
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
 from calib.handeye._spread import SpreadLimits, check_spread
 from robots.camera import CameraIntrinsics
-from robots.frames import as_T, average_T, inv_T
+from robots.frames import as_T, average_T, inv_T, pose_error
+
+if TYPE_CHECKING:
+    from robots.kinematics import ArmModel
 
 METHODS = (*CLOSED_FORM_METHODS, "refined", "auto")
 """Every method name of :func:`calibrate_hand_eye`: the closed forms, "refined" and "auto" (the held-out winner);
@@ -51,6 +57,36 @@ _DEFAULT_CHECK = ModelCheckOptions()
 _DEFAULT_NOISE = NoiseOptions()
 
 _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
+
+# the largest gap between a view's reported flange pose and the arm model's FK of its joints: far above a real arm's
+# absolute error (~1 mm / 0.1 deg), far below a wrong flange frame, base frame or joint order (centimetres, degrees)
+_JOINTS_MAX_MM, _JOINTS_MAX_DEG = 10.0, 1.0
+
+
+def _arm_jacobians(
+    joints: ArrayLike | None, arm: ArmModel | None, T_base_flange: NDArray[np.float64], L: float
+) -> NDArray[np.float64] | None:
+    """(N, 6, nq) each view's flange error per joint (:func:`calib.handeye._noise.joint_jacobians`) from the
+    recorded ``joints`` (N, nq) rad through ``arm`` at its flange frame; None without joints. Raises ``ValueError``
+    when only one of the two is given, for a wrong shape, or when the arm's FK of the joints misses the reported
+    flange poses (a wrong arm model, base or flange frame)."""
+    if joints is None and arm is None:
+        return None
+    if joints is None or arm is None:
+        raise ValueError("joints and arm go together: the recorded joint angles (N, nq) rad and the arm's model")
+    q = np.asarray(joints, dtype=np.float64)
+    if q.shape != (len(T_base_flange), arm.nq):
+        raise ValueError(f"joints must be ({len(T_base_flange)}, {arm.nq}) rad, one row per pose; got {q.shape}")
+    T_fk = np.array([arm.fk(qi, "flange") for qi in q])
+    err = np.array([pose_error(a, b) for a, b in zip(T_fk, T_base_flange, strict=True)])
+    worst = int(np.argmax(err[:, 0] / (_JOINTS_MAX_MM / 1000.0) + np.degrees(err[:, 1]) / _JOINTS_MAX_DEG))
+    if 1000.0 * err[worst, 0] > _JOINTS_MAX_MM or np.degrees(err[worst, 1]) > _JOINTS_MAX_DEG:
+        raise ValueError(
+            f"joints: the arm's FK of pose {worst}'s joints is {1000.0 * err[worst, 0]:.1f} mm / "
+            f"{np.degrees(err[worst, 1]):.2f} deg from its T_base_flange; check the arm model, its base and flange "
+            "frames and the joints' order (poses in metres)"
+        )
+    return joint_jacobians(T_fk, np.array([arm.jacobian(qi, "flange") for qi in q]), L)
 
 
 def _as_corner_lists(
@@ -92,7 +128,8 @@ def _quality(
 
 class _Session:
     """One data set ``A_i X B_i = Y`` with what the solvers need beside it (corners, intrinsics, the data scale,
-    the PnP cofactors and the pixel noise); ``robot_inverted``: ``A`` is ``inv(T_base_flange)`` (eye-to-hand)."""
+    the PnP cofactors and the pixel noise); ``robot_inverted``: ``A`` is ``inv(T_base_flange)`` (eye-to-hand);
+    ``Jq`` (N, 6, nq): each view's flange error per joint (the joint model of the robot's noise), None without."""
 
     def __init__(
         self,
@@ -101,10 +138,13 @@ class _Session:
         corner_data: _CornerData | None,
         intrinsics: CameraIntrinsics | None,
         robot_inverted: bool,
+        joints: ArrayLike | None = None,
+        arm: ArmModel | None = None,
     ) -> None:
         self.A, self.B, self.corner_data, self.intrinsics = A, B, corner_data, intrinsics
         self.robot_inverted = robot_inverted
         self.L = data_scale(B)
+        self.Jq = _arm_jacobians(joints, arm, inv_T(A) if robot_inverted else A, self.L)
         self.cof: NDArray[np.float64] | None = None
         self.pixel_px = float("nan")
         if corner_data is not None and intrinsics is not None:
@@ -113,20 +153,37 @@ class _Session:
             self.pixel_px = pixel_sigma(B, uv, corner_data[1], intrinsics.K)
         self.theta: NDArray[np.float64] | None = None  # the session's variance components, once known
         self.pivot: str | None = None  # without corners: the board-pose noise model of the last estimate
+        self.robot_model: str | None = None  # the robot's error model of the last estimate
 
     def noise_fit(self, X: NDArray, Y: NDArray, idx: NDArray[np.int64], fixed: NDArray | None = None) -> NoiseFit:
         """Robust REML noise and the (X, Y) covariance at X, Y over samples ``idx`` (``fixed``: known components).
-        Without corners every estimate picks the board-pose noise model (:func:`estimate_noise`); weighting with
-        ``fixed`` components uses the model of the last estimate (the one they came from)."""
+        Without corners every estimate picks the board-pose noise model (:func:`estimate_noise`), with the joints
+        the robot's; weighting with ``fixed`` components uses the models of the last estimate (the one they came
+        from)."""
         lin = linearise(X, Y, self.A[idx], self.B[idx], self.L, robot_inverted=self.robot_inverted)
         cof = None if self.cof is None else self.cof[idx]
         f = estimate_noise(
             lin, self.L, camera_cofactors=cof, pixel_px=self.pixel_px, fixed=fixed,
             pivot=None if cof is not None or fixed is None else self.pivot,
+            joint_jacobians=None if self.Jq is None else self.Jq[idx],
+            robot_model=None if fixed is None or self.Jq is None else self.robot_model,
         )  # fmt: skip
-        if cof is None and fixed is None:
-            self.pivot = f.pivot
+        if fixed is None:
+            self.robot_model = f.robot_model
+            if cof is None:
+                self.pivot = f.pivot
         return f
+
+    def robot_prior(self, idx: NDArray[np.int64], f_theta: NDArray, noise: NoiseEstimate, refine: RefineOptions):
+        """The bundle adjustment's robot prior over samples ``idx`` from the noise estimate (components
+        ``f_theta``): (translation, rotation rad) for the Cartesian model, or None and each view's (n, 6, 6)
+        covariance (p units) for the joint model; a zero estimate is floored (it would make the robot exact)."""
+        floor_t, floor_r = 1e-3 * refine.robot_sigma_rel * self.L, 1e-3 * refine.robot_sigma_rad
+        if self.robot_model != "joint":
+            return (max(noise.robot_trans, floor_t), max(noise.robot_rot_rad, floor_r)), None
+        S = robot_covariances(f_theta, "joint", len(idx), self.Jq[idx])
+        S += np.diag([floor_r**2] * 3 + [(floor_t / self.L) ** 2] * 3)
+        return None, S
 
     def fit(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, start: _Fitted | None = None
@@ -196,11 +253,12 @@ class _Session:
         if method == "refined" and self.corner_data is not None:
             cs = [self.corner_data[0][k] for k in idx]
             ps = [self.corner_data[1][k] for k in idx]
-            prior = None
+            prior, prior_cov = None, None
             if refine.noise_from_data and noise is not None:
-                floor = 1e-3 * refine.robot_sigma_rel * L  # a zero estimate would make the robot exact
-                prior = (max(noise.robot_trans, floor), max(noise.robot_rot_rad, 1e-3 * refine.robot_sigma_rad))
-            X, Y, rej, reproj = refine_corners(X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px)
+                prior, prior_cov = self.robot_prior(idx, theta, noise, refine)
+            X, Y, rej, reproj = refine_corners(
+                X, Y, A, cs, ps, self.intrinsics, L, refine, prior, self.pixel_px, robot_cov=prior_cov
+            )
         return _Fitted(X, Y, init, tuple(int(idx[k]) for k in rej), reproj, estimated, theta if estimated else None)
 
 
@@ -227,10 +285,12 @@ def _solve(
     robot_inverted: bool = False,
     loo: LooOptions = _DEFAULT_LOO,
     check: ModelCheckOptions = _DEFAULT_CHECK,
+    joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
 ) -> Solution:
     """Solve ``A_i X B_i = Y`` (A_i plays ``T_base_flange``, B_i ``T_cam_board``), with the noise estimated from
     the data, the covariance of ``X`` and, for "auto", the held-out scores of every candidate."""
-    ses = _Session(A, B, corner_data, intrinsics, robot_inverted)
+    ses = _Session(A, B, corner_data, intrinsics, robot_inverted, joints, arm)
     n = len(A)
     report = None
     if method == "auto":
@@ -350,6 +410,8 @@ def calibrate_hand_eye(
     refine: RefineOptions = _DEFAULT_REFINE,
     loo: LooOptions = _DEFAULT_LOO,
     check: ModelCheckOptions = _DEFAULT_CHECK,
+    joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
 ) -> HandEyeResult:
     """Eye-in-hand calibration: ``T_flange_cam`` and ``T_base_board`` from N samples of
     ``T_base_flange[i] @ T_flange_cam @ T_cam_board[i] = T_base_board``.
@@ -394,18 +456,28 @@ def calibrate_hand_eye(
         The bounds of ``result.model``, the verdict whether the refinement's model holds on this data
         (:mod:`calib.handeye._model_check`); with "auto" a refinement whose model does not hold loses a draw to
         the closed form that predicted the held-out views better.
+    joints : (N, nq) rad, optional
+        The joint angles the robot reported with each pose; with ``arm`` (its model,
+        :class:`robots.kinematics.ArmModel`, whose FK of the joints gives ``T_base_flange``) the robot's noise may
+        be joint noise through each view's arm Jacobian, ``Sigma_i = s_q^2 J_i J_i^T`` plus a translation
+        (:data:`calib.handeye._noise.ROBOT_MODELS`), strongly anisotropic and different at every view; the
+        session's estimate chooses between it and the Cartesian model by Schwarz's rule
+        (``result.noise.robot_model``) and the refinement, its bundle adjustment and the covariance weight each
+        view with its own.
 
     Raises
     ------
     ValueError
         Malformed or unpaired poses, an unknown method, a failed solver, or a degenerate motion set (unless
-        ``motion`` is None or ``motion.raise_on_error`` is False).
+        ``motion`` is None or ``motion.raise_on_error`` is False); ``joints`` without ``arm`` or the other way round,
+        or joints whose FK misses the poses by more than 10 mm / 1 deg.
     """
     _check_method(method)
     T_bf, T_cb = check_pair(T_base_flange, T_cam_board)
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     q = _quality(T_bf, T_cb, motion, "eye-in-hand")
-    return _hand_eye_result(_solve(T_bf, T_cb, method, refine, cd, intrinsics, q, loo=loo, check=check))
+    s = _solve(T_bf, T_cb, method, refine, cd, intrinsics, q, loo=loo, check=check, joints=joints, arm=arm)
+    return _hand_eye_result(s)
 
 
 def calibrate_eye_to_hand(
@@ -421,10 +493,13 @@ def calibrate_eye_to_hand(
     spread: SpreadLimits = _DEFAULT_SPREAD,
     loo: LooOptions = _DEFAULT_LOO,
     check: ModelCheckOptions = _DEFAULT_CHECK,
+    joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
 ) -> EyeToHandResult:
     """Eye-to-hand calibration: a fixed camera watches a board carried by the flange.
 
-    Same inputs as :func:`calibrate_hand_eye`; returns ``T_base_cam`` and ``T_flange_board`` (4, 4). Solved as
+    Same inputs as :func:`calibrate_hand_eye` (``joints`` and ``arm`` too); returns ``T_base_cam`` and
+    ``T_flange_board`` (4, 4). Solved as
     ``inv(T_base_flange[i]) T_base_cam T_cam_board[i] = T_flange_board`` (the eye-in-hand problem with the
     robot poses inverted, as OpenCV's documentation recommends for this set-up). ``spread``: the result is
     refused when the RMS over the kept samples of ``residual_trans_mm`` or ``residual_rot_deg``
@@ -443,7 +518,10 @@ def calibrate_eye_to_hand(
     cd = _as_corner_lists(corners, object_points, intrinsics, len(T_bf))
     T_flange_base = inv_T(T_bf)
     q = _quality(T_flange_base, T_cb, motion, "eye-to-hand")
-    s = _solve(T_flange_base, T_cb, method, refine, cd, intrinsics, q, robot_inverted=True, loo=loo, check=check)
+    s = _solve(
+        T_flange_base, T_cb, method, refine, cd, intrinsics, q, robot_inverted=True, loo=loo, check=check,
+        joints=joints, arm=arm,
+    )  # fmt: skip
     r = EyeToHandResult(
         s.X, s.Y, s.method, s.rot_deg, s.trans_mm, s.reproj_px, s.rejected, s.quality, s.init_method,
         s.noise, s.covariance, s.loo, s.model,

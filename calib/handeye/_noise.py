@@ -56,9 +56,22 @@ from scipy.stats import t as student_t
 from robots.frames import inv_T, make_T
 
 _H = 1e-6  # perturbation step of the numerical Jacobians (rad, and fractions of L)
-_COMPONENTS = {  # the variance components in their order, by the number of board rotation components
-    n: ("robot rotation", "robot translation", *["board rotation"] * n, *["board translation"] * 3) for n in (1, 3)
+_ROBOT_COMPONENTS = {
+    "cartesian": ("robot rotation", "robot translation"),
+    "joint": ("robot joints", "robot translation"),
 }
+
+ROBOT_MODELS = tuple(_ROBOT_COMPONENTS)
+"""The robot's pose-error models (:func:`estimate_noise` ``robot_model``): "cartesian", a rotation and a translation
+of the flange, each isotropic and the same at every view; "joint", the error of isotropic joint noise through each
+view's arm Jacobian, ``J_i diag(s_q^2) J_i^T``, plus an isotropic translation (what joint angles do not explain:
+link lengths, temperature, the base's mounting)."""
+
+
+def _components(robot_model: str, n_rot: int, corners: bool) -> tuple[str, ...]:
+    """The variance components' names in their order."""
+    board = () if corners else ("board rotation",) * n_rot + ("board translation",) * 3
+    return (*_ROBOT_COMPONENTS[robot_model], *board)
 
 
 @dataclass(frozen=True)
@@ -95,8 +108,11 @@ class NoiseEstimate:
     (``camera_trans`` NaN);
     ``weights`` (N,): the robust weight of each sample (1 = full, smaller = partly discounted);
     ``redundancy``: degrees of freedom left (6 N - 12); ``iterations`` of the REML; ``at_bound``: the components
-    that ended at :attr:`NoiseOptions.ceiling` ("robot rotation", "robot translation", "board rotation", "board
-    translation"), empty when none did.
+    that ended at :attr:`NoiseOptions.ceiling` ("robot rotation", "robot joints", "robot translation", "board
+    rotation", "board translation"), empty when none did; ``robot_model``: the robot's error model chosen
+    (:data:`ROBOT_MODELS`); ``robot_joint_rad``: with "joint", the joint noise (1 sigma per joint), NaN otherwise;
+    ``robot_rot_rad`` and ``robot_trans`` are then the flange's per-axis RMS that it gives over the session's views
+    (the translation with the Cartesian part).
     """
 
     robot_trans: float
@@ -108,6 +124,12 @@ class NoiseEstimate:
     redundancy: int
     iterations: int
     at_bound: tuple[str, ...] = ()
+    robot_model: str = "cartesian"
+    robot_joint_rad: float = float("nan")
+
+    @property
+    def robot_joint_deg(self) -> float:
+        return float(np.degrees(self.robot_joint_rad))
 
     @property
     def robot_trans_mm(self) -> float:
@@ -128,9 +150,10 @@ class NoiseEstimate:
     def format(self) -> str:
         px = "-" if not np.isfinite(self.pixel_px) else f"{self.pixel_px:.3f} px"
         cam_t = "-" if not np.isfinite(self.camera_trans) else f"{self.camera_trans_mm:.3f} mm"
+        joints = f" ({self.robot_joint_deg:.4f} deg per joint)" if self.robot_model == "joint" else ""
         return (
             f"noise from the data (1 sigma per axis): robot {self.robot_trans_mm:.3f} mm / "
-            f"{self.robot_rot_deg:.4f} deg, board pose {cam_t} / "
+            f"{self.robot_rot_deg:.4f} deg{joints}, board pose {cam_t} / "
             f"{self.camera_rot_deg:.4f} deg, corners {px}; "
             f"{int(np.sum(self.weights < 0.999))} of {len(self.weights)} samples down-weighted"
         )
@@ -345,9 +368,10 @@ class NoiseFit:
     noise: NoiseEstimate
     cov_p: NDArray[np.float64]  # (12, 12) of (X, Y) perturbations, widened to Student intervals (module docstring)
     dp: NDArray[np.float64]  # (12,) the weighted least-squares step from the point of linearisation
-    theta: NDArray[np.float64]  # the variance components (robot rot, robot trans, [board rot]) in p units
+    theta: NDArray[np.float64]  # the variance components (robot rot or joints, robot trans, [board]) in p units
     dof: NDArray[np.float64] | None = None  # (12,) Satterthwaite degrees of freedom of cov_p's diagonal
     pivot: str = ""  # without corners: the board-pose noise model, one of NOISE_MODELS (estimate_noise)
+    robot_model: str = "cartesian"  # the robot's error model, one of ROBOT_MODELS (estimate_noise)
 
 
 def estimate_noise(
@@ -359,6 +383,8 @@ def estimate_noise(
     options: NoiseOptions | None = None,
     fixed: NDArray[np.float64] | None = None,
     pivot: str | None = None,
+    joint_jacobians: NDArray[np.float64] | None = None,
+    robot_model: str | None = None,
 ) -> NoiseFit:
     """Variance components of the session (module docstring) by robust REML at the linearisation ``lin``.
 
@@ -368,28 +394,80 @@ def estimate_noise(
     camera axis); None (only without ``fixed``) fits each and keeps the best by Schwarz's rule on the restricted
     likelihood (:attr:`NoiseFit.pivot`: a board pose from its corners turns about the board, mostly about its
     in-plane axes; one through a camera matrix a few px off about the camera).
-    ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``, with its ``pivot``) to weight with
-    instead of estimating them (the folds of the held-out scoring reuse the session's). Returns the noise, the
+    ``joint_jacobians`` (N, 6, nq): each view's flange error per joint angle (rows: rotation vector rad,
+    translation / L, in the flange frame; :func:`joint_jacobians`), when the joints are known; the robot's error
+    model ``robot_model`` (:data:`ROBOT_MODELS`) is then chosen by the same rule unless given ("cartesian" without
+    the Jacobians).
+    ``fixed``: variance components of an earlier estimate (``NoiseFit.theta``, with its ``pivot`` and
+    ``robot_model``) to weight with instead of estimating them (the folds of the held-out scoring reuse the
+    session's); each sample's robust weight is then set once from its distance under them. Returns the noise, the
     (12, 12) covariance of the ``(X, Y)`` perturbations and the weighted least-squares step.
+
+    Raises ``ValueError`` for an unknown ``pivot`` or ``robot_model``, "joint" without ``joint_jacobians``, or
+    ``fixed`` without the models it was estimated with.
     """
+    if robot_model is not None and robot_model not in ROBOT_MODELS:
+        raise ValueError(f"robot_model must be one of {', '.join(ROBOT_MODELS)}, got {robot_model!r}")
+    if robot_model == "joint" and joint_jacobians is None:
+        raise ValueError("estimate_noise: robot_model 'joint' needs the joint_jacobians of the views")
+    if joint_jacobians is None:
+        robots: tuple[str, ...] = ("cartesian",)
+    elif robot_model is not None:
+        robots = (robot_model,)
+    elif fixed is not None:
+        raise ValueError("estimate_noise: fixed components need the robot_model they were estimated with")
+    else:
+        robots = ROBOT_MODELS
     if camera_cofactors is not None:
-        return _estimate(lin, L, lin.H, 1, camera_cofactors, pixel_px, options, fixed)[0]
-    if pivot is None and fixed is not None:
-        raise ValueError("estimate_noise: fixed components need the pivot they were estimated with")
-    if pivot is not None:
+        boards = [(lin.H, 1, "")]
+    elif pivot is not None:
         if pivot not in NOISE_MODELS:
             raise ValueError(f"pivot must be one of {', '.join(NOISE_MODELS)}, got {pivot!r}")
-        return replace(_estimate(lin, L, *_board_model(lin, pivot), None, pixel_px, options, fixed)[0], pivot=pivot)
+        boards = [(*_board_model(lin, pivot), pivot)]
+    elif fixed is not None:
+        raise ValueError("estimate_noise: fixed components need the pivot they were estimated with")
+    else:
+        boards = [(*_board_model(lin, name), name) for name in NOISE_MODELS]
     # Schwarz's rule between the models (the restricted log-likelihood less half the number of components times the
     # log of the number of residuals; Akaike's smaller penalty took the per-axis models on isotropic noise 1 in 4
     # eye-to-hand sessions, at 85.8 vs 87.5 % coverage on 12 poses): a fit with a component at its ceiling is a
     # model that does not hold, so one that holds goes first
     fits = []
-    for name in NOISE_MODELS:
-        f, loglik = _estimate(lin, L, *_board_model(lin, name), None, pixel_px, options, None)
-        fits.append((not f.noise.at_bound, loglik - 0.5 * len(f.theta) * np.log(lin.r.size), name, f))
-    _, _, name, f = max(fits, key=lambda x: x[:2])
-    return replace(f, pivot=name)
+    for rm in robots:
+        Jq = joint_jacobians if rm == "joint" else None
+        for Hb, n_rot, name in boards:
+            f, loglik = _estimate(lin, L, Hb, n_rot, camera_cofactors, pixel_px, options, fixed, rm, Jq)
+            fits.append((not f.noise.at_bound, loglik - 0.5 * len(f.theta) * np.log(lin.r.size), name, rm, f))
+    _, _, name, rm, f = max(fits, key=lambda x: x[:2])
+    return replace(f, pivot=name, robot_model=rm)
+
+
+def joint_jacobians(
+    T_base_flange: NDArray[np.float64], J_base: NDArray[np.float64], L: float
+) -> NDArray[np.float64]:
+    """(N, 6, nq) the flange's right-perturbation error per joint angle in :func:`estimate_noise`'s units (rows:
+    rotation vector rad, translation / L, flange frame) from the arm's frame Jacobians ``J_base`` (N, 6, nq), rows
+    [linear; angular] at the flange origin with base-frame axes (:meth:`robots.kinematics.ArmModel.jacobian`):
+    ``T_base_flange exp(d)`` with ``d = (R^T w, R^T v / L) dq``."""
+    Rt = np.swapaxes(T_base_flange[:, :3, :3], 1, 2)
+    return np.concatenate([Rt @ J_base[:, 3:], Rt @ J_base[:, :3] / L], axis=1)
+
+
+def robot_covariances(
+    theta: NDArray[np.float64], robot_model: str, n: int, joint_jacobians: NDArray[np.float64] | None = None
+) -> NDArray[np.float64]:
+    """(n, 6, 6) each view's robot-pose covariance (p units: rotation rad, translation / L, flange frame) of the
+    robot components ``theta[:2]`` of model ``robot_model`` (:data:`ROBOT_MODELS`): "cartesian" ``diag(s_r^2 I,
+    s_t^2 I)``, "joint" ``s_q^2 J_i J_i^T + diag(0, s_t^2 I)`` with ``joint_jacobians`` ``J_i`` (N, 6, nq)."""
+    S = np.zeros((n, 6, 6))
+    S[:, 3:, 3:] = theta[1] * np.eye(3)
+    if robot_model == "joint":
+        if joint_jacobians is None:
+            raise ValueError("robot_covariances: robot_model 'joint' needs joint_jacobians")
+        S += theta[0] * np.einsum("nik,njk->nij", joint_jacobians, joint_jacobians)
+    else:
+        S[:, :3, :3] += theta[0] * np.eye(3)
+    return S
 
 
 NOISE_MODELS = ("board", "camera", "board, per axis", "camera, per axis")
@@ -413,17 +491,22 @@ def _estimate(
     pixel_px: float,
     options: NoiseOptions | None,
     fixed: NDArray[np.float64] | None,
+    robot_model: str = "cartesian",
+    Jq: NDArray[np.float64] | None = None,
 ) -> tuple[NoiseFit, float]:
     """:func:`estimate_noise` with the board-pose error's Jacobian ``Hb`` (N, 6, 6) of the model without corners and
-    its ``n_rot`` rotation components (1 isotropic, 3 per camera axis); also the REML log-likelihood (up to a
-    constant) at the estimate."""
+    its ``n_rot`` rotation components (1 isotropic, 3 per camera axis), the robot's error model ``robot_model`` and
+    with "joint" the views' joint Jacobians ``Jq`` (N, 6, nq); also the REML log-likelihood (up to a constant) at the
+    estimate."""
     opt = options or NoiseOptions()
     n = len(lin.r)
     J = np.concatenate([lin.JX, lin.JY], axis=2)  # (N, 6, 12)
-    Qs = [
-        np.einsum("nik,njk->nij", lin.G[:, :, :3], lin.G[:, :, :3]),  # robot rotation
-        np.einsum("nik,njk->nij", lin.G[:, :, 3:], lin.G[:, :, 3:]),  # robot translation
-    ]
+    if robot_model == "joint":  # the joints' error through each view's arm Jacobian: G J_q J_q^T G^T
+        GJ = lin.G @ Jq
+        Qs = [np.einsum("nik,njk->nij", GJ, GJ)]
+    else:
+        Qs = [np.einsum("nik,njk->nij", lin.G[:, :, :3], lin.G[:, :, :3])]  # robot rotation
+    Qs.append(np.einsum("nik,njk->nij", lin.G[:, :, 3:], lin.G[:, :, 3:]))  # robot translation
     if camera_cofactors is None:
         # without corners the board-pose translation noise is isotropic like the robot's, so the two are one
         # component (reported as the robot's); the board-pose rotation is told from the robot's by its lever arm
@@ -512,19 +595,27 @@ def _estimate(
     # without corners the robot's translation noise and the board poses' look alike (both isotropic once summed
     # over the camera axes): which of the two REML gives it to is arbitrary, so robot_trans carries both (its doc)
     robot_t2 = theta[1] + (float(np.mean(theta[2 + n_rot : 5 + n_rot])) if camera_cofactors is None else 0.0)
+    robot_r2, joint_rad = theta[0], float("nan")
+    if robot_model == "joint":  # the flange's per-axis RMS over the views that the joint noise gives
+        jj = np.einsum("nik,nik->ni", Jq, Jq)  # (N, 6) the diagonal of J_q J_q^T
+        robot_r2, joint_rad = theta[0] * float(np.mean(jj[:, :3])), float(s[0])
+        robot_t2 += theta[0] * float(np.mean(jj[:, 3:]))
     ceil2 = opt.ceiling**2
+    names = _components(robot_model, n_rot, camera_cofactors is not None)
     noise = NoiseEstimate(
         robot_trans=float(np.sqrt(robot_t2) * L),
-        robot_rot_rad=float(s[0]),
+        robot_rot_rad=float(np.sqrt(robot_r2)),
         pixel_px=float(pixel_px),
         camera_trans=cam_t,
         camera_rot_rad=cam_r,
         weights=w,
         redundancy=6 * n - 12,
         iterations=iterations,
-        at_bound=tuple(dict.fromkeys(c for c, t in zip(_COMPONENTS[n_rot], theta, strict=False) if t >= ceil2)),
+        at_bound=tuple(dict.fromkeys(c for c, t in zip(names, theta, strict=True) if t >= ceil2)),
+        robot_model=robot_model,
+        robot_joint_rad=joint_rad,
     )
-    return NoiseFit(noise, cov_p, dp, theta, dof), loglik
+    return NoiseFit(noise, cov_p, dp, theta, dof, robot_model=robot_model), loglik
 
 
 

@@ -148,7 +148,7 @@ def _corner_jacobian(
     K: NDArray[np.float64],
     L: float,
     sigma_px: float,
-    sig_prior: NDArray[np.float64],
+    Wp: NDArray[np.float64],
 ):
     """The analytic Jacobian (sparse CSR) of the bundle adjustment's residuals (:func:`refine_corners`) in its
     parameters ``p`` = [X (rotvec, t / L) (6), Y (6), robot corrections (N, 6)]: a function of ``p``.
@@ -156,7 +156,9 @@ def _corner_jacobian(
     A corner ``P`` (board) of sample i lands at ``P_cam = R_x^T (inv(Xb) D_i^T (Ainv_i Yb (R_y P + t_y L)
     - t_i L) - t_x L)`` with ``R_x = R(w_x)``, ``D_i = R(w_i)`` (the correction's rotation, ``(w_i, t_i)`` =
     ``db_i + p_i``); the rotations' derivatives by the right Jacobian (``d(R(w) v) = -R(w) [v]x J_r(w) dw``),
-    the pixels' by the pinhole's (skew kept). Its columns equal central differences to ~1e-8 (tests).
+    the pixels' by the pinhole's (skew kept); the prior rows ``Wp_i p_i`` (``Wp`` (N, 6, 6): each correction's
+    whitening, the inverse Cholesky factor of its covariance). Its columns equal central differences to ~1e-8
+    (tests).
     """
     n = len(Ainv)
     rows_c = np.flatnonzero(mask)  # the kept corners, in residual order (two rows each: u, v)
@@ -172,13 +174,13 @@ def _corner_jacobian(
     ci = np.concatenate(
         [
             np.column_stack([np.tile(np.arange(12), (2 * n_c, 1)), 12 + 6 * samp2[:, None] + np.arange(6)]).ravel(),
-            (12 + 6 * kept[:, None] + np.arange(6)).ravel(),
+            np.broadcast_to((12 + 6 * kept[:, None] + np.arange(6))[:, None, :], (len(kept), 6, 6)).ravel(),
         ]
     )
-    prior_vals = np.tile(1.0 / sig_prior, len(kept))
+    prior_vals = Wp[kept].ravel()  # six entries per prior row: the whitening of that sample's correction
     shape = (2 * n_c + 6 * len(kept), 12 + 6 * n)
     # the entries above are already in CSR order (rows ascending, columns ascending within a row): no sort per call
-    indptr = np.concatenate([np.arange(0, 18 * 2 * n_c + 1, 18), 18 * 2 * n_c + 1 + np.arange(6 * len(kept))])
+    indptr = np.concatenate([np.arange(0, 18 * 2 * n_c + 1, 18), 18 * 2 * n_c + 6 * np.arange(1, 6 * len(kept) + 1)])
 
     def jac(p: NDArray[np.float64]) -> csr_matrix:
         wx, tx, wy, ty = p[0:3], p[3:6], p[6:9], p[9:12]
@@ -242,6 +244,7 @@ def refine_corners(
     opts: RefineOptions,
     robot_noise: tuple[float, float] | None = None,
     pixel_px: float | None = None,
+    robot_cov: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64], tuple[int, ...], NDArray[np.float64]]:
     """Robust bundle adjustment over corner reprojection errors.
 
@@ -252,7 +255,10 @@ def refine_corners(
     robot noise). Without the robot term a 0.1 mm robot error is explained by tilting the camera (a lateral
     shift and a small rotation look alike in the image), which biases ``X``'s rotation. ``robot_noise``
     (translation in the input unit, rotation rad), when given, replaces the prior of ``opts``: the noise
-    estimated from the session (:func:`calib.handeye._noise.estimate_noise`). ``pixel_px``, when given: the corner
+    estimated from the session (:func:`calib.handeye._noise.estimate_noise`); ``robot_cov`` (N, 6, 6), when given,
+    replaces both: each view's own covariance of ``d_i`` (rotation rad, translation / L; the joint model's
+    ``s_q^2 J_i J_i^T`` plus its translation, :func:`calib.handeye._noise.robot_covariances`), the prior then
+    ``|C_i^-1 d_i|^2`` with ``C_i`` its Cholesky factor. ``pixel_px``, when given: the corner
     noise (px, from each view's own PnP residuals, :func:`calib.handeye._noise.pixel_sigma`) that weights the
     corner rows against the robot prior; None estimates it from the current reprojection residuals each round.
     Returns X, Y, rejected samples, per-sample RMS (px).
@@ -268,8 +274,14 @@ def refine_corners(
     sig_r = opts.robot_sigma_rad
     if robot_noise is not None:
         sig_t, sig_r = robot_noise
-    sig_prior = np.array([sig_r] * 3 + [sig_t / L] * 3)  # in parameter units (rad, L)
-    model_robot = sig_r > 0 and sig_t > 0
+    if robot_cov is not None:
+        Wp = np.linalg.inv(np.linalg.cholesky(robot_cov))  # (N, 6, 6) whitening of each correction: C_i^-1
+        model_robot = True
+    else:
+        Wp = np.zeros((n, 6, 6))  # in parameter units (rad, L)
+        model_robot = sig_r > 0 and sig_t > 0
+        if model_robot:
+            Wp[:] = np.diag(1.0 / np.array([sig_r] * 3 + [sig_t / L] * 3))
 
     def predicted(X: NDArray, Y: NDArray, d: NDArray | None) -> NDArray[np.float64]:
         """T_cam_board (N, 4, 4) for X, Y and robot corrections d (N, 6)."""
@@ -314,10 +326,10 @@ def refine_corners(
                 return ((project(predicted(Xp, Yp, None)) - uv_all)[mask] / sigma_px).ravel()
             dd = db + p[12:].reshape(n, 6)
             r = ((project(predicted(Xp, Yp, dd)) - uv_all)[mask] / sigma_px).ravel()
-            return np.concatenate([r, (dd[keep] / sig_prior).ravel()])
+            return np.concatenate([r, np.einsum("nij,nj->ni", Wp[keep], dd[keep]).ravel()])
 
         if model_robot:
-            jac = _corner_jacobian(Xb, Yb, Ainv, db, P_all, sample_of, mask, keep, K, L, sigma_px, sig_prior)
+            jac = _corner_jacobian(Xb, Yb, Ainv, db, P_all, sample_of, mask, keep, K, L, sigma_px, Wp)
             # Linear loss here: with the robot corrections scipy's robust losses crawl (thousands of
             # iterations); robustness comes from dropping corners beyond corner_clip_sigma and outlier samples.
             x0 = np.zeros(12 + 6 * n)

@@ -292,7 +292,9 @@ def test_bundle_adjustment_jacobian_equals_central_differences():
     keep = np.array([True, True, False, True])  # one sample rejected: its prior rows go
     Ainv = inv_T(d.T_base_flange)
     db = rng.normal(0.0, 1e-3, (n, 6))
-    sig_prior = np.array([2e-4] * 3 + [2.5e-4] * 3)
+    # each correction's whitening, full as the joint model's s_q^2 J J^T gives it (a diagonal one is a special case)
+    M = rng.normal(0.0, 3e-4, (n, 6, 6))
+    Wp = np.linalg.inv(np.linalg.cholesky(M @ np.swapaxes(M, 1, 2) + 1e-8 * np.eye(6)))
 
     def residual(p):
         Xp, Yp = d.T_flange_cam @ _exp_se3(p[:6], L), d.T_base_board @ _exp_se3(p[6:12], L)
@@ -300,11 +302,11 @@ def test_bundle_adjustment_jacobian_equals_central_differences():
         T = np.array([inv_T(Xp) @ inv_T(_exp_se3(dd[i], L)) @ Ainv[i] @ Yp for i in range(n)])[sample_of]
         Pc = np.einsum("kij,kj->ki", T[:, :3, :3], P) + T[:, :3, 3]
         uv = (Pc / Pc[:, 2:]) @ K.T
-        return np.concatenate([(uv[mask, :2] / 0.3).ravel(), (dd[keep] / sig_prior).ravel()])
+        return np.concatenate([(uv[mask, :2] / 0.3).ravel(), np.einsum("nij,nj->ni", Wp[keep], dd[keep]).ravel()])
 
     p = rng.normal(0.0, 0.02, 12 + 6 * n)
     J = _corner_jacobian(
-        d.T_flange_cam, d.T_base_board, Ainv, db, P, sample_of, mask, keep, K, L, 0.3, sig_prior
+        d.T_flange_cam, d.T_base_board, Ainv, db, P, sample_of, mask, keep, K, L, 0.3, Wp
     )(p).toarray()
     h = 1e-6
     J_fd = np.column_stack([(residual(p + h * e) - residual(p - h * e)) / (2 * h) for e in np.eye(len(p))])
