@@ -515,8 +515,9 @@ def bound_table(args) -> int:
         "bound's mean squared error / the estimator's (1: at the bound)\n"
     )
     print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
-          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
+          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) | joint model chosen | "
+          "joint deg estimated (median) | 95 % coverage per axis |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     pooled: dict[str, list] = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         v = _cell_views(seed, n, "chosen", args)
@@ -531,17 +532,25 @@ def bound_table(args) -> int:
             data = {k: v.measure(k) for k in taken}
             for m in args.bound_methods:
                 r, _, _ = solve(v, taken, data, m)
-                errs[m].append((crb.error_of(r.T_flange_cam, v.X), r.covariance.trans_mm, r.noise.robot_trans_mm))
+                e = crb.error_of(r.T_flange_cam, v.X)
+                inside = np.abs(e) <= 1.96 * np.sqrt(np.diag(r.covariance.cov))
+                errs[m].append(
+                    (e, r.covariance.trans_mm, r.noise.robot_trans_mm, r.noise.robot_model == "joint",
+                     r.noise.robot_joint_deg, inside)
+                )  # fmt: skip
         for m, rows in errs.items():
             e = np.array([row[0] for row in rows])
             ms = np.mean(e**2, axis=0)  # per axis: rot rad^2 (3), trans m^2 (3)
             d = np.diag(crb.cov)
-            pooled.setdefault(m, []).append((ms, d))
+            inside = np.array([row[5] for row in rows])
+            pooled.setdefault(m, []).append((ms, d, inside))
             axes = ", ".join(f"{1000 * np.sqrt(ms[3 + a]):.3f} / {1000 * np.sqrt(d[3 + a]):.3f}" for a in range(3))
             print(
                 f"| {seed} | {m} | {1000 * np.sqrt(ms[3:].sum()):.3f} | {crb.trans_mm:.3f} | {axes} | "
                 f"{np.degrees(np.sqrt(ms[:3].sum())):.4f} | {crb.rot_deg:.4f} | "
-                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} |",
+                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} | "
+                f"{100 * np.mean([row[3] for row in rows]):.0f} % | {_finite_median([row[4] for row in rows]):.4f} | "
+                f"{100 * np.mean(inside):.1f} % |",
                 flush=True,
             )
     print()
@@ -550,8 +559,15 @@ def bound_table(args) -> int:
         d = np.sum([r[1] for r in rows], axis=0)
         print(f"{m}: efficiency (bound / measured mean squared error) translation {d[3:].sum() / ms[3:].sum():.2f} "
               f"(x {d[3] / ms[3]:.2f}, y {d[4] / ms[4]:.2f}, z {d[5] / ms[5]:.2f}), rotation "
-              f"{d[:3].sum() / ms[:3].sum():.2f}")  # fmt: skip
+              f"{d[:3].sum() / ms[:3].sum():.2f}; 95 % coverage per axis "
+              f"{100 * np.mean(np.concatenate([r[2] for r in rows])):.1f} % (target 90-98 %)")  # fmt: skip
     return 0
+
+
+def _finite_median(x) -> float:
+    """The median of the finite values of ``x``; NaN when none is."""
+    x = np.asarray(x, dtype=np.float64)
+    return float(np.median(x[np.isfinite(x)])) if np.isfinite(x).any() else float("nan")
 
 
 def _plan_variant(text: str):
