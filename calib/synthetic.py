@@ -77,7 +77,8 @@ class SyntheticHandEye:
 
     ``T_base_flange`` (N, 4, 4) as the robot reports it (with repeatability noise), ``T_base_flange_true`` the
     actual flange poses, ``T_cam_board`` (N, 4, 4) from PnP on the noisy ``corners`` (N, M, 2) px of the board
-    points ``object_points`` (M, 3); the truth ``T_flange_cam`` and ``T_base_board`` (4, 4).
+    points ``object_points`` (M, 3); the truth ``T_flange_cam`` and ``T_base_board`` (4, 4); ``joints`` (N, 6) rad
+    the joint angles the arm reported with its poses, where the session had an arm (:func:`synthetic_real_arm`).
     """
 
     T_base_flange: NDArray[np.float64]
@@ -88,6 +89,7 @@ class SyntheticHandEye:
     intrinsics: CameraIntrinsics
     T_flange_cam: NDArray[np.float64]
     T_base_board: NDArray[np.float64]
+    joints: NDArray[np.float64] | None = None
 
 
 def synthetic_eye_in_hand(
@@ -142,7 +144,9 @@ class RealArmOptions:
     accuracy, not white noise. The camera is modelled by a published matrix: the true focal lengths and principal
     point moved by ``intrinsics_px`` (each drawn with that sigma), never re-estimated. Corners carry
     ``corner_noise_px`` per axis; the reported poses carry ``repeat_m`` / ``repeat_rad`` of white repeatability on
-    top.
+    top. ``joint_noise_deg``: white noise per joint and view in the joints the arm reports (its encoders' and
+    servo's error), whose nominal FK is the reported pose: a per-view error ``J_i dq``, anisotropic and different at
+    every view (0 leaves the joints exact).
     """
 
     robot_model: str = "ur5e"
@@ -154,6 +158,7 @@ class RealArmOptions:
     repeat_rad: float = 1e-5  # rad per rotation-vector axis
     max_tilt_deg: float = 50.0  # deg: the views' spread (calib.capture.plan_view_poses); a lab's wide set
     max_roll_deg: float = 90.0  # deg
+    joint_noise_deg: float = 0.0  # deg per joint; 0.057 (1e-3 rad) is a real arm's size
 
 
 def synthetic_real_arm(
@@ -170,8 +175,9 @@ def synthetic_real_arm(
     The views are planned as :func:`synthetic_eye_in_hand`'s, the joint angles by the nominal model's IK (views it
     cannot reach are planned again), the true flange poses by the perturbed DH table at those angles. Returns the
     session (``T_base_flange`` as reported, ``T_base_flange_true`` as it was, ``T_cam_board`` by PnP with the
-    published matrix, ``intrinsics`` the published matrix, ``corners`` from the true camera) and the absolute pose
-    error per view (n, 2): translation m and rotation rad of the reported flange against the true one.
+    published matrix, ``intrinsics`` the published matrix, ``corners`` from the true camera, ``joints`` as reported:
+    ``T_base_flange`` is their nominal FK before the repeatability) and the absolute pose error per view (n, 2):
+    translation m and rotation rad of the reported flange against the true one.
     """
     opt = options or RealArmOptions()
     X = SYNTHETIC_T_FLANGE_CAM if T_flange_cam is None else np.asarray(T_flange_cam, dtype=np.float64)
@@ -193,7 +199,7 @@ def synthetic_real_arm(
     published = CameraIntrinsics(K_pub, true_intr.width, true_intr.height)
     Y = make_T(np.diag([1.0, -1.0, -1.0]), [0.45, 0.1, 0.02])  # flat on the table in front of the robot
     P = board.object_points()
-    T_bf, T_bf_true, T_cb, corners = [], [], [], []
+    T_bf, T_bf_true, T_cb, corners, joints = [], [], [], [], []
     q_near = arm.home
     while len(T_bf) < n_poses:
         for T_base_cam in plan_view_poses(
@@ -210,17 +216,21 @@ def synthetic_real_arm(
             if not inside.all():
                 continue
             c = uv + rng.normal(0.0, opt.corner_noise_px, uv.shape)
-            T_rep = T_BASELINK_DHBASE @ dh_fk(dh, q)
+            q_rep = q + rng.normal(0.0, np.radians(opt.joint_noise_deg), 6) if opt.joint_noise_deg else q
+            T_rep = T_BASELINK_DHBASE @ dh_fk(dh, q_rep)
             T_rep[:3, :3] = T_rep[:3, :3] @ Rotation.from_rotvec(rng.normal(0.0, opt.repeat_rad, 3)).as_matrix()
             T_rep[:3, 3] += rng.normal(0.0, opt.repeat_m, 3)
             T_bf.append(T_rep)
             T_bf_true.append(T_true)
             corners.append(c)
             T_cb.append(board_pose(published, c, P))
+            joints.append(q_rep)
             q_near = q
     T_bf_a, T_true_a = np.array(T_bf), np.array(T_bf_true)
     err = np.array([pose_error(a, b) for a, b in zip(T_bf_a, T_true_a, strict=True)])
-    data = SyntheticHandEye(T_bf_a, T_true_a, np.array(T_cb), np.array(corners), P, published, X, Y)
+    data = SyntheticHandEye(
+        T_bf_a, T_true_a, np.array(T_cb), np.array(corners), P, published, X, Y, np.array(joints)
+    )  # fmt: skip
     return data, err
 
 

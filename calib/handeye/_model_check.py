@@ -10,8 +10,9 @@ residuals still fit, because the estimated noise grows to hold what the model la
 Three figures give it away, each against a bound a healthy session stays inside, and a fourth fact:
 
 * a noise component at the ceiling of its estimate (:attr:`calib.handeye.NoiseEstimate.at_bound`);
-* the robot's estimated rotation noise beyond what an arm's joints give (``robot_max_deg``): the per-view robot
-  corrections have absorbed the camera's or the kinematics' systematic error;
+* the robot's estimated rotation noise beyond what an arm's joints give (``robot_max_deg``; with the joint model,
+  the joint noise itself beyond ``robot_joint_max_deg``): the per-view robot corrections have absorbed the camera's
+  or the kinematics' systematic error;
 * the pixel noise of the board poses' own fits beyond what a chessboard detector gives (``pixel_max_px``): the
   camera model (intrinsics, distortion) does not fit the corners;
 * the held-out prediction (:mod:`calib.handeye._loo`, method "auto") much worse than the fit's own residual in
@@ -40,7 +41,8 @@ class ModelCheckOptions:
     """Bounds of :func:`check_model`, each the edge of what a session whose model holds shows.
 
     ``robot_max_deg``: deg, 1 sigma per axis of the robot's estimated rotation noise (with corners; without them
-    the robot's rotation cannot be told from the board poses' and is not checked); ``pixel_max_px``: px, 1 sigma
+    the robot's rotation cannot be told from the board poses' and is not checked); ``robot_joint_max_deg``: deg, 1
+    sigma per joint, in its place when the session's noise is the joint model; ``pixel_max_px``: px, 1 sigma
     per axis of the corners' noise about each view's own board pose; ``heldout_ratio``: the held-out score over
     the fit's residual in the same metric (both trimmed alike).
     """
@@ -48,6 +50,10 @@ class ModelCheckOptions:
     # deg; tuned on: calib.synthetic sessions (estimates <= 0.024 deg at 0.01 deg true) vs the rehearsed real arm
     # (calib.synthetic.synthetic_real_arm, 0.09-0.42 deg estimated for ~0.04 deg of true systematic error)
     robot_max_deg: float = 0.05
+    # deg per joint, with the joint model (NoiseEstimate.robot_model "joint"), whose flange rotation is 1.2-1.7x the
+    # joint noise at the cell's views; tuned on: calib.synthetic.synthetic_real_arm at 0.057 deg of white joint noise
+    # (8 views: 0.039-0.077 deg estimated; the rehearsed broken arm picks the Cartesian model at 0.06-0.42 deg)
+    robot_joint_max_deg: float = 0.15
     pixel_max_px: float = 1.0  # px; a chessboard detector gives 0.05-0.5 px (cell renders 0.04, Tabb 0.10, 0.3 real)
     # ratio; tuned on: calib.synthetic sessions of 8 and 20 views (<= 1.6; leave-one-out alone predicts ~1.3 at 8)
     heldout_ratio: float = 2.5
@@ -101,7 +107,14 @@ def check_model(
             )
         if with_corners:
             rot = noise.robot_rot_deg
-            if rot > opt.robot_max_deg:
+            if noise.robot_model == "joint":
+                if noise.robot_joint_deg > opt.robot_joint_max_deg:
+                    why.append(
+                        f"the robot's estimated joint noise {noise.robot_joint_deg:.3f} deg exceeds an arm's "
+                        f"{opt.robot_joint_max_deg:g} deg (the per-view robot corrections absorb a systematic error "
+                        "of the kinematics or the camera matrix)"
+                    )
+            elif rot > opt.robot_max_deg:
                 why.append(
                     f"the robot's estimated rotation noise {rot:.3f} deg exceeds an arm's {opt.robot_max_deg:g} deg "
                     "(the per-view robot corrections absorb a systematic error of the kinematics or the camera matrix)"
