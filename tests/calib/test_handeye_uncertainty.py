@@ -21,8 +21,9 @@ from calib.handeye import (
     calibrate_hand_eye,
     tsai_lenz,
 )
-from calib.synthetic import errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
+from calib.synthetic import RealArmOptions, errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import average_T, inv_T, make_T, pose_error
+from robots.kinematics import ArmModel
 
 X_TRUE = make_T(Rotation.from_euler("xyz", [10.0, -5.0, 80.0], degrees=True).as_matrix(), [0.03, -0.05, 0.08])
 Y_TRUE = make_T(Rotation.from_euler("xyz", [180.0, 0.0, 30.0], degrees=True).as_matrix(), [0.5, 0.1, 0.02])
@@ -48,6 +49,53 @@ def test_noise_is_recovered_from_the_session():
     assert abs(mm - 1.0) < 0.25  # 120 robot-pose residual dof: ~10 % scatter per session, 25 % bound
     assert 0.004 < deg < 0.02  # robot rotation is the weakest component (0.01 deg against 0.04 deg of PnP)
 
+
+
+# a UR5e whose only error is white joint noise in the joints it reports (0.057 deg = 1e-3 rad per joint, a real arm's
+# size), its report the FK of those joints: each view's flange error s^2 J_i J_i^T, anisotropic and view by view
+_JOINT_NOISE = RealArmOptions(
+    joint_offset_deg=0.0, link_mm=0.0, intrinsics_px=0.0, corner_noise_px=0.2, repeat_m=0.0, repeat_rad=0.0,
+    joint_noise_deg=0.057,
+)
+
+
+def test_joint_noise_is_modelled_per_view_when_the_joints_are_given():
+    """Eight 12-view joint-noise sessions, "refined-poses" with and without the joints: with them the session's
+    estimate picks the joint model every time, recovers the joint noise, its model check holds, and the pooled
+    squared error of T_flange_cam falls (it is the right weighting: 1.4-3.3x in blocks of four sessions, 1.75x over
+    24; the cell's views reach the Cramer-Rao bound, scripts/bench_next_view.py --bound)."""
+    arm = ArmModel.for_robot("ur5e")
+    err = {False: [], True: []}
+    joint_deg = []
+    for s in range(8):
+        d, _ = synthetic_real_arm(12, np.random.default_rng([1, s]), _JOINT_NOISE)
+        kw = {"corners": list(d.corners), "object_points": d.object_points, "intrinsics": d.intrinsics}
+        for with_joints in (False, True):
+            joints = {"joints": d.joints, "arm": arm} if with_joints else {}
+            r = calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, **kw, **joints)
+            err[with_joints].append(pose_error(r.T_flange_cam, d.T_flange_cam)[0])
+            if with_joints:
+                assert r.noise.robot_model == "joint"
+                assert r.model.holds, r.model.reason
+                joint_deg.append(r.noise.robot_joint_deg)
+            else:
+                assert r.noise.robot_model == "cartesian" and np.isnan(r.noise.robot_joint_deg)
+    assert 0.7 * 0.057 < np.median(joint_deg) < 1.3 * 0.057  # 12 views x 6 residuals: ~10 % scatter of a sigma
+    mse_cartesian, mse_joint = np.mean(np.square(err[False])), np.mean(np.square(err[True]))
+    assert mse_joint < mse_cartesian / 1.2, (mse_cartesian, mse_joint)
+
+
+def test_joints_need_their_arm_and_must_match_the_poses():
+    d, _ = synthetic_real_arm(6, np.random.default_rng([1, 0]), _JOINT_NOISE)
+    arm = ArmModel.for_robot("ur5e")
+    with pytest.raises(ValueError, match="joints and arm go together"):
+        calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, joints=d.joints)
+    with pytest.raises(ValueError, match=r"joints must be \(6, 6\)"):
+        calibrate_hand_eye(d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, joints=d.joints[:5], arm=arm)
+    with pytest.raises(ValueError, match="check the arm model"):  # the joints of another view: FK misses the pose
+        calibrate_hand_eye(
+            d.T_base_flange, d.T_cam_board, "refined-poses", motion=None, joints=d.joints[::-1], arm=arm
+        )
 
 def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
     d, extra = _session(210, mm=0.1, deg=0.002)
