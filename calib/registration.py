@@ -17,7 +17,8 @@ the kept samples of the deviation from the mean, route 1, or of the residuals, r
 :class:`calib.handeye.UnusableCalibrationError`, which carries the figures and the result. Route 1 also refuses a
 result whose predicted 1-sigma error (its covariance, :attr:`RegistrationResult.covariance`) exceeds
 :class:`SigmaLimits`, with :class:`UncertainCalibrationError`; :func:`check_sigma` is the same test for any
-camera placed in the base frame (the eye-to-hand ``T_base_cam`` too).
+camera placed in the base frame (the eye-to-hand ``T_base_cam`` too). The limits and both refusals live beside
+each other in :mod:`calib.handeye._spread` (re-exported here, where they were).
 
 The stereo frame is the LEFT camera (README, "Conventions"). Lengths in metres (any unit works for the solution:
 translations are scaled to the data before OpenCV is called; the spread limits assume metres); reports in mm and
@@ -27,7 +28,6 @@ degrees.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import cv2
 import numpy as np
@@ -42,7 +42,10 @@ from calib.camera import StereoCalibration
 from calib.handeye import (
     Covariance,
     NoiseEstimate,
+    SigmaLimits,
     SpreadLimits,
+    UncertainCalibrationError,
+    check_sigma,
     check_spread,
     session_refinement,
     session_uncertainty,
@@ -67,59 +70,7 @@ _CHECK = "the hand-eye result (T_flange_cam), the stereo calibration and the boa
 _DEFAULT_SPREAD = SpreadLimits()
 
 
-@dataclass(frozen=True)
-class SigmaLimits:
-    """The largest predicted error of a usable camera-in-base result (registration ``T_base_stereo``, eye-to-hand
-    ``T_base_cam``): the largest per-axis 1 sigma of its covariance (:class:`calib.handeye.Covariance`, base
-    frame), translation mm (poses in metres) and rotation deg.
-
-    Defaults ours: the spread limits (:class:`calib.handeye.SpreadLimits`, 5 mm / 0.5 deg RMS) carried through the
-    mean of the paper route's default 6 samples (5 / sqrt(6) = 2.0 mm, 0.5 / sqrt(6) = 0.2 deg): a result whose
-    samples just pass the spread test also passes this one, and one that a few samples or a poor hand-eye result
-    leave less certain does not. ``refuse=False`` returns it anyway (for diagnosis).
-    """
-
-    max_mm: float = 2.0  # mm, largest per-axis 1 sigma; ours (see above)
-    max_deg: float = 0.2  # deg, largest per-axis 1 sigma; ours (see above)
-    refuse: bool = True
-
-
 _DEFAULT_SIGMA = SigmaLimits()
-
-
-class UncertainCalibrationError(ValueError):
-    """A camera-in-base result whose predicted 1 sigma exceeds its :class:`SigmaLimits`.
-
-    Attributes: ``what`` (which calibration), ``sigma_mm`` and ``sigma_deg`` (the largest per-axis 1 sigma),
-    ``limits``, and the refused ``result`` itself (for diagnosis; do not use it to move the arm).
-    """
-
-    def __init__(
-        self, what: str, sigma_mm: float, sigma_deg: float, limits: SigmaLimits, result: Any, check: str = ""
-    ) -> None:
-        self.what = what
-        self.sigma_mm = sigma_mm
-        self.sigma_deg = sigma_deg
-        self.limits = limits
-        self.result = result
-        super().__init__(
-            f"{what} refused: its predicted 1 sigma is {sigma_mm:.2f} mm / {sigma_deg:.3f} deg on its worst axis "
-            f"(limit {limits.max_mm:g} mm / {limits.max_deg:g} deg; --max-sigma-mm, --max-sigma-deg set it); take "
-            "more or other poses" + (f", and check {check}" if check else "")
-        )
-
-
-def check_sigma(what: str, covariance: Covariance | None, limits: SigmaLimits, result: Any, check: str = "") -> None:
-    """Raise :class:`UncertainCalibrationError` when the largest per-axis 1 sigma of ``covariance`` (translation
-    mm, rotation deg) exceeds ``limits`` (and ``limits.refuse``); a NaN sigma counts as exceeding. ``covariance``
-    None (fewer than 2 samples: nothing to predict it from) is not judged. ``check``: what else the operator should
-    check."""
-    if not limits.refuse or covariance is None:
-        return
-    s_mm = float(np.max(covariance.sigma_trans_mm))
-    s_deg = float(np.max(covariance.sigma_rot_deg))
-    if not (s_mm <= limits.max_mm and s_deg <= limits.max_deg):
-        raise UncertainCalibrationError(what, s_mm, s_deg, limits, result, check)
 
 
 @dataclass(frozen=True)

@@ -27,8 +27,9 @@ covariance of the hand-eye transform), ``_loo`` (held-out scoring of the methods
 ``_consensus`` (the closed forms' consensus, which overrules a refinement that departs from it unproven),
 ``_model_check`` (whether the refinement's model holds on the data: a flag with a one-line reason),
 ``_predict`` (a view's information, the covariance a view not yet taken would leave), ``_result`` (results, per-sample
-residuals), ``_spread`` (when a result is too scattered to use:
-:class:`SpreadLimits`, :class:`UnusableCalibrationError`, shared with :mod:`calib.registration`),
+residuals), ``_spread`` (when a result is too scattered or too uncertain to use:
+:class:`SpreadLimits`, :class:`UnusableCalibrationError`, :class:`SigmaLimits`, :class:`UncertainCalibrationError`,
+shared with :mod:`calib.registration`),
 ``_calibrate`` (the entry points).
 
 References
@@ -58,7 +59,14 @@ from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covari
 from calib.handeye._predict import predict_covariance, view_information
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
-from calib.handeye._spread import SpreadLimits, UnusableCalibrationError, check_spread
+from calib.handeye._spread import (
+    SigmaLimits,
+    SpreadLimits,
+    UncertainCalibrationError,
+    UnusableCalibrationError,
+    check_sigma,
+    check_spread,
+)
 
 __all__ = [
     "CLOSED_FORM_METHODS",
@@ -76,10 +84,13 @@ __all__ = [
     "NoiseEstimate",
     "NoiseOptions",
     "RefineOptions",
+    "SigmaLimits",
     "SpreadLimits",
+    "UncertainCalibrationError",
     "UnusableCalibrationError",
     "calibrate_eye_to_hand",
     "calibrate_hand_eye",
+    "check_sigma",
     "check_spread",
     "check_motions",
     "compare_methods",
