@@ -526,11 +526,19 @@ def _estimate(
     w = np.ones(n)
     c2 = chi2.ppf(opt.huber_quantile, 6) if opt.huber_quantile < 1.0 else np.inf
     iterations = 0
-    if fixed is not None:
-        theta = np.asarray(fixed, dtype=np.float64)
     mm = np.matmul
     Jt = np.swapaxes(J, 1, 2)
     weighted = False
+    if fixed is not None:
+        theta = np.asarray(fixed, dtype=np.float64)
+        if np.isfinite(c2):  # the robust weights once, from the distances under the known components
+            S = np.tensordot(theta, Qs, axes=1) + Q_fixed
+            Wb = np.linalg.inv(S)
+            WJ = mm(Wb, J)
+            Ninv = np.linalg.inv(np.sum(mm(Jt, WJ), axis=0))
+            Wl = mm(Wb, -lin.r[:, :, None])[:, :, 0]
+            v = Wl - mm(WJ, Ninv @ np.sum(mm(Jt, Wl[:, :, None]), axis=0))[:, :, 0]
+            w = _capped_weights(S, Wb, v, w, c2)
     for iterations in range(1, 0 if fixed is not None else opt.max_iter + 1):  # noqa: B007 (the count is reported)
         Qw = [Q / w[:, None, None] for Q in Qs]  # a down-weighted sample's covariance is inflated by 1 / w
         Qf = Q_fixed / w[:, None, None]
@@ -558,14 +566,7 @@ def _estimate(
             # Robust in two stages: plain REML first, then each sample's weight from its Mahalanobis
             # distance under that estimate, held fixed while REML runs again (re-weighting on every iteration
             # can spiral: every sample down-weighted, the components shrinking with them).
-            rhat = mm(S, v[:, :, None])[:, :, 0]
-            d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w
-            # distances relative to their median (a chi2_6 median, 5.35, when the model holds): one blunder
-            # mis-scales the plain estimate, and unscaled distances would then flag every sample or none
-            d2 = d2 * chi2.ppf(0.5, 6) / max(float(np.median(d2)), 1e-300)
-            # weight c2 / d2 beyond c2: a sample's weighted distance is capped at c2, so a blunder adds no more to
-            # the noise than a sample at the threshold (a Huber weight, sqrt(c2 / d2), would let it add sqrt(d2 c2))
-            w = np.where(d2 > c2, c2 / np.maximum(d2, 1e-300), 1.0)
+            w = _capped_weights(S, Wb, v, w, c2)
             weighted = True
             if np.all(w == 1.0):
                 break
@@ -617,6 +618,22 @@ def _estimate(
     )
     return NoiseFit(noise, cov_p, dp, theta, dof, robot_model=robot_model), loglik
 
+
+
+def _capped_weights(
+    S: NDArray[np.float64], Wb: NDArray[np.float64], v: NDArray[np.float64], w: NDArray[np.float64], c2: float
+) -> NDArray[np.float64]:
+    """(N,) robust sample weights from the REML residuals ``v = P l`` (N, 6) under the block covariances ``S`` (N, 6,
+    6) (already divided by the weights ``w``) and their inverses ``Wb``: each sample's Mahalanobis distance, scaled
+    by their median to a chi2_6 median, weighted ``c2 / d2`` beyond ``c2``."""
+    rhat = np.matmul(S, v[:, :, None])[:, :, 0]
+    d2 = np.einsum("ni,nij,nj->n", rhat, Wb, rhat) * w
+    # distances relative to their median (a chi2_6 median, 5.35, when the model holds): one blunder
+    # mis-scales the plain estimate, and unscaled distances would then flag every sample or none
+    d2 = d2 * chi2.ppf(0.5, 6) / max(float(np.median(d2)), 1e-300)
+    # weight c2 / d2 beyond c2: a sample's weighted distance is capped at c2, so a blunder adds no more to
+    # the noise than a sample at the threshold (a Huber weight, sqrt(c2 / d2), would let it add sqrt(d2 c2))
+    return np.where(d2 > c2, c2 / np.maximum(d2, 1e-300), 1.0)
 
 
 def _trace_system(
