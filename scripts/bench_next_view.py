@@ -64,7 +64,7 @@ from tqdm import tqdm
 
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
+from calib.handeye import Covariance, calibrate_hand_eye, covariance_of_X, view_information
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
@@ -185,25 +185,6 @@ def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
 JOINTS = "+joints"  # a method name's suffix: solve with the reported joints and the arm model
 
 
-def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
-    """Add views one by one (``pick(result, A, B, rest) -> candidate index``) up to --max-poses; per pose count:
-    (n, true err mm, true err deg, predicted done)."""
-    taken = list(first)
-    out = []
-    while True:
-        for k in taken:
-            if k not in data:
-                data[k] = cell.measure(k)
-        r, A, B = solve(cell, taken, data)
-        e = pose_error(r.T_flange_cam, cell.X)
-        rest = [k for k in range(len(cell.candidates)) if k not in taken]
-        prop = propose_next_view(r, A, B, cell.candidates[rest], cell.P, cell.intr, opts)
-        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.reached))
-        if len(taken) >= args.max_poses or prop.index < 0:
-            return out
-        taken.append(rest[pick(prop, rest)])
-
-
 def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float, bool]:
     """The first pose count that is done (by the oracle: true error within the targets; else predicted), its true
     errors and True; the last pose count and False when none is."""
@@ -269,9 +250,15 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     order = [int(k) for k in rng.permutation(len(cell.candidates))]
     opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
     data: dict = {}  # a view is measured once, whichever strategy takes it first
-    nbv = _sequence(cell, order[: args.start], lambda prop, rest: prop.index, data, args, opts)
-    rnd = _sequence(cell, order[: args.start], lambda prop, rest: rest.index(next(k for k in order if k in rest)),
-                    data, args, opts)  # fmt: skip
+
+    def next_best(prop, within, rest, taken):
+        return within[prop.index] if prop.index >= 0 else None
+
+    def random(prop, within, rest, taken):
+        return next(k for k in order if k in rest) if prop.index >= 0 else None
+
+    nbv = [(n, em, ed, p.reached) for n, em, ed, p in _grow(cell, order[: args.start], next_best, data, args, opts)]
+    rnd = [(n, em, ed, p.reached) for n, em, ed, p in _grow(cell, order[: args.start], random, data, args, opts)]
     return {
         "next-best, predicted stop": _stop(nbv, args, False),
         "next-best, oracle stop": _stop(nbv, args, True),
@@ -321,22 +308,24 @@ def cell_plan_table(args) -> int:
     return 0
 
 
-def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
-    """Views added one at a time from ``first`` (``pick(proposal, within, rest, taken) -> index or None``; ``within``:
-    the candidates left that the arm reaches from the last view under the joint-step cap, which the proposal ranks)
-    up to --max-poses; per pose count: (n, true err mm, true err deg, predicted done)."""
+def _grow(cell, first: list[int], pick, data: dict, args, opts: NextViewOptions, capped: bool = False) -> list[tuple]:
+    """Views of ``cell`` (SimulatedCell or LabCellViews) added one at a time from ``first`` up to --max-poses:
+    ``pick(proposal, within, rest, taken) -> candidate index, or None to stop``, where ``rest`` are the candidates
+    not taken and ``within`` those the proposal ranks: all of ``rest``, or with ``capped`` (LabCellViews) those the
+    arm reaches from the last view under the joint-step cap (--max-joint-step-deg). Per pose count: (n, true err mm,
+    true err deg, the proposal at that count: its ``reached`` and ``now``)."""
     taken, out = list(first), []
     cap = np.radians(args.max_joint_step_deg)
     while True:
         for k in taken:
             if k not in data:
-                data[k] = v.measure(k)
-        r, A, B = solve(v, taken, data)
-        e = pose_error(r.T_flange_cam, v.X)
-        rest = [k for k in range(len(v.candidates)) if k not in taken]
-        within = [k for k in rest if np.max(np.abs(v.q[k] - v.q[taken[-1]])) <= cap]
-        prop = propose_next_view(r, A, B, v.candidates[within], v.P, v.intr, opts)
-        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.now))
+                data[k] = cell.measure(k)
+        r, A, B = solve(cell, taken, data, getattr(args, "grow_method", "refined-poses"))
+        e = pose_error(r.T_flange_cam, cell.X)
+        rest = [k for k in range(len(cell.candidates)) if k not in taken]
+        within = [k for k in rest if np.max(np.abs(cell.q[k] - cell.q[taken[-1]])) <= cap] if capped else rest
+        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts)
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop))
         nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
         if nxt is None:
             return out
@@ -370,16 +359,18 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
     seqs = {
-        "next-best": _grow(chosen, start, next_best, data, args, opts),
-        "random": _grow(chosen, start, random_of(order), data, args, opts),
-        "random (lab cone 35/40)": _grow(spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts),
-        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts),
+        "next-best": _grow(chosen, start, next_best, data, args, opts, capped=True),
+        "random": _grow(chosen, start, random_of(order), data, args, opts, capped=True),
+        "random (lab cone 35/40)": _grow(
+            spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts, capped=True
+        ),
+        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
     }
     out = {}
     for name, seq in seqs.items():
         for c in (args.confidence, 0.5):
-            done = [(n, em, ed, _reached(now, n, args, c)) for n, em, ed, now in seq]
+            done = [(n, em, ed, _reached(p.now, n, args, c)) for n, em, ed, p in seq]
             out[f"{name}, predicted stop ({100 * c:g} %)"] = _stop(done, args, False)
         out[f"{name}, oracle stop"] = _stop(seq, args, True)
     return out
@@ -589,6 +580,82 @@ def _gaussian_within(cov, args, rng: np.random.Generator) -> tuple[float, float,
     )
 
 
+def _floor_score(info: np.ndarray, args) -> tuple[float, Covariance]:
+    """The greedy floor's score of a (12, 12) information (larger of the 95 % bounds over their targets) and the
+    covariance of T_flange_cam it leaves (a ridge of 1e-9 of its largest diagonal entry keeps one or two views'
+    singular information invertible; the bounds are rotation-invariant, so the covariance stays in the
+    perturbations' frame)."""
+    ridge = 1e-9 * max(float(np.max(np.diag(info))), 1.0)
+    cov = covariance_of_X(np.eye(4), np.linalg.inv(info + ridge * np.eye(12))[:6, :6], 1.0)
+    mm, deg = cov.bounds(0.95)
+    return max(mm / args.target_mm, deg / args.target_deg), cov
+
+
+def floor_table(args) -> int:
+    """--floor K [K ...]: the Cramer-Rao floor of the best K views the cell's arm reaches (the wide plan's reachable
+    views, IK and limits, no joint-step cap; --floor-pool of them), each noise model's views picked greedily for the
+    smallest 95 % bounds over their targets under that model: the Cartesian one (--robot-mm / --robot-deg per axis)
+    and the joint one (--floor-joint-deg per joint, the views' s^2 J J^T through corner_information). Per K and
+    model: the bound's RMS and its Gaussian's median error and P(within target), median over cells, then how many
+    views the bound itself needs for a median session (P >= 50 %) and a 90 % one."""
+    ks = sorted(args.floor)
+    models = [("cartesian", 0.0)] + [(f"joint {j:g} deg", j) for j in args.floor_joint_deg]
+    print(
+        f"the Cramer-Rao floor of the best K views the cell's arm reaches (--floor-pool {args.floor_pool} views of the "
+        f"wide {HANDEYE_VIEW_PLAN.max_tilt_deg:g}/{HANDEYE_VIEW_PLAN.max_roll_deg:g} plan, IK and limits, no "
+        f"joint-step cap), cells {args.first_seed}-{args.first_seed + args.seeds - 1}; corners {args.px} px; "
+        f"Cartesian robot noise {args.robot_mm} mm / {args.robot_deg} deg per axis; joint noise per joint as named; "
+        f"target {args.target_mm} mm / {args.target_deg} deg; views picked greedily for the smallest 95 % bounds over "
+        "their targets under each model\n"
+    )
+    print("| noise | views | flange RMS mm per axis (median) | bound RMS mm: median over cells | max | error median "
+          "mm | P(within target): median over cells | min | 95 % bound mm / deg (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    table: dict = {}
+    flange: dict = {}
+    for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+        v = _cell_views(seed, args.floor_pool, "wide", args)
+        for name, joint_deg in models:
+            v.joint_rad = np.radians(joint_deg)
+            if joint_deg:
+                infos = np.array([corner_information(v, [k]) for k in range(len(v.candidates))])
+                rc = np.array([v.robot_covariance(k) for k in range(len(v.candidates))])
+                flange.setdefault(name, []).append(1000.0 * np.sqrt(np.mean(np.diagonal(rc, axis1=1, axis2=2)[:, 3:])))
+            else:
+                infos = view_information(v.X, v.Y, v.candidates, v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+                flange.setdefault(name, []).append(args.robot_mm)
+            taken, info = [], np.zeros((12, 12))
+            for k in range(1, max(ks) + 1):
+                left = [c for c in range(len(v.candidates)) if c not in taken]
+                if not left:
+                    break
+                best = min(left, key=lambda c: _floor_score(info + infos[c], args)[0])
+                taken.append(best)
+                info = info + infos[best]
+                if k in ks:
+                    cov = _floor_score(info, args)[1]
+                    table.setdefault((name, k), []).append(
+                        (cov.trans_mm, *_gaussian_within(cov, args, rng), *cov.bounds(0.95))
+                    )
+    for name, _ in models:
+        need = {0.5: [], 0.9: []}
+        for k in ks:
+            a = np.array(table.get((name, k), [[np.nan] * 6]))
+            print(
+                f"| {name} | {k} | {np.median(flange[name]):.2f} | {np.median(a[:, 0]):.3f} | {a[:, 0].max():.3f} | "
+                f"{np.median(a[:, 1]):.3f} | {np.median(a[:, 3]):.2f} | {a[:, 3].min():.2f} | "
+                f"{np.median(a[:, 4]):.3f} / {np.median(a[:, 5]):.4f} |",
+                flush=True,
+            )
+        for p_min in need:
+            reach = [k for k in ks if np.median(np.array(table[(name, k)])[:, 3]) >= p_min]
+            need[p_min] = reach[0] if reach else None
+        print(f"| {name} | needs: | P >= 50 % from {need[0.5] or f'> {max(ks)}'} views | P >= 90 % from "
+              f"{need[0.9] or f'> {max(ks)}'} views (median over cells; of K in --floor) | | | | | |")  # fmt: skip
+    return 0
+
+
 def cell_bound_table(args) -> int:
     """--cell-bound N [N ...]: the Cramer-Rao bound of the first N views of the cell's plan (as visited, IK, limits,
     the joint-step cap) for each --variants plan, at the noise given; per cell, then the median over cells."""
@@ -653,6 +720,20 @@ def main(argv: list[str] | None = None) -> int:
         help="--cell / --cell-plan / --bound: the chosen plan's views TILT/ROLL[/DIRECTIONS] (default: the cell's)",
     )
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
+    p.add_argument("--floor", type=int, nargs="+", help="the Cramer-Rao floor of the best K reachable views, these K")
+    p.add_argument(
+        "--floor-joint-deg",
+        type=float,
+        nargs="+",
+        default=[0.057, 0.1],
+        help="--floor: the joint-noise models, deg per joint (default 0.057, a real arm, and 0.1: ~1 mm per axis)",
+    )
+    p.add_argument("--floor-pool", type=int, default=60, help="--floor: reachable views planned per cell (default 60)")
+    p.add_argument(
+        "--grow-method",
+        default="refined-poses",
+        help="--cell: the method of each step (default refined-poses; refined-poses+joints: the joint model)",
+    )
     p.add_argument(
         "--variants",
         nargs="+",
@@ -696,6 +777,8 @@ def main(argv: list[str] | None = None) -> int:
         return bound_table(args)
     if args.cell_bound:
         return cell_bound_table(args)
+    if args.floor:
+        return floor_table(args)
     if args.cell:
         return cell_table(args)
     print(
