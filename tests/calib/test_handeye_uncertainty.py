@@ -21,6 +21,8 @@ from calib.handeye import (
     calibrate_hand_eye,
     tsai_lenz,
 )
+from calib.handeye._closed_form import data_scale
+from calib.handeye._noise import estimate_noise, linearise, pnp_cofactors
 from calib.synthetic import RealArmOptions, errors_vs_truth, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import average_T, inv_T, make_T, pose_error
 from robots.kinematics import ArmModel
@@ -104,6 +106,14 @@ def test_a_bad_view_is_down_weighted_not_spread_over_the_noise():
     r = calibrate_hand_eye(d.T_base_flange, T_cb, "refined-poses", **extra)
     assert r.noise.weights[5] < 0.2 and np.sum(r.noise.weights < 0.99) <= 2
     assert r.noise.robot_trans_mm < 0.3  # 0.1 mm true: the blunder did not inflate it
+    # weighting with known components (the refinement's held steps, the held-out folds) keeps the robust weights
+    L = data_scale(T_cb)
+    lin = linearise(r.T_flange_cam, r.T_base_board, d.T_base_flange, T_cb, L)
+    cof = pnp_cofactors(T_cb, [d.object_points] * len(T_cb), d.intrinsics.K, L)
+    est = estimate_noise(lin, L, camera_cofactors=cof, pixel_px=r.noise.pixel_px)
+    held = estimate_noise(lin, L, camera_cofactors=cof, pixel_px=r.noise.pixel_px, fixed=est.theta)
+    np.testing.assert_array_equal(held.theta, est.theta)
+    assert held.noise.weights[5] < 0.2 and np.sum(held.noise.weights < 0.99) <= 2
 
 
 # -------------------------------------------------------------------------------------- covariance
