@@ -115,6 +115,8 @@ def _uncertainty_fields(result: HandEyeResult | EyeToHandResult) -> dict[str, An
         out |= {"noise_robot_mm": num(n.robot_trans_mm, 4), "noise_robot_deg": num(n.robot_rot_deg, 5),
                 "noise_board_mm": num(n.camera_trans_mm, 4), "noise_board_deg": num(n.camera_rot_deg, 5),
                 "noise_pixel_px": num(n.pixel_px, 4)}  # fmt: skip
+        if n.robot_model == "joint":  # the robot's noise as joint noise through each view's Jacobian
+            out |= {"noise_robot_model": "joint", "noise_robot_joint_deg": num(n.robot_joint_deg, 5)}
     if result.covariance is not None:
         c = result.covariance
         out |= {"sigma_trans_mm": [num(x, 4) for x in c.sigma_trans_mm],

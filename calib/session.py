@@ -421,11 +421,17 @@ def solve_handeye_session(
     use_corners: bool = True,
     motion: MotionCheckOptions | None = _DEFAULT_MOTION,
     refine: RefineOptions | None = None,
+    arm: Any = None,
 ) -> HandEyeResult:
     """:func:`calib.handeye.calibrate_hand_eye` on a recorded eye-in-hand session (with its corners unless
-    ``use_corners`` is False). The motion checks run first and raise ``ValueError`` on a degenerate set."""
+    ``use_corners`` is False). The motion checks run first and raise ``ValueError`` on a degenerate set. ``arm``
+    (:class:`robots.kinematics.ArmModel`): with it, the samples' recorded joints ``q`` go to the solver
+    (``joints``: each view weighted by the arm's Jacobian there)."""
     poses, corners = _solver_inputs(session, use_corners)
-    return calibrate_hand_eye(*poses, method, **corners, motion=motion, refine=refine or RefineOptions())
+    joints = None if arm is None else np.array([s["q"] for s in session.samples if s.get("detected")], dtype=float)
+    return calibrate_hand_eye(
+        *poses, method, **corners, motion=motion, refine=refine or RefineOptions(), joints=joints, arm=arm
+    )
 
 
 _DEFAULT_SPREAD = SpreadLimits()

@@ -80,6 +80,7 @@ from robots.cli import (
 )
 from robots.frames import make_T, pose_error, translation_quat_xyzw
 from robots.io import intrinsics_to_dict
+from robots.kinematics import ArmModel
 from robots.parallel import add_batch_arguments, batch_options
 
 
@@ -109,6 +110,9 @@ def _parser() -> argparse.ArgumentParser:
                    help="auto (default: every method scored on held-out views of the session, the best kept), tsai, "
                    "park, horaud, andreff, daniilidis, refined or refined-poses (no bundle adjustment)")  # fmt: skip
     p.add_argument("--no-corners", action="store_true", help="refine over board poses only, not corner pixels")
+    p.add_argument("--joints", action="store_true",
+                   help="weight each view by the arm's Jacobian at its recorded joints (the robot's noise as joint "
+                        "noise, chosen against the Cartesian model by the data)")
     p.add_argument("--target-mm", type=float,
                    help="with --robot ur: after --nbv-start views take, one at a time, the planned view that most "
                    "reduces the predicted uncertainty, until the translation error of T_tool0_camera is predicted "
@@ -164,6 +168,20 @@ def _print_result(res, truth=None) -> None:
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
 
 
+def _arm_of(session, args):
+    """With --joints, the model of the session's arm (the simulated cell's, or the UR model it names), else None."""
+    if not args.joints:
+        return None
+    meta = session.meta
+    if meta.get("robot") == "sim":
+        from robots.sim.cell import make_lab_cell  # the simulated cell only
+
+        return make_lab_cell(seed=int(meta.get("cell_seed", 0))).arm.model
+    if meta.get("robot") == "ur" and meta.get("robot_model"):
+        return ArmModel.for_robot(str(meta["robot_model"]))
+    raise OperatorError(f"--joints: the session's robot {meta.get('robot', '?')!r} has no arm model here")
+
+
 def _solve_and_write(session, args, out: Path, truth=None) -> int:
     data = handeye_inputs_from_session(session)
     q = motion_quality(data["T_base_flange"], data["T_cam_board"])
@@ -173,7 +191,7 @@ def _solve_and_write(session, args, out: Path, truth=None) -> int:
             "\ncalibration NOT solved: fix the motion set (see ERROR above) and --resume to add poses", file=sys.stderr
         )
         return 1
-    res = solve_handeye_session(session, args.method, use_corners=not args.no_corners)
+    res = solve_handeye_session(session, args.method, use_corners=not args.no_corners, arm=_arm_of(session, args))
     extra = {"session": str(session.directory), "robot": session.meta.get("robot", "?")}
     if truth is not None:
         extra["error_vs_truth_mm"] = round(pose_error(res.T_flange_cam, truth)[0] * 1000, 4)
