@@ -383,8 +383,11 @@ def _reached(now, n: int, args, confidence: float) -> bool:
 
 
 def cell_table(args) -> int:
+    robot = f"{args.robot_mm} mm / {args.robot_deg} deg"
+    if args.joint_noise_deg:
+        robot = f"{args.joint_noise_deg} deg per joint"
     print(
-        f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
+        f"sequential views on the lab cell: corners {args.px} px, robot {robot}, method {args.grow_method}, "
         f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
         f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
         f"under {args.max_joint_step_deg:g} deg per joint for next-best and random; the chosen plan's candidates "
