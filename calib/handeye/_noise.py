@@ -20,9 +20,9 @@ When the joints of each view are known (``joint_jacobians``), the robot's error 
 ``d_i = J_i dq_i``, ``dq_i ~ N(0, s_q^2 I)``, ``J_i`` the arm's Jacobian at view i in the flange frame, plus an
 isotropic translation (what the joints do not explain); its covariance ``s_q^2 J_i J_i^T + s_rt^2 I`` is strongly
 anisotropic (the wrist's lever arms) and differs from view to view, which one Cartesian covariance for every view
-cannot describe (the refinement then weights the views wrongly: at 0.057 deg per joint it reached about half the
-Cramer-Rao bound's efficiency). Which of the two models holds is chosen like the board-pose models, by Schwarz's
-rule on the restricted likelihood (both have two robot components).
+cannot describe (the refinement would weight the views wrongly, far from the Cramer-Rao bound). Which of the two
+models holds is chosen like the board-pose models, by Schwarz's rule on the restricted likelihood (both have two
+robot components).
 The residual ``r_i`` (6,) of :func:`pose_residuals` (predicted minus measured board pose,
 translation / L, rotation) is linearised in the unknowns' perturbations (``X``, ``Y``: 12) and in the noises,
 ``r_i = J_i dp + G_i d_i + H_i e_i``, so ``Cov(r_i) = sum_k s_k^2 Q_ki`` with one cofactor block ``Q_ki`` per
