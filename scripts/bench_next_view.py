@@ -38,13 +38,22 @@ session. --bound N: is the refinement at the Cramer-Rao bound? N views of the ce
 with fresh noise (the refinement's own noise model: translation per axis, rotation at the flange), the measured
 mean squared error against the inverse Fisher information (calib.handeye.view_information) at the true noise.
 --cell-bound N [N ...] --variants TILT/ROLL/DIRECTIONS ...: that bound for the cell's plans, and the share within
-the target it predicts (no sessions).
+the target it predicts (no sessions). --joint-noise-deg S: the robot's report off in joint space instead (the FK of
+joints with S deg of noise each); a method name ending "+joints" (--bound-methods, --grow-method) is given the
+reported joints and the arm model (the joint model of the robot's noise, calib.handeye.calibrate_hand_eye joints=).
+--floor K [K ...]: the Cramer-Rao floor of the best K views the arm reaches, under the Cartesian noise and the joint
+noise of --floor-joint-deg, and how many views the bound itself needs for the target.
 
   python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --rendered 20 30 40 --rendered-plans chosen --draws 20 --seeds 6 --robot-mm 1.0 \
       --robot-deg 0.02
   python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --joint-noise-deg 0.057 \
+      --bound-methods refined-poses refined refined-poses+joints refined+joints
+  python scripts/bench_next_view.py --floor 6 8 10 12 14 16 18 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
+  python scripts/bench_next_view.py --cell --seeds 10 --max-poses 20 --joint-noise-deg 0.1 \
+      --grow-method refined-poses+joints
   python scripts/bench_next_view.py --cell-bound 20 30 --seeds 6 --robot-mm 1.0 --robot-deg 0.02 --variants 60/90/4 \
       60/180/4 70/90/5 70/180/6
 """
@@ -64,7 +73,7 @@ from tqdm import tqdm
 
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye, covariance_of_X, view_information
+from calib.handeye import Covariance, calibrate_hand_eye, covariance_of_X, view_information
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
@@ -138,16 +147,17 @@ class LabCellViews:
         self.model = cell.arm.model
         self.joint_rad = np.radians(getattr(args, "joint_noise_deg", 0.0))
 
-    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def measure(self, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Take candidate k as SimulatedCell does, or, with --joint-noise-deg, the robot's report off in joint space:
-        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size)."""
+        the flange at FK of the joints plus that noise (the sim arm's tracking noise, at a real arm's size). Also the
+        joints reported (6,) rad: the noisy ones, or the true ones under the Cartesian noise."""
         if not self.joint_rad:
-            return SimulatedCell.measure(self, k)
+            return (*SimulatedCell.measure(self, k), self.q[k])
         T_true = self.candidates[k]
         uv, _ = project_board(self.intr, inv_T(T_true @ self.X) @ self.Y, self.P)
         corners = uv + self.rng.normal(0.0, self.px, uv.shape)
-        T_rep = self.model.fk(self.q[k] + self.rng.normal(0.0, self.joint_rad, 6), "flange")
-        return T_rep, board_pose(self.intr, corners, self.P), corners
+        q_rep = self.q[k] + self.rng.normal(0.0, self.joint_rad, 6)
+        return self.model.fk(q_rep, "flange"), board_pose(self.intr, corners, self.P), corners, q_rep
 
     def robot_covariance(self, k: int) -> np.ndarray:
         """(6, 6) covariance of view k's reported-flange error as a right perturbation (rotation vector rad,
@@ -168,32 +178,20 @@ class LabCellViews:
 
 
 def solve(cell, taken: list, data: dict, method: str = "refined-poses"):
+    """``method`` on views ``taken``; a name ending "+joints" gives the method the joints reported and the cell's arm
+    model (the joint model of the robot's noise; LabCellViews only)."""
     A = np.array([data[k][0] for k in taken])
     B = np.array([data[k][1] for k in taken])
+    joints = method.endswith(JOINTS)
     r = calibrate_hand_eye(
-        A, B, method, corners=[data[k][2] for k in taken], object_points=cell.P, intrinsics=cell.intr,
-        motion=None,
+        A, B, method.removesuffix(JOINTS), corners=[data[k][2] for k in taken], object_points=cell.P,
+        intrinsics=cell.intr, motion=None, joints=np.array([data[k][3] for k in taken]) if joints else None,
+        arm=cell.model if joints else None,
     )  # fmt: skip
     return r, A, B
 
 
-def _sequence(cell: SimulatedCell, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
-    """Add views one by one (``pick(result, A, B, rest) -> candidate index``) up to --max-poses; per pose count:
-    (n, true err mm, true err deg, predicted done)."""
-    taken = list(first)
-    out = []
-    while True:
-        for k in taken:
-            if k not in data:
-                data[k] = cell.measure(k)
-        r, A, B = solve(cell, taken, data)
-        e = pose_error(r.T_flange_cam, cell.X)
-        rest = [k for k in range(len(cell.candidates)) if k not in taken]
-        prop = propose_next_view(r, A, B, cell.candidates[rest], cell.P, cell.intr, opts)
-        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.reached))
-        if len(taken) >= args.max_poses or prop.index < 0:
-            return out
-        taken.append(rest[pick(prop, rest)])
+JOINTS = "+joints"  # a method name's suffix: solve with the reported joints and the arm model
 
 
 def _stop(seq: list[tuple], args, oracle: bool) -> tuple[int, float, float, bool]:
@@ -261,9 +259,15 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     order = [int(k) for k in rng.permutation(len(cell.candidates))]
     opts = NextViewOptions(target_mm=args.target_mm, target_deg=args.target_deg, confidence=args.confidence)
     data: dict = {}  # a view is measured once, whichever strategy takes it first
-    nbv = _sequence(cell, order[: args.start], lambda prop, rest: prop.index, data, args, opts)
-    rnd = _sequence(cell, order[: args.start], lambda prop, rest: rest.index(next(k for k in order if k in rest)),
-                    data, args, opts)  # fmt: skip
+
+    def next_best(prop, within, rest, taken):
+        return within[prop.index] if prop.index >= 0 else None
+
+    def random(prop, within, rest, taken):
+        return next(k for k in order if k in rest) if prop.index >= 0 else None
+
+    nbv = [(n, em, ed, p.reached) for n, em, ed, p in _grow(cell, order[: args.start], next_best, data, args, opts)]
+    rnd = [(n, em, ed, p.reached) for n, em, ed, p in _grow(cell, order[: args.start], random, data, args, opts)]
     return {
         "next-best, predicted stop": _stop(nbv, args, False),
         "next-best, oracle stop": _stop(nbv, args, True),
@@ -313,22 +317,24 @@ def cell_plan_table(args) -> int:
     return 0
 
 
-def _grow(v: LabCellViews, first: list[int], pick, data: dict, args, opts: NextViewOptions) -> list[tuple]:
-    """Views added one at a time from ``first`` (``pick(proposal, within, rest, taken) -> index or None``; ``within``:
-    the candidates left that the arm reaches from the last view under the joint-step cap, which the proposal ranks)
-    up to --max-poses; per pose count: (n, true err mm, true err deg, predicted done)."""
+def _grow(cell, first: list[int], pick, data: dict, args, opts: NextViewOptions, capped: bool = False) -> list[tuple]:
+    """Views of ``cell`` (SimulatedCell or LabCellViews) added one at a time from ``first`` up to --max-poses:
+    ``pick(proposal, within, rest, taken) -> candidate index, or None to stop``, where ``rest`` are the candidates
+    not taken and ``within`` those the proposal ranks: all of ``rest``, or with ``capped`` (LabCellViews) those the
+    arm reaches from the last view under the joint-step cap (--max-joint-step-deg). Per pose count: (n, true err mm,
+    true err deg, the proposal at that count: its ``reached`` and ``now``)."""
     taken, out = list(first), []
     cap = np.radians(args.max_joint_step_deg)
     while True:
         for k in taken:
             if k not in data:
-                data[k] = v.measure(k)
-        r, A, B = solve(v, taken, data)
-        e = pose_error(r.T_flange_cam, v.X)
-        rest = [k for k in range(len(v.candidates)) if k not in taken]
-        within = [k for k in rest if np.max(np.abs(v.q[k] - v.q[taken[-1]])) <= cap]
-        prop = propose_next_view(r, A, B, v.candidates[within], v.P, v.intr, opts)
-        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop.now))
+                data[k] = cell.measure(k)
+        r, A, B = solve(cell, taken, data, getattr(args, "grow_method", "refined-poses"))
+        e = pose_error(r.T_flange_cam, cell.X)
+        rest = [k for k in range(len(cell.candidates)) if k not in taken]
+        within = [k for k in rest if np.max(np.abs(cell.q[k] - cell.q[taken[-1]])) <= cap] if capped else rest
+        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts)
+        out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop))
         nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
         if nxt is None:
             return out
@@ -362,16 +368,18 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
     seqs = {
-        "next-best": _grow(chosen, start, next_best, data, args, opts),
-        "random": _grow(chosen, start, random_of(order), data, args, opts),
-        "random (lab cone 35/40)": _grow(spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts),
-        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts),
+        "next-best": _grow(chosen, start, next_best, data, args, opts, capped=True),
+        "random": _grow(chosen, start, random_of(order), data, args, opts, capped=True),
+        "random (lab cone 35/40)": _grow(
+            spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts, capped=True
+        ),
+        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
+        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
     }
     out = {}
     for name, seq in seqs.items():
         for c in (args.confidence, 0.5):
-            done = [(n, em, ed, _reached(now, n, args, c)) for n, em, ed, now in seq]
+            done = [(n, em, ed, _reached(p.now, n, args, c)) for n, em, ed, p in seq]
             out[f"{name}, predicted stop ({100 * c:g} %)"] = _stop(done, args, False)
         out[f"{name}, oracle stop"] = _stop(seq, args, True)
     return out
@@ -384,8 +392,11 @@ def _reached(now, n: int, args, confidence: float) -> bool:
 
 
 def cell_table(args) -> int:
+    robot = f"{args.robot_mm} mm / {args.robot_deg} deg"
+    if args.joint_noise_deg:
+        robot = f"{args.joint_noise_deg} deg per joint"
     print(
-        f"sequential views on the lab cell: corners {args.px} px, robot {args.robot_mm} mm / {args.robot_deg} deg, "
+        f"sequential views on the lab cell: corners {args.px} px, robot {robot}, method {args.grow_method}, "
         f"target {args.target_mm} mm / {args.target_deg} deg (predicted stop: the {100 * args.confidence:g} % bounds, "
         f"at least {NextViewOptions().min_poses} views), {args.start} views to start, cap {args.max_poses}, moves "
         f"under {args.max_joint_step_deg:g} deg per joint for next-best and random; the chosen plan's candidates "
@@ -507,8 +518,9 @@ def bound_table(args) -> int:
         "bound's mean squared error / the estimator's (1: at the bound)\n"
     )
     print("| cell | method | RMS err mm: measured | bound | per axis x, y, z: measured / bound | RMS err deg: "
-          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) |")  # fmt: skip
-    print("|---|---|---|---|---|---|---|---|---|")
+          "measured | bound | predicted RMS mm (median) | robot mm estimated (median) | joint model chosen | "
+          "joint deg estimated (median) | 95 % coverage per axis |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     pooled: dict[str, list] = {}
     for seed in range(args.first_seed, args.first_seed + args.seeds):
         v = _cell_views(seed, n, "chosen", args)
@@ -523,17 +535,25 @@ def bound_table(args) -> int:
             data = {k: v.measure(k) for k in taken}
             for m in args.bound_methods:
                 r, _, _ = solve(v, taken, data, m)
-                errs[m].append((crb.error_of(r.T_flange_cam, v.X), r.covariance.trans_mm, r.noise.robot_trans_mm))
+                e = crb.error_of(r.T_flange_cam, v.X)
+                inside = np.abs(e) <= 1.96 * np.sqrt(np.diag(r.covariance.cov))
+                errs[m].append(
+                    (e, r.covariance.trans_mm, r.noise.robot_trans_mm, r.noise.robot_model == "joint",
+                     r.noise.robot_joint_deg, inside)
+                )  # fmt: skip
         for m, rows in errs.items():
             e = np.array([row[0] for row in rows])
             ms = np.mean(e**2, axis=0)  # per axis: rot rad^2 (3), trans m^2 (3)
             d = np.diag(crb.cov)
-            pooled.setdefault(m, []).append((ms, d))
+            inside = np.array([row[5] for row in rows])
+            pooled.setdefault(m, []).append((ms, d, inside))
             axes = ", ".join(f"{1000 * np.sqrt(ms[3 + a]):.3f} / {1000 * np.sqrt(d[3 + a]):.3f}" for a in range(3))
             print(
                 f"| {seed} | {m} | {1000 * np.sqrt(ms[3:].sum()):.3f} | {crb.trans_mm:.3f} | {axes} | "
                 f"{np.degrees(np.sqrt(ms[:3].sum())):.4f} | {crb.rot_deg:.4f} | "
-                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} |",
+                f"{np.median([row[1] for row in rows]):.3f} | {np.median([row[2] for row in rows]):.3f} | "
+                f"{100 * np.mean([row[3] for row in rows]):.0f} % | {_finite_median([row[4] for row in rows]):.4f} | "
+                f"{100 * np.mean(inside):.1f} % |",
                 flush=True,
             )
     print()
@@ -542,8 +562,15 @@ def bound_table(args) -> int:
         d = np.sum([r[1] for r in rows], axis=0)
         print(f"{m}: efficiency (bound / measured mean squared error) translation {d[3:].sum() / ms[3:].sum():.2f} "
               f"(x {d[3] / ms[3]:.2f}, y {d[4] / ms[4]:.2f}, z {d[5] / ms[5]:.2f}), rotation "
-              f"{d[:3].sum() / ms[:3].sum():.2f}")  # fmt: skip
+              f"{d[:3].sum() / ms[:3].sum():.2f}; 95 % coverage per axis "
+              f"{100 * np.mean(np.concatenate([r[2] for r in rows])):.1f} % (target 90-98 %)")  # fmt: skip
     return 0
+
+
+def _finite_median(x) -> float:
+    """The median of the finite values of ``x``; NaN when none is."""
+    x = np.asarray(x, dtype=np.float64)
+    return float(np.median(x[np.isfinite(x)])) if np.isfinite(x).any() else float("nan")
 
 
 def _plan_variant(text: str):
@@ -563,6 +590,82 @@ def _gaussian_within(cov, args, rng: np.random.Generator) -> tuple[float, float,
         float(np.percentile(et, 90)),
         float(np.mean((et <= args.target_mm) & (er <= args.target_deg))),
     )
+
+
+def _floor_score(info: np.ndarray, args) -> tuple[float, Covariance]:
+    """The greedy floor's score of a (12, 12) information (larger of the 95 % bounds over their targets) and the
+    covariance of T_flange_cam it leaves (a ridge of 1e-9 of its largest diagonal entry keeps one or two views'
+    singular information invertible; the bounds are rotation-invariant, so the covariance stays in the
+    perturbations' frame)."""
+    ridge = 1e-9 * max(float(np.max(np.diag(info))), 1.0)
+    cov = covariance_of_X(np.eye(4), np.linalg.inv(info + ridge * np.eye(12))[:6, :6], 1.0)
+    mm, deg = cov.bounds(0.95)
+    return max(mm / args.target_mm, deg / args.target_deg), cov
+
+
+def floor_table(args) -> int:
+    """--floor K [K ...]: the Cramer-Rao floor of the best K views the cell's arm reaches (the wide plan's reachable
+    views, IK and limits, no joint-step cap; --floor-pool of them), each noise model's views picked greedily for the
+    smallest 95 % bounds over their targets under that model: the Cartesian one (--robot-mm / --robot-deg per axis)
+    and the joint one (--floor-joint-deg per joint, the views' s^2 J J^T through corner_information). Per K and
+    model: the bound's RMS and its Gaussian's median error and P(within target), median over cells, then how many
+    views the bound itself needs for a median session (P >= 50 %) and a 90 % one."""
+    ks = sorted(args.floor)
+    models = [("cartesian", 0.0)] + [(f"joint {j:g} deg", j) for j in args.floor_joint_deg]
+    print(
+        f"the Cramer-Rao floor of the best K views the cell's arm reaches (--floor-pool {args.floor_pool} views of the "
+        f"wide {HANDEYE_VIEW_PLAN.max_tilt_deg:g}/{HANDEYE_VIEW_PLAN.max_roll_deg:g} plan, IK and limits, no "
+        f"joint-step cap), cells {args.first_seed}-{args.first_seed + args.seeds - 1}; corners {args.px} px; "
+        f"Cartesian robot noise {args.robot_mm} mm / {args.robot_deg} deg per axis; joint noise per joint as named; "
+        f"target {args.target_mm} mm / {args.target_deg} deg; views picked greedily for the smallest 95 % bounds over "
+        "their targets under each model\n"
+    )
+    print("| noise | views | flange RMS mm per axis (median) | bound RMS mm: median over cells | max | error median "
+          "mm | P(within target): median over cells | min | 95 % bound mm / deg (median) |")  # fmt: skip
+    print("|---|---|---|---|---|---|---|---|---|")
+    rng = np.random.default_rng(0)
+    table: dict = {}
+    flange: dict = {}
+    for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+        v = _cell_views(seed, args.floor_pool, "wide", args)
+        for name, joint_deg in models:
+            v.joint_rad = np.radians(joint_deg)
+            if joint_deg:
+                infos = np.array([corner_information(v, [k]) for k in range(len(v.candidates))])
+                rc = np.array([v.robot_covariance(k) for k in range(len(v.candidates))])
+                flange.setdefault(name, []).append(1000.0 * np.sqrt(np.mean(np.diagonal(rc, axis1=1, axis2=2)[:, 3:])))
+            else:
+                infos = view_information(v.X, v.Y, v.candidates, v.P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0)
+                flange.setdefault(name, []).append(args.robot_mm)
+            taken, info = [], np.zeros((12, 12))
+            for k in range(1, max(ks) + 1):
+                left = [c for c in range(len(v.candidates)) if c not in taken]
+                if not left:
+                    break
+                best = min(left, key=lambda c: _floor_score(info + infos[c], args)[0])
+                taken.append(best)
+                info = info + infos[best]
+                if k in ks:
+                    cov = _floor_score(info, args)[1]
+                    table.setdefault((name, k), []).append(
+                        (cov.trans_mm, *_gaussian_within(cov, args, rng), *cov.bounds(0.95))
+                    )
+    for name, _ in models:
+        need = {0.5: [], 0.9: []}
+        for k in ks:
+            a = np.array(table.get((name, k), [[np.nan] * 6]))
+            print(
+                f"| {name} | {k} | {np.median(flange[name]):.2f} | {np.median(a[:, 0]):.3f} | {a[:, 0].max():.3f} | "
+                f"{np.median(a[:, 1]):.3f} | {np.median(a[:, 3]):.2f} | {a[:, 3].min():.2f} | "
+                f"{np.median(a[:, 4]):.3f} / {np.median(a[:, 5]):.4f} |",
+                flush=True,
+            )
+        for p_min in need:
+            reach = [k for k in ks if np.median(np.array(table[(name, k)])[:, 3]) >= p_min]
+            need[p_min] = reach[0] if reach else None
+        print(f"| {name} | needs: | P >= 50 % from {need[0.5] or f'> {max(ks)}'} views | P >= 90 % from "
+              f"{need[0.9] or f'> {max(ks)}'} views (median over cells; of K in --floor) | | | | | |")  # fmt: skip
+    return 0
 
 
 def cell_bound_table(args) -> int:
@@ -629,6 +732,20 @@ def main(argv: list[str] | None = None) -> int:
         help="--cell / --cell-plan / --bound: the chosen plan's views TILT/ROLL[/DIRECTIONS] (default: the cell's)",
     )
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
+    p.add_argument("--floor", type=int, nargs="+", help="the Cramer-Rao floor of the best K reachable views, these K")
+    p.add_argument(
+        "--floor-joint-deg",
+        type=float,
+        nargs="+",
+        default=[0.057, 0.1],
+        help="--floor: the joint-noise models, deg per joint (default 0.057, a real arm, and 0.1: ~1 mm per axis)",
+    )
+    p.add_argument("--floor-pool", type=int, default=60, help="--floor: reachable views planned per cell (default 60)")
+    p.add_argument(
+        "--grow-method",
+        default="refined-poses",
+        help="--cell: the method of each step (default refined-poses; refined-poses+joints: the joint model)",
+    )
     p.add_argument(
         "--variants",
         nargs="+",
@@ -672,6 +789,8 @@ def main(argv: list[str] | None = None) -> int:
         return bound_table(args)
     if args.cell_bound:
         return cell_bound_table(args)
+    if args.floor:
+        return floor_table(args)
     if args.cell:
         return cell_table(args)
     print(
