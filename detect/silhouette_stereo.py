@@ -74,6 +74,14 @@ class SilhouetteStereoOptions:
         predicts: the fit's own spread misses where the edge detector puts the edge of a blurred, shaded,
         anti-aliased silhouette, the same way on the same side in every view; tuned on: the lab cell (detected vs
         true contour lines of 8 pairs: one side ~0.1 px, the other ~0.9 px inside, RMS 0.6 px).
+    edge_tilt_px: 1 sigma of a line's systematic tilt (px: the difference of its offsets at its two ends), added
+        in quadrature to the slope the line fit predicts: where the edge detector puts the edge moves along the
+        line (the shading, the blur, the background change from one end of the pipe to the other), which the
+        fit's own spread does not see; independent per line. It widens the covariance only (the estimate's under
+        the fit's weights): the fit's weights and its chi^2 (the lines' agreement, judged against their own
+        spread) are those without it. Tuned on: the simulated cell, seed 0, 60 pairs per condition (the axis
+        within its predicted 2 sigma on 83-93 % of the pairs -> 93-100 %; 0.5 px cost 2-3 coastal successes,
+        the fit then running on estimates it had skipped).
     max_iterations, tolerance: Gauss-Newton stops after this many steps or when the step's chart norm is below
         ``tolerance`` (rad / m).
     max_cond: an information matrix with a larger condition number is singular: no estimate.
@@ -82,6 +90,7 @@ class SilhouetteStereoOptions:
     min_epipolar_angle_deg: float = 10.0  # deg
     min_sigma_px: float = 0.15  # px
     edge_bias_px: float = 0.6  # px
+    edge_tilt_px: float = 0.3  # px
     max_iterations: int = 15
     tolerance: float = 1e-7  # rad / m
     max_cond: float = 1e14
@@ -363,20 +372,24 @@ def _match(pred: NDArray, meas: NDArray) -> NDArray[np.int64]:
 
 
 def _whitener(
-    views: Sequence[SilhouetteView], order: list[NDArray[np.int64]], radius_prior: tuple[float, float] | None
+    views: Sequence[SilhouetteView],
+    order: list[NDArray[np.int64]],
+    radius_prior: tuple[float, float] | None,
+    tilt_px: float = 0.0,
 ) -> NDArray[np.float64]:
     """``L^-1`` (M, M) with ``L L^T`` the covariance of the raw residuals (:func:`_residuals`' order).
 
     Offsets: ``sigma^2 / n + bias^2``; the bias is shared by the lines of the same side of the cylinder in every
     view (the same shading and the same background meet there: the edge detector errs the same way), so the
-    views' disparity is not blurred by it. Slopes (difference of the offsets at the two ends): ``12 sigma^2 / n``.
+    views' disparity is not blurred by it. Slopes (difference of the offsets at the two ends): ``12 sigma^2 / n +
+    tilt_px^2``.
     """
     M = 4 * len(views) + (radius_prior is not None)
     C = np.zeros((M, M))
     for k, v in enumerate(views):
         for j in range(2):
             C[4 * k + 2 * j, 4 * k + 2 * j] = v.sigma_offset[j] ** 2
-            C[4 * k + 2 * j + 1, 4 * k + 2 * j + 1] = v.sigma_across[j] ** 2
+            C[4 * k + 2 * j + 1, 4 * k + 2 * j + 1] = v.sigma_across[j] ** 2 + tilt_px**2
             for k2 in range(k):
                 j2 = int(np.flatnonzero(order[k2] == order[k][j])[0])
                 c = v.bias_px * views[k2].bias_px
@@ -587,6 +600,12 @@ def silhouette_stereo(
         return _failed("the views do not determine the cylinder (singular information: axis along the baseline?)",
                        epi, True, closed)  # fmt: skip
     cov = np.linalg.inv(H)
+    if opt.edge_tilt_px > 0:
+        # The tilt is an error the fit does not weigh (its weights and chi^2 judge the lines against their own
+        # spread): the estimate's covariance under it, H^-1 J^T (W C_tilt W^T) J H^-1 in the whitened residuals.
+        M = W2 @ np.linalg.inv(_whitener(views, order2, radius_prior, opt.edge_tilt_px))
+        G = cov @ J2.T @ M
+        cov = G @ G.T
     if dof > 0 and chi2 > dof:
         cov *= chi2 / dof
     cov = 0.5 * (cov + cov.T)

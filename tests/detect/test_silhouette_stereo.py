@@ -35,9 +35,10 @@ def _project(P, T):
     return x[:, :2] / x[:, 2:]
 
 
-def _view(axis: CylinderAxis, T, rng=None, length=0.4) -> SilhouetteView:
+def _view(axis: CylinderAxis, T, rng=None, length=0.4, tilt_px=0.0) -> SilhouetteView:
     """The cylinder's true contour lines in a view, perturbed as a line fit through N_POINTS edge points of
-    spread SIGMA would be (offset at the middle and slope over the extent, independently)."""
+    spread SIGMA would be (offset at the middle and slope over the extent, independently), plus a systematic
+    tilt of ``tilt_px`` (1 sigma, px between the ends) the edge points' spread does not show."""
     R, t = T[:3, :3], T[:3, 3]
     lines = silhouette_lines(R @ axis.point + t, R @ axis.direction, axis.radius, K)
     ends = _project(np.array([axis.point - length / 2 * axis.direction, axis.point + length / 2 * axis.direction]), T)
@@ -46,7 +47,7 @@ def _view(axis: CylinderAxis, T, rng=None, length=0.4) -> SilhouetteView:
         span = float(np.linalg.norm(ends[1] - ends[0]))
         for j in range(2):
             off = lines[j, :2] @ mid + lines[j, 2] + rng.normal(0, SIGMA / math.sqrt(N_POINTS))
-            th = rng.normal(0, SIGMA * math.sqrt(12 / N_POINTS) / span)
+            th = rng.normal(0, math.hypot(SIGMA * math.sqrt(12 / N_POINTS), tilt_px) / span)
             c, s = math.cos(th), math.sin(th)
             ab = np.array([c * lines[j, 0] - s * lines[j, 1], s * lines[j, 0] + c * lines[j, 1]])
             lines[j] = [ab[0], ab[1], off - ab @ mid]
@@ -76,21 +77,31 @@ def test_exact_lines_give_the_exact_cylinder(yaw_deg):
     assert res.closed_form.angle_to(truth) < 1e-7 and truth.distance_to(res.closed_form.point) < 1e-7
 
 
-def test_covariance_matches_the_scatter():
+@pytest.mark.parametrize("tilt_px", [0.0, 0.6])
+def test_covariance_matches_the_scatter(tilt_px):
     """Over noisy repetitions the normalised squared chart error averages 5 (its dof) when the covariance is
-    right; an over- or under-confident covariance is off by its squared factor."""
+    right; an over- or under-confident covariance is off by its squared factor. Lines with a systematic tilt
+    are covered when ``edge_tilt_px`` says so (the fit and its chi^2 unchanged), and not without it."""
     rng = np.random.default_rng(3)
     truth = _axis(math.radians(60.0))
-    no_bias = SilhouetteStereoOptions(edge_bias_px=0.0)  # the simulated lines have the line-fit noise only
-    m2 = []
+    # The simulated lines have the line-fit noise and the tilt only.
+    told = SilhouetteStereoOptions(edge_bias_px=0.0, edge_tilt_px=tilt_px)
+    blind = SilhouetteStereoOptions(edge_bias_px=0.0, edge_tilt_px=0.0)
+    m2, m2_blind = [], []
     for _ in range(60):
-        res = silhouette_stereo([_view(truth, T_LEFT, rng), _view(truth, T_RIGHT, rng)], no_bias)
+        views = [_view(truth, T_LEFT, rng, tilt_px=tilt_px), _view(truth, T_RIGHT, rng, tilt_px=tilt_px)]
+        res, res_blind = silhouette_stereo(views, told), silhouette_stereo(views, blind)
+        assert res.axis.angle_to(res_blind.axis) < 1e-7 and res.chi2 == pytest.approx(res_blind.chi2)
         e = _chart_error(res.axis, truth)
         # Undo the chi2/dof inflation: this test checks the information matrix itself.
         cov = res.covariance / max(1.0, res.chi2 / res.dof)
+        cov_blind = res_blind.covariance / max(1.0, res.chi2 / res.dof)
         m2.append(float(e @ np.linalg.solve(cov, e)))
+        m2_blind.append(float(e @ np.linalg.solve(cov_blind, e)))
     # Mean of 60 chi2(5) draws: 5 +- 0.41 (1 sigma); 1.5x over- or under-confidence moves it to 2.2 or 11.
     assert 3.5 < np.mean(m2) < 7.0, np.mean(m2)
+    if tilt_px > 0:
+        assert np.mean(m2_blind) > 8.0, np.mean(m2_blind)  # the tilt unmodelled: over-confident
 
 
 def test_an_edge_bias_shared_by_both_views_is_expected():
