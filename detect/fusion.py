@@ -276,9 +276,16 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     """The estimate in another frame: its axis by :meth:`CylinderAxis.transformed`, its covariance carried into
     the chart of the new axis (the chart basis is built per frame, so a rotation mixes its coordinates)."""
     new_axis = est.axis.transformed(T_new_old, new_frame)
+    T = np.asarray(T_new_old, dtype=np.float64)  # checked by transformed
+    R, t = T[:3, :3], T[:3, 3]
     En = chart_basis(new_axis.direction)
-    J = _chart_jacobian(est.axis, lambda p, a, r: chart_coordinates(
-        CylinderAxis(p, a, r, est.axis.frame).transformed(T_new_old, new_frame), new_axis, En))
+
+    def moved(p, a, r):  # CylinderAxis(p, a, r).transformed(T) on bare arrays, the same operations
+        a = a / float(np.linalg.norm(a))
+        a = R @ a
+        return _coordinates(p @ R.T + t, a / float(np.linalg.norm(a)), float(r), new_axis, En)
+
+    J = _chart_jacobian(est.axis, moved)
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
 
 
