@@ -273,8 +273,9 @@ class StereoDetection:
     fused : FusedAxis or None
         The cloud fit and the silhouettes fused by covariance (stereo frame); None when neither exists.
     timings_ms : dict
-        "rectify", "mono", "band_search", "mono_right", "silhouette", "candidates", "pairing", "bm", "reproject",
-        "normals", "fit", "fusion", "total" (those that ran).
+        "rectify", "mono", "band_search", "mono_right", "silhouette" (with the left view's lines and the move to
+        the stereo frame), "candidates", "pairing", "bm", "reproject", "normals", "select" (the points kept for
+        the fit), "subsample" (with the mono pose in the stereo frame), "fit", "fusion", "total" (those that ran).
     """
 
     present: bool
@@ -351,8 +352,8 @@ def roi_cloud(
 
     Returns
     -------
-    points (N, 3) m, normals (N, 3) unit (the valid, masked ones), the organized cloud and the timings (ms) of
-    "bm", "reproject", "normals" (and "enhance").
+    points (N, 3) m, normals (N, 3) unit (the valid, masked ones, in row order), the organized cloud and the
+    timings (ms) of "bm", "reproject", "normals", "select" (and "enhance").
     """
     opt = options or CloudOptions()
     matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)

@@ -411,10 +411,11 @@ def _middlebury(repeat: int) -> None:
 
 # The stages of ``StereoDetection.timings_ms`` in the table's order; the pair search (``detect.stereo_pairing``)
 # and the path it re-runs are summed into one column.
-STAGES = ("rectify", "mono", "band_search", "mono_right", "silhouette", "bm", "reproject", "normals", "fit", "fusion")
-# Rows of table 6: the stages, the pair search, the frame, and the frame without its two mono stages (what the
-# stereo path adds to the mono detector's own work, detect/pipeline.py).
-ROWS = (*STAGES, "pair search", "total", "total - mono stages")
+STAGES = ("rectify", "mono", "band_search", "mono_right", "silhouette", "bm", "reproject", "normals", "select",
+          "subsample", "fit", "fusion")  # fmt: skip
+# Rows of table 6: the stages, the pair search, the frame, what no stage claims, and the frame without its two mono
+# stages (what the stereo path adds to the mono detector's own work, detect/pipeline.py).
+ROWS = (*STAGES, "pair search", "no stage", "total", "total - mono stages")
 
 
 def _stage_conditions(frames: int, ds: Path, seed: int):
@@ -453,8 +454,10 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
                 pair = sum(x for k, x in t.items() if k.startswith("paired_") and k != "paired_total")
                 pair += t.get("candidates", 0.0) + t.get("pairing", 0.0)
                 rest = t["total"] - t.get("mono", 0.0) - t.get("mono_right", 0.0)
+                # The first run's time in no stage (the pair search's second run, paired_total, counts whole).
+                none = t["total"] - sum(t.get(k, 0.0) for k in (*STAGES, "candidates", "pairing", "paired_total"))
                 for k in ROWS:
-                    x = {"pair search": pair, "total - mono stages": rest}.get(k, t.get(k))
+                    x = {"pair search": pair, "no stage": none, "total - mono stages": rest}.get(k, t.get(k))
                     if x:
                         got[v].setdefault(k, []).append(x)
                 ok[v] += any(r.method == "fused" and r.success for r in recs)

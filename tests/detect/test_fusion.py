@@ -11,6 +11,7 @@ from scipy.spatial.transform import Rotation
 
 from detect.fusion import (
     AxisEstimate,
+    _chart_jacobian,
     chart_coordinates,
     cloud_depth,
     cloud_fit_covariance,
@@ -78,6 +79,12 @@ def test_transform_keeps_the_uncertainty():
     T[:3, 3] = [0.2, 0.1, -0.4]
     moved = transform_estimate(est, T, "base_link")
     assert moved.axis.frame == "base_link"
+    # The covariance carried by the Jacobian of the transformed axis's chart coordinates (CylinderAxis.transformed
+    # per difference step), bit for bit: transform_estimate does the same operations on bare arrays.
+    En = chart_basis(moved.axis.direction)
+    J = _chart_jacobian(est.axis, lambda p, a, r: chart_coordinates(
+        CylinderAxis(p, a, r, "stereo").transformed(T, "base_link"), moved.axis, En))  # fmt: skip
+    assert np.array_equal(moved.covariance, AxisEstimate("s", moved.axis, J @ est.covariance @ J.T).covariance)
     f0, f1 = fuse_axes([est]), fuse_axes([moved])
     assert f1.sigma_angle == pytest.approx(f0.sigma_angle, rel=1e-4)
     assert f1.sigma_offset == pytest.approx(f0.sigma_offset, rel=1e-4)

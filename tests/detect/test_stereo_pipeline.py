@@ -16,7 +16,8 @@ from detect.evaluation.pose import (
     samples_from_dataset,
 )
 from detect.geometry import CylinderAxis, silhouette_lines
-from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range
+from detect.stereo import organized_normals
+from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo, matcher_for_depth_range, roi_cloud
 
 
 @pytest.fixture(scope="module")
@@ -48,7 +49,18 @@ def test_truth_roi_gives_the_true_pose(stereo_air):
             assert truth.distance_to(T[:3, 3]) < 0.01
             assert r.axis.frame == "stereo" and r.axis is r.fit.axis
             assert r.mono is None and not r.consistent  # no mono stage ran: nothing to cross-check
-            assert set(r.timings_ms) >= {"bm", "reproject", "normals", "fit", "total"}
+            assert set(r.timings_ms) >= {"bm", "reproject", "normals", "select", "subsample", "fit", "total"}
+            if n == 0:  # the fit's points: the cloud's valid ones inside the eroded mask with normals, row by row
+                L, R = s.rectification.remap(s.left, s.right)
+                m = _rect_mask(s, comp)
+                P, N, cloud, t = roi_cloud(L, R, s.rectification, r.roi, CloudOptions(), m)
+                normals = organized_normals(cloud.points, step=3, smoothing=4)
+                x, y = cloud.origin
+                h, w = cloud.points.shape[:2]
+                inside = cv2.erode(m[y : y + h, x : x + w].astype(np.uint8), np.ones((11, 11), np.uint8)) > 0
+                keep = cloud.valid() & np.isfinite(normals).all(axis=-1) & inside
+                assert len(P) > 1000 and np.array_equal(P, cloud.points[keep]) and np.array_equal(N, normals[keep])
+                assert "select" in t
             n += 1
     assert n == 4
 
