@@ -205,7 +205,9 @@ def test_silhouette_stereo_needs_no_texture():
     # The prediction covers the error: within 4 sigma.
     assert math.degrees(e.angle) < 4 * math.degrees(sil.sigma_angle) + 0.05
     assert e.offset < 4 * sil.sigma_offset + 0.001
-    assert r.fused is not None and "silhouette" in r.fused.used and r.fused.reliable, r.fused.message
+    # The silhouettes used (with the cloud's depth: "silhouette+depth").
+    assert r.fused is not None and r.fused.reliable, r.fused.message
+    assert any(u.split("+")[0] == "silhouette" for u in r.fused.used), r.fused.used
     assert axis_errors(r.fused.axis, truth).success()
     assert {"mono_right", "silhouette", "fusion"} <= set(r.timings_ms)
     # lazy_fit (the default): the silhouettes are reliable on their own, so the cloud fit is skipped, and the
