@@ -24,6 +24,7 @@ the edge of the visible cap, in every direction; random views from the same cand
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -32,6 +33,9 @@ from calib.capture import predicted_in_image
 from calib.handeye import Covariance, HandEyeResult, covariance_of_X, predict_covariance, view_information
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
+
+if TYPE_CHECKING:
+    from robots.kinematics import ArmModel
 
 __all__ = ["NextViewOptions", "ViewProposal", "choose_views", "propose_next_view"]
 
@@ -94,12 +98,19 @@ def propose_next_view(
     object_points: ArrayLike,
     intrinsics: CameraIntrinsics,
     options: NextViewOptions | None = None,
+    *,
+    joints: ArrayLike | None = None,
+    candidate_joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
 ) -> ViewProposal:
     """The candidate flange pose (M, 4, 4) whose view most reduces the predicted uncertainty (module docstring).
 
     ``result`` is a corner-based :func:`calib.handeye.calibrate_hand_eye` result on ``T_base_flange`` /
     ``T_cam_board``; ``object_points`` (K, 3) m the board's corners: all must be predicted ``margin_px`` inside
-    the image, and they are what the view's information is computed from.
+    the image, and they are what the view's information is computed from. ``joints`` (N, nq) rad,
+    ``candidate_joints`` (M, nq) rad (the candidates' IK) and ``arm``: with a result solved with the joints whose
+    noise is the joint model, each view is priced under its own joints' covariance
+    (:func:`calib.handeye.predict_covariance`).
     Raises ``ValueError`` as :func:`calib.handeye.predict_covariance`.
     """
     o = options or NextViewOptions()
@@ -109,7 +120,10 @@ def propose_next_view(
     visible: NDArray[np.int64] = np.array(
         [k for k in range(len(C)) if predicted_in_image(intrinsics, T_cam_board_pred[k], P, o.margin_px)], dtype=int
     )
-    now, after = predict_covariance(result, T_base_flange, T_cam_board, C[visible], P, intrinsics)
+    qc = None if candidate_joints is None else np.asarray(candidate_joints, dtype=np.float64)[visible]
+    now, after = predict_covariance(
+        result, T_base_flange, T_cam_board, C[visible], P, intrinsics, joints=joints, candidate_joints=qc, arm=arm
+    )
     reached = _score(now, o) <= 1.0 and len(result.used) >= o.min_poses
     if not len(visible):
         return ViewProposal(-1, now, None, reached, 0)

@@ -333,7 +333,12 @@ def _grow(cell, first: list[int], pick, data: dict, args, opts: NextViewOptions,
         e = pose_error(r.T_flange_cam, cell.X)
         rest = [k for k in range(len(cell.candidates)) if k not in taken]
         within = [k for k in rest if np.max(np.abs(cell.q[k] - cell.q[taken[-1]])) <= cap] if capped else rest
-        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts)
+        kw = {}
+        if getattr(args, "grow_method", "").endswith(JOINTS) and not getattr(args, "cartesian_prediction", False):
+            # the joint model's prediction: each view's covariance at its joints (the candidates' are the plan's IK)
+            q_taken = np.array([data[k][3] for k in taken])
+            kw = {"joints": q_taken, "candidate_joints": cell.q[within], "arm": cell.model}
+        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts, **kw)
         out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop))
         nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
         if nxt is None:
@@ -367,15 +372,16 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
     lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
-    seqs = {
-        "next-best": _grow(chosen, start, next_best, data, args, opts, capped=True),
-        "random": _grow(chosen, start, random_of(order), data, args, opts, capped=True),
-        "random (lab cone 35/40)": _grow(
+    runs = {
+        "next-best": lambda: _grow(chosen, start, next_best, data, args, opts, capped=True),
+        "random": lambda: _grow(chosen, start, random_of(order), data, args, opts, capped=True),
+        "random (lab cone 35/40)": lambda: _grow(
             spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts, capped=True
         ),
-        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
+        "chosen plan": lambda: _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
+        "spiral plan": lambda: _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
     }
+    seqs = {k: f() for k, f in runs.items() if not args.strategies or k in args.strategies}
     out = {}
     for name, seq in seqs.items():
         for c in (args.confidence, 0.5):
@@ -741,6 +747,12 @@ def main(argv: list[str] | None = None) -> int:
         help="--floor: the joint-noise models, deg per joint (default 0.057, a real arm, and 0.1: ~1 mm per axis)",
     )
     p.add_argument("--floor-pool", type=int, default=60, help="--floor: reachable views planned per cell (default 60)")
+    p.add_argument("--strategies", nargs="+", help="--cell: only these strategies (e.g. next-best random)")
+    p.add_argument(
+        "--cartesian-prediction",
+        action="store_true",
+        help="--cell with a +joints method: predict with the Cartesian noise (the old prediction) instead",
+    )
     p.add_argument(
         "--grow-method",
         default="refined-poses",

@@ -34,7 +34,14 @@ from calib.handeye._noise import (
     pose_residuals,
     robot_covariances,
 )
-from calib.handeye._refine import RefineOptions, refine_corners, refine_pose, reprojection_rms, undistort_to_pixels
+from calib.handeye._refine import (
+    RefineOptions,
+    prior_floor,
+    refine_corners,
+    refine_pose,
+    reprojection_rms,
+    undistort_to_pixels,
+)
 from calib.handeye._result import EyeToHandResult, HandEyeResult, Solution, sample_residuals
 from calib.handeye._spread import SpreadLimits, check_spread
 from robots.camera import CameraIntrinsics
@@ -63,7 +70,7 @@ _CornerData = tuple[list[NDArray[np.float64]], list[NDArray[np.float64]]]
 _JOINTS_MAX_MM, _JOINTS_MAX_DEG = 10.0, 1.0
 
 
-def _arm_jacobians(
+def arm_jacobians(
     joints: ArrayLike | None, arm: ArmModel | None, T_base_flange: NDArray[np.float64], L: float
 ) -> NDArray[np.float64] | None:
     """(N, 6, nq) each view's flange error per joint (:func:`calib.handeye._noise.joint_jacobians`) from the
@@ -144,7 +151,7 @@ class _Session:
         self.A, self.B, self.corner_data, self.intrinsics = A, B, corner_data, intrinsics
         self.robot_inverted = robot_inverted
         self.L = data_scale(B)
-        self.Jq = _arm_jacobians(joints, arm, inv_T(A) if robot_inverted else A, self.L)
+        self.Jq = arm_jacobians(joints, arm, inv_T(A) if robot_inverted else A, self.L)
         self.cof: NDArray[np.float64] | None = None
         self.pixel_px = float("nan")
         if corner_data is not None and intrinsics is not None:
@@ -178,7 +185,7 @@ class _Session:
         """The bundle adjustment's robot prior over samples ``idx`` from the noise estimate (components
         ``f_theta``): (translation, rotation rad) for the Cartesian model, or None and each view's (n, 6, 6)
         covariance (p units) for the joint model; a zero estimate is floored (it would make the robot exact)."""
-        floor_t, floor_r = 1e-3 * refine.robot_sigma_rel * self.L, 1e-3 * refine.robot_sigma_rad
+        floor_t, floor_r = prior_floor(refine, self.L)
         if self.robot_model != "joint":
             return (max(noise.robot_trans, floor_t), max(noise.robot_rot_rad, floor_r)), None
         S = robot_covariances(f_theta, "joint", len(idx), self.Jq[idx])

@@ -119,7 +119,9 @@ class NoiseEstimate:
     rotation", "board translation"), empty when none did; ``robot_model``: the robot's error model chosen
     (:data:`ROBOT_MODELS`); ``robot_joint_rad``: with "joint", the joint noise (1 sigma per joint), NaN otherwise;
     ``robot_rot_rad`` and ``robot_trans`` are then the flange's per-axis RMS that it gives over the session's views
-    (the translation with the Cartesian part).
+    (the translation with the Cartesian part), and ``robot_free_trans`` (input length unit, 1 sigma per axis) the
+    isotropic translation beyond the joints' (NaN with "cartesian"): with the joints' noise it gives each view's
+    covariance (:func:`robot_covariances`), also of views not taken (:func:`calib.handeye.predict_covariance`).
     """
 
     robot_trans: float
@@ -133,6 +135,7 @@ class NoiseEstimate:
     at_bound: tuple[str, ...] = ()
     robot_model: str = "cartesian"
     robot_joint_rad: float = float("nan")
+    robot_free_trans: float = float("nan")
 
     @property
     def robot_joint_deg(self) -> float:
@@ -603,10 +606,10 @@ def _estimate(
     # without corners the robot's translation noise and the board poses' look alike (both isotropic once summed
     # over the camera axes): which of the two REML gives it to is arbitrary, so robot_trans carries both (its doc)
     robot_t2 = theta[1] + (float(np.mean(theta[2 + n_rot : 5 + n_rot])) if camera_cofactors is None else 0.0)
-    robot_r2, joint_rad = theta[0], float("nan")
+    robot_r2, joint_rad, free_t = theta[0], float("nan"), float("nan")
     if robot_model == "joint":  # the flange's per-axis RMS over the views that the joint noise gives
         jj = np.einsum("nik,nik->ni", Jq, Jq)  # (N, 6) the diagonal of J_q J_q^T
-        robot_r2, joint_rad = theta[0] * float(np.mean(jj[:, :3])), float(s[0])
+        robot_r2, joint_rad, free_t = theta[0] * float(np.mean(jj[:, :3])), float(s[0]), float(s[1] * L)
         robot_t2 += theta[0] * float(np.mean(jj[:, 3:]))
     ceil2 = opt.ceiling**2
     names = _components(robot_model, n_rot, camera_cofactors is not None)
@@ -622,6 +625,7 @@ def _estimate(
         at_bound=tuple(dict.fromkeys(c for c, t in zip(names, theta, strict=True) if t >= ceil2)),
         robot_model=robot_model,
         robot_joint_rad=joint_rad,
+        robot_free_trans=free_t,
     )
     return NoiseFit(noise, cov_p, dp, theta, dof, robot_model=robot_model), loglik
 
@@ -703,16 +707,21 @@ def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: floa
 
 
 def sample_information(
-    lin: Linearised, theta: NDArray[np.float64], camera_cofactors: NDArray[np.float64], pixel_px: float
+    lin: Linearised,
+    theta: NDArray[np.float64],
+    camera_cofactors: NDArray[np.float64],
+    pixel_px: float,
+    robot_cov: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """(N, 12, 12) Fisher information ``J_i^T Cov(r_i)^-1 J_i`` of each sample about the (X, Y) perturbations,
     for the corner model (robot components ``theta`` = (rotation, translation / L) variances, board poses
-    ``pixel_px^2 C_i``)."""
+    ``pixel_px^2 C_i``); ``robot_cov`` (N, 6, 6): each view's robot covariance instead (p units, flange frame;
+    :func:`robot_covariances`), ``theta`` then unused."""
     G, H = lin.G, lin.H
-    S = (
-        theta[0] * np.einsum("nik,njk->nij", G[:, :, :3], G[:, :, :3])
-        + theta[1] * np.einsum("nik,njk->nij", G[:, :, 3:], G[:, :, 3:])
-        + pixel_px**2 * np.einsum("nik,nkl,njl->nij", H, camera_cofactors, H)
+    if robot_cov is None:
+        robot_cov = robot_covariances(theta, "cartesian", len(G))
+    S = np.einsum("nik,nkl,njl->nij", G, robot_cov, G) + pixel_px**2 * np.einsum(
+        "nik,nkl,njl->nij", H, camera_cofactors, H
     )
     J = np.concatenate([lin.JX, lin.JY], axis=2)
     return np.einsum("nki,nkl,nlj->nij", J, np.linalg.inv(S), J)

@@ -4,19 +4,38 @@ Convention: eye-in-hand, ``T_base_flange`` (N, 4, 4), ``T_cam_board`` (N, 4, 4),
 ``T_base_board``. A candidate flange pose ``T_base_flange_c`` would see the board at ``inv(X) inv(T_base_flange_c) Y``;
 its information about (X, Y) follows from the noise the session showed (:mod:`calib.handeye._noise`): the robot's
 estimated noise and the PnP covariance of the board's corners seen from there at the estimated pixel noise. The
-information adds: ``Cov_c = inv(I_taken + I_c)``.
+information adds: ``Cov_c = inv(I_taken + I_c)``. The robot's noise is the session's model: Cartesian, the same at
+every view, or, for a session solved with the joints whose estimate chose the joint model, ``s_q^2 J_c J_c^T`` at
+each view's joints plus the isotropic translation and the bundle adjustment's floor (the refinement's weights,
+:func:`calib.handeye._noise.robot_covariances`), so a candidate whose wrist levers the error onto the camera is
+priced as the refinement will weight it.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from calib.handeye._calibrate import arm_jacobians
 from calib.handeye._closed_form import data_scale
-from calib.handeye._noise import Covariance, NoiseOptions, covariance_of_X, linearise, pnp_cofactors, sample_information
+from calib.handeye._noise import (
+    Covariance,
+    NoiseOptions,
+    covariance_of_X,
+    linearise,
+    pnp_cofactors,
+    robot_covariances,
+    sample_information,
+)
+from calib.handeye._refine import RefineOptions, prior_floor
 from calib.handeye._result import HandEyeResult
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
+
+if TYPE_CHECKING:
+    from robots.kinematics import ArmModel
 
 
 def predict_covariance(
@@ -26,29 +45,50 @@ def predict_covariance(
     candidates: ArrayLike,
     object_points: ArrayLike,
     intrinsics: CameraIntrinsics,
+    *,
+    joints: ArrayLike | None = None,
+    candidate_joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
 ) -> tuple[Covariance, list[Covariance]]:
     """The covariance of ``T_flange_cam`` now, and with each candidate view added (one at a time).
 
     ``result``: a corner-based eye-in-hand result on ``T_base_flange`` / ``T_cam_board`` (N, 4, 4) (its samples
     not rejected are used); ``candidates`` (M, 4, 4) flange poses; ``object_points`` (K, 3) m, board frame, the
-    corners a view would see; ``intrinsics`` the camera's. Raises ``ValueError`` when ``result`` has no pixel
-    noise estimate (it needs corners).
+    corners a view would see; ``intrinsics`` the camera's. ``joints`` (N, nq) rad, ``candidate_joints`` (M, nq) rad
+    and ``arm``: the joints of the views and of the candidates (planned by IK) and the arm's model, as given to
+    :func:`calib.handeye.calibrate_hand_eye`; when ``result``'s noise is the joint model each view's robot
+    covariance is then the joints' (module docstring), else (and without them) the session's Cartesian noise.
+
+    Raises ``ValueError`` when ``result`` has no pixel noise estimate (it needs corners), for joints without their
+    arm (or the reverse), of the wrong shape or whose FK misses the poses, and for ``joints`` without
+    ``candidate_joints`` when there are candidates.
     """
     if result.noise is None or not np.isfinite(result.noise.pixel_px):
         raise ValueError("predict_covariance needs a result calibrated with corners (its pixel noise estimate)")
     A = as_Ts(T_base_flange, "T_base_flange")
     B = as_Ts(T_cam_board, "T_cam_board")
     used = list(result.used)
-    A, B = A[used], B[used]
     Ac = as_Ts(candidates, "candidates") if len(np.asarray(candidates)) else np.empty((0, 4, 4))
     P = np.asarray(object_points, dtype=np.float64).reshape(-1, 3)
-    X, Y, L = result.T_flange_cam, result.T_base_board, data_scale(B)
+    X, Y, L = result.T_flange_cam, result.T_base_board, data_scale(B[used])
     noise = (result.noise.robot_trans, result.noise.robot_rot_rad, result.noise.pixel_px)
-    I0 = view_information(X, Y, A, P, intrinsics, *noise, L).sum(axis=0)  # the views taken, noise-free
+    S0 = Sc = None
+    if result.noise.robot_model == "joint" and (joints is not None or arm is not None):
+        if len(Ac) and candidate_joints is None:
+            raise ValueError("predict_covariance: with joints, candidate_joints (M, nq) rad, one row per candidate")
+        n = result.noise
+        floor_t, floor_r = prior_floor(RefineOptions(), L)
+        theta = np.array([n.robot_joint_rad**2, (n.robot_free_trans / L) ** 2])
+        floor = np.diag([floor_r**2] * 3 + [(floor_t / L) ** 2] * 3)
+        S0 = robot_covariances(theta, "joint", len(used), arm_jacobians(joints, arm, A, L)[used]) + floor
+        if len(Ac):
+            Sc = robot_covariances(theta, "joint", len(Ac), arm_jacobians(candidate_joints, arm, Ac, L)) + floor
+    A, B = A[used], B[used]
+    I0 = view_information(X, Y, A, P, intrinsics, *noise, L, robot_cov=S0).sum(axis=0)  # the views taken, noise-free
     now = covariance_of_X(X, np.linalg.inv(I0)[:6, :6], L)
     if not len(Ac):
         return now, []
-    Ic = view_information(X, Y, Ac, P, intrinsics, *noise, L)
+    Ic = view_information(X, Y, Ac, P, intrinsics, *noise, L, robot_cov=Sc)
     return now, [covariance_of_X(X, np.linalg.inv(I0 + Ii)[:6, :6], L) for Ii in Ic]
 
 
@@ -62,16 +102,21 @@ def view_information(
     robot_rot_rad: float,
     pixel_px: float,
     L: float | None = None,
+    *,
+    robot_cov: NDArray[np.float64] | None = None,
 ) -> NDArray[np.float64]:
     """(M, 12, 12) Fisher information about the ``(T_flange_cam, T_base_board)`` perturbations (units of
     :mod:`calib.handeye._noise`, data scale ``L``) of a view from each flange pose ``T_base_flange`` (M, 4, 4),
     taken at its noise-free board pose ``inv(X) inv(T_base_flange) Y``: the robot noise ``robot_trans`` (length
     unit of the poses) / ``robot_rot_rad`` and the PnP covariance of ``object_points`` (K, 3) at ``pixel_px``;
-    ``L`` None: the data scale of these views. Information adds over views; its inverse is the covariance the
+    ``L`` None: the data scale of these views; ``robot_cov`` (M, 6, 6): each view's robot covariance instead
+(rotation rad, translation / ``L``, flange frame; :func:`calib.handeye._noise.robot_covariances`). Information
+adds over views; its inverse is the covariance the
     noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns its X block into mm and deg)."""
     B = inv_T(T_flange_cam) @ inv_T(T_base_flange) @ T_base_board
     L = data_scale(B) if L is None else L
     floor = NoiseOptions().floor  # a zero noise would make the information infinite
     theta = np.array([max(robot_rot_rad, floor) ** 2, max(robot_trans / L, floor) ** 2])
     cof = pnp_cofactors(B, [object_points] * len(B), intrinsics.K, L)
-    return sample_information(linearise(T_flange_cam, T_base_board, T_base_flange, B, L), theta, cof, pixel_px)
+    lin = linearise(T_flange_cam, T_base_board, T_base_flange, B, L)
+    return sample_information(lin, theta, cof, pixel_px, robot_cov)

@@ -56,6 +56,12 @@ class RefineOptions:
     noise_from_data: bool = True
 
 
+def prior_floor(opts: RefineOptions, L: float) -> tuple[float, float]:
+    """(translation in ``L``'s unit, rotation rad): the least the data-driven robot prior (``noise_from_data``) may
+    be per axis, 1e-3 of the fixed prior at data scale ``L`` (a zero estimate would make the robot exact)."""
+    return 1e-3 * opts.robot_sigma_rel * L, 1e-3 * opts.robot_sigma_rad
+
+
 def _exp_se3(p: NDArray[np.float64], L: float) -> NDArray[np.float64]:
     """Right perturbation ``T(p)`` from (rotvec, translation / L)."""
     return make_T(Rotation.from_rotvec(p[:3]).as_matrix(), p[3:6] * L)

@@ -8,8 +8,9 @@ import pytest
 from calib.capture import plan_view_poses, predicted_in_image
 from calib.handeye import calibrate_hand_eye, covariance_of_X, error_bound, predict_covariance, view_information
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
-from calib.synthetic import synthetic_eye_in_hand
+from calib.synthetic import RealArmOptions, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import inv_T
+from robots.kinematics import ArmModel
 
 
 def _start(seed=7, n=6):
@@ -120,3 +121,34 @@ def test_the_refinement_reaches_the_cramer_rao_bound_the_views_are_chosen_on():
     trans, rot = ratio["refined-poses"]
     assert 0.7 < trans < 1.35 and 0.7 < rot < 1.4  # at the bound (1.02, 1.12 here; 72 squared axes each)
     assert ratio["park"][1] > 1.45  # the test can tell an estimator off its bound
+
+
+def test_under_the_joint_model_the_prediction_is_the_refinements_covariance():
+    """A UR5e whose only error is 0.057 deg of white noise per joint: solved with its joints, the prediction for the
+    views taken, and for the last view as a candidate on the session without it, is the refinement's solved
+    covariance per axis (within 20 %: its Student widening is the few per cent left); the Cartesian prediction the
+    session's noise once gave is 30-70 % too wide on the same views."""
+    opt = RealArmOptions(joint_offset_deg=0.0, link_mm=0.0, intrinsics_px=0.0, corner_noise_px=0.2, repeat_m=0.0,
+                         repeat_rad=0.0, joint_noise_deg=0.057)  # fmt: skip
+    arm = ArmModel.for_robot("ur5e")
+    d, _ = synthetic_real_arm(12, np.random.default_rng([5, 1]), opt)
+    A, B, q, P, K = d.T_base_flange, d.T_cam_board, d.joints, d.object_points, d.intrinsics
+
+    def solve(n):
+        return calibrate_hand_eye(A[:n], B[:n], "refined-poses", corners=list(d.corners[:n]), object_points=P,
+                                  intrinsics=K, motion=None, joints=q[:n], arm=arm)  # fmt: skip
+
+    def sigmas(c):
+        return np.r_[c.sigma_trans_mm, 1000.0 * c.sigma_rot_deg]
+
+    r, r11 = solve(12), solve(11)
+    assert r.noise.robot_model == r11.noise.robot_model == "joint"
+    solved = sigmas(r.covariance)
+    now, _ = predict_covariance(r, A, B, [], P, K, joints=q, arm=arm)
+    _, (after,) = predict_covariance(r11, A[:11], B[:11], A[11:], P, K, joints=q[:11], candidate_joints=q[11:], arm=arm)
+    cartesian, _ = predict_covariance(r, A, B, [], P, K)
+    for pred in (now, after):
+        np.testing.assert_array_less(np.abs(sigmas(pred) / solved - 1.0), 0.2)
+    assert np.max(sigmas(cartesian) / solved) > 1.3  # the test tells the old prediction from the refinement's
+    with pytest.raises(ValueError, match="candidate_joints"):
+        predict_covariance(r, A, B, A[:2], P, K, joints=q, arm=arm)
