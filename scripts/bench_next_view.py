@@ -40,7 +40,9 @@ mean squared error against the inverse Fisher information (calib.handeye.view_in
 --cell-bound N [N ...] --variants TILT/ROLL/DIRECTIONS ...: that bound for the cell's plans, and the share within
 the target it predicts (no sessions). --joint-noise-deg S: the robot's report off in joint space instead (the FK of
 joints with S deg of noise each); a method name ending "+joints" (--bound-methods, --grow-method) is given the
-reported joints and the arm model (the joint model of the robot's noise, calib.handeye.calibrate_hand_eye joints=).
+reported joints and the arm model (the joint model of the robot's noise, calib.handeye.calibrate_hand_eye joints=);
+with --cell its next-best prediction then prices each view at its joints (calib.handeye.predict_covariance joints=),
+--cartesian-prediction with the Cartesian noise instead (the old prediction); --strategies: only these of --cell.
 --floor K [K ...]: the Cramer-Rao floor of the best K views the arm reaches, under the Cartesian noise and the joint
 noise of --floor-joint-deg, and how many views the bound itself needs for the target.
 
@@ -53,7 +55,7 @@ noise of --floor-joint-deg, and how many views the bound itself needs for the ta
       --bound-methods refined-poses refined refined-poses+joints refined+joints
   python scripts/bench_next_view.py --floor 6 8 10 12 14 16 18 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell --seeds 10 --max-poses 20 --joint-noise-deg 0.1 \
-      --grow-method refined-poses+joints
+      --grow-method refined-poses+joints --strategies next-best [--cartesian-prediction]
   python scripts/bench_next_view.py --cell-bound 20 30 --seeds 6 --robot-mm 1.0 --robot-deg 0.02 --variants 60/90/4 \
       60/180/4 70/90/5 70/180/6
 """

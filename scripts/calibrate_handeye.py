@@ -168,6 +168,11 @@ def _print_result(res, truth=None) -> None:
         print(f"  error vs simulator truth: {e_t * 1000:.3f} mm, {np.degrees(e_r):.4f} deg")
 
 
+def _detected_joints(session) -> np.ndarray:
+    """(N, 6) rad the recorded joints of the detected samples (the order of calib.session's solver inputs)."""
+    return np.array([s["q"] for s in session.samples if s.get("detected")], dtype=float)
+
+
 def _arm_of(session, args):
     """With --joints, the model of the session's arm (the simulated cell's, or the UR model it names), else None."""
     if not args.joints:
@@ -191,7 +196,8 @@ def _solve_and_write(session, args, out: Path, truth=None) -> int:
             "\ncalibration NOT solved: fix the motion set (see ERROR above) and --resume to add poses", file=sys.stderr
         )
         return 1
-    res = solve_handeye_session(session, args.method, use_corners=not args.no_corners, arm=_arm_of(session, args))
+    arm_model = _arm_of(session, args)
+    res = solve_handeye_session(session, args.method, use_corners=not args.no_corners, arm=arm_model)
     extra = {"session": str(session.directory), "robot": session.meta.get("robot", "?")}
     if truth is not None:
         extra["error_vs_truth_mm"] = round(pose_error(res.T_flange_cam, truth)[0] * 1000, 4)
@@ -205,8 +211,9 @@ def _solve_and_write(session, args, out: Path, truth=None) -> int:
         )
         d = handeye_inputs_from_session(session)
         P = board_from_dict(session.meta["board"]).object_points()
+        kw = {} if arm_model is None else {"joints": _detected_joints(session), "arm": arm_model}
         prop = propose_next_view(res, d["T_base_flange"], d["T_cam_board"], np.empty((0, 4, 4)), P, d["intrinsics"],
-                                 opts)  # fmt: skip
+                                 opts, **kw)  # fmt: skip
         print(f"  target: {prop.format(opts)}")
     print(f"\nwrote {files['yaml']} and {files['plot']}")
     if args.calibration_dir is not None:
@@ -358,11 +365,15 @@ def _capture_next_best(arm, driver, camera, board, intr, todo, session, settings
         if not near:
             print("next-best view: no planned view left within --max-joint-step-deg of the arm; stopping")
             return
+        # with --joints the solve and the prediction use the joint model of the robot's noise (the candidates' joints
+        # are the plan's IK)
+        kw = {"joints": _detected_joints(session), "arm": arm.model} if args.joints else {}
         try:
             res = calibrate_hand_eye(A, B, "refined", corners=data["corners"], object_points=data["object_points"],
-                                     intrinsics=intr, motion=None)  # fmt: skip
+                                     intrinsics=intr, motion=None, **kw)  # fmt: skip
             cands = np.array([arm.model.fk(q, "flange") for _, q in near])
-            prop = propose_next_view(res, A, B, cands, P, intr, opts)
+            qc = {"candidate_joints": np.array([q for _, q in near])} if args.joints else {}
+            prop = propose_next_view(res, A, B, cands, P, intr, opts, **kw, **qc)
         except ValueError as e:  # too few views for a solution yet: keep to the tour
             print(f"next-best view: {str(e).split(';')[0]}; taking the next view of the tour")
             prop = None
