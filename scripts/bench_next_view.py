@@ -40,7 +40,9 @@ mean squared error against the inverse Fisher information (calib.handeye.view_in
 --cell-bound N [N ...] --variants TILT/ROLL/DIRECTIONS ...: that bound for the cell's plans, and the share within
 the target it predicts (no sessions). --joint-noise-deg S: the robot's report off in joint space instead (the FK of
 joints with S deg of noise each); a method name ending "+joints" (--bound-methods, --grow-method) is given the
-reported joints and the arm model (the joint model of the robot's noise, calib.handeye.calibrate_hand_eye joints=).
+reported joints and the arm model (the joint model of the robot's noise, calib.handeye.calibrate_hand_eye joints=);
+with --cell its next-best prediction then prices each view at its joints (calib.handeye.predict_covariance joints=),
+--cartesian-prediction with the Cartesian noise instead (the old prediction); --strategies: only these of --cell.
 --floor K [K ...]: the Cramer-Rao floor of the best K views the arm reaches, under the Cartesian noise and the joint
 noise of --floor-joint-deg, and how many views the bound itself needs for the target.
 
@@ -53,7 +55,7 @@ noise of --floor-joint-deg, and how many views the bound itself needs for the ta
       --bound-methods refined-poses refined refined-poses+joints refined+joints
   python scripts/bench_next_view.py --floor 6 8 10 12 14 16 18 20 --seeds 6 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell --seeds 10 --max-poses 20 --joint-noise-deg 0.1 \
-      --grow-method refined-poses+joints
+      --grow-method refined-poses+joints --strategies next-best [--cartesian-prediction]
   python scripts/bench_next_view.py --cell-bound 20 30 --seeds 6 --robot-mm 1.0 --robot-deg 0.02 --variants 60/90/4 \
       60/180/4 70/90/5 70/180/6
 """
@@ -333,7 +335,12 @@ def _grow(cell, first: list[int], pick, data: dict, args, opts: NextViewOptions,
         e = pose_error(r.T_flange_cam, cell.X)
         rest = [k for k in range(len(cell.candidates)) if k not in taken]
         within = [k for k in rest if np.max(np.abs(cell.q[k] - cell.q[taken[-1]])) <= cap] if capped else rest
-        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts)
+        kw = {}
+        if getattr(args, "grow_method", "").endswith(JOINTS) and not getattr(args, "cartesian_prediction", False):
+            # the joint model's prediction: each view's covariance at its joints (the candidates' are the plan's IK)
+            q_taken = np.array([data[k][3] for k in taken])
+            kw = {"joints": q_taken, "candidate_joints": cell.q[within], "arm": cell.model}
+        prop = propose_next_view(r, A, B, cell.candidates[within], cell.P, cell.intr, opts, **kw)
         out.append((len(taken), 1000.0 * e[0], float(np.degrees(e[1])), prop))
         nxt = pick(prop, within, rest, taken) if rest and len(taken) < args.max_poses else None
         if nxt is None:
@@ -367,15 +374,16 @@ def cell_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
     data: dict = {}  # one measurement per view of the chosen candidate set, whichever strategy takes it first
     lab: dict = {}  # the same of the lab cone's
     start = order[: args.start]
-    seqs = {
-        "next-best": _grow(chosen, start, next_best, data, args, opts, capped=True),
-        "random": _grow(chosen, start, random_of(order), data, args, opts, capped=True),
-        "random (lab cone 35/40)": _grow(
+    runs = {
+        "next-best": lambda: _grow(chosen, start, next_best, data, args, opts, capped=True),
+        "random": lambda: _grow(chosen, start, random_of(order), data, args, opts, capped=True),
+        "random (lab cone 35/40)": lambda: _grow(
             spiral, lab_order[: args.start], random_of(lab_order), lab, args, opts, capped=True
         ),
-        "chosen plan": _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
-        "spiral plan": _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
+        "chosen plan": lambda: _grow(chosen, list(range(args.start)), prefix, data, args, opts, capped=True),
+        "spiral plan": lambda: _grow(spiral, list(range(args.start)), prefix, lab, args, opts, capped=True),
     }
+    seqs = {k: f() for k, f in runs.items() if not args.strategies or k in args.strategies}
     out = {}
     for name, seq in seqs.items():
         for c in (args.confidence, 0.5):
@@ -741,6 +749,12 @@ def main(argv: list[str] | None = None) -> int:
         help="--floor: the joint-noise models, deg per joint (default 0.057, a real arm, and 0.1: ~1 mm per axis)",
     )
     p.add_argument("--floor-pool", type=int, default=60, help="--floor: reachable views planned per cell (default 60)")
+    p.add_argument("--strategies", nargs="+", help="--cell: only these strategies (e.g. next-best random)")
+    p.add_argument(
+        "--cartesian-prediction",
+        action="store_true",
+        help="--cell with a +joints method: predict with the Cartesian noise (the old prediction) instead",
+    )
     p.add_argument(
         "--grow-method",
         default="refined-poses",
