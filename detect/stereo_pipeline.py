@@ -172,7 +172,11 @@ class StereoOptions:
         own strongest pair of edges of the left pair's shape, each with its own contrast), refined and checked
         on the right image as the mono stage does, and kept when the four lines are one cylinder (chi^2 per dof
         within ``band_search.max_chi2_per_dof``) and the cloud does not contradict the estimate (a conflict of an
-        unreliable one); else the right view's mono stage (``detect_right``). None: the mono stage always.
+        unreliable one); else the right view's mono stage (``detect_right``). None (default): the mono stage
+        always. Built and off: on 60 pairs of the cell (tuning seed 0) it cost turbid water 5 successes (53 -> 48;
+        a band pair whose four lines pass as one cylinder can still be 5-9 deg off) for one in coastal water
+        (54 -> 55), and saved 14-19 % of a frame's CPU in air and on the lab pair while costing 14 % in coastal
+        water, where its lines fail the one-cylinder test after their refinement.
     radius_sigma : float
         m, 1 sigma of the known ``radius`` as a prior of the silhouette stereo: a pipe of known nominal
         diameter.
@@ -212,7 +216,7 @@ class StereoOptions:
     radius_tolerance: float = 0.3  # fraction of radius
     silhouette: SilhouetteStereoOptions | None = SilhouetteStereoOptions()
     detect_right: bool = True
-    band_search: BandSearchOptions | None = BandSearchOptions()
+    band_search: BandSearchOptions | None = None
     radius_sigma: float = 0.001  # m
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()

@@ -63,6 +63,7 @@ from detect.cylinder import (
     fit_cylinder,
 )
 from detect.enhance import enhance
+from detect.epipolar_search import BandSearchOptions
 from detect.evaluation.pose import (
     CellPairs,
     _assign_components,
@@ -437,17 +438,18 @@ def _stage_conditions(frames: int, ds: Path, seed: int):
 
 def _stage_table(ds: Path, frames: int, seed: int) -> None:
     """Per-stage CPU ms (median / p90 over the pairs where the stage ran, this thread's clock) of
-    ``detect_stereo`` with the defaults against the ones they replace (the right view's mono stage on every
-    pair: ``band_search`` None), interleaved pair by pair, with the fused estimate's success (Fig. 7, as
-    ``eval_pose.py --full-path`` scores it) and how many marked reliable were wrong, of each on the same pairs."""
-    before = {"band_search": None}
+    ``detect_stereo`` with the defaults (the right view's mono stage on every pair) against the epipolar band
+    search (``StereoOptions.band_search``, built and off), interleaved pair by pair, with the fused estimate's
+    success (Fig. 7, as ``eval_pose.py --full-path`` scores it) and how many marked reliable were wrong, of each on
+    the same pairs."""
+    before, after = {}, {"band_search": BandSearchOptions()}
     rows = []
     for name, samples, cfg in _stage_conditions(frames, ds, seed):
         got = {"before": {}, "after": {}}
         ok = {"before": 0, "after": 0}
         wrong = {"before": 0, "after": 0}
         for s in samples:
-            for v, extra in (("before", before), ("after", {})):
+            for v, extra in (("before", before), ("after", after)):
                 # The pair scored as eval_pose --full-path scores it (the target the mono stage picks, its radius
                 # given); the times are detect_stereo's own stages.
                 recs, t = score_full_path(s, replace(cfg, clock=time.thread_time, **extra))
@@ -475,7 +477,7 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
         rows.append([name, "reliable but wrong", str(wrong["before"]), str(wrong["after"]), ""])
     _table(
         f"6. detect_stereo per stage, CPU ms median / p90 (pairs where it ran), {frames} pairs per condition, known "
-        f"radius; before: the right view's mono stage on every pair (band_search None); after: the defaults",
+        f"radius; before: the defaults (the right view's mono stage on every pair); after: the band search",
         ["condition", "stage", "before", "after", "after / before"],
         rows,
     )

@@ -185,11 +185,15 @@ def test_silhouettes_the_cloud_refutes_send_the_target_to_both_views():
     checks (``trusted`` False), which sends the target to the pair search of both views, and its estimate
     meets the Fig. 7 criteria and says so."""
     from detect.evaluation.pose import CellPairs, axis_errors, cell_sample, contour_error_px
+    from detect.pipeline import DetectOptions
     from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo
 
     s = cell_sample(CellPairs(13, seed=0, water="turbid-lake"), 12)
     truth = s.cylinders[0]
-    opt = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius)
+    # The mono stage with the strength alone ending its search (stop_p None), as when this pair was found: with
+    # the default's verifier-sure stop the left view keeps searching and takes another edge of the same shadow,
+    # an estimate 2.4 cm off that the cloud does not refute and the fusion calls too uncertain (a miss, honest).
+    opt = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius, detect=DetectOptions(stop_p=None))
     first = detect_stereo(s.left, s.right, s.rectification, replace(opt, pairing=None))
     assert contour_error_px(first.mono, truth, s.rectification, "left") > 5.0  # px: the shadow's edge
     assert first.fused is not None and not first.fused.trusted and not first.fused.reliable

@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import cv2
 import numpy as np
 import pytest
 
+from detect.epipolar_search import BandSearchOptions
 from detect.evaluation.pose import (
     _assign_components,
     axis_errors,
@@ -233,12 +235,13 @@ def test_fused_estimate_on_the_lab_pair():
     s = next(samples_from_cell(1, seed=3, cell=cell, radius_range=(0.03, 0.03), length_range=(0.5, 0.5)))
     truth = s.cylinders[0]
     opt = StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), radius=truth.radius)
-    r = detect_stereo(s.left, s.right, s.rectification, opt)
+    band = replace(opt, band_search=BandSearchOptions())
+    r = detect_stereo(s.left, s.right, s.rectification, band)
     assert r.fused is not None, r.message
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
     assert r.silhouette is not None and r.silhouette.axis is not None
-    # The right contours came from the band search (kept: reliable), so the right view's mono stage never ran.
+    # With the band search the right contours came from it (kept: reliable): the right view's mono stage never ran.
     assert "band_search" in r.timings_ms and "mono_right" not in r.timings_ms and r.right is None
     cam = cell.stereo
     calib = StereoCalibration(cam.left_intrinsics, cam.right_intrinsics, cell.truth.T_right_left)
