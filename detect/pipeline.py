@@ -259,6 +259,16 @@ class Detection:
     score: float = 0.0
     quality: dict[str, float] = field(default_factory=dict)
 
+    def extent_points(self) -> NDArray[np.float64] | None:
+        """(k, 2) pixels bounding the target along its lines: the segments' end points, else the box's corners;
+        None with neither."""
+        if self.segments is not None:
+            return np.asarray(self.segments, dtype=np.float64).reshape(-1, 2)
+        if self.bbox is not None:
+            x, y, w, h = self.bbox
+            return np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
+        return None
+
 
 def _to_full_line(line: NDArray, s: float) -> NDArray[np.float64]:
     """Working-resolution line -> full resolution (scale ``s``; pixel centres map as ``u_w + 0.5 = s (u + 0.5)``)."""

@@ -409,12 +409,8 @@ def _contour_view(det: Detection | None, K: NDArray, T_cam_ref: NDArray, groups:
     if det is None or not det.present or det.lines is None:
         return None
     L = np.asarray(det.lines, dtype=np.float64)
-    if det.segments is not None:
-        pts = np.asarray(det.segments, dtype=np.float64).reshape(-1, 2)
-    elif det.bbox is not None:
-        x, y, w, h = det.bbox
-        pts = np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
-    else:
+    pts = det.extent_points()
+    if pts is None:
         return None
     ends = []
     for ln in L:

@@ -729,12 +729,8 @@ def contour_error_px(det: Detection | None, truth: CylinderAxis, rectification, 
     true = contour_lines_in_view(R1 @ truth.point, R1 @ truth.direction, truth.radius, P[:3, :3], T_cam_rect)
     if true is None:
         return math.inf
-    if det.segments is not None:
-        pts = np.asarray(det.segments, dtype=np.float64).reshape(-1, 2)
-    elif det.bbox is not None:
-        x, y, w, h = det.bbox
-        pts = np.array([[x, y], [x + w, y], [x, y + h], [x + w, y + h]], dtype=np.float64)
-    else:
+    pts = det.extent_points()
+    if pts is None:
         return math.inf
     worst = 0.0
     for ln in np.asarray(det.lines, dtype=np.float64):
