@@ -96,6 +96,17 @@ def arm_jacobians(
     return joint_jacobians(T_fk, np.array([arm.jacobian(qi, "flange") for qi in q]), L)
 
 
+def joint_prior_covariances(
+    theta: NDArray[np.float64], Jq: NDArray[np.float64], refine: RefineOptions, L: float
+) -> NDArray[np.float64]:
+    """(n, 6, 6) each view's robot covariance under the joint model (:func:`calib.handeye._noise.robot_covariances`
+    of the components ``theta`` and the flange errors per joint ``Jq`` (n, 6, nq)) plus the bundle adjustment's
+    floor (:func:`calib.handeye._refine.prior_floor`) on every axis: the weights the refinement gives the robot
+    poses, and so the ones a prediction of it must use."""
+    floor_t, floor_r = prior_floor(refine, L)
+    return robot_covariances(theta, "joint", len(Jq), Jq) + np.diag([floor_r**2] * 3 + [(floor_t / L) ** 2] * 3)
+
+
 def _as_corner_lists(
     corners: Sequence[ArrayLike] | None,
     object_points: Sequence[ArrayLike] | ArrayLike | None,
@@ -185,12 +196,10 @@ class _Session:
         """The bundle adjustment's robot prior over samples ``idx`` from the noise estimate (components
         ``f_theta``): (translation, rotation rad) for the Cartesian model, or None and each view's (n, 6, 6)
         covariance (p units) for the joint model; a zero estimate is floored (it would make the robot exact)."""
-        floor_t, floor_r = prior_floor(refine, self.L)
         if self.robot_model != "joint":
+            floor_t, floor_r = prior_floor(refine, self.L)
             return (max(noise.robot_trans, floor_t), max(noise.robot_rot_rad, floor_r)), None
-        S = robot_covariances(f_theta, "joint", len(idx), self.Jq[idx])
-        S += np.diag([floor_r**2] * 3 + [(floor_t / self.L) ** 2] * 3)
-        return None, S
+        return None, joint_prior_covariances(f_theta, self.Jq[idx], refine, self.L)
 
     def fit(
         self, method: str, idx: NDArray[np.int64], refine: RefineOptions, start: _Fitted | None = None

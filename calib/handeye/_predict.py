@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from calib.handeye._calibrate import arm_jacobians
+from calib.handeye._calibrate import arm_jacobians, joint_prior_covariances
 from calib.handeye._closed_form import data_scale
 from calib.handeye._noise import (
     Covariance,
@@ -26,10 +26,9 @@ from calib.handeye._noise import (
     covariance_of_X,
     linearise,
     pnp_cofactors,
-    robot_covariances,
     sample_information,
 )
-from calib.handeye._refine import RefineOptions, prior_floor
+from calib.handeye._refine import RefineOptions
 from calib.handeye._result import HandEyeResult
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
@@ -77,12 +76,10 @@ def predict_covariance(
         if len(Ac) and candidate_joints is None:
             raise ValueError("predict_covariance: with joints, candidate_joints (M, nq) rad, one row per candidate")
         n = result.noise
-        floor_t, floor_r = prior_floor(RefineOptions(), L)
         theta = np.array([n.robot_joint_rad**2, (n.robot_free_trans / L) ** 2])
-        floor = np.diag([floor_r**2] * 3 + [(floor_t / L) ** 2] * 3)
-        S0 = robot_covariances(theta, "joint", len(used), arm_jacobians(joints, arm, A, L)[used]) + floor
+        S0 = joint_prior_covariances(theta, arm_jacobians(joints, arm, A, L)[used], RefineOptions(), L)
         if len(Ac):
-            Sc = robot_covariances(theta, "joint", len(Ac), arm_jacobians(candidate_joints, arm, Ac, L)) + floor
+            Sc = joint_prior_covariances(theta, arm_jacobians(candidate_joints, arm, Ac, L), RefineOptions(), L)
     A, B = A[used], B[used]
     I0 = view_information(X, Y, A, P, intrinsics, *noise, L, robot_cov=S0).sum(axis=0)  # the views taken, noise-free
     now = covariance_of_X(X, np.linalg.inv(I0)[:6, :6], L)
