@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.roi._lines import LineSource
-from detect.roi._rectangle import ShapeCandidate, clutter_checked, rectangle_test
+from detect.roi._rectangle import ShapeCandidate, clutter_checked, outer_contour, pad_zeros, rectangle_test
 from detect.roi._shape import ShapeOptions, ShapeResult
 
 __all__ = ["UnionOptions", "cluster_unions"]
@@ -168,11 +168,12 @@ def cluster_unions(
         crop = np.isin(sub, g).astype(np.uint8)
         if close is not None:
             crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, close)
-        crop = np.pad(crop, 1)
+        crop = pad_zeros(crop, 1)
         origin = (ox - 1, oy - 1)
         n_px = int(np.count_nonzero(crop))
+        outline = outer_contour(crop)  # found once for both line sources
         for src in (LineSource.HOUGH, LineSource.CONTOUR):
-            cand = rectangle_test(crop, origin, n_px, -2, len(out), src, sopt.lines, rect, (w, h))
+            cand = rectangle_test(crop, origin, n_px, -2, len(out), src, sopt.lines, rect, (w, h), outline)
             if cand.passed:
                 cand = clutter_checked(cand, result.salient, crop, origin, rect.max_clutter)
                 break
