@@ -335,7 +335,10 @@ class Candidate:
     features : (len(detect.verifier.FEATURES),) float64
         :func:`detect.verifier.candidate_features`.
     hand_accepted : bool
-        :func:`detect.evidence.accepts` (the hand-made acceptance).
+        :func:`detect.evidence.accepts` (the hand-made acceptance), then the flat-patch and edge-pair refusals.
+    refused : str
+        Which of those refusals turned a candidate :func:`detect.evidence.accepts` took away: "flat patch" or
+        "edge pair" ("" when none did).
     """
 
     pass_index: int
@@ -348,6 +351,7 @@ class Candidate:
     evidence: BodyEvidence
     features: NDArray[np.float64] = field(repr=False)
     hand_accepted: bool
+    refused: str = ""
 
 
 def judge_candidate(
@@ -392,19 +396,22 @@ def judge_candidate(
     q |= _evidence_values(ev)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
+    refused = ""
     if hand and opt.flat_patch is not None and flat_patch(image, cand_lines, span, opt.flat_patch).is_patch:
         # Refined lines can hold one half of a shaded pipe (or the shaded half and its shadow), which is flat and
         # differs in lightness; the body's extent across them joins the other half, whose shading and colour a
         # plank does not have.
         body = None if opt.body_extent is None else body_extent_lines(image, cand_lines, span, opt.body_extent)
         hand = body is not None and not flat_patch(image, body, span, opt.flat_patch).is_patch
+        refused = "" if hand else "flat patch"
     if hand and opt.edge_pair is not None:
         pair = edge_pair(image, cand_lines, span, opt.edge_pair)
         q["edge_balance"] = pair.balance
         hand = not pair.one_step
+        refused = "" if hand else "edge pair"
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
-    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand)
+    return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand, refused)
 
 
 def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:

@@ -82,7 +82,7 @@ def refused_by(c: Candidate, opt: DetectOptions) -> str:
             return "line angle"
         return "edge contrast and body strength"
     if not c.hand_accepted:
-        return "flat patch"
+        return c.refused  # "flat patch" or "edge pair"
     return "" if _accepted(c, opt)[0] else "verifier"
 
 

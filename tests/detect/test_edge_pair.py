@@ -12,7 +12,8 @@ import numpy as np
 import pytest
 
 from detect.edge_pair import EdgePairOptions, edge_pair
-from detect.pipeline import DetectOptions, detect
+from detect.evaluation.causes import refused_by
+from detect.pipeline import DetectOptions, detect, detect_candidates
 from detect.roi import UnionOptions
 
 WALL, DOOR = np.array([200.0, 205.0, 210.0]), np.array([120.0, 170.0, 205.0])  # BGR: white wall, pale wood
@@ -100,5 +101,8 @@ def test_the_office_flat_edges_are_refused_and_its_cylinders_kept(shared_data):
         img = cv2.imread(str(root / name), cv2.IMREAD_COLOR)
         assert detect(img, replace(first_pass, edge_pair=None)).present, name  # a false alarm without the test
         assert not detect(img, first_pass).present, name
+        # The candidate says which refusal took it, and the cause table reads it from there.
+        refused = [c for c in detect_candidates(img, first_pass) if c.refused]
+        assert refused and all(refused_by(c, first_pass) == "edge pair" for c in refused), name
     kept = detect(cv2.imread(str(root / "image02.png"), cv2.IMREAD_COLOR))
     assert kept.present and kept.quality["edge_balance"] > 3 * EdgePairOptions().min_balance
