@@ -255,6 +255,9 @@ class StereoDetection:
     fit_skipped : bool
         The cloud fit did not run because both views' silhouettes with the cloud's depth were reliable
         (``StereoOptions.lazy_fit``).
+    paired : bool
+        The target was chosen by both views (the pair search, ``StereoOptions.pairing``), not by the left image's
+        mono stage (whose detection ``mono`` then is not the estimate's).
     roi : (x, y, w, h) or None
         Rectified left pixels matched (the ROI with its margin).
     mono : Detection or None
@@ -301,6 +304,7 @@ class StereoDetection:
     right: Detection | None = field(default=None, repr=False)
     fused: FusedAxis | None = None
     timings_ms: dict[str, float] = field(default_factory=dict)
+    paired: bool = False
 
 
 def matcher_for_depth_range(
@@ -914,11 +918,12 @@ def _detect_rectified(
     K_rect = np.asarray(rectification.P1, dtype=np.float64)[:3, :3]
     det = None
     sil = right_det = suspect = None
-    by_band = False
+    by_band = chosen = False
     if paired and roi is None and mask is None:
         got = _paired(L, R, rectification, opt, timings)
         if got is not None:
             sil, roi, mask = got
+            chosen = True
         elif strict:
             return None
     if roi is None and mask is None:
@@ -984,7 +989,7 @@ def _detect_rectified(
             t0 = opt.clock()
             lazy = _fuse(None, P, sil, opt, n_cloud, fB)
             timings["fusion"] = timings.get("fusion", 0.0) + 1e3 * (opt.clock() - t0)
-    extra = {"silhouette": sil, "right": right_det}
+    extra = {"silhouette": sil, "right": right_det, "paired": chosen}
     if len(P) < 30:
         t0 = opt.clock()
         fused = _fuse(None, None, sil, opt, n_cloud, 1.0)

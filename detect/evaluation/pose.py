@@ -772,7 +772,7 @@ def diagnose_pair(
     fused = det.fused
     if fused is not None and fused.reliable and ok["fused"]:
         return "", ""
-    paired = "chosen by both views" in det.message
+    paired = det.paired
     left_px = contour_error_px(det.mono, truth, rectification, "left")
     right_px = contour_error_px(det.right, truth, rectification, "right")
     sil = det.silhouette

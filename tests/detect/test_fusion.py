@@ -199,5 +199,5 @@ def test_silhouettes_the_cloud_refutes_send_the_target_to_both_views():
     assert first.fused is not None and not first.fused.trusted and not first.fused.reliable
     assert not axis_errors(first.fused.axis, truth).success()
     r = detect_stereo(s.left, s.right, s.rectification, opt)
-    assert "chosen by both views" in r.message
+    assert "chosen by both views" in r.message and r.paired and not first.paired
     assert r.fused is not None and r.fused.reliable and axis_errors(r.fused.axis, truth).success()

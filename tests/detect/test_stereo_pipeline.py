@@ -337,7 +337,7 @@ def test_a_stubby_pipe_neither_view_finds_alone_is_found_by_both():
     assert not detect(L, DetectOptions()).present and not detect(R, DetectOptions()).present
     opt = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius)
     r = detect_stereo(s.left, s.right, s.rectification, opt)
-    assert r.fused is not None and "chosen by both views" in r.message, r.message
+    assert r.fused is not None and "chosen by both views" in r.message and r.paired, r.message
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
     strict = dc_replace(opt, pairing=dc_replace(opt.pairing, min_aspect=None, min_side_coverage=None))
