@@ -517,18 +517,26 @@ def _search(
     if (opt.segments is not None or opt.unions is not None) and (exhaustive or not confident):
         # One more pass from the region sources beyond single clusters, judged like the others, when the passes
         # found nothing they are sure of (a pipe split across clusters loses to a distractor they did accept).
-        t = opt.clock()
-        pairs: tuple[ShapeCandidate, ...] = ()
+        # Each pass's unions are judged before the next pass's are built (the order of one group of them all): the
+        # search ends on the first sure one without building the rest.
+        order = 0
         for shape, shape_opt in shapes[: 0 if opt.unions is None else opt.unions.passes]:
-            pairs += cluster_unions(shape, shape_opt, opt.unions)
+            t = opt.clock()
+            pairs = cluster_unions(shape, shape_opt, opt.unions)
+            timings["shape"] += (opt.clock() - t) * 1e3
+            _, sure = judge(pairs, (len(opt.fallback_shapes) + 1, order, False))
+            order += len(pairs)
+            if sure and not exhaustive:
+                return pool, first, judged
         if opt.segments is not None:
             # The first pass's background residual when it has one (a pipe differs from its local background in
             # lightness or in colour), else the pre-processed CIELAB.
+            t = opt.clock()
             res = feats[0] if feats and feats[0].residual is not None else None
             planes, salient = (lab, None) if res is None else (res.residual, res.salient)
-            pairs += segment_pairs(planes, opt.segments, salient=salient)
-        timings["shape"] += (opt.clock() - t) * 1e3
-        judge(pairs, (len(opt.fallback_shapes) + 1, 0, False))
+            pairs = segment_pairs(planes, opt.segments, salient=salient)
+            timings["shape"] += (opt.clock() - t) * 1e3
+            judge(pairs, (len(opt.fallback_shapes) + 1, order, False))
     return pool, first, judged
 
 

@@ -81,7 +81,8 @@ def cluster_unions(
     ``touch_px`` overlaps the other. Every touching pair, and with ``max_members`` 3 every chain of three, is
     joined (closed by ``close_ksize``) and, when its box can hold a long enough rectangle and its area is within
     ``shape.regions``' bounds, tested by :func:`detect.roi.rectangle_test` (Hough pair, else contour sides) and
-    the clutter ring; at most ``max_unions`` unions, largest first.
+    the clutter ring; at most ``max_unions`` unions, largest first. Contour sides rank after every Hough pair, so
+    they are measured only when fewer than ``max_candidates`` unions passed with a Hough pair.
 
     Parameters
     ----------
@@ -160,7 +161,8 @@ def cluster_unions(
             todo.append((area, g))
     todo.sort(key=lambda t: -t[0])
     close = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (opt.close_ksize,) * 2) if opt.close_ksize else None
-    out = []
+    out: list[ShapeCandidate] = []
+    unmeasured = []  # unions whose Hough pair failed after the cheap tests passed: their contour sides may pass
     for _, g in todo[: opt.max_unions]:
         x0, y0, x1, y1 = box(g)
         ox, oy = max(x0 - 2, 0), max(y0 - 2, 0)
@@ -172,15 +174,40 @@ def cluster_unions(
         origin = (ox - 1, oy - 1)
         n_px = int(np.count_nonzero(crop))
         outline = outer_contour(crop)  # found once for both line sources
-        for src in (LineSource.HOUGH, LineSource.CONTOUR):
-            cand = rectangle_test(crop, origin, n_px, -2, len(out), src, sopt.lines, rect, (w, h), outline)
+        cand = rectangle_test(crop, origin, n_px, -2, len(out), LineSource.HOUGH, sopt.lines, rect, (w, h), outline)
+        if cand.passed:
+            _keep(out, cand, result.salient, crop, origin, sub, g, opt, rect.max_clutter)
+        elif not (cand.lines is None and cand.aspect > 0):  # the cheap tests, the same for both sources, passed
+            unmeasured.append((crop, origin, n_px, outline, sub, g))
+    # Contour sides rank after every Hough pair: with max_candidates Hough-confirmed unions none of them is returned.
+    if len(out) < opt.max_candidates:
+        for crop, origin, n_px, outline, sub, g in unmeasured:
+            cand = rectangle_test(
+                crop, origin, n_px, -2, len(out), LineSource.CONTOUR, sopt.lines, rect, (w, h), outline
+            )
             if cand.passed:
-                cand = clutter_checked(cand, result.salient, crop, origin, rect.max_clutter)
-                break
-        if cand.passed and (opt.min_member_span <= 0 or _spans(sub, g, (ox, oy), cand) >= opt.min_member_span):
-            out.append(cand)
+                _keep(out, cand, result.salient, crop, origin, sub, g, opt, rect.max_clutter)
     out.sort(key=lambda c: (c.lines_from == "contour", -c.score))
     return tuple(replace(c, component=i) for i, c in enumerate(out[: opt.max_candidates]))
+
+
+def _keep(
+    out: list[ShapeCandidate],
+    cand: ShapeCandidate,
+    salient: NDArray[np.bool_] | None,
+    crop: NDArray[np.uint8],
+    origin: tuple[int, int],
+    sub: NDArray[np.int32],
+    group: tuple[int, ...],
+    opt: UnionOptions,
+    max_clutter: float,
+) -> None:
+    """Append a union whose rectangle test passed to ``out`` when it also passes the clutter ring and the
+    member-span test."""
+    cand = clutter_checked(cand, salient, crop, origin, max_clutter)
+    sub_origin = (origin[0] + 1, origin[1] + 1)  # the crop was padded by one pixel
+    if cand.passed and (opt.min_member_span <= 0 or _spans(sub, group, sub_origin, cand) >= opt.min_member_span):
+        out.append(cand)
 
 
 def _spans(sub: NDArray[np.int32], group: tuple[int, ...], origin: tuple[int, int], cand: ShapeCandidate) -> float:
