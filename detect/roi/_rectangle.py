@@ -264,7 +264,8 @@ def clutter_checked(
 
 
 def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[int, int], width: float) -> float:
-    """Share of salient pixels in a ring one pipe-width wide around a region, 2 px off its outline.
+    """Share of salient pixels in a ring one pipe-width wide around a region, 2 px off its outline: the pixels
+    within ``r = ceil(max(width, 4)) + 2`` px (Euclidean) of the region and outside its 5 x 5 elliptic dilation.
 
     A pipe on the seabed stands out from a locally plain background; a straight-sided patch of coral or of a
     fish's pattern is one salient piece among many.
@@ -285,9 +286,12 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     r = int(np.ceil(max(width, 4.0))) + 2
     x0, y0 = origin[0] - r, origin[1] - r
     big = pad_zeros(crop, r)
-    outer = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+    # The ring's outer edge from one Euclidean distance transform, whose cost does not grow with r as a dilation
+    # by a (2r + 1) disk does (a wide pipe's ring: 2.0 -> 0.4 ms); r^2 + r / 2 matches the rounding of OpenCV's
+    # elliptic kernel best (about 1 % of the disk's pixels differ at its rim).
+    dist = cv2.distanceTransform((big == 0).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
-    ring = (outer > 0) & (inner == 0)
+    ring = (dist * dist <= r * r + 0.5 * r) & (inner == 0)
     win = np.zeros(big.shape, bool)
     paste_from(win, salient, x0, y0)
     inside = np.zeros(big.shape, bool)
