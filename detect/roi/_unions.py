@@ -19,7 +19,7 @@ from numpy.typing import NDArray
 
 from detect.roi._lines import LineSource
 from detect.roi._rectangle import ShapeCandidate, clutter_checked, outer_contour, pad_zeros, rectangle_test
-from detect.roi._shape import ShapeOptions, ShapeResult
+from detect.roi._shape import ShapeOptions, ShapeResult, _components
 
 __all__ = ["UnionOptions", "cluster_unions"]
 
@@ -115,7 +115,7 @@ def cluster_unions(
         m = (labels == c).view(np.uint8)
         if kernel is not None:
             m = cv2.morphologyEx(m, cv2.MORPH_OPEN, kernel)
-        n, cc, st, _ = cv2.connectedComponentsWithStats(m, connectivity=8)
+        n, cc, st = _components(m)  # BBDT: the same labels and stats, ~half the time
         keep = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= opt.min_fragment_fraction * h * w)
         keep = keep[keep > 0]
         lut = np.zeros(n, np.int32)
