@@ -11,7 +11,16 @@ import pytest
 from detect._reductions import median, norm, norms
 from detect.enhance import enhance
 from detect.pipeline import CHROMA_SHAPE, CLOSE_UP_SHAPE, DetectOptions, detect, downscale
-from detect.roi import ShapeOptions, _shape, roi_shape, shape_features
+from detect.roi import (
+    ShapeOptions,
+    UnionOptions,
+    _rectangle,
+    _shape,
+    _unions,
+    cluster_unions,
+    roi_shape,
+    shape_features,
+)
 
 
 @pytest.mark.parametrize("n", [1, 2, 3, 24, 3072, 3073])
@@ -185,3 +194,48 @@ def test_windows_too_sparse_for_a_region_skip_their_labelling_exactly(monkeypatc
     assert fields(skipping) == fields(every) and len(every.candidates) >= 5
     assert [c.component for c in skipping.ranked] == [c.component for c in every.ranked]
     assert len(skipping.skipped) == len(every.skipped)
+
+
+def test_unions_measure_contour_sides_only_while_they_can_rank(monkeypatch):
+    # Contour sides rank after every Hough pair: the best k unions are the first k of all of them, and with k Hough
+    # pairs passed no contour side is measured.
+    img = enhance(downscale(_cluttered(9), 256))
+    opt = ShapeOptions()
+    res = roi_shape(img, opt)
+    sources = []
+    test = _rectangle.rectangle_test
+    monkeypatch.setattr(_unions, "rectangle_test", lambda *a, **k: sources.append(a[5].value) or test(*a, **k))
+
+    def key(c):  # noqa: ANN001, ANN202
+        return c.bbox, c.lines.tobytes(), c.score, c.lines_from
+
+    every = cluster_unions(res, opt, UnionOptions(max_candidates=60))
+    n_hough = sum(c.lines_from == "hough" for c in every)
+    assert 2 <= n_hough < len(every)  # both kinds passed
+    for k in (n_hough, n_hough + 1):
+        sources.clear()
+        best = cluster_unions(res, opt, UnionOptions(max_candidates=k))
+        assert [key(c) for c in best] == [key(c) for c in every[:k]]
+        assert ("contour" in sources) == (k > n_hough)
+
+
+@pytest.mark.parametrize("width", [4.0, 9.0, 23.0, 41.0])
+def test_clutter_ring_is_the_elliptic_dilation_ring(width):
+    # The distance transform's disk against the ring of OpenCV's elliptic dilations it replaces, on a random blob.
+    rng = np.random.default_rng(int(width))
+    crop = (cv2.GaussianBlur(rng.random((60, 90)), (0, 0), 6) > 0.5).astype(np.uint8)
+    crop[:3], crop[-3:], crop[:, :3], crop[:, -3:] = 0, 0, 0, 0
+    salient = cv2.GaussianBlur(rng.random((480, 640)), (0, 0), 4) > 0.5
+    r = int(np.ceil(width)) + 2
+    big = _rectangle.pad_zeros(crop, r)
+    outer = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))) > 0
+    inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5))) > 0
+    ring = outer & ~inner
+    x0, y0 = 300 - r, 200 - r
+    window = salient[y0 : y0 + big.shape[0], x0 : x0 + big.shape[1]]
+    expected = np.count_nonzero(window & ring) / np.count_nonzero(ring)
+    got = _rectangle.clutter(salient, crop, (300, 200), width)
+    assert abs(got - expected) < 0.01
+    # At the image corner only the part of the ring inside the image counts.
+    corner = _rectangle.clutter(salient, crop, (-20, -10), width)
+    assert 0.0 < corner < 1.0
