@@ -118,10 +118,11 @@ def cluster_unions(
         n, cc, st = _components(m)  # BBDT: the same labels and stats, ~half the time
         keep = np.flatnonzero(st[:, cv2.CC_STAT_AREA] >= opt.min_fragment_fraction * h * w)
         keep = keep[keep > 0]
+        if not len(keep):
+            continue  # specks only
         lut = np.zeros(n, np.int32)
         lut[keep] = np.arange(len(boxes) + 1, len(boxes) + 1 + len(keep))
-        ids = lut[cc]
-        frag[ids > 0] = ids[ids > 0]
+        np.add(frag, lut[cc], out=frag)  # the clusters are disjoint: frag is 0 under this cluster's fragments
         for i in keep:
             x, y, bw, bh, a = (int(v) for v in st[i])
             boxes.append((x, y, x + bw, y + bh))
@@ -131,12 +132,19 @@ def cluster_unions(
     # Touching fragments: the labels under each fragment's dilation.
     big = cv2.dilate(frag.astype(np.float32), np.ones((2 * opt.touch_px + 1,) * 2, np.uint8))  # max label nearby
     small = -cv2.dilate(-np.where(frag > 0, frag, 1 << 20).astype(np.float32), np.ones((2 * opt.touch_px + 1,) * 2))
-    pairs = set()
+    lo_hi = []
     for a_img in (big, small):
-        a_lab = a_img.astype(np.int64)
+        a_lab = a_img.astype(np.int32)  # exact: labels below 2^20 are whole numbers in float32
         sel = (frag > 0) & (a_lab > 0) & (a_lab < (1 << 20)) & (a_lab != frag)
-        for p, q in zip(frag[sel].ravel(), a_lab[sel].ravel(), strict=True):
-            pairs.add((min(int(p), int(q)), max(int(p), int(q))))
+        p, q = frag[sel], a_lab[sel]
+        lo_hi.append((np.minimum(p, q), np.maximum(p, q)))
+    lo, hi = (np.concatenate(v) for v in zip(*lo_hi, strict=True))
+    # Each touching pair once, added in the order of its first pixel (a set's order depends on the order of
+    # insertion: the same set as adding every pixel's pair in turn, and so the same unions and ties).
+    _, first = np.unique((lo.astype(np.int64) << 21) | hi, return_index=True)
+    pairs = set()
+    for i in np.sort(first).tolist():
+        pairs.add((int(lo[i]), int(hi[i])))
     groups = {tuple(p) for p in pairs}
     if opt.max_members == 3:
         nbrs: dict[int, set[int]] = {}
@@ -167,7 +175,10 @@ def cluster_unions(
         x0, y0, x1, y1 = box(g)
         ox, oy = max(x0 - 2, 0), max(y0 - 2, 0)
         sub = frag[oy : min(y1 + 2, h), ox : min(x1 + 2, w)]
-        crop = np.isin(sub, g).astype(np.uint8)
+        inside = sub == g[0]
+        for i in g[1:]:  # np.isin's overhead exceeds a few comparisons
+            inside |= sub == i
+        crop = inside.view(np.uint8)
         if close is not None:
             crop = cv2.morphologyEx(crop, cv2.MORPH_CLOSE, close)
         crop = pad_zeros(crop, 1)
