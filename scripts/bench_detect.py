@@ -119,6 +119,13 @@ TUNING_RECORD = (
     " but a table2-hard detection moved)",
     "'floor' colour feature (residual across the floor's colour line; removed): first-pass table2 mask IoU"
     " 0.71 vs 0.64, no better mono distance, in-air algae floor IoU 0.85 -> 0.54, two EUVP false positives",
+    "issue 20, wave 9: the clutter ring by one distance transform (r^2 + r/2) instead of a (2r + 1) elliptic"
+    " dilation (1.97 -> 0.39 ms a call on stereo-air lefts, 0.27 -> 0.15 on table2-hard; 2 of 440 detections moved"
+    " by under a pixel's worth, Table II identical on table2, table2-hard seeds 0 and 1 and real-pipes-dev); the"
+    " unions built pass by pass and their contour sides only while they can rank, BBDT labelling (exact); not"
+    " kept: contour sides largest first until 3 passed (CPU 0.99x on table2-hard: the budget rarely binds), one"
+    " sort for both contour sides (exact, no faster: the cost is spread over ~100 small numpy calls and the Huber"
+    " fits)",
 )
 
 
