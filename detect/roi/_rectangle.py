@@ -287,8 +287,8 @@ def clutter(salient: NDArray[np.bool_], crop: NDArray[np.uint8], origin: tuple[i
     x0, y0 = origin[0] - r, origin[1] - r
     big = pad_zeros(crop, r)
     # The ring's outer edge from one Euclidean distance transform, whose cost does not grow with r as a dilation
-    # by a (2r + 1) disk does (a wide pipe's ring: 2.0 -> 0.4 ms); r^2 + r / 2 matches the rounding of OpenCV's
-    # elliptic kernel best (about 1 % of the disk's pixels differ at its rim).
+    # by a (2r + 1) disk does (a wide pipe's ring); r^2 + r / 2 matches the rounding of OpenCV's elliptic kernel
+    # best (a few rim pixels of the disk differ).
     dist = cv2.distanceTransform((big == 0).view(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     inner = cv2.dilate(big, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (5, 5)))
     ring = (dist * dist <= r * r + 0.5 * r) & (inner == 0)
