@@ -28,7 +28,16 @@ from detect._reductions import median
 from detect.geometry import check_lines, cross_sections, lab_at
 from detect.silhouette import SilhouetteChecks
 
-__all__ = ["BodyEvidence", "EvidenceOptions", "RankOptions", "accepts", "body_evidence", "valid_area"]
+__all__ = [
+    "REFUSALS",
+    "BodyEvidence",
+    "EvidenceOptions",
+    "RankOptions",
+    "accepts",
+    "body_evidence",
+    "refusal",
+    "valid_area",
+]
 
 
 @dataclass(frozen=True)
@@ -145,26 +154,57 @@ class RankOptions:
     confident_strength: float = 0.5
 
 
-def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> bool:
-    """Whether a refined candidate is a target: its silhouette checks (:func:`detect.silhouette.passes_checks`
-    values ``quality``) and its body evidence together (:class:`RankOptions`). Never on the valid area's edge."""
-    if evidence.on_border or evidence.strength < rank.min_strength:
-        return False
+REFUSALS = (
+    "on the valid area's border",
+    "weak body",
+    "support",
+    "rms",
+    "width",
+    "contrast spread",
+    "line angle",
+    "edge contrast and body strength",
+)
+"""The names :func:`refusal` gives, in the order the acceptance reads them."""
+
+
+def refusal(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> str:
+    """The first check of the hand-made acceptance a refined candidate fails (one of :data:`REFUSALS`), or ""
+    when it is a target: its silhouette checks (:func:`detect.silhouette.passes_checks` values ``quality``) and
+    its body evidence together (:class:`RankOptions`). Never on the valid area's edge.
+
+    The order: the valid area's border; a body strength under ``min_strength``; the structural checks (line
+    support, fit residual, width); then the candidate is a target by its edges (contrast level, contrast spread,
+    angle between the lines) or by its body (``body_strength`` waives the contrast level and allows
+    ``body_max_angle_deg``). When neither holds, the check both ways share fails first: the spread, then the
+    angle beyond either allowance, else the contrast level with too weak a body."""
     q, c = quality, checks
-    structural = q["support"] >= c.min_support and q["rms_px"] <= c.max_rms_px and q["width_px"] >= c.min_width_px
-    if not structural:
-        return False
-    edges = (
-        q["contrast"] >= c.min_edge_contrast
-        and q["contrast_cv"] <= c.max_contrast_cv
-        and q["angle_deg"] <= c.max_line_angle_deg
-    )
-    body = (
-        evidence.strength >= rank.body_strength
-        and q["contrast_cv"] <= c.max_contrast_cv
-        and q["angle_deg"] <= rank.body_max_angle_deg
-    )
-    return edges or body
+    if evidence.on_border:
+        return REFUSALS[0]
+    if evidence.strength < rank.min_strength:
+        return REFUSALS[1]
+    for name, ok in zip(
+        REFUSALS[2:5],
+        (q["support"] >= c.min_support, q["rms_px"] <= c.max_rms_px, q["width_px"] >= c.min_width_px),
+        strict=True,
+    ):
+        if not ok:
+            return name
+    spread = q["contrast_cv"] <= c.max_contrast_cv
+    edges = spread and q["contrast"] >= c.min_edge_contrast and q["angle_deg"] <= c.max_line_angle_deg
+    body = spread and evidence.strength >= rank.body_strength and q["angle_deg"] <= rank.body_max_angle_deg
+    if edges or body:
+        return ""
+    if not spread:
+        return REFUSALS[5]
+    if q["angle_deg"] > max(rank.body_max_angle_deg, c.max_line_angle_deg):
+        return REFUSALS[6]
+    return REFUSALS[7]
+
+
+def accepts(quality: dict[str, float], evidence: BodyEvidence, checks: SilhouetteChecks, rank: RankOptions) -> bool:
+    """Whether a refined candidate is a target by the hand-made acceptance: :func:`refusal` finds no check it
+    fails."""
+    return not refusal(quality, evidence, checks, rank)
 
 
 def valid_area(

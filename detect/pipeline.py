@@ -56,6 +56,7 @@ __all__ = [
     "Candidate",
     "DetectOptions",
     "Detection",
+    "candidate_detection",
     "detect",
     "detect_candidates",
     "downscale",
@@ -412,6 +413,24 @@ def judge_candidate(
     if opt.verifier is not None:
         q["p"] = float(opt.verifier.probability(x)[0])
     return Candidate(where[0], where[1], where[2], cand, cand_lines, span, q, ev, x, hand, refused)
+
+
+def candidate_detection(cand: Candidate, s: float, size: tuple[int, int]) -> Detection:
+    """The detection a judged candidate would make, before the body extent moves its lines: its refined lines and
+    its ROI_shape region upsampled to full resolution and clipped to the band between them, as :func:`detect`
+    builds the winner's mask (what the on-target rule reads: the mask's centroid and the lines' axis).
+
+    Parameters
+    ----------
+    cand : Candidate
+        From :func:`detect_candidates`.
+    s : float
+        Working / full width of the frame it was judged on (``downscale(image, work_width).shape[1] / W``).
+    size : (W, H) int
+        The frame's full-resolution size, px.
+    """
+    mask = _full_mask(cand.region.region, cand.region.bbox[:2], s, size, cand.lines)
+    return Detection(True, mask, cand.lines, None, None, {})
 
 
 def _accepted(c: Candidate, opt: DetectOptions) -> tuple[bool, float, bool]:

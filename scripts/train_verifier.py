@@ -3,65 +3,50 @@
 hand-made ranking (detect/evidence.py: accepts, shape score x body strength).
 
 Every candidate detect.pipeline.detect can judge (detect.pipeline.detect_candidates: all ROI_shape passes,
-every ranked region, the skipped contour sides) is collected with its features and a label, "on the pipe or not":
+every ranked region, the skipped contour sides) is collected with its features and a label, "on the pipe or not";
+the detection a candidate would make is detect.pipeline.candidate_detection's (its region clipped to the band
+between its refined lines), read by one on-target rule everywhere:
 
-- simulated datasets (scripts/make_dataset.py table2, table2-hard): on the pipe by
-  detect.evaluation.detection.on_target applied to the candidate's detection (its refined lines, and as its mask
-  the band between them over its span): the rule every scoring of this project uses;
+- simulated datasets (scripts/make_dataset.py table2, table2-hard): detect.evaluation.detection.on_target
+  against the truth mask;
 - a real-pipes-dev-style directory: its TUNING split only (detect/evaluation/real.py, split_of; the held-out
-  split is never read): on the pipe by the README's on-target test (score_image) of the same detection;
+  split is never read): the README's on-target test (score_image);
 - folders of real photographs with no pipe (--negatives): every candidate is off the pipe. A folder that also
   shows cylinders which are not pipes (the Tabb office: a fire extinguisher, a wastebasket, a paper roll, a
   stand pole) labels its candidates on them "off" too, which teaches the verifier that a cylinder is no pipe;
-  left out, though, its flat edges are lost as negatives: refitted without the office (labels by on_target, the
-  edge-pair refusal on), the verifier won its cross-validation against the hand rule (mean error 17.8 % vs
-  18.5 %) but not against the package's weights on the same collection (17.1 %), and took 38 of the office's
-  88 photos (25 with the package's weights: 5 flat edges, 20 cylinders; 32 when only the 20 photos whose
-  detection lies on a cylinder are left out). The package's weights keep the office in; what would serve both
-  is a label per region (the cylinders' candidates left out), not per folder or photo;
+  what would serve better is a label per region, not per folder or photo;
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
-- clean pipes, which turbid water never shows (without them the verifier learned that a strong, clean edge is
-  furniture, not a pipe, and refused clean drawn pipes): --drawn N clean drawn pipes in air (drawn_pipe), --wrist N
+- clean pipes, which turbid water never shows (without them the verifier learns that a strong, clean edge is
+  furniture, not a pipe, and refuses clean drawn pipes): --drawn N clean drawn pipes in air (drawn_pipe), --wrist N
   eye-in-hand views of the lab cell in air and clear water (wrist_view), --stereo DIR the left images of a
   simulated stereo dataset (stereo-air: one or two pipes in air); labelled as the simulated datasets, per
   connected piece of the truth mask.
 
 How the verifier is used (detect.pipeline): a candidate the hand rule accepts is refused when its p is below the
-verifier's threshold; the hand rule's ranking and early end stay. (Letting p accept and rank on its own was tried
-and lost on the real tuning split and on table2: the simulated distractors dominate what it learns.)
+verifier's threshold; the hand rule's ranking and early end stay.
 
 Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates; each source spread
 over the folds), a logistic regression is fitted on the training folds (each source's candidates weigh the same
 in total) and both rankings decide each held-out-fold image the way the pipeline does (passes in order, a
 confident candidate ends the search); a second table leaves one source out at a time (its images decided by a
-verifier fitted on the other sources: how it does on a kind of picture it never saw). The penalty (--l2, 10)
-was chosen on this cross-validation (penalties 1, 10, 100; again 3, 10, 30 on the package's collection, within
-0.2 % of each other); keeping the weights' signs physical (--keep-signs, detect.verifier.SIGNS) was tried and lost.
-The threshold (--threshold, 0.15) trades the veto's two effects: on the package's collection the cross-validated
-error rate falls from 24.8 % (hand rule) to 20.3 % at 0.15 and 14.9 % at 0.3, but above 0.15 the veto also
-removes detections off the pipe on table2-hard's positive frames, which the paper's plain scoring counts as hits
-(table2-hard F 87.8 % by hand, 87.9 % at 0.15, 86.8 % at 0.3; table2 98.0, 97.9, 97.7 %); 0.15 is the largest
-that keeps both (0.05, 0.1, 0.15, 0.2, 0.25, 0.3 tried). The table
-gives per source: images, on-target detections, detections off the pipe (on a positive, or any on a negative),
-misses, and the on-target F (positives) or false-alarm rate (negative-only sources). The verifier is written to
---out only when it makes fewer errors than the hand ranking in the K-fold table (the mean over the sources of
-their error rates, an off-target detection counting as a false alarm and a miss as in real-pipes-dev's README);
---force writes it anyway. It is then fitted on everything.
+verifier fitted on the other sources: how it does on a kind of picture it never saw). --l2 and --threshold were
+chosen on this cross-validation together with table2's and table2-hard's F (a higher threshold removes
+detections off the pipe on positive frames, which the paper's plain scoring counts as hits); --keep-signs keeps
+the weights' signs physical (detect.verifier.SIGNS). The table gives per source: images, on-target detections,
+detections off the pipe (on a positive, or any on a negative), misses, and the on-target F (positives) or
+false-alarm rate (negative-only sources). The verifier is written to --out only when it makes fewer errors than
+the hand ranking in the K-fold table (the mean over the sources of their error rates, an off-target detection
+counting as a false alarm and a miss as in real-pipes-dev's README); --force writes it anyway. It is then fitted
+on everything. The weights file's "trained_on" and "cv" say what the package's weights were fitted on and the
+cross-validation they won; the figures of each choice are in the commit messages.
 
 Examples:
   python scripts/train_verifier.py --sim data/table2 --sim data/table2-hard \\
       --real ../shared/data/real-pipes-dev --negatives ../shared/data/underwater/euvp-samples-funiegan/A \\
       --cache results/verifier/candidates.npz
   python scripts/train_verifier.py --cache results/verifier/candidates.npz      # reuse the collected candidates
-
-The package's weights (detect/verifier_weights.json) came from two collections merged (--cache a --cache b):
---sim table2 --sim table2-hard; and --rocking 4 --drawn 60 --wrist 40 --stereo stereo-air --real real-pipes-dev
---negatives for EUVP A and GTr_A, the OpenCV stereo chessboard photos, Middlebury cones and aloe (a folder of
-links; not the motorcycle: its exhaust and fork are tubes) and tabb-rwhec-dataset1/images (an office: cabinets,
-door, wall edges; its fire extinguisher, wastebasket, black stand pole and paper roll are cylinders, and the
-candidates on them were labelled off the pipe), with the older labelling rule (rectangle centre in the dilated
-truth mask); the refit with on_target's labels (above) did not beat them.
+  python scripts/train_verifier.py --cache a.npz --cache b.npz                  # two collections merged
 
 Exit code 0 when the verifier won (and was written), 1 when the hand ranking won, 2 on bad input.
 """
@@ -85,7 +70,7 @@ from tqdm import tqdm
 from approach.viewpoint import viewpoint_pose
 from detect.evaluation.detection import load_dataset, on_target, rocking_sequence
 from detect.evaluation.real import ImageLabel, load_labels, negative_images, score_image, split_of
-from detect.pipeline import Candidate, Detection, DetectOptions, detect_candidates
+from detect.pipeline import Candidate, Detection, DetectOptions, candidate_detection, detect_candidates
 from detect.verifier import FEATURES, SIGNS, WEIGHTS_PATH, Verifier, fit_logistic, save_verifier
 from robots.cli import OperatorParser, run_operator
 from robots.frames import make_T
@@ -111,20 +96,11 @@ class Collected:
 
 
 def _as_detection(c: Candidate, size: tuple[int, int]) -> Detection:
-    """The detection a candidate would make (what the on-target rule reads: a mask and the lines): its refined
-    lines, its mask the band between them over its span, in an image of ``size`` (W, H) px."""
-    p0, p1 = (np.asarray(p, dtype=np.float64) for p in c.span)
-    d = (p1 - p0) / max(float(np.linalg.norm(p1 - p0)), 1e-9)
-    n = np.array([-d[1], d[0]])
-    corners = []
-    for end in (p0, p1):  # where the perpendicular through each end of the span meets each line
-        for a, b, cc in c.lines:
-            den = a * n[0] + b * n[1]
-            corners.append(end + (-(a * end[0] + b * end[1] + cc) / den if abs(den) > 1e-9 else 0.0) * n)
-    mask = np.zeros((size[1], size[0]), np.uint8)
-    poly = np.array([corners[0], corners[1], corners[3], corners[2]])
-    cv2.fillPoly(mask, [np.round(poly).astype(np.int32)], 1)
-    return Detection(True, mask > 0, c.lines, None, None, {})
+    """The detection a candidate of an image of ``size`` (W, H) px would make
+    (:func:`detect.pipeline.candidate_detection`, at the default working width the candidates are judged at)."""
+    width = DetectOptions().work_width
+    s = 1.0 if width is None or width >= size[0] else width / size[0]  # as detect.pipeline.downscale
+    return candidate_detection(c, s, size)
 
 
 def _sim_labeller(mask: NDArray[np.bool_] | None) -> Callable[[Candidate], bool]:

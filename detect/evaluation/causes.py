@@ -27,13 +27,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect.evaluation.detection import FrameRecord, _read, on_target
-from detect.evidence import accepts
+from detect.evidence import refusal
 from detect.pipeline import (
     Candidate,
-    Detection,
     DetectOptions,
     _accepted,
-    _full_mask,
+    candidate_detection,
     detect,
     detect_candidates,
     downscale,
@@ -62,44 +61,15 @@ class FrameCause:
 
 
 def refused_by(c: Candidate, opt: DetectOptions) -> str:
-    """The first check a judged candidate fails, in the order the acceptance reads them ("" when accepted)."""
-    q, ev, ch, rk = c.quality, c.evidence, opt.checks, opt.rank
-    if ev.on_border:
-        return "on the valid area's border"
-    if ev.strength < rk.min_strength:
-        return "weak body"
-    for key, ok in (
-        ("support", q["support"] >= ch.min_support),
-        ("rms", q["rms_px"] <= ch.max_rms_px),
-        ("width", q["width_px"] >= ch.min_width_px),
-    ):
-        if not ok:
-            return key
-    if not accepts(q, ev, ch, rk):
-        if q["contrast_cv"] > ch.max_contrast_cv:
-            return "contrast spread"
-        if q["angle_deg"] > rk.body_max_angle_deg:
-            return "line angle"
-        return "edge contrast and body strength"
+    """The first check a judged candidate fails ("" when accepted): the hand-made acceptance's
+    (:func:`detect.evidence.refusal`), then the refusal that took it after that (``Candidate.refused``), then the
+    verifier."""
+    first = refusal(c.quality, c.evidence, opt.checks, opt.rank)
+    if first:
+        return first
     if not c.hand_accepted:
-        return c.refused  # "flat patch" or "edge pair"
+        return c.refused
     return "" if _accepted(c, opt)[0] else "verifier"
-
-
-def _candidate_detection(c: Candidate, s: float, size: tuple[int, int]) -> Detection:
-    """A candidate as the detection it would give before the body extent (its band-clipped region, its lines)."""
-    mask = _full_mask(c.region.region, c.region.bbox[:2], s, size, c.lines)
-    return Detection(
-        present=True,
-        mask=mask,
-        lines=c.lines,
-        bbox=None,
-        mono=None,
-        timings_ms={},
-        roi_area=None,
-        roi_color=None,
-        work_size=(0, 0),
-    )
 
 
 def frame_cause(rec: FrameRecord, options: DetectOptions | None = None, labeller: Labeller | None = None) -> FrameCause:
@@ -122,7 +92,7 @@ def frame_cause(rec: FrameRecord, options: DetectOptions | None = None, labeller
     s = downscale(image, opt.work_width).shape[1] / W
 
     def pipe(cands: Sequence[Candidate]) -> list[Candidate]:
-        return [c for c in cands if on_target(_candidate_detection(c, s, (W, H)), mask)]
+        return [c for c in cands if on_target(candidate_detection(c, s, (W, H)), mask)]
 
     every = pipe(detect_candidates(image, opt))
     accepted = [c for c in every if _accepted(c, opt)[0]]
