@@ -10,8 +10,8 @@ import pytest
 from drawn_band import band_coverage
 
 from detect.evaluation.causes import SimLabeller, cause_table, frame_cause, refused_by
-from detect.evaluation.detection import FrameRecord
-from detect.pipeline import DetectOptions, detect_candidates
+from detect.evaluation.detection import FrameRecord, on_target
+from detect.pipeline import DetectOptions, candidate_detection, detect_candidates, downscale
 from detect.silhouette import SilhouetteChecks
 from robots.sim.dataset import _table2_plan
 from robots.sim.dataset._table2_hard import hard_frame
@@ -53,7 +53,14 @@ def test_each_cause_is_named_against_the_truth(drawn: tuple[np.ndarray, np.ndarr
     strict = DetectOptions(checks=SilhouetteChecks(min_support=1.01))
     refused = frame_cause(rec, strict)
     assert (refused.cause, refused.refused_by, refused.detected) == ("pipe refused", "support", False)
-    assert refused_by(detect_candidates(image)[0], DetectOptions()) == ""  # the band is accepted
+    cands = detect_candidates(image)
+    assert refused_by(cands[0], DetectOptions()) == ""  # the band is accepted
+    # The detection the candidate would make: its region clipped to the band between its lines, on the pipe.
+    s = downscale(image, DetectOptions().work_width).shape[1] / W
+    det = candidate_detection(cands[0], s, (W, H))
+    assert det.present and det.mask.shape == (H, W) and on_target(det, band)
+    # The whole band, and beyond it only the pixel of slack beside each line (~2 px x 380 px of 16700 px).
+    assert (band & ~det.mask).sum() < 0.02 * band.sum() and (det.mask & ~band).sum() < 0.08 * band.sum()
     # A frame without a pipe: quiet when plain, fires on the band when it holds one.
     assert frame_cause(FrameRecord(2, _frame(np.zeros((H, W))), None, K, None)).cause == "quiet"
     fires = frame_cause(FrameRecord(3, image, None, K, None), labeller=lambda r, m: f"{int(m.sum() > 5000)}")

@@ -6,7 +6,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from detect.evidence import BodyEvidence, EvidenceOptions, RankOptions, accepts, body_evidence, valid_area
+from detect.evidence import (
+    REFUSALS,
+    BodyEvidence,
+    EvidenceOptions,
+    RankOptions,
+    accepts,
+    body_evidence,
+    refusal,
+    valid_area,
+)
 from detect.silhouette import SilhouetteChecks
 
 W, H = 320, 240
@@ -132,3 +141,24 @@ def test_a_soft_edged_body_is_accepted_on_its_evidence():
     assert not accepts(_good_quality(contrast_cv=0.9), strong, checks, rank)  # the spread check stays
     assert accepts(_good_quality(), weak, checks, rank)  # sharp edges and a body above min_strength
     assert not accepts(_good_quality(), BodyEvidence(5.0, 0.3, 0.2, False, 0.1), checks, rank)
+
+
+def test_refusal_names_the_first_check_that_fails_in_the_acceptance_order():
+    """Each check of the hand-made acceptance in turn, the earlier ones passing: refusal names it, accepts agrees."""
+    checks, rank = SilhouetteChecks(), RankOptions()
+    strong, weak = BodyEvidence(13.0, 1.0, 0.6, False, 1.0), BodyEvidence(13.0, 1.0, 0.6, False, 0.5)
+    cases = [
+        (_good_quality(), BodyEvidence(13.0, 1.0, 0.6, True, 1.0), "on the valid area's border"),
+        (_good_quality(support=0.0), BodyEvidence(5.0, 0.3, 0.2, False, 0.1), "weak body"),  # before support
+        (_good_quality(support=0.0, rms_px=99.0), strong, "support"),
+        (_good_quality(rms_px=99.0, width_px=0.0), strong, "rms"),
+        (_good_quality(width_px=0.0), strong, "width"),
+        (_good_quality(contrast_cv=0.9, angle_deg=30.0), strong, "contrast spread"),  # both ways need it
+        (_good_quality(angle_deg=10.5), strong, "line angle"),  # beyond the body's allowance (10 deg) too
+        (_good_quality(contrast=1.0), weak, "edge contrast and body strength"),  # soft edges, too weak a body
+        (_good_quality(contrast=1.0, angle_deg=9.0), strong, ""),  # the strong body waives both
+    ]
+    assert [c[2] for c in cases[:-1]] == list(REFUSALS)
+    for q, ev, name in cases:
+        assert refusal(q, ev, checks, rank) == name, name
+        assert accepts(q, ev, checks, rank) == (name == "")
