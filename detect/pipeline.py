@@ -46,7 +46,6 @@ from detect.roi import (
     segment_pairs,
     shape_features,
 )
-from detect.shading import ShadingOptions, shading_slope
 from detect.silhouette import RefineOptions, SilhouetteChecks, passes_checks, refine_silhouette, silhouette_quality
 from detect.verifier import Verifier, candidate_features, load_verifier
 from robots.check import check_K, check_positive
@@ -141,9 +140,6 @@ class DetectOptions:
         With ``evidence``: a candidate the hand-made rule accepts is refused when one of its lines is no edge along
         the visible length (:func:`detect.edge_pair.edge_pair`: the edge of one flat surface beside a parallel
         texture line); None: not tested.
-    shading : ShadingOptions
-        With ``evidence``: how the steepest lightness step across each candidate's body is read
-        (:func:`detect.shading.shading_slope`, a feature of the verifier; reported as ``quality["shade_slope"]``).
     stop_p : float or None
         With ``verifier``: a confident candidate (``RankOptions.confident_strength``) ends the search only when
         its verifier probability reaches ``stop_p`` too; until then the next candidates and passes are judged and
@@ -191,7 +187,6 @@ class DetectOptions:
     verifier: Verifier | None = field(default_factory=load_verifier, repr=False)
     flat_patch: FlatPatchOptions | None = FlatPatchOptions()
     edge_pair: EdgePairOptions | None = EdgePairOptions()
-    shading: ShadingOptions = ShadingOptions()
     stop_p: float | None = 0.8
     segments: SegmentOptions | None = None
     unions: UnionOptions | None = UnionOptions()
@@ -400,7 +395,6 @@ def judge_candidate(
     q = silhouette_quality(fits, 0.5 * (span[0] + span[1]))
     ev = body_evidence(image, cand_lines, span, area, opt.evidence)
     q |= _evidence_values(ev)
-    q["shade_slope"] = shading_slope(image, cand_lines, span, opt.shading)
     x = candidate_features(q, cand.score, float(np.linalg.norm(span[1] - span[0])), image.shape[1], where[0], where[2])
     hand = accepts(q, ev, opt.checks, opt.rank)
     refused = ""

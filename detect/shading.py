@@ -7,10 +7,10 @@ terminator) the lightness changes by a good share of the body's contrast within 
 top of a plank, a desk edge or a baseboard faces one way: across it the lightness is flat, or a gentle ramp of
 the light's falloff, and its steepest change is the noise's. :func:`shading_slope` reads the median lightness
 profile across the body (a fish or a weed over part of the length does not move a median) and returns its
-steepest step between neighbouring samples; :func:`detect.verifier.candidate_features` divides it by the body's
-weaker colour step (:attr:`detect.evidence.BodyEvidence.step`), so it is scale-free. A flat-lit or drawn pipe is
-flat too: the measure is one feature of the learned verifier, which weighs it with the others, never a refusal
-on its own.
+steepest step between neighbouring samples; divided by the body's weaker colour step
+(:attr:`detect.evidence.BodyEvidence.step`) it is scale-free. A flat-lit or drawn pipe is flat too, so it can
+never be a refusal on its own. ``scripts/bench_slab_cues.py`` measures it against the detector's own features
+(it is not part of :func:`detect.pipeline.detect`: as a verifier feature it did not change the decisions).
 
 Cross-sections are read as :func:`detect.evidence.body_evidence` reads them (bilinear BGR, CIELAB). Pixels
 ``(u, v)`` = (col, row); lines ``(a, b, c)`` normalised, the target on their positive side.
@@ -32,7 +32,7 @@ __all__ = ["ShadingOptions", "shading_slope"]
 @dataclass(frozen=True)
 class ShadingOptions:
     """Options of :func:`shading_slope` (tuned on: the hand-accepted candidates of table2-hard seed 0, pipes
-    against the rest, with the real tuning split, the Tabb office and EUVP as checks).
+    against the rest).
 
     Attributes
     ----------

@@ -54,7 +54,6 @@ FEATURES = (
     "one_sided",  # weaker / stronger step
     "texture_ratio",  # texture / step (capped at 3)
     "across_ratio",  # shading across / step (capped at 3)
-    "slope_ratio",  # steepest lightness step across the body / step (capped at 3; detect.shading)
     "log_score",  # log(1 + ROI_shape score)
     "pass_1",  # found by the second ROI_shape pass (CLOSE_UP_SHAPE)
     "pass_2",  # found by the third (CHROMA_SHAPE)
@@ -76,7 +75,7 @@ def candidate_features(
     quality : dict
         Its silhouette checks and body evidence values (``Detection.quality`` keys: "support", "rms_px",
         "contrast", "contrast_cv", "angle_deg", "width_px", "strength", "body_step", "body_support",
-        "one_sided", "texture", "across", "shade_slope").
+        "one_sided", "texture", "across").
     score : float
         Its ROI_shape rectangle score.
     length_px, image_width_px : float, int
@@ -103,7 +102,6 @@ def candidate_features(
         q["one_sided"],
         min(q["texture"] / step, 3.0),
         min(q["across"] / step, 3.0),
-        min(q["shade_slope"] / step, 3.0),
         math.log1p(max(score, 0.0)),
         float(pass_index == 1),
         float(pass_index >= 2),
