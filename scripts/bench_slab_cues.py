@@ -140,10 +140,11 @@ def _sim(root: Path, frames: int | None, opt: DetectOptions) -> list[dict]:
         image, mask = _read(rec)
         H, W = image.shape[:2]
         s = downscale(image, opt.work_width).shape[1] / W
+        lies_on = labeller.frame(rec)
         for c in detect_candidates(image, opt):
             det = candidate_detection(c, s, (W, H))
             on = bool(rec.present and mask is not None and on_target(det, mask))
-            out.append({"group": rec.index, "on": on, "lies": "pipe" if on else labeller(rec, det.mask),
+            out.append({"group": rec.index, "on": on, "lies": "pipe" if on else lies_on(det.mask),
                         "hand": c.hand_accepted, "features": c.features, **cues(image, c)})  # fmt: skip
     return out
 

@@ -114,11 +114,17 @@ class SimLabeller:
     seed: int
 
     def __call__(self, rec: FrameRecord, mask: NDArray[np.bool_]) -> str:
+        return self.frame(rec)(mask)
+
+    def frame(self, rec: FrameRecord) -> Callable[[NDArray[np.bool_]], str]:
+        """The labeller of one frame, rendered once: (H, W) bool mask -> the label kind under most of it."""
         r = hard_frame(rec.index, rec.kind or "none", self.seed).render
-        ids = r.object_id[np.asarray(mask, bool)]
-        if ids.size == 0:
-            return ""
-        return str(r.labels[int(np.bincount(ids.ravel()).argmax())]).split(":")[0]
+
+        def lies_on(mask: NDArray[np.bool_]) -> str:
+            ids = r.object_id[np.asarray(mask, bool)]
+            return str(r.labels[int(np.bincount(ids.ravel()).argmax())]).split(":")[0] if ids.size else ""
+
+        return lies_on
 
 
 def cause_table(causes: Sequence[FrameCause]) -> str:
