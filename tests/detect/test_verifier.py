@@ -127,8 +127,17 @@ def test_candidates_carry_features_and_the_search_judges_a_prefix_of_them():
     label = _sim_labeller((np.abs(P @ d) <= 220.0) & (np.abs(P @ n) <= 24.0))
     on = [c for c in cands if c.hand_accepted]
     assert on and all(label(c) for c in on)  # the accepted candidates of a clean pipe lie on it
-    shifted = np.array([[a, b, c - 150.0 * (a * n[0] + b * n[1])] for a, b, c in on[0].lines])
-    assert not label(replace(on[0], lines=shifted, span=tuple(p + 150.0 * n for p in on[0].span)))  # 3 widths off
+    # The same candidate moved ~3 widths off the pipe, its region (whole working pixels) and its lines alike (the
+    # detection is the region clipped to the band between the lines: detect.pipeline.candidate_detection).
+    s = 256 / W  # the default working width's scale
+    k = np.round(60.0 * n)  # working px
+    move = k / s  # full-resolution px
+    x0, y0, bw, bh = on[0].region.bbox
+    region = replace(on[0].region, bbox=(x0 + int(k[0]), y0 + int(k[1]), bw, bh))
+    shifted = np.array([[a, b, c - (a * move[0] + b * move[1])] for a, b, c in on[0].lines])
+    moved = replace(on[0], region=region, lines=shifted, span=tuple(p + move for p in on[0].span))
+    assert not label(moved)
+    assert label(replace(moved, region=on[0].region, lines=on[0].lines, span=on[0].span))  # unmoved: on it
     assert not _sim_labeller(np.zeros((H, W), bool))(on[0])  # a frame with no pipe has no candidate on it
 
 
