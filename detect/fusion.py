@@ -26,12 +26,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from detect.geometry import CylinderAxis
+from detect.geometry import CylinderAxis, transform_axis
 from detect.silhouette_stereo import axis_chart, chart_basis
 
 __all__ = [
@@ -42,6 +42,7 @@ __all__ = [
     "cloud_depth",
     "cloud_fit_covariance",
     "fuse_axes",
+    "refuted_depth",
     "transform_estimate",
 ]
 
@@ -283,10 +284,9 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     R, t = T[:3, :3], T[:3, 3]
     En = chart_basis(new_axis.direction)
 
-    def moved(p, a, r):  # CylinderAxis(p, a, r).transformed(T) on bare arrays, the same operations
-        a = a / float(np.linalg.norm(a))
-        a = R @ a
-        return _coordinates(p @ R.T + t, a / float(np.linalg.norm(a)), float(r), new_axis, En)
+    def moved(p, a, r):  # CylinderAxis(p, a, r).transformed(T) on bare arrays: its checks cost more than this
+        pn, an = transform_axis(R, t, p, a / float(np.linalg.norm(a)))
+        return _coordinates(pn, an / float(np.linalg.norm(an)), float(r), new_axis, En)
 
     J = _chart_jacobian(est.axis, moved)
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
@@ -396,3 +396,37 @@ def cloud_depth(
     _, C_moved = _transfer(AxisEstimate("m", CylinderAxis(ax.point, ax.direction, ax.radius, ax.frame), C_new),
                            moved, chart_basis(moved.direction))  # fmt: skip
     return AxisEstimate(estimate.name + "+depth", moved, C_moved, estimate.trusted), t * t / s
+
+
+def refuted_depth(
+    estimate: AxisEstimate, slid: AxisEstimate, cloud: AxisEstimate | None, options: FusionOptions | None = None
+) -> AxisEstimate:
+    """The estimate to keep when the cloud's depth refutes ``estimate`` (:func:`cloud_depth` gave ``slid`` with a
+    slide beyond its limit): ``slid`` when the cloud's own cylinder fit ``cloud`` agrees with it (squared
+    Mahalanobis distance within ``options.max_mahalanobis``, as :func:`fuse_axes` tests agreement) and is
+    precise enough to have disagreed (2 sigma of its direction and of its position across the axis within
+    ``options.max_angle_rad`` and ``max_offset_m``; its radius is the known radius's to fix), else ``estimate``
+    as it was; untrusted either way (an estimate the cloud refutes has not passed its checks).
+
+    Two measurements of the cloud that tell the same cylinder -- its matched surface at the slide, and the
+    cylinder fitted to its points -- say the silhouettes' depth is wrong (contours on another edge of the same
+    pipe, a cast shadow's, give the direction but a wrong width); without the fit's word, or against it, the
+    cloud's surface may be the seabed or mismatched blocks (turbid water), and the silhouettes keep their depth.
+    Frames: all three in one frame (``ValueError`` otherwise, as :func:`fuse_axes`).
+    """
+    opt = options or FusionOptions()
+    keep = replace(estimate, trusted=False)
+    if cloud is None:
+        return keep
+    s_a, s_o, _ = _sigmas(cloud.covariance)
+    if 2 * s_a > opt.max_angle_rad or 2 * s_o > opt.max_offset_m:  # a fit this vague agrees with anything
+        return keep
+    if cloud.axis.frame != slid.axis.frame:
+        raise ValueError(f"cloud is in frame {cloud.axis.frame!r}, slid in {slid.axis.frame!r}: use one frame")
+    E = chart_basis(cloud.axis.direction)
+    try:
+        x, C = _transfer(slid, cloud.axis, E)
+    except ValueError:  # perpendicular axes: no agreement
+        return keep
+    m2 = float(x @ np.linalg.solve(C + cloud.covariance, x))
+    return replace(slid, trusted=False) if m2 <= opt.max_mahalanobis else keep

@@ -51,7 +51,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from robots.check import check_K, check_unit, check_vec3
-from robots.frames import as_T, transform_points
+from robots.frames import as_T
 
 __all__ = [
     "CylinderAxis",
@@ -67,6 +67,7 @@ __all__ = [
     "normalize_line",
     "projected_axis_line",
     "silhouette_lines",
+    "transform_axis",
 ]
 
 # A pair of tangent planes closer than this (|sin| of their angle) cannot give a distance.
@@ -114,9 +115,8 @@ class CylinderAxis:
     def transformed(self, T_new_frame: ArrayLike, new_frame: str) -> CylinderAxis:
         """The same axis in ``new_frame``, given ``T_new_frame`` (4, 4) mapping points of ``frame`` to it."""
         T = as_T(T_new_frame, f"T_{new_frame}_{self.frame}")
-        return replace(
-            self, point=transform_points(T, self.point), direction=T[:3, :3] @ self.direction, frame=new_frame
-        )
+        point, direction = transform_axis(T[:3, :3], T[:3, 3], self.point, self.direction)
+        return replace(self, point=point, direction=direction, frame=new_frame)
 
     def angle_to(self, other: CylinderAxis) -> float:
         """Angle (rad, in [0, pi/2]) between this axis and ``other`` (sign-free: an axis has no head)."""
@@ -131,6 +131,19 @@ class CylinderAxis:
         """The axis point (3,) nearest to ``p`` (3,), both in ``frame``, m."""
         q = check_vec3(p, "p")
         return self.point + ((q - self.point) @ self.direction) * self.direction
+
+
+def transform_axis(
+    R: NDArray[np.float64], t: NDArray[np.float64], point: NDArray[np.float64], direction: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """An axis ``(point (3,) m, direction (3,))`` moved by the rotation ``R`` (3, 3) and translation ``t`` (3,) m
+    of a rigid transform: ``(R p + t, R a)``, the direction as rotated (unit when ``a`` is, up to rounding).
+
+    The one home of :meth:`CylinderAxis.transformed`'s arithmetic, on bare arrays and unchecked, for callers that
+    move an axis many times (a covariance's finite differences, :func:`detect.fusion.transform_estimate`);
+    :meth:`CylinderAxis.transformed` checks the transform and normalises the direction.
+    """
+    return point @ R.T + t, R @ direction
 
 
 @dataclass(frozen=True)

@@ -79,9 +79,9 @@ class SilhouetteStereoOptions:
         line (the shading, the blur, the background change from one end of the pipe to the other), which the
         fit's own spread does not see; independent per line. It widens the covariance only (the estimate's under
         the fit's weights): the fit's weights and its chi^2 (the lines' agreement, judged against their own
-        spread) are those without it. Tuned on: the simulated cell, seed 0, 60 pairs per condition (the axis
-        within its predicted 2 sigma on 83-93 % of the pairs -> 93-100 %; 0.5 px cost 2-3 coastal successes,
-        the fit then running on estimates it had skipped).
+        spread) are those without it. Tuned on: the simulated cell in air and water, seed 0, 60 pairs per
+        condition (about the smallest tilt that puts the fused axis within its predicted 2 sigma on 95 % of the
+        pairs).
     max_iterations, tolerance: Gauss-Newton stops after this many steps or when the step's chart norm is below
         ``tolerance`` (rad / m).
     max_cond: an information matrix with a larger condition number is singular: no estimate.

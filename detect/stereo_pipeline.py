@@ -52,6 +52,7 @@ from detect.fusion import (
     cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
+    refuted_depth,
     transform_estimate,
 )
 from detect.geometry import CylinderAxis, MonoPose
@@ -742,7 +743,8 @@ def _fuse(
                               depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
             if got is not None:
                 upd, m2 = got
-                est = upd if m2 <= opt.max_depth_chi2 else replace(est, trusted=False)
+                cloud = ests[0] if ests else None  # the cloud fit's estimate, when it has one
+                est = upd if m2 <= opt.max_depth_chi2 else refuted_depth(est, upd, cloud, opt.fusion)
         ests.append(est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
