@@ -9,10 +9,13 @@ difference, and averages the agreeing ones by information (the inverse covarianc
 
 :func:`cloud_depth` measures what silhouettes are weakest at, their depth (with a baseline of a few degrees it
 comes mostly from the apparent width), from the stereo cloud: the estimate's axis slid along the line of sight
-until the cloud's points lie at its radius, combined with the estimate by their variances.
+until the cloud's points lie at its radius, combined with the estimate by their variances. When that slide
+refutes the estimate, :func:`refuted_depth` decides which depth to keep by the cloud's own cylinder fit.
 
 An estimate that disagrees with the reference beyond ``max_mahalanobis`` is left out and named in
-``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. The result is
+``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. One whose axis
+is more than ``max_angle_rad`` from the reference's and whose direction is the vaguer agrees only by that
+vagueness: it is left out too (its position and radius hold along its own direction). The result is
 ``reliable`` when its predicted 2-sigma errors meet :class:`FusionOptions`' limits (default: the paper's Fig. 7
 success criteria), the reference estimate has no reason to be distrusted (``trusted``) and nothing conflicts
 with it unexplained.
@@ -159,7 +162,10 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
     """Fuse cylinder estimates by their covariances (module docstring).
 
     The reference is the trusted estimate with the smallest covariance (by determinant), else the smallest
-    overall. Estimates whose axis is perpendicular to the reference's conflict with it (distance inf).
+    overall. Estimates whose axis is perpendicular to the reference's conflict with it (distance inf); one
+    more than ``options.max_angle_rad`` off the reference's axis with a larger direction sigma than the
+    reference's is not averaged in (named in ``message``, not in ``conflicts``: it does not contradict the
+    reference, it cannot refine it).
 
     Raises
     ------
@@ -183,6 +189,8 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
     E = chart_basis(ref.direction)
     used: list[tuple[str, NDArray, NDArray]] = []
     conflicts: dict[str, float] = {}
+    vague: list[str] = []
+    ref_sigma_angle = _sigmas(ref_est.covariance)[0]
     for e in ests:
         if e is ref_est:
             used.append((e.name, np.zeros(5), e.covariance))
@@ -200,6 +208,11 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
             continue
         if m2 > opt.max_mahalanobis:
             conflicts[e.name] = m2
+            continue
+        if e.axis.angle_to(ref) > opt.max_angle_rad and _sigmas(e.covariance)[0] > ref_sigma_angle:
+            # Agreeing only by the vagueness of its direction: its position and radius hold along that direction,
+            # not the reference's (silhouettes of another edge slid to the cloud's depth).
+            vague.append(e.name)
             continue
         used.append((e.name, x, C))
     info = sum(np.linalg.inv(C) for _, _, C in used)
@@ -222,6 +235,9 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
             + ": "
             + ", ".join(f"{k} (Mahalanobis^2 {v:.0f})" for k, v in conflicts.items())
         )
+    if vague:
+        off = math.degrees(opt.max_angle_rad)
+        msg += f"; left out, more than {off:.0f} deg off {ref_est.name}: " + ", ".join(vague)
     if not ref_est.trusted:
         msg += f"; {ref_est.name} failed its own checks"
     if not precise:

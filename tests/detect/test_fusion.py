@@ -17,6 +17,7 @@ from detect.fusion import (
     cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
+    refuted_depth,
     transform_estimate,
 )
 from detect.geometry import CylinderAxis
@@ -72,6 +73,38 @@ def test_reliability_is_the_predicted_error_and_the_reference_checks():
     # never averaged in.
     f = fuse_axes([untrusted, _perturbed([0.0, 0.0, 0.001, 0.0, 0.0], "cloud", cov=COV * 4)])
     assert f.used == ("cloud",) and f.reliable and f.trusted
+
+
+def test_an_estimate_agreeing_only_by_its_vagueness_is_not_averaged():
+    """Silhouettes 8 deg off the cloud's axis, so vague in direction that the Mahalanobis test passes them, but
+    with a precise position 1.5 cm off: their position holds along their own direction, not the cloud's, and must
+    not move the fused axis (clear water, pair 7 of seed 0: the fused axis went from 13 to 32 mm off)."""
+    cloud = _perturbed(np.zeros(5), "cloud")
+    vague_cov = np.diag([math.radians(10.0) ** 2] * 2 + [0.004**2] * 2 + [0.001**2])
+    sil = _perturbed([math.radians(8.0), 0.0, 0.015, 0.0, 0.0], "silhouette+depth", cov=vague_cov)
+    f = fuse_axes([cloud, sil])
+    assert f.used == ("cloud",) and not f.conflicts and "more than 5 deg off cloud: silhouette+depth" in f.message
+    assert TRUTH.distance_to(f.axis.point) < 1e-9 and f.sigma_offset == pytest.approx(0.003, rel=0.02)
+    # Within 5 deg it is averaged in as before: it pulls the position by the weights.
+    near = _perturbed([math.radians(3.0), 0.0, 0.015, 0.0, 0.0], "silhouette+depth", cov=vague_cov)
+    assert fuse_axes([cloud, near]).used == ("cloud", "silhouette+depth")
+
+
+def test_a_refuted_depth_is_replaced_only_when_the_cloud_fit_confirms_the_slide():
+    """The cloud's depth refutes the silhouettes (contours on a cast shadow's edge: right direction, 5 cm deep):
+    their slid estimate is kept only when the cloud's own cylinder, precise enough to disagree, agrees with it;
+    untrusted either way."""
+    sil = _perturbed([0.0, 0.0, 0.05, 0.0, 0.0], "silhouette")
+    slid = _perturbed([0.0, 0.0, 0.002, 0.0, 0.0], "silhouette+depth")
+    got = refuted_depth(sil, slid, _perturbed([0.0, 0.0, -0.002, 0.0, 0.0], "cloud", trusted=False))
+    assert got.name == "silhouette+depth" and not got.trusted and got.axis is slid.axis
+    for cloud in (None,
+                  _perturbed(np.zeros(5), "cloud", cov=COV * 400),  # 2 sigma 20 deg, 12 cm: agrees with anything
+                  _perturbed([0.0, 0.0, 0.03, 0.0, 0.0], "cloud")):  # precise and 2.8 cm from the slide  # fmt: skip
+        got = refuted_depth(sil, slid, cloud)
+        assert got.name == "silhouette" and not got.trusted and got.axis is sil.axis
+    with pytest.raises(ValueError, match="frame"):
+        refuted_depth(sil, slid, AxisEstimate("cloud", TRUTH.transformed(np.eye(4), "base_link"), COV))
 
 
 def test_transform_keeps_the_uncertainty():
