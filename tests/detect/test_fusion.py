@@ -88,6 +88,12 @@ def test_an_estimate_agreeing_only_by_its_vagueness_is_not_averaged():
     # Within 5 deg it is averaged in as before: it pulls the position by the weights.
     near = _perturbed([math.radians(3.0), 0.0, 0.015, 0.0, 0.0], "silhouette+depth", cov=vague_cov)
     assert fuse_axes([cloud, near]).used == ("cloud", "silhouette+depth")
+    # The reference vague in direction (the smallest covariance by its precise position and radius): the
+    # estimate with the precise direction is averaged in and sets it (clear water, pair 4 of seed 0).
+    ref_cov = np.diag([math.radians(10.0) ** 2] * 2 + [0.0002**2] * 2 + [0.0001**2])
+    sil = _perturbed([math.radians(8.0), 0.0, 0.0, 0.0, 0.0], "silhouette", cov=ref_cov)
+    f = fuse_axes([sil, cloud])
+    assert f.used == ("silhouette", "cloud") and f.axis.angle_to(TRUTH) < math.radians(0.1)
 
 
 def test_a_refuted_depth_is_replaced_only_when_the_cloud_fit_confirms_the_slide():
