@@ -428,17 +428,17 @@ def refuted_depth(
     cylinder fitted to its points -- say the silhouettes' depth is wrong (contours on another edge of the same
     pipe, a cast shadow's, give the direction but a wrong width); without the fit's word, or against it, the
     cloud's surface may be the seabed or mismatched blocks (turbid water), and the silhouettes keep their depth.
-    Frames: all three in one frame (``ValueError`` otherwise, as :func:`fuse_axes`).
+    Frames: ``slid`` and ``cloud`` in one frame (``ValueError`` otherwise, as :func:`fuse_axes`).
     """
     opt = options or FusionOptions()
     keep = replace(estimate, trusted=False)
     if cloud is None:
         return keep
+    if cloud.axis.frame != slid.axis.frame:
+        raise ValueError(f"cloud is in frame {cloud.axis.frame!r}, slid in {slid.axis.frame!r}: use one frame")
     s_a, s_o, _ = _sigmas(cloud.covariance)
     if 2 * s_a > opt.max_angle_rad or 2 * s_o > opt.max_offset_m:  # a fit this vague agrees with anything
         return keep
-    if cloud.axis.frame != slid.axis.frame:
-        raise ValueError(f"cloud is in frame {cloud.axis.frame!r}, slid in {slid.axis.frame!r}: use one frame")
     E = chart_basis(cloud.axis.direction)
     try:
         x, C = _transfer(slid, cloud.axis, E)

@@ -918,8 +918,9 @@ def evaluate_full_path(
     rel = [r for r in fused if r.reliable]
     unrel = [r for r in fused if not r.reliable]
     if fused:
-        md += (f"\nFused marked reliable: {len(rel)} of {len(fused)}; success among them "
-               f"{100 * np.mean([r.success for r in rel]) if rel else math.nan:.1f} %, among the rest "
+        wrong = sum(not r.success for r in rel)
+        md += (f"\nFused marked reliable: {len(rel)} of {len(fused)} ({wrong} reliable but wrong); success among "
+               f"them {100 * np.mean([r.success for r in rel]) if rel else math.nan:.1f} %, among the rest "
                f"{100 * np.mean([r.success for r in unrel]) if unrel else math.nan:.1f} %.\n")  # fmt: skip
     md += _coverage(records)
     md += failure_table(records)
