@@ -240,3 +240,22 @@ def test_silhouettes_the_cloud_refutes_send_the_target_to_both_views():
     r = detect_stereo(s.left, s.right, s.rectification, opt)
     assert "chosen by both views" in r.message and r.paired and not first.paired
     assert r.fused is not None and r.fused.reliable and axis_errors(r.fused.axis, truth).success()
+
+
+def test_silhouettes_far_off_the_cloud_fit_do_not_make_it_reliable():
+    """The cell in clear water, pair 7 of seed 0: the left view's mono stage finds nothing; the right view's
+    contours (8 px off), moved to the left image, give silhouettes 24 deg off the pipe that the cloud's depth
+    slides to a precise but wrong position. Within their vague direction they agree with the cloud fit
+    (0.6 deg, 13 mm, its radius 5.8 mm off); averaged in, they had moved it 32 mm off and made it reliable.
+    They are left out: the fused estimate is the cloud fit's, which says it is too uncertain."""
+    from detect.evaluation.pose import CellPairs, axis_errors, cell_sample
+    from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo
+
+    s = cell_sample(CellPairs(8, seed=0, water="clear"), 7)
+    truth = s.cylinders[0]
+    r = detect_stereo(s.left, s.right, s.rectification, StereoOptions(cloud=CloudOptions(block_size=15),
+                                                                      radius=truth.radius))  # fmt: skip
+    assert r.fit is not None and r.fit.reliable and r.silhouette is not None
+    assert math.degrees(r.silhouette.axis.angle_to(truth)) > 10.0
+    assert r.fused is not None and r.fused.used == ("cloud",) and "deg off cloud" in r.fused.message
+    assert not r.fused.reliable and not axis_errors(r.fused.axis, truth).success()

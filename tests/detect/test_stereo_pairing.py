@@ -109,3 +109,19 @@ def test_the_pair_search_replaces_the_first_estimate_when_it_is_reliable_or_the_
     assert not paired_replaces(far, None)
     assert not paired_replaces(_fused(1.0, 0.003, True), near)  # a reliable first estimate stays
     assert not paired_replaces(far, _fused(3.0, 0.0055, False, trusted=False))  # an untrusted one never replaces
+
+
+def test_the_pair_search_estimate_replaces_silhouettes_of_another_object():
+    """The cell in turbid water, pair 51 of seed 0: the left view's mono stage takes another object (86 px off
+    the pipe's contours), its silhouettes put the pipe 1.5 m away; the pair search finds the pipe in both views,
+    unreliable (2 sigma 6 deg) but far the more precise, and its estimate meets the Fig. 7 criteria."""
+    from detect.evaluation.pose import CellPairs, axis_errors, cell_sample
+    from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo
+
+    s = cell_sample(CellPairs(52, seed=0, water="turbid-lake"), 51)
+    truth = s.cylinders[0]
+    r = detect_stereo(s.left, s.right, s.rectification, StereoOptions(cloud=CloudOptions(block_size=15),
+                                                                      radius=truth.radius))  # fmt: skip
+    # Chosen by both views though unreliable: before, only a reliable pair search replaced the first estimate.
+    assert r.paired and r.fused is not None and not r.fused.reliable and r.fused.trusted
+    assert axis_errors(r.fused.axis, truth).success()
