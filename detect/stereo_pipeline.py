@@ -200,8 +200,8 @@ class StereoOptions:
         slid along the line of sight to the matched surface, combined by the variances, with the known radius):
         with a baseline of a few degrees the silhouettes' depth comes mostly from the apparent width, which a
         contour a pixel off moves by centimetres, where the cloud's surface depth needs no contour. An update
-        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted. False: the silhouettes as
-        they are.
+        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted (at the depth
+        :func:`detect.fusion.refuted_depth` keeps). False: the silhouettes as they are.
     max_depth_chi2 : float
         Squared Mahalanobis distance (1 dof) of the cloud's depth from the silhouettes': chi^2(1) at 99.9 %.
     pairing : PairingOptions or None
