@@ -9,10 +9,13 @@ difference, and averages the agreeing ones by information (the inverse covarianc
 
 :func:`cloud_depth` measures what silhouettes are weakest at, their depth (with a baseline of a few degrees it
 comes mostly from the apparent width), from the stereo cloud: the estimate's axis slid along the line of sight
-until the cloud's points lie at its radius, combined with the estimate by their variances.
+until the cloud's points lie at its radius, combined with the estimate by their variances. When that slide
+refutes the estimate, :func:`refuted_depth` decides which depth to keep by the cloud's own cylinder fit.
 
 An estimate that disagrees with the reference beyond ``max_mahalanobis`` is left out and named in
-``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. The result is
+``conflicts``: a cloud fit that disagrees with the silhouettes is flagged, never averaged in. One whose axis
+is more than ``max_angle_rad`` from the reference's and whose direction is the vaguer agrees only by that
+vagueness: it is left out too (its position and radius hold along its own direction). The result is
 ``reliable`` when its predicted 2-sigma errors meet :class:`FusionOptions`' limits (default: the paper's Fig. 7
 success criteria), the reference estimate has no reason to be distrusted (``trusted``) and nothing conflicts
 with it unexplained.
@@ -26,12 +29,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from detect.geometry import CylinderAxis
+from detect.geometry import CylinderAxis, transform_axis
 from detect.silhouette_stereo import axis_chart, chart_basis
 
 __all__ = [
@@ -42,6 +45,7 @@ __all__ = [
     "cloud_depth",
     "cloud_fit_covariance",
     "fuse_axes",
+    "refuted_depth",
     "transform_estimate",
 ]
 
@@ -158,7 +162,10 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
     """Fuse cylinder estimates by their covariances (module docstring).
 
     The reference is the trusted estimate with the smallest covariance (by determinant), else the smallest
-    overall. Estimates whose axis is perpendicular to the reference's conflict with it (distance inf).
+    overall. Estimates whose axis is perpendicular to the reference's conflict with it (distance inf); one
+    more than ``options.max_angle_rad`` off the reference's axis with a larger direction sigma than the
+    reference's is not averaged in (named in ``message``, not in ``conflicts``: it does not contradict the
+    reference, it cannot refine it).
 
     Raises
     ------
@@ -182,6 +189,8 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
     E = chart_basis(ref.direction)
     used: list[tuple[str, NDArray, NDArray]] = []
     conflicts: dict[str, float] = {}
+    vague: list[str] = []
+    ref_sigma_angle = _sigmas(ref_est.covariance)[0]
     for e in ests:
         if e is ref_est:
             used.append((e.name, np.zeros(5), e.covariance))
@@ -199,6 +208,11 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
             continue
         if m2 > opt.max_mahalanobis:
             conflicts[e.name] = m2
+            continue
+        if e.axis.angle_to(ref) > opt.max_angle_rad and _sigmas(e.covariance)[0] > ref_sigma_angle:
+            # Agreeing only by the vagueness of its direction: its position and radius hold along that direction,
+            # not the reference's (silhouettes of another edge slid to the cloud's depth).
+            vague.append(e.name)
             continue
         used.append((e.name, x, C))
     info = sum(np.linalg.inv(C) for _, _, C in used)
@@ -221,6 +235,9 @@ def fuse_axes(estimates: Sequence[AxisEstimate], options: FusionOptions | None =
             + ": "
             + ", ".join(f"{k} (Mahalanobis^2 {v:.0f})" for k, v in conflicts.items())
         )
+    if vague:
+        off = math.degrees(opt.max_angle_rad)
+        msg += f"; left out, more than {off:.0f} deg off {ref_est.name}: " + ", ".join(vague)
     if not ref_est.trusted:
         msg += f"; {ref_est.name} failed its own checks"
     if not precise:
@@ -283,10 +300,9 @@ def transform_estimate(est: AxisEstimate, T_new_old: ArrayLike, new_frame: str) 
     R, t = T[:3, :3], T[:3, 3]
     En = chart_basis(new_axis.direction)
 
-    def moved(p, a, r):  # CylinderAxis(p, a, r).transformed(T) on bare arrays, the same operations
-        a = a / float(np.linalg.norm(a))
-        a = R @ a
-        return _coordinates(p @ R.T + t, a / float(np.linalg.norm(a)), float(r), new_axis, En)
+    def moved(p, a, r):  # CylinderAxis(p, a, r).transformed(T) on bare arrays: its checks cost more than this
+        pn, an = transform_axis(R, t, p, a / float(np.linalg.norm(a)))
+        return _coordinates(pn, an / float(np.linalg.norm(an)), float(r), new_axis, En)
 
     J = _chart_jacobian(est.axis, moved)
     return AxisEstimate(est.name, new_axis, J @ est.covariance @ J.T, est.trusted)
@@ -396,3 +412,37 @@ def cloud_depth(
     _, C_moved = _transfer(AxisEstimate("m", CylinderAxis(ax.point, ax.direction, ax.radius, ax.frame), C_new),
                            moved, chart_basis(moved.direction))  # fmt: skip
     return AxisEstimate(estimate.name + "+depth", moved, C_moved, estimate.trusted), t * t / s
+
+
+def refuted_depth(
+    estimate: AxisEstimate, slid: AxisEstimate, cloud: AxisEstimate | None, options: FusionOptions | None = None
+) -> AxisEstimate:
+    """The estimate to keep when the cloud's depth refutes ``estimate`` (:func:`cloud_depth` gave ``slid`` with a
+    slide beyond its limit): ``slid`` when the cloud's own cylinder fit ``cloud`` agrees with it (squared
+    Mahalanobis distance within ``options.max_mahalanobis``, as :func:`fuse_axes` tests agreement) and is
+    precise enough to have disagreed (2 sigma of its direction and of its position across the axis within
+    ``options.max_angle_rad`` and ``max_offset_m``; its radius is the known radius's to fix), else ``estimate``
+    as it was; untrusted either way (an estimate the cloud refutes has not passed its checks).
+
+    Two measurements of the cloud that tell the same cylinder -- its matched surface at the slide, and the
+    cylinder fitted to its points -- say the silhouettes' depth is wrong (contours on another edge of the same
+    pipe, a cast shadow's, give the direction but a wrong width); without the fit's word, or against it, the
+    cloud's surface may be the seabed or mismatched blocks (turbid water), and the silhouettes keep their depth.
+    Frames: ``slid`` and ``cloud`` in one frame (``ValueError`` otherwise, as :func:`fuse_axes`).
+    """
+    opt = options or FusionOptions()
+    keep = replace(estimate, trusted=False)
+    if cloud is None:
+        return keep
+    if cloud.axis.frame != slid.axis.frame:
+        raise ValueError(f"cloud is in frame {cloud.axis.frame!r}, slid in {slid.axis.frame!r}: use one frame")
+    s_a, s_o, _ = _sigmas(cloud.covariance)
+    if 2 * s_a > opt.max_angle_rad or 2 * s_o > opt.max_offset_m:  # a fit this vague agrees with anything
+        return keep
+    E = chart_basis(cloud.axis.direction)
+    try:
+        x, C = _transfer(slid, cloud.axis, E)
+    except ValueError:  # perpendicular axes: no agreement
+        return keep
+    m2 = float(x @ np.linalg.solve(C + cloud.covariance, x))
+    return replace(slid, trusted=False) if m2 <= opt.max_mahalanobis else keep

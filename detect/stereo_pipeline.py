@@ -52,6 +52,7 @@ from detect.fusion import (
     cloud_depth,
     cloud_fit_covariance,
     fuse_axes,
+    refuted_depth,
     transform_estimate,
 )
 from detect.geometry import CylinderAxis, MonoPose
@@ -78,6 +79,7 @@ from detect.stereo_pairing import (
     band_polygon_mask,
     match_lines,
     pair_candidates,
+    paired_replaces,
     view_candidates,
 )
 
@@ -198,8 +200,8 @@ class StereoOptions:
         slid along the line of sight to the matched surface, combined by the variances, with the known radius):
         with a baseline of a few degrees the silhouettes' depth comes mostly from the apparent width, which a
         contour a pixel off moves by centimetres, where the cloud's surface depth needs no contour. An update
-        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted. False: the silhouettes as
-        they are.
+        that disagrees beyond ``max_depth_chi2`` leaves the silhouettes untrusted (at the depth
+        :func:`detect.fusion.refuted_depth` keeps). False: the silhouettes as they are.
     max_depth_chi2 : float
         Squared Mahalanobis distance (1 dof) of the cloud's depth from the silhouettes': chi^2(1) at 99.9 %.
     pairing : PairingOptions or None
@@ -742,7 +744,8 @@ def _fuse(
                               depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
             if got is not None:
                 upd, m2 = got
-                est = upd if m2 <= opt.max_depth_chi2 else replace(est, trusted=False)
+                cloud = ests[0] if ests else None  # the cloud fit's estimate, when it has one
+                est = upd if m2 <= opt.max_depth_chi2 else refuted_depth(est, upd, cloud, opt.fusion)
         ests.append(est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
@@ -788,7 +791,8 @@ def detect_stereo(
         chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no fused
         estimate from both views' silhouettes, or an unreliable one that the cloud contradicts or whose four
         lines are not one cylinder by the pair test (with ``pairing.two_view_fallback``: any unreliable one),
-        and its result only when it gives a reliable one (or the first gave no fused estimate at all); its
+        and its result only when :func:`detect.stereo_pairing.paired_replaces` prefers it (a reliable one, the
+        first gave no fused estimate at all, or a trusted one more precise than the first's unreliable one); its
         times then carry the prefix ``"paired_"``.
 
     Raises
@@ -814,7 +818,7 @@ def detect_stereo(
     ):
         return first
     second = _detect_rectified(L, R, rectification, opt, None, None, True, opt.clock(), 0.0, strict=True)
-    if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
+    if second is None or not paired_replaces(first.fused, second.fused, opt.fusion):
         timings = dict(first.timings_ms)
         if second is not None:
             timings |= {f"paired_{k}": v for k, v in second.timings_ms.items()}
