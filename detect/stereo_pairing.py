@@ -39,7 +39,6 @@ from numpy.typing import NDArray
 from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
 from detect.evidence import EvidenceOptions
-from detect.fusion import FusedAxis, FusionOptions
 from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
 from detect.roi import Features, ShapeOptions, roi_shape, shape_features
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
@@ -51,7 +50,6 @@ __all__ = [
     "band_polygon_mask",
     "match_lines",
     "pair_candidates",
-    "paired_replaces",
     "view_candidates",
 ]
 
@@ -88,8 +86,7 @@ class PairingOptions:
     fallback : bool
         In :func:`detect.stereo_pipeline.detect_stereo`: search the pairs only when the mono stage's path gives
         no reliable fused estimate from two views (the search costs a candidate search on both images, about
-        150 ms on one core where the mono stage stops at its first clear body), its result kept when
-        :func:`paired_replaces` prefers it; False: always.
+        150 ms on one core where the mono stage stops at its first clear body); False: always.
     two_view_fallback : bool
         With ``fallback``: search on every unreliable fused estimate of the mono stage's path. False: only when
         it gave none, one from a single view (the right image without the target's contours), or one from both
@@ -393,29 +390,3 @@ def band_polygon_mask(view: SilhouetteView, shape: tuple[int, int]) -> NDArray[n
     m = np.zeros(shape, np.uint8)
     cv2.fillConvexPoly(m, np.round(poly).astype(np.int32), 1)
     return m > 0
-
-
-def paired_replaces(first: FusedAxis | None, paired: FusedAxis | None, fusion: FusionOptions | None = None) -> bool:
-    """Whether the fused estimate of the target chosen by both views (``paired``, the pair search's) replaces the
-    mono stage path's (``first``) in :func:`detect.stereo_pipeline.detect_stereo`'s fallback.
-
-    Yes when ``paired`` is reliable, or ``first`` is None; and when neither is reliable, when ``paired`` is
-    trusted and the more precise: its largest 2-sigma error relative to ``fusion``'s limits (angle, offset,
-    radius: the Fig. 7 criteria) is smaller than ``first``'s. Both were judged by the same fusion; the search
-    runs only where the first estimate is doubtful (another object's silhouettes, a cloud that contradicts
-    them), and a pair both views confirm that predicts a tenth of the first's error (a pipe 1.5 m off, 25 cm 2
-    sigma, against 1 cm) is the better guess even when it misses the criteria. No when ``paired`` is None.
-    """
-    if paired is None:
-        return False
-    if paired.reliable or first is None:
-        return True
-    if first.reliable or not paired.trusted:
-        return False
-    opt = fusion or FusionOptions()
-
-    def spread(f: FusedAxis) -> float:
-        return max(f.sigma_angle / opt.max_angle_rad, f.sigma_offset / opt.max_offset_m,
-                   f.sigma_radius / opt.max_radius_m)  # fmt: skip
-
-    return spread(paired) < spread(first)

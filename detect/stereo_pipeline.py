@@ -79,7 +79,6 @@ from detect.stereo_pairing import (
     band_polygon_mask,
     match_lines,
     pair_candidates,
-    paired_replaces,
     view_candidates,
 )
 
@@ -791,8 +790,7 @@ def detect_stereo(
         chosen by both views; with ``pairing.fallback`` only when the mono stage's path gives no fused
         estimate from both views' silhouettes, or an unreliable one that the cloud contradicts or whose four
         lines are not one cylinder by the pair test (with ``pairing.two_view_fallback``: any unreliable one),
-        and its result only when :func:`detect.stereo_pairing.paired_replaces` prefers it (a reliable one, the
-        first gave no fused estimate at all, or a trusted one more precise than the first's unreliable one); its
+        and its result only when it gives a reliable one (or the first gave no fused estimate at all); its
         times then carry the prefix ``"paired_"``.
 
     Raises
@@ -818,7 +816,7 @@ def detect_stereo(
     ):
         return first
     second = _detect_rectified(L, R, rectification, opt, None, None, True, opt.clock(), 0.0, strict=True)
-    if second is None or not paired_replaces(first.fused, second.fused, opt.fusion):
+    if second is None or second.fused is None or not (second.fused.reliable or first.fused is None):
         timings = dict(first.timings_ms)
         if second is not None:
             timings |= {f"paired_{k}": v for k, v in second.timings_ms.items()}

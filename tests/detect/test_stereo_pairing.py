@@ -7,16 +7,9 @@ import math
 
 import numpy as np
 
-from detect.fusion import FusedAxis
 from detect.geometry import CylinderAxis
 from detect.silhouette_stereo import SilhouetteView, contour_lines_in_view
-from detect.stereo_pairing import (
-    PairingOptions,
-    ViewCandidate,
-    band_polygon_mask,
-    pair_candidates,
-    paired_replaces,
-)
+from detect.stereo_pairing import PairingOptions, ViewCandidate, band_polygon_mask, pair_candidates
 
 K = np.array([[630.0, 0.0, 319.5], [0.0, 630.0, 239.5], [0.0, 0.0, 1.0]])
 T_RIGHT = np.eye(4)
@@ -92,36 +85,3 @@ def test_a_shading_boundary_in_both_views_fails_by_its_radius():
     (pair,) = pair_candidates([left], [right], D_RANGE, (0.03, 0.001), loose)
     assert pair.chi2_per_dof > 20.0 and pair.free_radius < 0.6 * 0.03
     assert pair_candidates([left], [right], D_RANGE, (0.03, 0.001), PairingOptions(max_chi2_per_dof=1e9)) == []
-
-
-def _fused(sigma_angle_deg: float, sigma_offset_m: float, reliable: bool, trusted: bool = True) -> FusedAxis:
-    C = np.diag([math.radians(sigma_angle_deg) ** 2] * 2 + [sigma_offset_m**2] * 2 + [0.0005**2])
-    return FusedAxis(TRUTH, C, math.radians(sigma_angle_deg), sigma_offset_m, 0.0005, ("silhouette",), {},
-                     reliable, "", trusted)  # fmt: skip
-
-
-def test_the_pair_search_replaces_the_first_estimate_when_it_is_reliable_or_the_more_precise():
-    """turbid water, pair 51 of seed 0: the mono stage's path took silhouettes 1.5 m off (2 sigma 64 deg, 25 cm),
-    the pair search the pipe (2 sigma 6 deg, 1 cm; unreliable by the 5 deg): the pair search's is kept."""
-    far, near = _fused(32.0, 0.127, False), _fused(3.0, 0.0055, False)
-    assert paired_replaces(far, near) and not paired_replaces(near, far)
-    assert paired_replaces(None, far) and paired_replaces(far, _fused(1.0, 0.003, True))
-    assert not paired_replaces(far, None)
-    assert not paired_replaces(_fused(1.0, 0.003, True), near)  # a reliable first estimate stays
-    assert not paired_replaces(far, _fused(3.0, 0.0055, False, trusted=False))  # an untrusted one never replaces
-
-
-def test_the_pair_search_estimate_replaces_silhouettes_of_another_object():
-    """The cell in turbid water, pair 51 of seed 0: the left view's mono stage takes another object (86 px off
-    the pipe's contours), its silhouettes put the pipe 1.5 m away; the pair search finds the pipe in both views,
-    unreliable (2 sigma 6 deg) but far the more precise, and its estimate meets the Fig. 7 criteria."""
-    from detect.evaluation.pose import CellPairs, axis_errors, cell_sample
-    from detect.stereo_pipeline import CloudOptions, StereoOptions, detect_stereo
-
-    s = cell_sample(CellPairs(52, seed=0, water="turbid-lake"), 51)
-    truth = s.cylinders[0]
-    r = detect_stereo(s.left, s.right, s.rectification, StereoOptions(cloud=CloudOptions(block_size=15),
-                                                                      radius=truth.radius))  # fmt: skip
-    # Chosen by both views though unreliable: before, only a reliable pair search replaced the first estimate.
-    assert r.paired and r.fused is not None and not r.fused.reliable and r.fused.trusted
-    assert axis_errors(r.fused.axis, truth).success()
