@@ -24,7 +24,9 @@ between its refined lines), read by one on-target rule everywhere:
   connected piece of the truth mask.
 
 How the verifier is used (detect.pipeline): a candidate the hand rule accepts is refused when its p is below the
-verifier's threshold; the hand rule's ranking and early end stay.
+verifier's threshold; the hand rule's ranking stays, and its early end (a confident body) needs p >= stop_p too.
+--rank adds a table of other rank values (RANK_KEYS: p, score x strength x p, ...) by stopping rule, decided with
+the out-of-fold p (issue 15: does the verifier rank better than the hand rule?).
 
 Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates; each source spread
 over the folds), a logistic regression is fitted on the training folds (each source's candidates weigh the same
@@ -413,11 +415,30 @@ def hand_accept(c: Collected):
     return lambda rows: (m[rows, 5] > 0, m[rows, 6], m[rows, 7] > 0)
 
 
-def verifier_accept(c: Collected, v: Verifier):
-    """The pipeline's rule with the verifier (detect.pipeline._accepted): the hand rule's acceptance and p at or
-    above the threshold; the hand rule's rank value and confidence."""
-    m, p = c.meta, v.probability(c.X)
-    return lambda rows: ((m[rows, 5] > 0) & (p[rows] >= v.threshold), m[rows, 6], m[rows, 7] > 0)
+# Rank values of an accepted candidate from (hand rank value = shape score x body strength, body strength, p): the
+# hand rule's (detect.pipeline._accepted) and the verifier's alternatives that the --rank table compares.
+RANK_KEYS: dict[str, Callable[[NDArray, NDArray, NDArray], NDArray]] = {
+    "hand: score x strength": lambda v, s, p: v,
+    "p": lambda v, s, p: p,
+    "score x strength x p": lambda v, s, p: v * p,
+    "strength x p": lambda v, s, p: s * p,
+    "p >= 0.5 first, then hand": lambda v, s, p: (p >= 0.5) * (1.0 + v.max(initial=0.0)) + v,
+}
+
+
+def verifier_accept(
+    c: Collected, v: Verifier, stop_p: float | None = DetectOptions().stop_p, rank: str = "hand: score x strength",
+    p: NDArray | None = None,
+):
+    """The pipeline's rule with the verifier (detect.pipeline._accepted and _search): the hand rule's acceptance
+    and p at or above the threshold; confident by the hand rule and, with ``stop_p``, p at or above it too; the
+    rank value of :data:`RANK_KEYS` ``rank`` (the pipeline's: the hand rule's). ``p``: the candidates' p (default:
+    ``v``'s)."""
+    m = c.meta
+    p = v.probability(c.X) if p is None else p
+    value = RANK_KEYS[rank](m[:, 6], c.X[:, FEATURES.index("strength")], p)
+    sure = (m[:, 7] > 0) & (stop_p is None or p >= stop_p)
+    return lambda rows: ((m[rows, 5] > 0) & (p[rows] >= v.threshold), value[rows], sure[rows])
 
 
 def _weights(c: Collected, rows: NDArray) -> NDArray:
@@ -441,7 +462,7 @@ def cross_validate(
 ):
     """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
     rankings over all images and the per-fold verifiers. ``by_source``: one fold per source (leave one source
-    out: how the verifier does on a kind of picture it never saw)."""
+    out: how the verifier does on a kind of picture it never saw), and each candidate's out-of-fold p."""
     rng = np.random.default_rng(seed)
     fold_of: dict[int, int] = {}
     for sid, lst in c.images.items():  # stratified by source: each source spread over the folds
@@ -453,6 +474,7 @@ def cross_validate(
     groups_all = c.meta[:, 0].astype(int)
     picks_v: dict[int, int | None] = {}
     vs = []
+    p_out = np.full(len(c.X), np.nan)
     for k in range(folds):
         train_groups = {g for g, f in fold_of.items() if f != k}
         rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
@@ -461,10 +483,61 @@ def cross_validate(
         v = fit(c, rows, l2, threshold, "cv fold", signs)
         vs.append(v)
         test = {g for g, f in fold_of.items() if f == k}
+        held = np.isin(groups_all, list(test))
+        p_out[held] = v.probability(c.X[held])
         picks = decide(c.meta, verifier_accept(c, v))
         picks_v |= {g: r for g, r in picks.items() if g in test}
     picks_h = decide(c.meta, hand_accept(c))
-    return picks_h, picks_v, vs
+    return picks_h, picks_v, vs, p_out
+
+
+def rank_table(c: Collected, p: NDArray, threshold: float, stop_ps: Sequence[float | None]) -> str:
+    """Which rank value picks the pipe among the accepted candidates: per :data:`RANK_KEYS` key and stopping
+    rule (``stop_ps``, None: the strength alone ends the search, as ``DetectOptions.stop_p`` None), the pipeline's
+    decision with the verifier (threshold ``threshold``) of out-of-fold probabilities ``p`` (from
+    :func:`cross_validate`: no image is decided by a verifier fitted on it); on / off / miss summed over the
+    sources with positives, off on the negative-only sources, the mean error rate over the sources, and the
+    candidates judged per image (the CPU the stopping rule costs; the rank value costs none)."""
+    v = Verifier(np.zeros(len(FEATURES)), np.ones(len(FEATURES)), np.zeros(len(FEATURES)), 0.0, threshold, "oof")
+    pos = [i for i, lst in c.images.items() if any(pp for _, pp in lst)]
+    rows = ["| rank value | stop_p | positives: on / off / miss | negatives: off | mean error rate over sources | "
+            "judged per image |", "|---|---|---|---|---|---|"]  # fmt: skip
+    n_images = sum(len(v) for v in c.images.values())
+    for sp in stop_ps:
+        sure = (c.meta[:, 7] > 0) & (sp is None or p >= sp)
+        judged = _judged(c.meta, (c.meta[:, 5] > 0) & (p >= threshold), sure)
+        for key in RANK_KEYS:
+            t = tally(c, decide(c.meta, verifier_accept(c, v, sp, key, p)))
+            on, off, miss = (sum(t[c.sources[i]][k] for i in pos) for k in ("on", "off", "miss"))
+            neg_off = sum(t[n]["off"] for i, n in enumerate(c.sources) if i not in pos)
+            rows.append(f"| {key} | {sp} | {on} / {off} / {miss} | {neg_off} | {100 * objective(t):.2f} % | "
+                        f"{judged / max(n_images, 1):.2f} |")  # fmt: skip
+    return "\n".join(rows) + "\n"
+
+
+def _judged(meta: NDArray, ok: NDArray, sure: NDArray) -> int:
+    """How many candidates :func:`decide`'s search judges over all images (the ones up to its end)."""
+    n = 0
+    order = np.lexsort((meta[:, 3], meta[:, 4], meta[:, 2], meta[:, 0]))
+    for rows in np.split(order, np.flatnonzero(np.diff(meta[order, 0])) + 1):
+        stop = False
+        for p in np.unique(meta[rows, 2]):
+            in_pass = rows[meta[rows, 2] == p]
+            found = False
+            for skipped in (0.0, 1.0):
+                if skipped and found:
+                    break
+                for r in in_pass[meta[in_pass, 4] == skipped]:
+                    n += 1
+                    found |= bool(ok[r])
+                    if ok[r] and sure[r]:
+                        stop = True
+                        break
+                if stop:
+                    break
+            if stop:
+                break
+    return n
 
 
 def cv_table(c: Collected, picks_h, picks_v) -> tuple[str, float, float]:
@@ -517,6 +590,8 @@ def _parser() -> argparse.ArgumentParser:
                         "free fit, default)")
     p.add_argument("--out", type=Path, default=WEIGHTS_PATH, help="where the weights go (default: the package's)")
     p.add_argument("--force", action="store_true", help="write the weights even when the hand ranking wins")
+    p.add_argument("--rank", action="store_true",
+                   help="also the table of rank values among the accepted candidates (RANK_KEYS) by stopping rule")
     return p
 
 
@@ -538,11 +613,14 @@ def _main(args: argparse.Namespace) -> int:
         c = merge([load_cache(p) for p in args.cache])
     print(f"{len(c.X)} candidates of {sum(len(v) for v in c.images.values())} images, "
           f"{int(c.meta[:, 8].sum())} on the pipe")  # fmt: skip
-    picks_h, picks_v, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs)
+    picks_h, picks_v, _, p_out = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs)
     table, oh, ov = cv_table(c, picks_h, picks_v)
     print(f"## {args.folds}-fold cross-validation, grouped by image (l2 {args.l2:g}, threshold {args.threshold:g})"
           f"\n\n{table}")  # fmt: skip
-    picks_h, picks_s, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs, by_source=True)
+    if args.rank:
+        print(f"## rank values among the accepted candidates ({args.folds}-fold p, out of fold)\n\n"
+              f"{rank_table(c, p_out, args.threshold, (DetectOptions().stop_p, 0.9, None))}")  # fmt: skip
+    picks_h, picks_s, _, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs, by_source=True)
     source_table, _, ov_source = cv_table(c, picks_h, picks_s)
     print(f"## leave one source out (each source decided by a verifier fitted on the others)\n\n{source_table}")
     won = ov < oh

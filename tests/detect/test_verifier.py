@@ -12,7 +12,7 @@ from drawn_band import band_coverage
 
 from detect.pipeline import DetectOptions, detect, detect_candidates
 from detect.verifier import FEATURES, Verifier, candidate_features, fit_logistic, load_verifier, save_verifier
-from scripts.train_verifier import _sim_labeller
+from scripts.train_verifier import Collected, _sim_labeller, decide, verifier_accept
 
 
 def _drawn_pipe(seed: int = 3) -> np.ndarray:
@@ -75,6 +75,26 @@ def test_verifier_checks_its_arrays_and_levels():
     with pytest.raises(ValueError, match="probability"):
         _verifier(threshold=1.5)
     assert _verifier().probability(np.zeros(len(FEATURES)))[0] == pytest.approx(0.5)
+
+
+def test_the_training_replay_stops_as_the_pipeline_and_ranks_by_the_key():
+    """One image, one pass: a strong body off the pipe (hand value 0.9, confident by strength, p 0.5) judged before
+    the pipe (hand value 0.6, p 0.95). With stop_p 0.8 the search goes on past the first (its p is short of it),
+    the hand rank value picks it and p picks the pipe; without stop_p the first ends the search."""
+    # _META: group, source, pass, order, skipped, hand ok, hand value, hand sure, label, positive
+    meta = np.array([[0, 0, 0, k, 0, 1, value, 1, label, 1] for k, (value, label) in
+                     enumerate(((0.9, 0), (0.6, 1)))], dtype=np.float64)  # fmt: skip
+    X = np.zeros((2, len(FEATURES)))
+    X[:, FEATURES.index("strength")] = (1.0, 0.7)
+    c = Collected(X, meta, ["s"], {0: [(0, True)]})
+    v = Verifier(np.zeros(len(FEATURES)), np.ones(len(FEATURES)), np.zeros(len(FEATURES)), 0.0, 0.15, "test")
+    p = np.array([0.5, 0.95])
+    assert decide(meta, verifier_accept(c, v, 0.8, "hand: score x strength", p)) == {0: 0}
+    assert decide(meta, verifier_accept(c, v, 0.8, "p", p)) == {0: 1}
+    assert decide(meta, verifier_accept(c, v, 0.8, "strength x p", p)) == {0: 1}  # 0.5 vs 0.665
+    assert decide(meta, verifier_accept(c, v, None, "p", p)) == {0: 0}
+    # the threshold vetoes: with p 0.1 the first is refused and the pipe is the only accepted one
+    assert decide(meta, verifier_accept(c, v, 0.8, "hand: score x strength", np.array([0.1, 0.95]))) == {0: 1}
 
 
 def test_save_and_load_round_trip(tmp_path):
