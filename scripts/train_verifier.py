@@ -14,7 +14,7 @@ between its refined lines), read by one on-target rule everywhere:
 - folders of real photographs with no pipe (--negatives): every candidate is off the pipe. A folder that also
   shows cylinders which are not pipes (the Tabb office: a fire extinguisher, a wastebasket, a paper roll, a
   stand pole) labels its candidates on them "off" too, which teaches the verifier that a cylinder is no pipe;
-  what would serve better is a label per region, not per folder or photo;
+  --not-negative JSON (scripts/tabb_office_cylinders.json) leaves the candidates in its boxes out instead;
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
 - clean pipes, which turbid water never shows (without them the verifier learns that a strong, clean edge is
@@ -121,14 +121,48 @@ def _real_labeller(label: ImageLabel, size: tuple[int, int]) -> Callable[[Candid
 
 
 def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positive: bool, opt: DetectOptions):
+    """The rows of one image's candidates; a candidate ``labeller`` labels None is left out."""
     rows_x, rows_m = [], []
     for c in cands:
+        label = labeller(c)
+        if label is None:
+            continue
         rows_x.append(c.features)
         sure = c.evidence.strength >= opt.rank.confident_strength
         value = c.region.score * c.evidence.strength
         rows_m.append([group, source, c.pass_index, c.order, c.skipped, c.hand_accepted, value, sure,
-                       labeller(c), positive])  # fmt: skip
+                       label, positive])  # fmt: skip
     return rows_x, rows_m
+
+
+def load_regions(path: Path) -> tuple[str, dict[str, NDArray[np.float64]]]:
+    """A --not-negative file (JSON: "folder", the negatives folder it reads, as the path's tail; "regions": per
+    image file name a list of {"what", "box_px": [u0, v0, u1, v1]} in full-resolution px): the folder and per
+    image its boxes as a (n, 4) array."""
+    d = json.loads(Path(path).read_text())
+    if not isinstance(d, dict) or "folder" not in d or not isinstance(d.get("regions"), dict):
+        raise ValueError(f"{path}: needs a \"folder\" and a \"regions\" object (image -> [{{what, box_px}}])")
+    boxes = {}
+    for name, items in d["regions"].items():
+        b = np.array([it["box_px"] for it in items], dtype=np.float64).reshape(-1, 4)
+        if (b[:, 2] < b[:, 0]).any() or (b[:, 3] < b[:, 1]).any():
+            raise ValueError(f"{path}: {name}: a box_px is not [u0, v0, u1, v1] with u0 <= u1, v0 <= v1")
+        boxes[name] = b
+    return str(d["folder"]), boxes
+
+
+def _negative_labeller(boxes: NDArray[np.float64] | None) -> Callable[[Candidate], bool | None]:
+    """Off the pipe, or None (left out) for a candidate whose axis midpoint lies in one of ``boxes`` (a region
+    that is no pipe but no negative either: a cylinder of another kind)."""
+    if boxes is None or not len(boxes):
+        return lambda c: False
+
+    def label(c: Candidate) -> bool | None:
+        u, v = 0.5 * (c.span[0] + c.span[1])
+        inside = (boxes[:, 0] <= u) & (u <= boxes[:, 2]) & (boxes[:, 1] <= v) & (v <= boxes[:, 3])
+        return None if inside.any() else False
+
+    return label
 
 
 def _pair(view: tuple[NDArray[np.uint8], NDArray[np.bool_]]) -> tuple[NDArray[np.uint8], Callable]:
@@ -224,10 +258,13 @@ def collect(
     stereo: Sequence[Path] = (),
     drawn: int = 0,
     wrist: int = 0,
+    not_negative: Sequence[tuple[str, dict[str, NDArray[np.float64]]]] = (),
 ) -> Collected:
     """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source; ``rocking``
     frames of each :data:`ROCKING` sequence first, then ``drawn`` :func:`drawn_pipe` s, ``wrist``
-    :func:`wrist_view` s and the left images of the ``stereo`` datasets (the first ``frames``)."""
+    :func:`wrist_view` s and the left images of the ``stereo`` datasets (the first ``frames``). ``not_negative``:
+    (folder tail, per image boxes) of :func:`load_regions`: in a negatives folder whose path ends with that tail,
+    the candidates in a box are left out (neither pipe nor negative)."""
     opt = DetectOptions(verifier=None)
     X: list = []
     M: list = []
@@ -290,12 +327,16 @@ def collect(
         add(f"{real.name} (tune)", [lambda lab=lab: real_item(lab) for lab in tune])
     for folder in negatives:
         files = negative_images(folder)
+        regions: dict[str, NDArray[np.float64]] = {}
+        for tail, boxes in not_negative:
+            if folder.resolve().as_posix().endswith(tail.rstrip("/")):
+                regions |= boxes
 
-        def neg_item(path=None):
+        def neg_item(path=None, regions=regions):
             img = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if img is None:
                 raise ValueError(f"{path}: OpenCV cannot read this image")
-            return img, (lambda c: False), False
+            return img, _negative_labeller(regions.get(path.name)), False
 
         add(f"negatives {folder.parent.name}/{folder.name}", [lambda p=p: neg_item(p) for p in files])
     Xa = np.array(X, dtype=np.float64).reshape(-1, len(FEATURES))
@@ -568,6 +609,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--real", type=Path, default=None, help="real-pipes-dev-style dir (its tuning split is used)")
     p.add_argument("--negatives", type=Path, action="append", default=[],
                    help="folder of real photographs with no pipe (repeatable)")  # fmt: skip
+    p.add_argument("--not-negative", type=Path, action="append", default=[],
+                   help="JSON of regions in a --negatives folder that are no pipe but no negative either (load_regions;"
+                        " e.g. scripts/tabb_office_cylinders.json): their candidates are left out (repeatable)")
     p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
     p.add_argument("--rocking", type=int, default=0,
                    help="also N frames of each in-memory rocking sequence in air and clear water (ROCKING)")
@@ -606,7 +650,7 @@ def _main(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{d}: not a directory")
     if given:
         c = collect(args.sim, args.real, args.negatives, args.frames, args.rocking, stereo=args.stereo,
-                    drawn=args.drawn, wrist=args.wrist)
+                    drawn=args.drawn, wrist=args.wrist, not_negative=[load_regions(p) for p in args.not_negative])
         if args.cache:
             save_cache(args.cache[0], c)
     else:

@@ -4,6 +4,8 @@ the package's weights, and the pipeline's search with and without it (detect.pip
 from __future__ import annotations
 
 from dataclasses import replace
+from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import numpy as np
@@ -12,7 +14,7 @@ from drawn_band import band_coverage
 
 from detect.pipeline import DetectOptions, detect, detect_candidates
 from detect.verifier import FEATURES, Verifier, candidate_features, fit_logistic, load_verifier, save_verifier
-from scripts.train_verifier import Collected, _sim_labeller, decide, verifier_accept
+from scripts.train_verifier import Collected, _negative_labeller, _sim_labeller, decide, load_regions, verifier_accept
 
 
 def _drawn_pipe(seed: int = 3) -> np.ndarray:
@@ -95,6 +97,25 @@ def test_the_training_replay_stops_as_the_pipeline_and_ranks_by_the_key():
     assert decide(meta, verifier_accept(c, v, None, "p", p)) == {0: 0}
     # the threshold vetoes: with p 0.1 the first is refused and the pipe is the only accepted one
     assert decide(meta, verifier_accept(c, v, 0.8, "hand: score x strength", np.array([0.1, 0.95]))) == {0: 1}
+
+
+def test_regions_that_are_no_negatives_leave_their_candidates_out(tmp_path):
+    """The office's cylinder boxes load (every box ordered, in the 640 x 480 frame); a candidate whose axis
+    midpoint lies in a box is left out (None), one outside it stays a negative (False); a malformed file is
+    refused."""
+    folder, boxes = load_regions(Path(__file__).parents[2] / "scripts" / "tabb_office_cylinders.json")
+    assert folder == "tabb-rwhec-dataset1/images" and len(boxes) == 39
+    allb = np.vstack(list(boxes.values()))
+    assert len(allb) == 98 and (allb[:, 2] > allb[:, 0]).all() and (allb[:, 3] > allb[:, 1]).all()
+    assert allb[:, :2].min() >= -12 and allb[:, 2].max() <= 640 + 12 and allb[:, 3].max() <= 480 + 12
+    label = _negative_labeller(np.array([[100.0, 50.0, 140.0, 300.0]]))
+    assert label(SimpleNamespace(span=(np.array([120.0, 60.0]), np.array([120.0, 280.0])))) is None
+    assert label(SimpleNamespace(span=(np.array([200.0, 60.0]), np.array([200.0, 280.0])))) is False
+    assert _negative_labeller(None)(SimpleNamespace(span=(np.zeros(2), np.ones(2)))) is False
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"folder": "x", "regions": {"a.png": [{"what": "roll", "box_px": [10, 0, 5, 4]}]}}')
+    with pytest.raises(ValueError, match="box_px"):
+        load_regions(bad)
 
 
 def test_save_and_load_round_trip(tmp_path):
