@@ -14,7 +14,7 @@ between its refined lines), read by one on-target rule everywhere:
 - folders of real photographs with no pipe (--negatives): every candidate is off the pipe. A folder that also
   shows cylinders which are not pipes (the Tabb office: a fire extinguisher, a wastebasket, a paper roll, a
   stand pole) labels its candidates on them "off" too, which teaches the verifier that a cylinder is no pipe;
-  what would serve better is a label per region, not per folder or photo;
+  --not-negative JSON (scripts/tabb_office_cylinders.json) leaves the candidates in its boxes out instead;
 - --rocking N: N frames of each in-memory rocking sequence (the pipe in air and clear water, and the scene without
   it; table2 is turbid water only): labelled as the simulated datasets;
 - clean pipes, which turbid water never shows (without them the verifier learns that a strong, clean edge is
@@ -24,7 +24,9 @@ between its refined lines), read by one on-target rule everywhere:
   connected piece of the truth mask.
 
 How the verifier is used (detect.pipeline): a candidate the hand rule accepts is refused when its p is below the
-verifier's threshold; the hand rule's ranking and early end stay.
+verifier's threshold; the hand rule's ranking stays, and its early end (a confident body) needs p >= stop_p too.
+--rank adds a table of other rank values (RANK_KEYS: p, score x strength x p, ...) by stopping rule, decided with
+the out-of-fold p (issue 15: does the verifier rank better than the hand rule?).
 
 Then, by grouped K-fold cross-validation (the folds split images, never an image's candidates; each source spread
 over the folds), a logistic regression is fitted on the training folds (each source's candidates weigh the same
@@ -119,14 +121,48 @@ def _real_labeller(label: ImageLabel, size: tuple[int, int]) -> Callable[[Candid
 
 
 def _rows(cands: Sequence[Candidate], labeller, group: int, source: int, positive: bool, opt: DetectOptions):
+    """The rows of one image's candidates; a candidate ``labeller`` labels None is left out."""
     rows_x, rows_m = [], []
     for c in cands:
+        label = labeller(c)
+        if label is None:
+            continue
         rows_x.append(c.features)
         sure = c.evidence.strength >= opt.rank.confident_strength
         value = c.region.score * c.evidence.strength
         rows_m.append([group, source, c.pass_index, c.order, c.skipped, c.hand_accepted, value, sure,
-                       labeller(c), positive])  # fmt: skip
+                       label, positive])  # fmt: skip
     return rows_x, rows_m
+
+
+def load_regions(path: Path) -> tuple[str, dict[str, NDArray[np.float64]]]:
+    """A --not-negative file (JSON: "folder", the negatives folder it reads, as the path's tail; "regions": per
+    image file name a list of {"what", "box_px": [u0, v0, u1, v1]} in full-resolution px): the folder and per
+    image its boxes as a (n, 4) array."""
+    d = json.loads(Path(path).read_text())
+    if not isinstance(d, dict) or "folder" not in d or not isinstance(d.get("regions"), dict):
+        raise ValueError(f"{path}: needs a \"folder\" and a \"regions\" object (image -> [{{what, box_px}}])")
+    boxes = {}
+    for name, items in d["regions"].items():
+        b = np.array([it["box_px"] for it in items], dtype=np.float64).reshape(-1, 4)
+        if (b[:, 2] < b[:, 0]).any() or (b[:, 3] < b[:, 1]).any():
+            raise ValueError(f"{path}: {name}: a box_px is not [u0, v0, u1, v1] with u0 <= u1, v0 <= v1")
+        boxes[name] = b
+    return str(d["folder"]), boxes
+
+
+def _negative_labeller(boxes: NDArray[np.float64] | None) -> Callable[[Candidate], bool | None]:
+    """Off the pipe, or None (left out) for a candidate whose axis midpoint lies in one of ``boxes`` (a region
+    that is no pipe but no negative either: a cylinder of another kind)."""
+    if boxes is None or not len(boxes):
+        return lambda c: False
+
+    def label(c: Candidate) -> bool | None:
+        u, v = 0.5 * (c.span[0] + c.span[1])
+        inside = (boxes[:, 0] <= u) & (u <= boxes[:, 2]) & (boxes[:, 1] <= v) & (v <= boxes[:, 3])
+        return None if inside.any() else False
+
+    return label
 
 
 def _pair(view: tuple[NDArray[np.uint8], NDArray[np.bool_]]) -> tuple[NDArray[np.uint8], Callable]:
@@ -222,10 +258,13 @@ def collect(
     stereo: Sequence[Path] = (),
     drawn: int = 0,
     wrist: int = 0,
+    not_negative: Sequence[tuple[str, dict[str, NDArray[np.float64]]]] = (),
 ) -> Collected:
     """Run :func:`detect.pipeline.detect_candidates` (default options, hand rule) over every source; ``rocking``
     frames of each :data:`ROCKING` sequence first, then ``drawn`` :func:`drawn_pipe` s, ``wrist``
-    :func:`wrist_view` s and the left images of the ``stereo`` datasets (the first ``frames``)."""
+    :func:`wrist_view` s and the left images of the ``stereo`` datasets (the first ``frames``). ``not_negative``:
+    (folder tail, per image boxes) of :func:`load_regions`: in a negatives folder whose path ends with that tail,
+    the candidates in a box are left out (neither pipe nor negative)."""
     opt = DetectOptions(verifier=None)
     X: list = []
     M: list = []
@@ -288,12 +327,16 @@ def collect(
         add(f"{real.name} (tune)", [lambda lab=lab: real_item(lab) for lab in tune])
     for folder in negatives:
         files = negative_images(folder)
+        regions: dict[str, NDArray[np.float64]] = {}
+        for tail, boxes in not_negative:
+            if folder.resolve().as_posix().endswith(tail.rstrip("/")):
+                regions |= boxes
 
-        def neg_item(path=None):
+        def neg_item(path=None, regions=regions):
             img = cv2.imread(str(path), cv2.IMREAD_COLOR)
             if img is None:
                 raise ValueError(f"{path}: OpenCV cannot read this image")
-            return img, (lambda c: False), False
+            return img, _negative_labeller(regions.get(path.name)), False
 
         add(f"negatives {folder.parent.name}/{folder.name}", [lambda p=p: neg_item(p) for p in files])
     Xa = np.array(X, dtype=np.float64).reshape(-1, len(FEATURES))
@@ -413,11 +456,30 @@ def hand_accept(c: Collected):
     return lambda rows: (m[rows, 5] > 0, m[rows, 6], m[rows, 7] > 0)
 
 
-def verifier_accept(c: Collected, v: Verifier):
-    """The pipeline's rule with the verifier (detect.pipeline._accepted): the hand rule's acceptance and p at or
-    above the threshold; the hand rule's rank value and confidence."""
-    m, p = c.meta, v.probability(c.X)
-    return lambda rows: ((m[rows, 5] > 0) & (p[rows] >= v.threshold), m[rows, 6], m[rows, 7] > 0)
+# Rank values of an accepted candidate from (hand rank value = shape score x body strength, body strength, p): the
+# hand rule's (detect.pipeline._accepted) and the verifier's alternatives that the --rank table compares.
+RANK_KEYS: dict[str, Callable[[NDArray, NDArray, NDArray], NDArray]] = {
+    "hand: score x strength": lambda v, s, p: v,
+    "p": lambda v, s, p: p,
+    "score x strength x p": lambda v, s, p: v * p,
+    "strength x p": lambda v, s, p: s * p,
+    "p >= 0.5 first, then hand": lambda v, s, p: (p >= 0.5) * (1.0 + v.max(initial=0.0)) + v,
+}
+
+
+def verifier_accept(
+    c: Collected, v: Verifier, stop_p: float | None = DetectOptions().stop_p, rank: str = "hand: score x strength",
+    p: NDArray | None = None,
+):
+    """The pipeline's rule with the verifier (detect.pipeline._accepted and _search): the hand rule's acceptance
+    and p at or above the threshold; confident by the hand rule and, with ``stop_p``, p at or above it too; the
+    rank value of :data:`RANK_KEYS` ``rank`` (the pipeline's: the hand rule's). ``p``: the candidates' p (default:
+    ``v``'s)."""
+    m = c.meta
+    p = v.probability(c.X) if p is None else p
+    value = RANK_KEYS[rank](m[:, 6], c.X[:, FEATURES.index("strength")], p)
+    sure = (m[:, 7] > 0) & (stop_p is None or p >= stop_p)
+    return lambda rows: ((m[rows, 5] > 0) & (p[rows] >= v.threshold), value[rows], sure[rows])
 
 
 def _weights(c: Collected, rows: NDArray) -> NDArray:
@@ -441,7 +503,7 @@ def cross_validate(
 ):
     """Grouped K-fold: per fold, fit on the others and decide the fold's images; returns the picks of both
     rankings over all images and the per-fold verifiers. ``by_source``: one fold per source (leave one source
-    out: how the verifier does on a kind of picture it never saw)."""
+    out: how the verifier does on a kind of picture it never saw), and each candidate's out-of-fold p."""
     rng = np.random.default_rng(seed)
     fold_of: dict[int, int] = {}
     for sid, lst in c.images.items():  # stratified by source: each source spread over the folds
@@ -453,6 +515,7 @@ def cross_validate(
     groups_all = c.meta[:, 0].astype(int)
     picks_v: dict[int, int | None] = {}
     vs = []
+    p_out = np.full(len(c.X), np.nan)
     for k in range(folds):
         train_groups = {g for g, f in fold_of.items() if f != k}
         rows = np.nonzero(np.isin(groups_all, list(train_groups)))[0]
@@ -461,10 +524,61 @@ def cross_validate(
         v = fit(c, rows, l2, threshold, "cv fold", signs)
         vs.append(v)
         test = {g for g, f in fold_of.items() if f == k}
+        held = np.isin(groups_all, list(test))
+        p_out[held] = v.probability(c.X[held])
         picks = decide(c.meta, verifier_accept(c, v))
         picks_v |= {g: r for g, r in picks.items() if g in test}
     picks_h = decide(c.meta, hand_accept(c))
-    return picks_h, picks_v, vs
+    return picks_h, picks_v, vs, p_out
+
+
+def rank_table(c: Collected, p: NDArray, threshold: float, stop_ps: Sequence[float | None]) -> str:
+    """Which rank value picks the pipe among the accepted candidates: per :data:`RANK_KEYS` key and stopping
+    rule (``stop_ps``, None: the strength alone ends the search, as ``DetectOptions.stop_p`` None), the pipeline's
+    decision with the verifier (threshold ``threshold``) of out-of-fold probabilities ``p`` (from
+    :func:`cross_validate`: no image is decided by a verifier fitted on it); on / off / miss summed over the
+    sources with positives, off on the negative-only sources, the mean error rate over the sources, and the
+    candidates judged per image (the CPU the stopping rule costs; the rank value costs none)."""
+    v = Verifier(np.zeros(len(FEATURES)), np.ones(len(FEATURES)), np.zeros(len(FEATURES)), 0.0, threshold, "oof")
+    pos = [i for i, lst in c.images.items() if any(pp for _, pp in lst)]
+    rows = ["| rank value | stop_p | positives: on / off / miss | negatives: off | mean error rate over sources | "
+            "judged per image |", "|---|---|---|---|---|---|"]  # fmt: skip
+    n_images = sum(len(v) for v in c.images.values())
+    for sp in stop_ps:
+        sure = (c.meta[:, 7] > 0) & (sp is None or p >= sp)
+        judged = _judged(c.meta, (c.meta[:, 5] > 0) & (p >= threshold), sure)
+        for key in RANK_KEYS:
+            t = tally(c, decide(c.meta, verifier_accept(c, v, sp, key, p)))
+            on, off, miss = (sum(t[c.sources[i]][k] for i in pos) for k in ("on", "off", "miss"))
+            neg_off = sum(t[n]["off"] for i, n in enumerate(c.sources) if i not in pos)
+            rows.append(f"| {key} | {sp} | {on} / {off} / {miss} | {neg_off} | {100 * objective(t):.2f} % | "
+                        f"{judged / max(n_images, 1):.2f} |")  # fmt: skip
+    return "\n".join(rows) + "\n"
+
+
+def _judged(meta: NDArray, ok: NDArray, sure: NDArray) -> int:
+    """How many candidates :func:`decide`'s search judges over all images (the ones up to its end)."""
+    n = 0
+    order = np.lexsort((meta[:, 3], meta[:, 4], meta[:, 2], meta[:, 0]))
+    for rows in np.split(order, np.flatnonzero(np.diff(meta[order, 0])) + 1):
+        stop = False
+        for p in np.unique(meta[rows, 2]):
+            in_pass = rows[meta[rows, 2] == p]
+            found = False
+            for skipped in (0.0, 1.0):
+                if skipped and found:
+                    break
+                for r in in_pass[meta[in_pass, 4] == skipped]:
+                    n += 1
+                    found |= bool(ok[r])
+                    if ok[r] and sure[r]:
+                        stop = True
+                        break
+                if stop:
+                    break
+            if stop:
+                break
+    return n
 
 
 def cv_table(c: Collected, picks_h, picks_v) -> tuple[str, float, float]:
@@ -495,6 +609,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--real", type=Path, default=None, help="real-pipes-dev-style dir (its tuning split is used)")
     p.add_argument("--negatives", type=Path, action="append", default=[],
                    help="folder of real photographs with no pipe (repeatable)")  # fmt: skip
+    p.add_argument("--not-negative", type=Path, action="append", default=[],
+                   help="JSON of regions in a --negatives folder that are no pipe but no negative either (load_regions;"
+                        " e.g. scripts/tabb_office_cylinders.json): their candidates are left out (repeatable)")
     p.add_argument("--frames", type=int, default=None, help="first N frames of each simulated dataset")
     p.add_argument("--rocking", type=int, default=0,
                    help="also N frames of each in-memory rocking sequence in air and clear water (ROCKING)")
@@ -517,6 +634,8 @@ def _parser() -> argparse.ArgumentParser:
                         "free fit, default)")
     p.add_argument("--out", type=Path, default=WEIGHTS_PATH, help="where the weights go (default: the package's)")
     p.add_argument("--force", action="store_true", help="write the weights even when the hand ranking wins")
+    p.add_argument("--rank", action="store_true",
+                   help="also the table of rank values among the accepted candidates (RANK_KEYS) by stopping rule")
     return p
 
 
@@ -531,18 +650,21 @@ def _main(args: argparse.Namespace) -> int:
             raise FileNotFoundError(f"{d}: not a directory")
     if given:
         c = collect(args.sim, args.real, args.negatives, args.frames, args.rocking, stereo=args.stereo,
-                    drawn=args.drawn, wrist=args.wrist)
+                    drawn=args.drawn, wrist=args.wrist, not_negative=[load_regions(p) for p in args.not_negative])
         if args.cache:
             save_cache(args.cache[0], c)
     else:
         c = merge([load_cache(p) for p in args.cache])
     print(f"{len(c.X)} candidates of {sum(len(v) for v in c.images.values())} images, "
           f"{int(c.meta[:, 8].sum())} on the pipe")  # fmt: skip
-    picks_h, picks_v, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs)
+    picks_h, picks_v, _, p_out = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs)
     table, oh, ov = cv_table(c, picks_h, picks_v)
     print(f"## {args.folds}-fold cross-validation, grouped by image (l2 {args.l2:g}, threshold {args.threshold:g})"
           f"\n\n{table}")  # fmt: skip
-    picks_h, picks_s, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs, by_source=True)
+    if args.rank:
+        print(f"## rank values among the accepted candidates ({args.folds}-fold p, out of fold)\n\n"
+              f"{rank_table(c, p_out, args.threshold, (DetectOptions().stop_p, 0.9, None))}")  # fmt: skip
+    picks_h, picks_s, _, _ = cross_validate(c, args.folds, args.l2, args.threshold, args.keep_signs, by_source=True)
     source_table, _, ov_source = cv_table(c, picks_h, picks_s)
     print(f"## leave one source out (each source decided by a verifier fitted on the others)\n\n{source_table}")
     won = ov < oh
