@@ -30,7 +30,14 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from calib.capture import predicted_in_image
-from calib.handeye import Covariance, HandEyeResult, covariance_of_X, predict_covariance, view_information
+from calib.handeye import (
+    Covariance,
+    HandEyeResult,
+    error_bound,
+    joint_view_covariances,
+    predict_covariance,
+    view_information,
+)
 from robots.camera import CameraIntrinsics
 from robots.frames import as_Ts, inv_T
 
@@ -84,10 +91,16 @@ class ViewProposal:
         return head + f"; next view #{self.index}: {mm:.3f} mm / {deg:.4f} deg"
 
 
+def _scores(cov: NDArray[np.float64], o: NextViewOptions) -> NDArray[np.float64]:
+    """(F,) the predicted error bound over its target, the worse of translation and rotation (done at <= 1), of
+    covariances ``cov`` (F, 6, 6) of ``T_flange_cam`` (:class:`calib.handeye.Covariance`'s terms, metres)."""
+    mm = 1000.0 * error_bound(cov[:, 3:, 3:], o.confidence)
+    deg = np.degrees(error_bound(cov[:, :3, :3], o.confidence))
+    return np.maximum(mm / o.target_mm, deg / o.target_deg)
+
+
 def _score(c: Covariance, o: NextViewOptions) -> float:
-    """The predicted error bound over its target, the worse of translation and rotation (done at <= 1)."""
-    mm, deg = c.bounds(o.confidence)
-    return max(mm / o.target_mm, deg / o.target_deg)
+    return float(_scores(c.cov[None], o)[0])
 
 
 def propose_next_view(
@@ -127,7 +140,7 @@ def propose_next_view(
     reached = _score(now, o) <= 1.0 and len(result.used) >= o.min_poses
     if not len(visible):
         return ViewProposal(-1, now, None, reached, 0)
-    best = int(np.argmin([_score(c, o) for c in after]))
+    best = int(np.argmin(_scores(np.array([c.cov for c in after]), o)))
     return ViewProposal(int(visible[best]), now, after[best], reached, len(visible))
 
 
@@ -152,6 +165,9 @@ def choose_views(
     robot_sigma_rad: float = np.radians(0.02),
     pixel_sigma_px: float = 0.2,
     options: NextViewOptions | None = None,
+    candidate_joints: ArrayLike | None = None,
+    arm: ArmModel | None = None,
+    joint_sigma_rad: float = np.radians(0.1),
 ) -> NDArray[np.int64]:
     """Indices (n,) into ``candidates`` (M, 4, 4) flange poses (reachable, within limits: the caller's) of a
     hand-eye capture plan chosen before any view is taken (module docstring), in the order chosen.
@@ -160,12 +176,18 @@ def choose_views(
     change the plan little: it depends on the geometry); ``object_points`` (K, 3) m the board's corners, all of
     which a candidate must show ``options.margin_px`` inside the image; ``robot_sigma_m`` / ``robot_sigma_rad`` /
     ``pixel_sigma_px``: the noise to plan for, 1 sigma per axis (defaults: a real arm's millimetre, issue 16).
-    Each step adds the candidate whose predicted covariance scores best (:func:`propose_next_view`'s score).
+    With ``arm`` (its model) and ``candidate_joints`` (M, nq) rad (the candidates' IK) the robot's noise is planned
+    in joint space instead: ``joint_sigma_rad`` per joint through each view's Jacobian
+    (:func:`calib.handeye.joint_view_covariances`; 0.1 deg is about 1 mm per axis at the cell's UR5 flange), with
+    ``robot_sigma_m`` / ``robot_sigma_rad`` unused, as the refinement weights the views when it is given the
+    joints. Each step adds the candidate whose predicted covariance scores best (:func:`propose_next_view`'s score).
 
     Raises
     ------
     ValueError
-        ``n`` < 1, or fewer than ``n`` candidates show the whole board.
+        ``n`` < 1, fewer than ``n`` candidates show the whole board, or the joints as
+        :func:`calib.handeye.joint_view_covariances` (one of ``arm`` / ``candidate_joints`` alone, a wrong shape,
+        FK that misses the candidates).
     """
     o = options or NextViewOptions()
     if n < 1:
@@ -181,15 +203,23 @@ def choose_views(
             "or a wider spread"
         )
     L = 1.0  # metres: the perturbation units of the information below
-    info = view_information(X, Y, C[vis], P, intrinsics, robot_sigma_m, robot_sigma_rad, pixel_sigma_px, L)
+    robot_cov = None
+    if arm is not None or candidate_joints is not None:
+        q = None if candidate_joints is None else np.asarray(candidate_joints, dtype=np.float64)[vis]
+        robot_cov = joint_view_covariances(C[vis], q, arm, joint_sigma_rad, 0.0, L)
+    info = view_information(
+        X, Y, C[vis], P, intrinsics, robot_sigma_m, robot_sigma_rad, pixel_sigma_px, L, robot_cov=robot_cov
+    )
     # a weak prior (1 rad, 1 data scale) keeps the first few steps, whose information is rank-deficient, finite
     total = np.eye(12)
     free = np.ones(len(vis), dtype=bool)
+    R = X[:3, :3]
+    G = np.zeros((6, 6))  # covariance_of_X's map from the perturbations (L = 1) to X's parent frame
+    G[:3, :3] = G[3:, 3:] = R
     chosen = []
     for _ in range(n):
         cov = np.linalg.inv(total + info[free])[:, :6, :6]  # (F, 6, 6) in perturbation units
-        scores = [_score(covariance_of_X(X, c, L), o) for c in cov]
-        k = int(np.flatnonzero(free)[int(np.argmin(scores))])
+        k = int(np.flatnonzero(free)[int(np.argmin(_scores(G @ cov @ G.T, o)))])
         chosen.append(int(vis[k]))
         total = total + info[k]
         free[k] = False

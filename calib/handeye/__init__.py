@@ -56,7 +56,7 @@ from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._model_check import ModelCheck, ModelCheckOptions
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
 from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X, error_bound
-from calib.handeye._predict import predict_covariance, view_information
+from calib.handeye._predict import joint_view_covariances, predict_covariance, view_information
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
 from calib.handeye._spread import (
@@ -96,6 +96,7 @@ __all__ = [
     "compare_methods",
     "covariance_of_X",
     "error_bound",
+    "joint_view_covariances",
     "motion_pairs",
     "motion_quality",
     "predict_covariance",

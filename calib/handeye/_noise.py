@@ -54,7 +54,7 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import nnls
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2, norm
@@ -169,9 +169,9 @@ class NoiseEstimate:
         )
 
 
-def error_bound(cov: NDArray[np.float64], confidence: float) -> float:
+def error_bound(cov: ArrayLike, confidence: float) -> float | NDArray[np.float64]:
     """The radius (the unit of ``cov``'s square root) that a zero-mean Gaussian error with covariance ``cov``
-    (3, 3) stays within with probability ``confidence`` in (0, 1).
+    (3, 3) stays within with probability ``confidence`` in (0, 1); a stack (..., 3, 3) gives an array (...) of radii.
 
     ``|e|^2 = sum_i l_i z_i^2`` over the eigenvalues ``l_i`` of ``cov`` is approximated by a scaled chi-square
     ``g chi2_h`` with the same mean and variance (Box 1954, Theorem 3.1: ``g = sum l^2 / sum l``,
@@ -188,12 +188,14 @@ def error_bound(cov: NDArray[np.float64], confidence: float) -> float:
     """
     if not 0.0 < confidence < 1.0:
         raise ValueError(f"confidence must be in (0, 1), got {confidence}")
-    lam = np.clip(np.linalg.eigvalsh(np.asarray(cov, dtype=np.float64).reshape(3, 3)), 0.0, None)
-    s1, s2 = float(lam.sum()), float((lam**2).sum())
-    if s1 <= 0.0:
-        return 0.0
-    g, h = s2 / s1, s1**2 / s2
-    return float(np.sqrt(g * chi2.ppf(confidence, h)))
+    c = np.asarray(cov, dtype=np.float64)
+    lam = np.clip(np.linalg.eigvalsh(c.reshape(-1, 3, 3)), 0.0, None)
+    s1, s2 = lam.sum(axis=1), (lam**2).sum(axis=1)
+    r = np.zeros(len(lam))
+    ok = s1 > 0.0
+    # one chi2.ppf call for the whole stack: scipy's per-call overhead is most of a single bound's cost
+    r[ok] = np.sqrt(s2[ok] / s1[ok] * chi2.ppf(confidence, s1[ok] ** 2 / s2[ok]))
+    return float(r[0]) if c.ndim == 2 else r.reshape(c.shape[:-2])
 
 
 @dataclass(frozen=True)
@@ -231,7 +233,7 @@ class Covariance:
         """(mm, deg): the translation and rotation error norms stay within these, each with probability
         ``confidence`` (:func:`error_bound`; lengths assumed in metres)."""
         return (
-            1000.0 * error_bound(self.cov[3:, 3:], confidence),
+            float(1000.0 * error_bound(self.cov[3:, 3:], confidence)),
             float(np.degrees(error_bound(self.cov[:3, :3], confidence))),
         )
 

@@ -76,10 +76,9 @@ def predict_covariance(
         if len(Ac) and candidate_joints is None:
             raise ValueError("predict_covariance: with joints, candidate_joints (M, nq) rad, one row per candidate")
         n = result.noise
-        theta = np.array([n.robot_joint_rad**2, (n.robot_free_trans / L) ** 2])
-        S0 = joint_prior_covariances(theta, arm_jacobians(joints, arm, A, L)[used], RefineOptions(), L)
+        S0 = joint_view_covariances(A, joints, arm, n.robot_joint_rad, n.robot_free_trans, L)[used]
         if len(Ac):
-            Sc = joint_prior_covariances(theta, arm_jacobians(candidate_joints, arm, Ac, L), RefineOptions(), L)
+            Sc = joint_view_covariances(Ac, candidate_joints, arm, n.robot_joint_rad, n.robot_free_trans, L)
     A, B = A[used], B[used]
     I0 = view_information(X, Y, A, P, intrinsics, *noise, L, robot_cov=S0).sum(axis=0)  # the views taken, noise-free
     now = covariance_of_X(X, np.linalg.inv(I0)[:6, :6], L)
@@ -87,6 +86,27 @@ def predict_covariance(
         return now, []
     Ic = view_information(X, Y, Ac, P, intrinsics, *noise, L, robot_cov=Sc)
     return now, [covariance_of_X(X, np.linalg.inv(I0 + Ii)[:6, :6], L) for Ii in Ic]
+
+
+def joint_view_covariances(
+    T_base_flange: NDArray[np.float64],
+    joints: ArrayLike | None,
+    arm: ArmModel | None,
+    joint_sigma_rad: float,
+    trans_sigma: float,
+    L: float,
+) -> NDArray[np.float64]:
+    """(M, 6, 6) each view's robot covariance under the joint model, as the refinement weights it: ``s_q^2 J_i J_i^T``
+    of the flange error per joint at the view's ``joints`` (M, nq) rad through ``arm``, plus ``trans_sigma`` (length
+    unit of the poses) of isotropic translation and the bundle adjustment's floor (``view_information``'s
+    ``robot_cov``: rotation rad, translation / ``L``, flange frame). Raises ``ValueError`` as
+    :func:`calib.handeye.calibrate_hand_eye` does for joints: one of joints / arm alone, a wrong shape, or FK that
+    misses ``T_base_flange`` (M, 4, 4)."""
+    Jq = arm_jacobians(joints, arm, T_base_flange, L)
+    if Jq is None:
+        raise ValueError("joint_view_covariances needs the joints (M, nq) rad and the arm's model")
+    theta = np.array([joint_sigma_rad**2, (trans_sigma / L) ** 2])
+    return joint_prior_covariances(theta, Jq, RefineOptions(), L)
 
 
 def view_information(
@@ -107,9 +127,8 @@ def view_information(
     taken at its noise-free board pose ``inv(X) inv(T_base_flange) Y``: the robot noise ``robot_trans`` (length
     unit of the poses) / ``robot_rot_rad`` and the PnP covariance of ``object_points`` (K, 3) at ``pixel_px``;
     ``L`` None: the data scale of these views; ``robot_cov`` (M, 6, 6): each view's robot covariance instead
-(rotation rad, translation / ``L``, flange frame; :func:`calib.handeye._noise.robot_covariances`). Information
-adds over views; its inverse is the covariance the
-    noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns its X block into mm and deg)."""
+    (rotation rad, translation / ``L``, flange frame; :func:`joint_view_covariances`). Information adds over views;
+    its inverse is the covariance the noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns its X block into mm and deg)."""
     B = inv_T(T_flange_cam) @ inv_T(T_base_flange) @ T_base_board
     L = data_scale(B) if L is None else L
     floor = NoiseOptions().floor  # a zero noise would make the information infinite
