@@ -169,7 +169,8 @@ class HandEyeViewPlan:
     mounting); ``directions``: view directions planned per view wanted (some are out of reach); ``choose``: the
     views wanted are the ones :func:`calib.next_view.choose_views` predicts best for ``plan_robot_mm`` /
     ``plan_robot_deg`` / ``plan_px`` of noise (1 sigma per axis), the others follow as spares in the order it ranks
-    them; False keeps the spiral's order.
+    them; False keeps the spiral's order. ``plan_joint_deg``: plan for that robot noise per joint instead, through
+    each view's Jacobian (``choose_views``' joint model; None: the Cartesian noise above).
 
     Tuned on: the lab cell, seeds 0-4, 20 views, the covariance predicted at 0.2 px and 1 mm / 0.02 deg of robot
     noise (tilts to 60 or 65 deg, rolls to 90 or 180 deg, 4 or 6 directions per view within 5 % of each other;
@@ -187,6 +188,7 @@ class HandEyeViewPlan:
     plan_robot_mm: float = 1.0  # mm per axis: a real arm's absolute error (issue 16)
     plan_robot_deg: float = 0.02  # deg per axis; tuned on: nothing (a real arm's order of magnitude)
     plan_px: float = 0.2  # px per axis (issue 16's level)
+    plan_joint_deg: float | None = None  # deg per joint; None: plan for the Cartesian noise
 
 
 HANDEYE_VIEW_PLAN = HandEyeViewPlan()
@@ -258,10 +260,14 @@ def sim_handeye_targets(
         ks = sorted(found)
         T_bf = np.array([arm.model.fk(found[k], "flange") for k in ks])
         P = bp.board.object_points()
+        joint = {} if plan.plan_joint_deg is None else {
+            "candidate_joints": np.array([found[k] for k in ks]), "arm": arm.model,
+            "joint_sigma_rad": np.radians(plan.plan_joint_deg),
+        }  # fmt: skip
         ranked = choose_views(
             T_bf, len(ks), NOMINAL_T_FLANGE_CAM, bp.T_base_board, P, NOMINAL_CAMERA,
             robot_sigma_m=plan.plan_robot_mm / 1000.0, robot_sigma_rad=np.radians(plan.plan_robot_deg),
-            pixel_sigma_px=plan.plan_px, options=NextViewOptions(margin_px=0.0),
+            pixel_sigma_px=plan.plan_px, options=NextViewOptions(margin_px=0.0), **joint,
         )  # fmt: skip
         order = [ks[i] for i in ranked] + [k for k in order if k not in found]
     todo = [(k, found.get(k)) for k in order if k not in skip]

@@ -68,14 +68,22 @@ import sys
 import tempfile
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
 from tqdm import tqdm
 
 from calib.board import board_pose
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import Covariance, calibrate_hand_eye, covariance_of_X, view_information
+from calib.handeye import (
+    Covariance,
+    calibrate_hand_eye,
+    covariance_of_X,
+    joint_view_covariances,
+    view_information,
+)
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
@@ -280,6 +288,8 @@ def run_seed(seed: int, args) -> dict[str, tuple[int, float, float]]:
 
 def _cell_views(seed: int, n: int, name: str, args) -> LabCellViews:
     chosen = _plan_variant(args.cell_candidates) if getattr(args, "cell_candidates", None) else HANDEYE_VIEW_PLAN
+    if getattr(args, "plan_joint_deg", None) is not None:
+        chosen = replace(chosen, plan_joint_deg=args.plan_joint_deg or None)
     plan = {"spiral": SPIRAL_VIEW_PLAN, "wide": replace(chosen, choose=False), "chosen": chosen}
     return LabCellViews(seed, n, plan[name], args, np.random.default_rng([seed, n, 11]))
 
@@ -427,60 +437,150 @@ def cell_table(args) -> int:
     return 0
 
 
+def _recorded_session(name: str, plan, n: int, seed: int, args) -> tuple[dict, np.ndarray, float, int]:
+    """The cell's rendered hand-eye session of ``n`` views under ``plan`` (calib.sim_cell.run_handeye_sim), kept
+    under --keep (and read back from there when present): its solver inputs, its joints (N, 6) rad, the capture's
+    CPU s (NaN when read back) and how many views were planned."""
+    keep = Path(args.keep) / f"{name.replace('/', '-')}-{n}-{seed}" if args.keep else None
+    if keep is not None and (keep / "session").is_dir():
+        cpu = float("nan")
+    else:
+        t0 = time.process_time()
+        with tempfile.TemporaryDirectory() as d:
+            out = keep if keep is not None else Path(d)
+            run_handeye_sim(make_lab_cell(seed=seed), n, rng=np.random.default_rng(seed), out_dir=out, plan=plan)
+            cpu = time.process_time() - t0
+            if keep is None:
+                return (*_read_session(out / "session"), cpu)
+    return (*_read_session(keep / "session"), cpu)
+
+
+def _read_session(d: Path) -> tuple[dict, np.ndarray, int]:
+    session = Session.open(d, "handeye")
+    q = np.array([s["q"] for s in session.samples if s.get("detected")], dtype=np.float64)
+    return handeye_inputs_from_session(session), q, len(session.samples)
+
+
+def _camera_spread(A: np.ndarray, X: np.ndarray) -> np.ndarray:
+    """(3,) the views' rotation spread along the camera's x, y, z axes: the diagonal, in the camera frame, of
+    ``I - R_mean^T R_mean`` (``R_mean`` the mean of the flange rotations ``R_A``). ``t_X`` along an axis is seen only
+    through it: under ``s`` per axis of base-frame robot noise its variance is at least ``s^2 / (N spread)``
+    (``t_Y = t_A + R_A t_X + ...``, ``t_Y`` unknown), and at least ``s^2 / N`` for any spread."""
+    Rm = A[:, :3, :3].mean(axis=0)
+    M = X[:3, :3].T @ (np.eye(3) - Rm.T @ Rm) @ X[:3, :3]
+    return np.diag(M)
+
+
+def _floor_within(n: int, args) -> float:
+    """P(|t error| <= --target-mm) at the floor of n views: ``t_X``'s covariance is at least ``s^2 / n I`` under
+    --robot-mm ``s`` per axis of robot translation noise (each view's noise reaches ``t_X`` through an orthogonal
+    ``R_A``, even with the board pose known and the views' rotations spread over all of SO(3)), so no unbiased
+    estimator beats a chi-square of 3 degrees of freedom scaled by it (Anderson's inequality)."""
+    return float(chi2.cdf(n * (args.target_mm / args.robot_mm) ** 2, 3))
+
+
 def rendered_table(args) -> int:
     """--rendered N [N ...]: the cell's hand-eye capture as it runs (calib.sim_cell.run_handeye_sim: the arm moved, the
     board rendered and detected, the cell's 0.1 mm robot) for each --rendered-plans plan; each session then solved
-    again with --robot-mm / --robot-deg added to the recorded flange poses and --px to the detected corners, --draws
-    times (draw 0 as before: ``default_rng([seed, 5])``)."""
+    again with --robot-mm / --robot-deg added to the recorded flange poses (or, with --joint-noise-deg, the flange at
+    FK of the recorded joints plus that noise) and --px to the detected corners, --draws times (draw 0 as before:
+    ``default_rng([seed, 5])``), by --rendered-method. Besides the error: the 95 % interval's coverage per axis, the
+    Cramer-Rao bound of each session's own views at the noise added (P(within target) of its Gaussian), the floor
+    of N views (:func:`_floor_within`) and, with --misses, every draw that missed the target and why."""
+    noise = (f"{args.joint_noise_deg} deg per joint" if args.joint_noise_deg
+             else f"{args.robot_mm} mm / {args.robot_deg} deg")  # fmt: skip
     print(
         f"the lab cell's rendered hand-eye capture, cells {args.first_seed}-{args.first_seed + args.seeds - 1}: error "
-        f"of 'refined' as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {args.robot_mm} mm / "
-        f"{args.robot_deg} deg added ({args.draws} draws per session; median / p90 / max over the cells of draw 0, "
-        "within target: over every draw)\n"
+        f"of {args.rendered_method!r} as recorded (rendered corners, 0.1 mm robot), and with {args.px} px and {noise} "
+        f"added ({args.draws} draws per session; median / p90 / max over the cells of draw 0, within target: over "
+        "every draw); CRB: P(within target) of the Cramer-Rao bound of each session's views at the noise added "
+        "(median / min over cells); floor: of N views at any spread\n"
     )
     print(
         "| plan | views | as recorded: mm median / max | deg median / max | noise added: mm median / p90 / max | "
-        "deg median / p90 | cells within target (draw 0) | within target (all draws) | CPU s per capture |"
+        "deg median / p90 | cells within target (draw 0) | within target (all draws) | 95 % coverage per axis | "
+        "CRB P(within) median / min | floor P(within) | CPU s per capture |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|---|---|")
     named = {"spiral": SPIRAL_VIEW_PLAN, "chosen": HANDEYE_VIEW_PLAN}
+    misses = []
+    joint_rad = np.radians(args.joint_noise_deg)
+    g = np.random.default_rng(0)
     for name in args.rendered_plans:
         plan = named[name] if name in named else _plan_variant(name)
         for n in args.rendered:
-            rows, within = [], []
+            rows, within, inside, crb_p = [], [], [], []
             for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty(),
                              desc=f"{name} {n}"):  # fmt: skip
-                t0 = time.process_time()
-                with tempfile.TemporaryDirectory() as d:
-                    run = run_handeye_sim(make_lab_cell(seed=seed), n, rng=np.random.default_rng(seed), out_dir=d,
-                                          plan=plan)  # fmt: skip
-                    cpu = time.process_time() - t0
-                    data = handeye_inputs_from_session(Session.open(run.session_dir, "handeye"))
-                truth = make_lab_cell(seed=seed).truth.T_flange_cam
+                data, q, planned, cpu = _recorded_session(name, plan, n, seed, args)
+                cell = make_lab_cell(seed=seed)
+                truth, Y, model = cell.truth.T_flange_cam, cell.board.T_base_board, cell.arm.model
+                A0 = np.array(data["T_base_flange"])
+                intr, P = data["intrinsics"], data["object_points"]
+                robot_cov = joint_view_covariances(A0, q, model, joint_rad, 0.0, 1.0) if joint_rad else None
+                info = view_information(
+                    truth, Y, A0, cell.board.board.object_points(), intr, args.robot_mm / 1000.0,
+                    np.radians(args.robot_deg), args.px, 1.0, robot_cov=robot_cov,
+                ).sum(axis=0)  # fmt: skip
+                crb = covariance_of_X(truth, np.linalg.inv(info)[:6, :6], 1.0)
+                crb_p.append(_gaussian_within(crb, args, g)[2])
+                spread = _camera_spread(A0, truth)
+                first = None
                 for draw in range(args.draws):
                     rng = np.random.default_rng([seed, 5] if draw == 0 else [seed, 5, draw])
-                    A = np.array(data["T_base_flange"])
-                    dR = Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg), (len(A), 3))).as_matrix()
-                    A[:, :3, :3] = A[:, :3, :3] @ dR
-                    A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
-                    intr, P = data["intrinsics"], data["object_points"]
+                    A = A0.copy()
+                    if joint_rad:
+                        A = np.array([model.fk(qi, "flange") for qi in q + rng.normal(0.0, joint_rad, q.shape)])
+                    else:
+                        dR = Rotation.from_rotvec(rng.normal(0.0, np.radians(args.robot_deg), (len(A), 3)))
+                        A[:, :3, :3] = A[:, :3, :3] @ dR.as_matrix()
+                        A[:, :3, 3] += rng.normal(0.0, args.robot_mm / 1000.0, (len(A), 3))
                     uv = [c + rng.normal(0.0, args.px, c.shape) for c in data["corners"]]
                     B = np.array([board_pose(intr, c, p) for c, p in zip(uv, P, strict=True)])
-                    r = calibrate_hand_eye(A, B, "refined", corners=uv, object_points=P, intrinsics=intr)
-                    e_t, e_r = pose_error(r.T_flange_cam, truth)
-                    e_mm, e_deg = 1000.0 * e_t, float(np.degrees(e_r))
-                    within.append(e_mm <= args.target_mm and e_deg <= args.target_deg)
-                    if draw == 0:
-                        rows.append((run.error_mm, run.error_deg, e_mm, float(e_deg), cpu))
+                    joints = args.rendered_method.endswith(JOINTS)
+                    r = calibrate_hand_eye(A, B, args.rendered_method.removesuffix(JOINTS), corners=uv, object_points=P,
+                                           intrinsics=intr, joints=q if joints else None,
+                                           arm=model if joints else None)  # fmt: skip
+                    e = r.covariance.error_of(r.T_flange_cam, truth)
+                    sig = np.sqrt(np.diag(r.covariance.cov))
+                    inside.append(np.abs(e) <= 1.96 * sig)
+                    e_mm, e_deg = 1000.0 * float(np.linalg.norm(e[3:])), float(np.degrees(np.linalg.norm(e[:3])))
+                    ok = e_mm <= args.target_mm and e_deg <= args.target_deg
+                    within.append(ok)
+                    if first is None:
+                        first = e_mm, e_deg
+                    if not ok:
+                        Rc = truth[:3, :3].T  # the flange frame's errors in the camera's axes
+                        sc = np.sqrt(np.diag(Rc @ r.covariance.cov[3:, 3:] @ Rc.T))
+                        misses.append((name, n, seed, draw, len(A), planned, e_mm, e_deg, Rc @ e[3:] * 1000.0,
+                                       sc * 1000.0, spread, crb_p[-1], r.covariance.bounds(0.95)))  # fmt: skip
+                e_rec = pose_error(
+                    calibrate_hand_eye(A0, np.array(data["T_cam_board"]), "refined", corners=data["corners"],
+                                       object_points=P, intrinsics=intr).T_flange_cam, truth,
+                )  # fmt: skip
+                rows.append((1000.0 * e_rec[0], float(np.degrees(e_rec[1])), *first, cpu))
             a = np.array(rows)
             ok = int(np.sum((a[:, 2] <= args.target_mm) & (a[:, 3] <= args.target_deg)))
             print(
-                f"| {name} | {n} | {np.median(a[:, 0]):.3f} / {a[:, 0].max():.3f} | {np.median(a[:, 1]):.4f} / "
-                f"{a[:, 1].max():.4f} | {np.median(a[:, 2]):.3f} / {np.percentile(a[:, 2], 90):.3f} / "
-                f"{a[:, 2].max():.3f} | {np.median(a[:, 3]):.4f} / {np.percentile(a[:, 3], 90):.4f} | {ok} of "
-                f"{len(a)} | {100 * np.mean(within):.0f} % | {np.median(a[:, 4]):.1f} |",
+                f"| {name} | {n} | {_finite_median(a[:, 0]):.3f} / {np.nanmax(a[:, 0]):.3f} | "
+                f"{_finite_median(a[:, 1]):.4f} / {np.nanmax(a[:, 1]):.4f} | {np.median(a[:, 2]):.3f} / "
+                f"{np.percentile(a[:, 2], 90):.3f} / {a[:, 2].max():.3f} | {np.median(a[:, 3]):.4f} / "
+                f"{np.percentile(a[:, 3], 90):.4f} | {ok} of {len(a)} | {100 * np.mean(within):.1f} % | "
+                f"{100 * np.mean(inside):.1f} % | {100 * np.median(crb_p):.1f} / {100 * np.min(crb_p):.1f} % | "
+                f"{100 * _floor_within(n, args):.1f} % | {_finite_median(a[:, 4]):.1f} |",
                 flush=True,
             )
+    if args.misses and misses:
+        print("\nthe draws that missed (camera axes: x right, y down, z the optical axis):\n")
+        print(
+            "| plan | views (of planned) | cell | draw | err mm | err deg | t err along camera x, y, z mm | its "
+            "predicted 1 sigma mm | spread along x, y, z | CRB P(within) | predicted 95 % bound mm / deg |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|---|")
+        for name, _, seed, draw, k, planned, e_mm, e_deg, ec, sc, sp, p, bd in misses:
+            print(f"| {name} | {k} ({planned}) | {seed} | {draw} | {e_mm:.3f} | {e_deg:.4f} | "
+                  f"{', '.join(f'{x:+.3f}' for x in ec)} | {', '.join(f'{x:.3f}' for x in sc)} | "
+                  f"{', '.join(f'{x:.2f}' for x in sp)} | {100 * p:.1f} % | {bd[0]:.3f} / {bd[1]:.4f} |")  # fmt: skip
     return 0
 
 
@@ -734,10 +834,23 @@ def main(argv: list[str] | None = None) -> int:
         help="--rendered: spiral, chosen (the cell's plan) or TILT/ROLL[/DIRECTIONS] (default spiral chosen)",
     )
     p.add_argument("--draws", type=int, default=1, help="--rendered: noise draws per recorded session (default 1)")
+    p.add_argument("--keep", help="--rendered: keep the recorded sessions in this folder and reuse them from there")
+    p.add_argument("--misses", action="store_true", help="--rendered: list every draw that missed the target")
+    p.add_argument(
+        "--rendered-method",
+        default="refined",
+        help="--rendered: the calibration method (default refined; refined+joints: with the recorded joints)",
+    )
     p.add_argument("--bound", type=int, help="the refinement against the Cramer-Rao bound on this many cell views")
     p.add_argument(
         "--cell-candidates",
         help="--cell / --cell-plan / --bound: the chosen plan's views TILT/ROLL[/DIRECTIONS] (default: the cell's)",
+    )
+    p.add_argument(
+        "--plan-joint-deg",
+        type=float,
+        help="--cell / --cell-plan / --bound: the chosen plan planned for this joint noise, deg per joint (0: for the "
+        "Cartesian noise; default: the cell plan's own)",
     )
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
     p.add_argument("--floor", type=int, nargs="+", help="the Cramer-Rao floor of the best K reachable views, these K")

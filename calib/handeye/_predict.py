@@ -128,7 +128,8 @@ def view_information(
     unit of the poses) / ``robot_rot_rad`` and the PnP covariance of ``object_points`` (K, 3) at ``pixel_px``;
     ``L`` None: the data scale of these views; ``robot_cov`` (M, 6, 6): each view's robot covariance instead
     (rotation rad, translation / ``L``, flange frame; :func:`joint_view_covariances`). Information adds over views;
-    its inverse is the covariance the noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns its X block into mm and deg)."""
+    its inverse is the covariance the noise-weighted estimator reaches (:func:`calib.handeye.covariance_of_X` turns
+    its X block into mm and deg)."""
     B = inv_T(T_flange_cam) @ inv_T(T_base_flange) @ T_base_board
     L = data_scale(B) if L is None else L
     floor = NoiseOptions().floor  # a zero noise would make the information infinite
