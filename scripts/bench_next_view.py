@@ -88,13 +88,14 @@ from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.session import Session, handeye_inputs_from_session
 from calib.sim_cell import (
     HANDEYE_VIEW_PLAN,
+    NOMINAL_CAMERA,
     SPIRAL_VIEW_PLAN,
     run_handeye_sim,
     sim_handeye_targets,
 )
 from calib.synthetic import DEFAULT_BOARD, SYNTHETIC_T_FLANGE_CAM, default_intrinsics, project_board
 from robots.frames import inv_T, make_T, pose_error
-from robots.sim.cell import make_lab_cell
+from robots.sim.cell import NOMINAL_T_FLANGE_CAM, make_lab_cell
 
 
 class SimulatedCell:
@@ -711,6 +712,61 @@ def _floor_score(info: np.ndarray, args) -> tuple[float, Covariance]:
     return max(mm / args.target_mm, deg / args.target_deg), cov
 
 
+def plan_curve_table(args) -> int:
+    """--plan-curve N [N ...]: the cell's plan chosen from a pool of --floor-pool wide views (the wide plan's
+    reachable ones, IK and limits) by calib.next_view.choose_views under each planning model (the Cartesian noise
+    --robot-mm / --robot-deg, the joint noise of each --floor-joint-deg), its first N views' Cramer-Rao bound under
+    each true noise (the same models) and P(within target) of that Gaussian: median and min over cells, then the
+    smallest N of --plan-curve whose median P reaches 50 % and 90 %, and the floor of N views at any spread."""
+    models = [("cartesian", 0.0)] + [(f"joint {j:g} deg", j) for j in args.floor_joint_deg]
+    ns = sorted(args.plan_curve)
+    print(
+        f"the cell's plan from a pool of {args.floor_pool} wide {HANDEYE_VIEW_PLAN.max_tilt_deg:g}/"
+        f"{HANDEYE_VIEW_PLAN.max_roll_deg:g} views ({args.floor_pool * HANDEYE_VIEW_PLAN.directions} directions), "
+        f"cells {args.first_seed}-{args.first_seed + args.seeds - 1}, ranked by choose_views under each planning "
+        f"model (nominal mounting and board); corners {args.px} px, Cartesian {args.robot_mm} mm / {args.robot_deg} "
+        f"deg per axis; P(within {args.target_mm} mm / {args.target_deg} deg) of the first N views' Cramer-Rao bound "
+        "under each true noise\n"
+    )
+    rng = np.random.default_rng(0)
+    table: dict = {}
+    for seed in tqdm(range(args.first_seed, args.first_seed + args.seeds), disable=not sys.stderr.isatty()):
+        v = _cell_views(seed, args.floor_pool, "wide", args)
+        cell = make_lab_cell(seed=seed)
+        X0, Y0, P = NOMINAL_T_FLANGE_CAM, cell.board.T_base_board, v.P
+        infos, orders = {}, {}
+        for name, j in models:
+            cov = joint_view_covariances(v.candidates, v.q, v.model, np.radians(j), 0.0, 1.0) if j else None
+            infos[name] = view_information(v.X, v.Y, v.candidates, P, v.intr, v.robot_m, v.robot_rad, v.px, 1.0,
+                                           robot_cov=cov)  # fmt: skip
+            kw = {"candidate_joints": v.q, "arm": v.model, "joint_sigma_rad": np.radians(j)} if j else {}
+            orders[name] = choose_views(
+                v.candidates, len(v.candidates), X0, Y0, P, NOMINAL_CAMERA, robot_sigma_m=v.robot_m,
+                robot_sigma_rad=v.robot_rad, pixel_sigma_px=v.px, options=NextViewOptions(margin_px=0.0), **kw,
+            )  # fmt: skip
+        for plan_name, order in orders.items():
+            for true_name, info in infos.items():
+                for n in ns:
+                    if n <= len(order):
+                        c = covariance_of_X(v.X, np.linalg.inv(info[order[:n]].sum(axis=0))[:6, :6], 1.0)
+                        table.setdefault((plan_name, true_name, n), []).append(_gaussian_within(c, args, rng)[2])
+    head = " | ".join(f"P at {n}" for n in ns)
+    print(f"| true noise | planned for | {head} | median P >= 50 % from | >= 90 % |")
+    print("|---|---|" + "---|" * len(ns) + "---|---|")
+    for true_name, _ in models:
+        for plan_name, _ in models:
+            med = {n: np.median(table[(plan_name, true_name, n)]) for n in ns if (plan_name, true_name, n) in table}
+            cells = " | ".join(
+                f"{100 * med[n]:.1f} (min {100 * np.min(table[(plan_name, true_name, n)]):.1f})" if n in med else "-"
+                for n in ns
+            )
+            need = [next((f"{n}" for n in ns if med.get(n, 0) >= p), f"> {max(ns)}") for p in (0.5, 0.9)]
+            print(f"| {true_name} | {plan_name} | {cells} | {need[0]} | {need[1]} |", flush=True)
+    floor = " | ".join(f"{100 * _floor_within(n, args):.1f}" for n in ns)
+    print(f"| cartesian | floor: any spread, board known | {floor} | | |")
+    return 0
+
+
 def floor_table(args) -> int:
     """--floor K [K ...]: the Cramer-Rao floor of the best K views the cell's arm reaches (the wide plan's reachable
     views, IK and limits, no joint-step cap; --floor-pool of them), each noise model's views picked greedily for the
@@ -854,6 +910,7 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--cell-bound", type=int, nargs="+", help="the bound of the cell's plans of these view counts")
     p.add_argument("--floor", type=int, nargs="+", help="the Cramer-Rao floor of the best K reachable views, these K")
+    p.add_argument("--plan-curve", type=int, nargs="+", help="the bound of the cell's plan's first N views, these N")
     p.add_argument(
         "--floor-joint-deg",
         type=float,
@@ -918,6 +975,8 @@ def main(argv: list[str] | None = None) -> int:
         return cell_bound_table(args)
     if args.floor:
         return floor_table(args)
+    if args.plan_curve:
+        return plan_curve_table(args)
     if args.cell:
         return cell_table(args)
     print(

@@ -89,6 +89,8 @@ def test_the_error_bound_holds_the_error_with_the_stated_probability(sigmas, p):
     e = rng.normal(size=(100_000, 3)) * sigmas
     want = np.quantile(np.linalg.norm(e, axis=1), p)
     assert error_bound(cov, p) == pytest.approx(want, rel=0.015)  # Box's approximation: < 1 % on these shapes
+    # a stack gives each one's bound; four times the covariance, twice the radius
+    assert error_bound(np.stack([cov, 4.0 * cov]), p) == pytest.approx([want, 2.0 * want], rel=0.015)
     if sigmas == (1.0, 0.0, 0.0) and p == 0.95:  # one weak axis: the old bound held 89 %, not 95 %
         old = np.sqrt(np.trace(cov)) * np.sqrt(7.8147 / 3.0)
         assert np.mean(np.linalg.norm(e, axis=1) <= old) == pytest.approx(0.893, abs=0.005)
