@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -37,7 +37,7 @@ from calib.session import Session
 from robots.camera import Camera, CameraIntrinsics, StereoCamera, project_points
 from robots.driver import JointLimits, LimitError, RobotDriver, WorkspaceLimits
 from robots.frames import inv_T, look_at
-from robots.kinematics import ArmModel, UnreachableError
+from robots.kinematics import ArmModel, IKOptions, UnreachableError
 
 __all__ = [
     "CaptureStats",
@@ -330,6 +330,9 @@ class ViewPlanOptions:
     max_roll_deg: float = 40.0  # deg, rolls about the optical axis within +-this; tuned on: see above
     margin_px: float = 50.0  # px kept free around the predicted board outline (covers the nominal mounting error)
     max_joint_step_rad: float = np.pi / 2  # rad, the largest joint change of one move in the tour
+    # IK seeds per view and distance (robots.kinematics.IKOptions.n_seeds: q_start first, then random ones, which land
+    # in other arm configurations); an unreachable view costs them all at every distance of the grid
+    ik_seeds: int = IKOptions().n_seeds
 
 
 @dataclass(frozen=True)
@@ -374,6 +377,7 @@ def plan_visible_views(
     T_bb = np.asarray(T_base_board, dtype=np.float64)
     T_cam_flange = inv_T(np.asarray(T_flange_cam, dtype=np.float64))
     c_base = T_bb[:3, 3]
+    ik = replace(IKOptions(), n_seeds=opt.ik_seeds)
     # unit-distance views; a view slides along its ray keeping its rotation (it still looks at the centre)
     T_unit = plan_view_poses(
         T_bb, np.zeros(3), n, rng, distance_m=(1.0, 1.0), max_tilt_deg=opt.max_tilt_deg, max_roll_deg=opt.max_roll_deg
@@ -393,7 +397,7 @@ def plan_visible_views(
                 continue
             fits = True
             try:
-                q = model.ik(T_base_cam @ T_cam_flange, "flange", q_near=q0)
+                q = model.ik(T_base_cam @ T_cam_flange, "flange", q_near=q0, options=ik)
             except (UnreachableError, ValueError):
                 continue
             if check is None or check(q):

@@ -74,7 +74,7 @@ from calib.synthetic import TrialStats, errors_vs_truth, run_trials
 from robots.camera import CameraIntrinsics
 from robots.frames import inv_T, look_at, make_T, pose_error
 from robots.io import intrinsics_from_dict, intrinsics_to_dict, pose_to_dict, save_pose_yaml
-from robots.kinematics import UnreachableError
+from robots.kinematics import IKOptions, UnreachableError
 from robots.parallel import BatchOptions, batch_map
 from robots.sim.cell import NOMINAL_STEREO_AIM, NOMINAL_STEREO_EYE, NOMINAL_T_FLANGE_CAM, LabCell, make_lab_cell
 from robots.sim.scene import BoardPlacement
@@ -172,40 +172,48 @@ class HandEyeViewPlan:
     them; False keeps the spiral's order. ``plan_joint_deg``: plan for that robot noise per joint instead, through
     each view's Jacobian (``choose_views``' joint model; None: the Cartesian noise above).
 
-    Tuned on: the lab cell, seeds 0-4, 20 views, the covariance predicted at 0.2 px and 1 mm / 0.02 deg of robot
-    noise (tilts to 60 or 65 deg, rolls to 90 or 180 deg, 4 or 6 directions per view within 5 % of each other;
-    ``scripts/bench_next_view.py --cell-plan`` and ``--rendered`` measure the plan). At 1 mm the translation of
-    ``T_flange_cam`` along the optical axis is seen only through tilts (its information per view ~ sin^2 of the tilt
-    from the mean view direction) and across it only through rolls, so the views must be wide; the cell's UR5
-    reaches about half of the directions at these tilts, hence more directions than views.
+    ``ik_seeds``: IK seeds per direction and distance (:class:`calib.capture.ViewPlanOptions`); 1, from the arm's home
+    alone, keeps every view in the home's arm configuration, so the short-move tour does not break on views that
+    random seeds put in another one.
+
+    Tuned on: the lab cell, cells 0-19, the covariance predicted at 0.2 px and 1 mm / 0.02 deg of robot noise
+    (``scripts/bench_next_view.py --cell-plan``, ``--plan-curve`` and ``--rendered`` measure the plan). At 1 mm
+    the translation of ``T_flange_cam`` along the optical axis is seen only through tilts (its information per view
+    ~ sin^2 of the tilt from the mean view direction) and across it only through rolls, so the views must be wide;
+    the cell's UR5 reaches about half of the directions at these tilts, and the views chosen from a larger pool are
+    better, hence more directions than views. The margin covers the cells' nominal mounting errors (up to 4.8 deg):
+    at 30 px one cell's board left the picture in two thirds of its views.
     """
 
     max_tilt_deg: float = 60.0  # deg; tuned on: the lab cell (see above)
     max_roll_deg: float = 90.0  # deg; the 90 deg joint-step cap keeps wrist moves between +-90 deg rolls in two moves
-    margin_px: float = 30.0  # px; covers the nominal mounting error (~1.5 deg: 10 px at 0.4 m); tuned on: the lab cell
-    directions: int = 4  # view directions per view wanted; tuned on: the lab cell (about half are reachable at 60 deg)
+    margin_px: float = 50.0  # px; covers the nominal mounting error (to ~5 deg at f = 600 px); tuned on: the lab cell
+    directions: int = 6  # view directions per view wanted; tuned on: the lab cell (a richer pool to choose from)
     choose: bool = True
     plan_robot_mm: float = 1.0  # mm per axis: a real arm's absolute error (issue 16)
     plan_robot_deg: float = 0.02  # deg per axis; tuned on: nothing (a real arm's order of magnitude)
     plan_px: float = 0.2  # px per axis (issue 16's level)
     plan_joint_deg: float | None = None  # deg per joint; None: plan for the Cartesian noise
+    ik_seeds: int = 1  # IK seeds per view direction and distance: from the arm's home only (one arm configuration)
 
 
 HANDEYE_VIEW_PLAN = HandEyeViewPlan()
 """The cell's hand-eye capture plan (:func:`calibrate_sim_cell`, :func:`run_handeye_sim`, the demo and the trials)."""
 
-HANDEYE_VIEWS = 40
+HANDEYE_VIEWS = 80
 """How many views the cell's hand-eye session takes in :func:`calibrate_sim_cell` (the demo's stage). At 1 mm of robot
-noise per axis the refinement is at the Cramer-Rao bound of its views (``scripts/bench_next_view.py --bound``: mean
-squared error within 5 % of the bound's), so only more views or wider ones bring the error down, and wider ones
-little (``--cell-bound``, median over cells 0-5: tilts to 70 deg and / or rolls to 180 deg lower the bound's RMS by
-6-14 % at 20 views and 1-11 % at 30, and at 70 / 180 deg one cell's tour kept only 9 of 30 views). Tuned on: the
-lab cell, cells 0-5, rendered capture with 1 mm / 0.02 deg / 0.2 px added, 20 noise draws per session
-(``--rendered``): within 0.5 mm / 0.05 deg in 55 / 70 / 85 % of the draws with 20 / 30 / 40 views (median error
-0.50 / 0.51 / 0.39 mm on the first draw, p90 0.75 / 0.62 / 0.58 mm), for 12 s more CPU in :func:`calibrate_sim_cell`
-than 20 views."""
+noise per axis (issue 16's level) the refinement is at the Cramer-Rao bound of its views
+(``scripts/bench_next_view.py --bound``), and that bound has a floor no plan beats: each view's robot translation
+error reaches ``T_flange_cam``'s translation through an orthogonal ``R_A``, so with ``N`` views its covariance is at
+least ``(1 mm)^2 / N`` per axis, and P(error <= 0.5 mm) at most ``P(chi2_3 <= N / 4)``: 98.1 % at 40 views, 99.8 %
+at 60, 99.98 % at 80. The cell's reachable views spread less than that floor assumes (the optical axis only by
+tilts to 60 deg), so the count that makes a miss rare is about twice the floor's. Tuned on: the lab cell, cells
+0-19, rendered capture with 1 mm / 0.02 deg / 0.2 px added, 10 draws per session (``--rendered``, ``--plan-curve``;
+the figures are in the bench's output)."""
 
-SPIRAL_VIEW_PLAN = HandEyeViewPlan(max_tilt_deg=35.0, max_roll_deg=40.0, margin_px=50.0, directions=3, choose=False)
+SPIRAL_VIEW_PLAN = HandEyeViewPlan(
+    max_tilt_deg=35.0, max_roll_deg=40.0, margin_px=50.0, directions=3, choose=False, ik_seeds=IKOptions().n_seeds
+)
 """The spiral's first reachable views, tilts to 35 deg and rolls to 40 deg: the hand-eye plan before
 :data:`HANDEYE_VIEW_PLAN`, still the plan of the paper route's registration views."""
 
@@ -251,7 +259,7 @@ def sim_handeye_targets(
         plan.directions * n,
         rng,
         ViewPlanOptions(distance_m=distance_m, max_tilt_deg=tilt, max_roll_deg=plan.max_roll_deg,
-                        margin_px=plan.margin_px, max_joint_step_rad=np.inf),
+                        margin_px=plan.margin_px, max_joint_step_rad=np.inf, ik_seeds=plan.ik_seeds),
         check=_reachable(cell),
     )  # fmt: skip
     found = dict(views.targets)
