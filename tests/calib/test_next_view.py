@@ -6,7 +6,14 @@ import numpy as np
 import pytest
 
 from calib.capture import plan_view_poses, predicted_in_image
-from calib.handeye import calibrate_hand_eye, covariance_of_X, error_bound, predict_covariance, view_information
+from calib.handeye import (
+    calibrate_hand_eye,
+    covariance_of_X,
+    error_bound,
+    joint_view_covariances,
+    predict_covariance,
+    view_information,
+)
 from calib.next_view import NextViewOptions, choose_views, propose_next_view
 from calib.synthetic import RealArmOptions, synthetic_eye_in_hand, synthetic_real_arm
 from robots.frames import inv_T
@@ -154,3 +161,31 @@ def test_under_the_joint_model_the_prediction_is_the_refinements_covariance():
     assert np.max(sigmas(cartesian) / solved) > 1.3  # the test tells the old prediction from the refinement's
     with pytest.raises(ValueError, match="candidate_joints"):
         predict_covariance(r, A, B, A[:2], P, K, joints=q, arm=arm)
+
+
+def test_a_plan_for_the_joint_noise_is_the_better_plan_under_it_and_only_under_it():
+    """60 candidate views of a UR5e (tilts to 60 deg, rolls to 90 deg): 10 chosen for 0.1 deg of noise per joint
+    (through each view's Jacobian) score better under that noise than 10 chosen for 1 mm / 0.02 deg per axis, and
+    worse under the Cartesian noise: the score is each plan's own (the larger 95 % bound over its target), computed
+    from the true geometry. The margins here are 9 % and 3 % (2-9 % over seeds 0-3)."""
+    opt = RealArmOptions(joint_offset_deg=0.0, link_mm=0.0, intrinsics_px=0.0, corner_noise_px=0.2, repeat_m=0.0,
+                         repeat_rad=0.0, joint_noise_deg=0.1, max_tilt_deg=60.0, max_roll_deg=90.0)  # fmt: skip
+    arm = ArmModel.for_robot("ur5e")
+    d, _ = synthetic_real_arm(60, np.random.default_rng([3, 2]), opt)
+    A, q, P, K, X, Y = d.T_base_flange, d.joints, d.object_points, d.intrinsics, d.T_flange_cam, d.T_base_board
+    s_q = np.radians(0.1)
+    S = joint_view_covariances(A, q, arm, s_q, 0.0, 1.0)
+
+    def score(idx, joint_truth):
+        info = view_information(X, Y, A[idx], P, K, 1e-3, np.radians(0.02), 0.2, 1.0,
+                                robot_cov=S[idx] if joint_truth else None).sum(axis=0)  # fmt: skip
+        mm, deg = covariance_of_X(X, np.linalg.inv(info)[:6, :6], 1.0).bounds(0.95)
+        return max(mm / 0.5, deg / 0.05)
+
+    o = NextViewOptions(margin_px=0.0)
+    cartesian = choose_views(A, 10, X, Y, P, K, options=o)
+    joint = choose_views(A, 10, X, Y, P, K, options=o, candidate_joints=q, arm=arm, joint_sigma_rad=s_q)
+    assert score(joint, True) < score(cartesian, True)
+    assert score(cartesian, False) < score(joint, False)
+    with pytest.raises(ValueError, match="arm"):
+        choose_views(A, 10, X, Y, P, K, options=o, candidate_joints=q)
