@@ -44,12 +44,20 @@ reported joints and the arm model (the joint model of the robot's noise, calib.h
 with --cell its next-best prediction then prices each view at its joints (calib.handeye.predict_covariance joints=),
 --cartesian-prediction with the Cartesian noise instead (the old prediction); --strategies: only these of --cell.
 --floor K [K ...]: the Cramer-Rao floor of the best K views the arm reaches, under the Cartesian noise and the joint
-noise of --floor-joint-deg, and how many views the bound itself needs for the target.
+noise of --floor-joint-deg, and how many views the bound itself needs for the target. --plan-curve N [N ...]: the cell's
+plan ranked from one pool of --floor-pool wide views under each planning model (Cartesian, each --floor-joint-deg),
+the bound of its first N views under each true noise, and the floor of N views at any spread (P(chi2_3 <= N t^2 /
+s^2) for a target t and s per axis of robot translation noise). --rendered also gives each session's coverage, the
+bound of its own views and, with --misses, every draw that missed; --keep DIR records the sessions once.
 
   python scripts/bench_next_view.py --cell --seeds 20 --max-poses 20 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --cell-plan 20 --seeds 12 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --rendered 20 30 40 --rendered-plans chosen --draws 20 --seeds 6 --robot-mm 1.0 \
       --robot-deg 0.02
+  python scripts/bench_next_view.py --rendered 80 --rendered-plans chosen --draws 10 --seeds 20 --robot-mm 1.0 \
+      --robot-deg 0.02 --misses --keep /tmp/sessions
+  python scripts/bench_next_view.py --plan-curve 10 15 20 30 40 50 60 70 80 --floor-pool 100 --floor-joint-deg 0.1 \
+      --seeds 10 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --robot-mm 1.0 --robot-deg 0.02
   python scripts/bench_next_view.py --bound 20 --seeds 4 --sessions 100 --joint-noise-deg 0.057 \
       --bound-methods refined-poses refined refined-poses+joints refined+joints
