@@ -35,6 +35,7 @@ __all__ = [
     "compute_disparity",
     "estimate_normals_knn",
     "evaluate_disparity",
+    "normals_defined",
     "organized_normals",
     "rectify_pair",
     "reproject_roi",
@@ -331,6 +332,32 @@ def organized_normals(
         r1 = min(h, r0 + rows)
         a, b = max(0, r0 - halo), min(h, r1 + halo)
         out[r0:r1] = _normals_rows(P[a:b], step, smoothing, vp)[r0 - a : r1 - a]
+    return out
+
+
+def normals_defined(valid: NDArray[np.bool_], *, step: int = 2, smoothing: int = 2) -> NDArray[np.bool_]:
+    """Where :func:`organized_normals` of a cloud whose finite points are ``valid`` (h, w) can give a normal,
+    without computing it: a valid point at least ``step`` pixels from the border whose four neighbours at
+    ``+-step`` along the rows and columns each have a valid point within ``smoothing`` pixels (the box mean
+    there exists; with ``smoothing`` 0: are valid). The normal is then finite unless its two differences are
+    exactly parallel (a zero cross product), so ``isfinite(organized_normals(P))`` is this mask less those.
+    For a caller that needs the points first and the normals only later, or not at all (a skipped fit)."""
+    V = np.asarray(valid, dtype=bool)
+    if V.ndim != 2:
+        raise ValueError(f"valid must be an (h, w) mask, got shape {V.shape}")
+    h, w = V.shape
+    s = int(step)
+    out = np.zeros((h, w), dtype=bool)
+    if not (h > 2 * s and w > 2 * s):
+        return out
+    if smoothing > 0:
+        k = (2 * smoothing + 1, 2 * smoothing + 1)
+        near = cv2.boxFilter(V.astype(np.float32), -1, k, normalize=False, borderType=cv2.BORDER_CONSTANT) > 0.5
+    else:
+        near = V
+    out[s:-s, s:-s] = (
+        V[s:-s, s:-s] & near[s:-s, 2 * s :] & near[s:-s, : -2 * s] & near[2 * s :, s:-s] & near[: -2 * s, s:-s]
+    )
     return out
 
 

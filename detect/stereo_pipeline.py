@@ -69,6 +69,7 @@ from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
     compute_disparity,
+    normals_defined,
     organized_normals,
     rectify_pair,
     reproject_roi,
@@ -270,7 +271,8 @@ class StereoDetection:
     consistent : bool
         Both within ``options.check`` (False when there is nothing to compare).
     cloud, points, normals
-        The organized ROI cloud and the (N, 3) points and normals given to the fit, m.
+        The organized ROI cloud and the (N, 3) points (m) and unit normals given to the fit; ``normals`` None
+        when no fit ran (the fit skipped, ``fit_skipped``, or too few points): only the fit needs them.
     silhouette : SilhouetteStereo or None
         Silhouette stereo in the stereo frame (its covariance in the chart of its axis there); with one view
         (the right image without contours) and a known radius it is the mono pose with its covariance.
@@ -360,10 +362,30 @@ def roi_cloud(
 
     Returns
     -------
-    points (N, 3) m, normals (N, 3) unit (the valid, masked ones, in row order), the organized cloud and the
-    timings (ms) of "bm", "reproject", "normals", "select" (and "enhance").
+    points (N, 3) m, normals (N, 3) unit (the valid, masked ones with a normal, in row order), the organized
+    cloud and the timings (ms) of "bm", "reproject", "normals", "select" (and "enhance").
     """
     opt = options or CloudOptions()
+    P, idx, cloud, t = _roi_points(left_rect, right_rect, rectification, roi, opt, mask, clock)
+    t0 = clock()
+    P, N = _with_normals(P, idx, cloud, opt)
+    t["normals"] = 1e3 * (clock() - t0)
+    return P, N, cloud, t
+
+
+def _roi_points(
+    left_rect: NDArray,
+    right_rect: NDArray,
+    rectification,
+    roi: tuple[int, int, int, int] | None,
+    opt: CloudOptions,
+    mask: NDArray[np.bool_] | None,
+    clock: Callable[[], float],
+) -> tuple[NDArray, NDArray[np.intp], OrganizedCloud, dict[str, float]]:
+    """:func:`roi_cloud` without the normals: the points (N, 3) m where a normal is defined
+    (:func:`detect.stereo.normals_defined`: a superset of those with a finite one, by the few whose
+    differences vanish), their flat indices into the organized cloud, the cloud and the timings ("bm",
+    "reproject", "select", and "enhance"). The normals cost a pass over the ROI that only the cloud fit needs."""
     matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)
     t: dict[str, float] = {}
     if opt.enhance is not None:
@@ -373,14 +395,10 @@ def roi_cloud(
     disp = compute_disparity(left_rect, right_rect, matcher, roi, clock=clock)
     t["bm"] = disp.ms
     cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5,
-                         clock=clock)
+                         clock=clock)  # fmt: skip
     t["reproject"] = cloud.timings_ms["reproject"]
     t0 = clock()
-    N = organized_normals(cloud.points, step=opt.normal_step, smoothing=opt.normal_smoothing)
-    t["normals"] = 1e3 * (clock() - t0)
-    t0 = clock()
-    # Per component and by np.compress: the same points, a tenth of np.all(axis=-1) and boolean indexing's time.
-    keep = cloud.valid() & np.isfinite(N[..., 0]) & np.isfinite(N[..., 1]) & np.isfinite(N[..., 2])
+    keep = normals_defined(cloud.valid(), step=opt.normal_step, smoothing=opt.normal_smoothing)
     if mask is not None and opt.use_mask:
         x, y = cloud.origin
         h, w = keep.shape
@@ -389,10 +407,24 @@ def roi_cloud(
             k = 2 * opt.mask_erode + 1
             m = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
         keep &= m
-    flat = keep.reshape(-1)
-    P, N = np.compress(flat, cloud.points.reshape(-1, 3), axis=0), np.compress(flat, N.reshape(-1, 3), axis=0)
+    idx = np.flatnonzero(keep)
+    # By np.take on the flat cloud: the same points, a tenth of boolean indexing's time.
+    P = np.take(cloud.points.reshape(-1, 3), idx, axis=0)
     t["select"] = 1e3 * (clock() - t0)
-    return P, N, cloud, t
+    return P, idx, cloud, t
+
+
+def _with_normals(
+    P: NDArray, idx: NDArray[np.intp], cloud: OrganizedCloud, opt: CloudOptions
+) -> tuple[NDArray, NDArray]:
+    """The points ``P`` (N, 3) at the flat indices ``idx`` of ``cloud`` with their normals
+    (:func:`detect.stereo.organized_normals` of the organized cloud), those whose normal is not finite left out."""
+    N = organized_normals(cloud.points, step=opt.normal_step, smoothing=opt.normal_smoothing)
+    N = np.take(N.reshape(-1, 3), idx, axis=0)
+    ok = np.isfinite(N[:, 0]) & np.isfinite(N[:, 1]) & np.isfinite(N[:, 2])
+    if ok.all():
+        return P, N
+    return np.compress(ok, P, axis=0), np.compress(ok, N, axis=0)
 
 
 def _mono_in_stereo(mono: MonoPose | None, R1: NDArray) -> CylinderAxis | None:
@@ -704,10 +736,13 @@ def _fuse(
     opt: StereoOptions,
     n_cloud: int,
     fB: float,
+    memo: dict | None = None,
 ) -> FusedAxis | None:
     """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
     without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
-    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
+    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error. ``memo``: a dict kept between the
+    calls of one pair: the silhouettes' estimate with the cloud's depth is computed once for the same
+    ``sil`` and ``points`` objects (the lazy fit's test and the fusion after the fit)."""
     ests = []
     per_block = 1.0
     if points is not None and len(points):
@@ -729,7 +764,9 @@ def _fuse(
             C = C + np.diag([0.0, 0.0, b2, b2, b2])
         if C is not None:
             ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
-    if sil is not None and sil.axis is not None and sil.covariance is not None:
+    if memo and memo["sil"] is sil and memo["points"] is points and memo["n_cloud"] == n_cloud:
+        ests.append(memo["est"])
+    elif sil is not None and sil.axis is not None and sil.covariance is not None:
         name = "silhouette" if np.isfinite(sil.epipolar_angle_deg) else "mono"
         ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
             opt.radius is not None or not sil.degenerate
@@ -744,6 +781,8 @@ def _fuse(
                 upd, m2 = got
                 est = upd if m2 <= opt.max_depth_chi2 else replace(est, trusted=False)
         ests.append(est)
+        if memo is not None:
+            memo.update(sil=sil, points=points, n_cloud=n_cloud, est=est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
 
@@ -954,15 +993,17 @@ def _detect_rectified(
     x0, y0 = max(int(roi[0]) - m, 0), max(int(roi[1]) - m, 0)
     x1, y1 = min(int(roi[0] + roi[2]) + m, w), min(int(roi[1] + roi[3]) + m, h)
     roi_m = (x0, y0, x1 - x0, y1 - y0)
-    P, N, cloud, tc = roi_cloud(L, R, rectification, roi_m, opt.cloud, mask, clock=opt.clock)
+    # The normals wait for the fit: the silhouettes' depth check and a skipped fit need the points alone.
+    P, idx, cloud, tc = _roi_points(L, R, rectification, roi_m, opt.cloud, mask, opt.clock)
     timings.update(tc)
+    N = None
     t0 = opt.clock()
     mono_axis = _mono_in_stereo(det.mono if det is not None else None, rectification.R1)
     rng = np.random.default_rng(opt.seed)
     n_cloud = len(P)
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
-        P, N = P[sel], N[sel]
+        P, idx = P[sel], idx[sel]
     timings["subsample"] = 1e3 * (opt.clock() - t0)
     if suspect is not None and len(P) >= 30:
         t0 = opt.clock()
@@ -970,9 +1011,10 @@ def _detect_rectified(
         timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
     fB = -float(rectification.P2[0, 3])
     lazy = None  # the silhouettes with the cloud's depth, fused (the lazy fit's test)
+    memo: dict = {}
     if (opt.lazy_fit or by_band) and len(P) >= 30 and _two_views(sil):
         t0 = opt.clock()
-        lazy = _fuse(None, P, sil, opt, n_cloud, fB)
+        lazy = _fuse(None, P, sil, opt, n_cloud, fB, memo)
         timings["fusion"] = 1e3 * (opt.clock() - t0)
     if by_band and lazy is not None and lazy.conflicts and not lazy.reliable:
         # The cloud contradicts the estimate from the band search's right contours: the right view's mono stage
@@ -1015,6 +1057,9 @@ def _detect_rectified(
                 mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
                 cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip
+    t0 = opt.clock()
+    P, N = _with_normals(P, idx, cloud, opt.cloud)
+    timings["normals"] = 1e3 * (opt.clock() - t0)
     criterion = opt.criterion
     if opt.radius is not None:
         rr = (opt.radius * (1 - opt.radius_tolerance), opt.radius * (1 + opt.radius_tolerance))
@@ -1028,7 +1073,7 @@ def _detect_rectified(
     T = cylinder_pose(fit) if fit.axis is not None else None
     angle, offset, consistent = _cross_check(mono_axis, fit.axis, opt.check)
     t0 = opt.clock()
-    fused = _fuse(fit, P, sil, opt, n_cloud, fB)
+    fused = _fuse(fit, P, sil, opt, n_cloud, fB, memo)
     timings["fusion"] = timings.get("fusion", 0.0) + 1e3 * (opt.clock() - t0)
     timings["total"] = 1e3 * (opt.clock() - t_all)
     msg = fit.message

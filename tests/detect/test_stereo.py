@@ -19,6 +19,7 @@ from detect.stereo import (
     compute_disparity,
     estimate_normals_knn,
     evaluate_disparity,
+    normals_defined,
     organized_normals,
     reproject_roi,
 )
@@ -108,6 +109,18 @@ def test_organized_normals_on_a_sphere():
         assert np.array_equal(
             organized_normals(P, step=3, smoothing=4), stereo._normals_rows(P, 3, 4, np.zeros(3)), equal_nan=True
         )
+    # Where a normal is defined, known without computing it: the finite normals exactly, on the sphere with its
+    # hole and its rim, for each stencil (smoothing below, at and above the step).
+    valid = np.all(np.isfinite(P), axis=-1)
+    for step, smoothing in ((2, 2), (3, 4), (3, 1), (2, 0)):
+        finite = np.all(np.isfinite(organized_normals(P, step=step, smoothing=smoothing)), axis=-1)
+        assert np.array_equal(normals_defined(valid, step=step, smoothing=smoothing), finite), (step, smoothing)
+    # An isolated point: the box means either side hold only it, so the differences vanish and so does the normal,
+    # which the mask cannot know (its documented exception): the mask is a superset by that point.
+    Q = np.full_like(P, np.nan)
+    Q[40, 40] = P[40, 40]
+    assert normals_defined(np.isfinite(Q[..., 0]), step=2, smoothing=2)[40, 40]
+    assert np.isnan(organized_normals(Q)[40, 40]).all()
 
 
 def test_knn_normals_on_a_sphere():

@@ -216,10 +216,14 @@ def test_silhouette_stereo_needs_no_texture():
     # result says so; the paper's path (lazy_fit False) fits.
     lazy = r
     assert lazy.fit is None and "fit" not in lazy.timings_ms and lazy.fit_skipped and lazy.present
+    # Only the fit needs normals: none computed for the skipped one; the paper's path gets them per point.
+    assert lazy.normals is None and "normals" not in lazy.timings_ms and len(lazy.points) > 100
     assert lazy.axis is lazy.fused.axis and np.allclose(lazy.T_stereo_cylinder[:3, 2], lazy.fused.axis.direction)
     full = detect_stereo(L, R, rect, StereoOptions(cloud=CloudOptions(depth_range=(0.8, 1.8)), lazy_fit=False),
                          rectified=True)  # fmt: skip
     assert full.fit is not None and "fit" in full.timings_ms and not full.fit_skipped
+    assert "normals" in full.timings_ms and full.normals.shape == full.points.shape
+    assert np.allclose(np.linalg.norm(full.normals, axis=1), 1.0)
 
 
 def test_fused_estimate_on_the_lab_pair():
