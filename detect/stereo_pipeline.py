@@ -193,6 +193,16 @@ class StereoOptions:
         (``cloud_depth``), are reliable on their own: the fit would only be checked against them. The result
         then says so (``fit`` None, ``fit_skipped`` True; ``present``, ``axis`` and ``T_stereo_cylinder`` are
         the fused estimate's). False: always fit (the paper's path).
+    lazy_fit_trusted : bool
+        With ``lazy_fit``, skip the fit also when those silhouettes are trusted (their own checks passed, the
+        cloud's depth agrees, no conflict) but not reliable (too uncertain): the result then has ``present``
+        False, ``fit_skipped`` True and the unreliable fused estimate, so no reliable cloud fit can stand in
+        for it (``approach.perception`` uses one). Built and off: on the cell (tuning seed 0) it kept the fused
+        success (60 pairs: coastal 53, turbid 53; 20 pairs: air 20, coastal 18, turbid 17, lab pair 20) but
+        clear water lost one (19 -> 18), and the fused estimates marked reliable fell (air 20 -> 19, clear
+        20 -> 16, lab pair 20 -> 18; 60 pairs: coastal 32 -> 30, turbid 29 -> 28): the fit makes those
+        reliable. It cut the median frame by 8 % in air and the lab pair, 12 % in clear water, 24-25 % in
+        coastal and turbid water (the fit there takes 14-30 ms).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -222,6 +232,7 @@ class StereoOptions:
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
     lazy_fit: bool = True  # tuned on: the cell in air, water and the lab pair, seeds 0 and 5 (same outcomes)
+    lazy_fit_trusted: bool = False  # built and off: see the attribute's entry
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -1054,6 +1065,15 @@ def _detect_rectified(
             return StereoDetection(
                 True, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", axis=fused.axis,
                 T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
+                mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
+                cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
+            )  # fmt: skip
+        if opt.lazy_fit_trusted and fused.trusted and not fused.conflicts:
+            timings["total"] = 1e3 * (opt.clock() - t_all)
+            angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
+            return StereoDetection(
+                False, f"no cloud fit (the silhouettes are trusted, not reliable: lazy_fit_trusted); {fused.message}",
+                axis=fused.axis, T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
                 mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
                 cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip

@@ -23,8 +23,9 @@ thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads), so CPU time is th
    matcher's accuracy on Middlebury.
 6. **stages**: ``detect_stereo`` per stage (this thread's CPU clock, ``StereoOptions.clock``), median and p90,
    on the stereo-air pairs and on as many pairs of the simulated cell in clear, coastal and turbid-lake water
-   and of the lab cell's own pair, the defaults against the ones they replaced (the right view's mono stage
-   on every pair), interleaved, with the fused success of each and its reliable-but-wrong count.
+   and of the lab cell's own pair, the defaults against a variant (``--against``: the band search, the moved
+   left contours, the fit on every pair), interleaved, with the fused success of each, how many it marked
+   reliable and its reliable-but-wrong count.
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
 folder by the simulator. ``--only`` runs some tables (e.g. ``--only cloud`` to compare two checkouts' stages).
@@ -416,7 +417,7 @@ STAGES = ("rectify", "mono", "band_search", "mono_right", "silhouette", "bm", "r
           "subsample", "fit", "fusion")  # fmt: skip
 # Rows of table 6: the stages, the pair search, the frame, what no stage claims, and the frame without its two mono
 # stages (what the stereo path adds to the mono detector's own work, detect/pipeline.py).
-ROWS = (*STAGES, "pair search", "no stage", "total", "total - mono stages")
+ROWS = (*STAGES, "pair search", "no stage", "total", "total - mono stages", "total, no pair search")
 
 
 def _stage_conditions(frames: int, ds: Path, seed: int):
@@ -436,18 +437,29 @@ def _stage_conditions(frames: int, ds: Path, seed: int):
     ]  # fmt: skip
 
 
-def _stage_table(ds: Path, frames: int, seed: int) -> None:
+# The variants table 6 puts beside the defaults (--against): the StereoOptions fields each sets.
+AGAINST = {
+    "band": ("the band search (StereoOptions.band_search, built and off)", {"band_search": BandSearchOptions()}),
+    "moved": ("the left contours moved to the right view (detect_right False)", {"detect_right": False}),
+    "fit-always": ("the cloud fit on every pair (lazy_fit False)", {"lazy_fit": False}),
+    "trusted": ("no fit for trusted silhouettes (lazy_fit_trusted, built and off)", {"lazy_fit_trusted": True}),
+}
+
+
+def _stage_table(ds: Path, frames: int, seed: int, against: str = "band") -> None:
     """Per-stage CPU ms (median / p90 over the pairs where the stage ran, this thread's clock) of
-    ``detect_stereo`` with the defaults (the right view's mono stage on every pair) against the epipolar band
-    search (``StereoOptions.band_search``, built and off), interleaved pair by pair, with the fused estimate's
-    success (Fig. 7, as ``eval_pose.py --full-path`` scores it) and how many marked reliable were wrong, of each on
-    the same pairs."""
-    before, after = {}, {"band_search": BandSearchOptions()}
+    ``detect_stereo`` with the defaults (the right view's mono stage on every pair) against a variant
+    (:data:`AGAINST`), interleaved pair by pair, with the fused estimate's success (Fig. 7, as
+    ``eval_pose.py --full-path`` scores it), how many it marked reliable and how many of those were wrong, of each
+    on the same pairs."""
+    what, fields = AGAINST[against]
+    before, after = {}, fields
     rows = []
     for name, samples, cfg in _stage_conditions(frames, ds, seed):
         got = {"before": {}, "after": {}}
         ok = {"before": 0, "after": 0}
         wrong = {"before": 0, "after": 0}
+        reliable = {"before": 0, "after": 0}
         for s in samples:
             for v, extra in (("before", before), ("after", after)):
                 # The pair scored as eval_pose --full-path scores it (the target the mono stage picks, its radius
@@ -459,11 +471,13 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
                 # The first run's time in no stage (the pair search's second run, paired_total, counts whole).
                 none = t["total"] - sum(t.get(k, 0.0) for k in (*STAGES, "candidates", "pairing", "paired_total"))
                 for k in ROWS:
-                    x = {"pair search": pair, "no stage": none, "total - mono stages": rest}.get(k, t.get(k))
+                    x = {"pair search": pair, "no stage": none, "total - mono stages": rest,
+                         "total, no pair search": t["total"] if pair == 0 else None}.get(k, t.get(k))  # fmt: skip
                     if x:
                         got[v].setdefault(k, []).append(x)
                 ok[v] += any(r.method == "fused" and r.success for r in recs)
                 wrong[v] += any(r.method == "fused" and r.reliable and not r.success for r in recs)
+                reliable[v] += any(r.method == "fused" and r.reliable for r in recs)
         for k in ROWS:
             cells = []
             for v in ("before", "after"):
@@ -474,10 +488,11 @@ def _stage_table(ds: Path, frames: int, seed: int) -> None:
                 ratio = f"{np.median(got['after'][k]) / np.median(got['before'][k]):.2f}"
             rows.append([name, k, *cells, ratio])
         rows.append([name, "fused success", f"{ok['before']} / {len(samples)}", f"{ok['after']} / {len(samples)}", ""])
+        rows.append([name, "marked reliable", str(reliable["before"]), str(reliable["after"]), ""])
         rows.append([name, "reliable but wrong", str(wrong["before"]), str(wrong["after"]), ""])
     _table(
         f"6. detect_stereo per stage, CPU ms median / p90 (pairs where it ran), {frames} pairs per condition, known "
-        f"radius; before: the defaults (the right view's mono stage on every pair); after: the band search",
+        f"radius; before: the defaults; after: {what}",
         ["condition", "stage", "before", "after", "after / before"],
         rows,
     )
@@ -494,6 +509,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="targets fitted with the replaced PSO/DE budgets, ~1 s each (default: 5)")  # fmt: skip
     p.add_argument("--only", nargs="+", choices=TABLES, default=list(TABLES), help="tables to run (default: all)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--against", choices=tuple(AGAINST), default="band",
+                   help="table 6: the variant beside the defaults (default: %(default)s)")  # fmt: skip
     args = p.parse_args(argv)
     if args.frames < 1 or args.repeat < 1 or args.seeds < 1 or args.legacy_targets < 0:
         p.error("--frames, --repeat and --seeds must be >= 1, --legacy-targets >= 0")
@@ -521,7 +538,7 @@ def main(argv: list[str] | None = None) -> int:
     if "middlebury" in args.only:
         _middlebury(args.repeat)
     if "stages" in args.only:
-        _stage_table(ds, args.frames, args.seed)
+        _stage_table(ds, args.frames, args.seed, args.against)
     if tmp is not None:
         tmp.cleanup()
     return 0

@@ -433,3 +433,24 @@ def test_band_search_finds_the_right_contours_at_their_own_disparity():
     assert search_pair(L, flat, lines_left, np.stack([ends, ends]), (20.0, 140.0)) is None
     with pytest.raises(ValueError, match="d_range"):
         search_pair(L, R, lines_left, np.stack([ends, ends]), (140.0, 20.0))
+
+
+def test_trusted_silhouettes_skip_the_fit_only_when_asked():
+    """Coastal water, cell pair 51 of seed 0: both views' silhouettes with the cloud's depth are trusted but too
+    uncertain on their own; the default path fits the cloud, and the fit makes the fused estimate reliable.
+    With lazy_fit_trusted the fit is skipped: the same silhouettes, within the Fig. 7 criteria, but the result is
+    not present and its fusion not reliable (no cloud fit to stand in for it)."""
+    from detect.evaluation.pose import CellPairs, cell_sample
+
+    s = cell_sample(CellPairs(52, 0, "coastal"), 51)
+    truth = s.cylinders[0]
+    cfg = StereoOptions(cloud=CloudOptions(block_size=15), radius=truth.radius)
+    fit = detect_stereo(s.left, s.right, s.rectification, cfg)
+    assert fit.present and fit.fit is not None and not fit.fit_skipped and "fit" in fit.timings_ms
+    assert fit.fused.reliable and "cloud" in fit.fused.used, fit.fused.message
+    assert axis_errors(fit.fused.axis, truth).success()
+    skip = detect_stereo(s.left, s.right, s.rectification, replace(cfg, lazy_fit_trusted=True))
+    assert skip.fit is None and skip.fit_skipped and not skip.present and "fit" not in skip.timings_ms
+    assert skip.fused.trusted and not skip.fused.reliable and skip.fused.used == ("silhouette+depth",)
+    assert axis_errors(skip.fused.axis, truth).success()
+    assert skip.normals is None and skip.axis is skip.fused.axis
