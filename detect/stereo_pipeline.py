@@ -197,12 +197,14 @@ class StereoOptions:
         With ``lazy_fit``, skip the fit also when those silhouettes are trusted (their own checks passed, the
         cloud's depth agrees, no conflict) but not reliable (too uncertain): the result then has ``present``
         False, ``fit_skipped`` True and the unreliable fused estimate, so no reliable cloud fit can stand in
-        for it (``approach.perception`` uses one). Built and off: on the cell (tuning seed 0) it kept the fused
+        for it (``approach.perception`` uses one). Built and off: on the cell's tuning seed 0 it kept the fused
         success (60 pairs: coastal 53, turbid 53; 20 pairs: air 20, coastal 18, turbid 17, lab pair 20) but
-        clear water lost one (19 -> 18), and the fused estimates marked reliable fell (air 20 -> 19, clear
-        20 -> 16, lab pair 20 -> 18; 60 pairs: coastal 32 -> 30, turbid 29 -> 28): the fit makes those
-        reliable. It cut the median frame by 8 % in air and the lab pair, 12 % in clear water, 24-25 % in
-        coastal and turbid water (the fit there takes 14-30 ms).
+        clear water lost one (19 -> 18), and the estimates marked reliable fell (air 20 -> 19, clear 20 -> 16,
+        lab pair 20 -> 18; 60 pairs: coastal 32 -> 30, turbid 29 -> 28): the fit makes those reliable. On the
+        independent seed 5 (20 pairs) air lost one to a reliable-but-wrong estimate (20 -> 19, none -> 1) and
+        coastal one (18 -> 17); reliable clear 17 -> 14, lab pair 20 -> 16. It cut the median frame by 8 % in
+        air and the lab pair, 12 % in clear water, 24-25 % in coastal and turbid water (where the fit takes
+        14-30 ms).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
