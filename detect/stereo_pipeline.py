@@ -153,6 +153,11 @@ class StereoOptions:
         The method's options; None: its defaults.
     init_from_mono : bool
         Start PSO/DE from the mono pose (needs ``radius``).
+    give_up_fit : bool
+        The RANSAC fit stops once a hypothesis holding ``criterion.min_fitness`` of the points would have been
+        drawn and none was (:class:`detect.cylinder.RansacOptions` ``give_up_below``, unless ``fit`` sets it):
+        such a fit is unreliable whatever it finds. Under water, where the cloud holds 1-3 % of inliers, the
+        search otherwise runs 4000-10000 hypotheses (16-36 ms) for an unreliable fit. False: the full search.
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
@@ -245,6 +250,7 @@ class StereoOptions:
     criterion: CylinderCriterion = CylinderCriterion(radius_range=(0.01, 0.25))
     fit: RansacOptions | PSOOptions | DEOptions | None = None
     init_from_mono: bool = False
+    give_up_fit: bool = True  # tuned on: the cell, seeds 0 and 5 (see the attribute's entry)
     seed: int | None = 0
     check: CrossCheckOptions = CrossCheckOptions()
     clock: Callable[[], float] = time.perf_counter
@@ -1089,8 +1095,13 @@ def _detect_rectified(
     init = None
     if opt.init_from_mono and mono_axis is not None and opt.method != "ransac" and opt.radius is not None:
         init = (mono_axis.point, mono_axis.direction, opt.radius)
+    fit_opt = opt.fit
+    if opt.give_up_fit and opt.method == "ransac":
+        fit_opt = fit_opt if fit_opt is not None else RansacOptions()
+        if fit_opt.give_up_below is None:  # below min_fitness the fit is unreliable: no use searching for one
+            fit_opt = replace(fit_opt, give_up_below=criterion.min_fitness)
     t0 = opt.clock()
-    fit = fit_cylinder(P, N, opt.method, criterion, opt.fit, seed=rng, init=init, frame="stereo")
+    fit = fit_cylinder(P, N, opt.method, criterion, fit_opt, seed=rng, init=init, frame="stereo")
     timings["fit"] = 1e3 * (opt.clock() - t0)
     T = cylinder_pose(fit) if fit.axis is not None else None
     angle, offset, consistent = _cross_check(mono_axis, fit.axis, opt.check)

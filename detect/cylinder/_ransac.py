@@ -27,7 +27,10 @@ class RansacOptions:
     """Tunables of the 2-point RANSAC of :func:`detect.cylinder.fit_cylinder`.
 
     ``local_consensus``: None (the default) or the LO-RANSAC stage after the refinement, see
-    :class:`LocalConsensusOptions`.
+    :class:`LocalConsensusOptions`. ``give_up_below``: an inlier fraction (e.g. the criterion's ``min_fitness``,
+    below which a fit is unreliable anyway); the search stops once a model holding it would have been drawn with
+    ``probability`` (``log(1 - p) / log(1 - f^2)`` hypotheses) and none scores it on the subsample. None: search
+    up to the adaptive count or ``max_iterations``.
     """
 
     max_iterations: int = 10000  # hypotheses at most; PCL's tutorial (setMaxIterations)
@@ -38,6 +41,7 @@ class RansacOptions:
     min_normal_angle_deg: float = 5.0  # deg: pairs with near-parallel normals give no axis; tuned on: stereo-air
     knn_for_normals: int = 20  # neighbours of the k-NN PCA normals, only when no normals are given; PCL's tutorial 50
     local_consensus: LocalConsensusOptions | None = None  # None: off; tuned on: stereo-air (no accuracy gain)
+    give_up_below: float | None = None  # inlier fraction; None: off
 
 
 def _two_point_models(P, Nrm, i, j, sin_min: float, r_lo: float, r_hi: float, thr: float, w: float):
@@ -78,9 +82,13 @@ def _ransac(P, Pt, Nsample, Nt, PP, NP, thr, w, r_lo, r_hi, rng, opt: RansacOpti
     cand_x: list[NDArray] = []
     cand_score: list[NDArray] = []
     needed = opt.max_iterations
+    give_up, least = opt.max_iterations + 1, 0  # hypotheses, and the subsample score that must appear by then
+    if opt.give_up_below is not None and 0.0 < opt.give_up_below < 1.0:
+        give_up = int(math.ceil(math.log(1 - opt.probability) / math.log(1 - opt.give_up_below**2)))
+        least = opt.give_up_below * m
     it = 0
     best_sub = 0
-    while it < min(needed, opt.max_iterations):
+    while it < min(needed, opt.max_iterations) and not (it >= give_up and best_sub < least):
         B = min(opt.batch_size, opt.max_iterations - it)
         it += B
         a, d, r = _two_point_models(P, Nsample, rng.integers(0, n, B), rng.integers(0, n, B), sin_min, r_lo, r_hi,

@@ -234,6 +234,25 @@ def test_no_cylinder_is_reported_unreliable():
     assert not fit.reliable and fit.fitness < 0.1
 
 
+def test_ransac_gives_up_where_no_reliable_model_can_be():
+    """give_up_below: on clutter no hypothesis holds 10 % of the points, so after the hypotheses that would have
+    drawn such a model with probability 0.999 (log(0.001) / log(1 - 0.1^2) = 688, six batches of 128) the
+    search stops, where it otherwise runs to max_iterations; on a cloud that holds a cylinder it changes nothing."""
+    rng = np.random.default_rng(2)
+    noise = rng.uniform(-0.3, 0.3, (3000, 3))
+    normals = rng.normal(size=(3000, 3))
+    full = fit_cylinder(noise, normals, criterion=SYNTH, seed=0)
+    quick = fit_cylinder(noise, normals, options=RansacOptions(give_up_below=0.1), criterion=SYNTH, seed=0)
+    assert full.iterations == RansacOptions().max_iterations and quick.iterations == 6 * 128
+    assert not full.reliable and not quick.reliable and quick.fitness < 0.1
+    # 2000 of 4500 points on the cylinder, of which the visible arc within the threshold holds 12 %: above 10 %.
+    c = make_synthetic_cloud(np.random.default_rng(4), n_cylinder=2000, n_plane=1000, n_clutter=1500)
+    a = fit_cylinder(c.points, c.normals, criterion=SYNTH, seed=3)
+    b = fit_cylinder(c.points, c.normals, options=RansacOptions(give_up_below=0.1), criterion=SYNTH, seed=3)
+    assert a.reliable and b.iterations == a.iterations and np.array_equal(b.axis_dir, a.axis_dir)
+    assert axis_errors(b.axis, c.truth).success()
+
+
 @pytest.mark.parametrize("method", ["ransac", "pso", "de"])
 def test_a_plane_and_a_sphere_are_no_cylinder_for_any_method(method):
     """Issue 17: each method fitted a plane (r 0.36-0.42 m) and a sphere as reliable; the model comparison (the
