@@ -202,14 +202,9 @@ class StereoOptions:
         With ``lazy_fit``, skip the fit also when those silhouettes are trusted (their own checks passed, the
         cloud's depth agrees, no conflict) but not reliable (too uncertain): the result then has ``present``
         False, ``fit_skipped`` True and the unreliable fused estimate, so no reliable cloud fit can stand in
-        for it (``approach.perception`` uses one). Built and off: on the cell's tuning seed 0 it kept the fused
-        success (60 pairs: coastal 53, turbid 53; 20 pairs: air 20, coastal 18, turbid 17, lab pair 20) but
-        clear water lost one (19 -> 18), and the estimates marked reliable fell (air 20 -> 19, clear 20 -> 16,
-        lab pair 20 -> 18; 60 pairs: coastal 32 -> 30, turbid 29 -> 28): the fit makes those reliable. On the
-        independent seed 5 (20 pairs) air lost one to a reliable-but-wrong estimate (20 -> 19, none -> 1) and
-        coastal one (18 -> 17); reliable clear 17 -> 14, lab pair 20 -> 16. It cut the median frame by 8 % in
-        air and the lab pair, 12 % in clear water, 24-25 % in coastal and turbid water (where the fit takes
-        14-30 ms).
+        for it (``approach.perception`` uses one). Built and off: on the cell it saves the fit where it costs
+        most (under water) but the fit is what makes several of those estimates reliable, and on the
+        independent seed it cost a success in air and in coastal water (``bench_pose.py --against trusted``).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -250,7 +245,7 @@ class StereoOptions:
     criterion: CylinderCriterion = CylinderCriterion(radius_range=(0.01, 0.25))
     fit: RansacOptions | PSOOptions | DEOptions | None = None
     init_from_mono: bool = False
-    give_up_fit: bool = True  # tuned on: the cell, seeds 0 and 5 (see the attribute's entry)
+    give_up_fit: bool = True  # set: the criterion's min_fitness; measured on the cell, seeds 0 and 5 (same success)
     seed: int | None = 0
     check: CrossCheckOptions = CrossCheckOptions()
     clock: Callable[[], float] = time.perf_counter
@@ -414,7 +409,7 @@ def _roi_points(
     disp = compute_disparity(left_rect, right_rect, matcher, roi, clock=clock)
     t["bm"] = disp.ms
     cloud = reproject_roi(disp, rectification.Q, R1=rectification.R1, max_depth=opt.depth_range[1] * 1.5,
-                         clock=clock)  # fmt: skip
+                         clock=clock)
     t["reproject"] = cloud.timings_ms["reproject"]
     t0 = clock()
     keep = normals_defined(cloud.valid(), step=opt.normal_step, smoothing=opt.normal_smoothing)
