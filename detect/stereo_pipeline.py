@@ -755,8 +755,9 @@ def _fuse(
     """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
     without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
     length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error. ``memo``: a dict kept between the
-    calls of one pair: the silhouettes' estimate with the cloud's depth is computed once for the same
-    ``sil`` and ``points`` objects (the lazy fit's test and the fusion after the fit)."""
+    calls of one pair: the silhouettes' depth on the cloud (:func:`detect.fusion.cloud_depth`) is measured once
+    for the same ``sil`` and ``points`` objects (the lazy fit's test and the fusion after the fit); what is made
+    of it is decided in each call."""
     ests = []
     per_block = 1.0
     if points is not None and len(points):
@@ -778,9 +779,7 @@ def _fuse(
             C = C + np.diag([0.0, 0.0, b2, b2, b2])
         if C is not None:
             ests.append(AxisEstimate("cloud", fit.axis, C, bool(fit.reliable)))
-    if memo and memo["sil"] is sil and memo["points"] is points and memo["n_cloud"] == n_cloud:
-        ests.append(memo["est"])
-    elif sil is not None and sil.axis is not None and sil.covariance is not None:
+    if sil is not None and sil.axis is not None and sil.covariance is not None:
         name = "silhouette" if np.isfinite(sil.epipolar_angle_deg) else "mono"
         ok = (sil.dof <= 0 or sil.chi2 / sil.dof <= opt.max_silhouette_chi2) and (
             opt.radius is not None or not sil.degenerate
@@ -789,14 +788,17 @@ def _fuse(
         if opt.cloud_depth and points is not None and len(points):
             z = float(np.linalg.norm(sil.axis.point))
             prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
-            got = cloud_depth(est, points, points_per_measurement=per_block,
-                              depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
+            if memo and memo["sil"] is sil and memo["points"] is points and memo["n_cloud"] == n_cloud:
+                got = memo["got"]  # the same silhouettes on the same cloud: the same depth
+            else:
+                bias = z * z / fB * opt.cloud.disparity_bias_px
+                got = cloud_depth(est, points, points_per_measurement=per_block, depth_bias_m=bias, radius_prior=prior)
+                if memo is not None:
+                    memo.update(sil=sil, points=points, n_cloud=n_cloud, got=got)
             if got is not None:
                 upd, m2 = got
                 est = upd if m2 <= opt.max_depth_chi2 else replace(est, trusted=False)
         ests.append(est)
-        if memo is not None:
-            memo.update(sil=sil, points=points, n_cloud=n_cloud, est=est)
     return fuse_axes(ests, opt.fusion) if ests else None
 
 
