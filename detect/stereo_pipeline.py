@@ -940,16 +940,12 @@ def _side_by_cloud(
 
 
 def _doubtful(det: StereoDetection, pairing: PairingOptions) -> bool:
-    """The two-view estimate may be of another target: the cloud contradicts it (``fused.conflicts`` of a
-    reliable cloud fit, or the silhouettes' own checks failed: ``fused.trusted`` False, e.g. the cloud's depth
-    refutes them), or its four lines fail the pair test's own reprojection limit (``pairing.max_chi2_per_dof``:
-    not one cylinder). An unreliable fit's disagreement says nothing (its search may have stopped early,
-    ``StereoOptions.give_up_fit``)."""
+    """The two-view estimate may be of another target: the cloud contradicts it (``fused.conflicts``, or the
+    silhouettes' own checks failed: ``fused.trusted`` False, e.g. the cloud's depth refutes them), or its four
+    lines fail the pair test's own reprojection limit (``pairing.max_chi2_per_dof``: not one cylinder)."""
     sil = det.silhouette
     chi = sil.chi2 / sil.dof if sil is not None and sil.dof > 0 else 0.0
-    fit_ok = det.fit is not None and det.fit.reliable
-    conflicts = det.fused is not None and any(k != "cloud" or fit_ok for k in det.fused.conflicts)
-    doubt = det.fused is not None and (conflicts or not det.fused.trusted)
+    doubt = det.fused is not None and (bool(det.fused.conflicts) or not det.fused.trusted)
     return doubt or chi > pairing.max_chi2_per_dof
 
 
