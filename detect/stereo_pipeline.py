@@ -157,7 +157,10 @@ class StereoOptions:
         The RANSAC fit stops once a hypothesis holding ``criterion.min_fitness`` of the points would have been
         drawn and none was (:class:`detect.cylinder.RansacOptions` ``give_up_below``, unless ``fit`` sets it):
         such a fit is unreliable whatever it finds. Under water, where the cloud holds 1-3 % of inliers, the
-        search otherwise runs 4000-10000 hypotheses (16-36 ms) for an unreliable fit. False: the full search.
+        full search runs 4000-10000 hypotheses (16-36 ms) for an unreliable fit. Built and off: the unreliable
+        fit's model still tells (:func:`detect.fusion.refuted_depth` asks it whether the cloud's depth holds, the
+        pair search starts on its conflicts), and the stopped search's model tells less
+        (``bench_pose.py --against give-up``).
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
@@ -245,7 +248,7 @@ class StereoOptions:
     criterion: CylinderCriterion = CylinderCriterion(radius_range=(0.01, 0.25))
     fit: RansacOptions | PSOOptions | DEOptions | None = None
     init_from_mono: bool = False
-    give_up_fit: bool = True  # set: the criterion's min_fitness; measured on the cell, seeds 0 and 5 (same success)
+    give_up_fit: bool = False  # built and off: see the attribute's entry
     seed: int | None = 0
     check: CrossCheckOptions = CrossCheckOptions()
     clock: Callable[[], float] = time.perf_counter

@@ -24,7 +24,7 @@ thread (``OPENBLAS_NUM_THREADS=1`` is set before numpy loads), so CPU time is th
 6. **stages**: ``detect_stereo`` per stage (this thread's CPU clock, ``StereoOptions.clock``), median and p90,
    on the stereo-air pairs and on as many pairs of the simulated cell in clear, coastal and turbid-lake water
    and of the lab cell's own pair, the defaults against a variant (``--against``: the band search, the moved
-   left contours, the fit on every pair, the full RANSAC search, no fit for trusted silhouettes), interleaved,
+   left contours, the fit on every pair, the RANSAC stopped early, no fit for trusted silhouettes), interleaved,
    with the fused success of each, how many it marked reliable and its reliable-but-wrong count.
 
 Frames: the first ``--frames`` pairs of a stereo-air dataset (``--dataset``), else a few rendered into a temporary
@@ -442,7 +442,7 @@ AGAINST = {
     "band": ("the band search (StereoOptions.band_search, built and off)", {"band_search": BandSearchOptions()}),
     "moved": ("the left contours moved to the right view (detect_right False)", {"detect_right": False}),
     "fit-always": ("the cloud fit on every pair (lazy_fit False)", {"lazy_fit": False}),
-    "full-fit": ("the RANSAC's full search for an unreliable fit (give_up_fit False)", {"give_up_fit": False}),
+    "give-up": ("the RANSAC's search stopped below min_fitness (give_up_fit, built and off)", {"give_up_fit": True}),
     "trusted": ("no fit for trusted silhouettes (lazy_fit_trusted, built and off)", {"lazy_fit_trusted": True}),
 }
 
