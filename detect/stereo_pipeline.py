@@ -70,6 +70,7 @@ from detect.stereo import (
     MatcherOptions,
     OrganizedCloud,
     compute_disparity,
+    normals_defined,
     organized_normals,
     rectify_pair,
     reproject_roi,
@@ -153,6 +154,14 @@ class StereoOptions:
         The method's options; None: its defaults.
     init_from_mono : bool
         Start PSO/DE from the mono pose (needs ``radius``).
+    give_up_fit : bool
+        The RANSAC fit stops once a hypothesis holding ``criterion.min_fitness`` of the points would have been
+        drawn and none was (:class:`detect.cylinder.RansacOptions` ``give_up_below``, unless ``fit`` sets it):
+        such a fit is unreliable whatever it finds. Under water, where the cloud holds 1-3 % of inliers, the
+        full search runs 4000-10000 hypotheses (16-36 ms) for an unreliable fit. Built and off: the unreliable
+        fit's model still tells (:func:`detect.fusion.refuted_depth` asks it whether the cloud's depth holds, the
+        pair search starts on its conflicts), and the stopped search's model tells less
+        (``bench_pose.py --against give-up``).
     seed : int or None
         Seeds the subsample and the fit.
     check : CrossCheckOptions
@@ -193,6 +202,13 @@ class StereoOptions:
         (``cloud_depth``), are reliable on their own: the fit would only be checked against them. The result
         then says so (``fit`` None, ``fit_skipped`` True; ``present``, ``axis`` and ``T_stereo_cylinder`` are
         the fused estimate's). False: always fit (the paper's path).
+    lazy_fit_trusted : bool
+        With ``lazy_fit``, skip the fit also when those silhouettes are trusted (their own checks passed, the
+        cloud's depth agrees, no conflict) but not reliable (too uncertain): the result then has ``present``
+        False, ``fit_skipped`` True and the unreliable fused estimate, so no reliable cloud fit can stand in
+        for it (``approach.perception`` uses one). Built and off: on the cell it saves the fit where it costs
+        most (under water) but the fit is what makes several of those estimates reliable, and on the
+        independent seed it cost a success in air and in coastal water (``bench_pose.py --against trusted``).
     fusion : FusionOptions
     cloud_depth : bool
         The silhouettes' depth also measured on the ROI cloud (:func:`detect.fusion.cloud_depth`: their axis
@@ -222,6 +238,7 @@ class StereoOptions:
     max_silhouette_chi2: float = 50.0  # per dof
     outlier_line: OutlierLineOptions | None = OutlierLineOptions()
     lazy_fit: bool = True  # tuned on: the cell in air, water and the lab pair, seeds 0 and 5 (same outcomes)
+    lazy_fit_trusted: bool = False  # built and off: see the attribute's entry
     fusion: FusionOptions = FusionOptions()
     cloud_depth: bool = True
     max_depth_chi2: float = 10.8
@@ -232,6 +249,7 @@ class StereoOptions:
     criterion: CylinderCriterion = CylinderCriterion(radius_range=(0.01, 0.25))
     fit: RansacOptions | PSOOptions | DEOptions | None = None
     init_from_mono: bool = False
+    give_up_fit: bool = False  # built and off: see the attribute's entry
     seed: int | None = 0
     check: CrossCheckOptions = CrossCheckOptions()
     clock: Callable[[], float] = time.perf_counter
@@ -271,7 +289,8 @@ class StereoDetection:
     consistent : bool
         Both within ``options.check`` (False when there is nothing to compare).
     cloud, points, normals
-        The organized ROI cloud and the (N, 3) points and normals given to the fit, m.
+        The organized ROI cloud and the (N, 3) points (m) and unit normals given to the fit; ``normals`` None
+        when no fit ran (the fit skipped, ``fit_skipped``, or too few points): only the fit needs them.
     silhouette : SilhouetteStereo or None
         Silhouette stereo in the stereo frame (its covariance in the chart of its axis there); with one view
         (the right image without contours) and a known radius it is the mono pose with its covariance.
@@ -361,10 +380,30 @@ def roi_cloud(
 
     Returns
     -------
-    points (N, 3) m, normals (N, 3) unit (the valid, masked ones, in row order), the organized cloud and the
-    timings (ms) of "bm", "reproject", "normals", "select" (and "enhance").
+    points (N, 3) m, normals (N, 3) unit (the valid, masked ones with a normal, in row order), the organized
+    cloud and the timings (ms) of "bm", "reproject", "normals", "select" (and "enhance").
     """
     opt = options or CloudOptions()
+    P, idx, cloud, t = _roi_points(left_rect, right_rect, rectification, roi, opt, mask, clock)
+    t0 = clock()
+    P, N = _with_normals(P, idx, cloud, opt)
+    t["normals"] = 1e3 * (clock() - t0)
+    return P, N, cloud, t
+
+
+def _roi_points(
+    left_rect: NDArray,
+    right_rect: NDArray,
+    rectification,
+    roi: tuple[int, int, int, int] | None,
+    opt: CloudOptions,
+    mask: NDArray[np.bool_] | None,
+    clock: Callable[[], float],
+) -> tuple[NDArray, NDArray[np.intp], OrganizedCloud, dict[str, float]]:
+    """:func:`roi_cloud` without the normals: the points (N, 3) m where a normal is defined
+    (:func:`detect.stereo.normals_defined`: a superset of those with a finite one, by the few whose
+    differences vanish), their flat indices into the organized cloud, the cloud and the timings ("bm",
+    "reproject", "select", and "enhance"). The normals cost a pass over the ROI that only the cloud fit needs."""
     matcher = matcher_for_depth_range(rectification.P2, opt.depth_range, opt.block_size, opt.matcher)
     t: dict[str, float] = {}
     if opt.enhance is not None:
@@ -377,11 +416,7 @@ def roi_cloud(
                          clock=clock)
     t["reproject"] = cloud.timings_ms["reproject"]
     t0 = clock()
-    N = organized_normals(cloud.points, step=opt.normal_step, smoothing=opt.normal_smoothing)
-    t["normals"] = 1e3 * (clock() - t0)
-    t0 = clock()
-    # Per component and by np.compress: the same points, a tenth of np.all(axis=-1) and boolean indexing's time.
-    keep = cloud.valid() & np.isfinite(N[..., 0]) & np.isfinite(N[..., 1]) & np.isfinite(N[..., 2])
+    keep = normals_defined(cloud.valid(), step=opt.normal_step, smoothing=opt.normal_smoothing)
     if mask is not None and opt.use_mask:
         x, y = cloud.origin
         h, w = keep.shape
@@ -390,10 +425,24 @@ def roi_cloud(
             k = 2 * opt.mask_erode + 1
             m = cv2.erode(m.astype(np.uint8), np.ones((k, k), np.uint8)) > 0
         keep &= m
-    flat = keep.reshape(-1)
-    P, N = np.compress(flat, cloud.points.reshape(-1, 3), axis=0), np.compress(flat, N.reshape(-1, 3), axis=0)
+    idx = np.flatnonzero(keep)
+    # By np.take on the flat cloud: the same points, a tenth of boolean indexing's time.
+    P = np.take(cloud.points.reshape(-1, 3), idx, axis=0)
     t["select"] = 1e3 * (clock() - t0)
-    return P, N, cloud, t
+    return P, idx, cloud, t
+
+
+def _with_normals(
+    P: NDArray, idx: NDArray[np.intp], cloud: OrganizedCloud, opt: CloudOptions
+) -> tuple[NDArray, NDArray]:
+    """The points ``P`` (N, 3) at the flat indices ``idx`` of ``cloud`` with their normals
+    (:func:`detect.stereo.organized_normals` of the organized cloud), those whose normal is not finite left out."""
+    N = organized_normals(cloud.points, step=opt.normal_step, smoothing=opt.normal_smoothing)
+    N = np.take(N.reshape(-1, 3), idx, axis=0)
+    ok = np.isfinite(N[:, 0]) & np.isfinite(N[:, 1]) & np.isfinite(N[:, 2])
+    if ok.all():
+        return P, N
+    return np.compress(ok, P, axis=0), np.compress(ok, N, axis=0)
 
 
 def _mono_in_stereo(mono: MonoPose | None, R1: NDArray) -> CylinderAxis | None:
@@ -705,10 +754,14 @@ def _fuse(
     opt: StereoOptions,
     n_cloud: int,
     fB: float,
+    memo: dict | None = None,
 ) -> FusedAxis | None:
     """The cloud fit (trusted when reliable) and the silhouettes (trusted when their chi^2 is plausible and,
     without a radius prior, the pair is not degenerate) fused by covariance. ``fB``: the rectified pair's focal
-    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error."""
+    length times baseline (px m, ``-P2[0, 3]``), for the cloud's depth error. ``memo``: a dict kept between the
+    calls of one pair: the silhouettes' depth on the cloud (:func:`detect.fusion.cloud_depth`) is measured once
+    for the same ``sil`` and ``points`` objects (the lazy fit's test and the fusion after the fit); what is made
+    of it is decided in each call."""
     ests = []
     per_block = 1.0
     if points is not None and len(points):
@@ -739,8 +792,13 @@ def _fuse(
         if opt.cloud_depth and points is not None and len(points):
             z = float(np.linalg.norm(sil.axis.point))
             prior = None if opt.radius is None else (float(opt.radius), float(opt.radius_sigma))
-            got = cloud_depth(est, points, points_per_measurement=per_block,
-                              depth_bias_m=z * z / fB * opt.cloud.disparity_bias_px, radius_prior=prior)  # fmt: skip
+            if memo and memo["sil"] is sil and memo["points"] is points and memo["n_cloud"] == n_cloud:
+                got = memo["got"]  # the same silhouettes on the same cloud: the same depth
+            else:
+                bias = z * z / fB * opt.cloud.disparity_bias_px
+                got = cloud_depth(est, points, points_per_measurement=per_block, depth_bias_m=bias, radius_prior=prior)
+                if memo is not None:
+                    memo.update(sil=sil, points=points, n_cloud=n_cloud, got=got)
             if got is not None:
                 upd, m2 = got
                 cloud = ests[0] if ests else None  # the cloud fit's estimate, when it has one
@@ -956,15 +1014,17 @@ def _detect_rectified(
     x0, y0 = max(int(roi[0]) - m, 0), max(int(roi[1]) - m, 0)
     x1, y1 = min(int(roi[0] + roi[2]) + m, w), min(int(roi[1] + roi[3]) + m, h)
     roi_m = (x0, y0, x1 - x0, y1 - y0)
-    P, N, cloud, tc = roi_cloud(L, R, rectification, roi_m, opt.cloud, mask, clock=opt.clock)
+    # The normals wait for the fit: the silhouettes' depth check and a skipped fit need the points alone.
+    P, idx, cloud, tc = _roi_points(L, R, rectification, roi_m, opt.cloud, mask, opt.clock)
     timings.update(tc)
+    N = None
     t0 = opt.clock()
     mono_axis = _mono_in_stereo(det.mono if det is not None else None, rectification.R1)
     rng = np.random.default_rng(opt.seed)
     n_cloud = len(P)
     if len(P) > opt.cloud.max_points:
         sel = rng.choice(len(P), opt.cloud.max_points, replace=False)
-        P, N = P[sel], N[sel]
+        P, idx = P[sel], idx[sel]
     timings["subsample"] = 1e3 * (opt.clock() - t0)
     if suspect is not None and len(P) >= 30:
         t0 = opt.clock()
@@ -972,9 +1032,10 @@ def _detect_rectified(
         timings["silhouette"] = timings.get("silhouette", 0.0) + 1e3 * (opt.clock() - t0)
     fB = -float(rectification.P2[0, 3])
     lazy = None  # the silhouettes with the cloud's depth, fused (the lazy fit's test)
+    memo: dict = {}
     if (opt.lazy_fit or by_band) and len(P) >= 30 and _two_views(sil):
         t0 = opt.clock()
-        lazy = _fuse(None, P, sil, opt, n_cloud, fB)
+        lazy = _fuse(None, P, sil, opt, n_cloud, fB, memo)
         timings["fusion"] = 1e3 * (opt.clock() - t0)
     if by_band and lazy is not None and lazy.conflicts and not lazy.reliable:
         # The cloud contradicts the estimate from the band search's right contours: the right view's mono stage
@@ -1017,6 +1078,18 @@ def _detect_rectified(
                 mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
                 cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip
+        if opt.lazy_fit_trusted and fused.trusted and not fused.conflicts:
+            timings["total"] = 1e3 * (opt.clock() - t_all)
+            angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
+            return StereoDetection(
+                False, f"no cloud fit (the silhouettes are trusted, not reliable: lazy_fit_trusted); {fused.message}",
+                axis=fused.axis, T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
+                mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
+                cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
+            )  # fmt: skip
+    t0 = opt.clock()
+    P, N = _with_normals(P, idx, cloud, opt.cloud)
+    timings["normals"] = 1e3 * (opt.clock() - t0)
     criterion = opt.criterion
     if opt.radius is not None:
         rr = (opt.radius * (1 - opt.radius_tolerance), opt.radius * (1 + opt.radius_tolerance))
@@ -1024,13 +1097,18 @@ def _detect_rectified(
     init = None
     if opt.init_from_mono and mono_axis is not None and opt.method != "ransac" and opt.radius is not None:
         init = (mono_axis.point, mono_axis.direction, opt.radius)
+    fit_opt = opt.fit
+    if opt.give_up_fit and opt.method == "ransac":
+        fit_opt = fit_opt if fit_opt is not None else RansacOptions()
+        if fit_opt.give_up_below is None:  # below min_fitness the fit is unreliable: no use searching for one
+            fit_opt = replace(fit_opt, give_up_below=criterion.min_fitness)
     t0 = opt.clock()
-    fit = fit_cylinder(P, N, opt.method, criterion, opt.fit, seed=rng, init=init, frame="stereo")
+    fit = fit_cylinder(P, N, opt.method, criterion, fit_opt, seed=rng, init=init, frame="stereo")
     timings["fit"] = 1e3 * (opt.clock() - t0)
     T = cylinder_pose(fit) if fit.axis is not None else None
     angle, offset, consistent = _cross_check(mono_axis, fit.axis, opt.check)
     t0 = opt.clock()
-    fused = _fuse(fit, P, sil, opt, n_cloud, fB)
+    fused = _fuse(fit, P, sil, opt, n_cloud, fB, memo)
     timings["fusion"] = timings.get("fusion", 0.0) + 1e3 * (opt.clock() - t0)
     timings["total"] = 1e3 * (opt.clock() - t_all)
     msg = fit.message
