@@ -2,11 +2,9 @@
 
 One home for: :class:`CylinderAxis` (point, direction, radius, frame), used by the mono pose, the stereo fit,
 the grasp and the simulator's truth; the silhouette (contour) lines of a cylinder seen by a pinhole camera;
-the projected axis; the interpretation planes of image lines (Eq. 1); the mono pose from the two
-silhouette lines (Oleari et al., MARIS, Eq. (1)-(2)); and the robust (Huber) line through measured edge points
-that the detector's contour sides and silhouette refinement both fit (:func:`fit_lines_huber`). Camera frame:
-x right, y down, z forward (OpenCV), metres. Image lines are homogeneous ``(a, b, c)`` with ``a u + b v + c = 0``
-for pixels ``(u, v)`` = (col, row).
+the projected axis; the interpretation planes of image lines (Eq. 1); and the mono pose from the two
+silhouette lines (Oleari et al., MARIS, Eq. (1)-(2)). Camera frame: x right, y down, z forward (OpenCV),
+metres. Image lines are homogeneous ``(a, b, c)`` with ``a u + b v + c = 0`` for pixels ``(u, v)`` = (col, row).
 
 Geometry
 --------
@@ -46,7 +44,6 @@ Sec. on mono-camera pose, Eq. (1)-(2).
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, replace
 
 import cv2
@@ -63,7 +60,6 @@ __all__ = [
     "axis_plane",
     "check_lines",
     "cross_sections",
-    "fit_lines_huber",
     "lab_at",
     "interpretation_planes",
     "intersect_axis_planes",
@@ -73,13 +69,6 @@ __all__ = [
     "silhouette_lines",
 ]
 
-# Huber's constant for unit noise (95 % efficiency under Gaussian noise), in px: the edge points' noise is about a
-# pixel. OpenCV's default for cv2.fitLine(DIST_HUBER), which these fits used before (paper-independent; kept).
-HUBER_C_PX = 1.345
-# Reweighting steps after the total-least-squares start (tuned on: the detector's contour-side and silhouette
-# point sets of 30 table2-hard + 20 table2 frames + 10 stereo-air lefts: 3 steps put half the contour sides within
-# 0.001 deg of the converged fit, 99 % within 0.4 deg; each step costs ~6 us of numpy overhead).
-HUBER_ITERATIONS = 3
 # A pair of tangent planes closer than this (|sin| of their angle) cannot give a distance.
 _MIN_PLANE_SIN = 1e-9
 # The closest axis point must be at least this far in front of the image plane (as a cosine) to fix a sign.
@@ -268,97 +257,6 @@ def lab_at(image_bgr: NDArray[np.uint8], pts: NDArray[np.float64]) -> NDArray[np
     bgr = cv2.remap(image_bgr, pts[..., 0].astype(np.float32), pts[..., 1].astype(np.float32), cv2.INTER_LINEAR,
                     borderMode=cv2.BORDER_REPLICATE)  # fmt: skip
     return cv2.cvtColor(bgr, cv2.COLOR_BGR2LAB).astype(np.float32)
-
-
-def fit_lines_huber(
-    points: ArrayLike,
-    weights: ArrayLike | None = None,
-    *,
-    c_px: float = HUBER_C_PX,
-    iterations: int = HUBER_ITERATIONS,
-) -> NDArray[np.float64]:
-    """Huber line fits of a stack of 2-D point sets: iteratively reweighted total least squares.
-
-    Each set starts from its (weighted) total-least-squares line: the weighted centroid ``m`` and the direction
-    ``(cos t, sin t)``, ``t = atan2(2 s_xy, s_xx - s_yy) / 2`` of the weighted second moments. Each of
-    ``iterations`` steps then gives every point the Huber weight ``w = w0 min(1, c / |r|)`` of its distance ``r``
-    (px) to the current line and refits the same way. Deterministic: no random starts (``cv2.fitLine`` with
-    ``DIST_HUBER`` takes the best of 20 random 10-point starts); a fixed number of steps, not a convergence test.
-    The sets of a stack are fitted together (one set of numpy calls per step for all of them), so fitting two sides
-    at once costs about what one does.
-
-    Parameters
-    ----------
-    points : (B, N, 2) or (N, 2) float
-        px, ``(u, v)``. Sets of different sizes are padded to ``N`` with any finite points of weight 0.
-    weights : (B, N) or (N,) float >= 0, optional
-        A point's prior weight ``w0`` (default 1); 0 leaves it out.
-    c_px : float
-        Huber's constant, px (> 0): points farther than this from the line weigh ``c / |r|``.
-    iterations : int
-        Reweighting steps (>= 0; 0: the total-least-squares line).
-
-    Returns
-    -------
-    (B, 4) or (4,) float64
-        ``(vx, vy, x0, y0)`` per set, ``cv2.fitLine``'s layout: the unit direction with ``vx >= 0`` (angle in
-        (-90, 90] deg) and the weighted centroid, a point of the line. A set whose points all coincide (no
-        direction) gets ``(1, 0)`` through that point.
-
-    Raises
-    ------
-    ValueError
-        ``points`` not of shape (B, N, 2) / (N, 2); ``weights`` not of the points' (B, N); a set with no point of
-        positive weight; a non-finite point or weight; ``c_px <= 0`` or ``iterations < 0``.
-    """
-    P = np.asarray(points, dtype=np.float64)
-    single = P.ndim == 2
-    if single:
-        P = P[None]
-    if P.ndim != 3 or P.shape[2] != 2 or P.shape[1] == 0:
-        raise ValueError(f"points: expected (B, N, 2) or (N, 2) pixels with N >= 1, got shape {np.shape(points)}")
-    if not c_px > 0 or iterations < 0:
-        raise ValueError(f"c_px must be > 0 and iterations >= 0, got c_px={c_px!r}, iterations={iterations!r}")
-    B, n, _ = P.shape
-    w0 = None
-    if weights is not None:
-        w0 = np.asarray(weights, dtype=np.float64).reshape(-1)
-        if w0.size != B * n or (w0 < 0).any():
-            raise ValueError(f"weights: expected {B * n} values >= 0 (the points' (B, N)), got {np.shape(weights)}")
-        w0 = w0.reshape(B, n)
-    # Moments about each set's first point (their sums stay small against the centroid's), all six at once:
-    # M (6, B, N) = 1, x, y, xx, xy, yy. A step is then one weighted sum of M and one residual per point.
-    o = P[:, 0, :].tolist()
-    M = np.empty((6, B, n))
-    M[0] = 1.0
-    x, y = M[1], M[2]
-    np.subtract(P.transpose(2, 0, 1), P[:, 0, :].T[:, :, None], out=M[1:3])
-    np.multiply(x, x, out=M[3])
-    np.multiply(x, y, out=M[4])
-    np.multiply(y, y, out=M[5])
-    sums = (M.sum(axis=2).T if w0 is None else np.einsum("kbn,bn->bk", M, w0)).tolist()
-    for step in range(iterations + 1):
-        fit, coef = [], []
-        for b, m in enumerate(sums):
-            sw = m[0]
-            if not sw > 0 or not all(map(math.isfinite, m)):
-                raise ValueError(f"points: set {b} has no point of positive weight, or a non-finite point or weight")
-            mx, my = m[1] / sw, m[2] / sw
-            t = 0.5 * math.atan2(2.0 * (m[4] / sw - mx * my), (m[3] / sw - mx * mx) - (m[5] / sw - my * my))
-            vx, vy = math.cos(t), math.sin(t)
-            fit.append((vx, vy, mx, my))
-            coef.append((mx * vy - my * vx, -vy, vx))  # r = (y - my) vx - (x - mx) vy
-        if step == iterations:
-            break
-        r = np.einsum("kbn,bk->bn", M[:3], np.array(coef))  # (B, N) signed distances to the lines
-        np.abs(r, out=r)
-        np.maximum(r, c_px, out=r)
-        np.divide(c_px, r, out=r)
-        if w0 is not None:
-            r *= w0
-        sums = np.einsum("kbn,bn->bk", M, r).tolist()
-    res = np.array([(vx, vy, mx + ox, my + oy) for (vx, vy, mx, my), (ox, oy) in zip(fit, o, strict=True)])
-    return res[0] if single else res
 
 
 def cross_sections(

@@ -15,7 +15,7 @@ from numpy.typing import NDArray
 
 from detect._reductions import median, norms
 from detect._reductions import norm as _norm
-from detect.geometry import check_lines, fit_lines_huber
+from detect.geometry import check_lines
 
 __all__ = [
     "LineFit",
@@ -185,16 +185,14 @@ def refine_lines(
     csum = np.cumsum(dist, axis=2)
     upto = np.maximum(jc - 2, 1)
     steps = csum[li, gi, upto - 1] / upto  # mean distance outside the edge: the colour step
-    n_valid = valid.sum(axis=1)
-    fit = _huber_lines(P, valid, n_valid >= 3)
     fits = []
     for k in range(L):
         v = valid[k]
-        support = float(n_valid[k]) / G
-        if k not in fit:
+        support = float(v.sum()) / G
+        if v.sum() < 3:
             fits.append(LineFit(lines[k].copy(), support, np.inf, 0.0))
         else:
-            fits.append(_fit_points(fit[k], P[k][v], N[k], support, steps[k][v]))
+            fits.append(_fit_points(P[k][v], N[k], support, steps[k][v]))
     return fits
 
 
@@ -337,13 +335,11 @@ def straight_edges(
     centres = _run_centres(base[sel], okg[sel], cnt[sel])
     P = centres + off[..., None] * N[sel, None, :]  # (L', G, 2)
     total_path[sel] = (step[li, gi, path] * okr[sel]).sum(axis=1)
-    n_valid = valid.sum(axis=1)
-    fit = _huber_lines(P, valid, n_valid >= 3)
     for i, k in enumerate(sel):
         v = valid[i]
-        support = float(n_valid[i]) / G
-        if i in fit:  # y0: the colour step across the edge (BGR distance of the 2 px either side)
-            fits[k] = _fit_points(fit[i], P[i][v], N[k], support, y0[i][v])
+        support = float(v.sum()) / G
+        if v.sum() >= 3:  # y0: the colour step across the edge (BGR distance of the 2 px either side)
+            fits[k] = _fit_points(P[i][v], N[k], support, y0[i][v])
     return fits, total_path.astype(np.float64), np.minimum(total_line, total_path).astype(np.float64)
 
 
@@ -391,22 +387,10 @@ def _run_profiles(
     return offsets, base, N, mean, cnt, okg, m
 
 
-def _huber_lines(P: NDArray[np.float64], valid: NDArray[np.bool_], fitted: NDArray[np.bool_]) -> dict[int, list]:
-    """Huber lines ``(vx, vy, x0, y0)`` of the valid edge points of each line with ``fitted`` (L,) set, all in one
-    stack (:func:`detect.geometry.fit_lines_huber`, the invalid points weighted 0), keyed by the line's index in
-    ``P`` (L, G, 2). Huber: a group that locked onto a stone or a snow flake must not tilt the line."""
-    rows = np.flatnonzero(fitted)
-    if len(rows) == 0:
-        return {}
-    return dict(zip(rows.tolist(), fit_lines_huber(P[rows], valid[rows]).tolist(), strict=True))
-
-
-def _fit_points(
-    line: list[float], P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray
-) -> LineFit:
-    """The LineFit of the Huber ``line`` ``(vx, vy, x0, y0)`` through edge points P (G, 2) with colour steps
-    (G,); the line's normal keeps the side of ``n``."""
-    vx, vy, px, py = line
+def _fit_points(P: NDArray[np.float64], n: NDArray[np.float64], support: float, steps: NDArray) -> LineFit:
+    """The LineFit of edge points P (G, 2) with colour steps (G,); the line's normal keeps the side of ``n``."""
+    # Huber line fit: a group that locked onto a stone or a snow flake must not tilt the line.
+    vx, vy, px, py = cv2.fitLine(P.astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
     c = np.array([px, py], dtype=np.float64)
     new_n = np.array([-vy, vx], dtype=np.float64)
     new_n /= _norm(new_n)

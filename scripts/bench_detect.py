@@ -126,6 +126,13 @@ TUNING_RECORD = (
     " kept: contour sides largest first until 3 passed (CPU 0.99x on table2-hard: the budget rarely binds), one"
     " sort for both contour sides (exact, no faster: the cost is spread over ~100 small numpy calls and the Huber"
     " fits)",
+    "issue 20, wave 9, not kept: a Huber line fit of our own for cv2.fitLine(DIST_HUBER) (IRLS from the"
+    " total-least-squares start, 3 steps, c 1.345 px, both contour sides / every silhouette line in one stack):"
+    " no faster (numpy's per-call overhead: 77 vs 88 us a pair of sides under load, contour_sides 0.98x on 664"
+    " recorded calls, whole frame 0.99x table2 / 1.01x table2-hard / 0.97x stereo-air lefts) and it moved"
+    " detections (OpenCV's fit is the best of 20 random starts by the L1 distance, ~0.2 deg from the Huber optimum"
+    " at the median): in both places real-pipes-dev 7/8 -> 6/8 on target, table2-hard on-target F 68.1 -> 67.5,"
+    " 1-FPR 63.2 -> 60.3; in contour_sides only table2-hard 1-FPR 63.2 -> 61.8, hard8-s1 F 85.9 -> 85.8",
 )
 
 

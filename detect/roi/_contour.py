@@ -8,7 +8,6 @@ from numpy.typing import NDArray
 
 from detect._reductions import median
 from detect._reductions import norm as _norm
-from detect.geometry import fit_lines_huber
 from detect.roi._lines import LinePairOptions, line_through
 
 _COS_1DEG = np.cos(np.radians(1.0))
@@ -24,8 +23,7 @@ def contour_sides(
 
     The axis direction starts from the region's second moments. Along it, in bins of ``side_bin_px``, the
     outermost contour point on each side of the axis is that side's silhouette point; a robust line fit
-    (Huber, :func:`detect.geometry.fit_lines_huber`, both sides at once; then the points within
-    ``side_tol_px``) gives each side's line, and the share of bins whose
+    (Huber, then the points within ``side_tol_px``) gives each side's line, and the share of bins whose
     point lies on the line is that side's coverage. The direction is then re-taken from the two lines and
     the measurement repeated once. Unlike Hough segments on a wiggly working-resolution contour, the
     coverage adds up every straight piece of a side, so a pipe whose edge is broken by sand texture or
@@ -68,7 +66,7 @@ def contour_sides(
         lo, hi = float(a_d.min()), float(a_d.max())
         nb = max(int((hi - lo) / opt.side_bin_px), 4)
         b = np.minimum(((a_d - lo) / max(hi - lo, 1e-9) * nb).astype(int), nb - 1)
-        sides = []
+        fits = []
         for sign in (-1.0, 1.0):
             out = sign * a_n
             side = np.flatnonzero(out > 0)
@@ -92,19 +90,7 @@ def contour_sides(
             near = np.abs(off - med) <= max(opt.side_tol_px * 2.0, 0.15 * med)
             if np.count_nonzero(near) < 3:
                 return None
-            sides.append((q, near, n_bins))
-        # Both sides' Huber fits in one stack (the shorter one padded with weight 0): one call costs about what
-        # one side's does.
-        ons = [q[near] for q, near, _ in sides]
-        k = max(len(on) for on in ons)
-        stack = np.zeros((2, k, 2))
-        weight = np.zeros((2, k))
-        for i, on in enumerate(ons):
-            stack[i, : len(on)] = on
-            weight[i, : len(on)] = 1.0
-        huber = fit_lines_huber(stack, weight)
-        fits = []
-        for (q, _, n_bins), (vx, vy, px, py) in zip(sides, huber.tolist(), strict=True):
+            vx, vy, px, py = cv2.fitLine(q[near].astype(np.float32), cv2.DIST_HUBER, 0, 0.01, 0.01).ravel()
             ln = line_through(np.array([px, py]), np.array([vx, vy]))
             res = np.abs(q @ ln[:2] + ln[2])
             inl = res <= opt.side_tol_px
