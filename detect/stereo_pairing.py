@@ -40,7 +40,7 @@ from detect.body_extent import body_extent_lines
 from detect.enhance import enhance
 from detect.evidence import EvidenceOptions
 from detect.pipeline import DetectOptions, downscale, judge_candidate, valid_area_full
-from detect.roi import Features, ShapeOptions, roi_shape, shape_features
+from detect.roi import Features, RectangleOptions, ShapeCandidate, ShapeOptions, roi_shape, shape_features
 from detect.silhouette_stereo import SilhouetteStereo, SilhouetteStereoOptions, SilhouetteView, silhouette_stereo
 
 __all__ = [
@@ -48,6 +48,7 @@ __all__ = [
     "PairingOptions",
     "ViewCandidate",
     "band_polygon_mask",
+    "cut_at_caps",
     "match_lines",
     "pair_candidates",
     "view_candidates",
@@ -108,6 +109,11 @@ class PairingOptions:
         length: a short pipe seen end-on shows a length of 1.5-2.5 widths and straight sides along 40-60 %
         of it (its cap takes the rest), which the mono stage's 2.0 and 0.6 refuse. Tuned on: the cell in air
         and coastal water, seed 0 (two placements of a 8-10 cm pipe, 0.3 m long, found by neither view).
+    cut_caps : bool
+        A contour-sides region that every relaxed check passes but the side coverage is cut at its cap
+        (:func:`cut_at_caps`): its coverage is judged over its two sides' common span, and the candidate spans
+        that. Tuned on: the cell in air, clear and coastal water, seed 0 (a 9 cm pipe 44 deg off the optical
+        axis, its cap a third of the region).
     """
 
     per_pass: int = 3
@@ -122,6 +128,7 @@ class PairingOptions:
     min_aspect: float | None = 1.5
     transfer: int = 2
     min_side_coverage: float | None = 0.4
+    cut_caps: bool = True
 
 
 @dataclass(frozen=True)
@@ -203,6 +210,62 @@ def _relaxed(shape: ShapeOptions, popt: PairingOptions) -> ShapeOptions:
     return replace(shape, rectangle=rect)
 
 
+def cut_at_caps(
+    cands: tuple[ShapeCandidate, ...], rect: RectangleOptions, image_size: tuple[int, int]
+) -> list[ShapeCandidate]:
+    """The regions refused by the side coverage alone, cut to their two long sides' common span, that pass it
+    there; best score first.
+
+    A short pipe seen obliquely shows its cap at one end: the region's extent along the axis includes it, so
+    the share of the extent where the weaker side is straight (``ShapeCandidate.coverage``, measured in bins
+    over the whole extent) falls below ``rect.min_side_coverage`` though both sides are straight where both
+    exist. Judged over the span the two sides' segments share (``segments`` projected on the axis, length
+    ``L_c``), the coverage is ``coverage * length / L_c`` (the weaker side's straight bins over the span's;
+    at most 1). A region qualifies when its sides were measured on its contour (``lines_from`` "contour"),
+    it passes the fill, inside, aspect and length tests of ``rect``, and fails the coverage there; a region
+    that passed every value and still failed (the clutter ring) does not. The cut candidate's rectangle is
+    the common span (same axis and width), ``coverage`` the span's, ``score`` as :func:`detect.roi.roi_shape`
+    ranks (``fill * inside * coverage * pixels``, the pixels ``fill`` x the cut rectangle's area),
+    ``passed`` True. Duplicates of one region (several cluster groups) are kept once.
+
+    Parameters
+    ----------
+    cands : tuple of ShapeCandidate
+        ``ShapeResult.candidates`` of one pass (working-resolution pixels).
+    rect : RectangleOptions
+        The pass's rectangle test (relaxed, :func:`_relaxed`).
+    image_size : (W, H)
+        The working image's size.
+    """
+    diag = float(np.hypot(*image_size))
+    out: dict[tuple, ShapeCandidate] = {}
+    for c in cands:
+        if c.passed or c.lines_from != "contour" or c.lines is None or c.rect is None or c.segments is None:
+            continue
+        (cu, cv_), (length, width), ang = c.rect
+        if not (c.fill >= rect.min_fill and c.inside >= rect.min_inside
+                and rect.min_aspect <= c.aspect <= rect.max_aspect
+                and length >= rect.min_length_fraction * diag and c.coverage < rect.min_side_coverage):  # fmt: skip
+            continue
+        d = np.array([math.cos(math.radians(ang)), math.sin(math.radians(ang))])
+        t = np.sort(np.stack([c.segments[:, :2] @ d, c.segments[:, 2:] @ d], axis=1), axis=1)
+        t0, t1 = float(t[:, 0].max()), float(t[:, 1].min())
+        common = t1 - t0
+        if common <= 1.0:
+            continue
+        cover = min(1.0, c.coverage * length / common)
+        if cover < rect.min_side_coverage:
+            continue
+        centre = np.array([cu, cv_]) + (0.5 * (t0 + t1) - float(np.array([cu, cv_]) @ d)) * d
+        score = c.fill * c.inside * cover * c.fill * (common + 1.0) * (width + 1.0)
+        cut = replace(c, rect=((float(centre[0]), float(centre[1])), (common, width), ang), coverage=cover,
+                      aspect=common / max(width, 1e-9), passed=True, score=float(score))  # fmt: skip
+        key = (c.bbox, c.area)
+        if key not in out or out[key].score < cut.score:
+            out[key] = cut
+    return sorted(out.values(), key=lambda c: -c.score)
+
+
 def view_candidates(
     image: NDArray[np.uint8],
     K: NDArray,
@@ -212,7 +275,8 @@ def view_candidates(
 ) -> list[ViewCandidate]:
     """The first ``per_pass`` regions of every ROI_shape pass of ``detect_options`` (``shape``, then
     ``fallback_shapes``; all passes run, their rectangle test relaxed by ``options``) as candidates with
-    refined lines.
+    refined lines; a pass with fewer passed regions is filled up with its regions cut at their caps
+    (:func:`cut_at_caps`, with ``options.cut_caps``).
 
     As in :func:`detect.pipeline.detect`: the working copy (``work_width``), enhanced; per region the lines
     refined on the full-resolution image, the silhouette checks' values, the body evidence inside the frame's
@@ -257,8 +321,13 @@ def view_candidates(
         # background window and blur reuses its residual (the same features).
         feat = shape_features(enhanced, shape_opt.features, lab, residual=feats[0] if feats else None)
         feats.append(feat)
-        shape = roi_shape(enhanced, _relaxed(shape_opt, popt), lab=lab, features=feat)
-        for k, cand in enumerate(shape.ranked[: popt.per_pass]):
+        relaxed = _relaxed(shape_opt, popt)
+        shape = roi_shape(enhanced, relaxed, lab=lab, features=feat)
+        ranked = list(shape.ranked[: popt.per_pass])
+        if popt.cut_caps and len(ranked) < popt.per_pass:
+            cut = cut_at_caps(shape.candidates, relaxed.rectangle, (work.shape[1], work.shape[0]))
+            ranked += cut[: popt.per_pass - len(ranked)]
+        for k, cand in enumerate(ranked):
             judged = judge_candidate(image, cand, s, area, dopt, (p, k, False))
             lines, span, q, ev = judged.lines, judged.span, judged.quality, judged.evidence
             mid = 0.5 * (span[0] + span[1])

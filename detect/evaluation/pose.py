@@ -765,7 +765,8 @@ def diagnose_pair(
     the fused estimate did not); ``"silhouette and cloud off"``. When the target was chosen by both views (the
     pair search) the mono detections are not the estimate's and only the estimates' errors decide. A success
     the fusion did not trust is prefixed ``"unreliable: "``; a failure it trusted ``"reliable but wrong: "``.
-    ``detail``: each view's contour error (px), the path taken and the fusion's parts.
+    ``detail``: each view's contour error (px) or, for a pair the pair search chose, its four-line fit's chi^2
+    per degree of freedom (with the radius prior); the path taken and the fusion's parts.
     """
     crit = criteria or SuccessCriteria()
     ok = {m: e.success(crit) for m, e in errors.items()}
@@ -776,9 +777,11 @@ def diagnose_pair(
     left_px = contour_error_px(det.mono, truth, rectification, "left")
     right_px = contour_error_px(det.right, truth, rectification, "right")
     sil = det.silhouette
-    parts = [f"L {left_px:.1f} px, R {right_px:.1f} px"]
-    if paired:
-        parts.append("paired")
+    if paired and sil is not None:
+        # The mono detections are not the estimate's: the chosen pair's own fit says how well its lines agree.
+        parts = [f"pair search, four-line chi2/dof {sil.chi2 / max(sil.dof, 1):.1f}"]
+    else:
+        parts = [f"L {left_px:.1f} px, R {right_px:.1f} px"] + (["paired"] if paired else [])
     if det.fit_skipped:
         parts.append("fit skipped")
     if fused is not None:

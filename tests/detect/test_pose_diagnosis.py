@@ -83,6 +83,12 @@ def test_the_cause_names_the_failed_estimate():
     assert diagnose_pair(trusted, errs, TRUTH, RECT)[0] == "reliable but wrong: silhouette and cloud off"
     assert diagnose_pair(trusted, {**errs, "fused": ok}, TRUTH, RECT) == ("", "")
     assert diagnose_pair(StereoDetection(False, "nothing"), errs, TRUTH, RECT)[0] == "no estimate"
+    # Chosen by the pair search: the mono detections are not the estimate's; its four-line fit is reported.
+    pair_sil = SimpleNamespace(degenerate=False, chi2=36.0, dof=8)
+    paired = StereoDetection(False, "x", mono=None, silhouette=pair_sil, fused=fused, paired=True)
+    cause, detail = diagnose_pair(paired, {**errs, "fused": ok}, TRUTH, RECT)
+    assert cause == "unreliable: too uncertain"
+    assert detail.startswith("pair search, four-line chi2/dof 4.5") and "inf" not in detail
 
 
 def test_the_failure_table_lists_the_diagnosed_pairs():

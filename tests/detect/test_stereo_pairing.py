@@ -8,8 +8,9 @@ import math
 import numpy as np
 
 from detect.geometry import CylinderAxis
+from detect.roi import RectangleOptions, ShapeCandidate
 from detect.silhouette_stereo import SilhouetteView, contour_lines_in_view
-from detect.stereo_pairing import PairingOptions, ViewCandidate, band_polygon_mask, pair_candidates
+from detect.stereo_pairing import PairingOptions, ViewCandidate, band_polygon_mask, cut_at_caps, pair_candidates
 
 K = np.array([[630.0, 0.0, 319.5], [0.0, 630.0, 239.5], [0.0, 0.0, 1.0]])
 T_RIGHT = np.eye(4)
@@ -85,3 +86,25 @@ def test_a_shading_boundary_in_both_views_fails_by_its_radius():
     (pair,) = pair_candidates([left], [right], D_RANGE, (0.03, 0.001), loose)
     assert pair.chi2_per_dof > 20.0 and pair.free_radius < 0.6 * 0.03
     assert pair_candidates([left], [right], D_RANGE, (0.03, 0.001), PairingOptions(max_chi2_per_dof=1e9)) == []
+
+
+def test_a_region_refused_for_its_cap_is_judged_over_its_sides_common_span():
+    # A horizontal region 100 px long and 30 wide: its sides straight over x 10..70 and 5..75 (common 10..70),
+    # the rest of its extent a cap; the weaker side straight on 0.3 of the extent: 0.5 of the common span.
+    lines = np.array([[0.0, 1.0, -10.0], [0.0, -1.0, 40.0]])
+    segments = np.array([[10.0, 10.0, 70.0, 10.0], [5.0, 40.0, 75.0, 40.0]])
+
+    def region(**kw):
+        vals = dict(label=0, area=2800, bbox=(0, 8, 101, 34), lines=lines, segments=segments,
+                    rect=((50.0, 25.0), (100.0, 30.0), 0.0), fill=0.9, inside=0.95, aspect=100 / 30, coverage=0.3,
+                    passed=False, score=0.0, lines_from="contour")  # fmt: skip
+        return ShapeCandidate(**(vals | kw))
+
+    rect = RectangleOptions(min_aspect=1.5, min_side_coverage=0.4)
+    (cut,) = cut_at_caps((region(), region(label=1)), rect, (320, 240))  # one region from two cluster groups
+    assert cut.passed and cut.score > 0
+    assert math.isclose(cut.coverage, 0.3 * 100 / 60)
+    assert np.allclose(cut.rect[0], (40.0, 25.0)) and np.allclose(cut.rect[1], (60.0, 30.0))
+    # Refused by another test, refused over the common span too, or never refused for its coverage: not cut.
+    assert cut_at_caps((region(fill=0.6), region(coverage=0.2), region(coverage=0.5),
+                        region(lines_from="hough")), rect, (320, 240)) == []  # fmt: skip
