@@ -340,7 +340,7 @@ def test_a_stubby_pipe_neither_view_finds_alone_is_found_by_both():
     assert r.fused is not None and "chosen by both views" in r.message and r.paired, r.message
     assert axis_errors(r.fused.axis, truth).success(), (axis_errors(r.fused.axis, truth), r.fused.message)
     assert r.fused.reliable
-    strict = dc_replace(opt, pairing=dc_replace(opt.pairing, min_aspect=None, min_side_coverage=None))
+    strict = dc_replace(opt, pairing=dc_replace(opt.pairing, min_aspect=None, min_side_coverage=None, cut_caps=False))
     r0 = detect_stereo(s.left, s.right, s.rectification, strict)
     assert r0.fused is None or not r0.fused.reliable  # the mono stage's rectangle test: nothing trusted
 
