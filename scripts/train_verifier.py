@@ -386,17 +386,18 @@ def decide(meta: NDArray, accept: Callable[[NDArray], tuple[NDArray, NDArray, ND
     """Per image (group), the row index of the candidate the pipeline's search picks (detect.pipeline._search:
     passes in order, a pass's ranked regions then -- when none was accepted -- its skipped sides, a confident one
     ends the search; the largest rank value wins) under ``accept`` (rows -> accepted, value, confident), or None."""
-    ok, value, sure = accept(np.arange(len(meta)))
+    return replay(meta, *accept(np.arange(len(meta))))[0]
+
+
+def replay(meta: NDArray, ok: NDArray, value: NDArray, sure: NDArray) -> tuple[dict[int, int | None], int]:
+    """The search of :func:`decide` on per-row ``ok`` (accepted), ``value`` (rank value) and ``sure`` (ends the
+    search): per image the row it picks (or None), and how many candidates it judged over all images."""
     out: dict[int, int | None] = {}
+    judged = 0
     order = np.lexsort((meta[:, 3], meta[:, 4], meta[:, 2], meta[:, 0]))  # group, pass, skipped, order
-    i = 0
-    n = len(order)
-    while i < n:
-        g = meta[order[i], 0]
-        j = i
-        while j < n and meta[order[j], 0] == g:
-            j += 1
-        rows = order[i:j]
+    for rows in np.split(order, np.flatnonzero(np.diff(meta[order, 0])) + 1):
+        if not len(rows):
+            continue
         best, best_v, stop = None, -np.inf, False
         for p in np.unique(meta[rows, 2]):
             in_pass = rows[meta[rows, 2] == p]
@@ -405,6 +406,7 @@ def decide(meta: NDArray, accept: Callable[[NDArray], tuple[NDArray, NDArray, ND
                 if skipped and found:
                     break
                 for r in in_pass[meta[in_pass, 4] == skipped]:
+                    judged += 1
                     if ok[r]:
                         found = True
                         if value[r] > best_v:
@@ -416,9 +418,8 @@ def decide(meta: NDArray, accept: Callable[[NDArray], tuple[NDArray, NDArray, ND
                     break
             if stop:
                 break
-        out[int(g)] = best
-        i = j
-    return out
+        out[int(meta[rows[0], 0])] = best
+    return out, judged
 
 
 def tally(c: Collected, picks: dict[int, int | None], groups: set[int] | None = None) -> dict[str, dict[str, int]]:
@@ -546,7 +547,7 @@ def rank_table(c: Collected, p: NDArray, threshold: float, stop_ps: Sequence[flo
     n_images = sum(len(v) for v in c.images.values())
     for sp in stop_ps:
         sure = (c.meta[:, 7] > 0) & (sp is None or p >= sp)
-        judged = _judged(c.meta, (c.meta[:, 5] > 0) & (p >= threshold), sure)
+        judged = replay(c.meta, (c.meta[:, 5] > 0) & (p >= threshold), np.zeros(len(p)), sure)[1]
         for key in RANK_KEYS:
             t = tally(c, decide(c.meta, verifier_accept(c, v, sp, key, p)))
             on, off, miss = (sum(t[c.sources[i]][k] for i in pos) for k in ("on", "off", "miss"))
@@ -554,31 +555,6 @@ def rank_table(c: Collected, p: NDArray, threshold: float, stop_ps: Sequence[flo
             rows.append(f"| {key} | {sp} | {on} / {off} / {miss} | {neg_off} | {100 * objective(t):.2f} % | "
                         f"{judged / max(n_images, 1):.2f} |")  # fmt: skip
     return "\n".join(rows) + "\n"
-
-
-def _judged(meta: NDArray, ok: NDArray, sure: NDArray) -> int:
-    """How many candidates :func:`decide`'s search judges over all images (the ones up to its end)."""
-    n = 0
-    order = np.lexsort((meta[:, 3], meta[:, 4], meta[:, 2], meta[:, 0]))
-    for rows in np.split(order, np.flatnonzero(np.diff(meta[order, 0])) + 1):
-        stop = False
-        for p in np.unique(meta[rows, 2]):
-            in_pass = rows[meta[rows, 2] == p]
-            found = False
-            for skipped in (0.0, 1.0):
-                if skipped and found:
-                    break
-                for r in in_pass[meta[in_pass, 4] == skipped]:
-                    n += 1
-                    found |= bool(ok[r])
-                    if ok[r] and sure[r]:
-                        stop = True
-                        break
-                if stop:
-                    break
-            if stop:
-                break
-    return n
 
 
 def cv_table(c: Collected, picks_h, picks_v) -> tuple[str, float, float]:
