@@ -6,6 +6,7 @@ The item functions live in ``parallel_items.py`` beside this file: spawned worke
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import os
 import signal
@@ -122,7 +123,17 @@ def test_interrupted_run_leaves_no_workers(sig):
     pids.append(int(Path(f"/proc/{pids[0]}/stat").read_text().rsplit(")", 1)[1].split()[1]))  # the fork server
     assert pids[2] != p.pid and all(_alive(pid) for pid in pids)
     p.send_signal(sig)
-    p.wait(timeout=20)
+    try:
+        p.wait(timeout=20)
+    except subprocess.TimeoutExpired:  # say what was still running and what the script said, then clean up
+        alive = [pid for pid in pids if _alive(pid)]
+        p.kill()
+        err = p.communicate(timeout=10)[1].decode(errors="replace")[-3000:]
+        for pid in alive:
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGKILL)
+        pytest.fail(f"the script did not end within 20 s of {sig.name}; alive (workers, fork server): {alive}; "
+                    f"its stderr:\n{err}")
     deadline = time.monotonic() + 10  # s: the orphaned workers notice their parent is gone, then the server
     while any(_alive(pid) for pid in pids) and time.monotonic() < deadline:
         time.sleep(0.1)
