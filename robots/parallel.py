@@ -283,9 +283,14 @@ def _die_with_parent(parent_pid: int) -> None:
         os._exit(1)
 
 
-def _init_worker(threads: int, parent_pid: int) -> None:
+def _init_worker(threads: int, parent_pid: int, safe_path: str | None = None) -> None:
     _die_with_parent(parent_pid)
     _pin_threads(threads)
+    # The fork server's PYTHONSAFEPATH (_server_path) is not the item's: an interpreter it starts gets the parent's.
+    if safe_path is None:
+        os.environ.pop("PYTHONSAFEPATH", None)
+    else:
+        os.environ["PYTHONSAFEPATH"] = safe_path
 
 
 # ------------------------------------------------------------------------------------------------ the workers
@@ -391,19 +396,24 @@ def _server_path(method: str) -> Iterator[None]:
     """``PYTHONPATH`` set to this process's ``sys.path`` while a fork server may start: Python 3.11's fork server
     neither takes the parent's ``sys.path`` nor imports ``__main__``, so a function's module found through a
     path added at run time (a script's folder, a test folder) would not be preloaded, and each forked worker
-    would import it (and what it imports) itself, as a spawned one does."""
+    would import it (and what it imports) itself, as a spawned one does. ``PYTHONSAFEPATH`` keeps the server
+    from putting its working directory first (it starts as ``python -c``): a folder there with another copy of
+    a package (another checkout) would otherwise give the workers other code than this process runs. The
+    parent's own working-directory entry (``""``) is passed as the folder it names."""
     if method != "forkserver":
         yield
         return
-    saved = os.environ.get("PYTHONPATH")
-    os.environ["PYTHONPATH"] = os.pathsep.join(p for p in sys.path if p)
+    saved = {k: os.environ.get(k) for k in ("PYTHONPATH", "PYTHONSAFEPATH")}
+    os.environ["PYTHONPATH"] = os.pathsep.join(p or os.getcwd() for p in sys.path)
+    os.environ["PYTHONSAFEPATH"] = "1"
     try:
         yield
     finally:
-        if saved is None:
-            os.environ.pop("PYTHONPATH", None)
-        else:
-            os.environ["PYTHONPATH"] = saved
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _context(method: str, modules: tuple[str, ...]) -> multiprocessing.context.BaseContext:
@@ -441,9 +451,11 @@ def _pool(n: int, threads: int, method: str, modules: tuple[str, ...]) -> tuple[
             done.set_result(0)
             return ex, [done]
         return ex, [ex.submit(_warm, modules) for _ in range(n)]
+    safe_path = os.environ.get("PYTHONSAFEPATH")  # this process's, before _server_path sets the server's
     with _thread_env(threads), _server_path(method):  # the workers (and a fork server) start in these submissions
         ex = ProcessPoolExecutor(
-            n, mp_context=_context(method, modules), initializer=_init_worker, initargs=(threads, os.getpid()),
+            n, mp_context=_context(method, modules), initializer=_init_worker,
+            initargs=(threads, os.getpid(), safe_path),
         )  # fmt: skip
         ready = [ex.submit(_warm, modules) for _ in range(n)]
     _pools[key] = ex

@@ -52,3 +52,8 @@ def closure() -> Callable[[int], int]:
         return i
 
     return inner
+
+
+def module_file(_i: int) -> str:
+    """The file this module was imported from, in the worker that runs the item."""
+    return __file__

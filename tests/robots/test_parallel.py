@@ -140,6 +140,27 @@ def test_interrupted_run_leaves_no_workers(sig):
     assert not any(_alive(pid) for pid in pids)
 
 
+def test_workers_import_what_this_process_imports(tmp_path):
+    """The fork server starts as ``python -c`` in this process's working directory: another copy of a module
+    there (another checkout) must not be what the workers run."""
+    copy = "def module_file(_i):\n    return 'the copy in the working directory'\n"
+    (tmp_path / "parallel_items.py").write_text(copy)
+    script = textwrap.dedent(
+        """
+        import sys
+        sys.path.remove("")  # this process imports from PYTHONPATH only, not from the folder it runs in
+        from robots.parallel import BatchOptions, batch_map
+        from parallel_items import module_file
+        print(sorted(set(batch_map(module_file, range(4), BatchOptions(workers=2, start_here=False)))))
+        """
+    )
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+    out = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, env=env, capture_output=True, text=True,
+                         timeout=120)  # fmt: skip
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == repr([str(Path(__file__).parent / "parallel_items.py")])
+
+
 @pytest.fixture(scope="module")
 def dataset_here(tmp_path_factory) -> tuple[Path, dict[str, str]]:
     """A small table2 dataset written in this process, and its file digests."""
