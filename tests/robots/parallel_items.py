@@ -39,9 +39,19 @@ def dies_at_2(i: int) -> int:
 
 
 def pid_then_sleep(i: int) -> int:
-    """The first two items report their worker's pid; the others keep it busy for 30 s."""
+    """The first two items report their worker's pid once both have started (a barrier of files in the folder
+    ``SEAGRASP_TEST_BARRIER``: one worker cannot hold both, so the two pids are the two workers'); the others
+    keep their worker busy for 30 s."""
     if i >= 2:
         time.sleep(30)
+        return os.getpid()
+    folder = os.environ["SEAGRASP_TEST_BARRIER"]
+    open(os.path.join(folder, f"started-{i}"), "w").close()
+    deadline = time.monotonic() + 120  # s: the other worker may still be starting on a loaded machine
+    while not all(os.path.exists(os.path.join(folder, f"started-{k}")) for k in (0, 1)):
+        if time.monotonic() > deadline:
+            raise TimeoutError("the other worker never started its item")
+        time.sleep(0.01)
     return os.getpid()
 
 

@@ -116,10 +116,12 @@ _SCRIPT = textwrap.dedent(
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
-def test_interrupted_run_leaves_no_workers(sig):
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)])}
+def test_interrupted_run_leaves_no_workers(sig, tmp_path):
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(ROOT), str(Path(__file__).parent)]),
+           "SEAGRASP_TEST_BARRIER": str(tmp_path)}  # fmt: skip
     p = subprocess.Popen([sys.executable, "-c", _SCRIPT], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
     pids = [int(p.stdout.readline()), int(p.stdout.readline())]  # both workers are running an item of 30 s now
+    assert pids[0] != pids[1]  # the barrier: one item in each worker
     pids.append(int(Path(f"/proc/{pids[0]}/stat").read_text().rsplit(")", 1)[1].split()[1]))  # the fork server
     assert pids[2] != p.pid and all(_alive(pid) for pid in pids)
     p.send_signal(sig)
