@@ -106,7 +106,13 @@ def test_dead_worker_fails_its_item_without_hanging():
 
 _SCRIPT = textwrap.dedent(
     """
-    import sys, time
+    import signal, sys, time
+    # Ctrl-C as a terminal delivers it: the test runner's process may have left SIGINT ignored or blocked, and a
+    # child inherits both across exec (say which, for a failure's message).
+    print("SIGINT at start:", signal.getsignal(signal.SIGINT), "blocked:", signal.SIGINT in signal.pthread_sigmask(
+        signal.SIG_BLOCK, []), file=sys.stderr, flush=True)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, [signal.SIGINT])
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     from robots.parallel import BatchOptions, batch_map
     from parallel_items import pid_then_sleep
     for pid in batch_map(pid_then_sleep, range(40), BatchOptions(workers=2, in_flight=1, start_here=False)):
