@@ -23,7 +23,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect._reductions import median
-from detect.geometry import check_lines, cross_sections, lab_at
+from detect.geometry import check_lines, cross_sections, lab_across
 
 __all__ = ["FlatPatch", "FlatPatchOptions", "flat_patch"]
 
@@ -112,12 +112,8 @@ def flat_patch(
     sections = cross_sections(lines, span, opt.sections)
     if sections is None:
         return FlatPatch(0.0, 0.0, False)
-    base, n, cross = sections  # (S, 2), (2,), (2, S)
-    o0, o1 = cross.min(axis=0), cross.max(axis=0)
     f = np.linspace(-opt.outside, 1.0 + opt.outside, opt.samples)
-    offs = o0[:, None] + f[None, :] * (o1 - o0)[:, None]  # (S, k) along n
-    pts = base[:, None, :] + offs[..., None] * n[None, None, :]
-    profile = median(lab_at(image_bgr, pts), axis=0)  # (k, 3)
+    profile = median(lab_across(image_bgr, sections, f), axis=0)  # (k, 3)
     inner = profile[(f >= opt.inside) & (f <= 1.0 - opt.inside)]
     beyond = [profile[f <= -0.5 * opt.outside].mean(axis=0), profile[f >= 1.0 + 0.5 * opt.outside].mean(axis=0)]
     body = inner.mean(axis=0)

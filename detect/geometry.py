@@ -60,6 +60,7 @@ __all__ = [
     "axis_plane",
     "check_lines",
     "cross_sections",
+    "lab_across",
     "lab_at",
     "interpretation_planes",
     "intersect_axis_planes",
@@ -310,6 +311,20 @@ def cross_sections(
         cross.append(-(base @ ln[:2] + ln[2]) / den)  # signed distance along n to where the section meets the line
     return base, n, np.stack(cross)
 
+
+
+def lab_across(
+    image_bgr: NDArray[np.uint8],
+    sections: tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]],
+    shares: NDArray[np.float64],
+) -> NDArray[np.float32]:
+    """CIELAB (:func:`lab_at`) across the band of :func:`cross_sections`' ``sections`` at ``shares`` (k,) of its
+    width, measured from the line nearer ``-n`` (0) to the other (1); shares outside [0, 1] lie beyond the lines.
+    Shape (S, k, 3): one row per section."""
+    base, n, cross = sections  # (S, 2), (2,), (2, S)
+    o0, o1 = cross.min(axis=0), cross.max(axis=0)
+    offs = o0[:, None] + shares[None, :] * (o1 - o0)[:, None]  # (S, k) along n
+    return lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])
 
 def interpretation_planes(lines: ArrayLike, K: ArrayLike) -> NDArray[np.float64]:
     """Unit normals (N, 3) of the planes through the camera centre that image as ``lines`` (N, 3), Eq. (1).

@@ -24,7 +24,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from detect._reductions import median
-from detect.geometry import check_lines, cross_sections, lab_at
+from detect.geometry import check_lines, cross_sections, lab_across
 
 __all__ = ["ShadingOptions", "shading_slope"]
 
@@ -92,11 +92,7 @@ def shading_slope(
     sections = cross_sections(lines, span, opt.sections)
     if sections is None:
         return 0.0
-    base, n, cross = sections  # (S, 2), (2,), (2, S)
-    o0, o1 = cross.min(axis=0), cross.max(axis=0)
     count = int(np.floor((1.0 - 2 * opt.inside) / opt.spacing + 1e-9)) + 1
     f = opt.inside + opt.spacing * np.arange(count)
-    offs = o0[:, None] + f[None, :] * (o1 - o0)[:, None]  # (S, k) along n
-    light = lab_at(image_bgr, base[:, None, :] + offs[..., None] * n[None, None, :])[..., 0]  # (S, k)
-    profile = median(light, axis=0)
+    profile = median(lab_across(image_bgr, sections, f)[..., 0], axis=0)  # (k,) lightness
     return float(np.abs(np.diff(profile)).max()) if count > 1 else 0.0
