@@ -1069,21 +1069,13 @@ def _detect_rectified(
         # The two views' silhouettes with the cloud's depth may already meet the criteria: then the fit (the
         # path's costliest stage after the mono stages) would only be checked against them.
         fused = lazy
-        if fused.reliable:
+        if fused.reliable or (opt.lazy_fit_trusted and fused.trusted and not fused.conflicts):
+            why = "reliable: lazy_fit" if fused.reliable else "trusted, not reliable: lazy_fit_trusted"
             timings["total"] = 1e3 * (opt.clock() - t_all)
             angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
             return StereoDetection(
-                True, f"no cloud fit (the silhouettes are reliable: lazy_fit); {fused.message}", axis=fused.axis,
+                fused.reliable, f"no cloud fit (the silhouettes are {why}); {fused.message}", axis=fused.axis,
                 T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
-                mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
-                cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
-            )  # fmt: skip
-        if opt.lazy_fit_trusted and fused.trusted and not fused.conflicts:
-            timings["total"] = 1e3 * (opt.clock() - t_all)
-            angle, offset, consistent = _cross_check(mono_axis, fused.axis, opt.check)
-            return StereoDetection(
-                False, f"no cloud fit (the silhouettes are trusted, not reliable: lazy_fit_trusted); {fused.message}",
-                axis=fused.axis, T_stereo_cylinder=cylinder_pose(fused.axis), fit_skipped=True, roi=roi_m, mono=det,
                 mono_axis=mono_axis, axis_disagreement_deg=angle, axis_offset_m=offset, consistent=consistent,
                 cloud=cloud, points=P, normals=N, fused=fused, timings_ms=timings, **extra,
             )  # fmt: skip
