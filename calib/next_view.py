@@ -33,6 +33,7 @@ from calib.capture import predicted_in_image
 from calib.handeye import (
     Covariance,
     HandEyeResult,
+    covariances_of_X,
     error_bound,
     joint_view_covariances,
     predict_covariance,
@@ -213,13 +214,10 @@ def choose_views(
     # a weak prior (1 rad, 1 data scale) keeps the first few steps, whose information is rank-deficient, finite
     total = np.eye(12)
     free = np.ones(len(vis), dtype=bool)
-    R = X[:3, :3]
-    G = np.zeros((6, 6))  # covariance_of_X's map from the perturbations (L = 1) to X's parent frame
-    G[:3, :3] = G[3:, 3:] = R
     chosen = []
     for _ in range(n):
         cov = np.linalg.inv(total + info[free])[:, :6, :6]  # (F, 6, 6) in perturbation units
-        k = int(np.flatnonzero(free)[int(np.argmin(_scores(G @ cov @ G.T, o)))])
+        k = int(np.flatnonzero(free)[int(np.argmin(_scores(covariances_of_X(X, cov, L), o)))])
         chosen.append(int(vis[k]))
         total = total + info[k]
         free[k] = False

@@ -55,7 +55,14 @@ from calib.handeye._closed_form import CLOSED_FORM_METHODS, tsai_lenz
 from calib.handeye._loo import LooOptions, LooReport, LooScore
 from calib.handeye._model_check import ModelCheck, ModelCheckOptions
 from calib.handeye._motion import MotionCheckOptions, MotionQuality, check_motions, motion_pairs, motion_quality
-from calib.handeye._noise import Covariance, NoiseEstimate, NoiseOptions, covariance_of_X, error_bound
+from calib.handeye._noise import (
+    Covariance,
+    NoiseEstimate,
+    NoiseOptions,
+    covariance_of_X,
+    covariances_of_X,
+    error_bound,
+)
 from calib.handeye._predict import joint_view_covariances, predict_covariance, view_information
 from calib.handeye._refine import RefineOptions
 from calib.handeye._result import EyeToHandResult, HandEyeResult
@@ -95,6 +102,7 @@ __all__ = [
     "check_motions",
     "compare_methods",
     "covariance_of_X",
+    "covariances_of_X",
     "error_bound",
     "joint_view_covariances",
     "motion_pairs",

@@ -701,11 +701,17 @@ def covariance_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: floa
     """The (6, 6) covariance of the right perturbation ``X exp(p)`` (units of ``p``: rotation rad, translation / the
     data scale ``L``) as :class:`Covariance` in ``X``'s parent frame: rotation ``R_X p_rot``, translation
     ``L R_X p_trans``."""
+    return Covariance(covariances_of_X(X, cov_pX, L))
+
+
+def covariances_of_X(X: NDArray[np.float64], cov_pX: NDArray[np.float64], L: float) -> NDArray[np.float64]:
+    """:func:`covariance_of_X` of a stack ``cov_pX`` (..., 6, 6) as bare arrays (..., 6, 6), metres and radians
+    (:class:`Covariance`'s terms): for scoring many candidate covariances at once."""
     R = X[:3, :3]
     G = np.zeros((6, 6))
     G[:3, :3] = R
     G[3:, 3:] = L * R
-    return Covariance(G @ cov_pX @ G.T)
+    return G @ cov_pX @ G.T
 
 
 def sample_information(
